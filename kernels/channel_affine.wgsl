@@ -1,0 +1,46 @@
+// Per-channel (optionally per-channel-and-node) affine, for normalisations nothing precedes
+// (`data_bn`; BatchNorm after a conv is folded into the conv instead):
+//   y[n, c, t, v] = act(x[n, c, t, v] * scale[p] + shift[p]),  p = c * c_stride + v * v_stride
+// (scale, shift of shape (C): c_stride 1, v_stride 0; of shape (C, V): c_stride V, v_stride 1).
+//
+// x:     (N, C, T, V) f32
+// scale: (C) or (C, V) f32
+// shift: same shape as scale
+// y:     (N, C, T, V) f32
+//
+// One element per invocation, 256 per workgroup; i = gid.x + gid.y * num_workgroups.x * 256.
+
+override RELU: bool = false;
+
+struct Params {
+    len: u32,
+    c: u32,
+    t: u32,
+    v: u32,
+    c_stride: u32,
+    v_stride: u32,
+    _pad0: u32,
+    _pad1: u32,
+}
+
+@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(1) var<storage, read> x: array<f32>;
+@group(0) @binding(2) var<storage, read> scale: array<f32>;
+@group(0) @binding(3) var<storage, read> shift: array<f32>;
+@group(0) @binding(4) var<storage, read_write> y: array<f32>;
+
+@compute @workgroup_size(256)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
+    let i = gid.x + gid.y * groups.x * 256u;
+    if i >= params.len {
+        return;
+    }
+    let v = i % params.v;
+    let c = (i / (params.v * params.t)) % params.c;
+    let p = c * params.c_stride + v * params.v_stride;
+    var r = fma(x[i], scale[p], shift[p]);
+    if RELU {
+        r = max(r, 0.0);
+    }
+    y[i] = r;
+}

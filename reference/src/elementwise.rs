@@ -1,0 +1,85 @@
+//! Elementwise ops and channel concatenation.
+
+use crate::HostTensor;
+
+fn map(x: &HostTensor, f: impl Fn(f64) -> f64) -> HostTensor {
+    HostTensor::from_fn(x.shape().to_vec(), |i| f(x.data()[i] as f64) as f32)
+}
+
+pub fn relu(x: &HostTensor) -> HostTensor {
+    map(x, |v| v.max(0.0))
+}
+
+pub fn sigmoid(x: &HostTensor) -> HostTensor {
+    map(x, |v| 1.0 / (1.0 + (-v).exp()))
+}
+
+pub fn tanh(x: &HostTensor) -> HostTensor {
+    map(x, f64::tanh)
+}
+
+/// `a + b`, same shapes.
+pub fn add(a: &HostTensor, b: &HostTensor) -> HostTensor {
+    assert_eq!(a.shape(), b.shape(), "add: shapes differ");
+    HostTensor::from_fn(a.shape().to_vec(), |i| {
+        (a.data()[i] as f64 + b.data()[i] as f64) as f32
+    })
+}
+
+/// Concatenation along axis 1: every input is (N, C_i, ...rest) with the same N and rest.
+pub fn concat_channels(xs: &[&HostTensor]) -> HostTensor {
+    assert!(!xs.is_empty(), "concat_channels: no inputs");
+    let first = xs[0].shape();
+    let n = first[0];
+    let rest = &first[2..];
+    let inner: usize = rest.iter().product();
+    for x in xs {
+        assert!(
+            x.shape()[0] == n && &x.shape()[2..] == rest,
+            "concat_channels: {:?} vs {:?}",
+            x.shape(),
+            first
+        );
+    }
+    let c_total: usize = xs.iter().map(|x| x.shape()[1]).sum();
+    let mut shape = vec![n, c_total];
+    shape.extend_from_slice(rest);
+    let mut data = Vec::with_capacity(n * c_total * inner);
+    for b in 0..n {
+        for x in xs {
+            let block = x.shape()[1] * inner;
+            data.extend_from_slice(&x.data()[b * block..(b + 1) * block]);
+        }
+    }
+    HostTensor::new(shape, data)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn activations_by_hand() {
+        let x = HostTensor::new([3], vec![-1.0, 0.0, 2.0]);
+        assert_eq!(relu(&x).data(), &[0.0, 0.0, 2.0]);
+        let s = sigmoid(&x);
+        assert!((s.data()[0] - 0.268_941_42).abs() < 1e-7 && s.data()[1] == 0.5);
+        let t = tanh(&x);
+        assert!((t.data()[2] - 0.964_027_6).abs() < 1e-7);
+        assert_eq!(add(&x, &x).data(), &[-2.0, 0.0, 4.0]);
+    }
+
+    #[test]
+    fn concat_interleaves_per_batch() {
+        let a = HostTensor::new([2, 1, 2], vec![1.0, 2.0, 3.0, 4.0]);
+        let b = HostTensor::new([2, 2, 2], vec![5.0, 6.0, 7.0, 8.0, 9.0, 10.0, 11.0, 12.0]);
+        let y = concat_channels(&[&a, &b]);
+        assert_eq!(y.shape(), &[2, 3, 2]);
+        assert_eq!(
+            y.data(),
+            &[
+                1.0, 2.0, 5.0, 6.0, 7.0, 8.0, 3.0, 4.0, 9.0, 10.0, 11.0, 12.0
+            ]
+        );
+    }
+}

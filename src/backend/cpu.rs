@@ -1,0 +1,166 @@
+//! The CPU executor: the reference implementation behind the same op interface, after the
+//! same shape checks the GPU executor makes.
+
+use mmgcn_reference as reference;
+use mmgcn_reference::{Conv2dParams, HostTensor};
+
+use super::Backend;
+use crate::error::{Error, Result};
+use crate::ops::conv::{self, Pointwise, Temporal};
+use crate::ops::elementwise::{self, Unary};
+use crate::ops::encoding::{self, Sinusoidal};
+use crate::ops::{Activation, layout, normalization};
+
+/// The plain-Rust reference (f64 accumulation, no wgpu): `--device cpu`.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Cpu;
+
+fn finish(y: HostTensor, residual: Option<&HostTensor>, act: Activation) -> HostTensor {
+    let y = match residual {
+        Some(r) => reference::add(&y, r),
+        None => y,
+    };
+    match act {
+        Activation::None => y,
+        Activation::Relu => reference::relu(&y),
+    }
+}
+
+fn as_conv_weight(w: &HostTensor, k: usize) -> HostTensor {
+    let s = w.shape();
+    HostTensor::new([s[0], s[1], k, 1], w.data().to_vec())
+}
+
+impl Backend for Cpu {
+    type Tensor = HostTensor;
+
+    fn describe(&self) -> String {
+        "cpu: mmgcn-reference".into()
+    }
+
+    fn upload(&self, host: &HostTensor) -> Result<HostTensor> {
+        if host.shape().is_empty() || host.shape().contains(&0) {
+            return Err(Error::shape(
+                "upload",
+                "a shape with no zero-sized dimension",
+                format!("{:?}", host.shape()),
+            ));
+        }
+        Ok(host.clone())
+    }
+
+    fn download(&self, t: &HostTensor) -> Result<HostTensor> {
+        Ok(t.clone())
+    }
+
+    fn shape<'a>(&self, t: &'a HostTensor) -> &'a [usize] {
+        t.shape()
+    }
+
+    fn reshape(&self, t: &HostTensor, shape: &[usize]) -> Result<HostTensor> {
+        t.clone()
+            .reshape(shape)
+            .map_err(|m| Error::shape("reshape", format!("a shape of {} elements", t.numel()), m))
+    }
+
+    fn pointwise_conv(
+        &self,
+        x: &HostTensor,
+        w: &HostTensor,
+        bias: Option<&HostTensor>,
+        residual: Option<&HostTensor>,
+        p: Pointwise,
+    ) -> Result<HostTensor> {
+        conv::pointwise_shape(
+            x.shape(),
+            w.shape(),
+            bias.map(|b| b.shape()),
+            residual.map(|r| r.shape()),
+            p,
+        )?;
+        let cp = Conv2dParams {
+            stride: (p.t_stride, 1),
+            ..Default::default()
+        };
+        Ok(finish(
+            reference::conv2d(x, &as_conv_weight(w, 1), bias, cp),
+            residual,
+            p.act,
+        ))
+    }
+
+    fn temporal_conv(
+        &self,
+        x: &HostTensor,
+        w: &HostTensor,
+        bias: Option<&HostTensor>,
+        residual: Option<&HostTensor>,
+        p: Temporal,
+    ) -> Result<HostTensor> {
+        conv::temporal_shape(
+            x.shape(),
+            w.shape(),
+            bias.map(|b| b.shape()),
+            residual.map(|r| r.shape()),
+            p,
+        )?;
+        let cp = Conv2dParams {
+            stride: (p.stride, 1),
+            padding: (p.padding, 0),
+            dilation: (p.dilation, 1),
+            groups: p.groups,
+        };
+        Ok(finish(
+            reference::conv2d(x, &as_conv_weight(w, w.shape()[2]), bias, cp),
+            residual,
+            p.act,
+        ))
+    }
+
+    fn channel_affine(
+        &self,
+        x: &HostTensor,
+        scale: &HostTensor,
+        shift: &HostTensor,
+        act: Activation,
+    ) -> Result<HostTensor> {
+        normalization::affine_shape(x.shape(), scale.shape(), shift.shape())?;
+        Ok(finish(
+            reference::channel_affine(x, scale, shift),
+            None,
+            act,
+        ))
+    }
+
+    fn sinusoidal_encoding(
+        &self,
+        x: &HostTensor,
+        _scales: &HostTensor,
+        p: Sinusoidal,
+    ) -> Result<HostTensor> {
+        // The reference computes the frequencies from their definition, not from the table.
+        encoding::sinusoidal_shape(x.shape(), p)?;
+        Ok(reference::sinusoidal_encoding(
+            x, p.out_dim, p.alpha, p.beta,
+        ))
+    }
+
+    fn unary(&self, x: &HostTensor, op: Unary) -> Result<HostTensor> {
+        Ok(match op {
+            Unary::Relu => reference::relu(x),
+            Unary::Sigmoid => reference::sigmoid(x),
+            Unary::Tanh => reference::tanh(x),
+        })
+    }
+
+    fn add(&self, a: &HostTensor, b: &HostTensor, act: Activation) -> Result<HostTensor> {
+        elementwise::add_shape(a.shape(), b.shape())?;
+        Ok(finish(reference::add(a, b), None, act))
+    }
+
+    fn concat_channels(&self, xs: &[&HostTensor]) -> Result<HostTensor> {
+        let shapes: Vec<&[usize]> = xs.iter().map(|x| x.shape()).collect();
+        layout::concat_shape(&shapes)?;
+        Ok(reference::concat_channels(xs))
+    }
+}

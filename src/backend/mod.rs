@@ -1,0 +1,70 @@
+//! The op interface a model is written against, and its two executors: [`Gpu`] (the WGSL
+//! kernels through wgpu) and [`Cpu`] (the `mmgcn-reference` crate). A model's forward is
+//! written once, generic over [`Backend`], so parity holds op by op and layer by layer.
+
+mod cpu;
+mod gpu;
+
+pub use cpu::Cpu;
+pub use gpu::Gpu;
+
+use mmgcn_reference::HostTensor;
+
+use crate::error::Result;
+use crate::ops::Activation;
+use crate::ops::conv::{Pointwise, Temporal};
+use crate::ops::elementwise::Unary;
+use crate::ops::encoding::Sinusoidal;
+
+/// Both executors refuse the same shapes with the same error (the rules live in `ops`).
+pub trait Backend {
+    type Tensor: Clone + std::fmt::Debug;
+
+    /// A short description, e.g. the adapter's name.
+    fn describe(&self) -> String;
+    /// Copies host data in (weights at load time, inputs per forward).
+    fn upload(&self, host: &HostTensor) -> Result<Self::Tensor>;
+    /// Copies a tensor out; on the GPU this submits what was recorded.
+    fn download(&self, t: &Self::Tensor) -> Result<HostTensor>;
+    fn shape<'a>(&self, t: &'a Self::Tensor) -> &'a [usize];
+    /// The same data under another shape of equal size.
+    fn reshape(&self, t: &Self::Tensor, shape: &[usize]) -> Result<Self::Tensor>;
+
+    /// 1x1 conv: x (N, Cin, T, V), w (Cout, Cin), bias (Cout), residual (N, Cout, T', V).
+    fn pointwise_conv(
+        &self,
+        x: &Self::Tensor,
+        w: &Self::Tensor,
+        bias: Option<&Self::Tensor>,
+        residual: Option<&Self::Tensor>,
+        p: Pointwise,
+    ) -> Result<Self::Tensor>;
+    /// K x 1 conv: x (N, Cin, T, V), w (Cout, Cin/groups, K), bias (Cout).
+    fn temporal_conv(
+        &self,
+        x: &Self::Tensor,
+        w: &Self::Tensor,
+        bias: Option<&Self::Tensor>,
+        residual: Option<&Self::Tensor>,
+        p: Temporal,
+    ) -> Result<Self::Tensor>;
+    /// x (N, C, T, V) * scale + shift, scale and shift (C) or (C, V).
+    fn channel_affine(
+        &self,
+        x: &Self::Tensor,
+        scale: &Self::Tensor,
+        shift: &Self::Tensor,
+        act: Activation,
+    ) -> Result<Self::Tensor>;
+    /// x (N, C, T, V) -> (N, out_dim, T, V); `scales` from [`Sinusoidal::scales`].
+    fn sinusoidal_encoding(
+        &self,
+        x: &Self::Tensor,
+        scales: &Self::Tensor,
+        p: Sinusoidal,
+    ) -> Result<Self::Tensor>;
+    fn unary(&self, x: &Self::Tensor, op: Unary) -> Result<Self::Tensor>;
+    fn add(&self, a: &Self::Tensor, b: &Self::Tensor, act: Activation) -> Result<Self::Tensor>;
+    /// Concatenation along axis 1.
+    fn concat_channels(&self, xs: &[&Self::Tensor]) -> Result<Self::Tensor>;
+}

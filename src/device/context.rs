@@ -1,0 +1,400 @@
+//! `Context`: one adapter's device and queue, the pipeline cache, the buffer pool, and the
+//! open command encoder into which every op records its dispatches until a submit.
+
+use std::num::NonZeroU64;
+use std::sync::{Arc, Mutex};
+
+use super::adapter::{AdapterChoice, AdapterSummary, OPTIONAL_FEATURES};
+use super::pipeline::{Kernel, PipelineCache};
+use super::pool::{BufferPool, PoolStats, PooledBuffer, Reuse};
+use crate::error::{Error, Result};
+
+/// Usage of every tensor buffer: bound as storage, filled by the queue or by copies, read back.
+pub(crate) const STORAGE_USAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE
+    .union(wgpu::BufferUsages::COPY_DST)
+    .union(wgpu::BufferUsages::COPY_SRC);
+
+#[derive(Default)]
+struct Recorder {
+    encoder: Option<wgpu::CommandEncoder>,
+    /// Uniform buffers written by the queue for dispatches in the open encoder: they must not
+    /// be rewritten before that encoder is submitted.
+    keep_alive: Vec<PooledBuffer>,
+}
+
+/// Counters over a context's life.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct DeviceStats {
+    pub pool: PoolStats,
+    pub pipelines: usize,
+    pub dispatches: u64,
+    pub submits: u64,
+}
+
+/// Device, queue, caches and pools for one adapter.
+pub struct Context {
+    summary: AdapterSummary,
+    reason: String,
+    device: wgpu::Device,
+    queue: wgpu::Queue,
+    features: wgpu::Features,
+    limits: wgpu::Limits,
+    pipelines: PipelineCache,
+    pool: Arc<BufferPool>,
+    recorder: Mutex<Recorder>,
+    counters: Mutex<(u64, u64)>,
+    errors: Arc<Mutex<Vec<String>>>,
+    dummy: PooledBuffer,
+    poison: std::sync::atomic::AtomicBool,
+}
+
+fn backends() -> wgpu::Backends {
+    // Vulkan / Metal / DX12 by default: wgpu's GL backend lacks what compute needs on many
+    // drivers. WGPU_BACKEND=gl (wgpu's own variable) still selects it.
+    wgpu::Backends::from_env().unwrap_or(wgpu::Backends::PRIMARY)
+}
+
+fn instance() -> wgpu::Instance {
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+    desc.backends = backends();
+    desc.flags = wgpu::InstanceFlags::from_build_config().with_env();
+    wgpu::Instance::new(desc)
+}
+
+impl Context {
+    /// Every adapter wgpu can see, in enumeration order.
+    pub fn list_adapters() -> Vec<AdapterSummary> {
+        let instance = instance();
+        pollster::block_on(instance.enumerate_adapters(backends()))
+            .iter()
+            .map(|a| AdapterSummary::of(&a.get_info()))
+            .collect()
+    }
+
+    /// Opens a device on the adapter `choice` picks, with the adapter's own limits (wgpu's
+    /// defaults are smaller) and whichever optional features it has.
+    pub fn new(choice: &AdapterChoice) -> Result<Self> {
+        let instance = instance();
+        let adapters = pollster::block_on(instance.enumerate_adapters(backends()));
+        let summaries: Vec<AdapterSummary> = adapters
+            .iter()
+            .map(|a| AdapterSummary::of(&a.get_info()))
+            .collect();
+        let (index, reason) = choice.pick(&summaries).map_err(|e| match e {
+            Error::NoAdapter { .. } => Error::NoAdapter {
+                backends: format!("{:?}", backends()),
+            },
+            other => other,
+        })?;
+        let adapter = &adapters[index];
+        let summary = summaries[index].clone();
+        let features = adapter.features() & OPTIONAL_FEATURES;
+        let limits = adapter.limits();
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("mmgcn"),
+            required_features: features,
+            required_limits: limits.clone(),
+            experimental_features: wgpu::ExperimentalFeatures::disabled(),
+            memory_hints: wgpu::MemoryHints::Performance,
+            trace: wgpu::Trace::Off,
+        }))
+        .map_err(|e| Error::RequestDevice {
+            adapter: summary.name.clone(),
+            reason: e.to_string(),
+        })?;
+
+        // wgpu's default handler panics; keep the message and return it as an error instead.
+        let errors = Arc::new(Mutex::new(Vec::new()));
+        let sink = Arc::clone(&errors);
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            sink.lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .push(e.to_string());
+        }));
+
+        let pool = BufferPool::new(device.clone(), limits.max_buffer_size);
+        let dummy = pool.acquire(16, STORAGE_USAGE, Reuse::ByQueue, "unused binding")?;
+        Ok(Self {
+            summary,
+            reason,
+            device,
+            queue,
+            features,
+            limits,
+            pipelines: PipelineCache::default(),
+            pool,
+            recorder: Mutex::new(Recorder::default()),
+            counters: Mutex::new((0, 0)),
+            errors,
+            dummy,
+            poison: std::sync::atomic::AtomicBool::new(false),
+        })
+    }
+
+    /// `MMGCN_ADAPTER` when set, else `default`.
+    pub fn from_env_or(default: AdapterChoice) -> Result<Self> {
+        Self::new(&AdapterChoice::from_env().unwrap_or(default))
+    }
+
+    pub fn adapter(&self) -> &AdapterSummary {
+        &self.summary
+    }
+
+    /// Why this adapter was chosen.
+    pub fn reason(&self) -> &str {
+        &self.reason
+    }
+
+    pub fn features(&self) -> wgpu::Features {
+        self.features
+    }
+
+    pub fn limits(&self) -> &wgpu::Limits {
+        &self.limits
+    }
+
+    pub fn device(&self) -> &wgpu::Device {
+        &self.device
+    }
+
+    pub fn queue(&self) -> &wgpu::Queue {
+        &self.queue
+    }
+
+    pub fn stats(&self) -> DeviceStats {
+        let (dispatches, submits) = *self.counters.lock().unwrap_or_else(|e| e.into_inner());
+        DeviceStats {
+            pool: self.pool.stats(),
+            pipelines: self.pipelines.len(),
+            dispatches,
+            submits,
+        }
+    }
+
+    /// Tests set this so that every kernel output starts as NaN: an element a kernel fails to
+    /// write then fails the comparison instead of passing on stale data.
+    pub fn set_poison_outputs(&self, on: bool) {
+        self.poison.store(on, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    pub fn poisons_outputs(&self) -> bool {
+        self.poison.load(std::sync::atomic::Ordering::Relaxed)
+    }
+
+    /// A storage buffer of at least `bytes` bytes from the pool.
+    pub fn storage_buffer(&self, bytes: u64, reuse: Reuse) -> Result<PooledBuffer> {
+        self.pool.acquire(bytes, STORAGE_USAGE, reuse, "tensor")
+    }
+
+    /// Writes `data` at the start of `buffer` through the queue. The buffer must have been
+    /// acquired with [`Reuse::ByQueue`].
+    pub fn write(&self, buffer: &PooledBuffer, data: &[u8]) {
+        self.queue.write_buffer(buffer.buffer(), 0, data);
+    }
+
+    /// A buffer bound where a kernel declares a binding that this dispatch does not use
+    /// (an absent bias, say).
+    pub fn unused_binding(&self) -> &wgpu::Buffer {
+        self.dummy.buffer()
+    }
+
+    /// Splits `groups` workgroups of a 1D kernel over x and y so neither exceeds the
+    /// per-dimension limit; the kernel computes `id = gid.x + gid.y * num_workgroups.x * WG`.
+    pub fn grid_1d(&self, op: &'static str, groups: u64) -> Result<[u32; 3]> {
+        let max = self.limits.max_compute_workgroups_per_dimension as u64;
+        let x = groups.min(max).max(1);
+        let y = groups.div_ceil(x);
+        if y > max {
+            return Err(Error::Limit {
+                op,
+                what: "workgroups",
+                needed: groups,
+                limit: max * max,
+            });
+        }
+        Ok([x as u32, y as u32, 1])
+    }
+
+    /// Records one dispatch of `kernel` into the open encoder. Binding 0 is `params` as a
+    /// uniform (skipped when empty); bindings 1.. are `storage`, each (buffer, bytes bound).
+    pub fn dispatch(
+        &self,
+        kernel: &Kernel,
+        constants: &[(&'static str, f64)],
+        params: &[u8],
+        storage: &[(&wgpu::Buffer, u64)],
+        workgroups: [u32; 3],
+    ) -> Result<()> {
+        let max_binding = self.limits.max_storage_buffer_binding_size;
+        for &(_, bytes) in storage {
+            if bytes > max_binding {
+                return Err(Error::Limit {
+                    op: kernel.name,
+                    what: "a storage binding",
+                    needed: bytes,
+                    limit: max_binding,
+                });
+            }
+        }
+        let max_groups = self.limits.max_compute_workgroups_per_dimension;
+        if let Some(&g) = workgroups.iter().find(|&&g| g > max_groups) {
+            return Err(Error::Limit {
+                op: kernel.name,
+                what: "workgroups along one dimension",
+                needed: g as u64,
+                limit: max_groups as u64,
+            });
+        }
+        if workgroups.contains(&0) {
+            return Ok(());
+        }
+        let pipeline = self.pipelines.get(&self.device, kernel, constants)?;
+        let uniform = if params.is_empty() {
+            None
+        } else {
+            let buf = self.pool.acquire(
+                params.len() as u64,
+                wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                Reuse::ByQueue,
+                "params",
+            )?;
+            self.queue.write_buffer(buf.buffer(), 0, params);
+            Some(buf)
+        };
+        let mut entries = Vec::with_capacity(storage.len() + 1);
+        if let Some(u) = &uniform {
+            entries.push(wgpu::BindGroupEntry {
+                binding: 0,
+                resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                    buffer: u.buffer(),
+                    offset: 0,
+                    size: NonZeroU64::new(params.len() as u64),
+                }),
+            });
+        }
+        for (i, &(buffer, bytes)) in storage.iter().enumerate() {
+            entries.push(wgpu::BindGroupEntry {
+                binding: i as u32 + 1,
+                resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                    buffer,
+                    offset: 0,
+                    size: NonZeroU64::new(bytes.max(4)),
+                }),
+            });
+        }
+        let bind_group = self.device.create_bind_group(&wgpu::BindGroupDescriptor {
+            label: Some(kernel.name),
+            layout: &pipeline.get_bind_group_layout(0),
+            entries: &entries,
+        });
+        let mut rec = self.recorder.lock().unwrap_or_else(|e| e.into_inner());
+        let encoder = rec.encoder.get_or_insert_with(|| {
+            self.device
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                    label: Some("forward"),
+                })
+        });
+        {
+            // One pass per dispatch: wgpu then orders every dispatch after the writes it reads.
+            let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some(kernel.name),
+                timestamp_writes: None,
+            });
+            pass.set_pipeline(&pipeline);
+            pass.set_bind_group(0, &bind_group, &[]);
+            pass.dispatch_workgroups(workgroups[0], workgroups[1], workgroups[2]);
+        }
+        rec.keep_alive.extend(uniform);
+        self.pool.mark_recorded();
+        self.counters.lock().unwrap_or_else(|e| e.into_inner()).0 += 1;
+        Ok(())
+    }
+
+    /// Records a buffer-to-buffer copy into the open encoder.
+    pub fn copy(
+        &self,
+        src: &wgpu::Buffer,
+        src_offset: u64,
+        dst: &wgpu::Buffer,
+        dst_offset: u64,
+        bytes: u64,
+    ) {
+        let mut rec = self.recorder.lock().unwrap_or_else(|e| e.into_inner());
+        let encoder = rec.encoder.get_or_insert_with(|| {
+            self.device
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                    label: Some("forward"),
+                })
+        });
+        encoder.copy_buffer_to_buffer(src, src_offset, dst, dst_offset, bytes);
+        self.pool.mark_recorded();
+    }
+
+    /// Submits the open encoder, if anything was recorded.
+    pub fn submit(&self) -> Result<()> {
+        let mut rec = self.recorder.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(encoder) = rec.encoder.take() {
+            self.queue.submit([encoder.finish()]);
+            // Released before the epoch moves on: their last use is in this submit.
+            rec.keep_alive.clear();
+            self.pool.mark_submitted();
+            self.counters.lock().unwrap_or_else(|e| e.into_inner()).1 += 1;
+        }
+        drop(rec);
+        self.take_errors()
+    }
+
+    /// Submits what is recorded, then copies the first `bytes` of `buffer` back to the host.
+    pub fn read(&self, buffer: &wgpu::Buffer, bytes: u64) -> Result<Vec<u8>> {
+        let staging = self.pool.acquire(
+            bytes,
+            wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            Reuse::InEncoder,
+            "readback",
+        )?;
+        self.copy(buffer, 0, staging.buffer(), 0, bytes);
+        self.submit()?;
+        let slice = staging.buffer().slice(..bytes);
+        let (tx, rx) = std::sync::mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| Error::gpu("waiting for the GPU", e))?;
+        rx.recv()
+            .map_err(|e| Error::gpu("reading back a buffer", e))?
+            .map_err(|e| Error::gpu("mapping a readback buffer", e))?;
+        let data = slice
+            .get_mapped_range()
+            .map_err(|e| Error::gpu("mapping a readback buffer", e))?
+            .to_vec();
+        staging.buffer().unmap();
+        self.take_errors()?;
+        Ok(data)
+    }
+
+    /// Waits until the device has finished all submitted work.
+    pub fn wait(&self) -> Result<()> {
+        self.submit()?;
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| Error::gpu("waiting for the GPU", e))?;
+        self.take_errors()
+    }
+
+    fn take_errors(&self) -> Result<()> {
+        let mut errs = self.errors.lock().unwrap_or_else(|e| e.into_inner());
+        if errs.is_empty() {
+            return Ok(());
+        }
+        let message = errs.drain(..).collect::<Vec<_>>().join("; ");
+        Err(Error::gpu("device", message))
+    }
+}
+
+impl std::fmt::Debug for Context {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Context({})", self.summary)
+    }
+}

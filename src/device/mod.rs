@@ -1,0 +1,13 @@
+//! The device layer: adapter choice, the `Context` (device, queue, pipeline cache, buffer pool,
+//! command recording). It knows buffers and kernels, not tensors or ops, and imports nothing
+//! from the layers above it.
+
+mod adapter;
+mod context;
+mod pipeline;
+mod pool;
+
+pub use adapter::{AdapterChoice, AdapterSummary, OPTIONAL_FEATURES, device_type_rank};
+pub use context::{Context, DeviceStats};
+pub use pipeline::Kernel;
+pub use pool::{PoolStats, PooledBuffer, Reuse};

@@ -1,0 +1,111 @@
+//! Kernels (WGSL sources) and the cache of compiled pipelines, keyed by kernel, entry point
+//! and override constants.
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
+
+use crate::error::{Error, Result};
+
+/// One WGSL file and the entry point to run. Ops declare these as constants beside their
+/// wrappers; the file itself lives in `kernels/`.
+#[derive(Clone, Copy, Debug)]
+pub struct Kernel {
+    /// The file's stem, e.g. `pointwise_conv`.
+    pub name: &'static str,
+    pub source: &'static str,
+    pub entry: &'static str,
+}
+
+#[derive(Clone, PartialEq, Eq, Hash)]
+struct PipelineKey {
+    kernel: &'static str,
+    entry: &'static str,
+    /// (name, f64 bits) sorted by name.
+    constants: Vec<(&'static str, u64)>,
+}
+
+#[derive(Default)]
+pub(crate) struct PipelineCache {
+    modules: Mutex<HashMap<&'static str, wgpu::ShaderModule>>,
+    pipelines: Mutex<HashMap<PipelineKey, Arc<wgpu::ComputePipeline>>>,
+}
+
+impl PipelineCache {
+    pub(crate) fn get(
+        &self,
+        device: &wgpu::Device,
+        kernel: &Kernel,
+        constants: &[(&'static str, f64)],
+    ) -> Result<Arc<wgpu::ComputePipeline>> {
+        let mut sorted: Vec<(&'static str, f64)> = constants.to_vec();
+        sorted.sort_by(|a, b| a.0.cmp(b.0));
+        let key = PipelineKey {
+            kernel: kernel.name,
+            entry: kernel.entry,
+            constants: sorted.iter().map(|(n, v)| (*n, v.to_bits())).collect(),
+        };
+        if let Some(p) = self
+            .pipelines
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .get(&key)
+        {
+            return Ok(Arc::clone(p));
+        }
+        let module = self.module(device, kernel)?;
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+            label: Some(kernel.name),
+            layout: None,
+            module: &module,
+            entry_point: Some(kernel.entry),
+            compilation_options: wgpu::PipelineCompilationOptions {
+                constants: &sorted,
+                zero_initialize_workgroup_memory: false,
+            },
+            cache: None,
+        });
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(Error::gpu(
+                format!(
+                    "creating pipeline {}::{} with {sorted:?}",
+                    kernel.name, kernel.entry
+                ),
+                e,
+            ));
+        }
+        let pipeline = Arc::new(pipeline);
+        self.pipelines
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(key, Arc::clone(&pipeline));
+        Ok(pipeline)
+    }
+
+    fn module(&self, device: &wgpu::Device, kernel: &Kernel) -> Result<wgpu::ShaderModule> {
+        let mut modules = self.modules.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(m) = modules.get(kernel.name) {
+            return Ok(m.clone());
+        }
+        let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+            label: Some(kernel.name),
+            source: wgpu::ShaderSource::Wgsl(kernel.source.into()),
+        });
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(Error::gpu(
+                format!("compiling kernels/{}.wgsl", kernel.name),
+                e,
+            ));
+        }
+        modules.insert(kernel.name, module.clone());
+        Ok(module)
+    }
+
+    pub(crate) fn len(&self) -> usize {
+        self.pipelines
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .len()
+    }
+}

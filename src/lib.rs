@@ -1,0 +1,34 @@
+//! mmgcn: handwritten WGSL compute kernels, run through wgpu, for the PGCN / TFGCN / MMGCN
+//! family of skeleton-and-object action segmentation models, with a plain CPU reference
+//! (`mmgcn-reference`) that every kernel is checked against.
+//!
+//! Layers, bottom up (each imports only from those below it):
+//! - [`device`]: adapter choice, [`Context`](device::Context) (device, queue, pipeline cache,
+//!   buffer pool, the open command encoder);
+//! - [`tensor`]: [`GpuTensor`](tensor::GpuTensor), a pooled buffer and a shape;
+//! - [`ops`]: one file per op family: parameters, shape rules, kernel wrappers;
+//! - [`backend`]: the [`Backend`](backend::Backend) op interface and its GPU and CPU executors.
+//!
+//! ```no_run
+//! use mmgcn::backend::{Backend, Gpu};
+//! use mmgcn::device::{AdapterChoice, Context};
+//! use mmgcn::ops::conv::Pointwise;
+//! use mmgcn::HostTensor;
+//!
+//! let gpu = Gpu::new(std::sync::Arc::new(Context::new(&AdapterChoice::Auto)?));
+//! let x = gpu.upload(&HostTensor::from_fn([1, 64, 120, 26], |i| (i % 7) as f32))?;
+//! let w = gpu.upload(&HostTensor::from_fn([128, 64], |i| (i % 5) as f32 * 0.01))?;
+//! let y = gpu.pointwise_conv(&x, &w, None, None, Pointwise::default())?;
+//! let host = gpu.download(&y)?; // one submit, one readback
+//! assert_eq!(host.shape(), &[1, 128, 120, 26]);
+//! # Ok::<(), mmgcn::Error>(())
+//! ```
+
+pub mod backend;
+pub mod device;
+pub mod error;
+pub mod ops;
+pub mod tensor;
+
+pub use error::{Error, Result};
+pub use mmgcn_reference::{BatchNorm, ErrorStats, HostTensor};

@@ -1,0 +1,303 @@
+//! Convolutions over `(N, C, T, V)`: pointwise (1x1) and temporal (K x 1).
+
+use super::{Activation, expect_shape, nctv};
+use crate::device::{Context, Kernel};
+use crate::error::{Error, Result};
+use crate::tensor::GpuTensor;
+
+const POINTWISE: Kernel = Kernel {
+    name: "pointwise_conv",
+    source: include_str!("../../kernels/pointwise_conv.wgsl"),
+    entry: "main",
+};
+const TEMPORAL: Kernel = Kernel {
+    name: "temporal_conv",
+    source: include_str!("../../kernels/temporal_conv.wgsl"),
+    entry: "main",
+};
+
+/// Workgroup shape of both conv kernels: 8 x 8 invocations, each a 4 x 4 output block.
+const WG: (u32, u32) = (8, 8);
+const BLOCK: u32 = 4;
+
+/// A 1x1 convolution's settings: stride along T (the strided residual convs) and the
+/// activation applied after bias and residual.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Pointwise {
+    pub t_stride: usize,
+    pub act: Activation,
+}
+
+impl Default for Pointwise {
+    fn default() -> Self {
+        Self {
+            t_stride: 1,
+            act: Activation::None,
+        }
+    }
+}
+
+/// A K x 1 convolution's settings.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Temporal {
+    pub stride: usize,
+    pub dilation: usize,
+    pub padding: usize,
+    pub groups: usize,
+    pub act: Activation,
+}
+
+impl Default for Temporal {
+    fn default() -> Self {
+        Self {
+            stride: 1,
+            dilation: 1,
+            padding: 0,
+            groups: 1,
+            act: Activation::None,
+        }
+    }
+}
+
+/// Output shape of [`pointwise_conv`]: x (N, Cin, T, V), w (Cout, Cin), bias (Cout),
+/// residual (N, Cout, ceil(T / stride), V).
+pub fn pointwise_shape(
+    x: &[usize],
+    w: &[usize],
+    bias: Option<&[usize]>,
+    residual: Option<&[usize]>,
+    p: Pointwise,
+) -> Result<[usize; 4]> {
+    const OP: &str = "pointwise_conv";
+    let [n, cin, t, v] = nctv(OP, "x", x)?;
+    let &[cout, wcin] = w else {
+        return Err(Error::shape(
+            OP,
+            format!("w of shape (Cout, {cin})"),
+            format!("{w:?}"),
+        ));
+    };
+    if wcin != cin || cout == 0 {
+        return Err(Error::shape(
+            OP,
+            format!("w of shape (Cout, {cin}) for x {x:?}"),
+            format!("{w:?}"),
+        ));
+    }
+    if p.t_stride == 0 {
+        return Err(Error::param(OP, "t_stride must be at least 1"));
+    }
+    let out = [n, cout, t.div_ceil(p.t_stride), v];
+    expect_shape(OP, "bias", bias, &[cout])?;
+    expect_shape(OP, "residual", residual, &out)?;
+    Ok(out)
+}
+
+/// Output shape of [`temporal_conv`]: x (N, Cin, Tin, V), w (Cout, Cin/groups, K),
+/// Tout = (Tin + 2*padding - dilation*(K-1) - 1) / stride + 1.
+pub fn temporal_shape(
+    x: &[usize],
+    w: &[usize],
+    bias: Option<&[usize]>,
+    residual: Option<&[usize]>,
+    p: Temporal,
+) -> Result<[usize; 4]> {
+    const OP: &str = "temporal_conv";
+    let [n, cin, t, v] = nctv(OP, "x", x)?;
+    if p.stride == 0 || p.dilation == 0 || p.groups == 0 {
+        return Err(Error::param(
+            OP,
+            format!(
+                "stride {}, dilation {} and groups {} must all be at least 1",
+                p.stride, p.dilation, p.groups
+            ),
+        ));
+    }
+    if cin % p.groups != 0 {
+        return Err(Error::param(
+            OP,
+            format!(
+                "groups {} does not divide the {cin} input channels",
+                p.groups
+            ),
+        ));
+    }
+    let &[cout, cin_g, k] = w else {
+        return Err(Error::shape(
+            OP,
+            format!("w of shape (Cout, {}, K)", cin / p.groups),
+            format!("{w:?}"),
+        ));
+    };
+    if cin_g != cin / p.groups || k == 0 || cout == 0 {
+        return Err(Error::shape(
+            OP,
+            format!(
+                "w of shape (Cout, {}, K) for x {x:?} and {} groups",
+                cin / p.groups,
+                p.groups
+            ),
+            format!("{w:?}"),
+        ));
+    }
+    if cout % p.groups != 0 {
+        return Err(Error::param(
+            OP,
+            format!(
+                "groups {} does not divide the {cout} output channels",
+                p.groups
+            ),
+        ));
+    }
+    let span = p.dilation * (k - 1) + 1;
+    if t + 2 * p.padding < span {
+        return Err(Error::shape(
+            OP,
+            format!(
+                "at least {} frames for kernel {k}, dilation {}, padding {}",
+                span - 2 * p.padding,
+                p.dilation,
+                p.padding
+            ),
+            format!("T = {t}"),
+        ));
+    }
+    let out = [n, cout, (t + 2 * p.padding - span) / p.stride + 1, v];
+    expect_shape(OP, "bias", bias, &[cout])?;
+    expect_shape(OP, "residual", residual, &out)?;
+    Ok(out)
+}
+
+fn u32_of(op: &'static str, what: &'static str, v: usize) -> Result<u32> {
+    u32::try_from(v).map_err(|_| Error::Limit {
+        op,
+        what,
+        needed: v as u64,
+        limit: u32::MAX as u64,
+    })
+}
+
+fn conv_constants(bias: bool, residual: bool, act: Activation) -> [(&'static str, f64); 5] {
+    [
+        ("WG_X", WG.0 as f64),
+        ("WG_Y", WG.1 as f64),
+        ("HAS_BIAS", bias as u8 as f64),
+        ("HAS_RESIDUAL", residual as u8 as f64),
+        ("RELU", act.is_relu() as u8 as f64),
+    ]
+}
+
+fn conv_grid(out: [usize; 4]) -> [u32; 3] {
+    let cols = (out[2] * out[3]) as u32;
+    [
+        cols.div_ceil(BLOCK * WG.0),
+        (out[1] as u32).div_ceil(BLOCK * WG.1),
+        out[0] as u32,
+    ]
+}
+
+/// `y[n, o, t, v] = act(bias[o] + sum_c w[o, c] x[n, c, t*t_stride, v] + residual[n, o, t, v])`.
+///
+/// x: (N, Cin, Tin, V); w: (Cout, Cin); bias: (Cout); residual and y: (N, Cout, ceil(Tin/t_stride), V).
+/// Kernel `kernels/pointwise_conv.wgsl` (4 x 4 register blocks).
+pub fn pointwise_conv(
+    ctx: &Context,
+    x: &GpuTensor,
+    w: &GpuTensor,
+    bias: Option<&GpuTensor>,
+    residual: Option<&GpuTensor>,
+    p: Pointwise,
+) -> Result<GpuTensor> {
+    let out = pointwise_shape(
+        x.shape(),
+        w.shape(),
+        bias.map(|b| b.shape()),
+        residual.map(|r| r.shape()),
+        p,
+    )?;
+    let y = GpuTensor::uninit(ctx, "pointwise_conv", &out)?;
+    let op = "pointwise_conv";
+    let params = [
+        u32_of(op, "batch", out[0])?,
+        u32_of(op, "input channels", x.shape()[1])?,
+        u32_of(op, "output channels", out[1])?,
+        u32_of(op, "input frames", x.shape()[2])?,
+        u32_of(op, "output frames", out[2])?,
+        u32_of(op, "nodes", out[3])?,
+        u32_of(op, "stride", p.t_stride)?,
+        0,
+    ];
+    let unused = (ctx.unused_binding(), 16);
+    ctx.dispatch(
+        &POINTWISE,
+        &conv_constants(bias.is_some(), residual.is_some(), p.act),
+        bytemuck::cast_slice(&params),
+        &[
+            x.binding(),
+            w.binding(),
+            bias.map_or(unused, |b| b.binding()),
+            residual.map_or(unused, |r| r.binding()),
+            y.binding(),
+        ],
+        conv_grid(out),
+    )?;
+    Ok(y)
+}
+
+/// `y[n, o, t, v] = act(bias[o] + residual[n, o, t, v] + sum_{c, k} w[o, c, k] x[n, g*Cg + c, t*stride - padding + k*dilation, v])`.
+///
+/// x: (N, Cin, Tin, V); w: (Cout, Cin/groups, K); bias: (Cout); residual and y:
+/// (N, Cout, Tout, V). Covers the 9x1 convs, the dilated 5x1 branches and depthwise 3x1.
+/// Kernel `kernels/temporal_conv.wgsl` (4 x 4 register blocks).
+pub fn temporal_conv(
+    ctx: &Context,
+    x: &GpuTensor,
+    w: &GpuTensor,
+    bias: Option<&GpuTensor>,
+    residual: Option<&GpuTensor>,
+    p: Temporal,
+) -> Result<GpuTensor> {
+    let out = temporal_shape(
+        x.shape(),
+        w.shape(),
+        bias.map(|b| b.shape()),
+        residual.map(|r| r.shape()),
+        p,
+    )?;
+    let y = GpuTensor::uninit(ctx, "temporal_conv", &out)?;
+    let op = "temporal_conv";
+    let params = [
+        u32_of(op, "batch", out[0])?,
+        u32_of(op, "input channels", x.shape()[1])?,
+        u32_of(op, "output channels", out[1])?,
+        u32_of(op, "input frames", x.shape()[2])?,
+        u32_of(op, "output frames", out[2])?,
+        u32_of(op, "nodes", out[3])?,
+        u32_of(op, "kernel", w.shape()[2])?,
+        u32_of(op, "stride", p.stride)?,
+        u32_of(op, "dilation", p.dilation)?,
+        u32_of(op, "padding", p.padding)?,
+        u32_of(op, "groups", p.groups)?,
+        0,
+    ];
+    let unused = (ctx.unused_binding(), 16);
+    ctx.dispatch(
+        &TEMPORAL,
+        &conv_constants(bias.is_some(), residual.is_some(), p.act),
+        bytemuck::cast_slice(&params),
+        &[
+            x.binding(),
+            w.binding(),
+            bias.map_or(unused, |b| b.binding()),
+            residual.map_or(unused, |r| r.binding()),
+            y.binding(),
+        ],
+        conv_grid(out),
+    )?;
+    Ok(y)
+}
+
+/// FLOPs of a pointwise conv (2 per multiply-add), for benchmarks.
+pub fn pointwise_flops(out: [usize; 4], cin: usize) -> f64 {
+    2.0 * (out[0] * out[1] * out[2] * out[3]) as f64 * cin as f64
+}

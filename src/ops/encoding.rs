@@ -1,0 +1,158 @@
+//! The sinusoidal encoding of 3D coordinates (MMGCN's refinement branch input).
+
+use mmgcn_reference::HostTensor;
+
+use super::nctv;
+use crate::device::{Context, Kernel};
+use crate::error::{Error, Result};
+use crate::tensor::GpuTensor;
+
+const SINUSOIDAL: Kernel = Kernel {
+    name: "sinusoidal_encoding",
+    source: include_str!("../../kernels/sinusoidal_encoding.wgsl"),
+    entry: "main",
+};
+
+/// Output width and the constants of `beta * x / alpha^(k/F)`. The authors' code uses
+/// out_dim 384, alpha 1000, beta 100.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Sinusoidal {
+    pub out_dim: usize,
+    pub alpha: f64,
+    pub beta: f64,
+}
+
+impl Default for Sinusoidal {
+    fn default() -> Self {
+        Self {
+            out_dim: 384,
+            alpha: 1000.0,
+            beta: 100.0,
+        }
+    }
+}
+
+impl Sinusoidal {
+    /// Frequencies per coordinate, F = out_dim / (2C).
+    pub fn frequencies(&self, channels: usize) -> usize {
+        self.out_dim / (2 * channels)
+    }
+
+    /// `beta / alpha^(k/F)` for each k as an f32 pair (hi, lo): hi keeps 12 significant bits
+    /// (so the kernel's product of it with a 12-bit head of x is exact), lo the rest.
+    /// Shape (F, 2).
+    pub fn scales(&self, channels: usize) -> HostTensor {
+        let f = self.frequencies(channels);
+        HostTensor::from_fn([f, 2], |i| {
+            let s = self.beta / self.alpha.powf((i / 2) as f64 / f as f64);
+            let hi = f32::from_bits((s as f32).to_bits() & 0xffff_f000);
+            if i % 2 == 0 {
+                hi
+            } else {
+                (s - hi as f64) as f32
+            }
+        })
+    }
+}
+
+/// Output shape of [`sinusoidal_encoding`]: (N, out_dim, T, V) for x (N, C, T, V).
+pub fn sinusoidal_shape(x: &[usize], p: Sinusoidal) -> Result<[usize; 4]> {
+    const OP: &str = "sinusoidal_encoding";
+    let [n, c, t, v] = nctv(OP, "x", x)?;
+    if p.out_dim == 0 || p.out_dim % (2 * c) != 0 {
+        return Err(Error::param(
+            OP,
+            format!(
+                "out_dim {} is not a positive multiple of 2 * {c} input channels",
+                p.out_dim
+            ),
+        ));
+    }
+    if !(p.alpha > 0.0 && p.alpha.is_finite() && p.beta.is_finite()) {
+        return Err(Error::param(
+            OP,
+            format!(
+                "alpha {} must be positive and beta {} finite",
+                p.alpha, p.beta
+            ),
+        ));
+    }
+    Ok([n, p.out_dim, t, v])
+}
+
+/// `y[n, c*2F + 2k + s, t, v] = (sin, cos)[s](beta * x[n, c, t, v] / alpha^(k/F))`, F = out_dim / (2C).
+///
+/// x: (N, C, T, V); scales: (F, 2) from [`Sinusoidal::scales`] (uploaded at load time);
+/// y: (N, out_dim, T, V). Kernel `kernels/sinusoidal_encoding.wgsl`.
+pub fn sinusoidal_encoding(
+    ctx: &Context,
+    x: &GpuTensor,
+    scales: &GpuTensor,
+    p: Sinusoidal,
+) -> Result<GpuTensor> {
+    const OP: &str = "sinusoidal_encoding";
+    let out = sinusoidal_shape(x.shape(), p)?;
+    let [n, c, t, v] = nctv(OP, "x", x.shape())?;
+    let f = p.frequencies(c);
+    if scales.shape() != [f, 2] {
+        return Err(Error::shape(
+            OP,
+            format!("scales of shape [{f}, 2]"),
+            format!("{:?}", scales.shape()),
+        ));
+    }
+    let y = GpuTensor::uninit(ctx, OP, &out)?;
+    let len = (n * c * f * t * v) as u64;
+    if len > u32::MAX as u64 {
+        return Err(Error::Limit {
+            op: OP,
+            what: "elements",
+            needed: len,
+            limit: u32::MAX as u64,
+        });
+    }
+    let params = [len as u32, c as u32, f as u32, (t * v) as u32];
+    ctx.dispatch(
+        &SINUSOIDAL,
+        &[],
+        bytemuck::cast_slice(&params),
+        &[x.binding(), scales.binding(), y.binding()],
+        ctx.grid_1d(OP, len.div_ceil(256))?,
+    )?;
+    Ok(y)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scale_pairs_sum_to_the_f64_value() {
+        let p = Sinusoidal::default();
+        let s = p.scales(3);
+        assert_eq!(s.shape(), &[64, 2]);
+        for k in 0..64 {
+            let want = 100.0 / 1000f64.powf(k as f64 / 64.0);
+            let got = s.data()[2 * k] as f64 + s.data()[2 * k + 1] as f64;
+            assert!((got - want).abs() <= want * 1e-10, "k={k}: {got} vs {want}");
+            assert_eq!(s.data()[2 * k].to_bits() & 0xfff, 0, "hi keeps 12 bits");
+        }
+    }
+
+    #[test]
+    fn out_dim_must_fit_the_channels() {
+        let err = sinusoidal_shape(
+            &[1, 3, 4, 26],
+            Sinusoidal {
+                out_dim: 100,
+                ..Default::default()
+            },
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.contains("out_dim 100") && err.contains("3 input channels"),
+            "{err}"
+        );
+    }
+}

@@ -1,0 +1,54 @@
+//! The ops, one file per family. Each file holds the op's parameters, its shape rules (shared
+//! by both executors, so both refuse the same inputs with the same message) and the thin
+//! wrapper that records its kernel on a [`Context`](crate::device::Context).
+
+pub mod conv;
+pub mod elementwise;
+pub mod encoding;
+pub mod layout;
+pub mod normalization;
+
+use crate::error::{Error, Result};
+
+/// What follows an op's sum, fused into its kernel.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum Activation {
+    #[default]
+    None,
+    Relu,
+}
+
+impl Activation {
+    pub(crate) fn is_relu(self) -> bool {
+        self == Self::Relu
+    }
+}
+
+/// `shape` as `(N, C, T, V)`, or an error naming the op and the argument.
+pub(crate) fn nctv(op: &'static str, what: &str, shape: &[usize]) -> Result<[usize; 4]> {
+    match *shape {
+        [n, c, t, v] if n * c * t * v > 0 => Ok([n, c, t, v]),
+        _ => Err(Error::shape(
+            op,
+            format!("{what} of shape (N, C, T, V) with no zero dimension"),
+            format!("{shape:?}"),
+        )),
+    }
+}
+
+/// Checks that an optional tensor has exactly `want`.
+pub(crate) fn expect_shape(
+    op: &'static str,
+    what: &str,
+    found: Option<&[usize]>,
+    want: &[usize],
+) -> Result<()> {
+    match found {
+        Some(s) if s != want => Err(Error::shape(
+            op,
+            format!("{what} of shape {want:?}"),
+            format!("{s:?}"),
+        )),
+        _ => Ok(()),
+    }
+}

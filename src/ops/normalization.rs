@@ -1,0 +1,236 @@
+//! Normalisation: BatchNorm folded into the conv before it (host side, at load time), and a
+//! per-channel affine kernel for the places where nothing precedes it (`data_bn`).
+
+use mmgcn_reference::{BatchNorm, HostTensor};
+
+use super::{Activation, nctv};
+use crate::device::{Context, Kernel};
+use crate::error::{Error, Result};
+use crate::tensor::GpuTensor;
+
+const AFFINE: Kernel = Kernel {
+    name: "channel_affine",
+    source: include_str!("../../kernels/channel_affine.wgsl"),
+    entry: "main",
+};
+
+fn check_bn(op: &'static str, bn: &BatchNorm, channels: usize) -> Result<()> {
+    let lens = [
+        bn.weight.len(),
+        bn.bias.len(),
+        bn.running_mean.len(),
+        bn.running_var.len(),
+    ];
+    if lens.iter().any(|&l| l != channels) {
+        return Err(Error::shape(
+            op,
+            format!(
+                "BatchNorm weight, bias, running_mean, running_var of {channels} channels each"
+            ),
+            format!("{lens:?}"),
+        ));
+    }
+    if let Some(c) = bn
+        .running_var
+        .iter()
+        .position(|&v| !(v as f64 + bn.eps > 0.0))
+    {
+        return Err(Error::param(
+            op,
+            format!(
+                "running_var[{c}] + eps = {} is not positive",
+                bn.running_var[c] as f64 + bn.eps
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Per-channel `(scale, shift)` with `bn(x) = x * scale + shift`, computed in f64.
+pub fn batch_norm_affine(bn: &BatchNorm) -> Result<(Vec<f32>, Vec<f32>)> {
+    check_bn("batch_norm_affine", bn, bn.channels())?;
+    Ok((0..bn.channels())
+        .map(|c| {
+            let s = bn.weight[c] as f64 / (bn.running_var[c] as f64 + bn.eps).sqrt();
+            (
+                s as f32,
+                (bn.bias[c] as f64 - bn.running_mean[c] as f64 * s) as f32,
+            )
+        })
+        .unzip())
+}
+
+/// Folds an eval-mode BatchNorm into the conv before it: `bn(conv(x; w, b)) = conv(x; w', b')`
+/// with `w'[o, ...] = w[o, ...] * s[o]` and `b'[o] = (b[o] - mean[o]) * s[o] + beta[o]`,
+/// `s = gamma / sqrt(var + eps)`, all in f64. w: (Cout, ...); bias: (Cout) or none.
+pub fn fold_batch_norm(
+    w: &HostTensor,
+    bias: Option<&HostTensor>,
+    bn: &BatchNorm,
+) -> Result<(HostTensor, HostTensor)> {
+    const OP: &str = "fold_batch_norm";
+    let cout = *w
+        .shape()
+        .first()
+        .ok_or_else(|| Error::shape(OP, "a conv weight (Cout, ...)", "a scalar"))?;
+    check_bn(OP, bn, cout)?;
+    if let Some(b) = bias {
+        if b.shape() != [cout] {
+            return Err(Error::shape(
+                OP,
+                format!("bias of shape [{cout}]"),
+                format!("{:?}", b.shape()),
+            ));
+        }
+    }
+    let per_out = w.numel() / cout;
+    let scale: Vec<f64> = (0..cout)
+        .map(|c| bn.weight[c] as f64 / (bn.running_var[c] as f64 + bn.eps).sqrt())
+        .collect();
+    let w2 = HostTensor::from_fn(w.shape().to_vec(), |i| {
+        (w.data()[i] as f64 * scale[i / per_out]) as f32
+    });
+    let b2 = HostTensor::from_fn([cout], |c| {
+        let b = bias.map_or(0.0, |b| b.data()[c] as f64);
+        ((b - bn.running_mean[c] as f64) * scale[c] + bn.bias[c] as f64) as f32
+    });
+    Ok((w2, b2))
+}
+
+/// `data_bn` as a (C, V) affine over the encoders' (N, C, T, V) input: the BatchNorm1d's
+/// channel v*C + c (M = 1) becomes entry (c, v). Returns (scale, shift), each (C, V).
+pub fn data_bn_affine(bn: &BatchNorm, c: usize, v: usize) -> Result<(HostTensor, HostTensor)> {
+    const OP: &str = "data_bn";
+    if bn.channels() != c * v {
+        return Err(Error::shape(
+            OP,
+            format!("a BatchNorm1d of V*C = {v}*{c} = {} channels", c * v),
+            format!("{} channels", bn.channels()),
+        ));
+    }
+    let (s, b) = batch_norm_affine(bn)?;
+    let reorder = |src: &[f32]| HostTensor::from_fn([c, v], |i| src[(i % v) * c + i / v]);
+    Ok((reorder(&s), reorder(&b)))
+}
+
+/// Output shape of [`channel_affine`]: x (N, C, T, V) with scale and shift both (C) or (C, V).
+pub fn affine_shape(x: &[usize], scale: &[usize], shift: &[usize]) -> Result<[usize; 4]> {
+    const OP: &str = "channel_affine";
+    let [n, c, t, v] = nctv(OP, "x", x)?;
+    if scale != shift || !(scale == [c] || scale == [c, v]) {
+        return Err(Error::shape(
+            OP,
+            format!("scale and shift both of shape [{c}] or [{c}, {v}]"),
+            format!("{scale:?} and {shift:?}"),
+        ));
+    }
+    Ok([n, c, t, v])
+}
+
+/// `y[n, c, t, v] = act(x[n, c, t, v] * scale[c(, v)] + shift[c(, v)])`.
+///
+/// x, y: (N, C, T, V); scale, shift: (C) or (C, V). Kernel `kernels/channel_affine.wgsl`.
+pub fn channel_affine(
+    ctx: &Context,
+    x: &GpuTensor,
+    scale: &GpuTensor,
+    shift: &GpuTensor,
+    act: Activation,
+) -> Result<GpuTensor> {
+    let [_, c, t, v] = affine_shape(x.shape(), scale.shape(), shift.shape())?;
+    let per_node = scale.shape().len() == 2;
+    let y = GpuTensor::uninit(ctx, "channel_affine", x.shape())?;
+    let len = x.numel() as u32;
+    let params = [
+        len,
+        c as u32,
+        t as u32,
+        v as u32,
+        if per_node { v as u32 } else { 1 },
+        per_node as u32,
+        0,
+        0,
+    ];
+    ctx.dispatch(
+        &AFFINE,
+        &[("RELU", act.is_relu() as u8 as f64)],
+        bytemuck::cast_slice(&params),
+        &[x.binding(), scale.binding(), shift.binding(), y.binding()],
+        ctx.grid_1d("channel_affine", (len as u64).div_ceil(256))?,
+    )?;
+    Ok(y)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mmgcn_reference::{Conv2dParams, batch_norm, conv2d};
+
+    #[test]
+    fn folded_conv_equals_conv_then_batch_norm() {
+        let x = HostTensor::from_fn([2, 3, 5, 2], |i| ((i * 37 % 11) as f32 - 5.0) * 0.3);
+        let w = HostTensor::from_fn([4, 3, 3, 1], |i| ((i * 13 % 7) as f32 - 3.0) * 0.2);
+        let b = HostTensor::from_fn([4], |i| i as f32 * 0.1 - 0.2);
+        let bn = BatchNorm {
+            weight: vec![0.5, 1.5, -1.0, 2.0],
+            bias: vec![0.1, -0.2, 0.3, 0.0],
+            running_mean: vec![0.2, -0.1, 0.0, 1.0],
+            running_var: vec![0.5, 2.0, 1.0, 0.25],
+            eps: 1e-5,
+        };
+        let p = Conv2dParams {
+            padding: (1, 0),
+            ..Default::default()
+        };
+        let want = batch_norm(&conv2d(&x, &w, Some(&b), p), &bn);
+        let (w2, b2) = fold_batch_norm(&w, Some(&b), &bn).unwrap();
+        let got = conv2d(&x, &w2, Some(&b2), p);
+        let err = mmgcn_reference::ErrorStats::between(got.data(), want.data());
+        assert!(err.max_abs < 1e-5, "{err}");
+    }
+
+    #[test]
+    fn data_bn_affine_reorders_v_major_channels() {
+        // C = 2, V = 3: BN channel v*2 + c carries bias 10*v + c.
+        let bn = BatchNorm {
+            weight: vec![1.0; 6],
+            bias: (0..6).map(|i| (10 * (i / 2) + i % 2) as f32).collect(),
+            running_mean: vec![0.0; 6],
+            running_var: vec![1.0; 6],
+            eps: 0.0,
+        };
+        let (_, shift) = data_bn_affine(&bn, 2, 3).unwrap();
+        assert_eq!(shift.shape(), &[2, 3]);
+        assert_eq!(shift.data(), &[0.0, 10.0, 20.0, 1.0, 11.0, 21.0]);
+        let err = data_bn_affine(&bn, 3, 3).unwrap_err().to_string();
+        assert!(
+            err.contains("9 channels") && err.contains("6 channels"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn bad_batch_norm_is_refused() {
+        let bn = BatchNorm {
+            weight: vec![1.0; 2],
+            bias: vec![0.0; 2],
+            running_mean: vec![0.0; 2],
+            running_var: vec![-1.0, 1.0],
+            eps: 1e-5,
+        };
+        let w = HostTensor::from_fn([2, 1], |_| 1.0);
+        assert!(
+            fold_batch_norm(&w, None, &bn)
+                .unwrap_err()
+                .to_string()
+                .contains("running_var[0]")
+        );
+        let w = HostTensor::from_fn([3, 1], |_| 1.0);
+        assert!(
+            fold_batch_norm(&w, None, &bn)
+                .unwrap_err()
+                .to_string()
+                .contains("3 channels")
+        );
+    }
+}

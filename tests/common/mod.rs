@@ -1,0 +1,67 @@
+//! Shared by the integration tests: the test adapter, seeded inputs, comparisons.
+#![allow(dead_code)]
+
+use std::sync::{Arc, OnceLock};
+
+use mmgcn::HostTensor;
+use mmgcn::backend::Gpu;
+use mmgcn::device::{AdapterChoice, Context};
+use mmgcn_reference::ErrorStats;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// True under CI, where a missing adapter or fixture must fail rather than skip.
+pub fn in_ci() -> bool {
+    std::env::var("CI").is_ok_and(|v| v == "true" || v == "1")
+}
+
+/// The adapter the GPU tests run on: `MMGCN_ADAPTER` if set (auto, gpu, fallback or a name),
+/// else the CPU fallback adapter (lavapipe in CI). `None` means skip: no adapter outside CI.
+/// Outputs are poisoned with NaN so that a skipped element cannot pass.
+pub fn gpu() -> Option<Gpu> {
+    static CTX: OnceLock<Result<Arc<Context>, String>> = OnceLock::new();
+    let ctx = CTX.get_or_init(|| {
+        let choice = AdapterChoice::from_env().unwrap_or(AdapterChoice::Fallback);
+        Context::new(&choice)
+            .map(Arc::new)
+            .map_err(|e| e.to_string())
+    });
+    match ctx {
+        Ok(ctx) => {
+            ctx.set_poison_outputs(true);
+            Some(Gpu::new(Arc::clone(ctx)))
+        }
+        Err(e) if in_ci() => panic!("CI=true but no adapter for the GPU tests: {e}"),
+        Err(e) => {
+            eprintln!("skipping GPU test: {e}");
+            None
+        }
+    }
+}
+
+pub fn rng(seed: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(seed)
+}
+
+/// Uniform in [-scale, scale).
+pub fn random(rng: &mut ChaCha8Rng, shape: &[usize], scale: f32) -> HostTensor {
+    HostTensor::from_fn(shape.to_vec(), |_| rng.random_range(-scale..scale))
+}
+
+/// Fails with both error measures unless max-abs <= abs_tol and relative <= rel_tol.
+pub fn assert_close(
+    what: &str,
+    got: &HostTensor,
+    want: &HostTensor,
+    abs_tol: f64,
+    rel_tol: f64,
+) -> ErrorStats {
+    assert_eq!(got.shape(), want.shape(), "{what}: shapes");
+    let e = ErrorStats::between(got.data(), want.data());
+    eprintln!("{what}: {e}");
+    assert!(
+        e.max_abs <= abs_tol && e.rel <= rel_tol,
+        "{what}: {e} exceeds max abs {abs_tol:e} / rel {rel_tol:e}"
+    );
+    e
+}

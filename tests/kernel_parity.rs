@@ -1,0 +1,353 @@
+//! Every kernel against the CPU reference on the test adapter (lavapipe in CI): seeded random
+//! inputs, shapes that are not multiples of the 4x4 blocks or 8x8 workgroups, N > 1, strides
+//! and dilations > 1, outputs poisoned with NaN before the kernel runs.
+//!
+//! Tolerances: f32 carries 2^-24 ~ 6e-8 relative per rounding; a K-term dot product in f32
+//! differs from the f64 reference by ~sqrt(K) roundings typically and K in the worst case.
+//! The largest K here is 37*9 = 333, so 1e-5 relative (150 roundings) is tight enough to
+//! catch any indexing error (which shows as O(1) relative) and loose enough for the order of
+//! summation. Elementwise kernels get 2 to 4 ulps.
+
+mod common;
+
+use common::{assert_close, gpu, random, rng};
+use mmgcn::backend::{Backend, Cpu};
+use mmgcn::ops::Activation;
+use mmgcn::ops::conv::{Pointwise, Temporal};
+use mmgcn::ops::elementwise::Unary;
+use mmgcn::ops::encoding::Sinusoidal;
+use mmgcn::ops::normalization::{data_bn_affine, fold_batch_norm};
+use mmgcn::{BatchNorm, HostTensor};
+use mmgcn_reference as reference;
+use rand::Rng;
+
+const CONV_REL: f64 = 1e-5;
+
+fn conv_abs_tol(want: &HostTensor) -> f64 {
+    let max = want.data().iter().fold(0f32, |m, v| m.max(v.abs())) as f64;
+    CONV_REL * max.max(1.0)
+}
+
+fn random_bn(rng: &mut rand_chacha::ChaCha8Rng, c: usize) -> BatchNorm {
+    BatchNorm {
+        weight: (0..c).map(|_| rng.random_range(0.5..1.5)).collect(),
+        bias: (0..c).map(|_| rng.random_range(-0.3..0.3)).collect(),
+        running_mean: (0..c).map(|_| rng.random_range(-0.5..0.5)).collect(),
+        running_var: (0..c).map(|_| rng.random_range(0.2..3.0)).collect(),
+        eps: 1e-5,
+    }
+}
+
+#[test]
+fn pointwise_conv_matches_reference() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(11);
+    // (N, Cin, T, V, Cout, t_stride): odd sizes; Cout and T*V not multiples of 4 or 32.
+    for &(n, cin, t, v, cout, stride) in &[
+        (2, 37, 19, 26, 45, 1),
+        (3, 5, 23, 26, 7, 2),
+        (1, 64, 30, 26, 66, 1),
+        (2, 3, 9, 1, 13, 2),
+    ] {
+        let x = random(&mut r, &[n, cin, t, v], 1.0);
+        let w = random(&mut r, &[cout, cin], (1.0 / cin as f32).sqrt());
+        let b = random(&mut r, &[cout], 0.5);
+        let res = random(&mut r, &[n, cout, t.div_ceil(stride), v], 1.0);
+        for (bias, residual, act) in [
+            (false, false, Activation::None),
+            (true, false, Activation::Relu),
+            (true, true, Activation::Relu),
+            (false, true, Activation::None),
+        ] {
+            let p = Pointwise {
+                t_stride: stride,
+                act,
+            };
+            let (xg, wg) = (g.upload(&x).unwrap(), g.upload(&w).unwrap());
+            let bg = bias.then(|| g.upload(&b).unwrap());
+            let rg = residual.then(|| g.upload(&res).unwrap());
+            let got = g
+                .download(
+                    &g.pointwise_conv(&xg, &wg, bg.as_ref(), rg.as_ref(), p)
+                        .unwrap(),
+                )
+                .unwrap();
+            let want = Cpu
+                .pointwise_conv(&x, &w, bias.then_some(&b), residual.then_some(&res), p)
+                .unwrap();
+            let what = format!(
+                "pointwise {n}x{cin}x{t}x{v} -> {cout}, stride {stride}, bias {bias}, residual {residual}, {act:?}"
+            );
+            assert_close(&what, &got, &want, conv_abs_tol(&want), CONV_REL);
+        }
+    }
+}
+
+#[test]
+fn temporal_conv_matches_reference() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(12);
+    // (N, Cin, T, V, Cout, K, stride, dilation, padding, groups)
+    let cases = [
+        (2, 13, 23, 26, 22, 9, 2, 1, 4, 1), // the encoders' 9x1, strided, odd T
+        (2, 12, 21, 26, 12, 5, 1, 3, 6, 1), // a dilated 5x1 branch
+        (2, 10, 17, 1, 10, 3, 1, 1, 1, 10), // depthwise 3x1
+        (3, 6, 11, 5, 9, 3, 2, 2, 2, 3),    // groups of 3 outputs: blocks straddle groups
+        (1, 8, 8, 26, 16, 3, 1, 1, 0, 2),   // no padding, groups of 8 (the shared path)
+    ];
+    for &(n, cin, t, v, cout, k, stride, dilation, padding, groups) in &cases {
+        let x = random(&mut r, &[n, cin, t, v], 1.0);
+        let w = random(
+            &mut r,
+            &[cout, cin / groups, k],
+            (1.0 / (cin / groups * k) as f32).sqrt(),
+        );
+        let b = random(&mut r, &[cout], 0.5);
+        let p = Temporal {
+            stride,
+            dilation,
+            padding,
+            groups,
+            act: Activation::Relu,
+        };
+        let want = Cpu.temporal_conv(&x, &w, Some(&b), None, p).unwrap();
+        let res = random(&mut r, want.shape(), 1.0);
+        let want_res = Cpu.temporal_conv(&x, &w, Some(&b), Some(&res), p).unwrap();
+        let (xg, wg, bg, rg) = (
+            g.upload(&x).unwrap(),
+            g.upload(&w).unwrap(),
+            g.upload(&b).unwrap(),
+            g.upload(&res).unwrap(),
+        );
+        let got = g
+            .download(&g.temporal_conv(&xg, &wg, Some(&bg), None, p).unwrap())
+            .unwrap();
+        let got_res = g
+            .download(&g.temporal_conv(&xg, &wg, Some(&bg), Some(&rg), p).unwrap())
+            .unwrap();
+        let what = format!(
+            "temporal {n}x{cin}x{t}x{v} -> {cout}, k {k} s {stride} d {dilation} p {padding} g {groups}"
+        );
+        assert_close(&what, &got, &want, conv_abs_tol(&want), CONV_REL);
+        assert_close(
+            &format!("{what} + residual"),
+            &got_res,
+            &want_res,
+            conv_abs_tol(&want_res),
+            CONV_REL,
+        );
+    }
+}
+
+#[test]
+fn folded_batch_norm_on_gpu_matches_conv_then_batch_norm() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(13);
+    let (n, cin, t, v, cout) = (2, 11, 15, 26, 19);
+    let x = random(&mut r, &[n, cin, t, v], 1.0);
+    let w = random(&mut r, &[cout, cin, 9], 0.1);
+    let b = random(&mut r, &[cout], 0.1);
+    let bn = random_bn(&mut r, cout);
+    let p = reference::Conv2dParams {
+        stride: (2, 1),
+        padding: (4, 0),
+        ..Default::default()
+    };
+    let w4 = w.clone().reshape([cout, cin, 9, 1]).unwrap();
+    let want = reference::batch_norm(&reference::conv2d(&x, &w4, Some(&b), p), &bn);
+    let (wf, bf) = fold_batch_norm(&w, Some(&b), &bn).unwrap();
+    let tp = Temporal {
+        stride: 2,
+        padding: 4,
+        ..Default::default()
+    };
+    let got = g
+        .download(
+            &g.temporal_conv(
+                &g.upload(&x).unwrap(),
+                &g.upload(&wf).unwrap(),
+                Some(&g.upload(&bf).unwrap()),
+                None,
+                tp,
+            )
+            .unwrap(),
+        )
+        .unwrap();
+    assert_close(
+        "conv 9x1 with folded BN",
+        &got,
+        &want,
+        conv_abs_tol(&want),
+        CONV_REL,
+    );
+}
+
+#[test]
+fn channel_affine_and_data_bn_match_reference() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(14);
+    // Motion in millimetres, as the fixtures store it: data_bn brings it to unit scale.
+    let (n, t, v) = (2, 37, 26);
+    let motion = HostTensor::from_fn([n, 3, t, v, 1], |_| r.random_range(-900.0..900.0));
+    let bn = BatchNorm {
+        weight: (0..78).map(|_| r.random_range(0.5..1.5)).collect(),
+        bias: (0..78).map(|_| r.random_range(-0.1..0.1)).collect(),
+        running_mean: (0..78).map(|_| r.random_range(-200.0..200.0)).collect(),
+        running_var: (0..78).map(|_| r.random_range(100.0..6e4)).collect(),
+        eps: 1e-5,
+    };
+    let want = reference::data_batch_norm(&motion, &bn);
+    let (scale, shift) = data_bn_affine(&bn, 3, v).unwrap();
+    let x = motion.clone().reshape([n, 3, t, v]).unwrap();
+    let got = g
+        .download(
+            &g.channel_affine(
+                &g.upload(&x).unwrap(),
+                &g.upload(&scale).unwrap(),
+                &g.upload(&shift).unwrap(),
+                Activation::None,
+            )
+            .unwrap(),
+        )
+        .unwrap();
+    // One fma of f32-rounded scale and shift: a few ulps of the inputs' magnitude (~1e3 / 1e2).
+    assert_close(
+        "data_bn as a (C, V) affine",
+        &got,
+        &want,
+        2e-5 * 1e3 / 1e2,
+        1e-6,
+    );
+
+    let x = random(&mut r, &[3, 7, 5, 9], 2.0);
+    let (s, b) = (random(&mut r, &[7], 1.5), random(&mut r, &[7], 1.0));
+    let want = Cpu.channel_affine(&x, &s, &b, Activation::Relu).unwrap();
+    let got = g
+        .download(
+            &g.channel_affine(
+                &g.upload(&x).unwrap(),
+                &g.upload(&s).unwrap(),
+                &g.upload(&b).unwrap(),
+                Activation::Relu,
+            )
+            .unwrap(),
+        )
+        .unwrap();
+    assert_close("per-channel affine + relu", &got, &want, 1e-6, 1e-6);
+}
+
+#[test]
+fn sinusoidal_encoding_matches_reference() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(15);
+    // data_bn output scale (|x| up to ~4): arguments up to 400 rad at beta = 100.
+    for (shape, p) in [
+        ([2usize, 3, 29, 26], Sinusoidal::default()),
+        (
+            [1, 3, 7, 5],
+            Sinusoidal {
+                out_dim: 90,
+                alpha: 1000.0,
+                beta: 100.0,
+            },
+        ),
+        (
+            [2, 2, 5, 3],
+            Sinusoidal {
+                out_dim: 12,
+                alpha: 10.0,
+                beta: 3.0,
+            },
+        ),
+    ] {
+        let x = random(&mut r, &shape, 4.0);
+        let scales = p.scales(shape[1]);
+        let want = Cpu.sinusoidal_encoding(&x, &scales, p).unwrap();
+        let got = g
+            .download(
+                &g.sinusoidal_encoding(&g.upload(&x).unwrap(), &g.upload(&scales).unwrap(), p)
+                    .unwrap(),
+            )
+            .unwrap();
+        // With the compensated argument the error is sin / cos's own: a few 1e-7. A plain
+        // f32 product would show ~4e-5 here (400 rad * 1e-7).
+        assert_close(
+            &format!("sinusoidal {shape:?} out_dim {}", p.out_dim),
+            &got,
+            &want,
+            2e-6,
+            2e-6,
+        );
+    }
+}
+
+#[test]
+fn unary_add_and_concat_match_reference() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(16);
+    let mut x = random(&mut r, &[3, 5, 7, 11], 30.0);
+    // Include tiny values (tanh's polynomial branch) and exact zeros.
+    for (i, v) in x.data_mut().iter_mut().enumerate().take(200) {
+        *v = if i % 7 == 0 { 0.0 } else { *v * 1e-3 };
+    }
+    let xg = g.upload(&x).unwrap();
+    for op in [Unary::Relu, Unary::Sigmoid, Unary::Tanh] {
+        let got = g.download(&g.unary(&xg, op).unwrap()).unwrap();
+        let want = Cpu.unary(&x, op).unwrap();
+        let e = assert_close(&format!("{op:?}"), &got, &want, 4e-7, 4e-7);
+        assert_eq!(e.non_finite, 0);
+    }
+    let y = random(&mut r, &[3, 5, 7, 11], 30.0);
+    let got = g
+        .download(
+            &g.add(&xg, &g.upload(&y).unwrap(), Activation::Relu)
+                .unwrap(),
+        )
+        .unwrap();
+    assert_close(
+        "add + relu",
+        &got,
+        &Cpu.add(&x, &y, Activation::Relu).unwrap(),
+        4e-6,
+        1e-7,
+    );
+
+    let parts = [
+        random(&mut r, &[2, 3, 5, 26], 1.0),
+        random(&mut r, &[2, 1, 5, 26], 1.0),
+        random(&mut r, &[2, 6, 5, 26], 1.0),
+    ];
+    let gparts: Vec<_> = parts.iter().map(|p| g.upload(p).unwrap()).collect();
+    let got = g
+        .download(
+            &g.concat_channels(&gparts.iter().collect::<Vec<_>>())
+                .unwrap(),
+        )
+        .unwrap();
+    let want = Cpu
+        .concat_channels(&parts.iter().collect::<Vec<_>>())
+        .unwrap();
+    assert_eq!(got.shape(), &[2, 10, 5, 26]);
+    assert_close("concat", &got, &want, 0.0, 0.0);
+}
+
+#[test]
+fn elementwise_grid_spans_two_dimensions() {
+    // 17M elements need more than 65535 workgroups of 256: the 2D grid must cover them all.
+    let Some(g) = gpu() else { return };
+    let len = 65535 * 256 + 4099;
+    let a = HostTensor::from_fn([len], |i| (i % 1013) as f32 - 500.0);
+    let b = HostTensor::from_fn([len], |i| (i % 17) as f32);
+    let got = g
+        .download(
+            &g.add(
+                &g.upload(&a).unwrap(),
+                &g.upload(&b).unwrap(),
+                Activation::None,
+            )
+            .unwrap(),
+        )
+        .unwrap();
+    let want = reference::add(&a, &b);
+    assert_close("add over a 2D grid", &got, &want, 0.0, 0.0);
+}
