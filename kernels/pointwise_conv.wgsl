@@ -51,31 +51,37 @@ fn main(
     }
 
     // Input offset of each column within a channel plane; out-of-range columns and rows are
-    // clamped onto valid ones (so loads stay in bounds) and masked at the store.
-    var xoff: array<u32, 4>;
-    for (var j = 0u; j < 4u; j++) {
-        let col = min(col0 + j * WG_X, cols - 1u);
-        let t = col / params.v;
-        xoff[j] = t * params.t_stride * params.v + (col - t * params.v);
-    }
-    var wrow: array<u32, 4>;
-    for (var i = 0u; i < 4u; i++) {
-        wrow[i] = min(o0 + i, params.cout - 1u) * params.cin;
-    }
+    // clamped onto valid ones (so loads stay in bounds) and masked at the store. Scalars, not
+    // arrays: dynamically indexed private arrays spill to memory on CPU adapters.
+    let last = cols - 1u;
+    let c0 = col0;
+    let c1 = min(col0 + WG_X, last);
+    let c2 = min(col0 + 2u * WG_X, last);
+    let c3 = min(col0 + 3u * WG_X, last);
+    let v = params.v;
+    let s = params.t_stride;
+    let x0 = (c0 / v) * s * v + c0 % v;
+    let x1 = (c1 / v) * s * v + c1 % v;
+    let x2 = (c2 / v) * s * v + c2 % v;
+    let x3 = (c3 / v) * s * v + c3 % v;
+    let w0 = o0 * params.cin;
+    let w1 = min(o0 + 1u, params.cout - 1u) * params.cin;
+    let w2 = min(o0 + 2u, params.cout - 1u) * params.cin;
+    let w3 = min(o0 + 3u, params.cout - 1u) * params.cin;
 
     let plane = params.t_in * params.v;
-    var xbase = n * params.cin * plane;
+    var xb = n * params.cin * plane;
     var acc0 = vec4<f32>(0.0);
     var acc1 = vec4<f32>(0.0);
     var acc2 = vec4<f32>(0.0);
     var acc3 = vec4<f32>(0.0);
     for (var c = 0u; c < params.cin; c++) {
-        let xv = vec4<f32>(x[xbase + xoff[0]], x[xbase + xoff[1]], x[xbase + xoff[2]], x[xbase + xoff[3]]);
-        acc0 = fma(vec4<f32>(w[wrow[0] + c]), xv, acc0);
-        acc1 = fma(vec4<f32>(w[wrow[1] + c]), xv, acc1);
-        acc2 = fma(vec4<f32>(w[wrow[2] + c]), xv, acc2);
-        acc3 = fma(vec4<f32>(w[wrow[3] + c]), xv, acc3);
-        xbase += plane;
+        let xv = vec4<f32>(x[xb + x0], x[xb + x1], x[xb + x2], x[xb + x3]);
+        acc0 = fma(vec4<f32>(w[w0 + c]), xv, acc0);
+        acc1 = fma(vec4<f32>(w[w1 + c]), xv, acc1);
+        acc2 = fma(vec4<f32>(w[w2 + c]), xv, acc2);
+        acc3 = fma(vec4<f32>(w[w3 + c]), xv, acc3);
+        xb += plane;
     }
 
     var acc = array<vec4<f32>, 4>(acc0, acc1, acc2, acc3);

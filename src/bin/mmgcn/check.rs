@@ -1,0 +1,153 @@
+//! `mmgcn check`: every kernel family at the models' sizes on the chosen device, against the
+//! CPU reference, with timings. The quickest way to see that a new adapter computes right.
+
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::time::Instant;
+
+use mmgcn::backend::{Backend, Cpu, Gpu};
+use mmgcn::device::Context;
+use mmgcn::ops::Activation;
+use mmgcn::ops::conv::{Pointwise, Temporal};
+use mmgcn::ops::encoding::Sinusoidal;
+use mmgcn::{ErrorStats, HostTensor};
+
+use crate::DeviceArgs;
+
+/// A deterministic pseudo-random tensor in [-scale, scale) (xorshift; no rand in the binary).
+fn seeded(shape: &[usize], seed: u64, scale: f32) -> HostTensor {
+    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    HostTensor::from_fn(shape.to_vec(), |_| {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        ((s >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * scale
+    })
+}
+
+struct Case {
+    name: &'static str,
+    /// FLOPs of one run (0 when not meaningful).
+    flops: f64,
+    /// Max-abs tolerance relative to max |reference| (at least 1), and relative tolerance.
+    tol: f64,
+    inputs: Vec<HostTensor>,
+    run: fn(&dyn Runner, &[HostTensor]) -> mmgcn::Result<HostTensor>,
+}
+
+/// Object-safe face of a backend for the check table: upload, run, download in one go.
+trait Runner {
+    fn pointwise(&self, x: &HostTensor, w: &HostTensor, b: &HostTensor, p: Pointwise) -> mmgcn::Result<HostTensor>;
+    fn temporal(&self, x: &HostTensor, w: &HostTensor, b: &HostTensor, p: Temporal) -> mmgcn::Result<HostTensor>;
+    fn affine(&self, x: &HostTensor, s: &HostTensor, b: &HostTensor) -> mmgcn::Result<HostTensor>;
+    fn encode(&self, x: &HostTensor, p: Sinusoidal) -> mmgcn::Result<HostTensor>;
+}
+
+impl<B: Backend> Runner for B {
+    fn pointwise(&self, x: &HostTensor, w: &HostTensor, b: &HostTensor, p: Pointwise) -> mmgcn::Result<HostTensor> {
+        let y = self.pointwise_conv(&self.upload(x)?, &self.upload(w)?, Some(&self.upload(b)?), None, p)?;
+        self.download(&y)
+    }
+    fn temporal(&self, x: &HostTensor, w: &HostTensor, b: &HostTensor, p: Temporal) -> mmgcn::Result<HostTensor> {
+        let y = self.temporal_conv(&self.upload(x)?, &self.upload(w)?, Some(&self.upload(b)?), None, p)?;
+        self.download(&y)
+    }
+    fn affine(&self, x: &HostTensor, s: &HostTensor, b: &HostTensor) -> mmgcn::Result<HostTensor> {
+        let y = self.channel_affine(&self.upload(x)?, &self.upload(s)?, &self.upload(b)?, Activation::None)?;
+        self.download(&y)
+    }
+    fn encode(&self, x: &HostTensor, p: Sinusoidal) -> mmgcn::Result<HostTensor> {
+        let scales = self.upload(&p.scales(x.shape()[1]))?;
+        let y = self.sinusoidal_encoding(&self.upload(x)?, &scales, p)?;
+        self.download(&y)
+    }
+}
+
+fn cases() -> Vec<Case> {
+    let pw = |name, cin: usize, cout: usize, t: usize| Case {
+        name,
+        flops: 2.0 * (cin * cout * t * 26) as f64,
+        tol: 1e-5,
+        inputs: vec![seeded(&[1, cin, t, 26], 1, 1.0), seeded(&[cout, cin], 2, (1.0 / cin as f32).sqrt()), seeded(&[cout], 3, 0.1)],
+        run: |r, i| r.pointwise(&i[0], &i[1], &i[2], Pointwise { t_stride: 1, act: Activation::Relu }),
+    };
+    vec![
+        pw("pointwise_conv 64->64, T*V = 120*26", 64, 64, 120),
+        pw("pointwise_conv 256->512, T*V = 30*26", 256, 512, 30),
+        Case {
+            name: "temporal_conv 9x1 64->64, T*V = 120*26",
+            flops: 2.0 * (64 * 64 * 9 * 120 * 26) as f64,
+            tol: 1e-5,
+            inputs: vec![seeded(&[1, 64, 120, 26], 4, 1.0), seeded(&[64, 64, 9], 5, 1.0 / 24.0), seeded(&[64], 6, 0.1)],
+            run: |r, i| r.temporal(&i[0], &i[1], &i[2], Temporal { padding: 4, act: Activation::Relu, ..Default::default() }),
+        },
+        Case {
+            name: "temporal_conv 5x1 dilation 9, 16->16, T*V = 120*26",
+            flops: 2.0 * (16 * 16 * 5 * 120 * 26) as f64,
+            tol: 1e-5,
+            inputs: vec![seeded(&[1, 16, 120, 26], 7, 1.0), seeded(&[16, 16, 5], 8, 0.1), seeded(&[16], 9, 0.1)],
+            run: |r, i| r.temporal(&i[0], &i[1], &i[2], Temporal { dilation: 9, padding: 18, ..Default::default() }),
+        },
+        Case {
+            name: "channel_affine (data_bn), 3 x 26 params, T = 120",
+            flops: 0.0,
+            tol: 1e-6,
+            inputs: vec![seeded(&[1, 3, 120, 26], 10, 900.0), seeded(&[3, 26], 11, 0.01), seeded(&[3, 26], 12, 1.0)],
+            run: |r, i| r.affine(&i[0], &i[1], &i[2]),
+        },
+        Case {
+            name: "sinusoidal_encoding 3 -> 384, T*V = 120*26",
+            flops: 0.0,
+            tol: 2e-6,
+            inputs: vec![seeded(&[1, 3, 120, 26], 13, 4.0)],
+            run: |r, i| r.encode(&i[0], Sinusoidal::default()),
+        },
+    ]
+}
+
+pub fn run(args: &DeviceArgs) -> mmgcn::Result<ExitCode> {
+    let gpu = match args.choice() {
+        Some(choice) => Some(Gpu::new(Arc::new(Context::new(&choice)?))),
+        None => None,
+    };
+    let runner: &dyn Runner = match &gpu {
+        Some(g) => g,
+        None => &Cpu,
+    };
+    match &gpu {
+        Some(g) => println!("device: {} ({})", g.context().adapter(), g.context().reason()),
+        None => println!("device: the CPU reference executor (results are the reference itself)"),
+    }
+    let mut failed = 0;
+    for case in cases() {
+        let want = (case.run)(&Cpu, &case.inputs)?;
+        let started = Instant::now();
+        let got = (case.run)(runner, &case.inputs)?; // first run: compiles the pipeline
+        let cold = started.elapsed();
+        let reps = 3;
+        let started = Instant::now();
+        for _ in 0..reps {
+            (case.run)(runner, &case.inputs)?;
+        }
+        let warm = started.elapsed().as_secs_f64() / reps as f64;
+        let e = ErrorStats::between(got.data(), want.data());
+        let ok = e.max_abs <= case.tol * e.ref_max_abs.max(1.0) && e.rel <= case.tol;
+        failed += usize::from(!ok);
+        let rate = if case.flops > 0.0 { format!(", {:.2} GFLOP/s incl. upload and readback", case.flops / warm / 1e9) } else { String::new() };
+        println!(
+            "{} {:<52} max abs {:.2e}, rel {:.2e}; {:.1} ms (first {:.1} ms){rate}",
+            if ok { "ok  " } else { "FAIL" },
+            case.name,
+            e.max_abs,
+            e.rel,
+            warm * 1e3,
+            cold.as_secs_f64() * 1e3
+        );
+    }
+    if failed > 0 {
+        println!("{failed} kernel(s) outside tolerance");
+        return Ok(ExitCode::FAILURE);
+    }
+    println!("all kernels within tolerance of the reference");
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,82 @@
+//! The `mmgcn` command line.
+
+mod check;
+mod info;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand, ValueEnum};
+use mmgcn::device::AdapterChoice;
+
+#[derive(Parser)]
+#[command(name = "mmgcn", version, about = "WGSL kernels for PGCN / TFGCN / MMGCN action segmentation, through wgpu")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// List the adapters, say which one is chosen and why, with its features and limits.
+    Info(DeviceArgs),
+    /// Run every kernel on the chosen device against the CPU reference on seeded inputs at
+    /// the models' sizes; print errors and throughput. Exits 1 if any kernel is off.
+    Check(DeviceArgs),
+}
+
+/// Where to run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum DeviceKind {
+    /// The best adapter (discrete > integrated > other > CPU fallback).
+    Auto,
+    /// A hardware adapter, or an error.
+    Gpu,
+    /// The CPU fallback adapter (Mesa's lavapipe).
+    Fallback,
+    /// The Rust reference executor: no wgpu at all.
+    Cpu,
+}
+
+#[derive(clap::Args)]
+pub struct DeviceArgs {
+    /// auto: best adapter; gpu: a hardware adapter or an error; fallback: the CPU fallback
+    /// adapter (lavapipe); cpu: the Rust reference executor (no wgpu).
+    #[arg(long, value_enum, default_value_t = DeviceKind::Auto)]
+    device: DeviceKind,
+    /// Pick the adapter whose name contains this (case-insensitive); overrides --device
+    /// auto|gpu|fallback. Also read from MMGCN_ADAPTER.
+    #[arg(long, env = "MMGCN_ADAPTER")]
+    adapter: Option<String>,
+}
+
+impl DeviceArgs {
+    /// The adapter to open, or `None` for the CPU reference executor.
+    pub fn choice(&self) -> Option<AdapterChoice> {
+        if self.device == DeviceKind::Cpu {
+            return None;
+        }
+        if let Some(name) = self.adapter.as_deref().filter(|n| !n.trim().is_empty()) {
+            return Some(AdapterChoice::parse(name));
+        }
+        Some(match self.device {
+            DeviceKind::Auto | DeviceKind::Cpu => AdapterChoice::Auto,
+            DeviceKind::Gpu => AdapterChoice::Hardware,
+            DeviceKind::Fallback => AdapterChoice::Fallback,
+        })
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Info(args) => info::run(&args),
+        Command::Check(args) => check::run(&args),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}
