@@ -3,6 +3,15 @@
 //! path with the WGSL kernels; the kernels and whole models are checked against it.
 //!
 //! Layouts follow PyTorch: activations are `(N, C, T, V)` row-major (V fastest).
+//!
+//! ```
+//! use mmgcn_reference::{conv2d, Conv2dParams, HostTensor};
+//! // A 3-tap temporal conv over one channel, T = 4, V = 1, zero padded.
+//! let x = HostTensor::new([1, 1, 4, 1], vec![1.0, 2.0, 3.0, 4.0]);
+//! let w = HostTensor::new([1, 1, 3, 1], vec![1.0, 1.0, 1.0]);
+//! let y = conv2d(&x, &w, None, Conv2dParams { padding: (1, 0), ..Default::default() });
+//! assert_eq!(y.data(), &[3.0, 6.0, 9.0, 7.0]);
+//! ```
 
 pub mod compare;
 pub mod conv;
