@@ -17,7 +17,9 @@ use mmgcn::ops::conv::{Pointwise, pointwise_flops};
 const CASES: [(usize, usize, usize); 3] = [(64, 64, 120), (256, 512, 30), (256, 512, 120)];
 
 fn filled(shape: &[usize], salt: usize) -> HostTensor {
-    HostTensor::from_fn(shape.to_vec(), |i| ((i * 7919 + salt) % 1000) as f32 / 1000.0 - 0.5)
+    HostTensor::from_fn(shape.to_vec(), |i| {
+        ((i * 7919 + salt) % 1000) as f32 / 1000.0 - 0.5
+    })
 }
 
 fn bench(c: &mut Criterion) {
@@ -35,11 +37,18 @@ fn bench(c: &mut Criterion) {
         let x = filled(&[1, cin, t, 26], 1);
         let w = filled(&[cout, cin], 2);
         let b = filled(&[cout], 3);
-        let p = Pointwise { t_stride: 1, act: Activation::Relu };
+        let p = Pointwise {
+            t_stride: 1,
+            act: Activation::Relu,
+        };
         let flops = pointwise_flops([1, cout, t, 26], cin);
         group.throughput(Throughput::Elements(flops as u64));
         if let Some(g) = &gpu {
-            let (xg, wg, bg) = (g.upload(&x).unwrap(), g.upload(&w).unwrap(), g.upload(&b).unwrap());
+            let (xg, wg, bg) = (
+                g.upload(&x).unwrap(),
+                g.upload(&w).unwrap(),
+                g.upload(&b).unwrap(),
+            );
             let ctx = g.context();
             let run = || {
                 let y = g.pointwise_conv(&xg, &wg, Some(&bg), None, p).unwrap();
@@ -53,7 +62,12 @@ fn bench(c: &mut Criterion) {
                 run();
             }
             let secs = started.elapsed().as_secs_f64() / reps as f64;
-            eprintln!("gpu {}: {cin}->{cout} over {t}x26: {:.2} GFLOP/s ({:.2} ms)", ctx.adapter().name, flops / secs / 1e9, secs * 1e3);
+            eprintln!(
+                "gpu {}: {cin}->{cout} over {t}x26: {:.2} GFLOP/s ({:.2} ms)",
+                ctx.adapter().name,
+                flops / secs / 1e9,
+                secs * 1e3
+            );
             group.bench_function(format!("gpu {cin}->{cout} T*V={t}*26"), |bch| bch.iter(run));
         }
         // The reference is direct f64 loops: time the smaller cases only.
@@ -61,8 +75,14 @@ fn bench(c: &mut Criterion) {
             let started = Instant::now();
             Cpu.pointwise_conv(&x, &w, Some(&b), None, p).unwrap();
             let secs = started.elapsed().as_secs_f64();
-            eprintln!("reference: {cin}->{cout} over {t}x26: {:.2} GFLOP/s ({:.1} ms)", flops / secs / 1e9, secs * 1e3);
-            group.bench_function(format!("reference {cin}->{cout} T*V={t}*26"), |bch| bch.iter(|| Cpu.pointwise_conv(&x, &w, Some(&b), None, p).unwrap()));
+            eprintln!(
+                "reference: {cin}->{cout} over {t}x26: {:.2} GFLOP/s ({:.1} ms)",
+                flops / secs / 1e9,
+                secs * 1e3
+            );
+            group.bench_function(format!("reference {cin}->{cout} T*V={t}*26"), |bch| {
+                bch.iter(|| Cpu.pointwise_conv(&x, &w, Some(&b), None, p).unwrap())
+            });
         }
     }
     group.finish();

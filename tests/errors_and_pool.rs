@@ -21,25 +21,55 @@ fn check_shape_errors<B: Backend>(b: &B) {
     let x = b.upload(&random(&mut r, &[2, 5, 7, 26], 1.0)).unwrap();
     let w_bad = b.upload(&random(&mut r, &[8, 6], 1.0)).unwrap();
     let m = message(b.pointwise_conv(&x, &w_bad, None, None, Pointwise::default()));
-    assert!(m.starts_with("pointwise_conv:") && m.contains("(Cout, 5)") && m.contains("[8, 6]"), "{m}");
+    assert!(
+        m.starts_with("pointwise_conv:") && m.contains("(Cout, 5)") && m.contains("[8, 6]"),
+        "{m}"
+    );
 
     let w = b.upload(&random(&mut r, &[8, 5], 1.0)).unwrap();
     let res_bad = b.upload(&random(&mut r, &[2, 8, 7, 25], 1.0)).unwrap();
     let m = message(b.pointwise_conv(&x, &w, None, Some(&res_bad), Pointwise::default()));
-    assert!(m.contains("residual of shape [2, 8, 7, 26]") && m.contains("[2, 8, 7, 25]"), "{m}");
+    assert!(
+        m.contains("residual of shape [2, 8, 7, 26]") && m.contains("[2, 8, 7, 25]"),
+        "{m}"
+    );
 
     let bias_bad = b.upload(&random(&mut r, &[7], 1.0)).unwrap();
     let m = message(b.pointwise_conv(&x, &w, Some(&bias_bad), None, Pointwise::default()));
     assert!(m.contains("bias of shape [8]") && m.contains("[7]"), "{m}");
 
-    let m = message(b.pointwise_conv(&x, &w, None, None, Pointwise { t_stride: 0, ..Default::default() }));
+    let m = message(b.pointwise_conv(
+        &x,
+        &w,
+        None,
+        None,
+        Pointwise {
+            t_stride: 0,
+            ..Default::default()
+        },
+    ));
     assert!(m.contains("t_stride"), "{m}");
 
     let wt = b.upload(&random(&mut r, &[6, 5, 9], 1.0)).unwrap();
-    let m = message(b.temporal_conv(&x, &wt, None, None, Temporal { groups: 2, ..Default::default() }));
-    assert!(m.contains("temporal_conv") && m.contains("groups 2 does not divide the 5 input channels"), "{m}");
+    let m = message(b.temporal_conv(
+        &x,
+        &wt,
+        None,
+        None,
+        Temporal {
+            groups: 2,
+            ..Default::default()
+        },
+    ));
+    assert!(
+        m.contains("temporal_conv") && m.contains("groups 2 does not divide the 5 input channels"),
+        "{m}"
+    );
     let m = message(b.temporal_conv(&x, &wt, None, None, Temporal::default()));
-    assert!(m.contains("at least 9 frames") && m.contains("T = 7"), "{m}");
+    assert!(
+        m.contains("at least 9 frames") && m.contains("T = 7"),
+        "{m}"
+    );
 
     let rank3 = b.upload(&random(&mut r, &[2, 5, 7], 1.0)).unwrap();
     let m = message(b.pointwise_conv(&rank3, &w, None, None, Pointwise::default()));
@@ -47,7 +77,10 @@ fn check_shape_errors<B: Backend>(b: &B) {
 
     let other = b.upload(&random(&mut r, &[2, 5, 7, 25], 1.0)).unwrap();
     let m = message(b.add(&x, &other, Activation::None));
-    assert!(m.starts_with("add:") && m.contains("[2, 5, 7, 26]") && m.contains("[2, 5, 7, 25]"), "{m}");
+    assert!(
+        m.starts_with("add:") && m.contains("[2, 5, 7, 26]") && m.contains("[2, 5, 7, 25]"),
+        "{m}"
+    );
     let m = message(b.concat_channels(&[&x, &other]));
     assert!(m.starts_with("concat_channels:"), "{m}");
     let m = message(b.concat_channels(&[]));
@@ -58,7 +91,10 @@ fn check_shape_errors<B: Backend>(b: &B) {
     assert!(m.contains("out_dim 384") && m.contains("2 * 5"), "{m}");
 
     let m = message(b.upload(&HostTensor::zeros([2, 0, 3])));
-    assert!(m.contains("no zero-sized dimension") && m.contains("[2, 0, 3]"), "{m}");
+    assert!(
+        m.contains("no zero-sized dimension") && m.contains("[2, 0, 3]"),
+        "{m}"
+    );
 }
 
 #[test]
@@ -79,10 +115,19 @@ fn tensors_beyond_the_storage_binding_limit_are_refused() {
     // An output larger than one binding: 1 x Cout x T x V floats with Cout * T * V * 4 > limit.
     let t = 4096;
     let cout = (limit / (4 * t as u64 * 4)) as usize + 1;
-    let x = g.upload(&HostTensor::from_fn([1, 1, t, 4], |i| i as f32)).unwrap();
-    let w = g.upload(&HostTensor::from_fn([cout, 1], |i| i as f32)).unwrap();
+    let x = g
+        .upload(&HostTensor::from_fn([1, 1, t, 4], |i| i as f32))
+        .unwrap();
+    let w = g
+        .upload(&HostTensor::from_fn([cout, 1], |i| i as f32))
+        .unwrap();
     match g.pointwise_conv(&x, &w, None, None, Pointwise::default()) {
-        Err(Error::Limit { op, needed, limit: l, .. }) => {
+        Err(Error::Limit {
+            op,
+            needed,
+            limit: l,
+            ..
+        }) => {
             assert_eq!(op, "pointwise_conv");
             assert_eq!(needed, (cout * t * 4 * 4) as u64);
             assert_eq!(l, limit);
@@ -107,8 +152,31 @@ fn serial_context_reuses_every_buffer() {
     let input = random(&mut r, &[2, 13, 31, 26], 1.0);
     let run = || {
         let x = g.upload(&input).unwrap();
-        let a = g.pointwise_conv(&x, &w1, None, None, Pointwise { t_stride: 1, act: Activation::Relu }).unwrap();
-        let b = g.temporal_conv(&a, &w2, None, Some(&a), Temporal { padding: 4, act: Activation::Relu, ..Default::default() }).unwrap();
+        let a = g
+            .pointwise_conv(
+                &x,
+                &w1,
+                None,
+                None,
+                Pointwise {
+                    t_stride: 1,
+                    act: Activation::Relu,
+                },
+            )
+            .unwrap();
+        let b = g
+            .temporal_conv(
+                &a,
+                &w2,
+                None,
+                Some(&a),
+                Temporal {
+                    padding: 4,
+                    act: Activation::Relu,
+                    ..Default::default()
+                },
+            )
+            .unwrap();
         let c = g.concat_channels(&[&a, &b]).unwrap();
         g.download(&c).unwrap()
     };
@@ -118,7 +186,10 @@ fn serial_context_reuses_every_buffer() {
         assert_eq!(run(), first, "the same forward gives the same bits");
     }
     let after = g.context().stats();
-    assert_eq!(after.pool.allocations, before.pool.allocations, "later forwards allocate no device buffers");
+    assert_eq!(
+        after.pool.allocations, before.pool.allocations,
+        "later forwards allocate no device buffers"
+    );
     assert!(after.pool.reuses > before.pool.reuses);
     assert_eq!(after.submits - before.submits, 3, "one submit per forward");
 }
@@ -130,5 +201,8 @@ fn unknown_adapter_names_what_exists() {
         Ok(_) => panic!("found an adapter named no-such-adapter-xyz"),
     };
     assert!(m.contains("no-such-adapter-xyz"), "{m}");
-    assert!(m.contains("adapters found") || m.contains("mesa-vulkan-drivers"), "{m}");
+    assert!(
+        m.contains("adapters found") || m.contains("mesa-vulkan-drivers"),
+        "{m}"
+    );
 }

@@ -18,21 +18,35 @@ fn kernel_files() -> Vec<std::path::PathBuf> {
 #[test]
 fn every_kernel_parses_and_validates() {
     let files = kernel_files();
-    assert!(files.len() >= 8, "expected the kernel files, found {files:?}");
+    assert!(
+        files.len() >= 8,
+        "expected the kernel files, found {files:?}"
+    );
     let mut failures = Vec::new();
     for path in &files {
         let source = fs::read_to_string(path).unwrap();
         let module = match naga::front::wgsl::parse_str(&source) {
             Ok(m) => m,
             Err(e) => {
-                failures.push(format!("{}: parse error:\n{}", path.display(), e.emit_to_string(&source)));
+                failures.push(format!(
+                    "{}: parse error:\n{}",
+                    path.display(),
+                    e.emit_to_string(&source)
+                ));
                 continue;
             }
         };
         // Only the capabilities every adapter has: kernels must run on lavapipe and WebGPU.
-        let mut validator = naga::valid::Validator::new(naga::valid::ValidationFlags::all(), naga::valid::Capabilities::empty());
+        let mut validator = naga::valid::Validator::new(
+            naga::valid::ValidationFlags::all(),
+            naga::valid::Capabilities::empty(),
+        );
         if let Err(e) = validator.validate(&module) {
-            failures.push(format!("{}: validation error:\n{}", path.display(), e.emit_to_string(&source)));
+            failures.push(format!(
+                "{}: validation error:\n{}",
+                path.display(),
+                e.emit_to_string(&source)
+            ));
         }
     }
     assert!(failures.is_empty(), "{}", failures.join("\n\n"));
@@ -56,13 +70,33 @@ fn every_kernel_documents_its_bindings_and_is_used() {
     for path in kernel_files() {
         let source = fs::read_to_string(&path).unwrap();
         let name = path.file_name().unwrap().to_str().unwrap();
-        assert!(source.starts_with("//"), "{name} must start with a comment giving each binding's layout");
+        assert!(
+            source.starts_with("//"),
+            "{name} must start with a comment giving each binding's layout"
+        );
         // Each storage binding's name appears in the header comment as `name: (...)`.
         for line in source.lines().filter(|l| l.contains("var<storage")) {
-            let var = line.rsplit("> ").next().unwrap().split(':').next().unwrap().trim();
-            let header: String = source.lines().take_while(|l| l.starts_with("//")).collect::<Vec<_>>().join("\n");
-            assert!(header.contains(&format!("// {var}:")), "{name}: binding `{var}` has no layout line in the header");
+            let var = line
+                .rsplit("> ")
+                .next()
+                .unwrap()
+                .split(':')
+                .next()
+                .unwrap()
+                .trim();
+            let header: String = source
+                .lines()
+                .take_while(|l| l.starts_with("//"))
+                .collect::<Vec<_>>()
+                .join("\n");
+            assert!(
+                header.contains(&format!("// {var}:")),
+                "{name}: binding `{var}` has no layout line in the header"
+            );
         }
-        assert!(rust.contains(&format!("kernels/{name}\")")), "{name} is not loaded by any wrapper in src/");
+        assert!(
+            rust.contains(&format!("kernels/{name}\")")),
+            "{name} is not loaded by any wrapper in src/"
+        );
     }
 }

@@ -196,6 +196,58 @@ fn conv_grid(out: [usize; 4]) -> [u32; 3] {
     ]
 }
 
+/// The tensors one conv dispatch binds, in the kernels' binding order.
+struct ConvOperands<'a> {
+    x: &'a GpuTensor,
+    w: &'a GpuTensor,
+    bias: Option<&'a GpuTensor>,
+    residual: Option<&'a GpuTensor>,
+}
+
+/// Allocates y and records one conv kernel: both conv kernels share bindings, override
+/// constants, grid and the (N, Cin, Cout, Tin, Tout, V, ...) head of their params.
+fn record_conv(
+    ctx: &Context,
+    kernel: &Kernel,
+    out: [usize; 4],
+    t: ConvOperands<'_>,
+    extra: &[(&'static str, usize)],
+    act: Activation,
+) -> Result<GpuTensor> {
+    let op = kernel.name;
+    let y = GpuTensor::uninit(ctx, op, &out)?;
+    let head = [
+        ("batch", out[0]),
+        ("input channels", t.x.shape()[1]),
+        ("output channels", out[1]),
+        ("input frames", t.x.shape()[2]),
+        ("output frames", out[2]),
+        ("nodes", out[3]),
+    ];
+    let mut params = head
+        .iter()
+        .chain(extra)
+        .map(|&(what, v)| u32_of(op, what, v))
+        .collect::<Result<Vec<u32>>>()?;
+    // The uniform structs are padded to a multiple of 16 bytes.
+    params.resize(params.len().div_ceil(4) * 4, 0);
+    let unused = (ctx.unused_binding(), 16);
+    ctx.dispatch(
+        kernel,
+        &conv_constants(t.bias.is_some(), t.residual.is_some(), act),
+        bytemuck::cast_slice(&params),
+        &[
+            t.x.binding(),
+            t.w.binding(),
+            t.bias.map_or(unused, |b| b.binding()),
+            t.residual.map_or(unused, |r| r.binding()),
+            y.binding(),
+        ],
+        conv_grid(out),
+    )?;
+    Ok(y)
+}
+
 /// `y[n, o, t, v] = act(bias[o] + sum_c w[o, c] x[n, c, t*t_stride, v] + residual[n, o, t, v])`.
 ///
 /// x: (N, Cin, Tin, V); w: (Cout, Cin); bias: (Cout); residual and y: (N, Cout, ceil(Tin/t_stride), V).
@@ -215,33 +267,19 @@ pub fn pointwise_conv(
         residual.map(|r| r.shape()),
         p,
     )?;
-    let y = GpuTensor::uninit(ctx, "pointwise_conv", &out)?;
-    let op = "pointwise_conv";
-    let params = [
-        u32_of(op, "batch", out[0])?,
-        u32_of(op, "input channels", x.shape()[1])?,
-        u32_of(op, "output channels", out[1])?,
-        u32_of(op, "input frames", x.shape()[2])?,
-        u32_of(op, "output frames", out[2])?,
-        u32_of(op, "nodes", out[3])?,
-        u32_of(op, "stride", p.t_stride)?,
-        0,
-    ];
-    let unused = (ctx.unused_binding(), 16);
-    ctx.dispatch(
+    record_conv(
+        ctx,
         &POINTWISE,
-        &conv_constants(bias.is_some(), residual.is_some(), p.act),
-        bytemuck::cast_slice(&params),
-        &[
-            x.binding(),
-            w.binding(),
-            bias.map_or(unused, |b| b.binding()),
-            residual.map_or(unused, |r| r.binding()),
-            y.binding(),
-        ],
-        conv_grid(out),
-    )?;
-    Ok(y)
+        out,
+        ConvOperands {
+            x,
+            w,
+            bias,
+            residual,
+        },
+        &[("stride", p.t_stride)],
+        p.act,
+    )
 }
 
 /// `y[n, o, t, v] = act(bias[o] + residual[n, o, t, v] + sum_{c, k} w[o, c, k] x[n, g*Cg + c, t*stride - padding + k*dilation, v])`.
@@ -264,37 +302,26 @@ pub fn temporal_conv(
         residual.map(|r| r.shape()),
         p,
     )?;
-    let y = GpuTensor::uninit(ctx, "temporal_conv", &out)?;
-    let op = "temporal_conv";
-    let params = [
-        u32_of(op, "batch", out[0])?,
-        u32_of(op, "input channels", x.shape()[1])?,
-        u32_of(op, "output channels", out[1])?,
-        u32_of(op, "input frames", x.shape()[2])?,
-        u32_of(op, "output frames", out[2])?,
-        u32_of(op, "nodes", out[3])?,
-        u32_of(op, "kernel", w.shape()[2])?,
-        u32_of(op, "stride", p.stride)?,
-        u32_of(op, "dilation", p.dilation)?,
-        u32_of(op, "padding", p.padding)?,
-        u32_of(op, "groups", p.groups)?,
-        0,
+    let extra = [
+        ("kernel", w.shape()[2]),
+        ("stride", p.stride),
+        ("dilation", p.dilation),
+        ("padding", p.padding),
+        ("groups", p.groups),
     ];
-    let unused = (ctx.unused_binding(), 16);
-    ctx.dispatch(
+    record_conv(
+        ctx,
         &TEMPORAL,
-        &conv_constants(bias.is_some(), residual.is_some(), p.act),
-        bytemuck::cast_slice(&params),
-        &[
-            x.binding(),
-            w.binding(),
-            bias.map_or(unused, |b| b.binding()),
-            residual.map_or(unused, |r| r.binding()),
-            y.binding(),
-        ],
-        conv_grid(out),
-    )?;
-    Ok(y)
+        out,
+        ConvOperands {
+            x,
+            w,
+            bias,
+            residual,
+        },
+        &extra,
+        p.act,
+    )
 }
 
 /// FLOPs of a pointwise conv (2 per multiply-add), for benchmarks.

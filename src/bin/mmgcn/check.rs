@@ -37,23 +37,64 @@ struct Case {
 
 /// Object-safe face of a backend for the check table: upload, run, download in one go.
 trait Runner {
-    fn pointwise(&self, x: &HostTensor, w: &HostTensor, b: &HostTensor, p: Pointwise) -> mmgcn::Result<HostTensor>;
-    fn temporal(&self, x: &HostTensor, w: &HostTensor, b: &HostTensor, p: Temporal) -> mmgcn::Result<HostTensor>;
+    fn pointwise(
+        &self,
+        x: &HostTensor,
+        w: &HostTensor,
+        b: &HostTensor,
+        p: Pointwise,
+    ) -> mmgcn::Result<HostTensor>;
+    fn temporal(
+        &self,
+        x: &HostTensor,
+        w: &HostTensor,
+        b: &HostTensor,
+        p: Temporal,
+    ) -> mmgcn::Result<HostTensor>;
     fn affine(&self, x: &HostTensor, s: &HostTensor, b: &HostTensor) -> mmgcn::Result<HostTensor>;
     fn encode(&self, x: &HostTensor, p: Sinusoidal) -> mmgcn::Result<HostTensor>;
 }
 
 impl<B: Backend> Runner for B {
-    fn pointwise(&self, x: &HostTensor, w: &HostTensor, b: &HostTensor, p: Pointwise) -> mmgcn::Result<HostTensor> {
-        let y = self.pointwise_conv(&self.upload(x)?, &self.upload(w)?, Some(&self.upload(b)?), None, p)?;
+    fn pointwise(
+        &self,
+        x: &HostTensor,
+        w: &HostTensor,
+        b: &HostTensor,
+        p: Pointwise,
+    ) -> mmgcn::Result<HostTensor> {
+        let y = self.pointwise_conv(
+            &self.upload(x)?,
+            &self.upload(w)?,
+            Some(&self.upload(b)?),
+            None,
+            p,
+        )?;
         self.download(&y)
     }
-    fn temporal(&self, x: &HostTensor, w: &HostTensor, b: &HostTensor, p: Temporal) -> mmgcn::Result<HostTensor> {
-        let y = self.temporal_conv(&self.upload(x)?, &self.upload(w)?, Some(&self.upload(b)?), None, p)?;
+    fn temporal(
+        &self,
+        x: &HostTensor,
+        w: &HostTensor,
+        b: &HostTensor,
+        p: Temporal,
+    ) -> mmgcn::Result<HostTensor> {
+        let y = self.temporal_conv(
+            &self.upload(x)?,
+            &self.upload(w)?,
+            Some(&self.upload(b)?),
+            None,
+            p,
+        )?;
         self.download(&y)
     }
     fn affine(&self, x: &HostTensor, s: &HostTensor, b: &HostTensor) -> mmgcn::Result<HostTensor> {
-        let y = self.channel_affine(&self.upload(x)?, &self.upload(s)?, &self.upload(b)?, Activation::None)?;
+        let y = self.channel_affine(
+            &self.upload(x)?,
+            &self.upload(s)?,
+            &self.upload(b)?,
+            Activation::None,
+        )?;
         self.download(&y)
     }
     fn encode(&self, x: &HostTensor, p: Sinusoidal) -> mmgcn::Result<HostTensor> {
@@ -68,8 +109,22 @@ fn cases() -> Vec<Case> {
         name,
         flops: 2.0 * (cin * cout * t * 26) as f64,
         tol: 1e-5,
-        inputs: vec![seeded(&[1, cin, t, 26], 1, 1.0), seeded(&[cout, cin], 2, (1.0 / cin as f32).sqrt()), seeded(&[cout], 3, 0.1)],
-        run: |r, i| r.pointwise(&i[0], &i[1], &i[2], Pointwise { t_stride: 1, act: Activation::Relu }),
+        inputs: vec![
+            seeded(&[1, cin, t, 26], 1, 1.0),
+            seeded(&[cout, cin], 2, (1.0 / cin as f32).sqrt()),
+            seeded(&[cout], 3, 0.1),
+        ],
+        run: |r, i| {
+            r.pointwise(
+                &i[0],
+                &i[1],
+                &i[2],
+                Pointwise {
+                    t_stride: 1,
+                    act: Activation::Relu,
+                },
+            )
+        },
     };
     vec![
         pw("pointwise_conv 64->64, T*V = 120*26", 64, 64, 120),
@@ -78,21 +133,55 @@ fn cases() -> Vec<Case> {
             name: "temporal_conv 9x1 64->64, T*V = 120*26",
             flops: 2.0 * (64 * 64 * 9 * 120 * 26) as f64,
             tol: 1e-5,
-            inputs: vec![seeded(&[1, 64, 120, 26], 4, 1.0), seeded(&[64, 64, 9], 5, 1.0 / 24.0), seeded(&[64], 6, 0.1)],
-            run: |r, i| r.temporal(&i[0], &i[1], &i[2], Temporal { padding: 4, act: Activation::Relu, ..Default::default() }),
+            inputs: vec![
+                seeded(&[1, 64, 120, 26], 4, 1.0),
+                seeded(&[64, 64, 9], 5, 1.0 / 24.0),
+                seeded(&[64], 6, 0.1),
+            ],
+            run: |r, i| {
+                r.temporal(
+                    &i[0],
+                    &i[1],
+                    &i[2],
+                    Temporal {
+                        padding: 4,
+                        act: Activation::Relu,
+                        ..Default::default()
+                    },
+                )
+            },
         },
         Case {
             name: "temporal_conv 5x1 dilation 9, 16->16, T*V = 120*26",
             flops: 2.0 * (16 * 16 * 5 * 120 * 26) as f64,
             tol: 1e-5,
-            inputs: vec![seeded(&[1, 16, 120, 26], 7, 1.0), seeded(&[16, 16, 5], 8, 0.1), seeded(&[16], 9, 0.1)],
-            run: |r, i| r.temporal(&i[0], &i[1], &i[2], Temporal { dilation: 9, padding: 18, ..Default::default() }),
+            inputs: vec![
+                seeded(&[1, 16, 120, 26], 7, 1.0),
+                seeded(&[16, 16, 5], 8, 0.1),
+                seeded(&[16], 9, 0.1),
+            ],
+            run: |r, i| {
+                r.temporal(
+                    &i[0],
+                    &i[1],
+                    &i[2],
+                    Temporal {
+                        dilation: 9,
+                        padding: 18,
+                        ..Default::default()
+                    },
+                )
+            },
         },
         Case {
             name: "channel_affine (data_bn), 3 x 26 params, T = 120",
             flops: 0.0,
             tol: 1e-6,
-            inputs: vec![seeded(&[1, 3, 120, 26], 10, 900.0), seeded(&[3, 26], 11, 0.01), seeded(&[3, 26], 12, 1.0)],
+            inputs: vec![
+                seeded(&[1, 3, 120, 26], 10, 900.0),
+                seeded(&[3, 26], 11, 0.01),
+                seeded(&[3, 26], 12, 1.0),
+            ],
             run: |r, i| r.affine(&i[0], &i[1], &i[2]),
         },
         Case {
@@ -115,7 +204,11 @@ pub fn run(args: &DeviceArgs) -> mmgcn::Result<ExitCode> {
         None => &Cpu,
     };
     match &gpu {
-        Some(g) => println!("device: {} ({})", g.context().adapter(), g.context().reason()),
+        Some(g) => println!(
+            "device: {} ({})",
+            g.context().adapter(),
+            g.context().reason()
+        ),
         None => println!("device: the CPU reference executor (results are the reference itself)"),
     }
     let mut failed = 0;
@@ -133,7 +226,14 @@ pub fn run(args: &DeviceArgs) -> mmgcn::Result<ExitCode> {
         let e = ErrorStats::between(got.data(), want.data());
         let ok = e.max_abs <= case.tol * e.ref_max_abs.max(1.0) && e.rel <= case.tol;
         failed += usize::from(!ok);
-        let rate = if case.flops > 0.0 { format!(", {:.2} GFLOP/s incl. upload and readback", case.flops / warm / 1e9) } else { String::new() };
+        let rate = if case.flops > 0.0 {
+            format!(
+                ", {:.2} GFLOP/s incl. upload and readback",
+                case.flops / warm / 1e9
+            )
+        } else {
+            String::new()
+        };
         println!(
             "{} {:<52} max abs {:.2e}, rel {:.2e}; {:.1} ms (first {:.1} ms){rate}",
             if ok { "ok  " } else { "FAIL" },

@@ -9,7 +9,11 @@ use clap::{Parser, Subcommand, ValueEnum};
 use mmgcn::device::AdapterChoice;
 
 #[derive(Parser)]
-#[command(name = "mmgcn", version, about = "WGSL kernels for PGCN / TFGCN / MMGCN action segmentation, through wgpu")]
+#[command(
+    name = "mmgcn",
+    version,
+    about = "WGSL kernels for PGCN / TFGCN / MMGCN action segmentation, through wgpu"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
