@@ -7,7 +7,8 @@
 //!   buffer pool, the open command encoder);
 //! - [`tensor`]: [`GpuTensor`](tensor::GpuTensor), a pooled buffer and a shape;
 //! - [`ops`]: one file per op family: parameters, shape rules, kernel wrappers;
-//! - [`backend`]: the [`Backend`](backend::Backend) op interface and its GPU and CPU executors.
+//! - [`backend`]: the [`Backend`](backend::Backend) op interface and its GPU and CPU executors;
+//! - [`graph`]: the fixed skeleton-and-objects graph as data, and its adjacency matrices.
 //!
 //! ```no_run
 //! use mmgcn::backend::{Backend, Gpu};
@@ -27,6 +28,7 @@
 pub mod backend;
 pub mod device;
 pub mod error;
+pub mod graph;
 pub mod ops;
 pub mod tensor;
 
