@@ -4,7 +4,7 @@
 //!
 //! Tolerances: f32 carries 2^-24 ~ 6e-8 relative per rounding; a K-term dot product in f32
 //! differs from the f64 reference by ~sqrt(K) roundings typically and K in the worst case.
-//! The largest K here is 37*9 = 333, so 1e-5 relative (150 roundings) is tight enough to
+//! The largest K here is 13*9 = 117, so 1e-5 relative (~150 roundings) is tight enough to
 //! catch any indexing error (which shows as O(1) relative) and loose enough for the order of
 //! summation. Elementwise kernels get 2 to 4 ulps.
 
@@ -210,14 +210,9 @@ fn channel_affine_and_data_bn_match_reference() {
             .unwrap(),
         )
         .unwrap();
-    // One fma of f32-rounded scale and shift: a few ulps of the inputs' magnitude (~1e3 / 1e2).
-    assert_close(
-        "data_bn as a (C, V) affine",
-        &got,
-        &want,
-        2e-5 * 1e3 / 1e2,
-        1e-6,
-    );
+    // One fma with f32-rounded scale and shift: outputs reach ~40, where an f32 ulp is 3.8e-6,
+    // so 1e-5 allows the roundings of scale, shift and the fma (about 3 ulps).
+    assert_close("data_bn as a (C, V) affine", &got, &want, 1e-5, 1e-6);
 
     let x = random(&mut r, &[3, 7, 5, 9], 2.0);
     let (s, b) = (random(&mut r, &[7], 1.5), random(&mut r, &[7], 1.0));

@@ -288,12 +288,7 @@ impl Context {
             entries: &entries,
         });
         let mut rec = self.recorder.lock().unwrap_or_else(|e| e.into_inner());
-        let encoder = rec.encoder.get_or_insert_with(|| {
-            self.device
-                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                    label: Some("forward"),
-                })
-        });
+        let encoder = self.open_encoder(&mut rec);
         {
             // One pass per dispatch: wgpu then orders every dispatch after the writes it reads.
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
@@ -310,6 +305,16 @@ impl Context {
         Ok(())
     }
 
+    /// The open encoder, created at the first command after a submit.
+    fn open_encoder<'a>(&self, rec: &'a mut Recorder) -> &'a mut wgpu::CommandEncoder {
+        rec.encoder.get_or_insert_with(|| {
+            self.device
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                    label: Some("forward"),
+                })
+        })
+    }
+
     /// Records a buffer-to-buffer copy into the open encoder.
     pub fn copy(
         &self,
@@ -320,12 +325,7 @@ impl Context {
         bytes: u64,
     ) {
         let mut rec = self.recorder.lock().unwrap_or_else(|e| e.into_inner());
-        let encoder = rec.encoder.get_or_insert_with(|| {
-            self.device
-                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                    label: Some("forward"),
-                })
-        });
+        let encoder = self.open_encoder(&mut rec);
         encoder.copy_buffer_to_buffer(src, src_offset, dst, dst_offset, bytes);
         self.pool.mark_recorded();
     }

@@ -35,57 +35,39 @@ struct Case {
     run: fn(&dyn Runner, &[HostTensor]) -> mmgcn::Result<HostTensor>,
 }
 
+/// The two conv kernels the check table runs.
+#[derive(Clone, Copy)]
+enum Conv {
+    Pointwise(Pointwise),
+    Temporal(Temporal),
+}
+
 /// Object-safe face of a backend for the check table: upload, run, download in one go.
 trait Runner {
-    fn pointwise(
+    fn conv(
         &self,
         x: &HostTensor,
         w: &HostTensor,
         b: &HostTensor,
-        p: Pointwise,
-    ) -> mmgcn::Result<HostTensor>;
-    fn temporal(
-        &self,
-        x: &HostTensor,
-        w: &HostTensor,
-        b: &HostTensor,
-        p: Temporal,
+        kind: Conv,
     ) -> mmgcn::Result<HostTensor>;
     fn affine(&self, x: &HostTensor, s: &HostTensor, b: &HostTensor) -> mmgcn::Result<HostTensor>;
     fn encode(&self, x: &HostTensor, p: Sinusoidal) -> mmgcn::Result<HostTensor>;
 }
 
 impl<B: Backend> Runner for B {
-    fn pointwise(
+    fn conv(
         &self,
         x: &HostTensor,
         w: &HostTensor,
         b: &HostTensor,
-        p: Pointwise,
+        kind: Conv,
     ) -> mmgcn::Result<HostTensor> {
-        let y = self.pointwise_conv(
-            &self.upload(x)?,
-            &self.upload(w)?,
-            Some(&self.upload(b)?),
-            None,
-            p,
-        )?;
-        self.download(&y)
-    }
-    fn temporal(
-        &self,
-        x: &HostTensor,
-        w: &HostTensor,
-        b: &HostTensor,
-        p: Temporal,
-    ) -> mmgcn::Result<HostTensor> {
-        let y = self.temporal_conv(
-            &self.upload(x)?,
-            &self.upload(w)?,
-            Some(&self.upload(b)?),
-            None,
-            p,
-        )?;
+        let (x, w, b) = (self.upload(x)?, self.upload(w)?, self.upload(b)?);
+        let y = match kind {
+            Conv::Pointwise(p) => self.pointwise_conv(&x, &w, Some(&b), None, p)?,
+            Conv::Temporal(p) => self.temporal_conv(&x, &w, Some(&b), None, p)?,
+        };
         self.download(&y)
     }
     fn affine(&self, x: &HostTensor, s: &HostTensor, b: &HostTensor) -> mmgcn::Result<HostTensor> {
@@ -115,14 +97,14 @@ fn cases() -> Vec<Case> {
             seeded(&[cout], 3, 0.1),
         ],
         run: |r, i| {
-            r.pointwise(
+            r.conv(
                 &i[0],
                 &i[1],
                 &i[2],
-                Pointwise {
+                Conv::Pointwise(Pointwise {
                     t_stride: 1,
                     act: Activation::Relu,
-                },
+                }),
             )
         },
     };
@@ -139,15 +121,15 @@ fn cases() -> Vec<Case> {
                 seeded(&[64], 6, 0.1),
             ],
             run: |r, i| {
-                r.temporal(
+                r.conv(
                     &i[0],
                     &i[1],
                     &i[2],
-                    Temporal {
+                    Conv::Temporal(Temporal {
                         padding: 4,
                         act: Activation::Relu,
                         ..Default::default()
-                    },
+                    }),
                 )
             },
         },
@@ -161,15 +143,15 @@ fn cases() -> Vec<Case> {
                 seeded(&[16], 9, 0.1),
             ],
             run: |r, i| {
-                r.temporal(
+                r.conv(
                     &i[0],
                     &i[1],
                     &i[2],
-                    Temporal {
+                    Conv::Temporal(Temporal {
                         dilation: 9,
                         padding: 18,
                         ..Default::default()
-                    },
+                    }),
                 )
             },
         },
