@@ -1,21 +1,21 @@
-// Copies a tensor into a channel slice of a larger one (concatenation along channels is one
-// dispatch per input):
-//   y[n, offset + c, r] = x[n, c, r]   for c < Cx, r < R (R = product of the trailing dims)
+// Copies a window of channels from one tensor into a window of another (concatenation is one
+// dispatch per input; narrowing is one dispatch):
+//   y[n, dst_offset + c, r] = x[n, src_offset + c, r]   for c < count, r < R
 //
-// x: (N, Cx, R)   f32
-// y: (N, Cy, R)   f32, Cy >= offset + Cx; other channels are left as they are
+// x: (N, Cx, R) f32 (R = product of the trailing dims), Cx >= src_offset + count
+// y: (N, Cy, R) f32, Cy >= dst_offset + count; other channels are left as they are
 //
-// One element of x per invocation, 256 per workgroup; i = gid.x + gid.y * num_workgroups.x * 256.
+// One copied element per invocation, 256 per workgroup; i = gid.x + gid.y * num_workgroups.x * 256.
 
 struct Params {
-    len: u32,
+    len: u32, // N * count * R
+    count: u32,
     cx: u32,
     cy: u32,
     rest: u32,
-    offset: u32,
-    _pad0: u32,
-    _pad1: u32,
-    _pad2: u32,
+    src_offset: u32,
+    dst_offset: u32,
+    _pad: u32,
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
@@ -28,8 +28,9 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     if i >= params.len {
         return;
     }
-    let block = params.cx * params.rest;
+    let block = params.count * params.rest;
     let n = i / block;
     let within = i - n * block;
-    y[n * params.cy * params.rest + params.offset * params.rest + within] = x[i];
+    y[(n * params.cy + params.dst_offset) * params.rest + within] =
+        x[(n * params.cx + params.src_offset) * params.rest + within];
 }

@@ -17,12 +17,16 @@ pub mod compare;
 pub mod conv;
 pub mod elementwise;
 pub mod encoding;
+pub mod graph;
 pub mod norm;
+pub mod pool;
 pub mod tensor;
 
 pub use compare::ErrorStats;
 pub use conv::{Conv2dParams, conv2d};
 pub use elementwise::{add, concat_channels, relu, sigmoid, tanh};
 pub use encoding::sinusoidal_encoding;
+pub use graph::{ctr_aggregate, ctr_relation, graph_aggregate, pgcn_attention};
 pub use norm::{BatchNorm, batch_norm, channel_affine, data_batch_norm};
+pub use pool::{adaptive_avg_pool, adaptive_bin, max_pool_temporal, narrow_channels};
 pub use tensor::HostTensor;

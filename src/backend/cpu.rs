@@ -9,7 +9,8 @@ use crate::error::{Error, Result};
 use crate::ops::conv::{self, Pointwise, Temporal};
 use crate::ops::elementwise::{self, Unary};
 use crate::ops::encoding::{self, Sinusoidal};
-use crate::ops::{Activation, layout, normalization};
+use crate::ops::pool::{self, MaxPool};
+use crate::ops::{Activation, graph_conv, layout, normalization};
 
 /// The plain-Rust reference (f64 accumulation, no wgpu): `--device cpu`.
 #[derive(Clone, Copy, Debug, Default)]
@@ -162,5 +163,75 @@ impl Backend for Cpu {
         let shapes: Vec<&[usize]> = xs.iter().map(|x| x.shape()).collect();
         layout::concat_shape(&shapes)?;
         Ok(reference::concat_channels(xs))
+    }
+
+    fn narrow_channels(&self, x: &HostTensor, start: usize, len: usize) -> Result<HostTensor> {
+        layout::narrow_shape(x.shape(), start, len)?;
+        Ok(reference::narrow_channels(x, start, len))
+    }
+
+    fn pgcn_attention(
+        &self,
+        proj: &HostTensor,
+        coef: &HostTensor,
+        adj: &HostTensor,
+    ) -> Result<HostTensor> {
+        graph_conv::pgcn_attention_shape(proj.shape(), coef.shape(), adj.shape())?;
+        Ok(reference::pgcn_attention(proj, coef.data(), adj))
+    }
+
+    fn graph_aggregate(&self, x: &HostTensor, adj: &HostTensor) -> Result<HostTensor> {
+        graph_conv::graph_aggregate_shape(x.shape(), adj.shape())?;
+        Ok(reference::graph_aggregate(x, adj))
+    }
+
+    fn ctr_relation(&self, proj: &HostTensor, subsets: usize) -> Result<HostTensor> {
+        graph_conv::ctr_relation_shape(proj.shape(), subsets)?;
+        Ok(reference::ctr_relation(proj, subsets))
+    }
+
+    fn ctr_aggregate(
+        &self,
+        x3: &HostTensor,
+        adj: &HostTensor,
+        pa: &HostTensor,
+        shift: &HostTensor,
+        residual: Option<&HostTensor>,
+        act: Activation,
+    ) -> Result<HostTensor> {
+        graph_conv::ctr_aggregate_shape(
+            x3.shape(),
+            adj.shape(),
+            pa.shape(),
+            shift.shape(),
+            residual.map(|r| r.shape()),
+        )?;
+        Ok(reference::ctr_aggregate(
+            x3,
+            adj,
+            pa,
+            shift.data(),
+            residual,
+            act.is_relu(),
+        ))
+    }
+
+    fn max_pool_temporal(
+        &self,
+        x: &HostTensor,
+        affine: Option<(&HostTensor, &HostTensor)>,
+        p: MaxPool,
+    ) -> Result<HostTensor> {
+        pool::max_pool_shape(x.shape(), affine.map(|(a, b)| (a.shape(), b.shape())), p)?;
+        let y = reference::max_pool_temporal(x, p.kernel, p.stride, p.padding);
+        Ok(match affine {
+            Some((scale, shift)) => reference::channel_affine(&y, scale, shift),
+            None => y,
+        })
+    }
+
+    fn adaptive_avg_pool(&self, x: &HostTensor, out_t: usize, out_v: usize) -> Result<HostTensor> {
+        pool::adaptive_pool_shape(x.shape(), out_t, out_v)?;
+        Ok(reference::adaptive_avg_pool(x, out_t, out_v))
     }
 }

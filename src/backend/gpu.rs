@@ -11,7 +11,8 @@ use crate::error::Result;
 use crate::ops::conv::{self, Pointwise, Temporal};
 use crate::ops::elementwise::{self, Unary};
 use crate::ops::encoding::{self, Sinusoidal};
-use crate::ops::{Activation, layout, normalization};
+use crate::ops::pool::{self, MaxPool};
+use crate::ops::{Activation, graph_conv, layout, normalization};
 use crate::tensor::GpuTensor;
 
 /// The WGSL kernels on one wgpu device.
@@ -104,5 +105,51 @@ impl Backend for Gpu {
 
     fn concat_channels(&self, xs: &[&GpuTensor]) -> Result<GpuTensor> {
         layout::concat_channels(&self.ctx, xs)
+    }
+
+    fn narrow_channels(&self, x: &GpuTensor, start: usize, len: usize) -> Result<GpuTensor> {
+        layout::narrow_channels(&self.ctx, x, start, len)
+    }
+
+    fn pgcn_attention(
+        &self,
+        proj: &GpuTensor,
+        coef: &GpuTensor,
+        adj: &GpuTensor,
+    ) -> Result<GpuTensor> {
+        graph_conv::pgcn_attention(&self.ctx, proj, coef, adj)
+    }
+
+    fn graph_aggregate(&self, x: &GpuTensor, adj: &GpuTensor) -> Result<GpuTensor> {
+        graph_conv::graph_aggregate(&self.ctx, x, adj)
+    }
+
+    fn ctr_relation(&self, proj: &GpuTensor, subsets: usize) -> Result<GpuTensor> {
+        graph_conv::ctr_relation(&self.ctx, proj, subsets)
+    }
+
+    fn ctr_aggregate(
+        &self,
+        x3: &GpuTensor,
+        adj: &GpuTensor,
+        pa: &GpuTensor,
+        shift: &GpuTensor,
+        residual: Option<&GpuTensor>,
+        act: Activation,
+    ) -> Result<GpuTensor> {
+        graph_conv::ctr_aggregate(&self.ctx, x3, adj, pa, shift, residual, act)
+    }
+
+    fn max_pool_temporal(
+        &self,
+        x: &GpuTensor,
+        affine: Option<(&GpuTensor, &GpuTensor)>,
+        p: MaxPool,
+    ) -> Result<GpuTensor> {
+        pool::max_pool_temporal(&self.ctx, x, affine, p)
+    }
+
+    fn adaptive_avg_pool(&self, x: &GpuTensor, out_t: usize, out_v: usize) -> Result<GpuTensor> {
+        pool::adaptive_avg_pool(&self.ctx, x, out_t, out_v)
     }
 }

@@ -15,6 +15,7 @@ use crate::ops::Activation;
 use crate::ops::conv::{Pointwise, Temporal};
 use crate::ops::elementwise::Unary;
 use crate::ops::encoding::Sinusoidal;
+use crate::ops::pool::MaxPool;
 
 /// Both executors refuse the same shapes with the same error (the rules live in `ops`).
 pub trait Backend {
@@ -67,4 +68,43 @@ pub trait Backend {
     fn add(&self, a: &Self::Tensor, b: &Self::Tensor, act: Activation) -> Result<Self::Tensor>;
     /// Concatenation along axis 1.
     fn concat_channels(&self, xs: &[&Self::Tensor]) -> Result<Self::Tensor>;
+    /// Channels `start .. start + len` of x (N, C, ...).
+    fn narrow_channels(&self, x: &Self::Tensor, start: usize, len: usize) -> Result<Self::Tensor>;
+
+    /// PGCN adjacency: proj (N, 2*S*Ce, T, V), coef (S), adj (S, V, V) -> (N, S, V, V).
+    fn pgcn_attention(
+        &self,
+        proj: &Self::Tensor,
+        coef: &Self::Tensor,
+        adj: &Self::Tensor,
+    ) -> Result<Self::Tensor>;
+    /// PGCN node aggregation: x (N, C, T, V), adj (N, S, V, V) -> (N, S*C, T, V).
+    fn graph_aggregate(&self, x: &Self::Tensor, adj: &Self::Tensor) -> Result<Self::Tensor>;
+    /// CTR-GC relations: proj (N, 2*S*R, 1, V) -> (N, S*R, 1, V*V).
+    fn ctr_relation(&self, proj: &Self::Tensor, subsets: usize) -> Result<Self::Tensor>;
+    /// CTR-GC aggregation: x3 (N, S*C, T, V), adj (N, S*C, 1, V*V), pa (S, V, V), shift (C),
+    /// residual (N, C, T, V) -> (N, C, T, V).
+    fn ctr_aggregate(
+        &self,
+        x3: &Self::Tensor,
+        adj: &Self::Tensor,
+        pa: &Self::Tensor,
+        shift: &Self::Tensor,
+        residual: Option<&Self::Tensor>,
+        act: Activation,
+    ) -> Result<Self::Tensor>;
+    /// K x 1 max pooling along T, then an optional per-channel (scale, shift), each (C).
+    fn max_pool_temporal(
+        &self,
+        x: &Self::Tensor,
+        affine: Option<(&Self::Tensor, &Self::Tensor)>,
+        p: MaxPool,
+    ) -> Result<Self::Tensor>;
+    /// Adaptive average pooling of x (N, C, T, V) to (N, C, To, Vo).
+    fn adaptive_avg_pool(
+        &self,
+        x: &Self::Tensor,
+        out_t: usize,
+        out_v: usize,
+    ) -> Result<Self::Tensor>;
 }

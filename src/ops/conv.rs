@@ -1,6 +1,6 @@
 //! Convolutions over `(N, C, T, V)`: pointwise (1x1) and temporal (K x 1).
 
-use super::{Activation, expect_shape, nctv};
+use super::{Activation, expect_shape, nctv, u32_of};
 use crate::device::{Context, Kernel};
 use crate::error::{Error, Result};
 use crate::tensor::GpuTensor;
@@ -166,15 +166,6 @@ pub fn temporal_shape(
     expect_shape(OP, "bias", bias, &[cout])?;
     expect_shape(OP, "residual", residual, &out)?;
     Ok(out)
-}
-
-fn u32_of(op: &'static str, what: &'static str, v: usize) -> Result<u32> {
-    u32::try_from(v).map_err(|_| Error::Limit {
-        op,
-        what,
-        needed: v as u64,
-        limit: u32::MAX as u64,
-    })
 }
 
 fn conv_constants(bias: bool, residual: bool, act: Activation) -> [(&'static str, f64); 5] {

@@ -1,5 +1,6 @@
-//! Layout ops: concatenation along channels.
+//! Layout ops: concatenation along channels and channel windows.
 
+use super::{dispatch_elements, u32_of};
 use crate::device::{Context, Kernel};
 use crate::error::{Error, Result};
 use crate::tensor::GpuTensor;
@@ -37,40 +38,67 @@ pub fn concat_shape(shapes: &[&[usize]]) -> Result<Vec<usize>> {
     Ok(out)
 }
 
+/// Records one copy of `count` channels from `x` (from channel `src`) into `y` (at `dst`).
+fn copy_channels(
+    ctx: &Context,
+    x: &GpuTensor,
+    y: &GpuTensor,
+    (src, dst, count): (usize, usize, usize),
+) -> Result<()> {
+    const OP: &str = "copy_channels";
+    let rest: usize = x.shape()[2..].iter().product();
+    let params = [count, x.shape()[1], y.shape()[1], rest, src, dst]
+        .into_iter()
+        .map(|d| u32_of(OP, "dimension", d))
+        .collect::<Result<Vec<_>>>()?;
+    dispatch_elements(
+        ctx,
+        &COPY_CHANNELS,
+        &[],
+        x.shape()[0] * count * rest,
+        &params,
+        &[x.binding(), y.binding()],
+    )
+}
+
 /// Concatenation along axis 1. xs: (N, C_i, ...rest); y: (N, sum C_i, ...rest). One dispatch
 /// of `kernels/copy_channels.wgsl` per input.
 pub fn concat_channels(ctx: &Context, xs: &[&GpuTensor]) -> Result<GpuTensor> {
-    const OP: &str = "concat_channels";
     let shapes: Vec<&[usize]> = xs.iter().map(|x| x.shape()).collect();
     let out = concat_shape(&shapes)?;
-    let y = GpuTensor::uninit(ctx, OP, &out)?;
-    let rest: usize = out[2..].iter().product();
+    let y = GpuTensor::uninit(ctx, "concat_channels", &out)?;
     let mut offset = 0;
     for x in xs {
-        let len = u32::try_from(x.numel()).map_err(|_| Error::Limit {
-            op: OP,
-            what: "elements",
-            needed: x.numel() as u64,
-            limit: u32::MAX as u64,
-        })?;
-        let params = [
-            len,
-            x.shape()[1] as u32,
-            out[1] as u32,
-            rest as u32,
-            offset as u32,
-            0,
-            0,
-            0,
-        ];
-        ctx.dispatch(
-            &COPY_CHANNELS,
-            &[],
-            bytemuck::cast_slice(&params),
-            &[x.binding(), y.binding()],
-            ctx.grid_1d(OP, (len as u64).div_ceil(256))?,
-        )?;
+        copy_channels(ctx, x, &y, (0, offset, x.shape()[1]))?;
         offset += x.shape()[1];
     }
+    Ok(y)
+}
+
+/// Output shape of [`narrow_channels`]: x (N, C, ...rest) -> (N, len, ...rest), start + len <= C.
+pub fn narrow_shape(x: &[usize], start: usize, len: usize) -> Result<Vec<usize>> {
+    if x.len() < 2 || len == 0 || start + len > x[1] {
+        return Err(Error::shape(
+            "narrow_channels",
+            format!("a tensor (N, C, ...) with C >= {start} + {len} (and len >= 1)"),
+            format!("{x:?}"),
+        ));
+    }
+    let mut out = x.to_vec();
+    out[1] = len;
+    Ok(out)
+}
+
+/// Channels `start .. start + len` of x (N, C, ...rest) as a new tensor (N, len, ...rest).
+/// One dispatch of `kernels/copy_channels.wgsl`.
+pub fn narrow_channels(
+    ctx: &Context,
+    x: &GpuTensor,
+    start: usize,
+    len: usize,
+) -> Result<GpuTensor> {
+    let out = narrow_shape(x.shape(), start, len)?;
+    let y = GpuTensor::uninit(ctx, "narrow_channels", &out)?;
+    copy_channels(ctx, x, &y, (start, 0, len))?;
     Ok(y)
 }

@@ -5,9 +5,12 @@
 pub mod conv;
 pub mod elementwise;
 pub mod encoding;
+pub mod graph_conv;
 pub mod layout;
 pub mod normalization;
+pub mod pool;
 
+use crate::device::{Context, Kernel};
 use crate::error::{Error, Result};
 
 /// What follows an op's sum, fused into its kernel.
@@ -51,4 +54,38 @@ pub(crate) fn expect_shape(
         )),
         _ => Ok(()),
     }
+}
+
+/// `v` as a u32 kernel parameter, or a limit error naming it.
+pub(crate) fn u32_of(op: &'static str, what: &'static str, v: usize) -> Result<u32> {
+    u32::try_from(v).map_err(|_| Error::Limit {
+        op,
+        what,
+        needed: v as u64,
+        limit: u32::MAX as u64,
+    })
+}
+
+/// Records a kernel that runs one invocation per element of a `len`-element index space, 256
+/// per workgroup, the index split over x and y (`id = gid.x + gid.y * num_workgroups.x * 256`).
+/// `params` are the uniform's u32 fields after `len` (padded to 16 bytes here); `bindings`
+/// are the storage buffers from binding 1 on, the output last.
+pub(crate) fn dispatch_elements(
+    ctx: &Context,
+    kernel: &Kernel,
+    constants: &[(&'static str, f64)],
+    len: usize,
+    params: &[u32],
+    bindings: &[(&wgpu::Buffer, u64)],
+) -> Result<()> {
+    let mut all = vec![u32_of(kernel.name, "elements", len)?];
+    all.extend_from_slice(params);
+    all.resize(all.len().div_ceil(4) * 4, 0);
+    ctx.dispatch(
+        kernel,
+        constants,
+        bytemuck::cast_slice(&all),
+        bindings,
+        ctx.grid_1d(kernel.name, (len as u64).div_ceil(256))?,
+    )
 }

@@ -1,0 +1,52 @@
+// PGCN's data-dependent adjacency for every subset i, over the whole sequence:
+//   S[n, i, v, w]   = sum_{c < Ce, t < T} a_i[n, c, t, v] * b_i[n, c, t, w] / (Ce * T)
+//   out[n, i, v, w] = sigmoid(coef[i] * S[n, i, v, w]) + adj[i, v, w]
+//
+// proj: (N, 2*S*Ce, T, V) f32: a_0 .. a_{S-1} then b_0 .. b_{S-1}, Ce channels each
+// coef: (S)               f32, the learned 1x1 Conv1d scalar of each subset
+// adj:  (S, V, V)         f32, the fixed adjacency plus the learned PA
+// out:  (N, S, V, V)      f32
+//
+// One (v, w) per invocation; the reduction over Ce*T runs in the invocation, in f32. Dispatch:
+// (ceil(V*V / 64), S, N).
+
+struct Params {
+    subsets: u32,
+    ce: u32,
+    t: u32,
+    v: u32,
+}
+
+@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(1) var<storage, read> proj: array<f32>;
+@group(0) @binding(2) var<storage, read> coef: array<f32>;
+@group(0) @binding(3) var<storage, read> adj: array<f32>;
+@group(0) @binding(4) var<storage, read_write> out: array<f32>;
+
+@compute @workgroup_size(64)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
+    let v = params.v;
+    let vw = gid.x;
+    if vw >= v * v {
+        return;
+    }
+    let i = gid.y;
+    let n = gid.z;
+    let row = vw / v;
+    let col = vw % v;
+    let s = params.subsets;
+    let plane = params.t * v;
+    // Channel c of a_i and of b_i within sample n.
+    let a0 = (n * 2u * s + i) * params.ce * plane + row;
+    let b0 = (n * 2u * s + s + i) * params.ce * plane + col;
+    let len = params.ce * params.t;
+    var acc = 0.0;
+    for (var k = 0u; k < len; k++) {
+        acc += proj[a0 + k * v] * proj[b0 + k * v];
+    }
+    let z = coef[i] * acc / f32(len);
+    // sigmoid in a form that cannot overflow.
+    let e = exp(-abs(z));
+    let sig = select(e / (1.0 + e), 1.0 / (1.0 + e), z >= 0.0);
+    out[((n * s + i) * v + row) * v + col] = sig + adj[(i * v + row) * v + col];
+}

@@ -1,0 +1,255 @@
+//! Graph convolution: PGCN's attention adjacency and node aggregation (`unit_gcn` of
+//! `model/pgcn.py`), and TFGCN's CTR-GC relations and per-channel aggregation (`CTRGC` of
+//! `model/tfgcn.py`). The 1x1 projections around them are ordinary pointwise convs.
+
+use super::{Activation, dispatch_elements, nctv, u32_of};
+use crate::device::{Context, Kernel};
+use crate::error::{Error, Result};
+use crate::tensor::GpuTensor;
+
+const PGCN_ATTENTION: Kernel = Kernel {
+    name: "pgcn_attention",
+    source: include_str!("../../kernels/pgcn_attention.wgsl"),
+    entry: "main",
+};
+const GRAPH_AGGREGATE: Kernel = Kernel {
+    name: "graph_aggregate",
+    source: include_str!("../../kernels/graph_aggregate.wgsl"),
+    entry: "main",
+};
+const CTR_RELATION: Kernel = Kernel {
+    name: "ctr_relation",
+    source: include_str!("../../kernels/ctr_relation.wgsl"),
+    entry: "main",
+};
+const CTR_AGGREGATE: Kernel = Kernel {
+    name: "ctr_aggregate",
+    source: include_str!("../../kernels/ctr_aggregate.wgsl"),
+    entry: "main",
+};
+
+/// Shape rule of [`pgcn_attention`]: proj (N, 2*S*Ce, T, V), coef (S), adj (S, V, V) ->
+/// (N, S, V, V).
+pub fn pgcn_attention_shape(proj: &[usize], coef: &[usize], adj: &[usize]) -> Result<[usize; 4]> {
+    const OP: &str = "pgcn_attention";
+    let [n, c2, _, v] = nctv(OP, "proj", proj)?;
+    let &[s] = coef else {
+        return Err(Error::shape(OP, "coef of shape (S)", format!("{coef:?}")));
+    };
+    if s == 0 || c2 % (2 * s) != 0 {
+        return Err(Error::shape(
+            OP,
+            format!("proj with 2*S*Ce channels for S = {s} subsets"),
+            format!("{c2} channels"),
+        ));
+    }
+    if adj != [s, v, v] {
+        return Err(Error::shape(
+            OP,
+            format!("adj of shape [{s}, {v}, {v}]"),
+            format!("{adj:?}"),
+        ));
+    }
+    Ok([n, s, v, v])
+}
+
+/// PGCN's adjacency from attention over the whole sequence:
+/// `out[n, i, v, w] = sigmoid(coef[i] * sum_{c,t} a_i[n,c,t,v] b_i[n,c,t,w] / (Ce*T)) + adj[i, v, w]`.
+///
+/// proj: (N, 2*S*Ce, T, V), the conv_a outputs of every subset then the conv_b outputs;
+/// coef: (S); adj: (S, V, V), fixed A + PA. Out: (N, S, V, V). Kernel `kernels/pgcn_attention.wgsl`.
+pub fn pgcn_attention(
+    ctx: &Context,
+    proj: &GpuTensor,
+    coef: &GpuTensor,
+    adj: &GpuTensor,
+) -> Result<GpuTensor> {
+    const OP: &str = "pgcn_attention";
+    let out = pgcn_attention_shape(proj.shape(), coef.shape(), adj.shape())?;
+    let [n, s, v, _] = out;
+    let ce = proj.shape()[1] / (2 * s);
+    let params = [
+        u32_of(OP, "subsets", s)?,
+        u32_of(OP, "embedding channels", ce)?,
+        u32_of(OP, "frames", proj.shape()[2])?,
+        u32_of(OP, "nodes", v)?,
+    ];
+    let y = GpuTensor::uninit(ctx, OP, &out)?;
+    ctx.dispatch(
+        &PGCN_ATTENTION,
+        &[],
+        bytemuck::cast_slice(&params),
+        &[proj.binding(), coef.binding(), adj.binding(), y.binding()],
+        [
+            u32_of(OP, "adjacency entries", (v * v).div_ceil(64))?,
+            params[0],
+            u32_of(OP, "batch", n)?,
+        ],
+    )?;
+    Ok(y)
+}
+
+/// Shape rule of [`graph_aggregate`]: x (N, C, T, V), adj (N, S, V, V) -> (N, S*C, T, V).
+pub fn graph_aggregate_shape(x: &[usize], adj: &[usize]) -> Result<[usize; 4]> {
+    const OP: &str = "graph_aggregate";
+    let [n, c, t, v] = nctv(OP, "x", x)?;
+    match *adj {
+        [an, s, a, b] if an == n && a == v && b == v && s > 0 => Ok([n, s * c, t, v]),
+        _ => Err(Error::shape(
+            OP,
+            format!("adj of shape [{n}, S, {v}, {v}]"),
+            format!("{adj:?}"),
+        )),
+    }
+}
+
+/// `y[n, i*C + c, t, w] = sum_v x[n, c, t, v] * adj[n, i, v, w]` for every subset i.
+///
+/// x: (N, C, T, V); adj: (N, S, V, V). Out: (N, S*C, T, V). Kernel `kernels/graph_aggregate.wgsl`.
+pub fn graph_aggregate(ctx: &Context, x: &GpuTensor, adj: &GpuTensor) -> Result<GpuTensor> {
+    const OP: &str = "graph_aggregate";
+    let out = graph_aggregate_shape(x.shape(), adj.shape())?;
+    let [n, c, t, v] = nctv(OP, "x", x.shape())?;
+    let y = GpuTensor::uninit(ctx, OP, &out)?;
+    let params = [c, t, v, adj.shape()[1]]
+        .into_iter()
+        .map(|d| u32_of(OP, "dimension", d))
+        .collect::<Result<Vec<_>>>()?;
+    dispatch_elements(
+        ctx,
+        &GRAPH_AGGREGATE,
+        &[],
+        n * c * t * v,
+        &params,
+        &[x.binding(), adj.binding(), y.binding()],
+    )?;
+    Ok(y)
+}
+
+/// Shape rule of [`ctr_relation`]: proj (N, 2*S*R, 1, V) -> (N, S*R, 1, V*V).
+pub fn ctr_relation_shape(proj: &[usize], subsets: usize) -> Result<[usize; 4]> {
+    const OP: &str = "ctr_relation";
+    let [n, c2, t, v] = nctv(OP, "proj", proj)?;
+    if t != 1 || subsets == 0 || c2 % (2 * subsets) != 0 {
+        return Err(Error::shape(
+            OP,
+            format!("proj of shape (N, 2*S*R, 1, V) for S = {subsets}"),
+            format!("{proj:?}"),
+        ));
+    }
+    Ok([n, c2 / 2, 1, v * v])
+}
+
+/// CTR-GC relations: `m[n, k*R + r, 0, u*V + v] = tanh(p[n, k*R + r, 0, u] - p[n, S*R + k*R + r, 0, v])`.
+///
+/// proj: (N, 2*S*R, 1, V), the time-mean conv1 outputs of every subset then conv2's.
+/// Out: (N, S*R, 1, V*V). Kernel `kernels/ctr_relation.wgsl`.
+pub fn ctr_relation(ctx: &Context, proj: &GpuTensor, subsets: usize) -> Result<GpuTensor> {
+    const OP: &str = "ctr_relation";
+    let out = ctr_relation_shape(proj.shape(), subsets)?;
+    let y = GpuTensor::uninit(ctx, OP, &out)?;
+    dispatch_elements(
+        ctx,
+        &CTR_RELATION,
+        &[],
+        out.iter().product(),
+        &[
+            u32_of(OP, "channels", out[1])?,
+            u32_of(OP, "nodes", proj.shape()[3])?,
+        ],
+        &[proj.binding(), y.binding()],
+    )?;
+    Ok(y)
+}
+
+/// Shape rule of [`ctr_aggregate`]: x3 (N, S*C, T, V), adj (N, S*C, 1, V*V), pa (S, V, V),
+/// shift (C), residual (N, C, T, V) -> (N, C, T, V).
+pub fn ctr_aggregate_shape(
+    x3: &[usize],
+    adj: &[usize],
+    pa: &[usize],
+    shift: &[usize],
+    residual: Option<&[usize]>,
+) -> Result<[usize; 4]> {
+    const OP: &str = "ctr_aggregate";
+    let [n, sc, t, v] = nctv(OP, "x3", x3)?;
+    let s = match *pa {
+        [s, a, b] if s > 0 && a == v && b == v && sc % s == 0 => s,
+        _ => {
+            return Err(Error::shape(
+                OP,
+                format!("pa of shape [S, {v}, {v}] with S dividing {sc}"),
+                format!("{pa:?}"),
+            ));
+        }
+    };
+    let c = sc / s;
+    if adj != [n, sc, 1, v * v] {
+        return Err(Error::shape(
+            OP,
+            format!("adj of shape [{n}, {sc}, 1, {}]", v * v),
+            format!("{adj:?}"),
+        ));
+    }
+    if shift != [c] {
+        return Err(Error::shape(
+            OP,
+            format!("shift of shape [{c}]"),
+            format!("{shift:?}"),
+        ));
+    }
+    let out = [n, c, t, v];
+    super::expect_shape(OP, "residual", residual, &out)?;
+    Ok(out)
+}
+
+/// CTR-GC aggregation summed over subsets, with BatchNorm shift, residual and activation:
+/// `y[n,c,t,u] = act(shift[c] + res[n,c,t,u] + sum_{k,v} (adj[n,k*C+c,0,u*V+v] + pa[k,u,v]) x3[n,k*C+c,t,v])`.
+///
+/// x3: (N, S*C, T, V); adj: (N, S*C, 1, V*V); pa: (S, V, V); shift: (C); residual and y:
+/// (N, C, T, V). Kernel `kernels/ctr_aggregate.wgsl` (4 frames per invocation).
+pub fn ctr_aggregate(
+    ctx: &Context,
+    x3: &GpuTensor,
+    adj: &GpuTensor,
+    pa: &GpuTensor,
+    shift: &GpuTensor,
+    residual: Option<&GpuTensor>,
+    act: Activation,
+) -> Result<GpuTensor> {
+    const OP: &str = "ctr_aggregate";
+    let out = ctr_aggregate_shape(
+        x3.shape(),
+        adj.shape(),
+        pa.shape(),
+        shift.shape(),
+        residual.map(|r| r.shape()),
+    )?;
+    let [n, c, t, v] = out;
+    let s = pa.shape()[0];
+    let y = GpuTensor::uninit(ctx, OP, &out)?;
+    let params = [c, t, v, s]
+        .into_iter()
+        .map(|d| u32_of(OP, "dimension", d))
+        .collect::<Result<Vec<_>>>()?;
+    let unused = (ctx.unused_binding(), 16);
+    dispatch_elements(
+        ctx,
+        &CTR_AGGREGATE,
+        &[
+            ("HAS_RESIDUAL", residual.is_some() as u8 as f64),
+            ("RELU", act.is_relu() as u8 as f64),
+        ],
+        n * c * t.div_ceil(4) * v,
+        &params,
+        &[
+            x3.binding(),
+            adj.binding(),
+            pa.binding(),
+            shift.binding(),
+            residual.map_or(unused, |r| r.binding()),
+            y.binding(),
+        ],
+    )?;
+    Ok(y)
+}

@@ -1,0 +1,233 @@
+//! The graph-convolution, pooling and channel-window kernels against the CPU reference on the
+//! test adapter: seeded random inputs, odd shapes, N > 1, outputs poisoned with NaN.
+//!
+//! Tolerances: the attention reduction sums Ce*T (up to 16*61 = 976) products in f32 before a
+//! sigmoid whose slope is at most 1/4, and the aggregations sum S*V = 78 terms, so 1e-5
+//! relative (~150 roundings) holds with margin and still catches any indexing error (O(1)).
+//! Max pooling, narrowing and concatenation move values and must be exact; adaptive pooling
+//! averages at most 60 values (1e-6).
+
+mod common;
+
+use common::{assert_close, gpu, random, rng};
+use mmgcn::HostTensor;
+use mmgcn::Result;
+use mmgcn::backend::{Backend, Cpu};
+use mmgcn::ops::Activation;
+use mmgcn::ops::pool::MaxPool;
+use rand::Rng;
+
+const REL: f64 = 1e-5;
+
+fn abs_tol(want: &HostTensor, rel: f64) -> f64 {
+    let max = want.data().iter().fold(0f32, |m, v| m.max(v.abs())) as f64;
+    rel * max.max(1.0)
+}
+
+/// Uploads `inputs` to `b`, runs `f` and downloads its result.
+fn run<B: Backend>(
+    b: &B,
+    inputs: &[&HostTensor],
+    f: impl Fn(&B, &[B::Tensor]) -> Result<B::Tensor>,
+) -> HostTensor {
+    let ts: Vec<B::Tensor> = inputs.iter().map(|h| b.upload(h).unwrap()).collect();
+    b.download(&f(b, &ts).unwrap()).unwrap()
+}
+
+/// Runs one op expression on the GPU and on the reference and compares them.
+macro_rules! compare {
+    ($what:expr, $g:expr, $inputs:expr, $rel:expr, |$b:ident, $t:ident| $op:expr) => {{
+        let got = run($g, $inputs, |$b, $t| $op);
+        let want = run(&Cpu, $inputs, |$b, $t| $op);
+        let rel: f64 = $rel;
+        assert_close(&$what, &got, &want, abs_tol(&want, rel), rel)
+    }};
+}
+
+#[test]
+fn pgcn_attention_matches_reference() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(31);
+    // (N, S, Ce, T, V)
+    for &(n, s, ce, t, v) in &[(2, 3, 2, 26, 26), (3, 3, 16, 61, 26), (2, 2, 5, 7, 9)] {
+        let proj = random(&mut r, &[n, 2 * s * ce, t, v], 2.0);
+        let coef = random(&mut r, &[s], 3.0);
+        let adj = random(&mut r, &[s, v, v], 0.5);
+        compare!(
+            format!("pgcn_attention n{n} s{s} ce{ce} t{t} v{v}"),
+            &g,
+            &[&proj, &coef, &adj],
+            REL,
+            |b, t| b.pgcn_attention(&t[0], &t[1], &t[2])
+        );
+    }
+}
+
+#[test]
+fn graph_aggregate_matches_reference() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(32);
+    for &(n, c, t, v, s) in &[(2, 3, 26, 26, 3), (3, 17, 13, 26, 3), (1, 5, 3, 7, 2)] {
+        let x = random(&mut r, &[n, c, t, v], 1.0);
+        let adj = random(&mut r, &[n, s, v, v], 1.0);
+        compare!(
+            format!("graph_aggregate n{n} c{c} t{t} v{v} s{s}"),
+            &g,
+            &[&x, &adj],
+            REL,
+            |b, t| b.graph_aggregate(&t[0], &t[1])
+        );
+    }
+}
+
+#[test]
+fn ctr_relation_matches_reference() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(33);
+    for &(n, s, rel, v) in &[(2, 3, 8, 26), (3, 3, 2, 26), (1, 2, 5, 9)] {
+        // Differences up to +-12 reach tanh's saturation on both sides.
+        let proj = random(&mut r, &[n, 2 * s * rel, 1, v], 6.0);
+        compare!(
+            format!("ctr_relation n{n} s{s} r{rel} v{v}"),
+            &g,
+            &[&proj],
+            1e-6,
+            |b, t| b.ctr_relation(&t[0], s)
+        );
+    }
+}
+
+#[test]
+fn ctr_aggregate_matches_reference() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(34);
+    // T not a multiple of the 4 frames an invocation computes: 23, 6, 1.
+    for &(n, c, t, v, s) in &[(2, 8, 23, 26, 3), (3, 19, 6, 26, 3), (2, 4, 1, 7, 2)] {
+        let x3 = random(&mut r, &[n, s * c, t, v], 1.0);
+        let adj = random(&mut r, &[n, s * c, 1, v * v], 0.5);
+        let pa = random(&mut r, &[s, v, v], 0.5);
+        let shift = random(&mut r, &[c], 0.5);
+        let res = random(&mut r, &[n, c, t, v], 1.0);
+        for (residual, act) in [(true, Activation::Relu), (false, Activation::None)] {
+            compare!(
+                format!("ctr_aggregate n{n} c{c} t{t} v{v} s{s} residual {residual} {act:?}"),
+                &g,
+                &[&x3, &adj, &pa, &shift, &res],
+                REL,
+                |b, t| b.ctr_aggregate(&t[0], &t[1], &t[2], &t[3], residual.then_some(&t[4]), act)
+            );
+        }
+    }
+}
+
+#[test]
+fn max_pool_temporal_matches_reference() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(35);
+    for &(n, c, t, v, stride) in &[(2, 5, 23, 26, 1), (3, 4, 23, 26, 2), (2, 3, 2, 1, 2)] {
+        // Negative values everywhere near the padding: a zero-padded pool would win there.
+        let x = HostTensor::from_fn([n, c, t, v], |_| r.random_range(-3.0f32..0.5));
+        let scale = random(&mut r, &[c], 1.5);
+        let shift = random(&mut r, &[c], 0.5);
+        let p = MaxPool {
+            kernel: 3,
+            stride,
+            padding: 1,
+        };
+        for affine in [false, true] {
+            compare!(
+                format!("max_pool n{n} c{c} t{t} v{v} stride {stride} affine {affine}"),
+                &g,
+                &[&x, &scale, &shift],
+                if affine { 1e-7 } else { 0.0 },
+                |b, t| b.max_pool_temporal(&t[0], affine.then_some((&t[1], &t[2])), p)
+            );
+        }
+    }
+}
+
+#[test]
+fn adaptive_avg_pool_matches_reference() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(36);
+    // Means over T, overlapping bins (23 -> 5, 26 -> 20), outputs larger than inputs (6 -> 13).
+    for &(n, c, t, v, ot, ov) in &[
+        (2, 5, 23, 26, 1, 26),
+        (3, 4, 23, 26, 5, 20),
+        (2, 3, 6, 3, 13, 1),
+        (1, 2, 60, 26, 6, 26),
+    ] {
+        let x = random(&mut r, &[n, c, t, v], 2.0);
+        compare!(
+            format!("adaptive_avg_pool ({t}, {v}) -> ({ot}, {ov})"),
+            &g,
+            &[&x],
+            1e-6,
+            |b, t| b.adaptive_avg_pool(&t[0], ot, ov)
+        );
+    }
+}
+
+#[test]
+fn narrow_and_concat_are_exact() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(37);
+    let a = random(&mut r, &[3, 7, 5, 26], 1.0);
+    let b = random(&mut r, &[3, 2, 5, 26], 1.0);
+    for (start, len) in [(0, 7), (2, 3), (6, 1)] {
+        compare!(format!("narrow {start}+{len}"), &g, &[&a], 0.0, |be, t| be
+            .narrow_channels(&t[0], start, len));
+    }
+    compare!(
+        "concat of narrowed".to_string(),
+        &g,
+        &[&a, &b],
+        0.0,
+        |be, t| {
+            let mid = be.narrow_channels(&t[0], 1, 4)?;
+            be.concat_channels(&[&t[1], &mid, &t[0]])
+        }
+    );
+}
+
+#[test]
+fn bad_shapes_are_refused_by_both_backends() {
+    let Some(g) = gpu() else { return };
+    let proj = HostTensor::zeros([2, 12, 5, 26]);
+    let adj = HostTensor::zeros([3, 25, 25]);
+    let coef = HostTensor::zeros([3]);
+    let msg_gpu = {
+        let t: Vec<_> = [&proj, &coef, &adj]
+            .iter()
+            .map(|h| g.upload(h).unwrap())
+            .collect();
+        g.pgcn_attention(&t[0], &t[1], &t[2])
+            .unwrap_err()
+            .to_string()
+    };
+    let msg_cpu = Cpu
+        .pgcn_attention(&proj, &coef, &adj)
+        .unwrap_err()
+        .to_string();
+    assert_eq!(msg_gpu, msg_cpu);
+    assert!(
+        msg_gpu.contains("adj of shape [3, 26, 26]") && msg_gpu.contains("[3, 25, 25]"),
+        "{msg_gpu}"
+    );
+    let x = HostTensor::zeros([1, 4, 5, 26]);
+    let e = Cpu.narrow_channels(&x, 3, 2).unwrap_err().to_string();
+    assert!(e.contains("C >= 3 + 2"), "{e}");
+    let e = Cpu
+        .max_pool_temporal(
+            &x,
+            None,
+            MaxPool {
+                kernel: 3,
+                stride: 1,
+                padding: 2,
+            },
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("padding 2 at most half the kernel"), "{e}");
+}
