@@ -1,5 +1,6 @@
 //! The one error type of the crate: each variant says what was expected and what was found.
 
+use std::fmt;
 use std::path::PathBuf;
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;
@@ -52,9 +53,24 @@ pub enum Error {
         source: std::io::Error,
     },
 
+    /// A checkpoint that does not fit the model: every problem found, each by name.
+    #[error("{origin}: {} problem(s) with the weights:\n{}", problems.len(), list_problems(problems))]
+    Weights {
+        origin: String,
+        problems: Vec<WeightProblem>,
+    },
+
     /// Something the caller gave us is malformed (a setting, a file's content).
     #[error("{what}: {message}")]
     Invalid { what: String, message: String },
+}
+
+fn list_problems(problems: &[WeightProblem]) -> String {
+    problems
+        .iter()
+        .map(|p| format!("  - {p}"))
+        .collect::<Vec<_>>()
+        .join("\n")
 }
 
 impl Error {
@@ -81,6 +97,43 @@ impl Error {
         Self::Gpu {
             context: context.into(),
             message: message.to_string(),
+        }
+    }
+}
+
+/// What is wrong with one name of a checkpoint.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum WeightProblem {
+    /// The model needs this name and the file lacks it.
+    Missing { name: String, expected: String },
+    /// The file has the name with another shape.
+    Misshapen {
+        name: String,
+        expected: Vec<usize>,
+        found: Vec<usize>,
+    },
+    /// The file has a name the model does not use.
+    Unused { name: String, shape: Vec<usize> },
+    /// A value the model cannot use (e.g. a BatchNorm variance that is not positive).
+    Invalid { name: String, message: String },
+}
+
+impl fmt::Display for WeightProblem {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Self::Missing { name, expected } => write!(f, "missing `{name}` (expected {expected})"),
+            Self::Misshapen {
+                name,
+                expected,
+                found,
+            } => write!(f, "`{name}` has shape {found:?}, expected {expected:?}"),
+            Self::Unused { name, shape } => {
+                write!(
+                    f,
+                    "unused `{name}` {shape:?}: no part of the model reads it"
+                )
+            }
+            Self::Invalid { name, message } => write!(f, "`{name}`: {message}"),
         }
     }
 }

@@ -29,8 +29,10 @@ pub mod backend;
 pub mod device;
 pub mod error;
 pub mod graph;
+pub mod model;
 pub mod ops;
 pub mod tensor;
+pub mod weights;
 
 pub use error::{Error, Result};
 pub use mmgcn_reference::{BatchNorm, ErrorStats, HostTensor};

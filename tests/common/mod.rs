@@ -1,5 +1,7 @@
-//! Shared by the integration tests: the test adapter, seeded inputs, comparisons.
+//! Shared by the integration tests: the test adapter, seeded inputs, comparisons, fixtures.
 #![allow(dead_code)]
+
+pub mod fixtures;
 
 use std::sync::{Arc, OnceLock};
 

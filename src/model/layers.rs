@@ -1,0 +1,191 @@
+//! The pieces every block is made of: a conv with its BatchNorm folded in (read from the
+//! authors' names), a residual path, and host-side helpers that stack several convs into one.
+
+use mmgcn_reference::HostTensor;
+
+use crate::backend::Backend;
+use crate::error::Result;
+use crate::ops::Activation;
+use crate::ops::conv::{Pointwise, Temporal};
+use crate::ops::normalization::fold_batch_norm;
+use crate::weights::WeightReader;
+
+/// A conv's weights on the host before upload: w (Cout, Cin/groups, K), bias (Cout).
+#[derive(Clone, Debug)]
+pub struct HostConv {
+    pub w: HostTensor,
+    pub bias: Option<HostTensor>,
+}
+
+impl HostConv {
+    pub fn cout(&self) -> usize {
+        self.w.shape()[0]
+    }
+
+    /// Several convs over the same input as one: outputs stacked in order (biases absent in
+    /// some become zeros).
+    pub fn stack(parts: &[HostConv]) -> HostConv {
+        let inner = &parts[0].w.shape()[1..];
+        let cout: usize = parts.iter().map(HostConv::cout).sum();
+        let mut w = Vec::with_capacity(cout * inner.iter().product::<usize>());
+        let mut b = Vec::with_capacity(cout);
+        for p in parts {
+            assert_eq!(&p.w.shape()[1..], inner, "stacked convs share their input");
+            w.extend_from_slice(p.w.data());
+            match &p.bias {
+                Some(bias) => b.extend_from_slice(bias.data()),
+                None => b.extend(std::iter::repeat_n(0.0, p.cout())),
+            }
+        }
+        let any_bias = parts.iter().any(|p| p.bias.is_some());
+        let mut shape = vec![cout];
+        shape.extend_from_slice(inner);
+        HostConv {
+            w: HostTensor::new(shape, w),
+            bias: any_bias.then(|| HostTensor::new([cout], b)),
+        }
+    }
+
+    /// Multiplies output channel o (weights and bias) by `s[o]`.
+    pub fn scaled(&self, s: &[f64]) -> HostConv {
+        let per = self.w.numel() / self.cout();
+        HostConv {
+            w: HostTensor::from_fn(self.w.shape().to_vec(), |i| {
+                (self.w.data()[i] as f64 * s[i / per]) as f32
+            }),
+            bias: self.bias.as_ref().map(|b| {
+                HostTensor::from_fn([self.cout()], |o| (b.data()[o] as f64 * s[o]) as f32)
+            }),
+        }
+    }
+}
+
+/// What a conv reads from a checkpoint: `{conv}.weight` (Cout, Cin/groups, K, 1), optionally
+/// `{conv}.bias`, optionally a BatchNorm under `{bn}` folded in.
+pub struct ConvSpec<'a> {
+    pub conv: &'a str,
+    pub bias: bool,
+    pub bn: Option<&'a str>,
+    /// (Cout, Cin/groups, K)
+    pub shape: [usize; 3],
+    /// The stored weight's trailing dims: (K, 1) for K x 1 convs, (1, V) for the (1 x V) ones.
+    pub kernel: [usize; 2],
+}
+
+impl ConvSpec<'_> {
+    /// Reads and folds; problems are recorded in `r`.
+    pub fn read(&self, r: &mut WeightReader) -> HostConv {
+        let [cout, cin, k] = self.shape;
+        let w = r.tensor_as(
+            &format!("{}.weight", self.conv),
+            &[cout, cin, self.kernel[0], self.kernel[1]],
+            &[cout, cin, k],
+        );
+        let bias = self
+            .bias
+            .then(|| r.tensor(&format!("{}.bias", self.conv), &[cout]));
+        let Some(bn_prefix) = self.bn else {
+            return HostConv { w, bias };
+        };
+        let bn = r.batch_norm(bn_prefix, cout);
+        match fold_batch_norm(&w, bias.as_ref(), &bn) {
+            Ok((w, b)) => HostConv { w, bias: Some(b) },
+            Err(e) => {
+                r.invalid(bn_prefix, e.to_string());
+                HostConv { w, bias }
+            }
+        }
+    }
+}
+
+/// A 1x1 conv spec: `{conv}.weight` (Cout, Cin, 1, 1).
+pub fn pointwise_spec<'a>(
+    conv: &'a str,
+    bias: bool,
+    bn: Option<&'a str>,
+    cout: usize,
+    cin: usize,
+) -> ConvSpec<'a> {
+    ConvSpec {
+        conv,
+        bias,
+        bn,
+        shape: [cout, cin, 1],
+        kernel: [1, 1],
+    }
+}
+
+/// What a [`Conv`] computes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ConvKind {
+    Pointwise(Pointwise),
+    Temporal(Temporal),
+}
+
+/// A conv on a backend: weights resident, settings fixed at load.
+#[derive(Clone, Debug)]
+pub struct Conv<B: Backend> {
+    w: B::Tensor,
+    bias: Option<B::Tensor>,
+    kind: ConvKind,
+}
+
+impl<B: Backend> Conv<B> {
+    pub fn pointwise(b: &B, host: &HostConv, p: Pointwise) -> Result<Self> {
+        let s = host.w.shape();
+        let w = host
+            .w
+            .clone()
+            .reshape([s[0], s[1] * s[2]])
+            .expect("same size");
+        Ok(Self {
+            w: b.upload(&w)?,
+            bias: host.bias.as_ref().map(|h| b.upload(h)).transpose()?,
+            kind: ConvKind::Pointwise(p),
+        })
+    }
+
+    pub fn temporal(b: &B, host: &HostConv, p: Temporal) -> Result<Self> {
+        Ok(Self {
+            w: b.upload(&host.w)?,
+            bias: host.bias.as_ref().map(|h| b.upload(h)).transpose()?,
+            kind: ConvKind::Temporal(p),
+        })
+    }
+
+    /// The conv, with an optional residual added before its activation.
+    pub fn forward(&self, b: &B, x: &B::Tensor, residual: Option<&B::Tensor>) -> Result<B::Tensor> {
+        match self.kind {
+            ConvKind::Pointwise(p) => b.pointwise_conv(x, &self.w, self.bias.as_ref(), residual, p),
+            ConvKind::Temporal(p) => b.temporal_conv(x, &self.w, self.bias.as_ref(), residual, p),
+        }
+    }
+
+    /// The same conv with another activation.
+    pub fn with_act(mut self, act: Activation) -> Self {
+        match &mut self.kind {
+            ConvKind::Pointwise(p) => p.act = act,
+            ConvKind::Temporal(p) => p.act = act,
+        }
+        self
+    }
+}
+
+/// The skip path around a block.
+#[derive(Clone, Debug)]
+pub enum Residual<B: Backend> {
+    None,
+    Identity,
+    Conv(Conv<B>),
+}
+
+impl<B: Backend> Residual<B> {
+    /// The residual of x, or `None` when there is none.
+    pub fn forward(&self, b: &B, x: &B::Tensor) -> Result<Option<B::Tensor>> {
+        Ok(match self {
+            Self::None => None,
+            Self::Identity => Some(x.clone()),
+            Self::Conv(c) => Some(c.forward(b, x, None)?),
+        })
+    }
+}

@@ -1,0 +1,197 @@
+//! The models, built from shared blocks the way the paper draws them: a motion encoder
+//! ([`encoder`]: data_bn + ten units of [`gcn`] and [`temporal`] blocks), then (in later
+//! stages) decoders, refinement, image encoder and classifier.
+//!
+//! Every block is generic over [`Backend`], so one model description runs on the GPU kernels
+//! and on the CPU reference, and loads from the authors' state-dict names through a
+//! [`WeightReader`] that reports every missing, misshapen or unused name at once.
+
+pub mod encoder;
+pub mod gcn;
+pub mod layers;
+pub mod temporal;
+
+use std::collections::BTreeSet;
+use std::fmt;
+
+use crate::backend::Backend;
+use crate::error::{Error, Result};
+use crate::graph::Graph;
+use crate::weights::{WeightFile, WeightReader};
+
+pub use encoder::{DataNorm, Encoder, EncoderOutputs, EncoderUnit};
+
+/// Which of the authors' models a checkpoint holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum ModelKind {
+    /// `model/pgcn.py`: attention GCN units, pyramid fusion, PSP head.
+    Pgcn,
+    /// `model/tfgcn.py`: CTR-GC units with multi-scale temporal convs, decoder, classifier.
+    Tfgcn,
+    /// `model/mmgcn.py`: TFGCN's motion branch plus the image branch and refinement.
+    Mmgcn,
+}
+
+impl fmt::Display for ModelKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            Self::Pgcn => "PGCN",
+            Self::Tfgcn => "TFGCN",
+            Self::Mmgcn => "MMGCN",
+        })
+    }
+}
+
+impl ModelKind {
+    /// Recognises the model from its names: MMGCN has `motion_encoder.*` / `image_encoder.*`,
+    /// TFGCN `encoder.l1.gcn1.convs.*`, PGCN `l1.gcn1.conv_a.*`.
+    pub fn recognise(file: &WeightFile) -> Result<Self> {
+        let has = |p: &str| file.names().any(|n| n.starts_with(p));
+        if has("motion_encoder.") || has("image_encoder.") {
+            Ok(Self::Mmgcn)
+        } else if has("encoder.l1.gcn1.convs.") {
+            Ok(Self::Tfgcn)
+        } else if has("l1.gcn1.conv_a.") {
+            Ok(Self::Pgcn)
+        } else {
+            let sample: Vec<&str> = file.names().take(5).collect();
+            Err(Error::Invalid {
+                what: file.origin().to_string(),
+                message: format!(
+                    "not a PGCN, TFGCN or MMGCN checkpoint: expected names like \
+                     `l1.gcn1.conv_a.0.weight` (PGCN), `encoder.l1.gcn1.convs.0.conv1.weight` \
+                     (TFGCN) or `motion_encoder.l1...` (MMGCN); found {} names, e.g. {sample:?}",
+                    file.names().count()
+                ),
+            })
+        }
+    }
+
+    /// Where the ten encoder units live in the state dict.
+    pub fn encoder_prefix(self) -> &'static str {
+        match self {
+            Self::Pgcn => "",
+            Self::Tfgcn => "encoder.",
+            Self::Mmgcn => "motion_encoder.",
+        }
+    }
+}
+
+/// Intermediate outputs a forward offers by module path (`l5`, `encoder.l5`, ...): the
+/// layer-by-layer parity tests and the debug mode keep them; a plain forward keeps none.
+#[derive(Debug)]
+pub struct Taps<T> {
+    filter: TapFilter,
+    pub tensors: Vec<(String, T)>,
+}
+
+#[derive(Debug)]
+enum TapFilter {
+    None,
+    All,
+    Names(BTreeSet<String>),
+}
+
+impl<T: Clone> Taps<T> {
+    pub fn none() -> Self {
+        Self {
+            filter: TapFilter::None,
+            tensors: Vec::new(),
+        }
+    }
+
+    pub fn all() -> Self {
+        Self {
+            filter: TapFilter::All,
+            tensors: Vec::new(),
+        }
+    }
+
+    pub fn names<I: IntoIterator<Item = S>, S: Into<String>>(names: I) -> Self {
+        Self {
+            filter: TapFilter::Names(names.into_iter().map(Into::into).collect()),
+            tensors: Vec::new(),
+        }
+    }
+
+    pub fn record(&mut self, name: &str, t: &T) {
+        let keep = match &self.filter {
+            TapFilter::None => false,
+            TapFilter::All => true,
+            TapFilter::Names(n) => n.contains(name),
+        };
+        if keep {
+            self.tensors.push((name.to_string(), t.clone()));
+        }
+    }
+
+    pub fn get(&self, name: &str) -> Option<&T> {
+        self.tensors.iter().find(|(n, _)| n == name).map(|(_, t)| t)
+    }
+}
+
+/// data_bn and the ten-unit encoder of any of the three models: the part of the motion
+/// branch they share.
+#[derive(Clone, Debug)]
+pub struct MotionEncoder<B: Backend> {
+    pub kind: ModelKind,
+    pub data_bn: DataNorm<B>,
+    pub encoder: Encoder<B>,
+}
+
+impl<B: Backend> MotionEncoder<B> {
+    /// Reads `data_bn.*` and the encoder units from `r` (other names are left for the rest of
+    /// the model). Problems are recorded in `r`; `None` when a unit could not be built.
+    pub fn read(
+        r: &mut WeightReader,
+        b: &B,
+        kind: ModelKind,
+        graph: &Graph,
+    ) -> Result<Option<Self>> {
+        let adjacency = graph.adjacency();
+        let data_bn = DataNorm::load(r, b, 3, graph.num_nodes())?;
+        let encoder = Encoder::load(r, b, kind, kind.encoder_prefix(), &adjacency)?;
+        Ok(encoder.map(|encoder| Self {
+            kind,
+            data_bn,
+            encoder,
+        }))
+    }
+
+    /// Loads only the encoder of a checkpoint: names outside `data_bn` and the encoder are
+    /// not checked (the whole-model loaders check every name).
+    pub fn load_encoder_only(file: &WeightFile, b: &B, graph: &Graph) -> Result<Self> {
+        let kind = ModelKind::recognise(file)?;
+        let mut r = WeightReader::new(file);
+        let m = Self::read(&mut r, b, kind, graph)?;
+        let prefix = kind.encoder_prefix();
+        r.finish_within(|n| {
+            n.starts_with("data_bn.") || (n.starts_with(prefix) && is_unit_name(&n[prefix.len()..]))
+        })?;
+        m.ok_or_else(|| Error::Invalid {
+            what: file.origin().to_string(),
+            message: "the encoder could not be built".into(),
+        })
+    }
+
+    /// motion (N, 3, T, V, 1) -> the encoder outputs; taps get `data_bn` (as (N, C, T, V)) and
+    /// every unit.
+    pub fn forward(
+        &self,
+        b: &B,
+        motion: &B::Tensor,
+        taps: &mut Taps<B::Tensor>,
+    ) -> Result<EncoderOutputs<B::Tensor>> {
+        let x = self.data_bn.forward(b, motion)?;
+        taps.record("data_bn", &x);
+        self.encoder.forward(b, &x, taps)
+    }
+}
+
+/// `l1.` .. `l10.` at the start of a name.
+fn is_unit_name(rest: &str) -> bool {
+    rest.strip_prefix('l')
+        .and_then(|r| r.split_once('.'))
+        .and_then(|(n, _)| n.parse::<usize>().ok())
+        .is_some_and(|n| (1..=10).contains(&n))
+}

@@ -1,0 +1,90 @@
+//! The golden fixtures: weights, inputs, stored activations and PyTorch's own f32 error.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use mmgcn::HostTensor;
+use mmgcn::weights::WeightFile;
+
+use super::in_ci;
+
+pub struct Fixture {
+    pub name: String,
+    pub weights: WeightFile,
+    pub io: WeightFile,
+    /// `torch_float32_vs_reference_max_abs_per_tensor`.
+    pub torch_err: BTreeMap<String, f64>,
+}
+
+impl Fixture {
+    pub fn tensor(&self, name: &str) -> &HostTensor {
+        &self
+            .io
+            .get(name)
+            .unwrap_or_else(|| panic!("{}: no `{name}`", self.name))
+            .tensor
+    }
+}
+
+fn load(dir: &Path, case: &str) -> Fixture {
+    let json: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join(format!("{case}.json"))).expect("fixture json"),
+    )
+    .expect("fixture json parses");
+    let torch_err = json["torch_float32_vs_reference_max_abs_per_tensor"]
+        .as_object()
+        .expect("per-tensor torch error")
+        .iter()
+        .map(|(k, v)| (k.clone(), v.as_f64().expect("a number")))
+        .collect();
+    Fixture {
+        name: case.to_string(),
+        weights: WeightFile::open(dir.join(format!("{case}.weights.safetensors")))
+            .expect("weights"),
+        io: WeightFile::open(dir.join(format!("{case}.io.safetensors"))).expect("io"),
+        torch_err,
+    }
+}
+
+/// A committed tiny case (`tests/fixtures/tiny`).
+pub fn tiny(case: &str) -> Fixture {
+    load(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/tiny"),
+        case,
+    )
+}
+
+/// A full-width case from `MMGCN_FIXTURES` (default `../shared/fixtures`); `None` (skip) when
+/// absent outside CI, a failure under `CI=true`.
+pub fn full(case: &str) -> Option<Fixture> {
+    let dir = std::env::var_os("MMGCN_FIXTURES")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/fixtures"));
+    if !dir.join(format!("{case}.json")).exists() {
+        if in_ci() {
+            panic!(
+                "CI=true but fixture {case} is missing from {}",
+                dir.display()
+            );
+        }
+        eprintln!(
+            "skipping: fixture {case} not in {} (set MMGCN_FIXTURES)",
+            dir.display()
+        );
+        return None;
+    }
+    Some(load(&dir, case))
+}
+
+/// act.data_bn is stored (N, V*C, T) with channel v*C + c; ours is (N, C, T, V).
+pub fn data_bn_as_nctv(stored: &HostTensor, c: usize, v: usize) -> HostTensor {
+    let s = stored.shape();
+    let (n, t) = (s[0], s[2]);
+    HostTensor::from_fn([n, c, t, v], |i| {
+        let vv = i % v;
+        let tt = (i / v) % t;
+        let cc = (i / (v * t)) % c;
+        let nn = i / (v * t * c);
+        stored.data()[(nn * v * c + vv * c + cc) * t + tt]
+    })
+}
