@@ -1,8 +1,16 @@
-//! `mmgcn info`: adapters, the chosen one and why, its features and limits.
+//! `mmgcn info`: adapters, the chosen one and why, its features and limits; or, with
+//! `--weights`, what a checkpoint holds and whether it loads.
 
+use std::collections::BTreeMap;
+use std::path::Path;
 use std::process::ExitCode;
 
+use mmgcn::backend::Cpu;
 use mmgcn::device::{Context, OPTIONAL_FEATURES};
+use mmgcn::graph::Graph;
+use mmgcn::model::encoder::UNIT_STRIDES;
+use mmgcn::model::{ModelKind, MotionEncoder};
+use mmgcn::weights::WeightFile;
 
 use crate::DeviceArgs;
 
@@ -89,5 +97,75 @@ pub fn run(args: &DeviceArgs) -> mmgcn::Result<ExitCode> {
         "  max_immediate_size                  {}",
         l.max_immediate_size
     );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `mmgcn info --weights FILE`: loads and validates without running. Exit 0 when the parts
+/// this version runs load cleanly, 1 with every problem listed otherwise.
+pub fn weights(path: &Path) -> mmgcn::Result<ExitCode> {
+    let file = WeightFile::open(path)?;
+    let kind = ModelKind::recognise(&file)?;
+    println!("file: {}", path.display());
+    println!("model: {kind}");
+    let dtypes: Vec<String> = file
+        .dtype_counts()
+        .iter()
+        .map(|(d, n)| format!("{n} {d}"))
+        .collect();
+    println!(
+        "tensors: {} weights ({}), {} num_batches_tracked counters set aside",
+        file.names().count(),
+        dtypes.join(", "),
+        file.counters().len()
+    );
+    println!("parameters: {}", file.parameter_count());
+    for (k, v) in file.metadata() {
+        println!("metadata: {k} = {v}");
+    }
+    // The reference executor: validation needs no device.
+    let encoder = match MotionEncoder::load_encoder_only(&file, &Cpu, &Graph::bimacs()) {
+        Ok(m) => m,
+        Err(mmgcn::Error::Weights { problems, .. }) => {
+            println!("encoder: {} problem(s):", problems.len());
+            for p in &problems {
+                println!("  - {p}");
+            }
+            return Ok(ExitCode::from(1));
+        }
+        Err(e) => return Err(e),
+    };
+    println!(
+        "data_bn: {} coordinates x {} nodes",
+        encoder.data_bn.channels, encoder.data_bn.nodes
+    );
+    println!("encoder ({}l1 .. l10): valid", kind.encoder_prefix());
+    for (unit, stride) in encoder.encoder.units.iter().zip(UNIT_STRIDES) {
+        let (cin, cout) = unit.widths();
+        println!("  {:<20} {cin:>4} -> {cout:<4} stride {stride}", unit.name);
+    }
+    // What lies outside the encoder is not yet read by this version: say so rather than
+    // call the whole checkpoint valid.
+    let prefix = kind.encoder_prefix();
+    let mut rest: BTreeMap<&str, usize> = BTreeMap::new();
+    for name in file.names() {
+        let top = name.split('.').next().unwrap_or(name);
+        let in_encoder = name.starts_with("data_bn.")
+            || (!prefix.is_empty() && name.starts_with(prefix))
+            || (prefix.is_empty()
+                && top
+                    .strip_prefix('l')
+                    .is_some_and(|n| n.parse::<usize>().is_ok()));
+        if !in_encoder {
+            *rest.entry(top).or_insert(0) += 1;
+        }
+    }
+    if !rest.is_empty() {
+        let list: Vec<String> = rest.iter().map(|(k, n)| format!("{k} ({n})")).collect();
+        println!(
+            "not validated (this version runs the encoder only; decoders, heads and the image \
+             branch come next): {}",
+            list.join(", ")
+        );
+    }
     Ok(ExitCode::SUCCESS)
 }

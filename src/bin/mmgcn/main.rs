@@ -21,8 +21,9 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// List the adapters, say which one is chosen and why, with its features and limits.
-    Info(DeviceArgs),
+    /// List the adapters, say which one is chosen and why, with its features and limits; with
+    /// --weights, load and validate a checkpoint instead (no forward is run).
+    Info(InfoArgs),
     /// Run every kernel on the chosen device against the CPU reference on seeded inputs at
     /// the models' sizes; print errors and throughput. Exits 1 if any kernel is off.
     Check(DeviceArgs),
@@ -39,6 +40,17 @@ pub enum DeviceKind {
     Fallback,
     /// The Rust reference executor: no wgpu at all.
     Cpu,
+}
+
+#[derive(clap::Args)]
+pub struct InfoArgs {
+    #[command(flatten)]
+    device: DeviceArgs,
+    /// A safetensors checkpoint under the authors' state-dict names: print the model it holds,
+    /// its widths, parameter count and dtypes, or every problem (missing, misshapen, unused
+    /// names) and exit 1.
+    #[arg(long, value_name = "FILE")]
+    weights: Option<std::path::PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -73,7 +85,10 @@ impl DeviceArgs {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
-        Command::Info(args) => info::run(&args),
+        Command::Info(args) => match &args.weights {
+            Some(path) => info::weights(path),
+            None => info::run(&args.device),
+        },
         Command::Check(args) => check::run(&args),
     };
     match result {

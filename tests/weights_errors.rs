@@ -1,0 +1,317 @@
+//! The weight loader's errors: every problem of a checkpoint listed by name, malformed files
+//! refused with a clear message, never a panic or a silently zero weight.
+
+mod common;
+
+use std::collections::BTreeMap;
+
+use mmgcn::backend::Cpu;
+use mmgcn::graph::Graph;
+use mmgcn::model::{ModelKind, MotionEncoder};
+use mmgcn::weights::{StoredDtype, WeightFile, WeightProblem};
+use mmgcn::{Error, HostTensor};
+use safetensors::Dtype;
+
+const TINY_PGCN: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/tests/fixtures/tiny/pgcn_tiny_T26.weights.safetensors"
+);
+
+/// Raw (dtype, shape, bytes) tensors, serialised.
+fn serialize(tensors: &BTreeMap<String, (Dtype, Vec<usize>, Vec<u8>)>) -> Vec<u8> {
+    let views = tensors.iter().map(|(k, (d, s, b))| {
+        (
+            k.clone(),
+            safetensors::tensor::TensorView::new(*d, s.clone(), b).unwrap(),
+        )
+    });
+    safetensors::serialize(views, None).unwrap()
+}
+
+fn f32_bytes(t: &HostTensor) -> Vec<u8> {
+    t.data().iter().flat_map(|v| v.to_le_bytes()).collect()
+}
+
+/// The tiny PGCN checkpoint as editable raw tensors (all f32).
+fn tiny_pgcn_tensors() -> BTreeMap<String, (Dtype, Vec<usize>, Vec<u8>)> {
+    let file = WeightFile::open(TINY_PGCN).unwrap();
+    file.names()
+        .map(|n| {
+            let t = &file.get(n).unwrap().tensor;
+            (
+                n.to_string(),
+                (Dtype::F32, t.shape().to_vec(), f32_bytes(t)),
+            )
+        })
+        .collect()
+}
+
+fn load_problems(bytes: &[u8], graph: &Graph) -> Vec<WeightProblem> {
+    let file = WeightFile::from_bytes(bytes, "test.safetensors").unwrap();
+    match MotionEncoder::load_encoder_only(&file, &Cpu, graph) {
+        Err(Error::Weights { problems, origin }) => {
+            assert_eq!(origin, "test.safetensors");
+            problems
+        }
+        Err(e) => panic!("expected weight problems, got {e}"),
+        Ok(_) => panic!("expected weight problems, the checkpoint loaded"),
+    }
+}
+
+#[test]
+fn the_committed_tiny_checkpoints_load_and_are_recognised() {
+    for (case, kind) in [
+        ("pgcn_tiny_T26", ModelKind::Pgcn),
+        ("tfgcn_tiny_T23", ModelKind::Tfgcn),
+        ("mmgcn_tiny_T27", ModelKind::Mmgcn),
+    ] {
+        let f = common::fixtures::tiny(case);
+        assert_eq!(ModelKind::recognise(&f.weights).unwrap(), kind, "{case}");
+        assert!(
+            !f.weights.counters().is_empty(),
+            "{case}: num_batches_tracked set aside"
+        );
+        MotionEncoder::load_encoder_only(&f.weights, &Cpu, &Graph::bimacs()).unwrap();
+    }
+}
+
+#[test]
+fn missing_extra_and_misshapen_names_are_all_listed() {
+    let mut t = tiny_pgcn_tensors();
+    t.remove("l3.gcn1.conv_b.1.weight").unwrap();
+    t.remove("l7.tcn1.bn.running_var").unwrap();
+    t.insert(
+        "l3.gcn1.extra.weight".into(),
+        (
+            Dtype::F32,
+            vec![2],
+            f32_bytes(&HostTensor::new([2], vec![1.0, 2.0])),
+        ),
+    );
+    let wrong = HostTensor::new([9], vec![0.5; 9]);
+    t.insert(
+        "l5.gcn1.bn.weight".into(),
+        (Dtype::F32, vec![9], f32_bytes(&wrong)),
+    );
+    let problems = load_problems(&serialize(&t), &Graph::bimacs());
+    let text: Vec<String> = problems.iter().map(ToString::to_string).collect();
+    eprintln!("{}", text.join("\n"));
+    assert_eq!(problems.len(), 4, "{text:#?}");
+    assert!(problems.contains(&WeightProblem::Missing {
+        name: "l3.gcn1.conv_b.1.weight".into(),
+        expected: "shape [2, 8, 1, 1]".into()
+    }));
+    assert!(problems.contains(&WeightProblem::Missing {
+        name: "l7.tcn1.bn.running_var".into(),
+        expected: "shape [16]".into()
+    }));
+    assert!(problems.contains(&WeightProblem::Misshapen {
+        name: "l5.gcn1.bn.weight".into(),
+        expected: vec![16],
+        found: vec![9]
+    }));
+    assert!(problems.contains(&WeightProblem::Unused {
+        name: "l3.gcn1.extra.weight".into(),
+        shape: vec![2]
+    }));
+    // The error's message lists each of them, one per line.
+    let file = WeightFile::from_bytes(&serialize(&t), "test.safetensors").unwrap();
+    let msg = MotionEncoder::load_encoder_only(&file, &Cpu, &Graph::bimacs())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        msg.starts_with("test.safetensors: 4 problem(s) with the weights:"),
+        "{msg}"
+    );
+    assert!(
+        msg.contains("missing `l3.gcn1.conv_b.1.weight` (expected shape [2, 8, 1, 1])"),
+        "{msg}"
+    );
+    assert!(
+        msg.contains("`l5.gcn1.bn.weight` has shape [9], expected [16]"),
+        "{msg}"
+    );
+    assert!(msg.contains("unused `l3.gcn1.extra.weight` [2]"), "{msg}");
+}
+
+#[test]
+fn a_missing_width_giving_name_is_reported_without_a_cascade() {
+    let mut t = tiny_pgcn_tensors();
+    t.remove("l2.gcn1.conv_d.0.weight").unwrap();
+    let problems = load_problems(&serialize(&t), &Graph::bimacs());
+    assert_eq!(problems.len(), 1, "{problems:#?}");
+    assert!(
+        matches!(&problems[0], WeightProblem::Missing { name, .. } if name == "l2.gcn1.conv_d.0.weight")
+    );
+}
+
+#[test]
+fn a_graph_whose_node_count_differs_from_the_weights_is_refused() {
+    let graph = Graph::new(25, Graph::bimacs().inward().to_vec()).unwrap();
+    let bytes = std::fs::read(TINY_PGCN).unwrap();
+    let problems = load_problems(&bytes, &graph);
+    let text: Vec<String> = problems.iter().map(ToString::to_string).collect();
+    // data_bn has 78 = 3 * 26 channels, each PA is (3, 26, 26).
+    assert!(
+        text.iter()
+            .any(|p| p.contains("`data_bn.weight` has shape [78], expected [75]")),
+        "{text:#?}"
+    );
+    assert!(
+        text.iter()
+            .any(|p| p.contains("`l1.gcn1.PA` has shape [3, 26, 26], expected [3, 25, 25]")),
+        "{text:#?}"
+    );
+}
+
+#[test]
+fn truncated_and_foreign_files_are_refused_clearly() {
+    let bytes = std::fs::read(TINY_PGCN).unwrap();
+    for cut in [4, 100, bytes.len() / 2, bytes.len() - 1] {
+        let e = WeightFile::from_bytes(&bytes[..cut], "cut.safetensors")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("cut.safetensors: not a readable safetensors file"),
+            "cut at {cut}: {e}"
+        );
+    }
+    let e = WeightFile::from_bytes(b"PK\x03\x04 this is a zip, not safetensors", "model.pt")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.starts_with("model.pt: not a readable safetensors file"),
+        "{e}"
+    );
+    let e = WeightFile::open("/nonexistent/weights.safetensors")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("/nonexistent/weights.safetensors") && e.contains("No such file"),
+        "{e}"
+    );
+}
+
+#[test]
+fn unsupported_dtypes_and_non_finite_values_are_named() {
+    let mut t = BTreeMap::new();
+    t.insert(
+        "l1.gcn1.conv_a.0.weight".to_string(),
+        (Dtype::I32, vec![2], vec![0u8; 8]),
+    );
+    t.insert(
+        "l1.gcn1.conv_a.0.bias".to_string(),
+        (Dtype::U8, vec![2], vec![0u8; 2]),
+    );
+    let e = WeightFile::from_bytes(&serialize(&t), "ints.safetensors")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("unsupported dtype")
+            && e.contains("`l1.gcn1.conv_a.0.weight` is I32")
+            && e.contains("`l1.gcn1.conv_a.0.bias` is U8"),
+        "{e}"
+    );
+
+    let mut t = BTreeMap::new();
+    let bad = HostTensor::new([3], vec![1.0, f32::NAN, 2.0]);
+    t.insert(
+        "data_bn.weight".to_string(),
+        (Dtype::F32, vec![3], f32_bytes(&bad)),
+    );
+    let e = WeightFile::from_bytes(&serialize(&t), "nan.safetensors")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("`data_bn.weight` holds a non-finite value (NaN) at flat index 1"),
+        "{e}"
+    );
+}
+
+#[test]
+fn half_precision_tensors_are_upcast() {
+    let vals = [1.5f32, -0.333, 65504.0, 6.1e-5];
+    let f16: Vec<u8> = vals
+        .iter()
+        .flat_map(|&v| half::f16::from_f32(v).to_le_bytes())
+        .collect();
+    let bf16: Vec<u8> = vals
+        .iter()
+        .flat_map(|&v| half::bf16::from_f32(v).to_le_bytes())
+        .collect();
+    let mut t = BTreeMap::new();
+    t.insert("a".to_string(), (Dtype::F16, vec![4], f16));
+    t.insert("b".to_string(), (Dtype::BF16, vec![2, 2], bf16));
+    t.insert(
+        "bn.num_batches_tracked".to_string(),
+        (Dtype::I64, vec![], vec![7, 0, 0, 0, 0, 0, 0, 0]),
+    );
+    let file = WeightFile::from_bytes(&serialize(&t), "half.safetensors").unwrap();
+    let a = file.get("a").unwrap();
+    assert_eq!(a.dtype, StoredDtype::F16);
+    for (got, want) in a.tensor.data().iter().zip(vals) {
+        assert_eq!(*got, half::f16::from_f32(want).to_f32());
+    }
+    let b = file.get("b").unwrap();
+    assert_eq!(
+        (b.dtype, b.tensor.shape()),
+        (StoredDtype::BF16, &[2usize, 2][..])
+    );
+    assert_eq!(b.tensor.data()[0], 1.5);
+    assert_eq!(file.counters(), ["bn.num_batches_tracked"]);
+    assert_eq!(file.parameter_count(), 8);
+    let e = ModelKind::recognise(&file).unwrap_err().to_string();
+    assert!(e.contains("not a PGCN, TFGCN or MMGCN checkpoint"), "{e}");
+}
+
+#[test]
+fn info_weights_lists_the_problems_and_exits_1() {
+    let mut t = tiny_pgcn_tensors();
+    t.remove("l9.gcn1.PA").unwrap();
+    t.insert(
+        "stray".into(),
+        (
+            Dtype::F32,
+            vec![1],
+            f32_bytes(&HostTensor::new([1], vec![3.0])),
+        ),
+    );
+    let dir = std::env::temp_dir().join(format!("mmgcn-info-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bad = dir.join("bad.safetensors");
+    std::fs::write(&bad, serialize(&t)).unwrap();
+    let run = |path: &std::path::Path| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_mmgcn"))
+            .args(["info", "--weights"])
+            .arg(path)
+            .output()
+            .unwrap()
+    };
+    let out = run(&bad);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(1), "{stdout}");
+    assert!(stdout.contains("model: PGCN"), "{stdout}");
+    assert!(
+        stdout.contains("missing `l9.gcn1.PA` (expected shape [3, 26, 26])"),
+        "{stdout}"
+    );
+    // `stray` is outside the encoder: reported as not validated, not silently accepted.
+    let good = run(std::path::Path::new(TINY_PGCN));
+    let stdout = String::from_utf8_lossy(&good.stdout);
+    assert_eq!(good.status.code(), Some(0), "{stdout}");
+    assert!(stdout.contains("parameters: 111"), "{stdout}");
+    assert!(
+        stdout.contains("l5                      8 -> 16   stride 2"),
+        "{stdout}"
+    );
+    let garbage = dir.join("garbage.safetensors");
+    std::fs::write(&garbage, b"not a checkpoint").unwrap();
+    let out = run(&garbage);
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("not a readable safetensors file"),
+        "{stderr}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
