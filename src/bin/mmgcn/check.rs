@@ -10,6 +10,7 @@ use mmgcn::device::Context;
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::{Pointwise, Temporal};
 use mmgcn::ops::encoding::Sinusoidal;
+use mmgcn::ops::pool::MaxPool;
 use mmgcn::{ErrorStats, HostTensor};
 
 use crate::DeviceArgs;
@@ -53,6 +54,18 @@ trait Runner {
     ) -> mmgcn::Result<HostTensor>;
     fn affine(&self, x: &HostTensor, s: &HostTensor, b: &HostTensor) -> mmgcn::Result<HostTensor>;
     fn encode(&self, x: &HostTensor, p: Sinusoidal) -> mmgcn::Result<HostTensor>;
+    fn graph(&self, i: &[HostTensor], op: GraphOp) -> mmgcn::Result<HostTensor>;
+}
+
+/// The graph-convolution and pooling kernels the check table runs.
+#[derive(Clone, Copy)]
+enum GraphOp {
+    Attention,
+    Aggregate,
+    CtrRelation,
+    CtrAggregate,
+    MaxPool,
+    AvgPool(usize, usize),
 }
 
 impl<B: Backend> Runner for B {
@@ -82,6 +95,31 @@ impl<B: Backend> Runner for B {
     fn encode(&self, x: &HostTensor, p: Sinusoidal) -> mmgcn::Result<HostTensor> {
         let scales = self.upload(&p.scales(x.shape()[1]))?;
         let y = self.sinusoidal_encoding(&self.upload(x)?, &scales, p)?;
+        self.download(&y)
+    }
+    fn graph(&self, i: &[HostTensor], op: GraphOp) -> mmgcn::Result<HostTensor> {
+        let t = i
+            .iter()
+            .map(|h| self.upload(h))
+            .collect::<mmgcn::Result<Vec<_>>>()?;
+        let y = match op {
+            GraphOp::Attention => self.pgcn_attention(&t[0], &t[1], &t[2])?,
+            GraphOp::Aggregate => self.graph_aggregate(&t[0], &t[1])?,
+            GraphOp::CtrRelation => self.ctr_relation(&t[0], 3)?,
+            GraphOp::CtrAggregate => {
+                self.ctr_aggregate(&t[0], &t[1], &t[2], &t[3], Some(&t[4]), Activation::Relu)?
+            }
+            GraphOp::MaxPool => self.max_pool_temporal(
+                &t[0],
+                Some((&t[1], &t[2])),
+                MaxPool {
+                    kernel: 3,
+                    stride: 2,
+                    padding: 1,
+                },
+            )?,
+            GraphOp::AvgPool(ot, ov) => self.adaptive_avg_pool(&t[0], ot, ov)?,
+        };
         self.download(&y)
     }
 }
@@ -172,6 +210,65 @@ fn cases() -> Vec<Case> {
             tol: 2e-6,
             inputs: vec![seeded(&[1, 3, 120, 26], 13, 4.0)],
             run: |r, i| r.encode(&i[0], Sinusoidal::default()),
+        },
+        Case {
+            name: "pgcn_attention 3 subsets, Ce = 16, T*V = 120*26",
+            flops: 2.0 * (3 * 26 * 26 * 16 * 120) as f64,
+            tol: 1e-5,
+            inputs: vec![
+                seeded(&[1, 96, 120, 26], 14, 2.0),
+                seeded(&[3], 15, 2.0),
+                seeded(&[3, 26, 26], 16, 0.5),
+            ],
+            run: |r, i| r.graph(i, GraphOp::Attention),
+        },
+        Case {
+            name: "graph_aggregate 3 subsets, C = 64, T*V = 120*26",
+            flops: 2.0 * (3 * 64 * 120 * 26 * 26) as f64,
+            tol: 1e-5,
+            inputs: vec![
+                seeded(&[1, 64, 120, 26], 17, 1.0),
+                seeded(&[1, 3, 26, 26], 18, 1.0),
+            ],
+            run: |r, i| r.graph(i, GraphOp::Aggregate),
+        },
+        Case {
+            name: "ctr_relation 3 subsets, R = 32, V = 26",
+            flops: 0.0,
+            tol: 1e-6,
+            inputs: vec![seeded(&[1, 192, 1, 26], 19, 3.0)],
+            run: |r, i| r.graph(i, GraphOp::CtrRelation),
+        },
+        Case {
+            name: "ctr_aggregate 3 subsets, C = 64, T*V = 120*26",
+            flops: 2.0 * (3 * 64 * 120 * 26 * 26) as f64,
+            tol: 1e-5,
+            inputs: vec![
+                seeded(&[1, 192, 120, 26], 20, 1.0),
+                seeded(&[1, 192, 1, 676], 21, 0.5),
+                seeded(&[3, 26, 26], 22, 0.5),
+                seeded(&[64], 23, 0.5),
+                seeded(&[1, 64, 120, 26], 24, 1.0),
+            ],
+            run: |r, i| r.graph(i, GraphOp::CtrAggregate),
+        },
+        Case {
+            name: "max_pool_temporal 3x1 stride 2 + BN, C = 32, T = 120",
+            flops: 0.0,
+            tol: 1e-6,
+            inputs: vec![
+                seeded(&[1, 32, 120, 26], 25, 2.0),
+                seeded(&[32], 26, 1.5),
+                seeded(&[32], 27, 0.5),
+            ],
+            run: |r, i| r.graph(i, GraphOp::MaxPool),
+        },
+        Case {
+            name: "adaptive_avg_pool (30, 26) -> (5, 26), C = 512",
+            flops: 0.0,
+            tol: 1e-6,
+            inputs: vec![seeded(&[1, 512, 30, 26], 28, 2.0)],
+            run: |r, i| r.graph(i, GraphOp::AvgPool(5, 26)),
         },
     ]
 }
