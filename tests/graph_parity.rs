@@ -14,7 +14,9 @@ use mmgcn::HostTensor;
 use mmgcn::Result;
 use mmgcn::backend::{Backend, Cpu};
 use mmgcn::ops::Activation;
+use mmgcn::ops::conv::NodeConv;
 use mmgcn::ops::pool::MaxPool;
+use mmgcn::ops::resize::Resize;
 use rand::Rng;
 
 const REL: f64 = 1e-5;
@@ -230,4 +232,61 @@ fn bad_shapes_are_refused_by_both_backends() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("padding 2 at most half the kernel"), "{e}");
+}
+
+#[test]
+fn resize_matches_reference() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(38);
+    // Up and down, output size 1 (align_corners takes index 0), V kept or collapsed.
+    for &(n, c, t, v, ot, ov) in &[
+        (2, 5, 6, 26, 23, 26),
+        (3, 4, 23, 26, 6, 26),
+        (2, 3, 12, 1, 90, 1),
+        (1, 2, 7, 26, 1, 1),
+        (2, 3, 5, 20, 5, 26),
+    ] {
+        let x = random(&mut r, &[n, c, t, v], 2.0);
+        for mode in [Resize::Nearest, Resize::BilinearAlignCorners] {
+            compare!(
+                format!("resize {mode:?} ({t}, {v}) -> ({ot}, {ov})"),
+                &g,
+                &[&x],
+                if mode == Resize::Nearest { 0.0 } else { 1e-6 },
+                |b, t| b.resize(&t[0], ot, ov, mode)
+            );
+        }
+    }
+}
+
+#[test]
+fn node_conv_matches_reference() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(39);
+    // (N, Cin, T, V, Cout, K, padding, groups): PGCN's (1 x 26), TFGCN's depthwise (3 x 26).
+    for &(n, cin, t, v, cout, k, pad, groups) in &[
+        (2, 33, 6, 26, 9, 1, 0, 1),
+        (2, 17, 23, 26, 17, 3, 1, 17),
+        (3, 8, 5, 26, 14, 1, 0, 1),
+        (1, 6, 4, 7, 4, 3, 1, 2),
+    ] {
+        let x = random(&mut r, &[n, cin, t, v], 1.0);
+        let w = random(&mut r, &[cout, cin / groups, k, v], 0.3);
+        let b = random(&mut r, &[cout], 0.5);
+        for (bias, act) in [(true, Activation::Relu), (false, Activation::None)] {
+            let p = NodeConv {
+                stride: 1,
+                padding: pad,
+                groups,
+                act,
+            };
+            compare!(
+                format!("node_conv {cin}x{t}x{v} -> {cout}, K {k}, groups {groups}, bias {bias}"),
+                &g,
+                &[&x, &w, &b],
+                REL,
+                |be, t| be.node_conv(&t[0], &t[1], bias.then_some(&t[2]), p)
+            );
+        }
+    }
 }

@@ -20,6 +20,7 @@ pub mod encoding;
 pub mod graph;
 pub mod norm;
 pub mod pool;
+pub mod resize;
 pub mod tensor;
 
 pub use compare::ErrorStats;
@@ -29,4 +30,5 @@ pub use encoding::sinusoidal_encoding;
 pub use graph::{ctr_aggregate, ctr_relation, graph_aggregate, pgcn_attention};
 pub use norm::{BatchNorm, batch_norm, channel_affine, data_batch_norm};
 pub use pool::{adaptive_avg_pool, adaptive_bin, max_pool_temporal, narrow_channels};
+pub use resize::{resize_bilinear, resize_nearest};
 pub use tensor::HostTensor;

@@ -6,10 +6,11 @@ use mmgcn_reference::{Conv2dParams, HostTensor};
 
 use super::Backend;
 use crate::error::{Error, Result};
-use crate::ops::conv::{self, Pointwise, Temporal};
+use crate::ops::conv::{self, NodeConv, Pointwise, Temporal};
 use crate::ops::elementwise::{self, Unary};
 use crate::ops::encoding::{self, Sinusoidal};
 use crate::ops::pool::{self, MaxPool};
+use crate::ops::resize::{self, Resize};
 use crate::ops::{Activation, graph_conv, layout, normalization};
 
 /// The plain-Rust reference (f64 accumulation, no wgpu): `--device cpu`.
@@ -233,5 +234,36 @@ impl Backend for Cpu {
     fn adaptive_avg_pool(&self, x: &HostTensor, out_t: usize, out_v: usize) -> Result<HostTensor> {
         pool::adaptive_pool_shape(x.shape(), out_t, out_v)?;
         Ok(reference::adaptive_avg_pool(x, out_t, out_v))
+    }
+
+    fn resize(
+        &self,
+        x: &HostTensor,
+        out_t: usize,
+        out_v: usize,
+        mode: Resize,
+    ) -> Result<HostTensor> {
+        resize::resize_shape(x.shape(), out_t, out_v)?;
+        Ok(match mode {
+            Resize::Nearest => reference::resize_nearest(x, out_t, out_v),
+            Resize::BilinearAlignCorners => reference::resize_bilinear(x, out_t, out_v),
+        })
+    }
+
+    fn node_conv(
+        &self,
+        x: &HostTensor,
+        w: &HostTensor,
+        bias: Option<&HostTensor>,
+        p: NodeConv,
+    ) -> Result<HostTensor> {
+        conv::node_conv_shape(x.shape(), w.shape(), bias.map(|b| b.shape()), p)?;
+        let cp = Conv2dParams {
+            stride: (p.stride, 1),
+            padding: (p.padding, 0),
+            dilation: (1, 1),
+            groups: p.groups,
+        };
+        Ok(finish(reference::conv2d(x, w, bias, cp), None, p.act))
     }
 }

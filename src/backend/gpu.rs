@@ -8,10 +8,11 @@ use mmgcn_reference::HostTensor;
 use super::Backend;
 use crate::device::Context;
 use crate::error::Result;
-use crate::ops::conv::{self, Pointwise, Temporal};
+use crate::ops::conv::{self, NodeConv, Pointwise, Temporal};
 use crate::ops::elementwise::{self, Unary};
 use crate::ops::encoding::{self, Sinusoidal};
 use crate::ops::pool::{self, MaxPool};
+use crate::ops::resize::{self, Resize};
 use crate::ops::{Activation, graph_conv, layout, normalization};
 use crate::tensor::GpuTensor;
 
@@ -151,5 +152,19 @@ impl Backend for Gpu {
 
     fn adaptive_avg_pool(&self, x: &GpuTensor, out_t: usize, out_v: usize) -> Result<GpuTensor> {
         pool::adaptive_avg_pool(&self.ctx, x, out_t, out_v)
+    }
+
+    fn resize(&self, x: &GpuTensor, out_t: usize, out_v: usize, mode: Resize) -> Result<GpuTensor> {
+        resize::resize(&self.ctx, x, out_t, out_v, mode)
+    }
+
+    fn node_conv(
+        &self,
+        x: &GpuTensor,
+        w: &GpuTensor,
+        bias: Option<&GpuTensor>,
+        p: NodeConv,
+    ) -> Result<GpuTensor> {
+        conv::node_conv(&self.ctx, x, w, bias, p)
     }
 }

@@ -12,10 +12,11 @@ use mmgcn_reference::HostTensor;
 
 use crate::error::Result;
 use crate::ops::Activation;
-use crate::ops::conv::{Pointwise, Temporal};
+use crate::ops::conv::{NodeConv, Pointwise, Temporal};
 use crate::ops::elementwise::Unary;
 use crate::ops::encoding::Sinusoidal;
 use crate::ops::pool::MaxPool;
+use crate::ops::resize::Resize;
 
 /// Both executors refuse the same shapes with the same error (the rules live in `ops`).
 pub trait Backend {
@@ -106,5 +107,21 @@ pub trait Backend {
         x: &Self::Tensor,
         out_t: usize,
         out_v: usize,
+    ) -> Result<Self::Tensor>;
+    /// Resize of x (N, C, T, V) to (N, C, To, Vo).
+    fn resize(
+        &self,
+        x: &Self::Tensor,
+        out_t: usize,
+        out_v: usize,
+        mode: Resize,
+    ) -> Result<Self::Tensor>;
+    /// K x V conv over all nodes: x (N, Cin, T, V), w (Cout, Cin/groups, K, V) -> (N, Cout, Tout, 1).
+    fn node_conv(
+        &self,
+        x: &Self::Tensor,
+        w: &Self::Tensor,
+        bias: Option<&Self::Tensor>,
+        p: NodeConv,
     ) -> Result<Self::Tensor>;
 }

@@ -319,3 +319,127 @@ pub fn temporal_conv(
 pub fn pointwise_flops(out: [usize; 4], cin: usize) -> f64 {
     2.0 * (out[0] * out[1] * out[2] * out[3]) as f64 * cin as f64
 }
+
+const NODE_CONV: Kernel = Kernel {
+    name: "node_conv",
+    source: include_str!("../../kernels/node_conv.wgsl"),
+    entry: "main",
+};
+
+/// A K x V conv that spans every node and collapses V to 1 (PGCN's (1 x 26) convs, TFGCN's
+/// depthwise (3 x 26)); zero padding along T only.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct NodeConv {
+    pub stride: usize,
+    pub padding: usize,
+    pub groups: usize,
+    pub act: Activation,
+}
+
+impl Default for NodeConv {
+    fn default() -> Self {
+        Self {
+            stride: 1,
+            padding: 0,
+            groups: 1,
+            act: Activation::None,
+        }
+    }
+}
+
+/// Shape rule of [`node_conv`]: x (N, Cin, T, V), w (Cout, Cin/groups, K, V), bias (Cout) ->
+/// (N, Cout, (T + 2p - K) / s + 1, 1).
+pub fn node_conv_shape(
+    x: &[usize],
+    w: &[usize],
+    bias: Option<&[usize]>,
+    p: NodeConv,
+) -> Result<[usize; 4]> {
+    const OP: &str = "node_conv";
+    let [n, cin, t, v] = nctv(OP, "x", x)?;
+    if p.stride == 0 || p.groups == 0 || cin % p.groups != 0 {
+        return Err(Error::param(
+            OP,
+            format!(
+                "stride {} and groups {} must be >= 1, groups dividing {cin}",
+                p.stride, p.groups
+            ),
+        ));
+    }
+    let &[cout, cg, k, wv] = w else {
+        return Err(Error::shape(
+            OP,
+            format!("w of shape (Cout, {}, K, {v})", cin / p.groups),
+            format!("{w:?}"),
+        ));
+    };
+    if cg != cin / p.groups || wv != v || k == 0 || cout == 0 || cout % p.groups != 0 {
+        return Err(Error::shape(
+            OP,
+            format!(
+                "w of shape (Cout, {}, K, {v}) with groups {} dividing Cout",
+                cin / p.groups,
+                p.groups
+            ),
+            format!("{w:?}"),
+        ));
+    }
+    if t + 2 * p.padding < k {
+        return Err(Error::shape(
+            OP,
+            format!("at least {} frames", k - 2 * p.padding),
+            format!("T = {t}"),
+        ));
+    }
+    expect_shape(OP, "bias", bias, &[cout])?;
+    Ok([n, cout, (t + 2 * p.padding - k) / p.stride + 1, 1])
+}
+
+/// `y[n,o,t,0] = act(bias[o] + sum_{c,k,v} w[o,c,k,v] x[n, g*Cg + c, t*stride - padding + k, v])`.
+///
+/// x: (N, Cin, Tin, V); w: (Cout, Cin/groups, K, V); bias: (Cout); y: (N, Cout, Tout, 1).
+/// Kernel `kernels/node_conv.wgsl` (one output per invocation: these convs are small).
+pub fn node_conv(
+    ctx: &Context,
+    x: &GpuTensor,
+    w: &GpuTensor,
+    bias: Option<&GpuTensor>,
+    p: NodeConv,
+) -> Result<GpuTensor> {
+    const OP: &str = "node_conv";
+    let out = node_conv_shape(x.shape(), w.shape(), bias.map(|b| b.shape()), p)?;
+    let y = GpuTensor::uninit(ctx, OP, &out)?;
+    let s = x.shape();
+    let params = [
+        s[1],
+        out[1],
+        s[2],
+        out[2],
+        s[3],
+        w.shape()[2],
+        p.stride,
+        p.padding,
+        p.groups,
+    ]
+    .into_iter()
+    .map(|d| u32_of(OP, "dimension", d))
+    .collect::<Result<Vec<_>>>()?;
+    let unused = (ctx.unused_binding(), 16);
+    super::dispatch_elements(
+        ctx,
+        &NODE_CONV,
+        &[
+            ("HAS_BIAS", bias.is_some() as u8 as f64),
+            ("RELU", p.act.is_relu() as u8 as f64),
+        ],
+        out.iter().product(),
+        &params,
+        &[
+            x.binding(),
+            w.binding(),
+            bias.map_or(unused, |b| b.binding()),
+            y.binding(),
+        ],
+    )?;
+    Ok(y)
+}

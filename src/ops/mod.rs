@@ -9,6 +9,7 @@ pub mod graph_conv;
 pub mod layout;
 pub mod normalization;
 pub mod pool;
+pub mod resize;
 
 use crate::device::{Context, Kernel};
 use crate::error::{Error, Result};

@@ -1,0 +1,68 @@
+// Resize over (T, V) as PyTorch's F.interpolate:
+//   BILINEAR: align_corners=True, source = dst * (in - 1) / (out - 1) (0 when out == 1),
+//             blended from the 2 x 2 neighbours
+//   nearest:  source = floor(dst * in / out)
+//
+// x: (N, C, T, V)   f32
+// y: (N, C, To, Vo) f32
+//
+// One output per invocation, 256 per workgroup; index = gid.x + gid.y * num_workgroups.x * 256.
+
+override BILINEAR: bool = true;
+
+struct Params {
+    len: u32, // N * C * To * Vo
+    t_in: u32,
+    v_in: u32,
+    t_out: u32,
+    v_out: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+}
+
+@group(0) @binding(0) var<uniform> params: Params;
+@group(0) @binding(1) var<storage, read> x: array<f32>;
+@group(0) @binding(2) var<storage, read_write> y: array<f32>;
+
+// Source index and fraction of output `dst` with align_corners: dst * (in-1) / (out-1) in
+// integers, so the fraction carries a single rounding (the float64 reference's value to f32).
+fn source(dst: u32, n_in: u32, n_out: u32) -> vec2<f32> {
+    if n_out <= 1u {
+        return vec2<f32>(0.0, 0.0);
+    }
+    let q = dst * (n_in - 1u);
+    let d = n_out - 1u;
+    return vec2<f32>(f32(q / d), f32(q % d) / f32(d));
+}
+
+@compute @workgroup_size(256)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
+    let idx = gid.x + gid.y * groups.x * 256u;
+    if idx >= params.len {
+        return;
+    }
+    let ov = idx % params.v_out;
+    let ot = (idx / params.v_out) % params.t_out;
+    let plane = idx / (params.v_out * params.t_out);
+    let base = plane * params.t_in * params.v_in;
+    if !BILINEAR {
+        let st = min(ot * params.t_in / params.t_out, params.t_in - 1u);
+        let sv = min(ov * params.v_in / params.v_out, params.v_in - 1u);
+        y[idx] = x[base + st * params.v_in + sv];
+        return;
+    }
+    let st = source(ot, params.t_in, params.t_out);
+    let sv = source(ov, params.v_in, params.v_out);
+    let t0 = min(u32(st.x), params.t_in - 1u);
+    let v0 = min(u32(sv.x), params.v_in - 1u);
+    let t1 = min(t0 + 1u, params.t_in - 1u);
+    let v1 = min(v0 + 1u, params.v_in - 1u);
+    let ft = st.y;
+    let fv = sv.y;
+    let r0 = base + t0 * params.v_in;
+    let r1 = base + t1 * params.v_in;
+    let top = x[r0 + v0] * (1.0 - fv) + x[r0 + v1] * fv;
+    let bottom = x[r1 + v0] * (1.0 - fv) + x[r1 + v1] * fv;
+    y[idx] = top * (1.0 - ft) + bottom * ft;
+}
