@@ -189,3 +189,37 @@ impl<B: Backend> Residual<B> {
         })
     }
 }
+
+/// The stored shape of `{prefix}.weight` of a conv, or `None` (recorded) when missing.
+pub fn conv_dims(r: &mut WeightReader, prefix: &str) -> Option<Vec<usize>> {
+    r.shape(
+        &format!("{prefix}.weight"),
+        "a conv weight (Cout, Cin/groups, K, Kv)",
+    )
+}
+
+/// The authors' `conv_unit` as a 1x1 conv: `{prefix}.conv.0` (bias when `bias`), BatchNorm
+/// `{prefix}.conv.1`, then `act`. `None` when the weight is missing.
+pub fn conv_unit<B: Backend>(
+    r: &mut WeightReader,
+    b: &B,
+    prefix: &str,
+    bias: bool,
+    act: Activation,
+) -> Result<Option<Conv<B>>> {
+    let conv = format!("{prefix}.conv.0");
+    let Some(d) = conv_dims(r, &conv) else {
+        r.skip_prefix(prefix);
+        return Ok(None);
+    };
+    let (cout, cin) = (d[0], d.get(1).copied().unwrap_or(1));
+    let host = pointwise_spec(&conv, bias, Some(&format!("{prefix}.conv.1")), cout, cin).read(r);
+    Ok(Some(Conv::pointwise(
+        b,
+        &host,
+        Pointwise {
+            act,
+            ..Default::default()
+        },
+    )?))
+}

@@ -6,10 +6,13 @@
 //! and on the CPU reference, and loads from the authors' state-dict names through a
 //! [`WeightReader`] that reports every missing, misshapen or unused name at once.
 
+pub mod classifier;
+pub mod decoder;
 pub mod encoder;
 pub mod gcn;
 pub mod layers;
 pub mod temporal;
+pub mod tfgcn;
 
 use std::collections::BTreeSet;
 use std::fmt;
@@ -20,6 +23,7 @@ use crate::graph::Graph;
 use crate::weights::{WeightFile, WeightReader};
 
 pub use encoder::{DataNorm, Encoder, EncoderOutputs, EncoderUnit};
+pub use tfgcn::Tfgcn;
 
 /// Which of the authors' models a checkpoint holds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]

@@ -1,0 +1,284 @@
+//! TFGCN's decoder (`Decoder` of `model/tfgcn.py`, reused by MMGCN): three stages of linear
+//! bottlenecks, temporal pyramid pooling, a residual 1x1, and the feature fusion of the
+//! encoder output with the upsampled global features.
+
+use super::Taps;
+use super::layers::{Conv, conv_dims, conv_unit};
+use crate::backend::Backend;
+use crate::error::Result;
+use crate::ops::Activation;
+use crate::ops::conv::Pointwise;
+use crate::ops::resize::Resize;
+use crate::weights::WeightReader;
+
+/// Unwraps an `Option` inside a loader returning `Result<Option<_>>`.
+macro_rules! some {
+    ($e:expr) => {
+        match $e {
+            Some(v) => v,
+            None => return Ok(None),
+        }
+    };
+}
+pub(crate) use some;
+
+/// MobileNetV2's linear bottleneck: 1x1 expand (BN, ReLU), 1x1 (BN, ReLU), 1x1 project (bias,
+/// BN), plus the input when widths agree. Names `{p}.block.0..2.conv.{0,1}`.
+#[derive(Clone, Debug)]
+pub struct LinearBottleneck<B: Backend> {
+    expand: Conv<B>,
+    mid: Conv<B>,
+    project: Conv<B>,
+    shortcut: bool,
+}
+
+impl<B: Backend> LinearBottleneck<B> {
+    pub fn load(r: &mut WeightReader, b: &B, p: &str) -> Result<Option<Self>> {
+        let expand = some!(conv_unit(
+            r,
+            b,
+            &format!("{p}.block.0"),
+            false,
+            Activation::Relu
+        )?);
+        let mid = some!(conv_unit(
+            r,
+            b,
+            &format!("{p}.block.1"),
+            false,
+            Activation::Relu
+        )?);
+        let dims = some!(conv_dims(r, &format!("{p}.block.2.conv.0")));
+        let cin = some!(conv_dims(r, &format!("{p}.block.0.conv.0")))[1];
+        let project = some!(conv_unit(
+            r,
+            b,
+            &format!("{p}.block.2"),
+            true,
+            Activation::None
+        )?);
+        Ok(Some(Self {
+            expand,
+            mid,
+            project,
+            shortcut: dims[0] == cin,
+        }))
+    }
+
+    pub fn forward(&self, b: &B, x: &B::Tensor) -> Result<B::Tensor> {
+        let h = self.expand.forward(b, x, None)?;
+        let h = self.mid.forward(b, &h, None)?;
+        self.project.forward(b, &h, self.shortcut.then_some(x))
+    }
+}
+
+/// A stack of bottlenecks `{p}.0`, `{p}.1`, ... (as many as the checkpoint has).
+pub fn load_stage<B: Backend>(
+    r: &mut WeightReader,
+    b: &B,
+    p: &str,
+) -> Result<Option<Vec<LinearBottleneck<B>>>> {
+    let mut blocks = Vec::new();
+    while r.contains(&format!("{p}.{}.block.0.conv.0.weight", blocks.len())) {
+        blocks.push(some!(LinearBottleneck::load(
+            r,
+            b,
+            &format!("{p}.{}", blocks.len())
+        )?));
+    }
+    if blocks.is_empty() {
+        r.shape(
+            &format!("{p}.0.block.0.conv.0.weight"),
+            "a bottleneck's first 1x1 conv",
+        );
+        return Ok(None);
+    }
+    Ok(Some(blocks))
+}
+
+/// Temporal pyramid pooling (`PyramidPooling` of tfgcn.py): average-pool to (b, nodes) for
+/// each bin count b, 1x1 to in/4 (BN, ReLU), bilinear upsampling, concat with the input, 1x1
+/// `out1` (BN, ReLU).
+#[derive(Clone, Debug)]
+pub struct PyramidPooling<B: Backend> {
+    bins: Vec<usize>,
+    branches: Vec<Conv<B>>,
+    out: Conv<B>,
+}
+
+impl<B: Backend> PyramidPooling<B> {
+    /// `{p}.conv1..4`, `{p}.out1`, with the bins of the model ({1, 2, 3, 5} in TFGCN / MMGCN).
+    pub fn load(r: &mut WeightReader, b: &B, p: &str, bins: &[usize]) -> Result<Option<Self>> {
+        let mut branches = Vec::with_capacity(bins.len());
+        for i in 0..bins.len() {
+            branches.push(some!(conv_unit(
+                r,
+                b,
+                &format!("{p}.conv{}", i + 1),
+                false,
+                Activation::Relu
+            )?));
+        }
+        let out = some!(conv_unit(
+            r,
+            b,
+            &format!("{p}.out1"),
+            false,
+            Activation::Relu
+        )?);
+        Ok(Some(Self {
+            bins: bins.to_vec(),
+            branches,
+            out,
+        }))
+    }
+
+    /// x (N, C, T, V) -> (N, Cout, T, V); pools keep all V nodes (`num_point` = V).
+    pub fn forward(&self, b: &B, x: &B::Tensor) -> Result<B::Tensor> {
+        let (t, v) = (b.shape(x)[2], b.shape(x)[3]);
+        let mut parts = vec![x.clone()];
+        for (&bins, conv) in self.bins.iter().zip(&self.branches) {
+            let pooled = b.adaptive_avg_pool(x, bins, v)?;
+            let f = conv.forward(b, &pooled, None)?;
+            parts.push(b.resize(&f, t, v, Resize::BilinearAlignCorners)?);
+        }
+        let refs: Vec<&B::Tensor> = parts.iter().collect();
+        self.out.forward(b, &b.concat_channels(&refs)?, None)
+    }
+}
+
+/// `GlobalFeatureExtractor`: three bottleneck stages, pyramid pooling, + a 1x1 of the input.
+#[derive(Clone, Debug)]
+pub struct GlobalFeatureExtractor<B: Backend> {
+    pub name: String,
+    stages: Vec<Vec<LinearBottleneck<B>>>,
+    ppm: PyramidPooling<B>,
+    res: Conv<B>,
+}
+
+impl<B: Backend> GlobalFeatureExtractor<B> {
+    pub fn load(r: &mut WeightReader, b: &B, p: &str, bins: &[usize]) -> Result<Option<Self>> {
+        let mut stages = Vec::with_capacity(3);
+        for i in 1..=3 {
+            stages.push(some!(load_stage(r, b, &format!("{p}.bottleneck{i}"))?));
+        }
+        let ppm = some!(PyramidPooling::load(r, b, &format!("{p}.ppm"), bins)?);
+        let d = some!(conv_dims(r, &format!("{p}.res")));
+        let host =
+            super::layers::pointwise_spec(&format!("{p}.res"), true, None, d[0], d[1]).read(r);
+        Ok(Some(Self {
+            name: p.to_string(),
+            stages,
+            ppm,
+            res: Conv::pointwise(b, &host, Pointwise::default())?,
+        }))
+    }
+
+    pub fn forward(&self, b: &B, x: &B::Tensor, taps: &mut Taps<B::Tensor>) -> Result<B::Tensor> {
+        let mut h = x.clone();
+        for block in self.stages.iter().flatten() {
+            h = block.forward(b, &h)?;
+        }
+        let y = self.ppm.forward(b, &h)?;
+        taps.record(&format!("{}.ppm", self.name), &y);
+        // The residual adds after the pyramid pooling (same T here: no resize needed).
+        let y = self.res.forward(b, x, Some(&y))?;
+        taps.record(&self.name, &y);
+        Ok(y)
+    }
+}
+
+/// `FeatureFusionModule`: lower path upsample + 1x1 (BN, ReLU) + 1x1 (bias, BN); higher path
+/// 1x1 (bias, BN) + upsample; summed, ReLU.
+#[derive(Clone, Debug)]
+pub struct FeatureFusion<B: Backend> {
+    dwconv: Conv<B>,
+    lower: Conv<B>,
+    higher: Conv<B>,
+}
+
+impl<B: Backend> FeatureFusion<B> {
+    pub fn load(r: &mut WeightReader, b: &B, p: &str) -> Result<Option<Self>> {
+        Ok(Some(Self {
+            dwconv: some!(conv_unit(
+                r,
+                b,
+                &format!("{p}.dwconv"),
+                false,
+                Activation::Relu
+            )?),
+            // The sum with the higher path and its ReLU are fused into this conv.
+            lower: some!(conv_unit(
+                r,
+                b,
+                &format!("{p}.conv_lower_res"),
+                true,
+                Activation::Relu
+            )?),
+            higher: some!(conv_unit(
+                r,
+                b,
+                &format!("{p}.conv_higher_res"),
+                true,
+                Activation::None
+            )?),
+        }))
+    }
+
+    pub fn forward(
+        &self,
+        b: &B,
+        higher: &B::Tensor,
+        lower: &B::Tensor,
+        (t, v): (usize, usize),
+    ) -> Result<B::Tensor> {
+        let up = b.resize(lower, t, v, Resize::BilinearAlignCorners)?;
+        let l = self.dwconv.forward(b, &up, None)?;
+        let h = self.higher.forward(b, higher, None)?;
+        let h = b.resize(&h, t, v, Resize::BilinearAlignCorners)?;
+        self.lower.forward(b, &l, Some(&h))
+    }
+}
+
+/// TFGCN's `Decoder`: global features of the encoder output, fused back with it at (T, V).
+#[derive(Clone, Debug)]
+pub struct Decoder<B: Backend> {
+    pub name: String,
+    gfe: GlobalFeatureExtractor<B>,
+    fusion: FeatureFusion<B>,
+}
+
+/// Bins of TFGCN's and MMGCN's temporal pyramid pooling.
+pub const TFGCN_BINS: [usize; 4] = [1, 2, 3, 5];
+
+impl<B: Backend> Decoder<B> {
+    pub fn load(r: &mut WeightReader, b: &B, p: &str) -> Result<Option<Self>> {
+        let gfe = GlobalFeatureExtractor::load(
+            r,
+            b,
+            &format!("{p}.global_feature_extractor"),
+            &TFGCN_BINS,
+        )?;
+        let fusion = FeatureFusion::load(r, b, &format!("{p}.feature_fusion"))?;
+        let (gfe, fusion) = (some!(gfe), some!(fusion));
+        Ok(Some(Self {
+            name: p.to_string(),
+            gfe,
+            fusion,
+        }))
+    }
+
+    /// c3 (N, Cenc, t, V) -> (N, Cout, T, V) at `size` = (T, V).
+    pub fn forward(
+        &self,
+        b: &B,
+        c3: &B::Tensor,
+        size: (usize, usize),
+        taps: &mut Taps<B::Tensor>,
+    ) -> Result<B::Tensor> {
+        let global = self.gfe.forward(b, c3, taps)?;
+        let y = self.fusion.forward(b, c3, &global, size)?;
+        taps.record(&self.name, &y);
+        Ok(y)
+    }
+}

@@ -1,0 +1,81 @@
+//! Whole models against the golden fixtures (the authors' PyTorch code in float64): logits
+//! and every stored activation, on the GPU backend (the test adapter) and the CPU reference.
+//! Tolerance per tensor: max-abs error at most 4x PyTorch's own float32 error on the case.
+
+mod common;
+
+use common::fixtures::{self, Fixture, data_bn_as_nctv};
+use common::gpu;
+use mmgcn::backend::{Backend, Cpu};
+use mmgcn::graph::Graph;
+use mmgcn::model::{Taps, Tfgcn};
+use mmgcn_reference::ErrorStats;
+
+const RATIO: f64 = 4.0;
+
+/// Compares one produced tensor with the fixture's; returns the ratio to PyTorch's error.
+fn compare(f: &Fixture, who: &str, key: &str, got: &mmgcn::HostTensor) -> f64 {
+    let want = if key == "act.data_bn" {
+        data_bn_as_nctv(f.tensor(key), 3, 26)
+    } else {
+        f.tensor(key).clone()
+    };
+    assert_eq!(got.shape(), want.shape(), "{}: {key} shape", f.name);
+    let e = ErrorStats::between(got.data(), want.data());
+    let torch = f.torch_err[key];
+    let ratio = e.max_abs / torch;
+    eprintln!(
+        "{} {who} {key}: max abs {:.3e}, rel {:.3e}, torch f32 {torch:.3e}, ratio {ratio:.3}",
+        f.name, e.max_abs, e.rel
+    );
+    assert!(
+        e.non_finite == 0 && ratio <= RATIO,
+        "{} on {who}: {key} max abs {:.3e} is {ratio:.2}x PyTorch's f32 error {torch:.3e}",
+        f.name,
+        e.max_abs
+    );
+    ratio
+}
+
+fn check_tfgcn<B: Backend>(b: &B, f: &Fixture) {
+    let model = Tfgcn::load(&f.weights, b, &Graph::bimacs()).unwrap();
+    let motion = b.upload(f.tensor("motion")).unwrap();
+    let mut taps = Taps::all();
+    let logits = model.forward(b, &motion, &mut taps).unwrap();
+    let mut checked = 0;
+    for (name, t) in &taps.tensors {
+        let key = format!("act.{name}");
+        if f.torch_err.contains_key(&key) {
+            compare(f, &b.describe(), &key, &b.download(t).unwrap());
+            checked += 1;
+        }
+    }
+    compare(f, &b.describe(), "logits", &b.download(&logits).unwrap());
+    // Every stored activation of the fixture was produced and checked.
+    let stored = f.torch_err.keys().filter(|k| k.starts_with("act.")).count();
+    assert_eq!(
+        checked, stored,
+        "{}: all stored activations checked",
+        f.name
+    );
+}
+
+#[test]
+fn tiny_tfgcn_matches_golden_on_both_backends() {
+    let f = fixtures::tiny("tfgcn_tiny_T23");
+    check_tfgcn(&Cpu, &f);
+    if let Some(g) = gpu() {
+        check_tfgcn(&g, &f);
+    }
+}
+
+#[test]
+fn full_tfgcn_matches_golden_on_both_backends() {
+    let Some(f) = fixtures::full("tfgcn_full_T64") else {
+        return;
+    };
+    check_tfgcn(&Cpu, &f);
+    if let Some(g) = gpu() {
+        check_tfgcn(&g, &f);
+    }
+}
