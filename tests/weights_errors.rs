@@ -315,3 +315,52 @@ fn info_weights_lists_the_problems_and_exits_1() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn whole_tfgcn_loading_checks_every_name_and_the_model_kind() {
+    let file = WeightFile::open(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/tiny/tfgcn_tiny_T23.weights.safetensors"
+    ))
+    .unwrap();
+    let mut t: BTreeMap<String, (Dtype, Vec<usize>, Vec<u8>)> = file
+        .names()
+        .map(|n| {
+            let x = &file.get(n).unwrap().tensor;
+            (
+                n.to_string(),
+                (Dtype::F32, x.shape().to_vec(), f32_bytes(x)),
+            )
+        })
+        .collect();
+    t.remove("decoder.feature_fusion.dwconv.conv.1.running_mean")
+        .unwrap();
+    t.insert(
+        "classifier.extra.weight".into(),
+        (
+            Dtype::F32,
+            vec![1],
+            f32_bytes(&HostTensor::new([1], vec![1.0])),
+        ),
+    );
+    let edited = WeightFile::from_bytes(&serialize(&t), "tfgcn.safetensors").unwrap();
+    let msg = mmgcn::model::Tfgcn::load(&edited, &Cpu, &Graph::bimacs())
+        .unwrap_err()
+        .to_string();
+    assert!(msg.contains("2 problem(s)"), "{msg}");
+    assert!(
+        msg.contains(
+            "missing `decoder.feature_fusion.dwconv.conv.1.running_mean` (expected shape [64])"
+        ),
+        "{msg}"
+    );
+    assert!(
+        msg.contains("unused `classifier.extra.weight` [1]"),
+        "{msg}"
+    );
+    let pgcn = WeightFile::open(TINY_PGCN).unwrap();
+    let msg = mmgcn::model::Tfgcn::load(&pgcn, &Cpu, &Graph::bimacs())
+        .unwrap_err()
+        .to_string();
+    assert!(msg.ends_with("holds a PGCN checkpoint, not TFGCN"), "{msg}");
+}

@@ -9,7 +9,7 @@ use mmgcn::backend::Cpu;
 use mmgcn::device::{Context, OPTIONAL_FEATURES};
 use mmgcn::graph::Graph;
 use mmgcn::model::encoder::UNIT_STRIDES;
-use mmgcn::model::{ModelKind, MotionEncoder};
+use mmgcn::model::{ModelKind, MotionEncoder, Tfgcn};
 use mmgcn::weights::WeightFile;
 
 use crate::DeviceArgs;
@@ -123,10 +123,17 @@ pub fn weights(path: &Path) -> mmgcn::Result<ExitCode> {
         println!("metadata: {k} = {v}");
     }
     // The reference executor: validation needs no device.
-    let encoder = match MotionEncoder::load_encoder_only(&file, &Cpu, &Graph::bimacs()) {
+    // TFGCN loads whole (every name checked); PGCN and MMGCN load their encoder for now.
+    let whole = kind == ModelKind::Tfgcn;
+    let loaded = if whole {
+        Tfgcn::load(&file, &Cpu, &Graph::bimacs()).map(|m| m.motion)
+    } else {
+        MotionEncoder::load_encoder_only(&file, &Cpu, &Graph::bimacs())
+    };
+    let encoder = match loaded {
         Ok(m) => m,
         Err(mmgcn::Error::Weights { problems, .. }) => {
-            println!("encoder: {} problem(s):", problems.len());
+            println!("{} problem(s):", problems.len());
             for p in &problems {
                 println!("  - {p}");
             }
@@ -142,6 +149,10 @@ pub fn weights(path: &Path) -> mmgcn::Result<ExitCode> {
     for (unit, stride) in encoder.encoder.units.iter().zip(UNIT_STRIDES) {
         let (cin, cout) = unit.widths();
         println!("  {:<20} {cin:>4} -> {cout:<4} stride {stride}", unit.name);
+    }
+    if whole {
+        println!("decoder, classifier: valid; every name in the file is used");
+        return Ok(ExitCode::SUCCESS);
     }
     // What lies outside the encoder is not yet read by this version: say so rather than
     // call the whole checkpoint valid.
@@ -162,8 +173,7 @@ pub fn weights(path: &Path) -> mmgcn::Result<ExitCode> {
     if !rest.is_empty() {
         let list: Vec<String> = rest.iter().map(|(k, n)| format!("{k} ({n})")).collect();
         println!(
-            "not validated (this version runs the encoder only; decoders, heads and the image \
-             branch come next): {}",
+            "not validated (this version runs the {kind} encoder only; its heads come next): {}",
             list.join(", ")
         );
     }
