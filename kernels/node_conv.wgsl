@@ -9,7 +9,7 @@
 // bias: (Cout)                    f32, read only when HAS_BIAS
 // y:    (N, Cout, Tout, 1)        f32
 //
-// One output per invocation, 256 per workgroup; index = gid.x + gid.y * num_workgroups.x * 256.
+// One output per invocation (a two-level sum), 256 per workgroup; index = gid.x + gid.y * num_workgroups.x * 256.
 
 override HAS_BIAS: bool = true;
 override RELU: bool = false;
@@ -58,9 +58,13 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
             }
             let xr = (xc + u32(src)) * v;
             let wr = (wc + k) * v;
+            // Two-level sum: a row of V products, then into the total, so rounding grows with
+            // Cin*K + V rather than Cin*K*V terms.
+            var row = 0.0;
             for (var j = 0u; j < v; j++) {
-                acc += w[wr + j] * x[xr + j];
+                row += w[wr + j] * x[xr + j];
             }
+            acc += row;
         }
     }
     if HAS_BIAS {

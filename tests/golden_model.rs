@@ -8,7 +8,7 @@ use common::fixtures::{self, Fixture, data_bn_as_nctv};
 use common::gpu;
 use mmgcn::backend::{Backend, Cpu};
 use mmgcn::graph::Graph;
-use mmgcn::model::{Taps, Tfgcn};
+use mmgcn::model::{Pgcn, Taps, Tfgcn};
 use mmgcn_reference::ErrorStats;
 
 const RATIO: f64 = 4.0;
@@ -37,11 +37,16 @@ fn compare(f: &Fixture, who: &str, key: &str, got: &mmgcn::HostTensor) -> f64 {
     ratio
 }
 
-fn check_tfgcn<B: Backend>(b: &B, f: &Fixture) {
-    let model = Tfgcn::load(&f.weights, b, &Graph::bimacs()).unwrap();
+/// Runs `forward` (a loaded model's) on the fixture's motion and checks logits and every
+/// stored activation.
+fn check<B: Backend>(
+    b: &B,
+    f: &Fixture,
+    forward: impl Fn(&B::Tensor, &mut Taps<B::Tensor>) -> mmgcn::Result<B::Tensor>,
+) {
     let motion = b.upload(f.tensor("motion")).unwrap();
     let mut taps = Taps::all();
-    let logits = model.forward(b, &motion, &mut taps).unwrap();
+    let logits = forward(&motion, &mut taps).unwrap();
     let mut checked = 0;
     for (name, t) in &taps.tensors {
         let key = format!("act.{name}");
@@ -58,6 +63,16 @@ fn check_tfgcn<B: Backend>(b: &B, f: &Fixture) {
         "{}: all stored activations checked",
         f.name
     );
+}
+
+fn check_tfgcn<B: Backend>(b: &B, f: &Fixture) {
+    let model = Tfgcn::load(&f.weights, b, &Graph::bimacs()).unwrap();
+    check(b, f, |x, taps| model.forward(b, x, taps));
+}
+
+fn check_pgcn<B: Backend>(b: &B, f: &Fixture) {
+    let model = Pgcn::load(&f.weights, b, &Graph::bimacs()).unwrap();
+    check(b, f, |x, taps| model.forward(b, x, taps));
 }
 
 #[test]
@@ -77,5 +92,25 @@ fn full_tfgcn_matches_golden_on_both_backends() {
     check_tfgcn(&Cpu, &f);
     if let Some(g) = gpu() {
         check_tfgcn(&g, &f);
+    }
+}
+
+#[test]
+fn tiny_pgcn_matches_golden_on_both_backends() {
+    let f = fixtures::tiny("pgcn_tiny_T26");
+    check_pgcn(&Cpu, &f);
+    if let Some(g) = gpu() {
+        check_pgcn(&g, &f);
+    }
+}
+
+#[test]
+fn full_pgcn_matches_golden_on_both_backends() {
+    let Some(f) = fixtures::full("pgcn_full_T64") else {
+        return;
+    };
+    check_pgcn(&Cpu, &f);
+    if let Some(g) = gpu() {
+        check_pgcn(&g, &f);
     }
 }

@@ -295,7 +295,7 @@ fn info_weights_lists_the_problems_and_exits_1() {
         stdout.contains("missing `l9.gcn1.PA` (expected shape [3, 26, 26])"),
         "{stdout}"
     );
-    // `stray` is outside the encoder: reported as not validated, not silently accepted.
+    assert!(stdout.contains("unused `stray` [1]"), "{stdout}");
     let good = run(std::path::Path::new(TINY_PGCN));
     let stdout = String::from_utf8_lossy(&good.stdout);
     assert_eq!(good.status.code(), Some(0), "{stdout}");

@@ -11,6 +11,7 @@ pub mod decoder;
 pub mod encoder;
 pub mod gcn;
 pub mod layers;
+pub mod pgcn;
 pub mod temporal;
 pub mod tfgcn;
 
@@ -23,6 +24,7 @@ use crate::graph::Graph;
 use crate::weights::{WeightFile, WeightReader};
 
 pub use encoder::{DataNorm, Encoder, EncoderOutputs, EncoderUnit};
+pub use pgcn::Pgcn;
 pub use tfgcn::Tfgcn;
 
 /// Which of the authors' models a checkpoint holds.

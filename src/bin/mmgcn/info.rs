@@ -9,7 +9,7 @@ use mmgcn::backend::Cpu;
 use mmgcn::device::{Context, OPTIONAL_FEATURES};
 use mmgcn::graph::Graph;
 use mmgcn::model::encoder::UNIT_STRIDES;
-use mmgcn::model::{ModelKind, MotionEncoder, Tfgcn};
+use mmgcn::model::{ModelKind, MotionEncoder, Pgcn, Tfgcn};
 use mmgcn::weights::WeightFile;
 
 use crate::DeviceArgs;
@@ -123,12 +123,13 @@ pub fn weights(path: &Path) -> mmgcn::Result<ExitCode> {
         println!("metadata: {k} = {v}");
     }
     // The reference executor: validation needs no device.
-    // TFGCN loads whole (every name checked); PGCN and MMGCN load their encoder for now.
-    let whole = kind == ModelKind::Tfgcn;
-    let loaded = if whole {
-        Tfgcn::load(&file, &Cpu, &Graph::bimacs()).map(|m| m.motion)
-    } else {
-        MotionEncoder::load_encoder_only(&file, &Cpu, &Graph::bimacs())
+    // PGCN and TFGCN load whole (every name checked); MMGCN loads its motion encoder for now.
+    let whole = kind != ModelKind::Mmgcn;
+    let graph = Graph::bimacs();
+    let loaded = match kind {
+        ModelKind::Pgcn => Pgcn::load(&file, &Cpu, &graph).map(|m| m.motion),
+        ModelKind::Tfgcn => Tfgcn::load(&file, &Cpu, &graph).map(|m| m.motion),
+        ModelKind::Mmgcn => MotionEncoder::load_encoder_only(&file, &Cpu, &graph),
     };
     let encoder = match loaded {
         Ok(m) => m,
@@ -151,7 +152,7 @@ pub fn weights(path: &Path) -> mmgcn::Result<ExitCode> {
         println!("  {:<20} {cin:>4} -> {cout:<4} stride {stride}", unit.name);
     }
     if whole {
-        println!("decoder, classifier: valid; every name in the file is used");
+        println!("heads: valid; every name in the file is used");
         return Ok(ExitCode::SUCCESS);
     }
     // What lies outside the encoder is not yet read by this version: say so rather than
