@@ -284,18 +284,9 @@ impl<'a> WeightReader<'a> {
             running_var: part("running_var"),
             eps: 1e-5,
         };
-        if let Some(c) = bn
-            .running_var
-            .iter()
-            .position(|&v| !(v as f64 + bn.eps > 0.0))
-        {
-            self.invalid(
-                &format!("{prefix}.running_var"),
-                format!(
-                    "channel {c} is {} (a variance must be >= 0)",
-                    bn.running_var[c]
-                ),
-            );
+        // The same check the folding applies, recorded here once with the tensor's name.
+        if let Err(e) = crate::ops::normalization::batch_norm_affine(&bn) {
+            self.invalid(&format!("{prefix}.running_var"), e.to_string());
         }
         bn
     }

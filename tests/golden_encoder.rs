@@ -2,18 +2,15 @@
 //! float64), layer by layer, on the GPU backend (the test adapter) and on the CPU reference.
 //!
 //! Tolerance, per stored tensor: max-abs error vs the float64 reference at most 4x PyTorch's
-//! own float32 error on the same case (`torch_float32_vs_reference_max_abs_per_tensor`).
+//! own float32 error on the same case ([`Fixture::check`]).
 
 mod common;
 
-use common::fixtures::{self, Fixture, data_bn_as_nctv};
+use common::fixtures::{self, Fixture};
 use common::gpu;
 use mmgcn::backend::{Backend, Cpu};
 use mmgcn::graph::Graph;
 use mmgcn::model::{MotionEncoder, Taps};
-use mmgcn_reference::ErrorStats;
-
-const RATIO: f64 = 4.0;
 
 fn check_encoder<B: Backend>(b: &B, f: &Fixture) {
     let model = MotionEncoder::load_encoder_only(&f.weights, b, &Graph::bimacs()).unwrap();
@@ -22,33 +19,12 @@ fn check_encoder<B: Backend>(b: &B, f: &Fixture) {
     model.forward(b, &motion, &mut taps).unwrap();
     let mut worst: f64 = 0.0;
     for (name, t) in &taps.tensors {
-        let got = b.download(t).unwrap();
-        let key = format!("act.{name}");
-        let want = if name == "data_bn" {
-            data_bn_as_nctv(f.tensor(&key), 3, 26)
-        } else {
-            f.tensor(&key).clone()
-        };
-        assert_eq!(got.shape(), want.shape(), "{}: {key} shape", f.name);
-        let e = ErrorStats::between(got.data(), want.data());
-        let torch = f.torch_err[&key];
-        let ratio = e.max_abs / torch;
+        let ratio = f.check(
+            &b.describe(),
+            &format!("act.{name}"),
+            &b.download(t).unwrap(),
+        );
         worst = worst.max(ratio);
-        eprintln!(
-            "{} {} {key}: max abs {:.3e}, rel {:.3e}, torch f32 {:.3e}, ratio {ratio:.3}",
-            f.name,
-            b.describe(),
-            e.max_abs,
-            e.rel,
-            torch
-        );
-        assert!(
-            e.non_finite == 0 && ratio <= RATIO,
-            "{} on {}: {key} max abs {:.3e} is {ratio:.2}x PyTorch's f32 error {torch:.3e}",
-            f.name,
-            b.describe(),
-            e.max_abs
-        );
     }
     assert_eq!(taps.tensors.len(), 11, "data_bn and ten units checked");
     eprintln!("{} {}: worst ratio {worst:.3}", f.name, b.describe());

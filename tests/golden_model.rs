@@ -4,38 +4,11 @@
 
 mod common;
 
-use common::fixtures::{self, Fixture, data_bn_as_nctv};
+use common::fixtures::{self, Fixture};
 use common::gpu;
 use mmgcn::backend::{Backend, Cpu};
 use mmgcn::graph::Graph;
 use mmgcn::model::{Pgcn, Taps, Tfgcn};
-use mmgcn_reference::ErrorStats;
-
-const RATIO: f64 = 4.0;
-
-/// Compares one produced tensor with the fixture's; returns the ratio to PyTorch's error.
-fn compare(f: &Fixture, who: &str, key: &str, got: &mmgcn::HostTensor) -> f64 {
-    let want = if key == "act.data_bn" {
-        data_bn_as_nctv(f.tensor(key), 3, 26)
-    } else {
-        f.tensor(key).clone()
-    };
-    assert_eq!(got.shape(), want.shape(), "{}: {key} shape", f.name);
-    let e = ErrorStats::between(got.data(), want.data());
-    let torch = f.torch_err[key];
-    let ratio = e.max_abs / torch;
-    eprintln!(
-        "{} {who} {key}: max abs {:.3e}, rel {:.3e}, torch f32 {torch:.3e}, ratio {ratio:.3}",
-        f.name, e.max_abs, e.rel
-    );
-    assert!(
-        e.non_finite == 0 && ratio <= RATIO,
-        "{} on {who}: {key} max abs {:.3e} is {ratio:.2}x PyTorch's f32 error {torch:.3e}",
-        f.name,
-        e.max_abs
-    );
-    ratio
-}
 
 /// Runs `forward` (a loaded model's) on the fixture's motion and checks logits and every
 /// stored activation.
@@ -51,11 +24,11 @@ fn check<B: Backend>(
     for (name, t) in &taps.tensors {
         let key = format!("act.{name}");
         if f.torch_err.contains_key(&key) {
-            compare(f, &b.describe(), &key, &b.download(t).unwrap());
+            f.check(&b.describe(), &key, &b.download(t).unwrap());
             checked += 1;
         }
     }
-    compare(f, &b.describe(), "logits", &b.download(&logits).unwrap());
+    f.check(&b.describe(), "logits", &b.download(&logits).unwrap());
     // Every stored activation of the fixture was produced and checked.
     let stored = f.torch_err.keys().filter(|k| k.starts_with("act.")).count();
     assert_eq!(

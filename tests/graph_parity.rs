@@ -181,7 +181,7 @@ fn narrow_and_concat_are_exact() {
             .narrow_channels(&t[0], start, len));
     }
     compare!(
-        "concat of narrowed".to_string(),
+        "concat of narrowed",
         &g,
         &[&a, &b],
         0.0,

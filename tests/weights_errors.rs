@@ -364,3 +364,19 @@ fn whole_tfgcn_loading_checks_every_name_and_the_model_kind() {
         .to_string();
     assert!(msg.ends_with("holds a PGCN checkpoint, not TFGCN"), "{msg}");
 }
+
+#[test]
+fn a_negative_batch_norm_variance_is_reported_once_by_name() {
+    let mut t = tiny_pgcn_tensors();
+    let name = "l2.tcn1.bn.running_var";
+    let mut var = HostTensor::new([8], vec![1.0; 8]);
+    var.data_mut()[3] = -1.0;
+    t.insert(name.into(), (Dtype::F32, vec![8], f32_bytes(&var)));
+    let problems = load_problems(&serialize(&t), &Graph::bimacs());
+    assert_eq!(problems.len(), 1, "{problems:#?}");
+    let text = problems[0].to_string();
+    assert!(
+        text.starts_with("`l2.tcn1.bn.running_var`: ") && text.contains("running_var[3] + eps"),
+        "{text}"
+    );
+}

@@ -5,13 +5,6 @@
 
 use crate::HostTensor;
 
-fn dims4(x: &HostTensor, what: &str) -> [usize; 4] {
-    match *x.shape() {
-        [n, c, t, v] => [n, c, t, v],
-        _ => panic!("{what}: expected (N, C, T, V), found {:?}", x.shape()),
-    }
-}
-
 /// PGCN's data-dependent adjacency, one per subset i:
 /// `out[n, i, v, w] = sigmoid(coef[i] * S / (Ce*T)) + adj[i, v, w]` with
 /// `S = sum_{c, t} a_i[n, c, t, v] * b_i[n, c, t, w]`.
@@ -19,7 +12,7 @@ fn dims4(x: &HostTensor, what: &str) -> [usize; 4] {
 /// proj: (N, 2*S*Ce, T, V) holding a_0..a_{S-1} then b_0..b_{S-1}, Ce channels each;
 /// coef: S scalars; adj: (S, V, V) (the fixed A plus the learned PA). Out: (N, S, V, V).
 pub fn pgcn_attention(proj: &HostTensor, coef: &[f32], adj: &HostTensor) -> HostTensor {
-    let [n, c2, t, v] = dims4(proj, "pgcn_attention");
+    let [n, c2, t, v] = proj.dims4("pgcn_attention");
     let s = coef.len();
     assert!(
         s > 0 && c2 % (2 * s) == 0,
@@ -52,8 +45,8 @@ pub fn pgcn_attention(proj: &HostTensor, coef: &[f32], adj: &HostTensor) -> Host
 ///
 /// x: (N, C, T, V); adj: (N, S, V, V). Out: (N, S*C, T, V).
 pub fn graph_aggregate(x: &HostTensor, adj: &HostTensor) -> HostTensor {
-    let [n, c, t, v] = dims4(x, "graph_aggregate");
-    let [an, s, av, aw] = dims4(adj, "graph_aggregate adj");
+    let [n, c, t, v] = x.dims4("graph_aggregate");
+    let [an, s, av, aw] = adj.dims4("graph_aggregate adj");
     assert!(
         an == n && av == v && aw == v,
         "graph_aggregate: adj {:?}",
@@ -80,7 +73,7 @@ pub fn graph_aggregate(x: &HostTensor, adj: &HostTensor) -> HostTensor {
 /// proj: (N, 2*S*R, 1, V) (the time-mean projections conv1 of every subset, then conv2).
 /// Out: (N, S*R, 1, V*V).
 pub fn ctr_relation(proj: &HostTensor, subsets: usize) -> HostTensor {
-    let [n, c2, one, v] = dims4(proj, "ctr_relation");
+    let [n, c2, one, v] = proj.dims4("ctr_relation");
     assert!(
         one == 1 && c2 % (2 * subsets) == 0,
         "ctr_relation: {:?}",
@@ -111,7 +104,7 @@ pub fn ctr_aggregate(
     residual: Option<&HostTensor>,
     relu: bool,
 ) -> HostTensor {
-    let [n, sc, t, v] = dims4(x3, "ctr_aggregate");
+    let [n, sc, t, v] = x3.dims4("ctr_aggregate");
     let s = pa.shape()[0];
     let c = sc / s;
     assert_eq!(adj.shape(), [n, sc, 1, v * v], "ctr_aggregate: adj");

@@ -2,13 +2,6 @@
 
 use crate::HostTensor;
 
-fn dims4(x: &HostTensor, what: &str) -> [usize; 4] {
-    match *x.shape() {
-        [n, c, t, v] => [n, c, t, v],
-        _ => panic!("{what}: expected (N, C, T, V), found {:?}", x.shape()),
-    }
-}
-
 /// K x 1 max pooling along T with stride and padding; padded frames never win (PyTorch pads
 /// max pooling with -inf). x: (N, C, T, V) -> (N, C, (T + 2p - K) / s + 1, V).
 pub fn max_pool_temporal(
@@ -17,7 +10,7 @@ pub fn max_pool_temporal(
     stride: usize,
     padding: usize,
 ) -> HostTensor {
-    let [n, c, t, v] = dims4(x, "max_pool_temporal");
+    let [n, c, t, v] = x.dims4("max_pool_temporal");
     let to = (t + 2 * padding - kernel) / stride + 1;
     HostTensor::from_fn([n, c, to, v], |idx| {
         let vv = idx % v;
@@ -42,7 +35,7 @@ pub fn adaptive_bin(i: usize, o: usize, n: usize) -> (usize, usize) {
 /// Adaptive average pooling over (T, V) to (To, Vo), bins as [`adaptive_bin`] (they overlap
 /// when the output does not divide the input; outputs larger than inputs repeat inputs).
 pub fn adaptive_avg_pool(x: &HostTensor, out_t: usize, out_v: usize) -> HostTensor {
-    let [n, c, t, v] = dims4(x, "adaptive_avg_pool");
+    let [n, c, t, v] = x.dims4("adaptive_avg_pool");
     HostTensor::from_fn([n, c, out_t, out_v], |idx| {
         let ov = idx % out_v;
         let ot = (idx / out_v) % out_t;

@@ -51,6 +51,15 @@ impl HostTensor {
         }
     }
 
+    /// The shape as (N, C, T, V); panics (naming `what`) on another rank: the ops call it on
+    /// shapes their callers have checked.
+    pub fn dims4(&self, what: &str) -> [usize; 4] {
+        match *self.shape() {
+            [n, c, t, v] => [n, c, t, v],
+            _ => panic!("{what}: expected (N, C, T, V), found {:?}", self.shape()),
+        }
+    }
+
     pub fn shape(&self) -> &[usize] {
         &self.shape
     }

@@ -3,24 +3,13 @@
 //! encoder output with the upsampled global features.
 
 use super::Taps;
-use super::layers::{Conv, conv_dims, conv_unit};
+use super::layers::{Conv, conv_dims, conv_unit, pointwise_spec, some};
 use crate::backend::Backend;
 use crate::error::Result;
 use crate::ops::Activation;
 use crate::ops::conv::Pointwise;
 use crate::ops::resize::Resize;
 use crate::weights::WeightReader;
-
-/// Unwraps an `Option` inside a loader returning `Result<Option<_>>`.
-macro_rules! some {
-    ($e:expr) => {
-        match $e {
-            Some(v) => v,
-            None => return Ok(None),
-        }
-    };
-}
-pub(crate) use some;
 
 /// MobileNetV2's linear bottleneck: 1x1 expand (BN, ReLU), 1x1 (BN, ReLU), 1x1 project (bias,
 /// BN), plus the input when widths agree. Names `{p}.block.0..2.conv.{0,1}`.
@@ -48,8 +37,6 @@ impl<B: Backend> LinearBottleneck<B> {
             false,
             Activation::Relu
         )?);
-        let dims = some!(conv_dims(r, &format!("{p}.block.2.conv.0")));
-        let cin = some!(conv_dims(r, &format!("{p}.block.0.conv.0")))[1];
         let project = some!(conv_unit(
             r,
             b,
@@ -58,10 +45,10 @@ impl<B: Backend> LinearBottleneck<B> {
             Activation::None
         )?);
         Ok(Some(Self {
+            shortcut: project.widths().1 == expand.widths().0,
             expand,
             mid,
             project,
-            shortcut: dims[0] == cin,
         }))
     }
 
@@ -163,9 +150,8 @@ impl<B: Backend> GlobalFeatureExtractor<B> {
             stages.push(some!(load_stage(r, b, &format!("{p}.bottleneck{i}"))?));
         }
         let ppm = some!(PyramidPooling::load(r, b, &format!("{p}.ppm"), bins)?);
-        let d = some!(conv_dims(r, &format!("{p}.res")));
-        let host =
-            super::layers::pointwise_spec(&format!("{p}.res"), true, None, d[0], d[1]).read(r);
+        let [cout, cin, ..] = some!(conv_dims(r, &format!("{p}.res")));
+        let host = pointwise_spec(&format!("{p}.res"), true, None, cout, cin).read(r);
         Ok(Some(Self {
             name: p.to_string(),
             stages,

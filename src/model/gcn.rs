@@ -8,29 +8,17 @@
 
 use mmgcn_reference::HostTensor;
 
-use super::layers::{Conv, HostConv, Residual, pointwise_spec};
+use super::layers::{Conv, HostConv, Residual, bn_affine, conv_dims, pointwise_spec};
 use crate::backend::Backend;
 use crate::error::Result;
 use crate::ops::Activation;
 use crate::ops::conv::{Pointwise, Temporal};
-use crate::ops::normalization::batch_norm_affine;
 use crate::weights::WeightReader;
 
-/// Reads `(Cout, Cin)` of a 1x1 conv weight stored as (Cout, Cin, 1, 1).
+/// `(Cout, Cin)` of the conv `name` (its 1x1 shape is checked when it is read).
 fn widths(r: &mut WeightReader, name: &str) -> Option<(usize, usize)> {
-    match r
-        .shape(name, "a 1x1 conv weight (Cout, Cin, 1, 1)")?
-        .as_slice()
-    {
-        &[cout, cin, 1, 1] => Some((cout, cin)),
-        other => {
-            r.invalid(
-                name,
-                format!("expected a 1x1 conv weight (Cout, Cin, 1, 1), found {other:?}"),
-            );
-            None
-        }
-    }
+    let [cout, cin, ..] = conv_dims(r, name)?;
+    Some((cout, cin))
 }
 
 /// The residual of `unit_gcn`: identity when the widths agree, else a 1x1 conv with bias and
@@ -81,8 +69,8 @@ impl<B: Backend> AttentionGcn<B> {
     ) -> Result<Option<Self>> {
         let (s, v) = (graph.shape()[0], graph.shape()[1]);
         let (Some((cout, cin)), Some((ce, _))) = (
-            widths(r, &format!("{prefix}.conv_d.0.weight")),
-            widths(r, &format!("{prefix}.conv_a.0.weight")),
+            widths(r, &format!("{prefix}.conv_d.0")),
+            widths(r, &format!("{prefix}.conv_a.0")),
         ) else {
             r.skip_prefix(prefix);
             return Ok(None);
@@ -115,21 +103,11 @@ impl<B: Backend> AttentionGcn<B> {
                 .map(|c| c.bias.as_ref().map_or(0.0, |b| b.data()[o] as f64))
                 .sum::<f64>() as f32
         });
-        let bn = r.batch_norm(&format!("{prefix}.bn"), cout);
-        // A bad variance is already recorded by the reader; the identity keeps loading going.
-        let (scale, shift) =
-            batch_norm_affine(&bn).unwrap_or_else(|_| (vec![1.0; cout], vec![0.0; cout]));
-        let mixed = HostConv {
+        let mix = HostConv {
             w,
             bias: Some(bias),
         }
-        .scaled(&scale.iter().map(|&s| s as f64).collect::<Vec<_>>());
-        let mix = HostConv {
-            bias: mixed
-                .bias
-                .map(|b| HostTensor::from_fn([cout], |o| b.data()[o] + shift[o])),
-            w: mixed.w,
-        };
+        .fold_bn(r, &format!("{prefix}.bn"));
         let relu = Pointwise {
             act: Activation::Relu,
             ..Default::default()
@@ -190,8 +168,8 @@ impl<B: Backend> CtrGcn<B> {
     ) -> Result<Option<Self>> {
         let (s, v) = (graph.shape()[0], graph.shape()[1]);
         let (Some((cout, cin)), Some((rel, _))) = (
-            widths(r, &format!("{prefix}.convs.0.conv3.weight")),
-            widths(r, &format!("{prefix}.convs.0.conv1.weight")),
+            widths(r, &format!("{prefix}.convs.0.conv3")),
+            widths(r, &format!("{prefix}.convs.0.conv1")),
         ) else {
             r.skip_prefix(prefix);
             return Ok(None);
@@ -216,9 +194,7 @@ impl<B: Backend> CtrGcn<B> {
             .collect();
         let expand = HostConv::stack(&expand);
 
-        let bn = r.batch_norm(&format!("{prefix}.bn"), cout);
-        let (scale, shift) =
-            batch_norm_affine(&bn).unwrap_or_else(|_| (vec![1.0; cout], vec![0.0; cout]));
+        let (scale, shift) = bn_affine(r, &format!("{prefix}.bn"), cout);
         let scale: Vec<f64> = scale.iter().map(|&s| s as f64).collect();
         let value: Vec<HostConv> = (0..s)
             .map(|k| conv(r, k, 3, cout, cin).scaled(&scale))

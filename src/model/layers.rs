@@ -4,11 +4,23 @@
 use mmgcn_reference::HostTensor;
 
 use crate::backend::Backend;
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::ops::Activation;
-use crate::ops::conv::{Pointwise, Temporal};
-use crate::ops::normalization::fold_batch_norm;
+use crate::ops::conv::{NodeConv, Pointwise, Temporal};
+use crate::ops::normalization::{batch_norm_affine, fold_batch_norm};
 use crate::weights::WeightReader;
+
+/// Unwraps an `Option` inside a loader returning `Result<Option<_>>`: `None` means a name
+/// the block needs is missing (already recorded in the reader).
+macro_rules! some {
+    ($e:expr) => {
+        match $e {
+            Some(v) => v,
+            None => return Ok(None),
+        }
+    };
+}
+pub(crate) use some;
 
 /// A conv's weights on the host before upload: w (Cout, Cin/groups, K), bias (Cout).
 #[derive(Clone, Debug)]
@@ -43,6 +55,16 @@ impl HostConv {
         HostConv {
             w: HostTensor::new(shape, w),
             bias: any_bias.then(|| HostTensor::new([cout], b)),
+        }
+    }
+
+    /// Folds the BatchNorm under `prefix` (read from `r`) into this conv. A BatchNorm the
+    /// reader found invalid is already recorded; the conv is then returned unfolded.
+    pub fn fold_bn(self, r: &mut WeightReader, prefix: &str) -> HostConv {
+        let bn = r.batch_norm(prefix, self.cout());
+        match fold_batch_norm(&self.w, self.bias.as_ref(), &bn) {
+            Ok((w, b)) => HostConv { w, bias: Some(b) },
+            Err(_) => self,
         }
     }
 
@@ -84,18 +106,19 @@ impl ConvSpec<'_> {
         let bias = self
             .bias
             .then(|| r.tensor(&format!("{}.bias", self.conv), &[cout]));
-        let Some(bn_prefix) = self.bn else {
-            return HostConv { w, bias };
-        };
-        let bn = r.batch_norm(bn_prefix, cout);
-        match fold_batch_norm(&w, bias.as_ref(), &bn) {
-            Ok((w, b)) => HostConv { w, bias: Some(b) },
-            Err(e) => {
-                r.invalid(bn_prefix, e.to_string());
-                HostConv { w, bias }
-            }
+        let conv = HostConv { w, bias };
+        match self.bn {
+            Some(bn) => conv.fold_bn(r, bn),
+            None => conv,
         }
     }
+}
+
+/// The `(scale, shift)` of the BatchNorm under `prefix`, computed in f64 (identity when the
+/// reader found it invalid: that is recorded and loading fails at the end).
+pub fn bn_affine(r: &mut WeightReader, prefix: &str, channels: usize) -> (Vec<f32>, Vec<f32>) {
+    let bn = r.batch_norm(prefix, channels);
+    batch_norm_affine(&bn).unwrap_or_else(|_| (vec![1.0; channels], vec![0.0; channels]))
 }
 
 /// A 1x1 conv spec: `{conv}.weight` (Cout, Cin, 1, 1).
@@ -120,6 +143,8 @@ pub fn pointwise_spec<'a>(
 pub enum ConvKind {
     Pointwise(Pointwise),
     Temporal(Temporal),
+    /// K x V over all nodes, collapsing V (no residual).
+    Nodes(NodeConv),
 }
 
 /// A conv on a backend: weights resident, settings fixed at load.
@@ -128,6 +153,8 @@ pub struct Conv<B: Backend> {
     w: B::Tensor,
     bias: Option<B::Tensor>,
     kind: ConvKind,
+    /// (input channels, output channels).
+    widths: (usize, usize),
 }
 
 impl<B: Backend> Conv<B> {
@@ -138,19 +165,82 @@ impl<B: Backend> Conv<B> {
             .clone()
             .reshape([s[0], s[1] * s[2]])
             .expect("same size");
-        Ok(Self {
-            w: b.upload(&w)?,
-            bias: host.bias.as_ref().map(|h| b.upload(h)).transpose()?,
-            kind: ConvKind::Pointwise(p),
-        })
+        Self::new(b, &w, host, ConvKind::Pointwise(p), (s[1] * s[2], s[0]))
     }
 
     pub fn temporal(b: &B, host: &HostConv, p: Temporal) -> Result<Self> {
+        let s = host.w.shape();
+        Self::new(
+            b,
+            &host.w,
+            host,
+            ConvKind::Temporal(p),
+            (s[1] * p.groups, s[0]),
+        )
+    }
+
+    /// A conv as stored, (Cout, Cin/groups, K, Kv), zero padded by (K-1)/2 along T: a 1x1
+    /// conv, a K x 1 conv when Kv = 1, else a K x Kv conv that collapses the Kv nodes. `host.w` is
+    /// (Cout, Cin/groups, K*Kv).
+    pub fn from_stored(
+        b: &B,
+        host: &HostConv,
+        [cout, cin, k, kv]: [usize; 4],
+        groups: usize,
+        act: Activation,
+    ) -> Result<Self> {
+        let padding = (k - 1) / 2;
+        if k == 1 && kv == 1 && groups == 1 {
+            return Self::pointwise(
+                b,
+                host,
+                Pointwise {
+                    act,
+                    ..Default::default()
+                },
+            );
+        }
+        if kv == 1 {
+            let p = Temporal {
+                padding,
+                groups,
+                act,
+                ..Default::default()
+            };
+            return Self::temporal(b, host, p);
+        }
+        let w = host
+            .w
+            .clone()
+            .reshape([cout, cin, k, kv])
+            .expect("same size");
+        let p = NodeConv {
+            padding,
+            groups,
+            act,
+            ..Default::default()
+        };
+        Self::new(b, &w, host, ConvKind::Nodes(p), (cin * groups, cout))
+    }
+
+    fn new(
+        b: &B,
+        w: &HostTensor,
+        host: &HostConv,
+        kind: ConvKind,
+        widths: (usize, usize),
+    ) -> Result<Self> {
         Ok(Self {
-            w: b.upload(&host.w)?,
+            w: b.upload(w)?,
             bias: host.bias.as_ref().map(|h| b.upload(h)).transpose()?,
-            kind: ConvKind::Temporal(p),
+            kind,
+            widths,
         })
+    }
+
+    /// (input channels, output channels).
+    pub fn widths(&self) -> (usize, usize) {
+        self.widths
     }
 
     /// The conv, with an optional residual added before its activation.
@@ -158,6 +248,10 @@ impl<B: Backend> Conv<B> {
         match self.kind {
             ConvKind::Pointwise(p) => b.pointwise_conv(x, &self.w, self.bias.as_ref(), residual, p),
             ConvKind::Temporal(p) => b.temporal_conv(x, &self.w, self.bias.as_ref(), residual, p),
+            ConvKind::Nodes(p) => match residual {
+                None => b.node_conv(x, &self.w, self.bias.as_ref(), p),
+                Some(_) => Err(Error::param("node_conv", "takes no residual")),
+            },
         }
     }
 
@@ -166,6 +260,7 @@ impl<B: Backend> Conv<B> {
         match &mut self.kind {
             ConvKind::Pointwise(p) => p.act = act,
             ConvKind::Temporal(p) => p.act = act,
+            ConvKind::Nodes(p) => p.act = act,
         }
         self
     }
@@ -190,12 +285,54 @@ impl<B: Backend> Residual<B> {
     }
 }
 
-/// The stored shape of `{prefix}.weight` of a conv, or `None` (recorded) when missing.
-pub fn conv_dims(r: &mut WeightReader, prefix: &str) -> Option<Vec<usize>> {
-    r.shape(
-        &format!("{prefix}.weight"),
-        "a conv weight (Cout, Cin/groups, K, Kv)",
-    )
+/// The stored (Cout, Cin/groups, K, Kv) of `{prefix}.weight`, or `None` when it is missing
+/// or not 4-D (both recorded in `r`).
+pub fn conv_dims(r: &mut WeightReader, prefix: &str) -> Option<[usize; 4]> {
+    let name = format!("{prefix}.weight");
+    let shape = r.shape(&name, "a conv weight (Cout, Cin/groups, K, Kv)")?;
+    match <[usize; 4]>::try_from(shape.as_slice()) {
+        Ok(d) if !d.contains(&0) => Some(d),
+        _ => {
+            r.invalid(
+                &name,
+                format!("expected a conv weight (Cout, Cin/groups, K, Kv), found {shape:?}"),
+            );
+            None
+        }
+    }
+}
+
+/// A conv read at the shape it is stored in, `{conv}.weight` (Cout, Cin/g, K, Kv), with its
+/// bias and BatchNorm when asked: the conv as (Cout, Cin/g, K*Kv) and the stored dims.
+pub fn stored_conv(
+    r: &mut WeightReader,
+    conv: &str,
+    bias: bool,
+    bn: Option<&str>,
+) -> Option<(HostConv, [usize; 4])> {
+    let d = conv_dims(r, conv)?;
+    let [cout, cin, k, kv] = d;
+    let host = ConvSpec {
+        conv,
+        bias,
+        bn,
+        shape: [cout, cin, k * kv],
+        kernel: [k, kv],
+    }
+    .read(r);
+    Some((host, d))
+}
+
+/// [`stored_conv`] then [`Conv::from_stored`]: a conv of whatever kernel the checkpoint holds.
+pub fn load_stored<B: Backend>(
+    r: &mut WeightReader,
+    b: &B,
+    (conv, bias, bn): (&str, bool, Option<&str>),
+    groups: usize,
+    act: Activation,
+) -> Result<Option<Conv<B>>> {
+    let (host, dims) = some!(stored_conv(r, conv, bias, bn));
+    Ok(Some(Conv::from_stored(b, &host, dims, groups, act)?))
 }
 
 /// The authors' `conv_unit` as a 1x1 conv: `{prefix}.conv.0` (bias when `bias`), BatchNorm
@@ -212,7 +349,7 @@ pub fn conv_unit<B: Backend>(
         r.skip_prefix(prefix);
         return Ok(None);
     };
-    let (cout, cin) = (d[0], d.get(1).copied().unwrap_or(1));
+    let [cout, cin, ..] = d;
     let host = pointwise_spec(&conv, bias, Some(&format!("{prefix}.conv.1")), cout, cin).read(r);
     Ok(Some(Conv::pointwise(
         b,

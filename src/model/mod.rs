@@ -73,6 +73,12 @@ impl ModelKind {
         }
     }
 
+    /// Whether `name` belongs to `data_bn` or to one of the ten encoder units.
+    pub fn in_encoder(self, name: &str) -> bool {
+        let prefix = self.encoder_prefix();
+        name.starts_with("data_bn.") || name.strip_prefix(prefix).is_some_and(is_unit_name)
+    }
+
     /// Where the ten encoder units live in the state dict.
     pub fn encoder_prefix(self) -> &'static str {
         match self {
@@ -170,14 +176,8 @@ impl<B: Backend> MotionEncoder<B> {
         let kind = ModelKind::recognise(file)?;
         let mut r = WeightReader::new(file);
         let m = Self::read(&mut r, b, kind, graph)?;
-        let prefix = kind.encoder_prefix();
-        r.finish_within(|n| {
-            n.starts_with("data_bn.") || (n.starts_with(prefix) && is_unit_name(&n[prefix.len()..]))
-        })?;
-        m.ok_or_else(|| Error::Invalid {
-            what: file.origin().to_string(),
-            message: "the encoder could not be built".into(),
-        })
+        r.finish_within(|n| kind.in_encoder(n))?;
+        built(file, m)
     }
 
     /// motion (N, 3, T, V, 1) -> the encoder outputs; taps get `data_bn` (as (N, C, T, V)) and
@@ -192,6 +192,27 @@ impl<B: Backend> MotionEncoder<B> {
         taps.record("data_bn", &x);
         self.encoder.forward(b, &x, taps)
     }
+}
+
+/// A reader for `file`, which must hold a `want` checkpoint (else an error naming both).
+pub(crate) fn reader_for(file: &WeightFile, want: ModelKind) -> Result<WeightReader<'_>> {
+    let kind = ModelKind::recognise(file)?;
+    if kind != want {
+        return Err(Error::Invalid {
+            what: file.origin().to_string(),
+            message: format!("holds a {kind} checkpoint, not {want}"),
+        });
+    }
+    Ok(WeightReader::new(file))
+}
+
+/// What a loader built, after its reader finished without problems: every part is then
+/// present (a part is `None` only when a name it needs is missing, which `finish` reports).
+pub(crate) fn built<T>(file: &WeightFile, parts: Option<T>) -> Result<T> {
+    parts.ok_or_else(|| Error::Invalid {
+        what: file.origin().to_string(),
+        message: "the model could not be built".into(),
+    })
 }
 
 /// `l1.` .. `l10.` at the start of a name.

@@ -4,7 +4,9 @@
 //! - [`MultiScaleTemporal`] is TFGCN's `MultiScale_TemporalConv`: dilated K x 1 branches, a
 //!   max-pool branch and a 1x1 branch, each Cout/branches channels, concatenated.
 
-use super::layers::{Conv, ConvSpec, HostConv, pointwise_spec};
+use mmgcn_reference::HostTensor;
+
+use super::layers::{Conv, ConvSpec, HostConv, bn_affine, conv_dims, pointwise_spec};
 use crate::backend::Backend;
 use crate::error::Result;
 use crate::ops::Activation;
@@ -30,12 +32,10 @@ impl<B: Backend> TemporalConvUnit<B> {
         channels: usize,
         stride: usize,
     ) -> Result<Option<Self>> {
-        let name = format!("{prefix}.conv.weight");
-        let Some(shape) = r.shape(&name, "a K x 1 conv weight (C, C, K, 1)") else {
+        let Some([_, _, k, _]) = conv_dims(r, &format!("{prefix}.conv")) else {
             r.skip_prefix(prefix);
             return Ok(None);
         };
-        let k = shape.get(2).copied().unwrap_or(1);
         let host = ConvSpec {
             conv: &format!("{prefix}.conv"),
             bias: true,
@@ -87,35 +87,18 @@ impl<B: Backend> MultiScaleTemporal<B> {
         stride: usize,
     ) -> Result<Option<Self>> {
         let d = DILATIONS.len();
-        let first = format!("{prefix}.branches.0.0.conv.0.weight");
-        let Some(shape) = r.shape(&first, "a 1x1 conv weight (Cb, C, 1, 1)") else {
+        let Some([cb, ..]) = conv_dims(r, &format!("{prefix}.branches.0.0.conv.0")) else {
             r.skip_prefix(prefix);
             return Ok(None);
         };
-        let cb = shape[0];
         let br = |j: usize, rest: &str| format!("{prefix}.branches.{j}.{rest}");
-        let mut firsts: Vec<HostConv> = (0..d)
+        // The first 1x1 of each dilated branch and of the max-pool branch (index d).
+        let firsts: Vec<HostConv> = (0..=d)
             .map(|j| {
-                pointwise_spec(
-                    &br(j, "0.conv.0"),
-                    false,
-                    Some(&br(j, "0.conv.1")),
-                    cb,
-                    channels,
-                )
-                .read(r)
+                let conv = br(j, "0.conv.0");
+                pointwise_spec(&conv, false, Some(&br(j, "0.conv.1")), cb, channels).read(r)
             })
             .collect();
-        firsts.push(
-            pointwise_spec(
-                &br(d, "0.conv.0"),
-                false,
-                Some(&br(d, "0.conv.1")),
-                cb,
-                channels,
-            )
-            .read(r),
-        );
         let reduce = Conv::pointwise(
             b,
             &HostConv::stack(&firsts),
@@ -127,13 +110,8 @@ impl<B: Backend> MultiScaleTemporal<B> {
         let mut dilated = Vec::with_capacity(d);
         for (j, &dil) in DILATIONS.iter().enumerate() {
             let name = br(j, "1.conv.0");
-            let k = r
-                .shape(
-                    &format!("{name}.weight"),
-                    "a K x 1 conv weight (Cb, Cb, K, 1)",
-                )
-                .and_then(|s| s.get(2).copied())
-                .unwrap_or(5);
+            // A missing weight is recorded; the authors' kernel 5 keeps loading going.
+            let k = conv_dims(r, &name).map_or(5, |d| d[2]);
             let host = ConvSpec {
                 conv: &name,
                 bias: false,
@@ -151,9 +129,7 @@ impl<B: Backend> MultiScaleTemporal<B> {
             };
             dilated.push(Conv::temporal(b, &host, p)?);
         }
-        let bn = r.batch_norm(&br(d, "2"), cb);
-        let (scale, shift) = crate::ops::normalization::batch_norm_affine(&bn)
-            .unwrap_or_else(|_| (vec![1.0; cb], vec![0.0; cb]));
+        let (scale, shift) = bn_affine(r, &br(d, "2"), cb);
         let point = pointwise_spec(
             &br(d + 1, "conv.0"),
             true,
@@ -171,8 +147,8 @@ impl<B: Backend> MultiScaleTemporal<B> {
                 padding: 1,
             },
             pool_bn: (
-                b.upload(&mmgcn_reference::HostTensor::new([cb], scale))?,
-                b.upload(&mmgcn_reference::HostTensor::new([cb], shift))?,
+                b.upload(&HostTensor::new([cb], scale))?,
+                b.upload(&HostTensor::new([cb], shift))?,
             ),
             point: Conv::pointwise(
                 b,

@@ -2,11 +2,11 @@
 
 use super::classifier::Classifier;
 use super::decoder::Decoder;
-use super::{ModelKind, MotionEncoder, Taps};
+use super::{ModelKind, MotionEncoder, Taps, built, reader_for};
 use crate::backend::Backend;
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::graph::Graph;
-use crate::weights::{WeightFile, WeightReader};
+use crate::weights::WeightFile;
 
 #[derive(Clone, Debug)]
 pub struct Tfgcn<B: Backend> {
@@ -19,29 +19,20 @@ impl<B: Backend> Tfgcn<B> {
     /// Loads every name of a TFGCN checkpoint; anything missing, misshapen or unused is an
     /// error listing all of them.
     pub fn load(file: &WeightFile, b: &B, graph: &Graph) -> Result<Self> {
-        let kind = ModelKind::recognise(file)?;
-        if kind != ModelKind::Tfgcn {
-            return Err(Error::Invalid {
-                what: file.origin().to_string(),
-                message: format!("holds a {kind} checkpoint, not TFGCN"),
-            });
-        }
-        let mut r = WeightReader::new(file);
-        let motion = MotionEncoder::read(&mut r, b, kind, graph)?;
+        let mut r = reader_for(file, ModelKind::Tfgcn)?;
+        let motion = MotionEncoder::read(&mut r, b, ModelKind::Tfgcn, graph)?;
         let decoder = Decoder::load(&mut r, b, "decoder")?;
         let classifier = Classifier::load(&mut r, b, "classifier")?;
         r.finish()?;
-        match (motion, decoder, classifier) {
-            (Some(motion), Some(decoder), Some(classifier)) => Ok(Self {
+        let parts = motion.zip(decoder).zip(classifier);
+        built(
+            file,
+            parts.map(|((motion, decoder), classifier)| Self {
                 motion,
                 decoder,
                 classifier,
             }),
-            _ => Err(Error::Invalid {
-                what: file.origin().to_string(),
-                message: "the model could not be built".into(),
-            }),
-        }
+        )
     }
 
     /// motion (N, 3, T, V, 1) -> logits (N, classes, T).

@@ -420,10 +420,7 @@ pub fn node_conv(
         p.stride,
         p.padding,
         p.groups,
-    ]
-    .into_iter()
-    .map(|d| u32_of(OP, "dimension", d))
-    .collect::<Result<Vec<_>>>()?;
+    ];
     let unused = (ctx.unused_binding(), 16);
     super::dispatch_elements(
         ctx,

@@ -2,7 +2,7 @@
 
 use mmgcn_reference::HostTensor;
 
-use super::nctv;
+use super::{dispatch_elements, nctv};
 use crate::device::{Context, Kernel};
 use crate::error::{Error, Result};
 use crate::tensor::GpuTensor;
@@ -102,22 +102,13 @@ pub fn sinusoidal_encoding(
         ));
     }
     let y = GpuTensor::uninit(ctx, OP, &out)?;
-    let len = (n * c * f * t * v) as u64;
-    if len > u32::MAX as u64 {
-        return Err(Error::Limit {
-            op: OP,
-            what: "elements",
-            needed: len,
-            limit: u32::MAX as u64,
-        });
-    }
-    let params = [len as u32, c as u32, f as u32, (t * v) as u32];
-    ctx.dispatch(
+    dispatch_elements(
+        ctx,
         &SINUSOIDAL,
         &[],
-        bytemuck::cast_slice(&params),
+        n * c * f * t * v,
+        &[c, f, t * v],
         &[x.binding(), scales.binding(), y.binding()],
-        ctx.grid_1d(OP, len.div_ceil(256))?,
     )?;
     Ok(y)
 }

@@ -111,10 +111,7 @@ pub fn graph_aggregate(ctx: &Context, x: &GpuTensor, adj: &GpuTensor) -> Result<
     let out = graph_aggregate_shape(x.shape(), adj.shape())?;
     let [n, c, t, v] = nctv(OP, "x", x.shape())?;
     let y = GpuTensor::uninit(ctx, OP, &out)?;
-    let params = [c, t, v, adj.shape()[1]]
-        .into_iter()
-        .map(|d| u32_of(OP, "dimension", d))
-        .collect::<Result<Vec<_>>>()?;
+    let params = [c, t, v, adj.shape()[1]];
     dispatch_elements(
         ctx,
         &GRAPH_AGGREGATE,
@@ -153,10 +150,7 @@ pub fn ctr_relation(ctx: &Context, proj: &GpuTensor, subsets: usize) -> Result<G
         &CTR_RELATION,
         &[],
         out.iter().product(),
-        &[
-            u32_of(OP, "channels", out[1])?,
-            u32_of(OP, "nodes", proj.shape()[3])?,
-        ],
+        &[out[1], proj.shape()[3]],
         &[proj.binding(), y.binding()],
     )?;
     Ok(y)
@@ -228,10 +222,7 @@ pub fn ctr_aggregate(
     let [n, c, t, v] = out;
     let s = pa.shape()[0];
     let y = GpuTensor::uninit(ctx, OP, &out)?;
-    let params = [c, t, v, s]
-        .into_iter()
-        .map(|d| u32_of(OP, "dimension", d))
-        .collect::<Result<Vec<_>>>()?;
+    let params = [c, t, v, s];
     let unused = (ctx.unused_binding(), 16);
     dispatch_elements(
         ctx,

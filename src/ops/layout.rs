@@ -1,6 +1,6 @@
 //! Layout ops: concatenation along channels and channel windows.
 
-use super::{dispatch_elements, u32_of};
+use super::dispatch_elements;
 use crate::device::{Context, Kernel};
 use crate::error::{Error, Result};
 use crate::tensor::GpuTensor;
@@ -45,12 +45,8 @@ fn copy_channels(
     y: &GpuTensor,
     (src, dst, count): (usize, usize, usize),
 ) -> Result<()> {
-    const OP: &str = "copy_channels";
     let rest: usize = x.shape()[2..].iter().product();
-    let params = [count, x.shape()[1], y.shape()[1], rest, src, dst]
-        .into_iter()
-        .map(|d| u32_of(OP, "dimension", d))
-        .collect::<Result<Vec<_>>>()?;
+    let params = [count, x.shape()[1], y.shape()[1], rest, src, dst];
     dispatch_elements(
         ctx,
         &COPY_CHANNELS,

@@ -76,11 +76,13 @@ pub(crate) fn dispatch_elements(
     kernel: &Kernel,
     constants: &[(&'static str, f64)],
     len: usize,
-    params: &[u32],
+    params: &[usize],
     bindings: &[(&wgpu::Buffer, u64)],
 ) -> Result<()> {
     let mut all = vec![u32_of(kernel.name, "elements", len)?];
-    all.extend_from_slice(params);
+    for &p in params {
+        all.push(u32_of(kernel.name, "a size parameter", p)?);
+    }
     all.resize(all.len().div_ceil(4) * 4, 0);
     ctx.dispatch(
         kernel,

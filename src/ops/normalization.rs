@@ -3,7 +3,7 @@
 
 use mmgcn_reference::{BatchNorm, HostTensor};
 
-use super::{Activation, nctv};
+use super::{Activation, dispatch_elements, nctv};
 use crate::device::{Context, Kernel};
 use crate::error::{Error, Result};
 use crate::tensor::GpuTensor;
@@ -140,23 +140,13 @@ pub fn channel_affine(
     let [_, c, t, v] = affine_shape(x.shape(), scale.shape(), shift.shape())?;
     let per_node = scale.shape().len() == 2;
     let y = GpuTensor::uninit(ctx, "channel_affine", x.shape())?;
-    let len = x.numel() as u32;
-    let params = [
-        len,
-        c as u32,
-        t as u32,
-        v as u32,
-        if per_node { v as u32 } else { 1 },
-        per_node as u32,
-        0,
-        0,
-    ];
-    ctx.dispatch(
+    dispatch_elements(
+        ctx,
         &AFFINE,
         &[("RELU", act.is_relu() as u8 as f64)],
-        bytemuck::cast_slice(&params),
+        x.numel(),
+        &[c, t, v, if per_node { v } else { 1 }, per_node as usize],
         &[x.binding(), scale.binding(), shift.binding(), y.binding()],
-        ctx.grid_1d("channel_affine", (len as u64).div_ceil(256))?,
     )?;
     Ok(y)
 }

@@ -1,7 +1,7 @@
 //! Pooling over (T, V): max pooling along T (TFGCN's max-pool branch) and adaptive average
 //! pooling with PyTorch's bin rule (time means, pyramid pooling, node resampling).
 
-use super::{dispatch_elements, nctv, u32_of};
+use super::{dispatch_elements, nctv};
 use crate::device::{Context, Kernel};
 use crate::error::{Error, Result};
 use crate::tensor::GpuTensor;
@@ -76,10 +76,7 @@ pub fn max_pool_temporal(
     let out = max_pool_shape(x.shape(), affine.map(|(a, b)| (a.shape(), b.shape())), p)?;
     let [_, c, t, v] = nctv(OP, "x", x.shape())?;
     let y = GpuTensor::uninit(ctx, OP, &out)?;
-    let params = [c, t, out[2], v, p.kernel, p.stride, p.padding]
-        .into_iter()
-        .map(|d| u32_of(OP, "dimension", d))
-        .collect::<Result<Vec<_>>>()?;
+    let params = [c, t, out[2], v, p.kernel, p.stride, p.padding];
     let unused = (ctx.unused_binding(), 16);
     dispatch_elements(
         ctx,
@@ -122,10 +119,7 @@ pub fn adaptive_avg_pool(
     const OP: &str = "adaptive_avg_pool";
     let out = adaptive_pool_shape(x.shape(), out_t, out_v)?;
     let y = GpuTensor::uninit(ctx, OP, &out)?;
-    let params = [x.shape()[2], x.shape()[3], out_t, out_v]
-        .into_iter()
-        .map(|d| u32_of(OP, "dimension", d))
-        .collect::<Result<Vec<_>>>()?;
+    let params = [x.shape()[2], x.shape()[3], out_t, out_v];
     dispatch_elements(
         ctx,
         &ADAPTIVE_AVG_POOL,

@@ -1,6 +1,6 @@
 //! Resizes over (T, V): bilinear with align_corners=True (TFGCN, MMGCN) and nearest (PGCN).
 
-use super::{dispatch_elements, nctv, u32_of};
+use super::{dispatch_elements, nctv};
 use crate::device::{Context, Kernel};
 use crate::error::{Error, Result};
 use crate::tensor::GpuTensor;
@@ -43,10 +43,7 @@ pub fn resize(
     const OP: &str = "resize";
     let out = resize_shape(x.shape(), out_t, out_v)?;
     let y = GpuTensor::uninit(ctx, OP, &out)?;
-    let params = [x.shape()[2], x.shape()[3], out_t, out_v]
-        .into_iter()
-        .map(|d| u32_of(OP, "dimension", d))
-        .collect::<Result<Vec<_>>>()?;
+    let params = [x.shape()[2], x.shape()[3], out_t, out_v];
     dispatch_elements(
         ctx,
         &RESIZE,

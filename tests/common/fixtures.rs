@@ -5,6 +5,7 @@ use std::path::{Path, PathBuf};
 
 use mmgcn::HostTensor;
 use mmgcn::weights::WeightFile;
+use mmgcn_reference::ErrorStats;
 
 use super::in_ci;
 
@@ -16,6 +17,10 @@ pub struct Fixture {
     pub torch_err: BTreeMap<String, f64>,
 }
 
+/// The golden tolerance: max-abs error vs the float64 reference at most this many times
+/// PyTorch's own float32 error on the same case and tensor.
+pub const RATIO: f64 = 4.0;
+
 impl Fixture {
     pub fn tensor(&self, name: &str) -> &HostTensor {
         &self
@@ -23,6 +28,32 @@ impl Fixture {
             .get(name)
             .unwrap_or_else(|| panic!("{}: no `{name}`", self.name))
             .tensor
+    }
+
+    /// Compares `got` with the stored tensor `key` (act.data_bn re-laid out as (N, C, T, V)),
+    /// prints both error measures and the ratio to PyTorch's f32 error, fails above [`RATIO`].
+    /// Returns the ratio.
+    pub fn check(&self, who: &str, key: &str, got: &HostTensor) -> f64 {
+        let want = if key == "act.data_bn" {
+            data_bn_as_nctv(self.tensor(key), 3, 26)
+        } else {
+            self.tensor(key).clone()
+        };
+        assert_eq!(got.shape(), want.shape(), "{}: {key} shape", self.name);
+        let e = ErrorStats::between(got.data(), want.data());
+        let torch = self.torch_err[key];
+        let ratio = e.max_abs / torch;
+        eprintln!(
+            "{} {who} {key}: max abs {:.3e}, rel {:.3e}, torch f32 {torch:.3e}, ratio {ratio:.3}",
+            self.name, e.max_abs, e.rel
+        );
+        assert!(
+            e.non_finite == 0 && ratio <= RATIO,
+            "{} on {who}: {key} max abs {:.3e} is {ratio:.2}x PyTorch's f32 error {torch:.3e}",
+            self.name,
+            e.max_abs
+        );
+        ratio
     }
 }
 

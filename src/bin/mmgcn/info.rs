@@ -157,19 +157,11 @@ pub fn weights(path: &Path) -> mmgcn::Result<ExitCode> {
     }
     // What lies outside the encoder is not yet read by this version: say so rather than
     // call the whole checkpoint valid.
-    let prefix = kind.encoder_prefix();
     let mut rest: BTreeMap<&str, usize> = BTreeMap::new();
-    for name in file.names() {
-        let top = name.split('.').next().unwrap_or(name);
-        let in_encoder = name.starts_with("data_bn.")
-            || (!prefix.is_empty() && name.starts_with(prefix))
-            || (prefix.is_empty()
-                && top
-                    .strip_prefix('l')
-                    .is_some_and(|n| n.parse::<usize>().is_ok()));
-        if !in_encoder {
-            *rest.entry(top).or_insert(0) += 1;
-        }
+    for name in file.names().filter(|n| !kind.in_encoder(n)) {
+        *rest
+            .entry(name.split('.').next().unwrap_or(name))
+            .or_insert(0) += 1;
     }
     if !rest.is_empty() {
         let list: Vec<String> = rest.iter().map(|(k, n)| format!("{k} ({n})")).collect();
