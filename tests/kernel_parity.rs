@@ -94,6 +94,8 @@ fn temporal_conv_matches_reference() {
         (2, 10, 17, 1, 10, 3, 1, 1, 1, 10), // depthwise 3x1
         (3, 6, 11, 5, 9, 3, 2, 2, 2, 3),    // groups of 3 outputs: blocks straddle groups
         (1, 8, 8, 26, 16, 3, 1, 1, 0, 2),   // no padding, groups of 8 (the shared path)
+        (2, 64, 19, 26, 64, 3, 1, 2, 2, 2), // groups of 32: 16 x 16 blocks inside one group
+        (1, 7, 40, 26, 35, 9, 2, 1, 4, 1),  // blocked path, Cout and T*V not multiples of 16
     ];
     for &(n, cin, t, v, cout, k, stride, dilation, padding, groups) in &cases {
         let x = random(&mut r, &[n, cin, t, v], 1.0);

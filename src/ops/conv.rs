@@ -15,10 +15,33 @@ const TEMPORAL: Kernel = Kernel {
     source: include_str!("../../kernels/temporal_conv.wgsl"),
     entry: "main",
 };
+const TEMPORAL_BLOCKED: Kernel = Kernel {
+    name: "temporal_conv_blocked",
+    source: include_str!("../../kernels/temporal_conv_blocked.wgsl"),
+    entry: "main",
+};
 
-/// Workgroup shape of both conv kernels: 8 x 8 invocations, each a 4 x 4 output block.
-const WG: (u32, u32) = (8, 8);
-const BLOCK: u32 = 4;
+/// How a conv kernel tiles its output: invocations per workgroup and the (output channels,
+/// columns) block each invocation accumulates.
+#[derive(Clone, Copy)]
+struct Tiling {
+    wg: (u32, u32),
+    block: (u32, u32),
+}
+
+/// `temporal_conv.wgsl`: 4 x 4 blocks, any groups (depthwise included).
+const TEMPORAL_TILING: Tiling = Tiling {
+    wg: (8, 8),
+    block: (4, 4),
+};
+/// The generated kernels (`tools/gen_pointwise_conv.py 16 16`, `tools/gen_temporal_conv.py
+/// 16 16`): 16 x 16 blocks. On lavapipe every storage load costs a loop over SIMD lanes, so
+/// FMAs per load decide the speed: the 256 -> 512 pointwise check ran at 0.77 GFLOP/s with
+/// 4 x 4 blocks, 1.47 with 8 x 8, 2.57 with 16 x 16 (first-use compile 1.8 s).
+const BLOCKED_TILING: Tiling = Tiling {
+    wg: (8, 2),
+    block: (16, 16),
+};
 
 /// A 1x1 convolution's settings: stride along T (the strided residual convs) and the
 /// activation applied after bias and residual.
@@ -168,21 +191,26 @@ pub fn temporal_shape(
     Ok(out)
 }
 
-fn conv_constants(bias: bool, residual: bool, act: Activation) -> [(&'static str, f64); 5] {
+fn conv_constants(
+    tiling: Tiling,
+    bias: bool,
+    residual: bool,
+    act: Activation,
+) -> [(&'static str, f64); 5] {
     [
-        ("WG_X", WG.0 as f64),
-        ("WG_Y", WG.1 as f64),
+        ("WG_X", tiling.wg.0 as f64),
+        ("WG_Y", tiling.wg.1 as f64),
         ("HAS_BIAS", bias as u8 as f64),
         ("HAS_RESIDUAL", residual as u8 as f64),
         ("RELU", act.is_relu() as u8 as f64),
     ]
 }
 
-fn conv_grid(out: [usize; 4]) -> [u32; 3] {
+fn conv_grid(tiling: Tiling, out: [usize; 4]) -> [u32; 3] {
     let cols = (out[2] * out[3]) as u32;
     [
-        cols.div_ceil(BLOCK * WG.0),
-        (out[1] as u32).div_ceil(BLOCK * WG.1),
+        cols.div_ceil(tiling.block.1 * tiling.wg.0),
+        (out[1] as u32).div_ceil(tiling.block.0 * tiling.wg.1),
         out[0] as u32,
     ]
 }
@@ -199,7 +227,7 @@ struct ConvOperands<'a> {
 /// constants, grid and the (N, Cin, Cout, Tin, Tout, V, ...) head of their params.
 fn record_conv(
     ctx: &Context,
-    kernel: &Kernel,
+    (kernel, tiling): (&Kernel, Tiling),
     out: [usize; 4],
     t: ConvOperands<'_>,
     extra: &[(&'static str, usize)],
@@ -225,7 +253,7 @@ fn record_conv(
     let unused = (ctx.unused_binding(), 16);
     ctx.dispatch(
         kernel,
-        &conv_constants(t.bias.is_some(), t.residual.is_some(), act),
+        &conv_constants(tiling, t.bias.is_some(), t.residual.is_some(), act),
         bytemuck::cast_slice(&params),
         &[
             t.x.binding(),
@@ -234,7 +262,7 @@ fn record_conv(
             t.residual.map_or(unused, |r| r.binding()),
             y.binding(),
         ],
-        conv_grid(out),
+        conv_grid(tiling, out),
     )?;
     Ok(y)
 }
@@ -242,7 +270,7 @@ fn record_conv(
 /// `y[n, o, t, v] = act(bias[o] + sum_c w[o, c] x[n, c, t*t_stride, v] + residual[n, o, t, v])`.
 ///
 /// x: (N, Cin, Tin, V); w: (Cout, Cin); bias: (Cout); residual and y: (N, Cout, ceil(Tin/t_stride), V).
-/// Kernel `kernels/pointwise_conv.wgsl` (4 x 4 register blocks).
+/// Kernel `kernels/pointwise_conv.wgsl` (16 x 16 register blocks).
 pub fn pointwise_conv(
     ctx: &Context,
     x: &GpuTensor,
@@ -260,7 +288,7 @@ pub fn pointwise_conv(
     )?;
     record_conv(
         ctx,
-        &POINTWISE,
+        (&POINTWISE, BLOCKED_TILING),
         out,
         ConvOperands {
             x,
@@ -277,7 +305,8 @@ pub fn pointwise_conv(
 ///
 /// x: (N, Cin, Tin, V); w: (Cout, Cin/groups, K); bias: (Cout); residual and y:
 /// (N, Cout, Tout, V). Covers the 9x1 convs, the dilated 5x1 branches and depthwise 3x1.
-/// Kernel `kernels/temporal_conv.wgsl` (4 x 4 register blocks).
+/// Kernels `kernels/temporal_conv_blocked.wgsl` (16 x 16 register blocks, when blocks of 16
+/// output channels stay in one group) and `kernels/temporal_conv.wgsl` (4 x 4, any groups).
 pub fn temporal_conv(
     ctx: &Context,
     x: &GpuTensor,
@@ -300,9 +329,15 @@ pub fn temporal_conv(
         ("padding", p.padding),
         ("groups", p.groups),
     ];
+    // Blocks of 16 channels lie in one group when Cout/groups is a multiple of 16.
+    let blocked = (out[1] / p.groups) % BLOCKED_TILING.block.0 as usize == 0 || p.groups == 1;
     record_conv(
         ctx,
-        &TEMPORAL,
+        if blocked {
+            (&TEMPORAL_BLOCKED, BLOCKED_TILING)
+        } else {
+            (&TEMPORAL, TEMPORAL_TILING)
+        },
         out,
         ConvOperands {
             x,
