@@ -346,3 +346,44 @@ impl<'a> WeightReader<'a> {
         }
     }
 }
+
+/// Writes `tensors` as float32 safetensors to `path`, with `metadata` in the header. The file
+/// is written beside `path` and renamed into place, so a failure leaves no half-written file.
+pub fn save_f32(
+    path: impl AsRef<Path>,
+    tensors: &[(&str, &HostTensor)],
+    metadata: &BTreeMap<String, String>,
+) -> Result<()> {
+    let path = path.as_ref();
+    let io = |source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let bytes: Vec<(&str, Vec<u8>, &[usize])> = tensors
+        .iter()
+        .map(|(name, t)| (*name, bytemuck::cast_slice(t.data()).to_vec(), t.shape()))
+        .collect();
+    let mut views = Vec::with_capacity(bytes.len());
+    for (name, data, shape) in &bytes {
+        let view =
+            safetensors::tensor::TensorView::new(safetensors::Dtype::F32, shape.to_vec(), data)
+                .map_err(|e| Error::Invalid {
+                    what: format!("{}: tensor `{name}`", path.display()),
+                    message: e.to_string(),
+                })?;
+        views.push((*name, view));
+    }
+    let meta = (!metadata.is_empty()).then(|| metadata.clone().into_iter().collect());
+    let out = safetensors::serialize(views, meta).map_err(|e| Error::Invalid {
+        what: path.display().to_string(),
+        message: format!("could not serialise: {e}"),
+    })?;
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".partial");
+    let tmp = std::path::PathBuf::from(tmp);
+    std::fs::write(&tmp, &out).map_err(io)?;
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        io(e)
+    })
+}

@@ -18,15 +18,16 @@ fn check_encoder<B: Backend>(b: &B, f: &Fixture) {
     let mut taps = Taps::all();
     model.forward(b, &motion, &mut taps).unwrap();
     let mut worst: f64 = 0.0;
+    let mut checked = 0;
     for (name, t) in &taps.tensors {
-        let ratio = f.check(
-            &b.describe(),
-            &format!("act.{name}"),
-            &b.download(t).unwrap(),
-        );
-        worst = worst.max(ratio);
+        // Taps finer than the fixture's (a unit's gcn1) are for the debug mode.
+        let key = format!("act.{name}");
+        if f.torch_err.contains_key(&key) {
+            worst = worst.max(f.check(&b.describe(), &key, &b.download(t).unwrap()));
+            checked += 1;
+        }
     }
-    assert_eq!(taps.tensors.len(), 11, "data_bn and ten units checked");
+    assert_eq!(checked, 11, "data_bn and ten units checked");
     eprintln!("{} {}: worst ratio {worst:.3}", f.name, b.describe());
 }
 

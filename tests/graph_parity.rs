@@ -180,16 +180,10 @@ fn narrow_and_concat_are_exact() {
         compare!(format!("narrow {start}+{len}"), &g, &[&a], 0.0, |be, t| be
             .narrow_channels(&t[0], start, len));
     }
-    compare!(
-        "concat of narrowed",
-        &g,
-        &[&a, &b],
-        0.0,
-        |be, t| {
-            let mid = be.narrow_channels(&t[0], 1, 4)?;
-            be.concat_channels(&[&t[1], &mid, &t[0]])
-        }
-    );
+    compare!("concat of narrowed", &g, &[&a, &b], 0.0, |be, t| {
+        let mid = be.narrow_channels(&t[0], 1, 4)?;
+        be.concat_channels(&[&t[1], &mid, &t[0]])
+    });
 }
 
 #[test]

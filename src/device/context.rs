@@ -1,6 +1,7 @@
 //! `Context`: one adapter's device and queue, the pipeline cache, the buffer pool, and the
 //! open command encoder into which every op records its dispatches until a submit.
 
+use std::collections::BTreeMap;
 use std::num::NonZeroU64;
 use std::sync::{Arc, Mutex};
 
@@ -46,6 +47,15 @@ pub struct Context {
     errors: Arc<Mutex<Vec<String>>>,
     dummy: PooledBuffer,
     poison: std::sync::atomic::AtomicBool,
+    /// Per-kernel (dispatches, wall time) when profiling; `None` when not.
+    profile: Mutex<Option<BTreeMap<&'static str, KernelTime>>>,
+}
+
+/// What profiling measured for one kernel.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct KernelTime {
+    pub dispatches: u64,
+    pub seconds: f64,
 }
 
 fn backends() -> wgpu::Backends {
@@ -128,6 +138,7 @@ impl Context {
             errors,
             dummy,
             poison: std::sync::atomic::AtomicBool::new(false),
+            profile: Mutex::new(None),
         })
     }
 
@@ -302,6 +313,45 @@ impl Context {
         rec.keep_alive.extend(uniform);
         self.pool.mark_recorded();
         self.counters.lock().unwrap_or_else(|e| e.into_inner()).0 += 1;
+        drop(rec);
+        self.profile_step(kernel.name)
+    }
+
+    /// Profiling: every dispatch (and copy) is submitted and waited for on its own, and its
+    /// wall time added to its kernel's total. This serialises the device, so the figures are
+    /// each kernel's cost in isolation (plus one submit's overhead, which is what a CPU
+    /// adapter pays anyway); turning it on resets the totals.
+    pub fn set_profiling(&self, on: bool) -> Result<()> {
+        self.wait()?;
+        *self.profile.lock().unwrap_or_else(|e| e.into_inner()) = on.then(BTreeMap::new);
+        Ok(())
+    }
+
+    /// Per-kernel totals since profiling was turned on, slowest first.
+    pub fn profile(&self) -> Vec<(&'static str, KernelTime)> {
+        let guard = self.profile.lock().unwrap_or_else(|e| e.into_inner());
+        let mut v: Vec<_> = guard.iter().flatten().map(|(k, t)| (*k, *t)).collect();
+        v.sort_by(|a, b| b.1.seconds.total_cmp(&a.1.seconds));
+        v
+    }
+
+    fn profile_step(&self, name: &'static str) -> Result<()> {
+        if self
+            .profile
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .is_none()
+        {
+            return Ok(());
+        }
+        let t0 = std::time::Instant::now();
+        self.wait()?;
+        let seconds = t0.elapsed().as_secs_f64();
+        let mut guard = self.profile.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(entry) = guard.as_mut().map(|m| m.entry(name).or_default()) {
+            entry.dispatches += 1;
+            entry.seconds += seconds;
+        }
         Ok(())
     }
 

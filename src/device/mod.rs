@@ -8,6 +8,6 @@ mod pipeline;
 mod pool;
 
 pub use adapter::{AdapterChoice, AdapterSummary, OPTIONAL_FEATURES, device_type_rank};
-pub use context::{Context, DeviceStats};
+pub use context::{Context, DeviceStats, KernelTime};
 pub use pipeline::Kernel;
 pub use pool::{PoolStats, PooledBuffer, Reuse};

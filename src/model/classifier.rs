@@ -1,11 +1,14 @@
-//! TFGCN's / MMGCN's `Classifer`: two depthwise-separable blocks and a 1x1 to the classes.
+//! TFGCN's / MMGCN's `Classifer`: two depthwise-separable blocks and a 1x1 to the classes;
+//! and MMGCN's fixed Gaussian smoothing of the logits along T.
 
 use super::Taps;
-use super::layers::{Conv, conv_dims, conv_unit, load_stored, pointwise_spec, some};
+use mmgcn_reference::HostTensor;
+
+use super::layers::{Conv, HostConv, conv_dims, conv_unit, load_stored, pointwise_spec, some};
 use crate::backend::Backend;
 use crate::error::Result;
 use crate::ops::Activation;
-use crate::ops::conv::Pointwise;
+use crate::ops::conv::{Pointwise, Temporal};
 use crate::weights::WeightReader;
 
 /// `_DSConv`: depthwise k x kv conv (BN, ReLU) — (3, 1) along T, or (3, V) collapsing the
@@ -71,5 +74,89 @@ impl<B: Backend> Classifier<B> {
         let y = self.out.forward(b, &h, None)?;
         taps.record(&self.name, &y);
         Ok(y)
+    }
+}
+
+/// The normalised Gaussian taps `exp(-(k - w/2)^2 / (2 sigma^2))` of the authors'
+/// `gaussian_kernel`, computed in f64.
+pub fn gaussian_taps(window: usize, sigma: f64) -> Vec<f64> {
+    let centre = (window / 2) as f64;
+    let raw: Vec<f64> = (0..window)
+        .map(|k| (-(k as f64 - centre).powi(2) / (2.0 * sigma * sigma)).exp())
+        .collect();
+    let sum: f64 = raw.iter().sum();
+    raw.into_iter().map(|g| g / sum).collect()
+}
+
+/// MMGCN's `apply_gaussian_filter(y, 3)`: every class's logits smoothed along T with the
+/// fixed 3-tap Gaussian (sigma 1: 0.27407, 0.45186, 0.27407), zero padded so T is kept. Not
+/// a weight of the checkpoint; a depthwise 3 x 1 conv with these taps.
+#[derive(Clone, Debug)]
+pub struct GaussianSmoothing<B: Backend> {
+    conv: Conv<B>,
+}
+
+impl<B: Backend> GaussianSmoothing<B> {
+    pub const WINDOW: usize = 3;
+    pub const SIGMA: f64 = 1.0;
+
+    pub fn new(b: &B, classes: usize) -> crate::Result<Self> {
+        let taps = gaussian_taps(Self::WINDOW, Self::SIGMA);
+        let w = HostTensor::from_fn([classes, 1, Self::WINDOW], |i| {
+            taps[i % Self::WINDOW] as f32
+        });
+        let p = Temporal {
+            padding: Self::WINDOW / 2,
+            groups: classes,
+            ..Temporal::default()
+        };
+        Ok(Self {
+            conv: Conv::temporal(b, &HostConv { w, bias: None }, p)?,
+        })
+    }
+
+    /// logits (N, classes, T, 1) -> smoothed (N, classes, T, 1).
+    pub fn forward(&self, b: &B, logits: &B::Tensor) -> Result<B::Tensor> {
+        self.conv.forward(b, logits, None)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::backend::Cpu;
+
+    #[test]
+    fn gaussian_taps_are_the_authors() {
+        let t = gaussian_taps(3, 1.0);
+        // exp(-1/2) / (1 + 2 exp(-1/2)) and 1 / (1 + 2 exp(-1/2)).
+        let e = (-0.5f64).exp();
+        assert!((t[0] - e / (1.0 + 2.0 * e)).abs() < 1e-15 && t[0] == t[2]);
+        assert!((t[1] - 1.0 / (1.0 + 2.0 * e)).abs() < 1e-15);
+        assert!((t[0] - 0.27407).abs() < 1e-5 && (t[1] - 0.45186).abs() < 1e-5);
+    }
+
+    #[test]
+    fn smoothing_by_hand_with_zero_padding() {
+        let s = GaussianSmoothing::new(&Cpu, 2).unwrap();
+        let x = HostTensor::from_fn([1, 2, 4, 1], |i| {
+            [1.0, -2.0, 0.5, 3.0, 7.0, 0.0, 1.0, 2.0][i]
+        });
+        let y = s.forward(&Cpu, &x).unwrap();
+        let t = gaussian_taps(3, 1.0);
+        let (a, c) = (t[0], t[1]);
+        let want = [
+            c * 1.0 + a * -2.0,
+            a * 1.0 + c * -2.0 + a * 0.5,
+            a * -2.0 + c * 0.5 + a * 3.0,
+            a * 0.5 + c * 3.0,
+            c * 7.0,
+            a * 7.0 + a * 1.0,
+            c * 1.0 + a * 2.0,
+            a * 1.0 + c * 2.0,
+        ];
+        for (g, w) in y.data().iter().zip(want) {
+            assert!((*g as f64 - w).abs() < 1e-6, "{:?} vs {want:?}", y.data());
+        }
     }
 }

@@ -148,14 +148,18 @@ impl<B: Backend> EncoderUnit<B> {
         self.gcn.widths()
     }
 
-    /// x (N, Cin, T, V) -> (N, Cout, ceil(T / stride), V).
-    pub fn forward(&self, b: &B, x: &B::Tensor) -> Result<B::Tensor> {
+    /// x (N, Cin, T, V) -> (N, Cout, ceil(T / stride), V). Taps get `{name}.gcn1` (and, for
+    /// the multi-scale units, `{name}.tcn1` before the residual): finer than the stored
+    /// activations, for the debug mode.
+    pub fn forward(&self, b: &B, x: &B::Tensor, taps: &mut Taps<B::Tensor>) -> Result<B::Tensor> {
         let g = self.gcn.forward(b, x)?;
+        taps.record(&format!("{}.gcn1", self.name), &g);
         let residual = self.residual.forward(b, x)?;
         match &self.tcn {
             TemporalBlock::Single(t) => t.forward(b, &g, residual.as_ref()),
             TemporalBlock::MultiScale(t) => {
                 let y = t.forward(b, &g)?;
+                taps.record(&format!("{}.tcn1", self.name), &y);
                 match residual {
                     Some(res) => b.add(&y, &res, Activation::Relu),
                     None => b.unary(&y, Unary::Relu),
@@ -212,7 +216,7 @@ impl<B: Backend> Encoder<B> {
         let mut h = x.clone();
         let mut kept = Vec::with_capacity(3);
         for (i, unit) in self.units.iter().enumerate() {
-            h = unit.forward(b, &h)?;
+            h = unit.forward(b, &h, taps)?;
             taps.record(&unit.name, &h);
             if matches!(i, 3 | 6 | 9) {
                 kept.push(h.clone());

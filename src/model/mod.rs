@@ -6,10 +6,13 @@
 //! and on the CPU reference, and loads from the authors' state-dict names through a
 //! [`WeightReader`] that reports every missing, misshapen or unused name at once.
 
+pub mod any;
 pub mod classifier;
+pub mod debug;
 pub mod decoder;
 pub mod encoder;
 pub mod gcn;
+pub mod input;
 pub mod layers;
 pub mod pgcn;
 pub mod temporal;
@@ -23,7 +26,9 @@ use crate::error::{Error, Result};
 use crate::graph::Graph;
 use crate::weights::{WeightFile, WeightReader};
 
+pub use any::Model;
 pub use encoder::{DataNorm, Encoder, EncoderOutputs, EncoderUnit};
+pub use input::check_motion;
 pub use pgcn::Pgcn;
 pub use tfgcn::Tfgcn;
 

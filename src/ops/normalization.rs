@@ -33,7 +33,7 @@ fn check_bn(op: &'static str, bn: &BatchNorm, channels: usize) -> Result<()> {
     if let Some(c) = bn
         .running_var
         .iter()
-        .position(|&v| !(v as f64 + bn.eps > 0.0))
+        .position(|&v| (v as f64 + bn.eps).partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater))
     {
         return Err(Error::param(
             op,

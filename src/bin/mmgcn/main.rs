@@ -1,6 +1,7 @@
 //! The `mmgcn` command line.
 
 mod check;
+mod forward;
 mod info;
 
 use std::process::ExitCode;
@@ -27,6 +28,10 @@ enum Command {
     /// Run every kernel on the chosen device against the CPU reference on seeded inputs at
     /// the models' sizes; print errors and throughput. Exits 1 if any kernel is off.
     Check(DeviceArgs),
+    /// Run a checkpoint on a safetensors input (`motion` (N, 3, T, 26, 1)) and write `logits`
+    /// (N, classes, T); prints the device, the time taken and the device memory held. With
+    /// --debug, compare every layer with the CPU reference instead.
+    Forward(forward::ForwardArgs),
 }
 
 /// Where to run.
@@ -90,6 +95,7 @@ fn main() -> ExitCode {
             None => info::run(&args.device),
         },
         Command::Check(args) => check::run(&args),
+        Command::Forward(args) => forward::run(&args),
     };
     match result {
         Ok(code) => code,

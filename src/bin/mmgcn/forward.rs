@@ -1,0 +1,259 @@
+//! `mmgcn forward`: one checkpoint on one input file, logits out; the parity command for any
+//! checkpoint, with a debug mode that compares every layer with the CPU reference.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use mmgcn::backend::{Backend, Cpu, Gpu};
+use mmgcn::device::Context;
+use mmgcn::graph::Graph;
+use mmgcn::model::debug::{Tolerance, compare_backends};
+use mmgcn::model::{Model, ModelKind, check_motion};
+use mmgcn::weights::{WeightFile, save_f32};
+use mmgcn::{Error, ErrorStats, HostTensor};
+
+use crate::DeviceArgs;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum KindArg {
+    Pgcn,
+    Tfgcn,
+    Mmgcn,
+}
+
+impl From<KindArg> for ModelKind {
+    fn from(k: KindArg) -> Self {
+        match k {
+            KindArg::Pgcn => ModelKind::Pgcn,
+            KindArg::Tfgcn => ModelKind::Tfgcn,
+            KindArg::Mmgcn => ModelKind::Mmgcn,
+        }
+    }
+}
+
+#[derive(clap::Args)]
+pub struct ForwardArgs {
+    #[command(flatten)]
+    device: DeviceArgs,
+    /// A safetensors checkpoint under the authors' state-dict names.
+    #[arg(long, value_name = "FILE")]
+    weights: PathBuf,
+    /// A safetensors file with `motion` (N, 3, T, 26, 1), any N >= 1 and T >= 1. Other tensors
+    /// are ignored, except `logits`, which (a golden fixture's) the output is compared with.
+    #[arg(long, value_name = "FILE")]
+    input: PathBuf,
+    /// Where to write `logits` (N, classes, T) as float32 safetensors.
+    #[arg(long, value_name = "FILE")]
+    output: Option<PathBuf>,
+    /// Refuse a checkpoint of any other kind.
+    #[arg(long, value_enum)]
+    model: Option<KindArg>,
+    /// Run the forward this many times and report the steady-state time and allocations.
+    #[arg(long, default_value_t = 1, value_name = "N")]
+    repeat: usize,
+    /// After the timed forwards, run one more with every dispatch submitted and waited for on
+    /// its own, and print each kernel's share of the time (GPU devices only).
+    #[arg(long)]
+    profile: bool,
+    /// Run the chosen adapter and the CPU reference, compare every layer, name the first
+    /// beyond tolerance; exit 1 if there is one.
+    #[arg(long)]
+    debug: bool,
+    /// Debug mode's tolerance: max abs difference <= 1e-6 + REL x max|reference| per layer.
+    #[arg(long, default_value_t = Tolerance::default().rel, value_name = "REL")]
+    tolerance: f64,
+}
+
+/// An input-file error names the file.
+fn in_file(path: &Path, e: Error) -> Error {
+    match e {
+        Error::Invalid { what, message } => Error::Invalid {
+            what: format!("{}: {what}", path.display()),
+            message,
+        },
+        other => other,
+    }
+}
+
+fn read_motion(path: &Path, input: &WeightFile, graph: &Graph) -> mmgcn::Result<HostTensor> {
+    let Some(stored) = input.get("motion") else {
+        let names: Vec<&str> = input.names().take(8).collect();
+        return Err(Error::Invalid {
+            what: path.display().to_string(),
+            message: format!(
+                "no `motion` tensor (expected (N, 3, T, {}, 1)); found {names:?}",
+                graph.num_nodes()
+            ),
+        });
+    };
+    check_motion(&stored.tensor, graph.num_nodes()).map_err(|e| in_file(path, e))
+}
+
+pub fn run(args: &ForwardArgs) -> mmgcn::Result<ExitCode> {
+    let graph = Graph::bimacs();
+    let file = WeightFile::open(&args.weights)?;
+    let input = WeightFile::open(&args.input)?;
+    let motion = read_motion(&args.input, &input, &graph)?;
+    let kind = ModelKind::recognise(&file)?;
+    if let Some(want) = args.model.map(ModelKind::from).filter(|w| *w != kind) {
+        return Err(Error::Invalid {
+            what: args.weights.display().to_string(),
+            message: format!("holds a {kind} checkpoint, but --model asked for {want}"),
+        });
+    }
+    if input.contains("image") && kind != ModelKind::Mmgcn {
+        return Err(Error::Invalid {
+            what: args.input.display().to_string(),
+            message: format!("has an `image` tensor, but {kind} takes motion only"),
+        });
+    }
+    let s = motion.shape();
+    println!(
+        "{kind} from {}; motion (N {}, T {}, V {})",
+        args.weights.display(),
+        s[0],
+        s[2],
+        s[3]
+    );
+    if args.debug {
+        let Some(choice) = args.device.choice() else {
+            return Err(Error::Invalid {
+                what: "--debug".into(),
+                message: "compares an adapter with the CPU reference: choose an adapter, not \
+                          --device cpu"
+                    .into(),
+            });
+        };
+        let gpu = Gpu::new(Arc::new(Context::new(&choice)?));
+        let tolerance = Tolerance {
+            rel: args.tolerance,
+            ..Tolerance::default()
+        };
+        let t0 = Instant::now();
+        let cmp = compare_backends(&file, &graph, &motion, &gpu, &Cpu, tolerance)?;
+        println!("{cmp}");
+        println!("({:.2} s)", t0.elapsed().as_secs_f64());
+        return Ok(if cmp.first_beyond().is_some() {
+            ExitCode::from(1)
+        } else {
+            ExitCode::SUCCESS
+        });
+    }
+    let (logits, device) = match args.device.choice() {
+        None => {
+            println!("device: the CPU reference executor (--device cpu)");
+            (
+                forward_on(&Cpu, None, &file, &graph, &motion, args)?,
+                "cpu reference".to_string(),
+            )
+        }
+        Some(choice) => {
+            let ctx = Arc::new(Context::new(&choice)?);
+            println!("device: {} ({})", ctx.adapter(), ctx.reason());
+            let gpu = Gpu::new(Arc::clone(&ctx));
+            let logits = forward_on(&gpu, Some(&ctx), &file, &graph, &motion, args)?;
+            (logits, ctx.adapter().to_string())
+        }
+    };
+    if let Some(stored) = input.get("logits") {
+        if stored.tensor.shape() == logits.shape() {
+            let e = ErrorStats::between(logits.data(), stored.tensor.data());
+            println!("against the input's `logits`: {e}");
+        } else {
+            println!(
+                "the input's `logits` has shape {:?}, the output {:?}: not compared",
+                stored.tensor.shape(),
+                logits.shape()
+            );
+        }
+    }
+    if let Some(out) = &args.output {
+        let meta = BTreeMap::from([
+            ("model".to_string(), kind.to_string()),
+            ("weights".to_string(), args.weights.display().to_string()),
+            ("device".to_string(), device),
+        ]);
+        save_f32(out, &[("logits", &logits)], &meta)?;
+        println!("wrote logits {:?} to {}", logits.shape(), out.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn mib(bytes: u64) -> f64 {
+    bytes as f64 / (1024.0 * 1024.0)
+}
+
+fn forward_on<B: Backend>(
+    b: &B,
+    ctx: Option<&Context>,
+    file: &WeightFile,
+    graph: &Graph,
+    motion: &HostTensor,
+    args: &ForwardArgs,
+) -> mmgcn::Result<HostTensor> {
+    let t0 = Instant::now();
+    let model = Model::load(file, b, graph, None)?;
+    let loaded = ctx.map(|c| c.stats().pool);
+    println!(
+        "loaded in {:.3} s ({} classes)",
+        t0.elapsed().as_secs_f64(),
+        model.classes()
+    );
+    let t1 = Instant::now();
+    let logits = model.run(b, motion)?;
+    let first = t1.elapsed();
+    let after_first = ctx.map(|c| c.stats().pool);
+    let mut times: Vec<Duration> = Vec::new();
+    for _ in 1..args.repeat.max(1) {
+        let t = Instant::now();
+        model.run(b, motion)?;
+        times.push(t.elapsed());
+    }
+    println!(
+        "first forward {:.3} s (includes compiling kernels on first use)",
+        first.as_secs_f64()
+    );
+    if !times.is_empty() {
+        times.sort();
+        let median = times[times.len() / 2].as_secs_f64();
+        println!(
+            "{} more forwards: median {:.4} s, best {:.4} s, {:.1} windows/s",
+            times.len(),
+            median,
+            times[0].as_secs_f64(),
+            motion.shape()[0] as f64 / median
+        );
+    }
+    if let (Some(ctx), true) = (ctx, args.profile) {
+        ctx.set_profiling(true)?;
+        model.run(b, motion)?;
+        let profile = ctx.profile();
+        ctx.set_profiling(false)?;
+        let total: f64 = profile.iter().map(|(_, t)| t.seconds).sum();
+        println!("profile of one forward, each dispatch on its own ({total:.3} s in all):");
+        for (name, t) in profile {
+            println!(
+                "  {name:<24} {:>5} dispatches {:>9.4} s {:>5.1}%",
+                t.dispatches,
+                t.seconds,
+                100.0 * t.seconds / total
+            );
+        }
+    }
+    if let (Some(ctx), Some(loaded), Some(first)) = (ctx, loaded, after_first) {
+        let end = ctx.stats().pool;
+        println!(
+            "device memory: weights {:.1} MiB, forward plan {:.1} MiB (buffers made by the first \
+             forward: {}; by the {} after it: {})",
+            mib(loaded.allocated_bytes),
+            mib(first.allocated_bytes - loaded.allocated_bytes),
+            first.allocations - loaded.allocations,
+            times.len(),
+            end.allocations - first.allocations
+        );
+    }
+    Ok(logits)
+}

@@ -1,0 +1,134 @@
+//! What a forward accepts, checked before anything is uploaded: a bad window is refused with
+//! the frame and node that make it bad, never turned into NaN logits.
+
+use mmgcn_reference::HostTensor;
+
+use crate::error::{Error, Result};
+
+/// Coordinate names of the three motion channels.
+const CHANNELS: [&str; 3] = ["x", "y", "z"];
+
+/// Checks `motion` against the authors' layout (N, 3, T, V, 1) (a 4-d (N, 3, T, V) is taken
+/// too) for a graph of `nodes` nodes, and returns it as (N, 3, T, V, 1). Every value must be
+/// finite: the first that is not is named by window, frame, node and coordinate.
+pub fn check_motion(motion: &HostTensor, nodes: usize) -> Result<HostTensor> {
+    let s = motion.shape();
+    let expected = format!("(N, 3, T, {nodes}, 1) with N >= 1 and T >= 1");
+    let bad = |why: String| Error::Invalid {
+        what: "motion".into(),
+        message: format!("expected {expected}; found shape {s:?}: {why}"),
+    };
+    let [n, c, t, v] = match *s {
+        [n, c, t, v, 1] | [n, c, t, v] => [n, c, t, v],
+        [_, _, _, _, m] => {
+            return Err(bad(format!(
+                "{m} persons; the models take one (the last axis must be 1)"
+            )));
+        }
+        _ => return Err(bad(format!("rank {}, not 5", s.len()))),
+    };
+    if c != 3 {
+        return Err(bad(format!(
+            "{c} channels, not 3 (x, y, z); JSON nodes' 4th value is a confidence and is dropped"
+        )));
+    }
+    if v != nodes {
+        return Err(bad(format!(
+            "{v} nodes, but the graph has {nodes} (21 hand joints + 5 objects)"
+        )));
+    }
+    if n == 0 {
+        return Err(bad("no windows (N = 0)".into()));
+    }
+    if t == 0 {
+        return Err(bad("no frames (T = 0)".into()));
+    }
+    if let Some(i) = motion.data().iter().position(|x| !x.is_finite()) {
+        let (node, rest) = (i % v, i / v);
+        let (frame, rest) = (rest % t, rest / t);
+        let (channel, window) = (rest % c, rest / c);
+        return Err(Error::Invalid {
+            what: "motion".into(),
+            message: format!(
+                "window {window}, frame {frame}, node {node}: coordinate {} is {} (every \
+                 coordinate must be finite; mark a missing node with zeros)",
+                CHANNELS[channel],
+                motion.data()[i]
+            ),
+        });
+    }
+    motion
+        .clone()
+        .reshape([n, c, t, v, 1])
+        .map_err(|m| Error::Invalid {
+            what: "motion".into(),
+            message: m,
+        })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn motion(shape: &[usize]) -> HostTensor {
+        HostTensor::from_fn(shape.to_vec(), |i| (i % 13) as f32 * 0.1 - 0.5)
+    }
+
+    fn message(r: Result<HostTensor>) -> String {
+        r.expect_err("should be refused").to_string()
+    }
+
+    #[test]
+    fn good_motion_passes_in_both_layouts() {
+        assert_eq!(
+            check_motion(&motion(&[2, 3, 7, 26, 1]), 26)
+                .unwrap()
+                .shape(),
+            &[2, 3, 7, 26, 1]
+        );
+        assert_eq!(
+            check_motion(&motion(&[1, 3, 5, 26]), 26).unwrap().shape(),
+            &[1, 3, 5, 26, 1]
+        );
+    }
+
+    #[test]
+    fn bad_shapes_say_what_was_expected() {
+        let m = message(check_motion(&motion(&[3, 7, 26]), 26));
+        assert!(
+            m.contains("rank 3") && m.contains("(N, 3, T, 26, 1)"),
+            "{m}"
+        );
+        let m = message(check_motion(&motion(&[1, 4, 7, 26, 1]), 26));
+        assert!(m.contains("4 channels"), "{m}");
+        let m = message(check_motion(&motion(&[1, 3, 7, 25, 1]), 26));
+        assert!(m.contains("25 nodes") && m.contains("26"), "{m}");
+        let m = message(check_motion(&motion(&[1, 3, 0, 26, 1]), 26));
+        assert!(m.contains("T = 0"), "{m}");
+        let m = message(check_motion(&motion(&[0, 3, 4, 26, 1]), 26));
+        assert!(m.contains("N = 0"), "{m}");
+        let m = message(check_motion(&motion(&[1, 3, 4, 26, 2]), 26));
+        assert!(m.contains("2 persons"), "{m}");
+    }
+
+    #[test]
+    fn non_finite_coordinates_are_named() {
+        let mut x = motion(&[2, 3, 9, 26, 1]);
+        // window 1, channel z (2), frame 6, node 17.
+        let (window, channel, frame, node) = (1, 2, 6, 17);
+        let at = ((window * 3 + channel) * 9 + frame) * 26 + node;
+        x.data_mut()[at] = f32::NAN;
+        let m = message(check_motion(&x, 26));
+        assert!(
+            m.contains("window 1, frame 6, node 17") && m.contains("coordinate z is NaN"),
+            "{m}"
+        );
+        x.data_mut()[at] = 1.0;
+        x.data_mut()[5] = f32::NEG_INFINITY;
+        let m = message(check_motion(&x, 26));
+        assert!(
+            m.contains("window 0, frame 0, node 5") && m.contains("-inf"),
+            "{m}"
+        );
+    }
+}

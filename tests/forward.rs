@@ -1,0 +1,293 @@
+//! The whole-model runtime around the models: `Model::load` / `run`, the plan's memory (no
+//! allocation after the first forward at a shape), the debug mode, bad input, `mmgcn forward`.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::process::Command;
+use std::sync::Arc;
+
+use common::fixtures::{RATIO, tiny};
+use common::{gpu, in_ci, random, rng};
+use mmgcn::backend::{Cpu, Gpu};
+use mmgcn::device::{AdapterChoice, Context};
+use mmgcn::graph::Graph;
+use mmgcn::model::debug::{Tolerance, compare_backends, compare_models};
+use mmgcn::model::{Model, ModelKind};
+use mmgcn::weights::{WeightFile, save_f32};
+use mmgcn::{ErrorStats, HostTensor};
+
+const PGCN: &str = "pgcn_tiny_T26";
+const TFGCN: &str = "tfgcn_tiny_T23";
+
+/// A context of its own: the shared test context's counters move with other tests.
+fn own_gpu() -> Option<Gpu> {
+    match Context::new(&AdapterChoice::from_env().unwrap_or(AdapterChoice::Fallback)) {
+        Ok(ctx) => Some(Gpu::new(Arc::new(ctx))),
+        Err(e) if in_ci() => panic!("CI=true but no adapter: {e}"),
+        Err(_) => None,
+    }
+}
+
+fn motion(seed: u64, n: usize, t: usize) -> HostTensor {
+    random(&mut rng(seed), &[n, 3, t, 26, 1], 1.0)
+}
+
+#[test]
+fn later_forwards_at_a_shape_allocate_nothing() {
+    let Some(g) = own_gpu() else { return };
+    let f = tiny(TFGCN);
+    let model = Model::load(&f.weights, &g, &Graph::bimacs(), None).unwrap();
+    let ctx = g.context();
+    let allocations = || ctx.stats().pool.allocations;
+    let loaded = allocations();
+    let (a, b) = (motion(1, 2, 23), motion(2, 1, 41));
+    let first = model.run(&g, &a).unwrap();
+    let after_first = allocations();
+    assert!(after_first > loaded, "the first forward plans its buffers");
+    for _ in 0..2 {
+        let again = model.run(&g, &a).unwrap();
+        assert_eq!(again.data(), first.data(), "same input, same logits");
+    }
+    assert_eq!(allocations(), after_first, "repeat forwards at (2, 23)");
+    // Another shape may need more, and going back to the first needs none.
+    model.run(&g, &b).unwrap();
+    let after_b = allocations();
+    model.run(&g, &b).unwrap();
+    model.run(&g, &a).unwrap();
+    assert_eq!(allocations(), after_b, "forwards at shapes seen before");
+    let held = ctx.stats().pool;
+    eprintln!(
+        "pool: {} buffers, {} bytes, {} reuses",
+        held.allocations, held.allocated_bytes, held.reuses
+    );
+}
+
+/// Any N and T, not just the fixtures': the adapter against the reference on random windows.
+#[test]
+fn any_batch_and_length_matches_the_reference() {
+    let Some(g) = gpu() else { return };
+    let graph = Graph::bimacs();
+    for (case, n, t) in [(PGCN, 3, 31), (TFGCN, 1, 17), (TFGCN, 2, 50)] {
+        let f = tiny(case);
+        let on_gpu = Model::load(&f.weights, &g, &graph, None).unwrap();
+        let on_cpu = Model::load(&f.weights, &Cpu, &graph, None).unwrap();
+        let x = motion(n as u64 * 100 + t as u64, n, t);
+        let (got, want) = (on_gpu.run(&g, &x).unwrap(), on_cpu.run(&Cpu, &x).unwrap());
+        assert_eq!(got.shape(), &[n, 14, t]);
+        let e = ErrorStats::between(got.data(), want.data());
+        eprintln!("{case} N {n} T {t}: {e}");
+        // f32 through ~40 layers against f64 accumulation: 1e-4 of the logits' range (the
+        // golden tests bound the same path at 4x PyTorch's own f32 error).
+        assert!(
+            e.non_finite == 0 && e.max_abs <= 1e-4 * e.ref_max_abs.max(1.0),
+            "{case} N {n} T {t}: {e}"
+        );
+    }
+}
+
+#[test]
+fn debug_mode_agrees_on_a_good_model() {
+    let Some(g) = gpu() else { return };
+    let f = tiny(PGCN);
+    let cmp = compare_backends(
+        &f.weights,
+        &Graph::bimacs(),
+        f.tensor("motion"),
+        &g,
+        &Cpu,
+        Tolerance::default(),
+    )
+    .unwrap();
+    eprintln!("{cmp}");
+    assert!(cmp.layers.len() > 10, "every tapped layer is compared");
+    assert_eq!(cmp.layers.last().unwrap().name, "logits");
+    assert!(cmp.first_beyond().is_none(), "{cmp}");
+}
+
+/// A copy of `file` with `name` scaled by `factor`.
+fn perturbed(file: &WeightFile, name: &str, factor: f32, path: &std::path::Path) -> WeightFile {
+    let mut tensors: Vec<(String, HostTensor)> = file
+        .names()
+        .map(|n| (n.to_string(), file.get(n).unwrap().tensor.clone()))
+        .collect();
+    let (_, t) = tensors.iter_mut().find(|(n, _)| n == name).unwrap();
+    t.data_mut().iter_mut().for_each(|x| *x *= factor);
+    let refs: Vec<(&str, &HostTensor)> = tensors.iter().map(|(n, t)| (n.as_str(), t)).collect();
+    save_f32(path, &refs, &BTreeMap::new()).unwrap();
+    WeightFile::open(path).unwrap()
+}
+
+#[test]
+fn debug_mode_names_the_first_layer_that_differs() {
+    let Some(g) = gpu() else { return };
+    let f = tiny(PGCN);
+    let graph = Graph::bimacs();
+    let dir = std::env::temp_dir().join(format!("mmgcn-debug-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    // A 10% change of unit 5's temporal conv: units 1-4 agree, unit 5 on does not.
+    let broken = perturbed(
+        &f.weights,
+        "l5.tcn1.conv.weight",
+        1.1,
+        &dir.join("l5.safetensors"),
+    );
+    let a = Model::load(&f.weights, &g, &graph, None).unwrap();
+    let b = Model::load(&broken, &Cpu, &graph, None).unwrap();
+    let cmp = compare_models(
+        (&a, &g),
+        (&b, &Cpu),
+        f.tensor("motion"),
+        Tolerance::default(),
+    )
+    .unwrap();
+    eprintln!("{cmp}");
+    let first = cmp.first_beyond().expect("the change is found");
+    // Unit 5's graph conv (before the changed temporal conv) still agrees.
+    assert_eq!(first.name, "l5", "{cmp}");
+    assert!(
+        cmp.layers.iter().any(|l| l.name == "l5.gcn1" && l.within),
+        "{cmp}"
+    );
+    let at = cmp.layers.iter().position(|l| l.name == "l5").unwrap();
+    assert!(cmp.layers[..at].iter().all(|l| l.within), "{cmp}");
+    assert!(!cmp.layers.last().unwrap().within, "the logits differ too");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn bad_input_and_the_wrong_model_are_refused() {
+    let f = tiny(TFGCN);
+    let graph = Graph::bimacs();
+    let model = Model::load(&f.weights, &Cpu, &graph, None).unwrap();
+    assert_eq!(model.kind(), ModelKind::Tfgcn);
+    let err = |x: &HostTensor| model.run(&Cpu, x).unwrap_err().to_string();
+    let m = err(&random(&mut rng(5), &[1, 3, 10, 25, 1], 1.0));
+    assert!(m.contains("25 nodes"), "{m}");
+    let m = err(&random(&mut rng(5), &[3, 10, 26, 1], 1.0));
+    assert!(m.contains("rank 4") || m.contains("channels"), "{m}");
+    let m = err(&HostTensor::zeros([1, 3, 0, 26, 1]));
+    assert!(m.contains("T = 0"), "{m}");
+    let mut x = motion(6, 1, 12);
+    x.data_mut()[(3 * 26) + 20] = f32::INFINITY; // x coordinate, frame 3, node 20
+    let m = err(&x);
+    assert!(m.contains("frame 3, node 20") && m.contains("inf"), "{m}");
+
+    let e = Model::load(&f.weights, &Cpu, &graph, Some(ModelKind::Pgcn)).unwrap_err();
+    let m = e.to_string();
+    assert!(m.contains("TFGCN") && m.contains("PGCN"), "{m}");
+    let mm = tiny("mmgcn_tiny_T27");
+    let m = Model::load(&mm.weights, &Cpu, &graph, None)
+        .unwrap_err()
+        .to_string();
+    assert!(m.contains("MMGCN") && m.contains("not implemented"), "{m}");
+}
+
+fn mmgcn_cli() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_mmgcn"))
+}
+
+fn fixture_path(case: &str, what: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/tiny")
+        .join(format!("{case}.{what}.safetensors"))
+}
+
+#[test]
+fn forward_command_writes_golden_logits() {
+    let dir = std::env::temp_dir().join(format!("mmgcn-forward-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let f = tiny(PGCN);
+    let out = dir.join("logits.safetensors");
+    for device in ["cpu", "fallback"] {
+        if device == "fallback" && gpu().is_none() {
+            continue;
+        }
+        let run = mmgcn_cli()
+            .args(["forward", "--device", device, "--repeat", "2", "--weights"])
+            .arg(fixture_path(PGCN, "weights"))
+            .arg("--input")
+            .arg(fixture_path(PGCN, "io"))
+            .arg("--output")
+            .arg(&out)
+            .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&run.stdout);
+        assert!(
+            run.status.success(),
+            "{device}: {stdout}\n{}",
+            String::from_utf8_lossy(&run.stderr)
+        );
+        assert!(
+            stdout.contains("first forward") && stdout.contains("PGCN"),
+            "{stdout}"
+        );
+        if device == "fallback" {
+            assert!(
+                stdout.contains("device memory") && stdout.contains("after it: 0"),
+                "{stdout}"
+            );
+        }
+        let written = WeightFile::open(&out).unwrap();
+        let logits = &written.get("logits").unwrap().tensor;
+        let ratio = f.check(device, "logits", logits);
+        assert!(ratio <= RATIO);
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn forward_command_errors_name_the_problem() {
+    let dir = std::env::temp_dir().join(format!("mmgcn-forward-bad-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let no_motion = dir.join("no_motion.safetensors");
+    let x = HostTensor::from_fn([2, 3], |i| i as f32);
+    save_f32(&no_motion, &[("pose", &x)], &BTreeMap::new()).unwrap();
+    let run = |args: &[&std::ffi::OsStr]| {
+        let o = mmgcn_cli()
+            .arg("forward")
+            .args(["--device", "cpu"])
+            .args(args)
+            .output()
+            .unwrap();
+        (
+            o.status.code(),
+            String::from_utf8_lossy(&o.stderr).to_string(),
+        )
+    };
+    let w = fixture_path(TFGCN, "weights");
+    let io = fixture_path(TFGCN, "io");
+    let (code, err) = run(&[
+        "--weights".as_ref(),
+        w.as_os_str(),
+        "--input".as_ref(),
+        no_motion.as_os_str(),
+    ]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("no `motion`") && err.contains("no_motion"),
+        "{err}"
+    );
+    let (code, err) = run(&[
+        "--weights".as_ref(),
+        w.as_os_str(),
+        "--input".as_ref(),
+        io.as_os_str(),
+        "--model".as_ref(),
+        "pgcn".as_ref(),
+    ]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("TFGCN") && err.contains("PGCN"), "{err}");
+    let missing = dir.join("absent.safetensors");
+    let (code, err) = run(&[
+        "--weights".as_ref(),
+        missing.as_os_str(),
+        "--input".as_ref(),
+        io.as_os_str(),
+    ]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("absent.safetensors"), "{err}");
+    assert!(!dir.join("out.safetensors").exists());
+    std::fs::remove_dir_all(&dir).ok();
+}
