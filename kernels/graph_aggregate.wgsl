@@ -6,11 +6,14 @@
 // adj: (N, S, V, V)   f32
 // y:   (N, S*C, T, V) f32
 //
-// One (n, c, t, w) per invocation computing all S outputs; 256 per workgroup;
-// index = gid.x + gid.y * num_workgroups.x * 256.
+// A row is one (c, t) of a sample (C*T rows of V nodes). Each invocation computes 8 rows x 4
+// output nodes for every subset: per (subset, v) 8 + 4 loads feed 32 FMAs (one output per
+// invocation needed 2 loads per FMA, and CPU adapters pay per load). Rows and nodes past the
+// end are clamped for loading and masked at the store. Invocations: N * ceil(C*T / 8) *
+// ceil(V / 4), 256 per workgroup; index = gid.x + gid.y * num_workgroups.x * 256.
 
 struct Params {
-    len: u32, // N * C * T * V
+    len: u32, // invocations
     c: u32,
     t: u32,
     v: u32,
@@ -25,6 +28,15 @@ struct Params {
 @group(0) @binding(2) var<storage, read> adj: array<f32>;
 @group(0) @binding(3) var<storage, read_write> y: array<f32>;
 
+// Nodes w, w+1, w+2, w+3 of output row `row` (offset of its node 0), masked at V.
+fn store4(row: u32, w: u32, r: vec4<f32>) {
+    for (var k = 0u; k < 4u; k++) {
+        if w + k < params.v {
+            y[row + w + k] = r[k];
+        }
+    }
+}
+
 @compute @workgroup_size(256)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
     let idx = gid.x + gid.y * groups.x * 256u;
@@ -32,19 +44,62 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         return;
     }
     let v = params.v;
-    let w = idx % v;
-    let row = idx / v; // (n * C + c) * T + t
-    let plane = params.c * params.t; // rows per sample
-    let n = row / plane;
-    let within = row % plane; // c * T + t
+    let rows = params.c * params.t; // per sample
+    let wblocks = (v + 3u) / 4u;
+    let rblocks = (rows + 7u) / 8u;
+    let w0 = (idx % wblocks) * 4u;
+    let rest = idx / wblocks;
+    let r0 = (rest % rblocks) * 8u;
+    let n = rest / rblocks;
     let s = params.subsets;
-    let x0 = row * v;
+
+    let last_row = rows - 1u;
+    let xs = n * rows * v;
+    let x0 = xs + min(r0, last_row) * v;
+    let x1 = xs + min(r0 + 1u, last_row) * v;
+    let x2 = xs + min(r0 + 2u, last_row) * v;
+    let x3 = xs + min(r0 + 3u, last_row) * v;
+    let x4 = xs + min(r0 + 4u, last_row) * v;
+    let x5 = xs + min(r0 + 5u, last_row) * v;
+    let x6 = xs + min(r0 + 6u, last_row) * v;
+    let x7 = xs + min(r0 + 7u, last_row) * v;
+    let last_w = v - 1u;
+    let k0 = min(w0, last_w);
+    let k1 = min(w0 + 1u, last_w);
+    let k2 = min(w0 + 2u, last_w);
+    let k3 = min(w0 + 3u, last_w);
+
     for (var i = 0u; i < s; i++) {
-        let a0 = (n * s + i) * v * v + w;
-        var acc = 0.0;
+        let a = (n * s + i) * v * v;
+        var acc0 = vec4<f32>(0.0);
+        var acc1 = vec4<f32>(0.0);
+        var acc2 = vec4<f32>(0.0);
+        var acc3 = vec4<f32>(0.0);
+        var acc4 = vec4<f32>(0.0);
+        var acc5 = vec4<f32>(0.0);
+        var acc6 = vec4<f32>(0.0);
+        var acc7 = vec4<f32>(0.0);
         for (var u = 0u; u < v; u++) {
-            acc += x[x0 + u] * adj[a0 + u * v];
+            let au = a + u * v;
+            let row = vec4<f32>(adj[au + k0], adj[au + k1], adj[au + k2], adj[au + k3]);
+            acc0 = fma(vec4<f32>(x[x0 + u]), row, acc0);
+            acc1 = fma(vec4<f32>(x[x1 + u]), row, acc1);
+            acc2 = fma(vec4<f32>(x[x2 + u]), row, acc2);
+            acc3 = fma(vec4<f32>(x[x3 + u]), row, acc3);
+            acc4 = fma(vec4<f32>(x[x4 + u]), row, acc4);
+            acc5 = fma(vec4<f32>(x[x5 + u]), row, acc5);
+            acc6 = fma(vec4<f32>(x[x6 + u]), row, acc6);
+            acc7 = fma(vec4<f32>(x[x7 + u]), row, acc7);
         }
-        y[((n * s + i) * plane + within) * v + w] = acc;
+        // Output row (n, i*C*T + r) of (N, S*C*T rows, V).
+        let ys = ((n * s + i) * rows + r0) * v;
+        store4(ys, w0, acc0);
+        if r0 + 1u < rows { store4(ys + v, w0, acc1); }
+        if r0 + 2u < rows { store4(ys + 2u * v, w0, acc2); }
+        if r0 + 3u < rows { store4(ys + 3u * v, w0, acc3); }
+        if r0 + 4u < rows { store4(ys + 4u * v, w0, acc4); }
+        if r0 + 5u < rows { store4(ys + 5u * v, w0, acc5); }
+        if r0 + 6u < rows { store4(ys + 6u * v, w0, acc6); }
+        if r0 + 7u < rows { store4(ys + 7u * v, w0, acc7); }
     }
 }

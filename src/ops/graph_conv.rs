@@ -112,11 +112,12 @@ pub fn graph_aggregate(ctx: &Context, x: &GpuTensor, adj: &GpuTensor) -> Result<
     let [n, c, t, v] = nctv(OP, "x", x.shape())?;
     let y = GpuTensor::uninit(ctx, OP, &out)?;
     let params = [c, t, v, adj.shape()[1]];
+    // One invocation per 8 rows (c, t) x 4 output nodes.
     dispatch_elements(
         ctx,
         &GRAPH_AGGREGATE,
         &[],
-        n * c * t * v,
+        n * (c * t).div_ceil(8) * v.div_ceil(4),
         &params,
         &[x.binding(), adj.binding(), y.binding()],
     )?;
