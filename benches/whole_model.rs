@@ -111,12 +111,12 @@ fn bench<B: Backend>(b: &B, file: &WeightFile, o: &Options, label: &str, model: 
         for &n in &o.batches {
             let x = motion(n, t);
             let t0 = Instant::now();
-            m.run(b, &x).expect("warm-up forward");
+            m.run(b, &x, None).expect("warm-up forward");
             let warm = t0.elapsed().as_secs_f64();
             let mut times = Vec::with_capacity(o.runs);
             for _ in 0..o.runs {
                 let t0 = Instant::now();
-                m.run(b, &x).expect("forward");
+                m.run(b, &x, None).expect("forward");
                 times.push(t0.elapsed().as_secs_f64());
             }
             times.sort_by(f64::total_cmp);

@@ -42,19 +42,19 @@ fn later_forwards_at_a_shape_allocate_nothing() {
     let allocations = || ctx.stats().pool.allocations;
     let loaded = allocations();
     let (a, b) = (motion(1, 2, 23), motion(2, 1, 41));
-    let first = model.run(&g, &a).unwrap();
+    let first = model.run(&g, &a, None).unwrap();
     let after_first = allocations();
     assert!(after_first > loaded, "the first forward plans its buffers");
     for _ in 0..2 {
-        let again = model.run(&g, &a).unwrap();
+        let again = model.run(&g, &a, None).unwrap();
         assert_eq!(again.data(), first.data(), "same input, same logits");
     }
     assert_eq!(allocations(), after_first, "repeat forwards at (2, 23)");
     // Another shape may need more, and going back to the first needs none.
-    model.run(&g, &b).unwrap();
+    model.run(&g, &b, None).unwrap();
     let after_b = allocations();
-    model.run(&g, &b).unwrap();
-    model.run(&g, &a).unwrap();
+    model.run(&g, &b, None).unwrap();
+    model.run(&g, &a, None).unwrap();
     assert_eq!(allocations(), after_b, "forwards at shapes seen before");
     let held = ctx.stats().pool;
     eprintln!(
@@ -73,7 +73,10 @@ fn any_batch_and_length_matches_the_reference() {
         let on_gpu = Model::load(&f.weights, &g, &graph, None).unwrap();
         let on_cpu = Model::load(&f.weights, &Cpu, &graph, None).unwrap();
         let x = motion(n as u64 * 100 + t as u64, n, t);
-        let (got, want) = (on_gpu.run(&g, &x).unwrap(), on_cpu.run(&Cpu, &x).unwrap());
+        let (got, want) = (
+            on_gpu.run(&g, &x, None).unwrap(),
+            on_cpu.run(&Cpu, &x, None).unwrap(),
+        );
         assert_eq!(got.shape(), &[n, 14, t]);
         let e = ErrorStats::between(got.data(), want.data());
         eprintln!("{case} N {n} T {t}: {e}");
@@ -93,7 +96,7 @@ fn debug_mode_agrees_on_a_good_model() {
     let cmp = compare_backends(
         &f.weights,
         &Graph::bimacs(),
-        f.tensor("motion"),
+        (f.tensor("motion"), None),
         &g,
         &Cpu,
         Tolerance::default(),
@@ -137,7 +140,7 @@ fn debug_mode_names_the_first_layer_that_differs() {
     let cmp = compare_models(
         (&a, &g),
         (&b, &Cpu),
-        f.tensor("motion"),
+        (f.tensor("motion"), None),
         Tolerance::default(),
     )
     .unwrap();
@@ -161,7 +164,7 @@ fn bad_input_and_the_wrong_model_are_refused() {
     let graph = Graph::bimacs();
     let model = Model::load(&f.weights, &Cpu, &graph, None).unwrap();
     assert_eq!(model.kind(), ModelKind::Tfgcn);
-    let err = |x: &HostTensor| model.run(&Cpu, x).unwrap_err().to_string();
+    let err = |x: &HostTensor| model.run(&Cpu, x, None).unwrap_err().to_string();
     let m = err(&random(&mut rng(5), &[1, 3, 10, 25, 1], 1.0));
     assert!(m.contains("25 nodes"), "{m}");
     let m = err(&random(&mut rng(5), &[3, 10, 26, 1], 1.0));
@@ -176,11 +179,37 @@ fn bad_input_and_the_wrong_model_are_refused() {
     let e = Model::load(&f.weights, &Cpu, &graph, Some(ModelKind::Pgcn)).unwrap_err();
     let m = e.to_string();
     assert!(m.contains("TFGCN") && m.contains("PGCN"), "{m}");
-    let mm = tiny("mmgcn_tiny_T27");
-    let m = Model::load(&mm.weights, &Cpu, &graph, None)
+    // Images for a motion-only model, and none for MMGCN.
+    let image = HostTensor::from_fn([1, 3, 1, 8, 8], |i| (i % 5) as f32 / 5.0);
+    let m = model
+        .run(&Cpu, &motion(7, 1, 12), Some(&image))
         .unwrap_err()
         .to_string();
-    assert!(m.contains("MMGCN") && m.contains("not implemented"), "{m}");
+    assert!(m.contains("TFGCN takes motion only"), "{m}");
+    let mm = tiny("mmgcn_tiny_T27");
+    let mmgcn = Model::load(&mm.weights, &Cpu, &graph, None).unwrap();
+    assert!(mmgcn.takes_images());
+    let m = mmgcn
+        .run(&Cpu, &motion(8, 1, 40), None)
+        .unwrap_err()
+        .to_string();
+    assert!(m.contains("MMGCN needs camera frames"), "{m}");
+    // More frames than T: the refinement's upsampling from Ti to T has no meaning.
+    let too_many = HostTensor::from_fn([1, 3, 41, 96, 128], |i| (i % 7) as f32 / 7.0);
+    let m = mmgcn
+        .run(&Cpu, &motion(8, 1, 40), Some(&too_many))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        m.contains("41 sampled frames") && m.contains("T = 40"),
+        "{m}"
+    );
+    let two_windows = HostTensor::from_fn([2, 3, 2, 96, 128], |i| (i % 7) as f32 / 7.0);
+    let m = mmgcn
+        .run(&Cpu, &motion(8, 1, 40), Some(&two_windows))
+        .unwrap_err()
+        .to_string();
+    assert!(m.contains("2 windows of frames for 1"), "{m}");
 }
 
 fn mmgcn_cli() -> Command {

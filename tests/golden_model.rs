@@ -8,82 +8,88 @@ use common::fixtures::{self, Fixture};
 use common::gpu;
 use mmgcn::backend::{Backend, Cpu};
 use mmgcn::graph::Graph;
-use mmgcn::model::{Pgcn, Taps, Tfgcn};
+use mmgcn::model::{Model, ModelKind, Taps};
 
-/// Runs `forward` (a loaded model's) on the fixture's motion and checks logits and every
-/// stored activation.
-fn check<B: Backend>(
-    b: &B,
-    f: &Fixture,
-    forward: impl Fn(&B::Tensor, &mut Taps<B::Tensor>) -> mmgcn::Result<B::Tensor>,
-) {
+/// Loads the fixture's model on `b`, runs its inputs, and checks the logits and every stored
+/// activation (`act.<path>`, and MMGCN's `in.classifier`). Returns the worst ratio.
+fn check<B: Backend>(b: &B, f: &Fixture, kind: ModelKind) -> f64 {
+    let model = Model::load(&f.weights, b, &Graph::bimacs(), Some(kind)).unwrap();
     let motion = b.upload(f.tensor("motion")).unwrap();
+    let image = model
+        .takes_images()
+        .then(|| b.upload(f.tensor("image")).unwrap());
     let mut taps = Taps::all();
-    let logits = forward(&motion, &mut taps).unwrap();
-    let mut checked = 0;
+    let logits = model
+        .forward(b, &motion, image.as_ref(), &mut taps)
+        .unwrap();
+    let (mut checked, mut worst) = (0, 0f64);
     for (name, t) in &taps.tensors {
-        let key = format!("act.{name}");
-        if f.torch_err.contains_key(&key) {
-            f.check(&b.describe(), &key, &b.download(t).unwrap());
+        // Taps finer than the fixture's (a unit's gcn1, conv1 of the image encoder) are for
+        // the debug mode.
+        let key = [format!("act.{name}"), name.clone()]
+            .into_iter()
+            .find(|k| f.torch_err.contains_key(k));
+        if let Some(key) = key {
+            worst = worst.max(f.check(&b.describe(), &key, &b.download(t).unwrap()));
             checked += 1;
         }
     }
-    f.check(&b.describe(), "logits", &b.download(&logits).unwrap());
+    worst = worst.max(f.check(&b.describe(), "logits", &b.download(&logits).unwrap()));
     // Every stored activation of the fixture was produced and checked.
-    let stored = f.torch_err.keys().filter(|k| k.starts_with("act.")).count();
+    let stored = f
+        .torch_err
+        .keys()
+        .filter(|k| k.starts_with("act.") || k.starts_with("in."))
+        .filter(|k| !k.starts_with("act.task_head"))
+        .count();
     assert_eq!(
         checked, stored,
         "{}: all stored activations checked",
         f.name
     );
+    eprintln!("{} {}: worst ratio {worst:.3}", f.name, b.describe());
+    worst
 }
 
-fn check_tfgcn<B: Backend>(b: &B, f: &Fixture) {
-    let model = Tfgcn::load(&f.weights, b, &Graph::bimacs()).unwrap();
-    check(b, f, |x, taps| model.forward(b, x, taps));
-}
-
-fn check_pgcn<B: Backend>(b: &B, f: &Fixture) {
-    let model = Pgcn::load(&f.weights, b, &Graph::bimacs()).unwrap();
-    check(b, f, |x, taps| model.forward(b, x, taps));
-}
-
-#[test]
-fn tiny_tfgcn_matches_golden_on_both_backends() {
-    let f = fixtures::tiny("tfgcn_tiny_T23");
-    check_tfgcn(&Cpu, &f);
+fn both(f: &Fixture, kind: ModelKind) {
+    check(&Cpu, f, kind);
     if let Some(g) = gpu() {
-        check_tfgcn(&g, &f);
+        check(&g, f, kind);
     }
 }
 
 #[test]
+fn tiny_tfgcn_matches_golden_on_both_backends() {
+    both(&fixtures::tiny("tfgcn_tiny_T23"), ModelKind::Tfgcn);
+}
+
+#[test]
 fn full_tfgcn_matches_golden_on_both_backends() {
-    let Some(f) = fixtures::full("tfgcn_full_T64") else {
-        return;
-    };
-    check_tfgcn(&Cpu, &f);
-    if let Some(g) = gpu() {
-        check_tfgcn(&g, &f);
+    if let Some(f) = fixtures::full("tfgcn_full_T64") {
+        both(&f, ModelKind::Tfgcn);
     }
 }
 
 #[test]
 fn tiny_pgcn_matches_golden_on_both_backends() {
-    let f = fixtures::tiny("pgcn_tiny_T26");
-    check_pgcn(&Cpu, &f);
-    if let Some(g) = gpu() {
-        check_pgcn(&g, &f);
-    }
+    both(&fixtures::tiny("pgcn_tiny_T26"), ModelKind::Pgcn);
 }
 
 #[test]
 fn full_pgcn_matches_golden_on_both_backends() {
-    let Some(f) = fixtures::full("pgcn_full_T64") else {
-        return;
-    };
-    check_pgcn(&Cpu, &f);
-    if let Some(g) = gpu() {
-        check_pgcn(&g, &f);
+    if let Some(f) = fixtures::full("pgcn_full_T64") {
+        both(&f, ModelKind::Pgcn);
+    }
+}
+
+#[test]
+fn tiny_mmgcn_matches_golden_on_both_backends() {
+    both(&fixtures::tiny("mmgcn_tiny_T27"), ModelKind::Mmgcn);
+}
+
+#[test]
+fn reduced_mmgcn_matches_golden_on_both_backends() {
+    if let Some(f) = fixtures::full("mmgcn_reduced_T90") {
+        both(&f, ModelKind::Mmgcn);
     }
 }

@@ -22,6 +22,7 @@ pub mod norm;
 pub mod pool;
 pub mod resize;
 pub mod tensor;
+pub mod volume;
 
 pub use compare::ErrorStats;
 pub use conv::{Conv2dParams, conv2d};
@@ -32,3 +33,4 @@ pub use norm::{BatchNorm, batch_norm, channel_affine, data_batch_norm};
 pub use pool::{adaptive_avg_pool, adaptive_bin, max_pool_temporal, narrow_channels};
 pub use resize::{resize_bilinear, resize_nearest};
 pub use tensor::HostTensor;
+pub use volume::{Window3d, conv3d, layer_norm, max_pool3d};

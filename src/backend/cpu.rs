@@ -11,7 +11,9 @@ use crate::ops::elementwise::{self, Unary};
 use crate::ops::encoding::{self, Sinusoidal};
 use crate::ops::pool::{self, MaxPool};
 use crate::ops::resize::{self, Resize};
+use crate::ops::volume::{self, Conv3d};
 use crate::ops::{Activation, graph_conv, layout, normalization};
+use mmgcn_reference::Window3d;
 
 /// The plain-Rust reference (f64 accumulation, no wgpu): `--device cpu`.
 #[derive(Clone, Copy, Debug, Default)]
@@ -265,5 +267,27 @@ impl Backend for Cpu {
             groups: p.groups,
         };
         Ok(finish(reference::conv2d(x, w, bias, cp), None, p.act))
+    }
+
+    fn conv3d(
+        &self,
+        x: &HostTensor,
+        w: &HostTensor,
+        bias: Option<&HostTensor>,
+        p: Conv3d,
+    ) -> Result<HostTensor> {
+        volume::conv3d_shape(x.shape(), w.shape(), bias.map(|b| b.shape()), p)?;
+        let y = reference::conv3d(x, w, bias, p.stride, p.padding);
+        Ok(finish(y, None, p.act))
+    }
+
+    fn max_pool3d(&self, x: &HostTensor, win: Window3d) -> Result<HostTensor> {
+        volume::max_pool3d_shape(x.shape(), win)?;
+        Ok(reference::max_pool3d(x, win))
+    }
+
+    fn layer_norm(&self, x: &HostTensor, eps: f64) -> Result<HostTensor> {
+        volume::layer_norm_shape(x.shape(), eps)?;
+        Ok(reference::layer_norm(x, eps))
     }
 }

@@ -13,8 +13,10 @@ use crate::ops::elementwise::{self, Unary};
 use crate::ops::encoding::{self, Sinusoidal};
 use crate::ops::pool::{self, MaxPool};
 use crate::ops::resize::{self, Resize};
+use crate::ops::volume::{self, Conv3d};
 use crate::ops::{Activation, graph_conv, layout, normalization};
 use crate::tensor::GpuTensor;
+use mmgcn_reference::Window3d;
 
 /// The WGSL kernels on one wgpu device.
 #[derive(Clone, Debug)]
@@ -166,5 +168,23 @@ impl Backend for Gpu {
         p: NodeConv,
     ) -> Result<GpuTensor> {
         conv::node_conv(&self.ctx, x, w, bias, p)
+    }
+
+    fn conv3d(
+        &self,
+        x: &GpuTensor,
+        w: &GpuTensor,
+        bias: Option<&GpuTensor>,
+        p: Conv3d,
+    ) -> Result<GpuTensor> {
+        volume::conv3d(&self.ctx, x, w, bias, p)
+    }
+
+    fn max_pool3d(&self, x: &GpuTensor, win: Window3d) -> Result<GpuTensor> {
+        volume::max_pool3d(&self.ctx, x, win)
+    }
+
+    fn layer_norm(&self, x: &GpuTensor, eps: f64) -> Result<GpuTensor> {
+        volume::layer_norm(&self.ctx, x, eps)
     }
 }

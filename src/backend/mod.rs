@@ -17,6 +17,8 @@ use crate::ops::elementwise::Unary;
 use crate::ops::encoding::Sinusoidal;
 use crate::ops::pool::MaxPool;
 use crate::ops::resize::Resize;
+use crate::ops::volume::Conv3d;
+pub use mmgcn_reference::Window3d;
 
 /// Both executors refuse the same shapes with the same error (the rules live in `ops`).
 pub trait Backend {
@@ -124,4 +126,16 @@ pub trait Backend {
         bias: Option<&Self::Tensor>,
         p: NodeConv,
     ) -> Result<Self::Tensor>;
+    /// 3D conv: x (N, Cin, D, H, W), w (Cout, Cin, KD, KH, KW), bias (Cout) -> (N, Cout, OD, OH, OW).
+    fn conv3d(
+        &self,
+        x: &Self::Tensor,
+        w: &Self::Tensor,
+        bias: Option<&Self::Tensor>,
+        p: Conv3d,
+    ) -> Result<Self::Tensor>;
+    /// 3D max pooling of x (N, C, D, H, W); padded cells never win.
+    fn max_pool3d(&self, x: &Self::Tensor, win: Window3d) -> Result<Self::Tensor>;
+    /// LayerNorm over all axes but the first, weight 1, bias 0.
+    fn layer_norm(&self, x: &Self::Tensor, eps: f64) -> Result<Self::Tensor>;
 }

@@ -3,25 +3,26 @@
 
 use mmgcn_reference::HostTensor;
 
-use super::input::check_motion;
-use super::{ModelKind, MotionEncoder, Pgcn, Taps, Tfgcn};
+use super::input::{check_image, check_motion};
+use super::{Mmgcn, ModelKind, MotionEncoder, Pgcn, Taps, Tfgcn};
 use crate::backend::Backend;
 use crate::error::{Error, Result};
 use crate::graph::Graph;
 use crate::weights::WeightFile;
 
 /// A whole model, loaded from every name of a checkpoint.
-// One per process, never moved in a hot path: boxing the larger variant buys nothing.
+// One per process, never moved in a hot path: boxing the larger variants buys nothing.
 #[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug)]
 pub enum Model<B: Backend> {
     Pgcn(Pgcn<B>),
     Tfgcn(Tfgcn<B>),
+    Mmgcn(Mmgcn<B>),
 }
 
 impl<B: Backend> Model<B> {
     /// Loads the model `file` holds. With `want`, a checkpoint of another kind is an error
-    /// naming both. MMGCN is refused for now: its image branch is not built yet.
+    /// naming both.
     pub fn load(file: &WeightFile, b: &B, graph: &Graph, want: Option<ModelKind>) -> Result<Self> {
         let kind = ModelKind::recognise(file)?;
         if let Some(want) = want.filter(|w| *w != kind) {
@@ -30,30 +31,31 @@ impl<B: Backend> Model<B> {
                 message: format!("holds a {kind} checkpoint, but {want} was asked for"),
             });
         }
-        match kind {
-            ModelKind::Pgcn => Ok(Self::Pgcn(Pgcn::load(file, b, graph)?)),
-            ModelKind::Tfgcn => Ok(Self::Tfgcn(Tfgcn::load(file, b, graph)?)),
-            ModelKind::Mmgcn => Err(Error::Invalid {
-                what: file.origin().to_string(),
-                message: "holds an MMGCN checkpoint: its whole forward (image encoder, \
-                          refinement, fusion) is not implemented yet; `mmgcn info --weights` \
-                          validates its motion encoder"
-                    .into(),
-            }),
-        }
+        Ok(match kind {
+            ModelKind::Pgcn => Self::Pgcn(Pgcn::load(file, b, graph)?),
+            ModelKind::Tfgcn => Self::Tfgcn(Tfgcn::load(file, b, graph)?),
+            ModelKind::Mmgcn => Self::Mmgcn(Mmgcn::load(file, b, graph)?),
+        })
     }
 
     pub fn kind(&self) -> ModelKind {
         match self {
             Self::Pgcn(_) => ModelKind::Pgcn,
             Self::Tfgcn(_) => ModelKind::Tfgcn,
+            Self::Mmgcn(_) => ModelKind::Mmgcn,
         }
+    }
+
+    /// Whether the forward takes camera frames as well as motion.
+    pub fn takes_images(&self) -> bool {
+        matches!(self, Self::Mmgcn(_))
     }
 
     fn motion(&self) -> &MotionEncoder<B> {
         match self {
             Self::Pgcn(m) => &m.motion,
             Self::Tfgcn(m) => &m.motion,
+            Self::Mmgcn(m) => &m.motion,
         }
     }
 
@@ -67,28 +69,49 @@ impl<B: Backend> Model<B> {
         match self {
             Self::Pgcn(m) => m.head.classes,
             Self::Tfgcn(m) => m.classifier.classes,
+            Self::Mmgcn(m) => m.classifier.classes,
         }
     }
 
-    /// motion (N, 3, T, V, 1) already on the backend -> logits (N, classes, T). Taps get every
-    /// named intermediate, in forward order.
+    /// motion (N, 3, T, V, 1), and for MMGCN image (N, 3, Ti, H, W), already on the backend
+    /// -> logits (N, classes, T). Taps get every named intermediate, in forward order.
     pub fn forward(
         &self,
         b: &B,
         motion: &B::Tensor,
+        image: Option<&B::Tensor>,
         taps: &mut Taps<B::Tensor>,
     ) -> Result<B::Tensor> {
-        match self {
-            Self::Pgcn(m) => m.forward(b, motion, taps),
-            Self::Tfgcn(m) => m.forward(b, motion, taps),
+        match (self, image) {
+            (Self::Pgcn(m), None) => m.forward(b, motion, taps),
+            (Self::Tfgcn(m), None) => m.forward(b, motion, taps),
+            (Self::Mmgcn(m), Some(image)) => m.forward(b, motion, image, taps),
+            (Self::Mmgcn(_), None) => Err(Error::Invalid {
+                what: "image".into(),
+                message: "MMGCN needs camera frames (N, 3, Ti, H, W) as well as motion".into(),
+            }),
+            (_, Some(_)) => Err(Error::Invalid {
+                what: "image".into(),
+                message: format!("given, but {} takes motion only", self.kind()),
+            }),
         }
     }
 
-    /// Checks a host window (shape, node count, finiteness), uploads it, runs the forward and
-    /// downloads the logits (N, classes, T).
-    pub fn run(&self, b: &B, motion: &HostTensor) -> Result<HostTensor> {
-        let motion = b.upload(&check_motion(motion, self.nodes())?)?;
-        let logits = self.forward(b, &motion, &mut Taps::none())?;
+    /// Checks a host window (shapes, node count, finiteness), uploads it, runs the forward
+    /// and downloads the logits (N, classes, T).
+    pub fn run(
+        &self,
+        b: &B,
+        motion: &HostTensor,
+        image: Option<&HostTensor>,
+    ) -> Result<HostTensor> {
+        let motion = check_motion(motion, self.nodes())?;
+        if let Some(image) = image {
+            check_image(image, motion.shape()[0])?;
+        }
+        let motion = b.upload(&motion)?;
+        let image = image.map(|i| b.upload(i)).transpose()?;
+        let logits = self.forward(b, &motion, image.as_ref(), &mut Taps::none())?;
         b.download(&logits)
     }
 }

@@ -6,7 +6,7 @@ use std::fmt;
 
 use mmgcn_reference::{ErrorStats, HostTensor};
 
-use super::{Model, Taps, check_motion};
+use super::{Model, Taps, check_image, check_motion};
 use crate::backend::Backend;
 use crate::error::Result;
 use crate::graph::Graph;
@@ -103,14 +103,14 @@ impl fmt::Display for Comparison {
 pub fn compare_backends<T: Backend, R: Backend>(
     file: &WeightFile,
     graph: &Graph,
-    motion: &HostTensor,
+    (motion, image): (&HostTensor, Option<&HostTensor>),
     tested: &T,
     reference: &R,
     tolerance: Tolerance,
 ) -> Result<Comparison> {
     let a = Model::load(file, tested, graph, None)?;
     let b = Model::load(file, reference, graph, None)?;
-    compare_models((&a, tested), (&b, reference), motion, tolerance)
+    compare_models((&a, tested), (&b, reference), (motion, image), tolerance)
 }
 
 /// [`compare_backends`] for models already loaded (they may differ: that is how a test shows
@@ -118,13 +118,20 @@ pub fn compare_backends<T: Backend, R: Backend>(
 pub fn compare_models<T: Backend, R: Backend>(
     (a, tested): (&Model<T>, &T),
     (b, reference): (&Model<R>, &R),
-    motion: &HostTensor,
+    (motion, image): (&HostTensor, Option<&HostTensor>),
     tolerance: Tolerance,
 ) -> Result<Comparison> {
     let motion = check_motion(motion, a.nodes())?;
+    if let Some(image) = image {
+        check_image(image, motion.shape()[0])?;
+    }
     let (mut ta, mut tb) = (Taps::all(), Taps::all());
-    let la = a.forward(tested, &tested.upload(&motion)?, &mut ta)?;
-    let lb = b.forward(reference, &reference.upload(&motion)?, &mut tb)?;
+    let (ia, ib) = (
+        image.map(|i| tested.upload(i)).transpose()?,
+        image.map(|i| reference.upload(i)).transpose()?,
+    );
+    let la = a.forward(tested, &tested.upload(&motion)?, ia.as_ref(), &mut ta)?;
+    let lb = b.forward(reference, &reference.upload(&motion)?, ib.as_ref(), &mut tb)?;
     ta.tensors.push(("logits".into(), la));
     tb.tensors.push(("logits".into(), lb));
     let mut layers = Vec::with_capacity(ta.tensors.len());

@@ -84,18 +84,27 @@ pub fn load_stage<B: Backend>(
 }
 
 /// Temporal pyramid pooling (`PyramidPooling` of tfgcn.py): average-pool to (b, nodes) for
-/// each bin count b, 1x1 to in/4 (BN, ReLU), bilinear upsampling, concat with the input, 1x1
-/// `out1` (BN, ReLU).
+/// each bin count b, 1x1 to in/4 (BN, ReLU), bilinear upsampling to the output size, concat
+/// with the input (itself upsampled when the output length differs), 1x1 `out1` (BN, ReLU).
 #[derive(Clone, Debug)]
 pub struct PyramidPooling<B: Backend> {
     bins: Vec<usize>,
     branches: Vec<Conv<B>>,
     out: Conv<B>,
+    /// The pools' width (`num_point`): `None` keeps the input's V (TFGCN's 26 nodes); MMGCN's
+    /// refinement pools its image cells to 1.
+    nodes: Option<usize>,
 }
 
 impl<B: Backend> PyramidPooling<B> {
     /// `{p}.conv1..4`, `{p}.out1`, with the bins of the model ({1, 2, 3, 5} in TFGCN / MMGCN).
-    pub fn load(r: &mut WeightReader, b: &B, p: &str, bins: &[usize]) -> Result<Option<Self>> {
+    pub fn load(
+        r: &mut WeightReader,
+        b: &B,
+        p: &str,
+        bins: &[usize],
+        nodes: Option<usize>,
+    ) -> Result<Option<Self>> {
         let mut branches = Vec::with_capacity(bins.len());
         for i in 0..bins.len() {
             branches.push(some!(conv_unit(
@@ -117,17 +126,25 @@ impl<B: Backend> PyramidPooling<B> {
             bins: bins.to_vec(),
             branches,
             out,
+            nodes,
         }))
     }
 
-    /// x (N, C, T, V) -> (N, Cout, T, V); pools keep all V nodes (`num_point` = V).
-    pub fn forward(&self, b: &B, x: &B::Tensor) -> Result<B::Tensor> {
+    /// x (N, C, t, v) -> (N, Cout, T, V) at `size` = (T, V) (default (t, v)).
+    pub fn forward(&self, b: &B, x: &B::Tensor, size: Option<(usize, usize)>) -> Result<B::Tensor> {
         let (t, v) = (b.shape(x)[2], b.shape(x)[3]);
-        let mut parts = vec![x.clone()];
+        let (to, vo) = size.unwrap_or((t, v));
+        // The authors upsample the input only when the length changes.
+        let input = if to != t {
+            b.resize(x, to, vo, Resize::BilinearAlignCorners)?
+        } else {
+            x.clone()
+        };
+        let mut parts = vec![input];
         for (&bins, conv) in self.bins.iter().zip(&self.branches) {
-            let pooled = b.adaptive_avg_pool(x, bins, v)?;
+            let pooled = b.adaptive_avg_pool(x, bins, self.nodes.unwrap_or(v))?;
             let f = conv.forward(b, &pooled, None)?;
-            parts.push(b.resize(&f, t, v, Resize::BilinearAlignCorners)?);
+            parts.push(b.resize(&f, to, vo, Resize::BilinearAlignCorners)?);
         }
         let refs: Vec<&B::Tensor> = parts.iter().collect();
         self.out.forward(b, &b.concat_channels(&refs)?, None)
@@ -144,12 +161,25 @@ pub struct GlobalFeatureExtractor<B: Backend> {
 }
 
 impl<B: Backend> GlobalFeatureExtractor<B> {
-    pub fn load(r: &mut WeightReader, b: &B, p: &str, bins: &[usize]) -> Result<Option<Self>> {
+    /// `nodes`: the pyramid pools' width (see [`PyramidPooling`]).
+    pub fn load(
+        r: &mut WeightReader,
+        b: &B,
+        p: &str,
+        bins: &[usize],
+        nodes: Option<usize>,
+    ) -> Result<Option<Self>> {
         let mut stages = Vec::with_capacity(3);
         for i in 1..=3 {
             stages.push(some!(load_stage(r, b, &format!("{p}.bottleneck{i}"))?));
         }
-        let ppm = some!(PyramidPooling::load(r, b, &format!("{p}.ppm"), bins)?);
+        let ppm = some!(PyramidPooling::load(
+            r,
+            b,
+            &format!("{p}.ppm"),
+            bins,
+            nodes
+        )?);
         let [cout, cin, ..] = some!(conv_dims(r, &format!("{p}.res")));
         let host = pointwise_spec(&format!("{p}.res"), true, None, cout, cin).read(r);
         Ok(Some(Self {
@@ -160,15 +190,39 @@ impl<B: Backend> GlobalFeatureExtractor<B> {
         }))
     }
 
-    pub fn forward(&self, b: &B, x: &B::Tensor, taps: &mut Taps<B::Tensor>) -> Result<B::Tensor> {
+    /// Channels of the input (those of the 1x1 residual).
+    pub fn in_channels(&self) -> usize {
+        self.res.widths().0
+    }
+
+    /// x (N, C, t, v) -> (N, Cout, T, V) at `size` (default (t, v)). The 1x1 residual of the
+    /// input is upsampled to the output when it is shorter, as the authors do.
+    pub fn forward(
+        &self,
+        b: &B,
+        x: &B::Tensor,
+        size: Option<(usize, usize)>,
+        taps: &mut Taps<B::Tensor>,
+    ) -> Result<B::Tensor> {
         let mut h = x.clone();
         for block in self.stages.iter().flatten() {
             h = block.forward(b, &h)?;
         }
-        let y = self.ppm.forward(b, &h)?;
+        let y = self.ppm.forward(b, &h, size)?;
         taps.record(&format!("{}.ppm", self.name), &y);
-        // The residual adds after the pyramid pooling (same T here: no resize needed).
-        let y = self.res.forward(b, x, Some(&y))?;
+        let (yt, yv) = (b.shape(&y)[2], b.shape(&y)[3]);
+        let y = if b.shape(x)[2] < yt {
+            let res = b.resize(
+                &self.res.forward(b, x, None)?,
+                yt,
+                yv,
+                Resize::BilinearAlignCorners,
+            )?;
+            b.add(&y, &res, Activation::None)?
+        } else {
+            // Same length: the residual add is fused into the 1x1.
+            self.res.forward(b, x, Some(&y))?
+        };
         taps.record(&self.name, &y);
         Ok(y)
     }
@@ -244,6 +298,7 @@ impl<B: Backend> Decoder<B> {
             b,
             &format!("{p}.global_feature_extractor"),
             &TFGCN_BINS,
+            None,
         )?;
         let fusion = FeatureFusion::load(r, b, &format!("{p}.feature_fusion"))?;
         let (gfe, fusion) = (some!(gfe), some!(fusion));
@@ -262,7 +317,7 @@ impl<B: Backend> Decoder<B> {
         size: (usize, usize),
         taps: &mut Taps<B::Tensor>,
     ) -> Result<B::Tensor> {
-        let global = self.gfe.forward(b, c3, taps)?;
+        let global = self.gfe.forward(b, c3, None, taps)?;
         let y = self.fusion.forward(b, c3, &global, size)?;
         taps.record(&self.name, &y);
         Ok(y)

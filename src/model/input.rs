@@ -66,6 +66,45 @@ pub fn check_motion(motion: &HostTensor, nodes: usize) -> Result<HostTensor> {
         })
 }
 
+/// Checks camera frames for `windows` windows: (N, 3, Ti, H, W), N = `windows`, every value
+/// finite (the first that is not is named by window, frame, channel and pixel).
+pub fn check_image(image: &HostTensor, windows: usize) -> Result<()> {
+    let s = image.shape();
+    let bad = |why: String| Error::Invalid {
+        what: "image".into(),
+        message: format!("expected (N, 3, Ti, H, W) with N = {windows}; found shape {s:?}: {why}"),
+    };
+    let &[n, c, ti, h, w] = s else {
+        return Err(bad(format!("rank {}, not 5", s.len())));
+    };
+    if n != windows {
+        return Err(bad(format!(
+            "{n} windows of frames for {windows} windows of motion"
+        )));
+    }
+    if c != 3 {
+        return Err(bad(format!("{c} colour channels, not 3 (RGB)")));
+    }
+    if ti * h * w == 0 {
+        return Err(bad("no frames or an empty frame".into()));
+    }
+    if let Some(i) = image.data().iter().position(|x| !x.is_finite()) {
+        let (col, rest) = (i % w, i / w);
+        let (row, rest) = (rest % h, rest / h);
+        let (frame, rest) = (rest % ti, rest / ti);
+        let (channel, window) = (rest % c, rest / c);
+        return Err(Error::Invalid {
+            what: "image".into(),
+            message: format!(
+                "window {window}, frame {frame}, channel {channel}, pixel (row {row}, column \
+                 {col}) is {}",
+                image.data()[i]
+            ),
+        });
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -109,6 +148,25 @@ mod tests {
         assert!(m.contains("N = 0"), "{m}");
         let m = message(check_motion(&motion(&[1, 3, 4, 26, 2]), 26));
         assert!(m.contains("2 persons"), "{m}");
+    }
+
+    #[test]
+    fn images_are_checked() {
+        let img = HostTensor::from_fn([2, 3, 2, 5, 7], |i| (i % 11) as f32 / 11.0);
+        assert!(check_image(&img, 2).is_ok());
+        let e = check_image(&img, 1).unwrap_err().to_string();
+        assert!(e.contains("2 windows of frames for 1"), "{e}");
+        let e = check_image(&HostTensor::zeros([2, 1, 2, 5, 7]), 2)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("1 colour channels"), "{e}");
+        let mut bad = img.clone();
+        bad.data_mut()[((3 + 1) * 2 + 1) * 35 + 2 * 7 + 6] = f32::NAN;
+        let e = check_image(&bad, 2).unwrap_err().to_string();
+        assert!(
+            e.contains("window 1, frame 1, channel 1, pixel (row 2, column 6) is NaN"),
+            "{e}"
+        );
     }
 
     #[test]

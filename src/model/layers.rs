@@ -8,6 +8,7 @@ use crate::error::{Error, Result};
 use crate::ops::Activation;
 use crate::ops::conv::{NodeConv, Pointwise, Temporal};
 use crate::ops::normalization::{batch_norm_affine, fold_batch_norm};
+use crate::ops::volume::Conv3d;
 use crate::weights::WeightReader;
 
 /// Unwraps an `Option` inside a loader returning `Result<Option<_>>`: `None` means a name
@@ -145,6 +146,8 @@ pub enum ConvKind {
     Temporal(Temporal),
     /// K x V over all nodes, collapsing V (no residual).
     Nodes(NodeConv),
+    /// KD x KH x KW over (N, C, D, H, W) (no residual).
+    Volume(Conv3d),
 }
 
 /// A conv on a backend: weights resident, settings fixed at load.
@@ -177,6 +180,12 @@ impl<B: Backend> Conv<B> {
             ConvKind::Temporal(p),
             (s[1] * p.groups, s[0]),
         )
+    }
+
+    /// A 3D conv: `host.w` (Cout, Cin, KD, KH, KW).
+    pub fn volume(b: &B, host: &HostConv, p: Conv3d) -> Result<Self> {
+        let s = host.w.shape();
+        Self::new(b, &host.w, host, ConvKind::Volume(p), (s[1], s[0]))
     }
 
     /// A conv as stored, (Cout, Cin/groups, K, Kv), zero padded by (K-1)/2 along T: a 1x1
@@ -252,6 +261,10 @@ impl<B: Backend> Conv<B> {
                 None => b.node_conv(x, &self.w, self.bias.as_ref(), p),
                 Some(_) => Err(Error::param("node_conv", "takes no residual")),
             },
+            ConvKind::Volume(p) => match residual {
+                None => b.conv3d(x, &self.w, self.bias.as_ref(), p),
+                Some(_) => Err(Error::param("conv3d", "takes no residual")),
+            },
         }
     }
 
@@ -261,6 +274,7 @@ impl<B: Backend> Conv<B> {
             ConvKind::Pointwise(p) => p.act = act,
             ConvKind::Temporal(p) => p.act = act,
             ConvKind::Nodes(p) => p.act = act,
+            ConvKind::Volume(p) => p.act = act,
         }
         self
     }

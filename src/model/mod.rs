@@ -12,8 +12,10 @@ pub mod debug;
 pub mod decoder;
 pub mod encoder;
 pub mod gcn;
+pub mod image;
 pub mod input;
 pub mod layers;
+pub mod mmgcn;
 pub mod pgcn;
 pub mod temporal;
 pub mod tfgcn;
@@ -28,7 +30,8 @@ use crate::weights::{WeightFile, WeightReader};
 
 pub use any::Model;
 pub use encoder::{DataNorm, Encoder, EncoderOutputs, EncoderUnit};
-pub use input::check_motion;
+pub use input::{check_image, check_motion};
+pub use mmgcn::Mmgcn;
 pub use pgcn::Pgcn;
 pub use tfgcn::Tfgcn;
 

@@ -10,6 +10,7 @@ pub mod layout;
 pub mod normalization;
 pub mod pool;
 pub mod resize;
+pub mod volume;
 
 use crate::device::{Context, Kernel};
 use crate::error::{Error, Result};

@@ -11,6 +11,7 @@ use mmgcn::ops::Activation;
 use mmgcn::ops::conv::{Pointwise, Temporal};
 use mmgcn::ops::encoding::Sinusoidal;
 use mmgcn::ops::pool::MaxPool;
+use mmgcn::ops::volume::Conv3d;
 use mmgcn::{ErrorStats, HostTensor};
 
 use crate::DeviceArgs;
@@ -41,6 +42,7 @@ struct Case {
 enum Conv {
     Pointwise(Pointwise),
     Temporal(Temporal),
+    Volume(Conv3d),
 }
 
 /// Object-safe face of a backend for the check table: upload, run, download in one go.
@@ -80,6 +82,7 @@ impl<B: Backend> Runner for B {
         let y = match kind {
             Conv::Pointwise(p) => self.pointwise_conv(&x, &w, Some(&b), None, p)?,
             Conv::Temporal(p) => self.temporal_conv(&x, &w, Some(&b), None, p)?,
+            Conv::Volume(p) => self.conv3d(&x, &w, Some(&b), p)?,
         };
         self.download(&y)
     }
@@ -189,6 +192,30 @@ fn cases() -> Vec<Case> {
                         dilation: 9,
                         padding: 18,
                         ..Default::default()
+                    }),
+                )
+            },
+        },
+        Case {
+            // The image encoder's conv3 at 480x640 (Cin 192, 3x7x7 stride (1,3,3)), one frame,
+            // at a quarter of its width (48 -> 48) to keep the reference quick.
+            name: "conv3d 3x7x7 s(1,3,3) 48->48, 1 x 80x107 frame",
+            flops: 2.0 * (48 * 48 * 147 * 27 * 36) as f64,
+            tol: 1e-5,
+            inputs: vec![
+                seeded(&[1, 48, 1, 80, 107], 29, 1.0),
+                seeded(&[48, 48, 3, 7, 7], 30, (1.0 / (48.0 * 147.0f32)).sqrt()),
+                seeded(&[48], 31, 0.1),
+            ],
+            run: |r, i| {
+                r.conv(
+                    &i[0],
+                    &i[1],
+                    &i[2],
+                    Conv::Volume(Conv3d {
+                        stride: [1, 3, 3],
+                        padding: [1, 3, 3],
+                        act: Activation::Relu,
                     }),
                 )
             },

@@ -11,7 +11,7 @@ use mmgcn::backend::{Backend, Cpu, Gpu};
 use mmgcn::device::Context;
 use mmgcn::graph::Graph;
 use mmgcn::model::debug::{Tolerance, compare_backends};
-use mmgcn::model::{Model, ModelKind, check_motion};
+use mmgcn::model::{Model, ModelKind, check_image, check_motion};
 use mmgcn::weights::{WeightFile, save_f32};
 use mmgcn::{Error, ErrorStats, HostTensor};
 
@@ -41,8 +41,9 @@ pub struct ForwardArgs {
     /// A safetensors checkpoint under the authors' state-dict names.
     #[arg(long, value_name = "FILE")]
     weights: PathBuf,
-    /// A safetensors file with `motion` (N, 3, T, 26, 1), any N >= 1 and T >= 1. Other tensors
-    /// are ignored, except `logits`, which (a golden fixture's) the output is compared with.
+    /// A safetensors file with `motion` (N, 3, T, 26, 1), any N >= 1 and T >= 1, and for MMGCN
+    /// `image` (N, 3, Ti, H, W) in [0, 1]. Other tensors are ignored, except `logits` (a golden
+    /// fixture's), which the output is compared with.
     #[arg(long, value_name = "FILE")]
     input: PathBuf,
     /// Where to write `logits` (N, classes, T) as float32 safetensors.
@@ -104,20 +105,45 @@ pub fn run(args: &ForwardArgs) -> mmgcn::Result<ExitCode> {
             message: format!("holds a {kind} checkpoint, but --model asked for {want}"),
         });
     }
-    if input.contains("image") && kind != ModelKind::Mmgcn {
-        return Err(Error::Invalid {
-            what: args.input.display().to_string(),
-            message: format!("has an `image` tensor, but {kind} takes motion only"),
-        });
-    }
+    let image = match (input.get("image"), kind) {
+        (Some(_), ModelKind::Pgcn | ModelKind::Tfgcn) => {
+            return Err(Error::Invalid {
+                what: args.input.display().to_string(),
+                message: format!("has an `image` tensor, but {kind} takes motion only"),
+            });
+        }
+        (None, ModelKind::Mmgcn) => {
+            return Err(Error::Invalid {
+                what: args.input.display().to_string(),
+                message: "no `image` tensor: MMGCN needs camera frames (N, 3, Ti, H, W) as well \
+                          as `motion`"
+                    .into(),
+            });
+        }
+        (Some(stored), _) => {
+            check_image(&stored.tensor, motion.shape()[0]).map_err(|e| in_file(&args.input, e))?;
+            Some(stored.tensor.clone())
+        }
+        (None, _) => None,
+    };
+    let inputs = (&motion, image.as_ref());
     let s = motion.shape();
-    println!(
+    print!(
         "{kind} from {}; motion (N {}, T {}, V {})",
         args.weights.display(),
         s[0],
         s[2],
         s[3]
     );
+    match &image {
+        Some(i) => println!(
+            ", image ({} frames of {}x{})",
+            i.shape()[2],
+            i.shape()[3],
+            i.shape()[4]
+        ),
+        None => println!(),
+    }
     if args.debug {
         let Some(choice) = args.device.choice() else {
             return Err(Error::Invalid {
@@ -133,7 +159,7 @@ pub fn run(args: &ForwardArgs) -> mmgcn::Result<ExitCode> {
             ..Tolerance::default()
         };
         let t0 = Instant::now();
-        let cmp = compare_backends(&file, &graph, &motion, &gpu, &Cpu, tolerance)?;
+        let cmp = compare_backends(&file, &graph, inputs, &gpu, &Cpu, tolerance)?;
         println!("{cmp}");
         println!("({:.2} s)", t0.elapsed().as_secs_f64());
         return Ok(if cmp.first_beyond().is_some() {
@@ -146,7 +172,7 @@ pub fn run(args: &ForwardArgs) -> mmgcn::Result<ExitCode> {
         None => {
             println!("device: the CPU reference executor (--device cpu)");
             (
-                forward_on(&Cpu, None, &file, &graph, &motion, args)?,
+                forward_on(&Cpu, None, &file, &graph, inputs, args)?,
                 "cpu reference".to_string(),
             )
         }
@@ -154,7 +180,7 @@ pub fn run(args: &ForwardArgs) -> mmgcn::Result<ExitCode> {
             let ctx = Arc::new(Context::new(&choice)?);
             println!("device: {} ({})", ctx.adapter(), ctx.reason());
             let gpu = Gpu::new(Arc::clone(&ctx));
-            let logits = forward_on(&gpu, Some(&ctx), &file, &graph, &motion, args)?;
+            let logits = forward_on(&gpu, Some(&ctx), &file, &graph, inputs, args)?;
             (logits, ctx.adapter().to_string())
         }
     };
@@ -191,7 +217,7 @@ fn forward_on<B: Backend>(
     ctx: Option<&Context>,
     file: &WeightFile,
     graph: &Graph,
-    motion: &HostTensor,
+    (motion, image): (&HostTensor, Option<&HostTensor>),
     args: &ForwardArgs,
 ) -> mmgcn::Result<HostTensor> {
     let t0 = Instant::now();
@@ -203,13 +229,13 @@ fn forward_on<B: Backend>(
         model.classes()
     );
     let t1 = Instant::now();
-    let logits = model.run(b, motion)?;
+    let logits = model.run(b, motion, image)?;
     let first = t1.elapsed();
     let after_first = ctx.map(|c| c.stats().pool);
     let mut times: Vec<Duration> = Vec::new();
     for _ in 1..args.repeat.max(1) {
         let t = Instant::now();
-        model.run(b, motion)?;
+        model.run(b, motion, image)?;
         times.push(t.elapsed());
     }
     println!(
@@ -229,7 +255,7 @@ fn forward_on<B: Backend>(
     }
     if let (Some(ctx), true) = (ctx, args.profile) {
         ctx.set_profiling(true)?;
-        model.run(b, motion)?;
+        model.run(b, motion, image)?;
         let profile = ctx.profile();
         ctx.set_profiling(false)?;
         let total: f64 = profile.iter().map(|(_, t)| t.seconds).sum();

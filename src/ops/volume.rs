@@ -1,0 +1,291 @@
+//! The image encoder's ops over (N, C, D, H, W), D the sampled frames: 3D convolution as an
+//! implicit GEMM, 3D max pooling; and the untrained LayerNorm of MMGCN's refinement.
+
+use mmgcn_reference::Window3d;
+
+use super::{Activation, dispatch_elements, u32_of};
+use crate::device::{Context, Kernel};
+use crate::error::{Error, Result};
+use crate::tensor::GpuTensor;
+
+const CONV3D: Kernel = Kernel {
+    name: "conv3d",
+    source: include_str!("../../kernels/conv3d.wgsl"),
+    entry: "main",
+};
+const MAX_POOL3D: Kernel = Kernel {
+    name: "max_pool3d",
+    source: include_str!("../../kernels/max_pool3d.wgsl"),
+    entry: "main",
+};
+const LAYER_NORM: Kernel = Kernel {
+    name: "layer_norm",
+    source: include_str!("../../kernels/layer_norm.wgsl"),
+    entry: "main",
+};
+
+/// The generated conv3d kernel's tiling (`tools/gen_conv3d.py 16 8 two-level`): 8 x 4
+/// invocations, each 16 output channels x 8 positions, each input channel's taps summed apart
+/// (on the 48 -> 48 3x7x7 check case: rel error 8.1e-7 -> 1.8e-7 for 5% of the speed).
+const CONV3D_WG: (u32, u32) = (8, 4);
+const CONV3D_BLOCK: (u32, u32) = (16, 8);
+
+/// A 3D conv's stride and zero padding (D, H, W), and the activation after bias.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Conv3d {
+    pub stride: [usize; 3],
+    pub padding: [usize; 3],
+    pub act: Activation,
+}
+
+impl Default for Conv3d {
+    fn default() -> Self {
+        Self {
+            stride: [1; 3],
+            padding: [0; 3],
+            act: Activation::None,
+        }
+    }
+}
+
+/// `shape` as `(N, C, D, H, W)`, or an error naming the op and the argument.
+pub(crate) fn ncdhw(op: &'static str, what: &str, shape: &[usize]) -> Result<[usize; 5]> {
+    match *shape {
+        [n, c, d, h, w] if n * c * d * h * w > 0 => Ok([n, c, d, h, w]),
+        _ => Err(Error::shape(
+            op,
+            format!("{what} of shape (N, C, D, H, W) with no zero dimension"),
+            format!("{shape:?}"),
+        )),
+    }
+}
+
+/// Output extent of a window over `input`, or an error when the input is smaller than the
+/// padded window.
+fn window_out(op: &'static str, win: Window3d, input: [usize; 3]) -> Result<[usize; 3]> {
+    for a in 0..3 {
+        if win.kernel[a] == 0 || win.stride[a] == 0 {
+            return Err(Error::param(
+                op,
+                format!("kernel and stride must be at least 1: {win:?}"),
+            ));
+        }
+        if input[a] + 2 * win.padding[a] < win.kernel[a] {
+            return Err(Error::shape(
+                op,
+                format!(
+                    "an input of at least {} along {} for kernel {:?} and padding {:?}",
+                    win.kernel[a] - 2 * win.padding[a],
+                    ["D", "H", "W"][a],
+                    win.kernel,
+                    win.padding
+                ),
+                format!("{input:?} (D, H, W)"),
+            ));
+        }
+    }
+    Ok(win.out_dims(input))
+}
+
+/// Shape rule of [`conv3d`]: x (N, Cin, D, H, W), w (Cout, Cin, KD, KH, KW), bias (Cout) ->
+/// (N, Cout, OD, OH, OW).
+pub fn conv3d_shape(
+    x: &[usize],
+    w: &[usize],
+    bias: Option<&[usize]>,
+    p: Conv3d,
+) -> Result<[usize; 5]> {
+    const OP: &str = "conv3d";
+    let [n, cin, d, h, wd] = ncdhw(OP, "x", x)?;
+    let [cout, wcin, kd, kh, kw] = ncdhw(OP, "w", w)?;
+    if wcin != cin {
+        return Err(Error::shape(
+            OP,
+            format!("w with {cin} input channels (Cout, {cin}, KD, KH, KW)"),
+            format!("{w:?}"),
+        ));
+    }
+    super::expect_shape(OP, "bias", bias, &[cout])?;
+    let win = Window3d {
+        kernel: [kd, kh, kw],
+        stride: p.stride,
+        padding: p.padding,
+    };
+    let [od, oh, ow] = window_out(OP, win, [d, h, wd])?;
+    Ok([n, cout, od, oh, ow])
+}
+
+/// `y[n, o, z, i, j] = act(bias[o] + sum_{c,a,p,q} w[o, c, a, p, q] x[n, c, z*sd - pd + a, i*sh - ph + p, j*sw - pw + q])`.
+///
+/// x: (N, Cin, D, H, W); w: (Cout, Cin, KD, KH, KW); bias: (Cout). y: (N, Cout, OD, OH, OW).
+/// Kernel `kernels/conv3d.wgsl` (implicit GEMM, 16 x 8 register blocks). A 1 x 1 x 1 conv is
+/// cheaper as the pointwise conv over (D, H*W), which the image encoder uses instead.
+pub fn conv3d(
+    ctx: &Context,
+    x: &GpuTensor,
+    w: &GpuTensor,
+    bias: Option<&GpuTensor>,
+    p: Conv3d,
+) -> Result<GpuTensor> {
+    const OP: &str = "conv3d";
+    let out = conv3d_shape(x.shape(), w.shape(), bias.map(|b| b.shape()), p)?;
+    let [n, cin, d, h, wd] = ncdhw(OP, "x", x.shape())?;
+    let [_, _, kd, kh, kw] = ncdhw(OP, "w", w.shape())?;
+    let y = GpuTensor::uninit(ctx, OP, &out)?;
+    let fields = [
+        n,
+        cin,
+        out[1],
+        d,
+        h,
+        wd,
+        out[2],
+        out[3],
+        out[4],
+        kd,
+        kh,
+        kw,
+        p.stride[0],
+        p.stride[1],
+        p.stride[2],
+        p.padding[0],
+        p.padding[1],
+        p.padding[2],
+        0,
+        0,
+    ];
+    let params = fields
+        .iter()
+        .map(|&v| u32_of(OP, "a size parameter", v))
+        .collect::<Result<Vec<u32>>>()?;
+    let cols = u32_of(OP, "output positions", out[2] * out[3] * out[4])?;
+    let unused = (ctx.unused_binding(), 16);
+    ctx.dispatch(
+        &CONV3D,
+        &[
+            ("WG_X", CONV3D_WG.0 as f64),
+            ("WG_Y", CONV3D_WG.1 as f64),
+            ("HAS_BIAS", bias.is_some() as u8 as f64),
+            ("RELU", p.act.is_relu() as u8 as f64),
+        ],
+        bytemuck::cast_slice(&params),
+        &[
+            x.binding(),
+            w.binding(),
+            bias.map_or(unused, |b| b.binding()),
+            y.binding(),
+        ],
+        [
+            cols.div_ceil(CONV3D_BLOCK.1 * CONV3D_WG.0),
+            (out[1] as u32).div_ceil(CONV3D_BLOCK.0 * CONV3D_WG.1),
+            out[0] as u32,
+        ],
+    )?;
+    Ok(y)
+}
+
+/// FLOPs of a 3D conv (2 per multiply-add), for benchmarks.
+pub fn conv3d_flops(out: [usize; 5], cin: usize, kernel: [usize; 3]) -> f64 {
+    2.0 * out.iter().product::<usize>() as f64 * (cin * kernel.iter().product::<usize>()) as f64
+}
+
+/// Shape rule of [`max_pool3d`]: x (N, C, D, H, W) -> (N, C, OD, OH, OW). Padding may be at
+/// most half the kernel (PyTorch's rule), so every window holds a cell.
+pub fn max_pool3d_shape(x: &[usize], win: Window3d) -> Result<[usize; 5]> {
+    const OP: &str = "max_pool3d";
+    let [n, c, d, h, w] = ncdhw(OP, "x", x)?;
+    if (0..3).any(|a| 2 * win.padding[a] > win.kernel[a]) {
+        return Err(Error::param(
+            OP,
+            format!(
+                "padding {:?} must be at most half the kernel {:?}",
+                win.padding, win.kernel
+            ),
+        ));
+    }
+    let [od, oh, ow] = window_out(OP, win, [d, h, w])?;
+    Ok([n, c, od, oh, ow])
+}
+
+/// 3D max pooling. x: (N, C, D, H, W) -> (N, C, OD, OH, OW). Kernel `kernels/max_pool3d.wgsl`.
+pub fn max_pool3d(ctx: &Context, x: &GpuTensor, win: Window3d) -> Result<GpuTensor> {
+    const OP: &str = "max_pool3d";
+    let out = max_pool3d_shape(x.shape(), win)?;
+    let [_, _, d, h, w] = ncdhw(OP, "x", x.shape())?;
+    let y = GpuTensor::uninit(ctx, OP, &out)?;
+    let params = [
+        d,
+        h,
+        w,
+        out[2],
+        out[3],
+        out[4],
+        win.kernel[0],
+        win.kernel[1],
+        win.kernel[2],
+        win.stride[0],
+        win.stride[1],
+        win.stride[2],
+        win.padding[0],
+        win.padding[1],
+        win.padding[2],
+    ];
+    dispatch_elements(
+        ctx,
+        &MAX_POOL3D,
+        &[],
+        out.iter().product(),
+        &params,
+        &[x.binding(), y.binding()],
+    )?;
+    Ok(y)
+}
+
+/// Shape rule of [`layer_norm`]: any x (N, ...) with a positive eps; the output has x's shape.
+pub fn layer_norm_shape(x: &[usize], eps: f64) -> Result<()> {
+    const OP: &str = "layer_norm";
+    if x.len() < 2 || x.contains(&0) {
+        return Err(Error::shape(
+            OP,
+            "x of shape (N, ...) with no zero dimension",
+            format!("{x:?}"),
+        ));
+    }
+    if !(eps > 0.0 && eps.is_finite()) {
+        return Err(Error::param(OP, format!("eps must be positive, got {eps}")));
+    }
+    Ok(())
+}
+
+/// LayerNorm over all axes but the first, weight 1 and bias 0: `(x - mean) / sqrt(var + eps)`
+/// per sample. x: (N, ...). Kernel `kernels/layer_norm.wgsl` (one workgroup per sample).
+pub fn layer_norm(ctx: &Context, x: &GpuTensor, eps: f64) -> Result<GpuTensor> {
+    const OP: &str = "layer_norm";
+    layer_norm_shape(x.shape(), eps)?;
+    let n = x.shape()[0];
+    let per = x.numel() / n;
+    let y = GpuTensor::uninit(ctx, OP, x.shape())?;
+    let params = [
+        u32_of(OP, "batch", n)?,
+        u32_of(OP, "elements per sample", per)?,
+        0,
+        0,
+    ];
+    let max = ctx.limits().max_compute_workgroups_per_dimension as usize;
+    if n > max {
+        return Err(Error::Limit {
+            op: OP,
+            what: "samples (one workgroup each)",
+            needed: n as u64,
+            limit: max as u64,
+        });
+    }
+    ctx.dispatch(
+        &LAYER_NORM,
+        &[("EPS", eps)],
+        bytemuck::cast_slice(&params),
+        &[x.binding(), y.binding()],
+        [n as u32, 1, 1],
+    )?;
+    Ok(y)
+}

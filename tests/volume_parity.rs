@@ -1,0 +1,155 @@
+//! The image encoder's kernels (conv3d, max_pool3d) and the LayerNorm against the CPU
+//! reference on the test adapter: seeded random inputs, odd shapes, N > 1, outputs poisoned.
+//!
+//! Tolerances: conv3d sums Cin*KD*KH*KW products (at most 6*125 = 750 here) with weights
+//! scaled by 1/sqrt(fan in), so 1e-5 of the output's range holds (~sqrt(750) roundings of
+//! 6e-8) and any indexing error is O(1). Max pooling moves values: exact. LayerNorm reduces
+//! up to 3,300 values twice; 1e-5 relative.
+
+mod common;
+
+use common::{assert_close, gpu, random, rng};
+use mmgcn::HostTensor;
+use mmgcn::backend::{Backend, Cpu, Window3d};
+use mmgcn::ops::Activation;
+use mmgcn::ops::volume::Conv3d;
+
+fn abs_tol(want: &HostTensor, rel: f64) -> f64 {
+    let max = want.data().iter().fold(0f32, |m, v| m.max(v.abs())) as f64;
+    rel * max.max(1.0)
+}
+
+#[test]
+fn conv3d_matches_reference() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(51);
+    // (N, Cin, D, H, W, Cout, kernel, stride, padding): the encoder's four kernels at odd sizes.
+    let cases = [
+        (2, 3, 3, 17, 23, 10, [3, 7, 7], [1, 3, 3], [1, 3, 3]),
+        (1, 6, 2, 5, 6, 20, [3, 3, 3], [1, 1, 1], [1, 1, 1]),
+        (1, 4, 3, 9, 8, 17, [5, 5, 5], [1, 1, 1], [2, 2, 2]),
+        (2, 5, 2, 7, 5, 33, [1, 1, 1], [1, 1, 1], [0, 0, 0]),
+    ];
+    for &(n, cin, d, h, w, cout, k, stride, padding) in &cases {
+        let x = random(&mut r, &[n, cin, d, h, w], 1.0);
+        let fan = (cin * k.iter().product::<usize>()) as f32;
+        let wt = random(&mut r, &[cout, cin, k[0], k[1], k[2]], fan.sqrt().recip());
+        let b = random(&mut r, &[cout], 0.5);
+        for (bias, act) in [(true, Activation::Relu), (false, Activation::None)] {
+            let p = Conv3d {
+                stride,
+                padding,
+                act,
+            };
+            let got = {
+                let (xg, wg, bg) = (
+                    g.upload(&x).unwrap(),
+                    g.upload(&wt).unwrap(),
+                    g.upload(&b).unwrap(),
+                );
+                g.download(&g.conv3d(&xg, &wg, bias.then_some(&bg), p).unwrap())
+                    .unwrap()
+            };
+            let want = Cpu.conv3d(&x, &wt, bias.then_some(&b), p).unwrap();
+            assert_close(
+                &format!(
+                    "conv3d {n}x{cin}x{d}x{h}x{w} -> {cout}, k {k:?} s {stride:?} p {padding:?}, bias {bias}"
+                ),
+                &got,
+                &want,
+                abs_tol(&want, 1e-5),
+                1e-5,
+            );
+        }
+    }
+}
+
+#[test]
+fn max_pool3d_is_exact() {
+    let Some(g) = gpu() else { return };
+    let windows = [
+        Window3d {
+            kernel: [1, 3, 3],
+            stride: [1, 2, 2],
+            padding: [0, 1, 1],
+        },
+        Window3d {
+            kernel: [3, 3, 3],
+            stride: [1, 1, 1],
+            padding: [1, 1, 1],
+        },
+    ];
+    for (shape, win) in [
+        ([2, 5, 3, 17, 22], windows[0]),
+        ([1, 4, 2, 6, 5], windows[1]),
+        ([2, 3, 1, 1, 2], windows[0]),
+    ] {
+        // All negative, so a padded cell winning (0 or -inf) would show.
+        let x = HostTensor::from_fn(shape.to_vec(), {
+            let mut r2 = rng(shape.iter().sum::<usize>() as u64);
+            let base = random(&mut r2, &shape, 1.0);
+            move |i| base.data()[i] - 2.0
+        });
+        let got = g
+            .download(&g.max_pool3d(&g.upload(&x).unwrap(), win).unwrap())
+            .unwrap();
+        let want = Cpu.max_pool3d(&x, win).unwrap();
+        assert_close(
+            &format!("max_pool3d {shape:?} {win:?}"),
+            &got,
+            &want,
+            0.0,
+            0.0,
+        );
+    }
+}
+
+#[test]
+fn layer_norm_matches_reference() {
+    let Some(g) = gpu() else { return };
+    let mut r = rng(53);
+    for shape in [vec![2, 37, 29, 1], vec![3, 300, 11, 1], vec![1, 5, 3]] {
+        // A large mean: a one-pass variance would cancel in f32.
+        let base = random(&mut r, &shape, 2.0);
+        let x = HostTensor::from_fn(shape.clone(), |i| base.data()[i] + 40.0);
+        let got = g
+            .download(&g.layer_norm(&g.upload(&x).unwrap(), 1e-5).unwrap())
+            .unwrap();
+        let want = Cpu.layer_norm(&x, 1e-5).unwrap();
+        assert_close(&format!("layer_norm {shape:?}"), &got, &want, 2e-5, 1e-5);
+    }
+}
+
+#[test]
+fn bad_volume_shapes_are_refused() {
+    let x = HostTensor::zeros([1, 3, 2, 4, 4]);
+    let w = HostTensor::zeros([8, 2, 3, 3, 3]);
+    let e = Cpu
+        .conv3d(&x, &w, None, Conv3d::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("3 input channels"), "{e}");
+    let w = HostTensor::zeros([8, 3, 1, 7, 7]);
+    let e = Cpu
+        .conv3d(&x, &w, None, Conv3d::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("at least 7 along H"), "{e}");
+    let e = Cpu
+        .max_pool3d(
+            &x,
+            Window3d {
+                kernel: [1, 2, 2],
+                stride: [1, 1, 1],
+                padding: [0, 2, 2],
+            },
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("at most half"), "{e}");
+    let e = Cpu
+        .conv3d(&HostTensor::zeros([3, 4, 4]), &w, None, Conv3d::default())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("(N, C, D, H, W)"), "{e}");
+}
