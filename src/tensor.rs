@@ -34,7 +34,7 @@ fn check_shape(op: &'static str, shape: &[usize]) -> Result<usize> {
 /// Every tensor is bound whole as a storage buffer: refuse one the adapter cannot bind.
 fn check_binding(ctx: &Context, op: &'static str, numel: usize) -> Result<()> {
     let bytes = numel as u64 * 4;
-    let limit = ctx.limits().max_storage_buffer_binding_size;
+    let limit = ctx.max_binding_size();
     if bytes > limit {
         return Err(Error::Limit {
             op,

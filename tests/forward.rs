@@ -9,7 +9,7 @@ use std::sync::Arc;
 
 use common::fixtures::{RATIO, tiny};
 use common::{gpu, in_ci, random, rng};
-use mmgcn::backend::{Cpu, Gpu};
+use mmgcn::backend::{Backend, Cpu, Gpu};
 use mmgcn::device::{AdapterChoice, Context};
 use mmgcn::graph::Graph;
 use mmgcn::model::debug::{Tolerance, compare_backends, compare_models};
@@ -319,4 +319,45 @@ fn forward_command_errors_name_the_problem() {
     assert!(err.contains("absent.safetensors"), "{err}");
     assert!(!dir.join("out.safetensors").exists());
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Windows of frames that do not fit one storage binding together go through the image
+/// encoder in groups; the logits do not change.
+#[test]
+fn mmgcn_windows_are_grouped_to_fit_the_binding_limit() {
+    let Some(g) = own_gpu() else { return };
+    let f = tiny("mmgcn_tiny_T27");
+    let model = Model::load(&f.weights, &g, &Graph::bimacs(), None).unwrap();
+    let (motion, image) = (f.tensor("motion"), f.tensor("image"));
+    let whole = model.run(&g, motion, Some(image)).unwrap();
+    let Model::Mmgcn(m) = &model else {
+        panic!("an MMGCN checkpoint")
+    };
+    let s = image.shape();
+    let (peak, at, _) = m.image.peak([s[2], s[3], s[4]]).unwrap();
+    // Room for one window's largest tensor (and the largest weight), not two: N = 2 goes
+    // through one at a time.
+    let largest_weight = f
+        .weights
+        .names()
+        .map(|n| f.weights.get(n).unwrap().tensor.numel())
+        .max()
+        .unwrap();
+    let cap = (peak.max(largest_weight) as u64 + 16) * 4;
+    assert!(cap < 2 * peak as u64 * 4, "the case must force a split");
+    g.context().cap_binding_size(cap);
+    let split = model.run(&g, motion, Some(image)).unwrap();
+    assert_eq!(split.data(), whole.data(), "split at {at}");
+    f.check("split", "logits", &split);
+    // The device-level forward refuses both windows together, naming the stage.
+    // (Here the frames are the largest tensor, so the upload itself is refused.)
+    let e = g.upload(image).unwrap_err().to_string();
+    assert!(e.contains("storage binding"), "{e}");
+    // Not even one window fits: a clear error naming the stage.
+    g.context().cap_binding_size(peak as u64 * 2);
+    let e = model.run(&g, motion, Some(image)).unwrap_err().to_string();
+    assert!(
+        e.contains(&at) && e.contains("storage-binding limit"),
+        "{e}"
+    );
 }

@@ -380,3 +380,51 @@ fn a_negative_batch_norm_variance_is_reported_once_by_name() {
         "{text}"
     );
 }
+
+#[test]
+fn mmgcn_image_branch_problems_are_listed_by_name() {
+    let file = WeightFile::open(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/tiny/mmgcn_tiny_T27.weights.safetensors"
+    ))
+    .unwrap();
+    let mut t: BTreeMap<String, (Dtype, Vec<usize>, Vec<u8>)> = file
+        .names()
+        .map(|n| {
+            let t = &file.get(n).unwrap().tensor;
+            (
+                n.to_string(),
+                (Dtype::F32, t.shape().to_vec(), f32_bytes(t)),
+            )
+        })
+        .collect();
+    t.remove("image_encoder.inception4c.branch3.1.conv3d.weight")
+        .unwrap();
+    let conv1 = t.get_mut("image_encoder.conv1.conv3d.weight").unwrap();
+    conv1.1 = vec![8, 3, 3, 7 * 7]; // rank 4: not a Conv3d weight
+    t.insert(
+        "image_extractor.extra".into(),
+        (
+            Dtype::F32,
+            vec![1],
+            f32_bytes(&HostTensor::new([1], vec![1.0])),
+        ),
+    );
+    let file = WeightFile::from_bytes(&serialize(&t), "mm.safetensors").unwrap();
+    let e = mmgcn::model::Model::load(&file, &Cpu, &Graph::bimacs(), None).unwrap_err();
+    let Error::Weights { problems, .. } = &e else {
+        panic!("expected weight problems, got {e}")
+    };
+    let text = e.to_string();
+    eprintln!("{text}");
+    assert_eq!(problems.len(), 3, "{text}");
+    assert!(
+        text.contains("missing `image_encoder.inception4c.branch3.1.conv3d.weight`"),
+        "{text}"
+    );
+    assert!(
+        text.contains("`image_encoder.conv1.conv3d.weight`") && text.contains("Conv3d"),
+        "{text}"
+    );
+    assert!(text.contains("unused `image_extractor.extra`"), "{text}");
+}

@@ -42,6 +42,10 @@ impl Backend for Cpu {
         "cpu: mmgcn-reference".into()
     }
 
+    fn max_binding_bytes(&self) -> Option<u64> {
+        None
+    }
+
     fn upload(&self, host: &HostTensor) -> Result<HostTensor> {
         if host.shape().is_empty() || host.shape().contains(&0) {
             return Err(Error::shape(

@@ -41,6 +41,10 @@ impl Backend for Gpu {
         format!("gpu: {}", self.ctx.adapter())
     }
 
+    fn max_binding_bytes(&self) -> Option<u64> {
+        Some(self.ctx.max_binding_size())
+    }
+
     fn upload(&self, host: &HostTensor) -> Result<GpuTensor> {
         GpuTensor::upload(&self.ctx, host)
     }

@@ -26,6 +26,8 @@ pub trait Backend {
 
     /// A short description, e.g. the adapter's name.
     fn describe(&self) -> String;
+    /// The largest tensor one binding may hold, in bytes (`None`: no limit).
+    fn max_binding_bytes(&self) -> Option<u64>;
     /// Copies host data in (weights at load time, inputs per forward).
     fn upload(&self, host: &HostTensor) -> Result<Self::Tensor>;
     /// Copies a tensor out; on the GPU this submits what was recorded.

@@ -47,6 +47,8 @@ pub struct Context {
     errors: Arc<Mutex<Vec<String>>>,
     dummy: PooledBuffer,
     poison: std::sync::atomic::AtomicBool,
+    /// A lower storage-binding limit than the adapter's, when set (0: none).
+    binding_cap: std::sync::atomic::AtomicU64,
     /// Per-kernel (dispatches, wall time) when profiling; `None` when not.
     profile: Mutex<Option<BTreeMap<&'static str, KernelTime>>>,
 }
@@ -139,6 +141,7 @@ impl Context {
             dummy,
             poison: std::sync::atomic::AtomicBool::new(false),
             profile: Mutex::new(None),
+            binding_cap: std::sync::atomic::AtomicU64::new(0),
         })
     }
 
@@ -162,6 +165,22 @@ impl Context {
 
     pub fn limits(&self) -> &wgpu::Limits {
         &self.limits
+    }
+
+    /// The largest storage binding (one tensor) this context allows: the adapter's limit, or
+    /// the cap set by [`Self::cap_binding_size`].
+    pub fn max_binding_size(&self) -> u64 {
+        match self.binding_cap.load(std::sync::atomic::Ordering::Relaxed) {
+            0 => self.limits.max_storage_buffer_binding_size,
+            cap => cap.min(self.limits.max_storage_buffer_binding_size),
+        }
+    }
+
+    /// Behave as an adapter whose storage bindings hold at most `bytes` (e.g. WebGPU's default
+    /// 128 MiB on a large GPU), so work that must split to fit can be checked anywhere.
+    pub fn cap_binding_size(&self, bytes: u64) {
+        self.binding_cap
+            .store(bytes, std::sync::atomic::Ordering::Relaxed);
     }
 
     pub fn device(&self) -> &wgpu::Device {
@@ -236,7 +255,7 @@ impl Context {
         storage: &[(&wgpu::Buffer, u64)],
         workgroups: [u32; 3],
     ) -> Result<()> {
-        let max_binding = self.limits.max_storage_buffer_binding_size;
+        let max_binding = self.max_binding_size();
         for &(_, bytes) in storage {
             if bytes > max_binding {
                 return Err(Error::Limit {

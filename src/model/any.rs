@@ -97,8 +97,9 @@ impl<B: Backend> Model<B> {
         }
     }
 
-    /// Checks a host window (shapes, node count, finiteness), uploads it, runs the forward
-    /// and downloads the logits (N, classes, T).
+    /// Checks host windows (shapes, node count, finiteness), uploads them, runs the forward
+    /// and downloads the logits (N, classes, T). MMGCN's windows go through in groups when
+    /// their frames' largest tensor would not fit one storage binding together.
     pub fn run(
         &self,
         b: &B,
@@ -106,12 +107,69 @@ impl<B: Backend> Model<B> {
         image: Option<&HostTensor>,
     ) -> Result<HostTensor> {
         let motion = check_motion(motion, self.nodes())?;
+        let n = motion.shape()[0];
         if let Some(image) = image {
-            check_image(image, motion.shape()[0])?;
+            check_image(image, n)?;
         }
-        let motion = b.upload(&motion)?;
+        if let (Self::Mmgcn(m), Some(image), Some(limit)) = (self, image, b.max_binding_bytes()) {
+            let s = image.shape();
+            let (peak, at, _) = m.image.peak([s[2], s[3], s[4]])?;
+            let per = peak as u64 * 4;
+            if per > limit {
+                return Err(Error::Invalid {
+                    what: "image".into(),
+                    message: format!(
+                        "one window of {} frames of {}x{} makes a tensor of {per} bytes at {at}, \
+                         over the adapter's storage-binding limit of {limit} bytes; use fewer \
+                         or smaller frames, or an adapter with a larger limit",
+                        s[2], s[3], s[4]
+                    ),
+                });
+            }
+            let group = (limit / per) as usize;
+            if group < n {
+                let mut parts = Vec::with_capacity(n.div_ceil(group));
+                for start in (0..n).step_by(group) {
+                    let len = group.min(n - start);
+                    let (m, i) = (windows(&motion, start, len), windows(image, start, len));
+                    parts.push(self.run_checked(b, &m, Some(&i))?);
+                }
+                return Ok(concat_windows(&parts));
+            }
+        }
+        self.run_checked(b, &motion, image)
+    }
+
+    fn run_checked(
+        &self,
+        b: &B,
+        motion: &HostTensor,
+        image: Option<&HostTensor>,
+    ) -> Result<HostTensor> {
+        let motion = b.upload(motion)?;
         let image = image.map(|i| b.upload(i)).transpose()?;
         let logits = self.forward(b, &motion, image.as_ref(), &mut Taps::none())?;
         b.download(&logits)
     }
+}
+
+/// Windows `start .. start + len` of x (N, ...).
+fn windows(x: &HostTensor, start: usize, len: usize) -> HostTensor {
+    let per = x.numel() / x.shape()[0];
+    let mut shape = x.shape().to_vec();
+    shape[0] = len;
+    HostTensor::new(shape, x.data()[start * per..(start + len) * per].to_vec())
+}
+
+/// Tensors of equal trailing shape, one after the other along N.
+fn concat_windows(parts: &[HostTensor]) -> HostTensor {
+    let mut shape = parts[0].shape().to_vec();
+    shape[0] = parts.iter().map(|p| p.shape()[0]).sum();
+    HostTensor::new(
+        shape,
+        parts
+            .iter()
+            .flat_map(|p| p.data().iter().copied())
+            .collect(),
+    )
 }

@@ -33,6 +33,7 @@ const BRANCH_POOL: Window3d = Window3d {
 pub struct Unit3d<B: Backend> {
     conv: Conv<B>,
     pointwise: bool,
+    window: Window3d,
 }
 
 impl<B: Backend> Unit3d<B> {
@@ -46,7 +47,12 @@ impl<B: Backend> Unit3d<B> {
         stride: [usize; 3],
     ) -> Result<Option<Self>> {
         let name = format!("{p}.conv3d.weight");
-        let shape = some!(r.shape(&name, "a Conv3d weight (Cout, Cin, KD, KH, KW)"));
+        // Without the weight the unit's widths are unknown: its other names are set aside so
+        // that the one missing name is the one problem reported.
+        let Some(shape) = r.shape(&name, "a Conv3d weight (Cout, Cin, KD, KH, KW)") else {
+            r.skip_prefix(p);
+            return Ok(None);
+        };
         let Ok([cout, cin, kd, kh, kw]) = <[usize; 5]>::try_from(shape.as_slice()) else {
             r.invalid(
                 &name,
@@ -59,6 +65,11 @@ impl<B: Backend> Unit3d<B> {
         let bias = bias.then(|| r.tensor(&format!("{p}.conv3d.bias"), &[cout]));
         let host = HostConv { w, bias }.fold_bn(r, &format!("{p}.batch_norm"));
         let pointwise = [kd, kh, kw] == [1, 1, 1] && stride == [1, 1, 1];
+        let window = Window3d {
+            kernel: [kd, kh, kw],
+            stride,
+            padding: [(kd - 1) / 2, (kh - 1) / 2, (kw - 1) / 2],
+        };
         let conv = if pointwise {
             let host = HostConv {
                 w: host.w.reshape([cout, cin, 1]).expect("same size"),
@@ -75,12 +86,22 @@ impl<B: Backend> Unit3d<B> {
         } else {
             let p = Conv3d {
                 stride,
-                padding: [(kd - 1) / 2, (kh - 1) / 2, (kw - 1) / 2],
+                padding: window.padding,
                 act: Activation::Relu,
             };
             Conv::volume(b, &host, p)?
         };
-        Ok(Some(Self { conv, pointwise }))
+        Ok(Some(Self {
+            conv,
+            pointwise,
+            window,
+        }))
+    }
+
+    /// Output (C, D, H, W) of one window for an input extent (D, H, W).
+    fn out_dims(&self, dhw: [usize; 3]) -> [usize; 4] {
+        let [d, h, w] = self.window.out_dims(dhw);
+        [self.conv.widths().1, d, h, w]
     }
 
     pub fn widths(&self) -> (usize, usize) {
@@ -133,6 +154,19 @@ impl<B: Backend> Inception<B> {
             branch3: (some!(b3.0), some!(b3.1)),
             branch4: some!(branch4),
         }))
+    }
+
+    /// Output channels (the four branches').
+    fn out_channels(&self) -> usize {
+        [
+            &self.branch1,
+            &self.branch2.1,
+            &self.branch3.1,
+            &self.branch4,
+        ]
+        .iter()
+        .map(|u| u.widths().1)
+        .sum()
     }
 
     pub fn forward(&self, b: &B, x: &B::Tensor) -> Result<B::Tensor> {
@@ -218,7 +252,44 @@ impl<B: Backend> ImageEncoder<B> {
         }))
     }
 
+    /// The largest tensor one window of frames (D, H, W) makes on the way through, in
+    /// elements, with the stage that makes it; and the output extent (C, D, H', W').
+    pub fn peak(&self, dhw: [usize; 3]) -> Result<(usize, String, [usize; 4])> {
+        let [d, h, w] = dhw;
+        let mut cur = [3, d, h, w];
+        let mut peak = (cur.iter().product::<usize>(), "the frames".to_string());
+        for stage in &self.stages {
+            let (next, name) = match stage {
+                Stage::Unit(name, u) => (u.out_dims([cur[1], cur[2], cur[3]]), name),
+                Stage::Pool(name) => {
+                    let [d, h, w] = STAGE_POOL.out_dims([cur[1], cur[2], cur[3]]);
+                    ([cur[0], d, h, w], name)
+                }
+                Stage::Inception(block) => {
+                    ([block.out_channels(), cur[1], cur[2], cur[3]], &block.name)
+                }
+            };
+            if next[1..].contains(&0) {
+                return Err(Error::Invalid {
+                    what: "image".into(),
+                    message: format!(
+                        "frames of {h}x{w} are too small for the image encoder: nothing is left \
+                         after {name}"
+                    ),
+                });
+            }
+            cur = next;
+            let elems = cur.iter().product::<usize>();
+            if elems > peak.0 {
+                peak = (elems, name.clone());
+            }
+        }
+        Ok((peak.0, peak.1, cur))
+    }
+
     /// image (N, 3, D, H, W) -> (N, Cout, D, H', W'); taps get every stage by module path.
+    /// Every tensor must fit one storage binding: windows that do not fit together are an
+    /// error here, and [`Model::run`](super::Model::run) splits them into groups that do.
     pub fn forward(
         &self,
         b: &B,
@@ -233,6 +304,31 @@ impl<B: Backend> ImageEncoder<B> {
                 format!("{s:?}"),
             ));
         };
+        let (peak, at, _) = self.peak([d, h, w])?;
+        if let Some(limit) = b.max_binding_bytes() {
+            let needed = (n * peak) as u64 * 4;
+            if needed > limit {
+                return Err(Error::Invalid {
+                    what: "image".into(),
+                    message: format!(
+                        "{n} windows of {d} frames of {h}x{w} make a tensor of {needed} bytes at \
+                         {at}, over the adapter's storage-binding limit of {limit} bytes; \
+                         `Model::run` splits the windows into groups that fit"
+                    ),
+                });
+            }
+        }
+        self.forward_group(b, image, taps)
+    }
+
+    fn forward_group(
+        &self,
+        b: &B,
+        image: &B::Tensor,
+        taps: &mut Taps<B::Tensor>,
+    ) -> Result<B::Tensor> {
+        let s = b.shape(image).to_vec();
+        let [n, d, h, w] = [s[0], s[2], s[3], s[4]];
         // BatchNorm3d before any zero padding: a per-channel affine of its own.
         let x = b.channel_affine(
             &b.reshape(image, &[n, 3, d, h * w])?,

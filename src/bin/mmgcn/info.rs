@@ -1,7 +1,6 @@
 //! `mmgcn info`: adapters, the chosen one and why, its features and limits; or, with
 //! `--weights`, what a checkpoint holds and whether it loads.
 
-use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::ExitCode;
 
@@ -9,7 +8,7 @@ use mmgcn::backend::Cpu;
 use mmgcn::device::{Context, OPTIONAL_FEATURES};
 use mmgcn::graph::Graph;
 use mmgcn::model::encoder::UNIT_STRIDES;
-use mmgcn::model::{ModelKind, MotionEncoder, Pgcn, Tfgcn};
+use mmgcn::model::{Model, ModelKind};
 use mmgcn::weights::WeightFile;
 
 use crate::DeviceArgs;
@@ -100,8 +99,8 @@ pub fn run(args: &DeviceArgs) -> mmgcn::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// `mmgcn info --weights FILE`: loads and validates without running. Exit 0 when the parts
-/// this version runs load cleanly, 1 with every problem listed otherwise.
+/// `mmgcn info --weights FILE`: loads and validates without running. Exit 0 when every name
+/// loads cleanly, 1 with every problem listed otherwise.
 pub fn weights(path: &Path) -> mmgcn::Result<ExitCode> {
     let file = WeightFile::open(path)?;
     let kind = ModelKind::recognise(&file)?;
@@ -122,16 +121,9 @@ pub fn weights(path: &Path) -> mmgcn::Result<ExitCode> {
     for (k, v) in file.metadata() {
         println!("metadata: {k} = {v}");
     }
-    // The reference executor: validation needs no device.
-    // PGCN and TFGCN load whole (every name checked); MMGCN loads its motion encoder for now.
-    let whole = kind != ModelKind::Mmgcn;
+    // The reference executor: validation needs no device. Every name is checked.
     let graph = Graph::bimacs();
-    let loaded = match kind {
-        ModelKind::Pgcn => Pgcn::load(&file, &Cpu, &graph).map(|m| m.motion),
-        ModelKind::Tfgcn => Tfgcn::load(&file, &Cpu, &graph).map(|m| m.motion),
-        ModelKind::Mmgcn => MotionEncoder::load_encoder_only(&file, &Cpu, &graph),
-    };
-    let encoder = match loaded {
+    let model = match Model::load(&file, &Cpu, &graph, None) {
         Ok(m) => m,
         Err(mmgcn::Error::Weights { problems, .. }) => {
             println!("{} problem(s):", problems.len());
@@ -142,33 +134,37 @@ pub fn weights(path: &Path) -> mmgcn::Result<ExitCode> {
         }
         Err(e) => return Err(e),
     };
+    let motion = match &model {
+        Model::Pgcn(m) => &m.motion,
+        Model::Tfgcn(m) => &m.motion,
+        Model::Mmgcn(m) => &m.motion,
+    };
     println!(
         "data_bn: {} coordinates x {} nodes",
-        encoder.data_bn.channels, encoder.data_bn.nodes
+        motion.data_bn.channels, motion.data_bn.nodes
     );
-    println!("encoder ({}l1 .. l10): valid", kind.encoder_prefix());
-    for (unit, stride) in encoder.encoder.units.iter().zip(UNIT_STRIDES) {
+    println!("encoder ({}l1 .. l10):", kind.encoder_prefix());
+    for (unit, stride) in motion.encoder.units.iter().zip(UNIT_STRIDES) {
         let (cin, cout) = unit.widths();
         println!("  {:<20} {cin:>4} -> {cout:<4} stride {stride}", unit.name);
     }
-    if whole {
-        println!("heads: valid; every name in the file is used");
-        return Ok(ExitCode::SUCCESS);
-    }
-    // What lies outside the encoder is not yet read by this version: say so rather than
-    // call the whole checkpoint valid.
-    let mut rest: BTreeMap<&str, usize> = BTreeMap::new();
-    for name in file.names().filter(|n| !kind.in_encoder(n)) {
-        *rest
-            .entry(name.split('.').next().unwrap_or(name))
-            .or_insert(0) += 1;
-    }
-    if !rest.is_empty() {
-        let list: Vec<String> = rest.iter().map(|(k, n)| format!("{k} ({n})")).collect();
+    if let Model::Mmgcn(m) = &model {
         println!(
-            "not validated (this version runs the {kind} encoder only; its heads come next): {}",
-            list.join(", ")
+            "image encoder: 3 -> {} channels; pose encoding: {} channels; takes `image` \
+             (N, 3, Ti, H, W)",
+            m.image.out_channels, m.refinement.pose.out_dim
         );
+        let skipped = file.names().filter(|n| n.starts_with("task_head.")).count();
+        if skipped > 0 {
+            println!(
+                "task_head ({skipped} tensors): read, not run (the auxiliary task head is not \
+                 part of the segmentation output)"
+            );
+        }
     }
+    println!(
+        "{} classes; every name in the file is used: valid",
+        model.classes()
+    );
     Ok(ExitCode::SUCCESS)
 }
