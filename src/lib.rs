@@ -28,6 +28,7 @@
 pub mod backend;
 pub mod device;
 pub mod error;
+pub mod frames;
 pub mod graph;
 pub mod model;
 pub mod ops;

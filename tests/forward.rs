@@ -361,3 +361,55 @@ fn mmgcn_windows_are_grouped_to_fit_the_binding_limit() {
         "{e}"
     );
 }
+
+/// MMGCN from the command line with its camera frames as image files.
+#[test]
+fn forward_command_takes_mmgcn_frames_from_files() {
+    let dir = std::env::temp_dir().join(format!("mmgcn-forward-frames-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let f = tiny("mmgcn_tiny_T27");
+    // One window (T = 27 samples frame 15 only) and one 96x128 frame.
+    let m = f.tensor("motion");
+    let per = m.numel() / m.shape()[0];
+    let one = HostTensor::new([1, 3, 27, 26, 1], m.data()[..per].to_vec());
+    let input = dir.join("motion.safetensors");
+    save_f32(&input, &[("motion", &one)], &BTreeMap::new()).unwrap();
+    let frame = dir.join("frame15.png");
+    image::RgbImage::from_fn(128, 96, |x, y| {
+        image::Rgb([(x * 2) as u8, (y * 2) as u8, 90])
+    })
+    .save(&frame)
+    .unwrap();
+    let out = dir.join("logits.safetensors");
+    let run = |frames: &[&std::path::Path]| {
+        mmgcn_cli()
+            .args(["forward", "--device", "cpu", "--weights"])
+            .arg(fixture_path("mmgcn_tiny_T27", "weights"))
+            .arg("--input")
+            .arg(&input)
+            .arg("--output")
+            .arg(&out)
+            .arg("--frames")
+            .args(frames)
+            .output()
+            .unwrap()
+    };
+    let ok = run(&[&frame]);
+    let stdout = String::from_utf8_lossy(&ok.stdout);
+    assert!(
+        ok.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    assert!(stdout.contains("image (1 frames of 96x128)"), "{stdout}");
+    let logits = WeightFile::open(&out).unwrap();
+    assert_eq!(logits.get("logits").unwrap().tensor.shape(), &[1, 14, 27]);
+    let bad = run(&[&frame, &frame]);
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert_eq!(bad.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("2 camera frames") && err.contains("gives 1"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -30,6 +30,9 @@ pub struct DeviceStats {
     pub pipelines: usize,
     pub dispatches: u64,
     pub submits: u64,
+    /// FLOPs recorded by the conv and graph kernels (2 per multiply-add; elementwise ops,
+    /// pooling and copies not counted).
+    pub flops: u64,
 }
 
 /// Device, queue, caches and pools for one adapter.
@@ -44,6 +47,7 @@ pub struct Context {
     pool: Arc<BufferPool>,
     recorder: Mutex<Recorder>,
     counters: Mutex<(u64, u64)>,
+    flops: std::sync::atomic::AtomicU64,
     errors: Arc<Mutex<Vec<String>>>,
     dummy: PooledBuffer,
     poison: std::sync::atomic::AtomicBool,
@@ -142,6 +146,7 @@ impl Context {
             poison: std::sync::atomic::AtomicBool::new(false),
             profile: Mutex::new(None),
             binding_cap: std::sync::atomic::AtomicU64::new(0),
+            flops: std::sync::atomic::AtomicU64::new(0),
         })
     }
 
@@ -198,7 +203,14 @@ impl Context {
             pipelines: self.pipelines.len(),
             dispatches,
             submits,
+            flops: self.flops.load(std::sync::atomic::Ordering::Relaxed),
         }
+    }
+
+    /// Counts the FLOPs of a dispatch just recorded (see [`DeviceStats::flops`]).
+    pub fn add_flops(&self, flops: u64) {
+        self.flops
+            .fetch_add(flops, std::sync::atomic::Ordering::Relaxed);
     }
 
     /// Tests set this so that every kernel output starts as NaN: an element a kernel fails to

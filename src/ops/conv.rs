@@ -265,6 +265,8 @@ fn record_conv(
         ],
         conv_grid(tiling, out),
     )?;
+    let per_output = t.w.numel() / out[1].max(1);
+    ctx.add_flops(2 * (out.iter().product::<usize>() * per_output) as u64);
     Ok(y)
 }
 
@@ -474,5 +476,6 @@ pub fn node_conv(
             y.binding(),
         ],
     )?;
+    ctx.add_flops(2 * (out.iter().product::<usize>() * (w.numel() / out[1])) as u64);
     Ok(y)
 }

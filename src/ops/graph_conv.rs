@@ -86,6 +86,7 @@ pub fn pgcn_attention(
             u32_of(OP, "batch", n)?,
         ],
     )?;
+    ctx.add_flops(2 * (n * s * v * v * ce * proj.shape()[2]) as u64);
     Ok(y)
 }
 
@@ -121,6 +122,7 @@ pub fn graph_aggregate(ctx: &Context, x: &GpuTensor, adj: &GpuTensor) -> Result<
         &params,
         &[x.binding(), adj.binding(), y.binding()],
     )?;
+    ctx.add_flops(2 * (out.iter().product::<usize>() * v) as u64);
     Ok(y)
 }
 
@@ -243,5 +245,6 @@ pub fn ctr_aggregate(
             y.binding(),
         ],
     )?;
+    ctx.add_flops(2 * (n * c * t * v * s * v) as u64);
     Ok(y)
 }

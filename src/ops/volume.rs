@@ -181,6 +181,7 @@ pub fn conv3d(
             out[0] as u32,
         ],
     )?;
+    ctx.add_flops(2 * (out.iter().product::<usize>() * (w.numel() / out[1])) as u64);
     Ok(y)
 }
 

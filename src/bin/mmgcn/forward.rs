@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 
 use mmgcn::backend::{Backend, Cpu, Gpu};
 use mmgcn::device::Context;
+use mmgcn::frames::{check_frame_count, load_frames};
 use mmgcn::graph::Graph;
 use mmgcn::model::debug::{Tolerance, compare_backends};
 use mmgcn::model::{Model, ModelKind, check_image, check_motion};
@@ -49,6 +50,13 @@ pub struct ForwardArgs {
     /// Where to write `logits` (N, classes, T) as float32 safetensors.
     #[arg(long, value_name = "FILE")]
     output: Option<PathBuf>,
+    /// MMGCN: camera frames as PNG / JPEG files, in order, for an input of one window (N = 1)
+    /// without an `image` tensor; as many as 1 fps sampling gives for its T (15, 45, 75, ...).
+    #[arg(long, value_name = "FILE", num_args = 1..)]
+    frames: Vec<PathBuf>,
+    /// Resize every frame to HxW (e.g. 480x640); without it, frames must share one size.
+    #[arg(long, value_name = "HxW", value_parser = parse_size)]
+    resize: Option<(usize, usize)>,
     /// Refuse a checkpoint of any other kind.
     #[arg(long, value_enum)]
     model: Option<KindArg>,
@@ -66,6 +74,20 @@ pub struct ForwardArgs {
     /// Debug mode's tolerance: max abs difference <= 1e-6 + REL x max|reference| per layer.
     #[arg(long, default_value_t = Tolerance::default().rel, value_name = "REL")]
     tolerance: f64,
+}
+
+fn parse_size(s: &str) -> Result<(usize, usize), String> {
+    let (h, w) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| format!("expected HxW such as 480x640, found `{s}`"))?;
+    let parse = |v: &str| {
+        v.trim()
+            .parse::<usize>()
+            .ok()
+            .filter(|&n| n > 0)
+            .ok_or_else(|| format!("expected HxW with positive integers, found `{s}`"))
+    };
+    Ok((parse(h)?, parse(w)?))
 }
 
 /// An input-file error names the file.
@@ -105,24 +127,49 @@ pub fn run(args: &ForwardArgs) -> mmgcn::Result<ExitCode> {
             message: format!("holds a {kind} checkpoint, but --model asked for {want}"),
         });
     }
-    let image = match (input.get("image"), kind) {
+    let from_files = if args.frames.is_empty() {
+        None
+    } else {
+        if input.contains("image") {
+            return Err(Error::Invalid {
+                what: "--frames".into(),
+                message: format!("{} already has an `image` tensor", args.input.display()),
+            });
+        }
+        if motion.shape()[0] != 1 {
+            return Err(Error::Invalid {
+                what: "--frames".into(),
+                message: format!(
+                    "gives the frames of one window, but the input has {} windows",
+                    motion.shape()[0]
+                ),
+            });
+        }
+        check_frame_count(args.frames.len(), motion.shape()[2])?;
+        Some(load_frames(&args.frames, args.resize)?)
+    };
+    let stored_image = input
+        .get("image")
+        .map(|s| &s.tensor)
+        .or(from_files.as_ref());
+    let image = match (stored_image, kind) {
         (Some(_), ModelKind::Pgcn | ModelKind::Tfgcn) => {
             return Err(Error::Invalid {
                 what: args.input.display().to_string(),
-                message: format!("has an `image` tensor, but {kind} takes motion only"),
+                message: format!("has camera frames, but {kind} takes motion only"),
             });
         }
         (None, ModelKind::Mmgcn) => {
             return Err(Error::Invalid {
                 what: args.input.display().to_string(),
-                message: "no `image` tensor: MMGCN needs camera frames (N, 3, Ti, H, W) as well \
-                          as `motion`"
+                message: "no `image` tensor (or --frames): MMGCN needs camera frames \
+                          (N, 3, Ti, H, W) as well as `motion`"
                     .into(),
             });
         }
         (Some(stored), _) => {
-            check_image(&stored.tensor, motion.shape()[0]).map_err(|e| in_file(&args.input, e))?;
-            Some(stored.tensor.clone())
+            check_image(stored, motion.shape()[0]).map_err(|e| in_file(&args.input, e))?;
+            Some(stored.clone())
         }
         (None, _) => None,
     };
