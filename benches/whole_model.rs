@@ -10,6 +10,8 @@
 //!                                    [--backend gpu,cpu] [--runs 3] [--image 480x640]
 //! ```
 //!
+//! `--runs 0` times a single run without a warm-up (for the reference).
+//!
 //! PGCN / TFGCN weights are the full-width golden checkpoints in `MMGCN_FIXTURES` (default
 //! `../shared/fixtures`); without them the committed tiny ones (widths / 8) are used, and the
 //! output says so. MMGCN has no public full-width checkpoint: its weights are random, with the
@@ -67,7 +69,7 @@ fn options() -> Options {
             "--t" => o.lengths = list(&value, "t"),
             "--n" => o.batches = list(&value, "n"),
             "--backend" => o.backends = list(&value, "backend"),
-            "--runs" => o.runs = list::<usize>(&value, "runs")[0].max(1),
+            "--runs" => o.runs = list::<usize>(&value, "runs")[0],
             "--image" => {
                 let hw: Vec<usize> = list(&value.replace('x', ","), "image");
                 o.image = (hw[0], hw[1]);
@@ -179,10 +181,15 @@ fn motion(n: usize, t: usize) -> HostTensor {
     seeded(&[n, 3, t, 26, 1], (n * 1000 + t) as u64, -600.0, 600.0)
 }
 
+/// (median, best, warm-up) seconds; `runs` = 0 times the one run there is (no warm-up: for
+/// the reference, which compiles nothing).
 fn time_runs(runs: usize, mut f: impl FnMut()) -> (f64, f64, f64) {
     let t0 = Instant::now();
     f();
     let warm = t0.elapsed().as_secs_f64();
+    if runs == 0 {
+        return (warm, warm, 0.0);
+    }
     let mut times: Vec<f64> = (0..runs)
         .map(|_| {
             let t0 = Instant::now();
@@ -236,7 +243,7 @@ fn bench_mmgcn<B: Backend>(
                 model.run(b, &x, Some(&image)).expect("forward");
             });
             let flops = match (ctx, flops0) {
-                (Some(c), Some(f0)) => (c.stats().flops - f0) as f64 / (o.runs + 1) as f64,
+                (Some(c), Some(f0)) => (c.stats().flops - f0) as f64 / (o.runs.max(1) + 1) as f64,
                 _ => 0.0,
             };
             print!(

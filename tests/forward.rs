@@ -360,6 +360,19 @@ fn mmgcn_windows_are_grouped_to_fit_the_binding_limit() {
         e.contains(&at) && e.contains("storage-binding limit"),
         "{e}"
     );
+    // Motion-only models split the same way, on whatever tensor is too large.
+    let g2 = own_gpu().unwrap();
+    let f2 = tiny(TFGCN);
+    let model2 = Model::load(&f2.weights, &g2, &Graph::bimacs(), None).unwrap();
+    let one = self::motion(30, 1, 23);
+    model2.run(&g2, &one, None).unwrap();
+    let largest_for_one = g2.context().stats().pool.largest_bytes;
+    let four = self::motion(31, 4, 23);
+    let whole = model2.run(&g2, &four, None).unwrap();
+    assert!(g2.context().stats().pool.largest_bytes > largest_for_one * 2);
+    g2.context().cap_binding_size(largest_for_one);
+    let split = model2.run(&g2, &four, None).unwrap();
+    assert_eq!(split.data(), whole.data(), "TFGCN in groups");
 }
 
 /// MMGCN from the command line with its camera frames as image files.

@@ -45,6 +45,10 @@ impl Backend for Gpu {
         Some(self.ctx.max_binding_size())
     }
 
+    fn discard_recorded(&self) {
+        self.ctx.discard_recorded();
+    }
+
     fn upload(&self, host: &HostTensor) -> Result<GpuTensor> {
         GpuTensor::upload(&self.ctx, host)
     }

@@ -28,6 +28,8 @@ pub trait Backend {
     fn describe(&self) -> String;
     /// The largest tensor one binding may hold, in bytes (`None`: no limit).
     fn max_binding_bytes(&self) -> Option<u64>;
+    /// Forgets work recorded but not yet run (after an op refused its inputs mid-forward).
+    fn discard_recorded(&self) {}
     /// Copies host data in (weights at load time, inputs per forward).
     fn upload(&self, host: &HostTensor) -> Result<Self::Tensor>;
     /// Copies a tensor out; on the GPU this submits what was recorded.

@@ -411,6 +411,16 @@ impl Context {
         self.pool.mark_recorded();
     }
 
+    /// Drops what was recorded since the last submit without running it (after an op failed
+    /// part-way through a forward: the work before it is not needed).
+    pub fn discard_recorded(&self) {
+        let mut rec = self.recorder.lock().unwrap_or_else(|e| e.into_inner());
+        if rec.encoder.take().is_some() {
+            rec.keep_alive.clear();
+            self.pool.mark_submitted();
+        }
+    }
+
     /// Submits the open encoder, if anything was recorded.
     pub fn submit(&self) -> Result<()> {
         let mut rec = self.recorder.lock().unwrap_or_else(|e| e.into_inner());

@@ -32,6 +32,8 @@ pub struct PoolStats {
     pub reuses: u64,
     /// Bytes currently handed out.
     pub in_use_bytes: u64,
+    /// The largest buffer handed out so far (its size class).
+    pub largest_bytes: u64,
 }
 
 type Key = (u64, u32);
@@ -124,6 +126,7 @@ impl BufferPool {
             }
         };
         st.stats.in_use_bytes += class;
+        st.stats.largest_bytes = st.stats.largest_bytes.max(class);
         Ok(PooledBuffer {
             buffer: Some(buffer),
             key,

@@ -98,8 +98,8 @@ impl<B: Backend> Model<B> {
     }
 
     /// Checks host windows (shapes, node count, finiteness), uploads them, runs the forward
-    /// and downloads the logits (N, classes, T). MMGCN's windows go through in groups when
-    /// their frames' largest tensor would not fit one storage binding together.
+    /// and downloads the logits (N, classes, T). Windows whose tensors would not fit one
+    /// storage binding together go through in smaller groups.
     pub fn run(
         &self,
         b: &B,
@@ -126,18 +126,33 @@ impl<B: Backend> Model<B> {
                     ),
                 });
             }
-            let group = (limit / per) as usize;
-            if group < n {
-                let mut parts = Vec::with_capacity(n.div_ceil(group));
-                for start in (0..n).step_by(group) {
-                    let len = group.min(n - start);
-                    let (m, i) = (windows(&motion, start, len), windows(image, start, len));
-                    parts.push(self.run_checked(b, &m, Some(&i))?);
-                }
-                return Ok(concat_windows(&parts));
-            }
         }
-        self.run_checked(b, &motion, image)
+        self.run_grouped(b, &motion, image)
+    }
+
+    /// Runs the windows together, or, when some tensor would not fit one storage binding,
+    /// in halves (recursively): windows are independent, so the logits are the same.
+    fn run_grouped(
+        &self,
+        b: &B,
+        motion: &HostTensor,
+        image: Option<&HostTensor>,
+    ) -> Result<HostTensor> {
+        let n = motion.shape()[0];
+        match self.run_checked(b, motion, image) {
+            Err(Error::Limit { what, .. }) if n > 1 && what.contains("storage binding") => {
+                b.discard_recorded();
+                let half = n / 2;
+                let mut parts = Vec::with_capacity(2);
+                for (start, len) in [(0, half), (half, n - half)] {
+                    let m = windows(motion, start, len);
+                    let i = image.map(|i| windows(i, start, len));
+                    parts.push(self.run_grouped(b, &m, i.as_ref())?);
+                }
+                Ok(concat_windows(&parts))
+            }
+            other => other,
+        }
     }
 
     fn run_checked(

@@ -304,17 +304,16 @@ impl<B: Backend> ImageEncoder<B> {
                 format!("{s:?}"),
             ));
         };
-        let (peak, at, _) = self.peak([d, h, w])?;
+        let (peak, _, _) = self.peak([d, h, w])?;
         if let Some(limit) = b.max_binding_bytes() {
             let needed = (n * peak) as u64 * 4;
             if needed > limit {
-                return Err(Error::Invalid {
-                    what: "image".into(),
-                    message: format!(
-                        "{n} windows of {d} frames of {h}x{w} make a tensor of {needed} bytes at \
-                         {at}, over the adapter's storage-binding limit of {limit} bytes; \
-                         `Model::run` splits the windows into groups that fit"
-                    ),
+                // A limit error: `Model::run` answers it by splitting the windows.
+                return Err(Error::Limit {
+                    op: "image encoder",
+                    what: "a storage binding (the windows' largest image-encoder tensor)",
+                    needed,
+                    limit,
                 });
             }
         }
