@@ -243,7 +243,9 @@ fn bench_mmgcn<B: Backend>(
                 model.run(b, &x, Some(&image)).expect("forward");
             });
             let flops = match (ctx, flops0) {
-                (Some(c), Some(f0)) => (c.stats().flops - f0) as f64 / (o.runs.max(1) + 1) as f64,
+                (Some(c), Some(f0)) => {
+                    (c.stats().flops - f0) as f64 / (o.runs + usize::from(o.runs > 0)) as f64
+                }
                 _ => 0.0,
             };
             print!(

@@ -26,10 +26,13 @@
 //! ```
 
 pub mod backend;
+pub mod demo;
 pub mod device;
 pub mod error;
 pub mod frames;
 pub mod graph;
+pub mod inputs;
+pub mod metrics;
 pub mod model;
 pub mod ops;
 pub mod tensor;

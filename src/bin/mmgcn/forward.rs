@@ -76,7 +76,7 @@ pub struct ForwardArgs {
     tolerance: f64,
 }
 
-fn parse_size(s: &str) -> Result<(usize, usize), String> {
+pub fn parse_size(s: &str) -> Result<(usize, usize), String> {
     let (h, w) = s
         .split_once(['x', 'X'])
         .ok_or_else(|| format!("expected HxW such as 480x640, found `{s}`"))?;

@@ -1,8 +1,10 @@
 //! The `mmgcn` command line.
 
 mod check;
+mod eval;
 mod forward;
 mod info;
+mod segment;
 
 use std::process::ExitCode;
 
@@ -32,6 +34,13 @@ enum Command {
     /// (N, classes, T); prints the device, the time taken and the device memory held. With
     /// --debug, compare every layer with the CPU reference instead.
     Forward(forward::ForwardArgs),
+    /// Score predicted label sequences against the truth: accuracy, macro / weighted F1,
+    /// segmental F1@{10,25,50} and edit, in the standard (MS-TCN) or the authors' definition.
+    Eval(eval::EvalArgs),
+    /// Segment sequences (the authors' JSON, or safetensors): per-frame labels as segments,
+    /// JSON, a timeline plot, and metrics when the input has ground truth. With no arguments,
+    /// the built-in demo sequence.
+    Segment(segment::SegmentArgs),
 }
 
 /// Where to run.
@@ -96,6 +105,8 @@ fn main() -> ExitCode {
         },
         Command::Check(args) => check::run(&args),
         Command::Forward(args) => forward::run(&args),
+        Command::Eval(args) => eval::run(&args),
+        Command::Segment(args) => segment::run(&args),
     };
     match result {
         Ok(code) => code,

@@ -1,0 +1,251 @@
+//! `mmgcn eval`: scores predicted label sequences against the truth, in the standard (MS-TCN)
+//! or the authors' definition.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use mmgcn::Error;
+use mmgcn::metrics::{Report, Variant};
+use serde_json::Value;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum VariantArg {
+    /// MS-TCN's eval.py; -1 frames are unlabelled (no segment, outside accuracy and F1).
+    Standard,
+    /// The authors' test_bimacs.py (the published tables): lenient F1@k, acc_seg.
+    Authors,
+}
+
+#[derive(clap::Args)]
+pub struct EvalArgs {
+    /// Ground truth: a JSON file (an array of labels is one sequence, an array of arrays is
+    /// several; or the output of `mmgcn segment`, or the authors' per-sequence file with its
+    /// `label`), or a folder of such files.
+    #[arg(long, value_name = "FILE|DIR")]
+    truth: PathBuf,
+    /// Predictions, in the same forms; folders are paired with the truth's by file name.
+    #[arg(long, value_name = "FILE|DIR")]
+    pred: PathBuf,
+    #[arg(long, value_enum, default_value_t = VariantArg::Standard)]
+    variant: VariantArg,
+    /// Print exactly one JSON object (scores in percent) instead of the table.
+    #[arg(long)]
+    json: bool,
+    /// Number of classes: labels must be in 0..classes, or -1 for an unlabelled frame.
+    #[arg(long, default_value_t = 14)]
+    classes: usize,
+}
+
+fn invalid(path: &Path, message: impl Into<String>) -> Error {
+    Error::Invalid {
+        what: path.display().to_string(),
+        message: message.into(),
+    }
+}
+
+fn label_array(path: &Path, v: &Value, classes: usize) -> mmgcn::Result<Vec<i64>> {
+    let arr = v
+        .as_array()
+        .ok_or_else(|| invalid(path, "expected an array of integer labels"))?;
+    arr.iter()
+        .enumerate()
+        .map(|(i, x)| match x.as_i64() {
+            Some(l) if l == -1 || (0..classes as i64).contains(&l) => Ok(l),
+            Some(l) => Err(invalid(
+                path,
+                format!(
+                    "frame {i}: label {l} is outside 0..{} and not -1",
+                    classes - 1
+                ),
+            )),
+            None => Err(invalid(
+                path,
+                format!("frame {i}: {x} is not an integer label"),
+            )),
+        })
+        .collect()
+}
+
+/// The label sequences of one file.
+pub fn read_sequences(path: &Path, classes: usize) -> mmgcn::Result<Vec<Vec<i64>>> {
+    let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let v: Value =
+        serde_json::from_str(&text).map_err(|e| invalid(path, format!("not valid JSON: {e}")))?;
+    let seqs = match &v {
+        Value::Array(items) if items.iter().all(Value::is_array) && !items.is_empty() => items
+            .iter()
+            .map(|s| label_array(path, s, classes))
+            .collect::<mmgcn::Result<Vec<_>>>()?,
+        Value::Array(_) => vec![label_array(path, &v, classes)?],
+        // `mmgcn segment`'s output: {"sequences": [{"labels": [...]}, ...]} or {"labels": [...]};
+        // the authors' per-sequence file: {"label": [...], "nodes": ...}.
+        Value::Object(o) => match (o.get("sequences"), o.get("labels").or(o.get("label"))) {
+            (Some(Value::Array(seqs)), _) => seqs
+                .iter()
+                .map(|s| {
+                    let labels = s
+                        .get("labels")
+                        .ok_or_else(|| invalid(path, "a sequence without `labels`"))?;
+                    label_array(path, labels, classes)
+                })
+                .collect::<mmgcn::Result<Vec<_>>>()?,
+            (_, Some(labels)) => vec![label_array(path, labels, classes)?],
+            _ => {
+                return Err(invalid(
+                    path,
+                    "expected an array of labels, an array of arrays, or an object with \
+                     `labels`, `label` or `sequences`",
+                ));
+            }
+        },
+        _ => return Err(invalid(path, "expected a JSON array or object")),
+    };
+    if let Some(i) = seqs.iter().position(Vec::is_empty) {
+        return Err(invalid(path, format!("sequence {i} is empty")));
+    }
+    Ok(seqs)
+}
+
+/// Pairs of (truth, prediction) files: the two files, or same-named files of two folders.
+fn pair_files(truth: &Path, pred: &Path) -> mmgcn::Result<Vec<(PathBuf, PathBuf)>> {
+    match (truth.is_dir(), pred.is_dir()) {
+        (false, false) => Ok(vec![(truth.to_path_buf(), pred.to_path_buf())]),
+        (true, true) => {
+            let read = |d: &Path| -> mmgcn::Result<Vec<PathBuf>> {
+                let mut v: Vec<PathBuf> = std::fs::read_dir(d)
+                    .map_err(|source| Error::Io {
+                        path: d.to_path_buf(),
+                        source,
+                    })?
+                    .filter_map(|e| e.ok().map(|e| e.path()))
+                    .filter(|p| p.extension().is_some_and(|x| x == "json"))
+                    .collect();
+                v.sort();
+                Ok(v)
+            };
+            let truths = read(truth)?;
+            if truths.is_empty() {
+                return Err(invalid(truth, "no .json files in this folder"));
+            }
+            truths
+                .into_iter()
+                .map(|t| {
+                    let p = pred.join(t.file_name().unwrap_or_default());
+                    if p.exists() {
+                        Ok((t, p))
+                    } else {
+                        Err(invalid(
+                            &p,
+                            format!("no prediction for the truth file {}", t.display()),
+                        ))
+                    }
+                })
+                .collect()
+        }
+        _ => Err(invalid(
+            truth,
+            format!(
+                "--truth and --pred must both be files or both be folders ({} is {})",
+                pred.display(),
+                if pred.is_dir() { "a folder" } else { "a file" }
+            ),
+        )),
+    }
+}
+
+pub fn run(args: &EvalArgs) -> mmgcn::Result<ExitCode> {
+    let mut truths = Vec::new();
+    let mut preds = Vec::new();
+    for (t, p) in pair_files(&args.truth, &args.pred)? {
+        let (ts, ps) = (
+            read_sequences(&t, args.classes)?,
+            read_sequences(&p, args.classes)?,
+        );
+        if ts.len() != ps.len() {
+            return Err(invalid(
+                &p,
+                format!(
+                    "{} sequences, but {} has {}",
+                    ps.len(),
+                    t.display(),
+                    ts.len()
+                ),
+            ));
+        }
+        for (i, (a, b)) in ts.iter().zip(&ps).enumerate() {
+            if a.len() != b.len() {
+                return Err(invalid(
+                    &p,
+                    format!(
+                        "sequence {i} has {} frames, but its truth in {} has {}",
+                        b.len(),
+                        t.display(),
+                        a.len()
+                    ),
+                ));
+            }
+            if !a.iter().any(|&l| l >= 0) {
+                return Err(invalid(
+                    &t,
+                    format!("sequence {i} has no labelled frame (all -1): nothing to score"),
+                ));
+            }
+        }
+        truths.extend(ts);
+        preds.extend(ps);
+    }
+    let pairs: Vec<(&[i64], &[i64])> = truths
+        .iter()
+        .zip(&preds)
+        .map(|(t, p)| (t.as_slice(), p.as_slice()))
+        .collect();
+    let variant = match args.variant {
+        VariantArg::Standard => Variant::Standard,
+        VariantArg::Authors => Variant::Authors,
+    };
+    let r = Report::new(variant, args.classes, &pairs)?;
+    if args.json {
+        let o = serde_json::json!({
+            "variant": r.variant.to_string(),
+            "sequences": r.sequences,
+            "frames": r.frames,
+            "accuracy": r.accuracy,
+            "f1_macro": r.f1_macro,
+            "f1_weighted": r.f1_weighted,
+            "f1@10": r.f1_at[0],
+            "f1@25": r.f1_at[1],
+            "f1@50": r.f1_at[2],
+            "edit": r.edit,
+        });
+        println!("{o}");
+    } else {
+        print_report(&r);
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The table `eval` and `segment` print, saying which definition the numbers follow.
+pub fn print_report(r: &Report) {
+    let (which, frames) = match r.variant {
+        Variant::Standard => (
+            "standard (MS-TCN eval.py; -1 frames unlabelled)",
+            "labelled frames",
+        ),
+        Variant::Authors => ("authors' (GCN-HAU test_bimacs.py)", "frames"),
+    };
+    println!(
+        "metrics, {which}: {} sequences, {} {frames}",
+        r.sequences, r.frames
+    );
+    println!("  accuracy     {:>7.2}", r.accuracy);
+    println!("  F1 macro     {:>7.2}", r.f1_macro);
+    println!("  F1 weighted  {:>7.2}", r.f1_weighted);
+    println!(
+        "  F1@10 / 25 / 50  {:.2} / {:.2} / {:.2}",
+        r.f1_at[0], r.f1_at[1], r.f1_at[2]
+    );
+    println!("  edit         {:>7.2}", r.edit);
+}

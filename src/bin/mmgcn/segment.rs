@@ -1,0 +1,379 @@
+//! `mmgcn segment`: runs a model over sequences, prints per-frame labels as segments, writes
+//! JSON and a timeline plot, and scores against the ground truth when the input has it.
+//! Without arguments it runs the built-in demo sequence.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::time::Instant;
+
+use mmgcn::backend::{Backend, Cpu, Gpu};
+use mmgcn::demo::demo_sequence;
+use mmgcn::device::Context;
+use mmgcn::frames::{load_frames, select_frames};
+use mmgcn::graph::Graph;
+use mmgcn::inputs::{CLASS_NAMES, Sequence, read_sequences};
+use mmgcn::metrics::{Report, Variant, segments};
+use mmgcn::model::Model;
+use mmgcn::weights::WeightFile;
+use mmgcn::{Error, HostTensor};
+use serde_json::json;
+
+use crate::DeviceArgs;
+use crate::eval::print_report;
+
+/// The built-in demo's weights: the committed tiny TFGCN golden checkpoint. Its values are
+/// seeded random (the authors' architecture at widths / 8, never trained).
+const DEMO_WEIGHTS: &[u8] =
+    include_bytes!("../../../tests/fixtures/tiny/tfgcn_tiny_T23.weights.safetensors");
+
+#[derive(clap::Args)]
+pub struct SegmentArgs {
+    #[command(flatten)]
+    device: DeviceArgs,
+    /// A safetensors checkpoint under the authors' names. Without it: the built-in demo
+    /// weights (untrained; the output says so).
+    #[arg(long, value_name = "FILE")]
+    weights: Option<PathBuf>,
+    /// Sequences: the authors' per-sequence .json (`nodes`, `label`, `color_path`) or
+    /// .safetensors (`motion`, optional `image`, `label`). Without it: the built-in demo
+    /// sequence.
+    #[arg(long, value_name = "FILE", num_args = 1..)]
+    input: Vec<PathBuf>,
+    /// Write labels, segments (and with --scores the per-class scores) as JSON.
+    #[arg(long, value_name = "FILE")]
+    output: Option<PathBuf>,
+    /// Draw ground truth above prediction, one colour per class, as SVG.
+    #[arg(long, value_name = "FILE")]
+    plot: Option<PathBuf>,
+    /// Include each frame's 14 class scores (the logits) in the JSON.
+    #[arg(long)]
+    scores: bool,
+    /// MMGCN with `color_path` frames: resize each frame to HxW (e.g. 480x640).
+    #[arg(long, value_name = "HxW", value_parser = crate::forward::parse_size)]
+    resize: Option<(usize, usize)>,
+}
+
+/// One segmented sequence.
+struct Segmented {
+    name: String,
+    labels: Vec<i64>,
+    truth: Option<Vec<i64>>,
+    logits: HostTensor,
+    seconds: f64,
+}
+
+fn argmax_labels(logits: &HostTensor) -> Vec<i64> {
+    let (c, t) = (logits.shape()[1], logits.shape()[2]);
+    (0..t)
+        .map(|f| {
+            (0..c)
+                .max_by(|&a, &b| logits.data()[a * t + f].total_cmp(&logits.data()[b * t + f]))
+                .unwrap_or(0) as i64
+        })
+        .collect()
+}
+
+fn class_name(l: i64) -> &'static str {
+    usize::try_from(l)
+        .ok()
+        .and_then(|i| CLASS_NAMES.get(i).copied())
+        .unwrap_or("unlabelled")
+}
+
+/// MMGCN's frames for a sequence: the file's own, or its `color_path` files sampled at 1 fps.
+fn frames_for(seq: &Sequence, resize: Option<(usize, usize)>) -> mmgcn::Result<HostTensor> {
+    if let Some(img) = &seq.image {
+        return Ok(img.clone());
+    }
+    if seq.frame_files.is_empty() {
+        return Err(Error::Invalid {
+            what: seq.name.clone(),
+            message: "MMGCN needs camera frames: the input has no `image` tensor and no \
+                      `color_path`"
+                .into(),
+        });
+    }
+    let picked = select_frames(&seq.frame_files, 0, seq.motion.shape()[2])?;
+    load_frames(&picked, resize)
+}
+
+fn segment_all<B: Backend>(
+    b: &B,
+    model: &Model<B>,
+    seqs: &[Sequence],
+    resize: Option<(usize, usize)>,
+) -> mmgcn::Result<Vec<Segmented>> {
+    let mut out = Vec::with_capacity(seqs.len());
+    for (i, seq) in seqs.iter().enumerate() {
+        let t = seq.motion.shape()[2];
+        let image = if model.takes_images() {
+            Some(frames_for(seq, resize)?)
+        } else {
+            None
+        };
+        eprintln!("[{}/{}] {} ({t} frames) ...", i + 1, seqs.len(), seq.name);
+        let t0 = Instant::now();
+        let logits = model
+            .run(b, &seq.motion, image.as_ref())
+            .map_err(|e| match e {
+                Error::Invalid { what, message } => Error::Invalid {
+                    what: format!("{}: {what}", seq.name),
+                    message,
+                },
+                other => other,
+            })?;
+        let seconds = t0.elapsed().as_secs_f64();
+        eprintln!("[{}/{}] done in {seconds:.2} s", i + 1, seqs.len());
+        out.push(Segmented {
+            name: seq.name.clone(),
+            labels: argmax_labels(&logits),
+            truth: seq.labels.clone(),
+            logits,
+            seconds,
+        });
+    }
+    Ok(out)
+}
+
+pub fn run(args: &SegmentArgs) -> mmgcn::Result<ExitCode> {
+    let graph = Graph::bimacs();
+    let (file, weights_said) = match &args.weights {
+        Some(p) => (WeightFile::open(p)?, p.display().to_string()),
+        None => (
+            WeightFile::from_bytes(DEMO_WEIGHTS, "built-in demo weights")?,
+            "built-in demo weights: TFGCN at widths / 8 with seeded RANDOM values (the golden \
+             test checkpoint, never trained), so the labels below show the pipeline working, \
+             not a trained model's accuracy"
+                .to_string(),
+        ),
+    };
+    let seqs: Vec<Sequence> = if args.input.is_empty() {
+        vec![demo_sequence(7)]
+    } else {
+        let mut all = Vec::new();
+        for p in &args.input {
+            all.extend(read_sequences(p, graph.num_nodes())?);
+        }
+        all
+    };
+    let demo = args.input.is_empty();
+    println!("weights: {weights_said}");
+    let (results, device) = match args.device.choice() {
+        None => {
+            let model = Model::load(&file, &Cpu, &graph, None)?;
+            println!(
+                "model: {}; device: the CPU reference executor",
+                model.kind()
+            );
+            (
+                segment_all(&Cpu, &model, &seqs, args.resize)?,
+                "cpu reference".to_string(),
+            )
+        }
+        Some(choice) => {
+            let ctx = Arc::new(Context::new(&choice)?);
+            let gpu = Gpu::new(Arc::clone(&ctx));
+            let model = Model::load(&file, &gpu, &graph, None)?;
+            println!(
+                "model: {}; device: {} ({})",
+                model.kind(),
+                ctx.adapter(),
+                ctx.reason()
+            );
+            (
+                segment_all(&gpu, &model, &seqs, args.resize)?,
+                ctx.adapter().to_string(),
+            )
+        }
+    };
+    for r in &results {
+        println!(
+            "\n{} ({} frames, {:.2} s, {:.0} frames/s):",
+            r.name,
+            r.labels.len(),
+            r.seconds,
+            r.labels.len() as f64 / r.seconds
+        );
+        println!("  {:>6} {:>6}  label", "start", "end");
+        for s in segments(&r.labels, &[]) {
+            println!("  {:>6} {:>6}  {}", s.start, s.end, class_name(s.label));
+        }
+    }
+    let scored: Vec<(&[i64], &[i64])> = results
+        .iter()
+        .filter_map(|r| r.truth.as_deref().map(|t| (t, r.labels.as_slice())))
+        .filter(|(t, _)| t.iter().any(|&l| l >= 0))
+        .collect();
+    let mut metrics = serde_json::Map::new();
+    if !scored.is_empty() {
+        println!();
+        for variant in [Variant::Standard, Variant::Authors] {
+            let rep = Report::new(variant, CLASS_NAMES.len(), &scored)?;
+            print_report(&rep);
+            metrics.insert(
+                variant.to_string(),
+                json!({
+                    "accuracy": rep.accuracy, "f1_macro": rep.f1_macro,
+                    "f1_weighted": rep.f1_weighted, "f1@10": rep.f1_at[0],
+                    "f1@25": rep.f1_at[1], "f1@50": rep.f1_at[2], "edit": rep.edit,
+                    "sequences": rep.sequences, "frames": rep.frames,
+                }),
+            );
+        }
+    }
+    if let Some(out) = &args.output {
+        let seqs_json: Vec<serde_json::Value> = results
+            .iter()
+            .map(|r| {
+                let segs: Vec<serde_json::Value> = segments(&r.labels, &[])
+                    .iter()
+                    .map(|s| json!({"start": s.start, "end": s.end, "label": s.label, "name": class_name(s.label)}))
+                    .collect();
+                let mut o = json!({"name": r.name, "frames": r.labels.len(), "labels": r.labels, "segments": segs});
+                if let Some(t) = &r.truth {
+                    o["truth"] = json!(t);
+                }
+                if args.scores {
+                    let (c, t) = (r.logits.shape()[1], r.logits.shape()[2]);
+                    let per_frame: Vec<Vec<f32>> = (0..t)
+                        .map(|f| (0..c).map(|k| r.logits.data()[k * t + f]).collect())
+                        .collect();
+                    o["scores"] = json!(per_frame);
+                }
+                o
+            })
+            .collect();
+        let doc = json!({
+            "weights": weights_said, "device": device, "classes": CLASS_NAMES,
+            "sequences": seqs_json, "metrics": metrics,
+        });
+        write_atomic(out, &serde_json::to_string_pretty(&doc).unwrap_or_default())?;
+        println!("\nwrote {}", out.display());
+    }
+    let plot = args
+        .plot
+        .clone()
+        .or_else(|| demo.then(|| PathBuf::from("mmgcn_demo_timeline.svg")));
+    if let Some(p) = plot {
+        write_atomic(&p, &timeline_svg(&results))?;
+        println!("wrote the timeline plot to {}", p.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Writes beside `path` and renames into place: a failure leaves nothing half-written.
+fn write_atomic(path: &Path, text: &str) -> mmgcn::Result<()> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".partial");
+    let tmp = PathBuf::from(tmp);
+    let io = |source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    std::fs::write(&tmp, text).map_err(io)?;
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        io(e)
+    })
+}
+
+/// One colour per class (and grey for unlabelled frames).
+const COLOURS: [&str; 14] = [
+    "#d9d9d9", "#1f77b4", "#aec7e8", "#ff7f0e", "#ffbb78", "#2ca02c", "#98df8a", "#d62728",
+    "#ff9896", "#9467bd", "#c5b0d5", "#8c564b", "#e377c2", "#17becf",
+];
+
+fn colour(l: i64) -> &'static str {
+    usize::try_from(l)
+        .ok()
+        .and_then(|i| COLOURS.get(i).copied())
+        .unwrap_or("#ffffff")
+}
+
+fn escape(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+}
+
+/// Ground truth above prediction for each sequence, frames along x, with a legend.
+fn timeline_svg(results: &[Segmented]) -> String {
+    let (width, left, bar, gap) = (960.0f64, 110.0f64, 26.0f64, 10.0f64);
+    let plot_w = width - left - 20.0;
+    let block = 30.0 + 2.0 * bar + gap * 2.0;
+    let legend_y = 20.0 + block * results.len() as f64;
+    let height = legend_y + 20.0 * 7.0 + 20.0;
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" font-family="sans-serif" font-size="12">"#
+    );
+    let _ = writeln!(s, r#"<rect width="100%" height="100%" fill="white"/>"#);
+    for (i, r) in results.iter().enumerate() {
+        let y0 = 20.0 + block * i as f64;
+        let t = r.labels.len().max(1) as f64;
+        let _ = writeln!(
+            s,
+            r#"<text x="10" y="{:.1}" font-weight="bold">{}</text>"#,
+            y0 + 12.0,
+            escape(&r.name)
+        );
+        let rows: [(&str, Option<&[i64]>); 2] = [
+            ("truth", r.truth.as_deref()),
+            ("prediction", Some(&r.labels)),
+        ];
+        for (k, (label, seq)) in rows.iter().enumerate() {
+            let y = y0 + 22.0 + k as f64 * (bar + gap);
+            let _ = writeln!(
+                s,
+                r#"<text x="10" y="{:.1}">{label}</text>"#,
+                y + bar * 0.65
+            );
+            let Some(seq) = seq else {
+                let _ = writeln!(
+                    s,
+                    r#"<text x="{left}" y="{:.1}" fill="grey">(no ground truth)</text>"#,
+                    y + bar * 0.65
+                );
+                continue;
+            };
+            for seg in segments(seq, &[]) {
+                let x = left + plot_w * seg.start as f64 / t;
+                let w = plot_w * (seg.end - seg.start) as f64 / t;
+                let _ = writeln!(
+                    s,
+                    r#"<rect x="{x:.2}" y="{y:.1}" width="{w:.2}" height="{bar}" fill="{}"><title>{} frames {}..{}</title></rect>"#,
+                    colour(seg.label),
+                    class_name(seg.label),
+                    seg.start,
+                    seg.end
+                );
+            }
+        }
+    }
+    let _ = writeln!(
+        s,
+        r#"<text x="10" y="{:.1}" font-weight="bold">classes</text>"#,
+        legend_y + 12.0
+    );
+    for (i, name) in CLASS_NAMES.iter().enumerate() {
+        let (col, row) = (i / 7, i % 7);
+        let x = left + col as f64 * 160.0;
+        let y = legend_y + row as f64 * 20.0;
+        let _ = writeln!(
+            s,
+            r#"<rect x="{x}" y="{y}" width="14" height="14" fill="{}" stroke="grey"/>"#,
+            COLOURS[i]
+        );
+        let _ = writeln!(
+            s,
+            r#"<text x="{:.0}" y="{:.0}">{i} {name}</text>"#,
+            x + 20.0,
+            y + 12.0
+        );
+    }
+    let _ = writeln!(s, "</svg>");
+    s
+}

@@ -1,0 +1,231 @@
+//! Reading sequences to segment: the authors' per-sequence JSON (`nodes` T x 26 x 4, `label`,
+//! optional `color_path`) and safetensors (`motion` (N, 3, T, 26, 1), optional `image` and
+//! `label` (N, T)). Every problem is an error naming the file and what is wrong.
+
+use std::path::{Path, PathBuf};
+
+use mmgcn_reference::HostTensor;
+use serde_json::Value;
+
+use crate::error::{Error, Result};
+use crate::weights::WeightFile;
+
+/// The 14 action classes, by label index.
+pub const CLASS_NAMES: [&str; 14] = [
+    "idle", "approach", "retreat", "lift", "place", "hold", "pour", "cut", "hammer", "saw", "stir",
+    "screw", "drink", "wipe",
+];
+
+/// One sequence (or window) to segment.
+#[derive(Clone, Debug)]
+pub struct Sequence {
+    /// Where it came from (file, and index within it when a file holds several).
+    pub name: String,
+    /// (1, 3, T, V, 1), the coordinates as given (millimetres in the authors' data).
+    pub motion: HostTensor,
+    /// Per-frame ground truth, when the file has it (-1 = unlabelled).
+    pub labels: Option<Vec<i64>>,
+    /// MMGCN's frames for this sequence, when the file has them: (1, 3, Ti, H, W).
+    pub image: Option<HostTensor>,
+    /// The authors' `color_path`: image files of the recording, frame by frame.
+    pub frame_files: Vec<PathBuf>,
+}
+
+fn invalid(path: &Path, message: impl Into<String>) -> Error {
+    Error::Invalid {
+        what: path.display().to_string(),
+        message: message.into(),
+    }
+}
+
+/// Checks labels: each in 0..classes or -1.
+pub fn check_labels(path: &Path, labels: &[i64], classes: usize) -> Result<()> {
+    match labels
+        .iter()
+        .position(|&l| l != -1 && !(0..classes as i64).contains(&l))
+    {
+        Some(i) => Err(invalid(
+            path,
+            format!(
+                "label of frame {i} is {}: labels are 0..{} or -1 (unlabelled)",
+                labels[i],
+                classes - 1
+            ),
+        )),
+        None => Ok(()),
+    }
+}
+
+/// Reads every sequence of `path`, by its extension (.json or .safetensors).
+pub fn read_sequences(path: &Path, nodes: usize) -> Result<Vec<Sequence>> {
+    match path.extension().and_then(|e| e.to_str()) {
+        Some("json") => Ok(vec![read_json(path, nodes)?]),
+        Some("safetensors") => read_safetensors(path),
+        _ => Err(invalid(
+            path,
+            "expected a .json (the authors' per-sequence format) or .safetensors file",
+        )),
+    }
+}
+
+/// The authors' per-sequence JSON: `nodes` (T x V x 4: x, y, z, confidence; the confidence is
+/// dropped), `label` (T ints, optional here), `color_path` (optional image paths).
+pub fn read_json(path: &Path, nodes: usize) -> Result<Sequence> {
+    let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let v: Value =
+        serde_json::from_str(&text).map_err(|e| invalid(path, format!("not valid JSON: {e}")))?;
+    let frames = v
+        .get("nodes")
+        .and_then(Value::as_array)
+        .ok_or_else(|| invalid(path, "no `nodes` array (T x 26 x 4)"))?;
+    if frames.is_empty() {
+        return Err(invalid(
+            path,
+            "`nodes` is empty: a sequence needs at least one frame",
+        ));
+    }
+    let t = frames.len();
+    let mut data = vec![0f32; 3 * t * nodes];
+    for (f, frame) in frames.iter().enumerate() {
+        let frame = frame
+            .as_array()
+            .ok_or_else(|| invalid(path, format!("frame {f} of `nodes` is not an array")))?;
+        if frame.len() != nodes {
+            return Err(invalid(
+                path,
+                format!("frame {f} has {} nodes, expected {nodes}", frame.len()),
+            ));
+        }
+        for (n, node) in frame.iter().enumerate() {
+            let vals = node.as_array().filter(|a| a.len() >= 3).ok_or_else(|| {
+                invalid(
+                    path,
+                    format!("frame {f}, node {n}: expected [x, y, z, confidence]"),
+                )
+            })?;
+            for c in 0..3 {
+                let x = vals[c].as_f64().filter(|x| x.is_finite()).ok_or_else(|| {
+                    invalid(
+                        path,
+                        format!(
+                            "frame {f}, node {n}: coordinate {c} is {} (not a finite number)",
+                            vals[c]
+                        ),
+                    )
+                })?;
+                data[(c * t + f) * nodes + n] = x as f32;
+            }
+        }
+    }
+    let labels = match v.get("label") {
+        None | Some(Value::Null) => None,
+        Some(Value::Array(a)) => {
+            let labels = a
+                .iter()
+                .enumerate()
+                .map(|(i, x)| {
+                    x.as_i64()
+                        .ok_or_else(|| invalid(path, format!("label {i} is {x}, not an integer")))
+                })
+                .collect::<Result<Vec<i64>>>()?;
+            if labels.len() != t {
+                return Err(invalid(
+                    path,
+                    format!("{} labels for {t} frames of `nodes`", labels.len()),
+                ));
+            }
+            check_labels(path, &labels, CLASS_NAMES.len())?;
+            Some(labels)
+        }
+        Some(other) => return Err(invalid(path, format!("`label` is {other}, not an array"))),
+    };
+    let frame_files = match v.get("color_path") {
+        Some(Value::Array(a)) => {
+            let base = path.parent().unwrap_or(Path::new("."));
+            a.iter()
+                .map(|p| {
+                    p.as_str()
+                        .map(|s| base.join(s))
+                        .ok_or_else(|| invalid(path, "`color_path` holds a non-string"))
+                })
+                .collect::<Result<Vec<_>>>()?
+        }
+        _ => Vec::new(),
+    };
+    Ok(Sequence {
+        name: path.display().to_string(),
+        motion: HostTensor::new([1, 3, t, nodes, 1], data),
+        labels,
+        image: None,
+        frame_files,
+    })
+}
+
+/// safetensors with `motion` (N, 3, T, V, 1), optional `image` (N, 3, Ti, H, W) and optional
+/// `label` (N, T): one sequence per window.
+pub fn read_safetensors(path: &Path) -> Result<Vec<Sequence>> {
+    let file = WeightFile::open(path)?;
+    let motion = &file
+        .get("motion")
+        .ok_or_else(|| invalid(path, "no `motion` tensor (N, 3, T, 26, 1)"))?
+        .tensor;
+    let s = motion.shape().to_vec();
+    if s.len() != 5 || s[0] == 0 || s[2] == 0 {
+        return Err(invalid(
+            path,
+            format!("`motion` has shape {s:?}, expected (N, 3, T, 26, 1) with N, T >= 1"),
+        ));
+    }
+    let (n, t) = (s[0], s[2]);
+    let labels = match file.get("label") {
+        None => None,
+        Some(l) => {
+            if l.tensor.shape() != [n, t] {
+                return Err(invalid(
+                    path,
+                    format!(
+                        "`label` has shape {:?}, expected [{n}, {t}]",
+                        l.tensor.shape()
+                    ),
+                ));
+            }
+            let all: Vec<i64> = l.tensor.data().iter().map(|&x| x.round() as i64).collect();
+            check_labels(path, &all, CLASS_NAMES.len())?;
+            Some(all)
+        }
+    };
+    let image = file.get("image").map(|i| i.tensor.clone());
+    if let Some(img) = &image {
+        if img.shape().len() != 5 || img.shape()[0] != n {
+            return Err(invalid(
+                path,
+                format!(
+                    "`image` has shape {:?}, expected ({n}, 3, Ti, H, W)",
+                    img.shape()
+                ),
+            ));
+        }
+    }
+    let window = |x: &HostTensor, i: usize| {
+        let per = x.numel() / x.shape()[0];
+        let mut shape = x.shape().to_vec();
+        shape[0] = 1;
+        HostTensor::new(shape, x.data()[i * per..(i + 1) * per].to_vec())
+    };
+    Ok((0..n)
+        .map(|i| Sequence {
+            name: if n == 1 {
+                path.display().to_string()
+            } else {
+                format!("{}[{i}]", path.display())
+            },
+            motion: window(motion, i),
+            labels: labels.as_ref().map(|l| l[i * t..(i + 1) * t].to_vec()),
+            image: image.as_ref().map(|img| window(img, i)),
+            frame_files: Vec::new(),
+        })
+        .collect())
+}

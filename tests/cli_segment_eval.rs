@@ -1,0 +1,254 @@
+//! `mmgcn segment` and `mmgcn eval` from the outside: the built-in demo, real input files, the
+//! JSON they write, and one-line errors with exit code 2 for bad input.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use mmgcn::inputs::read_json;
+
+fn mmgcn(args: &[&str], cwd: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_mmgcn"))
+        .args(args)
+        .current_dir(cwd)
+        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+        .output()
+        .unwrap()
+}
+
+fn dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("mmgcn-cli-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// The authors' per-sequence JSON with `t` frames; `tweak` edits it before it is written.
+fn sequence_json(t: usize, tweak: impl FnOnce(&mut serde_json::Value)) -> serde_json::Value {
+    let nodes: Vec<Vec<[f64; 4]>> = (0..t)
+        .map(|f| {
+            (0..26)
+                .map(|n| {
+                    [
+                        f as f64 * 2.0 + n as f64,
+                        -(n as f64) * 10.0,
+                        900.0 + f as f64,
+                        0.9,
+                    ]
+                })
+                .collect()
+        })
+        .collect();
+    let label: Vec<i64> = (0..t).map(|f| if f < t / 2 { 1 } else { 3 }).collect();
+    let mut v = serde_json::json!({"nodes": nodes, "label": label});
+    tweak(&mut v);
+    v
+}
+
+#[test]
+fn the_built_in_demo_runs_and_says_what_its_weights_are() {
+    let d = dir("demo");
+    let out = mmgcn(&["segment", "--device", "cpu", "--output", "demo.json"], &d);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("RANDOM") && stdout.contains("never trained"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("standard (MS-TCN") && stdout.contains("authors'"),
+        "{stdout}"
+    );
+    let svg = std::fs::read_to_string(d.join("mmgcn_demo_timeline.svg")).unwrap();
+    assert!(svg.starts_with("<svg") && svg.contains("pour") && svg.contains("prediction"));
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("demo.json")).unwrap()).unwrap();
+    let seq = &json["sequences"][0];
+    assert_eq!(seq["labels"].as_array().unwrap().len(), 300);
+    assert_eq!(seq["truth"].as_array().unwrap().len(), 300);
+    assert!(json["metrics"]["standard"]["f1@50"].is_number());
+    std::fs::remove_dir_all(&d).ok();
+}
+
+#[test]
+fn the_authors_json_is_read_and_segmented() {
+    let d = dir("json");
+    let path = d.join("seq.json");
+    std::fs::write(&path, sequence_json(40, |_| {}).to_string()).unwrap();
+    let seq = read_json(&path, 26).unwrap();
+    assert_eq!(seq.motion.shape(), &[1, 3, 40, 26, 1]);
+    // y of frame 3, node 7 (channel 1): -(7) * 10; the confidence is dropped.
+    assert_eq!(seq.motion.data()[(40 + 3) * 26 + 7], -70.0);
+    assert_eq!(seq.labels.as_ref().unwrap()[39], 3);
+    let out = mmgcn(
+        &[
+            "segment", "--device", "cpu", "--input", "seq.json", "--output", "o.json", "--plot",
+            "p.svg", "--scores",
+        ],
+        &d,
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("o.json")).unwrap()).unwrap();
+    assert_eq!(json["sequences"][0]["scores"].as_array().unwrap().len(), 40);
+    assert_eq!(
+        json["sequences"][0]["scores"][0].as_array().unwrap().len(),
+        14
+    );
+    assert!(d.join("p.svg").exists());
+    // Its output scores against its own truth through `eval`.
+    let e = mmgcn(
+        &["eval", "--truth", "seq.json", "--pred", "o.json", "--json"],
+        &d,
+    );
+    let text = String::from_utf8_lossy(&e.stdout);
+    assert!(
+        e.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&e.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
+    assert_eq!(v["frames"], 40);
+    std::fs::remove_dir_all(&d).ok();
+}
+
+#[test]
+fn bad_sequence_files_are_one_line_errors() {
+    let d = dir("bad");
+    let cases: Vec<(&str, serde_json::Value, &str)> = vec![
+        (
+            "ragged.json",
+            sequence_json(10, |v| {
+                v["nodes"][4].as_array_mut().unwrap().pop();
+            }),
+            "frame 4 has 25 nodes, expected 26",
+        ),
+        (
+            "label.json",
+            sequence_json(10, |v| v["label"][6] = serde_json::json!(14)),
+            "label of frame 6 is 14",
+        ),
+        (
+            "count.json",
+            sequence_json(10, |v| {
+                v["label"].as_array_mut().unwrap().pop();
+            }),
+            "9 labels for 10 frames",
+        ),
+        (
+            "empty.json",
+            serde_json::json!({"nodes": [], "label": []}),
+            "at least one frame",
+        ),
+    ];
+    for (name, json, want) in cases {
+        std::fs::write(d.join(name), json.to_string()).unwrap();
+        let out = mmgcn(
+            &[
+                "segment", "--device", "cpu", "--input", name, "--output", "x.json",
+            ],
+            &d,
+        );
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{name}: {err}");
+        assert!(err.contains(name) && err.contains(want), "{name}: {err}");
+        assert!(!d.join("x.json").exists(), "{name}: nothing written");
+    }
+    let out = mmgcn(
+        &["segment", "--device", "cpu", "--input", "missing.json"],
+        &d,
+    );
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("missing.json"));
+    std::fs::remove_dir_all(&d).ok();
+}
+
+#[test]
+fn eval_prints_one_json_object_in_either_variant() {
+    let d = dir("eval");
+    std::fs::write(d.join("gt.json"), "[[0,0,1,1,1,-1,2,2],[3,3,3,4]]").unwrap();
+    std::fs::write(d.join("pred.json"), "[[0,1,1,1,1,2,2,2],[3,3,4,4]]").unwrap();
+    for variant in ["standard", "authors"] {
+        let out = mmgcn(
+            &[
+                "eval",
+                "--truth",
+                "gt.json",
+                "--pred",
+                "pred.json",
+                "--variant",
+                variant,
+                "--json",
+            ],
+            &d,
+        );
+        let text = String::from_utf8_lossy(&out.stdout);
+        assert!(
+            out.status.success(),
+            "{text}{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
+        let keys = [
+            "variant",
+            "sequences",
+            "frames",
+            "accuracy",
+            "f1_macro",
+            "f1_weighted",
+            "f1@10",
+            "f1@25",
+            "f1@50",
+            "edit",
+        ];
+        assert_eq!(v.as_object().unwrap().len(), keys.len(), "{v}");
+        for k in keys {
+            assert!(!v[k].is_null(), "{variant}: {k} in {v}");
+        }
+        assert_eq!(v["variant"], variant);
+        assert_eq!(v["sequences"], 2);
+    }
+    // Standard: 11 labelled frames of 12, 9 right (6 of 7, 3 of 4).
+    let out = mmgcn(
+        &[
+            "eval",
+            "--truth",
+            "gt.json",
+            "--pred",
+            "pred.json",
+            "--json",
+        ],
+        &d,
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap();
+    assert_eq!(v["frames"], 11);
+    assert!(
+        (v["accuracy"].as_f64().unwrap() - 100.0 * 9.0 / 11.0).abs() < 1e-9,
+        "{v}"
+    );
+    // Bad truths: all -1, lengths that differ, a label out of range.
+    std::fs::write(d.join("none.json"), "[-1,-1,-1]").unwrap();
+    std::fs::write(d.join("three.json"), "[1,1,1]").unwrap();
+    std::fs::write(d.join("two.json"), "[1,1]").unwrap();
+    std::fs::write(d.join("big.json"), "[1,99,1]").unwrap();
+    for (t, p, want) in [
+        ("none.json", "three.json", "no labelled frame"),
+        ("three.json", "two.json", "2 frames"),
+        ("big.json", "three.json", "label 99"),
+    ] {
+        let out = mmgcn(&["eval", "--truth", t, "--pred", p], &d);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{t}: {err}");
+        assert!(err.contains(want), "{t}: {err}");
+        assert_eq!(err.lines().count(), 1, "one line: {err}");
+    }
+    std::fs::remove_dir_all(&d).ok();
+}
