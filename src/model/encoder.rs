@@ -70,6 +70,9 @@ impl<B: Backend> DataNorm<B> {
 #[derive(Clone, Debug)]
 pub struct EncoderUnit<B: Backend> {
     pub name: String,
+    /// Tap names of the unit's graph conv and multi-scale temporal block (made at load).
+    gcn_tap: String,
+    tcn_tap: String,
     gcn: GraphConv<B>,
     tcn: TemporalBlock<B>,
     residual: Residual<B>,
@@ -138,6 +141,8 @@ impl<B: Backend> EncoderUnit<B> {
         };
         Ok(Some(Self {
             name: name.to_string(),
+            gcn_tap: format!("{name}.gcn1"),
+            tcn_tap: format!("{name}.tcn1"),
             gcn,
             tcn,
             residual,
@@ -153,13 +158,13 @@ impl<B: Backend> EncoderUnit<B> {
     /// activations, for the debug mode.
     pub fn forward(&self, b: &B, x: &B::Tensor, taps: &mut Taps<B::Tensor>) -> Result<B::Tensor> {
         let g = self.gcn.forward(b, x)?;
-        taps.record(&format!("{}.gcn1", self.name), &g);
+        taps.record(&self.gcn_tap, &g);
         let residual = self.residual.forward(b, x)?;
         match &self.tcn {
             TemporalBlock::Single(t) => t.forward(b, &g, residual.as_ref()),
             TemporalBlock::MultiScale(t) => {
                 let y = t.forward(b, &g)?;
-                taps.record(&format!("{}.tcn1", self.name), &y);
+                taps.record(&self.tcn_tap, &y);
                 match residual {
                     Some(res) => b.add(&y, &res, Activation::Relu),
                     None => b.unary(&y, Unary::Relu),

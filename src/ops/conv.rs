@@ -34,9 +34,9 @@ const TEMPORAL_TILING: Tiling = Tiling {
     wg: (8, 8),
     block: (4, 4),
 };
-/// The generated kernels (`tools/gen_pointwise_conv.py 16 16 16`, `tools/gen_temporal_conv.py
-/// 16 16 4`): 16 x 16 blocks. On lavapipe every storage load costs a loop over SIMD lanes, so
-/// FMAs per load decide the speed: the 256 -> 512 pointwise check ran at 0.77 GFLOP/s with
+/// The generated kernels (`tools/gen_conv_kernels.py`, POINTWISE and TEMPORAL): 16 x 16
+/// blocks. On lavapipe every storage load costs a loop over SIMD lanes, so FMAs per load
+/// decide the speed: the 256 -> 512 pointwise check ran at 0.77 GFLOP/s with
 /// 4 x 4 blocks, 1.47 with 8 x 8, 2.57 with 16 x 16. Both sum their input channels in chunks
 /// (two-level), which cut the check cases' relative error 2.5-3x for 3-7% of the speed.
 const BLOCKED_TILING: Tiling = Tiling {

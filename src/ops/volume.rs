@@ -24,7 +24,7 @@ const LAYER_NORM: Kernel = Kernel {
     entry: "main",
 };
 
-/// The generated conv3d kernel's tiling (`tools/gen_conv3d.py 16 8 two-level`): 8 x 4
+/// The generated conv3d kernel's tiling (`tools/gen_conv_kernels.py`, CONV3D): 8 x 4
 /// invocations, each 16 output channels x 8 positions, each input channel's taps summed apart
 /// (on the 48 -> 48 3x7x7 check case: rel error 8.1e-7 -> 1.8e-7 for 5% of the speed).
 const CONV3D_WG: (u32, u32) = (8, 4);
