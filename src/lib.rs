@@ -35,6 +35,7 @@ pub mod inputs;
 pub mod metrics;
 pub mod model;
 pub mod ops;
+pub mod robustness;
 pub mod tensor;
 pub mod weights;
 

@@ -252,3 +252,37 @@ fn eval_prints_one_json_object_in_either_variant() {
     }
     std::fs::remove_dir_all(&d).ok();
 }
+
+#[test]
+fn robustness_reports_each_level_and_refuses_bad_ones() {
+    let d = dir("robust");
+    let out = mmgcn(
+        &[
+            "robustness",
+            "--device",
+            "cpu",
+            "--levels",
+            "0,0.25",
+            "--plot",
+            "r.svg",
+        ],
+        &d,
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("       0%") && stdout.contains("      25%"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("RANDOM"), "{stdout}");
+    let svg = std::fs::read_to_string(d.join("r.svg")).unwrap();
+    assert!(svg.contains("polyline") && svg.contains("F1@50"));
+    let out = mmgcn(&["robustness", "--device", "cpu", "--levels", "1.5"], &d);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("1.5 is not a fraction"));
+    std::fs::remove_dir_all(&d).ok();
+}

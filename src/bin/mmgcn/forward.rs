@@ -318,14 +318,21 @@ fn forward_on<B: Backend>(
     }
     if let (Some(ctx), Some(loaded), Some(first)) = (ctx, loaded, after_first) {
         let end = ctx.stats().pool;
+        let later = if times.is_empty() {
+            String::new()
+        } else {
+            format!(
+                "; by the {} after it: {}",
+                times.len(),
+                end.allocations - first.allocations
+            )
+        };
         println!(
             "device memory: weights {:.1} MiB, forward plan {:.1} MiB (buffers made by the first \
-             forward: {}; by the {} after it: {})",
+             forward: {}{later})",
             mib(loaded.allocated_bytes),
             mib(first.allocated_bytes - loaded.allocated_bytes),
             first.allocations - loaded.allocations,
-            times.len(),
-            end.allocations - first.allocations
         );
     }
     Ok(logits)

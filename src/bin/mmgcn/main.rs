@@ -4,6 +4,7 @@ mod check;
 mod eval;
 mod forward;
 mod info;
+mod robustness;
 mod segment;
 
 use std::process::ExitCode;
@@ -41,6 +42,9 @@ enum Command {
     /// JSON, a timeline plot, and metrics when the input has ground truth. With no arguments,
     /// the built-in demo sequence.
     Segment(segment::SegmentArgs),
+    /// The paper's robustness experiment: remove a fraction of the nodes of every frame at
+    /// random (seeded) and report accuracy and F1@50 per fraction, as a table and a plot.
+    Robustness(robustness::RobustnessArgs),
 }
 
 /// Where to run.
@@ -107,6 +111,7 @@ fn main() -> ExitCode {
         Command::Forward(args) => forward::run(&args),
         Command::Eval(args) => eval::run(&args),
         Command::Segment(args) => segment::run(&args),
+        Command::Robustness(args) => robustness::run(&args),
     };
     match result {
         Ok(code) => code,

@@ -56,12 +56,12 @@ pub struct SegmentArgs {
 }
 
 /// One segmented sequence.
-struct Segmented {
-    name: String,
-    labels: Vec<i64>,
-    truth: Option<Vec<i64>>,
-    logits: HostTensor,
-    seconds: f64,
+pub struct Segmented {
+    pub name: String,
+    pub labels: Vec<i64>,
+    pub truth: Option<Vec<i64>>,
+    pub logits: HostTensor,
+    pub seconds: f64,
 }
 
 fn argmax_labels(logits: &HostTensor) -> Vec<i64> {
@@ -99,7 +99,7 @@ fn frames_for(seq: &Sequence, resize: Option<(usize, usize)>) -> mmgcn::Result<H
     load_frames(&picked, resize)
 }
 
-fn segment_all<B: Backend>(
+pub fn segment_all<B: Backend>(
     b: &B,
     model: &Model<B>,
     seqs: &[Sequence],
@@ -137,9 +137,9 @@ fn segment_all<B: Backend>(
     Ok(out)
 }
 
-pub fn run(args: &SegmentArgs) -> mmgcn::Result<ExitCode> {
-    let graph = Graph::bimacs();
-    let (file, weights_said) = match &args.weights {
+/// The checkpoint to run (the built-in demo weights without one) and what to call it.
+pub fn weights_or_demo(weights: Option<&Path>) -> mmgcn::Result<(WeightFile, String)> {
+    Ok(match weights {
         Some(p) => (WeightFile::open(p)?, p.display().to_string()),
         None => (
             WeightFile::from_bytes(DEMO_WEIGHTS, "built-in demo weights")?,
@@ -148,16 +148,25 @@ pub fn run(args: &SegmentArgs) -> mmgcn::Result<ExitCode> {
              not a trained model's accuracy"
                 .to_string(),
         ),
-    };
-    let seqs: Vec<Sequence> = if args.input.is_empty() {
-        vec![demo_sequence(7)]
-    } else {
-        let mut all = Vec::new();
-        for p in &args.input {
-            all.extend(read_sequences(p, graph.num_nodes())?);
-        }
-        all
-    };
+    })
+}
+
+/// The sequences of `inputs`, or the built-in demo sequence without any.
+pub fn inputs_or_demo(inputs: &[PathBuf], graph: &Graph) -> mmgcn::Result<Vec<Sequence>> {
+    if inputs.is_empty() {
+        return Ok(vec![demo_sequence(7)]);
+    }
+    let mut all = Vec::new();
+    for p in inputs {
+        all.extend(read_sequences(p, graph.num_nodes())?);
+    }
+    Ok(all)
+}
+
+pub fn run(args: &SegmentArgs) -> mmgcn::Result<ExitCode> {
+    let graph = Graph::bimacs();
+    let (file, weights_said) = weights_or_demo(args.weights.as_deref())?;
+    let seqs = inputs_or_demo(&args.input, &graph)?;
     let demo = args.input.is_empty();
     println!("weights: {weights_said}");
     let (results, device) = match args.device.choice() {
@@ -264,7 +273,7 @@ pub fn run(args: &SegmentArgs) -> mmgcn::Result<ExitCode> {
 }
 
 /// Writes beside `path` and renames into place: a failure leaves nothing half-written.
-fn write_atomic(path: &Path, text: &str) -> mmgcn::Result<()> {
+pub fn write_atomic(path: &Path, text: &str) -> mmgcn::Result<()> {
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(".partial");
     let tmp = PathBuf::from(tmp);
