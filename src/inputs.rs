@@ -1,6 +1,7 @@
 //! Reading sequences to segment: the authors' per-sequence JSON (`nodes` T x 26 x 4, `label`,
-//! optional `color_path`) and safetensors (`motion` (N, 3, T, 26, 1), optional `image` and
-//! `label` (N, T)). Every problem is an error naming the file and what is wrong.
+//! optional `color_path`), NumPy .npz windows (`data` (N, T, V, C >= 3), `label` (N, T)) and
+//! safetensors (`motion` (N, 3, T, 26, 1), optional `image` and `label` (N, T)). Every
+//! problem is an error naming the file and what is wrong.
 
 use std::path::{Path, PathBuf};
 
@@ -56,16 +57,135 @@ pub fn check_labels(path: &Path, labels: &[i64], classes: usize) -> Result<()> {
     }
 }
 
-/// Reads every sequence of `path`, by its extension (.json or .safetensors).
+/// Reads every sequence of `path`, by its extension (.json, .npz or .safetensors).
 pub fn read_sequences(path: &Path, nodes: usize) -> Result<Vec<Sequence>> {
     match path.extension().and_then(|e| e.to_str()) {
         Some("json") => Ok(vec![read_json(path, nodes)?]),
+        Some("npz") => read_npz(path, nodes),
         Some("safetensors") => read_safetensors(path),
         _ => Err(invalid(
             path,
-            "expected a .json (the authors' per-sequence format) or .safetensors file",
+            "expected a .json (the authors' per-sequence format), .npz or .safetensors file",
         )),
     }
+}
+
+/// One array of an npz archive as f64 values and its shape (float or integer dtypes).
+fn npz_array(
+    path: &Path,
+    npz: &mut npyz::npz::NpzArchive<std::io::BufReader<std::fs::File>>,
+    name: &str,
+) -> Result<Option<(Vec<usize>, Vec<f64>)>> {
+    let bad = |e: std::io::Error| invalid(path, format!("array `{name}`: {e}"));
+    let Some(arr) = npz.by_name(name).map_err(bad)? else {
+        return Ok(None);
+    };
+    let shape: Vec<usize> = arr.shape().iter().map(|&d| d as usize).collect();
+    let type_str = match arr.dtype() {
+        npyz::DType::Plain(t) => t.to_string(),
+        other => {
+            return Err(invalid(
+                path,
+                format!("array `{name}` has dtype {other:?}: expected a plain number type"),
+            ));
+        }
+    };
+    let values: Vec<f64> = match &type_str[1..] {
+        "f8" => arr.into_vec::<f64>().map_err(bad)?,
+        "f4" => arr
+            .into_vec::<f32>()
+            .map_err(bad)?
+            .into_iter()
+            .map(f64::from)
+            .collect(),
+        "i8" => arr
+            .into_vec::<i64>()
+            .map_err(bad)?
+            .into_iter()
+            .map(|v| v as f64)
+            .collect(),
+        "i4" => arr
+            .into_vec::<i32>()
+            .map_err(bad)?
+            .into_iter()
+            .map(f64::from)
+            .collect(),
+        other => {
+            return Err(invalid(
+                path,
+                format!("array `{name}` has dtype {other}: expected f4, f8, i4 or i8"),
+            ));
+        }
+    };
+    Ok(Some((shape, values)))
+}
+
+/// NumPy windows: `data` (N, T, V, C >= 3; the first three channels are x, y, z) and an
+/// optional `label` (N, T).
+pub fn read_npz(path: &Path, nodes: usize) -> Result<Vec<Sequence>> {
+    let mut npz = npyz::npz::NpzArchive::open(path).map_err(|e| match e.kind() {
+        std::io::ErrorKind::NotFound => Error::Io {
+            path: path.to_path_buf(),
+            source: e,
+        },
+        _ => invalid(path, format!("not a readable .npz archive: {e}")),
+    })?;
+    let (shape, data) = npz_array(path, &mut npz, "data")?
+        .ok_or_else(|| invalid(path, "no `data` array (N, T, V, C >= 3)"))?;
+    let &[n, t, v, c] = shape.as_slice() else {
+        return Err(invalid(
+            path,
+            format!("`data` has shape {shape:?}, expected (N, T, {nodes}, C >= 3)"),
+        ));
+    };
+    if n == 0 || t == 0 || v != nodes || c < 3 {
+        return Err(invalid(
+            path,
+            format!("`data` has shape {shape:?}, expected (N >= 1, T >= 1, {nodes}, C >= 3)"),
+        ));
+    }
+    if let Some(i) = data.iter().position(|x| !x.is_finite()) {
+        return Err(invalid(
+            path,
+            format!(
+                "`data` window {}, frame {}, node {} is not finite",
+                i / (t * v * c),
+                (i / (v * c)) % t,
+                (i / c) % v
+            ),
+        ));
+    }
+    let labels = match npz_array(path, &mut npz, "label")? {
+        None => None,
+        Some((ls, l)) => {
+            if ls != [n, t] {
+                return Err(invalid(
+                    path,
+                    format!("`label` has shape {ls:?}, expected [{n}, {t}]"),
+                ));
+            }
+            let l: Vec<i64> = l.iter().map(|&x| x as i64).collect();
+            check_labels(path, &l, CLASS_NAMES.len())?;
+            Some(l)
+        }
+    };
+    Ok((0..n)
+        .map(|b| {
+            let motion = HostTensor::from_fn([1, 3, t, v, 1], |i| {
+                let node = i % v;
+                let f = (i / v) % t;
+                let ch = i / (v * t);
+                data[((b * t + f) * v + node) * c + ch] as f32
+            });
+            Sequence {
+                name: format!("{}[{b}]", path.display()),
+                motion,
+                labels: labels.as_ref().map(|l| l[b * t..(b + 1) * t].to_vec()),
+                image: None,
+                frame_files: Vec::new(),
+            }
+        })
+        .collect())
 }
 
 /// The authors' per-sequence JSON: `nodes` (T x V x 4: x, y, z, confidence; the confidence is

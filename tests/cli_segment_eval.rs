@@ -286,3 +286,99 @@ fn robustness_reports_each_level_and_refuses_bad_ones() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("1.5 is not a fraction"));
     std::fs::remove_dir_all(&d).ok();
 }
+
+/// A .npy file: the v1.0 header NumPy writes, then little-endian values.
+fn npy(descr: &str, shape: &[usize], bytes: &[u8]) -> Vec<u8> {
+    let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
+    let tuple = if dims.len() == 1 {
+        format!("({},)", dims[0])
+    } else {
+        format!("({})", dims.join(", "))
+    };
+    let mut header = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {tuple}, }}");
+    while (10 + header.len() + 1) % 64 != 0 {
+        header.push(' ');
+    }
+    header.push('\n');
+    let mut out = b"\x93NUMPY\x01\x00".to_vec();
+    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    out.extend_from_slice(header.as_bytes());
+    out.extend_from_slice(bytes);
+    out
+}
+
+fn write_npz(path: &Path, arrays: &[(&str, Vec<u8>)]) {
+    use std::io::Write;
+    let mut z = zip::ZipWriter::new(std::fs::File::create(path).unwrap());
+    let opts =
+        zip::write::FileOptions::default().compression_method(zip::CompressionMethod::Stored);
+    for (name, bytes) in arrays {
+        z.start_file(format!("{name}.npy"), opts).unwrap();
+        z.write_all(bytes).unwrap();
+    }
+    z.finish().unwrap();
+}
+
+#[test]
+fn npz_windows_are_read_and_checked() {
+    let d = dir("npz");
+    let (n, t, v, c) = (2usize, 12usize, 26usize, 4usize);
+    let data: Vec<f32> = (0..n * t * v * c)
+        .map(|i| (i % 101) as f32 - 50.0)
+        .collect();
+    let labels: Vec<i64> = (0..n * t).map(|i| (i % 3) as i64).collect();
+    let data_bytes: Vec<u8> = data.iter().flat_map(|x| x.to_le_bytes()).collect();
+    let label_bytes: Vec<u8> = labels.iter().flat_map(|x| x.to_le_bytes()).collect();
+    let good = d.join("win.npz");
+    write_npz(
+        &good,
+        &[
+            ("data", npy("<f4", &[n, t, v, c], &data_bytes)),
+            ("label", npy("<i8", &[n, t], &label_bytes)),
+        ],
+    );
+    let seqs = mmgcn::inputs::read_sequences(&good, 26).unwrap();
+    assert_eq!(seqs.len(), 2);
+    assert_eq!(seqs[1].motion.shape(), &[1, 3, t, v, 1]);
+    // Window 1, frame 5, node 9, channel 2 (z): data[((1*t + 5)*v + 9)*c + 2].
+    let want = data[((t + 5) * v + 9) * c + 2];
+    assert_eq!(seqs[1].motion.data()[(2 * t + 5) * v + 9], want);
+    assert_eq!(seqs[1].labels.as_ref().unwrap(), &labels[t..]);
+    let out = mmgcn(&["segment", "--device", "cpu", "--input", "win.npz"], &d);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // Bad ones: 25 nodes, a label 20, no `data`.
+    let short: Vec<u8> = data_bytes[..n * t * 25 * c * 4].to_vec();
+    write_npz(
+        &d.join("nodes.npz"),
+        &[("data", npy("<f4", &[n, t, 25, c], &short))],
+    );
+    let bad_labels: Vec<u8> = (0..n * t)
+        .flat_map(|i| (if i == 7 { 20i64 } else { 1 }).to_le_bytes())
+        .collect();
+    write_npz(
+        &d.join("label.npz"),
+        &[
+            ("data", npy("<f4", &[n, t, v, c], &data_bytes)),
+            ("label", npy("<i8", &[n, t], &bad_labels)),
+        ],
+    );
+    write_npz(
+        &d.join("empty.npz"),
+        &[("other", npy("<i8", &[1], &7i64.to_le_bytes()))],
+    );
+    for (file, want) in [
+        ("nodes.npz", "expected (N >= 1, T >= 1, 26"),
+        ("label.npz", "label of frame 7 is 20"),
+        ("empty.npz", "no `data` array"),
+    ] {
+        let out = mmgcn(&["segment", "--device", "cpu", "--input", file], &d);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{file}: {err}");
+        assert!(err.contains(file) && err.contains(want), "{file}: {err}");
+    }
+    std::fs::remove_dir_all(&d).ok();
+}

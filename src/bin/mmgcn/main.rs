@@ -38,7 +38,7 @@ enum Command {
     /// Score predicted label sequences against the truth: accuracy, macro / weighted F1,
     /// segmental F1@{10,25,50} and edit, in the standard (MS-TCN) or the authors' definition.
     Eval(eval::EvalArgs),
-    /// Segment sequences (the authors' JSON, or safetensors): per-frame labels as segments,
+    /// Segment sequences (the authors' JSON, npz or safetensors): per-frame labels as segments,
     /// JSON, a timeline plot, and metrics when the input has ground truth. With no arguments,
     /// the built-in demo sequence.
     Segment(segment::SegmentArgs),

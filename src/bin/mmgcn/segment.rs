@@ -36,9 +36,9 @@ pub struct SegmentArgs {
     /// weights (untrained; the output says so).
     #[arg(long, value_name = "FILE")]
     weights: Option<PathBuf>,
-    /// Sequences: the authors' per-sequence .json (`nodes`, `label`, `color_path`) or
-    /// .safetensors (`motion`, optional `image`, `label`). Without it: the built-in demo
-    /// sequence.
+    /// Sequences: the authors' per-sequence .json (`nodes`, `label`, `color_path`), NumPy .npz
+    /// (`data` (N, T, V, C >= 3), `label` (N, T)) or .safetensors (`motion`, optional `image`,
+    /// `label`). Without it: the built-in demo sequence.
     #[arg(long, value_name = "FILE", num_args = 1..)]
     input: Vec<PathBuf>,
     /// Write labels, segments (and with --scores the per-class scores) as JSON.
