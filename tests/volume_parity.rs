@@ -29,6 +29,9 @@ fn conv3d_matches_reference() {
         (1, 6, 2, 5, 6, 20, [3, 3, 3], [1, 1, 1], [1, 1, 1]),
         (1, 4, 3, 9, 8, 17, [5, 5, 5], [1, 1, 1], [2, 2, 2]),
         (2, 5, 2, 7, 5, 33, [1, 1, 1], [1, 1, 1], [0, 0, 0]),
+        // Frames large enough that most invocations take the kernel's unmasked path.
+        (1, 5, 3, 40, 40, 12, [3, 3, 3], [1, 1, 1], [1, 1, 1]),
+        (1, 3, 2, 100, 130, 10, [3, 7, 7], [1, 3, 3], [1, 3, 3]),
     ];
     for &(n, cin, d, h, w, cout, k, stride, padding) in &cases {
         let x = random(&mut r, &[n, cin, d, h, w], 1.0);
