@@ -329,12 +329,6 @@ pub fn read_safetensors(path: &Path) -> Result<Vec<Sequence>> {
             ));
         }
     }
-    let window = |x: &HostTensor, i: usize| {
-        let per = x.numel() / x.shape()[0];
-        let mut shape = x.shape().to_vec();
-        shape[0] = 1;
-        HostTensor::new(shape, x.data()[i * per..(i + 1) * per].to_vec())
-    };
     Ok((0..n)
         .map(|i| Sequence {
             name: if n == 1 {
@@ -342,9 +336,9 @@ pub fn read_safetensors(path: &Path) -> Result<Vec<Sequence>> {
             } else {
                 format!("{}[{i}]", path.display())
             },
-            motion: window(motion, i),
+            motion: motion.batch(i, 1),
             labels: labels.as_ref().map(|l| l[i * t..(i + 1) * t].to_vec()),
-            image: image.as_ref().map(|img| window(img, i)),
+            image: image.as_ref().map(|img| img.batch(i, 1)),
             frame_files: Vec::new(),
         })
         .collect())

@@ -303,6 +303,22 @@ pub struct Report {
 }
 
 impl Report {
+    /// The ten keys `mmgcn eval --json` prints (scores in percent).
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "variant": self.variant.to_string(),
+            "sequences": self.sequences,
+            "frames": self.frames,
+            "accuracy": self.accuracy,
+            "f1_macro": self.f1_macro,
+            "f1_weighted": self.f1_weighted,
+            "f1@10": self.f1_at[0],
+            "f1@25": self.f1_at[1],
+            "f1@50": self.f1_at[2],
+            "edit": self.edit,
+        })
+    }
+
     /// Scores `(truth, prediction)` pairs. Standard: -1 truth frames are unlabelled (no
     /// segment, outside accuracy and F1); authors': their `test_bimacs.py` (F1@k from
     /// `f1_overlap`, accuracy `acc_seg`, F1 over all frames) for `classes` classes. A truth

@@ -355,10 +355,6 @@ pub fn save_f32(
     metadata: &BTreeMap<String, String>,
 ) -> Result<()> {
     let path = path.as_ref();
-    let io = |source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    };
     let bytes: Vec<(&str, Vec<u8>, &[usize])> = tensors
         .iter()
         .map(|(name, t)| (*name, bytemuck::cast_slice(t.data()).to_vec(), t.shape()))
@@ -378,10 +374,21 @@ pub fn save_f32(
         what: path.display().to_string(),
         message: format!("could not serialise: {e}"),
     })?;
+    write_atomic(path, &out)
+}
+
+/// Writes `bytes` beside `path` and renames the file into place, so a failure leaves no
+/// half-written file. Every file the crate and its CLI write goes through here.
+pub fn write_atomic(path: impl AsRef<Path>, bytes: &[u8]) -> Result<()> {
+    let path = path.as_ref();
+    let io = |source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    };
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(".partial");
     let tmp = std::path::PathBuf::from(tmp);
-    std::fs::write(&tmp, &out).map_err(io)?;
+    std::fs::write(&tmp, bytes).map_err(io)?;
     std::fs::rename(&tmp, path).map_err(|e| {
         let _ = std::fs::remove_file(&tmp);
         io(e)

@@ -287,11 +287,15 @@ fn forward_command_errors_name_the_problem() {
     };
     let w = fixture_path(TFGCN, "weights");
     let io = fixture_path(TFGCN, "io");
+    // Each refused run asks for an output: none may be written.
+    let out = dir.join("out.safetensors");
     let (code, err) = run(&[
         "--weights".as_ref(),
         w.as_os_str(),
         "--input".as_ref(),
         no_motion.as_os_str(),
+        "--output".as_ref(),
+        out.as_os_str(),
     ]);
     assert_eq!(code, Some(2), "{err}");
     assert!(
@@ -317,7 +321,7 @@ fn forward_command_errors_name_the_problem() {
     ]);
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("absent.safetensors"), "{err}");
-    assert!(!dir.join("out.safetensors").exists());
+    assert!(!out.exists(), "a refused run wrote {}", out.display());
     std::fs::remove_dir_all(&dir).ok();
 }
 

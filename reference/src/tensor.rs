@@ -76,6 +76,15 @@ impl HostTensor {
         self.data
     }
 
+    /// Items `start .. start + len` along the first axis (windows of a batch), copied.
+    /// Panics when the range is outside the tensor.
+    pub fn batch(&self, start: usize, len: usize) -> Self {
+        let per = self.numel() / self.shape[0].max(1);
+        let mut shape = self.shape.clone();
+        shape[0] = len;
+        Self::new(shape, self.data[start * per..(start + len) * per].to_vec())
+    }
+
     pub fn numel(&self) -> usize {
         self.data.len()
     }

@@ -145,8 +145,8 @@ impl<B: Backend> Model<B> {
                 let half = n / 2;
                 let mut parts = Vec::with_capacity(2);
                 for (start, len) in [(0, half), (half, n - half)] {
-                    let m = windows(motion, start, len);
-                    let i = image.map(|i| windows(i, start, len));
+                    let m = motion.batch(start, len);
+                    let i = image.map(|i| i.batch(start, len));
                     parts.push(self.run_grouped(b, &m, i.as_ref())?);
                 }
                 Ok(concat_windows(&parts))
@@ -166,14 +166,6 @@ impl<B: Backend> Model<B> {
         let logits = self.forward(b, &motion, image.as_ref(), &mut Taps::none())?;
         b.download(&logits)
     }
-}
-
-/// Windows `start .. start + len` of x (N, ...).
-fn windows(x: &HostTensor, start: usize, len: usize) -> HostTensor {
-    let per = x.numel() / x.shape()[0];
-    let mut shape = x.shape().to_vec();
-    shape[0] = len;
-    HostTensor::new(shape, x.data()[start * per..(start + len) * per].to_vec())
 }
 
 /// Tensors of equal trailing shape, one after the other along N.

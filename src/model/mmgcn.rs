@@ -15,6 +15,17 @@ use crate::graph::Graph;
 use crate::ops::encoding::Sinusoidal;
 use crate::weights::WeightFile;
 
+/// The refinement upsamples from Ti frames to T: more frames than that has no meaning there.
+fn too_many_frames(ti: usize, t: usize) -> Error {
+    Error::Invalid {
+        what: "image".into(),
+        message: format!(
+            "{ti} sampled frames for a window of T = {t}: the refinement needs fewer frames \
+             than T (1 fps against 30 fps)"
+        ),
+    }
+}
+
 /// LayerNorm's eps (PyTorch's default; the layer is built inside forward).
 pub const LAYER_NORM_EPS: f64 = 1e-5;
 
@@ -42,13 +53,7 @@ impl<B: Backend> Refinement<B> {
         // The authors add the residual after upsampling it from Ti to T; Ti >= T has no
         // meaning there (it would not even broadcast).
         if ti >= t && !(ti == t && cells == 1) {
-            return Err(Error::Invalid {
-                what: "image".into(),
-                message: format!(
-                    "{ti} sampled frames for a window of T = {t}: the refinement needs fewer \
-                     frames than T (1 fps against 30 fps)"
-                ),
-            });
+            return Err(too_many_frames(ti, t));
         }
         let pose = b.sinusoidal_encoding(x, &self.scales, self.pose)?;
         taps.record("pose_encoder", &pose);
@@ -134,13 +139,7 @@ impl<B: Backend> Mmgcn<B> {
         let (n, t) = (s[0], s[2]);
         // More frames than T fails in the refinement anyway: say so before the image encoder.
         if let Some(&ti) = b.shape(image).get(2).filter(|&&ti| ti > t) {
-            return Err(Error::Invalid {
-                what: "image".into(),
-                message: format!(
-                    "{ti} sampled frames for a window of T = {t}: the refinement needs fewer \
-                     frames than T (1 fps against 30 fps)"
-                ),
-            });
+            return Err(too_many_frames(ti, t));
         }
         let x = self.motion.data_bn.forward(b, motion)?;
         taps.record("data_bn", &x);

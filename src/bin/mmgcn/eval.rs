@@ -208,19 +208,7 @@ pub fn run(args: &EvalArgs) -> mmgcn::Result<ExitCode> {
     };
     let r = Report::new(variant, args.classes, &pairs)?;
     if args.json {
-        let o = serde_json::json!({
-            "variant": r.variant.to_string(),
-            "sequences": r.sequences,
-            "frames": r.frames,
-            "accuracy": r.accuracy,
-            "f1_macro": r.f1_macro,
-            "f1_weighted": r.f1_weighted,
-            "f1@10": r.f1_at[0],
-            "f1@25": r.f1_at[1],
-            "f1@50": r.f1_at[2],
-            "edit": r.edit,
-        });
-        println!("{o}");
+        println!("{}", r.to_json());
     } else {
         print_report(&r);
     }

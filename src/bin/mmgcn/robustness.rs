@@ -14,9 +14,10 @@ use mmgcn::inputs::{CLASS_NAMES, Sequence};
 use mmgcn::metrics::{Report, Variant};
 use mmgcn::model::Model;
 use mmgcn::robustness::drop_nodes;
+use mmgcn::weights::write_atomic;
 
 use crate::DeviceArgs;
-use crate::segment::{inputs_or_demo, segment_all, weights_or_demo, write_atomic};
+use crate::segment::{inputs_or_demo, segment_all, weights_or_demo};
 
 #[derive(clap::Args)]
 pub struct RobustnessArgs {
@@ -109,7 +110,7 @@ pub fn run(args: &RobustnessArgs) -> mmgcn::Result<ExitCode> {
         println!("  {:>7.0}% {:>9.2} {:>7.2}", eta * 100.0, acc, f1);
     }
     if let Some(p) = &args.plot {
-        write_atomic(p, &plot(&rows))?;
+        write_atomic(p, plot(&rows).as_bytes())?;
         println!("wrote {}", p.display());
     }
     Ok(ExitCode::SUCCESS)

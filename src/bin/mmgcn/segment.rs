@@ -16,7 +16,7 @@ use mmgcn::graph::Graph;
 use mmgcn::inputs::{CLASS_NAMES, Sequence, read_sequences};
 use mmgcn::metrics::{Report, Variant, segments};
 use mmgcn::model::Model;
-use mmgcn::weights::WeightFile;
+use mmgcn::weights::{WeightFile, write_atomic};
 use mmgcn::{Error, HostTensor};
 use serde_json::json;
 
@@ -221,15 +221,7 @@ pub fn run(args: &SegmentArgs) -> mmgcn::Result<ExitCode> {
         for variant in [Variant::Standard, Variant::Authors] {
             let rep = Report::new(variant, CLASS_NAMES.len(), &scored)?;
             print_report(&rep);
-            metrics.insert(
-                variant.to_string(),
-                json!({
-                    "accuracy": rep.accuracy, "f1_macro": rep.f1_macro,
-                    "f1_weighted": rep.f1_weighted, "f1@10": rep.f1_at[0],
-                    "f1@25": rep.f1_at[1], "f1@50": rep.f1_at[2], "edit": rep.edit,
-                    "sequences": rep.sequences, "frames": rep.frames,
-                }),
-            );
+            metrics.insert(variant.to_string(), rep.to_json());
         }
     }
     if let Some(out) = &args.output {
@@ -258,7 +250,12 @@ pub fn run(args: &SegmentArgs) -> mmgcn::Result<ExitCode> {
             "weights": weights_said, "device": device, "classes": CLASS_NAMES,
             "sequences": seqs_json, "metrics": metrics,
         });
-        write_atomic(out, &serde_json::to_string_pretty(&doc).unwrap_or_default())?;
+        write_atomic(
+            out,
+            serde_json::to_string_pretty(&doc)
+                .unwrap_or_default()
+                .as_bytes(),
+        )?;
         println!("\nwrote {}", out.display());
     }
     let plot = args
@@ -266,26 +263,10 @@ pub fn run(args: &SegmentArgs) -> mmgcn::Result<ExitCode> {
         .clone()
         .or_else(|| demo.then(|| PathBuf::from("mmgcn_demo_timeline.svg")));
     if let Some(p) = plot {
-        write_atomic(&p, &timeline_svg(&results))?;
+        write_atomic(&p, timeline_svg(&results).as_bytes())?;
         println!("wrote the timeline plot to {}", p.display());
     }
     Ok(ExitCode::SUCCESS)
-}
-
-/// Writes beside `path` and renames into place: a failure leaves nothing half-written.
-pub fn write_atomic(path: &Path, text: &str) -> mmgcn::Result<()> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".partial");
-    let tmp = PathBuf::from(tmp);
-    let io = |source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    };
-    std::fs::write(&tmp, text).map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        io(e)
-    })
 }
 
 /// One colour per class (and grey for unlabelled frames).
