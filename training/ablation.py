@@ -1,0 +1,76 @@
+"""The paper's ablation (Table, rows 1-6) on the synthetic scenes: original (one-hot), linear
+(box) and Gaussian labels, each without and with mixing; every row trained with the same
+seed, windows and step budget, scored on the same held-out sequences.
+
+    python training/ablation.py --windows train.npz --val held_out/ --out runs/ablation --epochs 0.75
+
+Writes OUT/ROW.pt / ROW.json per row and OUT/ablation.md (a Markdown table) and
+OUT/ablation.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import train  # noqa: E402
+
+ROWS = [("onehot", 0.0), ("box", 0.0), ("gaussian", 0.0), ("onehot", 0.2), ("box", 0.2), ("gaussian", 0.2)]
+NAMES = {"onehot": "original", "box": "linear (box 5)", "gaussian": "Gaussian (sigma 2)"}
+
+
+def row_name(i):
+    labels, alpha = ROWS[i - 1]
+    return f"row{i}_{labels}_{'mix' if alpha else 'nomix'}"
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--windows", nargs="+", required=True)
+    p.add_argument("--val", nargs="+", required=True)
+    p.add_argument("--out", required=True)
+    p.add_argument("--epochs", type=float, default=0.75)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--rows", default="1,2,3,4,5,6", help="which rows to run (1-based)")
+    args, rest = p.parse_known_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    for i in [int(r) for r in args.rows.split(",")]:
+        labels, alpha = ROWS[i - 1]
+        cmd = ["--windows", *args.windows, "--val", *args.val, "--out", str(out / row_name(i)),
+               "--labels", labels, "--alpha", str(alpha), "--epochs", str(args.epochs),
+               "--seed", str(args.seed), *rest]
+        if args.threads:
+            cmd += ["--threads", str(args.threads)]
+        print(f"== row {i}: labels {labels}, mixing {'yes' if alpha else 'no'}", flush=True)
+        train.main(cmd)
+    # The table covers every row trained into OUT so far, so rows can run in separate
+    # processes (e.g. one per core) and the last one to finish writes the whole table.
+    results = []
+    for i, (labels, alpha) in enumerate(ROWS, start=1):
+        f = (out / row_name(i)).with_suffix(".json")
+        if f.exists():
+            record = json.loads(f.read_text())
+            results.append({"row": i, "labels": labels, "mixing": bool(alpha), "steps": record["steps"],
+                            "train_seconds": record["train_seconds"], **record["held_out"]})
+    lines = ["| row | labels | mixing | accuracy | F1 macro | F1@10 | F1@25 | F1@50 | edit |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        lines.append(f"| {r['row']} | {NAMES[r['labels']]} | {'yes' if r['mixing'] else 'no'} | "
+                     f"{r['accuracy']:.2f} | {r['f1_macro']:.2f} | {r['f1@10']:.2f} | {r['f1@25']:.2f} | "
+                     f"{r['f1@50']:.2f} | {r['edit']:.2f} |")
+    (out / "ablation.md").write_text("\n".join(lines) + "\n")
+    (out / "ablation.json").write_text(json.dumps(results, indent=1))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    try:
+        main()
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)

@@ -1,0 +1,97 @@
+"""Reading training windows and whole sequences, with the checks the runtime makes.
+
+- Windows: the authors' npz (`data` (N, T, V, C >= 3) or (N, C, T, V, M), `label` (N, T)), as
+  `mmgcn scenes --windows` writes them.
+- Sequences: the authors' per-sequence JSON (`nodes` T x V x 4, `label` T), as
+  `mmgcn scenes --sequences` writes them; a directory means every *.json in it.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+NUM_NODES = 26
+NUM_CLASSES = 14
+
+
+def _check_labels(where, label, classes=NUM_CLASSES):
+    if label.size and (label.min() < -1 or label.max() >= classes):
+        bad = label[(label < -1) | (label >= classes)][0]
+        raise ValueError(f"{where}: label {bad} is out of range: labels are 0..{classes - 1} or -1")
+
+
+def load_windows(path, nodes=NUM_NODES):
+    """-> (motion (N, 3, T, V, 1) float32, labels (N, T) int64)."""
+    path = Path(path)
+    try:
+        z = np.load(path, allow_pickle=False)
+    except Exception as e:  # noqa: BLE001 - any unreadable file gets the same message
+        raise ValueError(f"{path}: not a readable .npz archive ({e})") from None
+    with z:
+        for name in ("data", "label"):
+            if name not in z.files:
+                raise ValueError(f"{path}: no `{name}` array (found {sorted(z.files)}); expected "
+                                 "`data` (N, T, V, C >= 3) and `label` (N, T)")
+        data = np.asarray(z["data"])
+        label = np.asarray(z["label"])
+    if data.ndim == 4:
+        n, t, v, c = data.shape
+        if v != nodes or c < 3:
+            raise ValueError(f"{path}: `data` has shape {data.shape}, expected (N, T, {nodes}, C >= 3)")
+        motion = data[..., :3].transpose(0, 3, 1, 2)[..., None]
+    elif data.ndim == 5:
+        n, c, t, v, m = data.shape
+        if c != 3 or v != nodes or m != 1:
+            raise ValueError(f"{path}: `data` has shape {data.shape}, expected (N, 3, T, {nodes}, 1)")
+        motion = data
+    else:
+        raise ValueError(f"{path}: `data` has shape {data.shape}, expected (N, T, {nodes}, C >= 3)")
+    if n == 0 or t == 0:
+        raise ValueError(f"{path}: `data` has shape {data.shape}: no windows")
+    if label.shape != (n, t):
+        raise ValueError(f"{path}: `label` has shape {label.shape}, expected ({n}, {t})")
+    if not np.issubdtype(label.dtype, np.integer):
+        raise ValueError(f"{path}: `label` has dtype {label.dtype}, expected integers")
+    _check_labels(path, label)
+    motion = np.ascontiguousarray(motion, dtype=np.float32)
+    if not np.isfinite(motion).all():
+        i = np.argwhere(~np.isfinite(motion))[0]
+        raise ValueError(f"{path}: `data` has a non-finite value in window {i[0]}, frame {i[2]}, node {i[3]}")
+    return motion, label.astype(np.int64)
+
+
+def load_sequence(path, nodes=NUM_NODES):
+    """One JSON sequence -> (motion (1, 3, T, V, 1) float32, labels (T,) int64)."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except Exception as e:  # noqa: BLE001
+        raise ValueError(f"{path}: not readable JSON ({e})") from None
+    if "nodes" not in doc or "label" not in doc:
+        raise ValueError(f"{path}: expected `nodes` (T x {nodes} x 4) and `label` (T)")
+    x = np.asarray(doc["nodes"], dtype=np.float32)
+    if x.ndim != 3 or x.shape[1] != nodes or x.shape[2] < 3 or x.shape[0] == 0:
+        raise ValueError(f"{path}: `nodes` has shape {x.shape}, expected (T, {nodes}, 4)")
+    label = np.asarray(doc["label"])
+    if label.shape != (x.shape[0],) or not np.issubdtype(label.dtype, np.integer):
+        raise ValueError(f"{path}: `label` must be {x.shape[0]} integers, got shape {label.shape}")
+    _check_labels(path, label)
+    motion = np.ascontiguousarray(x[:, :, :3].transpose(2, 0, 1)[None, ..., None])
+    return motion, label.astype(np.int64)
+
+
+def sequence_files(paths):
+    out = []
+    for p in paths:
+        p = Path(p)
+        if p.is_dir():
+            found = sorted(p.glob("*.json"), key=lambda f: (len(f.name), f.name))
+            if not found:
+                raise ValueError(f"{p}: no .json sequences in this directory")
+            out.extend(found)
+        else:
+            out.append(p)
+    return out

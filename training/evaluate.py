@@ -1,0 +1,71 @@
+"""Segment held-out sequences with a checkpoint in PyTorch (float32, eval mode, whole
+sequences, as `mmgcn segment` runs them) and report accuracy, F1@{10,25,50} and edit in the
+project's standard definitions.
+
+    python training/evaluate.py models/demo_tfgcn.safetensors held_out/ [--json out.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from data import load_sequence, sequence_files  # noqa: E402
+from export import CheckpointError, check_tfgcn, kind_of, load_state, strip_module  # noqa: E402
+from metrics import report  # noqa: E402
+from tfgcn import TFGCN  # noqa: E402
+
+
+def load_model(path):
+    state = strip_module(load_state(path))
+    if kind_of(state) != "TFGCN":
+        raise CheckpointError(f"{path}: training/ defines TFGCN only; this is a {kind_of(state)} checkpoint")
+    model = TFGCN(check_tfgcn(state))
+    model.load_state_dict(state)
+    return model.eval()
+
+
+@torch.no_grad()
+def segment(model, files):
+    out = []
+    for f in files:
+        motion, labels = load_sequence(f)
+        logits = model(torch.from_numpy(motion))
+        out.append((str(f), labels, logits.argmax(1)[0].numpy()))
+    return out
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("checkpoint")
+    p.add_argument("sequences", nargs="+", help="JSON sequences or directories of them")
+    p.add_argument("--json", help="write the metrics and per-sequence labels here")
+    p.add_argument("--threads", type=int, default=None)
+    args = p.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    try:
+        model = load_model(args.checkpoint)
+        results = segment(model, sequence_files(args.sequences))
+    except (CheckpointError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    m = report([(t, p) for _, t, p in results])
+    print(f"{m['sequences']} sequences, {m['frames']} labelled frames (PyTorch {torch.__version__}, float32)")
+    print(f"accuracy {m['accuracy']:.2f}%  F1 macro {m['f1_macro']:.2f}  F1@10 {m['f1@10']:.2f}  F1@25 {m['f1@25']:.2f}  "
+          f"F1@50 {m['f1@50']:.2f}  edit {m['edit']:.2f}")
+    if args.json:
+        Path(args.json).write_text(json.dumps({
+            "metrics": m,
+            "sequences": [{"name": n, "labels": p.tolist()} for n, _, p in results],
+        }))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

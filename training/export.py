@@ -1,0 +1,149 @@
+"""Convert a PyTorch checkpoint to the safetensors file the mmgcn runtime loads.
+
+    python training/export.py runs/demo.pt models/demo.safetensors
+
+Takes a plain state dict saved with `torch.save` (this recipe's OUT.pt, or the authors'
+`train.py` checkpoints), optionally nested under "state_dict" / "model" / "weights", with any
+`module.` prefix (DataParallel) stripped. A TFGCN state dict is checked name by name and shape
+by shape against the model definition at its own widths; PGCN and MMGCN ones are recognised
+by their names and written for the runtime to check (`mmgcn info --weights FILE`). Anything
+else is refused with a message, and nothing is written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from tfgcn import TFGCN, widths_of  # noqa: E402
+
+
+class CheckpointError(ValueError):
+    pass
+
+
+def load_state(path):
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such file")
+    if path.suffix == ".safetensors":
+        from safetensors.torch import load_file
+        try:
+            return load_file(str(path))
+        except Exception as e:  # noqa: BLE001
+            raise CheckpointError(f"{path}: not a readable safetensors file ({e})") from None
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001
+        raise CheckpointError(f"{path}: not a PyTorch checkpoint that loads without running code "
+                              f"(torch.load weights_only): {e}") from None
+    for key in ("state_dict", "model", "weights"):
+        if isinstance(obj, dict) and key in obj and isinstance(obj[key], dict):
+            obj = obj[key]
+    if not isinstance(obj, dict) or not obj:
+        raise CheckpointError(f"{path}: expected a state dict (name -> tensor), found {type(obj).__name__}")
+    bad = [k for k, v in obj.items() if not isinstance(k, str) or not torch.is_tensor(v)]
+    if bad:
+        raise CheckpointError(f"{path}: {len(bad)} entries are not tensors, e.g. {bad[:3]}")
+    return obj
+
+
+def strip_module(state):
+    return {k[len("module."):] if k.startswith("module.") else k: v for k, v in state.items()}
+
+
+def kind_of(state):
+    names = list(state)
+    if any(n.startswith(("motion_encoder.", "image_encoder.")) for n in names):
+        return "MMGCN"
+    if any(n.startswith("encoder.l1.gcn1.convs.") for n in names):
+        return "TFGCN"
+    if any(n.startswith("l1.gcn1.conv_a.") for n in names):
+        return "PGCN"
+    raise CheckpointError(
+        f"not a PGCN, TFGCN or MMGCN checkpoint: expected names like `encoder.l1.gcn1.convs.0.conv1.weight`"
+        f" (TFGCN), `l1.gcn1.conv_a.0.weight` (PGCN) or `motion_encoder.l1...` (MMGCN); found "
+        f"{len(names)} names, e.g. {names[:4]}")
+
+
+def check_tfgcn(state):
+    """Every name and shape must be the model's at the checkpoint's own widths."""
+    try:
+        widths = widths_of(state)
+        expected = TFGCN(widths).state_dict()
+    except (ValueError, RuntimeError) as e:
+        raise CheckpointError(f"TFGCN checkpoint with unreadable widths: {e}") from None
+    problems = []
+    unknown = sorted(set(state) - set(expected))
+    missing = sorted(set(expected) - set(state))
+    if unknown:
+        problems.append(f"{len(unknown)} unknown names: {unknown[:8]}")
+    if missing:
+        problems.append(f"{len(missing)} missing names: {missing[:8]}")
+    for k in sorted(set(state) & set(expected)):
+        if tuple(state[k].shape) != tuple(expected[k].shape):
+            problems.append(f"`{k}` has shape {tuple(state[k].shape)}, expected {tuple(expected[k].shape)}")
+    if problems:
+        raise CheckpointError(f"TFGCN checkpoint at widths {widths} does not match the model:\n  "
+                              + "\n  ".join(problems))
+    return widths
+
+
+def convert(src, dst, metadata=None):
+    """Reads `src`, checks it, writes `dst` (float32; BN counters stay int64). Returns the kind."""
+    state = strip_module(load_state(src))
+    kind = kind_of(state)
+    meta = {"source": Path(src).name, "model": kind}
+    if kind == "TFGCN":
+        w = check_tfgcn(state)
+        meta["widths"] = json.dumps({"encoder": w.encoder, "decoder": w.decoder, "out": w.out})
+    meta.update(metadata or {})
+    out = {}
+    for k, v in state.items():
+        if v.is_floating_point():
+            v = v.to(torch.float32)
+        elif k.endswith("num_batches_tracked"):
+            v = v.to(torch.int64)
+        else:
+            raise CheckpointError(f"`{k}` has dtype {v.dtype}: expected a floating-point tensor")
+        if v.is_floating_point() and not torch.isfinite(v).all():
+            raise CheckpointError(f"`{k}` holds NaN or infinite values")
+        out[k] = v.contiguous()
+    from safetensors.torch import save_file
+    dst = Path(dst)
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = dst.with_name(dst.name + ".partial")
+    try:
+        save_file(out, str(tmp), metadata=meta)
+        os.replace(tmp, dst)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+    return kind
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("checkpoint", help=".pt state dict (or .safetensors)")
+    p.add_argument("output", help="the .safetensors file to write")
+    p.add_argument("--note", help="a line saying how the weights were trained (metadata `training`)")
+    args = p.parse_args(argv)
+    try:
+        kind = convert(args.checkpoint, args.output, {"training": args.note} if args.note else None)
+    except CheckpointError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {kind} weights to {args.output}")
+    if kind != "TFGCN":
+        print(f"{kind}: names are checked by the runtime: mmgcn info --weights {args.output}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

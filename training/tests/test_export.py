@@ -1,0 +1,80 @@
+import tempfile
+import unittest
+from pathlib import Path
+
+import torch
+from safetensors.torch import load_file
+
+from common import TINY
+from export import CheckpointError, convert, main
+from tfgcn import TFGCN, Widths
+
+
+class Export(unittest.TestCase):
+    def setUp(self):
+        self.dir = tempfile.TemporaryDirectory()
+        self.d = Path(self.dir.name)
+        torch.manual_seed(0)
+        self.state = TFGCN(Widths.divided(8)).state_dict()
+
+    def tearDown(self):
+        self.dir.cleanup()
+
+    def save(self, obj, name="c.pt"):
+        torch.save(obj, self.d / name)
+        return self.d / name
+
+    def test_round_trip_with_module_prefix_and_nesting(self):
+        for obj in ({f"module.{k}": v for k, v in self.state.items()}, {"state_dict": self.state}):
+            out = self.d / "w.safetensors"
+            self.assertEqual(convert(self.save(obj), out), "TFGCN")
+            back = load_file(str(out))
+            self.assertEqual(set(back), set(self.state))
+            for k, v in self.state.items():
+                self.assertTrue(torch.equal(back[k], v.to(back[k].dtype)), k)
+
+    def refused(self, obj, pattern):
+        out = self.d / "w.safetensors"
+        with self.assertRaisesRegex(CheckpointError, pattern):
+            convert(self.save(obj), out)
+        self.assertFalse(out.exists())
+        self.assertFalse((self.d / "w.safetensors.partial").exists())
+
+    def test_unknown_missing_and_misshapen_names(self):
+        extra = dict(self.state, **{"decoder.extra.weight": torch.zeros(3)})
+        self.refused(extra, r"1 unknown names: \['decoder.extra.weight'\]")
+        missing = {k: v for k, v in self.state.items() if k != "encoder.l3.gcn1.alpha"}
+        self.refused(missing, r"1 missing names: \['encoder.l3.gcn1.alpha'\]")
+        bad = dict(self.state)
+        bad["encoder.l2.gcn1.PA"] = torch.zeros(3, 25, 25)
+        self.refused(bad, r"`encoder.l2.gcn1.PA` has shape \(3, 25, 25\), expected \(3, 26, 26\)")
+
+    def test_not_a_checkpoint(self):
+        self.refused([1, 2, 3], "expected a state dict")
+        self.refused({"a.weight": torch.zeros(2)}, "not a PGCN, TFGCN or MMGCN checkpoint")
+        self.refused({"encoder.l1.gcn1.convs.0.conv1.weight": "text"}, "not tensors")
+        nan = dict(self.state)
+        nan["classifier.out.0.weight"] = torch.full_like(nan["classifier.out.0.weight"], float("nan"))
+        self.refused(nan, "NaN")
+        junk = self.d / "junk.pt"
+        junk.write_bytes(b"not a checkpoint at all")
+        with self.assertRaisesRegex(CheckpointError, "not a PyTorch checkpoint"):
+            convert(junk, self.d / "w.safetensors")
+        with self.assertRaisesRegex(CheckpointError, "no such file"):
+            convert(self.d / "absent.pt", self.d / "w.safetensors")
+
+    def test_the_authors_pgcn_names_pass_through(self):
+        src = TINY / "pgcn_tiny_T26.weights.safetensors"
+        out = self.d / "p.safetensors"
+        self.assertEqual(convert(src, out), "PGCN")
+        a, b = load_file(str(src)), load_file(str(out))
+        self.assertEqual(set(a), set(b))
+
+    def test_cli_exit_code(self):
+        bad = self.save({"x": torch.zeros(1)})
+        self.assertEqual(main([str(bad), str(self.d / "o.safetensors")]), 2)
+        self.assertFalse((self.d / "o.safetensors").exists())
+
+
+if __name__ == "__main__":
+    unittest.main()

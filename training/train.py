@@ -1,0 +1,172 @@
+"""Train a TFGCN with the SmoothLabelMix recipe on fixed-length windows.
+
+    python training/train.py --windows train.npz --val held_out/ --out runs/demo
+
+Writes OUT.pt (a plain state dict under the authors' names, as their `train.py` saves it) and
+OUT.json (the recipe, the loss curve and, with --val, held-out metrics). Defaults are the
+paper's: SGD, momentum 0.9 Nesterov, weight decay 2e-4, lr 0.2 on a cosine schedule, gradient
+norm clipped to 1.0, Gaussian label smoothing (sigma 2) and mixup with Beta(0.2, 0.2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from data import load_sequence, load_windows, sequence_files  # noqa: E402
+from metrics import report  # noqa: E402
+from smooth_label_mix import KINDS, mix_batch, smooth_label_mix_loss, smooth_labels  # noqa: E402
+from tfgcn import NUM_CLASSES, TFGCN, Widths  # noqa: E402
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--windows", nargs="+", required=True, help="npz windows (data, label)")
+    p.add_argument("--val", nargs="*", default=[], help="held-out JSON sequences or directories")
+    p.add_argument("--out", required=True, help="output prefix: OUT.pt and OUT.json")
+    p.add_argument("--widths", default="/8", help="'full', '/k' or 'e1,e2,e3/d1,d2,d3/out'")
+    p.add_argument("--labels", choices=KINDS, default="gaussian", help="label smoothing")
+    p.add_argument("--sigma", type=float, default=2.0)
+    p.add_argument("--box-size", type=int, default=5)
+    p.add_argument("--edge", choices=("renormalise", "zeros"), default="renormalise")
+    p.add_argument("--alpha", type=float, default=0.2, help="mixup Beta(alpha, alpha); 0 = no mixing")
+    p.add_argument("--batch", type=int, default=32)
+    p.add_argument("--lr", type=float, default=0.2)
+    p.add_argument("--momentum", type=float, default=0.9)
+    p.add_argument("--weight-decay", type=float, default=2e-4)
+    p.add_argument("--clip", type=float, default=1.0)
+    p.add_argument("--warmup-steps", type=int, default=0)
+    p.add_argument("--epochs", type=float, default=60.0, help="may be fractional")
+    p.add_argument("--max-minutes", type=float, default=None,
+                   help="stop early after this long (the cosine schedule still spans --epochs)")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--log-every", type=int, default=20)
+    return p.parse_args(argv)
+
+
+def learning_rate(step, total, base, warmup):
+    if step < warmup:
+        return base * (step + 1) / warmup
+    return base * 0.5 * (1 + math.cos(math.pi * (step - warmup) / max(1, total - warmup)))
+
+
+@torch.no_grad()
+def predict(model, motion):
+    """Whole-sequence eval-mode labels for motion (1, 3, T, V, 1)."""
+    model.eval()
+    logits = model(torch.from_numpy(motion))
+    return logits.argmax(dim=1)[0].numpy()
+
+
+def evaluate(model, files):
+    pairs = []
+    for f in files:
+        motion, labels = load_sequence(f)
+        pairs.append((labels, predict(model, motion)))
+    return report(pairs)
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
+    gen = torch.Generator().manual_seed(args.seed)
+
+    parts = [load_windows(p) for p in args.windows]
+    motion = np.concatenate([m for m, _ in parts])
+    labels = np.concatenate([l for _, l in parts])
+    del parts
+    n, t = labels.shape
+    val_files = sequence_files(args.val) if args.val else []
+    widths = Widths.parse(args.widths)
+    model = TFGCN(widths)
+    params = sum(p.numel() for p in model.parameters())
+    steps_per_epoch = n // args.batch
+    if steps_per_epoch == 0:
+        raise SystemExit(f"{n} windows: fewer than one batch of {args.batch}")
+    total = max(1, int(round(args.epochs * steps_per_epoch)))
+    print(f"{n} windows of {t} frames; TFGCN {widths} ({params} parameters); {total} steps of {args.batch} "
+          f"({args.epochs} epochs); labels {args.labels}, mixup alpha {args.alpha}", flush=True)
+    opt = torch.optim.SGD(model.parameters(), lr=args.lr, momentum=args.momentum, nesterov=True,
+                          weight_decay=args.weight_decay)
+    history = []
+    t0 = time.time()
+    step = 0
+    stopped_early = False
+    while step < total:
+        order = rng.permutation(n)
+        for b in range(steps_per_epoch):
+            if step >= total:
+                break
+            if args.max_minutes is not None and time.time() - t0 > 60 * args.max_minutes:
+                stopped_early = True
+                break
+            idx = order[b * args.batch:(b + 1) * args.batch]
+            x = torch.from_numpy(motion[idx])
+            y = torch.from_numpy(labels[idx])
+            targets, mask = smooth_labels(y, NUM_CLASSES, args.labels, args.sigma, args.box_size, args.edge)
+            x, lam, perm = mix_batch(x, args.alpha, rng, gen)
+            lr = learning_rate(step, total, args.lr, args.warmup_steps)
+            for g in opt.param_groups:
+                g["lr"] = lr
+            model.train()
+            logits = model(x)
+            loss = smooth_label_mix_loss(logits, targets, mask, lam, perm)
+            opt.zero_grad()
+            loss.backward()
+            if args.clip > 0:
+                torch.nn.utils.clip_grad_norm_(model.parameters(), max_norm=args.clip)
+            opt.step()
+            step += 1
+            if step % args.log_every == 0 or step == total:
+                with torch.no_grad():
+                    # Against the larger share of each mixed frame's label.
+                    y_main, m_main = (y, mask) if lam >= 0.5 else (y[perm], mask[perm])
+                    acc = (logits.argmax(1) == y_main)[m_main].float().mean().item()
+                history.append({"step": step, "lr": lr, "loss": loss.item(), "train_acc": acc,
+                                "seconds": time.time() - t0})
+                print(f"step {step}/{total} lr {lr:.4f} loss {loss.item():.4f} acc {100 * acc:.1f}% "
+                      f"({time.time() - t0:.0f} s)", flush=True)
+        if stopped_early:
+            print(f"stopped after {args.max_minutes} minutes at step {step}/{total}", flush=True)
+            break
+    seconds = time.time() - t0
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+    torch.save(state, out.with_suffix(".pt"))
+    record = {
+        "recipe": {k: v for k, v in vars(args).items() if k not in ("windows", "val", "out")},
+        "windows": [str(p) for p in args.windows], "num_windows": n, "window_frames": t,
+        "widths": {"encoder": widths.encoder, "decoder": widths.decoder, "out": widths.out},
+        "parameters": params, "steps": step, "planned_steps": total, "train_seconds": seconds,
+        "threads": torch.get_num_threads(), "torch": torch.__version__, "history": history,
+    }
+    if val_files:
+        record["held_out"] = evaluate(model, val_files)
+        record["held_out_files"] = len(val_files)
+        m = record["held_out"]
+        print(f"held-out ({len(val_files)} sequences, {m['frames']} frames): accuracy {m['accuracy']:.2f}%, "
+              f"F1@10 {m['f1@10']:.2f}, F1@25 {m['f1@25']:.2f}, F1@50 {m['f1@50']:.2f}, edit {m['edit']:.2f}")
+    out.with_suffix(".json").write_text(json.dumps(record, indent=1))
+    print(f"trained {step} steps in {seconds:.0f} s; wrote {out.with_suffix('.pt')} and {out.with_suffix('.json')}")
+    return record
+
+
+if __name__ == "__main__":
+    try:
+        main()
+    except ValueError as e:  # bad input files: one line, nothing written
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)
