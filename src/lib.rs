@@ -26,7 +26,7 @@
 //! ```
 
 pub mod backend;
-pub mod demo;
+pub mod scenes;
 pub mod device;
 pub mod error;
 pub mod frames;
@@ -34,6 +34,7 @@ pub mod graph;
 pub mod inputs;
 pub mod metrics;
 pub mod model;
+pub mod npz;
 pub mod ops;
 pub mod robustness;
 pub mod tensor;

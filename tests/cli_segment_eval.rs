@@ -1,25 +1,17 @@
 //! `mmgcn segment` and `mmgcn eval` from the outside: the built-in demo, real input files, the
 //! JSON they write, and one-line errors with exit code 2 for bad input.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+mod common;
+
+use common::cli::{dir, mmgcn};
 
 use mmgcn::inputs::read_json;
+use mmgcn::npz::{NpyArray, write_npz};
+use mmgcn::scenes::demo_scene;
 
-fn mmgcn(args: &[&str], cwd: &Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_mmgcn"))
-        .args(args)
-        .current_dir(cwd)
-        .env("XDG_RUNTIME_DIR", std::env::temp_dir())
-        .output()
-        .unwrap()
-}
-
-fn dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("mmgcn-cli-{name}-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+/// Floors for the built-in model on the demo scene, some ten points under what it scored.
+const DEMO_MIN_ACCURACY: f64 = 75.0;
+const DEMO_MIN_F1_50: f64 = 60.0;
 
 /// The authors' per-sequence JSON with `t` frames; `tweak` edits it before it is written.
 fn sequence_json(t: usize, tweak: impl FnOnce(&mut serde_json::Value)) -> serde_json::Value {
@@ -44,7 +36,7 @@ fn sequence_json(t: usize, tweak: impl FnOnce(&mut serde_json::Value)) -> serde_
 }
 
 #[test]
-fn the_built_in_demo_runs_and_says_what_its_weights_are() {
+fn the_built_in_demo_model_segments_the_demo_scene() {
     let d = dir("demo");
     let out = mmgcn(&["segment", "--device", "cpu", "--output", "demo.json"], &d);
     let stdout = String::from_utf8_lossy(&out.stdout);
@@ -54,7 +46,7 @@ fn the_built_in_demo_runs_and_says_what_its_weights_are() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(
-        stdout.contains("RANDOM") && stdout.contains("never trained"),
+        stdout.contains("built-in demo model") && stdout.contains("trained with SmoothLabelMix"),
         "{stdout}"
     );
     assert!(
@@ -66,9 +58,15 @@ fn the_built_in_demo_runs_and_says_what_its_weights_are() {
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(d.join("demo.json")).unwrap()).unwrap();
     let seq = &json["sequences"][0];
-    assert_eq!(seq["labels"].as_array().unwrap().len(), 300);
-    assert_eq!(seq["truth"].as_array().unwrap().len(), 300);
-    assert!(json["metrics"]["standard"]["f1@50"].is_number());
+    let frames = demo_scene().motion.shape()[2];
+    assert_eq!(seq["labels"].as_array().unwrap().len(), frames);
+    assert_eq!(seq["truth"].as_array().unwrap().len(), frames);
+    // The shipped model has learned the scenes (84.7% of the frames, F1@50 73.3 when it was
+    // committed); the random golden checkpoint scores 0.0% on the same scene.
+    let standard = &json["metrics"]["standard"];
+    let acc = standard["accuracy"].as_f64().unwrap();
+    assert!(acc >= DEMO_MIN_ACCURACY, "demo accuracy {acc}%: {standard}");
+    assert!(standard["f1@50"].as_f64().unwrap() >= DEMO_MIN_F1_50, "{standard}");
     std::fs::remove_dir_all(&d).ok();
 }
 
@@ -278,45 +276,13 @@ fn robustness_reports_each_level_and_refuses_bad_ones() {
         stdout.contains("       0%") && stdout.contains("      25%"),
         "{stdout}"
     );
-    assert!(stdout.contains("RANDOM"), "{stdout}");
+    assert!(stdout.contains("built-in demo model"), "{stdout}");
     let svg = std::fs::read_to_string(d.join("r.svg")).unwrap();
     assert!(svg.contains("polyline") && svg.contains("F1@50"));
     let out = mmgcn(&["robustness", "--device", "cpu", "--levels", "1.5"], &d);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("1.5 is not a fraction"));
     std::fs::remove_dir_all(&d).ok();
-}
-
-/// A .npy file: the v1.0 header NumPy writes, then little-endian values.
-fn npy(descr: &str, shape: &[usize], bytes: &[u8]) -> Vec<u8> {
-    let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
-    let tuple = if dims.len() == 1 {
-        format!("({},)", dims[0])
-    } else {
-        format!("({})", dims.join(", "))
-    };
-    let mut header = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {tuple}, }}");
-    while (10 + header.len() + 1) % 64 != 0 {
-        header.push(' ');
-    }
-    header.push('\n');
-    let mut out = b"\x93NUMPY\x01\x00".to_vec();
-    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
-    out.extend_from_slice(header.as_bytes());
-    out.extend_from_slice(bytes);
-    out
-}
-
-fn write_npz(path: &Path, arrays: &[(&str, Vec<u8>)]) {
-    use std::io::Write;
-    let mut z = zip::ZipWriter::new(std::fs::File::create(path).unwrap());
-    let opts =
-        zip::write::FileOptions::default().compression_method(zip::CompressionMethod::Stored);
-    for (name, bytes) in arrays {
-        z.start_file(format!("{name}.npy"), opts).unwrap();
-        z.write_all(bytes).unwrap();
-    }
-    z.finish().unwrap();
 }
 
 #[test]
@@ -327,16 +293,15 @@ fn npz_windows_are_read_and_checked() {
         .map(|i| (i % 101) as f32 - 50.0)
         .collect();
     let labels: Vec<i64> = (0..n * t).map(|i| (i % 3) as i64).collect();
-    let data_bytes: Vec<u8> = data.iter().flat_map(|x| x.to_le_bytes()).collect();
-    let label_bytes: Vec<u8> = labels.iter().flat_map(|x| x.to_le_bytes()).collect();
     let good = d.join("win.npz");
     write_npz(
         &good,
         &[
-            ("data", npy("<f4", &[n, t, v, c], &data_bytes)),
-            ("label", npy("<i8", &[n, t], &label_bytes)),
+            NpyArray::f32("data", vec![n, t, v, c], &data),
+            NpyArray::i64("label", vec![n, t], &labels),
         ],
-    );
+    )
+    .unwrap();
     let seqs = mmgcn::inputs::read_sequences(&good, 26).unwrap();
     assert_eq!(seqs.len(), 2);
     assert_eq!(seqs[1].motion.shape(), &[1, 3, t, v, 1]);
@@ -351,25 +316,21 @@ fn npz_windows_are_read_and_checked() {
         String::from_utf8_lossy(&out.stderr)
     );
     // Bad ones: 25 nodes, a label 20, no `data`.
-    let short: Vec<u8> = data_bytes[..n * t * 25 * c * 4].to_vec();
     write_npz(
         &d.join("nodes.npz"),
-        &[("data", npy("<f4", &[n, t, 25, c], &short))],
-    );
-    let bad_labels: Vec<u8> = (0..n * t)
-        .flat_map(|i| (if i == 7 { 20i64 } else { 1 }).to_le_bytes())
-        .collect();
+        &[NpyArray::f32("data", vec![n, t, 25, c], &data[..n * t * 25 * c])],
+    )
+    .unwrap();
+    let bad_labels: Vec<i64> = (0..n * t).map(|i| if i == 7 { 20 } else { 1 }).collect();
     write_npz(
         &d.join("label.npz"),
         &[
-            ("data", npy("<f4", &[n, t, v, c], &data_bytes)),
-            ("label", npy("<i8", &[n, t], &bad_labels)),
+            NpyArray::f32("data", vec![n, t, v, c], &data),
+            NpyArray::i64("label", vec![n, t], &bad_labels),
         ],
-    );
-    write_npz(
-        &d.join("empty.npz"),
-        &[("other", npy("<i8", &[1], &7i64.to_le_bytes()))],
-    );
+    )
+    .unwrap();
+    write_npz(&d.join("empty.npz"), &[NpyArray::i64("other", vec![1], &[7])]).unwrap();
     for (file, want) in [
         ("nodes.npz", "expected (N >= 1, T >= 1, 26"),
         ("label.npz", "label of frame 7 is 20"),

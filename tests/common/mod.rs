@@ -1,6 +1,7 @@
 //! Shared by the integration tests: the test adapter, seeded inputs, comparisons, fixtures.
 #![allow(dead_code)]
 
+pub mod cli;
 pub mod fixtures;
 
 use std::sync::{Arc, OnceLock};

@@ -5,6 +5,7 @@ mod eval;
 mod forward;
 mod info;
 mod robustness;
+mod scenes;
 mod segment;
 
 use std::process::ExitCode;
@@ -45,6 +46,9 @@ enum Command {
     /// The paper's robustness experiment: remove a fraction of the nodes of every frame at
     /// random (seeded) and report accuracy and F1@50 per fraction, as a table and a plot.
     Robustness(robustness::RobustnessArgs),
+    /// Generate labelled synthetic scenes (seeded): training windows as the authors' npz and
+    /// whole sequences as the authors' JSON, for `training/` and for evaluation.
+    Scenes(scenes::ScenesArgs),
 }
 
 /// Where to run.
@@ -112,6 +116,7 @@ fn main() -> ExitCode {
         Command::Eval(args) => eval::run(&args),
         Command::Segment(args) => segment::run(&args),
         Command::Robustness(args) => robustness::run(&args),
+        Command::Scenes(args) => scenes::run(&args),
     };
     match result {
         Ok(code) => code,

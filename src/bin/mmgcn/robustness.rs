@@ -23,7 +23,7 @@ use crate::segment::{inputs_or_demo, segment_all, weights_or_demo};
 pub struct RobustnessArgs {
     #[command(flatten)]
     device: DeviceArgs,
-    /// A checkpoint; without it, the built-in demo weights (untrained; said in the output).
+    /// A checkpoint; without it, the built-in demo model (trained on generated scenes).
     #[arg(long, value_name = "FILE")]
     weights: Option<PathBuf>,
     /// Labelled sequences (.json / .safetensors, as `segment` reads); without it, the demo.

@@ -9,7 +9,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use mmgcn::backend::{Backend, Cpu, Gpu};
-use mmgcn::demo::demo_sequence;
+use mmgcn::scenes::demo_scene;
 use mmgcn::device::Context;
 use mmgcn::frames::{load_frames, select_frames};
 use mmgcn::graph::Graph;
@@ -23,17 +23,21 @@ use serde_json::json;
 use crate::DeviceArgs;
 use crate::eval::print_report;
 
-/// The built-in demo's weights: the committed tiny TFGCN golden checkpoint. Its values are
-/// seeded random (the authors' architecture at widths / 8, never trained).
-const DEMO_WEIGHTS: &[u8] =
-    include_bytes!("../../../tests/fixtures/tiny/tfgcn_tiny_T23.weights.safetensors");
+/// The built-in demo's weights: the authors' TFGCN at widths / 8, trained by `training/` with
+/// SmoothLabelMix on generated scenes (`mmgcn scenes`) and exported to safetensors.
+const DEMO_WEIGHTS: &[u8] = include_bytes!("../../../models/demo_tfgcn.safetensors");
+
+/// What the output calls the built-in weights.
+pub const DEMO_WEIGHTS_SAID: &str = "built-in demo model: TFGCN at widths / 8 (248k parameters), \
+     trained with SmoothLabelMix on 200 generated scenes (models/demo_tfgcn.safetensors; \
+     README gives its held-out scores). It knows the generator's scenes, not real recordings";
 
 #[derive(clap::Args)]
 pub struct SegmentArgs {
     #[command(flatten)]
     device: DeviceArgs,
     /// A safetensors checkpoint under the authors' names. Without it: the built-in demo
-    /// weights (untrained; the output says so).
+    /// model (TFGCN at widths / 8 trained on generated scenes by `training/`).
     #[arg(long, value_name = "FILE")]
     weights: Option<PathBuf>,
     /// Sequences: the authors' per-sequence .json (`nodes`, `label`, `color_path`), NumPy .npz
@@ -143,10 +147,7 @@ pub fn weights_or_demo(weights: Option<&Path>) -> mmgcn::Result<(WeightFile, Str
         Some(p) => (WeightFile::open(p)?, p.display().to_string()),
         None => (
             WeightFile::from_bytes(DEMO_WEIGHTS, "built-in demo weights")?,
-            "built-in demo weights: TFGCN at widths / 8 with seeded RANDOM values (the golden \
-             test checkpoint, never trained), so the labels below show the pipeline working, \
-             not a trained model's accuracy"
-                .to_string(),
+            DEMO_WEIGHTS_SAID.to_string(),
         ),
     })
 }
@@ -154,7 +155,7 @@ pub fn weights_or_demo(weights: Option<&Path>) -> mmgcn::Result<(WeightFile, Str
 /// The sequences of `inputs`, or the built-in demo sequence without any.
 pub fn inputs_or_demo(inputs: &[PathBuf], graph: &Graph) -> mmgcn::Result<Vec<Sequence>> {
     if inputs.is_empty() {
-        return Ok(vec![demo_sequence(7)]);
+        return Ok(vec![demo_scene()]);
     }
     let mut all = Vec::new();
     for p in inputs {
