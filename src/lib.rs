@@ -26,7 +26,6 @@
 //! ```
 
 pub mod backend;
-pub mod scenes;
 pub mod device;
 pub mod error;
 pub mod frames;
@@ -37,6 +36,7 @@ pub mod model;
 pub mod npz;
 pub mod ops;
 pub mod robustness;
+pub mod scenes;
 pub mod tensor;
 pub mod weights;
 

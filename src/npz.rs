@@ -69,7 +69,8 @@ pub fn write_npz(path: impl AsRef<Path>, arrays: &[NpyArray]) -> Result<()> {
         .compression_method(zip::CompressionMethod::Stored)
         .large_file(true);
     for a in arrays {
-        let expected = a.shape.iter().product::<usize>() * if a.dtype.ends_with('8') { 8 } else { 4 };
+        let expected =
+            a.shape.iter().product::<usize>() * if a.dtype.ends_with('8') { 8 } else { 4 };
         if a.bytes.len() != expected {
             return Err(fail(format!(
                 "array `{}` has {} bytes for shape {:?} of {}",
@@ -81,7 +82,8 @@ pub fn write_npz(path: impl AsRef<Path>, arrays: &[NpyArray]) -> Result<()> {
         }
         zip.start_file(format!("{}.npy", a.name), opts)
             .map_err(|e| fail(e.to_string()))?;
-        zip.write_all(&a.to_npy()).map_err(|e| fail(e.to_string()))?;
+        zip.write_all(&a.to_npy())
+            .map_err(|e| fail(e.to_string()))?;
     }
     let bytes = zip.finish().map_err(|e| fail(e.to_string()))?.into_inner();
     write_atomic(path, &bytes)

@@ -177,17 +177,34 @@ fn add(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
 enum Motion {
     Still,
     /// Pouring: the wrist rolls, which lifts it in a slow arc and tips the tool.
-    Roll { amp: f32 },
+    Roll {
+        amp: f32,
+    },
     /// Stirring, screwing, wiping: a horizontal circle.
-    Circle { radius: f32, hz: f32 },
+    Circle {
+        radius: f32,
+        hz: f32,
+    },
     /// Cutting: up and down, drifting sideways along the board.
-    Chop { amp: f32, hz: f32, drift: f32 },
+    Chop {
+        amp: f32,
+        hz: f32,
+        drift: f32,
+    },
     /// Hammering: sharp strikes (|sin|).
-    Strike { amp: f32, hz: f32 },
+    Strike {
+        amp: f32,
+        hz: f32,
+    },
     /// Sawing: forward and back.
-    Stroke { amp: f32, hz: f32 },
+    Stroke {
+        amp: f32,
+        hz: f32,
+    },
     /// Drinking: small sips at the mouth.
-    Sip { amp: f32 },
+    Sip {
+        amp: f32,
+    },
 }
 
 impl Motion {
@@ -278,7 +295,11 @@ pub fn random_episodes(seed: u64) -> Vec<Episode> {
     while out.len() < count {
         let action = rng.pick(&Action::ALL);
         let (tools, targets) = action.tools();
-        let free: Vec<usize> = tools.iter().copied().filter(|t| !used.contains(t)).collect();
+        let free: Vec<usize> = tools
+            .iter()
+            .copied()
+            .filter(|t| !used.contains(t))
+            .collect();
         if free.is_empty() {
             continue;
         }
@@ -409,7 +430,13 @@ pub fn scripted_scene(seed: u64, episodes: &[Episode], name: String) -> Sequence
             held,
             tip: 0.0,
         };
-        phases.push(travel(label::APPROACH, rng.range(25, 50), wrist, pick, None));
+        phases.push(travel(
+            label::APPROACH,
+            rng.range(25, 50),
+            wrist,
+            pick,
+            None,
+        ));
         phases.push(travel(
             label::LIFT,
             rng.range(15, 35),
@@ -518,8 +545,17 @@ pub fn scripted_scene(seed: u64, episodes: &[Episode], name: String) -> Sequence
             tip,
         });
         // The tool goes back down near where it came from.
-        let put = add(pick, [rng.uniform(-40.0, 40.0), 0.0, rng.uniform(-30.0, 30.0)]);
-        phases.push(travel(label::PLACE, rng.range(20, 40), work, put, Some(e.tool)));
+        let put = add(
+            pick,
+            [rng.uniform(-40.0, 40.0), 0.0, rng.uniform(-30.0, 30.0)],
+        );
+        phases.push(travel(
+            label::PLACE,
+            rng.range(20, 40),
+            work,
+            put,
+            Some(e.tool),
+        ));
         place[e.tool] = add(put, upright);
         phases.push(travel(
             label::RETREAT,
@@ -559,7 +595,8 @@ fn render(
             let envelope = ease((u - p.reach) / 0.1) * ease((1.0 - u) / 0.1);
             let m = p.motion.offset(s, u);
             let w: [f32; 3] = std::array::from_fn(|c| base[c] + envelope * m[c]);
-            let sway = body.sway.0 * (std::f32::consts::TAU * body.sway.1 * frame as f32 / FPS).sin();
+            let sway =
+                body.sway.0 * (std::f32::consts::TAU * body.sway.1 * frame as f32 / FPS).sin();
             let mut jitter = |x: [f32; 3], scale: f32| -> [f32; 3] {
                 std::array::from_fn(|c| x[c] + rng.uniform(-1.0, 1.0) * scale)
             };
@@ -654,7 +691,11 @@ mod tests {
             let s = scene(seed);
             let labels = s.labels.as_ref().unwrap();
             assert_eq!(labels.len(), s.motion.shape()[2]);
-            assert!(labels.len() >= 120, "scene {seed} has {} frames", labels.len());
+            assert!(
+                labels.len() >= 120,
+                "scene {seed} has {} frames",
+                labels.len()
+            );
             for &l in labels {
                 seen[l as usize] += 1;
             }

@@ -14,8 +14,19 @@ fn windows_and_sequences_read_back_as_generated() {
     let d = dir("io");
     let out = mmgcn(
         &[
-            "scenes", "--seed", "40", "--count", "3", "--windows", "w.npz", "--window", "97",
-            "--stride", "23", "--sequences", "seqs",
+            "scenes",
+            "--seed",
+            "40",
+            "--count",
+            "3",
+            "--windows",
+            "w.npz",
+            "--window",
+            "97",
+            "--stride",
+            "23",
+            "--sequences",
+            "seqs",
         ],
         &d,
     );
@@ -45,7 +56,10 @@ fn windows_and_sequences_read_back_as_generated() {
             .zip(s.motion.data())
             .map(|(a, b)| (a - b).abs())
             .fold(0f32, f32::max);
-        assert!(worst <= 0.0051, "seed {seed}: JSON coordinates off by {worst}");
+        assert!(
+            worst <= 0.0051,
+            "seed {seed}: JSON coordinates off by {worst}"
+        );
     }
     assert_eq!(windows.len(), expected.len());
     assert!(stdout.contains(&format!("wrote {} windows of 97 frames", expected.len())));

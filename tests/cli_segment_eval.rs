@@ -66,7 +66,10 @@ fn the_built_in_demo_model_segments_the_demo_scene() {
     let standard = &json["metrics"]["standard"];
     let acc = standard["accuracy"].as_f64().unwrap();
     assert!(acc >= DEMO_MIN_ACCURACY, "demo accuracy {acc}%: {standard}");
-    assert!(standard["f1@50"].as_f64().unwrap() >= DEMO_MIN_F1_50, "{standard}");
+    assert!(
+        standard["f1@50"].as_f64().unwrap() >= DEMO_MIN_F1_50,
+        "{standard}"
+    );
     std::fs::remove_dir_all(&d).ok();
 }
 
@@ -318,7 +321,11 @@ fn npz_windows_are_read_and_checked() {
     // Bad ones: 25 nodes, a label 20, no `data`.
     write_npz(
         &d.join("nodes.npz"),
-        &[NpyArray::f32("data", vec![n, t, 25, c], &data[..n * t * 25 * c])],
+        &[NpyArray::f32(
+            "data",
+            vec![n, t, 25, c],
+            &data[..n * t * 25 * c],
+        )],
     )
     .unwrap();
     let bad_labels: Vec<i64> = (0..n * t).map(|i| if i == 7 { 20 } else { 1 }).collect();
@@ -330,7 +337,11 @@ fn npz_windows_are_read_and_checked() {
         ],
     )
     .unwrap();
-    write_npz(&d.join("empty.npz"), &[NpyArray::i64("other", vec![1], &[7])]).unwrap();
+    write_npz(
+        &d.join("empty.npz"),
+        &[NpyArray::i64("other", vec![1], &[7])],
+    )
+    .unwrap();
     for (file, want) in [
         ("nodes.npz", "expected (N >= 1, T >= 1, 26"),
         ("label.npz", "label of frame 7 is 20"),

@@ -100,7 +100,8 @@ pub fn run(args: &ScenesArgs) -> Result<ExitCode> {
                         .collect()
                 })
                 .collect();
-            let doc = json!({"name": s.name, "seed": seed, "fps": 30, "nodes": nodes, "label": truth});
+            let doc =
+                json!({"name": s.name, "seed": seed, "fps": 30, "nodes": nodes, "label": truth});
             let path = dir.join(format!("scene_{seed}.json"));
             write_atomic(&path, doc.to_string().as_bytes())?;
         }
@@ -114,7 +115,13 @@ pub fn run(args: &ScenesArgs) -> Result<ExitCode> {
     let share: Vec<String> = per_class
         .iter()
         .enumerate()
-        .map(|(c, &n)| format!("{} {:.1}%", CLASS_NAMES[c], 100.0 * n as f64 / frames as f64))
+        .map(|(c, &n)| {
+            format!(
+                "{} {:.1}%",
+                CLASS_NAMES[c],
+                100.0 * n as f64 / frames as f64
+            )
+        })
         .collect();
     println!("frames per class: {}", share.join(", "));
     if let Some(path) = &args.windows {

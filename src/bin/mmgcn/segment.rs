@@ -9,13 +9,13 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use mmgcn::backend::{Backend, Cpu, Gpu};
-use mmgcn::scenes::demo_scene;
 use mmgcn::device::Context;
 use mmgcn::frames::{load_frames, select_frames};
 use mmgcn::graph::Graph;
 use mmgcn::inputs::{CLASS_NAMES, Sequence, read_sequences};
 use mmgcn::metrics::{Report, Variant, segments};
 use mmgcn::model::Model;
+use mmgcn::scenes::demo_scene;
 use mmgcn::weights::{WeightFile, write_atomic};
 use mmgcn::{Error, HostTensor};
 use serde_json::json;
@@ -28,7 +28,7 @@ use crate::eval::print_report;
 const DEMO_WEIGHTS: &[u8] = include_bytes!("../../../models/demo_tfgcn.safetensors");
 
 /// What the output calls the built-in weights.
-pub const DEMO_WEIGHTS_SAID: &str = "built-in demo model: TFGCN at widths / 8 (248k parameters), \
+const DEMO_WEIGHTS_SAID: &str = "built-in demo model: TFGCN at widths / 8 (248k parameters), \
      trained with SmoothLabelMix on 200 generated scenes (models/demo_tfgcn.safetensors; \
      README gives its held-out scores). It knows the generator's scenes, not real recordings";
 
