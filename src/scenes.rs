@@ -288,7 +288,7 @@ fn body(rng: &mut Rng) -> Body {
 
 /// A random script: one to three episodes with distinct tools and targets.
 pub fn random_episodes(seed: u64) -> Vec<Episode> {
-    let mut rng = Rng::new(seed ^ 0x5EED_0F_5CE7E);
+    let mut rng = Rng::new(seed ^ 0x5EE_D0F5_CE7E);
     let count = rng.range(1, 3);
     let mut used: Vec<usize> = Vec::new();
     let mut out = Vec::new();

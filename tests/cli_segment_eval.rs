@@ -320,7 +320,7 @@ fn npz_windows_are_read_and_checked() {
     );
     // Bad ones: 25 nodes, a label 20, no `data`.
     write_npz(
-        &d.join("nodes.npz"),
+        d.join("nodes.npz"),
         &[NpyArray::f32(
             "data",
             vec![n, t, 25, c],
@@ -330,7 +330,7 @@ fn npz_windows_are_read_and_checked() {
     .unwrap();
     let bad_labels: Vec<i64> = (0..n * t).map(|i| if i == 7 { 20 } else { 1 }).collect();
     write_npz(
-        &d.join("label.npz"),
+        d.join("label.npz"),
         &[
             NpyArray::f32("data", vec![n, t, v, c], &data),
             NpyArray::i64("label", vec![n, t], &bad_labels),
@@ -338,7 +338,7 @@ fn npz_windows_are_read_and_checked() {
     )
     .unwrap();
     write_npz(
-        &d.join("empty.npz"),
+        d.join("empty.npz"),
         &[NpyArray::i64("other", vec![1], &[7])],
     )
     .unwrap();
