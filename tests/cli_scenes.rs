@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::cli::{dir, mmgcn};
+use common::cli::{dir, mmgcn, mmgcn_ok};
 
 use mmgcn::inputs::read_sequences;
 use mmgcn::scenes::{scene, window_starts};
@@ -12,7 +12,7 @@ use mmgcn::scenes::{scene, window_starts};
 #[test]
 fn windows_and_sequences_read_back_as_generated() {
     let d = dir("io");
-    let out = mmgcn(
+    let stdout = mmgcn_ok(
         &[
             "scenes",
             "--seed",
@@ -29,12 +29,6 @@ fn windows_and_sequences_read_back_as_generated() {
             "seqs",
         ],
         &d,
-    );
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}{}",
-        String::from_utf8_lossy(&out.stderr)
     );
     let windows = read_sequences(&d.join("w.npz"), 26).unwrap();
     let mut expected = Vec::new();

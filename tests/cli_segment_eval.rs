@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::cli::{dir, mmgcn};
+use common::cli::{dir, mmgcn, mmgcn_ok};
 
 use mmgcn::inputs::read_json;
 use mmgcn::npz::{NpyArray, write_npz};
@@ -38,13 +38,7 @@ fn sequence_json(t: usize, tweak: impl FnOnce(&mut serde_json::Value)) -> serde_
 #[test]
 fn the_built_in_demo_model_segments_the_demo_scene() {
     let d = dir("demo");
-    let out = mmgcn(&["segment", "--device", "cpu", "--output", "demo.json"], &d);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let stdout = mmgcn_ok(&["segment", "--device", "cpu", "--output", "demo.json"], &d);
     assert!(
         stdout.contains("built-in demo model") && stdout.contains("trained with SmoothLabelMix"),
         "{stdout}"
@@ -83,18 +77,12 @@ fn the_authors_json_is_read_and_segmented() {
     // y of frame 3, node 7 (channel 1): -(7) * 10; the confidence is dropped.
     assert_eq!(seq.motion.data()[(40 + 3) * 26 + 7], -70.0);
     assert_eq!(seq.labels.as_ref().unwrap()[39], 3);
-    let out = mmgcn(
+    mmgcn_ok(
         &[
             "segment", "--device", "cpu", "--input", "seq.json", "--output", "o.json", "--plot",
             "p.svg", "--scores",
         ],
         &d,
-    );
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}{}",
-        String::from_utf8_lossy(&out.stderr)
     );
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(d.join("o.json")).unwrap()).unwrap();
@@ -177,7 +165,7 @@ fn eval_prints_one_json_object_in_either_variant() {
     std::fs::write(d.join("gt.json"), "[[0,0,1,1,1,-1,2,2],[3,3,3,4]]").unwrap();
     std::fs::write(d.join("pred.json"), "[[0,1,1,1,1,2,2,2],[3,3,4,4]]").unwrap();
     for variant in ["standard", "authors"] {
-        let out = mmgcn(
+        let text = mmgcn_ok(
             &[
                 "eval",
                 "--truth",
@@ -189,12 +177,6 @@ fn eval_prints_one_json_object_in_either_variant() {
                 "--json",
             ],
             &d,
-        );
-        let text = String::from_utf8_lossy(&out.stdout);
-        assert!(
-            out.status.success(),
-            "{text}{}",
-            String::from_utf8_lossy(&out.stderr)
         );
         let v: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
         let keys = [
@@ -257,7 +239,7 @@ fn eval_prints_one_json_object_in_either_variant() {
 #[test]
 fn robustness_reports_each_level_and_refuses_bad_ones() {
     let d = dir("robust");
-    let out = mmgcn(
+    let stdout = mmgcn_ok(
         &[
             "robustness",
             "--device",
@@ -268,12 +250,6 @@ fn robustness_reports_each_level_and_refuses_bad_ones() {
             "r.svg",
         ],
         &d,
-    );
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "{stdout}{}",
-        String::from_utf8_lossy(&out.stderr)
     );
     assert!(
         stdout.contains("       0%") && stdout.contains("      25%"),
@@ -312,12 +288,7 @@ fn npz_windows_are_read_and_checked() {
     let want = data[((t + 5) * v + 9) * c + 2];
     assert_eq!(seqs[1].motion.data()[(2 * t + 5) * v + 9], want);
     assert_eq!(seqs[1].labels.as_ref().unwrap(), &labels[t..]);
-    let out = mmgcn(&["segment", "--device", "cpu", "--input", "win.npz"], &d);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    mmgcn_ok(&["segment", "--device", "cpu", "--input", "win.npz"], &d);
     // Bad ones: 25 nodes, a label 20, no `data`.
     write_npz(
         d.join("nodes.npz"),

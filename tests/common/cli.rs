@@ -19,3 +19,16 @@ pub fn dir(name: &str) -> PathBuf {
     std::fs::create_dir_all(&d).unwrap();
     d
 }
+
+/// Runs `mmgcn ARGS` in `cwd`, fails the test (showing both streams) unless it succeeds, and
+/// returns what it printed on stdout.
+pub fn mmgcn_ok(args: &[&str], cwd: &Path) -> String {
+    let out = mmgcn(args, cwd);
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "mmgcn {args:?}: {stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    stdout
+}
