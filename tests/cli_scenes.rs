@@ -20,7 +20,7 @@ fn windows_and_sequences_read_back_as_generated() {
             "--count",
             "3",
             "--windows",
-            "w.npz",
+            "new/w.npz",
             "--window",
             "97",
             "--stride",
@@ -30,7 +30,7 @@ fn windows_and_sequences_read_back_as_generated() {
         ],
         &d,
     );
-    let windows = read_sequences(&d.join("w.npz"), 26).unwrap();
+    let windows = read_sequences(&d.join("new/w.npz"), 26).unwrap();
     let mut expected = Vec::new();
     for seed in 40..43 {
         let s = scene(seed);

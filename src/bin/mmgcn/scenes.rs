@@ -50,7 +50,15 @@ pub fn run(args: &ScenesArgs) -> Result<ExitCode> {
             ),
         });
     }
-    if let Some(dir) = &args.sequences {
+    let windows_dir = args
+        .windows
+        .as_ref()
+        .and_then(|p| p.parent())
+        .map(|p| p.to_path_buf());
+    for dir in args.sequences.iter().chain(&windows_dir) {
+        if dir.as_os_str().is_empty() {
+            continue;
+        }
         std::fs::create_dir_all(dir).map_err(|source| Error::Io {
             path: dir.clone(),
             source,
