@@ -19,6 +19,7 @@ from data import load_sequence, sequence_files  # noqa: E402
 from export import CheckpointError, check_tfgcn, kind_of, load_state, strip_module  # noqa: E402
 from metrics import report  # noqa: E402
 from tfgcn import TFGCN  # noqa: E402
+from train import predict  # noqa: E402
 
 
 def load_model(path):
@@ -30,13 +31,11 @@ def load_model(path):
     return model.eval()
 
 
-@torch.no_grad()
 def segment(model, files):
     out = []
     for f in files:
         motion, labels = load_sequence(f)
-        logits = model(torch.from_numpy(motion))
-        out.append((str(f), labels, logits.argmax(1)[0].numpy()))
+        out.append((str(f), labels, predict(model, motion)))
     return out
 
 

@@ -11,7 +11,6 @@ The widths default to the authors' (encoder 64 / 128 / 256, decoder bottlenecks 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np

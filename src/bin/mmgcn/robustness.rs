@@ -17,18 +17,15 @@ use mmgcn::robustness::drop_nodes;
 use mmgcn::weights::write_atomic;
 
 use crate::DeviceArgs;
-use crate::segment::{inputs_or_demo, segment_all, weights_or_demo};
+use crate::segment::{Source, segment_all};
 
 #[derive(clap::Args)]
 pub struct RobustnessArgs {
     #[command(flatten)]
     device: DeviceArgs,
-    /// A checkpoint; without it, the built-in demo model (trained on generated scenes).
-    #[arg(long, value_name = "FILE")]
-    weights: Option<PathBuf>,
-    /// Labelled sequences (.json / .safetensors, as `segment` reads); without it, the demo.
-    #[arg(long, value_name = "FILE", num_args = 1..)]
-    input: Vec<PathBuf>,
+    // The checkpoint and the labelled sequences, as `segment` takes them.
+    #[command(flatten)]
+    source: Source,
     /// Fractions of the nodes removed per frame.
     #[arg(long, value_delimiter = ',', default_values_t = [0.0, 0.05, 0.1, 0.15, 0.2, 0.25])]
     levels: Vec<f64>,
@@ -80,8 +77,7 @@ pub fn run(args: &RobustnessArgs) -> mmgcn::Result<ExitCode> {
         });
     }
     let graph = Graph::bimacs();
-    let (file, weights_said) = weights_or_demo(args.weights.as_deref())?;
-    let seqs = inputs_or_demo(&args.input, &graph)?;
+    let (file, weights_said, seqs) = args.source.open(&graph)?;
     if let Some(s) = seqs.iter().find(|s| s.labels.is_none()) {
         return Err(Error::Invalid {
             what: s.name.clone(),

@@ -3,7 +3,7 @@
 //! Without arguments it runs the built-in demo sequence.
 
 use std::fmt::Write as _;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::time::Instant;
@@ -32,19 +32,51 @@ const DEMO_WEIGHTS_SAID: &str = "built-in demo model: TFGCN at widths / 8 (248k 
      trained with SmoothLabelMix on 200 generated scenes (models/demo_tfgcn.safetensors; \
      README gives its held-out scores). It knows the generator's scenes, not real recordings";
 
+/// The checkpoint and the sequences a command runs, each with its built-in default
+/// (`segment` and `robustness`).
+#[derive(clap::Args)]
+pub struct Source {
+    /// A safetensors checkpoint under the authors' names. Without it: the built-in demo
+    /// model (TFGCN at widths / 8 trained on generated scenes by `training/`).
+    #[arg(long, value_name = "FILE")]
+    pub weights: Option<PathBuf>,
+    /// Sequences: the authors' per-sequence .json (`nodes`, `label`, `color_path`), NumPy .npz
+    /// (`data` (N, T, V, C >= 3), `label` (N, T)) or .safetensors (`motion`, optional `image`,
+    /// `label`). Without it: the built-in demo scene.
+    #[arg(long, value_name = "FILE", num_args = 1..)]
+    pub input: Vec<PathBuf>,
+}
+
+impl Source {
+    /// The checkpoint (the built-in demo weights without one), what to call it, and the
+    /// sequences (the built-in demo scene without any).
+    pub fn open(&self, graph: &Graph) -> mmgcn::Result<(WeightFile, String, Vec<Sequence>)> {
+        let (file, said) = match &self.weights {
+            Some(p) => (WeightFile::open(p)?, p.display().to_string()),
+            None => (
+                WeightFile::from_bytes(DEMO_WEIGHTS, "built-in demo weights")?,
+                DEMO_WEIGHTS_SAID.to_string(),
+            ),
+        };
+        let seqs = if self.input.is_empty() {
+            vec![demo_scene()]
+        } else {
+            let mut all = Vec::new();
+            for p in &self.input {
+                all.extend(read_sequences(p, graph.num_nodes())?);
+            }
+            all
+        };
+        Ok((file, said, seqs))
+    }
+}
+
 #[derive(clap::Args)]
 pub struct SegmentArgs {
     #[command(flatten)]
     device: DeviceArgs,
-    /// A safetensors checkpoint under the authors' names. Without it: the built-in demo
-    /// model (TFGCN at widths / 8 trained on generated scenes by `training/`).
-    #[arg(long, value_name = "FILE")]
-    weights: Option<PathBuf>,
-    /// Sequences: the authors' per-sequence .json (`nodes`, `label`, `color_path`), NumPy .npz
-    /// (`data` (N, T, V, C >= 3), `label` (N, T)) or .safetensors (`motion`, optional `image`,
-    /// `label`). Without it: the built-in demo sequence.
-    #[arg(long, value_name = "FILE", num_args = 1..)]
-    input: Vec<PathBuf>,
+    #[command(flatten)]
+    source: Source,
     /// Write labels, segments (and with --scores the per-class scores) as JSON.
     #[arg(long, value_name = "FILE")]
     output: Option<PathBuf>,
@@ -141,34 +173,10 @@ pub fn segment_all<B: Backend>(
     Ok(out)
 }
 
-/// The checkpoint to run (the built-in demo weights without one) and what to call it.
-pub fn weights_or_demo(weights: Option<&Path>) -> mmgcn::Result<(WeightFile, String)> {
-    Ok(match weights {
-        Some(p) => (WeightFile::open(p)?, p.display().to_string()),
-        None => (
-            WeightFile::from_bytes(DEMO_WEIGHTS, "built-in demo weights")?,
-            DEMO_WEIGHTS_SAID.to_string(),
-        ),
-    })
-}
-
-/// The sequences of `inputs`, or the built-in demo sequence without any.
-pub fn inputs_or_demo(inputs: &[PathBuf], graph: &Graph) -> mmgcn::Result<Vec<Sequence>> {
-    if inputs.is_empty() {
-        return Ok(vec![demo_scene()]);
-    }
-    let mut all = Vec::new();
-    for p in inputs {
-        all.extend(read_sequences(p, graph.num_nodes())?);
-    }
-    Ok(all)
-}
-
 pub fn run(args: &SegmentArgs) -> mmgcn::Result<ExitCode> {
     let graph = Graph::bimacs();
-    let (file, weights_said) = weights_or_demo(args.weights.as_deref())?;
-    let seqs = inputs_or_demo(&args.input, &graph)?;
-    let demo = args.input.is_empty();
+    let (file, weights_said, seqs) = args.source.open(&graph)?;
+    let demo = args.source.input.is_empty();
     println!("weights: {weights_said}");
     let (results, device) = match args.device.choice() {
         None => {
