@@ -12,6 +12,13 @@
 //!
 //! `--runs 0` times a single run without a warm-up (for the reference).
 //!
+//! Every shape timed on an adapter is first checked against the CPU reference on the bench's
+//! own input (`--check all`, the default: every window; `--check ends`: the first and the last
+//! window of the batch, for long runs; `--check none` skips it and says so on every line). A
+//! result beyond tolerance (relative error above 1e-3, or max abs above 1e-3 of the logit
+//! scale) stops the bench with exit code 1 before any time is printed: a fast wrong answer is
+//! not a timing. The error is printed beside each time.
+//!
 //! PGCN / TFGCN weights are the full-width golden checkpoints in `MMGCN_FIXTURES` (default
 //! `../shared/fixtures`); without them the committed tiny ones (widths / 8) are used, and the
 //! output says so. MMGCN has no public full-width checkpoint: its weights are random, with the
@@ -32,6 +39,8 @@ use mmgcn::graph::Graph;
 use mmgcn::model::{Mmgcn, Model, Taps};
 use mmgcn::weights::{WeightFile, save_f32};
 
+const REFERENCE: &str = "cpu reference";
+
 struct Options {
     models: Vec<String>,
     lengths: Vec<usize>,
@@ -39,6 +48,14 @@ struct Options {
     backends: Vec<String>,
     runs: usize,
     image: (usize, usize),
+    check: Check,
+}
+
+#[derive(Clone, Copy, PartialEq)]
+enum Check {
+    All,
+    Ends,
+    None,
 }
 
 fn list<T: std::str::FromStr>(v: &str, what: &str) -> Vec<T> {
@@ -59,6 +76,7 @@ fn options() -> Options {
         backends: vec!["gpu".into(), "cpu".into()],
         runs: 3,
         image: (480, 640),
+        check: Check::All,
     };
     let args: Vec<String> = std::env::args().skip(1).collect();
     let mut i = 0;
@@ -70,6 +88,14 @@ fn options() -> Options {
             "--n" => o.batches = list(&value, "n"),
             "--backend" => o.backends = list(&value, "backend"),
             "--runs" => o.runs = list::<usize>(&value, "runs")[0],
+            "--check" => {
+                o.check = match value.as_str() {
+                    "all" => Check::All,
+                    "ends" => Check::Ends,
+                    "none" => Check::None,
+                    other => panic!("--check: `{other}` is none of all, ends, none"),
+                }
+            }
             "--image" => {
                 let hw: Vec<usize> = list(&value.replace('x', ","), "image");
                 o.image = (hw[0], hw[1]);
@@ -181,6 +207,61 @@ fn motion(n: usize, t: usize) -> HostTensor {
     seeded(&[n, 3, t, 26, 1], (n * 1000 + t) as u64, -600.0, 600.0)
 }
 
+/// Windows `idx` of a batched tensor (N, ...).
+fn windows(x: &HostTensor, idx: &[usize]) -> HostTensor {
+    let per = x.numel() / x.shape()[0];
+    let mut shape = x.shape().to_vec();
+    shape[0] = idx.len();
+    let data = idx
+        .iter()
+        .flat_map(|&i| x.data()[i * per..(i + 1) * per].iter().copied())
+        .collect();
+    HostTensor::new(shape, data)
+}
+
+/// Runs the model on `b` and on the reference for the windows `o.check` asks for, and stops
+/// the bench (exit 1) when they disagree. Returns what to print beside the time.
+fn verify<B: Backend>(
+    b: &B,
+    model: &Model<B>,
+    file: &WeightFile,
+    o: &Options,
+    x: &HostTensor,
+    image: Option<&HostTensor>,
+    what: &str,
+) -> String {
+    let n = x.shape()[0];
+    let idx: Vec<usize> = match o.check {
+        Check::None => return "NOT CHECKED (--check none)".into(),
+        Check::All => (0..n).collect(),
+        Check::Ends if n > 1 => vec![0, n - 1],
+        Check::Ends => vec![0],
+    };
+    let (xs, is) = (windows(x, &idx), image.map(|i| windows(i, &idx)));
+    let got = model.run(b, &xs, is.as_ref()).expect("forward");
+    let want = Model::load(file, &Cpu, &Graph::bimacs(), None)
+        .and_then(|m| m.run(&Cpu, &xs, is.as_ref()))
+        .expect("reference forward");
+    let e = mmgcn_reference::ErrorStats::between(got.data(), want.data());
+    let scale = want.data().iter().fold(0f32, |m, v| m.max(v.abs())) as f64;
+    let checked = if idx.len() == n {
+        "all windows".to_string()
+    } else {
+        format!("windows {idx:?}")
+    };
+    if !(e.rel <= 1e-3 && e.max_abs <= 1e-3 * scale.max(1e-6)) {
+        eprintln!(
+            "{what}: WRONG against the CPU reference ({checked}): {e}, logit scale {scale:.3e}; \
+             no timing is reported for a wrong answer"
+        );
+        std::process::exit(1);
+    }
+    format!(
+        "vs reference ({checked}): max abs {:.2e}, rel {:.2e}",
+        e.max_abs, e.rel
+    )
+}
+
 /// (median, best, warm-up) seconds; `runs` = 0 times the one run there is (no warm-up: for
 /// the reference, which compiles nothing).
 fn time_runs(runs: usize, mut f: impl FnMut()) -> (f64, f64, f64) {
@@ -206,12 +287,25 @@ fn bench<B: Backend>(b: &B, file: &WeightFile, o: &Options, label: &str, model: 
     for &t in &o.lengths {
         for &n in &o.batches {
             let x = motion(n, t);
+            let checked = if label == REFERENCE {
+                "the reference itself".to_string()
+            } else {
+                verify(
+                    b,
+                    &m,
+                    file,
+                    o,
+                    &x,
+                    None,
+                    &format!("{model} {label} T {t} N {n}"),
+                )
+            };
             let (median, best, warm) = time_runs(o.runs, || {
                 m.run(b, &x, None).expect("forward");
             });
             println!(
                 "{model:<6} {label:<36} T {t:>4} N {n:>2}: median {median:>9.4} s (best {best:.4} s, \
-                 {} runs, warm-up {warm:.3} s), {:>8.2} windows/s",
+                 {} runs, warm-up {warm:.3} s), {:>8.2} windows/s; {checked}",
                 o.runs,
                 n as f64 / median
             );
@@ -238,6 +332,19 @@ fn bench_mmgcn<B: Backend>(
             let frames = sampled_frames(t).len().max(1);
             let x = motion(n, t);
             let image = seeded(&[n, 3, frames, h, w], 7, 0.0, 1.0);
+            let checked = if label == REFERENCE {
+                "the reference itself".to_string()
+            } else {
+                verify(
+                    b,
+                    &model,
+                    file,
+                    o,
+                    &x,
+                    Some(&image),
+                    &format!("mmgcn {label} T {t} N {n}"),
+                )
+            };
             let flops0 = ctx.map(|c| c.stats().flops);
             let (median, best, warm) = time_runs(o.runs, || {
                 model.run(b, &x, Some(&image)).expect("forward");
@@ -255,15 +362,14 @@ fn bench_mmgcn<B: Backend>(
                 n as f64 / median
             );
             if flops > 0.0 {
-                println!(
+                print!(
                     ", {:.1} GFLOP per forward ({:.2} per window), {:.2} GFLOP/s",
                     flops / 1e9,
                     flops / 1e9 / n as f64,
                     flops / 1e9 / median
                 );
-            } else {
-                println!();
             }
+            println!("; {checked}");
             if let (Some(c), Some(wb)) = (ctx, weights_bytes) {
                 let held = c.stats().pool.allocated_bytes;
                 println!(
@@ -360,8 +466,8 @@ fn main() {
                         bench(&gpu, &file, &o, &label, model);
                     }
                 }
-                "cpu" if model == "mmgcn" => bench_mmgcn(&Cpu, None, &file, &o, "cpu reference"),
-                "cpu" => bench(&Cpu, &file, &o, "cpu reference", model),
+                "cpu" if model == "mmgcn" => bench_mmgcn(&Cpu, None, &file, &o, REFERENCE),
+                "cpu" => bench(&Cpu, &file, &o, REFERENCE, model),
                 other => panic!("--backend: `{other}` is neither gpu nor cpu"),
             }
         }

@@ -37,11 +37,13 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     let v0 = j * params.v_in / params.v_out;
     let v1 = ((j + 1u) * params.v_in + params.v_out - 1u) / params.v_out;
     let base = plane * params.t_in * params.v_in;
+    // One loop over the bin's cells rather than two nested ones: fewer loop iterations
+    // against llvmpipe's per-invocation budget (the op checks the bin against it).
+    let bv = v1 - v0;
+    let cells = (t1 - t0) * bv;
     var acc = 0.0;
-    for (var t = t0; t < t1; t++) {
-        for (var v = v0; v < v1; v++) {
-            acc += x[base + t * params.v_in + v];
-        }
+    for (var k = 0u; k < cells; k++) {
+        acc += x[base + (t0 + k / bv) * params.v_in + v0 + k % bv];
     }
-    y[idx] = acc / f32((t1 - t0) * (v1 - v0));
+    y[idx] = acc / f32(cells);
 }

@@ -7,14 +7,24 @@
 // adj:  (S, V, V)         f32, the fixed adjacency plus the learned PA
 // out:  (N, S, V, V)      f32
 //
-// One (v, w) per invocation; the reduction over Ce*T runs in the invocation, in f32. Dispatch:
-// (ceil(V*V / 64), S, N).
+// One (v, w) per invocation; the reduction over Ce*T runs in the invocation, in f32, over
+// k_lo .. k_hi of it. Where the adapter caps an invocation's loop iterations (llvmpipe: 65,535
+// for all loops together), the op splits the reduction over several dispatches: the later
+// ones ACCUMULATE onto the raw sum that out holds, and only the last one (FINISH) applies the
+// scale, sigmoid and adjacency. Dispatch: (ceil(V*V / 64), S, N).
+
+override ACCUMULATE: bool = false;
+override FINISH: bool = true;
 
 struct Params {
     subsets: u32,
     ce: u32,
     t: u32,
     v: u32,
+    k_lo: u32,
+    k_hi: u32,
+    _pad0: u32,
+    _pad1: u32,
 }
 
 @group(0) @binding(0) var<uniform> params: Params;
@@ -40,13 +50,21 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let a0 = (n * 2u * s + i) * params.ce * plane + row;
     let b0 = (n * 2u * s + s + i) * params.ce * plane + col;
     let len = params.ce * params.t;
+    let o = ((n * s + i) * v + row) * v + col;
     var acc = 0.0;
-    for (var k = 0u; k < len; k++) {
+    for (var k = params.k_lo; k < params.k_hi; k++) {
         acc += proj[a0 + k * v] * proj[b0 + k * v];
+    }
+    if ACCUMULATE {
+        acc += out[o];
+    }
+    if !FINISH {
+        out[o] = acc;
+        return;
     }
     let z = coef[i] * acc / f32(len);
     // sigmoid in a form that cannot overflow.
     let e = exp(-abs(z));
     let sig = select(e / (1.0 + e), 1.0 / (1.0 + e), z >= 0.0);
-    out[((n * s + i) * v + row) * v + col] = sig + adj[(i * v + row) * v + col];
+    out[o] = sig + adj[(i * v + row) * v + col];
 }

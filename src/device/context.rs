@@ -53,6 +53,8 @@ pub struct Context {
     poison: std::sync::atomic::AtomicBool,
     /// A lower storage-binding limit than the adapter's, when set (0: none).
     binding_cap: std::sync::atomic::AtomicU64,
+    /// Loop iterations one invocation may run in all (see [`Context::loop_budget`]); 0: none.
+    loop_budget: std::sync::atomic::AtomicU64,
     /// Per-kernel (dispatches, wall time) when profiling; `None` when not.
     profile: Mutex<Option<BTreeMap<&'static str, KernelTime>>>,
 }
@@ -62,6 +64,26 @@ pub struct Context {
 pub struct KernelTime {
     pub dispatches: u64,
     pub seconds: f64,
+}
+
+/// llvmpipe (lavapipe's compiler, gallivm) gives every shader invocation one loop counter
+/// shared by all of its loops, starting at 65,535 (`LP_MAX_TGSI_LOOP_ITERATIONS`) and taken
+/// down by each iteration of any loop; at zero every loop exits early, silently. SIMD lanes
+/// that branch apart run both branches' loops, so those count together too. Measured here:
+/// a loop of 100,000 iterations stops at 65,535; nested loops stop at the same total.
+pub const LLVMPIPE_LOOP_ITERATIONS: u64 = 65_535;
+
+/// The budget the ops plan for on such adapters: llvmpipe's counter less a margin for loops
+/// the shader compilers may add that the ops' own counts leave out.
+pub const SOFTWARE_LOOP_BUDGET: u64 = LLVMPIPE_LOOP_ITERATIONS - 4_096;
+
+/// The loop budget of an adapter: llvmpipe's counter on CPU-type adapters (Mesa's lavapipe;
+/// other software Vulkan drivers are treated alike, to be safe), none on hardware.
+fn loop_budget_of(summary: &AdapterSummary) -> u64 {
+    let software = summary.device_type == wgpu::DeviceType::Cpu
+        || summary.name.contains("llvmpipe")
+        || summary.driver.contains("llvmpipe");
+    if software { SOFTWARE_LOOP_BUDGET } else { 0 }
 }
 
 fn backends() -> wgpu::Backends {
@@ -130,6 +152,7 @@ impl Context {
 
         let pool = BufferPool::new(device.clone(), limits.max_buffer_size);
         let dummy = pool.acquire(16, STORAGE_USAGE, Reuse::ByQueue, "unused binding")?;
+        let loop_budget = loop_budget_of(&summary);
         Ok(Self {
             summary,
             reason,
@@ -146,6 +169,7 @@ impl Context {
             poison: std::sync::atomic::AtomicBool::new(false),
             profile: Mutex::new(None),
             binding_cap: std::sync::atomic::AtomicU64::new(0),
+            loop_budget: std::sync::atomic::AtomicU64::new(loop_budget),
             flops: std::sync::atomic::AtomicU64::new(0),
         })
     }
@@ -186,6 +210,41 @@ impl Context {
     pub fn cap_binding_size(&self, bytes: u64) {
         self.binding_cap
             .store(bytes, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    /// How many loop iterations (all loops together, every branch counted) one kernel
+    /// invocation may run before the adapter cuts its loops short, or `None` where there is no
+    /// such limit. Every op counts its kernel's iterations ([`Self::check_loop_trips`]) and
+    /// splits its work, or refuses, rather than return a silently truncated sum.
+    pub fn loop_budget(&self) -> Option<u64> {
+        match self.loop_budget.load(std::sync::atomic::Ordering::Relaxed) {
+            0 => None,
+            b => Some(b),
+        }
+    }
+
+    /// Behave as an adapter whose invocations may run at most `trips` loop iterations (lower
+    /// than the adapter's own budget only), so that work which splits to fit can be tested at
+    /// small sizes.
+    pub fn cap_loop_budget(&self, trips: u64) {
+        let own = loop_budget_of(&self.summary);
+        let cap = if own == 0 { trips } else { trips.min(own) };
+        self.loop_budget
+            .store(cap, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    /// Refuses a dispatch whose invocations would run more than [`Self::loop_budget`] loop
+    /// iterations (the op's own count of its kernel's loops).
+    pub fn check_loop_trips(&self, op: &'static str, trips: u64) -> Result<()> {
+        match self.loop_budget() {
+            Some(limit) if trips > limit => Err(Error::Limit {
+                op,
+                what: "loop iterations per kernel invocation",
+                needed: trips,
+                limit,
+            }),
+            _ => Ok(()),
+        }
     }
 
     pub fn device(&self) -> &wgpu::Device {

@@ -8,6 +8,8 @@ mod pipeline;
 mod pool;
 
 pub use adapter::{AdapterChoice, AdapterSummary, OPTIONAL_FEATURES, device_type_rank};
-pub use context::{Context, DeviceStats, KernelTime};
+pub use context::{
+    Context, DeviceStats, KernelTime, LLVMPIPE_LOOP_ITERATIONS, SOFTWARE_LOOP_BUDGET,
+};
 pub use pipeline::Kernel;
 pub use pool::{PoolStats, PooledBuffer, Reuse};

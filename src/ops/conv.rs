@@ -224,6 +224,23 @@ struct ConvOperands<'a> {
     residual: Option<&'a GpuTensor>,
 }
 
+/// Loop iterations of one invocation of a conv kernel with weights `w` (Cout, Cin/groups[, K]),
+/// an upper bound from each kernel's loop nest (both of a branch's paths counted: SIMD lanes
+/// may take either), for [`Context::check_loop_trips`].
+fn conv_loop_trips(kernel: &Kernel, w: &[usize]) -> u64 {
+    use super::nested_loop_trips as nest;
+    let cin_g = w[1] as u64;
+    let k = w.get(2).copied().unwrap_or(1) as u64;
+    let (rows, chunk) = (BLOCKED_TILING.block.0 as u64, 16u64);
+    // Every blocked kernel stores rows x 4 calls of 4 columns.
+    let stores = rows * 4 * nest(&[4]);
+    match kernel.name {
+        "pointwise_conv" => nest(&[cin_g.div_ceil(chunk), chunk]) + stores,
+        "temporal_conv_blocked" => nest(&[cin_g.div_ceil(4), 4, k]) + stores,
+        _ => nest(&[4, cin_g, k, 4]) + nest(&[cin_g, k, 4]) + 2 * nest(&[4, 4]),
+    }
+}
+
 /// Allocates y and records one conv kernel: both conv kernels share bindings, override
 /// constants, grid and the (N, Cin, Cout, Tin, Tout, V, ...) head of their params.
 fn record_conv(
@@ -235,6 +252,7 @@ fn record_conv(
     act: Activation,
 ) -> Result<GpuTensor> {
     let op = kernel.name;
+    ctx.check_loop_trips(op, conv_loop_trips(kernel, t.w.shape()))?;
     let y = GpuTensor::uninit(ctx, op, &out)?;
     let head = [
         ("batch", out[0]),
@@ -446,6 +464,11 @@ pub fn node_conv(
 ) -> Result<GpuTensor> {
     const OP: &str = "node_conv";
     let out = node_conv_shape(x.shape(), w.shape(), bias.map(|b| b.shape()), p)?;
+    let ws = w.shape();
+    ctx.check_loop_trips(
+        OP,
+        super::nested_loop_trips(&[ws[1], ws[2], ws[3]].map(|d| d as u64)),
+    )?;
     let y = GpuTensor::uninit(ctx, OP, &out)?;
     let s = x.shape();
     let params = [

@@ -68,24 +68,32 @@ pub fn pgcn_attention(
     let out = pgcn_attention_shape(proj.shape(), coef.shape(), adj.shape())?;
     let [n, s, v, _] = out;
     let ce = proj.shape()[1] / (2 * s);
-    let params = [
-        u32_of(OP, "subsets", s)?,
-        u32_of(OP, "embedding channels", ce)?,
-        u32_of(OP, "frames", proj.shape()[2])?,
-        u32_of(OP, "nodes", v)?,
-    ];
+    let t = proj.shape()[2];
     let y = GpuTensor::uninit(ctx, OP, &out)?;
-    ctx.dispatch(
-        &PGCN_ATTENTION,
-        &[],
-        bytemuck::cast_slice(&params),
-        &[proj.binding(), coef.binding(), adj.binding(), y.binding()],
-        [
-            u32_of(OP, "adjacency entries", (v * v).div_ceil(64))?,
-            params[0],
-            u32_of(OP, "batch", n)?,
-        ],
-    )?;
+    let ranges = super::split_reduction(ctx, OP, ce * t, |len| {
+        super::nested_loop_trips(&[len as u64])
+    })?;
+    let last = ranges.len() - 1;
+    for (i, &(k_lo, k_hi)) in ranges.iter().enumerate() {
+        let params = [s, ce, t, v, k_lo, k_hi, 0, 0]
+            .map(|x| u32_of(OP, "a size parameter", x))
+            .into_iter()
+            .collect::<Result<Vec<u32>>>()?;
+        ctx.dispatch(
+            &PGCN_ATTENTION,
+            &[
+                ("ACCUMULATE", (i > 0) as u8 as f64),
+                ("FINISH", (i == last) as u8 as f64),
+            ],
+            bytemuck::cast_slice(&params),
+            &[proj.binding(), coef.binding(), adj.binding(), y.binding()],
+            [
+                u32_of(OP, "adjacency entries", (v * v).div_ceil(64))?,
+                params[0],
+                u32_of(OP, "batch", n)?,
+            ],
+        )?;
+    }
     ctx.add_flops(2 * (n * s * v * v * ce * proj.shape()[2]) as u64);
     Ok(y)
 }
@@ -111,6 +119,10 @@ pub fn graph_aggregate(ctx: &Context, x: &GpuTensor, adj: &GpuTensor) -> Result<
     const OP: &str = "graph_aggregate";
     let out = graph_aggregate_shape(x.shape(), adj.shape())?;
     let [n, c, t, v] = nctv(OP, "x", x.shape())?;
+    let trips = super::nested_loop_trips(&[adj.shape()[1] as u64, v as u64]);
+    // Each subset ends with 8 rows of 4-node stores.
+    let stores = adj.shape()[1] as u64 * 8 * super::nested_loop_trips(&[4]);
+    ctx.check_loop_trips(OP, trips + stores)?;
     let y = GpuTensor::uninit(ctx, OP, &out)?;
     let params = [c, t, v, adj.shape()[1]];
     // One invocation per 8 rows (c, t) x 4 output nodes.
@@ -224,6 +236,7 @@ pub fn ctr_aggregate(
     )?;
     let [n, c, t, v] = out;
     let s = pa.shape()[0];
+    ctx.check_loop_trips(OP, super::nested_loop_trips(&[s as u64, v as u64]))?;
     let y = GpuTensor::uninit(ctx, OP, &out)?;
     let params = [c, t, v, s];
     let unused = (ctx.unused_binding(), 16);

@@ -59,6 +59,55 @@ pub(crate) fn expect_shape(
 }
 
 /// `v` as a u32 kernel parameter, or a limit error naming it.
+/// Loop iterations one invocation runs through nested loops of `counts` iterations each
+/// (outermost first), as llvmpipe's loop counter sees them: every loop also pays one trip for
+/// the test that ends it, so a loop of n iterations costs n + 1 each time it is entered.
+pub(crate) fn nested_loop_trips(counts: &[u64]) -> u64 {
+    let mut entered = 1u64;
+    let mut trips = 0u64;
+    for &n in counts {
+        trips = trips.saturating_add(entered.saturating_mul(n + 1));
+        entered = entered.saturating_mul(n);
+    }
+    trips
+}
+
+/// Splits a reduction of `len` terms into the fewest equal ranges whose kernel invocations
+/// stay within the adapter's loop budget, `trips(range length)` being an invocation's loop
+/// iterations; one range where there is no budget; an error when one term is beyond it.
+pub(crate) fn split_reduction(
+    ctx: &Context,
+    op: &'static str,
+    len: usize,
+    trips: impl Fn(usize) -> u64,
+) -> Result<Vec<(usize, usize)>> {
+    let Some(budget) = ctx.loop_budget() else {
+        return Ok(vec![(0, len)]);
+    };
+    let per = if trips(len) <= budget {
+        len
+    } else {
+        // The count grows with the range: bisect for the longest that fits.
+        let (mut lo, mut hi) = (1usize, len);
+        while lo < hi {
+            let mid = lo + (hi - lo).div_ceil(2);
+            if trips(mid) <= budget {
+                lo = mid
+            } else {
+                hi = mid - 1
+            }
+        }
+        lo
+    };
+    ctx.check_loop_trips(op, trips(per))?;
+    let count = len.div_ceil(per);
+    let size = len.div_ceil(count);
+    Ok((0..count)
+        .map(|i| (i * size, ((i + 1) * size).min(len)))
+        .filter(|(lo, hi)| lo < hi)
+        .collect())
+}
+
 pub(crate) fn u32_of(op: &'static str, what: &'static str, v: usize) -> Result<u32> {
     u32::try_from(v).map_err(|_| Error::Limit {
         op,

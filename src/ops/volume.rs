@@ -132,7 +132,7 @@ pub fn conv3d(
     let [n, cin, d, h, wd] = ncdhw(OP, "x", x.shape())?;
     let [_, _, kd, kh, kw] = ncdhw(OP, "w", w.shape())?;
     let y = GpuTensor::uninit(ctx, OP, &out)?;
-    let fields = [
+    let mut fields = [
         n,
         cin,
         out[1],
@@ -154,35 +154,54 @@ pub fn conv3d(
         0,
         0,
     ];
-    let params = fields
-        .iter()
-        .map(|&v| u32_of(OP, "a size parameter", v))
-        .collect::<Result<Vec<u32>>>()?;
     let cols = u32_of(OP, "output positions", out[2] * out[3] * out[4])?;
     let unused = (ctx.unused_binding(), 16);
-    ctx.dispatch(
-        &CONV3D,
-        &[
-            ("WG_X", CONV3D_WG.0 as f64),
-            ("WG_Y", CONV3D_WG.1 as f64),
-            ("HAS_BIAS", bias.is_some() as u8 as f64),
-            ("RELU", p.act.is_relu() as u8 as f64),
-        ],
-        bytemuck::cast_slice(&params),
-        &[
-            x.binding(),
-            w.binding(),
-            bias.map_or(unused, |b| b.binding()),
-            y.binding(),
-        ],
-        [
-            cols.div_ceil(CONV3D_BLOCK.1 * CONV3D_WG.0),
-            (out[1] as u32).div_ceil(CONV3D_BLOCK.0 * CONV3D_WG.1),
-            out[0] as u32,
-        ],
-    )?;
+    let chunks = super::split_reduction(ctx, OP, cin, |c| conv3d_loop_trips(c, [kd, kh, kw]))?;
+    let last = chunks.len() - 1;
+    for (i, &(c_lo, c_hi)) in chunks.iter().enumerate() {
+        fields[18] = c_lo;
+        fields[19] = c_hi;
+        let params = fields
+            .iter()
+            .map(|&v| u32_of(OP, "a size parameter", v))
+            .collect::<Result<Vec<u32>>>()?;
+        // The bias once (first), the ReLU after the whole sum (last).
+        let bias = bias.filter(|_| i == 0);
+        ctx.dispatch(
+            &CONV3D,
+            &[
+                ("WG_X", CONV3D_WG.0 as f64),
+                ("WG_Y", CONV3D_WG.1 as f64),
+                ("HAS_BIAS", bias.is_some() as u8 as f64),
+                ("RELU", (p.act.is_relu() && i == last) as u8 as f64),
+                ("ACCUMULATE", (i > 0) as u8 as f64),
+            ],
+            bytemuck::cast_slice(&params),
+            &[
+                x.binding(),
+                w.binding(),
+                bias.map_or(unused, |b| b.binding()),
+                y.binding(),
+            ],
+            [
+                cols.div_ceil(CONV3D_BLOCK.1 * CONV3D_WG.0),
+                (out[1] as u32).div_ceil(CONV3D_BLOCK.0 * CONV3D_WG.1),
+                out[0] as u32,
+            ],
+        )?;
+    }
     ctx.add_flops(2 * (out.iter().product::<usize>() * (w.numel() / out[1])) as u64);
     Ok(y)
+}
+
+/// Loop iterations of one conv3d invocation summing `channels` input channels: both paths'
+/// loops over (channel, KD, KH, KW) count (lanes of one SIMD group may take either), plus
+/// the epilogue's 2 x 16 stores of 4 columns.
+fn conv3d_loop_trips(channels: usize, kernel: [usize; 3]) -> u64 {
+    let [kd, kh, kw] = kernel.map(|k| k as u64);
+    let path = super::nested_loop_trips(&[channels as u64, kd, kh, kw]);
+    let stores = 2 * CONV3D_BLOCK.0 as u64 * super::nested_loop_trips(&[4]);
+    2 * path + stores
 }
 
 /// FLOPs of a 3D conv (2 per multiply-add), for benchmarks.
@@ -213,6 +232,7 @@ pub fn max_pool3d(ctx: &Context, x: &GpuTensor, win: Window3d) -> Result<GpuTens
     const OP: &str = "max_pool3d";
     let out = max_pool3d_shape(x.shape(), win)?;
     let [_, _, d, h, w] = ncdhw(OP, "x", x.shape())?;
+    ctx.check_loop_trips(OP, super::nested_loop_trips(&win.kernel.map(|k| k as u64)))?;
     let y = GpuTensor::uninit(ctx, OP, &out)?;
     let params = [
         d,
@@ -265,6 +285,9 @@ pub fn layer_norm(ctx: &Context, x: &GpuTensor, eps: f64) -> Result<GpuTensor> {
     layer_norm_shape(x.shape(), eps)?;
     let n = x.shape()[0];
     let per = x.numel() / n;
+    // Three strided passes of 256 invocations and two 8-step tree reductions.
+    let pass = super::nested_loop_trips(&[per.div_ceil(256) as u64]);
+    ctx.check_loop_trips(OP, 3 * pass + 2 * super::nested_loop_trips(&[8]))?;
     let y = GpuTensor::uninit(ctx, OP, x.shape())?;
     let params = [
         u32_of(OP, "batch", n)?,
