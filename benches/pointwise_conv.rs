@@ -8,7 +8,7 @@ use std::time::Instant;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use mmgcn::HostTensor;
-use mmgcn::backend::{Backend, Cpu, Gpu};
+use mmgcn::backend::{Backend, Gpu, Reference};
 use mmgcn::device::{AdapterChoice, Context};
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::{Pointwise, pointwise_flops};
@@ -73,7 +73,7 @@ fn bench(c: &mut Criterion) {
         // The reference is direct f64 loops: time the smaller cases only.
         if cin * cout * t <= 256 * 512 * 30 {
             let started = Instant::now();
-            Cpu.pointwise_conv(&x, &w, Some(&b), None, p).unwrap();
+            Reference.pointwise_conv(&x, &w, Some(&b), None, p).unwrap();
             let secs = started.elapsed().as_secs_f64();
             eprintln!(
                 "reference: {cin}->{cout} over {t}x26: {:.2} GFLOP/s ({:.1} ms)",
@@ -81,7 +81,7 @@ fn bench(c: &mut Criterion) {
                 secs * 1e3
             );
             group.bench_function(format!("reference {cin}->{cout} T*V={t}*26"), |bch| {
-                bch.iter(|| Cpu.pointwise_conv(&x, &w, Some(&b), None, p).unwrap())
+                bch.iter(|| Reference.pointwise_conv(&x, &w, Some(&b), None, p).unwrap())
             });
         }
     }

@@ -1,30 +1,37 @@
-//! Whole-model forward on the chosen adapter and on the CPU reference: PGCN and TFGCN at
+//! Whole-model forward on every executor, side by side: the wgpu adapter (`gpu`), the native
+//! CPU executor (`cpu`), the f64 reference (`reference`) and, when asked, PyTorch CPU eager
+//! running the authors' code on the same weights and input (`torch`). PGCN and TFGCN at
 //! T = 120 and 360, N = 1 and 8; MMGCN in the paper's setting (T = 120, 4 frames of 480x640),
-//! with its FLOP count, GFLOP/s, the share of each block and the device memory it holds.
+//! with its FLOP count and, on the adapter, the share of each block and the memory it holds.
+//! It ends with one table: seconds per forward on each executor and the ratio to PyTorch.
 //!
 //! A full-width forward takes seconds on a CPU adapter and minutes on the reference, so this is
 //! a plain harness (criterion's ten-sample minimum would take hours there), with filters:
 //!
 //! ```text
 //! cargo bench --bench whole_model -- [--model pgcn,tfgcn,mmgcn] [--t 120,360] [--n 1,8]
-//!                                    [--backend gpu,cpu] [--runs 3] [--image 480x640]
+//!     [--backend gpu,cpu,reference,torch] [--runs 3] [--image 480x640] [--threads 2]
+//!     [--check all|ends|none] [--python PY --authors DIR]
 //! ```
 //!
-//! `--runs 0` times a single run without a warm-up (for the reference).
+//! `--runs 0` times a single run without a warm-up (for the reference). `torch` needs
+//! `--python` (an interpreter with torch and numpy) and `--authors` (a checkout of the authors'
+//! repository, xh20/GCN-HAU): `benches/pytorch/baseline.py` runs their model there with
+//! `--threads` intra-op threads; the CPU executor runs on as many (RAYON_NUM_THREADS style).
 //!
-//! Every shape timed on an adapter is first checked against the CPU reference on the bench's
-//! own input (`--check all`, the default: every window; `--check ends`: the first and the last
-//! window of the batch, for long runs; `--check none` skips it and says so on every line). A
-//! result beyond tolerance (relative error above 1e-3, or max abs above 1e-3 of the logit
-//! scale) stops the bench with exit code 1 before any time is printed: a fast wrong answer is
-//! not a timing. The error is printed beside each time.
+//! Every shape timed is first checked against the CPU reference on the bench's own input: the
+//! executor runs the whole batch, and `--check all` (the default) compares every window with
+//! the reference, `--check ends` the first and the last (for long runs; windows are
+//! independent), `--check none` skips it and says so on every line. A result beyond tolerance
+//! (relative error above 1e-3, or max abs above 1e-3 of the logit scale) stops the bench with
+//! exit code 1 before any time is printed: a fast wrong answer is not a timing. PyTorch's
+//! logits are checked the same way.
 //!
 //! PGCN / TFGCN weights are the full-width golden checkpoints in `MMGCN_FIXTURES` (default
 //! `../shared/fixtures`); without them the committed tiny ones (widths / 8) are used, and the
 //! output says so. MMGCN has no public full-width checkpoint: its weights are random, with the
 //! names and full-width shapes of the authors' model (the reduced fixture's shapes scaled back
-//! by 4, as its notes describe), BatchNorm at identity. Inputs are seeded random; every forward
-//! is one submission and one readback, after one untimed warm-up run.
+//! by 4, as its notes describe), BatchNorm at identity. Inputs are seeded random.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -32,14 +39,13 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use mmgcn::HostTensor;
-use mmgcn::backend::{Backend, Cpu, Gpu};
+use mmgcn::backend::{Backend, Cpu, Gpu, Reference};
 use mmgcn::device::{AdapterChoice, Context};
 use mmgcn::frames::sampled_frames;
 use mmgcn::graph::Graph;
 use mmgcn::model::{Mmgcn, Model, Taps};
 use mmgcn::weights::{WeightFile, save_f32};
-
-const REFERENCE: &str = "cpu reference";
+use mmgcn_reference::ErrorStats;
 
 struct Options {
     models: Vec<String>,
@@ -49,6 +55,9 @@ struct Options {
     runs: usize,
     image: (usize, usize),
     check: Check,
+    threads: usize,
+    python: Option<String>,
+    authors: Option<String>,
 }
 
 #[derive(Clone, Copy, PartialEq)]
@@ -73,10 +82,13 @@ fn options() -> Options {
         models: vec!["pgcn".into(), "tfgcn".into(), "mmgcn".into()],
         lengths: vec![120, 360],
         batches: vec![1, 8],
-        backends: vec!["gpu".into(), "cpu".into()],
+        backends: vec!["gpu".into(), "cpu".into(), "reference".into()],
         runs: 3,
         image: (480, 640),
         check: Check::All,
+        threads: rayon::current_num_threads(),
+        python: None,
+        authors: None,
     };
     let args: Vec<String> = std::env::args().skip(1).collect();
     let mut i = 0;
@@ -88,6 +100,9 @@ fn options() -> Options {
             "--n" => o.batches = list(&value, "n"),
             "--backend" => o.backends = list(&value, "backend"),
             "--runs" => o.runs = list::<usize>(&value, "runs")[0],
+            "--threads" => o.threads = list::<usize>(&value, "threads")[0],
+            "--python" => o.python = Some(value),
+            "--authors" => o.authors = Some(value),
             "--check" => {
                 o.check = match value.as_str() {
                     "all" => Check::All,
@@ -149,7 +164,7 @@ fn seeded(shape: &[usize], seed: u64, lo: f32, hi: f32) -> HostTensor {
 /// MMGCN at full width: the reduced fixture's names, every channel width times 4 except the
 /// fixed ones (3 coordinates / colours in, 14 classes, 26 nodes, kernel extents, and the
 /// CTR-GC relation width 8 of the first unit, which is 8 at any width), random values.
-fn full_width_mmgcn() -> Option<WeightFile> {
+fn full_width_mmgcn() -> Option<PathBuf> {
     let reduced = fixtures_dir().join("mmgcn_reduced_T90.weights.safetensors");
     let file = WeightFile::open(&reduced).ok()?;
     let mut tensors: BTreeMap<String, HostTensor> = BTreeMap::new();
@@ -199,7 +214,7 @@ fn full_width_mmgcn() -> Option<WeightFile> {
     let path = std::env::temp_dir().join("mmgcn_bench_full_width.safetensors");
     let refs: Vec<(&str, &HostTensor)> = tensors.iter().map(|(k, v)| (k.as_str(), v)).collect();
     save_f32(&path, &refs, &BTreeMap::new()).ok()?;
-    WeightFile::open(&path).ok()
+    Some(path)
 }
 
 fn motion(n: usize, t: usize) -> HostTensor {
@@ -217,49 +232,6 @@ fn windows(x: &HostTensor, idx: &[usize]) -> HostTensor {
         .flat_map(|&i| x.data()[i * per..(i + 1) * per].iter().copied())
         .collect();
     HostTensor::new(shape, data)
-}
-
-/// Runs the model on `b` and on the reference for the windows `o.check` asks for, and stops
-/// the bench (exit 1) when they disagree. Returns what to print beside the time.
-fn verify<B: Backend>(
-    b: &B,
-    model: &Model<B>,
-    file: &WeightFile,
-    o: &Options,
-    x: &HostTensor,
-    image: Option<&HostTensor>,
-    what: &str,
-) -> String {
-    let n = x.shape()[0];
-    let idx: Vec<usize> = match o.check {
-        Check::None => return "NOT CHECKED (--check none)".into(),
-        Check::All => (0..n).collect(),
-        Check::Ends if n > 1 => vec![0, n - 1],
-        Check::Ends => vec![0],
-    };
-    let (xs, is) = (windows(x, &idx), image.map(|i| windows(i, &idx)));
-    let got = model.run(b, &xs, is.as_ref()).expect("forward");
-    let want = Model::load(file, &Cpu, &Graph::bimacs(), None)
-        .and_then(|m| m.run(&Cpu, &xs, is.as_ref()))
-        .expect("reference forward");
-    let e = mmgcn_reference::ErrorStats::between(got.data(), want.data());
-    let scale = want.data().iter().fold(0f32, |m, v| m.max(v.abs())) as f64;
-    let checked = if idx.len() == n {
-        "all windows".to_string()
-    } else {
-        format!("windows {idx:?}")
-    };
-    if !(e.rel <= 1e-3 && e.max_abs <= 1e-3 * scale.max(1e-6)) {
-        eprintln!(
-            "{what}: WRONG against the CPU reference ({checked}): {e}, logit scale {scale:.3e}; \
-             no timing is reported for a wrong answer"
-        );
-        std::process::exit(1);
-    }
-    format!(
-        "vs reference ({checked}): max abs {:.2e}, rel {:.2e}",
-        e.max_abs, e.rel
-    )
 }
 
 /// (median, best, warm-up) seconds; `runs` = 0 times the one run there is (no warm-up: for
@@ -282,104 +254,302 @@ fn time_runs(runs: usize, mut f: impl FnMut()) -> (f64, f64, f64) {
     (times[times.len() / 2], times[0], warm)
 }
 
-fn bench<B: Backend>(b: &B, file: &WeightFile, o: &Options, label: &str, model: &str) {
-    let m = Model::load(file, b, &Graph::bimacs(), None).expect("load");
-    for &t in &o.lengths {
-        for &n in &o.batches {
-            let x = motion(n, t);
-            let checked = if label == REFERENCE {
-                "the reference itself".to_string()
-            } else {
-                verify(
-                    b,
-                    &m,
-                    file,
-                    o,
-                    &x,
-                    None,
-                    &format!("{model} {label} T {t} N {n}"),
-                )
-            };
-            let (median, best, warm) = time_runs(o.runs, || {
-                m.run(b, &x, None).expect("forward");
-            });
-            println!(
-                "{model:<6} {label:<36} T {t:>4} N {n:>2}: median {median:>9.4} s (best {best:.4} s, \
-                 {} runs, warm-up {warm:.3} s), {:>8.2} windows/s; {checked}",
-                o.runs,
-                n as f64 / median
-            );
-        }
+/// The windows `--check` compares, for a batch of `n`.
+fn checked_windows(check: Check, n: usize) -> Vec<usize> {
+    match check {
+        Check::None => Vec::new(),
+        Check::All => (0..n).collect(),
+        Check::Ends if n > 1 => vec![0, n - 1],
+        Check::Ends => vec![0],
     }
 }
 
-/// MMGCN in the paper's setting: per-window time, FLOPs, block shares, memory.
-fn bench_mmgcn<B: Backend>(
-    b: &B,
-    ctx: Option<&Context>,
-    file: &WeightFile,
-    o: &Options,
-    label: &str,
-) {
-    let model = Model::load(file, b, &Graph::bimacs(), None).expect("load");
-    let Model::Mmgcn(m) = &model else {
-        unreachable!()
-    };
-    let weights_bytes = ctx.map(|c| c.stats().pool.allocated_bytes);
-    let (h, w) = o.image;
-    for &t in &o.lengths {
-        for &n in &o.batches {
+/// One bench cell: its input, and the reference's logits for the checked windows.
+struct Cell {
+    t: usize,
+    n: usize,
+    x: HostTensor,
+    image: Option<HostTensor>,
+    idx: Vec<usize>,
+    want: Option<HostTensor>,
+}
+
+impl Cell {
+    fn new(file: &WeightFile, model: &str, o: &Options, t: usize, n: usize) -> Self {
+        let x = motion(n, t);
+        let image = (model == "mmgcn").then(|| {
             let frames = sampled_frames(t).len().max(1);
-            let x = motion(n, t);
-            let image = seeded(&[n, 3, frames, h, w], 7, 0.0, 1.0);
-            let checked = if label == REFERENCE {
-                "the reference itself".to_string()
-            } else {
-                verify(
-                    b,
-                    &model,
-                    file,
-                    o,
-                    &x,
-                    Some(&image),
-                    &format!("mmgcn {label} T {t} N {n}"),
-                )
-            };
-            let flops0 = ctx.map(|c| c.stats().flops);
-            let (median, best, warm) = time_runs(o.runs, || {
-                model.run(b, &x, Some(&image)).expect("forward");
-            });
-            let flops = match (ctx, flops0) {
-                (Some(c), Some(f0)) => {
-                    (c.stats().flops - f0) as f64 / (o.runs + usize::from(o.runs > 0)) as f64
-                }
-                _ => 0.0,
-            };
-            print!(
-                "mmgcn  {label:<36} T {t:>4} N {n:>2}, {frames} frames {h}x{w}: median \
-                 {median:.3} s (best {best:.3} s, {} runs, warm-up {warm:.2} s), {:.3} windows/s",
-                o.runs,
-                n as f64 / median
+            seeded(&[n, 3, frames, o.image.0, o.image.1], 7, 0.0, 1.0)
+        });
+        let idx = checked_windows(o.check, n);
+        let want = (!idx.is_empty()).then(|| {
+            let m = Model::load(file, &Reference, &Graph::bimacs(), None).expect("load");
+            let xs = windows(&x, &idx);
+            let is = image.as_ref().map(|i| windows(i, &idx));
+            m.run(&Reference, &xs, is.as_ref())
+                .expect("reference forward")
+        });
+        Self {
+            t,
+            n,
+            x,
+            image,
+            idx,
+            want,
+        }
+    }
+
+    /// Compares an executor's logits for the whole batch with the reference's for the
+    /// checked windows; exits 1 when they part. Returns what to print beside the time.
+    fn verify(&self, what: &str, got: &HostTensor) -> String {
+        let Some(want) = &self.want else {
+            return "NOT CHECKED (--check none)".into();
+        };
+        let got = windows(got, &self.idx);
+        let e = ErrorStats::between(got.data(), want.data());
+        let scale = want.data().iter().fold(0f32, |m, v| m.max(v.abs())) as f64;
+        let checked = if self.idx.len() == self.n {
+            "all windows".to_string()
+        } else {
+            format!("windows {:?}", self.idx)
+        };
+        if !(e.rel <= 1e-3 && e.max_abs <= 1e-3 * scale.max(1e-6)) {
+            eprintln!(
+                "{what}: WRONG against the CPU reference ({checked}): {e}, logit scale \
+                 {scale:.3e}; no timing is reported for a wrong answer"
             );
-            if flops > 0.0 {
-                print!(
-                    ", {:.1} GFLOP per forward ({:.2} per window), {:.2} GFLOP/s",
-                    flops / 1e9,
-                    flops / 1e9 / n as f64,
-                    flops / 1e9 / median
-                );
+            std::process::exit(1);
+        }
+        format!(
+            "vs reference ({checked}): max abs {:.2e}, rel {:.2e}",
+            e.max_abs, e.rel
+        )
+    }
+}
+
+/// Times `model` on `b` at one cell after checking it; returns the median seconds.
+fn bench_cell<B: Backend>(b: &B, model: &Model<B>, cell: &Cell, o: &Options, what: &str) -> f64 {
+    let run = || model.run(b, &cell.x, cell.image.as_ref()).expect("forward");
+    let checked = if what.contains("reference") {
+        "the reference itself".to_string()
+    } else {
+        cell.verify(what, &run())
+    };
+    let (median, best, warm) = time_runs(o.runs, || {
+        run();
+    });
+    println!(
+        "{what:<44} T {:>4} N {:>2}: median {median:>9.4} s (best {best:.4} s, {} runs, \
+         warm-up {warm:.3} s), {:>8.2} windows/s; {checked}",
+        cell.t,
+        cell.n,
+        o.runs,
+        cell.n as f64 / median
+    );
+    median
+}
+
+/// PyTorch on the same weights and input, through benches/pytorch/baseline.py.
+fn bench_torch(weights: &Path, model: &str, cell: &Cell, o: &Options) -> Option<f64> {
+    let (Some(python), Some(authors)) = (&o.python, &o.authors) else {
+        println!("torch: skipped (needs --python and --authors)");
+        return None;
+    };
+    let dir = std::env::temp_dir();
+    let input = dir.join("mmgcn_bench_torch_input.safetensors");
+    let logits = dir.join("mmgcn_bench_torch_logits.safetensors");
+    let mut tensors = vec![("motion", &cell.x)];
+    if let Some(i) = &cell.image {
+        tensors.push(("image", i));
+    }
+    save_f32(&input, &tensors, &BTreeMap::new()).expect("write the torch input");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/pytorch/baseline.py");
+    let out = std::process::Command::new(python)
+        .arg(&script)
+        .args(["--model", model, "--authors", authors])
+        .arg("--weights")
+        .arg(weights)
+        .arg("--input")
+        .arg(&input)
+        .arg("--logits")
+        .arg(&logits)
+        .args([
+            "--threads",
+            &o.threads.to_string(),
+            "--runs",
+            &o.runs.max(1).to_string(),
+        ])
+        .output()
+        .expect("run the PyTorch baseline");
+    if !out.status.success() {
+        eprintln!("torch: {}", String::from_utf8_lossy(&out.stderr));
+        std::process::exit(1);
+    }
+    let report: serde_json::Value =
+        serde_json::from_slice(&out.stdout).expect("the baseline's JSON");
+    let got = WeightFile::open(&logits).expect("the baseline's logits");
+    let what = format!(
+        "{model} torch {} eager, {} threads",
+        report["torch"], report["threads"]
+    );
+    let checked = cell.verify(&what, &got.get("logits").expect("logits").tensor);
+    let median = report["median"].as_f64().expect("median");
+    println!(
+        "{what:<44} T {:>4} N {:>2}: median {median:>9.4} s (best {:.4} s), {:>8.2} windows/s; \
+         {checked}",
+        cell.t,
+        cell.n,
+        report["best"].as_f64().unwrap_or(median),
+        cell.n as f64 / median
+    );
+    Some(median)
+}
+
+/// MMGCN on the adapter: FLOPs, memory and where the time goes.
+fn mmgcn_details(gpu: &Gpu, model: &Model<Gpu>, cell: &Cell, weights_bytes: u64) {
+    let ctx = gpu.context();
+    let Model::Mmgcn(m) = model else { return };
+    let Some(image) = &cell.image else { return };
+    let f0 = ctx.stats().flops;
+    model.run(gpu, &cell.x, Some(image)).expect("forward");
+    let flops = (ctx.stats().flops - f0) as f64;
+    println!(
+        "       {:.1} GFLOP per forward ({:.2} per window); device memory: weights {:.1} MiB, \
+         forward plan {:.1} MiB",
+        flops / 1e9,
+        flops / 1e9 / cell.n as f64,
+        weights_bytes as f64 / 1048576.0,
+        (ctx.stats().pool.allocated_bytes - weights_bytes) as f64 / 1048576.0
+    );
+    blocks(gpu, ctx, m, &cell.x, image);
+}
+
+/// Opens the executor named `name` and times every cell on it; `(cell index, seconds)`.
+fn run_backend(
+    name: &str,
+    file: &WeightFile,
+    model: &str,
+    cells: &[Cell],
+    o: &Options,
+) -> Vec<f64> {
+    fn all<B: Backend>(
+        b: &B,
+        file: &WeightFile,
+        cells: &[Cell],
+        o: &Options,
+        what: &str,
+    ) -> Vec<f64> {
+        let m = Model::load(file, b, &Graph::bimacs(), None).expect("load");
+        cells
+            .iter()
+            .map(|c| bench_cell(b, &m, c, o, what))
+            .collect()
+    }
+    match name {
+        "gpu" => {
+            let ctx = Arc::new(Context::from_env_or(AdapterChoice::Auto).expect("an adapter"));
+            let gpu = Gpu::new(Arc::clone(&ctx));
+            let what = format!("{model} {}", ctx.adapter().name);
+            let m = Model::load(file, &gpu, &Graph::bimacs(), None).expect("load");
+            let weights_bytes = ctx.stats().pool.allocated_bytes;
+            cells
+                .iter()
+                .map(|c| {
+                    let s = bench_cell(&gpu, &m, c, o, &what);
+                    if model == "mmgcn" {
+                        mmgcn_details(&gpu, &m, c, weights_bytes);
+                    }
+                    s
+                })
+                .collect()
+        }
+        "cpu" => {
+            let cpu = Cpu::with_threads(o.threads).expect("threads");
+            all(
+                &cpu,
+                file,
+                cells,
+                o,
+                &format!("{model} cpu ({} threads)", o.threads),
+            )
+        }
+        "reference" => all(
+            &Reference,
+            file,
+            cells,
+            o,
+            &format!("{model} cpu reference"),
+        ),
+        other => panic!("--backend: `{other}` is none of gpu, cpu, reference, torch"),
+    }
+}
+
+fn main() {
+    let o = options();
+    let mut table: Vec<(String, usize, usize, BTreeMap<String, f64>)> = Vec::new();
+    for model in &o.models {
+        let (path, what) = if model == "mmgcn" {
+            match full_width_mmgcn() {
+                Some(p) => (p, "random weights at the authors' full width".to_string()),
+                None => {
+                    println!("mmgcn: skipped (no mmgcn_reduced_T90 fixture to take names from)");
+                    continue;
+                }
             }
-            println!("; {checked}");
-            if let (Some(c), Some(wb)) = (ctx, weights_bytes) {
-                let held = c.stats().pool.allocated_bytes;
-                println!(
-                    "       device memory: weights {:.1} MiB, forward plan {:.1} MiB",
-                    wb as f64 / 1048576.0,
-                    (held - wb) as f64 / 1048576.0
-                );
-                blocks(b, c, m, &x, &image);
+        } else {
+            let (path, what) = weights(model);
+            let said = format!("{} ({what})", path.display());
+            (path, said)
+        };
+        let file = WeightFile::open(&path).expect("weights");
+        println!("{model}: {what}");
+        let mut cells = Vec::new();
+        for &t in &o.lengths {
+            for &n in &o.batches {
+                cells.push(Cell::new(&file, model, &o, t, n));
             }
         }
+        let mut rows: Vec<BTreeMap<String, f64>> = vec![BTreeMap::new(); cells.len()];
+        for backend in &o.backends {
+            if backend == "torch" {
+                for (row, cell) in rows.iter_mut().zip(&cells) {
+                    if let Some(s) = bench_torch(&path, model, cell, &o) {
+                        row.insert("torch".into(), s);
+                    }
+                }
+                continue;
+            }
+            let times = run_backend(backend, &file, model, &cells, &o);
+            for (row, s) in rows.iter_mut().zip(times) {
+                row.insert(backend.clone(), s);
+            }
+        }
+        for (cell, row) in cells.iter().zip(rows) {
+            table.push((model.clone(), cell.t, cell.n, row));
+        }
+    }
+    print_table(&o, &table);
+}
+
+/// The closing table: seconds per forward per executor, and each one's ratio to PyTorch.
+fn print_table(o: &Options, table: &[(String, usize, usize, BTreeMap<String, f64>)]) {
+    println!("\n| model | T | N | {} |", o.backends.join(" | "));
+    println!("|---|---|---|{}", "---|".repeat(o.backends.len()));
+    for (model, t, n, row) in table {
+        let torch = row.get("torch").copied();
+        let cells: Vec<String> = o
+            .backends
+            .iter()
+            .map(|b| match (row.get(b), torch) {
+                (Some(s), Some(p)) if b != "torch" => format!("{s:.4} s ({:.2}x)", s / p),
+                (Some(s), _) => format!("{s:.4} s"),
+                (None, _) => "-".into(),
+            })
+            .collect();
+        println!("| {model} | {t} | {n} | {} |", cells.join(" | "));
+    }
+    if o.backends.iter().any(|b| b == "torch") {
+        println!("(x: time / PyTorch's time on the same input; below 1 is faster than PyTorch)");
     }
 }
 
@@ -432,44 +602,4 @@ fn blocks<B: Backend>(b: &B, ctx: &Context, m: &Mmgcn<B>, x: &HostTensor, image:
         .map(|(n, s)| format!("{n} {:.1}%", 100.0 * s / total))
         .collect();
     println!("       blocks (each waited for): {}", parts.join(", "));
-}
-
-fn main() {
-    let o = options();
-    for model in &o.models {
-        let (file, what) = if model == "mmgcn" {
-            match full_width_mmgcn() {
-                Some(f) => (f, "random weights at the authors' full width".to_string()),
-                None => {
-                    println!("mmgcn: skipped (no mmgcn_reduced_T90 fixture to take names from)");
-                    continue;
-                }
-            }
-        } else {
-            let (path, what) = weights(model);
-            (
-                WeightFile::open(&path).expect("weights"),
-                format!("{} ({what})", path.display()),
-            )
-        };
-        println!("{model}: {what}");
-        for backend in &o.backends {
-            match backend.as_str() {
-                "gpu" => {
-                    let ctx =
-                        Arc::new(Context::from_env_or(AdapterChoice::Auto).expect("an adapter"));
-                    let label = ctx.adapter().name.clone();
-                    let gpu = Gpu::new(Arc::clone(&ctx));
-                    if model == "mmgcn" {
-                        bench_mmgcn(&gpu, Some(&ctx), &file, &o, &label);
-                    } else {
-                        bench(&gpu, &file, &o, &label, model);
-                    }
-                }
-                "cpu" if model == "mmgcn" => bench_mmgcn(&Cpu, None, &file, &o, REFERENCE),
-                "cpu" => bench(&Cpu, &file, &o, REFERENCE, model),
-                other => panic!("--backend: `{other}` is neither gpu nor cpu"),
-            }
-        }
-    }
 }

@@ -4,7 +4,7 @@
 mod common;
 
 use common::{gpu, random, rng};
-use mmgcn::backend::{Backend, Cpu};
+use mmgcn::backend::Backend;
 use mmgcn::device::{AdapterChoice, Context};
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::{Pointwise, Temporal};
@@ -97,16 +97,7 @@ fn check_shape_errors<B: Backend>(b: &B) {
     );
 }
 
-#[test]
-fn cpu_refuses_bad_shapes_with_named_errors() {
-    check_shape_errors(&Cpu);
-}
-
-#[test]
-fn gpu_refuses_bad_shapes_with_named_errors() {
-    let Some(g) = gpu() else { return };
-    check_shape_errors(&g);
-}
+per_executor!(reference; check_shape_errors);
 
 #[test]
 fn tensors_beyond_the_storage_binding_limit_are_refused() {

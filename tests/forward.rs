@@ -9,7 +9,7 @@ use std::sync::Arc;
 
 use common::fixtures::{RATIO, tiny};
 use common::{gpu, in_ci, random, rng};
-use mmgcn::backend::{Backend, Cpu, Gpu};
+use mmgcn::backend::{Backend, Gpu, Reference};
 use mmgcn::device::{AdapterChoice, Context};
 use mmgcn::graph::Graph;
 use mmgcn::model::debug::{Tolerance, compare_backends, compare_models};
@@ -33,49 +33,58 @@ fn motion(seed: u64, n: usize, t: usize) -> HostTensor {
     random(&mut rng(seed), &[n, 3, t, 26, 1], 1.0)
 }
 
-#[test]
-fn later_forwards_at_a_shape_allocate_nothing() {
-    let Some(g) = own_gpu() else { return };
+/// An executor of its own for the allocation count: the shared ones' counters move with
+/// other tests.
+fn later_forwards_at_a_shape_allocate_nothing<B: Backend>(_: &B, own: B) {
+    let g = &own;
     let f = tiny(TFGCN);
-    let model = Model::load(&f.weights, &g, &Graph::bimacs(), None).unwrap();
-    let ctx = g.context();
-    let allocations = || ctx.stats().pool.allocations;
+    let model = Model::load(&f.weights, g, &Graph::bimacs(), None).unwrap();
+    let allocations = || g.buffer_stats().expect("a pooling executor").allocations;
     let loaded = allocations();
     let (a, b) = (motion(1, 2, 23), motion(2, 1, 41));
-    let first = model.run(&g, &a, None).unwrap();
+    let first = model.run(g, &a, None).unwrap();
     let after_first = allocations();
     assert!(after_first > loaded, "the first forward plans its buffers");
     for _ in 0..2 {
-        let again = model.run(&g, &a, None).unwrap();
+        let again = model.run(g, &a, None).unwrap();
         assert_eq!(again.data(), first.data(), "same input, same logits");
     }
     assert_eq!(allocations(), after_first, "repeat forwards at (2, 23)");
     // Another shape may need more, and going back to the first needs none.
-    model.run(&g, &b, None).unwrap();
+    model.run(g, &b, None).unwrap();
     let after_b = allocations();
-    model.run(&g, &b, None).unwrap();
-    model.run(&g, &a, None).unwrap();
+    model.run(g, &b, None).unwrap();
+    model.run(g, &a, None).unwrap();
     assert_eq!(allocations(), after_b, "forwards at shapes seen before");
-    let held = ctx.stats().pool;
-    eprintln!(
-        "pool: {} buffers, {} bytes, {} reuses",
-        held.allocations, held.allocated_bytes, held.reuses
+    eprintln!("{}: {:?}", g.describe(), g.buffer_stats());
+}
+
+#[test]
+fn later_forwards_at_a_shape_allocate_nothing_on_the_gpu() {
+    if let (Some(shared), Some(own)) = (gpu(), own_gpu()) {
+        later_forwards_at_a_shape_allocate_nothing(&shared, own);
+    }
+}
+
+#[test]
+fn later_forwards_at_a_shape_allocate_nothing_on_the_cpu() {
+    later_forwards_at_a_shape_allocate_nothing(
+        &mmgcn::backend::Cpu::new(),
+        mmgcn::backend::Cpu::new(),
     );
 }
 
 /// Any N and T, not just the fixtures': the adapter against the reference on random windows.
-#[test]
-fn any_batch_and_length_matches_the_reference() {
-    let Some(g) = gpu() else { return };
+fn any_batch_and_length_matches_the_reference<B: Backend>(g: &B) {
     let graph = Graph::bimacs();
     for (case, n, t) in [(PGCN, 3, 31), (TFGCN, 1, 17), (TFGCN, 2, 50)] {
         let f = tiny(case);
-        let on_gpu = Model::load(&f.weights, &g, &graph, None).unwrap();
-        let on_cpu = Model::load(&f.weights, &Cpu, &graph, None).unwrap();
+        let on_gpu = Model::load(&f.weights, g, &graph, None).unwrap();
+        let on_cpu = Model::load(&f.weights, &Reference, &graph, None).unwrap();
         let x = motion(n as u64 * 100 + t as u64, n, t);
         let (got, want) = (
-            on_gpu.run(&g, &x, None).unwrap(),
-            on_cpu.run(&Cpu, &x, None).unwrap(),
+            on_gpu.run(g, &x, None).unwrap(),
+            on_cpu.run(&Reference, &x, None).unwrap(),
         );
         assert_eq!(got.shape(), &[n, 14, t]);
         let e = ErrorStats::between(got.data(), want.data());
@@ -89,16 +98,14 @@ fn any_batch_and_length_matches_the_reference() {
     }
 }
 
-#[test]
-fn debug_mode_agrees_on_a_good_model() {
-    let Some(g) = gpu() else { return };
+fn debug_mode_agrees_on_a_good_model<B: Backend>(g: &B) {
     let f = tiny(PGCN);
     let cmp = compare_backends(
         &f.weights,
         &Graph::bimacs(),
         (f.tensor("motion"), None),
-        &g,
-        &Cpu,
+        g,
+        &Reference,
         Tolerance::default(),
     )
     .unwrap();
@@ -136,10 +143,10 @@ fn debug_mode_names_the_first_layer_that_differs() {
         &dir.join("l5.safetensors"),
     );
     let a = Model::load(&f.weights, &g, &graph, None).unwrap();
-    let b = Model::load(&broken, &Cpu, &graph, None).unwrap();
+    let b = Model::load(&broken, &Reference, &graph, None).unwrap();
     let cmp = compare_models(
         (&a, &g),
-        (&b, &Cpu),
+        (&b, &Reference),
         (f.tensor("motion"), None),
         Tolerance::default(),
     )
@@ -162,9 +169,9 @@ fn debug_mode_names_the_first_layer_that_differs() {
 fn bad_input_and_the_wrong_model_are_refused() {
     let f = tiny(TFGCN);
     let graph = Graph::bimacs();
-    let model = Model::load(&f.weights, &Cpu, &graph, None).unwrap();
+    let model = Model::load(&f.weights, &Reference, &graph, None).unwrap();
     assert_eq!(model.kind(), ModelKind::Tfgcn);
-    let err = |x: &HostTensor| model.run(&Cpu, x, None).unwrap_err().to_string();
+    let err = |x: &HostTensor| model.run(&Reference, x, None).unwrap_err().to_string();
     let m = err(&random(&mut rng(5), &[1, 3, 10, 25, 1], 1.0));
     assert!(m.contains("25 nodes"), "{m}");
     let m = err(&random(&mut rng(5), &[3, 10, 26, 1], 1.0));
@@ -176,28 +183,28 @@ fn bad_input_and_the_wrong_model_are_refused() {
     let m = err(&x);
     assert!(m.contains("frame 3, node 20") && m.contains("inf"), "{m}");
 
-    let e = Model::load(&f.weights, &Cpu, &graph, Some(ModelKind::Pgcn)).unwrap_err();
+    let e = Model::load(&f.weights, &Reference, &graph, Some(ModelKind::Pgcn)).unwrap_err();
     let m = e.to_string();
     assert!(m.contains("TFGCN") && m.contains("PGCN"), "{m}");
     // Images for a motion-only model, and none for MMGCN.
     let image = HostTensor::from_fn([1, 3, 1, 8, 8], |i| (i % 5) as f32 / 5.0);
     let m = model
-        .run(&Cpu, &motion(7, 1, 12), Some(&image))
+        .run(&Reference, &motion(7, 1, 12), Some(&image))
         .unwrap_err()
         .to_string();
     assert!(m.contains("TFGCN takes motion only"), "{m}");
     let mm = tiny("mmgcn_tiny_T27");
-    let mmgcn = Model::load(&mm.weights, &Cpu, &graph, None).unwrap();
+    let mmgcn = Model::load(&mm.weights, &Reference, &graph, None).unwrap();
     assert!(mmgcn.takes_images());
     let m = mmgcn
-        .run(&Cpu, &motion(8, 1, 40), None)
+        .run(&Reference, &motion(8, 1, 40), None)
         .unwrap_err()
         .to_string();
     assert!(m.contains("MMGCN needs camera frames"), "{m}");
     // More frames than T: the refinement's upsampling from Ti to T has no meaning.
     let too_many = HostTensor::from_fn([1, 3, 41, 96, 128], |i| (i % 7) as f32 / 7.0);
     let m = mmgcn
-        .run(&Cpu, &motion(8, 1, 40), Some(&too_many))
+        .run(&Reference, &motion(8, 1, 40), Some(&too_many))
         .unwrap_err()
         .to_string();
     assert!(
@@ -206,7 +213,7 @@ fn bad_input_and_the_wrong_model_are_refused() {
     );
     let two_windows = HostTensor::from_fn([2, 3, 2, 96, 128], |i| (i % 7) as f32 / 7.0);
     let m = mmgcn
-        .run(&Cpu, &motion(8, 1, 40), Some(&two_windows))
+        .run(&Reference, &motion(8, 1, 40), Some(&two_windows))
         .unwrap_err()
         .to_string();
     assert!(m.contains("2 windows of frames for 1"), "{m}");
@@ -228,7 +235,7 @@ fn forward_command_writes_golden_logits() {
     std::fs::create_dir_all(&dir).unwrap();
     let f = tiny(PGCN);
     let out = dir.join("logits.safetensors");
-    for device in ["cpu", "fallback"] {
+    for device in ["reference", "cpu", "fallback"] {
         if device == "fallback" && gpu().is_none() {
             continue;
         }
@@ -252,9 +259,10 @@ fn forward_command_writes_golden_logits() {
             stdout.contains("first forward") && stdout.contains("PGCN"),
             "{stdout}"
         );
-        if device == "fallback" {
+        // Both pooling executors say what they hold and that later forwards allocate nothing.
+        if device != "reference" {
             assert!(
-                stdout.contains("device memory") && stdout.contains("after it: 0"),
+                stdout.contains("memory: weights") && stdout.contains("after it: 0"),
                 "{stdout}"
             );
         }
@@ -430,3 +438,8 @@ fn forward_command_takes_mmgcn_frames_from_files() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+per_executor!(
+    any_batch_and_length_matches_the_reference,
+    debug_mode_agrees_on_a_good_model
+);

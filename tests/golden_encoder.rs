@@ -1,5 +1,6 @@
 //! The PGCN and TFGCN encoders against the golden fixtures (the authors' PyTorch code in
-//! float64), layer by layer, on the GPU backend (the test adapter) and on the CPU reference.
+//! float64), layer by layer, on every executor (the test adapter, the native CPU executor and the
+//! reference).
 //!
 //! Tolerance, per stored tensor: max-abs error vs the float64 reference at most 4x PyTorch's
 //! own float32 error on the same case ([`Fixture::check`]).
@@ -7,8 +8,7 @@
 mod common;
 
 use common::fixtures::{self, Fixture};
-use common::gpu;
-use mmgcn::backend::{Backend, Cpu};
+use mmgcn::backend::Backend;
 use mmgcn::graph::Graph;
 use mmgcn::model::{MotionEncoder, Taps};
 
@@ -31,64 +31,44 @@ fn check_encoder<B: Backend>(b: &B, f: &Fixture) {
     eprintln!("{} {}: worst ratio {worst:.3}", f.name, b.describe());
 }
 
-#[test]
-fn tiny_pgcn_encoder_matches_golden_on_both_backends() {
-    let f = fixtures::tiny("pgcn_tiny_T26");
-    check_encoder(&Cpu, &f);
-    if let Some(g) = gpu() {
-        check_encoder(&g, &f);
-    }
+fn tiny_pgcn_encoder_matches_golden<B: Backend>(b: &B) {
+    check_encoder(b, &fixtures::tiny("pgcn_tiny_T26"));
 }
 
-#[test]
-fn tiny_tfgcn_encoder_matches_golden_on_both_backends() {
-    let f = fixtures::tiny("tfgcn_tiny_T23");
-    check_encoder(&Cpu, &f);
-    if let Some(g) = gpu() {
-        check_encoder(&g, &f);
-    }
+fn tiny_tfgcn_encoder_matches_golden<B: Backend>(b: &B) {
+    check_encoder(b, &fixtures::tiny("tfgcn_tiny_T23"));
 }
 
-#[test]
-fn tiny_mmgcn_motion_encoder_matches_golden_on_both_backends() {
-    let f = fixtures::tiny("mmgcn_tiny_T27");
-    check_encoder(&Cpu, &f);
-    if let Some(g) = gpu() {
-        check_encoder(&g, &f);
-    }
+fn tiny_mmgcn_motion_encoder_matches_golden<B: Backend>(b: &B) {
+    check_encoder(b, &fixtures::tiny("mmgcn_tiny_T27"));
 }
 
 /// Full width (f16 weights, T = 64, N = 2), read from `MMGCN_FIXTURES`.
-#[test]
-fn full_pgcn_encoder_matches_golden_on_both_backends() {
-    let Some(f) = fixtures::full("pgcn_full_T64") else {
-        return;
-    };
-    check_encoder(&Cpu, &f);
-    if let Some(g) = gpu() {
-        check_encoder(&g, &f);
+fn full_pgcn_encoder_matches_golden<B: Backend>(b: &B) {
+    if let Some(f) = fixtures::full("pgcn_full_T64") {
+        check_encoder(b, &f);
     }
 }
 
-#[test]
-fn full_tfgcn_encoder_matches_golden_on_both_backends() {
-    let Some(f) = fixtures::full("tfgcn_full_T64") else {
-        return;
-    };
-    check_encoder(&Cpu, &f);
-    if let Some(g) = gpu() {
-        check_encoder(&g, &f);
+fn full_tfgcn_encoder_matches_golden<B: Backend>(b: &B) {
+    if let Some(f) = fixtures::full("tfgcn_full_T64") {
+        check_encoder(b, &f);
     }
 }
 
 /// MMGCN's motion encoder at widths / 4, T = 90 (strided layers 45, 23).
-#[test]
-fn reduced_mmgcn_motion_encoder_matches_golden_on_both_backends() {
-    let Some(f) = fixtures::full("mmgcn_reduced_T90") else {
-        return;
-    };
-    check_encoder(&Cpu, &f);
-    if let Some(g) = gpu() {
-        check_encoder(&g, &f);
+fn reduced_mmgcn_motion_encoder_matches_golden<B: Backend>(b: &B) {
+    if let Some(f) = fixtures::full("mmgcn_reduced_T90") {
+        check_encoder(b, &f);
     }
 }
+
+per_executor!(
+    reference;
+    tiny_pgcn_encoder_matches_golden,
+    tiny_tfgcn_encoder_matches_golden,
+    tiny_mmgcn_motion_encoder_matches_golden,
+    full_pgcn_encoder_matches_golden,
+    full_tfgcn_encoder_matches_golden,
+    reduced_mmgcn_motion_encoder_matches_golden,
+);

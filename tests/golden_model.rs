@@ -1,12 +1,12 @@
 //! Whole models against the golden fixtures (the authors' PyTorch code in float64): logits
-//! and every stored activation, on the GPU backend (the test adapter) and the CPU reference.
+//! and every stored activation, on every executor (the test adapter, the native CPU executor
+//! and the reference).
 //! Tolerance per tensor: max-abs error at most 4x PyTorch's own float32 error on the case.
 
 mod common;
 
 use common::fixtures::{self, Fixture};
-use common::gpu;
-use mmgcn::backend::{Backend, Cpu};
+use mmgcn::backend::Backend;
 use mmgcn::graph::Graph;
 use mmgcn::model::{Model, ModelKind, Taps};
 
@@ -51,45 +51,42 @@ fn check<B: Backend>(b: &B, f: &Fixture, kind: ModelKind) -> f64 {
     worst
 }
 
-fn both(f: &Fixture, kind: ModelKind) {
-    check(&Cpu, f, kind);
-    if let Some(g) = gpu() {
-        check(&g, f, kind);
-    }
+fn tiny_tfgcn_matches_golden<B: Backend>(b: &B) {
+    check(b, &fixtures::tiny("tfgcn_tiny_T23"), ModelKind::Tfgcn);
 }
 
-#[test]
-fn tiny_tfgcn_matches_golden_on_both_backends() {
-    both(&fixtures::tiny("tfgcn_tiny_T23"), ModelKind::Tfgcn);
-}
-
-#[test]
-fn full_tfgcn_matches_golden_on_both_backends() {
+fn full_tfgcn_matches_golden<B: Backend>(b: &B) {
     if let Some(f) = fixtures::full("tfgcn_full_T64") {
-        both(&f, ModelKind::Tfgcn);
+        check(b, &f, ModelKind::Tfgcn);
     }
 }
 
-#[test]
-fn tiny_pgcn_matches_golden_on_both_backends() {
-    both(&fixtures::tiny("pgcn_tiny_T26"), ModelKind::Pgcn);
+fn tiny_pgcn_matches_golden<B: Backend>(b: &B) {
+    check(b, &fixtures::tiny("pgcn_tiny_T26"), ModelKind::Pgcn);
 }
 
-#[test]
-fn full_pgcn_matches_golden_on_both_backends() {
+fn full_pgcn_matches_golden<B: Backend>(b: &B) {
     if let Some(f) = fixtures::full("pgcn_full_T64") {
-        both(&f, ModelKind::Pgcn);
+        check(b, &f, ModelKind::Pgcn);
     }
 }
 
-#[test]
-fn tiny_mmgcn_matches_golden_on_both_backends() {
-    both(&fixtures::tiny("mmgcn_tiny_T27"), ModelKind::Mmgcn);
+fn tiny_mmgcn_matches_golden<B: Backend>(b: &B) {
+    check(b, &fixtures::tiny("mmgcn_tiny_T27"), ModelKind::Mmgcn);
 }
 
-#[test]
-fn reduced_mmgcn_matches_golden_on_both_backends() {
+fn reduced_mmgcn_matches_golden<B: Backend>(b: &B) {
     if let Some(f) = fixtures::full("mmgcn_reduced_T90") {
-        both(&f, ModelKind::Mmgcn);
+        check(b, &f, ModelKind::Mmgcn);
     }
 }
+
+per_executor!(
+    reference;
+    tiny_tfgcn_matches_golden,
+    full_tfgcn_matches_golden,
+    tiny_pgcn_matches_golden,
+    full_pgcn_matches_golden,
+    tiny_mmgcn_matches_golden,
+    reduced_mmgcn_matches_golden,
+);

@@ -9,10 +9,10 @@
 
 mod common;
 
-use common::{assert_close, gpu, random, rng};
+use common::{assert_close, random, rng};
 use mmgcn::HostTensor;
 use mmgcn::Result;
-use mmgcn::backend::{Backend, Cpu};
+use mmgcn::backend::{Backend, Reference};
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::NodeConv;
 use mmgcn::ops::pool::MaxPool;
@@ -40,15 +40,13 @@ fn run<B: Backend>(
 macro_rules! compare {
     ($what:expr, $g:expr, $inputs:expr, $rel:expr, |$b:ident, $t:ident| $op:expr) => {{
         let got = run($g, $inputs, |$b, $t| $op);
-        let want = run(&Cpu, $inputs, |$b, $t| $op);
+        let want = run(&Reference, $inputs, |$b, $t| $op);
         let rel: f64 = $rel;
         assert_close(&$what, &got, &want, abs_tol(&want, rel), rel)
     }};
 }
 
-#[test]
-fn pgcn_attention_matches_reference() {
-    let Some(g) = gpu() else { return };
+fn pgcn_attention_matches_reference<B: Backend>(g: &B) {
     let mut r = rng(31);
     // (N, S, Ce, T, V)
     for &(n, s, ce, t, v) in &[(2, 3, 2, 26, 26), (3, 3, 16, 61, 26), (2, 2, 5, 7, 9)] {
@@ -57,7 +55,7 @@ fn pgcn_attention_matches_reference() {
         let adj = random(&mut r, &[s, v, v], 0.5);
         compare!(
             format!("pgcn_attention n{n} s{s} ce{ce} t{t} v{v}"),
-            &g,
+            g,
             &[&proj, &coef, &adj],
             REL,
             |b, t| b.pgcn_attention(&t[0], &t[1], &t[2])
@@ -65,16 +63,14 @@ fn pgcn_attention_matches_reference() {
     }
 }
 
-#[test]
-fn graph_aggregate_matches_reference() {
-    let Some(g) = gpu() else { return };
+fn graph_aggregate_matches_reference<B: Backend>(g: &B) {
     let mut r = rng(32);
     for &(n, c, t, v, s) in &[(2, 3, 26, 26, 3), (3, 17, 13, 26, 3), (1, 5, 3, 7, 2)] {
         let x = random(&mut r, &[n, c, t, v], 1.0);
         let adj = random(&mut r, &[n, s, v, v], 1.0);
         compare!(
             format!("graph_aggregate n{n} c{c} t{t} v{v} s{s}"),
-            &g,
+            g,
             &[&x, &adj],
             REL,
             |b, t| b.graph_aggregate(&t[0], &t[1])
@@ -82,16 +78,14 @@ fn graph_aggregate_matches_reference() {
     }
 }
 
-#[test]
-fn ctr_relation_matches_reference() {
-    let Some(g) = gpu() else { return };
+fn ctr_relation_matches_reference<B: Backend>(g: &B) {
     let mut r = rng(33);
     for &(n, s, rel, v) in &[(2, 3, 8, 26), (3, 3, 2, 26), (1, 2, 5, 9)] {
         // Differences up to +-12 reach tanh's saturation on both sides.
         let proj = random(&mut r, &[n, 2 * s * rel, 1, v], 6.0);
         compare!(
             format!("ctr_relation n{n} s{s} r{rel} v{v}"),
-            &g,
+            g,
             &[&proj],
             1e-6,
             |b, t| b.ctr_relation(&t[0], s)
@@ -99,9 +93,7 @@ fn ctr_relation_matches_reference() {
     }
 }
 
-#[test]
-fn ctr_aggregate_matches_reference() {
-    let Some(g) = gpu() else { return };
+fn ctr_aggregate_matches_reference<B: Backend>(g: &B) {
     let mut r = rng(34);
     // T not a multiple of the 4 frames an invocation computes: 23, 6, 1.
     for &(n, c, t, v, s) in &[(2, 8, 23, 26, 3), (3, 19, 6, 26, 3), (2, 4, 1, 7, 2)] {
@@ -113,7 +105,7 @@ fn ctr_aggregate_matches_reference() {
         for (residual, act) in [(true, Activation::Relu), (false, Activation::None)] {
             compare!(
                 format!("ctr_aggregate n{n} c{c} t{t} v{v} s{s} residual {residual} {act:?}"),
-                &g,
+                g,
                 &[&x3, &adj, &pa, &shift, &res],
                 REL,
                 |b, t| b.ctr_aggregate(&t[0], &t[1], &t[2], &t[3], residual.then_some(&t[4]), act)
@@ -122,9 +114,7 @@ fn ctr_aggregate_matches_reference() {
     }
 }
 
-#[test]
-fn max_pool_temporal_matches_reference() {
-    let Some(g) = gpu() else { return };
+fn max_pool_temporal_matches_reference<B: Backend>(g: &B) {
     let mut r = rng(35);
     for &(n, c, t, v, stride) in &[(2, 5, 23, 26, 1), (3, 4, 23, 26, 2), (2, 3, 2, 1, 2)] {
         // Negative values everywhere near the padding: a zero-padded pool would win there.
@@ -139,7 +129,7 @@ fn max_pool_temporal_matches_reference() {
         for affine in [false, true] {
             compare!(
                 format!("max_pool n{n} c{c} t{t} v{v} stride {stride} affine {affine}"),
-                &g,
+                g,
                 &[&x, &scale, &shift],
                 if affine { 1e-7 } else { 0.0 },
                 |b, t| b.max_pool_temporal(&t[0], affine.then_some((&t[1], &t[2])), p)
@@ -148,9 +138,7 @@ fn max_pool_temporal_matches_reference() {
     }
 }
 
-#[test]
-fn adaptive_avg_pool_matches_reference() {
-    let Some(g) = gpu() else { return };
+fn adaptive_avg_pool_matches_reference<B: Backend>(g: &B) {
     let mut r = rng(36);
     // Means over T, overlapping bins (23 -> 5, 26 -> 20), outputs larger than inputs (6 -> 13).
     for &(n, c, t, v, ot, ov) in &[
@@ -162,7 +150,7 @@ fn adaptive_avg_pool_matches_reference() {
         let x = random(&mut r, &[n, c, t, v], 2.0);
         compare!(
             format!("adaptive_avg_pool ({t}, {v}) -> ({ot}, {ov})"),
-            &g,
+            g,
             &[&x],
             1e-6,
             |b, t| b.adaptive_avg_pool(&t[0], ot, ov)
@@ -170,25 +158,21 @@ fn adaptive_avg_pool_matches_reference() {
     }
 }
 
-#[test]
-fn narrow_and_concat_are_exact() {
-    let Some(g) = gpu() else { return };
+fn narrow_and_concat_are_exact<B: Backend>(g: &B) {
     let mut r = rng(37);
     let a = random(&mut r, &[3, 7, 5, 26], 1.0);
     let b = random(&mut r, &[3, 2, 5, 26], 1.0);
     for (start, len) in [(0, 7), (2, 3), (6, 1)] {
-        compare!(format!("narrow {start}+{len}"), &g, &[&a], 0.0, |be, t| be
+        compare!(format!("narrow {start}+{len}"), g, &[&a], 0.0, |be, t| be
             .narrow_channels(&t[0], start, len));
     }
-    compare!("concat of narrowed", &g, &[&a, &b], 0.0, |be, t| {
+    compare!("concat of narrowed", g, &[&a, &b], 0.0, |be, t| {
         let mid = be.narrow_channels(&t[0], 1, 4)?;
         be.concat_channels(&[&t[1], &mid, &t[0]])
     });
 }
 
-#[test]
-fn bad_shapes_are_refused_by_both_backends() {
-    let Some(g) = gpu() else { return };
+fn bad_shapes_are_refused_by_both_backends<B: Backend>(g: &B) {
     let proj = HostTensor::zeros([2, 12, 5, 26]);
     let adj = HostTensor::zeros([3, 25, 25]);
     let coef = HostTensor::zeros([3]);
@@ -201,7 +185,7 @@ fn bad_shapes_are_refused_by_both_backends() {
             .unwrap_err()
             .to_string()
     };
-    let msg_cpu = Cpu
+    let msg_cpu = Reference
         .pgcn_attention(&proj, &coef, &adj)
         .unwrap_err()
         .to_string();
@@ -211,9 +195,9 @@ fn bad_shapes_are_refused_by_both_backends() {
         "{msg_gpu}"
     );
     let x = HostTensor::zeros([1, 4, 5, 26]);
-    let e = Cpu.narrow_channels(&x, 3, 2).unwrap_err().to_string();
+    let e = Reference.narrow_channels(&x, 3, 2).unwrap_err().to_string();
     assert!(e.contains("C >= 3 + 2"), "{e}");
-    let e = Cpu
+    let e = Reference
         .max_pool_temporal(
             &x,
             None,
@@ -228,9 +212,7 @@ fn bad_shapes_are_refused_by_both_backends() {
     assert!(e.contains("padding 2 at most half the kernel"), "{e}");
 }
 
-#[test]
-fn resize_matches_reference() {
-    let Some(g) = gpu() else { return };
+fn resize_matches_reference<B: Backend>(g: &B) {
     let mut r = rng(38);
     // Up and down, output size 1 (align_corners takes index 0), V kept or collapsed.
     for &(n, c, t, v, ot, ov) in &[
@@ -244,7 +226,7 @@ fn resize_matches_reference() {
         for mode in [Resize::Nearest, Resize::BilinearAlignCorners] {
             compare!(
                 format!("resize {mode:?} ({t}, {v}) -> ({ot}, {ov})"),
-                &g,
+                g,
                 &[&x],
                 if mode == Resize::Nearest { 0.0 } else { 1e-6 },
                 |b, t| b.resize(&t[0], ot, ov, mode)
@@ -253,9 +235,7 @@ fn resize_matches_reference() {
     }
 }
 
-#[test]
-fn node_conv_matches_reference() {
-    let Some(g) = gpu() else { return };
+fn node_conv_matches_reference<B: Backend>(g: &B) {
     let mut r = rng(39);
     // (N, Cin, T, V, Cout, K, padding, groups): PGCN's (1 x 26), TFGCN's depthwise (3 x 26).
     for &(n, cin, t, v, cout, k, pad, groups) in &[
@@ -276,7 +256,7 @@ fn node_conv_matches_reference() {
             };
             compare!(
                 format!("node_conv {cin}x{t}x{v} -> {cout}, K {k}, groups {groups}, bias {bias}"),
-                &g,
+                g,
                 &[&x, &w, &b],
                 REL,
                 |be, t| be.node_conv(&t[0], &t[1], bias.then_some(&t[2]), p)
@@ -284,3 +264,16 @@ fn node_conv_matches_reference() {
         }
     }
 }
+
+per_executor!(
+    pgcn_attention_matches_reference,
+    graph_aggregate_matches_reference,
+    ctr_relation_matches_reference,
+    ctr_aggregate_matches_reference,
+    max_pool_temporal_matches_reference,
+    adaptive_avg_pool_matches_reference,
+    narrow_and_concat_are_exact,
+    bad_shapes_are_refused_by_both_backends,
+    resize_matches_reference,
+    node_conv_matches_reference,
+);

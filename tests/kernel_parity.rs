@@ -11,7 +11,7 @@
 mod common;
 
 use common::{assert_close, gpu, random, rng};
-use mmgcn::backend::{Backend, Cpu};
+use mmgcn::backend::{Backend, Reference};
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::{Pointwise, Temporal};
 use mmgcn::ops::elementwise::Unary;
@@ -38,9 +38,7 @@ fn random_bn(rng: &mut rand_chacha::ChaCha8Rng, c: usize) -> BatchNorm {
     }
 }
 
-#[test]
-fn pointwise_conv_matches_reference() {
-    let Some(g) = gpu() else { return };
+fn pointwise_conv_matches_reference<B: Backend>(g: &B) {
     let mut r = rng(11);
     // (N, Cin, T, V, Cout, t_stride): odd sizes; Cout and T*V not multiples of 4 or 32.
     for &(n, cin, t, v, cout, stride) in &[
@@ -72,7 +70,7 @@ fn pointwise_conv_matches_reference() {
                         .unwrap(),
                 )
                 .unwrap();
-            let want = Cpu
+            let want = Reference
                 .pointwise_conv(&x, &w, bias.then_some(&b), residual.then_some(&res), p)
                 .unwrap();
             let what = format!(
@@ -83,9 +81,7 @@ fn pointwise_conv_matches_reference() {
     }
 }
 
-#[test]
-fn temporal_conv_matches_reference() {
-    let Some(g) = gpu() else { return };
+fn temporal_conv_matches_reference<B: Backend>(g: &B) {
     let mut r = rng(12);
     // (N, Cin, T, V, Cout, K, stride, dilation, padding, groups)
     let cases = [
@@ -112,9 +108,11 @@ fn temporal_conv_matches_reference() {
             groups,
             act: Activation::Relu,
         };
-        let want = Cpu.temporal_conv(&x, &w, Some(&b), None, p).unwrap();
+        let want = Reference.temporal_conv(&x, &w, Some(&b), None, p).unwrap();
         let res = random(&mut r, want.shape(), 1.0);
-        let want_res = Cpu.temporal_conv(&x, &w, Some(&b), Some(&res), p).unwrap();
+        let want_res = Reference
+            .temporal_conv(&x, &w, Some(&b), Some(&res), p)
+            .unwrap();
         let (xg, wg, bg, rg) = (
             g.upload(&x).unwrap(),
             g.upload(&w).unwrap(),
@@ -141,9 +139,7 @@ fn temporal_conv_matches_reference() {
     }
 }
 
-#[test]
-fn folded_batch_norm_on_gpu_matches_conv_then_batch_norm() {
-    let Some(g) = gpu() else { return };
+fn folded_batch_norm_on_gpu_matches_conv_then_batch_norm<B: Backend>(g: &B) {
     let mut r = rng(13);
     let (n, cin, t, v, cout) = (2, 11, 15, 26, 19);
     let x = random(&mut r, &[n, cin, t, v], 1.0);
@@ -184,9 +180,7 @@ fn folded_batch_norm_on_gpu_matches_conv_then_batch_norm() {
     );
 }
 
-#[test]
-fn channel_affine_and_data_bn_match_reference() {
-    let Some(g) = gpu() else { return };
+fn channel_affine_and_data_bn_match_reference<B: Backend>(g: &B) {
     let mut r = rng(14);
     // Motion in millimetres, as the fixtures store it: data_bn brings it to unit scale.
     let (n, t, v) = (2, 37, 26);
@@ -218,7 +212,9 @@ fn channel_affine_and_data_bn_match_reference() {
 
     let x = random(&mut r, &[3, 7, 5, 9], 2.0);
     let (s, b) = (random(&mut r, &[7], 1.5), random(&mut r, &[7], 1.0));
-    let want = Cpu.channel_affine(&x, &s, &b, Activation::Relu).unwrap();
+    let want = Reference
+        .channel_affine(&x, &s, &b, Activation::Relu)
+        .unwrap();
     let got = g
         .download(
             &g.channel_affine(
@@ -233,9 +229,7 @@ fn channel_affine_and_data_bn_match_reference() {
     assert_close("per-channel affine + relu", &got, &want, 1e-6, 1e-6);
 }
 
-#[test]
-fn sinusoidal_encoding_matches_reference() {
-    let Some(g) = gpu() else { return };
+fn sinusoidal_encoding_matches_reference<B: Backend>(g: &B) {
     let mut r = rng(15);
     // data_bn output scale (|x| up to ~4): arguments up to 400 rad at beta = 100.
     for (shape, p) in [
@@ -259,7 +253,7 @@ fn sinusoidal_encoding_matches_reference() {
     ] {
         let x = random(&mut r, &shape, 4.0);
         let scales = p.scales(shape[1]);
-        let want = Cpu.sinusoidal_encoding(&x, &scales, p).unwrap();
+        let want = Reference.sinusoidal_encoding(&x, &scales, p).unwrap();
         let got = g
             .download(
                 &g.sinusoidal_encoding(&g.upload(&x).unwrap(), &g.upload(&scales).unwrap(), p)
@@ -278,9 +272,7 @@ fn sinusoidal_encoding_matches_reference() {
     }
 }
 
-#[test]
-fn unary_add_and_concat_match_reference() {
-    let Some(g) = gpu() else { return };
+fn unary_add_and_concat_match_reference<B: Backend>(g: &B) {
     let mut r = rng(16);
     let mut x = random(&mut r, &[3, 5, 7, 11], 30.0);
     // Include tiny values (tanh's polynomial branch) and exact zeros.
@@ -290,7 +282,7 @@ fn unary_add_and_concat_match_reference() {
     let xg = g.upload(&x).unwrap();
     for op in [Unary::Relu, Unary::Sigmoid, Unary::Tanh] {
         let got = g.download(&g.unary(&xg, op).unwrap()).unwrap();
-        let want = Cpu.unary(&x, op).unwrap();
+        let want = Reference.unary(&x, op).unwrap();
         let e = assert_close(&format!("{op:?}"), &got, &want, 4e-7, 4e-7);
         assert_eq!(e.non_finite, 0);
     }
@@ -304,7 +296,7 @@ fn unary_add_and_concat_match_reference() {
     assert_close(
         "add + relu",
         &got,
-        &Cpu.add(&x, &y, Activation::Relu).unwrap(),
+        &Reference.add(&x, &y, Activation::Relu).unwrap(),
         4e-6,
         1e-7,
     );
@@ -321,7 +313,7 @@ fn unary_add_and_concat_match_reference() {
                 .unwrap(),
         )
         .unwrap();
-    let want = Cpu
+    let want = Reference
         .concat_channels(&parts.iter().collect::<Vec<_>>())
         .unwrap();
     assert_eq!(got.shape(), &[2, 10, 5, 26]);
@@ -348,3 +340,12 @@ fn elementwise_grid_spans_two_dimensions() {
     let want = reference::add(&a, &b);
     assert_close("add over a 2D grid", &got, &want, 0.0, 0.0);
 }
+
+per_executor!(
+    pointwise_conv_matches_reference,
+    temporal_conv_matches_reference,
+    folded_batch_norm_on_gpu_matches_conv_then_batch_norm,
+    channel_affine_and_data_bn_match_reference,
+    sinusoidal_encoding_matches_reference,
+    unary_add_and_concat_match_reference,
+);

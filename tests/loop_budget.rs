@@ -15,7 +15,7 @@ use std::sync::Arc;
 
 use common::{assert_close, random, rng};
 use mmgcn::HostTensor;
-use mmgcn::backend::{Backend, Cpu, Gpu, Window3d};
+use mmgcn::backend::{Backend, Gpu, Reference, Window3d};
 use mmgcn::device::{AdapterChoice, Context, SOFTWARE_LOOP_BUDGET};
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::{NodeConv, Pointwise, Temporal};
@@ -130,7 +130,14 @@ fn the_adapter_keeps_its_loop_budget_and_cuts_loops_beyond_llvmpipes_counter() {
 }
 
 /// conv3d against the reference; cin/cout/frames/kernel from the case.
-fn check_conv3d(g: &Gpu, what: &str, x: [usize; 5], cout: usize, k: usize, stride: [usize; 3]) {
+fn check_conv3d<B: Backend>(
+    g: &B,
+    what: &str,
+    x: [usize; 5],
+    cout: usize,
+    k: usize,
+    stride: [usize; 3],
+) {
     let mut r = rng(x.iter().sum::<usize>() as u64 + cout as u64);
     let xt = random(&mut r, &x, 1.0);
     // The encoder's kernels: 3x7x7, 3x3x3, 5x5x5.
@@ -155,7 +162,7 @@ fn check_conv3d(g: &Gpu, what: &str, x: [usize; 5], cout: usize, k: usize, strid
             .unwrap(),
         )
         .unwrap();
-    let want = Cpu.conv3d(&xt, &wt, Some(&b), p).unwrap();
+    let want = Reference.conv3d(&xt, &wt, Some(&b), p).unwrap();
     let max = want.data().iter().fold(0f32, |m, v| m.max(v.abs())) as f64;
     assert_close(what, &got, &want, 1e-5 * max.max(1.0), 1e-5);
 }
@@ -165,9 +172,9 @@ fn check_conv3d(g: &Gpu, what: &str, x: [usize; 5], cout: usize, k: usize, strid
 /// invocation's loops). `conv3` is the layer issue 13 found wrong: before the split, lanes of
 /// interior frames ran 2 x 192 x 197 = 75,648 trips and lost part of the sum (max abs 0.71 at
 /// |ref| 1.37 on this case, rel 0.27).
-#[test]
-fn conv3d_at_every_full_width_image_encoder_shape() {
-    let Some(g) = common::gpu() else { return };
+/// On every executor: the native CPU executor builds conv3d's columns in blocks of
+/// 4M / (Cin*KD*KH*KW) output positions, so conv3 (28,224 rows) crosses many block edges.
+fn conv3d_at_every_full_width_image_encoder_shape<B: Backend>(g: &B) {
     let s = [1, 3, 3];
     let one = [1, 1, 1];
     let cases: &[(&str, [usize; 5], usize, [usize; 3])] = &[
@@ -233,7 +240,7 @@ fn conv3d_at_every_full_width_image_encoder_shape() {
         ),
     ];
     for &(what, x, k, stride) in cases {
-        check_conv3d(&g, what, x, 16, k, stride);
+        check_conv3d(g, what, x, 16, k, stride);
     }
 }
 
@@ -277,7 +284,7 @@ fn pgcn_attention_case(g: &Gpu, ce: usize, t: usize, what: &str) {
             .unwrap(),
         )
         .unwrap();
-    let want = Cpu.pgcn_attention(&proj, &coef, &adj).unwrap();
+    let want = Reference.pgcn_attention(&proj, &coef, &adj).unwrap();
     assert_close(what, &got, &want, 1e-5, 1e-5);
 }
 
@@ -386,7 +393,7 @@ fn other_kernels_refuse_rather_than_truncate() {
     assert_close(
         "time mean of 60,000 frames",
         &got,
-        &Cpu.adaptive_avg_pool(&long, 1, 1).unwrap(),
+        &Reference.adaptive_avg_pool(&long, 1, 1).unwrap(),
         1e-6,
         1e-5,
     );
@@ -399,3 +406,5 @@ fn other_kernels_refuse_rather_than_truncate() {
         "{e}"
     );
 }
+
+per_executor!(conv3d_at_every_full_width_image_encoder_shape);

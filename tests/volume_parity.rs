@@ -8,9 +8,9 @@
 
 mod common;
 
-use common::{assert_close, gpu, random, rng};
+use common::{assert_close, random, rng};
 use mmgcn::HostTensor;
-use mmgcn::backend::{Backend, Cpu, Window3d};
+use mmgcn::backend::{Backend, Reference, Window3d};
 use mmgcn::ops::Activation;
 use mmgcn::ops::volume::Conv3d;
 
@@ -19,9 +19,7 @@ fn abs_tol(want: &HostTensor, rel: f64) -> f64 {
     rel * max.max(1.0)
 }
 
-#[test]
-fn conv3d_matches_reference() {
-    let Some(g) = gpu() else { return };
+fn conv3d_matches_reference<B: Backend>(g: &B) {
     let mut r = rng(51);
     // (N, Cin, D, H, W, Cout, kernel, stride, padding): the encoder's four kernels at odd sizes.
     let cases = [
@@ -53,7 +51,7 @@ fn conv3d_matches_reference() {
                 g.download(&g.conv3d(&xg, &wg, bias.then_some(&bg), p).unwrap())
                     .unwrap()
             };
-            let want = Cpu.conv3d(&x, &wt, bias.then_some(&b), p).unwrap();
+            let want = Reference.conv3d(&x, &wt, bias.then_some(&b), p).unwrap();
             assert_close(
                 &format!(
                     "conv3d {n}x{cin}x{d}x{h}x{w} -> {cout}, k {k:?} s {stride:?} p {padding:?}, bias {bias}"
@@ -67,9 +65,7 @@ fn conv3d_matches_reference() {
     }
 }
 
-#[test]
-fn max_pool3d_is_exact() {
-    let Some(g) = gpu() else { return };
+fn max_pool3d_is_exact<B: Backend>(g: &B) {
     let windows = [
         Window3d {
             kernel: [1, 3, 3],
@@ -96,7 +92,7 @@ fn max_pool3d_is_exact() {
         let got = g
             .download(&g.max_pool3d(&g.upload(&x).unwrap(), win).unwrap())
             .unwrap();
-        let want = Cpu.max_pool3d(&x, win).unwrap();
+        let want = Reference.max_pool3d(&x, win).unwrap();
         assert_close(
             &format!("max_pool3d {shape:?} {win:?}"),
             &got,
@@ -107,9 +103,7 @@ fn max_pool3d_is_exact() {
     }
 }
 
-#[test]
-fn layer_norm_matches_reference() {
-    let Some(g) = gpu() else { return };
+fn layer_norm_matches_reference<B: Backend>(g: &B) {
     let mut r = rng(53);
     for shape in [vec![2, 37, 29, 1], vec![3, 300, 11, 1], vec![1, 5, 3]] {
         // A large mean: a one-pass variance would cancel in f32.
@@ -118,7 +112,7 @@ fn layer_norm_matches_reference() {
         let got = g
             .download(&g.layer_norm(&g.upload(&x).unwrap(), 1e-5).unwrap())
             .unwrap();
-        let want = Cpu.layer_norm(&x, 1e-5).unwrap();
+        let want = Reference.layer_norm(&x, 1e-5).unwrap();
         assert_close(&format!("layer_norm {shape:?}"), &got, &want, 2e-5, 1e-5);
     }
 }
@@ -127,18 +121,18 @@ fn layer_norm_matches_reference() {
 fn bad_volume_shapes_are_refused() {
     let x = HostTensor::zeros([1, 3, 2, 4, 4]);
     let w = HostTensor::zeros([8, 2, 3, 3, 3]);
-    let e = Cpu
+    let e = Reference
         .conv3d(&x, &w, None, Conv3d::default())
         .unwrap_err()
         .to_string();
     assert!(e.contains("3 input channels"), "{e}");
     let w = HostTensor::zeros([8, 3, 1, 7, 7]);
-    let e = Cpu
+    let e = Reference
         .conv3d(&x, &w, None, Conv3d::default())
         .unwrap_err()
         .to_string();
     assert!(e.contains("at least 7 along H"), "{e}");
-    let e = Cpu
+    let e = Reference
         .max_pool3d(
             &x,
             Window3d {
@@ -150,9 +144,15 @@ fn bad_volume_shapes_are_refused() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("at most half"), "{e}");
-    let e = Cpu
+    let e = Reference
         .conv3d(&HostTensor::zeros([3, 4, 4]), &w, None, Conv3d::default())
         .unwrap_err()
         .to_string();
     assert!(e.contains("(N, C, D, H, W)"), "{e}");
 }
+
+per_executor!(
+    conv3d_matches_reference,
+    max_pool3d_is_exact,
+    layer_norm_matches_reference,
+);

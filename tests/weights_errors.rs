@@ -5,7 +5,7 @@ mod common;
 
 use std::collections::BTreeMap;
 
-use mmgcn::backend::Cpu;
+use mmgcn::backend::Reference;
 use mmgcn::graph::Graph;
 use mmgcn::model::{ModelKind, MotionEncoder};
 use mmgcn::weights::{StoredDtype, WeightFile, WeightProblem};
@@ -48,7 +48,7 @@ fn tiny_pgcn_tensors() -> BTreeMap<String, (Dtype, Vec<usize>, Vec<u8>)> {
 
 fn load_problems(bytes: &[u8], graph: &Graph) -> Vec<WeightProblem> {
     let file = WeightFile::from_bytes(bytes, "test.safetensors").unwrap();
-    match MotionEncoder::load_encoder_only(&file, &Cpu, graph) {
+    match MotionEncoder::load_encoder_only(&file, &Reference, graph) {
         Err(Error::Weights { problems, origin }) => {
             assert_eq!(origin, "test.safetensors");
             problems
@@ -71,7 +71,7 @@ fn the_committed_tiny_checkpoints_load_and_are_recognised() {
             !f.weights.counters().is_empty(),
             "{case}: num_batches_tracked set aside"
         );
-        MotionEncoder::load_encoder_only(&f.weights, &Cpu, &Graph::bimacs()).unwrap();
+        MotionEncoder::load_encoder_only(&f.weights, &Reference, &Graph::bimacs()).unwrap();
     }
 }
 
@@ -116,7 +116,7 @@ fn missing_extra_and_misshapen_names_are_all_listed() {
     }));
     // The error's message lists each of them, one per line.
     let file = WeightFile::from_bytes(&serialize(&t), "test.safetensors").unwrap();
-    let msg = MotionEncoder::load_encoder_only(&file, &Cpu, &Graph::bimacs())
+    let msg = MotionEncoder::load_encoder_only(&file, &Reference, &Graph::bimacs())
         .unwrap_err()
         .to_string();
     assert!(
@@ -344,7 +344,7 @@ fn whole_tfgcn_loading_checks_every_name_and_the_model_kind() {
         ),
     );
     let edited = WeightFile::from_bytes(&serialize(&t), "tfgcn.safetensors").unwrap();
-    let msg = mmgcn::model::Tfgcn::load(&edited, &Cpu, &Graph::bimacs())
+    let msg = mmgcn::model::Tfgcn::load(&edited, &Reference, &Graph::bimacs())
         .unwrap_err()
         .to_string();
     assert!(msg.contains("2 problem(s)"), "{msg}");
@@ -359,7 +359,7 @@ fn whole_tfgcn_loading_checks_every_name_and_the_model_kind() {
         "{msg}"
     );
     let pgcn = WeightFile::open(TINY_PGCN).unwrap();
-    let msg = mmgcn::model::Tfgcn::load(&pgcn, &Cpu, &Graph::bimacs())
+    let msg = mmgcn::model::Tfgcn::load(&pgcn, &Reference, &Graph::bimacs())
         .unwrap_err()
         .to_string();
     assert!(msg.ends_with("holds a PGCN checkpoint, not TFGCN"), "{msg}");
@@ -411,7 +411,7 @@ fn mmgcn_image_branch_problems_are_listed_by_name() {
         ),
     );
     let file = WeightFile::from_bytes(&serialize(&t), "mm.safetensors").unwrap();
-    let e = mmgcn::model::Model::load(&file, &Cpu, &Graph::bimacs(), None).unwrap_err();
+    let e = mmgcn::model::Model::load(&file, &Reference, &Graph::bimacs(), None).unwrap_err();
     let Error::Weights { problems, .. } = &e else {
         panic!("expected weight problems, got {e}")
     };

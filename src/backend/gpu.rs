@@ -49,6 +49,22 @@ impl Backend for Gpu {
         self.ctx.discard_recorded();
     }
 
+    fn buffer_stats(&self) -> Option<super::BufferStats> {
+        let p = self.ctx.stats().pool;
+        Some(super::BufferStats {
+            allocations: p.allocations,
+            allocated_bytes: p.allocated_bytes,
+        })
+    }
+
+    fn set_profiling(&self, on: bool) -> Result<()> {
+        self.ctx.set_profiling(on)
+    }
+
+    fn profile(&self) -> Vec<(&'static str, crate::device::KernelTime)> {
+        self.ctx.profile()
+    }
+
     fn upload(&self, host: &HostTensor) -> Result<GpuTensor> {
         GpuTensor::upload(&self.ctx, host)
     }

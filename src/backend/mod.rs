@@ -1,12 +1,16 @@
-//! The op interface a model is written against, and its two executors: [`Gpu`] (the WGSL
-//! kernels through wgpu) and [`Cpu`] (the `mmgcn-reference` crate). A model's forward is
-//! written once, generic over [`Backend`], so parity holds op by op and layer by layer.
+//! The op interface a model is written against, and its three executors: [`Gpu`] (the WGSL
+//! kernels through wgpu, on any adapter), [`Cpu`] (native f32 on the host's cores: SIMD GEMMs
+//! and threads) and [`Reference`] (the `mmgcn-reference` crate, f64 loops: the validator). A
+//! model's forward is written once, generic over [`Backend`], so parity holds op by op and
+//! layer by layer on every executor.
 
 mod cpu;
 mod gpu;
+mod reference;
 
-pub use cpu::Cpu;
+pub use cpu::{ArenaStats, Cpu, CpuTensor};
 pub use gpu::Gpu;
+pub use reference::Reference;
 
 use mmgcn_reference::HostTensor;
 
@@ -20,7 +24,15 @@ use crate::ops::resize::Resize;
 use crate::ops::volume::Conv3d;
 pub use mmgcn_reference::Window3d;
 
-/// Both executors refuse the same shapes with the same error (the rules live in `ops`).
+/// Buffers an executor has made over its life: a forward repeated at the same shapes adds
+/// none (both pooling executors test it).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct BufferStats {
+    pub allocations: u64,
+    pub allocated_bytes: u64,
+}
+
+/// Every executor refuses the same shapes with the same error (the rules live in `ops`).
 pub trait Backend {
     type Tensor: Clone + std::fmt::Debug;
 
@@ -30,6 +42,21 @@ pub trait Backend {
     fn max_binding_bytes(&self) -> Option<u64>;
     /// Forgets work recorded but not yet run (after an op refused its inputs mid-forward).
     fn discard_recorded(&self) {}
+    /// Buffers made so far (`None`: the executor does not pool them, as the reference).
+    fn buffer_stats(&self) -> Option<BufferStats> {
+        None
+    }
+    /// Times every op (kernel) from now on, each on its own; turning it on resets the totals.
+    fn set_profiling(&self, _on: bool) -> Result<()> {
+        Err(crate::error::Error::param(
+            "profile",
+            format!("{} has no profiler", self.describe()),
+        ))
+    }
+    /// What profiling measured: (op or kernel, calls and seconds), by name.
+    fn profile(&self) -> Vec<(&'static str, crate::device::KernelTime)> {
+        Vec::new()
+    }
     /// Copies host data in (weights at load time, inputs per forward).
     fn upload(&self, host: &HostTensor) -> Result<Self::Tensor>;
     /// Copies a tensor out; on the GPU this submits what was recorded.

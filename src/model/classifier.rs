@@ -124,7 +124,7 @@ impl<B: Backend> GaussianSmoothing<B> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::backend::Cpu;
+    use crate::backend::Reference;
 
     #[test]
     fn gaussian_taps_are_the_authors() {
@@ -138,11 +138,11 @@ mod tests {
 
     #[test]
     fn smoothing_by_hand_with_zero_padding() {
-        let s = GaussianSmoothing::new(&Cpu, 2).unwrap();
+        let s = GaussianSmoothing::new(&Reference, 2).unwrap();
         let x = HostTensor::from_fn([1, 2, 4, 1], |i| {
             [1.0, -2.0, 0.5, 3.0, 7.0, 0.0, 1.0, 2.0][i]
         });
-        let y = s.forward(&Cpu, &x).unwrap();
+        let y = s.forward(&Reference, &x).unwrap();
         let t = gaussian_taps(3, 1.0);
         let (a, c) = (t[0], t[1]);
         let want = [

@@ -7,7 +7,7 @@ pub mod fixtures;
 use std::sync::{Arc, OnceLock};
 
 use mmgcn::HostTensor;
-use mmgcn::backend::Gpu;
+use mmgcn::backend::{Cpu, Gpu};
 use mmgcn::device::{AdapterChoice, Context};
 use mmgcn_reference::ErrorStats;
 use rand::{Rng, SeedableRng};
@@ -40,6 +40,41 @@ pub fn gpu() -> Option<Gpu> {
             None
         }
     }
+}
+
+/// The native CPU executor the tests run on, outputs poisoned with NaN as on the GPU.
+/// (`Option` so that every executor is taken the same way.)
+pub fn cpu() -> Option<Cpu> {
+    static CPU: OnceLock<Cpu> = OnceLock::new();
+    let cpu = CPU.get_or_init(|| {
+        let c = Cpu::new();
+        c.set_poison_outputs(true);
+        c
+    });
+    Some(cpu.clone())
+}
+
+/// Instantiates test functions `fn name<B: Backend>(b: &B)` once per executor under test, as
+/// `gpu::name` (the test adapter; skipped outside CI when there is none) and `cpu::name` (the
+/// native CPU executor), each checked against the reference inside. `reference;` first adds
+/// `reference::name` too, for tests whose ground truth is not the reference itself (golden
+/// fixtures). A new executor is one more arm here, not a new suite.
+#[macro_export]
+macro_rules! per_executor {
+    (reference; $($name:ident),* $(,)?) => {
+        mod reference {
+            $( #[test] fn $name() { super::$name(&mmgcn::backend::Reference) } )*
+        }
+        $crate::per_executor!($($name),*);
+    };
+    ($($name:ident),* $(,)?) => {
+        mod gpu {
+            $( #[test] fn $name() { if let Some(b) = $crate::common::gpu() { super::$name(&b) } } )*
+        }
+        mod cpu {
+            $( #[test] fn $name() { if let Some(b) = $crate::common::cpu() { super::$name(&b) } } )*
+        }
+    };
 }
 
 pub fn rng(seed: u64) -> ChaCha8Rng {

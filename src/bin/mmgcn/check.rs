@@ -2,11 +2,9 @@
 //! CPU reference, with timings. The quickest way to see that a new adapter computes right.
 
 use std::process::ExitCode;
-use std::sync::Arc;
 use std::time::Instant;
 
-use mmgcn::backend::{Backend, Cpu, Gpu};
-use mmgcn::device::Context;
+use mmgcn::backend::{Backend, Reference};
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::{Pointwise, Temporal};
 use mmgcn::ops::encoding::Sinusoidal;
@@ -14,7 +12,7 @@ use mmgcn::ops::pool::MaxPool;
 use mmgcn::ops::volume::Conv3d;
 use mmgcn::{ErrorStats, HostTensor};
 
-use crate::DeviceArgs;
+use crate::{DeviceArgs, Opened, with_backend};
 
 /// A deterministic pseudo-random tensor in [-scale, scale) (xorshift; no rand in the binary).
 fn seeded(shape: &[usize], seed: u64, scale: f32) -> HostTensor {
@@ -301,25 +299,15 @@ fn cases() -> Vec<Case> {
 }
 
 pub fn run(args: &DeviceArgs) -> mmgcn::Result<ExitCode> {
-    let gpu = match args.choice() {
-        Some(choice) => Some(Gpu::new(Arc::new(Context::new(&choice)?))),
-        None => None,
-    };
-    let runner: &dyn Runner = match &gpu {
-        Some(g) => g,
-        None => &Cpu,
-    };
-    match &gpu {
-        Some(g) => println!(
-            "device: {} ({})",
-            g.context().adapter(),
-            g.context().reason()
-        ),
-        None => println!("device: the CPU reference executor (results are the reference itself)"),
+    let (opened, said) = args.open()?;
+    let runner: &dyn Runner = with_backend!(&opened, b => b);
+    match &opened {
+        Opened::Reference(_) => println!("device: {said} (results are the reference itself)"),
+        _ => println!("device: {said}"),
     }
     let mut failed = 0;
     for case in cases() {
-        let want = (case.run)(&Cpu, &case.inputs)?;
+        let want = (case.run)(&Reference, &case.inputs)?;
         let started = Instant::now();
         let got = (case.run)(runner, &case.inputs)?; // first run: compiles the pipeline
         let cold = started.elapsed();

@@ -4,11 +4,9 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use mmgcn::backend::{Backend, Cpu, Gpu};
-use mmgcn::device::Context;
+use mmgcn::backend::{Backend, Reference};
 use mmgcn::frames::{check_frame_count, load_frames};
 use mmgcn::graph::Graph;
 use mmgcn::model::debug::{Tolerance, compare_backends};
@@ -16,7 +14,7 @@ use mmgcn::model::{Model, ModelKind, check_image, check_motion};
 use mmgcn::weights::{WeightFile, save_f32};
 use mmgcn::{Error, ErrorStats, HostTensor};
 
-use crate::DeviceArgs;
+use crate::{DeviceArgs, Opened, with_backend};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum KindArg {
@@ -191,22 +189,23 @@ pub fn run(args: &ForwardArgs) -> mmgcn::Result<ExitCode> {
         ),
         None => println!(),
     }
+    let (opened, said) = args.device.open()?;
     if args.debug {
-        let Some(choice) = args.device.choice() else {
-            return Err(Error::Invalid {
-                what: "--debug".into(),
-                message: "compares an adapter with the CPU reference: choose an adapter, not \
-                          --device cpu"
-                    .into(),
-            });
-        };
-        let gpu = Gpu::new(Arc::new(Context::new(&choice)?));
         let tolerance = Tolerance {
             rel: args.tolerance,
             ..Tolerance::default()
         };
+        if matches!(opened, Opened::Reference(_)) {
+            return Err(Error::Invalid {
+                what: "--debug".into(),
+                message: "compares an executor with the CPU reference: choose an adapter or \
+                          --device cpu, not --device reference"
+                    .into(),
+            });
+        }
         let t0 = Instant::now();
-        let cmp = compare_backends(&file, &graph, inputs, &gpu, &Cpu, tolerance)?;
+        let cmp = with_backend!(&opened, b => compare_backends(&file, &graph, inputs, b, &Reference, tolerance))?;
+        println!("device: {said}");
         println!("{cmp}");
         println!("({:.2} s)", t0.elapsed().as_secs_f64());
         return Ok(if cmp.first_beyond().is_some() {
@@ -215,21 +214,12 @@ pub fn run(args: &ForwardArgs) -> mmgcn::Result<ExitCode> {
             ExitCode::SUCCESS
         });
     }
-    let (logits, device) = match args.device.choice() {
-        None => {
-            println!("device: the CPU reference executor (--device cpu)");
-            (
-                forward_on(&Cpu, None, &file, &graph, inputs, args)?,
-                "cpu reference".to_string(),
-            )
-        }
-        Some(choice) => {
-            let ctx = Arc::new(Context::new(&choice)?);
-            println!("device: {} ({})", ctx.adapter(), ctx.reason());
-            let gpu = Gpu::new(Arc::clone(&ctx));
-            let logits = forward_on(&gpu, Some(&ctx), &file, &graph, inputs, args)?;
-            (logits, ctx.adapter().to_string())
-        }
+    println!("device: {said}");
+    let logits = with_backend!(&opened, b => forward_on(b, &file, &graph, inputs, args)?);
+    let device = match &opened {
+        Opened::Gpu(_, ctx) => ctx.adapter().to_string(),
+        Opened::Cpu(c) => c.describe(),
+        Opened::Reference(_) => "cpu reference".to_string(),
     };
     if let Some(stored) = input.get("logits") {
         if stored.tensor.shape() == logits.shape() {
@@ -261,7 +251,6 @@ fn mib(bytes: u64) -> f64 {
 
 fn forward_on<B: Backend>(
     b: &B,
-    ctx: Option<&Context>,
     file: &WeightFile,
     graph: &Graph,
     (motion, image): (&HostTensor, Option<&HostTensor>),
@@ -269,7 +258,7 @@ fn forward_on<B: Backend>(
 ) -> mmgcn::Result<HostTensor> {
     let t0 = Instant::now();
     let model = Model::load(file, b, graph, None)?;
-    let loaded = ctx.map(|c| c.stats().pool);
+    let loaded = b.buffer_stats();
     println!(
         "loaded in {:.3} s ({} classes)",
         t0.elapsed().as_secs_f64(),
@@ -278,7 +267,7 @@ fn forward_on<B: Backend>(
     let t1 = Instant::now();
     let logits = model.run(b, motion, image)?;
     let first = t1.elapsed();
-    let after_first = ctx.map(|c| c.stats().pool);
+    let after_first = b.buffer_stats();
     let mut times: Vec<Duration> = Vec::new();
     for _ in 1..args.repeat.max(1) {
         let t = Instant::now();
@@ -300,13 +289,13 @@ fn forward_on<B: Backend>(
             motion.shape()[0] as f64 / median
         );
     }
-    if let (Some(ctx), true) = (ctx, args.profile) {
-        ctx.set_profiling(true)?;
+    if args.profile {
+        b.set_profiling(true)?;
         model.run(b, motion, image)?;
-        let profile = ctx.profile();
-        ctx.set_profiling(false)?;
+        let profile = b.profile();
+        b.set_profiling(false)?;
         let total: f64 = profile.iter().map(|(_, t)| t.seconds).sum();
-        println!("profile of one forward, each dispatch on its own ({total:.3} s in all):");
+        println!("profile of one forward, each op on its own ({total:.3} s in all):");
         for (name, t) in profile {
             println!(
                 "  {name:<24} {:>5} dispatches {:>9.4} s {:>5.1}%",
@@ -316,8 +305,7 @@ fn forward_on<B: Backend>(
             );
         }
     }
-    if let (Some(ctx), Some(loaded), Some(first)) = (ctx, loaded, after_first) {
-        let end = ctx.stats().pool;
+    if let (Some(loaded), Some(first), Some(end)) = (loaded, after_first, b.buffer_stats()) {
         let later = if times.is_empty() {
             String::new()
         } else {
@@ -328,7 +316,7 @@ fn forward_on<B: Backend>(
             )
         };
         println!(
-            "device memory: weights {:.1} MiB, forward plan {:.1} MiB (buffers made by the first \
+            "memory: weights {:.1} MiB, forward plan {:.1} MiB (buffers made by the first \
              forward: {}{later})",
             mib(loaded.allocated_bytes),
             mib(first.allocated_bytes - loaded.allocated_bytes),

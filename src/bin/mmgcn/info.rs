@@ -4,14 +4,14 @@
 use std::path::Path;
 use std::process::ExitCode;
 
-use mmgcn::backend::Cpu;
+use mmgcn::backend::Reference;
 use mmgcn::device::{Context, OPTIONAL_FEATURES};
 use mmgcn::graph::Graph;
 use mmgcn::model::encoder::UNIT_STRIDES;
 use mmgcn::model::{Model, ModelKind};
 use mmgcn::weights::WeightFile;
 
-use crate::DeviceArgs;
+use crate::{DeviceArgs, Executor};
 
 pub fn run(args: &DeviceArgs) -> mmgcn::Result<ExitCode> {
     let adapters = Context::list_adapters();
@@ -26,11 +26,13 @@ pub fn run(args: &DeviceArgs) -> mmgcn::Result<ExitCode> {
             a.driver_info
         );
     }
-    let Some(choice) = args.choice() else {
-        println!(
-            "chosen: the CPU reference executor (--device cpu): plain Rust, f64 accumulation, no wgpu"
-        );
-        return Ok(ExitCode::SUCCESS);
+    let choice = match args.executor() {
+        Executor::Adapter(choice) => choice,
+        Executor::Cpu(_) | Executor::Reference => {
+            let (_, said) = args.open()?;
+            println!("chosen: {said}; no wgpu");
+            return Ok(ExitCode::SUCCESS);
+        }
     };
     let ctx = Context::new(&choice)?;
     println!("chosen: {} ({})", ctx.adapter(), ctx.reason());
@@ -123,7 +125,7 @@ pub fn weights(path: &Path) -> mmgcn::Result<ExitCode> {
     }
     // The reference executor: validation needs no device. Every name is checked.
     let graph = Graph::bimacs();
-    let model = match Model::load(&file, &Cpu, &graph, None) {
+    let model = match Model::load(&file, &Reference, &graph, None) {
         Ok(m) => m,
         Err(mmgcn::Error::Weights { problems, .. }) => {
             println!("{} problem(s):", problems.len());

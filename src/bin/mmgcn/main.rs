@@ -10,8 +10,11 @@ mod segment;
 
 use std::process::ExitCode;
 
+use std::sync::Arc;
+
 use clap::{Parser, Subcommand, ValueEnum};
-use mmgcn::device::AdapterChoice;
+use mmgcn::backend::{Cpu, Gpu, Reference};
+use mmgcn::device::{AdapterChoice, Context};
 
 #[derive(Parser)]
 #[command(
@@ -54,14 +57,17 @@ enum Command {
 /// Where to run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 pub enum DeviceKind {
-    /// The best adapter (discrete > integrated > other > CPU fallback).
+    /// A hardware GPU when there is one (discrete > integrated > other), else the native CPU
+    /// executor.
     Auto,
     /// A hardware adapter, or an error.
     Gpu,
     /// The CPU fallback adapter (Mesa's lavapipe).
     Fallback,
-    /// The Rust reference executor: no wgpu at all.
+    /// The native CPU executor: f32, SIMD GEMMs, all cores (no wgpu).
     Cpu,
+    /// The Rust reference executor: f64 loops, one thread, the validator (no wgpu).
+    Reference,
 }
 
 #[derive(clap::Args)]
@@ -77,29 +83,95 @@ pub struct InfoArgs {
 
 #[derive(clap::Args)]
 pub struct DeviceArgs {
-    /// auto: best adapter; gpu: a hardware adapter or an error; fallback: the CPU fallback
-    /// adapter (lavapipe); cpu: the Rust reference executor (no wgpu).
+    /// auto: a hardware GPU, else the native CPU executor; gpu: a hardware adapter or an
+    /// error; fallback: the CPU fallback adapter (lavapipe); cpu: the native CPU executor;
+    /// reference: the f64 reference executor.
     #[arg(long, value_enum, default_value_t = DeviceKind::Auto)]
     device: DeviceKind,
     /// Pick the adapter whose name contains this (case-insensitive); overrides --device
     /// auto|gpu|fallback. Also read from MMGCN_ADAPTER.
     #[arg(long, env = "MMGCN_ADAPTER")]
     adapter: Option<String>,
+    /// Threads of the native CPU executor (default: every core, or RAYON_NUM_THREADS).
+    #[arg(long, value_name = "N")]
+    threads: Option<usize>,
+}
+
+/// What runs the ops, as the device arguments choose it.
+pub enum Executor {
+    Adapter(AdapterChoice),
+    Cpu(Option<usize>),
+    Reference,
+}
+
+/// An executor opened, with a line saying what it is and why.
+pub enum Opened {
+    Gpu(Gpu, Arc<Context>),
+    Cpu(Cpu),
+    Reference(Reference),
+}
+
+/// Runs `$body` with `$b` bound to whichever executor `$opened` holds (the three are distinct
+/// types behind one trait, and the subcommands' work is generic over it).
+#[macro_export]
+macro_rules! with_backend {
+    ($opened:expr, $b:ident => $body:expr) => {
+        match $opened {
+            $crate::Opened::Gpu($b, _) => $body,
+            $crate::Opened::Cpu($b) => $body,
+            $crate::Opened::Reference($b) => $body,
+        }
+    };
 }
 
 impl DeviceArgs {
-    /// The adapter to open, or `None` for the CPU reference executor.
-    pub fn choice(&self) -> Option<AdapterChoice> {
-        if self.device == DeviceKind::Cpu {
-            return None;
+    pub fn executor(&self) -> Executor {
+        match self.device {
+            DeviceKind::Cpu => return Executor::Cpu(self.threads),
+            DeviceKind::Reference => return Executor::Reference,
+            _ => {}
         }
         if let Some(name) = self.adapter.as_deref().filter(|n| !n.trim().is_empty()) {
-            return Some(AdapterChoice::parse(name));
+            return Executor::Adapter(AdapterChoice::parse(name));
         }
-        Some(match self.device {
-            DeviceKind::Auto | DeviceKind::Cpu => AdapterChoice::Auto,
-            DeviceKind::Gpu => AdapterChoice::Hardware,
-            DeviceKind::Fallback => AdapterChoice::Fallback,
+        match self.device {
+            DeviceKind::Gpu => Executor::Adapter(AdapterChoice::Hardware),
+            DeviceKind::Fallback => Executor::Adapter(AdapterChoice::Fallback),
+            // No hardware GPU: the native executor beats the fallback adapter many times over.
+            _ if AdapterChoice::Hardware
+                .pick(&Context::list_adapters())
+                .is_err() =>
+            {
+                Executor::Cpu(self.threads)
+            }
+            _ => Executor::Adapter(AdapterChoice::Auto),
+        }
+    }
+
+    /// Opens the executor; `said` is a line for the user (which one, and why).
+    pub fn open(&self) -> mmgcn::Result<(Opened, String)> {
+        Ok(match self.executor() {
+            Executor::Adapter(choice) => {
+                let ctx = Arc::new(Context::new(&choice)?);
+                let said = format!("{} ({})", ctx.adapter(), ctx.reason());
+                (Opened::Gpu(Gpu::new(Arc::clone(&ctx)), ctx), said)
+            }
+            Executor::Cpu(threads) => {
+                let cpu = match threads {
+                    Some(n) => Cpu::with_threads(n)?,
+                    None => Cpu::new(),
+                };
+                let why = match self.device {
+                    DeviceKind::Auto => "auto: no hardware GPU, so the native CPU executor",
+                    _ => "--device cpu",
+                };
+                let said = format!("the native CPU executor, {} threads ({why})", cpu.threads());
+                (Opened::Cpu(cpu), said)
+            }
+            Executor::Reference => (
+                Opened::Reference(Reference),
+                "the CPU reference executor (--device reference): f64 loops, one thread".into(),
+            ),
         })
     }
 }

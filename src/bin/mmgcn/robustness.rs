@@ -4,11 +4,9 @@
 use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::Arc;
 
 use mmgcn::Error;
-use mmgcn::backend::{Backend, Cpu, Gpu};
-use mmgcn::device::Context;
+use mmgcn::backend::Backend;
 use mmgcn::graph::Graph;
 use mmgcn::inputs::{CLASS_NAMES, Sequence};
 use mmgcn::metrics::{Report, Variant};
@@ -16,8 +14,8 @@ use mmgcn::model::Model;
 use mmgcn::robustness::drop_nodes;
 use mmgcn::weights::write_atomic;
 
-use crate::DeviceArgs;
 use crate::segment::{Source, segment_all};
+use crate::{DeviceArgs, with_backend};
 
 #[derive(clap::Args)]
 pub struct RobustnessArgs {
@@ -85,17 +83,12 @@ pub fn run(args: &RobustnessArgs) -> mmgcn::Result<ExitCode> {
         });
     }
     println!("weights: {weights_said}");
-    let rows = match args.device.choice() {
-        None => {
-            let model = Model::load(&file, &Cpu, &graph, None)?;
-            measure(&Cpu, &model, &seqs, &args.levels, args.seed)?
-        }
-        Some(choice) => {
-            let gpu = Gpu::new(Arc::new(Context::new(&choice)?));
-            let model = Model::load(&file, &gpu, &graph, None)?;
-            measure(&gpu, &model, &seqs, &args.levels, args.seed)?
-        }
-    };
+    let (opened, said) = args.device.open()?;
+    println!("device: {said}");
+    let rows = with_backend!(&opened, b => {
+        let model = Model::load(&file, b, &graph, None)?;
+        measure(b, &model, &seqs, &args.levels, args.seed)?
+    });
     println!(
         "\n{} sequences, nodes removed at random per frame (seed {}), standard metrics:",
         seqs.len(),

@@ -5,11 +5,9 @@
 use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::Arc;
 use std::time::Instant;
 
-use mmgcn::backend::{Backend, Cpu, Gpu};
-use mmgcn::device::Context;
+use mmgcn::backend::Backend;
 use mmgcn::frames::{load_frames, select_frames};
 use mmgcn::graph::Graph;
 use mmgcn::inputs::{CLASS_NAMES, Sequence, read_sequences};
@@ -20,8 +18,8 @@ use mmgcn::weights::{WeightFile, write_atomic};
 use mmgcn::{Error, HostTensor};
 use serde_json::json;
 
-use crate::DeviceArgs;
 use crate::eval::print_report;
+use crate::{DeviceArgs, with_backend};
 
 /// The built-in demo's weights: the authors' TFGCN at widths / 8, trained by `training/` with
 /// SmoothLabelMix on generated scenes (`mmgcn scenes`) and exported to safetensors.
@@ -178,34 +176,12 @@ pub fn run(args: &SegmentArgs) -> mmgcn::Result<ExitCode> {
     let (file, weights_said, seqs) = args.source.open(&graph)?;
     let demo = args.source.input.is_empty();
     println!("weights: {weights_said}");
-    let (results, device) = match args.device.choice() {
-        None => {
-            let model = Model::load(&file, &Cpu, &graph, None)?;
-            println!(
-                "model: {}; device: the CPU reference executor",
-                model.kind()
-            );
-            (
-                segment_all(&Cpu, &model, &seqs, args.resize)?,
-                "cpu reference".to_string(),
-            )
-        }
-        Some(choice) => {
-            let ctx = Arc::new(Context::new(&choice)?);
-            let gpu = Gpu::new(Arc::clone(&ctx));
-            let model = Model::load(&file, &gpu, &graph, None)?;
-            println!(
-                "model: {}; device: {} ({})",
-                model.kind(),
-                ctx.adapter(),
-                ctx.reason()
-            );
-            (
-                segment_all(&gpu, &model, &seqs, args.resize)?,
-                ctx.adapter().to_string(),
-            )
-        }
-    };
+    let (opened, said) = args.device.open()?;
+    let (results, device) = with_backend!(&opened, b => {
+        let model = Model::load(&file, b, &graph, None)?;
+        println!("model: {}; device: {said}", model.kind());
+        (segment_all(b, &model, &seqs, args.resize)?, b.describe())
+    });
     for r in &results {
         println!(
             "\n{} ({} frames, {:.2} s, {:.0} frames/s):",

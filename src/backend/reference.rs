@@ -1,5 +1,6 @@
-//! The CPU executor: the reference implementation behind the same op interface, after the
-//! same shape checks the GPU executor makes.
+//! The reference executor: the `mmgcn-reference` crate (direct loops, f64 accumulation)
+//! behind the same op interface, after the same shape checks the other executors make. It is
+//! the validator every executor is checked against, not a fast path (`--device reference`).
 
 use mmgcn_reference as reference;
 use mmgcn_reference::{Conv2dParams, HostTensor};
@@ -15,9 +16,9 @@ use crate::ops::volume::{self, Conv3d};
 use crate::ops::{Activation, graph_conv, layout, normalization};
 use mmgcn_reference::Window3d;
 
-/// The plain-Rust reference (f64 accumulation, no wgpu): `--device cpu`.
+/// The plain-Rust reference (f64 accumulation, no wgpu): `--device reference`.
 #[derive(Clone, Copy, Debug, Default)]
-pub struct Cpu;
+pub struct Reference;
 
 fn finish(y: HostTensor, residual: Option<&HostTensor>, act: Activation) -> HostTensor {
     let y = match residual {
@@ -35,7 +36,7 @@ fn as_conv_weight(w: &HostTensor, k: usize) -> HostTensor {
     HostTensor::new([s[0], s[1], k, 1], w.data().to_vec())
 }
 
-impl Backend for Cpu {
+impl Backend for Reference {
     type Tensor = HostTensor;
 
     fn describe(&self) -> String {

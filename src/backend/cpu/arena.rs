@@ -1,0 +1,100 @@
+//! Buffers of the CPU executor: f32 vectors recycled by length, so that a forward at an
+//! (N, T) seen before allocates nothing (the same role as the GPU executor's buffer pool).
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+
+/// Counters over an arena's life.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ArenaStats {
+    /// Vectors newly allocated.
+    pub allocations: u64,
+    /// Requests served by a recycled vector.
+    pub reuses: u64,
+    /// Bytes of every vector the arena made, held or free.
+    pub allocated_bytes: u64,
+}
+
+#[derive(Default)]
+pub(super) struct Arena {
+    free: Mutex<HashMap<usize, Vec<Vec<f32>>>>,
+    allocations: AtomicU64,
+    reuses: AtomicU64,
+    bytes: AtomicU64,
+    poison: AtomicBool,
+}
+
+impl Arena {
+    /// A vector of exactly `len` elements: recycled (stale contents) or new (zeros); NaN
+    /// throughout when poisoning, so that an element an op forgets to write fails a test.
+    pub(super) fn take(&self, len: usize) -> Vec<f32> {
+        let recycled = self
+            .free
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .get_mut(&len)
+            .and_then(Vec::pop);
+        let mut v = match recycled {
+            Some(v) => {
+                self.reuses.fetch_add(1, Ordering::Relaxed);
+                v
+            }
+            None => {
+                self.allocations.fetch_add(1, Ordering::Relaxed);
+                self.bytes.fetch_add(4 * len as u64, Ordering::Relaxed);
+                vec![0.0; len]
+            }
+        };
+        if self.poison.load(Ordering::Relaxed) {
+            v.fill(f32::NAN);
+        }
+        v
+    }
+
+    pub(super) fn give(&self, v: Vec<f32>) {
+        if v.is_empty() {
+            return;
+        }
+        self.free
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .entry(v.len())
+            .or_default()
+            .push(v);
+    }
+
+    pub(super) fn set_poison(&self, on: bool) {
+        self.poison.store(on, Ordering::Relaxed);
+    }
+
+    pub(super) fn stats(&self) -> ArenaStats {
+        ArenaStats {
+            allocations: self.allocations.load(Ordering::Relaxed),
+            reuses: self.reuses.load(Ordering::Relaxed),
+            allocated_bytes: self.bytes.load(Ordering::Relaxed),
+        }
+    }
+}
+
+/// A tensor's storage: goes back to its arena when the last tensor holding it is dropped.
+pub(super) struct Storage {
+    data: Vec<f32>,
+    arena: Arc<Arena>,
+}
+
+impl Storage {
+    pub(super) fn new(data: Vec<f32>, arena: Arc<Arena>) -> Self {
+        Self { data, arena }
+    }
+
+    pub(super) fn data(&self) -> &[f32] {
+        &self.data
+    }
+}
+
+impl Drop for Storage {
+    fn drop(&mut self) {
+        self.arena.give(std::mem::take(&mut self.data));
+    }
+}

@@ -1,0 +1,264 @@
+//! `Backend` for the CPU executor: the shared shape rules first (`crate::ops`), so every
+//! executor refuses the same inputs with the same message, then the op on this executor's
+//! threads.
+
+use mmgcn_reference::HostTensor;
+
+use super::{Cpu, CpuTensor, conv, elementwise, graph, pool};
+use std::collections::BTreeMap;
+
+use crate::backend::{Backend, BufferStats, Window3d};
+use crate::device::KernelTime;
+use crate::error::{Error, Result};
+use crate::ops::Activation;
+use crate::ops::conv::{NodeConv, Pointwise, Temporal};
+use crate::ops::elementwise::Unary;
+use crate::ops::encoding::Sinusoidal;
+use crate::ops::pool::MaxPool;
+use crate::ops::resize::Resize;
+use crate::ops::volume::Conv3d;
+use crate::ops::{self, graph_conv, layout, normalization, volume};
+
+impl Backend for Cpu {
+    type Tensor = CpuTensor;
+
+    fn describe(&self) -> String {
+        format!("cpu: native f32, {} threads", self.threads())
+    }
+
+    fn max_binding_bytes(&self) -> Option<u64> {
+        None
+    }
+
+    fn upload(&self, host: &HostTensor) -> Result<CpuTensor> {
+        super::upload(self, host)
+    }
+
+    fn download(&self, t: &CpuTensor) -> Result<HostTensor> {
+        Ok(HostTensor::new(t.shape().to_vec(), t.data().to_vec()))
+    }
+
+    fn shape<'a>(&self, t: &'a CpuTensor) -> &'a [usize] {
+        t.shape()
+    }
+
+    fn reshape(&self, t: &CpuTensor, shape: &[usize]) -> Result<CpuTensor> {
+        if shape.iter().product::<usize>() != t.numel() || shape.is_empty() {
+            return Err(Error::shape(
+                "reshape",
+                format!("a shape of {} elements", t.numel()),
+                format!("{shape:?}"),
+            ));
+        }
+        Ok(CpuTensor {
+            shape: shape.to_vec(),
+            storage: t.storage.clone(),
+        })
+    }
+
+    fn pointwise_conv(
+        &self,
+        x: &CpuTensor,
+        w: &CpuTensor,
+        bias: Option<&CpuTensor>,
+        residual: Option<&CpuTensor>,
+        p: Pointwise,
+    ) -> Result<CpuTensor> {
+        ops::conv::pointwise_shape(
+            x.shape(),
+            w.shape(),
+            bias.map(|b| b.shape()),
+            residual.map(|r| r.shape()),
+            p,
+        )?;
+        Ok(self.run_op("pointwise_conv", || {
+            conv::pointwise(self, x, w, bias, residual, p)
+        }))
+    }
+
+    fn temporal_conv(
+        &self,
+        x: &CpuTensor,
+        w: &CpuTensor,
+        bias: Option<&CpuTensor>,
+        residual: Option<&CpuTensor>,
+        p: Temporal,
+    ) -> Result<CpuTensor> {
+        let out = ops::conv::temporal_shape(
+            x.shape(),
+            w.shape(),
+            bias.map(|b| b.shape()),
+            residual.map(|r| r.shape()),
+            p,
+        )?;
+        Ok(self.run_op("temporal_conv", || {
+            conv::temporal(self, x, w, bias, residual, p, out[2])
+        }))
+    }
+
+    fn channel_affine(
+        &self,
+        x: &CpuTensor,
+        scale: &CpuTensor,
+        shift: &CpuTensor,
+        act: Activation,
+    ) -> Result<CpuTensor> {
+        normalization::affine_shape(x.shape(), scale.shape(), shift.shape())?;
+        Ok(self.run_op("channel_affine", || {
+            elementwise::channel_affine(self, x, scale, shift, act)
+        }))
+    }
+
+    fn sinusoidal_encoding(
+        &self,
+        x: &CpuTensor,
+        _scales: &CpuTensor,
+        p: Sinusoidal,
+    ) -> Result<CpuTensor> {
+        // The frequencies are taken in f64 from their definition, not from the f32 table.
+        ops::encoding::sinusoidal_shape(x.shape(), p)?;
+        Ok(self.run_op("sinusoidal_encoding", || {
+            elementwise::sinusoidal(self, x, p)
+        }))
+    }
+
+    fn unary(&self, x: &CpuTensor, op: Unary) -> Result<CpuTensor> {
+        Ok(self.run_op("unary", || elementwise::unary(self, x, op)))
+    }
+
+    fn add(&self, a: &CpuTensor, b: &CpuTensor, act: Activation) -> Result<CpuTensor> {
+        ops::elementwise::add_shape(a.shape(), b.shape())?;
+        Ok(self.run_op("add", || elementwise::add(self, a, b, act)))
+    }
+
+    fn concat_channels(&self, xs: &[&CpuTensor]) -> Result<CpuTensor> {
+        let shapes: Vec<&[usize]> = xs.iter().map(|x| x.shape()).collect();
+        layout::concat_shape(&shapes)?;
+        Ok(self.run_op("concat_channels", || elementwise::concat_channels(self, xs)))
+    }
+
+    fn narrow_channels(&self, x: &CpuTensor, start: usize, len: usize) -> Result<CpuTensor> {
+        layout::narrow_shape(x.shape(), start, len)?;
+        Ok(self.run_op("narrow_channels", || {
+            elementwise::narrow_channels(self, x, start, len)
+        }))
+    }
+
+    fn pgcn_attention(
+        &self,
+        proj: &CpuTensor,
+        coef: &CpuTensor,
+        adj: &CpuTensor,
+    ) -> Result<CpuTensor> {
+        graph_conv::pgcn_attention_shape(proj.shape(), coef.shape(), adj.shape())?;
+        Ok(self.run_op("pgcn_attention", || {
+            graph::pgcn_attention(self, proj, coef, adj)
+        }))
+    }
+
+    fn graph_aggregate(&self, x: &CpuTensor, adj: &CpuTensor) -> Result<CpuTensor> {
+        graph_conv::graph_aggregate_shape(x.shape(), adj.shape())?;
+        Ok(self.run_op("graph_aggregate", || graph::graph_aggregate(self, x, adj)))
+    }
+
+    fn ctr_relation(&self, proj: &CpuTensor, subsets: usize) -> Result<CpuTensor> {
+        graph_conv::ctr_relation_shape(proj.shape(), subsets)?;
+        Ok(self.run_op("ctr_relation", || graph::ctr_relation(self, proj)))
+    }
+
+    fn ctr_aggregate(
+        &self,
+        x3: &CpuTensor,
+        adj: &CpuTensor,
+        pa: &CpuTensor,
+        shift: &CpuTensor,
+        residual: Option<&CpuTensor>,
+        act: Activation,
+    ) -> Result<CpuTensor> {
+        graph_conv::ctr_aggregate_shape(
+            x3.shape(),
+            adj.shape(),
+            pa.shape(),
+            shift.shape(),
+            residual.map(|r| r.shape()),
+        )?;
+        Ok(self.run_op("ctr_aggregate", || {
+            graph::ctr_aggregate(self, x3, adj, pa, shift, residual, act)
+        }))
+    }
+
+    fn max_pool_temporal(
+        &self,
+        x: &CpuTensor,
+        affine: Option<(&CpuTensor, &CpuTensor)>,
+        p: MaxPool,
+    ) -> Result<CpuTensor> {
+        let out =
+            ops::pool::max_pool_shape(x.shape(), affine.map(|(a, b)| (a.shape(), b.shape())), p)?;
+        Ok(self.run_op("max_pool_temporal", || {
+            pool::max_pool_temporal(self, x, affine, p, out[2])
+        }))
+    }
+
+    fn adaptive_avg_pool(&self, x: &CpuTensor, out_t: usize, out_v: usize) -> Result<CpuTensor> {
+        ops::pool::adaptive_pool_shape(x.shape(), out_t, out_v)?;
+        Ok(self.run_op("adaptive_avg_pool", || {
+            pool::adaptive_avg_pool(self, x, out_t, out_v)
+        }))
+    }
+
+    fn resize(&self, x: &CpuTensor, out_t: usize, out_v: usize, mode: Resize) -> Result<CpuTensor> {
+        ops::resize::resize_shape(x.shape(), out_t, out_v)?;
+        Ok(self.run_op("resize", || pool::resize(self, x, out_t, out_v, mode)))
+    }
+
+    fn node_conv(
+        &self,
+        x: &CpuTensor,
+        w: &CpuTensor,
+        bias: Option<&CpuTensor>,
+        p: NodeConv,
+    ) -> Result<CpuTensor> {
+        let out = ops::conv::node_conv_shape(x.shape(), w.shape(), bias.map(|b| b.shape()), p)?;
+        Ok(self.run_op("node_conv", || conv::node_conv(self, x, w, bias, p, out[2])))
+    }
+
+    fn conv3d(
+        &self,
+        x: &CpuTensor,
+        w: &CpuTensor,
+        bias: Option<&CpuTensor>,
+        p: Conv3d,
+    ) -> Result<CpuTensor> {
+        let out = volume::conv3d_shape(x.shape(), w.shape(), bias.map(|b| b.shape()), p)?;
+        Ok(self.run_op("conv3d", || conv::conv3d(self, x, w, bias, p, out)))
+    }
+
+    fn max_pool3d(&self, x: &CpuTensor, win: Window3d) -> Result<CpuTensor> {
+        let out = volume::max_pool3d_shape(x.shape(), win)?;
+        Ok(self.run_op("max_pool3d", || pool::max_pool3d(self, x, win, out)))
+    }
+
+    fn buffer_stats(&self) -> Option<BufferStats> {
+        let s = self.stats();
+        Some(BufferStats {
+            allocations: s.allocations,
+            allocated_bytes: s.allocated_bytes,
+        })
+    }
+
+    fn set_profiling(&self, on: bool) -> Result<()> {
+        *self.inner.profile.lock().unwrap_or_else(|e| e.into_inner()) = on.then(BTreeMap::new);
+        Ok(())
+    }
+
+    fn profile(&self) -> Vec<(&'static str, KernelTime)> {
+        let p = self.inner.profile.lock().unwrap_or_else(|e| e.into_inner());
+        p.iter().flatten().map(|(k, v)| (*k, *v)).collect()
+    }
+
+    fn layer_norm(&self, x: &CpuTensor, eps: f64) -> Result<CpuTensor> {
+        volume::layer_norm_shape(x.shape(), eps)?;
+        Ok(self.run_op("layer_norm", || pool::layer_norm(self, x, eps)))
+    }
+}

@@ -1,0 +1,151 @@
+//! The graph ops: PGCN's attention adjacency (a^T b per subset, a GEMM over Ce*T) and its node
+//! aggregation (x (C*T x V) times each subset's V x V adjacency, a GEMM), CTR-GC's relations
+//! (tanh of pairwise differences) and its per-channel aggregation (small V x V products,
+//! written as loops over contiguous node rows so they vectorise).
+
+use rayon::prelude::*;
+
+use super::matmul::{View, matmul};
+use super::{Cpu, CpuTensor};
+use crate::ops::Activation;
+
+/// proj (N, 2*S*Ce, T, V), coef (S), adj (S, V, V) -> (N, S, V, V):
+/// `sigmoid(coef[i] * a_i^T b_i / (Ce*T)) + adj[i]`.
+pub(super) fn pgcn_attention(
+    cpu: &Cpu,
+    proj: &CpuTensor,
+    coef: &CpuTensor,
+    adj: &CpuTensor,
+) -> CpuTensor {
+    let s = proj.shape();
+    let (n, c2, t, v) = (s[0], s[1], s[2], s[3]);
+    let subsets = coef.numel();
+    let ce = c2 / (2 * subsets);
+    let len = ce * t;
+    let mut y = cpu.buffer(n * subsets * v * v);
+    for b in 0..n {
+        for i in 0..subsets {
+            let a0 = (b * c2 + i * ce) * t * v;
+            let b0 = (b * c2 + (subsets + i) * ce) * t * v;
+            // a_i^T: element (v, k) at a0 + k * V + v.
+            let lhs = View {
+                data: proj.data(),
+                offset: a0,
+                rows: 1,
+                cols: v,
+            };
+            let rhs = View::row_major(proj.data(), b0, v);
+            let out = (b * subsets + i) * v * v;
+            matmul((v, v, len), &mut y, out, v, lhs, rhs, false);
+            let scale = coef.data()[i] / len as f32;
+            let fixed = &adj.data()[i * v * v..][..v * v];
+            for (e, &a) in y[out..out + v * v].iter_mut().zip(fixed) {
+                *e = sigmoid(scale * *e) + a;
+            }
+        }
+    }
+    cpu.tensor(&[n, subsets, v, v], y)
+}
+
+/// The logistic function in a form that cannot overflow.
+pub(super) fn sigmoid(z: f32) -> f32 {
+    let e = (-z.abs()).exp();
+    if z >= 0.0 {
+        1.0 / (1.0 + e)
+    } else {
+        e / (1.0 + e)
+    }
+}
+
+/// x (N, C, T, V), adj (N, S, V, V) -> (N, S*C, T, V): `y[n, i*C + c, t, w] = sum_v x[n, c, t, v] adj[n, i, v, w]`.
+pub(super) fn graph_aggregate(cpu: &Cpu, x: &CpuTensor, adj: &CpuTensor) -> CpuTensor {
+    let s = x.shape();
+    let (n, c, t, v) = (s[0], s[1], s[2], s[3]);
+    let subsets = adj.shape()[1];
+    let rows = c * t;
+    let mut y = cpu.buffer(n * subsets * rows * v);
+    for b in 0..n {
+        for i in 0..subsets {
+            let lhs = View::row_major(x.data(), b * rows * v, v);
+            let rhs = View::row_major(adj.data(), (b * subsets + i) * v * v, v);
+            let out = (b * subsets + i) * rows * v;
+            matmul((rows, v, v), &mut y, out, v, lhs, rhs, false);
+        }
+    }
+    cpu.tensor(&[n, subsets * c, t, v], y)
+}
+
+/// proj (N, 2*S*R, 1, V) -> (N, S*R, 1, V*V): `tanh(x1[ch, u] - x2[ch, v])`.
+pub(super) fn ctr_relation(cpu: &Cpu, proj: &CpuTensor) -> CpuTensor {
+    let s = proj.shape();
+    let (n, c2, v) = (s[0], s[1], s[3]);
+    let half = c2 / 2;
+    let mut y = cpu.buffer(n * half * v * v);
+    let p = proj.data();
+    y.par_chunks_mut(v * v).enumerate().for_each(|(row, out)| {
+        let (b, ch) = (row / half, row % half);
+        let x1 = &p[(b * c2 + ch) * v..][..v];
+        let x2 = &p[(b * c2 + half + ch) * v..][..v];
+        for (u, dst) in out.chunks_mut(v).enumerate() {
+            dst.iter_mut()
+                .zip(x2)
+                .for_each(|(d, &e)| *d = (x1[u] - e).tanh());
+        }
+    });
+    cpu.tensor(&[n, half, 1, v * v], y)
+}
+
+/// x3 (N, S*C, T, V), adj (N, S*C, 1, V*V), pa (S, V, V), shift (C), residual (N, C, T, V)
+/// -> (N, C, T, V): `act(shift[c] + residual + sum_k sum_v (adj + pa)[k*C + c][u, v] x3[k*C + c][t, v])`.
+pub(super) fn ctr_aggregate(
+    cpu: &Cpu,
+    x3: &CpuTensor,
+    adj: &CpuTensor,
+    pa: &CpuTensor,
+    shift: &CpuTensor,
+    residual: Option<&CpuTensor>,
+    act: Activation,
+) -> CpuTensor {
+    let s = x3.shape();
+    let (n, sc, t, v) = (s[0], s[1], s[2], s[3]);
+    let subsets = pa.shape()[0];
+    let c = sc / subsets;
+    let mut y = cpu.buffer(n * c * t * v);
+    // A^T of one (subset, channel), reused across the rows a thread takes.
+    let at_init = || vec![0f32; v * v];
+    y.par_chunks_mut(t * v)
+        .enumerate()
+        .for_each_init(at_init, |at, (row, out)| {
+            let (b, cc) = (row / c, row % c);
+            let base = shift.data()[cc];
+            match residual {
+                Some(r) => out
+                    .iter_mut()
+                    .zip(&r.data()[row * t * v..][..t * v])
+                    .for_each(|(o, &e)| *o = e + base),
+                None => out.fill(base),
+            }
+            // A^T, so the sum over v adds whole rows of output nodes: y[t, :] += x[t, v] * AT[v, :].
+            for k in 0..subsets {
+                let ch = b * sc + k * c + cc;
+                let a = &adj.data()[ch * v * v..][..v * v];
+                let p = &pa.data()[k * v * v..][..v * v];
+                for u in 0..v {
+                    for w in 0..v {
+                        at[w * v + u] = a[u * v + w] + p[u * v + w];
+                    }
+                }
+                let xs = &x3.data()[ch * t * v..][..t * v];
+                for (dst, src) in out.chunks_mut(v).zip(xs.chunks(v)) {
+                    for (w, &e) in src.iter().enumerate() {
+                        let row = &at[w * v..][..v];
+                        dst.iter_mut().zip(row).for_each(|(d, &a)| *d += e * a);
+                    }
+                }
+            }
+            if act.is_relu() {
+                out.iter_mut().for_each(|o| *o = o.max(0.0));
+            }
+        });
+    cpu.tensor(&[n, c, t, v], y)
+}

@@ -1,0 +1,205 @@
+//! The native CPU executor: f32 throughout, threads from rayon, the convolutions and graph
+//! products as packed SIMD GEMMs (the `gemm` crate), everything else as direct loops over
+//! contiguous memory. It runs the same ops as the other executors with the same shape rules
+//! and errors (`crate::ops`), so a model written once runs here unchanged. Buffers are
+//! recycled by size: after the first forward at an (N, T) a forward allocates nothing.
+//!
+//! One file per op family: `conv` (1x1, K x 1, node-collapsing and 3D convs), `graph` (the
+//! PGCN and CTR-GC graph ops), `elementwise` (affine, encoding, activations, layout), `pool`
+//! (pooling, resizes, LayerNorm).
+
+mod arena;
+mod conv;
+mod elementwise;
+mod graph;
+mod matmul;
+mod pool;
+
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
+
+pub use arena::ArenaStats;
+use arena::{Arena, Storage};
+use mmgcn_reference::HostTensor;
+
+use crate::device::KernelTime;
+use crate::error::{Error, Result};
+
+/// A tensor of the CPU executor: a shape over shared, recycled f32 storage (row-major).
+#[derive(Clone)]
+pub struct CpuTensor {
+    shape: Vec<usize>,
+    storage: Arc<Storage>,
+}
+
+impl CpuTensor {
+    pub fn shape(&self) -> &[usize] {
+        &self.shape
+    }
+
+    pub fn data(&self) -> &[f32] {
+        self.storage.data()
+    }
+
+    pub fn numel(&self) -> usize {
+        self.shape.iter().product()
+    }
+}
+
+impl std::fmt::Debug for CpuTensor {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "CpuTensor{:?}", self.shape)
+    }
+}
+
+struct Inner {
+    arena: Arc<Arena>,
+    /// A pool of its own when a thread count was asked for; rayon's global pool (which
+    /// honours `RAYON_NUM_THREADS`) otherwise.
+    threads: Option<rayon::ThreadPool>,
+    /// Per-op (calls, wall time) while profiling.
+    profile: Mutex<Option<BTreeMap<&'static str, KernelTime>>>,
+}
+
+/// The native CPU executor (`--device cpu`). Cheap to clone: clones share buffers and threads.
+#[derive(Clone)]
+pub struct Cpu {
+    inner: Arc<Inner>,
+}
+
+impl Default for Cpu {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl std::fmt::Debug for Cpu {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "Cpu({} threads)", self.threads())
+    }
+}
+
+impl Cpu {
+    /// On rayon's global pool: as many threads as cores, or `RAYON_NUM_THREADS`.
+    pub fn new() -> Self {
+        Self {
+            inner: Arc::new(Inner {
+                arena: Arc::default(),
+                threads: None,
+                profile: Mutex::default(),
+            }),
+        }
+    }
+
+    /// On a pool of its own of `threads` threads.
+    pub fn with_threads(threads: usize) -> Result<Self> {
+        if threads == 0 {
+            return Err(Error::param("cpu", "--threads must be at least 1"));
+        }
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(|i| format!("mmgcn-cpu-{i}"))
+            .build()
+            .map_err(|e| Error::param("cpu", format!("cannot start {threads} threads: {e}")))?;
+        Ok(Self {
+            inner: Arc::new(Inner {
+                arena: Arc::default(),
+                threads: Some(pool),
+                profile: Mutex::default(),
+            }),
+        })
+    }
+
+    /// The threads ops run on.
+    pub fn threads(&self) -> usize {
+        match &self.inner.threads {
+            Some(p) => p.current_num_threads(),
+            None => rayon::current_num_threads(),
+        }
+    }
+
+    /// Buffer counters: a forward repeated at the same shapes adds reuses, not allocations.
+    pub fn stats(&self) -> ArenaStats {
+        self.inner.arena.stats()
+    }
+
+    /// Tests set this so every op output starts as NaN (see the GPU context's poisoning).
+    pub fn set_poison_outputs(&self, on: bool) {
+        self.inner.arena.set_poison(on);
+    }
+
+    /// Runs op `op` on this executor's threads, timing it when profiling.
+    fn run_op<R: Send>(&self, op: &'static str, f: impl FnOnce() -> R + Send) -> R {
+        let profiling = self.profiling();
+        let t0 = std::time::Instant::now();
+        let r = match &self.inner.threads {
+            Some(pool) => pool.install(f),
+            None => f(),
+        };
+        if profiling {
+            let mut p = self.inner.profile.lock().unwrap_or_else(|e| e.into_inner());
+            if let Some(map) = p.as_mut() {
+                let e = map.entry(op).or_default();
+                e.dispatches += 1;
+                e.seconds += t0.elapsed().as_secs_f64();
+            }
+        }
+        r
+    }
+
+    fn profiling(&self) -> bool {
+        self.inner
+            .profile
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .is_some()
+    }
+
+    /// A buffer of `len` elements whose every element the caller writes.
+    fn buffer(&self, len: usize) -> Vec<f32> {
+        self.inner.arena.take(len)
+    }
+
+    fn tensor(&self, shape: &[usize], data: Vec<f32>) -> CpuTensor {
+        debug_assert_eq!(shape.iter().product::<usize>(), data.len());
+        CpuTensor {
+            shape: shape.to_vec(),
+            storage: Arc::new(Storage::new(data, Arc::clone(&self.inner.arena))),
+        }
+    }
+
+    /// Scratch space (im2col columns, gathered rows) that goes back to the arena after use.
+    fn scratch(&self, len: usize) -> Scratch<'_> {
+        Scratch {
+            data: self.inner.arena.take(len),
+            arena: &self.inner.arena,
+        }
+    }
+}
+
+struct Scratch<'a> {
+    data: Vec<f32>,
+    arena: &'a Arena,
+}
+
+impl Drop for Scratch<'_> {
+    fn drop(&mut self) {
+        self.arena.give(std::mem::take(&mut self.data));
+    }
+}
+
+mod backend_impl;
+
+/// Copies host data into a new tensor of the executor.
+fn upload(cpu: &Cpu, host: &HostTensor) -> Result<CpuTensor> {
+    if host.shape().is_empty() || host.shape().contains(&0) {
+        return Err(Error::shape(
+            "upload",
+            "a shape with no zero-sized dimension",
+            format!("{:?}", host.shape()),
+        ));
+    }
+    let mut data = cpu.buffer(host.numel());
+    data.copy_from_slice(host.data());
+    Ok(cpu.tensor(host.shape(), data))
+}

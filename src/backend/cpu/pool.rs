@@ -1,0 +1,183 @@
+//! Pooling, resizes and LayerNorm: direct loops, parallel over (sample, channel) planes.
+
+use rayon::prelude::*;
+
+use super::{Cpu, CpuTensor};
+use crate::backend::Window3d;
+use crate::ops::pool::MaxPool;
+use crate::ops::resize::Resize;
+
+/// PyTorch's adaptive bin i of o over n inputs: `[floor(i*n/o), ceil((i+1)*n/o))`. (Written
+/// here rather than taken from the reference, which shares no code with the executors.)
+fn adaptive_bin(i: usize, o: usize, n: usize) -> (usize, usize) {
+    (i * n / o, ((i + 1) * n).div_ceil(o))
+}
+
+/// align_corners source coordinate: `dst * (in-1) / (out-1)`, 0 for an output of one.
+fn align_corners_source(dst: usize, input: usize, output: usize) -> f64 {
+    if output <= 1 {
+        0.0
+    } else {
+        dst as f64 * (input - 1) as f64 / (output - 1) as f64
+    }
+}
+
+/// Max pooling along T of x (N, C, T, V), then an optional per-channel (scale, shift), each (C).
+pub(super) fn max_pool_temporal(
+    cpu: &Cpu,
+    x: &CpuTensor,
+    affine: Option<(&CpuTensor, &CpuTensor)>,
+    p: MaxPool,
+    to: usize,
+) -> CpuTensor {
+    let s = x.shape();
+    let (n, c, t, v) = (s[0], s[1], s[2], s[3]);
+    let mut y = cpu.buffer(n * c * to * v);
+    y.par_chunks_mut(to * v)
+        .enumerate()
+        .for_each(|(plane, out)| {
+            let src = &x.data()[plane * t * v..][..t * v];
+            let (scale, shift) = match affine {
+                Some((a, b)) => (a.data()[plane % c], b.data()[plane % c]),
+                None => (1.0, 0.0),
+            };
+            for (o, row) in out.chunks_mut(v).enumerate() {
+                row.fill(f32::NEG_INFINITY);
+                for k in 0..p.kernel {
+                    let Some(f) = (o * p.stride + k).checked_sub(p.padding).filter(|&f| f < t)
+                    else {
+                        continue;
+                    };
+                    row.iter_mut()
+                        .zip(&src[f * v..][..v])
+                        .for_each(|(m, &e)| *m = m.max(e));
+                }
+                if affine.is_some() {
+                    row.iter_mut().for_each(|m| *m = *m * scale + shift);
+                }
+            }
+        });
+    cpu.tensor(&[n, c, to, v], y)
+}
+
+/// Adaptive average pooling of x (N, C, T, V) to (N, C, To, Vo) with PyTorch's bins.
+pub(super) fn adaptive_avg_pool(cpu: &Cpu, x: &CpuTensor, out_t: usize, out_v: usize) -> CpuTensor {
+    let s = x.shape();
+    let (n, c, t, v) = (s[0], s[1], s[2], s[3]);
+    let mut y = cpu.buffer(n * c * out_t * out_v);
+    y.par_chunks_mut(out_t * out_v)
+        .enumerate()
+        .for_each(|(plane, out)| {
+            let src = &x.data()[plane * t * v..][..t * v];
+            for (i, row) in out.chunks_mut(out_v).enumerate() {
+                let (t0, t1) = adaptive_bin(i, out_t, t);
+                for (j, o) in row.iter_mut().enumerate() {
+                    let (v0, v1) = adaptive_bin(j, out_v, v);
+                    let sum: f32 = (t0..t1)
+                        .map(|f| src[f * v + v0..f * v + v1].iter().sum::<f32>())
+                        .sum();
+                    *o = sum / ((t1 - t0) * (v1 - v0)) as f32;
+                }
+            }
+        });
+    cpu.tensor(&[n, c, out_t, out_v], y)
+}
+
+/// Resize of x (N, C, T, V) to (N, C, To, Vo): nearest (floor) or bilinear with align_corners.
+pub(super) fn resize(
+    cpu: &Cpu,
+    x: &CpuTensor,
+    out_t: usize,
+    out_v: usize,
+    mode: Resize,
+) -> CpuTensor {
+    let s = x.shape();
+    let (n, c, t, v) = (s[0], s[1], s[2], s[3]);
+    // Source index and weight of the upper neighbour along one axis.
+    let source = |dst: usize, input: usize, output: usize| -> (usize, usize, f32) {
+        match mode {
+            Resize::Nearest => ((dst * input / output).min(input - 1), 0, 0.0),
+            Resize::BilinearAlignCorners => {
+                let src = align_corners_source(dst, input, output);
+                let lo = src.floor() as usize;
+                (lo, (lo + 1).min(input - 1), (src - lo as f64) as f32)
+            }
+        }
+    };
+    let ts: Vec<_> = (0..out_t).map(|i| source(i, t, out_t)).collect();
+    let vs: Vec<_> = (0..out_v).map(|j| source(j, v, out_v)).collect();
+    let mut y = cpu.buffer(n * c * out_t * out_v);
+    y.par_chunks_mut(out_t * out_v)
+        .enumerate()
+        .for_each(|(plane, out)| {
+            let at = |f: usize, node: usize| x.data()[(plane * t + f) * v + node];
+            for (row, &(t0, t1, ft)) in out.chunks_mut(out_v).zip(&ts) {
+                for (o, &(v0, v1, fv)) in row.iter_mut().zip(&vs) {
+                    *o = match mode {
+                        Resize::Nearest => at(t0, v0),
+                        Resize::BilinearAlignCorners => {
+                            let top = at(t0, v0) * (1.0 - fv) + at(t0, v1) * fv;
+                            let bottom = at(t1, v0) * (1.0 - fv) + at(t1, v1) * fv;
+                            top * (1.0 - ft) + bottom * ft
+                        }
+                    };
+                }
+            }
+        });
+    cpu.tensor(&[n, c, out_t, out_v], y)
+}
+
+/// 3D max pooling of x (N, C, D, H, W); padded cells never win.
+pub(super) fn max_pool3d(cpu: &Cpu, x: &CpuTensor, win: Window3d, out: [usize; 5]) -> CpuTensor {
+    let s = x.shape();
+    let (d, h, w) = (s[2], s[3], s[4]);
+    let [_, _, od, oh, ow] = out;
+    let src = |o: usize, k: usize, a: usize, len: usize| {
+        (o * win.stride[a] + k)
+            .checked_sub(win.padding[a])
+            .filter(|&s| s < len)
+    };
+    let mut y = cpu.buffer(out.iter().product());
+    y.par_chunks_mut(od * oh * ow)
+        .enumerate()
+        .for_each(|(plane, dst)| {
+            let xs = &x.data()[plane * d * h * w..][..d * h * w];
+            for (idx, o) in dst.iter_mut().enumerate() {
+                let (z, i, j) = (idx / (oh * ow), (idx / ow) % oh, idx % ow);
+                let mut best = f32::NEG_INFINITY;
+                for a in 0..win.kernel[0] {
+                    let Some(zs) = src(z, a, 0, d) else { continue };
+                    for p in 0..win.kernel[1] {
+                        let Some(is) = src(i, p, 1, h) else { continue };
+                        let row = &xs[(zs * h + is) * w..][..w];
+                        for q in 0..win.kernel[2] {
+                            if let Some(js) = src(j, q, 2, w) {
+                                best = best.max(row[js]);
+                            }
+                        }
+                    }
+                }
+                *o = best;
+            }
+        });
+    cpu.tensor(&out, y)
+}
+
+/// LayerNorm of each sample of x (N, ...), weight 1, bias 0; the mean and then the variance
+/// about it summed in f64 (a large mean would cancel a one-pass f32 variance).
+pub(super) fn layer_norm(cpu: &Cpu, x: &CpuTensor, eps: f64) -> CpuTensor {
+    let n = x.shape()[0];
+    let per = x.numel() / n;
+    let mut y = cpu.buffer(x.numel());
+    y.par_chunks_mut(per)
+        .zip(x.data().par_chunks(per))
+        .for_each(|(out, src)| {
+            let mean = src.iter().map(|&e| e as f64).sum::<f64>() / per as f64;
+            let var = src.iter().map(|&e| (e as f64 - mean).powi(2)).sum::<f64>() / per as f64;
+            let inv = 1.0 / (var + eps).sqrt();
+            out.iter_mut()
+                .zip(src)
+                .for_each(|(o, &e)| *o = ((e as f64 - mean) * inv) as f32);
+        });
+    cpu.tensor(x.shape(), y)
+}
