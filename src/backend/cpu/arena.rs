@@ -29,6 +29,9 @@ impl Arena {
     /// A vector of exactly `len` elements: recycled (stale contents) or new (zeros); NaN
     /// throughout when poisoning, so that an element an op forgets to write fails a test.
     pub(super) fn take(&self, len: usize) -> Vec<f32> {
+        if len == 0 {
+            return Vec::new();
+        }
         let recycled = self
             .free
             .lock()

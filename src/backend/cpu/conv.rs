@@ -8,7 +8,7 @@
 use rayon::prelude::*;
 
 use super::matmul::{View, matmul};
-use super::{Cpu, CpuTensor};
+use super::{Cpu, CpuTensor, for_parts};
 use crate::ops::Activation;
 use crate::ops::conv::{NodeConv, Pointwise, Temporal};
 use crate::ops::volume::Conv3d;
@@ -61,40 +61,38 @@ pub(super) fn pointwise(
     let mut y = cpu.buffer(n * cout * cols);
     let acc = prefill(&mut y, cols, cout, bias, residual);
     let lhs = View::row_major(w.data(), 0, cin);
-    let mut rows = (p.t_stride > 1).then(|| cpu.scratch(cin * cols));
-    for b in 0..n {
-        let rhs = match rows.as_mut() {
-            None => View::row_major(x.data(), b * cin * t * v, t * v),
-            Some(s) => {
+    let strided = p.t_stride > 1;
+    for_parts(
+        cpu,
+        &mut y,
+        n,
+        if strided { cin * cols } else { 0 },
+        |b, yb, s, threaded| {
+            let xb = &x.data()[b * cin * t * v..][..cin * t * v];
+            let rhs = if strided {
                 // Frames 0, stride, 2 * stride, ... of every channel, side by side.
-                let src = &x.data()[b * cin * t * v..][..cin * t * v];
-                s.data
-                    .par_chunks_mut(cols)
-                    .enumerate()
-                    .for_each(|(c, row)| {
-                        for (i, out) in row.chunks_mut(v).enumerate() {
-                            let at = (c * t + i * p.t_stride) * v;
-                            out.copy_from_slice(&src[at..at + v]);
-                        }
-                    });
-                View::row_major(&s.data, 0, cols)
-            }
-        };
-        matmul(
-            (cout, cols, cin),
-            &mut y,
-            b * cout * cols,
-            cols,
-            lhs,
-            rhs,
-            acc,
-        );
-    }
+                for (c, row) in s.chunks_mut(cols).enumerate() {
+                    for (i, out) in row.chunks_mut(v).enumerate() {
+                        let at = (c * t + i * p.t_stride) * v;
+                        out.copy_from_slice(&xb[at..at + v]);
+                    }
+                }
+                View::row_major(s, 0, cols)
+            } else {
+                View::row_major(xb, 0, t * v)
+            };
+            matmul((cout, cols, cin), yb, 0, cols, lhs, rhs, acc, threaded);
+        },
+    );
     relu(&mut y, p.act);
     cpu.tensor(&[n, cout, to, v], y)
 }
 
 /// x: (N, Cin, T, V); w: (Cout, Cin/groups, K) -> (N, Cout, Tout, V).
+///
+/// Stride 1: one GEMM per tap, `y += W[:, :, k] · x shifted by k*dilation frames`, over a copy
+/// of the input padded with zero frames (none when there is no padding), so no im2col matrix K
+/// times the input is built. Other strides: im2col columns and one GEMM.
 pub(super) fn temporal(
     cpu: &Cpu,
     x: &CpuTensor,
@@ -130,39 +128,90 @@ pub(super) fn temporal(
         return cpu.tensor(&[n, cout, to, v], y);
     }
     let cout_g = cout / p.groups;
-    let direct = k == 1 && p.stride == 1 && p.padding == 0;
-    let mut col = (!direct).then(|| cpu.scratch(cin_g * k * cols));
-    for b in 0..n {
-        for g in 0..p.groups {
-            let x0 = (b * cin + g * cin_g) * t * v;
-            let rhs = match col.as_mut() {
-                None => View::row_major(x.data(), x0, t * v),
-                Some(s) => {
-                    s.data
-                        .par_chunks_mut(cols)
-                        .enumerate()
-                        .for_each(|(r, row)| {
-                            let (c, j) = (r / k, r % k);
-                            for (o, out) in row.chunks_mut(v).enumerate() {
-                                match src(o, j) {
-                                    Some(f) => {
-                                        let at = x0 + (c * t + f) * v;
-                                        out.copy_from_slice(&x.data()[at..at + v]);
-                                    }
-                                    None => out.fill(0.0),
-                                }
-                            }
-                        });
-                    View::row_major(&s.data, 0, cols)
-                }
+    let shifted = p.stride == 1 && std::env::var_os("MMGCN_IM2COL").is_none();
+    let tp = t + 2 * p.padding;
+    let scratch = match (shifted, p.padding) {
+        (true, 0) => 0,
+        (true, _) => cin * tp * v,
+        (false, _) => cin_g * k * cols,
+    };
+    for_parts(cpu, &mut y, n, scratch, |b, yb, s, threaded| {
+        let xb = &x.data()[b * cin * t * v..][..cin * t * v];
+        if shifted {
+            let padded: &[f32] = if p.padding == 0 {
+                xb
+            } else {
+                pad_frames(s, xb, (cin, t, v), p.padding);
+                s
             };
-            let lhs = View::row_major(w.data(), g * cout_g * cin_g * k, cin_g * k);
-            let dst = (b * cout + g * cout_g) * cols;
-            matmul((cout_g, cols, cin_g * k), &mut y, dst, cols, lhs, rhs, acc);
+            for g in 0..p.groups {
+                let x0 = g * cin_g * tp * v;
+                for j in 0..k {
+                    // W[o, c, j] for the group's rows: stride K between input channels.
+                    let lhs = View {
+                        data: w.data(),
+                        offset: g * cout_g * cin_g * k + j,
+                        rows: cin_g * k,
+                        cols: k,
+                    };
+                    let rhs = View::row_major(padded, x0 + j * p.dilation * v, tp * v);
+                    let dst = g * cout_g * cols;
+                    let first = j == 0 && !acc;
+                    matmul(
+                        (cout_g, cols, cin_g),
+                        yb,
+                        dst,
+                        cols,
+                        lhs,
+                        rhs,
+                        !first,
+                        threaded,
+                    );
+                }
+            }
+            return;
         }
-    }
+        for g in 0..p.groups {
+            let x0 = g * cin_g * t * v;
+            for (r, row) in s.chunks_mut(cols).enumerate() {
+                let (c, j) = (r / k, r % k);
+                for (o, out) in row.chunks_mut(v).enumerate() {
+                    match src(o, j) {
+                        Some(f) => {
+                            let at = x0 + (c * t + f) * v;
+                            out.copy_from_slice(&xb[at..at + v]);
+                        }
+                        None => out.fill(0.0),
+                    }
+                }
+            }
+            let lhs = View::row_major(w.data(), g * cout_g * cin_g * k, cin_g * k);
+            let rhs = View::row_major(s, 0, cols);
+            let dst = g * cout_g * cols;
+            matmul(
+                (cout_g, cols, cin_g * k),
+                yb,
+                dst,
+                cols,
+                lhs,
+                rhs,
+                acc,
+                threaded,
+            );
+        }
+    });
     relu(&mut y, p.act);
     cpu.tensor(&[n, cout, to, v], y)
+}
+
+/// `out` (C, T + 2 pad, V) := x (C, T, V) with `pad` zero frames before and after.
+fn pad_frames(out: &mut [f32], x: &[f32], (c, t, v): (usize, usize, usize), pad: usize) {
+    let tp = t + 2 * pad;
+    for (ch, rows) in out[..c * tp * v].chunks_mut(tp * v).enumerate() {
+        rows[..pad * v].fill(0.0);
+        rows[pad * v..(pad + t) * v].copy_from_slice(&x[ch * t * v..][..t * v]);
+        rows[(pad + t) * v..].fill(0.0);
+    }
 }
 
 /// One input channel per group: y[b, o, t, :] += sum_j w[o, j] x[b, o / (Cout/groups), src(t, j), :].
@@ -231,22 +280,17 @@ pub(super) fn node_conv(
     } else {
         // Columns are output frames; rows are (c, j, node).
         let rows = cin * k * v;
-        let mut col = cpu.scratch(rows * to);
-        for b in 0..n {
-            col.data
-                .par_chunks_mut(to)
-                .enumerate()
-                .for_each(|(r, row)| {
-                    let (c, j, node) = (r / (k * v), (r / v) % k, r % v);
-                    for (f, out) in row.iter_mut().enumerate() {
-                        *out =
-                            src(f, j).map_or(0.0, |s| x.data()[((b * cin + c) * t + s) * v + node]);
-                    }
-                });
-            let lhs = View::row_major(w.data(), 0, rows);
-            let rhs = View::row_major(&col.data, 0, to);
-            matmul((cout, to, rows), &mut y, b * cout * to, to, lhs, rhs, acc);
-        }
+        let lhs = View::row_major(w.data(), 0, rows);
+        for_parts(cpu, &mut y, n, rows * to, |b, yb, col, threaded| {
+            for (r, row) in col.chunks_mut(to).enumerate() {
+                let (c, j, node) = (r / (k * v), (r / v) % k, r % v);
+                for (f, out) in row.iter_mut().enumerate() {
+                    *out = src(f, j).map_or(0.0, |s| x.data()[((b * cin + c) * t + s) * v + node]);
+                }
+            }
+            let rhs = View::row_major(col, 0, to);
+            matmul((cout, to, rows), yb, 0, to, lhs, rhs, acc, threaded);
+        });
     }
     relu(&mut y, p.act);
     cpu.tensor(&[n, cout, to, 1], y)
@@ -322,6 +366,7 @@ pub(super) fn conv3d(
                 lhs,
                 rhs,
                 acc,
+                true,
             );
         }
     }

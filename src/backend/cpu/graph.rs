@@ -6,7 +6,7 @@
 use rayon::prelude::*;
 
 use super::matmul::{View, matmul};
-use super::{Cpu, CpuTensor};
+use super::{Cpu, CpuTensor, for_parts};
 use crate::ops::Activation;
 
 /// proj (N, 2*S*Ce, T, V), coef (S), adj (S, V, V) -> (N, S, V, V):
@@ -36,7 +36,7 @@ pub(super) fn pgcn_attention(
             };
             let rhs = View::row_major(proj.data(), b0, v);
             let out = (b * subsets + i) * v * v;
-            matmul((v, v, len), &mut y, out, v, lhs, rhs, false);
+            matmul((v, v, len), &mut y, out, v, lhs, rhs, false, true);
             let scale = coef.data()[i] / len as f32;
             let fixed = &adj.data()[i * v * v..][..v * v];
             for (e, &a) in y[out..out + v * v].iter_mut().zip(fixed) {
@@ -69,7 +69,7 @@ pub(super) fn graph_aggregate(cpu: &Cpu, x: &CpuTensor, adj: &CpuTensor) -> CpuT
             let lhs = View::row_major(x.data(), b * rows * v, v);
             let rhs = View::row_major(adj.data(), (b * subsets + i) * v * v, v);
             let out = (b * subsets + i) * rows * v;
-            matmul((rows, v, v), &mut y, out, v, lhs, rhs, false);
+            matmul((rows, v, v), &mut y, out, v, lhs, rhs, false, true);
         }
     }
     cpu.tensor(&[n, subsets * c, t, v], y)
@@ -111,41 +111,38 @@ pub(super) fn ctr_aggregate(
     let subsets = pa.shape()[0];
     let c = sc / subsets;
     let mut y = cpu.buffer(n * c * t * v);
-    // A^T of one (subset, channel), reused across the rows a thread takes.
-    let at_init = || vec![0f32; v * v];
-    y.par_chunks_mut(t * v)
-        .enumerate()
-        .for_each_init(at_init, |at, (row, out)| {
-            let (b, cc) = (row / c, row % c);
-            let base = shift.data()[cc];
-            match residual {
-                Some(r) => out
-                    .iter_mut()
-                    .zip(&r.data()[row * t * v..][..t * v])
-                    .for_each(|(o, &e)| *o = e + base),
-                None => out.fill(base),
-            }
-            // A^T, so the sum over v adds whole rows of output nodes: y[t, :] += x[t, v] * AT[v, :].
-            for k in 0..subsets {
-                let ch = b * sc + k * c + cc;
-                let a = &adj.data()[ch * v * v..][..v * v];
-                let p = &pa.data()[k * v * v..][..v * v];
-                for u in 0..v {
-                    for w in 0..v {
-                        at[w * v + u] = a[u * v + w] + p[u * v + w];
-                    }
-                }
-                let xs = &x3.data()[ch * t * v..][..t * v];
-                for (dst, src) in out.chunks_mut(v).zip(xs.chunks(v)) {
-                    for (w, &e) in src.iter().enumerate() {
-                        let row = &at[w * v..][..v];
-                        dst.iter_mut().zip(row).for_each(|(d, &a)| *d += e * a);
-                    }
+    // Scratch: A^T of one (subset, channel), reused across the rows a thread takes.
+    for_parts(cpu, &mut y, n * c, v * v, |row, out, at, _| {
+        let (b, cc) = (row / c, row % c);
+        let base = shift.data()[cc];
+        match residual {
+            Some(r) => out
+                .iter_mut()
+                .zip(&r.data()[row * t * v..][..t * v])
+                .for_each(|(o, &e)| *o = e + base),
+            None => out.fill(base),
+        }
+        // A^T, so the sum over v adds whole rows of output nodes: y[t, :] += x[t, v] * AT[v, :].
+        for k in 0..subsets {
+            let ch = b * sc + k * c + cc;
+            let a = &adj.data()[ch * v * v..][..v * v];
+            let p = &pa.data()[k * v * v..][..v * v];
+            for u in 0..v {
+                for w in 0..v {
+                    at[w * v + u] = a[u * v + w] + p[u * v + w];
                 }
             }
-            if act.is_relu() {
-                out.iter_mut().for_each(|o| *o = o.max(0.0));
+            let xs = &x3.data()[ch * t * v..][..t * v];
+            for (dst, src) in out.chunks_mut(v).zip(xs.chunks(v)) {
+                for (w, &e) in src.iter().enumerate() {
+                    let row = &at[w * v..][..v];
+                    dst.iter_mut().zip(row).for_each(|(d, &a)| *d += e * a);
+                }
             }
-        });
+        }
+        if act.is_relu() {
+            out.iter_mut().for_each(|o| *o = o.max(0.0));
+        }
+    });
     cpu.tensor(&[n, c, t, v], y)
 }

@@ -42,7 +42,8 @@ impl<'a> View<'a> {
 const PARALLEL_MACS: usize = 1 << 18;
 
 /// `dst = (accumulate ? dst : 0) + a · b` for a (m x k), b (k x n) and dst (m x n) row-major
-/// with row stride `ldd` from `dst_offset`.
+/// with row stride `ldd` from `dst_offset`; on the pool's threads when `threaded` (and the
+/// product is large enough), else on the calling thread.
 #[allow(clippy::too_many_arguments)]
 pub(super) fn matmul(
     (m, n, k): (usize, usize, usize),
@@ -52,6 +53,7 @@ pub(super) fn matmul(
     a: View<'_>,
     b: View<'_>,
     accumulate: bool,
+    threaded: bool,
 ) {
     if m == 0 || n == 0 {
         return;
@@ -71,39 +73,87 @@ pub(super) fn matmul(
         }
         return;
     }
-    let threads = if m * n * k >= PARALLEL_MACS {
+    let threads = if threaded && m * n * k >= PARALLEL_MACS {
         rayon::current_num_threads()
     } else {
         1
     };
-    let parallelism = if threads > 1 {
-        gemm::Parallelism::Rayon(threads)
-    } else {
-        gemm::Parallelism::None
+    let (dst_ptr, a_ptr, b_ptr) = (
+        SendPtr(dst[dst_offset..].as_mut_ptr()),
+        SendConst(a.data[a.offset..].as_ptr()),
+        SendConst(b.data[b.offset..].as_ptr()),
+    );
+    // One block of the product on the calling thread: rows r0.., columns c0...
+    let block = move |(r0, rows): (usize, usize), (c0, cols): (usize, usize)| {
+        // SAFETY: every element read or written lies inside its slice (checked above); the
+        // blocks of one product write disjoint parts of dst, which aliases neither a nor b (a
+        // `&mut` and two `&` borrows).
+        unsafe {
+            gemm::gemm(
+                rows,
+                cols,
+                k,
+                dst_ptr.get().add(r0 * ldd + c0),
+                1,
+                ldd as isize,
+                accumulate,
+                a_ptr.get().add(r0 * a.rows),
+                a.cols as isize,
+                a.rows as isize,
+                b_ptr.get().add(c0 * b.cols),
+                b.cols as isize,
+                b.rows as isize,
+                1.0,
+                1.0,
+                false,
+                false,
+                false,
+                gemm::Parallelism::None,
+            );
+        }
     };
-    // SAFETY: every element read or written lies inside its slice (checked above); dst does
-    // not alias a or b (a `&mut` and two `&` borrows).
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            dst.as_mut_ptr().add(dst_offset),
-            1,
-            ldd as isize,
-            accumulate,
-            a.data.as_ptr().add(a.offset),
-            a.cols as isize,
-            a.rows as isize,
-            b.data.as_ptr().add(b.offset),
-            b.cols as isize,
-            b.rows as isize,
-            1.0,
-            1.0,
-            false,
-            false,
-            false,
-            parallelism,
-        );
+    if threads < 2 {
+        block((0, m), (0, n));
+        return;
+    }
+    // The threads take equal parts of the longer side (gemm's own threading splits poorly
+    // when one side is short, as the 64-channel convs' 64 rows are).
+    let split = |len: usize| {
+        let part = len.div_ceil(threads).next_multiple_of(16).min(len);
+        (0..len).step_by(part).map(move |s| (s, part.min(len - s)))
+    };
+    rayon::scope(|scope| {
+        if n >= m {
+            for cs in split(n) {
+                scope.spawn(move |_| block((0, m), cs));
+            }
+        } else {
+            for rs in split(m) {
+                scope.spawn(move |_| block(rs, (0, n)));
+            }
+        }
+    });
+}
+
+/// A raw pointer that may cross threads: each thread writes its own block.
+#[derive(Clone, Copy)]
+struct SendPtr(*mut f32);
+// SAFETY: the blocks handed to threads are disjoint (see `matmul`).
+unsafe impl Send for SendPtr {}
+unsafe impl Sync for SendPtr {}
+impl SendPtr {
+    fn get(self) -> *mut f32 {
+        self.0
+    }
+}
+
+#[derive(Clone, Copy)]
+struct SendConst(*const f32);
+// SAFETY: read only, and the slice outlives the scope.
+unsafe impl Send for SendConst {}
+unsafe impl Sync for SendConst {}
+impl SendConst {
+    fn get(self) -> *const f32 {
+        self.0
     }
 }

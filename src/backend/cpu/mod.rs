@@ -177,6 +177,41 @@ impl Cpu {
     }
 }
 
+/// Runs `part(i, y_i, scratch, threaded)` for each of the `n` equal parts of `y` (the windows
+/// of a batch, the planes of a pooling): spread over the threads when there are at least two
+/// parts and threads (`threaded` false: a GEMM inside stays on its thread), else one after
+/// another (`threaded` true). One scratch buffer of `scratch` elements per group of parts is
+/// taken up front, so how many exist does not depend on scheduling (a forward repeated at a
+/// shape then allocates nothing).
+fn for_parts(
+    cpu: &Cpu,
+    y: &mut [f32],
+    n: usize,
+    scratch: usize,
+    part: impl Fn(usize, &mut [f32], &mut [f32], bool) + Sync,
+) {
+    use rayon::prelude::*;
+    let per = y.len() / n;
+    let groups = n.min(cpu.threads());
+    if groups < 2 {
+        let mut s = cpu.scratch(scratch);
+        for (i, yi) in y.chunks_mut(per).enumerate() {
+            part(i, yi, &mut s.data, true);
+        }
+        return;
+    }
+    let per_group = n.div_ceil(groups);
+    let mut scratches: Vec<_> = (0..groups).map(|_| cpu.scratch(scratch)).collect();
+    y.par_chunks_mut(per_group * per)
+        .zip(scratches.par_iter_mut())
+        .enumerate()
+        .for_each(|(g, (ys, s))| {
+            for (i, yi) in ys.chunks_mut(per).enumerate() {
+                part(g * per_group + i, yi, &mut s.data, false);
+            }
+        });
+}
+
 struct Scratch<'a> {
     data: Vec<f32>,
     arena: &'a Arena,

@@ -2,7 +2,7 @@
 
 use rayon::prelude::*;
 
-use super::{Cpu, CpuTensor};
+use super::{Cpu, CpuTensor, for_parts};
 use crate::backend::Window3d;
 use crate::ops::pool::MaxPool;
 use crate::ops::resize::Resize;
@@ -127,40 +127,83 @@ pub(super) fn resize(
     cpu.tensor(&[n, c, out_t, out_v], y)
 }
 
-/// 3D max pooling of x (N, C, D, H, W); padded cells never win.
+/// 3D max pooling of x (N, C, D, H, W); padded cells never win. Separable: the max along W,
+/// then H, then D (each window holds an input cell along every axis, as padding is at most
+/// half the kernel), so a 3x3x3 window costs 9 comparisons per output rather than 27.
 pub(super) fn max_pool3d(cpu: &Cpu, x: &CpuTensor, win: Window3d, out: [usize; 5]) -> CpuTensor {
     let s = x.shape();
     let (d, h, w) = (s[2], s[3], s[4]);
-    let [_, _, od, oh, ow] = out;
-    let src = |o: usize, k: usize, a: usize, len: usize| {
-        (o * win.stride[a] + k)
-            .checked_sub(win.padding[a])
-            .filter(|&s| s < len)
-    };
+    let [n, c, od, oh, ow] = out;
+    let planes = n * c;
+    // Along W into (D, H, OW), then H into (D, OH, OW): one scratch holding both.
+    let (first, second) = (d * h * ow, d * oh * ow);
     let mut y = cpu.buffer(out.iter().product());
-    y.par_chunks_mut(od * oh * ow)
-        .enumerate()
-        .for_each(|(plane, dst)| {
+    for_parts(
+        cpu,
+        &mut y,
+        planes,
+        first + second,
+        |plane, dst, scratch, _| {
             let xs = &x.data()[plane * d * h * w..][..d * h * w];
-            for (idx, o) in dst.iter_mut().enumerate() {
-                let (z, i, j) = (idx / (oh * ow), (idx / ow) % oh, idx % ow);
-                let mut best = f32::NEG_INFINITY;
-                for a in 0..win.kernel[0] {
-                    let Some(zs) = src(z, a, 0, d) else { continue };
-                    for p in 0..win.kernel[1] {
-                        let Some(is) = src(i, p, 1, h) else { continue };
-                        let row = &xs[(zs * h + is) * w..][..w];
-                        for q in 0..win.kernel[2] {
-                            if let Some(js) = src(j, q, 2, w) {
-                                best = best.max(row[js]);
-                            }
-                        }
-                    }
-                }
-                *o = best;
+            let (along_w, along_h) = scratch.split_at_mut(first);
+            max_along(
+                xs,
+                along_w,
+                (d * h, w, 1),
+                (ow, win.kernel[2], win.stride[2], win.padding[2]),
+            );
+            for z in 0..d {
+                max_along(
+                    &along_w[z * h * ow..][..h * ow],
+                    &mut along_h[z * oh * ow..][..oh * ow],
+                    (1, h, ow),
+                    (oh, win.kernel[1], win.stride[1], win.padding[1]),
+                );
             }
-        });
+            max_along(
+                along_h,
+                dst,
+                (1, d, oh * ow),
+                (od, win.kernel[0], win.stride[0], win.padding[0]),
+            );
+        },
+    );
     cpu.tensor(&out, y)
+}
+
+/// Max pooling along the middle axis of `src` viewed as (outer, len, inner) into `dst`
+/// (outer, out_len, inner), windows of `kernel` with `stride` and zero `padding` (padded
+/// cells skipped).
+fn max_along(
+    src: &[f32],
+    dst: &mut [f32],
+    (outer, len, inner): (usize, usize, usize),
+    (out_len, kernel, stride, padding): (usize, usize, usize, usize),
+) {
+    if inner == 1 {
+        for (s, d) in src.chunks(len).zip(dst.chunks_mut(out_len)).take(outer) {
+            for (i, m) in d.iter_mut().enumerate() {
+                let lo = (i * stride).saturating_sub(padding);
+                let hi = (i * stride + kernel).saturating_sub(padding).min(len);
+                *m = s[lo..hi].iter().fold(f32::NEG_INFINITY, |a, &e| a.max(e));
+            }
+        }
+        return;
+    }
+    for o in 0..outer {
+        let s = &src[o * len * inner..][..len * inner];
+        let d = &mut dst[o * out_len * inner..][..out_len * inner];
+        for (i, row) in d.chunks_mut(inner).enumerate() {
+            let lo = (i * stride).saturating_sub(padding);
+            let hi = (i * stride + kernel).saturating_sub(padding).min(len);
+            row.copy_from_slice(&s[lo * inner..][..inner]);
+            for k in lo + 1..hi {
+                row.iter_mut()
+                    .zip(&s[k * inner..][..inner])
+                    .for_each(|(m, &e)| *m = m.max(e));
+            }
+        }
+    }
 }
 
 /// LayerNorm of each sample of x (N, ...), weight 1, bias 0; the mean and then the variance
