@@ -443,3 +443,45 @@ per_executor!(
     any_batch_and_length_matches_the_reference,
     debug_mode_agrees_on_a_good_model
 );
+
+/// `--device auto` without a hardware GPU is the native CPU executor, and says so; with one,
+/// it is that adapter. `--device reference` is the reference, `--threads` sets the count.
+#[test]
+fn auto_picks_the_cpu_executor_without_a_gpu() {
+    use mmgcn::device::{AdapterChoice, Context};
+    let hardware = AdapterChoice::Hardware
+        .pick(&Context::list_adapters())
+        .is_ok();
+    let run = |args: &[&str]| {
+        let out = mmgcn_cli()
+            .args(args)
+            .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+            .env_remove("MMGCN_ADAPTER")
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    let auto = run(&["info"]);
+    let chosen = auto
+        .lines()
+        .find(|l| l.starts_with("chosen:"))
+        .unwrap()
+        .to_string();
+    assert_eq!(
+        chosen.contains("auto: no hardware GPU, so the native CPU executor"),
+        !hardware,
+        "{auto}"
+    );
+    let cpu = run(&["info", "--device", "cpu", "--threads", "3"]);
+    assert!(
+        cpu.contains("native CPU executor, 3 threads (--device cpu)"),
+        "{cpu}"
+    );
+    let reference = run(&["info", "--device", "reference"]);
+    assert!(reference.contains("CPU reference executor"), "{reference}");
+}

@@ -30,6 +30,8 @@ fn conv3d_matches_reference<B: Backend>(g: &B) {
         // Frames large enough that most invocations take the kernel's unmasked path.
         (1, 5, 3, 40, 40, 12, [3, 3, 3], [1, 1, 1], [1, 1, 1]),
         (1, 3, 2, 100, 130, 10, [3, 7, 7], [1, 3, 3], [1, 3, 3]),
+        // Frames narrower than the kernel: most taps of a row fall in the padding.
+        (2, 2, 3, 4, 2, 5, [3, 7, 7], [1, 3, 3], [1, 3, 3]),
     ];
     for &(n, cin, d, h, w, cout, k, stride, padding) in &cases {
         let x = random(&mut r, &[n, cin, d, h, w], 1.0);

@@ -128,7 +128,7 @@ pub(super) fn temporal(
         return cpu.tensor(&[n, cout, to, v], y);
     }
     let cout_g = cout / p.groups;
-    let shifted = p.stride == 1 && std::env::var_os("MMGCN_IM2COL").is_none();
+    let shifted = p.stride == 1;
     let tp = t + 2 * p.padding;
     let scratch = match (shifted, p.padding) {
         (true, 0) => 0,
@@ -297,8 +297,9 @@ pub(super) fn node_conv(
 }
 
 /// im2col columns of conv3d are built for blocks of output positions of about this many
-/// elements (16 MiB), so the matrix stays in the last-level cache.
-const CONV3D_COLUMN_BLOCK: usize = 1 << 22;
+/// elements (32 MiB): wide enough that each thread's share of a block keeps the GEMM's packed
+/// panels busy, small enough for the last-level cache.
+const CONV3D_COLUMN_BLOCK: usize = 1 << 23;
 
 /// x: (N, Cin, D, H, W); w: (Cout, Cin, KD, KH, KW) -> (N, Cout, OD, OH, OW).
 pub(super) fn conv3d(
@@ -346,9 +347,19 @@ pub(super) fn conv3d(
                         let seg = &mut row[i..i + run];
                         match (axis(z, a, 0, d), axis(yy, pp, 1, h)) {
                             (Some(zs), Some(ys)) => {
-                                let base = ((c * d + zs) * h + ys) * wd;
-                                for (k, out) in seg.iter_mut().enumerate() {
-                                    *out = axis(x0 + k, q, 2, wd).map_or(0.0, |xs| xb[base + xs]);
+                                let row = &xb[((c * d + zs) * h + ys) * wd..][..wd];
+                                let (sw, pw) = (p.stride[2], p.padding[2]);
+                                // Output columns whose source x = col*sw + q - pw is inside:
+                                // zeros before and after, a strided copy between.
+                                let inside = |col: usize| col.clamp(x0, x0 + run) - x0;
+                                let hi = inside((wd + pw).saturating_sub(q).div_ceil(sw));
+                                let lo = inside(pw.saturating_sub(q).div_ceil(sw)).min(hi);
+                                seg[..lo].fill(0.0);
+                                seg[hi..].fill(0.0);
+                                if lo < hi {
+                                    let first = (x0 + lo) * sw + q - pw;
+                                    let src = row[first..].iter().step_by(sw);
+                                    seg[lo..hi].iter_mut().zip(src).for_each(|(o, &e)| *o = e);
                                 }
                             }
                             _ => seg.fill(0.0),
