@@ -40,7 +40,7 @@ impl Backend for Reference {
     type Tensor = HostTensor;
 
     fn describe(&self) -> String {
-        "cpu: mmgcn-reference".into()
+        "reference: mmgcn-reference (f64)".into()
     }
 
     fn max_binding_bytes(&self) -> Option<u64> {
