@@ -74,7 +74,7 @@ impl Graph {
     }
 
     /// (3, V, V): identity, normalised inward, normalised outward. A link (i, j) sets
-    /// M[j][i] = 1; each matrix is then divided by its column sums (zero columns stay zero).
+    /// `M[j][i] = 1`; each matrix is then divided by its column sums (zero columns stay zero).
     pub fn adjacency(&self) -> HostTensor {
         let v = self.num_nodes;
         let mut a = HostTensor::zeros([3, v, v]);

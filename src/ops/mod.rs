@@ -1,6 +1,6 @@
 //! The ops, one file per family. Each file holds the op's parameters, its shape rules (shared
 //! by both executors, so both refuse the same inputs with the same message) and the thin
-//! wrapper that records its kernel on a [`Context`](crate::device::Context).
+//! wrapper that records its kernel on a [`Context`].
 
 pub mod conv;
 pub mod elementwise;

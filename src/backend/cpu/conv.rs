@@ -135,6 +135,16 @@ pub(super) fn temporal(
         (true, _) => cin * tp * v,
         (false, _) => cin_g * k * cols,
     };
+    // The weights tap by tap, (K, Cout, Cin/groups): each tap's GEMM then reads a contiguous
+    // matrix (packing a K-strided one costs about 10%).
+    let mut taps = cpu.scratch(if shifted { w.numel() } else { 0 });
+    if shifted {
+        for (i, e) in w.data().iter().enumerate() {
+            let (row, j) = (i / k, i % k);
+            taps.data[j * cout * cin_g + row] = *e;
+        }
+    }
+    let taps = &taps.data;
     for_parts(cpu, &mut y, n, scratch, |b, yb, s, threaded| {
         let xb = &x.data()[b * cin * t * v..][..cin * t * v];
         if shifted {
@@ -147,13 +157,7 @@ pub(super) fn temporal(
             for g in 0..p.groups {
                 let x0 = g * cin_g * tp * v;
                 for j in 0..k {
-                    // W[o, c, j] for the group's rows: stride K between input channels.
-                    let lhs = View {
-                        data: w.data(),
-                        offset: g * cout_g * cin_g * k + j,
-                        rows: cin_g * k,
-                        cols: k,
-                    };
+                    let lhs = View::row_major(taps, (j * cout + g * cout_g) * cin_g, cin_g);
                     let rhs = View::row_major(padded, x0 + j * p.dilation * v, tp * v);
                     let dst = g * cout_g * cols;
                     let first = j == 0 && !acc;
