@@ -119,7 +119,7 @@ fn every_thread_count_matches_the_reference_and_each_other() {
         e.set_poison_outputs(true);
     }
     for (name, run, want) in cases() {
-        let results: Vec<HostTensor> = executors.iter().map(|e| run(e)).collect();
+        let results: Vec<HostTensor> = executors.iter().map(&run).collect();
         let max = want.data().iter().fold(0f32, |m, v| m.max(v.abs())) as f64;
         for (e, got) in executors.iter().zip(&results) {
             assert_close(

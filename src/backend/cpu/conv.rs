@@ -7,7 +7,7 @@
 
 use rayon::prelude::*;
 
-use super::matmul::{View, matmul};
+use super::matmul::{View, matmul, matmul_sum};
 use super::{Cpu, CpuTensor, for_parts};
 use crate::ops::Activation;
 use crate::ops::conv::{NodeConv, Pointwise, Temporal};
@@ -156,22 +156,15 @@ pub(super) fn temporal(
             };
             for g in 0..p.groups {
                 let x0 = g * cin_g * tp * v;
-                for j in 0..k {
-                    let lhs = View::row_major(taps, (j * cout + g * cout_g) * cin_g, cin_g);
-                    let rhs = View::row_major(padded, x0 + j * p.dilation * v, tp * v);
-                    let dst = g * cout_g * cols;
-                    let first = j == 0 && !acc;
-                    matmul(
-                        (cout_g, cols, cin_g),
-                        yb,
-                        dst,
-                        cols,
-                        lhs,
-                        rhs,
-                        !first,
-                        threaded,
-                    );
-                }
+                let terms: Vec<_> = (0..k)
+                    .map(|j| {
+                        let lhs = View::row_major(taps, (j * cout + g * cout_g) * cin_g, cin_g);
+                        let rhs = View::row_major(padded, x0 + j * p.dilation * v, tp * v);
+                        (lhs, rhs)
+                    })
+                    .collect();
+                let dst = g * cout_g * cols;
+                matmul_sum((cout_g, cols, cin_g), yb, dst, cols, &terms, acc, threaded);
             }
             return;
         }

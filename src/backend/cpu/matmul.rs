@@ -55,17 +55,43 @@ pub(super) fn matmul(
     accumulate: bool,
     threaded: bool,
 ) {
+    matmul_sum(
+        (m, n, k),
+        dst,
+        dst_offset,
+        ldd,
+        &[(a, b)],
+        accumulate,
+        threaded,
+    );
+}
+
+/// `dst = (accumulate ? dst : 0) + sum_j a_j · b_j`, every a_j (m x k) and b_j (k x n): the
+/// taps of a K x 1 conv. When threaded, dst is split once over the threads by its longer side
+/// (gemm's own threading splits poorly when one side is short, as the 64-channel convs' 64 rows
+/// are) and each thread adds every term into its block, so the threads meet once per sum.
+pub(super) fn matmul_sum(
+    (m, n, k): (usize, usize, usize),
+    dst: &mut [f32],
+    dst_offset: usize,
+    ldd: usize,
+    terms: &[(View<'_>, View<'_>)],
+    accumulate: bool,
+    threaded: bool,
+) {
     if m == 0 || n == 0 {
         return;
     }
-    a.check(m, k, "lhs");
-    b.check(k, n, "rhs");
+    for (a, b) in terms {
+        a.check(m, k, "lhs");
+        b.check(k, n, "rhs");
+    }
     assert!(
         dst_offset + (m - 1) * ldd + n <= dst.len(),
         "matmul: dst ({m} x {n}, stride {ldd}) beyond {}",
         dst.len()
     );
-    if k == 0 {
+    if k == 0 || terms.is_empty() {
         if !accumulate {
             for i in 0..m {
                 dst[dst_offset + i * ldd..][..n].fill(0.0);
@@ -73,55 +99,60 @@ pub(super) fn matmul(
         }
         return;
     }
-    let threads = if threaded && m * n * k >= PARALLEL_MACS {
+    let threads = if threaded && m * n * k * terms.len() >= PARALLEL_MACS {
         rayon::current_num_threads()
     } else {
         1
     };
-    let (dst_ptr, a_ptr, b_ptr) = (
-        SendPtr(dst[dst_offset..].as_mut_ptr()),
-        SendConst(a.data[a.offset..].as_ptr()),
-        SendConst(b.data[b.offset..].as_ptr()),
-    );
-    // One block of the product on the calling thread: rows r0.., columns c0...
-    let block = move |(r0, rows): (usize, usize), (c0, cols): (usize, usize)| {
-        // SAFETY: every element read or written lies inside its slice (checked above); the
-        // blocks of one product write disjoint parts of dst, which aliases neither a nor b (a
-        // `&mut` and two `&` borrows).
-        unsafe {
-            gemm::gemm(
-                rows,
-                cols,
-                k,
-                dst_ptr.get().add(r0 * ldd + c0),
-                1,
-                ldd as isize,
-                accumulate,
-                a_ptr.get().add(r0 * a.rows),
-                a.cols as isize,
-                a.rows as isize,
-                b_ptr.get().add(c0 * b.cols),
-                b.cols as isize,
-                b.rows as isize,
-                1.0,
-                1.0,
-                false,
-                false,
-                false,
-                gemm::Parallelism::None,
-            );
+    let dst_ptr = SendPtr(dst[dst_offset..].as_mut_ptr());
+    let ptrs: Vec<(SendConst, SendConst, View<'_>, View<'_>)> = terms
+        .iter()
+        .map(|&(a, b)| {
+            let pa = SendConst(a.data[a.offset..].as_ptr());
+            let pb = SendConst(b.data[b.offset..].as_ptr());
+            (pa, pb, a, b)
+        })
+        .collect();
+    // One block of the sum on the calling thread: rows r0.., columns c0...
+    let block = |(r0, rows): (usize, usize), (c0, cols): (usize, usize)| {
+        for (j, &(pa, pb, a, b)) in ptrs.iter().enumerate() {
+            // SAFETY: every element read or written lies inside its slice (checked above); the
+            // blocks of one sum write disjoint parts of dst, which aliases no a or b (a `&mut`
+            // and shared borrows).
+            unsafe {
+                gemm::gemm(
+                    rows,
+                    cols,
+                    k,
+                    dst_ptr.get().add(r0 * ldd + c0),
+                    1,
+                    ldd as isize,
+                    accumulate || j > 0,
+                    pa.get().add(r0 * a.rows),
+                    a.cols as isize,
+                    a.rows as isize,
+                    pb.get().add(c0 * b.cols),
+                    b.cols as isize,
+                    b.rows as isize,
+                    1.0,
+                    1.0,
+                    false,
+                    false,
+                    false,
+                    gemm::Parallelism::None,
+                );
+            }
         }
     };
     if threads < 2 {
         block((0, m), (0, n));
         return;
     }
-    // The threads take equal parts of the longer side (gemm's own threading splits poorly
-    // when one side is short, as the 64-channel convs' 64 rows are).
     let split = |len: usize| {
         let part = len.div_ceil(threads).next_multiple_of(16).min(len);
         (0..len).step_by(part).map(move |s| (s, part.min(len - s)))
     };
+    let block = &block;
     rayon::scope(|scope| {
         if n >= m {
             for cs in split(n) {
