@@ -272,6 +272,8 @@ struct Cell {
     image: Option<HostTensor>,
     idx: Vec<usize>,
     want: Option<HostTensor>,
+    /// Seconds the reference took for the check, when it ran the whole batch (one run).
+    reference_seconds: Option<f64>,
 }
 
 impl Cell {
@@ -282,6 +284,7 @@ impl Cell {
             seeded(&[n, 3, frames, o.image.0, o.image.1], 7, 0.0, 1.0)
         });
         let idx = checked_windows(o.check, n);
+        let t0 = Instant::now();
         let want = (!idx.is_empty()).then(|| {
             let m = Model::load(file, &Reference, &Graph::bimacs(), None).expect("load");
             let xs = windows(&x, &idx);
@@ -289,6 +292,13 @@ impl Cell {
             m.run(&Reference, &xs, is.as_ref())
                 .expect("reference forward")
         });
+        let reference_seconds = (idx.len() == n).then(|| t0.elapsed().as_secs_f64());
+        if let Some(s) = reference_seconds {
+            println!(
+                "{model} cpu reference (the check's one run)     T {t:>4} N {n:>2}: {s:>9.4} s, \
+                 loading the weights included"
+            );
+        }
         Self {
             t,
             n,
@@ -296,6 +306,7 @@ impl Cell {
             image,
             idx,
             want,
+            reference_seconds,
         }
     }
 
@@ -524,7 +535,10 @@ fn main() {
                 row.insert(backend.clone(), s);
             }
         }
-        for (cell, row) in cells.iter().zip(rows) {
+        for (cell, mut row) in cells.iter().zip(rows) {
+            if let Some(s) = cell.reference_seconds {
+                row.entry("reference".into()).or_insert(s);
+            }
             table.push((model.clone(), cell.t, cell.n, row));
         }
     }
@@ -533,12 +547,18 @@ fn main() {
 
 /// The closing table: seconds per forward per executor, and each one's ratio to PyTorch.
 fn print_table(o: &Options, table: &[(String, usize, usize, BTreeMap<String, f64>)]) {
-    println!("\n| model | T | N | {} |", o.backends.join(" | "));
-    println!("|---|---|---|{}", "---|".repeat(o.backends.len()));
+    // The reference's check run counts as its timing when no timed run was asked for.
+    let mut columns = o.backends.clone();
+    if !columns.iter().any(|b| b == "reference")
+        && table.iter().any(|r| r.3.contains_key("reference"))
+    {
+        columns.push("reference".into());
+    }
+    println!("\n| model | T | N | {} |", columns.join(" | "));
+    println!("|---|---|---|{}", "---|".repeat(columns.len()));
     for (model, t, n, row) in table {
         let torch = row.get("torch").copied();
-        let cells: Vec<String> = o
-            .backends
+        let cells: Vec<String> = columns
             .iter()
             .map(|b| match (row.get(b), torch) {
                 (Some(s), Some(p)) if b != "torch" => format!("{s:.4} s ({:.2}x)", s / p),
