@@ -1,9 +1,10 @@
-//! Convolutions as GEMMs: 1x1 directly on the input (or on its strided rows), K x 1 and
-//! node-collapsing convs over im2col columns, 3D convs over im2col columns built one block
-//! of output positions at a time (the whole matrix of the image encoder's conv3 would be
-//! 0.4 GB). Bias and residual are written into the output first and the product added to
-//! them; the ReLU is a last pass. Depthwise and grouped node convs, whose GEMMs would be a
-//! row each, are direct loops.
+//! Convolutions as GEMMs: 1x1 directly on the input (or on its strided rows); stride-1 K x 1
+//! convs as one GEMM per tap over zero-padded frames, strided ones over im2col columns;
+//! node-collapsing convs over im2col columns; 3D convs over im2col columns built one block of
+//! output positions at a time (the whole matrix of the image encoder's conv3 would be 0.4 GB).
+//! Bias and residual are written into the output first and the product added to them; the ReLU
+//! is a last pass. Depthwise and grouped node convs, whose GEMMs would be a row each, are
+//! direct loops.
 
 use rayon::prelude::*;
 
@@ -104,76 +105,107 @@ pub(super) fn temporal(
 ) -> CpuTensor {
     let [n, cin, t, v] = dims4(x);
     let (cout, cin_g, k) = (w.shape()[0], w.shape()[1], w.shape()[2]);
-    let cols = to * v;
-    let mut y = cpu.buffer(n * cout * cols);
-    let acc = prefill(&mut y, cols, cout, bias, residual);
-    // Source frame of output frame `o` and tap `j`, if inside the input.
-    let src = |o: usize, j: usize| {
-        (o * p.stride + j * p.dilation)
-            .checked_sub(p.padding)
-            .filter(|&s| s < t)
+    let mut y = cpu.buffer(n * cout * to * v);
+    let acc = prefill(&mut y, to * v, cout, bias, residual);
+    let shape = TemporalShape {
+        x: (cin, t, v),
+        w: (cout, cin_g, k),
+        to,
+        p,
     };
     if cin_g == 1 {
-        depthwise(
-            &mut y,
-            x,
-            w,
-            (n, cin, t, v),
-            (cout, k, to),
-            &src,
-            acc,
-            p.groups,
-        );
-        relu(&mut y, p.act);
-        return cpu.tensor(&[n, cout, to, v], y);
+        depthwise(&mut y, x, w, &shape, acc);
+    } else if p.stride == 1 {
+        temporal_taps(cpu, &mut y, x, w, &shape, acc);
+    } else {
+        temporal_im2col(cpu, &mut y, x, w, &shape, acc);
     }
-    let cout_g = cout / p.groups;
-    let shifted = p.stride == 1;
-    let tp = t + 2 * p.padding;
-    let scratch = match (shifted, p.padding) {
-        (true, 0) => 0,
-        (true, _) => cin * tp * v,
-        (false, _) => cin_g * k * cols,
-    };
+    relu(&mut y, p.act);
+    cpu.tensor(&[n, cout, to, v], y)
+}
+
+/// The sizes of one K x 1 conv: x (Cin, T, V) per window, w (Cout, Cin/groups, K), Tout.
+struct TemporalShape {
+    x: (usize, usize, usize),
+    w: (usize, usize, usize),
+    to: usize,
+    p: Temporal,
+}
+
+impl TemporalShape {
+    /// Source frame of output frame `o` and tap `j`, if inside the input.
+    fn src(&self, o: usize, j: usize) -> Option<usize> {
+        (o * self.p.stride + j * self.p.dilation)
+            .checked_sub(self.p.padding)
+            .filter(|&s| s < self.x.1)
+    }
+}
+
+/// Stride 1: `y += sum_j W[:, :, j] · x shifted by j*dilation frames`, one threaded sum of K
+/// GEMMs per group over the window padded with zero frames (no im2col matrix K times the
+/// input).
+fn temporal_taps(
+    cpu: &Cpu,
+    y: &mut [f32],
+    x: &CpuTensor,
+    w: &CpuTensor,
+    s: &TemporalShape,
+    acc: bool,
+) {
+    let ((cin, t, v), (cout, cin_g, k), p) = (s.x, s.w, s.p);
+    let (cols, tp, cout_g) = (s.to * v, t + 2 * p.padding, cout / p.groups);
     // The weights tap by tap, (K, Cout, Cin/groups): each tap's GEMM then reads a contiguous
     // matrix (packing a K-strided one costs about 10%).
-    let mut taps = cpu.scratch(if shifted { w.numel() } else { 0 });
-    if shifted {
-        for (i, e) in w.data().iter().enumerate() {
-            let (row, j) = (i / k, i % k);
-            taps.data[j * cout * cin_g + row] = *e;
-        }
+    let mut taps = cpu.scratch(w.numel());
+    for (i, e) in w.data().iter().enumerate() {
+        taps.data[(i % k) * cout * cin_g + i / k] = *e;
     }
     let taps = &taps.data;
-    for_parts(cpu, &mut y, n, scratch, |b, yb, s, threaded| {
+    let scratch = if p.padding == 0 { 0 } else { cin * tp * v };
+    let n = y.len() / (cout * cols);
+    for_parts(cpu, y, n, scratch, |b, yb, pad, threaded| {
         let xb = &x.data()[b * cin * t * v..][..cin * t * v];
-        if shifted {
-            let padded: &[f32] = if p.padding == 0 {
-                xb
-            } else {
-                pad_frames(s, xb, (cin, t, v), p.padding);
-                s
-            };
-            for g in 0..p.groups {
-                let x0 = g * cin_g * tp * v;
-                let terms: Vec<_> = (0..k)
-                    .map(|j| {
-                        let lhs = View::row_major(taps, (j * cout + g * cout_g) * cin_g, cin_g);
-                        let rhs = View::row_major(padded, x0 + j * p.dilation * v, tp * v);
-                        (lhs, rhs)
-                    })
-                    .collect();
-                let dst = g * cout_g * cols;
-                matmul_sum((cout_g, cols, cin_g), yb, dst, cols, &terms, acc, threaded);
-            }
-            return;
+        let padded: &[f32] = if p.padding == 0 {
+            xb
+        } else {
+            pad_frames(pad, xb, (cin, t, v), p.padding);
+            pad
+        };
+        for g in 0..p.groups {
+            let x0 = g * cin_g * tp * v;
+            let terms: Vec<_> = (0..k)
+                .map(|j| {
+                    let lhs = View::row_major(taps, (j * cout + g * cout_g) * cin_g, cin_g);
+                    let rhs = View::row_major(padded, x0 + j * p.dilation * v, tp * v);
+                    (lhs, rhs)
+                })
+                .collect();
+            let dst = g * cout_g * cols;
+            matmul_sum((cout_g, cols, cin_g), yb, dst, cols, &terms, acc, threaded);
         }
+    });
+}
+
+/// Other strides: im2col columns ((c, j) rows x output positions) and one GEMM per group.
+fn temporal_im2col(
+    cpu: &Cpu,
+    y: &mut [f32],
+    x: &CpuTensor,
+    w: &CpuTensor,
+    s: &TemporalShape,
+    acc: bool,
+) {
+    let ((cin, t, v), (cout, cin_g, k), p) = (s.x, s.w, s.p);
+    let (cols, cout_g) = (s.to * v, cout / p.groups);
+    let n = y.len() / (cout * cols);
+    for_parts(cpu, y, n, cin_g * k * cols, |b, yb, col, threaded| {
+        let xb = &x.data()[b * cin * t * v..][..cin * t * v];
         for g in 0..p.groups {
             let x0 = g * cin_g * t * v;
-            for (r, row) in s.chunks_mut(cols).enumerate() {
+            for (r, row) in col.chunks_mut(cols).enumerate() {
                 let (c, j) = (r / k, r % k);
                 for (o, out) in row.chunks_mut(v).enumerate() {
-                    match src(o, j) {
+                    match s.src(o, j) {
                         Some(f) => {
                             let at = x0 + (c * t + f) * v;
                             out.copy_from_slice(&xb[at..at + v]);
@@ -183,7 +215,7 @@ pub(super) fn temporal(
                 }
             }
             let lhs = View::row_major(w.data(), g * cout_g * cin_g * k, cin_g * k);
-            let rhs = View::row_major(s, 0, cols);
+            let rhs = View::row_major(col, 0, cols);
             let dst = g * cout_g * cols;
             matmul(
                 (cout_g, cols, cin_g * k),
@@ -197,8 +229,6 @@ pub(super) fn temporal(
             );
         }
     });
-    relu(&mut y, p.act);
-    cpu.tensor(&[n, cout, to, v], y)
 }
 
 /// `out` (C, T + 2 pad, V) := x (C, T, V) with `pad` zero frames before and after.
@@ -212,34 +242,27 @@ fn pad_frames(out: &mut [f32], x: &[f32], (c, t, v): (usize, usize, usize), pad:
 }
 
 /// One input channel per group: y[b, o, t, :] += sum_j w[o, j] x[b, o / (Cout/groups), src(t, j), :].
-#[allow(clippy::too_many_arguments)]
-fn depthwise(
-    y: &mut [f32],
-    x: &CpuTensor,
-    w: &CpuTensor,
-    (_, cin, t, v): (usize, usize, usize, usize),
-    (cout, k, to): (usize, usize, usize),
-    src: &(dyn Fn(usize, usize) -> Option<usize> + Sync),
-    acc: bool,
-    groups: usize,
-) {
-    let per_group = cout / groups;
-    y.par_chunks_mut(to * v).enumerate().for_each(|(row, out)| {
-        let (b, o) = (row / cout, row % cout);
-        let xc = (b * cin + o / per_group) * t * v;
-        if !acc {
-            out.fill(0.0);
-        }
-        for j in 0..k {
-            let wj = w.data()[o * k + j];
-            for (f, dst) in out.chunks_mut(v).enumerate() {
-                if let Some(s) = src(f, j) {
-                    let xs = &x.data()[xc + s * v..][..v];
-                    dst.iter_mut().zip(xs).for_each(|(d, &e)| *d += wj * e);
+fn depthwise(y: &mut [f32], x: &CpuTensor, w: &CpuTensor, s: &TemporalShape, acc: bool) {
+    let ((cin, t, v), (cout, _, k)) = (s.x, s.w);
+    let per_group = cout / s.p.groups;
+    y.par_chunks_mut(s.to * v)
+        .enumerate()
+        .for_each(|(row, out)| {
+            let (b, o) = (row / cout, row % cout);
+            let xc = (b * cin + o / per_group) * t * v;
+            if !acc {
+                out.fill(0.0);
+            }
+            for j in 0..k {
+                let wj = w.data()[o * k + j];
+                for (f, dst) in out.chunks_mut(v).enumerate() {
+                    if let Some(src) = s.src(f, j) {
+                        let xs = &x.data()[xc + src * v..][..v];
+                        dst.iter_mut().zip(xs).for_each(|(d, &e)| *d += wj * e);
+                    }
                 }
             }
-        }
-    });
+        });
 }
 
 /// x: (N, Cin, T, V); w: (Cout, Cin/groups, K, V) -> (N, Cout, Tout, 1).
