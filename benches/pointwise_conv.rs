@@ -1,14 +1,16 @@
 //! Pointwise (1x1) convolution at the models' sizes, on the chosen adapter (MMGCN_ADAPTER:
-//! auto by default) and on the CPU reference, reported in GFLOP/s (criterion's "elem/s" is
-//! FLOP/s here: 2 per multiply-add). GPU timings cover record + submit + wait with inputs
-//! already on the device; a summary line per case prints GFLOP/s directly.
+//! auto by default), on the native CPU executor and on the CPU reference, reported in GFLOP/s
+//! (criterion's "elem/s" is FLOP/s here: 2 per multiply-add). Every executor's output at
+//! every case is checked against the reference before it is timed (exit 1 when off). GPU
+//! timings cover record + submit + wait with inputs already on the device; a summary line per
+//! case prints GFLOP/s directly.
 
 use std::sync::Arc;
 use std::time::Instant;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use mmgcn::HostTensor;
-use mmgcn::backend::{Backend, Gpu, Reference};
+use mmgcn::backend::{Backend, Cpu, Gpu, Reference};
 use mmgcn::device::{AdapterChoice, Context};
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::{Pointwise, pointwise_flops};
@@ -22,15 +24,70 @@ fn filled(shape: &[usize], salt: usize) -> HostTensor {
     })
 }
 
+/// Stops the bench (exit 1) unless `got` matches the reference: a fast wrong answer is not a
+/// timing. Sums of Cin products of unit-scale values: 1e-5 relative.
+fn check(what: &str, got: &HostTensor, want: &HostTensor) {
+    let e = mmgcn_reference::ErrorStats::between(got.data(), want.data());
+    if !(e.rel <= 1e-5 && e.non_finite == 0) {
+        eprintln!("{what}: WRONG against the reference: {e}; not timed");
+        std::process::exit(1);
+    }
+    eprintln!("{what}: vs reference {e}");
+}
+
+/// Checks `b` at one case against `want`, then times it under criterion and once by hand.
+#[allow(clippy::too_many_arguments)]
+fn bench_on<B: Backend>(
+    group: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    b: &B,
+    name: &str,
+    (x, w, bias): (&HostTensor, &HostTensor, &HostTensor),
+    p: Pointwise,
+    want: &HostTensor,
+    flops: f64,
+    wait: &dyn Fn(),
+) {
+    let (xg, wg, bg) = (
+        b.upload(x).unwrap(),
+        b.upload(w).unwrap(),
+        b.upload(bias).unwrap(),
+    );
+    let run = || {
+        let y = b.pointwise_conv(&xg, &wg, Some(&bg), None, p).unwrap();
+        wait();
+        y
+    };
+    let label = format!(
+        "{name} {}->{} T*V={}*26",
+        x.shape()[1],
+        w.shape()[0],
+        x.shape()[2]
+    );
+    check(&label, &b.download(&run()).unwrap(), want);
+    let reps = 5;
+    let started = Instant::now();
+    for _ in 0..reps {
+        run();
+    }
+    let secs = started.elapsed().as_secs_f64() / reps as f64;
+    eprintln!(
+        "{label}: {:.2} GFLOP/s ({:.2} ms)",
+        flops / secs / 1e9,
+        secs * 1e3
+    );
+    group.bench_function(label, |bch| bch.iter(run));
+}
+
 fn bench(c: &mut Criterion) {
     let choice = AdapterChoice::from_env().unwrap_or(AdapterChoice::Auto);
     let gpu = match Context::new(&choice) {
         Ok(ctx) => Some(Gpu::new(Arc::new(ctx))),
         Err(e) => {
-            eprintln!("no adapter ({e}); benchmarking the reference only");
+            eprintln!("no adapter ({e}); benchmarking the CPU executors only");
             None
         }
     };
+    let cpu = Cpu::new();
     let mut group = c.benchmark_group("pointwise_conv");
     group.sample_size(10);
     for (cin, cout, t) in CASES {
@@ -43,43 +100,33 @@ fn bench(c: &mut Criterion) {
         };
         let flops = pointwise_flops([1, cout, t, 26], cin);
         group.throughput(Throughput::Elements(flops as u64));
+        // Every case is checked against the reference once, the largest too (a few seconds).
+        let started = Instant::now();
+        let want = Reference.pointwise_conv(&x, &w, Some(&b), None, p).unwrap();
+        let ref_secs = started.elapsed().as_secs_f64();
+        eprintln!(
+            "reference: {cin}->{cout} over {t}x26: {:.2} GFLOP/s ({:.1} ms)",
+            flops / ref_secs / 1e9,
+            ref_secs * 1e3
+        );
         if let Some(g) = &gpu {
-            let (xg, wg, bg) = (
-                g.upload(&x).unwrap(),
-                g.upload(&w).unwrap(),
-                g.upload(&b).unwrap(),
-            );
             let ctx = g.context();
-            let run = || {
-                let y = g.pointwise_conv(&xg, &wg, Some(&bg), None, p).unwrap();
-                ctx.wait().unwrap();
-                y
-            };
-            run(); // compile the pipeline, fill the pool
-            let reps = 5;
-            let started = Instant::now();
-            for _ in 0..reps {
-                run();
-            }
-            let secs = started.elapsed().as_secs_f64() / reps as f64;
-            eprintln!(
-                "gpu {}: {cin}->{cout} over {t}x26: {:.2} GFLOP/s ({:.2} ms)",
-                ctx.adapter().name,
-                flops / secs / 1e9,
-                secs * 1e3
-            );
-            group.bench_function(format!("gpu {cin}->{cout} T*V={t}*26"), |bch| bch.iter(run));
+            let wait = || ctx.wait().unwrap();
+            let name = format!("gpu {}", ctx.adapter().name);
+            bench_on(&mut group, g, &name, (&x, &w, &b), p, &want, flops, &wait);
         }
-        // The reference is direct f64 loops: time the smaller cases only.
+        bench_on(
+            &mut group,
+            &cpu,
+            "cpu",
+            (&x, &w, &b),
+            p,
+            &want,
+            flops,
+            &|| (),
+        );
+        // The reference is direct f64 loops: criterion times the smaller cases only.
         if cin * cout * t <= 256 * 512 * 30 {
-            let started = Instant::now();
-            Reference.pointwise_conv(&x, &w, Some(&b), None, p).unwrap();
-            let secs = started.elapsed().as_secs_f64();
-            eprintln!(
-                "reference: {cin}->{cout} over {t}x26: {:.2} GFLOP/s ({:.1} ms)",
-                flops / secs / 1e9,
-                secs * 1e3
-            );
             group.bench_function(format!("reference {cin}->{cout} T*V={t}*26"), |bch| {
                 bch.iter(|| Reference.pointwise_conv(&x, &w, Some(&b), None, p).unwrap())
             });

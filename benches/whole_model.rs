@@ -25,7 +25,8 @@
 //! independent), `--check none` skips it and says so on every line. A result beyond tolerance
 //! (relative error above 1e-3, or max abs above 1e-3 of the logit scale) stops the bench with
 //! exit code 1 before any time is printed: a fast wrong answer is not a timing. PyTorch's
-//! logits are checked the same way.
+//! logits are checked the same way. The reference's check run, when it covers the whole
+//! batch, is its timing in the closing table.
 //!
 //! PGCN / TFGCN weights are the full-width golden checkpoints in `MMGCN_FIXTURES` (default
 //! `../shared/fixtures`); without them the committed tiny ones (widths / 8) are used, and the
@@ -277,7 +278,7 @@ struct Cell {
 }
 
 impl Cell {
-    fn new(file: &WeightFile, model: &str, o: &Options, t: usize, n: usize) -> Self {
+    fn new(reference: &Model<Reference>, model: &str, o: &Options, t: usize, n: usize) -> Self {
         let x = motion(n, t);
         let image = (model == "mmgcn").then(|| {
             let frames = sampled_frames(t).len().max(1);
@@ -286,17 +287,16 @@ impl Cell {
         let idx = checked_windows(o.check, n);
         let t0 = Instant::now();
         let want = (!idx.is_empty()).then(|| {
-            let m = Model::load(file, &Reference, &Graph::bimacs(), None).expect("load");
             let xs = windows(&x, &idx);
             let is = image.as_ref().map(|i| windows(i, &idx));
-            m.run(&Reference, &xs, is.as_ref())
+            reference
+                .run(&Reference, &xs, is.as_ref())
                 .expect("reference forward")
         });
         let reference_seconds = (idx.len() == n).then(|| t0.elapsed().as_secs_f64());
         if let Some(s) = reference_seconds {
             println!(
-                "{model} cpu reference (the check's one run)     T {t:>4} N {n:>2}: {s:>9.4} s, \
-                 loading the weights included"
+                "{model} cpu reference (the check's one run)     T {t:>4} N {n:>2}: {s:>9.4} s"
             );
         }
         Self {
@@ -514,10 +514,11 @@ fn main() {
         };
         let file = WeightFile::open(&path).expect("weights");
         println!("{model}: {what}");
+        let reference = Model::load(&file, &Reference, &Graph::bimacs(), None).expect("load");
         let mut cells = Vec::new();
         for &t in &o.lengths {
             for &n in &o.batches {
-                cells.push(Cell::new(&file, model, &o, t, n));
+                cells.push(Cell::new(&reference, model, &o, t, n));
             }
         }
         let mut rows: Vec<BTreeMap<String, f64>> = vec![BTreeMap::new(); cells.len()];

@@ -154,13 +154,6 @@ fn temporal_taps(
 ) {
     let ((cin, t, v), (cout, cin_g, k), p) = (s.x, s.w, s.p);
     let (cols, tp, cout_g) = (s.to * v, t + 2 * p.padding, cout / p.groups);
-    // The weights tap by tap, (K, Cout, Cin/groups): each tap's GEMM then reads a contiguous
-    // matrix (packing a K-strided one costs about 10%).
-    let mut taps = cpu.scratch(w.numel());
-    for (i, e) in w.data().iter().enumerate() {
-        taps.data[(i % k) * cout * cin_g + i / k] = *e;
-    }
-    let taps = &taps.data;
     let scratch = if p.padding == 0 { 0 } else { cin * tp * v };
     let n = y.len() / (cout * cols);
     for_parts(cpu, y, n, scratch, |b, yb, pad, threaded| {
@@ -175,7 +168,13 @@ fn temporal_taps(
             let x0 = g * cin_g * tp * v;
             let terms: Vec<_> = (0..k)
                 .map(|j| {
-                    let lhs = View::row_major(taps, (j * cout + g * cout_g) * cin_g, cin_g);
+                    // W[o, c, j] of the group's rows, read in place: stride K between channels.
+                    let lhs = View {
+                        data: w.data(),
+                        offset: g * cout_g * cin_g * k + j,
+                        rows: cin_g * k,
+                        cols: k,
+                    };
                     let rhs = View::row_major(padded, x0 + j * p.dilation * v, tp * v);
                     (lhs, rhs)
                 })

@@ -11,7 +11,7 @@ use mmgcn::model::encoder::UNIT_STRIDES;
 use mmgcn::model::{Model, ModelKind};
 use mmgcn::weights::WeightFile;
 
-use crate::{DeviceArgs, Executor};
+use crate::{DeviceArgs, Opened};
 
 pub fn run(args: &DeviceArgs) -> mmgcn::Result<ExitCode> {
     let adapters = Context::list_adapters();
@@ -26,16 +26,12 @@ pub fn run(args: &DeviceArgs) -> mmgcn::Result<ExitCode> {
             a.driver_info
         );
     }
-    let choice = match args.executor() {
-        Executor::Adapter(choice) => choice,
-        Executor::Cpu(_) | Executor::Reference => {
-            let (_, said) = args.open()?;
-            println!("chosen: {said}; no wgpu");
-            return Ok(ExitCode::SUCCESS);
-        }
+    let (opened, said) = args.open()?;
+    let Opened::Gpu(_, ctx) = &opened else {
+        println!("chosen: {said}; no wgpu");
+        return Ok(ExitCode::SUCCESS);
     };
-    let ctx = Context::new(&choice)?;
-    println!("chosen: {} ({})", ctx.adapter(), ctx.reason());
+    println!("chosen: {said}");
     let f = ctx.features();
     let named = [
         ("SHADER_F16", wgpu::Features::SHADER_F16),

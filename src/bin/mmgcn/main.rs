@@ -13,6 +13,7 @@ use std::process::ExitCode;
 use std::sync::Arc;
 
 use clap::{Parser, Subcommand, ValueEnum};
+use mmgcn::Error;
 use mmgcn::backend::{Cpu, Gpu, Reference};
 use mmgcn::device::{AdapterChoice, Context};
 
@@ -97,8 +98,10 @@ pub struct DeviceArgs {
     threads: Option<usize>,
 }
 
-/// What runs the ops, as the device arguments choose it.
+/// What runs the ops, as the device arguments choose it (`Auto` is resolved when opened, so
+/// the adapters are enumerated once).
 pub enum Executor {
+    Auto,
     Adapter(AdapterChoice),
     Cpu(Option<usize>),
     Reference,
@@ -137,42 +140,46 @@ impl DeviceArgs {
         match self.device {
             DeviceKind::Gpu => Executor::Adapter(AdapterChoice::Hardware),
             DeviceKind::Fallback => Executor::Adapter(AdapterChoice::Fallback),
-            // No hardware GPU: the native executor beats the fallback adapter many times over.
-            _ if AdapterChoice::Hardware
-                .pick(&Context::list_adapters())
-                .is_err() =>
-            {
-                Executor::Cpu(self.threads)
-            }
-            _ => Executor::Adapter(AdapterChoice::Auto),
+            _ => Executor::Auto,
         }
     }
 
     /// Opens the executor; `said` is a line for the user (which one, and why).
     pub fn open(&self) -> mmgcn::Result<(Opened, String)> {
+        let gpu = |ctx: Context, why: Option<&str>| {
+            let ctx = Arc::new(ctx);
+            let said = format!("{} ({})", ctx.adapter(), why.unwrap_or(ctx.reason()));
+            (Opened::Gpu(Gpu::new(Arc::clone(&ctx)), ctx), said)
+        };
         Ok(match self.executor() {
-            Executor::Adapter(choice) => {
-                let ctx = Arc::new(Context::new(&choice)?);
-                let said = format!("{} ({})", ctx.adapter(), ctx.reason());
-                (Opened::Gpu(Gpu::new(Arc::clone(&ctx)), ctx), said)
-            }
-            Executor::Cpu(threads) => {
-                let cpu = match threads {
-                    Some(n) => Cpu::with_threads(n)?,
-                    None => Cpu::new(),
-                };
-                let why = match self.device {
-                    DeviceKind::Auto => "auto: no hardware GPU, so the native CPU executor",
-                    _ => "--device cpu",
-                };
-                let said = format!("the native CPU executor, {} threads ({why})", cpu.threads());
-                (Opened::Cpu(cpu), said)
-            }
+            Executor::Adapter(choice) => gpu(Context::new(&choice)?, None),
+            // No hardware GPU: the native executor beats the fallback adapter many times over.
+            Executor::Auto => match Context::new(&AdapterChoice::Hardware) {
+                Ok(ctx) => gpu(
+                    ctx,
+                    Some("auto: the best hardware adapter, discrete > integrated > other"),
+                ),
+                Err(Error::NoAdapter { .. } | Error::AdapterNotFound { .. }) => self.cpu(
+                    self.threads,
+                    "auto: no hardware GPU, so the native CPU executor",
+                )?,
+                Err(e) => return Err(e),
+            },
+            Executor::Cpu(threads) => self.cpu(threads, "--device cpu")?,
             Executor::Reference => (
                 Opened::Reference(Reference),
                 "the CPU reference executor (--device reference): f64 loops, one thread".into(),
             ),
         })
+    }
+
+    fn cpu(&self, threads: Option<usize>, why: &str) -> mmgcn::Result<(Opened, String)> {
+        let cpu = match threads {
+            Some(n) => Cpu::with_threads(n)?,
+            None => Cpu::new(),
+        };
+        let said = format!("the native CPU executor, {} threads ({why})", cpu.threads());
+        Ok((Opened::Cpu(cpu), said))
     }
 }
 
