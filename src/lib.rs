@@ -8,7 +8,9 @@
 //! - [`tensor`]: [`GpuTensor`](tensor::GpuTensor), a pooled buffer and a shape;
 //! - [`ops`]: one file per op family: parameters, shape rules, kernel wrappers;
 //! - [`backend`]: the [`Backend`](backend::Backend) op interface and its GPU and CPU executors;
-//! - [`graph`]: the fixed skeleton-and-objects graph as data, and its adjacency matrices.
+//! - [`graph`]: the fixed skeleton-and-objects graph as data, and its adjacency matrices;
+//! - [`model`]: PGCN, TFGCN and MMGCN from shared blocks, over any backend;
+//! - [`segmenter`]: recordings of any length as windows, offline and frame by frame.
 //!
 //! ```no_run
 //! use mmgcn::backend::{Backend, Gpu};
@@ -37,6 +39,7 @@ pub mod npz;
 pub mod ops;
 pub mod robustness;
 pub mod scenes;
+pub mod segmenter;
 pub mod tensor;
 pub mod weights;
 

@@ -55,8 +55,8 @@ fn the_built_in_demo_model_segments_the_demo_scene() {
     let frames = demo_scene().motion.shape()[2];
     assert_eq!(seq["labels"].as_array().unwrap().len(), frames);
     assert_eq!(seq["truth"].as_array().unwrap().len(), frames);
-    // The shipped model has learned the scenes (84.7% of the frames, F1@50 73.3 when it was
-    // committed); the random golden checkpoint scores 0.0% on the same scene.
+    // The shipped model has learned the scenes (85.1% of the frames, F1@50 78.6 in the default
+    // windows; 84.7% and 73.3 whole); the random golden checkpoint scores 0.0% there.
     let standard = &json["metrics"]["standard"];
     let acc = standard["accuracy"].as_f64().unwrap();
     assert!(acc >= DEMO_MIN_ACCURACY, "demo accuracy {acc}%: {standard}");
@@ -64,6 +64,40 @@ fn the_built_in_demo_model_segments_the_demo_scene() {
         standard["f1@50"].as_f64().unwrap() >= DEMO_MIN_F1_50,
         "{standard}"
     );
+    std::fs::remove_dir_all(&d).ok();
+}
+
+/// `--stream` prints each frame's label as it becomes final and ends with the same labels as
+/// the offline windowed run; `--window 0` is one whole-sequence forward; bad window options
+/// are one-line errors.
+#[test]
+fn windows_and_streaming_from_the_cli() {
+    let d = dir("stream");
+    let offline = mmgcn_ok(&["segment", "--device", "cpu", "--output", "off.json"], &d);
+    assert!(offline.contains("windows of 120 frames every 30 frames"), "{offline}");
+    let streamed = mmgcn_ok(&["segment", "--device", "cpu", "--stream", "--output", "on.json"], &d);
+    let frames = demo_scene().motion.shape()[2];
+    let printed = streamed.lines().filter(|l| l.trim_start().starts_with("frame ")).count();
+    assert_eq!(printed, frames, "one line per final label: {streamed}");
+    assert!(streamed.contains("frames/s") && streamed.contains("latency 120 frames"), "{streamed}");
+    let labels = |f: &str| {
+        let j: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(d.join(f)).unwrap()).unwrap();
+        j["sequences"][0]["labels"].clone()
+    };
+    assert_eq!(labels("off.json"), labels("on.json"));
+    let whole = mmgcn_ok(&["segment", "--device", "cpu", "--window", "0", "--output", "whole.json"], &d);
+    assert!(whole.contains("each sequence whole"), "{whole}");
+    assert_eq!(labels("whole.json").as_array().unwrap().len(), frames);
+    for (args, said) in [
+        (&["--window", "30", "--hop", "31"][..], "hop of 1 ..= window"),
+        (&["--window", "0", "--hop", "5"][..], "--hop: needs windows"),
+        (&["--window", "0", "--stream"][..], "--stream: needs windows"),
+    ] {
+        let out = mmgcn(&[&["segment", "--device", "cpu"][..], args].concat(), &d);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(said), "{args:?}: {err}");
+    }
     std::fs::remove_dir_all(&d).ok();
 }
 

@@ -245,7 +245,7 @@ pub fn run(args: &ForwardArgs) -> mmgcn::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-fn mib(bytes: u64) -> f64 {
+pub fn mib(bytes: u64) -> f64 {
     bytes as f64 / (1024.0 * 1024.0)
 }
 

@@ -14,7 +14,7 @@ use mmgcn::model::Model;
 use mmgcn::robustness::drop_nodes;
 use mmgcn::weights::write_atomic;
 
-use crate::segment::{Source, segment_all};
+use crate::segment::{Cut, Source, WindowArgs, segment_all};
 use crate::{DeviceArgs, with_backend};
 
 #[derive(clap::Args)]
@@ -33,6 +33,8 @@ pub struct RobustnessArgs {
     /// Draw accuracy and F1@50 against the fraction removed, as SVG.
     #[arg(long, value_name = "FILE")]
     plot: Option<PathBuf>,
+    #[command(flatten)]
+    windows: WindowArgs,
 }
 
 /// (fraction, accuracy, F1@50), standard variant, in percent.
@@ -44,6 +46,7 @@ fn measure<B: Backend>(
     seqs: &[Sequence],
     levels: &[f64],
     seed: u64,
+    cut: Cut,
 ) -> mmgcn::Result<Vec<Row>> {
     let mut rows = Vec::with_capacity(levels.len());
     for &eta in levels {
@@ -56,7 +59,7 @@ fn measure<B: Backend>(
                 ..s.clone()
             })
             .collect();
-        let results = segment_all(b, model, &noisy, None)?;
+        let results = segment_all(b, model, &noisy, None, cut)?;
         let pairs: Vec<(&[i64], &[i64])> = results
             .iter()
             .filter_map(|r| r.truth.as_deref().map(|t| (t, r.labels.as_slice())))
@@ -87,7 +90,7 @@ pub fn run(args: &RobustnessArgs) -> mmgcn::Result<ExitCode> {
     println!("device: {said}");
     let rows = with_backend!(&opened, b => {
         let model = Model::load(&file, b, &graph, None)?;
-        measure(b, &model, &seqs, &args.levels, args.seed)?
+        measure(b, &model, &seqs, &args.levels, args.seed, args.windows.cut()?)?
     });
     println!(
         "\n{} sequences, nodes removed at random per frame (seed {}), standard metrics:",

@@ -14,6 +14,7 @@ use mmgcn::inputs::{CLASS_NAMES, Sequence, read_sequences};
 use mmgcn::metrics::{Report, Variant, segments};
 use mmgcn::model::Model;
 use mmgcn::scenes::demo_scene;
+use mmgcn::segmenter::{Segmenter, Windows, segment_windowed};
 use mmgcn::weights::{WeightFile, write_atomic};
 use mmgcn::{Error, HostTensor};
 use serde_json::json;
@@ -87,6 +88,59 @@ pub struct SegmentArgs {
     /// MMGCN with `color_path` frames: resize each frame to HxW (e.g. 480x640).
     #[arg(long, value_name = "HxW", value_parser = crate::forward::parse_size)]
     resize: Option<(usize, usize)>,
+    #[command(flatten)]
+    windows: WindowArgs,
+    /// Feed each sequence to the streaming Segmenter one frame at a time (MMGCN's images as
+    /// their frame arrives), printing each label as it becomes final, then frames/s and the
+    /// latency. Uses windows (--window, --hop; not 0).
+    #[arg(long)]
+    stream: bool,
+}
+
+/// How a sequence is cut into windows (`segment`, `robustness`).
+#[derive(clap::Args, Clone, Copy)]
+pub struct WindowArgs {
+    /// Run each sequence as windows of W frames, the logits of overlapping windows averaged
+    /// per frame; 0: the whole sequence in one forward. Default: 120-frame windows (what the
+    /// models were trained on), with the hop below.
+    #[arg(long, value_name = "W")]
+    window: Option<usize>,
+    /// Frames between window starts (1 ..= W). Default: 30 (README's windowing table).
+    #[arg(long, value_name = "H")]
+    hop: Option<usize>,
+    /// Windows per forward.
+    #[arg(long, value_name = "N", default_value_t = 4)]
+    batch: usize,
+}
+
+/// Whole sequences, or windows.
+#[derive(Clone, Copy, Debug)]
+pub enum Cut {
+    Whole,
+    Windows(Windows, usize),
+}
+
+impl WindowArgs {
+    pub fn cut(&self) -> mmgcn::Result<Cut> {
+        let window = self.window.unwrap_or(Windows::DEFAULT.window);
+        if window == 0 {
+            if self.hop.is_some() {
+                return Err(Error::Invalid {
+                    what: "--hop".into(),
+                    message: "needs windows (--window W, not 0)".into(),
+                });
+            }
+            return Ok(Cut::Whole);
+        }
+        let hop = self.hop.unwrap_or(Windows::DEFAULT.hop.min(window));
+        if self.batch == 0 {
+            return Err(Error::Invalid {
+                    what: "--batch".into(),
+                    message: "must be at least 1".into(),
+                });
+        }
+        Ok(Cut::Windows(Windows::new(window, hop)?, self.batch))
+    }
 }
 
 /// One segmented sequence.
@@ -138,6 +192,7 @@ pub fn segment_all<B: Backend>(
     model: &Model<B>,
     seqs: &[Sequence],
     resize: Option<(usize, usize)>,
+    cut: Cut,
 ) -> mmgcn::Result<Vec<Segmented>> {
     let mut out = Vec::with_capacity(seqs.len());
     for (i, seq) in seqs.iter().enumerate() {
@@ -149,8 +204,7 @@ pub fn segment_all<B: Backend>(
         };
         eprintln!("[{}/{}] {} ({t} frames) ...", i + 1, seqs.len(), seq.name);
         let t0 = Instant::now();
-        let logits = model
-            .run(b, &seq.motion, image.as_ref())
+        let logits = run_cut(b, model, &seq.motion, image.as_ref(), cut)
             .map_err(|e| match e {
                 Error::Invalid { what, message } => Error::Invalid {
                     what: format!("{}: {what}", seq.name),
@@ -171,6 +225,124 @@ pub fn segment_all<B: Backend>(
     Ok(out)
 }
 
+/// One sequence as `cut` says. A whole sequence too large for the adapter's storage bindings
+/// runs as the default windows instead, and says so.
+fn run_cut<B: Backend>(
+    b: &B,
+    model: &Model<B>,
+    motion: &HostTensor,
+    image: Option<&HostTensor>,
+    cut: Cut,
+) -> mmgcn::Result<HostTensor> {
+    match cut {
+        Cut::Windows(w, batch) => segment_windowed(b, model, motion, image, w, batch),
+        Cut::Whole => match model.run(b, motion, image) {
+            Err(Error::Limit {
+                what, needed, limit, ..
+            }) if what.contains("storage binding") => {
+                b.discard_recorded();
+                let w = Windows::DEFAULT;
+                eprintln!(
+                    "  the whole sequence does not fit the adapter ({what}: {needed} bytes, the \
+                     limit is {limit}); running it as windows of {} frames, hop {}",
+                    w.window, w.hop
+                );
+                segment_windowed(b, model, motion, image, w, 1)
+            }
+            other => other,
+        },
+    }
+}
+
+/// Each sequence through the streaming Segmenter, one frame (and each image with its frame)
+/// at a time, printing labels as they become final.
+fn stream_all<B: Backend>(
+    b: &B,
+    model: &Model<B>,
+    seqs: &[Sequence],
+    resize: Option<(usize, usize)>,
+    windows: Windows,
+) -> mmgcn::Result<Vec<Segmented>> {
+    let mut seg = Segmenter::new(b, model, windows)?;
+    let mut out = Vec::with_capacity(seqs.len());
+    for seq in seqs {
+        let image = if model.takes_images() {
+            Some(frames_for(seq, resize)?)
+        } else {
+            None
+        };
+        println!(
+            "\n{} streamed: windows of {} frames, hop {}; a label is final {} frames after its \
+             frame",
+            seq.name,
+            windows.window,
+            windows.hop,
+            seg.latency_frames()
+        );
+        let (t, v) = (seq.motion.shape()[2], seq.motion.shape()[3]);
+        let (mut labels, mut scores) = (Vec::with_capacity(t), Vec::new());
+        let mut take = |done: mmgcn::segmenter::Finalized, labels: &mut Vec<i64>| {
+            for (i, &l) in done.labels.iter().enumerate() {
+                println!("  frame {:>6}  {}", done.start + i, class_name(l));
+            }
+            labels.extend(done.labels);
+            scores.extend(done.scores);
+        };
+        let t0 = Instant::now();
+        let mut pushed_images = 0;
+        for f in 0..t {
+            let frame = HostTensor::from_fn([1, 3, v], |i| {
+                seq.motion.data()[(i / v) * t * v + f * v + i % v]
+            });
+            // Image i of the recording is motion frame 15 + 30 i.
+            let img = image.as_ref().and_then(|img| {
+                let due = (f + 1 + 14) / 30;
+                (due > pushed_images && pushed_images < img.shape()[2]).then(|| {
+                    let k = pushed_images;
+                    pushed_images += 1;
+                    one_image(img, k)
+                })
+            });
+            let done = seg.push(&frame, img.as_ref())?;
+            take(done, &mut labels);
+        }
+        if let Some(img) = &image {
+            for k in pushed_images..img.shape()[2] {
+                let none = HostTensor::new(vec![0, 3, v], Vec::new());
+                take(seg.push(&none, Some(&one_image(img, k)))?, &mut labels);
+            }
+        }
+        take(seg.finish()?, &mut labels);
+        let seconds = t0.elapsed().as_secs_f64();
+        println!(
+            "  {t} frames in {seconds:.2} s: {:.0} frames/s ({:.1}x real time at 30 fps); \
+             latency {} frames ({:.1} s at 30 fps) plus one window's compute",
+            t as f64 / seconds,
+            t as f64 / 30.0 / seconds,
+            seg.latency_frames(),
+            seg.latency_frames() as f64 / 30.0
+        );
+        let classes = model.classes();
+        out.push(Segmented {
+            name: seq.name.clone(),
+            labels,
+            truth: seq.labels.clone(),
+            logits: HostTensor::from_fn([1, classes, t], |i| scores[(i % t) * classes + i / t]),
+            seconds,
+        });
+    }
+    Ok(out)
+}
+
+/// Image `k` of (1, 3, I, H, W) as (1, 3, H, W).
+fn one_image(img: &HostTensor, k: usize) -> HostTensor {
+    let s = img.shape();
+    let plane = s[3] * s[4];
+    HostTensor::from_fn([1, 3, s[3], s[4]], |i| {
+        img.data()[((i / plane) * s[2] + k) * plane + i % plane]
+    })
+}
+
 pub fn run(args: &SegmentArgs) -> mmgcn::Result<ExitCode> {
     let graph = Graph::bimacs();
     let (file, weights_said, seqs) = args.source.open(&graph)?;
@@ -179,8 +351,38 @@ pub fn run(args: &SegmentArgs) -> mmgcn::Result<ExitCode> {
     let (opened, said) = args.device.open()?;
     let (results, device) = with_backend!(&opened, b => {
         let model = Model::load(&file, b, &graph, None)?;
+        let loaded = b.buffer_stats();
         println!("model: {}; device: {said}", model.kind());
-        (segment_all(b, &model, &seqs, args.resize)?, b.describe())
+        let cut = args.windows.cut()?;
+        match cut {
+            Cut::Whole => println!("cut: each sequence whole, in one forward (--window 0)"),
+            Cut::Windows(w, batch) => println!(
+                "cut: windows of {} frames every {} frames, the logits of overlapping windows \
+                 averaged per frame ({} per forward)",
+                w.window,
+                w.hop,
+                if args.stream { "streamed, one window".to_string() } else { format!("{batch} windows") }
+            ),
+        }
+        let results = match (args.stream, cut) {
+            (false, cut) => segment_all(b, &model, &seqs, args.resize, cut)?,
+            (true, Cut::Windows(w, _)) => stream_all(b, &model, &seqs, args.resize, w)?,
+            (true, Cut::Whole) => {
+                return Err(Error::Invalid {
+                    what: "--stream".into(),
+                    message: "needs windows (--window W, not 0)".into(),
+                })
+            }
+        };
+        if let (Some(l), Some(now)) = (loaded, b.buffer_stats()) {
+            println!(
+                "memory: weights {:.1} MiB, forward plan {:.1} MiB (the buffers every forward \
+                 shares; with windows, one batch of windows' worth)",
+                crate::forward::mib(l.allocated_bytes),
+                crate::forward::mib(now.allocated_bytes - l.allocated_bytes)
+            );
+        }
+        (results, b.describe())
     });
     for r in &results {
         println!(

@@ -1,0 +1,47 @@
+//! Online segmentation, as a robot does it: frames arrive one at a time and each label is
+//! printed as soon as it is final, with the built-in demo model on the native CPU executor.
+//!
+//! ```text
+//! cargo run --release --example stream_segment [-- SEED]
+//! ```
+//! With no seed it streams the built-in demo scene (pour, then cut).
+
+use mmgcn::HostTensor;
+use mmgcn::backend::Cpu;
+use mmgcn::graph::Graph;
+use mmgcn::inputs::CLASS_NAMES;
+use mmgcn::model::Model;
+use mmgcn::segmenter::{Segmenter, Windows};
+use mmgcn::weights::WeightFile;
+
+fn main() -> mmgcn::Result<()> {
+    let scene = match std::env::args().nth(1) {
+        Some(seed) => mmgcn::scenes::scene(seed.parse().unwrap_or(1)),
+        None => mmgcn::scenes::demo_scene(),
+    };
+    let weights = concat!(env!("CARGO_MANIFEST_DIR"), "/models/demo_tfgcn.safetensors");
+    let file = WeightFile::open(weights)?;
+    let cpu = Cpu::new();
+    let model = Model::load(&file, &cpu, &Graph::bimacs(), None)?;
+    let mut seg = Segmenter::new(&cpu, &model, Windows::DEFAULT)?;
+    println!("a label is final {} frames after its frame arrives", seg.latency_frames());
+    let (t, v) = (scene.motion.shape()[2], scene.motion.shape()[3]);
+    let started = std::time::Instant::now();
+    for f in 0..t {
+        // What a tracker hands over each frame: xyz of the 21 hand joints and 5 objects.
+        let frame = HostTensor::from_fn([1, 3, v], |i| {
+            scene.motion.data()[(i / v) * t * v + f * v + i % v]
+        });
+        let done = seg.push(&frame, None)?;
+        for (i, &label) in done.labels.iter().enumerate() {
+            println!("frame {:>4} (seen at {f:>4}): {}", done.start + i, CLASS_NAMES[label as usize]);
+        }
+    }
+    let rest = seg.finish()?;
+    for (i, &label) in rest.labels.iter().enumerate() {
+        println!("frame {:>4} (at the end): {}", rest.start + i, CLASS_NAMES[label as usize]);
+    }
+    let seconds = started.elapsed().as_secs_f64();
+    println!("{t} frames in {seconds:.2} s ({:.0} frames/s)", t as f64 / seconds);
+    Ok(())
+}
