@@ -142,7 +142,7 @@ fn first_window(
 }
 
 /// Streams the input one frame at a time; returns (frames/s, window latencies in seconds).
-fn stream<B: Backend>(
+fn stream<B: Backend + Clone>(
     b: &B,
     model: &Model<B>,
     motion: &HostTensor,
@@ -181,7 +181,7 @@ fn median(mut v: Vec<f64>) -> f64 {
     v.get(v.len() / 2).copied().unwrap_or(f64::NAN)
 }
 
-fn run<B: Backend>(b: &B, name: &str, model_name: &str, o: &Options, file: &WeightFile) {
+fn run<B: Backend + Clone>(b: &B, name: &str, model_name: &str, o: &Options, file: &WeightFile) {
     let graph = Graph::bimacs();
     let model = Model::load(file, b, &graph, None).unwrap();
     let (motion, image) = input(o.frames, model.takes_images());

@@ -266,9 +266,11 @@ pub struct Finalized {
 /// let rest = seg.finish()?;
 /// # Ok::<(), mmgcn::Error>(())
 /// ```
-pub struct Segmenter<'m, B: Backend> {
-    backend: &'m B,
-    model: &'m Model<B>,
+pub struct Segmenter<B: Backend> {
+    // Its own handles (executors and models are cheap to clone: they share their buffers),
+    // so a Segmenter can live as long as a stream does.
+    backend: B,
+    model: Model<B>,
     windows: Windows,
     nodes: usize,
     /// Motion frames from `kept` on, (frame, xyz, node).
@@ -288,8 +290,8 @@ pub struct Segmenter<'m, B: Backend> {
     released: usize,
 }
 
-impl<'m, B: Backend> Segmenter<'m, B> {
-    pub fn new(backend: &'m B, model: &'m Model<B>, windows: Windows) -> Result<Self> {
+impl<B: Backend + Clone> Segmenter<B> {
+    pub fn new(backend: &B, model: &Model<B>, windows: Windows) -> Result<Self> {
         let windows = Windows::new(windows.window, windows.hop)?;
         if model.takes_images() && sampled_frames(windows.window).is_empty() {
             return Err(Error::param(
@@ -302,8 +304,8 @@ impl<'m, B: Backend> Segmenter<'m, B> {
             ));
         }
         Ok(Self {
-            backend,
-            model,
+            backend: backend.clone(),
+            model: model.clone(),
             windows,
             nodes: model.nodes(),
             motion: Vec::new(),
@@ -389,7 +391,7 @@ impl<'m, B: Backend> Segmenter<'m, B> {
             self.run_window(t - len, len)?;
         }
         let out = self.release(t);
-        *self = Self::new(self.backend, self.model, self.windows)?;
+        *self = Self::new(&self.backend, &self.model, self.windows)?;
         Ok(out)
     }
 
@@ -442,7 +444,7 @@ impl<'m, B: Backend> Segmenter<'m, B> {
             }
             _ => None,
         };
-        let logits = self.model.run(self.backend, &motion, image.as_ref())?;
+        let logits = self.model.run(&self.backend, &motion, image.as_ref())?;
         self.blend.add(start, logits.data(), len);
         Ok(())
     }

@@ -73,8 +73,8 @@ fn images(image: &HostTensor, a: usize, b: usize) -> HostTensor {
 
 /// Streams the sequence in chunks of the given sizes (images pushed as soon as their motion
 /// frame has arrived) and collects everything returned.
-fn stream<B: Backend>(
-    seg: &mut Segmenter<'_, B>,
+fn stream<B: Backend + Clone>(
+    seg: &mut Segmenter<B>,
     motion: &HostTensor,
     image: Option<&HostTensor>,
     sizes: &mut impl FnMut() -> usize,
@@ -113,7 +113,7 @@ fn stream<B: Backend>(
 }
 
 /// The offline run's mean logits, frame by frame, against windows run one at a time here.
-fn blend_is_the_mean_of_windows<B: Backend>(b: &B) {
+fn blend_is_the_mean_of_windows<B: Backend + Clone>(b: &B) {
     let _one_at_a_time = serial();
     for case in CASES {
         let model = load(b, case);
@@ -161,7 +161,7 @@ fn blend_is_the_mean_of_windows<B: Backend>(b: &B) {
 
 /// Streamed in random chunks (1 to 17 frames), one frame at a time, and all at once, the
 /// Segmenter returns exactly the offline run's labels and scores.
-fn streaming_equals_offline<B: Backend>(b: &B) {
+fn streaming_equals_offline<B: Backend + Clone>(b: &B) {
     let _one_at_a_time = serial();
     for case in CASES {
         let model = load(b, case);
@@ -206,7 +206,7 @@ fn streaming_equals_offline<B: Backend>(b: &B) {
 }
 
 /// A sequence no longer than the window is one window: the whole-sequence forward.
-fn one_window_is_the_whole_sequence<B: Backend>(b: &B) {
+fn one_window_is_the_whole_sequence<B: Backend + Clone>(b: &B) {
     let _one_at_a_time = serial();
     for case in CASES {
         let model = load(b, case);
@@ -230,7 +230,7 @@ fn one_window_is_the_whole_sequence<B: Backend>(b: &B) {
 }
 
 /// Pushing one frame at a time, frame f's label comes with frame f + W at the latest.
-fn labels_arrive_within_the_latency<B: Backend>(b: &B) {
+fn labels_arrive_within_the_latency<B: Backend + Clone>(b: &B) {
     let _one_at_a_time = serial();
     let model = load(b, "tfgcn_tiny_T23");
     let (motion, _) = input(false, 5, 130);
@@ -250,7 +250,7 @@ fn labels_arrive_within_the_latency<B: Backend>(b: &B) {
 
 /// A frame with the wrong node count, a NaN coordinate, or an image of another size is an
 /// error naming its index, and the stream goes on as if it had not been pushed.
-fn bad_frames_are_refused_by_index<B: Backend>(b: &B) {
+fn bad_frames_are_refused_by_index<B: Backend + Clone>(b: &B) {
     let _one_at_a_time = serial();
     let model = load(b, "pgcn_tiny_T26");
     let (motion, _) = input(false, 9, 90);
@@ -296,7 +296,7 @@ fn bad_frames_are_refused_by_index<B: Backend>(b: &B) {
 }
 
 /// After the first window, windows allocate no buffer on the executor.
-fn windows_after_the_first_allocate_nothing<B: Backend>(b: &B) {
+fn windows_after_the_first_allocate_nothing<B: Backend + Clone>(b: &B) {
     let _one_at_a_time = serial();
     for case in CASES {
         let model = load(b, case);

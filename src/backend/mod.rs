@@ -5,10 +5,12 @@
 //! layer by layer on every executor.
 
 mod cpu;
+mod executor;
 mod gpu;
 mod reference;
 
 pub use cpu::{ArenaStats, Cpu, CpuTensor};
+pub use executor::{Executor, Opened};
 pub use gpu::Gpu;
 pub use reference::Reference;
 

@@ -10,12 +10,10 @@ mod segment;
 
 use std::process::ExitCode;
 
-use std::sync::Arc;
-
 use clap::{Parser, Subcommand, ValueEnum};
-use mmgcn::Error;
-use mmgcn::backend::{Cpu, Gpu, Reference};
-use mmgcn::device::{AdapterChoice, Context};
+pub use mmgcn::backend::{Executor, Opened};
+use mmgcn::device::AdapterChoice;
+pub use mmgcn::with_backend;
 
 #[derive(Parser)]
 #[command(
@@ -98,35 +96,6 @@ pub struct DeviceArgs {
     threads: Option<usize>,
 }
 
-/// What runs the ops, as the device arguments choose it (`Auto` is resolved when opened, so
-/// the adapters are enumerated once).
-pub enum Executor {
-    Auto,
-    Adapter(AdapterChoice),
-    Cpu(Option<usize>),
-    Reference,
-}
-
-/// An executor opened, with a line saying what it is and why.
-pub enum Opened {
-    Gpu(Gpu, Arc<Context>),
-    Cpu(Cpu),
-    Reference(Reference),
-}
-
-/// Runs `$body` with `$b` bound to whichever executor `$opened` holds (the three are distinct
-/// types behind one trait, and the subcommands' work is generic over it).
-#[macro_export]
-macro_rules! with_backend {
-    ($opened:expr, $b:ident => $body:expr) => {
-        match $opened {
-            $crate::Opened::Gpu($b, _) => $body,
-            $crate::Opened::Cpu($b) => $body,
-            $crate::Opened::Reference($b) => $body,
-        }
-    };
-}
-
 impl DeviceArgs {
     pub fn executor(&self) -> Executor {
         match self.device {
@@ -140,46 +109,13 @@ impl DeviceArgs {
         match self.device {
             DeviceKind::Gpu => Executor::Adapter(AdapterChoice::Hardware),
             DeviceKind::Fallback => Executor::Adapter(AdapterChoice::Fallback),
-            _ => Executor::Auto,
+            _ => Executor::Auto(self.threads),
         }
     }
 
-    /// Opens the executor; `said` is a line for the user (which one, and why).
+    /// Opens the executor, with a line saying which and why.
     pub fn open(&self) -> mmgcn::Result<(Opened, String)> {
-        let gpu = |ctx: Context, why: Option<&str>| {
-            let ctx = Arc::new(ctx);
-            let said = format!("{} ({})", ctx.adapter(), why.unwrap_or(ctx.reason()));
-            (Opened::Gpu(Gpu::new(Arc::clone(&ctx)), ctx), said)
-        };
-        Ok(match self.executor() {
-            Executor::Adapter(choice) => gpu(Context::new(&choice)?, None),
-            // No hardware GPU: the native executor beats the fallback adapter many times over.
-            Executor::Auto => match Context::new(&AdapterChoice::Hardware) {
-                Ok(ctx) => gpu(
-                    ctx,
-                    Some("auto: the best hardware adapter, discrete > integrated > other"),
-                ),
-                Err(Error::NoAdapter { .. } | Error::AdapterNotFound { .. }) => self.cpu(
-                    self.threads,
-                    "auto: no hardware GPU, so the native CPU executor",
-                )?,
-                Err(e) => return Err(e),
-            },
-            Executor::Cpu(threads) => self.cpu(threads, "--device cpu")?,
-            Executor::Reference => (
-                Opened::Reference(Reference),
-                "the CPU reference executor (--device reference): f64 loops, one thread".into(),
-            ),
-        })
-    }
-
-    fn cpu(&self, threads: Option<usize>, why: &str) -> mmgcn::Result<(Opened, String)> {
-        let cpu = match threads {
-            Some(n) => Cpu::with_threads(n)?,
-            None => Cpu::new(),
-        };
-        let said = format!("the native CPU executor, {} threads ({why})", cpu.threads());
-        Ok((Opened::Cpu(cpu), said))
+        self.executor().open()
     }
 }
 

@@ -256,7 +256,7 @@ fn run_cut<B: Backend>(
 
 /// Each sequence through the streaming Segmenter, one frame (and each image with its frame)
 /// at a time, printing labels as they become final.
-fn stream_all<B: Backend>(
+fn stream_all<B: Backend + Clone>(
     b: &B,
     model: &Model<B>,
     seqs: &[Sequence],

@@ -1,0 +1,100 @@
+//! Choosing and opening an executor by the names the CLI and the Python package share:
+//! `auto` (a hardware GPU, else the native CPU executor), `gpu`, `fallback`, `cpu`,
+//! `reference`, or an adapter's name.
+
+use std::sync::Arc;
+
+use super::{Cpu, Gpu, Reference};
+use crate::device::{AdapterChoice, Context};
+use crate::error::{Error, Result};
+
+/// Which executor to open.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Executor {
+    /// A hardware GPU when there is one, else the native CPU executor (on this many threads).
+    Auto(Option<usize>),
+    /// A wgpu adapter (hardware, fallback, or by name).
+    Adapter(AdapterChoice),
+    /// The native CPU executor, on this many threads (all cores, or `RAYON_NUM_THREADS`).
+    Cpu(Option<usize>),
+    /// The f64 reference.
+    Reference,
+}
+
+impl Executor {
+    /// `auto`, `gpu`, `fallback`, `cpu` or `reference`; any other name picks the adapter whose
+    /// name contains it.
+    pub fn parse(device: &str, threads: Option<usize>) -> Result<Self> {
+        Ok(match device.trim().to_ascii_lowercase().as_str() {
+            "" => {
+                return Err(Error::param(
+                    "device",
+                    "expected auto, gpu, fallback, cpu, reference or an adapter's name; found ''",
+                ));
+            }
+            "auto" => Executor::Auto(threads),
+            "gpu" => Executor::Adapter(AdapterChoice::Hardware),
+            "fallback" => Executor::Adapter(AdapterChoice::Fallback),
+            "cpu" => Executor::Cpu(threads),
+            "reference" => Executor::Reference,
+            _ => Executor::Adapter(AdapterChoice::parse(device)),
+        })
+    }
+
+    /// Opens it, with a line saying what was opened and why.
+    pub fn open(&self) -> Result<(Opened, String)> {
+        let gpu = |ctx: Context, why: Option<&str>| {
+            let ctx = Arc::new(ctx);
+            let said = format!("{} ({})", ctx.adapter(), why.unwrap_or(ctx.reason()));
+            (Opened::Gpu(Gpu::new(Arc::clone(&ctx)), ctx), said)
+        };
+        Ok(match self {
+            Executor::Adapter(choice) => gpu(Context::new(choice)?, None),
+            // No hardware GPU: the native executor beats the fallback adapter many times over.
+            Executor::Auto(threads) => match Context::new(&AdapterChoice::Hardware) {
+                Ok(ctx) => gpu(
+                    ctx,
+                    Some("auto: the best hardware adapter, discrete > integrated > other"),
+                ),
+                Err(Error::NoAdapter { .. } | Error::AdapterNotFound { .. }) => {
+                    cpu(*threads, "auto: no hardware GPU, so the native CPU executor")?
+                }
+                Err(e) => return Err(e),
+            },
+            Executor::Cpu(threads) => cpu(*threads, "--device cpu")?,
+            Executor::Reference => (
+                Opened::Reference(Reference),
+                "the CPU reference executor (--device reference): f64 loops, one thread".into(),
+            ),
+        })
+    }
+}
+
+fn cpu(threads: Option<usize>, why: &str) -> Result<(Opened, String)> {
+    let cpu = match threads {
+        Some(n) => Cpu::with_threads(n)?,
+        None => Cpu::new(),
+    };
+    let said = format!("the native CPU executor, {} threads ({why})", cpu.threads());
+    Ok((Opened::Cpu(cpu), said))
+}
+
+/// An opened executor; [`with_backend!`](crate::with_backend) runs generic code on it.
+#[derive(Clone, Debug)]
+pub enum Opened {
+    Gpu(Gpu, Arc<Context>),
+    Cpu(Cpu),
+    Reference(Reference),
+}
+
+/// Runs `$body` with `$b` bound to the executor inside an [`Opened`] (by reference).
+#[macro_export]
+macro_rules! with_backend {
+    ($opened:expr, $b:ident => $body:expr) => {
+        match $opened {
+            $crate::backend::Opened::Gpu($b, _) => $body,
+            $crate::backend::Opened::Cpu($b) => $body,
+            $crate::backend::Opened::Reference($b) => $body,
+        }
+    };
+}
