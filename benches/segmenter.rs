@@ -51,7 +51,8 @@ fn options() -> Options {
         let value = || args.get(i + 1).cloned().unwrap_or_default();
         let list = |v: String| v.split(',').map(str::to_string).collect::<Vec<_>>();
         let num = |v: String, what: &str| -> usize {
-            v.parse().unwrap_or_else(|_| panic!("--{what}: cannot read `{v}`"))
+            v.parse()
+                .unwrap_or_else(|_| panic!("--{what}: cannot read `{v}`"))
         };
         match args[i].as_str() {
             "--model" => o.models = list(value()),
@@ -75,7 +76,9 @@ fn options() -> Options {
 fn fixtures() -> PathBuf {
     std::env::var_os("MMGCN_FIXTURES")
         .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/fixtures")))
+        .unwrap_or_else(|| {
+            PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../shared/fixtures"))
+        })
 }
 
 fn weights(model: &str) -> WeightFile {
@@ -114,7 +117,9 @@ fn input(frames: usize, images: bool) -> (HostTensor, Option<HostTensor>) {
     });
     let image = images.then(|| {
         let count = sampled_frames(frames).len();
-        HostTensor::from_fn([1, 3, count, 120, 160], |i| ((i * 2_654_435_761) % 1000) as f32 / 1000.0)
+        HostTensor::from_fn([1, 3, count, 120, 160], |i| {
+            ((i * 2_654_435_761) % 1000) as f32 / 1000.0
+        })
     });
     (motion, image)
 }
@@ -155,14 +160,18 @@ fn stream<B: Backend + Clone>(
     let mut images_pushed = 0;
     let t0 = Instant::now();
     for f in 0..t {
-        let frame = HostTensor::from_fn([1, 3, v], |i| motion.data()[(i / v) * t * v + f * v + i % v]);
+        let frame = HostTensor::from_fn([1, 3, v], |i| {
+            motion.data()[(i / v) * t * v + f * v + i % v]
+        });
         let img = image.and_then(|img| {
             let s = img.shape();
             let due = (f + 15) / 30;
             (due > images_pushed && images_pushed < s[2]).then(|| {
                 let (k, p) = (images_pushed, s[3] * s[4]);
                 images_pushed += 1;
-                HostTensor::from_fn([1, 3, s[3], s[4]], |i| img.data()[((i / p) * s[2] + k) * p + i % p])
+                HostTensor::from_fn([1, 3, s[3], s[4]], |i| {
+                    img.data()[((i / p) * s[2] + k) * p + i % p]
+                })
             })
         });
         let ran = f + 1 >= w.window && (f + 1 - w.window) % w.hop == 0;
@@ -192,10 +201,16 @@ fn run<B: Backend + Clone>(b: &B, name: &str, model_name: &str, o: &Options, fil
         let want = reference.run(&Reference, &m, i.as_ref()).unwrap();
         let e = ErrorStats::between(got.data(), want.data());
         if e.rel > 1e-3 {
-            eprintln!("{model_name} on {name}: the first window is off the reference (rel {:.2e})", e.rel);
+            eprintln!(
+                "{model_name} on {name}: the first window is off the reference (rel {:.2e})",
+                e.rel
+            );
             std::process::exit(1);
         }
-        println!("{model_name} {name}: first window vs reference: max abs {:.2e}, rel {:.2e}", e.max_abs, e.rel);
+        println!(
+            "{model_name} {name}: first window vs reference: max abs {:.2e}, rel {:.2e}",
+            e.max_abs, e.rel
+        );
     }
     let (fps, lat) = stream(b, &model, &motion, image.as_ref(), o.windows);
     println!(
@@ -210,7 +225,9 @@ fn run<B: Backend + Clone>(b: &B, name: &str, model_name: &str, o: &Options, fil
 
 fn main() {
     let o = options();
-    println!("| model | executor | frames | window / hop | frames/s | median window latency | real time at 30 fps |");
+    println!(
+        "| model | executor | frames | window / hop | frames/s | median window latency | real time at 30 fps |"
+    );
     println!("|---|---|---|---|---|---|---|");
     for model in &o.models {
         let file = weights(model);
@@ -218,8 +235,9 @@ fn main() {
             match backend.as_str() {
                 "cpu" => run(&Cpu::new(), "cpu", model, &o, &file),
                 "gpu" => {
-                    let ctx = Context::new(&AdapterChoice::from_env().unwrap_or(AdapterChoice::Fallback))
-                        .expect("an adapter for --backend gpu");
+                    let ctx =
+                        Context::new(&AdapterChoice::from_env().unwrap_or(AdapterChoice::Fallback))
+                            .expect("an adapter for --backend gpu");
                     let gpu = Gpu::new(Arc::new(ctx));
                     let name = format!("gpu ({})", gpu.describe());
                     run(&gpu, &name, model, &o, &file)

@@ -24,7 +24,10 @@ fn main() -> mmgcn::Result<()> {
     let cpu = Cpu::new();
     let model = Model::load(&file, &cpu, &Graph::bimacs(), None)?;
     let mut seg = Segmenter::new(&cpu, &model, Windows::DEFAULT)?;
-    println!("a label is final {} frames after its frame arrives", seg.latency_frames());
+    println!(
+        "a label is final {} frames after its frame arrives",
+        seg.latency_frames()
+    );
     let (t, v) = (scene.motion.shape()[2], scene.motion.shape()[3]);
     let started = std::time::Instant::now();
     for f in 0..t {
@@ -34,14 +37,25 @@ fn main() -> mmgcn::Result<()> {
         });
         let done = seg.push(&frame, None)?;
         for (i, &label) in done.labels.iter().enumerate() {
-            println!("frame {:>4} (seen at {f:>4}): {}", done.start + i, CLASS_NAMES[label as usize]);
+            println!(
+                "frame {:>4} (seen at {f:>4}): {}",
+                done.start + i,
+                CLASS_NAMES[label as usize]
+            );
         }
     }
     let rest = seg.finish()?;
     for (i, &label) in rest.labels.iter().enumerate() {
-        println!("frame {:>4} (at the end): {}", rest.start + i, CLASS_NAMES[label as usize]);
+        println!(
+            "frame {:>4} (at the end): {}",
+            rest.start + i,
+            CLASS_NAMES[label as usize]
+        );
     }
     let seconds = started.elapsed().as_secs_f64();
-    println!("{t} frames in {seconds:.2} s ({:.0} frames/s)", t as f64 / seconds);
+    println!(
+        "{t} frames in {seconds:.2} s ({:.0} frames/s)",
+        t as f64 / seconds
+    );
     Ok(())
 }

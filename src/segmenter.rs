@@ -198,7 +198,10 @@ fn stack(parts: impl Iterator<Item = HostTensor>) -> HostTensor {
     let parts: Vec<HostTensor> = parts.collect();
     let mut shape = parts[0].shape().to_vec();
     shape[0] = parts.len();
-    let data = parts.iter().flat_map(|p| p.data().iter().copied()).collect();
+    let data = parts
+        .iter()
+        .flat_map(|p| p.data().iter().copied())
+        .collect();
     HostTensor::new(shape, data)
 }
 
@@ -230,10 +233,7 @@ fn stack_images(image: &HostTensor, starts: &[usize], len: usize) -> Result<Host
             data.extend_from_slice(&image.data()[from..from + ti * plane]);
         }
     }
-    Ok(HostTensor::new(
-        vec![starts.len(), 3, ti, s[3], s[4]],
-        data,
-    ))
+    Ok(HostTensor::new(vec![starts.len(), 3, ti, s[3], s[4]], data))
 }
 
 /// Labels that became final: frames `start .. start + labels.len()`, with their mean logits
@@ -366,7 +366,9 @@ impl<B: Backend + Clone> Segmenter<B> {
         }
         // Frames before both the next regular window and the earliest possible closing window
         // (which ends at the last frame, so starts at or after pushed - W) are final.
-        let until = self.next_start.min(self.pushed.saturating_sub(self.windows.window));
+        let until = self
+            .next_start
+            .min(self.pushed.saturating_sub(self.windows.window));
         Ok(self.release(until))
     }
 
@@ -515,7 +517,9 @@ impl<B: Backend + Clone> Segmenter<B> {
             message,
         };
         if s.len() != 4 || s[1] != 3 || s[2] * s[3] == 0 {
-            return Err(bad(format!("expected images (I, 3, H, W); found shape {s:?}")));
+            return Err(bad(format!(
+                "expected images (I, 3, H, W); found shape {s:?}"
+            )));
         }
         if let Some((h, w)) = self.image_size.filter(|&hw| hw != (s[2], s[3])) {
             return Err(bad(format!(

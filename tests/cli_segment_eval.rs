@@ -74,29 +74,63 @@ fn the_built_in_demo_model_segments_the_demo_scene() {
 fn windows_and_streaming_from_the_cli() {
     let d = dir("stream");
     let offline = mmgcn_ok(&["segment", "--device", "cpu", "--output", "off.json"], &d);
-    assert!(offline.contains("windows of 120 frames every 30 frames"), "{offline}");
-    let streamed = mmgcn_ok(&["segment", "--device", "cpu", "--stream", "--output", "on.json"], &d);
+    assert!(
+        offline.contains("windows of 120 frames every 30 frames"),
+        "{offline}"
+    );
+    let streamed = mmgcn_ok(
+        &[
+            "segment", "--device", "cpu", "--stream", "--output", "on.json",
+        ],
+        &d,
+    );
     let frames = demo_scene().motion.shape()[2];
-    let printed = streamed.lines().filter(|l| l.trim_start().starts_with("frame ")).count();
+    let printed = streamed
+        .lines()
+        .filter(|l| l.trim_start().starts_with("frame "))
+        .count();
     assert_eq!(printed, frames, "one line per final label: {streamed}");
-    assert!(streamed.contains("frames/s") && streamed.contains("latency 120 frames"), "{streamed}");
+    assert!(
+        streamed.contains("frames/s") && streamed.contains("latency 120 frames"),
+        "{streamed}"
+    );
     let labels = |f: &str| {
         let j: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(d.join(f)).unwrap()).unwrap();
         j["sequences"][0]["labels"].clone()
     };
     assert_eq!(labels("off.json"), labels("on.json"));
-    let whole = mmgcn_ok(&["segment", "--device", "cpu", "--window", "0", "--output", "whole.json"], &d);
+    let whole = mmgcn_ok(
+        &[
+            "segment",
+            "--device",
+            "cpu",
+            "--window",
+            "0",
+            "--output",
+            "whole.json",
+        ],
+        &d,
+    );
     assert!(whole.contains("each sequence whole"), "{whole}");
     assert_eq!(labels("whole.json").as_array().unwrap().len(), frames);
     for (args, said) in [
-        (&["--window", "30", "--hop", "31"][..], "hop of 1 ..= window"),
+        (
+            &["--window", "30", "--hop", "31"][..],
+            "hop of 1 ..= window",
+        ),
         (&["--window", "0", "--hop", "5"][..], "--hop: needs windows"),
-        (&["--window", "0", "--stream"][..], "--stream: needs windows"),
+        (
+            &["--window", "0", "--stream"][..],
+            "--stream: needs windows",
+        ),
     ] {
         let out = mmgcn(&[&["segment", "--device", "cpu"][..], args].concat(), &d);
         let err = String::from_utf8_lossy(&out.stderr);
-        assert!(!out.status.success() && err.contains(said), "{args:?}: {err}");
+        assert!(
+            !out.status.success() && err.contains(said),
+            "{args:?}: {err}"
+        );
     }
     std::fs::remove_dir_all(&d).ok();
 }

@@ -83,7 +83,11 @@ fn stream<B: Backend + Clone>(
     let (mut at, mut img_at) = (0, 0);
     let (mut labels, mut scores) = (Vec::new(), Vec::new());
     let mut take = |done: Finalized, labels: &mut Vec<i64>| {
-        assert_eq!(done.start, labels.len(), "labels come in order, none skipped");
+        assert_eq!(
+            done.start,
+            labels.len(),
+            "labels come in order, none skipped"
+        );
         labels.extend(done.labels);
         scores.extend(done.scores);
     };
@@ -166,8 +170,15 @@ fn streaming_equals_offline<B: Backend + Clone>(b: &B) {
     for case in CASES {
         let model = load(b, case);
         let mmgcn = model.takes_images();
-        for (t, w) in [(150, Windows::new(46, 13).unwrap()), (40, Windows::new(46, 30).unwrap())] {
-            let w = if mmgcn { Windows::new(w.window, 30).unwrap() } else { w };
+        for (t, w) in [
+            (150, Windows::new(46, 13).unwrap()),
+            (40, Windows::new(46, 30).unwrap()),
+        ] {
+            let w = if mmgcn {
+                Windows::new(w.window, 30).unwrap()
+            } else {
+                w
+            };
             let (motion, image) = input(mmgcn, 11, t);
             let offline = segment_windowed(b, &model, &motion, image.as_ref(), w, 3).unwrap();
             let classes = model.classes();
@@ -211,20 +222,32 @@ fn one_window_is_the_whole_sequence<B: Backend + Clone>(b: &B) {
     for case in CASES {
         let model = load(b, case);
         let (motion, image) = input(model.takes_images(), 3, 60);
-        let whole = model.run(b, &motion, image.as_ref().map(|i| {
-            // The whole-sequence forward takes exactly the sampled frames.
-            let s = i.shape();
-            let p = s[3] * s[4];
-            HostTensor::from_fn([1, 3, 2, 96, 128], |k| {
-                let (c, rest) = (k / (2 * p), k % (2 * p));
-                i.data()[c * s[2] * p + rest]
-            })
-        }).as_ref()).unwrap();
+        let whole = model
+            .run(
+                b,
+                &motion,
+                image
+                    .as_ref()
+                    .map(|i| {
+                        // The whole-sequence forward takes exactly the sampled frames.
+                        let s = i.shape();
+                        let p = s[3] * s[4];
+                        HostTensor::from_fn([1, 3, 2, 96, 128], |k| {
+                            let (c, rest) = (k / (2 * p), k % (2 * p));
+                            i.data()[c * s[2] * p + rest]
+                        })
+                    })
+                    .as_ref(),
+            )
+            .unwrap();
         let w = Windows::new(120, 30).unwrap();
         let got = segment_windowed(b, &model, &motion, image.as_ref(), w, 1).unwrap();
         assert_eq!(got.shape(), whole.shape());
         for (g, want) in got.data().iter().zip(whole.data()) {
-            assert!((g - want).abs() <= 1e-6 * (1.0 + want.abs()), "{case}: {g} vs {want}");
+            assert!(
+                (g - want).abs() <= 1e-6 * (1.0 + want.abs()),
+                "{case}: {g} vs {want}"
+            );
         }
     }
 }
@@ -242,7 +265,10 @@ fn labels_arrive_within_the_latency<B: Backend + Clone>(b: &B) {
         let done = seg.push(&frames(&motion, f, f + 1), None).unwrap();
         have += done.labels.len();
         // After frame f arrived, every frame up to f - latency is labelled.
-        assert!(have + latency > f, "after frame {f}: {have} labels, latency {latency}");
+        assert!(
+            have + latency > f,
+            "after frame {f}: {have} labels, latency {latency}"
+        );
     }
     have += seg.finish().unwrap().labels.len();
     assert_eq!(have, 130);
@@ -262,15 +288,24 @@ fn bad_frames_are_refused_by_index<B: Backend + Clone>(b: &B) {
         if f == 33 {
             let wrong = HostTensor::from_fn([1, 3, 25], |_| 0.0);
             let e = seg.push(&wrong, None).unwrap_err().to_string();
-            assert!(e.contains("frame 33") && e.contains("(F, 3, 26)") && e.contains("[1, 3, 25]"), "{e}");
+            assert!(
+                e.contains("frame 33") && e.contains("(F, 3, 26)") && e.contains("[1, 3, 25]"),
+                "{e}"
+            );
             let mut nan = frames(&motion, f, f + 2);
             let mut data = nan.data().to_vec();
             data[3 * 26 + 26 + 4] = f32::NAN;
             nan = HostTensor::new(nan.shape().to_vec(), data);
             let e = seg.push(&nan, None).unwrap_err().to_string();
-            assert!(e.contains("frame 34") && e.contains("node 4") && e.contains("NaN"), "{e}");
+            assert!(
+                e.contains("frame 34") && e.contains("node 4") && e.contains("NaN"),
+                "{e}"
+            );
             let img = HostTensor::from_fn([1, 3, 8, 8], |_| 0.5);
-            let e = seg.push(&frames(&motion, f, f + 1), Some(&img)).unwrap_err().to_string();
+            let e = seg
+                .push(&frames(&motion, f, f + 1), Some(&img))
+                .unwrap_err()
+                .to_string();
             assert!(e.contains("takes motion only"), "{e}");
         }
         labels.extend(seg.push(&frames(&motion, f, f + 1), None).unwrap().labels);
@@ -290,8 +325,14 @@ fn bad_frames_are_refused_by_index<B: Backend + Clone>(b: &B) {
     let ok = HostTensor::from_fn([1, 3, 96, 128], |_| 0.5);
     seg.push(&frames(&motion, 0, 1), Some(&ok)).unwrap();
     let other = HostTensor::from_fn([1, 3, 48, 64], |_| 0.5);
-    let e = seg.push(&frames(&motion, 1, 2), Some(&other)).unwrap_err().to_string();
-    assert!(e.contains("image 1") && e.contains("48x64") && e.contains("96x128"), "{e}");
+    let e = seg
+        .push(&frames(&motion, 1, 2), Some(&other))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("image 1") && e.contains("48x64") && e.contains("96x128"),
+        "{e}"
+    );
     assert_eq!(seg.frames(), 1, "nothing of a refused push is kept");
 }
 
@@ -306,11 +347,14 @@ fn windows_after_the_first_allocate_nothing<B: Backend + Clone>(b: &B) {
         let mut sizes = || 1;
         // Warm up: one whole stream, then count over a second.
         stream(&mut seg, &motion, image.as_ref(), &mut sizes);
-        let Some(before) = b.buffer_stats() else { return };
+        let Some(before) = b.buffer_stats() else {
+            return;
+        };
         stream(&mut seg, &motion, image.as_ref(), &mut sizes);
         let after = b.buffer_stats().unwrap();
         assert_eq!(
-            after.allocations, before.allocations,
+            after.allocations,
+            before.allocations,
             "{case}: a second stream made {} buffers",
             after.allocations - before.allocations
         );

@@ -56,9 +56,10 @@ impl Executor {
                     ctx,
                     Some("auto: the best hardware adapter, discrete > integrated > other"),
                 ),
-                Err(Error::NoAdapter { .. } | Error::AdapterNotFound { .. }) => {
-                    cpu(*threads, "auto: no hardware GPU, so the native CPU executor")?
-                }
+                Err(Error::NoAdapter { .. } | Error::AdapterNotFound { .. }) => cpu(
+                    *threads,
+                    "auto: no hardware GPU, so the native CPU executor",
+                )?,
                 Err(e) => return Err(e),
             },
             Executor::Cpu(threads) => cpu(*threads, "--device cpu")?,

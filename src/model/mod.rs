@@ -35,6 +35,11 @@ pub use mmgcn::Mmgcn;
 pub use pgcn::Pgcn;
 pub use tfgcn::Tfgcn;
 
+/// The built-in demo checkpoint (`models/demo_tfgcn.safetensors`, 1.2 MB): the authors' TFGCN
+/// at widths / 8, trained by `training/` with SmoothLabelMix on 200 generated scenes
+/// ([`crate::scenes`]). It knows the generator's scenes, not real recordings.
+pub const DEMO_WEIGHTS: &[u8] = include_bytes!("../../models/demo_tfgcn.safetensors");
+
 /// Which of the authors' models a checkpoint holds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum ModelKind {

@@ -12,7 +12,7 @@ use mmgcn::frames::{load_frames, select_frames};
 use mmgcn::graph::Graph;
 use mmgcn::inputs::{CLASS_NAMES, Sequence, read_sequences};
 use mmgcn::metrics::{Report, Variant, segments};
-use mmgcn::model::Model;
+use mmgcn::model::{DEMO_WEIGHTS, Model};
 use mmgcn::scenes::demo_scene;
 use mmgcn::segmenter::{Segmenter, Windows, segment_windowed};
 use mmgcn::weights::{WeightFile, write_atomic};
@@ -21,10 +21,6 @@ use serde_json::json;
 
 use crate::eval::print_report;
 use crate::{DeviceArgs, with_backend};
-
-/// The built-in demo's weights: the authors' TFGCN at widths / 8, trained by `training/` with
-/// SmoothLabelMix on generated scenes (`mmgcn scenes`) and exported to safetensors.
-const DEMO_WEIGHTS: &[u8] = include_bytes!("../../../models/demo_tfgcn.safetensors");
 
 /// What the output calls the built-in weights.
 const DEMO_WEIGHTS_SAID: &str = "built-in demo model: TFGCN at widths / 8 (248k parameters), \
@@ -135,9 +131,9 @@ impl WindowArgs {
         let hop = self.hop.unwrap_or(Windows::DEFAULT.hop.min(window));
         if self.batch == 0 {
             return Err(Error::Invalid {
-                    what: "--batch".into(),
-                    message: "must be at least 1".into(),
-                });
+                what: "--batch".into(),
+                message: "must be at least 1".into(),
+            });
         }
         Ok(Cut::Windows(Windows::new(window, hop)?, self.batch))
     }
@@ -204,14 +200,13 @@ pub fn segment_all<B: Backend>(
         };
         eprintln!("[{}/{}] {} ({t} frames) ...", i + 1, seqs.len(), seq.name);
         let t0 = Instant::now();
-        let logits = run_cut(b, model, &seq.motion, image.as_ref(), cut)
-            .map_err(|e| match e {
-                Error::Invalid { what, message } => Error::Invalid {
-                    what: format!("{}: {what}", seq.name),
-                    message,
-                },
-                other => other,
-            })?;
+        let logits = run_cut(b, model, &seq.motion, image.as_ref(), cut).map_err(|e| match e {
+            Error::Invalid { what, message } => Error::Invalid {
+                what: format!("{}: {what}", seq.name),
+                message,
+            },
+            other => other,
+        })?;
         let seconds = t0.elapsed().as_secs_f64();
         eprintln!("[{}/{}] done in {seconds:.2} s", i + 1, seqs.len());
         out.push(Segmented {
@@ -238,7 +233,10 @@ fn run_cut<B: Backend>(
         Cut::Windows(w, batch) => segment_windowed(b, model, motion, image, w, batch),
         Cut::Whole => match model.run(b, motion, image) {
             Err(Error::Limit {
-                what, needed, limit, ..
+                what,
+                needed,
+                limit,
+                ..
             }) if what.contains("storage binding") => {
                 b.discard_recorded();
                 let w = Windows::DEFAULT;

@@ -1,0 +1,169 @@
+"""PGCN / TFGCN / MMGCN human action segmentation from skeleton joints and object centroids
+(and, for MMGCN, 1 fps camera frames), run by the Rust library mmgcn on any GPU wgpu reaches,
+on a native CPU executor, or on the f64 reference.
+
+Arrays are NumPy: motion (N, 3, T, 26, 1) float32 (x, y, z of 21 hand joints and 5 objects),
+images (N, 3, Ti, H, W) float32 in [0, 1], logits (N, 14, T) float32.
+
+>>> import mmgcn
+>>> model = mmgcn.Model(mmgcn.demo_weights(), device="cpu")
+>>> motion, truth = mmgcn.demo_scene()
+>>> labels, segments = model.segment(motion)
+"""
+
+from __future__ import annotations
+
+import os
+from typing import List, Optional, Sequence, Tuple, Union
+
+import numpy as np
+
+from . import _native
+from ._native import adapters, demo_weights, scene
+
+__all__ = [
+    "CLASS_NAMES",
+    "Model",
+    "Segmenter",
+    "adapters",
+    "demo_scene",
+    "demo_weights",
+    "metrics",
+    "scene",
+]
+
+#: The 14 action classes, by label index.
+CLASS_NAMES: List[str] = list(_native.CLASS_NAMES)
+
+Segment = Tuple[int, int, int, str]
+
+
+def _f32(a, what: str) -> np.ndarray:
+    """A C-contiguous float32 view of `a` (no copy when it already is one)."""
+    if a is None:
+        return None
+    arr = np.ascontiguousarray(a, dtype=np.float32)
+    if arr.ndim == 0:
+        raise ValueError(f"{what}: expected an array, found a scalar")
+    return arr
+
+
+def demo_scene() -> Tuple[np.ndarray, np.ndarray]:
+    """The built-in demo scene (pour from a bottle into a cup, then cut on a board):
+    motion (1, 3, T, 26, 1) float32 and its ground-truth labels (T,) int64."""
+    return _native.demo_scene()
+
+
+class Model:
+    """A PGCN, TFGCN or MMGCN checkpoint (safetensors under the authors' names), loaded on an
+    executor.
+
+    weights: a path (str or os.PathLike) or the file's bytes (e.g. ``demo_weights()``).
+    device: ``"auto"`` (a hardware GPU, else the native CPU executor), ``"gpu"``,
+    ``"fallback"`` (lavapipe), ``"cpu"``, ``"reference"`` (f64, slow), or an adapter's name.
+    threads: the CPU executor's threads (default: every core, or RAYON_NUM_THREADS).
+    kernels: ``"auto"``, the one kernel family there is so far.
+    precision: ``"f32"``; f16 storage is not built yet and raises ValueError.
+
+    Bad checkpoints and inputs raise ValueError with the library's message; a missing or
+    failing device raises RuntimeError. Forwards release the GIL, and one Model may be used
+    from several threads (forwards on a wgpu adapter take turns).
+    """
+
+    def __init__(
+        self,
+        weights: Union[str, os.PathLike, bytes],
+        device: str = "auto",
+        threads: Optional[int] = None,
+        kernels: str = "auto",
+        precision: str = "f32",
+    ) -> None:
+        if kernels != "auto":
+            raise ValueError(f"kernels: only 'auto' exists so far; found {kernels!r}")
+        if precision != "f32":
+            raise ValueError(
+                f"precision: only 'f32' is built (f16 storage is not yet); found {precision!r}"
+            )
+        if isinstance(weights, os.PathLike):
+            weights = os.fspath(weights)
+        self._native = _native.NativeModel(weights, device, threads)
+
+    @property
+    def kind(self) -> str:
+        """'PGCN', 'TFGCN' or 'MMGCN'."""
+        return self._native.kind
+
+    @property
+    def classes(self) -> int:
+        """Output classes (14)."""
+        return self._native.classes
+
+    @property
+    def takes_images(self) -> bool:
+        """Whether forward needs camera frames (MMGCN)."""
+        return self._native.takes_images
+
+    @property
+    def device(self) -> str:
+        """Which executor runs the model, and why it was chosen."""
+        return self._native.device
+
+    def forward(self, motion, image=None) -> np.ndarray:
+        """motion (N, 3, T, 26, 1) and, for MMGCN, image (N, 3, Ti, H, W) -> logits
+        (N, classes, T) float32: the same numbers as ``mmgcn forward`` on the same executor."""
+        return self._native.forward(_f32(motion, "motion"), _f32(image, "image"))
+
+    def segment_logits(self, motion, image=None, window: int = 120, hop: int = 30, batch: int = 4) -> np.ndarray:
+        """One sequence (1, 3, T, 26, 1) as windows of `window` frames every `hop` frames, the
+        logits of overlapping windows averaged per frame -> (1, classes, T). ``window=0`` runs
+        the whole sequence in one forward. MMGCN's image is the sequence's 1 fps frames
+        (1, 3, I, H, W), image i being motion frame 15 + 30 i."""
+        return self._native.segment_logits(
+            _f32(motion, "motion"), _f32(image, "image"), window, hop, batch
+        )
+
+    def segment(self, motion, image=None, window: int = 120, hop: int = 30) -> Tuple[np.ndarray, List[Segment]]:
+        """One sequence -> (labels (T,) int64, segments [(start, end, label, name)], end
+        exclusive), from ``segment_logits``."""
+        logits = self.segment_logits(motion, image, window, hop)
+        labels = logits[0].argmax(axis=0).astype(np.int64)
+        return labels, _native.label_segments(labels.tolist())
+
+
+class Segmenter:
+    """Online segmentation: ``push`` frames as they arrive, get back the labels that are now
+    final. Frame f's label comes with the push of frame f + window at the latest
+    (``latency_frames``); ``finish`` returns the rest and starts over. Its labels equal
+    ``Model.segment`` with the same window and hop, bit for bit."""
+
+    def __init__(self, model: Model, window: int = 120, hop: int = 30) -> None:
+        self._native = _native.NativeSegmenter(model._native, window, hop)
+
+    @property
+    def latency_frames(self) -> int:
+        """At most this many frames arrive between a frame and its label."""
+        return self._native.latency_frames
+
+    def push(self, frames, images=None) -> Tuple[int, np.ndarray, np.ndarray]:
+        """frames (F, 3, 26) float32 and, for MMGCN, the 1 fps images (I, 3, H, W) that came with
+        them -> (start, labels (K,) int64, scores (K, classes)): frames start .. start + K are
+        final. A bad frame raises ValueError naming its index and leaves the stream as it was."""
+        return self._native.push(_f32(frames, "frames"), _f32(images, "images"))
+
+    def finish(self) -> Tuple[int, np.ndarray, np.ndarray]:
+        """Runs the closing window and returns every label not yet returned."""
+        return self._native.finish()
+
+
+def metrics(
+    truth: Sequence[Sequence[int]],
+    pred: Sequence[Sequence[int]],
+    variant: str = "standard",
+    classes: int = 14,
+) -> dict:
+    """Scores predicted label sequences against the truth (one list per sequence; -1 truth
+    frames are unlabelled): the ten keys of ``mmgcn eval --json`` (variant, sequences, frames,
+    accuracy, f1_macro, f1_weighted, f1@10, f1@25, f1@50, edit; scores in percent).
+    ``variant``: "standard" (MS-TCN) or "authors" (GCN-HAU's test_bimacs.py)."""
+    as_lists = lambda seqs: [[int(x) for x in s] for s in seqs]
+    return _native.metrics(as_lists(truth), as_lists(pred), variant, classes)

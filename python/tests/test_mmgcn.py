@@ -1,0 +1,179 @@
+"""The mmgcn Python package against the Rust library: the same logits as `mmgcn forward`
+(to the last bit, same executor), forwards from several threads, errors as exceptions,
+windowed segmentation equal to the streaming Segmenter, metrics, adapters."""
+
+import json
+import os
+import pathlib
+import struct
+import subprocess
+import threading
+
+import numpy as np
+import pytest
+
+import mmgcn
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+TINY = ROOT / "tests" / "fixtures" / "tiny"
+IN_CI = os.environ.get("CI") in ("true", "1")
+
+
+def read_safetensors(path):
+    """name -> float32 array, from a safetensors file (F32 tensors only)."""
+    raw = pathlib.Path(path).read_bytes()
+    (n,) = struct.unpack("<Q", raw[:8])
+    header = json.loads(raw[8 : 8 + n])
+    body = raw[8 + n :]
+    out = {}
+    for name, t in header.items():
+        if name == "__metadata__" or t["dtype"] != "F32":
+            continue
+        a, b = t["data_offsets"]
+        out[name] = np.frombuffer(body[a:b], dtype="<f4").reshape(t["shape"])
+    return out
+
+
+def cli():
+    exe = os.environ.get("MMGCN_BIN", str(ROOT / "target" / "release" / "mmgcn"))
+    if not os.path.exists(exe):
+        pytest.skip(f"no mmgcn binary at {exe} (build it with cargo build --release)")
+    return exe
+
+
+def fallback_available():
+    return any(a["device_type"] == "Cpu" for a in mmgcn.adapters())
+
+
+@pytest.mark.parametrize("case", ["pgcn_tiny_T26", "tfgcn_tiny_T23", "mmgcn_tiny_T27"])
+def test_forward_equals_the_cli_to_the_last_bit(case, tmp_path):
+    weights = TINY / f"{case}.weights.safetensors"
+    io = TINY / f"{case}.io.safetensors"
+    out = tmp_path / "logits.safetensors"
+    env = dict(os.environ, XDG_RUNTIME_DIR=str(tmp_path))
+    subprocess.run(
+        [cli(), "forward", "--device", "cpu", "--weights", str(weights), "--input", str(io), "--output", str(out)],
+        check=True,
+        capture_output=True,
+        env=env,
+    )
+    want = read_safetensors(out)["logits"]
+    inputs = read_safetensors(io)
+    model = mmgcn.Model(weights, device="cpu")
+    got = model.forward(inputs["motion"], inputs.get("image") if model.takes_images else None)
+    assert got.dtype == np.float32 and got.shape == want.shape
+    assert np.array_equal(got.view(np.uint32), want.view(np.uint32)), np.abs(got - want).max()
+    # The golden fixture's own logits (the authors' code in float64), within 4x PyTorch's own
+    # float32 error on the case, the bound of the Rust golden tests.
+    meta = json.loads((TINY / f"{case}.json").read_text())
+    bound = 4 * meta["torch_float32_vs_reference_max_abs_per_tensor"]["logits"]
+    assert np.abs(got - inputs["logits"]).max() <= bound
+
+
+@pytest.mark.parametrize("device", ["cpu", "fallback"])
+def test_one_model_from_four_threads(device):
+    if device == "fallback" and not fallback_available():
+        if IN_CI:
+            pytest.fail("CI=true but no fallback adapter")
+        pytest.skip("no fallback adapter")
+    model = mmgcn.Model(TINY / "tfgcn_tiny_T23.weights.safetensors", device=device)
+    rng = np.random.default_rng(3)
+    inputs = [rng.standard_normal((2, 3, 40 + 7 * i, 26, 1), dtype=np.float32) * 100 for i in range(4)]
+    alone = [model.forward(x) for x in inputs]
+    results = [[None] * 3 for _ in inputs]
+    errors = []
+
+    def work(i):
+        try:
+            for k in range(3):
+                results[i][k] = model.forward(inputs[i])
+        except Exception as e:  # pragma: no cover - reported below
+            errors.append(e)
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors, errors
+    for i, want in enumerate(alone):
+        for got in results[i]:
+            assert np.array_equal(got, want)
+
+
+def test_errors_are_python_exceptions(tmp_path):
+    with pytest.raises(ValueError, match="No such file|cannot read|not found"):
+        mmgcn.Model(tmp_path / "missing.safetensors", device="cpu")
+    bad = tmp_path / "bad.safetensors"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError):
+        mmgcn.Model(bad, device="cpu")
+    with pytest.raises(ValueError, match="f16"):
+        mmgcn.Model(mmgcn.demo_weights(), precision="f16")
+    with pytest.raises(RuntimeError):
+        mmgcn.Model(mmgcn.demo_weights(), device="no adapter is called this")
+    model = mmgcn.Model(mmgcn.demo_weights(), device="cpu")
+    with pytest.raises(ValueError, match="25 nodes"):
+        model.forward(np.zeros((1, 3, 30, 25, 1), np.float32))
+    x = np.zeros((1, 3, 30, 26, 1), np.float32)
+    x[0, 1, 7, 4, 0] = np.nan
+    with pytest.raises(ValueError, match="frame 7"):
+        model.forward(x)
+    with pytest.raises(ValueError, match="hop"):
+        model.segment(np.zeros((1, 3, 300, 26, 1), np.float32), window=30, hop=31)
+    with pytest.raises(ValueError, match="variant"):
+        mmgcn.metrics([[0]], [[0]], variant="other")
+
+
+def test_segment_equals_the_segmenter_and_scores_the_demo():
+    model = mmgcn.Model(mmgcn.demo_weights(), device="cpu")
+    assert (model.kind, model.classes) == ("TFGCN", 14)
+    motion, truth = mmgcn.demo_scene()
+    labels, segments = model.segment(motion)
+    assert labels.shape == (motion.shape[2],) and segments[0][0] == 0
+    assert segments[-1][1] == motion.shape[2]
+    assert all(name in mmgcn.CLASS_NAMES for (_, _, _, name) in segments)
+
+    seg = mmgcn.Segmenter(model, window=120, hop=30)
+    assert seg.latency_frames == 120
+    streamed = []
+    t = motion.shape[2]
+    for f in range(t):
+        frame = np.ascontiguousarray(motion[0, :, f, :, 0][None])  # (1, 3, 26)
+        start, got, scores = seg.push(frame)
+        assert start == len(streamed) and scores.shape == (len(got), 14)
+        streamed.extend(got.tolist())
+        assert len(streamed) + seg.latency_frames > f
+    start, got, _ = seg.finish()
+    streamed.extend(got.tolist())
+    assert streamed == labels.tolist()
+
+    report = mmgcn.metrics([truth.tolist()], [labels.tolist()])
+    assert set(report) == {
+        "variant", "sequences", "frames", "accuracy", "f1_macro", "f1_weighted",
+        "f1@10", "f1@25", "f1@50", "edit",
+    }
+    assert report["variant"] == "standard" and report["frames"] == t
+    assert report["accuracy"] >= 75.0, report
+
+
+def test_a_bad_frame_leaves_the_stream_usable():
+    model = mmgcn.Model(mmgcn.demo_weights(), device="cpu")
+    seg = mmgcn.Segmenter(model, window=30, hop=10)
+    seg.push(np.zeros((5, 3, 26), np.float32))
+    with pytest.raises(ValueError, match="frame 5"):
+        seg.push(np.zeros((1, 3, 20), np.float32))
+    seg.push(np.zeros((40, 3, 26), np.float32))
+    start, labels, _ = seg.finish()
+    assert start + len(labels) == 45
+
+
+def test_mmgcn_takes_images_and_adapters_are_listed():
+    model = mmgcn.Model(TINY / "mmgcn_tiny_T27.weights.safetensors", device="cpu")
+    assert model.takes_images
+    io = read_safetensors(TINY / "mmgcn_tiny_T27.io.safetensors")
+    with pytest.raises(ValueError, match="camera frames"):
+        model.forward(io["motion"])
+    assert model.forward(io["motion"], io["image"]).shape == (2, 14, 27)
+    for a in mmgcn.adapters():
+        assert {"name", "backend", "device_type", "driver"} <= set(a)
