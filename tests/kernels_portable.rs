@@ -1,0 +1,120 @@
+//! Every kernel in `kernels/` translates through naga (the translator wgpu uses) to each
+//! shading language a wgpu backend feeds its driver: SPIR-V (Vulkan), MSL (Metal), HLSL
+//! (DX12) and GLSL (GL, compute: desktop 4.30 and ES 3.10). A kernel that validates but does
+//! not translate fails here, on any machine, before a Metal or DX12 user finds it. Override
+//! constants take their defaults (the pipelines override only sizes and flags).
+
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use naga::back::{glsl, hlsl, msl, pipeline_constants, spv};
+use naga::valid::{Capabilities, ModuleInfo, ValidationFlags, Validator};
+use naga::{Module, ShaderStage};
+
+fn kernel_files() -> Vec<PathBuf> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("kernels");
+    let mut files: Vec<_> = fs::read_dir(&dir)
+        .expect("kernels/ exists")
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "wgsl"))
+        .collect();
+    files.sort();
+    files
+}
+
+/// The kernel parsed, validated and with its override constants at their defaults.
+fn load(path: &Path) -> (Module, ModuleInfo) {
+    let source = fs::read_to_string(path).unwrap();
+    let module = naga::front::wgsl::parse_str(&source)
+        .unwrap_or_else(|e| panic!("{}: {}", path.display(), e.emit_to_string(&source)));
+    let info = Validator::new(ValidationFlags::all(), Capabilities::empty())
+        .validate(&module)
+        .unwrap_or_else(|e| panic!("{}: {}", path.display(), e.emit_to_string(&source)));
+    let (module, info) = pipeline_constants::process_overrides(&module, &info, None, &naga::back::PipelineConstants::default())
+        .unwrap_or_else(|e| panic!("{}: overrides: {e}", path.display()));
+    (module.into_owned(), info.into_owned())
+}
+
+fn spirv(module: &Module, info: &ModuleInfo) -> Result<(), String> {
+    spv::write_vec(module, info, &spv::Options::default(), None)
+        .map(|words| assert!(words.len() > 5))
+        .map_err(|e| e.to_string())
+}
+
+fn metal(module: &Module, info: &ModuleInfo) -> Result<(), String> {
+    let options = msl::Options {
+        lang_version: (2, 1),
+        ..msl::Options::default()
+    };
+    msl::write_string(module, info, &options, &msl::PipelineOptions::default())
+        .map(|(text, _)| assert!(text.contains("kernel")))
+        .map_err(|e| e.to_string())
+}
+
+fn hlsl(module: &Module, info: &ModuleInfo) -> Result<(), String> {
+    let options = hlsl::Options {
+        shader_model: hlsl::ShaderModel::V5_1,
+        fake_missing_bindings: true,
+        ..hlsl::Options::default()
+    };
+    let mut text = String::new();
+    hlsl::Writer::new(&mut text, &options, &hlsl::PipelineOptions::default())
+        .write(module, info, None)
+        .map(|_| assert!(text.contains("numthreads")))
+        .map_err(|e| e.to_string())
+}
+
+fn gl(module: &Module, info: &ModuleInfo, version: glsl::Version) -> Result<(), String> {
+    for ep in &module.entry_points {
+        assert_eq!(ep.stage, ShaderStage::Compute, "{}: kernels are compute", ep.name);
+        let options = glsl::Options {
+            version,
+            ..glsl::Options::default()
+        };
+        let pipeline = glsl::PipelineOptions {
+            shader_stage: ShaderStage::Compute,
+            entry_point: ep.name.clone(),
+            multiview: None,
+        };
+        let mut text = String::new();
+        let mut w = glsl::Writer::new(
+            &mut text,
+            module,
+            info,
+            &options,
+            &pipeline,
+            naga::proc::BoundsCheckPolicies::default(),
+        )
+        .map_err(|e| format!("{}: {e}", ep.name))?;
+        w.write().map_err(|e| format!("{}: {e}", ep.name))?;
+        assert!(text.contains("local_size_x"));
+    }
+    Ok(())
+}
+
+#[test]
+fn every_kernel_translates_to_spirv_msl_hlsl_and_glsl() {
+    let files = kernel_files();
+    assert!(files.len() >= 8, "expected the kernel files, found {files:?}");
+    let mut failures = Vec::new();
+    for path in &files {
+        let (module, info) = load(path);
+        assert!(!module.entry_points.is_empty(), "{}: no entry point", path.display());
+        let targets: [(&str, Result<(), String>); 5] = [
+            ("SPIR-V", spirv(&module, &info)),
+            ("MSL 2.1", metal(&module, &info)),
+            ("HLSL SM 5.1", hlsl(&module, &info)),
+            ("GLSL 430", gl(&module, &info, glsl::Version::Desktop(430))),
+            (
+                "GLSL ES 310",
+                gl(&module, &info, glsl::Version::Embedded { version: 310, is_webgl: false }),
+            ),
+        ];
+        for (target, result) in targets {
+            if let Err(e) = result {
+                failures.push(format!("{} -> {target}: {e}", path.display()));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
