@@ -1,0 +1,207 @@
+//! The CLI's exit codes, one table for every subcommand (README's "Exit codes"): 0 when the
+//! command did its job, 1 when it ran and a check it makes failed, 2 on bad input (arguments,
+//! files, values) or any other error that stopped it. Each row is run as a user would, from the
+//! outside, on the native CPU executor so that no adapter is needed.
+
+mod common;
+
+use std::path::Path;
+
+use common::cli::{dir, mmgcn};
+
+const TINY_PGCN: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../shared/fixtures/tiny/pgcn_tiny_T26.weights.safetensors"
+);
+const TINY_PGCN_IO: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../shared/fixtures/tiny/pgcn_tiny_T26.io.safetensors"
+);
+
+/// A checkpoint that is recognisably PGCN but lacks one tensor: `info --weights` fails its
+/// validation (exit 1), where a file that is no checkpoint at all is bad input (exit 2).
+fn pgcn_missing_a_tensor(out: &Path) {
+    let bytes = std::fs::read(TINY_PGCN).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let kept: Vec<_> = st
+        .tensors()
+        .into_iter()
+        .filter(|(name, _)| name != "l9.gcn1.PA")
+        .collect();
+    assert!(kept.len() + 1 == st.len(), "the tiny PGCN has l9.gcn1.PA");
+    std::fs::write(out, safetensors::serialize(kept, None).unwrap()).unwrap();
+}
+
+#[test]
+fn every_subcommand_exits_0_1_or_2_as_documented() {
+    let d = dir("exit-codes");
+    let p = |name: &str| d.join(name).display().to_string();
+    std::fs::write(d.join("truth.json"), "[0, 0, 1, 1, 2, 2]").unwrap();
+    std::fs::write(d.join("pred.json"), "[0, 1, 1, 1, 2, 2]").unwrap();
+    std::fs::write(d.join("labels_out_of_range.json"), "[0, 0, 99, 1, 2, 2]").unwrap();
+    std::fs::write(d.join("not_json.json"), "{ this is not json").unwrap();
+    std::fs::write(d.join("garbage.safetensors"), b"not a checkpoint").unwrap();
+    pgcn_missing_a_tensor(&d.join("missing.safetensors"));
+    let (truth, pred, out_of_range, not_json) = (
+        p("truth.json"),
+        p("pred.json"),
+        p("labels_out_of_range.json"),
+        p("not_json.json"),
+    );
+    let (garbage, missing, logits) = (
+        p("garbage.safetensors"),
+        p("missing.safetensors"),
+        p("logits.safetensors"),
+    );
+    let (scenes, never) = (p("scenes"), p("never.safetensors"));
+    let cpu = ["--device", "cpu"];
+    let with = |head: &[&'static str], tail: &[&str]| -> Vec<String> {
+        head.iter().chain(tail).map(|s| s.to_string()).collect()
+    };
+    // (what, arguments, expected exit code)
+    let rows: Vec<(&str, Vec<String>, i32)> = vec![
+        ("--help", with(&["--help"], &[]), 0),
+        ("unknown subcommand", with(&["frobnicate"], &[]), 2),
+        (
+            "info --weights: valid",
+            with(&["info", "--weights", TINY_PGCN], &[]),
+            0,
+        ),
+        (
+            "info --weights: a tensor missing",
+            with(&["info", "--weights"], &[&missing]),
+            1,
+        ),
+        (
+            "info --weights: not a checkpoint",
+            with(&["info", "--weights"], &[&garbage]),
+            2,
+        ),
+        ("info: unknown option", with(&["info", "--bogus"], &[]), 2),
+        ("check on the CPU executor", with(&["check"], &cpu), 0),
+        (
+            "check: unknown device",
+            with(&["check", "--device", "quantum"], &[]),
+            2,
+        ),
+        (
+            "forward",
+            with(
+                &[
+                    "forward",
+                    "--weights",
+                    TINY_PGCN,
+                    "--input",
+                    TINY_PGCN_IO,
+                    "--output",
+                ],
+                &[&logits],
+            )
+            .into_iter()
+            .chain(cpu.map(String::from))
+            .collect(),
+            0,
+        ),
+        (
+            "forward --debug: a layer beyond --tolerance",
+            with(
+                &[
+                    "forward",
+                    "--debug",
+                    "--tolerance",
+                    "0",
+                    "--weights",
+                    TINY_PGCN,
+                    "--input",
+                    TINY_PGCN_IO,
+                ],
+                &cpu,
+            ),
+            1,
+        ),
+        (
+            "forward: input missing",
+            with(
+                &["forward", "--weights", TINY_PGCN, "--input"],
+                &[&p("nowhere.safetensors")],
+            ),
+            2,
+        ),
+        (
+            "forward: weights not a checkpoint",
+            with(
+                &["forward", "--input", TINY_PGCN_IO, "--weights"],
+                &[&garbage, "--output", &never],
+            ),
+            2,
+        ),
+        (
+            "eval",
+            with(&["eval", "--truth"], &[&truth, "--pred", &pred]),
+            0,
+        ),
+        (
+            "eval: a label out of range",
+            with(&["eval", "--truth"], &[&truth, "--pred", &out_of_range]),
+            2,
+        ),
+        (
+            "eval: not JSON",
+            with(&["eval", "--truth"], &[&not_json, "--pred", &pred]),
+            2,
+        ),
+        ("segment the built-in demo", with(&["segment"], &cpu), 0),
+        (
+            "segment: not JSON",
+            with(&["segment", "--input"], &[&not_json]),
+            2,
+        ),
+        (
+            "segment: --hop above --window",
+            with(&["segment", "--window", "30", "--hop", "60"], &cpu),
+            2,
+        ),
+        (
+            "robustness",
+            with(&["robustness", "--levels", "0,0.1"], &cpu),
+            0,
+        ),
+        (
+            "robustness: a level above 1",
+            with(&["robustness", "--levels", "1.5"], &cpu),
+            2,
+        ),
+        (
+            "scenes",
+            with(&["scenes", "--count", "1", "--sequences"], &[&scenes]),
+            0,
+        ),
+        (
+            "scenes: zero scenes",
+            with(&["scenes", "--count", "0", "--sequences"], &[&scenes]),
+            2,
+        ),
+    ];
+    for (what, args, want) in &rows {
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let out = mmgcn(&args, &d);
+        assert_eq!(
+            out.status.code(),
+            Some(*want),
+            "{what}: mmgcn {args:?}\nstdout: {}\nstderr: {}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        if *want == 2 {
+            // Bad input is one clear line on stderr, never a panic.
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert!(!err.contains("panicked"), "{what}: {err}");
+            assert!(!err.trim().is_empty(), "{what}: nothing on stderr");
+        }
+    }
+    assert!(Path::new(&logits).exists(), "forward wrote its output");
+    assert!(
+        !Path::new(&never).exists(),
+        "a failed forward left an output file"
+    );
+}
