@@ -30,8 +30,13 @@ fn load(path: &Path) -> (Module, ModuleInfo) {
     let info = Validator::new(ValidationFlags::all(), Capabilities::empty())
         .validate(&module)
         .unwrap_or_else(|e| panic!("{}: {}", path.display(), e.emit_to_string(&source)));
-    let (module, info) = pipeline_constants::process_overrides(&module, &info, None, &naga::back::PipelineConstants::default())
-        .unwrap_or_else(|e| panic!("{}: overrides: {e}", path.display()));
+    let (module, info) = pipeline_constants::process_overrides(
+        &module,
+        &info,
+        None,
+        &naga::back::PipelineConstants::default(),
+    )
+    .unwrap_or_else(|e| panic!("{}: overrides: {e}", path.display()));
     (module.into_owned(), info.into_owned())
 }
 
@@ -66,7 +71,12 @@ fn hlsl(module: &Module, info: &ModuleInfo) -> Result<(), String> {
 
 fn gl(module: &Module, info: &ModuleInfo, version: glsl::Version) -> Result<(), String> {
     for ep in &module.entry_points {
-        assert_eq!(ep.stage, ShaderStage::Compute, "{}: kernels are compute", ep.name);
+        assert_eq!(
+            ep.stage,
+            ShaderStage::Compute,
+            "{}: kernels are compute",
+            ep.name
+        );
         let options = glsl::Options {
             version,
             ..glsl::Options::default()
@@ -95,11 +105,18 @@ fn gl(module: &Module, info: &ModuleInfo, version: glsl::Version) -> Result<(), 
 #[test]
 fn every_kernel_translates_to_spirv_msl_hlsl_and_glsl() {
     let files = kernel_files();
-    assert!(files.len() >= 8, "expected the kernel files, found {files:?}");
+    assert!(
+        files.len() >= 8,
+        "expected the kernel files, found {files:?}"
+    );
     let mut failures = Vec::new();
     for path in &files {
         let (module, info) = load(path);
-        assert!(!module.entry_points.is_empty(), "{}: no entry point", path.display());
+        assert!(
+            !module.entry_points.is_empty(),
+            "{}: no entry point",
+            path.display()
+        );
         let targets: [(&str, Result<(), String>); 5] = [
             ("SPIR-V", spirv(&module, &info)),
             ("MSL 2.1", metal(&module, &info)),
@@ -107,7 +124,14 @@ fn every_kernel_translates_to_spirv_msl_hlsl_and_glsl() {
             ("GLSL 430", gl(&module, &info, glsl::Version::Desktop(430))),
             (
                 "GLSL ES 310",
-                gl(&module, &info, glsl::Version::Embedded { version: 310, is_webgl: false }),
+                gl(
+                    &module,
+                    &info,
+                    glsl::Version::Embedded {
+                        version: 310,
+                        is_webgl: false,
+                    },
+                ),
             ),
         ];
         for (target, result) in targets {
