@@ -56,7 +56,7 @@ fn cases() -> Vec<Case> {
     }
     for (name, n, stride) in [
         ("temporal 9x1, shifted taps", 1, 1),
-        ("temporal 9x1 stride 2, im2col", 3, 2),
+        ("temporal 9x1 stride 2, phased taps", 3, 2),
     ] {
         let x = random(&mut r, &[n, 40, 37, 26], 1.0);
         let w = random(&mut r, &[56, 40, 9], (360f32).sqrt().recip());

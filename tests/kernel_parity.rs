@@ -92,6 +92,8 @@ fn temporal_conv_matches_reference<B: Backend>(g: &B) {
         (1, 8, 8, 26, 16, 3, 1, 1, 0, 2),   // no padding, groups of 8 (the shared path)
         (2, 64, 19, 26, 64, 3, 1, 2, 2, 2), // groups of 32: 16 x 16 blocks inside one group
         (1, 7, 40, 26, 35, 9, 2, 1, 4, 1),  // blocked path, Cout and T*V not multiples of 16
+        (2, 9, 31, 7, 11, 4, 3, 2, 5, 1),   // stride 3, dilated: taps over 3 phases
+        (1, 5, 20, 3, 6, 2, 4, 1, 1, 1),    // stride above the taps' reach: unused phases
     ];
     for &(n, cin, t, v, cout, k, stride, dilation, padding, groups) in &cases {
         let x = random(&mut r, &[n, cin, t, v], 1.0);

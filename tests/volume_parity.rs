@@ -32,6 +32,8 @@ fn conv3d_matches_reference<B: Backend>(g: &B) {
         (1, 3, 2, 100, 130, 10, [3, 7, 7], [1, 3, 3], [1, 3, 3]),
         // Frames narrower than the kernel: most taps of a row fall in the padding.
         (2, 2, 3, 4, 2, 5, [3, 7, 7], [1, 3, 3], [1, 3, 3]),
+        // Stride 2 along odd widths, no padding: rows split into phases of unequal length.
+        (1, 4, 2, 9, 11, 6, [1, 3, 3], [1, 2, 2], [0, 0, 0]),
     ];
     for &(n, cin, d, h, w, cout, k, stride, padding) in &cases {
         let x = random(&mut r, &[n, cin, d, h, w], 1.0);

@@ -1,5 +1,5 @@
-//! Convolutions as GEMMs: 1x1 directly on the input (or on its strided rows); stride-1 K x 1
-//! convs as one GEMM per tap over zero-padded frames, strided ones over im2col columns;
+//! Convolutions as GEMMs: 1x1 directly on the input (or on its strided rows); K x 1 convs as
+//! one GEMM per tap over the zero-padded frames split into stride phases (no im2col);
 //! node-collapsing convs over im2col columns; 3D convs over im2col columns built one block of
 //! output positions at a time (the whole matrix of the image encoder's conv3 would be 0.4 GB).
 //! Bias and residual are written into the output first and the product added to them; the ReLU
@@ -91,9 +91,9 @@ pub(super) fn pointwise(
 
 /// x: (N, Cin, T, V); w: (Cout, Cin/groups, K) -> (N, Cout, Tout, V).
 ///
-/// Stride 1: one GEMM per tap, `y += W[:, :, k] · x shifted by k*dilation frames`, over a copy
-/// of the input padded with zero frames (none when there is no padding), so no im2col matrix K
-/// times the input is built. Other strides: im2col columns and one GEMM.
+/// One GEMM per tap, `y += W[:, :, k] · x shifted by k*dilation frames`, over a copy of the
+/// input padded with zero frames and split into stride phases (none when the stride is 1 and
+/// there is no padding), so no im2col matrix K times the input is built.
 pub(super) fn temporal(
     cpu: &Cpu,
     x: &CpuTensor,
@@ -115,10 +115,8 @@ pub(super) fn temporal(
     };
     if cin_g == 1 {
         depthwise(&mut y, x, w, &shape, acc);
-    } else if p.stride == 1 {
-        temporal_taps(cpu, &mut y, x, w, &shape, acc);
     } else {
-        temporal_im2col(cpu, &mut y, x, w, &shape, acc);
+        temporal_taps(cpu, &mut y, x, w, &shape, acc);
     }
     relu(&mut y, p.act);
     cpu.tensor(&[n, cout, to, v], y)
@@ -141,9 +139,11 @@ impl TemporalShape {
     }
 }
 
-/// Stride 1: `y += sum_j W[:, :, j] · x shifted by j*dilation frames`, one threaded sum of K
-/// GEMMs per group over the window padded with zero frames (no im2col matrix K times the
-/// input).
+/// `y += sum_j W[:, :, j] · x[frames o * stride + j * dilation - padding]`: one threaded sum of
+/// K GEMMs per group, with no im2col matrix K times the input. The zero-padded window is split
+/// by frame into `stride` phases (phase q holds padded frames q, q + stride, ...), so tap j
+/// reads phase `(j * dilation) % stride` from frame `(j * dilation) / stride` on, a plain
+/// strided view. Stride 1 is one phase: the padded window itself (the input, when unpadded).
 fn temporal_taps(
     cpu: &Cpu,
     y: &mut [f32],
@@ -153,19 +153,29 @@ fn temporal_taps(
     acc: bool,
 ) {
     let ((cin, t, v), (cout, cin_g, k), p) = (s.x, s.w, s.p);
-    let (cols, tp, cout_g) = (s.to * v, t + 2 * p.padding, cout / p.groups);
-    let scratch = if p.padding == 0 { 0 } else { cin * tp * v };
+    let (cols, cout_g) = (s.to * v, cout / p.groups);
+    let in_place = p.stride == 1 && p.padding == 0;
+    // Frames per phase: every output frame plus the reach of the last tap.
+    let per_phase = if in_place {
+        t
+    } else {
+        s.to + (k - 1) * p.dilation / p.stride
+    };
+    let scratch = if in_place {
+        0
+    } else {
+        p.stride * cin * per_phase * v
+    };
     let n = y.len() / (cout * cols);
-    for_parts(cpu, y, n, scratch, |b, yb, pad, threaded| {
+    for_parts(cpu, y, n, scratch, |b, yb, phased, threaded| {
         let xb = &x.data()[b * cin * t * v..][..cin * t * v];
-        let padded: &[f32] = if p.padding == 0 {
+        let phased: &[f32] = if in_place {
             xb
         } else {
-            pad_frames(pad, xb, (cin, t, v), p.padding);
-            pad
+            split_phases(phased, xb, s, per_phase);
+            phased
         };
         for g in 0..p.groups {
-            let x0 = g * cin_g * tp * v;
             let terms: Vec<_> = (0..k)
                 .map(|j| {
                     // W[o, c, j] of the group's rows, read in place: stride K between channels.
@@ -175,8 +185,9 @@ fn temporal_taps(
                         rows: cin_g * k,
                         cols: k,
                     };
-                    let rhs = View::row_major(padded, x0 + j * p.dilation * v, tp * v);
-                    (lhs, rhs)
+                    let (phase, first) = ((j * p.dilation) % p.stride, j * p.dilation / p.stride);
+                    let at = ((phase * cin + g * cin_g) * per_phase + first) * v;
+                    (lhs, View::row_major(phased, at, per_phase * v))
                 })
                 .collect();
             let dst = g * cout_g * cols;
@@ -185,58 +196,24 @@ fn temporal_taps(
     });
 }
 
-/// Other strides: im2col columns ((c, j) rows x output positions) and one GEMM per group.
-fn temporal_im2col(
-    cpu: &Cpu,
-    y: &mut [f32],
-    x: &CpuTensor,
-    w: &CpuTensor,
-    s: &TemporalShape,
-    acc: bool,
-) {
-    let ((cin, t, v), (cout, cin_g, k), p) = (s.x, s.w, s.p);
-    let (cols, cout_g) = (s.to * v, cout / p.groups);
-    let n = y.len() / (cout * cols);
-    for_parts(cpu, y, n, cin_g * k * cols, |b, yb, col, threaded| {
-        let xb = &x.data()[b * cin * t * v..][..cin * t * v];
-        for g in 0..p.groups {
-            let x0 = g * cin_g * t * v;
-            for (r, row) in col.chunks_mut(cols).enumerate() {
-                let (c, j) = (r / k, r % k);
-                for (o, out) in row.chunks_mut(v).enumerate() {
-                    match s.src(o, j) {
-                        Some(f) => {
-                            let at = x0 + (c * t + f) * v;
-                            out.copy_from_slice(&xb[at..at + v]);
-                        }
-                        None => out.fill(0.0),
-                    }
-                }
+/// `out` (stride, C, per_phase, V) := phase q, frame i of the window x (C, T, V) padded with
+/// `padding` zero frames: x's frame `i * stride + q - padding`, or zeros outside it.
+fn split_phases(out: &mut [f32], x: &[f32], s: &TemporalShape, per_phase: usize) {
+    let ((c, t, v), p) = (s.x, s.p);
+    for (r, rows) in out[..p.stride * c * per_phase * v]
+        .chunks_mut(per_phase * v)
+        .enumerate()
+    {
+        let (phase, ch) = (r / c, r % c);
+        for (i, frame) in rows.chunks_mut(v).enumerate() {
+            match (i * p.stride + phase)
+                .checked_sub(p.padding)
+                .filter(|&f| f < t)
+            {
+                Some(f) => frame.copy_from_slice(&x[(ch * t + f) * v..][..v]),
+                None => frame.fill(0.0),
             }
-            let lhs = View::row_major(w.data(), g * cout_g * cin_g * k, cin_g * k);
-            let rhs = View::row_major(col, 0, cols);
-            let dst = g * cout_g * cols;
-            matmul(
-                (cout_g, cols, cin_g * k),
-                yb,
-                dst,
-                cols,
-                lhs,
-                rhs,
-                acc,
-                threaded,
-            );
         }
-    });
-}
-
-/// `out` (C, T + 2 pad, V) := x (C, T, V) with `pad` zero frames before and after.
-fn pad_frames(out: &mut [f32], x: &[f32], (c, t, v): (usize, usize, usize), pad: usize) {
-    let tp = t + 2 * pad;
-    for (ch, rows) in out[..c * tp * v].chunks_mut(tp * v).enumerate() {
-        rows[..pad * v].fill(0.0);
-        rows[pad * v..(pad + t) * v].copy_from_slice(&x[ch * t * v..][..t * v]);
-        rows[(pad + t) * v..].fill(0.0);
     }
 }
 
@@ -345,8 +322,23 @@ pub(super) fn conv3d(
             .checked_sub(p.padding[a])
             .filter(|&s| s < len)
     };
+    // Strided along W, each input row is split into its stride phases first, so every run
+    // of im2col columns is a contiguous copy, not a strided gather.
+    let (sw, pw) = (p.stride[2], p.padding[2]);
+    let phase_len = wd.div_ceil(sw);
+    let mut phased = cpu.scratch(if sw > 1 {
+        cin * d * h * sw * phase_len
+    } else {
+        0
+    });
     for b in 0..n {
         let xb = &x.data()[b * cin * d * h * wd..][..cin * d * h * wd];
+        let rows_of_x: &[f32] = if sw > 1 {
+            split_row_phases(&mut phased.data, xb, wd, sw);
+            &phased.data
+        } else {
+            xb
+        };
         for c0 in (0..cols).step_by(block) {
             let len = block.min(cols - c0);
             col.data[..rows * len]
@@ -366,10 +358,10 @@ pub(super) fn conv3d(
                         let seg = &mut row[i..i + run];
                         match (axis(z, a, 0, d), axis(yy, pp, 1, h)) {
                             (Some(zs), Some(ys)) => {
-                                let row = &xb[((c * d + zs) * h + ys) * wd..][..wd];
-                                let (sw, pw) = (p.stride[2], p.padding[2]);
+                                // Phases of input row (c, zs, ys), `phase_len` each.
+                                let src = &rows_of_x[((c * d + zs) * h + ys) * sw * phase_len..];
                                 // Output columns whose source x = col*sw + q - pw is inside:
-                                // zeros before and after, a strided copy between.
+                                // zeros before and after, a copy from one phase between.
                                 let inside = |col: usize| col.clamp(x0, x0 + run) - x0;
                                 let hi = inside((wd + pw).saturating_sub(q).div_ceil(sw));
                                 let lo = inside(pw.saturating_sub(q).div_ceil(sw)).min(hi);
@@ -377,8 +369,8 @@ pub(super) fn conv3d(
                                 seg[hi..].fill(0.0);
                                 if lo < hi {
                                     let first = (x0 + lo) * sw + q - pw;
-                                    let src = row[first..].iter().step_by(sw);
-                                    seg[lo..hi].iter_mut().zip(src).for_each(|(o, &e)| *o = e);
+                                    let at = (first % sw) * phase_len + first / sw;
+                                    seg[lo..hi].copy_from_slice(&src[at..at + hi - lo]);
                                 }
                             }
                             _ => seg.fill(0.0),
@@ -402,6 +394,23 @@ pub(super) fn conv3d(
     }
     relu(&mut y, p.act);
     cpu.tensor(&out, y)
+}
+
+/// `out` (rows, sw, ceil(W / sw)) := each row of x (rows, W) split into its `sw` phases: phase
+/// q holds elements q, q + sw, ... (zero-filled to the phase length).
+fn split_row_phases(out: &mut [f32], x: &[f32], wd: usize, sw: usize) {
+    let phase_len = wd.div_ceil(sw);
+    out[..x.len() / wd * sw * phase_len]
+        .par_chunks_mut(sw * phase_len)
+        .zip(x.par_chunks(wd))
+        .for_each(|(phases, row)| {
+            for (q, phase) in phases.chunks_mut(phase_len).enumerate() {
+                let src = row[q.min(wd)..].iter().step_by(sw);
+                let filled = src.len();
+                phase.iter_mut().zip(src).for_each(|(o, &e)| *o = e);
+                phase[filled..].fill(0.0);
+            }
+        });
 }
 
 pub(super) fn dims4(x: &CpuTensor) -> [usize; 4] {
