@@ -45,8 +45,8 @@ impl Backend for Gpu {
         Some(self.ctx.max_binding_size())
     }
 
-    fn discard_recorded(&self) {
-        self.ctx.discard_recorded();
+    fn flush_recorded(&self) -> Result<()> {
+        self.ctx.submit()
     }
 
     fn buffer_stats(&self) -> Option<super::BufferStats> {

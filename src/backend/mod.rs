@@ -42,8 +42,12 @@ pub trait Backend {
     fn describe(&self) -> String;
     /// The largest tensor one binding may hold, in bytes (`None`: no limit).
     fn max_binding_bytes(&self) -> Option<u64>;
-    /// Forgets work recorded but not yet run (after an op refused its inputs mid-forward).
-    fn discard_recorded(&self) {}
+    /// Runs work recorded but not yet run (after an op refused its inputs mid-forward, before
+    /// the caller retries in smaller parts). It is run, not dropped: other threads may have
+    /// recorded their own forwards into the same queue.
+    fn flush_recorded(&self) -> Result<()> {
+        Ok(())
+    }
     /// Buffers made so far (`None`: the executor does not pool them, as the reference).
     fn buffer_stats(&self) -> Option<BufferStats> {
         None

@@ -36,6 +36,13 @@ pub struct DeviceStats {
 }
 
 /// Device, queue, caches and pools for one adapter.
+///
+/// `Send + Sync`: one context (and the models loaded on it) may serve forwards from several
+/// threads at once (`tests/threads.rs`). Their dispatches interleave in the one open encoder,
+/// each thread's in its own order, so every thread gets the logits it would get alone. What is
+/// shared: a submit (any thread's download) runs everything recorded so far; profiling and
+/// the counters are per context, not per thread; and a device error (validation, out of
+/// memory) is reported to whichever thread submits next.
 pub struct Context {
     summary: AdapterSummary,
     reason: String,
@@ -468,16 +475,6 @@ impl Context {
         let encoder = self.open_encoder(&mut rec);
         encoder.copy_buffer_to_buffer(src, src_offset, dst, dst_offset, bytes);
         self.pool.mark_recorded();
-    }
-
-    /// Drops what was recorded since the last submit without running it (after an op failed
-    /// part-way through a forward: the work before it is not needed).
-    pub fn discard_recorded(&self) {
-        let mut rec = self.recorder.lock().unwrap_or_else(|e| e.into_inner());
-        if rec.encoder.take().is_some() {
-            rec.keep_alive.clear();
-            self.pool.mark_submitted();
-        }
     }
 
     /// Submits the open encoder, if anything was recorded.

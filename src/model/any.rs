@@ -141,7 +141,7 @@ impl<B: Backend> Model<B> {
         let n = motion.shape()[0];
         match self.run_checked(b, motion, image) {
             Err(Error::Limit { what, .. }) if n > 1 && what.contains("storage binding") => {
-                b.discard_recorded();
+                b.flush_recorded()?;
                 let half = n / 2;
                 let mut parts = Vec::with_capacity(2);
                 for (start, len) in [(0, half), (half, n - half)] {

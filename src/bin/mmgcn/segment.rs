@@ -238,7 +238,7 @@ fn run_cut<B: Backend>(
                 limit,
                 ..
             }) if what.contains("storage binding") => {
-                b.discard_recorded();
+                b.flush_recorded()?;
                 let w = Windows::DEFAULT;
                 eprintln!(
                     "  the whole sequence does not fit the adapter ({what}: {needed} bytes, the \
