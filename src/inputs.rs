@@ -57,6 +57,76 @@ pub fn check_labels(path: &Path, labels: &[i64], classes: usize) -> Result<()> {
     }
 }
 
+fn label_array(path: &Path, v: &Value, classes: usize) -> Result<Vec<i64>> {
+    let arr = v
+        .as_array()
+        .ok_or_else(|| invalid(path, "expected an array of integer labels"))?;
+    arr.iter()
+        .enumerate()
+        .map(|(i, x)| match x.as_i64() {
+            Some(l) if l == -1 || (0..classes as i64).contains(&l) => Ok(l),
+            Some(l) => Err(invalid(
+                path,
+                format!(
+                    "frame {i}: label {l} is outside 0..{} and not -1",
+                    classes - 1
+                ),
+            )),
+            None => Err(invalid(
+                path,
+                format!("frame {i}: {x} is not an integer label"),
+            )),
+        })
+        .collect()
+}
+
+/// The label sequences of one JSON file (`mmgcn eval`'s truth and predictions): an array of
+/// labels (one sequence), an array of arrays (several), `mmgcn segment`'s output
+/// (`{"sequences": [{"labels": [...]}, ...]}` or `{"labels": [...]}`), or the authors'
+/// per-sequence file (`{"label": [...], ...}`). Every label is in 0..classes or -1; no sequence
+/// is empty.
+pub fn read_label_file(path: &Path, classes: usize) -> Result<Vec<Vec<i64>>> {
+    let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let v: Value =
+        serde_json::from_str(&text).map_err(|e| invalid(path, format!("not valid JSON: {e}")))?;
+    let seqs = match &v {
+        Value::Array(items) if items.iter().all(Value::is_array) && !items.is_empty() => items
+            .iter()
+            .map(|s| label_array(path, s, classes))
+            .collect::<Result<Vec<_>>>()?,
+        Value::Array(_) => vec![label_array(path, &v, classes)?],
+        // `mmgcn segment`'s output: {"sequences": [{"labels": [...]}, ...]} or {"labels": [...]};
+        // the authors' per-sequence file: {"label": [...], "nodes": ...}.
+        Value::Object(o) => match (o.get("sequences"), o.get("labels").or(o.get("label"))) {
+            (Some(Value::Array(seqs)), _) => seqs
+                .iter()
+                .map(|s| {
+                    let labels = s
+                        .get("labels")
+                        .ok_or_else(|| invalid(path, "a sequence without `labels`"))?;
+                    label_array(path, labels, classes)
+                })
+                .collect::<Result<Vec<_>>>()?,
+            (_, Some(labels)) => vec![label_array(path, labels, classes)?],
+            _ => {
+                return Err(invalid(
+                    path,
+                    "expected an array of labels, an array of arrays, or an object with \
+                     `labels`, `label` or `sequences`",
+                ));
+            }
+        },
+        _ => return Err(invalid(path, "expected a JSON array or object")),
+    };
+    if let Some(i) = seqs.iter().position(Vec::is_empty) {
+        return Err(invalid(path, format!("sequence {i} is empty")));
+    }
+    Ok(seqs)
+}
+
 /// Reads every sequence of `path`, by its extension (.json, .npz or .safetensors).
 pub fn read_sequences(path: &Path, nodes: usize) -> Result<Vec<Sequence>> {
     match path.extension().and_then(|e| e.to_str()) {

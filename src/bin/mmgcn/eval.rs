@@ -5,8 +5,8 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use mmgcn::Error;
+use mmgcn::inputs::read_label_file;
 use mmgcn::metrics::{Report, Variant};
-use serde_json::Value;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum VariantArg {
@@ -41,72 +41,6 @@ fn invalid(path: &Path, message: impl Into<String>) -> Error {
         what: path.display().to_string(),
         message: message.into(),
     }
-}
-
-fn label_array(path: &Path, v: &Value, classes: usize) -> mmgcn::Result<Vec<i64>> {
-    let arr = v
-        .as_array()
-        .ok_or_else(|| invalid(path, "expected an array of integer labels"))?;
-    arr.iter()
-        .enumerate()
-        .map(|(i, x)| match x.as_i64() {
-            Some(l) if l == -1 || (0..classes as i64).contains(&l) => Ok(l),
-            Some(l) => Err(invalid(
-                path,
-                format!(
-                    "frame {i}: label {l} is outside 0..{} and not -1",
-                    classes - 1
-                ),
-            )),
-            None => Err(invalid(
-                path,
-                format!("frame {i}: {x} is not an integer label"),
-            )),
-        })
-        .collect()
-}
-
-/// The label sequences of one file.
-pub fn read_sequences(path: &Path, classes: usize) -> mmgcn::Result<Vec<Vec<i64>>> {
-    let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    let v: Value =
-        serde_json::from_str(&text).map_err(|e| invalid(path, format!("not valid JSON: {e}")))?;
-    let seqs = match &v {
-        Value::Array(items) if items.iter().all(Value::is_array) && !items.is_empty() => items
-            .iter()
-            .map(|s| label_array(path, s, classes))
-            .collect::<mmgcn::Result<Vec<_>>>()?,
-        Value::Array(_) => vec![label_array(path, &v, classes)?],
-        // `mmgcn segment`'s output: {"sequences": [{"labels": [...]}, ...]} or {"labels": [...]};
-        // the authors' per-sequence file: {"label": [...], "nodes": ...}.
-        Value::Object(o) => match (o.get("sequences"), o.get("labels").or(o.get("label"))) {
-            (Some(Value::Array(seqs)), _) => seqs
-                .iter()
-                .map(|s| {
-                    let labels = s
-                        .get("labels")
-                        .ok_or_else(|| invalid(path, "a sequence without `labels`"))?;
-                    label_array(path, labels, classes)
-                })
-                .collect::<mmgcn::Result<Vec<_>>>()?,
-            (_, Some(labels)) => vec![label_array(path, labels, classes)?],
-            _ => {
-                return Err(invalid(
-                    path,
-                    "expected an array of labels, an array of arrays, or an object with \
-                     `labels`, `label` or `sequences`",
-                ));
-            }
-        },
-        _ => return Err(invalid(path, "expected a JSON array or object")),
-    };
-    if let Some(i) = seqs.iter().position(Vec::is_empty) {
-        return Err(invalid(path, format!("sequence {i} is empty")));
-    }
-    Ok(seqs)
 }
 
 /// Pairs of (truth, prediction) files: the two files, or same-named files of two folders.
@@ -161,8 +95,8 @@ pub fn run(args: &EvalArgs) -> mmgcn::Result<ExitCode> {
     let mut preds = Vec::new();
     for (t, p) in pair_files(&args.truth, &args.pred)? {
         let (ts, ps) = (
-            read_sequences(&t, args.classes)?,
-            read_sequences(&p, args.classes)?,
+            read_label_file(&t, args.classes)?,
+            read_label_file(&p, args.classes)?,
         );
         if ts.len() != ps.len() {
             return Err(invalid(
