@@ -39,6 +39,15 @@ fn invalid(path: &Path, message: impl Into<String>) -> Error {
     }
 }
 
+/// The JSON document in `path`.
+fn read_json_value(path: &Path) -> Result<Value> {
+    let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    serde_json::from_str(&text).map_err(|e| invalid(path, format!("not valid JSON: {e}")))
+}
+
 /// Checks labels: each in 0..classes or -1.
 pub fn check_labels(path: &Path, labels: &[i64], classes: usize) -> Result<()> {
     match labels
@@ -86,12 +95,7 @@ fn label_array(path: &Path, v: &Value, classes: usize) -> Result<Vec<i64>> {
 /// per-sequence file (`{"label": [...], ...}`). Every label is in 0..classes or -1; no sequence
 /// is empty.
 pub fn read_label_file(path: &Path, classes: usize) -> Result<Vec<Vec<i64>>> {
-    let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    let v: Value =
-        serde_json::from_str(&text).map_err(|e| invalid(path, format!("not valid JSON: {e}")))?;
+    let v = read_json_value(path)?;
     let seqs = match &v {
         Value::Array(items) if items.iter().all(Value::is_array) && !items.is_empty() => items
             .iter()
@@ -261,12 +265,7 @@ pub fn read_npz(path: &Path, nodes: usize) -> Result<Vec<Sequence>> {
 /// The authors' per-sequence JSON: `nodes` (T x V x 4: x, y, z, confidence; the confidence is
 /// dropped), `label` (T ints, optional here), `color_path` (optional image paths).
 pub fn read_json(path: &Path, nodes: usize) -> Result<Sequence> {
-    let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    let v: Value =
-        serde_json::from_str(&text).map_err(|e| invalid(path, format!("not valid JSON: {e}")))?;
+    let v = read_json_value(path)?;
     let frames = v
         .get("nodes")
         .and_then(Value::as_array)

@@ -1,0 +1,46 @@
+//! Replays every input kept under `tests/fuzz_regressions/<target>/` (the fuzzers' findings,
+//! once fixed, and hand-made hostile files) through the same code the cargo-fuzz targets run
+//! (`tests/common/fuzz_exercise.rs`), on stable: each must return without a panic.
+//! `fuzz/README.md` says how to run the fuzzers and keep a new finding here.
+
+#[path = "common/fuzz_exercise.rs"]
+mod exercise;
+
+use std::path::Path;
+
+fn replay(target: &str, run: fn(&[u8])) {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fuzz_regressions")
+        .join(target);
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    assert!(!files.is_empty(), "{}: no regression inputs", dir.display());
+    for f in files {
+        let data = std::fs::read(&f).unwrap();
+        let outcome = std::panic::catch_unwind(|| run(&data));
+        assert!(outcome.is_ok(), "{}: panicked", f.display());
+    }
+}
+
+#[test]
+fn weights() {
+    replay("weights", exercise::weights);
+}
+
+#[test]
+fn sequences() {
+    replay("sequences", exercise::sequences);
+}
+
+#[test]
+fn labels() {
+    replay("labels", exercise::labels);
+}
+
+#[test]
+fn frames() {
+    replay("frames", exercise::frames);
+}
