@@ -11,11 +11,11 @@ use common::cli::{dir, mmgcn};
 
 const TINY_PGCN: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/../shared/fixtures/tiny/pgcn_tiny_T26.weights.safetensors"
+    "/tests/fixtures/tiny/pgcn_tiny_T26.weights.safetensors"
 );
 const TINY_PGCN_IO: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
-    "/../shared/fixtures/tiny/pgcn_tiny_T26.io.safetensors"
+    "/tests/fixtures/tiny/pgcn_tiny_T26.io.safetensors"
 );
 
 /// A checkpoint that is recognisably PGCN but lacks one tensor: `info --weights` fails its
