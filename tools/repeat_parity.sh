@@ -1,14 +1,13 @@
 #!/usr/bin/env bash
-# Runs the parity suite (every kernel- and model-parity test, on the test adapter and the CPU
-# executor) N times in a row from binaries built once, and reports failures and time per run:
+# Runs the parity suite (every kernel-parity, property and golden-fixture test, on the test
+# adapter, the CPU executor and, for the golden fixtures, the reference) N times in a row from binaries built once, and reports failures and time per run:
 # the flake check of issue 18. A failure keeps its log as parity-run-K.log and is not retried.
 #
 #   tools/repeat_parity.sh [N=20]    (MMGCN_FIXTURES and XDG_RUNTIME_DIR as for cargo test)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 runs="${1:-20}"
-suites=(kernel_parity graph_parity volume_parity kernel_properties golden_model golden_encoder
-  forward segmenter threads cpu_threads)
+suites=(kernel_parity graph_parity volume_parity kernel_properties golden_model golden_encoder)
 export CI="${CI:-true}"
 args=()
 for s in "${suites[@]}"; do args+=(--test "$s"); done

@@ -49,7 +49,8 @@ fn host(a: &PyReadonlyArrayDyn<'_, f32>, what: &str) -> PyResult<HostTensor> {
 
 fn to_numpy<'py>(py: Python<'py>, t: HostTensor) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
     let shape = t.shape().to_vec();
-    let flat = t.data().to_vec().into_pyarray(py);
+    // The downloaded Vec becomes the array's memory: no copy on the way out.
+    let flat = t.into_data().into_pyarray(py);
     flat.reshape(shape)
 }
 
