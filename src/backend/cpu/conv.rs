@@ -133,9 +133,12 @@ struct TemporalShape {
 impl TemporalShape {
     /// Source frame of output frame `o` and tap `j`, if inside the input.
     fn src(&self, o: usize, j: usize) -> Option<usize> {
-        (o * self.p.stride + j * self.p.dilation)
-            .checked_sub(self.p.padding)
-            .filter(|&s| s < self.x.1)
+        self.unpadded(o * self.p.stride + j * self.p.dilation)
+    }
+
+    /// The input frame at frame `f` of the zero-padded window, if it is not padding.
+    fn unpadded(&self, f: usize) -> Option<usize> {
+        f.checked_sub(self.p.padding).filter(|&s| s < self.x.1)
     }
 }
 
@@ -206,10 +209,7 @@ fn split_phases(out: &mut [f32], x: &[f32], s: &TemporalShape, per_phase: usize)
     {
         let (phase, ch) = (r / c, r % c);
         for (i, frame) in rows.chunks_mut(v).enumerate() {
-            match (i * p.stride + phase)
-                .checked_sub(p.padding)
-                .filter(|&f| f < t)
-            {
+            match s.unpadded(i * p.stride + phase) {
                 Some(f) => frame.copy_from_slice(&x[(ch * t + f) * v..][..v]),
                 None => frame.fill(0.0),
             }
