@@ -174,7 +174,7 @@ fn stream<B: Backend + Clone>(
                 })
             })
         });
-        let ran = f + 1 >= w.window && (f + 1 - w.window) % w.hop == 0;
+        let ran = f + 1 >= w.window && (f + 1 - w.window).is_multiple_of(w.hop);
         let p0 = Instant::now();
         seg.push(&frame, img.as_ref()).unwrap();
         if ran {

@@ -387,16 +387,16 @@ pub fn read_safetensors(path: &Path) -> Result<Vec<Sequence>> {
         }
     };
     let image = file.get("image").map(|i| i.tensor.clone());
-    if let Some(img) = &image {
-        if img.shape().len() != 5 || img.shape()[0] != n {
-            return Err(invalid(
-                path,
-                format!(
-                    "`image` has shape {:?}, expected ({n}, 3, Ti, H, W)",
-                    img.shape()
-                ),
-            ));
-        }
+    if let Some(img) = &image
+        && (img.shape().len() != 5 || img.shape()[0] != n)
+    {
+        return Err(invalid(
+            path,
+            format!(
+                "`image` has shape {:?}, expected ({n}, 3, Ti, H, W)",
+                img.shape()
+            ),
+        ));
     }
     Ok((0..n)
         .map(|i| Sequence {

@@ -635,11 +635,11 @@ fn render(
             labels.push(p.label);
             frame += 1;
         }
-        if let Some(tool) = p.held {
-            if p.label == label::PLACE {
-                let (g, _) = grip(tool);
-                resting[tool] = add(p.to, g);
-            }
+        if let Some(tool) = p.held
+            && p.label == label::PLACE
+        {
+            let (g, _) = grip(tool);
+            resting[tool] = add(p.to, g);
         }
     }
     Sequence {

@@ -13,7 +13,7 @@ pub fn sinusoidal_encoding(x: &HostTensor, out_dim: usize, alpha: f64, beta: f64
         )
     };
     assert!(
-        out_dim > 0 && out_dim % (2 * c) == 0,
+        out_dim > 0 && out_dim.is_multiple_of(2 * c),
         "sinusoidal_encoding: out_dim {out_dim} is not a multiple of 2*{c}"
     );
     let f = out_dim / (2 * c);

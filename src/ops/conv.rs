@@ -351,7 +351,8 @@ pub fn temporal_conv(
         ("groups", p.groups),
     ];
     // Blocks of 16 channels lie in one group when Cout/groups is a multiple of 16.
-    let blocked = (out[1] / p.groups) % BLOCKED_TILING.block.0 as usize == 0 || p.groups == 1;
+    let blocked =
+        (out[1] / p.groups).is_multiple_of(BLOCKED_TILING.block.0 as usize) || p.groups == 1;
     record_conv(
         ctx,
         if blocked {

@@ -59,7 +59,7 @@ impl Sinusoidal {
 pub fn sinusoidal_shape(x: &[usize], p: Sinusoidal) -> Result<[usize; 4]> {
     const OP: &str = "sinusoidal_encoding";
     let [n, c, t, v] = nctv(OP, "x", x)?;
-    if p.out_dim == 0 || p.out_dim % (2 * c) != 0 {
+    if p.out_dim == 0 || !p.out_dim.is_multiple_of(2 * c) {
         return Err(Error::param(
             OP,
             format!(

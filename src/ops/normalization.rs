@@ -74,14 +74,14 @@ pub fn fold_batch_norm(
         .first()
         .ok_or_else(|| Error::shape(OP, "a conv weight (Cout, ...)", "a scalar"))?;
     check_bn(OP, bn, cout)?;
-    if let Some(b) = bias {
-        if b.shape() != [cout] {
-            return Err(Error::shape(
-                OP,
-                format!("bias of shape [{cout}]"),
-                format!("{:?}", b.shape()),
-            ));
-        }
+    if let Some(b) = bias
+        && b.shape() != [cout]
+    {
+        return Err(Error::shape(
+            OP,
+            format!("bias of shape [{cout}]"),
+            format!("{:?}", b.shape()),
+        ));
     }
     let per_out = w.numel() / cout;
     let scale: Vec<f64> = (0..cout)

@@ -51,14 +51,14 @@ pub fn max_pool_shape(
             format!("T = {t}"),
         ));
     }
-    if let Some((scale, shift)) = affine {
-        if scale != [c] || shift != [c] {
-            return Err(Error::shape(
-                OP,
-                format!("scale and shift of shape [{c}]"),
-                format!("{scale:?} and {shift:?}"),
-            ));
-        }
+    if let Some((scale, shift)) = affine
+        && (scale != [c] || shift != [c])
+    {
+        return Err(Error::shape(
+            OP,
+            format!("scale and shift of shape [{c}]"),
+            format!("{scale:?} and {shift:?}"),
+        ));
     }
     Ok([n, c, (t + 2 * p.padding - p.kernel) / p.stride + 1, v])
 }
