@@ -159,20 +159,27 @@ fn conv3d_property<B: Backend>(b: &B) {
         1usize..=6,
         1usize..=3,
         1usize..=20,
-        1usize..=24,
-        1usize..=20,
+        1usize..=40,
+        1usize..=70,
     );
+    // Output widths cross the direct kernel's 12-position tiles, Cout its 32-channel blocks;
+    // unpadded convs read the input rows in place.
     let conv = (
         prop::sample::select(vec![1usize, 3]),
         prop::sample::select(vec![1usize, 3, 7]),
-        1usize..=3,
+        (1usize..=2, 1usize..=3),
+        any::<bool>(),
         any::<u64>(),
     );
     runner()
-        .run(&(shapes, conv), |((n, cin, d, h, w, cout), (kd, khw, s, seed))| {
+        .run(&(shapes, conv), |((n, cin, d, h, w, cout), (kd, khw, (sd, s), padded, seed))| {
+            let pad = |k: usize| if padded { k / 2 } else { 0 };
+            if d + 2 * pad(kd) < kd || h + 2 * pad(khw) < khw || w + 2 * pad(khw) < khw {
+                return Ok(());
+            }
             let p = Conv3d {
-                stride: [1, s, s],
-                padding: [kd / 2, khw / 2, khw / 2],
+                stride: [sd, s, s],
+                padding: [pad(kd), pad(khw), pad(khw)],
                 act: Activation::Relu,
             };
             let x = seeded(seed, &[n, cin, d, h, w], 1.0);

@@ -1,8 +1,8 @@
 //! The image encoder's kernels (conv3d, max_pool3d) and the LayerNorm against the CPU
 //! reference on the test adapter: seeded random inputs, odd shapes, N > 1, outputs poisoned.
 //!
-//! Tolerances: conv3d sums Cin*KD*KH*KW products (at most 6*125 = 750 here) with weights
-//! scaled by 1/sqrt(fan in), so 1e-5 of the output's range holds (~sqrt(750) roundings of
+//! Tolerances: conv3d sums Cin*KD*KH*KW products (at most 40*147 = 5,880 here) with weights
+//! scaled by 1/sqrt(fan in), so 1e-5 of the output's range holds (~sqrt(5,880) roundings of
 //! 6e-8) and any indexing error is O(1). Max pooling moves values: exact. LayerNorm reduces
 //! up to 3,300 values twice; 1e-5 relative.
 
@@ -34,6 +34,13 @@ fn conv3d_matches_reference<B: Backend>(g: &B) {
         (2, 2, 3, 4, 2, 5, [3, 7, 7], [1, 3, 3], [1, 3, 3]),
         // Stride 2 along odd widths, no padding: rows split into phases of unequal length.
         (1, 4, 2, 9, 11, 6, [1, 3, 3], [1, 2, 2], [0, 0, 0]),
+        // The encoder's conv3 shape in miniature: 40 input channels of 3x7x7 taps are seven
+        // blocks of the CPU direct kernel's input channels (6 fill its 128 KiB of weights),
+        // 65 outputs three 32-channel blocks, 25 output positions a row three 12-wide tiles.
+        (1, 40, 3, 9, 75, 65, [3, 7, 7], [1, 3, 3], [1, 3, 3]),
+        // Stride 2 in depth, and a depth of one frame with 3-deep taps.
+        (2, 3, 5, 6, 7, 9, [3, 3, 3], [2, 1, 1], [1, 1, 1]),
+        (1, 3, 1, 6, 7, 9, [3, 3, 3], [1, 2, 1], [1, 1, 1]),
     ];
     for &(n, cin, d, h, w, cout, k, stride, padding) in &cases {
         let x = random(&mut r, &[n, cin, d, h, w], 1.0);

@@ -54,9 +54,16 @@ pub fn cpu() -> Option<Cpu> {
     Some(cpu.clone())
 }
 
+/// The native CPU executor with its hand-written SIMD kernels off (`CpuKernels::Portable`):
+/// the GEMM-and-loops path that CPUs without AVX-512 run, checked on every machine.
+pub fn cpu_portable() -> Option<Cpu> {
+    cpu().map(|c| c.with_kernels(mmgcn::backend::CpuKernels::Portable))
+}
+
 /// Instantiates test functions `fn name<B: Backend>(b: &B)` once per executor under test, as
 /// `gpu::name` (the test adapter; skipped outside CI when there is none) and `cpu::name` (the
-/// native CPU executor), each checked against the reference inside. `reference;` first adds
+/// native CPU executor) and `cpu_portable::name` (the same without its SIMD kernels), each
+/// checked against the reference inside. `reference;` first adds
 /// `reference::name` too, for tests whose ground truth is not the reference itself (golden
 /// fixtures). A new executor is one more arm here, not a new suite.
 #[macro_export]
@@ -73,6 +80,9 @@ macro_rules! per_executor {
         }
         mod cpu {
             $( #[test] fn $name() { if let Some(b) = $crate::common::cpu() { super::$name(&b) } } )*
+        }
+        mod cpu_portable {
+            $( #[test] fn $name() { if let Some(b) = $crate::common::cpu_portable() { super::$name(&b) } } )*
         }
     };
 }

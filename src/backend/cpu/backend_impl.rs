@@ -23,7 +23,12 @@ impl Backend for Cpu {
     type Tensor = CpuTensor;
 
     fn describe(&self) -> String {
-        format!("cpu: native f32, {} threads", self.threads())
+        let kernels = if self.direct_conv3d() {
+            "AVX-512 direct conv3d"
+        } else {
+            "GEMM-only"
+        };
+        format!("cpu: native f32, {} threads, {kernels}", self.threads())
     }
 
     fn max_binding_bytes(&self) -> Option<u64> {

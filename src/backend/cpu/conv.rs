@@ -1,13 +1,15 @@
 //! Convolutions as GEMMs: 1x1 directly on the input (or on its strided rows); K x 1 convs as
 //! one GEMM per tap over the zero-padded frames split into stride phases (no im2col);
-//! node-collapsing convs over im2col columns; 3D convs over im2col columns built one block of
-//! output positions at a time (the whole matrix of the image encoder's conv3 would be 0.4 GB).
+//! node-collapsing convs over im2col columns; 3D convs as the AVX-512 direct convolution
+//! (`direct3d`) where the CPU has it, else over im2col columns built one block of output
+//! positions at a time (the whole matrix of the image encoder's conv3 would be 0.4 GB).
 //! Bias and residual are written into the output first and the product added to them; the ReLU
 //! is a last pass. Depthwise and grouped node convs, whose GEMMs would be a row each, are
 //! direct loops.
 
 use rayon::prelude::*;
 
+use super::direct3d;
 use super::matmul::{View, matmul, matmul_sum};
 use super::{Cpu, CpuTensor, for_parts};
 use crate::ops::Activation;
@@ -313,6 +315,11 @@ pub(super) fn conv3d(
     let cols = od * oh * ow;
     let rows = cin * kd * kh * kw;
     let mut y = cpu.buffer(n * cout * cols);
+    if cpu.direct_conv3d() {
+        conv3d_direct(cpu, &mut y, x, w, bias, p, out);
+        relu(&mut y, p.act);
+        return cpu.tensor(&out, y);
+    }
     let acc = prefill(&mut y, cols, cout, bias, None);
     let block = (CONV3D_COLUMN_BLOCK / rows).clamp(64.min(cols), cols);
     let mut col = cpu.scratch(rows * block);
@@ -394,6 +401,60 @@ pub(super) fn conv3d(
     }
     relu(&mut y, p.act);
     cpu.tensor(&out, y)
+}
+
+/// y (N, Cout, OD, OH, OW) := bias + conv3d(x, w) by the AVX-512 direct kernel, window by
+/// window, each window's rows padded in W first (when padded) and the weights packed once.
+fn conv3d_direct(
+    cpu: &Cpu,
+    y: &mut [f32],
+    x: &CpuTensor,
+    w: &CpuTensor,
+    bias: Option<&CpuTensor>,
+    p: Conv3d,
+    out: [usize; 5],
+) {
+    let s = x.shape();
+    let shape = direct3d::Shape {
+        x: [s[1], s[2], s[3], s[4]],
+        w: [0, 1, 2, 3, 4].map(|i| w.shape()[i]),
+        out: [out[2], out[3], out[4]],
+        p,
+    };
+    let (cout, cols) = (out[1], out[2] * out[3] * out[4]);
+    let acc = prefill(y, cols, cout, bias, None);
+    direct_windows(cpu, y, x.data(), w, &shape, acc);
+}
+
+/// y (N, Cout, ...) (+)= the direct conv of each window of x (N, Cin, D, H, W) (`acc`: y holds
+/// bias / residual to add to), the weights packed once and each window's rows padded in W
+/// first when the conv pads them.
+fn direct_windows(
+    cpu: &Cpu,
+    y: &mut [f32],
+    x: &[f32],
+    w: &CpuTensor,
+    shape: &direct3d::Shape,
+    acc: bool,
+) {
+    if !acc {
+        y.par_chunks_mut(1 << 14).for_each(|c| c.fill(0.0));
+    }
+    let mut packed = cpu.scratch(shape.packed_len());
+    direct3d::pack_weights(&mut packed.data, w.data(), shape);
+    let mut padded = cpu.scratch(shape.padded_len());
+    let per_window = shape.x.iter().product::<usize>();
+    let out_window = shape.w[0] * shape.out.iter().product::<usize>();
+    for (b, yb) in y.chunks_mut(out_window).enumerate() {
+        let xb = &x[b * per_window..][..per_window];
+        let rows: &[f32] = if shape.padded_len() > 0 {
+            direct3d::pad_rows(&mut padded.data, xb, shape);
+            &padded.data
+        } else {
+            xb
+        };
+        direct3d::conv3d_window(yb, rows, &packed.data, shape, cpu.threads());
+    }
 }
 
 /// `out` (rows, sw, ceil(W / sw)) := each row of x (rows, W) split into its `sw` phases: phase

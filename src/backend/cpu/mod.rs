@@ -10,6 +10,7 @@
 
 mod arena;
 mod conv;
+mod direct3d;
 mod elementwise;
 mod graph;
 mod matmul;
@@ -61,10 +62,32 @@ struct Inner {
     profile: Mutex<Option<BTreeMap<&'static str, KernelTime>>>,
 }
 
+/// Which of the executor's hand-written SIMD kernels it runs (the GEMMs' own micro-kernels
+/// are the `gemm` crate's, chosen by it at run time either way).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CpuKernels {
+    /// The widest this CPU has: the AVX-512 direct conv3d where AVX-512F exists.
+    Native,
+    /// None: every op as GEMMs and plain loops (what runs on CPUs without AVX-512; tests
+    /// force it to check that path on any machine). `MMGCN_CPU_KERNELS=portable` asks for it.
+    Portable,
+}
+
+impl CpuKernels {
+    /// `Native` unless `MMGCN_CPU_KERNELS=portable`.
+    fn from_env() -> Self {
+        match std::env::var("MMGCN_CPU_KERNELS").as_deref() {
+            Ok("portable") => CpuKernels::Portable,
+            _ => CpuKernels::Native,
+        }
+    }
+}
+
 /// The native CPU executor (`--device cpu`). Cheap to clone: clones share buffers and threads.
 #[derive(Clone)]
 pub struct Cpu {
     inner: Arc<Inner>,
+    kernels: CpuKernels,
 }
 
 impl Default for Cpu {
@@ -75,7 +98,12 @@ impl Default for Cpu {
 
 impl std::fmt::Debug for Cpu {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "Cpu({} threads)", self.threads())
+        write!(
+            f,
+            "Cpu({} threads, {:?} kernels)",
+            self.threads(),
+            self.kernels
+        )
     }
 }
 
@@ -88,6 +116,7 @@ impl Cpu {
                 threads: None,
                 profile: Mutex::default(),
             }),
+            kernels: CpuKernels::from_env(),
         }
     }
 
@@ -107,7 +136,24 @@ impl Cpu {
                 threads: Some(pool),
                 profile: Mutex::default(),
             }),
+            kernels: CpuKernels::from_env(),
         })
+    }
+
+    /// The same executor (buffers, threads) running `kernels`.
+    pub fn with_kernels(mut self, kernels: CpuKernels) -> Self {
+        self.kernels = kernels;
+        self
+    }
+
+    /// The hand-written SIMD kernels this executor runs.
+    pub fn kernels(&self) -> CpuKernels {
+        self.kernels
+    }
+
+    /// Whether conv3d runs as the AVX-512 direct convolution here.
+    fn direct_conv3d(&self) -> bool {
+        self.kernels == CpuKernels::Native && direct3d::supported()
     }
 
     /// The threads ops run on.

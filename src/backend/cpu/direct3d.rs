@@ -1,0 +1,300 @@
+//! conv3d as a direct convolution on AVX-512: no im2col matrix, no repacked input. Each
+//! register tile is 32 output channels (two 16-lane vectors) x up to 12 consecutive output
+//! positions of one output row; for every input channel and tap it loads the 32 channels'
+//! weights once and adds them times each position's input value (a broadcast), so 24 FMAs
+//! share two weight loads. Depth and height taps that fall in the zero padding are skipped per
+//! row (at D = 4 frames a 3-deep kernel would otherwise spend a sixth of its work on zeros);
+//! width padding is a zero-padded copy of the input rows.
+//!
+//! Weights are packed per call as (ceil(Cout / 32), Cin, KD, KH, KW, 32), zero past Cout, and
+//! walked in blocks of input channels small enough to stay in L2 while a run of output rows
+//! reuses them. The threads take (channel block, run of tiles) units of one window at a time.
+//!
+//! Measured against the im2col + `gemm` path it replaces (MMGCN's encoder, 2 cores): conv3
+//! (192 -> 192, 3x7x7, stride (1, 3, 3)) runs at about the same rate or better, the Inception
+//! blocks' 3^3 and 5^3 convs at 1.5-3x. A 1x1 conv routed through the same tile was slower than
+//! `gemm` (TFGCN 0.28 s against 0.22 s: the tile's transposed write-back costs as much as a
+//! 1x1 tile's few FMAs), so 1x1 and K x 1 convs stay GEMMs.
+
+#[cfg(target_arch = "x86_64")]
+use std::arch::x86_64::*;
+
+use rayon::prelude::*;
+
+use crate::ops::volume::Conv3d;
+
+/// Output channels per tile: two AVX-512 vectors.
+const CO: usize = 32;
+/// Output positions per tile: 24 accumulators + 2 weight vectors + 1 broadcast of 32 registers.
+const NR: usize = 12;
+/// Bytes of packed weights one block of input channels may hold: an eighth of a 2 MiB L2, so
+/// the input rows a run of tiles reads stay beside them (measured here on conv3: 128 KiB beat
+/// 64, 256 and 512 KiB, by 10-30% through this machine's noise).
+const WEIGHT_BLOCK_BYTES: usize = 128 << 10;
+/// Units of work (runs of tiles) per thread and window, so that uneven units still balance.
+const UNITS_PER_THREAD: usize = 8;
+
+/// Whether this CPU runs the direct kernel.
+pub(super) fn supported() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// The sizes of one conv3d: x (Cin, D, H, W) per window, w (Cout, Cin, KD, KH, KW), output
+/// (OD, OH, OW), and the input's row length once padded in W.
+#[derive(Clone, Copy)]
+pub(super) struct Shape {
+    pub x: [usize; 4],
+    pub w: [usize; 5],
+    pub out: [usize; 3],
+    pub p: Conv3d,
+}
+
+impl Shape {
+    fn taps(&self) -> usize {
+        self.w[2] * self.w[3] * self.w[4]
+    }
+
+    fn padded_width(&self) -> usize {
+        self.x[3] + 2 * self.p.padding[2]
+    }
+
+    /// Floats of the W-padded input of one window (0: the input is read in place).
+    pub fn padded_len(&self) -> usize {
+        if self.p.padding[2] == 0 {
+            0
+        } else {
+            self.x[0] * self.x[1] * self.x[2] * self.padded_width()
+        }
+    }
+
+    /// Floats of the packed weights.
+    pub fn packed_len(&self) -> usize {
+        self.w[0].div_ceil(CO) * CO * self.w[1] * self.taps()
+    }
+
+    /// The taps `lo..hi` of a kernel axis of `k` taps whose input index `o * stride + j -
+    /// padding` lies inside `0..len`.
+    fn valid_taps(o: usize, k: usize, stride: usize, pad: usize, len: usize) -> (usize, usize) {
+        let start = o * stride;
+        let lo = pad.saturating_sub(start).min(k);
+        let hi = (len + pad).saturating_sub(start).min(k).max(lo);
+        (lo, hi)
+    }
+}
+
+/// `packed` (ceil(Cout / 32), Cin, taps, 32) := w (Cout, Cin, taps), zero past Cout.
+pub(super) fn pack_weights(packed: &mut [f32], w: &[f32], s: &Shape) {
+    let (cout, cin, taps) = (s.w[0], s.w[1], s.taps());
+    packed[..s.packed_len()]
+        .par_chunks_mut(taps * CO)
+        .enumerate()
+        .for_each(|(r, dst)| {
+            let (block, c) = (r / cin, r % cin);
+            for (lane, o) in (block * CO..block * CO + CO).enumerate() {
+                for tap in 0..taps {
+                    dst[tap * CO + lane] = if o < cout {
+                        w[(o * cin + c) * taps + tap]
+                    } else {
+                        0.0
+                    };
+                }
+            }
+        });
+}
+
+/// `out` (Cin, D, H, W + 2 * pw) := x (Cin, D, H, W) with `pw` zeros either side of each row.
+pub(super) fn pad_rows(out: &mut [f32], x: &[f32], s: &Shape) {
+    let (w, pw) = (s.x[3], s.p.padding[2]);
+    out[..s.padded_len()]
+        .par_chunks_mut(s.padded_width())
+        .zip(x.par_chunks(w))
+        .for_each(|(dst, src)| {
+            dst[..pw].fill(0.0);
+            dst[pw..pw + w].copy_from_slice(src);
+            dst[pw + w..].fill(0.0);
+        });
+}
+
+/// y (Cout, OD, OH, OW) += conv3d of one window x (Cin, D, H, W + 2 * pw) with the packed
+/// weights. y must already hold the bias (or zeros). Caller checks `supported()`.
+pub(super) fn conv3d_window(y: &mut [f32], x: &[f32], packed: &[f32], s: &Shape, threads: usize) {
+    let (cout, cin, taps) = (s.w[0], s.w[1], s.taps());
+    let [od, oh, ow] = s.out;
+    assert_eq!(y.len(), cout * od * oh * ow, "direct conv3d: output size");
+    assert!(
+        x.len() >= s.x[0] * s.x[1] * s.x[2] * s.padded_width(),
+        "direct conv3d: input"
+    );
+    assert!(
+        packed.len() >= s.packed_len(),
+        "direct conv3d: packed weights"
+    );
+    let blocks = cout.div_ceil(CO);
+    let (rows, tiles_per_row) = (od * oh, ow.div_ceil(NR));
+    // Units are runs of tiles (row-major) of one channel block: whole rows when there are
+    // many, parts of a row when there are few (a 1x1 conv is one long row).
+    let tiles = rows * tiles_per_row;
+    let per_unit = (blocks * tiles)
+        .div_ceil(UNITS_PER_THREAD * threads.max(1))
+        .clamp(1, tiles);
+    let ci_block = (WEIGHT_BLOCK_BYTES / (taps * CO * 4)).clamp(1, cin);
+    let units = blocks * tiles.div_ceil(per_unit);
+    let y_ptr = SendPtr(y.as_mut_ptr());
+    (0..units).into_par_iter().for_each(|u| {
+        let (block, t0) = (u % blocks, (u / blocks) * per_unit);
+        let unit_tiles = t0..(t0 + per_unit).min(tiles);
+        for c0 in (0..cin).step_by(ci_block) {
+            let channels = c0..(c0 + ci_block).min(cin);
+            for t in unit_tiles.clone() {
+                let (row, ox0) = (t / tiles_per_row, (t % tiles_per_row) * NR);
+                // SAFETY: units write disjoint (channel block, tile) parts of y, inside it
+                // (asserted sizes); x and packed are read within the sizes asserted above.
+                unsafe { conv_tile(y_ptr, x, packed, s, (block, row, ox0), channels.clone()) };
+            }
+        }
+    });
+}
+
+/// Adds input channels `channels` to the tile of channel block `block`, output row `row`
+/// (= z * OH + oy), positions `ox0 .. ox0 + 12` (fewer at the row's end).
+unsafe fn conv_tile(
+    y: SendPtr,
+    x: &[f32],
+    packed: &[f32],
+    s: &Shape,
+    (block, row, ox0): (usize, usize, usize),
+    channels: std::ops::Range<usize>,
+) {
+    let [cin, d, h, _] = s.x;
+    let [_, _, kd, kh, kw] = s.w;
+    let [od, oh, ow] = s.out;
+    let (z, oy) = (row / oh, row % oh);
+    let (a_lo, a_hi) = Shape::valid_taps(z, kd, s.p.stride[0], s.p.padding[0], d);
+    let (p_lo, p_hi) = Shape::valid_taps(oy, kh, s.p.stride[1], s.p.padding[1], h);
+    if a_lo == a_hi || p_lo == p_hi {
+        return;
+    }
+    let wp = s.padded_width();
+    let (zs, ys) = (
+        z * s.p.stride[0] + a_lo - s.p.padding[0],
+        oy * s.p.stride[1] + p_lo - s.p.padding[1],
+    );
+    let taps = kd * kh * kw;
+    let tile = Tile {
+        channels: channels.len(),
+        x_channel: d * h * wp,
+        x_depth: h * wp,
+        x_row: wp,
+        x_step: s.p.stride[2],
+        w_channel: taps * CO,
+        w_depth: kh * kw * CO,
+        w_row: kw * CO,
+        depth_taps: a_hi - a_lo,
+        row_taps: p_hi - p_lo,
+        kw,
+    };
+    let x_row = ((channels.start * d + zs) * h + ys) * wp;
+    let w_first = ((block * cin + channels.start) * taps + (a_lo * kh + p_lo) * kw) * CO;
+    let cout = s.w[0];
+    let co = CO.min(cout - block * CO);
+    let cols = od * oh * ow;
+    let mut acc = [[0f32; CO]; NR];
+    let n = NR.min(ow - ox0);
+    // SAFETY: the tile reads x from row (zs, ys) of channel `channels.start` on, over
+    // `channels` x the valid taps x positions (ox0 + j) * sw + q < W + 2 * pw, all inside the
+    // padded window; the weights it reads are those of this block and these channels; it
+    // writes y's elements (block * 32 + l, row, ox0 + j), l < co, j < n, inside y.
+    unsafe {
+        let xs = x.as_ptr().add(x_row + ox0 * s.p.stride[2]);
+        let ws = packed.as_ptr().add(w_first);
+        run_tile(n, &tile, xs, ws, &mut acc);
+        let y0 = y.0.add(block * CO * cols + row * ow + ox0);
+        for (j, lanes) in acc[..n].iter().enumerate() {
+            for (l, &v) in lanes[..co].iter().enumerate() {
+                *y0.add(l * cols + j) += v;
+            }
+        }
+    }
+}
+
+/// The strides a tile walks: x in floats per input channel / depth tap / row tap / output
+/// position, packed weights per input channel / depth tap / row tap; how many of each to sum.
+struct Tile {
+    channels: usize,
+    x_channel: usize,
+    x_depth: usize,
+    x_row: usize,
+    x_step: usize,
+    w_channel: usize,
+    w_depth: usize,
+    w_row: usize,
+    depth_taps: usize,
+    row_taps: usize,
+    kw: usize,
+}
+
+/// `acc[j][lane]` := the tile's sum for position j < n (n in 1..=12) and output lane.
+unsafe fn run_tile(n: usize, t: &Tile, x: *const f32, w: *const f32, acc: &mut [[f32; CO]; NR]) {
+    macro_rules! dispatch {
+        ($($n:literal)*) => {
+            // SAFETY: the caller's (see conv_tile); AVX-512F is checked by `supported()`.
+            match n {
+                $($n => unsafe { tile::<$n>(t, x, w, acc) },)*
+                _ => unreachable!("tile of {n} positions"),
+            }
+        };
+    }
+    dispatch!(1 2 3 4 5 6 7 8 9 10 11 12)
+}
+
+/// The tile's FMAs: lo / hi[j] sum lanes 0..16 / 16..32 of the weights times the input at
+/// position j, in registers, stored to `acc` at the end.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn tile<const N: usize>(t: &Tile, x: *const f32, w: *const f32, acc: &mut [[f32; CO]; NR]) {
+    let mut lo = [_mm512_setzero_ps(); N];
+    let mut hi = [_mm512_setzero_ps(); N];
+    // SAFETY: every address is inside the caller's slices (see conv_tile); acc[j] holds 32.
+    unsafe {
+        for c in 0..t.channels {
+            for a in 0..t.depth_taps {
+                for p in 0..t.row_taps {
+                    let xr = x.add(c * t.x_channel + a * t.x_depth + p * t.x_row);
+                    let wr = w.add(c * t.w_channel + a * t.w_depth + p * t.w_row);
+                    for q in 0..t.kw {
+                        let w0 = _mm512_loadu_ps(wr.add(q * CO));
+                        let w1 = _mm512_loadu_ps(wr.add(q * CO + 16));
+                        for j in 0..N {
+                            let v = _mm512_set1_ps(*xr.add(j * t.x_step + q));
+                            lo[j] = _mm512_fmadd_ps(w0, v, lo[j]);
+                            hi[j] = _mm512_fmadd_ps(w1, v, hi[j]);
+                        }
+                    }
+                }
+            }
+        }
+        for j in 0..N {
+            _mm512_storeu_ps(acc[j].as_mut_ptr(), lo[j]);
+            _mm512_storeu_ps(acc[j].as_mut_ptr().add(16), hi[j]);
+        }
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn tile<const N: usize>(_: &Tile, _: *const f32, _: *const f32, _: &mut [[f32; CO]; NR]) {
+    unreachable!("the direct conv3d runs only where supported() is true")
+}
+
+/// The output pointer, shared by the threads: each writes its own (channel block, row) parts.
+#[derive(Clone, Copy)]
+struct SendPtr(*mut f32);
+// SAFETY: see `conv3d_window`: writes through it are disjoint between units.
+unsafe impl Send for SendPtr {}
+unsafe impl Sync for SendPtr {}
