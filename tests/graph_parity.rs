@@ -95,8 +95,19 @@ fn ctr_relation_matches_reference<B: Backend>(g: &B) {
 
 fn ctr_aggregate_matches_reference<B: Backend>(g: &B) {
     let mut r = rng(34);
-    // T not a multiple of the 4 frames an invocation computes: 23, 6, 1.
-    for &(n, c, t, v, s) in &[(2, 8, 23, 26, 3), (3, 19, 6, 26, 3), (2, 4, 1, 7, 2)] {
+    // T not a multiple of the 4 frames an invocation (and the CPU's AVX-512 block) computes:
+    // 23, 6, 1; V on both sides of the CPU's 16-lane registers and of its 32-node limit.
+    let cases = [
+        (2, 8, 23, 26, 3),
+        (3, 19, 6, 26, 3),
+        (2, 4, 1, 7, 2),
+        (1, 3, 9, 16, 3),
+        (1, 3, 5, 17, 1),
+        (1, 2, 4, 32, 2),
+        (1, 2, 3, 33, 3),
+        (2, 2, 5, 1, 3),
+    ];
+    for &(n, c, t, v, s) in &cases {
         let x3 = random(&mut r, &[n, s * c, t, v], 1.0);
         let adj = random(&mut r, &[n, s * c, 1, v * v], 0.5);
         let pa = random(&mut r, &[s, v, v], 0.5);

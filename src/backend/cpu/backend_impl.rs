@@ -23,8 +23,8 @@ impl Backend for Cpu {
     type Tensor = CpuTensor;
 
     fn describe(&self) -> String {
-        let kernels = if self.direct_conv3d() {
-            "AVX-512 direct conv3d"
+        let kernels = if self.avx512() {
+            "AVX-512 kernels"
         } else {
             "GEMM-only"
         };

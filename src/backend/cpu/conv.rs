@@ -315,7 +315,7 @@ pub(super) fn conv3d(
     let cols = od * oh * ow;
     let rows = cin * kd * kh * kw;
     let mut y = cpu.buffer(n * cout * cols);
-    if cpu.direct_conv3d() {
+    if cpu.avx512() {
         conv3d_direct(cpu, &mut y, x, w, bias, p, out);
         relu(&mut y, p.act);
         return cpu.tensor(&out, y);

@@ -34,18 +34,6 @@ const WEIGHT_BLOCK_BYTES: usize = 128 << 10;
 /// Units of work (runs of tiles) per thread and window, so that uneven units still balance.
 const UNITS_PER_THREAD: usize = 8;
 
-/// Whether this CPU runs the direct kernel.
-pub(super) fn supported() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx512f")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
-}
-
 /// The sizes of one conv3d: x (Cin, D, H, W) per window, w (Cout, Cin, KD, KH, KW), output
 /// (OD, OH, OW), and the input's row length once padded in W.
 #[derive(Clone, Copy)]
@@ -123,7 +111,8 @@ pub(super) fn pad_rows(out: &mut [f32], x: &[f32], s: &Shape) {
 }
 
 /// y (Cout, OD, OH, OW) += conv3d of one window x (Cin, D, H, W + 2 * pw) with the packed
-/// weights. y must already hold the bias (or zeros). Caller checks `supported()`.
+/// weights. y must already hold the bias (or zeros). The caller checks that the CPU has
+/// AVX-512F (`Cpu::avx512`).
 pub(super) fn conv3d_window(y: &mut [f32], x: &[f32], packed: &[f32], s: &Shape, threads: usize) {
     let (cout, cin, taps) = (s.w[0], s.w[1], s.taps());
     let [od, oh, ow] = s.out;
@@ -244,7 +233,7 @@ struct Tile {
 unsafe fn run_tile(n: usize, t: &Tile, x: *const f32, w: *const f32, acc: &mut [[f32; CO]; NR]) {
     macro_rules! dispatch {
         ($($n:literal)*) => {
-            // SAFETY: the caller's (see conv_tile); AVX-512F is checked by `supported()`.
+            // SAFETY: the caller's (see conv_tile); the caller checked AVX-512F.
             match n {
                 $($n => unsafe { tile::<$n>(t, x, w, acc) },)*
                 _ => unreachable!("tile of {n} positions"),
@@ -289,7 +278,7 @@ unsafe fn tile<const N: usize>(t: &Tile, x: *const f32, w: *const f32, acc: &mut
 
 #[cfg(not(target_arch = "x86_64"))]
 unsafe fn tile<const N: usize>(_: &Tile, _: *const f32, _: *const f32, _: &mut [[f32; CO]; NR]) {
-    unreachable!("the direct conv3d runs only where supported() is true")
+    unreachable!("the direct conv3d runs only where the CPU has AVX-512F")
 }
 
 /// The output pointer, shared by the threads: each writes its own (channel block, row) parts.

@@ -1,7 +1,8 @@
 //! The graph ops: PGCN's attention adjacency (a^T b per subset, a GEMM over Ce*T) and its node
 //! aggregation (x (C*T x V) times each subset's V x V adjacency, a GEMM), CTR-GC's relations
 //! (tanh of pairwise differences) and its per-channel aggregation (small V x V products,
-//! written as loops over contiguous node rows so they vectorise).
+//! written as loops over contiguous node rows so they vectorise, or with AVX-512 registers
+//! holding four frames' nodes where the CPU has it).
 
 use rayon::prelude::*;
 
@@ -111,8 +112,11 @@ pub(super) fn ctr_aggregate(
     let subsets = pa.shape()[0];
     let c = sc / subsets;
     let mut y = cpu.buffer(n * c * t * v);
-    // Scratch: A^T of one (subset, channel), reused across the rows a thread takes.
-    for_parts(cpu, &mut y, n * c, v * v, |row, out, at, _| {
+    let wide = cpu.avx512() && v <= LANES;
+    // Scratch: A^T of one channel (every subset when wide, rows padded to 32), reused across
+    // the rows a thread takes.
+    let scratch = if wide { subsets * v * LANES } else { v * v };
+    for_parts(cpu, &mut y, n * c, scratch, |row, out, at, _| {
         let (b, cc) = (row / c, row % c);
         let base = shift.data()[cc];
         match residual {
@@ -122,21 +126,45 @@ pub(super) fn ctr_aggregate(
                 .for_each(|(o, &e)| *o = e + base),
             None => out.fill(base),
         }
-        // A^T, so the sum over v adds whole rows of output nodes: y[t, :] += x[t, v] * AT[v, :].
-        for k in 0..subsets {
-            let ch = b * sc + k * c + cc;
-            let a = &adj.data()[ch * v * v..][..v * v];
+        let ch = |k: usize| b * sc + k * c + cc;
+        // (adj + pa)^T of subset k into `at` with rows `ld` apart.
+        let transpose = |at: &mut [f32], k: usize, ld: usize| {
+            let a = &adj.data()[ch(k) * v * v..][..v * v];
             let p = &pa.data()[k * v * v..][..v * v];
             for u in 0..v {
                 for w in 0..v {
-                    at[w * v + u] = a[u * v + w] + p[u * v + w];
+                    at[w * ld + u] = a[u * v + w] + p[u * v + w];
                 }
             }
-            let xs = &x3.data()[ch * t * v..][..t * v];
-            for (dst, src) in out.chunks_mut(v).zip(xs.chunks(v)) {
-                for (w, &e) in src.iter().enumerate() {
-                    let row = &at[w * v..][..v];
-                    dst.iter_mut().zip(row).for_each(|(d, &a)| *d += e * a);
+        };
+        if wide {
+            at.fill(0.0);
+            for k in 0..subsets {
+                transpose(&mut at[k * v * LANES..], k, LANES);
+            }
+            let x = Strided {
+                data: x3.data(),
+                first: ch(0) * t * v,
+                subset: c * t * v,
+                subsets,
+            };
+            assert!(x.first + (subsets - 1) * x.subset + t * v <= x.data.len());
+            // SAFETY: AVX-512F is present (`Cpu::avx512`); the frames it reads are inside x3
+            // (asserted) and `at` holds subsets * V rows of 32.
+            #[cfg(target_arch = "x86_64")]
+            unsafe {
+                aggregate_avx512(out, &x, at, v)
+            };
+        } else {
+            // A^T, so the sum over v adds whole rows of output nodes: y[t, :] += x[t, v] * AT[v, :].
+            for k in 0..subsets {
+                transpose(at, k, v);
+                let xs = &x3.data()[ch(k) * t * v..][..t * v];
+                for (dst, src) in out.chunks_mut(v).zip(xs.chunks(v)) {
+                    for (w, &e) in src.iter().enumerate() {
+                        let row = &at[w * v..][..v];
+                        dst.iter_mut().zip(row).for_each(|(d, &a)| *d += e * a);
+                    }
                 }
             }
         }
@@ -145,4 +173,76 @@ pub(super) fn ctr_aggregate(
         }
     });
     cpu.tensor(&[n, c, t, v], y)
+}
+
+/// Nodes the AVX-512 aggregation holds in two 16-lane registers per frame.
+const LANES: usize = 32;
+
+/// One channel's x3 rows of every subset: subset k's (T, V) plane at `first + k * subset`.
+struct Strided<'a> {
+    data: &'a [f32],
+    first: usize,
+    subset: usize,
+    subsets: usize,
+}
+
+/// out (T, V) += sum_k x_k (T, V) · at[k] (V, 32) for V <= 32, four frames at a time so each
+/// pair of `at` rows loaded serves eight FMAs; `at` rows are zero past V.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn aggregate_avx512(out: &mut [f32], x: &Strided<'_>, at: &[f32], v: usize) {
+    let frames = out.len() / v;
+    let whole = frames - frames % 4;
+    // SAFETY: the caller's; every frame passed is below `frames`.
+    unsafe {
+        for f0 in (0..whole).step_by(4) {
+            aggregate_frames::<4>(out, x, at, v, f0);
+        }
+        for f0 in whole..frames {
+            aggregate_frames::<1>(out, x, at, v, f0);
+        }
+    }
+}
+
+/// Frames f0 .. f0 + R of `aggregate_avx512`, their 2R accumulators in registers.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn aggregate_frames<const R: usize>(
+    out: &mut [f32],
+    x: &Strided<'_>,
+    at: &[f32],
+    v: usize,
+    f0: usize,
+) {
+    use std::arch::x86_64::*;
+    let lo_mask = ((1u32 << v.min(16)) - 1) as u16;
+    let hi_mask = ((1u32 << v.saturating_sub(16)) - 1) as u16;
+    // SAFETY: frames f0 .. f0 + R of out and of each subset's plane are inside them (the
+    // caller's); masked loads and stores touch only their first V lanes.
+    unsafe {
+        let mut lo = [_mm512_setzero_ps(); R];
+        let mut hi = [_mm512_setzero_ps(); R];
+        for r in 0..R {
+            let o = out.as_ptr().add((f0 + r) * v);
+            lo[r] = _mm512_maskz_loadu_ps(lo_mask, o);
+            hi[r] = _mm512_maskz_loadu_ps(hi_mask, o.add(16));
+        }
+        for k in 0..x.subsets {
+            let xk = x.data.as_ptr().add(x.first + k * x.subset + f0 * v);
+            for w in 0..v {
+                let row = at.as_ptr().add((k * v + w) * LANES);
+                let (a_lo, a_hi) = (_mm512_loadu_ps(row), _mm512_loadu_ps(row.add(16)));
+                for r in 0..R {
+                    let e = _mm512_set1_ps(*xk.add(r * v + w));
+                    lo[r] = _mm512_fmadd_ps(e, a_lo, lo[r]);
+                    hi[r] = _mm512_fmadd_ps(e, a_hi, hi[r]);
+                }
+            }
+        }
+        for r in 0..R {
+            let o = out.as_mut_ptr().add((f0 + r) * v);
+            _mm512_mask_storeu_ps(o, lo_mask, lo[r]);
+            _mm512_mask_storeu_ps(o.add(16), hi_mask, hi[r]);
+        }
+    }
 }

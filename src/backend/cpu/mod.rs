@@ -66,7 +66,8 @@ struct Inner {
 /// are the `gemm` crate's, chosen by it at run time either way).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum CpuKernels {
-    /// The widest this CPU has: the AVX-512 direct conv3d where AVX-512F exists.
+    /// The widest this CPU has: the AVX-512 kernels (direct conv3d, CTR-GC aggregation) where
+    /// AVX-512F exists.
     Native,
     /// None: every op as GEMMs and plain loops (what runs on CPUs without AVX-512; tests
     /// force it to check that path on any machine). `MMGCN_CPU_KERNELS=portable` asks for it.
@@ -151,9 +152,9 @@ impl Cpu {
         self.kernels
     }
 
-    /// Whether conv3d runs as the AVX-512 direct convolution here.
-    fn direct_conv3d(&self) -> bool {
-        self.kernels == CpuKernels::Native && direct3d::supported()
+    /// Whether the AVX-512 kernels (the direct conv3d, CTR-GC's aggregation) run here.
+    fn avx512(&self) -> bool {
+        self.kernels == CpuKernels::Native && avx512_detected()
     }
 
     /// The threads ops run on.
@@ -220,6 +221,19 @@ impl Cpu {
             data: self.inner.arena.take(len),
             arena: &self.inner.arena,
         }
+    }
+}
+
+/// Whether this CPU has AVX-512F (checked once; false off x86-64).
+fn avx512_detected() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static HAS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *HAS.get_or_init(|| std::arch::is_x86_feature_detected!("avx512f"))
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
     }
 }
 
