@@ -440,8 +440,8 @@ fn direct_windows(
     if !acc {
         y.par_chunks_mut(1 << 14).for_each(|c| c.fill(0.0));
     }
-    let mut packed = cpu.scratch(shape.packed_len());
-    direct3d::pack_weights(&mut packed.data, w.data(), shape);
+    let mut packed = cpu.scratch(direct3d::packed_len(shape.weights()));
+    direct3d::pack_weights(&mut packed.data, w.data(), shape.weights());
     let mut padded = cpu.scratch(shape.padded_len());
     let per_window = shape.x.iter().product::<usize>();
     let out_window = shape.w[0] * shape.out.iter().product::<usize>();

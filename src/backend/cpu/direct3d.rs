@@ -10,14 +10,18 @@
 //! walked in blocks of input channels small enough to stay in L2 while a run of output rows
 //! reuses them. The threads take (channel block, run of tiles) units of one window at a time.
 //!
-//! Measured against the im2col + `gemm` path it replaces (MMGCN's encoder, 2 cores): conv3
-//! (192 -> 192, 3x7x7, stride (1, 3, 3)) runs at about the same rate or better, the Inception
-//! blocks' 3^3 and 5^3 convs at 1.5-3x. A 1x1 conv routed through the same tile was slower than
-//! `gemm` (TFGCN 0.28 s against 0.22 s: the tile's transposed write-back costs as much as a
-//! 1x1 tile's few FMAs), so 1x1 and K x 1 convs stay GEMMs.
+//! Measured against the im2col + `gemm` path it replaces (`cargo bench --bench cpu_kernels`,
+//! MMGCN's encoder at 480x640, 2 cores, median of 11 interleaved rounds): conv3 (192 -> 192,
+//! 3x7x7, stride (1, 3, 3)) in 0.80x the time, conv1 0.69x, the Inception blocks' 3^3 and
+//! 5^3 convs 0.69x and 0.50x. Routed through the same tile, 1x1 convs were slower
+//! than `gemm` (TFGCN 0.28 s against 0.22 s: the tile's transposed write-back costs as much as
+//! a 1x1 tile's few FMAs) and PGCN's 9x1 convs (frames flattened into one row, taps as shifts
+//! of V) 1-13% slower at every weight-block size tried, so 1x1 and K x 1 convs stay GEMMs.
 
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
+
+use std::ops::Range;
 
 use rayon::prelude::*;
 
@@ -62,9 +66,9 @@ impl Shape {
         }
     }
 
-    /// Floats of the packed weights.
-    pub fn packed_len(&self) -> usize {
-        self.w[0].div_ceil(CO) * CO * self.w[1] * self.taps()
+    /// (Cout, Cin, taps) of the weights.
+    pub fn weights(&self) -> (usize, usize, usize) {
+        (self.w[0], self.w[1], self.taps())
     }
 
     /// The taps `lo..hi` of a kernel axis of `k` taps whose input index `o * stride + j -
@@ -77,10 +81,18 @@ impl Shape {
     }
 }
 
+/// Floats of `pack_weights`' output for w (Cout, Cin, taps).
+pub(super) fn packed_len((cout, cin, taps): (usize, usize, usize)) -> usize {
+    cout.div_ceil(CO) * CO * cin * taps
+}
+
 /// `packed` (ceil(Cout / 32), Cin, taps, 32) := w (Cout, Cin, taps), zero past Cout.
-pub(super) fn pack_weights(packed: &mut [f32], w: &[f32], s: &Shape) {
-    let (cout, cin, taps) = (s.w[0], s.w[1], s.taps());
-    packed[..s.packed_len()]
+pub(super) fn pack_weights(
+    packed: &mut [f32],
+    w: &[f32],
+    (cout, cin, taps): (usize, usize, usize),
+) {
+    packed[..packed_len((cout, cin, taps))]
         .par_chunks_mut(taps * CO)
         .enumerate()
         .for_each(|(r, dst)| {
@@ -122,33 +134,91 @@ pub(super) fn conv3d_window(y: &mut [f32], x: &[f32], packed: &[f32], s: &Shape,
         "direct conv3d: input"
     );
     assert!(
-        packed.len() >= s.packed_len(),
+        packed.len() >= packed_len(s.weights()),
         "direct conv3d: packed weights"
     );
-    let blocks = cout.div_ceil(CO);
-    let (rows, tiles_per_row) = (od * oh, ow.div_ceil(NR));
-    // Units are runs of tiles (row-major) of one channel block: whole rows when there are
-    // many, parts of a row when there are few (a 1x1 conv is one long row).
-    let tiles = rows * tiles_per_row;
-    let per_unit = (blocks * tiles)
-        .div_ceil(UNITS_PER_THREAD * threads.max(1))
-        .clamp(1, tiles);
     let ci_block = (WEIGHT_BLOCK_BYTES / (taps * CO * 4)).clamp(1, cin);
-    let units = blocks * tiles.div_ceil(per_unit);
     let y_ptr = SendPtr(y.as_mut_ptr());
-    (0..units).into_par_iter().for_each(|u| {
-        let (block, t0) = (u % blocks, (u / blocks) * per_unit);
-        let unit_tiles = t0..(t0 + per_unit).min(tiles);
-        for c0 in (0..cin).step_by(ci_block) {
-            let channels = c0..(c0 + ci_block).min(cin);
-            for t in unit_tiles.clone() {
-                let (row, ox0) = (t / tiles_per_row, (t % tiles_per_row) * NR);
-                // SAFETY: units write disjoint (channel block, tile) parts of y, inside it
-                // (asserted sizes); x and packed are read within the sizes asserted above.
-                unsafe { conv_tile(y_ptr, x, packed, s, (block, row, ox0), channels.clone()) };
+    let grid = Grid {
+        blocks: cout.div_ceil(CO),
+        rows: od * oh,
+        row_len: ow,
+        cin,
+        ci_block,
+    };
+    grid.run(threads, |block, row, ox0, channels| {
+        // SAFETY: tiles write disjoint (channel block, positions) parts of y, inside it
+        // (asserted sizes); x and packed are read within the sizes asserted above.
+        unsafe { conv_tile(y_ptr, x, packed, s, (block, row, ox0), channels) };
+    });
+}
+
+/// The tiles of one window's output: `blocks` channel blocks x `rows` rows of `row_len`
+/// positions, each summed over `cin` input channels `ci_block` at a time.
+struct Grid {
+    blocks: usize,
+    rows: usize,
+    row_len: usize,
+    cin: usize,
+    ci_block: usize,
+}
+
+impl Grid {
+    /// Runs `tile(block, row, first position, input channels)` for every tile and block of
+    /// input channels, on the threads. Units are runs of tiles (row-major) of one channel
+    /// block: whole rows when there are many, parts of a row when there are few.
+    fn run(&self, threads: usize, tile: impl Fn(usize, usize, usize, Range<usize>) + Sync) {
+        let tiles_per_row = self.row_len.div_ceil(NR);
+        let tiles = self.rows * tiles_per_row;
+        let per_unit = (self.blocks * tiles)
+            .div_ceil(UNITS_PER_THREAD * threads.max(1))
+            .clamp(1, tiles);
+        let units = self.blocks * tiles.div_ceil(per_unit);
+        (0..units).into_par_iter().for_each(|u| {
+            let (block, t0) = (u % self.blocks, (u / self.blocks) * per_unit);
+            for c0 in (0..self.cin).step_by(self.ci_block) {
+                let channels = c0..(c0 + self.ci_block).min(self.cin);
+                for t in t0..(t0 + per_unit).min(tiles) {
+                    let (row, ox0) = (t / tiles_per_row, (t % tiles_per_row) * NR);
+                    tile(block, row, ox0, channels.clone());
+                }
+            }
+        });
+    }
+}
+
+/// Runs one tile of `n` positions and adds it to y (Cout, cols) at channel block `block`,
+/// positions `p0 .. p0 + n`.
+///
+/// # Safety
+/// The tile's reads from `x` at `x_first` and `packed` at `w_first` stay inside them, and
+/// y holds Cout * cols floats.
+unsafe fn add_tile(
+    y: SendPtr,
+    tile: &Tile,
+    (x, x_first): (&[f32], usize),
+    (packed, w_first): (&[f32], usize),
+    (block, p0, n): (usize, usize, usize),
+    (cout, cols): (usize, usize),
+) {
+    let mut acc = [[0f32; CO]; NR];
+    let co = CO.min(cout - block * CO);
+    // SAFETY: the caller's.
+    unsafe {
+        run_tile(
+            n,
+            tile,
+            x.as_ptr().add(x_first),
+            packed.as_ptr().add(w_first),
+            &mut acc,
+        );
+        let y0 = y.0.add(block * CO * cols + p0);
+        for (j, lanes) in acc[..n].iter().enumerate() {
+            for (l, &v) in lanes[..co].iter().enumerate() {
+                *y0.add(l * cols + j) += v;
             }
         }
-    });
+    }
 }
 
 /// Adds input channels `channels` to the tile of channel block `block`, output row `row`
@@ -189,27 +259,22 @@ unsafe fn conv_tile(
         row_taps: p_hi - p_lo,
         kw,
     };
-    let x_row = ((channels.start * d + zs) * h + ys) * wp;
+    let x_row = ((channels.start * d + zs) * h + ys) * wp + ox0 * s.p.stride[2];
     let w_first = ((block * cin + channels.start) * taps + (a_lo * kh + p_lo) * kw) * CO;
-    let cout = s.w[0];
-    let co = CO.min(cout - block * CO);
-    let cols = od * oh * ow;
-    let mut acc = [[0f32; CO]; NR];
     let n = NR.min(ow - ox0);
     // SAFETY: the tile reads x from row (zs, ys) of channel `channels.start` on, over
     // `channels` x the valid taps x positions (ox0 + j) * sw + q < W + 2 * pw, all inside the
     // padded window; the weights it reads are those of this block and these channels; it
     // writes y's elements (block * 32 + l, row, ox0 + j), l < co, j < n, inside y.
     unsafe {
-        let xs = x.as_ptr().add(x_row + ox0 * s.p.stride[2]);
-        let ws = packed.as_ptr().add(w_first);
-        run_tile(n, &tile, xs, ws, &mut acc);
-        let y0 = y.0.add(block * CO * cols + row * ow + ox0);
-        for (j, lanes) in acc[..n].iter().enumerate() {
-            for (l, &v) in lanes[..co].iter().enumerate() {
-                *y0.add(l * cols + j) += v;
-            }
-        }
+        add_tile(
+            y,
+            &tile,
+            (x, x_row),
+            (packed, w_first),
+            (block, row * ow + ox0, n),
+            (s.w[0], od * oh * ow),
+        )
     }
 }
 

@@ -1,0 +1,247 @@
+//! The CPU executor's convolutions at the models' shapes, its hand-written AVX-512 kernels
+//! (`CpuKernels::Native`) against its GEMM path (`CpuKernels::Portable`), side by side and
+//! interleaved (this machine's speed drifts by tens of percent over seconds, so each round runs
+//! both once, and the best and median of the rounds are reported with their ratio). The K x 1
+//! convs run the same GEMM path on both (a direct K x 1 kernel lost to it, see
+//! `src/backend/cpu/direct3d.rs`): their ratio is how far apart two runs of one code land.
+//!
+//! ```text
+//! cargo bench --bench cpu_kernels -- [--rounds 15] [--only NAME] [--threads N]
+//! ```
+//!
+//! Every case is first run on both paths and checked against the f64 reference (relative
+//! error 1e-5; a case off it stops the bench with exit 1 before any time is printed). The
+//! image encoder's conv3 at 480x640 takes the reference about two minutes; `--only` picks
+//! cases by name.
+
+use std::time::Instant;
+
+use mmgcn::HostTensor;
+use mmgcn::backend::{Backend, Cpu, CpuKernels, Reference};
+use mmgcn::ops::Activation;
+use mmgcn::ops::conv::Temporal;
+use mmgcn::ops::volume::Conv3d;
+use mmgcn_reference::ErrorStats;
+
+/// One timed op: its inputs and how to run it on any executor.
+struct Case {
+    name: &'static str,
+    x: Vec<usize>,
+    w: Vec<usize>,
+    op: Op,
+}
+
+#[derive(Clone, Copy)]
+enum Op {
+    Temporal(Temporal),
+    Conv3d(Conv3d),
+}
+
+fn temporal(k: usize, dilation: usize, stride: usize) -> Op {
+    Op::Temporal(Temporal {
+        stride,
+        dilation,
+        padding: (k - 1) * dilation / 2,
+        groups: 1,
+        act: Activation::Relu,
+    })
+}
+
+fn conv3d(k: [usize; 3], stride: [usize; 3]) -> Op {
+    Op::Conv3d(Conv3d {
+        stride,
+        padding: k.map(|k| k / 2),
+        act: Activation::Relu,
+    })
+}
+
+fn cases() -> Vec<Case> {
+    let v = 26;
+    vec![
+        Case {
+            name: "pgcn_9x1_64ch_T120",
+            x: vec![1, 64, 120, v],
+            w: vec![64, 64, 9],
+            op: temporal(9, 1, 1),
+        },
+        Case {
+            name: "pgcn_9x1_128ch_T60",
+            x: vec![1, 128, 60, v],
+            w: vec![128, 128, 9],
+            op: temporal(9, 1, 1),
+        },
+        Case {
+            name: "pgcn_9x1_256ch_T30",
+            x: vec![1, 256, 30, v],
+            w: vec![256, 256, 9],
+            op: temporal(9, 1, 1),
+        },
+        Case {
+            name: "pgcn_9x1_64to128_stride2_T120",
+            x: vec![1, 128, 120, v],
+            w: vec![128, 128, 9],
+            op: temporal(9, 1, 2),
+        },
+        Case {
+            name: "tfgcn_5x1_dil3_16ch_T120",
+            x: vec![1, 16, 120, v],
+            w: vec![16, 16, 5],
+            op: temporal(5, 3, 1),
+        },
+        Case {
+            name: "mmgcn_inception_3x3x3_128to192",
+            x: vec![1, 128, 4, 14, 18],
+            w: vec![192, 128, 3, 3, 3],
+            op: conv3d([3, 3, 3], [1, 1, 1]),
+        },
+        Case {
+            name: "mmgcn_inception_5x5x5_32to96",
+            x: vec![1, 32, 4, 14, 18],
+            w: vec![96, 32, 5, 5, 5],
+            op: conv3d([5, 5, 5], [1, 1, 1]),
+        },
+        Case {
+            name: "mmgcn_conv1_480x640",
+            x: vec![1, 3, 4, 480, 640],
+            w: vec![64, 3, 3, 7, 7],
+            op: conv3d([3, 7, 7], [1, 3, 3]),
+        },
+        Case {
+            name: "mmgcn_conv3_80x107",
+            x: vec![1, 192, 4, 80, 107],
+            w: vec![192, 192, 3, 7, 7],
+            op: conv3d([3, 7, 7], [1, 3, 3]),
+        },
+    ]
+}
+
+/// Seeded values in [-0.5, 0.5) times `scale`.
+fn filled(shape: &[usize], salt: u64, scale: f32) -> HostTensor {
+    let mut state = salt.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    HostTensor::from_fn(shape.to_vec(), |_| {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        ((state >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * scale
+    })
+}
+
+/// The op of `case` on `b` (inputs uploaded by the caller), its output tensor.
+fn run<B: Backend>(
+    b: &B,
+    case: &Case,
+    x: &B::Tensor,
+    w: &B::Tensor,
+    bias: &B::Tensor,
+) -> B::Tensor {
+    match case.op {
+        Op::Temporal(p) => b.temporal_conv(x, w, Some(bias), None, p),
+        Op::Conv3d(p) => b.conv3d(x, w, Some(bias), p),
+    }
+    .unwrap_or_else(|e| panic!("{}: {e}", case.name))
+}
+
+/// Multiply-adds x 2 of the case's output.
+fn flops(case: &Case, out: &[usize]) -> f64 {
+    let per_output: usize = case.w[1..].iter().product();
+    2.0 * (out.iter().product::<usize>() * per_output) as f64
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let value = |flag: &str| {
+        args.iter()
+            .position(|a| a == flag)
+            .and_then(|i| args.get(i + 1).cloned())
+    };
+    let rounds: usize = value("--rounds").map_or(15, |v| v.parse().expect("--rounds N"));
+    let only = value("--only");
+    let cpu = match value("--threads") {
+        Some(t) => Cpu::with_threads(t.parse().expect("--threads N")).expect("threads"),
+        None => Cpu::new(),
+    };
+    let (native, portable) = (
+        cpu.clone().with_kernels(CpuKernels::Native),
+        cpu.with_kernels(CpuKernels::Portable),
+    );
+    println!("executor: {} / {}", native.describe(), portable.describe());
+    println!(
+        "| case | GFLOP | native best / median | portable best / median | native / portable (median) |"
+    );
+    println!("|---|---|---|---|---|");
+    for case in cases() {
+        if only
+            .as_ref()
+            .is_some_and(|o| !case.name.contains(o.as_str()))
+        {
+            continue;
+        }
+        let fan: usize = case.w[1..].iter().product();
+        let x = filled(&case.x, 1, 2.0);
+        let w = filled(&case.w, 2, 2.0 / (fan as f32).sqrt());
+        let bias = filled(&[case.w[0]], 3, 1.0);
+        let want = {
+            let (xr, wr, br) = (
+                Reference.upload(&x).unwrap(),
+                Reference.upload(&w).unwrap(),
+                Reference.upload(&bias).unwrap(),
+            );
+            Reference
+                .download(&run(&Reference, &case, &xr, &wr, &br))
+                .unwrap()
+        };
+        let mut best = [f64::MAX; 2];
+        let mut times = [Vec::new(), Vec::new()];
+        let inputs: Vec<_> = [&native, &portable]
+            .iter()
+            .map(|b| {
+                (
+                    b.upload(&x).unwrap(),
+                    b.upload(&w).unwrap(),
+                    b.upload(&bias).unwrap(),
+                )
+            })
+            .collect();
+        for (i, b) in [&native, &portable].iter().enumerate() {
+            let (xb, wb, bb) = &inputs[i];
+            let got = b.download(&run(*b, &case, xb, wb, bb)).unwrap();
+            let e = ErrorStats::between(got.data(), want.data());
+            if !(e.rel <= 1e-5 && e.non_finite == 0) {
+                eprintln!(
+                    "{} on {}: WRONG against the reference: {e}; not timed",
+                    case.name,
+                    b.describe()
+                );
+                std::process::exit(1);
+            }
+        }
+        for _ in 0..rounds {
+            for (i, b) in [&native, &portable].iter().enumerate() {
+                let (xb, wb, bb) = &inputs[i];
+                let t0 = Instant::now();
+                let y = run(*b, &case, xb, wb, bb);
+                let dt = t0.elapsed().as_secs_f64();
+                drop(y);
+                best[i] = best[i].min(dt);
+                times[i].push(dt);
+            }
+        }
+        let median = |v: &mut Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        let med = [median(&mut times[0]), median(&mut times[1])];
+        let gf = flops(&case, want.shape()) / 1e9;
+        println!(
+            "| {} | {gf:.2} | {:.2} / {:.2} ms ({:.0} GFLOP/s) | {:.2} / {:.2} ms ({:.0} GFLOP/s) | {:.2}x |",
+            case.name,
+            best[0] * 1e3,
+            med[0] * 1e3,
+            gf / med[0],
+            best[1] * 1e3,
+            med[1] * 1e3,
+            gf / med[1],
+            med[0] / med[1]
+        );
+    }
+}
