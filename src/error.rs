@@ -34,8 +34,8 @@ pub enum Error {
     #[error("{op}: invalid parameter: {message}")]
     Param { op: &'static str, message: String },
 
-    /// Work that would exceed one of the adapter's limits.
-    #[error("{op}: {what} needs {needed} but the adapter allows {limit}")]
+    /// Work that would exceed one of the adapter's limits or the host's memory.
+    #[error("{op}: {what} needs {needed} but the limit is {limit}")]
     Limit {
         op: &'static str,
         what: &'static str,

@@ -56,6 +56,8 @@ pub struct Context {
     counters: Mutex<(u64, u64)>,
     flops: std::sync::atomic::AtomicU64,
     errors: Arc<Mutex<Vec<String>>>,
+    /// Why the device was lost, once it is.
+    lost: Arc<Mutex<Option<String>>>,
     dummy: PooledBuffer,
     poison: std::sync::atomic::AtomicBool,
     /// A lower storage-binding limit than the adapter's, when set (0: none).
@@ -157,6 +159,13 @@ impl Context {
                 .push(e.to_string());
         }));
 
+        let lost = Arc::new(Mutex::new(None));
+        let lost_sink = Arc::clone(&lost);
+        device.set_device_lost_callback(move |reason, message| {
+            *lost_sink.lock().unwrap_or_else(|p| p.into_inner()) =
+                Some(format!("{reason:?}: {message}"));
+        });
+
         let pool = BufferPool::new(device.clone(), limits.max_buffer_size);
         let dummy = pool.acquire(16, STORAGE_USAGE, Reuse::ByQueue, "unused binding")?;
         let loop_budget = loop_budget_of(&summary);
@@ -172,6 +181,7 @@ impl Context {
             recorder: Mutex::new(Recorder::default()),
             counters: Mutex::new((0, 0)),
             errors,
+            lost,
             dummy,
             poison: std::sync::atomic::AtomicBool::new(false),
             profile: Mutex::new(None),
@@ -217,6 +227,14 @@ impl Context {
     pub fn cap_binding_size(&self, bytes: u64) {
         self.binding_cap
             .store(bytes, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    /// Behave as a device whose buffers hold at most `bytes` (0 lifts the cap; never above
+    /// the device's `max_buffer_size`), so that a buffer beyond the limit can be provoked
+    /// without allocating one: uploads and op outputs above it are refused with
+    /// [`Error::Limit`](crate::Error::Limit), and the context stays usable.
+    pub fn cap_buffer_size(&self, bytes: u64) {
+        self.pool.cap_buffer_size(bytes);
     }
 
     /// How many loop iterations (all loops together, every branch counted) one kernel
@@ -291,7 +309,20 @@ impl Context {
 
     /// A storage buffer of at least `bytes` bytes from the pool.
     pub fn storage_buffer(&self, bytes: u64, reuse: Reuse) -> Result<PooledBuffer> {
+        self.check_lost()?;
         self.pool.acquire(bytes, STORAGE_USAGE, reuse, "tensor")
+    }
+
+    /// An error once the device is lost (destroyed, driver reset, GPU removed): the context
+    /// cannot come back, so every later call fails at once; make a new `Context` to go on.
+    pub fn check_lost(&self) -> Result<()> {
+        match &*self.lost.lock().unwrap_or_else(|e| e.into_inner()) {
+            Some(reason) => Err(Error::gpu(
+                "device lost (make a new Context to go on)",
+                reason,
+            )),
+            None => Ok(()),
+        }
     }
 
     /// Writes `data` at the start of `buffer` through the queue. The buffer must have been
@@ -531,6 +562,7 @@ impl Context {
     }
 
     fn take_errors(&self) -> Result<()> {
+        self.check_lost()?;
         let mut errs = self.errors.lock().unwrap_or_else(|e| e.into_inner());
         if errs.is_empty() {
             return Ok(());

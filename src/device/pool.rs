@@ -50,6 +50,8 @@ struct State {
 pub(crate) struct BufferPool {
     device: wgpu::Device,
     max_buffer_size: u64,
+    /// A lower limit a test or caller set (0: none), see `Context::cap_buffer_size`.
+    cap: std::sync::atomic::AtomicU64,
     state: Mutex<State>,
 }
 
@@ -69,6 +71,7 @@ impl BufferPool {
         Arc::new(Self {
             device,
             max_buffer_size,
+            cap: 0.into(),
             state: Mutex::new(State {
                 free: HashMap::new(),
                 epoch: 1,
@@ -76,6 +79,19 @@ impl BufferPool {
                 stats: PoolStats::default(),
             }),
         })
+    }
+
+    /// The largest buffer this pool makes: the device's limit or the cap below it.
+    pub(crate) fn max_buffer_size(&self) -> u64 {
+        match self.cap.load(std::sync::atomic::Ordering::Relaxed) {
+            0 => self.max_buffer_size,
+            cap => cap.min(self.max_buffer_size),
+        }
+    }
+
+    /// Behave as a device whose buffers hold at most `bytes` (0 lifts the cap).
+    pub(crate) fn cap_buffer_size(&self, bytes: u64) {
+        self.cap.store(bytes, std::sync::atomic::Ordering::Relaxed);
     }
 
     fn lock(&self) -> std::sync::MutexGuard<'_, State> {
@@ -92,12 +108,13 @@ impl BufferPool {
         label: &str,
     ) -> Result<PooledBuffer> {
         let class = size_class(bytes);
-        if class > self.max_buffer_size {
+        let limit = self.max_buffer_size();
+        if class > limit {
             return Err(Error::Limit {
                 op: "buffer allocation",
-                what: "a buffer",
-                needed: bytes,
-                limit: self.max_buffer_size,
+                what: "a buffer (bytes; the device's max_buffer_size)",
+                needed: class,
+                limit,
             });
         }
         let key = (class, usage.bits());

@@ -12,7 +12,8 @@ pub struct ArenaStats {
     pub allocations: u64,
     /// Requests served by a recycled vector.
     pub reuses: u64,
-    /// Bytes of every vector the arena made, held or free.
+    /// Bytes of every vector the arena holds now, in use or free (less what
+    /// `release_free` returned to the allocator).
     pub allocated_bytes: u64,
 }
 
@@ -22,6 +23,8 @@ pub(super) struct Arena {
     allocations: AtomicU64,
     reuses: AtomicU64,
     bytes: AtomicU64,
+    /// Bytes of the vectors handed out and not yet given back (held by tensors and scratch).
+    held: AtomicU64,
     poison: AtomicBool,
 }
 
@@ -49,6 +52,7 @@ impl Arena {
                 vec![0.0; len]
             }
         };
+        self.held.fetch_add(4 * len as u64, Ordering::Relaxed);
         if self.poison.load(Ordering::Relaxed) {
             v.fill(f32::NAN);
         }
@@ -59,12 +63,37 @@ impl Arena {
         if v.is_empty() {
             return;
         }
+        self.held.fetch_sub(4 * v.len() as u64, Ordering::Relaxed);
         self.free
             .lock()
             .unwrap_or_else(|e| e.into_inner())
             .entry(v.len())
             .or_default()
             .push(v);
+    }
+
+    /// Bytes held by live tensors and scratch (not the free vectors kept for reuse).
+    pub(super) fn held_bytes(&self) -> u64 {
+        self.held.load(Ordering::Relaxed)
+    }
+
+    /// Bytes of the free vectors kept for reuse.
+    pub(super) fn free_bytes(&self) -> u64 {
+        let free = self.free.lock().unwrap_or_else(|e| e.into_inner());
+        free.iter()
+            .map(|(len, vs)| 4 * (len * vs.len()) as u64)
+            .sum()
+    }
+
+    /// Returns every free vector to the allocator (they count against the memory limit).
+    pub(super) fn release_free(&self) {
+        let mut free = self.free.lock().unwrap_or_else(|e| e.into_inner());
+        let released: u64 = free
+            .iter()
+            .map(|(len, vs)| 4 * (len * vs.len()) as u64)
+            .sum();
+        free.clear();
+        self.bytes.fetch_sub(released, Ordering::Relaxed);
     }
 
     pub(super) fn set_poison(&self, on: bool) {

@@ -69,16 +69,16 @@ impl Backend for Cpu {
         residual: Option<&CpuTensor>,
         p: Pointwise,
     ) -> Result<CpuTensor> {
-        ops::conv::pointwise_shape(
+        let out = ops::conv::pointwise_shape(
             x.shape(),
             w.shape(),
             bias.map(|b| b.shape()),
             residual.map(|r| r.shape()),
             p,
         )?;
-        Ok(self.run_op("pointwise_conv", || {
+        self.run_op("pointwise_conv", numel(&out) + conv_scratch(x, w), || {
             conv::pointwise(self, x, w, bias, residual, p)
-        }))
+        })
     }
 
     fn temporal_conv(
@@ -96,9 +96,9 @@ impl Backend for Cpu {
             residual.map(|r| r.shape()),
             p,
         )?;
-        Ok(self.run_op("temporal_conv", || {
+        self.run_op("temporal_conv", numel(&out) + conv_scratch(x, w), || {
             conv::temporal(self, x, w, bias, residual, p, out[2])
-        }))
+        })
     }
 
     fn channel_affine(
@@ -108,10 +108,10 @@ impl Backend for Cpu {
         shift: &CpuTensor,
         act: Activation,
     ) -> Result<CpuTensor> {
-        normalization::affine_shape(x.shape(), scale.shape(), shift.shape())?;
-        Ok(self.run_op("channel_affine", || {
+        let out = normalization::affine_shape(x.shape(), scale.shape(), shift.shape())?;
+        self.run_op("channel_affine", numel(&out), || {
             elementwise::channel_affine(self, x, scale, shift, act)
-        }))
+        })
     }
 
     fn sinusoidal_encoding(
@@ -121,32 +121,34 @@ impl Backend for Cpu {
         p: Sinusoidal,
     ) -> Result<CpuTensor> {
         // The frequencies are taken in f64 from their definition, not from the f32 table.
-        ops::encoding::sinusoidal_shape(x.shape(), p)?;
-        Ok(self.run_op("sinusoidal_encoding", || {
+        let out = ops::encoding::sinusoidal_shape(x.shape(), p)?;
+        self.run_op("sinusoidal_encoding", numel(&out), || {
             elementwise::sinusoidal(self, x, p)
-        }))
+        })
     }
 
     fn unary(&self, x: &CpuTensor, op: Unary) -> Result<CpuTensor> {
-        Ok(self.run_op("unary", || elementwise::unary(self, x, op)))
+        self.run_op("unary", x.numel(), || elementwise::unary(self, x, op))
     }
 
     fn add(&self, a: &CpuTensor, b: &CpuTensor, act: Activation) -> Result<CpuTensor> {
-        ops::elementwise::add_shape(a.shape(), b.shape())?;
-        Ok(self.run_op("add", || elementwise::add(self, a, b, act)))
+        let out = ops::elementwise::add_shape(a.shape(), b.shape())?;
+        self.run_op("add", numel(&out), || elementwise::add(self, a, b, act))
     }
 
     fn concat_channels(&self, xs: &[&CpuTensor]) -> Result<CpuTensor> {
         let shapes: Vec<&[usize]> = xs.iter().map(|x| x.shape()).collect();
-        layout::concat_shape(&shapes)?;
-        Ok(self.run_op("concat_channels", || elementwise::concat_channels(self, xs)))
+        let out = layout::concat_shape(&shapes)?;
+        self.run_op("concat_channels", numel(&out), || {
+            elementwise::concat_channels(self, xs)
+        })
     }
 
     fn narrow_channels(&self, x: &CpuTensor, start: usize, len: usize) -> Result<CpuTensor> {
-        layout::narrow_shape(x.shape(), start, len)?;
-        Ok(self.run_op("narrow_channels", || {
+        let out = layout::narrow_shape(x.shape(), start, len)?;
+        self.run_op("narrow_channels", numel(&out), || {
             elementwise::narrow_channels(self, x, start, len)
-        }))
+        })
     }
 
     fn pgcn_attention(
@@ -155,20 +157,24 @@ impl Backend for Cpu {
         coef: &CpuTensor,
         adj: &CpuTensor,
     ) -> Result<CpuTensor> {
-        graph_conv::pgcn_attention_shape(proj.shape(), coef.shape(), adj.shape())?;
-        Ok(self.run_op("pgcn_attention", || {
+        let out = graph_conv::pgcn_attention_shape(proj.shape(), coef.shape(), adj.shape())?;
+        self.run_op("pgcn_attention", numel(&out), || {
             graph::pgcn_attention(self, proj, coef, adj)
-        }))
+        })
     }
 
     fn graph_aggregate(&self, x: &CpuTensor, adj: &CpuTensor) -> Result<CpuTensor> {
-        graph_conv::graph_aggregate_shape(x.shape(), adj.shape())?;
-        Ok(self.run_op("graph_aggregate", || graph::graph_aggregate(self, x, adj)))
+        let out = graph_conv::graph_aggregate_shape(x.shape(), adj.shape())?;
+        self.run_op("graph_aggregate", numel(&out), || {
+            graph::graph_aggregate(self, x, adj)
+        })
     }
 
     fn ctr_relation(&self, proj: &CpuTensor, subsets: usize) -> Result<CpuTensor> {
-        graph_conv::ctr_relation_shape(proj.shape(), subsets)?;
-        Ok(self.run_op("ctr_relation", || graph::ctr_relation(self, proj)))
+        let out = graph_conv::ctr_relation_shape(proj.shape(), subsets)?;
+        self.run_op("ctr_relation", numel(&out), || {
+            graph::ctr_relation(self, proj)
+        })
     }
 
     fn ctr_aggregate(
@@ -180,16 +186,16 @@ impl Backend for Cpu {
         residual: Option<&CpuTensor>,
         act: Activation,
     ) -> Result<CpuTensor> {
-        graph_conv::ctr_aggregate_shape(
+        let out = graph_conv::ctr_aggregate_shape(
             x3.shape(),
             adj.shape(),
             pa.shape(),
             shift.shape(),
             residual.map(|r| r.shape()),
         )?;
-        Ok(self.run_op("ctr_aggregate", || {
+        self.run_op("ctr_aggregate", numel(&out), || {
             graph::ctr_aggregate(self, x3, adj, pa, shift, residual, act)
-        }))
+        })
     }
 
     fn max_pool_temporal(
@@ -200,21 +206,23 @@ impl Backend for Cpu {
     ) -> Result<CpuTensor> {
         let out =
             ops::pool::max_pool_shape(x.shape(), affine.map(|(a, b)| (a.shape(), b.shape())), p)?;
-        Ok(self.run_op("max_pool_temporal", || {
+        self.run_op("max_pool_temporal", numel(&out), || {
             pool::max_pool_temporal(self, x, affine, p, out[2])
-        }))
+        })
     }
 
     fn adaptive_avg_pool(&self, x: &CpuTensor, out_t: usize, out_v: usize) -> Result<CpuTensor> {
-        ops::pool::adaptive_pool_shape(x.shape(), out_t, out_v)?;
-        Ok(self.run_op("adaptive_avg_pool", || {
+        let out = ops::pool::adaptive_pool_shape(x.shape(), out_t, out_v)?;
+        self.run_op("adaptive_avg_pool", numel(&out), || {
             pool::adaptive_avg_pool(self, x, out_t, out_v)
-        }))
+        })
     }
 
     fn resize(&self, x: &CpuTensor, out_t: usize, out_v: usize, mode: Resize) -> Result<CpuTensor> {
-        ops::resize::resize_shape(x.shape(), out_t, out_v)?;
-        Ok(self.run_op("resize", || pool::resize(self, x, out_t, out_v, mode)))
+        let out = ops::resize::resize_shape(x.shape(), out_t, out_v)?;
+        self.run_op("resize", numel(&out), || {
+            pool::resize(self, x, out_t, out_v, mode)
+        })
     }
 
     fn node_conv(
@@ -225,7 +233,9 @@ impl Backend for Cpu {
         p: NodeConv,
     ) -> Result<CpuTensor> {
         let out = ops::conv::node_conv_shape(x.shape(), w.shape(), bias.map(|b| b.shape()), p)?;
-        Ok(self.run_op("node_conv", || conv::node_conv(self, x, w, bias, p, out[2])))
+        self.run_op("node_conv", numel(&out) + conv_scratch(x, w), || {
+            conv::node_conv(self, x, w, bias, p, out[2])
+        })
     }
 
     fn conv3d(
@@ -236,12 +246,16 @@ impl Backend for Cpu {
         p: Conv3d,
     ) -> Result<CpuTensor> {
         let out = volume::conv3d_shape(x.shape(), w.shape(), bias.map(|b| b.shape()), p)?;
-        Ok(self.run_op("conv3d", || conv::conv3d(self, x, w, bias, p, out)))
+        self.run_op("conv3d", numel(&out) + conv_scratch(x, w), || {
+            conv::conv3d(self, x, w, bias, p, out)
+        })
     }
 
     fn max_pool3d(&self, x: &CpuTensor, win: Window3d) -> Result<CpuTensor> {
         let out = volume::max_pool3d_shape(x.shape(), win)?;
-        Ok(self.run_op("max_pool3d", || pool::max_pool3d(self, x, win, out)))
+        self.run_op("max_pool3d", numel(&out), || {
+            pool::max_pool3d(self, x, win, out)
+        })
     }
 
     fn buffer_stats(&self) -> Option<BufferStats> {
@@ -264,6 +278,17 @@ impl Backend for Cpu {
 
     fn layer_norm(&self, x: &CpuTensor, eps: f64) -> Result<CpuTensor> {
         volume::layer_norm_shape(x.shape(), eps)?;
-        Ok(self.run_op("layer_norm", || pool::layer_norm(self, x, eps)))
+        let out = x.shape();
+        self.run_op("layer_norm", numel(out), || pool::layer_norm(self, x, eps))
     }
+}
+
+fn numel(shape: &[usize]) -> usize {
+    shape.iter().product()
+}
+
+/// Elements of scratch a conv may take beside its output: a padded or phase-split copy of the
+/// input, the packed weights, and one block of im2col columns.
+fn conv_scratch(x: &CpuTensor, w: &CpuTensor) -> usize {
+    2 * x.numel() + w.numel() + conv::CONV3D_COLUMN_BLOCK
 }

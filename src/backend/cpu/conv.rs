@@ -297,7 +297,7 @@ pub(super) fn node_conv(
 /// im2col columns of conv3d are built for blocks of output positions of about this many
 /// elements (32 MiB): wide enough that each thread's share of a block keeps the GEMM's packed
 /// panels busy, small enough for the last-level cache.
-const CONV3D_COLUMN_BLOCK: usize = 1 << 23;
+pub(super) const CONV3D_COLUMN_BLOCK: usize = 1 << 23;
 
 /// x: (N, Cin, D, H, W); w: (Cout, Cin, KD, KH, KW) -> (N, Cout, OD, OH, OW).
 pub(super) fn conv3d(

@@ -60,6 +60,8 @@ struct Inner {
     threads: Option<rayon::ThreadPool>,
     /// Per-op (calls, wall time) while profiling.
     profile: Mutex<Option<BTreeMap<&'static str, KernelTime>>>,
+    /// Bytes of host memory the executor may hold (0: no limit).
+    memory_limit: std::sync::atomic::AtomicU64,
 }
 
 /// Which of the executor's hand-written SIMD kernels it runs (the GEMMs' own micro-kernels
@@ -116,6 +118,7 @@ impl Cpu {
                 arena: Arc::default(),
                 threads: None,
                 profile: Mutex::default(),
+                memory_limit: available_memory().unwrap_or(0).into(),
             }),
             kernels: CpuKernels::from_env(),
         }
@@ -136,6 +139,7 @@ impl Cpu {
                 arena: Arc::default(),
                 threads: Some(pool),
                 profile: Mutex::default(),
+                memory_limit: available_memory().unwrap_or(0).into(),
             }),
             kernels: CpuKernels::from_env(),
         })
@@ -175,8 +179,65 @@ impl Cpu {
         self.inner.arena.set_poison(on);
     }
 
-    /// Runs op `op` on this executor's threads, timing it when profiling.
-    fn run_op<R: Send>(&self, op: &'static str, f: impl FnOnce() -> R + Send) -> R {
+    /// Refuse ops that would take the host's memory beyond this many bytes (outputs and
+    /// scratch on top of what live tensors hold); `None` lifts the limit. The default is the
+    /// memory the host had available when the executor was made (`MemAvailable` on Linux;
+    /// none elsewhere).
+    pub fn set_memory_limit(&self, bytes: Option<u64>) {
+        self.inner
+            .memory_limit
+            .store(bytes.unwrap_or(0), std::sync::atomic::Ordering::Relaxed);
+    }
+
+    /// The limit [`Self::set_memory_limit`] set, if any.
+    pub fn memory_limit(&self) -> Option<u64> {
+        match self
+            .inner
+            .memory_limit
+            .load(std::sync::atomic::Ordering::Relaxed)
+        {
+            0 => None,
+            b => Some(b),
+        }
+    }
+
+    /// Bytes live tensors and scratch of this executor hold now.
+    pub fn held_bytes(&self) -> u64 {
+        self.inner.arena.held_bytes()
+    }
+
+    /// Refuses an op needing `elems` more f32 elements when they would take the executor past
+    /// its memory limit, after returning its free vectors to the allocator if that helps.
+    fn reserve(&self, op: &'static str, elems: usize) -> Result<()> {
+        let Some(limit) = self.memory_limit() else {
+            return Ok(());
+        };
+        let arena = &self.inner.arena;
+        let needed = 4 * elems as u64;
+        let held = arena.held_bytes();
+        if held.saturating_add(needed) > limit {
+            return Err(Error::Limit {
+                op,
+                what: "host memory (bytes) for its output and scratch beyond the live tensors",
+                needed,
+                limit: limit.saturating_sub(held),
+            });
+        }
+        if held + arena.free_bytes() + needed > limit {
+            arena.release_free();
+        }
+        Ok(())
+    }
+
+    /// Runs op `op` on this executor's threads (once `reserve` allows `elems` elements of
+    /// output and scratch), timing it when profiling.
+    fn run_op<R: Send>(
+        &self,
+        op: &'static str,
+        elems: usize,
+        f: impl FnOnce() -> R + Send,
+    ) -> Result<R> {
+        self.reserve(op, elems)?;
         let profiling = self.profiling();
         let t0 = std::time::Instant::now();
         let r = match &self.inner.threads {
@@ -191,7 +252,7 @@ impl Cpu {
                 e.seconds += t0.elapsed().as_secs_f64();
             }
         }
-        r
+        Ok(r)
     }
 
     fn profiling(&self) -> bool {
@@ -222,6 +283,14 @@ impl Cpu {
             arena: &self.inner.arena,
         }
     }
+}
+
+/// The host's available memory in bytes (`MemAvailable` of /proc/meminfo), where known.
+fn available_memory() -> Option<u64> {
+    let info = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = info.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    kib.checked_mul(1024)
 }
 
 /// Whether this CPU has AVX-512F (checked once; false off x86-64).
@@ -294,6 +363,7 @@ fn upload(cpu: &Cpu, host: &HostTensor) -> Result<CpuTensor> {
             format!("{:?}", host.shape()),
         ));
     }
+    cpu.reserve("upload", host.numel())?;
     let mut data = cpu.buffer(host.numel());
     data.copy_from_slice(host.data());
     Ok(cpu.tensor(host.shape(), data))

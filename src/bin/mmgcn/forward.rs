@@ -319,7 +319,7 @@ fn forward_on<B: Backend>(
             "memory: weights {:.1} MiB, forward plan {:.1} MiB (buffers made by the first \
              forward: {}{later})",
             mib(loaded.allocated_bytes),
-            mib(first.allocated_bytes - loaded.allocated_bytes),
+            mib(first.allocated_bytes.saturating_sub(loaded.allocated_bytes)),
             first.allocations - loaded.allocations,
         );
     }

@@ -377,7 +377,7 @@ pub fn run(args: &SegmentArgs) -> mmgcn::Result<ExitCode> {
                 "memory: weights {:.1} MiB, forward plan {:.1} MiB (the buffers every forward \
                  shares; with windows, one batch of windows' worth)",
                 crate::forward::mib(l.allocated_bytes),
-                crate::forward::mib(now.allocated_bytes - l.allocated_bytes)
+                crate::forward::mib(now.allocated_bytes.saturating_sub(l.allocated_bytes))
             );
         }
         (results, b.describe())
