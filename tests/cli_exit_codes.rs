@@ -85,6 +85,16 @@ fn every_subcommand_exits_0_1_or_2_as_documented() {
             2,
         ),
         (
+            "check: a kernel outside tolerance (every tolerance scaled to 0)",
+            with(&["check", "--tolerance-scale", "0"], &cpu),
+            1,
+        ),
+        (
+            "check: a negative tolerance scale",
+            with(&["check", "--tolerance-scale=-1"], &cpu),
+            2,
+        ),
+        (
             "forward",
             with(
                 &[

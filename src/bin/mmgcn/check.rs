@@ -298,8 +298,25 @@ fn cases() -> Vec<Case> {
     ]
 }
 
-pub fn run(args: &DeviceArgs) -> mmgcn::Result<ExitCode> {
-    let (opened, said) = args.open()?;
+#[derive(clap::Args)]
+pub struct CheckArgs {
+    #[command(flatten)]
+    device: DeviceArgs,
+    /// Scale every kernel's tolerance by this (below 1 is stricter; 0 accepts only exact
+    /// results, which f32 kernels against the f64 reference do not give).
+    #[arg(long, value_name = "F", default_value_t = 1.0, value_parser = non_negative)]
+    tolerance_scale: f64,
+}
+
+fn non_negative(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v >= 0.0 && v.is_finite() => Ok(v),
+        _ => Err(format!("expected a finite number >= 0, found {s:?}")),
+    }
+}
+
+pub fn run(args: &CheckArgs) -> mmgcn::Result<ExitCode> {
+    let (opened, said) = args.device.open()?;
     let runner: &dyn Runner = with_backend!(&opened, b => b);
     match &opened {
         Opened::Reference(_) => println!("device: {said} (results are the reference itself)"),
@@ -318,7 +335,8 @@ pub fn run(args: &DeviceArgs) -> mmgcn::Result<ExitCode> {
         }
         let warm = started.elapsed().as_secs_f64() / reps as f64;
         let e = ErrorStats::between(got.data(), want.data());
-        let ok = e.max_abs <= case.tol * e.ref_max_abs.max(1.0) && e.rel <= case.tol;
+        let tol = case.tol * args.tolerance_scale;
+        let ok = e.max_abs <= tol * e.ref_max_abs.max(1.0) && e.rel <= tol && e.non_finite == 0;
         failed += usize::from(!ok);
         let rate = if case.flops > 0.0 {
             format!(

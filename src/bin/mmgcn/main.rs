@@ -33,7 +33,7 @@ enum Command {
     Info(InfoArgs),
     /// Run every kernel on the chosen device against the CPU reference on seeded inputs at
     /// the models' sizes; print errors and throughput. Exits 1 if any kernel is off.
-    Check(DeviceArgs),
+    Check(check::CheckArgs),
     /// Run a checkpoint on a safetensors input (`motion` (N, 3, T, 26, 1)) and write `logits`
     /// (N, classes, T); prints the device, the time taken and the device memory held. With
     /// --debug, compare every layer with the CPU reference instead.
