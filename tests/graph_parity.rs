@@ -65,7 +65,18 @@ fn pgcn_attention_matches_reference<B: Backend>(g: &B) {
 
 fn graph_aggregate_matches_reference<B: Backend>(g: &B) {
     let mut r = rng(32);
-    for &(n, c, t, v, s) in &[(2, 3, 26, 26, 3), (3, 17, 13, 26, 3), (1, 5, 3, 7, 2)] {
+    // V on both sides of the CPU's 16-lane registers and its 32-node limit; C*T rows past its
+    // 256-row tasks and not a multiple of its 4-row blocks.
+    let cases = [
+        (2, 3, 26, 26, 3),
+        (3, 17, 13, 26, 3),
+        (1, 5, 3, 7, 2),
+        (1, 9, 31, 16, 2),
+        (2, 4, 5, 17, 1),
+        (1, 3, 7, 32, 3),
+        (1, 2, 5, 33, 2),
+    ];
+    for &(n, c, t, v, s) in &cases {
         let x = random(&mut r, &[n, c, t, v], 1.0);
         let adj = random(&mut r, &[n, s, v, v], 1.0);
         compare!(

@@ -2,7 +2,7 @@
 //! aggregation (x (C*T x V) times each subset's V x V adjacency, a GEMM), CTR-GC's relations
 //! (tanh of pairwise differences) and its per-channel aggregation (small V x V products,
 //! written as loops over contiguous node rows so they vectorise, or with AVX-512 registers
-//! holding four frames' nodes where the CPU has it).
+//! holding four frames' nodes where the CPU has it; PGCN's aggregation too).
 
 use rayon::prelude::*;
 
@@ -65,6 +65,10 @@ pub(super) fn graph_aggregate(cpu: &Cpu, x: &CpuTensor, adj: &CpuTensor) -> CpuT
     let subsets = adj.shape()[1];
     let rows = c * t;
     let mut y = cpu.buffer(n * subsets * rows * v);
+    if cpu.avx512() && v <= LANES {
+        graph_aggregate_avx512(&mut y, x.data(), adj.data(), (rows, v, subsets));
+        return cpu.tensor(&[n, subsets * c, t, v], y);
+    }
     for b in 0..n {
         for i in 0..subsets {
             let lhs = View::row_major(x.data(), b * rows * v, v);
@@ -74,6 +78,46 @@ pub(super) fn graph_aggregate(cpu: &Cpu, x: &CpuTensor, adj: &CpuTensor) -> CpuT
         }
     }
     cpu.tensor(&[n, subsets * c, t, v], y)
+}
+
+/// `graph_aggregate` with AVX-512 registers holding four rows' nodes (V <= 32): each window
+/// and subset's adjacency is padded to 32 columns once, then every (channel, frame) row of x
+/// times it, rows split over the threads.
+fn graph_aggregate_avx512(
+    y: &mut [f32],
+    x: &[f32],
+    adj: &[f32],
+    (rows, v, subsets): (usize, usize, usize),
+) {
+    /// Rows per task: enough to amortise the task, few enough to balance.
+    const ROWS_PER_TASK: usize = 256;
+    let plane = rows * v;
+    y.par_chunks_mut(plane).enumerate().for_each(|(bi, out)| {
+        let b = bi / subsets;
+        let mut at = [0f32; LANES * LANES];
+        let a = &adj[bi * v * v..][..v * v];
+        for (dst, src) in at.chunks_mut(LANES).zip(a.chunks(v)) {
+            dst[..v].copy_from_slice(src);
+        }
+        let xb = &x[b * plane..][..plane];
+        out.par_chunks_mut(ROWS_PER_TASK * v)
+            .zip(xb.par_chunks(ROWS_PER_TASK * v))
+            .for_each(|(o, xs)| {
+                o.fill(0.0);
+                let strided = Strided {
+                    data: xs,
+                    first: 0,
+                    subset: 0,
+                    subsets: 1,
+                };
+                // SAFETY: AVX-512F is present (the caller checked `Cpu::avx512`); o and xs
+                // hold the same rows of V, and `at` V rows of 32.
+                #[cfg(target_arch = "x86_64")]
+                unsafe {
+                    aggregate_avx512(o, &strided, &at, v)
+                };
+            });
+    });
 }
 
 /// proj (N, 2*S*R, 1, V) -> (N, S*R, 1, V*V): `tanh(x1[ch, u] - x2[ch, v])`.
