@@ -16,7 +16,10 @@
 //! 5^3 convs 0.69x and 0.50x. Routed through the same tile, 1x1 convs were slower
 //! than `gemm` (TFGCN 0.28 s against 0.22 s: the tile's transposed write-back costs as much as
 //! a 1x1 tile's few FMAs) and PGCN's 9x1 convs (frames flattened into one row, taps as shifts
-//! of V) 1-13% slower at every weight-block size tried, so 1x1 and K x 1 convs stay GEMMs.
+//! of V) 1-13% slower at every weight-block size tried; a second K x 1 kernel with vectors
+//! along positions (6 channels x 64 positions, input read in place, no transposed write-back)
+//! came out level with `gemm` (0.98-1.09x the time on PGCN's 9x1 shapes), so 1x1 and K x 1
+//! convs stay GEMMs.
 
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
