@@ -22,6 +22,8 @@ use mmgcn::ops::Activation;
 use mmgcn::ops::conv::Temporal;
 use mmgcn::ops::volume::Conv3d;
 use mmgcn_reference::ErrorStats;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 
 /// One timed op: its inputs and how to run it on any executor.
 struct Case {
@@ -55,75 +57,79 @@ fn conv3d(k: [usize; 3], stride: [usize; 3]) -> Op {
     })
 }
 
+fn case(name: &'static str, x: &[usize], w: &[usize], op: Op) -> Case {
+    Case {
+        name,
+        x: x.to_vec(),
+        w: w.to_vec(),
+        op,
+    }
+}
+
 fn cases() -> Vec<Case> {
     let v = 26;
     vec![
-        Case {
-            name: "pgcn_9x1_64ch_T120",
-            x: vec![1, 64, 120, v],
-            w: vec![64, 64, 9],
-            op: temporal(9, 1, 1),
-        },
-        Case {
-            name: "pgcn_9x1_128ch_T60",
-            x: vec![1, 128, 60, v],
-            w: vec![128, 128, 9],
-            op: temporal(9, 1, 1),
-        },
-        Case {
-            name: "pgcn_9x1_256ch_T30",
-            x: vec![1, 256, 30, v],
-            w: vec![256, 256, 9],
-            op: temporal(9, 1, 1),
-        },
-        Case {
-            name: "pgcn_9x1_64to128_stride2_T120",
-            x: vec![1, 128, 120, v],
-            w: vec![128, 128, 9],
-            op: temporal(9, 1, 2),
-        },
-        Case {
-            name: "tfgcn_5x1_dil3_16ch_T120",
-            x: vec![1, 16, 120, v],
-            w: vec![16, 16, 5],
-            op: temporal(5, 3, 1),
-        },
-        Case {
-            name: "mmgcn_inception_3x3x3_128to192",
-            x: vec![1, 128, 4, 14, 18],
-            w: vec![192, 128, 3, 3, 3],
-            op: conv3d([3, 3, 3], [1, 1, 1]),
-        },
-        Case {
-            name: "mmgcn_inception_5x5x5_32to96",
-            x: vec![1, 32, 4, 14, 18],
-            w: vec![96, 32, 5, 5, 5],
-            op: conv3d([5, 5, 5], [1, 1, 1]),
-        },
-        Case {
-            name: "mmgcn_conv1_480x640",
-            x: vec![1, 3, 4, 480, 640],
-            w: vec![64, 3, 3, 7, 7],
-            op: conv3d([3, 7, 7], [1, 3, 3]),
-        },
-        Case {
-            name: "mmgcn_conv3_80x107",
-            x: vec![1, 192, 4, 80, 107],
-            w: vec![192, 192, 3, 7, 7],
-            op: conv3d([3, 7, 7], [1, 3, 3]),
-        },
+        case(
+            "pgcn_9x1_64ch_T120",
+            &[1, 64, 120, v],
+            &[64, 64, 9],
+            temporal(9, 1, 1),
+        ),
+        case(
+            "pgcn_9x1_128ch_T60",
+            &[1, 128, 60, v],
+            &[128, 128, 9],
+            temporal(9, 1, 1),
+        ),
+        case(
+            "pgcn_9x1_256ch_T30",
+            &[1, 256, 30, v],
+            &[256, 256, 9],
+            temporal(9, 1, 1),
+        ),
+        case(
+            "pgcn_9x1_128ch_stride2_T120",
+            &[1, 128, 120, v],
+            &[128, 128, 9],
+            temporal(9, 1, 2),
+        ),
+        case(
+            "tfgcn_5x1_dil3_16ch_T120",
+            &[1, 16, 120, v],
+            &[16, 16, 5],
+            temporal(5, 3, 1),
+        ),
+        case(
+            "mmgcn_inception_3x3x3_128to192",
+            &[1, 128, 4, 14, 18],
+            &[192, 128, 3, 3, 3],
+            conv3d([3, 3, 3], [1, 1, 1]),
+        ),
+        case(
+            "mmgcn_inception_5x5x5_32to96",
+            &[1, 32, 4, 14, 18],
+            &[96, 32, 5, 5, 5],
+            conv3d([5, 5, 5], [1, 1, 1]),
+        ),
+        case(
+            "mmgcn_conv1_480x640",
+            &[1, 3, 4, 480, 640],
+            &[64, 3, 3, 7, 7],
+            conv3d([3, 7, 7], [1, 3, 3]),
+        ),
+        case(
+            "mmgcn_conv3_80x107",
+            &[1, 192, 4, 80, 107],
+            &[192, 192, 3, 7, 7],
+            conv3d([3, 7, 7], [1, 3, 3]),
+        ),
     ]
 }
 
 /// Seeded values in [-0.5, 0.5) times `scale`.
-fn filled(shape: &[usize], salt: u64, scale: f32) -> HostTensor {
-    let mut state = salt.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-    HostTensor::from_fn(shape.to_vec(), |_| {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        ((state >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * scale
-    })
+fn filled(shape: &[usize], seed: u64, scale: f32) -> HostTensor {
+    let mut r = ChaCha8Rng::seed_from_u64(seed);
+    HostTensor::from_fn(shape.to_vec(), |_| r.random_range(-0.5f32..0.5) * scale)
 }
 
 /// The op of `case` on `b` (inputs uploaded by the caller), its output tensor.

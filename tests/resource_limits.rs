@@ -85,10 +85,7 @@ fn cpu_ops_beyond_the_memory_limit_are_refused_and_the_next_call_runs() {
 #[test]
 fn a_cpu_forward_beyond_the_memory_limit_fails_cleanly_and_the_next_one_matches() {
     let cpu = Cpu::with_threads(2).unwrap();
-    let weights = fixtures::tiny("pgcn_tiny_T26").weights;
-    let model = Model::load(&weights, &cpu, &Graph::bimacs(), None).unwrap();
-    let x = motion(40);
-    let before = model.run(&cpu, &x, None).unwrap();
+    let (model, x, before) = pgcn_with_logits(&cpu);
     let held = cpu.held_bytes();
 
     cpu.set_memory_limit(Some(held + 64 * 1024));
@@ -119,14 +116,20 @@ fn own_context() -> Option<Arc<Context>> {
     }
 }
 
+/// The tiny PGCN on `b`, a 40-frame input and its logits before any limit is met.
+fn pgcn_with_logits<B: Backend>(b: &B) -> (Model<B>, HostTensor, HostTensor) {
+    let weights = fixtures::tiny("pgcn_tiny_T26").weights;
+    let model = Model::load(&weights, b, &Graph::bimacs(), None).unwrap();
+    let x = motion(40);
+    let logits = model.run(b, &x, None).unwrap();
+    (model, x, logits)
+}
+
 #[test]
 fn buffers_beyond_the_devices_limit_are_refused_and_the_context_recovers() {
     let Some(ctx) = own_context() else { return };
     let g = Gpu::new(Arc::clone(&ctx));
-    let weights = fixtures::tiny("pgcn_tiny_T26").weights;
-    let model = Model::load(&weights, &g, &Graph::bimacs(), None).unwrap();
-    let x = motion(40);
-    let before = model.run(&g, &x, None).unwrap();
+    let (model, x, before) = pgcn_with_logits(&g);
 
     ctx.cap_buffer_size(MIB);
     let big = HostTensor::from_fn([1, 1, 1024, 512], |_| 1.0);
@@ -152,10 +155,7 @@ fn buffers_beyond_the_devices_limit_are_refused_and_the_context_recovers() {
 fn a_lost_device_gives_errors_not_aborts_and_a_new_context_works() {
     let Some(ctx) = own_context() else { return };
     let g = Gpu::new(Arc::clone(&ctx));
-    let weights = fixtures::tiny("pgcn_tiny_T26").weights;
-    let model = Model::load(&weights, &g, &Graph::bimacs(), None).unwrap();
-    let x = motion(40);
-    let before = model.run(&g, &x, None).unwrap();
+    let (model, x, before) = pgcn_with_logits(&g);
     // What a driver reset or an unplugged GPU does to a context.
     ctx.device().destroy();
     for attempt in 0..2 {
@@ -174,7 +174,6 @@ fn a_lost_device_gives_errors_not_aborts_and_a_new_context_works() {
     }
     // A new context on the same adapter runs the same model to the same logits.
     let Some(fresh) = own_context() else { return };
-    let g2 = Gpu::new(fresh);
-    let model2 = Model::load(&weights, &g2, &Graph::bimacs(), None).unwrap();
-    assert_eq!(model2.run(&g2, &x, None).unwrap().data(), before.data());
+    let (_, _, again) = pgcn_with_logits(&Gpu::new(fresh));
+    assert_eq!(again.data(), before.data());
 }
