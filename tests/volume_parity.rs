@@ -41,6 +41,9 @@ fn conv3d_matches_reference<B: Backend>(g: &B) {
         // Stride 2 in depth, and a depth of one frame with 3-deep taps.
         (2, 3, 5, 6, 7, 9, [3, 3, 3], [2, 1, 1], [1, 1, 1]),
         (1, 3, 1, 6, 7, 9, [3, 3, 3], [1, 2, 1], [1, 1, 1]),
+        // Padding wider than the taps: the first and last depth rows see only zeros, so they
+        // are the bias (the CPU direct kernel writes such tiles without summing).
+        (2, 4, 2, 5, 6, 7, [1, 3, 3], [1, 1, 1], [1, 1, 1]),
     ];
     for &(n, cin, d, h, w, cout, k, stride, padding) in &cases {
         let x = random(&mut r, &[n, cin, d, h, w], 1.0);

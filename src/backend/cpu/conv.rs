@@ -317,7 +317,6 @@ pub(super) fn conv3d(
     let mut y = cpu.buffer(n * cout * cols);
     if cpu.avx512() {
         conv3d_direct(cpu, &mut y, x, w, bias, p, out);
-        relu(&mut y, p.act);
         return cpu.tensor(&out, y);
     }
     let acc = prefill(&mut y, cols, cout, bias, None);
@@ -403,8 +402,9 @@ pub(super) fn conv3d(
     cpu.tensor(&out, y)
 }
 
-/// y (N, Cout, OD, OH, OW) := bias + conv3d(x, w) by the AVX-512 direct kernel, window by
-/// window, each window's rows padded in W first (when padded) and the weights packed once.
+/// y (N, Cout, OD, OH, OW) := act(bias + conv3d(x, w)) by the AVX-512 direct kernel, window
+/// by window, each window's rows padded in W first (when padded) and the weights packed once.
+/// The kernel writes every element with bias and ReLU applied: no fill before, no pass after.
 fn conv3d_direct(
     cpu: &Cpu,
     y: &mut [f32],
@@ -421,39 +421,22 @@ fn conv3d_direct(
         out: [out[2], out[3], out[4]],
         p,
     };
-    let (cout, cols) = (out[1], out[2] * out[3] * out[4]);
-    let acc = prefill(y, cols, cout, bias, None);
-    direct_windows(cpu, y, x.data(), w, &shape, acc);
-}
-
-/// y (N, Cout, ...) (+)= the direct conv of each window of x (N, Cin, D, H, W) (`acc`: y holds
-/// bias / residual to add to), the weights packed once and each window's rows padded in W
-/// first when the conv pads them.
-fn direct_windows(
-    cpu: &Cpu,
-    y: &mut [f32],
-    x: &[f32],
-    w: &CpuTensor,
-    shape: &direct3d::Shape,
-    acc: bool,
-) {
-    if !acc {
-        y.par_chunks_mut(1 << 14).for_each(|c| c.fill(0.0));
-    }
     let mut packed = cpu.scratch(direct3d::packed_len(shape.weights()));
     direct3d::pack_weights(&mut packed.data, w.data(), shape.weights());
     let mut padded = cpu.scratch(shape.padded_len());
     let per_window = shape.x.iter().product::<usize>();
-    let out_window = shape.w[0] * shape.out.iter().product::<usize>();
+    let out_window = out[1..].iter().product::<usize>();
+    let bias = bias.map(|b| b.data());
     for (b, yb) in y.chunks_mut(out_window).enumerate() {
-        let xb = &x[b * per_window..][..per_window];
+        let xb = &x.data()[b * per_window..][..per_window];
         let rows: &[f32] = if shape.padded_len() > 0 {
-            direct3d::pad_rows(&mut padded.data, xb, shape);
+            direct3d::pad_rows(&mut padded.data, xb, &shape);
             &padded.data
         } else {
             xb
         };
-        direct3d::conv3d_window(yb, rows, &packed.data, shape, cpu.threads());
+        let threads = cpu.threads();
+        direct3d::conv3d_window(yb, rows, &packed.data, &shape, bias, threads);
     }
 }
 

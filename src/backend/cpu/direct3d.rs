@@ -125,10 +125,18 @@ pub(super) fn pad_rows(out: &mut [f32], x: &[f32], s: &Shape) {
         });
 }
 
-/// y (Cout, OD, OH, OW) += conv3d of one window x (Cin, D, H, W + 2 * pw) with the packed
-/// weights. y must already hold the bias (or zeros). The caller checks that the CPU has
-/// AVX-512F (`Cpu::avx512`).
-pub(super) fn conv3d_window(y: &mut [f32], x: &[f32], packed: &[f32], s: &Shape, threads: usize) {
+/// y (Cout, OD, OH, OW) := act(bias + conv3d of one window x (Cin, D, H, W + 2 * pw)) with
+/// the packed weights, `act` the conv's (ReLU or none). Every element of y is written (the
+/// first block of input channels stores, later ones add, the last applies the ReLU), so y
+/// needs no filling first. The caller checks that the CPU has AVX-512F (`Cpu::avx512`).
+pub(super) fn conv3d_window(
+    y: &mut [f32],
+    x: &[f32],
+    packed: &[f32],
+    s: &Shape,
+    bias: Option<&[f32]>,
+    threads: usize,
+) {
     let (cout, cin, taps) = (s.w[0], s.w[1], s.taps());
     let [od, oh, ow] = s.out;
     assert_eq!(y.len(), cout * od * oh * ow, "direct conv3d: output size");
@@ -141,6 +149,13 @@ pub(super) fn conv3d_window(y: &mut [f32], x: &[f32], packed: &[f32], s: &Shape,
         "direct conv3d: packed weights"
     );
     let ci_block = (WEIGHT_BLOCK_BYTES / (taps * CO * 4)).clamp(1, cin);
+    if let Some(b) = bias {
+        assert_eq!(b.len(), cout, "direct conv3d: bias");
+    }
+    let epilogue = Epilogue {
+        bias,
+        relu: s.p.act.is_relu(),
+    };
     let y_ptr = SendPtr(y.as_mut_ptr());
     let grid = Grid {
         blocks: cout.div_ceil(CO),
@@ -152,7 +167,7 @@ pub(super) fn conv3d_window(y: &mut [f32], x: &[f32], packed: &[f32], s: &Shape,
     grid.run(threads, |block, row, ox0, channels| {
         // SAFETY: tiles write disjoint (channel block, positions) parts of y, inside it
         // (asserted sizes); x and packed are read within the sizes asserted above.
-        unsafe { conv_tile(y_ptr, x, packed, s, (block, row, ox0), channels) };
+        unsafe { conv_tile(y_ptr, x, packed, s, (block, row, ox0), channels, epilogue) };
     });
 }
 
@@ -190,8 +205,17 @@ impl Grid {
     }
 }
 
-/// Runs one tile of `n` positions and adds it to y (Cout, cols) at channel block `block`,
-/// positions `p0 .. p0 + n`.
+/// What a tile's write-back does besides its sums: the tile of the first block of input
+/// channels stores `bias + sums`, later ones add their sums, the last applies the ReLU.
+#[derive(Clone, Copy)]
+struct Epilogue<'a> {
+    bias: Option<&'a [f32]>,
+    relu: bool,
+}
+
+/// Runs one tile of `n` positions and writes it to y (Cout, cols) at channel block `block`,
+/// positions `p0 .. p0 + n`: `first` / `last` say whether its input channels are the first /
+/// last block (see [`Epilogue`]).
 ///
 /// # Safety
 /// The tile's reads from `x` at `x_first` and `packed` at `w_first` stay inside them, and
@@ -203,29 +227,34 @@ unsafe fn add_tile(
     (packed, w_first): (&[f32], usize),
     (block, p0, n): (usize, usize, usize),
     (cout, cols): (usize, usize),
+    (first, last, epilogue): (bool, bool, Epilogue<'_>),
 ) {
     let mut acc = [[0f32; CO]; NR];
     let co = CO.min(cout - block * CO);
     // SAFETY: the caller's.
     unsafe {
-        run_tile(
-            n,
-            tile,
-            x.as_ptr().add(x_first),
-            packed.as_ptr().add(w_first),
-            &mut acc,
-        );
+        if tile.channels > 0 {
+            let (xs, ws) = (x.as_ptr().add(x_first), packed.as_ptr().add(w_first));
+            run_tile(n, tile, xs, ws, &mut acc);
+        }
         let y0 = y.0.add(block * CO * cols + p0);
-        for (j, lanes) in acc[..n].iter().enumerate() {
-            for (l, &v) in lanes[..co].iter().enumerate() {
-                *y0.add(l * cols + j) += v;
+        for l in 0..co {
+            let bias = epilogue.bias.map_or(0.0, |b| b[block * CO + l]);
+            for (j, lanes) in acc[..n].iter().enumerate() {
+                let out = y0.add(l * cols + j);
+                let mut v = lanes[l] + if first { bias } else { *out };
+                if last && epilogue.relu {
+                    v = v.max(0.0);
+                }
+                *out = v;
             }
         }
     }
 }
 
 /// Adds input channels `channels` to the tile of channel block `block`, output row `row`
-/// (= z * OH + oy), positions `ox0 .. ox0 + 12` (fewer at the row's end).
+/// (= z * OH + oy), positions `ox0 .. ox0 + 12` (fewer at the row's end); a tile with no
+/// tap inside the input still writes its bias.
 unsafe fn conv_tile(
     y: SendPtr,
     x: &[f32],
@@ -233,6 +262,7 @@ unsafe fn conv_tile(
     s: &Shape,
     (block, row, ox0): (usize, usize, usize),
     channels: std::ops::Range<usize>,
+    epilogue: Epilogue<'_>,
 ) {
     let [cin, d, h, _] = s.x;
     let [_, _, kd, kh, kw] = s.w;
@@ -240,17 +270,21 @@ unsafe fn conv_tile(
     let (z, oy) = (row / oh, row % oh);
     let (a_lo, a_hi) = Shape::valid_taps(z, kd, s.p.stride[0], s.p.padding[0], d);
     let (p_lo, p_hi) = Shape::valid_taps(oy, kh, s.p.stride[1], s.p.padding[1], h);
-    if a_lo == a_hi || p_lo == p_hi {
-        return;
-    }
+    let inside = a_lo < a_hi && p_lo < p_hi;
+    let (first, last) = (channels.start == 0, channels.end == cin);
     let wp = s.padded_width();
-    let (zs, ys) = (
-        z * s.p.stride[0] + a_lo - s.p.padding[0],
-        oy * s.p.stride[1] + p_lo - s.p.padding[1],
-    );
+    // Without a tap inside, nothing is read (the tile sums no channel) and the offsets are 0.
+    let (zs, ys) = if inside {
+        (
+            z * s.p.stride[0] + a_lo - s.p.padding[0],
+            oy * s.p.stride[1] + p_lo - s.p.padding[1],
+        )
+    } else {
+        (0, 0)
+    };
     let taps = kd * kh * kw;
     let tile = Tile {
-        channels: channels.len(),
+        channels: if inside { channels.len() } else { 0 },
         x_channel: d * h * wp,
         x_depth: h * wp,
         x_row: wp,
@@ -262,8 +296,14 @@ unsafe fn conv_tile(
         row_taps: p_hi - p_lo,
         kw,
     };
-    let x_row = ((channels.start * d + zs) * h + ys) * wp + ox0 * s.p.stride[2];
-    let w_first = ((block * cin + channels.start) * taps + (a_lo * kh + p_lo) * kw) * CO;
+    let (x_row, w_first) = if inside {
+        (
+            ((channels.start * d + zs) * h + ys) * wp + ox0 * s.p.stride[2],
+            ((block * cin + channels.start) * taps + (a_lo * kh + p_lo) * kw) * CO,
+        )
+    } else {
+        (0, 0)
+    };
     let n = NR.min(ow - ox0);
     // SAFETY: the tile reads x from row (zs, ys) of channel `channels.start` on, over
     // `channels` x the valid taps x positions (ox0 + j) * sw + q < W + 2 * pw, all inside the
@@ -277,6 +317,7 @@ unsafe fn conv_tile(
             (packed, w_first),
             (block, row * ow + ox0, n),
             (s.w[0], od * oh * ow),
+            (first, last, epilogue),
         )
     }
 }
