@@ -77,23 +77,20 @@ impl Arena {
         self.held.load(Ordering::Relaxed)
     }
 
+    fn free_list(&self) -> std::sync::MutexGuard<'_, HashMap<usize, Vec<Vec<f32>>>> {
+        self.free.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
     /// Bytes of the free vectors kept for reuse.
     pub(super) fn free_bytes(&self) -> u64 {
-        let free = self.free.lock().unwrap_or_else(|e| e.into_inner());
-        free.iter()
-            .map(|(len, vs)| 4 * (len * vs.len()) as u64)
-            .sum()
+        bytes_of(&self.free_list())
     }
 
     /// Returns every free vector to the allocator (they count against the memory limit).
     pub(super) fn release_free(&self) {
-        let mut free = self.free.lock().unwrap_or_else(|e| e.into_inner());
-        let released: u64 = free
-            .iter()
-            .map(|(len, vs)| 4 * (len * vs.len()) as u64)
-            .sum();
+        let mut free = self.free_list();
+        self.bytes.fetch_sub(bytes_of(&free), Ordering::Relaxed);
         free.clear();
-        self.bytes.fetch_sub(released, Ordering::Relaxed);
     }
 
     pub(super) fn set_poison(&self, on: bool) {
@@ -107,6 +104,13 @@ impl Arena {
             allocated_bytes: self.bytes.load(Ordering::Relaxed),
         }
     }
+}
+
+/// Bytes of the vectors in a free list.
+fn bytes_of(free: &HashMap<usize, Vec<Vec<f32>>>) -> u64 {
+    free.iter()
+        .map(|(len, vs)| 4 * (len * vs.len()) as u64)
+        .sum()
 }
 
 /// A tensor's storage: goes back to its arena when the last tensor holding it is dropped.

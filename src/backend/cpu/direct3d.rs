@@ -11,9 +11,10 @@
 //! reuses them. The threads take (channel block, run of tiles) units of one window at a time.
 //!
 //! Measured against the im2col + `gemm` path it replaces (`cargo bench --bench cpu_kernels`,
-//! MMGCN's encoder at 480x640, 2 cores, median of 11 interleaved rounds): conv3 (192 -> 192,
-//! 3x7x7, stride (1, 3, 3)) in 0.80x the time, conv1 0.69x, the Inception blocks' 3^3 and
-//! 5^3 convs 0.69x and 0.50x. Routed through the same tile, 1x1 convs were slower
+//! MMGCN's encoder at 480x640, 2 cores, median of 15 interleaved rounds): conv3 (192 -> 192,
+//! 3x7x7, stride (1, 3, 3)) in 0.70x the time, conv1 0.62x, the Inception blocks' 3^3 and
+//! 5^3 convs 0.82x and 0.50x (an earlier run of the same kernel, before the tiles wrote bias
+//! and ReLU themselves: 0.68x, 0.79x, 0.76x, 0.53x). Routed through the same tile, 1x1 convs were slower
 //! than `gemm` (TFGCN 0.28 s against 0.22 s: the tile's transposed write-back costs as much as
 //! a 1x1 tile's few FMAs) and PGCN's 9x1 convs (frames flattened into one row, taps as shifts
 //! of V) 1-13% slower at every weight-block size tried; a second K x 1 kernel with vectors
@@ -261,7 +262,7 @@ unsafe fn conv_tile(
     packed: &[f32],
     s: &Shape,
     (block, row, ox0): (usize, usize, usize),
-    channels: std::ops::Range<usize>,
+    channels: Range<usize>,
     epilogue: Epilogue<'_>,
 ) {
     let [cin, d, h, _] = s.x;
