@@ -79,6 +79,42 @@ fn conv3d_matches_reference<B: Backend>(g: &B) {
     }
 }
 
+/// Weights replaced between calls (dropped and made again, and two alive in turn) give each
+/// call its own weights' result: nothing an executor keeps per weight tensor (the CPU's packed
+/// copies) outlives or mixes up the tensor it came from.
+fn conv3d_follows_replaced_weights<B: Backend>(g: &B) {
+    let mut r = rng(52);
+    let p = Conv3d {
+        stride: [1, 2, 2],
+        padding: [1, 1, 1],
+        act: Activation::None,
+    };
+    let x = random(&mut r, &[1, 5, 3, 9, 11], 1.0);
+    let xg = g.upload(&x).unwrap();
+    let run = |w: &HostTensor, wg: &B::Tensor| {
+        let got = g.download(&g.conv3d(&xg, wg, None, p).unwrap()).unwrap();
+        let want = Reference.conv3d(&x, w, None, p).unwrap();
+        assert_close(
+            "conv3d, replaced weights",
+            &got,
+            &want,
+            abs_tol(&want, 1e-5),
+            1e-5,
+        );
+    };
+    let kept: Vec<HostTensor> = (0..2)
+        .map(|_| random(&mut r, &[7, 5, 3, 3, 3], 0.2))
+        .collect();
+    let kept_g: Vec<_> = kept.iter().map(|w| g.upload(w).unwrap()).collect();
+    for round in 0..6 {
+        let w = random(&mut r, &[7, 5, 3, 3, 3], 0.2);
+        let wg = g.upload(&w).unwrap();
+        run(&w, &wg);
+        drop(wg);
+        run(&kept[round % 2], &kept_g[round % 2]);
+    }
+}
+
 fn max_pool3d_is_exact<B: Backend>(g: &B) {
     let windows = [
         Window3d {
@@ -167,6 +203,7 @@ fn bad_volume_shapes_are_refused() {
 
 per_executor!(
     conv3d_matches_reference,
+    conv3d_follows_replaced_weights,
     max_pool3d_is_exact,
     layer_norm_matches_reference,
 );

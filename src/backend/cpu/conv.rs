@@ -403,7 +403,8 @@ pub(super) fn conv3d(
 }
 
 /// y (N, Cout, OD, OH, OW) := act(bias + conv3d(x, w)) by the AVX-512 direct kernel, window
-/// by window, each window's rows padded in W first (when padded) and the weights packed once.
+/// by window, each window's rows padded in W first (when padded), the weights packed on the
+/// first call for them (`Cpu::packed_weights`).
 /// The kernel writes every element with bias and ReLU applied: no fill before, no pass after.
 fn conv3d_direct(
     cpu: &Cpu,
@@ -421,8 +422,10 @@ fn conv3d_direct(
         out: [out[2], out[3], out[4]],
         p,
     };
-    let mut packed = cpu.scratch(direct3d::packed_len(shape.weights()));
-    direct3d::pack_weights(&mut packed.data, w.data(), shape.weights());
+    let dims = shape.weights();
+    let packed = cpu.packed_weights(w, direct3d::packed_len(dims), |dst| {
+        direct3d::pack_weights(dst, w.data(), dims)
+    });
     let mut padded = cpu.scratch(shape.padded_len());
     let per_window = shape.x.iter().product::<usize>();
     let out_window = out[1..].iter().product::<usize>();
@@ -436,7 +439,7 @@ fn conv3d_direct(
             xb
         };
         let threads = cpu.threads();
-        direct3d::conv3d_window(yb, rows, &packed.data, &shape, bias, threads);
+        direct3d::conv3d_window(yb, rows, &packed, &shape, bias, threads);
     }
 }
 

@@ -6,7 +6,8 @@
 //! row (at D = 4 frames a 3-deep kernel would otherwise spend a sixth of its work on zeros);
 //! width padding is a zero-padded copy of the input rows.
 //!
-//! Weights are packed per call as (ceil(Cout / 32), Cin, KD, KH, KW, 32), zero past Cout, and
+//! Weights are packed as (ceil(Cout / 32), Cin, KD, KH, KW, 32), zero past Cout, once per
+//! weight tensor (the executor keeps the packed copy while the tensor lives), and
 //! walked in blocks of input channels small enough to stay in L2 while a run of output rows
 //! reuses them. The threads take (channel block, run of tiles) units of one window at a time.
 //!

@@ -16,7 +16,7 @@ mod graph;
 mod matmul;
 mod pool;
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, Mutex};
 
 pub use arena::ArenaStats;
@@ -62,6 +62,14 @@ struct Inner {
     profile: Mutex<Option<BTreeMap<&'static str, KernelTime>>>,
     /// Bytes of host memory the executor may hold (0: no limit).
     memory_limit: std::sync::atomic::AtomicU64,
+    /// Weights repacked for a kernel, kept while their tensor lives (see `packed_weights`).
+    packed: Mutex<HashMap<usize, PackedWeights>>,
+}
+
+/// A weight tensor's packed copy, and a handle telling whether that tensor still exists.
+struct PackedWeights {
+    source: std::sync::Weak<Storage>,
+    packed: Arc<Vec<f32>>,
 }
 
 /// Which of the executor's hand-written SIMD kernels it runs (the GEMMs' own micro-kernels
@@ -119,6 +127,7 @@ impl Cpu {
                 threads: None,
                 profile: Mutex::default(),
                 memory_limit: available_memory().unwrap_or(0).into(),
+                packed: Mutex::default(),
             }),
             kernels: CpuKernels::from_env(),
         }
@@ -140,6 +149,7 @@ impl Cpu {
                 threads: Some(pool),
                 profile: Mutex::default(),
                 memory_limit: available_memory().unwrap_or(0).into(),
+                packed: Mutex::default(),
             }),
             kernels: CpuKernels::from_env(),
         })
@@ -199,6 +209,39 @@ impl Cpu {
             0 => None,
             b => Some(b),
         }
+    }
+
+    /// `w` packed by `pack` into `len` floats: made on the first call for a weight tensor
+    /// and kept while the tensor lives (weights are immutable), so a forward does not repack
+    /// its weights; entries of dropped tensors are released on the next miss.
+    fn packed_weights(
+        &self,
+        w: &CpuTensor,
+        len: usize,
+        pack: impl FnOnce(&mut [f32]),
+    ) -> Arc<Vec<f32>> {
+        let key = Arc::as_ptr(&w.storage) as usize;
+        let mut cache = self.inner.packed.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(e) = cache.get(&key)
+            && e.source
+                .upgrade()
+                .is_some_and(|s| Arc::ptr_eq(&s, &w.storage))
+            && e.packed.len() == len
+        {
+            return Arc::clone(&e.packed);
+        }
+        cache.retain(|_, e| e.source.strong_count() > 0);
+        let mut packed = vec![0.0; len];
+        pack(&mut packed);
+        let packed = Arc::new(packed);
+        cache.insert(
+            key,
+            PackedWeights {
+                source: Arc::downgrade(&w.storage),
+                packed: Arc::clone(&packed),
+            },
+        );
+        packed
     }
 
     /// Bytes live tensors and scratch of this executor hold now.
