@@ -19,7 +19,7 @@ use std::time::Instant;
 use mmgcn::HostTensor;
 use mmgcn::backend::{Backend, Cpu, CpuKernels, Reference};
 use mmgcn::ops::Activation;
-use mmgcn::ops::conv::Temporal;
+use mmgcn::ops::conv::{Pointwise, Temporal};
 use mmgcn::ops::volume::Conv3d;
 use mmgcn_reference::ErrorStats;
 use rand::{Rng, SeedableRng};
@@ -35,6 +35,7 @@ struct Case {
 
 #[derive(Clone, Copy)]
 enum Op {
+    Pointwise(Pointwise),
     Temporal(Temporal),
     Conv3d(Conv3d),
 }
@@ -68,7 +69,35 @@ fn case(name: &'static str, x: &[usize], w: &[usize], op: Op) -> Case {
 
 fn cases() -> Vec<Case> {
     let v = 26;
+    let pointwise = Op::Pointwise(Pointwise {
+        t_stride: 1,
+        act: Activation::Relu,
+    });
     vec![
+        case(
+            "tfgcn_1x1_1024ch_T30",
+            &[1, 1024, 30, v],
+            &[1024, 1024],
+            pointwise,
+        ),
+        case(
+            "tfgcn_1x1_768ch_T30",
+            &[1, 768, 30, v],
+            &[768, 768],
+            pointwise,
+        ),
+        case(
+            "tfgcn_1x1_512ch_T120",
+            &[1, 512, 120, v],
+            &[512, 512],
+            pointwise,
+        ),
+        case(
+            "tfgcn_1x1_64to192_T120",
+            &[1, 64, 120, v],
+            &[192, 64],
+            pointwise,
+        ),
         case(
             "pgcn_9x1_64ch_T120",
             &[1, 64, 120, v],
@@ -141,6 +170,7 @@ fn run<B: Backend>(
     bias: &B::Tensor,
 ) -> B::Tensor {
     match case.op {
+        Op::Pointwise(p) => b.pointwise_conv(x, w, Some(bias), None, p),
         Op::Temporal(p) => b.temporal_conv(x, w, Some(bias), None, p),
         Op::Conv3d(p) => b.conv3d(x, w, Some(bias), p),
     }

@@ -153,6 +153,91 @@ fn pointwise_conv_property<B: Backend>(b: &B) {
         .unwrap();
 }
 
+/// x, w, bias and the residual when there is one.
+fn inputs_with<'a>(
+    x: &'a HostTensor,
+    w: &'a HostTensor,
+    bias: &'a HostTensor,
+    res: Option<&'a HostTensor>,
+) -> Vec<&'a HostTensor> {
+    let mut inputs = vec![x, w, bias];
+    inputs.extend(res);
+    inputs
+}
+
+/// Convs with a deep reduction (Cin x K from 200 to 1,200): the CPU executor's AVX-512 GEMM
+/// sums depth in blocks of 256 (the first block stores bias + residual, the last applies the
+/// ReLU), its tiles are 12 output channels x 32 positions, and its column blocks 384 wide, so
+/// depth, channels and T * V fall on both sides of each; K > 1 reads the taps in place.
+fn deep_conv_property<B: Backend>(b: &B) {
+    let shapes = (
+        1usize..=2,
+        200usize..=600,
+        1usize..=40,
+        1usize..=24,
+        prop::sample::select(vec![1usize, 26]),
+    );
+    let conv = (
+        prop::sample::select(vec![1usize, 2, 3]),
+        1usize..=2,
+        1usize..=2,
+        any::<bool>(),
+        any::<bool>(),
+        any::<u64>(),
+    );
+    runner()
+        .run(
+            &(shapes, conv),
+            |((n, cin, cout, t, v), (k, stride, groups, residual, relu, seed))| {
+                let (cin_g, cout) = (cin / groups, cout * groups);
+                let cin = cin_g * groups;
+                let p = Temporal {
+                    stride,
+                    dilation: 1,
+                    padding: k / 2,
+                    groups,
+                    act: if relu { Activation::Relu } else { Activation::None },
+                };
+                let x = seeded(seed, &[n, cin, t, v], 1.0);
+                let w = seeded(seed ^ 1, &[cout, cin_g, k], (1.0 / (cin_g * k) as f32).sqrt());
+                let bias = seeded(seed ^ 2, &[cout], 0.5);
+                let to = Reference
+                    .temporal_conv(&x, &w, Some(&bias), None, p)
+                    .unwrap()
+                    .shape()
+                    .to_vec();
+                let res = residual.then(|| seeded(seed ^ 3, &to, 1.0));
+                let want = Reference
+                    .temporal_conv(&x, &w, Some(&bias), res.as_ref(), p)
+                    .unwrap();
+                let got = on(b, &inputs_with(&x, &w, &bias, res.as_ref()), |b, u| {
+                    b.temporal_conv(&u[0], &u[1], Some(&u[2]), u.get(3), p)
+                });
+                let what = format!(
+                    "deep temporal {n}x{cin}x{t}x{v} -> {cout} {p:?}, residual {residual}, seed {seed}"
+                );
+                close(&what, &got, &want)?;
+                if k == 1 && groups == 1 {
+                    // The same product as a 1x1 conv (rows read packed, not in place).
+                    let p = Pointwise {
+                        t_stride: stride,
+                        act: p.act,
+                    };
+                    let w = w.clone().reshape(vec![cout, cin]).unwrap();
+                    let want = Reference
+                        .pointwise_conv(&x, &w, Some(&bias), res.as_ref(), p)
+                        .unwrap();
+                    let got = on(b, &inputs_with(&x, &w, &bias, res.as_ref()), |b, u| {
+                        b.pointwise_conv(&u[0], &u[1], Some(&u[2]), u.get(3), p)
+                    });
+                    close(&format!("deep pointwise {what}"), &got, &want)?;
+                }
+                Ok(())
+            },
+        )
+        .unwrap();
+}
+
 fn conv3d_property<B: Backend>(b: &B) {
     let shapes = (
         1usize..=2,
@@ -247,6 +332,7 @@ fn resampling_property<B: Backend>(b: &B) {
 per_executor!(
     temporal_conv_property,
     pointwise_conv_property,
+    deep_conv_property,
     conv3d_property,
     graph_aggregate_property,
     resampling_property,

@@ -1,17 +1,21 @@
-//! Convolutions as GEMMs: 1x1 directly on the input (or on its strided rows); K x 1 convs as
-//! one GEMM per tap over the zero-padded frames split into stride phases (no im2col);
-//! node-collapsing convs over im2col columns; 3D convs as the AVX-512 direct convolution
-//! (`direct3d`) where the CPU has it, else over im2col columns built one block of output
-//! positions at a time (the whole matrix of the image encoder's conv3 would be 0.4 GB).
-//! Bias and residual are written into the output first and the product added to them; the ReLU
-//! is a last pass. Depthwise and grouped node convs, whose GEMMs would be a row each, are
-//! direct loops.
+//! Convolutions as GEMMs. Where the CPU has AVX-512 (`Cpu::avx512`), 1x1 and K x 1 convs run
+//! on the executor's own GEMM (`gemm_avx512`) with bias, residual and ReLU fused into its
+//! write-back: a 1x1 conv's rows are the input's channel rows, a K x 1 conv's rows (c, j) are
+//! tap j of channel c read in place from the zero-padded frames split into stride phases (no
+//! im2col). Elsewhere the same products go through the `gemm` crate (one GEMM per tap, bias
+//! and residual written first, the ReLU a last pass). Node-collapsing convs run over im2col
+//! columns; 3D convs as the AVX-512 direct convolution (`direct3d`) where the CPU has it, else
+//! over im2col columns built one block of output positions at a time (the whole matrix of the
+//! image encoder's conv3 would be 0.4 GB). Depthwise and grouped node convs, whose GEMMs would
+//! be a row each, are direct loops.
+
+use std::sync::Arc;
 
 use rayon::prelude::*;
 
-use super::direct3d;
 use super::matmul::{View, matmul, matmul_sum};
 use super::{Cpu, CpuTensor, for_parts};
+use super::{direct3d, gemm_avx512};
 use crate::ops::Activation;
 use crate::ops::conv::{NodeConv, Pointwise, Temporal};
 use crate::ops::volume::Conv3d;
@@ -62,33 +66,82 @@ pub(super) fn pointwise(
     let to = t.div_ceil(p.t_stride);
     let cols = to * v;
     let mut y = cpu.buffer(n * cout * cols);
+    let strided = p.t_stride > 1;
+    let gathered = if strided { cin * cols } else { 0 };
+    // The product's rows: every channel's frames 0, stride, 2 * stride, ... side by side
+    // (gathered into `s`), or the window's channel rows in place; (data, row length).
+    let rows = |b: usize, s: &'_ mut [f32]| -> (bool, usize) {
+        let xb = &x.data()[b * cin * t * v..][..cin * t * v];
+        if !strided {
+            return (false, t * v);
+        }
+        for (c, row) in s[..gathered].chunks_mut(cols).enumerate() {
+            for (i, out) in row.chunks_mut(v).enumerate() {
+                let at = (c * t + i * p.t_stride) * v;
+                out.copy_from_slice(&xb[at..at + v]);
+            }
+        }
+        (true, cols)
+    };
+    let window = |b: usize| &x.data()[b * cin * t * v..][..cin * t * v];
+    if cpu.avx512() {
+        let packed = packed_lhs(cpu, w, (1, cout, cin));
+        let pack = gemm_avx512::scratch_len(cols, cin, cpu.threads());
+        for_parts(cpu, &mut y, n, gathered + pack, |b, yb, s, threaded| {
+            let (s, pack) = s.split_at_mut(gathered);
+            let (was_gathered, ld) = rows(b, s);
+            let rhs = gemm_avx512::Rhs {
+                data: if was_gathered { s } else { window(b) },
+                row: |r| r * ld,
+                in_place: false,
+            };
+            let epilogue = fused_epilogue(bias, residual, p.act, b, cout * cols);
+            let threads = if threaded { cpu.threads() } else { 1 };
+            gemm_avx512::gemm(
+                yb,
+                &packed,
+                (cout, cols, cin),
+                &rhs,
+                epilogue,
+                pack,
+                threads,
+            );
+        });
+        return cpu.tensor(&[n, cout, to, v], y);
+    }
     let acc = prefill(&mut y, cols, cout, bias, residual);
     let lhs = View::row_major(w.data(), 0, cin);
-    let strided = p.t_stride > 1;
-    for_parts(
-        cpu,
-        &mut y,
-        n,
-        if strided { cin * cols } else { 0 },
-        |b, yb, s, threaded| {
-            let xb = &x.data()[b * cin * t * v..][..cin * t * v];
-            let rhs = if strided {
-                // Frames 0, stride, 2 * stride, ... of every channel, side by side.
-                for (c, row) in s.chunks_mut(cols).enumerate() {
-                    for (i, out) in row.chunks_mut(v).enumerate() {
-                        let at = (c * t + i * p.t_stride) * v;
-                        out.copy_from_slice(&xb[at..at + v]);
-                    }
-                }
-                View::row_major(s, 0, cols)
-            } else {
-                View::row_major(xb, 0, t * v)
-            };
-            matmul((cout, cols, cin), yb, 0, cols, lhs, rhs, acc, threaded);
-        },
-    );
+    for_parts(cpu, &mut y, n, gathered, |b, yb, s, threaded| {
+        let (was_gathered, ld) = rows(b, s);
+        let data = if was_gathered { &*s } else { window(b) };
+        let rhs = View::row_major(data, 0, ld);
+        matmul((cout, cols, cin), yb, 0, cols, lhs, rhs, acc, threaded);
+    });
     relu(&mut y, p.act);
     cpu.tensor(&[n, cout, to, v], y)
+}
+
+/// w (groups * m, k) packed for the AVX-512 GEMM, once per weight tensor.
+fn packed_lhs(cpu: &Cpu, w: &CpuTensor, dims: (usize, usize, usize)) -> Arc<Vec<f32>> {
+    let len = gemm_avx512::packed_len(dims.0, dims.1, dims.2);
+    cpu.packed_weights(w, "gemm_avx512", len, |dst| {
+        gemm_avx512::pack_lhs(dst, w.data(), dims)
+    })
+}
+
+/// The fused write-back of window `b` (its output `len` floats): bias, residual, ReLU.
+fn fused_epilogue<'a>(
+    bias: Option<&'a CpuTensor>,
+    residual: Option<&'a CpuTensor>,
+    act: Activation,
+    b: usize,
+    len: usize,
+) -> gemm_avx512::Epilogue<'a> {
+    gemm_avx512::Epilogue {
+        bias: bias.map(|t| t.data()),
+        residual: residual.map(|r| &r.data()[b * len..][..len]),
+        relu: act.is_relu(),
+    }
 }
 
 /// x: (N, Cin, T, V); w: (Cout, Cin/groups, K) -> (N, Cout, Tout, V).
@@ -108,13 +161,17 @@ pub(super) fn temporal(
     let [n, cin, t, v] = dims4(x);
     let (cout, cin_g, k) = (w.shape()[0], w.shape()[1], w.shape()[2]);
     let mut y = cpu.buffer(n * cout * to * v);
-    let acc = prefill(&mut y, to * v, cout, bias, residual);
     let shape = TemporalShape {
         x: (cin, t, v),
         w: (cout, cin_g, k),
         to,
         p,
     };
+    if cin_g > 1 && cpu.avx512() {
+        temporal_fused(cpu, &mut y, x, w, (bias, residual), &shape);
+        return cpu.tensor(&[n, cout, to, v], y);
+    }
+    let acc = prefill(&mut y, to * v, cout, bias, residual);
     if cin_g == 1 {
         depthwise(&mut y, x, w, &shape, acc);
     } else {
@@ -142,6 +199,90 @@ impl TemporalShape {
     fn unpadded(&self, f: usize) -> Option<usize> {
         f.checked_sub(self.p.padding).filter(|&s| s < self.x.1)
     }
+
+    /// Whether the taps read the input in place (stride 1, no padding: one phase, the window).
+    fn in_place(&self) -> bool {
+        self.p.stride == 1 && self.p.padding == 0
+    }
+
+    /// Frames per stride phase: every output frame plus the reach of the last tap.
+    fn per_phase(&self) -> usize {
+        if self.in_place() {
+            self.x.1
+        } else {
+            self.to + (self.w.2 - 1) * self.p.dilation / self.p.stride
+        }
+    }
+
+    /// Floats of one window split into phases (0 when read in place).
+    fn phased_len(&self) -> usize {
+        if self.in_place() {
+            0
+        } else {
+            self.p.stride * self.x.0 * self.per_phase() * self.x.2
+        }
+    }
+
+    /// The window's frames in phases (see `split_phases`), or the window itself in place.
+    fn phased<'a>(&self, phased: &'a mut [f32], xb: &'a [f32]) -> &'a [f32] {
+        if self.in_place() {
+            xb
+        } else {
+            split_phases(phased, xb, self, self.per_phase());
+            phased
+        }
+    }
+
+    /// Where tap j of input channel c starts in the phased window: phase `(j * dilation) %
+    /// stride`, frame `(j * dilation) / stride`; its `Tout * V` floats from there are the tap's
+    /// input at every output position.
+    fn tap_row(&self, c: usize, j: usize) -> usize {
+        let (d, st) = (self.p.dilation, self.p.stride);
+        let (phase, first) = ((j * d) % st, j * d / st);
+        ((phase * self.x.0 + c) * self.per_phase() + first) * self.x.2
+    }
+}
+
+/// y := act(bias + residual + conv) on the AVX-512 GEMM: per window and group, one product
+/// of the group's weights (Cout/groups x Cin/groups * K, row-major as stored) with the rows
+/// (c, j) of the phased window, tap j of channel c each (no im2col: the packing reads them).
+fn temporal_fused(
+    cpu: &Cpu,
+    y: &mut [f32],
+    x: &CpuTensor,
+    w: &CpuTensor,
+    (bias, residual): (Option<&CpuTensor>, Option<&CpuTensor>),
+    s: &TemporalShape,
+) {
+    let ((cin, t, v), (cout, cin_g, k), p) = (s.x, s.w, s.p);
+    let (cols, cout_g, depth) = (s.to * v, cout / p.groups, cin_g * k);
+    let packed = packed_lhs(cpu, w, (p.groups, cout_g, depth));
+    let phased_len = s.phased_len();
+    let pack = gemm_avx512::scratch_len(cols, depth, cpu.threads());
+    let n = y.len() / (cout * cols);
+    for_parts(cpu, y, n, phased_len + pack, |b, yb, scratch, threaded| {
+        let (phased, pack) = scratch.split_at_mut(phased_len);
+        let xb = &x.data()[b * cin * t * v..][..cin * t * v];
+        let data = s.phased(phased, xb);
+        let threads = if threaded { cpu.threads() } else { 1 };
+        let whole = fused_epilogue(bias, residual, p.act, b, cout * cols);
+        for (g, yg) in yb.chunks_mut(cout_g * cols).enumerate() {
+            let rhs = gemm_avx512::Rhs {
+                data,
+                row: |r: usize| s.tap_row(g * cin_g + r / k, r % k),
+                in_place: k > 1,
+            };
+            let epilogue = gemm_avx512::Epilogue {
+                bias: whole.bias.map(|b| &b[g * cout_g..][..cout_g]),
+                residual: whole
+                    .residual
+                    .map(|r| &r[g * cout_g * cols..][..cout_g * cols]),
+                relu: whole.relu,
+            };
+            let a = gemm_avx512::group_of(&packed, g, (cout_g, depth));
+            gemm_avx512::gemm(yg, a, (cout_g, cols, depth), &rhs, epilogue, pack, threads);
+        }
+    });
 }
 
 /// `y += sum_j W[:, :, j] · x[frames o * stride + j * dilation - padding]`: one threaded sum of
@@ -159,27 +300,11 @@ fn temporal_taps(
 ) {
     let ((cin, t, v), (cout, cin_g, k), p) = (s.x, s.w, s.p);
     let (cols, cout_g) = (s.to * v, cout / p.groups);
-    let in_place = p.stride == 1 && p.padding == 0;
-    // Frames per phase: every output frame plus the reach of the last tap.
-    let per_phase = if in_place {
-        t
-    } else {
-        s.to + (k - 1) * p.dilation / p.stride
-    };
-    let scratch = if in_place {
-        0
-    } else {
-        p.stride * cin * per_phase * v
-    };
+    let per_phase = s.per_phase();
     let n = y.len() / (cout * cols);
-    for_parts(cpu, y, n, scratch, |b, yb, phased, threaded| {
+    for_parts(cpu, y, n, s.phased_len(), |b, yb, phased, threaded| {
         let xb = &x.data()[b * cin * t * v..][..cin * t * v];
-        let phased: &[f32] = if in_place {
-            xb
-        } else {
-            split_phases(phased, xb, s, per_phase);
-            phased
-        };
+        let phased = s.phased(phased, xb);
         for g in 0..p.groups {
             let terms: Vec<_> = (0..k)
                 .map(|j| {
@@ -190,9 +315,8 @@ fn temporal_taps(
                         rows: cin_g * k,
                         cols: k,
                     };
-                    let (phase, first) = ((j * p.dilation) % p.stride, j * p.dilation / p.stride);
-                    let at = ((phase * cin + g * cin_g) * per_phase + first) * v;
-                    (lhs, View::row_major(phased, at, per_phase * v))
+                    let rhs = View::row_major(phased, s.tap_row(g * cin_g, j), per_phase * v);
+                    (lhs, rhs)
                 })
                 .collect();
             let dst = g * cout_g * cols;
@@ -423,7 +547,7 @@ fn conv3d_direct(
         p,
     };
     let dims = shape.weights();
-    let packed = cpu.packed_weights(w, direct3d::packed_len(dims), |dst| {
+    let packed = cpu.packed_weights(w, "direct3d", direct3d::packed_len(dims), |dst| {
         direct3d::pack_weights(dst, w.data(), dims)
     });
     let mut padded = cpu.scratch(shape.padded_len());

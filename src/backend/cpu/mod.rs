@@ -1,10 +1,12 @@
 //! The native CPU executor: f32 throughout, threads from rayon, the convolutions and graph
-//! products as packed SIMD GEMMs (the `gemm` crate), everything else as direct loops over
+//! products as packed SIMD GEMMs (its own AVX-512 GEMM for the 1x1 and K x 1 convs where the
+//! CPU has AVX-512, the `gemm` crate elsewhere), everything else as direct loops over
 //! contiguous memory. It runs the same ops as the other executors with the same shape rules
 //! and errors (`crate::ops`), so a model written once runs here unchanged. Buffers are
 //! recycled by size: after the first forward at an (N, T) a forward allocates nothing.
 //!
-//! One file per op family: `conv` (1x1, K x 1, node-collapsing and 3D convs), `graph` (the
+//! One file per op family: `conv` (1x1, K x 1, node-collapsing and 3D convs; its AVX-512
+//! kernels in `gemm_avx512` and `direct3d`), `graph` (the
 //! PGCN and CTR-GC graph ops), `elementwise` (affine, encoding, activations, layout), `pool`
 //! (pooling, resizes, LayerNorm).
 
@@ -12,6 +14,7 @@ mod arena;
 mod conv;
 mod direct3d;
 mod elementwise;
+mod gemm_avx512;
 mod graph;
 mod matmul;
 mod pool;
@@ -63,7 +66,7 @@ struct Inner {
     /// Bytes of host memory the executor may hold (0: no limit).
     memory_limit: std::sync::atomic::AtomicU64,
     /// Weights repacked for a kernel, kept while their tensor lives (see `packed_weights`).
-    packed: Mutex<HashMap<usize, PackedWeights>>,
+    packed: Mutex<HashMap<(usize, &'static str), PackedWeights>>,
 }
 
 /// A weight tensor's packed copy, and a handle telling whether that tensor still exists.
@@ -72,12 +75,12 @@ struct PackedWeights {
     packed: Arc<Vec<f32>>,
 }
 
-/// Which of the executor's hand-written SIMD kernels it runs (the GEMMs' own micro-kernels
-/// are the `gemm` crate's, chosen by it at run time either way).
+/// Which of the executor's hand-written SIMD kernels it runs (where they do not, the products
+/// are the `gemm` crate's, whose micro-kernels it picks at run time).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum CpuKernels {
-    /// The widest this CPU has: the AVX-512 kernels (direct conv3d, CTR-GC aggregation) where
-    /// AVX-512F exists.
+    /// The widest this CPU has: the AVX-512 kernels (the 1x1 / K x 1 conv GEMM, direct conv3d,
+    /// the graph aggregations) where AVX-512F exists.
     Native,
     /// None: every op as GEMMs and plain loops (what runs on CPUs without AVX-512; tests
     /// force it to check that path on any machine). `MMGCN_CPU_KERNELS=portable` asks for it.
@@ -166,7 +169,7 @@ impl Cpu {
         self.kernels
     }
 
-    /// Whether the AVX-512 kernels (the direct conv3d, CTR-GC's aggregation) run here.
+    /// Whether the AVX-512 kernels (the conv GEMM, the direct conv3d, the aggregations) run here.
     fn avx512(&self) -> bool {
         self.kernels == CpuKernels::Native && avx512_detected()
     }
@@ -211,16 +214,18 @@ impl Cpu {
         }
     }
 
-    /// `w` packed by `pack` into `len` floats: made on the first call for a weight tensor
-    /// and kept while the tensor lives (weights are immutable), so a forward does not repack
-    /// its weights; entries of dropped tensors are released on the next miss.
+    /// `w` packed by `pack` into `len` floats for the kernel `kind`: made on the first call
+    /// for a weight tensor and kept while the tensor lives (weights are immutable), so a
+    /// forward does not repack its weights; entries of dropped tensors are released on the
+    /// next miss.
     fn packed_weights(
         &self,
         w: &CpuTensor,
+        kind: &'static str,
         len: usize,
         pack: impl FnOnce(&mut [f32]),
     ) -> Arc<Vec<f32>> {
-        let key = Arc::as_ptr(&w.storage) as usize;
+        let key = (Arc::as_ptr(&w.storage) as usize, kind);
         let mut cache = self.inner.packed.lock().unwrap_or_else(|e| e.into_inner());
         if let Some(e) = cache.get(&key)
             && e.source

@@ -1,0 +1,350 @@
+//! C (M x N) := epilogue(A (M x K) · B (K x N)) on AVX-512, for the 1x1 and K x 1 convs: A is
+//! a conv's weights (output channels x input channels and taps), B the input's rows (each
+//! row a run of positions, read where it lies: a 1x1 conv's channel rows, a K x 1 conv's
+//! frames shifted by a tap), C the output (N contiguous).
+//!
+//! Laid out the way BLIS lays out its Skylake-X SGEMM, transposed to our row-major C: a
+//! register tile is 12 output rows (broadcasts of A) x 32 columns (two vectors of B), 24
+//! accumulators. A is packed once per weight tensor as (ceil(M / 12), K, 12); B is packed per
+//! call, a block of KC rows x NC columns at a time, into 32-column panels (zero past N), so
+//! the tile's loop reads both operands contiguously. The A micro-panel (KC x 12, 12 KiB)
+//! stays in L1 while the tile walks the B block (KC x NC, 384 KiB, in L2). The epilogue is
+//! fused: the first block of K stores `bias + residual + sums`, later ones add, the last
+//! applies the ReLU, so C needs no fill before and no pass after.
+//!
+//! The threads split N (in whole panels) when one product runs on several of them; each
+//! packs its own B blocks into its part of the scratch.
+
+#[cfg(target_arch = "x86_64")]
+use std::arch::x86_64::*;
+
+use rayon::prelude::*;
+
+/// Rows of C per tile: 12 broadcasts of A.
+const MR: usize = 12;
+/// Columns of C per tile: two 16-lane vectors.
+const NR: usize = 32;
+/// Rows of B (depth) per packed block.
+const KC: usize = 256;
+/// Columns of B per packed block: KC x NC floats = 384 KiB, a fifth of a 2 MiB L2.
+const NC: usize = 384;
+
+/// Floats of `pack_lhs`' output for `groups` matrices of (m x k).
+pub(super) fn packed_len(groups: usize, m: usize, k: usize) -> usize {
+    groups * m.div_ceil(MR) * MR * k
+}
+
+/// `packed` (groups, ceil(m / 12), k, 12) := a (groups * m, k) row-major, zero past row m of
+/// each group.
+pub(super) fn pack_lhs(packed: &mut [f32], a: &[f32], (groups, m, k): (usize, usize, usize)) {
+    let tiles = m.div_ceil(MR);
+    packed[..packed_len(groups, m, k)]
+        .par_chunks_mut(k * MR)
+        .enumerate()
+        .for_each(|(t, dst)| {
+            let (g, tile) = (t / tiles, t % tiles);
+            for (p, lanes) in dst.chunks_mut(MR).enumerate() {
+                for (i, out) in lanes.iter_mut().enumerate() {
+                    let row = tile * MR + i;
+                    *out = if row < m {
+                        a[(g * m + row) * k + p]
+                    } else {
+                        0.0
+                    };
+                }
+            }
+        });
+}
+
+/// The packed A of one group: (ceil(m / 12), k, 12).
+pub(super) fn group_of(packed: &[f32], g: usize, (m, k): (usize, usize)) -> &[f32] {
+    let len = packed_len(1, m, k);
+    &packed[g * len..][..len]
+}
+
+/// B (k x n): row r is `data[row(r) .. row(r) + n]`.
+pub(super) struct Rhs<'a, F: Fn(usize) -> usize> {
+    pub data: &'a [f32],
+    pub row: F,
+    /// Read the rows where they lie instead of packing them: for rows that overlap (a K x 1
+    /// conv's taps are one frame row shifted by V per tap, so packing would copy each input
+    /// element K times while the unpacked rows of a block fit in L1).
+    pub in_place: bool,
+}
+
+/// What the product's write-back adds: `bias[i]` to row i, the element of `residual` (laid out
+/// like C), then the ReLU.
+#[derive(Clone, Copy)]
+pub(super) struct Epilogue<'a> {
+    pub bias: Option<&'a [f32]>,
+    pub residual: Option<&'a [f32]>,
+    pub relu: bool,
+}
+
+/// Floats per cache line: packed panels start on one, so no vector load splits two lines.
+const LINE: usize = 16;
+
+/// Scratch floats `gemm` needs for n columns, depth k, on `threads` threads.
+pub(super) fn scratch_len(n: usize, k: usize, threads: usize) -> usize {
+    let parts = threads.clamp(1, n.div_ceil(NR).max(1));
+    parts * part_len(n, k) + LINE
+}
+
+/// Floats of one thread's packed B block, a whole number of cache lines.
+fn part_len(n: usize, k: usize) -> usize {
+    KC.min(k) * NC.min(n.div_ceil(NR) * NR)
+}
+
+/// c (m x n, row stride n) := epilogue(a · b), a packed by `pack_lhs` (one group), on
+/// `threads` threads (the current rayon pool's) when there are enough columns. The caller
+/// checks that the CPU has AVX-512F (`Cpu::avx512`).
+pub(super) fn gemm<F: Fn(usize) -> usize + Sync>(
+    c: &mut [f32],
+    a: &[f32],
+    (m, n, k): (usize, usize, usize),
+    b: &Rhs<'_, F>,
+    epilogue: Epilogue<'_>,
+    scratch: &mut [f32],
+    threads: usize,
+) {
+    assert_eq!(c.len(), m * n, "gemm: output");
+    assert!(a.len() >= packed_len(1, m, k), "gemm: packed lhs");
+    if let Some(bias) = epilogue.bias {
+        assert!(bias.len() >= m, "gemm: bias");
+    }
+    if let Some(r) = epilogue.residual {
+        assert_eq!(r.len(), m * n, "gemm: residual");
+    }
+    // Every row of B, checked once: packing reads them unchecked.
+    for r in 0..k {
+        assert!((b.row)(r) + n <= b.data.len(), "gemm: rhs row {r}");
+    }
+    let parts = threads.clamp(1, n.div_ceil(NR).max(1));
+    let per_part = n.div_ceil(NR).div_ceil(parts) * NR;
+    let per_scratch = part_len(n, k);
+    // Skip to the first cache line boundary (part_len is a multiple of 32 floats).
+    let skew = scratch.as_ptr().align_offset(LINE * 4).min(LINE);
+    let scratch = &mut scratch[skew..];
+    assert!(scratch.len() >= parts * per_scratch, "gemm: scratch");
+    let c_ptr = SendPtr(c.as_mut_ptr());
+    let run = |(part, buf): (usize, &mut [f32])| {
+        let cols = part * per_part..((part + 1) * per_part).min(n);
+        // SAFETY: each part writes only its own columns of c; every read is inside the
+        // slices checked above.
+        unsafe { gemm_columns(c_ptr, a, (m, n, k), b, epilogue, buf, cols) };
+    };
+    let bufs = scratch[..parts * per_scratch]
+        .chunks_mut(per_scratch)
+        .enumerate();
+    if parts == 1 {
+        bufs.for_each(run);
+    } else {
+        bufs.collect::<Vec<_>>().into_par_iter().for_each(run);
+    }
+}
+
+/// Columns `cols` of c: blocks of NC columns, each packed KC rows at a time and swept by
+/// every row tile.
+///
+/// # Safety
+/// c holds m x n floats, no other thread writes these columns, and `a`, `b`, the epilogue's
+/// slices hold what `gemm` asserts.
+unsafe fn gemm_columns<F: Fn(usize) -> usize>(
+    c: SendPtr,
+    a: &[f32],
+    (m, n, k): (usize, usize, usize),
+    b: &Rhs<'_, F>,
+    epilogue: Epilogue<'_>,
+    buf: &mut [f32],
+    cols: std::ops::Range<usize>,
+) {
+    let mut rows = [0usize; KC];
+    for j0 in cols.clone().step_by(NC) {
+        let nc = NC.min(cols.end - j0);
+        for k0 in (0..k).step_by(KC) {
+            let kc = KC.min(k - k0);
+            if b.in_place {
+                rows.iter_mut()
+                    .zip(k0..k0 + kc)
+                    .for_each(|(o, r)| *o = (b.row)(r));
+            } else {
+                pack_rhs(buf, b, (k0, kc), (j0, nc));
+            }
+            let pass = Pass {
+                first: k0 == 0,
+                last: k0 + kc == k,
+                epilogue,
+            };
+            for t in 0..m.div_ceil(MR) {
+                let at = a[(t * k + k0) * MR..].as_ptr();
+                for q in 0..nc.div_ceil(NR) {
+                    let j = j0 + q * NR;
+                    let tile = TileAt {
+                        offset: t * MR * n + j,
+                        ld: n,
+                        rows: MR.min(m - t * MR),
+                        cols: NR.min(cols.end - j),
+                        bias: t * MR,
+                    };
+                    let src = if b.in_place {
+                        BSource::Rows(b.data[j..].as_ptr(), rows.as_ptr())
+                    } else {
+                        BSource::Panel(buf[q * kc * NR..].as_ptr())
+                    };
+                    // SAFETY: the tile's rows and columns lie inside c (and the residual,
+                    // laid out like it); A's micro-panel holds kc x 12 from `at`; B's rows
+                    // hold the tile's columns (checked in `gemm`), its panel kc x 32.
+                    unsafe { tile_kernel(kc, at, src, c, &tile, &pass) };
+                }
+            }
+        }
+    }
+}
+
+/// Where a tile reads B's kc rows of 32 columns: a packed panel (row p at p * 32), or rows in
+/// place (row p at `base + rows[p]`, only the tile's columns read).
+#[derive(Clone, Copy)]
+enum BSource {
+    Panel(*const f32),
+    Rows(*const f32, *const usize),
+}
+
+/// `buf` (ceil(nc / 32), kc, 32) := rows k0 .. k0 + kc, columns j0 .. j0 + nc of B, zero past
+/// the last column.
+fn pack_rhs<F: Fn(usize) -> usize>(
+    buf: &mut [f32],
+    b: &Rhs<'_, F>,
+    (k0, kc): (usize, usize),
+    (j0, nc): (usize, usize),
+) {
+    let panels = nc.div_ceil(NR);
+    for r in 0..kc {
+        let src = &b.data[(b.row)(k0 + r) + j0..][..nc];
+        for q in 0..panels {
+            let dst = &mut buf[(q * kc + r) * NR..][..NR];
+            let len = NR.min(nc - q * NR);
+            dst[..len].copy_from_slice(&src[q * NR..][..len]);
+            dst[len..].fill(0.0);
+        }
+    }
+}
+
+/// Where one tile writes: c's element (i, j) at `offset + i * ld + j` for i < rows, j < cols;
+/// its rows are bias rows `bias ..`.
+struct TileAt {
+    offset: usize,
+    ld: usize,
+    rows: usize,
+    cols: usize,
+    bias: usize,
+}
+
+/// Which block of K a tile's sums come from (see [`Epilogue`]).
+struct Pass<'a> {
+    first: bool,
+    last: bool,
+    epilogue: Epilogue<'a>,
+}
+
+/// The tile's 24 accumulators over kc steps of one packed A micro-panel (kc x 12) and B's
+/// kc x 32, then its write-back.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn tile_kernel(
+    kc: usize,
+    a: *const f32,
+    b: BSource,
+    c: SendPtr,
+    at: &TileAt,
+    pass: &Pass<'_>,
+) {
+    let mut lo = [_mm512_setzero_ps(); MR];
+    let mut hi = [_mm512_setzero_ps(); MR];
+    let (m0, m1) = (lane_mask(at.cols), lane_mask(at.cols.saturating_sub(16)));
+    // SAFETY: the caller's: a holds kc x 12 floats, b kc rows of the tile's columns (a
+    // panel: 32, zero-padded); the tile lies inside c.
+    unsafe {
+        // One step of depth: B's row p (two vectors) times A's 12 values of that step.
+        macro_rules! step {
+            ($p:expr, $b0:expr, $b1:expr) => {
+                let (b0, b1) = ($b0, $b1);
+                for i in 0..MR {
+                    let v = _mm512_set1_ps(*a.add($p * MR + i));
+                    lo[i] = _mm512_fmadd_ps(v, b0, lo[i]);
+                    hi[i] = _mm512_fmadd_ps(v, b1, hi[i]);
+                }
+            };
+        }
+        match b {
+            BSource::Panel(panel) => {
+                for p in 0..kc {
+                    let r = panel.add(p * NR);
+                    step!(p, _mm512_loadu_ps(r), _mm512_loadu_ps(r.add(16)));
+                }
+            }
+            BSource::Rows(base, rows) => {
+                // Masked: a row's last tile may end inside the row's last vector.
+                for p in 0..kc {
+                    let r = base.add(*rows.add(p));
+                    let (b0, b1) = (
+                        _mm512_maskz_loadu_ps(m0, r),
+                        _mm512_maskz_loadu_ps(m1, r.add(16)),
+                    );
+                    step!(p, b0, b1);
+                }
+            }
+        }
+        let e = pass.epilogue;
+        // A constant trip count keeps the accumulators in registers (no spill to index them).
+        for i in 0..MR {
+            if i >= at.rows {
+                break;
+            }
+            let row = at.offset + i * at.ld;
+            let out = c.0.add(row);
+            let (base0, base1) = if pass.first {
+                let bias = _mm512_set1_ps(e.bias.map_or(0.0, |b| b[at.bias + i]));
+                match e.residual {
+                    Some(r) => {
+                        let r = r.as_ptr().add(row);
+                        (
+                            _mm512_add_ps(bias, _mm512_maskz_loadu_ps(m0, r)),
+                            _mm512_add_ps(bias, _mm512_maskz_loadu_ps(m1, r.add(16))),
+                        )
+                    }
+                    None => (bias, bias),
+                }
+            } else {
+                (
+                    _mm512_maskz_loadu_ps(m0, out),
+                    _mm512_maskz_loadu_ps(m1, out.add(16)),
+                )
+            };
+            let mut v0 = _mm512_add_ps(lo[i], base0);
+            let mut v1 = _mm512_add_ps(hi[i], base1);
+            if pass.last && e.relu {
+                v0 = _mm512_max_ps(v0, _mm512_setzero_ps());
+                v1 = _mm512_max_ps(v1, _mm512_setzero_ps());
+            }
+            _mm512_mask_storeu_ps(out, m0, v0);
+            _mm512_mask_storeu_ps(out.add(16), m1, v1);
+        }
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn tile_kernel(_: usize, _: *const f32, _: BSource, _: SendPtr, _: &TileAt, _: &Pass<'_>) {
+    unreachable!("the AVX-512 GEMM runs only where the CPU has AVX-512F")
+}
+
+/// The first `n` of 16 lanes (all of them for n >= 16).
+fn lane_mask(n: usize) -> u16 {
+    ((1u32 << n.min(16)) - 1) as u16
+}
+
+/// The output pointer, shared by the threads: each writes its own columns.
+#[derive(Clone, Copy)]
+struct SendPtr(*mut f32);
+// SAFETY: see `gemm`: the parts write disjoint columns.
+unsafe impl Send for SendPtr {}
+unsafe impl Sync for SendPtr {}
