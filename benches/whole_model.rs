@@ -360,60 +360,185 @@ fn bench_cell<B: Backend>(b: &B, model: &Model<B>, cell: &Cell, o: &Options, wha
     median
 }
 
-/// PyTorch on the same weights and input, through benches/pytorch/baseline.py.
+/// PyTorch on one cell's weights and input: benches/pytorch/baseline.py in `--serve` mode,
+/// its logits checked, timing one forward whenever asked.
+struct Torch {
+    child: std::process::Child,
+    stdin: std::process::ChildStdin,
+    stdout: std::io::BufReader<std::process::ChildStdout>,
+    /// How to name it on a line: version and threads.
+    what: String,
+    /// What the check against the reference said.
+    checked: String,
+}
+
+impl Torch {
+    /// Starts the baseline on `cell`; None (said) without --python / --authors.
+    fn start(weights: &Path, model: &str, cell: &Cell, o: &Options) -> Option<Self> {
+        use std::io::BufRead;
+        use std::process::{Command, Stdio};
+        let (Some(python), Some(authors)) = (&o.python, &o.authors) else {
+            println!("torch: skipped (needs --python and --authors)");
+            return None;
+        };
+        let dir = std::env::temp_dir();
+        let input = dir.join("mmgcn_bench_torch_input.safetensors");
+        let logits = dir.join("mmgcn_bench_torch_logits.safetensors");
+        let mut tensors = vec![("motion", &cell.x)];
+        if let Some(i) = &cell.image {
+            tensors.push(("image", i));
+        }
+        save_f32(&input, &tensors, &BTreeMap::new()).expect("write the torch input");
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/pytorch/baseline.py");
+        let mut child = Command::new(python)
+            .arg(&script)
+            .args(["--model", model, "--authors", authors, "--serve"])
+            .arg("--weights")
+            .arg(weights)
+            .arg("--input")
+            .arg(&input)
+            .arg("--logits")
+            .arg(&logits)
+            .args(["--threads", &o.threads.to_string()])
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .spawn()
+            .expect("run the PyTorch baseline");
+        let stdin = child.stdin.take().expect("the baseline's stdin");
+        let mut stdout = std::io::BufReader::new(child.stdout.take().expect("its stdout"));
+        let mut line = String::new();
+        stdout
+            .read_line(&mut line)
+            .expect("the baseline's first line");
+        let Ok(ready) = serde_json::from_str::<serde_json::Value>(&line) else {
+            eprintln!("torch: the baseline failed before its first forward (its stderr is above)");
+            std::process::exit(1);
+        };
+        let got = WeightFile::open(&logits).expect("the baseline's logits");
+        let what = format!(
+            "{model} torch {} eager, {} threads",
+            ready["torch"], ready["threads"]
+        );
+        let checked = cell.verify(&what, &got.get("logits").expect("logits").tensor);
+        Some(Self {
+            child,
+            stdin,
+            stdout,
+            what,
+            checked,
+        })
+    }
+
+    /// Seconds of one forward, as the baseline timed it.
+    fn run(&mut self) -> f64 {
+        use std::io::{BufRead, Write};
+        writeln!(self.stdin, "run").expect("ask the baseline for a forward");
+        let mut line = String::new();
+        self.stdout
+            .read_line(&mut line)
+            .expect("the baseline's time");
+        line.trim()
+            .parse()
+            .unwrap_or_else(|_| panic!("torch: `{}` is not a time in seconds", line.trim()))
+    }
+}
+
+impl Drop for Torch {
+    fn drop(&mut self) {
+        use std::io::Write;
+        let _ = writeln!(self.stdin, "quit");
+        let _ = self.child.wait();
+    }
+}
+
+/// Median and best of some seconds.
+fn median_best(mut times: Vec<f64>) -> (f64, f64) {
+    times.sort_by(f64::total_cmp);
+    (times[times.len() / 2], times[0])
+}
+
+/// PyTorch alone on one cell: `--runs` forwards after its warm-up; the median seconds.
 fn bench_torch(weights: &Path, model: &str, cell: &Cell, o: &Options) -> Option<f64> {
-    let (Some(python), Some(authors)) = (&o.python, &o.authors) else {
-        println!("torch: skipped (needs --python and --authors)");
-        return None;
-    };
-    let dir = std::env::temp_dir();
-    let input = dir.join("mmgcn_bench_torch_input.safetensors");
-    let logits = dir.join("mmgcn_bench_torch_logits.safetensors");
-    let mut tensors = vec![("motion", &cell.x)];
-    if let Some(i) = &cell.image {
-        tensors.push(("image", i));
-    }
-    save_f32(&input, &tensors, &BTreeMap::new()).expect("write the torch input");
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/pytorch/baseline.py");
-    let out = std::process::Command::new(python)
-        .arg(&script)
-        .args(["--model", model, "--authors", authors])
-        .arg("--weights")
-        .arg(weights)
-        .arg("--input")
-        .arg(&input)
-        .arg("--logits")
-        .arg(&logits)
-        .args([
-            "--threads",
-            &o.threads.to_string(),
-            "--runs",
-            &o.runs.max(1).to_string(),
-        ])
-        .output()
-        .expect("run the PyTorch baseline");
-    if !out.status.success() {
-        eprintln!("torch: {}", String::from_utf8_lossy(&out.stderr));
-        std::process::exit(1);
-    }
-    let report: serde_json::Value =
-        serde_json::from_slice(&out.stdout).expect("the baseline's JSON");
-    let got = WeightFile::open(&logits).expect("the baseline's logits");
-    let what = format!(
-        "{model} torch {} eager, {} threads",
-        report["torch"], report["threads"]
-    );
-    let checked = cell.verify(&what, &got.get("logits").expect("logits").tensor);
-    let median = report["median"].as_f64().expect("median");
+    let mut torch = Torch::start(weights, model, cell, o)?;
+    let (median, best) = median_best((0..o.runs.max(1)).map(|_| torch.run()).collect());
     println!(
-        "{what:<44} T {:>4} N {:>2}: median {median:>9.4} s (best {:.4} s), {:>8.2} windows/s; \
-         {checked}",
+        "{:<44} T {:>4} N {:>2}: median {median:>9.4} s (best {best:.4} s), {:>8.2} windows/s; \
+         {}",
+        torch.what,
         cell.t,
         cell.n,
-        report["best"].as_f64().unwrap_or(median),
-        cell.n as f64 / median
+        cell.n as f64 / median,
+        torch.checked
     );
     Some(median)
+}
+
+/// Milliseconds between interleaved forwards.
+const SETTLE_MS: u64 = 250;
+
+/// The CPU executor and PyTorch on one cell, interleaved: each of `--runs` rounds times one
+/// forward of each, so both see the same machine load (on a shared machine it drifts by tens
+/// of percent within seconds). Returns the medians (cpu, torch) and the median of the rounds'
+/// ratios.
+fn bench_paired(
+    cpu: &Cpu,
+    model: &Model<Cpu>,
+    torch: &mut Torch,
+    cell: &Cell,
+    o: &Options,
+) -> (f64, f64, f64) {
+    let run = || {
+        model
+            .run(cpu, &cell.x, cell.image.as_ref())
+            .expect("forward")
+    };
+    let what = format!("cpu ({} threads)", o.threads);
+    let checked = cell.verify(&what, &run());
+    // A pause after each forward lets the other side's threads stop spinning (OpenMP's and
+    // rayon's idle workers spin-wait a while) before the next forward starts.
+    let settle = || std::thread::sleep(std::time::Duration::from_millis(SETTLE_MS));
+    let rounds: Vec<(f64, f64)> = (0..o.runs.max(1))
+        .map(|_| {
+            settle();
+            let t0 = Instant::now();
+            run();
+            let ours = t0.elapsed().as_secs_f64();
+            settle();
+            (ours, torch.run())
+        })
+        .collect();
+    let (cpu_median, cpu_best) = median_best(rounds.iter().map(|r| r.0).collect());
+    let (torch_median, torch_best) = median_best(rounds.iter().map(|r| r.1).collect());
+    let (ratio, _) = median_best(rounds.iter().map(|r| r.0 / r.1).collect());
+    let (lo, hi) = rounds
+        .iter()
+        .map(|r| r.0 / r.1)
+        .fold((f64::MAX, 0f64), |(lo, hi), q| (lo.min(q), hi.max(q)));
+    println!(
+        "{what:<44} T {:>4} N {:>2}: median {cpu_median:>9.4} s (best {cpu_best:.4} s), {:>8.2} \
+         windows/s; {checked}",
+        cell.t,
+        cell.n,
+        cell.n as f64 / cpu_median
+    );
+    println!(
+        "{:<44} T {:>4} N {:>2}: median {torch_median:>9.4} s (best {torch_best:.4} s), {:>8.2} \
+         windows/s; {}",
+        torch.what,
+        cell.t,
+        cell.n,
+        cell.n as f64 / torch_median,
+        torch.checked
+    );
+    println!(
+        "{:<44} T {:>4} N {:>2}: cpu / torch per round: median {ratio:.2}x (range {lo:.2}x to \
+         {hi:.2}x over {} interleaved rounds)",
+        "",
+        cell.t,
+        cell.n,
+        rounds.len()
+    );
+    (cpu_median, torch_median, ratio)
 }
 
 /// MMGCN on the adapter: FLOPs, memory and where the time goes.
@@ -522,8 +647,29 @@ fn main() {
             }
         }
         let mut rows: Vec<BTreeMap<String, f64>> = vec![BTreeMap::new(); cells.len()];
+        // With both asked for, the CPU executor and PyTorch are timed round by round.
+        let paired = ["cpu", "torch"]
+            .iter()
+            .all(|b| o.backends.iter().any(|x| x == b))
+            && o.python.is_some()
+            && o.authors.is_some();
         for backend in &o.backends {
+            if paired && backend == "cpu" {
+                let cpu = Cpu::with_threads(o.threads).expect("threads");
+                let m = Model::load(&file, &cpu, &Graph::bimacs(), None).expect("load");
+                for (row, cell) in rows.iter_mut().zip(&cells) {
+                    let mut torch = Torch::start(&path, model, cell, &o).expect("torch");
+                    let (c, t, ratio) = bench_paired(&cpu, &m, &mut torch, cell, &o);
+                    row.insert("cpu".into(), c);
+                    row.insert("torch".into(), t);
+                    row.insert("cpu/torch".into(), ratio);
+                }
+                continue;
+            }
             if backend == "torch" {
+                if paired {
+                    continue;
+                }
                 for (row, cell) in rows.iter_mut().zip(&cells) {
                     if let Some(s) = bench_torch(&path, model, cell, &o) {
                         row.insert("torch".into(), s);
@@ -562,6 +708,10 @@ fn print_table(o: &Options, table: &[(String, usize, usize, BTreeMap<String, f64
         let cells: Vec<String> = columns
             .iter()
             .map(|b| match (row.get(b), torch) {
+                // Interleaved with PyTorch: the median of the rounds' ratios.
+                (Some(s), Some(_)) if row.contains_key(&format!("{b}/torch")) => {
+                    format!("{s:.4} s ({:.2}x per round)", row[&format!("{b}/torch")])
+                }
                 (Some(s), Some(p)) if b != "torch" => format!("{s:.4} s ({:.2}x)", s / p),
                 (Some(s), _) => format!("{s:.4} s"),
                 (None, _) => "-".into(),
@@ -570,7 +720,11 @@ fn print_table(o: &Options, table: &[(String, usize, usize, BTreeMap<String, f64
         println!("| {model} | {t} | {n} | {} |", cells.join(" | "));
     }
     if o.backends.iter().any(|b| b == "torch") {
-        println!("(x: time / PyTorch's time on the same input; below 1 is faster than PyTorch)");
+        println!(
+            "(x: time / PyTorch's time on the same input, below 1 is faster than PyTorch; \
+             \"per round\": the CPU executor and PyTorch interleaved, the median of the rounds' \
+             ratios)"
+        );
     }
 }
 

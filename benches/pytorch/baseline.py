@@ -8,6 +8,12 @@ forward over --runs timed runs after one warm-up, and writes the logits (N, clas
 --logits as float32 safetensors, which the bench compares with the CPU reference, so that the
 baseline is checked like every other timing.
 
+With --serve it times nothing by itself: after the warm-up and the logits it prints one JSON
+line (`ready`), then times one forward for every `run` line read from stdin and prints its
+seconds on a line of its own, until `quit` or the end of stdin. The bench uses this to
+interleave PyTorch's forwards with its own, round by round, so that the two are timed under
+the same machine load.
+
 Needs torch and numpy (not a dependency of the project; installed by hand or by the bench's
 caller, never by CI).
 """
@@ -83,6 +89,7 @@ def main():
     p.add_argument("--authors", required=True, help="a checkout of the authors' repository")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--runs", type=int, default=3)
+    p.add_argument("--serve", action="store_true", help="time one forward per `run` line on stdin")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     model = build(a.model, a.authors).float().eval()
@@ -107,19 +114,32 @@ def main():
             out = out[0] if isinstance(out, tuple) else out
             return out["pred_motion"] if isinstance(out, dict) else out
         logits = run()
+        write_safetensors(a.logits, {"logits": logits})
+        about = {"threads": torch.get_num_threads(), "torch": torch.__version__}
+        if a.serve:
+            serve(run, about)
+            return
         times = []
         for _ in range(a.runs):
             t0 = time.perf_counter()
             run()
             times.append(time.perf_counter() - t0)
     times.sort()
-    write_safetensors(a.logits, {"logits": logits})
-    print(json.dumps({
-        "median": times[len(times) // 2],
-        "best": times[0],
-        "threads": torch.get_num_threads(),
-        "torch": torch.__version__,
-    }))
+    print(json.dumps({"median": times[len(times) // 2], "best": times[0], **about}))
+
+
+def serve(run, about):
+    """One timed forward per `run` line on stdin, its seconds printed on a line."""
+    print(json.dumps({"ready": True, **about}), flush=True)
+    for line in sys.stdin:
+        command = line.strip()
+        if command == "quit":
+            break
+        if command != "run":
+            sys.exit(f"serve: unknown command {command!r} (expected run or quit)")
+        t0 = time.perf_counter()
+        run()
+        print(time.perf_counter() - t0, flush=True)
 
 
 if __name__ == "__main__":
