@@ -14,6 +14,11 @@
 //!     [--check all|ends|none] [--python PY --authors DIR]
 //! ```
 //!
+//! With both `cpu` and `torch` asked for, the two are interleaved: each of `--runs` rounds times
+//! one CPU-executor forward and one PyTorch forward (baseline.py in `--serve` mode, a process
+//! kept per cell), 250 ms apart, and the table gives the median of the rounds' ratios, which a
+//! shared machine's drifting speed moves far less than the ratio of two separate medians.
+//!
 //! `--runs 0` times a single run without a warm-up (for the reference). `torch` needs
 //! `--python` (an interpreter with torch and numpy) and `--authors` (a checkout of the authors'
 //! repository, xh20/GCN-HAU): `benches/pytorch/baseline.py` runs their model there with
