@@ -486,6 +486,7 @@ const SETTLE_MS: u64 = 250;
 /// of percent within seconds). Returns the medians (cpu, torch) and the median of the rounds'
 /// ratios.
 fn bench_paired(
+    name: &str,
     cpu: &Cpu,
     model: &Model<Cpu>,
     torch: &mut Torch,
@@ -497,7 +498,7 @@ fn bench_paired(
             .run(cpu, &cell.x, cell.image.as_ref())
             .expect("forward")
     };
-    let what = format!("cpu ({} threads)", o.threads);
+    let what = format!("{name} cpu ({} threads)", o.threads);
     let checked = cell.verify(&what, &run());
     // A pause after each forward lets the other side's threads stop spinning (OpenMP's and
     // rayon's idle workers spin-wait a while) before the next forward starts.
@@ -664,7 +665,7 @@ fn main() {
                 let m = Model::load(&file, &cpu, &Graph::bimacs(), None).expect("load");
                 for (row, cell) in rows.iter_mut().zip(&cells) {
                     let mut torch = Torch::start(&path, model, cell, &o).expect("torch");
-                    let (c, t, ratio) = bench_paired(&cpu, &m, &mut torch, cell, &o);
+                    let (c, t, ratio) = bench_paired(model, &cpu, &m, &mut torch, cell, &o);
                     row.insert("cpu".into(), c);
                     row.insert("torch".into(), t);
                     row.insert("cpu/torch".into(), ratio);
