@@ -60,10 +60,13 @@ pub(super) fn max_pool_temporal(
     cpu.tensor(&[n, c, to, v], y)
 }
 
-/// Adaptive average pooling of x (N, C, T, V) to (N, C, To, Vo) with PyTorch's bins.
+/// Adaptive average pooling of x (N, C, T, V) to (N, C, To, Vo) with PyTorch's bins. Each
+/// output row sums the frames of its T bin row by row (contiguous, vectorized when Vo = V,
+/// the pyramid heads' case), then divides by the bin's size.
 pub(super) fn adaptive_avg_pool(cpu: &Cpu, x: &CpuTensor, out_t: usize, out_v: usize) -> CpuTensor {
     let s = x.shape();
     let (n, c, t, v) = (s[0], s[1], s[2], s[3]);
+    let nodes: Vec<_> = (0..out_v).map(|j| adaptive_bin(j, out_v, v)).collect();
     let mut y = cpu.buffer(n * c * out_t * out_v);
     y.par_chunks_mut(out_t * out_v)
         .enumerate()
@@ -71,12 +74,18 @@ pub(super) fn adaptive_avg_pool(cpu: &Cpu, x: &CpuTensor, out_t: usize, out_v: u
             let src = &x.data()[plane * t * v..][..t * v];
             for (i, row) in out.chunks_mut(out_v).enumerate() {
                 let (t0, t1) = adaptive_bin(i, out_t, t);
-                for (j, o) in row.iter_mut().enumerate() {
-                    let (v0, v1) = adaptive_bin(j, out_v, v);
-                    let sum: f32 = (t0..t1)
-                        .map(|f| src[f * v + v0..f * v + v1].iter().sum::<f32>())
-                        .sum();
-                    *o = sum / ((t1 - t0) * (v1 - v0)) as f32;
+                row.fill(0.0);
+                for frame in src[t0 * v..t1 * v].chunks(v) {
+                    if out_v == v {
+                        row.iter_mut().zip(frame).for_each(|(o, &e)| *o += e);
+                    } else {
+                        for (o, &(v0, v1)) in row.iter_mut().zip(&nodes) {
+                            *o += frame[v0..v1].iter().sum::<f32>();
+                        }
+                    }
+                }
+                for (o, &(v0, v1)) in row.iter_mut().zip(&nodes) {
+                    *o /= ((t1 - t0) * (v1 - v0)) as f32;
                 }
             }
         });
@@ -127,48 +136,98 @@ pub(super) fn resize(
     cpu.tensor(&[n, c, out_t, out_v], y)
 }
 
-/// 3D max pooling of x (N, C, D, H, W); padded cells never win. Separable: the max along W,
-/// then H, then D (each window holds an input cell along every axis, as padding is at most
-/// half the kernel), so a 3x3x3 window costs 9 comparisons per output rather than 27.
+/// 3D max pooling of x (N, C, D, H, W); padded cells never win. Separable (each window holds
+/// an input cell along every axis, as padding is at most half the kernel): per output row the
+/// max over the window's H rows, then along W, then along D, so a 3x3x3 window costs about 9
+/// comparisons per output rather than 27, and every pass but the W gather is vectorized over
+/// a contiguous row.
 pub(super) fn max_pool3d(cpu: &Cpu, x: &CpuTensor, win: Window3d, out: [usize; 5]) -> CpuTensor {
     let s = x.shape();
     let (d, h, w) = (s[2], s[3], s[4]);
     let [n, c, od, oh, ow] = out;
-    let planes = n * c;
-    // Along W into (D, H, OW), then H into (D, OH, OW): one scratch holding both.
-    let (first, second) = (d * h * ow, d * oh * ow);
+    // D needs its own pass unless its window is one frame, frame for frame.
+    let along_d = win.kernel[0] != 1 || win.stride[0] != 1 || win.padding[0] != 0;
+    let hw = if along_d { d * oh * ow } else { 0 };
     let mut y = cpu.buffer(out.iter().product());
-    for_parts(
-        cpu,
-        &mut y,
-        planes,
-        first + second,
-        |plane, dst, scratch, _| {
-            let xs = &x.data()[plane * d * h * w..][..d * h * w];
-            let (along_w, along_h) = scratch.split_at_mut(first);
-            max_along(
-                xs,
-                along_w,
-                (d * h, w, 1),
-                (ow, win.kernel[2], win.stride[2], win.padding[2]),
-            );
-            for z in 0..d {
-                max_along(
-                    &along_w[z * h * ow..][..h * ow],
-                    &mut along_h[z * oh * ow..][..oh * ow],
-                    (1, h, ow),
-                    (oh, win.kernel[1], win.stride[1], win.padding[1]),
+    for_parts(cpu, &mut y, n * c, 2 * w + hw, |plane, dst, scratch, _| {
+        let xs = &x.data()[plane * d * h * w..][..d * h * w];
+        let (rows, rest) = scratch.split_at_mut(2 * w);
+        let (row, runs) = rows.split_at_mut(w);
+        let planes_hw = if along_d { &mut rest[..hw] } else { &mut *dst };
+        for z in 0..d {
+            let frame = &xs[z * h * w..][..h * w];
+            for (i, out_row) in planes_hw[z * oh * ow..][..oh * ow]
+                .chunks_mut(ow)
+                .enumerate()
+            {
+                let (lo, hi) = window(i, h, (win.kernel[1], win.stride[1], win.padding[1]));
+                row.copy_from_slice(&frame[lo * w..][..w]);
+                for r in lo + 1..hi {
+                    max_into(row, &frame[r * w..][..w]);
+                }
+                max_row(
+                    row,
+                    runs,
+                    out_row,
+                    (win.kernel[2], win.stride[2], win.padding[2]),
                 );
             }
+        }
+        if along_d {
             max_along(
-                along_h,
+                &rest[..hw],
                 dst,
                 (1, d, oh * ow),
                 (od, win.kernel[0], win.stride[0], win.padding[0]),
             );
-        },
-    );
+        }
+    });
     cpu.tensor(&out, y)
+}
+
+/// The input cells `lo .. hi` of output i's window along an axis of `len` cells (kernel,
+/// stride, zero padding), padding left out.
+fn window(
+    i: usize,
+    len: usize,
+    (kernel, stride, padding): (usize, usize, usize),
+) -> (usize, usize) {
+    let lo = (i * stride).saturating_sub(padding);
+    let hi = (i * stride + kernel).saturating_sub(padding).min(len);
+    (lo, hi)
+}
+
+/// `m[j] = max(m[j], e[j])`.
+fn max_into(m: &mut [f32], e: &[f32]) {
+    m.iter_mut().zip(e).for_each(|(m, &e)| *m = m.max(e));
+}
+
+/// Max pooling of one row along its length into `dst`: the max of every run of `kernel`
+/// cells first (`runs`, vectorized), then one pick per output; windows cut by the padding
+/// are taken directly.
+fn max_row(
+    src: &[f32],
+    runs: &mut [f32],
+    dst: &mut [f32],
+    (kernel, stride, padding): (usize, usize, usize),
+) {
+    let len = src.len();
+    let whole = (len + 1).saturating_sub(kernel);
+    let runs = &mut runs[..whole];
+    runs.copy_from_slice(&src[..whole]);
+    for k in 1..kernel {
+        max_into(runs, &src[k..][..whole]);
+    }
+    for (i, m) in dst.iter_mut().enumerate() {
+        let start = (i * stride).checked_sub(padding);
+        *m = match start {
+            Some(j) if j < whole => runs[j],
+            _ => {
+                let (lo, hi) = window(i, len, (kernel, stride, padding));
+                src[lo..hi].iter().fold(f32::NEG_INFINITY, |a, &e| a.max(e))
+            }
+        };
+    }
 }
 
 /// Max pooling along the middle axis of `src` viewed as (outer, len, inner) into `dst`
@@ -180,27 +239,14 @@ fn max_along(
     (outer, len, inner): (usize, usize, usize),
     (out_len, kernel, stride, padding): (usize, usize, usize, usize),
 ) {
-    if inner == 1 {
-        for (s, d) in src.chunks(len).zip(dst.chunks_mut(out_len)).take(outer) {
-            for (i, m) in d.iter_mut().enumerate() {
-                let lo = (i * stride).saturating_sub(padding);
-                let hi = (i * stride + kernel).saturating_sub(padding).min(len);
-                *m = s[lo..hi].iter().fold(f32::NEG_INFINITY, |a, &e| a.max(e));
-            }
-        }
-        return;
-    }
     for o in 0..outer {
         let s = &src[o * len * inner..][..len * inner];
         let d = &mut dst[o * out_len * inner..][..out_len * inner];
         for (i, row) in d.chunks_mut(inner).enumerate() {
-            let lo = (i * stride).saturating_sub(padding);
-            let hi = (i * stride + kernel).saturating_sub(padding).min(len);
+            let (lo, hi) = window(i, len, (kernel, stride, padding));
             row.copy_from_slice(&s[lo * inner..][..inner]);
             for k in lo + 1..hi {
-                row.iter_mut()
-                    .zip(&s[k * inner..][..inner])
-                    .for_each(|(m, &e)| *m = m.max(e));
+                max_into(row, &s[k * inner..][..inner]);
             }
         }
     }
