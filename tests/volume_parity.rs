@@ -135,6 +135,7 @@ fn max_pool3d_is_exact<B: Backend>(g: &B) {
         // Even extents (a last window cut by the padding) and one narrower than a window.
         ([1, 3, 2, 8, 10], windows[0]),
         ([1, 2, 3, 2, 2], windows[1]),
+        ([1, 2, 2, 3, 1], windows[1]),
     ] {
         // All negative, so a padded cell winning (0 or -inf) would show.
         let x = HostTensor::from_fn(shape.to_vec(), {

@@ -215,8 +215,10 @@ fn max_row(
     let whole = (len + 1).saturating_sub(kernel);
     let runs = &mut runs[..whole];
     runs.copy_from_slice(&src[..whole]);
-    for k in 1..kernel {
-        max_into(runs, &src[k..][..whole]);
+    if whole > 0 {
+        for k in 1..kernel {
+            max_into(runs, &src[k..][..whole]);
+        }
     }
     for (i, m) in dst.iter_mut().enumerate() {
         let start = (i * stride).checked_sub(padding);
