@@ -428,3 +428,27 @@ fn mmgcn_image_branch_problems_are_listed_by_name() {
     );
     assert!(text.contains("unused `image_extractor.extra`"), "{text}");
 }
+
+#[test]
+fn a_pgcn_head_fuse_conv_of_the_wrong_width_is_named() {
+    // The head's 3x1 conv reads [x, four branches]; one input channel short must be named,
+    // not split at the wrong place.
+    let mut t = tiny_pgcn_tensors();
+    let name = "head.convpsp.1.weight";
+    let (dtype, shape, _) = t.get(name).unwrap().clone();
+    let short = vec![shape[0], shape[1] - 1, shape[2], shape[3]];
+    let zeros = f32_bytes(&HostTensor::zeros(short.clone()));
+    t.insert(name.to_string(), (dtype, short, zeros));
+    let file = WeightFile::from_bytes(&serialize(&t), "test.safetensors").unwrap();
+    let err = mmgcn::model::Pgcn::load(&file, &Reference, &Graph::bimacs())
+        .err()
+        .expect("a short fuse conv must not load");
+    let Error::Weights { problems, .. } = &err else {
+        panic!("expected weight problems, got {err}");
+    };
+    assert!(
+        matches!(&problems[..], [WeightProblem::Invalid { name: n, message }]
+            if n == name && message.contains(&format!("{}", shape[1]))),
+        "{problems:#?}"
+    );
+}

@@ -69,6 +69,29 @@ impl HostConv {
         }
     }
 
+    /// The conv split by input channel at `at`, w (Cout, Cin, K) into (Cout, at, K) and
+    /// (Cout, Cin - at, K), so that conv(concat(a, b)) = first(a) + second(b); the bias stays
+    /// with the first.
+    pub fn split_inputs(&self, at: usize) -> (HostConv, HostConv) {
+        let s = self.w.shape();
+        let (cout, cin, k) = (s[0], s[1], s[2]);
+        assert!(at <= cin, "split at input channel {at} of {cin}");
+        let part = |lo: usize, hi: usize| {
+            let w = (0..cout).flat_map(|o| &self.w.data()[(o * cin + lo) * k..(o * cin + hi) * k]);
+            HostTensor::new([cout, hi - lo, k], w.copied().collect())
+        };
+        (
+            HostConv {
+                w: part(0, at),
+                bias: self.bias.clone(),
+            },
+            HostConv {
+                w: part(at, cin),
+                bias: None,
+            },
+        )
+    }
+
     /// Multiplies output channel o (weights and bias) by `s[o]`.
     pub fn scaled(&self, s: &[f64]) -> HostConv {
         let per = self.w.numel() / self.cout();

@@ -1,7 +1,7 @@
 //! PGCN (`Model` of `model/pgcn.py`): data_bn -> encoder -> joint pyramid upsampling of the
 //! taps after units 4, 7, 10 (`unit_jpu`) -> pyramid-pooling head (`unit_PSPHead`).
 
-use super::layers::{Conv, conv_dims, load_stored, some};
+use super::layers::{Conv, conv_dims, load_stored, some, stored_conv};
 use super::{ModelKind, MotionEncoder, Taps, built, reader_for};
 use crate::backend::Backend;
 use crate::error::Result;
@@ -91,11 +91,17 @@ impl<B: Backend> JointPyramid<B> {
 }
 
 /// `unit_PSPHead`: pyramid pooling with (1 x V) branch convs and nearest upsampling, a 3x1
-/// conv (BN, ReLU), and a (1 x V) conv to the classes.
+/// conv (BN, ReLU) of [x, branches], and a (1 x V) conv to the classes.
+///
+/// The branches are constant along V once upsampled, so the 3x1 conv's share of them is the
+/// same for every node: it is computed on (T, 1) and broadcast, `fuse_branches`, and added to
+/// `fuse_x`, the conv of x alone. That is the authors' conv split by input channel, and half
+/// its work (and no concat of x).
 #[derive(Clone, Debug)]
 pub struct PspHead<B: Backend> {
     branches: Vec<Conv<B>>,
-    fuse: Conv<B>,
+    fuse_x: Conv<B>,
+    fuse_branches: Conv<B>,
     out: Conv<B>,
     pub classes: usize,
 }
@@ -114,13 +120,8 @@ impl<B: Backend> PspHead<B> {
                 Activation::Relu
             )?));
         }
-        let fuse = some!(temporal_bn(
-            r,
-            b,
-            &format!("{p}.convpsp.1"),
-            &format!("{p}.convpsp.2"),
-            1
-        )?);
+        // Both read before either is unwrapped, so a bad fuse conv leaves no cascade.
+        let fuse = Self::load_fuse(r, b, p, &branches)?;
         let out = load_stored(
             r,
             b,
@@ -128,26 +129,64 @@ impl<B: Backend> PspHead<B> {
             1,
             Activation::None,
         )?;
-        let out = some!(out);
+        let ((fuse_x, fuse_branches), out) = (some!(fuse), some!(out));
         Ok(Some(Self {
             classes: out.widths().1,
             branches,
-            fuse,
+            fuse_x,
+            fuse_branches,
             out,
         }))
+    }
+
+    /// `{p}.convpsp.1` (Cout, C + sum of the branches' outputs, 3, 1) with BatchNorm
+    /// `{p}.convpsp.2`, split into the conv of x (bias, ReLU) and that of the branches.
+    fn load_fuse(
+        r: &mut WeightReader,
+        b: &B,
+        p: &str,
+        branches: &[Conv<B>],
+    ) -> Result<Option<(Conv<B>, Conv<B>)>> {
+        let name = format!("{p}.convpsp.1");
+        let (host, [cout, cin, k, kv]) = some!(stored_conv(
+            r,
+            &name,
+            false,
+            Some(&format!("{p}.convpsp.2"))
+        ));
+        let x_width = branches[0].widths().0;
+        let want = x_width + branches.iter().map(|c| c.widths().1).sum::<usize>();
+        if cin != want || kv != 1 {
+            let found = [cout, cin, k, kv];
+            r.invalid(
+                &format!("{name}.weight"),
+                format!("expected (Cout, {want}, K, 1) (x and the branches), found {found:?}"),
+            );
+            return Ok(None);
+        }
+        let (of_x, of_branches) = host.split_inputs(x_width);
+        let conv = |h, c, act| Conv::from_stored(b, h, [cout, c, k, 1], 1, act);
+        Ok(Some((
+            conv(&of_x, x_width, Activation::Relu)?,
+            conv(&of_branches, cin - x_width, Activation::None)?,
+        )))
     }
 
     /// x (N, C, T, V) -> (N, classes, T, 1).
     pub fn forward(&self, b: &B, x: &B::Tensor, taps: &mut Taps<B::Tensor>) -> Result<B::Tensor> {
         let (t, v) = (b.shape(x)[2], b.shape(x)[3]);
-        let mut parts = vec![x.clone()];
+        let mut parts = Vec::with_capacity(self.branches.len());
         for (i, (&bins, conv)) in PGCN_BINS.iter().zip(&self.branches).enumerate() {
             let f = conv.forward(b, &b.adaptive_avg_pool(x, bins, v)?, None)?;
             taps.record(&format!("head.convpsp.0.conv{}", i + 1), &f);
-            parts.push(b.resize(&f, t, v, Resize::Nearest)?);
+            parts.push(b.resize(&f, t, 1, Resize::Nearest)?);
         }
         let refs: Vec<&B::Tensor> = parts.iter().collect();
-        let h = self.fuse.forward(b, &b.concat_channels(&refs)?, None)?;
+        let of_branches = self
+            .fuse_branches
+            .forward(b, &b.concat_channels(&refs)?, None)?;
+        let of_branches = b.resize(&of_branches, t, v, Resize::Nearest)?;
+        let h = self.fuse_x.forward(b, x, Some(&of_branches))?;
         taps.record("head.convpsp.3", &h);
         let y = self.out.forward(b, &h, None)?;
         taps.record("head", &y);
