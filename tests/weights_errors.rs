@@ -440,11 +440,10 @@ fn a_pgcn_head_fuse_conv_of_the_wrong_width_is_named() {
     let zeros = f32_bytes(&HostTensor::zeros(short.clone()));
     t.insert(name.to_string(), (dtype, short, zeros));
     let file = WeightFile::from_bytes(&serialize(&t), "test.safetensors").unwrap();
-    let err = mmgcn::model::Pgcn::load(&file, &Reference, &Graph::bimacs())
-        .err()
-        .expect("a short fuse conv must not load");
-    let Error::Weights { problems, .. } = &err else {
-        panic!("expected weight problems, got {err}");
+    let problems = match mmgcn::model::Pgcn::load(&file, &Reference, &Graph::bimacs()) {
+        Err(Error::Weights { problems, .. }) => problems,
+        Err(e) => panic!("expected weight problems, got {e}"),
+        Ok(_) => panic!("a short fuse conv must not load"),
     };
     assert!(
         matches!(&problems[..], [WeightProblem::Invalid { name: n, message }]
