@@ -8,6 +8,7 @@ use crate::backend::Backend;
 use crate::error::Result;
 use crate::ops::Activation;
 use crate::ops::conv::Pointwise;
+use crate::ops::elementwise::Unary;
 use crate::ops::resize::Resize;
 use crate::weights::WeightReader;
 
@@ -233,20 +234,24 @@ impl<B: Backend> GlobalFeatureExtractor<B> {
 #[derive(Clone, Debug)]
 pub struct FeatureFusion<B: Backend> {
     dwconv: Conv<B>,
+    /// `dwconv` without its ReLU, for the conv-before-resize order.
+    dwconv_linear: Conv<B>,
     lower: Conv<B>,
     higher: Conv<B>,
 }
 
 impl<B: Backend> FeatureFusion<B> {
     pub fn load(r: &mut WeightReader, b: &B, p: &str) -> Result<Option<Self>> {
+        let dwconv = some!(conv_unit(
+            r,
+            b,
+            &format!("{p}.dwconv"),
+            false,
+            Activation::Relu
+        )?);
         Ok(Some(Self {
-            dwconv: some!(conv_unit(
-                r,
-                b,
-                &format!("{p}.dwconv"),
-                false,
-                Activation::Relu
-            )?),
+            dwconv_linear: dwconv.clone().with_act(Activation::None),
+            dwconv,
             // The sum with the higher path and its ReLU are fused into this conv.
             lower: some!(conv_unit(
                 r,
@@ -272,8 +277,18 @@ impl<B: Backend> FeatureFusion<B> {
         lower: &B::Tensor,
         (t, v): (usize, usize),
     ) -> Result<B::Tensor> {
-        let up = b.resize(lower, t, v, Resize::BilinearAlignCorners)?;
-        let l = self.dwconv.forward(b, &up, None)?;
+        // A 1x1 conv (bias, folded BN) commutes with a bilinear resize (its weights sum to 1),
+        // so it runs at whichever resolution has fewer positions; only the ReLU must follow
+        // the resize. TFGCN upsamples (T / 4 -> T here), MMGCN also shrinks V to 1.
+        let s = b.shape(lower);
+        let l = if s[2] * s[3] < t * v {
+            let d = self.dwconv_linear.forward(b, lower, None)?;
+            let up = b.resize(&d, t, v, Resize::BilinearAlignCorners)?;
+            b.unary(&up, Unary::Relu)?
+        } else {
+            let up = b.resize(lower, t, v, Resize::BilinearAlignCorners)?;
+            self.dwconv.forward(b, &up, None)?
+        };
         let h = self.higher.forward(b, higher, None)?;
         let h = b.resize(&h, t, v, Resize::BilinearAlignCorners)?;
         self.lower.forward(b, &l, Some(&h))

@@ -173,14 +173,27 @@ pub enum ConvKind {
     Volume(Conv3d),
 }
 
-/// A conv on a backend: weights resident, settings fixed at load.
-#[derive(Clone, Debug)]
+/// A conv on a backend: weights resident, settings fixed at load. A clone shares the
+/// weights.
+#[derive(Debug)]
 pub struct Conv<B: Backend> {
     w: B::Tensor,
     bias: Option<B::Tensor>,
     kind: ConvKind,
     /// (input channels, output channels).
     widths: (usize, usize),
+}
+
+// By hand: the derive would ask `B: Clone`, and only the tensors need it.
+impl<B: Backend> Clone for Conv<B> {
+    fn clone(&self) -> Self {
+        Self {
+            w: self.w.clone(),
+            bias: self.bias.clone(),
+            kind: self.kind,
+            widths: self.widths,
+        }
+    }
 }
 
 impl<B: Backend> Conv<B> {
