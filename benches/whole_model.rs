@@ -15,9 +15,11 @@
 //! ```
 //!
 //! With both `cpu` and `torch` asked for, the two are interleaved: each of `--runs` rounds times
-//! one CPU-executor forward and one PyTorch forward (baseline.py in `--serve` mode, a process
-//! kept per cell), 250 ms apart, and the table gives the median of the rounds' ratios, which a
-//! shared machine's drifting speed moves far less than the ratio of two separate medians.
+//! two CPU-executor forwards back to back and then two PyTorch forwards (baseline.py in
+//! `--serve` mode, a process kept per cell), each pair after 250 ms idle, and the table gives
+//! the median of the rounds' ratios of the second, warm forwards (the steady state), with
+//! that of the first, cold ones beside it (a caller that runs one window now and then). Such
+//! ratios move far less with a shared machine's drifting speed than two separate medians do.
 //!
 //! `--runs 0` times a single run without a warm-up (for the reference). `torch` needs
 //! `--python` (an interpreter with torch and numpy) and `--authors` (a checkout of the authors'
@@ -481,10 +483,20 @@ fn bench_torch(weights: &Path, model: &str, cell: &Cell, o: &Options) -> Option<
 /// Milliseconds between interleaved forwards.
 const SETTLE_MS: u64 = 250;
 
-/// The CPU executor and PyTorch on one cell, interleaved: each of `--runs` rounds times one
-/// forward of each, so both see the same machine load (on a shared machine it drifts by tens
-/// of percent within seconds). Returns the medians (cpu, torch) and the median of the rounds'
-/// ratios.
+/// What [`bench_paired`] measured on one cell: medians of the warm forwards (cpu, torch) and
+/// the medians of the rounds' ratios, warm and cold.
+struct Paired {
+    cpu: f64,
+    torch: f64,
+    warm: f64,
+    cold: f64,
+}
+
+/// The CPU executor and PyTorch on one cell, interleaved: each of `--runs` rounds times two
+/// forwards of each side back to back, after a pause: the first after 250 ms idle ("cold":
+/// a streaming caller's case, caches and cores gone cold), the second right after it
+/// ("warm": the steady state every benchmark measures). Both sides see the same machine load
+/// (on a shared machine it drifts by tens of percent within seconds).
 fn bench_paired(
     name: &str,
     cpu: &Cpu,
@@ -492,44 +504,54 @@ fn bench_paired(
     torch: &mut Torch,
     cell: &Cell,
     o: &Options,
-) -> (f64, f64, f64) {
+) -> Paired {
     let run = || {
         model
             .run(cpu, &cell.x, cell.image.as_ref())
             .expect("forward")
     };
+    let timed = || {
+        let t0 = Instant::now();
+        run();
+        t0.elapsed().as_secs_f64()
+    };
     let what = format!("{name} cpu ({} threads)", o.threads);
     let checked = cell.verify(&what, &run());
-    // A pause after each forward lets the other side's threads stop spinning (OpenMP's and
-    // rayon's idle workers spin-wait a while) before the next forward starts.
+    // The pause also lets the other side's threads stop spinning (OpenMP's and rayon's idle
+    // workers spin-wait a while) before the next forward starts.
     let settle = || std::thread::sleep(std::time::Duration::from_millis(SETTLE_MS));
-    let rounds: Vec<(f64, f64)> = (0..o.runs.max(1))
+    // (cpu cold, cpu warm, torch cold, torch warm) per round.
+    let rounds: Vec<[f64; 4]> = (0..o.runs.max(1))
         .map(|_| {
             settle();
-            let t0 = Instant::now();
-            run();
-            let ours = t0.elapsed().as_secs_f64();
+            let (cold, warm) = (timed(), timed());
             settle();
-            (ours, torch.run())
+            [cold, warm, torch.run(), torch.run()]
         })
         .collect();
-    let (cpu_median, cpu_best) = median_best(rounds.iter().map(|r| r.0).collect());
-    let (torch_median, torch_best) = median_best(rounds.iter().map(|r| r.1).collect());
-    let (ratio, _) = median_best(rounds.iter().map(|r| r.0 / r.1).collect());
-    let (lo, hi) = rounds
-        .iter()
-        .map(|r| r.0 / r.1)
-        .fold((f64::MAX, 0f64), |(lo, hi), q| (lo.min(q), hi.max(q)));
+    let column = |i: usize| rounds.iter().map(|r| r[i]).collect::<Vec<_>>();
+    let ratios = |a: usize, b: usize| rounds.iter().map(|r| r[a] / r[b]).collect::<Vec<_>>();
+    let (cpu_median, cpu_best) = median_best(column(1));
+    let (torch_median, torch_best) = median_best(column(3));
+    let (warm, _) = median_best(ratios(1, 3));
+    let (cold, _) = median_best(ratios(0, 2));
+    let range = |q: Vec<f64>| {
+        q.iter()
+            .fold((f64::MAX, 0f64), |(lo, hi), &q| (lo.min(q), hi.max(q)))
+    };
+    let ((wlo, whi), (clo, chi)) = (range(ratios(1, 3)), range(ratios(0, 2)));
+    let (cpu_cold, _) = median_best(column(0));
+    let (torch_cold, _) = median_best(column(2));
     println!(
         "{what:<44} T {:>4} N {:>2}: median {cpu_median:>9.4} s (best {cpu_best:.4} s), {:>8.2} \
-         windows/s; {checked}",
+         windows/s, cold {cpu_cold:.4} s; {checked}",
         cell.t,
         cell.n,
         cell.n as f64 / cpu_median
     );
     println!(
         "{:<44} T {:>4} N {:>2}: median {torch_median:>9.4} s (best {torch_best:.4} s), {:>8.2} \
-         windows/s; {}",
+         windows/s, cold {torch_cold:.4} s; {}",
         torch.what,
         cell.t,
         cell.n,
@@ -537,14 +559,20 @@ fn bench_paired(
         torch.checked
     );
     println!(
-        "{:<44} T {:>4} N {:>2}: cpu / torch per round: median {ratio:.2}x (range {lo:.2}x to \
-         {hi:.2}x over {} interleaved rounds)",
+        "{:<44} T {:>4} N {:>2}: cpu / torch per round: warm median {warm:.2}x (range {wlo:.2}x \
+         to {whi:.2}x), cold median {cold:.2}x (range {clo:.2}x to {chi:.2}x), {} interleaved \
+         rounds",
         "",
         cell.t,
         cell.n,
         rounds.len()
     );
-    (cpu_median, torch_median, ratio)
+    Paired {
+        cpu: cpu_median,
+        torch: torch_median,
+        warm,
+        cold,
+    }
 }
 
 /// MMGCN on the adapter: FLOPs, memory and where the time goes.
@@ -665,10 +693,11 @@ fn main() {
                 let m = Model::load(&file, &cpu, &Graph::bimacs(), None).expect("load");
                 for (row, cell) in rows.iter_mut().zip(&cells) {
                     let mut torch = Torch::start(&path, model, cell, &o).expect("torch");
-                    let (c, t, ratio) = bench_paired(model, &cpu, &m, &mut torch, cell, &o);
-                    row.insert("cpu".into(), c);
-                    row.insert("torch".into(), t);
-                    row.insert("cpu/torch".into(), ratio);
+                    let p = bench_paired(model, &cpu, &m, &mut torch, cell, &o);
+                    row.insert("cpu".into(), p.cpu);
+                    row.insert("torch".into(), p.torch);
+                    row.insert("cpu/torch".into(), p.warm);
+                    row.insert("cpu/torch cold".into(), p.cold);
                 }
                 continue;
             }
@@ -715,9 +744,11 @@ fn print_table(o: &Options, table: &[(String, usize, usize, BTreeMap<String, f64
             .iter()
             .map(|b| match (row.get(b), torch) {
                 // Interleaved with PyTorch: the median of the rounds' ratios.
-                (Some(s), Some(_)) if row.contains_key(&format!("{b}/torch")) => {
-                    format!("{s:.4} s ({:.2}x per round)", row[&format!("{b}/torch")])
-                }
+                (Some(s), Some(_)) if row.contains_key(&format!("{b}/torch")) => format!(
+                    "{s:.4} s ({:.2}x per round; {:.2}x cold)",
+                    row[&format!("{b}/torch")],
+                    row[&format!("{b}/torch cold")]
+                ),
                 (Some(s), Some(p)) if b != "torch" => format!("{s:.4} s ({:.2}x)", s / p),
                 (Some(s), _) => format!("{s:.4} s"),
                 (None, _) => "-".into(),
@@ -729,7 +760,7 @@ fn print_table(o: &Options, table: &[(String, usize, usize, BTreeMap<String, f64
         println!(
             "(x: time / PyTorch's time on the same input, below 1 is faster than PyTorch; \
              \"per round\": the CPU executor and PyTorch interleaved, the median of the rounds' \
-             ratios)"
+             ratios of warm forwards; \"cold\": of the first forward after 250 ms idle)"
         );
     }
 }
