@@ -4,23 +4,15 @@
 //! not translate fails here, on any machine, before a Metal or DX12 user finds it. Override
 //! constants take their defaults (the pipelines override only sizes and flags).
 
+mod common;
+
+use common::kernel_files;
 use std::fs;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use naga::back::{glsl, hlsl, msl, pipeline_constants, spv};
 use naga::valid::{Capabilities, ModuleInfo, ValidationFlags, Validator};
 use naga::{Module, ShaderStage};
-
-fn kernel_files() -> Vec<PathBuf> {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("kernels");
-    let mut files: Vec<_> = fs::read_dir(&dir)
-        .expect("kernels/ exists")
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "wgsl"))
-        .collect();
-    files.sort();
-    files
-}
 
 /// The kernel parsed, validated and with its override constants at their defaults.
 fn load(path: &Path) -> (Module, ModuleInfo) {

@@ -1,19 +1,11 @@
-//! Every file in `kernels/` parses and validates with naga (the front end wgpu uses), so a
+//! Every file in `kernels/` and its family folders parses and validates with naga (the front end wgpu uses), so a
 //! broken shader fails `cargo test` even on a machine with no adapter at all.
 
+mod common;
+
+use common::{kernel_files, kernel_name};
 use std::fs;
 use std::path::Path;
-
-fn kernel_files() -> Vec<std::path::PathBuf> {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("kernels");
-    let mut files: Vec<_> = fs::read_dir(&dir)
-        .expect("kernels/ exists")
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "wgsl"))
-        .collect();
-    files.sort();
-    files
-}
 
 #[test]
 fn every_kernel_parses_and_validates() {
@@ -69,7 +61,7 @@ fn every_kernel_documents_its_bindings_and_is_used() {
     }
     for path in kernel_files() {
         let source = fs::read_to_string(&path).unwrap();
-        let name = path.file_name().unwrap().to_str().unwrap();
+        let name = kernel_name(&path);
         assert!(
             source.starts_with("//"),
             "{name} must start with a comment giving each binding's layout"

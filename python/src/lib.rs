@@ -6,7 +6,7 @@
 use std::sync::Mutex;
 
 use mmgcn::backend::{Cpu, Executor, Gpu, Opened, Reference};
-use mmgcn::device::Context;
+use mmgcn::device::{Context, KernelChoice};
 use mmgcn::graph::Graph;
 use mmgcn::inputs::CLASS_NAMES;
 use mmgcn::metrics::{Report, Variant, segments};
@@ -87,8 +87,14 @@ struct NativeModel {
 #[pymethods]
 impl NativeModel {
     #[new]
-    #[pyo3(signature = (weights, device="auto", threads=None))]
-    fn new(weights: &Bound<'_, PyAny>, device: &str, threads: Option<usize>) -> PyResult<Self> {
+    #[pyo3(signature = (weights, device="auto", threads=None, kernels="auto"))]
+    fn new(
+        weights: &Bound<'_, PyAny>,
+        device: &str,
+        threads: Option<usize>,
+        kernels: &str,
+    ) -> PyResult<Self> {
+        let kernels = KernelChoice::parse(kernels).map_err(py_err)?;
         let file = if let Ok(bytes) = weights.cast::<PyBytes>() {
             WeightFile::from_bytes(bytes.as_bytes(), "weights (bytes)")
         } else {
@@ -99,7 +105,7 @@ impl NativeModel {
         }
         .map_err(py_err)?;
         let (opened, said) = Executor::parse(device, threads)
-            .and_then(|e| e.open())
+            .and_then(|e| e.open_with_kernels(kernels))
             .map_err(py_err)?;
         let graph = Graph::bimacs();
         let loaded = match opened {

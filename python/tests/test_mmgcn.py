@@ -101,6 +101,22 @@ def test_one_model_from_four_threads(device):
             assert np.array_equal(got, want)
 
 
+def test_both_kernel_families_match_on_the_fallback_adapter():
+    if not fallback_available():
+        if IN_CI:
+            pytest.fail("CI=true but no fallback adapter")
+        pytest.skip("no fallback adapter")
+    weights = TINY / "tfgcn_tiny_T23.weights.safetensors"
+    x = np.random.default_rng(5).standard_normal((2, 3, 37, 26, 1), dtype=np.float32) * 100
+    want = mmgcn.Model(weights, device="cpu").forward(x)
+    for kernels in ("cpu", "gpu"):
+        got = mmgcn.Model(weights, device="fallback", kernels=kernels).forward(x)
+        # f32 against f32, different summation orders: the parity suite's conv tolerance.
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4 * np.abs(want).max())
+    with pytest.raises(ValueError, match="expected gpu, cpu or auto"):
+        mmgcn.Model(weights, device="cpu", kernels="simt")
+
+
 def test_errors_are_python_exceptions(tmp_path):
     with pytest.raises(ValueError, match="No such file|cannot read|not found"):
         mmgcn.Model(tmp_path / "missing.safetensors", device="cpu")

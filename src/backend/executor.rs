@@ -5,7 +5,7 @@
 use std::sync::Arc;
 
 use super::{Cpu, Gpu, Reference};
-use crate::device::{AdapterChoice, Context};
+use crate::device::{AdapterChoice, Context, KernelChoice};
 use crate::error::{Error, Result};
 
 /// Which executor to open.
@@ -41,17 +41,25 @@ impl Executor {
         })
     }
 
-    /// Opens it, with a line saying what was opened and why.
+    /// Opens it, with a line saying what was opened and why; an adapter runs the kernel
+    /// family `MMGCN_KERNELS` names, else its type's.
     pub fn open(&self) -> Result<(Opened, String)> {
+        self.open_with_kernels(KernelChoice::from_env()?.unwrap_or_default())
+    }
+
+    /// [`Executor::open`] with an adapter's kernel family chosen by `kernels` (the native
+    /// CPU executor and the reference run no WGSL and ignore it).
+    pub fn open_with_kernels(&self, kernels: KernelChoice) -> Result<(Opened, String)> {
+        let open = |choice: &AdapterChoice| Context::with_kernels(choice, kernels);
         let gpu = |ctx: Context, why: Option<&str>| {
             let ctx = Arc::new(ctx);
             let said = format!("{} ({})", ctx.adapter(), why.unwrap_or(ctx.reason()));
             (Opened::Gpu(Gpu::new(Arc::clone(&ctx)), ctx), said)
         };
         Ok(match self {
-            Executor::Adapter(choice) => gpu(Context::new(choice)?, None),
+            Executor::Adapter(choice) => gpu(open(choice)?, None),
             // No hardware GPU: the native executor beats the fallback adapter many times over.
-            Executor::Auto(threads) => match Context::new(&AdapterChoice::Hardware) {
+            Executor::Auto(threads) => match open(&AdapterChoice::Hardware) {
                 Ok(ctx) => gpu(
                     ctx,
                     Some("auto: the best hardware adapter, discrete > integrated > other"),

@@ -6,6 +6,7 @@ use std::num::NonZeroU64;
 use std::sync::{Arc, Mutex};
 
 use super::adapter::{AdapterChoice, AdapterSummary, OPTIONAL_FEATURES};
+use super::family::{KernelChoice, KernelFamily};
 use super::pipeline::{Kernel, PipelineCache};
 use super::pool::{BufferPool, PoolStats, PooledBuffer, Reuse};
 use crate::error::{Error, Result};
@@ -46,6 +47,7 @@ pub struct DeviceStats {
 pub struct Context {
     summary: AdapterSummary,
     reason: String,
+    family: KernelFamily,
     device: wgpu::Device,
     queue: wgpu::Queue,
     features: wgpu::Features,
@@ -119,8 +121,14 @@ impl Context {
     }
 
     /// Opens a device on the adapter `choice` picks, with the adapter's own limits (wgpu's
-    /// defaults are smaller) and whichever optional features it has.
+    /// defaults are smaller) and whichever optional features it has; the kernel family is
+    /// `MMGCN_KERNELS` when set, else the adapter type's ([`KernelChoice::Auto`]).
     pub fn new(choice: &AdapterChoice) -> Result<Self> {
+        Self::with_kernels(choice, KernelChoice::from_env()?.unwrap_or_default())
+    }
+
+    /// [`Context::new`] with the kernel family chosen by `kernels`.
+    pub fn with_kernels(choice: &AdapterChoice, kernels: KernelChoice) -> Result<Self> {
         let instance = instance();
         let adapters = pollster::block_on(instance.enumerate_adapters(backends()));
         let summaries: Vec<AdapterSummary> = adapters
@@ -170,6 +178,7 @@ impl Context {
         let dummy = pool.acquire(16, STORAGE_USAGE, Reuse::ByQueue, "unused binding")?;
         let loop_budget = loop_budget_of(&summary);
         Ok(Self {
+            family: kernels.resolve(summary.device_type),
             summary,
             reason,
             device,
@@ -194,6 +203,41 @@ impl Context {
     /// `MMGCN_ADAPTER` when set, else `default`.
     pub fn from_env_or(default: AdapterChoice) -> Result<Self> {
         Self::new(&AdapterChoice::from_env().unwrap_or(default))
+    }
+
+    /// The kernel family this context runs.
+    pub fn kernel_family(&self) -> KernelFamily {
+        self.family
+    }
+
+    /// An error unless a workgroup of `invocations` using `bytes` of workgroup memory fits
+    /// the adapter's limits (validation does not check the memory; a kernel over it fails
+    /// at dispatch, or worse, silently).
+    pub fn check_workgroup(&self, op: &'static str, invocations: u32, bytes: u32) -> Result<()> {
+        let l = &self.limits;
+        let checks = [
+            (
+                "invocations per workgroup",
+                invocations,
+                l.max_compute_invocations_per_workgroup,
+            ),
+            (
+                "workgroup storage bytes",
+                bytes,
+                l.max_compute_workgroup_storage_size,
+            ),
+        ];
+        for (what, needed, limit) in checks {
+            if needed > limit {
+                return Err(Error::Limit {
+                    op,
+                    what,
+                    needed: needed as u64,
+                    limit: limit as u64,
+                });
+            }
+        }
+        Ok(())
     }
 
     pub fn adapter(&self) -> &AdapterSummary {

@@ -4,6 +4,7 @@
 
 mod adapter;
 mod context;
+mod family;
 mod pipeline;
 mod pool;
 
@@ -11,5 +12,6 @@ pub use adapter::{AdapterChoice, AdapterSummary, OPTIONAL_FEATURES, device_type_
 pub use context::{
     Context, DeviceStats, KernelTime, LLVMPIPE_LOOP_ITERATIONS, SOFTWARE_LOOP_BUDGET,
 };
+pub use family::{KernelChoice, KernelFamily};
 pub use pipeline::Kernel;
 pub use pool::{PoolStats, PooledBuffer, Reuse};

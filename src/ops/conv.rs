@@ -1,7 +1,7 @@
 //! Convolutions over `(N, C, T, V)`: pointwise (1x1) and temporal (K x 1).
 
 use super::{Activation, expect_shape, nctv, u32_of};
-use crate::device::{Context, Kernel};
+use crate::device::{Context, Kernel, KernelFamily};
 use crate::error::{Error, Result};
 use crate::tensor::GpuTensor;
 
@@ -21,18 +21,39 @@ const TEMPORAL_BLOCKED: Kernel = Kernel {
     entry: "main",
 };
 
+/// The GPU family's pointwise conv (`kernels/gpu/pointwise_conv.wgsl`).
+const GPU_POINTWISE: Kernel = Kernel {
+    name: "gpu/pointwise_conv",
+    source: include_str!("../../kernels/gpu/pointwise_conv.wgsl"),
+    entry: "main",
+};
+
 /// How a conv kernel tiles its output: invocations per workgroup and the (output channels,
-/// columns) block each invocation accumulates.
+/// columns) block each invocation accumulates; the GPU family's kernels fix their workgroup
+/// size in the source (it sizes their workgroup-memory tiles) and say how much of that
+/// memory they use.
 #[derive(Clone, Copy)]
 struct Tiling {
     wg: (u32, u32),
     block: (u32, u32),
+    /// Bytes of `var<workgroup>` memory; 0 for the CPU family, whose workgroup size is an
+    /// override constant.
+    workgroup_bytes: u32,
 }
+
+/// `kernels/gpu/pointwise_conv.wgsl`: 16 x 16 invocations, 4 x 4 outputs each, two 64 x 16
+/// f32 tiles in workgroup memory.
+const GPU_POINTWISE_TILING: Tiling = Tiling {
+    wg: (16, 16),
+    block: (4, 4),
+    workgroup_bytes: 2 * 64 * 16 * 4,
+};
 
 /// `temporal_conv.wgsl`: 4 x 4 blocks, any groups (depthwise included).
 const TEMPORAL_TILING: Tiling = Tiling {
     wg: (8, 8),
     block: (4, 4),
+    workgroup_bytes: 0,
 };
 /// The generated kernels (`tools/gen_conv_kernels.py`, POINTWISE and TEMPORAL): 16 x 16
 /// blocks. On lavapipe every storage load costs a loop over SIMD lanes, so FMAs per load
@@ -42,6 +63,7 @@ const TEMPORAL_TILING: Tiling = Tiling {
 const BLOCKED_TILING: Tiling = Tiling {
     wg: (8, 2),
     block: (16, 16),
+    workgroup_bytes: 0,
 };
 
 /// A 1x1 convolution's settings: stride along T (the strided residual convs) and the
@@ -197,14 +219,16 @@ fn conv_constants(
     bias: bool,
     residual: bool,
     act: Activation,
-) -> [(&'static str, f64); 5] {
-    [
-        ("WG_X", tiling.wg.0 as f64),
-        ("WG_Y", tiling.wg.1 as f64),
+) -> Vec<(&'static str, f64)> {
+    let mut c = vec![
         ("HAS_BIAS", bias as u8 as f64),
         ("HAS_RESIDUAL", residual as u8 as f64),
         ("RELU", act.is_relu() as u8 as f64),
-    ]
+    ];
+    if tiling.workgroup_bytes == 0 {
+        c.extend([("WG_X", tiling.wg.0 as f64), ("WG_Y", tiling.wg.1 as f64)]);
+    }
+    c
 }
 
 fn conv_grid(tiling: Tiling, out: [usize; 4]) -> [u32; 3] {
@@ -236,6 +260,11 @@ fn conv_loop_trips(kernel: &Kernel, w: &[usize]) -> u64 {
     let stores = rows * 4 * nest(&[4]);
     match kernel.name {
         "pointwise_conv" => nest(&[cin_g.div_ceil(chunk), chunk]) + stores,
+        // Per step of 16 channels: 4 loads of each tile, 16 FMA steps; then 4 x 4 stores.
+        "gpu/pointwise_conv" => {
+            let steps = cin_g.div_ceil(16);
+            nest(&[steps, 4]) + nest(&[steps, 16]) - (steps + 1) + nest(&[4, 4])
+        }
         "temporal_conv_blocked" => nest(&[cin_g.div_ceil(4), 4, k]) + stores,
         _ => nest(&[4, cin_g, k, 4]) + nest(&[cin_g, k, 4]) + 2 * nest(&[4, 4]),
     }
@@ -253,6 +282,9 @@ fn record_conv(
 ) -> Result<GpuTensor> {
     let op = kernel.name;
     ctx.check_loop_trips(op, conv_loop_trips(kernel, t.w.shape()))?;
+    if tiling.workgroup_bytes > 0 {
+        ctx.check_workgroup(op, tiling.wg.0 * tiling.wg.1, tiling.workgroup_bytes)?;
+    }
     let y = GpuTensor::uninit(ctx, op, &out)?;
     let head = [
         ("batch", out[0]),
@@ -291,7 +323,9 @@ fn record_conv(
 /// `y[n, o, t, v] = act(bias[o] + sum_c w[o, c] x[n, c, t*t_stride, v] + residual[n, o, t, v])`.
 ///
 /// x: (N, Cin, Tin, V); w: (Cout, Cin); bias: (Cout); residual and y: (N, Cout, ceil(Tin/t_stride), V).
-/// Kernel `kernels/pointwise_conv.wgsl` (16 x 16 register blocks).
+/// Kernels: `kernels/pointwise_conv.wgsl` (CPU family: 16 x 16 register blocks, no
+/// workgroup memory) or `kernels/gpu/pointwise_conv.wgsl` (GPU family: 64 x 64 tiles of 256
+/// invocations staged through workgroup memory, 4 x 4 outputs each).
 pub fn pointwise_conv(
     ctx: &Context,
     x: &GpuTensor,
@@ -307,9 +341,13 @@ pub fn pointwise_conv(
         residual.map(|r| r.shape()),
         p,
     )?;
+    let kernel = match ctx.kernel_family() {
+        KernelFamily::Cpu => (&POINTWISE, BLOCKED_TILING),
+        KernelFamily::Gpu => (&GPU_POINTWISE, GPU_POINTWISE_TILING),
+    };
     record_conv(
         ctx,
-        (&POINTWISE, BLOCKED_TILING),
+        kernel,
         out,
         ConvOperands {
             x,

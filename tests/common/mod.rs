@@ -8,7 +8,7 @@ use std::sync::{Arc, OnceLock};
 
 use mmgcn::HostTensor;
 use mmgcn::backend::{Cpu, Gpu};
-use mmgcn::device::{AdapterChoice, Context};
+use mmgcn::device::{AdapterChoice, Context, KernelChoice};
 use mmgcn_reference::ErrorStats;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -23,9 +23,23 @@ pub fn in_ci() -> bool {
 /// Outputs are poisoned with NaN so that a skipped element cannot pass.
 pub fn gpu() -> Option<Gpu> {
     static CTX: OnceLock<Result<Arc<Context>, String>> = OnceLock::new();
-    let ctx = CTX.get_or_init(|| {
+    test_gpu(&CTX, KernelChoice::Auto)
+}
+
+/// The test adapter of [`gpu`] with the GPU kernel family forced (`kernels/gpu/`), so that
+/// family passes the whole suite on lavapipe too.
+pub fn gpu_family() -> Option<Gpu> {
+    static CTX: OnceLock<Result<Arc<Context>, String>> = OnceLock::new();
+    test_gpu(&CTX, KernelChoice::Gpu)
+}
+
+fn test_gpu(
+    cell: &'static OnceLock<Result<Arc<Context>, String>>,
+    kernels: KernelChoice,
+) -> Option<Gpu> {
+    let ctx = cell.get_or_init(|| {
         let choice = AdapterChoice::from_env().unwrap_or(AdapterChoice::Fallback);
-        Context::new(&choice)
+        Context::with_kernels(&choice, kernels)
             .map(Arc::new)
             .map_err(|e| e.to_string())
     });
@@ -61,7 +75,9 @@ pub fn cpu_portable() -> Option<Cpu> {
 }
 
 /// Instantiates test functions `fn name<B: Backend>(b: &B)` once per executor under test, as
-/// `gpu::name` (the test adapter; skipped outside CI when there is none) and `cpu::name` (the
+/// `gpu::name` (the test adapter with its own kernel family: `cpu` on lavapipe; skipped
+/// outside CI when there is none), `gpu_family::name` (the same adapter running the GPU kernel
+/// family), `cpu::name` (the
 /// native CPU executor) and `cpu_portable::name` (the same without its SIMD kernels), each
 /// checked against the reference inside. `reference;` first adds
 /// `reference::name` too, for tests whose ground truth is not the reference itself (golden
@@ -78,6 +94,9 @@ macro_rules! per_executor {
         mod gpu {
             $( #[test] fn $name() { if let Some(b) = $crate::common::gpu() { super::$name(&b) } } )*
         }
+        mod gpu_family {
+            $( #[test] fn $name() { if let Some(b) = $crate::common::gpu_family() { super::$name(&b) } } )*
+        }
         mod cpu {
             $( #[test] fn $name() { if let Some(b) = $crate::common::cpu() { super::$name(&b) } } )*
         }
@@ -85,6 +104,33 @@ macro_rules! per_executor {
             $( #[test] fn $name() { if let Some(b) = $crate::common::cpu_portable() { super::$name(&b) } } )*
         }
     };
+}
+
+/// Every `.wgsl` file of `kernels/` and its family folders (`kernels/gpu/`), sorted.
+pub fn kernel_files() -> Vec<std::path::PathBuf> {
+    let mut files = Vec::new();
+    let mut dirs = vec![std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("kernels")];
+    while let Some(dir) = dirs.pop() {
+        for entry in std::fs::read_dir(&dir).expect("kernels/ exists") {
+            let p = entry.unwrap().path();
+            if p.is_dir() {
+                dirs.push(p);
+            } else if p.extension().is_some_and(|e| e == "wgsl") {
+                files.push(p);
+            }
+        }
+    }
+    files.sort();
+    files
+}
+
+/// A kernel file's path under `kernels/`, e.g. `gpu/pointwise_conv.wgsl`.
+pub fn kernel_name(path: &std::path::Path) -> String {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("kernels");
+    path.strip_prefix(&root)
+        .unwrap_or(path)
+        .to_string_lossy()
+        .replace('\\', "/")
 }
 
 pub fn rng(seed: u64) -> ChaCha8Rng {

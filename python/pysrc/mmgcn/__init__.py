@@ -62,7 +62,9 @@ class Model:
     device: ``"auto"`` (a hardware GPU, else the native CPU executor), ``"gpu"``,
     ``"fallback"`` (lavapipe), ``"cpu"``, ``"reference"`` (f64, slow), or an adapter's name.
     threads: the CPU executor's threads (default: every core, or RAYON_NUM_THREADS).
-    kernels: ``"auto"``, the one kernel family there is so far.
+    kernels: the WGSL kernel family a wgpu adapter runs: ``"auto"`` (``"cpu"`` on CPU
+    adapters such as lavapipe, ``"gpu"`` on hardware), ``"gpu"`` or ``"cpu"``; the native CPU
+    executor and the reference ignore it.
     precision: ``"f32"``; f16 storage is not built yet and raises ValueError.
 
     Bad checkpoints and inputs raise ValueError with the library's message; a missing or
@@ -78,15 +80,13 @@ class Model:
         kernels: str = "auto",
         precision: str = "f32",
     ) -> None:
-        if kernels != "auto":
-            raise ValueError(f"kernels: only 'auto' exists so far; found {kernels!r}")
         if precision != "f32":
             raise ValueError(
                 f"precision: only 'f32' is built (f16 storage is not yet); found {precision!r}"
             )
         if isinstance(weights, os.PathLike):
             weights = os.fspath(weights)
-        self._native = _native.NativeModel(weights, device, threads)
+        self._native = _native.NativeModel(weights, device, threads, kernels)
 
     @property
     def kind(self) -> str:

@@ -206,6 +206,9 @@ pub fn run(args: &ForwardArgs) -> mmgcn::Result<ExitCode> {
         let t0 = Instant::now();
         let cmp = with_backend!(&opened, b => compare_backends(&file, &graph, inputs, b, &Reference, tolerance))?;
         println!("device: {said}");
+        if let Opened::Gpu(_, ctx) = &opened {
+            println!("kernels: {}", ctx.kernel_family());
+        }
         println!("{cmp}");
         println!("({:.2} s)", t0.elapsed().as_secs_f64());
         return Ok(if cmp.first_beyond().is_some() {
@@ -215,6 +218,9 @@ pub fn run(args: &ForwardArgs) -> mmgcn::Result<ExitCode> {
         });
     }
     println!("device: {said}");
+    if let Opened::Gpu(_, ctx) = &opened {
+        println!("kernels: {}", ctx.kernel_family());
+    }
     let logits = with_backend!(&opened, b => forward_on(b, &file, &graph, inputs, args)?);
     let device = match &opened {
         Opened::Gpu(_, ctx) => ctx.adapter().to_string(),

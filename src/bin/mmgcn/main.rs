@@ -12,7 +12,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
 pub use mmgcn::backend::{Executor, Opened};
-use mmgcn::device::AdapterChoice;
+use mmgcn::device::{AdapterChoice, KernelChoice};
 pub use mmgcn::with_backend;
 
 #[derive(Parser)]
@@ -94,6 +94,29 @@ pub struct DeviceArgs {
     /// Threads of the native CPU executor (default: every core, or RAYON_NUM_THREADS).
     #[arg(long, value_name = "N")]
     threads: Option<usize>,
+    /// The WGSL kernel family a wgpu adapter runs: auto (cpu on CPU adapters such as
+    /// lavapipe, gpu on every other), gpu (workgroup-memory tiles, for SIMT GPUs) or cpu
+    /// (register blocks, no workgroup memory). Also read from MMGCN_KERNELS.
+    #[arg(long, value_enum, env = "MMGCN_KERNELS", default_value_t = KernelsArg::Auto)]
+    kernels: KernelsArg,
+}
+
+/// `--kernels`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum KernelsArg {
+    Auto,
+    Gpu,
+    Cpu,
+}
+
+impl From<KernelsArg> for KernelChoice {
+    fn from(k: KernelsArg) -> Self {
+        match k {
+            KernelsArg::Auto => KernelChoice::Auto,
+            KernelsArg::Gpu => KernelChoice::Gpu,
+            KernelsArg::Cpu => KernelChoice::Cpu,
+        }
+    }
 }
 
 impl DeviceArgs {
@@ -115,7 +138,7 @@ impl DeviceArgs {
 
     /// Opens the executor, with a line saying which and why.
     pub fn open(&self) -> mmgcn::Result<(Opened, String)> {
-        self.executor().open()
+        self.executor().open_with_kernels(self.kernels.into())
     }
 }
 
