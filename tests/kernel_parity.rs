@@ -94,6 +94,7 @@ fn temporal_conv_matches_reference<B: Backend>(g: &B) {
         (1, 7, 40, 26, 35, 9, 2, 1, 4, 1),  // blocked path, Cout and T*V not multiples of 16
         (2, 9, 31, 7, 11, 4, 3, 2, 5, 1),   // stride 3, dilated: taps over 3 phases
         (1, 5, 20, 3, 6, 2, 4, 1, 1, 1),    // stride above the taps' reach: unused phases
+        (1, 20, 30, 26, 70, 9, 1, 1, 4, 1), // past one 64-row GPU tile, depth 180 = 11.25 steps
     ];
     for &(n, cin, t, v, cout, k, stride, dilation, padding, groups) in &cases {
         let x = random(&mut r, &[n, cin, t, v], 1.0);

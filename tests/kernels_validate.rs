@@ -1,5 +1,5 @@
-//! Every file in `kernels/` and its family folders parses and validates with naga (the front end wgpu uses), so a
-//! broken shader fails `cargo test` even on a machine with no adapter at all.
+//! Every file in `kernels/` and its family folders parses and validates with naga (the front
+//! end wgpu uses), so a broken shader fails `cargo test` even on a machine with no adapter.
 
 mod common;
 

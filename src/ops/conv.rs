@@ -21,10 +21,15 @@ const TEMPORAL_BLOCKED: Kernel = Kernel {
     entry: "main",
 };
 
-/// The GPU family's pointwise conv (`kernels/gpu/pointwise_conv.wgsl`).
+/// The GPU family's convs (`kernels/gpu/`, written by `tools/gen_gpu_kernels.py`).
 const GPU_POINTWISE: Kernel = Kernel {
     name: "gpu/pointwise_conv",
     source: include_str!("../../kernels/gpu/pointwise_conv.wgsl"),
+    entry: "main",
+};
+const GPU_TEMPORAL: Kernel = Kernel {
+    name: "gpu/temporal_conv",
+    source: include_str!("../../kernels/gpu/temporal_conv.wgsl"),
     entry: "main",
 };
 
@@ -41,9 +46,9 @@ struct Tiling {
     workgroup_bytes: u32,
 }
 
-/// `kernels/gpu/pointwise_conv.wgsl`: 16 x 16 invocations, 4 x 4 outputs each, two 64 x 16
-/// f32 tiles in workgroup memory.
-const GPU_POINTWISE_TILING: Tiling = Tiling {
+/// The GPU family's conv kernels: 16 x 16 invocations, 4 x 4 outputs each, two 64 x 16 f32
+/// tiles in workgroup memory.
+const GPU_TILING: Tiling = Tiling {
     wg: (16, 16),
     block: (4, 4),
     workgroup_bytes: 2 * 64 * 16 * 4,
@@ -260,9 +265,10 @@ fn conv_loop_trips(kernel: &Kernel, w: &[usize]) -> u64 {
     let stores = rows * 4 * nest(&[4]);
     match kernel.name {
         "pointwise_conv" => nest(&[cin_g.div_ceil(chunk), chunk]) + stores,
-        // Per step of 16 channels: 4 loads of each tile, 16 FMA steps; then 4 x 4 stores.
-        "gpu/pointwise_conv" => {
-            let steps = cin_g.div_ceil(16);
+        // Per step of 16 depth indices (channels, or channels x taps): 4 loads of each
+        // tile, 16 FMA steps; then 4 x 4 stores.
+        "gpu/pointwise_conv" | "gpu/temporal_conv" => {
+            let steps = (cin_g * k).div_ceil(16);
             nest(&[steps, 4]) + nest(&[steps, 16]) - (steps + 1) + nest(&[4, 4])
         }
         "temporal_conv_blocked" => nest(&[cin_g.div_ceil(4), 4, k]) + stores,
@@ -343,7 +349,7 @@ pub fn pointwise_conv(
     )?;
     let kernel = match ctx.kernel_family() {
         KernelFamily::Cpu => (&POINTWISE, BLOCKED_TILING),
-        KernelFamily::Gpu => (&GPU_POINTWISE, GPU_POINTWISE_TILING),
+        KernelFamily::Gpu => (&GPU_POINTWISE, GPU_TILING),
     };
     record_conv(
         ctx,
@@ -364,8 +370,10 @@ pub fn pointwise_conv(
 ///
 /// x: (N, Cin, Tin, V); w: (Cout, Cin/groups, K); bias: (Cout); residual and y:
 /// (N, Cout, Tout, V). Covers the 9x1 convs, the dilated 5x1 branches and depthwise 3x1.
-/// Kernels `kernels/temporal_conv_blocked.wgsl` (16 x 16 register blocks, when blocks of 16
-/// output channels stay in one group) and `kernels/temporal_conv.wgsl` (4 x 4, any groups).
+/// Kernels: in the CPU family `kernels/temporal_conv_blocked.wgsl` (16 x 16 register blocks,
+/// when blocks of 16 output channels stay in one group) and `kernels/temporal_conv.wgsl`
+/// (4 x 4, any groups); in the GPU family `kernels/gpu/temporal_conv.wgsl` (an implicit GEMM
+/// in 64 x 64 workgroup tiles) for one group, the shared 4 x 4 kernel for the rest.
 pub fn temporal_conv(
     ctx: &Context,
     x: &GpuTensor,
@@ -391,13 +399,14 @@ pub fn temporal_conv(
     // Blocks of 16 channels lie in one group when Cout/groups is a multiple of 16.
     let blocked =
         (out[1] / p.groups).is_multiple_of(BLOCKED_TILING.block.0 as usize) || p.groups == 1;
+    let kernel = match ctx.kernel_family() {
+        KernelFamily::Gpu if p.groups == 1 => (&GPU_TEMPORAL, GPU_TILING),
+        _ if blocked => (&TEMPORAL_BLOCKED, BLOCKED_TILING),
+        _ => (&TEMPORAL, TEMPORAL_TILING),
+    };
     record_conv(
         ctx,
-        if blocked {
-            (&TEMPORAL_BLOCKED, BLOCKED_TILING)
-        } else {
-            (&TEMPORAL, TEMPORAL_TILING)
-        },
+        kernel,
         out,
         ConvOperands {
             x,
