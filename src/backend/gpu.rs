@@ -57,6 +57,10 @@ impl Backend for Gpu {
         })
     }
 
+    fn device_stats(&self) -> Option<crate::device::DeviceStats> {
+        Some(self.ctx.stats())
+    }
+
     fn set_profiling(&self, on: bool) -> Result<()> {
         self.ctx.set_profiling(on)
     }

@@ -52,6 +52,10 @@ pub trait Backend {
     fn buffer_stats(&self) -> Option<BufferStats> {
         None
     }
+    /// A wgpu executor's counters (dispatches, submits, FLOPs, bytes bound); `None` elsewhere.
+    fn device_stats(&self) -> Option<crate::device::DeviceStats> {
+        None
+    }
     /// Times every op (kernel) from now on, each on its own; turning it on resets the totals.
     fn set_profiling(&self, _on: bool) -> Result<()> {
         Err(crate::error::Error::param(

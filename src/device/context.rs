@@ -34,6 +34,9 @@ pub struct DeviceStats {
     /// FLOPs recorded by the conv and graph kernels (2 per multiply-add; elementwise ops,
     /// pooling and copies not counted).
     pub flops: u64,
+    /// The sizes of every dispatch's storage bindings, summed: an upper bound of the bytes the
+    /// kernels read and write (a binding is counted whole, once per dispatch).
+    pub bytes_bound: u64,
 }
 
 /// Device, queue, caches and pools for one adapter.
@@ -57,6 +60,7 @@ pub struct Context {
     recorder: Mutex<Recorder>,
     counters: Mutex<(u64, u64)>,
     flops: std::sync::atomic::AtomicU64,
+    bytes_bound: std::sync::atomic::AtomicU64,
     errors: Arc<Mutex<Vec<String>>>,
     /// Why the device was lost, once it is.
     lost: Arc<Mutex<Option<String>>>,
@@ -197,6 +201,7 @@ impl Context {
             binding_cap: std::sync::atomic::AtomicU64::new(0),
             loop_budget: std::sync::atomic::AtomicU64::new(loop_budget),
             flops: std::sync::atomic::AtomicU64::new(0),
+            bytes_bound: std::sync::atomic::AtomicU64::new(0),
         })
     }
 
@@ -332,6 +337,7 @@ impl Context {
             dispatches,
             submits,
             flops: self.flops.load(std::sync::atomic::Ordering::Relaxed),
+            bytes_bound: self.bytes_bound.load(std::sync::atomic::Ordering::Relaxed),
         }
     }
 
@@ -485,6 +491,10 @@ impl Context {
         rec.keep_alive.extend(uniform);
         self.pool.mark_recorded();
         self.counters.lock().unwrap_or_else(|e| e.into_inner()).0 += 1;
+        self.bytes_bound.fetch_add(
+            storage.iter().map(|&(_, bytes)| bytes).sum(),
+            std::sync::atomic::Ordering::Relaxed,
+        );
         drop(rec);
         self.profile_step(kernel.name)
     }

@@ -271,9 +271,21 @@ fn forward_on<B: Backend>(
         model.classes()
     );
     let t1 = Instant::now();
+    let before = b.device_stats();
     let logits = model.run(b, motion, image)?;
     let first = t1.elapsed();
     let after_first = b.buffer_stats();
+    if let (Some(s0), Some(s1)) = (before, b.device_stats()) {
+        println!(
+            "per forward: {} dispatches, {} submits, {:.1} MiB bound by the kernels (read and \
+             written; an upper bound of the bytes they move), {:.2} GFLOP in the conv and graph \
+             kernels",
+            s1.dispatches - s0.dispatches,
+            s1.submits - s0.submits,
+            mib(s1.bytes_bound - s0.bytes_bound),
+            (s1.flops - s0.flops) as f64 * 1e-9
+        );
+    }
     let mut times: Vec<Duration> = Vec::new();
     for _ in 1..args.repeat.max(1) {
         let t = Instant::now();
