@@ -1,0 +1,97 @@
+#!/usr/bin/env bash
+# The prepared real-GPU benchmark (issue 15). Builds nothing: it runs release binaries built
+# beforehand on any machine (`cargo build --release && cargo bench --bench whole_model
+# --no-run`), so it can be carried to a GPU machine with no toolchain or network. It
+#   1. checks for the Vulkan loader (libvulkan.so.1) and an ICD, and says what is missing;
+#   2. prints `mmgcn info` for the chosen adapter (its kernel family, features, limits);
+#   3. per kernel family (gpu, cpu): `mmgcn check` (every kernel at the models' sizes against
+#      the reference) and the golden fixtures through `mmgcn forward` (logits against the
+#      stored ones, PyTorch's own f32 error beside each in its JSON);
+#   4. whole-model throughput, PGCN and TFGCN at T = 120 and MMGCN at 480x640 with 4 frames,
+#      N = 1, 8, 32 (`whole_model --backend gpu`); with the GPU family each model's N = 1
+#      cell is first checked against the f64 reference (the larger batches run the same
+#      kernels over more workgroups; the reference takes about 15 + 50 + 100 s of one CPU
+#      core here, so the cpu family, which CI checks on lavapipe, is checked by step 3 only:
+#      CHECKED_FAMILIES changes that);
+#   5. f16: not built yet, recorded as such; PyTorch CUDA eager: not wired yet (baseline.py
+#      runs on the CPU), recorded as such;
+# and writes everything to one JSON, $OUT/gpu_bench.json (or $1); exit 1 if any step failed. Meant to finish in 8 minutes
+# on an H100; `MODELS`, `BATCHES`, `FAMILIES` and `DEVICE` narrow or redirect it (a smoke test
+# on lavapipe: DEVICE=fallback MODELS=pgcn BATCHES=1 FAMILIES=gpu benches/gpu/run.sh).
+set -uo pipefail
+cd "$(dirname "$0")/../.."
+
+OUT_JSON="${1:-${OUT:-/tmp}/gpu_bench.json}"
+DEVICE="${DEVICE:-gpu}"
+MODELS="${MODELS:-pgcn,tfgcn,mmgcn}"
+BATCHES="${BATCHES:-1,8,32}"
+FAMILIES="${FAMILIES:-gpu cpu}"
+CHECKED_FAMILIES="${CHECKED_FAMILIES:-gpu}"
+MMGCN="${MMGCN_BIN:-target/release/mmgcn}"
+BENCH="${WHOLE_MODEL_BIN:-$(ls -t target/release/deps/whole_model-* 2>/dev/null | grep -v '\.d$' | head -1)}"
+FIXTURES="${MMGCN_FIXTURES:-../shared/fixtures}"
+export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-$(mktemp -d)}"
+LOG="$(mktemp -d)"
+
+for exe in "$MMGCN" "$BENCH"; do
+  if [[ ! -x "$exe" ]]; then
+    echo "run.sh: no prebuilt binary at '$exe': build it first (see the header)" >&2
+    exit 2
+  fi
+done
+
+# 1. The Vulkan loader and an ICD (NVIDIA's driver ships nvidia_icd.json).
+vulkan="loader: $(ldconfig -p 2>/dev/null | grep -q 'libvulkan.so.1 ' && echo libvulkan.so.1 || echo missing)"
+vulkan="$vulkan; ICDs: $(ls /usr/share/vulkan/icd.d /etc/vulkan/icd.d 2>/dev/null | tr '\n' ' ')"
+echo "vulkan: $vulkan"
+
+step() { # name, command...: runs it, keeps its output and exit code
+  local name="$1"; shift
+  echo "== $name: $*"
+  timeout 300 "$@" >"$LOG/$name.txt" 2>&1
+  echo $? >"$LOG/$name.rc"
+  tail -n 4 "$LOG/$name.txt"
+}
+
+step info "$MMGCN" info --device "$DEVICE"
+for family in $FAMILIES; do
+  step "check_$family" "$MMGCN" check --device "$DEVICE" --kernels "$family"
+  for case in pgcn_full_T64 tfgcn_full_T64 mmgcn_reduced_T90; do
+    [[ -f "$FIXTURES/$case.weights.safetensors" ]] || continue
+    step "golden_${family}_$case" "$MMGCN" forward --device "$DEVICE" --kernels "$family" \
+      --weights "$FIXTURES/$case.weights.safetensors" --input "$FIXTURES/$case.io.safetensors" \
+      --repeat 5
+  done
+  export MMGCN_ADAPTER="$DEVICE" MMGCN_KERNELS="$family"
+  for model in ${MODELS//,/ }; do
+    if [[ " $CHECKED_FAMILIES " == *" $family "* ]]; then
+      step "checked_${family}_$model" "$BENCH" --model "$model" --t 120 --n 1 --backend gpu \
+        --check all --runs 5
+    fi
+    step "throughput_${family}_$model" "$BENCH" --model "$model" --t 120 --n "$BATCHES" \
+      --backend gpu --check none --runs 5
+  done
+  unset MMGCN_ADAPTER MMGCN_KERNELS
+done
+
+# One JSON: every step's command output and exit code, and what is not measured yet.
+python3 - "$LOG" "$OUT_JSON" "$vulkan" <<'PY'
+import json, pathlib, sys
+log, out, vulkan = pathlib.Path(sys.argv[1]), sys.argv[2], sys.argv[3]
+steps = {}
+for txt in sorted(log.glob("*.txt")):
+    rc = (log / (txt.stem + ".rc")).read_text().strip()
+    steps[txt.stem] = {"exit_code": int(rc), "output": txt.read_text()}
+doc = {
+    "vulkan": vulkan,
+    "steps": steps,
+    "not_measured": {
+        "f16": "f16 storage is not built yet",
+        "pytorch_cuda": "benches/pytorch/baseline.py runs on the CPU only so far",
+    },
+}
+pathlib.Path(out).write_text(json.dumps(doc, indent=1))
+failed = [name for name, s in steps.items() if s["exit_code"] != 0]
+print(f"wrote {out}: {len(steps)} steps, {len(failed)} failed {failed}")
+sys.exit(1 if failed else 0)
+PY
