@@ -422,10 +422,13 @@ impl Torch {
             std::process::exit(1);
         };
         let got = WeightFile::open(&logits).expect("the baseline's logits");
-        let what = format!(
-            "{model} torch {} eager, {} threads",
-            ready["torch"], ready["threads"]
-        );
+        let what = match ready["device"].as_str() {
+            Some("cuda") => format!("{model} torch {} CUDA eager", ready["torch"]),
+            _ => format!(
+                "{model} torch {} eager, {} threads",
+                ready["torch"], ready["threads"]
+            ),
+        };
         let checked = cell.verify(&what, &got.get("logits").expect("logits").tensor);
         Some(Self {
             child,

@@ -13,8 +13,10 @@
 #      kernels over more workgroups; the reference takes about 15 + 50 + 100 s of one CPU
 #      core here, so the cpu family, which CI checks on lavapipe, is checked by step 3 only:
 #      CHECKED_FAMILIES changes that);
-#   5. f16: not built yet, recorded as such; PyTorch CUDA eager: not wired yet (baseline.py
-#      runs on the CPU), recorded as such;
+#   5. where python3 has PyTorch with CUDA and AUTHORS names a checkout of the authors'
+#      repository (xh20/GCN-HAU), the same models in PyTorch CUDA eager on the same card, in
+#      one table with the GPU family (`whole_model --backend gpu,torch`, baseline.py under
+#      MMGCN_TORCH_DEVICE=cuda); f16: not built yet, recorded as such;
 # and writes everything to one JSON, $OUT/gpu_bench.json (or $1); exit 1 if any step failed. Meant to finish in 8 minutes
 # on an H100; `MODELS`, `BATCHES`, `FAMILIES` and `DEVICE` narrow or redirect it (a smoke test
 # on lavapipe: DEVICE=fallback MODELS=pgcn BATCHES=1 FAMILIES=gpu benches/gpu/run.sh).
@@ -74,10 +76,26 @@ for family in $FAMILIES; do
   unset MMGCN_ADAPTER MMGCN_KERNELS
 done
 
+# 5. PyTorch CUDA eager on the same card, beside the GPU family.
+torch_cuda="no AUTHORS checkout given"
+if [[ -n "${AUTHORS:-}" ]]; then
+  if python3 -c 'import sys, torch; sys.exit(0 if torch.cuda.is_available() else 1)' 2>/dev/null; then
+    torch_cuda="measured"
+    export MMGCN_ADAPTER="$DEVICE" MMGCN_KERNELS=gpu MMGCN_TORCH_DEVICE=cuda
+    for model in ${MODELS//,/ }; do
+      step "torch_cuda_$model" "$BENCH" --model "$model" --t 120 --n "$BATCHES" \
+        --backend gpu,torch --check none --runs 5 --python python3 --authors "$AUTHORS"
+    done
+    unset MMGCN_ADAPTER MMGCN_KERNELS MMGCN_TORCH_DEVICE
+  else
+    torch_cuda="python3 has no PyTorch with CUDA"
+  fi
+fi
+
 # One JSON: every step's command output and exit code, and what is not measured yet.
-python3 - "$LOG" "$OUT_JSON" "$vulkan" <<'PY'
+python3 - "$LOG" "$OUT_JSON" "$vulkan" "$torch_cuda" <<'PY'
 import json, pathlib, sys
-log, out, vulkan = pathlib.Path(sys.argv[1]), sys.argv[2], sys.argv[3]
+log, out, vulkan, torch_cuda = pathlib.Path(sys.argv[1]), sys.argv[2], sys.argv[3], sys.argv[4]
 steps = {}
 for txt in sorted(log.glob("*.txt")):
     rc = (log / (txt.stem + ".rc")).read_text().strip()
@@ -85,10 +103,8 @@ for txt in sorted(log.glob("*.txt")):
 doc = {
     "vulkan": vulkan,
     "steps": steps,
-    "not_measured": {
-        "f16": "f16 storage is not built yet",
-        "pytorch_cuda": "benches/pytorch/baseline.py runs on the CPU only so far",
-    },
+    "pytorch_cuda": torch_cuda,
+    "not_measured": {"f16": "f16 storage is not built yet"},
 }
 pathlib.Path(out).write_text(json.dumps(doc, indent=1))
 failed = [name for name, s in steps.items() if s["exit_code"] != 0]

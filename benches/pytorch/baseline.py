@@ -14,12 +14,16 @@ seconds on a line of its own, until `quit` or the end of stdin. The bench uses t
 interleave PyTorch's forwards with its own, round by round, so that the two are timed under
 the same machine load.
 
+`MMGCN_TORCH_DEVICE=cuda` runs it on the GPU instead (PyTorch CUDA eager, each forward
+synchronised before its time is taken), for `benches/gpu/run.sh`; the default is the CPU.
+
 Needs torch and numpy (not a dependency of the project; installed by hand or by the bench's
 caller, never by CI).
 """
 
 import argparse
 import json
+import os
 import struct
 import sys
 import time
@@ -61,13 +65,18 @@ def write_safetensors(path, tensors):
             f.write(b)
 
 
+DEVICE = os.environ.get("MMGCN_TORCH_DEVICE", "cpu")
+
+
 def build(kind, authors):
     sys.path.insert(0, authors)
     # The authors' graph module imports matplotlib for a plot in its __main__ only.
     for name in ("matplotlib", "matplotlib.pyplot"):
         sys.modules.setdefault(name, types.ModuleType(name))
-    # PGCN's graph conv moves its adjacency with `.cuda()` unconditionally: keep it on the CPU.
-    torch.Tensor.cuda = lambda self, *args, **kwargs: self
+    # PGCN's graph conv moves its adjacency with `.cuda()` unconditionally: keep it on the CPU
+    # when the CPU is what runs.
+    if DEVICE == "cpu":
+        torch.Tensor.cuda = lambda self, *args, **kwargs: self
     graph = "graph.bimacs_partbdy.Graph"
     args = {"labeling_mode": "spatial", "num_node": 26}
     if kind == "pgcn":
@@ -92,6 +101,10 @@ def main():
     p.add_argument("--serve", action="store_true", help="time one forward per `run` line on stdin")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
+    if DEVICE not in ("cpu", "cuda"):
+        sys.exit(f"MMGCN_TORCH_DEVICE: expected cpu or cuda, found {DEVICE!r}")
+    if DEVICE == "cuda" and not torch.cuda.is_available():
+        sys.exit("MMGCN_TORCH_DEVICE=cuda, but this PyTorch sees no CUDA device")
     model = build(a.model, a.authors).float().eval()
     state = read_safetensors(a.weights)
     own = model.state_dict()
@@ -104,18 +117,22 @@ def main():
     if unknown:
         sys.exit(f"weights have names the model lacks: {unknown[:5]}")
     model.load_state_dict({**own, **state}, strict=True)
+    model = model.to(DEVICE)
     inputs = read_safetensors(a.input)
-    data = {"motion": inputs["motion"]}
+    data = {"motion": inputs["motion"].to(DEVICE)}
     if "image" in inputs:
-        data["image"] = inputs["image"]
+        data["image"] = inputs["image"].to(DEVICE)
     with torch.no_grad():
         def run():
             out = model(data)
             out = out[0] if isinstance(out, tuple) else out
-            return out["pred_motion"] if isinstance(out, dict) else out
-        logits = run()
+            out = out["pred_motion"] if isinstance(out, dict) else out
+            if DEVICE == "cuda":
+                torch.cuda.synchronize()
+            return out
+        logits = run().cpu()
         write_safetensors(a.logits, {"logits": logits})
-        about = {"threads": torch.get_num_threads(), "torch": torch.__version__}
+        about = {"threads": torch.get_num_threads(), "torch": torch.__version__, "device": DEVICE}
         if a.serve:
             serve(run, about)
             return
