@@ -46,12 +46,15 @@ struct Tiling {
     workgroup_bytes: u32,
 }
 
-/// The GPU family's conv kernels: 16 x 16 invocations, 4 x 4 outputs each, two 64 x 16 f32
-/// tiles in workgroup memory.
+/// Depth indices the GPU family's conv kernels stage per step (`STEP` in
+/// `tools/gen_gpu_kernels.py`).
+const GPU_STEP: u32 = 16;
+/// The GPU family's conv kernels: 16 x 16 invocations, 4 x 4 outputs each, so a 64 x 64 tile;
+/// a 64 x GPU_STEP block of each operand in workgroup memory.
 const GPU_TILING: Tiling = Tiling {
     wg: (16, 16),
     block: (4, 4),
-    workgroup_bytes: 2 * 64 * 16 * 4,
+    workgroup_bytes: 2 * 64 * GPU_STEP * 4,
 };
 
 /// `temporal_conv.wgsl`: 4 x 4 blocks, any groups (depthwise included).
@@ -265,11 +268,12 @@ fn conv_loop_trips(kernel: &Kernel, w: &[usize]) -> u64 {
     let stores = rows * 4 * nest(&[4]);
     match kernel.name {
         "pointwise_conv" => nest(&[cin_g.div_ceil(chunk), chunk]) + stores,
-        // Per step of 16 depth indices (channels, or channels x taps): 4 loads of each
-        // tile, 16 FMA steps; then 4 x 4 stores.
+        // Per step of GPU_STEP depth indices (channels, or channels x taps): 4 loads of
+        // each operand block, GPU_STEP FMA steps; then 4 x 4 stores.
         "gpu/pointwise_conv" | "gpu/temporal_conv" => {
-            let steps = (cin_g * k).div_ceil(16);
-            nest(&[steps, 4]) + nest(&[steps, 16]) - (steps + 1) + nest(&[4, 4])
+            let step = GPU_STEP as u64;
+            let steps = (cin_g * k).div_ceil(step);
+            nest(&[steps, 4]) + nest(&[steps, step]) - (steps + 1) + nest(&[4, 4])
         }
         "temporal_conv_blocked" => nest(&[cin_g.div_ceil(4), 4, k]) + stores,
         _ => nest(&[4, cin_g, k, 4]) + nest(&[cin_g, k, 4]) + 2 * nest(&[4, 4]),
@@ -399,10 +403,13 @@ pub fn temporal_conv(
     // Blocks of 16 channels lie in one group when Cout/groups is a multiple of 16.
     let blocked =
         (out[1] / p.groups).is_multiple_of(BLOCKED_TILING.block.0 as usize) || p.groups == 1;
+    // The GPU family keeps grouped convs off the 16 x 16 register blocks, which would spill
+    // on a SIMT GPU: they take the 4 x 4 kernel.
     let kernel = match ctx.kernel_family() {
         KernelFamily::Gpu if p.groups == 1 => (&GPU_TEMPORAL, GPU_TILING),
-        _ if blocked => (&TEMPORAL_BLOCKED, BLOCKED_TILING),
-        _ => (&TEMPORAL, TEMPORAL_TILING),
+        KernelFamily::Gpu => (&TEMPORAL, TEMPORAL_TILING),
+        KernelFamily::Cpu if blocked => (&TEMPORAL_BLOCKED, BLOCKED_TILING),
+        KernelFamily::Cpu => (&TEMPORAL, TEMPORAL_TILING),
     };
     record_conv(
         ctx,
