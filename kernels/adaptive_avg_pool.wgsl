@@ -19,9 +19,13 @@ struct Params {
     _pad2: u32,
 }
 
+// Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime
+// prepends `enable f16;` and retypes this alias); loads widen to f32, stores narrow.
+alias Elem = f32;
+
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> x: array<f32>;
-@group(0) @binding(2) var<storage, read_write> y: array<f32>;
+@group(0) @binding(1) var<storage, read> x: array<Elem>;
+@group(0) @binding(2) var<storage, read_write> y: array<Elem>;
 
 @compute @workgroup_size(256)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
@@ -43,7 +47,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     let cells = (t1 - t0) * bv;
     var acc = 0.0;
     for (var k = 0u; k < cells; k++) {
-        acc += x[base + (t0 + k / bv) * params.v_in + v0 + k % bv];
+        acc += f32(x[base + (t0 + k / bv) * params.v_in + v0 + k % bv]);
     }
-    y[idx] = acc / f32(cells);
+    y[idx] = Elem(acc / f32(cells));
 }

@@ -23,11 +23,15 @@ struct Params {
     _pad1: u32,
 }
 
+// Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime
+// prepends `enable f16;` and retypes this alias); loads widen to f32, stores narrow.
+alias Elem = f32;
+
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> x: array<f32>;
-@group(0) @binding(2) var<storage, read> scale: array<f32>;
-@group(0) @binding(3) var<storage, read> shift: array<f32>;
-@group(0) @binding(4) var<storage, read_write> y: array<f32>;
+@group(0) @binding(1) var<storage, read> x: array<Elem>;
+@group(0) @binding(2) var<storage, read> scale: array<Elem>;
+@group(0) @binding(3) var<storage, read> shift: array<Elem>;
+@group(0) @binding(4) var<storage, read_write> y: array<Elem>;
 
 @compute @workgroup_size(256)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
@@ -38,9 +42,9 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     let v = i % params.v;
     let c = (i / (params.v * params.t)) % params.c;
     let p = c * params.c_stride + v * params.v_stride;
-    var r = fma(x[i], scale[p], shift[p]);
+    var r = fma(f32(x[i]), f32(scale[p]), f32(shift[p]));
     if RELU {
         r = max(r, 0.0);
     }
-    y[i] = r;
+    y[i] = Elem(r);
 }

@@ -52,11 +52,15 @@ struct Params {
     c_hi: u32,
 }
 
+// Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime
+// prepends `enable f16;` and retypes this alias); loads widen to f32, stores narrow.
+alias Elem = f32;
+
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> x: array<f32>;
-@group(0) @binding(2) var<storage, read> w: array<f32>;
-@group(0) @binding(3) var<storage, read> bias: array<f32>;
-@group(0) @binding(4) var<storage, read_write> y: array<f32>;
+@group(0) @binding(1) var<storage, read> x: array<Elem>;
+@group(0) @binding(2) var<storage, read> w: array<Elem>;
+@group(0) @binding(3) var<storage, read> bias: array<Elem>;
+@group(0) @binding(4) var<storage, read_write> y: array<Elem>;
 
 // Columns col, col + WG_X, col + 2 WG_X, col + 3 WG_X of one output row, masked at the end.
 fn store4(row: u32, col: u32, cols: u32, r: vec4<f32>) {
@@ -65,12 +69,12 @@ fn store4(row: u32, col: u32, cols: u32, r: vec4<f32>) {
         if c < cols {
             var out = r[j];
             if ACCUMULATE {
-                out += y[row + c];
+                out += f32(y[row + c]);
             }
             if RELU {
                 out = max(out, 0.0);
             }
-            y[row + c] = out;
+            y[row + c] = Elem(out);
         }
     }
 }
@@ -231,62 +235,62 @@ fn main(
                     let xp = xa + p * params.w;
                     let tp = (ta + p) * params.kw;
                     for (var q = 0u; q < params.kw; q++) {
-                        let e0 = x[xp + b0 + q];
-                        let e1 = x[xp + b1 + q];
-                        let e2 = x[xp + b2 + q];
-                        let e3 = x[xp + b3 + q];
-                        let e4 = x[xp + b4 + q];
-                        let e5 = x[xp + b5 + q];
-                        let e6 = x[xp + b6 + q];
-                        let e7 = x[xp + b7 + q];
+                        let e0 = f32(x[xp + b0 + q]);
+                        let e1 = f32(x[xp + b1 + q]);
+                        let e2 = f32(x[xp + b2 + q]);
+                        let e3 = f32(x[xp + b3 + q]);
+                        let e4 = f32(x[xp + b4 + q]);
+                        let e5 = f32(x[xp + b5 + q]);
+                        let e6 = f32(x[xp + b6 + q]);
+                        let e7 = f32(x[xp + b7 + q]);
                         let x_0 = vec4<f32>(e0, e1, e2, e3);
                         let x_1 = vec4<f32>(e4, e5, e6, e7);
-                        let k0 = vec4<f32>(w[w0 + tp + q]);
+                        let k0 = vec4<f32>(f32(w[w0 + tp + q]));
                         s0_0 = fma(k0, x_0, s0_0);
                         s0_1 = fma(k0, x_1, s0_1);
-                        let k1 = vec4<f32>(w[w1 + tp + q]);
+                        let k1 = vec4<f32>(f32(w[w1 + tp + q]));
                         s1_0 = fma(k1, x_0, s1_0);
                         s1_1 = fma(k1, x_1, s1_1);
-                        let k2 = vec4<f32>(w[w2 + tp + q]);
+                        let k2 = vec4<f32>(f32(w[w2 + tp + q]));
                         s2_0 = fma(k2, x_0, s2_0);
                         s2_1 = fma(k2, x_1, s2_1);
-                        let k3 = vec4<f32>(w[w3 + tp + q]);
+                        let k3 = vec4<f32>(f32(w[w3 + tp + q]));
                         s3_0 = fma(k3, x_0, s3_0);
                         s3_1 = fma(k3, x_1, s3_1);
-                        let k4 = vec4<f32>(w[w4 + tp + q]);
+                        let k4 = vec4<f32>(f32(w[w4 + tp + q]));
                         s4_0 = fma(k4, x_0, s4_0);
                         s4_1 = fma(k4, x_1, s4_1);
-                        let k5 = vec4<f32>(w[w5 + tp + q]);
+                        let k5 = vec4<f32>(f32(w[w5 + tp + q]));
                         s5_0 = fma(k5, x_0, s5_0);
                         s5_1 = fma(k5, x_1, s5_1);
-                        let k6 = vec4<f32>(w[w6 + tp + q]);
+                        let k6 = vec4<f32>(f32(w[w6 + tp + q]));
                         s6_0 = fma(k6, x_0, s6_0);
                         s6_1 = fma(k6, x_1, s6_1);
-                        let k7 = vec4<f32>(w[w7 + tp + q]);
+                        let k7 = vec4<f32>(f32(w[w7 + tp + q]));
                         s7_0 = fma(k7, x_0, s7_0);
                         s7_1 = fma(k7, x_1, s7_1);
-                        let k8 = vec4<f32>(w[w8 + tp + q]);
+                        let k8 = vec4<f32>(f32(w[w8 + tp + q]));
                         s8_0 = fma(k8, x_0, s8_0);
                         s8_1 = fma(k8, x_1, s8_1);
-                        let k9 = vec4<f32>(w[w9 + tp + q]);
+                        let k9 = vec4<f32>(f32(w[w9 + tp + q]));
                         s9_0 = fma(k9, x_0, s9_0);
                         s9_1 = fma(k9, x_1, s9_1);
-                        let k10 = vec4<f32>(w[w10 + tp + q]);
+                        let k10 = vec4<f32>(f32(w[w10 + tp + q]));
                         s10_0 = fma(k10, x_0, s10_0);
                         s10_1 = fma(k10, x_1, s10_1);
-                        let k11 = vec4<f32>(w[w11 + tp + q]);
+                        let k11 = vec4<f32>(f32(w[w11 + tp + q]));
                         s11_0 = fma(k11, x_0, s11_0);
                         s11_1 = fma(k11, x_1, s11_1);
-                        let k12 = vec4<f32>(w[w12 + tp + q]);
+                        let k12 = vec4<f32>(f32(w[w12 + tp + q]));
                         s12_0 = fma(k12, x_0, s12_0);
                         s12_1 = fma(k12, x_1, s12_1);
-                        let k13 = vec4<f32>(w[w13 + tp + q]);
+                        let k13 = vec4<f32>(f32(w[w13 + tp + q]));
                         s13_0 = fma(k13, x_0, s13_0);
                         s13_1 = fma(k13, x_1, s13_1);
-                        let k14 = vec4<f32>(w[w14 + tp + q]);
+                        let k14 = vec4<f32>(f32(w[w14 + tp + q]));
                         s14_0 = fma(k14, x_0, s14_0);
                         s14_1 = fma(k14, x_1, s14_1);
-                        let k15 = vec4<f32>(w[w15 + tp + q]);
+                        let k15 = vec4<f32>(f32(w[w15 + tp + q]));
                         s15_0 = fma(k15, x_0, s15_0);
                         s15_1 = fma(k15, x_1, s15_1);
                     }
@@ -406,76 +410,76 @@ fn main(
                 for (var q = 0u; q < params.kw; q++) {
                     let jj0 = j0 + i32(q);
                     let ok0 = vi0 && jj0 >= 0 && jj0 < wd;
-                    let e0 = select(0.0, x[select(0u, u32(row0 + jj0), ok0)], ok0);
+                    let e0 = select(0.0, f32(x[select(0u, u32(row0 + jj0), ok0)]), ok0);
                     let jj1 = j1 + i32(q);
                     let ok1 = vi1 && jj1 >= 0 && jj1 < wd;
-                    let e1 = select(0.0, x[select(0u, u32(row1 + jj1), ok1)], ok1);
+                    let e1 = select(0.0, f32(x[select(0u, u32(row1 + jj1), ok1)]), ok1);
                     let jj2 = j2 + i32(q);
                     let ok2 = vi2 && jj2 >= 0 && jj2 < wd;
-                    let e2 = select(0.0, x[select(0u, u32(row2 + jj2), ok2)], ok2);
+                    let e2 = select(0.0, f32(x[select(0u, u32(row2 + jj2), ok2)]), ok2);
                     let jj3 = j3 + i32(q);
                     let ok3 = vi3 && jj3 >= 0 && jj3 < wd;
-                    let e3 = select(0.0, x[select(0u, u32(row3 + jj3), ok3)], ok3);
+                    let e3 = select(0.0, f32(x[select(0u, u32(row3 + jj3), ok3)]), ok3);
                     let jj4 = j4 + i32(q);
                     let ok4 = vi4 && jj4 >= 0 && jj4 < wd;
-                    let e4 = select(0.0, x[select(0u, u32(row4 + jj4), ok4)], ok4);
+                    let e4 = select(0.0, f32(x[select(0u, u32(row4 + jj4), ok4)]), ok4);
                     let jj5 = j5 + i32(q);
                     let ok5 = vi5 && jj5 >= 0 && jj5 < wd;
-                    let e5 = select(0.0, x[select(0u, u32(row5 + jj5), ok5)], ok5);
+                    let e5 = select(0.0, f32(x[select(0u, u32(row5 + jj5), ok5)]), ok5);
                     let jj6 = j6 + i32(q);
                     let ok6 = vi6 && jj6 >= 0 && jj6 < wd;
-                    let e6 = select(0.0, x[select(0u, u32(row6 + jj6), ok6)], ok6);
+                    let e6 = select(0.0, f32(x[select(0u, u32(row6 + jj6), ok6)]), ok6);
                     let jj7 = j7 + i32(q);
                     let ok7 = vi7 && jj7 >= 0 && jj7 < wd;
-                    let e7 = select(0.0, x[select(0u, u32(row7 + jj7), ok7)], ok7);
+                    let e7 = select(0.0, f32(x[select(0u, u32(row7 + jj7), ok7)]), ok7);
                     let x_0 = vec4<f32>(e0, e1, e2, e3);
                     let x_1 = vec4<f32>(e4, e5, e6, e7);
-                    let k0 = vec4<f32>(w[w0 + tap]);
+                    let k0 = vec4<f32>(f32(w[w0 + tap]));
                     s0_0 = fma(k0, x_0, s0_0);
                     s0_1 = fma(k0, x_1, s0_1);
-                    let k1 = vec4<f32>(w[w1 + tap]);
+                    let k1 = vec4<f32>(f32(w[w1 + tap]));
                     s1_0 = fma(k1, x_0, s1_0);
                     s1_1 = fma(k1, x_1, s1_1);
-                    let k2 = vec4<f32>(w[w2 + tap]);
+                    let k2 = vec4<f32>(f32(w[w2 + tap]));
                     s2_0 = fma(k2, x_0, s2_0);
                     s2_1 = fma(k2, x_1, s2_1);
-                    let k3 = vec4<f32>(w[w3 + tap]);
+                    let k3 = vec4<f32>(f32(w[w3 + tap]));
                     s3_0 = fma(k3, x_0, s3_0);
                     s3_1 = fma(k3, x_1, s3_1);
-                    let k4 = vec4<f32>(w[w4 + tap]);
+                    let k4 = vec4<f32>(f32(w[w4 + tap]));
                     s4_0 = fma(k4, x_0, s4_0);
                     s4_1 = fma(k4, x_1, s4_1);
-                    let k5 = vec4<f32>(w[w5 + tap]);
+                    let k5 = vec4<f32>(f32(w[w5 + tap]));
                     s5_0 = fma(k5, x_0, s5_0);
                     s5_1 = fma(k5, x_1, s5_1);
-                    let k6 = vec4<f32>(w[w6 + tap]);
+                    let k6 = vec4<f32>(f32(w[w6 + tap]));
                     s6_0 = fma(k6, x_0, s6_0);
                     s6_1 = fma(k6, x_1, s6_1);
-                    let k7 = vec4<f32>(w[w7 + tap]);
+                    let k7 = vec4<f32>(f32(w[w7 + tap]));
                     s7_0 = fma(k7, x_0, s7_0);
                     s7_1 = fma(k7, x_1, s7_1);
-                    let k8 = vec4<f32>(w[w8 + tap]);
+                    let k8 = vec4<f32>(f32(w[w8 + tap]));
                     s8_0 = fma(k8, x_0, s8_0);
                     s8_1 = fma(k8, x_1, s8_1);
-                    let k9 = vec4<f32>(w[w9 + tap]);
+                    let k9 = vec4<f32>(f32(w[w9 + tap]));
                     s9_0 = fma(k9, x_0, s9_0);
                     s9_1 = fma(k9, x_1, s9_1);
-                    let k10 = vec4<f32>(w[w10 + tap]);
+                    let k10 = vec4<f32>(f32(w[w10 + tap]));
                     s10_0 = fma(k10, x_0, s10_0);
                     s10_1 = fma(k10, x_1, s10_1);
-                    let k11 = vec4<f32>(w[w11 + tap]);
+                    let k11 = vec4<f32>(f32(w[w11 + tap]));
                     s11_0 = fma(k11, x_0, s11_0);
                     s11_1 = fma(k11, x_1, s11_1);
-                    let k12 = vec4<f32>(w[w12 + tap]);
+                    let k12 = vec4<f32>(f32(w[w12 + tap]));
                     s12_0 = fma(k12, x_0, s12_0);
                     s12_1 = fma(k12, x_1, s12_1);
-                    let k13 = vec4<f32>(w[w13 + tap]);
+                    let k13 = vec4<f32>(f32(w[w13 + tap]));
                     s13_0 = fma(k13, x_0, s13_0);
                     s13_1 = fma(k13, x_1, s13_1);
-                    let k14 = vec4<f32>(w[w14 + tap]);
+                    let k14 = vec4<f32>(f32(w[w14 + tap]));
                     s14_0 = fma(k14, x_0, s14_0);
                     s14_1 = fma(k14, x_1, s14_1);
-                    let k15 = vec4<f32>(w[w15 + tap]);
+                    let k15 = vec4<f32>(f32(w[w15 + tap]));
                     s15_0 = fma(k15, x_0, s15_0);
                     s15_1 = fma(k15, x_1, s15_1);
                     tap += 1u;
@@ -519,97 +523,97 @@ fn main(
     let ybase = n * params.cout * cols;
     if o0 + 0u < params.cout {
         var b0 = 0.0;
-        if HAS_BIAS { b0 = bias[o0 + 0u]; }
+        if HAS_BIAS { b0 = f32(bias[o0 + 0u]); }
         store4(ybase + (o0 + 0u) * cols, col0 + 0u * WG_X, cols, a0_0 + vec4<f32>(b0));
         store4(ybase + (o0 + 0u) * cols, col0 + 4u * WG_X, cols, a0_1 + vec4<f32>(b0));
     }
     if o0 + 1u < params.cout {
         var b1 = 0.0;
-        if HAS_BIAS { b1 = bias[o0 + 1u]; }
+        if HAS_BIAS { b1 = f32(bias[o0 + 1u]); }
         store4(ybase + (o0 + 1u) * cols, col0 + 0u * WG_X, cols, a1_0 + vec4<f32>(b1));
         store4(ybase + (o0 + 1u) * cols, col0 + 4u * WG_X, cols, a1_1 + vec4<f32>(b1));
     }
     if o0 + 2u < params.cout {
         var b2 = 0.0;
-        if HAS_BIAS { b2 = bias[o0 + 2u]; }
+        if HAS_BIAS { b2 = f32(bias[o0 + 2u]); }
         store4(ybase + (o0 + 2u) * cols, col0 + 0u * WG_X, cols, a2_0 + vec4<f32>(b2));
         store4(ybase + (o0 + 2u) * cols, col0 + 4u * WG_X, cols, a2_1 + vec4<f32>(b2));
     }
     if o0 + 3u < params.cout {
         var b3 = 0.0;
-        if HAS_BIAS { b3 = bias[o0 + 3u]; }
+        if HAS_BIAS { b3 = f32(bias[o0 + 3u]); }
         store4(ybase + (o0 + 3u) * cols, col0 + 0u * WG_X, cols, a3_0 + vec4<f32>(b3));
         store4(ybase + (o0 + 3u) * cols, col0 + 4u * WG_X, cols, a3_1 + vec4<f32>(b3));
     }
     if o0 + 4u < params.cout {
         var b4 = 0.0;
-        if HAS_BIAS { b4 = bias[o0 + 4u]; }
+        if HAS_BIAS { b4 = f32(bias[o0 + 4u]); }
         store4(ybase + (o0 + 4u) * cols, col0 + 0u * WG_X, cols, a4_0 + vec4<f32>(b4));
         store4(ybase + (o0 + 4u) * cols, col0 + 4u * WG_X, cols, a4_1 + vec4<f32>(b4));
     }
     if o0 + 5u < params.cout {
         var b5 = 0.0;
-        if HAS_BIAS { b5 = bias[o0 + 5u]; }
+        if HAS_BIAS { b5 = f32(bias[o0 + 5u]); }
         store4(ybase + (o0 + 5u) * cols, col0 + 0u * WG_X, cols, a5_0 + vec4<f32>(b5));
         store4(ybase + (o0 + 5u) * cols, col0 + 4u * WG_X, cols, a5_1 + vec4<f32>(b5));
     }
     if o0 + 6u < params.cout {
         var b6 = 0.0;
-        if HAS_BIAS { b6 = bias[o0 + 6u]; }
+        if HAS_BIAS { b6 = f32(bias[o0 + 6u]); }
         store4(ybase + (o0 + 6u) * cols, col0 + 0u * WG_X, cols, a6_0 + vec4<f32>(b6));
         store4(ybase + (o0 + 6u) * cols, col0 + 4u * WG_X, cols, a6_1 + vec4<f32>(b6));
     }
     if o0 + 7u < params.cout {
         var b7 = 0.0;
-        if HAS_BIAS { b7 = bias[o0 + 7u]; }
+        if HAS_BIAS { b7 = f32(bias[o0 + 7u]); }
         store4(ybase + (o0 + 7u) * cols, col0 + 0u * WG_X, cols, a7_0 + vec4<f32>(b7));
         store4(ybase + (o0 + 7u) * cols, col0 + 4u * WG_X, cols, a7_1 + vec4<f32>(b7));
     }
     if o0 + 8u < params.cout {
         var b8 = 0.0;
-        if HAS_BIAS { b8 = bias[o0 + 8u]; }
+        if HAS_BIAS { b8 = f32(bias[o0 + 8u]); }
         store4(ybase + (o0 + 8u) * cols, col0 + 0u * WG_X, cols, a8_0 + vec4<f32>(b8));
         store4(ybase + (o0 + 8u) * cols, col0 + 4u * WG_X, cols, a8_1 + vec4<f32>(b8));
     }
     if o0 + 9u < params.cout {
         var b9 = 0.0;
-        if HAS_BIAS { b9 = bias[o0 + 9u]; }
+        if HAS_BIAS { b9 = f32(bias[o0 + 9u]); }
         store4(ybase + (o0 + 9u) * cols, col0 + 0u * WG_X, cols, a9_0 + vec4<f32>(b9));
         store4(ybase + (o0 + 9u) * cols, col0 + 4u * WG_X, cols, a9_1 + vec4<f32>(b9));
     }
     if o0 + 10u < params.cout {
         var b10 = 0.0;
-        if HAS_BIAS { b10 = bias[o0 + 10u]; }
+        if HAS_BIAS { b10 = f32(bias[o0 + 10u]); }
         store4(ybase + (o0 + 10u) * cols, col0 + 0u * WG_X, cols, a10_0 + vec4<f32>(b10));
         store4(ybase + (o0 + 10u) * cols, col0 + 4u * WG_X, cols, a10_1 + vec4<f32>(b10));
     }
     if o0 + 11u < params.cout {
         var b11 = 0.0;
-        if HAS_BIAS { b11 = bias[o0 + 11u]; }
+        if HAS_BIAS { b11 = f32(bias[o0 + 11u]); }
         store4(ybase + (o0 + 11u) * cols, col0 + 0u * WG_X, cols, a11_0 + vec4<f32>(b11));
         store4(ybase + (o0 + 11u) * cols, col0 + 4u * WG_X, cols, a11_1 + vec4<f32>(b11));
     }
     if o0 + 12u < params.cout {
         var b12 = 0.0;
-        if HAS_BIAS { b12 = bias[o0 + 12u]; }
+        if HAS_BIAS { b12 = f32(bias[o0 + 12u]); }
         store4(ybase + (o0 + 12u) * cols, col0 + 0u * WG_X, cols, a12_0 + vec4<f32>(b12));
         store4(ybase + (o0 + 12u) * cols, col0 + 4u * WG_X, cols, a12_1 + vec4<f32>(b12));
     }
     if o0 + 13u < params.cout {
         var b13 = 0.0;
-        if HAS_BIAS { b13 = bias[o0 + 13u]; }
+        if HAS_BIAS { b13 = f32(bias[o0 + 13u]); }
         store4(ybase + (o0 + 13u) * cols, col0 + 0u * WG_X, cols, a13_0 + vec4<f32>(b13));
         store4(ybase + (o0 + 13u) * cols, col0 + 4u * WG_X, cols, a13_1 + vec4<f32>(b13));
     }
     if o0 + 14u < params.cout {
         var b14 = 0.0;
-        if HAS_BIAS { b14 = bias[o0 + 14u]; }
+        if HAS_BIAS { b14 = f32(bias[o0 + 14u]); }
         store4(ybase + (o0 + 14u) * cols, col0 + 0u * WG_X, cols, a14_0 + vec4<f32>(b14));
         store4(ybase + (o0 + 14u) * cols, col0 + 4u * WG_X, cols, a14_1 + vec4<f32>(b14));
     }
     if o0 + 15u < params.cout {
         var b15 = 0.0;
-        if HAS_BIAS { b15 = bias[o0 + 15u]; }
+        if HAS_BIAS { b15 = f32(bias[o0 + 15u]); }
         store4(ybase + (o0 + 15u) * cols, col0 + 0u * WG_X, cols, a15_0 + vec4<f32>(b15));
         store4(ybase + (o0 + 15u) * cols, col0 + 4u * WG_X, cols, a15_1 + vec4<f32>(b15));
     }

@@ -18,9 +18,13 @@ struct Params {
     _pad: u32,
 }
 
+// Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime
+// prepends `enable f16;` and retypes this alias); loads widen to f32, stores narrow.
+alias Elem = f32;
+
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> x: array<f32>;
-@group(0) @binding(2) var<storage, read_write> y: array<f32>;
+@group(0) @binding(1) var<storage, read> x: array<Elem>;
+@group(0) @binding(2) var<storage, read_write> y: array<Elem>;
 
 @compute @workgroup_size(256)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
@@ -32,5 +36,5 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     let n = i / block;
     let within = i - n * block;
     y[(n * params.cy + params.dst_offset) * params.rest + within] =
-        x[(n * params.cx + params.src_offset) * params.rest + within];
+        Elem(f32(x[(n * params.cx + params.src_offset) * params.rest + within]));
 }

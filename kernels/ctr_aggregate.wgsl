@@ -28,18 +28,22 @@ struct Params {
     _pad2: u32,
 }
 
+// Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime
+// prepends `enable f16;` and retypes this alias); loads widen to f32, stores narrow.
+alias Elem = f32;
+
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> x3: array<f32>;
-@group(0) @binding(2) var<storage, read> adj: array<f32>;
-@group(0) @binding(3) var<storage, read> pa: array<f32>;
-@group(0) @binding(4) var<storage, read> shift: array<f32>;
-@group(0) @binding(5) var<storage, read> residual: array<f32>;
-@group(0) @binding(6) var<storage, read_write> y: array<f32>;
+@group(0) @binding(1) var<storage, read> x3: array<Elem>;
+@group(0) @binding(2) var<storage, read> adj: array<Elem>;
+@group(0) @binding(3) var<storage, read> pa: array<Elem>;
+@group(0) @binding(4) var<storage, read> shift: array<Elem>;
+@group(0) @binding(5) var<storage, read> residual: array<Elem>;
+@group(0) @binding(6) var<storage, read_write> y: array<Elem>;
 
 fn finish(acc: f32, c: u32, at: u32) -> f32 {
-    var r = acc + shift[c];
+    var r = acc + f32(shift[c]);
     if HAS_RESIDUAL {
-        r += residual[at];
+        r += f32(residual[at]);
     }
     if RELU {
         r = max(r, 0.0);
@@ -77,22 +81,22 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         let prow = (k * v + u) * v;
         let xs = ch * t * v;
         for (var s = 0u; s < v; s++) {
-            let a = adj[arow + s] + pa[prow + s];
-            a0 += a * x3[xs + r0 + s];
-            a1 += a * x3[xs + r1 + s];
-            a2 += a * x3[xs + r2 + s];
-            a3 += a * x3[xs + r3 + s];
+            let a = f32(adj[arow + s]) + f32(pa[prow + s]);
+            a0 += a * f32(x3[xs + r0 + s]);
+            a1 += a * f32(x3[xs + r1 + s]);
+            a2 += a * f32(x3[xs + r2 + s]);
+            a3 += a * f32(x3[xs + r3 + s]);
         }
     }
     let out = nc * t * v + u;
-    y[out + r0] = finish(a0, c, out + r0);
+    y[out + r0] = Elem(finish(a0, c, out + r0));
     if t0 + 1u < t {
-        y[out + r1] = finish(a1, c, out + r1);
+        y[out + r1] = Elem(finish(a1, c, out + r1));
     }
     if t0 + 2u < t {
-        y[out + r2] = finish(a2, c, out + r2);
+        y[out + r2] = Elem(finish(a2, c, out + r2));
     }
     if t0 + 3u < t {
-        y[out + r3] = finish(a3, c, out + r3);
+        y[out + r3] = Elem(finish(a3, c, out + r3));
     }
 }

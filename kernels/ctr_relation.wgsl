@@ -13,9 +13,13 @@ struct Params {
     _pad: u32,
 }
 
+// Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime
+// prepends `enable f16;` and retypes this alias); loads widen to f32, stores narrow.
+alias Elem = f32;
+
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> proj: array<f32>;
-@group(0) @binding(2) var<storage, read_write> m: array<f32>;
+@group(0) @binding(1) var<storage, read> proj: array<Elem>;
+@group(0) @binding(2) var<storage, read_write> m: array<Elem>;
 
 @compute @workgroup_size(256)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
@@ -29,9 +33,9 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     let ch = idx / (v * v); // n * half + k*R + r
     let n = ch / params.half;
     let within = ch % params.half;
-    let d = proj[(n * 2u * params.half + within) * v + u]
-        - proj[(n * 2u * params.half + params.half + within) * v + col];
+    let d = f32(proj[(n * 2u * params.half + within) * v + u])
+        - f32(proj[(n * 2u * params.half + params.half + within) * v + col]);
     // tanh through exp(-2|d|): no overflow for any d.
     let e = exp(-2.0 * abs(d));
-    m[idx] = sign(d) * (1.0 - e) / (1.0 + e);
+    m[idx] = Elem(sign(d) * (1.0 - e) / (1.0 + e));
 }

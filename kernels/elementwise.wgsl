@@ -16,9 +16,13 @@ struct Params {
     _pad2: u32,
 }
 
+// Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime
+// prepends `enable f16;` and retypes this alias); loads widen to f32, stores narrow.
+alias Elem = f32;
+
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> a: array<f32>;
-@group(0) @binding(2) var<storage, read_write> y: array<f32>;
+@group(0) @binding(1) var<storage, read> a: array<Elem>;
+@group(0) @binding(2) var<storage, read_write> y: array<Elem>;
 
 // tanh(x) = sign(x) (1 - e) / (1 + e), e = exp(-2|x|): never overflows, unlike the
 // textbook exp(x) form that some drivers use. Below |x| = 1/8 the subtraction would cancel,
@@ -48,12 +52,12 @@ fn unary(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups)
     if i >= params.len {
         return;
     }
-    let v = a[i];
+    let v = f32(a[i]);
     var r: f32;
     switch OP {
         case 0u: { r = max(v, 0.0); }
         case 1u: { r = stable_sigmoid(v); }
         default: { r = stable_tanh(v); }
     }
-    y[i] = r;
+    y[i] = Elem(r);
 }

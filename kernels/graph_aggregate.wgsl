@@ -23,16 +23,20 @@ struct Params {
     _pad2: u32,
 }
 
+// Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime
+// prepends `enable f16;` and retypes this alias); loads widen to f32, stores narrow.
+alias Elem = f32;
+
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> x: array<f32>;
-@group(0) @binding(2) var<storage, read> adj: array<f32>;
-@group(0) @binding(3) var<storage, read_write> y: array<f32>;
+@group(0) @binding(1) var<storage, read> x: array<Elem>;
+@group(0) @binding(2) var<storage, read> adj: array<Elem>;
+@group(0) @binding(3) var<storage, read_write> y: array<Elem>;
 
 // Nodes w, w+1, w+2, w+3 of output row `row` (offset of its node 0), masked at V.
 fn store4(row: u32, w: u32, r: vec4<f32>) {
     for (var k = 0u; k < 4u; k++) {
         if w + k < params.v {
-            y[row + w + k] = r[k];
+            y[row + w + k] = Elem(r[k]);
         }
     }
 }
@@ -81,15 +85,15 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         var acc7 = vec4<f32>(0.0);
         for (var u = 0u; u < v; u++) {
             let au = a + u * v;
-            let row = vec4<f32>(adj[au + k0], adj[au + k1], adj[au + k2], adj[au + k3]);
-            acc0 = fma(vec4<f32>(x[x0 + u]), row, acc0);
-            acc1 = fma(vec4<f32>(x[x1 + u]), row, acc1);
-            acc2 = fma(vec4<f32>(x[x2 + u]), row, acc2);
-            acc3 = fma(vec4<f32>(x[x3 + u]), row, acc3);
-            acc4 = fma(vec4<f32>(x[x4 + u]), row, acc4);
-            acc5 = fma(vec4<f32>(x[x5 + u]), row, acc5);
-            acc6 = fma(vec4<f32>(x[x6 + u]), row, acc6);
-            acc7 = fma(vec4<f32>(x[x7 + u]), row, acc7);
+            let row = vec4<f32>(f32(adj[au + k0]), f32(adj[au + k1]), f32(adj[au + k2]), f32(adj[au + k3]));
+            acc0 = fma(vec4<f32>(f32(x[x0 + u])), row, acc0);
+            acc1 = fma(vec4<f32>(f32(x[x1 + u])), row, acc1);
+            acc2 = fma(vec4<f32>(f32(x[x2 + u])), row, acc2);
+            acc3 = fma(vec4<f32>(f32(x[x3 + u])), row, acc3);
+            acc4 = fma(vec4<f32>(f32(x[x4 + u])), row, acc4);
+            acc5 = fma(vec4<f32>(f32(x[x5 + u])), row, acc5);
+            acc6 = fma(vec4<f32>(f32(x[x6 + u])), row, acc6);
+            acc7 = fma(vec4<f32>(f32(x[x7 + u])), row, acc7);
         }
         // Output row (n, i*C*T + r) of (N, S*C*T rows, V).
         let ys = ((n * s + i) * rows + r0) * v;

@@ -18,9 +18,13 @@ struct Params {
     _pad1: u32,
 }
 
+// Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime
+// prepends `enable f16;` and retypes this alias); loads widen to f32, stores narrow.
+alias Elem = f32;
+
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> x: array<f32>;
-@group(0) @binding(2) var<storage, read_write> y: array<f32>;
+@group(0) @binding(1) var<storage, read> x: array<Elem>;
+@group(0) @binding(2) var<storage, read_write> y: array<Elem>;
 
 var<workgroup> partial: array<f32, 256>;
 
@@ -43,7 +47,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid3
 
     var s = 0.0;
     for (var i = lid; i < params.len; i += 256u) {
-        s += x[base + i];
+        s += f32(x[base + i]);
     }
     partial[lid] = s;
     reduce(lid);
@@ -52,7 +56,7 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid3
 
     var q = 0.0;
     for (var i = lid; i < params.len; i += 256u) {
-        let d = x[base + i] - mean;
+        let d = f32(x[base + i]) - mean;
         q = fma(d, d, q);
     }
     partial[lid] = q;
@@ -60,6 +64,6 @@ fn main(@builtin(workgroup_id) wg: vec3<u32>, @builtin(local_invocation_id) lid3
     let inv = inverseSqrt(partial[0] / count + EPS);
 
     for (var i = lid; i < params.len; i += 256u) {
-        y[base + i] = (x[base + i] - mean) * inv;
+        y[base + i] = Elem((f32(x[base + i]) - mean) * inv);
     }
 }

@@ -25,9 +25,13 @@ struct Params {
     pw: u32,
 }
 
+// Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime
+// prepends `enable f16;` and retypes this alias); loads widen to f32, stores narrow.
+alias Elem = f32;
+
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> x: array<f32>;
-@group(0) @binding(2) var<storage, read_write> y: array<f32>;
+@group(0) @binding(1) var<storage, read> x: array<Elem>;
+@group(0) @binding(2) var<storage, read_write> y: array<Elem>;
 
 @compute @workgroup_size(256)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
@@ -59,10 +63,10 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
             for (var q = 0u; q < params.kw; q++) {
                 let jj = j0 + i32(q);
                 if jj >= 0 && jj < i32(params.w) {
-                    best = max(best, x[row + u32(jj)]);
+                    best = max(best, f32(x[row + u32(jj)]));
                 }
             }
         }
     }
-    y[idx] = best;
+    y[idx] = Elem(best);
 }

@@ -23,11 +23,15 @@ struct Params {
     padding: u32,
 }
 
+// Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime
+// prepends `enable f16;` and retypes this alias); loads widen to f32, stores narrow.
+alias Elem = f32;
+
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> x: array<f32>;
-@group(0) @binding(2) var<storage, read> scale: array<f32>;
-@group(0) @binding(3) var<storage, read> shift: array<f32>;
-@group(0) @binding(4) var<storage, read_write> y: array<f32>;
+@group(0) @binding(1) var<storage, read> x: array<Elem>;
+@group(0) @binding(2) var<storage, read> scale: array<Elem>;
+@group(0) @binding(3) var<storage, read> shift: array<Elem>;
+@group(0) @binding(4) var<storage, read_write> y: array<Elem>;
 
 @compute @workgroup_size(256)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
@@ -44,12 +48,12 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         // Signed arithmetic: the first window starts before frame 0.
         let src = i32(o * params.stride + k) - i32(params.padding);
         if src >= 0 && src < i32(params.t_in) {
-            best = max(best, x[(plane * params.t_in + u32(src)) * v + col]);
+            best = max(best, f32(x[(plane * params.t_in + u32(src)) * v + col]));
         }
     }
     if HAS_AFFINE {
         let c = plane % params.c;
-        best = best * scale[c] + shift[c];
+        best = best * f32(scale[c]) + f32(shift[c]);
     }
-    y[idx] = best;
+    y[idx] = Elem(best);
 }

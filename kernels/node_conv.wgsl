@@ -29,11 +29,15 @@ struct Params {
     _pad1: u32,
 }
 
+// Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime
+// prepends `enable f16;` and retypes this alias); loads widen to f32, stores narrow.
+alias Elem = f32;
+
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> x: array<f32>;
-@group(0) @binding(2) var<storage, read> w: array<f32>;
-@group(0) @binding(3) var<storage, read> bias: array<f32>;
-@group(0) @binding(4) var<storage, read_write> y: array<f32>;
+@group(0) @binding(1) var<storage, read> x: array<Elem>;
+@group(0) @binding(2) var<storage, read> w: array<Elem>;
+@group(0) @binding(3) var<storage, read> bias: array<Elem>;
+@group(0) @binding(4) var<storage, read_write> y: array<Elem>;
 
 @compute @workgroup_size(256)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
@@ -62,16 +66,16 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
             // Cin*K + V rather than Cin*K*V terms.
             var row = 0.0;
             for (var j = 0u; j < v; j++) {
-                row += w[wr + j] * x[xr + j];
+                row += f32(w[wr + j]) * f32(x[xr + j]);
             }
             acc += row;
         }
     }
     if HAS_BIAS {
-        acc += bias[o];
+        acc += f32(bias[o]);
     }
     if RELU {
         acc = max(acc, 0.0);
     }
-    y[idx] = acc;
+    y[idx] = Elem(acc);
 }

@@ -27,11 +27,15 @@ struct Params {
     _pad1: u32,
 }
 
+// Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime
+// prepends `enable f16;` and retypes this alias); loads widen to f32, stores narrow.
+alias Elem = f32;
+
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> proj: array<f32>;
-@group(0) @binding(2) var<storage, read> coef: array<f32>;
-@group(0) @binding(3) var<storage, read> adj: array<f32>;
-@group(0) @binding(4) var<storage, read_write> out: array<f32>;
+@group(0) @binding(1) var<storage, read> proj: array<Elem>;
+@group(0) @binding(2) var<storage, read> coef: array<Elem>;
+@group(0) @binding(3) var<storage, read> adj: array<Elem>;
+@group(0) @binding(4) var<storage, read_write> out: array<Elem>;
 
 @compute @workgroup_size(64)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
@@ -53,18 +57,18 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let o = ((n * s + i) * v + row) * v + col;
     var acc = 0.0;
     for (var k = params.k_lo; k < params.k_hi; k++) {
-        acc += proj[a0 + k * v] * proj[b0 + k * v];
+        acc += f32(proj[a0 + k * v]) * f32(proj[b0 + k * v]);
     }
     if ACCUMULATE {
-        acc += out[o];
+        acc += f32(out[o]);
     }
     if !FINISH {
-        out[o] = acc;
+        out[o] = Elem(acc);
         return;
     }
-    let z = coef[i] * acc / f32(len);
+    let z = f32(coef[i]) * acc / f32(len);
     // sigmoid in a form that cannot overflow.
     let e = exp(-abs(z));
     let sig = select(e / (1.0 + e), 1.0 / (1.0 + e), z >= 0.0);
-    out[o] = sig + adj[(i * v + row) * v + col];
+    out[o] = Elem(sig + f32(adj[(i * v + row) * v + col]));
 }

@@ -31,12 +31,16 @@ struct Params {
     _pad: u32,
 }
 
+// Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime
+// prepends `enable f16;` and retypes this alias); loads widen to f32, stores narrow.
+alias Elem = f32;
+
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> x: array<f32>;
-@group(0) @binding(2) var<storage, read> w: array<f32>;
-@group(0) @binding(3) var<storage, read> bias: array<f32>;
-@group(0) @binding(4) var<storage, read> residual: array<f32>;
-@group(0) @binding(5) var<storage, read_write> y: array<f32>;
+@group(0) @binding(1) var<storage, read> x: array<Elem>;
+@group(0) @binding(2) var<storage, read> w: array<Elem>;
+@group(0) @binding(3) var<storage, read> bias: array<Elem>;
+@group(0) @binding(4) var<storage, read> residual: array<Elem>;
+@group(0) @binding(5) var<storage, read_write> y: array<Elem>;
 
 // Columns col, col + WG_X, col + 2 WG_X, col + 3 WG_X of one output row, masked at the end.
 fn store4(row: u32, col: u32, cols: u32, r: vec4<f32>) {
@@ -45,12 +49,12 @@ fn store4(row: u32, col: u32, cols: u32, r: vec4<f32>) {
         if c < cols {
             var out = r[j];
             if HAS_RESIDUAL {
-                out += residual[row + c];
+                out += f32(residual[row + c]);
             }
             if RELU {
                 out = max(out, 0.0);
             }
-            y[row + c] = out;
+            y[row + c] = Elem(out);
         }
     }
 }
@@ -250,102 +254,102 @@ fn main(
         var s15_2 = vec4<f32>(0.0);
         var s15_3 = vec4<f32>(0.0);
         for (var c = c0; c < min(c0 + 16u, params.cin); c++) {
-            let e0 = x[xb + x0];
-            let e1 = x[xb + x1];
-            let e2 = x[xb + x2];
-            let e3 = x[xb + x3];
-            let e4 = x[xb + x4];
-            let e5 = x[xb + x5];
-            let e6 = x[xb + x6];
-            let e7 = x[xb + x7];
-            let e8 = x[xb + x8];
-            let e9 = x[xb + x9];
-            let e10 = x[xb + x10];
-            let e11 = x[xb + x11];
-            let e12 = x[xb + x12];
-            let e13 = x[xb + x13];
-            let e14 = x[xb + x14];
-            let e15 = x[xb + x15];
+            let e0 = f32(x[xb + x0]);
+            let e1 = f32(x[xb + x1]);
+            let e2 = f32(x[xb + x2]);
+            let e3 = f32(x[xb + x3]);
+            let e4 = f32(x[xb + x4]);
+            let e5 = f32(x[xb + x5]);
+            let e6 = f32(x[xb + x6]);
+            let e7 = f32(x[xb + x7]);
+            let e8 = f32(x[xb + x8]);
+            let e9 = f32(x[xb + x9]);
+            let e10 = f32(x[xb + x10]);
+            let e11 = f32(x[xb + x11]);
+            let e12 = f32(x[xb + x12]);
+            let e13 = f32(x[xb + x13]);
+            let e14 = f32(x[xb + x14]);
+            let e15 = f32(x[xb + x15]);
             let x_0 = vec4<f32>(e0, e1, e2, e3);
             let x_1 = vec4<f32>(e4, e5, e6, e7);
             let x_2 = vec4<f32>(e8, e9, e10, e11);
             let x_3 = vec4<f32>(e12, e13, e14, e15);
-            let k0 = vec4<f32>(w[w0 + c]);
+            let k0 = vec4<f32>(f32(w[w0 + c]));
             s0_0 = fma(k0, x_0, s0_0);
             s0_1 = fma(k0, x_1, s0_1);
             s0_2 = fma(k0, x_2, s0_2);
             s0_3 = fma(k0, x_3, s0_3);
-            let k1 = vec4<f32>(w[w1 + c]);
+            let k1 = vec4<f32>(f32(w[w1 + c]));
             s1_0 = fma(k1, x_0, s1_0);
             s1_1 = fma(k1, x_1, s1_1);
             s1_2 = fma(k1, x_2, s1_2);
             s1_3 = fma(k1, x_3, s1_3);
-            let k2 = vec4<f32>(w[w2 + c]);
+            let k2 = vec4<f32>(f32(w[w2 + c]));
             s2_0 = fma(k2, x_0, s2_0);
             s2_1 = fma(k2, x_1, s2_1);
             s2_2 = fma(k2, x_2, s2_2);
             s2_3 = fma(k2, x_3, s2_3);
-            let k3 = vec4<f32>(w[w3 + c]);
+            let k3 = vec4<f32>(f32(w[w3 + c]));
             s3_0 = fma(k3, x_0, s3_0);
             s3_1 = fma(k3, x_1, s3_1);
             s3_2 = fma(k3, x_2, s3_2);
             s3_3 = fma(k3, x_3, s3_3);
-            let k4 = vec4<f32>(w[w4 + c]);
+            let k4 = vec4<f32>(f32(w[w4 + c]));
             s4_0 = fma(k4, x_0, s4_0);
             s4_1 = fma(k4, x_1, s4_1);
             s4_2 = fma(k4, x_2, s4_2);
             s4_3 = fma(k4, x_3, s4_3);
-            let k5 = vec4<f32>(w[w5 + c]);
+            let k5 = vec4<f32>(f32(w[w5 + c]));
             s5_0 = fma(k5, x_0, s5_0);
             s5_1 = fma(k5, x_1, s5_1);
             s5_2 = fma(k5, x_2, s5_2);
             s5_3 = fma(k5, x_3, s5_3);
-            let k6 = vec4<f32>(w[w6 + c]);
+            let k6 = vec4<f32>(f32(w[w6 + c]));
             s6_0 = fma(k6, x_0, s6_0);
             s6_1 = fma(k6, x_1, s6_1);
             s6_2 = fma(k6, x_2, s6_2);
             s6_3 = fma(k6, x_3, s6_3);
-            let k7 = vec4<f32>(w[w7 + c]);
+            let k7 = vec4<f32>(f32(w[w7 + c]));
             s7_0 = fma(k7, x_0, s7_0);
             s7_1 = fma(k7, x_1, s7_1);
             s7_2 = fma(k7, x_2, s7_2);
             s7_3 = fma(k7, x_3, s7_3);
-            let k8 = vec4<f32>(w[w8 + c]);
+            let k8 = vec4<f32>(f32(w[w8 + c]));
             s8_0 = fma(k8, x_0, s8_0);
             s8_1 = fma(k8, x_1, s8_1);
             s8_2 = fma(k8, x_2, s8_2);
             s8_3 = fma(k8, x_3, s8_3);
-            let k9 = vec4<f32>(w[w9 + c]);
+            let k9 = vec4<f32>(f32(w[w9 + c]));
             s9_0 = fma(k9, x_0, s9_0);
             s9_1 = fma(k9, x_1, s9_1);
             s9_2 = fma(k9, x_2, s9_2);
             s9_3 = fma(k9, x_3, s9_3);
-            let k10 = vec4<f32>(w[w10 + c]);
+            let k10 = vec4<f32>(f32(w[w10 + c]));
             s10_0 = fma(k10, x_0, s10_0);
             s10_1 = fma(k10, x_1, s10_1);
             s10_2 = fma(k10, x_2, s10_2);
             s10_3 = fma(k10, x_3, s10_3);
-            let k11 = vec4<f32>(w[w11 + c]);
+            let k11 = vec4<f32>(f32(w[w11 + c]));
             s11_0 = fma(k11, x_0, s11_0);
             s11_1 = fma(k11, x_1, s11_1);
             s11_2 = fma(k11, x_2, s11_2);
             s11_3 = fma(k11, x_3, s11_3);
-            let k12 = vec4<f32>(w[w12 + c]);
+            let k12 = vec4<f32>(f32(w[w12 + c]));
             s12_0 = fma(k12, x_0, s12_0);
             s12_1 = fma(k12, x_1, s12_1);
             s12_2 = fma(k12, x_2, s12_2);
             s12_3 = fma(k12, x_3, s12_3);
-            let k13 = vec4<f32>(w[w13 + c]);
+            let k13 = vec4<f32>(f32(w[w13 + c]));
             s13_0 = fma(k13, x_0, s13_0);
             s13_1 = fma(k13, x_1, s13_1);
             s13_2 = fma(k13, x_2, s13_2);
             s13_3 = fma(k13, x_3, s13_3);
-            let k14 = vec4<f32>(w[w14 + c]);
+            let k14 = vec4<f32>(f32(w[w14 + c]));
             s14_0 = fma(k14, x_0, s14_0);
             s14_1 = fma(k14, x_1, s14_1);
             s14_2 = fma(k14, x_2, s14_2);
             s14_3 = fma(k14, x_3, s14_3);
-            let k15 = vec4<f32>(w[w15 + c]);
+            let k15 = vec4<f32>(f32(w[w15 + c]));
             s15_0 = fma(k15, x_0, s15_0);
             s15_1 = fma(k15, x_1, s15_1);
             s15_2 = fma(k15, x_2, s15_2);
@@ -420,7 +424,7 @@ fn main(
     let ybase = n * params.cout * cols;
     if o0 + 0u < params.cout {
         var b0 = 0.0;
-        if HAS_BIAS { b0 = bias[o0 + 0u]; }
+        if HAS_BIAS { b0 = f32(bias[o0 + 0u]); }
         store4(ybase + (o0 + 0u) * cols, col0 + 0u * WG_X, cols, a0_0 + vec4<f32>(b0));
         store4(ybase + (o0 + 0u) * cols, col0 + 4u * WG_X, cols, a0_1 + vec4<f32>(b0));
         store4(ybase + (o0 + 0u) * cols, col0 + 8u * WG_X, cols, a0_2 + vec4<f32>(b0));
@@ -428,7 +432,7 @@ fn main(
     }
     if o0 + 1u < params.cout {
         var b1 = 0.0;
-        if HAS_BIAS { b1 = bias[o0 + 1u]; }
+        if HAS_BIAS { b1 = f32(bias[o0 + 1u]); }
         store4(ybase + (o0 + 1u) * cols, col0 + 0u * WG_X, cols, a1_0 + vec4<f32>(b1));
         store4(ybase + (o0 + 1u) * cols, col0 + 4u * WG_X, cols, a1_1 + vec4<f32>(b1));
         store4(ybase + (o0 + 1u) * cols, col0 + 8u * WG_X, cols, a1_2 + vec4<f32>(b1));
@@ -436,7 +440,7 @@ fn main(
     }
     if o0 + 2u < params.cout {
         var b2 = 0.0;
-        if HAS_BIAS { b2 = bias[o0 + 2u]; }
+        if HAS_BIAS { b2 = f32(bias[o0 + 2u]); }
         store4(ybase + (o0 + 2u) * cols, col0 + 0u * WG_X, cols, a2_0 + vec4<f32>(b2));
         store4(ybase + (o0 + 2u) * cols, col0 + 4u * WG_X, cols, a2_1 + vec4<f32>(b2));
         store4(ybase + (o0 + 2u) * cols, col0 + 8u * WG_X, cols, a2_2 + vec4<f32>(b2));
@@ -444,7 +448,7 @@ fn main(
     }
     if o0 + 3u < params.cout {
         var b3 = 0.0;
-        if HAS_BIAS { b3 = bias[o0 + 3u]; }
+        if HAS_BIAS { b3 = f32(bias[o0 + 3u]); }
         store4(ybase + (o0 + 3u) * cols, col0 + 0u * WG_X, cols, a3_0 + vec4<f32>(b3));
         store4(ybase + (o0 + 3u) * cols, col0 + 4u * WG_X, cols, a3_1 + vec4<f32>(b3));
         store4(ybase + (o0 + 3u) * cols, col0 + 8u * WG_X, cols, a3_2 + vec4<f32>(b3));
@@ -452,7 +456,7 @@ fn main(
     }
     if o0 + 4u < params.cout {
         var b4 = 0.0;
-        if HAS_BIAS { b4 = bias[o0 + 4u]; }
+        if HAS_BIAS { b4 = f32(bias[o0 + 4u]); }
         store4(ybase + (o0 + 4u) * cols, col0 + 0u * WG_X, cols, a4_0 + vec4<f32>(b4));
         store4(ybase + (o0 + 4u) * cols, col0 + 4u * WG_X, cols, a4_1 + vec4<f32>(b4));
         store4(ybase + (o0 + 4u) * cols, col0 + 8u * WG_X, cols, a4_2 + vec4<f32>(b4));
@@ -460,7 +464,7 @@ fn main(
     }
     if o0 + 5u < params.cout {
         var b5 = 0.0;
-        if HAS_BIAS { b5 = bias[o0 + 5u]; }
+        if HAS_BIAS { b5 = f32(bias[o0 + 5u]); }
         store4(ybase + (o0 + 5u) * cols, col0 + 0u * WG_X, cols, a5_0 + vec4<f32>(b5));
         store4(ybase + (o0 + 5u) * cols, col0 + 4u * WG_X, cols, a5_1 + vec4<f32>(b5));
         store4(ybase + (o0 + 5u) * cols, col0 + 8u * WG_X, cols, a5_2 + vec4<f32>(b5));
@@ -468,7 +472,7 @@ fn main(
     }
     if o0 + 6u < params.cout {
         var b6 = 0.0;
-        if HAS_BIAS { b6 = bias[o0 + 6u]; }
+        if HAS_BIAS { b6 = f32(bias[o0 + 6u]); }
         store4(ybase + (o0 + 6u) * cols, col0 + 0u * WG_X, cols, a6_0 + vec4<f32>(b6));
         store4(ybase + (o0 + 6u) * cols, col0 + 4u * WG_X, cols, a6_1 + vec4<f32>(b6));
         store4(ybase + (o0 + 6u) * cols, col0 + 8u * WG_X, cols, a6_2 + vec4<f32>(b6));
@@ -476,7 +480,7 @@ fn main(
     }
     if o0 + 7u < params.cout {
         var b7 = 0.0;
-        if HAS_BIAS { b7 = bias[o0 + 7u]; }
+        if HAS_BIAS { b7 = f32(bias[o0 + 7u]); }
         store4(ybase + (o0 + 7u) * cols, col0 + 0u * WG_X, cols, a7_0 + vec4<f32>(b7));
         store4(ybase + (o0 + 7u) * cols, col0 + 4u * WG_X, cols, a7_1 + vec4<f32>(b7));
         store4(ybase + (o0 + 7u) * cols, col0 + 8u * WG_X, cols, a7_2 + vec4<f32>(b7));
@@ -484,7 +488,7 @@ fn main(
     }
     if o0 + 8u < params.cout {
         var b8 = 0.0;
-        if HAS_BIAS { b8 = bias[o0 + 8u]; }
+        if HAS_BIAS { b8 = f32(bias[o0 + 8u]); }
         store4(ybase + (o0 + 8u) * cols, col0 + 0u * WG_X, cols, a8_0 + vec4<f32>(b8));
         store4(ybase + (o0 + 8u) * cols, col0 + 4u * WG_X, cols, a8_1 + vec4<f32>(b8));
         store4(ybase + (o0 + 8u) * cols, col0 + 8u * WG_X, cols, a8_2 + vec4<f32>(b8));
@@ -492,7 +496,7 @@ fn main(
     }
     if o0 + 9u < params.cout {
         var b9 = 0.0;
-        if HAS_BIAS { b9 = bias[o0 + 9u]; }
+        if HAS_BIAS { b9 = f32(bias[o0 + 9u]); }
         store4(ybase + (o0 + 9u) * cols, col0 + 0u * WG_X, cols, a9_0 + vec4<f32>(b9));
         store4(ybase + (o0 + 9u) * cols, col0 + 4u * WG_X, cols, a9_1 + vec4<f32>(b9));
         store4(ybase + (o0 + 9u) * cols, col0 + 8u * WG_X, cols, a9_2 + vec4<f32>(b9));
@@ -500,7 +504,7 @@ fn main(
     }
     if o0 + 10u < params.cout {
         var b10 = 0.0;
-        if HAS_BIAS { b10 = bias[o0 + 10u]; }
+        if HAS_BIAS { b10 = f32(bias[o0 + 10u]); }
         store4(ybase + (o0 + 10u) * cols, col0 + 0u * WG_X, cols, a10_0 + vec4<f32>(b10));
         store4(ybase + (o0 + 10u) * cols, col0 + 4u * WG_X, cols, a10_1 + vec4<f32>(b10));
         store4(ybase + (o0 + 10u) * cols, col0 + 8u * WG_X, cols, a10_2 + vec4<f32>(b10));
@@ -508,7 +512,7 @@ fn main(
     }
     if o0 + 11u < params.cout {
         var b11 = 0.0;
-        if HAS_BIAS { b11 = bias[o0 + 11u]; }
+        if HAS_BIAS { b11 = f32(bias[o0 + 11u]); }
         store4(ybase + (o0 + 11u) * cols, col0 + 0u * WG_X, cols, a11_0 + vec4<f32>(b11));
         store4(ybase + (o0 + 11u) * cols, col0 + 4u * WG_X, cols, a11_1 + vec4<f32>(b11));
         store4(ybase + (o0 + 11u) * cols, col0 + 8u * WG_X, cols, a11_2 + vec4<f32>(b11));
@@ -516,7 +520,7 @@ fn main(
     }
     if o0 + 12u < params.cout {
         var b12 = 0.0;
-        if HAS_BIAS { b12 = bias[o0 + 12u]; }
+        if HAS_BIAS { b12 = f32(bias[o0 + 12u]); }
         store4(ybase + (o0 + 12u) * cols, col0 + 0u * WG_X, cols, a12_0 + vec4<f32>(b12));
         store4(ybase + (o0 + 12u) * cols, col0 + 4u * WG_X, cols, a12_1 + vec4<f32>(b12));
         store4(ybase + (o0 + 12u) * cols, col0 + 8u * WG_X, cols, a12_2 + vec4<f32>(b12));
@@ -524,7 +528,7 @@ fn main(
     }
     if o0 + 13u < params.cout {
         var b13 = 0.0;
-        if HAS_BIAS { b13 = bias[o0 + 13u]; }
+        if HAS_BIAS { b13 = f32(bias[o0 + 13u]); }
         store4(ybase + (o0 + 13u) * cols, col0 + 0u * WG_X, cols, a13_0 + vec4<f32>(b13));
         store4(ybase + (o0 + 13u) * cols, col0 + 4u * WG_X, cols, a13_1 + vec4<f32>(b13));
         store4(ybase + (o0 + 13u) * cols, col0 + 8u * WG_X, cols, a13_2 + vec4<f32>(b13));
@@ -532,7 +536,7 @@ fn main(
     }
     if o0 + 14u < params.cout {
         var b14 = 0.0;
-        if HAS_BIAS { b14 = bias[o0 + 14u]; }
+        if HAS_BIAS { b14 = f32(bias[o0 + 14u]); }
         store4(ybase + (o0 + 14u) * cols, col0 + 0u * WG_X, cols, a14_0 + vec4<f32>(b14));
         store4(ybase + (o0 + 14u) * cols, col0 + 4u * WG_X, cols, a14_1 + vec4<f32>(b14));
         store4(ybase + (o0 + 14u) * cols, col0 + 8u * WG_X, cols, a14_2 + vec4<f32>(b14));
@@ -540,7 +544,7 @@ fn main(
     }
     if o0 + 15u < params.cout {
         var b15 = 0.0;
-        if HAS_BIAS { b15 = bias[o0 + 15u]; }
+        if HAS_BIAS { b15 = f32(bias[o0 + 15u]); }
         store4(ybase + (o0 + 15u) * cols, col0 + 0u * WG_X, cols, a15_0 + vec4<f32>(b15));
         store4(ybase + (o0 + 15u) * cols, col0 + 4u * WG_X, cols, a15_1 + vec4<f32>(b15));
         store4(ybase + (o0 + 15u) * cols, col0 + 8u * WG_X, cols, a15_2 + vec4<f32>(b15));

@@ -21,9 +21,13 @@ struct Params {
     _pad2: u32,
 }
 
+// Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime
+// prepends `enable f16;` and retypes this alias); loads widen to f32, stores narrow.
+alias Elem = f32;
+
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> x: array<f32>;
-@group(0) @binding(2) var<storage, read_write> y: array<f32>;
+@group(0) @binding(1) var<storage, read> x: array<Elem>;
+@group(0) @binding(2) var<storage, read_write> y: array<Elem>;
 
 // Source index and fraction of output `dst` with align_corners: dst * (in-1) / (out-1) in
 // integers, so the fraction carries a single rounding (the float64 reference's value to f32).
@@ -49,7 +53,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     if !BILINEAR {
         let st = min(ot * params.t_in / params.t_out, params.t_in - 1u);
         let sv = min(ov * params.v_in / params.v_out, params.v_in - 1u);
-        y[idx] = x[base + st * params.v_in + sv];
+        y[idx] = Elem(f32(x[base + st * params.v_in + sv]));
         return;
     }
     let st = source(ot, params.t_in, params.t_out);
@@ -62,7 +66,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     let fv = sv.y;
     let r0 = base + t0 * params.v_in;
     let r1 = base + t1 * params.v_in;
-    let top = x[r0 + v0] * (1.0 - fv) + x[r0 + v1] * fv;
-    let bottom = x[r1 + v0] * (1.0 - fv) + x[r1 + v1] * fv;
-    y[idx] = top * (1.0 - ft) + bottom * ft;
+    let top = f32(x[r0 + v0]) * (1.0 - fv) + f32(x[r0 + v1]) * fv;
+    let bottom = f32(x[r1 + v0]) * (1.0 - fv) + f32(x[r1 + v1]) * fv;
+    y[idx] = Elem(top * (1.0 - ft) + bottom * ft);
 }

@@ -23,10 +23,14 @@ struct Params {
     tv: u32,
 }
 
+// Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime
+// prepends `enable f16;` and retypes this alias); loads widen to f32, stores narrow.
+alias Elem = f32;
+
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> x: array<f32>;
-@group(0) @binding(2) var<storage, read> scale: array<f32>;
-@group(0) @binding(3) var<storage, read_write> y: array<f32>;
+@group(0) @binding(1) var<storage, read> x: array<Elem>;
+@group(0) @binding(2) var<storage, read> scale: array<Elem>;
+@group(0) @binding(3) var<storage, read_write> y: array<Elem>;
 
 const INV_TWO_PI: f32 = 0.15915494309189535;
 // 2*pi = TWO_PI_A + TWO_PI_B + TWO_PI_C; A has 8 significant bits, so q * A is exact for
@@ -48,9 +52,9 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     let c = nc % params.c;
     let n = nc / params.c;
 
-    let xv = x[nc * params.tv + pos];
-    let s_hi = scale[2u * k];
-    let s_lo = scale[2u * k + 1u];
+    let xv = f32(x[nc * params.tv + pos]);
+    let s_hi = f32(scale[2u * k]);
+    let s_lo = f32(scale[2u * k + 1u]);
     let x_hi = bitcast<f32>(bitcast<u32>(xv) & 0xfffff000u);
     let x_lo = xv - x_hi;
     let p = x_hi * s_hi;
@@ -61,6 +65,6 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     let out_c = params.c * 2u * params.f;
     let ch = c * 2u * params.f + 2u * k;
     let base = (n * out_c + ch) * params.tv + pos;
-    y[base] = sin(r);
-    y[base + params.tv] = cos(r);
+    y[base] = Elem(sin(r));
+    y[base + params.tv] = Elem(cos(r));
 }

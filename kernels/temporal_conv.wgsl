@@ -35,12 +35,16 @@ struct Params {
     _pad: u32,
 }
 
+// Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime
+// prepends `enable f16;` and retypes this alias); loads widen to f32, stores narrow.
+alias Elem = f32;
+
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> x: array<f32>;
-@group(0) @binding(2) var<storage, read> w: array<f32>;
-@group(0) @binding(3) var<storage, read> bias: array<f32>;
-@group(0) @binding(4) var<storage, read> residual: array<f32>;
-@group(0) @binding(5) var<storage, read_write> y: array<f32>;
+@group(0) @binding(1) var<storage, read> x: array<Elem>;
+@group(0) @binding(2) var<storage, read> w: array<Elem>;
+@group(0) @binding(3) var<storage, read> bias: array<Elem>;
+@group(0) @binding(4) var<storage, read> residual: array<Elem>;
+@group(0) @binding(5) var<storage, read_write> y: array<Elem>;
 
 @compute @workgroup_size(WG_X, WG_Y, 1)
 fn main(
@@ -87,11 +91,11 @@ fn main(
                 for (var j = 0u; j < 4u; j++) {
                     let ti = tstart[j] + i32(k * params.dilation);
                     if ti >= 0 && ti < t_in {
-                        xv[j] = x[xplane + u32(ti) * params.v + node[j]];
+                        xv[j] = f32(x[xplane + u32(ti) * params.v + node[j]]);
                     }
                 }
                 for (var i = 0u; i < 4u; i++) {
-                    acc[i] = fma(vec4<f32>(w[(ochan[i] * cin_g + c) * k_len + k]), xv, acc[i]);
+                    acc[i] = fma(vec4<f32>(f32(w[(ochan[i] * cin_g + c) * k_len + k])), xv, acc[i]);
                 }
             }
         }
@@ -106,10 +110,10 @@ fn main(
                     for (var j = 0u; j < 4u; j++) {
                         let ti = tstart[j] + i32(k * params.dilation);
                         if ti >= 0 && ti < t_in {
-                            xv[j] = x[xplane + u32(ti) * params.v + node[j]];
+                            xv[j] = f32(x[xplane + u32(ti) * params.v + node[j]]);
                         }
                     }
-                    acc[i] = fma(vec4<f32>(w[(ochan[i] * cin_g + c) * k_len + k]), xv, acc[i]);
+                    acc[i] = fma(vec4<f32>(f32(w[(ochan[i] * cin_g + c) * k_len + k])), xv, acc[i]);
                 }
             }
         }
@@ -123,7 +127,7 @@ fn main(
         }
         var b = 0.0;
         if HAS_BIAS {
-            b = bias[o];
+            b = f32(bias[o]);
         }
         for (var j = 0u; j < 4u; j++) {
             let col = col0 + j * WG_X;
@@ -131,12 +135,12 @@ fn main(
                 let idx = ybase + o * cols + col;
                 var r = acc[i][j] + b;
                 if HAS_RESIDUAL {
-                    r += residual[idx];
+                    r += f32(residual[idx]);
                 }
                 if RELU {
                     r = max(r, 0.0);
                 }
-                y[idx] = r;
+                y[idx] = Elem(r);
             }
         }
     }

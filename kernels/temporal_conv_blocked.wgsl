@@ -38,12 +38,16 @@ struct Params {
     _pad: u32,
 }
 
+// Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime
+// prepends `enable f16;` and retypes this alias); loads widen to f32, stores narrow.
+alias Elem = f32;
+
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> x: array<f32>;
-@group(0) @binding(2) var<storage, read> w: array<f32>;
-@group(0) @binding(3) var<storage, read> bias: array<f32>;
-@group(0) @binding(4) var<storage, read> residual: array<f32>;
-@group(0) @binding(5) var<storage, read_write> y: array<f32>;
+@group(0) @binding(1) var<storage, read> x: array<Elem>;
+@group(0) @binding(2) var<storage, read> w: array<Elem>;
+@group(0) @binding(3) var<storage, read> bias: array<Elem>;
+@group(0) @binding(4) var<storage, read> residual: array<Elem>;
+@group(0) @binding(5) var<storage, read_write> y: array<Elem>;
 
 // Columns col, col + WG_X, col + 2 WG_X, col + 3 WG_X of one output row, masked at the end.
 fn store4(row: u32, col: u32, cols: u32, r: vec4<f32>) {
@@ -52,12 +56,12 @@ fn store4(row: u32, col: u32, cols: u32, r: vec4<f32>) {
         if c < cols {
             var out = r[j];
             if HAS_RESIDUAL {
-                out += residual[row + c];
+                out += f32(residual[row + c]);
             }
             if RELU {
                 out = max(out, 0.0);
             }
-            y[row + c] = out;
+            y[row + c] = Elem(out);
         }
     }
 }
@@ -282,117 +286,117 @@ fn main(
             for (var k = 0u; k < k_len; k++) {
                 let dk = i32(k * params.dilation);
                 let t0 = ts0 + dk;
-                let e0 = select(0.0, x[xplane + u32(clamp(t0, 0, t_in - 1)) * v + nd0], t0 >= 0 && t0 < t_in);
+                let e0 = select(0.0, f32(x[xplane + u32(clamp(t0, 0, t_in - 1)) * v + nd0]), t0 >= 0 && t0 < t_in);
                 let t1 = ts1 + dk;
-                let e1 = select(0.0, x[xplane + u32(clamp(t1, 0, t_in - 1)) * v + nd1], t1 >= 0 && t1 < t_in);
+                let e1 = select(0.0, f32(x[xplane + u32(clamp(t1, 0, t_in - 1)) * v + nd1]), t1 >= 0 && t1 < t_in);
                 let t2 = ts2 + dk;
-                let e2 = select(0.0, x[xplane + u32(clamp(t2, 0, t_in - 1)) * v + nd2], t2 >= 0 && t2 < t_in);
+                let e2 = select(0.0, f32(x[xplane + u32(clamp(t2, 0, t_in - 1)) * v + nd2]), t2 >= 0 && t2 < t_in);
                 let t3 = ts3 + dk;
-                let e3 = select(0.0, x[xplane + u32(clamp(t3, 0, t_in - 1)) * v + nd3], t3 >= 0 && t3 < t_in);
+                let e3 = select(0.0, f32(x[xplane + u32(clamp(t3, 0, t_in - 1)) * v + nd3]), t3 >= 0 && t3 < t_in);
                 let t4 = ts4 + dk;
-                let e4 = select(0.0, x[xplane + u32(clamp(t4, 0, t_in - 1)) * v + nd4], t4 >= 0 && t4 < t_in);
+                let e4 = select(0.0, f32(x[xplane + u32(clamp(t4, 0, t_in - 1)) * v + nd4]), t4 >= 0 && t4 < t_in);
                 let t5 = ts5 + dk;
-                let e5 = select(0.0, x[xplane + u32(clamp(t5, 0, t_in - 1)) * v + nd5], t5 >= 0 && t5 < t_in);
+                let e5 = select(0.0, f32(x[xplane + u32(clamp(t5, 0, t_in - 1)) * v + nd5]), t5 >= 0 && t5 < t_in);
                 let t6 = ts6 + dk;
-                let e6 = select(0.0, x[xplane + u32(clamp(t6, 0, t_in - 1)) * v + nd6], t6 >= 0 && t6 < t_in);
+                let e6 = select(0.0, f32(x[xplane + u32(clamp(t6, 0, t_in - 1)) * v + nd6]), t6 >= 0 && t6 < t_in);
                 let t7 = ts7 + dk;
-                let e7 = select(0.0, x[xplane + u32(clamp(t7, 0, t_in - 1)) * v + nd7], t7 >= 0 && t7 < t_in);
+                let e7 = select(0.0, f32(x[xplane + u32(clamp(t7, 0, t_in - 1)) * v + nd7]), t7 >= 0 && t7 < t_in);
                 let t8 = ts8 + dk;
-                let e8 = select(0.0, x[xplane + u32(clamp(t8, 0, t_in - 1)) * v + nd8], t8 >= 0 && t8 < t_in);
+                let e8 = select(0.0, f32(x[xplane + u32(clamp(t8, 0, t_in - 1)) * v + nd8]), t8 >= 0 && t8 < t_in);
                 let t9 = ts9 + dk;
-                let e9 = select(0.0, x[xplane + u32(clamp(t9, 0, t_in - 1)) * v + nd9], t9 >= 0 && t9 < t_in);
+                let e9 = select(0.0, f32(x[xplane + u32(clamp(t9, 0, t_in - 1)) * v + nd9]), t9 >= 0 && t9 < t_in);
                 let t10 = ts10 + dk;
-                let e10 = select(0.0, x[xplane + u32(clamp(t10, 0, t_in - 1)) * v + nd10], t10 >= 0 && t10 < t_in);
+                let e10 = select(0.0, f32(x[xplane + u32(clamp(t10, 0, t_in - 1)) * v + nd10]), t10 >= 0 && t10 < t_in);
                 let t11 = ts11 + dk;
-                let e11 = select(0.0, x[xplane + u32(clamp(t11, 0, t_in - 1)) * v + nd11], t11 >= 0 && t11 < t_in);
+                let e11 = select(0.0, f32(x[xplane + u32(clamp(t11, 0, t_in - 1)) * v + nd11]), t11 >= 0 && t11 < t_in);
                 let t12 = ts12 + dk;
-                let e12 = select(0.0, x[xplane + u32(clamp(t12, 0, t_in - 1)) * v + nd12], t12 >= 0 && t12 < t_in);
+                let e12 = select(0.0, f32(x[xplane + u32(clamp(t12, 0, t_in - 1)) * v + nd12]), t12 >= 0 && t12 < t_in);
                 let t13 = ts13 + dk;
-                let e13 = select(0.0, x[xplane + u32(clamp(t13, 0, t_in - 1)) * v + nd13], t13 >= 0 && t13 < t_in);
+                let e13 = select(0.0, f32(x[xplane + u32(clamp(t13, 0, t_in - 1)) * v + nd13]), t13 >= 0 && t13 < t_in);
                 let t14 = ts14 + dk;
-                let e14 = select(0.0, x[xplane + u32(clamp(t14, 0, t_in - 1)) * v + nd14], t14 >= 0 && t14 < t_in);
+                let e14 = select(0.0, f32(x[xplane + u32(clamp(t14, 0, t_in - 1)) * v + nd14]), t14 >= 0 && t14 < t_in);
                 let t15 = ts15 + dk;
-                let e15 = select(0.0, x[xplane + u32(clamp(t15, 0, t_in - 1)) * v + nd15], t15 >= 0 && t15 < t_in);
+                let e15 = select(0.0, f32(x[xplane + u32(clamp(t15, 0, t_in - 1)) * v + nd15]), t15 >= 0 && t15 < t_in);
                 let x_0 = vec4<f32>(e0, e1, e2, e3);
                 let x_1 = vec4<f32>(e4, e5, e6, e7);
                 let x_2 = vec4<f32>(e8, e9, e10, e11);
                 let x_3 = vec4<f32>(e12, e13, e14, e15);
-                let k0 = vec4<f32>(w[w0 + wc + k]);
+                let k0 = vec4<f32>(f32(w[w0 + wc + k]));
                 s0_0 = fma(k0, x_0, s0_0);
                 s0_1 = fma(k0, x_1, s0_1);
                 s0_2 = fma(k0, x_2, s0_2);
                 s0_3 = fma(k0, x_3, s0_3);
-                let k1 = vec4<f32>(w[w1 + wc + k]);
+                let k1 = vec4<f32>(f32(w[w1 + wc + k]));
                 s1_0 = fma(k1, x_0, s1_0);
                 s1_1 = fma(k1, x_1, s1_1);
                 s1_2 = fma(k1, x_2, s1_2);
                 s1_3 = fma(k1, x_3, s1_3);
-                let k2 = vec4<f32>(w[w2 + wc + k]);
+                let k2 = vec4<f32>(f32(w[w2 + wc + k]));
                 s2_0 = fma(k2, x_0, s2_0);
                 s2_1 = fma(k2, x_1, s2_1);
                 s2_2 = fma(k2, x_2, s2_2);
                 s2_3 = fma(k2, x_3, s2_3);
-                let k3 = vec4<f32>(w[w3 + wc + k]);
+                let k3 = vec4<f32>(f32(w[w3 + wc + k]));
                 s3_0 = fma(k3, x_0, s3_0);
                 s3_1 = fma(k3, x_1, s3_1);
                 s3_2 = fma(k3, x_2, s3_2);
                 s3_3 = fma(k3, x_3, s3_3);
-                let k4 = vec4<f32>(w[w4 + wc + k]);
+                let k4 = vec4<f32>(f32(w[w4 + wc + k]));
                 s4_0 = fma(k4, x_0, s4_0);
                 s4_1 = fma(k4, x_1, s4_1);
                 s4_2 = fma(k4, x_2, s4_2);
                 s4_3 = fma(k4, x_3, s4_3);
-                let k5 = vec4<f32>(w[w5 + wc + k]);
+                let k5 = vec4<f32>(f32(w[w5 + wc + k]));
                 s5_0 = fma(k5, x_0, s5_0);
                 s5_1 = fma(k5, x_1, s5_1);
                 s5_2 = fma(k5, x_2, s5_2);
                 s5_3 = fma(k5, x_3, s5_3);
-                let k6 = vec4<f32>(w[w6 + wc + k]);
+                let k6 = vec4<f32>(f32(w[w6 + wc + k]));
                 s6_0 = fma(k6, x_0, s6_0);
                 s6_1 = fma(k6, x_1, s6_1);
                 s6_2 = fma(k6, x_2, s6_2);
                 s6_3 = fma(k6, x_3, s6_3);
-                let k7 = vec4<f32>(w[w7 + wc + k]);
+                let k7 = vec4<f32>(f32(w[w7 + wc + k]));
                 s7_0 = fma(k7, x_0, s7_0);
                 s7_1 = fma(k7, x_1, s7_1);
                 s7_2 = fma(k7, x_2, s7_2);
                 s7_3 = fma(k7, x_3, s7_3);
-                let k8 = vec4<f32>(w[w8 + wc + k]);
+                let k8 = vec4<f32>(f32(w[w8 + wc + k]));
                 s8_0 = fma(k8, x_0, s8_0);
                 s8_1 = fma(k8, x_1, s8_1);
                 s8_2 = fma(k8, x_2, s8_2);
                 s8_3 = fma(k8, x_3, s8_3);
-                let k9 = vec4<f32>(w[w9 + wc + k]);
+                let k9 = vec4<f32>(f32(w[w9 + wc + k]));
                 s9_0 = fma(k9, x_0, s9_0);
                 s9_1 = fma(k9, x_1, s9_1);
                 s9_2 = fma(k9, x_2, s9_2);
                 s9_3 = fma(k9, x_3, s9_3);
-                let k10 = vec4<f32>(w[w10 + wc + k]);
+                let k10 = vec4<f32>(f32(w[w10 + wc + k]));
                 s10_0 = fma(k10, x_0, s10_0);
                 s10_1 = fma(k10, x_1, s10_1);
                 s10_2 = fma(k10, x_2, s10_2);
                 s10_3 = fma(k10, x_3, s10_3);
-                let k11 = vec4<f32>(w[w11 + wc + k]);
+                let k11 = vec4<f32>(f32(w[w11 + wc + k]));
                 s11_0 = fma(k11, x_0, s11_0);
                 s11_1 = fma(k11, x_1, s11_1);
                 s11_2 = fma(k11, x_2, s11_2);
                 s11_3 = fma(k11, x_3, s11_3);
-                let k12 = vec4<f32>(w[w12 + wc + k]);
+                let k12 = vec4<f32>(f32(w[w12 + wc + k]));
                 s12_0 = fma(k12, x_0, s12_0);
                 s12_1 = fma(k12, x_1, s12_1);
                 s12_2 = fma(k12, x_2, s12_2);
                 s12_3 = fma(k12, x_3, s12_3);
-                let k13 = vec4<f32>(w[w13 + wc + k]);
+                let k13 = vec4<f32>(f32(w[w13 + wc + k]));
                 s13_0 = fma(k13, x_0, s13_0);
                 s13_1 = fma(k13, x_1, s13_1);
                 s13_2 = fma(k13, x_2, s13_2);
                 s13_3 = fma(k13, x_3, s13_3);
-                let k14 = vec4<f32>(w[w14 + wc + k]);
+                let k14 = vec4<f32>(f32(w[w14 + wc + k]));
                 s14_0 = fma(k14, x_0, s14_0);
                 s14_1 = fma(k14, x_1, s14_1);
                 s14_2 = fma(k14, x_2, s14_2);
                 s14_3 = fma(k14, x_3, s14_3);
-                let k15 = vec4<f32>(w[w15 + wc + k]);
+                let k15 = vec4<f32>(f32(w[w15 + wc + k]));
                 s15_0 = fma(k15, x_0, s15_0);
                 s15_1 = fma(k15, x_1, s15_1);
                 s15_2 = fma(k15, x_2, s15_2);
@@ -467,7 +471,7 @@ fn main(
     let ybase = n * params.cout * cols;
     if o0 + 0u < params.cout {
         var b0 = 0.0;
-        if HAS_BIAS { b0 = bias[o0 + 0u]; }
+        if HAS_BIAS { b0 = f32(bias[o0 + 0u]); }
         store4(ybase + (o0 + 0u) * cols, col0 + 0u * WG_X, cols, a0_0 + vec4<f32>(b0));
         store4(ybase + (o0 + 0u) * cols, col0 + 4u * WG_X, cols, a0_1 + vec4<f32>(b0));
         store4(ybase + (o0 + 0u) * cols, col0 + 8u * WG_X, cols, a0_2 + vec4<f32>(b0));
@@ -475,7 +479,7 @@ fn main(
     }
     if o0 + 1u < params.cout {
         var b1 = 0.0;
-        if HAS_BIAS { b1 = bias[o0 + 1u]; }
+        if HAS_BIAS { b1 = f32(bias[o0 + 1u]); }
         store4(ybase + (o0 + 1u) * cols, col0 + 0u * WG_X, cols, a1_0 + vec4<f32>(b1));
         store4(ybase + (o0 + 1u) * cols, col0 + 4u * WG_X, cols, a1_1 + vec4<f32>(b1));
         store4(ybase + (o0 + 1u) * cols, col0 + 8u * WG_X, cols, a1_2 + vec4<f32>(b1));
@@ -483,7 +487,7 @@ fn main(
     }
     if o0 + 2u < params.cout {
         var b2 = 0.0;
-        if HAS_BIAS { b2 = bias[o0 + 2u]; }
+        if HAS_BIAS { b2 = f32(bias[o0 + 2u]); }
         store4(ybase + (o0 + 2u) * cols, col0 + 0u * WG_X, cols, a2_0 + vec4<f32>(b2));
         store4(ybase + (o0 + 2u) * cols, col0 + 4u * WG_X, cols, a2_1 + vec4<f32>(b2));
         store4(ybase + (o0 + 2u) * cols, col0 + 8u * WG_X, cols, a2_2 + vec4<f32>(b2));
@@ -491,7 +495,7 @@ fn main(
     }
     if o0 + 3u < params.cout {
         var b3 = 0.0;
-        if HAS_BIAS { b3 = bias[o0 + 3u]; }
+        if HAS_BIAS { b3 = f32(bias[o0 + 3u]); }
         store4(ybase + (o0 + 3u) * cols, col0 + 0u * WG_X, cols, a3_0 + vec4<f32>(b3));
         store4(ybase + (o0 + 3u) * cols, col0 + 4u * WG_X, cols, a3_1 + vec4<f32>(b3));
         store4(ybase + (o0 + 3u) * cols, col0 + 8u * WG_X, cols, a3_2 + vec4<f32>(b3));
@@ -499,7 +503,7 @@ fn main(
     }
     if o0 + 4u < params.cout {
         var b4 = 0.0;
-        if HAS_BIAS { b4 = bias[o0 + 4u]; }
+        if HAS_BIAS { b4 = f32(bias[o0 + 4u]); }
         store4(ybase + (o0 + 4u) * cols, col0 + 0u * WG_X, cols, a4_0 + vec4<f32>(b4));
         store4(ybase + (o0 + 4u) * cols, col0 + 4u * WG_X, cols, a4_1 + vec4<f32>(b4));
         store4(ybase + (o0 + 4u) * cols, col0 + 8u * WG_X, cols, a4_2 + vec4<f32>(b4));
@@ -507,7 +511,7 @@ fn main(
     }
     if o0 + 5u < params.cout {
         var b5 = 0.0;
-        if HAS_BIAS { b5 = bias[o0 + 5u]; }
+        if HAS_BIAS { b5 = f32(bias[o0 + 5u]); }
         store4(ybase + (o0 + 5u) * cols, col0 + 0u * WG_X, cols, a5_0 + vec4<f32>(b5));
         store4(ybase + (o0 + 5u) * cols, col0 + 4u * WG_X, cols, a5_1 + vec4<f32>(b5));
         store4(ybase + (o0 + 5u) * cols, col0 + 8u * WG_X, cols, a5_2 + vec4<f32>(b5));
@@ -515,7 +519,7 @@ fn main(
     }
     if o0 + 6u < params.cout {
         var b6 = 0.0;
-        if HAS_BIAS { b6 = bias[o0 + 6u]; }
+        if HAS_BIAS { b6 = f32(bias[o0 + 6u]); }
         store4(ybase + (o0 + 6u) * cols, col0 + 0u * WG_X, cols, a6_0 + vec4<f32>(b6));
         store4(ybase + (o0 + 6u) * cols, col0 + 4u * WG_X, cols, a6_1 + vec4<f32>(b6));
         store4(ybase + (o0 + 6u) * cols, col0 + 8u * WG_X, cols, a6_2 + vec4<f32>(b6));
@@ -523,7 +527,7 @@ fn main(
     }
     if o0 + 7u < params.cout {
         var b7 = 0.0;
-        if HAS_BIAS { b7 = bias[o0 + 7u]; }
+        if HAS_BIAS { b7 = f32(bias[o0 + 7u]); }
         store4(ybase + (o0 + 7u) * cols, col0 + 0u * WG_X, cols, a7_0 + vec4<f32>(b7));
         store4(ybase + (o0 + 7u) * cols, col0 + 4u * WG_X, cols, a7_1 + vec4<f32>(b7));
         store4(ybase + (o0 + 7u) * cols, col0 + 8u * WG_X, cols, a7_2 + vec4<f32>(b7));
@@ -531,7 +535,7 @@ fn main(
     }
     if o0 + 8u < params.cout {
         var b8 = 0.0;
-        if HAS_BIAS { b8 = bias[o0 + 8u]; }
+        if HAS_BIAS { b8 = f32(bias[o0 + 8u]); }
         store4(ybase + (o0 + 8u) * cols, col0 + 0u * WG_X, cols, a8_0 + vec4<f32>(b8));
         store4(ybase + (o0 + 8u) * cols, col0 + 4u * WG_X, cols, a8_1 + vec4<f32>(b8));
         store4(ybase + (o0 + 8u) * cols, col0 + 8u * WG_X, cols, a8_2 + vec4<f32>(b8));
@@ -539,7 +543,7 @@ fn main(
     }
     if o0 + 9u < params.cout {
         var b9 = 0.0;
-        if HAS_BIAS { b9 = bias[o0 + 9u]; }
+        if HAS_BIAS { b9 = f32(bias[o0 + 9u]); }
         store4(ybase + (o0 + 9u) * cols, col0 + 0u * WG_X, cols, a9_0 + vec4<f32>(b9));
         store4(ybase + (o0 + 9u) * cols, col0 + 4u * WG_X, cols, a9_1 + vec4<f32>(b9));
         store4(ybase + (o0 + 9u) * cols, col0 + 8u * WG_X, cols, a9_2 + vec4<f32>(b9));
@@ -547,7 +551,7 @@ fn main(
     }
     if o0 + 10u < params.cout {
         var b10 = 0.0;
-        if HAS_BIAS { b10 = bias[o0 + 10u]; }
+        if HAS_BIAS { b10 = f32(bias[o0 + 10u]); }
         store4(ybase + (o0 + 10u) * cols, col0 + 0u * WG_X, cols, a10_0 + vec4<f32>(b10));
         store4(ybase + (o0 + 10u) * cols, col0 + 4u * WG_X, cols, a10_1 + vec4<f32>(b10));
         store4(ybase + (o0 + 10u) * cols, col0 + 8u * WG_X, cols, a10_2 + vec4<f32>(b10));
@@ -555,7 +559,7 @@ fn main(
     }
     if o0 + 11u < params.cout {
         var b11 = 0.0;
-        if HAS_BIAS { b11 = bias[o0 + 11u]; }
+        if HAS_BIAS { b11 = f32(bias[o0 + 11u]); }
         store4(ybase + (o0 + 11u) * cols, col0 + 0u * WG_X, cols, a11_0 + vec4<f32>(b11));
         store4(ybase + (o0 + 11u) * cols, col0 + 4u * WG_X, cols, a11_1 + vec4<f32>(b11));
         store4(ybase + (o0 + 11u) * cols, col0 + 8u * WG_X, cols, a11_2 + vec4<f32>(b11));
@@ -563,7 +567,7 @@ fn main(
     }
     if o0 + 12u < params.cout {
         var b12 = 0.0;
-        if HAS_BIAS { b12 = bias[o0 + 12u]; }
+        if HAS_BIAS { b12 = f32(bias[o0 + 12u]); }
         store4(ybase + (o0 + 12u) * cols, col0 + 0u * WG_X, cols, a12_0 + vec4<f32>(b12));
         store4(ybase + (o0 + 12u) * cols, col0 + 4u * WG_X, cols, a12_1 + vec4<f32>(b12));
         store4(ybase + (o0 + 12u) * cols, col0 + 8u * WG_X, cols, a12_2 + vec4<f32>(b12));
@@ -571,7 +575,7 @@ fn main(
     }
     if o0 + 13u < params.cout {
         var b13 = 0.0;
-        if HAS_BIAS { b13 = bias[o0 + 13u]; }
+        if HAS_BIAS { b13 = f32(bias[o0 + 13u]); }
         store4(ybase + (o0 + 13u) * cols, col0 + 0u * WG_X, cols, a13_0 + vec4<f32>(b13));
         store4(ybase + (o0 + 13u) * cols, col0 + 4u * WG_X, cols, a13_1 + vec4<f32>(b13));
         store4(ybase + (o0 + 13u) * cols, col0 + 8u * WG_X, cols, a13_2 + vec4<f32>(b13));
@@ -579,7 +583,7 @@ fn main(
     }
     if o0 + 14u < params.cout {
         var b14 = 0.0;
-        if HAS_BIAS { b14 = bias[o0 + 14u]; }
+        if HAS_BIAS { b14 = f32(bias[o0 + 14u]); }
         store4(ybase + (o0 + 14u) * cols, col0 + 0u * WG_X, cols, a14_0 + vec4<f32>(b14));
         store4(ybase + (o0 + 14u) * cols, col0 + 4u * WG_X, cols, a14_1 + vec4<f32>(b14));
         store4(ybase + (o0 + 14u) * cols, col0 + 8u * WG_X, cols, a14_2 + vec4<f32>(b14));
@@ -587,7 +591,7 @@ fn main(
     }
     if o0 + 15u < params.cout {
         var b15 = 0.0;
-        if HAS_BIAS { b15 = bias[o0 + 15u]; }
+        if HAS_BIAS { b15 = f32(bias[o0 + 15u]); }
         store4(ybase + (o0 + 15u) * cols, col0 + 0u * WG_X, cols, a15_0 + vec4<f32>(b15));
         store4(ybase + (o0 + 15u) * cols, col0 + 4u * WG_X, cols, a15_1 + vec4<f32>(b15));
         store4(ybase + (o0 + 15u) * cols, col0 + 8u * WG_X, cols, a15_2 + vec4<f32>(b15));

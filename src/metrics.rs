@@ -14,6 +14,8 @@
 
 use std::collections::BTreeMap;
 
+use mmgcn_reference::HostTensor;
+
 use crate::error::{Error, Result};
 
 /// A run of one label over frames `start .. end` (exclusive), MS-TCN's segment.
@@ -197,6 +199,42 @@ pub fn authors_f1(ratio: f64, classes: usize, gts: &[&[i64]], preds: &[&[i64]]) 
     } else {
         2.0 * p * r / (p + r)
     }
+}
+
+/// The class of every frame of `logits` (N, classes, T): the argmax over classes (the last of
+/// equal maxima, by `f32::total_cmp`), sample by sample, N * T labels.
+pub fn argmax_frames(logits: &HostTensor) -> Result<Vec<i64>> {
+    let &[n, c, t] = logits.shape() else {
+        return Err(Error::Invalid {
+            what: "logits".into(),
+            message: format!("expected shape (N, classes, T), found {:?}", logits.shape()),
+        });
+    };
+    let d = logits.data();
+    Ok((0..n * t)
+        .map(|f| {
+            let (s, frame) = (f / t, f % t);
+            let at = |k: usize| d[(s * c + k) * t + frame];
+            (0..c).max_by(|&x, &y| at(x).total_cmp(&at(y))).unwrap_or(0) as i64
+        })
+        .collect())
+}
+
+/// Frames of `a` and `b` (both (N, classes, T), one shape) whose argmax class is the same,
+/// and the frames in all: how often two executors or precisions segment alike.
+pub fn same_argmax(a: &HostTensor, b: &HostTensor) -> Result<(usize, usize)> {
+    if a.shape() != b.shape() {
+        return Err(Error::Invalid {
+            what: "logits".into(),
+            message: format!(
+                "expected two of one shape, found {:?} and {:?}",
+                a.shape(),
+                b.shape()
+            ),
+        });
+    }
+    let (la, lb) = (argmax_frames(a)?, argmax_frames(b)?);
+    Ok((la.iter().zip(&lb).filter(|(x, y)| x == y).count(), la.len()))
 }
 
 /// Fraction of frames where `pred` equals `gt` (every frame counted).

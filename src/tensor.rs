@@ -1,10 +1,11 @@
-//! Device tensors: a pooled storage buffer and a shape (f32, row-major).
+//! Device tensors: a pooled storage buffer and a shape (row-major), stored in the context's
+//! precision (f32, or f16 where the context was opened so).
 
 use std::sync::Arc;
 
 use mmgcn_reference::HostTensor;
 
-use crate::device::{Context, Kernel, PooledBuffer, Reuse};
+use crate::device::{Binding, Context, Kernel, PooledBuffer, Precision, Reuse};
 use crate::error::{Error, Result};
 
 const FILL: Kernel = Kernel {
@@ -13,11 +14,13 @@ const FILL: Kernel = Kernel {
     entry: "main",
 };
 
-/// An f32 tensor in device memory. Cloning shares the buffer; ops never write their inputs.
+/// A tensor in device memory, its elements in its context's [`Precision`] (kernels read and
+/// write f32 values either way). Cloning shares the buffer; ops never write their inputs.
 #[derive(Clone)]
 pub struct GpuTensor {
     buffer: Arc<PooledBuffer>,
     shape: Vec<usize>,
+    precision: Precision,
 }
 
 fn check_shape(op: &'static str, shape: &[usize]) -> Result<usize> {
@@ -32,8 +35,13 @@ fn check_shape(op: &'static str, shape: &[usize]) -> Result<usize> {
 }
 
 /// Every tensor is bound whole as a storage buffer: refuse one the adapter cannot bind.
-fn check_binding(ctx: &Context, op: &'static str, numel: usize) -> Result<()> {
-    let bytes = numel as u64 * 4;
+fn check_binding_as(
+    ctx: &Context,
+    op: &'static str,
+    numel: usize,
+    precision: Precision,
+) -> Result<u64> {
+    let bytes = precision.tensor_bytes(numel);
     let limit = ctx.max_binding_size();
     if bytes > limit {
         return Err(Error::Limit {
@@ -43,40 +51,63 @@ fn check_binding(ctx: &Context, op: &'static str, numel: usize) -> Result<()> {
             limit,
         });
     }
-    Ok(())
+    Ok(bytes)
 }
 
 impl GpuTensor {
-    /// Copies a host tensor to the device.
+    /// Copies a host tensor to the device (rounded to f16 in an f16 context).
     pub fn upload(ctx: &Context, host: &HostTensor) -> Result<Self> {
+        Self::upload_as(ctx, host, ctx.precision())
+    }
+
+    /// Copies a host tensor to the device, stored in `precision` whatever the context's
+    /// (f32 for the few inputs whose precision matters in an f16 context).
+    pub fn upload_as(ctx: &Context, host: &HostTensor, precision: Precision) -> Result<Self> {
         check_shape("upload", host.shape())?;
-        check_binding(ctx, "upload", host.numel())?;
-        let buffer = ctx.storage_buffer(host.numel() as u64 * 4, Reuse::ByQueue)?;
-        ctx.write(&buffer, bytemuck::cast_slice(host.data()));
+        let bytes = check_binding_as(ctx, "upload", host.numel(), precision)?;
+        let buffer = ctx.storage_buffer(bytes, Reuse::ByQueue)?;
+        match precision {
+            Precision::F32 => ctx.write(&buffer, bytemuck::cast_slice(host.data())),
+            Precision::F16 => ctx.write(&buffer, &precision.encode(host.data())),
+        }
         Ok(Self {
             buffer: Arc::new(buffer),
             shape: host.shape().to_vec(),
+            precision,
         })
     }
 
     /// An uninitialised tensor for a kernel to write. When the context poisons outputs (tests
     /// do), it is first filled with NaN so that an element the kernel skips shows up.
     pub fn uninit(ctx: &Context, op: &'static str, shape: &[usize]) -> Result<Self> {
+        Self::uninit_as(ctx, op, shape, ctx.precision())
+    }
+
+    /// [`GpuTensor::uninit`] stored in `precision` (an op on f32 tensors in an f16 context
+    /// writes f32).
+    pub fn uninit_as(
+        ctx: &Context,
+        op: &'static str,
+        shape: &[usize],
+        precision: Precision,
+    ) -> Result<Self> {
         let numel = check_shape(op, shape)?;
-        check_binding(ctx, op, numel)?;
-        let buffer = ctx.storage_buffer(numel as u64 * 4, Reuse::InEncoder)?;
+        let bytes = check_binding_as(ctx, op, numel, precision)?;
+        let buffer = ctx.storage_buffer(bytes, Reuse::InEncoder)?;
         let t = Self {
             buffer: Arc::new(buffer),
             shape: shape.to_vec(),
+            precision,
         };
         if ctx.poisons_outputs() {
-            let groups = ctx.grid_1d(op, (numel as u64).div_ceil(256))?;
-            let params = [numel as u32, f32::NAN.to_bits(), 0, 0];
+            let words = bytes / 4;
+            let groups = ctx.grid_1d(op, words.div_ceil(256))?;
+            let params = [words as u32, t.precision.nan_word(), 0, 0];
             ctx.dispatch(
                 &FILL,
                 &[],
                 bytemuck::cast_slice(&params),
-                &[t.binding()],
+                &[Binding::raw(t.buffer(), bytes)],
                 groups,
             )?;
         }
@@ -86,7 +117,7 @@ impl GpuTensor {
     /// Copies the tensor back to the host (submitting whatever is recorded first).
     pub fn download(&self, ctx: &Context) -> Result<HostTensor> {
         let bytes = ctx.read(self.buffer.buffer(), self.bytes())?;
-        let data: Vec<f32> = bytemuck::pod_collect_to_vec(&bytes);
+        let data = self.precision.decode(&bytes, self.numel());
         HostTensor::try_new(self.shape.clone(), data).map_err(|m| Error::gpu("download", m))
     }
 
@@ -98,18 +129,27 @@ impl GpuTensor {
         self.shape.iter().product()
     }
 
-    /// Bytes of data (the buffer may be larger).
+    /// How the elements are stored.
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+
+    /// Bytes of data, in whole 4-byte words (the buffer may be larger).
     pub fn bytes(&self) -> u64 {
-        self.numel() as u64 * 4
+        self.precision.tensor_bytes(self.numel())
     }
 
     pub fn buffer(&self) -> &wgpu::Buffer {
         self.buffer.buffer()
     }
 
-    /// (buffer, bytes) as [`Context::dispatch`] binds it.
-    pub fn binding(&self) -> (&wgpu::Buffer, u64) {
-        (self.buffer.buffer(), self.bytes())
+    /// The tensor as [`Context::dispatch`] binds it.
+    pub fn binding(&self) -> Binding<'_> {
+        Binding {
+            buffer: self.buffer.buffer(),
+            bytes: self.bytes(),
+            precision: Some(self.precision),
+        }
     }
 
     /// The same data under another shape with the same element count.
@@ -125,6 +165,7 @@ impl GpuTensor {
         Ok(Self {
             buffer: Arc::clone(&self.buffer),
             shape: shape.to_vec(),
+            precision: self.precision,
         })
     }
 }

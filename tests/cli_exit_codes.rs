@@ -90,6 +90,16 @@ fn every_subcommand_exits_0_1_or_2_as_documented() {
             1,
         ),
         (
+            "check: f16 asked of the CPU executor (f16 is a wgpu storage path)",
+            with(&["check", "--precision", "f16"], &cpu),
+            2,
+        ),
+        (
+            "check: a precision that does not exist",
+            with(&["check", "--precision", "bf16"], &cpu),
+            2,
+        ),
+        (
             "check: a negative tolerance scale",
             with(&["check", "--tolerance-scale=-1"], &cpu),
             2,
@@ -213,5 +223,18 @@ fn every_subcommand_exits_0_1_or_2_as_documented() {
     assert!(
         !Path::new(&never).exists(),
         "a failed forward left an output file"
+    );
+}
+
+/// f16 refused where it cannot run says what was expected and where it can run instead.
+#[test]
+fn f16_on_an_executor_without_it_names_what_it_needs() {
+    let d = dir("f16-refused");
+    let out = mmgcn(&["check", "--device", "cpu", "--precision", "f16"], &d);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("expected a wgpu adapter with SHADER_F16") && err.contains("--precision f32"),
+        "{err}"
     );
 }

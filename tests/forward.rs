@@ -90,9 +90,15 @@ fn any_batch_and_length_matches_the_reference<B: Backend>(g: &B) {
         let e = ErrorStats::between(got.data(), want.data());
         eprintln!("{case} N {n} T {t}: {e}");
         // f32 through ~40 layers against f64 accumulation: 1e-4 of the logits' range (the
-        // golden tests bound the same path at 4x PyTorch's own f32 error).
+        // golden tests bound the same path at 4x PyTorch's own f32 error); on an executor
+        // that stores f16, the whole-model f16 bound for random weights.
+        let rel = if common::f16_tolerance() {
+            common::F16_MODEL_REL
+        } else {
+            1e-4
+        };
         assert!(
-            e.non_finite == 0 && e.max_abs <= 1e-4 * e.ref_max_abs.max(1.0),
+            e.non_finite == 0 && e.max_abs <= rel * e.ref_max_abs.max(1.0),
             "{case} N {n} T {t}: {e}"
         );
     }
@@ -106,7 +112,7 @@ fn debug_mode_agrees_on_a_good_model<B: Backend>(g: &B) {
         (f.tensor("motion"), None),
         g,
         &Reference,
-        Tolerance::default(),
+        Tolerance::for_precision(g.precision()),
     )
     .unwrap();
     eprintln!("{cmp}");

@@ -14,7 +14,7 @@ use mmgcn::model::{MotionEncoder, Taps};
 
 fn check_encoder<B: Backend>(b: &B, f: &Fixture) {
     let model = MotionEncoder::load_encoder_only(&f.weights, b, &Graph::bimacs()).unwrap();
-    let motion = b.upload(f.tensor("motion")).unwrap();
+    let motion = b.upload_f32(f.tensor("motion")).unwrap();
     let mut taps = Taps::all();
     model.forward(b, &motion, &mut taps).unwrap();
     let mut worst: f64 = 0.0;

@@ -257,11 +257,11 @@ fn sinusoidal_encoding_matches_reference<B: Backend>(g: &B) {
         let x = random(&mut r, &shape, 4.0);
         let scales = p.scales(shape[1]);
         let want = Reference.sinusoidal_encoding(&x, &scales, p).unwrap();
+        // Both f32 whatever the executor stores, as the models upload them: the argument
+        // x * scale needs f32 (in f16 one ulp of 400 rad is 0.25 rad).
+        let (xs, ss) = (g.upload_f32(&x).unwrap(), g.upload_f32(&scales).unwrap());
         let got = g
-            .download(
-                &g.sinusoidal_encoding(&g.upload(&x).unwrap(), &g.upload(&scales).unwrap(), p)
-                    .unwrap(),
-            )
+            .download(&g.sinusoidal_encoding(&xs, &ss, p).unwrap())
             .unwrap();
         // With the compensated argument the error is sin / cos's own: a few 1e-7. A plain
         // f32 product would show ~4e-5 here (400 rad * 1e-7).
@@ -323,6 +323,35 @@ fn unary_add_and_concat_match_reference<B: Backend>(g: &B) {
     assert_close("concat", &got, &want, 0.0, 0.0);
 }
 
+/// f32 <-> storage precision, both ways, on odd and even lengths (an odd one ends in half a
+/// word of f16). The values are ones every storage precision holds, so each way is exact.
+fn precision_conversions_round_trip_exactly<B: Backend>(g: &B) {
+    let mut r = rng(77);
+    for shape in [vec![1usize, 3, 5, 7], vec![2, 4, 6, 1], vec![1]] {
+        let x = common::stored(random(&mut r, &shape, 3.0));
+        let stored = g.to_storage(&g.upload_f32(&x).unwrap()).unwrap();
+        assert_eq!(
+            g.download(&stored).unwrap().data(),
+            x.data(),
+            "{shape:?} to storage"
+        );
+        let wide = g.to_f32(&g.upload(&x).unwrap()).unwrap();
+        assert_eq!(
+            g.download(&wide).unwrap().data(),
+            x.data(),
+            "{shape:?} to f32"
+        );
+        // And an op takes the converted tensors as its own.
+        let sum = g.add(&stored, &g.to_storage(&wide).unwrap(), Activation::None);
+        let want = common::stored(reference::add(&x, &x));
+        assert_eq!(
+            g.download(&sum.unwrap()).unwrap().data(),
+            want.data(),
+            "{shape:?} x + x"
+        );
+    }
+}
+
 #[test]
 fn elementwise_grid_spans_two_dimensions() {
     // 17M elements need more than 65535 workgroups of 256: the 2D grid must cover them all.
@@ -351,4 +380,5 @@ per_executor!(
     channel_affine_and_data_bn_match_reference,
     sinusoidal_encoding_matches_reference,
     unary_add_and_concat_match_reference,
+    precision_conversions_round_trip_exactly,
 );

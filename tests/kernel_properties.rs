@@ -33,13 +33,15 @@ fn runner() -> TestRunner {
     })
 }
 
-/// f32 against f64 on reductions of a few hundred terms: 1e-5 relative to the output's scale.
+/// f32 against f64 on reductions of a few hundred terms: 1e-5 relative to the output's scale
+/// (the f16 bound on the f16 executor: `common::F16_REL`).
 fn close(what: &str, got: &HostTensor, want: &HostTensor) -> Result<(), TestCaseError> {
     prop_assert_eq!(got.shape(), want.shape(), "{}: shape", what);
     let e = ErrorStats::between(got.data(), want.data());
     let scale = want.data().iter().fold(1f32, |m, v| m.max(v.abs())) as f64;
+    let bound = common::rel_bound(1e-5);
     prop_assert!(
-        e.non_finite == 0 && e.max_abs <= 1e-5 * scale && e.rel <= 1e-5,
+        e.non_finite == 0 && e.max_abs <= bound * scale && e.rel <= bound,
         "{}: {}",
         what,
         e

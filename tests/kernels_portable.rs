@@ -2,7 +2,10 @@
 //! shading language a wgpu backend feeds its driver: SPIR-V (Vulkan), MSL (Metal), HLSL
 //! (DX12) and GLSL (GL, compute: desktop 4.30 and ES 3.10). A kernel that validates but does
 //! not translate fails here, on any machine, before a Metal or DX12 user finds it. Override
-//! constants take their defaults (the pipelines override only sizes and flags).
+//! constants take their defaults (the pipelines override only sizes and flags). Each kernel's
+//! f16 build (`--precision f16`) goes to the languages whose wgpu backends offer SHADER_F16:
+//! SPIR-V, MSL and HLSL at shader model 6.2 (wgpu's GL backend has no f16; asking for it there
+//! is refused when the context opens).
 
 mod common;
 
@@ -10,16 +13,29 @@ use common::kernel_files;
 use std::fs;
 use std::path::Path;
 
+use mmgcn::device::Precision;
 use naga::back::{glsl, hlsl, msl, pipeline_constants, spv};
 use naga::valid::{Capabilities, ModuleInfo, ValidationFlags, Validator};
 use naga::{Module, ShaderStage};
 
 /// The kernel parsed, validated and with its override constants at their defaults.
 fn load(path: &Path) -> (Module, ModuleInfo) {
-    let source = fs::read_to_string(path).unwrap();
+    load_as(path, Precision::F32)
+}
+
+/// [`load`] of the kernel as `precision` compiles it.
+fn load_as(path: &Path, precision: Precision) -> (Module, ModuleInfo) {
+    let file = fs::read_to_string(path).unwrap();
+    let source = precision
+        .specialise(&path.display().to_string(), &file)
+        .unwrap();
+    let capabilities = match precision {
+        Precision::F32 => Capabilities::empty(),
+        Precision::F16 => Capabilities::SHADER_FLOAT16,
+    };
     let module = naga::front::wgsl::parse_str(&source)
         .unwrap_or_else(|e| panic!("{}: {}", path.display(), e.emit_to_string(&source)));
-    let info = Validator::new(ValidationFlags::all(), Capabilities::empty())
+    let info = Validator::new(ValidationFlags::all(), capabilities)
         .validate(&module)
         .unwrap_or_else(|e| panic!("{}: {}", path.display(), e.emit_to_string(&source)));
     let (module, info) = pipeline_constants::process_overrides(
@@ -48,9 +64,9 @@ fn metal(module: &Module, info: &ModuleInfo) -> Result<(), String> {
         .map_err(|e| e.to_string())
 }
 
-fn hlsl(module: &Module, info: &ModuleInfo) -> Result<(), String> {
+fn hlsl(module: &Module, info: &ModuleInfo, shader_model: hlsl::ShaderModel) -> Result<(), String> {
     let options = hlsl::Options {
-        shader_model: hlsl::ShaderModel::V5_1,
+        shader_model,
         fake_missing_bindings: true,
         ..hlsl::Options::default()
     };
@@ -112,7 +128,7 @@ fn every_kernel_translates_to_spirv_msl_hlsl_and_glsl() {
         let targets: [(&str, Result<(), String>); 5] = [
             ("SPIR-V", spirv(&module, &info)),
             ("MSL 2.1", metal(&module, &info)),
-            ("HLSL SM 5.1", hlsl(&module, &info)),
+            ("HLSL SM 5.1", hlsl(&module, &info, hlsl::ShaderModel::V5_1)),
             ("GLSL 430", gl(&module, &info, glsl::Version::Desktop(430))),
             (
                 "GLSL ES 310",
@@ -129,6 +145,25 @@ fn every_kernel_translates_to_spirv_msl_hlsl_and_glsl() {
         for (target, result) in targets {
             if let Err(e) = result {
                 failures.push(format!("{} -> {target}: {e}", path.display()));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+#[test]
+fn every_kernel_in_f16_translates_to_spirv_msl_and_hlsl() {
+    let mut failures = Vec::new();
+    for path in &kernel_files() {
+        let (module, info) = load_as(path, Precision::F16);
+        let targets: [(&str, Result<(), String>); 3] = [
+            ("SPIR-V", spirv(&module, &info)),
+            ("MSL 2.1", metal(&module, &info)),
+            ("HLSL SM 6.2", hlsl(&module, &info, hlsl::ShaderModel::V6_2)),
+        ];
+        for (target, result) in targets {
+            if let Err(e) = result {
+                failures.push(format!("{} (f16) -> {target}: {e}", path.display()));
             }
         }
     }

@@ -162,7 +162,9 @@ fn layer_norm_matches_reference<B: Backend>(g: &B) {
     for shape in [vec![2, 37, 29, 1], vec![3, 300, 11, 1], vec![1, 5, 3]] {
         // A large mean: a one-pass variance would cancel in f32.
         let base = random(&mut r, &shape, 2.0);
-        let x = HostTensor::from_fn(shape.clone(), |i| base.data()[i] + 40.0);
+        let x = common::stored(HostTensor::from_fn(shape.clone(), |i| {
+            base.data()[i] + 40.0
+        }));
         let got = g
             .download(&g.layer_norm(&g.upload(&x).unwrap(), 1e-5).unwrap())
             .unwrap();

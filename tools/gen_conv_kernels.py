@@ -48,23 +48,27 @@ def params(fields):
 
 def bindings(residual):
     lines = [
+        "// Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime",
+        "// prepends `enable f16;` and retypes this alias); loads widen to f32, stores narrow.",
+        "alias Elem = f32;",
+        "",
         "@group(0) @binding(0) var<uniform> params: Params;",
-        "@group(0) @binding(1) var<storage, read> x: array<f32>;",
-        "@group(0) @binding(2) var<storage, read> w: array<f32>;",
-        "@group(0) @binding(3) var<storage, read> bias: array<f32>;",
+        "@group(0) @binding(1) var<storage, read> x: array<Elem>;",
+        "@group(0) @binding(2) var<storage, read> w: array<Elem>;",
+        "@group(0) @binding(3) var<storage, read> bias: array<Elem>;",
     ]
     if residual:
-        lines.append("@group(0) @binding(4) var<storage, read> residual: array<f32>;")
-        lines.append("@group(0) @binding(5) var<storage, read_write> y: array<f32>;")
+        lines.append("@group(0) @binding(4) var<storage, read> residual: array<Elem>;")
+        lines.append("@group(0) @binding(5) var<storage, read_write> y: array<Elem>;")
     else:
-        lines.append("@group(0) @binding(4) var<storage, read_write> y: array<f32>;")
+        lines.append("@group(0) @binding(4) var<storage, read_write> y: array<Elem>;")
     return "\n".join(lines)
 
 
 def store4(residual, accumulate=False):
     res = (
         "            if HAS_RESIDUAL {\n"
-        "                out += residual[row + c];\n"
+        "                out += f32(residual[row + c]);\n"
         "            }\n"
         if residual
         else ""
@@ -72,7 +76,7 @@ def store4(residual, accumulate=False):
     if accumulate:
         res += (
             "            if ACCUMULATE {\n"
-            "                out += y[row + c];\n"
+            "                out += f32(y[row + c]);\n"
             "            }\n"
         )
     return (
@@ -86,7 +90,7 @@ def store4(residual, accumulate=False):
         "            if RELU {\n"
         "                out = max(out, 0.0);\n"
         "            }\n"
-        "            y[row + c] = out;\n"
+        "            y[row + c] = Elem(out);\n"
         "        }\n"
         "    }\n"
         "}"
@@ -104,7 +108,7 @@ def fmas(r, c, w_index, indent):
     for k in range(q):
         out.append(f"{indent}let x_{k} = vec4<f32>(" + ", ".join(f"e{4 * k + j}" for j in range(4)) + ");")
     for i in range(r):
-        out.append(f"{indent}let k{i} = vec4<f32>(w[w{i} + {w_index}]);")
+        out.append(f"{indent}let k{i} = vec4<f32>(f32(w[w{i} + {w_index}]));")
         for k in range(q):
             out.append(f"{indent}s{i}_{k} = fma(k{i}, x_{k}, s{i}_{k});")
     return out
@@ -120,7 +124,7 @@ def epilogue(r, c, cols_expr):
     for i in range(r):
         out.append(f"    if o0 + {i}u < params.cout {{")
         out.append(f"        var b{i} = 0.0;")
-        out.append(f"        if HAS_BIAS {{ b{i} = bias[o0 + {i}u]; }}")
+        out.append(f"        if HAS_BIAS {{ b{i} = f32(bias[o0 + {i}u]); }}")
         for k in range(q):
             out.append(
                 f"        store4(ybase + (o0 + {i}u) * cols, col0 + {4 * k}u * WG_X, {cols_expr}, a{i}_{k} + vec4<f32>(b{i}));"
@@ -197,7 +201,7 @@ def pointwise():
     body += accumulators("s", r, q, "        ")
     body.append(f"        for (var c = c0; c < min(c0 + {chunk}u, params.cin); c++) {{")
     for j in range(c):
-        body.append(f"            let e{j} = x[xb + x{j}];")
+        body.append(f"            let e{j} = f32(x[xb + x{j}]);")
     body += fmas(r, c, "c", "            ")
     body += ["            xb += plane;", "        }"]
     body += merge(r, q, "        ")
@@ -268,7 +272,7 @@ def temporal():
     for j in range(c):
         body.append(f"                let t{j} = ts{j} + dk;")
         body.append(
-            f"                let e{j} = select(0.0, x[xplane + u32(clamp(t{j}, 0, t_in - 1)) * v + nd{j}], t{j} >= 0 && t{j} < t_in);"
+            f"                let e{j} = select(0.0, f32(x[xplane + u32(clamp(t{j}, 0, t_in - 1)) * v + nd{j}]), t{j} >= 0 && t{j} < t_in);"
         )
     body += fmas(r, c, "wc + k", "                ")
     body += ["            }", "        }"]
@@ -362,7 +366,7 @@ def conv3d():
     body.append("                    let tp = (ta + p) * params.kw;")
     body.append("                    for (var q = 0u; q < params.kw; q++) {")
     for j in range(c):
-        body.append(f"                        let e{j} = x[xp + b{j} + q];")
+        body.append(f"                        let e{j} = f32(x[xp + b{j} + q]);")
     body += fmas(r, c, "tp + q", "                        ")
     body += ["                    }", "                }", "            }"]
     body += merge(r, q, "            ")
@@ -383,7 +387,7 @@ def conv3d():
     for j in range(c):
         body.append(f"                    let jj{j} = j{j} + i32(q);")
         body.append(f"                    let ok{j} = vi{j} && jj{j} >= 0 && jj{j} < wd;")
-        body.append(f"                    let e{j} = select(0.0, x[select(0u, u32(row{j} + jj{j}), ok{j})], ok{j});")
+        body.append(f"                    let e{j} = select(0.0, f32(x[select(0u, u32(row{j} + jj{j}), ok{j})]), ok{j});")
     body += fmas(r, c, "tap", "                    ")
     body += ["                    tap += 1u;", "                }", "            }", "        }"]
     body += merge(r, q, "        ")

@@ -44,12 +44,16 @@ struct Params {
     _pad: u32,
 }
 
+// Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime
+// prepends `enable f16;` and retypes this alias); loads widen to f32, stores narrow.
+alias Elem = f32;
+
 @group(0) @binding(0) var<uniform> params: Params;
-@group(0) @binding(1) var<storage, read> x: array<f32>;
-@group(0) @binding(2) var<storage, read> w: array<f32>;
-@group(0) @binding(3) var<storage, read> bias: array<f32>;
-@group(0) @binding(4) var<storage, read> residual: array<f32>;
-@group(0) @binding(5) var<storage, read_write> y: array<f32>;
+@group(0) @binding(1) var<storage, read> x: array<Elem>;
+@group(0) @binding(2) var<storage, read> w: array<Elem>;
+@group(0) @binding(3) var<storage, read> bias: array<Elem>;
+@group(0) @binding(4) var<storage, read> residual: array<Elem>;
+@group(0) @binding(5) var<storage, read_write> y: array<Elem>;
 
 // w_tile[r * TILE + m] = w[row0 + m, r0 + r]; x_tile[r * TILE + j] = B[r0 + r, col0 + j].
 var<workgroup> w_tile: array<f32, 1024>;
@@ -64,7 +68,7 @@ fn rhs(x_base: u32, r: u32, col: u32) -> f32 {
     if frame < 0 || u32(frame) >= params.t_in {
         return 0.0;
     }
-    return x[x_base + (c * params.t_in + u32(frame)) * params.v + col % params.v];
+    return f32(x[x_base + (c * params.t_in + u32(frame)) * params.v + col % params.v]);
 }
 
 @compute @workgroup_size(16, 16, 1)
@@ -91,7 +95,7 @@ fn main(
             let r = e % STEP;
             var a = 0.0;
             if row0 + m < cout && r0 + r < depth {
-                a = w[(row0 + m) * depth + r0 + r];
+                a = f32(w[(row0 + m) * depth + r0 + r]);
             }
             w_tile[r * TILE + m] = a;
             let rb = e / TILE;
@@ -132,7 +136,7 @@ fn main(
         }
         var b = 0.0;
         if HAS_BIAS {
-            b = bias[row];
+            b = f32(bias[row]);
         }
         for (var j = 0u; j < 4u; j++) {
             let col = col0 + lid.x + j * 16u;
@@ -140,12 +144,12 @@ fn main(
                 let at = out_base + row * cols + col;
                 var out = acc[i][j] + b;
                 if HAS_RESIDUAL {
-                    out += residual[at];
+                    out += f32(residual[at]);
                 }
                 if RELU {
                     out = max(out, 0.0);
                 }
-                y[at] = out;
+                y[at] = Elem(out);
             }
         }
     }

@@ -6,7 +6,8 @@
 use std::sync::Mutex;
 
 use mmgcn::backend::{Cpu, Executor, Gpu, Opened, Reference};
-use mmgcn::device::{Context, KernelChoice};
+use mmgcn::backend::Backend;
+use mmgcn::device::{Context, DeviceOptions, KernelChoice, Precision};
 use mmgcn::graph::Graph;
 use mmgcn::inputs::CLASS_NAMES;
 use mmgcn::metrics::{Report, Variant, segments};
@@ -87,14 +88,18 @@ struct NativeModel {
 #[pymethods]
 impl NativeModel {
     #[new]
-    #[pyo3(signature = (weights, device="auto", threads=None, kernels="auto"))]
+    #[pyo3(signature = (weights, device="auto", threads=None, kernels="auto", precision="f32"))]
     fn new(
         weights: &Bound<'_, PyAny>,
         device: &str,
         threads: Option<usize>,
         kernels: &str,
+        precision: &str,
     ) -> PyResult<Self> {
-        let kernels = KernelChoice::parse(kernels).map_err(py_err)?;
+        let options = DeviceOptions {
+            kernels: KernelChoice::parse(kernels).map_err(py_err)?,
+            precision: Precision::parse(precision).map_err(py_err)?,
+        };
         let file = if let Ok(bytes) = weights.cast::<PyBytes>() {
             WeightFile::from_bytes(bytes.as_bytes(), "weights (bytes)")
         } else {
@@ -105,7 +110,7 @@ impl NativeModel {
         }
         .map_err(py_err)?;
         let (opened, said) = Executor::parse(device, threads)
-            .and_then(|e| e.open_with_kernels(kernels))
+            .and_then(|e| e.open_with(options))
             .map_err(py_err)?;
         let graph = Graph::bimacs();
         let loaded = match opened {
@@ -151,6 +156,11 @@ impl NativeModel {
     #[getter]
     fn device(&self) -> String {
         self.device.clone()
+    }
+
+    #[getter]
+    fn precision(&self) -> String {
+        with_model!(&self.loaded, (b, _m) => b.precision().to_string())
     }
 
     #[pyo3(signature = (motion, image=None))]

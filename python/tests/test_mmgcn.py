@@ -117,6 +117,26 @@ def test_both_kernel_families_match_on_the_fallback_adapter():
         mmgcn.Model(weights, device="cpu", kernels="simt")
 
 
+def test_f16_storage_runs_on_the_fallback_adapter_and_is_refused_on_the_cpu():
+    if not fallback_available():
+        if IN_CI:
+            pytest.fail("CI=true but no fallback adapter")
+        pytest.skip("no fallback adapter")
+    model = mmgcn.Model(mmgcn.demo_weights(), device="fallback", precision="f16")
+    assert model.precision == "f16"
+    x = np.ascontiguousarray(mmgcn.demo_scene()[0][:, :, :120])
+    want = mmgcn.Model(mmgcn.demo_weights(), device="cpu").forward(x)
+    got = model.forward(x)
+    # The trained demo model's f16 bound (tests/golden_model.rs): 1e-2 of the logits' scale,
+    # and 98% of frames with the same class.
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-2 * np.abs(want).max())
+    assert (got.argmax(1) == want.argmax(1)).mean() >= 0.98
+    with pytest.raises(ValueError, match="SHADER_F16"):
+        mmgcn.Model(mmgcn.demo_weights(), device="cpu", precision="f16")
+    with pytest.raises(ValueError, match="expected f32 or f16"):
+        mmgcn.Model(mmgcn.demo_weights(), device="cpu", precision="bf16")
+
+
 def test_errors_are_python_exceptions(tmp_path):
     with pytest.raises(ValueError, match="No such file|cannot read|not found"):
         mmgcn.Model(tmp_path / "missing.safetensors", device="cpu")

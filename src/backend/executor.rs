@@ -5,7 +5,7 @@
 use std::sync::Arc;
 
 use super::{Cpu, Gpu, Reference};
-use crate::device::{AdapterChoice, Context, KernelChoice};
+use crate::device::{AdapterChoice, Context, DeviceOptions, KernelChoice, Precision};
 use crate::error::{Error, Result};
 
 /// Which executor to open.
@@ -42,15 +42,28 @@ impl Executor {
     }
 
     /// Opens it, with a line saying what was opened and why; an adapter runs the kernel
-    /// family `MMGCN_KERNELS` names, else its type's.
+    /// family `MMGCN_KERNELS` names, else its type's, and stores `MMGCN_PRECISION` (f32 when
+    /// unset).
     pub fn open(&self) -> Result<(Opened, String)> {
-        self.open_with_kernels(KernelChoice::from_env()?.unwrap_or_default())
+        self.open_with(DeviceOptions::from_env()?)
     }
 
     /// [`Executor::open`] with an adapter's kernel family chosen by `kernels` (the native
-    /// CPU executor and the reference run no WGSL and ignore it).
+    /// CPU executor and the reference run no WGSL and ignore it), storing f32.
     pub fn open_with_kernels(&self, kernels: KernelChoice) -> Result<(Opened, String)> {
-        let open = |choice: &AdapterChoice| Context::with_kernels(choice, kernels);
+        self.open_with(DeviceOptions {
+            kernels,
+            precision: Precision::F32,
+        })
+    }
+
+    /// [`Executor::open`] with an adapter's kernel family and storage precision chosen by
+    /// `options`. f16 is a wgpu storage path: asking it of the native CPU executor or the
+    /// reference (both f32 and f64 only), or of `auto` where there is no hardware GPU, is an
+    /// error that says so, never a silent f32.
+    pub fn open_with(&self, options: DeviceOptions) -> Result<(Opened, String)> {
+        let open = |choice: &AdapterChoice| Context::with_options(choice, options);
+        let f16 = options.precision == Precision::F16;
         let gpu = |ctx: Context, why: Option<&str>| {
             let ctx = Arc::new(ctx);
             let said = format!("{} ({})", ctx.adapter(), why.unwrap_or(ctx.reason()));
@@ -64,18 +77,39 @@ impl Executor {
                     ctx,
                     Some("auto: the best hardware adapter, discrete > integrated > other"),
                 ),
+                Err(Error::NoAdapter { .. } | Error::AdapterNotFound { .. }) if f16 => {
+                    return Err(no_f16("--device auto found no hardware GPU, and"));
+                }
                 Err(Error::NoAdapter { .. } | Error::AdapterNotFound { .. }) => cpu(
                     *threads,
                     "auto: no hardware GPU, so the native CPU executor",
                 )?,
                 Err(e) => return Err(e),
             },
+            Executor::Cpu(_) | Executor::Reference if f16 => return Err(no_f16("")),
             Executor::Cpu(threads) => cpu(*threads, "--device cpu")?,
             Executor::Reference => (
                 Opened::Reference(Reference),
                 "the CPU reference executor (--device reference): f64 loops, one thread".into(),
             ),
         })
+    }
+}
+
+fn no_f16(why: &str) -> Error {
+    let why = if why.is_empty() {
+        String::new()
+    } else {
+        format!("{why} ")
+    };
+    Error::Invalid {
+        what: "precision f16".into(),
+        message: format!(
+            "expected a wgpu adapter with SHADER_F16 (f16 is a storage path of the WGSL \
+             kernels); {why}the native CPU executor and the reference compute in f32 and f64 \
+             only: use --device gpu or --device fallback (lavapipe has SHADER_F16), or \
+             --precision f32"
+        ),
     }
 }
 

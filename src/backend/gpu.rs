@@ -6,7 +6,7 @@ use std::sync::Arc;
 use mmgcn_reference::HostTensor;
 
 use super::Backend;
-use crate::device::Context;
+use crate::device::{Context, Precision};
 use crate::error::Result;
 use crate::ops::conv::{self, NodeConv, Pointwise, Temporal};
 use crate::ops::elementwise::{self, Unary};
@@ -14,7 +14,7 @@ use crate::ops::encoding::{self, Sinusoidal};
 use crate::ops::pool::{self, MaxPool};
 use crate::ops::resize::{self, Resize};
 use crate::ops::volume::{self, Conv3d};
-use crate::ops::{Activation, graph_conv, layout, normalization};
+use crate::ops::{self, Activation, graph_conv, layout, normalization};
 use crate::tensor::GpuTensor;
 use mmgcn_reference::Window3d;
 
@@ -38,7 +38,10 @@ impl Backend for Gpu {
     type Tensor = GpuTensor;
 
     fn describe(&self) -> String {
-        format!("gpu: {}", self.ctx.adapter())
+        match self.ctx.precision() {
+            Precision::F32 => format!("gpu: {}", self.ctx.adapter()),
+            p => format!("gpu: {} ({p} storage)", self.ctx.adapter()),
+        }
     }
 
     fn max_binding_bytes(&self) -> Option<u64> {
@@ -69,8 +72,24 @@ impl Backend for Gpu {
         self.ctx.profile()
     }
 
+    fn precision(&self) -> Precision {
+        self.ctx.precision()
+    }
+
     fn upload(&self, host: &HostTensor) -> Result<GpuTensor> {
         GpuTensor::upload(&self.ctx, host)
+    }
+
+    fn upload_f32(&self, host: &HostTensor) -> Result<GpuTensor> {
+        GpuTensor::upload_as(&self.ctx, host, Precision::F32)
+    }
+
+    fn to_storage(&self, t: &GpuTensor) -> Result<GpuTensor> {
+        ops::convert::to_storage(&self.ctx, t)
+    }
+
+    fn to_f32(&self, t: &GpuTensor) -> Result<GpuTensor> {
+        ops::convert::to_f32(&self.ctx, t)
     }
 
     fn download(&self, t: &GpuTensor) -> Result<HostTensor> {

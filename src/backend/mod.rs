@@ -67,8 +67,28 @@ pub trait Backend {
     fn profile(&self) -> Vec<(&'static str, crate::device::KernelTime)> {
         Vec::new()
     }
-    /// Copies host data in (weights at load time, inputs per forward).
+    /// How tensors are stored between ops: f32, or f16 on a wgpu adapter opened with
+    /// `--precision f16` (the reference computes in f64 but stores f32 too).
+    fn precision(&self) -> crate::device::Precision {
+        crate::device::Precision::F32
+    }
+    /// Copies host data in, stored in [`Backend::precision`] (weights at load time, inputs
+    /// per forward).
     fn upload(&self, host: &HostTensor) -> Result<Self::Tensor>;
+    /// Copies host data in at f32 whatever [`Backend::precision`] is: for the few tensors
+    /// whose precision the model needs (the coordinates the sinusoidal encoding reads, and
+    /// `data_bn`'s parameters).
+    fn upload_f32(&self, host: &HostTensor) -> Result<Self::Tensor> {
+        self.upload(host)
+    }
+    /// `t` stored in [`Backend::precision`]: itself where it already is, else a converted copy.
+    fn to_storage(&self, t: &Self::Tensor) -> Result<Self::Tensor> {
+        Ok(t.clone())
+    }
+    /// `t` stored in f32: itself where it already is, else a converted copy.
+    fn to_f32(&self, t: &Self::Tensor) -> Result<Self::Tensor> {
+        Ok(t.clone())
+    }
     /// Copies a tensor out; on the GPU this submits what was recorded.
     fn download(&self, t: &Self::Tensor) -> Result<HostTensor>;
     fn shape<'a>(&self, t: &'a Self::Tensor) -> &'a [usize];

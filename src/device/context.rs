@@ -9,6 +9,7 @@ use super::adapter::{AdapterChoice, AdapterSummary, OPTIONAL_FEATURES};
 use super::family::{KernelChoice, KernelFamily};
 use super::pipeline::{Kernel, PipelineCache};
 use super::pool::{BufferPool, PoolStats, PooledBuffer, Reuse};
+use super::precision::Precision;
 use crate::error::{Error, Result};
 
 /// Usage of every tensor buffer: bound as storage, filled by the queue or by copies, read back.
@@ -22,6 +23,45 @@ struct Recorder {
     /// Uniform buffers written by the queue for dispatches in the open encoder: they must not
     /// be rewritten before that encoder is submitted.
     keep_alive: Vec<PooledBuffer>,
+}
+
+/// One storage binding of a dispatch: a buffer, the bytes bound from its start, and the
+/// precision of the tensor it holds (`None` for words that are no tensor's: the unused
+/// binding, the poison fill, a kernel's fixed-f32 input).
+#[derive(Clone, Copy, Debug)]
+pub struct Binding<'a> {
+    pub buffer: &'a wgpu::Buffer,
+    pub bytes: u64,
+    pub precision: Option<Precision>,
+}
+
+impl<'a> Binding<'a> {
+    /// A binding of raw words, whatever the precision the kernel runs in.
+    pub fn raw(buffer: &'a wgpu::Buffer, bytes: u64) -> Self {
+        Self {
+            buffer,
+            bytes,
+            precision: None,
+        }
+    }
+}
+
+/// How to open a context beyond the adapter: which kernel family runs and how tensors are
+/// stored. The default is the adapter type's family, f32.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct DeviceOptions {
+    pub kernels: KernelChoice,
+    pub precision: Precision,
+}
+
+impl DeviceOptions {
+    /// `MMGCN_KERNELS` and `MMGCN_PRECISION` where set, else the defaults.
+    pub fn from_env() -> Result<Self> {
+        Ok(Self {
+            kernels: KernelChoice::from_env()?.unwrap_or_default(),
+            precision: Precision::from_env()?.unwrap_or_default(),
+        })
+    }
 }
 
 /// Counters over a context's life.
@@ -51,6 +91,7 @@ pub struct Context {
     summary: AdapterSummary,
     reason: String,
     family: KernelFamily,
+    precision: Precision,
     device: wgpu::Device,
     queue: wgpu::Queue,
     features: wgpu::Features,
@@ -101,6 +142,46 @@ fn loop_budget_of(summary: &AdapterSummary) -> u64 {
     if software { SOFTWARE_LOOP_BUDGET } else { 0 }
 }
 
+/// The one precision of the tensors among `storage`, `None` when none is a tensor; an error
+/// naming the kernel when they differ (an op must not read an f32 tensor as f16).
+fn binding_precision(kernel: &Kernel, storage: &[Binding<'_>]) -> Result<Option<Precision>> {
+    let mut found: Option<Precision> = None;
+    for p in storage.iter().filter_map(|b| b.precision) {
+        match found {
+            Some(q) if q != p => {
+                return Err(Error::Invalid {
+                    what: format!("kernels/{}.wgsl", kernel.name),
+                    message: format!(
+                        "expected every tensor bound in one precision; found {q} and {p} (an f32 \
+                         input in an f16 context must be converted first: Backend::to_storage)"
+                    ),
+                });
+            }
+            _ => found = Some(p),
+        }
+    }
+    Ok(found)
+}
+
+/// An error unless an adapter of `features` can store `precision` (f16 needs SHADER_F16).
+fn check_precision(
+    precision: Precision,
+    features: wgpu::Features,
+    adapter: &AdapterSummary,
+) -> Result<()> {
+    if precision == Precision::F16 && !features.contains(wgpu::Features::SHADER_F16) {
+        return Err(Error::Invalid {
+            what: "precision f16".into(),
+            message: format!(
+                "expected an adapter with the SHADER_F16 feature; {} ({:?}) lacks it \
+                 (`mmgcn info` lists each adapter's features); use --precision f32",
+                adapter.name, adapter.backend
+            ),
+        });
+    }
+    Ok(())
+}
+
 fn backends() -> wgpu::Backends {
     // Vulkan / Metal / DX12 by default: wgpu's GL backend lacks what compute needs on many
     // drivers. WGPU_BACKEND=gl (wgpu's own variable) still selects it.
@@ -125,14 +206,28 @@ impl Context {
     }
 
     /// Opens a device on the adapter `choice` picks, with the adapter's own limits (wgpu's
-    /// defaults are smaller) and whichever optional features it has; the kernel family is
-    /// `MMGCN_KERNELS` when set, else the adapter type's ([`KernelChoice::Auto`]).
+    /// defaults are smaller) and whichever optional features it has; the kernel family and
+    /// the precision are `MMGCN_KERNELS` and `MMGCN_PRECISION` when set, else the adapter
+    /// type's family ([`KernelChoice::Auto`]) and f32 ([`DeviceOptions::from_env`]).
     pub fn new(choice: &AdapterChoice) -> Result<Self> {
-        Self::with_kernels(choice, KernelChoice::from_env()?.unwrap_or_default())
+        Self::with_options(choice, DeviceOptions::from_env()?)
     }
 
-    /// [`Context::new`] with the kernel family chosen by `kernels`.
+    /// [`Context::new`] with the kernel family chosen by `kernels`, storing f32.
     pub fn with_kernels(choice: &AdapterChoice, kernels: KernelChoice) -> Result<Self> {
+        Self::with_options(
+            choice,
+            DeviceOptions {
+                kernels,
+                precision: Precision::F32,
+            },
+        )
+    }
+
+    /// [`Context::new`] with the kernel family and storage precision of `options`. f16 on an
+    /// adapter without `SHADER_F16` is an error naming the adapter, never a silent f32.
+    pub fn with_options(choice: &AdapterChoice, options: DeviceOptions) -> Result<Self> {
+        let DeviceOptions { kernels, precision } = options;
         let instance = instance();
         let adapters = pollster::block_on(instance.enumerate_adapters(backends()));
         let summaries: Vec<AdapterSummary> = adapters
@@ -148,6 +243,7 @@ impl Context {
         let adapter = &adapters[index];
         let summary = summaries[index].clone();
         let features = adapter.features() & OPTIONAL_FEATURES;
+        check_precision(precision, features, &summary)?;
         let limits = adapter.limits();
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("mmgcn"),
@@ -183,6 +279,7 @@ impl Context {
         let loop_budget = loop_budget_of(&summary);
         Ok(Self {
             family: kernels.resolve(summary.device_type),
+            precision,
             summary,
             reason,
             device,
@@ -213,6 +310,11 @@ impl Context {
     /// The kernel family this context runs.
     pub fn kernel_family(&self) -> KernelFamily {
         self.family
+    }
+
+    /// How this context stores every tensor.
+    pub fn precision(&self) -> Precision {
+        self.precision
     }
 
     /// An error unless a workgroup of `invocations` using `bytes` of workgroup memory fits
@@ -383,8 +485,8 @@ impl Context {
 
     /// A buffer bound where a kernel declares a binding that this dispatch does not use
     /// (an absent bias, say).
-    pub fn unused_binding(&self) -> &wgpu::Buffer {
-        self.dummy.buffer()
+    pub fn unused_binding(&self) -> Binding<'_> {
+        Binding::raw(self.dummy.buffer(), 16)
     }
 
     /// Splits `groups` workgroups of a 1D kernel over x and y so neither exceeds the
@@ -405,17 +507,20 @@ impl Context {
     }
 
     /// Records one dispatch of `kernel` into the open encoder. Binding 0 is `params` as a
-    /// uniform (skipped when empty); bindings 1.. are `storage`, each (buffer, bytes bound).
+    /// uniform (skipped when empty); bindings 1.. are `storage`. The kernel is compiled for
+    /// the precision of the tensors bound (one for all, else an error; the context's when
+    /// none is a tensor).
     pub fn dispatch(
         &self,
         kernel: &Kernel,
         constants: &[(&'static str, f64)],
         params: &[u8],
-        storage: &[(&wgpu::Buffer, u64)],
+        storage: &[Binding<'_>],
         workgroups: [u32; 3],
     ) -> Result<()> {
+        let precision = binding_precision(kernel, storage)?.unwrap_or(self.precision);
         let max_binding = self.max_binding_size();
-        for &(_, bytes) in storage {
+        for &Binding { bytes, .. } in storage {
             if bytes > max_binding {
                 return Err(Error::Limit {
                     op: kernel.name,
@@ -437,7 +542,9 @@ impl Context {
         if workgroups.contains(&0) {
             return Ok(());
         }
-        let pipeline = self.pipelines.get(&self.device, kernel, constants)?;
+        let pipeline = self
+            .pipelines
+            .get(&self.device, kernel, precision, constants)?;
         let uniform = if params.is_empty() {
             None
         } else {
@@ -461,7 +568,7 @@ impl Context {
                 }),
             });
         }
-        for (i, &(buffer, bytes)) in storage.iter().enumerate() {
+        for (i, &Binding { buffer, bytes, .. }) in storage.iter().enumerate() {
             entries.push(wgpu::BindGroupEntry {
                 binding: i as u32 + 1,
                 resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
@@ -492,7 +599,7 @@ impl Context {
         self.pool.mark_recorded();
         self.counters.lock().unwrap_or_else(|e| e.into_inner()).0 += 1;
         self.bytes_bound.fetch_add(
-            storage.iter().map(|&(_, bytes)| bytes).sum(),
+            storage.iter().map(|b| b.bytes).sum(),
             std::sync::atomic::Ordering::Relaxed,
         );
         drop(rec);
@@ -629,5 +736,30 @@ impl Context {
 impl std::fmt::Debug for Context {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "Context({})", self.summary)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn f16_on_an_adapter_without_shader_f16_is_refused_by_name() {
+        let gl = AdapterSummary {
+            name: "llvmpipe (LLVM 15.0.6, 256 bits)".into(),
+            backend: wgpu::Backend::Gl,
+            device_type: wgpu::DeviceType::Cpu,
+            driver: String::new(),
+            driver_info: String::new(),
+        };
+        let e = check_precision(Precision::F16, wgpu::Features::empty(), &gl)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("SHADER_F16") && e.contains("llvmpipe") && e.contains("Gl"),
+            "{e}"
+        );
+        assert!(check_precision(Precision::F32, wgpu::Features::empty(), &gl).is_ok());
+        assert!(check_precision(Precision::F16, wgpu::Features::SHADER_F16, &gl).is_ok());
     }
 }

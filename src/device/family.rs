@@ -33,6 +33,18 @@ impl fmt::Display for KernelFamily {
     }
 }
 
+/// The environment variable `name` parsed by `parse` when it is set and not empty; an error
+/// naming the variable when it does not parse.
+pub(crate) fn parse_env<T>(name: &str, parse: fn(&str) -> Result<T>) -> Result<Option<T>> {
+    match std::env::var(name) {
+        Ok(v) if !v.trim().is_empty() => parse(&v).map(Some).map_err(|e| Error::Invalid {
+            what: name.into(),
+            message: e.to_string(),
+        }),
+        _ => Ok(None),
+    }
+}
+
 /// Which family to run: `Auto` picks by the adapter's type.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum KernelChoice {
@@ -63,15 +75,7 @@ impl KernelChoice {
     /// `MMGCN_KERNELS` when set and not empty; an error naming the variable when it is not a
     /// family.
     pub fn from_env() -> Result<Option<Self>> {
-        match std::env::var(Self::ENV) {
-            Ok(v) if !v.trim().is_empty() => {
-                Self::parse(&v).map(Some).map_err(|e| Error::Invalid {
-                    what: Self::ENV.into(),
-                    message: e.to_string(),
-                })
-            }
-            _ => Ok(None),
-        }
+        parse_env(Self::ENV, Self::parse)
     }
 
     /// The family for an adapter of type `device_type`.

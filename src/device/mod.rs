@@ -7,11 +7,14 @@ mod context;
 mod family;
 mod pipeline;
 mod pool;
+mod precision;
 
 pub use adapter::{AdapterChoice, AdapterSummary, OPTIONAL_FEATURES, device_type_rank};
 pub use context::{
-    Context, DeviceStats, KernelTime, LLVMPIPE_LOOP_ITERATIONS, SOFTWARE_LOOP_BUDGET,
+    Binding, Context, DeviceOptions, DeviceStats, KernelTime, LLVMPIPE_LOOP_ITERATIONS,
+    SOFTWARE_LOOP_BUDGET,
 };
 pub use family::{KernelChoice, KernelFamily};
 pub use pipeline::Kernel;
 pub use pool::{PoolStats, PooledBuffer, Reuse};
+pub use precision::Precision;

@@ -4,6 +4,7 @@
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
+use super::precision::Precision;
 use crate::error::{Error, Result};
 
 /// One WGSL file and the entry point to run. Ops declare these as constants beside their
@@ -20,13 +21,16 @@ pub struct Kernel {
 struct PipelineKey {
     kernel: &'static str,
     entry: &'static str,
+    precision: Precision,
     /// (name, f64 bits) sorted by name.
     constants: Vec<(&'static str, u64)>,
 }
 
+/// Compiled modules and pipelines, each for one storage precision (a context compiles a
+/// kernel for f32 as well as f16 where an op runs on f32 tensors in an f16 context).
 #[derive(Default)]
 pub(crate) struct PipelineCache {
-    modules: Mutex<HashMap<&'static str, wgpu::ShaderModule>>,
+    modules: Mutex<HashMap<(&'static str, Precision), wgpu::ShaderModule>>,
     pipelines: Mutex<HashMap<PipelineKey, Arc<wgpu::ComputePipeline>>>,
 }
 
@@ -35,6 +39,7 @@ impl PipelineCache {
         &self,
         device: &wgpu::Device,
         kernel: &Kernel,
+        precision: Precision,
         constants: &[(&'static str, f64)],
     ) -> Result<Arc<wgpu::ComputePipeline>> {
         let mut sorted: Vec<(&'static str, f64)> = constants.to_vec();
@@ -42,6 +47,7 @@ impl PipelineCache {
         let key = PipelineKey {
             kernel: kernel.name,
             entry: kernel.entry,
+            precision,
             constants: sorted.iter().map(|(n, v)| (*n, v.to_bits())).collect(),
         };
         if let Some(p) = self
@@ -52,7 +58,7 @@ impl PipelineCache {
         {
             return Ok(Arc::clone(p));
         }
-        let module = self.module(device, kernel)?;
+        let module = self.module(device, kernel, precision)?;
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
             label: Some(kernel.name),
@@ -82,23 +88,32 @@ impl PipelineCache {
         Ok(pipeline)
     }
 
-    fn module(&self, device: &wgpu::Device, kernel: &Kernel) -> Result<wgpu::ShaderModule> {
+    fn module(
+        &self,
+        device: &wgpu::Device,
+        kernel: &Kernel,
+        precision: Precision,
+    ) -> Result<wgpu::ShaderModule> {
         let mut modules = self.modules.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some(m) = modules.get(kernel.name) {
+        if let Some(m) = modules.get(&(kernel.name, precision)) {
             return Ok(m.clone());
         }
+        let source = precision.specialise(kernel.name, kernel.source)?;
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some(kernel.name),
-            source: wgpu::ShaderSource::Wgsl(kernel.source.into()),
+            source: wgpu::ShaderSource::Wgsl(source),
         });
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(Error::gpu(
-                format!("compiling kernels/{}.wgsl", kernel.name),
+                format!(
+                    "compiling kernels/{}.wgsl for {} storage",
+                    kernel.name, precision
+                ),
                 e,
             ));
         }
-        modules.insert(kernel.name, module.clone());
+        modules.insert((kernel.name, precision), module.clone());
         Ok(module)
     }
 

@@ -161,7 +161,8 @@ impl<B: Backend> Model<B> {
         motion: &HostTensor,
         image: Option<&HostTensor>,
     ) -> Result<HostTensor> {
-        let motion = b.upload(motion)?;
+        // Coordinates in f32 whatever the executor stores (see `DataNorm::forward`).
+        let motion = b.upload_f32(motion)?;
         let image = image.map(|i| b.upload(i)).transpose()?;
         let logits = self.forward(b, &motion, image.as_ref(), &mut Taps::none())?;
         b.download(&logits)

@@ -33,6 +33,19 @@ impl Default for Tolerance {
 }
 
 impl Tolerance {
+    /// The default for an executor that stores `precision`: [`Tolerance::default`] for f32;
+    /// for f16, 1e-2 of each layer's largest value, the bound the f16 path's logits are held
+    /// to (each stored value is off by up to 4.9e-4, and ~40 layers add and amplify that).
+    pub fn for_precision(precision: crate::device::Precision) -> Self {
+        match precision {
+            crate::device::Precision::F32 => Self::default(),
+            crate::device::Precision::F16 => Self {
+                abs: 1e-6,
+                rel: 1e-2,
+            },
+        }
+    }
+
     pub fn allows(&self, e: &ErrorStats) -> bool {
         e.non_finite == 0 && e.max_abs <= self.abs + self.rel * e.ref_max_abs
     }
@@ -130,8 +143,13 @@ pub fn compare_models<T: Backend, R: Backend>(
         image.map(|i| tested.upload(i)).transpose()?,
         image.map(|i| reference.upload(i)).transpose()?,
     );
-    let la = a.forward(tested, &tested.upload(&motion)?, ia.as_ref(), &mut ta)?;
-    let lb = b.forward(reference, &reference.upload(&motion)?, ib.as_ref(), &mut tb)?;
+    let la = a.forward(tested, &tested.upload_f32(&motion)?, ia.as_ref(), &mut ta)?;
+    let lb = b.forward(
+        reference,
+        &reference.upload_f32(&motion)?,
+        ib.as_ref(),
+        &mut tb,
+    )?;
     ta.tensors.push(("logits".into(), la));
     tb.tensors.push(("logits".into(), lb));
     let mut layers = Vec::with_capacity(ta.tensors.len());

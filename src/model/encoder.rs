@@ -38,20 +38,23 @@ impl<B: Backend> DataNorm<B> {
                 HostTensor::zeros([channels, nodes]),
             )
         });
+        // f32 in an f16 context too: the normalised coordinates feed the sinusoidal encoding.
         Ok(Self {
-            scale: b.upload(&scale)?,
-            shift: b.upload(&shift)?,
+            scale: b.upload_f32(&scale)?,
+            shift: b.upload_f32(&shift)?,
             channels,
             nodes,
         })
     }
 
-    /// motion (N, C, T, V, 1) -> (N, C, T, V), normalised.
+    /// motion (N, C, T, V, 1) -> (N, C, T, V), normalised, stored in f32 (convert it with
+    /// [`Backend::to_storage`] for the ops of an f16 executor; upload motion with
+    /// [`Backend::upload_f32`] to keep its full precision).
     pub fn forward(&self, b: &B, motion: &B::Tensor) -> Result<B::Tensor> {
         let s = b.shape(motion).to_vec();
         match s.as_slice() {
             &[n, c, t, v, 1] if c == self.channels && v == self.nodes && t > 0 && n > 0 => {
-                let x = b.reshape(motion, &[n, c, t, v])?;
+                let x = b.reshape(&b.to_f32(motion)?, &[n, c, t, v])?;
                 b.channel_affine(&x, &self.scale, &self.shift, Activation::None)
             }
             _ => Err(Error::shape(
@@ -218,7 +221,7 @@ impl<B: Backend> Encoder<B> {
         x: &B::Tensor,
         taps: &mut Taps<B::Tensor>,
     ) -> Result<EncoderOutputs<B::Tensor>> {
-        let mut h = x.clone();
+        let mut h = b.to_storage(x)?;
         let mut kept = Vec::with_capacity(3);
         for (i, unit) in self.units.iter().enumerate() {
             h = unit.forward(b, &h, taps)?;

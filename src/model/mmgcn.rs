@@ -55,7 +55,9 @@ impl<B: Backend> Refinement<B> {
         if ti >= t && !(ti == t && cells == 1) {
             return Err(too_many_frames(ti, t));
         }
-        let pose = b.sinusoidal_encoding(x, &self.scales, self.pose)?;
+        // x and the scales are f32 in an f16 context (the argument x * scale needs it); the
+        // encoding, within [-1, 1], is then stored as the context stores.
+        let pose = b.to_storage(&b.sinusoidal_encoding(x, &self.scales, self.pose)?)?;
         taps.record("pose_encoder", &pose);
         let pose = b.adaptive_avg_pool(&pose, ti, cells)?;
         let image = b.reshape(features, &[n, ci, ti, cells])?;
@@ -115,7 +117,7 @@ impl<B: Backend> Mmgcn<B> {
         let (motion, decoder, image, extractor, classifier, pose) = built(file, parts)?;
         Ok(Self {
             refinement: Refinement {
-                scales: b.upload(&pose.scales(3))?,
+                scales: b.upload_f32(&pose.scales(3))?,
                 pose,
                 extractor,
             },

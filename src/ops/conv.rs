@@ -311,7 +311,7 @@ fn record_conv(
         .collect::<Result<Vec<u32>>>()?;
     // The uniform structs are padded to a multiple of 16 bytes.
     params.resize(params.len().div_ceil(4) * 4, 0);
-    let unused = (ctx.unused_binding(), 16);
+    let unused = ctx.unused_binding();
     ctx.dispatch(
         kernel,
         &conv_constants(tiling, t.bias.is_some(), t.residual.is_some(), act),
@@ -537,7 +537,7 @@ pub fn node_conv(
         p.padding,
         p.groups,
     ];
-    let unused = (ctx.unused_binding(), 16);
+    let unused = ctx.unused_binding();
     super::dispatch_elements(
         ctx,
         &NODE_CONV,

@@ -101,7 +101,8 @@ pub fn sinusoidal_encoding(
             format!("{:?}", scales.shape()),
         ));
     }
-    let y = GpuTensor::uninit(ctx, OP, &out)?;
+    // In the precision of its input: f32 in an f16 context, whose argument x * scale needs it.
+    let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
     dispatch_elements(
         ctx,
         &SINUSOIDAL,

@@ -239,7 +239,7 @@ pub fn ctr_aggregate(
     ctx.check_loop_trips(OP, super::nested_loop_trips(&[s as u64, v as u64]))?;
     let y = GpuTensor::uninit(ctx, OP, &out)?;
     let params = [c, t, v, s];
-    let unused = (ctx.unused_binding(), 16);
+    let unused = ctx.unused_binding();
     dispatch_elements(
         ctx,
         &CTR_AGGREGATE,

@@ -3,6 +3,7 @@
 //! wrapper that records its kernel on a [`Context`].
 
 pub mod conv;
+pub mod convert;
 pub mod elementwise;
 pub mod encoding;
 pub mod graph_conv;
@@ -12,7 +13,7 @@ pub mod pool;
 pub mod resize;
 pub mod volume;
 
-use crate::device::{Context, Kernel};
+use crate::device::{Binding, Context, Kernel};
 use crate::error::{Error, Result};
 
 /// What follows an op's sum, fused into its kernel.
@@ -127,7 +128,7 @@ pub(crate) fn dispatch_elements(
     constants: &[(&'static str, f64)],
     len: usize,
     params: &[usize],
-    bindings: &[(&wgpu::Buffer, u64)],
+    bindings: &[Binding<'_>],
 ) -> Result<()> {
     let mut all = vec![u32_of(kernel.name, "elements", len)?];
     for &p in params {

@@ -139,7 +139,8 @@ pub fn channel_affine(
 ) -> Result<GpuTensor> {
     let [_, c, t, v] = affine_shape(x.shape(), scale.shape(), shift.shape())?;
     let per_node = scale.shape().len() == 2;
-    let y = GpuTensor::uninit(ctx, "channel_affine", x.shape())?;
+    // In the precision of its input: data_bn normalises f32 coordinates in an f16 context.
+    let y = GpuTensor::uninit_as(ctx, "channel_affine", x.shape(), x.precision())?;
     dispatch_elements(
         ctx,
         &AFFINE,

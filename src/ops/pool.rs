@@ -78,7 +78,7 @@ pub fn max_pool_temporal(
     ctx.check_loop_trips(OP, super::nested_loop_trips(&[p.kernel as u64]))?;
     let y = GpuTensor::uninit(ctx, OP, &out)?;
     let params = [c, t, out[2], v, p.kernel, p.stride, p.padding];
-    let unused = (ctx.unused_binding(), 16);
+    let unused = ctx.unused_binding();
     dispatch_elements(
         ctx,
         &MAX_POOL_TEMPORAL,

@@ -155,7 +155,7 @@ pub fn conv3d(
         0,
     ];
     let cols = u32_of(OP, "output positions", out[2] * out[3] * out[4])?;
-    let unused = (ctx.unused_binding(), 16);
+    let unused = ctx.unused_binding();
     let chunks = super::split_reduction(ctx, OP, cin, |c| conv3d_loop_trips(c, [kd, kh, kw]))?;
     let last = chunks.len() - 1;
     for (i, &(c_lo, c_hi)) in chunks.iter().enumerate() {

@@ -21,6 +21,24 @@ pub struct Fixture {
 /// PyTorch's own float32 error on the same case and tensor.
 pub const RATIO: f64 = 4.0;
 
+/// The golden tolerance of an executor that stores f16: [`RATIO`] in f16's units, i.e. also
+/// scaled by the ratio of the two formats' unit roundoffs, 2^-11 / 2^-24 = 2^13. To first
+/// order a forward's rounding error is the sum of each rounding's, amplified by the layers
+/// after it; the amplification is the case's own (its conditioning, which PyTorch's f32 error
+/// measures), the roundings scale with the unit roundoff. Measured: 1,900-8,500 x PyTorch's
+/// f32 error over every stored tensor of the six fixtures (most 3,000-5,000 x); PyTorch's
+/// own float16 forward of the TFGCN fixture is off its logits by as much as this one.
+pub const F16_RATIO: f64 = RATIO * 8192.0;
+
+/// [`RATIO`], or [`F16_RATIO`] on the thread of an f16 executor's test.
+pub fn ratio_bound() -> f64 {
+    if super::f16_tolerance() {
+        F16_RATIO
+    } else {
+        RATIO
+    }
+}
+
 impl Fixture {
     pub fn tensor(&self, name: &str) -> &HostTensor {
         &self
@@ -31,7 +49,8 @@ impl Fixture {
     }
 
     /// Compares `got` with the stored tensor `key` (act.data_bn re-laid out as (N, C, T, V)),
-    /// prints both error measures and the ratio to PyTorch's f32 error, fails above [`RATIO`].
+    /// prints both error measures and the ratio to PyTorch's f32 error, fails above
+    /// [`ratio_bound`]. For the logits it prints how many frames keep the reference's argmax.
     /// Returns the ratio.
     pub fn check(&self, who: &str, key: &str, got: &HostTensor) -> f64 {
         let want = if key == "act.data_bn" {
@@ -47,8 +66,15 @@ impl Fixture {
             "{} {who} {key}: max abs {:.3e}, rel {:.3e}, torch f32 {torch:.3e}, ratio {ratio:.3}",
             self.name, e.max_abs, e.rel
         );
+        if key == "logits" {
+            let (same, frames) = mmgcn::metrics::same_argmax(got, &want).unwrap();
+            eprintln!(
+                "{} {who} logits: the same argmax on {same} of {frames} frames",
+                self.name
+            );
+        }
         assert!(
-            e.non_finite == 0 && ratio <= RATIO,
+            e.non_finite == 0 && ratio <= ratio_bound(),
             "{} on {who}: {key} max abs {:.3e} is {ratio:.2}x PyTorch's f32 error {torch:.3e}",
             self.name,
             e.max_abs

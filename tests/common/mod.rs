@@ -8,7 +8,7 @@ use std::sync::{Arc, OnceLock};
 
 use mmgcn::HostTensor;
 use mmgcn::backend::{Cpu, Gpu};
-use mmgcn::device::{AdapterChoice, Context, KernelChoice};
+use mmgcn::device::{AdapterChoice, Context, DeviceOptions, KernelChoice, Precision};
 use mmgcn_reference::ErrorStats;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -23,23 +23,82 @@ pub fn in_ci() -> bool {
 /// Outputs are poisoned with NaN so that a skipped element cannot pass.
 pub fn gpu() -> Option<Gpu> {
     static CTX: OnceLock<Result<Arc<Context>, String>> = OnceLock::new();
-    test_gpu(&CTX, KernelChoice::Auto)
+    test_gpu(&CTX, KernelChoice::Auto, Precision::F32)
 }
 
 /// The test adapter of [`gpu`] with the GPU kernel family forced (`kernels/gpu/`), so that
 /// family passes the whole suite on lavapipe too.
 pub fn gpu_family() -> Option<Gpu> {
     static CTX: OnceLock<Result<Arc<Context>, String>> = OnceLock::new();
-    test_gpu(&CTX, KernelChoice::Gpu)
+    test_gpu(&CTX, KernelChoice::Gpu, Precision::F32)
+}
+
+/// The test adapter storing f16 (`--precision f16`), with the GPU kernel family (what a
+/// hardware GPU runs f16 with). Comparisons on this thread take the f16 bound
+/// ([`F16_REL`]), not the f32 one.
+pub fn gpu_f16() -> Option<Gpu> {
+    static CTX: OnceLock<Result<Arc<Context>, String>> = OnceLock::new();
+    F16_TOLERANCE.with(|t| t.set(true));
+    test_gpu(&CTX, KernelChoice::Gpu, Precision::F16)
+}
+
+/// The relative error (to the largest |reference|) an op may have when it stores f16 and
+/// computes in f32. On this executor [`random`] draws values f16 holds exactly, so the
+/// reference sees the very inputs the kernel reads, and what is left is the rounding of what
+/// the op stores: at most 2^-11 = 4.9e-4 of the largest output per store, and a reduction
+/// split over dispatches (the loop budget, conv3d's channel chunks) stores a partial sum per
+/// dispatch. 2e-3 is four such roundings.
+pub const F16_REL: f64 = 2e-3;
+
+/// What a whole random-weight model may be off by when it stores f16 (relative to its logits'
+/// scale). Random weights amplify rounding far more than trained ones (the trained demo
+/// model is held to 1e-2 and shows 1.5e-3); PyTorch's own float16 forward of the TFGCN
+/// golden fixture is off by 3.1e-2, and this path by 3.4e-2 there.
+pub const F16_MODEL_REL: f64 = 5e-2;
+
+thread_local! {
+    /// Set on a test's thread by [`gpu_f16`]: [`assert_close`] then takes the f16 bound.
+    static F16_TOLERANCE: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// True on a thread whose test runs the f16 executor.
+pub fn f16_tolerance() -> bool {
+    F16_TOLERANCE.with(|t| t.get())
+}
+
+/// A relative bound for this thread's executor: `f32_rel` (an f32 executor's), or at least
+/// [`F16_REL`] on the f16 one.
+pub fn rel_bound(f32_rel: f64) -> f64 {
+    if f16_tolerance() {
+        f32_rel.max(F16_REL)
+    } else {
+        f32_rel
+    }
+}
+
+/// `x` as this thread's executor stores it: itself, or each value rounded to f16 on the f16
+/// executor, so that the reference computes on exactly what the kernels read.
+pub fn stored(x: HostTensor) -> HostTensor {
+    if !f16_tolerance() {
+        return x;
+    }
+    let shape = x.shape().to_vec();
+    let data = x
+        .data()
+        .iter()
+        .map(|&v| half::f16::from_f32(v).to_f32())
+        .collect();
+    HostTensor::new(shape, data)
 }
 
 fn test_gpu(
     cell: &'static OnceLock<Result<Arc<Context>, String>>,
     kernels: KernelChoice,
+    precision: Precision,
 ) -> Option<Gpu> {
     let ctx = cell.get_or_init(|| {
         let choice = AdapterChoice::from_env().unwrap_or(AdapterChoice::Fallback);
-        Context::with_kernels(&choice, kernels)
+        Context::with_options(&choice, DeviceOptions { kernels, precision })
             .map(Arc::new)
             .map_err(|e| e.to_string())
     });
@@ -97,6 +156,9 @@ macro_rules! per_executor {
         mod gpu_family {
             $( #[test] fn $name() { if let Some(b) = $crate::common::gpu_family() { super::$name(&b) } } )*
         }
+        mod gpu_f16 {
+            $( #[test] fn $name() { if let Some(b) = $crate::common::gpu_f16() { super::$name(&b) } } )*
+        }
         mod cpu {
             $( #[test] fn $name() { if let Some(b) = $crate::common::cpu() { super::$name(&b) } } )*
         }
@@ -137,9 +199,11 @@ pub fn rng(seed: u64) -> ChaCha8Rng {
     ChaCha8Rng::seed_from_u64(seed)
 }
 
-/// Uniform in [-scale, scale).
+/// Uniform in [-scale, scale) (values f16 holds exactly on the f16 executor: [`stored`]).
 pub fn random(rng: &mut ChaCha8Rng, shape: &[usize], scale: f32) -> HostTensor {
-    HostTensor::from_fn(shape.to_vec(), |_| rng.random_range(-scale..scale))
+    stored(HostTensor::from_fn(shape.to_vec(), |_| {
+        rng.random_range(-scale..scale)
+    }))
 }
 
 /// Fails with both error measures unless max-abs <= abs_tol and relative <= rel_tol.
@@ -152,6 +216,11 @@ pub fn assert_close(
 ) -> ErrorStats {
     assert_eq!(got.shape(), want.shape(), "{what}: shapes");
     let e = ErrorStats::between(got.data(), want.data());
+    let (abs_tol, rel_tol) = if f16_tolerance() {
+        (abs_tol.max(F16_REL * e.ref_max_abs), rel_bound(rel_tol))
+    } else {
+        (abs_tol, rel_tol)
+    };
     eprintln!("{what}: {e}");
     assert!(
         e.max_abs <= abs_tol && e.rel <= rel_tol,

@@ -65,7 +65,9 @@ class Model:
     kernels: the WGSL kernel family a wgpu adapter runs: ``"auto"`` (``"cpu"`` on CPU
     adapters such as lavapipe, ``"gpu"`` on hardware), ``"gpu"`` or ``"cpu"``; the native CPU
     executor and the reference ignore it.
-    precision: ``"f32"``; f16 storage is not built yet and raises ValueError.
+    precision: how a wgpu adapter stores weights and activations: ``"f32"``, or ``"f16"``
+    (half the memory traffic, f32 arithmetic; the adapter needs SHADER_F16, and the native
+    CPU executor and the reference raise ValueError for it).
 
     Bad checkpoints and inputs raise ValueError with the library's message; a missing or
     failing device raises RuntimeError. Forwards release the GIL, and one Model may be used
@@ -80,13 +82,9 @@ class Model:
         kernels: str = "auto",
         precision: str = "f32",
     ) -> None:
-        if precision != "f32":
-            raise ValueError(
-                f"precision: only 'f32' is built (f16 storage is not yet); found {precision!r}"
-            )
         if isinstance(weights, os.PathLike):
             weights = os.fspath(weights)
-        self._native = _native.NativeModel(weights, device, threads, kernels)
+        self._native = _native.NativeModel(weights, device, threads, kernels, precision)
 
     @property
     def kind(self) -> str:
@@ -107,6 +105,11 @@ class Model:
     def device(self) -> str:
         """Which executor runs the model, and why it was chosen."""
         return self._native.device
+
+    @property
+    def precision(self) -> str:
+        """How the executor stores tensors: 'f32' or 'f16'."""
+        return self._native.precision
 
     def forward(self, motion, image=None) -> np.ndarray:
         """motion (N, 3, T, 26, 1) and, for MMGCN, image (N, 3, Ti, H, W) -> logits

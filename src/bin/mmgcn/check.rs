@@ -5,6 +5,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use mmgcn::backend::{Backend, Reference};
+use mmgcn::device::Precision;
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::{Pointwise, Temporal};
 use mmgcn::ops::encoding::Sinusoidal;
@@ -94,8 +95,9 @@ impl<B: Backend> Runner for B {
         self.download(&y)
     }
     fn encode(&self, x: &HostTensor, p: Sinusoidal) -> mmgcn::Result<HostTensor> {
-        let scales = self.upload(&p.scales(x.shape()[1]))?;
-        let y = self.sinusoidal_encoding(&self.upload(x)?, &scales, p)?;
+        // f32 whatever the executor stores, as the models upload them (the argument needs it).
+        let scales = self.upload_f32(&p.scales(x.shape()[1]))?;
+        let y = self.sinusoidal_encoding(&self.upload_f32(x)?, &scales, p)?;
         self.download(&y)
     }
     fn graph(&self, i: &[HostTensor], op: GraphOp) -> mmgcn::Result<HostTensor> {
@@ -315,15 +317,41 @@ fn non_negative(s: &str) -> Result<f64, String> {
     }
 }
 
+/// A kernel's relative tolerance on an executor that stores f16: what is left once the inputs
+/// are ones f16 holds exactly is the rounding of what the kernel stores (at most 4.9e-4 of the
+/// largest output per store, and a reduction split over dispatches stores a partial sum per
+/// dispatch): four such roundings.
+const F16_KERNEL_REL: f64 = 2e-3;
+
+/// `x` with every value rounded to f16, so that the reference computes on exactly what an f16
+/// executor's kernels read.
+fn as_f16(x: &HostTensor) -> HostTensor {
+    let data = x
+        .data()
+        .iter()
+        .map(|&v| half::f16::from_f32(v).to_f32())
+        .collect();
+    HostTensor::new(x.shape().to_vec(), data)
+}
+
 pub fn run(args: &CheckArgs) -> mmgcn::Result<ExitCode> {
     let (opened, said) = args.device.open()?;
     let runner: &dyn Runner = with_backend!(&opened, b => b);
     match &opened {
         Opened::Reference(_) => println!("device: {said} (results are the reference itself)"),
-        _ => println!("device: {said}"),
+        Opened::Gpu(_, ctx) => {
+            println!("device: {said}");
+            crate::print_kernels(ctx);
+        }
+        Opened::Cpu(_) => println!("device: {said}"),
     }
+    let f16 = with_backend!(&opened, b => b.precision()) == Precision::F16;
     let mut failed = 0;
-    for case in cases() {
+    for mut case in cases() {
+        if f16 {
+            case.inputs = case.inputs.iter().map(as_f16).collect();
+            case.tol = case.tol.max(F16_KERNEL_REL);
+        }
         let want = (case.run)(&Reference, &case.inputs)?;
         let started = Instant::now();
         let got = (case.run)(runner, &case.inputs)?; // first run: compiles the pipeline

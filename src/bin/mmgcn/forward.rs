@@ -69,9 +69,10 @@ pub struct ForwardArgs {
     /// beyond tolerance; exit 1 if there is one.
     #[arg(long)]
     debug: bool,
-    /// Debug mode's tolerance: max abs difference <= 1e-6 + REL x max|reference| per layer.
-    #[arg(long, default_value_t = Tolerance::default().rel, value_name = "REL")]
-    tolerance: f64,
+    /// Debug mode's tolerance: max abs difference <= 1e-6 + REL x max|reference| per layer
+    /// (default 1e-4, or 1e-2 with --precision f16).
+    #[arg(long, value_name = "REL")]
+    tolerance: Option<f64>,
 }
 
 pub fn parse_size(s: &str) -> Result<(usize, usize), String> {
@@ -191,9 +192,11 @@ pub fn run(args: &ForwardArgs) -> mmgcn::Result<ExitCode> {
     }
     let (opened, said) = args.device.open()?;
     if args.debug {
+        let precision = with_backend!(&opened, b => b.precision());
+        let default = Tolerance::for_precision(precision);
         let tolerance = Tolerance {
-            rel: args.tolerance,
-            ..Tolerance::default()
+            rel: args.tolerance.unwrap_or(default.rel),
+            ..default
         };
         if matches!(opened, Opened::Reference(_)) {
             return Err(Error::Invalid {
@@ -207,7 +210,7 @@ pub fn run(args: &ForwardArgs) -> mmgcn::Result<ExitCode> {
         let cmp = with_backend!(&opened, b => compare_backends(&file, &graph, inputs, b, &Reference, tolerance))?;
         println!("device: {said}");
         if let Opened::Gpu(_, ctx) = &opened {
-            println!("kernels: {}", ctx.kernel_family());
+            crate::print_kernels(ctx);
         }
         println!("{cmp}");
         println!("({:.2} s)", t0.elapsed().as_secs_f64());
@@ -219,7 +222,7 @@ pub fn run(args: &ForwardArgs) -> mmgcn::Result<ExitCode> {
     }
     println!("device: {said}");
     if let Opened::Gpu(_, ctx) = &opened {
-        println!("kernels: {}", ctx.kernel_family());
+        crate::print_kernels(ctx);
     }
     let logits = with_backend!(&opened, b => forward_on(b, &file, &graph, inputs, args)?);
     let device = match &opened {
@@ -230,7 +233,12 @@ pub fn run(args: &ForwardArgs) -> mmgcn::Result<ExitCode> {
     if let Some(stored) = input.get("logits") {
         if stored.tensor.shape() == logits.shape() {
             let e = ErrorStats::between(logits.data(), stored.tensor.data());
-            println!("against the input's `logits`: {e}");
+            let (same, frames) = mmgcn::metrics::same_argmax(&logits, &stored.tensor)?;
+            println!(
+                "against the input's `logits`: {e}; the same argmax class on {same} of {frames} \
+                 frames ({:.2}%)",
+                100.0 * same as f64 / frames.max(1) as f64
+            );
         } else {
             println!(
                 "the input's `logits` has shape {:?}, the output {:?}: not compared",

@@ -32,7 +32,7 @@ pub fn run(args: &DeviceArgs) -> mmgcn::Result<ExitCode> {
         return Ok(ExitCode::SUCCESS);
     };
     println!("chosen: {said}");
-    println!("kernels: {}", ctx.kernel_family());
+    crate::print_kernels(ctx);
     let f = ctx.features();
     let named = [
         ("SHADER_F16", wgpu::Features::SHADER_F16),

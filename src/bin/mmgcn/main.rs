@@ -12,7 +12,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
 pub use mmgcn::backend::{Executor, Opened};
-use mmgcn::device::{AdapterChoice, KernelChoice};
+use mmgcn::device::{AdapterChoice, Context, DeviceOptions, KernelChoice, Precision};
 pub use mmgcn::with_backend;
 
 #[derive(Parser)]
@@ -99,6 +99,27 @@ pub struct DeviceArgs {
     /// (register blocks, no workgroup memory). Also read from MMGCN_KERNELS.
     #[arg(long, value_enum, env = "MMGCN_KERNELS", default_value_t = KernelsArg::Auto)]
     kernels: KernelsArg,
+    /// How a wgpu adapter stores weights and activations: f32, or f16 (half the memory
+    /// traffic, f32 arithmetic; needs the adapter's SHADER_F16 feature, and an error says so
+    /// where it is missing). Also read from MMGCN_PRECISION.
+    #[arg(long, value_enum, env = "MMGCN_PRECISION", default_value_t = PrecisionArg::F32)]
+    precision: PrecisionArg,
+}
+
+/// `--precision`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PrecisionArg {
+    F32,
+    F16,
+}
+
+impl From<PrecisionArg> for Precision {
+    fn from(p: PrecisionArg) -> Self {
+        match p {
+            PrecisionArg::F32 => Precision::F32,
+            PrecisionArg::F16 => Precision::F16,
+        }
+    }
 }
 
 /// `--kernels`.
@@ -117,6 +138,12 @@ impl From<KernelsArg> for KernelChoice {
             KernelsArg::Cpu => KernelChoice::Cpu,
         }
     }
+}
+
+/// The `kernels:` and `precision:` lines `info` and `forward` print for a wgpu context.
+pub fn print_kernels(ctx: &Context) {
+    println!("kernels: {}", ctx.kernel_family());
+    println!("precision: {}", ctx.precision());
 }
 
 impl DeviceArgs {
@@ -138,7 +165,10 @@ impl DeviceArgs {
 
     /// Opens the executor, with a line saying which and why.
     pub fn open(&self) -> mmgcn::Result<(Opened, String)> {
-        self.executor().open_with_kernels(self.kernels.into())
+        self.executor().open_with(DeviceOptions {
+            kernels: self.kernels.into(),
+            precision: self.precision.into(),
+        })
     }
 }
 

@@ -148,17 +148,6 @@ pub struct Segmented {
     pub seconds: f64,
 }
 
-fn argmax_labels(logits: &HostTensor) -> Vec<i64> {
-    let (c, t) = (logits.shape()[1], logits.shape()[2]);
-    (0..t)
-        .map(|f| {
-            (0..c)
-                .max_by(|&a, &b| logits.data()[a * t + f].total_cmp(&logits.data()[b * t + f]))
-                .unwrap_or(0) as i64
-        })
-        .collect()
-}
-
 fn class_name(l: i64) -> &'static str {
     usize::try_from(l)
         .ok()
@@ -211,7 +200,7 @@ pub fn segment_all<B: Backend>(
         eprintln!("[{}/{}] done in {seconds:.2} s", i + 1, seqs.len());
         out.push(Segmented {
             name: seq.name.clone(),
-            labels: argmax_labels(&logits),
+            labels: mmgcn::metrics::argmax_frames(&logits)?,
             truth: seq.labels.clone(),
             logits,
             seconds,

@@ -1,0 +1,42 @@
+//! Precision conversions: an f32 tensor to the context's storage precision and back. Both
+//! are the identity (the same tensor, no dispatch) where the precisions already agree.
+
+use super::dispatch_elements;
+use crate::device::{Binding, Context, Kernel, Precision};
+use crate::error::Result;
+use crate::tensor::GpuTensor;
+
+const CONVERT: Kernel = Kernel {
+    name: "convert",
+    source: include_str!("../../kernels/convert.wgsl"),
+    entry: "main",
+};
+
+/// x (any shape) in the context's storage precision.
+pub fn to_storage(ctx: &Context, x: &GpuTensor) -> Result<GpuTensor> {
+    if x.precision() == ctx.precision() {
+        return Ok(x.clone());
+    }
+    // The context stores f16 and x is f32.
+    let y = GpuTensor::uninit(ctx, "to_storage", x.shape())?;
+    convert(ctx, x, &y, false)?;
+    Ok(y)
+}
+
+/// x (any shape) stored in f32.
+pub fn to_f32(ctx: &Context, x: &GpuTensor) -> Result<GpuTensor> {
+    if x.precision() == Precision::F32 {
+        return Ok(x.clone());
+    }
+    let y = GpuTensor::uninit_as(ctx, "to_f32", x.shape(), Precision::F32)?;
+    convert(ctx, &y, x, true)?;
+    Ok(y)
+}
+
+/// One dispatch between `wide` (f32) and `narrow` (storage precision): the kernel's f32
+/// binding is bound raw, so the kernel compiles for the narrow tensor's precision.
+fn convert(ctx: &Context, wide: &GpuTensor, narrow: &GpuTensor, to_f32: bool) -> Result<()> {
+    let bindings = [Binding::raw(wide.buffer(), wide.bytes()), narrow.binding()];
+    let constants = [("TO_F32", to_f32 as u8 as f64)];
+    dispatch_elements(ctx, &CONVERT, &constants, wide.numel(), &[], &bindings)
+}
