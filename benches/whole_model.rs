@@ -10,7 +10,7 @@
 //!
 //! ```text
 //! cargo bench --bench whole_model -- [--model pgcn,tfgcn,mmgcn] [--t 120,360] [--n 1,8]
-//!     [--backend gpu,cpu,reference,torch] [--runs 3] [--image 480x640] [--threads 2]
+//!     [--backend gpu,gpu-f16,cpu,reference,torch] [--runs 3] [--image 480x640] [--threads 2]
 //!     [--check all|ends|none] [--python PY --authors DIR]
 //! ```
 //!
@@ -21,6 +21,9 @@
 //! that of the first, cold ones beside it (a caller that runs one window now and then). Such
 //! ratios move far less with a shared machine's drifting speed than two separate medians do.
 //!
+//! `gpu` is the adapter `MMGCN_ADAPTER` names (else the best), with `MMGCN_KERNELS` and
+//! `MMGCN_PRECISION` as the CLI reads them; `gpu-f16` is the same adapter storing f16.
+//!
 //! `--runs 0` times a single run without a warm-up (for the reference). `torch` needs
 //! `--python` (an interpreter with torch and numpy) and `--authors` (a checkout of the authors'
 //! repository, xh20/GCN-HAU): `benches/pytorch/baseline.py` runs their model there with
@@ -30,7 +33,8 @@
 //! executor runs the whole batch, and `--check all` (the default) compares every window with
 //! the reference, `--check ends` the first and the last (for long runs; windows are
 //! independent), `--check none` skips it and says so on every line. A result beyond tolerance
-//! (relative error above 1e-3, or max abs above 1e-3 of the logit scale) stops the bench with
+//! (relative error above 1e-3, or max abs above 1e-3 of the logit scale; 5e-2 for an f16
+//! executor, `MMGCN_PRECISION=f16`) stops the bench with
 //! exit code 1 before any time is printed: a fast wrong answer is not a timing. PyTorch's
 //! logits are checked the same way. The reference's check run, when it covers the whole
 //! batch, is its timing in the closing table.
@@ -39,7 +43,9 @@
 //! `../shared/fixtures`); without them the committed tiny ones (widths / 8) are used, and the
 //! output says so. MMGCN has no public full-width checkpoint: its weights are random, with the
 //! names and full-width shapes of the authors' model (the reduced fixture's shapes scaled back
-//! by 4, as its notes describe), BatchNorm at identity. Inputs are seeded random.
+//! by 4, as its notes describe), BatchNorm at identity, every random conv weight scaled by one
+//! gain chosen so that no layer's values pass 3,000 (at gain 1 the logits reach 5e10, past
+//! f16's range; the gain, about 0.35, is printed). Inputs are seeded random.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -48,7 +54,7 @@ use std::time::Instant;
 
 use mmgcn::HostTensor;
 use mmgcn::backend::{Backend, Cpu, Gpu, Reference};
-use mmgcn::device::{AdapterChoice, Context};
+use mmgcn::device::{AdapterChoice, Context, DeviceOptions, Precision};
 use mmgcn::frames::sampled_frames;
 use mmgcn::graph::Graph;
 use mmgcn::model::{Mmgcn, Model, Taps};
@@ -171,8 +177,60 @@ fn seeded(shape: &[usize], seed: u64, lo: f32, hi: f32) -> HostTensor {
 
 /// MMGCN at full width: the reduced fixture's names, every channel width times 4 except the
 /// fixed ones (3 coordinates / colours in, 14 classes, 26 nodes, kernel extents, and the
-/// CTR-GC relation width 8 of the first unit, which is 8 at any width), random values.
-fn full_width_mmgcn() -> Option<PathBuf> {
+/// CTR-GC relation width 8 of the first unit, which is 8 at any width), random values, with
+/// one gain on every random conv weight ([`calibrated_gain`]).
+fn full_width_mmgcn(o: &Options) -> Option<PathBuf> {
+    let path = std::env::temp_dir().join("mmgcn_bench_full_width.safetensors");
+    let gain = calibrated_gain(o.image, |gain| random_mmgcn(gain, &path))?;
+    random_mmgcn(gain, &path)
+}
+
+/// At gain 1 (uniform +-1.7 / sqrt(fan-in)) the random weights grow the activations through
+/// MMGCN's depth to logits near 5e10, which f16 cannot hold (a trained model's batch norms keep
+/// them near 1). The gain, bisected on a log scale, at which the largest value of any tapped
+/// layer of one forward (CPU executor, N = 1, T = 120, the bench's frames) is within [100,
+/// 3000] (`data_bn`, fixed, gives 600 on the bench's coordinates; f16 holds up to 65504).
+fn calibrated_gain(image: (usize, usize), write: impl Fn(f32) -> Option<PathBuf>) -> Option<f32> {
+    let cpu = Cpu::new();
+    let x = motion(1, 120);
+    let frames = sampled_frames(120).len().max(1);
+    let frames = seeded(&[1, 3, frames, image.0, image.1], 7, 0.0, 1.0);
+    let largest = |gain: f32| -> Option<(f64, String)> {
+        let file = WeightFile::open(&write(gain)?).ok()?;
+        let m = Model::load(&file, &cpu, &Graph::bimacs(), None).ok()?;
+        let mut taps = Taps::all();
+        let (xs, fs) = (cpu.upload_f32(&x).ok()?, cpu.upload(&frames).ok()?);
+        let logits = m.forward(&cpu, &xs, Some(&fs), &mut taps).ok()?;
+        let max = |t: &HostTensor| t.data().iter().fold(0f64, |m, v| m.max(v.abs() as f64));
+        let mut tapped: Vec<(f64, String)> = taps
+            .tensors
+            .iter()
+            .map(|(name, t)| (max(&cpu.download(t).unwrap()), name.clone()))
+            .collect();
+        tapped.push((max(&cpu.download(&logits).ok()?), "logits".into()));
+        tapped.into_iter().max_by(|a, b| a.0.total_cmp(&b.0))
+    };
+    let (mut lo, mut hi) = (0.125f32, 1.0f32);
+    let mut mid = (lo * hi).sqrt();
+    for _ in 0..16 {
+        mid = (lo * hi).sqrt();
+        let (v, layer) = largest(mid)?;
+        match v {
+            _ if v < 100.0 => lo = mid,
+            _ if v > 3000.0 => hi = mid,
+            _ => {
+                println!(
+                    "mmgcn: random conv weights at gain {mid:.4}: largest value {v:.0} ({layer})"
+                );
+                break;
+            }
+        }
+    }
+    Some(mid)
+}
+
+/// Writes the full-width random MMGCN with its random conv weights times `gain` to `path`.
+fn random_mmgcn(gain: f32, path: &Path) -> Option<PathBuf> {
     let reduced = fixtures_dir().join("mmgcn_reduced_T90.weights.safetensors");
     let file = WeightFile::open(&reduced).ok()?;
     let mut tensors: BTreeMap<String, HostTensor> = BTreeMap::new();
@@ -214,15 +272,14 @@ fn full_width_mmgcn() -> Option<PathBuf> {
         } else if fixed {
             file.get(name)?.tensor.clone()
         } else {
-            let s = (1.0 / fan_in as f32).sqrt();
+            let s = gain * (1.0 / fan_in as f32).sqrt();
             seeded(&full, k as u64, -s * 1.7, s * 1.7)
         };
         tensors.insert(name.to_string(), t);
     }
-    let path = std::env::temp_dir().join("mmgcn_bench_full_width.safetensors");
     let refs: Vec<(&str, &HostTensor)> = tensors.iter().map(|(k, v)| (k.as_str(), v)).collect();
-    save_f32(&path, &refs, &BTreeMap::new()).ok()?;
-    Some(path)
+    save_f32(path, &refs, &BTreeMap::new()).ok()?;
+    Some(path.to_path_buf())
 }
 
 fn motion(n: usize, t: usize) -> HostTensor {
@@ -318,8 +375,9 @@ impl Cell {
     }
 
     /// Compares an executor's logits for the whole batch with the reference's for the
-    /// checked windows; exits 1 when they part. Returns what to print beside the time.
-    fn verify(&self, what: &str, got: &HostTensor) -> String {
+    /// checked windows; exits 1 when they part by more than `rel` (relative error, and max
+    /// abs over the logit scale). Returns what to print beside the time.
+    fn verify(&self, what: &str, got: &HostTensor, rel: f64) -> String {
         let Some(want) = &self.want else {
             return "NOT CHECKED (--check none)".into();
         };
@@ -331,7 +389,7 @@ impl Cell {
         } else {
             format!("windows {:?}", self.idx)
         };
-        if !(e.rel <= 1e-3 && e.max_abs <= 1e-3 * scale.max(1e-6)) {
+        if !(e.rel <= rel && e.max_abs <= rel * scale.max(1e-6)) {
             eprintln!(
                 "{what}: WRONG against the CPU reference ({checked}): {e}, logit scale \
                  {scale:.3e}; no timing is reported for a wrong answer"
@@ -346,12 +404,22 @@ impl Cell {
 }
 
 /// Times `model` on `b` at one cell after checking it; returns the median seconds.
+/// How far an executor's logits may be from the reference's: 1e-3 in f32; in f16, the
+/// whole-model bound the tests hold random-weight models to (`F16_MODEL_REL` in
+/// tests/common: PyTorch's own float16 forward of the TFGCN fixture is off by 3.1e-2).
+fn verify_bound(precision: Precision) -> f64 {
+    match precision {
+        Precision::F32 => 1e-3,
+        Precision::F16 => 5e-2,
+    }
+}
+
 fn bench_cell<B: Backend>(b: &B, model: &Model<B>, cell: &Cell, o: &Options, what: &str) -> f64 {
     let run = || model.run(b, &cell.x, cell.image.as_ref()).expect("forward");
     let checked = if what.contains("reference") {
         "the reference itself".to_string()
     } else {
-        cell.verify(what, &run())
+        cell.verify(what, &run(), verify_bound(b.precision()))
     };
     let (median, best, warm) = time_runs(o.runs, || {
         run();
@@ -429,7 +497,8 @@ impl Torch {
                 ready["torch"], ready["threads"]
             ),
         };
-        let checked = cell.verify(&what, &got.get("logits").expect("logits").tensor);
+        let logits = &got.get("logits").expect("logits").tensor;
+        let checked = cell.verify(&what, logits, verify_bound(Precision::F32));
         Some(Self {
             child,
             stdin,
@@ -519,7 +588,7 @@ fn bench_paired(
         t0.elapsed().as_secs_f64()
     };
     let what = format!("{name} cpu ({} threads)", o.threads);
-    let checked = cell.verify(&what, &run());
+    let checked = cell.verify(&what, &run(), verify_bound(Precision::F32));
     // The pause also lets the other side's threads stop spinning (OpenMP's and rayon's idle
     // workers spin-wait a while) before the next forward starts.
     let settle = || std::thread::sleep(std::time::Duration::from_millis(SETTLE_MS));
@@ -619,10 +688,20 @@ fn run_backend(
             .collect()
     }
     match name {
-        "gpu" => {
-            let ctx = Arc::new(Context::from_env_or(AdapterChoice::Auto).expect("an adapter"));
+        // `gpu-f16`: the same adapter storing f16, so one run times both precisions against
+        // one reference check per cell.
+        "gpu" | "gpu-f16" => {
+            let mut options = DeviceOptions::from_env().expect("MMGCN_KERNELS / MMGCN_PRECISION");
+            if name == "gpu-f16" {
+                options.precision = Precision::F16;
+            }
+            let choice = AdapterChoice::from_env().unwrap_or(AdapterChoice::Auto);
+            let ctx = Arc::new(Context::with_options(&choice, options).expect("an adapter"));
             let gpu = Gpu::new(Arc::clone(&ctx));
-            let what = format!("{model} {}", ctx.adapter().name);
+            let what = match ctx.precision() {
+                Precision::F32 => format!("{model} {}", ctx.adapter().name),
+                p => format!("{model} {} {p}", ctx.adapter().name),
+            };
             let m = Model::load(file, &gpu, &Graph::bimacs(), None).expect("load");
             let weights_bytes = ctx.stats().pool.allocated_bytes;
             cells
@@ -653,7 +732,7 @@ fn run_backend(
             o,
             &format!("{model} cpu reference"),
         ),
-        other => panic!("--backend: `{other}` is none of gpu, cpu, reference, torch"),
+        other => panic!("--backend: `{other}` is none of gpu, gpu-f16, cpu, reference, torch"),
     }
 }
 
@@ -662,7 +741,7 @@ fn main() {
     let mut table: Vec<(String, usize, usize, BTreeMap<String, f64>)> = Vec::new();
     for model in &o.models {
         let (path, what) = if model == "mmgcn" {
-            match full_width_mmgcn() {
+            match full_width_mmgcn(&o) {
                 Some(p) => (p, "random weights at the authors' full width".to_string()),
                 None => {
                     println!("mmgcn: skipped (no mmgcn_reduced_T90 fixture to take names from)");
@@ -781,7 +860,7 @@ fn blocks<B: Backend>(b: &B, ctx: &Context, m: &Mmgcn<B>, x: &HostTensor, image:
         spans.push((name, t0.elapsed().as_secs_f64()));
         y
     };
-    let motion = b.upload(x).unwrap();
+    let motion = b.upload_f32(x).unwrap();
     let frames = b.upload(image).unwrap();
     let xb = timed("data_bn", &mut || {
         m.motion.data_bn.forward(b, &motion).unwrap()

@@ -4,22 +4,23 @@
 # --no-run`), so it can be carried to a GPU machine with no toolchain or network. It
 #   1. checks for the Vulkan loader (libvulkan.so.1) and an ICD, and says what is missing;
 #   2. prints `mmgcn info` for the chosen adapter (its kernel family, features, limits);
-#   3. per kernel family (gpu, cpu): `mmgcn check` (every kernel at the models' sizes against
-#      the reference) and the golden fixtures through `mmgcn forward` (logits against the
-#      stored ones, PyTorch's own f32 error beside each in its JSON);
+#   3. per kernel family (gpu, cpu) and storage precision (f32, f16): `mmgcn check` (every
+#      kernel at the models' sizes against the reference) and the golden fixtures through
+#      `mmgcn forward` (logits against the stored ones, with how many frames keep their
+#      argmax; PyTorch's own f32 error beside each in its JSON);
 #   4. whole-model throughput, PGCN and TFGCN at T = 120 and MMGCN at 480x640 with 4 frames,
-#      N = 1, 8, 32 (`whole_model --backend gpu`); with the GPU family each model's N = 1
-#      cell is first checked against the f64 reference (the larger batches run the same
-#      kernels over more workgroups; the reference takes about 15 + 50 + 100 s of one CPU
-#      core here, so the cpu family, which CI checks on lavapipe, is checked by step 3 only:
-#      CHECKED_FAMILIES changes that);
+#      N = 1, 8, 32, f32 and f16 side by side (`whole_model --backend gpu,gpu-f16`); with the
+#      GPU family each model's N = 1 cell is first checked against the f64 reference, once
+#      for both precisions (the larger batches run the same kernels over more workgroups; the
+#      reference takes about 15 + 50 + 100 s of one CPU core here, so the cpu family, which
+#      CI checks on lavapipe, is checked by step 3 only: CHECKED_FAMILIES changes that);
 #   5. where python3 has PyTorch with CUDA and AUTHORS names a checkout of the authors'
 #      repository (xh20/GCN-HAU), the same models in PyTorch CUDA eager on the same card, in
-#      one table with the GPU family (`whole_model --backend gpu,torch`, baseline.py under
-#      MMGCN_TORCH_DEVICE=cuda); f16: not built yet, recorded as such;
+#      one table with the GPU family in both precisions (`whole_model --backend
+#      gpu,gpu-f16,torch`, baseline.py under MMGCN_TORCH_DEVICE=cuda);
 # and writes everything to one JSON, $OUT/gpu_bench.json (or $1); exit 1 if any step failed. Meant to finish in 8 minutes
-# on an H100; `MODELS`, `BATCHES`, `FAMILIES` and `DEVICE` narrow or redirect it (a smoke test
-# on lavapipe: DEVICE=fallback MODELS=pgcn BATCHES=1 FAMILIES=gpu benches/gpu/run.sh).
+# on an H100; `MODELS`, `BATCHES`, `FAMILIES`, `PRECISIONS` and `DEVICE` narrow or redirect it (a
+# smoke test on lavapipe: DEVICE=fallback MODELS=pgcn BATCHES=1 FAMILIES=gpu benches/gpu/run.sh).
 set -uo pipefail
 cd "$(dirname "$0")/../.."
 
@@ -28,6 +29,10 @@ DEVICE="${DEVICE:-gpu}"
 MODELS="${MODELS:-pgcn,tfgcn,mmgcn}"
 BATCHES="${BATCHES:-1,8,32}"
 FAMILIES="${FAMILIES:-gpu cpu}"
+PRECISIONS="${PRECISIONS:-f32 f16}"
+# The bench's executors: `gpu` (f32) and, with f16 asked for, `gpu-f16` beside it.
+GPU_BACKENDS="gpu"
+[[ " $PRECISIONS " == *" f16 "* ]] && GPU_BACKENDS="gpu,gpu-f16"
 CHECKED_FAMILIES="${CHECKED_FAMILIES:-gpu}"
 MMGCN="${MMGCN_BIN:-target/release/mmgcn}"
 BENCH="${WHOLE_MODEL_BIN:-$(ls -t target/release/deps/whole_model-* 2>/dev/null | grep -v '\.d$' | head -1)}"
@@ -57,21 +62,24 @@ step() { # name, command...: runs it, keeps its output and exit code
 
 step info "$MMGCN" info --device "$DEVICE"
 for family in $FAMILIES; do
-  step "check_$family" "$MMGCN" check --device "$DEVICE" --kernels "$family"
-  for case in pgcn_full_T64 tfgcn_full_T64 mmgcn_reduced_T90; do
-    [[ -f "$FIXTURES/$case.weights.safetensors" ]] || continue
-    step "golden_${family}_$case" "$MMGCN" forward --device "$DEVICE" --kernels "$family" \
-      --weights "$FIXTURES/$case.weights.safetensors" --input "$FIXTURES/$case.io.safetensors" \
-      --repeat 5
+  for precision in $PRECISIONS; do
+    step "check_${family}_$precision" "$MMGCN" check --device "$DEVICE" --kernels "$family" \
+      --precision "$precision"
+    for case in pgcn_full_T64 tfgcn_full_T64 mmgcn_reduced_T90; do
+      [[ -f "$FIXTURES/$case.weights.safetensors" ]] || continue
+      step "golden_${family}_${precision}_$case" "$MMGCN" forward --device "$DEVICE" \
+        --kernels "$family" --precision "$precision" --repeat 5 \
+        --weights "$FIXTURES/$case.weights.safetensors" --input "$FIXTURES/$case.io.safetensors"
+    done
   done
   export MMGCN_ADAPTER="$DEVICE" MMGCN_KERNELS="$family"
   for model in ${MODELS//,/ }; do
     if [[ " $CHECKED_FAMILIES " == *" $family "* ]]; then
-      step "checked_${family}_$model" "$BENCH" --model "$model" --t 120 --n 1 --backend gpu \
-        --check all --runs 5
+      step "checked_${family}_$model" "$BENCH" --model "$model" --t 120 --n 1 \
+        --backend "$GPU_BACKENDS" --check all --runs 5
     fi
     step "throughput_${family}_$model" "$BENCH" --model "$model" --t 120 --n "$BATCHES" \
-      --backend gpu --check none --runs 5
+      --backend "$GPU_BACKENDS" --check none --runs 5
   done
   unset MMGCN_ADAPTER MMGCN_KERNELS
 done
@@ -84,7 +92,7 @@ if [[ -n "${AUTHORS:-}" ]]; then
     export MMGCN_ADAPTER="$DEVICE" MMGCN_KERNELS=gpu MMGCN_TORCH_DEVICE=cuda
     for model in ${MODELS//,/ }; do
       step "torch_cuda_$model" "$BENCH" --model "$model" --t 120 --n "$BATCHES" \
-        --backend gpu,torch --check none --runs 5 --python python3 --authors "$AUTHORS"
+        --backend "$GPU_BACKENDS,torch" --check none --runs 5 --python python3 --authors "$AUTHORS"
     done
     unset MMGCN_ADAPTER MMGCN_KERNELS MMGCN_TORCH_DEVICE
   else
@@ -104,7 +112,6 @@ doc = {
     "vulkan": vulkan,
     "steps": steps,
     "pytorch_cuda": torch_cuda,
-    "not_measured": {"f16": "f16 storage is not built yet"},
 }
 pathlib.Path(out).write_text(json.dumps(doc, indent=1))
 failed = [name for name, s in steps.items() if s["exit_code"] != 0]
