@@ -1,6 +1,6 @@
 //! One op on every executor at hand, against the reference: what a kernel author checks first.
-//! The same `Backend` call runs on the wgpu adapter (when one opens), the native CPU executor
-//! and the f64 reference.
+//! The same `Backend` call runs on the wgpu adapter (when one opens, and again storing f16
+//! where it has SHADER_F16), the native CPU executor and the f64 reference.
 //!
 //! ```text
 //! cargo run --release --example compare_executors
@@ -10,7 +10,7 @@ use std::sync::Arc;
 
 use mmgcn::HostTensor;
 use mmgcn::backend::{Backend, Cpu, Gpu, Reference};
-use mmgcn::device::{AdapterChoice, Context};
+use mmgcn::device::{AdapterChoice, Context, DeviceOptions, Precision};
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::Temporal;
 use mmgcn_reference::ErrorStats;
@@ -59,6 +59,18 @@ fn main() -> mmgcn::Result<()> {
             report(&gpu.describe(), &conv(&gpu, &x, &w, &bias)?);
         }
         Err(e) => println!("no wgpu adapter: {e}"),
+    }
+    // f16 storage: inputs and weights rounded to f16 on upload, the sums in f32 (expect ~1e-3).
+    let f16 = DeviceOptions {
+        precision: Precision::F16,
+        ..DeviceOptions::default()
+    };
+    match Context::with_options(&AdapterChoice::Auto, f16) {
+        Ok(ctx) => {
+            let gpu = Gpu::new(Arc::new(ctx));
+            report(&gpu.describe(), &conv(&gpu, &x, &w, &bias)?);
+        }
+        Err(e) => println!("no f16 wgpu adapter: {e}"),
     }
     Ok(())
 }
