@@ -352,6 +352,16 @@ fn precision_conversions_round_trip_exactly<B: Backend>(g: &B) {
     }
 }
 
+/// The CPU family's own conv kernels (register-blocked pointwise and K x 1) storing f16: the
+/// `gpu_f16` arm runs the GPU family's, and every other kernel is shared by both.
+#[test]
+fn cpu_family_convs_in_f16_match_reference() {
+    if let Some(b) = common::gpu_cpu_family_f16() {
+        pointwise_conv_matches_reference(&b);
+        temporal_conv_matches_reference(&b);
+    }
+}
+
 #[test]
 fn elementwise_grid_spans_two_dimensions() {
     // 17M elements need more than 65535 workgroups of 256: the 2D grid must cover them all.

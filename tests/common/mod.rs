@@ -42,6 +42,14 @@ pub fn gpu_f16() -> Option<Gpu> {
     test_gpu(&CTX, KernelChoice::Gpu, Precision::F16)
 }
 
+/// The test adapter storing f16 with the CPU kernel family (lavapipe's register-blocked
+/// convs), for the tests of that family's own kernels in f16; f16 bounds, as [`gpu_f16`].
+pub fn gpu_cpu_family_f16() -> Option<Gpu> {
+    static CTX: OnceLock<Result<Arc<Context>, String>> = OnceLock::new();
+    F16_TOLERANCE.with(|t| t.set(true));
+    test_gpu(&CTX, KernelChoice::Cpu, Precision::F16)
+}
+
 /// The relative error (to the largest |reference|) an op may have when it stores f16 and
 /// computes in f32. On this executor [`random`] draws values f16 holds exactly, so the
 /// reference sees the very inputs the kernel reads, and what is left is the rounding of what
@@ -136,11 +144,14 @@ pub fn cpu_portable() -> Option<Cpu> {
 /// Instantiates test functions `fn name<B: Backend>(b: &B)` once per executor under test, as
 /// `gpu::name` (the test adapter with its own kernel family: `cpu` on lavapipe; skipped
 /// outside CI when there is none), `gpu_family::name` (the same adapter running the GPU kernel
-/// family), `cpu::name` (the
+/// family), `gpu_f16::name` (that family storing f16, under the f16 bounds), `cpu::name` (the
 /// native CPU executor) and `cpu_portable::name` (the same without its SIMD kernels), each
 /// checked against the reference inside. `reference;` first adds
 /// `reference::name` too, for tests whose ground truth is not the reference itself (golden
-/// fixtures). A new executor is one more arm here, not a new suite.
+/// fixtures). `storage_independent;` first leaves out `gpu_f16::name`, for tests of logic that
+/// does not change with how tensors are stored (threads sharing a context, windowing), where
+/// the f16 arm would add a minute of lavapipe time and no coverage. A new executor is one
+/// more arm here, not a new suite.
 #[macro_export]
 macro_rules! per_executor {
     (reference; $($name:ident),* $(,)?) => {
@@ -149,15 +160,21 @@ macro_rules! per_executor {
         }
         $crate::per_executor!($($name),*);
     };
+    (storage_independent; $($name:ident),* $(,)?) => {
+        $crate::per_executor!(@f32 $($name),*);
+    };
     ($($name:ident),* $(,)?) => {
+        mod gpu_f16 {
+            $( #[test] fn $name() { if let Some(b) = $crate::common::gpu_f16() { super::$name(&b) } } )*
+        }
+        $crate::per_executor!(@f32 $($name),*);
+    };
+    (@f32 $($name:ident),* $(,)?) => {
         mod gpu {
             $( #[test] fn $name() { if let Some(b) = $crate::common::gpu() { super::$name(&b) } } )*
         }
         mod gpu_family {
             $( #[test] fn $name() { if let Some(b) = $crate::common::gpu_family() { super::$name(&b) } } )*
-        }
-        mod gpu_f16 {
-            $( #[test] fn $name() { if let Some(b) = $crate::common::gpu_f16() { super::$name(&b) } } )*
         }
         mod cpu {
             $( #[test] fn $name() { if let Some(b) = $crate::common::cpu() { super::$name(&b) } } )*
