@@ -11,7 +11,7 @@
 //! ```text
 //! cargo bench --bench whole_model -- [--model pgcn,tfgcn,mmgcn] [--t 120,360] [--n 1,8]
 //!     [--backend gpu,gpu-f16,cpu,reference,torch] [--runs 3] [--image 480x640] [--threads 2]
-//!     [--check all|ends|none] [--python PY --authors DIR]
+//!     [--check all|ends|first|none] [--python PY --authors DIR]
 //! ```
 //!
 //! With both `cpu` and `torch` asked for, the two are interleaved: each of `--runs` rounds times
@@ -32,7 +32,9 @@
 //! Every shape timed is first checked against the CPU reference on the bench's own input: the
 //! executor runs the whole batch, and `--check all` (the default) compares every window with
 //! the reference, `--check ends` the first and the last (for long runs; windows are
-//! independent), `--check none` skips it and says so on every line. A result beyond tolerance
+//! independent), `--check first` window 0 only (window i's input is the same at every N, and
+//! the reference's logits of a window are computed once per run, so this checks every batch
+//! size for one reference forward), `--check none` skips it and says so on every line. A result beyond tolerance
 //! (relative error above 1e-3, or max abs above 1e-3 of the logit scale; 5e-2 for an f16
 //! executor, `MMGCN_PRECISION=f16`) stops the bench with
 //! exit code 1 before any time is printed: a fast wrong answer is not a timing. PyTorch's
@@ -78,6 +80,8 @@ struct Options {
 enum Check {
     All,
     Ends,
+    /// Window 0 only: the same input at every N, so one reference run checks every batch.
+    First,
     None,
 }
 
@@ -121,8 +125,9 @@ fn options() -> Options {
                 o.check = match value.as_str() {
                     "all" => Check::All,
                     "ends" => Check::Ends,
+                    "first" => Check::First,
                     "none" => Check::None,
-                    other => panic!("--check: `{other}` is none of all, ends, none"),
+                    other => panic!("--check: `{other}` is none of all, ends, first, none"),
                 }
             }
             "--image" => {
@@ -181,8 +186,9 @@ fn seeded(shape: &[usize], seed: u64, lo: f32, hi: f32) -> HostTensor {
 /// one gain on every random conv weight ([`calibrated_gain`]).
 fn full_width_mmgcn(o: &Options) -> Option<PathBuf> {
     let path = std::env::temp_dir().join("mmgcn_bench_full_width.safetensors");
-    let gain = calibrated_gain(o.image, |gain| random_mmgcn(gain, &path))?;
-    random_mmgcn(gain, &path)
+    // The last gain tried is the one chosen, so the file it wrote is the bench's.
+    calibrated_gain(o.image, |gain| random_mmgcn(gain, &path))?;
+    Some(path)
 }
 
 /// At gain 1 (uniform +-1.7 / sqrt(fan-in)) the random weights grow the activations through
@@ -193,8 +199,7 @@ fn full_width_mmgcn(o: &Options) -> Option<PathBuf> {
 fn calibrated_gain(image: (usize, usize), write: impl Fn(f32) -> Option<PathBuf>) -> Option<f32> {
     let cpu = Cpu::new();
     let x = motion(1, 120);
-    let frames = sampled_frames(120).len().max(1);
-    let frames = seeded(&[1, 3, frames, image.0, image.1], 7, 0.0, 1.0);
+    let frames = frames(1, 120, image);
     let largest = |gain: f32| -> Option<(f64, String)> {
         let file = WeightFile::open(&write(gain)?).ok()?;
         let m = Model::load(&file, &cpu, &Graph::bimacs(), None).ok()?;
@@ -282,9 +287,27 @@ fn random_mmgcn(gain: f32, path: &Path) -> Option<PathBuf> {
     Some(path.to_path_buf())
 }
 
+/// Window i of any batch is the same input: its seed is (i, t), not the batch size.
 fn motion(n: usize, t: usize) -> HostTensor {
     // Millimetres, as the datasets store them.
-    seeded(&[n, 3, t, 26, 1], (n * 1000 + t) as u64, -600.0, 600.0)
+    stack((0..n).map(|i| seeded(&[1, 3, t, 26, 1], (i * 1000 + t) as u64, -600.0, 600.0)))
+}
+
+/// Camera frames (N, 3, frames, H, W) in [0, 1], window i seeded by i alone, as [`motion`].
+fn frames(n: usize, t: usize, (h, w): (usize, usize)) -> HostTensor {
+    let count = sampled_frames(t).len().max(1);
+    stack((0..n).map(|i| seeded(&[1, 3, count, h, w], 7 + i as u64, 0.0, 1.0)))
+}
+
+/// Windows (1, ...) stacked along axis 0.
+fn stack(parts: impl Iterator<Item = HostTensor>) -> HostTensor {
+    let parts: Vec<HostTensor> = parts.collect();
+    let mut shape = parts[0].shape().to_vec();
+    shape[0] = parts.iter().map(|p| p.shape()[0]).sum();
+    HostTensor::new(
+        shape,
+        parts.iter().flat_map(|p| p.data().to_vec()).collect(),
+    )
 }
 
 /// Windows `idx` of a batched tensor (N, ...).
@@ -325,7 +348,7 @@ fn checked_windows(check: Check, n: usize) -> Vec<usize> {
         Check::None => Vec::new(),
         Check::All => (0..n).collect(),
         Check::Ends if n > 1 => vec![0, n - 1],
-        Check::Ends => vec![0],
+        Check::Ends | Check::First => vec![0],
     }
 }
 
@@ -342,22 +365,32 @@ struct Cell {
 }
 
 impl Cell {
-    fn new(reference: &Model<Reference>, model: &str, o: &Options, t: usize, n: usize) -> Self {
+    /// `known`: the reference's logits (1, classes, T) of window i at length T, by (T, i),
+    /// shared by the cells of one model (window i's input is the same at every N).
+    fn new(
+        reference: &Model<Reference>,
+        model: &str,
+        o: &Options,
+        (t, n): (usize, usize),
+        known: &mut BTreeMap<(usize, usize), HostTensor>,
+    ) -> Self {
         let x = motion(n, t);
-        let image = (model == "mmgcn").then(|| {
-            let frames = sampled_frames(t).len().max(1);
-            seeded(&[n, 3, frames, o.image.0, o.image.1], 7, 0.0, 1.0)
-        });
+        let image = (model == "mmgcn").then(|| frames(n, t, o.image));
         let idx = checked_windows(o.check, n);
         let t0 = Instant::now();
-        let want = (!idx.is_empty()).then(|| {
-            let xs = windows(&x, &idx);
-            let is = image.as_ref().map(|i| windows(i, &idx));
-            reference
-                .run(&Reference, &xs, is.as_ref())
-                .expect("reference forward")
-        });
-        let reference_seconds = (idx.len() == n).then(|| t0.elapsed().as_secs_f64());
+        let mut fresh = 0;
+        for &i in &idx {
+            known.entry((t, i)).or_insert_with(|| {
+                fresh += 1;
+                let is = image.as_ref().map(|im| windows(im, &[i]));
+                reference
+                    .run(&Reference, &windows(&x, &[i]), is.as_ref())
+                    .expect("reference forward")
+            });
+        }
+        let want = (!idx.is_empty()).then(|| stack(idx.iter().map(|&i| known[&(t, i)].clone())));
+        // The reference's timing, when this cell ran it over the whole batch.
+        let reference_seconds = (fresh == n).then(|| t0.elapsed().as_secs_f64());
         if let Some(s) = reference_seconds {
             println!(
                 "{model} cpu reference (the check's one run)     T {t:>4} N {n:>2}: {s:>9.4} s"
@@ -757,9 +790,10 @@ fn main() {
         println!("{model}: {what}");
         let reference = Model::load(&file, &Reference, &Graph::bimacs(), None).expect("load");
         let mut cells = Vec::new();
+        let mut known = BTreeMap::new();
         for &t in &o.lengths {
             for &n in &o.batches {
-                cells.push(Cell::new(&reference, model, &o, t, n));
+                cells.push(Cell::new(&reference, model, &o, (t, n), &mut known));
             }
         }
         let mut rows: Vec<BTreeMap<String, f64>> = vec![BTreeMap::new(); cells.len()];

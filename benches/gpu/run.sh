@@ -9,15 +9,14 @@
 #      `mmgcn forward` (logits against the stored ones, with how many frames keep their
 #      argmax; PyTorch's own f32 error beside each in its JSON);
 #   4. whole-model throughput, PGCN and TFGCN at T = 120 and MMGCN at 480x640 with 4 frames,
-#      N = 1, 8, 32, f32 and f16 side by side (`whole_model --backend gpu,gpu-f16`); with the
-#      GPU family each model's N = 1 cell is first checked against the f64 reference, once
-#      for both precisions (the larger batches run the same kernels over more workgroups; the
-#      reference takes about 15 + 50 + 100 s of one CPU core here, so the cpu family, which
-#      CI checks on lavapipe, is checked by step 3 only: CHECKED_FAMILIES changes that);
+#      N = 1, 8, 32, f32 and f16 side by side (`whole_model --backend gpu,gpu-f16`), the GPU
+#      family (THROUGHPUT_FAMILIES adds cpu); every cell is first checked against the f64
+#      reference on window 0 (`--check first`: one reference forward per model, about
+#      15 + 50 + 100 s of one CPU core, shared by both precisions, every N and step 5);
 #   5. where python3 has PyTorch with CUDA and AUTHORS names a checkout of the authors'
 #      repository (xh20/GCN-HAU), the same models in PyTorch CUDA eager on the same card, in
-#      one table with the GPU family in both precisions (`whole_model --backend
-#      gpu,gpu-f16,torch`, baseline.py under MMGCN_TORCH_DEVICE=cuda);
+#      step 4's table (`whole_model --backend gpu,gpu-f16,torch`, baseline.py under
+#      MMGCN_TORCH_DEVICE=cuda), its logits checked the same way;
 # and writes everything to one JSON, $OUT/gpu_bench.json (or $1); exit 1 if any step failed. Meant to finish in 8 minutes
 # on an H100; `MODELS`, `BATCHES`, `FAMILIES`, `PRECISIONS` and `DEVICE` narrow or redirect it (a
 # smoke test on lavapipe: DEVICE=fallback MODELS=pgcn BATCHES=1 FAMILIES=gpu benches/gpu/run.sh).
@@ -33,7 +32,9 @@ PRECISIONS="${PRECISIONS:-f32 f16}"
 # The bench's executors: `gpu` (f32) and, with f16 asked for, `gpu-f16` beside it.
 GPU_BACKENDS="gpu"
 [[ " $PRECISIONS " == *" f16 "* ]] && GPU_BACKENDS="gpu,gpu-f16"
-CHECKED_FAMILIES="${CHECKED_FAMILIES:-gpu}"
+# Throughput for the GPU family only by default (the cpu family is lavapipe's; its parity is
+# step 3): each family timed costs one reference forward per model, 15 + 50 + 100 s.
+THROUGHPUT_FAMILIES="${THROUGHPUT_FAMILIES:-gpu}"
 MMGCN="${MMGCN_BIN:-target/release/mmgcn}"
 BENCH="${WHOLE_MODEL_BIN:-$(ls -t target/release/deps/whole_model-* 2>/dev/null | grep -v '\.d$' | head -1)}"
 FIXTURES="${MMGCN_FIXTURES:-../shared/fixtures}"
@@ -60,6 +61,18 @@ step() { # name, command...: runs it, keeps its output and exit code
   tail -n 4 "$LOG/$name.txt"
 }
 
+# Whether PyTorch CUDA eager runs beside the GPU family (step 5).
+torch_cuda="no AUTHORS checkout given"
+TORCH_ARGS=()
+if [[ -n "${AUTHORS:-}" ]]; then
+  if python3 -c 'import sys, torch; sys.exit(0 if torch.cuda.is_available() else 1)' 2>/dev/null; then
+    torch_cuda="measured"
+    TORCH_ARGS=(--python python3 --authors "$AUTHORS")
+  else
+    torch_cuda="python3 has no PyTorch with CUDA"
+  fi
+fi
+
 step info "$MMGCN" info --device "$DEVICE"
 for family in $FAMILIES; do
   for precision in $PRECISIONS; do
@@ -72,33 +85,26 @@ for family in $FAMILIES; do
         --weights "$FIXTURES/$case.weights.safetensors" --input "$FIXTURES/$case.io.safetensors"
     done
   done
-  export MMGCN_ADAPTER="$DEVICE" MMGCN_KERNELS="$family"
-  for model in ${MODELS//,/ }; do
-    if [[ " $CHECKED_FAMILIES " == *" $family "* ]]; then
-      step "checked_${family}_$model" "$BENCH" --model "$model" --t 120 --n 1 \
-        --backend "$GPU_BACKENDS" --check all --runs 5
-    fi
-    step "throughput_${family}_$model" "$BENCH" --model "$model" --t 120 --n "$BATCHES" \
-      --backend "$GPU_BACKENDS" --check none --runs 5
-  done
-  unset MMGCN_ADAPTER MMGCN_KERNELS
 done
 
-# 5. PyTorch CUDA eager on the same card, beside the GPU family.
-torch_cuda="no AUTHORS checkout given"
-if [[ -n "${AUTHORS:-}" ]]; then
-  if python3 -c 'import sys, torch; sys.exit(0 if torch.cuda.is_available() else 1)' 2>/dev/null; then
-    torch_cuda="measured"
-    export MMGCN_ADAPTER="$DEVICE" MMGCN_KERNELS=gpu MMGCN_TORCH_DEVICE=cuda
-    for model in ${MODELS//,/ }; do
-      step "torch_cuda_$model" "$BENCH" --model "$model" --t 120 --n "$BATCHES" \
-        --backend "$GPU_BACKENDS,torch" --check none --runs 5 --python python3 --authors "$AUTHORS"
-    done
-    unset MMGCN_ADAPTER MMGCN_KERNELS MMGCN_TORCH_DEVICE
-  else
-    torch_cuda="python3 has no PyTorch with CUDA"
+# 4 and 5. Every timed cell is checked: `--check first` compares window 0 of every batch size
+# with one reference forward per model (window 0's input is the same at every N), so the
+# throughput of both precisions and PyTorch CUDA's share that one check.
+export MMGCN_ADAPTER="$DEVICE"
+for family in $THROUGHPUT_FAMILIES; do
+  backends="$GPU_BACKENDS"
+  extra=()
+  if [[ "$family" == gpu && ${#TORCH_ARGS[@]} -gt 0 ]]; then
+    backends="$GPU_BACKENDS,torch"
+    extra=("${TORCH_ARGS[@]}")
   fi
-fi
+  for model in ${MODELS//,/ }; do
+    MMGCN_KERNELS="$family" MMGCN_TORCH_DEVICE=cuda step "throughput_${family}_$model" \
+      "$BENCH" --model "$model" --t 120 --n "$BATCHES" --backend "$backends" --check first \
+      --runs 5 "${extra[@]}"
+  done
+done
+unset MMGCN_ADAPTER
 
 # One JSON: every step's command output and exit code, and what is not measured yet.
 python3 - "$LOG" "$OUT_JSON" "$vulkan" "$torch_cuda" <<'PY'

@@ -93,6 +93,12 @@ impl Precision {
         }
     }
 
+    /// `data` as this precision stores it: each value rounded to f16, or itself for f32 (so
+    /// that a reference can compute on exactly what an f16 context's kernels read).
+    pub fn round(self, data: &[f32]) -> Vec<f32> {
+        self.decode(&self.encode(data), data.len())
+    }
+
     /// A 4-byte word of NaNs of this precision (one f32, or two f16), to poison outputs with.
     pub fn nan_word(self) -> u32 {
         match self {

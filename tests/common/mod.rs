@@ -90,13 +90,7 @@ pub fn stored(x: HostTensor) -> HostTensor {
     if !f16_tolerance() {
         return x;
     }
-    let shape = x.shape().to_vec();
-    let data = x
-        .data()
-        .iter()
-        .map(|&v| half::f16::from_f32(v).to_f32())
-        .collect();
-    HostTensor::new(shape, data)
+    HostTensor::new(x.shape().to_vec(), Precision::F16.round(x.data()))
 }
 
 fn test_gpu(

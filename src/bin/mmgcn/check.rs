@@ -323,17 +323,6 @@ fn non_negative(s: &str) -> Result<f64, String> {
 /// dispatch): four such roundings.
 const F16_KERNEL_REL: f64 = 2e-3;
 
-/// `x` with every value rounded to f16, so that the reference computes on exactly what an f16
-/// executor's kernels read.
-fn as_f16(x: &HostTensor) -> HostTensor {
-    let data = x
-        .data()
-        .iter()
-        .map(|&v| half::f16::from_f32(v).to_f32())
-        .collect();
-    HostTensor::new(x.shape().to_vec(), data)
-}
-
 pub fn run(args: &CheckArgs) -> mmgcn::Result<ExitCode> {
     let (opened, said) = args.device.open()?;
     let runner: &dyn Runner = with_backend!(&opened, b => b);
@@ -349,7 +338,11 @@ pub fn run(args: &CheckArgs) -> mmgcn::Result<ExitCode> {
     let mut failed = 0;
     for mut case in cases() {
         if f16 {
-            case.inputs = case.inputs.iter().map(as_f16).collect();
+            case.inputs = case
+                .inputs
+                .iter()
+                .map(|x| HostTensor::new(x.shape().to_vec(), Precision::F16.round(x.data())))
+                .collect();
             case.tol = case.tol.max(F16_KERNEL_REL);
         }
         let want = (case.run)(&Reference, &case.inputs)?;
