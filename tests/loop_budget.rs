@@ -16,7 +16,7 @@ use std::sync::Arc;
 use common::{assert_close, random, rng};
 use mmgcn::HostTensor;
 use mmgcn::backend::{Backend, Gpu, Reference, Window3d};
-use mmgcn::device::{AdapterChoice, Context, SOFTWARE_LOOP_BUDGET};
+use mmgcn::device::{AdapterChoice, Context, DeviceOptions, KernelChoice, SOFTWARE_LOOP_BUDGET};
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::{NodeConv, Pointwise, Temporal};
 use mmgcn::ops::pool::MaxPool;
@@ -25,9 +25,19 @@ use wgpu::util::DeviceExt;
 
 /// A context of its own (capping its budget must not reach the other tests' shared one).
 fn own_gpu() -> Option<Gpu> {
+    own_gpu_with(KernelChoice::from_env().unwrap().unwrap_or_default())
+}
+
+/// [`own_gpu`] running one kernel family.
+fn own_gpu_with(kernels: KernelChoice) -> Option<Gpu> {
     common::gpu()?;
     let choice = AdapterChoice::from_env().unwrap_or(AdapterChoice::Fallback);
-    let ctx = Context::new(&choice).expect("the test adapter opened once already");
+    let options = DeviceOptions {
+        kernels,
+        ..DeviceOptions::default()
+    };
+    let ctx =
+        Context::with_options(&choice, options).expect("the test adapter opened once already");
     ctx.set_poison_outputs(true);
     Some(Gpu::new(Arc::new(ctx)))
 }
@@ -266,6 +276,39 @@ fn conv3d_splits_its_channels_under_a_capped_budget() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("conv3d") && e.contains("loop iterations"), "{e}");
+}
+
+/// The GPU family's conv3d splits the same way: 3x3x3 taps make 27 depth indices a channel,
+/// an invocation runs 23 trips a step of 16 of them plus 26, so 13, 9 and 4 channels a
+/// dispatch fit the caps (2, 3 and 7 chunks); below one channel it is refused by name.
+#[test]
+fn gpu_family_conv3d_splits_its_channels_under_a_capped_budget() {
+    let Some(g) = own_gpu_with(KernelChoice::Gpu) else {
+        return;
+    };
+    let dispatches = |what: &str| {
+        let before = g.context().stats().dispatches;
+        check_conv3d(&g, what, [2, 25, 4, 19, 23], 21, 3, [1, 1, 1]);
+        g.context().stats().dispatches - before
+    };
+    // The dispatches besides conv3d's own (poisoning the output).
+    let others = dispatches("one chunk") - 1;
+    for (cap, chunks) in [(540, 2), (400, 3), (200, 7)] {
+        g.context().cap_loop_budget(cap);
+        let what = format!("budget {cap}: {chunks} chunks");
+        assert_eq!(dispatches(&what), others + chunks, "{what}");
+    }
+    g.context().cap_loop_budget(50);
+    let x = g.upload(&HostTensor::zeros([1, 2, 3, 9, 9])).unwrap();
+    let w = g.upload(&HostTensor::zeros([4, 2, 3, 3, 3])).unwrap();
+    let e = g
+        .conv3d(&x, &w, None, Conv3d::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("gpu/conv3d") && e.contains("loop iterations"),
+        "{e}"
+    );
 }
 
 fn pgcn_attention_case(g: &Gpu, ce: usize, t: usize, what: &str) {

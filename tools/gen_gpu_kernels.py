@@ -1,16 +1,19 @@
-"""Writes the GPU family's tiled conv kernels: kernels/gpu/pointwise_conv.wgsl and
-kernels/gpu/temporal_conv.wgsl.
+"""Writes the GPU family's tiled conv kernels: kernels/gpu/pointwise_conv.wgsl,
+kernels/gpu/temporal_conv.wgsl and kernels/gpu/conv3d.wgsl.
 
-Why generated: both are the same GEMM, y (Cout x columns) = w (Cout x depth) . B (depth x
+Why generated: all three are the same GEMM, y (Cout x columns) = w (Cout x depth) . B (depth x
 columns), shaped for SIMT GPUs the way fast WGSL GEMMs are: a workgroup of 16 x 16 invocations
 owns a 64 x 64 tile of y, each invocation 4 x 4 of it (16 accumulators, rows ty + 16 i and
 columns tx + 16 j, so neighbouring invocations touch neighbouring columns); per step of 16
 depth indices the workgroup stages w's 64 x 16 block and B's 16 x 64 block in workgroup memory
 (8 KiB), both loaded along their contiguous axis. They differ only in what B is: a 1x1 conv's
-(strided) input rows, or a K x 1 conv's input rows shifted by each tap (an implicit GEMM, no
-im2col buffer). One template keeps the tile loop and the epilogue identical.
+(strided) input rows, a K x 1 conv's input rows shifted by each tap, or a 3D conv's input
+windows (implicit GEMMs, no im2col buffer). Each kernel says so in three functions: `columns()`
+and `x_sample()` (sizes), `column(col)` (an output column's input origin, computed once per
+invocation: its B loads stay in one column) and `rhs(x_base, r, origin)` (one B value). One
+template keeps the tile loop and the epilogue identical.
 
-The Rust side (src/ops/conv.rs, GPU_*_TILING) must name the same workgroup and memory sizes.
+The Rust side (src/ops/conv.rs GPU_TILING, src/ops/volume.rs) must name the same workgroup and memory sizes.
 Usage: python3 tools/gen_gpu_kernels.py
 """
 import os
@@ -18,6 +21,7 @@ import os
 TILE = 64  # output channels and columns per workgroup
 STEP = 16  # depth indices staged per step
 WG = 16  # invocations along each axis
+BLOCK = 8  # steps summed apart before they join the total (two-level sum)
 PER = TILE // WG  # outputs per invocation along each axis
 
 KERNELS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "kernels", "gpu")
@@ -72,11 +76,24 @@ def params(fields):
     return f"\nstruct Params {{\n{body}\n}}\n"
 
 
-def main_body(depth_expr):
+def main_body(depth, r_lo="0u", r_hi=None, accumulate=False):
+    """The tile loop and epilogue. `depth` is w's row length; the dispatch sums depth indices
+    r_lo .. r_hi (all of them by default; conv3d splits its input channels over dispatches
+    where the adapter caps loop iterations, the later ones with ACCUMULATE)."""
+    r_hi = r_hi or "depth"
     loads = TILE * STEP // (WG * WG)
     a = ",\n".join(f"                w_tile[r * TILE + lid.y + {WG * i}u]" for i in range(PER))
     b = ",\n".join(f"                x_tile[r * TILE + lid.x + {WG * j}u]" for j in range(PER))
-    fmas = "\n".join(f"            acc[{i}] += a[{i}] * b;" for i in range(PER))
+    fmas = "\n".join(f"            part[{i}] += a[{i}] * b;" for i in range(PER))
+    flush = "\n".join(f"            acc[{i}] += part[{i}];\n            part[{i}] = vec4<f32>(0.0);" for i in range(PER))
+    final = "\n".join(f"    acc[{i}] += part[{i}];" for i in range(PER))
+    residual = """
+                if HAS_RESIDUAL {
+                    out += f32(residual[at]);
+                }""" if not accumulate else """
+                if ACCUMULATE {
+                    out += f32(y[at]);
+                }"""
     return f"""
 @compute @workgroup_size({WG}, {WG}, 1)
 fn main(
@@ -84,16 +101,28 @@ fn main(
     @builtin(local_invocation_id) lid: vec3<u32>,
     @builtin(local_invocation_index) li: u32,
 ) {{
-    let depth = {depth_expr};
+    let depth = {depth};
     let cout = params.cout;
-    let cols = params.t_out * params.v;
+    let cols = columns();
     let n = wg.z;
     let col0 = wg.x * TILE;
     let row0 = wg.y * TILE;
-    let x_base = n * params.cin * params.t_in * params.v;
+    let x_base = n * x_sample();
+    let r_end = {r_hi};
 
+    // This invocation loads B only in column col0 + li % {TILE}, at every step ({WG * WG}
+    // invocations cover {TILE} columns {loads} times), so the column is decomposed once, here.
+    let b_col = col0 + li % TILE;
+    let b_ok = b_col < cols;
+    let col = column(min(b_col, cols - 1u));
+
+    // Two-level sum: each run of {BLOCK} steps ({BLOCK * STEP} depth indices) is summed in `part`
+    // and then added to `acc`: a long reduction (a 3D conv's thousands of taps) rounds as
+    // short sums do, as the CPU family's per-channel sums do.
     var acc: array<vec4<f32>, {PER}>;
-    for (var r0 = 0u; r0 < depth; r0 += STEP) {{
+    var part: array<vec4<f32>, {PER}>;
+    var steps = 0u;
+    for (var r0 = {r_lo}; r0 < r_end; r0 += STEP) {{
         // {loads} values of each block per invocation: consecutive invocations take consecutive
         // depth indices of a w row and consecutive columns of a B row.
         for (var q = 0u; q < {loads}u; q++) {{
@@ -101,17 +130,16 @@ fn main(
             let m = e / STEP;
             let r = e % STEP;
             var a = 0.0;
-            if row0 + m < cout && r0 + r < depth {{
+            if row0 + m < cout && r0 + r < r_end {{
                 a = f32(w[(row0 + m) * depth + r0 + r]);
             }}
             w_tile[r * TILE + m] = a;
             let rb = e / TILE;
-            let j = e % TILE;
             var b = 0.0;
-            if r0 + rb < depth && col0 + j < cols {{
-                b = rhs(x_base, r0 + rb, col0 + j);
+            if r0 + rb < r_end && b_ok {{
+                b = rhs(x_base, r0 + rb, col);
             }}
-            x_tile[rb * TILE + j] = b;
+            x_tile[rb * TILE + li % TILE] = b;
         }}
         workgroupBarrier();
         for (var r = 0u; r < STEP; r++) {{
@@ -123,8 +151,14 @@ fn main(
             );
 {fmas}
         }}
+        steps += 1u;
+        if steps == {BLOCK}u {{
+{flush}
+            steps = 0u;
+        }}
         workgroupBarrier();
     }}
+{final}
 
     let out_base = n * cout * cols;
     for (var i = 0u; i < {PER}u; i++) {{
@@ -140,10 +174,7 @@ fn main(
             let col = col0 + lid.x + j * {WG}u;
             if col < cols {{
                 let at = out_base + row * cols + col;
-                var out = acc[i][j] + b;
-                if HAS_RESIDUAL {{
-                    out += f32(residual[at]);
-                }}
+                var out = acc[i][j] + b;{residual}
                 if RELU {{
                     out = max(out, 0.0);
                 }}
@@ -162,14 +193,22 @@ def pointwise():
 //
 """ + LAYOUT.format(w_shape="(Cout, Cin)       ", w_note="") + "//\n" + TILING
     rhs = """
-// B[c, col]: channel c of x at output column col ((t, v) of Tout x V).
-fn rhs(x_base: u32, c: u32, col: u32) -> f32 {
-    let plane = params.t_in * params.v;
-    var src = col;
-    if params.t_stride != 1u {
-        src = (col / params.v) * params.t_stride * params.v + col % params.v;
-    }
-    return f32(x[x_base + c * plane + src]);
+fn columns() -> u32 {
+    return params.t_out * params.v;
+}
+
+fn x_sample() -> u32 {
+    return params.cin * params.t_in * params.v;
+}
+
+// Output column col ((t, v) of Tout x V) as the offset of its input in a channel plane.
+fn column(col: u32) -> u32 {
+    return (col / params.v) * params.t_stride * params.v + col % params.v;
+}
+
+// B[c, col]: channel c of x at the output column whose input offset is src.
+fn rhs(x_base: u32, c: u32, src: u32) -> f32 {
+    return f32(x[x_base + c * params.t_in * params.v + src]);
 }
 """
     fields = ["n", "cin", "cout", "t_in", "t_out", "v", "t_stride", "_pad"]
@@ -188,21 +227,110 @@ def temporal():
 //
 """ + LAYOUT.format(w_shape="(Cout, Cin, K)    ", w_note=" (row o is the depth axis r, contiguous)") + "//\n" + TILING
     rhs = """
-// B[r, col]: x's value that depth index r = c * K + k multiplies at output column col ((t, v)
-// of Tout x V); zero in the padding.
-fn rhs(x_base: u32, r: u32, col: u32) -> f32 {
+fn columns() -> u32 {
+    return params.t_out * params.v;
+}
+
+fn x_sample() -> u32 {
+    return params.cin * params.t_in * params.v;
+}
+
+// Output column col ((t, v) of Tout x V): the input frame of tap 0 (may be negative) and v.
+fn column(col: u32) -> vec2<i32> {
+    let t = col / params.v;
+    return vec2<i32>(i32(t * params.stride) - i32(params.padding), i32(col % params.v));
+}
+
+// B[r, col]: x's value that depth index r = c * K + k multiplies at the output column whose
+// tap-0 frame and node are tv; zero in the padding.
+fn rhs(x_base: u32, r: u32, tv: vec2<i32>) -> f32 {
     let c = r / params.kernel;
     let k = r % params.kernel;
-    let frame = i32((col / params.v) * params.stride + k * params.dilation) - i32(params.padding);
+    let frame = tv.x + i32(k * params.dilation);
     if frame < 0 || u32(frame) >= params.t_in {
         return 0.0;
     }
-    return f32(x[x_base + (c * params.t_in + u32(frame)) * params.v + col % params.v]);
+    return f32(x[x_base + (c * params.t_in + u32(frame)) * params.v + u32(tv.y)]);
 }
 """
     fields = ["n", "cin", "cout", "t_in", "t_out", "v", "kernel", "stride", "dilation", "padding", "groups", "_pad"]
     text = doc + HEAD + params(fields) + BINDINGS + rhs + main_body("params.cin * params.kernel")
     write("temporal_conv.wgsl", text)
+
+
+def conv3d():
+    doc = """// GPU family. 3D convolution (PyTorch's Conv3d, no groups, no dilation) as an implicit GEMM:
+// the depth index r runs over (input channel c, taps a, p, q), r = ((c * KD + a) * KH + p) * KW + q,
+// w's own row-major order, and the columns over output positions (z, i, j); B is read from x
+// where it lies (no im2col buffer):
+//   y[n, o, z, i, j] = act(bias[o] + sum_{c, a, p, q} w[o, c, a, p, q]
+//                                    * x[n, c, z*sd - pd + a, i*sh - ph + p, j*sw - pw + q])
+// with x = 0 outside the input.
+//
+// x:    (N, Cin, D, H, W)        f32, row-major
+// w:    (Cout, Cin, KD, KH, KW)  f32 (BatchNorm folded in; row o is the depth axis r)
+// bias: (Cout)                   f32, read only when HAS_BIAS
+// y:    (N, Cout, OD, OH, OW)    f32
+//
+""" + TILING.replace("(t, v) positions", "(z, i, j) positions").replace(
+        "ceil(Tout*V / ", "ceil(OD*OH*OW / ") + """//
+// One dispatch sums input channels c_lo .. c_hi; the op splits Cin over several dispatches
+// (the later ones with ACCUMULATE, the bias in the first, the ReLU in the last) where the
+// adapter caps the loop iterations of an invocation (llvmpipe).
+"""
+    head = HEAD.replace("override HAS_RESIDUAL: bool = false;",
+                        "// Adds to what y holds (the sum over the input channels of earlier dispatches).\n"
+                        "override ACCUMULATE: bool = false;")
+    bindings = BINDINGS.replace(
+        "@group(0) @binding(4) var<storage, read> residual: array<Elem>;\n"
+        "@group(0) @binding(5) var<storage, read_write> y: array<Elem>;",
+        "@group(0) @binding(4) var<storage, read_write> y: array<Elem>;")
+    rhs = """
+fn columns() -> u32 {
+    return params.od * params.oh * params.ow;
+}
+
+fn x_sample() -> u32 {
+    return params.cin * params.d * params.h * params.w;
+}
+
+// Output column col ((z, i, j) of OD x OH x OW): the input corner (z, i, j) of its window, each
+// possibly negative in the padding.
+fn column(col: u32) -> vec3<i32> {
+    let j = col % params.ow;
+    let i = (col / params.ow) % params.oh;
+    let z = col / (params.ow * params.oh);
+    return vec3<i32>(
+        i32(z * params.sd) - i32(params.pd),
+        i32(i * params.sh) - i32(params.ph),
+        i32(j * params.sw) - i32(params.pw),
+    );
+}
+
+// B[r, col]: x's value that depth index r multiplies at the output column whose window corner
+// is zij; zero in the padding.
+fn rhs(x_base: u32, r: u32, zij: vec3<i32>) -> f32 {
+    let q = r % params.kw;
+    let p = (r / params.kw) % params.kh;
+    let ca = r / (params.kw * params.kh);
+    let a = ca % params.kd;
+    let c = ca / params.kd;
+    let at = zij + vec3<i32>(i32(a), i32(p), i32(q));
+    let dims = vec3<i32>(i32(params.d), i32(params.h), i32(params.w));
+    if any(at < vec3<i32>(0)) || any(at >= dims) {
+        return 0.0;
+    }
+    let u = vec3<u32>(at);
+    return f32(x[x_base + ((c * params.d + u.x) * params.h + u.y) * params.w + u.z]);
+}
+"""
+    fields = ["n", "cin", "cout", "d", "h", "w", "od", "oh", "ow", "kd", "kh", "kw",
+              "sd", "sh", "sw", "pd", "ph", "pw", "c_lo", "c_hi"]
+    taps = "params.kd * params.kh * params.kw"
+    body = main_body(f"params.cin * {taps}", r_lo=f"params.c_lo * {taps}",
+                     r_hi=f"params.c_hi * {taps}", accumulate=True)
+    text = doc + head + params(fields) + bindings + rhs + body
+    write("conv3d.wgsl", text)
 
 
 def write(name, text):
@@ -214,3 +342,4 @@ def write(name, text):
 if __name__ == "__main__":
     pointwise()
     temporal()
+    conv3d()

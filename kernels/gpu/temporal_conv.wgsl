@@ -59,16 +59,30 @@ alias Elem = f32;
 var<workgroup> w_tile: array<f32, 1024>;
 var<workgroup> x_tile: array<f32, 1024>;
 
-// B[r, col]: x's value that depth index r = c * K + k multiplies at output column col ((t, v)
-// of Tout x V); zero in the padding.
-fn rhs(x_base: u32, r: u32, col: u32) -> f32 {
+fn columns() -> u32 {
+    return params.t_out * params.v;
+}
+
+fn x_sample() -> u32 {
+    return params.cin * params.t_in * params.v;
+}
+
+// Output column col ((t, v) of Tout x V): the input frame of tap 0 (may be negative) and v.
+fn column(col: u32) -> vec2<i32> {
+    let t = col / params.v;
+    return vec2<i32>(i32(t * params.stride) - i32(params.padding), i32(col % params.v));
+}
+
+// B[r, col]: x's value that depth index r = c * K + k multiplies at the output column whose
+// tap-0 frame and node are tv; zero in the padding.
+fn rhs(x_base: u32, r: u32, tv: vec2<i32>) -> f32 {
     let c = r / params.kernel;
     let k = r % params.kernel;
-    let frame = i32((col / params.v) * params.stride + k * params.dilation) - i32(params.padding);
+    let frame = tv.x + i32(k * params.dilation);
     if frame < 0 || u32(frame) >= params.t_in {
         return 0.0;
     }
-    return f32(x[x_base + (c * params.t_in + u32(frame)) * params.v + col % params.v]);
+    return f32(x[x_base + (c * params.t_in + u32(frame)) * params.v + u32(tv.y)]);
 }
 
 @compute @workgroup_size(16, 16, 1)
@@ -79,14 +93,26 @@ fn main(
 ) {
     let depth = params.cin * params.kernel;
     let cout = params.cout;
-    let cols = params.t_out * params.v;
+    let cols = columns();
     let n = wg.z;
     let col0 = wg.x * TILE;
     let row0 = wg.y * TILE;
-    let x_base = n * params.cin * params.t_in * params.v;
+    let x_base = n * x_sample();
+    let r_end = depth;
 
+    // This invocation loads B only in column col0 + li % 64, at every step (256
+    // invocations cover 64 columns 4 times), so the column is decomposed once, here.
+    let b_col = col0 + li % TILE;
+    let b_ok = b_col < cols;
+    let col = column(min(b_col, cols - 1u));
+
+    // Two-level sum: each run of 8 steps (128 depth indices) is summed in `part`
+    // and then added to `acc`: a long reduction (a 3D conv's thousands of taps) rounds as
+    // short sums do, as the CPU family's per-channel sums do.
     var acc: array<vec4<f32>, 4>;
-    for (var r0 = 0u; r0 < depth; r0 += STEP) {
+    var part: array<vec4<f32>, 4>;
+    var steps = 0u;
+    for (var r0 = 0u; r0 < r_end; r0 += STEP) {
         // 4 values of each block per invocation: consecutive invocations take consecutive
         // depth indices of a w row and consecutive columns of a B row.
         for (var q = 0u; q < 4u; q++) {
@@ -94,17 +120,16 @@ fn main(
             let m = e / STEP;
             let r = e % STEP;
             var a = 0.0;
-            if row0 + m < cout && r0 + r < depth {
+            if row0 + m < cout && r0 + r < r_end {
                 a = f32(w[(row0 + m) * depth + r0 + r]);
             }
             w_tile[r * TILE + m] = a;
             let rb = e / TILE;
-            let j = e % TILE;
             var b = 0.0;
-            if r0 + rb < depth && col0 + j < cols {
-                b = rhs(x_base, r0 + rb, col0 + j);
+            if r0 + rb < r_end && b_ok {
+                b = rhs(x_base, r0 + rb, col);
             }
-            x_tile[rb * TILE + j] = b;
+            x_tile[rb * TILE + li % TILE] = b;
         }
         workgroupBarrier();
         for (var r = 0u; r < STEP; r++) {
@@ -120,13 +145,29 @@ fn main(
                 x_tile[r * TILE + lid.x + 32u],
                 x_tile[r * TILE + lid.x + 48u],
             );
-            acc[0] += a[0] * b;
-            acc[1] += a[1] * b;
-            acc[2] += a[2] * b;
-            acc[3] += a[3] * b;
+            part[0] += a[0] * b;
+            part[1] += a[1] * b;
+            part[2] += a[2] * b;
+            part[3] += a[3] * b;
+        }
+        steps += 1u;
+        if steps == 8u {
+            acc[0] += part[0];
+            part[0] = vec4<f32>(0.0);
+            acc[1] += part[1];
+            part[1] = vec4<f32>(0.0);
+            acc[2] += part[2];
+            part[2] = vec4<f32>(0.0);
+            acc[3] += part[3];
+            part[3] = vec4<f32>(0.0);
+            steps = 0u;
         }
         workgroupBarrier();
     }
+    acc[0] += part[0];
+    acc[1] += part[1];
+    acc[2] += part[2];
+    acc[3] += part[3];
 
     let out_base = n * cout * cols;
     for (var i = 0u; i < 4u; i++) {

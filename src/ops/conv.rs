@@ -270,14 +270,21 @@ fn conv_loop_trips(kernel: &Kernel, w: &[usize]) -> u64 {
         "pointwise_conv" => nest(&[cin_g.div_ceil(chunk), chunk]) + stores,
         // Per step of GPU_STEP depth indices (channels, or channels x taps): 4 loads of
         // each operand block, GPU_STEP FMA steps; then 4 x 4 stores.
-        "gpu/pointwise_conv" | "gpu/temporal_conv" => {
-            let step = GPU_STEP as u64;
-            let steps = (cin_g * k).div_ceil(step);
-            nest(&[steps, 4]) + nest(&[steps, step]) - (steps + 1) + nest(&[4, 4])
-        }
+        "gpu/pointwise_conv" | "gpu/temporal_conv" => gpu_gemm_loop_trips(cin_g * k),
         "temporal_conv_blocked" => nest(&[cin_g.div_ceil(4), 4, k]) + stores,
         _ => nest(&[4, cin_g, k, 4]) + nest(&[cin_g, k, 4]) + 2 * nest(&[4, 4]),
     }
+}
+
+/// Loop iterations of one invocation of the GPU family's tiled GEMM template
+/// (`tools/gen_gpu_kernels.py`) over `depth` depth indices: per step of GPU_STEP indices 4
+/// loads of each operand block and GPU_STEP FMA steps (the two loops share the step loop's
+/// trips), then 4 x 4 stores.
+pub(super) fn gpu_gemm_loop_trips(depth: u64) -> u64 {
+    use super::nested_loop_trips as nest;
+    let step = GPU_STEP as u64;
+    let steps = depth.div_ceil(step);
+    nest(&[steps, 4]) + nest(&[steps, step]) - (steps + 1) + nest(&[4, 4])
 }
 
 /// Allocates y and records one conv kernel: both conv kernels share bindings, override

@@ -4,13 +4,20 @@
 use mmgcn_reference::Window3d;
 
 use super::{Activation, dispatch_elements, u32_of};
-use crate::device::{Context, Kernel};
+use crate::device::{Context, Kernel, KernelFamily};
 use crate::error::{Error, Result};
 use crate::tensor::GpuTensor;
 
 const CONV3D: Kernel = Kernel {
     name: "conv3d",
     source: include_str!("../../kernels/conv3d.wgsl"),
+    entry: "main",
+};
+/// The GPU family's conv3d (`kernels/gpu/conv3d.wgsl`, written by `tools/gen_gpu_kernels.py`):
+/// the same 64 x 64 workgroup-memory tiles as its pointwise and temporal convs.
+const GPU_CONV3D: Kernel = Kernel {
+    name: "gpu/conv3d",
+    source: include_str!("../../kernels/gpu/conv3d.wgsl"),
     entry: "main",
 };
 const MAX_POOL3D: Kernel = Kernel {
@@ -29,6 +36,37 @@ const LAYER_NORM: Kernel = Kernel {
 /// (on the 48 -> 48 3x7x7 check case: rel error 8.1e-7 -> 1.8e-7 for 5% of the speed).
 const CONV3D_WG: (u32, u32) = (8, 4);
 const CONV3D_BLOCK: (u32, u32) = (16, 8);
+
+/// How one family's conv3d kernel is dispatched: its override constants (besides HAS_BIAS,
+/// RELU, ACCUMULATE), the output tile of a workgroup (channels, positions), its workgroup
+/// memory, and the loop iterations an invocation runs for a range of input channels.
+struct Conv3dKernel {
+    kernel: &'static Kernel,
+    constants: &'static [(&'static str, f64)],
+    tile: (u32, u32),
+    invocations: u32,
+    workgroup_bytes: u32,
+    trips: fn(usize, [usize; 3]) -> u64,
+}
+
+const CPU_FAMILY_CONV3D: Conv3dKernel = Conv3dKernel {
+    kernel: &CONV3D,
+    constants: &[("WG_X", CONV3D_WG.0 as f64), ("WG_Y", CONV3D_WG.1 as f64)],
+    tile: (CONV3D_BLOCK.0 * CONV3D_WG.1, CONV3D_BLOCK.1 * CONV3D_WG.0),
+    invocations: CONV3D_WG.0 * CONV3D_WG.1,
+    workgroup_bytes: 0,
+    trips: conv3d_loop_trips,
+};
+
+/// 16 x 16 invocations, 4 x 4 outputs each; w's and B's 64 x 16 blocks in workgroup memory.
+const GPU_FAMILY_CONV3D: Conv3dKernel = Conv3dKernel {
+    kernel: &GPU_CONV3D,
+    constants: &[],
+    tile: (64, 64),
+    invocations: 256,
+    workgroup_bytes: 2 * 64 * 16 * 4,
+    trips: gpu_conv3d_loop_trips,
+};
 
 /// A 3D conv's stride and zero padding (D, H, W), and the activation after bias.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -118,7 +156,9 @@ pub fn conv3d_shape(
 /// `y[n, o, z, i, j] = act(bias[o] + sum_{c,a,p,q} w[o, c, a, p, q] x[n, c, z*sd - pd + a, i*sh - ph + p, j*sw - pw + q])`.
 ///
 /// x: (N, Cin, D, H, W); w: (Cout, Cin, KD, KH, KW); bias: (Cout). y: (N, Cout, OD, OH, OW).
-/// Kernel `kernels/conv3d.wgsl` (implicit GEMM, 16 x 8 register blocks). A 1 x 1 x 1 conv is
+/// Kernels: `kernels/conv3d.wgsl` (CPU family: implicit GEMM, 16 x 8 register blocks) or
+/// `kernels/gpu/conv3d.wgsl` (GPU family: implicit GEMM in 64 x 64 workgroup-memory tiles of
+/// 256 invocations, 4 x 4 outputs each). A 1 x 1 x 1 conv is
 /// cheaper as the pointwise conv over (D, H*W), which the image encoder uses instead.
 pub fn conv3d(
     ctx: &Context,
@@ -155,8 +195,16 @@ pub fn conv3d(
         0,
     ];
     let cols = u32_of(OP, "output positions", out[2] * out[3] * out[4])?;
+    let family = match ctx.kernel_family() {
+        KernelFamily::Cpu => CPU_FAMILY_CONV3D,
+        KernelFamily::Gpu => GPU_FAMILY_CONV3D,
+    };
+    let name = family.kernel.name;
+    if family.workgroup_bytes > 0 {
+        ctx.check_workgroup(name, family.invocations, family.workgroup_bytes)?;
+    }
     let unused = ctx.unused_binding();
-    let chunks = super::split_reduction(ctx, OP, cin, |c| conv3d_loop_trips(c, [kd, kh, kw]))?;
+    let chunks = super::split_reduction(ctx, name, cin, |c| (family.trips)(c, [kd, kh, kw]))?;
     let last = chunks.len() - 1;
     for (i, &(c_lo, c_hi)) in chunks.iter().enumerate() {
         fields[18] = c_lo;
@@ -167,15 +215,15 @@ pub fn conv3d(
             .collect::<Result<Vec<u32>>>()?;
         // The bias once (first), the ReLU after the whole sum (last).
         let bias = bias.filter(|_| i == 0);
+        let mut constants = family.constants.to_vec();
+        constants.extend([
+            ("HAS_BIAS", bias.is_some() as u8 as f64),
+            ("RELU", (p.act.is_relu() && i == last) as u8 as f64),
+            ("ACCUMULATE", (i > 0) as u8 as f64),
+        ]);
         ctx.dispatch(
-            &CONV3D,
-            &[
-                ("WG_X", CONV3D_WG.0 as f64),
-                ("WG_Y", CONV3D_WG.1 as f64),
-                ("HAS_BIAS", bias.is_some() as u8 as f64),
-                ("RELU", (p.act.is_relu() && i == last) as u8 as f64),
-                ("ACCUMULATE", (i > 0) as u8 as f64),
-            ],
+            family.kernel,
+            &constants,
             bytemuck::cast_slice(&params),
             &[
                 x.binding(),
@@ -184,8 +232,8 @@ pub fn conv3d(
                 y.binding(),
             ],
             [
-                cols.div_ceil(CONV3D_BLOCK.1 * CONV3D_WG.0),
-                (out[1] as u32).div_ceil(CONV3D_BLOCK.0 * CONV3D_WG.1),
+                cols.div_ceil(family.tile.1),
+                (out[1] as u32).div_ceil(family.tile.0),
                 out[0] as u32,
             ],
         )?;
@@ -202,6 +250,12 @@ fn conv3d_loop_trips(channels: usize, kernel: [usize; 3]) -> u64 {
     let path = super::nested_loop_trips(&[channels as u64, kd, kh, kw]);
     let stores = 2 * CONV3D_BLOCK.0 as u64 * super::nested_loop_trips(&[4]);
     2 * path + stores
+}
+
+/// Loop iterations of one GPU-family conv3d invocation summing `channels` input channels
+/// (depth indices: channels x taps).
+fn gpu_conv3d_loop_trips(channels: usize, kernel: [usize; 3]) -> u64 {
+    super::conv::gpu_gemm_loop_trips((channels * kernel.iter().product::<usize>()) as u64)
 }
 
 /// FLOPs of a 3D conv (2 per multiply-add), for benchmarks.
