@@ -117,6 +117,10 @@ fn ctr_aggregate_matches_reference<B: Backend>(g: &B) {
         (1, 2, 4, 32, 2),
         (1, 2, 3, 33, 3),
         (2, 2, 5, 1, 3),
+        // The GPU family's 32-frame tiles: T one past two tiles, exactly one, under one.
+        (1, 3, 65, 26, 3),
+        (2, 2, 32, 26, 3),
+        (1, 2, 31, 25, 2),
     ];
     for &(n, c, t, v, s) in &cases {
         let x3 = random(&mut r, &[n, s * c, t, v], 1.0);

@@ -3,7 +3,7 @@
 //! `model/tfgcn.py`). The 1x1 projections around them are ordinary pointwise convs.
 
 use super::{Activation, dispatch_elements, nctv, u32_of};
-use crate::device::{Context, Kernel};
+use crate::device::{Context, Kernel, KernelFamily};
 use crate::error::{Error, Result};
 use crate::tensor::GpuTensor;
 
@@ -27,6 +27,17 @@ const CTR_AGGREGATE: Kernel = Kernel {
     source: include_str!("../../kernels/ctr_aggregate.wgsl"),
     entry: "main",
 };
+
+/// The GPU family's ctr_aggregate (`kernels/gpu/ctr_aggregate.wgsl`): 32 x 8 invocations per
+/// 32 frames of one channel, its adjacency and frames staged in workgroup memory; for graphs
+/// of up to 32 nodes (a lane per node), wider ones run [`CTR_AGGREGATE`].
+const GPU_CTR_AGGREGATE: Kernel = Kernel {
+    name: "gpu/ctr_aggregate",
+    source: include_str!("../../kernels/gpu/ctr_aggregate.wgsl"),
+    entry: "main",
+};
+const GPU_CTR_NODES: usize = 32;
+const GPU_CTR_FRAMES: usize = 32;
 
 /// Shape rule of [`pgcn_attention`]: proj (N, 2*S*Ce, T, V), coef (S), adj (S, V, V) ->
 /// (N, S, V, V).
@@ -216,7 +227,9 @@ pub fn ctr_aggregate_shape(
 /// `y[n,c,t,u] = act(shift[c] + res[n,c,t,u] + sum_{k,v} (adj[n,k*C+c,0,u*V+v] + pa[k,u,v]) x3[n,k*C+c,t,v])`.
 ///
 /// x3: (N, S*C, T, V); adj: (N, S*C, 1, V*V); pa: (S, V, V); shift: (C); residual and y:
-/// (N, C, T, V). Kernel `kernels/ctr_aggregate.wgsl` (4 frames per invocation).
+/// (N, C, T, V). Kernels: `kernels/ctr_aggregate.wgsl` (4 frames per invocation) or, in the
+/// GPU family for V <= 32, `kernels/gpu/ctr_aggregate.wgsl` (the channel's adjacency and 32
+/// frames shared through workgroup memory).
 pub fn ctr_aggregate(
     ctx: &Context,
     x3: &GpuTensor,
@@ -236,28 +249,59 @@ pub fn ctr_aggregate(
     )?;
     let [n, c, t, v] = out;
     let s = pa.shape()[0];
-    ctx.check_loop_trips(OP, super::nested_loop_trips(&[s as u64, v as u64]))?;
     let y = GpuTensor::uninit(ctx, OP, &out)?;
-    let params = [c, t, v, s];
     let unused = ctx.unused_binding();
-    dispatch_elements(
-        ctx,
-        &CTR_AGGREGATE,
-        &[
-            ("HAS_RESIDUAL", residual.is_some() as u8 as f64),
-            ("RELU", act.is_relu() as u8 as f64),
-        ],
-        n * c * t.div_ceil(4) * v,
-        &params,
-        &[
-            x3.binding(),
-            adj.binding(),
-            pa.binding(),
-            shift.binding(),
-            residual.map_or(unused, |r| r.binding()),
-            y.binding(),
-        ],
-    )?;
+    let bindings = [
+        x3.binding(),
+        adj.binding(),
+        pa.binding(),
+        shift.binding(),
+        residual.map_or(unused, |r| r.binding()),
+        y.binding(),
+    ];
+    let constants = [
+        ("HAS_RESIDUAL", residual.is_some() as u8 as f64),
+        ("RELU", act.is_relu() as u8 as f64),
+    ];
+    if ctx.kernel_family() == KernelFamily::Gpu && v <= GPU_CTR_NODES {
+        let kernel = GPU_CTR_AGGREGATE.name;
+        ctx.check_workgroup(kernel, 256, 2 * 1024 * 4)?;
+        ctx.check_loop_trips(kernel, gpu_ctr_loop_trips(s, v))?;
+        let params = [c, t, v, s].map(|x| u32_of(OP, "a size parameter", x));
+        let params = params.into_iter().collect::<Result<Vec<u32>>>()?;
+        ctx.dispatch(
+            &GPU_CTR_AGGREGATE,
+            &constants,
+            bytemuck::cast_slice(&params),
+            &bindings,
+            [
+                u32_of(OP, "frame tiles", t.div_ceil(GPU_CTR_FRAMES))?,
+                u32_of(OP, "channels", c)?,
+                u32_of(OP, "batch", n)?,
+            ],
+        )?;
+    } else {
+        ctx.check_loop_trips(OP, super::nested_loop_trips(&[s as u64, v as u64]))?;
+        dispatch_elements(
+            ctx,
+            &CTR_AGGREGATE,
+            &constants,
+            n * c * t.div_ceil(4) * v,
+            &[c, t, v, s],
+            &bindings,
+        )?;
+    }
     ctx.add_flops(2 * (n * c * t * v * s * v) as u64);
     Ok(y)
+}
+
+/// Loop iterations of one GPU-family ctr_aggregate invocation: per subset, its share of the
+/// two staging loops (V*V and 32*V entries over 256 invocations) and V multiply-add steps;
+/// then the 4 stores.
+fn gpu_ctr_loop_trips(subsets: usize, v: usize) -> u64 {
+    use super::nested_loop_trips as nest;
+    let share = |len: usize| len.div_ceil(256) as u64;
+    let per_subset = [share(v * v), share(GPU_CTR_FRAMES * v), v as u64];
+    let inner: u64 = per_subset.iter().map(|&n| n + 1).sum();
+    nest(&[subsets as u64]) + subsets as u64 * inner + nest(&[4])
 }
