@@ -347,6 +347,28 @@ fn pgcn_attention_splits_long_sums() {
     pgcn_attention_case(&capped, 16, 121, "pgcn_attention Ce 16, T 121, budget 400");
 }
 
+/// The GPU family's pgcn_attention splits the same sums: 39 trips a step of 32 products
+/// (V = 26) plus 6, so the real budget takes 67,200 terms in 2 dispatches and a cap of 400
+/// takes 1,936 in 7 (320 a dispatch).
+#[test]
+fn gpu_family_pgcn_attention_splits_long_sums() {
+    let Some(g) = own_gpu_with(KernelChoice::Gpu) else {
+        return;
+    };
+    let dispatches = |ce, t, what: &str| {
+        let before = g.context().stats().dispatches;
+        pgcn_attention_case(&g, ce, t, what);
+        g.context().stats().dispatches - before
+    };
+    // The dispatches besides the op's own (poisoning the output).
+    let others = dispatches(2, 10, "one range") - 1;
+    let long = dispatches(16, 4200, "gpu family, Ce 16, T 4200");
+    assert_eq!(long, others + 2, "Ce 16, T 4200");
+    g.context().cap_loop_budget(400);
+    let capped = dispatches(16, 121, "gpu family, Ce 16, T 121, budget 400");
+    assert_eq!(capped, others + 7, "Ce 16, T 121, budget 400");
+}
+
 /// The kernels that do not split refuse work beyond the budget, naming the op; at their
 /// threshold's other side they still agree with the reference.
 #[test]

@@ -36,7 +36,17 @@ const GPU_CTR_AGGREGATE: Kernel = Kernel {
     source: include_str!("../../kernels/gpu/ctr_aggregate.wgsl"),
     entry: "main",
 };
-const GPU_CTR_NODES: usize = 32;
+/// The GPU family's pgcn_attention (`kernels/gpu/pgcn_attention.wgsl`): one workgroup of
+/// 32 x 8 invocations per (sample, subset) computes the whole V x V product, its operands
+/// staged 32 rows at a time in workgroup memory; for graphs of up to 32 nodes.
+const GPU_PGCN_ATTENTION: Kernel = Kernel {
+    name: "gpu/pgcn_attention",
+    source: include_str!("../../kernels/gpu/pgcn_attention.wgsl"),
+    entry: "main",
+};
+/// The most nodes the GPU family's graph kernels take (a lane per node); wider graphs run
+/// the per-invocation kernels.
+const GPU_GRAPH_NODES: usize = 32;
 const GPU_CTR_FRAMES: usize = 32;
 
 /// Shape rule of [`pgcn_attention`]: proj (N, 2*S*Ce, T, V), coef (S), adj (S, V, V) ->
@@ -68,7 +78,10 @@ pub fn pgcn_attention_shape(proj: &[usize], coef: &[usize], adj: &[usize]) -> Re
 /// `out[n, i, v, w] = sigmoid(coef[i] * sum_{c,t} a_i[n,c,t,v] b_i[n,c,t,w] / (Ce*T)) + adj[i, v, w]`.
 ///
 /// proj: (N, 2*S*Ce, T, V), the conv_a outputs of every subset then the conv_b outputs;
-/// coef: (S); adj: (S, V, V), fixed A + PA. Out: (N, S, V, V). Kernel `kernels/pgcn_attention.wgsl`.
+/// coef: (S); adj: (S, V, V), fixed A + PA. Out: (N, S, V, V). Kernels:
+/// `kernels/pgcn_attention.wgsl` (one entry per invocation) or, in the GPU family for V <= 32,
+/// `kernels/gpu/pgcn_attention.wgsl` (a (sample, subset) per workgroup, both operands shared
+/// through workgroup memory).
 pub fn pgcn_attention(
     ctx: &Context,
     proj: &GpuTensor,
@@ -81,9 +94,17 @@ pub fn pgcn_attention(
     let ce = proj.shape()[1] / (2 * s);
     let t = proj.shape()[2];
     let y = GpuTensor::uninit(ctx, OP, &out)?;
-    let ranges = super::split_reduction(ctx, OP, ce * t, |len| {
-        super::nested_loop_trips(&[len as u64])
-    })?;
+    let tiled = ctx.kernel_family() == KernelFamily::Gpu && v <= GPU_GRAPH_NODES;
+    let (kernel, groups_x, trips): (_, _, fn(usize, usize) -> u64) = if tiled {
+        ctx.check_workgroup(GPU_PGCN_ATTENTION.name, 256, 2 * 1024 * 4)?;
+        (&GPU_PGCN_ATTENTION, 1, gpu_attention_loop_trips)
+    } else {
+        let entries = u32_of(OP, "adjacency entries", (v * v).div_ceil(64))?;
+        (&PGCN_ATTENTION, entries, |len, _| {
+            super::nested_loop_trips(&[len as u64])
+        })
+    };
+    let ranges = super::split_reduction(ctx, kernel.name, ce * t, |len| trips(len, v))?;
     let last = ranges.len() - 1;
     for (i, &(k_lo, k_hi)) in ranges.iter().enumerate() {
         let params = [s, ce, t, v, k_lo, k_hi, 0, 0]
@@ -91,22 +112,28 @@ pub fn pgcn_attention(
             .into_iter()
             .collect::<Result<Vec<u32>>>()?;
         ctx.dispatch(
-            &PGCN_ATTENTION,
+            kernel,
             &[
                 ("ACCUMULATE", (i > 0) as u8 as f64),
                 ("FINISH", (i == last) as u8 as f64),
             ],
             bytemuck::cast_slice(&params),
             &[proj.binding(), coef.binding(), adj.binding(), y.binding()],
-            [
-                u32_of(OP, "adjacency entries", (v * v).div_ceil(64))?,
-                params[0],
-                u32_of(OP, "batch", n)?,
-            ],
+            [groups_x, params[0], u32_of(OP, "batch", n)?],
         )?;
     }
     ctx.add_flops(2 * (n * s * v * v * ce * proj.shape()[2]) as u64);
     Ok(y)
+}
+
+/// Loop iterations of one GPU-family pgcn_attention invocation summing `len` products: per
+/// step of 32, its share of the staging loop (32*V entries over 256 invocations) and 32
+/// multiply-add steps; then the 4 stores.
+fn gpu_attention_loop_trips(len: usize, v: usize) -> u64 {
+    use super::nested_loop_trips as nest;
+    let steps = len.div_ceil(32) as u64;
+    let per_step = (32 * v).div_ceil(256) as u64 + 1 + 33;
+    nest(&[steps]) + steps * per_step + nest(&[4])
 }
 
 /// Shape rule of [`graph_aggregate`]: x (N, C, T, V), adj (N, S, V, V) -> (N, S*C, T, V).
@@ -263,7 +290,7 @@ pub fn ctr_aggregate(
         ("HAS_RESIDUAL", residual.is_some() as u8 as f64),
         ("RELU", act.is_relu() as u8 as f64),
     ];
-    if ctx.kernel_family() == KernelFamily::Gpu && v <= GPU_CTR_NODES {
+    if ctx.kernel_family() == KernelFamily::Gpu && v <= GPU_GRAPH_NODES {
         let kernel = GPU_CTR_AGGREGATE.name;
         ctx.check_workgroup(kernel, 256, 2 * 1024 * 4)?;
         ctx.check_loop_trips(kernel, gpu_ctr_loop_trips(s, v))?;
