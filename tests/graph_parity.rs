@@ -205,6 +205,26 @@ fn narrow_and_concat_are_exact<B: Backend>(g: &B) {
         let mid = be.narrow_channels(&t[0], 1, 4)?;
         be.concat_channels(&[&t[1], &mid, &t[0]])
     });
+    // The GPU's concat binds 6 inputs a dispatch: 1, 6, 7 and 13 inputs (a window after the
+    // first), of 1 to 5 channels, over (N, C, T, V) and (N, C, D, H, W).
+    for (count, shape) in [
+        (1, vec![2, 0, 3, 5]),
+        (6, vec![3, 0, 4, 26]),
+        (7, vec![1, 0, 2, 3, 5]),
+        (13, vec![2, 0, 3, 7]),
+    ] {
+        let parts: Vec<HostTensor> = (0..count)
+            .map(|i| {
+                let mut s = shape.clone();
+                s[1] = 1 + (i * 3) % 5;
+                random(&mut r, &s, 1.0)
+            })
+            .collect();
+        let refs: Vec<&HostTensor> = parts.iter().collect();
+        compare!(format!("concat of {count}"), g, &refs, 0.0, |be, t| {
+            be.concat_channels(&t.iter().collect::<Vec<_>>())
+        });
+    }
 }
 
 fn bad_shapes_are_refused_by_both_backends<B: Backend>(g: &B) {

@@ -5,6 +5,15 @@ use crate::device::{Context, Kernel};
 use crate::error::{Error, Result};
 use crate::tensor::GpuTensor;
 
+const CONCAT_CHANNELS: Kernel = Kernel {
+    name: "concat_channels",
+    source: include_str!("../../kernels/concat_channels.wgsl"),
+    entry: "main",
+};
+/// Inputs `kernels/concat_channels.wgsl` binds: with y, 7 storage buffers, within the 8 every
+/// adapter allows a stage.
+const CONCAT_INPUTS: usize = 6;
+
 const COPY_CHANNELS: Kernel = Kernel {
     name: "copy_channels",
     source: include_str!("../../kernels/copy_channels.wgsl"),
@@ -58,15 +67,38 @@ fn copy_channels(
 }
 
 /// Concatenation along axis 1. xs: (N, C_i, ...rest); y: (N, sum C_i, ...rest). One dispatch
-/// of `kernels/copy_channels.wgsl` per input.
+/// of `kernels/concat_channels.wgsl` per 6 inputs (the models concatenate 2 to 6).
 pub fn concat_channels(ctx: &Context, xs: &[&GpuTensor]) -> Result<GpuTensor> {
+    const OP: &str = "concat_channels";
     let shapes: Vec<&[usize]> = xs.iter().map(|x| x.shape()).collect();
     let out = concat_shape(&shapes)?;
-    let y = GpuTensor::uninit(ctx, "concat_channels", &out)?;
+    let y = GpuTensor::uninit(ctx, OP, &out)?;
+    let rest: usize = out[2..].iter().product();
+    let unused = ctx.unused_binding();
     let mut offset = 0;
-    for x in xs {
-        copy_channels(ctx, x, &y, (0, offset, x.shape()[1]))?;
-        offset += x.shape()[1];
+    for part in xs.chunks(CONCAT_INPUTS) {
+        // Cumulative channel counts, the total repeated past the last input.
+        let mut ends = [0usize; 8];
+        let mut total = 0;
+        for (p, end) in ends.iter_mut().enumerate() {
+            total += part.get(p).map_or(0, |x| x.shape()[1]);
+            *end = total;
+        }
+        let mut bindings: Vec<_> = (0..CONCAT_INPUTS)
+            .map(|p| part.get(p).map_or(unused, |x| x.binding()))
+            .collect();
+        bindings.push(y.binding());
+        let mut params = vec![rest, out[1], offset];
+        params.extend(ends);
+        dispatch_elements(
+            ctx,
+            &CONCAT_CHANNELS,
+            &[],
+            out[0] * total * rest,
+            &params,
+            &bindings,
+        )?;
+        offset += total;
     }
     Ok(y)
 }
