@@ -46,6 +46,9 @@ fn pointwise_conv_matches_reference<B: Backend>(g: &B) {
         (3, 5, 23, 26, 7, 2),
         (1, 64, 30, 26, 66, 1),
         (2, 3, 9, 1, 13, 2),
+        // The GPU family's tile choice: 32 x 32 up to 32 output channels, 64 x 64 past it.
+        (1, 17, 5, 26, 32, 1),
+        (1, 17, 5, 26, 33, 1),
     ] {
         let x = random(&mut r, &[n, cin, t, v], 1.0);
         let w = random(&mut r, &[cout, cin], (1.0 / cin as f32).sqrt());

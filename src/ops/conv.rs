@@ -34,33 +34,58 @@ const GPU_TEMPORAL: Kernel = Kernel {
 };
 
 /// How a conv kernel tiles its output: invocations per workgroup and the (output channels,
-/// columns) block each invocation accumulates; the GPU family's kernels fix their workgroup
-/// size in the source (it sizes their workgroup-memory tiles) and say how much of that
-/// memory they use.
-#[derive(Clone, Copy)]
-struct Tiling {
-    wg: (u32, u32),
-    block: (u32, u32),
-    /// Bytes of `var<workgroup>` memory; 0 for the CPU family, whose workgroup size is an
-    /// override constant.
-    workgroup_bytes: u32,
+/// columns) block each invocation accumulates; for the GPU family's kernels also the depth
+/// indices staged a step and the workgroup memory that takes (their sizes are the override
+/// constants `WG` and `STEP`; the CPU family's `WG_X` and `WG_Y`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) struct Tiling {
+    pub(super) wg: (u32, u32),
+    pub(super) block: (u32, u32),
+    /// Depth indices per step of the GPU family's tiles; 0 for the CPU family.
+    pub(super) step: u32,
+    /// Bytes of `var<workgroup>` memory; 0 for the CPU family.
+    pub(super) workgroup_bytes: u32,
 }
 
-/// Depth indices the GPU family's conv kernels stage per step (`STEP` in
-/// `tools/gen_gpu_kernels.py`).
-const GPU_STEP: u32 = 16;
-/// The GPU family's conv kernels: 16 x 16 invocations, 4 x 4 outputs each, so a 64 x 64 tile;
-/// a 64 x GPU_STEP block of each operand in workgroup memory.
-const GPU_TILING: Tiling = Tiling {
-    wg: (16, 16),
-    block: (4, 4),
-    workgroup_bytes: 2 * 64 * GPU_STEP * 4,
-};
+impl Tiling {
+    /// The GPU family's template at `wg` x `wg` invocations, 4 x 4 outputs each (a tile of
+    /// 4 wg x 4 wg), `step` depth indices a step: w's and B's tile x step blocks in workgroup
+    /// memory.
+    const fn gpu(wg: u32, step: u32) -> Self {
+        Self {
+            wg: (wg, wg),
+            block: (4, 4),
+            step,
+            workgroup_bytes: 2 * 4 * wg * step * 4,
+        }
+    }
+
+    /// Output channels (and columns) of one workgroup's tile.
+    pub(super) fn tile(self) -> (u32, u32) {
+        (self.block.0 * self.wg.1, self.block.1 * self.wg.0)
+    }
+}
+
+/// The GPU family's conv tiles: 64 x 64 (16 x 16 invocations, 8 KiB) by default, 32 x 32
+/// (8 x 8, 4 KiB) for convs of at most 32 output channels, where a 64-row tile would compute
+/// at least half its rows for nothing and launch a quarter of the workgroups.
+const GPU_TILING: Tiling = Tiling::gpu(16, 16);
+const GPU_TILING_NARROW: Tiling = Tiling::gpu(8, 16);
+
+/// The GPU family's tile for a conv of `cout` output channels.
+pub(super) fn gpu_tiling(cout: usize) -> Tiling {
+    if cout <= 32 {
+        GPU_TILING_NARROW
+    } else {
+        GPU_TILING
+    }
+}
 
 /// `temporal_conv.wgsl`: 4 x 4 blocks, any groups (depthwise included).
 const TEMPORAL_TILING: Tiling = Tiling {
     wg: (8, 8),
     block: (4, 4),
+    step: 0,
     workgroup_bytes: 0,
 };
 /// The generated kernels (`tools/gen_conv_kernels.py`, POINTWISE and TEMPORAL): 16 x 16
@@ -71,6 +96,7 @@ const TEMPORAL_TILING: Tiling = Tiling {
 const BLOCKED_TILING: Tiling = Tiling {
     wg: (8, 2),
     block: (16, 16),
+    step: 0,
     workgroup_bytes: 0,
 };
 
@@ -233,10 +259,17 @@ fn conv_constants(
         ("HAS_RESIDUAL", residual as u8 as f64),
         ("RELU", act.is_relu() as u8 as f64),
     ];
-    if tiling.workgroup_bytes == 0 {
-        c.extend([("WG_X", tiling.wg.0 as f64), ("WG_Y", tiling.wg.1 as f64)]);
-    }
+    c.extend(tiling_constants(tiling));
     c
+}
+
+/// The override constants that size a conv kernel's workgroup and tiles.
+pub(super) fn tiling_constants(tiling: Tiling) -> Vec<(&'static str, f64)> {
+    if tiling.step > 0 {
+        vec![("WG", tiling.wg.0 as f64), ("STEP", tiling.step as f64)]
+    } else {
+        vec![("WG_X", tiling.wg.0 as f64), ("WG_Y", tiling.wg.1 as f64)]
+    }
 }
 
 fn conv_grid(tiling: Tiling, out: [usize; 4]) -> [u32; 3] {
@@ -259,7 +292,7 @@ struct ConvOperands<'a> {
 /// Loop iterations of one invocation of a conv kernel with weights `w` (Cout, Cin/groups[, K]),
 /// an upper bound from each kernel's loop nest (both of a branch's paths counted: SIMD lanes
 /// may take either), for [`Context::check_loop_trips`].
-fn conv_loop_trips(kernel: &Kernel, w: &[usize]) -> u64 {
+fn conv_loop_trips(kernel: &Kernel, tiling: Tiling, w: &[usize]) -> u64 {
     use super::nested_loop_trips as nest;
     let cin_g = w[1] as u64;
     let k = w.get(2).copied().unwrap_or(1) as u64;
@@ -268,23 +301,23 @@ fn conv_loop_trips(kernel: &Kernel, w: &[usize]) -> u64 {
     let stores = rows * 4 * nest(&[4]);
     match kernel.name {
         "pointwise_conv" => nest(&[cin_g.div_ceil(chunk), chunk]) + stores,
-        // Per step of GPU_STEP depth indices (channels, or channels x taps): 4 loads of
-        // each operand block, GPU_STEP FMA steps; then 4 x 4 stores.
-        "gpu/pointwise_conv" | "gpu/temporal_conv" => gpu_gemm_loop_trips(cin_g * k),
+        // Depth indices: channels, or channels x taps.
+        "gpu/pointwise_conv" | "gpu/temporal_conv" => gpu_gemm_loop_trips(tiling, cin_g * k),
         "temporal_conv_blocked" => nest(&[cin_g.div_ceil(4), 4, k]) + stores,
         _ => nest(&[4, cin_g, k, 4]) + nest(&[cin_g, k, 4]) + 2 * nest(&[4, 4]),
     }
 }
 
 /// Loop iterations of one invocation of the GPU family's tiled GEMM template
-/// (`tools/gen_gpu_kernels.py`) over `depth` depth indices: per step of GPU_STEP indices 4
-/// loads of each operand block and GPU_STEP FMA steps (the two loops share the step loop's
-/// trips), then 4 x 4 stores.
-pub(super) fn gpu_gemm_loop_trips(depth: u64) -> u64 {
+/// (`tools/gen_gpu_kernels.py`) at `tiling` over `depth` depth indices: per step of
+/// `tiling.step` indices, tile x step / invocations loads of each operand block and `step`
+/// FMA steps (the two loops share the step loop's trips); then 4 x 4 stores.
+pub(super) fn gpu_gemm_loop_trips(tiling: Tiling, depth: u64) -> u64 {
     use super::nested_loop_trips as nest;
-    let step = GPU_STEP as u64;
+    let step = tiling.step as u64;
+    let loads = (tiling.tile().0 * tiling.step / (tiling.wg.0 * tiling.wg.1)) as u64;
     let steps = depth.div_ceil(step);
-    nest(&[steps, 4]) + nest(&[steps, step]) - (steps + 1) + nest(&[4, 4])
+    nest(&[steps, loads]) + nest(&[steps, step]) - (steps + 1) + nest(&[4, 4])
 }
 
 /// Allocates y and records one conv kernel: both conv kernels share bindings, override
@@ -298,7 +331,7 @@ fn record_conv(
     act: Activation,
 ) -> Result<GpuTensor> {
     let op = kernel.name;
-    ctx.check_loop_trips(op, conv_loop_trips(kernel, t.w.shape()))?;
+    ctx.check_loop_trips(op, conv_loop_trips(kernel, tiling, t.w.shape()))?;
     if tiling.workgroup_bytes > 0 {
         ctx.check_workgroup(op, tiling.wg.0 * tiling.wg.1, tiling.workgroup_bytes)?;
     }
@@ -360,7 +393,7 @@ pub fn pointwise_conv(
     )?;
     let kernel = match ctx.kernel_family() {
         KernelFamily::Cpu => (&POINTWISE, BLOCKED_TILING),
-        KernelFamily::Gpu => (&GPU_POINTWISE, GPU_TILING),
+        KernelFamily::Gpu => (&GPU_POINTWISE, gpu_tiling(out[1])),
     };
     record_conv(
         ctx,
@@ -413,7 +446,7 @@ pub fn temporal_conv(
     // The GPU family keeps grouped convs off the 16 x 16 register blocks, which would spill
     // on a SIMT GPU: they take the 4 x 4 kernel.
     let kernel = match ctx.kernel_family() {
-        KernelFamily::Gpu if p.groups == 1 => (&GPU_TEMPORAL, GPU_TILING),
+        KernelFamily::Gpu if p.groups == 1 => (&GPU_TEMPORAL, gpu_tiling(out[1])),
         KernelFamily::Gpu => (&TEMPORAL, TEMPORAL_TILING),
         KernelFamily::Cpu if blocked => (&TEMPORAL_BLOCKED, BLOCKED_TILING),
         KernelFamily::Cpu => (&TEMPORAL, TEMPORAL_TILING),

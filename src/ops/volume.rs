@@ -3,6 +3,7 @@
 
 use mmgcn_reference::Window3d;
 
+use super::conv::{self, Tiling};
 use super::{Activation, dispatch_elements, u32_of};
 use crate::device::{Context, Kernel, KernelFamily};
 use crate::error::{Error, Result};
@@ -39,34 +40,54 @@ const CONV3D_BLOCK: (u32, u32) = (16, 8);
 
 /// How one family's conv3d kernel is dispatched: its override constants (besides HAS_BIAS,
 /// RELU, ACCUMULATE), the output tile of a workgroup (channels, positions), its workgroup
-/// memory, and the loop iterations an invocation runs for a range of input channels.
+/// memory, and, for the GPU family, the template tiling its loop count follows.
 struct Conv3dKernel {
     kernel: &'static Kernel,
-    constants: &'static [(&'static str, f64)],
+    constants: Vec<(&'static str, f64)>,
     tile: (u32, u32),
     invocations: u32,
     workgroup_bytes: u32,
-    trips: fn(usize, [usize; 3]) -> u64,
+    gemm: Option<Tiling>,
 }
 
-const CPU_FAMILY_CONV3D: Conv3dKernel = Conv3dKernel {
-    kernel: &CONV3D,
-    constants: &[("WG_X", CONV3D_WG.0 as f64), ("WG_Y", CONV3D_WG.1 as f64)],
-    tile: (CONV3D_BLOCK.0 * CONV3D_WG.1, CONV3D_BLOCK.1 * CONV3D_WG.0),
-    invocations: CONV3D_WG.0 * CONV3D_WG.1,
-    workgroup_bytes: 0,
-    trips: conv3d_loop_trips,
-};
+impl Conv3dKernel {
+    /// The CPU family's register-blocked kernel.
+    fn cpu_family() -> Self {
+        Self {
+            kernel: &CONV3D,
+            constants: vec![("WG_X", CONV3D_WG.0 as f64), ("WG_Y", CONV3D_WG.1 as f64)],
+            tile: (CONV3D_BLOCK.0 * CONV3D_WG.1, CONV3D_BLOCK.1 * CONV3D_WG.0),
+            invocations: CONV3D_WG.0 * CONV3D_WG.1,
+            workgroup_bytes: 0,
+            gemm: None,
+        }
+    }
 
-/// 16 x 16 invocations, 4 x 4 outputs each; w's and B's 64 x 16 blocks in workgroup memory.
-const GPU_FAMILY_CONV3D: Conv3dKernel = Conv3dKernel {
-    kernel: &GPU_CONV3D,
-    constants: &[],
-    tile: (64, 64),
-    invocations: 256,
-    workgroup_bytes: 2 * 64 * 16 * 4,
-    trips: gpu_conv3d_loop_trips,
-};
+    /// The GPU family's template at the tile its pointwise and temporal convs take for
+    /// `cout` output channels.
+    fn gpu_family(cout: usize) -> Self {
+        let t = conv::gpu_tiling(cout);
+        Self {
+            kernel: &GPU_CONV3D,
+            constants: conv::tiling_constants(t),
+            tile: t.tile(),
+            invocations: t.wg.0 * t.wg.1,
+            workgroup_bytes: t.workgroup_bytes,
+            gemm: Some(t),
+        }
+    }
+
+    /// Loop iterations of one invocation summing `channels` input channels of `kernel` taps.
+    fn trips(&self, channels: usize, kernel: [usize; 3]) -> u64 {
+        match self.gemm {
+            Some(t) => {
+                let depth = channels * kernel.iter().product::<usize>();
+                conv::gpu_gemm_loop_trips(t, depth as u64)
+            }
+            None => conv3d_loop_trips(channels, kernel),
+        }
+    }
+}
 
 /// A 3D conv's stride and zero padding (D, H, W), and the activation after bias.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -196,15 +217,15 @@ pub fn conv3d(
     ];
     let cols = u32_of(OP, "output positions", out[2] * out[3] * out[4])?;
     let family = match ctx.kernel_family() {
-        KernelFamily::Cpu => CPU_FAMILY_CONV3D,
-        KernelFamily::Gpu => GPU_FAMILY_CONV3D,
+        KernelFamily::Cpu => Conv3dKernel::cpu_family(),
+        KernelFamily::Gpu => Conv3dKernel::gpu_family(out[1]),
     };
     let name = family.kernel.name;
     if family.workgroup_bytes > 0 {
         ctx.check_workgroup(name, family.invocations, family.workgroup_bytes)?;
     }
     let unused = ctx.unused_binding();
-    let chunks = super::split_reduction(ctx, name, cin, |c| (family.trips)(c, [kd, kh, kw]))?;
+    let chunks = super::split_reduction(ctx, name, cin, |c| family.trips(c, [kd, kh, kw]))?;
     let last = chunks.len() - 1;
     for (i, &(c_lo, c_hi)) in chunks.iter().enumerate() {
         fields[18] = c_lo;
@@ -215,7 +236,7 @@ pub fn conv3d(
             .collect::<Result<Vec<u32>>>()?;
         // The bias once (first), the ReLU after the whole sum (last).
         let bias = bias.filter(|_| i == 0);
-        let mut constants = family.constants.to_vec();
+        let mut constants = family.constants.clone();
         constants.extend([
             ("HAS_BIAS", bias.is_some() as u8 as f64),
             ("RELU", (p.act.is_relu() && i == last) as u8 as f64),
@@ -250,12 +271,6 @@ fn conv3d_loop_trips(channels: usize, kernel: [usize; 3]) -> u64 {
     let path = super::nested_loop_trips(&[channels as u64, kd, kh, kw]);
     let stores = 2 * CONV3D_BLOCK.0 as u64 * super::nested_loop_trips(&[4]);
     2 * path + stores
-}
-
-/// Loop iterations of one GPU-family conv3d invocation summing `channels` input channels
-/// (depth indices: channels x taps).
-fn gpu_conv3d_loop_trips(channels: usize, kernel: [usize; 3]) -> u64 {
-    super::conv::gpu_gemm_loop_trips((channels * kernel.iter().product::<usize>()) as u64)
 }
 
 /// FLOPs of a 3D conv (2 per multiply-add), for benchmarks.
