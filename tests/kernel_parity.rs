@@ -49,6 +49,12 @@ fn pointwise_conv_matches_reference<B: Backend>(g: &B) {
         // The GPU family's tile choice: 32 x 32 up to 32 output channels, 64 x 64 past it.
         (1, 17, 5, 26, 32, 1),
         (1, 17, 5, 26, 33, 1),
+        // Its vec4 variant (Cin and T*V multiples of 4, stride 1) at both tiles and with 4
+        // columns; aligned channels with an odd plane or a stride take the scalar kernel.
+        (1, 12, 10, 26, 20, 1),
+        (2, 20, 2, 2, 33, 1),
+        (2, 8, 7, 26, 40, 1),
+        (2, 16, 6, 26, 70, 2),
     ] {
         let x = random(&mut r, &[n, cin, t, v], 1.0);
         let w = random(&mut r, &[cout, cin], (1.0 / cin as f32).sqrt());

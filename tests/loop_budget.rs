@@ -280,7 +280,7 @@ fn conv3d_splits_its_channels_under_a_capped_budget() {
 
 /// The GPU family's conv3d splits the same way: 3x3x3 taps make 27 depth indices a channel;
 /// for 21 output channels it takes the 32 x 32 tile (8 x 8 invocations), whose invocation
-/// runs 27 trips a step of 16 of them plus 26, so 13, 9 and 4 channels a dispatch fit the
+/// runs 36 trips a step of 16 of them plus 26, so 13, 9 and 4 channels a dispatch fit the
 /// caps (2, 3 and 7 chunks); below one channel it is refused by name.
 #[test]
 fn gpu_family_conv3d_splits_its_channels_under_a_capped_budget() {
@@ -294,7 +294,7 @@ fn gpu_family_conv3d_splits_its_channels_under_a_capped_budget() {
     };
     // The dispatches besides conv3d's own (poisoning the output).
     let others = dispatches("one chunk") - 1;
-    for (cap, chunks) in [(650, 2), (470, 3), (240, 7)] {
+    for (cap, chunks) in [(850, 2), (620, 3), (300, 7)] {
         g.context().cap_loop_budget(cap);
         let what = format!("budget {cap}: {chunks} chunks");
         assert_eq!(dispatches(&what), others + chunks, "{what}");

@@ -1,5 +1,6 @@
 """Writes the GPU family's tiled conv kernels: kernels/gpu/pointwise_conv.wgsl,
-kernels/gpu/temporal_conv.wgsl and kernels/gpu/conv3d.wgsl.
+kernels/gpu/temporal_conv.wgsl, their vec4 variants (*_vec4.wgsl: w, and for the pointwise conv
+x, loaded 4 at a time where the shapes keep vec4s aligned) and kernels/gpu/conv3d.wgsl.
 
 Why generated: all three are the same GEMM, y (Cout x columns) = w (Cout x depth) . B (depth x
 columns), shaped for SIMT GPUs the way fast WGSL GEMMs are: a workgroup of 16 x 16 invocations
@@ -79,16 +80,108 @@ var<workgroup> x_tile: array<f32, TILE * STEP>;
 """
 
 
+VEC4_NOTE = """//
+// vec4 variant: {what} bound as vec4s and loaded 4 at a time; the op takes it where
+// {when}.
+"""
+
+
+def bindings(x_vec4=False, w_vec4=False):
+    text = BINDINGS
+    if x_vec4:
+        text = text.replace("var<storage, read> x: array<Elem>;", "var<storage, read> x: array<vec4<Elem>>;")
+    if w_vec4:
+        text = text.replace("var<storage, read> w: array<Elem>;", "var<storage, read> w: array<vec4<Elem>>;")
+    return text
+
+
 def params(fields):
     body = "\n".join(f"    {f}: u32," for f in fields)
     return f"\nstruct Params {{\n{body}\n}}\n"
 
 
-def main_body(depth, r_lo="0u", r_hi=None, accumulate=False):
+W_SCALAR = """        // TILE * STEP / THREADS values of w's block per invocation: consecutive invocations
+        // take consecutive depth indices of a row.
+        for (var q = 0u; q < TILE * STEP / THREADS; q++) {
+            let e = li + q * THREADS;
+            let m = e / STEP;
+            let r = e % STEP;
+            var a = 0.0;
+            if row0 + m < cout && r0 + r < r_end {
+                a = f32(w[(row0 + m) * depth + r0 + r]);
+            }
+            w_tile[r * TILE + m] = a;
+        }
+"""
+
+# w bound as vec4s: depth and every step's start are multiples of 4 (the op checks depth), so
+# a vec4 lies in one row and is wholly in or out of range.
+W_VEC4 = """        // TILE * STEP / (4 THREADS) vec4s of w's block per invocation, consecutive invocations
+        // taking consecutive vec4s of a row.
+        for (var q = 0u; q < TILE * STEP / (4u * THREADS); q++) {
+            let e = li + q * THREADS;
+            let m = e / (STEP / 4u);
+            let r = 4u * (e % (STEP / 4u));
+            var a = vec4<f32>(0.0);
+            if row0 + m < cout && r0 + r < r_end {
+                a = vec4<f32>(w[((row0 + m) * depth + r0 + r) / 4u]);
+            }
+            for (var k = 0u; k < 4u; k++) {
+                w_tile[(r + k) * TILE + m] = a[k];
+            }
+        }
+"""
+
+B_SCALAR = """        // TILE * STEP / THREADS values of B's block per invocation, all in this invocation's
+        // column: consecutive invocations take consecutive columns of a row.
+        for (var q = 0u; q < TILE * STEP / THREADS; q++) {
+            let rb = (li + q * THREADS) / TILE;
+            var b = 0.0;
+            if r0 + rb < r_end && b_ok {
+                b = rhs(x_base, r0 + rb, col);
+            }
+            x_tile[rb * TILE + li % TILE] = b;
+        }
+"""
+
+B_VEC4 = """        // TILE * STEP / (4 THREADS) vec4s of B's block per invocation, all in this invocation's
+        // 4 columns: consecutive invocations take consecutive vec4s of a row.
+        for (var q = 0u; q < TILE * STEP / (4u * THREADS); q++) {
+            let rb = (li + q * THREADS) / (TILE / 4u);
+            var b = vec4<f32>(0.0);
+            if r0 + rb < r_end && b_ok {
+                b = rhs4(x_base, r0 + rb, col);
+            }
+            for (var k = 0u; k < 4u; k++) {
+                x_tile[rb * TILE + b_at + k] = b[k];
+            }
+        }
+"""
+
+B_COLUMN_SCALAR = """    // This invocation loads B only in column col0 + li % TILE, at every step (THREADS
+    // invocations cover TILE columns TILE * STEP / THREADS times), so the column is decomposed
+    // once, here.
+    let b_col = col0 + li % TILE;
+    let b_ok = b_col < cols;
+    let col = column(min(b_col, cols - 1u));
+"""
+
+B_COLUMN_VEC4 = """    // This invocation loads B only in columns b_at .. b_at + 3 of the tile, at every step, and
+    // the 4 are in or out of range together (the op checks that cols is a multiple of 4).
+    let b_at = 4u * (li % (TILE / 4u));
+    let b_ok = col0 + b_at < cols;
+    let col = column(min(col0 + b_at, cols - 4u));
+"""
+
+
+def main_body(depth, r_lo="0u", r_hi=None, accumulate=False, w_vec4=False, b_vec4=False):
     """The tile loop and epilogue. `depth` is w's row length; the dispatch sums depth indices
     r_lo .. r_hi (all of them by default; conv3d splits its input channels over dispatches
-    where the adapter caps loop iterations, the later ones with ACCUMULATE)."""
+    where the adapter caps loop iterations, the later ones with ACCUMULATE). `w_vec4` and
+    `b_vec4`: w, or B (through the kernel's `rhs4`), is loaded as vec4s."""
     r_hi = r_hi or "depth"
+    loads = (W_VEC4 if w_vec4 else W_SCALAR) + (B_VEC4 if b_vec4 else B_SCALAR)
+    b_column = B_COLUMN_VEC4 if b_vec4 else B_COLUMN_SCALAR
     a = ",\n".join(f"                w_tile[r * TILE + lid.y + {i}u * WG]" for i in range(PER))
     b = ",\n".join(f"                x_tile[r * TILE + lid.x + {j}u * WG]" for j in range(PER))
     fmas = "\n".join(f"            part[{i}] += a[{i}] * b;" for i in range(PER))
@@ -117,40 +210,15 @@ fn main(
     let x_base = n * x_sample();
     let r_end = {r_hi};
 
-    // This invocation loads B only in column col0 + li % TILE, at every step (THREADS
-    // invocations cover TILE columns TILE * STEP / THREADS times), so the column is decomposed
-    // once, here.
-    let b_col = col0 + li % TILE;
-    let b_ok = b_col < cols;
-    let col = column(min(b_col, cols - 1u));
-
+{b_column}
     // Two-level sum: each run of {BLOCK} steps ({BLOCK * STEP} depth indices) is summed in `part`
     // and then added to `acc`: a long reduction (a 3D conv's thousands of taps) rounds as
     // short sums do, as the CPU family's per-channel sums do.
-    let loads = TILE * STEP / THREADS;
     var acc: array<vec4<f32>, {PER}>;
     var part: array<vec4<f32>, {PER}>;
     var steps = 0u;
     for (var r0 = {r_lo}; r0 < r_end; r0 += STEP) {{
-        // TILE * STEP / THREADS values of each block per invocation: consecutive invocations
-        // take consecutive depth indices of a w row and consecutive columns of a B row.
-        for (var q = 0u; q < loads; q++) {{
-            let e = li + q * THREADS;
-            let m = e / STEP;
-            let r = e % STEP;
-            var a = 0.0;
-            if row0 + m < cout && r0 + r < r_end {{
-                a = f32(w[(row0 + m) * depth + r0 + r]);
-            }}
-            w_tile[r * TILE + m] = a;
-            let rb = e / TILE;
-            var b = 0.0;
-            if r0 + rb < r_end && b_ok {{
-                b = rhs(x_base, r0 + rb, col);
-            }}
-            x_tile[rb * TILE + li % TILE] = b;
-        }}
-        workgroupBarrier();
+{loads}        workgroupBarrier();
         for (var r = 0u; r < STEP; r++) {{
             let a = vec4<f32>(
 {a},
@@ -195,7 +263,7 @@ fn main(
 """
 
 
-def pointwise():
+def pointwise(vec4=False):
     doc = """// GPU family. Pointwise (1x1) convolution with an optional temporal stride, as one tiled GEMM
 // per sample (depth = Cin, B = the input's channel rows at the output's frames):
 //   y[n, o, t, v] = act(bias[o] + sum_c w[o, c] * x[n, c, t * t_stride, v] + residual[n, o, t, v])
@@ -220,12 +288,39 @@ fn rhs(x_base: u32, c: u32, src: u32) -> f32 {
     return f32(x[x_base + c * params.t_in * params.v + src]);
 }
 """
+    if vec4:
+        doc += VEC4_NOTE.format(
+            what="w and x are", when="Cin and Tin*V are multiples of 4 and the stride is 1")
+        rhs = RHS_POINTWISE_VEC4
     fields = ["n", "cin", "cout", "t_in", "t_out", "v", "t_stride", "_pad"]
-    text = doc + HEAD + params(fields) + BINDINGS + rhs + main_body("params.cin")
-    write("pointwise_conv.wgsl", text)
+    text = (doc + HEAD + params(fields) + bindings(vec4, vec4) + rhs
+            + main_body("params.cin", w_vec4=vec4, b_vec4=vec4))
+    write("pointwise_conv_vec4.wgsl" if vec4 else "pointwise_conv.wgsl", text)
 
 
-def temporal():
+RHS_POINTWISE_VEC4 = """
+fn columns() -> u32 {
+    return params.t_out * params.v;
+}
+
+fn x_sample() -> u32 {
+    return params.cin * params.t_in * params.v;
+}
+
+// Stride 1: an output column's input is at the same offset of the channel plane.
+fn column(col: u32) -> u32 {
+    return col;
+}
+
+// B[c, col .. col + 3]: channel c of x at 4 output columns from src (a multiple of 4, as are
+// x_base and the plane, so the vec4 is aligned).
+fn rhs4(x_base: u32, c: u32, src: u32) -> vec4<f32> {
+    return vec4<f32>(x[(x_base + c * params.t_in * params.v + src) / 4u]);
+}
+"""
+
+
+def temporal(vec4=False):
     doc = """// GPU family. Temporal convolution (kernel K x 1, one group) as an implicit GEMM: the depth
 // index r runs over (input channel c, tap k), r = c * K + k, and B's rows are x's rows shifted
 // by each tap, read where they lie (no im2col buffer):
@@ -263,8 +358,11 @@ fn rhs(x_base: u32, r: u32, tv: vec2<i32>) -> f32 {
 }
 """
     fields = ["n", "cin", "cout", "t_in", "t_out", "v", "kernel", "stride", "dilation", "padding", "groups", "_pad"]
-    text = doc + HEAD + params(fields) + BINDINGS + rhs + main_body("params.cin * params.kernel")
-    write("temporal_conv.wgsl", text)
+    if vec4:
+        doc += VEC4_NOTE.format(what="w is", when="Cin * K is a multiple of 4")
+    text = (doc + HEAD + params(fields) + bindings(w_vec4=vec4) + rhs
+            + main_body("params.cin * params.kernel", w_vec4=vec4))
+    write("temporal_conv_vec4.wgsl" if vec4 else "temporal_conv.wgsl", text)
 
 
 def conv3d():
@@ -349,6 +447,7 @@ def write(name, text):
 
 
 if __name__ == "__main__":
-    pointwise()
-    temporal()
+    for vec4 in (False, True):
+        pointwise(vec4)
+        temporal(vec4)
     conv3d()

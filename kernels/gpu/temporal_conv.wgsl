@@ -116,14 +116,13 @@ fn main(
     // Two-level sum: each run of 8 steps (128 depth indices) is summed in `part`
     // and then added to `acc`: a long reduction (a 3D conv's thousands of taps) rounds as
     // short sums do, as the CPU family's per-channel sums do.
-    let loads = TILE * STEP / THREADS;
     var acc: array<vec4<f32>, 4>;
     var part: array<vec4<f32>, 4>;
     var steps = 0u;
     for (var r0 = 0u; r0 < r_end; r0 += STEP) {
-        // TILE * STEP / THREADS values of each block per invocation: consecutive invocations
-        // take consecutive depth indices of a w row and consecutive columns of a B row.
-        for (var q = 0u; q < loads; q++) {
+        // TILE * STEP / THREADS values of w's block per invocation: consecutive invocations
+        // take consecutive depth indices of a row.
+        for (var q = 0u; q < TILE * STEP / THREADS; q++) {
             let e = li + q * THREADS;
             let m = e / STEP;
             let r = e % STEP;
@@ -132,7 +131,11 @@ fn main(
                 a = f32(w[(row0 + m) * depth + r0 + r]);
             }
             w_tile[r * TILE + m] = a;
-            let rb = e / TILE;
+        }
+        // TILE * STEP / THREADS values of B's block per invocation, all in this invocation's
+        // column: consecutive invocations take consecutive columns of a row.
+        for (var q = 0u; q < TILE * STEP / THREADS; q++) {
+            let rb = (li + q * THREADS) / TILE;
             var b = 0.0;
             if r0 + rb < r_end && b_ok {
                 b = rhs(x_base, r0 + rb, col);

@@ -32,6 +32,18 @@ const GPU_TEMPORAL: Kernel = Kernel {
     source: include_str!("../../kernels/gpu/temporal_conv.wgsl"),
     entry: "main",
 };
+/// Their vec4 variants: w and x (pointwise) or w (temporal) loaded 4 at a time, where the
+/// shapes keep every vec4 aligned.
+const GPU_POINTWISE_VEC4: Kernel = Kernel {
+    name: "gpu/pointwise_conv_vec4",
+    source: include_str!("../../kernels/gpu/pointwise_conv_vec4.wgsl"),
+    entry: "main",
+};
+const GPU_TEMPORAL_VEC4: Kernel = Kernel {
+    name: "gpu/temporal_conv_vec4",
+    source: include_str!("../../kernels/gpu/temporal_conv_vec4.wgsl"),
+    entry: "main",
+};
 
 /// How a conv kernel tiles its output: invocations per workgroup and the (output channels,
 /// columns) block each invocation accumulates; for the GPU family's kernels also the depth
@@ -45,6 +57,8 @@ pub(super) struct Tiling {
     pub(super) step: u32,
     /// Bytes of `var<workgroup>` memory; 0 for the CPU family.
     pub(super) workgroup_bytes: u32,
+    /// The GPU family's vec4 variants: w, and B, loaded as vec4s (`*_vec4.wgsl`).
+    pub(super) vec4: (bool, bool),
 }
 
 impl Tiling {
@@ -57,6 +71,15 @@ impl Tiling {
             block: (4, 4),
             step,
             workgroup_bytes: 2 * 4 * wg * step * 4,
+            vec4: (false, false),
+        }
+    }
+
+    /// The same tile, w (and B) loaded as vec4s.
+    const fn with_vec4(self, w: bool, b: bool) -> Self {
+        Self {
+            vec4: (w, b),
+            ..self
         }
     }
 
@@ -71,6 +94,12 @@ impl Tiling {
 /// at least half its rows for nothing and launch a quarter of the workgroups.
 const GPU_TILING: Tiling = Tiling::gpu(16, 16);
 const GPU_TILING_NARROW: Tiling = Tiling::gpu(8, 16);
+
+/// Whether x (N, Cin, T, V) keeps a 1x1 conv's vec4s aligned: Cin (w's rows) and T*V (x's
+/// channel planes) multiples of 4.
+fn vec4_aligned(x: &[usize]) -> bool {
+    x[1].is_multiple_of(4) && (x[2] * x[3]).is_multiple_of(4)
+}
 
 /// The GPU family's tile for a conv of `cout` output channels.
 pub(super) fn gpu_tiling(cout: usize) -> Tiling {
@@ -87,6 +116,7 @@ const TEMPORAL_TILING: Tiling = Tiling {
     block: (4, 4),
     step: 0,
     workgroup_bytes: 0,
+    vec4: (false, false),
 };
 /// The generated kernels (`tools/gen_conv_kernels.py`, POINTWISE and TEMPORAL): 16 x 16
 /// blocks. On lavapipe every storage load costs a loop over SIMD lanes, so FMAs per load
@@ -98,6 +128,7 @@ const BLOCKED_TILING: Tiling = Tiling {
     block: (16, 16),
     step: 0,
     workgroup_bytes: 0,
+    vec4: (false, false),
 };
 
 /// A 1x1 convolution's settings: stride along T (the strided residual convs) and the
@@ -302,7 +333,7 @@ fn conv_loop_trips(kernel: &Kernel, tiling: Tiling, w: &[usize]) -> u64 {
     match kernel.name {
         "pointwise_conv" => nest(&[cin_g.div_ceil(chunk), chunk]) + stores,
         // Depth indices: channels, or channels x taps.
-        "gpu/pointwise_conv" | "gpu/temporal_conv" => gpu_gemm_loop_trips(tiling, cin_g * k),
+        name if name.starts_with("gpu/") => gpu_gemm_loop_trips(tiling, cin_g * k),
         "temporal_conv_blocked" => nest(&[cin_g.div_ceil(4), 4, k]) + stores,
         _ => nest(&[4, cin_g, k, 4]) + nest(&[cin_g, k, 4]) + 2 * nest(&[4, 4]),
     }
@@ -310,14 +341,23 @@ fn conv_loop_trips(kernel: &Kernel, tiling: Tiling, w: &[usize]) -> u64 {
 
 /// Loop iterations of one invocation of the GPU family's tiled GEMM template
 /// (`tools/gen_gpu_kernels.py`) at `tiling` over `depth` depth indices: per step of
-/// `tiling.step` indices, tile x step / invocations loads of each operand block and `step`
-/// FMA steps (the two loops share the step loop's trips); then 4 x 4 stores.
+/// `tiling.step` indices, its share of the loads of w's and B's blocks (tile x step /
+/// invocations values, or a quarter as many vec4s, each scattered by a loop of 4) and `step`
+/// FMA steps; then 4 x 4 stores.
 pub(super) fn gpu_gemm_loop_trips(tiling: Tiling, depth: u64) -> u64 {
     use super::nested_loop_trips as nest;
     let step = tiling.step as u64;
-    let loads = (tiling.tile().0 * tiling.step / (tiling.wg.0 * tiling.wg.1)) as u64;
+    let values = (tiling.tile().0 * tiling.step / (tiling.wg.0 * tiling.wg.1)) as u64;
+    let load = |vec4: bool| {
+        if vec4 {
+            nest(&[values / 4, 4])
+        } else {
+            nest(&[values])
+        }
+    };
+    let per_step = load(tiling.vec4.0) + load(tiling.vec4.1) + nest(&[step]);
     let steps = depth.div_ceil(step);
-    nest(&[steps, loads]) + nest(&[steps, step]) - (steps + 1) + nest(&[4, 4])
+    nest(&[steps]) + steps * per_step + nest(&[4, 4])
 }
 
 /// Allocates y and records one conv kernel: both conv kernels share bindings, override
@@ -393,6 +433,12 @@ pub fn pointwise_conv(
     )?;
     let kernel = match ctx.kernel_family() {
         KernelFamily::Cpu => (&POINTWISE, BLOCKED_TILING),
+        // vec4s of w's rows and x's channel planes stay aligned, and a 1x1 conv of stride
+        // 1 reads B where it writes y.
+        KernelFamily::Gpu if vec4_aligned(x.shape()) && p.t_stride == 1 => (
+            &GPU_POINTWISE_VEC4,
+            gpu_tiling(out[1]).with_vec4(true, true),
+        ),
         KernelFamily::Gpu => (&GPU_POINTWISE, gpu_tiling(out[1])),
     };
     record_conv(
@@ -446,6 +492,11 @@ pub fn temporal_conv(
     // The GPU family keeps grouped convs off the 16 x 16 register blocks, which would spill
     // on a SIMT GPU: they take the 4 x 4 kernel.
     let kernel = match ctx.kernel_family() {
+        // w's rows (Cin x K) stay vec4-aligned.
+        KernelFamily::Gpu if p.groups == 1 && (w.shape()[1] * w.shape()[2]).is_multiple_of(4) => (
+            &GPU_TEMPORAL_VEC4,
+            gpu_tiling(out[1]).with_vec4(true, false),
+        ),
         KernelFamily::Gpu if p.groups == 1 => (&GPU_TEMPORAL, gpu_tiling(out[1])),
         KernelFamily::Gpu => (&TEMPORAL, TEMPORAL_TILING),
         KernelFamily::Cpu if blocked => (&TEMPORAL_BLOCKED, BLOCKED_TILING),
