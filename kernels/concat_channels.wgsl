@@ -1,7 +1,8 @@
 // Concatenation along axis 1 of up to 6 inputs in one dispatch (a longer list takes one
-// dispatch per 6, each writing its window of y):
-//   y[n, dst_offset + ends[p-1] + c, r] = x_p[n, c, r]   for c < ends[p] - ends[p-1], r < R
-// (ends[-1] = 0; ends[5] is the window's channel count).
+// dispatch per 6, each writing its window of y), with the residual add and ReLU that follow
+// it in the multi-scale temporal block:
+//   y[n, o, r] = act(x_p[n, c, r] + residual[n, o, r]),  o = dst_offset + ends[p-1] + c,
+//   for c < ends[p] - ends[p-1], r < R (ends[-1] = 0; ends[5] is the window's channel count).
 //
 // x0: (N, C_0, R) f32 (R = product of the trailing dims)
 // x1: (N, C_1, R) f32
@@ -11,11 +12,15 @@
 // x5: (N, C_5, R) f32
 //     (an x_p past the last input is a placeholder buffer, never read: its ends entries
 //     equal the total)
+// residual: (N, Cy, R) f32, read only when HAS_RESIDUAL
 // y:  (N, Cy, R) f32, Cy >= dst_offset + ends[5]; other channels are left as they are
 //
 // One output element per invocation, 256 per workgroup, i = gid.x + gid.y * num_workgroups.x * 256
 // over N * ends[5] * R; the element's input is picked by its channel (the storage
 // bindings of WGSL cannot be indexed, hence the switch).
+
+override HAS_RESIDUAL: bool = false;
+override RELU: bool = false;
 
 struct Params {
     len: u32, // N * ends[5] * R
@@ -37,7 +42,8 @@ alias Elem = f32;
 @group(0) @binding(4) var<storage, read> x3: array<Elem>;
 @group(0) @binding(5) var<storage, read> x4: array<Elem>;
 @group(0) @binding(6) var<storage, read> x5: array<Elem>;
-@group(0) @binding(7) var<storage, read_write> y: array<Elem>;
+@group(0) @binding(7) var<storage, read> residual: array<Elem>;
+@group(0) @binding(8) var<storage, read_write> y: array<Elem>;
 
 fn end(p: u32) -> u32 {
     return params.ends[p / 4u][p % 4u];
@@ -74,5 +80,12 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
         case 4u: { v = f32(x4[at]); }
         default: { v = f32(x5[at]); }
     }
-    y[(n * params.cy + params.dst_offset + c) * params.rest + r] = Elem(v);
+    let out = (n * params.cy + params.dst_offset + c) * params.rest + r;
+    if HAS_RESIDUAL {
+        v += f32(residual[out]);
+    }
+    if RELU {
+        v = max(v, 0.0);
+    }
+    y[out] = Elem(v);
 }

@@ -15,7 +15,13 @@ use mmgcn::model::{MotionEncoder, Taps};
 fn check_encoder<B: Backend>(b: &B, f: &Fixture) {
     let model = MotionEncoder::load_encoder_only(&f.weights, b, &Graph::bimacs()).unwrap();
     let motion = b.upload_f32(f.tensor("motion")).unwrap();
-    let mut taps = Taps::all();
+    // Exactly the stored activations, so the units run fused as in a plain forward.
+    let mut taps = Taps::names(
+        f.torch_err
+            .keys()
+            .filter_map(|k| k.strip_prefix("act."))
+            .map(str::to_string),
+    );
     model.forward(b, &motion, &mut taps).unwrap();
     let mut worst: f64 = 0.0;
     let mut checked = 0;

@@ -10,6 +10,16 @@ use mmgcn::backend::Backend;
 use mmgcn::graph::Graph;
 use mmgcn::model::{Model, ModelKind, Taps};
 
+/// Taps of exactly the fixture's stored activations, so that the model runs as a plain forward
+/// does (a tap the debug mode asks for can keep a block from fusing its tail).
+fn stored_taps<T: Clone>(f: &Fixture) -> Taps<T> {
+    Taps::names(
+        f.torch_err
+            .keys()
+            .map(|k| k.strip_prefix("act.").unwrap_or(k).to_string()),
+    )
+}
+
 /// Loads the fixture's model on `b`, runs its inputs, and checks the logits and every stored
 /// activation (`act.<path>`, and MMGCN's `in.classifier`). Returns the worst ratio.
 fn check<B: Backend>(b: &B, f: &Fixture, kind: ModelKind) -> f64 {
@@ -18,7 +28,7 @@ fn check<B: Backend>(b: &B, f: &Fixture, kind: ModelKind) -> f64 {
     let image = model
         .takes_images()
         .then(|| b.upload(f.tensor("image")).unwrap());
-    let mut taps = Taps::all();
+    let mut taps = stored_taps(f);
     let logits = model
         .forward(b, &motion, image.as_ref(), &mut taps)
         .unwrap();

@@ -224,7 +224,43 @@ fn narrow_and_concat_are_exact<B: Backend>(g: &B) {
         compare!(format!("concat of {count}"), g, &refs, 0.0, |be, t| {
             be.concat_channels(&t.iter().collect::<Vec<_>>())
         });
+        // The multi-scale block's tail: + residual, ReLU (fused on the GPU, composed on the
+        // others); one rounding of a sum, so 1e-6.
+        let mut total = shape.clone();
+        total[1] = parts.iter().map(|p| p.shape()[1]).sum();
+        let residual = random(&mut r, &total, 1.0);
+        let mut with_residual = refs.clone();
+        with_residual.push(&residual);
+        for act in [Activation::Relu, Activation::None] {
+            compare!(
+                format!("concat of {count} + residual, {act:?}"),
+                g,
+                &with_residual,
+                1e-6,
+                |be, t| {
+                    let (res, xs) = t.split_last().unwrap();
+                    be.concat_residual(&xs.iter().collect::<Vec<_>>(), Some(res), act)
+                }
+            );
+        }
+        compare!(
+            format!("concat of {count}, ReLU"),
+            g,
+            &refs,
+            0.0,
+            |be, t| { be.concat_residual(&t.iter().collect::<Vec<_>>(), None, Activation::Relu) }
+        );
     }
+    // A residual of another shape is named.
+    let (x, res) = (g.upload(&a).unwrap(), g.upload(&b).unwrap());
+    let e = g
+        .concat_residual(&[&x, &x], Some(&res), Activation::Relu)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.starts_with("concat_residual:") && e.contains("residual"),
+        "{e}"
+    );
 }
 
 fn bad_shapes_are_refused_by_both_backends<B: Backend>(g: &B) {

@@ -154,7 +154,16 @@ impl Backend for Gpu {
     }
 
     fn concat_channels(&self, xs: &[&GpuTensor]) -> Result<GpuTensor> {
-        layout::concat_channels(&self.ctx, xs)
+        layout::concat_channels(&self.ctx, xs, None, Activation::None)
+    }
+
+    fn concat_residual(
+        &self,
+        xs: &[&GpuTensor],
+        residual: Option<&GpuTensor>,
+        act: Activation,
+    ) -> Result<GpuTensor> {
+        layout::concat_channels(&self.ctx, xs, residual, act)
     }
 
     fn narrow_channels(&self, x: &GpuTensor, start: usize, len: usize) -> Result<GpuTensor> {

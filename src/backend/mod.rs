@@ -16,7 +16,7 @@ pub use reference::Reference;
 
 use mmgcn_reference::HostTensor;
 
-use crate::error::Result;
+use crate::error::{Error, Result};
 use crate::ops::Activation;
 use crate::ops::conv::{NodeConv, Pointwise, Temporal};
 use crate::ops::elementwise::Unary;
@@ -132,6 +132,31 @@ pub trait Backend {
     fn add(&self, a: &Self::Tensor, b: &Self::Tensor, act: Activation) -> Result<Self::Tensor>;
     /// Concatenation along axis 1.
     fn concat_channels(&self, xs: &[&Self::Tensor]) -> Result<Self::Tensor>;
+    /// `act(concat(xs) + residual)`, residual of the concatenation's shape: the multi-scale
+    /// temporal block's tail. The default composes [`Self::concat_channels`], [`Self::add`]
+    /// and [`Self::unary`]; an executor may fuse them (the wgpu one does, in one dispatch).
+    fn concat_residual(
+        &self,
+        xs: &[&Self::Tensor],
+        residual: Option<&Self::Tensor>,
+        act: Activation,
+    ) -> Result<Self::Tensor> {
+        let y = self.concat_channels(xs)?;
+        if let Some(r) = residual
+            && self.shape(r) != self.shape(&y)
+        {
+            return Err(Error::shape(
+                "concat_residual",
+                format!("residual of the concatenation's shape {:?}", self.shape(&y)),
+                format!("{:?}", self.shape(r)),
+            ));
+        }
+        match (residual, act) {
+            (Some(r), act) => self.add(&y, r, act),
+            (None, Activation::Relu) => self.unary(&y, Unary::Relu),
+            (None, Activation::None) => Ok(y),
+        }
+    }
     /// Channels `start .. start + len` of x (N, C, ...).
     fn narrow_channels(&self, x: &Self::Tensor, start: usize, len: usize) -> Result<Self::Tensor>;
 

@@ -165,14 +165,17 @@ impl<B: Backend> EncoderUnit<B> {
         let residual = self.residual.forward(b, x)?;
         match &self.tcn {
             TemporalBlock::Single(t) => t.forward(b, &g, residual.as_ref()),
-            TemporalBlock::MultiScale(t) => {
-                let y = t.forward(b, &g)?;
+            // The debug mode's tap before the residual keeps the tail apart; otherwise the
+            // residual and ReLU are fused into the branches' concatenation.
+            TemporalBlock::MultiScale(t) if taps.wants(&self.tcn_tap) => {
+                let y = t.forward(b, &g, None, Activation::None)?;
                 taps.record(&self.tcn_tap, &y);
                 match residual {
                     Some(res) => b.add(&y, &res, Activation::Relu),
                     None => b.unary(&y, Unary::Relu),
                 }
             }
+            TemporalBlock::MultiScale(t) => t.forward(b, &g, residual.as_ref(), Activation::Relu),
         }
     }
 }

@@ -139,13 +139,17 @@ impl<T: Clone> Taps<T> {
         }
     }
 
-    pub fn record(&mut self, name: &str, t: &T) {
-        let keep = match &self.filter {
+    /// Whether `record(name, ..)` keeps its tensor (a block may then run unfused, to have it).
+    pub fn wants(&self, name: &str) -> bool {
+        match &self.filter {
             TapFilter::None => false,
             TapFilter::All => true,
             TapFilter::Names(n) => n.contains(name),
-        };
-        if keep {
+        }
+    }
+
+    pub fn record(&mut self, name: &str, t: &T) {
+        if self.wants(name) {
             self.tensors.push((name.to_string(), t.clone()));
         }
     }

@@ -162,8 +162,15 @@ impl<B: Backend> MultiScaleTemporal<B> {
         }))
     }
 
-    /// x (N, C, T, V) -> (N, C, ceil(T / stride), V): the branches concatenated.
-    pub fn forward(&self, b: &B, x: &B::Tensor) -> Result<B::Tensor> {
+    /// x (N, C, T, V) -> (N, C, ceil(T / stride), V): `act(branches concatenated + residual)`
+    /// (the unit's residual and ReLU, fused into the concatenation where the executor can).
+    pub fn forward(
+        &self,
+        b: &B,
+        x: &B::Tensor,
+        residual: Option<&B::Tensor>,
+        act: Activation,
+    ) -> Result<B::Tensor> {
         let cb = self.branch;
         let reduced = self.reduce.forward(b, x, None)?;
         let mut outs = Vec::with_capacity(self.dilated.len() + 2);
@@ -179,7 +186,7 @@ impl<B: Backend> MultiScaleTemporal<B> {
         )?);
         outs.push(self.point.forward(b, x, None)?);
         let refs: Vec<&B::Tensor> = outs.iter().collect();
-        b.concat_channels(&refs)
+        b.concat_residual(&refs, residual, act)
     }
 }
 

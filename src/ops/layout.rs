@@ -1,6 +1,6 @@
 //! Layout ops: concatenation along channels and channel windows.
 
-use super::dispatch_elements;
+use super::{Activation, dispatch_elements};
 use crate::device::{Context, Kernel};
 use crate::error::{Error, Result};
 use crate::tensor::GpuTensor;
@@ -10,8 +10,8 @@ const CONCAT_CHANNELS: Kernel = Kernel {
     source: include_str!("../../kernels/concat_channels.wgsl"),
     entry: "main",
 };
-/// Inputs `kernels/concat_channels.wgsl` binds: with y, 7 storage buffers, within the 8 every
-/// adapter allows a stage.
+/// Inputs `kernels/concat_channels.wgsl` binds: with the residual and y, 8 storage buffers,
+/// the most every adapter allows a stage.
 const CONCAT_INPUTS: usize = 6;
 
 const COPY_CHANNELS: Kernel = Kernel {
@@ -66,15 +66,32 @@ fn copy_channels(
     )
 }
 
-/// Concatenation along axis 1. xs: (N, C_i, ...rest); y: (N, sum C_i, ...rest). One dispatch
-/// of `kernels/concat_channels.wgsl` per 6 inputs (the models concatenate 2 to 6).
-pub fn concat_channels(ctx: &Context, xs: &[&GpuTensor]) -> Result<GpuTensor> {
+/// Concatenation along axis 1 with an optional residual and activation:
+/// `y = act(concat(xs) + residual)`. xs: (N, C_i, ...rest); residual and y: (N, sum C_i,
+/// ...rest). One dispatch of `kernels/concat_channels.wgsl` per 6 inputs (the models
+/// concatenate 2 to 6), each applying the residual and activation to its window.
+pub fn concat_channels(
+    ctx: &Context,
+    xs: &[&GpuTensor],
+    residual: Option<&GpuTensor>,
+    act: Activation,
+) -> Result<GpuTensor> {
     const OP: &str = "concat_channels";
     let shapes: Vec<&[usize]> = xs.iter().map(|x| x.shape()).collect();
     let out = concat_shape(&shapes)?;
+    super::expect_shape(
+        "concat_residual",
+        "residual",
+        residual.map(|r| r.shape()),
+        &out,
+    )?;
     let y = GpuTensor::uninit(ctx, OP, &out)?;
     let rest: usize = out[2..].iter().product();
     let unused = ctx.unused_binding();
+    let constants = [
+        ("HAS_RESIDUAL", residual.is_some() as u8 as f64),
+        ("RELU", act.is_relu() as u8 as f64),
+    ];
     let mut offset = 0;
     for part in xs.chunks(CONCAT_INPUTS) {
         // Cumulative channel counts, the total repeated past the last input.
@@ -87,17 +104,12 @@ pub fn concat_channels(ctx: &Context, xs: &[&GpuTensor]) -> Result<GpuTensor> {
         let mut bindings: Vec<_> = (0..CONCAT_INPUTS)
             .map(|p| part.get(p).map_or(unused, |x| x.binding()))
             .collect();
+        bindings.push(residual.map_or(unused, |r| r.binding()));
         bindings.push(y.binding());
         let mut params = vec![rest, out[1], offset];
         params.extend(ends);
-        dispatch_elements(
-            ctx,
-            &CONCAT_CHANNELS,
-            &[],
-            out[0] * total * rest,
-            &params,
-            &bindings,
-        )?;
+        let len = out[0] * total * rest;
+        dispatch_elements(ctx, &CONCAT_CHANNELS, &constants, len, &params, &bindings)?;
         offset += total;
     }
     Ok(y)
