@@ -19,6 +19,9 @@ const FILL: Kernel = Kernel {
 #[derive(Clone)]
 pub struct GpuTensor {
     buffer: Arc<PooledBuffer>,
+    /// Where the tensor starts in the buffer: 0, or a channel window's byte offset (a view
+    /// made by [`GpuTensor::channel_window`]).
+    offset: u64,
     shape: Vec<usize>,
     precision: Precision,
 }
@@ -72,6 +75,7 @@ impl GpuTensor {
         }
         Ok(Self {
             buffer: Arc::new(buffer),
+            offset: 0,
             shape: host.shape().to_vec(),
             precision,
         })
@@ -96,6 +100,7 @@ impl GpuTensor {
         let buffer = ctx.storage_buffer(bytes, Reuse::InEncoder)?;
         let t = Self {
             buffer: Arc::new(buffer),
+            offset: 0,
             shape: shape.to_vec(),
             precision,
         };
@@ -107,7 +112,7 @@ impl GpuTensor {
                 &FILL,
                 &[],
                 bytemuck::cast_slice(&params),
-                &[Binding::raw(t.buffer(), bytes)],
+                &[t.raw_binding()],
                 groups,
             )?;
         }
@@ -116,7 +121,7 @@ impl GpuTensor {
 
     /// Copies the tensor back to the host (submitting whatever is recorded first).
     pub fn download(&self, ctx: &Context) -> Result<HostTensor> {
-        let bytes = ctx.read(self.buffer.buffer(), self.bytes())?;
+        let bytes = ctx.read_at(self.buffer.buffer(), self.offset, self.bytes())?;
         let data = self.precision.decode(&bytes, self.numel());
         HostTensor::try_new(self.shape.clone(), data).map_err(|m| Error::gpu("download", m))
     }
@@ -139,17 +144,42 @@ impl GpuTensor {
         self.precision.tensor_bytes(self.numel())
     }
 
-    pub fn buffer(&self) -> &wgpu::Buffer {
-        self.buffer.buffer()
-    }
-
     /// The tensor as [`Context::dispatch`] binds it.
     pub fn binding(&self) -> Binding<'_> {
         Binding {
             buffer: self.buffer.buffer(),
+            offset: self.offset,
             bytes: self.bytes(),
             precision: Some(self.precision),
         }
+    }
+
+    /// The tensor's words, bound whatever precision the kernel is compiled for.
+    pub fn raw_binding(&self) -> Binding<'_> {
+        Binding {
+            precision: None,
+            ..self.binding()
+        }
+    }
+
+    /// Channels `start .. start + len` of a one-sample tensor (1, C, ...rest) as a view of the
+    /// same buffer, no copy: `None` where that range does not start at an offset the adapter
+    /// can bind (`alignment` bytes), or the tensor holds more than one sample (its window
+    /// is then not contiguous).
+    pub fn channel_window(&self, start: usize, len: usize, alignment: u64) -> Option<Self> {
+        let rest: usize = self.shape.get(2..)?.iter().product();
+        let offset = self.offset + self.precision.element_bytes() * (start * rest) as u64;
+        if self.shape[0] != 1 || start + len > self.shape[1] || !offset.is_multiple_of(alignment) {
+            return None;
+        }
+        let mut shape = self.shape.clone();
+        shape[1] = len;
+        Some(Self {
+            buffer: Arc::clone(&self.buffer),
+            offset,
+            shape,
+            precision: self.precision,
+        })
     }
 
     /// The same data under another shape with the same element count.
@@ -164,6 +194,7 @@ impl GpuTensor {
         }
         Ok(Self {
             buffer: Arc::clone(&self.buffer),
+            offset: self.offset,
             shape: shape.to_vec(),
             precision: self.precision,
         })

@@ -4,7 +4,7 @@
 mod common;
 
 use common::{gpu, random, rng};
-use mmgcn::backend::Backend;
+use mmgcn::backend::{Backend, Reference};
 use mmgcn::device::{AdapterChoice, Context};
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::{Pointwise, Temporal};
@@ -183,6 +183,42 @@ fn serial_context_reuses_every_buffer() {
     );
     assert!(after.pool.reuses > before.pool.reuses);
     assert_eq!(after.submits - before.submits, 3, "one submit per forward");
+}
+
+/// A one-sample narrow at a bindable offset is a view: no dispatch, no buffer, the parent's
+/// buffer kept alive by it; elsewhere a copy of one dispatch.
+#[test]
+fn one_sample_narrows_are_views_where_the_offset_is_bindable() {
+    let Some(g) = common::gpu() else { return };
+    let ctx = g.context();
+    let align = ctx.storage_offset_alignment() as usize;
+    // Channels of `align` bytes: every window start is bindable.
+    let plane = align / 4;
+    let x = HostTensor::from_fn([1, 6, 1, plane], |i| i as f32);
+    let view = {
+        let parent = g.upload(&x).unwrap();
+        let before = ctx.stats();
+        let view = g.narrow_channels(&parent, 2, 3).unwrap();
+        let after = ctx.stats();
+        assert_eq!(
+            after.dispatches, before.dispatches,
+            "a view records no dispatch"
+        );
+        let taken = |s: &mmgcn::device::DeviceStats| s.pool.allocations + s.pool.reuses;
+        assert_eq!(taken(&after), taken(&before), "a view takes no buffer");
+        view
+    };
+    // The parent was dropped; the view still reads its channels 2, 3 and 4.
+    let got = g.download(&view).unwrap();
+    assert_eq!(got, Reference.narrow_channels(&x, 2, 3).unwrap());
+    // Two samples, or a window off the alignment (a channel of 4 bytes fewer), copy.
+    let two = g.upload(&HostTensor::zeros([2, 6, 1, plane])).unwrap();
+    let off = g.upload(&HostTensor::zeros([1, 6, 1, plane - 1])).unwrap();
+    for (t, what) in [(&two, "two samples"), (&off, "an unaligned window")] {
+        let d0 = ctx.stats().dispatches;
+        g.narrow_channels(t, 1, 2).unwrap();
+        assert!(ctx.stats().dispatches > d0, "{what}: copied");
+    }
 }
 
 #[test]

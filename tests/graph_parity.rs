@@ -201,6 +201,33 @@ fn narrow_and_concat_are_exact<B: Backend>(g: &B) {
         compare!(format!("narrow {start}+{len}"), g, &[&a], 0.0, |be, t| be
             .narrow_channels(&t[0], start, len));
     }
+    // One sample: the wgpu executor narrows by a view where the window's offset is bindable
+    // (a plane of 4 x 16 values is 256 bytes in f32, 128 in f16), by a copy where it is not
+    // (planes of 5 x 3); views of views, and a view taken into a concatenation.
+    let one = random(&mut r, &[1, 9, 4, 16], 1.0);
+    let odd = random(&mut r, &[1, 9, 5, 3], 1.0);
+    for x in [&one, &odd] {
+        for (start, len) in [(0, 9), (1, 3), (4, 4), (8, 1)] {
+            compare!(
+                format!("narrow {start}+{len} of {:?}", x.shape()),
+                g,
+                &[x],
+                0.0,
+                |be, t| be.narrow_channels(&t[0], start, len)
+            );
+        }
+        compare!(
+            format!("narrow of a narrow of {:?}", x.shape()),
+            g,
+            &[x],
+            0.0,
+            |be, t| {
+                let inner = be.narrow_channels(&t[0], 2, 6)?;
+                let part = be.narrow_channels(&inner, 2, 3)?;
+                be.concat_channels(&[&part, &inner, &part])
+            }
+        );
+    }
     compare!("concat of narrowed", g, &[&a, &b], 0.0, |be, t| {
         let mid = be.narrow_channels(&t[0], 1, 4)?;
         be.concat_channels(&[&t[1], &mid, &t[0]])

@@ -31,6 +31,8 @@ struct Recorder {
 #[derive(Clone, Copy, Debug)]
 pub struct Binding<'a> {
     pub buffer: &'a wgpu::Buffer,
+    /// Where the bound range starts (a multiple of the adapter's storage offset alignment).
+    pub offset: u64,
     pub bytes: u64,
     pub precision: Option<Precision>,
 }
@@ -40,6 +42,7 @@ impl<'a> Binding<'a> {
     pub fn raw(buffer: &'a wgpu::Buffer, bytes: u64) -> Self {
         Self {
             buffer,
+            offset: 0,
             bytes,
             precision: None,
         }
@@ -366,6 +369,11 @@ impl Context {
 
     /// The largest storage binding (one tensor) this context allows: the adapter's limit, or
     /// the cap set by [`Self::cap_binding_size`].
+    /// The alignment a storage binding's offset needs on this adapter (bytes).
+    pub fn storage_offset_alignment(&self) -> u64 {
+        self.limits.min_storage_buffer_offset_alignment as u64
+    }
+
     pub fn max_binding_size(&self) -> u64 {
         match self.binding_cap.load(std::sync::atomic::Ordering::Relaxed) {
             0 => self.limits.max_storage_buffer_binding_size,
@@ -568,12 +576,21 @@ impl Context {
                 }),
             });
         }
-        for (i, &Binding { buffer, bytes, .. }) in storage.iter().enumerate() {
+        for (
+            i,
+            &Binding {
+                buffer,
+                offset,
+                bytes,
+                ..
+            },
+        ) in storage.iter().enumerate()
+        {
             entries.push(wgpu::BindGroupEntry {
                 binding: i as u32 + 1,
                 resource: wgpu::BindingResource::Buffer(wgpu::BufferBinding {
                     buffer,
-                    offset: 0,
+                    offset,
                     size: NonZeroU64::new(bytes.max(4)),
                 }),
             });
@@ -685,13 +702,18 @@ impl Context {
 
     /// Submits what is recorded, then copies the first `bytes` of `buffer` back to the host.
     pub fn read(&self, buffer: &wgpu::Buffer, bytes: u64) -> Result<Vec<u8>> {
+        self.read_at(buffer, 0, bytes)
+    }
+
+    /// [`Self::read`] of the `bytes` from `offset` (both multiples of 4).
+    pub fn read_at(&self, buffer: &wgpu::Buffer, offset: u64, bytes: u64) -> Result<Vec<u8>> {
         let staging = self.pool.acquire(
             bytes,
             wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
             Reuse::InEncoder,
             "readback",
         )?;
-        self.copy(buffer, 0, staging.buffer(), 0, bytes);
+        self.copy(buffer, offset, staging.buffer(), 0, bytes);
         self.submit()?;
         let slice = staging.buffer().slice(..bytes);
         let (tx, rx) = std::sync::mpsc::channel();

@@ -2,7 +2,7 @@
 //! are the identity (the same tensor, no dispatch) where the precisions already agree.
 
 use super::dispatch_elements;
-use crate::device::{Binding, Context, Kernel, Precision};
+use crate::device::{Context, Kernel, Precision};
 use crate::error::Result;
 use crate::tensor::GpuTensor;
 
@@ -36,7 +36,7 @@ pub fn to_f32(ctx: &Context, x: &GpuTensor) -> Result<GpuTensor> {
 /// One dispatch between `wide` (f32) and `narrow` (storage precision): the kernel's f32
 /// binding is bound raw, so the kernel compiles for the narrow tensor's precision.
 fn convert(ctx: &Context, wide: &GpuTensor, narrow: &GpuTensor, to_f32: bool) -> Result<()> {
-    let bindings = [Binding::raw(wide.buffer(), wide.bytes()), narrow.binding()];
+    let bindings = [wide.raw_binding(), narrow.binding()];
     let constants = [("TO_F32", to_f32 as u8 as f64)];
     dispatch_elements(ctx, &CONVERT, &constants, wide.numel(), &[], &bindings)
 }

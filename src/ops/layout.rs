@@ -129,8 +129,9 @@ pub fn narrow_shape(x: &[usize], start: usize, len: usize) -> Result<Vec<usize>>
     Ok(out)
 }
 
-/// Channels `start .. start + len` of x (N, C, ...rest) as a new tensor (N, len, ...rest).
-/// One dispatch of `kernels/copy_channels.wgsl`.
+/// Channels `start .. start + len` of x (N, C, ...rest) as a tensor (N, len, ...rest): for
+/// one sample a view of x's buffer where the window starts at a bindable offset (no
+/// dispatch), else a copy by one dispatch of `kernels/copy_channels.wgsl`.
 pub fn narrow_channels(
     ctx: &Context,
     x: &GpuTensor,
@@ -138,6 +139,9 @@ pub fn narrow_channels(
     len: usize,
 ) -> Result<GpuTensor> {
     let out = narrow_shape(x.shape(), start, len)?;
+    if let Some(view) = x.channel_window(start, len, ctx.storage_offset_alignment()) {
+        return Ok(view);
+    }
     let y = GpuTensor::uninit(ctx, "narrow_channels", &out)?;
     copy_channels(ctx, x, &y, (start, 0, len))?;
     Ok(y)
