@@ -268,14 +268,19 @@ fn conv3d_splits_its_channels_under_a_capped_budget() {
         g.context().cap_loop_budget(cap);
         check_conv3d(&g, what, [2, 25, 4, 19, 23], 21, 3, [1, 1, 1]);
     }
-    g.context().cap_loop_budget(100);
+    assert_conv3d_refused_below_one_channel(&g, 100, "conv3d");
+}
+
+/// A budget below one input channel's trips: a 3x3x3 conv3d is refused, naming `kernel`.
+fn assert_conv3d_refused_below_one_channel(g: &Gpu, cap: u64, kernel: &str) {
+    g.context().cap_loop_budget(cap);
     let x = g.upload(&HostTensor::zeros([1, 2, 3, 9, 9])).unwrap();
     let w = g.upload(&HostTensor::zeros([4, 2, 3, 3, 3])).unwrap();
     let e = g
         .conv3d(&x, &w, None, Conv3d::default())
         .unwrap_err()
         .to_string();
-    assert!(e.contains("conv3d") && e.contains("loop iterations"), "{e}");
+    assert!(e.contains(kernel) && e.contains("loop iterations"), "{e}");
 }
 
 /// The GPU family's conv3d splits the same way: 3x3x3 taps make 27 depth indices a channel;
@@ -299,17 +304,7 @@ fn gpu_family_conv3d_splits_its_channels_under_a_capped_budget() {
         let what = format!("budget {cap}: {chunks} chunks");
         assert_eq!(dispatches(&what), others + chunks, "{what}");
     }
-    g.context().cap_loop_budget(50);
-    let x = g.upload(&HostTensor::zeros([1, 2, 3, 9, 9])).unwrap();
-    let w = g.upload(&HostTensor::zeros([4, 2, 3, 3, 3])).unwrap();
-    let e = g
-        .conv3d(&x, &w, None, Conv3d::default())
-        .unwrap_err()
-        .to_string();
-    assert!(
-        e.contains("gpu/conv3d") && e.contains("loop iterations"),
-        "{e}"
-    );
+    assert_conv3d_refused_below_one_channel(&g, 50, "gpu/conv3d");
 }
 
 fn pgcn_attention_case(g: &Gpu, ce: usize, t: usize, what: &str) {
