@@ -235,6 +235,51 @@ fn fixture_path(case: &str, what: &str) -> std::path::PathBuf {
         .join(format!("{case}.{what}.safetensors"))
 }
 
+/// wgpu's GL backend runs compute on llvmpipe here (Mesa's EGL): one model through the CLI
+/// with `WGPU_BACKEND=gl` (wgpu reads it when the instance is made, so a child process gets
+/// it), in each kernel family, its logits within the golden fixture's bound.
+#[test]
+fn tfgcn_runs_on_wgpus_gl_backend_in_both_kernel_families() {
+    if gpu().is_none() {
+        return;
+    }
+    let dir = std::env::temp_dir().join(format!("mmgcn-forward-gl-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let f = tiny(TFGCN);
+    for kernels in ["cpu", "gpu"] {
+        let out = dir.join(format!("logits-{kernels}.safetensors"));
+        let run = mmgcn_cli()
+            .args(["forward", "--device", "fallback", "--kernels", kernels])
+            .arg("--weights")
+            .arg(fixture_path(TFGCN, "weights"))
+            .arg("--input")
+            .arg(fixture_path(TFGCN, "io"))
+            .arg("--output")
+            .arg(&out)
+            .env("WGPU_BACKEND", "gl")
+            .env("XDG_RUNTIME_DIR", std::env::temp_dir())
+            .output()
+            .unwrap();
+        let (stdout, stderr) = (
+            String::from_utf8_lossy(&run.stdout),
+            String::from_utf8_lossy(&run.stderr),
+        );
+        if !run.status.success() && !in_ci() {
+            eprintln!("skipping the GL backend test (no GL adapter?): {stderr}");
+            return;
+        }
+        assert!(run.status.success(), "{kernels}: {stdout}\n{stderr}");
+        assert!(
+            stdout.contains("(Gl, ") && stdout.contains(&format!("kernels: {kernels}")),
+            "{stdout}"
+        );
+        let written = WeightFile::open(&out).unwrap();
+        let logits = &written.get("logits").expect("logits written").tensor;
+        f.check(&format!("wgpu GL, {kernels} kernels"), "logits", logits);
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 #[test]
 fn forward_command_writes_golden_logits() {
     let dir = std::env::temp_dir().join(format!("mmgcn-forward-{}", std::process::id()));
