@@ -48,8 +48,9 @@ macro_rules! compare {
 
 fn pgcn_attention_matches_reference<B: Backend>(g: &B) {
     let mut r = rng(31);
-    // (N, S, Ce, T, V). Ce*T across the GPU family's 32-row steps (52, 976, 35, 32, 31) and V
-    // across its 32-node limit (32 tiled, 33 not).
+    // (N, S, Ce, T, V). Ce*T across the GPU family's 32-row steps (52, 976, 35, 32, 31) and
+    // its 2,048-product splits (2,048 one, 2,050 two), V across its 32-node limit (32 tiled,
+    // 33 not).
     let cases = [
         (2, 3, 2, 26, 26),
         (3, 3, 16, 61, 26),
@@ -57,6 +58,8 @@ fn pgcn_attention_matches_reference<B: Backend>(g: &B) {
         (1, 3, 1, 32, 26),
         (1, 2, 1, 31, 32),
         (1, 2, 3, 11, 33),
+        (1, 2, 32, 64, 32),
+        (2, 2, 41, 50, 20),
     ];
     for &(n, s, ce, t, v) in &cases {
         let proj = random(&mut r, &[n, 2 * s * ce, t, v], 2.0);

@@ -343,9 +343,10 @@ fn pgcn_attention_splits_long_sums() {
     pgcn_attention_case(&capped, 16, 121, "pgcn_attention Ce 16, T 121, budget 400");
 }
 
-/// The GPU family's pgcn_attention splits the same sums: 39 trips a step of 32 products
-/// (V = 26) plus 6, so the real budget takes 67,200 terms in 2 dispatches and a cap of 400
-/// takes 1,936 in 7 (320 a dispatch).
+/// The GPU family's pgcn_attention splits Ce*T over workgroups of at most 2,048 products (39
+/// loop trips a step of 32 at V = 26, plus 6: 2,502 for a full chunk), in one dispatch and a
+/// finishing one: 67,200 terms at the real budget, and 1,936 under a cap of 400 (chunks shrink
+/// to 320), each match the reference; a short sum is one dispatch.
 #[test]
 fn gpu_family_pgcn_attention_splits_long_sums() {
     let Some(g) = own_gpu_with(KernelChoice::Gpu) else {
@@ -357,12 +358,23 @@ fn gpu_family_pgcn_attention_splits_long_sums() {
         g.context().stats().dispatches - before
     };
     // The dispatches besides the op's own (poisoning the output).
-    let others = dispatches(2, 10, "one range") - 1;
+    let others = dispatches(2, 10, "one split") - 1;
+    // Several splits: poisoning the partial sums, the splits' dispatch, the finishing one.
     let long = dispatches(16, 4200, "gpu family, Ce 16, T 4200");
-    assert_eq!(long, others + 2, "Ce 16, T 4200");
+    assert_eq!(long, others + 3, "Ce 16, T 4200");
     g.context().cap_loop_budget(400);
     let capped = dispatches(16, 121, "gpu family, Ce 16, T 121, budget 400");
-    assert_eq!(capped, others + 7, "Ce 16, T 121, budget 400");
+    assert_eq!(capped, others + 3, "Ce 16, T 121, budget 400");
+    // Below one step of 32 products, refused by name.
+    g.context().cap_loop_budget(40);
+    let x = g.upload(&HostTensor::zeros([1, 6, 4, 26])).unwrap();
+    let coef = g.upload(&HostTensor::zeros([3])).unwrap();
+    let adj = g.upload(&HostTensor::zeros([3, 26, 26])).unwrap();
+    let e = g.pgcn_attention(&x, &coef, &adj).unwrap_err().to_string();
+    assert!(
+        e.contains("gpu/pgcn_attention") && e.contains("loop iterations"),
+        "{e}"
+    );
 }
 
 /// The kernels that do not split refuse work beyond the budget, naming the op; at their

@@ -2,26 +2,27 @@
 //   S[n, i, v, w]   = sum_{c < Ce, t < T} a_i[n, c, t, v] * b_i[n, c, t, w] / (Ce * T)
 //   out[n, i, v, w] = sigmoid(coef[i] * S[n, i, v, w]) + adj[i, v, w]
 //
-// proj: (N, 2*S*Ce, T, V) f32: a_0 .. a_{S-1} then b_0 .. b_{S-1}, Ce channels each
-// coef: (S)               f32, the learned 1x1 Conv1d scalar of each subset
-// adj:  (S, V, V)         f32, the fixed adjacency plus the learned PA
-// out:  (N, S, V, V)      f32
+// proj:    (N, 2*S*Ce, T, V)    f32: a_0 .. a_{S-1} then b_0 .. b_{S-1}, Ce channels each
+// coef:    (S)                  f32, the learned 1x1 Conv1d scalar of each subset
+// adj:     (S, V, V)            f32, the fixed adjacency plus the learned PA
+// out:     (N, S, V, V)         f32, written when the sum is one split (SPLIT false)
+// partial: (N, S, splits, V, V) f32 always (raw words, whatever the storage precision): each
+//          split's raw sum when SPLIT, for kernels/gpu/pgcn_attention_finish.wgsl
 //
 // Shaped for SIMT GPUs, for V <= 32 nodes (the op runs kernels/pgcn_attention.wgsl for wider
 // graphs): S is a (V x K) . (K x V) product with K = Ce * T, k = c * T + t, and a_i's and b_i's
 // rows k are V contiguous values. One workgroup of 32 x 8 invocations owns the whole V x V
-// output of one (n, i): per step of 32 k it stages a_i's and b_i's 32 x V blocks in workgroup
-// memory (8 KiB), loaded along their contiguous axis, and invocation (w, r) accumulates rows
-// r, r + 8, r + 16, r + 24 of column w, so every staged value is read by every row or column
-// it meets instead of from memory. Lanes w >= V only help load.
-//
-// One dispatch sums k_lo .. k_hi. Where the adapter caps an invocation's loop iterations
-// (llvmpipe), the op splits the reduction over several dispatches: the later ones ACCUMULATE
-// onto the raw sum that out holds, and only the last one (FINISH) applies the scale, sigmoid
-// and adjacency. Dispatch: (1, S, N).
+// output of one (n, i) over one split of K (`chunk` values, split = workgroup_id.x): per step
+// of 32 k it stages a_i's and b_i's 32 x V blocks in workgroup memory (8 KiB), loaded along
+// their contiguous axis, and invocation (w, r) accumulates rows r, r + 8, r + 16, r + 24 of
+// column w, so every staged value is read by every row or column it meets instead of from
+// memory. Lanes w >= V only help load. Splitting K over workgroups gives a long sequence
+// N * S * splits workgroups instead of N * S, and keeps each invocation's loops within
+// llvmpipe's budget. Dispatch: (splits, S, N).
 
-override ACCUMULATE: bool = false;
-override FINISH: bool = true;
+// Write each split's raw sum to `partial` (a finishing pass applies the rest); otherwise the
+// one split's result goes to `out` whole.
+override SPLIT: bool = false;
 
 const STEP: u32 = 32u;
 const ROWS: u32 = 8u;
@@ -34,8 +35,8 @@ struct Params {
     ce: u32,
     t: u32,
     v: u32,
-    k_lo: u32,
-    k_hi: u32,
+    chunk: u32, // products a split sums: a multiple of STEP
+    splits: u32,
     _pad0: u32,
     _pad1: u32,
 }
@@ -49,8 +50,9 @@ alias Elem = f32;
 @group(0) @binding(2) var<storage, read> coef: array<Elem>;
 @group(0) @binding(3) var<storage, read> adj: array<Elem>;
 @group(0) @binding(4) var<storage, read_write> out: array<Elem>;
+@group(0) @binding(5) var<storage, read_write> partial: array<f32>;
 
-// a_tile[j * V + v] = a_i[n, k0 + j, v], b_tile likewise (zero past k_hi).
+// a_tile[j * V + v] = a_i[n, k0 + j, v], b_tile likewise (zero past the split's end).
 var<workgroup> a_tile: array<f32, TILE>;
 var<workgroup> b_tile: array<f32, TILE>;
 
@@ -68,9 +70,12 @@ fn main(
     let a0 = (n * 2u * s + i) * params.ce * plane;
     let b0 = (n * 2u * s + s + i) * params.ce * plane;
     let w = lid.x;
+    let len = params.ce * params.t;
+    let k_lo = wg.x * params.chunk;
+    let k_hi = min(len, k_lo + params.chunk);
     var acc = vec4<f32>(0.0);
-    for (var k0 = params.k_lo; k0 < params.k_hi; k0 += STEP) {
-        let filled = min(STEP, params.k_hi - k0) * v;
+    for (var k0 = k_lo; k0 < k_hi; k0 += STEP) {
+        let filled = min(STEP, k_hi - k0) * v;
         for (var e = li; e < STEP * v; e += THREADS) {
             var a = 0.0;
             var b = 0.0;
@@ -101,25 +106,20 @@ fn main(
     if w >= v {
         return;
     }
-    let len = f32(params.ce * params.t);
     for (var q = 0u; q < 4u; q++) {
         let row = lid.y + q * ROWS;
         if row >= v {
             continue;
         }
-        let o = ((n * s + i) * v + row) * v + w;
-        var sum = acc[q];
-        if ACCUMULATE {
-            sum += f32(out[o]);
-        }
-        if !FINISH {
-            out[o] = Elem(sum);
+        let entry = row * v + w;
+        if SPLIT {
+            partial[((n * s + i) * params.splits + wg.x) * v * v + entry] = acc[q];
             continue;
         }
-        let z = f32(coef[i]) * sum / len;
+        let z = f32(coef[i]) * acc[q] / f32(len);
         // sigmoid in a form that cannot overflow.
         let e = exp(-abs(z));
         let sig = select(e / (1.0 + e), 1.0 / (1.0 + e), z >= 0.0);
-        out[o] = Elem(sig + f32(adj[(i * v + row) * v + w]));
+        out[(n * s + i) * v * v + entry] = Elem(sig + f32(adj[i * v * v + entry]));
     }
 }

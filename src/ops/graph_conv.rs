@@ -3,7 +3,7 @@
 //! `model/tfgcn.py`). The 1x1 projections around them are ordinary pointwise convs.
 
 use super::{Activation, dispatch_elements, nctv, u32_of};
-use crate::device::{Context, Kernel, KernelFamily};
+use crate::device::{Context, Kernel, KernelFamily, Precision};
 use crate::error::{Error, Result};
 use crate::tensor::GpuTensor;
 
@@ -37,13 +37,24 @@ const GPU_CTR_AGGREGATE: Kernel = Kernel {
     entry: "main",
 };
 /// The GPU family's pgcn_attention (`kernels/gpu/pgcn_attention.wgsl`): one workgroup of
-/// 32 x 8 invocations per (sample, subset) computes the whole V x V product, its operands
-/// staged 32 rows at a time in workgroup memory; for graphs of up to 32 nodes.
+/// 32 x 8 invocations per (sample, subset, split of Ce * T) computes the V x V product of its
+/// split, its operands staged 32 rows at a time in workgroup memory; for graphs of up to 32
+/// nodes.
 const GPU_PGCN_ATTENTION: Kernel = Kernel {
     name: "gpu/pgcn_attention",
     source: include_str!("../../kernels/gpu/pgcn_attention.wgsl"),
     entry: "main",
 };
+const GPU_ATTENTION_FINISH: Kernel = Kernel {
+    name: "gpu/pgcn_attention_finish",
+    source: include_str!("../../kernels/gpu/pgcn_attention_finish.wgsl"),
+    entry: "main",
+};
+/// Products one GPU-family pgcn_attention workgroup sums at most (64 steps of 32): the
+/// models' units at T = 120 (Ce * T = 1,920) stay one dispatch, and a longer sequence's serial
+/// loop is split over workgroups instead of growing with T.
+const GPU_ATTENTION_CHUNK: usize = 2048;
+
 /// The most nodes the GPU family's graph kernels take (a lane per node); wider graphs run
 /// the per-invocation kernels.
 const GPU_GRAPH_NODES: usize = 32;
@@ -80,8 +91,9 @@ pub fn pgcn_attention_shape(proj: &[usize], coef: &[usize], adj: &[usize]) -> Re
 /// proj: (N, 2*S*Ce, T, V), the conv_a outputs of every subset then the conv_b outputs;
 /// coef: (S); adj: (S, V, V), fixed A + PA. Out: (N, S, V, V). Kernels:
 /// `kernels/pgcn_attention.wgsl` (one entry per invocation) or, in the GPU family for V <= 32,
-/// `kernels/gpu/pgcn_attention.wgsl` (a (sample, subset) per workgroup, both operands shared
-/// through workgroup memory).
+/// `kernels/gpu/pgcn_attention.wgsl` (a (sample, subset, split of Ce*T) per workgroup, both
+/// operands shared through workgroup memory; `kernels/gpu/pgcn_attention_finish.wgsl` adds
+/// the splits).
 pub fn pgcn_attention(
     ctx: &Context,
     proj: &GpuTensor,
@@ -94,36 +106,108 @@ pub fn pgcn_attention(
     let ce = proj.shape()[1] / (2 * s);
     let t = proj.shape()[2];
     let y = GpuTensor::uninit(ctx, OP, &out)?;
-    let tiled = ctx.kernel_family() == KernelFamily::Gpu && v <= GPU_GRAPH_NODES;
-    let (kernel, groups_x, trips): (_, _, fn(usize, usize) -> u64) = if tiled {
-        ctx.check_workgroup(GPU_PGCN_ATTENTION.name, 256, 2 * 1024 * 4)?;
-        (&GPU_PGCN_ATTENTION, 1, gpu_attention_loop_trips)
+    if ctx.kernel_family() == KernelFamily::Gpu && v <= GPU_GRAPH_NODES {
+        gpu_pgcn_attention(ctx, [proj, coef, adj], &y, [s, ce, t, v])?;
     } else {
-        let entries = u32_of(OP, "adjacency entries", (v * v).div_ceil(64))?;
-        (&PGCN_ATTENTION, entries, |len, _| {
-            super::nested_loop_trips(&[len as u64])
-        })
-    };
-    let ranges = super::split_reduction(ctx, kernel.name, ce * t, |len| trips(len, v))?;
-    let last = ranges.len() - 1;
-    for (i, &(k_lo, k_hi)) in ranges.iter().enumerate() {
-        let params = [s, ce, t, v, k_lo, k_hi, 0, 0]
-            .map(|x| u32_of(OP, "a size parameter", x))
-            .into_iter()
-            .collect::<Result<Vec<u32>>>()?;
-        ctx.dispatch(
-            kernel,
-            &[
-                ("ACCUMULATE", (i > 0) as u8 as f64),
-                ("FINISH", (i == last) as u8 as f64),
-            ],
-            bytemuck::cast_slice(&params),
-            &[proj.binding(), coef.binding(), adj.binding(), y.binding()],
-            [groups_x, params[0], u32_of(OP, "batch", n)?],
-        )?;
+        let trips = |len: usize| super::nested_loop_trips(&[len as u64]);
+        let ranges = super::split_reduction(ctx, OP, ce * t, trips)?;
+        let last = ranges.len() - 1;
+        for (i, &(k_lo, k_hi)) in ranges.iter().enumerate() {
+            let params = [s, ce, t, v, k_lo, k_hi, 0, 0]
+                .map(|x| u32_of(OP, "a size parameter", x))
+                .into_iter()
+                .collect::<Result<Vec<u32>>>()?;
+            ctx.dispatch(
+                &PGCN_ATTENTION,
+                &[
+                    ("ACCUMULATE", (i > 0) as u8 as f64),
+                    ("FINISH", (i == last) as u8 as f64),
+                ],
+                bytemuck::cast_slice(&params),
+                &[proj.binding(), coef.binding(), adj.binding(), y.binding()],
+                [
+                    u32_of(OP, "adjacency entries", (v * v).div_ceil(64))?,
+                    params[0],
+                    u32_of(OP, "batch", n)?,
+                ],
+            )?;
+        }
     }
     ctx.add_flops(2 * (n * s * v * v * ce * proj.shape()[2]) as u64);
     Ok(y)
+}
+
+/// The GPU family's pgcn_attention into y (N, S, V, V): K = Ce * T split into chunks of at
+/// most 2,048 products (64 steps), one workgroup each, so a long sequence runs N * S * splits
+/// workgroups; one split writes y itself, several write f32 partial sums that
+/// `kernels/gpu/pgcn_attention_finish.wgsl` adds up in a second dispatch. Where the adapter
+/// caps loop iterations, chunks shrink until an invocation's loops fit.
+fn gpu_pgcn_attention(
+    ctx: &Context,
+    [proj, coef, adj]: [&GpuTensor; 3],
+    y: &GpuTensor,
+    [s, ce, t, v]: [usize; 4],
+) -> Result<()> {
+    const OP: &str = "pgcn_attention";
+    let name = GPU_PGCN_ATTENTION.name;
+    ctx.check_workgroup(name, 256, 2 * 1024 * 4)?;
+    let n = y.shape()[0];
+    let len = ce * t;
+    let mut chunk = GPU_ATTENTION_CHUNK;
+    while chunk > 32
+        && ctx
+            .loop_budget()
+            .is_some_and(|b| gpu_attention_loop_trips(chunk, v) > b)
+    {
+        chunk -= 32;
+    }
+    ctx.check_loop_trips(name, gpu_attention_loop_trips(chunk, v))?;
+    let splits = len.div_ceil(chunk);
+    let params = [s, ce, t, v, chunk, splits, 0, 0]
+        .map(|x| u32_of(OP, "a size parameter", x))
+        .into_iter()
+        .collect::<Result<Vec<u32>>>()?;
+    let grid = [params[5], params[0], u32_of(OP, "batch", n)?];
+    let unused = ctx.unused_binding();
+    let bindings = |out, partial| [proj.binding(), coef.binding(), adj.binding(), out, partial];
+    if splits == 1 {
+        let split = [("SPLIT", 0.0)];
+        let b = bindings(y.binding(), unused);
+        return ctx.dispatch(
+            &GPU_PGCN_ATTENTION,
+            &split,
+            bytemuck::cast_slice(&params),
+            &b,
+            grid,
+        );
+    }
+    // The partial sums stay f32 in an f16 context: they are sums, not stored activations.
+    let partial = GpuTensor::uninit_as(ctx, OP, &[n, s, splits, v * v], Precision::F32)?;
+    let b = bindings(unused, partial.raw_binding());
+    ctx.dispatch(
+        &GPU_PGCN_ATTENTION,
+        &[("SPLIT", 1.0)],
+        bytemuck::cast_slice(&params),
+        &b,
+        grid,
+    )?;
+    ctx.check_loop_trips(
+        GPU_ATTENTION_FINISH.name,
+        super::nested_loop_trips(&[splits as u64]),
+    )?;
+    dispatch_elements(
+        ctx,
+        &GPU_ATTENTION_FINISH,
+        &[],
+        n * s * v * v,
+        &[s, v * v, splits, len],
+        &[
+            partial.raw_binding(),
+            coef.binding(),
+            adj.binding(),
+            y.binding(),
+        ],
+    )
 }
 
 /// Loop iterations of one GPU-family pgcn_attention invocation summing `len` products: per
