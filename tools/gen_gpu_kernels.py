@@ -1,6 +1,6 @@
 """Writes the GPU family's tiled conv kernels: kernels/gpu/pointwise_conv.wgsl,
-kernels/gpu/temporal_conv.wgsl, their vec4 variants (*_vec4.wgsl: w, and for the pointwise conv
-x, loaded 4 at a time where the shapes keep vec4s aligned) and kernels/gpu/conv3d.wgsl.
+kernels/gpu/temporal_conv.wgsl, kernels/gpu/conv3d.wgsl and their vec4 variants (*_vec4.wgsl:
+w, and for the pointwise conv x, loaded 4 at a time where the shapes keep vec4s aligned).
 
 Why generated: all three are the same GEMM, y (Cout x columns) = w (Cout x depth) . B (depth x
 columns), shaped for SIMT GPUs the way fast WGSL GEMMs are: a workgroup of 16 x 16 invocations
@@ -365,7 +365,7 @@ fn rhs(x_base: u32, r: u32, tv: vec2<i32>) -> f32 {
     write("temporal_conv_vec4.wgsl" if vec4 else "temporal_conv.wgsl", text)
 
 
-def conv3d():
+def conv3d(vec4=False):
     doc = """// GPU family. 3D convolution (PyTorch's Conv3d, no groups, no dilation) as an implicit GEMM:
 // the depth index r runs over (input channel c, taps a, p, q), r = ((c * KD + a) * KH + p) * KW + q,
 // w's own row-major order, and the columns over output positions (z, i, j); B is read from x
@@ -434,10 +434,17 @@ fn rhs(x_base: u32, r: u32, zij: vec3<i32>) -> f32 {
     fields = ["n", "cin", "cout", "d", "h", "w", "od", "oh", "ow", "kd", "kh", "kw",
               "sd", "sh", "sw", "pd", "ph", "pw", "c_lo", "c_hi"]
     taps = "params.kd * params.kh * params.kw"
+    if vec4:
+        doc += VEC4_NOTE.format(
+            what="w is",
+            when="Cin is a multiple of 4 and the dispatch's channel range\n"
+                 "// starts and ends on one (every vec4 of a w row then lies in the range)")
+        bindings = bindings.replace("var<storage, read> w: array<Elem>;",
+                                    "var<storage, read> w: array<vec4<Elem>>;")
     body = main_body(f"params.cin * {taps}", r_lo=f"params.c_lo * {taps}",
-                     r_hi=f"params.c_hi * {taps}", accumulate=True)
+                     r_hi=f"params.c_hi * {taps}", accumulate=True, w_vec4=vec4)
     text = doc + head + params(fields) + bindings + rhs + body
-    write("conv3d.wgsl", text)
+    write("conv3d_vec4.wgsl" if vec4 else "conv3d.wgsl", text)
 
 
 def write(name, text):
@@ -450,4 +457,4 @@ if __name__ == "__main__":
     for vec4 in (False, True):
         pointwise(vec4)
         temporal(vec4)
-    conv3d()
+        conv3d(vec4)

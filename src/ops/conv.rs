@@ -76,7 +76,7 @@ impl Tiling {
     }
 
     /// The same tile, w (and B) loaded as vec4s.
-    const fn with_vec4(self, w: bool, b: bool) -> Self {
+    pub(super) const fn with_vec4(self, w: bool, b: bool) -> Self {
         Self {
             vec4: (w, b),
             ..self

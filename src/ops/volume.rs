@@ -21,6 +21,12 @@ const GPU_CONV3D: Kernel = Kernel {
     source: include_str!("../../kernels/gpu/conv3d.wgsl"),
     entry: "main",
 };
+/// Its vec4 variant: w loaded 4 at a time where the channel range keeps w's vec4s whole.
+const GPU_CONV3D_VEC4: Kernel = Kernel {
+    name: "gpu/conv3d_vec4",
+    source: include_str!("../../kernels/gpu/conv3d_vec4.wgsl"),
+    entry: "main",
+};
 const MAX_POOL3D: Kernel = Kernel {
     name: "max_pool3d",
     source: include_str!("../../kernels/max_pool3d.wgsl"),
@@ -48,6 +54,9 @@ struct Conv3dKernel {
     invocations: u32,
     workgroup_bytes: u32,
     gemm: Option<Tiling>,
+    /// The variant loading w as vec4s, for dispatches whose depth range starts and ends on a
+    /// multiple of 4.
+    vec4: Option<&'static Kernel>,
 }
 
 impl Conv3dKernel {
@@ -60,6 +69,7 @@ impl Conv3dKernel {
             invocations: CONV3D_WG.0 * CONV3D_WG.1,
             workgroup_bytes: 0,
             gemm: None,
+            vec4: None,
         }
     }
 
@@ -74,15 +84,18 @@ impl Conv3dKernel {
             invocations: t.wg.0 * t.wg.1,
             workgroup_bytes: t.workgroup_bytes,
             gemm: Some(t),
+            vec4: Some(&GPU_CONV3D_VEC4),
         }
     }
 
     /// Loop iterations of one invocation summing `channels` input channels of `kernel` taps.
     fn trips(&self, channels: usize, kernel: [usize; 3]) -> u64 {
         match self.gemm {
+            // Either variant may run a range: the larger count.
             Some(t) => {
-                let depth = channels * kernel.iter().product::<usize>();
-                conv::gpu_gemm_loop_trips(t, depth as u64)
+                let depth = (channels * kernel.iter().product::<usize>()) as u64;
+                let vec4 = t.with_vec4(true, false);
+                conv::gpu_gemm_loop_trips(t, depth).max(conv::gpu_gemm_loop_trips(vec4, depth))
             }
             None => conv3d_loop_trips(channels, kernel),
         }
@@ -179,7 +192,8 @@ pub fn conv3d_shape(
 /// x: (N, Cin, D, H, W); w: (Cout, Cin, KD, KH, KW); bias: (Cout). y: (N, Cout, OD, OH, OW).
 /// Kernels: `kernels/conv3d.wgsl` (CPU family: implicit GEMM, 16 x 8 register blocks) or
 /// `kernels/gpu/conv3d.wgsl` (GPU family: implicit GEMM in 64 x 64 workgroup-memory tiles of
-/// 256 invocations, 4 x 4 outputs each). A 1 x 1 x 1 conv is
+/// 256 invocations, 4 x 4 outputs each; `conv3d_vec4.wgsl` where Cin is a multiple of 4).
+/// A 1 x 1 x 1 conv is
 /// cheaper as the pointwise conv over (D, H*W), which the image encoder uses instead.
 pub fn conv3d(
     ctx: &Context,
@@ -242,8 +256,17 @@ pub fn conv3d(
             ("RELU", (p.act.is_relu() && i == last) as u8 as f64),
             ("ACCUMULATE", (i > 0) as u8 as f64),
         ]);
+        // w's rows (Cin x taps) and the range's ends on multiples of 4: every vec4 whole.
+        let taps = kd * kh * kw;
+        let aligned = [cin, c_lo, c_hi]
+            .iter()
+            .all(|c| (c * taps).is_multiple_of(4));
+        let kernel = match family.vec4 {
+            Some(k) if aligned => k,
+            _ => family.kernel,
+        };
         ctx.dispatch(
-            family.kernel,
+            kernel,
             &constants,
             bytemuck::cast_slice(&params),
             &[
