@@ -332,8 +332,8 @@ fn conv_loop_trips(kernel: &Kernel, tiling: Tiling, w: &[usize]) -> u64 {
     let stores = rows * 4 * nest(&[4]);
     match kernel.name {
         "pointwise_conv" => nest(&[cin_g.div_ceil(chunk), chunk]) + stores,
-        // Depth indices: channels, or channels x taps.
-        name if name.starts_with("gpu/") => gpu_gemm_loop_trips(tiling, cin_g * k),
+        // The GPU family's template (a tiling with a step); depth: channels, or x taps.
+        _ if tiling.step > 0 => gpu_gemm_loop_trips(tiling, cin_g * k),
         "temporal_conv_blocked" => nest(&[cin_g.div_ceil(4), 4, k]) + stores,
         _ => nest(&[4, cin_g, k, 4]) + nest(&[cin_g, k, 4]) + 2 * nest(&[4, 4]),
     }

@@ -58,6 +58,9 @@ const GPU_ATTENTION_CHUNK: usize = 2048;
 /// The most nodes the GPU family's graph kernels take (a lane per node); wider graphs run
 /// the per-invocation kernels.
 const GPU_GRAPH_NODES: usize = 32;
+/// Workgroup memory of either GPU-family graph kernel: two staged tiles of 1,024 f32 (32 x 32
+/// entries), for 256 invocations.
+const GPU_GRAPH_WORKGROUP_BYTES: u32 = 2 * 1024 * 4;
 const GPU_CTR_FRAMES: usize = 32;
 
 /// Shape rule of [`pgcn_attention`]: proj (N, 2*S*Ce, T, V), coef (S), adj (S, V, V) ->
@@ -150,7 +153,7 @@ fn gpu_pgcn_attention(
 ) -> Result<()> {
     const OP: &str = "pgcn_attention";
     let name = GPU_PGCN_ATTENTION.name;
-    ctx.check_workgroup(name, 256, 2 * 1024 * 4)?;
+    ctx.check_workgroup(name, 256, GPU_GRAPH_WORKGROUP_BYTES)?;
     let n = y.shape()[0];
     let len = ce * t;
     let mut chunk = GPU_ATTENTION_CHUNK;
@@ -376,7 +379,7 @@ pub fn ctr_aggregate(
     ];
     if ctx.kernel_family() == KernelFamily::Gpu && v <= GPU_GRAPH_NODES {
         let kernel = GPU_CTR_AGGREGATE.name;
-        ctx.check_workgroup(kernel, 256, 2 * 1024 * 4)?;
+        ctx.check_workgroup(kernel, 256, GPU_GRAPH_WORKGROUP_BYTES)?;
         ctx.check_loop_trips(kernel, gpu_ctr_loop_trips(s, v))?;
         let params = [c, t, v, s].map(|x| u32_of(OP, "a size parameter", x));
         let params = params.into_iter().collect::<Result<Vec<u32>>>()?;

@@ -44,61 +44,52 @@ const LAYER_NORM: Kernel = Kernel {
 const CONV3D_WG: (u32, u32) = (8, 4);
 const CONV3D_BLOCK: (u32, u32) = (16, 8);
 
-/// How one family's conv3d kernel is dispatched: its override constants (besides HAS_BIAS,
-/// RELU, ACCUMULATE), the output tile of a workgroup (channels, positions), its workgroup
-/// memory, and, for the GPU family, the template tiling its loop count follows.
+/// The CPU family's conv3d as a [`Tiling`]: 8 x 4 invocations of 16 x 8 blocks, no workgroup
+/// memory.
+const CONV3D_TILING: Tiling = Tiling {
+    wg: CONV3D_WG,
+    block: CONV3D_BLOCK,
+    step: 0,
+    workgroup_bytes: 0,
+    vec4: (false, false),
+};
+
+/// One family's conv3d kernel and its tiling (a GPU-family tiling has a `step`), with the
+/// variant loading w as vec4s, for dispatches whose depth range keeps them whole.
 struct Conv3dKernel {
     kernel: &'static Kernel,
-    constants: Vec<(&'static str, f64)>,
-    tile: (u32, u32),
-    invocations: u32,
-    workgroup_bytes: u32,
-    gemm: Option<Tiling>,
-    /// The variant loading w as vec4s, for dispatches whose depth range starts and ends on a
-    /// multiple of 4.
     vec4: Option<&'static Kernel>,
+    tiling: Tiling,
 }
 
 impl Conv3dKernel {
-    /// The CPU family's register-blocked kernel.
-    fn cpu_family() -> Self {
-        Self {
-            kernel: &CONV3D,
-            constants: vec![("WG_X", CONV3D_WG.0 as f64), ("WG_Y", CONV3D_WG.1 as f64)],
-            tile: (CONV3D_BLOCK.0 * CONV3D_WG.1, CONV3D_BLOCK.1 * CONV3D_WG.0),
-            invocations: CONV3D_WG.0 * CONV3D_WG.1,
-            workgroup_bytes: 0,
-            gemm: None,
-            vec4: None,
-        }
-    }
-
-    /// The GPU family's template at the tile its pointwise and temporal convs take for
-    /// `cout` output channels.
-    fn gpu_family(cout: usize) -> Self {
-        let t = conv::gpu_tiling(cout);
-        Self {
-            kernel: &GPU_CONV3D,
-            constants: conv::tiling_constants(t),
-            tile: t.tile(),
-            invocations: t.wg.0 * t.wg.1,
-            workgroup_bytes: t.workgroup_bytes,
-            gemm: Some(t),
-            vec4: Some(&GPU_CONV3D_VEC4),
+    /// The family's kernel; the GPU family's at the tile its pointwise and temporal convs take
+    /// for `cout` output channels.
+    fn of(family: KernelFamily, cout: usize) -> Self {
+        match family {
+            KernelFamily::Cpu => Self {
+                kernel: &CONV3D,
+                vec4: None,
+                tiling: CONV3D_TILING,
+            },
+            KernelFamily::Gpu => Self {
+                kernel: &GPU_CONV3D,
+                vec4: Some(&GPU_CONV3D_VEC4),
+                tiling: conv::gpu_tiling(cout),
+            },
         }
     }
 
     /// Loop iterations of one invocation summing `channels` input channels of `kernel` taps.
     fn trips(&self, channels: usize, kernel: [usize; 3]) -> u64 {
-        match self.gemm {
-            // Either variant may run a range: the larger count.
-            Some(t) => {
-                let depth = (channels * kernel.iter().product::<usize>()) as u64;
-                let vec4 = t.with_vec4(true, false);
-                conv::gpu_gemm_loop_trips(t, depth).max(conv::gpu_gemm_loop_trips(vec4, depth))
-            }
-            None => conv3d_loop_trips(channels, kernel),
+        let t = self.tiling;
+        if t.step == 0 {
+            return conv3d_loop_trips(channels, kernel);
         }
+        // Either variant may run a range: the larger count.
+        let depth = (channels * kernel.iter().product::<usize>()) as u64;
+        let vec4 = t.with_vec4(true, false);
+        conv::gpu_gemm_loop_trips(t, depth).max(conv::gpu_gemm_loop_trips(vec4, depth))
     }
 }
 
@@ -230,13 +221,10 @@ pub fn conv3d(
         0,
     ];
     let cols = u32_of(OP, "output positions", out[2] * out[3] * out[4])?;
-    let family = match ctx.kernel_family() {
-        KernelFamily::Cpu => Conv3dKernel::cpu_family(),
-        KernelFamily::Gpu => Conv3dKernel::gpu_family(out[1]),
-    };
-    let name = family.kernel.name;
-    if family.workgroup_bytes > 0 {
-        ctx.check_workgroup(name, family.invocations, family.workgroup_bytes)?;
+    let family = Conv3dKernel::of(ctx.kernel_family(), out[1]);
+    let (name, tiling) = (family.kernel.name, family.tiling);
+    if tiling.workgroup_bytes > 0 {
+        ctx.check_workgroup(name, tiling.wg.0 * tiling.wg.1, tiling.workgroup_bytes)?;
     }
     let unused = ctx.unused_binding();
     let chunks = super::split_reduction(ctx, name, cin, |c| family.trips(c, [kd, kh, kw]))?;
@@ -250,7 +238,7 @@ pub fn conv3d(
             .collect::<Result<Vec<u32>>>()?;
         // The bias once (first), the ReLU after the whole sum (last).
         let bias = bias.filter(|_| i == 0);
-        let mut constants = family.constants.clone();
+        let mut constants = conv::tiling_constants(tiling);
         constants.extend([
             ("HAS_BIAS", bias.is_some() as u8 as f64),
             ("RELU", (p.act.is_relu() && i == last) as u8 as f64),
@@ -276,8 +264,8 @@ pub fn conv3d(
                 y.binding(),
             ],
             [
-                cols.div_ceil(family.tile.1),
-                (out[1] as u32).div_ceil(family.tile.0),
+                cols.div_ceil(tiling.tile().1),
+                (out[1] as u32).div_ceil(tiling.tile().0),
                 out[0] as u32,
             ],
         )?;
