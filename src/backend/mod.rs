@@ -16,7 +16,7 @@ pub use reference::Reference;
 
 use mmgcn_reference::HostTensor;
 
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::ops::Activation;
 use crate::ops::conv::{NodeConv, Pointwise, Temporal};
 use crate::ops::elementwise::Unary;
@@ -142,15 +142,8 @@ pub trait Backend {
         act: Activation,
     ) -> Result<Self::Tensor> {
         let y = self.concat_channels(xs)?;
-        if let Some(r) = residual
-            && self.shape(r) != self.shape(&y)
-        {
-            return Err(Error::shape(
-                "concat_residual",
-                format!("residual of the concatenation's shape {:?}", self.shape(&y)),
-                format!("{:?}", self.shape(r)),
-            ));
-        }
+        let found = residual.map(|r| self.shape(r));
+        crate::ops::expect_shape("concat_residual", "residual", found, self.shape(&y))?;
         match (residual, act) {
             (Some(r), act) => self.add(&y, r, act),
             (None, Activation::Relu) => self.unary(&y, Unary::Relu),
