@@ -218,6 +218,11 @@ impl Cpu {
     /// for a weight tensor and kept while the tensor lives (weights are immutable), so a
     /// forward does not repack its weights; entries of dropped tensors are released on the
     /// next miss.
+    ///
+    /// The cache's lock is not held while packing: `pack` runs on the pool, where a waiting
+    /// worker may take up another forward's op that wants this lock (a deadlock, seen with
+    /// golden tests of two threads on one executor once forwards ran on the pool). Two
+    /// forwards missing at once both pack; the first to finish is kept.
     fn packed_weights(
         &self,
         w: &CpuTensor,
@@ -226,18 +231,27 @@ impl Cpu {
         pack: impl FnOnce(&mut [f32]),
     ) -> Arc<Vec<f32>> {
         let key = (Arc::as_ptr(&w.storage) as usize, kind);
-        let mut cache = self.inner.packed.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some(e) = cache.get(&key)
-            && e.source
-                .upgrade()
-                .is_some_and(|s| Arc::ptr_eq(&s, &w.storage))
-            && e.packed.len() == len
-        {
-            return Arc::clone(&e.packed);
+        let cached = |cache: &HashMap<(usize, &'static str), PackedWeights>| {
+            cache
+                .get(&key)
+                .filter(|e| {
+                    e.source
+                        .upgrade()
+                        .is_some_and(|s| Arc::ptr_eq(&s, &w.storage))
+                        && e.packed.len() == len
+                })
+                .map(|e| Arc::clone(&e.packed))
+        };
+        if let Some(p) = cached(&self.packed_cache()) {
+            return p;
         }
-        cache.retain(|_, e| e.source.strong_count() > 0);
         let mut packed = vec![0.0; len];
         pack(&mut packed);
+        let mut cache = self.packed_cache();
+        if let Some(p) = cached(&cache) {
+            return p;
+        }
+        cache.retain(|_, e| e.source.strong_count() > 0);
         let packed = Arc::new(packed);
         cache.insert(
             key,
@@ -247,6 +261,12 @@ impl Cpu {
             },
         );
         packed
+    }
+
+    fn packed_cache(
+        &self,
+    ) -> std::sync::MutexGuard<'_, HashMap<(usize, &'static str), PackedWeights>> {
+        self.inner.packed.lock().unwrap_or_else(|e| e.into_inner())
     }
 
     /// Bytes live tensors and scratch of this executor hold now.
@@ -415,4 +435,37 @@ fn upload(cpu: &Cpu, host: &HostTensor) -> Result<CpuTensor> {
     let mut data = cpu.buffer(host.numel());
     data.copy_from_slice(host.data());
     Ok(cpu.tensor(host.shape(), data))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::backend::Backend;
+
+    /// A pool worker waiting inside `pack` may take up another forward's op, which packs
+    /// weights of its own: with the cache's lock held over `pack` that is a deadlock (it
+    /// happened with golden tests running in parallel on one executor). The nested call stands
+    /// for that op; a watchdog turns a hang into a failure.
+    #[test]
+    fn packing_runs_without_the_cache_lock() {
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let cpu = Cpu::new();
+            let up = |v: f32| cpu.upload(&HostTensor::new(vec![4], vec![v; 4])).unwrap();
+            let (outer, inner) = (up(1.0), up(2.0));
+            let packed = cpu.packed_weights(&outer, "outer", 4, |dst| {
+                let nested = cpu.packed_weights(&inner, "inner", 4, |d| d.fill(2.0));
+                dst.fill(nested[0] + 1.0);
+            });
+            // A second call finds the packed copy (the pack closure must not run again).
+            let again = cpu.packed_weights(&outer, "outer", 4, |_| unreachable!("repacked"));
+            tx.send((packed.to_vec(), Arc::ptr_eq(&packed, &again)))
+                .unwrap();
+        });
+        let got = rx.recv_timeout(std::time::Duration::from_secs(60));
+        assert_eq!(
+            got.expect("packing with a nested pack did not finish (the cache lock is held)"),
+            (vec![3.0; 4], true)
+        );
+    }
 }
