@@ -35,8 +35,11 @@ pub struct BufferStats {
 }
 
 /// Every executor refuses the same shapes with the same error (the rules live in `ops`).
-pub trait Backend {
-    type Tensor: Clone + std::fmt::Debug;
+///
+/// Executors and their tensors may be shared by threads (`Sync`, `Send`): the CPU executor runs
+/// a forward on its own pool ([`Backend::scoped`]).
+pub trait Backend: Sync {
+    type Tensor: Clone + std::fmt::Debug + Send + Sync;
 
     /// A short description, e.g. the adapter's name.
     fn describe(&self) -> String;
@@ -55,6 +58,12 @@ pub trait Backend {
     /// A wgpu executor's counters (dispatches, submits, FLOPs, bytes bound); `None` elsewhere.
     fn device_stats(&self) -> Option<crate::device::DeviceStats> {
         None
+    }
+    /// Runs `f` (a whole forward) where this executor's ops run: the CPU executor's threads,
+    /// so each of its ops starts without handing work to a pool and waiting on it (a thread
+    /// wake-up per op, about 5% of a small forward). Others run `f` where they are.
+    fn scoped<R: Send>(&self, f: impl FnOnce() -> R + Send) -> R {
+        f()
     }
     /// Times every op (kernel) from now on, each on its own; turning it on resets the totals.
     fn set_profiling(&self, _on: bool) -> Result<()> {

@@ -82,6 +82,16 @@ impl<B: Backend> Model<B> {
         image: Option<&B::Tensor>,
         taps: &mut Taps<B::Tensor>,
     ) -> Result<B::Tensor> {
+        b.scoped(|| self.forward_here(b, motion, image, taps))
+    }
+
+    fn forward_here(
+        &self,
+        b: &B,
+        motion: &B::Tensor,
+        image: Option<&B::Tensor>,
+        taps: &mut Taps<B::Tensor>,
+    ) -> Result<B::Tensor> {
         match (self, image) {
             (Self::Pgcn(m), None) => m.forward(b, motion, taps),
             (Self::Tfgcn(m), None) => m.forward(b, motion, taps),

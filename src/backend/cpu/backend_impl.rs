@@ -35,6 +35,14 @@ impl Backend for Cpu {
         None
     }
 
+    fn scoped<R: Send>(&self, f: impl FnOnce() -> R + Send) -> R {
+        match &self.inner.threads {
+            Some(pool) => pool.install(f),
+            // On a worker of the global pool (where the caller is not one already).
+            None => rayon::scope(|_| f()),
+        }
+    }
+
     fn upload(&self, host: &HostTensor) -> Result<CpuTensor> {
         super::upload(self, host)
     }
