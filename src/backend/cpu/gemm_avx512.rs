@@ -210,7 +210,8 @@ enum BSource {
 }
 
 /// `buf` (ceil(nc / 32), kc, 32) := rows k0 .. k0 + kc, columns j0 .. j0 + nc of B, zero past
-/// the last column.
+/// the last column: two vector loads and stores per row and panel (a `copy_from_slice` of 32
+/// floats is a libc call each, 5% of a forward).
 fn pack_rhs<F: Fn(usize) -> usize>(
     buf: &mut [f32],
     b: &Rhs<'_, F>,
@@ -218,15 +219,42 @@ fn pack_rhs<F: Fn(usize) -> usize>(
     (j0, nc): (usize, usize),
 ) {
     let panels = nc.div_ceil(NR);
+    assert!(buf.len() >= panels * kc * NR, "gemm: pack buffer");
     for r in 0..kc {
         let src = &b.data[(b.row)(k0 + r) + j0..][..nc];
         for q in 0..panels {
-            let dst = &mut buf[(q * kc + r) * NR..][..NR];
             let len = NR.min(nc - q * NR);
-            dst[..len].copy_from_slice(&src[q * NR..][..len]);
-            dst[len..].fill(0.0);
+            // SAFETY: src holds `len` floats from q * 32, buf 32 from (q * kc + r) * 32
+            // (asserted above); the caller checked AVX-512F.
+            unsafe {
+                copy_panel_row(
+                    src[q * NR..].as_ptr(),
+                    len,
+                    buf[(q * kc + r) * NR..].as_mut_ptr(),
+                )
+            };
         }
     }
+}
+
+/// `dst[..32]` := `src[..len]`, zeros after.
+///
+/// # Safety
+/// `src` holds `len` floats, `dst` 32; the CPU has AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn copy_panel_row(src: *const f32, len: usize, dst: *mut f32) {
+    let (m0, m1) = (lane_mask(len), lane_mask(len.saturating_sub(16)));
+    // SAFETY: the caller's; masked-off lanes are not read.
+    unsafe {
+        _mm512_storeu_ps(dst, _mm512_maskz_loadu_ps(m0, src));
+        _mm512_storeu_ps(dst.add(16), _mm512_maskz_loadu_ps(m1, src.add(16)));
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn copy_panel_row(_: *const f32, _: usize, _: *mut f32) {
+    unreachable!("the AVX-512 GEMM runs only where the CPU has AVX-512F")
 }
 
 /// Where one tile writes: c's element (i, j) at `offset + i * ld + j` for i < rows, j < cols;
