@@ -176,8 +176,8 @@ pub(super) fn temporal(
         depthwise(&mut y, x, w, &shape, acc);
     } else {
         temporal_taps(cpu, &mut y, x, w, &shape, acc);
+        relu(&mut y, p.act);
     }
-    relu(&mut y, p.act);
     cpu.tensor(&[n, cout, to, v], y)
 }
 
@@ -190,14 +190,18 @@ struct TemporalShape {
 }
 
 impl TemporalShape {
-    /// Source frame of output frame `o` and tap `j`, if inside the input.
-    fn src(&self, o: usize, j: usize) -> Option<usize> {
-        self.unpadded(o * self.p.stride + j * self.p.dilation)
-    }
-
-    /// The input frame at frame `f` of the zero-padded window, if it is not padding.
-    fn unpadded(&self, f: usize) -> Option<usize> {
-        f.checked_sub(self.p.padding).filter(|&s| s < self.x.1)
+    /// Output frames `lo .. hi` whose tap j reads inside the input (`src` is Some).
+    fn valid_frames(&self, j: usize) -> (usize, usize) {
+        let (p, shift) = (self.p, j * self.p.dilation);
+        let lo = p
+            .padding
+            .saturating_sub(shift)
+            .div_ceil(p.stride)
+            .min(self.to);
+        let hi = (p.padding + self.x.1)
+            .saturating_sub(shift)
+            .div_ceil(p.stride);
+        (lo, hi.clamp(lo, self.to))
     }
 
     /// Whether the taps read the input in place (stride 1, no padding: one phase, the window).
@@ -326,7 +330,8 @@ fn temporal_taps(
 }
 
 /// `out` (stride, C, per_phase, V) := phase q, frame i of the window x (C, T, V) padded with
-/// `padding` zero frames: x's frame `i * stride + q - padding`, or zeros outside it.
+/// `padding` zero frames: x's frame `i * stride + q - padding`, or zeros outside it. A row's
+/// frames inside x are one run (one copy at stride 1), the padding two fills.
 fn split_phases(out: &mut [f32], x: &[f32], s: &TemporalShape, per_phase: usize) {
     let ((c, t, v), p) = (s.x, s.p);
     for (r, rows) in out[..p.stride * c * per_phase * v]
@@ -334,35 +339,69 @@ fn split_phases(out: &mut [f32], x: &[f32], s: &TemporalShape, per_phase: usize)
         .enumerate()
     {
         let (phase, ch) = (r / c, r % c);
-        for (i, frame) in rows.chunks_mut(v).enumerate() {
-            match s.unpadded(i * p.stride + phase) {
-                Some(f) => frame.copy_from_slice(&x[(ch * t + f) * v..][..v]),
-                None => frame.fill(0.0),
+        // Frames i with padding <= i * stride + phase < padding + t.
+        let lo = p
+            .padding
+            .saturating_sub(phase)
+            .div_ceil(p.stride)
+            .min(per_phase);
+        let hi = (p.padding + t)
+            .saturating_sub(phase)
+            .div_ceil(p.stride)
+            .clamp(lo, per_phase);
+        let (head, rest) = rows.split_at_mut(lo * v);
+        let (body, tail) = rest.split_at_mut((hi - lo) * v);
+        head.fill(0.0);
+        tail.fill(0.0);
+        if body.is_empty() {
+            continue;
+        }
+        let first = lo * p.stride + phase - p.padding;
+        let src = &x[ch * t * v..][..t * v];
+        if p.stride == 1 {
+            body.copy_from_slice(&src[first * v..][..body.len()]);
+        } else {
+            for (i, frame) in body.chunks_mut(v).enumerate() {
+                frame.copy_from_slice(&src[(first + i * p.stride) * v..][..v]);
             }
         }
     }
 }
 
-/// One input channel per group: y[b, o, t, :] += sum_j w[o, j] x[b, o / (Cout/groups), src(t, j), :].
+/// One input channel per group: y[b, o, t, :] += sum_j w[o, j] x[b, o / (Cout/groups), src(t, j), :],
+/// then the activation. A tap's output frames that read inside x are one run, so at stride 1
+/// it is one long multiply-add of rows (frames of V floats one after another).
 fn depthwise(y: &mut [f32], x: &CpuTensor, w: &CpuTensor, s: &TemporalShape, acc: bool) {
-    let ((cin, t, v), (cout, _, k)) = (s.x, s.w);
-    let per_group = cout / s.p.groups;
+    let ((cin, t, v), (cout, _, k), p) = (s.x, s.w, s.p);
+    let per_group = cout / p.groups;
     y.par_chunks_mut(s.to * v)
         .enumerate()
         .for_each(|(row, out)| {
             let (b, o) = (row / cout, row % cout);
-            let xc = (b * cin + o / per_group) * t * v;
+            let xc = &x.data()[(b * cin + o / per_group) * t * v..][..t * v];
             if !acc {
                 out.fill(0.0);
             }
             for j in 0..k {
                 let wj = w.data()[o * k + j];
-                for (f, dst) in out.chunks_mut(v).enumerate() {
-                    if let Some(src) = s.src(f, j) {
-                        let xs = &x.data()[xc + src * v..][..v];
-                        dst.iter_mut().zip(xs).for_each(|(d, &e)| *d += wj * e);
+                let (lo, hi) = s.valid_frames(j);
+                if lo >= hi {
+                    continue;
+                }
+                let first = lo * p.stride + j * p.dilation - p.padding;
+                let dst = &mut out[lo * v..hi * v];
+                if p.stride == 1 {
+                    let src = &xc[first * v..][..dst.len()];
+                    dst.iter_mut().zip(src).for_each(|(d, &e)| *d += wj * e);
+                } else {
+                    for (i, frame) in dst.chunks_mut(v).enumerate() {
+                        let src = &xc[(first + i * p.stride) * v..][..v];
+                        frame.iter_mut().zip(src).for_each(|(d, &e)| *d += wj * e);
                     }
                 }
+            }
+            if p.act.is_relu() {
+                out.iter_mut().for_each(|e| *e = e.max(0.0));
             }
         });
 }
