@@ -169,7 +169,7 @@ fn inputs_with<'a>(
 
 /// Convs with a deep reduction (Cin x K from 200 to 1,200): the CPU executor's AVX-512 GEMM
 /// sums depth in blocks of 256 (the first block stores bias + residual, the last applies the
-/// ReLU), its tiles are 12 output channels x 32 positions, and its column blocks 384 wide, so
+/// ReLU), its tiles are 8 output channels x 48 positions, and its column blocks 384 wide, so
 /// depth, channels and T * V fall on both sides of each; K > 1 reads the taps in place.
 fn deep_conv_property<B: Backend>(b: &B) {
     let shapes = (

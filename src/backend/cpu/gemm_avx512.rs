@@ -4,11 +4,13 @@
 //! frames shifted by a tap), C the output (N contiguous).
 //!
 //! Laid out the way BLIS lays out its Skylake-X SGEMM, transposed to our row-major C: a
-//! register tile is 12 output rows (broadcasts of A) x 32 columns (two vectors of B), 24
-//! accumulators. A is packed once per weight tensor as (ceil(M / 12), K, 12); B is packed per
-//! call, a block of KC rows x NC columns at a time, into 32-column panels (zero past N), so
-//! the tile's loop reads both operands contiguously. The A micro-panel (KC x 12, 12 KiB)
-//! stays in L1 while the tile walks the B block (KC x NC, 384 KiB, in L2). The epilogue is
+//! register tile is 8 output rows (broadcasts of A) x 48 columns (three vectors of B), 24
+//! accumulators. (BLIS's own shape, 12 x 32, loads 14 values a step for its 24 FMAs where
+//! 8 x 48 loads 11, and it wastes an eighth of the tiles on the models' 64-channel convs.)
+//! A is packed once per weight tensor as (ceil(M / 8), K, 8); B is packed per call, a block
+//! of KC rows x NC columns at a time, into 48-column panels (zero past N), so the tile's
+//! loop reads both operands contiguously. The A micro-panel (KC x 8, 8 KiB) stays in L1
+//! while the tile walks the B block (KC x NC, 384 KiB, in L2). The epilogue is
 //! fused: the first block of K stores `bias + residual + sums`, later ones add, the last
 //! applies the ReLU, so C needs no fill before and no pass after.
 //!
@@ -20,10 +22,12 @@ use std::arch::x86_64::*;
 
 use rayon::prelude::*;
 
-/// Rows of C per tile: 12 broadcasts of A.
-const MR: usize = 12;
-/// Columns of C per tile: two 16-lane vectors.
-const NR: usize = 32;
+/// Rows of C per tile: 8 broadcasts of A.
+const MR: usize = 8;
+/// 16-lane vectors of B per tile row (the loads in `tile_kernel` are written out for 3).
+const NV: usize = 3;
+/// Columns of C per tile.
+const NR: usize = 16 * NV;
 /// Rows of B (depth) per packed block.
 const KC: usize = 256;
 /// Columns of B per packed block: KC x NC floats = 384 KiB, a fifth of a 2 MiB L2.
@@ -34,7 +38,7 @@ pub(super) fn packed_len(groups: usize, m: usize, k: usize) -> usize {
     groups * m.div_ceil(MR) * MR * k
 }
 
-/// `packed` (groups, ceil(m / 12), k, 12) := a (groups * m, k) row-major, zero past row m of
+/// `packed` (groups, ceil(m / 8), k, 8) := a (groups * m, k) row-major, zero past row m of
 /// each group.
 pub(super) fn pack_lhs(packed: &mut [f32], a: &[f32], (groups, m, k): (usize, usize, usize)) {
     let tiles = m.div_ceil(MR);
@@ -56,7 +60,7 @@ pub(super) fn pack_lhs(packed: &mut [f32], a: &[f32], (groups, m, k): (usize, us
         });
 }
 
-/// The packed A of one group: (ceil(m / 12), k, 12).
+/// The packed A of one group: (ceil(m / 8), k, 8).
 pub(super) fn group_of(packed: &[f32], g: usize, (m, k): (usize, usize)) -> &[f32] {
     let len = packed_len(1, m, k);
     &packed[g * len..][..len]
@@ -122,7 +126,7 @@ pub(super) fn gemm<F: Fn(usize) -> usize + Sync>(
     let parts = threads.clamp(1, n.div_ceil(NR).max(1));
     let per_part = n.div_ceil(NR).div_ceil(parts) * NR;
     let per_scratch = part_len(n, k);
-    // Skip to the first cache line boundary (part_len is a multiple of 32 floats).
+    // Skip to the first cache line boundary (part_len is a multiple of 48 floats, 3 lines).
     let skew = scratch.as_ptr().align_offset(LINE * 4).min(LINE);
     let scratch = &mut scratch[skew..];
     assert!(scratch.len() >= parts * per_scratch, "gemm: scratch");
@@ -192,8 +196,8 @@ unsafe fn gemm_columns<F: Fn(usize) -> usize>(
                         BSource::Panel(buf[q * kc * NR..].as_ptr())
                     };
                     // SAFETY: the tile's rows and columns lie inside c (and the residual,
-                    // laid out like it); A's micro-panel holds kc x 12 from `at`; B's rows
-                    // hold the tile's columns (checked in `gemm`), its panel kc x 32.
+                    // laid out like it); A's micro-panel holds kc x 8 from `at`; B's rows
+                    // hold the tile's columns (checked in `gemm`), its panel kc x 48.
                     unsafe { tile_kernel(kc, at, src, c, &tile, &pass) };
                 }
             }
@@ -201,7 +205,7 @@ unsafe fn gemm_columns<F: Fn(usize) -> usize>(
     }
 }
 
-/// Where a tile reads B's kc rows of 32 columns: a packed panel (row p at p * 32), or rows in
+/// Where a tile reads B's kc rows of 48 columns: a packed panel (row p at p * 48), or rows in
 /// place (row p at `base + rows[p]`, only the tile's columns read).
 #[derive(Clone, Copy)]
 enum BSource {
@@ -209,9 +213,9 @@ enum BSource {
     Rows(*const f32, *const usize),
 }
 
-/// `buf` (ceil(nc / 32), kc, 32) := rows k0 .. k0 + kc, columns j0 .. j0 + nc of B, zero past
-/// the last column: two vector loads and stores per row and panel (a `copy_from_slice` of 32
-/// floats is a libc call each, 5% of a forward).
+/// `buf` (ceil(nc / 48), kc, 48) := rows k0 .. k0 + kc, columns j0 .. j0 + nc of B, zero past
+/// the last column: vector loads and stores per row and panel (a `copy_from_slice` of a
+/// panel's row is a libc call each, 5% of a forward).
 fn pack_rhs<F: Fn(usize) -> usize>(
     buf: &mut [f32],
     b: &Rhs<'_, F>,
@@ -224,7 +228,7 @@ fn pack_rhs<F: Fn(usize) -> usize>(
         let src = &b.data[(b.row)(k0 + r) + j0..][..nc];
         for q in 0..panels {
             let len = NR.min(nc - q * NR);
-            // SAFETY: src holds `len` floats from q * 32, buf 32 from (q * kc + r) * 32
+            // SAFETY: src holds `len` floats from q * 48, buf 48 from (q * kc + r) * 48
             // (asserted above); the caller checked AVX-512F.
             unsafe {
                 copy_panel_row(
@@ -237,18 +241,22 @@ fn pack_rhs<F: Fn(usize) -> usize>(
     }
 }
 
-/// `dst[..32]` := `src[..len]`, zeros after.
+/// `dst[..NR]` := `src[..len]`, zeros after.
 ///
 /// # Safety
-/// `src` holds `len` floats, `dst` 32; the CPU has AVX-512F.
+/// `src` holds `len` floats, `dst` NR; the CPU has AVX-512F.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn copy_panel_row(src: *const f32, len: usize, dst: *mut f32) {
-    let (m0, m1) = (lane_mask(len), lane_mask(len.saturating_sub(16)));
-    // SAFETY: the caller's; masked-off lanes are not read.
-    unsafe {
-        _mm512_storeu_ps(dst, _mm512_maskz_loadu_ps(m0, src));
-        _mm512_storeu_ps(dst.add(16), _mm512_maskz_loadu_ps(m1, src.add(16)));
+    for v in 0..NV {
+        let mask = lane_mask(len.saturating_sub(16 * v));
+        // SAFETY: the caller's; masked-off lanes are not read.
+        unsafe {
+            _mm512_storeu_ps(
+                dst.add(16 * v),
+                _mm512_maskz_loadu_ps(mask, src.add(16 * v)),
+            )
+        };
     }
 }
 
@@ -274,8 +282,8 @@ struct Pass<'a> {
     epilogue: Epilogue<'a>,
 }
 
-/// The tile's 24 accumulators over kc steps of one packed A micro-panel (kc x 12) and B's
-/// kc x 32, then its write-back.
+/// The tile's 24 accumulators (8 rows x 3 vectors) over kc steps of one packed A
+/// micro-panel (kc x 8) and B's kc x 48, then its write-back.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn tile_kernel(
@@ -286,20 +294,26 @@ unsafe fn tile_kernel(
     at: &TileAt,
     pass: &Pass<'_>,
 ) {
-    let mut lo = [_mm512_setzero_ps(); MR];
-    let mut hi = [_mm512_setzero_ps(); MR];
-    let (m0, m1) = (lane_mask(at.cols), lane_mask(at.cols.saturating_sub(16)));
-    // SAFETY: the caller's: a holds kc x 12 floats, b kc rows of the tile's columns (a
-    // panel: 32, zero-padded); the tile lies inside c.
+    // Three arrays of rows, not one of [row][vector]: LLVM keeps these in registers.
+    let mut acc0 = [_mm512_setzero_ps(); MR];
+    let mut acc1 = [_mm512_setzero_ps(); MR];
+    let mut acc2 = [_mm512_setzero_ps(); MR];
+    let mut masks = [0u16; NV];
+    for (v, m) in masks.iter_mut().enumerate() {
+        *m = lane_mask(at.cols.saturating_sub(16 * v));
+    }
+    // SAFETY: the caller's: a holds kc x 8 floats, b kc rows of the tile's columns (a
+    // panel: 48, zero-padded); the tile lies inside c.
     unsafe {
-        // One step of depth: B's row p (two vectors) times A's 12 values of that step.
+        // One step of depth: B's row p (NV vectors) times A's 8 values of that step.
         macro_rules! step {
-            ($p:expr, $b0:expr, $b1:expr) => {
-                let (b0, b1) = ($b0, $b1);
+            ($p:expr, $row:expr) => {
+                let row: [__m512; NV] = $row;
                 for i in 0..MR {
-                    let v = _mm512_set1_ps(*a.add($p * MR + i));
-                    lo[i] = _mm512_fmadd_ps(v, b0, lo[i]);
-                    hi[i] = _mm512_fmadd_ps(v, b1, hi[i]);
+                    let a_i = _mm512_set1_ps(*a.add($p * MR + i));
+                    acc0[i] = _mm512_fmadd_ps(a_i, row[0], acc0[i]);
+                    acc1[i] = _mm512_fmadd_ps(a_i, row[1], acc1[i]);
+                    acc2[i] = _mm512_fmadd_ps(a_i, row[2], acc2[i]);
                 }
             };
         }
@@ -307,55 +321,61 @@ unsafe fn tile_kernel(
             BSource::Panel(panel) => {
                 for p in 0..kc {
                     let r = panel.add(p * NR);
-                    step!(p, _mm512_loadu_ps(r), _mm512_loadu_ps(r.add(16)));
+                    step!(
+                        p,
+                        [
+                            _mm512_loadu_ps(r),
+                            _mm512_loadu_ps(r.add(16)),
+                            _mm512_loadu_ps(r.add(32)),
+                        ]
+                    );
                 }
             }
             BSource::Rows(base, rows) => {
                 // Masked: a row's last tile may end inside the row's last vector.
                 for p in 0..kc {
                     let r = base.add(*rows.add(p));
-                    let (b0, b1) = (
-                        _mm512_maskz_loadu_ps(m0, r),
-                        _mm512_maskz_loadu_ps(m1, r.add(16)),
+                    step!(
+                        p,
+                        [
+                            _mm512_maskz_loadu_ps(masks[0], r),
+                            _mm512_maskz_loadu_ps(masks[1], r.add(16)),
+                            _mm512_maskz_loadu_ps(masks[2], r.add(32)),
+                        ]
                     );
-                    step!(p, b0, b1);
                 }
             }
         }
         let e = pass.epilogue;
-        // A constant trip count keeps the accumulators in registers (no spill to index them).
+        // The write-back indexes rows by a bound known only at run time: it reads a copy,
+        // so the accumulators above stay in registers (indexing them would keep them in
+        // memory, a store of each after every FMA).
+        let mut sums = [[_mm512_setzero_ps(); NV]; MR];
         for i in 0..MR {
+            sums[i] = [acc0[i], acc1[i], acc2[i]];
+        }
+        for (i, sums) in sums.iter().enumerate() {
             if i >= at.rows {
                 break;
             }
             let row = at.offset + i * at.ld;
             let out = c.0.add(row);
-            let (base0, base1) = if pass.first {
-                let bias = _mm512_set1_ps(e.bias.map_or(0.0, |b| b[at.bias + i]));
-                match e.residual {
-                    Some(r) => {
-                        let r = r.as_ptr().add(row);
-                        (
-                            _mm512_add_ps(bias, _mm512_maskz_loadu_ps(m0, r)),
-                            _mm512_add_ps(bias, _mm512_maskz_loadu_ps(m1, r.add(16))),
-                        )
-                    }
-                    None => (bias, bias),
+            let bias = _mm512_set1_ps(e.bias.map_or(0.0, |b| b[at.bias + i]));
+            for v in 0..NV {
+                let base = if !pass.first {
+                    _mm512_maskz_loadu_ps(masks[v], out.add(16 * v))
+                } else if let Some(r) = e.residual {
+                    let r = _mm512_maskz_loadu_ps(masks[v], r.as_ptr().add(row + 16 * v));
+                    _mm512_add_ps(bias, r)
+                } else {
+                    bias
+                };
+                let mut y = _mm512_add_ps(sums[v], base);
+                if pass.last && e.relu {
+                    y = _mm512_max_ps(y, _mm512_setzero_ps());
                 }
-            } else {
-                (
-                    _mm512_maskz_loadu_ps(m0, out),
-                    _mm512_maskz_loadu_ps(m1, out.add(16)),
-                )
-            };
-            let mut v0 = _mm512_add_ps(lo[i], base0);
-            let mut v1 = _mm512_add_ps(hi[i], base1);
-            if pass.last && e.relu {
-                v0 = _mm512_max_ps(v0, _mm512_setzero_ps());
-                v1 = _mm512_max_ps(v1, _mm512_setzero_ps());
+                _mm512_mask_storeu_ps(out.add(16 * v), masks[v], y);
             }
-            _mm512_mask_storeu_ps(out, m0, v0);
-            _mm512_mask_storeu_ps(out.add(16), m1, v1);
         }
     }
 }
