@@ -120,7 +120,21 @@ pub(super) fn resize(
         .enumerate()
         .for_each(|(plane, out)| {
             let at = |f: usize, node: usize| x.data()[(plane * t + f) * v + node];
+            let frame = |f: usize| &x.data()[(plane * t + f) * v..][..v];
             for (row, &(t0, t1, ft)) in out.chunks_mut(out_v).zip(&ts) {
+                if out_v == v {
+                    // Nodes map to themselves (weight 0 on the next one): whole rows.
+                    match mode {
+                        Resize::Nearest => row.copy_from_slice(frame(t0)),
+                        Resize::BilinearAlignCorners => {
+                            let (top, bottom) = (frame(t0), frame(t1));
+                            for (o, (&a, &b)) in row.iter_mut().zip(top.iter().zip(bottom)) {
+                                *o = a * (1.0 - ft) + b * ft;
+                            }
+                        }
+                    }
+                    continue;
+                }
                 for (o, &(v0, v1, fv)) in row.iter_mut().zip(&vs) {
                     *o = match mode {
                         Resize::Nearest => at(t0, v0),
