@@ -1,5 +1,5 @@
-//! The graph ops: PGCN's attention adjacency (a^T b per subset, a GEMM over Ce*T) and its node
-//! aggregation (x (C*T x V) times each subset's V x V adjacency, a GEMM), CTR-GC's relations
+//! The graph ops: PGCN's attention adjacency (a^T b per subset over Ce*T: rank-1 updates in
+//! AVX-512 registers, or a GEMM) and its node aggregation (x (C*T x V) times each subset's V x V adjacency, a GEMM), CTR-GC's relations
 //! (tanh of pairwise differences) and its per-channel aggregation (small V x V products,
 //! written as loops over contiguous node rows so they vectorise, or with AVX-512 registers
 //! holding four frames' nodes where the CPU has it; PGCN's aggregation too).
@@ -11,7 +11,10 @@ use super::{Cpu, CpuTensor, for_parts};
 use crate::ops::Activation;
 
 /// proj (N, 2*S*Ce, T, V), coef (S), adj (S, V, V) -> (N, S, V, V):
-/// `sigmoid(coef[i] * a_i^T b_i / (Ce*T)) + adj[i]`.
+/// `sigmoid(coef[i] * a_i^T b_i / (Ce*T)) + adj[i]`. Where the CPU has AVX-512 and 13 <= V <= 32,
+/// each (window, subset) is one task summing Ce*T rank-1 updates of its V x V in registers
+/// (a GEMM call per 26 x 26 product spent more on packing and threads than on its 2.6
+/// MFLOP); else one GEMM per product.
 pub(super) fn pgcn_attention(
     cpu: &Cpu,
     proj: &CpuTensor,
@@ -24,6 +27,24 @@ pub(super) fn pgcn_attention(
     let ce = c2 / (2 * subsets);
     let len = ce * t;
     let mut y = cpu.buffer(n * subsets * v * v);
+    let finish = |out: &mut [f32], i: usize| {
+        let scale = coef.data()[i] / len as f32;
+        let fixed = &adj.data()[i * v * v..][..v * v];
+        for (e, &a) in out.iter_mut().zip(fixed) {
+            *e = sigmoid(scale * *e) + a;
+        }
+    };
+    if cpu.avx512() && (ATTENTION_ROWS..=32).contains(&v) {
+        y.par_chunks_mut(v * v).enumerate().for_each(|(task, out)| {
+            let (b, i) = (task / subsets, task % subsets);
+            let rows = |c0: usize| &proj.data()[(b * c2 + c0) * t * v..][..len * v];
+            let (a, bt) = (rows(i * ce), rows((subsets + i) * ce));
+            // SAFETY: a and bt hold len rows of V <= 32 floats, out V x V; AVX-512F checked.
+            unsafe { outer_product_sums(out, a, bt, v) };
+            finish(out, i);
+        });
+        return cpu.tensor(&[n, subsets, v, v], y);
+    }
     for b in 0..n {
         for i in 0..subsets {
             let a0 = (b * c2 + i * ce) * t * v;
@@ -38,14 +59,79 @@ pub(super) fn pgcn_attention(
             let rhs = View::row_major(proj.data(), b0, v);
             let out = (b * subsets + i) * v * v;
             matmul((v, v, len), &mut y, out, v, lhs, rhs, false, true);
-            let scale = coef.data()[i] / len as f32;
-            let fixed = &adj.data()[i * v * v..][..v * v];
-            for (e, &a) in y[out..out + v * v].iter_mut().zip(fixed) {
-                *e = sigmoid(scale * *e) + a;
-            }
+            finish(&mut y[out..out + v * v], i);
         }
     }
     cpu.tensor(&[n, subsets, v, v], y)
+}
+
+/// Rows of a product summed apart before joining the total, so the rounding of a long sum
+/// grows with its number of blocks rather than its length.
+const SUM_BLOCK: usize = 128;
+/// Output rows per register pass of `outer_product_sums`: 13 x 2 accumulators, two vectors
+/// of b and a broadcast fill 29 of the 32 registers.
+const ATTENTION_ROWS: usize = 13;
+
+/// `out[p][q] := sum_k a[k][p] b[k][q]` for a, b (K, V) row-major, 13 <= V <= 32: per pass
+/// 13 rows of out in registers (two vectors each; the last pass ends at row V, its rows
+/// that the pass before summed not stored), one rank-1 update per k, blocks of 128 k summed
+/// apart and added to out.
+///
+/// # Safety
+/// a and b hold the same whole number of rows of V floats, out V x V; the CPU has AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn outer_product_sums(out: &mut [f32], a: &[f32], b: &[f32], v: usize) {
+    use std::arch::x86_64::*;
+    const R: usize = ATTENTION_ROWS;
+    assert!((R..=32).contains(&v) && a.len() == b.len() && a.len().is_multiple_of(v));
+    assert_eq!(out.len(), v * v);
+    let mask = |n: usize| ((1u32 << n.min(16)) - 1) as u16;
+    let (m0, m1) = (mask(v), mask(v.saturating_sub(16)));
+    out.fill(0.0);
+    let k_len = a.len() / v;
+    for done in (0..v).step_by(R) {
+        let p0 = done.min(v - R);
+        for k0 in (0..k_len).step_by(SUM_BLOCK) {
+            let mut lo = [_mm512_setzero_ps(); R];
+            let mut hi = [_mm512_setzero_ps(); R];
+            for k in k0..(k0 + SUM_BLOCK).min(k_len) {
+                // SAFETY: row k of a and b lies inside them (k < K), lanes past V masked.
+                unsafe {
+                    let (ra, rb) = (a.as_ptr().add(k * v), b.as_ptr().add(k * v));
+                    let (b0, b1) = (
+                        _mm512_maskz_loadu_ps(m0, rb),
+                        _mm512_maskz_loadu_ps(m1, rb.add(16)),
+                    );
+                    for i in 0..R {
+                        let x = _mm512_set1_ps(*ra.add(p0 + i));
+                        lo[i] = _mm512_fmadd_ps(x, b0, lo[i]);
+                        hi[i] = _mm512_fmadd_ps(x, b1, hi[i]);
+                    }
+                }
+            }
+            // A copy for the run-time bound below, so the sums above stay in registers.
+            let mut sums = [[_mm512_setzero_ps(); 2]; R];
+            for i in 0..R {
+                sums[i] = [lo[i], hi[i]];
+            }
+            for (i, [s0, s1]) in sums.iter().enumerate().skip(done - p0) {
+                // SAFETY: row p0 + i < V of out, lanes past V masked.
+                unsafe {
+                    let o = out.as_mut_ptr().add((p0 + i) * v);
+                    let t0 = _mm512_add_ps(_mm512_maskz_loadu_ps(m0, o), *s0);
+                    let t1 = _mm512_add_ps(_mm512_maskz_loadu_ps(m1, o.add(16)), *s1);
+                    _mm512_mask_storeu_ps(o, m0, t0);
+                    _mm512_mask_storeu_ps(o.add(16), m1, t1);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn outer_product_sums(_: &mut [f32], _: &[f32], _: &[f32], _: usize) {
+    unreachable!("the AVX-512 attention runs only where the CPU has AVX-512F")
 }
 
 /// The logistic function in a form that cannot overflow.
