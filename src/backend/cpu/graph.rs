@@ -1,8 +1,9 @@
 //! The graph ops: PGCN's attention adjacency (a^T b per subset over Ce*T: rank-1 updates in
-//! AVX-512 registers, or a GEMM) and its node aggregation (x (C*T x V) times each subset's V x V adjacency, a GEMM), CTR-GC's relations
-//! (tanh of pairwise differences) and its per-channel aggregation (small V x V products,
-//! written as loops over contiguous node rows so they vectorise, or with AVX-512 registers
-//! holding four frames' nodes where the CPU has it; PGCN's aggregation too).
+//! AVX-512 registers, or a GEMM) and its node aggregation (x (C*T x V) times each subset's
+//! V x V adjacency, a GEMM), CTR-GC's relations (tanh of pairwise differences) and its
+//! per-channel aggregation (small V x V products, written as loops over contiguous node rows
+//! so they vectorise, or with AVX-512 registers holding four frames' nodes where the CPU has
+//! it; PGCN's aggregation too).
 
 use rayon::prelude::*;
 
