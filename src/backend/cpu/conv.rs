@@ -190,18 +190,24 @@ struct TemporalShape {
 }
 
 impl TemporalShape {
-    /// Output frames `lo .. hi` whose tap j reads inside the input (`src` is Some).
+    /// Output frames `lo .. hi` whose tap j reads inside the input.
     fn valid_frames(&self, j: usize) -> (usize, usize) {
-        let (p, shift) = (self.p, j * self.p.dilation);
+        self.inside(j * self.p.dilation, self.to)
+    }
+
+    /// Frames `lo .. hi` of `0..limit` whose padded frame `i * stride + shift` lies in the
+    /// input: `padding <= i * stride + shift < padding + T`.
+    fn inside(&self, shift: usize, limit: usize) -> (usize, usize) {
+        let p = self.p;
         let lo = p
             .padding
             .saturating_sub(shift)
             .div_ceil(p.stride)
-            .min(self.to);
+            .min(limit);
         let hi = (p.padding + self.x.1)
             .saturating_sub(shift)
             .div_ceil(p.stride);
-        (lo, hi.clamp(lo, self.to))
+        (lo, hi.clamp(lo, limit))
     }
 
     /// Whether the taps read the input in place (stride 1, no padding: one phase, the window).
@@ -339,16 +345,7 @@ fn split_phases(out: &mut [f32], x: &[f32], s: &TemporalShape, per_phase: usize)
         .enumerate()
     {
         let (phase, ch) = (r / c, r % c);
-        // Frames i with padding <= i * stride + phase < padding + t.
-        let lo = p
-            .padding
-            .saturating_sub(phase)
-            .div_ceil(p.stride)
-            .min(per_phase);
-        let hi = (p.padding + t)
-            .saturating_sub(phase)
-            .div_ceil(p.stride)
-            .clamp(lo, per_phase);
+        let (lo, hi) = s.inside(phase, per_phase);
         let (head, rest) = rows.split_at_mut(lo * v);
         let (body, tail) = rest.split_at_mut((hi - lo) * v);
         head.fill(0.0);

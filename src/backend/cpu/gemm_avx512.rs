@@ -386,7 +386,7 @@ unsafe fn tile_kernel(_: usize, _: *const f32, _: BSource, _: SendPtr, _: &TileA
 }
 
 /// The first `n` of 16 lanes (all of them for n >= 16).
-fn lane_mask(n: usize) -> u16 {
+pub(super) fn lane_mask(n: usize) -> u16 {
     ((1u32 << n.min(16)) - 1) as u16
 }
 

@@ -7,13 +7,15 @@
 
 use rayon::prelude::*;
 
+use super::gemm_avx512::lane_mask;
 use super::matmul::{View, matmul};
 use super::{Cpu, CpuTensor, for_parts};
 use crate::ops::Activation;
 
 /// proj (N, 2*S*Ce, T, V), coef (S), adj (S, V, V) -> (N, S, V, V):
-/// `sigmoid(coef[i] * a_i^T b_i / (Ce*T)) + adj[i]`. Where the CPU has AVX-512 and 13 <= V <= 32,
-/// each (window, subset) is one task summing Ce*T rank-1 updates of its V x V in registers
+/// `sigmoid(coef[i] * a_i^T b_i / (Ce*T)) + adj[i]`. Where the CPU has AVX-512 and
+/// 13 <= V <= 32, each (window, subset) is one task summing Ce*T rank-1 updates of its V x V
+/// in registers
 /// (a GEMM call per 26 x 26 product spent more on packing and threads than on its 2.6
 /// MFLOP); else one GEMM per product.
 pub(super) fn pgcn_attention(
@@ -35,7 +37,7 @@ pub(super) fn pgcn_attention(
             *e = sigmoid(scale * *e) + a;
         }
     };
-    if cpu.avx512() && (ATTENTION_ROWS..=32).contains(&v) {
+    if cpu.avx512() && (ATTENTION_ROWS..=LANES).contains(&v) {
         y.par_chunks_mut(v * v).enumerate().for_each(|(task, out)| {
             let (b, i) = (task / subsets, task % subsets);
             let rows = |c0: usize| &proj.data()[(b * c2 + c0) * t * v..][..len * v];
@@ -85,10 +87,9 @@ const ATTENTION_ROWS: usize = 13;
 unsafe fn outer_product_sums(out: &mut [f32], a: &[f32], b: &[f32], v: usize) {
     use std::arch::x86_64::*;
     const R: usize = ATTENTION_ROWS;
-    assert!((R..=32).contains(&v) && a.len() == b.len() && a.len().is_multiple_of(v));
+    assert!((R..=LANES).contains(&v) && a.len() == b.len() && a.len().is_multiple_of(v));
     assert_eq!(out.len(), v * v);
-    let mask = |n: usize| ((1u32 << n.min(16)) - 1) as u16;
-    let (m0, m1) = (mask(v), mask(v.saturating_sub(16)));
+    let (m0, m1) = (lane_mask(v), lane_mask(v.saturating_sub(16)));
     out.fill(0.0);
     let k_len = a.len() / v;
     for done in (0..v).step_by(R) {
