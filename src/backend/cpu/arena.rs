@@ -134,3 +134,58 @@ impl Drop for Storage {
         self.arena.give(std::mem::take(&mut self.data));
     }
 }
+
+/// Bytes a vector load of the AVX-512 kernels reads: one cache line.
+const LINE_BYTES: usize = 64;
+
+/// `len` floats starting on a cache line, for buffers the kernels read as whole 64-byte
+/// vectors (packed weights). A `Vec<f32>` that large comes from `mmap` at 16 bytes past a
+/// page, so every such load would straddle two lines: conv3d's weight loads did, and aligning
+/// them made MMGCN's conv3 0.92x as long (median over 8 interleaved pairs of runs, each
+/// run's best of 4 forwards).
+pub(super) struct AlignedVec {
+    buf: Vec<f32>,
+    start: usize,
+    len: usize,
+}
+
+impl AlignedVec {
+    /// `len` zeros, the first at a multiple of 64 bytes.
+    pub(super) fn zeroed(len: usize) -> Self {
+        let pad = LINE_BYTES / 4 - 1;
+        let buf = vec![0.0; len + pad];
+        let start = buf.as_ptr().align_offset(LINE_BYTES).min(pad);
+        Self { buf, start, len }
+    }
+}
+
+impl std::ops::Deref for AlignedVec {
+    type Target = [f32];
+
+    fn deref(&self) -> &[f32] {
+        &self.buf[self.start..self.start + self.len]
+    }
+}
+
+impl std::ops::DerefMut for AlignedVec {
+    fn deref_mut(&mut self) -> &mut [f32] {
+        &mut self.buf[self.start..self.start + self.len]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn aligned_vectors_start_on_a_cache_line() {
+        for len in [1, 15, 16, 17, 1000, 300_000] {
+            let mut v = AlignedVec::zeroed(len);
+            assert_eq!(v.len(), len);
+            assert_eq!(v.as_ptr() as usize % LINE_BYTES, 0, "len {len}");
+            assert!(v.iter().all(|&x| x == 0.0));
+            v[len - 1] = 1.0;
+            assert_eq!(v[len - 1], 1.0);
+        }
+    }
+}

@@ -13,6 +13,7 @@ use std::sync::Arc;
 
 use rayon::prelude::*;
 
+use super::arena::AlignedVec;
 use super::matmul::{View, matmul, matmul_sum};
 use super::{Cpu, CpuTensor, for_parts};
 use super::{direct3d, gemm_avx512};
@@ -122,7 +123,7 @@ pub(super) fn pointwise(
 }
 
 /// w (groups * m, k) packed for the AVX-512 GEMM, once per weight tensor.
-fn packed_lhs(cpu: &Cpu, w: &CpuTensor, dims: (usize, usize, usize)) -> Arc<Vec<f32>> {
+fn packed_lhs(cpu: &Cpu, w: &CpuTensor, dims: (usize, usize, usize)) -> Arc<AlignedVec> {
     let len = gemm_avx512::packed_len(dims.0, dims.1, dims.2);
     cpu.packed_weights(w, "gemm_avx512", len, |dst| {
         gemm_avx512::pack_lhs(dst, w.data(), dims)

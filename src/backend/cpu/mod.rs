@@ -23,7 +23,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, Mutex};
 
 pub use arena::ArenaStats;
-use arena::{Arena, Storage};
+use arena::{AlignedVec, Arena, Storage};
 use mmgcn_reference::HostTensor;
 
 use crate::device::KernelTime;
@@ -72,7 +72,7 @@ struct Inner {
 /// A weight tensor's packed copy, and a handle telling whether that tensor still exists.
 struct PackedWeights {
     source: std::sync::Weak<Storage>,
-    packed: Arc<Vec<f32>>,
+    packed: Arc<AlignedVec>,
 }
 
 /// Which of the executor's hand-written SIMD kernels it runs (where they do not, the products
@@ -214,10 +214,10 @@ impl Cpu {
         }
     }
 
-    /// `w` packed by `pack` into `len` floats for the kernel `kind`: made on the first call
-    /// for a weight tensor and kept while the tensor lives (weights are immutable), so a
-    /// forward does not repack its weights; entries of dropped tensors are released on the
-    /// next miss.
+    /// `w` packed by `pack` into `len` floats (starting on a cache line, see [`AlignedVec`])
+    /// for the kernel `kind`: made on the first call for a weight tensor and kept while the
+    /// tensor lives (weights are immutable), so a forward does not repack its weights; entries
+    /// of dropped tensors are released on the next miss.
     ///
     /// The cache's lock is not held while packing: `pack` runs on the pool, where a waiting
     /// worker may take up another forward's op that wants this lock (a deadlock, seen with
@@ -229,7 +229,7 @@ impl Cpu {
         kind: &'static str,
         len: usize,
         pack: impl FnOnce(&mut [f32]),
-    ) -> Arc<Vec<f32>> {
+    ) -> Arc<AlignedVec> {
         let key = (Arc::as_ptr(&w.storage) as usize, kind);
         let cached = |cache: &HashMap<(usize, &'static str), PackedWeights>| {
             cache
@@ -245,7 +245,7 @@ impl Cpu {
         if let Some(p) = cached(&self.packed_cache()) {
             return p;
         }
-        let mut packed = vec![0.0; len];
+        let mut packed = AlignedVec::zeroed(len);
         pack(&mut packed);
         let mut cache = self.packed_cache();
         if let Some(p) = cached(&cache) {
