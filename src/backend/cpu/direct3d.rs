@@ -186,14 +186,19 @@ struct Grid {
 impl Grid {
     /// Runs `tile(block, row, first position, input channels)` for every tile and block of
     /// input channels, on the threads. Units are runs of tiles (row-major) of one channel
-    /// block: whole rows when there are many, parts of a row when there are few.
+    /// block, all of one length (but the last, by less than one tile per run): whole rows when
+    /// there are many, parts of a row when there are few.
     fn run(&self, threads: usize, tile: impl Fn(usize, usize, usize, Range<usize>) + Sync) {
         let tiles_per_row = self.row_len.div_ceil(NR);
         let tiles = self.rows * tiles_per_row;
-        let per_unit = (self.blocks * tiles)
+        let longest = (self.blocks * tiles)
             .div_ceil(UNITS_PER_THREAD * threads.max(1))
             .clamp(1, tiles);
-        let units = self.blocks * tiles.div_ceil(per_unit);
+        // Runs of equal length: a short last run left the threads finishing apart (MMGCN's
+        // conv3 took 0.89x the time with 3 runs of 108 tiles instead of 122, 122 and 80).
+        let runs = tiles.div_ceil(longest);
+        let per_unit = tiles.div_ceil(runs);
+        let units = self.blocks * runs;
         (0..units).into_par_iter().for_each(|u| {
             let (block, t0) = (u % self.blocks, (u / self.blocks) * per_unit);
             for c0 in (0..self.cin).step_by(self.ci_block) {
