@@ -373,7 +373,9 @@ unsafe fn tile<const N: usize>(t: &Tile, x: *const f32, w: *const f32, acc: &mut
                 for p in 0..t.row_taps {
                     let xr = x.add(c * t.x_channel + a * t.x_depth + p * t.x_row);
                     let wr = w.add(c * t.w_channel + a * t.w_depth + p * t.w_row);
+                    prefetch_lines(xr.wrapping_add(t.x_row), X_ROW_LINES);
                     for q in 0..t.kw {
+                        prefetch_lines(wr.wrapping_add(q * CO + WEIGHT_PREFETCH), 2);
                         let w0 = _mm512_loadu_ps(wr.add(q * CO));
                         let w1 = _mm512_loadu_ps(wr.add(q * CO + 16));
                         for j in 0..N {
@@ -389,6 +391,24 @@ unsafe fn tile<const N: usize>(t: &Tile, x: *const f32, w: *const f32, acc: &mut
             _mm512_storeu_ps(acc[j].as_mut_ptr(), lo[j]);
             _mm512_storeu_ps(acc[j].as_mut_ptr().add(16), hi[j]);
         }
+    }
+}
+
+/// Floats ahead of the current tap whose weights a tile prefetches: 16 taps, 2 KiB.
+const WEIGHT_PREFETCH: usize = 16 * CO;
+/// Cache lines of the next input row a tile prefetches: 12 positions at stride 3 under a
+/// 7-wide kernel (MMGCN's conv1 and conv3) read 43 floats.
+const X_ROW_LINES: usize = 3;
+
+/// Prefetches `lines` cache lines from `at` into L1. Prefetching the next input row and the
+/// weights 16 taps ahead made MMGCN's conv3 0.94x and conv1 0.90x as long (the Inception
+/// convs level; median of 12-16 rounds in one process, the order rotated each round).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn prefetch_lines(at: *const f32, lines: usize) {
+    for l in 0..lines {
+        // Prefetches never fault, so `at` may point past the slices (wrapping arithmetic).
+        _mm_prefetch::<_MM_HINT_T0>(at.wrapping_add(16 * l) as *const i8);
     }
 }
 
