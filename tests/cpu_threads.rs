@@ -35,6 +35,9 @@ fn cases() -> Vec<Case> {
         ("pointwise small, one thread", 1, 8, 8, 5),
         ("pointwise, columns split", 1, 64, 64, 120),
         ("pointwise, rows split", 1, 256, 1024, 3),
+        // 780 columns are 17 panels of 48, which 2 or 3 threads share less evenly than 26
+        // tiles of 8 rows (the last of 4): the AVX-512 GEMM splits the rows.
+        ("pointwise, 17 panels, row tiles split", 1, 96, 204, 30),
         ("pointwise, windows to threads", 3, 32, 48, 17),
     ] {
         let x = random(&mut r, &[n, cin, t, 26], 1.0);

@@ -14,11 +14,14 @@
 //! fused: the first block of K stores `bias + residual + sums`, later ones add, the last
 //! applies the ReLU, so C needs no fill before and no pass after.
 //!
-//! The threads split N (in whole panels) when one product runs on several of them; each
-//! packs its own B blocks into its part of the scratch.
+//! The threads split N (in whole panels), or M (in whole row tiles) where that shares the
+//! work more evenly, when one product runs on several of them; each packs its own B blocks
+//! into its part of the scratch.
 
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
+
+use std::ops::Range;
 
 use rayon::prelude::*;
 
@@ -90,8 +93,7 @@ const LINE: usize = 16;
 
 /// Scratch floats `gemm` needs for n columns, depth k, on `threads` threads.
 pub(super) fn scratch_len(n: usize, k: usize, threads: usize) -> usize {
-    let parts = threads.clamp(1, n.div_ceil(NR).max(1));
-    parts * part_len(n, k) + LINE
+    threads.max(1) * part_len(n, k) + LINE
 }
 
 /// Floats of one thread's packed B block, a whole number of cache lines.
@@ -123,8 +125,8 @@ pub(super) fn gemm<F: Fn(usize) -> usize + Sync>(
     for r in 0..k {
         assert!((b.row)(r) + n <= b.data.len(), "gemm: rhs row {r}");
     }
-    let parts = threads.clamp(1, n.div_ceil(NR).max(1));
-    let per_part = n.div_ceil(NR).div_ceil(parts) * NR;
+    let split = Split::new(m, n, threads, !b.in_place);
+    let parts = split.parts();
     let per_scratch = part_len(n, k);
     // Skip to the first cache line boundary (part_len is a multiple of 48 floats, 3 lines).
     let skew = scratch.as_ptr().align_offset(LINE * 4).min(LINE);
@@ -132,10 +134,10 @@ pub(super) fn gemm<F: Fn(usize) -> usize + Sync>(
     assert!(scratch.len() >= parts * per_scratch, "gemm: scratch");
     let c_ptr = SendPtr(c.as_mut_ptr());
     let run = |(part, buf): (usize, &mut [f32])| {
-        let cols = part * per_part..((part + 1) * per_part).min(n);
-        // SAFETY: each part writes only its own columns of c; every read is inside the
-        // slices checked above.
-        unsafe { gemm_columns(c_ptr, a, (m, n, k), b, epilogue, buf, cols) };
+        let (row_tiles, cols) = split.part(part);
+        // SAFETY: each part writes only its own tiles of c; every read is inside the slices
+        // checked above.
+        unsafe { gemm_block(c_ptr, a, (m, n, k), b, epilogue, buf, (row_tiles, cols)) };
     };
     let bufs = scratch[..parts * per_scratch]
         .chunks_mut(per_scratch)
@@ -147,20 +149,84 @@ pub(super) fn gemm<F: Fn(usize) -> usize + Sync>(
     }
 }
 
-/// Columns `cols` of c: blocks of NC columns, each packed KC rows at a time and swept by
-/// every row tile.
+/// How the threads share C: whole 48-column panels each, or, where that leaves one thread
+/// with a larger share, whole 8-row tiles each (every part then packs all of B for itself).
+/// At N = 1 MMGCN's 1x1 convs have 780 columns, 17 panels (the last of 12 columns): 9 and 8
+/// of them per thread, where 128 row tiles split evenly.
+#[derive(Clone, Copy)]
+struct Split {
+    m: usize,
+    n: usize,
+    parts: usize,
+    by_rows: bool,
+}
+
+impl Split {
+    /// The split whose largest part has the least work: its tiles, plus one per panel it packs.
+    /// (A panel is kc x 48 loads and stores against a tile's kc x 24 FMAs, but counted at a
+    /// quarter tile the rows took PGCN's 60- and 120-frame 1x1 convs, with no gain measured
+    /// there; where columns split unevenly, as at 30 frames, rows measured 0.93-0.96x.)
+    fn new(m: usize, n: usize, threads: usize, packs: bool) -> Self {
+        let (panels, row_tiles) = (n.div_ceil(NR).max(1), m.div_ceil(MR).max(1));
+        let by_cols = threads.clamp(1, panels);
+        let by_rows = threads.clamp(1, row_tiles);
+        let pack = usize::from(packs);
+        let cols_work = panels.div_ceil(by_cols) * (row_tiles + pack);
+        let rows_work = (row_tiles.div_ceil(by_rows) + pack) * panels;
+        if rows_work < cols_work {
+            Self {
+                m,
+                n,
+                parts: by_rows,
+                by_rows: true,
+            }
+        } else {
+            Self {
+                m,
+                n,
+                parts: by_cols,
+                by_rows: false,
+            }
+        }
+    }
+
+    fn parts(&self) -> usize {
+        self.parts
+    }
+
+    /// Part `i`'s row tiles and columns.
+    fn part(&self, i: usize) -> (Range<usize>, Range<usize>) {
+        let (panels, row_tiles) = (self.n.div_ceil(NR), self.m.div_ceil(MR));
+        if self.by_rows {
+            let per = row_tiles.div_ceil(self.parts);
+            (
+                (i * per).min(row_tiles)..((i + 1) * per).min(row_tiles),
+                0..self.n,
+            )
+        } else {
+            let per = panels.div_ceil(self.parts) * NR;
+            (
+                0..row_tiles,
+                (i * per).min(self.n)..((i + 1) * per).min(self.n),
+            )
+        }
+    }
+}
+
+/// Row tiles `row_tiles` (of 8 rows) and columns `cols` of c: blocks of NC columns, each
+/// packed KC rows at a time and swept by each of the row tiles.
 ///
 /// # Safety
-/// c holds m x n floats, no other thread writes these columns, and `a`, `b`, the epilogue's
+/// c holds m x n floats, no other thread writes these tiles, and `a`, `b`, the epilogue's
 /// slices hold what `gemm` asserts.
-unsafe fn gemm_columns<F: Fn(usize) -> usize>(
+unsafe fn gemm_block<F: Fn(usize) -> usize>(
     c: SendPtr,
     a: &[f32],
     (m, n, k): (usize, usize, usize),
     b: &Rhs<'_, F>,
     epilogue: Epilogue<'_>,
     buf: &mut [f32],
-    cols: std::ops::Range<usize>,
+    (row_tiles, cols): (Range<usize>, Range<usize>),
 ) {
     let mut rows = [0usize; KC];
     for j0 in cols.clone().step_by(NC) {
@@ -179,7 +245,7 @@ unsafe fn gemm_columns<F: Fn(usize) -> usize>(
                 last: k0 + kc == k,
                 epilogue,
             };
-            for t in 0..m.div_ceil(MR) {
+            for t in row_tiles.clone() {
                 let at = a[(t * k + k0) * MR..].as_ptr();
                 for q in 0..nc.div_ceil(NR) {
                     let j = j0 + q * NR;
