@@ -4,10 +4,10 @@
 
 Takes a plain state dict saved with `torch.save` (this recipe's OUT.pt, or the authors'
 `train.py` checkpoints), optionally nested under "state_dict" / "model" / "weights", with any
-`module.` prefix (DataParallel) stripped. A TFGCN state dict is checked name by name and shape
-by shape against the model definition at its own widths; PGCN and MMGCN ones are recognised
-by their names and written for the runtime to check (`mmgcn info --weights FILE`). Anything
-else is refused with a message, and nothing is written.
+`module.` prefix (DataParallel) stripped. A TFGCN, PGCN or MMGCN state dict is recognised by
+its names and checked name by name and shape by shape against that model's definition
+(`tfgcn.py`, `pgcn.py`, `mmgcn.py`) at the checkpoint's own widths. Anything else is refused
+with a message, and nothing is written.
 """
 
 from __future__ import annotations
@@ -21,6 +21,10 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from mmgcn import MMGCN  # noqa: E402
+from mmgcn import widths_of as mmgcn_widths_of  # noqa: E402
+from pgcn import PGCN  # noqa: E402
+from pgcn import widths_of as pgcn_widths_of  # noqa: E402
 from tfgcn import TFGCN, widths_of  # noqa: E402
 
 
@@ -72,13 +76,13 @@ def kind_of(state):
         f"{len(names)} names, e.g. {names[:4]}")
 
 
-def check_tfgcn(state):
-    """Every name and shape must be the model's at the checkpoint's own widths."""
+def check_against(state, kind, model, widths_of):
+    """Every name and shape must be `model`'s at the checkpoint's own widths. Returns them."""
     try:
         widths = widths_of(state)
-        expected = TFGCN(widths).state_dict()
+        expected = model(widths).state_dict()
     except (ValueError, RuntimeError) as e:
-        raise CheckpointError(f"TFGCN checkpoint with unreadable widths: {e}") from None
+        raise CheckpointError(f"{kind} checkpoint with unreadable widths: {e}") from None
     problems = []
     unknown = sorted(set(state) - set(expected))
     missing = sorted(set(expected) - set(state))
@@ -90,9 +94,21 @@ def check_tfgcn(state):
         if tuple(state[k].shape) != tuple(expected[k].shape):
             problems.append(f"`{k}` has shape {tuple(state[k].shape)}, expected {tuple(expected[k].shape)}")
     if problems:
-        raise CheckpointError(f"TFGCN checkpoint at widths {widths} does not match the model:\n  "
+        raise CheckpointError(f"{kind} checkpoint at widths {widths} does not match the model:\n  "
                               + "\n  ".join(problems))
     return widths
+
+
+def check_tfgcn(state):
+    return check_against(state, "TFGCN", TFGCN, widths_of)
+
+
+def check_pgcn(state):
+    return check_against(state, "PGCN", PGCN, pgcn_widths_of)
+
+
+def check_mmgcn(state):
+    return check_against(state, "MMGCN", MMGCN, mmgcn_widths_of)
 
 
 def convert(src, dst, metadata=None):
@@ -103,6 +119,15 @@ def convert(src, dst, metadata=None):
     if kind == "TFGCN":
         w = check_tfgcn(state)
         meta["widths"] = json.dumps({"encoder": w.encoder, "decoder": w.decoder, "out": w.out})
+    elif kind == "PGCN":
+        w = check_pgcn(state)
+        meta["widths"] = json.dumps({"encoder": w.encoder, "pyramid": w.pyramid})
+    else:
+        w = check_mmgcn(state)
+        meta["widths"] = json.dumps({
+            "motion": {"encoder": w.motion.encoder, "decoder": w.motion.decoder, "out": w.motion.out},
+            "image_divisor": w.image_divisor, "image_out": w.image_out, "encoding": w.encoding,
+            "refinement": w.refinement, "refinement_out": w.refinement_out})
     meta.update(metadata or {})
     out = {}
     for k, v in state.items():
@@ -140,8 +165,6 @@ def main(argv=None):
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(f"wrote {kind} weights to {args.output}")
-    if kind != "TFGCN":
-        print(f"{kind}: names are checked by the runtime: mmgcn info --weights {args.output}")
     return 0
 
 

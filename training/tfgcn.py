@@ -260,9 +260,11 @@ class PyramidPooling(nn.Module):
         self.bins = bins
         self.nodes = nodes
 
-    def forward(self, x):
-        size = x.shape[-2:]
-        feats = [x]
+    def forward(self, x, size=None):
+        """`size`: the output's (T, V), the input's by default; MMGCN's refinement resizes its
+        (Ti, cells) features to (T, 1) here, the input too."""
+        size = tuple(x.shape[-2:]) if size is None else tuple(size)
+        feats = [x if size[0] == x.shape[-2] else _bilinear(x, size)]
         for i, b in enumerate(self.bins, start=1):
             pooled = F.adaptive_avg_pool2d(x, (b, self.nodes))
             feats.append(_bilinear(getattr(self, f"conv{i}")(pooled), size))
@@ -282,9 +284,12 @@ class GlobalFeatureExtractor(nn.Module):
         self.ppm = PyramidPooling(blocks[2], cout, nodes)
         self.res = nn.Conv2d(cin, cout, 1)
 
-    def forward(self, x):
-        y = self.ppm(self.bottleneck3(self.bottleneck2(self.bottleneck1(x))))
-        return y + self.res(x)
+    def forward(self, x, size=None):
+        y = self.ppm(self.bottleneck3(self.bottleneck2(self.bottleneck1(x))), size)
+        res = self.res(x)
+        if res.shape[-2] < y.shape[-2]:  # resized to the output's length, as the output was
+            res = _bilinear(res, y.shape[-2:])
+        return y + res
 
 
 class FeatureFusion(nn.Module):
@@ -315,11 +320,11 @@ class Decoder(nn.Module):
 
 
 class DepthwiseSeparable(nn.Module):
-    def __init__(self, c, kernel):
+    def __init__(self, c, kernel, cout=None, stride=(1, 1)):
         super().__init__()
         self.conv = nn.Sequential(
-            ConvUnit(c, c, kernel=kernel, groups=c, pad=(1, 0), bias=False),
-            ConvUnit(c, c, bias=False),
+            ConvUnit(c, c, kernel=kernel, stride=stride, groups=c, pad=(1, 0), bias=False),
+            ConvUnit(c, cout or c, bias=False),
         )
 
     def forward(self, x):
@@ -327,11 +332,12 @@ class DepthwiseSeparable(nn.Module):
 
 
 class Classifier(nn.Module):
-    """Depthwise (3, V) + pointwise, depthwise (3, 1) + pointwise, then 1x1 to the classes."""
+    """Depthwise `first` (TFGCN: (3, V), collapsing the nodes; MMGCN: (3, 1)) + pointwise,
+    depthwise (3, 1) + pointwise, then 1x1 to the classes."""
 
-    def __init__(self, c, classes, nodes=NUM_NODES):
+    def __init__(self, c, classes, nodes=NUM_NODES, first=None):
         super().__init__()
-        self.dsconv1 = DepthwiseSeparable(c, (3, nodes))
+        self.dsconv1 = DepthwiseSeparable(c, first or (3, nodes))
         self.dsconv2 = DepthwiseSeparable(c, (3, 1))
         self.out = nn.Sequential(nn.Conv2d(c, classes, 1, bias=False))
 

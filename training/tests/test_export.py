@@ -1,3 +1,4 @@
+import json
 import tempfile
 import unittest
 from pathlib import Path
@@ -69,6 +70,32 @@ class Export(unittest.TestCase):
         self.assertEqual(convert(src, out), "PGCN")
         a, b = load_file(str(src)), load_file(str(out))
         self.assertEqual(set(a), set(b))
+
+    def test_pgcn_names_and_shapes_are_checked(self):
+        state = load_file(str(TINY / "pgcn_tiny_T26.weights.safetensors"))
+        bad = dict(state)
+        bad["l3.tcn1.conv.weight"] = torch.zeros(8, 8, 5, 1)
+        self.refused(bad, r"(?s)PGCN checkpoint at widths .*`l3.tcn1.conv.weight` has shape \(8, 8, 5, 1\)")
+        missing = {k: v for k, v in state.items() if not k.startswith("jpu.dilation4.")}
+        self.refused(missing, "missing names")
+        extra = dict(state, **{"l2.gcn1.extra.weight": torch.zeros(1)})
+        self.refused(extra, "unknown names")
+        out = self.d / "p.safetensors"
+        convert(TINY / "pgcn_tiny_T26.weights.safetensors", out)
+        from safetensors import safe_open
+        with safe_open(str(out), "pt") as f:
+            self.assertEqual(json.loads(f.metadata()["widths"]), {"encoder": [8, 16, 32], "pyramid": 8})
+
+    def test_mmgcn_names_and_shapes_are_checked(self):
+        src = TINY / "mmgcn_tiny_T27.weights.safetensors"
+        out = self.d / "m.safetensors"
+        self.assertEqual(convert(src, out), "MMGCN")
+        self.assertEqual(set(load_file(str(src))), set(load_file(str(out))))
+        state = load_file(str(src))
+        bad = dict(state)
+        bad["image_encoder.inception4c.branch3.1.conv3d.weight"] = torch.zeros(8, 3, 3, 3, 3)
+        self.refused(bad, r"(?s)MMGCN checkpoint at widths .*inception4c.branch3.1.conv3d.weight` has shape")
+        self.refused({k: v for k, v in state.items() if not k.startswith("task_head.")}, "missing names")
 
     def test_cli_exit_code(self):
         bad = self.save({"x": torch.zeros(1)})

@@ -1,0 +1,101 @@
+import unittest
+
+import torch
+from safetensors.torch import load_file
+
+from common import TINY, fixture  # first: puts training/ on the path
+import tfgcn
+from mmgcn import MMGCN, Widths, smooth, widths_of
+
+
+def model_for(weights):
+    w = load_file(str(weights))
+    model = MMGCN(widths_of(w)).double()
+    model.load_state_dict(w)
+    return model.eval()
+
+
+def close(test, got, ref, what):
+    err = (got - ref).abs().max().item()
+    scale = ref.abs().max().item()
+    # The fixtures hold float32 tensors: 1e-6 relative is the storage rounding.
+    test.assertLess(err, 1e-6 * scale + 1e-7, f"{what}: max abs {err} at scale {scale}")
+
+
+class Golden(unittest.TestCase):
+    """The authors' code (float64, eval mode) computed the fixtures: same weights, same logits,
+    the same task scores and each block's stored output."""
+
+    def check(self, weights, io):
+        model = model_for(weights)
+        data = load_file(str(io))
+        got = {}
+
+        def keep(name):
+            return lambda _m, _i, out: got.__setitem__(name, out)
+
+        for name, module in model.named_modules():
+            if f"act.{name}" in data:
+                module.register_forward_hook(keep(name))
+        with torch.no_grad():
+            out = model({"motion": data["motion"].double(), "image": data["image"].double()})
+        close(self, out["pred_motion"], data["logits"].double(), "logits")
+        close(self, out["pred_task"], data["pred_task"].double(), "pred_task")
+        stored = [k[len("act."):] for k in data if k.startswith("act.")]
+        self.assertGreater(len(stored), 15)
+        for name in stored:
+            want = data[f"act.{name}"].double()
+            self.assertIn(name, got, f"no module named {name}")
+            close(self, got[name].reshape(want.shape), want, name)
+
+    def test_tiny(self):
+        self.check(TINY / "mmgcn_tiny_T27.weights.safetensors", TINY / "mmgcn_tiny_T27.io.safetensors")
+
+    def test_reduced_width(self):
+        w = fixture("mmgcn_reduced_T90.weights.safetensors")
+        if w is None:
+            self.skipTest("full-width fixtures not found (MMGCN_FIXTURES)")
+        self.check(w, fixture("mmgcn_reduced_T90.io.safetensors"))
+
+
+class Structure(unittest.TestCase):
+    def test_widths_read_back(self):
+        for w in (Widths.divided(8), Widths.divided(4)):
+            self.assertEqual(widths_of(MMGCN(w).state_dict()), w)
+        with self.assertRaisesRegex(ValueError, "not an MMGCN"):
+            widths_of({"a.weight": torch.zeros(1)})
+
+    def test_default_widths_have_the_authors_shapes(self):
+        """At the authors' widths the names are the tiny fixture's and every shape is 8 times
+        its width (the tiny fixture is the authors' model with every width divided by 8)."""
+        tiny = {k: tuple(v.shape) for k, v in load_file(str(TINY / "mmgcn_tiny_T27.weights.safetensors")).items()}
+        ours = {k: tuple(v.shape) for k, v in MMGCN(Widths.divided(8)).state_dict().items()}
+        self.assertEqual(ours, tiny)
+        full = MMGCN().state_dict()
+        self.assertEqual(set(full), set(tiny))
+        self.assertEqual(tuple(full["classifier.out.0.weight"].shape), (14, 1024, 1, 1))
+        self.assertEqual(tuple(full["image_extractor.res.weight"].shape), (512, 896, 1, 1))
+        self.assertEqual(tuple(full["image_encoder.inception5b.branch2.1.conv3d.weight"].shape),
+                         (384, 192, 3, 3, 3))
+
+    def test_shapes_and_gradients(self):
+        m = MMGCN(Widths.divided(8)).train()
+        y = m(torch.randn(2, 3, 30, 26, 1), torch.rand(2, 3, 2, 60, 80))
+        self.assertEqual(tuple(y.shape), (2, 14, 30))
+        y.square().mean().backward()
+        unused = {k for k, p in m.named_parameters() if p.grad is None}
+        # Only the task head lies off the logits' path.
+        self.assertTrue(all(k.startswith("task_head.") for k in unused), sorted(unused)[:5])
+        self.assertEqual(tfgcn.Widths.divided(8), m.widths.motion)
+
+    def test_smoothing_is_the_authors_gaussian(self):
+        y = torch.zeros(1, 1, 5, dtype=torch.float64)
+        y[0, 0, 2] = 1.0
+        k = torch.exp(-torch.tensor([1.0, 0.0, 1.0], dtype=torch.float64) / 2)
+        torch.testing.assert_close(smooth(y)[0, 0, 1:4], k / k.sum(), rtol=0, atol=1e-15)
+        self.assertEqual(smooth(torch.ones(1, 1, 4, dtype=torch.float64))[0, 0, 0].item(),
+                         (k[1] + k[2]).item() / k.sum().item())
+
+
+if __name__ == "__main__":
+    unittest.main()
