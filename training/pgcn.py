@@ -20,7 +20,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from tfgcn import NUM_CLASSES, NUM_NODES, adjacency
+from tfgcn import NUM_CLASSES, NUM_NODES, adjacency, split_widths
 
 # Bins (frames) of the head's temporal pyramid pooling.
 BINS = (1, 2, 3, 6)
@@ -42,13 +42,9 @@ class Widths:
     @staticmethod
     def parse(text: str) -> "Widths":
         """'64,128,256/64' or 'full' or '/8' (the full widths divided by 8)."""
-        if text == "full":
-            return Widths()
-        if text.startswith("/"):
-            return Widths.divided(int(text[1:]))
-        parts = text.split("/")
-        if len(parts) != 2:
-            raise ValueError(f"widths {text!r}: expected 'e1,e2,e3/pyramid', 'full' or '/k'")
+        parts = split_widths(text, Widths, "e1,e2,e3/pyramid")
+        if isinstance(parts, Widths):
+            return parts
         enc = tuple(int(x) for x in parts[0].split(","))
         if len(enc) != 3:
             raise ValueError(f"widths {text!r}: three encoder widths")

@@ -43,6 +43,19 @@ def adjacency(v=NUM_NODES):
     return np.stack([np.eye(v), inward, outward]).astype(np.float32)
 
 
+def split_widths(text, widths, form):
+    """A widths option: `widths()` for 'full', `widths.divided(k)` for '/k', else the text's
+    '/'-separated parts, as many as `form` has (a ValueError naming `form` otherwise)."""
+    if text == "full":
+        return widths()
+    if text.startswith("/"):
+        return widths.divided(int(text[1:]))
+    parts = text.split("/")
+    if len(parts) != form.count("/") + 1:
+        raise ValueError(f"widths {text!r}: expected '{form}', 'full' or '/k'")
+    return parts
+
+
 @dataclass(frozen=True)
 class Widths:
     encoder: tuple = (64, 128, 256)
@@ -57,13 +70,9 @@ class Widths:
     @staticmethod
     def parse(text: str) -> "Widths":
         """'64,128,256/256,384,512/512' or 'full' or '/8' (the full widths divided by 8)."""
-        if text == "full":
-            return Widths()
-        if text.startswith("/"):
-            return Widths.divided(int(text[1:]))
-        parts = text.split("/")
-        if len(parts) != 3:
-            raise ValueError(f"widths {text!r}: expected 'e1,e2,e3/d1,d2,d3/out', 'full' or '/k'")
+        parts = split_widths(text, Widths, "e1,e2,e3/d1,d2,d3/out")
+        if isinstance(parts, Widths):
+            return parts
         enc = tuple(int(x) for x in parts[0].split(","))
         dec = tuple(int(x) for x in parts[1].split(","))
         if len(enc) != 3 or len(dec) != 3:

@@ -31,3 +31,29 @@ def mmgcn(*args, check=True):
     if check and p.returncode != 0:
         raise AssertionError(f"{' '.join(cmd)} failed ({p.returncode}):\n{p.stdout}\n{p.stderr}")
     return p
+
+
+def golden_model(cls, widths_of, weights):
+    """`cls` at the widths of the safetensors file `weights`, loaded from it: float64, eval."""
+    from safetensors.torch import load_file
+    w = load_file(str(weights))
+    model = cls(widths_of(w)).double()
+    model.load_state_dict(w)
+    return model.eval()
+
+
+def assert_close_to_fixture(test, got, ref, what):
+    """The fixtures hold float32 tensors: 1e-6 of the scale is their storage rounding."""
+    err = (got - ref).abs().max().item()
+    scale = ref.abs().max().item()
+    test.assertLess(err, 1e-6 * scale + 1e-7, f"{what}: max abs {err} at scale {scale}")
+
+
+def block_outputs(model, stored):
+    """Hooks every module of `model` whose name has an `act.NAME` in `stored`; returns the dict
+    the next forward fills with their outputs."""
+    got = {}
+    for name, module in model.named_modules():
+        if f"act.{name}" in stored:
+            module.register_forward_hook(lambda _m, _i, out, name=name: got.__setitem__(name, out))
+    return got

@@ -3,23 +3,9 @@ import unittest
 import torch
 from safetensors.torch import load_file
 
-from common import TINY, fixture  # first: puts training/ on the path
+from common import TINY, assert_close_to_fixture, block_outputs, fixture, golden_model
 import tfgcn
 from mmgcn import MMGCN, Widths, smooth, widths_of
-
-
-def model_for(weights):
-    w = load_file(str(weights))
-    model = MMGCN(widths_of(w)).double()
-    model.load_state_dict(w)
-    return model.eval()
-
-
-def close(test, got, ref, what):
-    err = (got - ref).abs().max().item()
-    scale = ref.abs().max().item()
-    # The fixtures hold float32 tensors: 1e-6 relative is the storage rounding.
-    test.assertLess(err, 1e-6 * scale + 1e-7, f"{what}: max abs {err} at scale {scale}")
 
 
 class Golden(unittest.TestCase):
@@ -27,26 +13,19 @@ class Golden(unittest.TestCase):
     the same task scores and each block's stored output."""
 
     def check(self, weights, io):
-        model = model_for(weights)
+        model = golden_model(MMGCN, widths_of, weights)
         data = load_file(str(io))
-        got = {}
-
-        def keep(name):
-            return lambda _m, _i, out: got.__setitem__(name, out)
-
-        for name, module in model.named_modules():
-            if f"act.{name}" in data:
-                module.register_forward_hook(keep(name))
+        got = block_outputs(model, data)
         with torch.no_grad():
             out = model({"motion": data["motion"].double(), "image": data["image"].double()})
-        close(self, out["pred_motion"], data["logits"].double(), "logits")
-        close(self, out["pred_task"], data["pred_task"].double(), "pred_task")
+        assert_close_to_fixture(self, out["pred_motion"], data["logits"].double(), "logits")
+        assert_close_to_fixture(self, out["pred_task"], data["pred_task"].double(), "pred_task")
         stored = [k[len("act."):] for k in data if k.startswith("act.")]
         self.assertGreater(len(stored), 15)
         for name in stored:
             want = data[f"act.{name}"].double()
             self.assertIn(name, got, f"no module named {name}")
-            close(self, got[name].reshape(want.shape), want, name)
+            assert_close_to_fixture(self, got[name].reshape(want.shape), want, name)
 
     def test_tiny(self):
         self.check(TINY / "mmgcn_tiny_T27.weights.safetensors", TINY / "mmgcn_tiny_T27.io.safetensors")

@@ -3,22 +3,12 @@ import unittest
 import torch
 from safetensors.torch import load_file
 
-from common import TINY, fixture
+from common import TINY, assert_close_to_fixture, block_outputs, fixture, golden_model
 from pgcn import PGCN, Widths, widths_of
 
 
 def model_for(weights):
-    w = load_file(str(weights))
-    model = PGCN(widths_of(w)).double()
-    model.load_state_dict(w)
-    return model.eval()
-
-
-def close(test, got, ref, what):
-    err = (got - ref).abs().max().item()
-    scale = ref.abs().max().item()
-    # The fixtures hold float32 tensors: 1e-6 relative is the storage rounding.
-    test.assertLess(err, 1e-6 * scale + 1e-7, f"{what}: max abs {err} at scale {scale}")
+    return golden_model(PGCN, widths_of, weights)
 
 
 class Golden(unittest.TestCase):
@@ -29,7 +19,7 @@ class Golden(unittest.TestCase):
         data = load_file(str(io))
         with torch.no_grad():
             y = model(data["motion"].double())
-        close(self, y, data["logits"].double(), "logits")
+        assert_close_to_fixture(self, y, data["logits"].double(), "logits")
 
     def test_tiny(self):
         self.check(TINY / "pgcn_tiny_T26.weights.safetensors", TINY / "pgcn_tiny_T26.io.safetensors")
@@ -38,14 +28,7 @@ class Golden(unittest.TestCase):
         """Each block's output, where the fixture stored it: the units, jpu, the head's pools."""
         model = model_for(TINY / "pgcn_tiny_T26.weights.safetensors")
         data = load_file(str(TINY / "pgcn_tiny_T26.io.safetensors"))
-        got = {}
-
-        def keep(name):
-            return lambda _m, _i, out: got.__setitem__(name, out)
-
-        for name, module in model.named_modules():
-            if f"act.{name}" in data:
-                module.register_forward_hook(keep(name))
+        got = block_outputs(model, data)
         with torch.no_grad():
             model(data["motion"].double())
         stored = [k[len("act."):] for k in data if k.startswith("act.")]
@@ -55,7 +38,7 @@ class Golden(unittest.TestCase):
             if name == "data_bn":
                 got[name] = got[name].reshape(want.shape)
             self.assertIn(name, got, f"no module named {name}")
-            close(self, got[name], want, name)
+            assert_close_to_fixture(self, got[name], want, name)
 
     def test_full_width(self):
         w = fixture("pgcn_full_T64.weights.safetensors")
