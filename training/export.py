@@ -13,6 +13,7 @@ with a message, and nothing is written.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -116,18 +117,8 @@ def convert(src, dst, metadata=None):
     state = strip_module(load_state(src))
     kind = kind_of(state)
     meta = {"source": Path(src).name, "model": kind}
-    if kind == "TFGCN":
-        w = check_tfgcn(state)
-        meta["widths"] = json.dumps({"encoder": w.encoder, "decoder": w.decoder, "out": w.out})
-    elif kind == "PGCN":
-        w = check_pgcn(state)
-        meta["widths"] = json.dumps({"encoder": w.encoder, "pyramid": w.pyramid})
-    else:
-        w = check_mmgcn(state)
-        meta["widths"] = json.dumps({
-            "motion": {"encoder": w.motion.encoder, "decoder": w.motion.decoder, "out": w.motion.out},
-            "image_divisor": w.image_divisor, "image_out": w.image_out, "encoding": w.encoding,
-            "refinement": w.refinement, "refinement_out": w.refinement_out})
+    check = {"TFGCN": check_tfgcn, "PGCN": check_pgcn, "MMGCN": check_mmgcn}[kind]
+    meta["widths"] = json.dumps(dataclasses.asdict(check(state)))
     meta.update(metadata or {})
     out = {}
     for k, v in state.items():

@@ -1,4 +1,5 @@
-"""Train a TFGCN with the SmoothLabelMix recipe on fixed-length windows.
+"""Train a TFGCN (or a PGCN, `--model pgcn`) with the SmoothLabelMix recipe on fixed-length
+windows.
 
     python training/train.py --windows train.npz --val held_out/ --out runs/demo
 
@@ -6,11 +7,16 @@ Writes OUT.pt (a plain state dict under the authors' names, as their `train.py` 
 OUT.json (the recipe, the loss curve and, with --val, held-out metrics). Defaults are the
 paper's: SGD, momentum 0.9 Nesterov, weight decay 2e-4, lr 0.2 on a cosine schedule, gradient
 norm clipped to 1.0, Gaussian label smoothing (sigma 2) and mixup with Beta(0.2, 0.2).
+`--drop-nodes ETA` adds the robustness experiment's removal as an augmentation: every window
+of a batch loses a fraction of its nodes in every frame (zeroed, as an absent object is),
+the fraction drawn per window from [0, ETA]. MMGCN is not trained here: the generated scenes
+carry no camera frames yet.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import sys
@@ -24,7 +30,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from data import load_sequence, load_windows, sequence_files  # noqa: E402
 from metrics import report  # noqa: E402
 from smooth_label_mix import KINDS, mix_batch, smooth_label_mix_loss, smooth_labels  # noqa: E402
-from tfgcn import NUM_CLASSES, TFGCN, Widths  # noqa: E402
+import pgcn  # noqa: E402
+import tfgcn  # noqa: E402
+from tfgcn import NUM_CLASSES  # noqa: E402
+
+# The definitions this recipe trains, by --model: (model class, its widths type).
+MODELS = {"tfgcn": (tfgcn.TFGCN, tfgcn.Widths), "pgcn": (pgcn.PGCN, pgcn.Widths)}
 
 
 def parse_args(argv=None):
@@ -32,7 +43,11 @@ def parse_args(argv=None):
     p.add_argument("--windows", nargs="+", required=True, help="npz windows (data, label)")
     p.add_argument("--val", nargs="*", default=[], help="held-out JSON sequences or directories")
     p.add_argument("--out", required=True, help="output prefix: OUT.pt and OUT.json")
-    p.add_argument("--widths", default="/8", help="'full', '/k' or 'e1,e2,e3/d1,d2,d3/out'")
+    p.add_argument("--model", choices=sorted(MODELS), default="tfgcn")
+    p.add_argument("--widths", default="/8",
+                   help="'full', '/k', or 'e1,e2,e3/d1,d2,d3/out' (TFGCN) / 'e1,e2,e3/pyramid' (PGCN)")
+    p.add_argument("--drop-nodes", type=float, default=0.0, metavar="ETA",
+                   help="node-drop augmentation: zero a fraction in [0, ETA] of the nodes of every frame")
     p.add_argument("--labels", choices=KINDS, default="gaussian", help="label smoothing")
     p.add_argument("--sigma", type=float, default=2.0)
     p.add_argument("--box-size", type=int, default=5)
@@ -57,6 +72,21 @@ def learning_rate(step, total, base, warmup):
     if step < warmup:
         return base * (step + 1) / warmup
     return base * 0.5 * (1 + math.cos(math.pi * (step - warmup) / max(1, total - warmup)))
+
+
+def drop_nodes(x, max_fraction, gen):
+    """x (N, C, T, V, M) with round(f * V) nodes of every frame zeroed, f ~ U(0, max_fraction)
+    per window, the nodes drawn per frame (the robustness experiment's removal, at random
+    rates)."""
+    if not 0.0 <= max_fraction <= 1.0:
+        raise ValueError(f"--drop-nodes {max_fraction}: expected a fraction in [0, 1]")
+    if max_fraction == 0.0:
+        return x
+    n, _, t, v, _ = x.shape
+    k = torch.round(torch.rand(n, generator=gen) * max_fraction * v)
+    ranks = torch.rand(n, t, v, generator=gen).argsort(-1).argsort(-1)
+    dropped = ranks < k[:, None, None]
+    return x.masked_fill(dropped[:, None, :, :, None], 0.0)
 
 
 @torch.no_grad()
@@ -89,15 +119,18 @@ def main(argv=None):
     del parts
     n, t = labels.shape
     val_files = sequence_files(args.val) if args.val else []
-    widths = Widths.parse(args.widths)
-    model = TFGCN(widths)
+    model_class, widths_class = MODELS[args.model]
+    widths = widths_class.parse(args.widths)
+    model = model_class(widths)
+    drop_nodes(torch.zeros(1, 1, 1, 1, 1), args.drop_nodes, gen)  # checks the fraction first
     params = sum(p.numel() for p in model.parameters())
     steps_per_epoch = n // args.batch
     if steps_per_epoch == 0:
         raise SystemExit(f"{n} windows: fewer than one batch of {args.batch}")
     total = max(1, int(round(args.epochs * steps_per_epoch)))
-    print(f"{n} windows of {t} frames; TFGCN {widths} ({params} parameters); {total} steps of {args.batch} "
-          f"({args.epochs} epochs); labels {args.labels}, mixup alpha {args.alpha}", flush=True)
+    print(f"{n} windows of {t} frames; {args.model.upper()} {widths} ({params} parameters); {total} steps "
+          f"of {args.batch} ({args.epochs} epochs); labels {args.labels}, mixup alpha {args.alpha}, "
+          f"node drop up to {args.drop_nodes}", flush=True)
     opt = torch.optim.SGD(model.parameters(), lr=args.lr, momentum=args.momentum, nesterov=True,
                           weight_decay=args.weight_decay)
     history = []
@@ -113,7 +146,7 @@ def main(argv=None):
                 stopped_early = True
                 break
             idx = order[b * args.batch:(b + 1) * args.batch]
-            x = torch.from_numpy(motion[idx])
+            x = drop_nodes(torch.from_numpy(motion[idx]), args.drop_nodes, gen)
             y = torch.from_numpy(labels[idx])
             targets, mask = smooth_labels(y, NUM_CLASSES, args.labels, args.sigma, args.box_size, args.edge)
             x, lam, perm = mix_batch(x, args.alpha, rng, gen)
@@ -149,7 +182,7 @@ def main(argv=None):
     record = {
         "recipe": {k: v for k, v in vars(args).items() if k not in ("windows", "val", "out")},
         "windows": [str(p) for p in args.windows], "num_windows": n, "window_frames": t,
-        "widths": {"encoder": widths.encoder, "decoder": widths.decoder, "out": widths.out},
+        "model": args.model, "widths": dataclasses.asdict(widths),
         "parameters": params, "steps": step, "planned_steps": total, "train_seconds": seconds,
         "threads": torch.get_num_threads(), "torch": torch.__version__, "history": history,
     }

@@ -6,7 +6,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+import common  # noqa: F401  (first: puts training/ on the path)
 from export import convert
+from pgcn import PGCN
+from pgcn import Widths as PgcnWidths
 from tfgcn import TFGCN, Widths
 import train
 
@@ -38,6 +41,32 @@ class Train(unittest.TestCase):
         self.assertAlmostEqual(train.learning_rate(0, 100, 0.2, 0), 0.2)
         self.assertAlmostEqual(train.learning_rate(50, 100, 0.2, 0), 0.1)
         self.assertAlmostEqual(train.learning_rate(5, 100, 0.2, 10), 0.12)
+
+    def test_pgcn_trains_with_node_drop(self):
+        out = self.d / "p"
+        rec = train.main(["--windows", str(self.d / "w.npz"), "--out", str(out), "--epochs", "0.2",
+                          "--batch", "8", "--log-every", "1", "--model", "pgcn", "--drop-nodes", "0.3"])
+        self.assertEqual((rec["model"], rec["steps"]), ("pgcn", 1))
+        self.assertEqual(rec["widths"], {"encoder": (8, 16, 32), "pyramid": 8})
+        self.assertTrue(np.isfinite(rec["history"][0]["loss"]))
+        PGCN(PgcnWidths.divided(8)).load_state_dict(torch.load(out.with_suffix(".pt"), weights_only=True))
+        self.assertEqual(convert(out.with_suffix(".pt"), self.d / "p.safetensors"), "PGCN")
+
+    def test_node_drop_zeroes_whole_nodes_at_the_drawn_rates(self):
+        x = torch.rand(64, 3, 20, 26, 1) + 1.0
+        y = train.drop_nodes(x, 0.5, torch.Generator().manual_seed(0))
+        zero = (y == 0).all(dim=1)[..., 0]  # (N, T, V): every coordinate of a node, or none
+        self.assertTrue(((y == 0).any(dim=1)[..., 0] == zero).all())
+        per_frame = zero.sum(-1)  # one count per window, the same in every frame
+        self.assertTrue((per_frame == per_frame[:, :1]).all())
+        self.assertLessEqual(per_frame.max().item(), 13)
+        self.assertGreater(len(set(per_frame[:, 0].tolist())), 5)  # rates vary across windows
+        # Which nodes varies from frame to frame; kept values are untouched.
+        self.assertFalse((zero[:, 0] == zero[:, 1]).all())
+        torch.testing.assert_close(y[~zero[:, None, :, :, None].expand_as(y)], x[~zero[:, None, :, :, None].expand_as(x)])
+        self.assertIs(train.drop_nodes(x, 0.0, torch.Generator()), x)
+        with self.assertRaisesRegex(ValueError, "expected a fraction"):
+            train.drop_nodes(x, 1.5, torch.Generator())
 
     def test_bad_windows_write_nothing(self):
         np.savez(self.d / "bad.npz", data=np.ones((4, 30, 26, 3), np.float32),
