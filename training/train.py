@@ -43,7 +43,7 @@ def parse_args(argv=None):
     p.add_argument("--windows", nargs="+", required=True, help="npz windows (data, label)")
     p.add_argument("--val", nargs="*", default=[], help="held-out JSON sequences or directories")
     p.add_argument("--out", required=True, help="output prefix: OUT.pt and OUT.json")
-    p.add_argument("--model", choices=sorted(MODELS), default="tfgcn")
+    p.add_argument("--model", choices=sorted(MODELS) + ["mmgcn"], default="tfgcn")
     p.add_argument("--widths", default="/8",
                    help="'full', '/k', or 'e1,e2,e3/d1,d2,d3/out' (TFGCN) / 'e1,e2,e3/pyramid' (PGCN)")
     p.add_argument("--drop-nodes", type=float, default=0.0, metavar="ETA",
@@ -107,6 +107,9 @@ def evaluate(model, files):
 
 def main(argv=None):
     args = parse_args(argv)
+    if args.model not in MODELS:
+        raise ValueError(f"--model {args.model}: it trains on camera frames beside the motion, and the "
+                         "windows (npz) carry none yet; --model tfgcn or pgcn train on motion alone")
     if args.threads:
         torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)

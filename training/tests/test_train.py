@@ -68,6 +68,11 @@ class Train(unittest.TestCase):
         with self.assertRaisesRegex(ValueError, "expected a fraction"):
             train.drop_nodes(x, 1.5, torch.Generator())
 
+    def test_mmgcn_is_refused_with_the_reason(self):
+        with self.assertRaisesRegex(ValueError, "camera frames"):
+            train.main(["--windows", str(self.d / "w.npz"), "--out", str(self.d / "m"), "--model", "mmgcn"])
+        self.assertFalse((self.d / "m.pt").exists())
+
     def test_bad_windows_write_nothing(self):
         np.savez(self.d / "bad.npz", data=np.ones((4, 30, 26, 3), np.float32),
                  label=np.full((4, 30), 14))
