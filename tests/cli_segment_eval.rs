@@ -332,6 +332,70 @@ fn robustness_reports_each_level_and_refuses_bad_ones() {
     std::fs::remove_dir_all(&d).ok();
 }
 
+/// (accuracy, F1@50) per removal level of `mmgcn robustness` run with `weights` on the built-in
+/// demo scene.
+fn robustness_rows(weights: &str, levels: &str, d: &std::path::Path) -> Vec<(f64, f64)> {
+    let stdout = mmgcn_ok(
+        &[
+            "robustness",
+            "--device",
+            "cpu",
+            "--weights",
+            weights,
+            "--levels",
+            levels,
+        ],
+        d,
+    );
+    stdout
+        .lines()
+        .filter_map(|l| {
+            let cells: Vec<&str> = l.split_whitespace().collect();
+            match cells[..] {
+                [level, acc, f1] if level.ends_with('%') => {
+                    Some((acc.parse().ok()?, f1.parse().ok()?))
+                }
+                _ => None,
+            }
+        })
+        .collect()
+}
+
+/// The demo model trained with node-drop augmentation (`models/demo_tfgcn_nodedrop.
+/// safetensors`) keeps its segments with a fifth of the nodes removed, where the built-in model
+/// trained on clean scenes loses them. Floors some ten points under what each scored on the
+/// demo scene (node drop: 91.3% / F1@50 85.7 clean, 86.6% / 70.6 at 20%; built-in: 50.5% at
+/// 20%).
+#[test]
+fn the_node_drop_demo_model_is_robust_to_removed_nodes() {
+    let d = dir("nodedrop");
+    let root = env!("CARGO_MANIFEST_DIR");
+    let robust = robustness_rows(
+        &format!("{root}/models/demo_tfgcn_nodedrop.safetensors"),
+        "0,0.2",
+        &d,
+    );
+    let clean = robustness_rows(
+        &format!("{root}/models/demo_tfgcn.safetensors"),
+        "0,0.2",
+        &d,
+    );
+    assert_eq!((robust.len(), clean.len()), (2, 2), "{robust:?} {clean:?}");
+    assert!(
+        robust[0].0 >= 80.0 && robust[0].1 >= 75.0,
+        "clean: {robust:?}"
+    );
+    assert!(
+        robust[1].0 >= 76.0 && robust[1].1 >= 60.0,
+        "20% removed: {robust:?}"
+    );
+    assert!(
+        robust[1].0 >= clean[1].0 + 20.0,
+        "20% removed: node drop {robust:?}, built-in {clean:?}"
+    );
+    std::fs::remove_dir_all(&d).ok();
+}
+
 #[test]
 fn npz_windows_are_read_and_checked() {
     let d = dir("npz");
