@@ -67,6 +67,35 @@ fn the_built_in_demo_model_segments_the_demo_scene() {
     std::fs::remove_dir_all(&d).ok();
 }
 
+/// The PGCN demo model (`models/demo_pgcn.safetensors`, trained by `training/train.py --model
+/// pgcn` with the built-in model's recipe and windows) segments the demo scene: floors some ten
+/// points under what it scored there (93.6% of the frames, F1@50 89.7, in the default windows).
+#[test]
+fn the_pgcn_demo_model_segments_the_demo_scene() {
+    let d = dir("pgcn-demo");
+    let weights = concat!(env!("CARGO_MANIFEST_DIR"), "/models/demo_pgcn.safetensors");
+    let stdout = mmgcn_ok(
+        &[
+            "segment",
+            "--device",
+            "cpu",
+            "--weights",
+            weights,
+            "--output",
+            "p.json",
+        ],
+        &d,
+    );
+    assert!(stdout.contains("PGCN"), "{stdout}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("p.json")).unwrap()).unwrap();
+    let standard = &json["metrics"]["standard"];
+    let acc = standard["accuracy"].as_f64().unwrap();
+    assert!(acc >= 83.0, "PGCN demo accuracy {acc}%: {standard}");
+    assert!(standard["f1@50"].as_f64().unwrap() >= 79.0, "{standard}");
+    std::fs::remove_dir_all(&d).ok();
+}
+
 /// `--stream` prints each frame's label as it becomes final and ends with the same labels as
 /// the offline windowed run; `--window 0` is one whole-sequence forward; bad window options
 /// are one-line errors.

@@ -1,4 +1,4 @@
-"""Segment held-out sequences with a checkpoint in PyTorch (float32, eval mode, whole
+"""Segment held-out sequences with a TFGCN or PGCN checkpoint in PyTorch (float32, eval mode, whole
 sequences, as `mmgcn segment` runs them) and report accuracy, F1@{10,25,50} and edit in the
 project's standard definitions.
 
@@ -16,17 +16,24 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from data import load_sequence, sequence_files  # noqa: E402
-from export import CheckpointError, check_tfgcn, kind_of, load_state, strip_module  # noqa: E402
+from export import CheckpointError, check_pgcn, check_tfgcn, kind_of, load_state, strip_module  # noqa: E402
 from metrics import report  # noqa: E402
+from pgcn import PGCN  # noqa: E402
 from tfgcn import TFGCN  # noqa: E402
 from train import predict  # noqa: E402
+
+# The kinds scored here (motion only): the model class and the check that reads its widths.
+MODELS = {"TFGCN": (TFGCN, check_tfgcn), "PGCN": (PGCN, check_pgcn)}
 
 
 def load_model(path):
     state = strip_module(load_state(path))
-    if kind_of(state) != "TFGCN":
-        raise CheckpointError(f"{path}: training/ defines TFGCN only; this is a {kind_of(state)} checkpoint")
-    model = TFGCN(check_tfgcn(state))
+    kind = kind_of(state)
+    if kind not in MODELS:
+        raise CheckpointError(f"{path}: a {kind} checkpoint needs camera frames, which the held-out "
+                              "sequences do not carry; TFGCN and PGCN are scored here")
+    model_class, check = MODELS[kind]
+    model = model_class(check(state))
     model.load_state_dict(state)
     return model.eval()
 
