@@ -16,24 +16,21 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from data import load_sequence, sequence_files  # noqa: E402
-from export import CheckpointError, check_pgcn, check_tfgcn, kind_of, load_state, strip_module  # noqa: E402
+from export import DEFINITIONS, CheckpointError, check, kind_of, load_state, strip_module  # noqa: E402
 from metrics import report  # noqa: E402
-from pgcn import PGCN  # noqa: E402
-from tfgcn import TFGCN  # noqa: E402
 from train import predict  # noqa: E402
 
-# The kinds scored here (motion only): the model class and the check that reads its widths.
-MODELS = {"TFGCN": (TFGCN, check_tfgcn), "PGCN": (PGCN, check_pgcn)}
+# The kinds scored here: those that run on motion alone.
+MOTION_ONLY = ("TFGCN", "PGCN")
 
 
 def load_model(path):
     state = strip_module(load_state(path))
     kind = kind_of(state)
-    if kind not in MODELS:
+    if kind not in MOTION_ONLY:
         raise CheckpointError(f"{path}: a {kind} checkpoint needs camera frames, which the held-out "
                               "sequences do not carry; TFGCN and PGCN are scored here")
-    model_class, check = MODELS[kind]
-    model = model_class(check(state))
+    model = DEFINITIONS[kind][0](check(state, kind))
     model.load_state_dict(state)
     return model.eval()
 

@@ -100,16 +100,14 @@ def check_against(state, kind, model, widths_of):
     return widths
 
 
-def check_tfgcn(state):
-    return check_against(state, "TFGCN", TFGCN, widths_of)
+# Each kind's definition and the function that reads its widths back from a state dict.
+DEFINITIONS = {"TFGCN": (TFGCN, widths_of), "PGCN": (PGCN, pgcn_widths_of), "MMGCN": (MMGCN, mmgcn_widths_of)}
 
 
-def check_pgcn(state):
-    return check_against(state, "PGCN", PGCN, pgcn_widths_of)
-
-
-def check_mmgcn(state):
-    return check_against(state, "MMGCN", MMGCN, mmgcn_widths_of)
+def check(state, kind):
+    """`check_against` for `kind`'s definition; returns the checkpoint's widths."""
+    model, widths_of_kind = DEFINITIONS[kind]
+    return check_against(state, kind, model, widths_of_kind)
 
 
 def convert(src, dst, metadata=None):
@@ -117,8 +115,7 @@ def convert(src, dst, metadata=None):
     state = strip_module(load_state(src))
     kind = kind_of(state)
     meta = {"source": Path(src).name, "model": kind}
-    check = {"TFGCN": check_tfgcn, "PGCN": check_pgcn, "MMGCN": check_mmgcn}[kind]
-    meta["widths"] = json.dumps(dataclasses.asdict(check(state)))
+    meta["widths"] = json.dumps(dataclasses.asdict(check(state, kind)))
     meta.update(metadata or {})
     out = {}
     for k, v in state.items():

@@ -38,6 +38,14 @@ from tfgcn import NUM_CLASSES  # noqa: E402
 MODELS = {"tfgcn": (tfgcn.TFGCN, tfgcn.Widths), "pgcn": (pgcn.PGCN, pgcn.Widths)}
 
 
+def fraction(text):
+    """An argparse type: a float in [0, 1]."""
+    value = float(text)
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text}: expected a fraction in [0, 1]")
+    return value
+
+
 def parse_args(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--windows", nargs="+", required=True, help="npz windows (data, label)")
@@ -46,7 +54,7 @@ def parse_args(argv=None):
     p.add_argument("--model", choices=sorted(MODELS) + ["mmgcn"], default="tfgcn")
     p.add_argument("--widths", default="/8",
                    help="'full', '/k', or 'e1,e2,e3/d1,d2,d3/out' (TFGCN) / 'e1,e2,e3/pyramid' (PGCN)")
-    p.add_argument("--drop-nodes", type=float, default=0.0, metavar="ETA",
+    p.add_argument("--drop-nodes", type=fraction, default=0.0, metavar="ETA",
                    help="node-drop augmentation: zero a fraction in [0, ETA] of the nodes of every frame")
     p.add_argument("--labels", choices=KINDS, default="gaussian", help="label smoothing")
     p.add_argument("--sigma", type=float, default=2.0)
@@ -125,7 +133,6 @@ def main(argv=None):
     model_class, widths_class = MODELS[args.model]
     widths = widths_class.parse(args.widths)
     model = model_class(widths)
-    drop_nodes(torch.zeros(1, 1, 1, 1, 1), args.drop_nodes, gen)  # checks the fraction first
     params = sum(p.numel() for p in model.parameters())
     steps_per_epoch = n // args.batch
     if steps_per_epoch == 0:

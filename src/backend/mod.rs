@@ -61,7 +61,8 @@ pub trait Backend: Sync {
     }
     /// Runs `f` (a whole forward) where this executor's ops run: the CPU executor's threads,
     /// so each of its ops starts without handing work to a pool and waiting on it (a thread
-    /// wake-up per op, about 5% of a small forward). Others run `f` where they are.
+    /// wake-up per op: PGCN on one window took 0.93x the time without them). Others run `f`
+    /// where they are.
     fn scoped<R: Send>(&self, f: impl FnOnce() -> R + Send) -> R {
         f()
     }

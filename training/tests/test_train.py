@@ -67,6 +67,8 @@ class Train(unittest.TestCase):
         self.assertIs(train.drop_nodes(x, 0.0, torch.Generator()), x)
         with self.assertRaisesRegex(ValueError, "expected a fraction"):
             train.drop_nodes(x, 1.5, torch.Generator())
+        with self.assertRaises(SystemExit):  # argparse refuses it before anything is read
+            train.parse_args(["--windows", "w.npz", "--out", "o", "--drop-nodes", "-0.1"])
 
     def test_mmgcn_is_refused_with_the_reason(self):
         with self.assertRaisesRegex(ValueError, "camera frames"):

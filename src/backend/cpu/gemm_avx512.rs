@@ -173,20 +173,12 @@ impl Split {
         let pack = usize::from(packs);
         let cols_work = panels.div_ceil(by_cols) * (row_tiles + pack);
         let rows_work = (row_tiles.div_ceil(by_rows) + pack) * panels;
-        if rows_work < cols_work {
-            Self {
-                m,
-                n,
-                parts: by_rows,
-                by_rows: true,
-            }
-        } else {
-            Self {
-                m,
-                n,
-                parts: by_cols,
-                by_rows: false,
-            }
+        let split_rows = rows_work < cols_work;
+        Self {
+            m,
+            n,
+            parts: if split_rows { by_rows } else { by_cols },
+            by_rows: split_rows,
         }
     }
 

@@ -15,9 +15,8 @@ use crate::ops::Activation;
 /// proj (N, 2*S*Ce, T, V), coef (S), adj (S, V, V) -> (N, S, V, V):
 /// `sigmoid(coef[i] * a_i^T b_i / (Ce*T)) + adj[i]`. Where the CPU has AVX-512 and
 /// 13 <= V <= 32, each (window, subset) is one task summing Ce*T rank-1 updates of its V x V
-/// in registers
-/// (a GEMM call per 26 x 26 product spent more on packing and threads than on its 2.6
-/// MFLOP); else one GEMM per product.
+/// in registers (a GEMM call per 26 x 26 product spent more on packing and threads than on
+/// its 2.6 MFLOP); else one GEMM per product.
 pub(super) fn pgcn_attention(
     cpu: &Cpu,
     proj: &CpuTensor,
