@@ -18,8 +18,9 @@ pub fn sampled_frames(t: usize) -> Vec<usize> {
 }
 
 /// The files of the frames a window of `t` motion frames starting at `start` sees, from the
-/// per-frame files of a whole recording (`all[i]` is frame i at 30 fps).
-pub fn select_frames<P: AsRef<Path>>(all: &[P], start: usize, t: usize) -> Result<Vec<&P>> {
+/// per-frame files of a whole recording (`all[i]` is frame i at 30 fps; None: no file for
+/// that frame, an error only when the window samples it).
+pub fn select_frames<P: AsRef<Path>>(all: &[Option<P>], start: usize, t: usize) -> Result<Vec<&P>> {
     let picks = sampled_frames(t);
     if picks.is_empty() {
         return Err(Error::Invalid {
@@ -33,8 +34,17 @@ pub fn select_frames<P: AsRef<Path>>(all: &[P], start: usize, t: usize) -> Resul
     }
     picks
         .iter()
-        .map(|&i| {
-            all.get(start + i).ok_or_else(|| Error::Invalid {
+        .map(|&i| match all.get(start + i) {
+            Some(Some(p)) => Ok(p),
+            Some(None) => Err(Error::Invalid {
+                what: "frames".into(),
+                message: format!(
+                    "the window at frame {start} with T = {t} needs frame {}, but the \
+                     recording's entry for it is null (no image file)",
+                    start + i
+                ),
+            }),
+            None => Err(Error::Invalid {
                 what: "frames".into(),
                 message: format!(
                     "the window at frame {start} with T = {t} needs frame {}, but the recording \
@@ -42,7 +52,7 @@ pub fn select_frames<P: AsRef<Path>>(all: &[P], start: usize, t: usize) -> Resul
                     start + i,
                     all.len()
                 ),
-            })
+            }),
         })
         .collect()
 }
@@ -148,9 +158,16 @@ mod tests {
 
     #[test]
     fn frames_are_selected_from_a_recording() {
-        let all: Vec<String> = (0..200).map(|i| format!("frame{i:04}.png")).collect();
+        let mut all: Vec<Option<String>> =
+            (0..200).map(|i| Some(format!("frame{i:04}.png"))).collect();
         let picked = select_frames(&all, 30, 120).unwrap();
-        assert_eq!(picked, vec![&all[45], &all[75], &all[105], &all[135]]);
+        let name = |i: usize| all[i].as_ref().unwrap();
+        assert_eq!(picked, vec![name(45), name(75), name(105), name(135)]);
+        all[46] = None;
+        assert!(select_frames(&all, 30, 120).is_ok());
+        all[45] = None;
+        let e = select_frames(&all, 30, 120).unwrap_err().to_string();
+        assert!(e.contains("needs frame 45") && e.contains("null"), "{e}");
         let e = select_frames(&all, 100, 120).unwrap_err().to_string();
         assert!(
             e.contains("needs frame 205") && e.contains("200 frame files"),

@@ -28,8 +28,10 @@ pub struct Sequence {
     pub labels: Option<Vec<i64>>,
     /// MMGCN's frames for this sequence, when the file has them: (1, 3, Ti, H, W).
     pub image: Option<HostTensor>,
-    /// The authors' `color_path`: image files of the recording, frame by frame.
-    pub frame_files: Vec<PathBuf>,
+    /// The authors' `color_path`: image files of the recording, frame by frame; None where
+    /// the file has `null` (a frame nobody rendered or recorded: `mmgcn scenes` writes only
+    /// the frames 1 fps sampling reads).
+    pub frame_files: Vec<Option<PathBuf>>,
 }
 
 fn invalid(path: &Path, message: impl Into<String>) -> Error {
@@ -335,10 +337,16 @@ pub fn read_json(path: &Path, nodes: usize) -> Result<Sequence> {
         Some(Value::Array(a)) => {
             let base = path.parent().unwrap_or(Path::new("."));
             a.iter()
-                .map(|p| {
-                    p.as_str()
-                        .map(|s| base.join(s))
-                        .ok_or_else(|| invalid(path, "`color_path` holds a non-string"))
+                .enumerate()
+                .map(|(i, p)| match p {
+                    Value::Null => Ok(None),
+                    Value::String(s) if !s.is_empty() => Ok(Some(base.join(s))),
+                    other => Err(invalid(
+                        path,
+                        format!(
+                            "`color_path` entry {i} is {other}: expected an image path or null"
+                        ),
+                    )),
                 })
                 .collect::<Result<Vec<_>>>()?
         }

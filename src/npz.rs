@@ -1,5 +1,6 @@
 //! Writing NumPy `.npz` archives (uncompressed `.npy` entries), the authors' window format:
-//! `data` (N, T, V, C) float32 and `label` (N, T) int64.
+//! `data` (N, T, V, C) float32, `label` (N, T) int64 and, with camera frames, `path` (N, T)
+//! fixed-width unicode strings.
 
 use std::io::{Cursor, Write};
 use std::path::Path;
@@ -10,7 +11,7 @@ use crate::weights::write_atomic;
 /// One array of an archive: little-endian values of `dtype` ("<f4", "<i8", ...) in C order.
 pub struct NpyArray<'a> {
     pub name: &'a str,
-    pub dtype: &'static str,
+    pub dtype: String,
     pub shape: Vec<usize>,
     pub bytes: Vec<u8>,
 }
@@ -19,7 +20,7 @@ impl<'a> NpyArray<'a> {
     pub fn f32(name: &'a str, shape: Vec<usize>, values: &[f32]) -> Self {
         Self {
             name,
-            dtype: "<f4",
+            dtype: "<f4".into(),
             shape,
             bytes: values.iter().flat_map(|x| x.to_le_bytes()).collect(),
         }
@@ -28,9 +29,41 @@ impl<'a> NpyArray<'a> {
     pub fn i64(name: &'a str, shape: Vec<usize>, values: &[i64]) -> Self {
         Self {
             name,
-            dtype: "<i8",
+            dtype: "<i8".into(),
             shape,
             bytes: values.iter().flat_map(|x| x.to_le_bytes()).collect(),
+        }
+    }
+
+    /// Fixed-width unicode strings (`<U{n}`, UTF-32LE, zero padded to the longest), which
+    /// NumPy loads without pickling.
+    pub fn strings(name: &'a str, shape: Vec<usize>, values: &[String]) -> Self {
+        let width = values
+            .iter()
+            .map(|v| v.chars().count())
+            .max()
+            .unwrap_or(0)
+            .max(1);
+        let mut bytes = Vec::with_capacity(4 * width * values.len());
+        for v in values {
+            let n = v.chars().count();
+            bytes.extend(v.chars().flat_map(|c| (c as u32).to_le_bytes()));
+            bytes.extend(std::iter::repeat_n(0u8, 4 * (width - n)));
+        }
+        Self {
+            name,
+            dtype: format!("<U{width}"),
+            shape,
+            bytes,
+        }
+    }
+
+    /// Bytes per element of the dtype.
+    fn item_size(&self) -> usize {
+        match self.dtype.strip_prefix("<U") {
+            Some(n) => 4 * n.parse::<usize>().unwrap_or(0),
+            None if self.dtype.ends_with('8') => 8,
+            None => 4,
         }
     }
 
@@ -69,8 +102,7 @@ pub fn write_npz(path: impl AsRef<Path>, arrays: &[NpyArray]) -> Result<()> {
         .compression_method(zip::CompressionMethod::Stored)
         .large_file(true);
     for a in arrays {
-        let expected =
-            a.shape.iter().product::<usize>() * if a.dtype.ends_with('8') { 8 } else { 4 };
+        let expected = a.shape.iter().product::<usize>() * a.item_size();
         if a.bytes.len() != expected {
             return Err(fail(format!(
                 "array `{}` has {} bytes for shape {:?} of {}",

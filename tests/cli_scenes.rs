@@ -96,3 +96,181 @@ fn scenes_without_an_output_or_with_zero_counts_are_refused() {
     assert!(!d.join("w.npz").exists());
     std::fs::remove_dir_all(&d).ok();
 }
+
+/// The `path` (N, T) array of an npz written by `scenes --frames`: fixed-width UTF-32.
+fn npz_strings(path: &std::path::Path, name: &str) -> (Vec<usize>, Vec<String>) {
+    use std::io::Read;
+    let mut zip = zip::ZipArchive::new(std::fs::File::open(path).unwrap()).unwrap();
+    let mut bytes = Vec::new();
+    zip.by_name(&format!("{name}.npy"))
+        .unwrap()
+        .read_to_end(&mut bytes)
+        .unwrap();
+    let len = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
+    let header = std::str::from_utf8(&bytes[10..10 + len]).unwrap();
+    let width: usize = header
+        .split("'<U")
+        .nth(1)
+        .and_then(|s| s.split('\'').next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("not a <U array: {header}"));
+    let dims = header
+        .split("'shape': (")
+        .nth(1)
+        .unwrap()
+        .split(')')
+        .next()
+        .unwrap();
+    let shape: Vec<usize> = dims
+        .split(',')
+        .filter_map(|d| d.trim().parse().ok())
+        .collect();
+    let values = bytes[10 + len..]
+        .chunks_exact(4 * width)
+        .map(|item| {
+            item.chunks_exact(4)
+                .map(|c| u32::from_le_bytes(c.try_into().unwrap()))
+                .take_while(|&c| c != 0)
+                .map(|c| char::from_u32(c).unwrap())
+                .collect()
+        })
+        .collect();
+    (shape, values)
+}
+
+#[test]
+fn camera_frames_are_written_where_the_authors_feeder_reads_them() {
+    use mmgcn::frames::sampled_frames;
+    use mmgcn::scenes::camera::Camera;
+    let d = dir("frames");
+    let stdout = mmgcn_ok(
+        &[
+            "scenes",
+            "--seed",
+            "7",
+            "--count",
+            "2",
+            "--windows",
+            "w.npz",
+            "--window",
+            "60",
+            "--stride",
+            "20",
+            "--sequences",
+            "seqs",
+            "--frames",
+            "24x32",
+        ],
+        &d,
+    );
+    assert!(stdout.contains("camera frames of 24x32"), "{stdout}");
+    let cam = Camera {
+        height: 24,
+        width: 32,
+    };
+    let pixels = |p: &std::path::Path| image::open(p).unwrap().to_rgb8().into_raw();
+    // Sequences: `color_path` has T entries, files at 15, 45, ... and null between.
+    for seed in 7..9u64 {
+        let s = scene(seed);
+        let t = s.motion.shape()[2];
+        let json = d.join(format!("seqs/scene_{seed}.json"));
+        let doc: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        let entries = doc["color_path"].as_array().unwrap();
+        assert_eq!(entries.len(), t);
+        let picks = sampled_frames(t);
+        for (f, e) in entries.iter().enumerate() {
+            if picks.contains(&f) {
+                let file = d.join("seqs").join(e.as_str().unwrap());
+                assert_eq!(pixels(&file), cam.render(seed, &s.motion, f), "frame {f}");
+            } else {
+                assert!(e.is_null(), "frame {f}: {e}");
+            }
+        }
+        // Read back as `segment` reads it: the frames MMGCN sees, in [0, 1].
+        let back = &read_sequences(&json, 26).unwrap()[0];
+        let chosen = mmgcn::frames::select_frames(&back.frame_files, 0, t).unwrap();
+        let loaded = mmgcn::frames::load_frames(&chosen, None).unwrap();
+        assert_eq!(loaded.data(), cam.sampled(seed, &s.motion).data());
+    }
+    // Windows: `path` (N, T) names each window's frames 15 and 45, "" elsewhere.
+    let (shape, paths) = npz_strings(&d.join("w.npz"), "path");
+    let mut row = 0;
+    for seed in 7..9u64 {
+        let s = scene(seed);
+        for start in window_starts(s.motion.shape()[2], 60, 20) {
+            for f in 0..60 {
+                let p = &paths[row * 60 + f];
+                if f == 15 || f == 45 {
+                    assert_eq!(
+                        p,
+                        &format!("w.frames/scene_{seed}/frame_{:06}.png", start + f)
+                    );
+                    assert_eq!(pixels(&d.join(p)), cam.render(seed, &s.motion, start + f));
+                } else {
+                    assert!(p.is_empty(), "window {row}, frame {f}: {p}");
+                }
+            }
+            row += 1;
+        }
+    }
+    assert_eq!(shape, vec![row, 60]);
+    std::fs::remove_dir_all(&d).ok();
+}
+
+#[test]
+fn segment_runs_mmgcn_on_the_written_frames_and_names_a_missing_one() {
+    let d = dir("mm");
+    mmgcn_ok(
+        &[
+            "scenes",
+            "--seed",
+            "3",
+            "--count",
+            "1",
+            "--sequences",
+            "s",
+            "--frames",
+            "48x64",
+        ],
+        &d,
+    );
+    let weights = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/tiny/mmgcn_tiny_T27.weights.safetensors"
+    );
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "segment",
+            "--weights",
+            weights,
+            "--input",
+            "s/scene_3.json",
+            "--device",
+            "cpu",
+            "--output",
+            "out.json",
+        ];
+        args.extend_from_slice(extra);
+        mmgcn(&args, &d)
+    };
+    let ok = run(&[]);
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    let out: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("out.json")).unwrap()).unwrap();
+    let t = scene(3).motion.shape()[2];
+    assert_eq!(out["sequences"][0]["labels"].as_array().unwrap().len(), t);
+    std::fs::remove_file(d.join("out.json")).unwrap();
+    // A sampled frame's file gone: the error names it and nothing is written.
+    std::fs::remove_file(d.join("s/frames/scene_3/frame_000045.png")).unwrap();
+    let gone = run(&[]);
+    assert_eq!(gone.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&gone.stderr);
+    assert!(err.contains("frame_000045.png"), "{err}");
+    assert!(!d.join("out.json").exists());
+    std::fs::remove_dir_all(&d).ok();
+}

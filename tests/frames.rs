@@ -73,7 +73,7 @@ fn missing_and_broken_files_are_named() {
     assert!(e.contains("broken.png") && e.contains("PNG or JPEG"), "{e}");
     let none: [&std::path::Path; 0] = [];
     assert!(load_frames(&none, None).is_err());
-    let all = ["a", "b"];
+    let all = [Some("a"), Some("b")];
     assert!(
         select_frames(&all, 0, 10).is_err(),
         "T = 10 samples no frame"

@@ -85,6 +85,14 @@ fn tiny_mmgcn_matches_golden<B: Backend>(b: &B) {
     check(b, &fixtures::tiny("mmgcn_tiny_T27"), ModelKind::Mmgcn);
 }
 
+/// The paper's encoding (768 / 8 wide, a 1x1 conv to 512 / 8), recognised from its
+/// `pose_projection` weights.
+fn tiny_projected_mmgcn_matches_golden<B: Backend>(b: &B) {
+    let f = fixtures::variant("mmgcn_projected_tiny_T27");
+    assert!(f.weights.contains("pose_projection.weight"));
+    check(b, &f, ModelKind::Mmgcn);
+}
+
 fn reduced_mmgcn_matches_golden<B: Backend>(b: &B) {
     if let Some(f) = fixtures::full("mmgcn_reduced_T90") {
         check(b, &f, ModelKind::Mmgcn);
@@ -149,6 +157,7 @@ per_executor!(
     tiny_pgcn_matches_golden,
     full_pgcn_matches_golden,
     tiny_mmgcn_matches_golden,
+    tiny_projected_mmgcn_matches_golden,
     reduced_mmgcn_matches_golden,
     trained_demo_model_agrees_with_the_reference,
 );

@@ -451,3 +451,48 @@ fn a_pgcn_head_fuse_conv_of_the_wrong_width_is_named() {
         "{problems:#?}"
     );
 }
+
+#[test]
+fn a_pose_projection_of_the_wrong_width_is_named() {
+    // The paper's encoding variant: the projection must give what the refinement takes
+    // beyond the image features, and take a multiple of 6.
+    let file = WeightFile::open(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/variants/mmgcn_projected_tiny_T27.weights.safetensors"
+    ))
+    .unwrap();
+    let tensors: BTreeMap<String, (Dtype, Vec<usize>, Vec<u8>)> = file
+        .names()
+        .map(|n| {
+            let t = &file.get(n).unwrap().tensor;
+            (
+                n.to_string(),
+                (Dtype::F32, t.shape().to_vec(), f32_bytes(t)),
+            )
+        })
+        .collect();
+    let (_, shape, _) = tensors["pose_projection.weight"].clone();
+    for (cout, cin, what) in [
+        (shape[0] - 1, shape[1], "gives 63 channels"),
+        (shape[0], shape[1] - 1, "multiple of 6"),
+    ] {
+        let mut t = tensors.clone();
+        let w = HostTensor::zeros(vec![cout, cin, 1, 1]);
+        t.insert(
+            "pose_projection.weight".into(),
+            (Dtype::F32, w.shape().to_vec(), f32_bytes(&w)),
+        );
+        let b = HostTensor::zeros(vec![cout]);
+        t.insert(
+            "pose_projection.bias".into(),
+            (Dtype::F32, vec![cout], f32_bytes(&b)),
+        );
+        let file = WeightFile::from_bytes(&serialize(&t), "mm.safetensors").unwrap();
+        let e = mmgcn::model::Model::load(&file, &Reference, &Graph::bimacs(), None).unwrap_err();
+        let text = e.to_string();
+        assert!(
+            text.contains("pose_projection.weight") && text.contains(what),
+            "{cout}x{cin}: {text}"
+        );
+    }
+}

@@ -4,6 +4,9 @@
   `mmgcn scenes --windows` writes them.
 - Sequences: the authors' per-sequence JSON (`nodes` T x V x 4, `label` T), as
   `mmgcn scenes --sequences` writes them; a directory means every *.json in it.
+- Camera frames (MMGCN): the windows' `path` (N, T) and the sequences' `color_path` (T) name
+  image files relative to their file's folder; as the authors' feeder does, frames
+  15, 45, 75, ... (`[15::30]`) are read, RGB bytes, (3, Ti, H, W).
 """
 
 from __future__ import annotations
@@ -15,6 +18,8 @@ import numpy as np
 
 NUM_NODES = 26
 NUM_CLASSES = 14
+# 1 fps from 30 fps motion: the middle frame of every second (the feeder's `half_step:T:step`).
+FRAME_STEP = 30
 
 
 def _check_labels(where, label, classes=NUM_CLASSES):
@@ -81,6 +86,77 @@ def load_sequence(path, nodes=NUM_NODES):
     _check_labels(path, label)
     motion = np.ascontiguousarray(x[:, :, :3].transpose(2, 0, 1)[None, ..., None])
     return motion, label.astype(np.int64)
+
+
+def sampled(t):
+    """The frame indices 1 fps sampling reads from T frames: 15, 45, ... below T."""
+    return list(range(FRAME_STEP // 2, t, FRAME_STEP))
+
+
+def read_image(path):
+    """One image file -> RGB bytes (3, H, W) uint8."""
+    from PIL import Image  # only MMGCN's frames need Pillow
+
+    try:
+        with Image.open(path) as im:
+            rgb = np.asarray(im.convert("RGB"))
+    except FileNotFoundError:
+        raise ValueError(f"{path}: no such image file") from None
+    except Exception as e:  # noqa: BLE001
+        raise ValueError(f"{path}: not a readable image ({e})") from None
+    return np.ascontiguousarray(rgb.transpose(2, 0, 1))
+
+
+def _stack(where, images):
+    shapes = {im.shape for im in images}
+    if len(shapes) != 1:
+        raise ValueError(f"{where}: the frames differ in size ({sorted(shapes)}); one size is needed")
+    return np.stack(images)
+
+
+def load_window_frames(path):
+    """The frames of the windows in `path` (an npz with `path` (N, T)) -> (pictures (P, 3, H, W)
+    uint8, each distinct file once; index (N, Ti) into them)."""
+    path = Path(path)
+    with np.load(path, allow_pickle=False) as z:
+        if "path" not in z.files:
+            raise ValueError(f"{path}: no `path` array: the windows carry no camera frames (write them "
+                             "with `mmgcn scenes --windows FILE --frames HxW`)")
+        names = np.asarray(z["path"])
+    if names.ndim != 2:
+        raise ValueError(f"{path}: `path` has shape {names.shape}, expected (N, T)")
+    picks = sampled(names.shape[1])
+    if not picks:
+        raise ValueError(f"{path}: windows of {names.shape[1]} frames sample no camera frame")
+    chosen = names[:, picks]
+    empty = np.argwhere(chosen == "")
+    if len(empty):
+        w, k = empty[0]
+        raise ValueError(f"{path}: window {w} has no file for frame {picks[k]}, which 1 fps sampling reads")
+    distinct, index = np.unique(chosen, return_inverse=True)
+    pictures = _stack(path, [read_image(path.parent / str(f)) for f in distinct])
+    return pictures, index.reshape(chosen.shape).astype(np.int64)
+
+
+def load_sequence_frames(path):
+    """The 1 fps frames of one JSON sequence (its `color_path`) -> (1, 3, Ti, H, W) float32 in
+    [0, 1]."""
+    path = Path(path)
+    doc = json.loads(path.read_text())
+    files = doc.get("color_path")
+    if not isinstance(files, list):
+        raise ValueError(f"{path}: no `color_path` list: MMGCN needs the sequence's camera frames")
+    t = len(doc.get("nodes", []))
+    if len(files) != t:
+        raise ValueError(f"{path}: `color_path` has {len(files)} entries for {t} frames")
+    images = []
+    for f in sampled(t):
+        if not isinstance(files[f], str) or not files[f]:
+            raise ValueError(f"{path}: `color_path` entry {f} is {files[f]!r}; 1 fps sampling reads it")
+        images.append(read_image(path.parent / files[f]))
+    if not images:
+        raise ValueError(f"{path}: {t} frames sample no camera frame")
+    return (_stack(path, images).transpose(1, 0, 2, 3)[None] / np.float32(255)).astype(np.float32)
 
 
 def sequence_files(paths):

@@ -1,6 +1,7 @@
-"""Segment held-out sequences with a TFGCN or PGCN checkpoint in PyTorch (float32, eval mode, whole
-sequences, as `mmgcn segment` runs them) and report accuracy, F1@{10,25,50} and edit in the
-project's standard definitions.
+"""Segment held-out sequences with a TFGCN, PGCN or MMGCN checkpoint in PyTorch (float32, eval
+mode, whole sequences, as `mmgcn segment --window 0` runs them; MMGCN reads each sequence's
+`color_path` frames at 1 fps) and report accuracy, F1@{10,25,50} and edit in the project's
+standard definitions.
 
     python training/evaluate.py models/demo_tfgcn.safetensors held_out/ [--json out.json]
 """
@@ -15,32 +16,22 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from data import load_sequence, sequence_files  # noqa: E402
+from data import sequence_files  # noqa: E402
 from export import DEFINITIONS, CheckpointError, check, kind_of, load_state, strip_module  # noqa: E402
 from metrics import report  # noqa: E402
-from train import predict  # noqa: E402
-
-# The kinds scored here: those that run on motion alone.
-MOTION_ONLY = ("TFGCN", "PGCN")
+from train import predict_file  # noqa: E402
 
 
 def load_model(path):
     state = strip_module(load_state(path))
     kind = kind_of(state)
-    if kind not in MOTION_ONLY:
-        raise CheckpointError(f"{path}: a {kind} checkpoint needs camera frames, which the held-out "
-                              "sequences do not carry; TFGCN and PGCN are scored here")
     model = DEFINITIONS[kind][0](check(state, kind))
     model.load_state_dict(state)
     return model.eval()
 
 
 def segment(model, files):
-    out = []
-    for f in files:
-        motion, labels = load_sequence(f)
-        out.append((str(f), labels, predict(model, motion)))
-    return out
+    return [(str(f), *predict_file(model, f)) for f in files]
 
 
 def main(argv=None):

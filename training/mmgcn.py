@@ -16,7 +16,7 @@ authors' checkpoints load name for name. The widths default to the authors';
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import torch
 import torch.nn as nn
@@ -50,19 +50,45 @@ SMOOTHING = (0.274068619061197, 0.451862761877606, 0.274068619061197)
 @dataclass(frozen=True)
 class Widths:
     """The motion branch's (TFGCN's) widths; the image encoder's widths divided by
-    `image_divisor`; its output, the encoding's and the refinement's widths."""
+    `image_divisor`; its output, the encoding's and the refinement's widths. `projection` > 0
+    is the paper's variant: the encoding (768 wide there) goes through a 1x1 conv (with bias,
+    `pose_projection`) to that many channels (512) before it meets the image features; 0 is
+    the authors' code (384, no conv)."""
     motion: tfgcn.Widths = field(default_factory=tfgcn.Widths)
     image_divisor: int = 1
     image_out: int = 512
     encoding: int = 384
     refinement: tuple = (256, 384, 512)
     refinement_out: int = 512
+    projection: int = 0
+
+    def projected(self, k: int = 1) -> "Widths":
+        """These widths with the paper's encoding: 768 / k channels, projected to 512 / k."""
+        return replace(self, encoding=768 // k, projection=512 // k)
+
+    @property
+    def pose_channels(self) -> int:
+        """What the refinement receives of the encoding."""
+        return self.projection or self.encoding
 
     @staticmethod
     def divided(k: int) -> "Widths":
         w = Widths()
         return Widths(tfgcn.Widths.divided(k), k, w.image_out // k, w.encoding // k,
                       tuple(c // k for c in w.refinement), w.refinement_out // k)
+
+    @staticmethod
+    def parse(text: str) -> "Widths":
+        """'full' or '/k' (every width divided by k, the image encoder's included), with
+        '+projected' for the paper's encoding (e.g. '/8+projected')."""
+        base, plus, variant = text.partition("+")
+        if plus and variant != "projected":
+            raise ValueError(f"widths {text!r}: the one variant is '+projected'")
+        parts = tfgcn.split_widths(base, Widths, "/k")
+        if not isinstance(parts, Widths):
+            raise ValueError(f"widths {text!r}: MMGCN takes 'full' or '/k' (+projected)")
+        k = int(base[1:]) if base.startswith("/") else 1
+        return parts.projected(k) if plus else parts
 
 
 class Unit3D(nn.Module):
@@ -198,9 +224,12 @@ class MMGCN(nn.Module):
         self.data_bn = nn.BatchNorm1d(3 * nodes)
         self.image_encoder = ImageEncoder(widths.image_divisor, widths.image_out)
         self.pose_encoder = SinusoidalEncoding(widths.encoding)
+        if widths.projection:
+            self.pose_projection = nn.Conv2d(widths.encoding, widths.projection, 1)
         self.motion_encoder = tfgcn.Encoder(m, adjacency(nodes))
         self.image_extractor = tfgcn.GlobalFeatureExtractor(
-            widths.image_out + widths.encoding, widths.refinement, widths.refinement_out, t=0.5, nodes=1)
+            widths.image_out + widths.pose_channels, widths.refinement, widths.refinement_out, t=0.5,
+            nodes=1)
         self.decoder1 = tfgcn.Decoder(m, nodes)
         joint = m.out + widths.refinement_out
         self.classifier = tfgcn.Classifier(joint, classes, nodes, first=(3, 1))
@@ -221,7 +250,10 @@ class MMGCN(nn.Module):
         x = x.view(n, m, v, c, t).permute(0, 1, 3, 4, 2).reshape(n * m, c, t, v)
         frames = self.image_encoder(image.to(x.dtype))
         _, ci, ti, h, w = frames.shape
-        encoded = F.adaptive_avg_pool2d(self.pose_encoder(x), (ti, h * w))
+        pose = self.pose_encoder(x)
+        if self.widths.projection:  # the paper's 1x1 conv, before the pooling as it draws it
+            pose = self.pose_projection(pose)
+        encoded = F.adaptive_avg_pool2d(pose, (ti, h * w))
         refined = self.image_extractor(torch.cat([frames.reshape(n, ci, ti, h * w), encoded], 1), (t, 1))
         refined = F.layer_norm(refined, refined.shape[1:])
         joint = torch.cat([self.decoder1(self.motion_encoder(x), (t, 1)), refined], 1)
@@ -242,8 +274,16 @@ def widths_of(state: dict) -> Widths:
         refinement = tuple(state[f"image_extractor.bottleneck{i}.0.block.2.conv.0.weight"].shape[0]
                            for i in (1, 2, 3))
         refinement_out = state["image_extractor.res.weight"].shape[0]
+        projection = state.get("pose_projection.weight")
     except KeyError as e:
         raise ValueError(f"not an MMGCN state dict: no {e.args[0]}") from None
     if stem == 0 or STEM[0] % stem:
         raise ValueError(f"image encoder conv1 has {stem} channels: expected 64 divided by a whole number")
-    return Widths(motion, STEM[0] // stem, image_out, extractor_in - image_out, refinement, refinement_out)
+    if projection is not None:
+        encoding, pose = projection.shape[1], projection.shape[0]
+        if pose != extractor_in - image_out:
+            raise ValueError(f"pose_projection gives {pose} channels, the refinement takes "
+                             f"{extractor_in - image_out} beyond the image's {image_out}")
+    else:
+        encoding, pose = extractor_in - image_out, 0
+    return Widths(motion, STEM[0] // stem, image_out, encoding, refinement, refinement_out, pose)

@@ -1,5 +1,5 @@
-"""Train a TFGCN (or a PGCN, `--model pgcn`) with the SmoothLabelMix recipe on fixed-length
-windows.
+"""Train a TFGCN (or a PGCN, `--model pgcn`, or an MMGCN, `--model mmgcn`) with the
+SmoothLabelMix recipe on fixed-length windows.
 
     python training/train.py --windows train.npz --val held_out/ --out runs/demo
 
@@ -9,8 +9,9 @@ paper's: SGD, momentum 0.9 Nesterov, weight decay 2e-4, lr 0.2 on a cosine sched
 norm clipped to 1.0, Gaussian label smoothing (sigma 2) and mixup with Beta(0.2, 0.2).
 `--drop-nodes ETA` adds the robustness experiment's removal as an augmentation: every window
 of a batch loses a fraction of its nodes in every frame (zeroed, as an absent object is),
-the fraction drawn per window from [0, ETA]. MMGCN is not trained here: the generated scenes
-carry no camera frames yet.
+the fraction drawn per window from [0, ETA]. MMGCN also reads each window's 1 fps camera
+frames (the npz's `path`, as `mmgcn scenes --frames` writes it); mixup mixes the motion only,
+as the authors' SmoothLabelMix does, and the frames go in as they are.
 """
 
 from __future__ import annotations
@@ -27,15 +28,17 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from data import load_sequence, load_windows, sequence_files  # noqa: E402
+from data import load_sequence, load_sequence_frames, load_window_frames, load_windows, sequence_files  # noqa: E402
 from metrics import report  # noqa: E402
 from smooth_label_mix import KINDS, mix_batch, smooth_label_mix_loss, smooth_labels  # noqa: E402
+import mmgcn  # noqa: E402
 import pgcn  # noqa: E402
 import tfgcn  # noqa: E402
 from tfgcn import NUM_CLASSES  # noqa: E402
 
 # The definitions this recipe trains, by --model: (model class, its widths type).
-MODELS = {"tfgcn": (tfgcn.TFGCN, tfgcn.Widths), "pgcn": (pgcn.PGCN, pgcn.Widths)}
+MODELS = {"tfgcn": (tfgcn.TFGCN, tfgcn.Widths), "pgcn": (pgcn.PGCN, pgcn.Widths),
+          "mmgcn": (mmgcn.MMGCN, mmgcn.Widths)}
 
 
 def fraction(text):
@@ -51,7 +54,7 @@ def parse_args(argv=None):
     p.add_argument("--windows", nargs="+", required=True, help="npz windows (data, label)")
     p.add_argument("--val", nargs="*", default=[], help="held-out JSON sequences or directories")
     p.add_argument("--out", required=True, help="output prefix: OUT.pt and OUT.json")
-    p.add_argument("--model", choices=sorted(MODELS) + ["mmgcn"], default="tfgcn")
+    p.add_argument("--model", choices=sorted(MODELS), default="tfgcn")
     p.add_argument("--widths", default="/8",
                    help="'full', '/k', or 'e1,e2,e3/d1,d2,d3/out' (TFGCN) / 'e1,e2,e3/pyramid' (PGCN)")
     p.add_argument("--drop-nodes", type=fraction, default=0.0, metavar="ETA",
@@ -97,27 +100,51 @@ def drop_nodes(x, max_fraction, gen):
     return x.masked_fill(dropped[:, None, :, :, None], 0.0)
 
 
+def takes_images(model):
+    return isinstance(model, mmgcn.MMGCN)
+
+
 @torch.no_grad()
-def predict(model, motion):
-    """Whole-sequence eval-mode labels for motion (1, 3, T, V, 1)."""
+def predict(model, motion, image=None):
+    """Whole-sequence eval-mode labels for motion (1, 3, T, V, 1) (and MMGCN's frames
+    (1, 3, Ti, H, W) in [0, 1])."""
     model.eval()
-    logits = model(torch.from_numpy(motion))
+    inputs = (torch.from_numpy(motion),) + ((torch.from_numpy(image),) if image is not None else ())
+    logits = model(*inputs)
     return logits.argmax(dim=1)[0].numpy()
 
 
+def predict_file(model, path):
+    """-> (labels, predicted labels) of one JSON sequence, its frames read when the model needs them."""
+    motion, labels = load_sequence(path)
+    image = load_sequence_frames(path) if takes_images(model) else None
+    return labels, predict(model, motion, image)
+
+
 def evaluate(model, files):
-    pairs = []
+    return report([predict_file(model, f) for f in files])
+
+
+def window_frames(files):
+    """The camera frames of every npz in `files` -> (pictures (P, 3, H, W) uint8, index (N, Ti)
+    into them, windows in the files' order)."""
+    pictures, index, offset = [], [], 0
     for f in files:
-        motion, labels = load_sequence(f)
-        pairs.append((labels, predict(model, motion)))
-    return report(pairs)
+        p, i = load_window_frames(f)
+        pictures.append(p)
+        index.append(i + offset)
+        offset += len(p)
+    return np.concatenate(pictures), np.concatenate(index)
+
+
+def batch_frames(pictures, frame_index, idx):
+    """The frames of windows `idx` -> (B, 3, Ti, H, W) float32 in [0, 1]."""
+    x = torch.from_numpy(pictures[frame_index[idx]])  # (B, Ti, 3, H, W) bytes
+    return x.permute(0, 2, 1, 3, 4).float() / 255.0
 
 
 def main(argv=None):
     args = parse_args(argv)
-    if args.model not in MODELS:
-        raise ValueError(f"--model {args.model}: it trains on camera frames beside the motion, and the "
-                         "windows (npz) carry none yet; --model tfgcn or pgcn train on motion alone")
     if args.threads:
         torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
@@ -129,6 +156,12 @@ def main(argv=None):
     labels = np.concatenate([l for _, l in parts])
     del parts
     n, t = labels.shape
+    pictures = frame_index = None
+    if args.model == "mmgcn":
+        # (load_window_frames checks each file's paths against its own windows' length.)
+        pictures, frame_index = window_frames(args.windows)
+        if len(frame_index) != n:
+            raise ValueError(f"{len(frame_index)} windows have frames, {n} have motion")
     val_files = sequence_files(args.val) if args.val else []
     model_class, widths_class = MODELS[args.model]
     widths = widths_class.parse(args.widths)
@@ -138,6 +171,9 @@ def main(argv=None):
     if steps_per_epoch == 0:
         raise SystemExit(f"{n} windows: fewer than one batch of {args.batch}")
     total = max(1, int(round(args.epochs * steps_per_epoch)))
+    if pictures is not None:
+        print(f"{len(pictures)} camera frames of {pictures.shape[2]}x{pictures.shape[3]}, "
+              f"{frame_index.shape[1]} per window", flush=True)
     print(f"{n} windows of {t} frames; {args.model.upper()} {widths} ({params} parameters); {total} steps "
           f"of {args.batch} ({args.epochs} epochs); labels {args.labels}, mixup alpha {args.alpha}, "
           f"node drop up to {args.drop_nodes}", flush=True)
@@ -160,11 +196,12 @@ def main(argv=None):
             y = torch.from_numpy(labels[idx])
             targets, mask = smooth_labels(y, NUM_CLASSES, args.labels, args.sigma, args.box_size, args.edge)
             x, lam, perm = mix_batch(x, args.alpha, rng, gen)
+            inputs = (x,) if pictures is None else (x, batch_frames(pictures, frame_index, idx))
             lr = learning_rate(step, total, args.lr, args.warmup_steps)
             for g in opt.param_groups:
                 g["lr"] = lr
             model.train()
-            logits = model(x)
+            logits = model(*inputs)
             loss = smooth_label_mix_loss(logits, targets, mask, lam, perm)
             opt.zero_grad()
             loss.backward()

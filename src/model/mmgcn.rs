@@ -4,14 +4,20 @@
 //! image cells, concatenated with the image features, bottlenecks and pyramid pooling out to
 //! (T, 1), an untrained LayerNorm); late fusion by concatenation; the classifier; the fixed
 //! Gaussian smoothing.
+//!
+//! The paper's encoding variant is recognised from the checkpoint: a `pose_projection`
+//! 1x1 conv (Cp, Ce, 1, 1) with bias maps the Ce-wide encoding (768 in the paper, 384 in the
+//! authors' code, which has no such conv) to Cp (512) channels before the refinement.
 
 use super::classifier::{Classifier, GaussianSmoothing};
 use super::decoder::{Decoder, GlobalFeatureExtractor, TFGCN_BINS};
 use super::image::ImageEncoder;
+use super::layers::{Conv, load_stored};
 use super::{ModelKind, MotionEncoder, Taps, built, reader_for};
 use crate::backend::Backend;
 use crate::error::{Error, Result};
 use crate::graph::Graph;
+use crate::ops::Activation;
 use crate::ops::encoding::Sinusoidal;
 use crate::weights::WeightFile;
 
@@ -34,6 +40,8 @@ pub const LAYER_NORM_EPS: f64 = 1e-5;
 pub struct Refinement<B: Backend> {
     pub pose: Sinusoidal,
     scales: B::Tensor,
+    /// The paper's 1x1 conv from the encoding's width to the refinement's pose channels.
+    pub projection: Option<Conv<B>>,
     extractor: GlobalFeatureExtractor<B>,
 }
 
@@ -60,6 +68,13 @@ impl<B: Backend> Refinement<B> {
         let pose = b.to_storage(&b.sinusoidal_encoding(x, &self.scales, self.pose)?)?;
         taps.record("pose_encoder", &pose);
         let pose = b.adaptive_avg_pool(&pose, ti, cells)?;
+        // Pooling and the 1x1 conv are both linear (and each pooling bin's weights sum to 1,
+        // so the bias passes through): projecting the Ti x cells pooled columns equals the
+        // paper's projecting all T x V, at a fraction of the work.
+        let pose = match &self.projection {
+            Some(p) => p.forward(b, &pose, None)?,
+            None => pose,
+        };
         let image = b.reshape(features, &[n, ci, ti, cells])?;
         let y = b.concat_channels(&[&image, &pose])?;
         let y = self.extractor.forward(b, &y, Some((t, 1)), taps)?;
@@ -90,23 +105,56 @@ impl<B: Backend> Mmgcn<B> {
             GlobalFeatureExtractor::load(&mut r, b, "image_extractor", &TFGCN_BINS, Some(1))?;
         let classifier = Classifier::load(&mut r, b, "classifier")?;
         r.skip_prefix("task_head");
+        let projection = if r.contains("pose_projection.weight") {
+            load_stored(
+                &mut r,
+                b,
+                ("pose_projection", true, None),
+                1,
+                Activation::None,
+            )?
+        } else {
+            None
+        };
         // The pose encoding's width is not stored: it is what the extractor's input has
-        // beyond the image features.
+        // beyond the image features, or what the projection takes.
         let mut pose = None;
         if let (Some(image), Some(extractor)) = (&image, &extractor) {
             let (total, img) = (extractor.in_channels(), image.out_channels);
-            match total.checked_sub(img) {
-                Some(d) if d > 0 && d % 6 == 0 => {
+            let rest = total.checked_sub(img).filter(|&d| d > 0);
+            let (name, width, want) = match &projection {
+                Some(p) => {
+                    let (cin, cout) = p.widths();
+                    if rest != Some(cout) {
+                        r.invalid(
+                            "pose_projection.weight",
+                            format!(
+                                "gives {cout} channels, but image_extractor.res.weight takes \
+                                 {total}, of which the image encoder gives {img}"
+                            ),
+                        );
+                    }
+                    ("pose_projection.weight", Some(cin), "takes")
+                }
+                None => (
+                    "image_extractor.res.weight",
+                    rest,
+                    "leaves beyond the image's",
+                ),
+            };
+            match width {
+                Some(d) if d % 6 == 0 => {
                     pose = Some(Sinusoidal {
                         out_dim: d,
                         ..Sinusoidal::default()
                     })
                 }
                 _ => r.invalid(
-                    "image_extractor.res.weight",
+                    name,
                     format!(
-                        "takes {total} channels, the image encoder gives {img}: the rest must be \
-                         the sinusoidal encoding's width, a positive multiple of 6"
+                        "{want} {width:?} channels: the sinusoidal encoding's width must be a \
+                         positive multiple of 6 (the image encoder gives {img}, the extractor \
+                         takes {total})"
                     ),
                 ),
             }
@@ -119,6 +167,7 @@ impl<B: Backend> Mmgcn<B> {
             refinement: Refinement {
                 scales: b.upload_f32(&pose.scales(3))?,
                 pose,
+                projection,
                 extractor,
             },
             smoothing: GaussianSmoothing::new(b, classes)?,

@@ -111,6 +111,15 @@ pub fn tiny(case: &str) -> Fixture {
     )
 }
 
+/// A committed variant case (`tests/fixtures/variants`, made by `training/golden.py` from the
+/// training side's definitions in float64: the paper's variants the authors' code lacks).
+pub fn variant(case: &str) -> Fixture {
+    load(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/variants"),
+        case,
+    )
+}
+
 /// A full-width case from `MMGCN_FIXTURES` (default `../shared/fixtures`); `None` (skip) when
 /// absent outside CI, a failure under `CI=true`.
 pub fn full(case: &str) -> Option<Fixture> {

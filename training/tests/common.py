@@ -10,6 +10,7 @@ TRAINING = Path(__file__).resolve().parents[1]
 REPO = TRAINING.parent
 sys.path.insert(0, str(TRAINING))
 TINY = REPO / "tests" / "fixtures" / "tiny"
+VARIANTS = REPO / "tests" / "fixtures" / "variants"
 FIXTURES = Path(os.environ.get("MMGCN_FIXTURES", REPO.parent / "shared" / "fixtures"))
 
 

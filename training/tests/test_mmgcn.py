@@ -3,7 +3,7 @@ import unittest
 import torch
 from safetensors.torch import load_file
 
-from common import TINY, assert_close_to_fixture, block_outputs, fixture, golden_model
+from common import TINY, VARIANTS, assert_close_to_fixture, block_outputs, fixture, golden_model
 import tfgcn
 from mmgcn import MMGCN, Widths, smooth, widths_of
 
@@ -37,9 +37,45 @@ class Golden(unittest.TestCase):
         self.check(w, fixture("mmgcn_reduced_T90.io.safetensors"))
 
 
+class ProjectedVariant(unittest.TestCase):
+    """The paper's encoding (768 wide, a 1x1 conv to 512): its golden case is this
+    definition's own float64 run (`golden.py`); the runtime is held to it."""
+
+    def test_the_committed_case_is_what_golden_py_makes(self):
+        import golden
+
+        case = "mmgcn_projected_tiny_T27"
+        weights, io, _ = golden.make(case, *golden.CASES[case])
+        stored = load_file(str(VARIANTS / f"{case}.io.safetensors"))
+        # Not bit for bit: the BatchNorm calibration's float32 sums depend on the machine's
+        # kernels and threads, within float32 rounding.
+        self.assertEqual(set(io), set(stored))
+        for k in stored:
+            assert_close_to_fixture(self, io[k].double(), stored[k].double(), k)
+        for k, v in load_file(str(VARIANTS / f"{case}.weights.safetensors")).items():
+            torch.testing.assert_close(weights[k], v, rtol=1e-5, atol=1e-6, msg=k)
+
+    def test_the_case_loads_by_its_names_and_reproduces_its_logits(self):
+        case = "mmgcn_projected_tiny_T27"
+        model = golden_model(MMGCN, widths_of, VARIANTS / f"{case}.weights.safetensors")
+        self.assertEqual((model.widths.encoding, model.widths.projection), (96, 64))
+        data = load_file(str(VARIANTS / f"{case}.io.safetensors"))
+        with torch.no_grad():
+            out = model(data["motion"].double(), data["image"].double())
+        assert_close_to_fixture(self, out, data["logits"].double(), "logits")
+
+    def test_full_width_has_the_papers_shapes(self):
+        state = MMGCN(Widths().projected()).state_dict()
+        self.assertEqual(tuple(state["pose_projection.weight"].shape), (512, 768, 1, 1))
+        self.assertEqual(tuple(state["image_extractor.res.weight"].shape), (512, 1024, 1, 1))
+        self.assertEqual(Widths.parse("/8+projected"), Widths.divided(8).projected(8))
+        with self.assertRaisesRegex(ValueError, "projected"):
+            Widths.parse("/8+early")
+
+
 class Structure(unittest.TestCase):
     def test_widths_read_back(self):
-        for w in (Widths.divided(8), Widths.divided(4)):
+        for w in (Widths.divided(8), Widths.divided(4), Widths.divided(8).projected(8)):
             self.assertEqual(widths_of(MMGCN(w).state_dict()), w)
         with self.assertRaisesRegex(ValueError, "not an MMGCN"):
             widths_of({"a.weight": torch.zeros(1)})

@@ -70,8 +70,48 @@ class Train(unittest.TestCase):
         with self.assertRaises(SystemExit):  # argparse refuses it before anything is read
             train.parse_args(["--windows", "w.npz", "--out", "o", "--drop-nodes", "-0.1"])
 
-    def test_mmgcn_is_refused_with_the_reason(self):
-        with self.assertRaisesRegex(ValueError, "camera frames"):
+    def windows_with_frames(self):
+        """w.npz's windows (T = 30: one camera frame each, frame 15) with `path` naming PNGs,
+        as `mmgcn scenes --frames` writes them."""
+        from PIL import Image
+
+        z = np.load(self.d / "w.npz")
+        n, t = z["label"].shape
+        path = np.full((n, t), "", dtype="<U20")
+        (self.d / "w.frames").mkdir()
+        rng = np.random.default_rng(5)
+        for i in range(n):
+            name = f"w.frames/{i // 2}.png"  # pairs of windows share a frame, as overlapping ones do
+            if i % 2 == 0:
+                Image.fromarray(rng.integers(0, 256, (24, 32, 3), dtype=np.uint8)).save(self.d / name)
+            path[i, 15] = name
+        np.savez(self.d / "wf.npz", data=z["data"], label=z["label"], path=path)
+        return path
+
+    def test_mmgcn_trains_on_the_windows_frames(self):
+        path = self.windows_with_frames()
+        pictures, index = train.window_frames([self.d / "wf.npz"])
+        self.assertEqual((pictures.shape, index.shape), ((20, 3, 24, 32), (40, 1)))
+        self.assertEqual(index[5, 0], index[4, 0])
+        x = train.batch_frames(pictures, index, np.array([3, 0]))
+        self.assertEqual(tuple(x.shape), (2, 3, 1, 24, 32))
+        self.assertTrue(0.0 <= x.min() and x.max() <= 1.0)
+        out = self.d / "m"
+        rec = train.main(["--windows", str(self.d / "wf.npz"), "--out", str(out), "--epochs", "0.2",
+                          "--batch", "8", "--log-every", "1", "--model", "mmgcn"])
+        self.assertEqual((rec["model"], rec["steps"]), ("mmgcn", 1))
+        self.assertTrue(np.isfinite(rec["history"][0]["loss"]))
+        self.assertEqual(convert(out.with_suffix(".pt"), self.d / "m.safetensors"), "MMGCN")
+        # A window whose sampled frame has no file is refused by name, before training.
+        path[7, 15] = ""
+        z = np.load(self.d / "wf.npz")
+        np.savez(self.d / "gap.npz", data=z["data"], label=z["label"], path=path)
+        with self.assertRaisesRegex(ValueError, "window 7 has no file for frame 15"):
+            train.main(["--windows", str(self.d / "gap.npz"), "--out", str(self.d / "g"), "--model", "mmgcn"])
+        self.assertFalse((self.d / "g.pt").exists())
+
+    def test_mmgcn_without_frames_is_refused_with_the_reason(self):
+        with self.assertRaisesRegex(ValueError, "no `path` array.*--frames"):
             train.main(["--windows", str(self.d / "w.npz"), "--out", str(self.d / "m"), "--model", "mmgcn"])
         self.assertFalse((self.d / "m.pt").exists())
 

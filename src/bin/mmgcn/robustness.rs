@@ -78,7 +78,7 @@ pub fn run(args: &RobustnessArgs) -> mmgcn::Result<ExitCode> {
         });
     }
     let graph = Graph::bimacs();
-    let (file, weights_said, seqs) = args.source.open(&graph)?;
+    let (file, weights_said, seqs) = args.source.open(&graph, None)?;
     if let Some(s) = seqs.iter().find(|s| s.labels.is_none()) {
         return Err(Error::Invalid {
             what: s.name.clone(),

@@ -1,12 +1,17 @@
 //! `mmgcn scenes`: writes generated scenes (`mmgcn::scenes`) for training and evaluation:
 //! fixed-length windows as the authors' npz (`data` (N, T, 26, 3), `label` (N, T)), and whole
-//! sequences as the authors' per-sequence JSON (`nodes` T x 26 x 4, `label`).
+//! sequences as the authors' per-sequence JSON (`nodes` T x 26 x 4, `label`). With `--frames`
+//! the scene camera's pictures go beside them as PNG files, named where the authors' feeder
+//! looks: the npz's `path` (N, T) and the JSON's `color_path` (T entries).
 
-use std::path::PathBuf;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
+use mmgcn::frames::sampled_frames;
 use mmgcn::inputs::CLASS_NAMES;
 use mmgcn::npz::{NpyArray, write_npz};
+use mmgcn::scenes::camera::Camera;
 use mmgcn::scenes::{NODES, scene, window_starts};
 use mmgcn::weights::write_atomic;
 use mmgcn::{Error, Result};
@@ -32,6 +37,59 @@ pub struct ScenesArgs {
     /// Write each whole scene to DIR/scene_SEED.json (created if missing).
     #[arg(long, value_name = "DIR")]
     sequences: Option<PathBuf>,
+    /// Also render camera frames of HxW (120x160 to train on, 480x640 the paper's) as PNG:
+    /// the frames 1 fps sampling reads (15, 45, ... of each window or sequence), in
+    /// DIR/frames/scene_SEED/ for sequences and in FILE's folder under STEM.frames/ for
+    /// windows. The JSON's `color_path` and the npz's `path` name them relative to their own
+    /// folder; the other frames' entries are null (JSON) or "" (npz).
+    #[arg(long, value_name = "HxW", value_parser = crate::forward::parse_size)]
+    frames: Option<(usize, usize)>,
+}
+
+/// One scene's rendered frames, by frame index, as PNG bytes.
+struct Pictures<'a> {
+    camera: Option<Camera>,
+    seed: u64,
+    motion: &'a mmgcn_reference::HostTensor,
+    png: BTreeMap<usize, Vec<u8>>,
+}
+
+impl Pictures<'_> {
+    /// Writes frame `f` as `root/rel` (rendering it once per scene) and returns `rel`.
+    fn write(&mut self, root: &Path, f: usize) -> Result<String> {
+        let camera = self.camera.expect("frames asked for");
+        let rel = format!("scene_{}/frame_{f:06}.png", self.seed);
+        if !self.png.contains_key(&f) {
+            let rgb = camera.render(self.seed, self.motion, f);
+            let img = image::RgbImage::from_raw(camera.width as u32, camera.height as u32, rgb)
+                .expect("a picture of H x W x 3 bytes");
+            let mut bytes = std::io::Cursor::new(Vec::new());
+            img.write_to(&mut bytes, image::ImageFormat::Png)
+                .map_err(|e| Error::Invalid {
+                    what: rel.clone(),
+                    message: format!("could not encode the PNG: {e}"),
+                })?;
+            self.png.insert(f, bytes.into_inner());
+        }
+        let path = root.join(&rel);
+        let dir = path.parent().expect("a file in a folder");
+        std::fs::create_dir_all(dir).map_err(|source| Error::Io {
+            path: dir.to_path_buf(),
+            source,
+        })?;
+        write_atomic(&path, &self.png[&f])?;
+        Ok(rel)
+    }
+}
+
+/// Where the windows' frames go: FILE's folder / STEM.frames, and that name relative to it.
+fn window_frames_dir(windows: &Path) -> (PathBuf, String) {
+    let stem = windows
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "windows".into());
+    let rel = format!("{stem}.frames");
+    (windows.with_file_name(&rel), rel)
 }
 
 pub fn run(args: &ScenesArgs) -> Result<ExitCode> {
@@ -64,9 +122,12 @@ pub fn run(args: &ScenesArgs) -> Result<ExitCode> {
             source,
         })?;
     }
+    let camera = args.frames.map(|(height, width)| Camera { height, width });
     let (w, v) = (args.window, NODES);
     let mut data: Vec<f32> = Vec::new();
     let mut labels: Vec<i64> = Vec::new();
+    let mut paths: Vec<String> = Vec::new();
+    let mut pictures_written = 0usize;
     let mut windows = 0usize;
     let mut frames = 0usize;
     let mut per_class = [0usize; 14];
@@ -80,8 +141,22 @@ pub fn run(args: &ScenesArgs) -> Result<ExitCode> {
             per_class[l as usize] += 1;
         }
         let x = s.motion.data();
-        if args.windows.is_some() {
+        let mut pictures = Pictures {
+            camera,
+            seed,
+            motion: &s.motion,
+            png: BTreeMap::new(),
+        };
+        if let Some(file) = &args.windows {
+            let (root, rel_root) = window_frames_dir(file);
             for start in window_starts(t, w, args.stride) {
+                if camera.is_some() {
+                    let mut row = vec![String::new(); w];
+                    for k in sampled_frames(w) {
+                        row[k] = format!("{rel_root}/{}", pictures.write(&root, start + k)?);
+                    }
+                    paths.extend(row);
+                }
                 // (3, T, V) -> (w, V, 3), the authors' window layout.
                 for f in start..start + w {
                     for n in 0..v {
@@ -108,17 +183,33 @@ pub fn run(args: &ScenesArgs) -> Result<ExitCode> {
                         .collect()
                 })
                 .collect();
-            let doc =
+            let mut doc =
                 json!({"name": s.name, "seed": seed, "fps": 30, "nodes": nodes, "label": truth});
+            if camera.is_some() {
+                let mut color_path = vec![serde_json::Value::Null; t];
+                for f in sampled_frames(t) {
+                    color_path[f] =
+                        format!("frames/{}", pictures.write(&dir.join("frames"), f)?).into();
+                }
+                doc["color_path"] = color_path.into();
+            }
             let path = dir.join(format!("scene_{seed}.json"));
             write_atomic(&path, doc.to_string().as_bytes())?;
         }
+        pictures_written += pictures.png.len();
     }
     println!(
-        "{} scenes (seeds {}..={}), {frames} frames",
+        "{} scenes (seeds {}..={}), {frames} frames{}",
         args.count,
         args.seed,
-        args.seed + args.count - 1
+        args.seed + args.count - 1,
+        match camera {
+            Some(c) => format!(
+                ", {pictures_written} camera frames of {}x{}",
+                c.height, c.width
+            ),
+            None => String::new(),
+        }
     );
     let share: Vec<String> = per_class
         .iter()
@@ -139,13 +230,14 @@ pub fn run(args: &ScenesArgs) -> Result<ExitCode> {
                 message: format!("every scene is shorter than the {w}-frame window"),
             });
         }
-        write_npz(
-            path,
-            &[
-                NpyArray::f32("data", vec![windows, w, v, 3], &data),
-                NpyArray::i64("label", vec![windows, w], &labels),
-            ],
-        )?;
+        let mut arrays = vec![
+            NpyArray::f32("data", vec![windows, w, v, 3], &data),
+            NpyArray::i64("label", vec![windows, w], &labels),
+        ];
+        if camera.is_some() {
+            arrays.push(NpyArray::strings("path", vec![windows, w], &paths));
+        }
+        write_npz(path, &arrays)?;
         println!(
             "wrote {windows} windows of {w} frames (stride {}) to {}",
             args.stride,

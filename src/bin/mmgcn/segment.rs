@@ -13,7 +13,8 @@ use mmgcn::graph::Graph;
 use mmgcn::inputs::{CLASS_NAMES, Sequence, read_sequences};
 use mmgcn::metrics::{Report, Variant, segments};
 use mmgcn::model::{DEMO_WEIGHTS, Model};
-use mmgcn::scenes::demo_scene;
+use mmgcn::scenes::camera::Camera;
+use mmgcn::scenes::{DEMO_SEED, demo_scene};
 use mmgcn::segmenter::{Segmenter, Windows, segment_windowed};
 use mmgcn::weights::{WeightFile, write_atomic};
 use mmgcn::{Error, HostTensor};
@@ -44,8 +45,13 @@ pub struct Source {
 
 impl Source {
     /// The checkpoint (the built-in demo weights without one), what to call it, and the
-    /// sequences (the built-in demo scene without any).
-    pub fn open(&self, graph: &Graph) -> mmgcn::Result<(WeightFile, String, Vec<Sequence>)> {
+    /// sequences (the built-in demo scene without any, with its camera's 1 fps frames at
+    /// `frame_size`, by default the training size 120x160, for MMGCN).
+    pub fn open(
+        &self,
+        graph: &Graph,
+        frame_size: Option<(usize, usize)>,
+    ) -> mmgcn::Result<(WeightFile, String, Vec<Sequence>)> {
         let (file, said) = match &self.weights {
             Some(p) => (WeightFile::open(p)?, p.display().to_string()),
             None => (
@@ -54,7 +60,12 @@ impl Source {
             ),
         };
         let seqs = if self.input.is_empty() {
-            vec![demo_scene()]
+            let mut demo = demo_scene();
+            let camera = frame_size
+                .map(|(height, width)| Camera { height, width })
+                .unwrap_or(Camera::TRAINING);
+            demo.image = Some(camera.sampled(DEMO_SEED, &demo.motion));
+            vec![demo]
         } else {
             let mut all = Vec::new();
             for p in &self.input {
@@ -81,7 +92,8 @@ pub struct SegmentArgs {
     /// Include each frame's 14 class scores (the logits) in the JSON.
     #[arg(long)]
     scores: bool,
-    /// MMGCN with `color_path` frames: resize each frame to HxW (e.g. 480x640).
+    /// MMGCN with `color_path` frames: resize each frame to HxW (e.g. 480x640). On the
+    /// built-in scene: render its frames at HxW (default 120x160, the demo model's size).
     #[arg(long, value_name = "HxW", value_parser = crate::forward::parse_size)]
     resize: Option<(usize, usize)>,
     #[command(flatten)]
@@ -332,7 +344,7 @@ fn one_image(img: &HostTensor, k: usize) -> HostTensor {
 
 pub fn run(args: &SegmentArgs) -> mmgcn::Result<ExitCode> {
     let graph = Graph::bimacs();
-    let (file, weights_said, seqs) = args.source.open(&graph)?;
+    let (file, weights_said, seqs) = args.source.open(&graph, args.resize)?;
     let demo = args.source.input.is_empty();
     println!("weights: {weights_said}");
     let (opened, said) = args.device.open()?;

@@ -14,6 +14,8 @@ use mmgcn_reference::HostTensor;
 
 use crate::inputs::Sequence;
 
+pub mod camera;
+
 /// Node indices (MODEL.md's layout): body joints 0-11, objects 12-25.
 pub mod node {
     pub const NOSE: usize = 0;
@@ -286,6 +288,19 @@ fn body(rng: &mut Rng) -> Body {
     }
 }
 
+/// The body and the table's height: the first draws of a scene's seed.
+fn stage(rng: &mut Rng) -> (Body, f32) {
+    let body = body(rng);
+    let table_y = body.rest[1] - rng.uniform(20.0, 60.0);
+    (body, table_y)
+}
+
+/// The height (y, millimetres, down) of the table top in the scene of `seed`, which the
+/// motion does not carry but the camera sees.
+pub fn table_height(seed: u64) -> f32 {
+    stage(&mut Rng::new(seed)).1
+}
+
 /// A random script: one to three episodes with distinct tools and targets.
 pub fn random_episodes(seed: u64) -> Vec<Episode> {
     let mut rng = Rng::new(seed ^ 0x5EE_D0F5_CE7E);
@@ -337,6 +352,9 @@ pub fn scene(seed: u64) -> Sequence {
     )
 }
 
+/// The seed of the built-in demo scene ([`demo_scene`]).
+pub const DEMO_SEED: u64 = 1_000_007;
+
 /// The built-in demo: approach a bottle, lift it, pour into the cup, place it, retreat; then
 /// pick up the knife and cut on the board. Its seed is outside the training range.
 pub fn demo_scene() -> Sequence {
@@ -353,7 +371,7 @@ pub fn demo_scene() -> Sequence {
         },
     ];
     scripted_scene(
-        1_000_007,
+        DEMO_SEED,
         &episodes,
         "built-in demo (generated: pour from a bottle into a cup, then cut on a board)".into(),
     )
@@ -376,8 +394,7 @@ fn grip(tool: usize) -> ([f32; 3], [f32; 3]) {
 /// The scene for a given script: `seed` draws the placement, timing and noise.
 pub fn scripted_scene(seed: u64, episodes: &[Episode], name: String) -> Sequence {
     let mut rng = Rng::new(seed);
-    let body = body(&mut rng);
-    let table_y = body.rest[1] - rng.uniform(20.0, 60.0);
+    let (body, table_y) = stage(&mut rng);
     // Every object of the script rests on the table, plus up to two bystanders.
     let mut present: Vec<usize> = Vec::new();
     for e in episodes {

@@ -1,0 +1,136 @@
+"""Golden cases for the model variants the authors' code does not have (the paper's 768-wide
+encoding projected to 512, ...), produced by this folder's definitions in float64 in the
+layout of the shared fixtures, so the runtime checks them as it checks the authors' cases:
+
+    python training/golden.py tests/fixtures/variants
+
+Per case: CASE.weights.safetensors (seeded random weights, BatchNorm statistics included, in
+float32), CASE.io.safetensors (inputs, the float64 logits and block outputs, stored as
+float32) and CASE.json (shapes, and `torch_float32_vs_reference_max_abs_per_tensor`: this
+definition's own float32 error against its float64 run, per tensor, the yardstick the
+runtime's tolerance is a multiple of).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn as nn
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import mmgcn  # noqa: E402
+
+# case -> (widths, frames T, camera frames (Ti, H, W), windows N, seed).
+CASES = {
+    "mmgcn_projected_tiny_T27": (mmgcn.Widths.divided(8).projected(8), 27, (2, 96, 128), 2, 7),
+}
+# Batches of random inputs the BatchNorm statistics are calibrated on.
+CALIBRATION_BATCHES = 8
+# Module outputs stored as `act.NAME`, and the classifier's input as `in.classifier`.
+TAPPED = ("data_bn", "pose_encoder", "image_encoder", "image_extractor", "decoder1", "classifier")
+
+
+def randomise(model, gen, batches):
+    """Seeded weights: PyTorch's initialisation (drawn after seeding), BatchNorm affines away
+    from identity, then every BatchNorm's statistics calibrated on `batches` of inputs
+    (train-mode passes, cumulative averages), so activations keep their scale through the
+    depth as a trained model's do. The refinement sees only N x Ti x cells values per channel
+    a batch, so a variance can come out near zero; it is floored at 0.05, or 1/sqrt(var)
+    compounds over the bottlenecks into a case no float32 run can follow."""
+    for m in model.modules():
+        if isinstance(m, (nn.BatchNorm1d, nn.BatchNorm2d, nn.BatchNorm3d)):
+            c = m.num_features
+            m.weight.copy_(0.5 + torch.rand(c, generator=gen))
+            m.bias.copy_(0.1 * torch.randn(c, generator=gen))
+            m.momentum = None
+            m.reset_running_stats()
+        elif hasattr(m, "alpha") and isinstance(m.alpha, nn.Parameter):
+            m.alpha.copy_(0.5 + torch.rand(m.alpha.shape, generator=gen))
+    model.train()
+    for motion, image in batches:
+        model(motion, image)
+    model.eval()
+    for m in model.modules():
+        if isinstance(m, (nn.BatchNorm1d, nn.BatchNorm2d, nn.BatchNorm3d)):
+            m.running_var.clamp_(min=0.05)
+
+
+def run(model, motion, image):
+    """-> {name: tensor}: the logits and the tapped block outputs."""
+    out, hooks = {}, []
+    for name in TAPPED:
+        module = getattr(model, name)
+        hooks.append(module.register_forward_hook(lambda _m, _i, y, name=name: out.__setitem__(f"act.{name}", y)))
+    hooks.append(model.classifier.register_forward_pre_hook(
+        lambda _m, x: out.__setitem__("in.classifier", x[0])))
+    with torch.no_grad():
+        out["logits"] = model(motion, image)
+    for h in hooks:
+        h.remove()
+    return out
+
+
+def make(case, widths, t, frames, n, seed):
+    gen = torch.Generator().manual_seed(seed)
+    ti, h, w = frames
+
+    def inputs():
+        # Exactly representable in float32, so both runs see the same numbers.
+        motion = (torch.tensor([0.0, -200.0, 900.0]).view(1, 3, 1, 1, 1)
+                  + 150.0 * torch.randn(n, 3, t, mmgcn.NUM_NODES, 1, generator=gen))
+        return motion, torch.rand(n, 3, ti, h, w, generator=gen)
+
+    motion, image = inputs()
+    torch.manual_seed(seed)
+    model = mmgcn.MMGCN(widths)
+    calibration = [(m.double(), i.double()) for m, i in (inputs() for _ in range(CALIBRATION_BATCHES))]
+    with torch.no_grad():
+        # In float64, so the statistics (rounded to float32 below) do not depend on the
+        # machine's float32 kernels or thread count.
+        randomise(model.double(), gen, calibration)
+    weights = {k: v.detach().float().contiguous() for k, v in model.state_dict().items()}
+    model.load_state_dict(weights)  # the float32 values both runs use
+    want = run(model.double(), motion.double(), image.double())
+    got = run(model.float(), motion.float(), image.float())
+    errors = {k: float((got[k].double() - want[k]).abs().max()) for k in want}
+    io = {"motion": motion.float(), "image": image.float()}
+    io.update({k: v.float().contiguous() for k, v in want.items()})
+    return weights, io, errors
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("out", help="folder for the cases")
+    p.add_argument("--case", nargs="*", choices=sorted(CASES), help="only these (default: all)")
+    args = p.parse_args(argv)
+    from safetensors.torch import save_file
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(1)  # one thread: the float32 error does not depend on the machine's
+    for case in args.case or sorted(CASES):
+        widths, t, frames, n, seed = CASES[case]
+        weights, io, errors = make(case, widths, t, frames, n, seed)
+        save_file(weights, str(out / f"{case}.weights.safetensors"))
+        save_file(io, str(out / f"{case}.io.safetensors"))
+        doc = {
+            "model": "mmgcn",
+            "source": f"training/golden.py ({case}: {widths})",
+            "seed": seed,
+            "shapes": {k: list(v.shape) for k, v in io.items()},
+            "torch_float32_vs_reference_max_abs_per_tensor": errors,
+            "torch": torch.__version__,
+        }
+        (out / f"{case}.json").write_text(json.dumps(doc, indent=1) + "\n")
+        scale = float(io["logits"].abs().max())
+        print(f"{case}: logits scale {scale:.3g}, torch float32 error {errors['logits']:.3g}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
