@@ -896,28 +896,24 @@ fn blocks<B: Backend>(b: &B, ctx: &Context, m: &Mmgcn<B>, x: &HostTensor, image:
     };
     let motion = b.upload_f32(x).unwrap();
     let frames = b.upload(image).unwrap();
-    let xb = timed("data_bn", &mut || {
-        m.motion.data_bn.forward(b, &motion).unwrap()
-    });
+    let (Some(encoder), Some(decoder)) = (&m.encoder, &m.decoder) else {
+        println!("       blocks: timed for the late fusion (the authors' model) only");
+        return;
+    };
+    let xb = timed("data_bn", &mut || m.data_bn.forward(b, &motion).unwrap());
     let features = timed("image encoder", &mut || {
         m.image.forward(b, &frames, &mut Taps::none()).unwrap()
     });
+    let enc = timed("motion encoder", &mut || {
+        encoder.forward(b, &xb, &mut Taps::none()).unwrap().c3
+    });
     let refined = timed("refinement", &mut || {
         m.refinement
-            .forward(b, &xb, &features, &mut Taps::none())
+            .forward(b, &xb, Some(&enc), &features, &mut Taps::none())
             .unwrap()
-    });
-    let enc = timed("motion encoder", &mut || {
-        m.motion
-            .encoder
-            .forward(b, &xb, &mut Taps::none())
-            .unwrap()
-            .c3
     });
     let dec = timed("decoder", &mut || {
-        m.decoder
-            .forward(b, &enc, (t, 1), &mut Taps::none())
-            .unwrap()
+        decoder.forward(b, &enc, (t, 1), &mut Taps::none()).unwrap()
     });
     timed("fusion + classifier", &mut || {
         let fused = b.concat_channels(&[&dec, &refined]).unwrap();

@@ -93,6 +93,20 @@ fn tiny_projected_mmgcn_matches_golden<B: Backend>(b: &B) {
     check(b, &f, ModelKind::Mmgcn);
 }
 
+/// Mid fusion: the graph encoder's features into the refinement, no decoder.
+fn tiny_mid_fusion_mmgcn_matches_golden<B: Backend>(b: &B) {
+    let f = fixtures::variant("mmgcn_mid_tiny_T27");
+    assert!(!f.weights.names().any(|n| n.starts_with("decoder1.")));
+    check(b, &f, ModelKind::Mmgcn);
+}
+
+/// Early fusion: the normalised coordinates into the refinement, no graph network.
+fn tiny_early_fusion_mmgcn_matches_golden<B: Backend>(b: &B) {
+    let f = fixtures::variant("mmgcn_early_tiny_T27");
+    assert!(!f.weights.names().any(|n| n.starts_with("motion_encoder.")));
+    check(b, &f, ModelKind::Mmgcn);
+}
+
 fn reduced_mmgcn_matches_golden<B: Backend>(b: &B) {
     if let Some(f) = fixtures::full("mmgcn_reduced_T90") {
         check(b, &f, ModelKind::Mmgcn);
@@ -158,6 +172,8 @@ per_executor!(
     full_pgcn_matches_golden,
     tiny_mmgcn_matches_golden,
     tiny_projected_mmgcn_matches_golden,
+    tiny_mid_fusion_mmgcn_matches_golden,
+    tiny_early_fusion_mmgcn_matches_golden,
     reduced_mmgcn_matches_golden,
     trained_demo_model_agrees_with_the_reference,
 );

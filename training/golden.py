@@ -28,11 +28,15 @@ import mmgcn  # noqa: E402
 # case -> (widths, frames T, camera frames (Ti, H, W), windows N, seed).
 CASES = {
     "mmgcn_projected_tiny_T27": (mmgcn.Widths.divided(8).projected(8), 27, (2, 96, 128), 2, 7),
+    "mmgcn_mid_tiny_T27": (mmgcn.Widths.divided(8).fused("mid"), 27, (2, 96, 128), 2, 8),
+    "mmgcn_early_tiny_T27": (mmgcn.Widths.divided(8).fused("early"), 27, (2, 96, 128), 2, 9),
 }
 # Batches of random inputs the BatchNorm statistics are calibrated on.
 CALIBRATION_BATCHES = 8
-# Module outputs stored as `act.NAME`, and the classifier's input as `in.classifier`.
-TAPPED = ("data_bn", "pose_encoder", "image_encoder", "image_extractor", "decoder1", "classifier")
+# Module outputs stored as `act.NAME` (those the variant has), and the classifier's input as
+# `in.classifier`.
+TAPPED = ("data_bn", "pose_encoder", "motion_encoder.l10", "image_encoder", "image_extractor", "decoder1",
+          "classifier")
 
 
 def randomise(model, gen, batches):
@@ -63,8 +67,9 @@ def randomise(model, gen, batches):
 def run(model, motion, image):
     """-> {name: tensor}: the logits and the tapped block outputs."""
     out, hooks = {}, []
-    for name in TAPPED:
-        module = getattr(model, name)
+    modules = dict(model.named_modules())
+    for name in (n for n in TAPPED if n in modules):
+        module = modules[name]
         hooks.append(module.register_forward_hook(lambda _m, _i, y, name=name: out.__setitem__(f"act.{name}", y)))
     hooks.append(model.classifier.register_forward_pre_hook(
         lambda _m, x: out.__setitem__("in.classifier", x[0])))
@@ -121,6 +126,7 @@ def main(argv=None):
         doc = {
             "model": "mmgcn",
             "source": f"training/golden.py ({case}: {widths})",
+            "fusion": widths.fusion,
             "seed": seed,
             "shapes": {k: list(v.shape) for k, v in io.items()},
             "torch_float32_vs_reference_max_abs_per_tensor": errors,

@@ -37,6 +37,16 @@ INCEPTION = {
     "5a": (256, 160, 320, 32, 128, 128),
     "5b": (384, 192, 384, 48, 128, 128),
 }
+# Where the motion meets the image, the paper's three strategies (its Fig. 6 and Section IV;
+# our reading of them, MODEL.md):
+# - late: the authors' code, the paper's best row "sinusoidal (middle) + late": the sinusoidal
+#   encoding fused with the image features in the refinement, the graph encoder-decoder's
+#   motion features concatenated with the refinement's output before one classifier;
+# - mid: the graph encoder's features (pooled to the image's frames and cells) concatenated
+#   with the image features before the refinement, which alone feeds the classifier;
+# - early: the raw (normalised) coordinates concatenated with the image features there, no
+#   graph network at all.
+FUSIONS = ("late", "mid", "early")
 # The stem's widths at full width: conv1, conv2 (1x1), conv3.
 STEM = (64, 192, 192)
 # Max-pools after conv1, conv3, 3b and 4e: one frame deep, 3x3 at stride 2.
@@ -53,22 +63,38 @@ class Widths:
     `image_divisor`; its output, the encoding's and the refinement's widths. `projection` > 0
     is the paper's variant: the encoding (768 wide there) goes through a 1x1 conv (with bias,
     `pose_projection`) to that many channels (512) before it meets the image features; 0 is
-    the authors' code (384, no conv)."""
-    motion: tfgcn.Widths = field(default_factory=tfgcn.Widths)
+    the authors' code (384, no conv). `fusion` is where the motion meets the image (FUSIONS);
+    the single-stream ones keep only the widths they use (`motion` None for early, its
+    encoder widths alone for mid)."""
+    motion: tfgcn.Widths | None = field(default_factory=tfgcn.Widths)
     image_divisor: int = 1
     image_out: int = 512
     encoding: int = 384
     refinement: tuple = (256, 384, 512)
     refinement_out: int = 512
     projection: int = 0
+    fusion: str = "late"
 
     def projected(self, k: int = 1) -> "Widths":
         """These widths with the paper's encoding: 768 / k channels, projected to 512 / k."""
         return replace(self, encoding=768 // k, projection=512 // k)
 
+    def fused(self, fusion: str) -> "Widths":
+        """These widths with another fusion (FUSIONS), unused widths dropped."""
+        if fusion not in FUSIONS:
+            raise ValueError(f"fusion {fusion!r}: expected one of {', '.join(FUSIONS)}")
+        if fusion == "late":
+            return self
+        motion = tfgcn.Widths(self.motion.encoder, (), 0) if fusion == "mid" else None
+        return replace(self, motion=motion, encoding=0, projection=0, fusion=fusion)
+
     @property
-    def pose_channels(self) -> int:
-        """What the refinement receives of the encoding."""
+    def motion_channels(self) -> int:
+        """What the refinement receives of the motion, beside the image features."""
+        if self.fusion == "early":
+            return 3
+        if self.fusion == "mid":
+            return self.motion.encoder[-1]
         return self.projection or self.encoding
 
     @staticmethod
@@ -79,16 +105,18 @@ class Widths:
 
     @staticmethod
     def parse(text: str) -> "Widths":
-        """'full' or '/k' (every width divided by k, the image encoder's included), with
-        '+projected' for the paper's encoding (e.g. '/8+projected')."""
+        """'full' or '/k' (every width divided by k, the image encoder's included), with a
+        variant: '+projected' (the paper's encoding), '+mid' or '+early' (e.g. '/8+mid')."""
         base, plus, variant = text.partition("+")
-        if plus and variant != "projected":
-            raise ValueError(f"widths {text!r}: the one variant is '+projected'")
+        if plus and variant not in ("projected", "mid", "early"):
+            raise ValueError(f"widths {text!r}: the variants are '+projected', '+mid' and '+early'")
         parts = tfgcn.split_widths(base, Widths, "/k")
         if not isinstance(parts, Widths):
-            raise ValueError(f"widths {text!r}: MMGCN takes 'full' or '/k' (+projected)")
+            raise ValueError(f"widths {text!r}: MMGCN takes 'full' or '/k' (+variant)")
         k = int(base[1:]) if base.startswith("/") else 1
-        return parts.projected(k) if plus else parts
+        if variant == "projected":
+            return parts.projected(k)
+        return parts.fused(variant) if plus else parts
 
 
 class Unit3D(nn.Module):
@@ -219,19 +247,26 @@ class MMGCN(nn.Module):
 
     def __init__(self, widths: Widths = Widths(), classes=NUM_CLASSES, nodes=NUM_NODES):
         super().__init__()
+        if widths.fusion not in FUSIONS:
+            raise ValueError(f"fusion {widths.fusion!r}: expected one of {', '.join(FUSIONS)}")
         self.widths = widths
         m = widths.motion
         self.data_bn = nn.BatchNorm1d(3 * nodes)
         self.image_encoder = ImageEncoder(widths.image_divisor, widths.image_out)
-        self.pose_encoder = SinusoidalEncoding(widths.encoding)
-        if widths.projection:
-            self.pose_projection = nn.Conv2d(widths.encoding, widths.projection, 1)
-        self.motion_encoder = tfgcn.Encoder(m, adjacency(nodes))
+        late = widths.fusion == "late"
+        if late:
+            self.pose_encoder = SinusoidalEncoding(widths.encoding)
+            if widths.projection:
+                self.pose_projection = nn.Conv2d(widths.encoding, widths.projection, 1)
+        if widths.fusion != "early":
+            self.motion_encoder = tfgcn.Encoder(m, adjacency(nodes))
         self.image_extractor = tfgcn.GlobalFeatureExtractor(
-            widths.image_out + widths.pose_channels, widths.refinement, widths.refinement_out, t=0.5,
+            widths.image_out + widths.motion_channels, widths.refinement, widths.refinement_out, t=0.5,
             nodes=1)
-        self.decoder1 = tfgcn.Decoder(m, nodes)
-        joint = m.out + widths.refinement_out
+        joint = widths.refinement_out
+        if late:
+            self.decoder1 = tfgcn.Decoder(m, nodes)
+            joint += m.out
         self.classifier = tfgcn.Classifier(joint, classes, nodes, first=(3, 1))
         self.task_head = TaskHead(joint, classes)
 
@@ -250,24 +285,44 @@ class MMGCN(nn.Module):
         x = x.view(n, m, v, c, t).permute(0, 1, 3, 4, 2).reshape(n * m, c, t, v)
         frames = self.image_encoder(image.to(x.dtype))
         _, ci, ti, h, w = frames.shape
-        pose = self.pose_encoder(x)
-        if self.widths.projection:  # the paper's 1x1 conv, before the pooling as it draws it
-            pose = self.pose_projection(pose)
-        encoded = F.adaptive_avg_pool2d(pose, (ti, h * w))
-        refined = self.image_extractor(torch.cat([frames.reshape(n, ci, ti, h * w), encoded], 1), (t, 1))
+        fusion = self.widths.fusion
+        encoded = self.motion_encoder(x) if fusion != "early" else None
+        if fusion == "late":
+            fused = self.pose_encoder(x)
+            if self.widths.projection:  # the paper's 1x1 conv, before the pooling as it draws it
+                fused = self.pose_projection(fused)
+        else:
+            fused = encoded if fusion == "mid" else x
+        pooled = F.adaptive_avg_pool2d(fused, (ti, h * w))
+        refined = self.image_extractor(torch.cat([frames.reshape(n, ci, ti, h * w), pooled], 1), (t, 1))
         refined = F.layer_norm(refined, refined.shape[1:])
-        joint = torch.cat([self.decoder1(self.motion_encoder(x), (t, 1)), refined], 1)
+        joint = torch.cat([self.decoder1(encoded, (t, 1)), refined], 1) if fusion == "late" else refined
         return smooth(self.classifier(joint).view(n, -1, t)), self.task_head(joint)
 
 
+def fusion_of(state: dict) -> str:
+    """The fusion an MMGCN state dict was built with: `decoder1.*` is the late one's, a
+    motion encoder without it the mid one's, neither the early one's."""
+    has = lambda prefix: any(k.startswith(prefix) for k in state)  # noqa: E731
+    if has("decoder1."):
+        return "late"
+    return "mid" if has("motion_encoder.") else "early"
+
+
 def widths_of(state: dict) -> Widths:
-    """Reads the widths back from an MMGCN state dict."""
+    """Reads the widths (and the variant) back from an MMGCN state dict."""
+    fusion = fusion_of(state)
     try:
-        motion = tfgcn.Widths(
-            tuple(state[f"motion_encoder.l{i}.gcn1.bn.weight"].shape[0] for i in (1, 5, 8)),
-            tuple(state[f"decoder1.global_feature_extractor.bottleneck{i}.0.block.2.conv.0.weight"].shape[0]
-                  for i in (1, 2, 3)),
-            state["decoder1.feature_fusion.conv_lower_res.conv.0.weight"].shape[0])
+        motion = None
+        if fusion != "early":
+            encoder = tuple(state[f"motion_encoder.l{i}.gcn1.bn.weight"].shape[0] for i in (1, 5, 8))
+            motion = tfgcn.Widths(encoder, (), 0)
+        if fusion == "late":
+            motion = tfgcn.Widths(
+                encoder,
+                tuple(state[f"decoder1.global_feature_extractor.bottleneck{i}.0.block.2.conv.0.weight"].shape[0]
+                      for i in (1, 2, 3)),
+                state["decoder1.feature_fusion.conv_lower_res.conv.0.weight"].shape[0])
         stem = state["image_encoder.conv1.conv3d.weight"].shape[0]
         image_out = state["image_encoder.conv_out.conv3d.weight"].shape[0]
         extractor_in = state["image_extractor.res.weight"].shape[1]
@@ -279,11 +334,15 @@ def widths_of(state: dict) -> Widths:
         raise ValueError(f"not an MMGCN state dict: no {e.args[0]}") from None
     if stem == 0 or STEM[0] % stem:
         raise ValueError(f"image encoder conv1 has {stem} channels: expected 64 divided by a whole number")
+    rest = extractor_in - image_out
+    encoding, pose = (rest, 0) if fusion == "late" else (0, 0)
     if projection is not None:
         encoding, pose = projection.shape[1], projection.shape[0]
-        if pose != extractor_in - image_out:
+        if fusion != "late" or pose != rest:
             raise ValueError(f"pose_projection gives {pose} channels, the refinement takes "
-                             f"{extractor_in - image_out} beyond the image's {image_out}")
-    else:
-        encoding, pose = extractor_in - image_out, 0
-    return Widths(motion, STEM[0] // stem, image_out, encoding, refinement, refinement_out, pose)
+                             f"{rest} beyond the image's {image_out} ({fusion} fusion)")
+    widths = Widths(motion, STEM[0] // stem, image_out, encoding, refinement, refinement_out, pose, fusion)
+    if rest != widths.motion_channels:
+        raise ValueError(f"image_extractor takes {extractor_in} channels: {fusion} fusion gives "
+                         f"{image_out} of the image and {widths.motion_channels} of the motion")
+    return widths

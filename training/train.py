@@ -56,7 +56,8 @@ def parse_args(argv=None):
     p.add_argument("--out", required=True, help="output prefix: OUT.pt and OUT.json")
     p.add_argument("--model", choices=sorted(MODELS), default="tfgcn")
     p.add_argument("--widths", default="/8",
-                   help="'full', '/k', or 'e1,e2,e3/d1,d2,d3/out' (TFGCN) / 'e1,e2,e3/pyramid' (PGCN)")
+                   help="'full', '/k', or 'e1,e2,e3/d1,d2,d3/out' (TFGCN) / 'e1,e2,e3/pyramid' (PGCN); MMGCN: "
+                        "'full' or '/k', with '+projected' (the paper's encoding), '+mid' or '+early' (fusion)")
     p.add_argument("--drop-nodes", type=fraction, default=0.0, metavar="ETA",
                    help="node-drop augmentation: zero a fraction in [0, ETA] of the nodes of every frame")
     p.add_argument("--labels", choices=KINDS, default="gaussian", help="label smoothing")

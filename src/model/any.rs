@@ -3,8 +3,9 @@
 
 use mmgcn_reference::HostTensor;
 
+use super::encoder::{DataNorm, Encoder};
 use super::input::{check_image, check_motion};
-use super::{Mmgcn, ModelKind, MotionEncoder, Pgcn, Taps, Tfgcn};
+use super::{Mmgcn, ModelKind, Pgcn, Taps, Tfgcn};
 use crate::backend::Backend;
 use crate::error::{Error, Result};
 use crate::graph::Graph;
@@ -51,17 +52,27 @@ impl<B: Backend> Model<B> {
         matches!(self, Self::Mmgcn(_))
     }
 
-    fn motion(&self) -> &MotionEncoder<B> {
+    /// data_bn, which every model has.
+    pub fn data_bn(&self) -> &DataNorm<B> {
         match self {
-            Self::Pgcn(m) => &m.motion,
-            Self::Tfgcn(m) => &m.motion,
-            Self::Mmgcn(m) => &m.motion,
+            Self::Pgcn(m) => &m.motion.data_bn,
+            Self::Tfgcn(m) => &m.motion.data_bn,
+            Self::Mmgcn(m) => &m.data_bn,
+        }
+    }
+
+    /// The ten-unit graph encoder (an MMGCN with early fusion has none).
+    pub fn encoder(&self) -> Option<&Encoder<B>> {
+        match self {
+            Self::Pgcn(m) => Some(&m.motion.encoder),
+            Self::Tfgcn(m) => Some(&m.motion.encoder),
+            Self::Mmgcn(m) => m.encoder.as_ref(),
         }
     }
 
     /// Graph nodes the checkpoint was trained on (from `data_bn`).
     pub fn nodes(&self) -> usize {
-        self.motion().data_bn.nodes
+        self.data_bn().nodes
     }
 
     /// Output classes.

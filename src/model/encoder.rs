@@ -195,6 +195,11 @@ pub struct Encoder<B: Backend> {
 }
 
 impl<B: Backend> Encoder<B> {
+    /// The last unit's output channels (what `c3` carries).
+    pub fn out_channels(&self) -> usize {
+        self.units.last().map_or(0, |u| u.widths().1)
+    }
+
     /// Loads units `{prefix}l1` .. `{prefix}l10`; `None` when some unit could not be built
     /// (its problems are recorded in `r`).
     pub fn load(

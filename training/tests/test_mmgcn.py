@@ -37,32 +37,55 @@ class Golden(unittest.TestCase):
         self.check(w, fixture("mmgcn_reduced_T90.io.safetensors"))
 
 
-class ProjectedVariant(unittest.TestCase):
-    """The paper's encoding (768 wide, a 1x1 conv to 512): its golden case is this
-    definition's own float64 run (`golden.py`); the runtime is held to it."""
+class Variants(unittest.TestCase):
+    """The paper's variants (the 768-wide encoding with a 1x1 conv to 512; mid and early
+    fusion): their golden cases are this definition's own float64 runs (`golden.py`); the
+    runtime is held to them."""
 
-    def test_the_committed_case_is_what_golden_py_makes(self):
+    def test_the_committed_cases_are_what_golden_py_makes(self):
         import golden
 
-        case = "mmgcn_projected_tiny_T27"
-        weights, io, _ = golden.make(case, *golden.CASES[case])
-        stored = load_file(str(VARIANTS / f"{case}.io.safetensors"))
-        # Not bit for bit: the BatchNorm calibration's float32 sums depend on the machine's
-        # kernels and threads, within float32 rounding.
-        self.assertEqual(set(io), set(stored))
-        for k in stored:
-            assert_close_to_fixture(self, io[k].double(), stored[k].double(), k)
-        for k, v in load_file(str(VARIANTS / f"{case}.weights.safetensors")).items():
-            torch.testing.assert_close(weights[k], v, rtol=1e-5, atol=1e-6, msg=k)
+        for case in golden.CASES:
+            with self.subTest(case):
+                self.check_case(golden, case)
 
-    def test_the_case_loads_by_its_names_and_reproduces_its_logits(self):
-        case = "mmgcn_projected_tiny_T27"
+    def check_case(self, golden, case):
+        # The weights regenerate (to float32 rounding: the calibration's float64 sums may
+        # round the other way on another machine), and the stored tensors are the float64
+        # forward of the committed weights, every one of them.
+        weights, io, _ = golden.make(case, *golden.CASES[case])
+        committed = load_file(str(VARIANTS / f"{case}.weights.safetensors"))
+        self.assertEqual(set(weights), set(committed))
+        for k, v in committed.items():
+            torch.testing.assert_close(weights[k], v, rtol=1e-5, atol=1e-6, msg=k)
+        stored = load_file(str(VARIANTS / f"{case}.io.safetensors"))
+        self.assertEqual(set(io), set(stored))
         model = golden_model(MMGCN, widths_of, VARIANTS / f"{case}.weights.safetensors")
-        self.assertEqual((model.widths.encoding, model.widths.projection), (96, 64))
-        data = load_file(str(VARIANTS / f"{case}.io.safetensors"))
-        with torch.no_grad():
-            out = model(data["motion"].double(), data["image"].double())
-        assert_close_to_fixture(self, out, data["logits"].double(), "logits")
+        again = golden.run(model, stored["motion"].double(), stored["image"].double())
+        for k in again:
+            assert_close_to_fixture(self, again[k], stored[k].double(), k)
+
+    def test_the_cases_load_by_their_names_and_reproduce_their_logits(self):
+        for case, fusion, projection in [("mmgcn_projected_tiny_T27", "late", 64),
+                                         ("mmgcn_mid_tiny_T27", "mid", 0),
+                                         ("mmgcn_early_tiny_T27", "early", 0)]:
+            model = golden_model(MMGCN, widths_of, VARIANTS / f"{case}.weights.safetensors")
+            self.assertEqual((model.widths.fusion, model.widths.projection), (fusion, projection))
+            data = load_file(str(VARIANTS / f"{case}.io.safetensors"))
+            with torch.no_grad():
+                out = model(data["motion"].double(), data["image"].double())
+            assert_close_to_fixture(self, out, data["logits"].double(), f"{case} logits")
+
+    def test_single_stream_fusions_drop_the_motion_stream(self):
+        mid = MMGCN(Widths.divided(8).fused("mid")).state_dict()
+        early = MMGCN(Widths.divided(8).fused("early")).state_dict()
+        self.assertFalse(any(k.startswith("decoder1.") for k in list(mid) + list(early)))
+        self.assertTrue(any(k.startswith("motion_encoder.") for k in mid))
+        self.assertFalse(any(k.startswith("motion_encoder.") for k in early))
+        self.assertEqual(tuple(mid["image_extractor.res.weight"].shape), (64, 64 + 32, 1, 1))
+        self.assertEqual(tuple(early["image_extractor.res.weight"].shape), (64, 64 + 3, 1, 1))
+        with self.assertRaisesRegex(ValueError, "fusion 'side'"):
+            Widths.divided(8).fused("side")
 
     def test_full_width_has_the_papers_shapes(self):
         state = MMGCN(Widths().projected()).state_dict()
@@ -70,12 +93,13 @@ class ProjectedVariant(unittest.TestCase):
         self.assertEqual(tuple(state["image_extractor.res.weight"].shape), (512, 1024, 1, 1))
         self.assertEqual(Widths.parse("/8+projected"), Widths.divided(8).projected(8))
         with self.assertRaisesRegex(ValueError, "projected"):
-            Widths.parse("/8+early")
+            Widths.parse("/8+side")
 
 
 class Structure(unittest.TestCase):
     def test_widths_read_back(self):
-        for w in (Widths.divided(8), Widths.divided(4), Widths.divided(8).projected(8)):
+        for w in (Widths.divided(8), Widths.divided(4), Widths.divided(8).projected(8),
+                  Widths.divided(8).fused("mid"), Widths.divided(4).fused("early")):
             self.assertEqual(widths_of(MMGCN(w).state_dict()), w)
         with self.assertRaisesRegex(ValueError, "not an MMGCN"):
             widths_of({"a.weight": torch.zeros(1)})

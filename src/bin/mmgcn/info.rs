@@ -8,6 +8,7 @@ use mmgcn::backend::Reference;
 use mmgcn::device::{Context, OPTIONAL_FEATURES};
 use mmgcn::graph::Graph;
 use mmgcn::model::encoder::UNIT_STRIDES;
+use mmgcn::model::mmgcn::MotionInput;
 use mmgcn::model::{Model, ModelKind};
 use mmgcn::weights::WeightFile;
 
@@ -133,25 +134,37 @@ pub fn weights(path: &Path) -> mmgcn::Result<ExitCode> {
         }
         Err(e) => return Err(e),
     };
-    let motion = match &model {
-        Model::Pgcn(m) => &m.motion,
-        Model::Tfgcn(m) => &m.motion,
-        Model::Mmgcn(m) => &m.motion,
-    };
+    let data_bn = model.data_bn();
     println!(
         "data_bn: {} coordinates x {} nodes",
-        motion.data_bn.channels, motion.data_bn.nodes
+        data_bn.channels, data_bn.nodes
     );
-    println!("encoder ({}l1 .. l10):", kind.encoder_prefix());
-    for (unit, stride) in motion.encoder.units.iter().zip(UNIT_STRIDES) {
-        let (cin, cout) = unit.widths();
-        println!("  {:<20} {cin:>4} -> {cout:<4} stride {stride}", unit.name);
+    if let Some(encoder) = model.encoder() {
+        println!("encoder ({}l1 .. l10):", kind.encoder_prefix());
+        for (unit, stride) in encoder.units.iter().zip(UNIT_STRIDES) {
+            let (cin, cout) = unit.widths();
+            println!("  {:<20} {cin:>4} -> {cout:<4} stride {stride}", unit.name);
+        }
     }
     if let Model::Mmgcn(m) = &model {
+        let motion = match &m.refinement.motion {
+            MotionInput::Sinusoidal {
+                pose, projection, ..
+            } => match projection {
+                Some(p) => format!(
+                    "the sinusoidal encoding ({} channels) through a 1x1 conv to {}",
+                    pose.out_dim,
+                    p.widths().1
+                ),
+                None => format!("the sinusoidal encoding ({} channels)", pose.out_dim),
+            },
+            MotionInput::Encoded => "the graph encoder's features".into(),
+            MotionInput::Raw => "the normalised coordinates".into(),
+        };
         println!(
-            "image encoder: 3 -> {} channels; pose encoding: {} channels; takes `image` \
-             (N, 3, Ti, H, W)",
-            m.image.out_channels, m.refinement.pose.out_dim
+            "image encoder: 3 -> {} channels; fusion: {}; the refinement takes {motion}; \
+             takes `image` (N, 3, Ti, H, W)",
+            m.image.out_channels, m.fusion
         );
         let skipped = file.names().filter(|n| n.starts_with("task_head.")).count();
         if skipped > 0 {
