@@ -67,33 +67,48 @@ fn the_built_in_demo_model_segments_the_demo_scene() {
     std::fs::remove_dir_all(&d).ok();
 }
 
+/// `segment --weights models/NAME` on the built-in scene: the model's kind as the output
+/// names it, and its standard accuracy and F1@50.
+fn demo_scene_scores(name: &str, dir_name: &str) -> (String, f64, f64) {
+    let d = dir(dir_name);
+    let weights = format!("{}/models/{name}", env!("CARGO_MANIFEST_DIR"));
+    let stdout = mmgcn_ok(
+        &[
+            "segment", "--device", "cpu", "--weights", &weights, "--output", "p.json",
+        ],
+        &d,
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("p.json")).unwrap()).unwrap();
+    let standard = &json["metrics"]["standard"];
+    let scores = (
+        stdout,
+        standard["accuracy"].as_f64().unwrap(),
+        standard["f1@50"].as_f64().unwrap(),
+    );
+    std::fs::remove_dir_all(&d).ok();
+    scores
+}
+
 /// The PGCN demo model (`models/demo_pgcn.safetensors`, trained by `training/train.py --model
 /// pgcn` with the built-in model's recipe and windows) segments the demo scene: floors some ten
 /// points under what it scored there (93.6% of the frames, F1@50 89.7, in the default windows).
 #[test]
 fn the_pgcn_demo_model_segments_the_demo_scene() {
-    let d = dir("pgcn-demo");
-    let weights = concat!(env!("CARGO_MANIFEST_DIR"), "/models/demo_pgcn.safetensors");
-    let stdout = mmgcn_ok(
-        &[
-            "segment",
-            "--device",
-            "cpu",
-            "--weights",
-            weights,
-            "--output",
-            "p.json",
-        ],
-        &d,
-    );
+    let (stdout, acc, f1) = demo_scene_scores("demo_pgcn.safetensors", "pgcn-demo");
     assert!(stdout.contains("PGCN"), "{stdout}");
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(d.join("p.json")).unwrap()).unwrap();
-    let standard = &json["metrics"]["standard"];
-    let acc = standard["accuracy"].as_f64().unwrap();
-    assert!(acc >= 83.0, "PGCN demo accuracy {acc}%: {standard}");
-    assert!(standard["f1@50"].as_f64().unwrap() >= 79.0, "{standard}");
-    std::fs::remove_dir_all(&d).ok();
+    assert!(acc >= 83.0 && f1 >= 79.0, "PGCN demo: accuracy {acc}%, F1@50 {f1}");
+}
+
+/// The MMGCN demo model (`models/demo_mmgcn.safetensors`, trained on the scene camera's
+/// 120x160 frames) segments the demo scene from the frames `segment` renders of it: floors
+/// some six points under what it scored there (79.9% of the frames, F1@50 80.0, in the
+/// default windows).
+#[test]
+fn the_mmgcn_demo_model_segments_the_demo_scene_from_its_camera() {
+    let (stdout, acc, f1) = demo_scene_scores("demo_mmgcn.safetensors", "mmgcn-demo");
+    assert!(stdout.contains("MMGCN"), "{stdout}");
+    assert!(acc >= 74.0 && f1 >= 74.0, "MMGCN demo: accuracy {acc}%, F1@50 {f1}");
 }
 
 /// `--stream` prints each frame's label as it becomes final and ends with the same labels as

@@ -6,6 +6,10 @@ seed, windows and step budget, scored on the same held-out sequences.
 
 Writes OUT/ROW.pt / ROW.json per row and OUT/ablation.md (a Markdown table) and
 OUT/ablation.json.
+
+`--mmgcn` runs the MMGCN variants instead (windows with camera frames, Gaussian labels with
+mixing, widths / 8): the authors' late fusion, the same with the paper's projected encoding,
+mid fusion and early fusion; the table is OUT/variants.md (and .json).
 """
 
 from __future__ import annotations
@@ -20,6 +24,11 @@ import train  # noqa: E402
 
 ROWS = [("onehot", 0.0), ("box", 0.0), ("gaussian", 0.0), ("onehot", 0.2), ("box", 0.2), ("gaussian", 0.2)]
 NAMES = {"onehot": "original", "box": "linear (box 5)", "gaussian": "Gaussian (sigma 2)"}
+# MMGCN variants: (name, --widths, what the table calls it).
+VARIANTS = [("late", "/8", "late (authors' code: sinusoidal 384 in the refinement + motion stream)"),
+            ("projected", "/8+projected", "late, the paper's encoding (768, 1x1 conv to 512)"),
+            ("mid", "/8+mid", "mid (graph-encoder features in the refinement)"),
+            ("early", "/8+early", "early (raw coordinates in the refinement)")]
 
 
 def row_name(i):
@@ -35,10 +44,14 @@ def main(argv=None):
     p.add_argument("--epochs", type=float, default=0.75)
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--threads", type=int, default=None)
-    p.add_argument("--rows", default="1,2,3,4,5,6", help="which rows to run (1-based)")
+    p.add_argument("--rows", default=None, help="which rows to run (1-based; default all)")
+    p.add_argument("--mmgcn", action="store_true", help="the MMGCN variants instead of rows 1-6")
     args, rest = p.parse_known_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.mmgcn:
+        return variants(args, rest, out)
+    args.rows = args.rows or "1,2,3,4,5,6"
     for i in [int(r) for r in args.rows.split(",")]:
         labels, alpha = ROWS[i - 1]
         cmd = ["--windows", *args.windows, "--val", *args.val, "--out", str(out / row_name(i)),
@@ -65,6 +78,36 @@ def main(argv=None):
                      f"{r['f1@50']:.2f} | {r['edit']:.2f} |")
     (out / "ablation.md").write_text("\n".join(lines) + "\n")
     (out / "ablation.json").write_text(json.dumps(results, indent=1))
+    print("\n".join(lines))
+
+
+def variants(args, rest, out):
+    rows = [int(r) for r in (args.rows or ",".join(str(i) for i in range(1, len(VARIANTS) + 1))).split(",")]
+    for i in rows:
+        name, widths, _ = VARIANTS[i - 1]
+        cmd = ["--windows", *args.windows, "--val", *args.val, "--out", str(out / f"mmgcn_{name}"),
+               "--model", "mmgcn", "--widths", widths, "--epochs", str(args.epochs), "--seed", str(args.seed),
+               *rest]
+        if args.threads:
+            cmd += ["--threads", str(args.threads)]
+        print(f"== MMGCN variant {i}: {name} ({widths})", flush=True)
+        train.main(cmd)
+    results = []
+    for i, (name, widths, said) in enumerate(VARIANTS, start=1):
+        f = (out / f"mmgcn_{name}").with_suffix(".json")
+        if f.exists():
+            record = json.loads(f.read_text())
+            results.append({"row": i, "variant": name, "widths": widths, "parameters": record["parameters"],
+                            "steps": record["steps"], "train_seconds": record["train_seconds"],
+                            **record["held_out"]})
+    lines = ["| variant | parameters | accuracy | F1 macro | F1@10 | F1@25 | F1@50 | edit |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        lines.append(f"| {VARIANTS[r['row'] - 1][2]} | {r['parameters']:,} | {r['accuracy']:.2f} | "
+                     f"{r['f1_macro']:.2f} | {r['f1@10']:.2f} | {r['f1@25']:.2f} | {r['f1@50']:.2f} | "
+                     f"{r['edit']:.2f} |")
+    (out / "variants.md").write_text("\n".join(lines) + "\n")
+    (out / "variants.json").write_text(json.dumps(results, indent=1))
     print("\n".join(lines))
 
 
