@@ -74,7 +74,13 @@ fn demo_scene_scores(name: &str, dir_name: &str) -> (String, f64, f64) {
     let weights = format!("{}/models/{name}", env!("CARGO_MANIFEST_DIR"));
     let stdout = mmgcn_ok(
         &[
-            "segment", "--device", "cpu", "--weights", &weights, "--output", "p.json",
+            "segment",
+            "--device",
+            "cpu",
+            "--weights",
+            &weights,
+            "--output",
+            "p.json",
         ],
         &d,
     );
@@ -97,7 +103,10 @@ fn demo_scene_scores(name: &str, dir_name: &str) -> (String, f64, f64) {
 fn the_pgcn_demo_model_segments_the_demo_scene() {
     let (stdout, acc, f1) = demo_scene_scores("demo_pgcn.safetensors", "pgcn-demo");
     assert!(stdout.contains("PGCN"), "{stdout}");
-    assert!(acc >= 83.0 && f1 >= 79.0, "PGCN demo: accuracy {acc}%, F1@50 {f1}");
+    assert!(
+        acc >= 83.0 && f1 >= 79.0,
+        "PGCN demo: accuracy {acc}%, F1@50 {f1}"
+    );
 }
 
 /// The MMGCN demo model (`models/demo_mmgcn.safetensors`, trained on the scene camera's
@@ -108,7 +117,10 @@ fn the_pgcn_demo_model_segments_the_demo_scene() {
 fn the_mmgcn_demo_model_segments_the_demo_scene_from_its_camera() {
     let (stdout, acc, f1) = demo_scene_scores("demo_mmgcn.safetensors", "mmgcn-demo");
     assert!(stdout.contains("MMGCN"), "{stdout}");
-    assert!(acc >= 74.0 && f1 >= 74.0, "MMGCN demo: accuracy {acc}%, F1@50 {f1}");
+    assert!(
+        acc >= 74.0 && f1 >= 74.0,
+        "MMGCN demo: accuracy {acc}%, F1@50 {f1}"
+    );
 }
 
 /// `--stream` prints each frame's label as it becomes final and ends with the same labels as
