@@ -34,7 +34,12 @@ fn f32_bytes(t: &HostTensor) -> Vec<u8> {
 
 /// The tiny PGCN checkpoint as editable raw tensors (all f32).
 fn tiny_pgcn_tensors() -> BTreeMap<String, (Dtype, Vec<usize>, Vec<u8>)> {
-    let file = WeightFile::open(TINY_PGCN).unwrap();
+    tensors_of(TINY_PGCN)
+}
+
+/// Every tensor of a committed checkpoint, as f32 bytes to edit and serialize again.
+fn tensors_of(path: &str) -> BTreeMap<String, (Dtype, Vec<usize>, Vec<u8>)> {
+    let file = WeightFile::open(path).unwrap();
     file.names()
         .map(|n| {
             let t = &file.get(n).unwrap().tensor;
@@ -318,21 +323,10 @@ fn info_weights_lists_the_problems_and_exits_1() {
 
 #[test]
 fn whole_tfgcn_loading_checks_every_name_and_the_model_kind() {
-    let file = WeightFile::open(concat!(
+    let mut t = tensors_of(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/tests/fixtures/tiny/tfgcn_tiny_T23.weights.safetensors"
-    ))
-    .unwrap();
-    let mut t: BTreeMap<String, (Dtype, Vec<usize>, Vec<u8>)> = file
-        .names()
-        .map(|n| {
-            let x = &file.get(n).unwrap().tensor;
-            (
-                n.to_string(),
-                (Dtype::F32, x.shape().to_vec(), f32_bytes(x)),
-            )
-        })
-        .collect();
+    ));
     t.remove("decoder.feature_fusion.dwconv.conv.1.running_mean")
         .unwrap();
     t.insert(
@@ -383,21 +377,10 @@ fn a_negative_batch_norm_variance_is_reported_once_by_name() {
 
 #[test]
 fn mmgcn_image_branch_problems_are_listed_by_name() {
-    let file = WeightFile::open(concat!(
+    let mut t = tensors_of(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/tests/fixtures/tiny/mmgcn_tiny_T27.weights.safetensors"
-    ))
-    .unwrap();
-    let mut t: BTreeMap<String, (Dtype, Vec<usize>, Vec<u8>)> = file
-        .names()
-        .map(|n| {
-            let t = &file.get(n).unwrap().tensor;
-            (
-                n.to_string(),
-                (Dtype::F32, t.shape().to_vec(), f32_bytes(t)),
-            )
-        })
-        .collect();
+    ));
     t.remove("image_encoder.inception4c.branch3.1.conv3d.weight")
         .unwrap();
     let conv1 = t.get_mut("image_encoder.conv1.conv3d.weight").unwrap();
@@ -456,21 +439,10 @@ fn a_pgcn_head_fuse_conv_of_the_wrong_width_is_named() {
 fn a_pose_projection_of_the_wrong_width_is_named() {
     // The paper's encoding variant: the projection must give what the refinement takes
     // beyond the image features, and take a multiple of 6.
-    let file = WeightFile::open(concat!(
+    let tensors = tensors_of(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/tests/fixtures/variants/mmgcn_projected_tiny_T27.weights.safetensors"
-    ))
-    .unwrap();
-    let tensors: BTreeMap<String, (Dtype, Vec<usize>, Vec<u8>)> = file
-        .names()
-        .map(|n| {
-            let t = &file.get(n).unwrap().tensor;
-            (
-                n.to_string(),
-                (Dtype::F32, t.shape().to_vec(), f32_bytes(t)),
-            )
-        })
-        .collect();
+    ));
     let (_, shape, _) = tensors["pose_projection.weight"].clone();
     for (cout, cin, what) in [
         (shape[0] - 1, shape[1], "gives 63 channels"),

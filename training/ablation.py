@@ -25,8 +25,8 @@ import train  # noqa: E402
 ROWS = [("onehot", 0.0), ("box", 0.0), ("gaussian", 0.0), ("onehot", 0.2), ("box", 0.2), ("gaussian", 0.2)]
 NAMES = {"onehot": "original", "box": "linear (box 5)", "gaussian": "Gaussian (sigma 2)"}
 # MMGCN variants: (name, --widths, what the table calls it).
-VARIANTS = [("late", "/8", "late (authors' code: sinusoidal 384 in the refinement + motion stream)"),
-            ("projected", "/8+projected", "late, the paper's encoding (768, 1x1 conv to 512)"),
+VARIANTS = [("late", "/8", "late (the authors' code: sinusoidal encoding in the refinement + motion stream)"),
+            ("projected", "/8+projected", "late, the paper's encoding (768 / 8 wide, 1x1 conv to 512 / 8)"),
             ("mid", "/8+mid", "mid (graph-encoder features in the refinement)"),
             ("early", "/8+early", "early (raw coordinates in the refinement)")]
 
@@ -70,15 +70,8 @@ def main(argv=None):
             record = json.loads(f.read_text())
             results.append({"row": i, "labels": labels, "mixing": bool(alpha), "steps": record["steps"],
                             "train_seconds": record["train_seconds"], **record["held_out"]})
-    lines = ["| row | labels | mixing | accuracy | F1 macro | F1@10 | F1@25 | F1@50 | edit |",
-             "|---|---|---|---|---|---|---|---|---|"]
-    for r in results:
-        lines.append(f"| {r['row']} | {NAMES[r['labels']]} | {'yes' if r['mixing'] else 'no'} | "
-                     f"{r['accuracy']:.2f} | {r['f1_macro']:.2f} | {r['f1@10']:.2f} | {r['f1@25']:.2f} | "
-                     f"{r['f1@50']:.2f} | {r['edit']:.2f} |")
-    (out / "ablation.md").write_text("\n".join(lines) + "\n")
-    (out / "ablation.json").write_text(json.dumps(results, indent=1))
-    print("\n".join(lines))
+    write_table(out / "ablation", ["row", "labels", "mixing"], results,
+                lambda r: [r["row"], NAMES[r["labels"]], "yes" if r["mixing"] else "no"])
 
 
 def variants(args, rest, out):
@@ -100,14 +93,24 @@ def variants(args, rest, out):
             results.append({"row": i, "variant": name, "widths": widths, "parameters": record["parameters"],
                             "steps": record["steps"], "train_seconds": record["train_seconds"],
                             **record["held_out"]})
-    lines = ["| variant | parameters | accuracy | F1 macro | F1@10 | F1@25 | F1@50 | edit |",
-             "|---|---|---|---|---|---|---|---|"]
+    write_table(out / "variants", ["variant", "parameters"], results,
+                lambda r: [VARIANTS[r["row"] - 1][2], f"{r['parameters']:,}"])
+
+
+METRICS = [("accuracy", "accuracy"), ("F1 macro", "f1_macro"), ("F1@10", "f1@10"), ("F1@25", "f1@25"),
+           ("F1@50", "f1@50"), ("edit", "edit")]
+
+
+def write_table(stem, columns, results, cells):
+    """STEM.md (the leading `columns`, filled by `cells(result)`, then the metrics) and
+    STEM.json; the table is printed too."""
+    head = columns + [name for name, _ in METRICS]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in results:
-        lines.append(f"| {VARIANTS[r['row'] - 1][2]} | {r['parameters']:,} | {r['accuracy']:.2f} | "
-                     f"{r['f1_macro']:.2f} | {r['f1@10']:.2f} | {r['f1@25']:.2f} | {r['f1@50']:.2f} | "
-                     f"{r['edit']:.2f} |")
-    (out / "variants.md").write_text("\n".join(lines) + "\n")
-    (out / "variants.json").write_text(json.dumps(results, indent=1))
+        values = [str(c) for c in cells(r)] + [f"{r[key]:.2f}" for _, key in METRICS]
+        lines.append("| " + " | ".join(values) + " |")
+    stem.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    stem.with_suffix(".json").write_text(json.dumps(results, indent=1))
     print("\n".join(lines))
 
 
