@@ -87,6 +87,14 @@ fn scenes_without_an_output_or_with_zero_counts_are_refused() {
             &["scenes", "--window", "100000", "--windows", "w.npz"][..],
             "shorter than the 100000-frame window",
         ),
+        (
+            &["scenes", "--windows", "w.npz", "--frames", "100000x640"][..],
+            "each side must be 1 to 4096 pixels",
+        ),
+        (
+            &["scenes", "--windows", "w.npz", "--frames", "480-640"][..],
+            "expected HxW",
+        ),
     ] {
         let out = mmgcn(args, &d);
         assert_eq!(out.status.code(), Some(2), "{args:?}");
@@ -272,5 +280,21 @@ fn segment_runs_mmgcn_on_the_written_frames_and_names_a_missing_one() {
     let err = String::from_utf8_lossy(&gone.stderr);
     assert!(err.contains("frame_000045.png"), "{err}");
     assert!(!d.join("out.json").exists());
+    // The built-in scene's frames are rendered at --resize, within the camera's limit.
+    let huge = mmgcn(
+        &[
+            "segment",
+            "--weights",
+            weights,
+            "--device",
+            "cpu",
+            "--resize",
+            "5000x64",
+        ],
+        &d,
+    );
+    assert_eq!(huge.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&huge.stderr);
+    assert!(err.contains("5000x64") && err.contains("4096"), "{err}");
     std::fs::remove_dir_all(&d).ok();
 }

@@ -80,3 +80,31 @@ fn missing_and_broken_files_are_named() {
     );
     std::fs::remove_dir_all(&d).ok();
 }
+
+#[test]
+fn color_path_entries_are_paths_or_null_and_nothing_else() {
+    let d = dir("color-path");
+    let nodes = serde_json::json!(vec![vec![[1.0, 2.0, 3.0, 1.0]; 26]; 3]);
+    let write = |name: &str, color_path: serde_json::Value| {
+        let p = d.join(name);
+        let doc = serde_json::json!({"nodes": nodes, "label": [0, 0, 0], "color_path": color_path});
+        std::fs::write(&p, doc.to_string()).unwrap();
+        p
+    };
+    let ok = write("ok.json", serde_json::json!([null, "img/f1.png", null]));
+    let seq = mmgcn::inputs::read_json(&ok, 26).unwrap();
+    assert_eq!(
+        seq.frame_files,
+        vec![None, Some(d.join("img/f1.png")), None],
+        "relative to the JSON's folder"
+    );
+    for (bad, says) in [
+        (serde_json::json!([null, 5, null]), "entry 1 is 5"),
+        (serde_json::json!(["", null, null]), "entry 0 is \"\""),
+    ] {
+        let p = write("bad.json", bad);
+        let e = mmgcn::inputs::read_json(&p, 26).unwrap_err().to_string();
+        assert!(e.contains(says) && e.contains("bad.json"), "{e}");
+    }
+    std::fs::remove_dir_all(&d).ok();
+}

@@ -184,6 +184,23 @@ pub struct Camera {
 }
 
 impl Camera {
+    /// The largest side `new` accepts: a frame of that square is 48 MiB of RGB.
+    pub const MAX_SIDE: usize = 4096;
+
+    /// A camera for pictures of `height` x `width`, each side in 1..=[`Camera::MAX_SIDE`].
+    pub fn new(height: usize, width: usize) -> crate::Result<Camera> {
+        if !(1..=Self::MAX_SIDE).contains(&height) || !(1..=Self::MAX_SIDE).contains(&width) {
+            return Err(crate::Error::Invalid {
+                what: "frame size".into(),
+                message: format!(
+                    "{height}x{width}: each side must be 1 to {} pixels (the paper's is 480x640)",
+                    Self::MAX_SIDE
+                ),
+            });
+        }
+        Ok(Camera { height, width })
+    }
+
     /// The training size of the generated frames.
     pub const TRAINING: Camera = Camera {
         height: 120,

@@ -4,7 +4,7 @@
 //! the scene camera's pictures go beside them as PNG files, named where the authors' feeder
 //! looks: the npz's `path` (N, T) and the JSON's `color_path` (T entries).
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -52,6 +52,8 @@ struct Pictures<'a> {
     seed: u64,
     motion: &'a mmgcn_reference::HostTensor,
     png: BTreeMap<usize, Vec<u8>>,
+    /// Files written so far (overlapping windows share frames): each is written once.
+    written: BTreeSet<PathBuf>,
 }
 
 impl Pictures<'_> {
@@ -72,12 +74,16 @@ impl Pictures<'_> {
             self.png.insert(f, bytes.into_inner());
         }
         let path = root.join(&rel);
+        if self.written.contains(&path) {
+            return Ok(rel);
+        }
         let dir = path.parent().expect("a file in a folder");
         std::fs::create_dir_all(dir).map_err(|source| Error::Io {
             path: dir.to_path_buf(),
             source,
         })?;
         write_atomic(&path, &self.png[&f])?;
+        self.written.insert(path);
         Ok(rel)
     }
 }
@@ -122,7 +128,10 @@ pub fn run(args: &ScenesArgs) -> Result<ExitCode> {
             source,
         })?;
     }
-    let camera = args.frames.map(|(height, width)| Camera { height, width });
+    let camera = args
+        .frames
+        .map(|(height, width)| Camera::new(height, width))
+        .transpose()?;
     let (w, v) = (args.window, NODES);
     let mut data: Vec<f32> = Vec::new();
     let mut labels: Vec<i64> = Vec::new();
@@ -146,6 +155,7 @@ pub fn run(args: &ScenesArgs) -> Result<ExitCode> {
             seed,
             motion: &s.motion,
             png: BTreeMap::new(),
+            written: BTreeSet::new(),
         };
         if let Some(file) = &args.windows {
             let (root, rel_root) = window_frames_dir(file);

@@ -61,9 +61,10 @@ impl Source {
         };
         let seqs = if self.input.is_empty() {
             let mut demo = demo_scene();
-            let camera = frame_size
-                .map(|(height, width)| Camera { height, width })
-                .unwrap_or(Camera::TRAINING);
+            let camera = match frame_size {
+                Some((height, width)) => Camera::new(height, width)?,
+                None => Camera::TRAINING,
+            };
             demo.image = Some(camera.sampled(DEMO_SEED, &demo.motion));
             vec![demo]
         } else {
