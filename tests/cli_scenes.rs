@@ -89,7 +89,7 @@ fn scenes_without_an_output_or_with_zero_counts_are_refused() {
         ),
         (
             &["scenes", "--windows", "w.npz", "--frames", "100000x640"][..],
-            "each side must be 1 to 4096 pixels",
+            "each side 1 to 4096 pixels",
         ),
         (
             &["scenes", "--windows", "w.npz", "--frames", "480-640"][..],

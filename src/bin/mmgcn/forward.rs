@@ -79,12 +79,14 @@ pub fn parse_size(s: &str) -> Result<(usize, usize), String> {
     let (h, w) = s
         .split_once(['x', 'X'])
         .ok_or_else(|| format!("expected HxW such as 480x640, found `{s}`"))?;
+    // The scene camera's limit bounds every frame size the CLI allocates (--resize, --frames).
+    let most = mmgcn::scenes::camera::Camera::MAX_SIDE;
     let parse = |v: &str| {
         v.trim()
             .parse::<usize>()
             .ok()
-            .filter(|&n| n > 0)
-            .ok_or_else(|| format!("expected HxW with positive integers, found `{s}`"))
+            .filter(|&n| n > 0 && n <= most)
+            .ok_or_else(|| format!("expected HxW with each side 1 to {most} pixels, found `{s}`"))
     };
     Ok((parse(h)?, parse(w)?))
 }
