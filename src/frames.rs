@@ -87,8 +87,7 @@ pub fn load_frames<P: AsRef<Path>>(
         });
     }
     let mut size: Option<(usize, usize, String)> = None;
-    let mut data = Vec::new();
-    let mut planes: Vec<Vec<f32>> = Vec::with_capacity(paths.len());
+    let mut pictures: Vec<Vec<u8>> = Vec::with_capacity(paths.len());
     for p in paths {
         let path = p.as_ref();
         let img = image::open(path).map_err(|e| match e {
@@ -122,25 +121,30 @@ pub fn load_frames<P: AsRef<Path>>(
             }
             _ => {}
         }
-        // (H, W, 3) bytes -> three planes in [0, 1].
-        let mut plane = vec![0f32; 3 * h * w];
-        for (i, px) in rgb.pixels().enumerate() {
-            for c in 0..3 {
-                plane[c * h * w + i] = px[c] as f32 / 255.0;
-            }
-        }
-        planes.push(plane);
+        pictures.push(rgb.into_raw());
     }
     let (h, w, _) = size.expect("at least one frame");
-    let ti = planes.len();
-    data.reserve(3 * ti * h * w);
-    // (Ti, 3, H, W) -> (3, Ti, H, W).
-    for c in 0..3 {
-        for plane in &planes {
-            data.extend_from_slice(&plane[c * h * w..(c + 1) * h * w]);
+    Ok(rgb_frames(&pictures, h, w))
+}
+
+/// Pictures as RGB bytes in row order, (H, W, 3) each, -> one window of frames
+/// (1, 3, Ti, H, W) in [0, 1].
+pub(crate) fn rgb_frames(pictures: &[Vec<u8>], h: usize, w: usize) -> HostTensor {
+    let (ti, plane) = (pictures.len(), h * w);
+    let mut data = vec![0f32; 3 * ti * plane];
+    for (k, bytes) in pictures.iter().enumerate() {
+        assert_eq!(
+            bytes.len(),
+            3 * plane,
+            "picture {k} is not {h} x {w} x 3 bytes"
+        );
+        for (i, px) in bytes.chunks_exact(3).enumerate() {
+            for c in 0..3 {
+                data[(c * ti + k) * plane + i] = px[c] as f32 / 255.0;
+            }
         }
     }
-    Ok(HostTensor::new([1, 3, ti, h, w], data))
+    HostTensor::new([1, 3, ti, h, w], data)
 }
 
 #[cfg(test)]

@@ -68,8 +68,9 @@ def load_windows(path, nodes=NUM_NODES):
     return motion, label.astype(np.int64)
 
 
-def load_sequence(path, nodes=NUM_NODES):
-    """One JSON sequence -> (motion (1, 3, T, V, 1) float32, labels (T,) int64)."""
+def load_sequence(path, nodes=NUM_NODES, frames=False):
+    """One JSON sequence -> (motion (1, 3, T, V, 1) float32, labels (T,) int64), and with
+    `frames` its 1 fps camera frames as a third item (`sequence_frames`), the file read once."""
     path = Path(path)
     try:
         doc = json.loads(path.read_text())
@@ -85,6 +86,8 @@ def load_sequence(path, nodes=NUM_NODES):
         raise ValueError(f"{path}: `label` must be {x.shape[0]} integers, got shape {label.shape}")
     _check_labels(path, label)
     motion = np.ascontiguousarray(x[:, :, :3].transpose(2, 0, 1)[None, ..., None])
+    if frames:
+        return motion, label.astype(np.int64), sequence_frames(path, doc)
     return motion, label.astype(np.int64)
 
 
@@ -138,11 +141,9 @@ def load_window_frames(path):
     return pictures, index.reshape(chosen.shape).astype(np.int64)
 
 
-def load_sequence_frames(path):
-    """The 1 fps frames of one JSON sequence (its `color_path`) -> (1, 3, Ti, H, W) float32 in
-    [0, 1]."""
-    path = Path(path)
-    doc = json.loads(path.read_text())
+def sequence_frames(path, doc):
+    """The 1 fps frames of the JSON sequence `doc` read from `path` (its `color_path`) ->
+    (1, 3, Ti, H, W) float32 in [0, 1]."""
     files = doc.get("color_path")
     if not isinstance(files, list):
         raise ValueError(f"{path}: no `color_path` list: MMGCN needs the sequence's camera frames")

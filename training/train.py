@@ -28,7 +28,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from data import load_sequence, load_sequence_frames, load_window_frames, load_windows, sequence_files  # noqa: E402
+from data import load_sequence, load_window_frames, load_windows, sequence_files  # noqa: E402
 from metrics import report  # noqa: E402
 from smooth_label_mix import KINDS, mix_batch, smooth_label_mix_loss, smooth_labels  # noqa: E402
 import mmgcn  # noqa: E402
@@ -117,9 +117,11 @@ def predict(model, motion, image=None):
 
 def predict_file(model, path):
     """-> (labels, predicted labels) of one JSON sequence, its frames read when the model needs them."""
+    if takes_images(model):
+        motion, labels, image = load_sequence(path, frames=True)
+        return labels, predict(model, motion, image)
     motion, labels = load_sequence(path)
-    image = load_sequence_frames(path) if takes_images(model) else None
-    return labels, predict(model, motion, image)
+    return labels, predict(model, motion)
 
 
 def evaluate(model, files):

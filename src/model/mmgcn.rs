@@ -211,19 +211,11 @@ impl<B: Backend> Mmgcn<B> {
         };
         r.finish()?;
         let classes = classifier.as_ref().map_or(0, |c| c.classes);
-        let needs_encoder = fusion != Fusion::Early;
-        let needs_decoder = fusion == Fusion::Late;
-        let parts = (|| {
-            Some((
-                (encoder.is_some() || !needs_encoder).then_some(())?,
-                (decoder.is_some() || !needs_decoder).then_some(())?,
-                image?,
-                extractor?,
-                classifier?,
-                motion?,
-            ))
-        })();
-        let (_, _, image, extractor, classifier, motion) = built(file, parts)?;
+        // The graph parts this fusion has were all built (a missing one was recorded).
+        let graph_built = (encoder.is_some() || fusion == Fusion::Early)
+            && (decoder.is_some() || fusion != Fusion::Late);
+        let parts = (|| Some((image?, extractor?, classifier?, motion?)))().filter(|_| graph_built);
+        let (image, extractor, classifier, motion) = built(file, parts)?;
         Ok(Self {
             fusion,
             refinement: Refinement { motion, extractor },

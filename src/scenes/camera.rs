@@ -12,7 +12,7 @@ use mmgcn_reference::HostTensor;
 
 use super::node::*;
 use super::{NODES, Rng, table_height};
-use crate::frames::sampled_frames;
+use crate::frames::{rgb_frames, sampled_frames};
 
 /// Focal length as a fraction of the image width (about 85 degrees across).
 const FOCAL_PER_WIDTH: f32 = 0.55;
@@ -306,18 +306,11 @@ impl Camera {
     /// The 1 fps frames MMGCN sees of a whole scene (`sampled_frames` of its T), as
     /// (1, 3, Ti, H, W) in [0, 1], the layout `frames::load_frames` gives for image files.
     pub fn sampled(&self, seed: u64, motion: &HostTensor) -> HostTensor {
-        let picks = sampled_frames(motion.shape()[2]);
-        let (ti, plane) = (picks.len(), self.height * self.width);
-        let mut data = vec![0f32; 3 * ti * plane];
-        for (k, &f) in picks.iter().enumerate() {
-            let bytes = self.render(seed, motion, f);
-            for (i, px) in bytes.chunks_exact(3).enumerate() {
-                for c in 0..3 {
-                    data[(c * ti + k) * plane + i] = px[c] as f32 / 255.0;
-                }
-            }
-        }
-        HostTensor::new([1, 3, ti, self.height, self.width], data)
+        let pictures: Vec<Vec<u8>> = sampled_frames(motion.shape()[2])
+            .into_iter()
+            .map(|f| self.render(seed, motion, f))
+            .collect();
+        rgb_frames(&pictures, self.height, self.width)
     }
 }
 

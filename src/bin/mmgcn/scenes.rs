@@ -48,7 +48,7 @@ pub struct ScenesArgs {
 
 /// One scene's rendered frames, by frame index, as PNG bytes.
 struct Pictures<'a> {
-    camera: Option<Camera>,
+    camera: Camera,
     seed: u64,
     motion: &'a mmgcn_reference::HostTensor,
     png: BTreeMap<usize, Vec<u8>>,
@@ -59,7 +59,7 @@ struct Pictures<'a> {
 impl Pictures<'_> {
     /// Writes frame `f` as `root/rel` (rendering it once per scene) and returns `rel`.
     fn write(&mut self, root: &Path, f: usize) -> Result<String> {
-        let camera = self.camera.expect("frames asked for");
+        let camera = self.camera;
         let rel = format!("scene_{}/frame_{f:06}.png", self.seed);
         if !self.png.contains_key(&f) {
             let rgb = camera.render(self.seed, self.motion, f);
@@ -150,17 +150,17 @@ pub fn run(args: &ScenesArgs) -> Result<ExitCode> {
             per_class[l as usize] += 1;
         }
         let x = s.motion.data();
-        let mut pictures = Pictures {
+        let mut pictures = camera.map(|camera| Pictures {
             camera,
             seed,
             motion: &s.motion,
             png: BTreeMap::new(),
             written: BTreeSet::new(),
-        };
+        });
         if let Some(file) = &args.windows {
             let (root, rel_root) = window_frames_dir(file);
             for start in window_starts(t, w, args.stride) {
-                if camera.is_some() {
+                if let Some(pictures) = &mut pictures {
                     let mut row = vec![String::new(); w];
                     for k in sampled_frames(w) {
                         row[k] = format!("{rel_root}/{}", pictures.write(&root, start + k)?);
@@ -195,7 +195,7 @@ pub fn run(args: &ScenesArgs) -> Result<ExitCode> {
                 .collect();
             let mut doc =
                 json!({"name": s.name, "seed": seed, "fps": 30, "nodes": nodes, "label": truth});
-            if camera.is_some() {
+            if let Some(pictures) = &mut pictures {
                 let mut color_path = vec![serde_json::Value::Null; t];
                 for f in sampled_frames(t) {
                     color_path[f] =
@@ -206,7 +206,7 @@ pub fn run(args: &ScenesArgs) -> Result<ExitCode> {
             let path = dir.join(format!("scene_{seed}.json"));
             write_atomic(&path, doc.to_string().as_bytes())?;
         }
-        pictures_written += pictures.png.len();
+        pictures_written += pictures.map_or(0, |p| p.png.len());
     }
     println!(
         "{} scenes (seeds {}..={}), {frames} frames{}",

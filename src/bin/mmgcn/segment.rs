@@ -12,7 +12,7 @@ use mmgcn::frames::{load_frames, select_frames};
 use mmgcn::graph::Graph;
 use mmgcn::inputs::{CLASS_NAMES, Sequence, read_sequences};
 use mmgcn::metrics::{Report, Variant, segments};
-use mmgcn::model::{DEMO_WEIGHTS, Model};
+use mmgcn::model::{DEMO_WEIGHTS, Model, ModelKind};
 use mmgcn::scenes::camera::Camera;
 use mmgcn::scenes::{DEMO_SEED, demo_scene};
 use mmgcn::segmenter::{Segmenter, Windows, segment_windowed};
@@ -45,8 +45,8 @@ pub struct Source {
 
 impl Source {
     /// The checkpoint (the built-in demo weights without one), what to call it, and the
-    /// sequences (the built-in demo scene without any, with its camera's 1 fps frames at
-    /// `frame_size`, by default the training size 120x160, for MMGCN).
+    /// sequences (the built-in demo scene without any; for an MMGCN checkpoint with its
+    /// camera's 1 fps frames at `frame_size`, by default the training size 120x160).
     pub fn open(
         &self,
         graph: &Graph,
@@ -61,11 +61,14 @@ impl Source {
         };
         let seqs = if self.input.is_empty() {
             let mut demo = demo_scene();
-            let camera = match frame_size {
-                Some((height, width)) => Camera::new(height, width)?,
-                None => Camera::TRAINING,
-            };
-            demo.image = Some(camera.sampled(DEMO_SEED, &demo.motion));
+            // Rendered once, from the clean motion, and only for a model that reads frames.
+            if ModelKind::recognise(&file)? == ModelKind::Mmgcn {
+                let camera = match frame_size {
+                    Some((height, width)) => Camera::new(height, width)?,
+                    None => Camera::TRAINING,
+                };
+                demo.image = Some(camera.sampled(DEMO_SEED, &demo.motion));
+            }
             vec![demo]
         } else {
             let mut all = Vec::new();
