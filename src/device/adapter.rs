@@ -139,6 +139,8 @@ pub struct AdapterSummary {
     pub device_type: wgpu::DeviceType,
     pub driver: String,
     pub driver_info: String,
+    /// The adapter's (smallest, largest) subgroup size.
+    pub subgroup_sizes: (u32, u32),
 }
 
 impl AdapterSummary {
@@ -149,6 +151,7 @@ impl AdapterSummary {
             device_type: info.device_type,
             driver: info.driver.clone(),
             driver_info: info.driver_info.clone(),
+            subgroup_sizes: (info.subgroup_min_size, info.subgroup_max_size),
         }
     }
 }
@@ -174,6 +177,7 @@ mod tests {
             device_type: t,
             driver: String::new(),
             driver_info: String::new(),
+            subgroup_sizes: (8, 8),
         }
     }
 

@@ -99,6 +99,8 @@ pub struct Context {
     queue: wgpu::Queue,
     features: wgpu::Features,
     limits: wgpu::Limits,
+    /// The cooperative-matrix (tensor core) configurations the adapter reports.
+    cooperative_matrices: Vec<wgpu::CooperativeMatrixProperties>,
     pipelines: PipelineCache,
     pool: Arc<BufferPool>,
     recorder: Mutex<Recorder>,
@@ -248,10 +250,14 @@ impl Context {
         let features = adapter.features() & OPTIONAL_FEATURES;
         check_precision(precision, features, &summary)?;
         let limits = adapter.limits();
+        let cooperative_matrices = adapter.cooperative_matrix_properties();
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("mmgcn"),
             required_features: features,
             required_limits: limits.clone(),
+            default_queue: wgpu::QueueDescriptor {
+                label: Some("mmgcn"),
+            },
             experimental_features: wgpu::ExperimentalFeatures::disabled(),
             memory_hints: wgpu::MemoryHints::Performance,
             trace: wgpu::Trace::Off,
@@ -289,6 +295,7 @@ impl Context {
             queue,
             features,
             limits,
+            cooperative_matrices,
             pipelines: PipelineCache::default(),
             pool,
             recorder: Mutex::new(Recorder::default()),
@@ -348,6 +355,13 @@ impl Context {
             }
         }
         Ok(())
+    }
+
+    /// The cooperative-matrix configurations (M x N x K, input and accumulator types) the
+    /// adapter reports: tensor cores on NVIDIA through `VK_KHR_cooperative_matrix`, Metal's
+    /// simdgroup matrices; none on lavapipe. Reported, not yet used by any kernel.
+    pub fn cooperative_matrices(&self) -> &[wgpu::CooperativeMatrixProperties] {
+        &self.cooperative_matrices
     }
 
     pub fn adapter(&self) -> &AdapterSummary {
@@ -773,6 +787,7 @@ mod tests {
             device_type: wgpu::DeviceType::Cpu,
             driver: String::new(),
             driver_info: String::new(),
+            subgroup_sizes: (8, 8),
         };
         let e = check_precision(Precision::F16, wgpu::Features::empty(), &gl)
             .unwrap_err()

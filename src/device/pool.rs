@@ -36,7 +36,7 @@ pub struct PoolStats {
     pub largest_bytes: u64,
 }
 
-type Key = (u64, u32);
+type Key = (u64, wgpu::BufferUsages);
 
 struct State {
     free: HashMap<Key, Vec<(wgpu::Buffer, u64)>>,
@@ -117,7 +117,7 @@ impl BufferPool {
                 limit,
             });
         }
-        let key = (class, usage.bits());
+        let key = (class, usage);
         let mut st = self.lock();
         let epoch = st.epoch;
         let recycled = st.free.get_mut(&key).and_then(|list| {

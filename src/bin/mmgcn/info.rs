@@ -58,6 +58,9 @@ pub fn run(args: &DeviceArgs) -> mmgcn::Result<ExitCode> {
         "optional features (enabled when present, never required): {}",
         names.join(", ")
     );
+    let (lo, hi) = ctx.adapter().subgroup_sizes;
+    println!("subgroup sizes: {lo} to {hi}");
+    print_cooperative_matrices(ctx.cooperative_matrices());
     let l = ctx.limits();
     println!("limits:");
     println!(
@@ -97,6 +100,30 @@ pub fn run(args: &DeviceArgs) -> mmgcn::Result<ExitCode> {
         l.max_immediate_size
     );
     Ok(ExitCode::SUCCESS)
+}
+
+/// One line per cooperative-matrix configuration, or a line saying there is none.
+fn print_cooperative_matrices(configs: &[wgpu::CooperativeMatrixProperties]) {
+    if configs.is_empty() {
+        println!("cooperative matrices: none reported");
+        return;
+    }
+    println!("cooperative matrices ({}):", configs.len());
+    for c in configs {
+        println!(
+            "  {}x{}x{} (MxNxK) A/B {:?}, C/result {:?}{}",
+            c.m_size,
+            c.n_size,
+            c.k_size,
+            c.ab_type,
+            c.cr_type,
+            if c.saturating_accumulation {
+                ", saturating"
+            } else {
+                ""
+            }
+        );
+    }
 }
 
 /// `mmgcn info --weights FILE`: loads and validates without running. Exit 0 when every name
