@@ -37,6 +37,7 @@ pub mod metrics;
 pub mod model;
 pub mod npz;
 pub mod ops;
+pub mod parity;
 pub mod robustness;
 pub mod scenes;
 pub mod segmenter;

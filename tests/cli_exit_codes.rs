@@ -238,3 +238,75 @@ fn f16_on_an_executor_without_it_names_what_it_needs() {
         "{err}"
     );
 }
+
+/// The tiny PGCN case's io file with `shift` added to its first stored logit, written as
+/// `DIR/pgcn_tiny_T26.io.safetensors` (with the case's JSON beside it when `golden`), or as
+/// `DIR/plain.safetensors` (no golden record: the relative bound applies).
+fn shifted_case(d: &Path, shift: f32, golden: bool) -> String {
+    let bytes = std::fs::read(TINY_PGCN_IO).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let mut owned: Vec<(String, Vec<usize>, Vec<u8>)> = st
+        .tensors()
+        .into_iter()
+        .map(|(n, v)| (n, v.shape().to_vec(), v.data().to_vec()))
+        .collect();
+    let logits = owned.iter_mut().find(|t| t.0 == "logits").unwrap();
+    let first = f32::from_le_bytes(logits.2[..4].try_into().unwrap()) + shift;
+    logits.2[..4].copy_from_slice(&first.to_le_bytes());
+    let views: Vec<(String, safetensors::tensor::TensorView)> = owned
+        .iter()
+        .map(|(n, s, b)| {
+            let v = safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b);
+            (n.clone(), v.unwrap())
+        })
+        .collect();
+    let name = if golden { "pgcn_tiny_T26.io.safetensors" } else { "plain.safetensors" };
+    let path = d.join(name);
+    std::fs::write(&path, safetensors::serialize(views, None).unwrap()).unwrap();
+    if golden {
+        let json = TINY_PGCN_IO.replace(".io.safetensors", ".json");
+        std::fs::copy(json, d.join("pgcn_tiny_T26.json")).unwrap();
+    }
+    path.to_string_lossy().into_owned()
+}
+
+/// `forward` on an input holding `logits` holds its output to the golden tests' bound (4x
+/// PyTorch's f32 error, in f16 that times 8192; the relative bound without a golden record)
+/// and exits 1 beyond it, saying by how much.
+#[test]
+fn forward_exits_1_when_the_logits_it_compares_are_beyond_tolerance() {
+    let d = dir("forward-beyond");
+    // PyTorch's f32 error on this case's logits is 4.9e-6: the bound is 1.96e-5.
+    let cases = [
+        (2e-6, true, 0, "within tolerance (f32): max abs <= 4 x PyTorch's float32 error"),
+        (1e-3, true, 1, "BEYOND TOLERANCE (f32)"),
+        (1e-3, false, 0, "within tolerance (f32): relative error <= 1e-3"),
+        (1.0, false, 1, "BEYOND TOLERANCE (f32)"),
+    ];
+    for (shift, golden, code, said) in cases {
+        let input = shifted_case(&d, shift, golden);
+        let args = ["forward", "--device", "cpu", "--weights", TINY_PGCN, "--input", &input];
+        let out = mmgcn(&args, &d);
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert_eq!(out.status.code(), Some(code), "shift {shift}: {stdout}");
+        assert!(stdout.contains(said), "shift {shift}: {stdout}");
+        if code == 1 {
+            assert!(stdout.contains("x the bound"), "says by how much: {stdout}");
+        }
+    }
+    // f16 storage takes the f16 bound (0.16 here): 0.05 passes, 1.0 does not.
+    if common::gpu().is_some() {
+        for (shift, code) in [(0.05, 0), (1.0, 1)] {
+            let input = shifted_case(&d, shift, true);
+            let args = [
+                "forward", "--device", "fallback", "--precision", "f16", "--weights", TINY_PGCN,
+                "--input", &input,
+            ];
+            let out = mmgcn(&args, &d);
+            let stdout = String::from_utf8_lossy(&out.stdout);
+            assert_eq!(out.status.code(), Some(code), "f16, shift {shift}: {stdout}");
+            assert!(stdout.contains("(f16)"), "{stdout}");
+        }
+    }
+    let _ = std::fs::remove_dir_all(d);
+}

@@ -19,16 +19,12 @@ pub struct Fixture {
 
 /// The golden tolerance: max-abs error vs the float64 reference at most this many times
 /// PyTorch's own float32 error on the same case and tensor.
-pub const RATIO: f64 = 4.0;
+pub const RATIO: f64 = mmgcn::parity::GOLDEN_RATIO;
 
-/// The golden tolerance of an executor that stores f16: [`RATIO`] in f16's units, i.e. also
-/// scaled by the ratio of the two formats' unit roundoffs, 2^-11 / 2^-24 = 2^13. To first
-/// order a forward's rounding error is the sum of each rounding's, amplified by the layers
-/// after it; the amplification is the case's own (its conditioning, which PyTorch's f32 error
-/// measures), the roundings scale with the unit roundoff. Measured: 1,900-8,500 x PyTorch's
-/// f32 error over every stored tensor of the six fixtures (most 3,000-5,000 x); PyTorch's
-/// own float16 forward of the TFGCN fixture is off its logits by as much as this one.
-pub const F16_RATIO: f64 = RATIO * 8192.0;
+/// The golden tolerance of an executor that stores f16 ([`mmgcn::parity::GOLDEN_RATIO_F16`]
+/// says why). Measured: 1,900-8,500 x PyTorch's f32 error over every stored tensor of the six
+/// fixtures (most 3,000-5,000 x).
+pub const F16_RATIO: f64 = mmgcn::parity::GOLDEN_RATIO_F16;
 
 /// [`RATIO`], or [`F16_RATIO`] on the thread of an f16 executor's test.
 pub fn ratio_bound() -> f64 {
@@ -120,12 +116,17 @@ pub fn variant(case: &str) -> Fixture {
     )
 }
 
+/// Where the full-width cases are: `MMGCN_FIXTURES`, default `../shared/fixtures`.
+pub fn dir() -> PathBuf {
+    std::env::var_os("MMGCN_FIXTURES")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/fixtures"))
+}
+
 /// A full-width case from `MMGCN_FIXTURES` (default `../shared/fixtures`); `None` (skip) when
 /// absent outside CI, a failure under `CI=true`.
 pub fn full(case: &str) -> Option<Fixture> {
-    let dir = std::env::var_os("MMGCN_FIXTURES")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/fixtures"));
+    let dir = dir();
     if !dir.join(format!("{case}.json")).exists() {
         if in_ci() {
             panic!(

@@ -62,7 +62,7 @@ pub const F16_REL: f64 = 2e-3;
 /// scale). Random weights amplify rounding far more than trained ones (the trained demo
 /// model is held to 1e-2 and shows 1.5e-3); PyTorch's own float16 forward of the TFGCN
 /// golden fixture is off by 3.1e-2, and this path by 3.4e-2 there.
-pub const F16_MODEL_REL: f64 = 5e-2;
+pub const F16_MODEL_REL: f64 = mmgcn::parity::LOGITS_REL_F16;
 
 thread_local! {
     /// Set on a test's thread by [`gpu_f16`]: [`assert_close`] then takes the f16 bound.
@@ -144,7 +144,9 @@ pub fn cpu_portable() -> Option<Cpu> {
 /// `reference::name` too, for tests whose ground truth is not the reference itself (golden
 /// fixtures). `storage_independent;` first leaves out `gpu_f16::name`, for tests of logic that
 /// does not change with how tensors are stored (threads sharing a context, windowing), where
-/// the f16 arm would add a minute of lavapipe time and no coverage. A new executor is one
+/// the f16 arm would add a minute of lavapipe time and no coverage. `f16_storage;` first
+/// instantiates only the executors that store f16: both kernel families on the test adapter.
+/// A new executor is one
 /// more arm here, not a new suite.
 #[macro_export]
 macro_rules! per_executor {
@@ -153,6 +155,14 @@ macro_rules! per_executor {
             $( #[test] fn $name() { super::$name(&mmgcn::backend::Reference) } )*
         }
         $crate::per_executor!($($name),*);
+    };
+    (f16_storage; $($name:ident),* $(,)?) => {
+        mod gpu_f16 {
+            $( #[test] fn $name() { if let Some(b) = $crate::common::gpu_f16() { super::$name(&b) } } )*
+        }
+        mod gpu_cpu_family_f16 {
+            $( #[test] fn $name() { if let Some(b) = $crate::common::gpu_cpu_family_f16() { super::$name(&b) } } )*
+        }
     };
     (storage_independent; $($name:ident),* $(,)?) => {
         $crate::per_executor!(@f32 $($name),*);

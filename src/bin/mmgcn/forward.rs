@@ -11,6 +11,8 @@ use mmgcn::frames::{check_frame_count, load_frames};
 use mmgcn::graph::Graph;
 use mmgcn::model::debug::{Tolerance, compare_backends};
 use mmgcn::model::{Model, ModelKind, check_image, check_motion};
+use mmgcn::device::Precision;
+use mmgcn::parity::Bound;
 use mmgcn::weights::{WeightFile, save_f32};
 use mmgcn::{Error, ErrorStats, HostTensor};
 
@@ -232,23 +234,8 @@ pub fn run(args: &ForwardArgs) -> mmgcn::Result<ExitCode> {
         Opened::Cpu(c) => c.describe(),
         Opened::Reference(_) => "cpu reference".to_string(),
     };
-    if let Some(stored) = input.get("logits") {
-        if stored.tensor.shape() == logits.shape() {
-            let e = ErrorStats::between(logits.data(), stored.tensor.data());
-            let (same, frames) = mmgcn::metrics::same_argmax(&logits, &stored.tensor)?;
-            println!(
-                "against the input's `logits`: {e}; the same argmax class on {same} of {frames} \
-                 frames ({:.2}%)",
-                100.0 * same as f64 / frames.max(1) as f64
-            );
-        } else {
-            println!(
-                "the input's `logits` has shape {:?}, the output {:?}: not compared",
-                stored.tensor.shape(),
-                logits.shape()
-            );
-        }
-    }
+    let precision = with_backend!(&opened, b => b.precision());
+    let verdict = compare_with_stored(&args.input, &input, &logits, precision)?;
     if let Some(out) = &args.output {
         let meta = BTreeMap::from([
             ("model".to_string(), kind.to_string()),
@@ -258,7 +245,49 @@ pub fn run(args: &ForwardArgs) -> mmgcn::Result<ExitCode> {
         save_f32(out, &[("logits", &logits)], &meta)?;
         println!("wrote logits {:?} to {}", logits.shape(), out.display());
     }
-    Ok(ExitCode::SUCCESS)
+    Ok(verdict)
+}
+
+/// Compares `logits` with the input's stored `logits`, when it has them, under the golden
+/// tests' bound (or the relative one without a golden record beside the input). Exit code 1
+/// when they part by more, saying by how much; an input without `logits` is not compared.
+fn compare_with_stored(
+    path: &Path,
+    input: &WeightFile,
+    logits: &HostTensor,
+    precision: Precision,
+) -> mmgcn::Result<ExitCode> {
+    let Some(stored) = input.get("logits") else {
+        return Ok(ExitCode::SUCCESS);
+    };
+    if stored.tensor.shape() != logits.shape() {
+        return Err(Error::Invalid {
+            what: format!("{}: `logits`", path.display()),
+            message: format!(
+                "expected the output's shape {:?} to compare with, found {:?}",
+                logits.shape(),
+                stored.tensor.shape()
+            ),
+        });
+    }
+    let e = ErrorStats::between(logits.data(), stored.tensor.data());
+    let (same, frames) = mmgcn::metrics::same_argmax(logits, &stored.tensor)?;
+    println!(
+        "against the input's `logits`: {e}; the same argmax class on {same} of {frames} frames \
+         ({:.2}%)",
+        100.0 * same as f64 / frames.max(1) as f64
+    );
+    let bound = Bound::for_logits_of(path, precision);
+    match bound.excess(&e) {
+        None => {
+            println!("within tolerance ({precision}): {bound}");
+            Ok(ExitCode::SUCCESS)
+        }
+        Some(times) => {
+            println!("BEYOND TOLERANCE ({precision}): {times:.2} x the bound; {bound}");
+            Ok(ExitCode::from(1))
+        }
+    }
 }
 
 pub fn mib(bytes: u64) -> f64 {
