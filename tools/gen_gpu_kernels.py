@@ -66,11 +66,14 @@ BINDINGS = f"""
 // Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime
 // prepends `enable f16;` and retypes this alias); loads widen to f32, stores narrow.
 alias Elem = f32;
+// Weights and biases stay f32 in every context: rounding BN-folded weights to f16 costs
+// more than every stored activation together.
+alias Weight = f32;
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> x: array<Elem>;
-@group(0) @binding(2) var<storage, read> w: array<Elem>;
-@group(0) @binding(3) var<storage, read> bias: array<Elem>;
+@group(0) @binding(2) var<storage, read> w: array<Weight>;
+@group(0) @binding(3) var<storage, read> bias: array<Weight>;
 @group(0) @binding(4) var<storage, read> residual: array<Elem>;
 @group(0) @binding(5) var<storage, read_write> y: array<Elem>;
 
@@ -91,7 +94,7 @@ def bindings(x_vec4=False, w_vec4=False):
     if x_vec4:
         text = text.replace("var<storage, read> x: array<Elem>;", "var<storage, read> x: array<vec4<Elem>>;")
     if w_vec4:
-        text = text.replace("var<storage, read> w: array<Elem>;", "var<storage, read> w: array<vec4<Elem>>;")
+        text = text.replace("var<storage, read> w: array<Weight>;", "var<storage, read> w: array<vec4<Weight>>;")
     return text
 
 
@@ -439,8 +442,8 @@ fn rhs(x_base: u32, r: u32, zij: vec3<i32>) -> f32 {
             what="w is",
             when="Cin is a multiple of 4 and the dispatch's channel range\n"
                  "// starts and ends on one (every vec4 of a w row then lies in the range)")
-        bindings = bindings.replace("var<storage, read> w: array<Elem>;",
-                                    "var<storage, read> w: array<vec4<Elem>>;")
+        bindings = bindings.replace("var<storage, read> w: array<Weight>;",
+                                    "var<storage, read> w: array<vec4<Weight>>;")
     body = main_body(f"params.cin * {taps}", r_lo=f"params.c_lo * {taps}",
                      r_hi=f"params.c_hi * {taps}", accumulate=True, w_vec4=vec4)
     text = doc + head + params(fields) + bindings + rhs + body

@@ -37,12 +37,15 @@ struct Params {
 // Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime
 // prepends `enable f16;` and retypes this alias); loads widen to f32, stores narrow.
 alias Elem = f32;
+// Weights and the relations (adj) stay f32 in every context (the generated conv kernels
+// and the CTR-GC model block say why).
+alias Weight = f32;
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> x3: array<Elem>;
-@group(0) @binding(2) var<storage, read> adj: array<Elem>;
-@group(0) @binding(3) var<storage, read> pa: array<Elem>;
-@group(0) @binding(4) var<storage, read> shift: array<Elem>;
+@group(0) @binding(2) var<storage, read> adj: array<Weight>;
+@group(0) @binding(3) var<storage, read> pa: array<Weight>;
+@group(0) @binding(4) var<storage, read> shift: array<Weight>;
 @group(0) @binding(5) var<storage, read> residual: array<Elem>;
 @group(0) @binding(6) var<storage, read_write> y: array<Elem>;
 

@@ -45,11 +45,14 @@ struct Params {
 // Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime
 // prepends `enable f16;` and retypes this alias); loads widen to f32, stores narrow.
 alias Elem = f32;
+// Weights and biases stay f32 in every context: rounding BN-folded weights to f16 costs
+// more than every stored activation together.
+alias Weight = f32;
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> x: array<Elem>;
-@group(0) @binding(2) var<storage, read> w: array<Elem>;
-@group(0) @binding(3) var<storage, read> bias: array<Elem>;
+@group(0) @binding(2) var<storage, read> w: array<Weight>;
+@group(0) @binding(3) var<storage, read> bias: array<Weight>;
 @group(0) @binding(4) var<storage, read> residual: array<Elem>;
 @group(0) @binding(5) var<storage, read_write> y: array<Elem>;
 

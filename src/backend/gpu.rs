@@ -22,11 +22,13 @@ use mmgcn_reference::Window3d;
 #[derive(Clone, Debug)]
 pub struct Gpu {
     ctx: Arc<Context>,
+    /// Stores f32 whatever the context stores ([`Backend::widened`]).
+    wide: bool,
 }
 
 impl Gpu {
     pub fn new(ctx: Arc<Context>) -> Self {
-        Self { ctx }
+        Self { ctx, wide: false }
     }
 
     pub fn context(&self) -> &Arc<Context> {
@@ -73,11 +75,22 @@ impl Backend for Gpu {
     }
 
     fn precision(&self) -> Precision {
-        self.ctx.precision()
+        if self.wide {
+            Precision::F32
+        } else {
+            self.ctx.precision()
+        }
+    }
+
+    fn widened(&self) -> Self {
+        Self {
+            ctx: Arc::clone(&self.ctx),
+            wide: true,
+        }
     }
 
     fn upload(&self, host: &HostTensor) -> Result<GpuTensor> {
-        GpuTensor::upload(&self.ctx, host)
+        GpuTensor::upload_as(&self.ctx, host, self.precision())
     }
 
     fn upload_f32(&self, host: &HostTensor) -> Result<GpuTensor> {
@@ -85,7 +98,10 @@ impl Backend for Gpu {
     }
 
     fn to_storage(&self, t: &GpuTensor) -> Result<GpuTensor> {
-        ops::convert::to_storage(&self.ctx, t)
+        match self.wide {
+            true => ops::convert::to_f32(&self.ctx, t),
+            false => ops::convert::to_storage(&self.ctx, t),
+        }
     }
 
     fn to_f32(&self, t: &GpuTensor) -> Result<GpuTensor> {

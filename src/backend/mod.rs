@@ -38,7 +38,7 @@ pub struct BufferStats {
 ///
 /// Executors and their tensors may be shared by threads (`Sync`, `Send`): the CPU executor runs
 /// a forward on its own pool ([`Backend::scoped`]).
-pub trait Backend: Sync {
+pub trait Backend: Sync + Clone {
     type Tensor: Clone + std::fmt::Debug + Send + Sync;
 
     /// A short description, e.g. the adapter's name.
@@ -85,6 +85,13 @@ pub trait Backend: Sync {
     /// Copies host data in, stored in [`Backend::precision`] (weights at load time, inputs
     /// per forward).
     fn upload(&self, host: &HostTensor) -> Result<Self::Tensor>;
+    /// This executor storing f32 whatever [`Backend::precision`] is, sharing its device: for
+    /// the blocks whose stored roundings f16 storage would amplify (statistics pooled over
+    /// many positions, then normalised by a small variance). Load such a block with it, and
+    /// run it on [`Backend::to_f32`] inputs. Executors that store f32 anyway return a copy.
+    fn widened(&self) -> Self {
+        self.clone()
+    }
     /// Copies host data in at f32 whatever [`Backend::precision`] is: for the few tensors
     /// whose precision the model needs (the coordinates the sinusoidal encoding reads, and
     /// `data_bn`'s parameters).

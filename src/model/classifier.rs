@@ -52,6 +52,8 @@ pub struct Classifier<B: Backend> {
 
 impl<B: Backend> Classifier<B> {
     pub fn load(r: &mut WeightReader, b: &B, p: &str) -> Result<Option<Self>> {
+        // Stored in f32 whatever the executor stores (see `forward`).
+        let b = &b.widened();
         let dsconv1 = DepthwiseSeparable::load(r, b, &format!("{p}.dsconv1"))?;
         let dsconv2 = DepthwiseSeparable::load(r, b, &format!("{p}.dsconv2"))?;
         let [classes, cin, ..] = some!(conv_dims(r, &format!("{p}.out.0")));
@@ -65,8 +67,18 @@ impl<B: Backend> Classifier<B> {
         }))
     }
 
-    /// x (N, C, T, V) -> (N, classes, T, 1).
+    /// x (N, C, T, V) -> (N, classes, T, 1), in f32 whatever the executor stores: dsconv1
+    /// sums the nodes away and its batch norm rescales that sum by its own spread, which
+    /// multiplies the rounding of an f16 store (measured on the TFGCN fixture: 1.8x
+    /// PyTorch's f16 error there); past it the tensors are V times smaller, so f32 costs
+    /// little.
     pub fn forward(&self, b: &B, x: &B::Tensor, taps: &mut Taps<B::Tensor>) -> Result<B::Tensor> {
+        let wide = b.widened();
+        let y = self.forward_f32(&wide, &b.to_f32(x)?, taps)?;
+        b.to_storage(&y)
+    }
+
+    fn forward_f32(&self, b: &B, x: &B::Tensor, taps: &mut Taps<B::Tensor>) -> Result<B::Tensor> {
         let h = self.dsconv1.forward(b, x)?;
         taps.record(&self.dsconv1.name, &h);
         let h = self.dsconv2.forward(b, &h)?;

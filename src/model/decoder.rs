@@ -106,6 +106,8 @@ impl<B: Backend> PyramidPooling<B> {
         bins: &[usize],
         nodes: Option<usize>,
     ) -> Result<Option<Self>> {
+        // Stored in f32 whatever the executor stores (see `forward`).
+        let b = &b.widened();
         let mut branches = Vec::with_capacity(bins.len());
         for i in 0..bins.len() {
             branches.push(some!(conv_unit(
@@ -132,7 +134,17 @@ impl<B: Backend> PyramidPooling<B> {
     }
 
     /// x (N, C, t, v) -> (N, Cout, T, V) at `size` = (T, V) (default (t, v)).
+    ///
+    /// In f32 whatever the executor stores: each branch normalises averages over many
+    /// positions by their own (small) spread, which multiplies the rounding of an f16 store
+    /// several times over (measured on the TFGCN fixture: the f16 error grew 5x across it).
     pub fn forward(&self, b: &B, x: &B::Tensor, size: Option<(usize, usize)>) -> Result<B::Tensor> {
+        let wide = b.widened();
+        let y = self.forward_f32(&wide, &b.to_f32(x)?, size)?;
+        b.to_storage(&y)
+    }
+
+    fn forward_f32(&self, b: &B, x: &B::Tensor, size: Option<(usize, usize)>) -> Result<B::Tensor> {
         let (t, v) = (b.shape(x)[2], b.shape(x)[3]);
         let (to, vo) = size.unwrap_or((t, v));
         // The authors upsample the input only when the length changes.
@@ -332,6 +344,18 @@ impl<B: Backend> Decoder<B> {
         size: (usize, usize),
         taps: &mut Taps<B::Tensor>,
     ) -> Result<B::Tensor> {
+        // MMGCN's decoder ends at (T, 1): its fusion's V-collapsing resize averages the
+        // nodes and its batch norms rescale that, which f16 stores amplify (measured: 2.7x
+        // PyTorch's f16 error on the projected-encoding case). At V = 1 past the encoder,
+        // f32 costs little. TFGCN's ends at (T, V), where the work is: it keeps the storage.
+        if size.1 == 1 {
+            let wide = b.widened();
+            let c3 = b.to_f32(c3)?;
+            let global = self.gfe.forward(&wide, &c3, None, taps)?;
+            let y = self.fusion.forward(&wide, &c3, &global, size)?;
+            taps.record(&self.name, &y);
+            return b.to_storage(&y);
+        }
         let global = self.gfe.forward(b, c3, None, taps)?;
         let y = self.fusion.forward(b, c3, &global, size)?;
         taps.record(&self.name, &y);

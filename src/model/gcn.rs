@@ -212,8 +212,9 @@ impl<B: Backend> CtrGcn<B> {
                 },
             )?,
             value: Conv::pointwise(b, &value, Pointwise::default())?,
-            pa: b.upload(&pa)?,
-            shift: b.upload(&HostTensor::new([cout], shift))?,
+            // f32 whatever the executor stores, as every weight (`ops::weight_f32`).
+            pa: b.upload_f32(&pa)?,
+            shift: b.upload_f32(&HostTensor::new([cout], shift))?,
             residual: gcn_residual(
                 r,
                 b,
@@ -233,8 +234,11 @@ impl<B: Backend> CtrGcn<B> {
     /// x (N, Cin, T, V) -> (N, Cout, T, V).
     pub fn forward(&self, b: &B, x: &B::Tensor) -> Result<B::Tensor> {
         let v = b.shape(x)[3];
-        // conv1/conv2 then the mean over T equals the mean over T then conv1/conv2.
-        let mean = b.adaptive_avg_pool(x, 1, v)?;
+        // conv1/conv2 then the mean over T equals the mean over T then conv1/conv2. The
+        // relations, differences of time means, are one adjacency for every frame, in f32
+        // whatever the executor stores: an f16 rounding there is one error shared by all T
+        // frames, which the decoder's temporal pooling then keeps instead of averaging out.
+        let mean = b.adaptive_avg_pool(&b.to_f32(x)?, 1, v)?;
         let proj = self.relation.forward(b, &mean, None)?;
         let relations = b.ctr_relation(&proj, self.subsets)?;
         let adjacency = self.expand.forward(b, &relations, None)?;

@@ -245,8 +245,10 @@ impl<B: Backend> ImageEncoder<B> {
         }
         Ok(Some(Self {
             name: p.to_string(),
-            scale: b.upload(&HostTensor::new([3], scale))?,
-            shift: b.upload(&HostTensor::new([3], shift))?,
+            // f32 whatever the executor stores, as every weight: a rounded scale would be one
+            // coherent error on every pixel of its colour.
+            scale: b.upload_f32(&HostTensor::new([3], scale))?,
+            shift: b.upload_f32(&HostTensor::new([3], shift))?,
             stages,
             out_channels,
         }))
@@ -330,12 +332,12 @@ impl<B: Backend> ImageEncoder<B> {
         let [n, d, h, w] = [s[0], s[2], s[3], s[4]];
         // BatchNorm3d before any zero padding: a per-channel affine of its own.
         let x = b.channel_affine(
-            &b.reshape(image, &[n, 3, d, h * w])?,
+            &b.to_f32(&b.reshape(image, &[n, 3, d, h * w])?)?,
             &self.scale,
             &self.shift,
             Activation::None,
         )?;
-        let mut x = b.reshape(&x, &s)?;
+        let mut x = b.reshape(&b.to_storage(&x)?, &s)?;
         for stage in &self.stages {
             let name = match stage {
                 Stage::Unit(name, u) => {

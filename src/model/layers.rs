@@ -275,9 +275,10 @@ impl<B: Backend> Conv<B> {
         kind: ConvKind,
         widths: (usize, usize),
     ) -> Result<Self> {
+        // Weights stay f32 whatever the executor stores (`ops::weight_f32` says why).
         Ok(Self {
-            w: b.upload(w)?,
-            bias: host.bias.as_ref().map(|h| b.upload(h)).transpose()?,
+            w: b.upload_f32(w)?,
+            bias: host.bias.as_ref().map(|h| b.upload_f32(h)).transpose()?,
             kind,
             widths,
         })

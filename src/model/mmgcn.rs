@@ -108,6 +108,10 @@ impl<B: Backend> Refinement<B> {
         if ti >= t && !(ti == t && cells == 1) {
             return Err(too_many_frames(ti, t));
         }
+        // Past the pooling everything is Ti x cells positions small, and it is kept in f32
+        // whatever the executor stores: the extractor's batch norms rescale pooled
+        // averages by their own small spread, which multiplies the rounding of an f16 store.
+        let wide = b.widened();
         let pose = match &self.motion {
             MotionInput::Sinusoidal {
                 pose,
@@ -118,12 +122,12 @@ impl<B: Backend> Refinement<B> {
                 // it); the encoding, within [-1, 1], is then stored as the context stores.
                 let enc = b.to_storage(&b.sinusoidal_encoding(x, scales, *pose)?)?;
                 taps.record("pose_encoder", &enc);
-                let enc = b.adaptive_avg_pool(&enc, ti, cells)?;
+                let enc = b.to_f32(&b.adaptive_avg_pool(&enc, ti, cells)?)?;
                 // Pooling and the 1x1 conv are both linear (and each pooling bin's weights
                 // sum to 1, so the bias passes through): projecting the Ti x cells pooled
                 // columns equals the paper's projecting all T x V, at a fraction of the work.
                 match projection {
-                    Some(p) => p.forward(b, &enc, None)?,
+                    Some(p) => p.forward(&wide, &enc, None)?,
                     None => enc,
                 }
             }
@@ -132,14 +136,15 @@ impl<B: Backend> Refinement<B> {
                     what: "refinement".into(),
                     message: "mid fusion needs the graph encoder's output".into(),
                 })?;
-                b.adaptive_avg_pool(e, ti, cells)?
+                b.to_f32(&b.adaptive_avg_pool(e, ti, cells)?)?
             }
-            MotionInput::Raw => b.adaptive_avg_pool(&b.to_storage(x)?, ti, cells)?,
+            // data_bn's coordinates are f32 already.
+            MotionInput::Raw => b.adaptive_avg_pool(x, ti, cells)?,
         };
-        let image = b.reshape(features, &[n, ci, ti, cells])?;
-        let y = b.concat_channels(&[&image, &pose])?;
-        let y = self.extractor.forward(b, &y, Some((t, 1)), taps)?;
-        b.layer_norm(&y, LAYER_NORM_EPS)
+        let image = b.to_f32(&b.reshape(features, &[n, ci, ti, cells])?)?;
+        let y = wide.concat_channels(&[&image, &pose])?;
+        let y = self.extractor.forward(&wide, &y, Some((t, 1)), taps)?;
+        b.to_storage(&wide.layer_norm(&y, LAYER_NORM_EPS)?)
     }
 }
 

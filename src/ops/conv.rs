@@ -1,6 +1,6 @@
 //! Convolutions over `(N, C, T, V)`: pointwise (1x1) and temporal (K x 1).
 
-use super::{Activation, expect_shape, nctv, u32_of};
+use super::{Activation, bias_f32, expect_shape, nctv, u32_of, weight_f32};
 use crate::device::{Context, Kernel, KernelFamily};
 use crate::error::{Error, Result};
 use crate::tensor::GpuTensor;
@@ -375,7 +375,7 @@ fn record_conv(
     if tiling.workgroup_bytes > 0 {
         ctx.check_workgroup(op, tiling.wg.0 * tiling.wg.1, tiling.workgroup_bytes)?;
     }
-    let y = GpuTensor::uninit(ctx, op, &out)?;
+    let y = GpuTensor::uninit_as(ctx, op, &out, t.x.precision())?;
     let head = [
         ("batch", out[0]),
         ("input channels", t.x.shape()[1]),
@@ -398,8 +398,8 @@ fn record_conv(
         bytemuck::cast_slice(&params),
         &[
             t.x.binding(),
-            t.w.binding(),
-            t.bias.map_or(unused, |b| b.binding()),
+            t.w.raw_binding(),
+            t.bias.map_or(unused, |b| b.raw_binding()),
             t.residual.map_or(unused, |r| r.binding()),
             y.binding(),
         ],
@@ -441,6 +441,7 @@ pub fn pointwise_conv(
         ),
         KernelFamily::Gpu => (&GPU_POINTWISE, gpu_tiling(out[1])),
     };
+    let (w, bias) = (&weight_f32(ctx, w)?, bias_f32(ctx, bias)?);
     record_conv(
         ctx,
         kernel,
@@ -448,7 +449,7 @@ pub fn pointwise_conv(
         ConvOperands {
             x,
             w,
-            bias,
+            bias: bias.as_ref(),
             residual,
         },
         &[("stride", p.t_stride)],
@@ -502,6 +503,7 @@ pub fn temporal_conv(
         KernelFamily::Cpu if blocked => (&TEMPORAL_BLOCKED, BLOCKED_TILING),
         KernelFamily::Cpu => (&TEMPORAL, TEMPORAL_TILING),
     };
+    let (w, bias) = (&weight_f32(ctx, w)?, bias_f32(ctx, bias)?);
     record_conv(
         ctx,
         kernel,
@@ -509,7 +511,7 @@ pub fn temporal_conv(
         ConvOperands {
             x,
             w,
-            bias,
+            bias: bias.as_ref(),
             residual,
         },
         &extra,
@@ -610,12 +612,14 @@ pub fn node_conv(
 ) -> Result<GpuTensor> {
     const OP: &str = "node_conv";
     let out = node_conv_shape(x.shape(), w.shape(), bias.map(|b| b.shape()), p)?;
+    let (w, bias) = (&weight_f32(ctx, w)?, bias_f32(ctx, bias)?);
+    let bias = bias.as_ref();
     let ws = w.shape();
     ctx.check_loop_trips(
         OP,
         super::nested_loop_trips(&[ws[1], ws[2], ws[3]].map(|d| d as u64)),
     )?;
-    let y = GpuTensor::uninit(ctx, OP, &out)?;
+    let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
     let s = x.shape();
     let params = [
         s[1],
@@ -640,8 +644,8 @@ pub fn node_conv(
         &params,
         &[
             x.binding(),
-            w.binding(),
-            bias.map_or(unused, |b| b.binding()),
+            w.raw_binding(),
+            bias.map_or(unused, |b| b.raw_binding()),
             y.binding(),
         ],
     )?;

@@ -35,7 +35,7 @@ impl Unary {
 
 /// `y = op(x)`, any shape. Kernel `kernels/elementwise.wgsl` (entry `unary`).
 pub fn unary(ctx: &Context, x: &GpuTensor, op: Unary) -> Result<GpuTensor> {
-    let y = GpuTensor::uninit(ctx, "unary", x.shape())?;
+    let y = GpuTensor::uninit_as(ctx, "unary", x.shape(), x.precision())?;
     dispatch_elements(
         ctx,
         &UNARY,
@@ -62,7 +62,7 @@ pub fn add_shape(a: &[usize], b: &[usize]) -> Result<Vec<usize>> {
 /// `y = act(a + b)`, a and b of one shape. Kernel `kernels/add.wgsl`.
 pub fn add(ctx: &Context, a: &GpuTensor, b: &GpuTensor, act: Activation) -> Result<GpuTensor> {
     add_shape(a.shape(), b.shape())?;
-    let y = GpuTensor::uninit(ctx, "add", a.shape())?;
+    let y = GpuTensor::uninit_as(ctx, "add", a.shape(), a.precision())?;
     dispatch_elements(
         ctx,
         &ADD,

@@ -108,7 +108,7 @@ pub fn pgcn_attention(
     let [n, s, v, _] = out;
     let ce = proj.shape()[1] / (2 * s);
     let t = proj.shape()[2];
-    let y = GpuTensor::uninit(ctx, OP, &out)?;
+    let y = GpuTensor::uninit_as(ctx, OP, &out, proj.precision())?;
     if ctx.kernel_family() == KernelFamily::Gpu && v <= GPU_GRAPH_NODES {
         gpu_pgcn_attention(ctx, [proj, coef, adj], &y, [s, ce, t, v])?;
     } else {
@@ -248,7 +248,7 @@ pub fn graph_aggregate(ctx: &Context, x: &GpuTensor, adj: &GpuTensor) -> Result<
     // Each subset ends with 8 rows of 4-node stores.
     let stores = adj.shape()[1] as u64 * 8 * super::nested_loop_trips(&[4]);
     ctx.check_loop_trips(OP, trips + stores)?;
-    let y = GpuTensor::uninit(ctx, OP, &out)?;
+    let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
     let params = [c, t, v, adj.shape()[1]];
     // One invocation per 8 rows (c, t) x 4 output nodes.
     dispatch_elements(
@@ -284,7 +284,7 @@ pub fn ctr_relation_shape(proj: &[usize], subsets: usize) -> Result<[usize; 4]> 
 pub fn ctr_relation(ctx: &Context, proj: &GpuTensor, subsets: usize) -> Result<GpuTensor> {
     const OP: &str = "ctr_relation";
     let out = ctr_relation_shape(proj.shape(), subsets)?;
-    let y = GpuTensor::uninit(ctx, OP, &out)?;
+    let y = GpuTensor::uninit_as(ctx, OP, &out, proj.precision())?;
     dispatch_elements(
         ctx,
         &CTR_RELATION,
@@ -363,13 +363,15 @@ pub fn ctr_aggregate(
     )?;
     let [n, c, t, v] = out;
     let s = pa.shape()[0];
-    let y = GpuTensor::uninit(ctx, OP, &out)?;
+    let (pa, shift) = (&super::weight_f32(ctx, pa)?, &super::weight_f32(ctx, shift)?);
+    let adj = &super::weight_f32(ctx, adj)?;
+    let y = GpuTensor::uninit_as(ctx, OP, &out, x3.precision())?;
     let unused = ctx.unused_binding();
     let bindings = [
         x3.binding(),
-        adj.binding(),
-        pa.binding(),
-        shift.binding(),
+        adj.raw_binding(),
+        pa.raw_binding(),
+        shift.raw_binding(),
         residual.map_or(unused, |r| r.binding()),
         y.binding(),
     ];

@@ -85,7 +85,7 @@ pub fn concat_channels(
         residual.map(|r| r.shape()),
         &out,
     )?;
-    let y = GpuTensor::uninit(ctx, OP, &out)?;
+    let y = GpuTensor::uninit_as(ctx, OP, &out, xs.first().map_or(ctx.precision(), |x| x.precision()))?;
     let rest: usize = out[2..].iter().product();
     let unused = ctx.unused_binding();
     let constants = [
@@ -142,7 +142,7 @@ pub fn narrow_channels(
     if let Some(view) = x.channel_window(start, len, ctx.storage_offset_alignment()) {
         return Ok(view);
     }
-    let y = GpuTensor::uninit(ctx, "narrow_channels", &out)?;
+    let y = GpuTensor::uninit_as(ctx, "narrow_channels", &out, x.precision())?;
     copy_channels(ctx, x, &y, (start, 0, len))?;
     Ok(y)
 }

@@ -15,6 +15,7 @@ pub mod volume;
 
 use crate::device::{Binding, Context, Kernel};
 use crate::error::{Error, Result};
+use crate::tensor::GpuTensor;
 
 /// What follows an op's sum, fused into its kernel.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
@@ -31,6 +32,18 @@ impl Activation {
 }
 
 /// `shape` as `(N, C, T, V)`, or an error naming the op and the argument.
+/// A weight or bias as the kernels bind it, `array<Weight>`: f32 in every context (rounding
+/// BN-folded weights to f16 costs more than every stored activation together). The models
+/// upload their weights in f32; one given in f16 is widened here.
+pub(crate) fn weight_f32(ctx: &Context, w: &GpuTensor) -> Result<GpuTensor> {
+    convert::to_f32(ctx, w)
+}
+
+/// [`weight_f32`] of an optional bias.
+pub(crate) fn bias_f32(ctx: &Context, b: Option<&GpuTensor>) -> Result<Option<GpuTensor>> {
+    b.map(|b| weight_f32(ctx, b)).transpose()
+}
+
 pub(crate) fn nctv(op: &'static str, what: &str, shape: &[usize]) -> Result<[usize; 4]> {
     match *shape {
         [n, c, t, v] if n * c * t * v > 0 => Ok([n, c, t, v]),

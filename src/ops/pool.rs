@@ -76,7 +76,7 @@ pub fn max_pool_temporal(
     let out = max_pool_shape(x.shape(), affine.map(|(a, b)| (a.shape(), b.shape())), p)?;
     let [_, c, t, v] = nctv(OP, "x", x.shape())?;
     ctx.check_loop_trips(OP, super::nested_loop_trips(&[p.kernel as u64]))?;
-    let y = GpuTensor::uninit(ctx, OP, &out)?;
+    let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
     let params = [c, t, out[2], v, p.kernel, p.stride, p.padding];
     let unused = ctx.unused_binding();
     dispatch_elements(
@@ -123,7 +123,7 @@ pub fn adaptive_avg_pool(
     let bin = |n: usize, o: usize| (n.div_ceil(o) + 1).min(n) as u64;
     let cells = bin(x.shape()[2], out_t) * bin(x.shape()[3], out_v);
     ctx.check_loop_trips(OP, super::nested_loop_trips(&[cells]))?;
-    let y = GpuTensor::uninit(ctx, OP, &out)?;
+    let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
     let params = [x.shape()[2], x.shape()[3], out_t, out_v];
     dispatch_elements(
         ctx,

@@ -42,7 +42,7 @@ pub fn resize(
 ) -> Result<GpuTensor> {
     const OP: &str = "resize";
     let out = resize_shape(x.shape(), out_t, out_v)?;
-    let y = GpuTensor::uninit(ctx, OP, &out)?;
+    let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
     let params = [x.shape()[2], x.shape()[3], out_t, out_v];
     dispatch_elements(
         ctx,

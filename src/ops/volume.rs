@@ -195,9 +195,11 @@ pub fn conv3d(
 ) -> Result<GpuTensor> {
     const OP: &str = "conv3d";
     let out = conv3d_shape(x.shape(), w.shape(), bias.map(|b| b.shape()), p)?;
+    let (w, bias) = (&super::weight_f32(ctx, w)?, super::bias_f32(ctx, bias)?);
+    let bias = bias.as_ref();
     let [n, cin, d, h, wd] = ncdhw(OP, "x", x.shape())?;
     let [_, _, kd, kh, kw] = ncdhw(OP, "w", w.shape())?;
-    let y = GpuTensor::uninit(ctx, OP, &out)?;
+    let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
     let mut fields = [
         n,
         cin,
@@ -259,8 +261,8 @@ pub fn conv3d(
             bytemuck::cast_slice(&params),
             &[
                 x.binding(),
-                w.binding(),
-                bias.map_or(unused, |b| b.binding()),
+                w.raw_binding(),
+                bias.map_or(unused, |b| b.raw_binding()),
                 y.binding(),
             ],
             [
@@ -313,7 +315,7 @@ pub fn max_pool3d(ctx: &Context, x: &GpuTensor, win: Window3d) -> Result<GpuTens
     let out = max_pool3d_shape(x.shape(), win)?;
     let [_, _, d, h, w] = ncdhw(OP, "x", x.shape())?;
     ctx.check_loop_trips(OP, super::nested_loop_trips(&win.kernel.map(|k| k as u64)))?;
-    let y = GpuTensor::uninit(ctx, OP, &out)?;
+    let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
     let params = [
         d,
         h,
@@ -368,7 +370,7 @@ pub fn layer_norm(ctx: &Context, x: &GpuTensor, eps: f64) -> Result<GpuTensor> {
     // Three strided passes of 256 invocations and two 8-step tree reductions.
     let pass = super::nested_loop_trips(&[per.div_ceil(256) as u64]);
     ctx.check_loop_trips(OP, 3 * pass + 2 * super::nested_loop_trips(&[8]))?;
-    let y = GpuTensor::uninit(ctx, OP, x.shape())?;
+    let y = GpuTensor::uninit_as(ctx, OP, x.shape(), x.precision())?;
     let params = [
         u32_of(OP, "batch", n)?,
         u32_of(OP, "elements per sample", per)?,
