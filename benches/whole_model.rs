@@ -1,6 +1,6 @@
 //! Whole-model forward on every executor, side by side: the wgpu adapter (`gpu`), the native
 //! CPU executor (`cpu`), the f64 reference (`reference`) and, when asked, PyTorch CPU eager
-//! running the authors' code on the same weights and input (`torch`). PGCN and TFGCN at
+//! running the same model on the same weights and input (`torch`). PGCN and TFGCN at
 //! T = 120 and 360, N = 1 and 8; MMGCN in the paper's setting (T = 120, 4 frames of 480x640),
 //! with its FLOP count and, on the adapter, the share of each block and the memory it holds.
 //! It ends with one table: seconds per forward on each executor and the ratio to PyTorch.
@@ -11,7 +11,7 @@
 //! ```text
 //! cargo bench --bench whole_model -- [--model pgcn,tfgcn,mmgcn] [--t 120,360] [--n 1,8]
 //!     [--backend gpu,gpu-f16,cpu,reference,torch] [--runs 3] [--image 480x640] [--threads 2]
-//!     [--check all|ends|first|none] [--python PY --authors DIR]
+//!     [--check all|ends|first|none] [--python PY [--authors DIR] [--baseline PATH]]
 //! ```
 //!
 //! With both `cpu` and `torch` asked for, the two are interleaved: each of `--runs` rounds times
@@ -25,9 +25,8 @@
 //! `MMGCN_PRECISION` as the CLI reads them; `gpu-f16` is the same adapter storing f16.
 //!
 //! `--runs 0` times a single run without a warm-up (for the reference). `torch` needs
-//! `--python` (an interpreter with torch and numpy) and `--authors` (a checkout of the authors'
-//! repository, xh20/GCN-HAU): `benches/pytorch/baseline.py` runs their model there with
-//! `--threads` intra-op threads; the CPU executor runs on as many (RAYON_NUM_THREADS style).
+//! `--python` (an interpreter with torch and numpy); `baseline.py` runs with `--threads`
+//! intra-op threads, the CPU executor on as many (RAYON_NUM_THREADS style).
 //!
 //! Every shape timed is first checked against the CPU reference on the bench's own input: the
 //! executor runs the whole batch, and `--check all` (the default) compares every window with
@@ -41,13 +40,12 @@
 //! logits are checked the same way. The reference's check run, when it covers the whole
 //! batch, is its timing in the closing table.
 //!
-//! PGCN / TFGCN weights are the full-width golden checkpoints in `MMGCN_FIXTURES` (default
-//! `../shared/fixtures`); without them the committed tiny ones (widths / 8) are used, and the
-//! output says so. MMGCN has no public full-width checkpoint: its weights are random, with the
-//! names and full-width shapes of the authors' model (the reduced fixture's shapes scaled back
-//! by 4, as its notes describe), BatchNorm at identity, every random conv weight scaled by one
-//! gain chosen so that no layer's values pass 3,000 (at gain 1 the logits reach 5e10, past
-//! f16's range; the gain, about 0.35, is printed). Inputs are seeded random.
+//! Weights are seeded at the authors' full width (`mmgcn::synthetic`: their names and
+//! shapes, BatchNorm at identity, one gain per model that keeps every layer within f16's
+//! range), inputs seeded too: no file is read, so the bench runs from any copy of the
+//! checkout. `torch` runs `benches/pytorch/baseline.py` (found from the current folder, which
+//! `cargo bench` sets to the package root; `--baseline PATH` elsewhere) on the same weights,
+//! with this repository's `training/` definitions, or the authors' code with `--authors`.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -59,7 +57,8 @@ use mmgcn::backend::{Backend, Cpu, Gpu, Reference};
 use mmgcn::device::{AdapterChoice, Context, DeviceOptions, Precision};
 use mmgcn::frames::sampled_frames;
 use mmgcn::graph::Graph;
-use mmgcn::model::{Mmgcn, Model, Taps};
+use mmgcn::model::{Mmgcn, Model, ModelKind, Taps};
+use mmgcn::synthetic;
 use mmgcn::weights::{WeightFile, save_f32};
 use mmgcn_reference::ErrorStats;
 
@@ -74,6 +73,7 @@ struct Options {
     threads: usize,
     python: Option<String>,
     authors: Option<String>,
+    baseline: PathBuf,
 }
 
 #[derive(Clone, Copy, PartialEq)]
@@ -107,6 +107,7 @@ fn options() -> Options {
         threads: rayon::current_num_threads(),
         python: None,
         authors: None,
+        baseline: PathBuf::from("benches/pytorch/baseline.py"),
     };
     let args: Vec<String> = std::env::args().skip(1).collect();
     let mut i = 0;
@@ -121,6 +122,7 @@ fn options() -> Options {
             "--threads" => o.threads = list::<usize>(&value, "threads")[0],
             "--python" => o.python = Some(value),
             "--authors" => o.authors = Some(value),
+            "--baseline" => o.baseline = PathBuf::from(value),
             "--check" => {
                 o.check = match value.as_str() {
                     "all" => Check::All,
@@ -145,181 +147,48 @@ fn options() -> Options {
     o
 }
 
-fn fixtures_dir() -> PathBuf {
-    std::env::var_os("MMGCN_FIXTURES")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/fixtures"))
+/// The seeded full-width checkpoint of `model` (`mmgcn::synthetic`: no file needed), written
+/// to a temporary file for PyTorch to read too.
+fn weights(model: &str) -> (PathBuf, String) {
+    let kind = kind_of(model);
+    let path = std::env::temp_dir().join(format!("mmgcn_bench_{model}_full_width.safetensors"));
+    let tensors = synthetic::tensors(kind, 1, synthetic::gain(kind));
+    let named: Vec<(&str, &HostTensor)> = tensors.iter().map(|(k, v)| (*k, v)).collect();
+    save_f32(&path, &named, &BTreeMap::new()).expect("write the seeded checkpoint");
+    let what = format!(
+        "seeded weights at the authors' full width (mmgcn::synthetic, seed 1, gain {})",
+        synthetic::gain(kind)
+    );
+    (path, what)
 }
 
-/// The checkpoint for PGCN / TFGCN, and what it is.
-fn weights(model: &str) -> (PathBuf, &'static str) {
-    let full = fixtures_dir().join(format!("{model}_full_T64.weights.safetensors"));
-    if full.exists() {
-        return (full, "full width (golden fixture)");
+fn kind_of(model: &str) -> ModelKind {
+    match model {
+        "pgcn" => ModelKind::Pgcn,
+        "tfgcn" => ModelKind::Tfgcn,
+        "mmgcn" => ModelKind::Mmgcn,
+        other => panic!("--model: `{other}` is none of pgcn, tfgcn, mmgcn"),
     }
-    let tiny = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("tests/fixtures/tiny")
-        .join(match model {
-            "pgcn" => "pgcn_tiny_T26.weights.safetensors",
-            _ => "tfgcn_tiny_T23.weights.safetensors",
-        });
-    (
-        tiny,
-        "TINY widths / 8: MMGCN_FIXTURES has no full-width checkpoint",
-    )
 }
 
-/// Seeded uniform values in [lo, hi) (xorshift).
-fn seeded(shape: &[usize], seed: u64, lo: f32, hi: f32) -> HostTensor {
-    let mut state = 0x9e37_79b9_7f4a_7c15u64 ^ seed;
-    HostTensor::from_fn(shape.to_vec(), |_| {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        lo + (hi - lo) * ((state >> 40) as f32 / (1u64 << 24) as f32)
-    })
-}
-
-/// MMGCN at full width: the reduced fixture's names, every channel width times 4 except the
-/// fixed ones (3 coordinates / colours in, 14 classes, 26 nodes, kernel extents, and the
-/// CTR-GC relation width 8 of the first unit, which is 8 at any width), random values, with
-/// one gain on every random conv weight ([`calibrated_gain`]).
-fn full_width_mmgcn(o: &Options) -> Option<PathBuf> {
-    let path = std::env::temp_dir().join("mmgcn_bench_full_width.safetensors");
-    // The last gain tried is the one chosen, so the file it wrote is the bench's.
-    calibrated_gain(o.image, |gain| random_mmgcn(gain, &path))?;
-    Some(path)
-}
-
-/// At gain 1 (uniform +-1.7 / sqrt(fan-in)) the random weights grow the activations through
-/// MMGCN's depth to logits near 5e10, which f16 cannot hold (a trained model's batch norms keep
-/// them near 1). The gain, bisected on a log scale, at which the largest value of any tapped
-/// layer of one forward (CPU executor, N = 1, T = 120, the bench's frames) is within [100,
-/// 3000] (`data_bn`, fixed, gives 600 on the bench's coordinates; f16 holds up to 65504).
-fn calibrated_gain(image: (usize, usize), write: impl Fn(f32) -> Option<PathBuf>) -> Option<f32> {
-    let cpu = Cpu::new();
-    let x = motion(1, 120);
-    let frames = frames(1, 120, image);
-    let largest = |gain: f32| -> Option<(f64, String)> {
-        let file = WeightFile::open(&write(gain)?).ok()?;
-        let m = Model::load(&file, &cpu, &Graph::bimacs(), None).ok()?;
-        let mut taps = Taps::all();
-        let (xs, fs) = (cpu.upload_f32(&x).ok()?, cpu.upload(&frames).ok()?);
-        let logits = m.forward(&cpu, &xs, Some(&fs), &mut taps).ok()?;
-        let max = |t: &HostTensor| t.data().iter().fold(0f64, |m, v| m.max(v.abs() as f64));
-        let mut tapped: Vec<(f64, String)> = taps
-            .tensors
-            .iter()
-            .map(|(name, t)| (max(&cpu.download(t).unwrap()), name.clone()))
-            .collect();
-        tapped.push((max(&cpu.download(&logits).ok()?), "logits".into()));
-        tapped.into_iter().max_by(|a, b| a.0.total_cmp(&b.0))
-    };
-    let (mut lo, mut hi) = (0.125f32, 1.0f32);
-    let mut mid = (lo * hi).sqrt();
-    for _ in 0..16 {
-        mid = (lo * hi).sqrt();
-        let (v, layer) = largest(mid)?;
-        match v {
-            _ if v < 100.0 => lo = mid,
-            _ if v > 3000.0 => hi = mid,
-            _ => {
-                println!(
-                    "mmgcn: random conv weights at gain {mid:.4}: largest value {v:.0} ({layer})"
-                );
-                break;
-            }
-        }
-    }
-    Some(mid)
-}
-
-/// Writes the full-width random MMGCN with its random conv weights times `gain` to `path`.
-fn random_mmgcn(gain: f32, path: &Path) -> Option<PathBuf> {
-    let reduced = fixtures_dir().join("mmgcn_reduced_T90.weights.safetensors");
-    let file = WeightFile::open(&reduced).ok()?;
-    let mut tensors: BTreeMap<String, HostTensor> = BTreeMap::new();
-    for (k, name) in file.names().enumerate() {
-        let shape = file.get(name)?.tensor.shape().to_vec();
-        let fixed = name.starts_with("data_bn.")
-            || name.starts_with("image_encoder.bn3d.")
-            || name.ends_with(".PA")
-            || name.ends_with(".alpha");
-        let l1_relation = name.starts_with("motion_encoder.l1.gcn1.convs.")
-            && (name.contains(".conv1.") || name.contains(".conv2."));
-        let l1_conv4 =
-            name.starts_with("motion_encoder.l1.gcn1.convs.") && name.contains(".conv4.");
-        let scale = |axis: usize, d: usize| -> usize {
-            if fixed || d == 3 || d == 14 || d == 1 {
-                return d;
-            }
-            match axis {
-                0 if l1_relation => d,
-                1 if l1_conv4 => d,
-                0 | 1 => d * 4,
-                _ => d,
-            }
-        };
-        let full: Vec<usize> = if shape.len() == 1 {
-            vec![scale(0, shape[0])]
-        } else {
-            shape
-                .iter()
-                .enumerate()
-                .map(|(a, &d)| if a < 2 { scale(a, d) } else { d })
-                .collect()
-        };
-        let fan_in: usize = full.iter().skip(1).product::<usize>().max(1);
-        let t = if name.ends_with("running_var") || (name.ends_with(".weight") && full.len() == 1) {
-            HostTensor::from_fn(full.clone(), |_| 1.0)
-        } else if name.ends_with("running_mean") || name.ends_with(".bias") {
-            HostTensor::zeros(full.clone())
-        } else if fixed {
-            file.get(name)?.tensor.clone()
-        } else {
-            let s = gain * (1.0 / fan_in as f32).sqrt();
-            seeded(&full, k as u64, -s * 1.7, s * 1.7)
-        };
-        tensors.insert(name.to_string(), t);
-    }
-    let refs: Vec<(&str, &HostTensor)> = tensors.iter().map(|(k, v)| (k.as_str(), v)).collect();
-    save_f32(path, &refs, &BTreeMap::new()).ok()?;
-    Some(path.to_path_buf())
-}
-
-/// Window i of any batch is the same input: its seed is (i, t), not the batch size.
+/// Window i of any batch is the same input (`mmgcn::synthetic::motion`).
 fn motion(n: usize, t: usize) -> HostTensor {
-    // Millimetres, as the datasets store them.
-    stack((0..n).map(|i| seeded(&[1, 3, t, 26, 1], (i * 1000 + t) as u64, -600.0, 600.0)))
+    synthetic::motion(1, n, t, 26)
 }
 
 /// Camera frames (N, 3, frames, H, W) in [0, 1], window i seeded by i alone, as [`motion`].
-fn frames(n: usize, t: usize, (h, w): (usize, usize)) -> HostTensor {
-    let count = sampled_frames(t).len().max(1);
-    stack((0..n).map(|i| seeded(&[1, 3, count, h, w], 7 + i as u64, 0.0, 1.0)))
+fn frames(n: usize, t: usize, hw: (usize, usize)) -> HostTensor {
+    synthetic::frames(1, n, sampled_frames(t).len().max(1), hw)
 }
 
 /// Windows (1, ...) stacked along axis 0.
 fn stack(parts: impl Iterator<Item = HostTensor>) -> HostTensor {
-    let parts: Vec<HostTensor> = parts.collect();
-    let mut shape = parts[0].shape().to_vec();
-    shape[0] = parts.iter().map(|p| p.shape()[0]).sum();
-    HostTensor::new(
-        shape,
-        parts.iter().flat_map(|p| p.data().to_vec()).collect(),
-    )
+    synthetic::stack(parts)
 }
 
 /// Windows `idx` of a batched tensor (N, ...).
 fn windows(x: &HostTensor, idx: &[usize]) -> HostTensor {
-    let per = x.numel() / x.shape()[0];
-    let mut shape = x.shape().to_vec();
-    shape[0] = idx.len();
-    let data = idx
-        .iter()
-        .flat_map(|&i| x.data()[i * per..(i + 1) * per].iter().copied())
-        .collect();
-    HostTensor::new(shape, data)
+    synthetic::windows(x, idx).expect("a checked window is inside the batch")
 }
 
 /// (median, best, warm-up) seconds; `runs` = 0 times the one run there is (no warm-up: for
@@ -436,15 +305,9 @@ impl Cell {
     }
 }
 
-/// Times `model` on `b` at one cell after checking it; returns the median seconds.
-/// How far an executor's logits may be from the reference's: 1e-3 in f32; in f16, the
-/// whole-model bound the tests hold random-weight models to (`F16_MODEL_REL` in
-/// tests/common: PyTorch's own float16 forward of the TFGCN fixture is off by 3.1e-2).
+/// How far an executor's logits may be from the reference's (`mmgcn::parity`).
 fn verify_bound(precision: Precision) -> f64 {
-    match precision {
-        Precision::F32 => 1e-3,
-        Precision::F16 => 5e-2,
-    }
+    mmgcn::parity::logits_rel(precision)
 }
 
 fn bench_cell<B: Backend>(b: &B, model: &Model<B>, cell: &Cell, o: &Options, what: &str) -> f64 {
@@ -485,8 +348,8 @@ impl Torch {
     fn start(weights: &Path, model: &str, cell: &Cell, o: &Options) -> Option<Self> {
         use std::io::BufRead;
         use std::process::{Command, Stdio};
-        let (Some(python), Some(authors)) = (&o.python, &o.authors) else {
-            println!("torch: skipped (needs --python and --authors)");
+        let Some(python) = &o.python else {
+            println!("torch: skipped (needs --python)");
             return None;
         };
         let dir = std::env::temp_dir();
@@ -497,10 +360,12 @@ impl Torch {
             tensors.push(("image", i));
         }
         save_f32(&input, &tensors, &BTreeMap::new()).expect("write the torch input");
-        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/pytorch/baseline.py");
+        // Found at run time: cargo bench runs a bench from the package's root.
+        let script = o.baseline.clone();
         let mut child = Command::new(python)
             .arg(&script)
-            .args(["--model", model, "--authors", authors, "--serve"])
+            .args(["--model", model, "--serve"])
+            .args(o.authors.iter().flat_map(|a| ["--authors", a.as_str()]))
             .arg("--weights")
             .arg(weights)
             .arg("--input")
@@ -773,19 +638,7 @@ fn main() {
     let o = options();
     let mut table: Vec<(String, usize, usize, BTreeMap<String, f64>)> = Vec::new();
     for model in &o.models {
-        let (path, what) = if model == "mmgcn" {
-            match full_width_mmgcn(&o) {
-                Some(p) => (p, "random weights at the authors' full width".to_string()),
-                None => {
-                    println!("mmgcn: skipped (no mmgcn_reduced_T90 fixture to take names from)");
-                    continue;
-                }
-            }
-        } else {
-            let (path, what) = weights(model);
-            let said = format!("{} ({what})", path.display());
-            (path, said)
-        };
+        let (path, what) = weights(model);
         let file = WeightFile::open(&path).expect("weights");
         println!("{model}: {what}");
         let reference = Model::load(&file, &Reference, &Graph::bimacs(), None).expect("load");
@@ -801,8 +654,7 @@ fn main() {
         let paired = ["cpu", "torch"]
             .iter()
             .all(|b| o.backends.iter().any(|x| x == b))
-            && o.python.is_some()
-            && o.authors.is_some();
+            && o.python.is_some();
         for backend in &o.backends {
             if paired && backend == "cpu" {
                 let cpu = Cpu::with_threads(o.threads).expect("threads");

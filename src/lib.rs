@@ -10,7 +10,8 @@
 //! - [`backend`]: the [`Backend`](backend::Backend) op interface and its GPU and CPU executors;
 //! - [`graph`]: the fixed skeleton-and-objects graph as data, and its adjacency matrices;
 //! - [`model`]: PGCN, TFGCN and MMGCN from shared blocks, over any backend;
-//! - [`segmenter`]: recordings of any length as windows, offline and frame by frame.
+//! - [`segmenter`]: recordings of any length as windows, offline and frame by frame;
+//! - [`synthetic`]: seeded full-width checkpoints and inputs, for benchmarks without files.
 //!
 //! ```no_run
 //! use mmgcn::backend::{Backend, Gpu};
@@ -41,6 +42,7 @@ pub mod parity;
 pub mod robustness;
 pub mod scenes;
 pub mod segmenter;
+pub mod synthetic;
 pub mod tensor;
 pub mod weights;
 

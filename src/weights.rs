@@ -355,26 +355,37 @@ pub fn save_f32(
     metadata: &BTreeMap<String, String>,
 ) -> Result<()> {
     let path = path.as_ref();
-    let bytes: Vec<(&str, Vec<u8>, &[usize])> = tensors
-        .iter()
-        .map(|(name, t)| (*name, bytemuck::cast_slice(t.data()).to_vec(), t.shape()))
-        .collect();
-    let mut views = Vec::with_capacity(bytes.len());
-    for (name, data, shape) in &bytes {
+    let out = f32_bytes(tensors, metadata).map_err(|e| match e {
+        Error::Invalid { what, message } => Error::Invalid {
+            what: format!("{}: {what}", path.display()),
+            message,
+        },
+        other => other,
+    })?;
+    write_atomic(path, &out)
+}
+
+/// `tensors` as the bytes of a float32 safetensors file, with `metadata` in the header.
+pub fn f32_bytes(
+    tensors: &[(&str, &HostTensor)],
+    metadata: &BTreeMap<String, String>,
+) -> Result<Vec<u8>> {
+    let mut views = Vec::with_capacity(tensors.len());
+    for (name, t) in tensors {
+        let data: &[u8] = bytemuck::cast_slice(t.data());
         let view =
-            safetensors::tensor::TensorView::new(safetensors::Dtype::F32, shape.to_vec(), data)
+            safetensors::tensor::TensorView::new(safetensors::Dtype::F32, t.shape().to_vec(), data)
                 .map_err(|e| Error::Invalid {
-                    what: format!("{}: tensor `{name}`", path.display()),
+                    what: format!("tensor `{name}`"),
                     message: e.to_string(),
                 })?;
         views.push((*name, view));
     }
     let meta = (!metadata.is_empty()).then(|| metadata.clone().into_iter().collect());
-    let out = safetensors::serialize(views, meta).map_err(|e| Error::Invalid {
-        what: path.display().to_string(),
+    safetensors::serialize(views, meta).map_err(|e| Error::Invalid {
+        what: "safetensors".into(),
         message: format!("could not serialise: {e}"),
-    })?;
-    write_atomic(path, &out)
+    })
 }
 
 /// Writes `bytes` beside `path` and renames the file into place, so a failure leaves no

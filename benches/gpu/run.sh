@@ -1,126 +1,146 @@
 #!/usr/bin/env bash
-# The prepared real-GPU benchmark (issue 15). Builds nothing: it runs release binaries built
-# beforehand on any machine (`cargo build --release && cargo bench --bench whole_model
-# --no-run`), so it can be carried to a GPU machine with no toolchain or network. It
-#   1. checks for the Vulkan loader (libvulkan.so.1) and an ICD, and says what is missing;
-#   2. prints `mmgcn info` for the chosen adapter (its kernel family, features, limits);
-#   3. per kernel family (gpu, cpu) and storage precision (f32, f16): `mmgcn check` (every
-#      kernel at the models' sizes against the reference) and the golden fixtures through
-#      `mmgcn forward` (logits against the stored ones, with how many frames keep their
-#      argmax; PyTorch's own f32 error beside each in its JSON);
-#   4. whole-model throughput, PGCN and TFGCN at T = 120 and MMGCN at 480x640 with 4 frames,
-#      N = 1, 8, 32, f32 and f16 side by side (`whole_model --backend gpu,gpu-f16`), the GPU
-#      family (THROUGHPUT_FAMILIES adds cpu); every cell is first checked against the f64
-#      reference on window 0 (`--check first`: one reference forward per model, about
-#      15 + 50 + 100 s of one CPU core, shared by both precisions, every N and step 5);
-#   5. where python3 has PyTorch with CUDA and AUTHORS names a checkout of the authors'
-#      repository (xh20/GCN-HAU), the same models in PyTorch CUDA eager on the same card, in
-#      step 4's table (`whole_model --backend gpu,gpu-f16,torch`, baseline.py under
-#      MMGCN_TORCH_DEVICE=cuda), its logits checked the same way;
-# and writes everything to one JSON, $OUT/gpu_bench.json (or $1); exit 1 if any step failed. Meant to finish in 8 minutes
-# on an H100; `MODELS`, `BATCHES`, `FAMILIES`, `PRECISIONS` and `DEVICE` narrow or redirect it (a
-# smoke test on lavapipe: DEVICE=fallback MODELS=pgcn BATCHES=1 FAMILIES=gpu benches/gpu/run.sh).
+# The real-GPU check, from any copy of the checkout on a bare GPU machine: no toolchain, no
+# network, python3 (with PyTorch where there is one). It reads what benches/gpu/prepare.sh
+# put in gpu-travel/ (or $TRAVEL) and builds nothing:
+#   1. the Vulkan loader: when the machine has no libvulkan.so.1 it unpacks the carried
+#      Debian packages, and points VK_DRIVER_FILES at NVIDIA's ICD when none is registered;
+#   2. `mmgcn info` for the chosen adapter (subgroup sizes, cooperative matrices, limits);
+#   3. per kernel family (FAMILIES: gpu cpu) and storage (PRECISIONS: f32 f16):
+#      `mmgcn check` (every kernel at the models' sizes against the reference) and each
+#      carried golden case through `mmgcn forward` (logits against the float64 ones under the
+#      golden tests' bound: exit 1 beyond it); a case listed but missing is a failed step;
+#   4. whole-model throughput (`mmgcn bench`: PGCN, TFGCN, MMGCN at T = 120, N = 1, 8, 32,
+#      MMGCN with 4 frames of 480x640, seeded full-width weights), each cell first checked
+#      against the carried f64 reference logits (first, last and a seeded interior window
+#      of each batch); on the f32 run, PyTorch CUDA eager on the same weights and inputs
+#      (f32 with TF32 off, TF32, f16 autocast), each checked the same way;
+#   5. one summary table, and every step's output and exit code in $OUT/gpu_bench.json.
+# Exit 1 if any step failed; it ends within DEADLINE seconds (480). DEVICE, MODELS, T, BATCHES, IMAGE, FAMILIES, PRECISIONS,
+# THROUGHPUT_FAMILIES and TORCH (0: no PyTorch) narrow it; the CI smoke test runs
+# DEVICE=fallback MODELS=pgcn T=24 BATCHES=1 FAMILIES=gpu PRECISIONS=f32.
 set -uo pipefail
-cd "$(dirname "$0")/../.."
+ROOT="$(cd "$(dirname "$0")/../.." && pwd)"
+cd "$ROOT"
 
-OUT_JSON="${1:-${OUT:-/tmp}/gpu_bench.json}"
+TRAVEL="${TRAVEL:-$ROOT/gpu-travel}"
+[[ -f "$TRAVEL/config" ]] && source "$TRAVEL/config"
+OUT_DIR="${OUT:-/tmp/mmgcn_gpu_out}"
+mkdir -p "$OUT_DIR"
 DEVICE="${DEVICE:-gpu}"
 MODELS="${MODELS:-pgcn,tfgcn,mmgcn}"
+T="${T:-120}"
 BATCHES="${BATCHES:-1,8,32}"
+IMAGE="${IMAGE:-480x640}"
 FAMILIES="${FAMILIES:-gpu cpu}"
 PRECISIONS="${PRECISIONS:-f32 f16}"
-# The bench's executors: `gpu` (f32) and, with f16 asked for, `gpu-f16` beside it.
-GPU_BACKENDS="gpu"
-[[ " $PRECISIONS " == *" f16 "* ]] && GPU_BACKENDS="gpu,gpu-f16"
-# Throughput for the GPU family only by default (the cpu family is lavapipe's; its parity is
-# step 3): each family timed costs one reference forward per model, 15 + 50 + 100 s.
 THROUGHPUT_FAMILIES="${THROUGHPUT_FAMILIES:-gpu}"
-MMGCN="${MMGCN_BIN:-target/release/mmgcn}"
-BENCH="${WHOLE_MODEL_BIN:-$(ls -t target/release/deps/whole_model-* 2>/dev/null | grep -v '\.d$' | head -1)}"
-FIXTURES="${MMGCN_FIXTURES:-../shared/fixtures}"
-export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-$(mktemp -d)}"
+TORCH="${TORCH:-1}"
 LOG="$(mktemp -d)"
+export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-$(mktemp -d)}"
+STARTED=$(date +%s)
 
-for exe in "$MMGCN" "$BENCH"; do
-  if [[ ! -x "$exe" ]]; then
-    echo "run.sh: no prebuilt binary at '$exe': build it first (see the header)" >&2
-    exit 2
-  fi
-done
+fail() { echo "run.sh: $*" >&2; exit 2; }
 
-# 1. The Vulkan loader and an ICD (NVIDIA's driver ships nvidia_icd.json).
-vulkan="loader: $(ldconfig -p 2>/dev/null | grep -q 'libvulkan.so.1 ' && echo libvulkan.so.1 || echo missing)"
-vulkan="$vulkan; ICDs: $(ls /usr/share/vulkan/icd.d /etc/vulkan/icd.d 2>/dev/null | tr '\n' ' ')"
-echo "vulkan: $vulkan"
+# The CLI: $MMGCN_BIN, else the carried one (unpacked), else a build in this checkout.
+MMGCN="${MMGCN_BIN:-}"
+if [[ -z "$MMGCN" && -f "$TRAVEL/bin/mmgcn.xz" ]]; then
+  MMGCN="$LOG/mmgcn"
+  python3 -c 'import lzma, sys; open(sys.argv[2], "wb").write(lzma.open(sys.argv[1]).read())' \
+    "$TRAVEL/bin/mmgcn.xz" "$MMGCN" && chmod +x "$MMGCN"
+fi
+MMGCN="${MMGCN:-$ROOT/target/release/mmgcn}"
+[[ -x "$MMGCN" ]] || fail "no mmgcn binary: run benches/gpu/prepare.sh first (or set MMGCN_BIN)"
+[[ -f "$TRAVEL/reference.safetensors" ]] \
+  || fail "no $TRAVEL/reference.safetensors: run benches/gpu/prepare.sh first"
 
-step() { # name, command...: runs it, keeps its output and exit code
-  local name="$1"; shift
-  echo "== $name: $*"
-  timeout 300 "$@" >"$LOG/$name.txt" 2>&1
-  echo $? >"$LOG/$name.rc"
-  tail -n 4 "$LOG/$name.txt"
-}
-
-# Whether PyTorch CUDA eager runs beside the GPU family (step 5).
-torch_cuda="no AUTHORS checkout given"
-TORCH_ARGS=()
-if [[ -n "${AUTHORS:-}" ]]; then
-  if python3 -c 'import sys, torch; sys.exit(0 if torch.cuda.is_available() else 1)' 2>/dev/null; then
-    torch_cuda="measured"
-    TORCH_ARGS=(--python python3 --authors "$AUTHORS")
-  else
-    torch_cuda="python3 has no PyTorch with CUDA"
+# 1. The Vulkan loader and a driver.
+if [[ "$DEVICE" != cpu ]] && ! ldconfig -p 2>/dev/null | grep -q 'libvulkan.so.1 '; then
+  if ls "$TRAVEL"/debs/*.deb >/dev/null 2>&1; then
+    for f in "$TRAVEL"/debs/*.deb; do dpkg -x "$f" /; done
+    ldconfig
   fi
 fi
+if ! ls /usr/share/vulkan/icd.d/*.json /etc/vulkan/icd.d/*.json >/dev/null 2>&1; then
+  for icd in /usr/local/nvidia/share/vulkan/icd.d/nvidia_icd.json /usr/share/nvidia/nvidia_icd.json; do
+    [[ -f "$icd" ]] && export VK_DRIVER_FILES="${VK_DRIVER_FILES:-$icd}" && break
+  done
+  egl=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json
+  [[ -f "$egl" ]] && export __EGL_VENDOR_LIBRARY_FILENAMES="${__EGL_VENDOR_LIBRARY_FILENAMES:-$egl}"
+fi
+vulkan="loader: $(ldconfig -p 2>/dev/null | grep -q 'libvulkan.so.1 ' && echo libvulkan.so.1 || echo missing)"
+vulkan="$vulkan; ICDs: $(ls /usr/share/vulkan/icd.d /etc/vulkan/icd.d 2>/dev/null | tr '\n' ' ')"
+vulkan="$vulkan; VK_DRIVER_FILES=${VK_DRIVER_FILES:-}"
+echo "vulkan: $vulkan"
+nvidia-smi --query-gpu=name,driver_version --format=csv,noheader 2>/dev/null | sed 's/^/nvidia-smi: /'
 
+# The whole run ends within DEADLINE seconds (a lent machine's minutes are counted): each
+# step gets what is left, at most 420 s, and one that finds none left fails as not run.
+DEADLINE="${DEADLINE:-480}"
+step() { # name, command...: runs it, keeps its output and exit code
+  local name="$1"; shift
+  local left=$(( DEADLINE - ($(date +%s) - STARTED) ))
+  (( left > 420 )) && left=420
+  if (( left < 5 )); then
+    missing "$name" "not run: the run's DEADLINE of $DEADLINE s was spent"
+    return
+  fi
+  echo "== $name ($(( $(date +%s) - STARTED )) s): ${*##*/}"
+  timeout "$left" "$@" >"$LOG/$name.txt" 2>&1
+  echo $? >"$LOG/$name.rc"
+  tail -n 3 "$LOG/$name.txt"
+}
+missing() { # name, what: a failed step without a command
+  echo "$2" >"$LOG/$1.txt"
+  echo 1 >"$LOG/$1.rc"
+  echo "== $1: FAILED: $2"
+}
+
+# 2 and 3.
 step info "$MMGCN" info --device "$DEVICE"
+CASES="$(cat "$TRAVEL/golden/CASES" 2>/dev/null) ${EXTRA_CASES:-}"
 for family in $FAMILIES; do
   for precision in $PRECISIONS; do
     step "check_${family}_$precision" "$MMGCN" check --device "$DEVICE" --kernels "$family" \
       --precision "$precision"
-    for case in pgcn_full_T64 tfgcn_full_T64 mmgcn_reduced_T90; do
-      [[ -f "$FIXTURES/$case.weights.safetensors" ]] || continue
-      step "golden_${family}_${precision}_$case" "$MMGCN" forward --device "$DEVICE" \
-        --kernels "$family" --precision "$precision" --repeat 5 \
-        --weights "$FIXTURES/$case.weights.safetensors" --input "$FIXTURES/$case.io.safetensors"
+    for case in $CASES; do
+      dir="$TRAVEL/golden"
+      [[ -f "$dir/$case.weights.safetensors" ]] || dir="$ROOT/tests/fixtures/tiny"
+      [[ -f "$dir/$case.weights.safetensors" ]] || dir="$ROOT/tests/fixtures/variants"
+      name="golden_${family}_${precision}_$case"
+      if [[ ! -f "$dir/$case.weights.safetensors" || ! -f "$dir/$case.io.safetensors" ]]; then
+        missing "$name" "golden case $case is listed but not carried"
+        continue
+      fi
+      step "$name" "$MMGCN" forward --device "$DEVICE" --kernels "$family" \
+        --precision "$precision" --weights "$dir/$case.weights.safetensors" \
+        --input "$dir/$case.io.safetensors"
     done
   done
 done
 
-# 4 and 5. Every timed cell is checked: `--check first` compares window 0 of every batch size
-# with one reference forward per model (window 0's input is the same at every N), so the
-# throughput of both precisions and PyTorch CUDA's share that one check.
-export MMGCN_ADAPTER="$DEVICE"
-for family in $THROUGHPUT_FAMILIES; do
-  backends="$GPU_BACKENDS"
-  extra=()
-  if [[ "$family" == gpu && ${#TORCH_ARGS[@]} -gt 0 ]]; then
-    backends="$GPU_BACKENDS,torch"
-    extra=("${TORCH_ARGS[@]}")
+# 4. Throughput, every cell checked against the carried reference logits.
+torch_args=()
+torch_state="not asked for (TORCH=0)"
+if [[ "$TORCH" != 0 ]]; then
+  if python3 -c 'import sys, torch; sys.exit(0 if torch.cuda.is_available() else 1)' 2>/dev/null; then
+    torch_state="PyTorch CUDA eager"
+    torch_args=(--torch-script "$ROOT/benches/pytorch/baseline.py" --torch-device cuda)
+  else
+    torch_state="python3 has no PyTorch with CUDA: not measured"
   fi
-  for model in ${MODELS//,/ }; do
-    MMGCN_KERNELS="$family" MMGCN_TORCH_DEVICE=cuda step "throughput_${family}_$model" \
-      "$BENCH" --model "$model" --t 120 --n "$BATCHES" --backend "$backends" --check first \
-      --runs 5 "${extra[@]}"
+fi
+echo "pytorch: $torch_state"
+for family in $THROUGHPUT_FAMILIES; do
+  for precision in $PRECISIONS; do
+    extra=()
+    [[ "$precision" == f32 ]] && extra=("${torch_args[@]}")
+    name="bench_${family}_$precision"
+    step "$name" "$MMGCN" bench --device "$DEVICE" --kernels "$family" --precision "$precision" \
+      --model "$MODELS" --t "$T" --n "$BATCHES" --image "$IMAGE" --runs 5 \
+      --reference "$TRAVEL/reference.safetensors" --json "$LOG/$name.json" "${extra[@]}"
   done
 done
-unset MMGCN_ADAPTER
 
-# One JSON: every step's command output and exit code, and what is not measured yet.
-python3 - "$LOG" "$OUT_JSON" "$vulkan" "$torch_cuda" <<'PY'
-import json, pathlib, sys
-log, out, vulkan, torch_cuda = pathlib.Path(sys.argv[1]), sys.argv[2], sys.argv[3], sys.argv[4]
-steps = {}
-for txt in sorted(log.glob("*.txt")):
-    rc = (log / (txt.stem + ".rc")).read_text().strip()
-    steps[txt.stem] = {"exit_code": int(rc), "output": txt.read_text()}
-doc = {
-    "vulkan": vulkan,
-    "steps": steps,
-    "pytorch_cuda": torch_cuda,
-}
-pathlib.Path(out).write_text(json.dumps(doc, indent=1))
-failed = [name for name, s in steps.items() if s["exit_code"] != 0]
-print(f"wrote {out}: {len(steps)} steps, {len(failed)} failed {failed}")
-sys.exit(1 if failed else 0)
-PY
+# 5. The summary and the JSON.
+python3 "$ROOT/benches/gpu/summary.py" "$LOG" "$OUT_DIR/gpu_bench.json" "$vulkan" "$torch_state" \
+  "$(( $(date +%s) - STARTED ))"

@@ -1,33 +1,35 @@
-"""PyTorch CPU eager baseline for `cargo bench --bench whole_model -- --torch ...`.
+"""PyTorch eager baseline, for `mmgcn bench --torch-script` and `cargo bench --bench whole_model`.
 
-Runs the authors' own model code (PGCN, TFGCN or MMGCN from a checkout of their repository,
-given with --authors; nothing of it lives in this repository) with the same safetensors
-weights and the same input the Rust bench times, float32, eval mode, under torch.no_grad(),
-with --threads intra-op threads. Prints one JSON object: the median and best seconds per
-forward over --runs timed runs after one warm-up, and writes the logits (N, classes, T) to
---logits as float32 safetensors, which the bench compares with the CPU reference, so that the
-baseline is checked like every other timing.
+Runs PGCN, TFGCN or MMGCN in PyTorch on the same safetensors weights and input the Rust side
+times, eval mode, under torch.no_grad(): by default the definitions in this repository's
+`training/` (checked against the authors' code by the golden fixtures, so nothing needs to be
+fetched), or the authors' own model code with --authors (a checkout of xh20/GCN-HAU).
 
-With --serve it times nothing by itself: after the warm-up and the logits it prints one JSON
-line (`ready`), then times one forward for every `run` line read from stdin and prints its
-seconds on a line of its own, until `quit` or the end of stdin. The bench uses this to
-interleave PyTorch's forwards with its own, round by round, so that the two are timed under
-the same machine load.
+Two modes:
+- `--batches 1,8,32 --precisions f32,tf32,f16`: for every batch size (the input's first N
+  windows) and precision, one warm-up forward, its logits written to --logits as
+  `n{N}.{precision}` (float32 safetensors), then --runs timed forwards; one JSON line per cell
+  on stdout: {"n", "precision", "median", "best", "torch", "device"} (or "error"). Precisions:
+  f32 with TF32 off (cuDNN and cuBLAS would otherwise use TF32, f16's 10-bit mantissa, for
+  float32 convolutions), tf32 (PyTorch's default for cuDNN convolutions), f16 (autocast:
+  convolutions and matmuls in float16, reductions and norms in float32).
+- `--serve`: after the warm-up and the logits (`logits`) it prints one JSON line (`ready`),
+  then times one forward for every `run` line read from stdin and prints its seconds on a line
+  of its own, until `quit` or the end of stdin (the CPU bench interleaves it with its own).
 
-`MMGCN_TORCH_DEVICE=cuda` runs it on the GPU instead (PyTorch CUDA eager, each forward
-synchronised before its time is taken), for `benches/gpu/run.sh`; the default is the CPU.
-
-Needs torch and numpy (not a dependency of the project; installed by hand or by the bench's
-caller, never by CI).
+--device (or MMGCN_TORCH_DEVICE) picks cpu (default) or cuda; on CUDA every forward is
+synchronised before its time is taken. Needs torch and numpy (never a CI dependency).
 """
 
 import argparse
+import contextlib
 import json
 import os
 import struct
 import sys
 import time
 import types
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -66,9 +68,41 @@ def write_safetensors(path, tensors):
 
 
 DEVICE = os.environ.get("MMGCN_TORCH_DEVICE", "cpu")
+TRAINING = Path(__file__).resolve().parents[2] / "training"
 
 
-def build(kind, authors):
+def build_own(kind, state):
+    """This repository's definition of `kind` at the checkpoint's widths."""
+    sys.path.insert(0, str(TRAINING))
+    from export import DEFINITIONS, check
+    name = kind.upper()
+    cls, widths_of = DEFINITIONS[name]
+    # A checkpoint the runtime writes (mmgcn bench's seeded ones) holds no BatchNorm
+    # counters: take the model's own, then check every other name and shape.
+    own = cls(widths_of(state)).state_dict()
+    for k, v in own.items():
+        if k.endswith("num_batches_tracked"):
+            state.setdefault(k, v)
+    return cls(check(state, name))
+
+
+@contextlib.contextmanager
+def precision_mode(precision):
+    """TF32 on or off for float32 convolutions and matmuls; autocast for f16."""
+    tf32 = precision == "tf32"
+    torch.backends.cudnn.allow_tf32 = tf32
+    torch.backends.cuda.matmul.allow_tf32 = tf32
+    if precision == "f16":
+        with torch.autocast(device_type=DEVICE, dtype=torch.float16):
+            yield
+    else:
+        yield
+
+
+def build(kind, authors, state):
+    """The model of `kind`: the authors' code from `authors`, else this repository's."""
+    if authors is None:
+        return build_own(kind, state)
     sys.path.insert(0, authors)
     # The authors' graph module imports matplotlib for a plot in its __main__ only.
     for name in ("matplotlib", "matplotlib.pyplot"):
@@ -90,49 +124,41 @@ def build(kind, authors):
 
 
 def main():
+    global DEVICE
     p = argparse.ArgumentParser()
     p.add_argument("--model", choices=["pgcn", "tfgcn", "mmgcn"], required=True)
     p.add_argument("--weights", required=True)
     p.add_argument("--input", required=True, help="safetensors with motion (and image)")
     p.add_argument("--logits", required=True)
-    p.add_argument("--authors", required=True, help="a checkout of the authors' repository")
+    p.add_argument("--authors", help="a checkout of the authors' repository (default: training/)")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--runs", type=int, default=3)
+    p.add_argument("--device", default=DEVICE, help="cpu or cuda")
+    p.add_argument("--batches", help="batch sizes: time each, the input's first N windows")
+    p.add_argument("--precisions", default="f32", help="f32, tf32, f16 (comma-separated)")
     p.add_argument("--serve", action="store_true", help="time one forward per `run` line on stdin")
     a = p.parse_args()
+    DEVICE = a.device
+    unknown = set(a.precisions.split(",")) - {"f32", "tf32", "f16"}
+    if unknown:
+        sys.exit(f"--precisions: expected f32, tf32 or f16, found {sorted(unknown)}")
     torch.set_num_threads(a.threads)
     if DEVICE not in ("cpu", "cuda"):
-        sys.exit(f"MMGCN_TORCH_DEVICE: expected cpu or cuda, found {DEVICE!r}")
+        sys.exit(f"--device: expected cpu or cuda, found {DEVICE!r}")
     if DEVICE == "cuda" and not torch.cuda.is_available():
-        sys.exit("MMGCN_TORCH_DEVICE=cuda, but this PyTorch sees no CUDA device")
-    model = build(a.model, a.authors).float().eval()
-    state = read_safetensors(a.weights)
-    own = model.state_dict()
-    # The checkpoint holds what the Rust side reads; the auxiliary task head of MMGCN may be
-    # absent from a bench checkpoint and is not part of the segmentation output.
-    missing = [k for k in own if k not in state and "num_batches_tracked" not in k]
-    if any(not k.startswith("task_head") for k in missing):
-        sys.exit(f"weights lack {missing[:5]}")
-    unknown = [k for k in state if k not in own]
-    if unknown:
-        sys.exit(f"weights have names the model lacks: {unknown[:5]}")
-    model.load_state_dict({**own, **state}, strict=True)
-    model = model.to(DEVICE)
+        sys.exit("--device cuda, but this PyTorch sees no CUDA device")
+    model = load(a.model, a.authors, a.weights)
     inputs = read_safetensors(a.input)
-    data = {"motion": inputs["motion"].to(DEVICE)}
-    if "image" in inputs:
-        data["image"] = inputs["image"].to(DEVICE)
+    about = {"threads": torch.get_num_threads(), "torch": torch.__version__, "device": DEVICE}
+    if a.batches:
+        cells(model, inputs, a, about)
+        return
+    data = {k: inputs[k].to(DEVICE) for k in ("motion", "image") if k in inputs}
     with torch.no_grad():
         def run():
-            out = model(data)
-            out = out[0] if isinstance(out, tuple) else out
-            out = out["pred_motion"] if isinstance(out, dict) else out
-            if DEVICE == "cuda":
-                torch.cuda.synchronize()
-            return out
+            return forward(model, data)
         logits = run().cpu()
         write_safetensors(a.logits, {"logits": logits})
-        about = {"threads": torch.get_num_threads(), "torch": torch.__version__, "device": DEVICE}
         if a.serve:
             serve(run, about)
             return
@@ -143,6 +169,58 @@ def main():
             times.append(time.perf_counter() - t0)
     times.sort()
     print(json.dumps({"median": times[len(times) // 2], "best": times[0], **about}))
+
+
+def load(kind, authors, weights):
+    """The model with the checkpoint's weights, float32, eval mode, on DEVICE."""
+    state = read_safetensors(weights)
+    model = build(kind, authors, state).float().eval()
+    own = model.state_dict()
+    # The checkpoint holds what the Rust side reads; the auxiliary task head of MMGCN may be
+    # absent from a bench checkpoint and is not part of the segmentation output.
+    missing = [k for k in own if k not in state and "num_batches_tracked" not in k]
+    if any(not k.startswith("task_head") for k in missing):
+        sys.exit(f"weights lack {missing[:5]}")
+    unknown = [k for k in state if k not in own]
+    if unknown:
+        sys.exit(f"weights have names the model lacks: {unknown[:5]}")
+    model.load_state_dict({**own, **state}, strict=True)
+    return model.to(DEVICE)
+
+
+def forward(model, data):
+    out = model(data)
+    out = out[0] if isinstance(out, tuple) else out
+    out = out["pred_motion"] if isinstance(out, dict) else out
+    if DEVICE == "cuda":
+        torch.cuda.synchronize()
+    return out
+
+
+def cells(model, inputs, a, about):
+    """Every (batch size, precision): logits of the warm-up, then the timed forwards."""
+    logits = {}
+    for n in (int(b) for b in a.batches.split(",")):
+        data = {k: inputs[k][:n].to(DEVICE) for k in ("motion", "image") if k in inputs}
+        for precision in a.precisions.split(","):
+            cell = {"n": n, "precision": precision, **about}
+            try:
+                with torch.no_grad(), precision_mode(precision):
+                    logits[f"n{n}.{precision}"] = forward(model, data).float().cpu()
+                    times = []
+                    for _ in range(a.runs):
+                        t0 = time.perf_counter()
+                        forward(model, data)
+                        times.append(time.perf_counter() - t0)
+                times.sort()
+                cell.update(median=times[len(times) // 2], best=times[0])
+            except (RuntimeError, ValueError) as e:  # out of memory, an unsupported type
+                cell["error"] = str(e).splitlines()[0] if str(e) else type(e).__name__
+            print(json.dumps(cell), flush=True)
+        del data
+        if DEVICE == "cuda":
+            torch.cuda.empty_cache()
+    write_safetensors(a.logits, logits)
 
 
 def serve(run, about):

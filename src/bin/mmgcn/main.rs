@@ -1,5 +1,6 @@
 //! The `mmgcn` command line.
 
+mod bench;
 mod check;
 mod eval;
 mod forward;
@@ -38,6 +39,10 @@ enum Command {
     /// (N, classes, T); prints the device, the time taken and the device memory held. With
     /// --debug, compare every layer with the CPU reference instead.
     Forward(forward::ForwardArgs),
+    /// Time whole models on the chosen device with seeded full-width weights and inputs (no
+    /// file needed), every cell first checked against the f64 reference; optionally PyTorch
+    /// beside it. Exits 1 if any cell is off or failed.
+    Bench(bench::BenchArgs),
     /// Score predicted label sequences against the truth: accuracy, macro / weighted F1,
     /// segmental F1@{10,25,50} and edit, in the standard (MS-TCN) or the authors' definition.
     Eval(eval::EvalArgs),
@@ -181,6 +186,7 @@ fn main() -> ExitCode {
         },
         Command::Check(args) => check::run(&args),
         Command::Forward(args) => forward::run(&args),
+        Command::Bench(args) => bench::run(&args),
         Command::Eval(args) => eval::run(&args),
         Command::Segment(args) => segment::run(&args),
         Command::Robustness(args) => robustness::run(&args),
