@@ -53,7 +53,7 @@ for case in $GOLDEN; do
   for f in "$FIXTURES/$case.weights.safetensors" "$FIXTURES/$case.io.safetensors" "$FIXTURES/$case.json"; do
     [[ -f "$f" ]] || { echo "prepare.sh: missing $f (set MMGCN_FIXTURES)" >&2; exit 2; }
   done
-  cp "$FIXTURES/$case.weights.safetensors" "$FIXTURES/$case.json" "$TRAVEL/golden/"
+  install -m 0644 "$FIXTURES/$case.weights.safetensors" "$FIXTURES/$case.json" "$TRAVEL/golden/"
   python3 benches/gpu/slim_io.py "$FIXTURES/$case.io.safetensors" "$TRAVEL/golden/$case.io.safetensors"
 done
 echo "$GOLDEN" >"$TRAVEL/golden/CASES"

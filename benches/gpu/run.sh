@@ -23,7 +23,12 @@ ROOT="$(cd "$(dirname "$0")/../.." && pwd)"
 cd "$ROOT"
 
 TRAVEL="${TRAVEL:-$ROOT/gpu-travel}"
-[[ -f "$TRAVEL/config" ]] && source "$TRAVEL/config"
+# What the reference logits were computed for, unless the environment says otherwise.
+if [[ -f "$TRAVEL/config" ]]; then
+  while IFS='=' read -r key value; do
+    [[ "$key" =~ ^[A-Z]+$ && -z "${!key:-}" ]] && export "$key=$value"
+  done <"$TRAVEL/config"
+fi
 OUT_DIR="${OUT:-/tmp/mmgcn_gpu_out}"
 mkdir -p "$OUT_DIR"
 DEVICE="${DEVICE:-gpu}"

@@ -70,9 +70,9 @@ def table(rows):
         terr = "FAILED" if "failed" in t else fmt(t.get("rel"), ".2e")
         lines.append(
             f"| {r['family']} | {r['model']} | {r['n']} | {r['precision']} | "
-            f"{fmt(r.get('windows_per_s'), '.1f')} | {fmt(r.get('ms_per_window'), '.3f')} | {err} | "
-            f"{fmt(t.get('windows_per_s'), '.1f')} | {terr} | {fmt(ratio, '.2f')} | "
-            f"{fmt(tf32.get('windows_per_s'), '.1f')} |")
+            f"{fmt(r.get('windows_per_s'), '.2f')} | {fmt(r.get('ms_per_window'), '.3f')} | {err} | "
+            f"{fmt(t.get('windows_per_s'), '.2f')} | {terr} | {fmt(ratio, '.2f')} | "
+            f"{fmt(tf32.get('windows_per_s'), '.2f')} |")
     return "\n".join(lines)
 
 
