@@ -26,11 +26,13 @@ struct Params {
 // Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime
 // prepends `enable f16;` and retypes this alias); loads widen to f32, stores narrow.
 alias Elem = f32;
+// The BatchNorm's scale and shift stay f32 in every context, as every weight.
+alias Weight = f32;
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> x: array<Elem>;
-@group(0) @binding(2) var<storage, read> scale: array<Elem>;
-@group(0) @binding(3) var<storage, read> shift: array<Elem>;
+@group(0) @binding(2) var<storage, read> scale: array<Weight>;
+@group(0) @binding(3) var<storage, read> shift: array<Weight>;
 @group(0) @binding(4) var<storage, read_write> y: array<Elem>;
 
 @compute @workgroup_size(256)

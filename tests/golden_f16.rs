@@ -3,10 +3,10 @@
 //! `.half()` forward of the same weights and inputs (`tests/fixtures/torch_f16.json`, written
 //! by `training/torch_f16_error.py`), on both kernel families.
 //!
-//! Two tiny MMGCN variants are left out, and README says so: the projected encoding (1.8x
-//! PyTorch's figure) and early fusion (0.9x on the GPU family, 1.75x on the blocked one).
-//! Their conditioning makes one figure a lottery: PyTorch's own error there moves from 1.1 to
-//! 3.9 (projected) and 0.11 to 0.55 (early) when its inputs move by one f16 rounding.
+//! One tiny MMGCN variant is left out, and README says so: early fusion (0.9x PyTorch's figure
+//! on the GPU family, 1.75x on the blocked one). Its conditioning makes one figure a lottery:
+//! PyTorch's own error there moves from 0.11 to 0.55 when its inputs move by one f16
+//! rounding, and the two families, which differ only in summation order, differ 2x.
 
 mod common;
 
@@ -73,6 +73,7 @@ fn tiny_cases_f16_within_pytorchs<B: Backend>(b: &B) {
         check(b, &fixtures::tiny(case));
     }
     check(b, &fixtures::variant("mmgcn_mid_tiny_T27"));
+    check(b, &fixtures::variant("mmgcn_projected_tiny_T27"));
 }
 
 per_executor!(

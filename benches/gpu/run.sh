@@ -15,9 +15,10 @@
 #      of each batch); on the f32 run, PyTorch CUDA eager on the same weights and inputs
 #      (f32 with TF32 off, TF32, f16 autocast), each checked the same way;
 #   5. one summary table, and every step's output and exit code in $OUT/gpu_bench.json.
-# Exit 1 if any step failed; it ends within DEADLINE seconds (480). DEVICE, MODELS, T, BATCHES, IMAGE, FAMILIES, PRECISIONS,
-# THROUGHPUT_FAMILIES and TORCH (0: no PyTorch) narrow it; the CI smoke test runs
-# DEVICE=fallback MODELS=pgcn T=24 BATCHES=1 FAMILIES=gpu PRECISIONS=f32.
+# Exit 1 if any step failed; it ends within DEADLINE seconds (360: 4 minutes of a 10-minute
+# call spare). DEVICE, MODELS, T, BATCHES, IMAGE, FAMILIES, PRECISIONS, THROUGHPUT_FAMILIES and
+# TORCH (0: no PyTorch) narrow it; the CI smoke test runs DEVICE=fallback MODELS=pgcn T=24
+# BATCHES=1 FAMILIES=gpu PRECISIONS=f32.
 set -uo pipefail
 ROOT="$(cd "$(dirname "$0")/../.." && pwd)"
 cd "$ROOT"
@@ -80,7 +81,7 @@ nvidia-smi --query-gpu=name,driver_version --format=csv,noheader 2>/dev/null | s
 
 # The whole run ends within DEADLINE seconds (a lent machine's minutes are counted): each
 # step gets what is left, at most 420 s, and one that finds none left fails as not run.
-DEADLINE="${DEADLINE:-480}"
+DEADLINE="${DEADLINE:-360}"
 step() { # name, command...: runs it, keeps its output and exit code
   local name="$1"; shift
   local left=$(( DEADLINE - ($(date +%s) - STARTED) ))

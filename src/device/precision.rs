@@ -1,8 +1,10 @@
-//! Storage precision: how a context stores every tensor. `f32` is the default; `f16` halves the
-//! bytes every kernel reads and writes (weights and activations alike) on adapters with
-//! `SHADER_F16`, while each kernel still computes and accumulates in f32: it widens what it
-//! loads and rounds what it stores. One WGSL source serves both: every kernel names its storage
-//! element `Elem` (`alias Elem = f32;`), and an f16 context compiles it with that alias retyped.
+//! Storage precision: how a context stores activations. `f32` is the default; `f16` halves the
+//! bytes of every activation the kernels read and write on adapters with `SHADER_F16`, while
+//! each kernel still computes and accumulates in f32: it widens what it loads and rounds what
+//! it stores. Weights stay f32 in every context (`alias Weight = f32;`: rounding BN-folded
+//! weights costs more than every stored activation together). One WGSL source serves both:
+//! every kernel names its storage element `Elem` (`alias Elem = f32;`), and an f16 context
+//! compiles it with that alias retyped.
 
 use std::borrow::Cow;
 use std::fmt;

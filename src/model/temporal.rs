@@ -146,9 +146,10 @@ impl<B: Backend> MultiScaleTemporal<B> {
                 stride,
                 padding: 1,
             },
+            // f32 whatever the executor stores, as every weight (`ops::weight_f32`).
             pool_bn: (
-                b.upload(&HostTensor::new([cb], scale))?,
-                b.upload(&HostTensor::new([cb], shift))?,
+                b.upload_f32(&HostTensor::new([cb], scale))?,
+                b.upload_f32(&HostTensor::new([cb], shift))?,
             ),
             point: Conv::pointwise(
                 b,

@@ -76,6 +76,12 @@ pub fn max_pool_temporal(
     let out = max_pool_shape(x.shape(), affine.map(|(a, b)| (a.shape(), b.shape())), p)?;
     let [_, c, t, v] = nctv(OP, "x", x.shape())?;
     ctx.check_loop_trips(OP, super::nested_loop_trips(&[p.kernel as u64]))?;
+    // The BatchNorm's scale and shift are weights: f32 in every context (`weight_f32`).
+    let affine = match affine {
+        Some((a, b)) => Some((super::weight_f32(ctx, a)?, super::weight_f32(ctx, b)?)),
+        None => None,
+    };
+    let affine = affine.as_ref().map(|(a, b)| (a, b));
     let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
     let params = [c, t, out[2], v, p.kernel, p.stride, p.padding];
     let unused = ctx.unused_binding();
@@ -87,8 +93,8 @@ pub fn max_pool_temporal(
         &params,
         &[
             x.binding(),
-            affine.map_or(unused, |a| a.0.binding()),
-            affine.map_or(unused, |a| a.1.binding()),
+            affine.map_or(unused, |a| a.0.raw_binding()),
+            affine.map_or(unused, |a| a.1.raw_binding()),
             y.binding(),
         ],
     )?;
