@@ -41,7 +41,11 @@ pub fn time(
         .stderr(Stdio::inherit())
         .output();
     let rows = match output {
-        Ok(out) if out.status.success() => read_rows(cells, want, &out.stdout, &files.logits),
+        Ok(out) if out.status.success() => {
+            let mut rows = read_rows(cells, want, &out.stdout, &files.logits);
+            rows.extend(unreported(cells, args, &rows));
+            rows
+        }
         Ok(out) => failed(cells, args, &format!("the PyTorch baseline exited with {}", out.status)),
         Err(e) => failed(cells, args, &format!("could not run {}: {e}", args.torch_python)),
     };
@@ -116,6 +120,15 @@ fn read_rows(
                 checked,
             }
         })
+        .collect()
+}
+
+/// A failed row for every cell asked for that the baseline printed no line for: nothing is
+/// dropped without a word.
+fn unreported(cells: &Cells, args: &BenchArgs, got: &[Row]) -> Vec<Row> {
+    failed(cells, args, "the PyTorch baseline printed no line for this cell")
+        .into_iter()
+        .filter(|f| !got.iter().any(|r| r.n == f.n && r.precision == f.precision))
         .collect()
 }
 
