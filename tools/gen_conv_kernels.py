@@ -16,6 +16,7 @@ The Rust side (src/ops/conv.rs, src/ops/volume.rs) must name the same blocks and
 Usage: python3 tools/gen_conv_kernels.py   (writes all three; edit the settings below)
 """
 import os
+import sys
 
 # (rows, columns, chunk): chunk is input channels per partial sum (pointwise, temporal) or one
 # input channel's taps (conv3d).
@@ -24,6 +25,9 @@ TEMPORAL = (16, 16, 4)
 CONV3D = (16, 8, 1)
 
 KERNELS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "kernels")
+# An output folder as the first argument (the test that diffs the committed files uses one).
+if __name__ == "__main__" and len(sys.argv) > 1:
+    KERNELS = sys.argv[1]
 
 
 def overrides(wg_y, residual, accumulate=False):
@@ -159,6 +163,7 @@ def guard(r, c):
 
 
 def write(name, text):
+    os.makedirs(KERNELS, exist_ok=True)
     with open(os.path.join(KERNELS, name), "w") as f:
         f.write(text)
 

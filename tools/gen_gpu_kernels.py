@@ -18,6 +18,7 @@ The Rust side (src/ops/conv.rs GPU_TILING, src/ops/volume.rs) must name the same
 Usage: python3 tools/gen_gpu_kernels.py
 """
 import os
+import sys
 
 # Defaults of the override constants WG and STEP; the op picks per conv (src/ops/conv.rs,
 # GPU_TILINGS), within the bounds the Rust side checks (WG a multiple of 4, STEP of 4).
@@ -28,6 +29,9 @@ BLOCK = 8  # steps summed apart before they join the total (two-level sum)
 PER = TILE // WG  # outputs per invocation along each axis
 
 KERNELS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "kernels", "gpu")
+# An output folder as the first argument (the test that diffs the committed files uses one).
+if __name__ == "__main__" and len(sys.argv) > 1:
+    KERNELS = sys.argv[1]
 
 LAYOUT = """// x:        (N, Cin, Tin, V)   f32, row-major
 // w:        {w_shape} f32{w_note}
