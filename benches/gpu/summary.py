@@ -81,6 +81,11 @@ def main(log, out, vulkan, pytorch, seconds):
     steps = steps_of(log)
     device = device_of(steps.get("info", {}).get("output", ""))
     rows = rows_of(log)
+    # The bench's own record names the adapter it ran on (info's list may hold others).
+    if rows and "adapter" in rows[0]["device"]:
+        bench = rows[0]["device"]
+        device["adapter"] = f"{bench['adapter']} ({bench.get('backend', '?')})"
+        device["driver"] = f"{bench.get('driver', '?')} {bench.get('driver_info', '')}".strip()
     failed = [name for name, s in steps.items() if s["exit_code"] != 0]
     print()
     print(f"adapter: {device.get('adapter', '?')}; driver: {device.get('driver', '?')}")
