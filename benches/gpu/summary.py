@@ -23,7 +23,16 @@ def steps_of(log):
 def device_of(info):
     """Adapter, driver and kernel family from `mmgcn info`'s output."""
     out = {}
-    for line in info.splitlines():
+    lines = info.splitlines()
+    for i, line in enumerate(lines):
+        if line.startswith("cooperative matrices ("):
+            configs = []
+            for more in lines[i + 1:]:
+                if not more.startswith("  "):
+                    break
+                configs.append(more.strip())
+            out["cooperative matrices"] = "; ".join(configs)
+            continue
         if line.startswith("chosen: "):
             out["adapter"] = line[len("chosen: "):]
         m = re.match(r"\s*\[\d+\] .* driver (.*)$", line)
