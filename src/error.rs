@@ -3,6 +3,25 @@
 use std::fmt;
 use std::path::PathBuf;
 
+/// Which limit an [`Error::Limit`] is about.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+#[non_exhaustive]
+pub enum LimitKind {
+    /// One tensor per storage binding (the adapter's `max_storage_buffer_binding_size`):
+    /// fewer windows at a time would fit.
+    StorageBinding,
+    /// The device's largest buffer (`max_buffer_size`).
+    Buffer,
+    /// A workgroup's size, memory or count.
+    Workgroup,
+    /// llvmpipe's loop budget per kernel invocation.
+    LoopBudget,
+    /// A size the kernels take as a u32.
+    U32,
+    /// The host's memory.
+    HostMemory,
+}
+
 pub type Result<T, E = Error> = std::result::Result<T, E>;
 
 #[derive(Debug, thiserror::Error)]
@@ -38,6 +57,8 @@ pub enum Error {
     #[error("{op}: {what} needs {needed} but the limit is {limit}")]
     Limit {
         op: &'static str,
+        /// Which limit: what a caller can do about it depends on this, not on `what`.
+        kind: LimitKind,
         what: &'static str,
         needed: u64,
         limit: u64,

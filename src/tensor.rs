@@ -48,6 +48,7 @@ fn check_binding_as(
     let limit = ctx.max_binding_size();
     if bytes > limit {
         return Err(Error::Limit {
+            kind: crate::error::LimitKind::StorageBinding,
             op,
             what: "a storage binding (one tensor)",
             needed: bytes,

@@ -347,6 +347,7 @@ impl Context {
         for (what, needed, limit) in checks {
             if needed > limit {
                 return Err(Error::Limit {
+                    kind: crate::error::LimitKind::Workgroup,
                     op,
                     what,
                     needed: needed as u64,
@@ -436,6 +437,7 @@ impl Context {
     pub fn check_loop_trips(&self, op: &'static str, trips: u64) -> Result<()> {
         match self.loop_budget() {
             Some(limit) if trips > limit => Err(Error::Limit {
+                kind: crate::error::LimitKind::LoopBudget,
                 op,
                 what: "loop iterations per kernel invocation",
                 needed: trips,
@@ -519,6 +521,7 @@ impl Context {
         let y = groups.div_ceil(x);
         if y > max {
             return Err(Error::Limit {
+                kind: crate::error::LimitKind::Workgroup,
                 op,
                 what: "workgroups",
                 needed: groups,
@@ -545,6 +548,7 @@ impl Context {
         for &Binding { bytes, .. } in storage {
             if bytes > max_binding {
                 return Err(Error::Limit {
+                    kind: crate::error::LimitKind::StorageBinding,
                     op: kernel.name,
                     what: "a storage binding",
                     needed: bytes,
@@ -555,6 +559,7 @@ impl Context {
         let max_groups = self.limits.max_compute_workgroups_per_dimension;
         if let Some(&g) = workgroups.iter().find(|&&g| g > max_groups) {
             return Err(Error::Limit {
+                kind: crate::error::LimitKind::Workgroup,
                 op: kernel.name,
                 what: "workgroups along one dimension",
                 needed: g as u64,

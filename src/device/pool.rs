@@ -111,6 +111,7 @@ impl BufferPool {
         let limit = self.max_buffer_size();
         if class > limit {
             return Err(Error::Limit {
+                kind: crate::error::LimitKind::Buffer,
                 op: "buffer allocation",
                 what: "a buffer (bytes; the device's max_buffer_size)",
                 needed: class,

@@ -7,7 +7,7 @@ use super::encoder::{DataNorm, Encoder};
 use super::input::{check_image, check_motion};
 use super::{Mmgcn, ModelKind, Pgcn, Taps, Tfgcn};
 use crate::backend::Backend;
-use crate::error::{Error, Result};
+use crate::error::{Error, LimitKind, Result};
 use crate::graph::Graph;
 use crate::weights::WeightFile;
 
@@ -161,7 +161,10 @@ impl<B: Backend> Model<B> {
     ) -> Result<HostTensor> {
         let n = motion.shape()[0];
         match self.run_checked(b, motion, image) {
-            Err(Error::Limit { what, .. }) if n > 1 && what.contains("storage binding") => {
+            Err(Error::Limit {
+                kind: LimitKind::StorageBinding,
+                ..
+            }) if n > 1 => {
                 b.flush_recorded()?;
                 let half = n / 2;
                 let mut parts = Vec::with_capacity(2);

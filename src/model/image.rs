@@ -312,6 +312,7 @@ impl<B: Backend> ImageEncoder<B> {
             if needed > limit {
                 // A limit error: `Model::run` answers it by splitting the windows.
                 return Err(Error::Limit {
+                    kind: crate::error::LimitKind::StorageBinding,
                     op: "image encoder",
                     what: "a storage binding (the windows' largest image-encoder tensor)",
                     needed,

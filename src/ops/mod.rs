@@ -124,6 +124,7 @@ pub(crate) fn split_reduction(
 
 pub(crate) fn u32_of(op: &'static str, what: &'static str, v: usize) -> Result<u32> {
     u32::try_from(v).map_err(|_| Error::Limit {
+        kind: crate::error::LimitKind::U32,
         op,
         what,
         needed: v as u64,

@@ -380,6 +380,7 @@ pub fn layer_norm(ctx: &Context, x: &GpuTensor, eps: f64) -> Result<GpuTensor> {
     let max = ctx.limits().max_compute_workgroups_per_dimension as usize;
     if n > max {
         return Err(Error::Limit {
+            kind: crate::error::LimitKind::Workgroup,
             op: OP,
             what: "samples (one workgroup each)",
             needed: n as u64,

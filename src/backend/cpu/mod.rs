@@ -285,6 +285,7 @@ impl Cpu {
         let held = arena.held_bytes();
         if held.saturating_add(needed) > limit {
             return Err(Error::Limit {
+                kind: crate::error::LimitKind::HostMemory,
                 op,
                 what: "host memory (bytes) for its output and scratch beyond the live tensors",
                 needed,

@@ -17,6 +17,7 @@ use mmgcn::scenes::camera::Camera;
 use mmgcn::scenes::{DEMO_SEED, demo_scene};
 use mmgcn::segmenter::{Segmenter, Windows, segment_windowed};
 use mmgcn::weights::{WeightFile, write_atomic};
+use mmgcn::error::LimitKind;
 use mmgcn::{Error, HostTensor};
 use serde_json::json;
 
@@ -238,11 +239,12 @@ fn run_cut<B: Backend>(
         Cut::Windows(w, batch) => segment_windowed(b, model, motion, image, w, batch),
         Cut::Whole => match model.run(b, motion, image) {
             Err(Error::Limit {
+                kind: LimitKind::StorageBinding,
                 what,
                 needed,
                 limit,
                 ..
-            }) if what.contains("storage binding") => {
+            }) => {
                 b.flush_recorded()?;
                 let w = Windows::DEFAULT;
                 eprintln!(
