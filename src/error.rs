@@ -29,8 +29,8 @@ pub enum Error {
     /// No wgpu adapter at all.
     #[error(
         "no GPU or software adapter was found (backends tried: {backends}). On Linux without a \
-         GPU install Mesa's lavapipe: `apt-get install mesa-vulkan-drivers`; or run the CPU \
-         reference with `--device cpu`"
+         GPU install Mesa's lavapipe: `apt-get install mesa-vulkan-drivers`; or use the native \
+         CPU executor (the `cpu` device), which needs no adapter"
     )]
     NoAdapter { backends: String },
 

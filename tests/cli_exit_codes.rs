@@ -234,7 +234,7 @@ fn f16_on_an_executor_without_it_names_what_it_needs() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(
-        err.contains("expected a wgpu adapter with SHADER_F16") && err.contains("--precision f32"),
+        err.contains("expected a wgpu adapter with SHADER_F16") && err.contains("f32 storage"),
         "{err}"
     );
 }

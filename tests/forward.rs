@@ -530,7 +530,7 @@ fn auto_picks_the_cpu_executor_without_a_gpu() {
     );
     let cpu = run(&["info", "--device", "cpu", "--threads", "3"]);
     assert!(
-        cpu.contains("native CPU executor, 3 threads (--device cpu)"),
+        cpu.contains("native CPU executor, 3 threads (the `cpu` device)"),
         "{cpu}"
     );
     let reference = run(&["info", "--device", "reference"]);

@@ -78,7 +78,7 @@ impl Executor {
                     Some("auto: the best hardware adapter, discrete > integrated > other"),
                 ),
                 Err(Error::NoAdapter { .. } | Error::AdapterNotFound { .. }) if f16 => {
-                    return Err(no_f16("--device auto found no hardware GPU, and"));
+                    return Err(no_f16("the `auto` device found no hardware GPU, and"));
                 }
                 Err(Error::NoAdapter { .. } | Error::AdapterNotFound { .. }) => cpu(
                     *threads,
@@ -87,10 +87,10 @@ impl Executor {
                 Err(e) => return Err(e),
             },
             Executor::Cpu(_) | Executor::Reference if f16 => return Err(no_f16("")),
-            Executor::Cpu(threads) => cpu(*threads, "--device cpu")?,
+            Executor::Cpu(threads) => cpu(*threads, "the `cpu` device")?,
             Executor::Reference => (
                 Opened::Reference(Reference),
-                "the CPU reference executor (--device reference): f64 loops, one thread".into(),
+                "the CPU reference executor (the `reference` device): f64 loops, one thread".into(),
             ),
         })
     }
@@ -107,8 +107,8 @@ fn no_f16(why: &str) -> Error {
         message: format!(
             "expected a wgpu adapter with SHADER_F16 (f16 is a storage path of the WGSL \
              kernels); {why}the native CPU executor and the reference compute in f32 and f64 \
-             only: use --device gpu or --device fallback (lavapipe has SHADER_F16), or \
-             --precision f32"
+             only: use a wgpu adapter (a hardware GPU, or the fallback adapter: lavapipe has \
+             SHADER_F16), or f32 storage"
         ),
     }
 }

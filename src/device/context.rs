@@ -179,7 +179,7 @@ fn check_precision(
             what: "precision f16".into(),
             message: format!(
                 "expected an adapter with the SHADER_F16 feature; {} ({:?}) lacks it \
-                 (`mmgcn info` lists each adapter's features); use --precision f32",
+                 (`mmgcn info` lists each adapter's features); use f32 storage on it",
                 adapter.name, adapter.backend
             ),
         });

@@ -139,7 +139,7 @@ impl Cpu {
     /// On a pool of its own of `threads` threads.
     pub fn with_threads(threads: usize) -> Result<Self> {
         if threads == 0 {
-            return Err(Error::param("cpu", "--threads must be at least 1"));
+            return Err(Error::param("cpu", "expected at least 1 thread, found 0"));
         }
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
