@@ -59,7 +59,7 @@ use mmgcn::frames::sampled_frames;
 use mmgcn::graph::Graph;
 use mmgcn::model::{Mmgcn, Model, ModelKind, Taps};
 use mmgcn::synthetic;
-use mmgcn::weights::{WeightFile, save_f32};
+use mmgcn::weights::{WeightFile, save_f32, write_atomic};
 use mmgcn_reference::ErrorStats;
 
 struct Options {
@@ -152,9 +152,8 @@ fn options() -> Options {
 fn weights(model: &str) -> (PathBuf, String) {
     let kind = kind_of(model);
     let path = std::env::temp_dir().join(format!("mmgcn_bench_{model}_full_width.safetensors"));
-    let tensors = synthetic::tensors(kind, 1, synthetic::gain(kind));
-    let named: Vec<(&str, &HostTensor)> = tensors.iter().map(|(k, v)| (*k, v)).collect();
-    save_f32(&path, &named, &BTreeMap::new()).expect("write the seeded checkpoint");
+    let bytes = synthetic::checkpoint_bytes(kind, 1, synthetic::gain(kind)).expect("shapes");
+    write_atomic(&path, &bytes).expect("write the seeded checkpoint");
     let what = format!(
         "seeded weights at the authors' full width (mmgcn::synthetic, seed 1, gain {})",
         synthetic::gain(kind)

@@ -69,13 +69,20 @@ pub fn checkpoint(kind: ModelKind, seed: u64) -> Result<WeightFile> {
 
 /// The seeded full-width checkpoint of `kind` with its random conv weights times `gain`.
 pub fn checkpoint_with_gain(kind: ModelKind, seed: u64, gain: f32) -> Result<WeightFile> {
+    let bytes = checkpoint_bytes(kind, seed, gain)?;
+    WeightFile::from_bytes(&bytes, &format!("synthetic {kind} (seed {seed})"))
+}
+
+/// The same checkpoint as the bytes of a float32 safetensors file (for another reader, such
+/// as PyTorch, to load the very weights).
+pub fn checkpoint_bytes(kind: ModelKind, seed: u64, gain: f32) -> Result<Vec<u8>> {
     let tensors = tensors(kind, seed, gain);
     let named: Vec<(&str, &HostTensor)> = tensors.iter().map(|(k, v)| (*k, v)).collect();
-    let meta = BTreeMap::from([
-        ("synthetic".to_string(), format!("{kind} seed {seed} gain {gain}")),
-    ]);
-    let bytes = f32_bytes(&named, &meta)?;
-    WeightFile::from_bytes(&bytes, &format!("synthetic {kind} (seed {seed})"))
+    let meta = BTreeMap::from([(
+        "synthetic".to_string(),
+        format!("{kind} seed {seed} gain {gain}"),
+    )]);
+    f32_bytes(&named, &meta)
 }
 
 /// Every tensor of the seeded checkpoint, by name.

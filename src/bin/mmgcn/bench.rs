@@ -21,7 +21,7 @@ use mmgcn::frames::sampled_frames;
 use mmgcn::graph::Graph;
 use mmgcn::model::{Model, ModelKind};
 use mmgcn::parity::{Bound, logits_rel};
-use mmgcn::weights::{WeightFile, f32_bytes, save_f32, write_atomic};
+use mmgcn::weights::{WeightFile, save_f32, write_atomic};
 use mmgcn::{Error, ErrorStats, HostTensor, synthetic};
 
 use crate::forward::{KindArg, parse_size};
@@ -143,6 +143,8 @@ pub fn run(args: &BenchArgs) -> mmgcn::Result<ExitCode> {
 /// batch is its first windows).
 pub struct Cells {
     pub kind: ModelKind,
+    /// The seeded checkpoint's safetensors bytes (PyTorch reads them too) and the file.
+    pub bytes: Vec<u8>,
     pub file: WeightFile,
     pub motion: HostTensor,
     pub frames: Option<HostTensor>,
@@ -153,7 +155,10 @@ pub struct Cells {
 impl Cells {
     fn new(kind: ModelKind, args: &BenchArgs) -> Self {
         let most = args.n.iter().copied().max().unwrap_or(1);
-        let file = synthetic::checkpoint(kind, args.seed).expect("generated shapes are valid");
+        let bytes = synthetic::checkpoint_bytes(kind, args.seed, synthetic::gain(kind))
+            .expect("generated shapes are valid");
+        let file = WeightFile::from_bytes(&bytes, &format!("synthetic {kind}"))
+            .expect("a serialised checkpoint reads back");
         let motion = synthetic::motion(args.seed, most, args.t, Graph::bimacs().num_nodes());
         let frames = (kind == ModelKind::Mmgcn).then(|| {
             let count = sampled_frames(args.t).len().max(1);
@@ -161,6 +166,7 @@ impl Cells {
         });
         Self {
             kind,
+            bytes,
             file,
             motion,
             frames,
@@ -462,13 +468,6 @@ fn row_json(r: &Row) -> serde_json::Value {
         Err(e) => v["failed"] = e.clone().into(),
     }
     v
-}
-
-/// The seeded checkpoint as float32 safetensors bytes (for PyTorch).
-pub fn checkpoint_bytes(kind: ModelKind, seed: u64) -> mmgcn::Result<Vec<u8>> {
-    let tensors = synthetic::tensors(kind, seed, synthetic::gain(kind));
-    let named: Vec<(&str, &HostTensor)> = tensors.iter().map(|(k, v)| (*k, v)).collect();
-    f32_bytes(&named, &BTreeMap::new())
 }
 
 /// The bound on PyTorch's logits at one of its precisions.

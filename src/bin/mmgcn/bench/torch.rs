@@ -9,7 +9,7 @@ use std::process::{Command, Stdio};
 use mmgcn::weights::{WeightFile, save_f32, write_atomic};
 use mmgcn::{Error, HostTensor};
 
-use super::{BenchArgs, Cells, Row, check, checkpoint_bytes, print_row, torch_bound};
+use super::{BenchArgs, Cells, Row, check, print_row, torch_bound};
 
 /// Runs the baseline on `cells`; a baseline that fails gives failed rows, not an error, so
 /// that the rest of a run still reports.
@@ -69,7 +69,7 @@ impl Files {
             input: dir.join("input.safetensors"),
             logits: dir.join("logits.safetensors"),
         };
-        write_atomic(&files.weights, &checkpoint_bytes(cells.kind, cells.seed)?)?;
+        write_atomic(&files.weights, &cells.bytes)?;
         let mut tensors = vec![("motion", &cells.motion)];
         if let Some(f) = &cells.frames {
             tensors.push(("image", f));
