@@ -19,7 +19,7 @@ use mmgcn_reference::HostTensor;
 use crate::backend::Backend;
 use crate::error::{Error, Result};
 use crate::frames::{MOTION_FPS, sampled_frames};
-use crate::model::Model;
+use crate::model::{Model, check_motion};
 use crate::scenes::window_starts;
 
 /// Windows of `window` frames, one every `hop` frames.
@@ -152,11 +152,17 @@ pub fn segment_windowed<B: Backend>(
     windows: Windows,
     batch: usize,
 ) -> Result<HostTensor> {
+    // Before any window is cut: a sequence of another layout (channels, nodes) must be
+    // refused, not indexed.
+    let motion = &check_motion(motion, model.nodes())?;
     let s = motion.shape();
-    if s.len() != 5 || s[0] != 1 {
+    if s[0] != 1 {
         return Err(Error::Invalid {
             what: "motion".into(),
-            message: format!("expected one sequence (1, 3, T, V, 1); found shape {s:?}"),
+            message: format!(
+                "expected one sequence (1, 3, T, {}, 1); found shape {s:?}",
+                model.nodes()
+            ),
         });
     }
     let t = s[2];

@@ -513,3 +513,27 @@ fn npz_windows_are_read_and_checked() {
     }
     std::fs::remove_dir_all(&d).ok();
 }
+
+/// A sequence of another layout (2-D coordinates, another node count) is refused by name
+/// before any window is cut (it used to index past the input and panic); one shorter than a
+/// window is segmented.
+#[test]
+fn segment_refuses_other_layouts_and_takes_short_sequences() {
+    let d = dir("segment-layouts");
+    let cases = [
+        ([1, 2, 150, 20, 1], 2, "2 channels, not 3"),
+        ([1, 3, 150, 20, 1], 2, "expected (N, 3, T, 26, 1)"),
+        ([1, 3, 5, 26, 1], 0, ""),
+    ];
+    for (shape, code, said) in cases {
+        let path = d.join(format!("motion_{}x{}x{}.safetensors", shape[1], shape[2], shape[3]));
+        let motion = mmgcn::HostTensor::from_fn(shape.to_vec(), |i| (i % 97) as f32);
+        mmgcn::weights::save_f32(&path, &[("motion", &motion)], &Default::default()).unwrap();
+        let p = path.to_string_lossy().into_owned();
+        let out = mmgcn(&["segment", "--device", "cpu", "--input", &p], &d);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(code), "{shape:?}: {stderr}");
+        assert!(stderr.contains(said), "{shape:?}: {stderr}");
+    }
+    let _ = std::fs::remove_dir_all(d);
+}

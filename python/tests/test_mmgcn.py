@@ -157,6 +157,9 @@ def test_errors_are_python_exceptions(tmp_path):
         model.forward(x)
     with pytest.raises(ValueError, match="hop"):
         model.segment(np.zeros((1, 3, 300, 26, 1), np.float32), window=30, hop=31)
+    # Another layout (2-D, 20 nodes) is refused before any window is cut, not a panic.
+    with pytest.raises(ValueError, match="2 channels"):
+        model.segment(np.zeros((1, 2, 150, 20, 1), np.float32))
     with pytest.raises(ValueError, match="variant"):
         mmgcn.metrics([[0]], [[0]], variant="other")
 
