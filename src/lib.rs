@@ -6,8 +6,10 @@
 //! - [`device`]: adapter choice, [`Context`](device::Context) (device, queue, pipeline cache,
 //!   buffer pool, the open command encoder);
 //! - [`tensor`]: [`GpuTensor`](tensor::GpuTensor), a pooled buffer and a shape;
-//! - [`ops`]: one file per op family: parameters, shape rules, kernel wrappers;
-//! - [`backend`]: the [`Backend`](backend::Backend) op interface and its GPU and CPU executors;
+//! - [`ops`]: one file per op family: parameters and shape rules, no executor;
+//! - [`backend`]: the [`Backend`](backend::Backend) op interface and its executors, each a
+//!   folder with one file per op family (`backend/gpu/`: the wgpu wrappers, tilings and loop
+//!   budgets; `backend/cpu/`: the native kernels) beside the f64 reference;
 //! - [`graph`]: the fixed skeleton-and-objects graph as data, and its adjacency matrices;
 //! - [`model`]: PGCN, TFGCN and MMGCN from shared blocks, over any backend;
 //! - [`segmenter`]: recordings of any length as windows, offline and frame by frame;

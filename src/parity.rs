@@ -72,7 +72,9 @@ impl Bound {
         }
         let times = match *self {
             Bound::Golden { torch, ratio } => e.max_abs / (ratio * torch),
-            Bound::Relative { rel } => (e.rel / rel).max(e.max_abs / (rel * e.ref_max_abs.max(1e-12))),
+            Bound::Relative { rel } => {
+                (e.rel / rel).max(e.max_abs / (rel * e.ref_max_abs.max(1e-12)))
+            }
         };
         (times > 1.0).then_some(times)
     }

@@ -163,7 +163,10 @@ pub fn stack(parts: impl IntoIterator<Item = HostTensor>) -> HostTensor {
     };
     let mut shape = first.shape().to_vec();
     shape[0] = parts.iter().map(|p| p.shape()[0]).sum();
-    let data = parts.iter().flat_map(|p| p.data().iter().copied()).collect();
+    let data = parts
+        .iter()
+        .flat_map(|p| p.data().iter().copied())
+        .collect();
     HostTensor::new(shape, data)
 }
 

@@ -12,7 +12,7 @@ Writing that by hand is how mistakes get in. All three kernels share one shape:
   grows with (reduction / chunk + chunk) rather than with the whole reduction;
 - the epilogue adds the bias (and the residual), applies the ReLU and stores, masked at the edges.
 
-The Rust side (src/ops/conv.rs, src/ops/volume.rs) must name the same blocks and workgroups.
+The Rust side (src/backend/gpu/conv.rs, src/backend/gpu/volume.rs) must name the same blocks and workgroups.
 Usage: python3 tools/gen_conv_kernels.py   (writes all three; edit the settings below)
 """
 import os

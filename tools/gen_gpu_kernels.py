@@ -14,13 +14,13 @@ and `x_sample()` (sizes), `column(col)` (an output column's input origin, comput
 invocation: its B loads stay in one column) and `rhs(x_base, r, origin)` (one B value). One
 template keeps the tile loop and the epilogue identical.
 
-The Rust side (src/ops/conv.rs GPU_TILING, src/ops/volume.rs) must name the same workgroup and memory sizes.
+The Rust side (src/backend/gpu/conv.rs GPU_TILING, src/backend/gpu/volume.rs) must name the same workgroup and memory sizes.
 Usage: python3 tools/gen_gpu_kernels.py
 """
 import os
 import sys
 
-# Defaults of the override constants WG and STEP; the op picks per conv (src/ops/conv.rs,
+# Defaults of the override constants WG and STEP; the op picks per conv (src/backend/gpu/conv.rs,
 # GPU_TILINGS), within the bounds the Rust side checks (WG a multiple of 4, STEP of 4).
 TILE = 64  # output channels and columns per workgroup: WG * PER
 STEP = 16  # depth indices staged per step

@@ -2,16 +2,8 @@
 
 use mmgcn_reference::HostTensor;
 
-use super::{dispatch_elements, nctv};
-use crate::device::{Context, Kernel};
+use super::nctv;
 use crate::error::{Error, Result};
-use crate::tensor::GpuTensor;
-
-const SINUSOIDAL: Kernel = Kernel {
-    name: "sinusoidal_encoding",
-    source: include_str!("../../kernels/sinusoidal_encoding.wgsl"),
-    entry: "main",
-};
 
 /// Output width and the constants of `beta * x / alpha^(k/F)`. The authors' code uses
 /// out_dim 384, alpha 1000, beta 100.
@@ -55,7 +47,7 @@ impl Sinusoidal {
     }
 }
 
-/// Output shape of [`sinusoidal_encoding`]: (N, out_dim, T, V) for x (N, C, T, V).
+/// Output shape of [`Backend::sinusoidal_encoding`](crate::backend::Backend::sinusoidal_encoding): (N, out_dim, T, V) for x (N, C, T, V).
 pub fn sinusoidal_shape(x: &[usize], p: Sinusoidal) -> Result<[usize; 4]> {
     const OP: &str = "sinusoidal_encoding";
     let [n, c, t, v] = nctv(OP, "x", x)?;
@@ -78,40 +70,6 @@ pub fn sinusoidal_shape(x: &[usize], p: Sinusoidal) -> Result<[usize; 4]> {
         ));
     }
     Ok([n, p.out_dim, t, v])
-}
-
-/// `y[n, c*2F + 2k + s, t, v] = (sin, cos)[s](beta * x[n, c, t, v] / alpha^(k/F))`, F = out_dim / (2C).
-///
-/// x: (N, C, T, V); scales: (F, 2) from [`Sinusoidal::scales`] (uploaded at load time);
-/// y: (N, out_dim, T, V). Kernel `kernels/sinusoidal_encoding.wgsl`.
-pub fn sinusoidal_encoding(
-    ctx: &Context,
-    x: &GpuTensor,
-    scales: &GpuTensor,
-    p: Sinusoidal,
-) -> Result<GpuTensor> {
-    const OP: &str = "sinusoidal_encoding";
-    let out = sinusoidal_shape(x.shape(), p)?;
-    let [n, c, t, v] = nctv(OP, "x", x.shape())?;
-    let f = p.frequencies(c);
-    if scales.shape() != [f, 2] {
-        return Err(Error::shape(
-            OP,
-            format!("scales of shape [{f}, 2]"),
-            format!("{:?}", scales.shape()),
-        ));
-    }
-    // In the precision of its input: f32 in an f16 context, whose argument x * scale needs it.
-    let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
-    dispatch_elements(
-        ctx,
-        &SINUSOIDAL,
-        &[],
-        n * c * f * t * v,
-        &[c, f, t * v],
-        &[x.binding(), scales.binding(), y.binding()],
-    )?;
-    Ok(y)
 }
 
 #[cfg(test)]

@@ -2,68 +2,10 @@
 //! `model/pgcn.py`), and TFGCN's CTR-GC relations and per-channel aggregation (`CTRGC` of
 //! `model/tfgcn.py`). The 1x1 projections around them are ordinary pointwise convs.
 
-use super::{Activation, dispatch_elements, nctv, u32_of};
-use crate::device::{Context, Kernel, KernelFamily, Precision};
+use super::nctv;
 use crate::error::{Error, Result};
-use crate::tensor::GpuTensor;
 
-const PGCN_ATTENTION: Kernel = Kernel {
-    name: "pgcn_attention",
-    source: include_str!("../../kernels/pgcn_attention.wgsl"),
-    entry: "main",
-};
-const GRAPH_AGGREGATE: Kernel = Kernel {
-    name: "graph_aggregate",
-    source: include_str!("../../kernels/graph_aggregate.wgsl"),
-    entry: "main",
-};
-const CTR_RELATION: Kernel = Kernel {
-    name: "ctr_relation",
-    source: include_str!("../../kernels/ctr_relation.wgsl"),
-    entry: "main",
-};
-const CTR_AGGREGATE: Kernel = Kernel {
-    name: "ctr_aggregate",
-    source: include_str!("../../kernels/ctr_aggregate.wgsl"),
-    entry: "main",
-};
-
-/// The GPU family's ctr_aggregate (`kernels/gpu/ctr_aggregate.wgsl`): 32 x 8 invocations per
-/// 32 frames of one channel, its adjacency and frames staged in workgroup memory; for graphs
-/// of up to 32 nodes (a lane per node), wider ones run [`CTR_AGGREGATE`].
-const GPU_CTR_AGGREGATE: Kernel = Kernel {
-    name: "gpu/ctr_aggregate",
-    source: include_str!("../../kernels/gpu/ctr_aggregate.wgsl"),
-    entry: "main",
-};
-/// The GPU family's pgcn_attention (`kernels/gpu/pgcn_attention.wgsl`): one workgroup of
-/// 32 x 8 invocations per (sample, subset, split of Ce * T) computes the V x V product of its
-/// split, its operands staged 32 rows at a time in workgroup memory; for graphs of up to 32
-/// nodes.
-const GPU_PGCN_ATTENTION: Kernel = Kernel {
-    name: "gpu/pgcn_attention",
-    source: include_str!("../../kernels/gpu/pgcn_attention.wgsl"),
-    entry: "main",
-};
-const GPU_ATTENTION_FINISH: Kernel = Kernel {
-    name: "gpu/pgcn_attention_finish",
-    source: include_str!("../../kernels/gpu/pgcn_attention_finish.wgsl"),
-    entry: "main",
-};
-/// Products one GPU-family pgcn_attention workgroup sums at most (64 steps of 32): the
-/// models' units at T = 120 (Ce * T = 1,920) stay one dispatch, and a longer sequence's serial
-/// loop is split over workgroups instead of growing with T.
-const GPU_ATTENTION_CHUNK: usize = 2048;
-
-/// The most nodes the GPU family's graph kernels take (a lane per node); wider graphs run
-/// the per-invocation kernels.
-const GPU_GRAPH_NODES: usize = 32;
-/// Workgroup memory of either GPU-family graph kernel: two staged tiles of 1,024 f32 (32 x 32
-/// entries), for 256 invocations.
-const GPU_GRAPH_WORKGROUP_BYTES: u32 = 2 * 1024 * 4;
-const GPU_CTR_FRAMES: usize = 32;
-
-/// Shape rule of [`pgcn_attention`]: proj (N, 2*S*Ce, T, V), coef (S), adj (S, V, V) ->
+/// Shape rule of [`Backend::pgcn_attention`](crate::backend::Backend::pgcn_attention): proj (N, 2*S*Ce, T, V), coef (S), adj (S, V, V) ->
 /// (N, S, V, V).
 pub fn pgcn_attention_shape(proj: &[usize], coef: &[usize], adj: &[usize]) -> Result<[usize; 4]> {
     const OP: &str = "pgcn_attention";
@@ -88,142 +30,7 @@ pub fn pgcn_attention_shape(proj: &[usize], coef: &[usize], adj: &[usize]) -> Re
     Ok([n, s, v, v])
 }
 
-/// PGCN's adjacency from attention over the whole sequence:
-/// `out[n, i, v, w] = sigmoid(coef[i] * sum_{c,t} a_i[n,c,t,v] b_i[n,c,t,w] / (Ce*T)) + adj[i, v, w]`.
-///
-/// proj: (N, 2*S*Ce, T, V), the conv_a outputs of every subset then the conv_b outputs;
-/// coef: (S); adj: (S, V, V), fixed A + PA. Out: (N, S, V, V). Kernels:
-/// `kernels/pgcn_attention.wgsl` (one entry per invocation) or, in the GPU family for V <= 32,
-/// `kernels/gpu/pgcn_attention.wgsl` (a (sample, subset, split of Ce*T) per workgroup, both
-/// operands shared through workgroup memory; `kernels/gpu/pgcn_attention_finish.wgsl` adds
-/// the splits).
-pub fn pgcn_attention(
-    ctx: &Context,
-    proj: &GpuTensor,
-    coef: &GpuTensor,
-    adj: &GpuTensor,
-) -> Result<GpuTensor> {
-    const OP: &str = "pgcn_attention";
-    let out = pgcn_attention_shape(proj.shape(), coef.shape(), adj.shape())?;
-    let [n, s, v, _] = out;
-    let ce = proj.shape()[1] / (2 * s);
-    let t = proj.shape()[2];
-    let y = GpuTensor::uninit_as(ctx, OP, &out, proj.precision())?;
-    if ctx.kernel_family() == KernelFamily::Gpu && v <= GPU_GRAPH_NODES {
-        gpu_pgcn_attention(ctx, [proj, coef, adj], &y, [s, ce, t, v])?;
-    } else {
-        let trips = |len: usize| super::nested_loop_trips(&[len as u64]);
-        let ranges = super::split_reduction(ctx, OP, ce * t, trips)?;
-        let last = ranges.len() - 1;
-        for (i, &(k_lo, k_hi)) in ranges.iter().enumerate() {
-            let params = [s, ce, t, v, k_lo, k_hi, 0, 0]
-                .map(|x| u32_of(OP, "a size parameter", x))
-                .into_iter()
-                .collect::<Result<Vec<u32>>>()?;
-            ctx.dispatch(
-                &PGCN_ATTENTION,
-                &[
-                    ("ACCUMULATE", (i > 0) as u8 as f64),
-                    ("FINISH", (i == last) as u8 as f64),
-                ],
-                bytemuck::cast_slice(&params),
-                &[proj.binding(), coef.binding(), adj.binding(), y.binding()],
-                [
-                    u32_of(OP, "adjacency entries", (v * v).div_ceil(64))?,
-                    params[0],
-                    u32_of(OP, "batch", n)?,
-                ],
-            )?;
-        }
-    }
-    ctx.add_flops(2 * (n * s * v * v * ce * proj.shape()[2]) as u64);
-    Ok(y)
-}
-
-/// The GPU family's pgcn_attention into y (N, S, V, V): K = Ce * T split into chunks of at
-/// most 2,048 products (64 steps), one workgroup each, so a long sequence runs N * S * splits
-/// workgroups; one split writes y itself, several write f32 partial sums that
-/// `kernels/gpu/pgcn_attention_finish.wgsl` adds up in a second dispatch. Where the adapter
-/// caps loop iterations, chunks shrink until an invocation's loops fit.
-fn gpu_pgcn_attention(
-    ctx: &Context,
-    [proj, coef, adj]: [&GpuTensor; 3],
-    y: &GpuTensor,
-    [s, ce, t, v]: [usize; 4],
-) -> Result<()> {
-    const OP: &str = "pgcn_attention";
-    let name = GPU_PGCN_ATTENTION.name;
-    ctx.check_workgroup(name, 256, GPU_GRAPH_WORKGROUP_BYTES)?;
-    let n = y.shape()[0];
-    let len = ce * t;
-    let mut chunk = GPU_ATTENTION_CHUNK;
-    while chunk > 32
-        && ctx
-            .loop_budget()
-            .is_some_and(|b| gpu_attention_loop_trips(chunk, v) > b)
-    {
-        chunk -= 32;
-    }
-    ctx.check_loop_trips(name, gpu_attention_loop_trips(chunk, v))?;
-    let splits = len.div_ceil(chunk);
-    let params = [s, ce, t, v, chunk, splits, 0, 0]
-        .map(|x| u32_of(OP, "a size parameter", x))
-        .into_iter()
-        .collect::<Result<Vec<u32>>>()?;
-    let grid = [params[5], params[0], u32_of(OP, "batch", n)?];
-    let unused = ctx.unused_binding();
-    let bindings = |out, partial| [proj.binding(), coef.binding(), adj.binding(), out, partial];
-    if splits == 1 {
-        let split = [("SPLIT", 0.0)];
-        let b = bindings(y.binding(), unused);
-        return ctx.dispatch(
-            &GPU_PGCN_ATTENTION,
-            &split,
-            bytemuck::cast_slice(&params),
-            &b,
-            grid,
-        );
-    }
-    // The partial sums stay f32 in an f16 context: they are sums, not stored activations.
-    let partial = GpuTensor::uninit_as(ctx, OP, &[n, s, splits, v * v], Precision::F32)?;
-    let b = bindings(unused, partial.raw_binding());
-    ctx.dispatch(
-        &GPU_PGCN_ATTENTION,
-        &[("SPLIT", 1.0)],
-        bytemuck::cast_slice(&params),
-        &b,
-        grid,
-    )?;
-    ctx.check_loop_trips(
-        GPU_ATTENTION_FINISH.name,
-        super::nested_loop_trips(&[splits as u64]),
-    )?;
-    dispatch_elements(
-        ctx,
-        &GPU_ATTENTION_FINISH,
-        &[],
-        n * s * v * v,
-        &[s, v * v, splits, len],
-        &[
-            partial.raw_binding(),
-            coef.binding(),
-            adj.binding(),
-            y.binding(),
-        ],
-    )
-}
-
-/// Loop iterations of one GPU-family pgcn_attention invocation summing `len` products: per
-/// step of 32, its share of the staging loop (32*V entries over 256 invocations) and 32
-/// multiply-add steps; then the 4 stores.
-fn gpu_attention_loop_trips(len: usize, v: usize) -> u64 {
-    use super::nested_loop_trips as nest;
-    let steps = len.div_ceil(32) as u64;
-    let per_step = (32 * v).div_ceil(256) as u64 + 1 + 33;
-    nest(&[steps]) + steps * per_step + nest(&[4])
-}
-
-/// Shape rule of [`graph_aggregate`]: x (N, C, T, V), adj (N, S, V, V) -> (N, S*C, T, V).
+/// Shape rule of [`Backend::graph_aggregate`](crate::backend::Backend::graph_aggregate): x (N, C, T, V), adj (N, S, V, V) -> (N, S*C, T, V).
 pub fn graph_aggregate_shape(x: &[usize], adj: &[usize]) -> Result<[usize; 4]> {
     const OP: &str = "graph_aggregate";
     let [n, c, t, v] = nctv(OP, "x", x)?;
@@ -237,33 +44,7 @@ pub fn graph_aggregate_shape(x: &[usize], adj: &[usize]) -> Result<[usize; 4]> {
     }
 }
 
-/// `y[n, i*C + c, t, w] = sum_v x[n, c, t, v] * adj[n, i, v, w]` for every subset i.
-///
-/// x: (N, C, T, V); adj: (N, S, V, V). Out: (N, S*C, T, V). Kernel `kernels/graph_aggregate.wgsl`.
-pub fn graph_aggregate(ctx: &Context, x: &GpuTensor, adj: &GpuTensor) -> Result<GpuTensor> {
-    const OP: &str = "graph_aggregate";
-    let out = graph_aggregate_shape(x.shape(), adj.shape())?;
-    let [n, c, t, v] = nctv(OP, "x", x.shape())?;
-    let trips = super::nested_loop_trips(&[adj.shape()[1] as u64, v as u64]);
-    // Each subset ends with 8 rows of 4-node stores.
-    let stores = adj.shape()[1] as u64 * 8 * super::nested_loop_trips(&[4]);
-    ctx.check_loop_trips(OP, trips + stores)?;
-    let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
-    let params = [c, t, v, adj.shape()[1]];
-    // One invocation per 8 rows (c, t) x 4 output nodes.
-    dispatch_elements(
-        ctx,
-        &GRAPH_AGGREGATE,
-        &[],
-        n * (c * t).div_ceil(8) * v.div_ceil(4),
-        &params,
-        &[x.binding(), adj.binding(), y.binding()],
-    )?;
-    ctx.add_flops(2 * (out.iter().product::<usize>() * v) as u64);
-    Ok(y)
-}
-
-/// Shape rule of [`ctr_relation`]: proj (N, 2*S*R, 1, V) -> (N, S*R, 1, V*V).
+/// Shape rule of [`Backend::ctr_relation`](crate::backend::Backend::ctr_relation): proj (N, 2*S*R, 1, V) -> (N, S*R, 1, V*V).
 pub fn ctr_relation_shape(proj: &[usize], subsets: usize) -> Result<[usize; 4]> {
     const OP: &str = "ctr_relation";
     let [n, c2, t, v] = nctv(OP, "proj", proj)?;
@@ -277,26 +58,7 @@ pub fn ctr_relation_shape(proj: &[usize], subsets: usize) -> Result<[usize; 4]> 
     Ok([n, c2 / 2, 1, v * v])
 }
 
-/// CTR-GC relations: `m[n, k*R + r, 0, u*V + v] = tanh(p[n, k*R + r, 0, u] - p[n, S*R + k*R + r, 0, v])`.
-///
-/// proj: (N, 2*S*R, 1, V), the time-mean conv1 outputs of every subset then conv2's.
-/// Out: (N, S*R, 1, V*V). Kernel `kernels/ctr_relation.wgsl`.
-pub fn ctr_relation(ctx: &Context, proj: &GpuTensor, subsets: usize) -> Result<GpuTensor> {
-    const OP: &str = "ctr_relation";
-    let out = ctr_relation_shape(proj.shape(), subsets)?;
-    let y = GpuTensor::uninit_as(ctx, OP, &out, proj.precision())?;
-    dispatch_elements(
-        ctx,
-        &CTR_RELATION,
-        &[],
-        out.iter().product(),
-        &[out[1], proj.shape()[3]],
-        &[proj.binding(), y.binding()],
-    )?;
-    Ok(y)
-}
-
-/// Shape rule of [`ctr_aggregate`]: x3 (N, S*C, T, V), adj (N, S*C, 1, V*V), pa (S, V, V),
+/// Shape rule of [`Backend::ctr_aggregate`](crate::backend::Backend::ctr_aggregate): x3 (N, S*C, T, V), adj (N, S*C, 1, V*V), pa (S, V, V),
 /// shift (C), residual (N, C, T, V) -> (N, C, T, V).
 pub fn ctr_aggregate_shape(
     x3: &[usize],
@@ -335,89 +97,4 @@ pub fn ctr_aggregate_shape(
     let out = [n, c, t, v];
     super::expect_shape(OP, "residual", residual, &out)?;
     Ok(out)
-}
-
-/// CTR-GC aggregation summed over subsets, with BatchNorm shift, residual and activation:
-/// `y[n,c,t,u] = act(shift[c] + res[n,c,t,u] + sum_{k,v} (adj[n,k*C+c,0,u*V+v] + pa[k,u,v]) x3[n,k*C+c,t,v])`.
-///
-/// x3: (N, S*C, T, V); adj: (N, S*C, 1, V*V); pa: (S, V, V); shift: (C); residual and y:
-/// (N, C, T, V). Kernels: `kernels/ctr_aggregate.wgsl` (4 frames per invocation) or, in the
-/// GPU family for V <= 32, `kernels/gpu/ctr_aggregate.wgsl` (the channel's adjacency and 32
-/// frames shared through workgroup memory).
-pub fn ctr_aggregate(
-    ctx: &Context,
-    x3: &GpuTensor,
-    adj: &GpuTensor,
-    pa: &GpuTensor,
-    shift: &GpuTensor,
-    residual: Option<&GpuTensor>,
-    act: Activation,
-) -> Result<GpuTensor> {
-    const OP: &str = "ctr_aggregate";
-    let out = ctr_aggregate_shape(
-        x3.shape(),
-        adj.shape(),
-        pa.shape(),
-        shift.shape(),
-        residual.map(|r| r.shape()),
-    )?;
-    let [n, c, t, v] = out;
-    let s = pa.shape()[0];
-    let (pa, shift) = (&super::weight_f32(ctx, pa)?, &super::weight_f32(ctx, shift)?);
-    let adj = &super::weight_f32(ctx, adj)?;
-    let y = GpuTensor::uninit_as(ctx, OP, &out, x3.precision())?;
-    let unused = ctx.unused_binding();
-    let bindings = [
-        x3.binding(),
-        adj.raw_binding(),
-        pa.raw_binding(),
-        shift.raw_binding(),
-        residual.map_or(unused, |r| r.binding()),
-        y.binding(),
-    ];
-    let constants = [
-        ("HAS_RESIDUAL", residual.is_some() as u8 as f64),
-        ("RELU", act.is_relu() as u8 as f64),
-    ];
-    if ctx.kernel_family() == KernelFamily::Gpu && v <= GPU_GRAPH_NODES {
-        let kernel = GPU_CTR_AGGREGATE.name;
-        ctx.check_workgroup(kernel, 256, GPU_GRAPH_WORKGROUP_BYTES)?;
-        ctx.check_loop_trips(kernel, gpu_ctr_loop_trips(s, v))?;
-        let params = [c, t, v, s].map(|x| u32_of(OP, "a size parameter", x));
-        let params = params.into_iter().collect::<Result<Vec<u32>>>()?;
-        ctx.dispatch(
-            &GPU_CTR_AGGREGATE,
-            &constants,
-            bytemuck::cast_slice(&params),
-            &bindings,
-            [
-                u32_of(OP, "frame tiles", t.div_ceil(GPU_CTR_FRAMES))?,
-                u32_of(OP, "channels", c)?,
-                u32_of(OP, "batch", n)?,
-            ],
-        )?;
-    } else {
-        ctx.check_loop_trips(OP, super::nested_loop_trips(&[s as u64, v as u64]))?;
-        dispatch_elements(
-            ctx,
-            &CTR_AGGREGATE,
-            &constants,
-            n * c * t.div_ceil(4) * v,
-            &[c, t, v, s],
-            &bindings,
-        )?;
-    }
-    ctx.add_flops(2 * (n * c * t * v * s * v) as u64);
-    Ok(y)
-}
-
-/// Loop iterations of one GPU-family ctr_aggregate invocation: per subset, its share of the
-/// two staging loops (V*V and 32*V entries over 256 invocations) and V multiply-add steps;
-/// then the 4 stores.
-fn gpu_ctr_loop_trips(subsets: usize, v: usize) -> u64 {
-    use super::nested_loop_trips as nest;
-    let share = |len: usize| len.div_ceil(256) as u64;
-    let per_subset = [share(v * v), share(GPU_CTR_FRAMES * v), v as u64];
-    let inner: u64 = per_subset.iter().map(|&n| n + 1).sum();
-    nest(&[subsets as u64]) + subsets as u64 * inner + nest(&[4])
 }

@@ -1,26 +1,8 @@
 //! Layout ops: concatenation along channels and channel windows.
 
-use super::{Activation, dispatch_elements};
-use crate::device::{Context, Kernel};
 use crate::error::{Error, Result};
-use crate::tensor::GpuTensor;
 
-const CONCAT_CHANNELS: Kernel = Kernel {
-    name: "concat_channels",
-    source: include_str!("../../kernels/concat_channels.wgsl"),
-    entry: "main",
-};
-/// Inputs `kernels/concat_channels.wgsl` binds: with the residual and y, 8 storage buffers,
-/// the most every adapter allows a stage.
-const CONCAT_INPUTS: usize = 6;
-
-const COPY_CHANNELS: Kernel = Kernel {
-    name: "copy_channels",
-    source: include_str!("../../kernels/copy_channels.wgsl"),
-    entry: "main",
-};
-
-/// Output shape of [`concat_channels`]: inputs (N, C_i, ...rest) with one N and one rest.
+/// Output shape of [`Backend::concat_channels`](crate::backend::Backend::concat_channels): inputs (N, C_i, ...rest) with one N and one rest.
 pub fn concat_shape(shapes: &[&[usize]]) -> Result<Vec<usize>> {
     const OP: &str = "concat_channels";
     let first = *shapes
@@ -47,75 +29,7 @@ pub fn concat_shape(shapes: &[&[usize]]) -> Result<Vec<usize>> {
     Ok(out)
 }
 
-/// Records one copy of `count` channels from `x` (from channel `src`) into `y` (at `dst`).
-fn copy_channels(
-    ctx: &Context,
-    x: &GpuTensor,
-    y: &GpuTensor,
-    (src, dst, count): (usize, usize, usize),
-) -> Result<()> {
-    let rest: usize = x.shape()[2..].iter().product();
-    let params = [count, x.shape()[1], y.shape()[1], rest, src, dst];
-    dispatch_elements(
-        ctx,
-        &COPY_CHANNELS,
-        &[],
-        x.shape()[0] * count * rest,
-        &params,
-        &[x.binding(), y.binding()],
-    )
-}
-
-/// Concatenation along axis 1 with an optional residual and activation:
-/// `y = act(concat(xs) + residual)`. xs: (N, C_i, ...rest); residual and y: (N, sum C_i,
-/// ...rest). One dispatch of `kernels/concat_channels.wgsl` per 6 inputs (the models
-/// concatenate 2 to 6), each applying the residual and activation to its window.
-pub fn concat_channels(
-    ctx: &Context,
-    xs: &[&GpuTensor],
-    residual: Option<&GpuTensor>,
-    act: Activation,
-) -> Result<GpuTensor> {
-    const OP: &str = "concat_channels";
-    let shapes: Vec<&[usize]> = xs.iter().map(|x| x.shape()).collect();
-    let out = concat_shape(&shapes)?;
-    super::expect_shape(
-        "concat_residual",
-        "residual",
-        residual.map(|r| r.shape()),
-        &out,
-    )?;
-    let y = GpuTensor::uninit_as(ctx, OP, &out, xs.first().map_or(ctx.precision(), |x| x.precision()))?;
-    let rest: usize = out[2..].iter().product();
-    let unused = ctx.unused_binding();
-    let constants = [
-        ("HAS_RESIDUAL", residual.is_some() as u8 as f64),
-        ("RELU", act.is_relu() as u8 as f64),
-    ];
-    let mut offset = 0;
-    for part in xs.chunks(CONCAT_INPUTS) {
-        // Cumulative channel counts, the total repeated past the last input.
-        let mut ends = [0usize; 8];
-        let mut total = 0;
-        for (p, end) in ends.iter_mut().enumerate() {
-            total += part.get(p).map_or(0, |x| x.shape()[1]);
-            *end = total;
-        }
-        let mut bindings: Vec<_> = (0..CONCAT_INPUTS)
-            .map(|p| part.get(p).map_or(unused, |x| x.binding()))
-            .collect();
-        bindings.push(residual.map_or(unused, |r| r.binding()));
-        bindings.push(y.binding());
-        let mut params = vec![rest, out[1], offset];
-        params.extend(ends);
-        let len = out[0] * total * rest;
-        dispatch_elements(ctx, &CONCAT_CHANNELS, &constants, len, &params, &bindings)?;
-        offset += total;
-    }
-    Ok(y)
-}
-
-/// Output shape of [`narrow_channels`]: x (N, C, ...rest) -> (N, len, ...rest), start + len <= C.
+/// Output shape of [`Backend::narrow_channels`](crate::backend::Backend::narrow_channels): x (N, C, ...rest) -> (N, len, ...rest), start + len <= C.
 pub fn narrow_shape(x: &[usize], start: usize, len: usize) -> Result<Vec<usize>> {
     if x.len() < 2 || len == 0 || start + len > x[1] {
         return Err(Error::shape(
@@ -127,22 +41,4 @@ pub fn narrow_shape(x: &[usize], start: usize, len: usize) -> Result<Vec<usize>>
     let mut out = x.to_vec();
     out[1] = len;
     Ok(out)
-}
-
-/// Channels `start .. start + len` of x (N, C, ...rest) as a tensor (N, len, ...rest): for
-/// one sample a view of x's buffer where the window starts at a bindable offset (no
-/// dispatch), else a copy by one dispatch of `kernels/copy_channels.wgsl`.
-pub fn narrow_channels(
-    ctx: &Context,
-    x: &GpuTensor,
-    start: usize,
-    len: usize,
-) -> Result<GpuTensor> {
-    let out = narrow_shape(x.shape(), start, len)?;
-    if let Some(view) = x.channel_window(start, len, ctx.storage_offset_alignment()) {
-        return Ok(view);
-    }
-    let y = GpuTensor::uninit_as(ctx, "narrow_channels", &out, x.precision())?;
-    copy_channels(ctx, x, &y, (start, 0, len))?;
-    Ok(y)
 }

@@ -3,16 +3,8 @@
 
 use mmgcn_reference::{BatchNorm, HostTensor};
 
-use super::{Activation, dispatch_elements, nctv};
-use crate::device::{Context, Kernel};
+use super::nctv;
 use crate::error::{Error, Result};
-use crate::tensor::GpuTensor;
-
-const AFFINE: Kernel = Kernel {
-    name: "channel_affine",
-    source: include_str!("../../kernels/channel_affine.wgsl"),
-    entry: "main",
-};
 
 fn check_bn(op: &'static str, bn: &BatchNorm, channels: usize) -> Result<()> {
     let lens = [
@@ -113,7 +105,7 @@ pub fn data_bn_affine(bn: &BatchNorm, c: usize, v: usize) -> Result<(HostTensor,
     Ok((reorder(&s), reorder(&b)))
 }
 
-/// Output shape of [`channel_affine`]: x (N, C, T, V) with scale and shift both (C) or (C, V).
+/// Output shape of [`Backend::channel_affine`](crate::backend::Backend::channel_affine): x (N, C, T, V) with scale and shift both (C) or (C, V).
 pub fn affine_shape(x: &[usize], scale: &[usize], shift: &[usize]) -> Result<[usize; 4]> {
     const OP: &str = "channel_affine";
     let [n, c, t, v] = nctv(OP, "x", x)?;
@@ -125,31 +117,6 @@ pub fn affine_shape(x: &[usize], scale: &[usize], shift: &[usize]) -> Result<[us
         ));
     }
     Ok([n, c, t, v])
-}
-
-/// `y[n, c, t, v] = act(x[n, c, t, v] * scale[c(, v)] + shift[c(, v)])`.
-///
-/// x, y: (N, C, T, V); scale, shift: (C) or (C, V). Kernel `kernels/channel_affine.wgsl`.
-pub fn channel_affine(
-    ctx: &Context,
-    x: &GpuTensor,
-    scale: &GpuTensor,
-    shift: &GpuTensor,
-    act: Activation,
-) -> Result<GpuTensor> {
-    let [_, c, t, v] = affine_shape(x.shape(), scale.shape(), shift.shape())?;
-    let per_node = scale.shape().len() == 2;
-    // In the precision of its input: data_bn normalises f32 coordinates in an f16 context.
-    let y = GpuTensor::uninit_as(ctx, "channel_affine", x.shape(), x.precision())?;
-    dispatch_elements(
-        ctx,
-        &AFFINE,
-        &[("RELU", act.is_relu() as u8 as f64)],
-        x.numel(),
-        &[c, t, v, if per_node { v } else { 1 }, per_node as usize],
-        &[x.binding(), scale.binding(), shift.binding(), y.binding()],
-    )?;
-    Ok(y)
 }
 
 #[cfg(test)]

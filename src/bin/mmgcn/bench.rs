@@ -34,7 +34,12 @@ pub struct BenchArgs {
     #[command(flatten)]
     device: DeviceArgs,
     /// The models, comma-separated.
-    #[arg(long, value_enum, value_delimiter = ',', default_value = "pgcn,tfgcn,mmgcn")]
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "pgcn,tfgcn,mmgcn"
+    )]
     model: Vec<KindArg>,
     /// Frames per window.
     #[arg(long, default_value_t = 120)]
@@ -105,7 +110,10 @@ pub fn run(args: &BenchArgs) -> mmgcn::Result<ExitCode> {
     if args.n.iter().any(|&n| n == 0) || args.t == 0 {
         return Err(Error::Invalid {
             what: "--n / --t".into(),
-            message: format!("expected sizes of at least 1, found N {:?}, T {}", args.n, args.t),
+            message: format!(
+                "expected sizes of at least 1, found N {:?}, T {}",
+                args.n, args.t
+            ),
         });
     }
     if let Some(path) = &args.write_reference {
@@ -225,7 +233,10 @@ impl References {
         if seed != args.seed.to_string() {
             return Err(Error::Invalid {
                 what: path.display().to_string(),
-                message: format!("expected reference logits for seed {}, found seed `{seed}`", args.seed),
+                message: format!(
+                    "expected reference logits for seed {}, found seed `{seed}`",
+                    args.seed
+                ),
             });
         }
         let tensors = file
@@ -284,9 +295,14 @@ fn reference_windows(cells: &Cells, idx: &[usize]) -> mmgcn::Result<BTreeMap<usi
                 })
             })
             .collect();
-        handles.into_iter().map(|h| h.join().expect("a reference thread")).collect()
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("a reference thread"))
+            .collect()
     });
-    let out = results.into_iter().collect::<mmgcn::Result<BTreeMap<_, _>>>()?;
+    let out = results
+        .into_iter()
+        .collect::<mmgcn::Result<BTreeMap<_, _>>>()?;
     println!(
         "{}: the f64 reference on windows {idx:?}: {:.1} s",
         cells.kind,
@@ -308,10 +324,17 @@ fn write_reference(args: &BenchArgs, path: &Path) -> mmgcn::Result<()> {
     let named: Vec<(&str, &HostTensor)> = all.iter().map(|(k, v)| (k.as_str(), v)).collect();
     let meta = BTreeMap::from([
         ("seed".to_string(), args.seed.to_string()),
-        ("what".to_string(), "mmgcn bench reference logits (f64 reference executor)".to_string()),
+        (
+            "what".to_string(),
+            "mmgcn bench reference logits (f64 reference executor)".to_string(),
+        ),
     ]);
     save_f32(path, &named, &meta)?;
-    println!("wrote {} windows' reference logits to {}", all.len(), path.display());
+    println!(
+        "wrote {} windows' reference logits to {}",
+        all.len(),
+        path.display()
+    );
     Ok(())
 }
 
@@ -327,7 +350,11 @@ pub fn check(
     let got = synthetic::windows(got, &windows).map_err(|e| e.to_string())?;
     let want = synthetic::stack(windows.iter().map(|i| want[i].clone()));
     if got.shape() != want.shape() {
-        return Err(format!("logits {:?}, expected {:?}", got.shape(), want.shape()));
+        return Err(format!(
+            "logits {:?}, expected {:?}",
+            got.shape(),
+            want.shape()
+        ));
     }
     let e = ErrorStats::between(got.data(), want.data());
     let bound = Bound::Relative { rel };
@@ -416,14 +443,20 @@ fn print_rows(rows: &[Row]) {
     println!("|---|---|---|---|---|---|---|");
     for r in rows {
         let (wps, ms) = match r.seconds {
-            Some((m, _)) => (format!("{:.2}", r.n as f64 / m), format!("{:.3}", 1e3 * m / r.n as f64)),
+            Some((m, _)) => (
+                format!("{:.2}", r.n as f64 / m),
+                format!("{:.3}", 1e3 * m / r.n as f64),
+            ),
             None => ("-".into(), "-".into()),
         };
         let err = match &r.checked {
             Ok(c) => format!("{:.2e}", c.rel),
             Err(_) => "FAILED".into(),
         };
-        println!("| {} | {} | {} | {} | {wps} | {ms} | {err} |", r.model, r.n, r.runner, r.precision);
+        println!(
+            "| {} | {} | {} | {} | {wps} | {ms} | {err} |",
+            r.model, r.n, r.runner, r.precision
+        );
     }
 }
 

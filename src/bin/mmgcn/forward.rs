@@ -7,11 +7,11 @@ use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
 use mmgcn::backend::{Backend, Reference};
+use mmgcn::device::Precision;
 use mmgcn::frames::{check_frame_count, load_frames};
 use mmgcn::graph::Graph;
 use mmgcn::model::debug::{Tolerance, compare_backends};
 use mmgcn::model::{Model, ModelKind, check_image, check_motion};
-use mmgcn::device::Precision;
 use mmgcn::parity::Bound;
 use mmgcn::weights::{WeightFile, save_f32};
 use mmgcn::{Error, ErrorStats, HostTensor};

@@ -8,6 +8,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use mmgcn::backend::Backend;
+use mmgcn::error::LimitKind;
 use mmgcn::frames::{load_frames, select_frames};
 use mmgcn::graph::Graph;
 use mmgcn::inputs::{CLASS_NAMES, Sequence, read_sequences};
@@ -17,7 +18,6 @@ use mmgcn::scenes::camera::Camera;
 use mmgcn::scenes::{DEMO_SEED, demo_scene};
 use mmgcn::segmenter::{Segmenter, Windows, segment_windowed};
 use mmgcn::weights::{WeightFile, write_atomic};
-use mmgcn::error::LimitKind;
 use mmgcn::{Error, HostTensor};
 use serde_json::json;
 

@@ -46,8 +46,16 @@ pub fn time(
             rows.extend(unreported(cells, args, &rows));
             rows
         }
-        Ok(out) => failed(cells, args, &format!("the PyTorch baseline exited with {}", out.status)),
-        Err(e) => failed(cells, args, &format!("could not run {}: {e}", args.torch_python)),
+        Ok(out) => failed(
+            cells,
+            args,
+            &format!("the PyTorch baseline exited with {}", out.status),
+        ),
+        Err(e) => failed(
+            cells,
+            args,
+            &format!("could not run {}: {e}", args.torch_python),
+        ),
     };
     let _ = std::fs::remove_dir_all(&dir);
     for r in &rows {
@@ -95,13 +103,12 @@ fn read_rows(
         .map(|v| {
             let n = v["n"].as_u64().unwrap_or(0) as usize;
             let precision = v["precision"].as_str().unwrap_or("?").to_string();
-            let got = file
-                .as_ref()
-                .map_err(|e| e.to_string())
-                .and_then(|f| {
-                    let name = format!("n{n}.{precision}");
-                    f.get(&name).map(|t| t.tensor.clone()).ok_or(format!("no `{name}` logits"))
-                });
+            let got = file.as_ref().map_err(|e| e.to_string()).and_then(|f| {
+                let name = format!("n{n}.{precision}");
+                f.get(&name)
+                    .map(|t| t.tensor.clone())
+                    .ok_or(format!("no `{name}` logits"))
+            });
             let checked = match (v["error"].as_str(), got) {
                 (Some(e), _) => Err(format!("PyTorch: {e}")),
                 (None, Err(e)) => Err(e),
@@ -126,10 +133,14 @@ fn read_rows(
 /// A failed row for every cell asked for that the baseline printed no line for: nothing is
 /// dropped without a word.
 fn unreported(cells: &Cells, args: &BenchArgs, got: &[Row]) -> Vec<Row> {
-    failed(cells, args, "the PyTorch baseline printed no line for this cell")
-        .into_iter()
-        .filter(|f| !got.iter().any(|r| r.n == f.n && r.precision == f.precision))
-        .collect()
+    failed(
+        cells,
+        args,
+        "the PyTorch baseline printed no line for this cell",
+    )
+    .into_iter()
+    .filter(|f| !got.iter().any(|r| r.n == f.n && r.precision == f.precision))
+    .collect()
 }
 
 /// A failed row for every cell the baseline was asked for.
@@ -151,5 +162,8 @@ fn failed(cells: &Cells, args: &BenchArgs, why: &str) -> Vec<Row> {
 }
 
 fn join(v: &[usize]) -> String {
-    v.iter().map(|n| n.to_string()).collect::<Vec<_>>().join(",")
+    v.iter()
+        .map(|n| n.to_string())
+        .collect::<Vec<_>>()
+        .join(",")
 }

@@ -1,20 +1,32 @@
 //! The GPU executor: every op records its kernel into the context's open encoder; nothing
 //! runs until a download (or [`Context::submit`]).
 
+mod conv;
+mod convert;
+mod elementwise;
+mod encoding;
+mod graph_conv;
+mod layout;
+mod normalization;
+mod pool;
+mod resize;
+mod volume;
+
 use std::sync::Arc;
 
 use mmgcn_reference::HostTensor;
 
 use super::Backend;
+use crate::device::{Binding, Kernel};
 use crate::device::{Context, Precision};
-use crate::error::Result;
-use crate::ops::conv::{self, NodeConv, Pointwise, Temporal};
-use crate::ops::elementwise::{self, Unary};
-use crate::ops::encoding::{self, Sinusoidal};
-use crate::ops::pool::{self, MaxPool};
-use crate::ops::resize::{self, Resize};
-use crate::ops::volume::{self, Conv3d};
-use crate::ops::{self, Activation, graph_conv, layout, normalization};
+use crate::error::{Error, Result};
+use crate::ops::Activation;
+use crate::ops::conv::{NodeConv, Pointwise, Temporal};
+use crate::ops::elementwise::Unary;
+use crate::ops::encoding::Sinusoidal;
+use crate::ops::pool::MaxPool;
+use crate::ops::resize::Resize;
+use crate::ops::volume::Conv3d;
 use crate::tensor::GpuTensor;
 use mmgcn_reference::Window3d;
 
@@ -99,13 +111,13 @@ impl Backend for Gpu {
 
     fn to_storage(&self, t: &GpuTensor) -> Result<GpuTensor> {
         match self.wide {
-            true => ops::convert::to_f32(&self.ctx, t),
-            false => ops::convert::to_storage(&self.ctx, t),
+            true => convert::to_f32(&self.ctx, t),
+            false => convert::to_storage(&self.ctx, t),
         }
     }
 
     fn to_f32(&self, t: &GpuTensor) -> Result<GpuTensor> {
-        ops::convert::to_f32(&self.ctx, t)
+        convert::to_f32(&self.ctx, t)
     }
 
     fn download(&self, t: &GpuTensor) -> Result<HostTensor> {
@@ -259,4 +271,103 @@ impl Backend for Gpu {
     fn layer_norm(&self, x: &GpuTensor, eps: f64) -> Result<GpuTensor> {
         volume::layer_norm(&self.ctx, x, eps)
     }
+}
+
+/// `shape` as `(N, C, T, V)`, or an error naming the op and the argument.
+/// A weight or bias as the kernels bind it, `array<Weight>`: f32 in every context (rounding
+/// BN-folded weights to f16 costs more than every stored activation together). The models
+/// upload their weights in f32; one given in f16 is widened here.
+pub(crate) fn weight_f32(ctx: &Context, w: &GpuTensor) -> Result<GpuTensor> {
+    convert::to_f32(ctx, w)
+}
+
+/// [`weight_f32`] of an optional bias.
+pub(crate) fn bias_f32(ctx: &Context, b: Option<&GpuTensor>) -> Result<Option<GpuTensor>> {
+    b.map(|b| weight_f32(ctx, b)).transpose()
+}
+
+/// `v` as a u32 kernel parameter, or a limit error naming it.
+/// Loop iterations one invocation runs through nested loops of `counts` iterations each
+/// (outermost first), as llvmpipe's loop counter sees them: every loop also pays one trip for
+/// the test that ends it, so a loop of n iterations costs n + 1 each time it is entered.
+pub(crate) fn nested_loop_trips(counts: &[u64]) -> u64 {
+    let mut entered = 1u64;
+    let mut trips = 0u64;
+    for &n in counts {
+        trips = trips.saturating_add(entered.saturating_mul(n + 1));
+        entered = entered.saturating_mul(n);
+    }
+    trips
+}
+
+/// Splits a reduction of `len` terms into the fewest equal ranges whose kernel invocations
+/// stay within the adapter's loop budget, `trips(range length)` being an invocation's loop
+/// iterations; one range where there is no budget; an error when one term is beyond it.
+pub(crate) fn split_reduction(
+    ctx: &Context,
+    op: &'static str,
+    len: usize,
+    trips: impl Fn(usize) -> u64,
+) -> Result<Vec<(usize, usize)>> {
+    let Some(budget) = ctx.loop_budget() else {
+        return Ok(vec![(0, len)]);
+    };
+    let per = if trips(len) <= budget {
+        len
+    } else {
+        // The count grows with the range: bisect for the longest that fits.
+        let (mut lo, mut hi) = (1usize, len);
+        while lo < hi {
+            let mid = lo + (hi - lo).div_ceil(2);
+            if trips(mid) <= budget {
+                lo = mid
+            } else {
+                hi = mid - 1
+            }
+        }
+        lo
+    };
+    ctx.check_loop_trips(op, trips(per))?;
+    let count = len.div_ceil(per);
+    let size = len.div_ceil(count);
+    Ok((0..count)
+        .map(|i| (i * size, ((i + 1) * size).min(len)))
+        .filter(|(lo, hi)| lo < hi)
+        .collect())
+}
+
+pub(crate) fn u32_of(op: &'static str, what: &'static str, v: usize) -> Result<u32> {
+    u32::try_from(v).map_err(|_| Error::Limit {
+        kind: crate::error::LimitKind::U32,
+        op,
+        what,
+        needed: v as u64,
+        limit: u32::MAX as u64,
+    })
+}
+
+/// Records a kernel that runs one invocation per element of a `len`-element index space, 256
+/// per workgroup, the index split over x and y (`id = gid.x + gid.y * num_workgroups.x * 256`).
+/// `params` are the uniform's u32 fields after `len` (padded to 16 bytes here); `bindings`
+/// are the storage buffers from binding 1 on, the output last.
+pub(crate) fn dispatch_elements(
+    ctx: &Context,
+    kernel: &Kernel,
+    constants: &[(&'static str, f64)],
+    len: usize,
+    params: &[usize],
+    bindings: &[Binding<'_>],
+) -> Result<()> {
+    let mut all = vec![u32_of(kernel.name, "elements", len)?];
+    for &p in params {
+        all.push(u32_of(kernel.name, "a size parameter", p)?);
+    }
+    all.resize(all.len().div_ceil(4) * 4, 0);
+    ctx.dispatch(
+        kernel,
+        constants,
+        bytemuck::cast_slice(&all),
+        bindings,
+        ctx.grid_1d(kernel.name, (len as u64).div_ceil(256))?,
+    )
 }

@@ -1,0 +1,59 @@
+//! The wgpu wrappers of ReLU, sigmoid, tanh and sums.
+//! Parameters and shape rules: [`crate::ops::elementwise`]; kernels: `kernels/`.
+
+use super::dispatch_elements;
+use crate::device::{Context, Kernel};
+use crate::error::Result;
+use crate::ops::Activation;
+use crate::ops::elementwise::*;
+use crate::tensor::GpuTensor;
+
+const UNARY: Kernel = Kernel {
+    name: "elementwise",
+    source: include_str!("../../../kernels/elementwise.wgsl"),
+    entry: "unary",
+};
+
+const ADD: Kernel = Kernel {
+    name: "add",
+    source: include_str!("../../../kernels/add.wgsl"),
+    entry: "main",
+};
+
+/// `y = op(x)`, any shape. Kernel `kernels/elementwise.wgsl` (entry `unary`).
+pub fn unary(ctx: &Context, x: &GpuTensor, op: Unary) -> Result<GpuTensor> {
+    let y = GpuTensor::uninit_as(ctx, "unary", x.shape(), x.precision())?;
+    dispatch_elements(
+        ctx,
+        &UNARY,
+        &[("OP", unary_code(op))],
+        x.numel(),
+        &[],
+        &[x.binding(), y.binding()],
+    )?;
+    Ok(y)
+}
+
+/// `y = act(a + b)`, a and b of one shape. Kernel `kernels/add.wgsl`.
+pub fn add(ctx: &Context, a: &GpuTensor, b: &GpuTensor, act: Activation) -> Result<GpuTensor> {
+    add_shape(a.shape(), b.shape())?;
+    let y = GpuTensor::uninit_as(ctx, "add", a.shape(), a.precision())?;
+    dispatch_elements(
+        ctx,
+        &ADD,
+        &[("RELU", act.is_relu() as u8 as f64)],
+        a.numel(),
+        &[],
+        &[a.binding(), b.binding(), y.binding()],
+    )?;
+    Ok(y)
+}
+
+/// `elementwise.wgsl`'s `OP` override constant for `op`.
+fn unary_code(op: Unary) -> f64 {
+    match op {
+        Unary::Relu => 0.0,
+        Unary::Sigmoid => 1.0,
+        Unary::Tanh => 2.0,
+    }
+}

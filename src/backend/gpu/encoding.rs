@@ -1,0 +1,49 @@
+//! The wgpu wrappers of the sinusoidal encoding.
+//! Parameters and shape rules: [`crate::ops::encoding`]; kernels: `kernels/`.
+
+use super::dispatch_elements;
+use crate::device::{Context, Kernel};
+use crate::error::{Error, Result};
+use crate::ops::encoding::*;
+use crate::ops::nctv;
+use crate::tensor::GpuTensor;
+
+const SINUSOIDAL: Kernel = Kernel {
+    name: "sinusoidal_encoding",
+    source: include_str!("../../../kernels/sinusoidal_encoding.wgsl"),
+    entry: "main",
+};
+
+/// `y[n, c*2F + 2k + s, t, v] = (sin, cos)[s](beta * x[n, c, t, v] / alpha^(k/F))`, F = out_dim / (2C).
+///
+/// x: (N, C, T, V); scales: (F, 2) from [`Sinusoidal::scales`] (uploaded at load time);
+/// y: (N, out_dim, T, V). Kernel `kernels/sinusoidal_encoding.wgsl`.
+pub fn sinusoidal_encoding(
+    ctx: &Context,
+    x: &GpuTensor,
+    scales: &GpuTensor,
+    p: Sinusoidal,
+) -> Result<GpuTensor> {
+    const OP: &str = "sinusoidal_encoding";
+    let out = sinusoidal_shape(x.shape(), p)?;
+    let [n, c, t, v] = nctv(OP, "x", x.shape())?;
+    let f = p.frequencies(c);
+    if scales.shape() != [f, 2] {
+        return Err(Error::shape(
+            OP,
+            format!("scales of shape [{f}, 2]"),
+            format!("{:?}", scales.shape()),
+        ));
+    }
+    // In the precision of its input: f32 in an f16 context, whose argument x * scale needs it.
+    let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
+    dispatch_elements(
+        ctx,
+        &SINUSOIDAL,
+        &[],
+        n * c * f * t * v,
+        &[c, f, t * v],
+        &[x.binding(), scales.binding(), y.binding()],
+    )?;
+    Ok(y)
+}

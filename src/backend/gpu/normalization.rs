@@ -1,0 +1,40 @@
+//! The wgpu wrappers of the per-channel affine that BatchNorm folds into.
+//! Parameters and shape rules: [`crate::ops::normalization`]; kernels: `kernels/`.
+
+use super::dispatch_elements;
+use crate::device::{Context, Kernel};
+use crate::error::Result;
+use crate::ops::Activation;
+use crate::ops::normalization::*;
+use crate::tensor::GpuTensor;
+
+const AFFINE: Kernel = Kernel {
+    name: "channel_affine",
+    source: include_str!("../../../kernels/channel_affine.wgsl"),
+    entry: "main",
+};
+
+/// `y[n, c, t, v] = act(x[n, c, t, v] * scale[c(, v)] + shift[c(, v)])`.
+///
+/// x, y: (N, C, T, V); scale, shift: (C) or (C, V). Kernel `kernels/channel_affine.wgsl`.
+pub fn channel_affine(
+    ctx: &Context,
+    x: &GpuTensor,
+    scale: &GpuTensor,
+    shift: &GpuTensor,
+    act: Activation,
+) -> Result<GpuTensor> {
+    let [_, c, t, v] = affine_shape(x.shape(), scale.shape(), shift.shape())?;
+    let per_node = scale.shape().len() == 2;
+    // In the precision of its input: data_bn normalises f32 coordinates in an f16 context.
+    let y = GpuTensor::uninit_as(ctx, "channel_affine", x.shape(), x.precision())?;
+    dispatch_elements(
+        ctx,
+        &AFFINE,
+        &[("RELU", act.is_relu() as u8 as f64)],
+        x.numel(),
+        &[c, t, v, if per_node { v } else { 1 }, per_node as usize],
+        &[x.binding(), scale.binding(), shift.binding(), y.binding()],
+    )?;
+    Ok(y)
+}

@@ -1,0 +1,40 @@
+//! The wgpu wrappers of bilinear and nearest resizes over (T, V).
+//! Parameters and shape rules: [`crate::ops::resize`]; kernels: `kernels/`.
+
+use super::dispatch_elements;
+use crate::device::{Context, Kernel};
+use crate::error::Result;
+use crate::ops::resize::*;
+use crate::tensor::GpuTensor;
+
+const RESIZE: Kernel = Kernel {
+    name: "resize",
+    source: include_str!("../../../kernels/resize.wgsl"),
+    entry: "main",
+};
+
+/// Resize of x (N, C, T, V) to (N, C, To, Vo). Kernel `kernels/resize.wgsl`.
+pub fn resize(
+    ctx: &Context,
+    x: &GpuTensor,
+    out_t: usize,
+    out_v: usize,
+    mode: Resize,
+) -> Result<GpuTensor> {
+    const OP: &str = "resize";
+    let out = resize_shape(x.shape(), out_t, out_v)?;
+    let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
+    let params = [x.shape()[2], x.shape()[3], out_t, out_v];
+    dispatch_elements(
+        ctx,
+        &RESIZE,
+        &[(
+            "BILINEAR",
+            (mode == Resize::BilinearAlignCorners) as u8 as f64,
+        )],
+        out.iter().product(),
+        &params,
+        &[x.binding(), y.binding()],
+    )?;
+    Ok(y)
+}

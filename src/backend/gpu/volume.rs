@@ -1,0 +1,280 @@
+//! The wgpu wrappers of conv3d, 3D max pooling and layer norm of the image encoder.
+//! Parameters and shape rules: [`crate::ops::volume`]; kernels: `kernels/`.
+
+use mmgcn_reference::Window3d;
+
+use super::conv::{self, Tiling};
+use super::{dispatch_elements, u32_of};
+use crate::device::{Context, Kernel, KernelFamily};
+use crate::error::{Error, Result};
+use crate::ops::volume::*;
+use crate::tensor::GpuTensor;
+
+const CONV3D: Kernel = Kernel {
+    name: "conv3d",
+    source: include_str!("../../../kernels/conv3d.wgsl"),
+    entry: "main",
+};
+
+/// The GPU family's conv3d (`kernels/gpu/conv3d.wgsl`, written by `tools/gen_gpu_kernels.py`):
+/// the same 64 x 64 workgroup-memory tiles as its pointwise and temporal convs.
+const GPU_CONV3D: Kernel = Kernel {
+    name: "gpu/conv3d",
+    source: include_str!("../../../kernels/gpu/conv3d.wgsl"),
+    entry: "main",
+};
+
+/// Its vec4 variant: w loaded 4 at a time where the channel range keeps w's vec4s whole.
+const GPU_CONV3D_VEC4: Kernel = Kernel {
+    name: "gpu/conv3d_vec4",
+    source: include_str!("../../../kernels/gpu/conv3d_vec4.wgsl"),
+    entry: "main",
+};
+
+const MAX_POOL3D: Kernel = Kernel {
+    name: "max_pool3d",
+    source: include_str!("../../../kernels/max_pool3d.wgsl"),
+    entry: "main",
+};
+
+const LAYER_NORM: Kernel = Kernel {
+    name: "layer_norm",
+    source: include_str!("../../../kernels/layer_norm.wgsl"),
+    entry: "main",
+};
+
+/// The generated conv3d kernel's tiling (`tools/gen_conv_kernels.py`, CONV3D): 8 x 4
+/// invocations, each 16 output channels x 8 positions, each input channel's taps summed apart
+/// (on the 48 -> 48 3x7x7 check case: rel error 8.1e-7 -> 1.8e-7 for 5% of the speed).
+const CONV3D_WG: (u32, u32) = (8, 4);
+
+const CONV3D_BLOCK: (u32, u32) = (16, 8);
+
+/// The CPU family's conv3d as a [`Tiling`]: 8 x 4 invocations of 16 x 8 blocks, no workgroup
+/// memory.
+const CONV3D_TILING: Tiling = Tiling {
+    wg: CONV3D_WG,
+    block: CONV3D_BLOCK,
+    step: 0,
+    workgroup_bytes: 0,
+    vec4: (false, false),
+};
+
+/// One family's conv3d kernel and its tiling (a GPU-family tiling has a `step`), with the
+/// variant loading w as vec4s, for dispatches whose depth range keeps them whole.
+struct Conv3dKernel {
+    kernel: &'static Kernel,
+    vec4: Option<&'static Kernel>,
+    tiling: Tiling,
+}
+
+impl Conv3dKernel {
+    /// The family's kernel; the GPU family's at the tile its pointwise and temporal convs take
+    /// for `cout` output channels.
+    fn of(family: KernelFamily, cout: usize) -> Self {
+        match family {
+            KernelFamily::Cpu => Self {
+                kernel: &CONV3D,
+                vec4: None,
+                tiling: CONV3D_TILING,
+            },
+            KernelFamily::Gpu => Self {
+                kernel: &GPU_CONV3D,
+                vec4: Some(&GPU_CONV3D_VEC4),
+                tiling: conv::gpu_tiling(cout),
+            },
+        }
+    }
+
+    /// Loop iterations of one invocation summing `channels` input channels of `kernel` taps.
+    fn trips(&self, channels: usize, kernel: [usize; 3]) -> u64 {
+        let t = self.tiling;
+        if t.step == 0 {
+            return conv3d_loop_trips(channels, kernel);
+        }
+        // Either variant may run a range: the larger count.
+        let depth = (channels * kernel.iter().product::<usize>()) as u64;
+        let vec4 = t.with_vec4(true, false);
+        conv::gpu_gemm_loop_trips(t, depth).max(conv::gpu_gemm_loop_trips(vec4, depth))
+    }
+}
+
+/// `y[n, o, z, i, j] = act(bias[o] + sum_{c,a,p,q} w[o, c, a, p, q] x[n, c, z*sd - pd + a, i*sh - ph + p, j*sw - pw + q])`.
+///
+/// x: (N, Cin, D, H, W); w: (Cout, Cin, KD, KH, KW); bias: (Cout). y: (N, Cout, OD, OH, OW).
+/// Kernels: `kernels/conv3d.wgsl` (CPU family: implicit GEMM, 16 x 8 register blocks) or
+/// `kernels/gpu/conv3d.wgsl` (GPU family: implicit GEMM in 64 x 64 workgroup-memory tiles of
+/// 256 invocations, 4 x 4 outputs each; `conv3d_vec4.wgsl` where Cin is a multiple of 4).
+/// A 1 x 1 x 1 conv is
+/// cheaper as the pointwise conv over (D, H*W), which the image encoder uses instead.
+pub fn conv3d(
+    ctx: &Context,
+    x: &GpuTensor,
+    w: &GpuTensor,
+    bias: Option<&GpuTensor>,
+    p: Conv3d,
+) -> Result<GpuTensor> {
+    const OP: &str = "conv3d";
+    let out = conv3d_shape(x.shape(), w.shape(), bias.map(|b| b.shape()), p)?;
+    let (w, bias) = (&super::weight_f32(ctx, w)?, super::bias_f32(ctx, bias)?);
+    let bias = bias.as_ref();
+    let [n, cin, d, h, wd] = ncdhw(OP, "x", x.shape())?;
+    let [_, _, kd, kh, kw] = ncdhw(OP, "w", w.shape())?;
+    let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
+    let mut fields = [
+        n,
+        cin,
+        out[1],
+        d,
+        h,
+        wd,
+        out[2],
+        out[3],
+        out[4],
+        kd,
+        kh,
+        kw,
+        p.stride[0],
+        p.stride[1],
+        p.stride[2],
+        p.padding[0],
+        p.padding[1],
+        p.padding[2],
+        0,
+        0,
+    ];
+    let cols = u32_of(OP, "output positions", out[2] * out[3] * out[4])?;
+    let family = Conv3dKernel::of(ctx.kernel_family(), out[1]);
+    let (name, tiling) = (family.kernel.name, family.tiling);
+    if tiling.workgroup_bytes > 0 {
+        ctx.check_workgroup(name, tiling.wg.0 * tiling.wg.1, tiling.workgroup_bytes)?;
+    }
+    let unused = ctx.unused_binding();
+    let chunks = super::split_reduction(ctx, name, cin, |c| family.trips(c, [kd, kh, kw]))?;
+    let last = chunks.len() - 1;
+    for (i, &(c_lo, c_hi)) in chunks.iter().enumerate() {
+        fields[18] = c_lo;
+        fields[19] = c_hi;
+        let params = fields
+            .iter()
+            .map(|&v| u32_of(OP, "a size parameter", v))
+            .collect::<Result<Vec<u32>>>()?;
+        // The bias once (first), the ReLU after the whole sum (last).
+        let bias = bias.filter(|_| i == 0);
+        let mut constants = conv::tiling_constants(tiling);
+        constants.extend([
+            ("HAS_BIAS", bias.is_some() as u8 as f64),
+            ("RELU", (p.act.is_relu() && i == last) as u8 as f64),
+            ("ACCUMULATE", (i > 0) as u8 as f64),
+        ]);
+        // w's rows (Cin x taps) and the range's ends on multiples of 4: every vec4 whole.
+        let taps = kd * kh * kw;
+        let aligned = [cin, c_lo, c_hi]
+            .iter()
+            .all(|c| (c * taps).is_multiple_of(4));
+        let kernel = match family.vec4 {
+            Some(k) if aligned => k,
+            _ => family.kernel,
+        };
+        ctx.dispatch(
+            kernel,
+            &constants,
+            bytemuck::cast_slice(&params),
+            &[
+                x.binding(),
+                w.raw_binding(),
+                bias.map_or(unused, |b| b.raw_binding()),
+                y.binding(),
+            ],
+            [
+                cols.div_ceil(tiling.tile().1),
+                (out[1] as u32).div_ceil(tiling.tile().0),
+                out[0] as u32,
+            ],
+        )?;
+    }
+    ctx.add_flops(2 * (out.iter().product::<usize>() * (w.numel() / out[1])) as u64);
+    Ok(y)
+}
+
+/// Loop iterations of one conv3d invocation summing `channels` input channels: both paths'
+/// loops over (channel, KD, KH, KW) count (lanes of one SIMD group may take either), plus
+/// the epilogue's 2 x 16 stores of 4 columns.
+fn conv3d_loop_trips(channels: usize, kernel: [usize; 3]) -> u64 {
+    let [kd, kh, kw] = kernel.map(|k| k as u64);
+    let path = super::nested_loop_trips(&[channels as u64, kd, kh, kw]);
+    let stores = 2 * CONV3D_BLOCK.0 as u64 * super::nested_loop_trips(&[4]);
+    2 * path + stores
+}
+
+/// 3D max pooling. x: (N, C, D, H, W) -> (N, C, OD, OH, OW). Kernel `kernels/max_pool3d.wgsl`.
+pub fn max_pool3d(ctx: &Context, x: &GpuTensor, win: Window3d) -> Result<GpuTensor> {
+    const OP: &str = "max_pool3d";
+    let out = max_pool3d_shape(x.shape(), win)?;
+    let [_, _, d, h, w] = ncdhw(OP, "x", x.shape())?;
+    ctx.check_loop_trips(OP, super::nested_loop_trips(&win.kernel.map(|k| k as u64)))?;
+    let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
+    let params = [
+        d,
+        h,
+        w,
+        out[2],
+        out[3],
+        out[4],
+        win.kernel[0],
+        win.kernel[1],
+        win.kernel[2],
+        win.stride[0],
+        win.stride[1],
+        win.stride[2],
+        win.padding[0],
+        win.padding[1],
+        win.padding[2],
+    ];
+    dispatch_elements(
+        ctx,
+        &MAX_POOL3D,
+        &[],
+        out.iter().product(),
+        &params,
+        &[x.binding(), y.binding()],
+    )?;
+    Ok(y)
+}
+
+/// LayerNorm over all axes but the first, weight 1 and bias 0: `(x - mean) / sqrt(var + eps)`
+/// per sample. x: (N, ...). Kernel `kernels/layer_norm.wgsl` (one workgroup per sample).
+pub fn layer_norm(ctx: &Context, x: &GpuTensor, eps: f64) -> Result<GpuTensor> {
+    const OP: &str = "layer_norm";
+    layer_norm_shape(x.shape(), eps)?;
+    let n = x.shape()[0];
+    let per = x.numel() / n;
+    // Three strided passes of 256 invocations and two 8-step tree reductions.
+    let pass = super::nested_loop_trips(&[per.div_ceil(256) as u64]);
+    ctx.check_loop_trips(OP, 3 * pass + 2 * super::nested_loop_trips(&[8]))?;
+    let y = GpuTensor::uninit_as(ctx, OP, x.shape(), x.precision())?;
+    let params = [
+        u32_of(OP, "batch", n)?,
+        u32_of(OP, "elements per sample", per)?,
+        0,
+        0,
+    ];
+    let max = ctx.limits().max_compute_workgroups_per_dimension as usize;
+    if n > max {
+        return Err(Error::Limit {
+            kind: crate::error::LimitKind::Workgroup,
+            op: OP,
+            what: "samples (one workgroup each)",
+            needed: n as u64,
+            limit: max as u64,
+        });
+    }
+    ctx.dispatch(
+        &LAYER_NORM,
+        &[("EPS", eps)],
+        bytemuck::cast_slice(&params),
+        &[x.binding(), y.binding()],
+        [n as u32, 1, 1],
+    )?;
+    Ok(y)
+}
