@@ -1,5 +1,5 @@
 //! The CPU executor's convolutions at the models' shapes, its hand-written AVX-512 kernels
-//! (`CpuKernels::Native`) against its GEMM path (`CpuKernels::Portable`), side by side and
+//! (`Simd::Native`) against its GEMM path (`Simd::Portable`), side by side and
 //! interleaved (this machine's speed drifts by tens of percent over seconds, so each round runs
 //! both once, and the best and median of the rounds are reported with their ratio). The K x 1
 //! convs run the same GEMM path on both (a direct K x 1 kernel lost to it, see
@@ -17,7 +17,7 @@
 use std::time::Instant;
 
 use mmgcn::HostTensor;
-use mmgcn::backend::{Backend, Cpu, CpuKernels, Reference};
+use mmgcn::backend::{Backend, Cpu, Reference, Simd};
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::{Pointwise, Temporal};
 use mmgcn::ops::volume::Conv3d;
@@ -197,8 +197,8 @@ fn main() {
         None => Cpu::new(),
     };
     let (native, portable) = (
-        cpu.clone().with_kernels(CpuKernels::Native),
-        cpu.with_kernels(CpuKernels::Portable),
+        cpu.clone().with_simd(Simd::Native),
+        cpu.with_simd(Simd::Portable),
     );
     println!("executor: {} / {}", native.describe(), portable.describe());
     println!(

@@ -10,7 +10,7 @@ use crate::error::{Error, Result};
 
 const FILL: Kernel = Kernel {
     name: "fill",
-    source: include_str!("../kernels/fill.wgsl"),
+    source: include_str!("../kernels/shared/fill.wgsl"),
     entry: "main",
 };
 

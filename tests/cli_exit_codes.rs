@@ -260,7 +260,11 @@ fn shifted_case(d: &Path, shift: f32, golden: bool) -> String {
             (n.clone(), v.unwrap())
         })
         .collect();
-    let name = if golden { "pgcn_tiny_T26.io.safetensors" } else { "plain.safetensors" };
+    let name = if golden {
+        "pgcn_tiny_T26.io.safetensors"
+    } else {
+        "plain.safetensors"
+    };
     let path = d.join(name);
     std::fs::write(&path, safetensors::serialize(views, None).unwrap()).unwrap();
     if golden {
@@ -278,14 +282,32 @@ fn forward_exits_1_when_the_logits_it_compares_are_beyond_tolerance() {
     let d = dir("forward-beyond");
     // PyTorch's f32 error on this case's logits is 4.9e-6: the bound is 1.96e-5.
     let cases = [
-        (2e-6, true, 0, "within tolerance (f32): max abs <= 4 x PyTorch's float32 error"),
+        (
+            2e-6,
+            true,
+            0,
+            "within tolerance (f32): max abs <= 4 x PyTorch's float32 error",
+        ),
         (1e-3, true, 1, "BEYOND TOLERANCE (f32)"),
-        (1e-3, false, 0, "within tolerance (f32): relative error <= 1e-3"),
+        (
+            1e-3,
+            false,
+            0,
+            "within tolerance (f32): relative error <= 1e-3",
+        ),
         (1.0, false, 1, "BEYOND TOLERANCE (f32)"),
     ];
     for (shift, golden, code, said) in cases {
         let input = shifted_case(&d, shift, golden);
-        let args = ["forward", "--device", "cpu", "--weights", TINY_PGCN, "--input", &input];
+        let args = [
+            "forward",
+            "--device",
+            "cpu",
+            "--weights",
+            TINY_PGCN,
+            "--input",
+            &input,
+        ];
         let out = mmgcn(&args, &d);
         let stdout = String::from_utf8_lossy(&out.stdout);
         assert_eq!(out.status.code(), Some(code), "shift {shift}: {stdout}");
@@ -299,12 +321,23 @@ fn forward_exits_1_when_the_logits_it_compares_are_beyond_tolerance() {
         for (shift, code) in [(0.05, 0), (1.0, 1)] {
             let input = shifted_case(&d, shift, true);
             let args = [
-                "forward", "--device", "fallback", "--precision", "f16", "--weights", TINY_PGCN,
-                "--input", &input,
+                "forward",
+                "--device",
+                "fallback",
+                "--precision",
+                "f16",
+                "--weights",
+                TINY_PGCN,
+                "--input",
+                &input,
             ];
             let out = mmgcn(&args, &d);
             let stdout = String::from_utf8_lossy(&out.stdout);
-            assert_eq!(out.status.code(), Some(code), "f16, shift {shift}: {stdout}");
+            assert_eq!(
+                out.status.code(),
+                Some(code),
+                "f16, shift {shift}: {stdout}"
+            );
             assert!(stdout.contains("(f16)"), "{stdout}");
         }
     }

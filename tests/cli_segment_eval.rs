@@ -526,7 +526,10 @@ fn segment_refuses_other_layouts_and_takes_short_sequences() {
         ([1, 3, 5, 26, 1], 0, ""),
     ];
     for (shape, code, said) in cases {
-        let path = d.join(format!("motion_{}x{}x{}.safetensors", shape[1], shape[2], shape[3]));
+        let path = d.join(format!(
+            "motion_{}x{}x{}.safetensors",
+            shape[1], shape[2], shape[3]
+        ));
         let motion = mmgcn::HostTensor::from_fn(shape.to_vec(), |i| (i % 97) as f32);
         mmgcn::weights::save_f32(&path, &[("motion", &motion)], &Default::default()).unwrap();
         let p = path.to_string_lossy().into_owned();

@@ -246,7 +246,7 @@ fn tfgcn_runs_on_wgpus_gl_backend_in_both_kernel_families() {
     let dir = std::env::temp_dir().join(format!("mmgcn-forward-gl-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let f = tiny(TFGCN);
-    for kernels in ["cpu", "gpu"] {
+    for kernels in ["blocked", "tiled"] {
         let out = dir.join(format!("logits-{kernels}.safetensors"));
         let run = mmgcn_cli()
             .args(["forward", "--device", "fallback", "--kernels", kernels])

@@ -4,7 +4,7 @@
 //! by `training/torch_f16_error.py`), on both kernel families.
 //!
 //! One tiny MMGCN variant is left out, and README says so: early fusion (0.9x PyTorch's figure
-//! on the GPU family, 1.75x on the blocked one). Its conditioning makes one figure a lottery:
+//! on the tiled family, 1.75x on the blocked one). Its conditioning makes one figure a lottery:
 //! PyTorch's own error there moves from 0.11 to 0.55 when its inputs move by one f16
 //! rounding, and the two families, which differ only in summation order, differ 2x.
 
@@ -21,7 +21,8 @@ const TIMES_TORCH_F16: f64 = 1.5;
 
 fn torch_f16_error(case: &str) -> f64 {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/torch_f16.json");
-    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
     v["cases"][case]["logits_max_abs"]
         .as_f64()
         .unwrap_or_else(|| panic!("{path} has no PyTorch f16 error for {case}"))

@@ -1,5 +1,5 @@
 //! `benches/gpu/run.sh`, the real-GPU check, on the test adapter in a smoke configuration
-//! (PGCN, N = 1, T = 24, the GPU kernel family, f32), from a copy of the checkout at another
+//! (PGCN, N = 1, T = 24, the tiled kernel family, f32), from a copy of the checkout at another
 //! path with no `../shared` beside it, with what `benches/gpu/prepare.sh` would carry made
 //! here: so that the script that must work first time on a bare GPU machine cannot rot.
 //! Also: a listed golden case that is missing, and reference logits that are wrong, fail it.
@@ -40,13 +40,23 @@ fn prepared_copy(tag: &str, cases: &str) -> (PathBuf, PathBuf) {
         .arg(travel.join("reference.safetensors"))
         .output()
         .unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     (base, copy)
 }
 
 fn copy_checkout(to: &Path) {
     let listed = Command::new("git")
-        .args(["ls-files", "-z", "--cached", "--others", "--exclude-standard"])
+        .args([
+            "ls-files",
+            "-z",
+            "--cached",
+            "--others",
+            "--exclude-standard",
+        ])
         .current_dir(ROOT)
         .output()
         .ok()
@@ -112,7 +122,7 @@ fn run(base: &Path, copy: &Path, env: &[(&str, &str)]) -> Output {
         .env_remove("MMGCN_FIXTURES")
         .env("OUT", base.join("out"))
         .env("DEVICE", "fallback")
-        .env("FAMILIES", "gpu")
+        .env("FAMILIES", "tiled")
         .env("PRECISIONS", "f32")
         .env("TORCH", "0");
     if !copy.join("gpu-travel/bin/mmgcn.xz").exists() {
@@ -143,12 +153,17 @@ fn run_sh_smoke_configuration_passes_from_a_copy_of_the_checkout() {
         String::from_utf8_lossy(&out.stderr)
     );
     // The summary: the checked, timed cell, and no failed step.
-    assert!(text.contains("| gpu | PGCN | 1 | f32 |"), "{text}");
+    assert!(text.contains("| tiled | PGCN | 1 | f32 |"), "{text}");
     assert!(text.contains("steps, 0 failed"), "{text}");
     let json: serde_json::Value =
         serde_json::from_slice(&std::fs::read(base.join("out/gpu_bench.json")).unwrap()).unwrap();
     let steps = json["steps"].as_object().unwrap();
-    for step in ["info", "check_gpu_f32", "golden_gpu_f32_pgcn_tiny_T26", "bench_gpu_f32"] {
+    for step in [
+        "info",
+        "check_tiled_f32",
+        "golden_tiled_f32_pgcn_tiny_T26",
+        "bench_tiled_f32",
+    ] {
         assert_eq!(steps[step]["exit_code"], 0, "{step}");
     }
     let row = &json["rows"][0];
@@ -171,19 +186,30 @@ fn run_sh_fails_on_a_missing_golden_case_and_on_wrong_reference_logits() {
         .map(|n| {
             let t = &file.get(n).unwrap().tensor;
             let data = t.data().iter().map(|v| 2.0 * v).collect();
-            (n.to_string(), mmgcn::HostTensor::new(t.shape().to_vec(), data))
+            (
+                n.to_string(),
+                mmgcn::HostTensor::new(t.shape().to_vec(), data),
+            )
         })
         .collect();
-    let named: Vec<(&str, &mmgcn::HostTensor)> = doubled.iter().map(|(k, v)| (k.as_str(), v)).collect();
+    let named: Vec<(&str, &mmgcn::HostTensor)> =
+        doubled.iter().map(|(k, v)| (k.as_str(), v)).collect();
     save_f32(&path, &named, file.metadata()).unwrap();
     let out = run(&base, &copy, &[]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert_eq!(out.status.code(), Some(1), "{text}");
-    assert!(text.contains("golden case no_such_case_T1 is listed but not carried"), "{text}");
+    assert!(
+        text.contains("golden case no_such_case_T1 is listed but not carried"),
+        "{text}"
+    );
     assert!(text.contains("2 failed"), "{text}");
     let json: serde_json::Value =
         serde_json::from_slice(&std::fs::read(base.join("out/gpu_bench.json")).unwrap()).unwrap();
-    assert_ne!(json["steps"]["bench_gpu_f32"]["exit_code"], 0);
-    assert!(json["rows"][0].get("windows_per_s").is_none(), "a wrong cell has no time");
+    let code = json["steps"]["bench_tiled_f32"]["exit_code"].as_i64();
+    assert_ne!(code.expect("the bench step is in the JSON"), 0);
+    assert!(
+        json["rows"][0].get("windows_per_s").is_none(),
+        "a wrong cell has no time"
+    );
     let _ = std::fs::remove_dir_all(base);
 }

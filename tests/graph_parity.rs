@@ -48,7 +48,7 @@ macro_rules! compare {
 
 fn pgcn_attention_matches_reference<B: Backend>(g: &B) {
     let mut r = rng(31);
-    // (N, S, Ce, T, V). Ce*T across the GPU family's 32-row steps (52, 976, 35, 32, 31) and
+    // (N, S, Ce, T, V). Ce*T across the tiled family's 32-row steps (52, 976, 35, 32, 31) and
     // its 2,048-product splits (2,048 one, 2,050 two), V across its 32-node limit (32 tiled,
     // 33 not).
     let cases = [
@@ -129,7 +129,7 @@ fn ctr_aggregate_matches_reference<B: Backend>(g: &B) {
         (1, 2, 4, 32, 2),
         (1, 2, 3, 33, 3),
         (2, 2, 5, 1, 3),
-        // The GPU family's 32-frame tiles: T one past two tiles, exactly one, under one.
+        // The tiled family's 32-frame tiles: T one past two tiles, exactly one, under one.
         (1, 3, 65, 26, 3),
         (2, 2, 32, 26, 3),
         (1, 2, 31, 25, 2),

@@ -46,7 +46,7 @@ fn pointwise_conv_matches_reference<B: Backend>(g: &B) {
         (3, 5, 23, 26, 7, 2),
         (1, 64, 30, 26, 66, 1),
         (2, 3, 9, 1, 13, 2),
-        // The GPU family's tile choice: 32 x 32 up to 32 output channels, 64 x 64 past it.
+        // The tiled family's tile choice: 32 x 32 up to 32 output channels, 64 x 64 past it.
         (1, 17, 5, 26, 32, 1),
         (1, 17, 5, 26, 33, 1),
         // Its vec4 variant (Cin and T*V multiples of 4, stride 1) at both tiles and with 4
@@ -361,11 +361,11 @@ fn precision_conversions_round_trip_exactly<B: Backend>(g: &B) {
     }
 }
 
-/// The CPU family's own conv kernels (register-blocked pointwise and K x 1) storing f16: the
-/// `gpu_f16` arm runs the GPU family's, and every other kernel is shared by both.
+/// The blocked family's own conv kernels (register-blocked pointwise and K x 1) storing f16: the
+/// `gpu_f16` arm runs the tiled family's, and every other kernel is shared by both.
 #[test]
-fn cpu_family_convs_in_f16_match_reference() {
-    if let Some(b) = common::gpu_cpu_family_f16() {
+fn blocked_family_convs_in_f16_match_reference() {
+    if let Some(b) = common::gpu_blocked_f16() {
         pointwise_conv_matches_reference(&b);
         temporal_conv_matches_reference(&b);
     }

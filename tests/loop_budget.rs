@@ -283,15 +283,15 @@ fn assert_conv3d_refused_below_one_channel(g: &Gpu, cap: u64, kernel: &str) {
     assert!(e.contains(kernel) && e.contains("loop iterations"), "{e}");
 }
 
-/// The GPU family's conv3d splits the same way: 3x3x3 taps make 27 depth indices a channel;
+/// The tiled family's conv3d splits the same way: 3x3x3 taps make 27 depth indices a channel;
 /// for 21 output channels it takes the 32 x 32 tile (8 x 8 invocations), whose invocation
 /// runs at most 40 trips a step of 16 of them plus 26 (counting its vec4 variant, which 25
 /// channels do not take: w's rows are not vec4-aligned), so 13, 9 and 4 channels a dispatch
 /// fit the caps (2, 3 and 7 chunks); below one channel it is refused by name. 24 channels in
 /// chunks of 4 take the vec4 variant.
 #[test]
-fn gpu_family_conv3d_splits_its_channels_under_a_capped_budget() {
-    let Some(g) = own_gpu_with(KernelChoice::Gpu) else {
+fn tiled_family_conv3d_splits_its_channels_under_a_capped_budget() {
+    let Some(g) = own_gpu_with(KernelChoice::Tiled) else {
         return;
     };
     let dispatches = |what: &str| {
@@ -314,7 +314,7 @@ fn gpu_family_conv3d_splits_its_channels_under_a_capped_budget() {
         3,
         [1, 1, 1],
     );
-    assert_conv3d_refused_below_one_channel(&g, 50, "gpu/conv3d");
+    assert_conv3d_refused_below_one_channel(&g, 50, "tiled/conv3d");
 }
 
 fn pgcn_attention_case(g: &Gpu, ce: usize, t: usize, what: &str) {
@@ -353,13 +353,13 @@ fn pgcn_attention_splits_long_sums() {
     pgcn_attention_case(&capped, 16, 121, "pgcn_attention Ce 16, T 121, budget 400");
 }
 
-/// The GPU family's pgcn_attention splits Ce*T over workgroups of at most 2,048 products (39
+/// The tiled family's pgcn_attention splits Ce*T over workgroups of at most 2,048 products (39
 /// loop trips a step of 32 at V = 26, plus 6: 2,502 for a full chunk), in one dispatch and a
 /// finishing one: 67,200 terms at the real budget, and 1,936 under a cap of 400 (chunks shrink
 /// to 320), each match the reference; a short sum is one dispatch.
 #[test]
-fn gpu_family_pgcn_attention_splits_long_sums() {
-    let Some(g) = own_gpu_with(KernelChoice::Gpu) else {
+fn tiled_family_pgcn_attention_splits_long_sums() {
+    let Some(g) = own_gpu_with(KernelChoice::Tiled) else {
         return;
     };
     let dispatches = |ce, t, what: &str| {
@@ -370,10 +370,10 @@ fn gpu_family_pgcn_attention_splits_long_sums() {
     // The dispatches besides the op's own (poisoning the output).
     let others = dispatches(2, 10, "one split") - 1;
     // Several splits: poisoning the partial sums, the splits' dispatch, the finishing one.
-    let long = dispatches(16, 4200, "gpu family, Ce 16, T 4200");
+    let long = dispatches(16, 4200, "tiled family, Ce 16, T 4200");
     assert_eq!(long, others + 3, "Ce 16, T 4200");
     g.context().cap_loop_budget(400);
-    let capped = dispatches(16, 121, "gpu family, Ce 16, T 121, budget 400");
+    let capped = dispatches(16, 121, "tiled family, Ce 16, T 121, budget 400");
     assert_eq!(capped, others + 3, "Ce 16, T 121, budget 400");
     // Below one step of 32 products, refused by name.
     g.context().cap_loop_budget(40);
@@ -382,7 +382,7 @@ fn gpu_family_pgcn_attention_splits_long_sums() {
     let adj = g.upload(&HostTensor::zeros([3, 26, 26])).unwrap();
     let e = g.pgcn_attention(&x, &coef, &adj).unwrap_err().to_string();
     assert!(
-        e.contains("gpu/pgcn_attention") && e.contains("loop iterations"),
+        e.contains("tiled/pgcn_attention") && e.contains("loop iterations"),
         "{e}"
     );
 }
@@ -402,7 +402,7 @@ fn other_kernels_refuse_rather_than_truncate() {
             g.pointwise_conv(&x, &up(&[8, 64]), None, None, Pointwise::default()),
         ),
         (
-            "temporal_conv_blocked",
+            "blocked/temporal_conv",
             g.temporal_conv(
                 &x,
                 &up(&[16, 64, 9]),

@@ -21,8 +21,15 @@ const IMAGE: (usize, usize) = (240, 320);
 #[test]
 fn synthetic_shapes_are_generated() {
     let fixtures = common::fixtures::dir();
-    if !fixtures.join("mmgcn_reduced_T90.weights.safetensors").exists() {
-        assert!(!common::in_ci(), "CI=true and no fixtures in {}", fixtures.display());
+    if !fixtures
+        .join("mmgcn_reduced_T90.weights.safetensors")
+        .exists()
+    {
+        assert!(
+            !common::in_ci(),
+            "CI=true and no fixtures in {}",
+            fixtures.display()
+        );
         eprintln!("skipped: no full-width fixtures in {}", fixtures.display());
         return;
     }
@@ -58,11 +65,18 @@ fn synthetic_checkpoints_are_the_same_bytes_per_seed() {
         let other = synthetic::tensors(kind, 8, 0.5);
         assert_eq!(a.len(), synthetic::shapes(kind).len());
         let differs = a.iter().zip(&other).any(|(x, y)| x.1.data() != y.1.data());
-        assert!(a.iter().zip(&b).all(|(x, y)| x.0 == y.0 && x.1.data() == y.1.data()));
+        assert!(
+            a.iter()
+                .zip(&b)
+                .all(|(x, y)| x.0 == y.0 && x.1.data() == y.1.data())
+        );
         assert!(differs, "{kind}: seeds 7 and 8 give the same weights");
     }
     // Window i is the same input at every batch size.
-    let (one, eight) = (synthetic::motion(3, 1, 40, 26), synthetic::motion(3, 8, 40, 26));
+    let (one, eight) = (
+        synthetic::motion(3, 1, 40, 26),
+        synthetic::motion(3, 8, 40, 26),
+    );
     let first = synthetic::windows(&eight, &[0]).unwrap();
     assert_eq!(one.data(), first.data());
     let (w1, w2) = (
@@ -100,7 +114,10 @@ fn largest_activation(kind: ModelKind, gain: f32) -> (f64, String) {
 fn synthetic_gains_keep_every_layer_within_f16s_range() {
     for kind in KINDS {
         let (v, layer) = largest_activation(kind, synthetic::gain(kind));
-        eprintln!("{kind}: largest value {v:.1} ({layer}) at gain {}", synthetic::gain(kind));
+        eprintln!(
+            "{kind}: largest value {v:.1} ({layer}) at gain {}",
+            synthetic::gain(kind)
+        );
         assert!(
             (100.0..=3000.0).contains(&v),
             "{kind}: the largest value {v:.1} ({layer}) at gain {} is outside [100, 3000]",

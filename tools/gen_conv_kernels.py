@@ -1,5 +1,5 @@
 """Writes the register-blocked conv kernels: kernels/pointwise_conv.wgsl,
-kernels/temporal_conv_blocked.wgsl and kernels/conv3d.wgsl.
+kernels/blocked/temporal_conv.wgsl and kernels/conv3d.wgsl.
 
 Why generated: on CPU adapters (lavapipe) every storage load costs a loop over the SIMD lanes, so
 speed follows FMAs per load and wants 16 x 16 blocks (256 accumulators per invocation), and
@@ -24,7 +24,7 @@ POINTWISE = (16, 16, 16)
 TEMPORAL = (16, 16, 4)
 CONV3D = (16, 8, 1)
 
-KERNELS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "kernels")
+KERNELS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "kernels", "blocked")
 # An output folder as the first argument (the test that diffs the committed files uses one).
 if __name__ == "__main__" and len(sys.argv) > 1:
     KERNELS = sys.argv[1]
@@ -287,7 +287,7 @@ def temporal():
     body += merge(r, q, "        ")
     body.append("    }")
     body += epilogue(r, c, "cols")
-    write("temporal_conv_blocked.wgsl", head + "\n".join(body) + "\n")
+    write("temporal_conv.wgsl", head + "\n".join(body) + "\n")
 
 
 def conv3d():

@@ -1,5 +1,5 @@
-"""Writes the GPU family's tiled conv kernels: kernels/gpu/pointwise_conv.wgsl,
-kernels/gpu/temporal_conv.wgsl, kernels/gpu/conv3d.wgsl and their vec4 variants (*_vec4.wgsl:
+"""Writes the tiled family's tiled conv kernels: kernels/tiled/pointwise_conv.wgsl,
+kernels/tiled/temporal_conv.wgsl, kernels/tiled/conv3d.wgsl and their vec4 variants (*_vec4.wgsl:
 w, and for the pointwise conv x, loaded 4 at a time where the shapes keep vec4s aligned).
 
 Why generated: all three are the same GEMM, y (Cout x columns) = w (Cout x depth) . B (depth x
@@ -28,7 +28,7 @@ WG = 16  # invocations along each axis
 BLOCK = 8  # steps summed apart before they join the total (two-level sum)
 PER = TILE // WG  # outputs per invocation along each axis
 
-KERNELS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "kernels", "gpu")
+KERNELS = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "kernels", "tiled")
 # An output folder as the first argument (the test that diffs the committed files uses one).
 if __name__ == "__main__" and len(sys.argv) > 1:
     KERNELS = sys.argv[1]
@@ -220,7 +220,7 @@ fn main(
 {b_column}
     // Two-level sum: each run of {BLOCK} steps ({BLOCK * STEP} depth indices) is summed in `part`
     // and then added to `acc`: a long reduction (a 3D conv's thousands of taps) rounds as
-    // short sums do, as the CPU family's per-channel sums do.
+    // short sums do, as the blocked family's per-channel sums do.
     var acc: array<vec4<f32>, {PER}>;
     var part: array<vec4<f32>, {PER}>;
     var steps = 0u;
@@ -271,7 +271,7 @@ fn main(
 
 
 def pointwise(vec4=False):
-    doc = """// GPU family. Pointwise (1x1) convolution with an optional temporal stride, as one tiled GEMM
+    doc = """// Tiled family. Pointwise (1x1) convolution with an optional temporal stride, as one tiled GEMM
 // per sample (depth = Cin, B = the input's channel rows at the output's frames):
 //   y[n, o, t, v] = act(bias[o] + sum_c w[o, c] * x[n, c, t * t_stride, v] + residual[n, o, t, v])
 //
@@ -328,7 +328,7 @@ fn rhs4(x_base: u32, c: u32, src: u32) -> vec4<f32> {
 
 
 def temporal(vec4=False):
-    doc = """// GPU family. Temporal convolution (kernel K x 1, one group) as an implicit GEMM: the depth
+    doc = """// Tiled family. Temporal convolution (kernel K x 1, one group) as an implicit GEMM: the depth
 // index r runs over (input channel c, tap k), r = c * K + k, and B's rows are x's rows shifted
 // by each tap, read where they lie (no im2col buffer):
 //   y[n, o, t, v] = act(bias[o] + residual[n, o, t, v]
@@ -373,7 +373,7 @@ fn rhs(x_base: u32, r: u32, tv: vec2<i32>) -> f32 {
 
 
 def conv3d(vec4=False):
-    doc = """// GPU family. 3D convolution (PyTorch's Conv3d, no groups, no dilation) as an implicit GEMM:
+    doc = """// Tiled family. 3D convolution (PyTorch's Conv3d, no groups, no dilation) as an implicit GEMM:
 // the depth index r runs over (input channel c, taps a, p, q), r = ((c * KD + a) * KH + p) * KW + q,
 // w's own row-major order, and the columns over output positions (z, i, j); B is read from x
 // where it lies (no im2col buffer):

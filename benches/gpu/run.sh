@@ -5,7 +5,7 @@
 #   1. the Vulkan loader: when the machine has no libvulkan.so.1 it unpacks the carried
 #      Debian packages, and points VK_DRIVER_FILES at NVIDIA's ICD when none is registered;
 #   2. `mmgcn info` for the chosen adapter (subgroup sizes, cooperative matrices, limits);
-#   3. per kernel family (FAMILIES: gpu cpu) and storage (PRECISIONS: f32 f16):
+#   3. per kernel family (FAMILIES: tiled blocked) and storage (PRECISIONS: f32 f16):
 #      `mmgcn check` (every kernel at the models' sizes against the reference) and each
 #      carried golden case through `mmgcn forward` (logits against the float64 ones under the
 #      golden tests' bound: exit 1 beyond it); a case listed but missing is a failed step;
@@ -18,7 +18,7 @@
 # Exit 1 if any step failed; it ends within DEADLINE seconds (360: 4 minutes of a 10-minute
 # call spare). DEVICE, MODELS, T, BATCHES, IMAGE, FAMILIES, PRECISIONS, THROUGHPUT_FAMILIES and
 # TORCH (0: no PyTorch) narrow it; the CI smoke test runs DEVICE=fallback MODELS=pgcn T=24
-# BATCHES=1 FAMILIES=gpu PRECISIONS=f32.
+# BATCHES=1 FAMILIES=tiled PRECISIONS=f32.
 set -uo pipefail
 ROOT="$(cd "$(dirname "$0")/../.." && pwd)"
 cd "$ROOT"
@@ -37,9 +37,9 @@ MODELS="${MODELS:-pgcn,tfgcn,mmgcn}"
 T="${T:-120}"
 BATCHES="${BATCHES:-1,8,32}"
 IMAGE="${IMAGE:-480x640}"
-FAMILIES="${FAMILIES:-gpu cpu}"
+FAMILIES="${FAMILIES:-tiled blocked}"
 PRECISIONS="${PRECISIONS:-f32 f16}"
-THROUGHPUT_FAMILIES="${THROUGHPUT_FAMILIES:-gpu}"
+THROUGHPUT_FAMILIES="${THROUGHPUT_FAMILIES:-tiled}"
 TORCH="${TORCH:-1}"
 LOG="$(mktemp -d)"
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-$(mktemp -d)}"

@@ -109,7 +109,7 @@ def test_both_kernel_families_match_on_the_fallback_adapter():
     weights = TINY / "tfgcn_tiny_T23.weights.safetensors"
     x = np.random.default_rng(5).standard_normal((2, 3, 37, 26, 1), dtype=np.float32) * 100
     want = mmgcn.Model(weights, device="cpu").forward(x)
-    for kernels in ("cpu", "gpu"):
+    for kernels in ("blocked", "tiled"):
         got = mmgcn.Model(weights, device="fallback", kernels=kernels).forward(x)
         # f32 against f32, different summation orders: the parity suite's conv tolerance.
         np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4 * np.abs(want).max())

@@ -9,7 +9,7 @@ mod executor;
 mod gpu;
 mod reference;
 
-pub use cpu::{ArenaStats, Cpu, CpuKernels, CpuTensor};
+pub use cpu::{ArenaStats, Cpu, CpuTensor, Simd};
 pub use executor::{Executor, Opened};
 pub use gpu::Gpu;
 pub use reference::Reference;

@@ -155,7 +155,7 @@ fn binding_precision(kernel: &Kernel, storage: &[Binding<'_>]) -> Result<Option<
         match found {
             Some(q) if q != p => {
                 return Err(Error::Invalid {
-                    what: format!("kernels/{}.wgsl", kernel.name),
+                    what: kernel.file(),
                     message: format!(
                         "expected every tensor bound in one precision; found {q} and {p} (an f32 \
                          input in an f16 context must be converted first: Backend::to_storage)"

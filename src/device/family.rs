@@ -1,9 +1,9 @@
-//! Kernel families: which set of WGSL kernels a context runs. The `cpu` family (`kernels/`) is
-//! shaped for CPU adapters such as lavapipe, where every storage load is a loop over SIMD lanes
-//! and barriers cost more than they save: big register blocks, no workgroup memory. The `gpu`
-//! family (`kernels/gpu/`) is shaped for SIMT GPUs: 256-invocation workgroups, tiles staged in
-//! workgroup memory, a few accumulators per invocation. Ops without a kernel of their own in
-//! the `gpu` family run the shared one.
+//! Kernel families: which set of WGSL kernels a context runs, named by their shape. The
+//! `blocked` family (`kernels/blocked/`) is shaped for CPU adapters such as lavapipe, where
+//! every storage load is a loop over SIMD lanes and barriers cost more than they save: big
+//! register blocks, no workgroup memory. The `tiled` family (`kernels/tiled/`) is shaped for
+//! SIMT GPUs: 256-invocation workgroups, tiles staged in workgroup memory, a few accumulators
+//! per invocation. Both run the kernels of `kernels/shared/` for every other op.
 
 use std::fmt;
 
@@ -12,17 +12,17 @@ use crate::error::{Error, Result};
 /// The kernel family a context runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum KernelFamily {
-    /// `kernels/*.wgsl`: register-blocked, no workgroup memory (CPU adapters).
-    Cpu,
-    /// `kernels/gpu/*.wgsl`: workgroup-memory tiles (hardware GPUs).
-    Gpu,
+    /// `kernels/blocked/`: register blocks, no workgroup memory (CPU adapters).
+    Blocked,
+    /// `kernels/tiled/`: workgroup-memory tiles (hardware GPUs).
+    Tiled,
 }
 
 impl KernelFamily {
     pub fn name(self) -> &'static str {
         match self {
-            Self::Cpu => "cpu",
-            Self::Gpu => "gpu",
+            Self::Blocked => "blocked",
+            Self::Tiled => "tiled",
         }
     }
 }
@@ -48,26 +48,27 @@ pub(crate) fn parse_env<T>(name: &str, parse: fn(&str) -> Result<T>) -> Result<O
 /// Which family to run: `Auto` picks by the adapter's type.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum KernelChoice {
-    /// `cpu` on CPU-type adapters, `gpu` on every other.
+    /// `blocked` on CPU-type adapters, `tiled` on every other.
     #[default]
     Auto,
-    Cpu,
-    Gpu,
+    Blocked,
+    Tiled,
 }
 
 impl KernelChoice {
-    /// The environment variable that forces a family: `gpu`, `cpu` or `auto`.
+    /// The environment variable that forces a family: `tiled`, `blocked` or `auto`.
     pub const ENV: &'static str = "MMGCN_KERNELS";
 
-    /// `gpu`, `cpu` or `auto` (any case).
+    /// `tiled`, `blocked` or `auto` (any case). The old spellings `gpu` (tiled) and `cpu`
+    /// (blocked) are still read, for one release.
     pub fn parse(s: &str) -> Result<Self> {
         match s.trim().to_ascii_lowercase().as_str() {
             "auto" => Ok(Self::Auto),
-            "cpu" => Ok(Self::Cpu),
-            "gpu" => Ok(Self::Gpu),
+            "blocked" | "cpu" => Ok(Self::Blocked),
+            "tiled" | "gpu" => Ok(Self::Tiled),
             _ => Err(Error::Invalid {
                 what: "kernel family".into(),
-                message: format!("expected gpu, cpu or auto, found {s:?}"),
+                message: format!("expected tiled, blocked or auto, found {s:?}"),
             }),
         }
     }
@@ -81,10 +82,10 @@ impl KernelChoice {
     /// The family for an adapter of type `device_type`.
     pub fn resolve(self, device_type: wgpu::DeviceType) -> KernelFamily {
         match self {
-            Self::Cpu => KernelFamily::Cpu,
-            Self::Gpu => KernelFamily::Gpu,
-            Self::Auto if device_type == wgpu::DeviceType::Cpu => KernelFamily::Cpu,
-            Self::Auto => KernelFamily::Gpu,
+            Self::Blocked => KernelFamily::Blocked,
+            Self::Tiled => KernelFamily::Tiled,
+            Self::Auto if device_type == wgpu::DeviceType::Cpu => KernelFamily::Blocked,
+            Self::Auto => KernelFamily::Tiled,
         }
     }
 }
@@ -96,20 +97,23 @@ mod tests {
     #[test]
     fn auto_follows_the_adapter_type_and_a_forced_family_does_not() {
         use wgpu::DeviceType::*;
-        assert_eq!(KernelChoice::Auto.resolve(Cpu), KernelFamily::Cpu);
+        assert_eq!(KernelChoice::Auto.resolve(Cpu), KernelFamily::Blocked);
         for t in [DiscreteGpu, IntegratedGpu, VirtualGpu, Other] {
-            assert_eq!(KernelChoice::Auto.resolve(t), KernelFamily::Gpu);
-            assert_eq!(KernelChoice::Cpu.resolve(t), KernelFamily::Cpu);
+            assert_eq!(KernelChoice::Auto.resolve(t), KernelFamily::Tiled);
+            assert_eq!(KernelChoice::Blocked.resolve(t), KernelFamily::Blocked);
         }
-        assert_eq!(KernelChoice::Gpu.resolve(Cpu), KernelFamily::Gpu);
+        assert_eq!(KernelChoice::Tiled.resolve(Cpu), KernelFamily::Tiled);
     }
 
     #[test]
     fn parsing_names_what_it_expected() {
-        assert_eq!(KernelChoice::parse(" GPU ").unwrap(), KernelChoice::Gpu);
+        assert_eq!(KernelChoice::parse(" Tiled ").unwrap(), KernelChoice::Tiled);
+        // The old spellings, for one release.
+        assert_eq!(KernelChoice::parse("gpu").unwrap(), KernelChoice::Tiled);
+        assert_eq!(KernelChoice::parse("cpu").unwrap(), KernelChoice::Blocked);
         let e = KernelChoice::parse("simt").unwrap_err().to_string();
         assert!(
-            e.contains("expected gpu, cpu or auto") && e.contains("simt"),
+            e.contains("expected tiled, blocked or auto") && e.contains("simt"),
             "{e}"
         );
     }

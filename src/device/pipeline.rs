@@ -7,14 +7,25 @@ use std::sync::{Arc, Mutex};
 use super::precision::Precision;
 use crate::error::{Error, Result};
 
-/// One WGSL file and the entry point to run. Ops declare these as constants beside their
-/// wrappers; the file itself lives in `kernels/`.
+/// One WGSL file and the entry point to run. The wgpu wrappers declare these as constants;
+/// the file itself lives in `kernels/`.
 #[derive(Clone, Copy, Debug)]
 pub struct Kernel {
-    /// The file's stem, e.g. `pointwise_conv`.
+    /// The file's path under `kernels/` without `.wgsl`, its folder left out for the shared
+    /// kernels: `layer_norm` (`kernels/shared/layer_norm.wgsl`), `tiled/pointwise_conv`.
     pub name: &'static str,
     pub source: &'static str,
     pub entry: &'static str,
+}
+
+impl Kernel {
+    /// The file's path in the repository, e.g. `kernels/shared/layer_norm.wgsl`.
+    pub fn file(&self) -> String {
+        match self.name.contains('/') {
+            true => format!("kernels/{}.wgsl", self.name),
+            false => format!("kernels/shared/{}.wgsl", self.name),
+        }
+    }
 }
 
 #[derive(Clone, PartialEq, Eq, Hash)]
@@ -98,7 +109,7 @@ impl PipelineCache {
         if let Some(m) = modules.get(&(kernel.name, precision)) {
             return Ok(m.clone());
         }
-        let source = precision.specialise(kernel.name, kernel.source)?;
+        let source = precision.specialise(&kernel.file(), kernel.source)?;
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
             label: Some(kernel.name),
@@ -106,10 +117,7 @@ impl PipelineCache {
         });
         if let Some(e) = pollster::block_on(scope.pop()) {
             return Err(Error::gpu(
-                format!(
-                    "compiling kernels/{}.wgsl for {} storage",
-                    kernel.name, precision
-                ),
+                format!("compiling {} for {} storage", kernel.file(), precision),
                 e,
             ));
         }

@@ -109,18 +109,18 @@ impl Precision {
         }
     }
 
-    /// `source` (kernel `name`) as this precision compiles it: unchanged for f32, and for a
+    /// `source` (the kernel file `file`) as this precision compiles it: unchanged for f32, and for a
     /// kernel that binds no float arrays (`fill` writes words); for f16, `enable f16;` first
     /// and the `Elem` alias retyped. A kernel with f32 arrays but no alias line is an error (it
     /// would silently stay f32 and misread f16 tensors).
-    pub fn specialise<'a>(self, name: &str, source: &'a str) -> Result<Cow<'a, str>> {
+    pub fn specialise<'a>(self, file: &str, source: &'a str) -> Result<Cow<'a, str>> {
         let binds_floats = source.contains("array<f32>") || source.contains("array<vec");
         if self == Self::F32 || (!binds_floats && !source.contains(ALIAS_F32)) {
             return Ok(Cow::Borrowed(source));
         }
         if !source.contains(ALIAS_F32) {
             return Err(Error::Invalid {
-                what: format!("kernels/{name}.wgsl"),
+                what: file.into(),
                 message: format!(
                     "expected the line `{ALIAS_F32}` (every storage binding of element type \
                      Elem) so that it can be compiled for f16 storage; found none"
@@ -166,7 +166,10 @@ mod tests {
         let f16 = Precision::F16.specialise("k", src).unwrap();
         assert!(f16.starts_with("enable f16;\n") && f16.contains("alias Elem = f16;"));
         let e = Precision::F16
-            .specialise("k", "@group(0) @binding(0) var<storage> x: array<f32>;")
+            .specialise(
+                "kernels/k.wgsl",
+                "@group(0) @binding(0) var<storage> x: array<f32>;",
+            )
             .unwrap_err()
             .to_string();
         assert!(

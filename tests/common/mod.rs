@@ -26,28 +26,28 @@ pub fn gpu() -> Option<Gpu> {
     test_gpu(&CTX, KernelChoice::Auto, Precision::F32)
 }
 
-/// The test adapter of [`gpu`] with the GPU kernel family forced (`kernels/gpu/`), so that
+/// The test adapter of [`gpu`] with the tiled kernel family forced (`kernels/tiled/`), so that
 /// family passes the whole suite on lavapipe too.
-pub fn gpu_family() -> Option<Gpu> {
+pub fn gpu_tiled() -> Option<Gpu> {
     static CTX: OnceLock<Result<Arc<Context>, String>> = OnceLock::new();
-    test_gpu(&CTX, KernelChoice::Gpu, Precision::F32)
+    test_gpu(&CTX, KernelChoice::Tiled, Precision::F32)
 }
 
-/// The test adapter storing f16 (`--precision f16`), with the GPU kernel family (what a
+/// The test adapter storing f16 (`--precision f16`), with the tiled kernel family (what a
 /// hardware GPU runs f16 with). Comparisons on this thread take the f16 bound
 /// ([`F16_REL`]), not the f32 one.
 pub fn gpu_f16() -> Option<Gpu> {
     static CTX: OnceLock<Result<Arc<Context>, String>> = OnceLock::new();
     F16_TOLERANCE.with(|t| t.set(true));
-    test_gpu(&CTX, KernelChoice::Gpu, Precision::F16)
+    test_gpu(&CTX, KernelChoice::Tiled, Precision::F16)
 }
 
-/// The test adapter storing f16 with the CPU kernel family (lavapipe's register-blocked
+/// The test adapter storing f16 with the blocked kernel family (lavapipe's register-blocked
 /// convs), for the tests of that family's own kernels in f16; f16 bounds, as [`gpu_f16`].
-pub fn gpu_cpu_family_f16() -> Option<Gpu> {
+pub fn gpu_blocked_f16() -> Option<Gpu> {
     static CTX: OnceLock<Result<Arc<Context>, String>> = OnceLock::new();
     F16_TOLERANCE.with(|t| t.set(true));
-    test_gpu(&CTX, KernelChoice::Cpu, Precision::F16)
+    test_gpu(&CTX, KernelChoice::Blocked, Precision::F16)
 }
 
 /// The relative error (to the largest |reference|) an op may have when it stores f16 and
@@ -129,15 +129,15 @@ pub fn cpu() -> Option<Cpu> {
     Some(cpu.clone())
 }
 
-/// The native CPU executor with its hand-written SIMD kernels off (`CpuKernels::Portable`):
+/// The native CPU executor with its hand-written SIMD kernels off (`Simd::Portable`):
 /// the GEMM-and-loops path that CPUs without AVX-512 run, checked on every machine.
 pub fn cpu_portable() -> Option<Cpu> {
-    cpu().map(|c| c.with_kernels(mmgcn::backend::CpuKernels::Portable))
+    cpu().map(|c| c.with_simd(mmgcn::backend::Simd::Portable))
 }
 
 /// Instantiates test functions `fn name<B: Backend>(b: &B)` once per executor under test, as
 /// `gpu::name` (the test adapter with its own kernel family: `cpu` on lavapipe; skipped
-/// outside CI when there is none), `gpu_family::name` (the same adapter running the GPU kernel
+/// outside CI when there is none), `gpu_tiled::name` (the same adapter running the GPU kernel
 /// family), `gpu_f16::name` (that family storing f16, under the f16 bounds), `cpu::name` (the
 /// native CPU executor) and `cpu_portable::name` (the same without its SIMD kernels), each
 /// checked against the reference inside. `reference;` first adds
@@ -160,8 +160,8 @@ macro_rules! per_executor {
         mod gpu_f16 {
             $( #[test] fn $name() { if let Some(b) = $crate::common::gpu_f16() { super::$name(&b) } } )*
         }
-        mod gpu_cpu_family_f16 {
-            $( #[test] fn $name() { if let Some(b) = $crate::common::gpu_cpu_family_f16() { super::$name(&b) } } )*
+        mod gpu_blocked_f16 {
+            $( #[test] fn $name() { if let Some(b) = $crate::common::gpu_blocked_f16() { super::$name(&b) } } )*
         }
     };
     (storage_independent; $($name:ident),* $(,)?) => {
@@ -177,8 +177,8 @@ macro_rules! per_executor {
         mod gpu {
             $( #[test] fn $name() { if let Some(b) = $crate::common::gpu() { super::$name(&b) } } )*
         }
-        mod gpu_family {
-            $( #[test] fn $name() { if let Some(b) = $crate::common::gpu_family() { super::$name(&b) } } )*
+        mod gpu_tiled {
+            $( #[test] fn $name() { if let Some(b) = $crate::common::gpu_tiled() { super::$name(&b) } } )*
         }
         mod cpu {
             $( #[test] fn $name() { if let Some(b) = $crate::common::cpu() { super::$name(&b) } } )*
@@ -189,7 +189,7 @@ macro_rules! per_executor {
     };
 }
 
-/// Every `.wgsl` file of `kernels/` and its family folders (`kernels/gpu/`), sorted.
+/// Every `.wgsl` file of `kernels/shared/`, `kernels/blocked/` and `kernels/tiled/`, sorted.
 pub fn kernel_files() -> Vec<std::path::PathBuf> {
     let mut files = Vec::new();
     let mut dirs = vec![std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("kernels")];
@@ -207,7 +207,7 @@ pub fn kernel_files() -> Vec<std::path::PathBuf> {
     files
 }
 
-/// A kernel file's path under `kernels/`, e.g. `gpu/pointwise_conv.wgsl`.
+/// A kernel file's path under `kernels/`, e.g. `tiled/pointwise_conv.wgsl`.
 pub fn kernel_name(path: &std::path::Path) -> String {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("kernels");
     path.strip_prefix(&root)

@@ -62,9 +62,10 @@ class Model:
     device: ``"auto"`` (a hardware GPU, else the native CPU executor), ``"gpu"``,
     ``"fallback"`` (lavapipe), ``"cpu"``, ``"reference"`` (f64, slow), or an adapter's name.
     threads: the CPU executor's threads (default: every core, or RAYON_NUM_THREADS).
-    kernels: the WGSL kernel family a wgpu adapter runs: ``"auto"`` (``"cpu"`` on CPU
-    adapters such as lavapipe, ``"gpu"`` on hardware), ``"gpu"`` or ``"cpu"``; the native CPU
-    executor and the reference ignore it.
+    kernels: the WGSL kernel family a wgpu adapter runs: ``"auto"`` (``"blocked"`` on CPU
+    adapters such as lavapipe, ``"tiled"`` on hardware), ``"tiled"`` or ``"blocked"`` (the old
+    names ``"gpu"`` and ``"cpu"`` are still read, for one release); the native CPU executor
+    and the reference ignore it.
     precision: how a wgpu adapter stores weights and activations: ``"f32"``, or ``"f16"``
     (half the memory traffic, f32 arithmetic; the adapter needs SHADER_F16, and the native
     CPU executor and the reference raise ValueError for it).

@@ -78,21 +78,26 @@ struct PackedWeights {
 /// Which of the executor's hand-written SIMD kernels it runs (where they do not, the products
 /// are the `gemm` crate's, whose micro-kernels it picks at run time).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum CpuKernels {
+pub enum Simd {
     /// The widest this CPU has: the AVX-512 kernels (the 1x1 / K x 1 conv GEMM, direct conv3d,
     /// the graph aggregations) where AVX-512F exists.
     Native,
     /// None: every op as GEMMs and plain loops (what runs on CPUs without AVX-512; tests
-    /// force it to check that path on any machine). `MMGCN_CPU_KERNELS=portable` asks for it.
+    /// force it to check that path on any machine). `MMGCN_SIMD=portable` asks for it.
     Portable,
 }
 
-impl CpuKernels {
-    /// `Native` unless `MMGCN_CPU_KERNELS=portable`.
+impl Simd {
+    /// The environment variable that asks for [`Simd::Portable`] (`portable`). Its old name
+    /// `MMGCN_CPU_KERNELS` is still read, for one release.
+    pub const ENV: &'static str = "MMGCN_SIMD";
+
+    /// `Native` unless `MMGCN_SIMD=portable` (or the old `MMGCN_CPU_KERNELS=portable`).
     fn from_env() -> Self {
-        match std::env::var("MMGCN_CPU_KERNELS").as_deref() {
-            Ok("portable") => CpuKernels::Portable,
-            _ => CpuKernels::Native,
+        let asked = |name: &str| std::env::var(name).is_ok_and(|v| v.trim() == "portable");
+        match asked(Self::ENV) || asked("MMGCN_CPU_KERNELS") {
+            true => Simd::Portable,
+            false => Simd::Native,
         }
     }
 }
@@ -101,7 +106,7 @@ impl CpuKernels {
 #[derive(Clone)]
 pub struct Cpu {
     inner: Arc<Inner>,
-    kernels: CpuKernels,
+    simd: Simd,
 }
 
 impl Default for Cpu {
@@ -114,9 +119,9 @@ impl std::fmt::Debug for Cpu {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(
             f,
-            "Cpu({} threads, {:?} kernels)",
+            "Cpu({} threads, {:?} SIMD kernels)",
             self.threads(),
-            self.kernels
+            self.simd
         )
     }
 }
@@ -132,7 +137,7 @@ impl Cpu {
                 memory_limit: available_memory().unwrap_or(0).into(),
                 packed: Mutex::default(),
             }),
-            kernels: CpuKernels::from_env(),
+            simd: Simd::from_env(),
         }
     }
 
@@ -154,24 +159,24 @@ impl Cpu {
                 memory_limit: available_memory().unwrap_or(0).into(),
                 packed: Mutex::default(),
             }),
-            kernels: CpuKernels::from_env(),
+            simd: Simd::from_env(),
         })
     }
 
-    /// The same executor (buffers, threads) running `kernels`.
-    pub fn with_kernels(mut self, kernels: CpuKernels) -> Self {
-        self.kernels = kernels;
+    /// The same executor (buffers, threads) running `simd`'s kernels.
+    pub fn with_simd(mut self, simd: Simd) -> Self {
+        self.simd = simd;
         self
     }
 
     /// The hand-written SIMD kernels this executor runs.
-    pub fn kernels(&self) -> CpuKernels {
-        self.kernels
+    pub fn simd(&self) -> Simd {
+        self.simd
     }
 
     /// Whether the AVX-512 kernels (the conv GEMM, the direct conv3d, the aggregations) run here.
     fn avx512(&self) -> bool {
-        self.kernels == CpuKernels::Native && avx512_detected()
+        self.simd == Simd::Native && avx512_detected()
     }
 
     /// The threads ops run on.

@@ -9,72 +9,72 @@ use crate::ops::Activation;
 use crate::ops::conv::*;
 use crate::tensor::GpuTensor;
 
-const POINTWISE: Kernel = Kernel {
-    name: "pointwise_conv",
-    source: include_str!("../../../kernels/pointwise_conv.wgsl"),
+const BLOCKED_POINTWISE: Kernel = Kernel {
+    name: "blocked/pointwise_conv",
+    source: include_str!("../../../kernels/blocked/pointwise_conv.wgsl"),
     entry: "main",
 };
 
 const TEMPORAL: Kernel = Kernel {
     name: "temporal_conv",
-    source: include_str!("../../../kernels/temporal_conv.wgsl"),
+    source: include_str!("../../../kernels/shared/temporal_conv.wgsl"),
     entry: "main",
 };
 
-const TEMPORAL_BLOCKED: Kernel = Kernel {
-    name: "temporal_conv_blocked",
-    source: include_str!("../../../kernels/temporal_conv_blocked.wgsl"),
+const BLOCKED_TEMPORAL: Kernel = Kernel {
+    name: "blocked/temporal_conv",
+    source: include_str!("../../../kernels/blocked/temporal_conv.wgsl"),
     entry: "main",
 };
 
-/// The GPU family's convs (`kernels/gpu/`, written by `tools/gen_gpu_kernels.py`).
-const GPU_POINTWISE: Kernel = Kernel {
-    name: "gpu/pointwise_conv",
-    source: include_str!("../../../kernels/gpu/pointwise_conv.wgsl"),
+/// The tiled family's convs (`kernels/tiled/`, written by `tools/gen_gpu_kernels.py`).
+const TILED_POINTWISE: Kernel = Kernel {
+    name: "tiled/pointwise_conv",
+    source: include_str!("../../../kernels/tiled/pointwise_conv.wgsl"),
     entry: "main",
 };
 
-const GPU_TEMPORAL: Kernel = Kernel {
-    name: "gpu/temporal_conv",
-    source: include_str!("../../../kernels/gpu/temporal_conv.wgsl"),
+const TILED_TEMPORAL: Kernel = Kernel {
+    name: "tiled/temporal_conv",
+    source: include_str!("../../../kernels/tiled/temporal_conv.wgsl"),
     entry: "main",
 };
 
 /// Their vec4 variants: w and x (pointwise) or w (temporal) loaded 4 at a time, where the
 /// shapes keep every vec4 aligned.
-const GPU_POINTWISE_VEC4: Kernel = Kernel {
-    name: "gpu/pointwise_conv_vec4",
-    source: include_str!("../../../kernels/gpu/pointwise_conv_vec4.wgsl"),
+const TILED_POINTWISE_VEC4: Kernel = Kernel {
+    name: "tiled/pointwise_conv_vec4",
+    source: include_str!("../../../kernels/tiled/pointwise_conv_vec4.wgsl"),
     entry: "main",
 };
 
-const GPU_TEMPORAL_VEC4: Kernel = Kernel {
-    name: "gpu/temporal_conv_vec4",
-    source: include_str!("../../../kernels/gpu/temporal_conv_vec4.wgsl"),
+const TILED_TEMPORAL_VEC4: Kernel = Kernel {
+    name: "tiled/temporal_conv_vec4",
+    source: include_str!("../../../kernels/tiled/temporal_conv_vec4.wgsl"),
     entry: "main",
 };
 
 /// How a conv kernel tiles its output: invocations per workgroup and the (output channels,
-/// columns) block each invocation accumulates; for the GPU family's kernels also the depth
+/// columns) block each invocation accumulates; for the tiled family's kernels also the depth
 /// indices staged a step and the workgroup memory that takes (their sizes are the override
-/// constants `WG` and `STEP`; the CPU family's `WG_X` and `WG_Y`).
+/// constants `WG` and `STEP`; the blocked family's `WG_X` and `WG_Y`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(super) struct Tiling {
     pub(super) wg: (u32, u32),
     pub(super) block: (u32, u32),
-    /// Depth indices per step of the GPU family's tiles; 0 for the CPU family.
+    /// Depth indices per step of the tiled family's tiles; 0 for the blocked family.
     pub(super) step: u32,
-    /// Bytes of `var<workgroup>` memory; 0 for the CPU family.
+    /// Bytes of `var<workgroup>` memory; 0 for the blocked family.
     pub(super) workgroup_bytes: u32,
-    /// The GPU family's vec4 variants: w, and B, loaded as vec4s (`*_vec4.wgsl`).
+    /// The tiled family's vec4 variants: w, and B, loaded as vec4s (`*_vec4.wgsl`).
     pub(super) vec4: (bool, bool),
 }
 
 impl Tiling {
-    /// The GPU family's template at `wg` x `wg` invocations, 4 x 4 outputs each (a tile of
+    /// The tiled family's template at `wg` x `wg` invocations, 4 x 4 outputs each (a tile of
     /// 4 wg x 4 wg), `step` depth indices a step: w's and B's tile x step blocks in workgroup
     /// memory.
-    const fn gpu(wg: u32, step: u32) -> Self {
+    const fn tiled(wg: u32, step: u32) -> Self {
         Self {
             wg: (wg, wg),
             block: (4, 4),
@@ -98,12 +98,12 @@ impl Tiling {
     }
 }
 
-/// The GPU family's conv tiles: 64 x 64 (16 x 16 invocations, 8 KiB) by default, 32 x 32
+/// The tiled family's conv tiles: 64 x 64 (16 x 16 invocations, 8 KiB) by default, 32 x 32
 /// (8 x 8, 4 KiB) for convs of at most 32 output channels, where a 64-row tile would compute
 /// at least half its rows for nothing and launch a quarter of the workgroups.
-const GPU_TILING: Tiling = Tiling::gpu(16, 16);
+const TILED_TILING: Tiling = Tiling::tiled(16, 16);
 
-const GPU_TILING_NARROW: Tiling = Tiling::gpu(8, 16);
+const TILED_TILING_NARROW: Tiling = Tiling::tiled(8, 16);
 
 /// Whether x (N, Cin, T, V) keeps a 1x1 conv's vec4s aligned: Cin (w's rows) and T*V (x's
 /// channel planes) multiples of 4.
@@ -111,12 +111,12 @@ fn vec4_aligned(x: &[usize]) -> bool {
     x[1].is_multiple_of(4) && (x[2] * x[3]).is_multiple_of(4)
 }
 
-/// The GPU family's tile for a conv of `cout` output channels.
-pub(super) fn gpu_tiling(cout: usize) -> Tiling {
+/// The tiled family's tile for a conv of `cout` output channels.
+pub(super) fn tiled_tiling(cout: usize) -> Tiling {
     if cout <= 32 {
-        GPU_TILING_NARROW
+        TILED_TILING_NARROW
     } else {
-        GPU_TILING
+        TILED_TILING
     }
 }
 
@@ -194,20 +194,20 @@ fn conv_loop_trips(kernel: &Kernel, tiling: Tiling, w: &[usize]) -> u64 {
     // Every blocked kernel stores rows x 4 calls of 4 columns.
     let stores = rows * 4 * nest(&[4]);
     match kernel.name {
-        "pointwise_conv" => nest(&[cin_g.div_ceil(chunk), chunk]) + stores,
-        // The GPU family's template (a tiling with a step); depth: channels, or x taps.
-        _ if tiling.step > 0 => gpu_gemm_loop_trips(tiling, cin_g * k),
-        "temporal_conv_blocked" => nest(&[cin_g.div_ceil(4), 4, k]) + stores,
+        "blocked/pointwise_conv" => nest(&[cin_g.div_ceil(chunk), chunk]) + stores,
+        // The tiled family's template (a tiling with a step); depth: channels, or x taps.
+        _ if tiling.step > 0 => tiled_gemm_loop_trips(tiling, cin_g * k),
+        "blocked/temporal_conv" => nest(&[cin_g.div_ceil(4), 4, k]) + stores,
         _ => nest(&[4, cin_g, k, 4]) + nest(&[cin_g, k, 4]) + 2 * nest(&[4, 4]),
     }
 }
 
-/// Loop iterations of one invocation of the GPU family's tiled GEMM template
+/// Loop iterations of one invocation of the tiled family's tiled GEMM template
 /// (`tools/gen_gpu_kernels.py`) at `tiling` over `depth` depth indices: per step of
 /// `tiling.step` indices, its share of the loads of w's and B's blocks (tile x step /
 /// invocations values, or a quarter as many vec4s, each scattered by a loop of 4) and `step`
 /// FMA steps; then 4 x 4 stores.
-pub(super) fn gpu_gemm_loop_trips(tiling: Tiling, depth: u64) -> u64 {
+pub(super) fn tiled_gemm_loop_trips(tiling: Tiling, depth: u64) -> u64 {
     use super::nested_loop_trips as nest;
     let step = tiling.step as u64;
     let values = (tiling.tile().0 * tiling.step / (tiling.wg.0 * tiling.wg.1)) as u64;
@@ -227,16 +227,21 @@ pub(super) fn gpu_gemm_loop_trips(tiling: Tiling, depth: u64) -> u64 {
 /// constants, grid and the (N, Cin, Cout, Tin, Tout, V, ...) head of their params.
 fn record_conv(
     ctx: &Context,
+    op: &'static str,
     (kernel, tiling): (&Kernel, Tiling),
     out: [usize; 4],
     t: ConvOperands<'_>,
     extra: &[(&'static str, usize)],
     act: Activation,
 ) -> Result<GpuTensor> {
-    let op = kernel.name;
-    ctx.check_loop_trips(op, conv_loop_trips(kernel, tiling, t.w.shape()))?;
+    // Budgets are the kernel's, so their errors name it; sizes are the op's.
+    ctx.check_loop_trips(kernel.name, conv_loop_trips(kernel, tiling, t.w.shape()))?;
     if tiling.workgroup_bytes > 0 {
-        ctx.check_workgroup(op, tiling.wg.0 * tiling.wg.1, tiling.workgroup_bytes)?;
+        ctx.check_workgroup(
+            kernel.name,
+            tiling.wg.0 * tiling.wg.1,
+            tiling.workgroup_bytes,
+        )?;
     }
     let y = GpuTensor::uninit_as(ctx, op, &out, t.x.precision())?;
     let head = [
@@ -276,8 +281,8 @@ fn record_conv(
 /// `y[n, o, t, v] = act(bias[o] + sum_c w[o, c] x[n, c, t*t_stride, v] + residual[n, o, t, v])`.
 ///
 /// x: (N, Cin, Tin, V); w: (Cout, Cin); bias: (Cout); residual and y: (N, Cout, ceil(Tin/t_stride), V).
-/// Kernels: `kernels/pointwise_conv.wgsl` (CPU family: 16 x 16 register blocks, no
-/// workgroup memory) or `kernels/gpu/pointwise_conv.wgsl` (GPU family: 64 x 64 tiles of 256
+/// Kernels: `kernels/pointwise_conv.wgsl` (blocked family: 16 x 16 register blocks, no
+/// workgroup memory) or `kernels/tiled/pointwise_conv.wgsl` (tiled family: 64 x 64 tiles of 256
 /// invocations staged through workgroup memory, 4 x 4 outputs each).
 pub fn pointwise_conv(
     ctx: &Context,
@@ -295,18 +300,19 @@ pub fn pointwise_conv(
         p,
     )?;
     let kernel = match ctx.kernel_family() {
-        KernelFamily::Cpu => (&POINTWISE, BLOCKED_TILING),
+        KernelFamily::Blocked => (&BLOCKED_POINTWISE, BLOCKED_TILING),
         // vec4s of w's rows and x's channel planes stay aligned, and a 1x1 conv of stride
         // 1 reads B where it writes y.
-        KernelFamily::Gpu if vec4_aligned(x.shape()) && p.t_stride == 1 => (
-            &GPU_POINTWISE_VEC4,
-            gpu_tiling(out[1]).with_vec4(true, true),
+        KernelFamily::Tiled if vec4_aligned(x.shape()) && p.t_stride == 1 => (
+            &TILED_POINTWISE_VEC4,
+            tiled_tiling(out[1]).with_vec4(true, true),
         ),
-        KernelFamily::Gpu => (&GPU_POINTWISE, gpu_tiling(out[1])),
+        KernelFamily::Tiled => (&TILED_POINTWISE, tiled_tiling(out[1])),
     };
     let (w, bias) = (&weight_f32(ctx, w)?, bias_f32(ctx, bias)?);
     record_conv(
         ctx,
+        "pointwise_conv",
         kernel,
         out,
         ConvOperands {
@@ -324,9 +330,9 @@ pub fn pointwise_conv(
 ///
 /// x: (N, Cin, Tin, V); w: (Cout, Cin/groups, K); bias: (Cout); residual and y:
 /// (N, Cout, Tout, V). Covers the 9x1 convs, the dilated 5x1 branches and depthwise 3x1.
-/// Kernels: in the CPU family `kernels/temporal_conv_blocked.wgsl` (16 x 16 register blocks,
+/// Kernels: in the blocked family `kernels/blocked/temporal_conv.wgsl` (16 x 16 register blocks,
 /// when blocks of 16 output channels stay in one group) and `kernels/temporal_conv.wgsl`
-/// (4 x 4, any groups); in the GPU family `kernels/gpu/temporal_conv.wgsl` (an implicit GEMM
+/// (4 x 4, any groups); in the tiled family `kernels/tiled/temporal_conv.wgsl` (an implicit GEMM
 /// in 64 x 64 workgroup tiles) for one group, the shared 4 x 4 kernel for the rest.
 pub fn temporal_conv(
     ctx: &Context,
@@ -353,22 +359,25 @@ pub fn temporal_conv(
     // Blocks of 16 channels lie in one group when Cout/groups is a multiple of 16.
     let blocked =
         (out[1] / p.groups).is_multiple_of(BLOCKED_TILING.block.0 as usize) || p.groups == 1;
-    // The GPU family keeps grouped convs off the 16 x 16 register blocks, which would spill
+    // The tiled family keeps grouped convs off the 16 x 16 register blocks, which would spill
     // on a SIMT GPU: they take the 4 x 4 kernel.
     let kernel = match ctx.kernel_family() {
         // w's rows (Cin x K) stay vec4-aligned.
-        KernelFamily::Gpu if p.groups == 1 && (w.shape()[1] * w.shape()[2]).is_multiple_of(4) => (
-            &GPU_TEMPORAL_VEC4,
-            gpu_tiling(out[1]).with_vec4(true, false),
-        ),
-        KernelFamily::Gpu if p.groups == 1 => (&GPU_TEMPORAL, gpu_tiling(out[1])),
-        KernelFamily::Gpu => (&TEMPORAL, TEMPORAL_TILING),
-        KernelFamily::Cpu if blocked => (&TEMPORAL_BLOCKED, BLOCKED_TILING),
-        KernelFamily::Cpu => (&TEMPORAL, TEMPORAL_TILING),
+        KernelFamily::Tiled if p.groups == 1 && (w.shape()[1] * w.shape()[2]).is_multiple_of(4) => {
+            (
+                &TILED_TEMPORAL_VEC4,
+                tiled_tiling(out[1]).with_vec4(true, false),
+            )
+        }
+        KernelFamily::Tiled if p.groups == 1 => (&TILED_TEMPORAL, tiled_tiling(out[1])),
+        KernelFamily::Tiled => (&TEMPORAL, TEMPORAL_TILING),
+        KernelFamily::Blocked if blocked => (&BLOCKED_TEMPORAL, BLOCKED_TILING),
+        KernelFamily::Blocked => (&TEMPORAL, TEMPORAL_TILING),
     };
     let (w, bias) = (&weight_f32(ctx, w)?, bias_f32(ctx, bias)?);
     record_conv(
         ctx,
+        "temporal_conv",
         kernel,
         out,
         ConvOperands {
@@ -384,7 +393,7 @@ pub fn temporal_conv(
 
 const NODE_CONV: Kernel = Kernel {
     name: "node_conv",
-    source: include_str!("../../../kernels/node_conv.wgsl"),
+    source: include_str!("../../../kernels/shared/node_conv.wgsl"),
     entry: "main",
 };
 

@@ -8,7 +8,7 @@ use crate::tensor::GpuTensor;
 
 const CONVERT: Kernel = Kernel {
     name: "convert",
-    source: include_str!("../../../kernels/convert.wgsl"),
+    source: include_str!("../../../kernels/shared/convert.wgsl"),
     entry: "main",
 };
 

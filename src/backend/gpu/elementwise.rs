@@ -10,13 +10,13 @@ use crate::tensor::GpuTensor;
 
 const UNARY: Kernel = Kernel {
     name: "elementwise",
-    source: include_str!("../../../kernels/elementwise.wgsl"),
+    source: include_str!("../../../kernels/shared/elementwise.wgsl"),
     entry: "unary",
 };
 
 const ADD: Kernel = Kernel {
     name: "add",
-    source: include_str!("../../../kernels/add.wgsl"),
+    source: include_str!("../../../kernels/shared/add.wgsl"),
     entry: "main",
 };
 

@@ -10,7 +10,7 @@ use crate::tensor::GpuTensor;
 
 const SINUSOIDAL: Kernel = Kernel {
     name: "sinusoidal_encoding",
-    source: include_str!("../../../kernels/sinusoidal_encoding.wgsl"),
+    source: include_str!("../../../kernels/shared/sinusoidal_encoding.wgsl"),
     entry: "main",
 };
 

@@ -11,76 +11,76 @@ use crate::tensor::GpuTensor;
 
 const PGCN_ATTENTION: Kernel = Kernel {
     name: "pgcn_attention",
-    source: include_str!("../../../kernels/pgcn_attention.wgsl"),
+    source: include_str!("../../../kernels/shared/pgcn_attention.wgsl"),
     entry: "main",
 };
 
 const GRAPH_AGGREGATE: Kernel = Kernel {
     name: "graph_aggregate",
-    source: include_str!("../../../kernels/graph_aggregate.wgsl"),
+    source: include_str!("../../../kernels/shared/graph_aggregate.wgsl"),
     entry: "main",
 };
 
 const CTR_RELATION: Kernel = Kernel {
     name: "ctr_relation",
-    source: include_str!("../../../kernels/ctr_relation.wgsl"),
+    source: include_str!("../../../kernels/shared/ctr_relation.wgsl"),
     entry: "main",
 };
 
 const CTR_AGGREGATE: Kernel = Kernel {
     name: "ctr_aggregate",
-    source: include_str!("../../../kernels/ctr_aggregate.wgsl"),
+    source: include_str!("../../../kernels/shared/ctr_aggregate.wgsl"),
     entry: "main",
 };
 
-/// The GPU family's ctr_aggregate (`kernels/gpu/ctr_aggregate.wgsl`): 32 x 8 invocations per
+/// The tiled family's ctr_aggregate (`kernels/tiled/ctr_aggregate.wgsl`): 32 x 8 invocations per
 /// 32 frames of one channel, its adjacency and frames staged in workgroup memory; for graphs
 /// of up to 32 nodes (a lane per node), wider ones run [`CTR_AGGREGATE`].
-const GPU_CTR_AGGREGATE: Kernel = Kernel {
-    name: "gpu/ctr_aggregate",
-    source: include_str!("../../../kernels/gpu/ctr_aggregate.wgsl"),
+const TILED_CTR_AGGREGATE: Kernel = Kernel {
+    name: "tiled/ctr_aggregate",
+    source: include_str!("../../../kernels/tiled/ctr_aggregate.wgsl"),
     entry: "main",
 };
 
-/// The GPU family's pgcn_attention (`kernels/gpu/pgcn_attention.wgsl`): one workgroup of
+/// The tiled family's pgcn_attention (`kernels/tiled/pgcn_attention.wgsl`): one workgroup of
 /// 32 x 8 invocations per (sample, subset, split of Ce * T) computes the V x V product of its
 /// split, its operands staged 32 rows at a time in workgroup memory; for graphs of up to 32
 /// nodes.
-const GPU_PGCN_ATTENTION: Kernel = Kernel {
-    name: "gpu/pgcn_attention",
-    source: include_str!("../../../kernels/gpu/pgcn_attention.wgsl"),
+const TILED_PGCN_ATTENTION: Kernel = Kernel {
+    name: "tiled/pgcn_attention",
+    source: include_str!("../../../kernels/tiled/pgcn_attention.wgsl"),
     entry: "main",
 };
 
-const GPU_ATTENTION_FINISH: Kernel = Kernel {
-    name: "gpu/pgcn_attention_finish",
-    source: include_str!("../../../kernels/gpu/pgcn_attention_finish.wgsl"),
+const TILED_ATTENTION_FINISH: Kernel = Kernel {
+    name: "tiled/pgcn_attention_finish",
+    source: include_str!("../../../kernels/tiled/pgcn_attention_finish.wgsl"),
     entry: "main",
 };
 
 /// Products one GPU-family pgcn_attention workgroup sums at most (64 steps of 32): the
 /// models' units at T = 120 (Ce * T = 1,920) stay one dispatch, and a longer sequence's serial
 /// loop is split over workgroups instead of growing with T.
-const GPU_ATTENTION_CHUNK: usize = 2048;
+const TILED_ATTENTION_CHUNK: usize = 2048;
 
-/// The most nodes the GPU family's graph kernels take (a lane per node); wider graphs run
+/// The most nodes the tiled family's graph kernels take (a lane per node); wider graphs run
 /// the per-invocation kernels.
-const GPU_GRAPH_NODES: usize = 32;
+const TILED_GRAPH_NODES: usize = 32;
 
 /// Workgroup memory of either GPU-family graph kernel: two staged tiles of 1,024 f32 (32 x 32
 /// entries), for 256 invocations.
-const GPU_GRAPH_WORKGROUP_BYTES: u32 = 2 * 1024 * 4;
+const TILED_GRAPH_WORKGROUP_BYTES: u32 = 2 * 1024 * 4;
 
-const GPU_CTR_FRAMES: usize = 32;
+const TILED_CTR_FRAMES: usize = 32;
 
 /// PGCN's adjacency from attention over the whole sequence:
 /// `out[n, i, v, w] = sigmoid(coef[i] * sum_{c,t} a_i[n,c,t,v] b_i[n,c,t,w] / (Ce*T)) + adj[i, v, w]`.
 ///
 /// proj: (N, 2*S*Ce, T, V), the conv_a outputs of every subset then the conv_b outputs;
 /// coef: (S); adj: (S, V, V), fixed A + PA. Out: (N, S, V, V). Kernels:
-/// `kernels/pgcn_attention.wgsl` (one entry per invocation) or, in the GPU family for V <= 32,
-/// `kernels/gpu/pgcn_attention.wgsl` (a (sample, subset, split of Ce*T) per workgroup, both
-/// operands shared through workgroup memory; `kernels/gpu/pgcn_attention_finish.wgsl` adds
+/// `kernels/pgcn_attention.wgsl` (one entry per invocation) or, in the tiled family for V <= 32,
+/// `kernels/tiled/pgcn_attention.wgsl` (a (sample, subset, split of Ce*T) per workgroup, both
+/// operands shared through workgroup memory; `kernels/tiled/pgcn_attention_finish.wgsl` adds
 /// the splits).
 pub fn pgcn_attention(
     ctx: &Context,
@@ -94,8 +94,8 @@ pub fn pgcn_attention(
     let ce = proj.shape()[1] / (2 * s);
     let t = proj.shape()[2];
     let y = GpuTensor::uninit_as(ctx, OP, &out, proj.precision())?;
-    if ctx.kernel_family() == KernelFamily::Gpu && v <= GPU_GRAPH_NODES {
-        gpu_pgcn_attention(ctx, [proj, coef, adj], &y, [s, ce, t, v])?;
+    if ctx.kernel_family() == KernelFamily::Tiled && v <= TILED_GRAPH_NODES {
+        tiled_pgcn_attention(ctx, [proj, coef, adj], &y, [s, ce, t, v])?;
     } else {
         let trips = |len: usize| super::nested_loop_trips(&[len as u64]);
         let ranges = super::split_reduction(ctx, OP, ce * t, trips)?;
@@ -125,31 +125,31 @@ pub fn pgcn_attention(
     Ok(y)
 }
 
-/// The GPU family's pgcn_attention into y (N, S, V, V): K = Ce * T split into chunks of at
+/// The tiled family's pgcn_attention into y (N, S, V, V): K = Ce * T split into chunks of at
 /// most 2,048 products (64 steps), one workgroup each, so a long sequence runs N * S * splits
 /// workgroups; one split writes y itself, several write f32 partial sums that
-/// `kernels/gpu/pgcn_attention_finish.wgsl` adds up in a second dispatch. Where the adapter
+/// `kernels/tiled/pgcn_attention_finish.wgsl` adds up in a second dispatch. Where the adapter
 /// caps loop iterations, chunks shrink until an invocation's loops fit.
-fn gpu_pgcn_attention(
+fn tiled_pgcn_attention(
     ctx: &Context,
     [proj, coef, adj]: [&GpuTensor; 3],
     y: &GpuTensor,
     [s, ce, t, v]: [usize; 4],
 ) -> Result<()> {
     const OP: &str = "pgcn_attention";
-    let name = GPU_PGCN_ATTENTION.name;
-    ctx.check_workgroup(name, 256, GPU_GRAPH_WORKGROUP_BYTES)?;
+    let name = TILED_PGCN_ATTENTION.name;
+    ctx.check_workgroup(name, 256, TILED_GRAPH_WORKGROUP_BYTES)?;
     let n = y.shape()[0];
     let len = ce * t;
-    let mut chunk = GPU_ATTENTION_CHUNK;
+    let mut chunk = TILED_ATTENTION_CHUNK;
     while chunk > 32
         && ctx
             .loop_budget()
-            .is_some_and(|b| gpu_attention_loop_trips(chunk, v) > b)
+            .is_some_and(|b| tiled_attention_loop_trips(chunk, v) > b)
     {
         chunk -= 32;
     }
-    ctx.check_loop_trips(name, gpu_attention_loop_trips(chunk, v))?;
+    ctx.check_loop_trips(name, tiled_attention_loop_trips(chunk, v))?;
     let splits = len.div_ceil(chunk);
     let params = [s, ce, t, v, chunk, splits, 0, 0]
         .map(|x| u32_of(OP, "a size parameter", x))
@@ -162,7 +162,7 @@ fn gpu_pgcn_attention(
         let split = [("SPLIT", 0.0)];
         let b = bindings(y.binding(), unused);
         return ctx.dispatch(
-            &GPU_PGCN_ATTENTION,
+            &TILED_PGCN_ATTENTION,
             &split,
             bytemuck::cast_slice(&params),
             &b,
@@ -173,19 +173,19 @@ fn gpu_pgcn_attention(
     let partial = GpuTensor::uninit_as(ctx, OP, &[n, s, splits, v * v], Precision::F32)?;
     let b = bindings(unused, partial.raw_binding());
     ctx.dispatch(
-        &GPU_PGCN_ATTENTION,
+        &TILED_PGCN_ATTENTION,
         &[("SPLIT", 1.0)],
         bytemuck::cast_slice(&params),
         &b,
         grid,
     )?;
     ctx.check_loop_trips(
-        GPU_ATTENTION_FINISH.name,
+        TILED_ATTENTION_FINISH.name,
         super::nested_loop_trips(&[splits as u64]),
     )?;
     dispatch_elements(
         ctx,
-        &GPU_ATTENTION_FINISH,
+        &TILED_ATTENTION_FINISH,
         &[],
         n * s * v * v,
         &[s, v * v, splits, len],
@@ -201,7 +201,7 @@ fn gpu_pgcn_attention(
 /// Loop iterations of one GPU-family pgcn_attention invocation summing `len` products: per
 /// step of 32, its share of the staging loop (32*V entries over 256 invocations) and 32
 /// multiply-add steps; then the 4 stores.
-fn gpu_attention_loop_trips(len: usize, v: usize) -> u64 {
+fn tiled_attention_loop_trips(len: usize, v: usize) -> u64 {
     use super::nested_loop_trips as nest;
     let steps = len.div_ceil(32) as u64;
     let per_step = (32 * v).div_ceil(256) as u64 + 1 + 33;
@@ -258,7 +258,7 @@ pub fn ctr_relation(ctx: &Context, proj: &GpuTensor, subsets: usize) -> Result<G
 ///
 /// x3: (N, S*C, T, V); adj: (N, S*C, 1, V*V); pa: (S, V, V); shift: (C); residual and y:
 /// (N, C, T, V). Kernels: `kernels/ctr_aggregate.wgsl` (4 frames per invocation) or, in the
-/// GPU family for V <= 32, `kernels/gpu/ctr_aggregate.wgsl` (the channel's adjacency and 32
+/// tiled family for V <= 32, `kernels/tiled/ctr_aggregate.wgsl` (the channel's adjacency and 32
 /// frames shared through workgroup memory).
 pub fn ctr_aggregate(
     ctx: &Context,
@@ -298,19 +298,19 @@ pub fn ctr_aggregate(
         ("HAS_RESIDUAL", residual.is_some() as u8 as f64),
         ("RELU", act.is_relu() as u8 as f64),
     ];
-    if ctx.kernel_family() == KernelFamily::Gpu && v <= GPU_GRAPH_NODES {
-        let kernel = GPU_CTR_AGGREGATE.name;
-        ctx.check_workgroup(kernel, 256, GPU_GRAPH_WORKGROUP_BYTES)?;
-        ctx.check_loop_trips(kernel, gpu_ctr_loop_trips(s, v))?;
+    if ctx.kernel_family() == KernelFamily::Tiled && v <= TILED_GRAPH_NODES {
+        let kernel = TILED_CTR_AGGREGATE.name;
+        ctx.check_workgroup(kernel, 256, TILED_GRAPH_WORKGROUP_BYTES)?;
+        ctx.check_loop_trips(kernel, tiled_ctr_loop_trips(s, v))?;
         let params = [c, t, v, s].map(|x| u32_of(OP, "a size parameter", x));
         let params = params.into_iter().collect::<Result<Vec<u32>>>()?;
         ctx.dispatch(
-            &GPU_CTR_AGGREGATE,
+            &TILED_CTR_AGGREGATE,
             &constants,
             bytemuck::cast_slice(&params),
             &bindings,
             [
-                u32_of(OP, "frame tiles", t.div_ceil(GPU_CTR_FRAMES))?,
+                u32_of(OP, "frame tiles", t.div_ceil(TILED_CTR_FRAMES))?,
                 u32_of(OP, "channels", c)?,
                 u32_of(OP, "batch", n)?,
             ],
@@ -333,10 +333,10 @@ pub fn ctr_aggregate(
 /// Loop iterations of one GPU-family ctr_aggregate invocation: per subset, its share of the
 /// two staging loops (V*V and 32*V entries over 256 invocations) and V multiply-add steps;
 /// then the 4 stores.
-fn gpu_ctr_loop_trips(subsets: usize, v: usize) -> u64 {
+fn tiled_ctr_loop_trips(subsets: usize, v: usize) -> u64 {
     use super::nested_loop_trips as nest;
     let share = |len: usize| len.div_ceil(256) as u64;
-    let per_subset = [share(v * v), share(GPU_CTR_FRAMES * v), v as u64];
+    let per_subset = [share(v * v), share(TILED_CTR_FRAMES * v), v as u64];
     let inner: u64 = per_subset.iter().map(|&n| n + 1).sum();
     nest(&[subsets as u64]) + subsets as u64 * inner + nest(&[4])
 }

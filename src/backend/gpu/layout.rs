@@ -10,13 +10,13 @@ use crate::tensor::GpuTensor;
 
 const CONCAT_CHANNELS: Kernel = Kernel {
     name: "concat_channels",
-    source: include_str!("../../../kernels/concat_channels.wgsl"),
+    source: include_str!("../../../kernels/shared/concat_channels.wgsl"),
     entry: "main",
 };
 
 const COPY_CHANNELS: Kernel = Kernel {
     name: "copy_channels",
-    source: include_str!("../../../kernels/copy_channels.wgsl"),
+    source: include_str!("../../../kernels/shared/copy_channels.wgsl"),
     entry: "main",
 };
 

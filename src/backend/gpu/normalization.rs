@@ -10,7 +10,7 @@ use crate::tensor::GpuTensor;
 
 const AFFINE: Kernel = Kernel {
     name: "channel_affine",
-    source: include_str!("../../../kernels/channel_affine.wgsl"),
+    source: include_str!("../../../kernels/shared/channel_affine.wgsl"),
     entry: "main",
 };
 

@@ -10,13 +10,13 @@ use crate::tensor::GpuTensor;
 
 const MAX_POOL_TEMPORAL: Kernel = Kernel {
     name: "max_pool_temporal",
-    source: include_str!("../../../kernels/max_pool_temporal.wgsl"),
+    source: include_str!("../../../kernels/shared/max_pool_temporal.wgsl"),
     entry: "main",
 };
 
 const ADAPTIVE_AVG_POOL: Kernel = Kernel {
     name: "adaptive_avg_pool",
-    source: include_str!("../../../kernels/adaptive_avg_pool.wgsl"),
+    source: include_str!("../../../kernels/shared/adaptive_avg_pool.wgsl"),
     entry: "main",
 };
 

@@ -9,7 +9,7 @@ use crate::tensor::GpuTensor;
 
 const RESIZE: Kernel = Kernel {
     name: "resize",
-    source: include_str!("../../../kernels/resize.wgsl"),
+    source: include_str!("../../../kernels/shared/resize.wgsl"),
     entry: "main",
 };
 

@@ -10,36 +10,36 @@ use crate::error::{Error, Result};
 use crate::ops::volume::*;
 use crate::tensor::GpuTensor;
 
-const CONV3D: Kernel = Kernel {
-    name: "conv3d",
-    source: include_str!("../../../kernels/conv3d.wgsl"),
+const BLOCKED_CONV3D: Kernel = Kernel {
+    name: "blocked/conv3d",
+    source: include_str!("../../../kernels/blocked/conv3d.wgsl"),
     entry: "main",
 };
 
-/// The GPU family's conv3d (`kernels/gpu/conv3d.wgsl`, written by `tools/gen_gpu_kernels.py`):
+/// The tiled family's conv3d (`kernels/tiled/conv3d.wgsl`, written by `tools/gen_gpu_kernels.py`):
 /// the same 64 x 64 workgroup-memory tiles as its pointwise and temporal convs.
-const GPU_CONV3D: Kernel = Kernel {
-    name: "gpu/conv3d",
-    source: include_str!("../../../kernels/gpu/conv3d.wgsl"),
+const TILED_CONV3D: Kernel = Kernel {
+    name: "tiled/conv3d",
+    source: include_str!("../../../kernels/tiled/conv3d.wgsl"),
     entry: "main",
 };
 
 /// Its vec4 variant: w loaded 4 at a time where the channel range keeps w's vec4s whole.
-const GPU_CONV3D_VEC4: Kernel = Kernel {
-    name: "gpu/conv3d_vec4",
-    source: include_str!("../../../kernels/gpu/conv3d_vec4.wgsl"),
+const TILED_CONV3D_VEC4: Kernel = Kernel {
+    name: "tiled/conv3d_vec4",
+    source: include_str!("../../../kernels/tiled/conv3d_vec4.wgsl"),
     entry: "main",
 };
 
 const MAX_POOL3D: Kernel = Kernel {
     name: "max_pool3d",
-    source: include_str!("../../../kernels/max_pool3d.wgsl"),
+    source: include_str!("../../../kernels/shared/max_pool3d.wgsl"),
     entry: "main",
 };
 
 const LAYER_NORM: Kernel = Kernel {
     name: "layer_norm",
-    source: include_str!("../../../kernels/layer_norm.wgsl"),
+    source: include_str!("../../../kernels/shared/layer_norm.wgsl"),
     entry: "main",
 };
 
@@ -50,7 +50,7 @@ const CONV3D_WG: (u32, u32) = (8, 4);
 
 const CONV3D_BLOCK: (u32, u32) = (16, 8);
 
-/// The CPU family's conv3d as a [`Tiling`]: 8 x 4 invocations of 16 x 8 blocks, no workgroup
+/// The blocked family's conv3d as a [`Tiling`]: 8 x 4 invocations of 16 x 8 blocks, no workgroup
 /// memory.
 const CONV3D_TILING: Tiling = Tiling {
     wg: CONV3D_WG,
@@ -69,19 +69,19 @@ struct Conv3dKernel {
 }
 
 impl Conv3dKernel {
-    /// The family's kernel; the GPU family's at the tile its pointwise and temporal convs take
+    /// The family's kernel; the tiled family's at the tile its pointwise and temporal convs take
     /// for `cout` output channels.
     fn of(family: KernelFamily, cout: usize) -> Self {
         match family {
-            KernelFamily::Cpu => Self {
-                kernel: &CONV3D,
+            KernelFamily::Blocked => Self {
+                kernel: &BLOCKED_CONV3D,
                 vec4: None,
                 tiling: CONV3D_TILING,
             },
-            KernelFamily::Gpu => Self {
-                kernel: &GPU_CONV3D,
-                vec4: Some(&GPU_CONV3D_VEC4),
-                tiling: conv::gpu_tiling(cout),
+            KernelFamily::Tiled => Self {
+                kernel: &TILED_CONV3D,
+                vec4: Some(&TILED_CONV3D_VEC4),
+                tiling: conv::tiled_tiling(cout),
             },
         }
     }
@@ -95,15 +95,15 @@ impl Conv3dKernel {
         // Either variant may run a range: the larger count.
         let depth = (channels * kernel.iter().product::<usize>()) as u64;
         let vec4 = t.with_vec4(true, false);
-        conv::gpu_gemm_loop_trips(t, depth).max(conv::gpu_gemm_loop_trips(vec4, depth))
+        conv::tiled_gemm_loop_trips(t, depth).max(conv::tiled_gemm_loop_trips(vec4, depth))
     }
 }
 
 /// `y[n, o, z, i, j] = act(bias[o] + sum_{c,a,p,q} w[o, c, a, p, q] x[n, c, z*sd - pd + a, i*sh - ph + p, j*sw - pw + q])`.
 ///
 /// x: (N, Cin, D, H, W); w: (Cout, Cin, KD, KH, KW); bias: (Cout). y: (N, Cout, OD, OH, OW).
-/// Kernels: `kernels/conv3d.wgsl` (CPU family: implicit GEMM, 16 x 8 register blocks) or
-/// `kernels/gpu/conv3d.wgsl` (GPU family: implicit GEMM in 64 x 64 workgroup-memory tiles of
+/// Kernels: `kernels/conv3d.wgsl` (blocked family: implicit GEMM, 16 x 8 register blocks) or
+/// `kernels/tiled/conv3d.wgsl` (tiled family: implicit GEMM in 64 x 64 workgroup-memory tiles of
 /// 256 invocations, 4 x 4 outputs each; `conv3d_vec4.wgsl` where Cin is a multiple of 4).
 /// A 1 x 1 x 1 conv is
 /// cheaper as the pointwise conv over (D, H*W), which the image encoder uses instead.

@@ -99,9 +99,10 @@ pub struct DeviceArgs {
     /// Threads of the native CPU executor (default: every core, or RAYON_NUM_THREADS).
     #[arg(long, value_name = "N")]
     threads: Option<usize>,
-    /// The WGSL kernel family a wgpu adapter runs: auto (cpu on CPU adapters such as
-    /// lavapipe, gpu on every other), gpu (workgroup-memory tiles, for SIMT GPUs) or cpu
-    /// (register blocks, no workgroup memory). Also read from MMGCN_KERNELS.
+    /// The WGSL kernel family a wgpu adapter runs: auto (blocked on CPU adapters such as
+    /// lavapipe, tiled on every other), tiled (workgroup-memory tiles, for SIMT GPUs) or
+    /// blocked (register blocks, no workgroup memory). `gpu` and `cpu`, the old names of
+    /// tiled and blocked, are still read for one release. Also read from MMGCN_KERNELS.
     #[arg(long, value_enum, env = "MMGCN_KERNELS", default_value_t = KernelsArg::Auto)]
     kernels: KernelsArg,
     /// How a wgpu adapter stores weights and activations: f32, or f16 (half the memory
@@ -131,16 +132,18 @@ impl From<PrecisionArg> for Precision {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum KernelsArg {
     Auto,
-    Gpu,
-    Cpu,
+    #[value(alias = "gpu")]
+    Tiled,
+    #[value(alias = "cpu")]
+    Blocked,
 }
 
 impl From<KernelsArg> for KernelChoice {
     fn from(k: KernelsArg) -> Self {
         match k {
             KernelsArg::Auto => KernelChoice::Auto,
-            KernelsArg::Gpu => KernelChoice::Gpu,
-            KernelsArg::Cpu => KernelChoice::Cpu,
+            KernelsArg::Tiled => KernelChoice::Tiled,
+            KernelsArg::Blocked => KernelChoice::Blocked,
         }
     }
 }

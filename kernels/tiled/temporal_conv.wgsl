@@ -1,9 +1,13 @@
-// GPU family. Pointwise (1x1) convolution with an optional temporal stride, as one tiled GEMM
-// per sample (depth = Cin, B = the input's channel rows at the output's frames):
-//   y[n, o, t, v] = act(bias[o] + sum_c w[o, c] * x[n, c, t * t_stride, v] + residual[n, o, t, v])
+// Tiled family. Temporal convolution (kernel K x 1, one group) as an implicit GEMM: the depth
+// index r runs over (input channel c, tap k), r = c * K + k, and B's rows are x's rows shifted
+// by each tap, read where they lie (no im2col buffer):
+//   y[n, o, t, v] = act(bias[o] + residual[n, o, t, v]
+//                       + sum_{c < Cin, k < K} w[o, c, k] * x[n, c, t*stride - pad + k*dilation, v])
+// with x = 0 outside [0, Tin). Grouped and depthwise convs run the shared
+// kernels/temporal_conv.wgsl.
 //
 // x:        (N, Cin, Tin, V)   f32, row-major
-// w:        (Cout, Cin)        f32
+// w:        (Cout, Cin, K)     f32 (row o is the depth axis r, contiguous)
 // bias:     (Cout)             f32, read only when HAS_BIAS
 // residual: (N, Cout, Tout, V) f32, read only when HAS_RESIDUAL
 // y:        (N, Cout, Tout, V) f32
@@ -38,7 +42,11 @@ struct Params {
     t_in: u32,
     t_out: u32,
     v: u32,
-    t_stride: u32,
+    kernel: u32,
+    stride: u32,
+    dilation: u32,
+    padding: u32,
+    groups: u32,
     _pad: u32,
 }
 
@@ -68,14 +76,22 @@ fn x_sample() -> u32 {
     return params.cin * params.t_in * params.v;
 }
 
-// Output column col ((t, v) of Tout x V) as the offset of its input in a channel plane.
-fn column(col: u32) -> u32 {
-    return (col / params.v) * params.t_stride * params.v + col % params.v;
+// Output column col ((t, v) of Tout x V): the input frame of tap 0 (may be negative) and v.
+fn column(col: u32) -> vec2<i32> {
+    let t = col / params.v;
+    return vec2<i32>(i32(t * params.stride) - i32(params.padding), i32(col % params.v));
 }
 
-// B[c, col]: channel c of x at the output column whose input offset is src.
-fn rhs(x_base: u32, c: u32, src: u32) -> f32 {
-    return f32(x[x_base + c * params.t_in * params.v + src]);
+// B[r, col]: x's value that depth index r = c * K + k multiplies at the output column whose
+// tap-0 frame and node are tv; zero in the padding.
+fn rhs(x_base: u32, r: u32, tv: vec2<i32>) -> f32 {
+    let c = r / params.kernel;
+    let k = r % params.kernel;
+    let frame = tv.x + i32(k * params.dilation);
+    if frame < 0 || u32(frame) >= params.t_in {
+        return 0.0;
+    }
+    return f32(x[x_base + (c * params.t_in + u32(frame)) * params.v + u32(tv.y)]);
 }
 
 @compute @workgroup_size(WG, WG, 1)
@@ -84,7 +100,7 @@ fn main(
     @builtin(local_invocation_id) lid: vec3<u32>,
     @builtin(local_invocation_index) li: u32,
 ) {
-    let depth = params.cin;
+    let depth = params.cin * params.kernel;
     let cout = params.cout;
     let cols = columns();
     let n = wg.z;
@@ -102,7 +118,7 @@ fn main(
 
     // Two-level sum: each run of 8 steps (128 depth indices) is summed in `part`
     // and then added to `acc`: a long reduction (a 3D conv's thousands of taps) rounds as
-    // short sums do, as the CPU family's per-channel sums do.
+    // short sums do, as the blocked family's per-channel sums do.
     var acc: array<vec4<f32>, 4>;
     var part: array<vec4<f32>, 4>;
     var steps = 0u;
