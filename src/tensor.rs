@@ -27,14 +27,7 @@ pub struct GpuTensor {
 }
 
 fn check_shape(op: &'static str, shape: &[usize]) -> Result<usize> {
-    if shape.is_empty() || shape.contains(&0) {
-        return Err(Error::shape(
-            op,
-            "a shape with no zero-sized dimension",
-            format!("{shape:?}"),
-        ));
-    }
-    Ok(shape.iter().product())
+    crate::ops::tensor_shape(op, shape)
 }
 
 /// Every tensor is bound whole as a storage buffer: refuse one the adapter cannot bind.

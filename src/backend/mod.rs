@@ -17,13 +17,16 @@ pub use reference::Reference;
 use mmgcn_reference::HostTensor;
 
 use crate::error::Result;
-use crate::ops::Activation;
 use crate::ops::conv::{NodeConv, Pointwise, Temporal};
 use crate::ops::elementwise::Unary;
 use crate::ops::encoding::Sinusoidal;
 use crate::ops::pool::MaxPool;
 use crate::ops::resize::Resize;
 use crate::ops::volume::Conv3d;
+use crate::ops::{
+    Activation, conv, elementwise, encoding, graph_conv, layout, normalization, pool, resize,
+    volume,
+};
 pub use mmgcn_reference::Window3d;
 
 /// Buffers an executor has made over its life: a forward repeated at the same shapes adds
@@ -34,7 +37,10 @@ pub struct BufferStats {
     pub allocated_bytes: u64,
 }
 
-/// Every executor refuses the same shapes with the same error (the rules live in `ops`).
+/// Every executor refuses the same shapes with the same error: each op is a provided method
+/// that checks its inputs by the op's shape rule (in [`crate::ops`]) and hands the output
+/// shape to the executor's `*_impl` method, so an executor implements the `*_impl` methods
+/// and cannot skip the checks.
 ///
 /// Executors and their tensors may be shared by threads (`Sync`, `Send`): the CPU executor runs
 /// a forward on its own pool ([`Backend::scoped`]).
@@ -84,7 +90,12 @@ pub trait Backend: Sync + Clone {
     }
     /// Copies host data in, stored in [`Backend::precision`] (weights at load time, inputs
     /// per forward).
-    fn upload(&self, host: &HostTensor) -> Result<Self::Tensor>;
+    fn upload(&self, host: &HostTensor) -> Result<Self::Tensor> {
+        crate::ops::tensor_shape("upload", host.shape())?;
+        self.upload_impl(host)
+    }
+    /// [`Backend::upload`] past its shape check.
+    fn upload_impl(&self, host: &HostTensor) -> Result<Self::Tensor>;
     /// This executor storing f32 whatever [`Backend::precision`] is, sharing its device: for
     /// the blocks whose stored roundings f16 storage would amplify (statistics pooled over
     /// many positions, then normalised by a small variance). Load such a block with it, and
@@ -120,10 +131,48 @@ pub trait Backend: Sync + Clone {
         bias: Option<&Self::Tensor>,
         residual: Option<&Self::Tensor>,
         p: Pointwise,
+    ) -> Result<Self::Tensor> {
+        let out = conv::pointwise_shape(
+            self.shape(x),
+            self.shape(w),
+            bias.map(|b| self.shape(b)),
+            residual.map(|r| self.shape(r)),
+            p,
+        )?;
+        self.pointwise_conv_impl(out, x, w, bias, residual, p)
+    }
+    /// [`Backend::pointwise_conv`] past its shape rule, `out` the output shape it gave.
+    fn pointwise_conv_impl(
+        &self,
+        out: [usize; 4],
+        x: &Self::Tensor,
+        w: &Self::Tensor,
+        bias: Option<&Self::Tensor>,
+        residual: Option<&Self::Tensor>,
+        p: Pointwise,
     ) -> Result<Self::Tensor>;
     /// K x 1 conv: x (N, Cin, T, V), w (Cout, Cin/groups, K), bias (Cout).
     fn temporal_conv(
         &self,
+        x: &Self::Tensor,
+        w: &Self::Tensor,
+        bias: Option<&Self::Tensor>,
+        residual: Option<&Self::Tensor>,
+        p: Temporal,
+    ) -> Result<Self::Tensor> {
+        let out = conv::temporal_shape(
+            self.shape(x),
+            self.shape(w),
+            bias.map(|b| self.shape(b)),
+            residual.map(|r| self.shape(r)),
+            p,
+        )?;
+        self.temporal_conv_impl(out, x, w, bias, residual, p)
+    }
+    /// [`Backend::temporal_conv`] past its shape rule, `out` the output shape it gave.
+    fn temporal_conv_impl(
+        &self,
+        out: [usize; 4],
         x: &Self::Tensor,
         w: &Self::Tensor,
         bias: Option<&Self::Tensor>,
@@ -137,6 +186,18 @@ pub trait Backend: Sync + Clone {
         scale: &Self::Tensor,
         shift: &Self::Tensor,
         act: Activation,
+    ) -> Result<Self::Tensor> {
+        let out = normalization::affine_shape(self.shape(x), self.shape(scale), self.shape(shift))?;
+        self.channel_affine_impl(out, x, scale, shift, act)
+    }
+    /// [`Backend::channel_affine`] past its shape rule, `out` the output shape it gave.
+    fn channel_affine_impl(
+        &self,
+        out: [usize; 4],
+        x: &Self::Tensor,
+        scale: &Self::Tensor,
+        shift: &Self::Tensor,
+        act: Activation,
     ) -> Result<Self::Tensor>;
     /// x (N, C, T, V) -> (N, out_dim, T, V); `scales` from [`Sinusoidal::scales`].
     fn sinusoidal_encoding(
@@ -144,11 +205,38 @@ pub trait Backend: Sync + Clone {
         x: &Self::Tensor,
         scales: &Self::Tensor,
         p: Sinusoidal,
+    ) -> Result<Self::Tensor> {
+        let out = encoding::sinusoidal_shape(self.shape(x), p)?;
+        self.sinusoidal_encoding_impl(out, x, scales, p)
+    }
+    /// [`Backend::sinusoidal_encoding`] past its shape rule, `out` the output shape it gave.
+    fn sinusoidal_encoding_impl(
+        &self,
+        out: [usize; 4],
+        x: &Self::Tensor,
+        scales: &Self::Tensor,
+        p: Sinusoidal,
     ) -> Result<Self::Tensor>;
     fn unary(&self, x: &Self::Tensor, op: Unary) -> Result<Self::Tensor>;
-    fn add(&self, a: &Self::Tensor, b: &Self::Tensor, act: Activation) -> Result<Self::Tensor>;
+    fn add(&self, a: &Self::Tensor, b: &Self::Tensor, act: Activation) -> Result<Self::Tensor> {
+        let out = elementwise::add_shape(self.shape(a), self.shape(b))?;
+        self.add_impl(out, a, b, act)
+    }
+    /// [`Backend::add`] past its shape rule, `out` the output shape it gave.
+    fn add_impl(
+        &self,
+        out: Vec<usize>,
+        a: &Self::Tensor,
+        b: &Self::Tensor,
+        act: Activation,
+    ) -> Result<Self::Tensor>;
     /// Concatenation along axis 1.
-    fn concat_channels(&self, xs: &[&Self::Tensor]) -> Result<Self::Tensor>;
+    fn concat_channels(&self, xs: &[&Self::Tensor]) -> Result<Self::Tensor> {
+        let out = layout::concat_shape(&xs.iter().map(|x| self.shape(x)).collect::<Vec<_>>())?;
+        self.concat_channels_impl(out, xs)
+    }
+    /// [`Backend::concat_channels`] past its shape rule, `out` the output shape it gave.
+    fn concat_channels_impl(&self, out: Vec<usize>, xs: &[&Self::Tensor]) -> Result<Self::Tensor>;
     /// `act(concat(xs) + residual)`, residual of the concatenation's shape: the multi-scale
     /// temporal block's tail. The default composes [`Self::concat_channels`], [`Self::add`]
     /// and [`Self::unary`]; an executor may fuse them (the wgpu one does, in one dispatch).
@@ -168,7 +256,18 @@ pub trait Backend: Sync + Clone {
         }
     }
     /// Channels `start .. start + len` of x (N, C, ...).
-    fn narrow_channels(&self, x: &Self::Tensor, start: usize, len: usize) -> Result<Self::Tensor>;
+    fn narrow_channels(&self, x: &Self::Tensor, start: usize, len: usize) -> Result<Self::Tensor> {
+        let out = layout::narrow_shape(self.shape(x), start, len)?;
+        self.narrow_channels_impl(out, x, start, len)
+    }
+    /// [`Backend::narrow_channels`] past its shape rule, `out` the output shape it gave.
+    fn narrow_channels_impl(
+        &self,
+        out: Vec<usize>,
+        x: &Self::Tensor,
+        start: usize,
+        len: usize,
+    ) -> Result<Self::Tensor>;
 
     /// PGCN adjacency: proj (N, 2*S*Ce, T, V), coef (S), adj (S, V, V) -> (N, S, V, V).
     fn pgcn_attention(
@@ -176,15 +275,67 @@ pub trait Backend: Sync + Clone {
         proj: &Self::Tensor,
         coef: &Self::Tensor,
         adj: &Self::Tensor,
+    ) -> Result<Self::Tensor> {
+        let out =
+            graph_conv::pgcn_attention_shape(self.shape(proj), self.shape(coef), self.shape(adj))?;
+        self.pgcn_attention_impl(out, proj, coef, adj)
+    }
+    /// [`Backend::pgcn_attention`] past its shape rule, `out` the output shape it gave.
+    fn pgcn_attention_impl(
+        &self,
+        out: [usize; 4],
+        proj: &Self::Tensor,
+        coef: &Self::Tensor,
+        adj: &Self::Tensor,
     ) -> Result<Self::Tensor>;
     /// PGCN node aggregation: x (N, C, T, V), adj (N, S, V, V) -> (N, S*C, T, V).
-    fn graph_aggregate(&self, x: &Self::Tensor, adj: &Self::Tensor) -> Result<Self::Tensor>;
+    fn graph_aggregate(&self, x: &Self::Tensor, adj: &Self::Tensor) -> Result<Self::Tensor> {
+        let out = graph_conv::graph_aggregate_shape(self.shape(x), self.shape(adj))?;
+        self.graph_aggregate_impl(out, x, adj)
+    }
+    /// [`Backend::graph_aggregate`] past its shape rule, `out` the output shape it gave.
+    fn graph_aggregate_impl(
+        &self,
+        out: [usize; 4],
+        x: &Self::Tensor,
+        adj: &Self::Tensor,
+    ) -> Result<Self::Tensor>;
     /// CTR-GC relations: proj (N, 2*S*R, 1, V) -> (N, S*R, 1, V*V).
-    fn ctr_relation(&self, proj: &Self::Tensor, subsets: usize) -> Result<Self::Tensor>;
+    fn ctr_relation(&self, proj: &Self::Tensor, subsets: usize) -> Result<Self::Tensor> {
+        let out = graph_conv::ctr_relation_shape(self.shape(proj), subsets)?;
+        self.ctr_relation_impl(out, proj, subsets)
+    }
+    /// [`Backend::ctr_relation`] past its shape rule, `out` the output shape it gave.
+    fn ctr_relation_impl(
+        &self,
+        out: [usize; 4],
+        proj: &Self::Tensor,
+        subsets: usize,
+    ) -> Result<Self::Tensor>;
     /// CTR-GC aggregation: x3 (N, S*C, T, V), adj (N, S*C, 1, V*V), pa (S, V, V), shift (C),
     /// residual (N, C, T, V) -> (N, C, T, V).
     fn ctr_aggregate(
         &self,
+        x3: &Self::Tensor,
+        adj: &Self::Tensor,
+        pa: &Self::Tensor,
+        shift: &Self::Tensor,
+        residual: Option<&Self::Tensor>,
+        act: Activation,
+    ) -> Result<Self::Tensor> {
+        let out = graph_conv::ctr_aggregate_shape(
+            self.shape(x3),
+            self.shape(adj),
+            self.shape(pa),
+            self.shape(shift),
+            residual.map(|r| self.shape(r)),
+        )?;
+        self.ctr_aggregate_impl(out, x3, adj, pa, shift, residual, act)
+    }
+    /// [`Backend::ctr_aggregate`] past its shape rule, `out` the output shape it gave.
+    fn ctr_aggregate_impl(
+        &self,
+        out: [usize; 4],
         x3: &Self::Tensor,
         adj: &Self::Tensor,
         pa: &Self::Tensor,
@@ -198,6 +349,21 @@ pub trait Backend: Sync + Clone {
         x: &Self::Tensor,
         affine: Option<(&Self::Tensor, &Self::Tensor)>,
         p: MaxPool,
+    ) -> Result<Self::Tensor> {
+        let out = pool::max_pool_shape(
+            self.shape(x),
+            affine.map(|(a, b)| (self.shape(a), self.shape(b))),
+            p,
+        )?;
+        self.max_pool_temporal_impl(out, x, affine, p)
+    }
+    /// [`Backend::max_pool_temporal`] past its shape rule, `out` the output shape it gave.
+    fn max_pool_temporal_impl(
+        &self,
+        out: [usize; 4],
+        x: &Self::Tensor,
+        affine: Option<(&Self::Tensor, &Self::Tensor)>,
+        p: MaxPool,
     ) -> Result<Self::Tensor>;
     /// Adaptive average pooling of x (N, C, T, V) to (N, C, To, Vo).
     fn adaptive_avg_pool(
@@ -205,10 +371,33 @@ pub trait Backend: Sync + Clone {
         x: &Self::Tensor,
         out_t: usize,
         out_v: usize,
+    ) -> Result<Self::Tensor> {
+        let out = pool::adaptive_pool_shape(self.shape(x), out_t, out_v)?;
+        self.adaptive_avg_pool_impl(out, x, out_t, out_v)
+    }
+    /// [`Backend::adaptive_avg_pool`] past its shape rule, `out` the output shape it gave.
+    fn adaptive_avg_pool_impl(
+        &self,
+        out: [usize; 4],
+        x: &Self::Tensor,
+        out_t: usize,
+        out_v: usize,
     ) -> Result<Self::Tensor>;
     /// Resize of x (N, C, T, V) to (N, C, To, Vo).
     fn resize(
         &self,
+        x: &Self::Tensor,
+        out_t: usize,
+        out_v: usize,
+        mode: Resize,
+    ) -> Result<Self::Tensor> {
+        let out = resize::resize_shape(self.shape(x), out_t, out_v)?;
+        self.resize_impl(out, x, out_t, out_v, mode)
+    }
+    /// [`Backend::resize`] past its shape rule, `out` the output shape it gave.
+    fn resize_impl(
+        &self,
+        out: [usize; 4],
         x: &Self::Tensor,
         out_t: usize,
         out_v: usize,
@@ -221,6 +410,19 @@ pub trait Backend: Sync + Clone {
         w: &Self::Tensor,
         bias: Option<&Self::Tensor>,
         p: NodeConv,
+    ) -> Result<Self::Tensor> {
+        let out =
+            conv::node_conv_shape(self.shape(x), self.shape(w), bias.map(|b| self.shape(b)), p)?;
+        self.node_conv_impl(out, x, w, bias, p)
+    }
+    /// [`Backend::node_conv`] past its shape rule, `out` the output shape it gave.
+    fn node_conv_impl(
+        &self,
+        out: [usize; 4],
+        x: &Self::Tensor,
+        w: &Self::Tensor,
+        bias: Option<&Self::Tensor>,
+        p: NodeConv,
     ) -> Result<Self::Tensor>;
     /// 3D conv: x (N, Cin, D, H, W), w (Cout, Cin, KD, KH, KW), bias (Cout) -> (N, Cout, OD, OH, OW).
     fn conv3d(
@@ -229,9 +431,37 @@ pub trait Backend: Sync + Clone {
         w: &Self::Tensor,
         bias: Option<&Self::Tensor>,
         p: Conv3d,
+    ) -> Result<Self::Tensor> {
+        let out =
+            volume::conv3d_shape(self.shape(x), self.shape(w), bias.map(|b| self.shape(b)), p)?;
+        self.conv3d_impl(out, x, w, bias, p)
+    }
+    /// [`Backend::conv3d`] past its shape rule, `out` the output shape it gave.
+    fn conv3d_impl(
+        &self,
+        out: [usize; 5],
+        x: &Self::Tensor,
+        w: &Self::Tensor,
+        bias: Option<&Self::Tensor>,
+        p: Conv3d,
     ) -> Result<Self::Tensor>;
     /// 3D max pooling of x (N, C, D, H, W); padded cells never win.
-    fn max_pool3d(&self, x: &Self::Tensor, win: Window3d) -> Result<Self::Tensor>;
+    fn max_pool3d(&self, x: &Self::Tensor, win: Window3d) -> Result<Self::Tensor> {
+        let out = volume::max_pool3d_shape(self.shape(x), win)?;
+        self.max_pool3d_impl(out, x, win)
+    }
+    /// [`Backend::max_pool3d`] past its shape rule, `out` the output shape it gave.
+    fn max_pool3d_impl(
+        &self,
+        out: [usize; 5],
+        x: &Self::Tensor,
+        win: Window3d,
+    ) -> Result<Self::Tensor>;
     /// LayerNorm over all axes but the first, weight 1, bias 0.
-    fn layer_norm(&self, x: &Self::Tensor, eps: f64) -> Result<Self::Tensor>;
+    fn layer_norm(&self, x: &Self::Tensor, eps: f64) -> Result<Self::Tensor> {
+        volume::layer_norm_shape(self.shape(x), eps)?;
+        self.layer_norm_impl(x, eps)
+    }
+    /// [`Backend::layer_norm`] past its shape rule.
+    fn layer_norm_impl(&self, x: &Self::Tensor, eps: f64) -> Result<Self::Tensor>;
 }

@@ -7,13 +7,13 @@ use mmgcn_reference::{Conv2dParams, HostTensor};
 
 use super::Backend;
 use crate::error::{Error, Result};
-use crate::ops::conv::{self, NodeConv, Pointwise, Temporal};
-use crate::ops::elementwise::{self, Unary};
-use crate::ops::encoding::{self, Sinusoidal};
-use crate::ops::pool::{self, MaxPool};
-use crate::ops::resize::{self, Resize};
-use crate::ops::volume::{self, Conv3d};
-use crate::ops::{Activation, graph_conv, layout, normalization};
+use crate::ops::Activation;
+use crate::ops::conv::{NodeConv, Pointwise, Temporal};
+use crate::ops::elementwise::Unary;
+use crate::ops::encoding::Sinusoidal;
+use crate::ops::pool::MaxPool;
+use crate::ops::resize::Resize;
+use crate::ops::volume::Conv3d;
 use mmgcn_reference::Window3d;
 
 /// The plain-Rust reference (f64 accumulation, no wgpu): `--device reference`.
@@ -47,14 +47,7 @@ impl Backend for Reference {
         None
     }
 
-    fn upload(&self, host: &HostTensor) -> Result<HostTensor> {
-        if host.shape().is_empty() || host.shape().contains(&0) {
-            return Err(Error::shape(
-                "upload",
-                "a shape with no zero-sized dimension",
-                format!("{:?}", host.shape()),
-            ));
-        }
+    fn upload_impl(&self, host: &HostTensor) -> Result<HostTensor> {
         Ok(host.clone())
     }
 
@@ -72,21 +65,15 @@ impl Backend for Reference {
             .map_err(|m| Error::shape("reshape", format!("a shape of {} elements", t.numel()), m))
     }
 
-    fn pointwise_conv(
+    fn pointwise_conv_impl(
         &self,
+        _out: [usize; 4],
         x: &HostTensor,
         w: &HostTensor,
         bias: Option<&HostTensor>,
         residual: Option<&HostTensor>,
         p: Pointwise,
     ) -> Result<HostTensor> {
-        conv::pointwise_shape(
-            x.shape(),
-            w.shape(),
-            bias.map(|b| b.shape()),
-            residual.map(|r| r.shape()),
-            p,
-        )?;
         let cp = Conv2dParams {
             stride: (p.t_stride, 1),
             ..Default::default()
@@ -98,21 +85,15 @@ impl Backend for Reference {
         ))
     }
 
-    fn temporal_conv(
+    fn temporal_conv_impl(
         &self,
+        _out: [usize; 4],
         x: &HostTensor,
         w: &HostTensor,
         bias: Option<&HostTensor>,
         residual: Option<&HostTensor>,
         p: Temporal,
     ) -> Result<HostTensor> {
-        conv::temporal_shape(
-            x.shape(),
-            w.shape(),
-            bias.map(|b| b.shape()),
-            residual.map(|r| r.shape()),
-            p,
-        )?;
         let cp = Conv2dParams {
             stride: (p.stride, 1),
             padding: (p.padding, 0),
@@ -126,14 +107,14 @@ impl Backend for Reference {
         ))
     }
 
-    fn channel_affine(
+    fn channel_affine_impl(
         &self,
+        _out: [usize; 4],
         x: &HostTensor,
         scale: &HostTensor,
         shift: &HostTensor,
         act: Activation,
     ) -> Result<HostTensor> {
-        normalization::affine_shape(x.shape(), scale.shape(), shift.shape())?;
         Ok(finish(
             reference::channel_affine(x, scale, shift),
             None,
@@ -141,14 +122,14 @@ impl Backend for Reference {
         ))
     }
 
-    fn sinusoidal_encoding(
+    fn sinusoidal_encoding_impl(
         &self,
+        _out: [usize; 4],
         x: &HostTensor,
         _scales: &HostTensor,
         p: Sinusoidal,
     ) -> Result<HostTensor> {
         // The reference computes the frequencies from their definition, not from the table.
-        encoding::sinusoidal_shape(x.shape(), p)?;
         Ok(reference::sinusoidal_encoding(
             x, p.out_dim, p.alpha, p.beta,
         ))
@@ -162,44 +143,61 @@ impl Backend for Reference {
         })
     }
 
-    fn add(&self, a: &HostTensor, b: &HostTensor, act: Activation) -> Result<HostTensor> {
-        elementwise::add_shape(a.shape(), b.shape())?;
+    fn add_impl(
+        &self,
+        _out: Vec<usize>,
+        a: &HostTensor,
+        b: &HostTensor,
+        act: Activation,
+    ) -> Result<HostTensor> {
         Ok(finish(reference::add(a, b), None, act))
     }
 
-    fn concat_channels(&self, xs: &[&HostTensor]) -> Result<HostTensor> {
-        let shapes: Vec<&[usize]> = xs.iter().map(|x| x.shape()).collect();
-        layout::concat_shape(&shapes)?;
+    fn concat_channels_impl(&self, _out: Vec<usize>, xs: &[&HostTensor]) -> Result<HostTensor> {
         Ok(reference::concat_channels(xs))
     }
 
-    fn narrow_channels(&self, x: &HostTensor, start: usize, len: usize) -> Result<HostTensor> {
-        layout::narrow_shape(x.shape(), start, len)?;
+    fn narrow_channels_impl(
+        &self,
+        _out: Vec<usize>,
+        x: &HostTensor,
+        start: usize,
+        len: usize,
+    ) -> Result<HostTensor> {
         Ok(reference::narrow_channels(x, start, len))
     }
 
-    fn pgcn_attention(
+    fn pgcn_attention_impl(
         &self,
+        _out: [usize; 4],
         proj: &HostTensor,
         coef: &HostTensor,
         adj: &HostTensor,
     ) -> Result<HostTensor> {
-        graph_conv::pgcn_attention_shape(proj.shape(), coef.shape(), adj.shape())?;
         Ok(reference::pgcn_attention(proj, coef.data(), adj))
     }
 
-    fn graph_aggregate(&self, x: &HostTensor, adj: &HostTensor) -> Result<HostTensor> {
-        graph_conv::graph_aggregate_shape(x.shape(), adj.shape())?;
+    fn graph_aggregate_impl(
+        &self,
+        _out: [usize; 4],
+        x: &HostTensor,
+        adj: &HostTensor,
+    ) -> Result<HostTensor> {
         Ok(reference::graph_aggregate(x, adj))
     }
 
-    fn ctr_relation(&self, proj: &HostTensor, subsets: usize) -> Result<HostTensor> {
-        graph_conv::ctr_relation_shape(proj.shape(), subsets)?;
+    fn ctr_relation_impl(
+        &self,
+        _out: [usize; 4],
+        proj: &HostTensor,
+        subsets: usize,
+    ) -> Result<HostTensor> {
         Ok(reference::ctr_relation(proj, subsets))
     }
 
-    fn ctr_aggregate(
+    fn ctr_aggregate_impl(
         &self,
+        _out: [usize; 4],
         x3: &HostTensor,
         adj: &HostTensor,
         pa: &HostTensor,
@@ -207,13 +205,6 @@ impl Backend for Reference {
         residual: Option<&HostTensor>,
         act: Activation,
     ) -> Result<HostTensor> {
-        graph_conv::ctr_aggregate_shape(
-            x3.shape(),
-            adj.shape(),
-            pa.shape(),
-            shift.shape(),
-            residual.map(|r| r.shape()),
-        )?;
         Ok(reference::ctr_aggregate(
             x3,
             adj,
@@ -224,13 +215,13 @@ impl Backend for Reference {
         ))
     }
 
-    fn max_pool_temporal(
+    fn max_pool_temporal_impl(
         &self,
+        _out: [usize; 4],
         x: &HostTensor,
         affine: Option<(&HostTensor, &HostTensor)>,
         p: MaxPool,
     ) -> Result<HostTensor> {
-        pool::max_pool_shape(x.shape(), affine.map(|(a, b)| (a.shape(), b.shape())), p)?;
         let y = reference::max_pool_temporal(x, p.kernel, p.stride, p.padding);
         Ok(match affine {
             Some((scale, shift)) => reference::channel_affine(&y, scale, shift),
@@ -238,33 +229,38 @@ impl Backend for Reference {
         })
     }
 
-    fn adaptive_avg_pool(&self, x: &HostTensor, out_t: usize, out_v: usize) -> Result<HostTensor> {
-        pool::adaptive_pool_shape(x.shape(), out_t, out_v)?;
+    fn adaptive_avg_pool_impl(
+        &self,
+        _out: [usize; 4],
+        x: &HostTensor,
+        out_t: usize,
+        out_v: usize,
+    ) -> Result<HostTensor> {
         Ok(reference::adaptive_avg_pool(x, out_t, out_v))
     }
 
-    fn resize(
+    fn resize_impl(
         &self,
+        _out: [usize; 4],
         x: &HostTensor,
         out_t: usize,
         out_v: usize,
         mode: Resize,
     ) -> Result<HostTensor> {
-        resize::resize_shape(x.shape(), out_t, out_v)?;
         Ok(match mode {
             Resize::Nearest => reference::resize_nearest(x, out_t, out_v),
             Resize::BilinearAlignCorners => reference::resize_bilinear(x, out_t, out_v),
         })
     }
 
-    fn node_conv(
+    fn node_conv_impl(
         &self,
+        _out: [usize; 4],
         x: &HostTensor,
         w: &HostTensor,
         bias: Option<&HostTensor>,
         p: NodeConv,
     ) -> Result<HostTensor> {
-        conv::node_conv_shape(x.shape(), w.shape(), bias.map(|b| b.shape()), p)?;
         let cp = Conv2dParams {
             stride: (p.stride, 1),
             padding: (p.padding, 0),
@@ -274,25 +270,28 @@ impl Backend for Reference {
         Ok(finish(reference::conv2d(x, w, bias, cp), None, p.act))
     }
 
-    fn conv3d(
+    fn conv3d_impl(
         &self,
+        _out: [usize; 5],
         x: &HostTensor,
         w: &HostTensor,
         bias: Option<&HostTensor>,
         p: Conv3d,
     ) -> Result<HostTensor> {
-        volume::conv3d_shape(x.shape(), w.shape(), bias.map(|b| b.shape()), p)?;
         let y = reference::conv3d(x, w, bias, p.stride, p.padding);
         Ok(finish(y, None, p.act))
     }
 
-    fn max_pool3d(&self, x: &HostTensor, win: Window3d) -> Result<HostTensor> {
-        volume::max_pool3d_shape(x.shape(), win)?;
+    fn max_pool3d_impl(
+        &self,
+        _out: [usize; 5],
+        x: &HostTensor,
+        win: Window3d,
+    ) -> Result<HostTensor> {
         Ok(reference::max_pool3d(x, win))
     }
 
-    fn layer_norm(&self, x: &HostTensor, eps: f64) -> Result<HostTensor> {
-        volume::layer_norm_shape(x.shape(), eps)?;
+    fn layer_norm_impl(&self, x: &HostTensor, eps: f64) -> Result<HostTensor> {
         Ok(reference::layer_norm(x, eps))
     }
 }

@@ -39,6 +39,19 @@ pub(crate) fn nctv(op: &'static str, what: &str, shape: &[usize]) -> Result<[usi
     }
 }
 
+/// The element count of a tensor of `shape`, or an error naming `op` when the shape has no
+/// dimension or a zero-sized one (no executor makes such a tensor).
+pub(crate) fn tensor_shape(op: &'static str, shape: &[usize]) -> Result<usize> {
+    if shape.is_empty() || shape.contains(&0) {
+        return Err(Error::shape(
+            op,
+            "a shape with no zero-sized dimension",
+            format!("{shape:?}"),
+        ));
+    }
+    Ok(shape.iter().product())
+}
+
 /// Checks that an optional tensor has exactly `want`.
 pub(crate) fn expect_shape(
     op: &'static str,

@@ -17,7 +17,6 @@ use crate::ops::encoding::Sinusoidal;
 use crate::ops::pool::MaxPool;
 use crate::ops::resize::Resize;
 use crate::ops::volume::Conv3d;
-use crate::ops::{self, graph_conv, layout, normalization, volume};
 
 impl Backend for Cpu {
     type Tensor = CpuTensor;
@@ -43,7 +42,7 @@ impl Backend for Cpu {
         }
     }
 
-    fn upload(&self, host: &HostTensor) -> Result<CpuTensor> {
+    fn upload_impl(&self, host: &HostTensor) -> Result<CpuTensor> {
         super::upload(self, host)
     }
 
@@ -69,67 +68,55 @@ impl Backend for Cpu {
         })
     }
 
-    fn pointwise_conv(
+    fn pointwise_conv_impl(
         &self,
+        out: [usize; 4],
         x: &CpuTensor,
         w: &CpuTensor,
         bias: Option<&CpuTensor>,
         residual: Option<&CpuTensor>,
         p: Pointwise,
     ) -> Result<CpuTensor> {
-        let out = ops::conv::pointwise_shape(
-            x.shape(),
-            w.shape(),
-            bias.map(|b| b.shape()),
-            residual.map(|r| r.shape()),
-            p,
-        )?;
         self.run_op("pointwise_conv", numel(&out) + conv_scratch(x, w), || {
             conv::pointwise(self, x, w, bias, residual, p)
         })
     }
 
-    fn temporal_conv(
+    fn temporal_conv_impl(
         &self,
+        out: [usize; 4],
         x: &CpuTensor,
         w: &CpuTensor,
         bias: Option<&CpuTensor>,
         residual: Option<&CpuTensor>,
         p: Temporal,
     ) -> Result<CpuTensor> {
-        let out = ops::conv::temporal_shape(
-            x.shape(),
-            w.shape(),
-            bias.map(|b| b.shape()),
-            residual.map(|r| r.shape()),
-            p,
-        )?;
         self.run_op("temporal_conv", numel(&out) + conv_scratch(x, w), || {
             conv::temporal(self, x, w, bias, residual, p, out[2])
         })
     }
 
-    fn channel_affine(
+    fn channel_affine_impl(
         &self,
+        out: [usize; 4],
         x: &CpuTensor,
         scale: &CpuTensor,
         shift: &CpuTensor,
         act: Activation,
     ) -> Result<CpuTensor> {
-        let out = normalization::affine_shape(x.shape(), scale.shape(), shift.shape())?;
         self.run_op("channel_affine", numel(&out), || {
             elementwise::channel_affine(self, x, scale, shift, act)
         })
     }
 
-    fn sinusoidal_encoding(
+    fn sinusoidal_encoding_impl(
         &self,
+        out: [usize; 4],
         x: &CpuTensor,
         _scales: &CpuTensor,
         p: Sinusoidal,
     ) -> Result<CpuTensor> {
         // The frequencies are taken in f64 from their definition, not from the f32 table.
-        let out = ops::encoding::sinusoidal_shape(x.shape(), p)?;
         self.run_op("sinusoidal_encoding", numel(&out), || {
             elementwise::sinusoidal(self, x, p)
         })
@@ -139,54 +126,71 @@ impl Backend for Cpu {
         self.run_op("unary", x.numel(), || elementwise::unary(self, x, op))
     }
 
-    fn add(&self, a: &CpuTensor, b: &CpuTensor, act: Activation) -> Result<CpuTensor> {
-        let out = ops::elementwise::add_shape(a.shape(), b.shape())?;
+    fn add_impl(
+        &self,
+        out: Vec<usize>,
+        a: &CpuTensor,
+        b: &CpuTensor,
+        act: Activation,
+    ) -> Result<CpuTensor> {
         self.run_op("add", numel(&out), || elementwise::add(self, a, b, act))
     }
 
-    fn concat_channels(&self, xs: &[&CpuTensor]) -> Result<CpuTensor> {
-        let shapes: Vec<&[usize]> = xs.iter().map(|x| x.shape()).collect();
-        let out = layout::concat_shape(&shapes)?;
+    fn concat_channels_impl(&self, out: Vec<usize>, xs: &[&CpuTensor]) -> Result<CpuTensor> {
         self.run_op("concat_channels", numel(&out), || {
             elementwise::concat_channels(self, xs)
         })
     }
 
-    fn narrow_channels(&self, x: &CpuTensor, start: usize, len: usize) -> Result<CpuTensor> {
-        let out = layout::narrow_shape(x.shape(), start, len)?;
+    fn narrow_channels_impl(
+        &self,
+        out: Vec<usize>,
+        x: &CpuTensor,
+        start: usize,
+        len: usize,
+    ) -> Result<CpuTensor> {
         self.run_op("narrow_channels", numel(&out), || {
             elementwise::narrow_channels(self, x, start, len)
         })
     }
 
-    fn pgcn_attention(
+    fn pgcn_attention_impl(
         &self,
+        out: [usize; 4],
         proj: &CpuTensor,
         coef: &CpuTensor,
         adj: &CpuTensor,
     ) -> Result<CpuTensor> {
-        let out = graph_conv::pgcn_attention_shape(proj.shape(), coef.shape(), adj.shape())?;
         self.run_op("pgcn_attention", numel(&out), || {
             graph::pgcn_attention(self, proj, coef, adj)
         })
     }
 
-    fn graph_aggregate(&self, x: &CpuTensor, adj: &CpuTensor) -> Result<CpuTensor> {
-        let out = graph_conv::graph_aggregate_shape(x.shape(), adj.shape())?;
+    fn graph_aggregate_impl(
+        &self,
+        out: [usize; 4],
+        x: &CpuTensor,
+        adj: &CpuTensor,
+    ) -> Result<CpuTensor> {
         self.run_op("graph_aggregate", numel(&out), || {
             graph::graph_aggregate(self, x, adj)
         })
     }
 
-    fn ctr_relation(&self, proj: &CpuTensor, subsets: usize) -> Result<CpuTensor> {
-        let out = graph_conv::ctr_relation_shape(proj.shape(), subsets)?;
+    fn ctr_relation_impl(
+        &self,
+        out: [usize; 4],
+        proj: &CpuTensor,
+        _subsets: usize,
+    ) -> Result<CpuTensor> {
         self.run_op("ctr_relation", numel(&out), || {
             graph::ctr_relation(self, proj)
         })
     }
 
-    fn ctr_aggregate(
+    fn ctr_aggregate_impl(
         &self,
+        out: [usize; 4],
         x3: &CpuTensor,
         adj: &CpuTensor,
         pa: &CpuTensor,
@@ -194,73 +198,75 @@ impl Backend for Cpu {
         residual: Option<&CpuTensor>,
         act: Activation,
     ) -> Result<CpuTensor> {
-        let out = graph_conv::ctr_aggregate_shape(
-            x3.shape(),
-            adj.shape(),
-            pa.shape(),
-            shift.shape(),
-            residual.map(|r| r.shape()),
-        )?;
         self.run_op("ctr_aggregate", numel(&out), || {
             graph::ctr_aggregate(self, x3, adj, pa, shift, residual, act)
         })
     }
 
-    fn max_pool_temporal(
+    fn max_pool_temporal_impl(
         &self,
+        out: [usize; 4],
         x: &CpuTensor,
         affine: Option<(&CpuTensor, &CpuTensor)>,
         p: MaxPool,
     ) -> Result<CpuTensor> {
-        let out =
-            ops::pool::max_pool_shape(x.shape(), affine.map(|(a, b)| (a.shape(), b.shape())), p)?;
         self.run_op("max_pool_temporal", numel(&out), || {
             pool::max_pool_temporal(self, x, affine, p, out[2])
         })
     }
 
-    fn adaptive_avg_pool(&self, x: &CpuTensor, out_t: usize, out_v: usize) -> Result<CpuTensor> {
-        let out = ops::pool::adaptive_pool_shape(x.shape(), out_t, out_v)?;
+    fn adaptive_avg_pool_impl(
+        &self,
+        out: [usize; 4],
+        x: &CpuTensor,
+        out_t: usize,
+        out_v: usize,
+    ) -> Result<CpuTensor> {
         self.run_op("adaptive_avg_pool", numel(&out), || {
             pool::adaptive_avg_pool(self, x, out_t, out_v)
         })
     }
 
-    fn resize(&self, x: &CpuTensor, out_t: usize, out_v: usize, mode: Resize) -> Result<CpuTensor> {
-        let out = ops::resize::resize_shape(x.shape(), out_t, out_v)?;
+    fn resize_impl(
+        &self,
+        out: [usize; 4],
+        x: &CpuTensor,
+        out_t: usize,
+        out_v: usize,
+        mode: Resize,
+    ) -> Result<CpuTensor> {
         self.run_op("resize", numel(&out), || {
             pool::resize(self, x, out_t, out_v, mode)
         })
     }
 
-    fn node_conv(
+    fn node_conv_impl(
         &self,
+        out: [usize; 4],
         x: &CpuTensor,
         w: &CpuTensor,
         bias: Option<&CpuTensor>,
         p: NodeConv,
     ) -> Result<CpuTensor> {
-        let out = ops::conv::node_conv_shape(x.shape(), w.shape(), bias.map(|b| b.shape()), p)?;
         self.run_op("node_conv", numel(&out) + conv_scratch(x, w), || {
             conv::node_conv(self, x, w, bias, p, out[2])
         })
     }
 
-    fn conv3d(
+    fn conv3d_impl(
         &self,
+        out: [usize; 5],
         x: &CpuTensor,
         w: &CpuTensor,
         bias: Option<&CpuTensor>,
         p: Conv3d,
     ) -> Result<CpuTensor> {
-        let out = volume::conv3d_shape(x.shape(), w.shape(), bias.map(|b| b.shape()), p)?;
         self.run_op("conv3d", numel(&out) + conv_scratch(x, w), || {
             conv::conv3d(self, x, w, bias, p, out)
         })
     }
 
-    fn max_pool3d(&self, x: &CpuTensor, win: Window3d) -> Result<CpuTensor> {
-        let out = volume::max_pool3d_shape(x.shape(), win)?;
+    fn max_pool3d_impl(&self, out: [usize; 5], x: &CpuTensor, win: Window3d) -> Result<CpuTensor> {
         self.run_op("max_pool3d", numel(&out), || {
             pool::max_pool3d(self, x, win, out)
         })
@@ -284,8 +290,7 @@ impl Backend for Cpu {
         p.iter().flatten().map(|(k, v)| (*k, *v)).collect()
     }
 
-    fn layer_norm(&self, x: &CpuTensor, eps: f64) -> Result<CpuTensor> {
-        volume::layer_norm_shape(x.shape(), eps)?;
+    fn layer_norm_impl(&self, x: &CpuTensor, eps: f64) -> Result<CpuTensor> {
         let out = x.shape();
         self.run_op("layer_norm", numel(out), || pool::layer_norm(self, x, eps))
     }

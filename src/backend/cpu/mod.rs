@@ -429,14 +429,8 @@ impl Drop for Scratch<'_> {
 mod backend_impl;
 
 /// Copies host data into a new tensor of the executor.
+/// `host` as this executor's tensor; [`Backend::upload`] has checked its shape.
 fn upload(cpu: &Cpu, host: &HostTensor) -> Result<CpuTensor> {
-    if host.shape().is_empty() || host.shape().contains(&0) {
-        return Err(Error::shape(
-            "upload",
-            "a shape with no zero-sized dimension",
-            format!("{:?}", host.shape()),
-        ));
-    }
     cpu.reserve("upload", host.numel())?;
     let mut data = cpu.buffer(host.numel());
     data.copy_from_slice(host.data());

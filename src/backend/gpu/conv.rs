@@ -286,19 +286,13 @@ fn record_conv(
 /// invocations staged through workgroup memory, 4 x 4 outputs each).
 pub fn pointwise_conv(
     ctx: &Context,
+    out: [usize; 4],
     x: &GpuTensor,
     w: &GpuTensor,
     bias: Option<&GpuTensor>,
     residual: Option<&GpuTensor>,
     p: Pointwise,
 ) -> Result<GpuTensor> {
-    let out = pointwise_shape(
-        x.shape(),
-        w.shape(),
-        bias.map(|b| b.shape()),
-        residual.map(|r| r.shape()),
-        p,
-    )?;
     let kernel = match ctx.kernel_family() {
         KernelFamily::Blocked => (&BLOCKED_POINTWISE, BLOCKED_TILING),
         // vec4s of w's rows and x's channel planes stay aligned, and a 1x1 conv of stride
@@ -336,19 +330,13 @@ pub fn pointwise_conv(
 /// in 64 x 64 workgroup tiles) for one group, the shared 4 x 4 kernel for the rest.
 pub fn temporal_conv(
     ctx: &Context,
+    out: [usize; 4],
     x: &GpuTensor,
     w: &GpuTensor,
     bias: Option<&GpuTensor>,
     residual: Option<&GpuTensor>,
     p: Temporal,
 ) -> Result<GpuTensor> {
-    let out = temporal_shape(
-        x.shape(),
-        w.shape(),
-        bias.map(|b| b.shape()),
-        residual.map(|r| r.shape()),
-        p,
-    )?;
     let extra = [
         ("kernel", w.shape()[2]),
         ("stride", p.stride),
@@ -403,13 +391,13 @@ const NODE_CONV: Kernel = Kernel {
 /// Kernel `kernels/node_conv.wgsl` (one output per invocation: these convs are small).
 pub fn node_conv(
     ctx: &Context,
+    out: [usize; 4],
     x: &GpuTensor,
     w: &GpuTensor,
     bias: Option<&GpuTensor>,
     p: NodeConv,
 ) -> Result<GpuTensor> {
     const OP: &str = "node_conv";
-    let out = node_conv_shape(x.shape(), w.shape(), bias.map(|b| b.shape()), p)?;
     let (w, bias) = (&weight_f32(ctx, w)?, bias_f32(ctx, bias)?);
     let bias = bias.as_ref();
     let ws = w.shape();

@@ -36,7 +36,6 @@ pub fn unary(ctx: &Context, x: &GpuTensor, op: Unary) -> Result<GpuTensor> {
 
 /// `y = act(a + b)`, a and b of one shape. Kernel `kernels/add.wgsl`.
 pub fn add(ctx: &Context, a: &GpuTensor, b: &GpuTensor, act: Activation) -> Result<GpuTensor> {
-    add_shape(a.shape(), b.shape())?;
     let y = GpuTensor::uninit_as(ctx, "add", a.shape(), a.precision())?;
     dispatch_elements(
         ctx,

@@ -20,12 +20,12 @@ const SINUSOIDAL: Kernel = Kernel {
 /// y: (N, out_dim, T, V). Kernel `kernels/sinusoidal_encoding.wgsl`.
 pub fn sinusoidal_encoding(
     ctx: &Context,
+    out: [usize; 4],
     x: &GpuTensor,
     scales: &GpuTensor,
     p: Sinusoidal,
 ) -> Result<GpuTensor> {
     const OP: &str = "sinusoidal_encoding";
-    let out = sinusoidal_shape(x.shape(), p)?;
     let [n, c, t, v] = nctv(OP, "x", x.shape())?;
     let f = p.frequencies(c);
     if scales.shape() != [f, 2] {

@@ -5,7 +5,6 @@
 use super::{dispatch_elements, u32_of};
 use crate::device::{Context, Kernel, KernelFamily, Precision};
 use crate::error::Result;
-use crate::ops::graph_conv::*;
 use crate::ops::{Activation, nctv};
 use crate::tensor::GpuTensor;
 
@@ -84,12 +83,12 @@ const TILED_CTR_FRAMES: usize = 32;
 /// the splits).
 pub fn pgcn_attention(
     ctx: &Context,
+    out: [usize; 4],
     proj: &GpuTensor,
     coef: &GpuTensor,
     adj: &GpuTensor,
 ) -> Result<GpuTensor> {
     const OP: &str = "pgcn_attention";
-    let out = pgcn_attention_shape(proj.shape(), coef.shape(), adj.shape())?;
     let [n, s, v, _] = out;
     let ce = proj.shape()[1] / (2 * s);
     let t = proj.shape()[2];
@@ -211,9 +210,13 @@ fn tiled_attention_loop_trips(len: usize, v: usize) -> u64 {
 /// `y[n, i*C + c, t, w] = sum_v x[n, c, t, v] * adj[n, i, v, w]` for every subset i.
 ///
 /// x: (N, C, T, V); adj: (N, S, V, V). Out: (N, S*C, T, V). Kernel `kernels/graph_aggregate.wgsl`.
-pub fn graph_aggregate(ctx: &Context, x: &GpuTensor, adj: &GpuTensor) -> Result<GpuTensor> {
+pub fn graph_aggregate(
+    ctx: &Context,
+    out: [usize; 4],
+    x: &GpuTensor,
+    adj: &GpuTensor,
+) -> Result<GpuTensor> {
     const OP: &str = "graph_aggregate";
-    let out = graph_aggregate_shape(x.shape(), adj.shape())?;
     let [n, c, t, v] = nctv(OP, "x", x.shape())?;
     let trips = super::nested_loop_trips(&[adj.shape()[1] as u64, v as u64]);
     // Each subset ends with 8 rows of 4-node stores.
@@ -238,9 +241,8 @@ pub fn graph_aggregate(ctx: &Context, x: &GpuTensor, adj: &GpuTensor) -> Result<
 ///
 /// proj: (N, 2*S*R, 1, V), the time-mean conv1 outputs of every subset then conv2's.
 /// Out: (N, S*R, 1, V*V). Kernel `kernels/ctr_relation.wgsl`.
-pub fn ctr_relation(ctx: &Context, proj: &GpuTensor, subsets: usize) -> Result<GpuTensor> {
+pub fn ctr_relation(ctx: &Context, out: [usize; 4], proj: &GpuTensor) -> Result<GpuTensor> {
     const OP: &str = "ctr_relation";
-    let out = ctr_relation_shape(proj.shape(), subsets)?;
     let y = GpuTensor::uninit_as(ctx, OP, &out, proj.precision())?;
     dispatch_elements(
         ctx,
@@ -262,6 +264,7 @@ pub fn ctr_relation(ctx: &Context, proj: &GpuTensor, subsets: usize) -> Result<G
 /// frames shared through workgroup memory).
 pub fn ctr_aggregate(
     ctx: &Context,
+    out: [usize; 4],
     x3: &GpuTensor,
     adj: &GpuTensor,
     pa: &GpuTensor,
@@ -270,13 +273,6 @@ pub fn ctr_aggregate(
     act: Activation,
 ) -> Result<GpuTensor> {
     const OP: &str = "ctr_aggregate";
-    let out = ctr_aggregate_shape(
-        x3.shape(),
-        adj.shape(),
-        pa.shape(),
-        shift.shape(),
-        residual.map(|r| r.shape()),
-    )?;
     let [n, c, t, v] = out;
     let s = pa.shape()[0];
     let (pa, shift) = (

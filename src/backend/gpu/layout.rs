@@ -98,11 +98,11 @@ pub fn concat_channels(
 /// dispatch), else a copy by one dispatch of `kernels/copy_channels.wgsl`.
 pub fn narrow_channels(
     ctx: &Context,
+    out: Vec<usize>,
     x: &GpuTensor,
     start: usize,
     len: usize,
 ) -> Result<GpuTensor> {
-    let out = narrow_shape(x.shape(), start, len)?;
     if let Some(view) = x.channel_window(start, len, ctx.storage_offset_alignment()) {
         return Ok(view);
     }

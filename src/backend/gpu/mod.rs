@@ -101,7 +101,7 @@ impl Backend for Gpu {
         }
     }
 
-    fn upload(&self, host: &HostTensor) -> Result<GpuTensor> {
+    fn upload_impl(&self, host: &HostTensor) -> Result<GpuTensor> {
         GpuTensor::upload_as(&self.ctx, host, self.precision())
     }
 
@@ -132,56 +132,66 @@ impl Backend for Gpu {
         t.reshape(shape)
     }
 
-    fn pointwise_conv(
+    fn pointwise_conv_impl(
         &self,
+        out: [usize; 4],
         x: &GpuTensor,
         w: &GpuTensor,
         bias: Option<&GpuTensor>,
         residual: Option<&GpuTensor>,
         p: Pointwise,
     ) -> Result<GpuTensor> {
-        conv::pointwise_conv(&self.ctx, x, w, bias, residual, p)
+        conv::pointwise_conv(&self.ctx, out, x, w, bias, residual, p)
     }
 
-    fn temporal_conv(
+    fn temporal_conv_impl(
         &self,
+        out: [usize; 4],
         x: &GpuTensor,
         w: &GpuTensor,
         bias: Option<&GpuTensor>,
         residual: Option<&GpuTensor>,
         p: Temporal,
     ) -> Result<GpuTensor> {
-        conv::temporal_conv(&self.ctx, x, w, bias, residual, p)
+        conv::temporal_conv(&self.ctx, out, x, w, bias, residual, p)
     }
 
-    fn channel_affine(
+    fn channel_affine_impl(
         &self,
+        out: [usize; 4],
         x: &GpuTensor,
         scale: &GpuTensor,
         shift: &GpuTensor,
         act: Activation,
     ) -> Result<GpuTensor> {
-        normalization::channel_affine(&self.ctx, x, scale, shift, act)
+        normalization::channel_affine(&self.ctx, out, x, scale, shift, act)
     }
 
-    fn sinusoidal_encoding(
+    fn sinusoidal_encoding_impl(
         &self,
+        out: [usize; 4],
         x: &GpuTensor,
         scales: &GpuTensor,
         p: Sinusoidal,
     ) -> Result<GpuTensor> {
-        encoding::sinusoidal_encoding(&self.ctx, x, scales, p)
+        encoding::sinusoidal_encoding(&self.ctx, out, x, scales, p)
     }
 
     fn unary(&self, x: &GpuTensor, op: Unary) -> Result<GpuTensor> {
         elementwise::unary(&self.ctx, x, op)
     }
 
-    fn add(&self, a: &GpuTensor, b: &GpuTensor, act: Activation) -> Result<GpuTensor> {
+    fn add_impl(
+        &self,
+        _out: Vec<usize>,
+        a: &GpuTensor,
+        b: &GpuTensor,
+        act: Activation,
+    ) -> Result<GpuTensor> {
         elementwise::add(&self.ctx, a, b, act)
     }
 
-    fn concat_channels(&self, xs: &[&GpuTensor]) -> Result<GpuTensor> {
+    fn concat_channels_impl(&self, _out: Vec<usize>, xs: &[&GpuTensor]) -> Result<GpuTensor> {
         layout::concat_channels(&self.ctx, xs, None, Activation::None)
     }
 
@@ -194,29 +204,47 @@ impl Backend for Gpu {
         layout::concat_channels(&self.ctx, xs, residual, act)
     }
 
-    fn narrow_channels(&self, x: &GpuTensor, start: usize, len: usize) -> Result<GpuTensor> {
-        layout::narrow_channels(&self.ctx, x, start, len)
+    fn narrow_channels_impl(
+        &self,
+        out: Vec<usize>,
+        x: &GpuTensor,
+        start: usize,
+        len: usize,
+    ) -> Result<GpuTensor> {
+        layout::narrow_channels(&self.ctx, out, x, start, len)
     }
 
-    fn pgcn_attention(
+    fn pgcn_attention_impl(
         &self,
+        out: [usize; 4],
         proj: &GpuTensor,
         coef: &GpuTensor,
         adj: &GpuTensor,
     ) -> Result<GpuTensor> {
-        graph_conv::pgcn_attention(&self.ctx, proj, coef, adj)
+        graph_conv::pgcn_attention(&self.ctx, out, proj, coef, adj)
     }
 
-    fn graph_aggregate(&self, x: &GpuTensor, adj: &GpuTensor) -> Result<GpuTensor> {
-        graph_conv::graph_aggregate(&self.ctx, x, adj)
-    }
-
-    fn ctr_relation(&self, proj: &GpuTensor, subsets: usize) -> Result<GpuTensor> {
-        graph_conv::ctr_relation(&self.ctx, proj, subsets)
-    }
-
-    fn ctr_aggregate(
+    fn graph_aggregate_impl(
         &self,
+        out: [usize; 4],
+        x: &GpuTensor,
+        adj: &GpuTensor,
+    ) -> Result<GpuTensor> {
+        graph_conv::graph_aggregate(&self.ctx, out, x, adj)
+    }
+
+    fn ctr_relation_impl(
+        &self,
+        out: [usize; 4],
+        proj: &GpuTensor,
+        _subsets: usize,
+    ) -> Result<GpuTensor> {
+        graph_conv::ctr_relation(&self.ctx, out, proj)
+    }
+
+    fn ctr_aggregate_impl(
+        &self,
+        out: [usize; 4],
         x3: &GpuTensor,
         adj: &GpuTensor,
         pa: &GpuTensor,
@@ -224,51 +252,67 @@ impl Backend for Gpu {
         residual: Option<&GpuTensor>,
         act: Activation,
     ) -> Result<GpuTensor> {
-        graph_conv::ctr_aggregate(&self.ctx, x3, adj, pa, shift, residual, act)
+        graph_conv::ctr_aggregate(&self.ctx, out, x3, adj, pa, shift, residual, act)
     }
 
-    fn max_pool_temporal(
+    fn max_pool_temporal_impl(
         &self,
+        out: [usize; 4],
         x: &GpuTensor,
         affine: Option<(&GpuTensor, &GpuTensor)>,
         p: MaxPool,
     ) -> Result<GpuTensor> {
-        pool::max_pool_temporal(&self.ctx, x, affine, p)
+        pool::max_pool_temporal(&self.ctx, out, x, affine, p)
     }
 
-    fn adaptive_avg_pool(&self, x: &GpuTensor, out_t: usize, out_v: usize) -> Result<GpuTensor> {
-        pool::adaptive_avg_pool(&self.ctx, x, out_t, out_v)
-    }
-
-    fn resize(&self, x: &GpuTensor, out_t: usize, out_v: usize, mode: Resize) -> Result<GpuTensor> {
-        resize::resize(&self.ctx, x, out_t, out_v, mode)
-    }
-
-    fn node_conv(
+    fn adaptive_avg_pool_impl(
         &self,
+        out: [usize; 4],
+        x: &GpuTensor,
+        out_t: usize,
+        out_v: usize,
+    ) -> Result<GpuTensor> {
+        pool::adaptive_avg_pool(&self.ctx, out, x, out_t, out_v)
+    }
+
+    fn resize_impl(
+        &self,
+        out: [usize; 4],
+        x: &GpuTensor,
+        out_t: usize,
+        out_v: usize,
+        mode: Resize,
+    ) -> Result<GpuTensor> {
+        resize::resize(&self.ctx, out, x, out_t, out_v, mode)
+    }
+
+    fn node_conv_impl(
+        &self,
+        out: [usize; 4],
         x: &GpuTensor,
         w: &GpuTensor,
         bias: Option<&GpuTensor>,
         p: NodeConv,
     ) -> Result<GpuTensor> {
-        conv::node_conv(&self.ctx, x, w, bias, p)
+        conv::node_conv(&self.ctx, out, x, w, bias, p)
     }
 
-    fn conv3d(
+    fn conv3d_impl(
         &self,
+        out: [usize; 5],
         x: &GpuTensor,
         w: &GpuTensor,
         bias: Option<&GpuTensor>,
         p: Conv3d,
     ) -> Result<GpuTensor> {
-        volume::conv3d(&self.ctx, x, w, bias, p)
+        volume::conv3d(&self.ctx, out, x, w, bias, p)
     }
 
-    fn max_pool3d(&self, x: &GpuTensor, win: Window3d) -> Result<GpuTensor> {
-        volume::max_pool3d(&self.ctx, x, win)
+    fn max_pool3d_impl(&self, out: [usize; 5], x: &GpuTensor, win: Window3d) -> Result<GpuTensor> {
+        volume::max_pool3d(&self.ctx, out, x, win)
     }
 
-    fn layer_norm(&self, x: &GpuTensor, eps: f64) -> Result<GpuTensor> {
+    fn layer_norm_impl(&self, x: &GpuTensor, eps: f64) -> Result<GpuTensor> {
         volume::layer_norm(&self.ctx, x, eps)
     }
 }

@@ -5,7 +5,6 @@ use super::dispatch_elements;
 use crate::device::{Context, Kernel};
 use crate::error::Result;
 use crate::ops::Activation;
-use crate::ops::normalization::*;
 use crate::tensor::GpuTensor;
 
 const AFFINE: Kernel = Kernel {
@@ -19,12 +18,13 @@ const AFFINE: Kernel = Kernel {
 /// x, y: (N, C, T, V); scale, shift: (C) or (C, V). Kernel `kernels/channel_affine.wgsl`.
 pub fn channel_affine(
     ctx: &Context,
+    out: [usize; 4],
     x: &GpuTensor,
     scale: &GpuTensor,
     shift: &GpuTensor,
     act: Activation,
 ) -> Result<GpuTensor> {
-    let [_, c, t, v] = affine_shape(x.shape(), scale.shape(), shift.shape())?;
+    let [_, c, t, v] = out;
     let per_node = scale.shape().len() == 2;
     // In the precision of its input: data_bn normalises f32 coordinates in an f16 context.
     let y = GpuTensor::uninit_as(ctx, "channel_affine", x.shape(), x.precision())?;

@@ -25,12 +25,12 @@ const ADAPTIVE_AVG_POOL: Kernel = Kernel {
 /// x: (N, C, T, V); scale, shift: (C). y: (N, C, Tout, V). Kernel `kernels/max_pool_temporal.wgsl`.
 pub fn max_pool_temporal(
     ctx: &Context,
+    out: [usize; 4],
     x: &GpuTensor,
     affine: Option<(&GpuTensor, &GpuTensor)>,
     p: MaxPool,
 ) -> Result<GpuTensor> {
     const OP: &str = "max_pool_temporal";
-    let out = max_pool_shape(x.shape(), affine.map(|(a, b)| (a.shape(), b.shape())), p)?;
     let [_, c, t, v] = nctv(OP, "x", x.shape())?;
     ctx.check_loop_trips(OP, super::nested_loop_trips(&[p.kernel as u64]))?;
     // The BatchNorm's scale and shift are weights: f32 in every context (`weight_f32`).
@@ -63,12 +63,12 @@ pub fn max_pool_temporal(
 /// Kernel `kernels/adaptive_avg_pool.wgsl`.
 pub fn adaptive_avg_pool(
     ctx: &Context,
+    out: [usize; 4],
     x: &GpuTensor,
     out_t: usize,
     out_v: usize,
 ) -> Result<GpuTensor> {
     const OP: &str = "adaptive_avg_pool";
-    let out = adaptive_pool_shape(x.shape(), out_t, out_v)?;
     // A bin of o over n inputs holds at most ceil(n / o) + 1 of them.
     let bin = |n: usize, o: usize| (n.div_ceil(o) + 1).min(n) as u64;
     let cells = bin(x.shape()[2], out_t) * bin(x.shape()[3], out_v);

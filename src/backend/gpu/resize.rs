@@ -16,13 +16,13 @@ const RESIZE: Kernel = Kernel {
 /// Resize of x (N, C, T, V) to (N, C, To, Vo). Kernel `kernels/resize.wgsl`.
 pub fn resize(
     ctx: &Context,
+    out: [usize; 4],
     x: &GpuTensor,
     out_t: usize,
     out_v: usize,
     mode: Resize,
 ) -> Result<GpuTensor> {
     const OP: &str = "resize";
-    let out = resize_shape(x.shape(), out_t, out_v)?;
     let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
     let params = [x.shape()[2], x.shape()[3], out_t, out_v];
     dispatch_elements(

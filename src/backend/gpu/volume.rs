@@ -109,13 +109,13 @@ impl Conv3dKernel {
 /// cheaper as the pointwise conv over (D, H*W), which the image encoder uses instead.
 pub fn conv3d(
     ctx: &Context,
+    out: [usize; 5],
     x: &GpuTensor,
     w: &GpuTensor,
     bias: Option<&GpuTensor>,
     p: Conv3d,
 ) -> Result<GpuTensor> {
     const OP: &str = "conv3d";
-    let out = conv3d_shape(x.shape(), w.shape(), bias.map(|b| b.shape()), p)?;
     let (w, bias) = (&super::weight_f32(ctx, w)?, super::bias_f32(ctx, bias)?);
     let bias = bias.as_ref();
     let [n, cin, d, h, wd] = ncdhw(OP, "x", x.shape())?;
@@ -208,9 +208,13 @@ fn conv3d_loop_trips(channels: usize, kernel: [usize; 3]) -> u64 {
 }
 
 /// 3D max pooling. x: (N, C, D, H, W) -> (N, C, OD, OH, OW). Kernel `kernels/max_pool3d.wgsl`.
-pub fn max_pool3d(ctx: &Context, x: &GpuTensor, win: Window3d) -> Result<GpuTensor> {
+pub fn max_pool3d(
+    ctx: &Context,
+    out: [usize; 5],
+    x: &GpuTensor,
+    win: Window3d,
+) -> Result<GpuTensor> {
     const OP: &str = "max_pool3d";
-    let out = max_pool3d_shape(x.shape(), win)?;
     let [_, _, d, h, w] = ncdhw(OP, "x", x.shape())?;
     ctx.check_loop_trips(OP, super::nested_loop_trips(&win.kernel.map(|k| k as u64)))?;
     let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
@@ -246,7 +250,6 @@ pub fn max_pool3d(ctx: &Context, x: &GpuTensor, win: Window3d) -> Result<GpuTens
 /// per sample. x: (N, ...). Kernel `kernels/layer_norm.wgsl` (one workgroup per sample).
 pub fn layer_norm(ctx: &Context, x: &GpuTensor, eps: f64) -> Result<GpuTensor> {
     const OP: &str = "layer_norm";
-    layer_norm_shape(x.shape(), eps)?;
     let n = x.shape()[0];
     let per = x.numel() / n;
     // Three strided passes of 256 invocations and two 8-step tree reductions.
