@@ -30,7 +30,7 @@ pub struct Windows {
 }
 
 impl Windows {
-    /// What the models were trained on (120-frame windows) with the hop chosen from README's
+    /// What the models were trained on (120-frame windows) with the hop chosen from docs/usage.md's
     /// windowing table.
     pub const DEFAULT: Windows = Windows {
         window: 120,

@@ -1,4 +1,4 @@
-//! The CLI's exit codes, one table for every subcommand (README's "Exit codes"): 0 when the
+//! The CLI's exit codes, one table for every subcommand (docs/usage.md's "Exit codes"): 0 when the
 //! command did its job, 1 when it ran and a check it makes failed, 2 on bad input (arguments,
 //! files, values) or any other error that stopped it. Each row is run as a user would, from the
 //! outside, on the native CPU executor so that no adapter is needed.

@@ -179,7 +179,7 @@ fn check_conv3d<B: Backend>(
 
 /// Every conv3d of the full-width image encoder at 480 x 640 with its 4 frames, at its own
 /// input size and channel count (output channels cut to 16: they do not change an
-/// invocation's loops). `conv3` is the layer issue 13 found wrong: before the split, lanes of
+/// invocation's loops). `conv3` is the layer lavapipe computed wrong: before the split, lanes of
 /// interior frames ran 2 x 192 x 197 = 75,648 trips and lost part of the sum (max abs 0.71 at
 /// |ref| 1.37 on this case, rel 0.27).
 /// On every executor: the native CPU executor builds conv3d's columns in blocks of

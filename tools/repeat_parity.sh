@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Runs the parity suite (every kernel-parity, property and golden-fixture test, on the test
 # adapter, the CPU executor and, for the golden fixtures, the reference) N times in a row from binaries built once, and reports failures and time per run:
-# the flake check of issue 18. A failure keeps its log as parity-run-K.log and is not retried.
+# a check for flaky tests. A failure keeps its log as parity-run-K.log and is not retried.
 #
 #   tools/repeat_parity.sh [N=20]    (MMGCN_FIXTURES and XDG_RUNTIME_DIR as for cargo test)
 set -euo pipefail

@@ -27,7 +27,7 @@ use crate::{DeviceArgs, with_backend};
 /// What the output calls the built-in weights.
 const DEMO_WEIGHTS_SAID: &str = "built-in demo model: TFGCN at widths / 8 (248k parameters), \
      trained with SmoothLabelMix on 200 generated scenes (models/demo_tfgcn.safetensors; \
-     README gives its held-out scores). It knows the generator's scenes, not real recordings";
+     docs/training.md gives its held-out scores). It knows the generator's scenes, not real recordings";
 
 /// The checkpoint and the sequences a command runs, each with its built-in default
 /// (`segment` and `robustness`).
@@ -118,7 +118,7 @@ pub struct WindowArgs {
     /// models were trained on), with the hop below.
     #[arg(long, value_name = "W")]
     window: Option<usize>,
-    /// Frames between window starts (1 ..= W). Default: 30 (README's windowing table).
+    /// Frames between window starts (1 ..= W). Default: 30 (docs/usage.md's windowing table).
     #[arg(long, value_name = "H")]
     hop: Option<usize>,
     /// Windows per forward.
