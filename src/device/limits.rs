@@ -1,0 +1,175 @@
+//! What a context may run: the adapter's limits (bindings, workgroups) and the loop budget
+//! of software adapters, checked before a dispatch is recorded.
+
+use super::adapter::AdapterSummary;
+use super::context::Context;
+use super::pipeline::Kernel;
+use super::recording::Binding;
+use crate::error::LimitKind;
+use crate::error::{Error, Result};
+
+/// llvmpipe (lavapipe's compiler, gallivm) gives every shader invocation one loop counter
+/// shared by all of its loops, starting at 65,535 (`LP_MAX_TGSI_LOOP_ITERATIONS`) and taken
+/// down by each iteration of any loop; at zero every loop exits early, silently. SIMD lanes
+/// that branch apart run both branches' loops, so those count together too. Measured here:
+/// a loop of 100,000 iterations stops at 65,535; nested loops stop at the same total.
+pub const LLVMPIPE_LOOP_ITERATIONS: u64 = 65_535;
+
+/// The budget the ops plan for on such adapters: llvmpipe's counter less a margin for loops
+/// the shader compilers may add that the ops' own counts leave out.
+pub const SOFTWARE_LOOP_BUDGET: u64 = LLVMPIPE_LOOP_ITERATIONS - 4_096;
+
+/// The loop budget of an adapter: llvmpipe's counter on CPU-type adapters (Mesa's lavapipe;
+/// other software Vulkan drivers are treated alike, to be safe), none on hardware.
+pub(super) fn loop_budget_of(summary: &AdapterSummary) -> u64 {
+    let software = summary.device_type == wgpu::DeviceType::Cpu
+        || summary.name.contains("llvmpipe")
+        || summary.driver.contains("llvmpipe");
+    if software { SOFTWARE_LOOP_BUDGET } else { 0 }
+}
+
+impl Context {
+    /// An error unless a workgroup of `invocations` using `bytes` of workgroup memory fits
+    /// the adapter's limits (validation does not check the memory; a kernel over it fails
+    /// at dispatch, or worse, silently).
+    pub fn check_workgroup(&self, op: &'static str, invocations: u32, bytes: u32) -> Result<()> {
+        let l = &self.limits;
+        let checks = [
+            (
+                "invocations per workgroup",
+                invocations,
+                l.max_compute_invocations_per_workgroup,
+            ),
+            (
+                "workgroup storage bytes",
+                bytes,
+                l.max_compute_workgroup_storage_size,
+            ),
+        ];
+        for (what, needed, limit) in checks {
+            if needed > limit {
+                return Err(Error::Limit {
+                    kind: crate::error::LimitKind::Workgroup,
+                    op,
+                    what,
+                    needed: needed as u64,
+                    limit: limit as u64,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// The largest storage binding (one tensor) this context allows: the adapter's limit, or
+    /// the cap set by [`Self::cap_binding_size`].
+    /// The alignment a storage binding's offset needs on this adapter (bytes).
+    pub fn storage_offset_alignment(&self) -> u64 {
+        self.limits.min_storage_buffer_offset_alignment as u64
+    }
+
+    pub fn max_binding_size(&self) -> u64 {
+        match self.binding_cap.load(std::sync::atomic::Ordering::Relaxed) {
+            0 => self.limits.max_storage_buffer_binding_size,
+            cap => cap.min(self.limits.max_storage_buffer_binding_size),
+        }
+    }
+
+    /// Behave as an adapter whose storage bindings hold at most `bytes` (e.g. WebGPU's default
+    /// 128 MiB on a large GPU), so work that must split to fit can be checked anywhere.
+    pub fn cap_binding_size(&self, bytes: u64) {
+        self.binding_cap
+            .store(bytes, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    /// Behave as a device whose buffers hold at most `bytes` (0 lifts the cap; never above
+    /// the device's `max_buffer_size`), so that a buffer beyond the limit can be provoked
+    /// without allocating one: uploads and op outputs above it are refused with
+    /// [`Error::Limit`](crate::Error::Limit), and the context stays usable.
+    pub fn cap_buffer_size(&self, bytes: u64) {
+        self.pool.cap_buffer_size(bytes);
+    }
+
+    /// How many loop iterations (all loops together, every branch counted) one kernel
+    /// invocation may run before the adapter cuts its loops short, or `None` where there is no
+    /// such limit. Every op counts its kernel's iterations ([`Self::check_loop_trips`]) and
+    /// splits its work, or refuses, rather than return a silently truncated sum.
+    pub fn loop_budget(&self) -> Option<u64> {
+        match self.loop_budget.load(std::sync::atomic::Ordering::Relaxed) {
+            0 => None,
+            b => Some(b),
+        }
+    }
+
+    /// Behave as an adapter whose invocations may run at most `trips` loop iterations (lower
+    /// than the adapter's own budget only), so that work which splits to fit can be tested at
+    /// small sizes.
+    pub fn cap_loop_budget(&self, trips: u64) {
+        let own = loop_budget_of(&self.summary);
+        let cap = if own == 0 { trips } else { trips.min(own) };
+        self.loop_budget
+            .store(cap, std::sync::atomic::Ordering::Relaxed);
+    }
+
+    /// Refuses a dispatch whose invocations would run more than [`Self::loop_budget`] loop
+    /// iterations (the op's own count of its kernel's loops).
+    pub fn check_loop_trips(&self, op: &'static str, trips: u64) -> Result<()> {
+        match self.loop_budget() {
+            Some(limit) if trips > limit => Err(Error::Limit {
+                kind: crate::error::LimitKind::LoopBudget,
+                op,
+                what: "loop iterations per kernel invocation",
+                needed: trips,
+                limit,
+            }),
+            _ => Ok(()),
+        }
+    }
+
+    /// Splits `groups` workgroups of a 1D kernel over x and y so neither exceeds the
+    /// per-dimension limit; the kernel computes `id = gid.x + gid.y * num_workgroups.x * WG`.
+    pub fn grid_1d(&self, op: &'static str, groups: u64) -> Result<[u32; 3]> {
+        let max = self.limits.max_compute_workgroups_per_dimension as u64;
+        let x = groups.min(max).max(1);
+        let y = groups.div_ceil(x);
+        if y > max {
+            return Err(Error::Limit {
+                kind: crate::error::LimitKind::Workgroup,
+                op,
+                what: "workgroups",
+                needed: groups,
+                limit: max * max,
+            });
+        }
+        Ok([x as u32, y as u32, 1])
+    }
+
+    /// Refuses a dispatch whose bindings or grid are beyond the adapter's limits.
+    pub(super) fn check_dispatch(
+        &self,
+        kernel: &Kernel,
+        storage: &[Binding<'_>],
+        workgroups: [u32; 3],
+    ) -> Result<()> {
+        let max_binding = self.max_binding_size();
+        if let Some(b) = storage.iter().find(|b| b.bytes > max_binding) {
+            return Err(Error::Limit {
+                kind: LimitKind::StorageBinding,
+                op: kernel.name,
+                what: "a storage binding",
+                needed: b.bytes,
+                limit: max_binding,
+            });
+        }
+        let max_groups = self.limits.max_compute_workgroups_per_dimension;
+        if let Some(&g) = workgroups.iter().find(|&&g| g > max_groups) {
+            return Err(Error::Limit {
+                kind: LimitKind::Workgroup,
+                op: kernel.name,
+                what: "workgroups along one dimension",
+                needed: g as u64,
+                limit: max_groups as u64,
+            });
+        }
+        Ok(())
+    }
+}
