@@ -114,6 +114,7 @@ impl Error {
         }
     }
 
+    #[cfg(feature = "gpu")]
     pub(crate) fn gpu(context: impl Into<String>, message: impl ToString) -> Self {
         Self::Gpu {
             context: context.into(),

@@ -16,6 +16,8 @@
 //! - [`synthetic`]: seeded full-width checkpoints and inputs, for benchmarks without files.
 //!
 //! ```no_run
+//! # #[cfg(feature = "gpu")]
+//! # fn main() -> mmgcn::Result<()> {
 //! use mmgcn::backend::{Backend, Gpu};
 //! use mmgcn::device::{AdapterChoice, Context};
 //! use mmgcn::ops::conv::Pointwise;
@@ -27,8 +29,15 @@
 //! let y = gpu.pointwise_conv(&x, &w, None, None, Pointwise::default())?;
 //! let host = gpu.download(&y)?; // one submit, one readback
 //! assert_eq!(host.shape(), &[1, 128, 120, 26]);
-//! # Ok::<(), mmgcn::Error>(())
+//! # Ok(())
+//! # }
+//! # #[cfg(not(feature = "gpu"))]
+//! # fn main() {}
 //! ```
+//!
+//! Features: `gpu` (default) is the wgpu executor; without it the crate is the native CPU
+//! executor and the reference alone (`cargo build --no-default-features`). `cli` (default)
+//! is what the `mmgcn` binary needs beyond the library.
 
 pub mod backend;
 pub mod device;
@@ -45,6 +54,7 @@ pub mod robustness;
 pub mod scenes;
 pub mod segmenter;
 pub mod synthetic;
+#[cfg(feature = "gpu")]
 pub mod tensor;
 pub mod weights;
 

@@ -10,7 +10,7 @@
 
 mod common;
 
-use common::{assert_close, gpu, random, rng};
+use common::{assert_close, random, rng};
 use mmgcn::backend::{Backend, Reference};
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::{Pointwise, Temporal};
@@ -364,6 +364,7 @@ fn precision_conversions_round_trip_exactly<B: Backend>(g: &B) {
 /// The blocked family's own conv kernels (register-blocked pointwise and K x 1) storing f16: the
 /// `gpu_f16` arm runs the tiled family's, and every other kernel is shared by both.
 #[test]
+#[cfg(feature = "gpu")]
 fn blocked_family_convs_in_f16_match_reference() {
     if let Some(b) = common::gpu_blocked_f16() {
         pointwise_conv_matches_reference(&b);
@@ -372,9 +373,10 @@ fn blocked_family_convs_in_f16_match_reference() {
 }
 
 #[test]
+#[cfg(feature = "gpu")]
 fn elementwise_grid_spans_two_dimensions() {
     // 17M elements need more than 65535 workgroups of 256: the 2D grid must cover them all.
-    let Some(g) = gpu() else { return };
+    let Some(g) = common::gpu() else { return };
     let len = 65535 * 256 + 4099;
     let a = HostTensor::from_fn([len], |i| (i % 1013) as f32 - 500.0);
     let b = HostTensor::from_fn([len], |i| (i % 17) as f32);

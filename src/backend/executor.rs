@@ -2,10 +2,15 @@
 //! `auto` (a hardware GPU, else the native CPU executor), `gpu`, `fallback`, `cpu`,
 //! `reference`, or an adapter's name.
 
+#[cfg(feature = "gpu")]
 use std::sync::Arc;
 
-use super::{Cpu, Gpu, Reference};
-use crate::device::{AdapterChoice, Context, DeviceOptions, KernelChoice, Precision};
+#[cfg(feature = "gpu")]
+use super::Gpu;
+use super::{Cpu, Reference};
+#[cfg(feature = "gpu")]
+use crate::device::{AdapterChoice, Context};
+use crate::device::{DeviceOptions, KernelChoice, Precision};
 use crate::error::{Error, Result};
 
 /// Which executor to open.
@@ -14,6 +19,7 @@ pub enum Executor {
     /// A hardware GPU when there is one, else the native CPU executor (on this many threads).
     Auto(Option<usize>),
     /// A wgpu adapter (hardware, fallback, or by name).
+    #[cfg(feature = "gpu")]
     Adapter(AdapterChoice),
     /// The native CPU executor, on this many threads (all cores, or `RAYON_NUM_THREADS`).
     Cpu(Option<usize>),
@@ -33,11 +39,24 @@ impl Executor {
                 ));
             }
             "auto" => Executor::Auto(threads),
-            "gpu" => Executor::Adapter(AdapterChoice::Hardware),
-            "fallback" => Executor::Adapter(AdapterChoice::Fallback),
             "cpu" => Executor::Cpu(threads),
             "reference" => Executor::Reference,
+            #[cfg(feature = "gpu")]
+            "gpu" => Executor::Adapter(AdapterChoice::Hardware),
+            #[cfg(feature = "gpu")]
+            "fallback" => Executor::Adapter(AdapterChoice::Fallback),
+            #[cfg(feature = "gpu")]
             _ => Executor::Adapter(AdapterChoice::parse(device)),
+            #[cfg(not(feature = "gpu"))]
+            _ => {
+                return Err(Error::param(
+                    "device",
+                    format!(
+                        "expected auto, cpu or reference (this build has no wgpu executor: \
+                         the crate's `gpu` feature is off); found {device:?}"
+                    ),
+                ));
+            }
         })
     }
 
@@ -62,30 +81,16 @@ impl Executor {
     /// reference (both f32 and f64 only), or of `auto` where there is no hardware GPU, is an
     /// error that says so, never a silent f32.
     pub fn open_with(&self, options: DeviceOptions) -> Result<(Opened, String)> {
-        let open = |choice: &AdapterChoice| Context::with_options(choice, options);
         let f16 = options.precision == Precision::F16;
-        let gpu = |ctx: Context, why: Option<&str>| {
-            let ctx = Arc::new(ctx);
-            let said = format!("{} ({})", ctx.adapter(), why.unwrap_or(ctx.reason()));
-            (Opened::Gpu(Gpu::new(Arc::clone(&ctx)), ctx), said)
-        };
         Ok(match self {
-            Executor::Adapter(choice) => gpu(open(choice)?, None),
-            // No hardware GPU: the native executor beats the fallback adapter many times over.
-            Executor::Auto(threads) => match open(&AdapterChoice::Hardware) {
-                Ok(ctx) => gpu(
-                    ctx,
-                    Some("auto: the best hardware adapter, discrete > integrated > other"),
-                ),
-                Err(Error::NoAdapter { .. } | Error::AdapterNotFound { .. }) if f16 => {
-                    return Err(no_f16("the `auto` device found no hardware GPU, and"));
-                }
-                Err(Error::NoAdapter { .. } | Error::AdapterNotFound { .. }) => cpu(
-                    *threads,
-                    "auto: no hardware GPU, so the native CPU executor",
-                )?,
-                Err(e) => return Err(e),
-            },
+            #[cfg(feature = "gpu")]
+            Executor::Adapter(choice) => opened_gpu(Context::with_options(choice, options)?, None),
+            #[cfg(feature = "gpu")]
+            Executor::Auto(threads) => return auto(*threads, options),
+            #[cfg(not(feature = "gpu"))]
+            Executor::Auto(_) if f16 => return Err(no_f16("this build has no wgpu executor, and")),
+            #[cfg(not(feature = "gpu"))]
+            Executor::Auto(threads) => cpu(*threads, "auto: a build without the wgpu executor")?,
             Executor::Cpu(_) | Executor::Reference if f16 => return Err(no_f16("")),
             Executor::Cpu(threads) => cpu(*threads, "the `cpu` device")?,
             Executor::Reference => (
@@ -94,6 +99,34 @@ impl Executor {
             ),
         })
     }
+}
+
+/// `auto`: the best hardware adapter; without one, the native executor, which beats the
+/// fallback adapter many times over.
+#[cfg(feature = "gpu")]
+fn auto(threads: Option<usize>, options: DeviceOptions) -> Result<(Opened, String)> {
+    match Context::with_options(&AdapterChoice::Hardware, options) {
+        Ok(ctx) => Ok(opened_gpu(
+            ctx,
+            Some("auto: the best hardware adapter, discrete > integrated > other"),
+        )),
+        Err(Error::NoAdapter { .. } | Error::AdapterNotFound { .. })
+            if options.precision == Precision::F16 =>
+        {
+            Err(no_f16("the `auto` device found no hardware GPU, and"))
+        }
+        Err(Error::NoAdapter { .. } | Error::AdapterNotFound { .. }) => {
+            cpu(threads, "auto: no hardware GPU, so the native CPU executor")
+        }
+        Err(e) => Err(e),
+    }
+}
+
+#[cfg(feature = "gpu")]
+fn opened_gpu(ctx: Context, why: Option<&str>) -> (Opened, String) {
+    let ctx = Arc::new(ctx);
+    let said = format!("{} ({})", ctx.adapter(), why.unwrap_or(ctx.reason()));
+    (Opened::Gpu(Gpu::new(Arc::clone(&ctx)), ctx), said)
 }
 
 fn no_f16(why: &str) -> Error {
@@ -125,17 +158,31 @@ fn cpu(threads: Option<usize>, why: &str) -> Result<(Opened, String)> {
 /// An opened executor; [`with_backend!`](crate::with_backend) runs generic code on it.
 #[derive(Clone, Debug)]
 pub enum Opened {
+    #[cfg(feature = "gpu")]
     Gpu(Gpu, Arc<Context>),
     Cpu(Cpu),
     Reference(Reference),
 }
 
 /// Runs `$body` with `$b` bound to the executor inside an [`Opened`] (by reference).
+#[cfg(feature = "gpu")]
 #[macro_export]
 macro_rules! with_backend {
     ($opened:expr, $b:ident => $body:expr) => {
         match $opened {
             $crate::backend::Opened::Gpu($b, _) => $body,
+            $crate::backend::Opened::Cpu($b) => $body,
+            $crate::backend::Opened::Reference($b) => $body,
+        }
+    };
+}
+
+/// Runs `$body` with `$b` bound to the executor inside an [`Opened`] (by reference).
+#[cfg(not(feature = "gpu"))]
+#[macro_export]
+macro_rules! with_backend {
+    ($opened:expr, $b:ident => $body:expr) => {
+        match $opened {
             $crate::backend::Opened::Cpu($b) => $body,
             $crate::backend::Opened::Reference($b) => $body,
         }

@@ -6,11 +6,13 @@
 
 mod cpu;
 mod executor;
+#[cfg(feature = "gpu")]
 mod gpu;
 mod reference;
 
 pub use cpu::{ArenaStats, Cpu, CpuTensor, Simd};
 pub use executor::{Executor, Opened};
+#[cfg(feature = "gpu")]
 pub use gpu::Gpu;
 pub use reference::Reference;
 

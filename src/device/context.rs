@@ -6,7 +6,7 @@ use std::sync::{Arc, Mutex};
 
 use super::adapter::{AdapterChoice, AdapterSummary, OPTIONAL_FEATURES};
 use super::counters::KernelTime;
-use super::family::{KernelChoice, KernelFamily};
+use super::family::{DeviceOptions, KernelChoice, KernelFamily};
 use super::limits::loop_budget_of;
 use super::pipeline::PipelineCache;
 use super::pool::{BufferPool, PooledBuffer, Reuse};
@@ -25,24 +25,6 @@ pub(super) struct Recorder {
     /// Uniform buffers written by the queue for dispatches in the open encoder: they must not
     /// be rewritten before that encoder is submitted.
     pub(super) keep_alive: Vec<PooledBuffer>,
-}
-
-/// How to open a context beyond the adapter: which kernel family runs and how tensors are
-/// stored. The default is the adapter type's family, f32.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct DeviceOptions {
-    pub kernels: KernelChoice,
-    pub precision: Precision,
-}
-
-impl DeviceOptions {
-    /// `MMGCN_KERNELS` and `MMGCN_PRECISION` where set, else the defaults.
-    pub fn from_env() -> Result<Self> {
-        Ok(Self {
-            kernels: KernelChoice::from_env()?.unwrap_or_default(),
-            precision: Precision::from_env()?.unwrap_or_default(),
-        })
-    }
 }
 
 /// Device, queue, caches and pools for one adapter.

@@ -1,10 +1,28 @@
 //! A context's counters (dispatches, submits, FLOPs, bytes bound) and its per-kernel profile.
 
+#[cfg(feature = "gpu")]
 use super::context::Context;
-use super::pool::PoolStats;
+#[cfg(feature = "gpu")]
 use super::recording::Binding;
+#[cfg(feature = "gpu")]
 use crate::error::Result;
+#[cfg(feature = "gpu")]
 use std::collections::BTreeMap;
+
+/// Allocation counters, for tests and for reporting plan memory.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct PoolStats {
+    /// Buffers created over the pool's life.
+    pub allocations: u64,
+    /// Bytes of every buffer the pool has created (all still alive: the pool never frees).
+    pub allocated_bytes: u64,
+    /// Acquisitions served from recycled buffers.
+    pub reuses: u64,
+    /// Bytes currently handed out.
+    pub in_use_bytes: u64,
+    /// The largest buffer handed out so far (its size class).
+    pub largest_bytes: u64,
+}
 
 /// Counters over a context's life.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -28,6 +46,7 @@ pub struct KernelTime {
     pub seconds: f64,
 }
 
+#[cfg(feature = "gpu")]
 impl Context {
     pub fn stats(&self) -> DeviceStats {
         let (dispatches, submits) = *self.counters.lock().unwrap_or_else(|e| e.into_inner());

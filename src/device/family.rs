@@ -7,6 +7,7 @@
 
 use std::fmt;
 
+use super::precision::Precision;
 use crate::error::{Error, Result};
 
 /// The kernel family a context runs.
@@ -80,6 +81,7 @@ impl KernelChoice {
     }
 
     /// The family for an adapter of type `device_type`.
+    #[cfg(feature = "gpu")]
     pub fn resolve(self, device_type: wgpu::DeviceType) -> KernelFamily {
         match self {
             Self::Blocked => KernelFamily::Blocked,
@@ -90,11 +92,30 @@ impl KernelChoice {
     }
 }
 
+/// How to open a context beyond the adapter: which kernel family runs and how tensors are
+/// stored. The default is the adapter type's family, f32.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct DeviceOptions {
+    pub kernels: KernelChoice,
+    pub precision: Precision,
+}
+
+impl DeviceOptions {
+    /// `MMGCN_KERNELS` and `MMGCN_PRECISION` where set, else the defaults.
+    pub fn from_env() -> Result<Self> {
+        Ok(Self {
+            kernels: KernelChoice::from_env()?.unwrap_or_default(),
+            precision: Precision::from_env()?.unwrap_or_default(),
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
+    #[cfg(feature = "gpu")]
     fn auto_follows_the_adapter_type_and_a_forced_family_does_not() {
         use wgpu::DeviceType::*;
         assert_eq!(KernelChoice::Auto.resolve(Cpu), KernelFamily::Blocked);

@@ -1,23 +1,36 @@
 //! The device layer: adapter choice, the `Context` (device, queue, pipeline cache, buffer pool,
-//! command recording). It knows buffers and kernels, not tensors or ops, and imports nothing
-//! from the layers above it.
+//! command recording, limits, counters). It knows buffers and kernels, not tensors or ops, and
+//! imports nothing from the layers above it. Without the `gpu` feature only what the other
+//! executors share is here: kernel family and precision names, and the counters' types.
 
+#[cfg(feature = "gpu")]
 mod adapter;
+#[cfg(feature = "gpu")]
 mod context;
 mod counters;
 mod family;
+#[cfg(feature = "gpu")]
 mod limits;
+#[cfg(feature = "gpu")]
 mod pipeline;
+#[cfg(feature = "gpu")]
 mod pool;
 mod precision;
+#[cfg(feature = "gpu")]
 mod recording;
 
+#[cfg(feature = "gpu")]
 pub use adapter::{AdapterChoice, AdapterSummary, OPTIONAL_FEATURES, device_type_rank};
-pub use context::{Context, DeviceOptions};
-pub use counters::{DeviceStats, KernelTime};
-pub use family::{KernelChoice, KernelFamily};
+#[cfg(feature = "gpu")]
+pub use context::Context;
+pub use counters::{DeviceStats, KernelTime, PoolStats};
+pub use family::{DeviceOptions, KernelChoice, KernelFamily};
+#[cfg(feature = "gpu")]
 pub use limits::{LLVMPIPE_LOOP_ITERATIONS, SOFTWARE_LOOP_BUDGET};
+#[cfg(feature = "gpu")]
 pub use pipeline::Kernel;
-pub use pool::{PoolStats, PooledBuffer, Reuse};
+#[cfg(feature = "gpu")]
+pub use pool::{PooledBuffer, Reuse};
 pub use precision::Precision;
+#[cfg(feature = "gpu")]
 pub use recording::Binding;

@@ -10,6 +10,7 @@
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 
+use super::counters::PoolStats;
 use crate::error::{Error, Result};
 
 /// How the acquired buffer is going to be written.
@@ -19,21 +20,6 @@ pub enum Reuse {
     InEncoder,
     /// By the queue (`write_buffer`): only buffers whose last use was submitted.
     ByQueue,
-}
-
-/// Allocation counters, for tests and for reporting plan memory.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct PoolStats {
-    /// Buffers created over the pool's life.
-    pub allocations: u64,
-    /// Bytes of every buffer the pool has created (all still alive: the pool never frees).
-    pub allocated_bytes: u64,
-    /// Acquisitions served from recycled buffers.
-    pub reuses: u64,
-    /// Bytes currently handed out.
-    pub in_use_bytes: u64,
-    /// The largest buffer handed out so far (its size class).
-    pub largest_bytes: u64,
 }
 
 type Key = (u64, wgpu::BufferUsages);

@@ -1,14 +1,21 @@
 //! Shared by the integration tests: the test adapter, seeded inputs, comparisons, fixtures.
 #![allow(dead_code)]
 
+#[cfg(all(feature = "gpu", feature = "cli"))]
 pub mod cli;
 pub mod fixtures;
 
-use std::sync::{Arc, OnceLock};
+#[cfg(feature = "gpu")]
+use std::sync::Arc;
+use std::sync::OnceLock;
 
 use mmgcn::HostTensor;
-use mmgcn::backend::{Cpu, Gpu};
-use mmgcn::device::{AdapterChoice, Context, DeviceOptions, KernelChoice, Precision};
+use mmgcn::backend::Cpu;
+#[cfg(feature = "gpu")]
+use mmgcn::backend::Gpu;
+use mmgcn::device::Precision;
+#[cfg(feature = "gpu")]
+use mmgcn::device::{AdapterChoice, Context, DeviceOptions, KernelChoice};
 use mmgcn_reference::ErrorStats;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -21,6 +28,7 @@ pub fn in_ci() -> bool {
 /// The adapter the GPU tests run on: `MMGCN_ADAPTER` if set (auto, gpu, fallback or a name),
 /// else the CPU fallback adapter (lavapipe in CI). `None` means skip: no adapter outside CI.
 /// Outputs are poisoned with NaN so that a skipped element cannot pass.
+#[cfg(feature = "gpu")]
 pub fn gpu() -> Option<Gpu> {
     static CTX: OnceLock<Result<Arc<Context>, String>> = OnceLock::new();
     test_gpu(&CTX, KernelChoice::Auto, Precision::F32)
@@ -28,6 +36,7 @@ pub fn gpu() -> Option<Gpu> {
 
 /// The test adapter of [`gpu`] with the tiled kernel family forced (`kernels/tiled/`), so that
 /// family passes the whole suite on lavapipe too.
+#[cfg(feature = "gpu")]
 pub fn gpu_tiled() -> Option<Gpu> {
     static CTX: OnceLock<Result<Arc<Context>, String>> = OnceLock::new();
     test_gpu(&CTX, KernelChoice::Tiled, Precision::F32)
@@ -36,6 +45,7 @@ pub fn gpu_tiled() -> Option<Gpu> {
 /// The test adapter storing f16 (`--precision f16`), with the tiled kernel family (what a
 /// hardware GPU runs f16 with). Comparisons on this thread take the f16 bound
 /// ([`F16_REL`]), not the f32 one.
+#[cfg(feature = "gpu")]
 pub fn gpu_f16() -> Option<Gpu> {
     static CTX: OnceLock<Result<Arc<Context>, String>> = OnceLock::new();
     F16_TOLERANCE.with(|t| t.set(true));
@@ -44,6 +54,7 @@ pub fn gpu_f16() -> Option<Gpu> {
 
 /// The test adapter storing f16 with the blocked kernel family (lavapipe's register-blocked
 /// convs), for the tests of that family's own kernels in f16; f16 bounds, as [`gpu_f16`].
+#[cfg(feature = "gpu")]
 pub fn gpu_blocked_f16() -> Option<Gpu> {
     static CTX: OnceLock<Result<Arc<Context>, String>> = OnceLock::new();
     F16_TOLERANCE.with(|t| t.set(true));
@@ -93,6 +104,7 @@ pub fn stored(x: HostTensor) -> HostTensor {
     HostTensor::new(x.shape().to_vec(), Precision::F16.round(x.data()))
 }
 
+#[cfg(feature = "gpu")]
 fn test_gpu(
     cell: &'static OnceLock<Result<Arc<Context>, String>>,
     kernels: KernelChoice,
@@ -157,9 +169,11 @@ macro_rules! per_executor {
         $crate::per_executor!($($name),*);
     };
     (f16_storage; $($name:ident),* $(,)?) => {
+        #[cfg(feature = "gpu")]
         mod gpu_f16 {
             $( #[test] fn $name() { if let Some(b) = $crate::common::gpu_f16() { super::$name(&b) } } )*
         }
+        #[cfg(feature = "gpu")]
         mod gpu_blocked_f16 {
             $( #[test] fn $name() { if let Some(b) = $crate::common::gpu_blocked_f16() { super::$name(&b) } } )*
         }
@@ -168,15 +182,18 @@ macro_rules! per_executor {
         $crate::per_executor!(@f32 $($name),*);
     };
     ($($name:ident),* $(,)?) => {
+        #[cfg(feature = "gpu")]
         mod gpu_f16 {
             $( #[test] fn $name() { if let Some(b) = $crate::common::gpu_f16() { super::$name(&b) } } )*
         }
         $crate::per_executor!(@f32 $($name),*);
     };
     (@f32 $($name:ident),* $(,)?) => {
+        #[cfg(feature = "gpu")]
         mod gpu {
             $( #[test] fn $name() { if let Some(b) = $crate::common::gpu() { super::$name(&b) } } )*
         }
+        #[cfg(feature = "gpu")]
         mod gpu_tiled {
             $( #[test] fn $name() { if let Some(b) = $crate::common::gpu_tiled() { super::$name(&b) } } )*
         }
