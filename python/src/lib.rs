@@ -1,5 +1,6 @@
 //! `mmgcn._native`: the Rust library behind the `mmgcn` Python package (`pysrc/mmgcn`).
-//! NumPy float32 arrays in (read in place) and out; every library error becomes a Python
+//! C-contiguous NumPy float32 arrays in (copied once into a host tensor; the Python wrapper
+//! converts other layouts and dtypes first) and out; every library error becomes a Python
 //! exception with the library's message (`ValueError` for bad input and checkpoints,
 //! `RuntimeError` for devices and limits); forwards run with the GIL released.
 
@@ -80,9 +81,6 @@ macro_rules! with_model {
 struct NativeModel {
     loaded: Loaded,
     device: String,
-    /// The wgpu executor records into one open command encoder: forwards on it take turns.
-    /// The CPU executor and the reference run concurrent forwards as they come.
-    turn: Mutex<()>,
 }
 
 #[pymethods]
@@ -129,7 +127,6 @@ impl NativeModel {
         Ok(Self {
             loaded,
             device: said,
-            turn: Mutex::new(()),
         })
     }
 
@@ -174,7 +171,6 @@ impl NativeModel {
         let image = image.map(|i| host(&i, "image")).transpose()?;
         let logits = py
             .detach(|| {
-                let _turn = self.turn.lock().unwrap_or_else(|e| e.into_inner());
                 with_model!(&self.loaded, (b, m) => m.run(b, &motion, image.as_ref()))
             })
             .map_err(py_err)?;
@@ -196,7 +192,6 @@ impl NativeModel {
         let image = image.map(|i| host(&i, "image")).transpose()?;
         let logits = py
             .detach(|| {
-                let _turn = self.turn.lock().unwrap_or_else(|e| e.into_inner());
                 let run = |w: Windows| {
                     with_model!(&self.loaded, (b, m) => {
                         segmenter::segment_windowed(b, m, &motion, image.as_ref(), w, batch)

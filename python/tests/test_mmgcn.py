@@ -113,8 +113,20 @@ def test_both_kernel_families_match_on_the_fallback_adapter():
         got = mmgcn.Model(weights, device="fallback", kernels=kernels).forward(x)
         # f32 against f32, different summation orders: the parity suite's conv tolerance.
         np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4 * np.abs(want).max())
-    with pytest.raises(ValueError, match="expected gpu, cpu or auto"):
+    with pytest.raises(ValueError, match="expected tiled, blocked or auto"):
         mmgcn.Model(weights, device="cpu", kernels="simt")
+
+
+def test_other_layouts_and_dtypes_are_converted_not_refused():
+    model = mmgcn.Model(TINY / "tfgcn_tiny_T23.weights.safetensors", device="cpu")
+    x = np.random.default_rng(6).standard_normal((2, 3, 30, 26, 1), dtype=np.float32) * 100
+    want = model.forward(x)
+    # float64, Fortran order and a strided slice all mean the same float32 values.
+    assert np.array_equal(model.forward(x.astype(np.float64)), want)
+    assert np.array_equal(model.forward(np.asfortranarray(x)), want)
+    wide = np.zeros((2, 3, 60, 26, 1), dtype=np.float32)
+    wide[:, :, ::2] = x
+    assert np.array_equal(model.forward(wide[:, :, ::2]), want)
 
 
 def test_f16_storage_runs_on_the_fallback_adapter_and_is_refused_on_the_cpu():

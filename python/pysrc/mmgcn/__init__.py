@@ -39,7 +39,8 @@ Segment = Tuple[int, int, int, str]
 
 
 def _f32(a, what: str) -> np.ndarray:
-    """A C-contiguous float32 view of `a` (no copy when it already is one)."""
+    """`a` as a C-contiguous float32 array: itself when it already is one, else a converted
+    copy (any array-like of real numbers, any strides: a slice, float64, a list)."""
     if a is None:
         return None
     arr = np.ascontiguousarray(a, dtype=np.float32)

@@ -22,7 +22,7 @@ impl Backend for Cpu {
     type Tensor = CpuTensor;
 
     fn describe(&self) -> String {
-        let kernels = if self.avx512() {
+        let kernels = if self.runs_avx512() {
             "AVX-512 kernels"
         } else {
             "GEMM-only"

@@ -102,6 +102,9 @@ impl Simd {
     }
 }
 
+/// Ops that chose an AVX-512 kernel, over the process ([`Cpu::avx512_ops`]).
+static AVX512_OPS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
 /// The native CPU executor (`--device cpu`). Cheap to clone: clones share buffers and threads.
 #[derive(Clone)]
 pub struct Cpu {
@@ -174,9 +177,25 @@ impl Cpu {
         self.simd
     }
 
-    /// Whether the AVX-512 kernels (the conv GEMM, the direct conv3d, the aggregations) run here.
-    fn avx512(&self) -> bool {
+    /// Whether the AVX-512 kernels (the conv GEMM, the direct conv3d, the aggregations) run
+    /// here.
+    pub fn runs_avx512(&self) -> bool {
         self.simd == Simd::Native && avx512_detected()
+    }
+
+    /// [`Cpu::runs_avx512`], asked by an op choosing its kernel: a yes is counted
+    /// ([`Cpu::avx512_ops`]), so a test can tell that the AVX-512 kernels really ran.
+    fn avx512(&self) -> bool {
+        let on = self.runs_avx512();
+        if on {
+            AVX512_OPS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        }
+        on
+    }
+
+    /// Ops (of every CPU executor in this process) that chose an AVX-512 kernel so far.
+    pub fn avx512_ops() -> u64 {
+        AVX512_OPS.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     /// The threads ops run on.

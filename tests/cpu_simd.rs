@@ -1,0 +1,111 @@
+//! The CPU executor's AVX-512 kernels cannot go untested by accident: on a CPU with AVX-512F
+//! each op that has such a kernel must choose it (`Cpu::avx512_ops` counts the choices) and
+//! agree with the reference; under `CI=true` the portable path may not be forced. On a CPU
+//! without AVX-512 the test checks that the executor says so and runs the portable path.
+//! Alone in its binary, so that no other test moves the process-wide counter meanwhile.
+
+mod common;
+
+use common::{assert_close, in_ci, random, rng};
+use mmgcn::HostTensor;
+use mmgcn::backend::{Backend, Cpu, Reference, Simd};
+use mmgcn::ops::Activation;
+use mmgcn::ops::conv::{Pointwise, Temporal};
+use mmgcn::ops::volume::Conv3d;
+
+fn has_avx512f() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+#[test]
+fn each_op_with_an_avx512_kernel_runs_it_where_the_cpu_has_avx512() {
+    let cpu = Cpu::new().with_simd(Simd::Native);
+    if in_ci() {
+        let forced = ["MMGCN_SIMD", "MMGCN_CPU_KERNELS"]
+            .iter()
+            .any(|v| std::env::var(v).is_ok_and(|s| s.trim() == "portable"));
+        assert!(
+            !forced,
+            "CI=true with the portable path forced: the AVX-512 kernels would go untested"
+        );
+    }
+    if !has_avx512f() {
+        assert!(
+            !cpu.runs_avx512(),
+            "no AVX-512F here, yet the executor says it runs it"
+        );
+        eprintln!("no AVX-512F on this CPU: the portable path is what runs here");
+        return;
+    }
+    assert!(cpu.runs_avx512());
+    let mut r = rng(512);
+    let x = random(&mut r, &[2, 48, 30, 26], 1.0);
+    let check = |what: &str, got: HostTensor, want: HostTensor, before: u64| {
+        assert!(
+            Cpu::avx512_ops() > before,
+            "{what} did not choose its AVX-512 kernel"
+        );
+        assert_close(what, &got, &want, 1e-5, 1e-4);
+    };
+
+    let w = random(&mut r, &[40, 48], 0.15);
+    let before = Cpu::avx512_ops();
+    let p = Pointwise {
+        act: Activation::Relu,
+        ..Pointwise::default()
+    };
+    let got = run(
+        &cpu,
+        |b, t| b.pointwise_conv(&t[0], &t[1], None, None, p),
+        &[&x, &w],
+    );
+    let want = Reference.pointwise_conv(&x, &w, None, None, p).unwrap();
+    check("pointwise_conv", got, want, before);
+
+    let w = random(&mut r, &[32, 48, 9], 0.05);
+    let p = Temporal {
+        padding: 4,
+        ..Temporal::default()
+    };
+    let before = Cpu::avx512_ops();
+    let got = run(
+        &cpu,
+        |b, t| b.temporal_conv(&t[0], &t[1], None, None, p),
+        &[&x, &w],
+    );
+    let want = Reference.temporal_conv(&x, &w, None, None, p).unwrap();
+    check("temporal_conv", got, want, before);
+
+    let adj = random(&mut r, &[2, 3, 26, 26], 0.2);
+    let before = Cpu::avx512_ops();
+    let got = run(&cpu, |b, t| b.graph_aggregate(&t[0], &t[1]), &[&x, &adj]);
+    let want = Reference.graph_aggregate(&x, &adj).unwrap();
+    check("graph_aggregate", got, want, before);
+
+    let v = random(&mut r, &[1, 8, 5, 11, 13], 1.0);
+    let w = random(&mut r, &[16, 8, 3, 3, 3], 0.1);
+    let p = Conv3d {
+        padding: [1, 1, 1],
+        ..Conv3d::default()
+    };
+    let before = Cpu::avx512_ops();
+    let got = run(&cpu, |b, t| b.conv3d(&t[0], &t[1], None, p), &[&v, &w]);
+    let want = Reference.conv3d(&v, &w, None, p).unwrap();
+    check("conv3d", got, want, before);
+}
+
+fn run(
+    cpu: &Cpu,
+    f: impl Fn(&Cpu, &[<Cpu as Backend>::Tensor]) -> mmgcn::Result<<Cpu as Backend>::Tensor>,
+    inputs: &[&HostTensor],
+) -> HostTensor {
+    let up: Vec<_> = inputs.iter().map(|t| cpu.upload(t).unwrap()).collect();
+    cpu.download(&f(cpu, &up).unwrap()).unwrap()
+}
