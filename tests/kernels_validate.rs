@@ -116,7 +116,11 @@ fn generated_kernels_are_their_generators_output() {
         for entry in fs::read_dir(&out).unwrap().flatten() {
             let name = entry.file_name();
             let fresh = fs::read_to_string(entry.path()).unwrap();
-            let path = committed.join(&name);
+            // The Rust copy of a generator's tile sizes lives beside the wrappers.
+            let path = match Path::new(&name).extension().is_some_and(|e| e == "rs") {
+                true => root.join("src/backend/gpu").join(&name),
+                false => committed.join(&name),
+            };
             let kept = fs::read_to_string(&path).unwrap_or_default();
             assert!(
                 fresh == kept,

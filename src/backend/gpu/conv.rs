@@ -2,108 +2,197 @@
 //! loop budgets.
 //! Parameters and shape rules: [`crate::ops::conv`]; kernels: `kernels/`.
 
-use super::{bias_f32, u32_of, weight_f32};
+use super::nested_loop_trips as nest;
+use super::{bias_f32, blocked_tiles as blocked, tiled_tiles as tiled, u32_of, weight_f32};
 use crate::device::{Context, Kernel, KernelFamily};
 use crate::error::Result;
 use crate::ops::Activation;
 use crate::ops::conv::*;
 use crate::tensor::GpuTensor;
 
-const BLOCKED_POINTWISE: Kernel = Kernel {
-    name: "blocked/pointwise_conv",
-    source: include_str!("../../../kernels/blocked/pointwise_conv.wgsl"),
-    entry: "main",
+/// A conv kernel and the rule for the loop iterations one of its invocations runs at a tiling,
+/// for a weight of `cin_g` input channels per group and `k` taps (an upper bound from its loop
+/// nest, both of a branch's paths counted: SIMD lanes may take either), for
+/// [`Context::check_loop_trips`].
+pub(super) struct ConvKernel {
+    pub(super) kernel: Kernel,
+    pub(super) trips: fn(Tiling, u64, u64) -> u64,
+}
+
+pub(super) const BLOCKED_POINTWISE: ConvKernel = ConvKernel {
+    kernel: Kernel {
+        name: "blocked/pointwise_conv",
+        source: include_str!("../../../kernels/blocked/pointwise_conv.wgsl"),
+        entry: "main",
+    },
+    trips: blocked_pointwise_trips,
 };
 
-const TEMPORAL: Kernel = Kernel {
-    name: "temporal_conv",
-    source: include_str!("../../../kernels/shared/temporal_conv.wgsl"),
-    entry: "main",
+pub(super) const TEMPORAL: ConvKernel = ConvKernel {
+    kernel: Kernel {
+        name: "temporal_conv",
+        source: include_str!("../../../kernels/shared/temporal_conv.wgsl"),
+        entry: "main",
+    },
+    trips: temporal_trips,
 };
 
-const BLOCKED_TEMPORAL: Kernel = Kernel {
-    name: "blocked/temporal_conv",
-    source: include_str!("../../../kernels/blocked/temporal_conv.wgsl"),
-    entry: "main",
+pub(super) const BLOCKED_TEMPORAL: ConvKernel = ConvKernel {
+    kernel: Kernel {
+        name: "blocked/temporal_conv",
+        source: include_str!("../../../kernels/blocked/temporal_conv.wgsl"),
+        entry: "main",
+    },
+    trips: blocked_temporal_trips,
 };
 
 /// The tiled family's convs (`kernels/tiled/`, written by `tools/gen_gpu_kernels.py`).
-const TILED_POINTWISE: Kernel = Kernel {
-    name: "tiled/pointwise_conv",
-    source: include_str!("../../../kernels/tiled/pointwise_conv.wgsl"),
-    entry: "main",
+pub(super) const TILED_POINTWISE: ConvKernel = ConvKernel {
+    kernel: Kernel {
+        name: "tiled/pointwise_conv",
+        source: include_str!("../../../kernels/tiled/pointwise_conv.wgsl"),
+        entry: "main",
+    },
+    trips: tiled_conv_trips,
 };
 
-const TILED_TEMPORAL: Kernel = Kernel {
-    name: "tiled/temporal_conv",
-    source: include_str!("../../../kernels/tiled/temporal_conv.wgsl"),
-    entry: "main",
+pub(super) const TILED_TEMPORAL: ConvKernel = ConvKernel {
+    kernel: Kernel {
+        name: "tiled/temporal_conv",
+        source: include_str!("../../../kernels/tiled/temporal_conv.wgsl"),
+        entry: "main",
+    },
+    trips: tiled_conv_trips,
 };
 
 /// Their vec4 variants: w and x (pointwise) or w (temporal) loaded 4 at a time, where the
 /// shapes keep every vec4 aligned.
-const TILED_POINTWISE_VEC4: Kernel = Kernel {
-    name: "tiled/pointwise_conv_vec4",
-    source: include_str!("../../../kernels/tiled/pointwise_conv_vec4.wgsl"),
-    entry: "main",
+pub(super) const TILED_POINTWISE_VEC4: ConvKernel = ConvKernel {
+    kernel: Kernel {
+        name: "tiled/pointwise_conv_vec4",
+        source: include_str!("../../../kernels/tiled/pointwise_conv_vec4.wgsl"),
+        entry: "main",
+    },
+    trips: tiled_conv_trips,
 };
 
-const TILED_TEMPORAL_VEC4: Kernel = Kernel {
-    name: "tiled/temporal_conv_vec4",
-    source: include_str!("../../../kernels/tiled/temporal_conv_vec4.wgsl"),
-    entry: "main",
+pub(super) const TILED_TEMPORAL_VEC4: ConvKernel = ConvKernel {
+    kernel: Kernel {
+        name: "tiled/temporal_conv_vec4",
+        source: include_str!("../../../kernels/tiled/temporal_conv_vec4.wgsl"),
+        entry: "main",
+    },
+    trips: tiled_conv_trips,
 };
 
-/// How a conv kernel tiles its output: invocations per workgroup and the (output channels,
-/// columns) block each invocation accumulates; for the tiled family's kernels also the depth
-/// indices staged a step and the workgroup memory that takes (their sizes are the override
-/// constants `WG` and `STEP`; the blocked family's `WG_X` and `WG_Y`).
+/// Every blocked conv stores its block's rows x 4 calls of 4 columns.
+fn blocked_stores(tiling: Tiling) -> u64 {
+    tiling.block().0 as u64 * 4 * nest(&[4])
+}
+
+fn blocked_pointwise_trips(t: Tiling, cin_g: u64, _k: u64) -> u64 {
+    let chunk = blocked::POINTWISE_CHUNK;
+    nest(&[cin_g.div_ceil(chunk), chunk]) + blocked_stores(t)
+}
+
+fn blocked_temporal_trips(t: Tiling, cin_g: u64, k: u64) -> u64 {
+    let chunk = blocked::TEMPORAL_CHUNK;
+    nest(&[cin_g.div_ceil(chunk), chunk, k]) + blocked_stores(t)
+}
+
+/// `kernels/shared/temporal_conv.wgsl`: 4 x 4 blocks, no chunks.
+fn temporal_trips(_t: Tiling, cin_g: u64, k: u64) -> u64 {
+    nest(&[4, cin_g, k, 4]) + nest(&[cin_g, k, 4]) + 2 * nest(&[4, 4])
+}
+
+/// The tiled template over a depth of every channel's taps.
+fn tiled_conv_trips(t: Tiling, cin_g: u64, k: u64) -> u64 {
+    tiled_gemm_loop_trips(t, cin_g * k)
+}
+
+/// How a conv kernel tiles its output, by family.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(super) struct Tiling {
-    pub(super) wg: (u32, u32),
-    pub(super) block: (u32, u32),
-    /// Depth indices per step of the tiled family's tiles; 0 for the blocked family.
-    pub(super) step: u32,
-    /// Bytes of `var<workgroup>` memory; 0 for the blocked family.
-    pub(super) workgroup_bytes: u32,
-    /// The tiled family's vec4 variants: w, and B, loaded as vec4s (`*_vec4.wgsl`).
-    pub(super) vec4: (bool, bool),
+pub(super) enum Tiling {
+    /// Register blocks, no workgroup memory: `wg` (columns, rows) invocations (the override
+    /// constants `WG_X`, `WG_Y`), each accumulating `block` (output channels, columns).
+    Blocked { wg: (u32, u32), block: (u32, u32) },
+    /// `wg` x `wg` invocations of PER x PER outputs, w's and B's tile x `step` blocks staged
+    /// through workgroup memory (the override constants `WG`, `STEP`); `vec4`: w, and B,
+    /// loaded as vec4s (`*_vec4.wgsl`).
+    Tiled {
+        wg: u32,
+        step: u32,
+        vec4: (bool, bool),
+    },
 }
 
 impl Tiling {
-    /// The tiled family's template at `wg` x `wg` invocations, 4 x 4 outputs each (a tile of
-    /// 4 wg x 4 wg), `step` depth indices a step: w's and B's tile x step blocks in workgroup
-    /// memory.
-    const fn tiled(wg: u32, step: u32) -> Self {
-        Self {
-            wg: (wg, wg),
-            block: (4, 4),
-            step,
-            workgroup_bytes: 2 * 4 * wg * step * 4,
+    /// The tiled family's template at `wg` x `wg` invocations.
+    const fn tiled(wg: u32) -> Self {
+        Self::Tiled {
+            wg,
+            step: tiled::STEP,
             vec4: (false, false),
         }
     }
 
-    /// The same tile, w (and B) loaded as vec4s.
+    /// The same tile, w (and B) loaded as vec4s (the blocked family has no such variant).
     pub(super) const fn with_vec4(self, w: bool, b: bool) -> Self {
-        Self {
-            vec4: (w, b),
-            ..self
+        match self {
+            Self::Tiled { wg, step, .. } => Self::Tiled {
+                wg,
+                step,
+                vec4: (w, b),
+            },
+            blocked => blocked,
+        }
+    }
+
+    /// Invocations per workgroup (columns, rows).
+    pub(super) fn wg(self) -> (u32, u32) {
+        match self {
+            Self::Blocked { wg, .. } => wg,
+            Self::Tiled { wg, .. } => (wg, wg),
+        }
+    }
+
+    /// (Output channels, columns) one invocation accumulates.
+    pub(super) fn block(self) -> (u32, u32) {
+        match self {
+            Self::Blocked { block, .. } => block,
+            Self::Tiled { .. } => (tiled::PER, tiled::PER),
         }
     }
 
     /// Output channels (and columns) of one workgroup's tile.
     pub(super) fn tile(self) -> (u32, u32) {
-        (self.block.0 * self.wg.1, self.block.1 * self.wg.0)
+        let (wg, block) = (self.wg(), self.block());
+        (block.0 * wg.1, block.1 * wg.0)
+    }
+
+    /// Bytes of `var<workgroup>` memory: w's and B's tile x step blocks, f32.
+    pub(super) fn workgroup_bytes(self) -> u32 {
+        match self {
+            Self::Blocked { .. } => 0,
+            Self::Tiled { step, .. } => 2 * self.tile().0 * step * 4,
+        }
+    }
+
+    /// The override constants that size the kernel's workgroup and tiles.
+    pub(super) fn constants(self) -> Vec<(&'static str, f64)> {
+        match self {
+            Self::Blocked { wg, .. } => vec![("WG_X", wg.0 as f64), ("WG_Y", wg.1 as f64)],
+            Self::Tiled { wg, step, .. } => vec![("WG", wg as f64), ("STEP", step as f64)],
+        }
     }
 }
 
 /// The tiled family's conv tiles: 64 x 64 (16 x 16 invocations, 8 KiB) by default, 32 x 32
 /// (8 x 8, 4 KiB) for convs of at most 32 output channels, where a 64-row tile would compute
 /// at least half its rows for nothing and launch a quarter of the workgroups.
-const TILED_TILING: Tiling = Tiling::tiled(16, 16);
+const TILED_TILING: Tiling = Tiling::tiled(tiled::WG);
 
-const TILED_TILING_NARROW: Tiling = Tiling::tiled(8, 16);
+const TILED_TILING_NARROW: Tiling = Tiling::tiled(tiled::NARROW_WG);
 
 /// Whether x (N, Cin, T, V) keeps a 1x1 conv's vec4s aligned: Cin (w's rows) and T*V (x's
 /// channel planes) multiples of 4.
@@ -113,33 +202,32 @@ fn vec4_aligned(x: &[usize]) -> bool {
 
 /// The tiled family's tile for a conv of `cout` output channels.
 pub(super) fn tiled_tiling(cout: usize) -> Tiling {
-    if cout <= 32 {
+    if cout <= tiled::NARROW_COUT {
         TILED_TILING_NARROW
     } else {
         TILED_TILING
     }
 }
 
-/// `temporal_conv.wgsl`: 4 x 4 blocks, any groups (depthwise included).
-const TEMPORAL_TILING: Tiling = Tiling {
+/// `kernels/shared/temporal_conv.wgsl`: 4 x 4 blocks, any groups (depthwise included).
+const TEMPORAL_TILING: Tiling = Tiling::Blocked {
     wg: (8, 8),
     block: (4, 4),
-    step: 0,
-    workgroup_bytes: 0,
-    vec4: (false, false),
 };
 
-/// The generated kernels (`tools/gen_conv_kernels.py`, POINTWISE and TEMPORAL): 16 x 16
-/// blocks. On lavapipe every storage load costs a loop over SIMD lanes, so FMAs per load
-/// decide the speed: the 256 -> 512 pointwise check ran at 0.77 GFLOP/s with
-/// 4 x 4 blocks, 1.47 with 8 x 8, 2.57 with 16 x 16. Both sum their input channels in chunks
-/// (two-level), which cut the check cases' relative error 2.5-3x for 3-7% of the speed.
-const BLOCKED_TILING: Tiling = Tiling {
-    wg: (8, 2),
-    block: (16, 16),
-    step: 0,
-    workgroup_bytes: 0,
-    vec4: (false, false),
+/// The generated blocked kernels (`tools/gen_conv_kernels.py`): 16 x 16 blocks. On lavapipe
+/// every storage load costs a loop over SIMD lanes, so FMAs per load decide the speed: the
+/// 256 -> 512 pointwise check ran at 0.77 GFLOP/s with 4 x 4 blocks, 1.47 with 8 x 8, 2.57
+/// with 16 x 16. Both sum their input channels in chunks (two-level), which cut the check
+/// cases' relative error 2.5-3x for 3-7% of the speed.
+const BLOCKED_POINTWISE_TILING: Tiling = Tiling::Blocked {
+    wg: blocked::POINTWISE_WG,
+    block: blocked::POINTWISE_BLOCK,
+};
+
+const BLOCKED_TEMPORAL_TILING: Tiling = Tiling::Blocked {
+    wg: blocked::TEMPORAL_WG,
+    block: blocked::TEMPORAL_BLOCK,
 };
 
 fn conv_constants(
@@ -153,24 +241,16 @@ fn conv_constants(
         ("HAS_RESIDUAL", residual as u8 as f64),
         ("RELU", act.is_relu() as u8 as f64),
     ];
-    c.extend(tiling_constants(tiling));
+    c.extend(tiling.constants());
     c
-}
-
-/// The override constants that size a conv kernel's workgroup and tiles.
-pub(super) fn tiling_constants(tiling: Tiling) -> Vec<(&'static str, f64)> {
-    if tiling.step > 0 {
-        vec![("WG", tiling.wg.0 as f64), ("STEP", tiling.step as f64)]
-    } else {
-        vec![("WG_X", tiling.wg.0 as f64), ("WG_Y", tiling.wg.1 as f64)]
-    }
 }
 
 fn conv_grid(tiling: Tiling, out: [usize; 4]) -> [u32; 3] {
     let cols = (out[2] * out[3]) as u32;
+    let (rows, columns) = tiling.tile();
     [
-        cols.div_ceil(tiling.block.1 * tiling.wg.0),
-        (out[1] as u32).div_ceil(tiling.block.0 * tiling.wg.1),
+        cols.div_ceil(columns),
+        (out[1] as u32).div_ceil(rows),
         out[0] as u32,
     ]
 }
@@ -183,34 +263,17 @@ struct ConvOperands<'a> {
     residual: Option<&'a GpuTensor>,
 }
 
-/// Loop iterations of one invocation of a conv kernel with weights `w` (Cout, Cin/groups[, K]),
-/// an upper bound from each kernel's loop nest (both of a branch's paths counted: SIMD lanes
-/// may take either), for [`Context::check_loop_trips`].
-fn conv_loop_trips(kernel: &Kernel, tiling: Tiling, w: &[usize]) -> u64 {
-    use super::nested_loop_trips as nest;
-    let cin_g = w[1] as u64;
-    let k = w.get(2).copied().unwrap_or(1) as u64;
-    let (rows, chunk) = (BLOCKED_TILING.block.0 as u64, 16u64);
-    // Every blocked kernel stores rows x 4 calls of 4 columns.
-    let stores = rows * 4 * nest(&[4]);
-    match kernel.name {
-        "blocked/pointwise_conv" => nest(&[cin_g.div_ceil(chunk), chunk]) + stores,
-        // The tiled family's template (a tiling with a step); depth: channels, or x taps.
-        _ if tiling.step > 0 => tiled_gemm_loop_trips(tiling, cin_g * k),
-        "blocked/temporal_conv" => nest(&[cin_g.div_ceil(4), 4, k]) + stores,
-        _ => nest(&[4, cin_g, k, 4]) + nest(&[cin_g, k, 4]) + 2 * nest(&[4, 4]),
-    }
-}
-
 /// Loop iterations of one invocation of the tiled family's tiled GEMM template
 /// (`tools/gen_gpu_kernels.py`) at `tiling` over `depth` depth indices: per step of
 /// `tiling.step` indices, its share of the loads of w's and B's blocks (tile x step /
 /// invocations values, or a quarter as many vec4s, each scattered by a loop of 4) and `step`
 /// FMA steps; then 4 x 4 stores.
 pub(super) fn tiled_gemm_loop_trips(tiling: Tiling, depth: u64) -> u64 {
-    use super::nested_loop_trips as nest;
-    let step = tiling.step as u64;
-    let values = (tiling.tile().0 * tiling.step / (tiling.wg.0 * tiling.wg.1)) as u64;
+    let Tiling::Tiled { wg, step, vec4 } = tiling else {
+        unreachable!("the tiled GEMM template runs tiled tilings only")
+    };
+    let values = (tiling.tile().0 * step / (wg * wg)) as u64;
+    let step = step as u64;
     let load = |vec4: bool| {
         if vec4 {
             nest(&[values / 4, 4])
@@ -218,7 +281,7 @@ pub(super) fn tiled_gemm_loop_trips(tiling: Tiling, depth: u64) -> u64 {
             nest(&[values])
         }
     };
-    let per_step = load(tiling.vec4.0) + load(tiling.vec4.1) + nest(&[step]);
+    let per_step = load(vec4.0) + load(vec4.1) + nest(&[step]);
     let steps = depth.div_ceil(step);
     nest(&[steps]) + steps * per_step + nest(&[4, 4])
 }
@@ -228,20 +291,22 @@ pub(super) fn tiled_gemm_loop_trips(tiling: Tiling, depth: u64) -> u64 {
 fn record_conv(
     ctx: &Context,
     op: &'static str,
-    (kernel, tiling): (&Kernel, Tiling),
+    (conv, tiling): (&ConvKernel, Tiling),
     out: [usize; 4],
     t: ConvOperands<'_>,
     extra: &[(&'static str, usize)],
     act: Activation,
 ) -> Result<GpuTensor> {
+    let kernel = &conv.kernel;
     // Budgets are the kernel's, so their errors name it; sizes are the op's.
-    ctx.check_loop_trips(kernel.name, conv_loop_trips(kernel, tiling, t.w.shape()))?;
-    if tiling.workgroup_bytes > 0 {
-        ctx.check_workgroup(
-            kernel.name,
-            tiling.wg.0 * tiling.wg.1,
-            tiling.workgroup_bytes,
-        )?;
+    let (cin_g, k) = (
+        t.w.shape()[1] as u64,
+        t.w.shape().get(2).map_or(1, |&k| k as u64),
+    );
+    ctx.check_loop_trips(kernel.name, (conv.trips)(tiling, cin_g, k))?;
+    if tiling.workgroup_bytes() > 0 {
+        let (x, y) = tiling.wg();
+        ctx.check_workgroup(kernel.name, x * y, tiling.workgroup_bytes())?;
     }
     let y = GpuTensor::uninit_as(ctx, op, &out, t.x.precision())?;
     let head = [
@@ -294,7 +359,7 @@ pub fn pointwise_conv(
     p: Pointwise,
 ) -> Result<GpuTensor> {
     let kernel = match ctx.kernel_family() {
-        KernelFamily::Blocked => (&BLOCKED_POINTWISE, BLOCKED_TILING),
+        KernelFamily::Blocked => (&BLOCKED_POINTWISE, BLOCKED_POINTWISE_TILING),
         // vec4s of w's rows and x's channel planes stay aligned, and a 1x1 conv of stride
         // 1 reads B where it writes y.
         KernelFamily::Tiled if vec4_aligned(x.shape()) && p.t_stride == 1 => (
@@ -346,7 +411,7 @@ pub fn temporal_conv(
     ];
     // Blocks of 16 channels lie in one group when Cout/groups is a multiple of 16.
     let blocked =
-        (out[1] / p.groups).is_multiple_of(BLOCKED_TILING.block.0 as usize) || p.groups == 1;
+        (out[1] / p.groups).is_multiple_of(blocked::TEMPORAL_BLOCK.0 as usize) || p.groups == 1;
     // The tiled family keeps grouped convs off the 16 x 16 register blocks, which would spill
     // on a SIMT GPU: they take the 4 x 4 kernel.
     let kernel = match ctx.kernel_family() {
@@ -359,7 +424,7 @@ pub fn temporal_conv(
         }
         KernelFamily::Tiled if p.groups == 1 => (&TILED_TEMPORAL, tiled_tiling(out[1])),
         KernelFamily::Tiled => (&TEMPORAL, TEMPORAL_TILING),
-        KernelFamily::Blocked if blocked => (&BLOCKED_TEMPORAL, BLOCKED_TILING),
+        KernelFamily::Blocked if blocked => (&BLOCKED_TEMPORAL, BLOCKED_TEMPORAL_TILING),
         KernelFamily::Blocked => (&TEMPORAL, TEMPORAL_TILING),
     };
     let (w, bias) = (&weight_f32(ctx, w)?, bias_f32(ctx, bias)?);

@@ -1,6 +1,7 @@
 //! The GPU executor: every op records its kernel into the context's open encoder; nothing
 //! runs until a download (or [`Context::submit`]).
 
+mod blocked_tiles;
 mod conv;
 mod convert;
 mod elementwise;
@@ -10,6 +11,7 @@ mod layout;
 mod normalization;
 mod pool;
 mod resize;
+mod tiled_tiles;
 mod volume;
 
 use std::sync::Arc;

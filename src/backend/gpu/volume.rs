@@ -3,6 +3,7 @@
 
 use mmgcn_reference::Window3d;
 
+use super::blocked_tiles as blocked;
 use super::conv::{self, Tiling};
 use super::{dispatch_elements, u32_of};
 use crate::device::{Context, Kernel, KernelFamily};
@@ -43,21 +44,12 @@ const LAYER_NORM: Kernel = Kernel {
     entry: "main",
 };
 
-/// The generated conv3d kernel's tiling (`tools/gen_conv_kernels.py`, CONV3D): 8 x 4
+/// The generated blocked conv3d's tiling (`tools/gen_conv_kernels.py`, CONV3D): 8 x 4
 /// invocations, each 16 output channels x 8 positions, each input channel's taps summed apart
 /// (on the 48 -> 48 3x7x7 check case: rel error 8.1e-7 -> 1.8e-7 for 5% of the speed).
-const CONV3D_WG: (u32, u32) = (8, 4);
-
-const CONV3D_BLOCK: (u32, u32) = (16, 8);
-
-/// The blocked family's conv3d as a [`Tiling`]: 8 x 4 invocations of 16 x 8 blocks, no workgroup
-/// memory.
-const CONV3D_TILING: Tiling = Tiling {
-    wg: CONV3D_WG,
-    block: CONV3D_BLOCK,
-    step: 0,
-    workgroup_bytes: 0,
-    vec4: (false, false),
+const CONV3D_TILING: Tiling = Tiling::Blocked {
+    wg: blocked::CONV3D_WG,
+    block: blocked::CONV3D_BLOCK,
 };
 
 /// One family's conv3d kernel and its tiling (a GPU-family tiling has a `step`), with the
@@ -89,7 +81,7 @@ impl Conv3dKernel {
     /// Loop iterations of one invocation summing `channels` input channels of `kernel` taps.
     fn trips(&self, channels: usize, kernel: [usize; 3]) -> u64 {
         let t = self.tiling;
-        if t.step == 0 {
+        if let Tiling::Blocked { .. } = t {
             return conv3d_loop_trips(channels, kernel);
         }
         // Either variant may run a range: the larger count.
@@ -146,8 +138,9 @@ pub fn conv3d(
     let cols = u32_of(OP, "output positions", out[2] * out[3] * out[4])?;
     let family = Conv3dKernel::of(ctx.kernel_family(), out[1]);
     let (name, tiling) = (family.kernel.name, family.tiling);
-    if tiling.workgroup_bytes > 0 {
-        ctx.check_workgroup(name, tiling.wg.0 * tiling.wg.1, tiling.workgroup_bytes)?;
+    if tiling.workgroup_bytes() > 0 {
+        let (x, y) = tiling.wg();
+        ctx.check_workgroup(name, x * y, tiling.workgroup_bytes())?;
     }
     let unused = ctx.unused_binding();
     let chunks = super::split_reduction(ctx, name, cin, |c| family.trips(c, [kd, kh, kw]))?;
@@ -161,7 +154,7 @@ pub fn conv3d(
             .collect::<Result<Vec<u32>>>()?;
         // The bias once (first), the ReLU after the whole sum (last).
         let bias = bias.filter(|_| i == 0);
-        let mut constants = conv::tiling_constants(tiling);
+        let mut constants = tiling.constants();
         constants.extend([
             ("HAS_BIAS", bias.is_some() as u8 as f64),
             ("RELU", (p.act.is_relu() && i == last) as u8 as f64),
@@ -203,7 +196,7 @@ pub fn conv3d(
 fn conv3d_loop_trips(channels: usize, kernel: [usize; 3]) -> u64 {
     let [kd, kh, kw] = kernel.map(|k| k as u64);
     let path = super::nested_loop_trips(&[channels as u64, kd, kh, kw]);
-    let stores = 2 * CONV3D_BLOCK.0 as u64 * super::nested_loop_trips(&[4]);
+    let stores = 2 * blocked::CONV3D_BLOCK.0 as u64 * super::nested_loop_trips(&[4]);
     2 * path + stores
 }
 
