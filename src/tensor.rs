@@ -5,8 +5,16 @@ use std::sync::Arc;
 
 use mmgcn_reference::HostTensor;
 
+use crate::device::params::KernelParams;
 use crate::device::{Binding, Context, Kernel, PooledBuffer, Precision, Reuse};
 use crate::error::{Error, Result};
+
+crate::device::params::kernel_params! {
+    /// `kernels/shared/fill.wgsl`: `len` words of `value_bits`.
+    FillParams ["shared/fill"] {
+        len: u32, value_bits: u32, _pad0: u32, _pad1: u32,
+    }
+}
 
 const FILL: Kernel = Kernel {
     name: "fill",
@@ -101,11 +109,15 @@ impl GpuTensor {
         if ctx.poisons_outputs() {
             let words = bytes / 4;
             let groups = ctx.grid_1d(op, words.div_ceil(256))?;
-            let params = [words as u32, t.precision.nan_word(), 0, 0];
+            let params = FillParams {
+                len: words as u32,
+                value_bits: t.precision.nan_word(),
+                ..Default::default()
+            };
             ctx.dispatch(
                 &FILL,
                 &[],
-                bytemuck::cast_slice(&params),
+                bytemuck::bytes_of(&params),
                 &[t.raw_binding()],
                 groups,
             )?;

@@ -12,6 +12,8 @@ mod family;
 #[cfg(feature = "gpu")]
 mod limits;
 #[cfg(feature = "gpu")]
+pub(crate) mod params;
+#[cfg(feature = "gpu")]
 mod pipeline;
 #[cfg(feature = "gpu")]
 mod pool;

@@ -3,7 +3,9 @@
 //! Parameters and shape rules: [`crate::ops::conv`]; kernels: `kernels/`.
 
 use super::nested_loop_trips as nest;
-use super::{bias_f32, blocked_tiles as blocked, tiled_tiles as tiled, u32_of, weight_f32};
+use super::params::*;
+use super::{bias_f32, blocked_tiles as blocked, tiled_tiles as tiled, weight_f32};
+use crate::device::params::KernelParams;
 use crate::device::{Context, Kernel, KernelFamily};
 use crate::error::Result;
 use crate::ops::Activation;
@@ -287,14 +289,14 @@ pub(super) fn tiled_gemm_loop_trips(tiling: Tiling, depth: u64) -> u64 {
 }
 
 /// Allocates y and records one conv kernel: both conv kernels share bindings, override
-/// constants, grid and the (N, Cin, Cout, Tin, Tout, V, ...) head of their params.
-fn record_conv(
+/// constants and grid; `params` is the kernel's uniform.
+fn record_conv<P: KernelParams>(
     ctx: &Context,
     op: &'static str,
     (conv, tiling): (&ConvKernel, Tiling),
     out: [usize; 4],
     t: ConvOperands<'_>,
-    extra: &[(&'static str, usize)],
+    params: P,
     act: Activation,
 ) -> Result<GpuTensor> {
     let kernel = &conv.kernel;
@@ -309,26 +311,11 @@ fn record_conv(
         ctx.check_workgroup(kernel.name, x * y, tiling.workgroup_bytes())?;
     }
     let y = GpuTensor::uninit_as(ctx, op, &out, t.x.precision())?;
-    let head = [
-        ("batch", out[0]),
-        ("input channels", t.x.shape()[1]),
-        ("output channels", out[1]),
-        ("input frames", t.x.shape()[2]),
-        ("output frames", out[2]),
-        ("nodes", out[3]),
-    ];
-    let mut params = head
-        .iter()
-        .chain(extra)
-        .map(|&(what, v)| u32_of(op, what, v))
-        .collect::<Result<Vec<u32>>>()?;
-    // The uniform structs are padded to a multiple of 16 bytes.
-    params.resize(params.len().div_ceil(4) * 4, 0);
     let unused = ctx.unused_binding();
     ctx.dispatch(
         kernel,
         &conv_constants(tiling, t.bias.is_some(), t.residual.is_some(), act),
-        bytemuck::cast_slice(&params),
+        bytemuck::bytes_of(&params),
         &[
             t.x.binding(),
             t.w.raw_binding(),
@@ -380,7 +367,7 @@ pub fn pointwise_conv(
             bias: bias.as_ref(),
             residual,
         },
-        &[("stride", p.t_stride)],
+        pointwise_params(out, x.shape(), p.t_stride)?,
         p.act,
     )
 }
@@ -402,13 +389,6 @@ pub fn temporal_conv(
     residual: Option<&GpuTensor>,
     p: Temporal,
 ) -> Result<GpuTensor> {
-    let extra = [
-        ("kernel", w.shape()[2]),
-        ("stride", p.stride),
-        ("dilation", p.dilation),
-        ("padding", p.padding),
-        ("groups", p.groups),
-    ];
     // Blocks of 16 channels lie in one group when Cout/groups is a multiple of 16.
     let blocked =
         (out[1] / p.groups).is_multiple_of(blocked::TEMPORAL_BLOCK.0 as usize) || p.groups == 1;
@@ -439,7 +419,7 @@ pub fn temporal_conv(
             bias: bias.as_ref(),
             residual,
         },
-        &extra,
+        temporal_params(out, x.shape(), w.shape()[2], p)?,
         p.act,
     )
 }
@@ -472,17 +452,37 @@ pub fn node_conv(
     )?;
     let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
     let s = x.shape();
-    let params = [
-        s[1],
-        out[1],
-        s[2],
-        out[2],
-        s[3],
-        w.shape()[2],
-        p.stride,
-        p.padding,
-        p.groups,
-    ];
+    let len: usize = out.iter().product();
+    let [
+        len,
+        cin,
+        cout,
+        t_in,
+        t_out,
+        v,
+        kernel,
+        stride,
+        padding,
+        groups,
+    ] = u32s(
+        OP,
+        [
+            len, s[1], out[1], s[2], out[2], s[3], ws[2], p.stride, p.padding, p.groups,
+        ],
+    )?;
+    let params = NodeConvParams {
+        len,
+        cin,
+        cout,
+        t_in,
+        t_out,
+        v,
+        kernel,
+        stride,
+        padding,
+        groups,
+        ..Default::default()
+    };
     let unused = ctx.unused_binding();
     super::dispatch_elements(
         ctx,
@@ -492,7 +492,7 @@ pub fn node_conv(
             ("RELU", p.act.is_relu() as u8 as f64),
         ],
         out.iter().product(),
-        &params,
+        params,
         &[
             x.binding(),
             w.raw_binding(),
@@ -502,4 +502,53 @@ pub fn node_conv(
     )?;
     ctx.add_flops(2 * (out.iter().product::<usize>() * (w.numel() / out[1])) as u64);
     Ok(y)
+}
+
+/// The 1x1 convs' uniform for x (N, Cin, Tin, V) -> `out`.
+fn pointwise_params(out: [usize; 4], x: &[usize], t_stride: usize) -> Result<PointwiseParams> {
+    let [n, cin, cout, t_in, t_out, v, t_stride] = u32s(
+        "pointwise_conv",
+        [out[0], x[1], out[1], x[2], out[2], out[3], t_stride],
+    )?;
+    Ok(PointwiseParams {
+        n,
+        cin,
+        cout,
+        t_in,
+        t_out,
+        v,
+        t_stride,
+        _pad: 0,
+    })
+}
+
+/// The K x 1 convs' uniform for x (N, Cin, Tin, V) and `kernel` taps -> `out`.
+fn temporal_params(
+    out: [usize; 4],
+    x: &[usize],
+    kernel: usize,
+    p: Temporal,
+) -> Result<TemporalParams> {
+    let [n, cin, cout, t_in, t_out, v] = u32s(
+        "temporal_conv",
+        [out[0], x[1], out[1], x[2], out[2], out[3]],
+    )?;
+    let [kernel, stride, dilation, padding, groups] = u32s(
+        "temporal_conv",
+        [kernel, p.stride, p.dilation, p.padding, p.groups],
+    )?;
+    Ok(TemporalParams {
+        n,
+        cin,
+        cout,
+        t_in,
+        t_out,
+        v,
+        kernel,
+        stride,
+        dilation,
+        padding,
+        groups,
+        _pad: 0,
+    })
 }

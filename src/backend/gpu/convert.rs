@@ -1,7 +1,8 @@
 //! Precision conversions: an f32 tensor to the context's storage precision and back. Both
 //! are the identity (the same tensor, no dispatch) where the precisions already agree.
 
-use super::dispatch_elements;
+use super::params::LenParams;
+use super::{dispatch_elements, elements};
 use crate::device::{Context, Kernel, Precision};
 use crate::error::Result;
 use crate::tensor::GpuTensor;
@@ -38,5 +39,10 @@ pub fn to_f32(ctx: &Context, x: &GpuTensor) -> Result<GpuTensor> {
 fn convert(ctx: &Context, wide: &GpuTensor, narrow: &GpuTensor, to_f32: bool) -> Result<()> {
     let bindings = [wide.raw_binding(), narrow.binding()];
     let constants = [("TO_F32", to_f32 as u8 as f64)];
-    dispatch_elements(ctx, &CONVERT, &constants, wide.numel(), &[], &bindings)
+    let len = wide.numel();
+    let params = LenParams {
+        len: elements("convert", len)?,
+        ..Default::default()
+    };
+    dispatch_elements(ctx, &CONVERT, &constants, len, params, &bindings)
 }

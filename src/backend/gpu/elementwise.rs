@@ -2,6 +2,8 @@
 //! Parameters and shape rules: [`crate::ops::elementwise`]; kernels: `kernels/`.
 
 use super::dispatch_elements;
+use super::elements;
+use super::params::*;
 use crate::device::{Context, Kernel};
 use crate::error::Result;
 use crate::ops::Activation;
@@ -28,7 +30,10 @@ pub fn unary(ctx: &Context, x: &GpuTensor, op: Unary) -> Result<GpuTensor> {
         &UNARY,
         &[("OP", unary_code(op))],
         x.numel(),
-        &[],
+        LenParams {
+            len: elements("unary", x.numel())?,
+            ..Default::default()
+        },
         &[x.binding(), y.binding()],
     )?;
     Ok(y)
@@ -42,7 +47,10 @@ pub fn add(ctx: &Context, a: &GpuTensor, b: &GpuTensor, act: Activation) -> Resu
         &ADD,
         &[("RELU", act.is_relu() as u8 as f64)],
         a.numel(),
-        &[],
+        LenParams {
+            len: elements("add", a.numel())?,
+            ..Default::default()
+        },
         &[a.binding(), b.binding(), y.binding()],
     )?;
     Ok(y)

@@ -2,6 +2,7 @@
 //! Parameters and shape rules: [`crate::ops::encoding`]; kernels: `kernels/`.
 
 use super::dispatch_elements;
+use super::params::*;
 use crate::device::{Context, Kernel};
 use crate::error::{Error, Result};
 use crate::ops::encoding::*;
@@ -42,7 +43,10 @@ pub fn sinusoidal_encoding(
         &SINUSOIDAL,
         &[],
         n * c * f * t * v,
-        &[c, f, t * v],
+        {
+            let [len, c, f, tv] = u32s(OP, [n * c * f * t * v, c, f, t * v])?;
+            EncodingParams { len, c, f, tv }
+        },
         &[x.binding(), scales.binding(), y.binding()],
     )?;
     Ok(y)

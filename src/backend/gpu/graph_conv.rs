@@ -2,6 +2,7 @@
 //! aggregation.
 //! Parameters and shape rules: [`crate::ops::graph_conv`]; kernels: `kernels/`.
 
+use super::params::*;
 use super::{dispatch_elements, u32_of};
 use crate::device::{Context, Kernel, KernelFamily, Precision};
 use crate::error::Result;
@@ -100,21 +101,27 @@ pub fn pgcn_attention(
         let ranges = super::split_reduction(ctx, OP, ce * t, trips)?;
         let last = ranges.len() - 1;
         for (i, &(k_lo, k_hi)) in ranges.iter().enumerate() {
-            let params = [s, ce, t, v, k_lo, k_hi, 0, 0]
-                .map(|x| u32_of(OP, "a size parameter", x))
-                .into_iter()
-                .collect::<Result<Vec<u32>>>()?;
+            let [subsets, ce32, t32, v32, k_lo, k_hi] = u32s(OP, [s, ce, t, v, k_lo, k_hi])?;
+            let params = AttentionParams {
+                subsets,
+                ce: ce32,
+                t: t32,
+                v: v32,
+                k_lo,
+                k_hi,
+                ..Default::default()
+            };
             ctx.dispatch(
                 &PGCN_ATTENTION,
                 &[
                     ("ACCUMULATE", (i > 0) as u8 as f64),
                     ("FINISH", (i == last) as u8 as f64),
                 ],
-                bytemuck::cast_slice(&params),
+                bytemuck::bytes_of(&params),
                 &[proj.binding(), coef.binding(), adj.binding(), y.binding()],
                 [
                     u32_of(OP, "adjacency entries", (v * v).div_ceil(64))?,
-                    params[0],
+                    params.subsets,
                     u32_of(OP, "batch", n)?,
                 ],
             )?;
@@ -150,11 +157,17 @@ fn tiled_pgcn_attention(
     }
     ctx.check_loop_trips(name, tiled_attention_loop_trips(chunk, v))?;
     let splits = len.div_ceil(chunk);
-    let params = [s, ce, t, v, chunk, splits, 0, 0]
-        .map(|x| u32_of(OP, "a size parameter", x))
-        .into_iter()
-        .collect::<Result<Vec<u32>>>()?;
-    let grid = [params[5], params[0], u32_of(OP, "batch", n)?];
+    let [subsets, ce32, t32, v32, chunk, splits32] = u32s(OP, [s, ce, t, v, chunk, splits])?;
+    let params = TiledAttentionParams {
+        subsets,
+        ce: ce32,
+        t: t32,
+        v: v32,
+        chunk,
+        splits: splits32,
+        ..Default::default()
+    };
+    let grid = [splits32, subsets, u32_of(OP, "batch", n)?];
     let unused = ctx.unused_binding();
     let bindings = |out, partial| [proj.binding(), coef.binding(), adj.binding(), out, partial];
     if splits == 1 {
@@ -163,7 +176,7 @@ fn tiled_pgcn_attention(
         return ctx.dispatch(
             &TILED_PGCN_ATTENTION,
             &split,
-            bytemuck::cast_slice(&params),
+            bytemuck::bytes_of(&params),
             &b,
             grid,
         );
@@ -174,7 +187,7 @@ fn tiled_pgcn_attention(
     ctx.dispatch(
         &TILED_PGCN_ATTENTION,
         &[("SPLIT", 1.0)],
-        bytemuck::cast_slice(&params),
+        bytemuck::bytes_of(&params),
         &b,
         grid,
     )?;
@@ -187,7 +200,18 @@ fn tiled_pgcn_attention(
         &TILED_ATTENTION_FINISH,
         &[],
         n * s * v * v,
-        &[s, v * v, splits, len],
+        {
+            let [len, subsets, vv, splits, products] =
+                u32s(OP, [n * s * v * v, s, v * v, splits, len])?;
+            AttentionFinishParams {
+                len,
+                subsets,
+                vv,
+                splits,
+                products,
+                ..Default::default()
+            }
+        },
         &[
             partial.raw_binding(),
             coef.binding(),
@@ -223,14 +247,15 @@ pub fn graph_aggregate(
     let stores = adj.shape()[1] as u64 * 8 * super::nested_loop_trips(&[4]);
     ctx.check_loop_trips(OP, trips + stores)?;
     let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
-    let params = [c, t, v, adj.shape()[1]];
     // One invocation per 8 rows (c, t) x 4 output nodes.
+    let len = n * (c * t).div_ceil(8) * v.div_ceil(4);
+    let params = aggregate_params(OP, len, [c, t, v, adj.shape()[1]])?;
     dispatch_elements(
         ctx,
         &GRAPH_AGGREGATE,
         &[],
-        n * (c * t).div_ceil(8) * v.div_ceil(4),
-        &params,
+        len,
+        params,
         &[x.binding(), adj.binding(), y.binding()],
     )?;
     ctx.add_flops(2 * (out.iter().product::<usize>() * v) as u64);
@@ -249,7 +274,16 @@ pub fn ctr_relation(ctx: &Context, out: [usize; 4], proj: &GpuTensor) -> Result<
         &CTR_RELATION,
         &[],
         out.iter().product(),
-        &[out[1], proj.shape()[3]],
+        {
+            let len = out.iter().product();
+            let [len, half, v] = u32s(OP, [len, out[1], proj.shape()[3]])?;
+            RelationParams {
+                len,
+                half,
+                v,
+                ..Default::default()
+            }
+        },
         &[proj.binding(), y.binding()],
     )?;
     Ok(y)
@@ -298,12 +332,17 @@ pub fn ctr_aggregate(
         let kernel = TILED_CTR_AGGREGATE.name;
         ctx.check_workgroup(kernel, 256, TILED_GRAPH_WORKGROUP_BYTES)?;
         ctx.check_loop_trips(kernel, tiled_ctr_loop_trips(s, v))?;
-        let params = [c, t, v, s].map(|x| u32_of(OP, "a size parameter", x));
-        let params = params.into_iter().collect::<Result<Vec<u32>>>()?;
+        let [c32, t32, v32, subsets] = u32s(OP, [c, t, v, s])?;
+        let params = TiledAggregateParams {
+            c: c32,
+            t: t32,
+            v: v32,
+            subsets,
+        };
         ctx.dispatch(
             &TILED_CTR_AGGREGATE,
             &constants,
-            bytemuck::cast_slice(&params),
+            bytemuck::bytes_of(&params),
             &bindings,
             [
                 u32_of(OP, "frame tiles", t.div_ceil(TILED_CTR_FRAMES))?,
@@ -313,12 +352,13 @@ pub fn ctr_aggregate(
         )?;
     } else {
         ctx.check_loop_trips(OP, super::nested_loop_trips(&[s as u64, v as u64]))?;
+        let len = n * c * t.div_ceil(4) * v;
         dispatch_elements(
             ctx,
             &CTR_AGGREGATE,
             &constants,
-            n * c * t.div_ceil(4) * v,
-            &[c, t, v, s],
+            len,
+            aggregate_params(OP, len, [c, t, v, s])?,
             &bindings,
         )?;
     }
@@ -335,4 +375,21 @@ fn tiled_ctr_loop_trips(subsets: usize, v: usize) -> u64 {
     let per_subset = [share(v * v), share(TILED_CTR_FRAMES * v), v as u64];
     let inner: u64 = per_subset.iter().map(|&n| n + 1).sum();
     nest(&[subsets as u64]) + subsets as u64 * inner + nest(&[4])
+}
+
+/// The shared aggregation kernels' uniform: `len` invocations over x (C, T, V) of `subsets`.
+fn aggregate_params(
+    op: &'static str,
+    len: usize,
+    [c, t, v, s]: [usize; 4],
+) -> Result<AggregateParams> {
+    let [len, c, t, v, subsets] = u32s(op, [len, c, t, v, s])?;
+    Ok(AggregateParams {
+        len,
+        c,
+        t,
+        v,
+        subsets,
+        ..Default::default()
+    })
 }

@@ -2,6 +2,7 @@
 //! Parameters and shape rules: [`crate::ops::layout`]; kernels: `kernels/`.
 
 use super::dispatch_elements;
+use super::params::*;
 use crate::device::{Context, Kernel};
 use crate::error::Result;
 use crate::ops::Activation;
@@ -28,13 +29,27 @@ fn copy_channels(
     (src, dst, count): (usize, usize, usize),
 ) -> Result<()> {
     let rest: usize = x.shape()[2..].iter().product();
-    let params = [count, x.shape()[1], y.shape()[1], rest, src, dst];
+    let len = x.shape()[0] * count * rest;
+    let [len, count, cx, cy, rest, src_offset, dst_offset] = u32s(
+        "copy_channels",
+        [len, count, x.shape()[1], y.shape()[1], rest, src, dst],
+    )?;
+    let params = CopyParams {
+        len,
+        count,
+        cx,
+        cy,
+        rest,
+        src_offset,
+        dst_offset,
+        _pad: 0,
+    };
     dispatch_elements(
         ctx,
         &COPY_CHANNELS,
         &[],
-        x.shape()[0] * count * rest,
-        &params,
+        len as usize,
+        params,
         &[x.binding(), y.binding()],
     )
 }
@@ -84,10 +99,16 @@ pub fn concat_channels(
             .collect();
         bindings.push(residual.map_or(unused, |r| r.binding()));
         bindings.push(y.binding());
-        let mut params = vec![rest, out[1], offset];
-        params.extend(ends);
         let len = out[0] * total * rest;
-        dispatch_elements(ctx, &CONCAT_CHANNELS, &constants, len, &params, &bindings)?;
+        let [len32, rest32, cy, dst_offset] = u32s(OP, [len, rest, out[1], offset])?;
+        let params = ConcatParams {
+            len: len32,
+            rest: rest32,
+            cy,
+            dst_offset,
+            ends: u32s(OP, ends)?,
+        };
+        dispatch_elements(ctx, &CONCAT_CHANNELS, &constants, len, params, &bindings)?;
         offset += total;
     }
     Ok(y)

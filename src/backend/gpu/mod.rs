@@ -9,6 +9,7 @@ mod encoding;
 mod graph_conv;
 mod layout;
 mod normalization;
+mod params;
 mod pool;
 mod resize;
 mod tiled_tiles;
@@ -19,6 +20,7 @@ use std::sync::Arc;
 use mmgcn_reference::HostTensor;
 
 use super::Backend;
+use crate::device::params::KernelParams;
 use crate::device::{Binding, Kernel};
 use crate::device::{Context, Precision};
 use crate::error::{Error, Result};
@@ -394,26 +396,40 @@ pub(crate) fn u32_of(op: &'static str, what: &'static str, v: usize) -> Result<u
 
 /// Records a kernel that runs one invocation per element of a `len`-element index space, 256
 /// per workgroup, the index split over x and y (`id = gid.x + gid.y * num_workgroups.x * 256`).
-/// `params` are the uniform's u32 fields after `len` (padded to 16 bytes here); `bindings`
-/// are the storage buffers from binding 1 on, the output last.
-pub(crate) fn dispatch_elements(
+/// `params` is the kernel's uniform (its `len` field `len`); `bindings` are the storage
+/// buffers from binding 1 on, the output last.
+pub(crate) fn dispatch_elements<P: KernelParams>(
     ctx: &Context,
     kernel: &Kernel,
     constants: &[(&'static str, f64)],
     len: usize,
-    params: &[usize],
+    params: P,
     bindings: &[Binding<'_>],
 ) -> Result<()> {
-    let mut all = vec![u32_of(kernel.name, "elements", len)?];
-    for &p in params {
-        all.push(u32_of(kernel.name, "a size parameter", p)?);
-    }
-    all.resize(all.len().div_ceil(4) * 4, 0);
+    let bytes = bytemuck::bytes_of(&params);
+    // Every elementwise kernel's uniform starts with its `len`, which bounds its grid.
+    assert_eq!(
+        P::FIELDS.first().map(|f| f.0),
+        Some("len"),
+        "{}: params without len",
+        kernel.name
+    );
+    assert_eq!(
+        bytes[..4],
+        (len as u32).to_ne_bytes(),
+        "{}: len",
+        kernel.name
+    );
     ctx.dispatch(
         kernel,
         constants,
-        bytemuck::cast_slice(&all),
+        bytes,
         bindings,
         ctx.grid_1d(kernel.name, (len as u64).div_ceil(256))?,
     )
+}
+
+/// The `len` parameter of an elementwise kernel over `len` elements.
+pub(crate) fn elements(op: &'static str, len: usize) -> Result<u32> {
+    u32_of(op, "elements", len)
 }

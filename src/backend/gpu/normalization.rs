@@ -2,6 +2,7 @@
 //! Parameters and shape rules: [`crate::ops::normalization`]; kernels: `kernels/`.
 
 use super::dispatch_elements;
+use super::params::*;
 use crate::device::{Context, Kernel};
 use crate::error::Result;
 use crate::ops::Activation;
@@ -33,7 +34,22 @@ pub fn channel_affine(
         &AFFINE,
         &[("RELU", act.is_relu() as u8 as f64)],
         x.numel(),
-        &[c, t, v, if per_node { v } else { 1 }, per_node as usize],
+        {
+            let c_stride = if per_node { v } else { 1 };
+            let [len, c, t, v, c_stride, v_stride] = u32s(
+                "channel_affine",
+                [x.numel(), c, t, v, c_stride, per_node as usize],
+            )?;
+            AffineParams {
+                len,
+                c,
+                t,
+                v,
+                c_stride,
+                v_stride,
+                ..Default::default()
+            }
+        },
         &[x.binding(), scale.binding(), shift.binding(), y.binding()],
     )?;
     Ok(y)

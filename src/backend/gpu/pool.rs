@@ -2,6 +2,7 @@
 //! Parameters and shape rules: [`crate::ops::pool`]; kernels: `kernels/`.
 
 use super::dispatch_elements;
+use super::params::*;
 use crate::device::{Context, Kernel};
 use crate::error::Result;
 use crate::ops::nctv;
@@ -40,14 +41,26 @@ pub fn max_pool_temporal(
     };
     let affine = affine.as_ref().map(|(a, b)| (a, b));
     let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
-    let params = [c, t, out[2], v, p.kernel, p.stride, p.padding];
+    let len: usize = out.iter().product();
+    let [len, c, t_in, t_out, v, kernel, stride, padding] =
+        u32s(OP, [len, c, t, out[2], v, p.kernel, p.stride, p.padding])?;
+    let params = MaxPoolParams {
+        len,
+        c,
+        t_in,
+        t_out,
+        v,
+        kernel,
+        stride,
+        padding,
+    };
     let unused = ctx.unused_binding();
     dispatch_elements(
         ctx,
         &MAX_POOL_TEMPORAL,
         &[("HAS_AFFINE", affine.is_some() as u8 as f64)],
         out.iter().product(),
-        &params,
+        params,
         &[
             x.binding(),
             affine.map_or(unused, |a| a.0.raw_binding()),
@@ -74,14 +87,33 @@ pub fn adaptive_avg_pool(
     let cells = bin(x.shape()[2], out_t) * bin(x.shape()[3], out_v);
     ctx.check_loop_trips(OP, super::nested_loop_trips(&[cells]))?;
     let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
-    let params = [x.shape()[2], x.shape()[3], out_t, out_v];
+    let params = resample_params(OP, x.shape(), out)?;
     dispatch_elements(
         ctx,
         &ADAPTIVE_AVG_POOL,
         &[],
         out.iter().product(),
-        &params,
+        params,
         &[x.binding(), y.binding()],
     )?;
     Ok(y)
+}
+
+/// The uniform of the resampling kernels (adaptive pooling, resizes) from x (N, C, T, V) to
+/// `out` (N, C, To, Vo).
+pub(super) fn resample_params(
+    op: &'static str,
+    x: &[usize],
+    out: [usize; 4],
+) -> Result<ResampleParams> {
+    let len = out.iter().product();
+    let [len, t_in, v_in, t_out, v_out] = u32s(op, [len, x[2], x[3], out[2], out[3]])?;
+    Ok(ResampleParams {
+        len,
+        t_in,
+        v_in,
+        t_out,
+        v_out,
+        ..Default::default()
+    })
 }

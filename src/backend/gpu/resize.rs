@@ -18,13 +18,13 @@ pub fn resize(
     ctx: &Context,
     out: [usize; 4],
     x: &GpuTensor,
-    out_t: usize,
-    out_v: usize,
+    _out_t: usize,
+    _out_v: usize,
     mode: Resize,
 ) -> Result<GpuTensor> {
     const OP: &str = "resize";
     let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
-    let params = [x.shape()[2], x.shape()[3], out_t, out_v];
+    let params = super::pool::resample_params(OP, x.shape(), out)?;
     dispatch_elements(
         ctx,
         &RESIZE,
@@ -33,7 +33,7 @@ pub fn resize(
             (mode == Resize::BilinearAlignCorners) as u8 as f64,
         )],
         out.iter().product(),
-        &params,
+        params,
         &[x.binding(), y.binding()],
     )?;
     Ok(y)

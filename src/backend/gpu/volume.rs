@@ -5,6 +5,7 @@ use mmgcn_reference::Window3d;
 
 use super::blocked_tiles as blocked;
 use super::conv::{self, Tiling};
+use super::params::*;
 use super::{dispatch_elements, u32_of};
 use crate::device::{Context, Kernel, KernelFamily};
 use crate::error::{Error, Result};
@@ -113,28 +114,34 @@ pub fn conv3d(
     let [n, cin, d, h, wd] = ncdhw(OP, "x", x.shape())?;
     let [_, _, kd, kh, kw] = ncdhw(OP, "w", w.shape())?;
     let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
-    let mut fields = [
+    let [n, cin32, cout, d, h, w_, od, oh, ow, kd32, kh32, kw32] = u32s(
+        OP,
+        [n, cin, out[1], d, h, wd, out[2], out[3], out[4], kd, kh, kw],
+    )?;
+    let [sd, sh, sw] = u32s(OP, p.stride)?;
+    let [pd, ph, pw] = u32s(OP, p.padding)?;
+    let mut params = Conv3dParams {
         n,
-        cin,
-        out[1],
+        cin: cin32,
+        cout,
         d,
         h,
-        wd,
-        out[2],
-        out[3],
-        out[4],
-        kd,
-        kh,
-        kw,
-        p.stride[0],
-        p.stride[1],
-        p.stride[2],
-        p.padding[0],
-        p.padding[1],
-        p.padding[2],
-        0,
-        0,
-    ];
+        w: w_,
+        od,
+        oh,
+        ow,
+        kd: kd32,
+        kh: kh32,
+        kw: kw32,
+        sd,
+        sh,
+        sw,
+        pd,
+        ph,
+        pw,
+        c_lo: 0,
+        c_hi: 0,
+    };
     let cols = u32_of(OP, "output positions", out[2] * out[3] * out[4])?;
     let family = Conv3dKernel::of(ctx.kernel_family(), out[1]);
     let (name, tiling) = (family.kernel.name, family.tiling);
@@ -146,12 +153,7 @@ pub fn conv3d(
     let chunks = super::split_reduction(ctx, name, cin, |c| family.trips(c, [kd, kh, kw]))?;
     let last = chunks.len() - 1;
     for (i, &(c_lo, c_hi)) in chunks.iter().enumerate() {
-        fields[18] = c_lo;
-        fields[19] = c_hi;
-        let params = fields
-            .iter()
-            .map(|&v| u32_of(OP, "a size parameter", v))
-            .collect::<Result<Vec<u32>>>()?;
+        [params.c_lo, params.c_hi] = u32s(OP, [c_lo, c_hi])?;
         // The bias once (first), the ReLU after the whole sum (last).
         let bias = bias.filter(|_| i == 0);
         let mut constants = tiling.constants();
@@ -172,7 +174,7 @@ pub fn conv3d(
         ctx.dispatch(
             kernel,
             &constants,
-            bytemuck::cast_slice(&params),
+            bytemuck::bytes_of(&params),
             &[
                 x.binding(),
                 w.raw_binding(),
@@ -211,29 +213,35 @@ pub fn max_pool3d(
     let [_, _, d, h, w] = ncdhw(OP, "x", x.shape())?;
     ctx.check_loop_trips(OP, super::nested_loop_trips(&win.kernel.map(|k| k as u64)))?;
     let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
-    let params = [
+    let len = out.iter().product();
+    let [len, d, h, w, od, oh, ow] = u32s(OP, [len, d, h, w, out[2], out[3], out[4]])?;
+    let [kd, kh, kw] = u32s(OP, win.kernel)?;
+    let [sd, sh, sw] = u32s(OP, win.stride)?;
+    let [pd, ph, pw] = u32s(OP, win.padding)?;
+    let params = MaxPool3dParams {
+        len,
         d,
         h,
         w,
-        out[2],
-        out[3],
-        out[4],
-        win.kernel[0],
-        win.kernel[1],
-        win.kernel[2],
-        win.stride[0],
-        win.stride[1],
-        win.stride[2],
-        win.padding[0],
-        win.padding[1],
-        win.padding[2],
-    ];
+        od,
+        oh,
+        ow,
+        kd,
+        kh,
+        kw,
+        sd,
+        sh,
+        sw,
+        pd,
+        ph,
+        pw,
+    };
     dispatch_elements(
         ctx,
         &MAX_POOL3D,
         &[],
         out.iter().product(),
-        &params,
+        params,
         &[x.binding(), y.binding()],
     )?;
     Ok(y)
@@ -249,12 +257,11 @@ pub fn layer_norm(ctx: &Context, x: &GpuTensor, eps: f64) -> Result<GpuTensor> {
     let pass = super::nested_loop_trips(&[per.div_ceil(256) as u64]);
     ctx.check_loop_trips(OP, 3 * pass + 2 * super::nested_loop_trips(&[8]))?;
     let y = GpuTensor::uninit_as(ctx, OP, x.shape(), x.precision())?;
-    let params = [
-        u32_of(OP, "batch", n)?,
-        u32_of(OP, "elements per sample", per)?,
-        0,
-        0,
-    ];
+    let params = LayerNormParams {
+        n: u32_of(OP, "batch", n)?,
+        len: u32_of(OP, "elements per sample", per)?,
+        ..Default::default()
+    };
     let max = ctx.limits().max_compute_workgroups_per_dimension as usize;
     if n > max {
         return Err(Error::Limit {
@@ -268,7 +275,7 @@ pub fn layer_norm(ctx: &Context, x: &GpuTensor, eps: f64) -> Result<GpuTensor> {
     ctx.dispatch(
         &LAYER_NORM,
         &[("EPS", eps)],
-        bytemuck::cast_slice(&params),
+        bytemuck::bytes_of(&params),
         &[x.binding(), y.binding()],
         [n as u32, 1, 1],
     )?;
