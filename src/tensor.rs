@@ -116,7 +116,7 @@ impl GpuTensor {
             };
             ctx.dispatch(
                 &FILL,
-                &[],
+                &crate::device::Overrides::new(),
                 bytemuck::bytes_of(&params),
                 &[t.raw_binding()],
                 groups,

@@ -30,6 +30,8 @@ pub use family::{DeviceOptions, KernelChoice, KernelFamily};
 #[cfg(feature = "gpu")]
 pub use limits::{LLVMPIPE_LOOP_ITERATIONS, SOFTWARE_LOOP_BUDGET};
 #[cfg(feature = "gpu")]
+pub use params::Overrides;
+#[cfg(feature = "gpu")]
 pub use pipeline::Kernel;
 #[cfg(feature = "gpu")]
 pub use pool::{PooledBuffer, Reuse};

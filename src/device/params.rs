@@ -28,3 +28,42 @@ macro_rules! kernel_params {
     };
 }
 pub(crate) use kernel_params;
+
+/// A kernel's override constants, typed: flags as bools, sizes as u32s, values as f64s (WGSL
+/// takes every override as an f64 from the host; this is where the conversion happens).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Overrides(Vec<(&'static str, f64)>);
+
+impl Overrides {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// A `bool` override.
+    pub fn flag(mut self, name: &'static str, on: bool) -> Self {
+        self.0.push((name, on as u8 as f64));
+        self
+    }
+
+    /// A `u32` override (a workgroup or tile size).
+    pub fn size(mut self, name: &'static str, v: u32) -> Self {
+        self.0.push((name, v as f64));
+        self
+    }
+
+    /// An `f32` override, or a code a kernel switches on.
+    pub fn value(mut self, name: &'static str, v: f64) -> Self {
+        self.0.push((name, v));
+        self
+    }
+
+    /// These and `more`.
+    pub fn with(mut self, more: Overrides) -> Self {
+        self.0.extend(more.0);
+        self
+    }
+
+    pub fn as_slice(&self) -> &[(&'static str, f64)] {
+        &self.0
+    }
+}

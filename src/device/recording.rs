@@ -2,6 +2,7 @@
 
 use super::adapter::AdapterSummary;
 use super::context::{Context, Recorder};
+use super::params::Overrides;
 use super::pipeline::Kernel;
 use super::pool::{PooledBuffer, Reuse};
 use super::precision::Precision;
@@ -94,7 +95,7 @@ impl Context {
     pub fn dispatch(
         &self,
         kernel: &Kernel,
-        constants: &[(&'static str, f64)],
+        constants: &Overrides,
         params: &[u8],
         storage: &[Binding<'_>],
         workgroups: [u32; 3],
@@ -106,7 +107,7 @@ impl Context {
         }
         let pipeline = self
             .pipelines
-            .get(&self.device, kernel, precision, constants)?;
+            .get(&self.device, kernel, precision, constants.as_slice())?;
         let uniform = self.uniform(params)?;
         let bind_group = self.bind_group(kernel, &pipeline, uniform.as_ref(), params, storage);
         let mut rec = self.recorder.lock().unwrap_or_else(|e| e.into_inner());

@@ -5,6 +5,7 @@
 use super::nested_loop_trips as nest;
 use super::params::*;
 use super::{bias_f32, blocked_tiles as blocked, tiled_tiles as tiled, weight_f32};
+use crate::device::Overrides;
 use crate::device::params::KernelParams;
 use crate::device::{Context, Kernel, KernelFamily};
 use crate::error::Result;
@@ -181,10 +182,10 @@ impl Tiling {
     }
 
     /// The override constants that size the kernel's workgroup and tiles.
-    pub(super) fn constants(self) -> Vec<(&'static str, f64)> {
+    pub(super) fn constants(self) -> Overrides {
         match self {
-            Self::Blocked { wg, .. } => vec![("WG_X", wg.0 as f64), ("WG_Y", wg.1 as f64)],
-            Self::Tiled { wg, step, .. } => vec![("WG", wg as f64), ("STEP", step as f64)],
+            Self::Blocked { wg, .. } => Overrides::new().size("WG_X", wg.0).size("WG_Y", wg.1),
+            Self::Tiled { wg, step, .. } => Overrides::new().size("WG", wg).size("STEP", step),
         }
     }
 }
@@ -232,19 +233,12 @@ const BLOCKED_TEMPORAL_TILING: Tiling = Tiling::Blocked {
     block: blocked::TEMPORAL_BLOCK,
 };
 
-fn conv_constants(
-    tiling: Tiling,
-    bias: bool,
-    residual: bool,
-    act: Activation,
-) -> Vec<(&'static str, f64)> {
-    let mut c = vec![
-        ("HAS_BIAS", bias as u8 as f64),
-        ("HAS_RESIDUAL", residual as u8 as f64),
-        ("RELU", act.is_relu() as u8 as f64),
-    ];
-    c.extend(tiling.constants());
-    c
+fn conv_constants(tiling: Tiling, bias: bool, residual: bool, act: Activation) -> Overrides {
+    Overrides::new()
+        .flag("HAS_BIAS", bias)
+        .flag("HAS_RESIDUAL", residual)
+        .flag("RELU", act.is_relu())
+        .with(tiling.constants())
 }
 
 fn conv_grid(tiling: Tiling, out: [usize; 4]) -> [u32; 3] {
@@ -487,10 +481,9 @@ pub fn node_conv(
     super::dispatch_elements(
         ctx,
         &NODE_CONV,
-        &[
-            ("HAS_BIAS", bias.is_some() as u8 as f64),
-            ("RELU", p.act.is_relu() as u8 as f64),
-        ],
+        &Overrides::new()
+            .flag("HAS_BIAS", bias.is_some())
+            .flag("RELU", p.act.is_relu()),
         out.iter().product(),
         params,
         &[

@@ -3,6 +3,7 @@
 
 use super::params::LenParams;
 use super::{dispatch_elements, elements};
+use crate::device::Overrides;
 use crate::device::{Context, Kernel, Precision};
 use crate::error::Result;
 use crate::tensor::GpuTensor;
@@ -38,7 +39,7 @@ pub fn to_f32(ctx: &Context, x: &GpuTensor) -> Result<GpuTensor> {
 /// binding is bound raw, so the kernel compiles for the narrow tensor's precision.
 fn convert(ctx: &Context, wide: &GpuTensor, narrow: &GpuTensor, to_f32: bool) -> Result<()> {
     let bindings = [wide.raw_binding(), narrow.binding()];
-    let constants = [("TO_F32", to_f32 as u8 as f64)];
+    let constants = Overrides::new().flag("TO_F32", to_f32);
     let len = wide.numel();
     let params = LenParams {
         len: elements("convert", len)?,

@@ -4,6 +4,7 @@
 use super::dispatch_elements;
 use super::elements;
 use super::params::*;
+use crate::device::Overrides;
 use crate::device::{Context, Kernel};
 use crate::error::Result;
 use crate::ops::Activation;
@@ -28,7 +29,7 @@ pub fn unary(ctx: &Context, x: &GpuTensor, op: Unary) -> Result<GpuTensor> {
     dispatch_elements(
         ctx,
         &UNARY,
-        &[("OP", unary_code(op))],
+        &Overrides::new().value("OP", unary_code(op)),
         x.numel(),
         LenParams {
             len: elements("unary", x.numel())?,
@@ -45,7 +46,7 @@ pub fn add(ctx: &Context, a: &GpuTensor, b: &GpuTensor, act: Activation) -> Resu
     dispatch_elements(
         ctx,
         &ADD,
-        &[("RELU", act.is_relu() as u8 as f64)],
+        &Overrides::new().flag("RELU", act.is_relu()),
         a.numel(),
         LenParams {
             len: elements("add", a.numel())?,

@@ -3,6 +3,7 @@
 
 use super::dispatch_elements;
 use super::params::*;
+use crate::device::Overrides;
 use crate::device::{Context, Kernel};
 use crate::error::{Error, Result};
 use crate::ops::encoding::*;
@@ -41,7 +42,7 @@ pub fn sinusoidal_encoding(
     dispatch_elements(
         ctx,
         &SINUSOIDAL,
-        &[],
+        &Overrides::new(),
         n * c * f * t * v,
         {
             let [len, c, f, tv] = u32s(OP, [n * c * f * t * v, c, f, t * v])?;

@@ -4,6 +4,7 @@
 
 use super::params::*;
 use super::{dispatch_elements, u32_of};
+use crate::device::Overrides;
 use crate::device::{Context, Kernel, KernelFamily, Precision};
 use crate::error::Result;
 use crate::ops::{Activation, nctv};
@@ -113,10 +114,9 @@ pub fn pgcn_attention(
             };
             ctx.dispatch(
                 &PGCN_ATTENTION,
-                &[
-                    ("ACCUMULATE", (i > 0) as u8 as f64),
-                    ("FINISH", (i == last) as u8 as f64),
-                ],
+                &Overrides::new()
+                    .flag("ACCUMULATE", i > 0)
+                    .flag("FINISH", i == last),
                 bytemuck::bytes_of(&params),
                 &[proj.binding(), coef.binding(), adj.binding(), y.binding()],
                 [
@@ -171,7 +171,7 @@ fn tiled_pgcn_attention(
     let unused = ctx.unused_binding();
     let bindings = |out, partial| [proj.binding(), coef.binding(), adj.binding(), out, partial];
     if splits == 1 {
-        let split = [("SPLIT", 0.0)];
+        let split = Overrides::new().flag("SPLIT", false);
         let b = bindings(y.binding(), unused);
         return ctx.dispatch(
             &TILED_PGCN_ATTENTION,
@@ -186,7 +186,7 @@ fn tiled_pgcn_attention(
     let b = bindings(unused, partial.raw_binding());
     ctx.dispatch(
         &TILED_PGCN_ATTENTION,
-        &[("SPLIT", 1.0)],
+        &Overrides::new().flag("SPLIT", true),
         bytemuck::bytes_of(&params),
         &b,
         grid,
@@ -198,7 +198,7 @@ fn tiled_pgcn_attention(
     dispatch_elements(
         ctx,
         &TILED_ATTENTION_FINISH,
-        &[],
+        &Overrides::new(),
         n * s * v * v,
         {
             let [len, subsets, vv, splits, products] =
@@ -253,7 +253,7 @@ pub fn graph_aggregate(
     dispatch_elements(
         ctx,
         &GRAPH_AGGREGATE,
-        &[],
+        &Overrides::new(),
         len,
         params,
         &[x.binding(), adj.binding(), y.binding()],
@@ -272,7 +272,7 @@ pub fn ctr_relation(ctx: &Context, out: [usize; 4], proj: &GpuTensor) -> Result<
     dispatch_elements(
         ctx,
         &CTR_RELATION,
-        &[],
+        &Overrides::new(),
         out.iter().product(),
         {
             let len = out.iter().product();
@@ -324,10 +324,9 @@ pub fn ctr_aggregate(
         residual.map_or(unused, |r| r.binding()),
         y.binding(),
     ];
-    let constants = [
-        ("HAS_RESIDUAL", residual.is_some() as u8 as f64),
-        ("RELU", act.is_relu() as u8 as f64),
-    ];
+    let constants = Overrides::new()
+        .flag("HAS_RESIDUAL", residual.is_some())
+        .flag("RELU", act.is_relu());
     if ctx.kernel_family() == KernelFamily::Tiled && v <= TILED_GRAPH_NODES {
         let kernel = TILED_CTR_AGGREGATE.name;
         ctx.check_workgroup(kernel, 256, TILED_GRAPH_WORKGROUP_BYTES)?;

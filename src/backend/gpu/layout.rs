@@ -3,6 +3,7 @@
 
 use super::dispatch_elements;
 use super::params::*;
+use crate::device::Overrides;
 use crate::device::{Context, Kernel};
 use crate::error::Result;
 use crate::ops::Activation;
@@ -47,7 +48,7 @@ fn copy_channels(
     dispatch_elements(
         ctx,
         &COPY_CHANNELS,
-        &[],
+        &Overrides::new(),
         len as usize,
         params,
         &[x.binding(), y.binding()],
@@ -81,10 +82,9 @@ pub fn concat_channels(
     )?;
     let rest: usize = out[2..].iter().product();
     let unused = ctx.unused_binding();
-    let constants = [
-        ("HAS_RESIDUAL", residual.is_some() as u8 as f64),
-        ("RELU", act.is_relu() as u8 as f64),
-    ];
+    let constants = Overrides::new()
+        .flag("HAS_RESIDUAL", residual.is_some())
+        .flag("RELU", act.is_relu());
     let mut offset = 0;
     for part in xs.chunks(CONCAT_INPUTS) {
         // Cumulative channel counts, the total repeated past the last input.

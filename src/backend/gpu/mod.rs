@@ -20,7 +20,7 @@ use std::sync::Arc;
 use mmgcn_reference::HostTensor;
 
 use super::Backend;
-use crate::device::params::KernelParams;
+use crate::device::params::{KernelParams, Overrides};
 use crate::device::{Binding, Kernel};
 use crate::device::{Context, Precision};
 use crate::error::{Error, Result};
@@ -401,7 +401,7 @@ pub(crate) fn u32_of(op: &'static str, what: &'static str, v: usize) -> Result<u
 pub(crate) fn dispatch_elements<P: KernelParams>(
     ctx: &Context,
     kernel: &Kernel,
-    constants: &[(&'static str, f64)],
+    constants: &Overrides,
     len: usize,
     params: P,
     bindings: &[Binding<'_>],

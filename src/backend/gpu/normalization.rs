@@ -3,6 +3,7 @@
 
 use super::dispatch_elements;
 use super::params::*;
+use crate::device::Overrides;
 use crate::device::{Context, Kernel};
 use crate::error::Result;
 use crate::ops::Activation;
@@ -32,7 +33,7 @@ pub fn channel_affine(
     dispatch_elements(
         ctx,
         &AFFINE,
-        &[("RELU", act.is_relu() as u8 as f64)],
+        &Overrides::new().flag("RELU", act.is_relu()),
         x.numel(),
         {
             let c_stride = if per_node { v } else { 1 };

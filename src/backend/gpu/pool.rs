@@ -3,6 +3,7 @@
 
 use super::dispatch_elements;
 use super::params::*;
+use crate::device::Overrides;
 use crate::device::{Context, Kernel};
 use crate::error::Result;
 use crate::ops::nctv;
@@ -58,7 +59,7 @@ pub fn max_pool_temporal(
     dispatch_elements(
         ctx,
         &MAX_POOL_TEMPORAL,
-        &[("HAS_AFFINE", affine.is_some() as u8 as f64)],
+        &Overrides::new().flag("HAS_AFFINE", affine.is_some()),
         out.iter().product(),
         params,
         &[
@@ -91,7 +92,7 @@ pub fn adaptive_avg_pool(
     dispatch_elements(
         ctx,
         &ADAPTIVE_AVG_POOL,
-        &[],
+        &Overrides::new(),
         out.iter().product(),
         params,
         &[x.binding(), y.binding()],

@@ -2,6 +2,7 @@
 //! Parameters and shape rules: [`crate::ops::resize`]; kernels: `kernels/`.
 
 use super::dispatch_elements;
+use crate::device::Overrides;
 use crate::device::{Context, Kernel};
 use crate::error::Result;
 use crate::ops::resize::*;
@@ -28,10 +29,7 @@ pub fn resize(
     dispatch_elements(
         ctx,
         &RESIZE,
-        &[(
-            "BILINEAR",
-            (mode == Resize::BilinearAlignCorners) as u8 as f64,
-        )],
+        &Overrides::new().flag("BILINEAR", mode == Resize::BilinearAlignCorners),
         out.iter().product(),
         params,
         &[x.binding(), y.binding()],

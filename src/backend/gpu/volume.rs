@@ -7,6 +7,7 @@ use super::blocked_tiles as blocked;
 use super::conv::{self, Tiling};
 use super::params::*;
 use super::{dispatch_elements, u32_of};
+use crate::device::Overrides;
 use crate::device::{Context, Kernel, KernelFamily};
 use crate::error::{Error, Result};
 use crate::ops::volume::*;
@@ -156,12 +157,11 @@ pub fn conv3d(
         [params.c_lo, params.c_hi] = u32s(OP, [c_lo, c_hi])?;
         // The bias once (first), the ReLU after the whole sum (last).
         let bias = bias.filter(|_| i == 0);
-        let mut constants = tiling.constants();
-        constants.extend([
-            ("HAS_BIAS", bias.is_some() as u8 as f64),
-            ("RELU", (p.act.is_relu() && i == last) as u8 as f64),
-            ("ACCUMULATE", (i > 0) as u8 as f64),
-        ]);
+        let constants = tiling
+            .constants()
+            .flag("HAS_BIAS", bias.is_some())
+            .flag("RELU", p.act.is_relu() && i == last)
+            .flag("ACCUMULATE", i > 0);
         // w's rows (Cin x taps) and the range's ends on multiples of 4: every vec4 whole.
         let taps = kd * kh * kw;
         let aligned = [cin, c_lo, c_hi]
@@ -239,7 +239,7 @@ pub fn max_pool3d(
     dispatch_elements(
         ctx,
         &MAX_POOL3D,
-        &[],
+        &Overrides::new(),
         out.iter().product(),
         params,
         &[x.binding(), y.binding()],
@@ -274,7 +274,7 @@ pub fn layer_norm(ctx: &Context, x: &GpuTensor, eps: f64) -> Result<GpuTensor> {
     }
     ctx.dispatch(
         &LAYER_NORM,
-        &[("EPS", eps)],
+        &Overrides::new().value("EPS", eps),
         bytemuck::bytes_of(&params),
         &[x.binding(), y.binding()],
         [n as u32, 1, 1],
