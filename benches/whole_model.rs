@@ -55,11 +55,12 @@ use std::time::Instant;
 use mmgcn::HostTensor;
 use mmgcn::backend::{Backend, Cpu, Gpu, Reference};
 use mmgcn::device::{AdapterChoice, Context, DeviceOptions, Precision};
-use mmgcn::frames::sampled_frames;
 use mmgcn::graph::Graph;
+use mmgcn::io::frames::sampled_frames;
+use mmgcn::io::write_atomic;
 use mmgcn::model::{Mmgcn, Model, ModelKind, Taps};
 use mmgcn::synthetic;
-use mmgcn::weights::{WeightFile, save_f32, write_atomic};
+use mmgcn::weights::{WeightFile, save_f32};
 use mmgcn_reference::ErrorStats;
 
 struct Options {

@@ -9,7 +9,7 @@
 use mmgcn::HostTensor;
 use mmgcn::backend::Cpu;
 use mmgcn::graph::Graph;
-use mmgcn::inputs::CLASS_NAMES;
+use mmgcn::io::sequences::CLASS_NAMES;
 use mmgcn::model::Model;
 use mmgcn::segmenter::{Segmenter, Windows};
 use mmgcn::weights::WeightFile;

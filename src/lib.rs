@@ -42,15 +42,14 @@
 pub mod backend;
 pub mod device;
 pub mod error;
-pub mod frames;
 pub mod graph;
-pub mod inputs;
+pub mod io;
 pub mod metrics;
 pub mod model;
-pub mod npz;
 pub mod ops;
 pub mod parity;
 pub mod robustness;
+#[cfg(feature = "scenes")]
 pub mod scenes;
 pub mod segmenter;
 pub mod synthetic;

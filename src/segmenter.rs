@@ -9,7 +9,7 @@
 //! in the same order through the same blend, so their labels are the same to the frame.
 //!
 //! MMGCN's camera frames come at 1 fps: image `i` of a recording is motion frame `15 + 30 i`
-//! (see [`crate::frames`]). A window starting at frame `s` takes the `Ti` images from
+//! (see [`crate::io::frames`]). A window starting at frame `s` takes the `Ti` images from
 //! `round(s / 30)` on, which are exactly the frames it would sample when `s` is a multiple
 //! of 30 and the nearest ones otherwise; a window near the end whose last image the recording
 //! does not have takes the last `Ti` images instead.
@@ -18,9 +18,8 @@ use mmgcn_reference::HostTensor;
 
 use crate::backend::Backend;
 use crate::error::{Error, Result};
-use crate::frames::{MOTION_FPS, sampled_frames};
+use crate::io::frames::{MOTION_FPS, sampled_frames};
 use crate::model::{Model, check_motion};
-use crate::scenes::window_starts;
 
 /// Windows of `window` frames, one every `hop` frames.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -56,7 +55,7 @@ impl Windows {
         if t <= self.window {
             return vec![0];
         }
-        // The training windows' rule (scenes::window_starts): the same cut as training used.
+        // The training windows' rule (window_starts): the same cut as training used.
         window_starts(t, self.window, self.hop)
     }
 
@@ -541,4 +540,17 @@ impl<B: Backend + Clone> Segmenter<B> {
         }
         Ok(())
     }
+}
+/// Fixed-length training windows of a sequence: starts 0, stride, 2 stride, ... and one more
+/// aligned to the end when the stride does not land there. A sequence shorter than `len`
+/// gives none.
+pub fn window_starts(frames: usize, len: usize, stride: usize) -> Vec<usize> {
+    if frames < len || len == 0 || stride == 0 {
+        return Vec::new();
+    }
+    let mut starts: Vec<usize> = (0..=frames - len).step_by(stride).collect();
+    if starts.last() != Some(&(frames - len)) {
+        starts.push(frames - len);
+    }
+    starts
 }

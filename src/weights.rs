@@ -362,7 +362,7 @@ pub fn save_f32(
         },
         other => other,
     })?;
-    write_atomic(path, &out)
+    crate::io::write_atomic(path, &out)
 }
 
 /// `tensors` as the bytes of a float32 safetensors file, with `metadata` in the header.
@@ -385,23 +385,5 @@ pub fn f32_bytes(
     safetensors::serialize(views, meta).map_err(|e| Error::Invalid {
         what: "safetensors".into(),
         message: format!("could not serialise: {e}"),
-    })
-}
-
-/// Writes `bytes` beside `path` and renames the file into place, so a failure leaves no
-/// half-written file. Every file the crate and its CLI write goes through here.
-pub fn write_atomic(path: impl AsRef<Path>, bytes: &[u8]) -> Result<()> {
-    let path = path.as_ref();
-    let io = |source| Error::Io {
-        path: path.to_path_buf(),
-        source,
-    };
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".partial");
-    let tmp = std::path::PathBuf::from(tmp);
-    std::fs::write(&tmp, bytes).map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        io(e)
     })
 }

@@ -6,7 +6,7 @@ mod common;
 
 use common::cli::{dir, mmgcn, mmgcn_ok};
 
-use mmgcn::inputs::read_sequences;
+use mmgcn::io::sequences::read_sequences;
 use mmgcn::scenes::{scene, window_starts};
 
 #[test]
@@ -148,7 +148,7 @@ fn npz_strings(path: &std::path::Path, name: &str) -> (Vec<usize>, Vec<String>) 
 
 #[test]
 fn camera_frames_are_written_where_the_authors_feeder_reads_them() {
-    use mmgcn::frames::sampled_frames;
+    use mmgcn::io::frames::sampled_frames;
     use mmgcn::scenes::camera::Camera;
     let d = dir("frames");
     let stdout = mmgcn_ok(
@@ -197,8 +197,8 @@ fn camera_frames_are_written_where_the_authors_feeder_reads_them() {
         }
         // Read back as `segment` reads it: the frames MMGCN sees, in [0, 1].
         let back = &read_sequences(&json, 26).unwrap()[0];
-        let chosen = mmgcn::frames::select_frames(&back.frame_files, 0, t).unwrap();
-        let loaded = mmgcn::frames::load_frames(&chosen, None).unwrap();
+        let chosen = mmgcn::io::frames::select_frames(&back.frame_files, 0, t).unwrap();
+        let loaded = mmgcn::io::frames::load_frames(&chosen, None).unwrap();
         assert_eq!(loaded.data(), cam.sampled(seed, &s.motion).data());
     }
     // Windows: `path` (N, T) names each window's frames 15 and 45, "" elsewhere.

@@ -5,8 +5,8 @@ mod common;
 
 use common::cli::{dir, mmgcn, mmgcn_ok};
 
-use mmgcn::inputs::read_json;
-use mmgcn::npz::{NpyArray, write_npz};
+use mmgcn::io::npz::{NpyArray, write_npz};
+use mmgcn::io::sequences::read_json;
 use mmgcn::scenes::demo_scene;
 
 /// Floors for the built-in model on the demo scene, some ten points under what it scored.
@@ -469,7 +469,7 @@ fn npz_windows_are_read_and_checked() {
         ],
     )
     .unwrap();
-    let seqs = mmgcn::inputs::read_sequences(&good, 26).unwrap();
+    let seqs = mmgcn::io::sequences::read_sequences(&good, 26).unwrap();
     assert_eq!(seqs.len(), 2);
     assert_eq!(seqs[1].motion.shape(), &[1, 3, t, v, 1]);
     // Window 1, frame 5, node 9, channel 2 (z): data[((1*t + 5)*v + 9)*c + 2].

@@ -44,7 +44,7 @@ fn input(model_takes_images: bool, seed: u64, t: usize) -> (HostTensor, Option<H
     });
     let image = model_takes_images.then(|| {
         let mut rng = common::rng(seed);
-        let count = mmgcn::frames::sampled_frames(t).len();
+        let count = mmgcn::io::frames::sampled_frames(t).len();
         HostTensor::from_fn([1, 3, count, 96, 128], |_| rng.random::<f32>())
     });
     (motion, image)

@@ -7,8 +7,8 @@ mod common;
 use std::process::Command;
 
 use mmgcn::backend::{Backend, Cpu};
-use mmgcn::frames::sampled_frames;
 use mmgcn::graph::Graph;
+use mmgcn::io::frames::sampled_frames;
 use mmgcn::model::{Model, ModelKind, Taps};
 use mmgcn::synthetic;
 

@@ -33,7 +33,7 @@ fn input<B: Backend>(model: &Model<B>, seed: u64, t: usize) -> (HostTensor, Opti
     let mut r = common::rng(seed);
     let motion = HostTensor::from_fn([2, 3, t, 26, 1], |_| r.random_range(-1.0f32..1.0));
     let image = model.takes_images().then(|| {
-        let count = mmgcn::frames::sampled_frames(t).len();
+        let count = mmgcn::io::frames::sampled_frames(t).len();
         HostTensor::from_fn([2, 3, count, 96, 128], |_| r.random::<f32>())
     });
     (motion, image)

@@ -10,7 +10,7 @@ use mmgcn::backend::{Cpu, Executor, Gpu, Opened, Reference};
 use mmgcn::backend::Backend;
 use mmgcn::device::{Context, DeviceOptions, KernelChoice, Precision};
 use mmgcn::graph::Graph;
-use mmgcn::inputs::CLASS_NAMES;
+use mmgcn::io::sequences::CLASS_NAMES;
 use mmgcn::metrics::{Report, Variant, segments};
 use mmgcn::model::{DEMO_WEIGHTS, Model};
 use mmgcn::segmenter::{self, Windows};
@@ -401,7 +401,7 @@ fn demo_scene(py: Python<'_>) -> PyResult<Scene<'_>> {
     scene_arrays(py, mmgcn::scenes::demo_scene())
 }
 
-fn scene_arrays(py: Python<'_>, s: mmgcn::inputs::Sequence) -> PyResult<Scene<'_>> {
+fn scene_arrays(py: Python<'_>, s: mmgcn::io::sequences::Sequence) -> PyResult<Scene<'_>> {
     let labels = s.labels.unwrap_or_default();
     Ok((to_numpy(py, s.motion)?, labels.into_pyarray(py)))
 }

@@ -12,7 +12,7 @@ use mmgcn_reference::HostTensor;
 
 use super::node::*;
 use super::{NODES, Rng, table_height};
-use crate::frames::{rgb_frames, sampled_frames};
+use crate::io::frames::{rgb_frames, sampled_frames};
 
 /// Focal length as a fraction of the image width (about 85 degrees across).
 const FOCAL_PER_WIDTH: f32 = 0.55;

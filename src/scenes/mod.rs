@@ -12,7 +12,8 @@
 
 use mmgcn_reference::HostTensor;
 
-use crate::inputs::Sequence;
+use crate::io::sequences::Sequence;
+pub use crate::segmenter::window_starts;
 
 pub mod camera;
 
@@ -666,20 +667,6 @@ fn render(
         image: None,
         frame_files: Vec::new(),
     }
-}
-
-/// Fixed-length training windows of a sequence: starts 0, stride, 2 stride, ... and one more
-/// aligned to the end when the stride does not land there. A sequence shorter than `len`
-/// gives none.
-pub fn window_starts(frames: usize, len: usize, stride: usize) -> Vec<usize> {
-    if frames < len || len == 0 || stride == 0 {
-        return Vec::new();
-    }
-    let mut starts: Vec<usize> = (0..=frames - len).step_by(stride).collect();
-    if starts.last() != Some(&(frames - len)) {
-        starts.push(frames - len);
-    }
-    starts
 }
 
 #[cfg(test)]

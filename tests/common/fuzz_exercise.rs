@@ -35,12 +35,12 @@ pub fn sequences(data: &[u8]) {
         return;
     };
     let ext = ["json", "npz", "safetensors"][pick as usize % 3];
-    let _ = mmgcn::inputs::read_sequences(&scratch(ext, rest), 26);
+    let _ = mmgcn::io::sequences::read_sequences(&scratch(ext, rest), 26);
 }
 
 /// `eval`'s label files (JSON).
 pub fn labels(data: &[u8]) {
-    let _ = mmgcn::inputs::read_label_file(&scratch("json", data), 14);
+    let _ = mmgcn::io::sequences::read_label_file(&scratch("json", data), 14);
 }
 
 /// A camera frame: the first byte picks PNG or JPEG and whether it is resized.
@@ -50,5 +50,5 @@ pub fn frames(data: &[u8]) {
     };
     let ext = if pick & 1 == 0 { "png" } else { "jpg" };
     let resize = (pick & 2 != 0).then_some((24, 32));
-    let _ = mmgcn::frames::load_frames(&[scratch(ext, rest)], resize);
+    let _ = mmgcn::io::frames::load_frames(&[scratch(ext, rest)], resize);
 }

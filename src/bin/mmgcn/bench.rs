@@ -17,11 +17,12 @@ use std::time::Instant;
 
 use mmgcn::backend::{Backend, Reference};
 use mmgcn::device::Precision;
-use mmgcn::frames::sampled_frames;
 use mmgcn::graph::Graph;
+use mmgcn::io::frames::sampled_frames;
+use mmgcn::io::write_atomic;
 use mmgcn::model::{Model, ModelKind};
 use mmgcn::parity::{Bound, logits_rel};
-use mmgcn::weights::{WeightFile, save_f32, write_atomic};
+use mmgcn::weights::{WeightFile, save_f32};
 use mmgcn::{Error, ErrorStats, HostTensor, synthetic};
 
 use crate::forward::{KindArg, parse_size};

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use mmgcn::Error;
-use mmgcn::inputs::read_label_file;
+use mmgcn::io::sequences::read_label_file;
 use mmgcn::metrics::{Report, Variant};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]

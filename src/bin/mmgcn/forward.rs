@@ -8,8 +8,8 @@ use std::time::{Duration, Instant};
 
 use mmgcn::backend::{Backend, Reference};
 use mmgcn::device::Precision;
-use mmgcn::frames::{check_frame_count, load_frames};
 use mmgcn::graph::Graph;
+use mmgcn::io::frames::{check_frame_count, load_frames};
 use mmgcn::model::debug::{Tolerance, compare_backends};
 use mmgcn::model::{Model, ModelKind, check_image, check_motion};
 use mmgcn::parity::Bound;

@@ -8,11 +8,11 @@ use std::process::ExitCode;
 use mmgcn::Error;
 use mmgcn::backend::Backend;
 use mmgcn::graph::Graph;
-use mmgcn::inputs::{CLASS_NAMES, Sequence};
+use mmgcn::io::sequences::{CLASS_NAMES, Sequence};
+use mmgcn::io::write_atomic;
 use mmgcn::metrics::{Report, Variant};
 use mmgcn::model::Model;
 use mmgcn::robustness::drop_nodes;
-use mmgcn::weights::write_atomic;
 
 use crate::segment::{Cut, Source, WindowArgs, segment_all};
 use crate::{DeviceArgs, with_backend};

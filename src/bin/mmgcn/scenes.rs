@@ -8,12 +8,12 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use mmgcn::frames::sampled_frames;
-use mmgcn::inputs::CLASS_NAMES;
-use mmgcn::npz::{NpyArray, write_npz};
+use mmgcn::io::frames::sampled_frames;
+use mmgcn::io::npz::{NpyArray, write_npz};
+use mmgcn::io::sequences::CLASS_NAMES;
+use mmgcn::io::write_atomic;
 use mmgcn::scenes::camera::Camera;
 use mmgcn::scenes::{NODES, scene, window_starts};
-use mmgcn::weights::write_atomic;
 use mmgcn::{Error, Result};
 use serde_json::json;
 

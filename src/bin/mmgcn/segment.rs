@@ -9,15 +9,16 @@ use std::time::Instant;
 
 use mmgcn::backend::Backend;
 use mmgcn::error::LimitKind;
-use mmgcn::frames::{load_frames, select_frames};
 use mmgcn::graph::Graph;
-use mmgcn::inputs::{CLASS_NAMES, Sequence, read_sequences};
+use mmgcn::io::frames::{load_frames, select_frames};
+use mmgcn::io::sequences::{CLASS_NAMES, Sequence, read_sequences};
+use mmgcn::io::write_atomic;
 use mmgcn::metrics::{Report, Variant, segments};
 use mmgcn::model::{DEMO_WEIGHTS, Model, ModelKind};
 use mmgcn::scenes::camera::Camera;
 use mmgcn::scenes::{DEMO_SEED, demo_scene};
 use mmgcn::segmenter::{Segmenter, Windows, segment_windowed};
-use mmgcn::weights::{WeightFile, write_atomic};
+use mmgcn::weights::WeightFile;
 use mmgcn::{Error, HostTensor};
 use serde_json::json;
 

@@ -6,7 +6,7 @@ use std::io::{Cursor, Write};
 use std::path::Path;
 
 use crate::error::{Error, Result};
-use crate::weights::write_atomic;
+use crate::io::write_atomic;
 
 /// One array of an archive: little-endian values of `dtype` ("<f4", "<i8", ...) in C order.
 pub struct NpyArray<'a> {
