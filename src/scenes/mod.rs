@@ -396,6 +396,46 @@ fn grip(tool: usize) -> ([f32; 3], [f32; 3]) {
 pub fn scripted_scene(seed: u64, episodes: &[Episode], name: String) -> Sequence {
     let mut rng = Rng::new(seed);
     let (body, table_y) = stage(&mut rng);
+    let (present, mut place) = place_objects(&mut rng, &body, table_y, episodes);
+    let initial = place;
+    let mut phases: Vec<Phase> = Vec::new();
+    phases.push(idle(&mut rng, body.rest, 20, 60));
+    let mut wrist = body.rest;
+    for e in episodes {
+        episode(
+            &mut rng,
+            e,
+            (&body, table_y),
+            (&mut place, wrist),
+            &mut phases,
+        );
+        wrist = body.rest;
+    }
+    render(&mut rng, &body, &present, initial, &phases, name)
+}
+
+/// A still phase at `at` of `lo .. hi` frames.
+fn idle(rng: &mut Rng, at: [f32; 3], lo: usize, hi: usize) -> Phase {
+    Phase {
+        label: label::IDLE,
+        frames: rng.range(lo, hi),
+        from: at,
+        to: at,
+        reach: 1.0,
+        motion: Motion::Still,
+        held: None,
+        tip: 0.0,
+    }
+}
+
+/// The objects on the table (every one the script uses, plus up to two bystanders) and where
+/// each rests.
+fn place_objects(
+    rng: &mut Rng,
+    body: &Body,
+    table_y: f32,
+    episodes: &[Episode],
+) -> (Vec<usize>, [[f32; 3]; NODES]) {
     // Every object of the script rests on the table, plus up to two bystanders.
     let mut present: Vec<usize> = Vec::new();
     for e in episodes {
@@ -420,172 +460,177 @@ pub fn scripted_scene(seed: u64, episodes: &[Episode], name: String) -> Sequence
         place[o] = [x, table_y - if lying { 10.0 } else { 50.0 }, z];
     }
 
-    let initial = place;
-    let mut phases: Vec<Phase> = Vec::new();
-    let mut wrist = body.rest;
-    let idle = |rng: &mut Rng, at: [f32; 3], lo, hi| Phase {
-        label: label::IDLE,
-        frames: rng.range(lo, hi),
-        from: at,
-        to: at,
+    (present, place)
+}
+
+/// One episode's phases: approach the tool, lift it, maybe hold it up, work, put it back,
+/// retreat and idle. `place` is updated where the tool ends up.
+fn episode(
+    rng: &mut Rng,
+    e: &Episode,
+    (body, table_y): (&Body, f32),
+    (place, wrist): (&mut [[f32; 3]; NODES], [f32; 3]),
+    phases: &mut Vec<Phase>,
+) {
+    let (upright, _) = grip(e.tool);
+    let pick = std::array::from_fn(|c| place[e.tool][c] - upright[c]);
+    let lifted = add(pick, [0.0, -rng.uniform(80.0, 150.0), 20.0]);
+    let travel = |label, frames, from, to, held| Phase {
+        label,
+        frames,
+        from,
+        to,
         reach: 1.0,
         motion: Motion::Still,
-        held: None,
+        held,
         tip: 0.0,
     };
-    phases.push(idle(&mut rng, wrist, 20, 60));
-    for e in episodes {
-        let (upright, _) = grip(e.tool);
-        let pick = std::array::from_fn(|c| place[e.tool][c] - upright[c]);
-        let lifted = add(pick, [0.0, -rng.uniform(80.0, 150.0), 20.0]);
-        let travel = |label, frames, from, to, held| Phase {
-            label,
-            frames,
-            from,
-            to,
-            reach: 1.0,
-            motion: Motion::Still,
-            held,
-            tip: 0.0,
-        };
-        phases.push(travel(
-            label::APPROACH,
-            rng.range(25, 50),
-            wrist,
-            pick,
-            None,
-        ));
-        phases.push(travel(
-            label::LIFT,
-            rng.range(15, 35),
-            pick,
-            lifted,
-            Some(e.tool),
-        ));
-        let mut at = lifted;
-        if e.action != Action::Hold && rng.uniform(0.0, 1.0) < 0.3 {
-            let front = add(lifted, [-40.0, -30.0, 30.0]);
-            phases.push(Phase {
-                label: label::HOLD,
-                frames: rng.range(15, 35),
-                from: at,
-                to: front,
-                reach: 0.6,
-                motion: Motion::Still,
-                held: Some(e.tool),
-                tip: 0.0,
-            });
-            at = front;
-        }
-        let above = |t: Option<usize>, h: f32| {
-            let p = t.map(|t| place[t]).unwrap_or(pick);
-            let (g, _) = grip(e.tool);
-            [p[0] - g[0], p[1] - h - g[1].max(0.0), p[2]]
-        };
-        let (work, motion, tip) = match e.action {
-            Action::Pour => (
-                add(above(e.target, 130.0), [60.0, 0.0, 0.0]),
-                Motion::Roll {
-                    amp: rng.uniform(15.0, 35.0),
-                },
-                1.0,
-            ),
-            Action::Drink => (
-                add(body.mouth, [0.0, 30.0, 0.0]),
-                Motion::Sip {
-                    amp: rng.uniform(5.0, 12.0),
-                },
-                0.7,
-            ),
-            Action::Stir => (
-                above(e.target, 40.0),
-                Motion::Circle {
-                    radius: rng.uniform(25.0, 45.0),
-                    hz: rng.uniform(1.0, 2.0),
-                },
-                0.0,
-            ),
-            Action::Cut => (
-                above(e.target, 20.0),
-                Motion::Chop {
-                    amp: rng.uniform(15.0, 35.0),
-                    hz: rng.uniform(1.5, 3.0),
-                    drift: rng.uniform(30.0, 80.0),
-                },
-                0.0,
-            ),
-            Action::Hammer => (
-                above(e.target, 40.0),
-                Motion::Strike {
-                    amp: rng.uniform(50.0, 100.0),
-                    hz: rng.uniform(1.0, 1.8),
-                },
-                0.0,
-            ),
-            Action::Saw => (
-                above(e.target, 30.0),
-                Motion::Stroke {
-                    amp: rng.uniform(40.0, 80.0),
-                    hz: rng.uniform(1.0, 2.0),
-                },
-                0.0,
-            ),
-            Action::Screw => (
-                above(e.target, 30.0),
-                Motion::Circle {
-                    radius: rng.uniform(5.0, 12.0),
-                    hz: rng.uniform(2.0, 3.0),
-                },
-                0.0,
-            ),
-            Action::Wipe => (
-                [pick[0] - 80.0, table_y - 40.0, pick[2] + 30.0],
-                Motion::Circle {
-                    radius: rng.uniform(50.0, 90.0),
-                    hz: rng.uniform(0.5, 1.2),
-                },
-                0.0,
-            ),
-            Action::Hold => (
-                add(body.shoulder, [-60.0, rng.uniform(120.0, 200.0), -300.0]),
-                Motion::Still,
-                0.0,
-            ),
-        };
+    phases.push(travel(
+        label::APPROACH,
+        rng.range(25, 50),
+        wrist,
+        pick,
+        None,
+    ));
+    phases.push(travel(
+        label::LIFT,
+        rng.range(15, 35),
+        pick,
+        lifted,
+        Some(e.tool),
+    ));
+    let mut at = lifted;
+    if e.action != Action::Hold && rng.uniform(0.0, 1.0) < 0.3 {
+        let front = add(lifted, [-40.0, -30.0, 30.0]);
         phases.push(Phase {
-            label: e.action.label(),
-            frames: rng.range(45, 120),
+            label: label::HOLD,
+            frames: rng.range(15, 35),
             from: at,
-            to: work,
-            reach: 0.25,
-            motion,
+            to: front,
+            reach: 0.6,
+            motion: Motion::Still,
             held: Some(e.tool),
-            tip,
+            tip: 0.0,
         });
-        // The tool goes back down near where it came from.
-        let put = add(
-            pick,
-            [rng.uniform(-40.0, 40.0), 0.0, rng.uniform(-30.0, 30.0)],
-        );
-        phases.push(travel(
-            label::PLACE,
-            rng.range(20, 40),
-            work,
-            put,
-            Some(e.tool),
-        ));
-        place[e.tool] = add(put, upright);
-        phases.push(travel(
-            label::RETREAT,
-            rng.range(25, 50),
-            put,
-            body.rest,
-            None,
-        ));
-        phases.push(idle(&mut rng, body.rest, 15, 50));
-        wrist = body.rest;
+        at = front;
     }
-    render(&mut rng, &body, &present, initial, &phases, name)
+    let (work, motion, tip) = work_phase(rng, e, body, table_y, (place, pick));
+    phases.push(Phase {
+        label: e.action.label(),
+        frames: rng.range(45, 120),
+        from: at,
+        to: work,
+        reach: 0.25,
+        motion,
+        held: Some(e.tool),
+        tip,
+    });
+    // The tool goes back down near where it came from.
+    let put = add(
+        pick,
+        [rng.uniform(-40.0, 40.0), 0.0, rng.uniform(-30.0, 30.0)],
+    );
+    phases.push(travel(
+        label::PLACE,
+        rng.range(20, 40),
+        work,
+        put,
+        Some(e.tool),
+    ));
+    place[e.tool] = add(put, upright);
+    phases.push(travel(
+        label::RETREAT,
+        rng.range(25, 50),
+        put,
+        body.rest,
+        None,
+    ));
+    phases.push(idle(rng, body.rest, 15, 50));
+}
+
+/// Where an episode's action happens, how the hand moves there and how far the tool tips.
+fn work_phase(
+    rng: &mut Rng,
+    e: &Episode,
+    body: &Body,
+    table_y: f32,
+    (place, pick): (&[[f32; 3]; NODES], [f32; 3]),
+) -> ([f32; 3], Motion, f32) {
+    let above = |t: Option<usize>, h: f32| {
+        let p = t.map(|t| place[t]).unwrap_or(pick);
+        let (g, _) = grip(e.tool);
+        [p[0] - g[0], p[1] - h - g[1].max(0.0), p[2]]
+    };
+    match e.action {
+        Action::Pour => (
+            add(above(e.target, 130.0), [60.0, 0.0, 0.0]),
+            Motion::Roll {
+                amp: rng.uniform(15.0, 35.0),
+            },
+            1.0,
+        ),
+        Action::Drink => (
+            add(body.mouth, [0.0, 30.0, 0.0]),
+            Motion::Sip {
+                amp: rng.uniform(5.0, 12.0),
+            },
+            0.7,
+        ),
+        Action::Stir => (
+            above(e.target, 40.0),
+            Motion::Circle {
+                radius: rng.uniform(25.0, 45.0),
+                hz: rng.uniform(1.0, 2.0),
+            },
+            0.0,
+        ),
+        Action::Cut => (
+            above(e.target, 20.0),
+            Motion::Chop {
+                amp: rng.uniform(15.0, 35.0),
+                hz: rng.uniform(1.5, 3.0),
+                drift: rng.uniform(30.0, 80.0),
+            },
+            0.0,
+        ),
+        Action::Hammer => (
+            above(e.target, 40.0),
+            Motion::Strike {
+                amp: rng.uniform(50.0, 100.0),
+                hz: rng.uniform(1.0, 1.8),
+            },
+            0.0,
+        ),
+        Action::Saw => (
+            above(e.target, 30.0),
+            Motion::Stroke {
+                amp: rng.uniform(40.0, 80.0),
+                hz: rng.uniform(1.0, 2.0),
+            },
+            0.0,
+        ),
+        Action::Screw => (
+            above(e.target, 30.0),
+            Motion::Circle {
+                radius: rng.uniform(5.0, 12.0),
+                hz: rng.uniform(2.0, 3.0),
+            },
+            0.0,
+        ),
+        Action::Wipe => (
+            [pick[0] - 80.0, table_y - 40.0, pick[2] + 30.0],
+            Motion::Circle {
+                radius: rng.uniform(50.0, 90.0),
+                hz: rng.uniform(0.5, 1.2),
+            },
+            0.0,
+        ),
+        Action::Hold => (
+            add(body.shoulder, [-60.0, rng.uniform(120.0, 200.0), -300.0]),
+            Motion::Still,
+            0.0,
+        ),
+    }
 }
 
 /// Plays the phases frame by frame into a (1, 3, T, 26, 1) sequence with labels.
