@@ -8,6 +8,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
+use mmgcn::HostTensor;
 use mmgcn::io::frames::sampled_frames;
 use mmgcn::io::npz::{NpyArray, write_npz};
 use mmgcn::io::sequences::CLASS_NAMES;
@@ -99,6 +100,58 @@ fn window_frames_dir(windows: &Path) -> (PathBuf, String) {
 }
 
 pub fn run(args: &ScenesArgs) -> Result<ExitCode> {
+    check_args(args)?;
+    let camera = args
+        .frames
+        .map(|(height, width)| Camera::new(height, width))
+        .transpose()?;
+    let mut acc = Windows::default();
+    let (mut pictures_written, mut frames) = (0usize, 0usize);
+    let mut per_class = [0usize; 14];
+    for i in 0..args.count {
+        let seed = args.seed + i;
+        let s = scene(seed);
+        let t = s.motion.shape()[2];
+        let truth = s.labels.as_deref().unwrap_or_default();
+        frames += t;
+        for &l in truth {
+            per_class[l as usize] += 1;
+        }
+        let mut pictures = camera.map(|camera| Pictures {
+            camera,
+            seed,
+            motion: &s.motion,
+            png: BTreeMap::new(),
+            written: BTreeSet::new(),
+        });
+        if let Some(file) = &args.windows {
+            acc.add(
+                file,
+                &s.motion,
+                truth,
+                (args.window, args.stride),
+                pictures.as_mut(),
+            )?;
+        }
+        if let Some(dir) = &args.sequences {
+            let doc = sequence_json(&s.name, seed, &s.motion, truth, dir, pictures.as_mut())?;
+            let path = dir.join(format!("scene_{seed}.json"));
+            write_atomic(&path, doc.to_string().as_bytes())?;
+        }
+        pictures_written += pictures.map_or(0, |p| p.png.len());
+    }
+    print_summary(args, camera, pictures_written, frames, &per_class);
+    if let Some(path) = &args.windows {
+        acc.write(path, args, camera.is_some())?;
+    }
+    if let Some(dir) = &args.sequences {
+        println!("wrote {} sequences to {}", args.count, dir.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Refuses arguments that would write nothing, and makes the output folders.
+fn check_args(args: &ScenesArgs) -> Result<()> {
     if args.windows.is_none() && args.sequences.is_none() {
         return Err(Error::Invalid {
             what: "mmgcn scenes".into(),
@@ -128,86 +181,120 @@ pub fn run(args: &ScenesArgs) -> Result<ExitCode> {
             source,
         })?;
     }
-    let camera = args
-        .frames
-        .map(|(height, width)| Camera::new(height, width))
-        .transpose()?;
-    let (w, v) = (args.window, NODES);
-    let mut data: Vec<f32> = Vec::new();
-    let mut labels: Vec<i64> = Vec::new();
-    let mut paths: Vec<String> = Vec::new();
-    let mut pictures_written = 0usize;
-    let mut windows = 0usize;
-    let mut frames = 0usize;
-    let mut per_class = [0usize; 14];
-    for i in 0..args.count {
-        let seed = args.seed + i;
-        let s = scene(seed);
-        let t = s.motion.shape()[2];
-        let truth = s.labels.as_deref().unwrap_or_default();
-        frames += t;
-        for &l in truth {
-            per_class[l as usize] += 1;
-        }
-        let x = s.motion.data();
-        let mut pictures = camera.map(|camera| Pictures {
-            camera,
-            seed,
-            motion: &s.motion,
-            png: BTreeMap::new(),
-            written: BTreeSet::new(),
-        });
-        if let Some(file) = &args.windows {
-            let (root, rel_root) = window_frames_dir(file);
-            for start in window_starts(t, w, args.stride) {
-                if let Some(pictures) = &mut pictures {
-                    let mut row = vec![String::new(); w];
-                    for k in sampled_frames(w) {
-                        row[k] = format!("{rel_root}/{}", pictures.write(&root, start + k)?);
-                    }
-                    paths.extend(row);
+    Ok(())
+}
+
+/// The training windows of every scene, in the authors' npz layout.
+#[derive(Default)]
+struct Windows {
+    data: Vec<f32>,
+    labels: Vec<i64>,
+    paths: Vec<String>,
+    count: usize,
+}
+
+impl Windows {
+    /// One scene's windows of `w` frames every `stride`, with their sampled camera frames.
+    fn add(
+        &mut self,
+        file: &Path,
+        motion: &HostTensor,
+        truth: &[i64],
+        (w, stride): (usize, usize),
+        mut pictures: Option<&mut Pictures<'_>>,
+    ) -> Result<()> {
+        let (t, v) = (motion.shape()[2], NODES);
+        let x = motion.data();
+        let (root, rel_root) = window_frames_dir(file);
+        for start in window_starts(t, w, stride) {
+            if let Some(pictures) = pictures.as_deref_mut() {
+                let mut row = vec![String::new(); w];
+                for k in sampled_frames(w) {
+                    row[k] = format!("{rel_root}/{}", pictures.write(&root, start + k)?);
                 }
-                // (3, T, V) -> (w, V, 3), the authors' window layout.
-                for f in start..start + w {
-                    for n in 0..v {
-                        for c in 0..3 {
-                            data.push(x[(c * t + f) * v + n]);
-                        }
+                self.paths.extend(row);
+            }
+            // (3, T, V) -> (w, V, 3), the authors' window layout.
+            for f in start..start + w {
+                for n in 0..v {
+                    for c in 0..3 {
+                        self.data.push(x[(c * t + f) * v + n]);
                     }
                 }
-                labels.extend_from_slice(&truth[start..start + w]);
-                windows += 1;
             }
+            self.labels.extend_from_slice(&truth[start..start + w]);
+            self.count += 1;
         }
-        if let Some(dir) = &args.sequences {
-            let nodes: Vec<Vec<[f64; 4]>> = (0..t)
-                .map(|f| {
-                    (0..v)
-                        .map(|n| {
-                            let p: [f64; 3] = std::array::from_fn(|c| {
-                                (x[(c * t + f) * v + n] as f64 * 100.0).round() / 100.0
-                            });
-                            let seen = if p == [0.0; 3] { 0.0 } else { 1.0 };
-                            [p[0], p[1], p[2], seen]
-                        })
-                        .collect()
-                })
-                .collect();
-            let mut doc =
-                json!({"name": s.name, "seed": seed, "fps": 30, "nodes": nodes, "label": truth});
-            if let Some(pictures) = &mut pictures {
-                let mut color_path = vec![serde_json::Value::Null; t];
-                for f in sampled_frames(t) {
-                    color_path[f] =
-                        format!("frames/{}", pictures.write(&dir.join("frames"), f)?).into();
-                }
-                doc["color_path"] = color_path.into();
-            }
-            let path = dir.join(format!("scene_{seed}.json"));
-            write_atomic(&path, doc.to_string().as_bytes())?;
-        }
-        pictures_written += pictures.map_or(0, |p| p.png.len());
+        Ok(())
     }
+
+    fn write(&self, path: &Path, args: &ScenesArgs, with_paths: bool) -> Result<()> {
+        let (windows, w, v) = (self.count, args.window, NODES);
+        if windows == 0 {
+            return Err(Error::Invalid {
+                what: path.display().to_string(),
+                message: format!("every scene is shorter than the {w}-frame window"),
+            });
+        }
+        let mut arrays = vec![
+            NpyArray::f32("data", vec![windows, w, v, 3], &self.data),
+            NpyArray::i64("label", vec![windows, w], &self.labels),
+        ];
+        if with_paths {
+            arrays.push(NpyArray::strings("path", vec![windows, w], &self.paths));
+        }
+        write_npz(path, &arrays)?;
+        println!(
+            "wrote {windows} windows of {w} frames (stride {}) to {}",
+            args.stride,
+            path.display()
+        );
+        Ok(())
+    }
+}
+
+/// One scene as the authors' per-sequence JSON, its sampled camera frames written beside it.
+fn sequence_json(
+    name: &str,
+    seed: u64,
+    motion: &HostTensor,
+    truth: &[i64],
+    dir: &Path,
+    pictures: Option<&mut Pictures<'_>>,
+) -> Result<serde_json::Value> {
+    let (t, v) = (motion.shape()[2], NODES);
+    let x = motion.data();
+    let nodes: Vec<Vec<[f64; 4]>> = (0..t)
+        .map(|f| {
+            (0..v)
+                .map(|n| {
+                    let p: [f64; 3] = std::array::from_fn(|c| {
+                        (x[(c * t + f) * v + n] as f64 * 100.0).round() / 100.0
+                    });
+                    let seen = if p == [0.0; 3] { 0.0 } else { 1.0 };
+                    [p[0], p[1], p[2], seen]
+                })
+                .collect()
+        })
+        .collect();
+    let mut doc = json!({"name": name, "seed": seed, "fps": 30, "nodes": nodes, "label": truth});
+    if let Some(pictures) = pictures {
+        let mut color_path = vec![serde_json::Value::Null; t];
+        for f in sampled_frames(t) {
+            color_path[f] = format!("frames/{}", pictures.write(&dir.join("frames"), f)?).into();
+        }
+        doc["color_path"] = color_path.into();
+    }
+    Ok(doc)
+}
+
+fn print_summary(
+    args: &ScenesArgs,
+    camera: Option<Camera>,
+    pictures_written: usize,
+    frames: usize,
+    per_class: &[usize; 14],
+) {
     println!(
         "{} scenes (seeds {}..={}), {frames} frames{}",
         args.count,
@@ -233,29 +320,4 @@ pub fn run(args: &ScenesArgs) -> Result<ExitCode> {
         })
         .collect();
     println!("frames per class: {}", share.join(", "));
-    if let Some(path) = &args.windows {
-        if windows == 0 {
-            return Err(Error::Invalid {
-                what: path.display().to_string(),
-                message: format!("every scene is shorter than the {w}-frame window"),
-            });
-        }
-        let mut arrays = vec![
-            NpyArray::f32("data", vec![windows, w, v, 3], &data),
-            NpyArray::i64("label", vec![windows, w], &labels),
-        ];
-        if camera.is_some() {
-            arrays.push(NpyArray::strings("path", vec![windows, w], &paths));
-        }
-        write_npz(path, &arrays)?;
-        println!(
-            "wrote {windows} windows of {w} frames (stride {}) to {}",
-            args.stride,
-            path.display()
-        );
-    }
-    if let Some(dir) = &args.sequences {
-        println!("wrote {} sequences to {}", args.count, dir.display());
-    }
-    Ok(ExitCode::SUCCESS)
 }
