@@ -130,6 +130,61 @@ pub fn run(args: &ForwardArgs) -> mmgcn::Result<ExitCode> {
             message: format!("holds a {kind} checkpoint, but --model asked for {want}"),
         });
     }
+    let image = camera_frames(args, &input, &motion, kind)?;
+    let inputs = (&motion, image.as_ref());
+    let s = motion.shape();
+    print!(
+        "{kind} from {}; motion (N {}, T {}, V {})",
+        args.weights.display(),
+        s[0],
+        s[2],
+        s[3]
+    );
+    match &image {
+        Some(i) => println!(
+            ", image ({} frames of {}x{})",
+            i.shape()[2],
+            i.shape()[3],
+            i.shape()[4]
+        ),
+        None => println!(),
+    }
+    let (opened, said) = args.device.open()?;
+    if args.debug {
+        return debug(args, (&file, &graph), inputs, &opened, &said);
+    }
+    println!("device: {said}");
+    if let Opened::Gpu(_, ctx) = &opened {
+        crate::print_kernels(ctx);
+    }
+    let logits = with_backend!(&opened, b => forward_on(b, &file, &graph, inputs, args)?);
+    let device = match &opened {
+        Opened::Gpu(_, ctx) => ctx.adapter().to_string(),
+        Opened::Cpu(c) => c.describe(),
+        Opened::Reference(_) => "cpu reference".to_string(),
+    };
+    let precision = with_backend!(&opened, b => b.precision());
+    let verdict = compare_with_stored(&args.input, &input, &logits, precision)?;
+    if let Some(out) = &args.output {
+        let meta = BTreeMap::from([
+            ("model".to_string(), kind.to_string()),
+            ("weights".to_string(), args.weights.display().to_string()),
+            ("device".to_string(), device),
+        ]);
+        save_f32(out, &[("logits", &logits)], &meta)?;
+        println!("wrote logits {:?} to {}", logits.shape(), out.display());
+    }
+    Ok(verdict)
+}
+
+/// MMGCN's camera frames, from the input's `image` or `--frames`; `None` for the motion-only
+/// models, and an error where the model and the input disagree.
+fn camera_frames(
+    args: &ForwardArgs,
+    input: &WeightFile,
+    motion: &HostTensor,
+    kind: ModelKind,
+) -> mmgcn::Result<Option<HostTensor>> {
     let from_files = if args.frames.is_empty() {
         None
     } else {
@@ -155,7 +210,7 @@ pub fn run(args: &ForwardArgs) -> mmgcn::Result<ExitCode> {
         .get("image")
         .map(|s| &s.tensor)
         .or(from_files.as_ref());
-    let image = match (stored_image, kind) {
+    Ok(match (stored_image, kind) {
         (Some(_), ModelKind::Pgcn | ModelKind::Tfgcn) => {
             return Err(Error::Invalid {
                 what: args.input.display().to_string(),
@@ -175,77 +230,45 @@ pub fn run(args: &ForwardArgs) -> mmgcn::Result<ExitCode> {
             Some(stored.clone())
         }
         (None, _) => None,
+    })
+}
+
+/// `--debug`: the chosen executor and the reference layer by layer; exit 1 at a layer beyond
+/// the tolerance.
+fn debug(
+    args: &ForwardArgs,
+    (file, graph): (&WeightFile, &Graph),
+    inputs: (&HostTensor, Option<&HostTensor>),
+    opened: &Opened,
+    said: &str,
+) -> mmgcn::Result<ExitCode> {
+    let precision = with_backend!(opened, b => b.precision());
+    let default = Tolerance::for_precision(precision);
+    let tolerance = Tolerance {
+        rel: args.tolerance.unwrap_or(default.rel),
+        ..default
     };
-    let inputs = (&motion, image.as_ref());
-    let s = motion.shape();
-    print!(
-        "{kind} from {}; motion (N {}, T {}, V {})",
-        args.weights.display(),
-        s[0],
-        s[2],
-        s[3]
-    );
-    match &image {
-        Some(i) => println!(
-            ", image ({} frames of {}x{})",
-            i.shape()[2],
-            i.shape()[3],
-            i.shape()[4]
-        ),
-        None => println!(),
-    }
-    let (opened, said) = args.device.open()?;
-    if args.debug {
-        let precision = with_backend!(&opened, b => b.precision());
-        let default = Tolerance::for_precision(precision);
-        let tolerance = Tolerance {
-            rel: args.tolerance.unwrap_or(default.rel),
-            ..default
-        };
-        if matches!(opened, Opened::Reference(_)) {
-            return Err(Error::Invalid {
-                what: "--debug".into(),
-                message: "compares an executor with the CPU reference: choose an adapter or \
-                          --device cpu, not --device reference"
-                    .into(),
-            });
-        }
-        let t0 = Instant::now();
-        let cmp = with_backend!(&opened, b => compare_backends(&file, &graph, inputs, b, &Reference, tolerance))?;
-        println!("device: {said}");
-        if let Opened::Gpu(_, ctx) = &opened {
-            crate::print_kernels(ctx);
-        }
-        println!("{cmp}");
-        println!("({:.2} s)", t0.elapsed().as_secs_f64());
-        return Ok(if cmp.first_beyond().is_some() {
-            ExitCode::from(1)
-        } else {
-            ExitCode::SUCCESS
+    if matches!(opened, Opened::Reference(_)) {
+        return Err(Error::Invalid {
+            what: "--debug".into(),
+            message: "compares an executor with the CPU reference: choose an adapter or \
+                      --device cpu, not --device reference"
+                .into(),
         });
     }
+    let t0 = Instant::now();
+    let cmp = with_backend!(opened, b => compare_backends(file, graph, inputs, b, &Reference, tolerance))?;
     println!("device: {said}");
-    if let Opened::Gpu(_, ctx) = &opened {
+    if let Opened::Gpu(_, ctx) = opened {
         crate::print_kernels(ctx);
     }
-    let logits = with_backend!(&opened, b => forward_on(b, &file, &graph, inputs, args)?);
-    let device = match &opened {
-        Opened::Gpu(_, ctx) => ctx.adapter().to_string(),
-        Opened::Cpu(c) => c.describe(),
-        Opened::Reference(_) => "cpu reference".to_string(),
-    };
-    let precision = with_backend!(&opened, b => b.precision());
-    let verdict = compare_with_stored(&args.input, &input, &logits, precision)?;
-    if let Some(out) = &args.output {
-        let meta = BTreeMap::from([
-            ("model".to_string(), kind.to_string()),
-            ("weights".to_string(), args.weights.display().to_string()),
-            ("device".to_string(), device),
-        ]);
-        save_f32(out, &[("logits", &logits)], &meta)?;
-        println!("wrote logits {:?} to {}", logits.shape(), out.display());
-    }
-    Ok(verdict)
+    println!("{cmp}");
+    println!("({:.2} s)", t0.elapsed().as_secs_f64());
+    Ok(if cmp.first_beyond().is_some() {
+        ExitCode::from(1)
+    } else {
+        ExitCode::SUCCESS
+    })
 }
 
 /// Compares `logits` with the input's stored `logits`, when it has them, under the golden
