@@ -16,11 +16,7 @@ crate::device::params::kernel_params! {
     }
 }
 
-const FILL: Kernel = Kernel {
-    name: "fill",
-    source: include_str!("../kernels/shared/fill.wgsl"),
-    entry: "main",
-};
+const FILL: Kernel = Kernel::main("fill", include_str!("../kernels/shared/fill.wgsl"));
 
 /// A tensor in device memory, its elements in its context's [`Precision`] (kernels read and
 /// write f32 values either way). Cloning shares the buffer; ops never write their inputs.

@@ -19,6 +19,15 @@ pub struct Kernel {
 }
 
 impl Kernel {
+    /// The kernel `name` whose entry point is `main`.
+    pub const fn main(name: &'static str, source: &'static str) -> Self {
+        Self {
+            name,
+            source,
+            entry: "main",
+        }
+    }
+
     /// The file's path in the repository, e.g. `kernels/shared/layer_norm.wgsl`.
     pub fn file(&self) -> String {
         match self.name.contains('/') {

@@ -23,68 +23,61 @@ pub(super) struct ConvKernel {
 }
 
 pub(super) const BLOCKED_POINTWISE: ConvKernel = ConvKernel {
-    kernel: Kernel {
-        name: "blocked/pointwise_conv",
-        source: include_str!("../../../kernels/blocked/pointwise_conv.wgsl"),
-        entry: "main",
-    },
+    kernel: Kernel::main(
+        "blocked/pointwise_conv",
+        include_str!("../../../kernels/blocked/pointwise_conv.wgsl"),
+    ),
     trips: blocked_pointwise_trips,
 };
 
 pub(super) const TEMPORAL: ConvKernel = ConvKernel {
-    kernel: Kernel {
-        name: "temporal_conv",
-        source: include_str!("../../../kernels/shared/temporal_conv.wgsl"),
-        entry: "main",
-    },
+    kernel: Kernel::main(
+        "temporal_conv",
+        include_str!("../../../kernels/shared/temporal_conv.wgsl"),
+    ),
     trips: temporal_trips,
 };
 
 pub(super) const BLOCKED_TEMPORAL: ConvKernel = ConvKernel {
-    kernel: Kernel {
-        name: "blocked/temporal_conv",
-        source: include_str!("../../../kernels/blocked/temporal_conv.wgsl"),
-        entry: "main",
-    },
+    kernel: Kernel::main(
+        "blocked/temporal_conv",
+        include_str!("../../../kernels/blocked/temporal_conv.wgsl"),
+    ),
     trips: blocked_temporal_trips,
 };
 
 /// The tiled family's convs (`kernels/tiled/`, written by `tools/gen_gpu_kernels.py`).
 pub(super) const TILED_POINTWISE: ConvKernel = ConvKernel {
-    kernel: Kernel {
-        name: "tiled/pointwise_conv",
-        source: include_str!("../../../kernels/tiled/pointwise_conv.wgsl"),
-        entry: "main",
-    },
+    kernel: Kernel::main(
+        "tiled/pointwise_conv",
+        include_str!("../../../kernels/tiled/pointwise_conv.wgsl"),
+    ),
     trips: tiled_conv_trips,
 };
 
 pub(super) const TILED_TEMPORAL: ConvKernel = ConvKernel {
-    kernel: Kernel {
-        name: "tiled/temporal_conv",
-        source: include_str!("../../../kernels/tiled/temporal_conv.wgsl"),
-        entry: "main",
-    },
+    kernel: Kernel::main(
+        "tiled/temporal_conv",
+        include_str!("../../../kernels/tiled/temporal_conv.wgsl"),
+    ),
     trips: tiled_conv_trips,
 };
 
 /// Their vec4 variants: w and x (pointwise) or w (temporal) loaded 4 at a time, where the
 /// shapes keep every vec4 aligned.
 pub(super) const TILED_POINTWISE_VEC4: ConvKernel = ConvKernel {
-    kernel: Kernel {
-        name: "tiled/pointwise_conv_vec4",
-        source: include_str!("../../../kernels/tiled/pointwise_conv_vec4.wgsl"),
-        entry: "main",
-    },
+    kernel: Kernel::main(
+        "tiled/pointwise_conv_vec4",
+        include_str!("../../../kernels/tiled/pointwise_conv_vec4.wgsl"),
+    ),
     trips: tiled_conv_trips,
 };
 
 pub(super) const TILED_TEMPORAL_VEC4: ConvKernel = ConvKernel {
-    kernel: Kernel {
-        name: "tiled/temporal_conv_vec4",
-        source: include_str!("../../../kernels/tiled/temporal_conv_vec4.wgsl"),
-        entry: "main",
-    },
+    kernel: Kernel::main(
+        "tiled/temporal_conv_vec4",
+        include_str!("../../../kernels/tiled/temporal_conv_vec4.wgsl"),
+    ),
     trips: tiled_conv_trips,
 };
 
@@ -418,11 +411,10 @@ pub fn temporal_conv(
     )
 }
 
-const NODE_CONV: Kernel = Kernel {
-    name: "node_conv",
-    source: include_str!("../../../kernels/shared/node_conv.wgsl"),
-    entry: "main",
-};
+const NODE_CONV: Kernel = Kernel::main(
+    "node_conv",
+    include_str!("../../../kernels/shared/node_conv.wgsl"),
+);
 
 /// `y[n,o,t,0] = act(bias[o] + sum_{c,k,v} w[o,c,k,v] x[n, g*Cg + c, t*stride - padding + k, v])`.
 ///

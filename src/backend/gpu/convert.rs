@@ -8,11 +8,10 @@ use crate::device::{Context, Kernel, Precision};
 use crate::error::Result;
 use crate::tensor::GpuTensor;
 
-const CONVERT: Kernel = Kernel {
-    name: "convert",
-    source: include_str!("../../../kernels/shared/convert.wgsl"),
-    entry: "main",
-};
+const CONVERT: Kernel = Kernel::main(
+    "convert",
+    include_str!("../../../kernels/shared/convert.wgsl"),
+);
 
 /// x (any shape) in the context's storage precision.
 pub fn to_storage(ctx: &Context, x: &GpuTensor) -> Result<GpuTensor> {

@@ -17,11 +17,7 @@ const UNARY: Kernel = Kernel {
     entry: "unary",
 };
 
-const ADD: Kernel = Kernel {
-    name: "add",
-    source: include_str!("../../../kernels/shared/add.wgsl"),
-    entry: "main",
-};
+const ADD: Kernel = Kernel::main("add", include_str!("../../../kernels/shared/add.wgsl"));
 
 /// `y = op(x)`, any shape. Kernel `kernels/elementwise.wgsl` (entry `unary`).
 pub fn unary(ctx: &Context, x: &GpuTensor, op: Unary) -> Result<GpuTensor> {

@@ -10,11 +10,10 @@ use crate::ops::encoding::*;
 use crate::ops::nctv;
 use crate::tensor::GpuTensor;
 
-const SINUSOIDAL: Kernel = Kernel {
-    name: "sinusoidal_encoding",
-    source: include_str!("../../../kernels/shared/sinusoidal_encoding.wgsl"),
-    entry: "main",
-};
+const SINUSOIDAL: Kernel = Kernel::main(
+    "sinusoidal_encoding",
+    include_str!("../../../kernels/shared/sinusoidal_encoding.wgsl"),
+);
 
 /// `y[n, c*2F + 2k + s, t, v] = (sin, cos)[s](beta * x[n, c, t, v] / alpha^(k/F))`, F = out_dim / (2C).
 ///

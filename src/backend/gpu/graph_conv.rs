@@ -10,54 +10,47 @@ use crate::error::Result;
 use crate::ops::{Activation, nctv};
 use crate::tensor::GpuTensor;
 
-const PGCN_ATTENTION: Kernel = Kernel {
-    name: "pgcn_attention",
-    source: include_str!("../../../kernels/shared/pgcn_attention.wgsl"),
-    entry: "main",
-};
+const PGCN_ATTENTION: Kernel = Kernel::main(
+    "pgcn_attention",
+    include_str!("../../../kernels/shared/pgcn_attention.wgsl"),
+);
 
-const GRAPH_AGGREGATE: Kernel = Kernel {
-    name: "graph_aggregate",
-    source: include_str!("../../../kernels/shared/graph_aggregate.wgsl"),
-    entry: "main",
-};
+const GRAPH_AGGREGATE: Kernel = Kernel::main(
+    "graph_aggregate",
+    include_str!("../../../kernels/shared/graph_aggregate.wgsl"),
+);
 
-const CTR_RELATION: Kernel = Kernel {
-    name: "ctr_relation",
-    source: include_str!("../../../kernels/shared/ctr_relation.wgsl"),
-    entry: "main",
-};
+const CTR_RELATION: Kernel = Kernel::main(
+    "ctr_relation",
+    include_str!("../../../kernels/shared/ctr_relation.wgsl"),
+);
 
-const CTR_AGGREGATE: Kernel = Kernel {
-    name: "ctr_aggregate",
-    source: include_str!("../../../kernels/shared/ctr_aggregate.wgsl"),
-    entry: "main",
-};
+const CTR_AGGREGATE: Kernel = Kernel::main(
+    "ctr_aggregate",
+    include_str!("../../../kernels/shared/ctr_aggregate.wgsl"),
+);
 
 /// The tiled family's ctr_aggregate (`kernels/tiled/ctr_aggregate.wgsl`): 32 x 8 invocations per
 /// 32 frames of one channel, its adjacency and frames staged in workgroup memory; for graphs
 /// of up to 32 nodes (a lane per node), wider ones run [`CTR_AGGREGATE`].
-const TILED_CTR_AGGREGATE: Kernel = Kernel {
-    name: "tiled/ctr_aggregate",
-    source: include_str!("../../../kernels/tiled/ctr_aggregate.wgsl"),
-    entry: "main",
-};
+const TILED_CTR_AGGREGATE: Kernel = Kernel::main(
+    "tiled/ctr_aggregate",
+    include_str!("../../../kernels/tiled/ctr_aggregate.wgsl"),
+);
 
 /// The tiled family's pgcn_attention (`kernels/tiled/pgcn_attention.wgsl`): one workgroup of
 /// 32 x 8 invocations per (sample, subset, split of Ce * T) computes the V x V product of its
 /// split, its operands staged 32 rows at a time in workgroup memory; for graphs of up to 32
 /// nodes.
-const TILED_PGCN_ATTENTION: Kernel = Kernel {
-    name: "tiled/pgcn_attention",
-    source: include_str!("../../../kernels/tiled/pgcn_attention.wgsl"),
-    entry: "main",
-};
+const TILED_PGCN_ATTENTION: Kernel = Kernel::main(
+    "tiled/pgcn_attention",
+    include_str!("../../../kernels/tiled/pgcn_attention.wgsl"),
+);
 
-const TILED_ATTENTION_FINISH: Kernel = Kernel {
-    name: "tiled/pgcn_attention_finish",
-    source: include_str!("../../../kernels/tiled/pgcn_attention_finish.wgsl"),
-    entry: "main",
-};
+const TILED_ATTENTION_FINISH: Kernel = Kernel::main(
+    "tiled/pgcn_attention_finish",
+    include_str!("../../../kernels/tiled/pgcn_attention_finish.wgsl"),
+);
 
 /// Products one GPU-family pgcn_attention workgroup sums at most (64 steps of 32): the
 /// models' units at T = 120 (Ce * T = 1,920) stay one dispatch, and a longer sequence's serial

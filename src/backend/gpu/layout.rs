@@ -10,17 +10,15 @@ use crate::ops::Activation;
 use crate::ops::layout::*;
 use crate::tensor::GpuTensor;
 
-const CONCAT_CHANNELS: Kernel = Kernel {
-    name: "concat_channels",
-    source: include_str!("../../../kernels/shared/concat_channels.wgsl"),
-    entry: "main",
-};
+const CONCAT_CHANNELS: Kernel = Kernel::main(
+    "concat_channels",
+    include_str!("../../../kernels/shared/concat_channels.wgsl"),
+);
 
-const COPY_CHANNELS: Kernel = Kernel {
-    name: "copy_channels",
-    source: include_str!("../../../kernels/shared/copy_channels.wgsl"),
-    entry: "main",
-};
+const COPY_CHANNELS: Kernel = Kernel::main(
+    "copy_channels",
+    include_str!("../../../kernels/shared/copy_channels.wgsl"),
+);
 
 /// Records one copy of `count` channels from `x` (from channel `src`) into `y` (at `dst`).
 fn copy_channels(

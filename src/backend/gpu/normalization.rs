@@ -9,11 +9,10 @@ use crate::error::Result;
 use crate::ops::Activation;
 use crate::tensor::GpuTensor;
 
-const AFFINE: Kernel = Kernel {
-    name: "channel_affine",
-    source: include_str!("../../../kernels/shared/channel_affine.wgsl"),
-    entry: "main",
-};
+const AFFINE: Kernel = Kernel::main(
+    "channel_affine",
+    include_str!("../../../kernels/shared/channel_affine.wgsl"),
+);
 
 /// `y[n, c, t, v] = act(x[n, c, t, v] * scale[c(, v)] + shift[c(, v)])`.
 ///

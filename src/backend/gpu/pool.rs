@@ -10,17 +10,15 @@ use crate::ops::nctv;
 use crate::ops::pool::*;
 use crate::tensor::GpuTensor;
 
-const MAX_POOL_TEMPORAL: Kernel = Kernel {
-    name: "max_pool_temporal",
-    source: include_str!("../../../kernels/shared/max_pool_temporal.wgsl"),
-    entry: "main",
-};
+const MAX_POOL_TEMPORAL: Kernel = Kernel::main(
+    "max_pool_temporal",
+    include_str!("../../../kernels/shared/max_pool_temporal.wgsl"),
+);
 
-const ADAPTIVE_AVG_POOL: Kernel = Kernel {
-    name: "adaptive_avg_pool",
-    source: include_str!("../../../kernels/shared/adaptive_avg_pool.wgsl"),
-    entry: "main",
-};
+const ADAPTIVE_AVG_POOL: Kernel = Kernel::main(
+    "adaptive_avg_pool",
+    include_str!("../../../kernels/shared/adaptive_avg_pool.wgsl"),
+);
 
 /// Max pooling along T, then an optional per-channel `y * scale + shift` (a BatchNorm).
 ///

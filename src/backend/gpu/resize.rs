@@ -8,11 +8,10 @@ use crate::error::Result;
 use crate::ops::resize::*;
 use crate::tensor::GpuTensor;
 
-const RESIZE: Kernel = Kernel {
-    name: "resize",
-    source: include_str!("../../../kernels/shared/resize.wgsl"),
-    entry: "main",
-};
+const RESIZE: Kernel = Kernel::main(
+    "resize",
+    include_str!("../../../kernels/shared/resize.wgsl"),
+);
 
 /// Resize of x (N, C, T, V) to (N, C, To, Vo). Kernel `kernels/resize.wgsl`.
 pub fn resize(

@@ -13,38 +13,33 @@ use crate::error::{Error, Result};
 use crate::ops::volume::*;
 use crate::tensor::GpuTensor;
 
-const BLOCKED_CONV3D: Kernel = Kernel {
-    name: "blocked/conv3d",
-    source: include_str!("../../../kernels/blocked/conv3d.wgsl"),
-    entry: "main",
-};
+const BLOCKED_CONV3D: Kernel = Kernel::main(
+    "blocked/conv3d",
+    include_str!("../../../kernels/blocked/conv3d.wgsl"),
+);
 
 /// The tiled family's conv3d (`kernels/tiled/conv3d.wgsl`, written by `tools/gen_gpu_kernels.py`):
 /// the same 64 x 64 workgroup-memory tiles as its pointwise and temporal convs.
-const TILED_CONV3D: Kernel = Kernel {
-    name: "tiled/conv3d",
-    source: include_str!("../../../kernels/tiled/conv3d.wgsl"),
-    entry: "main",
-};
+const TILED_CONV3D: Kernel = Kernel::main(
+    "tiled/conv3d",
+    include_str!("../../../kernels/tiled/conv3d.wgsl"),
+);
 
 /// Its vec4 variant: w loaded 4 at a time where the channel range keeps w's vec4s whole.
-const TILED_CONV3D_VEC4: Kernel = Kernel {
-    name: "tiled/conv3d_vec4",
-    source: include_str!("../../../kernels/tiled/conv3d_vec4.wgsl"),
-    entry: "main",
-};
+const TILED_CONV3D_VEC4: Kernel = Kernel::main(
+    "tiled/conv3d_vec4",
+    include_str!("../../../kernels/tiled/conv3d_vec4.wgsl"),
+);
 
-const MAX_POOL3D: Kernel = Kernel {
-    name: "max_pool3d",
-    source: include_str!("../../../kernels/shared/max_pool3d.wgsl"),
-    entry: "main",
-};
+const MAX_POOL3D: Kernel = Kernel::main(
+    "max_pool3d",
+    include_str!("../../../kernels/shared/max_pool3d.wgsl"),
+);
 
-const LAYER_NORM: Kernel = Kernel {
-    name: "layer_norm",
-    source: include_str!("../../../kernels/shared/layer_norm.wgsl"),
-    entry: "main",
-};
+const LAYER_NORM: Kernel = Kernel::main(
+    "layer_norm",
+    include_str!("../../../kernels/shared/layer_norm.wgsl"),
+);
 
 /// The generated blocked conv3d's tiling (`tools/gen_conv_kernels.py`, CONV3D): 8 x 4
 /// invocations, each 16 output channels x 8 positions, each input channel's taps summed apart
