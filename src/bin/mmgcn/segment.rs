@@ -390,59 +390,10 @@ pub fn run(args: &SegmentArgs) -> mmgcn::Result<ExitCode> {
         }
         (results, b.describe())
     });
-    for r in &results {
-        println!(
-            "\n{} ({} frames, {:.2} s, {:.0} frames/s):",
-            r.name,
-            r.labels.len(),
-            r.seconds,
-            r.labels.len() as f64 / r.seconds
-        );
-        println!("  {:>6} {:>6}  label", "start", "end");
-        for s in segments(&r.labels, &[]) {
-            println!("  {:>6} {:>6}  {}", s.start, s.end, class_name(s.label));
-        }
-    }
-    let scored: Vec<(&[i64], &[i64])> = results
-        .iter()
-        .filter_map(|r| r.truth.as_deref().map(|t| (t, r.labels.as_slice())))
-        .filter(|(t, _)| t.iter().any(|&l| l >= 0))
-        .collect();
-    let mut metrics = serde_json::Map::new();
-    if !scored.is_empty() {
-        println!();
-        for variant in [Variant::Standard, Variant::Authors] {
-            let rep = Report::new(variant, CLASS_NAMES.len(), &scored)?;
-            print_report(&rep);
-            metrics.insert(variant.to_string(), rep.to_json());
-        }
-    }
+    print_segments(&results);
+    let metrics = score(&results)?;
     if let Some(out) = &args.output {
-        let seqs_json: Vec<serde_json::Value> = results
-            .iter()
-            .map(|r| {
-                let segs: Vec<serde_json::Value> = segments(&r.labels, &[])
-                    .iter()
-                    .map(|s| json!({"start": s.start, "end": s.end, "label": s.label, "name": class_name(s.label)}))
-                    .collect();
-                let mut o = json!({"name": r.name, "frames": r.labels.len(), "labels": r.labels, "segments": segs});
-                if let Some(t) = &r.truth {
-                    o["truth"] = json!(t);
-                }
-                if args.scores {
-                    let (c, t) = (r.logits.shape()[1], r.logits.shape()[2]);
-                    let per_frame: Vec<Vec<f32>> = (0..t)
-                        .map(|f| (0..c).map(|k| r.logits.data()[k * t + f]).collect())
-                        .collect();
-                    o["scores"] = json!(per_frame);
-                }
-                o
-            })
-            .collect();
-        let doc = json!({
-            "weights": weights_said, "device": device, "classes": CLASS_NAMES,
-            "sequences": seqs_json, "metrics": metrics,
-        });
+        let doc = labels_json(args, &results, (&weights_said, &device), metrics);
         write_atomic(
             out,
             serde_json::to_string_pretty(&doc)
@@ -460,6 +411,77 @@ pub fn run(args: &SegmentArgs) -> mmgcn::Result<ExitCode> {
         println!("wrote the timeline plot to {}", p.display());
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Each sequence's segments, as the terminal shows them.
+fn print_segments(results: &[Segmented]) {
+    for r in results {
+        println!(
+            "\n{} ({} frames, {:.2} s, {:.0} frames/s):",
+            r.name,
+            r.labels.len(),
+            r.seconds,
+            r.labels.len() as f64 / r.seconds
+        );
+        println!("  {:>6} {:>6}  label", "start", "end");
+        for s in segments(&r.labels, &[]) {
+            println!("  {:>6} {:>6}  {}", s.start, s.end, class_name(s.label));
+        }
+    }
+}
+
+/// Both kinds of metrics over the sequences that have ground truth, printed and as JSON.
+fn score(results: &[Segmented]) -> mmgcn::Result<serde_json::Map<String, serde_json::Value>> {
+    let scored: Vec<(&[i64], &[i64])> = results
+        .iter()
+        .filter_map(|r| r.truth.as_deref().map(|t| (t, r.labels.as_slice())))
+        .filter(|(t, _)| t.iter().any(|&l| l >= 0))
+        .collect();
+    let mut metrics = serde_json::Map::new();
+    if !scored.is_empty() {
+        println!();
+        for variant in [Variant::Standard, Variant::Authors] {
+            let rep = Report::new(variant, CLASS_NAMES.len(), &scored)?;
+            print_report(&rep);
+            metrics.insert(variant.to_string(), rep.to_json());
+        }
+    }
+    Ok(metrics)
+}
+
+/// The `--output` label file: every sequence's labels and segments (and scores with
+/// `--scores`), the metrics, and what ran them.
+fn labels_json(
+    args: &SegmentArgs,
+    results: &[Segmented],
+    (weights_said, device): (&str, &str),
+    metrics: serde_json::Map<String, serde_json::Value>,
+) -> serde_json::Value {
+    let seqs_json: Vec<serde_json::Value> = results
+        .iter()
+        .map(|r| {
+            let segs: Vec<serde_json::Value> = segments(&r.labels, &[])
+                .iter()
+                .map(|s| json!({"start": s.start, "end": s.end, "label": s.label, "name": class_name(s.label)}))
+                .collect();
+            let mut o = json!({"name": r.name, "frames": r.labels.len(), "labels": r.labels, "segments": segs});
+            if let Some(t) = &r.truth {
+                o["truth"] = json!(t);
+            }
+            if args.scores {
+                let (c, t) = (r.logits.shape()[1], r.logits.shape()[2]);
+                let per_frame: Vec<Vec<f32>> = (0..t)
+                    .map(|f| (0..c).map(|k| r.logits.data()[k * t + f]).collect())
+                    .collect();
+                o["scores"] = json!(per_frame);
+            }
+            o
+        })
+        .collect();
+    json!({
+        "weights": weights_said, "device": device, "classes": CLASS_NAMES,
+        "sequences": seqs_json, "metrics": metrics,
+    })
 }
 
 /// One colour per class (and grey for unlabelled frames).
