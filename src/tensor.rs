@@ -30,10 +30,6 @@ pub struct GpuTensor {
     precision: Precision,
 }
 
-fn check_shape(op: &'static str, shape: &[usize]) -> Result<usize> {
-    crate::ops::tensor_shape(op, shape)
-}
-
 /// Every tensor is bound whole as a storage buffer: refuse one the adapter cannot bind.
 fn check_binding_as(
     ctx: &Context,
@@ -64,7 +60,7 @@ impl GpuTensor {
     /// Copies a host tensor to the device, stored in `precision` whatever the context's
     /// (f32 for the few inputs whose precision matters in an f16 context).
     pub fn upload_as(ctx: &Context, host: &HostTensor, precision: Precision) -> Result<Self> {
-        check_shape("upload", host.shape())?;
+        crate::ops::tensor_shape("upload", host.shape())?;
         let bytes = check_binding_as(ctx, "upload", host.numel(), precision)?;
         let buffer = ctx.storage_buffer(bytes, Reuse::ByQueue)?;
         match precision {
@@ -93,7 +89,7 @@ impl GpuTensor {
         shape: &[usize],
         precision: Precision,
     ) -> Result<Self> {
-        let numel = check_shape(op, shape)?;
+        let numel = crate::ops::tensor_shape(op, shape)?;
         let bytes = check_binding_as(ctx, op, numel, precision)?;
         let buffer = ctx.storage_buffer(bytes, Reuse::InEncoder)?;
         let t = Self {
@@ -186,7 +182,7 @@ impl GpuTensor {
 
     /// The same data under another shape with the same element count.
     pub fn reshape(&self, shape: &[usize]) -> Result<Self> {
-        let numel = check_shape("reshape", shape)?;
+        let numel = crate::ops::tensor_shape("reshape", shape)?;
         if numel != self.numel() {
             return Err(Error::shape(
                 "reshape",

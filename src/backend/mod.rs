@@ -208,7 +208,7 @@ pub trait Backend: Sync + Clone {
         scales: &Self::Tensor,
         p: Sinusoidal,
     ) -> Result<Self::Tensor> {
-        let out = encoding::sinusoidal_shape(self.shape(x), p)?;
+        let out = encoding::sinusoidal_shape(self.shape(x), self.shape(scales), p)?;
         self.sinusoidal_encoding_impl(out, x, scales, p)
     }
     /// [`Backend::sinusoidal_encoding`] past its shape rule, `out` the output shape it gave.

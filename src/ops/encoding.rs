@@ -48,7 +48,8 @@ impl Sinusoidal {
 }
 
 /// Output shape of [`Backend::sinusoidal_encoding`](crate::backend::Backend::sinusoidal_encoding): (N, out_dim, T, V) for x (N, C, T, V).
-pub fn sinusoidal_shape(x: &[usize], p: Sinusoidal) -> Result<[usize; 4]> {
+/// `scales` must be the (F, 2) table of [`Sinusoidal::scales`].
+pub fn sinusoidal_shape(x: &[usize], scales: &[usize], p: Sinusoidal) -> Result<[usize; 4]> {
     const OP: &str = "sinusoidal_encoding";
     let [n, c, t, v] = nctv(OP, "x", x)?;
     if p.out_dim == 0 || !p.out_dim.is_multiple_of(2 * c) {
@@ -67,6 +68,14 @@ pub fn sinusoidal_shape(x: &[usize], p: Sinusoidal) -> Result<[usize; 4]> {
                 "alpha {} must be positive and beta {} finite",
                 p.alpha, p.beta
             ),
+        ));
+    }
+    let f = p.frequencies(c);
+    if scales != [f, 2] {
+        return Err(Error::shape(
+            OP,
+            format!("scales of shape [{f}, 2]"),
+            format!("{scales:?}"),
         ));
     }
     Ok([n, p.out_dim, t, v])
@@ -93,6 +102,7 @@ mod tests {
     fn out_dim_must_fit_the_channels() {
         let err = sinusoidal_shape(
             &[1, 3, 4, 26],
+            &[64, 2],
             Sinusoidal {
                 out_dim: 100,
                 ..Default::default()
@@ -102,6 +112,19 @@ mod tests {
         .to_string();
         assert!(
             err.contains("out_dim 100") && err.contains("3 input channels"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn a_scales_table_of_another_shape_is_refused() {
+        let p = Sinusoidal::default();
+        assert!(sinusoidal_shape(&[1, 3, 4, 26], &[64, 2], p).is_ok());
+        let err = sinusoidal_shape(&[1, 3, 4, 26], &[32, 2], p)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("scales of shape [64, 2]") && err.contains("[32, 2]"),
             "{err}"
         );
     }

@@ -5,7 +5,7 @@ use super::dispatch_elements;
 use super::params::*;
 use crate::device::Overrides;
 use crate::device::{Context, Kernel};
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::ops::encoding::*;
 use crate::ops::nctv;
 use crate::tensor::GpuTensor;
@@ -29,13 +29,6 @@ pub fn sinusoidal_encoding(
     const OP: &str = "sinusoidal_encoding";
     let [n, c, t, v] = nctv(OP, "x", x.shape())?;
     let f = p.frequencies(c);
-    if scales.shape() != [f, 2] {
-        return Err(Error::shape(
-            OP,
-            format!("scales of shape [{f}, 2]"),
-            format!("{:?}", scales.shape()),
-        ));
-    }
     // In the precision of its input: f32 in an f16 context, whose argument x * scale needs it.
     let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
     dispatch_elements(
