@@ -5,6 +5,7 @@ use std::sync::Arc;
 
 use mmgcn_reference::HostTensor;
 
+use crate::device::kernel;
 use crate::device::params::KernelParams;
 use crate::device::{Binding, Context, Kernel, PooledBuffer, Precision, Reuse};
 use crate::error::{Error, Result};
@@ -16,7 +17,7 @@ crate::device::params::kernel_params! {
     }
 }
 
-const FILL: Kernel = Kernel::main("fill", include_str!("../kernels/shared/fill.wgsl"));
+const FILL: Kernel = kernel!(fill);
 
 /// A tensor in device memory, its elements in its context's [`Precision`] (kernels read and
 /// write f32 values either way). Cloning shares the buffer; ops never write their inputs.

@@ -1,5 +1,5 @@
-"""Writes the register-blocked conv kernels: kernels/pointwise_conv.wgsl,
-kernels/blocked/temporal_conv.wgsl and kernels/conv3d.wgsl.
+"""Writes the register-blocked conv kernels: kernels/blocked/pointwise_conv.wgsl,
+kernels/blocked/temporal_conv.wgsl and kernels/blocked/conv3d.wgsl.
 
 Why generated: on CPU adapters (lavapipe) every storage load costs a loop over the SIMD lanes, so
 speed follows FMAs per load and wants 16 x 16 blocks (256 accumulators per invocation), and

@@ -341,7 +341,7 @@ def temporal(vec4=False):
 //   y[n, o, t, v] = act(bias[o] + residual[n, o, t, v]
 //                       + sum_{c < Cin, k < K} w[o, c, k] * x[n, c, t*stride - pad + k*dilation, v])
 // with x = 0 outside [0, Tin). Grouped and depthwise convs run the shared
-// kernels/temporal_conv.wgsl.
+// kernels/shared/temporal_conv.wgsl.
 //
 """ + LAYOUT.format(w_shape="(Cout, Cin, K)    ", w_note=" (row o is the depth axis r, contiguous)") + "//\n" + TILING
     rhs = """

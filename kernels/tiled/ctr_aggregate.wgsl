@@ -1,4 +1,4 @@
-// GPU family. CTR-GC's per-channel aggregation summed over subsets (TFGCN, MMGCN), with the
+// Tiled family. CTR-GC's per-channel aggregation summed over subsets (TFGCN, MMGCN), with the
 // folded BatchNorm shift, the residual and the ReLU of unit_gcn:
 //   y[n, c, t, u] = act(shift[c] + residual[n, c, t, u]
 //                       + sum_{k < S, v < V} (adj[n, k*C + c, 0, u*V + v] + pa[k, u, v]) * x3[n, k*C + c, t, v])

@@ -1,4 +1,4 @@
-// GPU family. PGCN's data-dependent adjacency for every subset i, over the whole sequence:
+// Tiled family. PGCN's data-dependent adjacency for every subset i, over the whole sequence:
 //   S[n, i, v, w]   = sum_{c < Ce, t < T} a_i[n, c, t, v] * b_i[n, c, t, w] / (Ce * T)
 //   out[n, i, v, w] = sigmoid(coef[i] * S[n, i, v, w]) + adj[i, v, w]
 //
@@ -7,7 +7,7 @@
 // adj:     (S, V, V)            f32, the fixed adjacency plus the learned PA
 // out:     (N, S, V, V)         f32, written when the sum is one split (SPLIT false)
 // partial: (N, S, splits, V, V) f32 always (raw words, whatever the storage precision): each
-//          split's raw sum when SPLIT, for kernels/gpu/pgcn_attention_finish.wgsl
+//          split's raw sum when SPLIT, for kernels/tiled/pgcn_attention_finish.wgsl
 //
 // Shaped for SIMT GPUs, for V <= 32 nodes (the op runs kernels/pgcn_attention.wgsl for wider
 // graphs): S is a (V x K) . (K x V) product with K = Ce * T, k = c * T + t, and a_i's and b_i's

@@ -1,4 +1,4 @@
-// GPU family. The finishing pass of kernels/gpu/pgcn_attention.wgsl when its sum over
+// Tiled family. The finishing pass of kernels/tiled/pgcn_attention.wgsl when its sum over
 // K = Ce * T ran in several splits:
 //   out[n, i, v, w] = sigmoid(coef[i] * sum_g partial[n, i, g, v, w] / (Ce * T)) + adj[i, v, w]
 //

@@ -4,7 +4,7 @@
 //   y[n, o, t, v] = act(bias[o] + residual[n, o, t, v]
 //                       + sum_{c < Cin, k < K} w[o, c, k] * x[n, c, t*stride - pad + k*dilation, v])
 // with x = 0 outside [0, Tin). Grouped and depthwise convs run the shared
-// kernels/temporal_conv.wgsl.
+// kernels/shared/temporal_conv.wgsl.
 //
 // x:        (N, Cin, Tin, V)   f32, row-major
 // w:        (Cout, Cin, K)     f32 (row o is the depth axis r, contiguous)

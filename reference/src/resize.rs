@@ -12,36 +12,42 @@ pub fn align_corners_source(dst: usize, input: usize, output: usize) -> f64 {
     }
 }
 
-/// Bilinear resize over (T, V) with align_corners=True. x: (N, C, T, V) -> (N, C, To, Vo).
-pub fn resize_bilinear(x: &HostTensor, out_t: usize, out_v: usize) -> HostTensor {
+/// x (N, C, T, V) -> (N, C, To, Vo), each output `at(plane, ot, ov)` where `plane(tt, vv)`
+/// reads x's (n, c) plane of T x V.
+fn resample(
+    x: &HostTensor,
+    (out_t, out_v): (usize, usize),
+    at: impl Fn(&dyn Fn(usize, usize) -> f64, usize, usize) -> f64,
+) -> HostTensor {
     let s = x.shape();
     let (t, v) = (s[2], s[3]);
     HostTensor::from_fn([s[0], s[1], out_t, out_v], |idx| {
-        let ov = idx % out_v;
-        let ot = (idx / out_v) % out_t;
-        let plane = idx / (out_v * out_t);
+        let (ov, ot, plane) = (idx % out_v, (idx / out_v) % out_t, idx / (out_v * out_t));
+        let read = |tt: usize, vv: usize| x.data()[(plane * t + tt) * v + vv] as f64;
+        at(&read, ot, ov) as f32
+    })
+}
+
+/// Bilinear resize over (T, V) with align_corners=True. x: (N, C, T, V) -> (N, C, To, Vo).
+pub fn resize_bilinear(x: &HostTensor, out_t: usize, out_v: usize) -> HostTensor {
+    let (t, v) = (x.shape()[2], x.shape()[3]);
+    resample(x, (out_t, out_v), |at, ot, ov| {
         let st = align_corners_source(ot, t, out_t);
         let sv = align_corners_source(ov, v, out_v);
         let (t0, v0) = (st.floor() as usize, sv.floor() as usize);
         let (t1, v1) = ((t0 + 1).min(t - 1), (v0 + 1).min(v - 1));
         let (ft, fv) = (st - t0 as f64, sv - v0 as f64);
-        let at = |tt: usize, vv: usize| x.data()[(plane * t + tt) * v + vv] as f64;
         let top = at(t0, v0) * (1.0 - fv) + at(t0, v1) * fv;
         let bottom = at(t1, v0) * (1.0 - fv) + at(t1, v1) * fv;
-        (top * (1.0 - ft) + bottom * ft) as f32
+        top * (1.0 - ft) + bottom * ft
     })
 }
 
 /// Nearest resize over (T, V) (PyTorch's default mode): source `floor(dst * in / out)`.
 pub fn resize_nearest(x: &HostTensor, out_t: usize, out_v: usize) -> HostTensor {
-    let s = x.shape();
-    let (t, v) = (s[2], s[3]);
-    HostTensor::from_fn([s[0], s[1], out_t, out_v], |idx| {
-        let ov = idx % out_v;
-        let ot = (idx / out_v) % out_t;
-        let plane = idx / (out_v * out_t);
-        let (st, sv) = ((ot * t / out_t).min(t - 1), (ov * v / out_v).min(v - 1));
-        x.data()[(plane * t + st) * v + sv]
+    let (t, v) = (x.shape()[2], x.shape()[3]);
+    resample(x, (out_t, out_v), |at, ot, ov| {
+        at((ot * t / out_t).min(t - 1), (ov * v / out_v).min(v - 1))
     })
 }
 

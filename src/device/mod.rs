@@ -14,7 +14,7 @@ mod limits;
 #[cfg(feature = "gpu")]
 pub(crate) mod params;
 #[cfg(feature = "gpu")]
-mod pipeline;
+pub(crate) mod pipeline;
 #[cfg(feature = "gpu")]
 mod pool;
 mod precision;
@@ -33,6 +33,8 @@ pub use limits::{LLVMPIPE_LOOP_ITERATIONS, SOFTWARE_LOOP_BUDGET};
 pub use params::Overrides;
 #[cfg(feature = "gpu")]
 pub use pipeline::Kernel;
+#[cfg(feature = "gpu")]
+pub(crate) use pipeline::kernel;
 #[cfg(feature = "gpu")]
 pub use pool::{PooledBuffer, Reuse};
 pub use precision::Precision;

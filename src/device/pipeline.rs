@@ -7,6 +7,48 @@ use std::sync::{Arc, Mutex};
 use super::precision::Precision;
 use crate::error::{Error, Result};
 
+/// A [`Kernel`] by its name, the file read from `kernels/` at build time, so a kernel's name
+/// and its file cannot drift apart: `kernel!(tiled / conv3d)` is `kernels/tiled/conv3d.wgsl`;
+/// a name without a folder is a shared kernel, `kernel!(layer_norm)`
+/// `kernels/shared/layer_norm.wgsl`. Entry point `main`, or the one given:
+/// `kernel!(elementwise, "unary")`.
+macro_rules! kernel {
+    ($family:ident / $file:ident) => {
+        $crate::device::Kernel::main(
+            concat!(stringify!($family), "/", stringify!($file)),
+            include_str!(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/kernels/",
+                stringify!($family),
+                "/",
+                stringify!($file),
+                ".wgsl"
+            )),
+        )
+    };
+    ($file:ident $(, $entry:literal)?) => {
+        $crate::device::Kernel {
+            name: stringify!($file),
+            source: include_str!(concat!(
+                env!("CARGO_MANIFEST_DIR"),
+                "/kernels/shared/",
+                stringify!($file),
+                ".wgsl"
+            )),
+            entry: $crate::device::pipeline::entry_or_main(&[$($entry)?]),
+        }
+    };
+}
+pub(crate) use kernel;
+
+/// The entry point a [`kernel!`] names, `main` when it names none.
+pub(crate) const fn entry_or_main(given: &[&'static str]) -> &'static str {
+    match given {
+        [entry] => entry,
+        _ => "main",
+    }
+}
+
 /// One WGSL file and the entry point to run. The wgpu wrappers declare these as constants;
 /// the file itself lives in `kernels/`.
 #[derive(Clone, Copy, Debug)]

@@ -268,6 +268,18 @@ pub fn read_npz(path: &Path, nodes: usize) -> Result<Vec<Sequence>> {
 /// dropped), `label` (T ints, optional here), `color_path` (optional image paths).
 pub fn read_json(path: &Path, nodes: usize) -> Result<Sequence> {
     let v = read_json_value(path)?;
+    let (t, data) = json_nodes(path, &v, nodes)?;
+    Ok(Sequence {
+        name: path.display().to_string(),
+        motion: HostTensor::new([1, 3, t, nodes, 1], data),
+        labels: json_labels(path, &v, t)?,
+        image: None,
+        frame_files: json_frame_files(path, &v)?,
+    })
+}
+
+/// `nodes` (T x V x 4) as T and the (3, T, V) coordinates.
+fn json_nodes(path: &Path, v: &Value, nodes: usize) -> Result<(usize, Vec<f32>)> {
     let frames = v
         .get("nodes")
         .and_then(Value::as_array)
@@ -311,7 +323,12 @@ pub fn read_json(path: &Path, nodes: usize) -> Result<Sequence> {
             }
         }
     }
-    let labels = match v.get("label") {
+    Ok((t, data))
+}
+
+/// `label`, if present: T labels, each a class or -1.
+fn json_labels(path: &Path, v: &Value, t: usize) -> Result<Option<Vec<i64>>> {
+    Ok(match v.get("label") {
         None | Some(Value::Null) => None,
         Some(Value::Array(a)) => {
             let labels = a
@@ -332,8 +349,12 @@ pub fn read_json(path: &Path, nodes: usize) -> Result<Sequence> {
             Some(labels)
         }
         Some(other) => return Err(invalid(path, format!("`label` is {other}, not an array"))),
-    };
-    let frame_files = match v.get("color_path") {
+    })
+}
+
+/// `color_path`, if present: one image path (relative to the JSON file) or null per frame.
+fn json_frame_files(path: &Path, v: &Value) -> Result<Vec<Option<PathBuf>>> {
+    Ok(match v.get("color_path") {
         Some(Value::Array(a)) => {
             let base = path.parent().unwrap_or(Path::new("."));
             a.iter()
@@ -351,13 +372,6 @@ pub fn read_json(path: &Path, nodes: usize) -> Result<Sequence> {
                 .collect::<Result<Vec<_>>>()?
         }
         _ => Vec::new(),
-    };
-    Ok(Sequence {
-        name: path.display().to_string(),
-        motion: HostTensor::new([1, 3, t, nodes, 1], data),
-        labels,
-        image: None,
-        frame_files,
     })
 }
 

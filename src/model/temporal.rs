@@ -107,28 +107,7 @@ impl<B: Backend> MultiScaleTemporal<B> {
                 ..Default::default()
             },
         )?;
-        let mut dilated = Vec::with_capacity(d);
-        for (j, &dil) in DILATIONS.iter().enumerate() {
-            let name = br(j, "1.conv.0");
-            // A missing weight is recorded; the authors' kernel 5 keeps loading going.
-            let k = conv_dims(r, &name).map_or(5, |d| d[2]);
-            let host = ConvSpec {
-                conv: &name,
-                bias: false,
-                bn: Some(&br(j, "1.conv.1")),
-                shape: [cb, cb, k],
-                kernel: [k, 1],
-            }
-            .read(r);
-            let p = Temporal {
-                stride,
-                dilation: dil,
-                padding: (k - 1) * dil / 2,
-                act: Activation::Relu,
-                groups: 1,
-            };
-            dilated.push(Conv::temporal(b, &host, p)?);
-        }
+        let dilated = Self::load_dilated(r, b, prefix, cb, stride)?;
         let (scale, shift) = bn_affine(r, &br(d, "2"), cb);
         let point = pointwise_spec(
             &br(d + 1, "conv.0"),
@@ -161,6 +140,41 @@ impl<B: Backend> MultiScaleTemporal<B> {
             )?,
             branch: cb,
         }))
+    }
+
+    /// The K x 1 conv (+BN+ReLU) of each dilated branch, `{prefix}.branches.{j}.1.*`.
+    fn load_dilated(
+        r: &mut WeightReader,
+        b: &B,
+        prefix: &str,
+        cb: usize,
+        stride: usize,
+    ) -> Result<Vec<Conv<B>>> {
+        let br = |j: usize, rest: &str| format!("{prefix}.branches.{j}.{rest}");
+        let d = DILATIONS.len();
+        let mut dilated = Vec::with_capacity(d);
+        for (j, &dil) in DILATIONS.iter().enumerate() {
+            let name = br(j, "1.conv.0");
+            // A missing weight is recorded; the authors' kernel 5 keeps loading going.
+            let k = conv_dims(r, &name).map_or(5, |d| d[2]);
+            let host = ConvSpec {
+                conv: &name,
+                bias: false,
+                bn: Some(&br(j, "1.conv.1")),
+                shape: [cb, cb, k],
+                kernel: [k, 1],
+            }
+            .read(r);
+            let p = Temporal {
+                stride,
+                dilation: dil,
+                padding: (k - 1) * dil / 2,
+                act: Activation::Relu,
+                groups: 1,
+            };
+            dilated.push(Conv::temporal(b, &host, p)?);
+        }
+        Ok(dilated)
     }
 
     /// x (N, C, T, V) -> (N, C, ceil(T / stride), V): `act(branches concatenated + residual)`

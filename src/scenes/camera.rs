@@ -343,6 +343,12 @@ fn shapes(seed: u64, motion: &HostTensor, frame: usize, look: &Look) -> Vec<Shap
             });
         }
     }
+    body_shapes(&node, look, &mut out);
+    out
+}
+
+/// The body's shapes, for the nodes detected in this frame: torso, head, right arm, hand.
+fn body_shapes(node: &dyn Fn(usize) -> Option<[f32; 3]>, look: &Look, out: &mut Vec<Shape>) {
     let sphere = |c: [f32; 3], r: f32, colour| Shape {
         kind: Kind::Ellipsoid,
         centre: c,
@@ -382,15 +388,9 @@ fn shapes(seed: u64, motion: &HostTensor, frame: usize, look: &Look) -> Vec<Shap
         node(R_ELBOW),
         (55.0, 45.0),
         look.shirt,
-        &mut out,
+        out,
     );
-    limb(
-        node(R_ELBOW),
-        node(R_WRIST),
-        (40.0, 32.0),
-        look.skin,
-        &mut out,
-    );
+    limb(node(R_ELBOW), node(R_WRIST), (40.0, 32.0), look.skin, out);
     if let Some(wrist) = node(R_WRIST) {
         out.push(Shape {
             kind: Kind::Ellipsoid,
@@ -399,7 +399,6 @@ fn shapes(seed: u64, motion: &HostTensor, frame: usize, look: &Look) -> Vec<Shap
             colour: look.skin,
         });
     }
-    out
 }
 
 #[cfg(test)]

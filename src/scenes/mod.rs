@@ -474,47 +474,9 @@ fn episode(
 ) {
     let (upright, _) = grip(e.tool);
     let pick = std::array::from_fn(|c| place[e.tool][c] - upright[c]);
-    let lifted = add(pick, [0.0, -rng.uniform(80.0, 150.0), 20.0]);
-    let travel = |label, frames, from, to, held| Phase {
-        label,
-        frames,
-        from,
-        to,
-        reach: 1.0,
-        motion: Motion::Still,
-        held,
-        tip: 0.0,
-    };
-    phases.push(travel(
-        label::APPROACH,
-        rng.range(25, 50),
-        wrist,
-        pick,
-        None,
-    ));
-    phases.push(travel(
-        label::LIFT,
-        rng.range(15, 35),
-        pick,
-        lifted,
-        Some(e.tool),
-    ));
-    let mut at = lifted;
-    if e.action != Action::Hold && rng.uniform(0.0, 1.0) < 0.3 {
-        let front = add(lifted, [-40.0, -30.0, 30.0]);
-        phases.push(Phase {
-            label: label::HOLD,
-            frames: rng.range(15, 35),
-            from: at,
-            to: front,
-            reach: 0.6,
-            motion: Motion::Still,
-            held: Some(e.tool),
-            tip: 0.0,
-        });
-        at = front;
-    }
-    let (work, motion, tip) = work_phase(rng, e, body, table_y, (place, pick));
+    let at = pick_up(rng, e, (wrist, pick), phases);
+    let work = work_target(rng, e, body, table_y, (place, pick));
+    let (motion, tip) = work_motion(rng, e.action);
     phases.push(Phase {
         label: e.action.label(),
         frames: rng.range(45, 120),
@@ -530,54 +492,97 @@ fn episode(
         pick,
         [rng.uniform(-40.0, 40.0), 0.0, rng.uniform(-30.0, 30.0)],
     );
-    phases.push(travel(
-        label::PLACE,
-        rng.range(20, 40),
-        work,
-        put,
-        Some(e.tool),
-    ));
+    let held = Some(e.tool);
+    phases.push(travel(label::PLACE, rng.range(20, 40), work, put, held));
     place[e.tool] = add(put, upright);
-    phases.push(travel(
-        label::RETREAT,
-        rng.range(25, 50),
-        put,
-        body.rest,
-        None,
-    ));
+    let frames = rng.range(25, 50);
+    phases.push(travel(label::RETREAT, frames, put, body.rest, None));
     phases.push(idle(rng, body.rest, 15, 50));
 }
 
-/// Where an episode's action happens, how the hand moves there and how far the tool tips.
-fn work_phase(
+/// A phase moving the wrist straight from one point to another.
+fn travel(label: i64, frames: usize, from: [f32; 3], to: [f32; 3], held: Option<usize>) -> Phase {
+    Phase {
+        label,
+        frames,
+        from,
+        to,
+        reach: 1.0,
+        motion: Motion::Still,
+        held,
+        tip: 0.0,
+    }
+}
+
+/// Approach the tool at `pick`, lift it and maybe hold it up in front: where the hand is then.
+fn pick_up(
+    rng: &mut Rng,
+    e: &Episode,
+    (wrist, pick): ([f32; 3], [f32; 3]),
+    phases: &mut Vec<Phase>,
+) -> [f32; 3] {
+    let lifted = add(pick, [0.0, -rng.uniform(80.0, 150.0), 20.0]);
+    let frames = rng.range(25, 50);
+    phases.push(travel(label::APPROACH, frames, wrist, pick, None));
+    let frames = rng.range(15, 35);
+    phases.push(travel(label::LIFT, frames, pick, lifted, Some(e.tool)));
+    if e.action == Action::Hold || rng.uniform(0.0, 1.0) >= 0.3 {
+        return lifted;
+    }
+    let front = add(lifted, [-40.0, -30.0, 30.0]);
+    phases.push(Phase {
+        label: label::HOLD,
+        frames: rng.range(15, 35),
+        from: lifted,
+        to: front,
+        reach: 0.6,
+        motion: Motion::Still,
+        held: Some(e.tool),
+        tip: 0.0,
+    });
+    front
+}
+
+/// Where an episode's action happens.
+fn work_target(
     rng: &mut Rng,
     e: &Episode,
     body: &Body,
     table_y: f32,
     (place, pick): (&[[f32; 3]; NODES], [f32; 3]),
-) -> ([f32; 3], Motion, f32) {
+) -> [f32; 3] {
     let above = |t: Option<usize>, h: f32| {
         let p = t.map(|t| place[t]).unwrap_or(pick);
         let (g, _) = grip(e.tool);
         [p[0] - g[0], p[1] - h - g[1].max(0.0), p[2]]
     };
     match e.action {
+        Action::Pour => add(above(e.target, 130.0), [60.0, 0.0, 0.0]),
+        Action::Drink => add(body.mouth, [0.0, 30.0, 0.0]),
+        Action::Stir | Action::Hammer => above(e.target, 40.0),
+        Action::Cut => above(e.target, 20.0),
+        Action::Saw | Action::Screw => above(e.target, 30.0),
+        Action::Wipe => [pick[0] - 80.0, table_y - 40.0, pick[2] + 30.0],
+        Action::Hold => add(body.shoulder, [-60.0, rng.uniform(120.0, 200.0), -300.0]),
+    }
+}
+
+/// How the hand moves while it works, and how far the tool tips (1 = fully).
+fn work_motion(rng: &mut Rng, action: Action) -> (Motion, f32) {
+    match action {
         Action::Pour => (
-            add(above(e.target, 130.0), [60.0, 0.0, 0.0]),
             Motion::Roll {
                 amp: rng.uniform(15.0, 35.0),
             },
             1.0,
         ),
         Action::Drink => (
-            add(body.mouth, [0.0, 30.0, 0.0]),
             Motion::Sip {
                 amp: rng.uniform(5.0, 12.0),
             },
             0.7,
         ),
         Action::Stir => (
-            above(e.target, 40.0),
             Motion::Circle {
                 radius: rng.uniform(25.0, 45.0),
                 hz: rng.uniform(1.0, 2.0),
@@ -585,7 +590,6 @@ fn work_phase(
             0.0,
         ),
         Action::Cut => (
-            above(e.target, 20.0),
             Motion::Chop {
                 amp: rng.uniform(15.0, 35.0),
                 hz: rng.uniform(1.5, 3.0),
@@ -594,7 +598,6 @@ fn work_phase(
             0.0,
         ),
         Action::Hammer => (
-            above(e.target, 40.0),
             Motion::Strike {
                 amp: rng.uniform(50.0, 100.0),
                 hz: rng.uniform(1.0, 1.8),
@@ -602,7 +605,6 @@ fn work_phase(
             0.0,
         ),
         Action::Saw => (
-            above(e.target, 30.0),
             Motion::Stroke {
                 amp: rng.uniform(40.0, 80.0),
                 hz: rng.uniform(1.0, 2.0),
@@ -610,7 +612,6 @@ fn work_phase(
             0.0,
         ),
         Action::Screw => (
-            above(e.target, 30.0),
             Motion::Circle {
                 radius: rng.uniform(5.0, 12.0),
                 hz: rng.uniform(2.0, 3.0),
@@ -618,18 +619,13 @@ fn work_phase(
             0.0,
         ),
         Action::Wipe => (
-            [pick[0] - 80.0, table_y - 40.0, pick[2] + 30.0],
             Motion::Circle {
                 radius: rng.uniform(50.0, 90.0),
                 hz: rng.uniform(0.5, 1.2),
             },
             0.0,
         ),
-        Action::Hold => (
-            add(body.shoulder, [-60.0, rng.uniform(120.0, 200.0), -300.0]),
-            Motion::Still,
-            0.0,
-        ),
+        Action::Hold => (Motion::Still, 0.0),
     }
 }
 

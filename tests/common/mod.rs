@@ -221,6 +221,11 @@ pub fn kernel_files() -> Vec<std::path::PathBuf> {
         }
     }
     files.sort();
+    // A wrong working directory or a moved folder must not pass as "no kernels to check".
+    assert!(
+        files.len() >= 8,
+        "expected the kernel files, found {files:?}"
+    );
     files
 }
 

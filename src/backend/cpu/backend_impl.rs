@@ -4,7 +4,10 @@
 
 use mmgcn_reference::HostTensor;
 
-use super::{Cpu, CpuTensor, conv, elementwise, graph, pool};
+use super::{
+    Cpu, CpuTensor, conv, elementwise, encoding, graph_conv, layout, normalization, pool, resize,
+    volume,
+};
 use std::collections::BTreeMap;
 
 use crate::backend::{Backend, BufferStats, Window3d};
@@ -105,7 +108,7 @@ impl Backend for Cpu {
         act: Activation,
     ) -> Result<CpuTensor> {
         self.run_op("channel_affine", numel(&out), || {
-            elementwise::channel_affine(self, x, scale, shift, act)
+            normalization::channel_affine(self, x, scale, shift, act)
         })
     }
 
@@ -118,7 +121,7 @@ impl Backend for Cpu {
     ) -> Result<CpuTensor> {
         // The frequencies are taken in f64 from their definition, not from the f32 table.
         self.run_op("sinusoidal_encoding", numel(&out), || {
-            elementwise::sinusoidal(self, x, p)
+            encoding::sinusoidal(self, x, p)
         })
     }
 
@@ -138,7 +141,7 @@ impl Backend for Cpu {
 
     fn concat_channels_impl(&self, out: Vec<usize>, xs: &[&CpuTensor]) -> Result<CpuTensor> {
         self.run_op("concat_channels", numel(&out), || {
-            elementwise::concat_channels(self, xs)
+            layout::concat_channels(self, xs)
         })
     }
 
@@ -150,7 +153,7 @@ impl Backend for Cpu {
         len: usize,
     ) -> Result<CpuTensor> {
         self.run_op("narrow_channels", numel(&out), || {
-            elementwise::narrow_channels(self, x, start, len)
+            layout::narrow_channels(self, x, start, len)
         })
     }
 
@@ -162,7 +165,7 @@ impl Backend for Cpu {
         adj: &CpuTensor,
     ) -> Result<CpuTensor> {
         self.run_op("pgcn_attention", numel(&out), || {
-            graph::pgcn_attention(self, proj, coef, adj)
+            graph_conv::pgcn_attention(self, proj, coef, adj)
         })
     }
 
@@ -173,7 +176,7 @@ impl Backend for Cpu {
         adj: &CpuTensor,
     ) -> Result<CpuTensor> {
         self.run_op("graph_aggregate", numel(&out), || {
-            graph::graph_aggregate(self, x, adj)
+            graph_conv::graph_aggregate(self, x, adj)
         })
     }
 
@@ -184,7 +187,7 @@ impl Backend for Cpu {
         _subsets: usize,
     ) -> Result<CpuTensor> {
         self.run_op("ctr_relation", numel(&out), || {
-            graph::ctr_relation(self, proj)
+            graph_conv::ctr_relation(self, proj)
         })
     }
 
@@ -199,7 +202,7 @@ impl Backend for Cpu {
         act: Activation,
     ) -> Result<CpuTensor> {
         self.run_op("ctr_aggregate", numel(&out), || {
-            graph::ctr_aggregate(self, x3, adj, pa, shift, residual, act)
+            graph_conv::ctr_aggregate(self, x3, adj, pa, shift, residual, act)
         })
     }
 
@@ -236,7 +239,7 @@ impl Backend for Cpu {
         mode: Resize,
     ) -> Result<CpuTensor> {
         self.run_op("resize", numel(&out), || {
-            pool::resize(self, x, out_t, out_v, mode)
+            resize::resize(self, x, out_t, out_v, mode)
         })
     }
 
@@ -262,13 +265,13 @@ impl Backend for Cpu {
         p: Conv3d,
     ) -> Result<CpuTensor> {
         self.run_op("conv3d", numel(&out) + conv_scratch(x, w), || {
-            conv::conv3d(self, x, w, bias, p, out)
+            volume::conv3d(self, x, w, bias, p, out)
         })
     }
 
     fn max_pool3d_impl(&self, out: [usize; 5], x: &CpuTensor, win: Window3d) -> Result<CpuTensor> {
         self.run_op("max_pool3d", numel(&out), || {
-            pool::max_pool3d(self, x, win, out)
+            volume::max_pool3d(self, x, win, out)
         })
     }
 
@@ -292,7 +295,9 @@ impl Backend for Cpu {
 
     fn layer_norm_impl(&self, x: &CpuTensor, eps: f64) -> Result<CpuTensor> {
         let out = x.shape();
-        self.run_op("layer_norm", numel(out), || pool::layer_norm(self, x, eps))
+        self.run_op("layer_norm", numel(out), || {
+            volume::layer_norm(self, x, eps)
+        })
     }
 }
 
@@ -303,5 +308,5 @@ fn numel(shape: &[usize]) -> usize {
 /// Elements of scratch a conv may take beside its output: a padded or phase-split copy of the
 /// input, the packed weights, and one block of im2col columns.
 fn conv_scratch(x: &CpuTensor, w: &CpuTensor) -> usize {
-    2 * x.numel() + w.numel() + conv::CONV3D_COLUMN_BLOCK
+    2 * x.numel() + w.numel() + volume::CONV3D_COLUMN_BLOCK
 }

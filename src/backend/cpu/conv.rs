@@ -4,9 +4,7 @@
 //! tap j of channel c read in place from the zero-padded frames split into stride phases (no
 //! im2col). Elsewhere the same products go through the `gemm` crate (one GEMM per tap, bias
 //! and residual written first, the ReLU a last pass). Node-collapsing convs run over im2col
-//! columns; 3D convs as the AVX-512 direct convolution (`direct3d`) where the CPU has it, else
-//! over im2col columns built one block of output positions at a time (the whole matrix of the
-//! image encoder's conv3 would be 0.4 GB). Depthwise and grouped node convs, whose GEMMs would
+//! columns (3D convs are in `volume`). Depthwise and grouped node convs, whose GEMMs would
 //! be a row each, are direct loops.
 
 use std::sync::Arc;
@@ -14,16 +12,15 @@ use std::sync::Arc;
 use rayon::prelude::*;
 
 use super::arena::AlignedVec;
+use super::gemm_avx512;
 use super::matmul::{View, matmul, matmul_sum};
 use super::{Cpu, CpuTensor, for_parts};
-use super::{direct3d, gemm_avx512};
 use crate::ops::Activation;
 use crate::ops::conv::{NodeConv, Pointwise, Temporal};
-use crate::ops::volume::Conv3d;
 
 /// y (N, Cout, cols) := bias[o] + residual, in parallel over rows. False when there is
 /// neither (the product then overwrites y).
-fn prefill(
+pub(super) fn prefill(
     y: &mut [f32],
     cols: usize,
     cout: usize,
@@ -453,172 +450,6 @@ pub(super) fn node_conv(
     }
     relu(&mut y, p.act);
     cpu.tensor(&[n, cout, to, 1], y)
-}
-
-/// im2col columns of conv3d are built for blocks of output positions of about this many
-/// elements (32 MiB): wide enough that each thread's share of a block keeps the GEMM's packed
-/// panels busy, small enough for the last-level cache.
-pub(super) const CONV3D_COLUMN_BLOCK: usize = 1 << 23;
-
-/// x: (N, Cin, D, H, W); w: (Cout, Cin, KD, KH, KW) -> (N, Cout, OD, OH, OW).
-pub(super) fn conv3d(
-    cpu: &Cpu,
-    x: &CpuTensor,
-    w: &CpuTensor,
-    bias: Option<&CpuTensor>,
-    p: Conv3d,
-    out: [usize; 5],
-) -> CpuTensor {
-    let s = x.shape();
-    let (n, cin, d, h, wd) = (s[0], s[1], s[2], s[3], s[4]);
-    let [cout, _, kd, kh, kw] = [0, 1, 2, 3, 4].map(|i| w.shape()[i]);
-    let [_, _, od, oh, ow] = out;
-    let cols = od * oh * ow;
-    let rows = cin * kd * kh * kw;
-    let mut y = cpu.buffer(n * cout * cols);
-    if cpu.avx512() {
-        conv3d_direct(cpu, &mut y, x, w, bias, p, out);
-        return cpu.tensor(&out, y);
-    }
-    let acc = prefill(&mut y, cols, cout, bias, None);
-    let block = (CONV3D_COLUMN_BLOCK / rows).clamp(64.min(cols), cols);
-    let mut col = cpu.scratch(rows * block);
-    let lhs = View::row_major(w.data(), 0, rows);
-    let axis = |o: usize, j: usize, a: usize, len: usize| {
-        (o * p.stride[a] + j)
-            .checked_sub(p.padding[a])
-            .filter(|&s| s < len)
-    };
-    // Strided along W, each input row is split into its stride phases first, so every run
-    // of im2col columns is a contiguous copy, not a strided gather.
-    let (sw, pw) = (p.stride[2], p.padding[2]);
-    let phase_len = wd.div_ceil(sw);
-    let mut phased = cpu.scratch(if sw > 1 {
-        cin * d * h * sw * phase_len
-    } else {
-        0
-    });
-    for b in 0..n {
-        let xb = &x.data()[b * cin * d * h * wd..][..cin * d * h * wd];
-        let rows_of_x: &[f32] = if sw > 1 {
-            split_row_phases(&mut phased.data, xb, wd, sw);
-            &phased.data
-        } else {
-            xb
-        };
-        for c0 in (0..cols).step_by(block) {
-            let len = block.min(cols - c0);
-            col.data[..rows * len]
-                .par_chunks_mut(len)
-                .enumerate()
-                .for_each(|(r, row)| {
-                    let q = r % kw;
-                    let pp = (r / kw) % kh;
-                    let a = (r / (kw * kh)) % kd;
-                    let c = r / (kw * kh * kd);
-                    // Runs of positions along one output row (z, y): one bounds check of z
-                    // and y per run.
-                    let (mut pos, mut i) = (c0, 0);
-                    while i < len {
-                        let (z, yy, x0) = (pos / (oh * ow), (pos / ow) % oh, pos % ow);
-                        let run = (ow - x0).min(len - i);
-                        let seg = &mut row[i..i + run];
-                        match (axis(z, a, 0, d), axis(yy, pp, 1, h)) {
-                            (Some(zs), Some(ys)) => {
-                                // Phases of input row (c, zs, ys), `phase_len` each.
-                                let src = &rows_of_x[((c * d + zs) * h + ys) * sw * phase_len..];
-                                // Output columns whose source x = col*sw + q - pw is inside:
-                                // zeros before and after, a copy from one phase between.
-                                let inside = |col: usize| col.clamp(x0, x0 + run) - x0;
-                                let hi = inside((wd + pw).saturating_sub(q).div_ceil(sw));
-                                let lo = inside(pw.saturating_sub(q).div_ceil(sw)).min(hi);
-                                seg[..lo].fill(0.0);
-                                seg[hi..].fill(0.0);
-                                if lo < hi {
-                                    let first = (x0 + lo) * sw + q - pw;
-                                    let at = (first % sw) * phase_len + first / sw;
-                                    seg[lo..hi].copy_from_slice(&src[at..at + hi - lo]);
-                                }
-                            }
-                            _ => seg.fill(0.0),
-                        }
-                        pos += run;
-                        i += run;
-                    }
-                });
-            let rhs = View::row_major(&col.data, 0, len);
-            matmul(
-                (cout, len, rows),
-                &mut y,
-                b * cout * cols + c0,
-                cols,
-                lhs,
-                rhs,
-                acc,
-                true,
-            );
-        }
-    }
-    relu(&mut y, p.act);
-    cpu.tensor(&out, y)
-}
-
-/// y (N, Cout, OD, OH, OW) := act(bias + conv3d(x, w)) by the AVX-512 direct kernel, window
-/// by window, each window's rows padded in W first (when padded), the weights packed on the
-/// first call for them (`Cpu::packed_weights`).
-/// The kernel writes every element with bias and ReLU applied: no fill before, no pass after.
-fn conv3d_direct(
-    cpu: &Cpu,
-    y: &mut [f32],
-    x: &CpuTensor,
-    w: &CpuTensor,
-    bias: Option<&CpuTensor>,
-    p: Conv3d,
-    out: [usize; 5],
-) {
-    let s = x.shape();
-    let shape = direct3d::Shape {
-        x: [s[1], s[2], s[3], s[4]],
-        w: [0, 1, 2, 3, 4].map(|i| w.shape()[i]),
-        out: [out[2], out[3], out[4]],
-        p,
-    };
-    let dims = shape.weights();
-    let packed = cpu.packed_weights(w, "direct3d", direct3d::packed_len(dims), |dst| {
-        direct3d::pack_weights(dst, w.data(), dims)
-    });
-    let mut padded = cpu.scratch(shape.padded_len());
-    let per_window = shape.x.iter().product::<usize>();
-    let out_window = out[1..].iter().product::<usize>();
-    let bias = bias.map(|b| b.data());
-    for (b, yb) in y.chunks_mut(out_window).enumerate() {
-        let xb = &x.data()[b * per_window..][..per_window];
-        let rows: &[f32] = if shape.padded_len() > 0 {
-            direct3d::pad_rows(&mut padded.data, xb, &shape);
-            &padded.data
-        } else {
-            xb
-        };
-        let threads = cpu.threads();
-        direct3d::conv3d_window(yb, rows, &packed, &shape, bias, threads);
-    }
-}
-
-/// `out` (rows, sw, ceil(W / sw)) := each row of x (rows, W) split into its `sw` phases: phase
-/// q holds elements q, q + sw, ... (zero-filled to the phase length).
-fn split_row_phases(out: &mut [f32], x: &[f32], wd: usize, sw: usize) {
-    let phase_len = wd.div_ceil(sw);
-    out[..x.len() / wd * sw * phase_len]
-        .par_chunks_mut(sw * phase_len)
-        .zip(x.par_chunks(wd))
-        .for_each(|(phases, row)| {
-            for (q, phase) in phases.chunks_mut(phase_len).enumerate() {
-                let src = row[q.min(wd)..].iter().step_by(sw);
-                let filled = src.len();
-                phase.iter_mut().zip(src).for_each(|(o, &e)| *o = e);
-                phase[filled..].fill(0.0);
-            }
-        });
 }
 
 pub(super) fn dims4(x: &CpuTensor) -> [usize; 4] {

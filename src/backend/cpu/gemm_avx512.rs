@@ -404,7 +404,6 @@ unsafe fn tile_kernel(
                 }
             }
         }
-        let e = pass.epilogue;
         // The write-back indexes rows by a bound known only at run time: it reads a copy,
         // so the accumulators above stay in registers (indexing them would keep them in
         // memory, a store of each after every FMA).
@@ -412,10 +411,26 @@ unsafe fn tile_kernel(
         for i in 0..MR {
             sums[i] = [acc0[i], acc1[i], acc2[i]];
         }
-        for (i, sums) in sums.iter().enumerate() {
-            if i >= at.rows {
-                break;
-            }
+        write_tile(&sums, &masks, c, at, pass);
+    }
+}
+
+/// Writes a tile's sums into c: plus c's old values after the first pass over depth, else
+/// plus bias and residual; ReLU on the last pass when the epilogue asks for it.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn write_tile(
+    sums: &[[__m512; NV]; MR],
+    masks: &[u16; NV],
+    c: SendPtr,
+    at: &TileAt,
+    pass: &Pass<'_>,
+) {
+    let e = pass.epilogue;
+    // SAFETY: the caller's: the tile (at.rows x at.cols at at.offset, stride at.ld) lies
+    // inside c and, when given, the residual.
+    unsafe {
+        for (i, sums) in sums.iter().enumerate().take(at.rows) {
             let row = at.offset + i * at.ld;
             let out = c.0.add(row);
             let bias = _mm512_set1_ps(e.bias.map_or(0.0, |b| b[at.bias + i]));

@@ -82,15 +82,7 @@ pub(super) fn matmul_sum(
     if m == 0 || n == 0 {
         return;
     }
-    for (a, b) in terms {
-        a.check(m, k, "lhs");
-        b.check(k, n, "rhs");
-    }
-    assert!(
-        dst_offset + (m - 1) * ldd + n <= dst.len(),
-        "matmul: dst ({m} x {n}, stride {ldd}) beyond {}",
-        dst.len()
-    );
+    check_sum_operands((m, n, k), dst.len(), dst_offset, ldd, terms);
     if k == 0 || terms.is_empty() {
         if !accumulate {
             for i in 0..m {
@@ -114,35 +106,11 @@ pub(super) fn matmul_sum(
         })
         .collect();
     // One block of the sum on the calling thread: rows r0.., columns c0...
-    let block = |(r0, rows): (usize, usize), (c0, cols): (usize, usize)| {
-        for (j, &(pa, pb, a, b)) in ptrs.iter().enumerate() {
-            // SAFETY: every element read or written lies inside its slice (checked above); the
-            // blocks of one sum write disjoint parts of dst, which aliases no a or b (a `&mut`
-            // and shared borrows).
-            unsafe {
-                gemm::gemm(
-                    rows,
-                    cols,
-                    k,
-                    dst_ptr.get().add(r0 * ldd + c0),
-                    1,
-                    ldd as isize,
-                    accumulate || j > 0,
-                    pa.get().add(r0 * a.rows),
-                    a.cols as isize,
-                    a.rows as isize,
-                    pb.get().add(c0 * b.cols),
-                    b.cols as isize,
-                    b.rows as isize,
-                    1.0,
-                    1.0,
-                    false,
-                    false,
-                    false,
-                    gemm::Parallelism::None,
-                );
-            }
-        }
+    let block = |rows: (usize, usize), cols: (usize, usize)| {
+        // SAFETY: the operands were checked to lie inside their slices; the blocks of one
+        // sum write disjoint parts of dst, which aliases no a or b (a `&mut` and shared
+        // borrows).
+        unsafe { sum_block(dst_ptr, ldd, k, &ptrs, accumulate, rows, cols) }
     };
     if threads < 2 {
         block((0, m), (0, n));
@@ -164,6 +132,66 @@ pub(super) fn matmul_sum(
             }
         }
     });
+}
+
+/// Panics unless every term is m x k by k x n and dst holds m rows of n at stride `ldd`.
+fn check_sum_operands(
+    (m, n, k): (usize, usize, usize),
+    dst_len: usize,
+    dst_offset: usize,
+    ldd: usize,
+    terms: &[(View<'_>, View<'_>)],
+) {
+    for (a, b) in terms {
+        a.check(m, k, "lhs");
+        b.check(k, n, "rhs");
+    }
+    assert!(
+        dst_offset + (m - 1) * ldd + n <= dst_len,
+        "matmul: dst ({m} x {n}, stride {ldd}) beyond {dst_len}"
+    );
+}
+
+/// Adds every term's product into dst's block of rows r0.. and columns c0...
+///
+/// # Safety
+/// Every element read or written must lie inside its allocation, and no other thread may
+/// write this block of dst meanwhile.
+unsafe fn sum_block(
+    dst: SendPtr,
+    ldd: usize,
+    k: usize,
+    terms: &[(SendConst, SendConst, View<'_>, View<'_>)],
+    accumulate: bool,
+    (r0, rows): (usize, usize),
+    (c0, cols): (usize, usize),
+) {
+    for (j, &(pa, pb, a, b)) in terms.iter().enumerate() {
+        // SAFETY: the caller's contract.
+        unsafe {
+            gemm::gemm(
+                rows,
+                cols,
+                k,
+                dst.get().add(r0 * ldd + c0),
+                1,
+                ldd as isize,
+                accumulate || j > 0,
+                pa.get().add(r0 * a.rows),
+                a.cols as isize,
+                a.rows as isize,
+                pb.get().add(c0 * b.cols),
+                b.cols as isize,
+                b.rows as isize,
+                1.0,
+                1.0,
+                false,
+                false,
+                false,
+                gemm::Parallelism::None,
+            );
+        }
+    }
 }
 
 /// A raw pointer that may cross threads: each thread writes its own block.

@@ -14,10 +14,15 @@ mod arena;
 mod conv;
 mod direct3d;
 mod elementwise;
+mod encoding;
 mod gemm_avx512;
-mod graph;
+mod graph_conv;
+mod layout;
 mod matmul;
+mod normalization;
 mod pool;
+mod resize;
+mod volume;
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, Mutex};

@@ -6,6 +6,7 @@ use super::nested_loop_trips as nest;
 use super::params::*;
 use super::{bias_f32, blocked_tiles as blocked, tiled_tiles as tiled, weight_f32};
 use crate::device::Overrides;
+use crate::device::kernel;
 use crate::device::params::KernelParams;
 use crate::device::{Context, Kernel, KernelFamily};
 use crate::error::Result;
@@ -22,64 +23,34 @@ pub(super) struct ConvKernel {
     pub(super) trips: fn(Tiling, u64, u64) -> u64,
 }
 
-pub(super) const BLOCKED_POINTWISE: ConvKernel = ConvKernel {
-    kernel: Kernel::main(
-        "blocked/pointwise_conv",
-        include_str!("../../../kernels/blocked/pointwise_conv.wgsl"),
-    ),
-    trips: blocked_pointwise_trips,
-};
+impl ConvKernel {
+    const fn new(kernel: Kernel, trips: fn(Tiling, u64, u64) -> u64) -> Self {
+        Self { kernel, trips }
+    }
+}
 
-pub(super) const TEMPORAL: ConvKernel = ConvKernel {
-    kernel: Kernel::main(
-        "temporal_conv",
-        include_str!("../../../kernels/shared/temporal_conv.wgsl"),
-    ),
-    trips: temporal_trips,
-};
+pub(super) const BLOCKED_POINTWISE: ConvKernel =
+    ConvKernel::new(kernel!(blocked / pointwise_conv), blocked_pointwise_trips);
 
-pub(super) const BLOCKED_TEMPORAL: ConvKernel = ConvKernel {
-    kernel: Kernel::main(
-        "blocked/temporal_conv",
-        include_str!("../../../kernels/blocked/temporal_conv.wgsl"),
-    ),
-    trips: blocked_temporal_trips,
-};
+pub(super) const TEMPORAL: ConvKernel = ConvKernel::new(kernel!(temporal_conv), temporal_trips);
+
+pub(super) const BLOCKED_TEMPORAL: ConvKernel =
+    ConvKernel::new(kernel!(blocked / temporal_conv), blocked_temporal_trips);
 
 /// The tiled family's convs (`kernels/tiled/`, written by `tools/gen_gpu_kernels.py`).
-pub(super) const TILED_POINTWISE: ConvKernel = ConvKernel {
-    kernel: Kernel::main(
-        "tiled/pointwise_conv",
-        include_str!("../../../kernels/tiled/pointwise_conv.wgsl"),
-    ),
-    trips: tiled_conv_trips,
-};
+pub(super) const TILED_POINTWISE: ConvKernel =
+    ConvKernel::new(kernel!(tiled / pointwise_conv), tiled_conv_trips);
 
-pub(super) const TILED_TEMPORAL: ConvKernel = ConvKernel {
-    kernel: Kernel::main(
-        "tiled/temporal_conv",
-        include_str!("../../../kernels/tiled/temporal_conv.wgsl"),
-    ),
-    trips: tiled_conv_trips,
-};
+pub(super) const TILED_TEMPORAL: ConvKernel =
+    ConvKernel::new(kernel!(tiled / temporal_conv), tiled_conv_trips);
 
 /// Their vec4 variants: w and x (pointwise) or w (temporal) loaded 4 at a time, where the
 /// shapes keep every vec4 aligned.
-pub(super) const TILED_POINTWISE_VEC4: ConvKernel = ConvKernel {
-    kernel: Kernel::main(
-        "tiled/pointwise_conv_vec4",
-        include_str!("../../../kernels/tiled/pointwise_conv_vec4.wgsl"),
-    ),
-    trips: tiled_conv_trips,
-};
+pub(super) const TILED_POINTWISE_VEC4: ConvKernel =
+    ConvKernel::new(kernel!(tiled / pointwise_conv_vec4), tiled_conv_trips);
 
-pub(super) const TILED_TEMPORAL_VEC4: ConvKernel = ConvKernel {
-    kernel: Kernel::main(
-        "tiled/temporal_conv_vec4",
-        include_str!("../../../kernels/tiled/temporal_conv_vec4.wgsl"),
-    ),
-    trips: tiled_conv_trips,
-};
+pub(super) const TILED_TEMPORAL_VEC4: ConvKernel =
+    ConvKernel::new(kernel!(tiled / temporal_conv_vec4), tiled_conv_trips);
 
 /// Every blocked conv stores its block's rows x 4 calls of 4 columns.
 fn blocked_stores(tiling: Tiling) -> u64 {
@@ -320,7 +291,7 @@ fn record_conv<P: KernelParams>(
 /// `y[n, o, t, v] = act(bias[o] + sum_c w[o, c] x[n, c, t*t_stride, v] + residual[n, o, t, v])`.
 ///
 /// x: (N, Cin, Tin, V); w: (Cout, Cin); bias: (Cout); residual and y: (N, Cout, ceil(Tin/t_stride), V).
-/// Kernels: `kernels/pointwise_conv.wgsl` (blocked family: 16 x 16 register blocks, no
+/// Kernels: `kernels/blocked/pointwise_conv.wgsl` (blocked family: 16 x 16 register blocks, no
 /// workgroup memory) or `kernels/tiled/pointwise_conv.wgsl` (tiled family: 64 x 64 tiles of 256
 /// invocations staged through workgroup memory, 4 x 4 outputs each).
 pub fn pointwise_conv(
@@ -364,7 +335,7 @@ pub fn pointwise_conv(
 /// x: (N, Cin, Tin, V); w: (Cout, Cin/groups, K); bias: (Cout); residual and y:
 /// (N, Cout, Tout, V). Covers the 9x1 convs, the dilated 5x1 branches and depthwise 3x1.
 /// Kernels: in the blocked family `kernels/blocked/temporal_conv.wgsl` (16 x 16 register blocks,
-/// when blocks of 16 output channels stay in one group) and `kernels/temporal_conv.wgsl`
+/// when blocks of 16 output channels stay in one group) and `kernels/shared/temporal_conv.wgsl`
 /// (4 x 4, any groups); in the tiled family `kernels/tiled/temporal_conv.wgsl` (an implicit GEMM
 /// in 64 x 64 workgroup tiles) for one group, the shared 4 x 4 kernel for the rest.
 pub fn temporal_conv(
@@ -411,15 +382,12 @@ pub fn temporal_conv(
     )
 }
 
-const NODE_CONV: Kernel = Kernel::main(
-    "node_conv",
-    include_str!("../../../kernels/shared/node_conv.wgsl"),
-);
+const NODE_CONV: Kernel = kernel!(node_conv);
 
 /// `y[n,o,t,0] = act(bias[o] + sum_{c,k,v} w[o,c,k,v] x[n, g*Cg + c, t*stride - padding + k, v])`.
 ///
 /// x: (N, Cin, Tin, V); w: (Cout, Cin/groups, K, V); bias: (Cout); y: (N, Cout, Tout, 1).
-/// Kernel `kernels/node_conv.wgsl` (one output per invocation: these convs are small).
+/// Kernel `kernels/shared/node_conv.wgsl` (one output per invocation: these convs are small).
 pub fn node_conv(
     ctx: &Context,
     out: [usize; 4],

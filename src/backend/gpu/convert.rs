@@ -4,14 +4,12 @@
 use super::params::LenParams;
 use super::{dispatch_elements, elements};
 use crate::device::Overrides;
+use crate::device::kernel;
 use crate::device::{Context, Kernel, Precision};
 use crate::error::Result;
 use crate::tensor::GpuTensor;
 
-const CONVERT: Kernel = Kernel::main(
-    "convert",
-    include_str!("../../../kernels/shared/convert.wgsl"),
-);
+const CONVERT: Kernel = kernel!(convert);
 
 /// x (any shape) in the context's storage precision.
 pub fn to_storage(ctx: &Context, x: &GpuTensor) -> Result<GpuTensor> {

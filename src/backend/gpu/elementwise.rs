@@ -5,38 +5,28 @@ use super::dispatch_elements;
 use super::elements;
 use super::params::*;
 use crate::device::Overrides;
+use crate::device::kernel;
 use crate::device::{Context, Kernel};
 use crate::error::Result;
 use crate::ops::Activation;
 use crate::ops::elementwise::*;
 use crate::tensor::GpuTensor;
 
-const UNARY: Kernel = Kernel {
-    name: "elementwise",
-    source: include_str!("../../../kernels/shared/elementwise.wgsl"),
-    entry: "unary",
-};
+const UNARY: Kernel = kernel!(elementwise, "unary");
 
-const ADD: Kernel = Kernel::main("add", include_str!("../../../kernels/shared/add.wgsl"));
+const ADD: Kernel = kernel!(add);
 
-/// `y = op(x)`, any shape. Kernel `kernels/elementwise.wgsl` (entry `unary`).
+/// `y = op(x)`, any shape. Kernel `kernels/shared/elementwise.wgsl` (entry `unary`).
 pub fn unary(ctx: &Context, x: &GpuTensor, op: Unary) -> Result<GpuTensor> {
-    let y = GpuTensor::uninit_as(ctx, "unary", x.shape(), x.precision())?;
-    dispatch_elements(
-        ctx,
-        &UNARY,
-        &Overrides::new().value("OP", unary_code(op)),
-        x.numel(),
-        LenParams {
-            len: elements("unary", x.numel())?,
-            ..Default::default()
-        },
-        &[x.binding(), y.binding()],
-    )?;
-    Ok(y)
+    let params = LenParams {
+        len: elements("unary", x.numel())?,
+        ..Default::default()
+    };
+    let code = Overrides::new().value("OP", unary_code(op));
+    super::map_elements(ctx, ("unary", &UNARY), &code, x, x.shape(), params)
 }
 
-/// `y = act(a + b)`, a and b of one shape. Kernel `kernels/add.wgsl`.
+/// `y = act(a + b)`, a and b of one shape. Kernel `kernels/shared/add.wgsl`.
 pub fn add(ctx: &Context, a: &GpuTensor, b: &GpuTensor, act: Activation) -> Result<GpuTensor> {
     let y = GpuTensor::uninit_as(ctx, "add", a.shape(), a.precision())?;
     dispatch_elements(

@@ -4,21 +4,19 @@
 use super::dispatch_elements;
 use super::params::*;
 use crate::device::Overrides;
+use crate::device::kernel;
 use crate::device::{Context, Kernel};
 use crate::error::Result;
 use crate::ops::encoding::*;
 use crate::ops::nctv;
 use crate::tensor::GpuTensor;
 
-const SINUSOIDAL: Kernel = Kernel::main(
-    "sinusoidal_encoding",
-    include_str!("../../../kernels/shared/sinusoidal_encoding.wgsl"),
-);
+const SINUSOIDAL: Kernel = kernel!(sinusoidal_encoding);
 
 /// `y[n, c*2F + 2k + s, t, v] = (sin, cos)[s](beta * x[n, c, t, v] / alpha^(k/F))`, F = out_dim / (2C).
 ///
 /// x: (N, C, T, V); scales: (F, 2) from [`Sinusoidal::scales`] (uploaded at load time);
-/// y: (N, out_dim, T, V). Kernel `kernels/sinusoidal_encoding.wgsl`.
+/// y: (N, out_dim, T, V). Kernel `kernels/shared/sinusoidal_encoding.wgsl`.
 pub fn sinusoidal_encoding(
     ctx: &Context,
     out: [usize; 4],

@@ -5,54 +5,34 @@
 use super::params::*;
 use super::{dispatch_elements, u32_of};
 use crate::device::Overrides;
+use crate::device::kernel;
 use crate::device::{Context, Kernel, KernelFamily, Precision};
 use crate::error::Result;
 use crate::ops::{Activation, nctv};
 use crate::tensor::GpuTensor;
 
-const PGCN_ATTENTION: Kernel = Kernel::main(
-    "pgcn_attention",
-    include_str!("../../../kernels/shared/pgcn_attention.wgsl"),
-);
+const PGCN_ATTENTION: Kernel = kernel!(pgcn_attention);
 
-const GRAPH_AGGREGATE: Kernel = Kernel::main(
-    "graph_aggregate",
-    include_str!("../../../kernels/shared/graph_aggregate.wgsl"),
-);
+const GRAPH_AGGREGATE: Kernel = kernel!(graph_aggregate);
 
-const CTR_RELATION: Kernel = Kernel::main(
-    "ctr_relation",
-    include_str!("../../../kernels/shared/ctr_relation.wgsl"),
-);
+const CTR_RELATION: Kernel = kernel!(ctr_relation);
 
-const CTR_AGGREGATE: Kernel = Kernel::main(
-    "ctr_aggregate",
-    include_str!("../../../kernels/shared/ctr_aggregate.wgsl"),
-);
+const CTR_AGGREGATE: Kernel = kernel!(ctr_aggregate);
 
 /// The tiled family's ctr_aggregate (`kernels/tiled/ctr_aggregate.wgsl`): 32 x 8 invocations per
 /// 32 frames of one channel, its adjacency and frames staged in workgroup memory; for graphs
 /// of up to 32 nodes (a lane per node), wider ones run [`CTR_AGGREGATE`].
-const TILED_CTR_AGGREGATE: Kernel = Kernel::main(
-    "tiled/ctr_aggregate",
-    include_str!("../../../kernels/tiled/ctr_aggregate.wgsl"),
-);
+const TILED_CTR_AGGREGATE: Kernel = kernel!(tiled / ctr_aggregate);
 
 /// The tiled family's pgcn_attention (`kernels/tiled/pgcn_attention.wgsl`): one workgroup of
 /// 32 x 8 invocations per (sample, subset, split of Ce * T) computes the V x V product of its
 /// split, its operands staged 32 rows at a time in workgroup memory; for graphs of up to 32
 /// nodes.
-const TILED_PGCN_ATTENTION: Kernel = Kernel::main(
-    "tiled/pgcn_attention",
-    include_str!("../../../kernels/tiled/pgcn_attention.wgsl"),
-);
+const TILED_PGCN_ATTENTION: Kernel = kernel!(tiled / pgcn_attention);
 
-const TILED_ATTENTION_FINISH: Kernel = Kernel::main(
-    "tiled/pgcn_attention_finish",
-    include_str!("../../../kernels/tiled/pgcn_attention_finish.wgsl"),
-);
+const TILED_ATTENTION_FINISH: Kernel = kernel!(tiled / pgcn_attention_finish);
 
-/// Products one GPU-family pgcn_attention workgroup sums at most (64 steps of 32): the
+/// Products one tiled-family pgcn_attention workgroup sums at most (64 steps of 32): the
 /// models' units at T = 120 (Ce * T = 1,920) stay one dispatch, and a longer sequence's serial
 /// loop is split over workgroups instead of growing with T.
 const TILED_ATTENTION_CHUNK: usize = 2048;
@@ -61,7 +41,7 @@ const TILED_ATTENTION_CHUNK: usize = 2048;
 /// the per-invocation kernels.
 const TILED_GRAPH_NODES: usize = 32;
 
-/// Workgroup memory of either GPU-family graph kernel: two staged tiles of 1,024 f32 (32 x 32
+/// Workgroup memory of either tiled-family graph kernel: two staged tiles of 1,024 f32 (32 x 32
 /// entries), for 256 invocations.
 const TILED_GRAPH_WORKGROUP_BYTES: u32 = 2 * 1024 * 4;
 
@@ -72,7 +52,7 @@ const TILED_CTR_FRAMES: usize = 32;
 ///
 /// proj: (N, 2*S*Ce, T, V), the conv_a outputs of every subset then the conv_b outputs;
 /// coef: (S); adj: (S, V, V), fixed A + PA. Out: (N, S, V, V). Kernels:
-/// `kernels/pgcn_attention.wgsl` (one entry per invocation) or, in the tiled family for V <= 32,
+/// `kernels/shared/pgcn_attention.wgsl` (one entry per invocation) or, in the tiled family for V <= 32,
 /// `kernels/tiled/pgcn_attention.wgsl` (a (sample, subset, split of Ce*T) per workgroup, both
 /// operands shared through workgroup memory; `kernels/tiled/pgcn_attention_finish.wgsl` adds
 /// the splits).
@@ -140,15 +120,7 @@ fn tiled_pgcn_attention(
     ctx.check_workgroup(name, 256, TILED_GRAPH_WORKGROUP_BYTES)?;
     let n = y.shape()[0];
     let len = ce * t;
-    let mut chunk = TILED_ATTENTION_CHUNK;
-    while chunk > 32
-        && ctx
-            .loop_budget()
-            .is_some_and(|b| tiled_attention_loop_trips(chunk, v) > b)
-    {
-        chunk -= 32;
-    }
-    ctx.check_loop_trips(name, tiled_attention_loop_trips(chunk, v))?;
+    let chunk = tiled_attention_chunk(ctx, name, v)?;
     let splits = len.div_ceil(chunk);
     let [subsets, ce32, t32, v32, chunk, splits32] = u32s(OP, [s, ce, t, v, chunk, splits])?;
     let params = TiledAttentionParams {
@@ -184,6 +156,33 @@ fn tiled_pgcn_attention(
         &b,
         grid,
     )?;
+    finish_tiled_attention(ctx, &partial, [coef, adj], y, [n, s, v, splits, len])
+}
+
+/// The products per split: TILED_ATTENTION_CHUNK, less in steps of 32 while an invocation's
+/// loops exceed the adapter's loop budget.
+fn tiled_attention_chunk(ctx: &Context, name: &'static str, v: usize) -> Result<usize> {
+    let mut chunk = TILED_ATTENTION_CHUNK;
+    while chunk > 32
+        && ctx
+            .loop_budget()
+            .is_some_and(|b| tiled_attention_loop_trips(chunk, v) > b)
+    {
+        chunk -= 32;
+    }
+    ctx.check_loop_trips(name, tiled_attention_loop_trips(chunk, v))?;
+    Ok(chunk)
+}
+
+/// y := sigmoid(coef * (the splits' partial sums added up) / (Ce * T)) + adj.
+fn finish_tiled_attention(
+    ctx: &Context,
+    partial: &GpuTensor,
+    [coef, adj]: [&GpuTensor; 2],
+    y: &GpuTensor,
+    [n, s, v, splits, len]: [usize; 5],
+) -> Result<()> {
+    const OP: &str = "pgcn_attention";
     ctx.check_loop_trips(
         TILED_ATTENTION_FINISH.name,
         super::nested_loop_trips(&[splits as u64]),
@@ -214,7 +213,7 @@ fn tiled_pgcn_attention(
     )
 }
 
-/// Loop iterations of one GPU-family pgcn_attention invocation summing `len` products: per
+/// Loop iterations of one tiled-family pgcn_attention invocation summing `len` products: per
 /// step of 32, its share of the staging loop (32*V entries over 256 invocations) and 32
 /// multiply-add steps; then the 4 stores.
 fn tiled_attention_loop_trips(len: usize, v: usize) -> u64 {
@@ -226,7 +225,7 @@ fn tiled_attention_loop_trips(len: usize, v: usize) -> u64 {
 
 /// `y[n, i*C + c, t, w] = sum_v x[n, c, t, v] * adj[n, i, v, w]` for every subset i.
 ///
-/// x: (N, C, T, V); adj: (N, S, V, V). Out: (N, S*C, T, V). Kernel `kernels/graph_aggregate.wgsl`.
+/// x: (N, C, T, V); adj: (N, S, V, V). Out: (N, S*C, T, V). Kernel `kernels/shared/graph_aggregate.wgsl`.
 pub fn graph_aggregate(
     ctx: &Context,
     out: [usize; 4],
@@ -258,35 +257,32 @@ pub fn graph_aggregate(
 /// CTR-GC relations: `m[n, k*R + r, 0, u*V + v] = tanh(p[n, k*R + r, 0, u] - p[n, S*R + k*R + r, 0, v])`.
 ///
 /// proj: (N, 2*S*R, 1, V), the time-mean conv1 outputs of every subset then conv2's.
-/// Out: (N, S*R, 1, V*V). Kernel `kernels/ctr_relation.wgsl`.
+/// Out: (N, S*R, 1, V*V). Kernel `kernels/shared/ctr_relation.wgsl`.
 pub fn ctr_relation(ctx: &Context, out: [usize; 4], proj: &GpuTensor) -> Result<GpuTensor> {
     const OP: &str = "ctr_relation";
-    let y = GpuTensor::uninit_as(ctx, OP, &out, proj.precision())?;
-    dispatch_elements(
+    let len = out.iter().product();
+    let [len, half, v] = u32s(OP, [len, out[1], proj.shape()[3]])?;
+    let params = RelationParams {
+        len,
+        half,
+        v,
+        ..Default::default()
+    };
+    super::map_elements(
         ctx,
-        &CTR_RELATION,
+        (OP, &CTR_RELATION),
         &Overrides::new(),
-        out.iter().product(),
-        {
-            let len = out.iter().product();
-            let [len, half, v] = u32s(OP, [len, out[1], proj.shape()[3]])?;
-            RelationParams {
-                len,
-                half,
-                v,
-                ..Default::default()
-            }
-        },
-        &[proj.binding(), y.binding()],
-    )?;
-    Ok(y)
+        proj,
+        &out,
+        params,
+    )
 }
 
 /// CTR-GC aggregation summed over subsets, with BatchNorm shift, residual and activation:
 /// `y[n,c,t,u] = act(shift[c] + res[n,c,t,u] + sum_{k,v} (adj[n,k*C+c,0,u*V+v] + pa[k,u,v]) x3[n,k*C+c,t,v])`.
 ///
 /// x3: (N, S*C, T, V); adj: (N, S*C, 1, V*V); pa: (S, V, V); shift: (C); residual and y:
-/// (N, C, T, V). Kernels: `kernels/ctr_aggregate.wgsl` (4 frames per invocation) or, in the
+/// (N, C, T, V). Kernels: `kernels/shared/ctr_aggregate.wgsl` (4 frames per invocation) or, in the
 /// tiled family for V <= 32, `kernels/tiled/ctr_aggregate.wgsl` (the channel's adjacency and 32
 /// frames shared through workgroup memory).
 pub fn ctr_aggregate(
@@ -358,7 +354,7 @@ pub fn ctr_aggregate(
     Ok(y)
 }
 
-/// Loop iterations of one GPU-family ctr_aggregate invocation: per subset, its share of the
+/// Loop iterations of one tiled-family ctr_aggregate invocation: per subset, its share of the
 /// two staging loops (V*V and 32*V entries over 256 invocations) and V multiply-add steps;
 /// then the 4 stores.
 fn tiled_ctr_loop_trips(subsets: usize, v: usize) -> u64 {

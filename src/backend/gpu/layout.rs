@@ -4,21 +4,16 @@
 use super::dispatch_elements;
 use super::params::*;
 use crate::device::Overrides;
+use crate::device::kernel;
 use crate::device::{Context, Kernel};
 use crate::error::Result;
 use crate::ops::Activation;
 use crate::ops::layout::*;
 use crate::tensor::GpuTensor;
 
-const CONCAT_CHANNELS: Kernel = Kernel::main(
-    "concat_channels",
-    include_str!("../../../kernels/shared/concat_channels.wgsl"),
-);
+const CONCAT_CHANNELS: Kernel = kernel!(concat_channels);
 
-const COPY_CHANNELS: Kernel = Kernel::main(
-    "copy_channels",
-    include_str!("../../../kernels/shared/copy_channels.wgsl"),
-);
+const COPY_CHANNELS: Kernel = kernel!(copy_channels);
 
 /// Records one copy of `count` channels from `x` (from channel `src`) into `y` (at `dst`).
 fn copy_channels(
@@ -55,7 +50,7 @@ fn copy_channels(
 
 /// Concatenation along axis 1 with an optional residual and activation:
 /// `y = act(concat(xs) + residual)`. xs: (N, C_i, ...rest); residual and y: (N, sum C_i,
-/// ...rest). One dispatch of `kernels/concat_channels.wgsl` per 6 inputs (the models
+/// ...rest). One dispatch of `kernels/shared/concat_channels.wgsl` per 6 inputs (the models
 /// concatenate 2 to 6), each applying the residual and activation to its window.
 pub fn concat_channels(
     ctx: &Context,
@@ -114,7 +109,7 @@ pub fn concat_channels(
 
 /// Channels `start .. start + len` of x (N, C, ...rest) as a tensor (N, len, ...rest): for
 /// one sample a view of x's buffer where the window starts at a bindable offset (no
-/// dispatch), else a copy by one dispatch of `kernels/copy_channels.wgsl`.
+/// dispatch), else a copy by one dispatch of `kernels/shared/copy_channels.wgsl`.
 pub fn narrow_channels(
     ctx: &Context,
     out: Vec<usize>,
@@ -130,6 +125,6 @@ pub fn narrow_channels(
     Ok(y)
 }
 
-/// Inputs `kernels/concat_channels.wgsl` binds: with the residual and y, 8 storage buffers,
+/// Inputs `kernels/shared/concat_channels.wgsl` binds: with the residual and y, 8 storage buffers,
 /// the most every adapter allows a stage.
 const CONCAT_INPUTS: usize = 6;

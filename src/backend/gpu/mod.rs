@@ -398,6 +398,28 @@ pub(crate) fn u32_of(op: &'static str, what: &'static str, v: usize) -> Result<u
 /// per workgroup, the index split over x and y (`id = gid.x + gid.y * num_workgroups.x * 256`).
 /// `params` is the kernel's uniform (its `len` field `len`); `bindings` are the storage
 /// buffers from binding 1 on, the output last.
+/// y (shape `out`, in x's precision) := `kernel` over x, one invocation per element of y.
+pub(crate) fn map_elements<P: KernelParams>(
+    ctx: &Context,
+    (op, kernel): (&'static str, &Kernel),
+    constants: &Overrides,
+    x: &GpuTensor,
+    out: &[usize],
+    params: P,
+) -> Result<GpuTensor> {
+    let y = GpuTensor::uninit_as(ctx, op, out, x.precision())?;
+    let len = out.iter().product();
+    dispatch_elements(
+        ctx,
+        kernel,
+        constants,
+        len,
+        params,
+        &[x.binding(), y.binding()],
+    )?;
+    Ok(y)
+}
+
 pub(crate) fn dispatch_elements<P: KernelParams>(
     ctx: &Context,
     kernel: &Kernel,

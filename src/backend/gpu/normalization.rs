@@ -4,19 +4,17 @@
 use super::dispatch_elements;
 use super::params::*;
 use crate::device::Overrides;
+use crate::device::kernel;
 use crate::device::{Context, Kernel};
 use crate::error::Result;
 use crate::ops::Activation;
 use crate::tensor::GpuTensor;
 
-const AFFINE: Kernel = Kernel::main(
-    "channel_affine",
-    include_str!("../../../kernels/shared/channel_affine.wgsl"),
-);
+const AFFINE: Kernel = kernel!(channel_affine);
 
 /// `y[n, c, t, v] = act(x[n, c, t, v] * scale[c(, v)] + shift[c(, v)])`.
 ///
-/// x, y: (N, C, T, V); scale, shift: (C) or (C, V). Kernel `kernels/channel_affine.wgsl`.
+/// x, y: (N, C, T, V); scale, shift: (C) or (C, V). Kernel `kernels/shared/channel_affine.wgsl`.
 pub fn channel_affine(
     ctx: &Context,
     out: [usize; 4],

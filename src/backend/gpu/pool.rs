@@ -4,25 +4,20 @@
 use super::dispatch_elements;
 use super::params::*;
 use crate::device::Overrides;
+use crate::device::kernel;
 use crate::device::{Context, Kernel};
 use crate::error::Result;
 use crate::ops::nctv;
 use crate::ops::pool::*;
 use crate::tensor::GpuTensor;
 
-const MAX_POOL_TEMPORAL: Kernel = Kernel::main(
-    "max_pool_temporal",
-    include_str!("../../../kernels/shared/max_pool_temporal.wgsl"),
-);
+const MAX_POOL_TEMPORAL: Kernel = kernel!(max_pool_temporal);
 
-const ADAPTIVE_AVG_POOL: Kernel = Kernel::main(
-    "adaptive_avg_pool",
-    include_str!("../../../kernels/shared/adaptive_avg_pool.wgsl"),
-);
+const ADAPTIVE_AVG_POOL: Kernel = kernel!(adaptive_avg_pool);
 
 /// Max pooling along T, then an optional per-channel `y * scale + shift` (a BatchNorm).
 ///
-/// x: (N, C, T, V); scale, shift: (C). y: (N, C, Tout, V). Kernel `kernels/max_pool_temporal.wgsl`.
+/// x: (N, C, T, V); scale, shift: (C). y: (N, C, Tout, V). Kernel `kernels/shared/max_pool_temporal.wgsl`.
 pub fn max_pool_temporal(
     ctx: &Context,
     out: [usize; 4],
@@ -72,7 +67,7 @@ pub fn max_pool_temporal(
 
 /// Adaptive average pooling over (T, V) to (To, Vo): bin i of o over n inputs covers
 /// `[floor(i*n/o), ceil((i+1)*n/o))`. x: (N, C, T, V); y: (N, C, To, Vo).
-/// Kernel `kernels/adaptive_avg_pool.wgsl`.
+/// Kernel `kernels/shared/adaptive_avg_pool.wgsl`.
 pub fn adaptive_avg_pool(
     ctx: &Context,
     out: [usize; 4],
@@ -85,17 +80,9 @@ pub fn adaptive_avg_pool(
     let bin = |n: usize, o: usize| (n.div_ceil(o) + 1).min(n) as u64;
     let cells = bin(x.shape()[2], out_t) * bin(x.shape()[3], out_v);
     ctx.check_loop_trips(OP, super::nested_loop_trips(&[cells]))?;
-    let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
     let params = resample_params(OP, x.shape(), out)?;
-    dispatch_elements(
-        ctx,
-        &ADAPTIVE_AVG_POOL,
-        &Overrides::new(),
-        out.iter().product(),
-        params,
-        &[x.binding(), y.binding()],
-    )?;
-    Ok(y)
+    let none = Overrides::new();
+    super::map_elements(ctx, (OP, &ADAPTIVE_AVG_POOL), &none, x, &out, params)
 }
 
 /// The uniform of the resampling kernels (adaptive pooling, resizes) from x (N, C, T, V) to

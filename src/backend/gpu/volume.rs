@@ -6,40 +6,26 @@ use mmgcn_reference::Window3d;
 use super::blocked_tiles as blocked;
 use super::conv::{self, Tiling};
 use super::params::*;
-use super::{dispatch_elements, u32_of};
+use super::u32_of;
 use crate::device::Overrides;
+use crate::device::kernel;
 use crate::device::{Context, Kernel, KernelFamily};
 use crate::error::{Error, Result};
 use crate::ops::volume::*;
 use crate::tensor::GpuTensor;
 
-const BLOCKED_CONV3D: Kernel = Kernel::main(
-    "blocked/conv3d",
-    include_str!("../../../kernels/blocked/conv3d.wgsl"),
-);
+const BLOCKED_CONV3D: Kernel = kernel!(blocked / conv3d);
 
 /// The tiled family's conv3d (`kernels/tiled/conv3d.wgsl`, written by `tools/gen_gpu_kernels.py`):
 /// the same 64 x 64 workgroup-memory tiles as its pointwise and temporal convs.
-const TILED_CONV3D: Kernel = Kernel::main(
-    "tiled/conv3d",
-    include_str!("../../../kernels/tiled/conv3d.wgsl"),
-);
+const TILED_CONV3D: Kernel = kernel!(tiled / conv3d);
 
 /// Its vec4 variant: w loaded 4 at a time where the channel range keeps w's vec4s whole.
-const TILED_CONV3D_VEC4: Kernel = Kernel::main(
-    "tiled/conv3d_vec4",
-    include_str!("../../../kernels/tiled/conv3d_vec4.wgsl"),
-);
+const TILED_CONV3D_VEC4: Kernel = kernel!(tiled / conv3d_vec4);
 
-const MAX_POOL3D: Kernel = Kernel::main(
-    "max_pool3d",
-    include_str!("../../../kernels/shared/max_pool3d.wgsl"),
-);
+const MAX_POOL3D: Kernel = kernel!(max_pool3d);
 
-const LAYER_NORM: Kernel = Kernel::main(
-    "layer_norm",
-    include_str!("../../../kernels/shared/layer_norm.wgsl"),
-);
+const LAYER_NORM: Kernel = kernel!(layer_norm);
 
 /// The generated blocked conv3d's tiling (`tools/gen_conv_kernels.py`, CONV3D): 8 x 4
 /// invocations, each 16 output channels x 8 positions, each input channel's taps summed apart
@@ -49,7 +35,7 @@ const CONV3D_TILING: Tiling = Tiling::Blocked {
     block: blocked::CONV3D_BLOCK,
 };
 
-/// One family's conv3d kernel and its tiling (a GPU-family tiling has a `step`), with the
+/// One family's conv3d kernel and its tiling (a tiled-family tiling has a `step`), with the
 /// variant loading w as vec4s, for dispatches whose depth range keeps them whole.
 struct Conv3dKernel {
     kernel: &'static Kernel,
@@ -91,7 +77,7 @@ impl Conv3dKernel {
 /// `y[n, o, z, i, j] = act(bias[o] + sum_{c,a,p,q} w[o, c, a, p, q] x[n, c, z*sd - pd + a, i*sh - ph + p, j*sw - pw + q])`.
 ///
 /// x: (N, Cin, D, H, W); w: (Cout, Cin, KD, KH, KW); bias: (Cout). y: (N, Cout, OD, OH, OW).
-/// Kernels: `kernels/conv3d.wgsl` (blocked family: implicit GEMM, 16 x 8 register blocks) or
+/// Kernels: `kernels/blocked/conv3d.wgsl` (blocked family: implicit GEMM, 16 x 8 register blocks) or
 /// `kernels/tiled/conv3d.wgsl` (tiled family: implicit GEMM in 64 x 64 workgroup-memory tiles of
 /// 256 invocations, 4 x 4 outputs each; `conv3d_vec4.wgsl` where Cin is a multiple of 4).
 /// A 1 x 1 x 1 conv is
@@ -107,37 +93,10 @@ pub fn conv3d(
     const OP: &str = "conv3d";
     let (w, bias) = (&super::weight_f32(ctx, w)?, super::bias_f32(ctx, bias)?);
     let bias = bias.as_ref();
-    let [n, cin, d, h, wd] = ncdhw(OP, "x", x.shape())?;
+    let cin = x.shape()[1];
     let [_, _, kd, kh, kw] = ncdhw(OP, "w", w.shape())?;
     let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
-    let [n, cin32, cout, d, h, w_, od, oh, ow, kd32, kh32, kw32] = u32s(
-        OP,
-        [n, cin, out[1], d, h, wd, out[2], out[3], out[4], kd, kh, kw],
-    )?;
-    let [sd, sh, sw] = u32s(OP, p.stride)?;
-    let [pd, ph, pw] = u32s(OP, p.padding)?;
-    let mut params = Conv3dParams {
-        n,
-        cin: cin32,
-        cout,
-        d,
-        h,
-        w: w_,
-        od,
-        oh,
-        ow,
-        kd: kd32,
-        kh: kh32,
-        kw: kw32,
-        sd,
-        sh,
-        sw,
-        pd,
-        ph,
-        pw,
-        c_lo: 0,
-        c_hi: 0,
-    };
+    let mut params = conv3d_params(x.shape(), w.shape(), out, p)?;
     let cols = u32_of(OP, "output positions", out[2] * out[3] * out[4])?;
     let family = Conv3dKernel::of(ctx.kernel_family(), out[1]);
     let (name, tiling) = (family.kernel.name, family.tiling);
@@ -187,6 +146,41 @@ pub fn conv3d(
     Ok(y)
 }
 
+/// The kernel's uniform parameters, the channel range (`c_lo..c_hi`) left to the caller.
+fn conv3d_params(x: &[usize], w: &[usize], out: [usize; 5], p: Conv3d) -> Result<Conv3dParams> {
+    const OP: &str = "conv3d";
+    let [n, cin, d, h, wd] = ncdhw(OP, "x", x)?;
+    let [_, _, kd, kh, kw] = ncdhw(OP, "w", w)?;
+    let [n, cin, cout, d, h, w, od, oh, ow, kd, kh, kw] = u32s(
+        OP,
+        [n, cin, out[1], d, h, wd, out[2], out[3], out[4], kd, kh, kw],
+    )?;
+    let [sd, sh, sw] = u32s(OP, p.stride)?;
+    let [pd, ph, pw] = u32s(OP, p.padding)?;
+    Ok(Conv3dParams {
+        n,
+        cin,
+        cout,
+        d,
+        h,
+        w,
+        od,
+        oh,
+        ow,
+        kd,
+        kh,
+        kw,
+        sd,
+        sh,
+        sw,
+        pd,
+        ph,
+        pw,
+        c_lo: 0,
+        c_hi: 0,
+    })
+}
+
 /// Loop iterations of one conv3d invocation summing `channels` input channels: both paths'
 /// loops over (channel, KD, KH, KW) count (lanes of one SIMD group may take either), plus
 /// the epilogue's 2 x 16 stores of 4 columns.
@@ -197,7 +191,7 @@ fn conv3d_loop_trips(channels: usize, kernel: [usize; 3]) -> u64 {
     2 * path + stores
 }
 
-/// 3D max pooling. x: (N, C, D, H, W) -> (N, C, OD, OH, OW). Kernel `kernels/max_pool3d.wgsl`.
+/// 3D max pooling. x: (N, C, D, H, W) -> (N, C, OD, OH, OW). Kernel `kernels/shared/max_pool3d.wgsl`.
 pub fn max_pool3d(
     ctx: &Context,
     out: [usize; 5],
@@ -207,7 +201,6 @@ pub fn max_pool3d(
     const OP: &str = "max_pool3d";
     let [_, _, d, h, w] = ncdhw(OP, "x", x.shape())?;
     ctx.check_loop_trips(OP, super::nested_loop_trips(&win.kernel.map(|k| k as u64)))?;
-    let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
     let len = out.iter().product();
     let [len, d, h, w, od, oh, ow] = u32s(OP, [len, d, h, w, out[2], out[3], out[4]])?;
     let [kd, kh, kw] = u32s(OP, win.kernel)?;
@@ -231,19 +224,11 @@ pub fn max_pool3d(
         ph,
         pw,
     };
-    dispatch_elements(
-        ctx,
-        &MAX_POOL3D,
-        &Overrides::new(),
-        out.iter().product(),
-        params,
-        &[x.binding(), y.binding()],
-    )?;
-    Ok(y)
+    super::map_elements(ctx, (OP, &MAX_POOL3D), &Overrides::new(), x, &out, params)
 }
 
 /// LayerNorm over all axes but the first, weight 1 and bias 0: `(x - mean) / sqrt(var + eps)`
-/// per sample. x: (N, ...). Kernel `kernels/layer_norm.wgsl` (one workgroup per sample).
+/// per sample. x: (N, ...). Kernel `kernels/shared/layer_norm.wgsl` (one workgroup per sample).
 pub fn layer_norm(ctx: &Context, x: &GpuTensor, eps: f64) -> Result<GpuTensor> {
     const OP: &str = "layer_norm";
     let n = x.shape()[0];

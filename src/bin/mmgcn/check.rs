@@ -33,7 +33,28 @@ struct Case {
     /// Max-abs tolerance relative to max |reference| (at least 1), and relative tolerance.
     tol: f64,
     inputs: Vec<HostTensor>,
-    run: fn(&dyn Runner, &[HostTensor]) -> mmgcn::Result<HostTensor>,
+    op: Op,
+}
+
+/// What a case runs on its inputs.
+#[derive(Clone, Copy)]
+enum Op {
+    Conv(Conv),
+    Affine,
+    Encode(Sinusoidal),
+    Graph(GraphOp),
+}
+
+impl Case {
+    fn run(&self, r: &dyn Runner) -> mmgcn::Result<HostTensor> {
+        let i = &self.inputs;
+        match self.op {
+            Op::Conv(kind) => r.conv(&i[0], &i[1], &i[2], kind),
+            Op::Affine => r.affine(&i[0], &i[1], &i[2]),
+            Op::Encode(p) => r.encode(&i[0], p),
+            Op::Graph(op) => r.graph(i, op),
+        }
+    }
 }
 
 /// The two conv kernels the check table runs.
@@ -128,175 +149,179 @@ impl<B: Backend> Runner for B {
 }
 
 fn cases() -> Vec<Case> {
-    let pw = |name, cin: usize, cout: usize, t: usize| Case {
+    let mut cases = conv_cases();
+    cases.extend(graph_and_elementwise_cases());
+    cases
+}
+
+/// A conv case: x, w and bias seeded (seed, seed + 1, seed + 2) with w scaled to keep the
+/// outputs near 1; FLOPs 2 x outputs x Cin x taps.
+fn conv_case(name: &'static str, x: &[usize], w: &[usize], seed: u64, kind: Conv) -> Case {
+    let fan: usize = w[1..].iter().product();
+    let outputs = match kind {
+        Conv::Volume(_) => 0,
+        _ => w[0] * x[2] * x[3],
+    };
+    Case {
         name,
-        flops: 2.0 * (cin * cout * t * 26) as f64,
+        flops: 2.0 * (outputs * fan) as f64,
         tol: 1e-5,
         inputs: vec![
-            seeded(&[1, cin, t, 26], 1, 1.0),
-            seeded(&[cout, cin], 2, (1.0 / cin as f32).sqrt()),
-            seeded(&[cout], 3, 0.1),
+            seeded(x, seed, 1.0),
+            seeded(w, seed + 1, (1.0 / fan as f32).sqrt()),
+            seeded(&[w[0]], seed + 2, 0.1),
         ],
-        run: |r, i| {
-            r.conv(
-                &i[0],
-                &i[1],
-                &i[2],
-                Conv::Pointwise(Pointwise {
-                    t_stride: 1,
-                    act: Activation::Relu,
-                }),
-            )
-        },
+        op: Op::Conv(kind),
+    }
+}
+
+/// Pointwise, temporal and 3-D convolutions at the models' hot shapes.
+fn conv_cases() -> Vec<Case> {
+    let pointwise = Conv::Pointwise(Pointwise {
+        t_stride: 1,
+        act: Activation::Relu,
+    });
+    let temporal = |dilation, padding, act| {
+        Conv::Temporal(Temporal {
+            dilation,
+            padding,
+            act,
+            ..Default::default()
+        })
     };
+    let pw = "pointwise_conv 64->64, T*V = 120*26";
+    let mut conv3d = conv_case(
+        // The image encoder's conv3 at 480x640 (Cin 192, 3x7x7 stride (1,3,3)), one frame,
+        // at a quarter of its width (48 -> 48) to keep the reference quick.
+        "conv3d 3x7x7 s(1,3,3) 48->48, 1 x 80x107 frame",
+        &[1, 48, 1, 80, 107],
+        &[48, 48, 3, 7, 7],
+        29,
+        Conv::Volume(Conv3d {
+            stride: [1, 3, 3],
+            padding: [1, 3, 3],
+            act: Activation::Relu,
+        }),
+    );
+    conv3d.flops = 2.0 * (48 * 48 * 147 * 27 * 36) as f64;
     vec![
-        pw("pointwise_conv 64->64, T*V = 120*26", 64, 64, 120),
-        pw("pointwise_conv 256->512, T*V = 30*26", 256, 512, 30),
-        Case {
-            name: "temporal_conv 9x1 64->64, T*V = 120*26",
-            flops: 2.0 * (64 * 64 * 9 * 120 * 26) as f64,
-            tol: 1e-5,
-            inputs: vec![
-                seeded(&[1, 64, 120, 26], 4, 1.0),
-                seeded(&[64, 64, 9], 5, 1.0 / 24.0),
-                seeded(&[64], 6, 0.1),
+        conv_case(pw, &[1, 64, 120, 26], &[64, 64], 1, pointwise),
+        conv_case(
+            "pointwise_conv 256->512, T*V = 30*26",
+            &[1, 256, 30, 26],
+            &[512, 256],
+            1,
+            pointwise,
+        ),
+        conv_case(
+            "temporal_conv 9x1 64->64, T*V = 120*26",
+            &[1, 64, 120, 26],
+            &[64, 64, 9],
+            4,
+            temporal(1, 4, Activation::Relu),
+        ),
+        conv_case(
+            "temporal_conv 5x1 dilation 9, 16->16, T*V = 120*26",
+            &[1, 16, 120, 26],
+            &[16, 16, 5],
+            7,
+            temporal(9, 18, Activation::None),
+        ),
+        conv3d,
+    ]
+}
+
+/// A case of seeded inputs, each (shape, seed, scale).
+fn case(name: &'static str, flops: f64, tol: f64, inputs: &[(&[usize], u64, f32)], op: Op) -> Case {
+    Case {
+        name,
+        flops,
+        tol,
+        inputs: inputs
+            .iter()
+            .map(|&(shape, seed, scale)| seeded(shape, seed, scale))
+            .collect(),
+        op,
+    }
+}
+
+/// The elementwise, encoding, graph and pooling ops at the models' shapes.
+fn graph_and_elementwise_cases() -> Vec<Case> {
+    vec![
+        case(
+            "channel_affine (data_bn), 3 x 26 params, T = 120",
+            0.0,
+            1e-6,
+            &[
+                (&[1, 3, 120, 26], 10, 900.0),
+                (&[3, 26], 11, 0.01),
+                (&[3, 26], 12, 1.0),
             ],
-            run: |r, i| {
-                r.conv(
-                    &i[0],
-                    &i[1],
-                    &i[2],
-                    Conv::Temporal(Temporal {
-                        padding: 4,
-                        act: Activation::Relu,
-                        ..Default::default()
-                    }),
-                )
-            },
-        },
-        Case {
-            name: "temporal_conv 5x1 dilation 9, 16->16, T*V = 120*26",
-            flops: 2.0 * (16 * 16 * 5 * 120 * 26) as f64,
-            tol: 1e-5,
-            inputs: vec![
-                seeded(&[1, 16, 120, 26], 7, 1.0),
-                seeded(&[16, 16, 5], 8, 0.1),
-                seeded(&[16], 9, 0.1),
+            Op::Affine,
+        ),
+        case(
+            "sinusoidal_encoding 3 -> 384, T*V = 120*26",
+            0.0,
+            2e-6,
+            &[(&[1, 3, 120, 26], 13, 4.0)],
+            Op::Encode(Sinusoidal::default()),
+        ),
+        case(
+            "pgcn_attention 3 subsets, Ce = 16, T*V = 120*26",
+            2.0 * (3 * 26 * 26 * 16 * 120) as f64,
+            1e-5,
+            &[
+                (&[1, 96, 120, 26], 14, 2.0),
+                (&[3], 15, 2.0),
+                (&[3, 26, 26], 16, 0.5),
             ],
-            run: |r, i| {
-                r.conv(
-                    &i[0],
-                    &i[1],
-                    &i[2],
-                    Conv::Temporal(Temporal {
-                        dilation: 9,
-                        padding: 18,
-                        ..Default::default()
-                    }),
-                )
-            },
-        },
-        Case {
-            // The image encoder's conv3 at 480x640 (Cin 192, 3x7x7 stride (1,3,3)), one frame,
-            // at a quarter of its width (48 -> 48) to keep the reference quick.
-            name: "conv3d 3x7x7 s(1,3,3) 48->48, 1 x 80x107 frame",
-            flops: 2.0 * (48 * 48 * 147 * 27 * 36) as f64,
-            tol: 1e-5,
-            inputs: vec![
-                seeded(&[1, 48, 1, 80, 107], 29, 1.0),
-                seeded(&[48, 48, 3, 7, 7], 30, (1.0 / (48.0 * 147.0f32)).sqrt()),
-                seeded(&[48], 31, 0.1),
+            Op::Graph(GraphOp::Attention),
+        ),
+        case(
+            "graph_aggregate 3 subsets, C = 64, T*V = 120*26",
+            2.0 * (3 * 64 * 120 * 26 * 26) as f64,
+            1e-5,
+            &[(&[1, 64, 120, 26], 17, 1.0), (&[1, 3, 26, 26], 18, 1.0)],
+            Op::Graph(GraphOp::Aggregate),
+        ),
+        case(
+            "ctr_relation 3 subsets, R = 32, V = 26",
+            0.0,
+            1e-6,
+            &[(&[1, 192, 1, 26], 19, 3.0)],
+            Op::Graph(GraphOp::CtrRelation),
+        ),
+        case(
+            "ctr_aggregate 3 subsets, C = 64, T*V = 120*26",
+            2.0 * (3 * 64 * 120 * 26 * 26) as f64,
+            1e-5,
+            &[
+                (&[1, 192, 120, 26], 20, 1.0),
+                (&[1, 192, 1, 676], 21, 0.5),
+                (&[3, 26, 26], 22, 0.5),
+                (&[64], 23, 0.5),
+                (&[1, 64, 120, 26], 24, 1.0),
             ],
-            run: |r, i| {
-                r.conv(
-                    &i[0],
-                    &i[1],
-                    &i[2],
-                    Conv::Volume(Conv3d {
-                        stride: [1, 3, 3],
-                        padding: [1, 3, 3],
-                        act: Activation::Relu,
-                    }),
-                )
-            },
-        },
-        Case {
-            name: "channel_affine (data_bn), 3 x 26 params, T = 120",
-            flops: 0.0,
-            tol: 1e-6,
-            inputs: vec![
-                seeded(&[1, 3, 120, 26], 10, 900.0),
-                seeded(&[3, 26], 11, 0.01),
-                seeded(&[3, 26], 12, 1.0),
+            Op::Graph(GraphOp::CtrAggregate),
+        ),
+        case(
+            "max_pool_temporal 3x1 stride 2 + BN, C = 32, T = 120",
+            0.0,
+            1e-6,
+            &[
+                (&[1, 32, 120, 26], 25, 2.0),
+                (&[32], 26, 1.5),
+                (&[32], 27, 0.5),
             ],
-            run: |r, i| r.affine(&i[0], &i[1], &i[2]),
-        },
-        Case {
-            name: "sinusoidal_encoding 3 -> 384, T*V = 120*26",
-            flops: 0.0,
-            tol: 2e-6,
-            inputs: vec![seeded(&[1, 3, 120, 26], 13, 4.0)],
-            run: |r, i| r.encode(&i[0], Sinusoidal::default()),
-        },
-        Case {
-            name: "pgcn_attention 3 subsets, Ce = 16, T*V = 120*26",
-            flops: 2.0 * (3 * 26 * 26 * 16 * 120) as f64,
-            tol: 1e-5,
-            inputs: vec![
-                seeded(&[1, 96, 120, 26], 14, 2.0),
-                seeded(&[3], 15, 2.0),
-                seeded(&[3, 26, 26], 16, 0.5),
-            ],
-            run: |r, i| r.graph(i, GraphOp::Attention),
-        },
-        Case {
-            name: "graph_aggregate 3 subsets, C = 64, T*V = 120*26",
-            flops: 2.0 * (3 * 64 * 120 * 26 * 26) as f64,
-            tol: 1e-5,
-            inputs: vec![
-                seeded(&[1, 64, 120, 26], 17, 1.0),
-                seeded(&[1, 3, 26, 26], 18, 1.0),
-            ],
-            run: |r, i| r.graph(i, GraphOp::Aggregate),
-        },
-        Case {
-            name: "ctr_relation 3 subsets, R = 32, V = 26",
-            flops: 0.0,
-            tol: 1e-6,
-            inputs: vec![seeded(&[1, 192, 1, 26], 19, 3.0)],
-            run: |r, i| r.graph(i, GraphOp::CtrRelation),
-        },
-        Case {
-            name: "ctr_aggregate 3 subsets, C = 64, T*V = 120*26",
-            flops: 2.0 * (3 * 64 * 120 * 26 * 26) as f64,
-            tol: 1e-5,
-            inputs: vec![
-                seeded(&[1, 192, 120, 26], 20, 1.0),
-                seeded(&[1, 192, 1, 676], 21, 0.5),
-                seeded(&[3, 26, 26], 22, 0.5),
-                seeded(&[64], 23, 0.5),
-                seeded(&[1, 64, 120, 26], 24, 1.0),
-            ],
-            run: |r, i| r.graph(i, GraphOp::CtrAggregate),
-        },
-        Case {
-            name: "max_pool_temporal 3x1 stride 2 + BN, C = 32, T = 120",
-            flops: 0.0,
-            tol: 1e-6,
-            inputs: vec![
-                seeded(&[1, 32, 120, 26], 25, 2.0),
-                seeded(&[32], 26, 1.5),
-                seeded(&[32], 27, 0.5),
-            ],
-            run: |r, i| r.graph(i, GraphOp::MaxPool),
-        },
-        Case {
-            name: "adaptive_avg_pool (30, 26) -> (5, 26), C = 512",
-            flops: 0.0,
-            tol: 1e-6,
-            inputs: vec![seeded(&[1, 512, 30, 26], 28, 2.0)],
-            run: |r, i| r.graph(i, GraphOp::AvgPool(5, 26)),
-        },
+            Op::Graph(GraphOp::MaxPool),
+        ),
+        case(
+            "adaptive_avg_pool (30, 26) -> (5, 26), C = 512",
+            0.0,
+            1e-6,
+            &[(&[1, 512, 30, 26], 28, 2.0)],
+            Op::Graph(GraphOp::AvgPool(5, 26)),
+        ),
     ]
 }
 
@@ -345,14 +370,14 @@ pub fn run(args: &CheckArgs) -> mmgcn::Result<ExitCode> {
                 .collect();
             case.tol = case.tol.max(F16_KERNEL_REL);
         }
-        let want = (case.run)(&Reference, &case.inputs)?;
+        let want = case.run(&Reference)?;
         let started = Instant::now();
-        let got = (case.run)(runner, &case.inputs)?; // first run: compiles the pipeline
+        let got = case.run(runner)?; // first run: compiles the pipeline
         let cold = started.elapsed();
         let reps = 3;
         let started = Instant::now();
         for _ in 0..reps {
-            (case.run)(runner, &case.inputs)?;
+            case.run(runner)?;
         }
         let warm = started.elapsed().as_secs_f64() / reps as f64;
         let e = ErrorStats::between(got.data(), want.data());

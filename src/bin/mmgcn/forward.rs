@@ -317,6 +317,46 @@ pub fn mib(bytes: u64) -> f64 {
     bytes as f64 / (1024.0 * 1024.0)
 }
 
+/// The times of `repeat - 1` more forwards, sorted.
+fn repeat_forwards<B: Backend>(
+    b: &B,
+    model: &Model<B>,
+    (motion, image): (&HostTensor, Option<&HostTensor>),
+    repeat: usize,
+) -> mmgcn::Result<Vec<Duration>> {
+    let mut times = Vec::new();
+    for _ in 1..repeat.max(1) {
+        let t = Instant::now();
+        model.run(b, motion, image)?;
+        times.push(t.elapsed());
+    }
+    times.sort();
+    Ok(times)
+}
+
+/// One more forward with each op timed on its own, printed by op.
+fn print_profile<B: Backend>(
+    b: &B,
+    model: &Model<B>,
+    (motion, image): (&HostTensor, Option<&HostTensor>),
+) -> mmgcn::Result<()> {
+    b.set_profiling(true)?;
+    model.run(b, motion, image)?;
+    let profile = b.profile();
+    b.set_profiling(false)?;
+    let total: f64 = profile.iter().map(|(_, t)| t.seconds).sum();
+    println!("profile of one forward, each op on its own ({total:.3} s in all):");
+    for (name, t) in profile {
+        println!(
+            "  {name:<24} {:>5} dispatches {:>9.4} s {:>5.1}%",
+            t.dispatches,
+            t.seconds,
+            100.0 * t.seconds / total
+        );
+    }
+    Ok(())
+}
+
 fn forward_on<B: Backend>(
     b: &B,
     file: &WeightFile,
@@ -348,18 +388,12 @@ fn forward_on<B: Backend>(
             (s1.flops - s0.flops) as f64 * 1e-9
         );
     }
-    let mut times: Vec<Duration> = Vec::new();
-    for _ in 1..args.repeat.max(1) {
-        let t = Instant::now();
-        model.run(b, motion, image)?;
-        times.push(t.elapsed());
-    }
+    let times = repeat_forwards(b, &model, (motion, image), args.repeat)?;
     println!(
         "first forward {:.3} s (includes compiling kernels on first use)",
         first.as_secs_f64()
     );
     if !times.is_empty() {
-        times.sort();
         let median = times[times.len() / 2].as_secs_f64();
         println!(
             "{} more forwards: median {:.4} s, best {:.4} s, {:.1} windows/s",
@@ -370,20 +404,7 @@ fn forward_on<B: Backend>(
         );
     }
     if args.profile {
-        b.set_profiling(true)?;
-        model.run(b, motion, image)?;
-        let profile = b.profile();
-        b.set_profiling(false)?;
-        let total: f64 = profile.iter().map(|(_, t)| t.seconds).sum();
-        println!("profile of one forward, each op on its own ({total:.3} s in all):");
-        for (name, t) in profile {
-            println!(
-                "  {name:<24} {:>5} dispatches {:>9.4} s {:>5.1}%",
-                t.dispatches,
-                t.seconds,
-                100.0 * t.seconds / total
-            );
-        }
+        print_profile(b, &model, (motion, image))?;
     }
     if let (Some(loaded), Some(first), Some(end)) = (loaded, after_first, b.buffer_stats()) {
         let later = if times.is_empty() {

@@ -15,6 +15,24 @@ use mmgcn::weights::WeightFile;
 use crate::{DeviceArgs, Opened};
 
 pub fn run(args: &DeviceArgs) -> mmgcn::Result<ExitCode> {
+    print_adapters();
+    let (opened, said) = args.open()?;
+    let Opened::Gpu(_, ctx) = &opened else {
+        println!("chosen: {said}; no wgpu");
+        return Ok(ExitCode::SUCCESS);
+    };
+    println!("chosen: {said}");
+    crate::print_kernels(ctx);
+    print_features(ctx.features());
+    let (lo, hi) = ctx.adapter().subgroup_sizes;
+    println!("subgroup sizes: {lo} to {hi}");
+    print_cooperative_matrices(ctx.cooperative_matrices());
+    print_limits(ctx.limits());
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Every adapter wgpu finds, one line each.
+fn print_adapters() {
     let adapters = Context::list_adapters();
     println!("adapters ({}):", adapters.len());
     for (i, a) in adapters.iter().enumerate() {
@@ -27,14 +45,10 @@ pub fn run(args: &DeviceArgs) -> mmgcn::Result<ExitCode> {
             a.driver_info
         );
     }
-    let (opened, said) = args.open()?;
-    let Opened::Gpu(_, ctx) = &opened else {
-        println!("chosen: {said}; no wgpu");
-        return Ok(ExitCode::SUCCESS);
-    };
-    println!("chosen: {said}");
-    crate::print_kernels(ctx);
-    let f = ctx.features();
+}
+
+/// The optional features this library enables when the adapter has them.
+fn print_features(f: wgpu::Features) {
     let named = [
         ("SHADER_F16", wgpu::Features::SHADER_F16),
         ("SUBGROUP", wgpu::Features::SUBGROUP),
@@ -58,10 +72,10 @@ pub fn run(args: &DeviceArgs) -> mmgcn::Result<ExitCode> {
         "optional features (enabled when present, never required): {}",
         names.join(", ")
     );
-    let (lo, hi) = ctx.adapter().subgroup_sizes;
-    println!("subgroup sizes: {lo} to {hi}");
-    print_cooperative_matrices(ctx.cooperative_matrices());
-    let l = ctx.limits();
+}
+
+/// The adapter limits the kernels are sized by.
+fn print_limits(l: &wgpu::Limits) {
     println!("limits:");
     println!(
         "  max_storage_buffer_binding_size     {} ({} MiB)",
@@ -99,7 +113,6 @@ pub fn run(args: &DeviceArgs) -> mmgcn::Result<ExitCode> {
         "  max_immediate_size                  {}",
         l.max_immediate_size
     );
-    Ok(ExitCode::SUCCESS)
 }
 
 /// One line per cooperative-matrix configuration, or a line saying there is none.
