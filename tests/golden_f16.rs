@@ -3,15 +3,17 @@
 //! `.half()` forward of the same weights and inputs (`tests/fixtures/torch_f16.json`, written
 //! by `training/torch_f16_error.py`), on both kernel families.
 //!
-//! One tiny MMGCN variant is left out, and README says so: early fusion (0.9x PyTorch's figure
-//! on the tiled family, 1.75x on the blocked one). Its conditioning makes one figure a lottery:
-//! PyTorch's own error there moves from 0.11 to 0.55 when its inputs move by one f16
-//! rounding, and the two families, which differ only in summation order, differ 2x.
+//! The early-fusion MMGCN variant's conditioning makes one figure a lottery: one f16 rounding
+//! of its inputs moves PyTorch's own error from 0.12 to 0.24-0.57, and storing a single layer
+//! in f16 rather than f32 moves ours 3x. There the test compares medians over eight seeded
+//! draws of the inputs, each value scaled by (1 + 2^-11 u), the same draws PyTorch's figures
+//! were measured on; each draw's reference is the reference executor's forward of that draw.
 
 mod common;
 
 use common::fixtures::{self, Fixture};
-use mmgcn::backend::Backend;
+use mmgcn::HostTensor;
+use mmgcn::backend::{Backend, Reference};
 use mmgcn::graph::Graph;
 use mmgcn::model::Model;
 use mmgcn_reference::ErrorStats;
@@ -77,10 +79,99 @@ fn tiny_cases_f16_within_pytorchs<B: Backend>(b: &B) {
     check(b, &fixtures::variant("mmgcn_projected_tiny_T27"));
 }
 
+/// The inputs of draw `d`, as `training/torch_f16_error.py` makes them: every value x scaled by
+/// f32(1 + noise * u), u in [-1, 1) from xorshift64 seeded by 2d + 1 (motion) or 2d + 2 (image).
+fn perturbed(t: &HostTensor, seed: u64, noise: f64) -> HostTensor {
+    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    let data = t
+        .data()
+        .iter()
+        .map(|&x| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            let u = (s >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0;
+            x * (1.0 + noise * u) as f32
+        })
+        .collect();
+    HostTensor::new(t.shape().to_vec(), data)
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let m = v.len() / 2;
+    if v.len() % 2 == 1 {
+        v[m]
+    } else {
+        0.5 * (v[m - 1] + v[m])
+    }
+}
+
+/// Median over PyTorch's draws of `b`'s f16 error, each against the reference executor's
+/// forward of the same draw, held to 1.5x the median of PyTorch's own.
+fn check_drawn<B: Backend>(b: &B, f: &Fixture) {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/torch_f16.json");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    let draws = &v["cases"][&f.name]["draws"];
+    let noise = draws["noise"].as_f64().expect("draws.noise");
+    let torch: Vec<f64> = draws["errors"]
+        .as_array()
+        .expect("draws.errors")
+        .iter()
+        .map(|e| e.as_f64().unwrap())
+        .collect();
+    let graph = Graph::bimacs();
+    let model = Model::load(&f.weights, b, &graph, None).unwrap();
+    let reference = Model::load(&f.weights, &Reference, &graph, None).unwrap();
+    let ours: Vec<f64> = (0..torch.len() as u64)
+        .map(|d| {
+            let motion = perturbed(f.tensor("motion"), 2 * d + 1, noise);
+            let image = perturbed(f.tensor("image"), 2 * d + 2, noise);
+            let want = reference.run(&Reference, &motion, Some(&image)).unwrap();
+            let got = model.run(b, &motion, Some(&image)).unwrap();
+            let e = ErrorStats::between(got.data(), want.data());
+            assert_eq!(e.non_finite, 0, "{} draw {d}: non-finite logits", f.name);
+            e.max_abs
+        })
+        .collect();
+    let (ours_m, torch_m) = (median(ours.clone()), median(torch.clone()));
+    let list = |v: &[f64]| {
+        v.iter()
+            .map(|e| format!("{e:.2e}"))
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
+    eprintln!(
+        "{} {}: f16 logits max abs over {} draws, median {ours_m:.3e} (PyTorch .half() \
+         {torch_m:.3e}: {:.2}x); ours [{}], PyTorch's [{}]",
+        f.name,
+        b.describe(),
+        ours.len(),
+        ours_m / torch_m,
+        list(&ours),
+        list(&torch)
+    );
+    assert!(
+        ours_m <= TIMES_TORCH_F16 * torch_m,
+        "{} on {}: median f16 logits max abs {ours_m:.3e} over {} draws is {:.2}x PyTorch's \
+         median {torch_m:.3e}",
+        f.name,
+        b.describe(),
+        ours.len(),
+        ours_m / torch_m
+    );
+}
+
+fn early_mmgcn_f16_within_pytorchs_over_draws<B: Backend>(b: &B) {
+    check_drawn(b, &fixtures::variant("mmgcn_early_tiny_T27"));
+}
+
 per_executor!(
     f16_storage;
     full_pgcn_f16_within_pytorchs,
     full_tfgcn_f16_within_pytorchs,
     reduced_mmgcn_f16_within_pytorchs,
     tiny_cases_f16_within_pytorchs,
+    early_mmgcn_f16_within_pytorchs_over_draws,
 );

@@ -11,6 +11,12 @@ floating inputs to its own dtype first; nothing else is changed.
 
 Writes {case: {"logits_max_abs", "logits_rel", "f32_logits_max_abs"}} with the torch version;
 `tests/golden_f16.rs` holds the runtime's f16 storage to 1.5x these.
+
+For the cases in DRAWN, whose conditioning makes one figure a lottery (one f16 rounding of the
+inputs moves PyTorch's own error several-fold), it also writes "draws": PyTorch's f16 error on
+DRAWS copies of the inputs, each value x scaled by (1 + NOISE * u) with u in [-1, 1) from
+xorshift64 seeded by the draw's number (`perturbed`, which the Rust test repeats bit for bit),
+against a float64 forward of that same copy. The test compares the medians.
 """
 
 import argparse
@@ -31,6 +37,32 @@ from export import DEFINITIONS, check, kind_of  # noqa: E402
 FULL = ["pgcn_full_T64", "tfgcn_full_T64", "mmgcn_reduced_T90"]
 TINY = ["pgcn_tiny_T26", "tfgcn_tiny_T23", "mmgcn_tiny_T27"]
 VARIANTS = ["mmgcn_projected_tiny_T27", "mmgcn_mid_tiny_T27", "mmgcn_early_tiny_T27"]
+
+
+# One f16 rounding's worth of relative noise (half an f16 ulp at 1).
+NOISE = 2.0**-11
+DRAWS = 8
+DRAWN = ["mmgcn_early_tiny_T27"]
+
+
+def xorshift_uniform(seed, count):
+    """count values in [-1, 1): xorshift64 (13, 7, 17) from seed * 0x9E3779B97F4A7C15 | 1,
+    the top 53 bits of each state as a fraction."""
+    s = (seed * 0x9E3779B97F4A7C15 | 1) & (2**64 - 1)
+    out = []
+    for _ in range(count):
+        s ^= (s << 13) & (2**64 - 1)
+        s ^= s >> 7
+        s ^= (s << 17) & (2**64 - 1)
+        out.append((s >> 11) / 2.0**53 * 2.0 - 1.0)
+    return out
+
+
+def perturbed(t, seed):
+    """t (float32) with every value scaled by float32(1 + NOISE * u), u from xorshift_uniform."""
+    u = torch.tensor(xorshift_uniform(seed, t.numel()), dtype=torch.float64)
+    factor = (1.0 + NOISE * u).to(torch.float32).reshape(t.shape)
+    return t.to(torch.float32) * factor
 
 
 def cast_inputs(module, args):
@@ -61,7 +93,24 @@ def case_error(folder, case):
     ref = io["logits"].double()
     f32 = (logits(model, io, torch.float32) - ref).abs().max().item()
     err = (logits(half, io, torch.float16) - ref).abs().max().item()
-    return {"logits_max_abs": err, "logits_rel": err / ref.abs().max().item(), "f32_logits_max_abs": f32}
+    out = {"logits_max_abs": err, "logits_rel": err / ref.abs().max().item(), "f32_logits_max_abs": f32}
+    if case in DRAWN:
+        out["draws"] = drawn_errors(model, half, io)
+    return out
+
+
+def drawn_errors(model, half, io):
+    """PyTorch's f16 error on each perturbed copy of the inputs, against float64 on that copy.
+    Draw d perturbs motion with seed 2d + 1 and the image with seed 2d + 2."""
+    double = copy.deepcopy(model).double()
+    errors = []
+    for d in range(DRAWS):
+        copy_io = {"motion": perturbed(io["motion"], 2 * d + 1)}
+        if "image" in io:
+            copy_io["image"] = perturbed(io["image"], 2 * d + 2)
+        ref = logits(double, copy_io, torch.float64)
+        errors.append((logits(half, copy_io, torch.float16) - ref).abs().max().item())
+    return {"noise": NOISE, "errors": errors}
 
 
 def main():
