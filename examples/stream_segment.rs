@@ -1,5 +1,7 @@
-//! Online segmentation, as a robot does it: frames arrive one at a time and each label is
-//! printed as soon as it is final, with the built-in demo model on the native CPU executor.
+//! Online segmentation, as a robot does it: frames arrive one at a time; each label is
+//! printed as soon as it is final, and each change of the provisional action (10 frames after
+//! the frame, a third of a second at 30 fps) as soon as it is seen, with the built-in demo
+//! model on the native CPU executor.
 //!
 //! ```text
 //! cargo run --release --example stream_segment [-- SEED]
@@ -11,7 +13,7 @@ use mmgcn::backend::Cpu;
 use mmgcn::graph::Graph;
 use mmgcn::io::sequences::CLASS_NAMES;
 use mmgcn::model::Model;
-use mmgcn::segmenter::{Segmenter, Windows};
+use mmgcn::segmenter::{Provisional, Segmenter, Windows};
 use mmgcn::weights::WeightFile;
 
 fn main() -> mmgcn::Result<()> {
@@ -23,11 +25,17 @@ fn main() -> mmgcn::Result<()> {
     let file = WeightFile::open(weights)?;
     let cpu = Cpu::new();
     let model = Model::load(&file, &cpu, &Graph::bimacs(), None)?;
-    let mut seg = Segmenter::new(&cpu, &model, Windows::DEFAULT)?;
+    let lag = 10;
+    let mut seg =
+        Segmenter::new(&cpu, &model, Windows::DEFAULT)?.with_provisional(Provisional {
+            lag,
+            every_push: true,
+        })?;
     println!(
-        "a label is final {} frames after its frame arrives",
+        "a label is final {} frames after its frame arrives, provisional {lag} frames after",
         seg.latency_frames()
     );
+    let mut shown = None;
     let (t, v) = (scene.motion.shape()[2], scene.motion.shape()[3]);
     let started = std::time::Instant::now();
     for f in 0..t {
@@ -35,13 +43,23 @@ fn main() -> mmgcn::Result<()> {
         let frame = HostTensor::from_fn([1, 3, v], |i| {
             scene.motion.data()[(i / v) * t * v + f * v + i % v]
         });
-        let done = seg.push(&frame, None)?;
+        let pushed = seg.push(&frame, None)?;
+        let (done, provisional) = (&pushed.finalized, &pushed.provisional);
         for (i, &label) in done.labels.iter().enumerate() {
             println!(
                 "frame {:>4} (seen at {f:>4}): {}",
                 done.start + i,
                 CLASS_NAMES[label as usize]
             );
+        }
+        // The newest provisional label: a line when the action seems to change.
+        if let Some(&label) = provisional.labels.last().filter(|&&l| shown != Some(l)) {
+            let at = provisional.start + provisional.labels.len() - 1;
+            println!(
+                "frame {at:>4} (seen at {f:>4}): provisional {}",
+                CLASS_NAMES[label as usize]
+            );
+            shown = Some(label);
         }
     }
     let rest = seg.finish()?;

@@ -241,13 +241,50 @@ fn stack_images(image: &HostTensor, starts: &[usize], len: usize) -> Result<Host
     Ok(HostTensor::new(vec![starts.len(), 3, ti, s[3], s[4]], data))
 }
 
-/// Labels that became final: frames `start .. start + labels.len()`, with their mean logits
-/// (frames, classes).
+/// Labels of frames `start .. start + labels.len()`, with their mean logits (frames, classes).
 #[derive(Clone, Debug, Default, PartialEq)]
-pub struct Finalized {
+pub struct Labels {
     pub start: usize,
     pub labels: Vec<i64>,
     pub scores: Vec<f32>,
+}
+
+/// The labels that became final (the name [`Segmenter::finish`] returns them under).
+pub type Finalized = Labels;
+
+/// What one [`Segmenter::push`] returns.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Pushed {
+    /// The labels that became final with this push, as the offline run gives them.
+    pub finalized: Labels,
+    /// Every frame not yet final that has [`Provisional::lag`] newer frames inside the newest
+    /// window run, from the first not-final frame on: the mean logits of every window run so
+    /// far that covers it, the newest included. Revised by each push until final. Empty when
+    /// provisional labels are off, or while no window has run.
+    pub provisional: Labels,
+}
+
+/// Provisional labels, for frames that are not final yet (a final label waits for every
+/// window that covers its frame, W frames). A window that ends at the newest frame gives
+/// them, unpadded: padding it on the right (zeros, or the last frame repeated) would show the
+/// model frames it never saw in training, a person at the origin or frozen.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Provisional {
+    /// A frame's provisional label is given once this many newer frames have arrived, so that
+    /// its window sees that much of what follows (0: the newest frame's label too). Below W.
+    pub lag: usize,
+    /// Run a window ending at the newest frame on every push that brings frames, unless a
+    /// regular window just did (at most one extra forward per push). False: only the regular
+    /// windows, which end at the newest frame once every `hop` frames (no extra forward; a
+    /// frame then waits up to `hop` frames more).
+    pub every_push: bool,
+}
+
+/// The newest provisional window's logits (classes, len) from frame `start`.
+struct NewestWindow {
+    start: usize,
+    len: usize,
+    logits: Vec<f32>,
 }
 
 /// Online segmentation: frames pushed as they arrive, a window run whenever H new frames
@@ -263,7 +300,7 @@ pub struct Finalized {
 /// let mut seg = Segmenter::new(&cpu, &model, Windows::DEFAULT)?;
 /// let frame = HostTensor::from_fn([1, 3, 26], |_| 0.0); // (frames, xyz, nodes)
 /// for _ in 0..300 {
-///     let done = seg.push(&frame, None)?;
+///     let done = seg.push(&frame, None)?.finalized;
 ///     for (i, l) in done.labels.iter().enumerate() {
 ///         println!("frame {}: class {l}", done.start + i);
 ///     }
@@ -293,6 +330,11 @@ pub struct Segmenter<B: Backend> {
     blend: Blend,
     /// Frames before this have been returned.
     released: usize,
+    provisional: Option<Provisional>,
+    /// The end of the newest window run, regular or provisional.
+    covered: usize,
+    /// The newest provisional window, while no regular window has ended later.
+    newest: Option<NewestWindow>,
 }
 
 impl<B: Backend + Clone> Segmenter<B> {
@@ -323,7 +365,29 @@ impl<B: Backend + Clone> Segmenter<B> {
             images_pushed: 0,
             blend: Blend::new(model.classes()),
             released: 0,
+            provisional: None,
+            covered: 0,
+            newest: None,
         })
+    }
+
+    /// The same segmenter, also giving provisional labels with every push.
+    pub fn with_provisional(mut self, p: Provisional) -> Result<Self> {
+        if p.lag >= self.windows.window {
+            return Err(Error::param(
+                "provisional",
+                format!(
+                    "a lag below the window ({} frames), where labels are final; found {}",
+                    self.windows.window, p.lag
+                ),
+            ));
+        }
+        self.provisional = Some(p);
+        Ok(self)
+    }
+
+    pub fn provisional(&self) -> Option<Provisional> {
+        self.provisional
     }
 
     /// At most this many frames arrive between a frame and its label: frame f's label is
@@ -343,10 +407,11 @@ impl<B: Backend + Clone> Segmenter<B> {
 
     /// Pushes `frames` (F, 3, V) of coordinates and, for MMGCN, the 1 fps camera images that
     /// arrived with them (I, 3, H, W): image i of the stream is motion frame 15 + 30 i. Runs
-    /// every window they complete and returns the labels that are now final. A bad frame or
+    /// every window they complete and returns the labels that are now final, and the
+    /// provisional ones when asked for ([`Segmenter::with_provisional`]). A bad frame or
     /// image is an error naming its index; nothing of that push is kept, and the segmenter
     /// takes the next one as if it had not been made.
-    pub fn push(&mut self, frames: &HostTensor, images: Option<&HostTensor>) -> Result<Finalized> {
+    pub fn push(&mut self, frames: &HostTensor, images: Option<&HostTensor>) -> Result<Pushed> {
         self.check_frames(frames)?;
         if let Some(img) = images {
             self.check_images(img)?;
@@ -374,7 +439,72 @@ impl<B: Backend + Clone> Segmenter<B> {
         let until = self
             .next_start
             .min(self.pushed.saturating_sub(self.windows.window));
-        Ok(self.release(until))
+        let finalized = self.release(until);
+        let provisional = self.provisional_labels()?;
+        Ok(Pushed {
+            finalized,
+            provisional,
+        })
+    }
+
+    /// The provisional labels after a push, running the newest window first when asked.
+    fn provisional_labels(&mut self) -> Result<Labels> {
+        let Some(p) = self.provisional else {
+            return Ok(Labels {
+                start: self.released,
+                ..Labels::default()
+            });
+        };
+        if p.every_push && self.covered < self.pushed {
+            let len = self.windows.len(self.pushed);
+            let start = self.pushed - len;
+            let runs = !self.model.takes_images() || !sampled_frames(len).is_empty();
+            if runs && self.has_images(start, len) {
+                let logits = self.window_logits(start, len)?;
+                self.newest = Some(NewestWindow {
+                    start,
+                    len,
+                    logits: logits.data().to_vec(),
+                });
+                self.covered = self.pushed;
+            }
+        }
+        let end = self.covered.saturating_sub(p.lag);
+        Ok(self.blended(self.released, end))
+    }
+
+    /// Frames `from .. end` (as far as some window covers them) scored by the mean logits of
+    /// every window run so far that covers each, the newest provisional one included.
+    fn blended(&self, from: usize, end: usize) -> Labels {
+        let classes = self.model.classes();
+        let mut scores = Vec::with_capacity(end.saturating_sub(from) * classes);
+        for f in from..end {
+            let at = f - self.blend.first;
+            let (mut count, sum) = match self.blend.count.get(at) {
+                Some(&k) => (k as f64, &self.blend.sum[at * classes..][..classes]),
+                None => (0.0, &[][..]),
+            };
+            let newest = self
+                .newest
+                .as_ref()
+                .filter(|w| (w.start..w.start + w.len).contains(&f));
+            count += newest.is_some() as u8 as f64;
+            if count == 0.0 {
+                break;
+            }
+            for c in 0..classes {
+                let mut s = sum.get(c).copied().unwrap_or(0.0);
+                if let Some(w) = newest {
+                    s += w.logits[c * w.len + f - w.start] as f64;
+                }
+                scores.push((s / count) as f32);
+            }
+        }
+        Labels {
+            start: from,
+            labels: labels_of(&scores, classes),
+            scores,
+        }
     }
 
     /// Runs what is left (a closing window ending at the last frame, or one window of every
@@ -398,7 +528,9 @@ impl<B: Backend + Clone> Segmenter<B> {
             self.run_window(t - len, len)?;
         }
         let out = self.release(t);
+        let provisional = self.provisional;
         *self = Self::new(&self.backend, &self.model, self.windows)?;
+        self.provisional = provisional;
         Ok(out)
     }
 
@@ -425,7 +557,17 @@ impl<B: Backend + Clone> Segmenter<B> {
         })
     }
 
+    /// Runs the regular window of `len` frames at `start` into the blend.
     fn run_window(&mut self, start: usize, len: usize) -> Result<()> {
+        let logits = self.window_logits(start, len)?;
+        self.blend.add(start, logits.data(), len);
+        self.covered = self.covered.max(start + len);
+        self.newest = None;
+        Ok(())
+    }
+
+    /// The logits (1, classes, len) of the window of `len` frames at `start`.
+    fn window_logits(&self, start: usize, len: usize) -> Result<HostTensor> {
         let v = self.nodes;
         let at = (start - self.kept) * 3 * v;
         let frames = &self.motion[at..at + len * 3 * v];
@@ -451,9 +593,7 @@ impl<B: Backend + Clone> Segmenter<B> {
             }
             _ => None,
         };
-        let logits = self.model.run(&self.backend, &motion, image.as_ref())?;
-        self.blend.add(start, logits.data(), len);
-        Ok(())
+        self.model.run(&self.backend, &motion, image.as_ref())
     }
 
     /// Returns frames `released .. until` and drops what no window will read again.

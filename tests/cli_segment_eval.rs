@@ -156,6 +156,32 @@ fn windows_and_streaming_from_the_cli() {
         j["sequences"][0]["labels"].clone()
     };
     assert_eq!(labels("off.json"), labels("on.json"));
+    // Provisional labels: a line per change of the provisional action, the final labels as
+    // before.
+    let provisional = mmgcn_ok(
+        &[
+            "segment",
+            "--device",
+            "cpu",
+            "--stream",
+            "--provisional",
+            "10",
+            "--output",
+            "prov.json",
+        ],
+        &d,
+    );
+    let changes = provisional
+        .lines()
+        .filter(|l| l.contains("provisional:"))
+        .count();
+    let finals = provisional
+        .lines()
+        .filter(|l| l.trim_start().starts_with("frame ") && !l.contains("provisional:"))
+        .count();
+    assert!(changes >= 5, "{changes} provisional changes: {provisional}");
+    assert_eq!(finals, frames, "one line per final label: {provisional}");
+    assert_eq!(labels("off.json"), labels("prov.json"));
     let whole = mmgcn_ok(
         &[
             "segment",
@@ -179,6 +205,10 @@ fn windows_and_streaming_from_the_cli() {
         (
             &["--window", "0", "--stream"][..],
             "--stream: needs windows",
+        ),
+        (
+            &["--stream", "--provisional", "120"][..],
+            "below the window (120 frames)",
         ),
     ] {
         let out = mmgcn(&[&["segment", "--device", "cpu"][..], args].concat(), &d);

@@ -13,7 +13,7 @@ use mmgcn::backend::Backend;
 use mmgcn::graph::Graph;
 use mmgcn::model::Model;
 use mmgcn::scenes::scene;
-use mmgcn::segmenter::{Finalized, Segmenter, Windows, segment_windowed};
+use mmgcn::segmenter::{Finalized, Provisional, Pushed, Segmenter, Windows, segment_windowed};
 use rand::Rng;
 
 /// The executors are shared by the tests of this file, and one of them counts buffers: they
@@ -103,14 +103,14 @@ fn stream<B: Backend + Clone>(
         });
         let imgs = imgs.filter(|i| i.shape()[0] > 0);
         let done = seg.push(&frames(motion, at, end), imgs.as_ref()).unwrap();
-        take(done, &mut labels);
+        take(done.finalized, &mut labels);
         at = end;
     }
     if let Some(img) = image.filter(|img| img_at < img.shape()[2]) {
         // Images not yet pushed (none when they came as their frames did).
         let rest = images(img, img_at, img.shape()[2]);
         let done = seg.push(&frames(motion, t, t), Some(&rest)).unwrap();
-        take(done, &mut labels);
+        take(done.finalized, &mut labels);
     }
     take(seg.finish().unwrap(), &mut labels);
     (labels, scores)
@@ -188,8 +188,25 @@ fn streaming_equals_offline<B: Backend + Clone>(b: &B) {
                 Box::new(|| 1),
                 Box::new(|| 10_000),
             ];
+            // Provisional labels on or off, the final ones are the same.
+            let provisional = Provisional {
+                lag: 7,
+                every_push: true,
+            };
+            let mut with = Some(
+                Segmenter::new(b, &model, w)
+                    .unwrap()
+                    .with_provisional(provisional)
+                    .unwrap(),
+            );
             let mut seg = Segmenter::new(b, &model, w).unwrap();
-            for sizes in chunkings.iter_mut() {
+            for (k, sizes) in chunkings.iter_mut().enumerate() {
+                // Random chunks with provisional labels, then the others without.
+                if k == 0 {
+                    std::mem::swap(&mut seg, with.as_mut().unwrap());
+                } else if k == 1 {
+                    seg = with.take().unwrap();
+                }
                 let (labels, scores) = stream(&mut seg, &motion, image.as_ref(), sizes);
                 assert_eq!(labels.len(), t, "{case} T {t}: every frame labelled once");
                 for f in 0..t {
@@ -213,6 +230,171 @@ fn streaming_equals_offline<B: Backend + Clone>(b: &B) {
                 assert_eq!(labels, want, "{case} T {t}: labels");
             }
         }
+    }
+}
+
+/// The logits (classes, len) of the window of `len` frames at `start`, run on its own.
+fn window_logits<B: Backend>(
+    b: &B,
+    model: &Model<B>,
+    motion: &HostTensor,
+    start: usize,
+    len: usize,
+) -> Vec<f32> {
+    let v = motion.shape()[3];
+    let t = motion.shape()[2];
+    let m = HostTensor::from_fn([1, 3, len, v, 1], |i| {
+        let (c, rest) = (i / (len * v), i % (len * v));
+        motion.data()[(c * t + start) * v + rest]
+    });
+    model.run(b, &m, None).unwrap().data().to_vec()
+}
+
+/// Pushed four frames at a time, each push's provisional labels start at the first frame not
+/// final, end `lag` frames before the newest window's end (the newest frame, every push; the
+/// last regular window's end, without extra windows), and score each frame by the mean of the
+/// windows run so far that cover it (the regular ones and the newest, run here one by one).
+fn provisional_labels_are_the_mean_of_the_windows_run<B: Backend + Clone>(b: &B) {
+    let _one_at_a_time = serial();
+    let model = load(b, "tfgcn_tiny_T23");
+    let classes = model.classes();
+    let (t, w) = (150, Windows::new(46, 13).unwrap());
+    let (motion, _) = input(false, 17, t);
+    for (lag, every_push) in [(0, true), (9, true), (5, false)] {
+        let p = Provisional { lag, every_push };
+        let mut seg = Segmenter::new(b, &model, w)
+            .unwrap()
+            .with_provisional(p)
+            .unwrap();
+        let mut finals = 0;
+        let mut regular: Vec<usize> = Vec::new();
+        // Four frames a push (a window a push on lavapipe is slow); any size works the same.
+        for (k, f) in (0..t).step_by(4).enumerate() {
+            let pushed = (f + 4).min(t);
+            let Pushed {
+                finalized,
+                provisional,
+            } = seg.push(&frames(&motion, f, pushed), None).unwrap();
+            finals += finalized.labels.len();
+            // The regular windows run so far: every one that fits.
+            loop {
+                let next = regular.last().map_or(0, |s| s + w.hop);
+                if next + w.window > pushed {
+                    break;
+                }
+                regular.push(next);
+            }
+            let covered = match (every_push, regular.last()) {
+                (true, _) => pushed,
+                (false, Some(s)) => s + w.window,
+                (false, None) => 0,
+            };
+            let end = covered.saturating_sub(lag).max(finals);
+            assert_eq!(
+                provisional.start, finals,
+                "{p:?} frame {f}: starts at the first not final"
+            );
+            assert_eq!(
+                provisional.start + provisional.labels.len(),
+                end,
+                "{p:?} after frame {f}: provisional labels end {lag} before frame {covered}"
+            );
+            // Check the scores at a few pushes (each check runs every covering window).
+            if k % 9 != 8 || provisional.labels.is_empty() {
+                continue;
+            }
+            let newest = (every_push && regular.last().is_none_or(|s| s + w.window < pushed))
+                .then(|| (pushed - w.window.min(pushed), w.window.min(pushed)));
+            let mut runs: Vec<(usize, usize)> = regular.iter().map(|&s| (s, w.window)).collect();
+            runs.extend(newest);
+            let logits: Vec<_> = runs
+                .iter()
+                .map(|&(s, l)| window_logits(b, &model, &motion, s, l))
+                .collect();
+            for (k, fr) in (provisional.start..end).enumerate() {
+                for c in 0..classes {
+                    let covering: Vec<f64> = runs
+                        .iter()
+                        .zip(&logits)
+                        .filter(|((s, l), _)| (*s..s + l).contains(&fr))
+                        .map(|((s, l), lg)| lg[c * l + fr - s] as f64)
+                        .collect();
+                    let want = covering.iter().sum::<f64>() / covering.len() as f64;
+                    let got = provisional.scores[k * classes + c] as f64;
+                    assert!(
+                        (got - want).abs() <= 1e-5 * want.abs().max(1.0),
+                        "{p:?} after frame {f}: frame {fr} class {c}: {got} against {want}"
+                    );
+                }
+            }
+        }
+    }
+}
+
+/// A lag of the window or more (where labels are final) is refused.
+fn provisional_lag_below_the_window<B: Backend + Clone>(b: &B) {
+    let model = load(b, "pgcn_tiny_T26");
+    let seg = Segmenter::new(b, &model, Windows::new(40, 10).unwrap()).unwrap();
+    let e = seg
+        .with_provisional(Provisional {
+            lag: 40,
+            every_push: false,
+        })
+        .err()
+        .expect("lag 40 of a 40-frame window refused")
+        .to_string();
+    assert!(
+        e.contains("below the window (40 frames)") && e.contains("40"),
+        "{e}"
+    );
+}
+
+/// Four streams at once, one model shared by four Segmenters on four threads: each stream's
+/// labels and scores are what it gets alone.
+fn streams_run_concurrently<B: Backend + Clone + Send + Sync>(b: &B)
+where
+    B::Tensor: Send + Sync,
+{
+    let _one_at_a_time = serial();
+    let model = load(b, "tfgcn_tiny_T23");
+    let w = Windows::new(46, 13).unwrap();
+    let inputs: Vec<HostTensor> = (0..4).map(|k| input(false, 30 + k, 120).0).collect();
+    let alone: Vec<_> = inputs
+        .iter()
+        .map(|m| {
+            stream(
+                &mut Segmenter::new(b, &model, w).unwrap(),
+                m,
+                None,
+                &mut || 1,
+            )
+        })
+        .collect();
+    let together: Vec<_> = std::thread::scope(|scope| {
+        let handles: Vec<_> = inputs
+            .iter()
+            .map(|m| {
+                let model = &model;
+                scope.spawn(move || {
+                    stream(
+                        &mut Segmenter::new(b, model, w).unwrap(),
+                        m,
+                        None,
+                        &mut || 1,
+                    )
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+    for (k, (a, t)) in alone.iter().zip(&together).enumerate() {
+        assert_eq!(a.0, t.0, "stream {k}: labels");
+        assert!(
+            a.1.iter()
+                .zip(&t.1)
+                .all(|(x, y)| x.to_bits() == y.to_bits()),
+            "stream {k}: scores differ from the stream run alone"
+        );
     }
 }
 
@@ -263,7 +445,7 @@ fn labels_arrive_within_the_latency<B: Backend + Clone>(b: &B) {
     let mut have = 0;
     for f in 0..130 {
         let done = seg.push(&frames(&motion, f, f + 1), None).unwrap();
-        have += done.labels.len();
+        have += done.finalized.labels.len();
         // After frame f arrived, every frame up to f - latency is labelled.
         assert!(
             have + latency > f,
@@ -308,7 +490,12 @@ fn bad_frames_are_refused_by_index<B: Backend + Clone>(b: &B) {
                 .to_string();
             assert!(e.contains("takes motion only"), "{e}");
         }
-        labels.extend(seg.push(&frames(&motion, f, f + 1), None).unwrap().labels);
+        labels.extend(
+            seg.push(&frames(&motion, f, f + 1), None)
+                .unwrap()
+                .finalized
+                .labels,
+        );
     }
     labels.extend(seg.finish().unwrap().labels);
     let want: Vec<i64> = (0..90)
@@ -369,4 +556,7 @@ per_executor!(
     labels_arrive_within_the_latency,
     bad_frames_are_refused_by_index,
     windows_after_the_first_allocate_nothing,
+    provisional_labels_are_the_mean_of_the_windows_run,
+    provisional_lag_below_the_window,
+    streams_run_concurrently,
 );

@@ -226,6 +226,17 @@ macro_rules! with_segmenter {
     };
 }
 
+/// `seg` giving provisional labels too when asked.
+fn with<B: mmgcn::backend::Backend + Clone>(
+    seg: mmgcn::Result<segmenter::Segmenter<B>>,
+    provisional: Option<segmenter::Provisional>,
+) -> mmgcn::Result<segmenter::Segmenter<B>> {
+    match provisional {
+        Some(p) => seg?.with_provisional(p),
+        None => seg,
+    }
+}
+
 #[pyclass(module = "mmgcn._native", frozen)]
 struct NativeSegmenter {
     inner: Mutex<Streaming>,
@@ -236,14 +247,15 @@ struct NativeSegmenter {
 /// A sequence as NumPy: motion (1, 3, T, 26, 1) and labels (T,).
 type Scene<'py> = (Bound<'py, PyArrayDyn<f32>>, Bound<'py, PyArray1<i64>>);
 
-type Pushed<'py> = (
+/// (start, labels (K,), scores (K, classes)).
+type Labels<'py> = (
     usize,
     Bound<'py, PyArray1<i64>>,
     Bound<'py, PyArrayDyn<f32>>,
 );
 
 impl NativeSegmenter {
-    fn returned<'py>(&self, py: Python<'py>, done: segmenter::Finalized) -> PyResult<Pushed<'py>> {
+    fn returned<'py>(&self, py: Python<'py>, done: segmenter::Labels) -> PyResult<Labels<'py>> {
         let frames = done.labels.len();
         let scores = HostTensor::new(vec![frames, self.classes], done.scores);
         Ok((
@@ -257,18 +269,25 @@ impl NativeSegmenter {
 #[pymethods]
 impl NativeSegmenter {
     #[new]
-    #[pyo3(signature = (model, window=120, hop=30))]
-    fn new(model: &NativeModel, window: usize, hop: usize) -> PyResult<Self> {
+    #[pyo3(signature = (model, window=120, hop=30, provisional_lag=None, every_push=true))]
+    fn new(
+        model: &NativeModel,
+        window: usize,
+        hop: usize,
+        provisional_lag: Option<usize>,
+        every_push: bool,
+    ) -> PyResult<Self> {
         let w = Windows::new(window, hop).map_err(py_err)?;
+        let provisional = provisional_lag.map(|lag| segmenter::Provisional { lag, every_push });
         let inner = match &model.loaded {
             Loaded::Gpu(b, m) => {
-                Streaming::Gpu(segmenter::Segmenter::new(b, m, w).map_err(py_err)?)
+                Streaming::Gpu(with(segmenter::Segmenter::new(b, m, w), provisional).map_err(py_err)?)
             }
             Loaded::Cpu(b, m) => {
-                Streaming::Cpu(segmenter::Segmenter::new(b, m, w).map_err(py_err)?)
+                Streaming::Cpu(with(segmenter::Segmenter::new(b, m, w), provisional).map_err(py_err)?)
             }
             Loaded::Reference(b, m) => {
-                Streaming::Reference(segmenter::Segmenter::new(b, m, w).map_err(py_err)?)
+                Streaming::Reference(with(segmenter::Segmenter::new(b, m, w), provisional).map_err(py_err)?)
             }
         };
         Ok(Self {
@@ -289,7 +308,7 @@ impl NativeSegmenter {
         py: Python<'py>,
         frames: PyReadonlyArrayDyn<'py, f32>,
         images: Option<PyReadonlyArrayDyn<'py, f32>>,
-    ) -> PyResult<Pushed<'py>> {
+    ) -> PyResult<(Labels<'py>, Labels<'py>)> {
         let frames = host(&frames, "frames")?;
         let images = images.map(|i| host(&i, "images")).transpose()?;
         let done = py
@@ -298,10 +317,13 @@ impl NativeSegmenter {
                 with_segmenter!(&mut *s, seg => seg.push(&frames, images.as_ref()))
             })
             .map_err(py_err)?;
-        self.returned(py, done)
+        Ok((
+            self.returned(py, done.finalized)?,
+            self.returned(py, done.provisional)?,
+        ))
     }
 
-    fn finish<'py>(&self, py: Python<'py>) -> PyResult<Pushed<'py>> {
+    fn finish<'py>(&self, py: Python<'py>) -> PyResult<Labels<'py>> {
         let done = py
             .detach(|| {
                 let mut s = self.inner.lock().unwrap_or_else(|e| e.into_inner());

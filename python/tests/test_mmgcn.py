@@ -191,7 +191,7 @@ def test_segment_equals_the_segmenter_and_scores_the_demo():
     t = motion.shape[2]
     for f in range(t):
         frame = np.ascontiguousarray(motion[0, :, f, :, 0][None])  # (1, 3, 26)
-        start, got, scores = seg.push(frame)
+        start, got, scores = seg.push(frame).final
         assert start == len(streamed) and scores.shape == (len(got), 14)
         streamed.extend(got.tolist())
         assert len(streamed) + seg.latency_frames > f
@@ -206,6 +206,29 @@ def test_segment_equals_the_segmenter_and_scores_the_demo():
     }
     assert report["variant"] == "standard" and report["frames"] == t
     assert report["accuracy"] >= 75.0, report
+
+
+def test_provisional_labels_come_at_once_and_leave_the_final_ones_alone():
+    model = mmgcn.Model(mmgcn.demo_weights(), device="cpu")
+    motion, _ = mmgcn.demo_scene()
+    labels, _ = model.segment(motion)
+    seg = mmgcn.Segmenter(model, window=120, hop=30, provisional_lag=5)
+    final = []
+    for f in range(200):
+        frame = np.ascontiguousarray(motion[0, :, f, :, 0][None])
+        pushed = seg.push(frame)
+        final.extend(pushed.final.labels.tolist())
+        p = pushed.provisional
+        # Every frame not final, up to 5 before the newest, has a provisional label.
+        assert p.start == len(final), (f, p.start, len(final))
+        assert p.start + len(p.labels) == max(f + 1 - 5, len(final)), f
+        assert p.scores.shape == (len(p.labels), 14)
+    for f in range(200, motion.shape[2]):
+        final.extend(seg.push(np.ascontiguousarray(motion[0, :, f, :, 0][None])).final.labels.tolist())
+    final.extend(seg.finish().labels.tolist())
+    assert final == labels.tolist()
+    with pytest.raises(ValueError, match="below the window"):
+        mmgcn.Segmenter(model, window=30, hop=10, provisional_lag=30)
 
 
 def test_a_bad_frame_leaves_the_stream_usable():

@@ -14,7 +14,7 @@ images (N, 3, Ti, H, W) float32 in [0, 1], logits (N, 14, T) float32.
 from __future__ import annotations
 
 import os
-from typing import List, Optional, Sequence, Tuple, Union
+from typing import List, NamedTuple, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -23,7 +23,9 @@ from ._native import adapters, demo_weights, scene
 
 __all__ = [
     "CLASS_NAMES",
+    "Labels",
     "Model",
+    "Pushed",
     "Segmenter",
     "adapters",
     "demo_scene",
@@ -135,29 +137,62 @@ class Model:
         return labels, _native.label_segments(labels.tolist())
 
 
+class Labels(NamedTuple):
+    """Labels of frames ``start .. start + len(labels)``: ``labels`` (K,) int64 and their mean
+    logits ``scores`` (K, classes) float32."""
+
+    start: int
+    labels: np.ndarray
+    scores: np.ndarray
+
+
+class Pushed(NamedTuple):
+    """What ``Segmenter.push`` returns: the labels that became ``final`` with this push, and
+    the ``provisional`` labels of the frames not yet final (empty when not asked for)."""
+
+    final: Labels
+    provisional: Labels
+
+
 class Segmenter:
     """Online segmentation: ``push`` frames as they arrive, get back the labels that are now
     final. Frame f's label comes with the push of frame f + window at the latest
     (``latency_frames``); ``finish`` returns the rest and starts over. Its labels equal
-    ``Model.segment`` with the same window and hop, bit for bit."""
+    ``Model.segment`` with the same window and hop, bit for bit.
 
-    def __init__(self, model: Model, window: int = 120, hop: int = 30) -> None:
-        self._native = _native.NativeSegmenter(model._native, window, hop)
+    ``provisional_lag``: also return provisional labels, for the frames not yet final that
+    have this many newer frames (0: up to the newest frame), from a window ending at the
+    newest frame: on every push that brings frames (``every_push``, one extra forward a push)
+    or only when a regular window ends there, every ``hop`` frames (no extra forward). They
+    are revised by every push until final; the final labels do not change."""
+
+    def __init__(
+        self,
+        model: Model,
+        window: int = 120,
+        hop: int = 30,
+        provisional_lag: Optional[int] = None,
+        every_push: bool = True,
+    ) -> None:
+        self._native = _native.NativeSegmenter(
+            model._native, window, hop, provisional_lag, every_push
+        )
 
     @property
     def latency_frames(self) -> int:
-        """At most this many frames arrive between a frame and its label."""
+        """At most this many frames arrive between a frame and its final label."""
         return self._native.latency_frames
 
-    def push(self, frames, images=None) -> Tuple[int, np.ndarray, np.ndarray]:
+    def push(self, frames, images=None) -> Pushed:
         """frames (F, 3, 26) float32 and, for MMGCN, the 1 fps images (I, 3, H, W) that came with
-        them -> (start, labels (K,) int64, scores (K, classes)): frames start .. start + K are
-        final. A bad frame raises ValueError naming its index and leaves the stream as it was."""
-        return self._native.push(_f32(frames, "frames"), _f32(images, "images"))
+        them -> ``Pushed(final, provisional)``, each ``Labels(start, labels, scores)``. A bad
+        frame raises ValueError naming its index and leaves the stream as it was."""
+        final, provisional = self._native.push(_f32(frames, "frames"), _f32(images, "images"))
+        return Pushed(Labels(*final), Labels(*provisional))
 
-    def finish(self) -> Tuple[int, np.ndarray, np.ndarray]:
+    def finish(self) -> Labels:
         """Runs the closing window and returns every label not yet returned."""
-        return self._native.finish()
+        return Labels(*self._native.finish())
 
 
 def metrics(

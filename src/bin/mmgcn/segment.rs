@@ -17,7 +17,7 @@ use mmgcn::metrics::{Report, Variant, segments};
 use mmgcn::model::{DEMO_WEIGHTS, Model, ModelKind};
 use mmgcn::scenes::camera::Camera;
 use mmgcn::scenes::{DEMO_SEED, demo_scene};
-use mmgcn::segmenter::{Segmenter, Windows, segment_windowed};
+use mmgcn::segmenter::{Provisional, Segmenter, Windows, segment_windowed};
 use mmgcn::weights::WeightFile;
 use mmgcn::{Error, HostTensor};
 use serde_json::json;
@@ -109,6 +109,11 @@ pub struct SegmentArgs {
     /// latency. Uses windows (--window, --hop; not 0).
     #[arg(long)]
     stream: bool,
+    /// With --stream: also a provisional label for each frame LAG frames after it arrives
+    /// (0: at once), from a window ending at the newest frame run on every push; prints a
+    /// line each time the provisional action changes. Below the window length.
+    #[arg(long, value_name = "LAG", requires = "stream")]
+    provisional: Option<usize>,
 }
 
 /// How a sequence is cut into windows (`segment`, `robustness`).
@@ -267,9 +272,15 @@ fn stream_all<B: Backend + Clone>(
     model: &Model<B>,
     seqs: &[Sequence],
     resize: Option<(usize, usize)>,
-    windows: Windows,
+    (windows, provisional): (Windows, Option<usize>),
 ) -> mmgcn::Result<Vec<Segmented>> {
     let mut seg = Segmenter::new(b, model, windows)?;
+    if let Some(lag) = provisional {
+        seg = seg.with_provisional(Provisional {
+            lag,
+            every_push: true,
+        })?;
+    }
     let mut out = Vec::with_capacity(seqs.len());
     for seq in seqs {
         let image = if model.takes_images() {
@@ -287,7 +298,8 @@ fn stream_all<B: Backend + Clone>(
         );
         let (t, v) = (seq.motion.shape()[2], seq.motion.shape()[3]);
         let (mut labels, mut scores) = (Vec::with_capacity(t), Vec::new());
-        let mut take = |done: mmgcn::segmenter::Finalized, labels: &mut Vec<i64>| {
+        let mut changes = ProvisionalChanges::default();
+        let mut take = |done: mmgcn::segmenter::Labels, labels: &mut Vec<i64>| {
             for (i, &l) in done.labels.iter().enumerate() {
                 println!("  frame {:>6}  {}", done.start + i, class_name(l));
             }
@@ -310,12 +322,16 @@ fn stream_all<B: Backend + Clone>(
                 })
             });
             let done = seg.push(&frame, img.as_ref())?;
-            take(done, &mut labels);
+            changes.note(&done.provisional, f);
+            take(done.finalized, &mut labels);
         }
         if let Some(img) = &image {
             for k in pushed_images..img.shape()[2] {
                 let none = HostTensor::new(vec![0, 3, v], Vec::new());
-                take(seg.push(&none, Some(&one_image(img, k)))?, &mut labels);
+                take(
+                    seg.push(&none, Some(&one_image(img, k)))?.finalized,
+                    &mut labels,
+                );
             }
         }
         take(seg.finish()?, &mut labels);
@@ -338,6 +354,30 @@ fn stream_all<B: Backend + Clone>(
         });
     }
     Ok(out)
+}
+
+/// The newest provisional label of a stream, printed when it changes.
+#[derive(Default)]
+struct ProvisionalChanges {
+    last: Option<i64>,
+}
+
+impl ProvisionalChanges {
+    /// Prints a line when the newest frame's provisional label differs from the last one
+    /// printed; `newest` is the frame the push brought.
+    fn note(&mut self, provisional: &mmgcn::segmenter::Labels, newest: usize) {
+        let Some(&label) = provisional.labels.last() else {
+            return;
+        };
+        if self.last != Some(label) {
+            let frame = provisional.start + provisional.labels.len() - 1;
+            println!(
+                "  frame {frame:>6}  provisional: {} (seen at frame {newest})",
+                class_name(label)
+            );
+            self.last = Some(label);
+        }
+    }
 }
 
 /// Image `k` of (1, 3, I, H, W) as (1, 3, H, W).
@@ -372,7 +412,7 @@ pub fn run(args: &SegmentArgs) -> mmgcn::Result<ExitCode> {
         }
         let results = match (args.stream, cut) {
             (false, cut) => segment_all(b, &model, &seqs, args.resize, cut)?,
-            (true, Cut::Windows(w, _)) => stream_all(b, &model, &seqs, args.resize, w)?,
+            (true, Cut::Windows(w, _)) => stream_all(b, &model, &seqs, args.resize, (w, args.provisional))?,
             (true, Cut::Whole) => {
                 return Err(Error::Invalid {
                     what: "--stream".into(),
