@@ -17,8 +17,9 @@
 //! 30 fps streams one model sustains on this machine's cores (K streams on K threads, each
 //! its own Segmenter). `--svg` draws accuracy against latency in seconds.
 //!
-//! Before any number, a 120-frame window and a 37-frame one (a stream's first windows are
-//! shorter) are checked against the f64 reference (1e-4 relative), or the bench exits 1.
+//! Before any number, a window of every length a stream runs (1 to 120 frames: its first
+//! windows are shorter) is checked against the f64 reference (1e-4 relative), or the bench
+//! exits 1.
 
 use std::fmt::Write as _;
 use std::time::Instant;
@@ -155,7 +156,8 @@ fn check_windows(file: &WeightFile, cpu: &Cpu, model: &Model<Cpu>, motion: &Host
     let reference = Model::load(file, &Reference, &Graph::bimacs(), None).unwrap();
     let v = motion.shape()[3];
     let t = motion.shape()[2];
-    for len in [120, 37] {
+    // A stream with a provisional window every push runs one of every length up to W.
+    for len in 1..=Windows::DEFAULT.window {
         let m = HostTensor::from_fn([1, 3, len, v, 1], |i| {
             let (c, rest) = (i / (len * v), i % (len * v));
             motion.data()[c * t * v + rest]

@@ -280,11 +280,11 @@ pub struct Provisional {
     pub every_push: bool,
 }
 
-/// The newest provisional window's logits (classes, len) from frame `start`.
+/// The newest provisional window's logits (1, classes, len) from frame `start`.
 struct NewestWindow {
     start: usize,
     len: usize,
-    logits: Vec<f32>,
+    logits: HostTensor,
 }
 
 /// Online segmentation: frames pushed as they arrive, a window run whenever H new frames
@@ -331,8 +331,6 @@ pub struct Segmenter<B: Backend> {
     /// Frames before this have been returned.
     released: usize,
     provisional: Option<Provisional>,
-    /// The end of the newest window run, regular or provisional.
-    covered: usize,
     /// The newest provisional window, while no regular window has ended later.
     newest: Option<NewestWindow>,
 }
@@ -366,7 +364,6 @@ impl<B: Backend + Clone> Segmenter<B> {
             blend: Blend::new(model.classes()),
             released: 0,
             provisional: None,
-            covered: 0,
             newest: None,
         })
     }
@@ -386,6 +383,7 @@ impl<B: Backend + Clone> Segmenter<B> {
         Ok(self)
     }
 
+    /// How provisional labels are given, if they are.
     pub fn provisional(&self) -> Option<Provisional> {
         self.provisional
     }
@@ -455,22 +453,29 @@ impl<B: Backend + Clone> Segmenter<B> {
                 ..Labels::default()
             });
         };
-        if p.every_push && self.covered < self.pushed {
+        if p.every_push && self.covered() < self.pushed {
             let len = self.windows.len(self.pushed);
             let start = self.pushed - len;
             let runs = !self.model.takes_images() || !sampled_frames(len).is_empty();
             if runs && self.has_images(start, len) {
                 let logits = self.window_logits(start, len)?;
-                self.newest = Some(NewestWindow {
-                    start,
-                    len,
-                    logits: logits.data().to_vec(),
-                });
-                self.covered = self.pushed;
+                self.newest = Some(NewestWindow { start, len, logits });
             }
         }
-        let end = self.covered.saturating_sub(p.lag);
+        let end = self.covered().saturating_sub(p.lag);
         Ok(self.blended(self.released, end))
+    }
+
+    /// The end of the newest window run: the last regular one's, or the provisional one's
+    /// that ran after it.
+    fn covered(&self) -> usize {
+        let regular = match self.next_start {
+            0 => 0,
+            next => next - self.windows.hop + self.windows.window,
+        };
+        self.newest
+            .as_ref()
+            .map_or(regular, |w| regular.max(w.start + w.len))
     }
 
     /// Frames `from .. end` (as far as some window covers them) scored by the mean logits of
@@ -488,14 +493,16 @@ impl<B: Backend + Clone> Segmenter<B> {
                 .newest
                 .as_ref()
                 .filter(|w| (w.start..w.start + w.len).contains(&f));
-            count += newest.is_some() as u8 as f64;
+            if newest.is_some() {
+                count += 1.0;
+            }
             if count == 0.0 {
                 break;
             }
             for c in 0..classes {
                 let mut s = sum.get(c).copied().unwrap_or(0.0);
                 if let Some(w) = newest {
-                    s += w.logits[c * w.len + f - w.start] as f64;
+                    s += w.logits.data()[c * w.len + f - w.start] as f64;
                 }
                 scores.push((s / count) as f32);
             }
@@ -561,7 +568,6 @@ impl<B: Backend + Clone> Segmenter<B> {
     fn run_window(&mut self, start: usize, len: usize) -> Result<()> {
         let logits = self.window_logits(start, len)?;
         self.blend.add(start, logits.data(), len);
-        self.covered = self.covered.max(start + len);
         self.newest = None;
         Ok(())
     }

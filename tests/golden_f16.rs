@@ -21,11 +21,18 @@ use mmgcn_reference::ErrorStats;
 /// How far from PyTorch's f16 error an f16 executor may be.
 const TIMES_TORCH_F16: f64 = 1.5;
 
-fn torch_f16_error(case: &str) -> f64 {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/torch_f16.json");
+const TORCH_F16: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/torch_f16.json");
+
+/// PyTorch's recorded f16 figures of `case` (`training/torch_f16_error.py`).
+fn torch_f16(case: &str) -> serde_json::Value {
     let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
-    v["cases"][case]["logits_max_abs"]
+        serde_json::from_str(&std::fs::read_to_string(TORCH_F16).unwrap()).unwrap();
+    v["cases"][case].clone()
+}
+
+fn torch_f16_error(case: &str) -> f64 {
+    let path = TORCH_F16;
+    torch_f16(case)["logits_max_abs"]
         .as_f64()
         .unwrap_or_else(|| panic!("{path} has no PyTorch f16 error for {case}"))
 }
@@ -110,10 +117,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// Median over PyTorch's draws of `b`'s f16 error, each against the reference executor's
 /// forward of the same draw, held to 1.5x the median of PyTorch's own.
 fn check_drawn<B: Backend>(b: &B, f: &Fixture) {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/torch_f16.json");
-    let v: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
-    let draws = &v["cases"][&f.name]["draws"];
+    let draws = &torch_f16(&f.name)["draws"];
     let noise = draws["noise"].as_f64().expect("draws.noise");
     let torch: Vec<f64> = draws["errors"]
         .as_array()

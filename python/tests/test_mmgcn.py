@@ -229,6 +229,16 @@ def test_provisional_labels_come_at_once_and_leave_the_final_ones_alone():
     assert final == labels.tolist()
     with pytest.raises(ValueError, match="below the window"):
         mmgcn.Segmenter(model, window=30, hop=10, provisional_lag=30)
+    with pytest.raises((OverflowError, TypeError)):
+        mmgcn.Segmenter(model, window=30, hop=10, provisional_lag=-1)
+    # Odd frames raise, with provisional labels on, and the stream goes on.
+    seg = mmgcn.Segmenter(model, window=30, hop=10, provisional_lag=0)
+    seg.push(np.zeros((3, 3, 26), np.float32))
+    for bad in (np.zeros((3, 26), np.float32), np.zeros((1, 3, 20), np.float32)):
+        with pytest.raises(ValueError, match="frame 3"):
+            seg.push(bad)
+    pushed = seg.push(np.zeros((1, 3, 26), np.float32))
+    assert pushed.provisional.start + len(pushed.provisional.labels) == 4
 
 
 def test_a_bad_frame_leaves_the_stream_usable():

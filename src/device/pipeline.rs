@@ -26,7 +26,10 @@ macro_rules! kernel {
             )),
         )
     };
-    ($file:ident $(, $entry:literal)?) => {
+    ($file:ident) => {
+        $crate::device::pipeline::kernel!($file, "main")
+    };
+    ($file:ident, $entry:literal) => {
         $crate::device::Kernel {
             name: stringify!($file),
             source: include_str!(concat!(
@@ -35,19 +38,11 @@ macro_rules! kernel {
                 stringify!($file),
                 ".wgsl"
             )),
-            entry: $crate::device::pipeline::entry_or_main(&[$($entry)?]),
+            entry: $entry,
         }
     };
 }
 pub(crate) use kernel;
-
-/// The entry point a [`kernel!`] names, `main` when it names none.
-pub(crate) const fn entry_or_main(given: &[&'static str]) -> &'static str {
-    match given {
-        [entry] => entry,
-        _ => "main",
-    }
-}
 
 /// One WGSL file and the entry point to run. The wgpu wrappers declare these as constants;
 /// the file itself lives in `kernels/`.
