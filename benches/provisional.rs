@@ -26,7 +26,6 @@ use std::time::Instant;
 
 use mmgcn::HostTensor;
 use mmgcn::backend::{Backend, Cpu, Reference};
-use mmgcn::graph::Graph;
 use mmgcn::metrics::{Report, Variant};
 use mmgcn::model::Model;
 use mmgcn::scenes::scene;
@@ -153,7 +152,7 @@ fn concurrent_fps(cpu: &Cpu, model: &Model<Cpu>, motion: &HostTensor, k: usize) 
 
 /// The windows a stream runs, checked against the f64 reference before anything is timed.
 fn check_windows(file: &WeightFile, cpu: &Cpu, model: &Model<Cpu>, motion: &HostTensor) {
-    let reference = Model::load(file, &Reference, &Graph::bimacs(), None).unwrap();
+    let reference = Model::load(file, &Reference, None, None).unwrap();
     let v = motion.shape()[3];
     let t = motion.shape()[2];
     // A stream with a provisional window every push runs one of every length up to W.
@@ -205,7 +204,7 @@ fn measure(name: &str, o: &Options, cpu: &Cpu) -> Curve {
         env!("CARGO_MANIFEST_DIR")
     );
     let file = WeightFile::open(&path).unwrap();
-    let model = Model::load(&file, cpu, &Graph::bimacs(), None).unwrap();
+    let model = Model::load(&file, cpu, None, None).unwrap();
     let scenes: Vec<_> = (0..o.scenes).map(|i| scene(FIRST_SEED + i)).collect();
     check_windows(&file, cpu, &model, &scenes[0].motion);
     let runs: Vec<Streamed> = scenes

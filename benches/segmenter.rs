@@ -21,7 +21,6 @@ use std::time::Instant;
 use mmgcn::HostTensor;
 use mmgcn::backend::{Backend, Cpu, Gpu, Reference};
 use mmgcn::device::{AdapterChoice, Context};
-use mmgcn::graph::Graph;
 use mmgcn::io::frames::sampled_frames;
 use mmgcn::model::Model;
 use mmgcn::scenes::scene;
@@ -191,13 +190,12 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn run<B: Backend + Clone>(b: &B, name: &str, model_name: &str, o: &Options, file: &WeightFile) {
-    let graph = Graph::bimacs();
-    let model = Model::load(file, b, &graph, None).unwrap();
+    let model = Model::load(file, b, None, None).unwrap();
     let (motion, image) = input(o.frames, model.takes_images());
     if o.check {
         let (m, i) = first_window(&motion, image.as_ref(), o.windows.window);
         let got = model.run(b, &m, i.as_ref()).unwrap();
-        let reference = Model::load(file, &Reference, &graph, None).unwrap();
+        let reference = Model::load(file, &Reference, None, None).unwrap();
         let want = reference.run(&Reference, &m, i.as_ref()).unwrap();
         let e = ErrorStats::between(got.data(), want.data());
         if e.rel > 1e-3 {

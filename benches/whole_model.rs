@@ -55,7 +55,6 @@ use std::time::Instant;
 use mmgcn::HostTensor;
 use mmgcn::backend::{Backend, Cpu, Gpu, Reference};
 use mmgcn::device::{AdapterChoice, Context, DeviceOptions, Precision};
-use mmgcn::graph::Graph;
 use mmgcn::io::frames::sampled_frames;
 use mmgcn::io::write_atomic;
 use mmgcn::model::{Mmgcn, Model, ModelKind, Taps};
@@ -548,7 +547,9 @@ fn bench_paired(
 /// MMGCN on the adapter: FLOPs, memory and where the time goes.
 fn mmgcn_details(gpu: &Gpu, model: &Model<Gpu>, cell: &Cell, weights_bytes: u64) {
     let ctx = gpu.context();
-    let Model::Mmgcn(m) = model else { return };
+    let mmgcn::model::any::Net::Mmgcn(m) = model.net() else {
+        return;
+    };
     let Some(image) = &cell.image else { return };
     let f0 = ctx.stats().flops;
     model.run(gpu, &cell.x, Some(image)).expect("forward");
@@ -579,7 +580,7 @@ fn run_backend(
         o: &Options,
         what: &str,
     ) -> Vec<f64> {
-        let m = Model::load(file, b, &Graph::bimacs(), None).expect("load");
+        let m = Model::load(file, b, None, None).expect("load");
         cells
             .iter()
             .map(|c| bench_cell(b, &m, c, o, what))
@@ -600,7 +601,7 @@ fn run_backend(
                 Precision::F32 => format!("{model} {}", ctx.adapter().name),
                 p => format!("{model} {} {p}", ctx.adapter().name),
             };
-            let m = Model::load(file, &gpu, &Graph::bimacs(), None).expect("load");
+            let m = Model::load(file, &gpu, None, None).expect("load");
             let weights_bytes = ctx.stats().pool.allocated_bytes;
             cells
                 .iter()
@@ -641,7 +642,7 @@ fn main() {
         let (path, what) = weights(model);
         let file = WeightFile::open(&path).expect("weights");
         println!("{model}: {what}");
-        let reference = Model::load(&file, &Reference, &Graph::bimacs(), None).expect("load");
+        let reference = Model::load(&file, &Reference, None, None).expect("load");
         let mut cells = Vec::new();
         let mut known = BTreeMap::new();
         for &t in &o.lengths {
@@ -658,7 +659,7 @@ fn main() {
         for backend in &o.backends {
             if paired && backend == "cpu" {
                 let cpu = Cpu::with_threads(o.threads).expect("threads");
-                let m = Model::load(&file, &cpu, &Graph::bimacs(), None).expect("load");
+                let m = Model::load(&file, &cpu, None, None).expect("load");
                 for (row, cell) in rows.iter_mut().zip(&cells) {
                     let mut torch = Torch::start(&path, model, cell, &o).expect("torch");
                     let p = bench_paired(model, &cpu, &m, &mut torch, cell, &o);

@@ -8,7 +8,6 @@
 //! sampled frame (frame 15) there.
 
 use mmgcn::backend::Cpu;
-use mmgcn::graph::Graph;
 use mmgcn::metrics::{accuracy, argmax_frames};
 use mmgcn::model::Model;
 use mmgcn::scenes::camera::Camera;
@@ -45,7 +44,7 @@ fn main() -> mmgcn::Result<()> {
     }
     let weights = concat!(env!("CARGO_MANIFEST_DIR"), "/models/demo_mmgcn.safetensors");
     let cpu = Cpu::new();
-    let model = Model::load(&WeightFile::open(weights)?, &cpu, &Graph::bimacs(), None)?;
+    let model = Model::load(&WeightFile::open(weights)?, &cpu, None, None)?;
     // motion (1, 3, T, 26, 1) and frames (1, 3, Ti, H, W) -> logits (1, 14, T).
     let logits = model.run(&cpu, &scene.motion, Some(&frames))?;
     let labels = argmax_frames(&logits)?;

@@ -7,7 +7,6 @@
 //! With no seed it segments the built-in demo scene (pour, then cut).
 
 use mmgcn::backend::Cpu;
-use mmgcn::graph::Graph;
 use mmgcn::metrics::{accuracy, segments};
 use mmgcn::model::Model;
 use mmgcn::weights::WeightFile;
@@ -20,7 +19,7 @@ fn main() -> mmgcn::Result<()> {
     let weights = concat!(env!("CARGO_MANIFEST_DIR"), "/models/demo_tfgcn.safetensors");
     let file = WeightFile::open(weights)?;
     let cpu = Cpu::new();
-    let model = Model::load(&file, &cpu, &Graph::bimacs(), None)?;
+    let model = Model::load(&file, &cpu, None, None)?;
     // motion (1, 3, T, 26, 1) -> logits (1, 14, T); one label per frame by argmax.
     let logits = model.run(&cpu, &scene.motion, None)?;
     let (classes, t) = (logits.shape()[1], logits.shape()[2]);

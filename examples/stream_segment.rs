@@ -10,8 +10,6 @@
 
 use mmgcn::HostTensor;
 use mmgcn::backend::Cpu;
-use mmgcn::graph::Graph;
-use mmgcn::io::sequences::CLASS_NAMES;
 use mmgcn::model::Model;
 use mmgcn::segmenter::{Provisional, Segmenter, Windows};
 use mmgcn::weights::WeightFile;
@@ -24,7 +22,8 @@ fn main() -> mmgcn::Result<()> {
     let weights = concat!(env!("CARGO_MANIFEST_DIR"), "/models/demo_tfgcn.safetensors");
     let file = WeightFile::open(weights)?;
     let cpu = Cpu::new();
-    let model = Model::load(&file, &cpu, &Graph::bimacs(), None)?;
+    let model = Model::load(&file, &cpu, None, None)?;
+    let layout = model.layout().clone();
     let lag = 10;
     let mut seg =
         Segmenter::new(&cpu, &model, Windows::DEFAULT)?.with_provisional(Provisional {
@@ -39,8 +38,10 @@ fn main() -> mmgcn::Result<()> {
     let (t, v) = (scene.motion.shape()[2], scene.motion.shape()[3]);
     let started = std::time::Instant::now();
     for f in 0..t {
-        // What a tracker hands over each frame: xyz of the 21 hand joints and 5 objects.
-        let frame = HostTensor::from_fn([1, 3, v], |i| {
+        // What a tracker hands over each frame: the layout's channels (bimacs: xyz) of its
+        // nodes (bimacs: 12 body joints and 14 objects).
+        let c = layout.channels();
+        let frame = HostTensor::from_fn([1, c, v], |i| {
             scene.motion.data()[(i / v) * t * v + f * v + i % v]
         });
         let pushed = seg.push(&frame, None)?;
@@ -49,7 +50,7 @@ fn main() -> mmgcn::Result<()> {
             println!(
                 "frame {:>4} (seen at {f:>4}): {}",
                 done.start + i,
-                CLASS_NAMES[label as usize]
+                layout.class_name(label)
             );
         }
         // The newest provisional label: a line when the action seems to change.
@@ -57,7 +58,7 @@ fn main() -> mmgcn::Result<()> {
             let at = provisional.start + provisional.labels.len() - 1;
             println!(
                 "frame {at:>4} (seen at {f:>4}): provisional {}",
-                CLASS_NAMES[label as usize]
+                layout.class_name(label)
             );
             shown = Some(label);
         }
@@ -67,7 +68,7 @@ fn main() -> mmgcn::Result<()> {
         println!(
             "frame {:>4} (at the end): {}",
             rest.start + i,
-            CLASS_NAMES[label as usize]
+            layout.class_name(label)
         );
     }
     let seconds = started.elapsed().as_secs_f64();

@@ -39,6 +39,19 @@ impl Graph {
                 ),
             });
         }
+        let mut seen = std::collections::BTreeSet::new();
+        if let Some(&(i, j)) = inward
+            .iter()
+            .find(|&&(i, j)| !seen.insert((i.min(j), i.max(j))))
+        {
+            return Err(Error::Invalid {
+                what: "graph".into(),
+                message: format!(
+                    "link ({i}, {j}) appears twice (as ({i}, {j}) or ({j}, {i})); each pair of \
+                     nodes is linked once, the outward subset holds the reverse"
+                ),
+            });
+        }
         Ok(Self { num_nodes, inward })
     }
 

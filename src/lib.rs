@@ -10,7 +10,9 @@
 //! - [`backend`]: the [`Backend`](backend::Backend) op interface and its executors, each a
 //!   folder with one file per op family (`backend/gpu/`: the wgpu wrappers, tilings and loop
 //!   budgets; `backend/cpu/`: the native kernels) beside the f64 reference;
-//! - [`graph`]: the fixed skeleton-and-objects graph as data, and its adjacency matrices;
+//! - [`graph`]: a skeleton-and-objects graph as data, and its adjacency matrices;
+//! - [`layout`]: a model's nodes, coordinates and classes (built in, from JSON, or carried by
+//!   a checkpoint);
 //! - [`model`]: PGCN, TFGCN and MMGCN from shared blocks, over any backend;
 //! - [`segmenter`]: recordings of any length as windows, offline and frame by frame;
 //! - [`synthetic`]: seeded full-width checkpoints and inputs, for benchmarks without files.
@@ -44,6 +46,7 @@ pub mod device;
 pub mod error;
 pub mod graph;
 pub mod io;
+pub mod layout;
 pub mod metrics;
 pub mod model;
 pub mod ops;

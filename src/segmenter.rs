@@ -141,7 +141,7 @@ fn first_image(start: usize, ti: usize, count: usize) -> Option<usize> {
     (count >= ti).then(|| nearest_image(start).min(count - ti))
 }
 
-/// One sequence, motion (1, 3, T, V, 1) and for MMGCN image (1, 3, Ti, H, W) at 1 fps, run as
+/// One sequence, motion (1, C, T, V, 1) and for MMGCN image (1, 3, Ti, H, W) at 1 fps, run as
 /// `windows` (`batch` windows per forward) -> mean logits (1, classes, T).
 pub fn segment_windowed<B: Backend>(
     b: &B,
@@ -151,15 +151,17 @@ pub fn segment_windowed<B: Backend>(
     windows: Windows,
     batch: usize,
 ) -> Result<HostTensor> {
-    // Before any window is cut: a sequence of another layout (channels, nodes) must be
-    // refused, not indexed.
-    let motion = &check_motion(motion, model.nodes())?;
+    // Before any window is cut: windows built by hand (the fields are public) and a sequence
+    // of another layout (channels, nodes) must be refused, not indexed.
+    let windows = Windows::new(windows.window, windows.hop)?;
+    let motion = &check_motion(motion, model.layout())?;
     let s = motion.shape();
     if s[0] != 1 {
         return Err(Error::Invalid {
             what: "motion".into(),
             message: format!(
-                "expected one sequence (1, 3, T, {}, 1); found shape {s:?}",
+                "expected one sequence (1, {}, T, {}, 1); found shape {s:?}",
+                model.channels(),
                 model.nodes()
             ),
         });
@@ -189,10 +191,10 @@ fn transpose_scores(scores: &[f32], classes: usize, t: usize) -> HostTensor {
     HostTensor::from_fn([1, classes, t], |i| scores[(i % t) * classes + i / t])
 }
 
-/// Motion frames `start .. start + len` of a (1, 3, T, V, 1) sequence, as (1, 3, len, V, 1).
+/// Motion frames `start .. start + len` of a (1, C, T, V, 1) sequence, as (1, C, len, V, 1).
 fn frames_of(motion: &HostTensor, start: usize, len: usize) -> HostTensor {
-    let (t, v) = (motion.shape()[2], motion.shape()[3]);
-    HostTensor::from_fn([1, 3, len, v, 1], |i| {
+    let (c, t, v) = (motion.shape()[1], motion.shape()[2], motion.shape()[3]);
+    HostTensor::from_fn([1, c, len, v, 1], |i| {
         let (c, rest) = (i / (len * v), i % (len * v));
         motion.data()[c * t * v + start * v + rest]
     })
@@ -292,13 +294,14 @@ struct NewestWindow {
 /// Its labels equal [`segment_windowed`]'s for the same windows (tested).
 ///
 /// ```no_run
-/// # use mmgcn::{backend::Cpu, graph::Graph, model::Model, weights::WeightFile, HostTensor};
+/// # use mmgcn::{backend::Cpu, model::Model, weights::WeightFile, HostTensor};
 /// # use mmgcn::segmenter::{Segmenter, Windows};
 /// let cpu = Cpu::new();
 /// let file = WeightFile::open("tfgcn.safetensors")?;
-/// let model = Model::load(&file, &cpu, &Graph::bimacs(), None)?;
+/// let model = Model::load(&file, &cpu, None, None)?; // the layout the checkpoint carries
 /// let mut seg = Segmenter::new(&cpu, &model, Windows::DEFAULT)?;
-/// let frame = HostTensor::from_fn([1, 3, 26], |_| 0.0); // (frames, xyz, nodes)
+/// let (c, v) = (model.channels(), model.nodes());
+/// let frame = HostTensor::from_fn([1, c, v], |_| 0.0); // (frames, channels, nodes)
 /// for _ in 0..300 {
 ///     let done = seg.push(&frame, None)?.finalized;
 ///     for (i, l) in done.labels.iter().enumerate() {
@@ -315,7 +318,8 @@ pub struct Segmenter<B: Backend> {
     model: Model<B>,
     windows: Windows,
     nodes: usize,
-    /// Motion frames from `kept` on, (frame, xyz, node).
+    channels: usize,
+    /// Motion frames from `kept` on, (frame, channel, node).
     motion: Vec<f32>,
     kept: usize,
     /// Frames pushed so far.
@@ -353,6 +357,7 @@ impl<B: Backend + Clone> Segmenter<B> {
             model: model.clone(),
             windows,
             nodes: model.nodes(),
+            channels: model.channels(),
             motion: Vec::new(),
             kept: 0,
             pushed: 0,
@@ -403,7 +408,7 @@ impl<B: Backend + Clone> Segmenter<B> {
         self.pushed
     }
 
-    /// Pushes `frames` (F, 3, V) of coordinates and, for MMGCN, the 1 fps camera images that
+    /// Pushes `frames` (F, C, V) of coordinates (C and V the model's layout's) and, for MMGCN, the 1 fps camera images that
     /// arrived with them (I, 3, H, W): image i of the stream is motion frame 15 + 30 i. Runs
     /// every window they complete and returns the labels that are now final, and the
     /// provisional ones when asked for ([`Segmenter::with_provisional`]). A bad frame or
@@ -574,14 +579,14 @@ impl<B: Backend + Clone> Segmenter<B> {
 
     /// The logits (1, classes, len) of the window of `len` frames at `start`.
     fn window_logits(&self, start: usize, len: usize) -> Result<HostTensor> {
-        let v = self.nodes;
-        let at = (start - self.kept) * 3 * v;
-        let frames = &self.motion[at..at + len * 3 * v];
-        // (frame, xyz, node) -> (1, 3, len, V, 1)
-        let motion = HostTensor::from_fn([1, 3, len, v, 1], |i| {
+        let (v, channels) = (self.nodes, self.channels);
+        let at = (start - self.kept) * channels * v;
+        let frames = &self.motion[at..at + len * channels * v];
+        // (frame, channel, node) -> (1, C, len, V, 1)
+        let motion = HostTensor::from_fn([1, channels, len, v, 1], |i| {
             let (c, rest) = (i / (len * v), i % (len * v));
             let (f, node) = (rest / v, rest % v);
-            frames[(f * 3 + c) * v + node]
+            frames[(f * channels + c) * v + node]
         });
         let image = match self.image_size {
             Some((h, w)) if self.model.takes_images() => {
@@ -616,7 +621,7 @@ impl<B: Backend + Clone> Segmenter<B> {
             .min(self.pushed.saturating_sub(self.windows.window));
         if keep_from > self.kept {
             let drop = keep_from - self.kept;
-            self.motion.drain(..drop * 3 * self.nodes);
+            self.motion.drain(..drop * self.channels * self.nodes);
             self.kept = keep_from;
         }
         if let Some((h, w)) = self.image_size {
@@ -637,22 +642,27 @@ impl<B: Backend + Clone> Segmenter<B> {
 
     fn check_frames(&self, frames: &HostTensor) -> Result<()> {
         let s = frames.shape();
-        let v = self.nodes;
-        if s.len() != 3 || s[1] != 3 || s[2] != v {
+        let (v, c) = (self.nodes, self.channels);
+        let layout = self.model.layout();
+        if s.len() != 3 || s[1] != c || s[2] != v {
             return Err(Error::Invalid {
                 what: format!("frame {}", self.pushed),
                 message: format!(
-                    "expected frames (F, 3, {v}) (xyz of {v} nodes each); found shape {s:?}"
+                    "expected frames (F, {c}, {v}) ({} of {v} nodes each, the layout `{}`); \
+                     found shape {s:?}",
+                    layout.channel_names().join(", "),
+                    layout.name()
                 ),
             });
         }
         if let Some(i) = frames.data().iter().position(|x| !x.is_finite()) {
             return Err(Error::Invalid {
-                what: format!("frame {}", self.pushed + i / (3 * v)),
+                what: format!("frame {}", self.pushed + i / (c * v)),
                 message: format!(
-                    "coordinate {} of node {} is {}: coordinates must be finite",
-                    ["x", "y", "z"][(i / v) % 3],
+                    "{} of node {} ({}) is {}: every value must be finite",
+                    layout.channel_names()[(i / v) % c],
                     i % v,
+                    layout.nodes()[i % v],
                     frames.data()[i]
                 ),
             });

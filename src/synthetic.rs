@@ -23,6 +23,7 @@ use std::collections::BTreeMap;
 
 use crate::HostTensor;
 use crate::error::{Error, Result};
+use crate::layout::Layout;
 use crate::model::ModelKind;
 use crate::weights::{WeightFile, f32_bytes};
 
@@ -116,6 +117,186 @@ fn value(name: &str, shape: Vec<usize>, stream: u64, gain: f32) -> HostTensor {
         let s = 1.7 * gain / (fan_in as f32).sqrt();
         uniform(&shape, stream, -s, s)
     }
+}
+
+/// `shapes` (a bimacs checkpoint's names and shapes: 26 nodes, 3 channels, 14 classes) as
+/// they are in `layout`: `data_bn` over C*V, `PA` (S, V, V), the node-spanning convs' last
+/// axis V, the first unit's convs taking C channels, the classifier's K classes. MMGCN's
+/// encoding widths follow from 3-D coordinates, so it is remapped in nodes and classes only.
+pub fn remap_shapes<'a>(
+    kind: ModelKind,
+    shapes: impl IntoIterator<Item = (&'a str, Vec<usize>)>,
+    layout: &Layout,
+) -> Result<Vec<(&'a str, Vec<usize>)>> {
+    let bimacs = Layout::bimacs();
+    let (c0, v0, k0) = (bimacs.channels(), bimacs.num_nodes(), bimacs.num_classes());
+    let (c, v, k) = (layout.channels(), layout.num_nodes(), layout.num_classes());
+    if kind == ModelKind::Mmgcn && c != c0 {
+        return Err(Error::Invalid {
+            what: format!("layout {}", layout.name()),
+            message: format!("synthetic MMGCN checkpoints take {c0} channels; found {c}"),
+        });
+    }
+    let first_unit = format!("{}l1.gcn1.", kind.encoder_prefix());
+    let classifier = [
+        "classifier.out.0.weight",
+        "head.convpsp.4.weight",
+        "head.convpsp.4.bias",
+    ];
+    Ok(shapes
+        .into_iter()
+        .map(|(name, mut shape)| {
+            if name.starts_with("data_bn.") {
+                shape = vec![c * v];
+            } else if name.ends_with(".PA") {
+                shape = vec![shape[0], v, v];
+            } else {
+                if shape.len() == 4 && shape[3] == v0 {
+                    shape[3] = v;
+                }
+                if name.starts_with(&first_unit) && shape.len() == 4 && shape[1] == c0 {
+                    shape[1] = c;
+                }
+                if classifier.contains(&name) && shape[0] == k0 {
+                    shape[0] = k;
+                }
+            }
+            (name, shape)
+        })
+        .collect())
+}
+
+/// A seeded checkpoint of `kind` in `layout` with the names and (bimacs) widths of `base`,
+/// carrying the layout in its metadata: any node count, 2-D or 3-D, any classes.
+pub fn layout_checkpoint(
+    kind: ModelKind,
+    base: &WeightFile,
+    layout: &Layout,
+    seed: u64,
+    gain: f32,
+) -> Result<WeightFile> {
+    let nodes = layout.num_nodes();
+    let names = base
+        .names()
+        .map(|n| (n, base.get(n).expect("listed").tensor.shape().to_vec()));
+    let tensors: Vec<(&str, HostTensor)> = remap_shapes(kind, names, layout)?
+        .into_iter()
+        .enumerate()
+        .map(|(i, (name, shape))| {
+            let stream = mix(seed ^ mix(i as u64 + 1));
+            let mut t = value(name, shape, stream, gain);
+            let scale = node_scale(name, nodes);
+            t.data_mut().iter_mut().for_each(|x| *x *= scale);
+            (name, t)
+        })
+        .collect();
+    let named: Vec<(&str, &HostTensor)> = tensors.iter().map(|(k, v)| (*k, v)).collect();
+    let meta = BTreeMap::from([
+        (crate::layout::METADATA_KEY.to_string(), layout.to_json()),
+        (
+            "synthetic".to_string(),
+            format!("{kind} seed {seed} gain {gain}"),
+        ),
+    ]);
+    let bytes = f32_bytes(&named, &meta)?;
+    WeightFile::from_bytes(
+        &bytes,
+        &format!("synthetic {kind} in {} (seed {seed})", layout.name()),
+    )
+}
+
+/// [`layout_checkpoint`] at the gain that keeps the largest activation of a reference forward
+/// on [`layout_motion`] (N = 1, `frames` frames, MMGCN with `image`) between 100 and 3,000, as
+/// [`gain`] does for the full-width bimacs checkpoints: a bisection of 12 reference forwards.
+pub fn calibrated_layout_checkpoint(
+    kind: ModelKind,
+    base: &WeightFile,
+    layout: &Layout,
+    seed: u64,
+    (frames, image): (usize, Option<&HostTensor>),
+) -> Result<WeightFile> {
+    use crate::backend::{Backend, Reference};
+    use crate::model::{Model, Taps};
+    let motion = Reference.upload_f32(&layout_motion(seed, 1, frames, layout))?;
+    let image = image
+        .map(|i| Reference.upload(&i.batch(0, 1)))
+        .transpose()?;
+    let largest = |file: &WeightFile| -> Result<f64> {
+        let model = Model::load(file, &Reference, None, Some(kind))?;
+        let mut taps = Taps::all();
+        let logits = model.forward(&Reference, &motion, image.as_ref(), &mut taps)?;
+        let mut all = taps.tensors.iter().map(|(_, t)| t).collect::<Vec<_>>();
+        all.push(&logits);
+        let max = all
+            .into_iter()
+            .map(|t| {
+                Reference
+                    .download(t)
+                    .map(|h| h.data().iter().fold(0f64, |m, v| m.max(v.abs() as f64)))
+            })
+            .collect::<Result<Vec<f64>>>()?;
+        Ok(max.into_iter().fold(0.0, f64::max))
+    };
+    let (mut lo, mut hi) = (0.02f32, 2.0f32);
+    let mut best = layout_checkpoint(kind, base, layout, seed, gain(kind))?;
+    for _ in 0..12 {
+        let mid = (lo * hi).sqrt();
+        let file = layout_checkpoint(kind, base, layout, seed, mid)?;
+        let v = largest(&file)?;
+        if !v.is_finite() || v > 3000.0 {
+            hi = mid;
+        } else if v < 100.0 {
+            lo = mid;
+        } else {
+            return Ok(file);
+        }
+        best = file;
+    }
+    Ok(best)
+}
+
+/// How much a tensor is scaled on a graph of `nodes` nodes, so that a graph aggregation (a
+/// sum over the nodes) grows an activation by as much as on bimacs's 26: the learned
+/// adjacency `PA` by 26 / V; PGCN's attention (a sigmoid, about 1/2 per entry, summed over V,
+/// plus the identity) through its consumer `conv_d` by 14 / (V / 2 + 1); CTR-GC's refined adjacency (entries of either
+/// sign) through `conv4` by sqrt(26 / V). Without it a random 64-node model's activations
+/// grow past f16's range within ten units, which a trained model's batch norms never let
+/// happen.
+fn node_scale(name: &str, nodes: usize) -> f32 {
+    let r = 26.0 / nodes as f32;
+    if name.ends_with(".PA") {
+        r
+    } else if name.contains(".gcn1.conv_d.") && name.ends_with(".weight") {
+        // The attention's column sum: V / 2 from the sigmoid, 1 from the identity subset.
+        (0.5 * 26.0 + 1.0) / (0.5 * nodes as f32 + 1.0)
+    } else if name.contains(".gcn1.convs.") && name.ends_with(".conv4.weight") {
+        r.sqrt()
+    } else {
+        1.0
+    }
+}
+
+/// A layout of `nodes` nodes linked as a chain (node i to i - 1), `coordinates`-D, with
+/// `classes` classes: what the node-count sweeps and benchmarks run.
+pub fn chain_layout(nodes: usize, coordinates: usize, classes: usize) -> Result<Layout> {
+    Layout::new(
+        &format!("chain{nodes}_{coordinates}d"),
+        (0..nodes).map(|i| format!("n{i}")).collect(),
+        (1..nodes).map(|i| (i, i - 1)).collect(),
+        coordinates,
+        false,
+        (0..classes).map(|i| format!("c{i}")).collect(),
+    )
+}
+
+/// Seeded motion (N, C, T, V, 1) in `layout`'s channels and nodes, uniform in
+/// +-[`MOTION_RANGE`], window i seeded as in [`motion`].
+pub fn layout_motion(seed: u64, n: usize, t: usize, layout: &Layout) -> HostTensor {
+    stack((0..n).map(|i| {
+        let stream = mix(seed ^ mix(0x6d6f_7469_6f6e ^ ((i as u64) << 32) ^ t as u64));
+        let shape = [1, layout.channels(), t, layout.num_nodes(), 1];
+        uniform(&shape, stream, -MOTION_RANGE, MOTION_RANGE)
+    }))
 }
 
 /// Seeded motion (N, 3, T, 26, 1) in millimetres, uniform in +-[`MOTION_RANGE`]. Window i is

@@ -7,6 +7,7 @@ mod common;
 use common::cli::{dir, mmgcn, mmgcn_ok};
 
 use mmgcn::io::sequences::read_sequences;
+use mmgcn::layout::Layout;
 use mmgcn::scenes::{scene, window_starts};
 
 #[test]
@@ -30,7 +31,7 @@ fn windows_and_sequences_read_back_as_generated() {
         ],
         &d,
     );
-    let windows = read_sequences(&d.join("new/w.npz"), 26).unwrap();
+    let windows = read_sequences(&d.join("new/w.npz"), &Layout::bimacs(), None).unwrap();
     let mut expected = Vec::new();
     for seed in 40..43 {
         let s = scene(seed);
@@ -39,7 +40,12 @@ fn windows_and_sequences_read_back_as_generated() {
             expected.push((s.clone(), start));
         }
         // The JSON keeps coordinates to 0.01 mm and every label.
-        let back = read_sequences(&d.join(format!("seqs/scene_{seed}.json")), 26).unwrap();
+        let back = read_sequences(
+            &d.join(format!("seqs/scene_{seed}.json")),
+            &Layout::bimacs(),
+            None,
+        )
+        .unwrap();
         assert_eq!(back.len(), 1);
         assert_eq!(back[0].motion.shape(), s.motion.shape());
         assert_eq!(back[0].labels, s.labels);
@@ -196,7 +202,7 @@ fn camera_frames_are_written_where_the_authors_feeder_reads_them() {
             }
         }
         // Read back as `segment` reads it: the frames MMGCN sees, in [0, 1].
-        let back = &read_sequences(&json, 26).unwrap()[0];
+        let back = &read_sequences(&json, &Layout::bimacs(), None).unwrap()[0];
         let chosen = mmgcn::io::frames::select_frames(&back.frame_files, 0, t).unwrap();
         let loaded = mmgcn::io::frames::load_frames(&chosen, None).unwrap();
         assert_eq!(loaded.data(), cam.sampled(seed, &s.motion).data());

@@ -7,6 +7,7 @@ use common::cli::{dir, mmgcn, mmgcn_ok};
 
 use mmgcn::io::npz::{NpyArray, write_npz};
 use mmgcn::io::sequences::read_json;
+use mmgcn::layout::Layout;
 use mmgcn::scenes::demo_scene;
 
 /// Floors for the built-in model on the demo scene, some ten points under what it scored.
@@ -226,7 +227,7 @@ fn the_authors_json_is_read_and_segmented() {
     let d = dir("json");
     let path = d.join("seq.json");
     std::fs::write(&path, sequence_json(40, |_| {}).to_string()).unwrap();
-    let seq = read_json(&path, 26).unwrap();
+    let seq = read_json(&path, &Layout::bimacs()).unwrap();
     assert_eq!(seq.motion.shape(), &[1, 3, 40, 26, 1]);
     // y of frame 3, node 7 (channel 1): -(7) * 10; the confidence is dropped.
     assert_eq!(seq.motion.data()[(40 + 3) * 26 + 7], -70.0);
@@ -271,7 +272,7 @@ fn bad_sequence_files_are_one_line_errors() {
             sequence_json(10, |v| {
                 v["nodes"][4].as_array_mut().unwrap().pop();
             }),
-            "frame 4 has 25 nodes, expected 26",
+            "frame 4 has 25 nodes, but the layout `bimacs` has 26",
         ),
         (
             "label.json",
@@ -499,7 +500,7 @@ fn npz_windows_are_read_and_checked() {
         ],
     )
     .unwrap();
-    let seqs = mmgcn::io::sequences::read_sequences(&good, 26).unwrap();
+    let seqs = mmgcn::io::sequences::read_sequences(&good, &Layout::bimacs(), None).unwrap();
     assert_eq!(seqs.len(), 2);
     assert_eq!(seqs[1].motion.shape(), &[1, 3, t, v, 1]);
     // Window 1, frame 5, node 9, channel 2 (z): data[((1*t + 5)*v + 9)*c + 2].
@@ -551,7 +552,7 @@ fn npz_windows_are_read_and_checked() {
 fn segment_refuses_other_layouts_and_takes_short_sequences() {
     let d = dir("segment-layouts");
     let cases = [
-        ([1, 2, 150, 20, 1], 2, "2 channels, not 3"),
+        ([1, 2, 150, 20, 1], 2, "expected (N, 3, T, 26, 1)"),
         ([1, 3, 150, 20, 1], 2, "expected (N, 3, T, 26, 1)"),
         ([1, 3, 5, 26, 1], 0, ""),
     ];

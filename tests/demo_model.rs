@@ -5,7 +5,6 @@
 mod common;
 
 use mmgcn::backend::Backend;
-use mmgcn::graph::Graph;
 use mmgcn::model::{Model, ModelKind, Taps};
 
 /// The demo window's logits on the reference, computed once for every executor's test.
@@ -32,7 +31,7 @@ fn demo_window() -> mmgcn::HostTensor {
 
 fn demo_logits<B: Backend>(b: &B, motion: &mmgcn::HostTensor) -> mmgcn::HostTensor {
     let file = mmgcn::weights::WeightFile::from_bytes(mmgcn::model::DEMO_WEIGHTS, "demo").unwrap();
-    let model = Model::load(&file, b, &Graph::bimacs(), Some(ModelKind::Tfgcn)).unwrap();
+    let model = Model::load(&file, b, None, Some(ModelKind::Tfgcn)).unwrap();
     let x = b.upload_f32(motion).unwrap();
     let logits = model.forward(b, &x, None, &mut Taps::none()).unwrap();
     b.download(&logits).unwrap()

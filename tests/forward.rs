@@ -11,7 +11,6 @@ use common::fixtures::{RATIO, tiny};
 use common::{gpu, in_ci, random, rng};
 use mmgcn::backend::{Backend, Gpu, Reference};
 use mmgcn::device::{AdapterChoice, Context};
-use mmgcn::graph::Graph;
 use mmgcn::model::debug::{Tolerance, compare_backends, compare_models};
 use mmgcn::model::{Model, ModelKind};
 use mmgcn::weights::{WeightFile, save_f32};
@@ -38,7 +37,7 @@ fn motion(seed: u64, n: usize, t: usize) -> HostTensor {
 fn later_forwards_at_a_shape_allocate_nothing<B: Backend>(_: &B, own: B) {
     let g = &own;
     let f = tiny(TFGCN);
-    let model = Model::load(&f.weights, g, &Graph::bimacs(), None).unwrap();
+    let model = Model::load(&f.weights, g, None, None).unwrap();
     let allocations = || g.buffer_stats().expect("a pooling executor").allocations;
     let loaded = allocations();
     let (a, b) = (motion(1, 2, 23), motion(2, 1, 41));
@@ -76,11 +75,10 @@ fn later_forwards_at_a_shape_allocate_nothing_on_the_cpu() {
 
 /// Any N and T, not just the fixtures': the adapter against the reference on random windows.
 fn any_batch_and_length_matches_the_reference<B: Backend>(g: &B) {
-    let graph = Graph::bimacs();
     for (case, n, t) in [(PGCN, 3, 31), (TFGCN, 1, 17), (TFGCN, 2, 50)] {
         let f = tiny(case);
-        let on_gpu = Model::load(&f.weights, g, &graph, None).unwrap();
-        let on_cpu = Model::load(&f.weights, &Reference, &graph, None).unwrap();
+        let on_gpu = Model::load(&f.weights, g, None, None).unwrap();
+        let on_cpu = Model::load(&f.weights, &Reference, None, None).unwrap();
         let x = motion(n as u64 * 100 + t as u64, n, t);
         let (got, want) = (
             on_gpu.run(g, &x, None).unwrap(),
@@ -108,7 +106,7 @@ fn debug_mode_agrees_on_a_good_model<B: Backend>(g: &B) {
     let f = tiny(PGCN);
     let cmp = compare_backends(
         &f.weights,
-        &Graph::bimacs(),
+        None,
         (f.tensor("motion"), None),
         g,
         &Reference,
@@ -138,7 +136,6 @@ fn perturbed(file: &WeightFile, name: &str, factor: f32, path: &std::path::Path)
 fn debug_mode_names_the_first_layer_that_differs() {
     let Some(g) = gpu() else { return };
     let f = tiny(PGCN);
-    let graph = Graph::bimacs();
     let dir = std::env::temp_dir().join(format!("mmgcn-debug-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     // A 10% change of unit 5's temporal conv: units 1-4 agree, unit 5 on does not.
@@ -148,8 +145,8 @@ fn debug_mode_names_the_first_layer_that_differs() {
         1.1,
         &dir.join("l5.safetensors"),
     );
-    let a = Model::load(&f.weights, &g, &graph, None).unwrap();
-    let b = Model::load(&broken, &Reference, &graph, None).unwrap();
+    let a = Model::load(&f.weights, &g, None, None).unwrap();
+    let b = Model::load(&broken, &Reference, None, None).unwrap();
     let cmp = compare_models(
         (&a, &g),
         (&b, &Reference),
@@ -174,8 +171,7 @@ fn debug_mode_names_the_first_layer_that_differs() {
 #[test]
 fn bad_input_and_the_wrong_model_are_refused() {
     let f = tiny(TFGCN);
-    let graph = Graph::bimacs();
-    let model = Model::load(&f.weights, &Reference, &graph, None).unwrap();
+    let model = Model::load(&f.weights, &Reference, None, None).unwrap();
     assert_eq!(model.kind(), ModelKind::Tfgcn);
     let err = |x: &HostTensor| model.run(&Reference, x, None).unwrap_err().to_string();
     let m = err(&random(&mut rng(5), &[1, 3, 10, 25, 1], 1.0));
@@ -189,7 +185,7 @@ fn bad_input_and_the_wrong_model_are_refused() {
     let m = err(&x);
     assert!(m.contains("frame 3, node 20") && m.contains("inf"), "{m}");
 
-    let e = Model::load(&f.weights, &Reference, &graph, Some(ModelKind::Pgcn)).unwrap_err();
+    let e = Model::load(&f.weights, &Reference, None, Some(ModelKind::Pgcn)).unwrap_err();
     let m = e.to_string();
     assert!(m.contains("TFGCN") && m.contains("PGCN"), "{m}");
     // Images for a motion-only model, and none for MMGCN.
@@ -200,7 +196,7 @@ fn bad_input_and_the_wrong_model_are_refused() {
         .to_string();
     assert!(m.contains("TFGCN takes motion only"), "{m}");
     let mm = tiny("mmgcn_tiny_T27");
-    let mmgcn = Model::load(&mm.weights, &Reference, &graph, None).unwrap();
+    let mmgcn = Model::load(&mm.weights, &Reference, None, None).unwrap();
     assert!(mmgcn.takes_images());
     let m = mmgcn
         .run(&Reference, &motion(8, 1, 40), None)
@@ -390,10 +386,10 @@ fn forward_command_errors_name_the_problem() {
 fn mmgcn_windows_are_grouped_to_fit_the_binding_limit() {
     let Some(g) = own_gpu() else { return };
     let f = tiny("mmgcn_tiny_T27");
-    let model = Model::load(&f.weights, &g, &Graph::bimacs(), None).unwrap();
+    let model = Model::load(&f.weights, &g, None, None).unwrap();
     let (motion, image) = (f.tensor("motion"), f.tensor("image"));
     let whole = model.run(&g, motion, Some(image)).unwrap();
-    let Model::Mmgcn(m) = &model else {
+    let mmgcn::model::any::Net::Mmgcn(m) = model.net() else {
         panic!("an MMGCN checkpoint")
     };
     let s = image.shape();
@@ -426,7 +422,7 @@ fn mmgcn_windows_are_grouped_to_fit_the_binding_limit() {
     // Motion-only models split the same way, on whatever tensor is too large.
     let g2 = own_gpu().unwrap();
     let f2 = tiny(TFGCN);
-    let model2 = Model::load(&f2.weights, &g2, &Graph::bimacs(), None).unwrap();
+    let model2 = Model::load(&f2.weights, &g2, None, None).unwrap();
     let one = self::motion(30, 1, 23);
     model2.run(&g2, &one, None).unwrap();
     let largest_for_one = g2.context().stats().pool.largest_bytes;

@@ -1,6 +1,7 @@
 //! Camera frames from image files: values, layout, sizes, and the errors for bad files.
 
 use mmgcn::io::frames::{load_frames, select_frames};
+use mmgcn::layout::Layout;
 
 fn write_png(path: &std::path::Path, w: u32, h: u32, seed: u32) {
     let img = image::RgbImage::from_fn(w, h, |x, y| {
@@ -92,7 +93,7 @@ fn color_path_entries_are_paths_or_null_and_nothing_else() {
         p
     };
     let ok = write("ok.json", serde_json::json!([null, "img/f1.png", null]));
-    let seq = mmgcn::io::sequences::read_json(&ok, 26).unwrap();
+    let seq = mmgcn::io::sequences::read_json(&ok, &Layout::bimacs()).unwrap();
     assert_eq!(
         seq.frame_files,
         vec![None, Some(d.join("img/f1.png")), None],
@@ -103,7 +104,7 @@ fn color_path_entries_are_paths_or_null_and_nothing_else() {
         (serde_json::json!(["", null, null]), "entry 0 is \"\""),
     ] {
         let p = write("bad.json", bad);
-        let e = mmgcn::io::sequences::read_json(&p, 26)
+        let e = mmgcn::io::sequences::read_json(&p, &Layout::bimacs())
             .unwrap_err()
             .to_string();
         assert!(e.contains(says) && e.contains("bad.json"), "{e}");

@@ -44,3 +44,8 @@ fn labels() {
 fn frames() {
     replay("frames", exercise::frames);
 }
+
+#[test]
+fn segment() {
+    replay("segment", exercise::segment);
+}

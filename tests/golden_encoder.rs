@@ -9,11 +9,11 @@ mod common;
 
 use common::fixtures::{self, Fixture};
 use mmgcn::backend::Backend;
-use mmgcn::graph::Graph;
+use mmgcn::layout::Layout;
 use mmgcn::model::{MotionEncoder, Taps};
 
 fn check_encoder<B: Backend>(b: &B, f: &Fixture) {
-    let model = MotionEncoder::load_encoder_only(&f.weights, b, &Graph::bimacs()).unwrap();
+    let model = MotionEncoder::load_encoder_only(&f.weights, b, &Layout::bimacs()).unwrap();
     let motion = b.upload_f32(f.tensor("motion")).unwrap();
     // Exactly the stored activations, so the units run fused as in a plain forward.
     let mut taps = Taps::names(

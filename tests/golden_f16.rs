@@ -14,7 +14,6 @@ mod common;
 use common::fixtures::{self, Fixture};
 use mmgcn::HostTensor;
 use mmgcn::backend::{Backend, Reference};
-use mmgcn::graph::Graph;
 use mmgcn::model::Model;
 use mmgcn_reference::ErrorStats;
 
@@ -38,7 +37,7 @@ fn torch_f16_error(case: &str) -> f64 {
 }
 
 fn check<B: Backend>(b: &B, f: &Fixture) {
-    let model = Model::load(&f.weights, b, &Graph::bimacs(), None).unwrap();
+    let model = Model::load(&f.weights, b, None, None).unwrap();
     let image = model.takes_images().then(|| f.tensor("image"));
     let logits = model.run(b, f.tensor("motion"), image).unwrap();
     let e = ErrorStats::between(logits.data(), f.tensor("logits").data());
@@ -125,9 +124,8 @@ fn check_drawn<B: Backend>(b: &B, f: &Fixture) {
         .iter()
         .map(|e| e.as_f64().unwrap())
         .collect();
-    let graph = Graph::bimacs();
-    let model = Model::load(&f.weights, b, &graph, None).unwrap();
-    let reference = Model::load(&f.weights, &Reference, &graph, None).unwrap();
+    let model = Model::load(&f.weights, b, None, None).unwrap();
+    let reference = Model::load(&f.weights, &Reference, None, None).unwrap();
     let ours: Vec<f64> = (0..torch.len() as u64)
         .map(|d| {
             let motion = perturbed(f.tensor("motion"), 2 * d + 1, noise);

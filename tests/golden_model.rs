@@ -7,7 +7,6 @@ mod common;
 
 use common::fixtures::{self, Fixture};
 use mmgcn::backend::Backend;
-use mmgcn::graph::Graph;
 use mmgcn::model::{Model, ModelKind, Taps};
 
 /// Taps of exactly the fixture's stored activations, so that the model runs as a plain forward
@@ -23,7 +22,7 @@ fn stored_taps<T: Clone>(f: &Fixture) -> Taps<T> {
 /// Loads the fixture's model on `b`, runs its inputs, and checks the logits and every stored
 /// activation (`act.<path>`, and MMGCN's `in.classifier`). Returns the worst ratio.
 fn check<B: Backend>(b: &B, f: &Fixture, kind: ModelKind) -> f64 {
-    let model = Model::load(&f.weights, b, &Graph::bimacs(), Some(kind)).unwrap();
+    let model = Model::load(&f.weights, b, None, Some(kind)).unwrap();
     let motion = b.upload_f32(f.tensor("motion")).unwrap();
     let image = model
         .takes_images()
@@ -107,6 +106,18 @@ fn tiny_early_fusion_mmgcn_matches_golden<B: Backend>(b: &B) {
     check(b, &f, ModelKind::Mmgcn);
 }
 
+/// The authors' TFGCN in their IKEA ASM setting: 2-D pixel coordinates, 20 nodes (13 body
+/// joints and 7 furniture parts), 32 classes; the layout comes from the checkpoint.
+fn tiny_ikea_tfgcn_matches_golden<B: Backend>(b: &B) {
+    let f = fixtures::layout_case("tfgcn_ikea_tiny_T29");
+    check(b, &f, ModelKind::Tfgcn);
+}
+
+fn tiny_ikea_pgcn_matches_golden<B: Backend>(b: &B) {
+    let f = fixtures::layout_case("pgcn_ikea_tiny_T31");
+    check(b, &f, ModelKind::Pgcn);
+}
+
 fn reduced_mmgcn_matches_golden<B: Backend>(b: &B) {
     if let Some(f) = fixtures::full("mmgcn_reduced_T90") {
         check(b, &f, ModelKind::Mmgcn);
@@ -123,5 +134,7 @@ per_executor!(
     tiny_projected_mmgcn_matches_golden,
     tiny_mid_fusion_mmgcn_matches_golden,
     tiny_early_fusion_mmgcn_matches_golden,
+    tiny_ikea_tfgcn_matches_golden,
+    tiny_ikea_pgcn_matches_golden,
     reduced_mmgcn_matches_golden,
 );

@@ -12,7 +12,6 @@ use std::sync::Arc;
 use common::fixtures;
 use mmgcn::backend::{Backend, Cpu, Gpu};
 use mmgcn::device::{AdapterChoice, Context};
-use mmgcn::graph::Graph;
 use mmgcn::model::Model;
 use mmgcn::ops::conv::Pointwise;
 use mmgcn::{Error, HostTensor};
@@ -119,7 +118,7 @@ fn own_context() -> Option<Arc<Context>> {
 /// The tiny PGCN on `b`, a 40-frame input and its logits before any limit is met.
 fn pgcn_with_logits<B: Backend>(b: &B) -> (Model<B>, HostTensor, HostTensor) {
     let weights = fixtures::tiny("pgcn_tiny_T26").weights;
-    let model = Model::load(&weights, b, &Graph::bimacs(), None).unwrap();
+    let model = Model::load(&weights, b, None, None).unwrap();
     let x = motion(40);
     let logits = model.run(b, &x, None).unwrap();
     (model, x, logits)

@@ -10,7 +10,6 @@ mod common;
 use common::fixtures;
 use mmgcn::HostTensor;
 use mmgcn::backend::Backend;
-use mmgcn::graph::Graph;
 use mmgcn::model::Model;
 use mmgcn::scenes::scene;
 use mmgcn::segmenter::{Finalized, Provisional, Pushed, Segmenter, Windows, segment_windowed};
@@ -28,7 +27,7 @@ const CASES: [&str; 3] = ["pgcn_tiny_T26", "tfgcn_tiny_T23", "mmgcn_tiny_T27"];
 
 fn load<B: Backend>(b: &B, case: &str) -> Model<B> {
     let f = fixtures::tiny(case);
-    Model::load(&f.weights, b, &Graph::bimacs(), None).unwrap()
+    Model::load(&f.weights, b, None, None).unwrap()
 }
 
 /// A generated scene's motion (1, 3, T, 26, 1), cut to `t` frames, and for MMGCN seeded 1 fps

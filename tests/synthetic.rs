@@ -7,7 +7,6 @@ mod common;
 use std::process::Command;
 
 use mmgcn::backend::{Backend, Cpu};
-use mmgcn::graph::Graph;
 use mmgcn::io::frames::sampled_frames;
 use mmgcn::model::{Model, ModelKind, Taps};
 use mmgcn::synthetic;
@@ -92,7 +91,7 @@ fn synthetic_checkpoints_are_the_same_bytes_per_seed() {
 fn largest_activation(kind: ModelKind, gain: f32) -> (f64, String) {
     let cpu = Cpu::new();
     let file = synthetic::checkpoint_with_gain(kind, 1, gain).unwrap();
-    let model = Model::load(&file, &cpu, &Graph::bimacs(), Some(kind)).unwrap();
+    let model = Model::load(&file, &cpu, None, Some(kind)).unwrap();
     let x = cpu.upload_f32(&synthetic::motion(1, 1, 120, 26)).unwrap();
     let frames = (kind == ModelKind::Mmgcn).then(|| {
         let count = sampled_frames(120).len();

@@ -10,7 +10,6 @@ use common::fixtures;
 use mmgcn::HostTensor;
 use mmgcn::backend::{Backend, Cpu, Gpu, Reference};
 use mmgcn::device::Context;
-use mmgcn::graph::Graph;
 use mmgcn::model::Model;
 use rand::Rng;
 
@@ -25,7 +24,7 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
 const CASES: [&str; 3] = ["pgcn_tiny_T26", "tfgcn_tiny_T23", "mmgcn_tiny_T27"];
 
 fn load<B: Backend>(b: &B, case: &str) -> Model<B> {
-    Model::load(&fixtures::tiny(case).weights, b, &Graph::bimacs(), None).unwrap()
+    Model::load(&fixtures::tiny(case).weights, b, None, None).unwrap()
 }
 
 /// Seeded motion (2, 3, T, 26, 1) and, for MMGCN, images (2, 3, I, 96, 128).

@@ -6,7 +6,7 @@ mod common;
 use std::collections::BTreeMap;
 
 use mmgcn::backend::Reference;
-use mmgcn::graph::Graph;
+use mmgcn::layout::Layout;
 use mmgcn::model::{ModelKind, MotionEncoder};
 use mmgcn::weights::{StoredDtype, WeightFile, WeightProblem};
 use mmgcn::{Error, HostTensor};
@@ -51,9 +51,9 @@ fn tensors_of(path: &str) -> BTreeMap<String, (Dtype, Vec<usize>, Vec<u8>)> {
         .collect()
 }
 
-fn load_problems(bytes: &[u8], graph: &Graph) -> Vec<WeightProblem> {
+fn load_problems(bytes: &[u8], layout: &Layout) -> Vec<WeightProblem> {
     let file = WeightFile::from_bytes(bytes, "test.safetensors").unwrap();
-    match MotionEncoder::load_encoder_only(&file, &Reference, graph) {
+    match MotionEncoder::load_encoder_only(&file, &Reference, layout) {
         Err(Error::Weights { problems, origin }) => {
             assert_eq!(origin, "test.safetensors");
             problems
@@ -76,7 +76,7 @@ fn the_committed_tiny_checkpoints_load_and_are_recognised() {
             !f.weights.counters().is_empty(),
             "{case}: num_batches_tracked set aside"
         );
-        MotionEncoder::load_encoder_only(&f.weights, &Reference, &Graph::bimacs()).unwrap();
+        MotionEncoder::load_encoder_only(&f.weights, &Reference, &Layout::bimacs()).unwrap();
     }
 }
 
@@ -98,7 +98,7 @@ fn missing_extra_and_misshapen_names_are_all_listed() {
         "l5.gcn1.bn.weight".into(),
         (Dtype::F32, vec![9], f32_bytes(&wrong)),
     );
-    let problems = load_problems(&serialize(&t), &Graph::bimacs());
+    let problems = load_problems(&serialize(&t), &Layout::bimacs());
     let text: Vec<String> = problems.iter().map(ToString::to_string).collect();
     eprintln!("{}", text.join("\n"));
     assert_eq!(problems.len(), 4, "{text:#?}");
@@ -121,7 +121,7 @@ fn missing_extra_and_misshapen_names_are_all_listed() {
     }));
     // The error's message lists each of them, one per line.
     let file = WeightFile::from_bytes(&serialize(&t), "test.safetensors").unwrap();
-    let msg = MotionEncoder::load_encoder_only(&file, &Reference, &Graph::bimacs())
+    let msg = MotionEncoder::load_encoder_only(&file, &Reference, &Layout::bimacs())
         .unwrap_err()
         .to_string();
     assert!(
@@ -143,7 +143,7 @@ fn missing_extra_and_misshapen_names_are_all_listed() {
 fn a_missing_width_giving_name_is_reported_without_a_cascade() {
     let mut t = tiny_pgcn_tensors();
     t.remove("l2.gcn1.conv_d.0.weight").unwrap();
-    let problems = load_problems(&serialize(&t), &Graph::bimacs());
+    let problems = load_problems(&serialize(&t), &Layout::bimacs());
     assert_eq!(problems.len(), 1, "{problems:#?}");
     assert!(
         matches!(&problems[0], WeightProblem::Missing { name, .. } if name == "l2.gcn1.conv_d.0.weight")
@@ -152,9 +152,18 @@ fn a_missing_width_giving_name_is_reported_without_a_cascade() {
 
 #[test]
 fn a_graph_whose_node_count_differs_from_the_weights_is_refused() {
-    let graph = Graph::new(25, Graph::bimacs().inward().to_vec()).unwrap();
+    let bimacs = Layout::bimacs();
+    let layout = Layout::new(
+        "25 nodes",
+        (0..25).map(|i| format!("n{i}")).collect(),
+        bimacs.graph().inward().to_vec(),
+        3,
+        false,
+        bimacs.classes().to_vec(),
+    )
+    .unwrap();
     let bytes = std::fs::read(TINY_PGCN).unwrap();
-    let problems = load_problems(&bytes, &graph);
+    let problems = load_problems(&bytes, &layout);
     let text: Vec<String> = problems.iter().map(ToString::to_string).collect();
     // data_bn has 78 = 3 * 26 channels, each PA is (3, 26, 26).
     assert!(
@@ -338,7 +347,7 @@ fn whole_tfgcn_loading_checks_every_name_and_the_model_kind() {
         ),
     );
     let edited = WeightFile::from_bytes(&serialize(&t), "tfgcn.safetensors").unwrap();
-    let msg = mmgcn::model::Tfgcn::load(&edited, &Reference, &Graph::bimacs())
+    let msg = mmgcn::model::Tfgcn::load(&edited, &Reference, &Layout::bimacs())
         .unwrap_err()
         .to_string();
     assert!(msg.contains("2 problem(s)"), "{msg}");
@@ -353,7 +362,7 @@ fn whole_tfgcn_loading_checks_every_name_and_the_model_kind() {
         "{msg}"
     );
     let pgcn = WeightFile::open(TINY_PGCN).unwrap();
-    let msg = mmgcn::model::Tfgcn::load(&pgcn, &Reference, &Graph::bimacs())
+    let msg = mmgcn::model::Tfgcn::load(&pgcn, &Reference, &Layout::bimacs())
         .unwrap_err()
         .to_string();
     assert!(msg.ends_with("holds a PGCN checkpoint, not TFGCN"), "{msg}");
@@ -366,7 +375,7 @@ fn a_negative_batch_norm_variance_is_reported_once_by_name() {
     let mut var = HostTensor::new([8], vec![1.0; 8]);
     var.data_mut()[3] = -1.0;
     t.insert(name.into(), (Dtype::F32, vec![8], f32_bytes(&var)));
-    let problems = load_problems(&serialize(&t), &Graph::bimacs());
+    let problems = load_problems(&serialize(&t), &Layout::bimacs());
     assert_eq!(problems.len(), 1, "{problems:#?}");
     let text = problems[0].to_string();
     assert!(
@@ -394,7 +403,7 @@ fn mmgcn_image_branch_problems_are_listed_by_name() {
         ),
     );
     let file = WeightFile::from_bytes(&serialize(&t), "mm.safetensors").unwrap();
-    let e = mmgcn::model::Model::load(&file, &Reference, &Graph::bimacs(), None).unwrap_err();
+    let e = mmgcn::model::Model::load(&file, &Reference, None, None).unwrap_err();
     let Error::Weights { problems, .. } = &e else {
         panic!("expected weight problems, got {e}")
     };
@@ -423,7 +432,7 @@ fn a_pgcn_head_fuse_conv_of_the_wrong_width_is_named() {
     let zeros = f32_bytes(&HostTensor::zeros(short.clone()));
     t.insert(name.to_string(), (dtype, short, zeros));
     let file = WeightFile::from_bytes(&serialize(&t), "test.safetensors").unwrap();
-    let problems = match mmgcn::model::Pgcn::load(&file, &Reference, &Graph::bimacs()) {
+    let problems = match mmgcn::model::Pgcn::load(&file, &Reference, &Layout::bimacs()) {
         Err(Error::Weights { problems, .. }) => problems,
         Err(e) => panic!("expected weight problems, got {e}"),
         Ok(_) => panic!("a short fuse conv must not load"),
@@ -460,7 +469,7 @@ fn a_pose_projection_of_the_wrong_width_is_named() {
             (Dtype::F32, vec![cout], f32_bytes(&b)),
         );
         let file = WeightFile::from_bytes(&serialize(&t), "mm.safetensors").unwrap();
-        let e = mmgcn::model::Model::load(&file, &Reference, &Graph::bimacs(), None).unwrap_err();
+        let e = mmgcn::model::Model::load(&file, &Reference, None, None).unwrap_err();
         let text = e.to_string();
         assert!(
             text.contains("pose_projection.weight") && text.contains(what),

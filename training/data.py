@@ -28,8 +28,20 @@ def _check_labels(where, label, classes=NUM_CLASSES):
         raise ValueError(f"{where}: label {bad} is out of range: labels are 0..{classes - 1} or -1")
 
 
-def load_windows(path, nodes=NUM_NODES):
-    """-> (motion (N, 3, T, V, 1) float32, labels (N, T) int64)."""
+def _channels(layout):
+    """(channels to keep of what a file stores per node, V, classes) for `layout` (bimacs
+    without one): the coordinates, then the confidence stored right after them when the
+    layout takes one."""
+    if layout is None:
+        return list(range(3)), NUM_NODES, NUM_CLASSES
+    return list(range(layout.channels)), layout.num_nodes, layout.num_classes
+
+
+def load_windows(path, nodes=NUM_NODES, layout=None):
+    """-> (motion (N, C, T, V, 1) float32, labels (N, T) int64), in `layout` (a
+    `layout.Layout`; bimacs's 3-D 26 nodes without one)."""
+    keep, nodes, classes = (_channels(layout) if layout is not None
+                            else (list(range(3)), nodes, NUM_CLASSES))
     path = Path(path)
     try:
         z = np.load(path, allow_pickle=False)
@@ -42,25 +54,26 @@ def load_windows(path, nodes=NUM_NODES):
                                  "`data` (N, T, V, C >= 3) and `label` (N, T)")
         data = np.asarray(z["data"])
         label = np.asarray(z["label"])
+    k = len(keep)
     if data.ndim == 4:
         n, t, v, c = data.shape
-        if v != nodes or c < 3:
-            raise ValueError(f"{path}: `data` has shape {data.shape}, expected (N, T, {nodes}, C >= 3)")
-        motion = data[..., :3].transpose(0, 3, 1, 2)[..., None]
+        if v != nodes or c < k:
+            raise ValueError(f"{path}: `data` has shape {data.shape}, expected (N, T, {nodes}, C >= {k})")
+        motion = data[..., keep].transpose(0, 3, 1, 2)[..., None]
     elif data.ndim == 5:
         n, c, t, v, m = data.shape
-        if c != 3 or v != nodes or m != 1:
-            raise ValueError(f"{path}: `data` has shape {data.shape}, expected (N, 3, T, {nodes}, 1)")
+        if c != k or v != nodes or m != 1:
+            raise ValueError(f"{path}: `data` has shape {data.shape}, expected (N, {k}, T, {nodes}, 1)")
         motion = data
     else:
-        raise ValueError(f"{path}: `data` has shape {data.shape}, expected (N, T, {nodes}, C >= 3)")
+        raise ValueError(f"{path}: `data` has shape {data.shape}, expected (N, T, {nodes}, C >= {k})")
     if n == 0 or t == 0:
         raise ValueError(f"{path}: `data` has shape {data.shape}: no windows")
     if label.shape != (n, t):
         raise ValueError(f"{path}: `label` has shape {label.shape}, expected ({n}, {t})")
     if not np.issubdtype(label.dtype, np.integer):
         raise ValueError(f"{path}: `label` has dtype {label.dtype}, expected integers")
-    _check_labels(path, label)
+    _check_labels(path, label, classes)
     motion = np.ascontiguousarray(motion, dtype=np.float32)
     if not np.isfinite(motion).all():
         i = np.argwhere(~np.isfinite(motion))[0]
@@ -68,9 +81,12 @@ def load_windows(path, nodes=NUM_NODES):
     return motion, label.astype(np.int64)
 
 
-def load_sequence(path, nodes=NUM_NODES, frames=False):
-    """One JSON sequence -> (motion (1, 3, T, V, 1) float32, labels (T,) int64), and with
-    `frames` its 1 fps camera frames as a third item (`sequence_frames`), the file read once."""
+def load_sequence(path, nodes=NUM_NODES, frames=False, layout=None):
+    """One JSON sequence -> (motion (1, C, T, V, 1) float32, labels (T,) int64) in `layout`
+    (bimacs without one), and with `frames` its 1 fps camera frames as a third item
+    (`sequence_frames`), the file read once."""
+    keep, nodes, classes = (_channels(layout) if layout is not None
+                            else (list(range(3)), nodes, NUM_CLASSES))
     path = Path(path)
     try:
         doc = json.loads(path.read_text())
@@ -79,13 +95,13 @@ def load_sequence(path, nodes=NUM_NODES, frames=False):
     if "nodes" not in doc or "label" not in doc:
         raise ValueError(f"{path}: expected `nodes` (T x {nodes} x 4) and `label` (T)")
     x = np.asarray(doc["nodes"], dtype=np.float32)
-    if x.ndim != 3 or x.shape[1] != nodes or x.shape[2] < 3 or x.shape[0] == 0:
-        raise ValueError(f"{path}: `nodes` has shape {x.shape}, expected (T, {nodes}, 4)")
+    if x.ndim != 3 or x.shape[1] != nodes or x.shape[2] < len(keep) or x.shape[0] == 0:
+        raise ValueError(f"{path}: `nodes` has shape {x.shape}, expected (T, {nodes}, >= {len(keep)})")
     label = np.asarray(doc["label"])
     if label.shape != (x.shape[0],) or not np.issubdtype(label.dtype, np.integer):
         raise ValueError(f"{path}: `label` must be {x.shape[0]} integers, got shape {label.shape}")
-    _check_labels(path, label)
-    motion = np.ascontiguousarray(x[:, :, :3].transpose(2, 0, 1)[None, ..., None])
+    _check_labels(path, label, classes)
+    motion = np.ascontiguousarray(x[:, :, keep].transpose(2, 0, 1)[None, ..., None])
     if frames:
         return motion, label.astype(np.int64), sequence_frames(path, doc)
     return motion, label.astype(np.int64)

@@ -2,6 +2,8 @@
 
     python training/export.py runs/demo.pt models/demo.safetensors
 
+    python training/export.py runs/ikea.pt models/demo_tfgcn_ikea.safetensors --graph ikea
+
 Takes a plain state dict saved with `torch.save` (this recipe's OUT.pt, or the authors'
 `train.py` checkpoints), optionally nested under "state_dict" / "model" / "weights", with any
 `module.` prefix (DataParallel) stripped. A TFGCN, PGCN or MMGCN state dict is recognised by
@@ -27,6 +29,8 @@ from mmgcn import widths_of as mmgcn_widths_of  # noqa: E402
 from pgcn import PGCN  # noqa: E402
 from pgcn import widths_of as pgcn_widths_of  # noqa: E402
 from tfgcn import TFGCN, widths_of  # noqa: E402
+
+import layout as layouts  # noqa: E402
 
 
 class CheckpointError(ValueError):
@@ -77,11 +81,12 @@ def kind_of(state):
         f"{len(names)} names, e.g. {names[:4]}")
 
 
-def check_against(state, kind, model, widths_of):
-    """Every name and shape must be `model`'s at the checkpoint's own widths. Returns them."""
+def check_against(state, kind, model, widths_of, layout=None):
+    """Every name and shape must be `model`'s at the checkpoint's own widths, in `layout`
+    (bimacs when None). Returns the widths."""
     try:
         widths = widths_of(state)
-        expected = model(widths).state_dict()
+        expected = (model(widths) if layout is None else model(widths, layout=layout)).state_dict()
     except (ValueError, RuntimeError) as e:
         raise CheckpointError(f"{kind} checkpoint with unreadable widths: {e}") from None
     problems = []
@@ -95,7 +100,8 @@ def check_against(state, kind, model, widths_of):
         if tuple(state[k].shape) != tuple(expected[k].shape):
             problems.append(f"`{k}` has shape {tuple(state[k].shape)}, expected {tuple(expected[k].shape)}")
     if problems:
-        raise CheckpointError(f"{kind} checkpoint at widths {widths} does not match the model:\n  "
+        where = "" if layout is None else f" in the layout `{layout.name}`"
+        raise CheckpointError(f"{kind} checkpoint at widths {widths}{where} does not match the model:\n  "
                               + "\n  ".join(problems))
     return widths
 
@@ -104,18 +110,24 @@ def check_against(state, kind, model, widths_of):
 DEFINITIONS = {"TFGCN": (TFGCN, widths_of), "PGCN": (PGCN, pgcn_widths_of), "MMGCN": (MMGCN, mmgcn_widths_of)}
 
 
-def check(state, kind):
-    """`check_against` for `kind`'s definition; returns the checkpoint's widths."""
+def check(state, kind, layout=None):
+    """`check_against` for `kind`'s definition in `layout`; returns the checkpoint's widths."""
     model, widths_of_kind = DEFINITIONS[kind]
-    return check_against(state, kind, model, widths_of_kind)
+    if layout is not None and kind == "MMGCN" and layout.name != "bimacs":
+        raise CheckpointError("MMGCN is defined for the bimacs layout only (its image branch is "
+                              "built for that recording setup); TFGCN and PGCN take any layout")
+    return check_against(state, kind, model, widths_of_kind, None if kind == "MMGCN" else layout)
 
 
-def convert(src, dst, metadata=None):
-    """Reads `src`, checks it, writes `dst` (float32; BN counters stay int64). Returns the kind."""
+def convert(src, dst, metadata=None, layout=None):
+    """Reads `src`, checks it in `layout` (bimacs when None), writes `dst` (float32; BN
+    counters stay int64) with the layout in its metadata (`mmgcn.layout`). Returns the kind."""
+    layout = layout or layouts.load("bimacs")
     state = strip_module(load_state(src))
     kind = kind_of(state)
     meta = {"source": Path(src).name, "model": kind}
-    meta["widths"] = json.dumps(dataclasses.asdict(check(state, kind)))
+    meta["widths"] = json.dumps(dataclasses.asdict(check(state, kind, layout)))
+    meta[layouts.METADATA_KEY] = layout.to_json()
     meta.update(metadata or {})
     out = {}
     for k, v in state.items():
@@ -146,10 +158,14 @@ def main(argv=None):
     p.add_argument("checkpoint", help=".pt state dict (or .safetensors)")
     p.add_argument("output", help="the .safetensors file to write")
     p.add_argument("--note", help="a line saying how the weights were trained (metadata `training`)")
+    p.add_argument("--graph", default="bimacs", metavar="NAME|FILE",
+                   help="the layout it was trained on: bimacs (default), ikea, or a layout JSON file; "
+                        "written into the metadata, where the runtime reads it")
     args = p.parse_args(argv)
     try:
-        kind = convert(args.checkpoint, args.output, {"training": args.note} if args.note else None)
-    except CheckpointError as e:
+        layout = layouts.load(args.graph)
+        kind = convert(args.checkpoint, args.output, {"training": args.note} if args.note else None, layout)
+    except (CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     print(f"wrote {kind} weights to {args.output}")

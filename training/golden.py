@@ -1,8 +1,10 @@
 """Golden cases for the model variants the authors' code does not have (the paper's 768-wide
-encoding projected to 512, ...), produced by this folder's definitions in float64 in the
-layout of the shared fixtures, so the runtime checks them as it checks the authors' cases:
+encoding projected to 512, ...) and for the authors' models in their second layout (IKEA ASM:
+2-D, 20 nodes, 32 classes), produced by this folder's definitions in float64 in the layout of
+the shared fixtures, so the runtime checks them as it checks the authors' cases:
 
-    python training/golden.py tests/fixtures/variants
+    python training/golden.py tests/fixtures/variants --case mmgcn_projected_tiny_T27 ...
+    python training/golden.py tests/fixtures/layouts --case tfgcn_ikea_tiny_T29 pgcn_ikea_tiny_T31
 
 Per case: CASE.weights.safetensors (seeded random weights, BatchNorm statistics included, in
 float32), CASE.io.safetensors (inputs, the float64 logits and block outputs, stored as
@@ -23,7 +25,10 @@ import torch
 import torch.nn as nn
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+import layout as layouts  # noqa: E402
 import mmgcn  # noqa: E402
+import pgcn  # noqa: E402
+import tfgcn  # noqa: E402
 
 # case -> (widths, frames T, camera frames (Ti, H, W), windows N, seed).
 CASES = {
@@ -31,6 +36,16 @@ CASES = {
     "mmgcn_mid_tiny_T27": (mmgcn.Widths.divided(8).fused("mid"), 27, (2, 96, 128), 2, 8),
     "mmgcn_early_tiny_T27": (mmgcn.Widths.divided(8).fused("early"), 27, (2, 96, 128), 2, 9),
 }
+# Motion-only cases in another layout: case -> (model, layout, widths, frames T, windows N,
+# seed). The authors' IKEA ASM setting (2-D pixel coordinates, 20 nodes, 32 classes) at the
+# tiny widths; the checkpoints carry their layout in the metadata, as export.py writes it.
+LAYOUT_CASES = {
+    "tfgcn_ikea_tiny_T29": ("tfgcn", "ikea", tfgcn.Widths.divided(8), 29, 2, 11),
+    "pgcn_ikea_tiny_T31": ("pgcn", "ikea", pgcn.Widths.divided(8), 31, 2, 12),
+}
+MOTION_MODELS = {"tfgcn": tfgcn.TFGCN, "pgcn": pgcn.PGCN}
+MOTION_TAPPED = ("data_bn", "encoder.l1", "encoder.l5", "encoder.l10", "decoder", "classifier",
+                 "l1", "l5", "l10", "jpu", "head")
 # Batches of random inputs the BatchNorm statistics are calibrated on.
 CALIBRATION_BATCHES = 8
 # Module outputs stored as `act.NAME` (those the variant has), and the classifier's input as
@@ -108,17 +123,101 @@ def make(case, widths, t, frames, n, seed):
     return weights, io, errors
 
 
+def layout_inputs(layout, n, t, gen):
+    """Coordinates of `layout`: 2-D pixels around the middle of a 640x480 picture, 3-D
+    millimetres as the bimacs cases; rounded to float32 values both runs see alike."""
+    if layout.coordinates == 2:
+        centre, spread = torch.tensor([320.0, 240.0]), 60.0
+    else:
+        centre, spread = torch.tensor([0.0, -200.0, 900.0]), 150.0
+    c = centre.view(1, -1, 1, 1, 1)
+    x = c + spread * torch.randn(n, layout.coordinates, t, layout.num_nodes, 1, generator=gen)
+    if layout.confidence:
+        x = torch.cat([x, torch.rand(n, 1, t, layout.num_nodes, 1, generator=gen)], dim=1)
+    return x.float()
+
+
+def make_layout_case(kind, layout_name, widths, t, n, seed):
+    """A motion-only model in another layout: seeded weights, calibrated statistics, the
+    float64 logits and taps, and PyTorch's own float32 error per tensor."""
+    layout = layouts.load(layout_name)
+    gen = torch.Generator().manual_seed(seed)
+    motion = layout_inputs(layout, n, t, gen)
+    torch.manual_seed(seed)
+    model = MOTION_MODELS[kind](widths, layout=layout)
+    calibration = [(layout_inputs(layout, n, t, gen).double(), None) for _ in range(CALIBRATION_BATCHES)]
+    with torch.no_grad():
+        randomise(_MotionOnly(model.double()), gen, calibration)
+    weights = {k: v.detach().float().contiguous() for k, v in model.state_dict().items()}
+    model.load_state_dict(weights)
+    want = run_motion(model.double(), motion.double())
+    got = run_motion(model.float(), motion.float())
+    errors = {k: float((got[k].double() - want[k]).abs().max()) for k in want}
+    io = {"motion": motion}
+    io.update({k: v.float().contiguous() for k, v in want.items()})
+    return layout, weights, io, errors
+
+
+class _MotionOnly(nn.Module):
+    """`model(motion, image)` for a motion-only model, as `randomise` calls it."""
+
+    def __init__(self, model):
+        super().__init__()
+        self.model = model
+
+    def forward(self, motion, _image):
+        return self.model(motion)
+
+
+def run_motion(model, motion):
+    out, hooks = {}, []
+    modules = dict(model.named_modules())
+    for name in (n for n in MOTION_TAPPED if n in modules):
+        hooks.append(modules[name].register_forward_hook(
+            lambda _m, _i, y, name=name: out.__setitem__(f"act.{name}", y)))
+    with torch.no_grad():
+        out["logits"] = model(motion)
+    for h in hooks:
+        h.remove()
+    return out
+
+
+def write_layout_case(out, case):
+    from safetensors.torch import save_file
+
+    kind, layout_name, widths, t, n, seed = LAYOUT_CASES[case]
+    layout, weights, io, errors = make_layout_case(kind, layout_name, widths, t, n, seed)
+    save_file(weights, str(out / f"{case}.weights.safetensors"),
+              metadata={layouts.METADATA_KEY: layout.to_json(), "source": f"training/golden.py {case}"})
+    save_file(io, str(out / f"{case}.io.safetensors"))
+    doc = {
+        "model": kind,
+        "source": f"training/golden.py ({case}: {widths}, layout {layout_name})",
+        "layout": layout_name,
+        "seed": seed,
+        "shapes": {k: list(v.shape) for k, v in io.items()},
+        "torch_float32_vs_reference_max_abs_per_tensor": errors,
+        "torch": torch.__version__,
+    }
+    (out / f"{case}.json").write_text(json.dumps(doc, indent=1) + "\n")
+    print(f"{case}: logits scale {float(io['logits'].abs().max()):.3g}, torch float32 error {errors['logits']:.3g}")
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("out", help="folder for the cases")
-    p.add_argument("--case", nargs="*", choices=sorted(CASES), help="only these (default: all)")
+    p.add_argument("--case", nargs="*", choices=sorted(CASES) + sorted(LAYOUT_CASES),
+                   help="only these (default: all)")
     args = p.parse_args(argv)
     from safetensors.torch import save_file
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)  # one thread: the float32 error does not depend on the machine's
-    for case in args.case or sorted(CASES):
+    for case in args.case or sorted(CASES) + sorted(LAYOUT_CASES):
+        if case in LAYOUT_CASES:
+            write_layout_case(out, case)
+            continue
         widths, t, frames, n, seed = CASES[case]
         weights, io, errors = make(case, widths, t, frames, n, seed)
         save_file(weights, str(out / f"{case}.weights.safetensors"))

@@ -20,7 +20,7 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from tfgcn import NUM_CLASSES, NUM_NODES, adjacency, split_widths
+from tfgcn import NUM_CLASSES, NUM_NODES, of_layout, split_widths
 
 # Bins (frames) of the head's temporal pyramid pooling.
 BINS = (1, 2, 3, 6)
@@ -50,11 +50,11 @@ class Widths:
             raise ValueError(f"widths {text!r}: three encoder widths")
         return Widths(enc, int(parts[1]))
 
-    def units(self):
+    def units(self, in_channels=3):
         """(cin, cout, stride) of units 1-10."""
         c1, c2, c3 = self.encoder
         outs = [c1] * 4 + [c2] * 3 + [c3] * 3
-        ins = [3] + outs[:-1]
+        ins = [in_channels] + outs[:-1]
         return [(i, o, STRIDES.get(k + 1, 1)) for k, (i, o) in enumerate(zip(ins, outs))]
 
 
@@ -220,14 +220,15 @@ class Head(nn.Module):
 
 
 class PGCN(nn.Module):
-    """data_bn -> units l1..l10 -> jpu(l4, l7, l10) -> head; (N, 3, T, V, 1) -> (N, classes, T)."""
+    """data_bn -> units l1..l10 -> jpu(l4, l7, l10) -> head; (N, C, T, V, 1) -> (N, classes, T).
+    `layout` (a `layout.Layout`) gives the graph, C, V and the classes; without it, bimacs."""
 
-    def __init__(self, widths: Widths = Widths(), classes=NUM_CLASSES, nodes=NUM_NODES):
+    def __init__(self, widths: Widths = Widths(), classes=NUM_CLASSES, nodes=NUM_NODES, layout=None):
         super().__init__()
         self.widths = widths
-        a = adjacency(nodes)
-        self.data_bn = nn.BatchNorm1d(3 * nodes)
-        for k, (cin, cout, stride) in enumerate(widths.units(), 1):
+        a, channels, classes, nodes = of_layout(layout, classes, nodes)
+        self.data_bn = nn.BatchNorm1d(channels * nodes)
+        for k, (cin, cout, stride) in enumerate(widths.units(channels), 1):
             setattr(self, f"l{k}", GraphUnit(cin, cout, a, stride, residual=k > 1))
         self.jpu = JointPyramid(widths.encoder, widths.pyramid)
         self.head = Head(4 * widths.pyramid, classes, nodes)

@@ -43,6 +43,14 @@ def adjacency(v=NUM_NODES):
     return np.stack([np.eye(v), inward, outward]).astype(np.float32)
 
 
+def of_layout(layout, classes=NUM_CLASSES, nodes=NUM_NODES):
+    """(adjacency, input channels, classes, nodes) of a `layout.Layout`, or of the bimacs
+    graph with `classes` and `nodes` when there is none."""
+    if layout is None:
+        return adjacency(nodes), 3, classes, nodes
+    return layout.adjacency(), layout.channels, layout.num_classes, layout.num_nodes
+
+
 def split_widths(text, widths, form):
     """A widths option: `widths()` for 'full', `widths.divided(k)` for '/k', else the text's
     '/'-separated parts, as many as `form` has (a ValueError naming `form` otherwise)."""
@@ -355,16 +363,17 @@ class Classifier(nn.Module):
 
 
 class TFGCN(nn.Module):
-    """data_bn -> encoder -> decoder at (T, V) -> classifier; (N, 3, T, V, 1) -> (N, classes, T)."""
+    """data_bn -> encoder -> decoder at (T, V) -> classifier; (N, C, T, V, 1) -> (N, classes, T).
+    `layout` (a `layout.Layout`) gives the graph, C, V and the classes; without it, bimacs."""
 
-    def __init__(self, widths: Widths = Widths(), classes=NUM_CLASSES, nodes=NUM_NODES):
+    def __init__(self, widths: Widths = Widths(), classes=NUM_CLASSES, nodes=NUM_NODES, layout=None):
         super().__init__()
         self.widths = widths
-        a = adjacency(nodes)
-        self.encoder = Encoder(widths, a)
+        a, channels, classes, nodes = of_layout(layout, classes, nodes)
+        self.encoder = Encoder(widths, a, in_channels=channels)
         self.decoder = Decoder(widths, nodes)
         self.classifier = Classifier(widths.out, classes, nodes)
-        self.data_bn = nn.BatchNorm1d(3 * nodes)
+        self.data_bn = nn.BatchNorm1d(channels * nodes)
 
     def forward(self, motion):
         if isinstance(motion, dict):  # the authors' calling convention

@@ -34,7 +34,7 @@ from smooth_label_mix import KINDS, mix_batch, smooth_label_mix_loss, smooth_lab
 import mmgcn  # noqa: E402
 import pgcn  # noqa: E402
 import tfgcn  # noqa: E402
-from tfgcn import NUM_CLASSES  # noqa: E402
+import layout as layouts  # noqa: E402
 
 # The definitions this recipe trains, by --model: (model class, its widths type).
 MODELS = {"tfgcn": (tfgcn.TFGCN, tfgcn.Widths), "pgcn": (pgcn.PGCN, pgcn.Widths),
@@ -55,6 +55,9 @@ def parse_args(argv=None):
     p.add_argument("--val", nargs="*", default=[], help="held-out JSON sequences or directories")
     p.add_argument("--out", required=True, help="output prefix: OUT.pt and OUT.json")
     p.add_argument("--model", choices=sorted(MODELS), default="tfgcn")
+    p.add_argument("--graph", default="bimacs", metavar="NAME|FILE",
+                   help="the layout of the windows and the model: bimacs (default), ikea, or a layout "
+                        "JSON file (docs/layouts.md); pass the same to export.py")
     p.add_argument("--widths", default="/8",
                    help="'full', '/k', or 'e1,e2,e3/d1,d2,d3/out' (TFGCN) / 'e1,e2,e3/pyramid' (PGCN); MMGCN: "
                         "'full' or '/k', with '+projected' (the paper's encoding), '+mid' or '+early' (fusion)")
@@ -115,17 +118,17 @@ def predict(model, motion, image=None):
     return logits.argmax(dim=1)[0].numpy()
 
 
-def predict_file(model, path):
+def predict_file(model, path, layout=None):
     """-> (labels, predicted labels) of one JSON sequence, its frames read when the model needs them."""
     if takes_images(model):
         motion, labels, image = load_sequence(path, frames=True)
         return labels, predict(model, motion, image)
-    motion, labels = load_sequence(path)
+    motion, labels = load_sequence(path, layout=layout)
     return labels, predict(model, motion)
 
 
-def evaluate(model, files):
-    return report([predict_file(model, f) for f in files])
+def evaluate(model, files, layout=None):
+    return report([predict_file(model, f, layout) for f in files])
 
 
 def window_frames(files):
@@ -154,7 +157,10 @@ def main(argv=None):
     rng = np.random.default_rng(args.seed)
     gen = torch.Generator().manual_seed(args.seed)
 
-    parts = [load_windows(p) for p in args.windows]
+    layout = layouts.load(args.graph)
+    if args.model == "mmgcn" and layout.name != "bimacs":
+        raise ValueError("--model mmgcn trains on the bimacs layout only; tfgcn and pgcn take any --graph")
+    parts = [load_windows(p, layout=layout) for p in args.windows]
     motion = np.concatenate([m for m, _ in parts])
     labels = np.concatenate([l for _, l in parts])
     del parts
@@ -168,7 +174,7 @@ def main(argv=None):
     val_files = sequence_files(args.val) if args.val else []
     model_class, widths_class = MODELS[args.model]
     widths = widths_class.parse(args.widths)
-    model = model_class(widths)
+    model = model_class(widths) if args.model == "mmgcn" else model_class(widths, layout=layout)
     params = sum(p.numel() for p in model.parameters())
     steps_per_epoch = n // args.batch
     if steps_per_epoch == 0:
@@ -197,7 +203,7 @@ def main(argv=None):
             idx = order[b * args.batch:(b + 1) * args.batch]
             x = drop_nodes(torch.from_numpy(motion[idx]), args.drop_nodes, gen)
             y = torch.from_numpy(labels[idx])
-            targets, mask = smooth_labels(y, NUM_CLASSES, args.labels, args.sigma, args.box_size, args.edge)
+            targets, mask = smooth_labels(y, layout.num_classes, args.labels, args.sigma, args.box_size, args.edge)
             x, lam, perm = mix_batch(x, args.alpha, rng, gen)
             inputs = (x,) if pictures is None else (x, batch_frames(pictures, frame_index, idx))
             lr = learning_rate(step, total, args.lr, args.warmup_steps)
@@ -232,18 +238,19 @@ def main(argv=None):
     record = {
         "recipe": {k: v for k, v in vars(args).items() if k not in ("windows", "val", "out")},
         "windows": [str(p) for p in args.windows], "num_windows": n, "window_frames": t,
-        "model": args.model, "widths": dataclasses.asdict(widths),
+        "model": args.model, "widths": dataclasses.asdict(widths), "layout": layout.name,
         "parameters": params, "steps": step, "planned_steps": total, "train_seconds": seconds,
         "threads": torch.get_num_threads(), "torch": torch.__version__, "history": history,
     }
     if val_files:
-        record["held_out"] = evaluate(model, val_files)
+        record["held_out"] = evaluate(model, val_files, layout)
         record["held_out_files"] = len(val_files)
         m = record["held_out"]
         print(f"held-out ({len(val_files)} sequences, {m['frames']} frames): accuracy {m['accuracy']:.2f}%, "
               f"F1@10 {m['f1@10']:.2f}, F1@25 {m['f1@25']:.2f}, F1@50 {m['f1@50']:.2f}, edit {m['edit']:.2f}")
     out.with_suffix(".json").write_text(json.dumps(record, indent=1))
-    print(f"trained {step} steps in {seconds:.0f} s; wrote {out.with_suffix('.pt')} and {out.with_suffix('.json')}")
+    print(f"trained {step} steps in {seconds:.0f} s; wrote {out.with_suffix('.pt')} and {out.with_suffix('.json')}"
+          f" (export with --graph {args.graph})")
     return record
 
 

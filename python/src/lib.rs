@@ -9,8 +9,7 @@ use std::sync::Mutex;
 use mmgcn::backend::{Cpu, Executor, Gpu, Opened, Reference};
 use mmgcn::backend::Backend;
 use mmgcn::device::{Context, DeviceOptions, KernelChoice, Precision};
-use mmgcn::graph::Graph;
-use mmgcn::io::sequences::CLASS_NAMES;
+use mmgcn::layout::Layout;
 use mmgcn::metrics::{Report, Variant, segments};
 use mmgcn::model::{DEMO_WEIGHTS, Model};
 use mmgcn::segmenter::{self, Windows};
@@ -86,13 +85,14 @@ struct NativeModel {
 #[pymethods]
 impl NativeModel {
     #[new]
-    #[pyo3(signature = (weights, device="auto", threads=None, kernels="auto", precision="f32"))]
+    #[pyo3(signature = (weights, device="auto", threads=None, kernels="auto", precision="f32", graph=None))]
     fn new(
         weights: &Bound<'_, PyAny>,
         device: &str,
         threads: Option<usize>,
         kernels: &str,
         precision: &str,
+        graph: Option<&str>,
     ) -> PyResult<Self> {
         let options = DeviceOptions {
             kernels: KernelChoice::parse(kernels).map_err(py_err)?,
@@ -110,18 +110,20 @@ impl NativeModel {
         let (opened, said) = Executor::parse(device, threads)
             .and_then(|e| e.open_with(options))
             .map_err(py_err)?;
-        let graph = Graph::bimacs();
+        let given = graph.map(Layout::parse).transpose().map_err(py_err)?;
+        let layout = Some(Layout::for_checkpoint(&file, given.as_ref()).map_err(py_err)?);
+        let layout = layout.as_ref();
         let loaded = match opened {
             Opened::Gpu(b, _) => Loaded::Gpu(
                 b.clone(),
-                Model::load(&file, &b, &graph, None).map_err(py_err)?,
+                Model::load(&file, &b, layout, None).map_err(py_err)?,
             ),
             Opened::Cpu(b) => Loaded::Cpu(
                 b.clone(),
-                Model::load(&file, &b, &graph, None).map_err(py_err)?,
+                Model::load(&file, &b, layout, None).map_err(py_err)?,
             ),
             Opened::Reference(b) => {
-                Loaded::Reference(b, Model::load(&file, &b, &graph, None).map_err(py_err)?)
+                Loaded::Reference(b, Model::load(&file, &b, layout, None).map_err(py_err)?)
             }
         };
         Ok(Self {
@@ -143,6 +145,26 @@ impl NativeModel {
     #[getter]
     fn nodes(&self) -> usize {
         with_model!(&self.loaded, (_b, m) => m.nodes())
+    }
+
+    #[getter]
+    fn channels(&self) -> usize {
+        with_model!(&self.loaded, (_b, m) => m.channels())
+    }
+
+    #[getter]
+    fn class_names(&self) -> Vec<String> {
+        with_model!(&self.loaded, (_b, m) => m.layout().classes().to_vec())
+    }
+
+    #[getter]
+    fn node_names(&self) -> Vec<String> {
+        with_model!(&self.loaded, (_b, m) => m.layout().nodes().to_vec())
+    }
+
+    #[getter]
+    fn layout(&self) -> String {
+        with_model!(&self.loaded, (_b, m) => m.layout().to_json())
     }
 
     #[getter]
@@ -177,7 +199,7 @@ impl NativeModel {
         to_numpy(py, logits)
     }
 
-    /// One sequence (1, 3, T, V, 1) as windows -> mean logits (1, classes, T).
+    /// One sequence (1, C, T, V, 1) as windows -> mean logits (1, classes, T).
     #[pyo3(signature = (motion, image=None, window=120, hop=30, batch=4))]
     fn segment_logits<'py>(
         &self,
@@ -244,7 +266,7 @@ struct NativeSegmenter {
     latency: usize,
 }
 
-/// A sequence as NumPy: motion (1, 3, T, 26, 1) and labels (T,).
+/// A sequence as NumPy: motion (1, C, T, V, 1) and labels (T,).
 type Scene<'py> = (Bound<'py, PyArrayDyn<f32>>, Bound<'py, PyArray1<i64>>);
 
 /// (start, labels (K,), scores (K, classes)).
@@ -380,19 +402,31 @@ fn metrics<'py>(
     Ok(d)
 }
 
-/// Runs of equal labels: (start, end, label, name) with `end` exclusive.
+/// Runs of equal labels: (start, end, label, name) with `end` exclusive, named by
+/// `class_names` (the bimacs classes when not given).
 #[pyfunction]
-fn label_segments(labels: Vec<i64>) -> Vec<(usize, usize, i64, &'static str)> {
+#[pyo3(signature = (labels, class_names=None))]
+fn label_segments(
+    labels: Vec<i64>,
+    class_names: Option<Vec<String>>,
+) -> Vec<(usize, usize, i64, String)> {
+    let names = class_names.unwrap_or_else(|| Layout::bimacs().classes().to_vec());
     segments(&labels, &[])
         .iter()
         .map(|s| {
             let name = usize::try_from(s.label)
                 .ok()
-                .and_then(|i| CLASS_NAMES.get(i).copied())
-                .unwrap_or("unlabelled");
+                .and_then(|i| names.get(i).cloned())
+                .unwrap_or_else(|| "unlabelled".to_string());
             (s.start, s.end, s.label, name)
         })
         .collect()
+}
+
+/// A built-in layout's (or a layout file's) JSON, checked.
+#[pyfunction]
+fn layout_json(name_or_file: &str) -> PyResult<String> {
+    Layout::parse(name_or_file).map(|l| l.to_json()).map_err(py_err)
 }
 
 /// Every wgpu adapter this machine has: name, backend, device type, driver.
@@ -417,7 +451,7 @@ fn demo_weights(py: Python<'_>) -> Bound<'_, PyBytes> {
     PyBytes::new(py, DEMO_WEIGHTS)
 }
 
-/// The built-in demo scene: motion (1, 3, T, 26, 1) float32 and labels (T,) int64.
+/// The built-in demo scene (bimacs layout): motion (1, 3, T, 26, 1) float32 and labels (T,) int64.
 #[pyfunction]
 fn demo_scene(py: Python<'_>) -> PyResult<Scene<'_>> {
     scene_arrays(py, mmgcn::scenes::demo_scene())
@@ -444,6 +478,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(demo_weights, m)?)?;
     m.add_function(wrap_pyfunction!(demo_scene, m)?)?;
     m.add_function(wrap_pyfunction!(scene, m)?)?;
-    m.add("CLASS_NAMES", CLASS_NAMES.to_vec())?;
+    m.add_function(wrap_pyfunction!(layout_json, m)?)?;
+    m.add("CLASS_NAMES", Layout::bimacs().classes().to_vec())?;
     Ok(())
 }

@@ -1,7 +1,10 @@
-//! Reading sequences to segment: the authors' per-sequence JSON (`nodes` T x 26 x 4, `label`,
-//! optional `color_path`), NumPy .npz windows (`data` (N, T, V, C >= 3), `label` (N, T)) and
-//! safetensors (`motion` (N, 3, T, 26, 1), optional `image` and `label` (N, T)). Every
-//! problem is an error naming the file and what is wrong.
+//! Reading sequences to segment, in any [`Layout`]: the authors' per-sequence JSON (`nodes`
+//! T x V x K, `label`, optional `color_path`), NumPy .npz windows (`data` (N, T, V, K),
+//! `label` (N, T)), the authors' IKEA feeder's .npy (`(N, C, T, V, M)`, labels from a .npy
+//! or JSON beside it) and safetensors (`motion` (N, C, T, V, 1), optional `image` and `label`
+//! (N, T)). K is the layout's coordinates, optionally followed by a confidence (kept when the
+//! layout takes one, dropped otherwise). Every problem is an error naming the file and what
+//! is wrong.
 
 use std::path::{Path, PathBuf};
 
@@ -9,20 +12,16 @@ use mmgcn_reference::HostTensor;
 use serde_json::Value;
 
 use crate::error::{Error, Result};
+use crate::layout::Layout;
 use crate::weights::WeightFile;
-
-/// The 14 action classes, by label index.
-pub const CLASS_NAMES: [&str; 14] = [
-    "idle", "approach", "retreat", "lift", "place", "hold", "pour", "cut", "hammer", "saw", "stir",
-    "screw", "drink", "wipe",
-];
 
 /// One sequence (or window) to segment.
 #[derive(Clone, Debug)]
 pub struct Sequence {
     /// Where it came from (file, and index within it when a file holds several).
     pub name: String,
-    /// (1, 3, T, V, 1), the coordinates as given (millimetres in the authors' data).
+    /// (1, C, T, V, 1), the coordinates as given (millimetres in the authors' bimacs data,
+    /// pixels in their IKEA data), and the confidence when the layout takes one.
     pub motion: HostTensor,
     /// Per-frame ground truth, when the file has it (-1 = unlabelled).
     pub labels: Option<Vec<i64>>,
@@ -133,16 +132,57 @@ pub fn read_label_file(path: &Path, classes: usize) -> Result<Vec<Vec<i64>>> {
     Ok(seqs)
 }
 
-/// Reads every sequence of `path`, by its extension (.json, .npz or .safetensors).
-pub fn read_sequences(path: &Path, nodes: usize) -> Result<Vec<Sequence>> {
-    match path.extension().and_then(|e| e.to_str()) {
-        Some("json") => Ok(vec![read_json(path, nodes)?]),
-        Some("npz") => read_npz(path, nodes),
-        Some("safetensors") => read_safetensors(path),
+/// Reads every sequence of `path` in `layout`, by its extension (.json, .npz, .npy or
+/// .safetensors). A .npy's labels are read from `labels` (a .npy of (N, T) or (T,), or a
+/// JSON label file), when given.
+pub fn read_sequences(
+    path: &Path,
+    layout: &Layout,
+    labels: Option<&Path>,
+) -> Result<Vec<Sequence>> {
+    let ext = path.extension().and_then(|e| e.to_str());
+    if labels.is_some() && ext != Some("npy") {
+        return Err(invalid(
+            path,
+            "separate labels are read for a .npy only; the other formats carry their own",
+        ));
+    }
+    match ext {
+        Some("json") => Ok(vec![read_json(path, layout)?]),
+        Some("npz") => read_npz(path, layout),
+        Some("npy") => read_npy(path, layout, labels),
+        Some("safetensors") => read_safetensors(path, layout),
         _ => Err(invalid(
             path,
-            "expected a .json (the authors' per-sequence format), .npz or .safetensors file",
+            "expected a .json (the authors' per-sequence format), .npz, .npy (the authors' IKEA \
+             feeder's (N, C, T, V, M)) or .safetensors file",
         )),
+    }
+}
+
+/// Which of a node's K stored values are the layout's channels: its coordinates, then the
+/// confidence (stored right after them) when the layout takes one. None when K is too few
+/// or too many.
+fn channel_sources(layout: &Layout, stored: usize) -> Option<Vec<usize>> {
+    let coords = layout.coordinates();
+    let fits = if layout.confidence() {
+        stored == coords + 1
+    } else {
+        stored == coords || stored == coords + 1
+    };
+    fits.then(|| (0..layout.channels()).collect())
+}
+
+fn stored_form(layout: &Layout) -> String {
+    let names = layout.channel_names().join(", ");
+    if layout.confidence() {
+        format!("{} values per node ({names})", layout.channels())
+    } else {
+        format!(
+            "{} values per node ({names}), or {} with a confidence last (dropped)",
+            layout.coordinates(),
+            layout.coordinates() + 1
+        )
     }
 }
 
@@ -153,39 +193,42 @@ fn npz_array(
     name: &str,
 ) -> Result<Option<(Vec<usize>, Vec<f64>)>> {
     let bad = |e: std::io::Error| invalid(path, format!("array `{name}`: {e}"));
-    let Some(arr) = npz.by_name(name).map_err(bad)? else {
-        return Ok(None);
-    };
+    match npz.by_name(name).map_err(bad)? {
+        None => Ok(None),
+        Some(arr) => npy_values(path, name, arr).map(Some),
+    }
+}
+
+/// A .npy array's shape and values as f64 (f4, f8, i4 or i8; no pickled objects).
+fn npy_values<R: std::io::Read>(
+    path: &Path,
+    name: &str,
+    arr: npyz::NpyFile<R>,
+) -> Result<(Vec<usize>, Vec<f64>)> {
+    let bad = |e: std::io::Error| invalid(path, format!("array `{name}`: {e}"));
     let shape: Vec<usize> = arr.shape().iter().map(|&d| d as usize).collect();
     let type_str = match arr.dtype() {
         npyz::DType::Plain(t) => t.to_string(),
         other => {
             return Err(invalid(
                 path,
-                format!("array `{name}` has dtype {other:?}: expected a plain number type"),
+                format!(
+                    "array `{name}` has dtype {other:?}: expected a plain number type (pickled \
+                     objects are not read)"
+                ),
             ));
         }
     };
     let values: Vec<f64> = match &type_str[1..] {
         "f8" => arr.into_vec::<f64>().map_err(bad)?,
-        "f4" => arr
-            .into_vec::<f32>()
-            .map_err(bad)?
-            .into_iter()
-            .map(f64::from)
-            .collect(),
+        "f4" => widen(arr.into_vec::<f32>().map_err(bad)?),
         "i8" => arr
             .into_vec::<i64>()
             .map_err(bad)?
             .into_iter()
             .map(|v| v as f64)
             .collect(),
-        "i4" => arr
-            .into_vec::<i32>()
-            .map_err(bad)?
-            .into_iter()
-            .map(f64::from)
-            .collect(),
+        "i4" => widen(arr.into_vec::<i32>().map_err(bad)?),
         other => {
             return Err(invalid(
                 path,
@@ -193,12 +236,47 @@ fn npz_array(
             ));
         }
     };
-    Ok(Some((shape, values)))
+    Ok((shape, values))
 }
 
-/// NumPy windows: `data` (N, T, V, C >= 3; the first three channels are x, y, z) and an
-/// optional `label` (N, T).
-pub fn read_npz(path: &Path, nodes: usize) -> Result<Vec<Sequence>> {
+fn widen<T: Into<f64>>(v: Vec<T>) -> Vec<f64> {
+    v.into_iter().map(Into::into).collect()
+}
+
+/// The first value that is not finite, as (window, frame, node) of a (N, T, V, K) array.
+fn first_not_finite(data: &[f64], [t, v, k]: [usize; 3]) -> Option<String> {
+    let i = data.iter().position(|x| !x.is_finite())?;
+    Some(format!(
+        "window {}, frame {}, node {} is {}, not finite",
+        i / (t * v * k),
+        (i / (v * k)) % t,
+        (i / k) % v,
+        data[i]
+    ))
+}
+
+/// Labels (N, T) of a file's windows, rounded to integers and checked against the classes.
+fn window_labels(
+    path: &Path,
+    shape: &[usize],
+    l: &[f64],
+    [n, t]: [usize; 2],
+    classes: usize,
+) -> Result<Vec<i64>> {
+    if shape != [n, t] && !(n == 1 && shape == [t]) {
+        return Err(invalid(
+            path,
+            format!("labels of shape {shape:?}, expected [{n}, {t}] (a label per frame)"),
+        ));
+    }
+    let l: Vec<i64> = l.iter().map(|&x| x.round() as i64).collect();
+    check_labels(path, &l, classes)?;
+    Ok(l)
+}
+
+/// NumPy windows: `data` (N, T, V, K; K as [`read_sequences`] says) and an optional `label`
+/// (N, T).
+pub fn read_npz(path: &Path, layout: &Layout) -> Result<Vec<Sequence>> {
     let mut npz = npyz::npz::NpzArchive::open(path).map_err(|e| match e.kind() {
         std::io::ErrorKind::NotFound => Error::Io {
             path: path.to_path_buf(),
@@ -206,52 +284,37 @@ pub fn read_npz(path: &Path, nodes: usize) -> Result<Vec<Sequence>> {
         },
         _ => invalid(path, format!("not a readable .npz archive: {e}")),
     })?;
+    let nodes = layout.num_nodes();
+    let expected = format!("(N >= 1, T >= 1, {nodes}, K) with {}", stored_form(layout));
     let (shape, data) = npz_array(path, &mut npz, "data")?
-        .ok_or_else(|| invalid(path, "no `data` array (N, T, V, C >= 3)"))?;
-    let &[n, t, v, c] = shape.as_slice() else {
-        return Err(invalid(
-            path,
-            format!("`data` has shape {shape:?}, expected (N, T, {nodes}, C >= 3)"),
-        ));
+        .ok_or_else(|| invalid(path, format!("no `data` array {expected}")))?;
+    let sources = match *shape.as_slice() {
+        [n, t, v, k] if n > 0 && t > 0 && v == nodes => channel_sources(layout, k),
+        _ => None,
     };
-    if n == 0 || t == 0 || v != nodes || c < 3 {
-        return Err(invalid(
-            path,
-            format!("`data` has shape {shape:?}, expected (N >= 1, T >= 1, {nodes}, C >= 3)"),
-        ));
-    }
-    if let Some(i) = data.iter().position(|x| !x.is_finite()) {
+    let Some(sources) = sources else {
         return Err(invalid(
             path,
             format!(
-                "`data` window {}, frame {}, node {} is not finite",
-                i / (t * v * c),
-                (i / (v * c)) % t,
-                (i / c) % v
+                "`data` has shape {shape:?}, expected {expected} (layout `{}`)",
+                layout.name()
             ),
         ));
+    };
+    let (n, t, v, k) = (shape[0], shape[1], shape[2], shape[3]);
+    if let Some(what) = first_not_finite(&data, [t, v, k]) {
+        return Err(invalid(path, format!("`data` {what}")));
     }
     let labels = match npz_array(path, &mut npz, "label")? {
         None => None,
-        Some((ls, l)) => {
-            if ls != [n, t] {
-                return Err(invalid(
-                    path,
-                    format!("`label` has shape {ls:?}, expected [{n}, {t}]"),
-                ));
-            }
-            let l: Vec<i64> = l.iter().map(|&x| x as i64).collect();
-            check_labels(path, &l, CLASS_NAMES.len())?;
-            Some(l)
-        }
+        Some((ls, l)) => Some(window_labels(path, &ls, &l, [n, t], layout.num_classes())?),
     };
+    let c = sources.len();
     Ok((0..n)
         .map(|b| {
-            let motion = HostTensor::from_fn([1, 3, t, v, 1], |i| {
-                let node = i % v;
-                let f = (i / v) % t;
-                let ch = i / (v * t);
-                data[((b * t + f) * v + node) * c + ch] as f32
+            let motion = HostTensor::from_fn([1, c, t, v, 1], |i| {
+                let (node, f, ch) = (i % v, (i / v) % t, i / (v * t));
+                data[((b * t + f) * v + node) * k + sources[ch]] as f32
             });
             Sequence {
                 name: format!("{}[{b}]", path.display()),
@@ -264,26 +327,122 @@ pub fn read_npz(path: &Path, nodes: usize) -> Result<Vec<Sequence>> {
         .collect())
 }
 
-/// The authors' per-sequence JSON: `nodes` (T x V x 4: x, y, z, confidence; the confidence is
-/// dropped), `label` (T ints, optional here), `color_path` (optional image paths).
-pub fn read_json(path: &Path, nodes: usize) -> Result<Sequence> {
+/// The authors' IKEA feeder's data: a .npy of (N, C, T, V, M) (or one sequence (C, T, V,
+/// M)) with M = 1 person and C as [`read_sequences`] says, and per-frame labels from
+/// `labels` (a .npy (N, T) or (T,), or a JSON label file) when given.
+pub fn read_npy(path: &Path, layout: &Layout, labels: Option<&Path>) -> Result<Vec<Sequence>> {
+    let open = |p: &Path| -> Result<(Vec<usize>, Vec<f64>)> {
+        let file = std::fs::File::open(p).map_err(|source| Error::Io {
+            path: p.to_path_buf(),
+            source,
+        })?;
+        let arr = npyz::NpyFile::new(std::io::BufReader::new(file))
+            .map_err(|e| invalid(p, format!("not a readable .npy file: {e}")))?;
+        npy_values(p, "data", arr)
+    };
+    let (shape, data) = open(path)?;
+    let nodes = layout.num_nodes();
+    let expected = format!(
+        "(N, C, T, {nodes}, 1) or (C, T, {nodes}, 1) with N, T >= 1 and C {}",
+        stored_form(layout)
+    );
+    let dims = match *shape.as_slice() {
+        [n, c, t, v, m] => Some([n, c, t, v, m]),
+        [c, t, v, m] => Some([1, c, t, v, m]),
+        _ => None,
+    };
+    let Some([n, k, t, v, m]) = dims.filter(|d| d[0] > 0 && d[2] > 0 && d[3] == nodes) else {
+        return Err(invalid(
+            path,
+            format!("data of shape {shape:?}, expected {expected}"),
+        ));
+    };
+    if m != 1 {
+        return Err(invalid(
+            path,
+            format!("data of shape {shape:?} holds {m} persons; the models take one (M = 1)"),
+        ));
+    }
+    let Some(sources) = channel_sources(layout, k) else {
+        return Err(invalid(
+            path,
+            format!("data of shape {shape:?}, expected {expected}"),
+        ));
+    };
+    if let Some(i) = data.iter().position(|x| !x.is_finite()) {
+        let (node, f, ch, b) = (i % v, (i / v) % t, (i / (v * t)) % k, i / (v * t * k));
+        return Err(invalid(
+            path,
+            format!(
+                "sequence {b}, channel {ch}, frame {f}, node {node} is {}, not finite",
+                data[i]
+            ),
+        ));
+    }
+    let labels = match labels {
+        None => None,
+        Some(lp) if lp.extension().and_then(|e| e.to_str()) == Some("npy") => {
+            let (ls, l) = open(lp)?;
+            Some(window_labels(lp, &ls, &l, [n, t], layout.num_classes())?)
+        }
+        Some(lp) => {
+            let seqs = read_label_file(lp, layout.num_classes())?;
+            if seqs.len() != n || seqs.iter().any(|s| s.len() != t) {
+                let lens: Vec<usize> = seqs.iter().map(Vec::len).collect();
+                return Err(invalid(
+                    lp,
+                    format!("label sequences of lengths {lens:?}, expected {n} of {t} frames"),
+                ));
+            }
+            Some(seqs.concat())
+        }
+    };
+    let c = sources.len();
+    Ok((0..n)
+        .map(|b| Sequence {
+            name: if n == 1 {
+                path.display().to_string()
+            } else {
+                format!("{}[{b}]", path.display())
+            },
+            motion: HostTensor::from_fn([1, c, t, v, 1], |i| {
+                let rest = i % (t * v);
+                data[(b * k + sources[i / (t * v)]) * t * v + rest] as f32
+            }),
+            labels: labels.as_ref().map(|l| l[b * t..(b + 1) * t].to_vec()),
+            image: None,
+            frame_files: Vec::new(),
+        })
+        .collect())
+}
+
+/// The authors' per-sequence JSON: `nodes` (T x V x K: the coordinates, then a confidence,
+/// kept when `layout` takes one and dropped otherwise), `label` (T ints, optional here),
+/// `color_path` (optional image paths).
+pub fn read_json(path: &Path, layout: &Layout) -> Result<Sequence> {
     let v = read_json_value(path)?;
-    let (t, data) = json_nodes(path, &v, nodes)?;
+    let (t, data) = json_nodes(path, &v, layout)?;
     Ok(Sequence {
         name: path.display().to_string(),
-        motion: HostTensor::new([1, 3, t, nodes, 1], data),
-        labels: json_labels(path, &v, t)?,
+        motion: HostTensor::new([1, layout.channels(), t, layout.num_nodes(), 1], data),
+        labels: json_labels(path, &v, t, layout.num_classes())?,
         image: None,
         frame_files: json_frame_files(path, &v)?,
     })
 }
 
-/// `nodes` (T x V x 4) as T and the (3, T, V) coordinates.
-fn json_nodes(path: &Path, v: &Value, nodes: usize) -> Result<(usize, Vec<f32>)> {
-    let frames = v
-        .get("nodes")
-        .and_then(Value::as_array)
-        .ok_or_else(|| invalid(path, "no `nodes` array (T x 26 x 4)"))?;
+/// `nodes` (T x V x K) as T and the (C, T, V) channels.
+fn json_nodes(path: &Path, v: &Value, layout: &Layout) -> Result<(usize, Vec<f32>)> {
+    let (nodes, c) = (layout.num_nodes(), layout.channels());
+    let frames = v.get("nodes").and_then(Value::as_array).ok_or_else(|| {
+        invalid(
+            path,
+            format!(
+                "no `nodes` array (T x {nodes} x K, {})",
+                stored_form(layout)
+            ),
+        )
+    })?;
     if frames.is_empty() {
         return Err(invalid(
             path,
@@ -291,7 +450,7 @@ fn json_nodes(path: &Path, v: &Value, nodes: usize) -> Result<(usize, Vec<f32>)>
         ));
     }
     let t = frames.len();
-    let mut data = vec![0f32; 3 * t * nodes];
+    let mut data = vec![0f32; c * t * nodes];
     for (f, frame) in frames.iter().enumerate() {
         let frame = frame
             .as_array()
@@ -299,27 +458,40 @@ fn json_nodes(path: &Path, v: &Value, nodes: usize) -> Result<(usize, Vec<f32>)>
         if frame.len() != nodes {
             return Err(invalid(
                 path,
-                format!("frame {f} has {} nodes, expected {nodes}", frame.len()),
+                format!(
+                    "frame {f} has {} nodes, but the layout `{}` has {nodes}",
+                    frame.len(),
+                    layout.name()
+                ),
             ));
         }
         for (n, node) in frame.iter().enumerate() {
-            let vals = node.as_array().filter(|a| a.len() >= 3).ok_or_else(|| {
-                invalid(
+            let sources = node
+                .as_array()
+                .and_then(|a| channel_sources(layout, a.len()).map(|s| (a, s)));
+            let Some((vals, sources)) = sources else {
+                return Err(invalid(
                     path,
-                    format!("frame {f}, node {n}: expected [x, y, z, confidence]"),
-                )
-            })?;
-            for c in 0..3 {
-                let x = vals[c].as_f64().filter(|x| x.is_finite()).ok_or_else(|| {
-                    invalid(
-                        path,
-                        format!(
-                            "frame {f}, node {n}: coordinate {c} is {} (not a finite number)",
-                            vals[c]
-                        ),
-                    )
-                })?;
-                data[(c * t + f) * nodes + n] = x as f32;
+                    format!(
+                        "frame {f}, node {n} is {node}: expected {}",
+                        stored_form(layout)
+                    ),
+                ));
+            };
+            for (ch, &src) in sources.iter().enumerate() {
+                let x = vals[src]
+                    .as_f64()
+                    .filter(|x| x.is_finite())
+                    .ok_or_else(|| {
+                        invalid(
+                            path,
+                            format!(
+                                "frame {f}, node {n}: value {src} is {} (not a finite number)",
+                                vals[src]
+                            ),
+                        )
+                    })?;
+                data[(ch * t + f) * nodes + n] = x as f32;
             }
         }
     }
@@ -327,7 +499,7 @@ fn json_nodes(path: &Path, v: &Value, nodes: usize) -> Result<(usize, Vec<f32>)>
 }
 
 /// `label`, if present: T labels, each a class or -1.
-fn json_labels(path: &Path, v: &Value, t: usize) -> Result<Option<Vec<i64>>> {
+fn json_labels(path: &Path, v: &Value, t: usize, classes: usize) -> Result<Option<Vec<i64>>> {
     Ok(match v.get("label") {
         None | Some(Value::Null) => None,
         Some(Value::Array(a)) => {
@@ -345,7 +517,7 @@ fn json_labels(path: &Path, v: &Value, t: usize) -> Result<Option<Vec<i64>>> {
                     format!("{} labels for {t} frames of `nodes`", labels.len()),
                 ));
             }
-            check_labels(path, &labels, CLASS_NAMES.len())?;
+            check_labels(path, &labels, classes)?;
             Some(labels)
         }
         Some(other) => return Err(invalid(path, format!("`label` is {other}, not an array"))),
@@ -375,37 +547,39 @@ fn json_frame_files(path: &Path, v: &Value) -> Result<Vec<Option<PathBuf>>> {
     })
 }
 
-/// safetensors with `motion` (N, 3, T, V, 1), optional `image` (N, 3, Ti, H, W) and optional
-/// `label` (N, T): one sequence per window.
-pub fn read_safetensors(path: &Path) -> Result<Vec<Sequence>> {
+/// safetensors with `motion` (N, C, T, V, 1) in `layout`, optional `image` (N, 3, Ti, H, W)
+/// and optional `label` (N, T): one sequence per window.
+pub fn read_safetensors(path: &Path, layout: &Layout) -> Result<Vec<Sequence>> {
     let file = WeightFile::open(path)?;
+    let (c, v) = (layout.channels(), layout.num_nodes());
+    let expected = format!(
+        "(N, {c}, T, {v}, 1) with N, T >= 1 (the layout `{}`: {})",
+        layout.name(),
+        layout.channel_names().join(", ")
+    );
     let motion = &file
         .get("motion")
-        .ok_or_else(|| invalid(path, "no `motion` tensor (N, 3, T, 26, 1)"))?
+        .ok_or_else(|| invalid(path, format!("no `motion` tensor {expected}")))?
         .tensor;
     let s = motion.shape().to_vec();
-    if s.len() != 5 || s[0] == 0 || s[2] == 0 {
+    if !matches!(*s.as_slice(), [n, cs, t, vs, 1] if n > 0 && t > 0 && cs == c && vs == v) {
         return Err(invalid(
             path,
-            format!("`motion` has shape {s:?}, expected (N, 3, T, 26, 1) with N, T >= 1"),
+            format!("`motion` has shape {s:?}, expected {expected}"),
         ));
     }
     let (n, t) = (s[0], s[2]);
     let labels = match file.get("label") {
         None => None,
         Some(l) => {
-            if l.tensor.shape() != [n, t] {
-                return Err(invalid(
-                    path,
-                    format!(
-                        "`label` has shape {:?}, expected [{n}, {t}]",
-                        l.tensor.shape()
-                    ),
-                ));
-            }
-            let all: Vec<i64> = l.tensor.data().iter().map(|&x| x.round() as i64).collect();
-            check_labels(path, &all, CLASS_NAMES.len())?;
-            Some(all)
+            let values: Vec<f64> = l.tensor.data().iter().map(|&x| x as f64).collect();
+            Some(window_labels(
+                path,
+                l.tensor.shape(),
+                &values,
+                [n, t],
+                layout.num_classes(),
+            )?)
         }
     };
     let image = file.get("image").map(|i| i.tensor.clone());

@@ -9,7 +9,7 @@ use mmgcn_reference::{ErrorStats, HostTensor};
 use super::{Model, Taps, check_image, check_motion};
 use crate::backend::Backend;
 use crate::error::Result;
-use crate::graph::Graph;
+use crate::layout::Layout;
 use crate::weights::WeightFile;
 
 /// A layer is beyond tolerance when its max-abs difference exceeds
@@ -115,14 +115,14 @@ impl fmt::Display for Comparison {
 /// every intermediate the model taps (and the logits, last).
 pub fn compare_backends<T: Backend, R: Backend>(
     file: &WeightFile,
-    graph: &Graph,
+    layout: Option<&Layout>,
     (motion, image): (&HostTensor, Option<&HostTensor>),
     tested: &T,
     reference: &R,
     tolerance: Tolerance,
 ) -> Result<Comparison> {
-    let a = Model::load(file, tested, graph, None)?;
-    let b = Model::load(file, reference, graph, None)?;
+    let a = Model::load(file, tested, layout, None)?;
+    let b = Model::load(file, reference, layout, None)?;
     compare_models((&a, tested), (&b, reference), (motion, image), tolerance)
 }
 
@@ -134,7 +134,7 @@ pub fn compare_models<T: Backend, R: Backend>(
     (motion, image): (&HostTensor, Option<&HostTensor>),
     tolerance: Tolerance,
 ) -> Result<Comparison> {
-    let motion = check_motion(motion, a.nodes())?;
+    let motion = check_motion(motion, a.layout())?;
     if let Some(image) = image {
         check_image(image, motion.shape()[0])?;
     }

@@ -4,16 +4,15 @@
 use mmgcn_reference::HostTensor;
 
 use crate::error::{Error, Result};
+use crate::layout::Layout;
 
-/// Coordinate names of the three motion channels.
-const CHANNELS: [&str; 3] = ["x", "y", "z"];
-
-/// Checks `motion` against the authors' layout (N, 3, T, V, 1) (a 4-d (N, 3, T, V) is taken
-/// too) for a graph of `nodes` nodes, and returns it as (N, 3, T, V, 1). Every value must be
-/// finite: the first that is not is named by window, frame, node and coordinate.
-pub fn check_motion(motion: &HostTensor, nodes: usize) -> Result<HostTensor> {
+/// Checks `motion` against the authors' layout (N, C, T, V, 1) (a 4-d (N, C, T, V) is taken
+/// too) for `layout`'s C channels and V nodes, and returns it as (N, C, T, V, 1). Every value
+/// must be finite: the first that is not is named by window, frame, node and channel.
+pub fn check_motion(motion: &HostTensor, layout: &Layout) -> Result<HostTensor> {
     let s = motion.shape();
-    let expected = format!("(N, 3, T, {nodes}, 1) with N >= 1 and T >= 1");
+    let (channels, nodes) = (layout.channels(), layout.num_nodes());
+    let expected = format!("(N, {channels}, T, {nodes}, 1) with N >= 1 and T >= 1");
     let bad = |why: String| Error::Invalid {
         what: "motion".into(),
         message: format!("expected {expected}; found shape {s:?}: {why}"),
@@ -27,14 +26,17 @@ pub fn check_motion(motion: &HostTensor, nodes: usize) -> Result<HostTensor> {
         }
         _ => return Err(bad(format!("rank {}, not 5", s.len()))),
     };
-    if c != 3 {
+    if c != channels {
         return Err(bad(format!(
-            "{c} channels, not 3 (x, y, z); JSON nodes' 4th value is a confidence and is dropped"
+            "{c} channels, but the layout `{}` takes {channels} ({})",
+            layout.name(),
+            layout.channel_names().join(", ")
         )));
     }
     if v != nodes {
         return Err(bad(format!(
-            "{v} nodes, but the graph has {nodes} (21 hand joints + 5 objects)"
+            "{v} nodes, but the layout `{}` has {nodes}",
+            layout.name()
         )));
     }
     if n == 0 {
@@ -50,9 +52,10 @@ pub fn check_motion(motion: &HostTensor, nodes: usize) -> Result<HostTensor> {
         return Err(Error::Invalid {
             what: "motion".into(),
             message: format!(
-                "window {window}, frame {frame}, node {node}: coordinate {} is {} (every \
-                 coordinate must be finite; mark a missing node with zeros)",
-                CHANNELS[channel],
+                "window {window}, frame {frame}, node {node} ({}): {} is {} (every value must \
+                 be finite; mark a missing node with zeros)",
+                layout.nodes()[node],
+                layout.channel_names()[channel],
                 motion.data()[i]
             ),
         });
@@ -120,34 +123,43 @@ mod tests {
     #[test]
     fn good_motion_passes_in_both_layouts() {
         assert_eq!(
-            check_motion(&motion(&[2, 3, 7, 26, 1]), 26)
+            check_motion(&motion(&[2, 3, 7, 26, 1]), &Layout::bimacs())
                 .unwrap()
                 .shape(),
             &[2, 3, 7, 26, 1]
         );
         assert_eq!(
-            check_motion(&motion(&[1, 3, 5, 26]), 26).unwrap().shape(),
+            check_motion(&motion(&[1, 3, 5, 26]), &Layout::bimacs())
+                .unwrap()
+                .shape(),
             &[1, 3, 5, 26, 1]
         );
     }
 
     #[test]
     fn bad_shapes_say_what_was_expected() {
-        let m = message(check_motion(&motion(&[3, 7, 26]), 26));
+        let m = message(check_motion(&motion(&[3, 7, 26]), &Layout::bimacs()));
         assert!(
             m.contains("rank 3") && m.contains("(N, 3, T, 26, 1)"),
             "{m}"
         );
-        let m = message(check_motion(&motion(&[1, 4, 7, 26, 1]), 26));
+        let m = message(check_motion(&motion(&[1, 4, 7, 26, 1]), &Layout::bimacs()));
         assert!(m.contains("4 channels"), "{m}");
-        let m = message(check_motion(&motion(&[1, 3, 7, 25, 1]), 26));
+        let m = message(check_motion(&motion(&[1, 3, 7, 25, 1]), &Layout::bimacs()));
         assert!(m.contains("25 nodes") && m.contains("26"), "{m}");
-        let m = message(check_motion(&motion(&[1, 3, 0, 26, 1]), 26));
+        let m = message(check_motion(&motion(&[1, 3, 0, 26, 1]), &Layout::bimacs()));
         assert!(m.contains("T = 0"), "{m}");
-        let m = message(check_motion(&motion(&[0, 3, 4, 26, 1]), 26));
+        let m = message(check_motion(&motion(&[0, 3, 4, 26, 1]), &Layout::bimacs()));
         assert!(m.contains("N = 0"), "{m}");
-        let m = message(check_motion(&motion(&[1, 3, 4, 26, 2]), 26));
+        let m = message(check_motion(&motion(&[1, 3, 4, 26, 2]), &Layout::bimacs()));
         assert!(m.contains("2 persons"), "{m}");
+        // The 2-D IKEA layout: 3 channels are one too many, 2 fit.
+        let m = message(check_motion(&motion(&[1, 3, 4, 20, 1]), &Layout::ikea()));
+        assert!(
+            m.contains("3 channels") && m.contains("takes 2 (x, y)"),
+            "{m}"
+        );
+        assert!(check_motion(&motion(&[1, 2, 4, 20, 1]), &Layout::ikea()).is_ok());
     }
 
     #[test]
@@ -176,14 +188,14 @@ mod tests {
         let (window, channel, frame, node) = (1, 2, 6, 17);
         let at = ((window * 3 + channel) * 9 + frame) * 26 + node;
         x.data_mut()[at] = f32::NAN;
-        let m = message(check_motion(&x, 26));
+        let m = message(check_motion(&x, &Layout::bimacs()));
         assert!(
-            m.contains("window 1, frame 6, node 17") && m.contains("coordinate z is NaN"),
+            m.contains("window 1, frame 6, node 17 (hammer): z is NaN"),
             "{m}"
         );
         x.data_mut()[at] = 1.0;
         x.data_mut()[5] = f32::NEG_INFINITY;
-        let m = message(check_motion(&x, 26));
+        let m = message(check_motion(&x, &Layout::bimacs()));
         assert!(
             m.contains("window 0, frame 0, node 5") && m.contains("-inf"),
             "{m}"

@@ -22,7 +22,7 @@ use super::layers::{Conv, load_stored};
 use super::{ModelKind, Taps, built, reader_for};
 use crate::backend::Backend;
 use crate::error::{Error, Result};
-use crate::graph::Graph;
+use crate::layout::Layout;
 use crate::ops::Activation;
 use crate::ops::encoding::Sinusoidal;
 use crate::weights::{WeightFile, WeightReader};
@@ -165,7 +165,7 @@ pub struct Mmgcn<B: Backend> {
 impl<B: Backend> Mmgcn<B> {
     /// Loads every name of an MMGCN checkpoint except `task_head.*`, the auxiliary task
     /// classifier, which is not part of the segmentation output and is not run.
-    pub fn load(file: &WeightFile, b: &B, graph: &Graph) -> Result<Self> {
+    pub fn load(file: &WeightFile, b: &B, layout: &Layout) -> Result<Self> {
         let mut r = reader_for(file, ModelKind::Mmgcn)?;
         let has = |p: &str| file.names().any(|n| n.starts_with(p));
         let fusion = match (has("decoder1."), has("motion_encoder.")) {
@@ -173,7 +173,7 @@ impl<B: Backend> Mmgcn<B> {
             (false, true) => Fusion::Mid,
             (false, false) => Fusion::Early,
         };
-        let data_bn = DataNorm::load(&mut r, b, 3, graph.num_nodes())?;
+        let data_bn = DataNorm::load(&mut r, b, layout.channels(), layout.num_nodes())?;
         let encoder = match fusion {
             Fusion::Early => None,
             _ => Encoder::load(
@@ -181,7 +181,7 @@ impl<B: Backend> Mmgcn<B> {
                 b,
                 ModelKind::Mmgcn,
                 ModelKind::Mmgcn.encoder_prefix(),
-                &graph.adjacency(),
+                &layout.graph().adjacency(),
             )?,
         };
         let decoder = match fusion {

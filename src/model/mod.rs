@@ -25,7 +25,7 @@ use std::fmt;
 
 use crate::backend::Backend;
 use crate::error::{Error, Result};
-use crate::graph::Graph;
+use crate::layout::Layout;
 use crate::weights::{WeightFile, WeightReader};
 
 pub use any::Model;
@@ -175,10 +175,10 @@ impl<B: Backend> MotionEncoder<B> {
         r: &mut WeightReader,
         b: &B,
         kind: ModelKind,
-        graph: &Graph,
+        layout: &Layout,
     ) -> Result<Option<Self>> {
-        let adjacency = graph.adjacency();
-        let data_bn = DataNorm::load(r, b, 3, graph.num_nodes())?;
+        let adjacency = layout.graph().adjacency();
+        let data_bn = DataNorm::load(r, b, layout.channels(), layout.num_nodes())?;
         let encoder = Encoder::load(r, b, kind, kind.encoder_prefix(), &adjacency)?;
         Ok(encoder.map(|encoder| Self {
             kind,
@@ -189,15 +189,15 @@ impl<B: Backend> MotionEncoder<B> {
 
     /// Loads only the encoder of a checkpoint: names outside `data_bn` and the encoder are
     /// not checked (the whole-model loaders check every name).
-    pub fn load_encoder_only(file: &WeightFile, b: &B, graph: &Graph) -> Result<Self> {
+    pub fn load_encoder_only(file: &WeightFile, b: &B, layout: &Layout) -> Result<Self> {
         let kind = ModelKind::recognise(file)?;
         let mut r = WeightReader::new(file);
-        let m = Self::read(&mut r, b, kind, graph)?;
+        let m = Self::read(&mut r, b, kind, layout)?;
         r.finish_within(|n| kind.in_encoder(n))?;
         built(file, m)
     }
 
-    /// motion (N, 3, T, V, 1) -> the encoder outputs; taps get `data_bn` (as (N, C, T, V)) and
+    /// motion (N, C, T, V, 1) -> the encoder outputs; taps get `data_bn` (as (N, C, T, V)) and
     /// every unit.
     pub fn forward(
         &self,

@@ -5,7 +5,7 @@ use super::layers::{Conv, conv_dims, load_stored, some, stored_conv};
 use super::{ModelKind, MotionEncoder, Taps, built, reader_for};
 use crate::backend::Backend;
 use crate::error::Result;
-use crate::graph::Graph;
+use crate::layout::Layout;
 use crate::ops::Activation;
 use crate::ops::resize::Resize;
 use crate::weights::{WeightFile, WeightReader};
@@ -203,9 +203,9 @@ pub struct Pgcn<B: Backend> {
 
 impl<B: Backend> Pgcn<B> {
     /// Loads every name of a PGCN checkpoint (all problems listed together).
-    pub fn load(file: &WeightFile, b: &B, graph: &Graph) -> Result<Self> {
+    pub fn load(file: &WeightFile, b: &B, layout: &Layout) -> Result<Self> {
         let mut r = reader_for(file, ModelKind::Pgcn)?;
-        let motion = MotionEncoder::read(&mut r, b, ModelKind::Pgcn, graph)?;
+        let motion = MotionEncoder::read(&mut r, b, ModelKind::Pgcn, layout)?;
         let jpu = JointPyramid::load(&mut r, b, "jpu")?;
         let head = PspHead::load(&mut r, b, "head")?;
         r.finish()?;

@@ -5,7 +5,7 @@ use super::decoder::Decoder;
 use super::{ModelKind, MotionEncoder, Taps, built, reader_for};
 use crate::backend::Backend;
 use crate::error::Result;
-use crate::graph::Graph;
+use crate::layout::Layout;
 use crate::weights::WeightFile;
 
 #[derive(Clone, Debug)]
@@ -18,9 +18,9 @@ pub struct Tfgcn<B: Backend> {
 impl<B: Backend> Tfgcn<B> {
     /// Loads every name of a TFGCN checkpoint; anything missing, misshapen or unused is an
     /// error listing all of them.
-    pub fn load(file: &WeightFile, b: &B, graph: &Graph) -> Result<Self> {
+    pub fn load(file: &WeightFile, b: &B, layout: &Layout) -> Result<Self> {
         let mut r = reader_for(file, ModelKind::Tfgcn)?;
-        let motion = MotionEncoder::read(&mut r, b, ModelKind::Tfgcn, graph)?;
+        let motion = MotionEncoder::read(&mut r, b, ModelKind::Tfgcn, layout)?;
         let decoder = Decoder::load(&mut r, b, "decoder")?;
         let classifier = Classifier::load(&mut r, b, "classifier")?;
         r.finish()?;

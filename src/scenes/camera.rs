@@ -217,7 +217,7 @@ impl Camera {
     }
 
     /// Pixel coordinates (column, row) of a point in front of the camera.
-    fn project(&self, p: [f32; 3]) -> (f32, f32) {
+    pub fn project(&self, p: [f32; 3]) -> (f32, f32) {
         let f = self.focal();
         (
             0.5 * self.width as f32 + f * p[0] / p[2],

@@ -16,6 +16,7 @@ use crate::io::sequences::Sequence;
 pub use crate::segmenter::window_starts;
 
 pub mod camera;
+pub mod ikea;
 
 /// Node indices (MODEL.md's layout): body joints 0-11, objects 12-25.
 pub mod node {

@@ -50,7 +50,8 @@ impl Fixture {
     /// Returns the ratio.
     pub fn check(&self, who: &str, key: &str, got: &HostTensor) -> f64 {
         let want = if key == "act.data_bn" {
-            data_bn_as_nctv(self.tensor(key), 3, 26)
+            let m = self.tensor("motion").shape();
+            data_bn_as_nctv(self.tensor(key), m[1], m[3])
         } else {
             self.tensor(key).clone()
         };
@@ -112,6 +113,15 @@ pub fn tiny(case: &str) -> Fixture {
 pub fn variant(case: &str) -> Fixture {
     load(
         &Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/variants"),
+        case,
+    )
+}
+
+/// A committed case in another layout (`tests/fixtures/layouts`, made by `training/golden.py`:
+/// the authors' models in their IKEA ASM setting; the checkpoints carry their layout).
+pub fn layout_case(case: &str) -> Fixture {
+    load(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/layouts"),
         case,
     )
 }

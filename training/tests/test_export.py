@@ -7,7 +7,10 @@ import torch
 from safetensors.torch import load_file
 
 from common import TINY
+import layout as layouts
 from export import CheckpointError, convert, main
+from pgcn import PGCN
+from pgcn import Widths as PgcnWidths
 from tfgcn import TFGCN, Widths
 
 
@@ -49,6 +52,43 @@ class Export(unittest.TestCase):
         bad = dict(self.state)
         bad["encoder.l2.gcn1.PA"] = torch.zeros(3, 25, 25)
         self.refused(bad, r"`encoder.l2.gcn1.PA` has shape \(3, 25, 25\), expected \(3, 26, 26\)")
+
+    def test_the_layout_goes_into_the_metadata(self):
+        from safetensors import safe_open
+
+        ikea = layouts.load("ikea")
+        for model in (TFGCN(Widths.divided(8), layout=ikea), PGCN(PgcnWidths.divided(8), layout=ikea)):
+            out = self.d / "w.safetensors"
+            convert(self.save(model.state_dict()), out, layout=ikea)
+            with safe_open(str(out), "pt") as f:
+                meta = f.metadata()
+            self.assertEqual(layouts.of_metadata(meta), ikea)
+        # Without one, the bimacs layout it was checked against.
+        convert(self.save(self.state), out)
+        with safe_open(str(out), "pt") as f:
+            self.assertEqual(layouts.of_metadata(f.metadata()).name, "bimacs")
+
+    def test_a_layout_the_tensors_contradict_is_refused(self):
+        self.refused_in(self.state, layouts.load("ikea"), r"(?s)in the layout `ikea`.*data_bn")
+
+    def refused_in(self, obj, layout, pattern):
+        out = self.d / "w.safetensors"
+        with self.assertRaisesRegex(CheckpointError, pattern):
+            convert(self.save(obj), out, layout=layout)
+        self.assertFalse(out.exists())
+
+    def test_bad_layouts_are_refused(self):
+        bad = [('{"name": "t", "nodes": ["a", "b"], "inward": [[0, 2]], "coordinates": 2, "classes": ["x"]}',
+                "outside 0..2"),
+               ('{"name": "t", "nodes": ["a", "b"], "inward": [[1, 0], [0, 1]], "coordinates": 2, "classes": ["x"]}',
+                "twice"),
+               ('{"name": "t", "nodes": ["a"], "inward": [[0, 0]], "coordinates": 2, "classes": ["x"]}', "self-loop"),
+               ('{"name": "t", "nodes": [], "coordinates": 2, "classes": ["x"]}', "at least one node"),
+               ('{"name": "t", "nodes": ["a"], "coordinates": 4, "classes": ["x"]}', "2 \\(x, y\\) or 3")]
+        for text, pattern in bad:
+            with self.assertRaisesRegex(ValueError, pattern):
+                layouts.from_json(text, "t.json")
+        self.assertEqual(layouts.load("ikea").adjacency().shape, (3, 20, 20))
 
     def test_not_a_checkpoint(self):
         self.refused([1, 2, 3], "expected a state dict")

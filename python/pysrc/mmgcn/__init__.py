@@ -2,8 +2,9 @@
 (and, for MMGCN, 1 fps camera frames), run by the Rust library mmgcn on any GPU wgpu reaches,
 on a native CPU executor, or on the f64 reference.
 
-Arrays are NumPy: motion (N, 3, T, 26, 1) float32 (x, y, z of 21 hand joints and 5 objects),
-images (N, 3, Ti, H, W) float32 in [0, 1], logits (N, 14, T) float32.
+Arrays are NumPy: motion (N, C, T, V, 1) float32 in the model's layout (bimacs: x, y, z of
+12 body joints and 14 objects; ikea: x, y of 13 joints and 7 furniture parts), images
+(N, 3, Ti, H, W) float32 in [0, 1], logits (N, classes, T) float32.
 
 >>> import mmgcn
 >>> model = mmgcn.Model(mmgcn.demo_weights(), device="cpu")
@@ -34,7 +35,8 @@ __all__ = [
     "scene",
 ]
 
-#: The 14 action classes, by label index.
+#: The 14 action classes of the bimacs layout, by label index (a model's own are
+#: ``Model.class_names``).
 CLASS_NAMES: List[str] = list(_native.CLASS_NAMES)
 
 Segment = Tuple[int, int, int, str]
@@ -72,6 +74,9 @@ class Model:
     precision: how a wgpu adapter stores weights and activations: ``"f32"``, or ``"f16"``
     (half the memory traffic, f32 arithmetic; the adapter needs SHADER_F16, and the native
     CPU executor and the reference raise ValueError for it).
+    graph: the layout of a checkpoint that carries none (the authors' own, converted): a
+    built-in name (``"bimacs"``, ``"ikea"``) or a layout JSON file's path. Checkpoints
+    exported by ``training/export.py`` carry theirs; without either, bimacs.
 
     Bad checkpoints and inputs raise ValueError with the library's message; a missing or
     failing device raises RuntimeError. Forwards release the GIL, and one Model may be used
@@ -85,10 +90,13 @@ class Model:
         threads: Optional[int] = None,
         kernels: str = "auto",
         precision: str = "f32",
+        graph: Optional[Union[str, os.PathLike]] = None,
     ) -> None:
         if isinstance(weights, os.PathLike):
             weights = os.fspath(weights)
-        self._native = _native.NativeModel(weights, device, threads, kernels, precision)
+        if isinstance(graph, os.PathLike):
+            graph = os.fspath(graph)
+        self._native = _native.NativeModel(weights, device, threads, kernels, precision, graph)
 
     @property
     def kind(self) -> str:
@@ -97,8 +105,35 @@ class Model:
 
     @property
     def classes(self) -> int:
-        """Output classes (14)."""
+        """Output classes (the layout's: 14 for bimacs, 32 for ikea)."""
         return self._native.classes
+
+    @property
+    def class_names(self) -> List[str]:
+        """The layout's class names, by label index."""
+        return self._native.class_names
+
+    @property
+    def node_names(self) -> List[str]:
+        """The layout's node names, by index."""
+        return self._native.node_names
+
+    @property
+    def nodes(self) -> int:
+        """Graph nodes V of the layout."""
+        return self._native.nodes
+
+    @property
+    def channels(self) -> int:
+        """Input channels C per node (2 or 3 coordinates, plus a confidence if it takes one)."""
+        return self._native.channels
+
+    @property
+    def layout(self) -> dict:
+        """The layout (name, nodes, inward links, coordinates, confidence, classes)."""
+        import json
+
+        return json.loads(self._native.layout)
 
     @property
     def takes_images(self) -> bool:
@@ -116,12 +151,12 @@ class Model:
         return self._native.precision
 
     def forward(self, motion, image=None) -> np.ndarray:
-        """motion (N, 3, T, 26, 1) and, for MMGCN, image (N, 3, Ti, H, W) -> logits
+        """motion (N, C, T, V, 1) and, for MMGCN, image (N, 3, Ti, H, W) -> logits
         (N, classes, T) float32: the same numbers as ``mmgcn forward`` on the same executor."""
         return self._native.forward(_f32(motion, "motion"), _f32(image, "image"))
 
     def segment_logits(self, motion, image=None, window: int = 120, hop: int = 30, batch: int = 4) -> np.ndarray:
-        """One sequence (1, 3, T, 26, 1) as windows of `window` frames every `hop` frames, the
+        """One sequence (1, C, T, V, 1) as windows of `window` frames every `hop` frames, the
         logits of overlapping windows averaged per frame -> (1, classes, T). ``window=0`` runs
         the whole sequence in one forward. MMGCN's image is the sequence's 1 fps frames
         (1, 3, I, H, W), image i being motion frame 15 + 30 i."""
@@ -134,7 +169,7 @@ class Model:
         exclusive), from ``segment_logits``."""
         logits = self.segment_logits(motion, image, window, hop)
         labels = logits[0].argmax(axis=0).astype(np.int64)
-        return labels, _native.label_segments(labels.tolist())
+        return labels, _native.label_segments(labels.tolist(), self.class_names)
 
 
 class Labels(NamedTuple):
@@ -184,7 +219,7 @@ class Segmenter:
         return self._native.latency_frames
 
     def push(self, frames, images=None) -> Pushed:
-        """frames (F, 3, 26) float32 and, for MMGCN, the 1 fps images (I, 3, H, W) that came with
+        """frames (F, C, V) float32 (the model's layout's channels and nodes) and, for MMGCN, the 1 fps images (I, 3, H, W) that came with
         them -> ``Pushed(final, provisional)``, each ``Labels(start, labels, scores)``. A bad
         frame raises ValueError naming its index and leaves the stream as it was."""
         final, provisional = self._native.push(_f32(frames, "frames"), _f32(images, "images"))

@@ -283,7 +283,7 @@ fn reference_windows(cells: &Cells, idx: &[usize]) -> mmgcn::Result<BTreeMap<usi
         return Ok(BTreeMap::new());
     }
     let t0 = Instant::now();
-    let model = Model::load(&cells.file, &Reference, &Graph::bimacs(), Some(cells.kind))?;
+    let model = Model::load(&cells.file, &Reference, None, Some(cells.kind))?;
     let results: Vec<mmgcn::Result<(usize, HostTensor)>> = std::thread::scope(|s| {
         let handles: Vec<_> = idx
             .iter()
@@ -380,7 +380,7 @@ fn time_ours<B: Backend>(
     want: &BTreeMap<usize, HostTensor>,
     args: &BenchArgs,
 ) -> mmgcn::Result<Vec<Row>> {
-    let model = Model::load(&cells.file, b, &Graph::bimacs(), Some(cells.kind))?;
+    let model = Model::load(&cells.file, b, None, Some(cells.kind))?;
     let precision = b.precision();
     let mut rows = Vec::new();
     for &n in &cells.batches {

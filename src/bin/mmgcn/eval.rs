@@ -32,8 +32,11 @@ pub struct EvalArgs {
     #[arg(long)]
     json: bool,
     /// Number of classes: labels must be in 0..classes, or -1 for an unlabelled frame.
-    #[arg(long, default_value_t = 14)]
-    classes: usize,
+    /// Default: the --graph layout's (bimacs's 14 without one).
+    #[arg(long)]
+    classes: Option<usize>,
+    #[command(flatten)]
+    graph: crate::GraphArg,
 }
 
 fn invalid(path: &Path, message: impl Into<String>) -> Error {
@@ -91,13 +94,15 @@ fn pair_files(truth: &Path, pred: &Path) -> mmgcn::Result<Vec<(PathBuf, PathBuf)
 }
 
 pub fn run(args: &EvalArgs) -> mmgcn::Result<ExitCode> {
+    let layout = args
+        .graph
+        .layout()?
+        .unwrap_or_else(mmgcn::layout::Layout::bimacs);
+    let classes = args.classes.unwrap_or(layout.num_classes());
     let mut truths = Vec::new();
     let mut preds = Vec::new();
     for (t, p) in pair_files(&args.truth, &args.pred)? {
-        let (ts, ps) = (
-            read_label_file(&t, args.classes)?,
-            read_label_file(&p, args.classes)?,
-        );
+        let (ts, ps) = (read_label_file(&t, classes)?, read_label_file(&p, classes)?);
         if ts.len() != ps.len() {
             return Err(invalid(
                 &p,
@@ -140,7 +145,7 @@ pub fn run(args: &EvalArgs) -> mmgcn::Result<ExitCode> {
         VariantArg::Standard => Variant::Standard,
         VariantArg::Authors => Variant::Authors,
     };
-    let r = Report::new(variant, args.classes, &pairs)?;
+    let r = Report::new(variant, classes, &pairs)?;
     if args.json {
         println!("{}", r.to_json());
     } else {

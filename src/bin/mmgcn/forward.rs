@@ -8,8 +8,8 @@ use std::time::{Duration, Instant};
 
 use mmgcn::backend::{Backend, Reference};
 use mmgcn::device::Precision;
-use mmgcn::graph::Graph;
 use mmgcn::io::frames::{check_frame_count, load_frames};
+use mmgcn::layout::Layout;
 use mmgcn::model::debug::{Tolerance, compare_backends};
 use mmgcn::model::{Model, ModelKind, check_image, check_motion};
 use mmgcn::parity::Bound;
@@ -42,7 +42,10 @@ pub struct ForwardArgs {
     /// A safetensors checkpoint under the authors' state-dict names.
     #[arg(long, value_name = "FILE")]
     weights: PathBuf,
-    /// A safetensors file with `motion` (N, 3, T, 26, 1), any N >= 1 and T >= 1, and for MMGCN
+    #[command(flatten)]
+    graph: crate::GraphArg,
+    /// A safetensors file with `motion` (N, C, T, V, 1) in the checkpoint's layout, any
+    /// N >= 1 and T >= 1, and for MMGCN
     /// `image` (N, 3, Ti, H, W) in [0, 1]. Other tensors are ignored, except `logits` (a golden
     /// fixture's), which the output is compared with.
     #[arg(long, value_name = "FILE")]
@@ -104,25 +107,26 @@ fn in_file(path: &Path, e: Error) -> Error {
     }
 }
 
-fn read_motion(path: &Path, input: &WeightFile, graph: &Graph) -> mmgcn::Result<HostTensor> {
+fn read_motion(path: &Path, input: &WeightFile, layout: &Layout) -> mmgcn::Result<HostTensor> {
     let Some(stored) = input.get("motion") else {
         let names: Vec<&str> = input.names().take(8).collect();
         return Err(Error::Invalid {
             what: path.display().to_string(),
             message: format!(
-                "no `motion` tensor (expected (N, 3, T, {}, 1)); found {names:?}",
-                graph.num_nodes()
+                "no `motion` tensor (expected (N, {}, T, {}, 1)); found {names:?}",
+                layout.channels(),
+                layout.num_nodes()
             ),
         });
     };
-    check_motion(&stored.tensor, graph.num_nodes()).map_err(|e| in_file(path, e))
+    check_motion(&stored.tensor, layout).map_err(|e| in_file(path, e))
 }
 
 pub fn run(args: &ForwardArgs) -> mmgcn::Result<ExitCode> {
-    let graph = Graph::bimacs();
     let file = WeightFile::open(&args.weights)?;
+    let layout = Layout::for_checkpoint(&file, args.graph.layout()?.as_ref())?;
     let input = WeightFile::open(&args.input)?;
-    let motion = read_motion(&args.input, &input, &graph)?;
+    let motion = read_motion(&args.input, &input, &layout)?;
     let kind = ModelKind::recognise(&file)?;
     if let Some(want) = args.model.map(ModelKind::from).filter(|w| *w != kind) {
         return Err(Error::Invalid {
@@ -151,13 +155,13 @@ pub fn run(args: &ForwardArgs) -> mmgcn::Result<ExitCode> {
     }
     let (opened, said) = args.device.open()?;
     if args.debug {
-        return debug(args, (&file, &graph), inputs, &opened, &said);
+        return debug(args, (&file, &layout), inputs, &opened, &said);
     }
     println!("device: {said}");
     if let Opened::Gpu(_, ctx) = &opened {
         crate::print_kernels(ctx);
     }
-    let logits = with_backend!(&opened, b => forward_on(b, &file, &graph, inputs, args)?);
+    let logits = with_backend!(&opened, b => forward_on(b, &file, &layout, inputs, args)?);
     let device = match &opened {
         Opened::Gpu(_, ctx) => ctx.adapter().to_string(),
         Opened::Cpu(c) => c.describe(),
@@ -237,7 +241,7 @@ fn camera_frames(
 /// the tolerance.
 fn debug(
     args: &ForwardArgs,
-    (file, graph): (&WeightFile, &Graph),
+    (file, layout): (&WeightFile, &Layout),
     inputs: (&HostTensor, Option<&HostTensor>),
     opened: &Opened,
     said: &str,
@@ -257,7 +261,7 @@ fn debug(
         });
     }
     let t0 = Instant::now();
-    let cmp = with_backend!(opened, b => compare_backends(file, graph, inputs, b, &Reference, tolerance))?;
+    let cmp = with_backend!(opened, b => compare_backends(file, Some(layout), inputs, b, &Reference, tolerance))?;
     println!("device: {said}");
     if let Opened::Gpu(_, ctx) = opened {
         crate::print_kernels(ctx);
@@ -360,12 +364,12 @@ fn print_profile<B: Backend>(
 fn forward_on<B: Backend>(
     b: &B,
     file: &WeightFile,
-    graph: &Graph,
+    layout: &Layout,
     (motion, image): (&HostTensor, Option<&HostTensor>),
     args: &ForwardArgs,
 ) -> mmgcn::Result<HostTensor> {
     let t0 = Instant::now();
-    let model = Model::load(file, b, graph, None)?;
+    let model = Model::load(file, b, Some(layout), None)?;
     let loaded = b.buffer_stats();
     println!(
         "loaded in {:.3} s ({} classes)",

@@ -6,7 +6,8 @@ use std::process::ExitCode;
 
 use mmgcn::backend::Reference;
 use mmgcn::device::{Context, OPTIONAL_FEATURES};
-use mmgcn::graph::Graph;
+use mmgcn::layout::Layout;
+use mmgcn::model::any::Net;
 use mmgcn::model::encoder::UNIT_STRIDES;
 use mmgcn::model::mmgcn::MotionInput;
 use mmgcn::model::{Model, ModelKind};
@@ -141,7 +142,7 @@ fn print_cooperative_matrices(configs: &[wgpu::CooperativeMatrixProperties]) {
 
 /// `mmgcn info --weights FILE`: loads and validates without running. Exit 0 when every name
 /// loads cleanly, 1 with every problem listed otherwise.
-pub fn weights(path: &Path) -> mmgcn::Result<ExitCode> {
+pub fn weights(path: &Path, graph: &crate::GraphArg) -> mmgcn::Result<ExitCode> {
     let file = WeightFile::open(path)?;
     let kind = ModelKind::recognise(&file)?;
     println!("file: {}", path.display());
@@ -159,11 +160,22 @@ pub fn weights(path: &Path) -> mmgcn::Result<ExitCode> {
     );
     println!("parameters: {}", file.parameter_count());
     for (k, v) in file.metadata() {
-        println!("metadata: {k} = {v}");
+        if k != mmgcn::layout::METADATA_KEY {
+            println!("metadata: {k} = {v}");
+        }
     }
     // The reference executor: validation needs no device. Every name is checked.
-    let graph = Graph::bimacs();
-    let model = match Model::load(&file, &Reference, &graph, None) {
+    let given = graph.layout()?;
+    let layout = Layout::for_checkpoint(&file, given.as_ref())?;
+    let whence = match (Layout::of_checkpoint(&file)?.is_some(), given.is_some()) {
+        (true, _) => "carried by the checkpoint",
+        (false, true) => "given with --graph; the checkpoint carries none",
+        (false, false) => "the default: the checkpoint carries none (--graph gives another)",
+    };
+    println!("layout: {} ({whence})", layout.summary());
+    println!("  nodes: {}", layout.nodes().join(", "));
+    println!("  classes: {}", layout.classes().join(", "));
+    let model = match Model::load(&file, &Reference, Some(&layout), None) {
         Ok(m) => m,
         Err(mmgcn::Error::Weights { problems, .. }) => {
             println!("{} problem(s):", problems.len());
@@ -176,7 +188,7 @@ pub fn weights(path: &Path) -> mmgcn::Result<ExitCode> {
     };
     let data_bn = model.data_bn();
     println!(
-        "data_bn: {} coordinates x {} nodes",
+        "data_bn: {} channels x {} nodes",
         data_bn.channels, data_bn.nodes
     );
     if let Some(encoder) = model.encoder() {
@@ -186,7 +198,7 @@ pub fn weights(path: &Path) -> mmgcn::Result<ExitCode> {
             println!("  {:<20} {cin:>4} -> {cout:<4} stride {stride}", unit.name);
         }
     }
-    if let Model::Mmgcn(m) = &model {
+    if let Net::Mmgcn(m) = model.net() {
         let motion = match &m.refinement.motion {
             MotionInput::Sinusoidal {
                 pose, projection, ..

@@ -8,6 +8,7 @@ mod info;
 mod robustness;
 mod scenes;
 mod segment;
+mod timeline;
 
 use std::process::ExitCode;
 
@@ -35,7 +36,7 @@ enum Command {
     /// Run every kernel on the chosen device against the CPU reference on seeded inputs at
     /// the models' sizes; print errors and throughput. Exits 1 if any kernel is off.
     Check(check::CheckArgs),
-    /// Run a checkpoint on a safetensors input (`motion` (N, 3, T, 26, 1)) and write `logits`
+    /// Run a checkpoint on a safetensors input (`motion` (N, C, T, V, 1)) and write `logits`
     /// (N, classes, T); prints the device, the time taken and the device memory held. With
     /// --debug, compare every layer with the CPU reference instead.
     Forward(forward::ForwardArgs),
@@ -46,7 +47,7 @@ enum Command {
     /// Score predicted label sequences against the truth: accuracy, macro / weighted F1,
     /// segmental F1@{10,25,50} and edit, in the standard (MS-TCN) or the authors' definition.
     Eval(eval::EvalArgs),
-    /// Segment sequences (the authors' JSON, npz or safetensors): per-frame labels as segments,
+    /// Segment sequences (the authors' JSON, npz, npy or safetensors): per-frame labels as segments,
     /// JSON, a timeline plot, and metrics when the input has ground truth. With no arguments,
     /// the built-in demo sequence.
     Segment(segment::SegmentArgs),
@@ -83,6 +84,27 @@ pub struct InfoArgs {
     /// names) and exit 1.
     #[arg(long, value_name = "FILE")]
     weights: Option<std::path::PathBuf>,
+    #[command(flatten)]
+    graph: GraphArg,
+}
+
+/// The layout of a checkpoint that carries none (`--graph`).
+#[derive(clap::Args)]
+pub struct GraphArg {
+    /// The checkpoint's layout when it carries none (the authors' own, converted): a built-in
+    /// name (bimacs, ikea) or a layout JSON file (docs/layouts.md). Checkpoints exported by
+    /// `training/export.py` carry theirs; without either, bimacs.
+    #[arg(long = "graph", value_name = "NAME|FILE")]
+    pub graph: Option<String>,
+}
+
+impl GraphArg {
+    pub fn layout(&self) -> mmgcn::Result<Option<mmgcn::layout::Layout>> {
+        self.graph
+            .as_deref()
+            .map(mmgcn::layout::Layout::parse)
+            .transpose()
+    }
 }
 
 #[derive(clap::Args)]
@@ -184,7 +206,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Info(args) => match &args.weights {
-            Some(path) => info::weights(path),
+            Some(path) => info::weights(path, &args.graph),
             None => info::run(&args.device),
         },
         Command::Check(args) => check::run(&args),

@@ -7,8 +7,7 @@ use std::process::ExitCode;
 
 use mmgcn::Error;
 use mmgcn::backend::Backend;
-use mmgcn::graph::Graph;
-use mmgcn::io::sequences::{CLASS_NAMES, Sequence};
+use mmgcn::io::sequences::Sequence;
 use mmgcn::io::write_atomic;
 use mmgcn::metrics::{Report, Variant};
 use mmgcn::model::Model;
@@ -64,7 +63,7 @@ fn measure<B: Backend>(
             .iter()
             .filter_map(|r| r.truth.as_deref().map(|t| (t, r.labels.as_slice())))
             .collect();
-        let rep = Report::new(Variant::Standard, CLASS_NAMES.len(), &pairs)?;
+        let rep = Report::new(Variant::Standard, model.classes(), &pairs)?;
         rows.push((eta, rep.accuracy, rep.f1_at[2]));
     }
     Ok(rows)
@@ -77,8 +76,7 @@ pub fn run(args: &RobustnessArgs) -> mmgcn::Result<ExitCode> {
             message: format!("{bad} is not a fraction in [0, 1]"),
         });
     }
-    let graph = Graph::bimacs();
-    let (file, weights_said, seqs) = args.source.open(&graph, None)?;
+    let (file, weights_said, layout, seqs) = args.source.open(None)?;
     if let Some(s) = seqs.iter().find(|s| s.labels.is_none()) {
         return Err(Error::Invalid {
             what: s.name.clone(),
@@ -89,7 +87,7 @@ pub fn run(args: &RobustnessArgs) -> mmgcn::Result<ExitCode> {
     let (opened, said) = args.device.open()?;
     println!("device: {said}");
     let rows = with_backend!(&opened, b => {
-        let model = Model::load(&file, b, &graph, None)?;
+        let model = Model::load(&file, b, Some(&layout), None)?;
         measure(b, &model, &seqs, &args.levels, args.seed, args.windows.cut()?)?
     });
     println!(

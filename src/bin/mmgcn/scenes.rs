@@ -11,10 +11,10 @@ use std::process::ExitCode;
 use mmgcn::HostTensor;
 use mmgcn::io::frames::sampled_frames;
 use mmgcn::io::npz::{NpyArray, write_npz};
-use mmgcn::io::sequences::CLASS_NAMES;
 use mmgcn::io::write_atomic;
+use mmgcn::layout::Layout;
 use mmgcn::scenes::camera::Camera;
-use mmgcn::scenes::{NODES, scene, window_starts};
+use mmgcn::scenes::{scene, window_starts};
 use mmgcn::{Error, Result};
 use serde_json::json;
 
@@ -45,6 +45,35 @@ pub struct ScenesArgs {
     /// folder; the other frames' entries are null (JSON) or "" (npz).
     #[arg(long, value_name = "HxW", value_parser = crate::forward::parse_size)]
     frames: Option<(usize, usize)>,
+    /// The layout to write: bimacs (the scenes' own 26 nodes in 3-D millimetres) or ikea (the
+    /// IKEA ASM graph's 13 joints and 7 part nodes in 2-D pixels of the paper's 480x640 scene
+    /// camera, the layout `ikea_scenes`: layouts/ikea_scenes.json). The layout's JSON goes
+    /// beside the output as layout.json.
+    #[arg(long, value_enum, default_value_t = SceneLayout::Bimacs)]
+    layout: SceneLayout,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum SceneLayout {
+    Bimacs,
+    Ikea,
+}
+
+impl SceneLayout {
+    fn layout(self) -> Layout {
+        match self {
+            Self::Bimacs => Layout::bimacs(),
+            Self::Ikea => mmgcn::scenes::ikea::layout(),
+        }
+    }
+
+    /// A scene's motion in this layout.
+    fn motion(self, motion: &HostTensor) -> HostTensor {
+        match self {
+            Self::Bimacs => motion.clone(),
+            Self::Ikea => mmgcn::scenes::ikea::ikea_style(motion),
+        }
+    }
 }
 
 /// One scene's rendered frames, by frame index, as PNG bytes.
@@ -107,10 +136,12 @@ pub fn run(args: &ScenesArgs) -> Result<ExitCode> {
         .transpose()?;
     let mut acc = Windows::default();
     let (mut pictures_written, mut frames) = (0usize, 0usize);
-    let mut per_class = [0usize; 14];
+    let layout = args.layout.layout();
+    let mut per_class = vec![0usize; layout.num_classes()];
     for i in 0..args.count {
         let seed = args.seed + i;
         let s = scene(seed);
+        let motion = args.layout.motion(&s.motion);
         let t = s.motion.shape()[2];
         let truth = s.labels.as_deref().unwrap_or_default();
         frames += t;
@@ -127,31 +158,54 @@ pub fn run(args: &ScenesArgs) -> Result<ExitCode> {
         if let Some(file) = &args.windows {
             acc.add(
                 file,
-                &s.motion,
+                &motion,
                 truth,
                 (args.window, args.stride),
                 pictures.as_mut(),
             )?;
         }
         if let Some(dir) = &args.sequences {
-            let doc = sequence_json(&s.name, seed, &s.motion, truth, dir, pictures.as_mut())?;
+            let doc = sequence_json(&s.name, seed, &motion, truth, dir, pictures.as_mut())?;
             let path = dir.join(format!("scene_{seed}.json"));
             write_atomic(&path, doc.to_string().as_bytes())?;
         }
         pictures_written += pictures.map_or(0, |p| p.png.len());
     }
-    print_summary(args, camera, pictures_written, frames, &per_class);
+    print_summary(
+        args,
+        camera,
+        pictures_written,
+        frames,
+        (&layout, &per_class),
+    );
     if let Some(path) = &args.windows {
-        acc.write(path, args, camera.is_some())?;
+        acc.write(path, args, camera.is_some(), layout.channels())?;
     }
     if let Some(dir) = &args.sequences {
         println!("wrote {} sequences to {}", args.count, dir.display());
+    }
+    let dirs = args.sequences.iter().cloned().chain(
+        args.windows
+            .as_ref()
+            .and_then(|p| p.parent())
+            .map(|p| p.to_path_buf()),
+    );
+    for dir in dirs {
+        write_atomic(&dir.join("layout.json"), layout.to_json().as_bytes())?;
     }
     Ok(ExitCode::SUCCESS)
 }
 
 /// Refuses arguments that would write nothing, and makes the output folders.
 fn check_args(args: &ScenesArgs) -> Result<()> {
+    if args.frames.is_some() && args.layout != SceneLayout::Bimacs {
+        return Err(Error::Invalid {
+            what: "--frames".into(),
+            message: "camera frames go with the bimacs layout (MMGCN's); --layout ikea writes \
+                      motion only"
+                .into(),
+        });
+    }
     if args.windows.is_none() && args.sequences.is_none() {
         return Err(Error::Invalid {
             what: "mmgcn scenes".into(),
@@ -203,7 +257,7 @@ impl Windows {
         (w, stride): (usize, usize),
         mut pictures: Option<&mut Pictures<'_>>,
     ) -> Result<()> {
-        let (t, v) = (motion.shape()[2], NODES);
+        let (c, t, v) = (motion.shape()[1], motion.shape()[2], motion.shape()[3]);
         let x = motion.data();
         let (root, rel_root) = window_frames_dir(file);
         for start in window_starts(t, w, stride) {
@@ -214,11 +268,11 @@ impl Windows {
                 }
                 self.paths.extend(row);
             }
-            // (3, T, V) -> (w, V, 3), the authors' window layout.
+            // (C, T, V) -> (w, V, C), the authors' window layout.
             for f in start..start + w {
                 for n in 0..v {
-                    for c in 0..3 {
-                        self.data.push(x[(c * t + f) * v + n]);
+                    for ch in 0..c {
+                        self.data.push(x[(ch * t + f) * v + n]);
                     }
                 }
             }
@@ -228,8 +282,9 @@ impl Windows {
         Ok(())
     }
 
-    fn write(&self, path: &Path, args: &ScenesArgs, with_paths: bool) -> Result<()> {
-        let (windows, w, v) = (self.count, args.window, NODES);
+    fn write(&self, path: &Path, args: &ScenesArgs, with_paths: bool, c: usize) -> Result<()> {
+        let (windows, w) = (self.count, args.window);
+        let v = self.data.len() / (windows * w * c).max(1);
         if windows == 0 {
             return Err(Error::Invalid {
                 what: path.display().to_string(),
@@ -237,7 +292,7 @@ impl Windows {
             });
         }
         let mut arrays = vec![
-            NpyArray::f32("data", vec![windows, w, v, 3], &self.data),
+            NpyArray::f32("data", vec![windows, w, v, c], &self.data),
             NpyArray::i64("label", vec![windows, w], &self.labels),
         ];
         if with_paths {
@@ -262,17 +317,23 @@ fn sequence_json(
     dir: &Path,
     pictures: Option<&mut Pictures<'_>>,
 ) -> Result<serde_json::Value> {
-    let (t, v) = (motion.shape()[2], NODES);
+    let (c, t, v) = (motion.shape()[1], motion.shape()[2], motion.shape()[3]);
     let x = motion.data();
-    let nodes: Vec<Vec<[f64; 4]>> = (0..t)
+    // Each node's coordinates, then a confidence (0 for an absent object), as the authors'.
+    let nodes: Vec<Vec<Vec<f64>>> = (0..t)
         .map(|f| {
             (0..v)
                 .map(|n| {
-                    let p: [f64; 3] = std::array::from_fn(|c| {
-                        (x[(c * t + f) * v + n] as f64 * 100.0).round() / 100.0
-                    });
-                    let seen = if p == [0.0; 3] { 0.0 } else { 1.0 };
-                    [p[0], p[1], p[2], seen]
+                    let mut p: Vec<f64> = (0..c)
+                        .map(|ch| (x[(ch * t + f) * v + n] as f64 * 100.0).round() / 100.0)
+                        .collect();
+                    let seen = if p.iter().all(|&q| q == 0.0) {
+                        0.0
+                    } else {
+                        1.0
+                    };
+                    p.push(seen);
+                    p
                 })
                 .collect()
         })
@@ -293,7 +354,7 @@ fn print_summary(
     camera: Option<Camera>,
     pictures_written: usize,
     frames: usize,
-    per_class: &[usize; 14],
+    (layout, per_class): (&Layout, &[usize]),
 ) {
     println!(
         "{} scenes (seeds {}..={}), {frames} frames{}",
@@ -314,7 +375,7 @@ fn print_summary(
         .map(|(c, &n)| {
             format!(
                 "{} {:.1}%",
-                CLASS_NAMES[c],
+                layout.classes()[c],
                 100.0 * n as f64 / frames as f64
             )
         })

@@ -2,17 +2,16 @@
 //! JSON and a timeline plot, and scores against the ground truth when the input has it.
 //! Without arguments it runs the built-in demo sequence.
 
-use std::fmt::Write as _;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
 use mmgcn::backend::Backend;
 use mmgcn::error::LimitKind;
-use mmgcn::graph::Graph;
 use mmgcn::io::frames::{load_frames, select_frames};
-use mmgcn::io::sequences::{CLASS_NAMES, Sequence, read_sequences};
+use mmgcn::io::sequences::{Sequence, read_sequences};
 use mmgcn::io::write_atomic;
+use mmgcn::layout::Layout;
 use mmgcn::metrics::{Report, Variant, segments};
 use mmgcn::model::{DEMO_WEIGHTS, Model, ModelKind};
 use mmgcn::scenes::camera::Camera;
@@ -23,6 +22,7 @@ use mmgcn::{Error, HostTensor};
 use serde_json::json;
 
 use crate::eval::print_report;
+use crate::timeline::timeline_svg;
 use crate::{DeviceArgs, with_backend};
 
 /// What the output calls the built-in weights.
@@ -38,22 +38,28 @@ pub struct Source {
     /// model (TFGCN at widths / 8 trained on generated scenes by `training/`).
     #[arg(long, value_name = "FILE")]
     pub weights: Option<PathBuf>,
-    /// Sequences: the authors' per-sequence .json (`nodes`, `label`, `color_path`), NumPy .npz
-    /// (`data` (N, T, V, C >= 3), `label` (N, T)) or .safetensors (`motion`, optional `image`,
-    /// `label`). Without it: the built-in demo scene.
+    /// Sequences in the model's layout: the authors' per-sequence .json (`nodes`, `label`,
+    /// `color_path`), NumPy .npz (`data` (N, T, V, K), `label` (N, T)), the authors' IKEA
+    /// .npy (N, C, T, V, M) (labels with --labels) or .safetensors (`motion` (N, C, T, V, 1),
+    /// optional `image`, `label`). Without it: the built-in demo scene.
     #[arg(long, value_name = "FILE", num_args = 1..)]
     pub input: Vec<PathBuf>,
+    /// Per-frame labels of a .npy input: a .npy of (N, T) or (T,), or a JSON label file.
+    #[arg(long, value_name = "FILE")]
+    pub labels: Option<PathBuf>,
+    #[command(flatten)]
+    pub graph: crate::GraphArg,
 }
 
 impl Source {
-    /// The checkpoint (the built-in demo weights without one), what to call it, and the
-    /// sequences (the built-in demo scene without any; for an MMGCN checkpoint with its
-    /// camera's 1 fps frames at `frame_size`, by default the training size 120x160).
+    /// The checkpoint (the built-in demo weights without one), what to call it, its layout,
+    /// and the sequences in that layout (the built-in demo scene without any; for an MMGCN
+    /// checkpoint with its camera's 1 fps frames at `frame_size`, by default the training
+    /// size 120x160).
     pub fn open(
         &self,
-        graph: &Graph,
         frame_size: Option<(usize, usize)>,
-    ) -> mmgcn::Result<(WeightFile, String, Vec<Sequence>)> {
+    ) -> mmgcn::Result<(WeightFile, String, Layout, Vec<Sequence>)> {
         let (file, said) = match &self.weights {
             Some(p) => (WeightFile::open(p)?, p.display().to_string()),
             None => (
@@ -61,8 +67,27 @@ impl Source {
                 DEMO_WEIGHTS_SAID.to_string(),
             ),
         };
+        let layout = Layout::for_checkpoint(&file, self.graph.layout()?.as_ref())?;
+        if self.labels.is_some() && self.input.len() != 1 {
+            return Err(Error::Invalid {
+                what: "--labels".into(),
+                message: format!("labels one .npy --input; found {} inputs", self.input.len()),
+            });
+        }
         let seqs = if self.input.is_empty() {
             let mut demo = demo_scene();
+            if layout == mmgcn::scenes::ikea::layout() {
+                demo.motion = mmgcn::scenes::ikea::ikea_style(&demo.motion);
+            } else if layout != Layout::bimacs() {
+                return Err(Error::Invalid {
+                    what: "the built-in demo scene".into(),
+                    message: format!(
+                        "comes in the bimacs and ikea_scenes layouts, but the model reads `{}`; \
+                         give --input sequences in its layout",
+                        layout.name()
+                    ),
+                });
+            }
             // Rendered once, from the clean motion, and only for a model that reads frames.
             if ModelKind::recognise(&file)? == ModelKind::Mmgcn {
                 let camera = match frame_size {
@@ -75,11 +100,11 @@ impl Source {
         } else {
             let mut all = Vec::new();
             for p in &self.input {
-                all.extend(read_sequences(p, graph.num_nodes())?);
+                all.extend(read_sequences(p, &layout, self.labels.as_deref())?);
             }
             all
         };
-        Ok((file, said, seqs))
+        Ok((file, said, layout, seqs))
     }
 }
 
@@ -95,7 +120,10 @@ pub struct SegmentArgs {
     /// Draw ground truth above prediction, one colour per class, as SVG.
     #[arg(long, value_name = "FILE")]
     plot: Option<PathBuf>,
-    /// Include each frame's 14 class scores (the logits) in the JSON.
+    /// The recordings' frame rate, for the plot's time axis and the streaming figures.
+    #[arg(long, default_value_t = 30.0)]
+    fps: f64,
+    /// Include each frame's class scores (the logits) in the JSON.
     #[arg(long)]
     scores: bool,
     /// MMGCN with `color_path` frames: resize each frame to HxW (e.g. 480x640). On the
@@ -171,11 +199,13 @@ pub struct Segmented {
     pub seconds: f64,
 }
 
-fn class_name(l: i64) -> &'static str {
-    usize::try_from(l)
-        .ok()
-        .and_then(|i| CLASS_NAMES.get(i).copied())
-        .unwrap_or("unlabelled")
+/// A label's class name in `layout` (`unlabelled` for -1).
+fn class_name(layout: &Layout, l: i64) -> &str {
+    if l < 0 {
+        "unlabelled"
+    } else {
+        layout.class_name(l)
+    }
 }
 
 /// MMGCN's frames for a sequence: the file's own, or its `color_path` files sampled at 1 fps.
@@ -296,12 +326,17 @@ fn stream_all<B: Backend + Clone>(
             windows.hop,
             seg.latency_frames()
         );
-        let (t, v) = (seq.motion.shape()[2], seq.motion.shape()[3]);
+        let (c, t, v) = (
+            seq.motion.shape()[1],
+            seq.motion.shape()[2],
+            seq.motion.shape()[3],
+        );
+        let layout = model.layout();
         let (mut labels, mut scores) = (Vec::with_capacity(t), Vec::new());
         let mut changes = ProvisionalChanges::default();
         let mut take = |done: mmgcn::segmenter::Labels, labels: &mut Vec<i64>| {
             for (i, &l) in done.labels.iter().enumerate() {
-                println!("  frame {:>6}  {}", done.start + i, class_name(l));
+                println!("  frame {:>6}  {}", done.start + i, class_name(layout, l));
             }
             labels.extend(done.labels);
             scores.extend(done.scores);
@@ -309,7 +344,7 @@ fn stream_all<B: Backend + Clone>(
         let t0 = Instant::now();
         let mut pushed_images = 0;
         for f in 0..t {
-            let frame = HostTensor::from_fn([1, 3, v], |i| {
+            let frame = HostTensor::from_fn([1, c, v], |i| {
                 seq.motion.data()[(i / v) * t * v + f * v + i % v]
             });
             // Image i of the recording is motion frame 15 + 30 i.
@@ -322,12 +357,12 @@ fn stream_all<B: Backend + Clone>(
                 })
             });
             let done = seg.push(&frame, img.as_ref())?;
-            changes.note(&done.provisional, f);
+            changes.note(layout, &done.provisional, f);
             take(done.finalized, &mut labels);
         }
         if let Some(img) = &image {
             for k in pushed_images..img.shape()[2] {
-                let none = HostTensor::new(vec![0, 3, v], Vec::new());
+                let none = HostTensor::new(vec![0, c, v], Vec::new());
                 take(
                     seg.push(&none, Some(&one_image(img, k)))?.finalized,
                     &mut labels,
@@ -365,7 +400,7 @@ struct ProvisionalChanges {
 impl ProvisionalChanges {
     /// Prints a line when the newest frame's provisional label differs from the last one
     /// printed; `newest` is the frame the push brought.
-    fn note(&mut self, provisional: &mmgcn::segmenter::Labels, newest: usize) {
+    fn note(&mut self, layout: &Layout, provisional: &mmgcn::segmenter::Labels, newest: usize) {
         let Some(&label) = provisional.labels.last() else {
             return;
         };
@@ -373,7 +408,7 @@ impl ProvisionalChanges {
             let frame = provisional.start + provisional.labels.len() - 1;
             println!(
                 "  frame {frame:>6}  provisional: {} (seen at frame {newest})",
-                class_name(label)
+                class_name(layout, label)
             );
             self.last = Some(label);
         }
@@ -390,15 +425,15 @@ fn one_image(img: &HostTensor, k: usize) -> HostTensor {
 }
 
 pub fn run(args: &SegmentArgs) -> mmgcn::Result<ExitCode> {
-    let graph = Graph::bimacs();
-    let (file, weights_said, seqs) = args.source.open(&graph, args.resize)?;
+    let (file, weights_said, layout, seqs) = args.source.open(args.resize)?;
     let demo = args.source.input.is_empty();
     println!("weights: {weights_said}");
     let (opened, said) = args.device.open()?;
     let (results, device) = with_backend!(&opened, b => {
-        let model = Model::load(&file, b, &graph, None)?;
+        let model = Model::load(&file, b, Some(&layout), None)?;
         let loaded = b.buffer_stats();
         println!("model: {}; device: {said}", model.kind());
+        println!("layout: {}", layout.summary());
         let cut = args.windows.cut()?;
         match cut {
             Cut::Whole => println!("cut: each sequence whole, in one forward (--window 0)"),
@@ -430,10 +465,10 @@ pub fn run(args: &SegmentArgs) -> mmgcn::Result<ExitCode> {
         }
         (results, b.describe())
     });
-    print_segments(&results);
-    let metrics = score(&results)?;
+    print_segments(&results, &layout);
+    let metrics = score(&results, &layout)?;
     if let Some(out) = &args.output {
-        let doc = labels_json(args, &results, (&weights_said, &device), metrics);
+        let doc = labels_json(args, &results, &layout, (&weights_said, &device), metrics);
         write_atomic(
             out,
             serde_json::to_string_pretty(&doc)
@@ -447,14 +482,14 @@ pub fn run(args: &SegmentArgs) -> mmgcn::Result<ExitCode> {
         .clone()
         .or_else(|| demo.then(|| PathBuf::from("mmgcn_demo_timeline.svg")));
     if let Some(p) = plot {
-        write_atomic(&p, timeline_svg(&results).as_bytes())?;
+        write_atomic(&p, timeline_svg(&results, &layout, args.fps).as_bytes())?;
         println!("wrote the timeline plot to {}", p.display());
     }
     Ok(ExitCode::SUCCESS)
 }
 
 /// Each sequence's segments, as the terminal shows them.
-fn print_segments(results: &[Segmented]) {
+fn print_segments(results: &[Segmented], layout: &Layout) {
     for r in results {
         println!(
             "\n{} ({} frames, {:.2} s, {:.0} frames/s):",
@@ -465,13 +500,21 @@ fn print_segments(results: &[Segmented]) {
         );
         println!("  {:>6} {:>6}  label", "start", "end");
         for s in segments(&r.labels, &[]) {
-            println!("  {:>6} {:>6}  {}", s.start, s.end, class_name(s.label));
+            println!(
+                "  {:>6} {:>6}  {}",
+                s.start,
+                s.end,
+                class_name(layout, s.label)
+            );
         }
     }
 }
 
 /// Both kinds of metrics over the sequences that have ground truth, printed and as JSON.
-fn score(results: &[Segmented]) -> mmgcn::Result<serde_json::Map<String, serde_json::Value>> {
+fn score(
+    results: &[Segmented],
+    layout: &Layout,
+) -> mmgcn::Result<serde_json::Map<String, serde_json::Value>> {
     let scored: Vec<(&[i64], &[i64])> = results
         .iter()
         .filter_map(|r| r.truth.as_deref().map(|t| (t, r.labels.as_slice())))
@@ -481,7 +524,7 @@ fn score(results: &[Segmented]) -> mmgcn::Result<serde_json::Map<String, serde_j
     if !scored.is_empty() {
         println!();
         for variant in [Variant::Standard, Variant::Authors] {
-            let rep = Report::new(variant, CLASS_NAMES.len(), &scored)?;
+            let rep = Report::new(variant, layout.num_classes(), &scored)?;
             print_report(&rep);
             metrics.insert(variant.to_string(), rep.to_json());
         }
@@ -494,6 +537,7 @@ fn score(results: &[Segmented]) -> mmgcn::Result<serde_json::Map<String, serde_j
 fn labels_json(
     args: &SegmentArgs,
     results: &[Segmented],
+    layout: &Layout,
     (weights_said, device): (&str, &str),
     metrics: serde_json::Map<String, serde_json::Value>,
 ) -> serde_json::Value {
@@ -502,7 +546,7 @@ fn labels_json(
         .map(|r| {
             let segs: Vec<serde_json::Value> = segments(&r.labels, &[])
                 .iter()
-                .map(|s| json!({"start": s.start, "end": s.end, "label": s.label, "name": class_name(s.label)}))
+                .map(|s| json!({"start": s.start, "end": s.end, "label": s.label, "name": class_name(layout, s.label)}))
                 .collect();
             let mut o = json!({"name": r.name, "frames": r.labels.len(), "labels": r.labels, "segments": segs});
             if let Some(t) = &r.truth {
@@ -519,106 +563,8 @@ fn labels_json(
         })
         .collect();
     json!({
-        "weights": weights_said, "device": device, "classes": CLASS_NAMES,
+        "weights": weights_said, "device": device, "layout": layout.name(),
+        "classes": layout.classes(),
         "sequences": seqs_json, "metrics": metrics,
     })
-}
-
-/// One colour per class (and grey for unlabelled frames).
-const COLOURS: [&str; 14] = [
-    "#d9d9d9", "#1f77b4", "#aec7e8", "#ff7f0e", "#ffbb78", "#2ca02c", "#98df8a", "#d62728",
-    "#ff9896", "#9467bd", "#c5b0d5", "#8c564b", "#e377c2", "#17becf",
-];
-
-fn colour(l: i64) -> &'static str {
-    usize::try_from(l)
-        .ok()
-        .and_then(|i| COLOURS.get(i).copied())
-        .unwrap_or("#ffffff")
-}
-
-fn escape(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
-}
-
-/// Ground truth above prediction for each sequence, frames along x, with a legend.
-fn timeline_svg(results: &[Segmented]) -> String {
-    let (width, left, bar, gap) = (960.0f64, 110.0f64, 26.0f64, 10.0f64);
-    let plot_w = width - left - 20.0;
-    let block = 30.0 + 2.0 * bar + gap * 2.0;
-    let legend_y = 20.0 + block * results.len() as f64;
-    let height = legend_y + 20.0 * 7.0 + 20.0;
-    let mut s = String::new();
-    let _ = writeln!(
-        s,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" font-family="sans-serif" font-size="12">"#
-    );
-    let _ = writeln!(s, r#"<rect width="100%" height="100%" fill="white"/>"#);
-    for (i, r) in results.iter().enumerate() {
-        let y0 = 20.0 + block * i as f64;
-        let t = r.labels.len().max(1) as f64;
-        let _ = writeln!(
-            s,
-            r#"<text x="10" y="{:.1}" font-weight="bold">{}</text>"#,
-            y0 + 12.0,
-            escape(&r.name)
-        );
-        let rows: [(&str, Option<&[i64]>); 2] = [
-            ("truth", r.truth.as_deref()),
-            ("prediction", Some(&r.labels)),
-        ];
-        for (k, (label, seq)) in rows.iter().enumerate() {
-            let y = y0 + 22.0 + k as f64 * (bar + gap);
-            let _ = writeln!(
-                s,
-                r#"<text x="10" y="{:.1}">{label}</text>"#,
-                y + bar * 0.65
-            );
-            let Some(seq) = seq else {
-                let _ = writeln!(
-                    s,
-                    r#"<text x="{left}" y="{:.1}" fill="grey">(no ground truth)</text>"#,
-                    y + bar * 0.65
-                );
-                continue;
-            };
-            for seg in segments(seq, &[]) {
-                let x = left + plot_w * seg.start as f64 / t;
-                let w = plot_w * (seg.end - seg.start) as f64 / t;
-                let _ = writeln!(
-                    s,
-                    r#"<rect x="{x:.2}" y="{y:.1}" width="{w:.2}" height="{bar}" fill="{}"><title>{} frames {}..{}</title></rect>"#,
-                    colour(seg.label),
-                    class_name(seg.label),
-                    seg.start,
-                    seg.end
-                );
-            }
-        }
-    }
-    let _ = writeln!(
-        s,
-        r#"<text x="10" y="{:.1}" font-weight="bold">classes</text>"#,
-        legend_y + 12.0
-    );
-    for (i, name) in CLASS_NAMES.iter().enumerate() {
-        let (col, row) = (i / 7, i % 7);
-        let x = left + col as f64 * 160.0;
-        let y = legend_y + row as f64 * 20.0;
-        let _ = writeln!(
-            s,
-            r#"<rect x="{x}" y="{y}" width="14" height="14" fill="{}" stroke="grey"/>"#,
-            COLOURS[i]
-        );
-        let _ = writeln!(
-            s,
-            r#"<text x="{:.0}" y="{:.0}">{i} {name}</text>"#,
-            x + 20.0,
-            y + 12.0
-        );
-    }
-    let _ = writeln!(s, "</svg>");
-    s
 }

@@ -1,0 +1,502 @@
+//! What a model's input and output are: its nodes (names, and the inward links that make the
+//! [`Graph`]), how many coordinates each node carries (2-D or 3-D, with or without a
+//! confidence), and the classes it scores. Built in: [`Layout::bimacs`] and [`Layout::ikea`]
+//! (the authors' two); any other from a small JSON file ([`Layout::from_json`], schema in
+//! docs/layouts.md). Checkpoints written by `training/export.py` carry theirs in the
+//! safetensors metadata under [`METADATA_KEY`].
+
+use std::collections::BTreeSet;
+use std::path::Path;
+
+use serde_json::{Value, json};
+
+use crate::error::{Error, Result};
+use crate::graph::Graph;
+use crate::weights::WeightFile;
+
+/// The safetensors metadata key a checkpoint's layout (its JSON) is stored under.
+pub const METADATA_KEY: &str = "mmgcn.layout";
+
+/// The built-in layouts, by name.
+pub const BUILTIN: [&str; 2] = ["bimacs", "ikea"];
+
+/// A skeleton-and-objects layout: nodes, links, coordinates and classes.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Layout {
+    name: String,
+    graph: Graph,
+    nodes: Vec<String>,
+    coordinates: usize,
+    confidence: bool,
+    classes: Vec<String>,
+}
+
+fn invalid(origin: &str, message: impl Into<String>) -> Error {
+    Error::Invalid {
+        what: format!("layout {origin}"),
+        message: message.into(),
+    }
+}
+
+impl Layout {
+    /// A layout from its parts, checked: at least one node, one name per node, no duplicate
+    /// node or class names, 2 or 3 coordinates, at least one class; the links as
+    /// [`Graph::new`] checks them (inside the nodes, no self-loop, no duplicate).
+    pub fn new(
+        name: &str,
+        nodes: Vec<String>,
+        inward: Vec<(usize, usize)>,
+        coordinates: usize,
+        confidence: bool,
+        classes: Vec<String>,
+    ) -> Result<Self> {
+        if name.trim().is_empty() {
+            return Err(invalid("(unnamed)", "a layout needs a non-empty `name`"));
+        }
+        if !(2..=3).contains(&coordinates) {
+            return Err(invalid(
+                name,
+                format!("`coordinates` must be 2 (x, y) or 3 (x, y, z); found {coordinates}"),
+            ));
+        }
+        unique(name, "node", &nodes)?;
+        if classes.is_empty() {
+            return Err(invalid(
+                name,
+                "`classes` is empty: a layout needs at least one class",
+            ));
+        }
+        unique(name, "class", &classes)?;
+        let graph = Graph::new(nodes.len(), inward).map_err(|e| match e {
+            Error::Invalid { message, .. } => invalid(name, message),
+            other => other,
+        })?;
+        Ok(Self {
+            name: name.to_string(),
+            graph,
+            nodes,
+            coordinates,
+            confidence,
+            classes,
+        })
+    }
+
+    /// The bimanual-actions layout of the authors' code (`graph/bimacs_partbdy.py`): 12 body
+    /// joints linked as a skeleton and 14 unlinked objects, 3-D, 14 classes
+    /// (`layouts/bimacs.json`).
+    pub fn bimacs() -> Self {
+        Self::from_json(include_str!("../layouts/bimacs.json"), "bimacs (built in)")
+            .expect("the built-in layout is valid")
+    }
+
+    /// The IKEA ASM layout of the authors' code (`graph/ikea.py`): 13 body joints and 7
+    /// furniture parts, each wrist linked to each part, 2-D pixel coordinates, 32 classes in
+    /// the authors' order (`evaluate_ikea.py`) (`layouts/ikea.json`).
+    pub fn ikea() -> Self {
+        Self::from_json(include_str!("../layouts/ikea.json"), "ikea (built in)")
+            .expect("the built-in layout is valid")
+    }
+
+    /// A built-in layout by name (see [`BUILTIN`]).
+    pub fn builtin(name: &str) -> Option<Self> {
+        match name {
+            "bimacs" => Some(Self::bimacs()),
+            "ikea" => Some(Self::ikea()),
+            _ => None,
+        }
+    }
+
+    /// A built-in name, or else the path of a layout JSON file: what `--graph` takes.
+    pub fn parse(name_or_file: &str) -> Result<Self> {
+        if let Some(l) = Self::builtin(name_or_file) {
+            return Ok(l);
+        }
+        let path = Path::new(name_or_file);
+        if !path.exists() {
+            return Err(invalid(
+                name_or_file,
+                format!(
+                    "not a built-in layout ({}) and no such file",
+                    BUILTIN.join(", ")
+                ),
+            ));
+        }
+        Self::open(path)
+    }
+
+    /// Reads a layout JSON file.
+    pub fn open(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::from_json(&text, &path.display().to_string())
+    }
+
+    /// A layout from its JSON: `name`, `nodes` (names), `inward` ([child, parent] pairs, by
+    /// index or by node name), `coordinates` (2 or 3), optional `confidence` (false), and
+    /// `classes` (names, by label index). `origin` names the text in errors.
+    pub fn from_json(text: &str, origin: &str) -> Result<Self> {
+        let v: Value = serde_json::from_str(text)
+            .map_err(|e| invalid(origin, format!("not valid JSON: {e}")))?;
+        let obj = v
+            .as_object()
+            .ok_or_else(|| invalid(origin, "expected a JSON object"))?;
+        if let Some(k) = obj.keys().find(|k| !FIELDS.contains(&k.as_str())) {
+            return Err(invalid(
+                origin,
+                format!("unknown field `{k}`; the fields are {}", FIELDS.join(", ")),
+            ));
+        }
+        let name = obj
+            .get("name")
+            .and_then(Value::as_str)
+            .ok_or_else(|| invalid(origin, "no `name` string"))?;
+        let nodes = string_list(origin, obj.get("nodes"), "nodes")?;
+        let inward = links(origin, obj.get("inward"), &nodes)?;
+        let coordinates = obj
+            .get("coordinates")
+            .and_then(Value::as_u64)
+            .ok_or_else(|| invalid(origin, "no `coordinates` (2 or 3)"))?;
+        let confidence = match obj.get("confidence") {
+            None => false,
+            Some(c) => c.as_bool().ok_or_else(|| {
+                invalid(
+                    origin,
+                    format!("`confidence` must be true or false; found {c}"),
+                )
+            })?,
+        };
+        let classes = string_list(origin, obj.get("classes"), "classes")?;
+        Self::new(
+            name,
+            nodes,
+            inward,
+            coordinates as usize,
+            confidence,
+            classes,
+        )
+        .map_err(|e| match e {
+            Error::Invalid { message, .. } => invalid(origin, message),
+            other => other,
+        })
+    }
+
+    /// The layout as the JSON [`Layout::from_json`] reads (links by index).
+    pub fn to_json(&self) -> String {
+        let inward: Vec<[usize; 2]> = self.graph.inward().iter().map(|&(i, j)| [i, j]).collect();
+        json!({
+            "name": self.name,
+            "nodes": self.nodes,
+            "inward": inward,
+            "coordinates": self.coordinates,
+            "confidence": self.confidence,
+            "classes": self.classes,
+        })
+        .to_string()
+    }
+
+    /// The layout a checkpoint carries in its metadata, if it carries one.
+    pub fn of_checkpoint(file: &WeightFile) -> Result<Option<Self>> {
+        file.metadata()
+            .get(METADATA_KEY)
+            .map(|text| Self::from_json(text, &format!("in {} ({METADATA_KEY})", file.origin())))
+            .transpose()
+    }
+
+    /// The layout to load `file` with: the one it carries; else `supplied`; else bimacs (the
+    /// authors' checkpoints carry none). Both carried and supplied must agree.
+    pub fn for_checkpoint(file: &WeightFile, supplied: Option<&Layout>) -> Result<Self> {
+        match (Self::of_checkpoint(file)?, supplied) {
+            (Some(own), Some(given)) if own != *given => Err(Error::Invalid {
+                what: file.origin().to_string(),
+                message: format!(
+                    "carries the layout `{}` ({} nodes, {}-D, {} classes), but `{}` ({} nodes, \
+                     {}-D, {} classes) was given; leave the layout out to use the checkpoint's",
+                    own.name,
+                    own.num_nodes(),
+                    own.coordinates,
+                    own.num_classes(),
+                    given.name,
+                    given.num_nodes(),
+                    given.coordinates,
+                    given.num_classes()
+                ),
+            }),
+            (Some(own), _) => Ok(own),
+            (None, Some(given)) => Ok(given.clone()),
+            (None, None) => Ok(Self::bimacs()),
+        }
+    }
+
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    pub fn graph(&self) -> &Graph {
+        &self.graph
+    }
+
+    pub fn num_nodes(&self) -> usize {
+        self.graph.num_nodes()
+    }
+
+    /// Node names, by index.
+    pub fn nodes(&self) -> &[String] {
+        &self.nodes
+    }
+
+    /// Coordinates per node: 2 or 3.
+    pub fn coordinates(&self) -> usize {
+        self.coordinates
+    }
+
+    /// Whether the model takes each node's confidence as one more input channel.
+    pub fn confidence(&self) -> bool {
+        self.confidence
+    }
+
+    /// Input channels of the model: the coordinates, and the confidence when it takes one.
+    pub fn channels(&self) -> usize {
+        self.coordinates + usize::from(self.confidence)
+    }
+
+    /// Class names, by label index.
+    pub fn classes(&self) -> &[String] {
+        &self.classes
+    }
+
+    pub fn num_classes(&self) -> usize {
+        self.classes.len()
+    }
+
+    /// The name of class `label`, or `?` for a label outside the classes.
+    pub fn class_name(&self, label: i64) -> &str {
+        usize::try_from(label)
+            .ok()
+            .and_then(|i| self.classes.get(i))
+            .map_or("?", String::as_str)
+    }
+
+    /// Names of the input channels: x, y (z) (confidence).
+    pub fn channel_names(&self) -> Vec<&'static str> {
+        let mut names = ["x", "y", "z"][..self.coordinates].to_vec();
+        if self.confidence {
+            names.push("confidence");
+        }
+        names
+    }
+
+    /// One line: name, nodes, links, input and classes.
+    pub fn summary(&self) -> String {
+        format!(
+            "{}: {} nodes, {} links, {}-D{} input ({} channels), {} classes",
+            self.name,
+            self.num_nodes(),
+            self.graph.inward().len(),
+            self.coordinates,
+            if self.confidence { " + confidence" } else { "" },
+            self.channels(),
+            self.num_classes()
+        )
+    }
+}
+
+const FIELDS: [&str; 6] = [
+    "name",
+    "nodes",
+    "inward",
+    "coordinates",
+    "confidence",
+    "classes",
+];
+
+fn unique(origin: &str, what: &str, names: &[String]) -> Result<()> {
+    let mut seen = BTreeSet::new();
+    if let Some(dup) = names.iter().find(|n| !seen.insert(n.as_str())) {
+        return Err(invalid(
+            origin,
+            format!("the {what} name `{dup}` appears twice"),
+        ));
+    }
+    if let Some(i) = names.iter().position(|n| n.trim().is_empty()) {
+        return Err(invalid(origin, format!("{what} {i} has an empty name")));
+    }
+    Ok(())
+}
+
+fn string_list(origin: &str, v: Option<&Value>, field: &str) -> Result<Vec<String>> {
+    let list = v
+        .and_then(Value::as_array)
+        .ok_or_else(|| invalid(origin, format!("no `{field}` array of names")))?;
+    list.iter()
+        .enumerate()
+        .map(|(i, n)| {
+            n.as_str().map(str::to_string).ok_or_else(|| {
+                invalid(
+                    origin,
+                    format!("`{field}`[{i}] is {n}, not a name (a string)"),
+                )
+            })
+        })
+        .collect()
+}
+
+/// `inward`: [child, parent] pairs, each end a node index or a node name.
+fn links(origin: &str, v: Option<&Value>, nodes: &[String]) -> Result<Vec<(usize, usize)>> {
+    let Some(v) = v else {
+        return Ok(Vec::new());
+    };
+    let list = v
+        .as_array()
+        .ok_or_else(|| invalid(origin, "`inward` must be an array of [child, parent] pairs"))?;
+    let end = |i: usize, x: &Value| -> Result<usize> {
+        match x {
+            Value::Number(n) => n
+                .as_u64()
+                .map(|n| n as usize)
+                .ok_or_else(|| invalid(origin, format!("`inward`[{i}]: {x} is not a node index"))),
+            Value::String(s) => nodes.iter().position(|n| n == s).ok_or_else(|| {
+                invalid(
+                    origin,
+                    format!("`inward`[{i}] names `{s}`, which is not in `nodes`"),
+                )
+            }),
+            _ => Err(invalid(
+                origin,
+                format!("`inward`[{i}]: {x} is neither an index nor a name"),
+            )),
+        }
+    };
+    list.iter()
+        .enumerate()
+        .map(|(i, pair)| match pair.as_array().map(Vec::as_slice) {
+            Some([a, b]) => Ok((end(i, a)?, end(i, b)?)),
+            _ => Err(invalid(
+                origin,
+                format!("`inward`[{i}] is {pair}, not a [child, parent] pair"),
+            )),
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtins_match_the_authors_graphs() {
+        let b = Layout::bimacs();
+        assert_eq!((b.num_nodes(), b.channels(), b.num_classes()), (26, 3, 14));
+        assert_eq!(b.graph(), &Graph::bimacs());
+        let i = Layout::ikea();
+        assert_eq!((i.num_nodes(), i.channels(), i.num_classes()), (20, 2, 32));
+        // Exactly the links of the authors' graph/ikea.py: 14 body links, then each of the
+        // two wrists (9, 10) to each of the 7 parts (13..=19).
+        let mut links = vec![
+            (0, 1),
+            (0, 2),
+            (1, 3),
+            (2, 4),
+            (0, 5),
+            (0, 6),
+            (5, 6),
+            (5, 7),
+            (6, 8),
+            (7, 9),
+            (8, 10),
+            (5, 11),
+            (6, 12),
+            (11, 12),
+        ];
+        for wrist in [9, 10] {
+            links.extend((13..20).map(|part| (wrist, part)));
+        }
+        assert_eq!(i.graph().inward(), &links[..]);
+        assert_eq!(i.nodes()[13], "table_top");
+        assert_eq!(i.class_name(31), "other");
+        assert_eq!(i.class_name(32), "?");
+    }
+
+    #[test]
+    fn json_round_trip_and_names_as_link_ends() {
+        for l in [Layout::bimacs(), Layout::ikea()] {
+            assert_eq!(Layout::from_json(&l.to_json(), "test").unwrap(), l);
+        }
+        let l = Layout::from_json(
+            r#"{"name": "arm", "nodes": ["shoulder", "elbow", "wrist", "cup"],
+                "inward": [["wrist", "elbow"], [1, 0]], "coordinates": 3,
+                "confidence": true, "classes": ["rest", "reach"]}"#,
+            "test",
+        )
+        .unwrap();
+        assert_eq!(l.graph().inward(), &[(2, 1), (1, 0)]);
+        assert_eq!(l.channels(), 4);
+        assert_eq!(l.channel_names(), ["x", "y", "z", "confidence"]);
+    }
+
+    #[test]
+    fn bad_layouts_name_what_is_wrong() {
+        let bad = |body: &str, want: &str| {
+            let text = format!(r#"{{"name": "t", {body}}}"#);
+            let e = Layout::from_json(&text, "t.json").unwrap_err().to_string();
+            assert!(e.contains(want) && e.contains("t.json"), "{body}: {e}");
+        };
+        let tail = r#""coordinates": 2, "classes": ["a"]"#;
+        bad(
+            &format!(r#""nodes": ["a", "b"], "inward": [[0, 2]], {tail}"#),
+            "outside 0..2",
+        );
+        bad(
+            &format!(r#""nodes": ["a", "b"], "inward": [[1, 1]], {tail}"#),
+            "self-loop",
+        );
+        bad(
+            &format!(r#""nodes": ["a", "b"], "inward": [[1, 0], [1, 0]], {tail}"#),
+            "twice",
+        );
+        bad(
+            &format!(r#""nodes": ["a", "b"], "inward": [[1, 0], [0, 1]], {tail}"#),
+            "twice",
+        );
+        bad(&format!(r#""nodes": [], {tail}"#), "at least one node");
+        bad(
+            &format!(r#""nodes": ["a", "a"], {tail}"#),
+            "`a` appears twice",
+        );
+        bad(
+            &format!(r#""nodes": ["a"], "inward": [["a", "z"]], {tail}"#),
+            "`z`",
+        );
+        bad(
+            r#""nodes": ["a"], "coordinates": 4, "classes": ["a"]"#,
+            "2 (x, y) or 3",
+        );
+        bad(
+            r#""nodes": ["a"], "coordinates": 2, "classes": []"#,
+            "at least one class",
+        );
+        bad(
+            r#""nodes": ["a"], "coordinates": 2, "classes": ["a"], "extra": 1"#,
+            "`extra`",
+        );
+        let e = Layout::from_json("[1", "t.json").unwrap_err().to_string();
+        assert!(e.contains("not valid JSON"), "{e}");
+    }
+
+    #[test]
+    fn parse_takes_names_and_files() {
+        assert_eq!(Layout::parse("ikea").unwrap(), Layout::ikea());
+        let e = Layout::parse("no-such-layout").unwrap_err().to_string();
+        assert!(
+            e.contains("bimacs, ikea") && e.contains("no such file"),
+            "{e}"
+        );
+        let example = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/layouts/mediapipe_pose_objects.json"
+        );
+        let l = Layout::parse(example).unwrap();
+        assert_eq!(l.num_nodes(), 33 + 3);
+    }
+}
