@@ -304,3 +304,57 @@ fn segment_runs_mmgcn_on_the_written_frames_and_names_a_missing_one() {
     assert!(err.contains("5000x64") && err.contains("4096"), "{err}");
     std::fs::remove_dir_all(&d).ok();
 }
+
+/// `--layout ikea`: the scenes in the IKEA graph's form (20 nodes, 2-D pixels through the
+/// scene camera, the scenes' 14 classes), read back in the `ikea_scenes` layout equal to
+/// `scenes::ikea::ikea_style` of the generator's motion; camera frames are refused with it.
+#[test]
+fn scenes_in_the_ikea_layout_read_back_as_generated() {
+    let d = dir("ikea");
+    let args = [
+        "scenes",
+        "--layout",
+        "ikea",
+        "--seed",
+        "7",
+        "--count",
+        "2",
+        "--windows",
+        "w.npz",
+        "--sequences",
+        "seqs",
+    ];
+    let stdout = mmgcn_ok(&args, &d);
+    assert!(stdout.contains("layout: ikea_scenes: 20 nodes"), "{stdout}");
+    let layout = mmgcn::scenes::ikea::layout();
+    let windows = read_sequences(&d.join("w.npz"), &layout, None).unwrap();
+    assert!(!windows.is_empty());
+    assert_eq!(windows[0].motion.shape(), &[1, 2, 120, 20, 1]);
+    let want = mmgcn::scenes::ikea::ikea_style(&scene(7).motion);
+    let back = &read_sequences(&d.join("seqs/scene_7.json"), &layout, None).unwrap()[0];
+    assert_eq!(back.motion.shape(), want.shape());
+    let worst = back
+        .motion
+        .data()
+        .iter()
+        .zip(want.data())
+        .fold(0f32, |m, (a, b)| m.max((a - b).abs()));
+    assert!(worst <= 0.005 + 1e-3, "pixels kept to 0.01: {worst}");
+    assert_eq!(back.labels, scene(7).labels);
+    // The bimacs reader refuses them (20 nodes, not 26).
+    assert!(read_sequences(&d.join("w.npz"), &Layout::bimacs(), None).is_err());
+    let out = mmgcn(
+        &[
+            "scenes",
+            "--layout",
+            "ikea",
+            "--frames",
+            "120x160",
+            "--sequences",
+            "f",
+        ],
+        &d,
+    );
+    assert_eq!(out.status.code(), Some(2));
+    std::fs::remove_dir_all(&d).ok();
+}

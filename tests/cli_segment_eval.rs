@@ -110,6 +110,24 @@ fn the_pgcn_demo_model_segments_the_demo_scene() {
     );
 }
 
+/// The IKEA-graph PGCN demo model (`models/demo_pgcn_ikea.safetensors`: 20 nodes in 2-D
+/// pixels, trained on `mmgcn scenes --layout ikea`) segments the built-in scene in its layout
+/// (the checkpoint carries `ikea_scenes`, and `segment` turns the demo scene into it): floors
+/// some nine points under what it scored there (88.95% of the frames, F1@50 75.0, in the
+/// default windows).
+#[test]
+fn the_ikea_layout_demo_model_segments_the_demo_scene_in_its_layout() {
+    let (stdout, acc, f1) = demo_scene_scores("demo_pgcn_ikea.safetensors", "pgcn-ikea-demo");
+    assert!(
+        stdout.contains("layout: ikea_scenes: 20 nodes, 28 links, 2-D input"),
+        "{stdout}"
+    );
+    assert!(
+        acc >= 80.0 && f1 >= 65.0,
+        "IKEA-layout PGCN demo: accuracy {acc}%, F1@50 {f1}"
+    );
+}
+
 /// The MMGCN demo model (`models/demo_mmgcn.safetensors`, trained on the scene camera's
 /// 120x160 frames) segments the demo scene from the frames `segment` renders of it: floors
 /// some six points under what it scored there (79.9% of the frames, F1@50 80.0, in the
@@ -570,4 +588,125 @@ fn segment_refuses_other_layouts_and_takes_short_sequences() {
         assert!(stderr.contains(said), "{shape:?}: {stderr}");
     }
     let _ = std::fs::remove_dir_all(d);
+}
+
+/// A .npy array as NumPy writes it (format 1.0, little-endian, C order).
+fn npy(path: &std::path::Path, descr: &str, shape: &[usize], bytes: &[u8]) {
+    let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
+    let shape = match dims.len() {
+        1 => format!("({},)", dims[0]),
+        _ => format!("({})", dims.join(", ")),
+    };
+    let mut header = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}");
+    while (10 + header.len() + 1) % 64 != 0 {
+        header.push(' ');
+    }
+    header.push('\n');
+    let mut out = b"\x93NUMPY\x01\x00".to_vec();
+    out.extend((header.len() as u16).to_le_bytes());
+    out.extend(header.as_bytes());
+    out.extend(bytes);
+    std::fs::write(path, out).unwrap();
+}
+
+/// The authors' IKEA ASM setting end to end: their feeder's .npy (N, C, T, V, M) with labels
+/// from a .npy, a checkpoint that carries the ikea layout, the output and the plot in its 32
+/// class names; `info` prints the layout; another layout is refused.
+#[test]
+fn segment_reads_the_authors_ikea_npy_in_its_layout() {
+    let d = dir("ikea-npy");
+    let root = env!("CARGO_MANIFEST_DIR");
+    let weights = format!("{root}/tests/fixtures/layouts/tfgcn_ikea_tiny_T29.weights.safetensors");
+    let io = mmgcn::weights::WeightFile::open(format!(
+        "{root}/tests/fixtures/layouts/tfgcn_ikea_tiny_T29.io.safetensors"
+    ))
+    .unwrap();
+    let motion = &io.get("motion").unwrap().tensor; // (2, 2, 29, 20, 1)
+    let bytes: Vec<u8> = motion.data().iter().flat_map(|x| x.to_le_bytes()).collect();
+    npy(&d.join("x.npy"), "<f4", motion.shape(), &bytes);
+    let labels: Vec<u8> = (0..2 * 29i64)
+        .flat_map(|i| ((i / 7) % 32).to_le_bytes())
+        .collect();
+    npy(&d.join("y.npy"), "<i8", &[2, 29], &labels);
+    let args = [
+        "segment",
+        "--device",
+        "cpu",
+        "--weights",
+        &weights,
+        "--input",
+        "x.npy",
+        "--labels",
+        "y.npy",
+        "--output",
+        "o.json",
+        "--plot",
+        "p.svg",
+        "--fps",
+        "25",
+    ];
+    let stdout = mmgcn_ok(&args, &d);
+    assert!(stdout.contains("layout: ikea: 20 nodes"), "{stdout}");
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("o.json")).unwrap()).unwrap();
+    assert_eq!(json["layout"], "ikea");
+    assert_eq!(json["classes"].as_array().unwrap().len(), 32);
+    assert_eq!(json["sequences"].as_array().unwrap().len(), 2);
+    let ikea = Layout::ikea();
+    for s in json["sequences"][0]["segments"].as_array().unwrap() {
+        let label = s["label"].as_i64().unwrap();
+        assert_eq!(s["name"], ikea.class_name(label), "{s}");
+    }
+    assert!(
+        json["metrics"]["standard"]["accuracy"].is_number(),
+        "{json}"
+    );
+    let svg = std::fs::read_to_string(d.join("p.svg")).unwrap();
+    assert!(
+        svg.contains("31 other") && svg.contains("s at 25 fps"),
+        "the legend and the axis"
+    );
+    // `info` says the layout; a checkpoint that carries one refuses another.
+    let info = mmgcn_ok(&["info", "--weights", &weights], &d);
+    assert!(
+        info.contains("layout: ikea") && info.contains("carried by the checkpoint"),
+        "{info}"
+    );
+    let out = mmgcn(
+        &[
+            "segment",
+            "--device",
+            "cpu",
+            "--weights",
+            &weights,
+            "--graph",
+            "bimacs",
+            "--input",
+            "x.npy",
+        ],
+        &d,
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("carries the layout `ikea`"), "{err}");
+    // The labels file must fit: 3 frames are not 29.
+    npy(&d.join("short.npy"), "<i8", &[3], &labels[..24]);
+    let out = mmgcn(
+        &[
+            "segment",
+            "--device",
+            "cpu",
+            "--weights",
+            &weights,
+            "--input",
+            "x.npy",
+            "--labels",
+            "short.npy",
+        ],
+        &d,
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(err.contains("expected [2, 29]"), "{err}");
+    std::fs::remove_dir_all(&d).ok();
 }

@@ -21,17 +21,33 @@ from export import DEFINITIONS, CheckpointError, check, kind_of, load_state, str
 from metrics import report  # noqa: E402
 from train import predict_file  # noqa: E402
 
+import layout as layouts  # noqa: E402
 
-def load_model(path):
+
+def checkpoint_layout(path):
+    """The layout a .safetensors checkpoint carries (`mmgcn.layout`), else None (bimacs)."""
+    if Path(path).suffix != ".safetensors":
+        return None
+    from safetensors import safe_open
+
+    with safe_open(str(path), "pt") as f:
+        return layouts.of_metadata(f.metadata())
+
+
+def load_model(path, layout=None):
+    """The checkpoint's model in `layout` (else the one it carries, else bimacs), and that layout."""
+    layout = layout or checkpoint_layout(path)
     state = strip_module(load_state(path))
     kind = kind_of(state)
-    model = DEFINITIONS[kind][0](check(state, kind))
+    widths = check(state, kind, layout)
+    model = (DEFINITIONS[kind][0](widths) if layout is None or kind == "MMGCN"
+             else DEFINITIONS[kind][0](widths, layout=layout))
     model.load_state_dict(state)
-    return model.eval()
+    return model.eval(), layout
 
 
-def segment(model, files):
-    return [(str(f), *predict_file(model, f)) for f in files]
+def segment(model, files, layout=None):
+    return [(str(f), *predict_file(model, f, layout)) for f in files]
 
 
 def main(argv=None):
@@ -40,12 +56,13 @@ def main(argv=None):
     p.add_argument("sequences", nargs="+", help="JSON sequences or directories of them")
     p.add_argument("--json", help="write the metrics and per-sequence labels here")
     p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--graph", metavar="NAME|FILE", help="the layout of a checkpoint that carries none")
     args = p.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
     try:
-        model = load_model(args.checkpoint)
-        results = segment(model, sequence_files(args.sequences))
+        model, layout = load_model(args.checkpoint, layouts.load(args.graph) if args.graph else None)
+        results = segment(model, sequence_files(args.sequences), layout)
     except (CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -261,3 +261,23 @@ def test_mmgcn_takes_images_and_adapters_are_listed():
     assert model.forward(io["motion"], io["image"]).shape == (2, 14, 27)
     for a in mmgcn.adapters():
         assert {"name", "backend", "device_type", "driver"} <= set(a)
+
+
+def test_layouts_come_from_the_checkpoint_or_graph():
+    ikea = ROOT / "tests" / "fixtures" / "layouts" / "tfgcn_ikea_tiny_T29.weights.safetensors"
+    model = mmgcn.Model(ikea, device="cpu")
+    assert (model.nodes, model.channels, model.classes) == (20, 2, 32)
+    assert model.class_names[31] == "other" and model.node_names[13] == "table_top"
+    assert model.layout["name"] == "ikea"
+    motion = read_safetensors(ROOT / "tests" / "fixtures" / "layouts" / "tfgcn_ikea_tiny_T29.io.safetensors")["motion"]
+    labels, segments = model.segment(motion[:1])
+    assert labels.shape == (29,) and all(s[3] in model.class_names for s in segments)
+    # A checkpoint that carries its layout refuses another; one that carries none is told.
+    with pytest.raises(ValueError, match="carries the layout `ikea`"):
+        mmgcn.Model(ikea, device="cpu", graph="bimacs")
+    bare = TINY / "tfgcn_tiny_T23.weights.safetensors"
+    with pytest.raises(ValueError, match="PA"):
+        mmgcn.Model(bare, device="cpu", graph="ikea")
+    assert mmgcn.Model(bare, device="cpu", graph="bimacs").class_names == mmgcn.CLASS_NAMES
+    with pytest.raises(ValueError, match="no such file"):
+        mmgcn.Model(bare, device="cpu", graph="no-such-layout.json")

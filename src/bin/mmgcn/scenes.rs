@@ -47,8 +47,7 @@ pub struct ScenesArgs {
     frames: Option<(usize, usize)>,
     /// The layout to write: bimacs (the scenes' own 26 nodes in 3-D millimetres) or ikea (the
     /// IKEA ASM graph's 13 joints and 7 part nodes in 2-D pixels of the paper's 480x640 scene
-    /// camera, the layout `ikea_scenes`: layouts/ikea_scenes.json). The layout's JSON goes
-    /// beside the output as layout.json.
+    /// camera, the layout `ikea_scenes`: layouts/ikea_scenes.json).
     #[arg(long, value_enum, default_value_t = SceneLayout::Bimacs)]
     layout: SceneLayout,
 }
@@ -184,14 +183,12 @@ pub fn run(args: &ScenesArgs) -> Result<ExitCode> {
     if let Some(dir) = &args.sequences {
         println!("wrote {} sequences to {}", args.count, dir.display());
     }
-    let dirs = args.sequences.iter().cloned().chain(
-        args.windows
-            .as_ref()
-            .and_then(|p| p.parent())
-            .map(|p| p.to_path_buf()),
-    );
-    for dir in dirs {
-        write_atomic(&dir.join("layout.json"), layout.to_json().as_bytes())?;
+    if args.layout != SceneLayout::Bimacs {
+        println!(
+            "layout: {} (layouts/{}.json: train and export with --graph that file)",
+            layout.summary(),
+            layout.name()
+        );
     }
     Ok(ExitCode::SUCCESS)
 }
