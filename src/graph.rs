@@ -1,5 +1,6 @@
-//! The fixed skeleton-and-objects graph: a node count and an inward edge list as data, and the
-//! three adjacency matrices the encoders add their learned parts to.
+//! A skeleton-and-objects graph: a node count and an inward edge list as data (a
+//! [`crate::layout::Layout`]'s links), and the three adjacency matrices the encoders add their
+//! learned parts to.
 
 use mmgcn_reference::HostTensor;
 
@@ -55,29 +56,6 @@ impl Graph {
         Ok(Self { num_nodes, inward })
     }
 
-    /// The bimanual-actions graph of the authors' code (`graph/bimacs_partbdy.py`): 12 body
-    /// joints (0 Nose, 1 Neck, 2 RShoulder, 3 RElbow, 4 RWrist, 5 MidHip, 6 RHip, 7 LHip,
-    /// 8 REye, 9 LEye, 10 REar, 11 LEar) linked as a skeleton, then 14 unlinked object nodes.
-    pub fn bimacs() -> Self {
-        let inward = vec![
-            (4, 3),
-            (3, 2),
-            (2, 1),
-            (0, 1),
-            (5, 1),
-            (6, 5),
-            (7, 5),
-            (10, 8),
-            (8, 0),
-            (11, 9),
-            (9, 0),
-        ];
-        Self {
-            num_nodes: 26,
-            inward,
-        }
-    }
-
     pub fn num_nodes(&self) -> usize {
         self.num_nodes
     }
@@ -124,7 +102,8 @@ mod tests {
 
     #[test]
     fn bimacs_adjacency_by_hand() {
-        let a = Graph::bimacs().adjacency();
+        // The bimacs graph (layouts/bimacs.json): 12 linked body joints, 14 objects.
+        let a = crate::layout::Layout::bimacs().graph().adjacency();
         assert_eq!(a.shape(), &[3, 26, 26]);
         // Identity.
         assert_eq!(a.at(&[0, 7, 7]), 1.0);

@@ -388,7 +388,23 @@ mod tests {
     fn builtins_match_the_authors_graphs() {
         let b = Layout::bimacs();
         assert_eq!((b.num_nodes(), b.channels(), b.num_classes()), (26, 3, 14));
-        assert_eq!(b.graph(), &Graph::bimacs());
+        // Exactly the links of the authors' graph/bimacs_partbdy.py (0 Nose, 1 Neck,
+        // 2 RShoulder, 3 RElbow, 4 RWrist, 5 MidHip, 6 RHip, 7 LHip, 8 REye, 9 LEye, 10 REar,
+        // 11 LEar); the 14 objects are unlinked.
+        let links = [
+            (4, 3),
+            (3, 2),
+            (2, 1),
+            (0, 1),
+            (5, 1),
+            (6, 5),
+            (7, 5),
+            (10, 8),
+            (8, 0),
+            (11, 9),
+            (9, 0),
+        ];
+        assert_eq!(b.graph().inward(), &links[..]);
         let i = Layout::ikea();
         assert_eq!((i.num_nodes(), i.channels(), i.num_classes()), (20, 2, 32));
         // Exactly the links of the authors' graph/ikea.py: 14 body links, then each of the

@@ -258,10 +258,10 @@ pub fn calibrated_layout_checkpoint(
 /// How much a tensor is scaled on a graph of `nodes` nodes, so that a graph aggregation (a
 /// sum over the nodes) grows an activation by as much as on bimacs's 26: the learned
 /// adjacency `PA` by 26 / V; PGCN's attention (a sigmoid, about 1/2 per entry, summed over V,
-/// plus the identity) through its consumer `conv_d` by 14 / (V / 2 + 1); CTR-GC's refined adjacency (entries of either
-/// sign) through `conv4` by sqrt(26 / V). Without it a random 64-node model's activations
-/// grow past f16's range within ten units, which a trained model's batch norms never let
-/// happen.
+/// plus the identity) through its consumer `conv_d` by 14 / (V / 2 + 1); CTR-GC's refined
+/// adjacency (entries of either sign) through `conv4` by sqrt(26 / V). Without it a random
+/// 64-node model's activations grow past f16's range within ten units, which a trained
+/// model's batch norms never let happen.
 fn node_scale(name: &str, nodes: usize) -> f32 {
     let r = 26.0 / nodes as f32;
     if name.ends_with(".PA") {

@@ -123,7 +123,17 @@ fn mmgcn_on_any_node_count_3d<B: Backend>(b: &B) {
     sweep(b, ModelKind::Mmgcn, 3);
 }
 
+// Every f32 executor, and both kernel families storing f16.
 per_executor!(
+    storage_independent;
+    tfgcn_on_any_node_count_2d,
+    tfgcn_on_any_node_count_3d,
+    pgcn_on_any_node_count_2d,
+    pgcn_on_any_node_count_3d,
+    mmgcn_on_any_node_count_3d,
+);
+per_executor!(
+    f16_storage;
     tfgcn_on_any_node_count_2d,
     tfgcn_on_any_node_count_3d,
     pgcn_on_any_node_count_2d,

@@ -92,7 +92,7 @@ pub struct PyramidPooling<B: Backend> {
     bins: Vec<usize>,
     branches: Vec<Conv<B>>,
     out: Conv<B>,
-    /// The pools' width (`num_point`): `None` keeps the input's V (TFGCN's 26 nodes); MMGCN's
+    /// The pools' width (`num_point`): `None` keeps the input's V (TFGCN's: the layout's nodes); MMGCN's
     /// refinement pools its image cells to 1.
     nodes: Option<usize>,
 }

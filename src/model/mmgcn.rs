@@ -89,7 +89,7 @@ pub struct Refinement<B: Backend> {
 }
 
 impl<B: Backend> Refinement<B> {
-    /// x (N, 3, T, V) after data_bn, the graph encoder's last output (N, Ce, T', V) when
+    /// x (N, C, T, V) after data_bn, the graph encoder's last output (N, Ce, T', V) when
     /// the fusion is mid, features (N, Ci, Ti, H, W) -> (N, C, T, 1).
     pub fn forward(
         &self,

@@ -216,7 +216,7 @@ impl<B: Backend> Pgcn<B> {
         )
     }
 
-    /// motion (N, 3, T, V, 1) -> logits (N, classes, T).
+    /// motion (N, C, T, V, 1) -> logits (N, classes, T).
     pub fn forward(
         &self,
         b: &B,

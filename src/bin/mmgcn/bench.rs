@@ -17,9 +17,9 @@ use std::time::Instant;
 
 use mmgcn::backend::{Backend, Reference};
 use mmgcn::device::Precision;
-use mmgcn::graph::Graph;
 use mmgcn::io::frames::sampled_frames;
 use mmgcn::io::write_atomic;
+use mmgcn::layout::Layout;
 use mmgcn::model::{Model, ModelKind};
 use mmgcn::parity::{Bound, logits_rel};
 use mmgcn::weights::{WeightFile, save_f32};
@@ -168,7 +168,7 @@ impl Cells {
             .expect("generated shapes are valid");
         let file = WeightFile::from_bytes(&bytes, &format!("synthetic {kind}"))
             .expect("a serialised checkpoint reads back");
-        let motion = synthetic::motion(args.seed, most, args.t, Graph::bimacs().num_nodes());
+        let motion = synthetic::motion(args.seed, most, args.t, Layout::bimacs().num_nodes());
         let frames = (kind == ModelKind::Mmgcn).then(|| {
             let count = sampled_frames(args.t).len().max(1);
             synthetic::frames(args.seed, most, count, args.image)
