@@ -56,7 +56,7 @@ class Windows(unittest.TestCase):
         with self.assertRaisesRegex(ValueError, "label 99 is out of range"):
             load_sequence(p)
         p.write_text(json.dumps({"nodes": np.ones((4, 20, 4)).tolist(), "label": [0, 1, 2, 3]}))
-        with self.assertRaisesRegex(ValueError, r"expected \(T, 26, 4\)"):
+        with self.assertRaisesRegex(ValueError, r"expected \(T, 26, >= 3\)"):
             load_sequence(p)
 
 

@@ -52,6 +52,27 @@ class Train(unittest.TestCase):
         PGCN(PgcnWidths.divided(8)).load_state_dict(torch.load(out.with_suffix(".pt"), weights_only=True))
         self.assertEqual(convert(out.with_suffix(".pt"), self.d / "p.safetensors"), "PGCN")
 
+    def test_another_layout_trains_and_exports_with_it(self):
+        import layout as layouts
+        from safetensors import safe_open
+
+        rng = np.random.default_rng(5)
+        data = (rng.normal(size=(24, 30, 20, 3)) * 50 + 300).astype(np.float32)  # x, y, confidence
+        label = np.repeat(rng.integers(0, 32, size=(24, 3)), 10, axis=1)
+        np.savez(self.d / "ikea.npz", data=data, label=label)
+        out = self.d / "ikea"
+        rec = train.main(["--windows", str(self.d / "ikea.npz"), "--out", str(out), "--epochs", "0.4",
+                          "--batch", "8", "--graph", "ikea", "--model", "tfgcn"])
+        self.assertEqual((rec["layout"], rec["steps"]), ("ikea", 1))
+        ikea = layouts.load("ikea")
+        convert(out.with_suffix(".pt"), self.d / "i.safetensors", layout=ikea)
+        with safe_open(str(self.d / "i.safetensors"), "pt") as f:
+            self.assertEqual(layouts.of_metadata(f.metadata()), ikea)
+            self.assertEqual(tuple(f.get_tensor("data_bn.running_mean").shape), (40,))
+        # The windows of one layout do not train a model of another.
+        with self.assertRaisesRegex(ValueError, "expected"):
+            train.main(["--windows", str(self.d / "ikea.npz"), "--out", str(out), "--epochs", "0.4"])
+
     def test_node_drop_zeroes_whole_nodes_at_the_drawn_rates(self):
         x = torch.rand(64, 3, 20, 26, 1) + 1.0
         y = train.drop_nodes(x, 0.5, torch.Generator().manual_seed(0))
