@@ -122,7 +122,8 @@ fn value(name: &str, shape: Vec<usize>, stream: u64, gain: f32) -> HostTensor {
 /// `shapes` (a bimacs checkpoint's names and shapes: 26 nodes, 3 channels, 14 classes) as
 /// they are in `layout`: `data_bn` over C*V, `PA` (S, V, V), the node-spanning convs' last
 /// axis V, the first unit's convs taking C channels, the classifier's K classes. MMGCN's
-/// encoding widths follow from 3-D coordinates, so it is remapped in nodes and classes only.
+/// sinusoidal encoding keeps its width (its frequencies per coordinate follow from C), so an
+/// MMGCN of late fusion remaps as the others do.
 pub fn remap_shapes<'a>(
     kind: ModelKind,
     shapes: impl IntoIterator<Item = (&'a str, Vec<usize>)>,
@@ -131,12 +132,6 @@ pub fn remap_shapes<'a>(
     let bimacs = Layout::bimacs();
     let (c0, v0, k0) = (bimacs.channels(), bimacs.num_nodes(), bimacs.num_classes());
     let (c, v, k) = (layout.channels(), layout.num_nodes(), layout.num_classes());
-    if kind == ModelKind::Mmgcn && c != c0 {
-        return Err(Error::Invalid {
-            what: format!("layout {}", layout.name()),
-            message: format!("synthetic MMGCN checkpoints take {c0} channels; found {c}"),
-        });
-    }
     let first_unit = format!("{}l1.gcn1.", kind.encoder_prefix());
     let classifier = [
         "classifier.out.0.weight",

@@ -1,6 +1,7 @@
 //! Layouts other than bimacs, on every executor: PGCN, TFGCN and MMGCN on node counts from 1
 //! to 64, on both sides of every node-count threshold the kernels have (the CPU executor's
 //! 16-lane aggregation registers, the 32-node workgroup-memory graph kernels), 2-D and 3-D,
+//! MMGCN with its camera frames,
 //! against the f64 reference; and a checkpoint whose tensors contradict its layout, refused
 //! naming each contradiction.
 //!
@@ -119,6 +120,10 @@ fn pgcn_on_any_node_count_3d<B: Backend>(b: &B) {
     sweep(b, ModelKind::Pgcn, 3);
 }
 
+fn mmgcn_on_any_node_count_2d<B: Backend>(b: &B) {
+    sweep(b, ModelKind::Mmgcn, 2);
+}
+
 fn mmgcn_on_any_node_count_3d<B: Backend>(b: &B) {
     sweep(b, ModelKind::Mmgcn, 3);
 }
@@ -130,6 +135,7 @@ per_executor!(
     tfgcn_on_any_node_count_3d,
     pgcn_on_any_node_count_2d,
     pgcn_on_any_node_count_3d,
+    mmgcn_on_any_node_count_2d,
     mmgcn_on_any_node_count_3d,
 );
 per_executor!(
@@ -138,6 +144,7 @@ per_executor!(
     tfgcn_on_any_node_count_3d,
     pgcn_on_any_node_count_2d,
     pgcn_on_any_node_count_3d,
+    mmgcn_on_any_node_count_2d,
     mmgcn_on_any_node_count_3d,
 );
 

@@ -40,8 +40,7 @@ def load_model(path, layout=None):
     state = strip_module(load_state(path))
     kind = kind_of(state)
     widths = check(state, kind, layout)
-    model = (DEFINITIONS[kind][0](widths) if layout is None or kind == "MMGCN"
-             else DEFINITIONS[kind][0](widths, layout=layout))
+    model = DEFINITIONS[kind][0](widths) if layout is None else DEFINITIONS[kind][0](widths, layout=layout)
     model.load_state_dict(state)
     return model.eval(), layout
 

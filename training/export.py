@@ -113,10 +113,7 @@ DEFINITIONS = {"TFGCN": (TFGCN, widths_of), "PGCN": (PGCN, pgcn_widths_of), "MMG
 def check(state, kind, layout=None):
     """`check_against` for `kind`'s definition in `layout`; returns the checkpoint's widths."""
     model, widths_of_kind = DEFINITIONS[kind]
-    if layout is not None and kind == "MMGCN" and layout.name != "bimacs":
-        raise CheckpointError("MMGCN is defined for the bimacs layout only (its image branch is "
-                              "built for that recording setup); TFGCN and PGCN take any layout")
-    return check_against(state, kind, model, widths_of_kind, None if kind == "MMGCN" else layout)
+    return check_against(state, kind, model, widths_of_kind, layout)
 
 
 def convert(src, dst, metadata=None, layout=None):

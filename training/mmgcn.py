@@ -245,21 +245,24 @@ class MMGCN(nn.Module):
     """Motion and image branches fused late (concatenated before one classifier), the image
     branch carrying the sinusoidal encoding of the motion (middle fusion)."""
 
-    def __init__(self, widths: Widths = Widths(), classes=NUM_CLASSES, nodes=NUM_NODES):
+    def __init__(self, widths: Widths = Widths(), classes=NUM_CLASSES, nodes=NUM_NODES, layout=None):
         super().__init__()
         if widths.fusion not in FUSIONS:
             raise ValueError(f"fusion {widths.fusion!r}: expected one of {', '.join(FUSIONS)}")
         self.widths = widths
         m = widths.motion
-        self.data_bn = nn.BatchNorm1d(3 * nodes)
+        a, channels, classes, nodes = tfgcn.of_layout(layout, classes, nodes)
+        if widths.fusion == "early" and channels != widths.motion_channels:
+            raise ValueError(f"early fusion takes {widths.motion_channels} coordinates; the layout has {channels}")
+        self.data_bn = nn.BatchNorm1d(channels * nodes)
         self.image_encoder = ImageEncoder(widths.image_divisor, widths.image_out)
         late = widths.fusion == "late"
         if late:
-            self.pose_encoder = SinusoidalEncoding(widths.encoding)
+            self.pose_encoder = SinusoidalEncoding(widths.encoding, cin=channels)
             if widths.projection:
                 self.pose_projection = nn.Conv2d(widths.encoding, widths.projection, 1)
         if widths.fusion != "early":
-            self.motion_encoder = tfgcn.Encoder(m, adjacency(nodes))
+            self.motion_encoder = tfgcn.Encoder(m, a, in_channels=channels)
         self.image_extractor = tfgcn.GlobalFeatureExtractor(
             widths.image_out + widths.motion_channels, widths.refinement, widths.refinement_out, t=0.5,
             nodes=1)

@@ -121,7 +121,7 @@ def predict(model, motion, image=None):
 def predict_file(model, path, layout=None):
     """-> (labels, predicted labels) of one JSON sequence, its frames read when the model needs them."""
     if takes_images(model):
-        motion, labels, image = load_sequence(path, frames=True)
+        motion, labels, image = load_sequence(path, frames=True, layout=layout)
         return labels, predict(model, motion, image)
     motion, labels = load_sequence(path, layout=layout)
     return labels, predict(model, motion)
@@ -158,8 +158,6 @@ def main(argv=None):
     gen = torch.Generator().manual_seed(args.seed)
 
     layout = layouts.load(args.graph)
-    if args.model == "mmgcn" and layout.name != "bimacs":
-        raise ValueError("--model mmgcn trains on the bimacs layout only; tfgcn and pgcn take any --graph")
     parts = [load_windows(p, layout=layout) for p in args.windows]
     motion = np.concatenate([m for m, _ in parts])
     labels = np.concatenate([l for _, l in parts])
@@ -174,7 +172,7 @@ def main(argv=None):
     val_files = sequence_files(args.val) if args.val else []
     model_class, widths_class = MODELS[args.model]
     widths = widths_class.parse(args.widths)
-    model = model_class(widths) if args.model == "mmgcn" else model_class(widths, layout=layout)
+    model = model_class(widths, layout=layout)
     params = sum(p.numel() for p in model.parameters())
     steps_per_epoch = n // args.batch
     if steps_per_epoch == 0:

@@ -210,7 +210,16 @@ impl<B: Backend> Mmgcn<B> {
                 let (total, img) = (extractor.in_channels(), image.out_channels);
                 let rest = total.checked_sub(img).filter(|&d| d > 0);
                 let encoded = encoder.as_ref().map(|e| e.out_channels());
-                motion_input(&mut r, b, fusion, rest, encoded, projection, (total, img))?
+                let c = layout.channels();
+                motion_input(
+                    &mut r,
+                    b,
+                    fusion,
+                    rest,
+                    encoded,
+                    projection,
+                    (total, img, c),
+                )?
             }
             _ => None,
         };
@@ -273,7 +282,8 @@ impl<B: Backend> Mmgcn<B> {
 
 /// The refinement's motion input for `fusion`, checked against the widths the checkpoint
 /// stores: `rest` channels of the extractor's input beyond the image's, the graph encoder's
-/// output width `encoded`, the projection when there is one; problems are recorded in `r`.
+/// output width `encoded`, the projection when there is one, for `channels` input channels;
+/// problems are recorded in `r`.
 fn motion_input<B: Backend>(
     r: &mut WeightReader,
     b: &B,
@@ -281,13 +291,13 @@ fn motion_input<B: Backend>(
     rest: Option<usize>,
     encoded: Option<usize>,
     projection: Option<Conv<B>>,
-    (total, img): (usize, usize),
+    (total, img, channels): (usize, usize, usize),
 ) -> Result<Option<MotionInput<B>>> {
     let extractor = "image_extractor.res.weight";
     let (want, input) = match fusion {
         Fusion::Mid => (encoded, MotionInput::Encoded),
-        Fusion::Early => (Some(3), MotionInput::Raw),
-        Fusion::Late => return sinusoidal(r, b, rest, projection, (total, img)),
+        Fusion::Early => (Some(channels), MotionInput::Raw),
+        Fusion::Late => return sinusoidal(r, b, rest, projection, (total, img, channels)),
     };
     if projection.is_some() {
         r.invalid(
@@ -309,14 +319,15 @@ fn motion_input<B: Backend>(
     Ok(want.map(|_| input))
 }
 
-/// The late fusion's sinusoidal encoding: its width is not stored; it is what the
-/// extractor's input has beyond the image features, or what the projection takes.
+/// The late fusion's sinusoidal encoding of `channels` coordinates: its width is not
+/// stored; it is what the extractor's input has beyond the image features, or what the
+/// projection takes (a multiple of 2 x channels: sin and cos of each frequency).
 fn sinusoidal<B: Backend>(
     r: &mut WeightReader,
     b: &B,
     rest: Option<usize>,
     projection: Option<Conv<B>>,
-    (total, img): (usize, usize),
+    (total, img, channels): (usize, usize, usize),
 ) -> Result<Option<MotionInput<B>>> {
     let (name, width, want) = match &projection {
         Some(p) => {
@@ -339,13 +350,13 @@ fn sinusoidal<B: Backend>(
         ),
     };
     match width {
-        Some(d) if d % 6 == 0 => {
+        Some(d) if d % (2 * channels) == 0 => {
             let pose = Sinusoidal {
                 out_dim: d,
                 ..Sinusoidal::default()
             };
             Ok(Some(MotionInput::Sinusoidal {
-                scales: b.upload_f32(&pose.scales(3))?,
+                scales: b.upload_f32(&pose.scales(channels))?,
                 pose,
                 projection,
             }))
@@ -355,8 +366,8 @@ fn sinusoidal<B: Backend>(
                 name,
                 format!(
                     "{want} {width:?} channels: the sinusoidal encoding's width must be a \
-                     positive multiple of 6 (the image encoder gives {img}, the extractor \
-                     takes {total})"
+                     positive multiple of 2 x {channels} input channels (the image encoder \
+                     gives {img}, the extractor takes {total})"
                 ),
             );
             Ok(None)
