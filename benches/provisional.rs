@@ -8,6 +8,7 @@
 //!
 //! ```text
 //! cargo bench --bench provisional -- [--scenes 40] [--svg FILE] [--streams 1,2,4]
+//!     [--models tfgcn,pgcn,NAME|FILE.safetensors] [--fallback]
 //! ```
 //!
 //! Prints, per model and lag: accuracy, F1@50 and edit against the truth (standard metrics)
@@ -15,7 +16,9 @@
 //! first reported (the frame whose label shows the new action at that lag), median and 90th
 //! percentile; frames/s of one stream with and without provisional windows; and how many
 //! 30 fps streams one model sustains on this machine's cores (K streams on K threads, each
-//! its own Segmenter). `--svg` draws accuracy against latency in seconds.
+//! its own Segmenter); with `--fallback`, one stream's frames/s on lavapipe too (its windows
+//! checked against the reference there first). `--svg` draws accuracy against latency in
+//! seconds. `--models` names demo models (`models/demo_NAME.safetensors`) or checkpoints.
 //!
 //! Before any number, a window of every length a stream runs (1 to 120 frames: its first
 //! windows are shorter) is checked against the f64 reference (1e-4 relative), or the bench
@@ -151,7 +154,7 @@ fn concurrent_fps(cpu: &Cpu, model: &Model<Cpu>, motion: &HostTensor, k: usize) 
 }
 
 /// The windows a stream runs, checked against the f64 reference before anything is timed.
-fn check_windows(file: &WeightFile, cpu: &Cpu, model: &Model<Cpu>, motion: &HostTensor) {
+fn check_windows<B: Backend>(file: &WeightFile, b: &B, model: &Model<B>, motion: &HostTensor) {
     let reference = Model::load(file, &Reference, None, None).unwrap();
     let v = motion.shape()[3];
     let t = motion.shape()[2];
@@ -161,11 +164,14 @@ fn check_windows(file: &WeightFile, cpu: &Cpu, model: &Model<Cpu>, motion: &Host
             let (c, rest) = (i / (len * v), i % (len * v));
             motion.data()[c * t * v + rest]
         });
-        let got = model.run(cpu, &m, None).unwrap();
+        let got = model.run(b, &m, None).unwrap();
         let want = reference.run(&Reference, &m, None).unwrap();
         let e = ErrorStats::between(got.data(), want.data());
         if !(e.rel <= 1e-4 && e.non_finite == 0) {
-            eprintln!("a {len}-frame window is off the reference: {e}; nothing measured");
+            eprintln!(
+                "a {len}-frame window on {} is off the reference: {e}; nothing measured",
+                b.describe()
+            );
             std::process::exit(1);
         }
     }
@@ -175,6 +181,10 @@ struct Options {
     scenes: u64,
     svg: Option<String>,
     streams: Vec<usize>,
+    /// Demo model names (`models/demo_NAME.safetensors`) or checkpoint paths.
+    models: Vec<String>,
+    /// Also time one stream on the CPU fallback adapter (lavapipe).
+    fallback: bool,
 }
 
 fn options() -> Options {
@@ -192,6 +202,10 @@ fn options() -> Options {
                 .map(|k| k.parse().expect("--streams K,K,..."))
                 .collect()
         }),
+        models: value("--models").map_or(vec!["tfgcn".into(), "pgcn".into()], |v| {
+            v.split(',').map(str::to_string).collect()
+        }),
+        fallback: args.iter().any(|a| a == "--fallback"),
     }
 }
 
@@ -199,10 +213,14 @@ fn options() -> Options {
 type Curve = (String, Vec<f64>);
 
 fn measure(name: &str, o: &Options, cpu: &Cpu) -> Curve {
-    let path = format!(
-        "{}/models/demo_{name}.safetensors",
-        env!("CARGO_MANIFEST_DIR")
-    );
+    let path = if name.ends_with(".safetensors") {
+        name.to_string()
+    } else {
+        format!(
+            "{}/models/demo_{name}.safetensors",
+            env!("CARGO_MANIFEST_DIR")
+        )
+    };
     let file = WeightFile::open(&path).unwrap();
     let model = Model::load(&file, cpu, None, None).unwrap();
     let scenes: Vec<_> = (0..o.scenes).map(|i| scene(FIRST_SEED + i)).collect();
@@ -264,11 +282,10 @@ fn measure(name: &str, o: &Options, cpu: &Cpu) -> Curve {
         frames_per_second(cpu, &model, motion, false),
         frames_per_second(cpu, &model, motion, true),
     );
-    println!(
-        "one stream on {}: {plain:.0} frames/s final labels only, {with:.0} frames/s with a \
-         provisional window every push",
-        cpu.describe()
-    );
+    print_fps(&cpu.describe(), plain, with);
+    if o.fallback {
+        fallback_fps(&file, motion);
+    }
     for &k in &o.streams {
         let fps = concurrent_fps(cpu, &model, motion, k);
         println!(
@@ -281,6 +298,38 @@ fn measure(name: &str, o: &Options, cpu: &Cpu) -> Curve {
         );
     }
     (name.to_string(), curve)
+}
+
+fn print_fps(device: &str, plain: f64, with: f64) {
+    println!(
+        "one stream on {device}: {plain:.0} frames/s ({:.2} ms a push) final labels only, \
+         {with:.0} frames/s ({:.2} ms a push) with a provisional window every push",
+        1e3 / plain,
+        1e3 / with
+    );
+}
+
+/// One stream on the CPU fallback adapter (lavapipe), its windows checked first.
+#[cfg(feature = "gpu")]
+fn fallback_fps(file: &WeightFile, motion: &HostTensor) {
+    use mmgcn::backend::Gpu;
+    use mmgcn::device::{AdapterChoice, Context};
+    let gpu = match Context::new(&AdapterChoice::Fallback) {
+        Ok(c) => Gpu::new(std::sync::Arc::new(c)),
+        Err(e) => return eprintln!("no fallback adapter ({e}): not timed there"),
+    };
+    let model = Model::load(file, &gpu, None, None).unwrap();
+    check_windows(file, &gpu, &model, motion);
+    let (plain, with) = (
+        frames_per_second(&gpu, &model, motion, false),
+        frames_per_second(&gpu, &model, motion, true),
+    );
+    print_fps(&gpu.describe(), plain, with);
+}
+
+#[cfg(not(feature = "gpu"))]
+fn fallback_fps(_: &WeightFile, _: &HostTensor) {
+    eprintln!("built without the gpu feature: not timed on the fallback adapter");
 }
 
 /// Accuracy (y) against latency in seconds (x), one line per model.
@@ -366,10 +415,7 @@ fn svg(curves: &[Curve]) -> String {
 fn main() {
     let o = options();
     let cpu = Cpu::new();
-    let curves: Vec<Curve> = ["tfgcn", "pgcn"]
-        .iter()
-        .map(|m| measure(m, &o, &cpu))
-        .collect();
+    let curves: Vec<Curve> = o.models.iter().map(|m| measure(m, &o, &cpu)).collect();
     if let Some(path) = &o.svg {
         std::fs::write(path, svg(&curves)).unwrap();
         println!("\nwrote {path}");

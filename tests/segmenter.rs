@@ -522,14 +522,27 @@ fn bad_frames_are_refused_by_index<B: Backend + Clone>(b: &B) {
     assert_eq!(seg.frames(), 1, "nothing of a refused push is kept");
 }
 
-/// After the first window, windows allocate no buffer on the executor.
+/// After the first window, windows allocate no buffer on the executor: neither the regular
+/// ones nor, with provisional labels on every push, the window ending at the newest frame.
 fn windows_after_the_first_allocate_nothing<B: Backend + Clone>(b: &B) {
     let _one_at_a_time = serial();
-    for case in CASES {
+    // Every case without provisional labels; PGCN (the cheapest on lavapipe, where each push
+    // is a forward) with them, on shorter windows.
+    let provisional = Some(Provisional {
+        lag: 0,
+        every_push: true,
+    });
+    let runs = CASES
+        .iter()
+        .map(|c| (*c, None, 150, Windows::new(46, 30).unwrap()))
+        .chain([(CASES[0], provisional, 40, Windows::new(16, 8).unwrap())]);
+    for (case, p, t, w) in runs {
         let model = load(b, case);
-        let (motion, image) = input(model.takes_images(), 13, 150);
-        let w = Windows::new(46, 30).unwrap();
+        let (motion, image) = input(model.takes_images(), 13, t);
         let mut seg = Segmenter::new(b, &model, w).unwrap();
+        if let Some(p) = p {
+            seg = seg.with_provisional(p).unwrap();
+        }
         let mut sizes = || 1;
         // Warm up: one whole stream, then count over a second.
         stream(&mut seg, &motion, image.as_ref(), &mut sizes);
@@ -541,7 +554,7 @@ fn windows_after_the_first_allocate_nothing<B: Backend + Clone>(b: &B) {
         assert_eq!(
             after.allocations,
             before.allocations,
-            "{case}: a second stream made {} buffers",
+            "{case} (provisional {p:?}): a second stream made {} buffers",
             after.allocations - before.allocations
         );
     }

@@ -7,6 +7,8 @@ Writes OUT.pt (a plain state dict under the authors' names, as their `train.py` 
 OUT.json (the recipe, the loss curve and, with --val, held-out metrics). Defaults are the
 paper's: SGD, momentum 0.9 Nesterov, weight decay 2e-4, lr 0.2 on a cosine schedule, gradient
 norm clipped to 1.0, Gaussian label smoothing (sigma 2) and mixup with Beta(0.2, 0.2).
+`--causal` weights each window's loss towards its newest frames, for models that give
+provisional streaming labels (the newest frames have the least context after them).
 `--drop-nodes ETA` adds the robustness experiment's removal as an augmentation: every window
 of a batch loses a fraction of its nodes in every frame (zeroed, as an absent object is),
 the fraction drawn per window from [0, ETA]. MMGCN also reads each window's 1 fps camera
@@ -61,6 +63,10 @@ def parse_args(argv=None):
     p.add_argument("--widths", default="/8",
                    help="'full', '/k', or 'e1,e2,e3/d1,d2,d3/out' (TFGCN) / 'e1,e2,e3/pyramid' (PGCN); MMGCN: "
                         "'full' or '/k', with '+projected' (the paper's encoding), '+mid' or '+early' (fusion)")
+    p.add_argument("--causal", action="store_true",
+                   help="weight each window's loss towards its newest frames (a linear ramp from 0.25 at the "
+                        "first frame to 1.75 at the last, mean 1): the frames provisional streaming labels "
+                        "are given for have little context after them")
     p.add_argument("--drop-nodes", type=fraction, default=0.0, metavar="ETA",
                    help="node-drop augmentation: zero a fraction in [0, ETA] of the nodes of every frame")
     p.add_argument("--labels", choices=KINDS, default="gaussian", help="label smoothing")
@@ -102,6 +108,14 @@ def drop_nodes(x, max_fraction, gen):
     ranks = torch.rand(n, t, v, generator=gen).argsort(-1).argsort(-1)
     dropped = ranks < k[:, None, None]
     return x.masked_fill(dropped[:, None, :, :, None], 0.0)
+
+
+def newest_frames_weights(t):
+    """`--causal`'s per-frame loss weights over a window of `t` frames: a linear ramp from 0.25
+    (the oldest frame) to 1.75 (the newest), mean 1, so the loss keeps its scale."""
+    if t == 1:
+        return torch.ones(1)
+    return 0.25 + 1.5 * torch.arange(t, dtype=torch.float32) / (t - 1)
 
 
 def takes_images(model):
@@ -202,6 +216,9 @@ def main(argv=None):
             x = drop_nodes(torch.from_numpy(motion[idx]), args.drop_nodes, gen)
             y = torch.from_numpy(labels[idx])
             targets, mask = smooth_labels(y, layout.num_classes, args.labels, args.sigma, args.box_size, args.edge)
+            if args.causal:
+                # A weighted mean over the labelled frames (soft_cross_entropy divides by the sum).
+                mask = mask.float() * newest_frames_weights(t)[None, :]
             x, lam, perm = mix_batch(x, args.alpha, rng, gen)
             inputs = (x,) if pictures is None else (x, batch_frames(pictures, frame_index, idx))
             lr = learning_rate(step, total, args.lr, args.warmup_steps)
@@ -220,7 +237,7 @@ def main(argv=None):
                 with torch.no_grad():
                     # Against the larger share of each mixed frame's label.
                     y_main, m_main = (y, mask) if lam >= 0.5 else (y[perm], mask[perm])
-                    acc = (logits.argmax(1) == y_main)[m_main].float().mean().item()
+                    acc = (logits.argmax(1) == y_main)[m_main > 0].float().mean().item()
                 history.append({"step": step, "lr": lr, "loss": loss.item(), "train_acc": acc,
                                 "seconds": time.time() - t0})
                 print(f"step {step}/{total} lr {lr:.4f} loss {loss.item():.4f} acc {100 * acc:.1f}% "

@@ -73,6 +73,18 @@ class Train(unittest.TestCase):
         with self.assertRaisesRegex(ValueError, "expected"):
             train.main(["--windows", str(self.d / "ikea.npz"), "--out", str(out), "--epochs", "0.4"])
 
+    def test_causal_weights_the_newest_frames(self):
+        w = train.newest_frames_weights(30)
+        self.assertAlmostEqual(float(w.mean()), 1.0, places=6)
+        self.assertAlmostEqual(float(w[0]), 0.25)
+        self.assertAlmostEqual(float(w[-1]), 1.75)
+        self.assertTrue(bool((w[1:] > w[:-1]).all()))
+        out = self.d / "c"
+        rec = train.main(["--windows", str(self.d / "w.npz"), "--out", str(out), "--epochs", "0.2",
+                          "--batch", "8", "--model", "pgcn", "--causal"])
+        self.assertTrue(rec["recipe"]["causal"])
+        self.assertTrue(np.isfinite(rec["history"][-1]["loss"]))
+
     def test_node_drop_zeroes_whole_nodes_at_the_drawn_rates(self):
         x = torch.rand(64, 3, 20, 26, 1) + 1.0
         y = train.drop_nodes(x, 0.5, torch.Generator().manual_seed(0))
