@@ -459,43 +459,37 @@ mod tests {
             assert!(e.contains(want) && e.contains("t.json"), "{body}: {e}");
         };
         let tail = r#""coordinates": 2, "classes": ["a"]"#;
-        bad(
-            &format!(r#""nodes": ["a", "b"], "inward": [[0, 2]], {tail}"#),
-            "outside 0..2",
-        );
-        bad(
-            &format!(r#""nodes": ["a", "b"], "inward": [[1, 1]], {tail}"#),
-            "self-loop",
-        );
-        bad(
-            &format!(r#""nodes": ["a", "b"], "inward": [[1, 0], [1, 0]], {tail}"#),
-            "twice",
-        );
-        bad(
-            &format!(r#""nodes": ["a", "b"], "inward": [[1, 0], [0, 1]], {tail}"#),
-            "twice",
-        );
-        bad(&format!(r#""nodes": [], {tail}"#), "at least one node");
-        bad(
-            &format!(r#""nodes": ["a", "a"], {tail}"#),
-            "`a` appears twice",
-        );
-        bad(
-            &format!(r#""nodes": ["a"], "inward": [["a", "z"]], {tail}"#),
-            "`z`",
-        );
-        bad(
-            r#""nodes": ["a"], "coordinates": 4, "classes": ["a"]"#,
-            "2 (x, y) or 3",
-        );
-        bad(
-            r#""nodes": ["a"], "coordinates": 2, "classes": []"#,
-            "at least one class",
-        );
-        bad(
-            r#""nodes": ["a"], "coordinates": 2, "classes": ["a"], "extra": 1"#,
-            "`extra`",
-        );
+        let two = r#""nodes": ["a", "b"], "inward":"#;
+        let cases = [
+            (format!("{two} [[0, 2]], {tail}"), "outside 0..2"),
+            (format!("{two} [[1, 1]], {tail}"), "self-loop"),
+            (format!("{two} [[1, 0], [1, 0]], {tail}"), "twice"),
+            (format!("{two} [[1, 0], [0, 1]], {tail}"), "twice"),
+            (format!(r#""nodes": [], {tail}"#), "at least one node"),
+            (
+                format!(r#""nodes": ["a", "a"], {tail}"#),
+                "`a` appears twice",
+            ),
+            (
+                format!(r#""nodes": ["a"], "inward": [["a", "z"]], {tail}"#),
+                "`z`",
+            ),
+            (
+                r#""nodes": ["a"], "coordinates": 4, "classes": ["a"]"#.into(),
+                "2 (x, y) or 3",
+            ),
+            (
+                r#""nodes": ["a"], "coordinates": 2, "classes": []"#.into(),
+                "at least one class",
+            ),
+            (
+                r#""nodes": ["a"], "coordinates": 2, "classes": ["a"], "extra": 1"#.into(),
+                "`extra`",
+            ),
+        ];
+        for (body, want) in &cases {
+            bad(body, want);
+        }
         let e = Layout::from_json("[1", "t.json").unwrap_err().to_string();
         assert!(e.contains("not valid JSON"), "{e}");
     }

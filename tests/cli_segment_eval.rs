@@ -672,41 +672,19 @@ fn segment_reads_the_authors_ikea_npy_in_its_layout() {
         info.contains("layout: ikea") && info.contains("carried by the checkpoint"),
         "{info}"
     );
-    let out = mmgcn(
-        &[
-            "segment",
-            "--device",
-            "cpu",
-            "--weights",
-            &weights,
-            "--graph",
-            "bimacs",
-            "--input",
-            "x.npy",
-        ],
-        &d,
-    );
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{err}");
-    assert!(err.contains("carries the layout `ikea`"), "{err}");
-    // The labels file must fit: 3 frames are not 29.
+    // Refused, exit 2, naming why: another layout than the one carried, and labels that do
+    // not fit (3 frames are not 29).
     npy(&d.join("short.npy"), "<i8", &[3], &labels[..24]);
-    let out = mmgcn(
-        &[
-            "segment",
-            "--device",
-            "cpu",
-            "--weights",
-            &weights,
-            "--input",
-            "x.npy",
-            "--labels",
-            "short.npy",
-        ],
-        &d,
-    );
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{err}");
-    assert!(err.contains("expected [2, 29]"), "{err}");
+    let refused = |extra: &[&str], want: &str| {
+        let mut args = vec!["segment", "--device", "cpu", "--weights", &weights];
+        args.extend(["--input", "x.npy"]);
+        args.extend(extra);
+        let out = mmgcn(&args, &d);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert!(err.contains(want), "{err}");
+    };
+    refused(&["--graph", "bimacs"], "carries the layout `ikea`");
+    refused(&["--labels", "short.npy"], "expected [2, 29]");
     std::fs::remove_dir_all(&d).ok();
 }

@@ -455,7 +455,7 @@ fn a_pose_projection_of_the_wrong_width_is_named() {
     let (_, shape, _) = tensors["pose_projection.weight"].clone();
     for (cout, cin, what) in [
         (shape[0] - 1, shape[1], "gives 63 channels"),
-        (shape[0], shape[1] - 1, "multiple of 6"),
+        (shape[0], shape[1] - 1, "multiple of 2 x 3 input channels"),
     ] {
         let mut t = tensors.clone();
         let w = HostTensor::zeros(vec![cout, cin, 1, 1]);
