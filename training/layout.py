@@ -46,29 +46,33 @@ class Layout:
         return len(self.classes)
 
     def adjacency(self) -> np.ndarray:
-        """(3, V, V) float32: identity, normalised inward, normalised outward (a link (i, j)
-        sets M[j, i] = 1; each column divided by its sum, empty columns stay zero)."""
-        v = self.num_nodes
-
-        def normalised(links):
-            m = np.zeros((v, v))
-            for i, j in links:
-                m[j, i] = 1.0
-            sums = m.sum(axis=0)
-            out = np.zeros_like(m)
-            nonzero = sums > 0
-            out[:, nonzero] = m[:, nonzero] / sums[nonzero]
-            return out
-
-        inward = normalised(self.inward)
-        outward = normalised([(j, i) for i, j in self.inward])
-        return np.stack([np.eye(v), inward, outward]).astype(np.float32)
+        """(3, V, V) float32: identity, normalised inward, normalised outward."""
+        return adjacency_of(self.inward, self.num_nodes)
 
     def to_json(self) -> str:
         return json.dumps({
             "name": self.name, "nodes": list(self.nodes), "inward": [list(p) for p in self.inward],
             "coordinates": self.coordinates, "confidence": self.confidence, "classes": list(self.classes),
         })
+
+
+def column_normalised(links, v):
+    """(V, V): a link (i, j) sets M[j, i] = 1; each column divided by its sum (empty columns
+    stay zero)."""
+    m = np.zeros((v, v))
+    for i, j in links:
+        m[j, i] = 1.0
+    sums = m.sum(axis=0)
+    out = np.zeros_like(m)
+    nonzero = sums > 0
+    out[:, nonzero] = m[:, nonzero] / sums[nonzero]
+    return out
+
+
+def adjacency_of(inward, v):
+    """(3, V, V) float32: identity, normalised inward, normalised outward."""
+    outward = [(j, i) for i, j in inward]
+    return np.stack([np.eye(v), column_normalised(inward, v), column_normalised(outward, v)]).astype(np.float32)
 
 
 def _fail(origin, message):

@@ -18,6 +18,8 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from layout import adjacency_of
+
 NUM_NODES = 26
 NUM_CLASSES = 14
 
@@ -25,22 +27,9 @@ NUM_CLASSES = 14
 INWARD = [(4, 3), (3, 2), (2, 1), (0, 1), (5, 1), (6, 5), (7, 5), (10, 8), (8, 0), (11, 9), (9, 0)]
 
 
-def column_normalised(links, v=NUM_NODES):
-    m = np.zeros((v, v))
-    for i, j in links:
-        m[j, i] = 1.0
-    sums = m.sum(axis=0)
-    out = np.zeros_like(m)
-    nonzero = sums > 0
-    out[:, nonzero] = m[:, nonzero] / sums[nonzero]
-    return out
-
-
 def adjacency(v=NUM_NODES):
-    """(3, V, V): identity, normalised inward, normalised outward."""
-    inward = column_normalised(INWARD, v)
-    outward = column_normalised([(j, i) for i, j in INWARD], v)
-    return np.stack([np.eye(v), inward, outward]).astype(np.float32)
+    """(3, V, V): identity, normalised inward, normalised outward, of the bimacs links."""
+    return adjacency_of(INWARD, v)
 
 
 def of_layout(layout, classes=NUM_CLASSES, nodes=NUM_NODES):
