@@ -54,6 +54,13 @@ fn time<B: Backend>(
 ) -> (f64, u64, f64) {
     let got = model.run(b, motion, None).expect("forward");
     let rel = ErrorStats::between(got.data(), want.data()).rel;
+    if !(rel <= 1e-3) {
+        eprintln!(
+            "{} is off the reference (rel {rel:.1e}): nothing timed",
+            b.describe()
+        );
+        std::process::exit(1);
+    }
     let before = b.buffer_stats().map_or(0, |s| s.allocations);
     let mut ms: Vec<f64> = (0..reps)
         .map(|_| {
@@ -94,10 +101,6 @@ fn main() {
         }
     }
     print_table(&rows);
-    if rows.iter().any(|r| !(r.rel <= 1e-3)) {
-        eprintln!("a forward is off the reference: no timing is reported as valid");
-        std::process::exit(1);
-    }
 }
 
 fn measure(

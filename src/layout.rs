@@ -38,6 +38,14 @@ fn invalid(origin: &str, message: impl Into<String>) -> Error {
     }
 }
 
+/// An error of a layout's parts, said of the layout `origin`.
+fn reorigin(origin: &str) -> impl FnOnce(Error) -> Error + '_ {
+    move |e| match e {
+        Error::Invalid { message, .. } => invalid(origin, message),
+        other => other,
+    }
+}
+
 impl Layout {
     /// A layout from its parts, checked: at least one node, one name per node, no duplicate
     /// node or class names, 2 or 3 coordinates, at least one class; the links as
@@ -67,10 +75,7 @@ impl Layout {
             ));
         }
         unique(name, "class", &classes)?;
-        let graph = Graph::new(nodes.len(), inward).map_err(|e| match e {
-            Error::Invalid { message, .. } => invalid(name, message),
-            other => other,
-        })?;
+        let graph = Graph::new(nodes.len(), inward).map_err(reorigin(name))?;
         Ok(Self {
             name: name.to_string(),
             graph,
@@ -176,10 +181,7 @@ impl Layout {
             confidence,
             classes,
         )
-        .map_err(|e| match e {
-            Error::Invalid { message, .. } => invalid(origin, message),
-            other => other,
-        })
+        .map_err(reorigin(origin))
     }
 
     /// The layout as the JSON [`Layout::from_json`] reads (links by index).

@@ -317,8 +317,6 @@ pub struct Segmenter<B: Backend> {
     backend: B,
     model: Model<B>,
     windows: Windows,
-    nodes: usize,
-    channels: usize,
     /// Motion frames from `kept` on, (frame, channel, node).
     motion: Vec<f32>,
     kept: usize,
@@ -356,8 +354,6 @@ impl<B: Backend + Clone> Segmenter<B> {
             backend: backend.clone(),
             model: model.clone(),
             windows,
-            nodes: model.nodes(),
-            channels: model.channels(),
             motion: Vec::new(),
             kept: 0,
             pushed: 0,
@@ -579,7 +575,7 @@ impl<B: Backend + Clone> Segmenter<B> {
 
     /// The logits (1, classes, len) of the window of `len` frames at `start`.
     fn window_logits(&self, start: usize, len: usize) -> Result<HostTensor> {
-        let (v, channels) = (self.nodes, self.channels);
+        let (v, channels) = (self.model.nodes(), self.model.channels());
         let at = (start - self.kept) * channels * v;
         let frames = &self.motion[at..at + len * channels * v];
         // (frame, channel, node) -> (1, C, len, V, 1)
@@ -621,7 +617,8 @@ impl<B: Backend + Clone> Segmenter<B> {
             .min(self.pushed.saturating_sub(self.windows.window));
         if keep_from > self.kept {
             let drop = keep_from - self.kept;
-            self.motion.drain(..drop * self.channels * self.nodes);
+            self.motion
+                .drain(..drop * self.model.channels() * self.model.nodes());
             self.kept = keep_from;
         }
         if let Some((h, w)) = self.image_size {
@@ -642,7 +639,7 @@ impl<B: Backend + Clone> Segmenter<B> {
 
     fn check_frames(&self, frames: &HostTensor) -> Result<()> {
         let s = frames.shape();
-        let (v, c) = (self.nodes, self.channels);
+        let (v, c) = (self.model.nodes(), self.model.channels());
         let layout = self.model.layout();
         if s.len() != 3 || s[1] != c || s[2] != v {
             return Err(Error::Invalid {

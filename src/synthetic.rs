@@ -232,22 +232,19 @@ pub fn calibrated_layout_checkpoint(
             .collect::<Result<Vec<f64>>>()?;
         Ok(max.into_iter().fold(0.0, f64::max))
     };
-    let (mut lo, mut hi) = (0.02f32, 2.0f32);
-    let mut best = layout_checkpoint(kind, base, layout, seed, gain(kind))?;
+    let (mut lo, mut hi, mut mid) = (0.02f32, 2.0f32, 0.0f32);
     for _ in 0..12 {
-        let mid = (lo * hi).sqrt();
-        let file = layout_checkpoint(kind, base, layout, seed, mid)?;
-        let v = largest(&file)?;
+        mid = (lo * hi).sqrt();
+        let v = largest(&layout_checkpoint(kind, base, layout, seed, mid)?)?;
         if !v.is_finite() || v > 3000.0 {
             hi = mid;
         } else if v < 100.0 {
             lo = mid;
         } else {
-            return Ok(file);
+            break;
         }
-        best = file;
     }
-    Ok(best)
+    layout_checkpoint(kind, base, layout, seed, mid)
 }
 
 /// How much a tensor is scaled on a graph of `nodes` nodes, so that a graph aggregation (a
@@ -287,10 +284,14 @@ pub fn chain_layout(nodes: usize, coordinates: usize, classes: usize) -> Result<
 /// Seeded motion (N, C, T, V, 1) in `layout`'s channels and nodes, uniform in
 /// +-[`MOTION_RANGE`], window i seeded as in [`motion`].
 pub fn layout_motion(seed: u64, n: usize, t: usize, layout: &Layout) -> HostTensor {
+    seeded_motion(seed, n, [layout.channels(), t, layout.num_nodes()])
+}
+
+/// Windows (1, C, T, V, 1), window i from its own stream of (seed, i, T).
+fn seeded_motion(seed: u64, n: usize, [c, t, v]: [usize; 3]) -> HostTensor {
     stack((0..n).map(|i| {
         let stream = mix(seed ^ mix(0x6d6f_7469_6f6e ^ ((i as u64) << 32) ^ t as u64));
-        let shape = [1, layout.channels(), t, layout.num_nodes(), 1];
-        uniform(&shape, stream, -MOTION_RANGE, MOTION_RANGE)
+        uniform(&[1, c, t, v, 1], stream, -MOTION_RANGE, MOTION_RANGE)
     }))
 }
 
@@ -298,10 +299,7 @@ pub fn layout_motion(seed: u64, n: usize, t: usize, layout: &Layout) -> HostTens
 /// the same at every N (its stream depends on (seed, i, T) alone), so a batch's first windows
 /// are a smaller batch.
 pub fn motion(seed: u64, n: usize, t: usize, nodes: usize) -> HostTensor {
-    stack((0..n).map(|i| {
-        let stream = mix(seed ^ mix(0x6d6f_7469_6f6e ^ ((i as u64) << 32) ^ t as u64));
-        uniform(&[1, 3, t, nodes, 1], stream, -MOTION_RANGE, MOTION_RANGE)
-    }))
+    seeded_motion(seed, n, [3, t, nodes])
 }
 
 /// Seeded camera frames (N, 3, frames, H, W) in [0, 1], window i seeded as in [`motion`].
