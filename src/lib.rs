@@ -15,6 +15,8 @@
 //!   a checkpoint);
 //! - [`model`]: PGCN, TFGCN and MMGCN from shared blocks, over any backend;
 //! - [`segmenter`]: recordings of any length as windows, offline and frame by frame;
+//! - [`session`]: a checkpoint loaded on an executor chosen by name, behind one type (what
+//!   the Python package and the C ABI wrap);
 //! - [`synthetic`]: seeded full-width checkpoints and inputs, for benchmarks without files.
 //!
 //! ```no_run
@@ -55,6 +57,7 @@ pub mod robustness;
 #[cfg(feature = "scenes")]
 pub mod scenes;
 pub mod segmenter;
+pub mod session;
 pub mod synthetic;
 #[cfg(feature = "gpu")]
 pub mod tensor;

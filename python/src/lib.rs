@@ -6,13 +6,12 @@
 
 use std::sync::Mutex;
 
-use mmgcn::backend::{Cpu, Executor, Gpu, Opened, Reference};
-use mmgcn::backend::Backend;
 use mmgcn::device::{Context, DeviceOptions, KernelChoice, Precision};
 use mmgcn::layout::Layout;
 use mmgcn::metrics::{Report, Variant, segments};
-use mmgcn::model::{DEMO_WEIGHTS, Model};
+use mmgcn::model::DEMO_WEIGHTS;
 use mmgcn::segmenter::{self, Windows};
+use mmgcn::session::{Session, SessionOptions, SessionSegmenter};
 use mmgcn::weights::WeightFile;
 use mmgcn::{Error, HostTensor};
 use numpy::{
@@ -55,31 +54,10 @@ fn to_numpy<'py>(py: Python<'py>, t: HostTensor) -> PyResult<Bound<'py, PyArrayD
     flat.reshape(shape)
 }
 
-/// A loaded model on one executor (one per Python object, never moved in a hot path: boxing
-/// the larger variant buys nothing).
-#[allow(clippy::large_enum_variant)]
-enum Loaded {
-    Gpu(Gpu, Model<Gpu>),
-    Cpu(Cpu, Model<Cpu>),
-    Reference(Reference, Model<Reference>),
-}
-
-/// Runs `$body` with `$b` the executor and `$m` the model of a [`Loaded`].
-macro_rules! with_model {
-    ($loaded:expr, ($b:ident, $m:ident) => $body:expr) => {
-        match $loaded {
-            Loaded::Gpu($b, $m) => $body,
-            Loaded::Cpu($b, $m) => $body,
-            Loaded::Reference($b, $m) => $body,
-        }
-    };
-}
-
 /// A PGCN, TFGCN or MMGCN checkpoint under the authors' names, loaded on an executor.
 #[pyclass(module = "mmgcn._native", frozen)]
 struct NativeModel {
-    loaded: Loaded,
-    device: String,
+    session: Session,
 }
 
 #[pymethods]
@@ -94,9 +72,14 @@ impl NativeModel {
         precision: &str,
         graph: Option<&str>,
     ) -> PyResult<Self> {
-        let options = DeviceOptions {
-            kernels: KernelChoice::parse(kernels).map_err(py_err)?,
-            precision: Precision::parse(precision).map_err(py_err)?,
+        let options = SessionOptions {
+            device: device.to_string(),
+            threads,
+            device_options: DeviceOptions {
+                kernels: KernelChoice::parse(kernels).map_err(py_err)?,
+                precision: Precision::parse(precision).map_err(py_err)?,
+            },
+            layout: graph.map(Layout::parse).transpose().map_err(py_err)?,
         };
         let file = if let Ok(bytes) = weights.cast::<PyBytes>() {
             WeightFile::from_bytes(bytes.as_bytes(), "weights (bytes)")
@@ -107,79 +90,58 @@ impl NativeModel {
             WeightFile::open(&path)
         }
         .map_err(py_err)?;
-        let (opened, said) = Executor::parse(device, threads)
-            .and_then(|e| e.open_with(options))
-            .map_err(py_err)?;
-        let given = graph.map(Layout::parse).transpose().map_err(py_err)?;
-        let layout = Some(Layout::for_checkpoint(&file, given.as_ref()).map_err(py_err)?);
-        let layout = layout.as_ref();
-        let loaded = match opened {
-            Opened::Gpu(b, _) => Loaded::Gpu(
-                b.clone(),
-                Model::load(&file, &b, layout, None).map_err(py_err)?,
-            ),
-            Opened::Cpu(b) => Loaded::Cpu(
-                b.clone(),
-                Model::load(&file, &b, layout, None).map_err(py_err)?,
-            ),
-            Opened::Reference(b) => {
-                Loaded::Reference(b, Model::load(&file, &b, layout, None).map_err(py_err)?)
-            }
-        };
-        Ok(Self {
-            loaded,
-            device: said,
-        })
+        let session = Session::open(&file, &options).map_err(py_err)?;
+        Ok(Self { session })
     }
 
     #[getter]
     fn kind(&self) -> String {
-        with_model!(&self.loaded, (_b, m) => m.kind().to_string())
+        self.session.kind().to_string()
     }
 
     #[getter]
     fn classes(&self) -> usize {
-        with_model!(&self.loaded, (_b, m) => m.classes())
+        self.session.classes()
     }
 
     #[getter]
     fn nodes(&self) -> usize {
-        with_model!(&self.loaded, (_b, m) => m.nodes())
+        self.session.nodes()
     }
 
     #[getter]
     fn channels(&self) -> usize {
-        with_model!(&self.loaded, (_b, m) => m.channels())
+        self.session.channels()
     }
 
     #[getter]
     fn class_names(&self) -> Vec<String> {
-        with_model!(&self.loaded, (_b, m) => m.layout().classes().to_vec())
+        self.session.layout().classes().to_vec()
     }
 
     #[getter]
     fn node_names(&self) -> Vec<String> {
-        with_model!(&self.loaded, (_b, m) => m.layout().nodes().to_vec())
+        self.session.layout().nodes().to_vec()
     }
 
     #[getter]
     fn layout(&self) -> String {
-        with_model!(&self.loaded, (_b, m) => m.layout().to_json())
+        self.session.layout().to_json()
     }
 
     #[getter]
     fn takes_images(&self) -> bool {
-        with_model!(&self.loaded, (_b, m) => m.takes_images())
+        self.session.takes_images()
     }
 
     #[getter]
     fn device(&self) -> String {
-        self.device.clone()
+        self.session.device().to_string()
     }
 
     #[getter]
     fn precision(&self) -> String {
-        with_model!(&self.loaded, (b, _m) => b.precision().to_string())
+        self.session.precision().to_string()
     }
 
     #[pyo3(signature = (motion, image=None))]
@@ -192,14 +154,12 @@ impl NativeModel {
         let motion = host(&motion, "motion")?;
         let image = image.map(|i| host(&i, "image")).transpose()?;
         let logits = py
-            .detach(|| {
-                with_model!(&self.loaded, (b, m) => m.run(b, &motion, image.as_ref()))
-            })
+            .detach(|| self.session.forward(&motion, image.as_ref()))
             .map_err(py_err)?;
         to_numpy(py, logits)
     }
 
-    /// One sequence (1, C, T, V, 1) as windows -> mean logits (1, classes, T).
+    /// One sequence (1, C, T, V, 1) as windows (window 0: whole) -> mean logits (1, classes, T).
     #[pyo3(signature = (motion, image=None, window=120, hop=30, batch=4))]
     fn segment_logits<'py>(
         &self,
@@ -214,56 +174,18 @@ impl NativeModel {
         let image = image.map(|i| host(&i, "image")).transpose()?;
         let logits = py
             .detach(|| {
-                let run = |w: Windows| {
-                    with_model!(&self.loaded, (b, m) => {
-                        segmenter::segment_windowed(b, m, &motion, image.as_ref(), w, batch)
-                    })
-                };
-                if window == 0 {
-                    with_model!(&self.loaded, (b, m) => m.run(b, &motion, image.as_ref()))
-                } else {
-                    Windows::new(window, hop).and_then(run)
-                }
+                let windows = (window > 0).then(|| Windows::new(window, hop)).transpose()?;
+                self.session
+                    .segment_logits(&motion, image.as_ref(), windows, batch)
             })
             .map_err(py_err)?;
         to_numpy(py, logits)
     }
 }
 
-/// The streaming Segmenter on one executor.
-#[allow(clippy::large_enum_variant)]
-enum Streaming {
-    Gpu(segmenter::Segmenter<Gpu>),
-    Cpu(segmenter::Segmenter<Cpu>),
-    Reference(segmenter::Segmenter<Reference>),
-}
-
-macro_rules! with_segmenter {
-    ($s:expr, $seg:ident => $body:expr) => {
-        match $s {
-            Streaming::Gpu($seg) => $body,
-            Streaming::Cpu($seg) => $body,
-            Streaming::Reference($seg) => $body,
-        }
-    };
-}
-
-/// `seg` giving provisional labels too when asked.
-fn with<B: mmgcn::backend::Backend + Clone>(
-    seg: mmgcn::Result<segmenter::Segmenter<B>>,
-    provisional: Option<segmenter::Provisional>,
-) -> mmgcn::Result<segmenter::Segmenter<B>> {
-    match provisional {
-        Some(p) => seg?.with_provisional(p),
-        None => seg,
-    }
-}
-
 #[pyclass(module = "mmgcn._native", frozen)]
 struct NativeSegmenter {
-    inner: Mutex<Streaming>,
-    classes: usize,
-    latency: usize,
+    inner: Mutex<SessionSegmenter>,
 }
 
 /// A sequence as NumPy: motion (1, C, T, V, 1) and labels (T,).
@@ -276,15 +198,21 @@ type Labels<'py> = (
     Bound<'py, PyArrayDyn<f32>>,
 );
 
+fn returned<'py>(py: Python<'py>, classes: usize, done: segmenter::Labels) -> PyResult<Labels<'py>> {
+    let frames = done.labels.len();
+    let scores = HostTensor::new(vec![frames, classes], done.scores);
+    Ok((
+        done.start,
+        done.labels.into_pyarray(py),
+        to_numpy(py, scores)?,
+    ))
+}
+
 impl NativeSegmenter {
-    fn returned<'py>(&self, py: Python<'py>, done: segmenter::Labels) -> PyResult<Labels<'py>> {
-        let frames = done.labels.len();
-        let scores = HostTensor::new(vec![frames, self.classes], done.scores);
-        Ok((
-            done.start,
-            done.labels.into_pyarray(py),
-            to_numpy(py, scores)?,
-        ))
+    /// The segmenter, locked (a panic in another thread's push leaves it usable: a push
+    /// keeps nothing of a failed call).
+    fn lock(&self) -> std::sync::MutexGuard<'_, SessionSegmenter> {
+        self.inner.lock().unwrap_or_else(|e| e.into_inner())
     }
 }
 
@@ -301,27 +229,15 @@ impl NativeSegmenter {
     ) -> PyResult<Self> {
         let w = Windows::new(window, hop).map_err(py_err)?;
         let provisional = provisional_lag.map(|lag| segmenter::Provisional { lag, every_push });
-        let inner = match &model.loaded {
-            Loaded::Gpu(b, m) => {
-                Streaming::Gpu(with(segmenter::Segmenter::new(b, m, w), provisional).map_err(py_err)?)
-            }
-            Loaded::Cpu(b, m) => {
-                Streaming::Cpu(with(segmenter::Segmenter::new(b, m, w), provisional).map_err(py_err)?)
-            }
-            Loaded::Reference(b, m) => {
-                Streaming::Reference(with(segmenter::Segmenter::new(b, m, w), provisional).map_err(py_err)?)
-            }
-        };
+        let inner = model.session.segmenter(w, provisional).map_err(py_err)?;
         Ok(Self {
             inner: Mutex::new(inner),
-            classes: model.classes(),
-            latency: window,
         })
     }
 
     #[getter]
     fn latency_frames(&self) -> usize {
-        self.latency
+        self.lock().latency_frames()
     }
 
     #[pyo3(signature = (frames, images=None))]
@@ -333,26 +249,26 @@ impl NativeSegmenter {
     ) -> PyResult<(Labels<'py>, Labels<'py>)> {
         let frames = host(&frames, "frames")?;
         let images = images.map(|i| host(&i, "images")).transpose()?;
-        let done = py
+        let (done, classes) = py
             .detach(|| {
-                let mut s = self.inner.lock().unwrap_or_else(|e| e.into_inner());
-                with_segmenter!(&mut *s, seg => seg.push(&frames, images.as_ref()))
+                let mut s = self.lock();
+                s.push(&frames, images.as_ref()).map(|d| (d, s.classes()))
             })
             .map_err(py_err)?;
         Ok((
-            self.returned(py, done.finalized)?,
-            self.returned(py, done.provisional)?,
+            returned(py, classes, done.finalized)?,
+            returned(py, classes, done.provisional)?,
         ))
     }
 
     fn finish<'py>(&self, py: Python<'py>) -> PyResult<Labels<'py>> {
-        let done = py
+        let (done, classes) = py
             .detach(|| {
-                let mut s = self.inner.lock().unwrap_or_else(|e| e.into_inner());
-                with_segmenter!(&mut *s, seg => seg.finish())
+                let mut s = self.lock();
+                s.finish().map(|d| (d, s.classes()))
             })
             .map_err(py_err)?;
-        self.returned(py, done)
+        returned(py, classes, done)
     }
 }
 
