@@ -14,7 +14,7 @@ use mmgcn::io::npz::{NpyArray, write_npz};
 use mmgcn::io::write_atomic;
 use mmgcn::layout::Layout;
 use mmgcn::scenes::camera::Camera;
-use mmgcn::scenes::{scene, window_starts};
+use mmgcn::scenes::{DEMO_SEED, demo_scene, scene, window_starts};
 use mmgcn::{Error, Result};
 use serde_json::json;
 
@@ -50,6 +50,10 @@ pub struct ScenesArgs {
     /// camera, the layout `ikea_scenes`: layouts/ikea_scenes.json).
     #[arg(long, value_enum, default_value_t = SceneLayout::Bimacs)]
     layout: SceneLayout,
+    /// Write the built-in demo scene (the one `mmgcn` with no arguments segments) instead of
+    /// generated ones: DIR/demo.json with --sequences (--seed and --count are then unused).
+    #[arg(long, conflicts_with_all = ["seed", "count"])]
+    demo: bool,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -137,9 +141,16 @@ pub fn run(args: &ScenesArgs) -> Result<ExitCode> {
     let (mut pictures_written, mut frames) = (0usize, 0usize);
     let layout = args.layout.layout();
     let mut per_class = vec![0usize; layout.num_classes()];
-    for i in 0..args.count {
-        let seed = args.seed + i;
-        let s = scene(seed);
+    let chosen: Vec<(u64, String)> = if args.demo {
+        vec![(DEMO_SEED, "demo.json".into())]
+    } else {
+        (0..args.count)
+            .map(|i| (args.seed + i, format!("scene_{}.json", args.seed + i)))
+            .collect()
+    };
+    for (seed, file_name) in &chosen {
+        let seed = *seed;
+        let s = if args.demo { demo_scene() } else { scene(seed) };
         let motion = args.layout.motion(&s.motion);
         let t = s.motion.shape()[2];
         let truth = s.labels.as_deref().unwrap_or_default();
@@ -165,7 +176,7 @@ pub fn run(args: &ScenesArgs) -> Result<ExitCode> {
         }
         if let Some(dir) = &args.sequences {
             let doc = sequence_json(&s.name, seed, &motion, truth, dir, pictures.as_mut())?;
-            let path = dir.join(format!("scene_{seed}.json"));
+            let path = dir.join(file_name);
             write_atomic(&path, doc.to_string().as_bytes())?;
         }
         pictures_written += pictures.map_or(0, |p| p.png.len());
@@ -181,7 +192,7 @@ pub fn run(args: &ScenesArgs) -> Result<ExitCode> {
         acc.write(path, args, camera.is_some(), layout.channels())?;
     }
     if let Some(dir) = &args.sequences {
-        println!("wrote {} sequences to {}", args.count, dir.display());
+        println!("wrote {} sequences to {}", chosen.len(), dir.display());
     }
     if args.layout != SceneLayout::Bimacs {
         println!(
@@ -353,11 +364,18 @@ fn print_summary(
     frames: usize,
     (layout, per_class): (&Layout, &[usize]),
 ) {
+    let which = if args.demo {
+        "the built-in demo scene".to_string()
+    } else {
+        format!(
+            "{} scenes (seeds {}..={})",
+            args.count,
+            args.seed,
+            args.seed + args.count - 1
+        )
+    };
     println!(
-        "{} scenes (seeds {}..={}), {frames} frames{}",
-        args.count,
-        args.seed,
-        args.seed + args.count - 1,
+        "{which}, {frames} frames{}",
         match camera {
             Some(c) => format!(
                 ", {pictures_written} camera frames of {}x{}",

@@ -1,0 +1,338 @@
+//! The C ABI called as C calls it (through the exported functions), for what the header
+//! promises about threads: one model serving forwards from several threads at once gives
+//! each thread the logits it gives alone, to the bit; a segmenter moved to another thread
+//! goes on; each thread has its own last error. And every handle argument refuses NULL.
+
+use std::ffi::{CStr, c_char};
+use std::ptr::{null, null_mut};
+
+use mmgcn_capi::*;
+
+/// A raw handle that may cross threads as the header says it may.
+struct Shared<T>(*mut T);
+impl<T> Clone for Shared<T> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+impl<T> Copy for Shared<T> {}
+unsafe impl<T> Send for Shared<T> {}
+unsafe impl<T> Sync for Shared<T> {}
+
+fn last_error() -> String {
+    unsafe { CStr::from_ptr(mmgcn_last_error()) }
+        .to_string_lossy()
+        .into_owned()
+}
+
+fn ok(status: MmgcnStatus) {
+    assert_eq!(status, MmgcnStatus::Ok, "{}", last_error());
+}
+
+/// The demo model on `device` (None when that device is not here).
+fn demo_model(device: &str) -> Option<*mut MmgcnModel> {
+    let (mut bytes, mut len) = (null(), 0);
+    let mut options = null_mut();
+    let mut model = null_mut();
+    unsafe {
+        ok(mmgcn_demo_weights(&mut bytes, &mut len));
+        ok(mmgcn_options_new(&mut options));
+        let device = std::ffi::CString::new(device).unwrap();
+        ok(mmgcn_options_set_device(options, device.as_ptr()));
+        let status = mmgcn_model_open_bytes(bytes, len, options, &mut model);
+        mmgcn_options_free(options);
+        if status == MmgcnStatus::DeviceError && std::env::var("CI").as_deref() != Ok("true") {
+            eprintln!("skipped: {}", last_error());
+            return None;
+        }
+        ok(status);
+    }
+    Some(model)
+}
+
+fn counts(model: *const MmgcnModel) -> (usize, usize, usize) {
+    let (mut c, mut v, mut k) = (0, 0, 0);
+    unsafe {
+        ok(mmgcn_model_channels(model, &mut c));
+        ok(mmgcn_model_nodes(model, &mut v));
+        ok(mmgcn_model_classes(model, &mut k));
+    }
+    (c, v, k)
+}
+
+/// Seeded motion (1, C, T, V, 1), T off every window and tile size.
+fn motion(seed: u64, c: usize, t: usize, v: usize) -> Vec<f32> {
+    let mut x = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    (0..c * t * v)
+        .map(|_| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            ((x >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 400.0
+        })
+        .collect()
+}
+
+fn forward(model: *const MmgcnModel, x: &[f32], shape: &[usize; 5]) -> Vec<f32> {
+    let tensor = MmgcnTensor {
+        data: x.as_ptr(),
+        len: x.len(),
+        shape: shape.as_ptr(),
+        rank: 5,
+    };
+    let mut len = 0;
+    unsafe {
+        ok(mmgcn_model_logits_len(model, shape.as_ptr(), 5, &mut len));
+        let mut out = vec![f32::NAN; len];
+        ok(mmgcn_model_forward(
+            model,
+            &tensor,
+            null(),
+            out.as_mut_ptr(),
+            len,
+        ));
+        out
+    }
+}
+
+fn forwards_from_threads(device: &str) {
+    let Some(model) = demo_model(device) else {
+        return;
+    };
+    let (c, v, _) = counts(model);
+    let t = 53;
+    let inputs: Vec<Vec<f32>> = (0..4).map(|s| motion(s, c, t, v)).collect();
+    let shape = [1, c, t, v, 1];
+    let alone: Vec<Vec<f32>> = inputs.iter().map(|x| forward(model, x, &shape)).collect();
+    let shared = Shared(model);
+    std::thread::scope(|s| {
+        for (x, want) in inputs.iter().zip(&alone) {
+            s.spawn(move || {
+                let m = shared;
+                for _ in 0..3 {
+                    let got = forward(m.0, x, &shape);
+                    assert!(
+                        got.iter()
+                            .zip(want)
+                            .all(|(a, b)| a.to_bits() == b.to_bits()),
+                        "a forward beside others differs from the one alone"
+                    );
+                }
+            });
+        }
+    });
+    unsafe { mmgcn_model_free(model) };
+}
+
+#[test]
+fn one_model_serves_forwards_from_several_threads_on_the_cpu_executor() {
+    forwards_from_threads("cpu");
+}
+
+#[test]
+fn one_model_serves_forwards_from_several_threads_on_the_fallback_adapter() {
+    forwards_from_threads("fallback");
+}
+
+#[test]
+fn a_segmenter_moved_to_another_thread_goes_on() {
+    let model = demo_model("cpu").unwrap();
+    let (c, v, k) = counts(model);
+    let mut seg = null_mut();
+    unsafe { ok(mmgcn_segmenter_new(model, 20, 5, null(), &mut seg)) };
+    let push = move |seg: *mut MmgcnSegmenter, seed: u64| -> (usize, usize) {
+        // Nine random frames (F, C, V): the same count of values as (C, 9, V).
+        let x = motion(seed, c, 9, v);
+        let shape = [9, c, v];
+        let frames = MmgcnTensor {
+            data: x.as_ptr(),
+            len: x.len(),
+            shape: shape.as_ptr(),
+            rank: 3,
+        };
+        let mut done = MmgcnLabels {
+            start: 0,
+            len: 0,
+            classes: 0,
+            labels: null(),
+            scores: null(),
+        };
+        unsafe {
+            ok(mmgcn_segmenter_push(
+                seg,
+                &frames,
+                null(),
+                &mut done,
+                null_mut(),
+            ))
+        };
+        (done.start, done.len)
+    };
+    push(seg, 1);
+    let moved = Shared(seg);
+    let returned = std::thread::spawn(move || {
+        let s = moved;
+        (0..4).map(|i| push(s.0, i + 2)).collect::<Vec<_>>()
+    })
+    .join()
+    .unwrap();
+    // 45 frames in; windows of 20 every 5: frames are final as windows pass them, in order.
+    let mut next = 0;
+    for (start, len) in returned {
+        if len > 0 {
+            assert_eq!(start, next);
+            next += len;
+        }
+    }
+    let mut rest = MmgcnLabels {
+        start: 0,
+        len: 0,
+        classes: 0,
+        labels: null(),
+        scores: null(),
+    };
+    unsafe { ok(mmgcn_segmenter_finish(seg, &mut rest)) };
+    assert_eq!(
+        (rest.start, rest.start + rest.len, rest.classes),
+        (next, 45, k)
+    );
+    unsafe {
+        mmgcn_segmenter_free(seg);
+        mmgcn_model_free(model);
+    }
+}
+
+#[test]
+fn each_thread_has_its_own_last_error() {
+    let bad = c"no-such-precision";
+    let mut options = null_mut();
+    unsafe { ok(mmgcn_options_new(&mut options)) };
+    let shared = Shared(options);
+    std::thread::spawn(move || {
+        let o = shared;
+        let status = unsafe { mmgcn_options_set_precision(o.0, bad.as_ptr()) };
+        assert_eq!(status, MmgcnStatus::InvalidArgument);
+        assert!(
+            last_error().contains("no-such-precision"),
+            "{}",
+            last_error()
+        );
+    })
+    .join()
+    .unwrap();
+    assert_eq!(
+        last_error(),
+        "",
+        "another thread's failure leaked into this one"
+    );
+    unsafe { mmgcn_options_free(options) };
+}
+
+#[test]
+fn every_handle_and_out_pointer_refuses_null() {
+    let model = demo_model("cpu").unwrap();
+    let mut s: *const c_char = null();
+    let mut n = 0usize;
+    let mut b = false;
+    let cases: Vec<(&str, MmgcnStatus)> = unsafe {
+        vec![
+            ("options_new", mmgcn_options_new(null_mut())),
+            (
+                "options_set_threads",
+                mmgcn_options_set_threads(null_mut(), 2),
+            ),
+            (
+                "options_set_kernels",
+                mmgcn_options_set_kernels(null_mut(), c"auto".as_ptr()),
+            ),
+            (
+                "options_set_layout",
+                mmgcn_options_set_layout(null_mut(), c"bimacs".as_ptr()),
+            ),
+            (
+                "model_open out",
+                mmgcn_model_open(c"x.safetensors".as_ptr(), null(), null_mut()),
+            ),
+            ("demo_weights", mmgcn_demo_weights(null_mut(), &mut n)),
+            ("model_kind", mmgcn_model_kind(null(), &mut s)),
+            ("model_kind out", mmgcn_model_kind(model, null_mut())),
+            ("model_device", mmgcn_model_device(null(), &mut s)),
+            ("model_precision", mmgcn_model_precision(null(), &mut s)),
+            ("model_layout", mmgcn_model_layout(null(), &mut s)),
+            ("model_node_name", mmgcn_model_node_name(model, 999, &mut s)),
+            ("model_nodes", mmgcn_model_nodes(null(), &mut n)),
+            (
+                "model_channels out",
+                mmgcn_model_channels(model, null_mut()),
+            ),
+            (
+                "model_takes_images",
+                mmgcn_model_takes_images(null(), &mut b),
+            ),
+            (
+                "model_logits_len",
+                mmgcn_model_logits_len(model, null(), 5, &mut n),
+            ),
+            (
+                "model_forward",
+                mmgcn_model_forward(model, null(), null(), null_mut(), 0),
+            ),
+            (
+                "model_segment",
+                mmgcn_model_segment(
+                    model,
+                    null(),
+                    null(),
+                    120,
+                    30,
+                    4,
+                    null_mut(),
+                    0,
+                    null_mut(),
+                    0,
+                ),
+            ),
+            (
+                "label_segments",
+                mmgcn_label_segments(null(), 3, null_mut(), 0, &mut n),
+            ),
+            (
+                "sequences_read",
+                mmgcn_sequences_read(c"x.json".as_ptr(), null(), null_mut()),
+            ),
+            ("sequences_count", mmgcn_sequences_count(null(), &mut n)),
+            (
+                "segmenter_new",
+                mmgcn_segmenter_new(null(), 120, 30, null(), null_mut()),
+            ),
+            (
+                "segmenter_push",
+                mmgcn_segmenter_push(null_mut(), null(), null(), null_mut(), null_mut()),
+            ),
+            (
+                "segmenter_finish",
+                mmgcn_segmenter_finish(null_mut(), null_mut()),
+            ),
+            (
+                "segmenter_latency_frames",
+                mmgcn_segmenter_latency_frames(null(), &mut n),
+            ),
+        ]
+    };
+    for (what, status) in cases {
+        assert_eq!(
+            status,
+            MmgcnStatus::InvalidArgument,
+            "{what}: {}",
+            last_error()
+        );
+        assert!(!last_error().is_empty(), "{what}: no message");
+    }
+    unsafe {
+        ok(mmgcn_model_takes_images(model, &mut b));
+        ok(mmgcn_model_layout(model, &mut s));
+        let layout = CStr::from_ptr(s).to_str().unwrap();
+        assert!(layout.contains("\"nodes\""), "{layout}");
+        mmgcn_model_free(model);
+    }
+}
