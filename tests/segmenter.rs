@@ -169,8 +169,9 @@ fn streaming_equals_offline<B: Backend + Clone>(b: &B) {
     for case in CASES {
         let model = load(b, case);
         let mmgcn = model.takes_images();
+        // 110 frames: five regular windows and a tail window; 40: shorter than one window.
         for (t, w) in [
-            (150, Windows::new(46, 13).unwrap()),
+            (110, Windows::new(46, 13).unwrap()),
             (40, Windows::new(46, 30).unwrap()),
         ] {
             let w = if mmgcn {
@@ -257,7 +258,8 @@ fn provisional_labels_are_the_mean_of_the_windows_run<B: Backend + Clone>(b: &B)
     let _one_at_a_time = serial();
     let model = load(b, "tfgcn_tiny_T23");
     let classes = model.classes();
-    let (t, w) = (150, Windows::new(46, 13).unwrap());
+    // 100 frames: five regular windows and a tail, every lag's provisional path.
+    let (t, w) = (100, Windows::new(46, 13).unwrap());
     let (motion, _) = input(false, 17, t);
     for (lag, every_push) in [(0, true), (9, true), (5, false)] {
         let p = Provisional { lag, every_push };

@@ -1,7 +1,7 @@
 //! Threads and repeatability, on every executor: the handles a long-lived process shares are
 //! `Send + Sync`; one model on one shared executor (one wgpu context, one CPU pool) run from 4
 //! threads at once gives each thread the logits of a forward run alone, to the last bit;
-//! repeated forwards of one input are bit-identical; and dropping and reloading a model 100
+//! repeated forwards of one input are bit-identical; and dropping and reloading a model 14
 //! times makes no new buffers after the first cycle (device memory is bounded by one model).
 
 mod common;
@@ -119,7 +119,7 @@ fn repeated_forwards_are_bit_identical<B: Backend>(b: &B) {
     }
 }
 
-/// Load, run and drop each model 100 times in all: after the first cycle of each, no buffer
+/// Load, run and drop each model 14 times (42 in all): after the first cycle of each, no buffer
 /// is made (the executors recycle by size, so memory stays what one cycle needed).
 fn reloading_models_makes_no_new_buffers<B: Backend>(b: &B) {
     let _turn = serial();
@@ -134,14 +134,16 @@ fn reloading_models_makes_no_new_buffers<B: Backend>(b: &B) {
         let Some(before) = b.buffer_stats() else {
             return;
         };
-        for _ in 0..33 {
+        // A pool that grew per cycle would show within a dozen; more cycles cost lavapipe
+        // seconds each and show no more.
+        for _ in 0..12 {
             cycle();
         }
         let after = b.buffer_stats().unwrap();
         assert_eq!(
             (after.allocations, after.allocated_bytes),
             (before.allocations, before.allocated_bytes),
-            "{case}: 33 more load / forward / drop cycles made buffers"
+            "{case}: 12 more load / forward / drop cycles made buffers"
         );
     }
 }

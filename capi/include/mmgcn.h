@@ -72,15 +72,15 @@ typedef struct MmgcnSequences MmgcnSequences;
 // shape `shape[0] x .. x shape[rank - 1]`. `len` must equal the shape's product.
 typedef struct MmgcnTensor {
   const float *data;
-  uintptr_t len;
-  const uintptr_t *shape;
-  uintptr_t rank;
+  size_t len;
+  const size_t *shape;
+  size_t rank;
 } MmgcnTensor;
 
 // A run of equal labels, frames `start .. end` (end exclusive).
 typedef struct MmgcnSegment {
-  uintptr_t start;
-  uintptr_t end;
+  size_t start;
+  size_t end;
   int64_t label;
 } MmgcnSegment;
 
@@ -88,7 +88,7 @@ typedef struct MmgcnSegment {
 // (below the window); `every_push` runs a window ending at the newest frame on each push
 // (else only the regular windows give them).
 typedef struct MmgcnProvisional {
-  uintptr_t lag;
+  size_t lag;
   bool every_push;
 } MmgcnProvisional;
 
@@ -96,9 +96,9 @@ typedef struct MmgcnProvisional {
 // `scores` (len x classes, frame-major). Views into the segmenter, valid until its next
 // push, finish or free.
 typedef struct MmgcnLabels {
-  uintptr_t start;
-  uintptr_t len;
-  uintptr_t classes;
+  size_t start;
+  size_t len;
+  size_t classes;
   const int64_t *labels;
   const float *scores;
 } MmgcnLabels;
@@ -129,7 +129,7 @@ void mmgcn_options_free(struct MmgcnOptions *options);
 enum MmgcnStatus mmgcn_options_set_device(struct MmgcnOptions *options, const char *device);
 
 // The native CPU executor's threads; 0 is the default (RAYON_NUM_THREADS, else every core).
-enum MmgcnStatus mmgcn_options_set_threads(struct MmgcnOptions *options, uintptr_t threads);
+enum MmgcnStatus mmgcn_options_set_threads(struct MmgcnOptions *options, size_t threads);
 
 // A wgpu adapter's kernel family: "auto", "tiled" or "blocked".
 enum MmgcnStatus mmgcn_options_set_kernels(struct MmgcnOptions *options, const char *kernels);
@@ -149,13 +149,13 @@ enum MmgcnStatus mmgcn_model_open(const char *path,
 
 // [`mmgcn_model_open`] on a checkpoint's `len` bytes (copied; the caller keeps its buffer).
 enum MmgcnStatus mmgcn_model_open_bytes(const uint8_t *bytes,
-                                        uintptr_t len,
+                                        size_t len,
                                         const struct MmgcnOptions *options,
                                         struct MmgcnModel **out);
 
 // The built-in demo checkpoint (a TFGCN at widths / 8 trained on generated bimacs scenes):
 // its bytes (static storage) for `mmgcn_model_open_bytes`.
-enum MmgcnStatus mmgcn_demo_weights(const uint8_t **bytes, uintptr_t *len);
+enum MmgcnStatus mmgcn_demo_weights(const uint8_t **bytes, size_t *len);
 
 // Frees a model (NULL is ignored). Segmenters made from it keep working: they hold their
 // own handles to its weights.
@@ -176,22 +176,22 @@ enum MmgcnStatus mmgcn_model_layout(const struct MmgcnModel *model, const char *
 
 // The name of class `index` (below `mmgcn_model_classes`).
 enum MmgcnStatus mmgcn_model_class_name(const struct MmgcnModel *model,
-                                        uintptr_t index,
+                                        size_t index,
                                         const char **out);
 
 // The name of graph node `index` (below `mmgcn_model_nodes`).
 enum MmgcnStatus mmgcn_model_node_name(const struct MmgcnModel *model,
-                                       uintptr_t index,
+                                       size_t index,
                                        const char **out);
 
 // Classes the model scores.
-enum MmgcnStatus mmgcn_model_classes(const struct MmgcnModel *model, uintptr_t *out);
+enum MmgcnStatus mmgcn_model_classes(const struct MmgcnModel *model, size_t *out);
 
 // Graph nodes (V) of its input.
-enum MmgcnStatus mmgcn_model_nodes(const struct MmgcnModel *model, uintptr_t *out);
+enum MmgcnStatus mmgcn_model_nodes(const struct MmgcnModel *model, size_t *out);
 
 // Channels per node (C) of its input: the coordinates, and a confidence if the layout has one.
-enum MmgcnStatus mmgcn_model_channels(const struct MmgcnModel *model, uintptr_t *out);
+enum MmgcnStatus mmgcn_model_channels(const struct MmgcnModel *model, size_t *out);
 
 // Whether its forward takes camera frames as well as motion (MMGCN).
 enum MmgcnStatus mmgcn_model_takes_images(const struct MmgcnModel *model, bool *out);
@@ -199,9 +199,9 @@ enum MmgcnStatus mmgcn_model_takes_images(const struct MmgcnModel *model, bool *
 // The length of the logits (N x classes x T) a forward of motion of `motion_shape` (rank
 // `rank`, (N, C, T, V, M)) writes.
 enum MmgcnStatus mmgcn_model_logits_len(const struct MmgcnModel *model,
-                                        const uintptr_t *motion_shape,
-                                        uintptr_t rank,
-                                        uintptr_t *out);
+                                        const size_t *motion_shape,
+                                        size_t rank,
+                                        size_t *out);
 
 // One forward: motion (N, C, T, V, M = 1) and, for MMGCN, images (N, 3, Ti, H, W) (NULL
 // otherwise) -> logits (N, classes, T) into `logits`, which must hold exactly
@@ -211,7 +211,7 @@ enum MmgcnStatus mmgcn_model_forward(const struct MmgcnModel *model,
                                      const struct MmgcnTensor *motion,
                                      const struct MmgcnTensor *images,
                                      float *logits,
-                                     uintptr_t logits_len);
+                                     size_t logits_len);
 
 // Segments one sequence: motion (1, C, T, V, 1), for MMGCN images (1, 3, Ti, H, W) at 1 fps
 // (NULL otherwise), run as windows of `window` frames every `hop` frames, `batch` windows
@@ -221,22 +221,22 @@ enum MmgcnStatus mmgcn_model_forward(const struct MmgcnModel *model,
 enum MmgcnStatus mmgcn_model_segment(const struct MmgcnModel *model,
                                      const struct MmgcnTensor *motion,
                                      const struct MmgcnTensor *images,
-                                     uintptr_t window,
-                                     uintptr_t hop,
-                                     uintptr_t batch,
+                                     size_t window,
+                                     size_t hop,
+                                     size_t batch,
                                      int64_t *labels,
-                                     uintptr_t labels_len,
+                                     size_t labels_len,
                                      float *logits,
-                                     uintptr_t logits_len);
+                                     size_t logits_len);
 
 // The runs of equal labels in `labels` (`len` values). Writes their number to `*count`, and
 // the runs to `segments` when it is not NULL, which must then hold at least `*count` (call
 // once with NULL to learn it).
 enum MmgcnStatus mmgcn_label_segments(const int64_t *labels,
-                                      uintptr_t len,
+                                      size_t len,
                                       struct MmgcnSegment *out,
-                                      uintptr_t capacity,
-                                      uintptr_t *count);
+                                      size_t capacity,
+                                      size_t *count);
 
 // Reads every sequence of the file at `path` in `model`'s layout.
 enum MmgcnStatus mmgcn_sequences_read(const char *path,
@@ -247,34 +247,34 @@ enum MmgcnStatus mmgcn_sequences_read(const char *path,
 void mmgcn_sequences_free(struct MmgcnSequences *sequences);
 
 // How many sequences the file held.
-enum MmgcnStatus mmgcn_sequences_count(const struct MmgcnSequences *sequences, uintptr_t *out);
+enum MmgcnStatus mmgcn_sequences_count(const struct MmgcnSequences *sequences, size_t *out);
 
 // Sequence `index`'s motion (1, C, T, V, 1), as a view into `sequences`; its name (where it
 // came from) to `*name` when `name` is not NULL.
 enum MmgcnStatus mmgcn_sequences_motion(const struct MmgcnSequences *sequences,
-                                        uintptr_t index,
+                                        size_t index,
                                         struct MmgcnTensor *motion,
                                         const char **name);
 
 // Sequence `index`'s camera frames (1, 3, Ti, H, W) when the file holds them: `*has` says
 // whether it did, and `*images` is written only then.
 enum MmgcnStatus mmgcn_sequences_images(const struct MmgcnSequences *sequences,
-                                        uintptr_t index,
+                                        size_t index,
                                         bool *has,
                                         struct MmgcnTensor *images);
 
 // Sequence `index`'s per-frame ground truth (-1: unlabelled), as a view into `sequences`:
 // `*len` is 0 and `*labels` NULL when the file has none.
 enum MmgcnStatus mmgcn_sequences_labels(const struct MmgcnSequences *sequences,
-                                        uintptr_t index,
+                                        size_t index,
                                         const int64_t **labels,
-                                        uintptr_t *len);
+                                        size_t *len);
 
 // A streaming segmenter over `model` (windows of `window` frames every `hop`), giving
 // provisional labels too when `provisional` is not NULL.
 enum MmgcnStatus mmgcn_segmenter_new(const struct MmgcnModel *model,
-                                     uintptr_t window,
-                                     uintptr_t hop,
+                                     size_t window,
+                                     size_t hop,
                                      const struct MmgcnProvisional *provisional,
                                      struct MmgcnSegmenter **out);
 
@@ -283,7 +283,7 @@ void mmgcn_segmenter_free(struct MmgcnSegmenter *segmenter);
 
 // Frames from a frame's arrival to its final label (the window).
 enum MmgcnStatus mmgcn_segmenter_latency_frames(const struct MmgcnSegmenter *segmenter,
-                                                uintptr_t *out);
+                                                size_t *out);
 
 // Pushes `frames` (F, C, V) and, for MMGCN, the 1 fps images that arrived with them
 // (I, 3, H, W; image i of the stream is frame 15 + 30 i), NULL otherwise. Writes the labels

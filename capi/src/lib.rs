@@ -1026,3 +1026,28 @@ pub unsafe extern "C" fn mmgcn_segmenter_finish(
         put(out, "out", s.labels(&s.finalized))
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_panic_becomes_an_internal_status_with_its_message() {
+        let status = call(|| panic!("boom at the boundary"));
+        assert_eq!(status, MmgcnStatus::Internal);
+        let msg = unsafe { CStr::from_ptr(mmgcn_last_error()) }.to_str().unwrap();
+        assert!(msg.contains("boom at the boundary"), "{msg}");
+        // The next failure replaces it; success leaves it.
+        assert_eq!(call(|| Ok(())), MmgcnStatus::Ok);
+        assert_eq!(call(|| Err(invalid("second"))), MmgcnStatus::InvalidArgument);
+        let msg = unsafe { CStr::from_ptr(mmgcn_last_error()) }.to_str().unwrap();
+        assert_eq!(msg, "second");
+    }
+
+    #[test]
+    fn a_message_with_a_nul_is_cut_there() {
+        set_last_error("before\0after");
+        let msg = unsafe { CStr::from_ptr(mmgcn_last_error()) }.to_str().unwrap();
+        assert_eq!(msg, "before");
+    }
+}

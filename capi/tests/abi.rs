@@ -336,3 +336,80 @@ fn every_handle_and_out_pointer_refuses_null() {
         mmgcn_model_free(model);
     }
 }
+
+/// MMGCN through the C ABI: motion and camera frames in, the Rust API's logits out, to the
+/// bit; without its frames, a bad-input error saying what it needs.
+#[test]
+fn mmgcn_forward_takes_images_and_equals_the_rust_api() {
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../tests/fixtures/tiny/mmgcn_tiny_T27.weights.safetensors"
+    );
+    let c_path = std::ffi::CString::new(path).unwrap();
+    let mut options = null_mut();
+    let mut model = null_mut();
+    let mut takes = false;
+    unsafe {
+        ok(mmgcn_options_new(&mut options));
+        ok(mmgcn_options_set_device(options, c"cpu".as_ptr()));
+        ok(mmgcn_model_open(c_path.as_ptr(), options, &mut model));
+        mmgcn_options_free(options);
+        ok(mmgcn_model_takes_images(model, &mut takes));
+    }
+    assert!(takes, "an MMGCN checkpoint takes images");
+    let (c, v, _) = counts(model);
+    let t = 37;
+    let x = motion(5, c, t, v);
+    let shape = [1, c, t, v, 1];
+    let frames = mmgcn::io::frames::sampled_frames(t).len();
+    let image_shape = [1, 3, frames, 48, 64];
+    let pixels = motion(6, 1, 3 * frames * 48 * 64, 1)
+        .iter()
+        .map(|p| p / 400.0 + 0.5)
+        .collect::<Vec<f32>>();
+    let (m, i) = (
+        MmgcnTensor {
+            data: x.as_ptr(),
+            len: x.len(),
+            shape: shape.as_ptr(),
+            rank: 5,
+        },
+        MmgcnTensor {
+            data: pixels.as_ptr(),
+            len: pixels.len(),
+            shape: image_shape.as_ptr(),
+            rank: 5,
+        },
+    );
+    let mut len = 0;
+    unsafe { ok(mmgcn_model_logits_len(model, shape.as_ptr(), 5, &mut len)) };
+    let mut got = vec![f32::NAN; len];
+    unsafe {
+        let status = mmgcn_model_forward(model, &m, null(), got.as_mut_ptr(), len);
+        assert_eq!(status, MmgcnStatus::BadInput);
+        assert!(last_error().contains("camera frames"), "{}", last_error());
+        ok(mmgcn_model_forward(model, &m, &i, got.as_mut_ptr(), len));
+        mmgcn_model_free(model);
+    }
+    let file = mmgcn::weights::WeightFile::open(std::path::Path::new(path)).unwrap();
+    let options = mmgcn::session::SessionOptions {
+        device: "cpu".into(),
+        ..Default::default()
+    };
+    let session = mmgcn::session::Session::open(&file, &options).unwrap();
+    let want = session
+        .forward(
+            &mmgcn::HostTensor::new(shape.to_vec(), x.clone()),
+            Some(&mmgcn::HostTensor::new(
+                image_shape.to_vec(),
+                pixels.clone(),
+            )),
+        )
+        .unwrap();
+    assert!(
+        got.iter()
+            .zip(want.data())
+            .all(|(a, b)| a.to_bits() == b.to_bits()),
+        "the C ABI's MMGCN logits differ from the Rust API's"
+    );
+}
