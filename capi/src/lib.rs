@@ -414,6 +414,20 @@ unsafe fn model_text(
     })
 }
 
+/// Name `index` of `names`, or an invalid-argument failure naming the count.
+fn nth<'a>(
+    names: &'a [CString],
+    index: usize,
+    what: &str,
+) -> std::result::Result<&'a CString, Failure> {
+    names.get(index).ok_or_else(|| {
+        invalid(format!(
+            "index: expected a {what} below {}; found {index}",
+            names.len()
+        ))
+    })
+}
+
 unsafe fn model_count(
     model: *const MmgcnModel,
     out: *mut usize,
@@ -469,16 +483,7 @@ pub unsafe extern "C" fn mmgcn_model_class_name(
     index: usize,
     out: *mut *const c_char,
 ) -> MmgcnStatus {
-    unsafe {
-        model_text(model, out, |m| {
-            m.class_names.get(index).ok_or_else(|| {
-                invalid(format!(
-                    "index: expected a class below {}; found {index}",
-                    m.class_names.len()
-                ))
-            })
-        })
-    }
+    unsafe { model_text(model, out, |m| nth(&m.class_names, index, "class")) }
 }
 
 /// The name of graph node `index` (below `mmgcn_model_nodes`).
@@ -488,16 +493,7 @@ pub unsafe extern "C" fn mmgcn_model_node_name(
     index: usize,
     out: *mut *const c_char,
 ) -> MmgcnStatus {
-    unsafe {
-        model_text(model, out, |m| {
-            m.node_names.get(index).ok_or_else(|| {
-                invalid(format!(
-                    "index: expected a node below {}; found {index}",
-                    m.node_names.len()
-                ))
-            })
-        })
-    }
+    unsafe { model_text(model, out, |m| nth(&m.node_names, index, "node")) }
 }
 
 /// Classes the model scores.
@@ -1035,19 +1031,28 @@ mod tests {
     fn a_panic_becomes_an_internal_status_with_its_message() {
         let status = call(|| panic!("boom at the boundary"));
         assert_eq!(status, MmgcnStatus::Internal);
-        let msg = unsafe { CStr::from_ptr(mmgcn_last_error()) }.to_str().unwrap();
+        let msg = unsafe { CStr::from_ptr(mmgcn_last_error()) }
+            .to_str()
+            .unwrap();
         assert!(msg.contains("boom at the boundary"), "{msg}");
         // The next failure replaces it; success leaves it.
         assert_eq!(call(|| Ok(())), MmgcnStatus::Ok);
-        assert_eq!(call(|| Err(invalid("second"))), MmgcnStatus::InvalidArgument);
-        let msg = unsafe { CStr::from_ptr(mmgcn_last_error()) }.to_str().unwrap();
+        assert_eq!(
+            call(|| Err(invalid("second"))),
+            MmgcnStatus::InvalidArgument
+        );
+        let msg = unsafe { CStr::from_ptr(mmgcn_last_error()) }
+            .to_str()
+            .unwrap();
         assert_eq!(msg, "second");
     }
 
     #[test]
     fn a_message_with_a_nul_is_cut_there() {
         set_last_error("before\0after");
-        let msg = unsafe { CStr::from_ptr(mmgcn_last_error()) }.to_str().unwrap();
+        let msg = unsafe { CStr::from_ptr(mmgcn_last_error()) }
+            .to_str()
+            .unwrap();
         assert_eq!(msg, "before");
     }
 }
