@@ -19,7 +19,7 @@ use mmgcn_reference::HostTensor;
 
 #[cfg(feature = "gpu")]
 use crate::backend::Gpu;
-use crate::backend::{Backend, Cpu, Executor, Opened, Reference};
+use crate::backend::{Backend, Cpu, Executor, Opened, Reference, Simd};
 use crate::device::{DeviceOptions, Precision};
 use crate::error::Result;
 use crate::layout::Layout;
@@ -37,6 +37,8 @@ pub struct SessionOptions {
     pub device: String,
     /// The native CPU executor's threads (all cores, or `RAYON_NUM_THREADS`, when None).
     pub threads: Option<usize>,
+    /// The native CPU executor's SIMD level (`MMGCN_CPU_KERNELS`, else native, when None).
+    pub cpu_kernels: Option<Simd>,
     /// A wgpu adapter's kernel family and storage precision.
     pub device_options: DeviceOptions,
     /// The layout of a checkpoint that carries none (see [`Layout::for_checkpoint`]).
@@ -48,6 +50,7 @@ impl Default for SessionOptions {
         Self {
             device: "auto".into(),
             threads: None,
+            cpu_kernels: None,
             device_options: DeviceOptions::default(),
             layout: None,
         }
@@ -94,7 +97,13 @@ impl Session {
         let loaded = match opened {
             #[cfg(feature = "gpu")]
             Opened::Gpu(b, _) => Loaded::Gpu(b.clone(), Model::load(file, &b, layout, None)?),
-            Opened::Cpu(b) => Loaded::Cpu(b.clone(), Model::load(file, &b, layout, None)?),
+            Opened::Cpu(b) => {
+                let b = match options.cpu_kernels {
+                    Some(level) => b.with_simd(level),
+                    None => b,
+                };
+                Loaded::Cpu(b.clone(), Model::load(file, &b, layout, None)?)
+            }
             Opened::Reference(b) => Loaded::Reference(b, Model::load(file, &b, layout, None)?),
         };
         Ok(Self { loaded, device })

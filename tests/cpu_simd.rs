@@ -30,10 +30,10 @@ fn each_op_with_an_avx512_kernel_runs_it_where_the_cpu_has_avx512() {
     if in_ci() {
         let forced = ["MMGCN_SIMD", "MMGCN_CPU_KERNELS"]
             .iter()
-            .any(|v| std::env::var(v).is_ok_and(|s| s.trim() == "portable"));
+            .any(|v| std::env::var(v).is_ok_and(|s| !matches!(s.trim(), "native" | "auto" | "")));
         assert!(
             !forced,
-            "CI=true with the portable path forced: the AVX-512 kernels would go untested"
+            "CI=true with a SIMD level forced: the widest kernels would go untested"
         );
     }
     if !has_avx512f() {
@@ -108,4 +108,81 @@ fn run(
 ) -> HostTensor {
     let up: Vec<_> = inputs.iter().map(|t| cpu.upload(t).unwrap()).collect();
     cpu.download(&f(cpu, &up).unwrap()).unwrap()
+}
+
+/// The AVX2 level's packed conv GEMM sums every element in the AVX-512 kernel's order: the
+/// two agree to the bit, and with the reference, on shapes off both kernels' tiles (rows not
+/// a multiple of 8 or 4, columns not of 48 or 24, depth over one KC block, a stride, groups,
+/// bias, residual and ReLU fused). Without AVX2 the level says what runs instead.
+#[test]
+fn the_avx2_gemm_equals_the_avx512_one_to_the_bit() {
+    let avx2 = Cpu::with_threads(2).unwrap().with_simd(Simd::Avx2);
+    if Simd::Avx2.effective() != Simd::Avx2 {
+        assert_ne!(avx2.simd_level(), Simd::Avx2);
+        eprintln!(
+            "no AVX2 + FMA on this CPU: the {} level runs",
+            avx2.simd_level()
+        );
+        return;
+    }
+    assert_eq!(avx2.simd_level(), Simd::Avx2);
+    assert!(avx2.describe().contains("AVX2"), "{}", avx2.describe());
+    let wide = Cpu::with_threads(2).unwrap().with_simd(Simd::Native);
+    let mut r = rng(2);
+    for (n, cin, cout, t) in [(1, 300, 13, 7), (3, 48, 37, 29), (2, 20, 6, 1)] {
+        let x = random(&mut r, &[n, cin, t, 26], 1.0);
+        let w = random(&mut r, &[cout, cin], (cin as f32).sqrt().recip());
+        let bias = random(&mut r, &[cout], 0.5);
+        let res = random(&mut r, &[n, cout, t, 26], 1.0);
+        let p = Pointwise {
+            act: Activation::Relu,
+            ..Pointwise::default()
+        };
+        let f = |b: &Cpu, t: &[<Cpu as Backend>::Tensor]| {
+            b.pointwise_conv(&t[0], &t[1], Some(&t[2]), Some(&t[3]), p)
+        };
+        let got = run(&avx2, f, &[&x, &w, &bias, &res]);
+        let want = Reference
+            .pointwise_conv(&x, &w, Some(&bias), Some(&res), p)
+            .unwrap();
+        assert_close(
+            &format!("avx2 pointwise {cin}->{cout}"),
+            &got,
+            &want,
+            1e-5,
+            1e-4,
+        );
+        if wide.runs_avx512() {
+            let other = run(&wide, f, &[&x, &w, &bias, &res]);
+            assert_eq!(
+                got.data(),
+                other.data(),
+                "pointwise {cin}->{cout}: AVX2 and AVX-512 differ"
+            );
+        }
+    }
+    for (stride, groups) in [(1, 1), (2, 1), (1, 2)] {
+        let x = random(&mut r, &[2, 36, 41, 26], 1.0);
+        let w = random(&mut r, &[28, 36 / groups, 9], 0.06);
+        let p = Temporal {
+            stride,
+            padding: 4,
+            groups,
+            act: Activation::Relu,
+            ..Temporal::default()
+        };
+        let f =
+            |b: &Cpu, t: &[<Cpu as Backend>::Tensor]| b.temporal_conv(&t[0], &t[1], None, None, p);
+        let got = run(&avx2, f, &[&x, &w]);
+        let want = Reference.temporal_conv(&x, &w, None, None, p).unwrap();
+        assert_close(&format!("avx2 temporal {p:?}"), &got, &want, 1e-5, 1e-4);
+        if wide.runs_avx512() {
+            let other = run(&wide, f, &[&x, &w]);
+            assert_eq!(
+                got.data(),
+                other.data(),
+                "temporal {p:?}: AVX2 and AVX-512 differ"
+            );
+        }
+    }
 }

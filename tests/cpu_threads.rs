@@ -1,6 +1,8 @@
 //! The native CPU executor's thresholds: its GEMMs split over the threads by the longer side
 //! (rows or columns) above 2^18 multiply-adds and run on one thread below; the windows of a
-//! batch go to the threads whole when there are at least two of each. Every op here runs on 1,
+//! batch go to the threads whole in rounds of one per thread, and the windows left over run
+//! one at a time split over every thread (unless they fill more than half the threads
+//! whole): 3 windows on 2 threads are both paths at once. Every op here runs on 1,
 //! 2 and 3 threads (3 on a 2-core machine still splits three ways), on shapes on both sides of
 //! each threshold, against the reference (tolerances as in kernel_parity: 1e-5 of the output
 //! range for sums of a few thousand products), and the thread counts must agree to the bit:
@@ -39,6 +41,8 @@ fn cases() -> Vec<Case> {
         // tiles of 8 rows (the last of 4): the AVX-512 GEMM splits the rows.
         ("pointwise, 17 panels, row tiles split", 1, 96, 204, 30),
         ("pointwise, windows to threads", 3, 32, 48, 17),
+        // 5 windows: on 2 threads two rounds and one window split; on 3, all whole.
+        ("pointwise, rounds and a split window", 5, 64, 96, 29),
     ] {
         let x = random(&mut r, &[n, cin, t, 26], 1.0);
         let w = random(&mut r, &[cout, cin], (cin as f32).sqrt().recip());
@@ -60,6 +64,7 @@ fn cases() -> Vec<Case> {
     for (name, n, stride) in [
         ("temporal 9x1, shifted taps", 1, 1),
         ("temporal 9x1 stride 2, phased taps", 3, 2),
+        ("temporal 9x1, rounds and a split window", 5, 1),
     ] {
         let x = random(&mut r, &[n, 40, 37, 26], 1.0);
         let w = random(&mut r, &[56, 40, 9], (360f32).sqrt().recip());

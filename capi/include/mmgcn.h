@@ -134,6 +134,11 @@ enum MmgcnStatus mmgcn_options_set_threads(struct MmgcnOptions *options, size_t 
 // A wgpu adapter's kernel family: "auto", "tiled" or "blocked".
 enum MmgcnStatus mmgcn_options_set_kernels(struct MmgcnOptions *options, const char *kernels);
 
+// The native CPU executor's SIMD level: "native" (the widest this CPU has; the default, or
+// MMGCN_CPU_KERNELS), "avx512", "avx2" or "portable". A level the CPU lacks comes down to
+// the widest it has.
+enum MmgcnStatus mmgcn_options_set_cpu_kernels(struct MmgcnOptions *options, const char *level);
+
 // A wgpu adapter's storage precision: "f32" or "f16".
 enum MmgcnStatus mmgcn_options_set_precision(struct MmgcnOptions *options, const char *precision);
 

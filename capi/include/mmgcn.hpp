@@ -65,6 +65,10 @@ class Options {
     detail::check(mmgcn_options_set_threads(ptr_.get(), n));
     return *this;
   }
+  Options &cpu_kernels(const std::string &level) {
+    detail::check(mmgcn_options_set_cpu_kernels(ptr_.get(), level.c_str()));
+    return *this;
+  }
   Options &kernels(const std::string &k) {
     detail::check(mmgcn_options_set_kernels(ptr_.get(), k.c_str()));
     return *this;

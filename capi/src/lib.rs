@@ -12,6 +12,7 @@ use std::ffi::{CStr, CString, c_char};
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::Path;
 
+use mmgcn::backend::Simd;
 use mmgcn::device::{KernelChoice, Precision};
 use mmgcn::io::sequences::{Sequence, read_sequences};
 use mmgcn::layout::Layout;
@@ -269,6 +270,21 @@ pub unsafe extern "C" fn mmgcn_options_set_kernels(
         let o = deref_mut(options, "options")?;
         o.inner.device_options.kernels =
             KernelChoice::parse(text(kernels, "kernels")?).map_err(argument)?;
+        Ok(())
+    })
+}
+
+/// The native CPU executor's SIMD level: "native" (the widest this CPU has; the default, or
+/// MMGCN_CPU_KERNELS), "avx512", "avx2" or "portable". A level the CPU lacks comes down to
+/// the widest it has.
+#[unsafe(no_mangle)]
+pub unsafe extern "C" fn mmgcn_options_set_cpu_kernels(
+    options: *mut MmgcnOptions,
+    level: *const c_char,
+) -> MmgcnStatus {
+    call(|| unsafe {
+        let o = deref_mut(options, "options")?;
+        o.inner.cpu_kernels = Some(Simd::parse(text(level, "level")?).map_err(argument)?);
         Ok(())
     })
 }

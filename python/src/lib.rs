@@ -6,6 +6,7 @@
 
 use std::sync::Mutex;
 
+use mmgcn::backend::Simd;
 use mmgcn::device::{Context, DeviceOptions, KernelChoice, Precision};
 use mmgcn::layout::Layout;
 use mmgcn::metrics::{Report, Variant, segments};
@@ -63,7 +64,8 @@ struct NativeModel {
 #[pymethods]
 impl NativeModel {
     #[new]
-    #[pyo3(signature = (weights, device="auto", threads=None, kernels="auto", precision="f32", graph=None))]
+    #[pyo3(signature = (weights, device="auto", threads=None, kernels="auto", precision="f32", graph=None, cpu_kernels=None))]
+    #[allow(clippy::too_many_arguments)]
     fn new(
         weights: &Bound<'_, PyAny>,
         device: &str,
@@ -71,10 +73,12 @@ impl NativeModel {
         kernels: &str,
         precision: &str,
         graph: Option<&str>,
+        cpu_kernels: Option<&str>,
     ) -> PyResult<Self> {
         let options = SessionOptions {
             device: device.to_string(),
             threads,
+            cpu_kernels: cpu_kernels.map(Simd::parse).transpose().map_err(py_err)?,
             device_options: DeviceOptions {
                 kernels: KernelChoice::parse(kernels).map_err(py_err)?,
                 precision: Precision::parse(precision).map_err(py_err)?,

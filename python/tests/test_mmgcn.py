@@ -281,3 +281,17 @@ def test_layouts_come_from_the_checkpoint_or_graph():
     assert mmgcn.Model(bare, device="cpu", graph="bimacs").class_names == mmgcn.CLASS_NAMES
     with pytest.raises(ValueError, match="no such file"):
         mmgcn.Model(bare, device="cpu", graph="no-such-layout.json")
+
+
+def test_cpu_kernel_levels_agree_with_each_other_and_bad_ones_are_refused():
+    weights = mmgcn.demo_weights()
+    motion, _ = mmgcn.demo_scene()
+    window = np.ascontiguousarray(motion[:, :, :97])
+    logits = {}
+    for level in ["native", "avx512", "avx2", "portable"]:
+        model = mmgcn.Model(weights, device="cpu", cpu_kernels=level)
+        logits[level] = model.forward(window)
+    for level, got in logits.items():
+        np.testing.assert_allclose(got, logits["portable"], rtol=1e-4, atol=1e-4, err_msg=level)
+    with pytest.raises(ValueError, match="avx2"):
+        mmgcn.Model(weights, device="cpu", cpu_kernels="avx3")

@@ -147,12 +147,20 @@ pub fn cpu_portable() -> Option<Cpu> {
     cpu().map(|c| c.with_simd(mmgcn::backend::Simd::Portable))
 }
 
+/// The native CPU executor held to its AVX2 + FMA kernels (`Simd::Avx2`), as on a CPU without
+/// AVX-512; None (the arm skips) on a CPU without AVX2 and FMA.
+pub fn cpu_avx2() -> Option<Cpu> {
+    use mmgcn::backend::Simd;
+    (Simd::Avx2.effective() == Simd::Avx2).then(|| cpu().unwrap().with_simd(Simd::Avx2))
+}
+
 /// Instantiates test functions `fn name<B: Backend>(b: &B)` once per executor under test, as
 /// `gpu::name` (the test adapter with its own kernel family: `cpu` on lavapipe; skipped
 /// outside CI when there is none), `gpu_tiled::name` (the same adapter running the GPU kernel
 /// family), `gpu_f16::name` (that family storing f16, under the f16 bounds), `cpu::name` (the
-/// native CPU executor) and `cpu_portable::name` (the same without its SIMD kernels), each
-/// checked against the reference inside. `reference;` first adds
+/// native CPU executor at its widest SIMD level), `cpu_portable::name` (the same without its
+/// SIMD kernels) and `cpu_avx2::name` (held to its AVX2 kernels), each checked against the
+/// reference inside. `reference;` first adds
 /// `reference::name` too, for tests whose ground truth is not the reference itself (golden
 /// fixtures). `storage_independent;` first leaves out `gpu_f16::name`, for tests of logic that
 /// does not change with how tensors are stored (threads sharing a context, windowing), where
@@ -202,6 +210,9 @@ macro_rules! per_executor {
         }
         mod cpu_portable {
             $( #[test] fn $name() { if let Some(b) = $crate::common::cpu_portable() { super::$name(&b) } } )*
+        }
+        mod cpu_avx2 {
+            $( #[test] fn $name() { if let Some(b) = $crate::common::cpu_avx2() { super::$name(&b) } } )*
         }
     };
 }

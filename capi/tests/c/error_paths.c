@@ -48,6 +48,10 @@ int main(int argc, char **argv) {
          MMGCN_STATUS_INVALID_ARGUMENT, "expected auto");
   expect("options_set_precision(f8)", mmgcn_options_set_precision(options, "f8"),
          MMGCN_STATUS_INVALID_ARGUMENT, "f8");
+  expect("options_set_cpu_kernels(avx3)", mmgcn_options_set_cpu_kernels(options, "avx3"),
+         MMGCN_STATUS_INVALID_ARGUMENT, "avx2");
+  expect("options_set_cpu_kernels(portable)", mmgcn_options_set_cpu_kernels(options, "portable"),
+         MMGCN_STATUS_OK, "");
   expect("options_set_layout(missing)", mmgcn_options_set_layout(options, "no_such_layout"),
          MMGCN_STATUS_BAD_INPUT, "no_such_layout");
   expect("options_new(NULL)", mmgcn_options_new(NULL), MMGCN_STATUS_INVALID_ARGUMENT, "out");

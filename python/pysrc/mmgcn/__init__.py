@@ -74,6 +74,9 @@ class Model:
     precision: how a wgpu adapter stores weights and activations: ``"f32"``, or ``"f16"``
     (half the memory traffic, f32 arithmetic; the adapter needs SHADER_F16, and the native
     CPU executor and the reference raise ValueError for it).
+    cpu_kernels: the native CPU executor's SIMD level: ``"native"`` (the widest this CPU has;
+    the default, or MMGCN_CPU_KERNELS), ``"avx512"``, ``"avx2"`` or ``"portable"``; a level the
+    CPU lacks comes down to the widest it has. Other executors ignore it.
     graph: the layout of a checkpoint that carries none (the authors' own, converted): a
     built-in name (``"bimacs"``, ``"ikea"``) or a layout JSON file's path. Checkpoints
     exported by ``training/export.py`` carry theirs; without either, bimacs.
@@ -91,12 +94,15 @@ class Model:
         kernels: str = "auto",
         precision: str = "f32",
         graph: Optional[Union[str, os.PathLike]] = None,
+        cpu_kernels: Optional[str] = None,
     ) -> None:
         if isinstance(weights, os.PathLike):
             weights = os.fspath(weights)
         if isinstance(graph, os.PathLike):
             graph = os.fspath(graph)
-        self._native = _native.NativeModel(weights, device, threads, kernels, precision, graph)
+        self._native = _native.NativeModel(
+            weights, device, threads, kernels, precision, graph, cpu_kernels
+        )
 
     @property
     def kind(self) -> str:

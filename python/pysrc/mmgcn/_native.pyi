@@ -15,6 +15,7 @@ class NativeModel:
         kernels: str = ...,
         precision: str = ...,
         graph: Optional[str] = ...,
+        cpu_kernels: Optional[str] = ...,
     ) -> None: ...
     @property
     def kind(self) -> str: ...

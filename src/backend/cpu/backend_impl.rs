@@ -21,16 +21,28 @@ use crate::ops::pool::MaxPool;
 use crate::ops::resize::Resize;
 use crate::ops::volume::Conv3d;
 
+use super::Simd;
+
 impl Backend for Cpu {
     type Tensor = CpuTensor;
 
     fn describe(&self) -> String {
-        let kernels = if self.runs_avx512() {
-            "AVX-512 kernels"
-        } else {
-            "GEMM-only"
+        let level = self.simd_level();
+        let kernels = match level {
+            Simd::Avx512 => "AVX-512 kernels".to_string(),
+            Simd::Avx2 => "AVX2 kernels (conv GEMM)".to_string(),
+            _ => "GEMM-only".to_string(),
         };
-        format!("cpu: native f32, {} threads, {kernels}", self.threads())
+        let asked = self.simd();
+        let lacking = if asked != Simd::Native && asked != level {
+            format!(" ({asked} asked; this CPU lacks it)")
+        } else {
+            String::new()
+        };
+        format!(
+            "cpu: native f32, {} threads, {kernels}{lacking}",
+            self.threads()
+        )
     }
 
     fn max_binding_bytes(&self) -> Option<u64> {

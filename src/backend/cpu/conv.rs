@@ -1,5 +1,5 @@
-//! Convolutions as GEMMs. Where the CPU has AVX-512 (`Cpu::avx512`), 1x1 and K x 1 convs run
-//! on the executor's own GEMM (`gemm_avx512`) with bias, residual and ReLU fused into its
+//! Convolutions as GEMMs. Where the CPU has AVX-512 or AVX2 + FMA (`Cpu::packed_gemm`), 1x1
+//! and K x 1 convs run on the executor's own GEMM (`packed_gemm`) with bias, residual and ReLU fused into its
 //! write-back: a 1x1 conv's rows are the input's channel rows, a K x 1 conv's rows (c, j) are
 //! tap j of channel c read in place from the zero-padded frames split into stride phases (no
 //! im2col). Elsewhere the same products go through the `gemm` crate (one GEMM per tap, bias
@@ -12,8 +12,8 @@ use std::sync::Arc;
 use rayon::prelude::*;
 
 use super::arena::AlignedVec;
-use super::gemm_avx512;
 use super::matmul::{View, matmul, matmul_sum};
+use super::packed_gemm::{self, Isa};
 use super::{Cpu, CpuTensor, for_parts};
 use crate::ops::Activation;
 use crate::ops::conv::{NodeConv, Pointwise, Temporal};
@@ -82,20 +82,21 @@ pub(super) fn pointwise(
         (true, cols)
     };
     let window = |b: usize| &x.data()[b * cin * t * v..][..cin * t * v];
-    if cpu.avx512() {
+    if let Some(isa) = cpu.packed_gemm() {
         let packed = packed_lhs(cpu, w, (1, cout, cin));
-        let pack = gemm_avx512::scratch_len(cols, cin, cpu.threads());
+        let pack = packed_gemm::scratch_len(cols, cin, cpu.threads());
         for_parts(cpu, &mut y, n, gathered + pack, |b, yb, s, threaded| {
             let (s, pack) = s.split_at_mut(gathered);
             let (was_gathered, ld) = rows(b, s);
-            let rhs = gemm_avx512::Rhs {
+            let rhs = packed_gemm::Rhs {
                 data: if was_gathered { s } else { window(b) },
                 row: |r| r * ld,
                 in_place: false,
             };
             let epilogue = fused_epilogue(bias, residual, p.act, b, cout * cols);
             let threads = if threaded { cpu.threads() } else { 1 };
-            gemm_avx512::gemm(
+            packed_gemm::gemm(
+                isa,
                 yb,
                 &packed,
                 (cout, cols, cin),
@@ -121,9 +122,9 @@ pub(super) fn pointwise(
 
 /// w (groups * m, k) packed for the AVX-512 GEMM, once per weight tensor.
 fn packed_lhs(cpu: &Cpu, w: &CpuTensor, dims: (usize, usize, usize)) -> Arc<AlignedVec> {
-    let len = gemm_avx512::packed_len(dims.0, dims.1, dims.2);
-    cpu.packed_weights(w, "gemm_avx512", len, |dst| {
-        gemm_avx512::pack_lhs(dst, w.data(), dims)
+    let len = packed_gemm::packed_len(dims.0, dims.1, dims.2);
+    cpu.packed_weights(w, "packed_gemm", len, |dst| {
+        packed_gemm::pack_lhs(dst, w.data(), dims)
     })
 }
 
@@ -134,8 +135,8 @@ fn fused_epilogue<'a>(
     act: Activation,
     b: usize,
     len: usize,
-) -> gemm_avx512::Epilogue<'a> {
-    gemm_avx512::Epilogue {
+) -> packed_gemm::Epilogue<'a> {
+    packed_gemm::Epilogue {
         bias: bias.map(|t| t.data()),
         residual: residual.map(|r| &r.data()[b * len..][..len]),
         relu: act.is_relu(),
@@ -165,8 +166,8 @@ pub(super) fn temporal(
         to,
         p,
     };
-    if cin_g > 1 && cpu.avx512() {
-        temporal_fused(cpu, &mut y, x, w, (bias, residual), &shape);
+    if let Some(isa) = cpu.packed_gemm().filter(|_| cin_g > 1) {
+        temporal_fused(isa, cpu, &mut y, x, w, (bias, residual), &shape);
         return cpu.tensor(&[n, cout, to, v], y);
     }
     let acc = prefill(&mut y, to * v, cout, bias, residual);
@@ -251,10 +252,11 @@ impl TemporalShape {
     }
 }
 
-/// y := act(bias + residual + conv) on the AVX-512 GEMM: per window and group, one product
+/// y := act(bias + residual + conv) on the packed GEMM (`isa`'s kernel): per window and group, one product
 /// of the group's weights (Cout/groups x Cin/groups * K, row-major as stored) with the rows
 /// (c, j) of the phased window, tap j of channel c each (no im2col: the packing reads them).
 fn temporal_fused(
+    isa: Isa,
     cpu: &Cpu,
     y: &mut [f32],
     x: &CpuTensor,
@@ -266,7 +268,7 @@ fn temporal_fused(
     let (cols, cout_g, depth) = (s.to * v, cout / p.groups, cin_g * k);
     let packed = packed_lhs(cpu, w, (p.groups, cout_g, depth));
     let phased_len = s.phased_len();
-    let pack = gemm_avx512::scratch_len(cols, depth, cpu.threads());
+    let pack = packed_gemm::scratch_len(cols, depth, cpu.threads());
     let n = y.len() / (cout * cols);
     for_parts(cpu, y, n, phased_len + pack, |b, yb, scratch, threaded| {
         let (phased, pack) = scratch.split_at_mut(phased_len);
@@ -275,20 +277,29 @@ fn temporal_fused(
         let threads = if threaded { cpu.threads() } else { 1 };
         let whole = fused_epilogue(bias, residual, p.act, b, cout * cols);
         for (g, yg) in yb.chunks_mut(cout_g * cols).enumerate() {
-            let rhs = gemm_avx512::Rhs {
+            let rhs = packed_gemm::Rhs {
                 data,
                 row: |r: usize| s.tap_row(g * cin_g + r / k, r % k),
                 in_place: k > 1,
             };
-            let epilogue = gemm_avx512::Epilogue {
+            let epilogue = packed_gemm::Epilogue {
                 bias: whole.bias.map(|b| &b[g * cout_g..][..cout_g]),
                 residual: whole
                     .residual
                     .map(|r| &r[g * cout_g * cols..][..cout_g * cols]),
                 relu: whole.relu,
             };
-            let a = gemm_avx512::group_of(&packed, g, (cout_g, depth));
-            gemm_avx512::gemm(yg, a, (cout_g, cols, depth), &rhs, epilogue, pack, threads);
+            let a = packed_gemm::group_of(&packed, g, (cout_g, depth));
+            packed_gemm::gemm(
+                isa,
+                yg,
+                a,
+                (cout_g, cols, depth),
+                &rhs,
+                epilogue,
+                pack,
+                threads,
+            );
         }
     });
 }

@@ -7,8 +7,8 @@
 
 use rayon::prelude::*;
 
-use super::gemm_avx512::lane_mask;
 use super::matmul::{View, matmul};
+use super::packed_gemm::lane_mask;
 use super::{Cpu, CpuTensor, for_parts};
 use crate::ops::Activation;
 

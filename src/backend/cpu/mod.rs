@@ -6,7 +6,7 @@
 //! recycled by size: after the first forward at an (N, T) a forward allocates nothing.
 //!
 //! One file per op family: `conv` (1x1, K x 1, node-collapsing and 3D convs; its AVX-512
-//! kernels in `gemm_avx512` and `direct3d`), `graph` (the
+//! kernels in `packed_gemm` (AVX-512 and AVX2) and `direct3d`), `graph` (the
 //! PGCN and CTR-GC graph ops), `elementwise` (affine, encoding, activations, layout), `pool`
 //! (pooling, resizes, LayerNorm).
 
@@ -15,11 +15,11 @@ mod conv;
 mod direct3d;
 mod elementwise;
 mod encoding;
-mod gemm_avx512;
 mod graph_conv;
 mod layout;
 mod matmul;
 mod normalization;
+mod packed_gemm;
 mod pool;
 mod resize;
 mod volume;
@@ -81,29 +81,88 @@ struct PackedWeights {
 }
 
 /// Which of the executor's hand-written SIMD kernels it runs (where they do not, the products
-/// are the `gemm` crate's, whose micro-kernels it picks at run time).
+/// are the `gemm` crate's, whose micro-kernels it picks at run time, up to AVX-512).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Simd {
-    /// The widest this CPU has: the AVX-512 kernels (the 1x1 / K x 1 conv GEMM, direct conv3d,
-    /// the graph aggregations) where AVX-512F exists.
+    /// The widest level this CPU has: [`Simd::Avx512`] where AVX-512F exists, else
+    /// [`Simd::Avx2`] where AVX2 and FMA do, else [`Simd::Portable`].
     Native,
-    /// None: every op as GEMMs and plain loops (what runs on CPUs without AVX-512; tests
-    /// force it to check that path on any machine). `MMGCN_SIMD=portable` asks for it.
+    /// The AVX-512 kernels: the 1x1 / K x 1 conv GEMM, the direct conv3d, the graph
+    /// aggregations.
+    Avx512,
+    /// The AVX2 + FMA kernels: the 1x1 / K x 1 conv GEMM (the other ops as GEMMs and loops,
+    /// as [`Simd::Portable`] runs them: their AVX2 forms are not written yet).
+    Avx2,
+    /// None: every op as GEMMs and plain loops.
     Portable,
 }
 
 impl Simd {
-    /// The environment variable that asks for [`Simd::Portable`] (`portable`). Its old name
-    /// `MMGCN_CPU_KERNELS` is still read, for one release.
-    pub const ENV: &'static str = "MMGCN_SIMD";
+    /// The environment variable that picks the level: `native` (the default), `avx512`,
+    /// `avx2` or `portable`. Its other name `MMGCN_SIMD` is read too.
+    pub const ENV: &'static str = "MMGCN_CPU_KERNELS";
 
-    /// `Native` unless `MMGCN_SIMD=portable` (or the old `MMGCN_CPU_KERNELS=portable`).
+    /// `native`, `avx512`, `avx2` or `portable` (also `auto` for native).
+    pub fn parse(name: &str) -> Result<Self> {
+        Ok(match name.trim().to_ascii_lowercase().as_str() {
+            "native" | "auto" => Simd::Native,
+            "avx512" | "avx-512" => Simd::Avx512,
+            "avx2" => Simd::Avx2,
+            "portable" => Simd::Portable,
+            other => {
+                return Err(Error::param(
+                    "cpu kernels",
+                    format!("expected native, avx512, avx2 or portable; found {other:?}"),
+                ));
+            }
+        })
+    }
+
+    /// The level `MMGCN_CPU_KERNELS` (else `MMGCN_SIMD`) names; native when neither is set
+    /// or the value is not one of the four (`Cpu::describe` then says what runs).
     fn from_env() -> Self {
-        let asked = |name: &str| std::env::var(name).is_ok_and(|v| v.trim() == "portable");
-        match asked(Self::ENV) || asked("MMGCN_CPU_KERNELS") {
-            true => Simd::Portable,
-            false => Simd::Native,
+        [Self::ENV, "MMGCN_SIMD"]
+            .iter()
+            .find_map(|v| std::env::var(v).ok().and_then(|s| Simd::parse(&s).ok()))
+            .unwrap_or(Simd::Native)
+    }
+
+    /// The widest level this CPU runs.
+    pub fn detected() -> Self {
+        if avx512_detected() {
+            Simd::Avx512
+        } else if avx2_detected() {
+            Simd::Avx2
+        } else {
+            Simd::Portable
         }
+    }
+
+    /// The level that runs when this one is asked for: native is the detected one, and a
+    /// level the CPU lacks comes down to the widest it has.
+    pub fn effective(self) -> Self {
+        let rank = |s: Simd| match s {
+            Simd::Portable => 0,
+            Simd::Avx2 => 1,
+            Simd::Avx512 | Simd::Native => 2,
+        };
+        let detected = Self::detected();
+        if self == Simd::Native || rank(self) > rank(detected) {
+            detected
+        } else {
+            self
+        }
+    }
+}
+
+impl std::fmt::Display for Simd {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Simd::Native => "native",
+            Simd::Avx512 => "avx512",
+            Simd::Avx2 => "avx2",
+            Simd::Portable => "portable",
+        })
     }
 }
 
@@ -182,10 +241,15 @@ impl Cpu {
         self.simd
     }
 
+    /// The level that runs ([`Simd::effective`] of the one asked for).
+    pub fn simd_level(&self) -> Simd {
+        self.simd.effective()
+    }
+
     /// Whether the AVX-512 kernels (the conv GEMM, the direct conv3d, the aggregations) run
     /// here.
     pub fn runs_avx512(&self) -> bool {
-        self.simd == Simd::Native && avx512_detected()
+        self.simd_level() == Simd::Avx512
     }
 
     /// [`Cpu::runs_avx512`], asked by an op choosing its kernel: a yes is counted
@@ -196,6 +260,16 @@ impl Cpu {
             AVX512_OPS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         }
         on
+    }
+
+    /// The packed conv GEMM's micro-kernel at this level (None: the `gemm` crate's path). An
+    /// AVX-512 choice is counted as [`Cpu::avx512`]'s.
+    fn packed_gemm(&self) -> Option<packed_gemm::Isa> {
+        match self.simd_level() {
+            Simd::Avx512 => self.avx512().then_some(packed_gemm::Isa::Avx512),
+            Simd::Avx2 => Some(packed_gemm::Isa::Avx2),
+            Simd::Native | Simd::Portable => None,
+        }
     }
 
     /// Ops (of every CPU executor in this process) that chose an AVX-512 kernel so far.
@@ -391,6 +465,22 @@ fn available_memory() -> Option<u64> {
     kib.checked_mul(1024)
 }
 
+/// Whether this CPU has AVX2 and FMA (checked once; false off x86-64).
+fn avx2_detected() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static HAS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *HAS.get_or_init(|| {
+            std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+        })
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
 /// Whether this CPU has AVX-512F (checked once; false off x86-64).
 fn avx512_detected() -> bool {
     #[cfg(target_arch = "x86_64")]
@@ -405,11 +495,15 @@ fn avx512_detected() -> bool {
 }
 
 /// Runs `part(i, y_i, scratch, threaded)` for each of the `n` equal parts of `y` (the windows
-/// of a batch, the planes of a pooling): spread over the threads when there are at least two
-/// parts and threads (`threaded` false: a GEMM inside stays on its thread), else one after
-/// another (`threaded` true). One scratch buffer of `scratch` elements per group of parts is
-/// taken up front, so how many exist does not depend on scheduling (a forward repeated at a
-/// shape then allocates nothing).
+/// of a batch, the planes of a pooling). The rule: parts go to the threads whole (`threaded`
+/// false: a GEMM inside stays on its thread) in rounds of one part per thread; the `n mod
+/// threads` parts left over run one after another with every thread inside their GEMMs
+/// (`threaded` true), as a single part does, unless they would keep more than half the
+/// threads busy whole. So 3 windows on 2 threads are a round of two, then one window split
+/// two ways, where whole windows alone leave a thread idle for a third of the op; 15 windows
+/// on 16 threads stay whole. One scratch buffer of `scratch` elements per thread busy in a
+/// round (at least one) is taken up front, so how many exist does not depend on scheduling
+/// (a forward repeated at a shape then allocates nothing).
 fn for_parts(
     cpu: &Cpu,
     y: &mut [f32],
@@ -419,24 +513,35 @@ fn for_parts(
 ) {
     use rayon::prelude::*;
     let per = y.len() / n;
-    let groups = n.min(cpu.threads());
-    if groups < 2 {
-        let mut s = cpu.scratch(scratch);
-        for (i, yi) in y.chunks_mut(per).enumerate() {
-            part(i, yi, &mut s.data, true);
-        }
-        return;
+    let (whole, groups) = whole_parts(n, cpu.threads());
+    let (rounds, rest) = y.split_at_mut(whole * per);
+    let mut scratches: Vec<_> = (0..groups.max(1)).map(|_| cpu.scratch(scratch)).collect();
+    if whole > 0 {
+        let per_group = whole.div_ceil(groups);
+        rounds
+            .par_chunks_mut(per_group * per)
+            .zip(scratches.par_iter_mut())
+            .enumerate()
+            .for_each(|(g, (ys, s))| {
+                for (i, yi) in ys.chunks_mut(per).enumerate() {
+                    part(g * per_group + i, yi, &mut s.data, false);
+                }
+            });
     }
-    let per_group = n.div_ceil(groups);
-    let mut scratches: Vec<_> = (0..groups).map(|_| cpu.scratch(scratch)).collect();
-    y.par_chunks_mut(per_group * per)
-        .zip(scratches.par_iter_mut())
-        .enumerate()
-        .for_each(|(g, (ys, s))| {
-            for (i, yi) in ys.chunks_mut(per).enumerate() {
-                part(g * per_group + i, yi, &mut s.data, false);
-            }
-        });
+    for (i, yi) in rest.chunks_mut(per).enumerate() {
+        part(whole + i, yi, &mut scratches[0].data, true);
+    }
+}
+
+/// [`for_parts`]' split of `n` parts over `threads`: how many go to the threads whole (the
+/// first ones), and in how many groups (one per busy thread).
+fn whole_parts(n: usize, threads: usize) -> (usize, usize) {
+    if threads < 2 || n < 2 {
+        return (0, 0);
+    }
+    let left = n % threads;
+    let whole = if 2 * left > threads { n } else { n - left };
+    (whole, whole.min(threads))
 }
 
 struct Scratch<'a> {
@@ -465,6 +570,33 @@ fn upload(cpu: &Cpu, host: &HostTensor) -> Result<CpuTensor> {
 mod tests {
     use super::*;
     use crate::backend::Backend;
+
+    /// The split rule at the thresholds: rounds of one part per thread, the rest threaded
+    /// inside unless more than half the threads would be busy with them whole.
+    #[test]
+    fn parts_go_whole_in_rounds_and_the_rest_threaded() {
+        for (n, threads, want) in [
+            (1, 2, (0, 0)),
+            (2, 2, (2, 2)),
+            (3, 2, (2, 2)),
+            (5, 2, (4, 2)),
+            (9, 2, (8, 2)),
+            (3, 1, (0, 0)),
+            (2, 3, (2, 2)),
+            (4, 3, (3, 3)),
+            (5, 3, (5, 3)),
+            (15, 16, (15, 15)),
+            (20, 16, (16, 16)),
+            (24, 16, (16, 16)),
+            (25, 16, (25, 16)),
+        ] {
+            assert_eq!(
+                whole_parts(n, threads),
+                want,
+                "{n} parts on {threads} threads"
+            );
+        }
+    }
 
     /// A pool worker waiting inside `pack` may take up another forward's op, which packs
     /// weights of its own: with the cache's lock held over `pack` that is a deadlock (it

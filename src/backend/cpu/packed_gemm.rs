@@ -1,4 +1,5 @@
-//! C (M x N) := epilogue(A (M x K) · B (K x N)) on AVX-512, for the 1x1 and K x 1 convs: A is
+//! C (M x N) := epilogue(A (M x K) · B (K x N)) on AVX-512 or AVX2 + FMA ([`Isa`]), for the
+//! 1x1 and K x 1 convs: A is
 //! a conv's weights (output channels x input channels and taps), B the input's rows (each
 //! row a run of positions, read where it lies: a 1x1 conv's channel rows, a K x 1 conv's
 //! frames shifted by a tap), C the output (N contiguous).
@@ -17,6 +18,11 @@
 //! The threads split N (in whole panels), or M (in whole row tiles) where that shares the
 //! work more evenly, when one product runs on several of them; each packs its own B blocks
 //! into its part of the scratch.
+//!
+//! AVX2 has 16 vector registers of 8 lanes, too few for an 8 x 48 tile's 48 accumulators: its
+//! kernel walks the same tile (same packing, same split) as four 4 x 24 sub-tiles, 12
+//! accumulators, 3 loads of B and 4 broadcasts of A a step. Every element is summed in the
+//! same order over K by both kernels, so they agree to the bit.
 
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
@@ -35,6 +41,16 @@ const NR: usize = 16 * NV;
 const KC: usize = 256;
 /// Columns of B per packed block: KC x NC floats = 384 KiB, a fifth of a 2 MiB L2.
 const NC: usize = 384;
+
+/// Which micro-kernel computes the tiles; the caller has checked that the CPU has it
+/// (`Cpu::packed_gemm`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) enum Isa {
+    /// AVX-512F: 8 x 48 tiles in 24 registers.
+    Avx512,
+    /// AVX2 + FMA: each tile as four 4 x 24 sub-tiles.
+    Avx2,
+}
 
 /// Floats of `pack_lhs`' output for `groups` matrices of (m x k).
 pub(super) fn packed_len(groups: usize, m: usize, k: usize) -> usize {
@@ -102,9 +118,11 @@ fn part_len(n: usize, k: usize) -> usize {
 }
 
 /// c (m x n, row stride n) := epilogue(a · b), a packed by `pack_lhs` (one group), on
-/// `threads` threads (the current rayon pool's) when there are enough columns. The caller
-/// checks that the CPU has AVX-512F (`Cpu::avx512`).
+/// `threads` threads (the current rayon pool's) when there are enough columns, with `isa`'s
+/// micro-kernel. The caller checks that the CPU has it (`Cpu::packed_gemm`).
+#[allow(clippy::too_many_arguments)]
 pub(super) fn gemm<F: Fn(usize) -> usize + Sync>(
+    isa: Isa,
     c: &mut [f32],
     a: &[f32],
     (m, n, k): (usize, usize, usize),
@@ -137,7 +155,18 @@ pub(super) fn gemm<F: Fn(usize) -> usize + Sync>(
         let (row_tiles, cols) = split.part(part);
         // SAFETY: each part writes only its own tiles of c; every read is inside the slices
         // checked above.
-        unsafe { gemm_block(c_ptr, a, (m, n, k), b, epilogue, buf, (row_tiles, cols)) };
+        unsafe {
+            gemm_block(
+                isa,
+                c_ptr,
+                a,
+                (m, n, k),
+                b,
+                epilogue,
+                buf,
+                (row_tiles, cols),
+            )
+        };
     };
     let bufs = scratch[..parts * per_scratch]
         .chunks_mut(per_scratch)
@@ -211,7 +240,9 @@ impl Split {
 /// # Safety
 /// c holds m x n floats, no other thread writes these tiles, and `a`, `b`, the epilogue's
 /// slices hold what `gemm` asserts.
+#[allow(clippy::too_many_arguments)]
 unsafe fn gemm_block<F: Fn(usize) -> usize>(
+    isa: Isa,
     c: SendPtr,
     a: &[f32],
     (m, n, k): (usize, usize, usize),
@@ -230,7 +261,7 @@ unsafe fn gemm_block<F: Fn(usize) -> usize>(
                     .zip(k0..k0 + kc)
                     .for_each(|(o, r)| *o = (b.row)(r));
             } else {
-                pack_rhs(buf, b, (k0, kc), (j0, nc));
+                pack_rhs(isa, buf, b, (k0, kc), (j0, nc));
             }
             let pass = Pass {
                 first: k0 == 0,
@@ -256,7 +287,12 @@ unsafe fn gemm_block<F: Fn(usize) -> usize>(
                     // SAFETY: the tile's rows and columns lie inside c (and the residual,
                     // laid out like it); A's micro-panel holds kc x 8 from `at`; B's rows
                     // hold the tile's columns (checked in `gemm`), its panel kc x 48.
-                    unsafe { tile_kernel(kc, at, src, c, &tile, &pass) };
+                    unsafe {
+                        match isa {
+                            Isa::Avx512 => tile_kernel(kc, at, src, c, &tile, &pass),
+                            Isa::Avx2 => tile_kernel_avx2(kc, at, src, c, &tile, &pass),
+                        }
+                    };
                 }
             }
         }
@@ -275,6 +311,7 @@ enum BSource {
 /// the last column: vector loads and stores per row and panel (a `copy_from_slice` of a
 /// panel's row is a libc call each, 5% of a forward).
 fn pack_rhs<F: Fn(usize) -> usize>(
+    isa: Isa,
     buf: &mut [f32],
     b: &Rhs<'_, F>,
     (k0, kc): (usize, usize),
@@ -286,14 +323,17 @@ fn pack_rhs<F: Fn(usize) -> usize>(
         let src = &b.data[(b.row)(k0 + r) + j0..][..nc];
         for q in 0..panels {
             let len = NR.min(nc - q * NR);
+            let (from, to) = (
+                src[q * NR..].as_ptr(),
+                buf[(q * kc + r) * NR..].as_mut_ptr(),
+            );
             // SAFETY: src holds `len` floats from q * 48, buf 48 from (q * kc + r) * 48
-            // (asserted above); the caller checked AVX-512F.
+            // (asserted above); the caller checked the CPU has `isa`.
             unsafe {
-                copy_panel_row(
-                    src[q * NR..].as_ptr(),
-                    len,
-                    buf[(q * kc + r) * NR..].as_mut_ptr(),
-                )
+                match isa {
+                    Isa::Avx512 => copy_panel_row(from, len, to),
+                    Isa::Avx2 => copy_panel_row_avx2(from, len, to),
+                }
             };
         }
     }
@@ -456,6 +496,150 @@ unsafe fn write_tile(
 #[cfg(not(target_arch = "x86_64"))]
 unsafe fn tile_kernel(_: usize, _: *const f32, _: BSource, _: SendPtr, _: &TileAt, _: &Pass<'_>) {
     unreachable!("the AVX-512 GEMM runs only where the CPU has AVX-512F")
+}
+
+/// `dst[..NR]` := `src[..len]`, zeros after, in 8-lane vectors.
+///
+/// # Safety
+/// `src` holds `len` floats, `dst` NR; the CPU has AVX2.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn copy_panel_row_avx2(src: *const f32, len: usize, dst: *mut f32) {
+    for v in 0..NR / 8 {
+        let mask = lane_mask8(len.saturating_sub(8 * v));
+        // SAFETY: the caller's; masked-off lanes are not read.
+        unsafe { _mm256_storeu_ps(dst.add(8 * v), _mm256_maskload_ps(src.add(8 * v), mask)) };
+    }
+}
+
+/// The first `n` of 8 lanes as an AVX2 load / store mask (all of them for n >= 8).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn lane_mask8(n: usize) -> __m256i {
+    let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    _mm256_cmpgt_epi32(_mm256_set1_epi32(n.min(8) as i32), lanes)
+}
+
+/// Rows of A per AVX2 sub-tile, and 8-lane vectors of B per sub-tile row.
+const MR2: usize = 4;
+const NV2: usize = 3;
+
+/// [`tile_kernel`] on AVX2 + FMA: the 8 x 48 tile as four 4 x 24 sub-tiles, each summed over
+/// all kc steps in 12 registers, then written back.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn tile_kernel_avx2(
+    kc: usize,
+    a: *const f32,
+    b: BSource,
+    c: SendPtr,
+    at: &TileAt,
+    pass: &Pass<'_>,
+) {
+    for r0 in (0..at.rows).step_by(MR2) {
+        for c0 in (0..at.cols).step_by(8 * NV2) {
+            let mut masks = [_mm256_setzero_si256(); NV2];
+            for (v, m) in masks.iter_mut().enumerate() {
+                *m = lane_mask8(at.cols.saturating_sub(c0 + 8 * v));
+            }
+            // Four arrays of vectors, one per row, so that LLVM keeps them in registers.
+            let mut acc0 = [_mm256_setzero_ps(); NV2];
+            let mut acc1 = [_mm256_setzero_ps(); NV2];
+            let mut acc2 = [_mm256_setzero_ps(); NV2];
+            let mut acc3 = [_mm256_setzero_ps(); NV2];
+            // SAFETY: the caller's: a holds kc x 8 floats, b kc rows of the tile's columns
+            // (a panel: 48, zero-padded; rows: masked to the tile's columns).
+            unsafe {
+                for p in 0..kc {
+                    let row: [__m256; NV2] = match b {
+                        BSource::Panel(panel) => {
+                            let r = panel.add(p * NR + c0);
+                            [
+                                _mm256_loadu_ps(r),
+                                _mm256_loadu_ps(r.add(8)),
+                                _mm256_loadu_ps(r.add(16)),
+                            ]
+                        }
+                        BSource::Rows(base, rows) => {
+                            let r = base.add(*rows.add(p) + c0);
+                            [
+                                _mm256_maskload_ps(r, masks[0]),
+                                _mm256_maskload_ps(r.add(8), masks[1]),
+                                _mm256_maskload_ps(r.add(16), masks[2]),
+                            ]
+                        }
+                    };
+                    let ap = a.add(p * MR + r0);
+                    let (a0, a1) = (_mm256_set1_ps(*ap), _mm256_set1_ps(*ap.add(1)));
+                    let (a2, a3) = (_mm256_set1_ps(*ap.add(2)), _mm256_set1_ps(*ap.add(3)));
+                    for v in 0..NV2 {
+                        acc0[v] = _mm256_fmadd_ps(a0, row[v], acc0[v]);
+                        acc1[v] = _mm256_fmadd_ps(a1, row[v], acc1[v]);
+                        acc2[v] = _mm256_fmadd_ps(a2, row[v], acc2[v]);
+                        acc3[v] = _mm256_fmadd_ps(a3, row[v], acc3[v]);
+                    }
+                }
+                let sums = [acc0, acc1, acc2, acc3];
+                let rows = MR2.min(at.rows - r0);
+                write_subtile_avx2(&sums[..rows], &masks, c, at, (r0, c0), pass);
+            }
+        }
+    }
+}
+
+/// [`write_tile`] for an AVX2 sub-tile at rows `r0 ..` and columns `c0 ..` of the tile.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn write_subtile_avx2(
+    sums: &[[__m256; NV2]],
+    masks: &[__m256i; NV2],
+    c: SendPtr,
+    at: &TileAt,
+    (r0, c0): (usize, usize),
+    pass: &Pass<'_>,
+) {
+    let e = pass.epilogue;
+    // SAFETY: the caller's: the sub-tile lies inside the tile, which lies inside c and, when
+    // given, the residual.
+    unsafe {
+        for (i, sums) in sums.iter().enumerate() {
+            let row = at.offset + (r0 + i) * at.ld + c0;
+            let out = c.0.add(row);
+            let bias = _mm256_set1_ps(e.bias.map_or(0.0, |b| b[at.bias + r0 + i]));
+            for v in 0..NV2 {
+                let base = if !pass.first {
+                    _mm256_maskload_ps(out.add(8 * v), masks[v])
+                } else if let Some(r) = e.residual {
+                    let r = _mm256_maskload_ps(r.as_ptr().add(row + 8 * v), masks[v]);
+                    _mm256_add_ps(bias, r)
+                } else {
+                    bias
+                };
+                let mut y = _mm256_add_ps(sums[v], base);
+                if pass.last && e.relu {
+                    y = _mm256_max_ps(y, _mm256_setzero_ps());
+                }
+                _mm256_maskstore_ps(out.add(8 * v), masks[v], y);
+            }
+        }
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn tile_kernel_avx2(
+    _: usize,
+    _: *const f32,
+    _: BSource,
+    _: SendPtr,
+    _: &TileAt,
+    _: &Pass<'_>,
+) {
+    unreachable!("the AVX2 GEMM runs only where the CPU has AVX2 and FMA")
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn copy_panel_row_avx2(_: *const f32, _: usize, _: *mut f32) {
+    unreachable!("the AVX2 GEMM runs only where the CPU has AVX2 and FMA")
 }
 
 /// The first `n` of 16 lanes (all of them for n >= 16).
