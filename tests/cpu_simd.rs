@@ -110,12 +110,15 @@ fn run(
     cpu.download(&f(cpu, &up).unwrap()).unwrap()
 }
 
-/// The AVX2 level's packed conv GEMM sums every element in the AVX-512 kernel's order: the
-/// two agree to the bit, and with the reference, on shapes off both kernels' tiles (rows not
-/// a multiple of 8 or 4, columns not of 48 or 24, depth over one KC block, a stride, groups,
-/// bias, residual and ReLU fused). Without AVX2 the level says what runs instead.
+/// The AVX2 level's kernels (the packed conv GEMM of the K x 1 convs, the graph aggregation,
+/// the direct conv3d) sum every element in the AVX-512 kernels' order: the two agree to the
+/// bit, and with the reference, on shapes off both kernels' tiles (GEMM rows not a multiple
+/// of 8 or 4, columns not of 48 or 16, depth over one KC block, a stride, groups, ReLU fused;
+/// 1x1 convs, which take the `gemm` crate at the AVX2 level, against the reference only;
+/// node counts below, at and between the 8-lane vectors; conv3d rows not a multiple of 6 or
+/// 12 positions, channels not of 16 or 32). Without AVX2 the level says what runs instead.
 #[test]
-fn the_avx2_gemm_equals_the_avx512_one_to_the_bit() {
+fn the_avx2_kernels_equal_the_avx512_ones_to_the_bit() {
     let avx2 = Cpu::with_threads(2).unwrap().with_simd(Simd::Avx2);
     if Simd::Avx2.effective() != Simd::Avx2 {
         assert_ne!(avx2.simd_level(), Simd::Avx2);
@@ -152,14 +155,6 @@ fn the_avx2_gemm_equals_the_avx512_one_to_the_bit() {
             1e-5,
             1e-4,
         );
-        if wide.runs_avx512() {
-            let other = run(&wide, f, &[&x, &w, &bias, &res]);
-            assert_eq!(
-                got.data(),
-                other.data(),
-                "pointwise {cin}->{cout}: AVX2 and AVX-512 differ"
-            );
-        }
     }
     for (stride, groups) in [(1, 1), (2, 1), (1, 2)] {
         let x = random(&mut r, &[2, 36, 41, 26], 1.0);
@@ -182,6 +177,50 @@ fn the_avx2_gemm_equals_the_avx512_one_to_the_bit() {
                 got.data(),
                 other.data(),
                 "temporal {p:?}: AVX2 and AVX-512 differ"
+            );
+        }
+    }
+    for v in [5, 8, 13, 26, 32] {
+        let x = random(&mut r, &[2, 24, 19, v], 1.0);
+        let adj = random(&mut r, &[2, 3, v, v], 0.3);
+        let f = |b: &Cpu, t: &[<Cpu as Backend>::Tensor]| b.graph_aggregate(&t[0], &t[1]);
+        let got = run(&avx2, f, &[&x, &adj]);
+        let want = Reference.graph_aggregate(&x, &adj).unwrap();
+        assert_close(
+            &format!("avx2 graph_aggregate V {v}"),
+            &got,
+            &want,
+            1e-5,
+            1e-4,
+        );
+        if wide.runs_avx512() {
+            let other = run(&wide, f, &[&x, &adj]);
+            assert_eq!(
+                got.data(),
+                other.data(),
+                "graph_aggregate V {v}: AVX2 and AVX-512 differ"
+            );
+        }
+    }
+    for (cout, stride, size) in [(16, [1, 1, 1], (5, 11, 13)), (40, [1, 2, 3], (4, 17, 29))] {
+        let v = random(&mut r, &[1, 8, size.0, size.1, size.2], 1.0);
+        let w = random(&mut r, &[cout, 8, 3, 3, 3], 0.1);
+        let bias = random(&mut r, &[cout], 0.5);
+        let p = Conv3d {
+            stride,
+            padding: [1, 1, 1],
+            act: Activation::Relu,
+        };
+        let f = |b: &Cpu, t: &[<Cpu as Backend>::Tensor]| b.conv3d(&t[0], &t[1], Some(&t[2]), p);
+        let got = run(&avx2, f, &[&v, &w, &bias]);
+        let want = Reference.conv3d(&v, &w, Some(&bias), p).unwrap();
+        assert_close(&format!("avx2 conv3d {p:?}"), &got, &want, 1e-5, 1e-4);
+        if wide.runs_avx512() {
+            let other = run(&wide, f, &[&v, &w, &bias]);
+            assert_eq!(
+                got.data(),
+                other.data(),
+                "conv3d {p:?}: AVX2 and AVX-512 differ"
             );
         }
     }

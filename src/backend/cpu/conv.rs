@@ -1,4 +1,4 @@
-//! Convolutions as GEMMs. Where the CPU has AVX-512 or AVX2 + FMA (`Cpu::packed_gemm`), 1x1
+//! Convolutions as GEMMs. Where the CPU has AVX-512 or AVX2 + FMA (`Cpu::isa`), 1x1
 //! and K x 1 convs run on the executor's own GEMM (`packed_gemm`) with bias, residual and ReLU fused into its
 //! write-back: a 1x1 conv's rows are the input's channel rows, a K x 1 conv's rows (c, j) are
 //! tap j of channel c read in place from the zero-padded frames split into stride phases (no
@@ -11,9 +11,10 @@ use std::sync::Arc;
 
 use rayon::prelude::*;
 
+use super::Isa;
 use super::arena::AlignedVec;
 use super::matmul::{View, matmul, matmul_sum};
-use super::packed_gemm::{self, Isa};
+use super::packed_gemm;
 use super::{Cpu, CpuTensor, for_parts};
 use crate::ops::Activation;
 use crate::ops::conv::{NodeConv, Pointwise, Temporal};
@@ -82,7 +83,9 @@ pub(super) fn pointwise(
         (true, cols)
     };
     let window = |b: usize| &x.data()[b * cin * t * v..][..cin * t * v];
-    if let Some(isa) = cpu.packed_gemm() {
+    // At the AVX2 level the `gemm` crate's AVX2 GEMM ran the models' large 1x1 convs in
+    // 0.78-0.85x the packed GEMM's time (docs/performance.md), so they take it there.
+    if let Some(isa) = cpu.isa().filter(|&i| i == Isa::Avx512) {
         let packed = packed_lhs(cpu, w, (1, cout, cin));
         let pack = packed_gemm::scratch_len(cols, cin, cpu.threads());
         for_parts(cpu, &mut y, n, gathered + pack, |b, yb, s, threaded| {
@@ -166,7 +169,7 @@ pub(super) fn temporal(
         to,
         p,
     };
-    if let Some(isa) = cpu.packed_gemm().filter(|_| cin_g > 1) {
+    if let Some(isa) = cpu.isa().filter(|_| cin_g > 1) {
         temporal_fused(isa, cpu, &mut y, x, w, (bias, residual), &shape);
         return cpu.tensor(&[n, cout, to, v], y);
     }

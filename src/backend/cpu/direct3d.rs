@@ -1,4 +1,6 @@
-//! conv3d as a direct convolution on AVX-512: no im2col matrix, no repacked input. Each
+//! conv3d as a direct convolution on AVX-512 (or AVX2 + FMA, its tile split in four sub-tiles
+//! of 16 channels x 6 positions that sum every element in the same order): no im2col matrix,
+//! no repacked input. Each
 //! register tile is 32 output channels (two 16-lane vectors) x up to 12 consecutive output
 //! positions of one output row; for every input channel and tap it loads the 32 channels'
 //! weights once and adds them times each position's input value (a broadcast), so 24 FMAs
@@ -30,6 +32,7 @@ use std::ops::Range;
 
 use rayon::prelude::*;
 
+use super::Isa;
 use crate::ops::volume::Conv3d;
 
 /// Output channels per tile: two AVX-512 vectors.
@@ -137,7 +140,7 @@ pub(super) fn conv3d_window(
     packed: &[f32],
     s: &Shape,
     bias: Option<&[f32]>,
-    threads: usize,
+    (isa, threads): (Isa, usize),
 ) {
     let (cout, cin, taps) = (s.w[0], s.w[1], s.taps());
     let [od, oh, ow] = s.out;
@@ -169,7 +172,18 @@ pub(super) fn conv3d_window(
     grid.run(threads, |block, row, ox0, channels| {
         // SAFETY: tiles write disjoint (channel block, positions) parts of y, inside it
         // (asserted sizes); x and packed are read within the sizes asserted above.
-        unsafe { conv_tile(y_ptr, x, packed, s, (block, row, ox0), channels, epilogue) };
+        unsafe {
+            conv_tile(
+                isa,
+                y_ptr,
+                x,
+                packed,
+                s,
+                (block, row, ox0),
+                channels,
+                epilogue,
+            )
+        };
     });
 }
 
@@ -262,7 +276,9 @@ unsafe fn add_tile(
 /// Adds input channels `channels` to the tile of channel block `block`, output row `row`
 /// (= z * OH + oy), positions `ox0 .. ox0 + 12` (fewer at the row's end); a tile with no
 /// tap inside the input still writes its bias.
+#[allow(clippy::too_many_arguments)]
 unsafe fn conv_tile(
+    isa: Isa,
     y: SendPtr,
     x: &[f32],
     packed: &[f32],
@@ -291,6 +307,7 @@ unsafe fn conv_tile(
     };
     let taps = kd * kh * kw;
     let tile = Tile {
+        isa,
         channels: if inside { channels.len() } else { 0 },
         x_channel: d * h * wp,
         x_depth: h * wp,
@@ -332,6 +349,8 @@ unsafe fn conv_tile(
 /// The strides a tile walks: x in floats per input channel / depth tap / row tap / output
 /// position, packed weights per input channel / depth tap / row tap; how many of each to sum.
 struct Tile {
+    /// Whose kernel sums it.
+    isa: Isa,
     channels: usize,
     x_channel: usize,
     x_depth: usize,
@@ -347,9 +366,13 @@ struct Tile {
 
 /// `acc[j][lane]` := the tile's sum for position j < n (n in 1..=12) and output lane.
 unsafe fn run_tile(n: usize, t: &Tile, x: *const f32, w: *const f32, acc: &mut [[f32; CO]; NR]) {
+    if t.isa == Isa::Avx2 {
+        // SAFETY: the caller's; the caller checked AVX2 and FMA.
+        return unsafe { run_tile_avx2(n, t, x, w, acc) };
+    }
     macro_rules! dispatch {
         ($($n:literal)*) => {
-            // SAFETY: the caller's (see conv_tile); the caller checked AVX-512F.
+            // SAFETY: the caller's (see conv_tile); the caller checked AVX-512F (`t.isa`).
             match n {
                 $($n => unsafe { tile::<$n>(t, x, w, acc) },)*
                 _ => unreachable!("tile of {n} positions"),
@@ -415,6 +438,92 @@ fn prefetch_lines(at: *const f32, lines: usize) {
 #[cfg(not(target_arch = "x86_64"))]
 unsafe fn tile<const N: usize>(_: &Tile, _: *const f32, _: *const f32, _: &mut [[f32; CO]; NR]) {
     unreachable!("the direct conv3d runs only where the CPU has AVX-512F")
+}
+
+/// Positions per AVX2 sub-tile: 12 accumulators (6 positions x 2 vectors of 8 channels) + 2
+/// weight vectors + 1 broadcast of 16 registers.
+const NR2: usize = 6;
+
+/// [`run_tile`] on AVX2 + FMA: the 32-channel x n-position tile as sub-tiles of 16 channels x
+/// up to 6 positions, each summed over every channel and tap in registers. Every element is
+/// summed in the AVX-512 tile's order (channel, depth, row, column tap), so the two agree to
+/// the bit.
+///
+/// # Safety
+/// As [`run_tile`]; the CPU has AVX2 and FMA.
+unsafe fn run_tile_avx2(
+    n: usize,
+    t: &Tile,
+    x: *const f32,
+    w: *const f32,
+    acc: &mut [[f32; CO]; NR],
+) {
+    macro_rules! dispatch {
+        ($m:expr, $half:expr, $j0:expr; $($k:literal)*) => {
+            // SAFETY: the caller's.
+            match $m {
+                $($k => unsafe { sub_tile_avx2::<$k>(t, x, w, acc, $half, $j0) },)*
+                _ => unreachable!("sub-tile of {} positions", $m),
+            }
+        };
+    }
+    for half in 0..CO / 16 {
+        for j0 in (0..n).step_by(NR2) {
+            dispatch!(NR2.min(n - j0), half, j0; 1 2 3 4 5 6);
+        }
+    }
+}
+
+/// Channels 16 half .. 16 half + 16 of positions j0 .. j0 + M of the tile, into `acc`.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn sub_tile_avx2<const M: usize>(
+    t: &Tile,
+    x: *const f32,
+    w: *const f32,
+    acc: &mut [[f32; CO]; NR],
+    half: usize,
+    j0: usize,
+) {
+    let mut lo = [_mm256_setzero_ps(); M];
+    let mut hi = [_mm256_setzero_ps(); M];
+    // SAFETY: every address is inside the caller's slices (see conv_tile); acc[j] holds 32.
+    unsafe {
+        for c in 0..t.channels {
+            for a in 0..t.depth_taps {
+                for p in 0..t.row_taps {
+                    let xr = x.add(c * t.x_channel + a * t.x_depth + p * t.x_row);
+                    let wr = w.add(c * t.w_channel + a * t.w_depth + p * t.w_row + 16 * half);
+                    for q in 0..t.kw {
+                        let w0 = _mm256_loadu_ps(wr.add(q * CO));
+                        let w1 = _mm256_loadu_ps(wr.add(q * CO + 8));
+                        for j in 0..M {
+                            let v = _mm256_set1_ps(*xr.add((j0 + j) * t.x_step + q));
+                            lo[j] = _mm256_fmadd_ps(w0, v, lo[j]);
+                            hi[j] = _mm256_fmadd_ps(w1, v, hi[j]);
+                        }
+                    }
+                }
+            }
+        }
+        for j in 0..M {
+            let out = acc[j0 + j].as_mut_ptr().add(16 * half);
+            _mm256_storeu_ps(out, lo[j]);
+            _mm256_storeu_ps(out.add(8), hi[j]);
+        }
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn sub_tile_avx2<const M: usize>(
+    _: &Tile,
+    _: *const f32,
+    _: *const f32,
+    _: &mut [[f32; CO]; NR],
+    _: usize,
+    _: usize,
+) {
+    unreachable!("the direct conv3d runs only where the CPU has AVX2 or AVX-512F")
 }
 
 /// The output pointer, shared by the threads: each writes its own (channel block, row) parts.

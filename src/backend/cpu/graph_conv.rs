@@ -9,7 +9,9 @@ use rayon::prelude::*;
 
 use super::matmul::{View, matmul};
 use super::packed_gemm::lane_mask;
-use super::{Cpu, CpuTensor, for_parts};
+#[cfg(target_arch = "x86_64")]
+use super::packed_gemm::lane_mask8;
+use super::{Cpu, CpuTensor, Isa, for_parts};
 use crate::ops::Activation;
 
 /// proj (N, 2*S*Ce, T, V), coef (S), adj (S, V, V) -> (N, S, V, V):
@@ -152,8 +154,8 @@ pub(super) fn graph_aggregate(cpu: &Cpu, x: &CpuTensor, adj: &CpuTensor) -> CpuT
     let subsets = adj.shape()[1];
     let rows = c * t;
     let mut y = cpu.buffer(n * subsets * rows * v);
-    if cpu.avx512() && v <= LANES {
-        graph_aggregate_avx512(&mut y, x.data(), adj.data(), (rows, v, subsets));
+    if let Some(isa) = cpu.isa().filter(|_| v <= LANES) {
+        graph_aggregate_simd(isa, &mut y, x.data(), adj.data(), (rows, v, subsets));
         return cpu.tensor(&[n, subsets * c, t, v], y);
     }
     for b in 0..n {
@@ -167,10 +169,11 @@ pub(super) fn graph_aggregate(cpu: &Cpu, x: &CpuTensor, adj: &CpuTensor) -> CpuT
     cpu.tensor(&[n, subsets * c, t, v], y)
 }
 
-/// `graph_aggregate` with AVX-512 registers holding four rows' nodes (V <= 32): each window
-/// and subset's adjacency is padded to 32 columns once, then every (channel, frame) row of x
-/// times it, rows split over the threads.
-fn graph_aggregate_avx512(
+/// `graph_aggregate` with SIMD registers holding a few rows' nodes (V <= 32; [`aggregate`]):
+/// each window and subset's adjacency is padded to 32 columns once, then every (channel,
+/// frame) row of x times it, rows split over the threads.
+fn graph_aggregate_simd(
+    isa: Isa,
     y: &mut [f32],
     x: &[f32],
     adj: &[f32],
@@ -197,12 +200,9 @@ fn graph_aggregate_avx512(
                     subset: 0,
                     subsets: 1,
                 };
-                // SAFETY: AVX-512F is present (the caller checked `Cpu::avx512`); o and xs
-                // hold the same rows of V, and `at` V rows of 32.
-                #[cfg(target_arch = "x86_64")]
-                unsafe {
-                    aggregate_avx512(o, &strided, &at, v)
-                };
+                // SAFETY: the CPU has `isa` (the caller checked `Cpu::isa`); o and xs hold
+                // the same rows of V, and `at` V rows of 32.
+                unsafe { aggregate(isa, o, &strided, &at, v) };
             });
     });
 }
@@ -243,10 +243,14 @@ pub(super) fn ctr_aggregate(
     let subsets = pa.shape()[0];
     let c = sc / subsets;
     let mut y = cpu.buffer(n * c * t * v);
-    let wide = cpu.avx512() && v <= LANES;
+    let wide = cpu.isa().filter(|_| v <= LANES);
     // Scratch: A^T of one channel (every subset when wide, rows padded to 32), reused across
     // the rows a thread takes.
-    let scratch = if wide { subsets * v * LANES } else { v * v };
+    let scratch = if wide.is_some() {
+        subsets * v * LANES
+    } else {
+        v * v
+    };
     for_parts(cpu, &mut y, n * c, scratch, |row, out, at, _| {
         let (b, cc) = (row / c, row % c);
         let base = shift.data()[cc];
@@ -268,7 +272,7 @@ pub(super) fn ctr_aggregate(
                 }
             }
         };
-        if wide {
+        if let Some(isa) = wide {
             at.fill(0.0);
             for k in 0..subsets {
                 transpose(&mut at[k * v * LANES..], k, LANES);
@@ -280,12 +284,9 @@ pub(super) fn ctr_aggregate(
                 subsets,
             };
             assert!(x.first + (subsets - 1) * x.subset + t * v <= x.data.len());
-            // SAFETY: AVX-512F is present (`Cpu::avx512`); the frames it reads are inside x3
+            // SAFETY: the CPU has `isa` (`Cpu::isa`); the frames it reads are inside x3
             // (asserted) and `at` holds subsets * V rows of 32.
-            #[cfg(target_arch = "x86_64")]
-            unsafe {
-                aggregate_avx512(out, &x, at, v)
-            };
+            unsafe { aggregate(isa, out, &x, at, v) };
         } else {
             // A^T, so the sum over v adds whole rows of output nodes: y[t, :] += x[t, v] * AT[v, :].
             for k in 0..subsets {
@@ -317,7 +318,28 @@ struct Strided<'a> {
     subsets: usize,
 }
 
-/// out (T, V) += sum_k x_k (T, V) · at[k] (V, 32) for V <= 32, four frames at a time so each
+/// out (T, V) += sum_k x_k (T, V) · at[k] (V, 32) for V <= 32, on `isa`'s kernel.
+///
+/// # Safety
+/// The CPU has `isa`; out and each subset's plane of x hold the same frames of V, `at`
+/// subsets * V rows of 32, zero past V.
+unsafe fn aggregate(isa: Isa, out: &mut [f32], x: &Strided<'_>, at: &[f32], v: usize) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: the caller's.
+    unsafe {
+        match isa {
+            Isa::Avx512 => aggregate_avx512(out, x, at, v),
+            Isa::Avx2 => aggregate_avx2(out, x, at, v),
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (out, x, at, v);
+        unreachable!("no {isa:?} aggregation off x86-64: `Cpu::isa` is None there")
+    }
+}
+
+/// [`aggregate`] on AVX-512, four frames at a time so each
 /// pair of `at` rows loaded serves eight FMAs; `at` rows are zero past V.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
@@ -374,6 +396,78 @@ unsafe fn aggregate_frames<const R: usize>(
             let o = out.as_mut_ptr().add((f0 + r) * v);
             _mm512_mask_storeu_ps(o, lo_mask, lo[r]);
             _mm512_mask_storeu_ps(o.add(16), hi_mask, hi[r]);
+        }
+    }
+}
+
+/// [`aggregate_avx512`] on AVX2 + FMA: a frame's 32 nodes in four 8-lane registers, two
+/// frames at a time (8 accumulators, 4 loads of `at`, a broadcast). Every element is summed
+/// in the AVX-512 kernel's order (subset, then node), so the two agree to the bit.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn aggregate_avx2(out: &mut [f32], x: &Strided<'_>, at: &[f32], v: usize) {
+    let frames = out.len() / v;
+    let whole = frames - frames % 2;
+    // SAFETY: the caller's; every frame passed is below `frames`.
+    unsafe {
+        for f0 in (0..whole).step_by(2) {
+            aggregate_frames_avx2::<2>(out, x, at, v, f0);
+        }
+        for f0 in whole..frames {
+            aggregate_frames_avx2::<1>(out, x, at, v, f0);
+        }
+    }
+}
+
+/// Frames f0 .. f0 + R of `aggregate_avx2`, their 4R accumulators in registers.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn aggregate_frames_avx2<const R: usize>(
+    out: &mut [f32],
+    x: &Strided<'_>,
+    at: &[f32],
+    v: usize,
+    f0: usize,
+) {
+    use std::arch::x86_64::*;
+    const Q: usize = LANES / 8;
+    let mut masks = [_mm256_setzero_si256(); Q];
+    for (q, m) in masks.iter_mut().enumerate() {
+        *m = lane_mask8(v.saturating_sub(8 * q));
+    }
+    // SAFETY: frames f0 .. f0 + R of out and of each subset's plane are inside them (the
+    // caller's); masked loads and stores touch only their first V lanes.
+    unsafe {
+        let mut acc = [[_mm256_setzero_ps(); Q]; R];
+        for (r, a) in acc.iter_mut().enumerate() {
+            let o = out.as_ptr().add((f0 + r) * v);
+            for q in 0..Q {
+                a[q] = _mm256_maskload_ps(o.add(8 * q), masks[q]);
+            }
+        }
+        for k in 0..x.subsets {
+            let xk = x.data.as_ptr().add(x.first + k * x.subset + f0 * v);
+            for w in 0..v {
+                let row = at.as_ptr().add((k * v + w) * LANES);
+                let a_row = [
+                    _mm256_loadu_ps(row),
+                    _mm256_loadu_ps(row.add(8)),
+                    _mm256_loadu_ps(row.add(16)),
+                    _mm256_loadu_ps(row.add(24)),
+                ];
+                for (r, a) in acc.iter_mut().enumerate() {
+                    let e = _mm256_set1_ps(*xk.add(r * v + w));
+                    for q in 0..Q {
+                        a[q] = _mm256_fmadd_ps(e, a_row[q], a[q]);
+                    }
+                }
+            }
+        }
+        for (r, a) in acc.iter().enumerate() {
+            let o = out.as_mut_ptr().add((f0 + r) * v);
+            for q in 0..Q {
+                _mm256_maskstore_ps(o.add(8 * q), masks[q], a[q]);
+            }
         }
     }
 }

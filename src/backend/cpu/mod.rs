@@ -1,6 +1,6 @@
 //! The native CPU executor: f32 throughout, threads from rayon, the convolutions and graph
-//! products as packed SIMD GEMMs (its own AVX-512 GEMM for the 1x1 and K x 1 convs where the
-//! CPU has AVX-512, the `gemm` crate elsewhere), everything else as direct loops over
+//! products as packed SIMD GEMMs (its own AVX-512 or AVX2 + FMA GEMM for the 1x1 and K x 1
+//! convs, by [`Simd`] level, the `gemm` crate elsewhere), everything else as direct loops over
 //! contiguous memory. It runs the same ops as the other executors with the same shape rules
 //! and errors (`crate::ops`), so a model written once runs here unchanged. Buffers are
 //! recycled by size: after the first forward at an (N, T) a forward allocates nothing.
@@ -90,8 +90,10 @@ pub enum Simd {
     /// The AVX-512 kernels: the 1x1 / K x 1 conv GEMM, the direct conv3d, the graph
     /// aggregations.
     Avx512,
-    /// The AVX2 + FMA kernels: the 1x1 / K x 1 conv GEMM (the other ops as GEMMs and loops,
-    /// as [`Simd::Portable`] runs them: their AVX2 forms are not written yet).
+    /// The AVX2 + FMA kernels: the K x 1 conv GEMM, the direct conv3d and the graph
+    /// aggregations, each equal to its AVX-512 twin to the bit (1x1 convs take the `gemm`
+    /// crate's GEMM, measured faster at this level; PGCN's attention adjacency, whose AVX-512
+    /// form holds 13 rows of 32 nodes in registers, runs as a GEMM here).
     Avx2,
     /// None: every op as GEMMs and plain loops.
     Portable,
@@ -164,6 +166,17 @@ impl std::fmt::Display for Simd {
             Simd::Portable => "portable",
         })
     }
+}
+
+/// Which instruction set a hand-written kernel runs; the caller has checked that the CPU has
+/// it (`Cpu::isa`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Isa {
+    /// AVX-512F.
+    Avx512,
+    /// AVX2 + FMA: 16 registers of 8 lanes, so each kernel's register tile is split in parts
+    /// that sum every element in the AVX-512 kernel's order (the two agree to the bit).
+    Avx2,
 }
 
 /// Ops that chose an AVX-512 kernel, over the process ([`Cpu::avx512_ops`]).
@@ -262,12 +275,12 @@ impl Cpu {
         on
     }
 
-    /// The packed conv GEMM's micro-kernel at this level (None: the `gemm` crate's path). An
-    /// AVX-512 choice is counted as [`Cpu::avx512`]'s.
-    fn packed_gemm(&self) -> Option<packed_gemm::Isa> {
+    /// The instruction set of the hand-written kernels at this level (None: the `gemm`
+    /// crate's products and plain loops). An AVX-512 choice is counted as [`Cpu::avx512`]'s.
+    fn isa(&self) -> Option<Isa> {
         match self.simd_level() {
-            Simd::Avx512 => self.avx512().then_some(packed_gemm::Isa::Avx512),
-            Simd::Avx2 => Some(packed_gemm::Isa::Avx2),
+            Simd::Avx512 => self.avx512().then_some(Isa::Avx512),
+            Simd::Avx2 => Some(Isa::Avx2),
             Simd::Native | Simd::Portable => None,
         }
     }

@@ -20,8 +20,8 @@
 //! into its part of the scratch.
 //!
 //! AVX2 has 16 vector registers of 8 lanes, too few for an 8 x 48 tile's 48 accumulators: its
-//! kernel walks the same tile (same packing, same split) as four 4 x 24 sub-tiles, 12
-//! accumulators, 3 loads of B and 4 broadcasts of A a step. Every element is summed in the
+//! kernel walks the same tile (same packing, same split) as six 4 x 16 sub-tiles, 8
+//! accumulators, 2 loads of B and 4 broadcasts of A a step. Every element is summed in the
 //! same order over K by both kernels, so they agree to the bit.
 
 #[cfg(target_arch = "x86_64")]
@@ -30,6 +30,8 @@ use std::arch::x86_64::*;
 use std::ops::Range;
 
 use rayon::prelude::*;
+
+pub(super) use super::Isa;
 
 /// Rows of C per tile: 8 broadcasts of A.
 const MR: usize = 8;
@@ -41,16 +43,6 @@ const NR: usize = 16 * NV;
 const KC: usize = 256;
 /// Columns of B per packed block: KC x NC floats = 384 KiB, a fifth of a 2 MiB L2.
 const NC: usize = 384;
-
-/// Which micro-kernel computes the tiles; the caller has checked that the CPU has it
-/// (`Cpu::packed_gemm`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(super) enum Isa {
-    /// AVX-512F: 8 x 48 tiles in 24 registers.
-    Avx512,
-    /// AVX2 + FMA: each tile as four 4 x 24 sub-tiles.
-    Avx2,
-}
 
 /// Floats of `pack_lhs`' output for `groups` matrices of (m x k).
 pub(super) fn packed_len(groups: usize, m: usize, k: usize) -> usize {
@@ -119,7 +111,7 @@ fn part_len(n: usize, k: usize) -> usize {
 
 /// c (m x n, row stride n) := epilogue(a · b), a packed by `pack_lhs` (one group), on
 /// `threads` threads (the current rayon pool's) when there are enough columns, with `isa`'s
-/// micro-kernel. The caller checks that the CPU has it (`Cpu::packed_gemm`).
+/// micro-kernel. The caller checks that the CPU has it (`Cpu::isa`).
 #[allow(clippy::too_many_arguments)]
 pub(super) fn gemm<F: Fn(usize) -> usize + Sync>(
     isa: Isa,
@@ -515,17 +507,19 @@ unsafe fn copy_panel_row_avx2(src: *const f32, len: usize, dst: *mut f32) {
 /// The first `n` of 8 lanes as an AVX2 load / store mask (all of them for n >= 8).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn lane_mask8(n: usize) -> __m256i {
+pub(super) fn lane_mask8(n: usize) -> __m256i {
     let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
     _mm256_cmpgt_epi32(_mm256_set1_epi32(n.min(8) as i32), lanes)
 }
 
-/// Rows of A per AVX2 sub-tile, and 8-lane vectors of B per sub-tile row.
+/// Rows of A per AVX2 sub-tile, and 8-lane vectors of B per sub-tile row: 8 accumulators, 2
+/// loads of B and the broadcasts of A fit the 16 registers with none spilled (4 x 24, 12
+/// accumulators, spilled two of them and ran at a third of the AVX-512 kernel's speed).
 const MR2: usize = 4;
-const NV2: usize = 3;
+const NV2: usize = 2;
 
-/// [`tile_kernel`] on AVX2 + FMA: the 8 x 48 tile as four 4 x 24 sub-tiles, each summed over
-/// all kc steps in 12 registers, then written back.
+/// [`tile_kernel`] on AVX2 + FMA: the 8 x 48 tile as six 4 x 16 sub-tiles, each summed over
+/// all kc steps in 8 registers, then written back.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn tile_kernel_avx2(
@@ -548,35 +542,53 @@ unsafe fn tile_kernel_avx2(
             let mut acc2 = [_mm256_setzero_ps(); NV2];
             let mut acc3 = [_mm256_setzero_ps(); NV2];
             // SAFETY: the caller's: a holds kc x 8 floats, b kc rows of the tile's columns
-            // (a panel: 48, zero-padded; rows: masked to the tile's columns).
+            // (a panel: 48, zero-padded; rows: masked to the tile's columns where it ends).
             unsafe {
-                for p in 0..kc {
-                    let row: [__m256; NV2] = match b {
-                        BSource::Panel(panel) => {
-                            let r = panel.add(p * NR + c0);
-                            [
-                                _mm256_loadu_ps(r),
-                                _mm256_loadu_ps(r.add(8)),
-                                _mm256_loadu_ps(r.add(16)),
-                            ]
-                        }
-                        BSource::Rows(base, rows) => {
-                            let r = base.add(*rows.add(p) + c0);
-                            [
-                                _mm256_maskload_ps(r, masks[0]),
-                                _mm256_maskload_ps(r.add(8), masks[1]),
-                                _mm256_maskload_ps(r.add(16), masks[2]),
-                            ]
-                        }
+                // One step of depth: B's row (2 vectors) times A's 4 values of that step.
+                macro_rules! step {
+                    ($p:expr, $row:expr) => {
+                        let row: [__m256; NV2] = $row;
+                        let ap = a.add($p * MR + r0);
+                        let a0 = _mm256_set1_ps(*ap);
+                        acc0[0] = _mm256_fmadd_ps(a0, row[0], acc0[0]);
+                        acc0[1] = _mm256_fmadd_ps(a0, row[1], acc0[1]);
+                        let a1 = _mm256_set1_ps(*ap.add(1));
+                        acc1[0] = _mm256_fmadd_ps(a1, row[0], acc1[0]);
+                        acc1[1] = _mm256_fmadd_ps(a1, row[1], acc1[1]);
+                        let a2 = _mm256_set1_ps(*ap.add(2));
+                        acc2[0] = _mm256_fmadd_ps(a2, row[0], acc2[0]);
+                        acc2[1] = _mm256_fmadd_ps(a2, row[1], acc2[1]);
+                        let a3 = _mm256_set1_ps(*ap.add(3));
+                        acc3[0] = _mm256_fmadd_ps(a3, row[0], acc3[0]);
+                        acc3[1] = _mm256_fmadd_ps(a3, row[1], acc3[1]);
                     };
-                    let ap = a.add(p * MR + r0);
-                    let (a0, a1) = (_mm256_set1_ps(*ap), _mm256_set1_ps(*ap.add(1)));
-                    let (a2, a3) = (_mm256_set1_ps(*ap.add(2)), _mm256_set1_ps(*ap.add(3)));
-                    for v in 0..NV2 {
-                        acc0[v] = _mm256_fmadd_ps(a0, row[v], acc0[v]);
-                        acc1[v] = _mm256_fmadd_ps(a1, row[v], acc1[v]);
-                        acc2[v] = _mm256_fmadd_ps(a2, row[v], acc2[v]);
-                        acc3[v] = _mm256_fmadd_ps(a3, row[v], acc3[v]);
+                }
+                // A loop per source, so each keeps its loads plain: masked loads (and the
+                // masks' registers) only where the tile ends inside these 16 columns.
+                match b {
+                    BSource::Panel(panel) => {
+                        for p in 0..kc {
+                            let r = panel.add(p * NR + c0);
+                            step!(p, [_mm256_loadu_ps(r), _mm256_loadu_ps(r.add(8))]);
+                        }
+                    }
+                    BSource::Rows(base, rows) if c0 + 8 * NV2 <= at.cols => {
+                        for p in 0..kc {
+                            let r = base.add(*rows.add(p) + c0);
+                            step!(p, [_mm256_loadu_ps(r), _mm256_loadu_ps(r.add(8))]);
+                        }
+                    }
+                    BSource::Rows(base, rows) => {
+                        for p in 0..kc {
+                            let r = base.add(*rows.add(p) + c0);
+                            step!(
+                                p,
+                                [
+                                    _mm256_maskload_ps(r, masks[0]),
+                                    _mm256_maskload_ps(r.add(8), masks[1]),
+                                ]
+                            );
+                        }
                     }
                 }
                 let sums = [acc0, acc1, acc2, acc3];

@@ -9,7 +9,7 @@ use rayon::prelude::*;
 use super::conv::{prefill, relu};
 use super::direct3d;
 use super::matmul::{View, matmul};
-use super::{Cpu, CpuTensor, for_parts};
+use super::{Cpu, CpuTensor, Isa, for_parts};
 use crate::backend::Window3d;
 use crate::ops::volume::Conv3d;
 
@@ -34,8 +34,8 @@ pub(super) fn conv3d(
     let cols = od * oh * ow;
     let rows = cin * kd * kh * kw;
     let mut y = cpu.buffer(n * cout * cols);
-    if cpu.avx512() {
-        conv3d_direct(cpu, &mut y, x, w, bias, p, out);
+    if let Some(isa) = cpu.isa() {
+        conv3d_direct(isa, cpu, &mut y, x, w, bias, p, out);
         return cpu.tensor(&out, y);
     }
     let acc = prefill(&mut y, cols, cout, bias, None);
@@ -154,7 +154,9 @@ impl Im2col3d {
 /// by window, each window's rows padded in W first (when padded), the weights packed on the
 /// first call for them (`Cpu::packed_weights`).
 /// The kernel writes every element with bias and ReLU applied: no fill before, no pass after.
+#[allow(clippy::too_many_arguments)]
 fn conv3d_direct(
+    isa: Isa,
     cpu: &Cpu,
     y: &mut [f32],
     x: &CpuTensor,
@@ -187,7 +189,7 @@ fn conv3d_direct(
             xb
         };
         let threads = cpu.threads();
-        direct3d::conv3d_window(yb, rows, &packed, &shape, bias, threads);
+        direct3d::conv3d_window(yb, rows, &packed, &shape, bias, (isa, threads));
     }
 }
 
