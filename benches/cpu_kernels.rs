@@ -1,15 +1,16 @@
-//! The CPU executor's convolutions at the models' shapes, its hand-written AVX-512 kernels
-//! (`Simd::Native`) against its GEMM path (`Simd::Portable`), side by side and
+//! The CPU executor's convolutions at the models' shapes, at each SIMD level asked for
+//! (`--levels`, default `native,portable`: its hand-written kernels against its GEMM path;
+//! `native,avx2,portable` adds the AVX2 ones), side by side and
 //! interleaved (this machine's speed drifts by tens of percent over seconds, so each round runs
 //! both once, and the best and median of the rounds are reported with their ratio). The K x 1
 //! convs run the same GEMM path on both (a direct K x 1 kernel lost to it, see
 //! `src/backend/cpu/direct3d.rs`): their ratio is how far apart two runs of one code land.
 //!
 //! ```text
-//! cargo bench --bench cpu_kernels -- [--rounds 15] [--only NAME] [--threads N]
+//! cargo bench --bench cpu_kernels -- [--rounds 15] [--only NAME] [--threads N] [--levels L,L]
 //! ```
 //!
-//! Every case is first run on both paths and checked against the f64 reference (relative
+//! Every case is first run at every level and checked against the f64 reference (relative
 //! error 1e-5; a case off it stops the bench with exit 1 before any time is printed). The
 //! image encoder's conv3 at 480x640 takes the reference about two minutes; `--only` picks
 //! cases by name.
@@ -196,15 +197,32 @@ fn main() {
         Some(t) => Cpu::with_threads(t.parse().expect("--threads N")).expect("threads"),
         None => Cpu::new(),
     };
-    let (native, portable) = (
-        cpu.clone().with_simd(Simd::Native),
-        cpu.with_simd(Simd::Portable),
-    );
-    println!("executor: {} / {}", native.describe(), portable.describe());
+    let levels: Vec<Simd> = value("--levels")
+        .unwrap_or_else(|| "native,portable".into())
+        .split(',')
+        .map(|l| Simd::parse(l).expect("--levels: native, avx512, avx2 or portable"))
+        .collect();
+    let executors: Vec<Cpu> = levels.iter().map(|&l| cpu.clone().with_simd(l)).collect();
+    let names: Vec<String> = executors.iter().map(|e| e.describe()).collect();
+    println!("executors: {}", names.join(" / "));
+    let last = *levels.last().expect("a level");
+    let heads: Vec<String> = levels
+        .iter()
+        .map(|l| format!("{l} best / median"))
+        .collect();
+    let ratio_heads: Vec<String> = levels[..levels.len() - 1]
+        .iter()
+        .map(|l| format!("{l} / {last} (median)"))
+        .collect();
     println!(
-        "| case | GFLOP | native best / median | portable best / median | native / portable (median) |"
+        "| case | GFLOP | {} | {} |",
+        heads.join(" | "),
+        ratio_heads.join(" | ")
     );
-    println!("|---|---|---|---|---|");
+    println!(
+        "|---|---|{}",
+        "---|".repeat(heads.len() + ratio_heads.len())
+    );
     for case in cases() {
         if only
             .as_ref()
@@ -226,9 +244,7 @@ fn main() {
                 .download(&run(&Reference, &case, &xr, &wr, &br))
                 .unwrap()
         };
-        let mut best = [f64::MAX; 2];
-        let mut times = [Vec::new(), Vec::new()];
-        let inputs: Vec<_> = [&native, &portable]
+        let inputs: Vec<_> = executors
             .iter()
             .map(|b| {
                 (
@@ -238,9 +254,8 @@ fn main() {
                 )
             })
             .collect();
-        for (i, b) in [&native, &portable].iter().enumerate() {
-            let (xb, wb, bb) = &inputs[i];
-            let got = b.download(&run(*b, &case, xb, wb, bb)).unwrap();
+        for (b, (xb, wb, bb)) in executors.iter().zip(&inputs) {
+            let got = b.download(&run(b, &case, xb, wb, bb)).unwrap();
             let e = ErrorStats::between(got.data(), want.data());
             if !(e.rel <= 1e-5 && e.non_finite == 0) {
                 eprintln!(
@@ -251,33 +266,41 @@ fn main() {
                 std::process::exit(1);
             }
         }
+        let mut best = vec![f64::MAX; executors.len()];
+        let mut times = vec![Vec::new(); executors.len()];
         for _ in 0..rounds {
-            for (i, b) in [&native, &portable].iter().enumerate() {
-                let (xb, wb, bb) = &inputs[i];
+            for (i, (b, (xb, wb, bb))) in executors.iter().zip(&inputs).enumerate() {
                 let t0 = Instant::now();
-                let y = run(*b, &case, xb, wb, bb);
+                let y = run(b, &case, xb, wb, bb);
                 let dt = t0.elapsed().as_secs_f64();
                 drop(y);
                 best[i] = best[i].min(dt);
                 times[i].push(dt);
             }
         }
-        let median = |v: &mut Vec<f64>| {
-            v.sort_by(f64::total_cmp);
-            v[v.len() / 2]
-        };
-        let med = [median(&mut times[0]), median(&mut times[1])];
+        let med: Vec<f64> = times
+            .iter_mut()
+            .map(|v| {
+                v.sort_by(f64::total_cmp);
+                v[v.len() / 2]
+            })
+            .collect();
         let gf = flops(&case, want.shape()) / 1e9;
+        let cells: Vec<String> = (0..executors.len())
+            .map(|i| {
+                let (b, m) = (best[i] * 1e3, med[i] * 1e3);
+                format!("{b:.2} / {m:.2} ms ({:.0} GFLOP/s)", gf / med[i])
+            })
+            .collect();
+        let ratios: Vec<String> = med[..med.len() - 1]
+            .iter()
+            .map(|m| format!("{:.2}x", m / med[med.len() - 1]))
+            .collect();
         println!(
-            "| {} | {gf:.2} | {:.2} / {:.2} ms ({:.0} GFLOP/s) | {:.2} / {:.2} ms ({:.0} GFLOP/s) | {:.2}x |",
+            "| {} | {gf:.2} | {} | {} |",
             case.name,
-            best[0] * 1e3,
-            med[0] * 1e3,
-            gf / med[0],
-            best[1] * 1e3,
-            med[1] * 1e3,
-            gf / med[1],
-            med[0] / med[1]
+            cells.join(" | "),
+            ratios.join(" | ")
         );
     }
 }

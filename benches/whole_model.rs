@@ -1,6 +1,7 @@
 //! Whole-model forward on every executor, side by side: the wgpu adapter (`gpu`), the native
 //! CPU executor (`cpu`), the f64 reference (`reference`) and, when asked, PyTorch CPU eager
-//! running the same model on the same weights and input (`torch`). PGCN and TFGCN at
+//! running the same model on the same weights and input (`torch`), and ONNX Runtime running
+//! its export (`ort`: torch's dynamo exporter at the cell's shape, CPU provider). PGCN and TFGCN at
 //! T = 120 and 360, N = 1 and 8; MMGCN in the paper's setting (T = 120, 4 frames of 480x640),
 //! with its FLOP count and, on the adapter, the share of each block and the memory it holds.
 //! It ends with one table: seconds per forward on each executor and the ratio to PyTorch.
@@ -10,12 +11,12 @@
 //!
 //! ```text
 //! cargo bench --bench whole_model -- [--model pgcn,tfgcn,mmgcn] [--t 120,360] [--n 1,8]
-//!     [--backend gpu,gpu-f16,cpu,reference,torch] [--runs 3] [--image 480x640] [--threads 2]
+//!     [--backend gpu,gpu-f16,cpu,reference,torch,ort] [--runs 3] [--image 480x640] [--threads 2]
 //!     [--check all|ends|first|none] [--python PY [--authors DIR] [--baseline PATH]]
 //! ```
 //!
-//! With both `cpu` and `torch` asked for, the two are interleaved: each of `--runs` rounds times
-//! two CPU-executor forwards back to back and then two PyTorch forwards (baseline.py in
+//! With `cpu` and `torch` (or `ort`, or both) asked for, they are interleaved: each of `--runs`
+//! rounds times two CPU-executor forwards back to back and then two of each baseline (baseline.py in
 //! `--serve` mode, a process kept per cell), each pair after 250 ms idle, and the table gives
 //! the median of the rounds' ratios of the second, warm forwards (the steady state), with
 //! that of the first, cold ones beside it (a caller that runs one window now and then). Such
@@ -330,9 +331,30 @@ fn bench_cell<B: Backend>(b: &B, model: &Model<B>, cell: &Cell, o: &Options, wha
     median
 }
 
-/// PyTorch on one cell's weights and input: benches/pytorch/baseline.py in `--serve` mode,
-/// its logits checked, timing one forward whenever asked.
+/// Which engine benches/pytorch/baseline.py runs the model on.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Engine {
+    /// PyTorch eager.
+    Torch,
+    /// ONNX Runtime, on the model exported from PyTorch at the cell's shape.
+    Ort,
+}
+
+impl Engine {
+    /// Its `--backend` name, also its key in the closing table.
+    fn name(self) -> &'static str {
+        match self {
+            Engine::Torch => "torch",
+            Engine::Ort => "ort",
+        }
+    }
+}
+
+/// PyTorch (or ONNX Runtime on its export) on one cell's weights and input:
+/// benches/pytorch/baseline.py in `--serve` mode, its logits checked, timing one forward
+/// whenever asked.
 struct Torch {
+    engine: Engine,
     child: std::process::Child,
     stdin: std::process::ChildStdin,
     stdout: std::io::BufReader<std::process::ChildStdout>,
@@ -344,7 +366,13 @@ struct Torch {
 
 impl Torch {
     /// Starts the baseline on `cell`; None (said) without --python / --authors.
-    fn start(weights: &Path, model: &str, cell: &Cell, o: &Options) -> Option<Self> {
+    fn start(
+        weights: &Path,
+        model: &str,
+        cell: &Cell,
+        o: &Options,
+        engine: Engine,
+    ) -> Option<Self> {
         use std::io::BufRead;
         use std::process::{Command, Stdio};
         let Some(python) = &o.python else {
@@ -363,7 +391,7 @@ impl Torch {
         let script = o.baseline.clone();
         let mut child = Command::new(python)
             .arg(&script)
-            .args(["--model", model, "--serve"])
+            .args(["--model", model, "--serve", "--engine", engine.name()])
             .args(o.authors.iter().flat_map(|a| ["--authors", a.as_str()]))
             .arg("--weights")
             .arg(weights)
@@ -387,9 +415,13 @@ impl Torch {
             std::process::exit(1);
         };
         let got = WeightFile::open(&logits).expect("the baseline's logits");
-        let what = match ready["device"].as_str() {
-            Some("cuda") => format!("{model} torch {} CUDA eager", ready["torch"]),
-            _ => format!(
+        let what = match (engine, ready["device"].as_str()) {
+            (Engine::Ort, _) => format!(
+                "{model} onnxruntime {}, {} threads",
+                ready["ort"], ready["threads"]
+            ),
+            (Engine::Torch, Some("cuda")) => format!("{model} torch {} CUDA eager", ready["torch"]),
+            (Engine::Torch, _) => format!(
                 "{model} torch {} eager, {} threads",
                 ready["torch"], ready["threads"]
             ),
@@ -397,6 +429,7 @@ impl Torch {
         let logits = &got.get("logits").expect("logits").tensor;
         let checked = cell.verify(&what, logits, verify_bound(Precision::F32));
         Some(Self {
+            engine,
             child,
             stdin,
             stdout,
@@ -433,9 +466,15 @@ fn median_best(mut times: Vec<f64>) -> (f64, f64) {
     (times[times.len() / 2], times[0])
 }
 
-/// PyTorch alone on one cell: `--runs` forwards after its warm-up; the median seconds.
-fn bench_torch(weights: &Path, model: &str, cell: &Cell, o: &Options) -> Option<f64> {
-    let mut torch = Torch::start(weights, model, cell, o)?;
+/// A baseline alone on one cell: `--runs` forwards after its warm-up; the median seconds.
+fn bench_torch(
+    weights: &Path,
+    model: &str,
+    cell: &Cell,
+    o: &Options,
+    engine: Engine,
+) -> Option<f64> {
+    let mut torch = Torch::start(weights, model, cell, o, engine)?;
     let (median, best) = median_best((0..o.runs.max(1)).map(|_| torch.run()).collect());
     println!(
         "{:<44} T {:>4} N {:>2}: median {median:>9.4} s (best {best:.4} s), {:>8.2} windows/s; \
@@ -452,25 +491,24 @@ fn bench_torch(weights: &Path, model: &str, cell: &Cell, o: &Options) -> Option<
 /// Milliseconds between interleaved forwards.
 const SETTLE_MS: u64 = 250;
 
-/// What [`bench_paired`] measured on one cell: medians of the warm forwards (cpu, torch) and
-/// the medians of the rounds' ratios, warm and cold.
+/// What [`bench_paired`] measured on one cell: the CPU executor's median of warm forwards,
+/// and per baseline (in the order given) its median and the medians of the rounds' ratios,
+/// warm and cold.
 struct Paired {
     cpu: f64,
-    torch: f64,
-    warm: f64,
-    cold: f64,
+    baselines: Vec<(Engine, f64, f64, f64)>,
 }
 
-/// The CPU executor and PyTorch on one cell, interleaved: each of `--runs` rounds times two
-/// forwards of each side back to back, after a pause: the first after 250 ms idle ("cold":
-/// a streaming caller's case, caches and cores gone cold), the second right after it
-/// ("warm": the steady state every benchmark measures). Both sides see the same machine load
-/// (on a shared machine it drifts by tens of percent within seconds).
+/// The CPU executor and the baselines (PyTorch, ONNX Runtime) on one cell, interleaved: each
+/// of `--runs` rounds times two forwards of each side back to back, after a pause: the first
+/// after 250 ms idle ("cold": a streaming caller's case, caches and cores gone cold), the
+/// second right after it ("warm": the steady state every benchmark measures). Every side sees
+/// the same machine load (on a shared machine it drifts by tens of percent within seconds).
 fn bench_paired(
     name: &str,
     cpu: &Cpu,
     model: &Model<Cpu>,
-    torch: &mut Torch,
+    baselines: &mut [Torch],
     cell: &Cell,
     o: &Options,
 ) -> Paired {
@@ -489,28 +527,26 @@ fn bench_paired(
     // The pause also lets the other side's threads stop spinning (OpenMP's and rayon's idle
     // workers spin-wait a while) before the next forward starts.
     let settle = || std::thread::sleep(std::time::Duration::from_millis(SETTLE_MS));
-    // (cpu cold, cpu warm, torch cold, torch warm) per round.
-    let rounds: Vec<[f64; 4]> = (0..o.runs.max(1))
+    // (cpu cold, cpu warm, then each baseline's cold and warm) per round.
+    let rounds: Vec<Vec<f64>> = (0..o.runs.max(1))
         .map(|_| {
             settle();
-            let (cold, warm) = (timed(), timed());
-            settle();
-            [cold, warm, torch.run(), torch.run()]
+            let mut r = vec![timed(), timed()];
+            for b in baselines.iter_mut() {
+                settle();
+                r.extend([b.run(), b.run()]);
+            }
+            r
         })
         .collect();
     let column = |i: usize| rounds.iter().map(|r| r[i]).collect::<Vec<_>>();
     let ratios = |a: usize, b: usize| rounds.iter().map(|r| r[a] / r[b]).collect::<Vec<_>>();
-    let (cpu_median, cpu_best) = median_best(column(1));
-    let (torch_median, torch_best) = median_best(column(3));
-    let (warm, _) = median_best(ratios(1, 3));
-    let (cold, _) = median_best(ratios(0, 2));
     let range = |q: Vec<f64>| {
         q.iter()
             .fold((f64::MAX, 0f64), |(lo, hi), &q| (lo.min(q), hi.max(q)))
     };
-    let ((wlo, whi), (clo, chi)) = (range(ratios(1, 3)), range(ratios(0, 2)));
+    let (cpu_median, cpu_best) = median_best(column(1));
     let (cpu_cold, _) = median_best(column(0));
-    let (torch_cold, _) = median_best(column(2));
     println!(
         "{what:<44} T {:>4} N {:>2}: median {cpu_median:>9.4} s (best {cpu_best:.4} s), {:>8.2} \
          windows/s, cold {cpu_cold:.4} s; {checked}",
@@ -518,29 +554,38 @@ fn bench_paired(
         cell.n,
         cell.n as f64 / cpu_median
     );
-    println!(
-        "{:<44} T {:>4} N {:>2}: median {torch_median:>9.4} s (best {torch_best:.4} s), {:>8.2} \
-         windows/s, cold {torch_cold:.4} s; {}",
-        torch.what,
-        cell.t,
-        cell.n,
-        cell.n as f64 / torch_median,
-        torch.checked
-    );
-    println!(
-        "{:<44} T {:>4} N {:>2}: cpu / torch per round: warm median {warm:.2}x (range {wlo:.2}x \
-         to {whi:.2}x), cold median {cold:.2}x (range {clo:.2}x to {chi:.2}x), {} interleaved \
-         rounds",
-        "",
-        cell.t,
-        cell.n,
-        rounds.len()
-    );
+    let mut measured = Vec::new();
+    for (k, b) in baselines.iter().enumerate() {
+        let (cold_i, warm_i) = (2 + 2 * k, 3 + 2 * k);
+        let (median, best) = median_best(column(warm_i));
+        let (cold_median, _) = median_best(column(cold_i));
+        let (warm, _) = median_best(ratios(1, warm_i));
+        let (cold, _) = median_best(ratios(0, cold_i));
+        let ((wlo, whi), (clo, chi)) = (range(ratios(1, warm_i)), range(ratios(0, cold_i)));
+        println!(
+            "{:<44} T {:>4} N {:>2}: median {median:>9.4} s (best {best:.4} s), {:>8.2} \
+             windows/s, cold {cold_median:.4} s; {}",
+            b.what,
+            cell.t,
+            cell.n,
+            cell.n as f64 / median,
+            b.checked
+        );
+        println!(
+            "{:<44} T {:>4} N {:>2}: cpu / {} per round: warm median {warm:.2}x (range \
+             {wlo:.2}x to {whi:.2}x), cold median {cold:.2}x (range {clo:.2}x to {chi:.2}x), {} \
+             interleaved rounds",
+            "",
+            cell.t,
+            cell.n,
+            b.engine.name(),
+            rounds.len()
+        );
+        measured.push((b.engine, median, warm, cold));
+    }
     Paired {
         cpu: cpu_median,
-        torch: torch_median,
-        warm,
-        cold,
+        baselines: measured,
     }
 }
 
@@ -631,7 +676,7 @@ fn run_backend(
             o,
             &format!("{model} cpu reference"),
         ),
-        other => panic!("--backend: `{other}` is none of gpu, gpu-f16, cpu, reference, torch"),
+        other => panic!("--backend: `{other}` is none of gpu, gpu-f16, cpu, reference, torch, ort"),
     }
 }
 
@@ -651,32 +696,40 @@ fn main() {
             }
         }
         let mut rows: Vec<BTreeMap<String, f64>> = vec![BTreeMap::new(); cells.len()];
-        // With both asked for, the CPU executor and PyTorch are timed round by round.
-        let paired = ["cpu", "torch"]
-            .iter()
-            .all(|b| o.backends.iter().any(|x| x == b))
-            && o.python.is_some();
+        // With the CPU executor and a baseline asked for, they are timed round by round.
+        let asked = |b: &str| o.backends.iter().any(|x| x == b);
+        let engines: Vec<Engine> = [Engine::Torch, Engine::Ort]
+            .into_iter()
+            .filter(|e| asked(e.name()))
+            .collect();
+        let paired = asked("cpu") && !engines.is_empty() && o.python.is_some();
         for backend in &o.backends {
             if paired && backend == "cpu" {
                 let cpu = Cpu::with_threads(o.threads).expect("threads");
                 let m = Model::load(&file, &cpu, None, None).expect("load");
                 for (row, cell) in rows.iter_mut().zip(&cells) {
-                    let mut torch = Torch::start(&path, model, cell, &o).expect("torch");
-                    let p = bench_paired(model, &cpu, &m, &mut torch, cell, &o);
+                    let mut baselines: Vec<Torch> = engines
+                        .iter()
+                        .map(|&e| Torch::start(&path, model, cell, &o, e).expect("baseline"))
+                        .collect();
+                    let p = bench_paired(model, &cpu, &m, &mut baselines, cell, &o);
                     row.insert("cpu".into(), p.cpu);
-                    row.insert("torch".into(), p.torch);
-                    row.insert("cpu/torch".into(), p.warm);
-                    row.insert("cpu/torch cold".into(), p.cold);
+                    for (engine, median, warm, cold) in p.baselines {
+                        let e = engine.name();
+                        row.insert(e.into(), median);
+                        row.insert(format!("cpu/{e}"), warm);
+                        row.insert(format!("cpu/{e} cold"), cold);
+                    }
                 }
                 continue;
             }
-            if backend == "torch" {
+            if let Some(&engine) = engines.iter().find(|e| e.name() == backend) {
                 if paired {
                     continue;
                 }
                 for (row, cell) in rows.iter_mut().zip(&cells) {
-                    if let Some(s) = bench_torch(&path, model, cell, &o) {
-                        row.insert("torch".into(), s);
+                    if let Some(s) = bench_torch(&path, model, cell, &o, engine) {
+                        row.insert(engine.name().into(), s);
                     }
                 }
                 continue;
@@ -711,25 +764,34 @@ fn print_table(o: &Options, table: &[(String, usize, usize, BTreeMap<String, f64
         let torch = row.get("torch").copied();
         let cells: Vec<String> = columns
             .iter()
-            .map(|b| match (row.get(b), torch) {
-                // Interleaved with PyTorch: the median of the rounds' ratios.
-                (Some(s), Some(_)) if row.contains_key(&format!("{b}/torch")) => format!(
-                    "{s:.4} s ({:.2}x per round; {:.2}x cold)",
-                    row[&format!("{b}/torch")],
-                    row[&format!("{b}/torch cold")]
-                ),
-                (Some(s), Some(p)) if b != "torch" => format!("{s:.4} s ({:.2}x)", s / p),
-                (Some(s), _) => format!("{s:.4} s"),
-                (None, _) => "-".into(),
+            .map(|b| {
+                // Interleaved with the baselines: the medians of the rounds' ratios to each.
+                let per_round: Vec<String> = ["torch", "ort"]
+                    .iter()
+                    .filter_map(|e| {
+                        let warm = row.get(&format!("{b}/{e}"))?;
+                        let cold = row.get(&format!("{b}/{e} cold"))?;
+                        Some(format!("{warm:.2}x {e} per round, {cold:.2}x cold"))
+                    })
+                    .collect();
+                match (row.get(b), torch) {
+                    (Some(s), _) if !per_round.is_empty() => {
+                        format!("{s:.4} s ({})", per_round.join("; "))
+                    }
+                    (Some(s), Some(p)) if b != "torch" => format!("{s:.4} s ({:.2}x)", s / p),
+                    (Some(s), _) => format!("{s:.4} s"),
+                    (None, _) => "-".into(),
+                }
             })
             .collect();
         println!("| {model} | {t} | {n} | {} |", cells.join(" | "));
     }
-    if o.backends.iter().any(|b| b == "torch") {
+    if o.backends.iter().any(|b| b == "torch" || b == "ort") {
         println!(
-            "(x: time / PyTorch's time on the same input, below 1 is faster than PyTorch; \
-             \"per round\": the CPU executor and PyTorch interleaved, the median of the rounds' \
-             ratios of warm forwards; \"cold\": of the first forward after 250 ms idle)"
+            "(x: time / the baseline's time on the same input (torch: PyTorch eager; ort: ONNX \
+             Runtime on its dynamo export), below 1 is faster; \"per round\": the CPU executor \
+             and the baselines interleaved, the median of the rounds' ratios of warm forwards; \
+             \"cold\": of the first forward after 250 ms idle)"
         );
     }
 }

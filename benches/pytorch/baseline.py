@@ -19,6 +19,11 @@ Two modes:
 
 --device (or MMGCN_TORCH_DEVICE) picks cpu (default) or cuda; on CUDA every forward is
 synchronised before its time is taken. Needs torch and numpy (never a CI dependency).
+
+--engine ort runs the same model through ONNX Runtime instead (CPU, `--threads` intra-op
+threads, one inter-op): exported with torch's dynamo exporter at the input's exact shape
+(torch.onnx.export(..., dynamo=True); onnx, onnxscript and onnxruntime from PyPI), in the
+default and --serve modes. The ONNX file goes to a temporary folder, removed at exit.
 """
 
 import argparse
@@ -137,6 +142,8 @@ def main():
     p.add_argument("--batches", help="batch sizes: time each, the input's first N windows")
     p.add_argument("--precisions", default="f32", help="f32, tf32, f16 (comma-separated)")
     p.add_argument("--serve", action="store_true", help="time one forward per `run` line on stdin")
+    p.add_argument("--engine", choices=["torch", "ort"], default="torch",
+                   help="PyTorch eager, or ONNX Runtime on the model exported from it")
     a = p.parse_args()
     DEVICE = a.device
     unknown = set(a.precisions.split(",")) - {"f32", "tf32", "f16"}
@@ -151,12 +158,18 @@ def main():
     inputs = read_safetensors(a.input)
     about = {"threads": torch.get_num_threads(), "torch": torch.__version__, "device": DEVICE}
     if a.batches:
+        if a.engine == "ort":
+            sys.exit("--engine ort: --batches is not supported (an export per batch size)")
         cells(model, inputs, a, about)
         return
     data = {k: inputs[k].to(DEVICE) for k in ("motion", "image") if k in inputs}
     with torch.no_grad():
-        def run():
-            return forward(model, data)
+        if a.engine == "ort":
+            run, ort_version = ort_runner(model, data, a.threads)
+            about.update(engine="ort", ort=ort_version)
+        else:
+            def run():
+                return forward(model, data)
         logits = run().cpu()
         write_safetensors(a.logits, {"logits": logits})
         if a.serve:
@@ -195,6 +208,47 @@ def forward(model, data):
     if DEVICE == "cuda":
         torch.cuda.synchronize()
     return out
+
+
+class Forward(torch.nn.Module):
+    """The model as the exporter wants it: tensors in, the logits tensor out."""
+
+    def __init__(self, model):
+        super().__init__()
+        self.model = model
+
+    def forward(self, motion, image=None):
+        data = {"motion": motion} if image is None else {"motion": motion, "image": image}
+        return forward(self.model, data)
+
+
+def ort_runner(model, data, threads):
+    """The model exported at `data`'s shapes and loaded in ONNX Runtime: (run, version)."""
+    import tempfile
+
+    import onnxruntime as ort
+
+    if DEVICE != "cpu":
+        sys.exit("--engine ort runs on the CPU only")
+    args = tuple(data[k] for k in ("motion", "image") if k in data)
+    folder = tempfile.TemporaryDirectory()
+    path = os.path.join(folder.name, "model.onnx")
+    # The exporter reports its steps on stdout, which --serve keeps for its protocol.
+    with contextlib.redirect_stdout(sys.stderr):
+        torch.onnx.export(Forward(model).eval(), args, path, dynamo=True)
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = threads
+    options.inter_op_num_threads = 1
+    options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    session = ort.InferenceSession(path, options, providers=["CPUExecutionProvider"])
+    feeds = {i.name: a.numpy() for i, a in zip(session.get_inputs(), args)}
+
+    def run():
+        return torch.from_numpy(session.run(None, feeds)[0])
+
+    run.folder = folder  # removed with the runner, not before: the session may map the file
+    return run, ort.__version__
 
 
 def cells(model, inputs, a, about):
