@@ -413,3 +413,66 @@ fn mmgcn_forward_takes_images_and_equals_the_rust_api() {
         "the C ABI's MMGCN logits differ from the Rust API's"
     );
 }
+
+/// Odd shapes through the ABI are statuses, never a panic (`INTERNAL`) nor a crash: another
+/// rank, a zero-sized dimension, the wrong channel count, T shorter than the window, an empty
+/// label list.
+#[test]
+fn odd_shapes_are_statuses_not_panics() {
+    let model = demo_model("cpu").unwrap();
+    let (c, v, _) = counts(model);
+    let x = motion(9, c, 7, v);
+    let cases: [(&str, Vec<usize>, MmgcnStatus); 4] = [
+        ("rank 4", vec![1, c, 7, v], MmgcnStatus::InvalidArgument),
+        ("zero frames", vec![1, c, 0, v, 1], MmgcnStatus::BadInput),
+        (
+            "2 channels",
+            vec![1, 2, 7 * c / 2, v, 1],
+            MmgcnStatus::BadInput,
+        ),
+        ("M = 2", vec![1, c, 7, v / 2, 2], MmgcnStatus::BadInput),
+    ];
+    for (what, shape, want) in cases {
+        let len: usize = shape.iter().product();
+        let t = MmgcnTensor {
+            data: x.as_ptr(),
+            len,
+            shape: shape.as_ptr(),
+            rank: shape.len(),
+        };
+        // A buffer of the size asked for: the shape, not the buffer, is what is wrong.
+        let mut need = 1;
+        unsafe { mmgcn_model_logits_len(model, shape.as_ptr(), shape.len(), &mut need) };
+        let mut out = vec![0f32; need];
+        let status = unsafe { mmgcn_model_forward(model, &t, null(), out.as_mut_ptr(), need) };
+        assert_eq!(status, want, "{what}: {}", last_error());
+    }
+    // T = 7 below a 120-frame window: one window of the whole sequence.
+    let shape = [1, c, 7, v, 1];
+    let t = MmgcnTensor {
+        data: x.as_ptr(),
+        len: x.len(),
+        shape: shape.as_ptr(),
+        rank: 5,
+    };
+    let mut labels = [-9i64; 7];
+    unsafe {
+        ok(mmgcn_model_segment(
+            model,
+            &t,
+            null(),
+            120,
+            30,
+            4,
+            labels.as_mut_ptr(),
+            7,
+            null_mut(),
+            0,
+        ));
+    }
+    assert!(labels.iter().all(|&l| l >= 0), "{labels:?}");
+    let mut n = 9;
+    unsafe { ok(mmgcn_label_segments(null(), 0, null_mut(), 0, &mut n)) };
+    assert_eq!(n, 0);
+    unsafe { mmgcn_model_free(model) };
+}
