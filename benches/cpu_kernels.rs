@@ -1,13 +1,14 @@
 //! The CPU executor's convolutions at the models' shapes, at each SIMD level asked for
 //! (`--levels`, default `native,portable`: its hand-written kernels against its GEMM path;
-//! `native,avx2,portable` adds the AVX2 ones), side by side and
+//! `native,avx2,portable` adds the AVX2 ones; `native,native:direct` times the Winograd form
+//! of the K x 1 convs against their direct GEMM), side by side and
 //! interleaved (this machine's speed drifts by tens of percent over seconds, so each round runs
 //! both once, and the best and median of the rounds are reported with their ratio). The K x 1
 //! convs run the same GEMM path on both (a direct K x 1 kernel lost to it, see
 //! `src/backend/cpu/direct3d.rs`): their ratio is how far apart two runs of one code land.
 //!
 //! ```text
-//! cargo bench --bench cpu_kernels -- [--rounds 15] [--only NAME] [--threads N] [--levels L,L]
+//! cargo bench --bench cpu_kernels -- [--rounds 15] [--only NAME] [--threads N] [--levels L[:direct],L]
 //! ```
 //!
 //! Every case is first run at every level and checked against the f64 reference (relative
@@ -197,15 +198,32 @@ fn main() {
         Some(t) => Cpu::with_threads(t.parse().expect("--threads N")).expect("threads"),
         None => Cpu::new(),
     };
-    let levels: Vec<Simd> = value("--levels")
+    // A level with `:direct` runs its K x 1 convs without the Winograd form.
+    let asked: Vec<(Simd, bool)> = value("--levels")
         .unwrap_or_else(|| "native,portable".into())
         .split(',')
-        .map(|l| Simd::parse(l).expect("--levels: native, avx512, avx2 or portable"))
+        .map(|l| {
+            let (level, form) = l.split_once(':').unwrap_or((l, ""));
+            let level = Simd::parse(level).expect("--levels: native, avx512, avx2 or portable");
+            match form {
+                "" => (level, true),
+                "direct" => (level, false),
+                other => panic!("--levels: `:{other}` is not `:direct`"),
+            }
+        })
         .collect();
-    let executors: Vec<Cpu> = levels.iter().map(|&l| cpu.clone().with_simd(l)).collect();
+    let levels: Vec<String> = value("--levels")
+        .unwrap_or_else(|| "native,portable".into())
+        .split(',')
+        .map(str::to_string)
+        .collect();
+    let executors: Vec<Cpu> = asked
+        .iter()
+        .map(|&(l, winograd)| cpu.clone().with_simd(l).with_winograd(winograd))
+        .collect();
     let names: Vec<String> = executors.iter().map(|e| e.describe()).collect();
     println!("executors: {}", names.join(" / "));
-    let last = *levels.last().expect("a level");
+    let last = levels.last().expect("a level");
     let heads: Vec<String> = levels
         .iter()
         .map(|l| format!("{l} best / median"))

@@ -12,7 +12,8 @@
 //! ```text
 //! cargo bench --bench whole_model -- [--model pgcn,tfgcn,mmgcn] [--t 120,360] [--n 1,8]
 //!     [--backend gpu,gpu-f16,cpu,reference,torch,ort] [--runs 3] [--image 480x640] [--threads 2]
-//!     [--check all|ends|first|none] [--python PY [--authors DIR] [--baseline PATH]]
+//!     [--check all|ends|first|none] [--python PY [--authors DIR] [--baseline PATH]] [--profile]
+//!     [--winograd on|off]
 //! ```
 //!
 //! With `cpu` and `torch` (or `ort`, or both) asked for, they are interleaved: each of `--runs`
@@ -24,6 +25,14 @@
 //!
 //! `gpu` is the adapter `MMGCN_ADAPTER` names (else the best), with `MMGCN_KERNELS` and
 //! `MMGCN_PRECISION` as the CLI reads them; `gpu-f16` is the same adapter storing f16.
+//!
+//! `--profile` prints, after each cell's timing, the CPU executor's per-op profile of `--runs`
+//! more forwards: each op's share of the time, and for the convs and graph ops their GFLOP/s
+//! and share of the FMA peak of the executor's threads at its SIMD level, measured on the spot
+//! (twelve independent FMA chains per thread).
+//!
+//! `--winograd off` runs the CPU executor's stride-1 K x 1 convs in their direct form
+//! ([`Cpu::with_winograd`]), to time the Winograd form against it.
 //!
 //! `--runs 0` times a single run without a warm-up (for the reference). `torch` needs
 //! `--python` (an interpreter with torch and numpy); `baseline.py` runs with `--threads`
@@ -63,6 +72,9 @@ use mmgcn::synthetic;
 use mmgcn::weights::{WeightFile, save_f32};
 use mmgcn_reference::ErrorStats;
 
+#[path = "support/cpu_profile.rs"]
+mod cpu_profile;
+
 struct Options {
     models: Vec<String>,
     lengths: Vec<usize>,
@@ -75,6 +87,10 @@ struct Options {
     python: Option<String>,
     authors: Option<String>,
     baseline: PathBuf,
+    /// After timing, the CPU executor's per-op profile of each cell (`--profile`).
+    profile: bool,
+    /// The CPU executor's Winograd form of the K x 1 convs (`--winograd on|off`, on).
+    winograd: bool,
 }
 
 #[derive(Clone, Copy, PartialEq)]
@@ -109,6 +125,8 @@ fn options() -> Options {
         python: None,
         authors: None,
         baseline: PathBuf::from("benches/pytorch/baseline.py"),
+        profile: false,
+        winograd: true,
     };
     let args: Vec<String> = std::env::args().skip(1).collect();
     let mut i = 0;
@@ -133,9 +151,21 @@ fn options() -> Options {
                     other => panic!("--check: `{other}` is none of all, ends, first, none"),
                 }
             }
+            "--winograd" => {
+                o.winograd = match value.as_str() {
+                    "on" => true,
+                    "off" => false,
+                    other => panic!("--winograd: `{other}` is neither on nor off"),
+                }
+            }
             "--image" => {
                 let hw: Vec<usize> = list(&value.replace('x', ","), "image");
                 o.image = (hw[0], hw[1]);
+            }
+            "--profile" => {
+                o.profile = true;
+                i += 1;
+                continue;
             }
             // cargo bench passes --bench; anything else unknown is skipped the same way.
             _ => {
@@ -522,7 +552,7 @@ fn bench_paired(
         run();
         t0.elapsed().as_secs_f64()
     };
-    let what = format!("{name} cpu ({} threads)", o.threads);
+    let what = cpu_name(name, o);
     let checked = cell.verify(&what, &run(), verify_bound(Precision::F32));
     // The pause also lets the other side's threads stop spinning (OpenMP's and rayon's idle
     // workers spin-wait a while) before the next forward starts.
@@ -610,6 +640,30 @@ fn mmgcn_details(gpu: &Gpu, model: &Model<Gpu>, cell: &Cell, weights_bytes: u64)
     blocks(gpu, ctx, m, &cell.x, image);
 }
 
+/// The CPU executor's line label.
+fn cpu_name(model: &str, o: &Options) -> String {
+    let form = if o.winograd { "" } else { ", direct" };
+    format!("{model} cpu ({} threads{form})", o.threads)
+}
+
+/// With `--profile`, the CPU executor's per-op profile of `cell` (after its timing, so the
+/// profiling never touches a timed forward), against the FMA peak measured once per run.
+fn profile_cell(cpu: &Cpu, model: &Model<Cpu>, cell: &Cell, o: &Options) {
+    static PEAK: std::sync::OnceLock<f64> = std::sync::OnceLock::new();
+    if !o.profile {
+        return;
+    }
+    let peak = *PEAK.get_or_init(|| cpu_profile::fma_peak(cpu.simd_level(), cpu.threads()));
+    println!(
+        "{} T {} N {}, {}:",
+        model.kind(),
+        cell.t,
+        cell.n,
+        cpu.describe()
+    );
+    cpu_profile::print_cpu_profile(cpu, model, (&cell.x, cell.image.as_ref()), o.runs, peak);
+}
+
 /// Opens the executor named `name` and times every cell on it; `(cell index, seconds)`.
 fn run_backend(
     name: &str,
@@ -660,14 +714,19 @@ fn run_backend(
                 .collect()
         }
         "cpu" => {
-            let cpu = Cpu::with_threads(o.threads).expect("threads");
-            all(
-                &cpu,
-                file,
-                cells,
-                o,
-                &format!("{model} cpu ({} threads)", o.threads),
-            )
+            let cpu = Cpu::with_threads(o.threads)
+                .expect("threads")
+                .with_winograd(o.winograd);
+            let m = Model::load(file, &cpu, None, None).expect("load");
+            let what = cpu_name(model, o);
+            cells
+                .iter()
+                .map(|c| {
+                    let s = bench_cell(&cpu, &m, c, o, &what);
+                    profile_cell(&cpu, &m, c, o);
+                    s
+                })
+                .collect()
         }
         "reference" => all(
             &Reference,
@@ -705,7 +764,9 @@ fn main() {
         let paired = asked("cpu") && !engines.is_empty() && o.python.is_some();
         for backend in &o.backends {
             if paired && backend == "cpu" {
-                let cpu = Cpu::with_threads(o.threads).expect("threads");
+                let cpu = Cpu::with_threads(o.threads)
+                    .expect("threads")
+                    .with_winograd(o.winograd);
                 let m = Model::load(&file, &cpu, None, None).expect("load");
                 for (row, cell) in rows.iter_mut().zip(&cells) {
                     let mut baselines: Vec<Torch> = engines
@@ -713,6 +774,8 @@ fn main() {
                         .map(|&e| Torch::start(&path, model, cell, &o, e).expect("baseline"))
                         .collect();
                     let p = bench_paired(model, &cpu, &m, &mut baselines, cell, &o);
+                    drop(baselines);
+                    profile_cell(&cpu, &m, cell, &o);
                     row.insert("cpu".into(), p.cpu);
                     for (engine, median, warm, cold) in p.baselines {
                         let e = engine.name();

@@ -24,6 +24,12 @@ synchronised before its time is taken. Needs torch and numpy (never a CI depende
 threads, one inter-op): exported with torch's dynamo exporter at the input's exact shape
 (torch.onnx.export(..., dynamo=True); onnx, onnxscript and onnxruntime from PyPI), in the
 default and --serve modes. The ONNX file goes to a temporary folder, removed at exit.
+`--export PATH` writes that export to PATH and exits (for `benches/pytorch/ort_memory.py`,
+which measures ONNX Runtime's memory in a process without torch).
+
+--memory (default mode) adds to the JSON line the resident memory once the model is loaded
+(`rss_loaded_mib`), its peak (`hwm_mib`), and after the warm-up and 1, 10, 100, ... timed
+forwards (`rss_after`), from /proc/self/status (Linux).
 """
 
 import argparse
@@ -144,6 +150,10 @@ def main():
     p.add_argument("--serve", action="store_true", help="time one forward per `run` line on stdin")
     p.add_argument("--engine", choices=["torch", "ort"], default="torch",
                    help="PyTorch eager, or ONNX Runtime on the model exported from it")
+    p.add_argument("--export", metavar="PATH",
+                   help="write the dynamo export at the input's shape to PATH and exit")
+    p.add_argument("--memory", action="store_true",
+                   help="print resident memory (loaded, peak, after forwards) in the JSON line")
     a = p.parse_args()
     DEVICE = a.device
     unknown = set(a.precisions.split(",")) - {"f32", "tf32", "f16"}
@@ -163,6 +173,12 @@ def main():
         cells(model, inputs, a, about)
         return
     data = {k: inputs[k].to(DEVICE) for k in ("motion", "image") if k in inputs}
+    if a.export:
+        args = tuple(data[k] for k in ("motion", "image") if k in data)
+        with torch.no_grad(), contextlib.redirect_stdout(sys.stderr):
+            torch.onnx.export(Forward(model).eval(), args, a.export, dynamo=True)
+        return
+    loaded = status_mib("VmRSS") if a.memory else None
     with torch.no_grad():
         if a.engine == "ort":
             run, ort_version = ort_runner(model, data, a.threads)
@@ -175,13 +191,27 @@ def main():
         if a.serve:
             serve(run, about)
             return
-        times = []
-        for _ in range(a.runs):
+        times, after = [], {}
+        for i in range(1, a.runs + 1):
             t0 = time.perf_counter()
             run()
             times.append(time.perf_counter() - t0)
+            if a.memory and (i in (1, 10, 100, 1000) or i == a.runs):
+                after[str(i)] = status_mib("VmRSS")
     times.sort()
+    if a.memory:
+        about.update(rss_loaded_mib=loaded, hwm_mib=status_mib("VmHWM"), rss_after=after)
     print(json.dumps({"median": times[len(times) // 2], "best": times[0], **about}))
+
+
+def status_mib(field):
+    """A field of /proc/self/status (VmRSS, VmHWM: what /usr/bin/time -v reports as the
+    maximum resident set size) in MiB."""
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith(field + ":"):
+                return int(line.split()[1]) / 1024.0
+    raise KeyError(field)
 
 
 def load(kind, authors, weights):

@@ -44,6 +44,9 @@ pub struct DeviceStats {
 pub struct KernelTime {
     pub dispatches: u64,
     pub seconds: f64,
+    /// FLOPs (2 per multiply-add) of the kernel's dispatches, where the executor counts them
+    /// (the CPU executor's convs and graph ops); 0 elsewhere.
+    pub flops: u64,
 }
 
 #[cfg(feature = "gpu")]

@@ -98,3 +98,23 @@ pub fn ctr_aggregate_shape(
     super::expect_shape(OP, "residual", residual, &out)?;
     Ok(out)
 }
+
+/// FLOPs of [`Backend::pgcn_attention`](crate::backend::Backend::pgcn_attention) into `out`
+/// (N, S, V, V) from `proj` (N, 2 S Ce, T, V): Ce T multiply-adds per adjacency entry.
+pub fn pgcn_attention_flops(out: [usize; 4], proj: &[usize]) -> u64 {
+    let [n, s, v, _] = out;
+    let ce = proj[1] / (2 * s).max(1);
+    2 * (n * s * v * v * ce * proj[2]) as u64
+}
+
+/// FLOPs of [`Backend::graph_aggregate`](crate::backend::Backend::graph_aggregate) into
+/// `out` (N, C, T, V): V multiply-adds per output.
+pub fn graph_aggregate_flops(out: [usize; 4]) -> u64 {
+    2 * (out.iter().product::<usize>() * out[3]) as u64
+}
+
+/// FLOPs of [`Backend::ctr_aggregate`](crate::backend::Backend::ctr_aggregate) into `out`
+/// (N, C, T, V) over `subsets` adjacencies: S V multiply-adds per output.
+pub fn ctr_aggregate_flops(out: [usize; 4], subsets: usize) -> u64 {
+    2 * (out.iter().product::<usize>() * subsets * out[3]) as u64
+}

@@ -28,6 +28,14 @@ impl Activation {
     }
 }
 
+/// FLOPs (2 per multiply-add) of a conv of weights `w_numel` into `out`: every output takes
+/// one multiply-add per weight of its output channel (`out[1]` channels). Counted by the
+/// executors' profiles and device counters.
+pub fn conv_flops(out: &[usize], w_numel: usize) -> u64 {
+    let per_output = w_numel / out.get(1).copied().unwrap_or(1).max(1);
+    2 * (out.iter().product::<usize>() * per_output) as u64
+}
+
 pub(crate) fn nctv(op: &'static str, what: &str, shape: &[usize]) -> Result<[usize; 4]> {
     match *shape {
         [n, c, t, v] if n * c * t * v > 0 => Ok([n, c, t, v]),

@@ -13,13 +13,14 @@ use std::collections::BTreeMap;
 use crate::backend::{Backend, BufferStats, Window3d};
 use crate::device::KernelTime;
 use crate::error::{Error, Result};
-use crate::ops::Activation;
 use crate::ops::conv::{NodeConv, Pointwise, Temporal};
 use crate::ops::elementwise::Unary;
 use crate::ops::encoding::Sinusoidal;
+use crate::ops::graph_conv as gc;
 use crate::ops::pool::MaxPool;
 use crate::ops::resize::Resize;
 use crate::ops::volume::Conv3d;
+use crate::ops::{Activation, conv_flops};
 
 use super::Simd;
 
@@ -39,8 +40,13 @@ impl Backend for Cpu {
         } else {
             String::new()
         };
+        let direct = if self.winograd() || level == Simd::Portable {
+            ""
+        } else {
+            ", direct K x 1 convs"
+        };
         format!(
-            "cpu: native f32, {} threads, {kernels}{lacking}",
+            "cpu: native f32, {} threads, {kernels}{lacking}{direct}",
             self.threads()
         )
     }
@@ -92,9 +98,12 @@ impl Backend for Cpu {
         residual: Option<&CpuTensor>,
         p: Pointwise,
     ) -> Result<CpuTensor> {
-        self.run_op("pointwise_conv", numel(&out) + conv_scratch(x, w), || {
-            conv::pointwise(self, x, w, bias, residual, p)
-        })
+        self.run_counted(
+            "pointwise_conv",
+            numel(&out) + conv_scratch(x, w),
+            conv_flops(&out, w.numel()),
+            || conv::pointwise(self, x, w, bias, residual, p),
+        )
     }
 
     fn temporal_conv_impl(
@@ -106,9 +115,12 @@ impl Backend for Cpu {
         residual: Option<&CpuTensor>,
         p: Temporal,
     ) -> Result<CpuTensor> {
-        self.run_op("temporal_conv", numel(&out) + conv_scratch(x, w), || {
-            conv::temporal(self, x, w, bias, residual, p, out[2])
-        })
+        self.run_counted(
+            "temporal_conv",
+            numel(&out) + conv_scratch(x, w),
+            conv_flops(&out, w.numel()),
+            || conv::temporal(self, x, w, bias, residual, p, out[2]),
+        )
     }
 
     fn channel_affine_impl(
@@ -176,9 +188,12 @@ impl Backend for Cpu {
         coef: &CpuTensor,
         adj: &CpuTensor,
     ) -> Result<CpuTensor> {
-        self.run_op("pgcn_attention", numel(&out), || {
-            graph_conv::pgcn_attention(self, proj, coef, adj)
-        })
+        self.run_counted(
+            "pgcn_attention",
+            numel(&out),
+            gc::pgcn_attention_flops(out, proj.shape()),
+            || graph_conv::pgcn_attention(self, proj, coef, adj),
+        )
     }
 
     fn graph_aggregate_impl(
@@ -187,9 +202,12 @@ impl Backend for Cpu {
         x: &CpuTensor,
         adj: &CpuTensor,
     ) -> Result<CpuTensor> {
-        self.run_op("graph_aggregate", numel(&out), || {
-            graph_conv::graph_aggregate(self, x, adj)
-        })
+        self.run_counted(
+            "graph_aggregate",
+            numel(&out),
+            gc::graph_aggregate_flops(out),
+            || graph_conv::graph_aggregate(self, x, adj),
+        )
     }
 
     fn ctr_relation_impl(
@@ -213,9 +231,12 @@ impl Backend for Cpu {
         residual: Option<&CpuTensor>,
         act: Activation,
     ) -> Result<CpuTensor> {
-        self.run_op("ctr_aggregate", numel(&out), || {
-            graph_conv::ctr_aggregate(self, x3, adj, pa, shift, residual, act)
-        })
+        self.run_counted(
+            "ctr_aggregate",
+            numel(&out),
+            gc::ctr_aggregate_flops(out, pa.shape()[0]),
+            || graph_conv::ctr_aggregate(self, x3, adj, pa, shift, residual, act),
+        )
     }
 
     fn max_pool_temporal_impl(
@@ -263,9 +284,12 @@ impl Backend for Cpu {
         bias: Option<&CpuTensor>,
         p: NodeConv,
     ) -> Result<CpuTensor> {
-        self.run_op("node_conv", numel(&out) + conv_scratch(x, w), || {
-            conv::node_conv(self, x, w, bias, p, out[2])
-        })
+        self.run_counted(
+            "node_conv",
+            numel(&out) + conv_scratch(x, w),
+            conv_flops(&out, w.numel()),
+            || conv::node_conv(self, x, w, bias, p, out[2]),
+        )
     }
 
     fn conv3d_impl(
@@ -276,9 +300,12 @@ impl Backend for Cpu {
         bias: Option<&CpuTensor>,
         p: Conv3d,
     ) -> Result<CpuTensor> {
-        self.run_op("conv3d", numel(&out) + conv_scratch(x, w), || {
-            volume::conv3d(self, x, w, bias, p, out)
-        })
+        self.run_counted(
+            "conv3d",
+            numel(&out) + conv_scratch(x, w),
+            conv_flops(&out, w.numel()),
+            || volume::conv3d(self, x, w, bias, p, out),
+        )
     }
 
     fn max_pool3d_impl(&self, out: [usize; 5], x: &CpuTensor, win: Window3d) -> Result<CpuTensor> {

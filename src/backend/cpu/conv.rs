@@ -15,6 +15,7 @@ use super::Isa;
 use super::arena::AlignedVec;
 use super::matmul::{View, matmul, matmul_sum};
 use super::packed_gemm;
+use super::winograd;
 use super::{Cpu, CpuTensor, for_parts};
 use crate::ops::Activation;
 use crate::ops::conv::{NodeConv, Pointwise, Temporal};
@@ -132,7 +133,7 @@ fn packed_lhs(cpu: &Cpu, w: &CpuTensor, dims: (usize, usize, usize)) -> Arc<Alig
 }
 
 /// The fused write-back of window `b` (its output `len` floats): bias, residual, ReLU.
-fn fused_epilogue<'a>(
+pub(super) fn fused_epilogue<'a>(
     bias: Option<&'a CpuTensor>,
     residual: Option<&'a CpuTensor>,
     act: Activation,
@@ -169,6 +170,13 @@ pub(super) fn temporal(
         to,
         p,
     };
+    if let Some(isa) = cpu
+        .isa()
+        .filter(|_| cpu.winograd() && winograd::applies(&shape))
+    {
+        winograd::temporal(isa, cpu, &mut y, x, w, (bias, residual), &shape);
+        return cpu.tensor(&[n, cout, to, v], y);
+    }
     if let Some(isa) = cpu.isa().filter(|_| cin_g > 1) {
         temporal_fused(isa, cpu, &mut y, x, w, (bias, residual), &shape);
         return cpu.tensor(&[n, cout, to, v], y);
@@ -184,11 +192,11 @@ pub(super) fn temporal(
 }
 
 /// The sizes of one K x 1 conv: x (Cin, T, V) per window, w (Cout, Cin/groups, K), Tout.
-struct TemporalShape {
-    x: (usize, usize, usize),
-    w: (usize, usize, usize),
-    to: usize,
-    p: Temporal,
+pub(super) struct TemporalShape {
+    pub x: (usize, usize, usize),
+    pub w: (usize, usize, usize),
+    pub to: usize,
+    pub p: Temporal,
 }
 
 impl TemporalShape {

@@ -23,6 +23,7 @@ mod packed_gemm;
 mod pool;
 mod resize;
 mod volume;
+mod winograd;
 
 use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, Mutex};
@@ -120,13 +121,24 @@ impl Simd {
         })
     }
 
-    /// The level `MMGCN_CPU_KERNELS` (else `MMGCN_SIMD`) names; native when neither is set
-    /// or the value is not one of the four (`Cpu::describe` then says what runs).
+    /// The level `MMGCN_CPU_KERNELS` (else `MMGCN_SIMD`) names; native when neither is set.
+    /// A value that is none of the four is said on stderr (once) and runs native.
     fn from_env() -> Self {
-        [Self::ENV, "MMGCN_SIMD"]
-            .iter()
-            .find_map(|v| std::env::var(v).ok().and_then(|s| Simd::parse(&s).ok()))
-            .unwrap_or(Simd::Native)
+        for var in [Self::ENV, "MMGCN_SIMD"] {
+            let Ok(value) = std::env::var(var) else {
+                continue;
+            };
+            match Simd::parse(&value) {
+                Ok(level) => return level,
+                // `Cpu::new` cannot fail, so a value it cannot read is said once, not
+                // dropped in silence.
+                Err(e) => {
+                    static SAID: std::sync::Once = std::sync::Once::new();
+                    SAID.call_once(|| eprintln!("mmgcn: {var}: {e}; running the native level"));
+                }
+            }
+        }
+        Simd::Native
     }
 
     /// The widest level this CPU runs.
@@ -182,11 +194,15 @@ enum Isa {
 /// Ops that chose an AVX-512 kernel, over the process ([`Cpu::avx512_ops`]).
 static AVX512_OPS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
 
+/// Convs that took the Winograd form, over the process ([`Cpu::winograd_convs`]).
+static WINOGRAD_CONVS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
 /// The native CPU executor (`--device cpu`). Cheap to clone: clones share buffers and threads.
 #[derive(Clone)]
 pub struct Cpu {
     inner: Arc<Inner>,
     simd: Simd,
+    winograd: bool,
 }
 
 impl Default for Cpu {
@@ -218,6 +234,7 @@ impl Cpu {
                 packed: Mutex::default(),
             }),
             simd: Simd::from_env(),
+            winograd: true,
         }
     }
 
@@ -240,6 +257,7 @@ impl Cpu {
                 packed: Mutex::default(),
             }),
             simd: Simd::from_env(),
+            winograd: true,
         })
     }
 
@@ -247,6 +265,25 @@ impl Cpu {
     pub fn with_simd(mut self, simd: Simd) -> Self {
         self.simd = simd;
         self
+    }
+
+    /// The same executor with the Winograd form of the stride-1 K x 1 convs (K a multiple of
+    /// 3, at least 32 channels each way; on by default wherever the SIMD level has a conv
+    /// GEMM) on or off. Off, they run as direct GEMMs: 9/5 the FLOPs, a different rounding.
+    pub fn with_winograd(mut self, on: bool) -> Self {
+        self.winograd = on;
+        self
+    }
+
+    /// Whether the Winograd form of the K x 1 convs is on ([`Cpu::with_winograd`]).
+    pub fn winograd(&self) -> bool {
+        self.winograd
+    }
+
+    /// Convs (of every CPU executor in this process) that took the Winograd form so far, so
+    /// a test can tell that it ran.
+    pub fn winograd_convs() -> u64 {
+        WINOGRAD_CONVS.load(std::sync::atomic::Ordering::Relaxed)
     }
 
     /// The hand-written SIMD kernels this executor runs.
@@ -422,6 +459,17 @@ impl Cpu {
         elems: usize,
         f: impl FnOnce() -> R + Send,
     ) -> Result<R> {
+        self.run_counted(op, elems, 0, f)
+    }
+
+    /// [`Self::run_op`] for an op of `flops` FLOPs, which its profile entry adds up.
+    fn run_counted<R: Send>(
+        &self,
+        op: &'static str,
+        elems: usize,
+        flops: u64,
+        f: impl FnOnce() -> R + Send,
+    ) -> Result<R> {
         self.reserve(op, elems)?;
         let profiling = self.profiling();
         let t0 = std::time::Instant::now();
@@ -435,6 +483,7 @@ impl Cpu {
                 let e = map.entry(op).or_default();
                 e.dispatches += 1;
                 e.seconds += t0.elapsed().as_secs_f64();
+                e.flops += flops;
             }
         }
         Ok(r)

@@ -283,8 +283,7 @@ fn record_conv<P: KernelParams>(
         ],
         conv_grid(tiling, out),
     )?;
-    let per_output = t.w.numel() / out[1].max(1);
-    ctx.add_flops(2 * (out.iter().product::<usize>() * per_output) as u64);
+    ctx.add_flops(crate::ops::conv_flops(&out, t.w.numel()));
     Ok(y)
 }
 
@@ -453,7 +452,7 @@ pub fn node_conv(
             y.binding(),
         ],
     )?;
-    ctx.add_flops(2 * (out.iter().product::<usize>() * (w.numel() / out[1])) as u64);
+    ctx.add_flops(crate::ops::conv_flops(&out, w.numel()));
     Ok(y)
 }
 

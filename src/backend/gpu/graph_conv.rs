@@ -100,7 +100,10 @@ pub fn pgcn_attention(
             )?;
         }
     }
-    ctx.add_flops(2 * (n * s * v * v * ce * proj.shape()[2]) as u64);
+    ctx.add_flops(crate::ops::graph_conv::pgcn_attention_flops(
+        out,
+        proj.shape(),
+    ));
     Ok(y)
 }
 
@@ -250,7 +253,7 @@ pub fn graph_aggregate(
         params,
         &[x.binding(), adj.binding(), y.binding()],
     )?;
-    ctx.add_flops(2 * (out.iter().product::<usize>() * v) as u64);
+    ctx.add_flops(crate::ops::graph_conv::graph_aggregate_flops(out));
     Ok(y)
 }
 
@@ -350,7 +353,7 @@ pub fn ctr_aggregate(
             &bindings,
         )?;
     }
-    ctx.add_flops(2 * (n * c * t * v * s * v) as u64);
+    ctx.add_flops(crate::ops::graph_conv::ctr_aggregate_flops(out, s));
     Ok(y)
 }
 

@@ -142,7 +142,7 @@ pub fn conv3d(
             ],
         )?;
     }
-    ctx.add_flops(2 * (out.iter().product::<usize>() * (w.numel() / out[1])) as u64);
+    ctx.add_flops(crate::ops::conv_flops(&out, w.numel()));
     Ok(y)
 }
 

@@ -13,6 +13,7 @@ mod timeline;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
+use mmgcn::backend::{Backend, Simd};
 pub use mmgcn::backend::{Executor, Opened};
 use mmgcn::device::{AdapterChoice, Context, DeviceOptions, KernelChoice, Precision};
 pub use mmgcn::with_backend;
@@ -132,6 +133,33 @@ pub struct DeviceArgs {
     /// where it is missing). Also read from MMGCN_PRECISION.
     #[arg(long, value_enum, env = "MMGCN_PRECISION", default_value_t = PrecisionArg::F32)]
     precision: PrecisionArg,
+    /// The native CPU executor's hand-written SIMD kernels: native (the widest this CPU
+    /// has), avx512, avx2 (AVX2 + FMA) or portable (none: GEMMs and plain loops); a level
+    /// the CPU lacks comes down to the widest it has. Also read from MMGCN_CPU_KERNELS.
+    #[arg(long, value_enum, env = "MMGCN_CPU_KERNELS", value_name = "LEVEL")]
+    cpu_kernels: Option<CpuKernelsArg>,
+}
+
+/// `--cpu-kernels`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum CpuKernelsArg {
+    #[value(alias = "auto")]
+    Native,
+    #[value(alias = "avx-512")]
+    Avx512,
+    Avx2,
+    Portable,
+}
+
+impl From<CpuKernelsArg> for Simd {
+    fn from(k: CpuKernelsArg) -> Self {
+        match k {
+            CpuKernelsArg::Native => Simd::Native,
+            CpuKernelsArg::Avx512 => Simd::Avx512,
+            CpuKernelsArg::Avx2 => Simd::Avx2,
+            CpuKernelsArg::Portable => Simd::Portable,
+        }
+    }
 }
 
 /// `--precision`.
@@ -195,9 +223,17 @@ impl DeviceArgs {
 
     /// Opens the executor, with a line saying which and why.
     pub fn open(&self) -> mmgcn::Result<(Opened, String)> {
-        self.executor().open_with(DeviceOptions {
+        let (opened, said) = self.executor().open_with(DeviceOptions {
             kernels: self.kernels.into(),
             precision: self.precision.into(),
+        })?;
+        Ok(match (opened, self.cpu_kernels) {
+            (Opened::Cpu(cpu), Some(level)) => {
+                let cpu = cpu.with_simd(level.into());
+                let said = format!("{said}; {}", cpu.describe());
+                (Opened::Cpu(cpu), said)
+            }
+            (opened, _) => (opened, said),
         })
     }
 }
