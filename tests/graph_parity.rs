@@ -358,25 +358,31 @@ fn resize_matches_reference<B: Backend>(g: &B) {
 
 fn node_conv_matches_reference<B: Backend>(g: &B) {
     let mut r = rng(39);
-    // (N, Cin, T, V, Cout, K, padding, groups): PGCN's (1 x 26), TFGCN's depthwise (3 x 26).
-    for &(n, cin, t, v, cout, k, pad, groups) in &[
-        (2, 33, 6, 26, 9, 1, 0, 1),
-        (2, 17, 23, 26, 17, 3, 1, 17),
-        (3, 8, 5, 26, 14, 1, 0, 1),
-        (1, 6, 4, 7, 4, 3, 1, 2),
+    // (N, Cin, T, V, Cout, K, padding, groups, stride): PGCN's (1 x 26), TFGCN's depthwise
+    // (3 x 26); dense ones with taps reading padding at both ends, and a stride.
+    for &(n, cin, t, v, cout, k, pad, groups, stride) in &[
+        (2, 33, 6, 26, 9, 1, 0, 1, 1),
+        (2, 17, 23, 26, 17, 3, 1, 17, 1),
+        (3, 8, 5, 26, 14, 1, 0, 1, 1),
+        (1, 6, 4, 7, 4, 3, 1, 2, 1),
+        (2, 5, 11, 26, 6, 3, 1, 1, 1),
+        (3, 4, 13, 7, 5, 5, 2, 1, 2),
     ] {
         let x = random(&mut r, &[n, cin, t, v], 1.0);
         let w = random(&mut r, &[cout, cin / groups, k, v], 0.3);
         let b = random(&mut r, &[cout], 0.5);
         for (bias, act) in [(true, Activation::Relu), (false, Activation::None)] {
             let p = NodeConv {
-                stride: 1,
+                stride,
                 padding: pad,
                 groups,
                 act,
             };
             compare!(
-                format!("node_conv {cin}x{t}x{v} -> {cout}, K {k}, groups {groups}, bias {bias}"),
+                format!(
+                    "node_conv {cin}x{t}x{v} -> {cout}, K {k}, groups {groups}, stride \
+                     {stride}, bias {bias}"
+                ),
                 g,
                 &[&x, &w, &b],
                 REL,

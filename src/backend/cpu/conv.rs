@@ -460,18 +460,46 @@ pub(super) fn node_conv(
         let rows = cin * k * v;
         let lhs = View::row_major(w.data(), 0, rows);
         for_parts(cpu, &mut y, n, rows * to, |b, yb, col, threaded| {
-            for (r, row) in col.chunks_mut(to).enumerate() {
-                let (c, j, node) = (r / (k * v), (r / v) % k, r % v);
-                for (f, out) in row.iter_mut().enumerate() {
-                    *out = src(f, j).map_or(0.0, |s| x.data()[((b * cin + c) * t + s) * v + node]);
-                }
-            }
+            let xb = &x.data()[b * cin * t * v..][..cin * t * v];
+            node_columns(col, xb, (cin, t, v), (k, to), p);
             let rhs = View::row_major(col, 0, to);
             matmul((cout, to, rows), yb, 0, to, lhs, rhs, acc, threaded);
         });
     }
     relu(&mut y, p.act);
     cpu.tensor(&[n, cout, to, 1], y)
+}
+
+/// `col` (Cin K V, Tout) := the input each output frame's taps read (row (c, j, node), zero
+/// where a tap reads padding): a frame row of V nodes at a time, where one element at a time
+/// (with its row's indices divided out) was most of a PGCN head's node convs.
+fn node_columns(
+    col: &mut [f32],
+    xb: &[f32],
+    (cin, t, v): (usize, usize, usize),
+    (k, to): (usize, usize),
+    p: NodeConv,
+) {
+    for (cj, rows) in col[..cin * k * v * to].chunks_mut(v * to).enumerate() {
+        let (c, j) = (cj / k, cj % k);
+        // Output frames whose tap j reads inside the input: 0 <= f * stride + j - pad < T.
+        let lo = p.padding.saturating_sub(j).div_ceil(p.stride).min(to);
+        let hi = (t + p.padding)
+            .saturating_sub(j)
+            .div_ceil(p.stride)
+            .clamp(lo, to);
+        for row in rows.chunks_mut(to) {
+            row[..lo].fill(0.0);
+            row[hi..].fill(0.0);
+        }
+        for f in lo..hi {
+            let s = f * p.stride + j - p.padding;
+            let frame = &xb[(c * t + s) * v..][..v];
+            for (node, &value) in frame.iter().enumerate() {
+                rows[node * to + f] = value;
+            }
+        }
+    }
 }
 
 pub(super) fn dims4(x: &CpuTensor) -> [usize; 4] {
