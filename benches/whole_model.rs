@@ -28,8 +28,8 @@
 //!
 //! `--profile` prints, after each cell's timing, the CPU executor's per-op profile of `--runs`
 //! more forwards: each op's share of the time, and for the convs and graph ops their GFLOP/s
-//! and share of the FMA peak of the executor's threads at its SIMD level, measured on the spot
-//! (twelve independent FMA chains per thread).
+//! and share of the FMA peak of the executor's threads at its SIMD level, measured right
+//! before each cell's profile (twelve independent FMA chains per thread).
 //!
 //! `--winograd off` runs the CPU executor's stride-1 K x 1 convs in their direct form
 //! ([`Cpu::with_winograd`]), to time the Winograd form against it.
@@ -647,13 +647,13 @@ fn cpu_name(model: &str, o: &Options) -> String {
 }
 
 /// With `--profile`, the CPU executor's per-op profile of `cell` (after its timing, so the
-/// profiling never touches a timed forward), against the FMA peak measured once per run.
+/// profiling never touches a timed forward), against the FMA peak measured right before it
+/// (a shared machine's speed drifts by tens of percent over a run).
 fn profile_cell(cpu: &Cpu, model: &Model<Cpu>, cell: &Cell, o: &Options) {
-    static PEAK: std::sync::OnceLock<f64> = std::sync::OnceLock::new();
     if !o.profile {
         return;
     }
-    let peak = *PEAK.get_or_init(|| cpu_profile::fma_peak(cpu.simd_level(), cpu.threads()));
+    let peak = cpu_profile::fma_peak(cpu.simd_level(), cpu.threads());
     println!(
         "{} T {} N {}, {}:",
         model.kind(),

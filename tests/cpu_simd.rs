@@ -116,7 +116,8 @@ fn run(
 /// of 8 or 4, columns not of 48 or 16, depth over one KC block, a stride, groups, ReLU fused;
 /// 1x1 convs, which take the `gemm` crate at the AVX2 level, against the reference only;
 /// node counts below, at and between the 8-lane vectors; conv3d rows not a multiple of 6 or
-/// 12 positions, channels not of 16 or 32). Without AVX2 the level says what runs instead.
+/// 12 positions, channels not of 16 or 32; PGCN's attention at node counts across its row
+/// passes and column halves). Without AVX2 the level says what runs instead.
 #[test]
 fn the_avx2_kernels_equal_the_avx512_ones_to_the_bit() {
     let avx2 = Cpu::with_threads(2).unwrap().with_simd(Simd::Avx2);
@@ -199,6 +200,39 @@ fn the_avx2_kernels_equal_the_avx512_ones_to_the_bit() {
                 got.data(),
                 other.data(),
                 "graph_aggregate V {v}: AVX2 and AVX-512 differ"
+            );
+        }
+    }
+    // PGCN's attention adjacency: V at the kernels' row-pass edges (13, the AVX-512 pass;
+    // 16 and 17, one and two 16-column halves; 26; 32) and Ce T of one block and of several
+    // blocks of 128 with a remainder.
+    for (v, ce, t) in [
+        (13, 4, 30),
+        (16, 2, 50),
+        (17, 8, 41),
+        (26, 16, 37),
+        (32, 3, 10),
+    ] {
+        let subsets = 3;
+        let proj = random(&mut r, &[2, 2 * subsets * ce, t, v], 1.0);
+        let coef = random(&mut r, &[subsets], 2.0);
+        let adj = random(&mut r, &[subsets, v, v], 0.5);
+        let f = |b: &Cpu, t: &[<Cpu as Backend>::Tensor]| b.pgcn_attention(&t[0], &t[1], &t[2]);
+        let got = run(&avx2, f, &[&proj, &coef, &adj]);
+        let want = Reference.pgcn_attention(&proj, &coef, &adj).unwrap();
+        assert_close(
+            &format!("avx2 pgcn_attention V {v} Ce {ce} T {t}"),
+            &got,
+            &want,
+            1e-5,
+            1e-4,
+        );
+        if wide.runs_avx512() {
+            let other = run(&wide, f, &[&proj, &coef, &adj]);
+            assert_eq!(
+                got.data(),
+                other.data(),
+                "pgcn_attention V {v}: AVX2 and AVX-512 differ"
             );
         }
     }

@@ -31,7 +31,7 @@ impl Backend for Cpu {
         let level = self.simd_level();
         let kernels = match level {
             Simd::Avx512 => "AVX-512 kernels".to_string(),
-            Simd::Avx2 => "AVX2 kernels (conv GEMM)".to_string(),
+            Simd::Avx2 => "AVX2 kernels".to_string(),
             _ => "GEMM-only".to_string(),
         };
         let asked = self.simd();

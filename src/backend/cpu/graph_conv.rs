@@ -15,7 +15,7 @@ use super::{Cpu, CpuTensor, Isa, for_parts};
 use crate::ops::Activation;
 
 /// proj (N, 2*S*Ce, T, V), coef (S), adj (S, V, V) -> (N, S, V, V):
-/// `sigmoid(coef[i] * a_i^T b_i / (Ce*T)) + adj[i]`. Where the CPU has AVX-512 and
+/// `sigmoid(coef[i] * a_i^T b_i / (Ce*T)) + adj[i]`. At the AVX-512 and AVX2 levels, for
 /// 13 <= V <= 32, each (window, subset) is one task summing Ce*T rank-1 updates of its V x V
 /// in registers (a GEMM call per 26 x 26 product spent more on packing and threads than on
 /// its 2.6 MFLOP); else one GEMM per product.
@@ -38,13 +38,18 @@ pub(super) fn pgcn_attention(
             *e = sigmoid(scale * *e) + a;
         }
     };
-    if cpu.avx512() && (ATTENTION_ROWS..=LANES).contains(&v) {
+    if let Some(isa) = cpu.isa().filter(|_| (ATTENTION_ROWS..=LANES).contains(&v)) {
         y.par_chunks_mut(v * v).enumerate().for_each(|(task, out)| {
             let (b, i) = (task / subsets, task % subsets);
             let rows = |c0: usize| &proj.data()[(b * c2 + c0) * t * v..][..len * v];
             let (a, bt) = (rows(i * ce), rows((subsets + i) * ce));
-            // SAFETY: a and bt hold len rows of V <= 32 floats, out V x V; AVX-512F checked.
-            unsafe { outer_product_sums(out, a, bt, v) };
+            // SAFETY: a and bt hold len rows of V <= 32 floats, out V x V; `isa` checked.
+            unsafe {
+                match isa {
+                    Isa::Avx512 => outer_product_sums(out, a, bt, v),
+                    Isa::Avx2 => outer_product_sums_avx2(out, a, bt, v),
+                }
+            };
             finish(out, i);
         });
         return cpu.tensor(&[n, subsets, v, v], y);
@@ -135,6 +140,72 @@ unsafe fn outer_product_sums(out: &mut [f32], a: &[f32], b: &[f32], v: usize) {
 #[cfg(not(target_arch = "x86_64"))]
 unsafe fn outer_product_sums(_: &mut [f32], _: &[f32], _: &[f32], _: usize) {
     unreachable!("the AVX-512 attention runs only where the CPU has AVX-512F")
+}
+
+/// Output rows per register pass of `outer_product_sums_avx2`, over 16 columns: 6 x 2
+/// accumulators, two vectors of b and a broadcast fill 15 of the 16 registers.
+const ATTENTION_ROWS_AVX2: usize = 6;
+
+/// [`outer_product_sums`] on AVX2 + FMA: per pass 6 rows x 16 columns of out in registers,
+/// columns 0..16 then 16..V. Each element sums the same FMAs in the same order (k within a
+/// block of 128 from zero, then the blocks added to out in turn), so the two agree to the bit.
+///
+/// # Safety
+/// As [`outer_product_sums`], with AVX2 and FMA for AVX-512F.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn outer_product_sums_avx2(out: &mut [f32], a: &[f32], b: &[f32], v: usize) {
+    use std::arch::x86_64::*;
+    const R: usize = ATTENTION_ROWS_AVX2;
+    assert!((ATTENTION_ROWS..=LANES).contains(&v) && a.len() == b.len());
+    assert!(a.len().is_multiple_of(v) && out.len() == v * v);
+    out.fill(0.0);
+    let k_len = a.len() / v;
+    for q0 in [0, 16].into_iter().filter(|&q0| q0 < v) {
+        let (m0, m1) = (lane_mask8(v - q0), lane_mask8(v.saturating_sub(q0 + 8)));
+        for done in (0..v).step_by(R) {
+            let p0 = done.min(v - R);
+            for k0 in (0..k_len).step_by(SUM_BLOCK) {
+                let mut lo = [_mm256_setzero_ps(); R];
+                let mut hi = [_mm256_setzero_ps(); R];
+                for k in k0..(k0 + SUM_BLOCK).min(k_len) {
+                    // SAFETY: row k of a and b lies inside them (k < K), lanes past V masked.
+                    unsafe {
+                        let (ra, rb) = (a.as_ptr().add(k * v), b.as_ptr().add(k * v + q0));
+                        let (b0, b1) = (
+                            _mm256_maskload_ps(rb, m0),
+                            _mm256_maskload_ps(rb.add(8), m1),
+                        );
+                        for i in 0..R {
+                            let x = _mm256_set1_ps(*ra.add(p0 + i));
+                            lo[i] = _mm256_fmadd_ps(x, b0, lo[i]);
+                            hi[i] = _mm256_fmadd_ps(x, b1, hi[i]);
+                        }
+                    }
+                }
+                // A copy for the run-time bound below, so the sums above stay in registers.
+                let mut sums = [[_mm256_setzero_ps(); 2]; R];
+                for i in 0..R {
+                    sums[i] = [lo[i], hi[i]];
+                }
+                for (i, [s0, s1]) in sums.iter().enumerate().skip(done - p0) {
+                    // SAFETY: row p0 + i < V of out, lanes past V masked.
+                    unsafe {
+                        let o = out.as_mut_ptr().add((p0 + i) * v + q0);
+                        let t0 = _mm256_add_ps(_mm256_maskload_ps(o, m0), *s0);
+                        let t1 = _mm256_add_ps(_mm256_maskload_ps(o.add(8), m1), *s1);
+                        _mm256_maskstore_ps(o, m0, t0);
+                        _mm256_maskstore_ps(o.add(8), m1, t1);
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(not(target_arch = "x86_64"))]
+unsafe fn outer_product_sums_avx2(_: &mut [f32], _: &[f32], _: &[f32], _: usize) {
+    unreachable!("the AVX2 attention runs only where the CPU has AVX2 and FMA")
 }
 
 /// The logistic function in a form that cannot overflow.

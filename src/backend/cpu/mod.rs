@@ -91,10 +91,10 @@ pub enum Simd {
     /// The AVX-512 kernels: the 1x1 / K x 1 conv GEMM, the direct conv3d, the graph
     /// aggregations.
     Avx512,
-    /// The AVX2 + FMA kernels: the K x 1 conv GEMM, the direct conv3d and the graph
-    /// aggregations, each equal to its AVX-512 twin to the bit (1x1 convs take the `gemm`
-    /// crate's GEMM, measured faster at this level; PGCN's attention adjacency, whose AVX-512
-    /// form holds 13 rows of 32 nodes in registers, runs as a GEMM here).
+    /// The AVX2 + FMA kernels: the K x 1 conv GEMM (and its Winograd form), the direct
+    /// conv3d, the graph aggregations and PGCN's attention adjacency, each equal to its
+    /// AVX-512 twin to the bit (1x1 convs take the `gemm` crate's GEMM, measured faster at
+    /// this level).
     Avx2,
     /// None: every op as GEMMs and plain loops.
     Portable,
