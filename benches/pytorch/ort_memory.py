@@ -12,10 +12,14 @@ forward 1, 10, 100, ... (`rss_after`).
 
 import argparse
 import json
-import struct
+import sys
+from pathlib import Path
 
 import numpy as np
 import onnxruntime as ort
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import safetensors_np  # noqa: E402  (beside this script)
 
 
 def status_mib(field):
@@ -27,38 +31,6 @@ def status_mib(field):
     raise KeyError(field)
 
 
-def read_f32(path):
-    with open(path, "rb") as f:
-        n = struct.unpack("<Q", f.read(8))[0]
-        header = json.loads(f.read(n))
-        data = f.read()
-    out = {}
-    for name, meta in header.items():
-        if name == "__metadata__":
-            continue
-        if meta["dtype"] != "F32":
-            raise SystemExit(f"{path}: {name} is {meta['dtype']}, expected F32")
-        a, b = meta["data_offsets"]
-        out[name] = np.frombuffer(data[a:b], dtype=np.float32).reshape(meta["shape"]).copy()
-    return out
-
-
-def write_f32(path, tensors):
-    header, blobs, offset = {}, [], 0
-    for name, a in tensors.items():
-        b = np.ascontiguousarray(a, dtype=np.float32).tobytes()
-        header[name] = {"dtype": "F32", "shape": list(a.shape), "data_offsets": [offset, offset + len(b)]}
-        blobs.append(b)
-        offset += len(b)
-    h = json.dumps(header).encode()
-    h += b" " * ((8 - len(h) % 8) % 8)
-    with open(path, "wb") as f:
-        f.write(struct.pack("<Q", len(h)))
-        f.write(h)
-        for b in blobs:
-            f.write(b)
-
-
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--onnx", required=True)
@@ -67,7 +39,7 @@ def main():
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--forwards", type=int, default=1)
     a = p.parse_args()
-    inputs = read_f32(a.input)
+    inputs = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in safetensors_np.read(a.input).items()}
     options = ort.SessionOptions()
     options.intra_op_num_threads = a.threads
     options.inter_op_num_threads = 1
@@ -81,7 +53,7 @@ def main():
     for i in range(1, a.forwards + 1):
         logits = session.run(None, feeds)[0]
         if i == 1:
-            write_f32(a.logits, {"logits": logits})
+            safetensors_np.write(a.logits, {"logits": logits})
         if i in (1, 10, 100, 1000) or i == a.forwards:
             after[str(i)] = status_mib("VmRSS")
     print(json.dumps({"engine": "ort", "ort": ort.__version__, "rss_loaded_mib": loaded,
