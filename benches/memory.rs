@@ -4,8 +4,11 @@
 //!
 //! ```text
 //! cargo bench --bench memory -- [--python PY] [--image 480x640] [--t 120] [--threads 2]
-//!     [--forwards 100]
+//!     [--forwards 100] [--memory-limit MIB]
 //! ```
+//!
+//! `--memory-limit` runs the CPU executor under `Cpu::set_memory_limit` (its tensors and
+//! scratch; kept buffers are released before an op would pass it).
 //!
 //! Each engine runs in a process of its own (this bench re-run as `--child`;
 //! `benches/pytorch/baseline.py --memory`; `benches/pytorch/ort_memory.py` on the dynamo
@@ -36,6 +39,8 @@ struct Options {
     t: usize,
     threads: usize,
     forwards: usize,
+    /// `Cpu::set_memory_limit` for the CPU executor, in MiB (`--memory-limit`).
+    memory_limit: Option<u64>,
 }
 
 fn options(args: &[String]) -> Options {
@@ -60,6 +65,10 @@ fn options(args: &[String]) -> Options {
         t: number("--t", 120),
         threads: number("--threads", 2),
         forwards: number("--forwards", 100).max(1),
+        memory_limit: value("--memory-limit").map(|v| {
+            v.parse()
+                .unwrap_or_else(|_| panic!("--memory-limit: expected MiB, found `{v}`"))
+        }),
     }
 }
 
@@ -77,6 +86,9 @@ fn status_mib(field: &str) -> f64 {
 /// The child: the CPU executor on the files, its memory as one JSON line.
 fn child(weights: &Path, input: &Path, logits: &Path, o: &Options) {
     let cpu = Cpu::with_threads(o.threads).expect("threads");
+    if let Some(mib) = o.memory_limit {
+        cpu.set_memory_limit(Some(mib << 20));
+    }
     let file = WeightFile::open(weights).expect("weights");
     let model = Model::load(&file, &cpu, None, None).expect("load");
     // The file's bytes are not the model's: dropped, as PyTorch drops its state dict.
@@ -185,10 +197,18 @@ fn main() {
             .arg(&input)
             .arg(files("cpu.safetensors"))
             .args(["--threads", &o.threads.to_string()])
-            .args(["--forwards", &o.forwards.to_string()]),
+            .args(["--forwards", &o.forwards.to_string()])
+            .args(
+                o.memory_limit
+                    .iter()
+                    .flat_map(|m| ["--memory-limit".to_string(), m.to_string()]),
+            ),
     );
     rows.push((
-        "ours (CPU executor)".to_string(),
+        match o.memory_limit {
+            Some(m) => format!("ours (CPU executor, memory limit {m} MiB)"),
+            None => "ours (CPU executor)".to_string(),
+        },
         ours,
         files("cpu.safetensors"),
     ));
