@@ -86,11 +86,29 @@ impl Arena {
         bytes_of(&self.free_list())
     }
 
-    /// Returns every free vector to the allocator (they count against the memory limit).
-    pub(super) fn release_free(&self) {
+    /// Returns free vectors to the allocator, the largest first, until at most `keep` bytes
+    /// of them are left (they count against the memory limit; releasing all of them would
+    /// make the next ops allocate again what they could have reused).
+    pub(super) fn release_free(&self, keep: u64) {
         let mut free = self.free_list();
-        self.bytes.fetch_sub(bytes_of(&free), Ordering::Relaxed);
-        free.clear();
+        let mut lens: Vec<usize> = free.keys().copied().collect();
+        lens.sort_unstable_by(|a, b| b.cmp(a));
+        let mut left = bytes_of(&free);
+        for len in lens {
+            let Some(vs) = free.get_mut(&len) else {
+                continue;
+            };
+            while left > keep && vs.pop().is_some() {
+                left -= 4 * len as u64;
+                self.bytes.fetch_sub(4 * len as u64, Ordering::Relaxed);
+            }
+            if vs.is_empty() {
+                free.remove(&len);
+            }
+            if left <= keep {
+                break;
+            }
+        }
     }
 
     pub(super) fn set_poison(&self, on: bool) {
@@ -176,6 +194,28 @@ impl std::ops::DerefMut for AlignedVec {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Releasing down to a budget returns the largest free vectors first and keeps the
+    /// rest for reuse; a budget of 0 returns them all.
+    #[test]
+    fn release_returns_the_largest_free_vectors_first() {
+        let arena = Arena::default();
+        let vs: Vec<Vec<f32>> = [1000, 10, 10, 500, 20]
+            .iter()
+            .map(|&n| arena.take(n))
+            .collect();
+        vs.into_iter().for_each(|v| arena.give(v));
+        assert_eq!(arena.free_bytes(), 4 * 1540);
+        arena.release_free(4 * 600);
+        // 1000 went first; then 500 still fits under 600 with the small ones (540).
+        assert_eq!(arena.free_bytes(), 4 * 540);
+        assert_eq!(arena.stats().allocated_bytes, 4 * 540);
+        let again = arena.take(500);
+        assert_eq!(arena.stats().allocations, 5, "the 500 kept was reused");
+        arena.give(again);
+        arena.release_free(0);
+        assert_eq!((arena.free_bytes(), arena.stats().allocated_bytes), (0, 0));
+    }
 
     #[test]
     fn aligned_vectors_start_on_a_cache_line() {

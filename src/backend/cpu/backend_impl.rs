@@ -100,7 +100,7 @@ impl Backend for Cpu {
     ) -> Result<CpuTensor> {
         self.run_counted(
             "pointwise_conv",
-            numel(&out) + conv_scratch(x, w),
+            numel(&out) + self.conv_scratch(x, w),
             conv_flops(&out, w.numel()),
             || conv::pointwise(self, x, w, bias, residual, p),
         )
@@ -117,7 +117,10 @@ impl Backend for Cpu {
     ) -> Result<CpuTensor> {
         self.run_counted(
             "temporal_conv",
-            numel(&out) + conv_scratch(x, w),
+            numel(&out)
+                + self
+                    .conv_scratch(x, w)
+                    .max(conv::winograd_scratch(self, x, w, p, out[2])),
             conv_flops(&out, w.numel()),
             || conv::temporal(self, x, w, bias, residual, p, out[2]),
         )
@@ -286,7 +289,8 @@ impl Backend for Cpu {
     ) -> Result<CpuTensor> {
         self.run_counted(
             "node_conv",
-            numel(&out) + conv_scratch(x, w),
+            // Its im2col columns, per thread: (Cin K V) rows of Tout.
+            numel(&out) + self.conv_scratch(x, w) + self.threads() * w.numel() / out[1] * out[2],
             conv_flops(&out, w.numel()),
             || conv::node_conv(self, x, w, bias, p, out[2]),
         )
@@ -302,7 +306,7 @@ impl Backend for Cpu {
     ) -> Result<CpuTensor> {
         self.run_counted(
             "conv3d",
-            numel(&out) + conv_scratch(x, w),
+            numel(&out) + self.conv_scratch(x, w) + volume::CONV3D_COLUMN_BLOCK,
             conv_flops(&out, w.numel()),
             || volume::conv3d(self, x, w, bias, p, out),
         )
@@ -344,8 +348,13 @@ fn numel(shape: &[usize]) -> usize {
     shape.iter().product()
 }
 
-/// Elements of scratch a conv may take beside its output: a padded or phase-split copy of the
-/// input, the packed weights, and one block of im2col columns.
-fn conv_scratch(x: &CpuTensor, w: &CpuTensor) -> usize {
-    2 * x.numel() + w.numel() + volume::CONV3D_COLUMN_BLOCK
+impl Cpu {
+    /// Elements of scratch a conv may take beside its output: a padded or phase-split copy
+    /// of the input, the packed weights, and a GEMM's packing per thread (a conv3d adds a
+    /// block of im2col columns, a node conv its columns). The memory limit counts them, so
+    /// too large a bound refuses or frees what a forward needs.
+    fn conv_scratch(&self, x: &CpuTensor, w: &CpuTensor) -> usize {
+        const PACKING_PER_THREAD: usize = 1 << 17;
+        2 * x.numel() + w.numel() + self.threads() * PACKING_PER_THREAD
+    }
 }

@@ -191,6 +191,31 @@ pub(super) fn temporal(
     cpu.tensor(&[n, cout, to, v], y)
 }
 
+/// Elements of scratch the Winograd form takes for this conv on `cpu`'s threads (its
+/// transformed input and GEMM outputs per thread, and its transformed weights); 0 where the
+/// direct form runs.
+pub(super) fn winograd_scratch(
+    cpu: &Cpu,
+    x: &CpuTensor,
+    w: &CpuTensor,
+    p: Temporal,
+    to: usize,
+) -> usize {
+    let [_, cin, t, v] = dims4(x);
+    let shape = TemporalShape {
+        x: (cin, t, v),
+        w: (w.shape()[0], w.shape()[1], w.shape()[2]),
+        to,
+        p,
+    };
+    // `simd_level`, not `isa`: asking does not count as choosing an AVX-512 kernel.
+    if !cpu.winograd() || cpu.simd_level() == super::Simd::Portable || !winograd::applies(&shape) {
+        return 0;
+    }
+    let weights = 5 * w.numel() / 3;
+    cpu.threads() * winograd::scratch_len(&shape, cpu.threads()) + weights
+}
+
 /// The sizes of one K x 1 conv: x (Cin, T, V) per window, w (Cout, Cin/groups, K), Tout.
 pub(super) struct TemporalShape {
     pub x: (usize, usize, usize),

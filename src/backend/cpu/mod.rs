@@ -445,8 +445,9 @@ impl Cpu {
                 limit: limit.saturating_sub(held),
             });
         }
-        if held + arena.free_bytes() + needed > limit {
-            arena.release_free();
+        let free = arena.free_bytes();
+        if held + free + needed > limit {
+            arena.release_free(limit.saturating_sub(held + needed));
         }
         Ok(())
     }

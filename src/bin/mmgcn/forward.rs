@@ -66,8 +66,9 @@ pub struct ForwardArgs {
     /// Run the forward this many times and report the steady-state time and allocations.
     #[arg(long, default_value_t = 1, value_name = "N")]
     repeat: usize,
-    /// After the timed forwards, run one more with every dispatch submitted and waited for on
-    /// its own, and print each kernel's share of the time (GPU devices only).
+    /// After the timed forwards, run one more with every op timed on its own (on a wgpu
+    /// adapter, every dispatch submitted and waited for alone) and print each one's share of
+    /// the time; on the CPU executor also each conv's and graph op's GFLOP/s.
     #[arg(long)]
     profile: bool,
     /// Run the chosen adapter and the CPU reference, compare every layer, name the first
@@ -346,13 +347,24 @@ fn print_profile<B: Backend>(
 ) -> mmgcn::Result<()> {
     b.set_profiling(true)?;
     model.run(b, motion, image)?;
-    let profile = b.profile();
+    let mut profile = b.profile();
     b.set_profiling(false)?;
+    profile.sort_by(|x, y| y.1.seconds.total_cmp(&x.1.seconds));
     let total: f64 = profile.iter().map(|(_, t)| t.seconds).sum();
     println!("profile of one forward, each op on its own ({total:.3} s in all):");
     for (name, t) in profile {
+        // The CPU executor counts its convs' and graph ops' FLOPs (the direct form's).
+        let rate = if t.flops > 0 && t.seconds > 0.0 {
+            format!(
+                " {:>8.3} GFLOP {:>7.1} GFLOP/s",
+                t.flops as f64 * 1e-9,
+                t.flops as f64 * 1e-9 / t.seconds
+            )
+        } else {
+            String::new()
+        };
         println!(
-            "  {name:<24} {:>5} dispatches {:>9.4} s {:>5.1}%",
+            "  {name:<24} {:>5} dispatches {:>9.4} s {:>5.1}%{rate}",
             t.dispatches,
             t.seconds,
             100.0 * t.seconds / total
