@@ -101,6 +101,18 @@ fn cases() -> Vec<Case> {
             pointwise,
         ),
         case(
+            "narrow_9x1_16ch_T120",
+            &[1, 16, 120, v],
+            &[16, 16, 9],
+            temporal(9, 1, 1),
+        ),
+        case(
+            "narrow_9x1_32ch_T120",
+            &[1, 32, 120, v],
+            &[32, 32, 9],
+            temporal(9, 1, 1),
+        ),
+        case(
             "pgcn_9x1_64ch_T120",
             &[1, 64, 120, v],
             &[64, 64, 9],

@@ -14,11 +14,11 @@
 //!    read from tile s on (the rows overlap, as a direct K x 1 conv's taps do);
 //! 3. `y[o][3τ + i][v] = Σ_k AT[i][k] U[k][o][τ V + v]`, with bias, residual and ReLU.
 //!
-//! The points are 0, 1, -1, 2 and infinity (the matrices below; `tests` derives them), the
-//! best conditioned set for five: the error is that of F(2, 3) / F(4, 3) in cuDNN, a few ulps
-//! of the sums' scale (measured in `tests/winograd.rs`). Each rounding of a transform sits
-//! in the sum of K multiply-adds, so the form is exact in exact arithmetic and differs from
-//! the direct form by f32 rounding only.
+//! The points are 0, 1, -1, 2 and infinity (the matrices below; `tests` derives them): the
+//! transforms' entries stay small (at most 3 in B^T, 4 in A^T), where F(2, 9) or F(4, 9) on
+//! 10 or 11 points would take powers up to 3^9. The form is exact in exact arithmetic and
+//! differs from the direct form by f32 rounding only: at most 4.4e-7 of the output's scale
+//! against the f64 reference, the direct form 2.8e-7 (`tests/winograd.rs`).
 
 use rayon::prelude::*;
 
@@ -58,8 +58,11 @@ const AT: [[f32; ALPHA]; M] = [
     [0.0, 1.0, 1.0, 4.0, 1.0],
 ];
 
-/// Fewest input and output channels for the form: below them the transforms' passes over
-/// memory cost more than the GEMMs save (measured in `benches/cpu_kernels.rs`).
+/// Fewest input and output channels for the form: its transforms pass over 5/3 of the input
+/// and of the output, which the GEMMs' savings pay for only from here (`benches/cpu_kernels.rs
+/// --only _9x1_ --levels native,native:direct` with the bound lowered, 9 x 1 at T 120, 1 and 2
+/// threads: 16 channels 1.10-1.15x the direct form's time, 32 channels 0.95-0.97x, 64
+/// channels 0.84-0.95x).
 const MIN_CHANNELS: usize = 32;
 
 /// Whether a conv of these sizes takes the Winograd form.
