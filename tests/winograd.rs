@@ -15,11 +15,10 @@ use mmgcn::ops::Activation;
 use mmgcn::ops::conv::Temporal;
 use mmgcn_reference::ErrorStats;
 
-/// The form's bound against the f64-summed reference, relative to the output's scale. The
-/// direct form's sums of Cin K products in f32 are off by ~1e-7 of that scale; the form adds
-/// the roundings of its transforms (entries up to 4 and 6 terms a sum), measured at most
-/// 1.1e-6 here over these cases. 1e-5 leaves room for other seeds, and fails a wrong
-/// matrix entry or tile offset by orders of magnitude.
+/// The form's bound against the f64-summed reference, relative to the output's scale. Over
+/// these cases the direct form is off by at most 2.8e-7 of that scale and the form, which
+/// adds the roundings of its transforms (entries up to 4, up to 4 terms a sum), by 4.4e-7
+/// (the test prints both). 1e-5 leaves room for other seeds; a B^T entry off by 1% fails it.
 const REL: f64 = 1e-5;
 
 struct Case {
