@@ -102,7 +102,10 @@ fn bench(c: &mut Criterion) {
         group.throughput(Throughput::Elements(flops as u64));
         // Every case is checked against the reference once, the largest too (a few seconds).
         let started = Instant::now();
-        let want = Reference.pointwise_conv(&x, &w, Some(&b), None, p).unwrap();
+        let want = Reference
+            .pointwise_conv(&x.cast(), &w.cast(), Some(&b.cast()), None, p)
+            .map(|t| t.cast::<f32>())
+            .unwrap();
         let ref_secs = started.elapsed().as_secs_f64();
         eprintln!(
             "reference: {cin}->{cout} over {t}x26: {:.2} GFLOP/s ({:.1} ms)",
@@ -128,7 +131,12 @@ fn bench(c: &mut Criterion) {
         // The reference is direct f64 loops: criterion times the smaller cases only.
         if cin * cout * t <= 256 * 512 * 30 {
             group.bench_function(format!("reference {cin}->{cout} T*V={t}*26"), |bch| {
-                bch.iter(|| Reference.pointwise_conv(&x, &w, Some(&b), None, p).unwrap())
+                bch.iter(|| {
+                    Reference
+                        .pointwise_conv(&x.cast(), &w.cast(), Some(&b.cast()), None, p)
+                        .map(|t| t.cast::<f32>())
+                        .unwrap()
+                })
             });
         }
     }

@@ -66,6 +66,8 @@ impl Graph {
 
     /// (3, V, V): identity, normalised inward, normalised outward. A link (i, j) sets
     /// `M[j][i] = 1`; each matrix is then divided by its column sums (zero columns stay zero).
+    /// In f32, as the authors' code keeps it (`A.astype(np.float32)` of the f64 quotients:
+    /// each entry 1/d correctly rounded, the same number an f32 division gives).
     pub fn adjacency(&self) -> HostTensor {
         let v = self.num_nodes;
         let mut a = HostTensor::zeros([3, v, v]);

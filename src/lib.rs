@@ -3,6 +3,7 @@
 //! (`mmgcn-reference`) that every kernel is checked against.
 //!
 //! Layers, bottom up (each imports only from those below it):
+//! - [`host_memory`]: what the process may still allocate (available memory, `ulimit -v`);
 //! - [`device`]: adapter choice, [`Context`](device::Context) (device, queue, pipeline cache,
 //!   buffer pool, the open command encoder);
 //! - [`tensor`]: [`GpuTensor`](tensor::GpuTensor), a pooled buffer and a shape;
@@ -47,6 +48,7 @@ pub mod backend;
 pub mod device;
 pub mod error;
 pub mod graph;
+pub mod host_memory;
 pub mod io;
 pub mod layout;
 pub mod metrics;
@@ -64,4 +66,4 @@ pub mod tensor;
 pub mod weights;
 
 pub use error::{Error, Result};
-pub use mmgcn_reference::{BatchNorm, ErrorStats, HostTensor};
+pub use mmgcn_reference::{BatchNorm, Element, ErrorStats, HostTensor};

@@ -1,8 +1,10 @@
 //! Weights trained in PyTorch, read from safetensors under the authors' state-dict names.
 //!
-//! [`WeightFile`] parses a file once (f32, f16, bf16 and f64 tensors, all upcast or rounded to
-//! f32; `num_batches_tracked` counters are recognised and set aside). A model's loader then
-//! reads it through a [`WeightReader`], which records every problem it meets (a missing name,
+//! [`WeightFile`] parses a file once (f32, f16, bf16 and f64 tensors; `num_batches_tracked`
+//! counters are recognised and set aside), keeping every value exactly: f16 and bf16 widen to
+//! f32 exactly, and f64 tensors keep their f64 values beside an f32 copy. A model's loader
+//! then reads it through a [`WeightReader`], in f64 (so the load-time folding of BatchNorm
+//! rounds nothing the reference keeps), which records every problem it meets (a missing name,
 //! a wrong shape) instead of stopping at the first, and at [`WeightReader::finish`] adds every
 //! name nothing used and returns them all as one [`Error::Weights`].
 
@@ -35,11 +37,20 @@ impl fmt::Display for StoredDtype {
     }
 }
 
-/// One stored tensor, already f32.
+/// One stored tensor: its values as f32 (exact unless it was stored in f64), and the f64
+/// values of an f64 tensor.
 #[derive(Clone, Debug)]
 pub struct StoredTensor {
     pub dtype: StoredDtype,
     pub tensor: HostTensor,
+    wide: Option<HostTensor<f64>>,
+}
+
+impl StoredTensor {
+    /// The values exactly as stored, in f64.
+    pub fn exact(&self) -> HostTensor<f64> {
+        self.wide.clone().unwrap_or_else(|| self.tensor.cast())
+    }
 }
 
 /// A parsed safetensors checkpoint.
@@ -93,6 +104,7 @@ impl WeightFile {
             }
             use safetensors::Dtype as D;
             let raw = view.data();
+            let mut wide = None;
             let (dtype, data): (StoredDtype, Vec<f32>) = match view.dtype() {
                 D::F32 => (
                     StoredDtype::F32,
@@ -112,12 +124,15 @@ impl WeightFile {
                         .map(|b| half::bf16::from_le_bytes([b[0], b[1]]).to_f32())
                         .collect(),
                 ),
-                D::F64 => (
-                    StoredDtype::F64,
-                    raw.chunks_exact(8)
-                        .map(|b| f64::from_le_bytes(b.try_into().expect("8-byte chunk")) as f32)
-                        .collect(),
-                ),
+                D::F64 => {
+                    let values: Vec<f64> = raw
+                        .chunks_exact(8)
+                        .map(|b| f64::from_le_bytes(b.try_into().expect("8-byte chunk")))
+                        .collect();
+                    let narrow = values.iter().map(|&v| v as f32).collect();
+                    wide = Some(values);
+                    (StoredDtype::F64, narrow)
+                }
                 other => {
                     unsupported.push(format!("`{name}` is {other:?}"));
                     continue;
@@ -131,7 +146,15 @@ impl WeightFile {
                     tensor.data()[i]
                 )));
             }
-            tensors.insert(name.to_string(), StoredTensor { dtype, tensor });
+            let wide = wide.map(|w| HostTensor::new(view.shape().to_vec(), w));
+            tensors.insert(
+                name.to_string(),
+                StoredTensor {
+                    dtype,
+                    tensor,
+                    wide,
+                },
+            );
         }
         if !unsupported.is_empty() {
             return Err(invalid(format!(
@@ -241,11 +264,11 @@ impl<'a> WeightReader<'a> {
     /// The tensor `name`, which must have shape `expected`. A missing or misshapen tensor is
     /// recorded and a zero placeholder of the expected shape returned so that loading goes on
     /// and finds the other problems; [`finish`](Self::finish) then fails, so the placeholder is
-    /// never run.
-    pub fn tensor(&mut self, name: &str, expected: &[usize]) -> HostTensor {
+    /// never run. The values are the stored ones exactly, in f64.
+    pub fn tensor(&mut self, name: &str, expected: &[usize]) -> HostTensor<f64> {
         self.used.insert(name.to_string());
         match self.file.get(name) {
-            Some(t) if t.tensor.shape() == expected => t.tensor.clone(),
+            Some(t) if t.tensor.shape() == expected => t.exact(),
             Some(t) => {
                 self.problems.push(WeightProblem::Misshapen {
                     name: name.to_string(),
@@ -263,7 +286,7 @@ impl<'a> WeightReader<'a> {
 
     /// The tensor `name` reshaped to `shape` (a conv weight (Cout, Cin, K, 1) read as
     /// (Cout, Cin, K), say); `stored` is the shape the file must hold.
-    pub fn tensor_as(&mut self, name: &str, stored: &[usize], shape: &[usize]) -> HostTensor {
+    pub fn tensor_as(&mut self, name: &str, stored: &[usize], shape: &[usize]) -> HostTensor<f64> {
         let t = self.tensor(name, stored);
         t.reshape(shape)
             .expect("same element count by construction")
@@ -274,8 +297,7 @@ impl<'a> WeightReader<'a> {
     pub fn batch_norm(&mut self, prefix: &str, channels: usize) -> BatchNorm {
         let mut part = |p: &str| {
             self.tensor(&format!("{prefix}.{p}"), &[channels])
-                .data()
-                .to_vec()
+                .into_data()
         };
         let bn = BatchNorm {
             weight: part("weight"),

@@ -66,7 +66,10 @@ fn each_op_with_an_avx512_kernel_runs_it_where_the_cpu_has_avx512() {
         |b, t| b.pointwise_conv(&t[0], &t[1], None, None, p),
         &[&x, &w],
     );
-    let want = Reference.pointwise_conv(&x, &w, None, None, p).unwrap();
+    let want = Reference
+        .pointwise_conv(&x.cast(), &w.cast(), None, None, p)
+        .map(|t| t.cast::<f32>())
+        .unwrap();
     check("pointwise_conv", got, want, before);
 
     let w = random(&mut r, &[32, 48, 9], 0.05);
@@ -80,13 +83,19 @@ fn each_op_with_an_avx512_kernel_runs_it_where_the_cpu_has_avx512() {
         |b, t| b.temporal_conv(&t[0], &t[1], None, None, p),
         &[&x, &w],
     );
-    let want = Reference.temporal_conv(&x, &w, None, None, p).unwrap();
+    let want = Reference
+        .temporal_conv(&x.cast(), &w.cast(), None, None, p)
+        .map(|t| t.cast::<f32>())
+        .unwrap();
     check("temporal_conv", got, want, before);
 
     let adj = random(&mut r, &[2, 3, 26, 26], 0.2);
     let before = Cpu::avx512_ops();
     let got = run(&cpu, |b, t| b.graph_aggregate(&t[0], &t[1]), &[&x, &adj]);
-    let want = Reference.graph_aggregate(&x, &adj).unwrap();
+    let want = Reference
+        .graph_aggregate(&x.cast(), &adj.cast())
+        .map(|t| t.cast::<f32>())
+        .unwrap();
     check("graph_aggregate", got, want, before);
 
     let v = random(&mut r, &[1, 8, 5, 11, 13], 1.0);
@@ -97,7 +106,10 @@ fn each_op_with_an_avx512_kernel_runs_it_where_the_cpu_has_avx512() {
     };
     let before = Cpu::avx512_ops();
     let got = run(&cpu, |b, t| b.conv3d(&t[0], &t[1], None, p), &[&v, &w]);
-    let want = Reference.conv3d(&v, &w, None, p).unwrap();
+    let want = Reference
+        .conv3d(&v.cast(), &w.cast(), None, p)
+        .map(|t| t.cast::<f32>())
+        .unwrap();
     check("conv3d", got, want, before);
 }
 
@@ -147,7 +159,14 @@ fn the_avx2_kernels_equal_the_avx512_ones_to_the_bit() {
         };
         let got = run(&avx2, f, &[&x, &w, &bias, &res]);
         let want = Reference
-            .pointwise_conv(&x, &w, Some(&bias), Some(&res), p)
+            .pointwise_conv(
+                &x.cast(),
+                &w.cast(),
+                Some(&bias.cast()),
+                Some(&res.cast()),
+                p,
+            )
+            .map(|t| t.cast::<f32>())
             .unwrap();
         assert_close(
             &format!("avx2 pointwise {cin}->{cout}"),
@@ -170,7 +189,10 @@ fn the_avx2_kernels_equal_the_avx512_ones_to_the_bit() {
         let f =
             |b: &Cpu, t: &[<Cpu as Backend>::Tensor]| b.temporal_conv(&t[0], &t[1], None, None, p);
         let got = run(&avx2, f, &[&x, &w]);
-        let want = Reference.temporal_conv(&x, &w, None, None, p).unwrap();
+        let want = Reference
+            .temporal_conv(&x.cast(), &w.cast(), None, None, p)
+            .map(|t| t.cast::<f32>())
+            .unwrap();
         assert_close(&format!("avx2 temporal {p:?}"), &got, &want, 1e-5, 1e-4);
         if wide.runs_avx512() {
             let other = run(&wide, f, &[&x, &w]);
@@ -186,7 +208,10 @@ fn the_avx2_kernels_equal_the_avx512_ones_to_the_bit() {
         let adj = random(&mut r, &[2, 3, v, v], 0.3);
         let f = |b: &Cpu, t: &[<Cpu as Backend>::Tensor]| b.graph_aggregate(&t[0], &t[1]);
         let got = run(&avx2, f, &[&x, &adj]);
-        let want = Reference.graph_aggregate(&x, &adj).unwrap();
+        let want = Reference
+            .graph_aggregate(&x.cast(), &adj.cast())
+            .map(|t| t.cast::<f32>())
+            .unwrap();
         assert_close(
             &format!("avx2 graph_aggregate V {v}"),
             &got,
@@ -219,7 +244,10 @@ fn the_avx2_kernels_equal_the_avx512_ones_to_the_bit() {
         let adj = random(&mut r, &[subsets, v, v], 0.5);
         let f = |b: &Cpu, t: &[<Cpu as Backend>::Tensor]| b.pgcn_attention(&t[0], &t[1], &t[2]);
         let got = run(&avx2, f, &[&proj, &coef, &adj]);
-        let want = Reference.pgcn_attention(&proj, &coef, &adj).unwrap();
+        let want = Reference
+            .pgcn_attention(&proj.cast(), &coef.cast(), &adj.cast())
+            .map(|t| t.cast::<f32>())
+            .unwrap();
         assert_close(
             &format!("avx2 pgcn_attention V {v} Ce {ce} T {t}"),
             &got,
@@ -247,7 +275,10 @@ fn the_avx2_kernels_equal_the_avx512_ones_to_the_bit() {
         };
         let f = |b: &Cpu, t: &[<Cpu as Backend>::Tensor]| b.conv3d(&t[0], &t[1], Some(&t[2]), p);
         let got = run(&avx2, f, &[&v, &w, &bias]);
-        let want = Reference.conv3d(&v, &w, Some(&bias), p).unwrap();
+        let want = Reference
+            .conv3d(&v.cast(), &w.cast(), Some(&bias.cast()), p)
+            .map(|t| t.cast::<f32>())
+            .unwrap();
         assert_close(&format!("avx2 conv3d {p:?}"), &got, &want, 1e-5, 1e-4);
         if wide.runs_avx512() {
             let other = run(&wide, f, &[&v, &w, &bias]);

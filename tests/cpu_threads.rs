@@ -47,7 +47,8 @@ fn cases() -> Vec<Case> {
         let x = random(&mut r, &[n, cin, t, 26], 1.0);
         let w = random(&mut r, &[cout, cin], (cin as f32).sqrt().recip());
         let want = Reference
-            .pointwise_conv(&x, &w, None, None, Pointwise::default())
+            .pointwise_conv(&x.cast(), &w.cast(), None, None, Pointwise::default())
+            .map(|t| t.cast::<f32>())
             .unwrap();
         let run = move |c: &Cpu| {
             on(
@@ -75,7 +76,10 @@ fn cases() -> Vec<Case> {
             act: Activation::Relu,
             ..Temporal::default()
         };
-        let want = Reference.temporal_conv(&x, &w, Some(&b), None, p).unwrap();
+        let want = Reference
+            .temporal_conv(&x.cast(), &w.cast(), Some(&b.cast()), None, p)
+            .map(|t| t.cast::<f32>())
+            .unwrap();
         let run = move |c: &Cpu| {
             on(
                 c,
@@ -96,7 +100,10 @@ fn cases() -> Vec<Case> {
         padding: [1, 3, 3],
         act: Activation::None,
     };
-    let want = Reference.conv3d(&x, &w, None, p).unwrap();
+    let want = Reference
+        .conv3d(&x.cast(), &w.cast(), None, p)
+        .map(|t| t.cast::<f32>())
+        .unwrap();
     let run = move |c: &Cpu| {
         on(
             c,
@@ -108,7 +115,10 @@ fn cases() -> Vec<Case> {
     // graph_aggregate: C*T rows against V columns (rows split).
     let x = random(&mut r, &[2, 64, 61, 26], 1.0);
     let adj = random(&mut r, &[2, 3, 26, 26], 0.3);
-    let want = Reference.graph_aggregate(&x, &adj).unwrap();
+    let want = Reference
+        .graph_aggregate(&x.cast(), &adj.cast())
+        .map(|t| t.cast::<f32>())
+        .unwrap();
     let run = move |c: &Cpu| {
         on(
             c,

@@ -90,7 +90,7 @@ fn check_shape_errors<B: Backend>(b: &B) {
     let m = message(b.sinusoidal_encoding(&x, &scales, Sinusoidal::default()));
     assert!(m.contains("out_dim 384") && m.contains("2 * 5"), "{m}");
 
-    let m = message(b.upload(&HostTensor::zeros([2, 0, 3])));
+    let m = message(b.upload(&HostTensor::<f32>::zeros([2, 0, 3])));
     assert!(
         m.contains("no zero-sized dimension") && m.contains("[2, 0, 3]"),
         "{m}"
@@ -210,10 +210,20 @@ fn one_sample_narrows_are_views_where_the_offset_is_bindable() {
     };
     // The parent was dropped; the view still reads its channels 2, 3 and 4.
     let got = g.download(&view).unwrap();
-    assert_eq!(got, Reference.narrow_channels(&x, 2, 3).unwrap());
+    assert_eq!(
+        got,
+        Reference
+            .narrow_channels(&x.cast(), 2, 3)
+            .map(|t| t.cast::<f32>())
+            .unwrap()
+    );
     // Two samples, or a window off the alignment (a channel of 4 bytes fewer), copy.
-    let two = g.upload(&HostTensor::zeros([2, 6, 1, plane])).unwrap();
-    let off = g.upload(&HostTensor::zeros([1, 6, 1, plane - 1])).unwrap();
+    let two = g
+        .upload(&HostTensor::<f32>::zeros([2, 6, 1, plane]))
+        .unwrap();
+    let off = g
+        .upload(&HostTensor::<f32>::zeros([1, 6, 1, plane - 1]))
+        .unwrap();
     for (t, what) in [(&two, "two samples"), (&off, "an unaligned window")] {
         let d0 = ctx.stats().dispatches;
         g.narrow_channels(t, 1, 2).unwrap();

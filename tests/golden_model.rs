@@ -118,14 +118,28 @@ fn tiny_ikea_pgcn_matches_golden<B: Backend>(b: &B) {
     check(b, &f, ModelKind::Pgcn);
 }
 
+/// Sizes no tile, window or fixture above has: T = 82, 97 and 133 with three windows a batch
+/// (PGCN in bimacs at T = 82, where PyTorch's nearest resize takes another source frame than
+/// `floor(dst * in / out)`; both models in IKEA's pixels, whose offset from zero data_bn
+/// cancels).
+fn odd_sizes_in_both_layouts_match_golden<B: Backend>(b: &B) {
+    for (case, kind) in [
+        ("pgcn_bimacs_tiny_T82_N3", ModelKind::Pgcn),
+        ("tfgcn_ikea_tiny_T133_N3", ModelKind::Tfgcn),
+        ("pgcn_ikea_tiny_T97_N3", ModelKind::Pgcn),
+    ] {
+        check(b, &fixtures::layout_case(case), kind);
+    }
+}
+
 fn reduced_mmgcn_matches_golden<B: Backend>(b: &B) {
     if let Some(f) = fixtures::full("mmgcn_reduced_T90") {
         check(b, &f, ModelKind::Mmgcn);
     }
 }
 
+// The reference is checked against the same fixtures, far tighter, in reference_fidelity.rs.
 per_executor!(
-    reference;
     tiny_tfgcn_matches_golden,
     full_tfgcn_matches_golden,
     tiny_pgcn_matches_golden,
@@ -136,5 +150,6 @@ per_executor!(
     tiny_early_fusion_mmgcn_matches_golden,
     tiny_ikea_tfgcn_matches_golden,
     tiny_ikea_pgcn_matches_golden,
+    odd_sizes_in_both_layouts_match_golden,
     reduced_mmgcn_matches_golden,
 );

@@ -17,14 +17,18 @@ use mmgcn::ops::conv::{Pointwise, Temporal};
 use mmgcn::ops::elementwise::Unary;
 use mmgcn::ops::encoding::Sinusoidal;
 use mmgcn::ops::normalization::{data_bn_affine, fold_batch_norm};
+use mmgcn::ops::resize::Resize;
 use mmgcn::{BatchNorm, HostTensor};
 use mmgcn_reference as reference;
 use rand::Rng;
 
 const CONV_REL: f64 = 1e-5;
 
-fn conv_abs_tol(want: &HostTensor) -> f64 {
-    let max = want.data().iter().fold(0f32, |m, v| m.max(v.abs())) as f64;
+fn conv_abs_tol<E: mmgcn_reference::Element>(want: &HostTensor<E>) -> f64 {
+    let max = want
+        .data()
+        .iter()
+        .fold(0f64, |m, v| m.max(v.to_f64().abs()));
     CONV_REL * max.max(1.0)
 }
 
@@ -80,7 +84,14 @@ fn pointwise_conv_matches_reference<B: Backend>(g: &B) {
                 )
                 .unwrap();
             let want = Reference
-                .pointwise_conv(&x, &w, bias.then_some(&b), residual.then_some(&res), p)
+                .pointwise_conv(
+                    &x.cast(),
+                    &w.cast(),
+                    bias.then_some(&b.cast()),
+                    residual.then_some(&res.cast()),
+                    p,
+                )
+                .map(|t| t.cast::<f32>())
                 .unwrap();
             let what = format!(
                 "pointwise {n}x{cin}x{t}x{v} -> {cout}, stride {stride}, bias {bias}, residual {residual}, {act:?}"
@@ -120,10 +131,14 @@ fn temporal_conv_matches_reference<B: Backend>(g: &B) {
             groups,
             act: Activation::Relu,
         };
-        let want = Reference.temporal_conv(&x, &w, Some(&b), None, p).unwrap();
+        let want = Reference
+            .temporal_conv(&x.cast(), &w.cast(), Some(&b.cast()), None, p)
+            .map(|t| t.cast::<f32>())
+            .unwrap();
         let res = random(&mut r, want.shape(), 1.0);
         let want_res = Reference
-            .temporal_conv(&x, &w, Some(&b), Some(&res), p)
+            .temporal_conv(&x.cast(), &w.cast(), Some(&b.cast()), Some(&res.cast()), p)
+            .map(|t| t.cast::<f32>())
             .unwrap();
         let (xg, wg, bg, rg) = (
             g.upload(&x).unwrap(),
@@ -164,8 +179,9 @@ fn folded_batch_norm_on_gpu_matches_conv_then_batch_norm<B: Backend>(g: &B) {
         ..Default::default()
     };
     let w4 = w.clone().reshape([cout, cin, 9, 1]).unwrap();
-    let want = reference::batch_norm(&reference::conv2d(&x, &w4, Some(&b), p), &bn);
-    let (wf, bf) = fold_batch_norm(&w, Some(&b), &bn).unwrap();
+    let conv = reference::conv2d(&x.cast(), &w4.cast(), Some(&b.cast()), p);
+    let want = reference::batch_norm(&conv, &bn);
+    let (wf, bf) = fold_batch_norm(&w.cast(), Some(&b.cast()), &bn).unwrap();
     let tp = Temporal {
         stride: 2,
         padding: 4,
@@ -204,40 +220,55 @@ fn channel_affine_and_data_bn_match_reference<B: Backend>(g: &B) {
         running_var: (0..78).map(|_| r.random_range(100.0..6e4)).collect(),
         eps: 1e-5,
     };
-    let want = reference::data_batch_norm(&motion, &bn);
-    let (scale, shift) = data_bn_affine(&bn, 3, v).unwrap();
+    let want = reference::data_batch_norm(&motion.cast(), &bn);
+    let [centre, scale, shift] = data_bn_affine(&bn, 3, v).unwrap();
     let x = motion.clone().reshape([n, 3, t, v]).unwrap();
-    let got = g
-        .download(
-            &g.channel_affine(
-                &g.upload(&x).unwrap(),
-                &g.upload(&scale).unwrap(),
-                &g.upload(&shift).unwrap(),
-                Activation::None,
-            )
-            .unwrap(),
-        )
-        .unwrap();
-    // One fma with f32-rounded scale and shift: outputs reach ~40, where an f32 ulp is 3.8e-6,
-    // so 1e-5 allows the roundings of scale, shift and the fma (about 3 ulps).
-    assert_close("data_bn as a (C, V) affine", &got, &want, 1e-5, 1e-6);
+    let affine = |x: &HostTensor, params: [&HostTensor<f64>; 3], act| {
+        let [m, s, b] = params.map(|p| g.upload_f32(p).unwrap());
+        let y = g.channel_affine(&g.upload_f32(x).unwrap(), &m, &s, &b, act);
+        g.download(&y.unwrap()).unwrap()
+    };
+    let got = affine(&x, [&centre, &scale, &shift], Activation::None);
+    // The centre first, then one fma with the f32-rounded scale and shift: outputs reach ~40,
+    // where an f32 ulp is 3.8e-6; 1e-5 allows the roundings of the difference, the scale and
+    // the fma (about 3 ulps of the output, not of the millimetres it came from).
+    assert_close(
+        "data_bn as a (C, V) centred affine",
+        &got,
+        &want,
+        1e-5,
+        1e-6,
+    );
+
+    // Coordinates far from zero near their mean (pixels near 320): the centred form keeps
+    // the cancellation exact, where x * scale + (shift - mean * scale) rounds 5.3 before it
+    // cancels to ~0.1 (3e-7 of error, 2e-6 relative). Held to 2e-7 relative: 10x tighter.
+    // The means are f32 values, as a checkpoint stores them.
+    let (t, v) = (41, 20);
+    let bn = BatchNorm {
+        weight: vec![1.0; 2 * v],
+        bias: vec![0.0; 2 * v],
+        running_mean: (0..2 * v)
+            .map(|_| r.random_range(300.0f32..340.0) as f64)
+            .collect(),
+        running_var: vec![3600.0; 2 * v],
+        eps: 1e-5,
+    };
+    let pixels = HostTensor::from_fn([1, 2, t, v, 1], |i| {
+        bn.running_mean[(i % v) * 2 + i / (t * v)] as f32 + r.random_range(-8.0f32..8.0)
+    });
+    let want = reference::data_batch_norm(&pixels.cast(), &bn);
+    let [centre, scale, shift] = data_bn_affine(&bn, 2, v).unwrap();
+    let x = pixels.reshape([1, 2, t, v]).unwrap();
+    let got = affine(&x, [&centre, &scale, &shift], Activation::None);
+    assert_close("data_bn of pixels near their mean", &got, &want, 1e-7, 2e-7);
 
     let x = random(&mut r, &[3, 7, 5, 9], 2.0);
-    let (s, b) = (random(&mut r, &[7], 1.5), random(&mut r, &[7], 1.0));
+    let [m, s, b] = [0.5f32, 1.5, 1.0].map(|scale| random(&mut r, &[7], scale).cast::<f64>());
     let want = Reference
-        .channel_affine(&x, &s, &b, Activation::Relu)
+        .channel_affine(&x.cast(), &m, &s, &b, Activation::Relu)
         .unwrap();
-    let got = g
-        .download(
-            &g.channel_affine(
-                &g.upload(&x).unwrap(),
-                &g.upload(&s).unwrap(),
-                &g.upload(&b).unwrap(),
-                Activation::Relu,
-            )
-            .unwrap(),
-        )
-        .unwrap();
+    let got = affine(&x, [&m, &s, &b], Activation::Relu);
     assert_close("per-channel affine + relu", &got, &want, 1e-6, 1e-6);
 }
 
@@ -265,7 +296,10 @@ fn sinusoidal_encoding_matches_reference<B: Backend>(g: &B) {
     ] {
         let x = random(&mut r, &shape, 4.0);
         let scales = p.scales(shape[1]);
-        let want = Reference.sinusoidal_encoding(&x, &scales, p).unwrap();
+        let want = Reference
+            .sinusoidal_encoding(&x.cast(), &scales.cast(), p)
+            .map(|t| t.cast::<f32>())
+            .unwrap();
         // Both f32 whatever the executor stores, as the models upload them: the argument
         // x * scale needs f32 (in f16 one ulp of 400 rad is 0.25 rad).
         let (xs, ss) = (g.upload_f32(&x).unwrap(), g.upload_f32(&scales).unwrap());
@@ -294,7 +328,10 @@ fn unary_add_and_concat_match_reference<B: Backend>(g: &B) {
     let xg = g.upload(&x).unwrap();
     for op in [Unary::Relu, Unary::Sigmoid, Unary::Tanh] {
         let got = g.download(&g.unary(&xg, op).unwrap()).unwrap();
-        let want = Reference.unary(&x, op).unwrap();
+        let want = Reference
+            .unary(&x.cast(), op)
+            .map(|t| t.cast::<f32>())
+            .unwrap();
         let e = assert_close(&format!("{op:?}"), &got, &want, 4e-7, 4e-7);
         assert_eq!(e.non_finite, 0);
     }
@@ -308,7 +345,10 @@ fn unary_add_and_concat_match_reference<B: Backend>(g: &B) {
     assert_close(
         "add + relu",
         &got,
-        &Reference.add(&x, &y, Activation::Relu).unwrap(),
+        &Reference
+            .add(&x.cast(), &y.cast(), Activation::Relu)
+            .map(|t| t.cast::<f32>())
+            .unwrap(),
         4e-6,
         1e-7,
     );
@@ -325,8 +365,9 @@ fn unary_add_and_concat_match_reference<B: Backend>(g: &B) {
                 .unwrap(),
         )
         .unwrap();
+    let wide: Vec<HostTensor<f64>> = parts.iter().map(HostTensor::cast).collect();
     let want = Reference
-        .concat_channels(&parts.iter().collect::<Vec<_>>())
+        .concat_channels(&wide.iter().collect::<Vec<_>>())
         .unwrap();
     assert_eq!(got.shape(), &[2, 10, 5, 26]);
     assert_close("concat", &got, &want, 0.0, 0.0);
@@ -352,7 +393,7 @@ fn precision_conversions_round_trip_exactly<B: Backend>(g: &B) {
         );
         // And an op takes the converted tensors as its own.
         let sum = g.add(&stored, &g.to_storage(&wide).unwrap(), Activation::None);
-        let want = common::stored(reference::add(&x, &x));
+        let want = common::stored(reference::add(&x.cast(), &x.cast()).cast());
         assert_eq!(
             g.download(&sum.unwrap()).unwrap().data(),
             want.data(),
@@ -390,12 +431,45 @@ fn elementwise_grid_spans_two_dimensions() {
             .unwrap(),
         )
         .unwrap();
-    let want = reference::add(&a, &b);
+    let want = reference::add(&a.cast(), &b.cast());
     assert_close("add over a 2D grid", &got, &want, 0.0, 0.0);
+}
+
+/// PyTorch's nearest resize takes its source index through an f32 scale (`nearest_idx`), which
+/// on some sizes is not `floor(dst * in / out)`. The sources below are PyTorch 2.16's
+/// `F.interpolate(x, (out, 1))` on x = 0, 1, ..., in - 1 (float32), e.g. 2 -> 82 takes 0 at
+/// output 41 where the exact quotient is 1 (PGCN's pyramid pooling meets these at T = 82).
+fn nearest_resize_takes_pytorchs_sources<B: Backend>(g: &B) {
+    for (input, output, dst, source) in [
+        (2, 82, 41, 0),
+        (2, 94, 47, 0),
+        (6, 74, 37, 2),
+        (3, 123, 82, 1),
+        (6, 123, 41, 1),
+        (3, 5, 3, 1),
+    ] {
+        let x = HostTensor::from_fn([1, 1, input, 2], |i| (i / 2) as f32);
+        let y = g.resize(&g.upload(&x).unwrap(), output, 2, Resize::Nearest);
+        let y = g.download(&y.unwrap()).unwrap();
+        assert_eq!(
+            y.data()[dst * 2],
+            source as f32,
+            "nearest {input} -> {output}, output {dst}"
+        );
+        // Every other output: the source PyTorch takes is never more than one frame off the
+        // exact quotient, and equal to it away from these points.
+        for d in 0..output {
+            let exact = (d * input / output) as f32;
+            assert!(
+                (y.data()[d * 2] - exact).abs() <= 1.0 && y.data()[d * 2 + 1] == y.data()[d * 2]
+            );
+        }
+    }
 }
 
 per_executor!(
     pointwise_conv_matches_reference,
+    nearest_resize_takes_pytorchs_sources,
     temporal_conv_matches_reference,
     folded_batch_norm_on_gpu_matches_conv_then_batch_norm,
     channel_affine_and_data_bn_match_reference,

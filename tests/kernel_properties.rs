@@ -97,14 +97,24 @@ fn temporal_conv_property<B: Backend>(b: &B) {
                     (1.0 / (cin_g * k) as f32).sqrt(),
                 );
                 let bias = seeded(seed ^ 2, &[cout], 0.5);
-                let Ok(want) = Reference.temporal_conv(&x, &w, Some(&bias), None, p) else {
+                let Ok(want) = Reference
+                    .temporal_conv(&x.cast(), &w.cast(), Some(&bias.cast()), None, p)
+                    .map(|t| t.cast::<f32>())
+                else {
                     // Shapes the ops refuse (taps longer than the padded window) are refused
                     // alike: `errors_and_pool` tests that; here only valid ones are compared.
                     return Ok(());
                 };
                 let res = seeded(seed ^ 3, want.shape(), 1.0);
                 let want_res = Reference
-                    .temporal_conv(&x, &w, Some(&bias), Some(&res), p)
+                    .temporal_conv(
+                        &x.cast(),
+                        &w.cast(),
+                        Some(&bias.cast()),
+                        Some(&res.cast()),
+                        p,
+                    )
+                    .map(|t| t.cast::<f32>())
                     .unwrap();
                 let got = on(b, &[&x, &w, &bias], |b, t| {
                     b.temporal_conv(&t[0], &t[1], Some(&t[2]), None, p)
@@ -140,7 +150,8 @@ fn pointwise_conv_property<B: Backend>(b: &B) {
                 let w = seeded(seed ^ 1, &[cout, cin], (1.0 / cin as f32).sqrt());
                 let bias = seeded(seed ^ 2, &[cout], 0.5);
                 let want = Reference
-                    .pointwise_conv(&x, &w, Some(&bias), None, p)
+                    .pointwise_conv(&x.cast(), &w.cast(), Some(&bias.cast()), None, p)
+                    .map(|t| t.cast::<f32>())
                     .unwrap();
                 let got = on(b, &[&x, &w, &bias], |b, t| {
                     b.pointwise_conv(&t[0], &t[1], Some(&t[2]), None, p)
@@ -203,14 +214,12 @@ fn deep_conv_property<B: Backend>(b: &B) {
                 let x = seeded(seed, &[n, cin, t, v], 1.0);
                 let w = seeded(seed ^ 1, &[cout, cin_g, k], (1.0 / (cin_g * k) as f32).sqrt());
                 let bias = seeded(seed ^ 2, &[cout], 0.5);
-                let to = Reference
-                    .temporal_conv(&x, &w, Some(&bias), None, p)
+                let to = Reference.temporal_conv(&x.cast(), &w.cast(), Some(&bias.cast()), None, p).map(|t| t.cast::<f32>())
                     .unwrap()
                     .shape()
                     .to_vec();
                 let res = residual.then(|| seeded(seed ^ 3, &to, 1.0));
-                let want = Reference
-                    .temporal_conv(&x, &w, Some(&bias), res.as_ref(), p)
+                let want = Reference.temporal_conv(&x.cast(), &w.cast(), Some(&bias.cast()), res.as_ref().map(|r| r.cast()).as_ref(), p).map(|t| t.cast::<f32>())
                     .unwrap();
                 let got = on(b, &inputs_with(&x, &w, &bias, res.as_ref()), |b, u| {
                     b.temporal_conv(&u[0], &u[1], Some(&u[2]), u.get(3), p)
@@ -226,8 +235,7 @@ fn deep_conv_property<B: Backend>(b: &B) {
                         act: p.act,
                     };
                     let w = w.clone().reshape(vec![cout, cin]).unwrap();
-                    let want = Reference
-                        .pointwise_conv(&x, &w, Some(&bias), res.as_ref(), p)
+                    let want = Reference.pointwise_conv(&x.cast(), &w.cast(), Some(&bias.cast()), res.as_ref().map(|r| r.cast()).as_ref(), p).map(|t| t.cast::<f32>())
                         .unwrap();
                     let got = on(b, &inputs_with(&x, &w, &bias, res.as_ref()), |b, u| {
                         b.pointwise_conv(&u[0], &u[1], Some(&u[2]), u.get(3), p)
@@ -272,7 +280,7 @@ fn conv3d_property<B: Backend>(b: &B) {
             let x = seeded(seed, &[n, cin, d, h, w], 1.0);
             let wt = seeded(seed ^ 1, &[cout, cin, kd, khw, khw], (1.0 / (cin * kd * khw * khw) as f32).sqrt());
             let bias = seeded(seed ^ 2, &[cout], 0.5);
-            let want = Reference.conv3d(&x, &wt, Some(&bias), p).unwrap();
+            let want = Reference.conv3d(&x.cast(), &wt.cast(), Some(&bias.cast()), p).map(|t| t.cast::<f32>()).unwrap();
             let got = on(b, &[&x, &wt, &bias], |b, t| b.conv3d(&t[0], &t[1], Some(&t[2]), p));
             close(&format!("conv3d {n}x{cin}x{d}x{h}x{w} -> {cout} k {kd}x{khw}x{khw} {p:?}, seed {seed}"), &got, &want)
         })
@@ -291,7 +299,10 @@ fn graph_aggregate_property<B: Backend>(b: &B) {
         .run(&(shapes, any::<u64>()), |((n, s, c, t, v), seed)| {
             let x = seeded(seed, &[n, c, t, v], 1.0);
             let adj = seeded(seed ^ 1, &[n, s, v, v], 0.3);
-            let want = Reference.graph_aggregate(&x, &adj).unwrap();
+            let want = Reference
+                .graph_aggregate(&x.cast(), &adj.cast())
+                .map(|t| t.cast::<f32>())
+                .unwrap();
             let got = on(b, &[&x, &adj], |b, t| b.graph_aggregate(&t[0], &t[1]));
             close(
                 &format!("graph_aggregate {n}x{c}x{t}x{v}, {s} subsets, seed {seed}"),
@@ -316,12 +327,16 @@ fn resampling_property<B: Backend>(b: &B) {
             let x = seeded(seed, &[n, c, t, v], 1.0);
             let what = format!("{n}x{c}x{t}x{v} -> {to}x{vo}, seed {seed}");
             for mode in [Resize::Nearest, Resize::BilinearAlignCorners] {
-                let want = Reference.resize(&x, to, vo, mode).unwrap();
+                let want = Reference
+                    .resize(&x.cast(), to, vo, mode)
+                    .map(|t| t.cast::<f32>())
+                    .unwrap();
                 let got = on(b, &[&x], |b, t| b.resize(&t[0], to, vo, mode));
                 close(&format!("resize {mode:?} {what}"), &got, &want)?;
             }
             let want = Reference
-                .adaptive_avg_pool(&x, to.min(t), vo.min(v))
+                .adaptive_avg_pool(&x.cast(), to.min(t), vo.min(v))
+                .map(|t| t.cast::<f32>())
                 .unwrap();
             let got = on(b, &[&x], |b, u| {
                 b.adaptive_avg_pool(&u[0], to.min(t), vo.min(v))

@@ -172,7 +172,10 @@ fn check_conv3d<B: Backend>(
             .unwrap(),
         )
         .unwrap();
-    let want = Reference.conv3d(&xt, &wt, Some(&b), p).unwrap();
+    let want = Reference
+        .conv3d(&xt.cast(), &wt.cast(), Some(&b.cast()), p)
+        .map(|t| t.cast::<f32>())
+        .unwrap();
     let max = want.data().iter().fold(0f32, |m, v| m.max(v.abs())) as f64;
     assert_close(what, &got, &want, 1e-5 * max.max(1.0), 1e-5);
 }
@@ -274,8 +277,12 @@ fn conv3d_splits_its_channels_under_a_capped_budget() {
 /// A budget below one input channel's trips: a 3x3x3 conv3d is refused, naming `kernel`.
 fn assert_conv3d_refused_below_one_channel(g: &Gpu, cap: u64, kernel: &str) {
     g.context().cap_loop_budget(cap);
-    let x = g.upload(&HostTensor::zeros([1, 2, 3, 9, 9])).unwrap();
-    let w = g.upload(&HostTensor::zeros([4, 2, 3, 3, 3])).unwrap();
+    let x = g
+        .upload(&HostTensor::<f32>::zeros([1, 2, 3, 9, 9]))
+        .unwrap();
+    let w = g
+        .upload(&HostTensor::<f32>::zeros([4, 2, 3, 3, 3]))
+        .unwrap();
     let e = g
         .conv3d(&x, &w, None, Conv3d::default())
         .unwrap_err()
@@ -333,7 +340,10 @@ fn pgcn_attention_case(g: &Gpu, ce: usize, t: usize, what: &str) {
             .unwrap(),
         )
         .unwrap();
-    let want = Reference.pgcn_attention(&proj, &coef, &adj).unwrap();
+    let want = Reference
+        .pgcn_attention(&proj.cast(), &coef.cast(), &adj.cast())
+        .map(|t| t.cast::<f32>())
+        .unwrap();
     assert_close(what, &got, &want, 1e-5, 1e-5);
 }
 
@@ -377,9 +387,9 @@ fn tiled_family_pgcn_attention_splits_long_sums() {
     assert_eq!(capped, others + 3, "Ce 16, T 121, budget 400");
     // Below one step of 32 products, refused by name.
     g.context().cap_loop_budget(40);
-    let x = g.upload(&HostTensor::zeros([1, 6, 4, 26])).unwrap();
-    let coef = g.upload(&HostTensor::zeros([3])).unwrap();
-    let adj = g.upload(&HostTensor::zeros([3, 26, 26])).unwrap();
+    let x = g.upload(&HostTensor::<f32>::zeros([1, 6, 4, 26])).unwrap();
+    let coef = g.upload(&HostTensor::<f32>::zeros([3])).unwrap();
+    let adj = g.upload(&HostTensor::<f32>::zeros([3, 26, 26])).unwrap();
     let e = g.pgcn_attention(&x, &coef, &adj).unwrap_err().to_string();
     assert!(
         e.contains("tiled/pgcn_attention") && e.contains("loop iterations"),
@@ -393,7 +403,7 @@ fn tiled_family_pgcn_attention_splits_long_sums() {
 fn other_kernels_refuse_rather_than_truncate() {
     let Some(g) = own_gpu() else { return };
     let ctx = g.context();
-    let up = |shape: &[usize]| g.upload(&HostTensor::zeros(shape.to_vec())).unwrap();
+    let up = |shape: &[usize]| g.upload(&HostTensor::<f32>::zeros(shape.to_vec())).unwrap();
     ctx.cap_loop_budget(30);
     let x = up(&[1, 64, 9, 26]);
     let refusals: Vec<(&str, mmgcn::Result<_>)> = vec![
@@ -476,7 +486,10 @@ fn other_kernels_refuse_rather_than_truncate() {
     assert_close(
         "time mean of 60,000 frames",
         &got,
-        &Reference.adaptive_avg_pool(&long, 1, 1).unwrap(),
+        &Reference
+            .adaptive_avg_pool(&long.cast(), 1, 1)
+            .map(|t| t.cast::<f32>())
+            .unwrap(),
         1e-6,
         1e-5,
     );

@@ -65,7 +65,10 @@ fn conv3d_matches_reference<B: Backend>(g: &B) {
                 g.download(&g.conv3d(&xg, &wg, bias.then_some(&bg), p).unwrap())
                     .unwrap()
             };
-            let want = Reference.conv3d(&x, &wt, bias.then_some(&b), p).unwrap();
+            let want = Reference
+                .conv3d(&x.cast(), &wt.cast(), bias.then_some(&b.cast()), p)
+                .map(|t| t.cast::<f32>())
+                .unwrap();
             assert_close(
                 &format!(
                     "conv3d {n}x{cin}x{d}x{h}x{w} -> {cout}, k {k:?} s {stride:?} p {padding:?}, bias {bias}"
@@ -93,7 +96,10 @@ fn conv3d_follows_replaced_weights<B: Backend>(g: &B) {
     let xg = g.upload(&x).unwrap();
     let run = |w: &HostTensor, wg: &B::Tensor| {
         let got = g.download(&g.conv3d(&xg, wg, None, p).unwrap()).unwrap();
-        let want = Reference.conv3d(&x, w, None, p).unwrap();
+        let want = Reference
+            .conv3d(&x.cast(), &w.cast(), None, p)
+            .map(|t| t.cast::<f32>())
+            .unwrap();
         assert_close(
             "conv3d, replaced weights",
             &got,
@@ -146,7 +152,10 @@ fn max_pool3d_is_exact<B: Backend>(g: &B) {
         let got = g
             .download(&g.max_pool3d(&g.upload(&x).unwrap(), win).unwrap())
             .unwrap();
-        let want = Reference.max_pool3d(&x, win).unwrap();
+        let want = Reference
+            .max_pool3d(&x.cast(), win)
+            .map(|t| t.cast::<f32>())
+            .unwrap();
         assert_close(
             &format!("max_pool3d {shape:?} {win:?}"),
             &got,
@@ -168,40 +177,52 @@ fn layer_norm_matches_reference<B: Backend>(g: &B) {
         let got = g
             .download(&g.layer_norm(&g.upload(&x).unwrap(), 1e-5).unwrap())
             .unwrap();
-        let want = Reference.layer_norm(&x, 1e-5).unwrap();
+        let want = Reference
+            .layer_norm(&x.cast(), 1e-5)
+            .map(|t| t.cast::<f32>())
+            .unwrap();
         assert_close(&format!("layer_norm {shape:?}"), &got, &want, 2e-5, 1e-5);
     }
 }
 
 #[test]
 fn bad_volume_shapes_are_refused() {
-    let x = HostTensor::zeros([1, 3, 2, 4, 4]);
-    let w = HostTensor::zeros([8, 2, 3, 3, 3]);
+    let x = HostTensor::<f32>::zeros([1, 3, 2, 4, 4]);
+    let w = HostTensor::<f32>::zeros([8, 2, 3, 3, 3]);
     let e = Reference
-        .conv3d(&x, &w, None, Conv3d::default())
+        .conv3d(&x.cast(), &w.cast(), None, Conv3d::default())
+        .map(|t| t.cast::<f32>())
         .unwrap_err()
         .to_string();
     assert!(e.contains("3 input channels"), "{e}");
-    let w = HostTensor::zeros([8, 3, 1, 7, 7]);
+    let w = HostTensor::<f32>::zeros([8, 3, 1, 7, 7]);
     let e = Reference
-        .conv3d(&x, &w, None, Conv3d::default())
+        .conv3d(&x.cast(), &w.cast(), None, Conv3d::default())
+        .map(|t| t.cast::<f32>())
         .unwrap_err()
         .to_string();
     assert!(e.contains("at least 7 along H"), "{e}");
     let e = Reference
         .max_pool3d(
-            &x,
+            &x.cast(),
             Window3d {
                 kernel: [1, 2, 2],
                 stride: [1, 1, 1],
                 padding: [0, 2, 2],
             },
         )
+        .map(|t| t.cast::<f32>())
         .unwrap_err()
         .to_string();
     assert!(e.contains("at most half"), "{e}");
     let e = Reference
-        .conv3d(&HostTensor::zeros([3, 4, 4]), &w, None, Conv3d::default())
+        .conv3d(
+            &HostTensor::<f64>::zeros([3, 4, 4]),
+            &w.cast(),
+            None,
+            Conv3d::default(),
+        )
+        .map(|t| t.cast::<f32>())
         .unwrap_err()
         .to_string();
     assert!(e.contains("(N, C, D, H, W)"), "{e}");

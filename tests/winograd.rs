@@ -138,9 +138,19 @@ fn the_winograd_form_matches_the_reference_across_its_thresholds() {
         );
         let p = params(c);
         let want = if c.fused {
-            Reference.temporal_conv(&host[0], &host[1], Some(&host[2]), Some(&host[3]), p)
+            Reference
+                .temporal_conv(
+                    &host[0].cast(),
+                    &host[1].cast(),
+                    Some(&host[2].cast()),
+                    Some(&host[3].cast()),
+                    p,
+                )
+                .map(|t| t.cast::<f32>())
         } else {
-            Reference.temporal_conv(&host[0], &host[1], None, None, p)
+            Reference
+                .temporal_conv(&host[0].cast(), &host[1].cast(), None, None, p)
+                .map(|t| t.cast::<f32>())
         }
         .unwrap();
         let e = assert_close(&what, &got, &want, REL * scale(&want), REL);

@@ -42,7 +42,17 @@ CASES = {
 LAYOUT_CASES = {
     "tfgcn_ikea_tiny_T29": ("tfgcn", "ikea", tfgcn.Widths.divided(8), 29, 2, 11),
     "pgcn_ikea_tiny_T31": ("pgcn", "ikea", pgcn.Widths.divided(8), 31, 2, 12),
+    # Sizes off every tile and window, three windows a batch, outputs kept in float64.
+    # T = 82: PGCN's pyramid pooling resizes 2 bins to 82 frames, where PyTorch's nearest
+    # index (an f32 scale) is not floor(dst * in / out).
+    "pgcn_bimacs_tiny_T82_N3": ("pgcn", "bimacs", pgcn.Widths.divided(8), 82, 3, 13),
+    "tfgcn_ikea_tiny_T133_N3": ("tfgcn", "ikea", tfgcn.Widths.divided(8), 133, 3, 14),
+    "pgcn_ikea_tiny_T97_N3": ("pgcn", "ikea", pgcn.Widths.divided(8), 97, 3, 15),
 }
+# Cases whose logits are stored in float64 (the reference is checked against them to 1e-9,
+# not only to float32's rounding), with fewer taps (in float32) to keep the files small.
+F64_OUTPUTS = {"pgcn_bimacs_tiny_T82_N3", "tfgcn_ikea_tiny_T133_N3", "pgcn_ikea_tiny_T97_N3"}
+F64_TAPPED = ("data_bn", "encoder.l10", "l10")
 MOTION_MODELS = {"tfgcn": tfgcn.TFGCN, "pgcn": pgcn.PGCN}
 MOTION_TAPPED = ("data_bn", "encoder.l1", "encoder.l5", "encoder.l10", "decoder", "classifier",
                  "l1", "l5", "l10", "jpu", "head")
@@ -137,7 +147,7 @@ def layout_inputs(layout, n, t, gen):
     return x.float()
 
 
-def make_layout_case(kind, layout_name, widths, t, n, seed):
+def make_layout_case(kind, layout_name, widths, t, n, seed, wide=False):
     """A motion-only model in another layout: seeded weights, calibrated statistics, the
     float64 logits and taps, and PyTorch's own float32 error per tensor."""
     layout = layouts.load(layout_name)
@@ -153,8 +163,12 @@ def make_layout_case(kind, layout_name, widths, t, n, seed):
     want = run_motion(model.double(), motion.double())
     got = run_motion(model.float(), motion.float())
     errors = {k: float((got[k].double() - want[k]).abs().max()) for k in want}
+    if wide:
+        keep = {"logits"} | {f"act.{t}" for t in F64_TAPPED}
+        want = {k: v for k, v in want.items() if k in keep}
+        errors = {k: v for k, v in errors.items() if k in keep}
     io = {"motion": motion}
-    io.update({k: v.float().contiguous() for k, v in want.items()})
+    io.update({k: (v.clone() if wide and k == "logits" else v.float()).contiguous() for k, v in want.items()})
     return layout, weights, io, errors
 
 
@@ -186,7 +200,7 @@ def write_layout_case(out, case):
     from safetensors.torch import save_file
 
     kind, layout_name, widths, t, n, seed = LAYOUT_CASES[case]
-    layout, weights, io, errors = make_layout_case(kind, layout_name, widths, t, n, seed)
+    layout, weights, io, errors = make_layout_case(kind, layout_name, widths, t, n, seed, case in F64_OUTPUTS)
     save_file(weights, str(out / f"{case}.weights.safetensors"),
               metadata={layouts.METADATA_KEY: layout.to_json(), "source": f"training/golden.py {case}"})
     save_file(io, str(out / f"{case}.io.safetensors"))

@@ -53,8 +53,10 @@ STEM = (64, 192, 192)
 POOL = dict(kernel_size=(1, 3, 3), stride=(1, 2, 2), padding=(0, 1, 1))
 # The sinusoidal encoding's constants (`PosE_Initial`).
 ALPHA, BETA = 1000.0, 100.0
-# `apply_gaussian_filter(y, 3)`: sigma 1, normalised, zero padded.
-SMOOTHING = (0.274068619061197, 0.451862761877606, 0.274068619061197)
+# `apply_gaussian_filter(y, 3)`: sigma 1, normalised, zero padded, with the authors' rounding:
+# their `gaussian_kernel` stores the exponentials in a float32 tensor and normalises it there,
+# whatever dtype the model runs in, so the taps are these float32 values.
+SMOOTHING = (0.2740686237812042, 0.45186275243759155, 0.2740686237812042)
 
 
 @dataclass(frozen=True)

@@ -14,9 +14,9 @@ struct Params {
     v_in: u32,
     t_out: u32,
     v_out: u32,
+    nearest_t: f32, // the nearest resize's scales (unused here)
+    nearest_v: f32,
     _pad0: u32,
-    _pad1: u32,
-    _pad2: u32,
 }
 
 // Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime

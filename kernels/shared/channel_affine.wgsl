@@ -1,12 +1,18 @@
-// Per-channel (optionally per-channel-and-node) affine, for normalisations nothing precedes
-// (`data_bn`; BatchNorm after a conv is folded into the conv instead):
-//   y[n, c, t, v] = act(x[n, c, t, v] * scale[p] + shift[p]),  p = c * c_stride + v * v_stride
-// (scale, shift of shape (C): c_stride 1, v_stride 0; of shape (C, V): c_stride V, v_stride 1).
+// Per-channel (optionally per-channel-and-node) eval-mode BatchNorm, for the normalisations
+// of raw inputs (`data_bn`, the frames' BatchNorm3d; BatchNorm after a conv is folded into the
+// conv instead):
+//   y[n, c, t, v] = act((x[n, c, t, v] - centre[p]) * scale[p] + shift[p]),
+//   p = c * c_stride + v * v_stride
+// (centre, scale, shift of shape (C): c_stride 1, v_stride 0; of shape (C, V): c_stride V,
+// v_stride 1). The centre is subtracted before the scale, as PyTorch does: coordinates far
+// from zero (pixels near 320, millimetres near 900) cancel against their mean exactly there,
+// where x * scale + (shift - centre * scale) would round at the large magnitude first.
 //
-// x:     (N, C, T, V) f32
-// scale: (C) or (C, V) f32
-// shift: same shape as scale
-// y:     (N, C, T, V) f32
+// x:      (N, C, T, V) f32
+// centre: (C) or (C, V) f32
+// scale:  same shape as centre
+// shift:  same shape as centre
+// y:      (N, C, T, V) f32
 //
 // One element per invocation, 256 per workgroup; i = gid.x + gid.y * num_workgroups.x * 256.
 
@@ -29,9 +35,10 @@ alias Elem = f32;
 
 @group(0) @binding(0) var<uniform> params: Params;
 @group(0) @binding(1) var<storage, read> x: array<Elem>;
-@group(0) @binding(2) var<storage, read> scale: array<Elem>;
-@group(0) @binding(3) var<storage, read> shift: array<Elem>;
-@group(0) @binding(4) var<storage, read_write> y: array<Elem>;
+@group(0) @binding(2) var<storage, read> centre: array<Elem>;
+@group(0) @binding(3) var<storage, read> scale: array<Elem>;
+@group(0) @binding(4) var<storage, read> shift: array<Elem>;
+@group(0) @binding(5) var<storage, read_write> y: array<Elem>;
 
 @compute @workgroup_size(256)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
@@ -42,7 +49,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     let v = i % params.v;
     let c = (i / (params.v * params.t)) % params.c;
     let p = c * params.c_stride + v * params.v_stride;
-    var r = fma(f32(x[i]), f32(scale[p]), f32(shift[p]));
+    var r = fma(f32(x[i]) - f32(centre[p]), f32(scale[p]), f32(shift[p]));
     if RELU {
         r = max(r, 0.0);
     }

@@ -1,7 +1,8 @@
 // Resize over (T, V) as PyTorch's F.interpolate:
 //   BILINEAR: align_corners=True, source = dst * (in - 1) / (out - 1) (0 when out == 1),
 //             blended from the 2 x 2 neighbours
-//   nearest:  source = floor(dst * in / out)
+//   nearest:  PyTorch's `nearest_idx`: dst when out == in, dst / 2 when out == 2 in, else
+//             floor(dst * scale) with scale = f32(in) / f32(out) and the product in f32
 //
 // x: (N, C, T, V)   f32
 // y: (N, C, To, Vo) f32
@@ -16,9 +17,9 @@ struct Params {
     v_in: u32,
     t_out: u32,
     v_out: u32,
+    nearest_t: f32, // f32(t_in) / f32(t_out), rounded on the host (WGSL's division is not)
+    nearest_v: f32, // f32(v_in) / f32(v_out)
     _pad0: u32,
-    _pad1: u32,
-    _pad2: u32,
 }
 
 // Storage element type: f32, or f16 when the context stores tensors in f16 (the runtime
@@ -40,6 +41,17 @@ fn source(dst: u32, n_in: u32, n_out: u32) -> vec2<f32> {
     return vec2<f32>(f32(q / d), f32(q % d) / f32(d));
 }
 
+// PyTorch's nearest source index of output `dst` (the scale is its f32 `in / out`).
+fn nearest(dst: u32, n_in: u32, n_out: u32, scale: f32) -> u32 {
+    if n_out == n_in {
+        return dst;
+    }
+    if n_out == 2u * n_in {
+        return dst / 2u;
+    }
+    return min(u32(floor(f32(dst) * scale)), n_in - 1u);
+}
+
 @compute @workgroup_size(256)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) groups: vec3<u32>) {
     let idx = gid.x + gid.y * groups.x * 256u;
@@ -51,8 +63,8 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
     let plane = idx / (params.v_out * params.t_out);
     let base = plane * params.t_in * params.v_in;
     if !BILINEAR {
-        let st = min(ot * params.t_in / params.t_out, params.t_in - 1u);
-        let sv = min(ov * params.v_in / params.v_out, params.v_in - 1u);
+        let st = nearest(ot, params.t_in, params.t_out, params.nearest_t);
+        let sv = nearest(ov, params.v_in, params.v_out, params.nearest_v);
         y[idx] = Elem(f32(x[base + st * params.v_in + sv]));
         return;
     }

@@ -2,6 +2,8 @@
 
 use std::fmt;
 
+use crate::Element;
+
 /// Max-abs error, relative error `||a - b|| / ||b||`, and where the worst element is.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ErrorStats {
@@ -15,13 +17,13 @@ pub struct ErrorStats {
 }
 
 impl ErrorStats {
-    /// Compares `got` with `want`, which must have the same length.
-    pub fn between(got: &[f32], want: &[f32]) -> Self {
+    /// Compares `got` with `want` (f32 or f64 each), which must have the same length.
+    pub fn between<A: Element, B: Element>(got: &[A], want: &[B]) -> Self {
         assert_eq!(got.len(), want.len(), "ErrorStats: lengths differ");
         let (mut max_abs, mut worst_index, mut diff2, mut ref2, mut ref_max, mut non_finite) =
             (0.0f64, 0, 0.0f64, 0.0f64, 0.0f64, 0);
         for (i, (&g, &w)) in got.iter().zip(want).enumerate() {
-            let (g, w) = (g as f64, w as f64);
+            let (g, w) = (g.to_f64(), w.to_f64());
             if !g.is_finite() && w.is_finite() {
                 non_finite += 1;
                 max_abs = f64::INFINITY;
@@ -74,11 +76,11 @@ mod tests {
 
     #[test]
     fn stats_by_hand() {
-        let s = ErrorStats::between(&[1.0, 2.5, 3.0], &[1.0, 2.0, 3.0]);
+        let s = ErrorStats::between(&[1.0f32, 2.5, 3.0], &[1.0f32, 2.0, 3.0]);
         assert_eq!(s.max_abs, 0.5);
         assert_eq!(s.worst_index, 1);
         assert!((s.rel - 0.5 / 14f64.sqrt()).abs() < 1e-12);
-        let s = ErrorStats::between(&[f32::NAN], &[1.0]);
+        let s = ErrorStats::between(&[f32::NAN], &[1.0f64]);
         assert_eq!(s.non_finite, 1);
         assert!(s.max_abs.is_infinite());
     }

@@ -41,11 +41,11 @@ pub fn conv_out_len(
 /// x: (N, Cin, H, W); w: (Cout, Cin/groups, KH, KW); bias: (Cout). Panics on inconsistent
 /// shapes (the runtime validates user shapes before it gets here).
 pub fn conv2d(
-    x: &HostTensor,
-    w: &HostTensor,
-    bias: Option<&HostTensor>,
+    x: &HostTensor<f64>,
+    w: &HostTensor<f64>,
+    bias: Option<&HostTensor<f64>>,
     p: Conv2dParams,
-) -> HostTensor {
+) -> HostTensor<f64> {
     let &[n, cin, h, wd] = x.shape() else {
         panic!("conv2d: x must be (N, C, H, W), got {:?}", x.shape())
     };
@@ -80,7 +80,7 @@ pub fn conv2d(
             let g = o / cout_g;
             for i in 0..ho {
                 for j in 0..wo {
-                    let mut acc = bias.map_or(0.0, |bb| bb.data()[o] as f64);
+                    let mut acc = bias.map_or(0.0, |bb| bb.data()[o]);
                     for c in 0..cin_g {
                         let ci = g * cin_g + c;
                         for a in 0..kh {
@@ -95,14 +95,13 @@ pub fn conv2d(
                                 if wi < 0 || wi >= wd as isize {
                                     continue;
                                 }
-                                let xv = xd[((b * cin + ci) * h + hi as usize) * wd + wi as usize]
-                                    as f64;
-                                let wv = wdat[((o * cin_g + c) * kh + a) * kw + bb] as f64;
+                                let xv = xd[((b * cin + ci) * h + hi as usize) * wd + wi as usize];
+                                let wv = wdat[((o * cin_g + c) * kh + a) * kw + bb];
                                 acc += xv * wv;
                             }
                         }
                     }
-                    out[((b * cout + o) * ho + i) * wo + j] = acc as f32;
+                    out[((b * cout + o) * ho + i) * wo + j] = acc;
                 }
             }
         }

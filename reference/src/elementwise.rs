@@ -2,32 +2,30 @@
 
 use crate::HostTensor;
 
-fn map(x: &HostTensor, f: impl Fn(f64) -> f64) -> HostTensor {
-    HostTensor::from_fn(x.shape().to_vec(), |i| f(x.data()[i] as f64) as f32)
+fn map(x: &HostTensor<f64>, f: impl Fn(f64) -> f64) -> HostTensor<f64> {
+    HostTensor::from_fn(x.shape().to_vec(), |i| f(x.data()[i]))
 }
 
-pub fn relu(x: &HostTensor) -> HostTensor {
+pub fn relu(x: &HostTensor<f64>) -> HostTensor<f64> {
     map(x, |v| v.max(0.0))
 }
 
-pub fn sigmoid(x: &HostTensor) -> HostTensor {
+pub fn sigmoid(x: &HostTensor<f64>) -> HostTensor<f64> {
     map(x, |v| 1.0 / (1.0 + (-v).exp()))
 }
 
-pub fn tanh(x: &HostTensor) -> HostTensor {
+pub fn tanh(x: &HostTensor<f64>) -> HostTensor<f64> {
     map(x, f64::tanh)
 }
 
 /// `a + b`, same shapes.
-pub fn add(a: &HostTensor, b: &HostTensor) -> HostTensor {
+pub fn add(a: &HostTensor<f64>, b: &HostTensor<f64>) -> HostTensor<f64> {
     assert_eq!(a.shape(), b.shape(), "add: shapes differ");
-    HostTensor::from_fn(a.shape().to_vec(), |i| {
-        (a.data()[i] as f64 + b.data()[i] as f64) as f32
-    })
+    HostTensor::from_fn(a.shape().to_vec(), |i| a.data()[i] + b.data()[i])
 }
 
 /// Concatenation along axis 1: every input is (N, C_i, ...rest) with the same N and rest.
-pub fn concat_channels(xs: &[&HostTensor]) -> HostTensor {
+pub fn concat_channels(xs: &[&HostTensor<f64>]) -> HostTensor<f64> {
     assert!(!xs.is_empty(), "concat_channels: no inputs");
     let first = xs[0].shape();
     let n = first[0];

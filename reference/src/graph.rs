@@ -11,7 +11,11 @@ use crate::HostTensor;
 ///
 /// proj: (N, 2*S*Ce, T, V) holding a_0..a_{S-1} then b_0..b_{S-1}, Ce channels each;
 /// coef: S scalars; adj: (S, V, V) (the fixed A plus the learned PA). Out: (N, S, V, V).
-pub fn pgcn_attention(proj: &HostTensor, coef: &[f32], adj: &HostTensor) -> HostTensor {
+pub fn pgcn_attention(
+    proj: &HostTensor<f64>,
+    coef: &[f64],
+    adj: &HostTensor<f64>,
+) -> HostTensor<f64> {
     let [n, c2, t, v] = proj.dims4("pgcn_attention");
     let s = coef.len();
     assert!(
@@ -21,8 +25,7 @@ pub fn pgcn_attention(proj: &HostTensor, coef: &[f32], adj: &HostTensor) -> Host
     assert_eq!(adj.shape(), [s, v, v], "pgcn_attention: adj");
     let ce = c2 / (2 * s);
     let p = proj.data();
-    let at =
-        |n: usize, ch: usize, t_: usize, node: usize| p[((n * c2 + ch) * t + t_) * v + node] as f64;
+    let at = |n: usize, ch: usize, t_: usize, node: usize| p[((n * c2 + ch) * t + t_) * v + node];
     let scale = 1.0 / (ce * t) as f64;
     HostTensor::from_fn([n, s, v, v], |idx| {
         let w = idx % v;
@@ -35,8 +38,8 @@ pub fn pgcn_attention(proj: &HostTensor, coef: &[f32], adj: &HostTensor) -> Host
                 acc += at(nn, i * ce + c, tt, vv) * at(nn, (s + i) * ce + c, tt, w);
             }
         }
-        let z = coef[i] as f64 * acc * scale;
-        (1.0 / (1.0 + (-z).exp()) + adj.data()[(i * v + vv) * v + w] as f64) as f32
+        let z = coef[i] * acc * scale;
+        1.0 / (1.0 + (-z).exp()) + adj.data()[(i * v + vv) * v + w]
     })
 }
 
@@ -44,7 +47,7 @@ pub fn pgcn_attention(proj: &HostTensor, coef: &[f32], adj: &HostTensor) -> Host
 /// subset, stacked along channels so one 1x1 conv over S*C channels sums the subsets.
 ///
 /// x: (N, C, T, V); adj: (N, S, V, V). Out: (N, S*C, T, V).
-pub fn graph_aggregate(x: &HostTensor, adj: &HostTensor) -> HostTensor {
+pub fn graph_aggregate(x: &HostTensor<f64>, adj: &HostTensor<f64>) -> HostTensor<f64> {
     let [n, c, t, v] = x.dims4("graph_aggregate");
     let [an, s, av, aw] = adj.dims4("graph_aggregate adj");
     assert!(
@@ -61,9 +64,7 @@ pub fn graph_aggregate(x: &HostTensor, adj: &HostTensor) -> HostTensor {
         let (i, cc) = (ch / c, ch % c);
         let row = ((nn * c + cc) * t + tt) * v;
         let a = ((nn * s + i) * v) * v;
-        (0..v)
-            .map(|u| xd[row + u] as f64 * ad[a + u * v + w] as f64)
-            .sum::<f64>() as f32
+        (0..v).map(|u| xd[row + u] * ad[a + u * v + w]).sum::<f64>()
     })
 }
 
@@ -72,7 +73,7 @@ pub fn graph_aggregate(x: &HostTensor, adj: &HostTensor) -> HostTensor {
 ///
 /// proj: (N, 2*S*R, 1, V) (the time-mean projections conv1 of every subset, then conv2).
 /// Out: (N, S*R, 1, V*V).
-pub fn ctr_relation(proj: &HostTensor, subsets: usize) -> HostTensor {
+pub fn ctr_relation(proj: &HostTensor<f64>, subsets: usize) -> HostTensor<f64> {
     let [n, c2, one, v] = proj.dims4("ctr_relation");
     assert!(
         one == 1 && c2 % (2 * subsets) == 0,
@@ -86,9 +87,9 @@ pub fn ctr_relation(proj: &HostTensor, subsets: usize) -> HostTensor {
         let u = (idx / v) % v;
         let ch = (idx / (v * v)) % half;
         let nn = idx / (v * v * half);
-        let a = p[(nn * c2 + ch) * v + u] as f64;
-        let b = p[(nn * c2 + half + ch) * v + vv] as f64;
-        (a - b).tanh() as f32
+        let a = p[(nn * c2 + ch) * v + u];
+        let b = p[(nn * c2 + half + ch) * v + vv];
+        (a - b).tanh()
     })
 }
 
@@ -97,13 +98,13 @@ pub fn ctr_relation(proj: &HostTensor, subsets: usize) -> HostTensor {
 ///
 /// x3: (N, S*C, T, V); adj: (N, S*C, 1, V*V); pa: (S, V, V); shift: (C); residual: (N, C, T, V).
 pub fn ctr_aggregate(
-    x3: &HostTensor,
-    adj: &HostTensor,
-    pa: &HostTensor,
-    shift: &[f32],
-    residual: Option<&HostTensor>,
+    x3: &HostTensor<f64>,
+    adj: &HostTensor<f64>,
+    pa: &HostTensor<f64>,
+    shift: &[f64],
+    residual: Option<&HostTensor<f64>>,
     relu: bool,
-) -> HostTensor {
+) -> HostTensor<f64> {
     let [n, sc, t, v] = x3.dims4("ctr_aggregate");
     let s = pa.shape()[0];
     let c = sc / s;
@@ -116,21 +117,17 @@ pub fn ctr_aggregate(
         let tt = (idx / v) % t;
         let cc = (idx / (v * t)) % c;
         let nn = idx / (v * t * c);
-        let mut acc = shift[cc] as f64;
+        let mut acc = shift[cc];
         if let Some(r) = residual {
-            acc += r.data()[idx] as f64;
+            acc += r.data()[idx];
         }
         for k in 0..s {
             let ch = nn * sc + k * c + cc;
             for vv in 0..v {
-                let a = ad[ch * v * v + u * v + vv] as f64 + pd[(k * v + u) * v + vv] as f64;
-                acc += a * xd[(ch * t + tt) * v + vv] as f64;
+                let a = ad[ch * v * v + u * v + vv] + pd[(k * v + u) * v + vv];
+                acc += a * xd[(ch * t + tt) * v + vv];
             }
         }
-        if relu {
-            acc.max(0.0) as f32
-        } else {
-            acc as f32
-        }
+        if relu { acc.max(0.0) } else { acc }
     })
 }

@@ -6,10 +6,10 @@ use crate::HostTensor;
 /// running variance, each of length C, and eps.
 #[derive(Clone, Debug, PartialEq)]
 pub struct BatchNorm {
-    pub weight: Vec<f32>,
-    pub bias: Vec<f32>,
-    pub running_mean: Vec<f32>,
-    pub running_var: Vec<f32>,
+    pub weight: Vec<f64>,
+    pub bias: Vec<f64>,
+    pub running_mean: Vec<f64>,
+    pub running_var: Vec<f64>,
     pub eps: f64,
 }
 
@@ -20,14 +20,13 @@ impl BatchNorm {
 
     /// `(x - mean) / sqrt(var + eps) * weight + bias` for channel `c`, in f64.
     pub fn apply(&self, c: usize, x: f64) -> f64 {
-        (x - self.running_mean[c] as f64) / (self.running_var[c] as f64 + self.eps).sqrt()
-            * self.weight[c] as f64
-            + self.bias[c] as f64
+        (x - self.running_mean[c]) / (self.running_var[c] + self.eps).sqrt() * self.weight[c]
+            + self.bias[c]
     }
 }
 
 /// BatchNorm over axis 1 of x: (N, C, ...).
-pub fn batch_norm(x: &HostTensor, bn: &BatchNorm) -> HostTensor {
+pub fn batch_norm(x: &HostTensor<f64>, bn: &BatchNorm) -> HostTensor<f64> {
     assert!(
         x.rank() >= 2 && x.shape()[1] == bn.channels(),
         "batch_norm: x {:?} vs {} channels",
@@ -37,14 +36,14 @@ pub fn batch_norm(x: &HostTensor, bn: &BatchNorm) -> HostTensor {
     let c = x.shape()[1];
     let inner: usize = x.shape()[2..].iter().product();
     HostTensor::from_fn(x.shape().to_vec(), |i| {
-        bn.apply((i / inner) % c, x.data()[i] as f64) as f32
+        bn.apply((i / inner) % c, x.data()[i])
     })
 }
 
 /// The models' `data_bn`: motion (N, C, T, V, M) is viewed as (N, M*V*C, T), normalised by a
 /// BatchNorm1d of M*V*C channels (channel index m*V*C + v*C + c), and returned as
 /// (N*M, C, T, V), the layout the encoders take.
-pub fn data_batch_norm(motion: &HostTensor, bn: &BatchNorm) -> HostTensor {
+pub fn data_batch_norm(motion: &HostTensor<f64>, bn: &BatchNorm) -> HostTensor<f64> {
     let &[n, c, t, v, m] = motion.shape() else {
         panic!(
             "data_batch_norm: motion must be (N, C, T, V, M), got {:?}",
@@ -62,10 +61,10 @@ pub fn data_batch_norm(motion: &HostTensor, bn: &BatchNorm) -> HostTensor {
             for ci in 0..c {
                 for ti in 0..t {
                     for vi in 0..v {
-                        let x = motion.at(&[b, ci, ti, vi, p]) as f64;
+                        let x = motion.at(&[b, ci, ti, vi, p]);
                         let ch = p * v * c + vi * c + ci;
                         let off = y.offset(&[b * m + p, ci, ti, vi]);
-                        y.data_mut()[off] = bn.apply(ch, x) as f32;
+                        y.data_mut()[off] = bn.apply(ch, x);
                     }
                 }
             }
@@ -74,9 +73,15 @@ pub fn data_batch_norm(motion: &HostTensor, bn: &BatchNorm) -> HostTensor {
     y
 }
 
-/// `y[n, c, t, v] = x[n, c, t, v] * scale[c, v] + shift[c, v]` where scale and shift are
-/// (C, V), or (C) and broadcast over V. x: (N, C, T, V).
-pub fn channel_affine(x: &HostTensor, scale: &HostTensor, shift: &HostTensor) -> HostTensor {
+/// `y[n, c, t, v] = (x[n, c, t, v] - centre[c, v]) * scale[c, v] + shift[c, v]` where centre
+/// (zero when absent), scale and shift are (C, V), or (C) and broadcast over V.
+/// x: (N, C, T, V).
+pub fn channel_affine(
+    x: &HostTensor<f64>,
+    centre: Option<&HostTensor<f64>>,
+    scale: &HostTensor<f64>,
+    shift: &HostTensor<f64>,
+) -> HostTensor<f64> {
     let &[_, c, _, v] = x.shape() else {
         panic!(
             "channel_affine: x must be (N, C, T, V), got {:?}",
@@ -88,6 +93,9 @@ pub fn channel_affine(x: &HostTensor, scale: &HostTensor, shift: &HostTensor) ->
         shift.shape(),
         "channel_affine: scale and shift shapes"
     );
+    if let Some(m) = centre {
+        assert_eq!(m.shape(), scale.shape(), "channel_affine: centre shape");
+    }
     let per_node = match scale.shape() {
         [sc] if *sc == c => false,
         [sc, sv] if *sc == c && *sv == v => true,
@@ -98,7 +106,8 @@ pub fn channel_affine(x: &HostTensor, scale: &HostTensor, shift: &HostTensor) ->
         let vi = i % v;
         let ci = (i / (v * t)) % c;
         let p = if per_node { ci * v + vi } else { ci };
-        (x.data()[i] as f64 * scale.data()[p] as f64 + shift.data()[p] as f64) as f32
+        let m = centre.map_or(0.0, |m| m.data()[p]);
+        (x.data()[i] - m) * scale.data()[p] + shift.data()[p]
     })
 }
 
@@ -146,9 +155,20 @@ mod tests {
         let x = HostTensor::new([1, 2, 1, 2], vec![1.0, 2.0, 3.0, 4.0]);
         let s = HostTensor::new([2], vec![2.0, 3.0]);
         let b = HostTensor::new([2], vec![0.0, 1.0]);
-        assert_eq!(channel_affine(&x, &s, &b).data(), &[2.0, 4.0, 10.0, 13.0]);
+        assert_eq!(
+            channel_affine(&x, None, &s, &b).data(),
+            &[2.0, 4.0, 10.0, 13.0]
+        );
         let s = HostTensor::new([2, 2], vec![1.0, 2.0, 3.0, 4.0]);
         let b = HostTensor::new([2, 2], vec![0.0; 4]);
-        assert_eq!(channel_affine(&x, &s, &b).data(), &[1.0, 4.0, 9.0, 16.0]);
+        assert_eq!(
+            channel_affine(&x, None, &s, &b).data(),
+            &[1.0, 4.0, 9.0, 16.0]
+        );
+        let m = HostTensor::new([2, 2], vec![1.0, 1.0, 1.0, 1.0]);
+        assert_eq!(
+            channel_affine(&x, Some(&m), &s, &b).data(),
+            &[0.0, 2.0, 6.0, 12.0]
+        );
     }
 }

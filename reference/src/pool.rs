@@ -5,18 +5,18 @@ use crate::HostTensor;
 /// K x 1 max pooling along T with stride and padding; padded frames never win (PyTorch pads
 /// max pooling with -inf). x: (N, C, T, V) -> (N, C, (T + 2p - K) / s + 1, V).
 pub fn max_pool_temporal(
-    x: &HostTensor,
+    x: &HostTensor<f64>,
     kernel: usize,
     stride: usize,
     padding: usize,
-) -> HostTensor {
+) -> HostTensor<f64> {
     let [n, c, t, v] = x.dims4("max_pool_temporal");
     let to = (t + 2 * padding - kernel) / stride + 1;
     HostTensor::from_fn([n, c, to, v], |idx| {
         let vv = idx % v;
         let o = (idx / v) % to;
         let plane = idx / (v * to);
-        let mut best = f32::NEG_INFINITY;
+        let mut best = f64::NEG_INFINITY;
         for k in 0..kernel {
             let src = (o * stride + k) as isize - padding as isize;
             if src >= 0 && (src as usize) < t {
@@ -34,7 +34,7 @@ pub fn adaptive_bin(i: usize, o: usize, n: usize) -> (usize, usize) {
 
 /// Adaptive average pooling over (T, V) to (To, Vo), bins as [`adaptive_bin`] (they overlap
 /// when the output does not divide the input; outputs larger than inputs repeat inputs).
-pub fn adaptive_avg_pool(x: &HostTensor, out_t: usize, out_v: usize) -> HostTensor {
+pub fn adaptive_avg_pool(x: &HostTensor<f64>, out_t: usize, out_v: usize) -> HostTensor<f64> {
     let [n, c, t, v] = x.dims4("adaptive_avg_pool");
     HostTensor::from_fn([n, c, out_t, out_v], |idx| {
         let ov = idx % out_v;
@@ -45,15 +45,15 @@ pub fn adaptive_avg_pool(x: &HostTensor, out_t: usize, out_v: usize) -> HostTens
         let mut acc = 0.0f64;
         for tt in t0..t1 {
             for vv in v0..v1 {
-                acc += x.data()[(plane * t + tt) * v + vv] as f64;
+                acc += x.data()[(plane * t + tt) * v + vv];
             }
         }
-        (acc / ((t1 - t0) * (v1 - v0)) as f64) as f32
+        acc / ((t1 - t0) * (v1 - v0)) as f64
     })
 }
 
 /// Channels `start .. start + len` of x (N, C, ...rest).
-pub fn narrow_channels(x: &HostTensor, start: usize, len: usize) -> HostTensor {
+pub fn narrow_channels(x: &HostTensor<f64>, start: usize, len: usize) -> HostTensor<f64> {
     let s = x.shape();
     assert!(
         s.len() >= 2 && start + len <= s[1],
@@ -95,7 +95,7 @@ mod tests {
 
     #[test]
     fn narrow_takes_a_channel_window() {
-        let x = HostTensor::from_fn([2, 3, 2], |i| i as f32);
+        let x = HostTensor::from_fn([2, 3, 2], |i| i as f64);
         assert_eq!(
             narrow_channels(&x, 1, 2).data(),
             &[2.0, 3.0, 4.0, 5.0, 8.0, 9.0, 10.0, 11.0]

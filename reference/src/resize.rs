@@ -15,21 +15,21 @@ pub fn align_corners_source(dst: usize, input: usize, output: usize) -> f64 {
 /// x (N, C, T, V) -> (N, C, To, Vo), each output `at(plane, ot, ov)` where `plane(tt, vv)`
 /// reads x's (n, c) plane of T x V.
 fn resample(
-    x: &HostTensor,
+    x: &HostTensor<f64>,
     (out_t, out_v): (usize, usize),
     at: impl Fn(&dyn Fn(usize, usize) -> f64, usize, usize) -> f64,
-) -> HostTensor {
+) -> HostTensor<f64> {
     let s = x.shape();
     let (t, v) = (s[2], s[3]);
     HostTensor::from_fn([s[0], s[1], out_t, out_v], |idx| {
         let (ov, ot, plane) = (idx % out_v, (idx / out_v) % out_t, idx / (out_v * out_t));
-        let read = |tt: usize, vv: usize| x.data()[(plane * t + tt) * v + vv] as f64;
-        at(&read, ot, ov) as f32
+        let read = |tt: usize, vv: usize| x.data()[(plane * t + tt) * v + vv];
+        at(&read, ot, ov)
     })
 }
 
 /// Bilinear resize over (T, V) with align_corners=True. x: (N, C, T, V) -> (N, C, To, Vo).
-pub fn resize_bilinear(x: &HostTensor, out_t: usize, out_v: usize) -> HostTensor {
+pub fn resize_bilinear(x: &HostTensor<f64>, out_t: usize, out_v: usize) -> HostTensor<f64> {
     let (t, v) = (x.shape()[2], x.shape()[3]);
     resample(x, (out_t, out_v), |at, ot, ov| {
         let st = align_corners_source(ot, t, out_t);
@@ -43,11 +43,28 @@ pub fn resize_bilinear(x: &HostTensor, out_t: usize, out_v: usize) -> HostTensor
     })
 }
 
-/// Nearest resize over (T, V) (PyTorch's default mode): source `floor(dst * in / out)`.
-pub fn resize_nearest(x: &HostTensor, out_t: usize, out_v: usize) -> HostTensor {
+/// The source index of output `dst` of PyTorch's nearest mode (`nearest_idx`): `dst` when
+/// the sizes are equal, `dst / 2` when the output is twice the input, else
+/// `floor(dst * (in / out))` with the scale and the product in f32, at most `in - 1`. The f32
+/// scale is PyTorch's (its float32 and CUDA kernels; its float64 CPU kernel follows it on
+/// short outputs only), and on some sizes it is not `floor(dst * in / out)`: 2 -> 82 takes
+/// source 0 for output 41, where the exact quotient is 1.
+pub fn nearest_source(dst: usize, input: usize, output: usize) -> usize {
+    if output == input {
+        dst
+    } else if output == 2 * input {
+        dst / 2
+    } else {
+        let scale = input as f32 / output as f32;
+        ((dst as f32 * scale).floor() as usize).min(input - 1)
+    }
+}
+
+/// Nearest resize over (T, V) (PyTorch's default mode), sources by [`nearest_source`].
+pub fn resize_nearest(x: &HostTensor<f64>, out_t: usize, out_v: usize) -> HostTensor<f64> {
     let (t, v) = (x.shape()[2], x.shape()[3]);
     resample(x, (out_t, out_v), |at, ot, ov| {
-        at((ot * t / out_t).min(t - 1), (ov * v / out_v).min(v - 1))
+        at(nearest_source(ot, t, out_t), nearest_source(ov, v, out_v))
     })
 }
 
@@ -68,5 +85,18 @@ mod tests {
         let x = HostTensor::new([1, 1, 3, 1], vec![1.0, 2.0, 3.0]);
         // 3 -> 5: floor(i * 3 / 5) = 0 0 1 1 2.
         assert_eq!(resize_nearest(&x, 5, 1).data(), &[1.0, 1.0, 2.0, 2.0, 3.0]);
+    }
+
+    #[test]
+    fn nearest_sources_are_pytorchs() {
+        // PyTorch 2.16's float32 F.interpolate(nearest) on these sizes (and 1..70 -> 1..400).
+        assert_eq!(nearest_source(41, 2, 82), 0);
+        assert_eq!(nearest_source(37, 6, 74), 2);
+        assert_eq!(
+            (0..5).map(|d| nearest_source(d, 3, 5)).collect::<Vec<_>>(),
+            [0, 0, 1, 1, 2]
+        );
+        assert_eq!(nearest_source(5, 3, 6), 2);
+        assert_eq!(nearest_source(4, 26, 26), 4);
     }
 }

@@ -1,25 +1,55 @@
-//! A host tensor: a shape and a row-major `Vec<f32>`.
+//! A host tensor: a shape and a row-major `Vec` of f32 (what the runtime's executors store)
+//! or f64 (what the reference computes in).
 
 use std::fmt;
 
-/// A dense row-major f32 tensor on the host.
-#[derive(Clone, PartialEq)]
-pub struct HostTensor {
-    shape: Vec<usize>,
-    data: Vec<f32>,
+/// The element types a [`HostTensor`] holds: f32 and f64, each convertible through f64
+/// (exactly from f32, rounded to nearest into f32).
+pub trait Element:
+    Copy + Default + PartialEq + PartialOrd + fmt::Debug + Send + Sync + 'static
+{
+    /// The value as f64 (exact).
+    fn to_f64(self) -> f64;
+    /// `v` rounded to the nearest value of this type.
+    fn from_f64(v: f64) -> Self;
 }
 
-impl HostTensor {
+impl Element for f32 {
+    fn to_f64(self) -> f64 {
+        self as f64
+    }
+    fn from_f64(v: f64) -> Self {
+        v as f32
+    }
+}
+
+impl Element for f64 {
+    fn to_f64(self) -> f64 {
+        self
+    }
+    fn from_f64(v: f64) -> Self {
+        v
+    }
+}
+
+/// A dense row-major tensor on the host, of f32 unless said otherwise.
+#[derive(Clone, PartialEq)]
+pub struct HostTensor<E = f32> {
+    shape: Vec<usize>,
+    data: Vec<E>,
+}
+
+impl<E: Element> HostTensor<E> {
     /// A tensor from its shape and data. Panics when `data.len()` is not the product of the
     /// shape: callers inside this crate construct shapes themselves; user data goes through
     /// [`HostTensor::try_new`].
-    pub fn new(shape: impl Into<Vec<usize>>, data: Vec<f32>) -> Self {
+    pub fn new(shape: impl Into<Vec<usize>>, data: Vec<E>) -> Self {
         let shape = shape.into();
         Self::try_new(shape.clone(), data).unwrap_or_else(|e| panic!("{e}"))
     }
 
     /// A tensor from its shape and data, or a message saying how they disagree.
-    pub fn try_new(shape: impl Into<Vec<usize>>, data: Vec<f32>) -> Result<Self, String> {
+    pub fn try_new(shape: impl Into<Vec<usize>>, data: Vec<E>) -> Result<Self, String> {
         let shape = shape.into();
         let numel: usize = shape.iter().product();
         if numel != data.len() {
@@ -37,12 +67,12 @@ impl HostTensor {
         let numel = shape.iter().product();
         Self {
             shape,
-            data: vec![0.0; numel],
+            data: vec![E::default(); numel],
         }
     }
 
     /// A tensor whose element at flat index `i` is `f(i)`.
-    pub fn from_fn(shape: impl Into<Vec<usize>>, f: impl FnMut(usize) -> f32) -> Self {
+    pub fn from_fn(shape: impl Into<Vec<usize>>, f: impl FnMut(usize) -> E) -> Self {
         let shape = shape.into();
         let numel = shape.iter().product();
         Self {
@@ -64,16 +94,24 @@ impl HostTensor {
         &self.shape
     }
 
-    pub fn data(&self) -> &[f32] {
+    pub fn data(&self) -> &[E] {
         &self.data
     }
 
-    pub fn data_mut(&mut self) -> &mut [f32] {
+    pub fn data_mut(&mut self) -> &mut [E] {
         &mut self.data
     }
 
-    pub fn into_data(self) -> Vec<f32> {
+    pub fn into_data(self) -> Vec<E> {
         self.data
+    }
+
+    /// The same values as another element type: exact into f64, rounded to nearest into f32.
+    pub fn cast<F: Element>(&self) -> HostTensor<F> {
+        HostTensor {
+            shape: self.shape.clone(),
+            data: self.data.iter().map(|&v| F::from_f64(v.to_f64())).collect(),
+        }
     }
 
     /// Items `start .. start + len` along the first axis (windows of a batch), copied.
@@ -122,14 +160,14 @@ impl HostTensor {
         off
     }
 
-    pub fn at(&self, index: &[usize]) -> f32 {
+    pub fn at(&self, index: &[usize]) -> E {
         self.data[self.offset(index)]
     }
 }
 
-impl fmt::Debug for HostTensor {
+impl<E: Element> fmt::Debug for HostTensor<E> {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        let head: Vec<f32> = self.data.iter().take(6).copied().collect();
+        let head: Vec<E> = self.data.iter().take(6).copied().collect();
         write!(f, "HostTensor {{ shape: {:?}, data: {head:?}", self.shape)?;
         if self.data.len() > 6 {
             write!(f, " ... ({} values)", self.data.len())?;
@@ -145,6 +183,7 @@ mod tests {
     #[test]
     fn offsets_and_strides_are_row_major() {
         let t = HostTensor::from_fn([2, 3, 4], |i| i as f32);
+        assert_eq!(t.cast::<f64>().cast::<f32>(), t);
         assert_eq!(t.strides(), vec![12, 4, 1]);
         assert_eq!(t.offset(&[1, 2, 3]), 23);
         assert_eq!(t.at(&[1, 0, 2]), 14.0);
@@ -152,7 +191,7 @@ mod tests {
 
     #[test]
     fn mismatched_data_is_refused() {
-        let err = HostTensor::try_new([2, 3], vec![0.0; 5]).unwrap_err();
+        let err = HostTensor::try_new([2, 3], vec![0.0f32; 5]).unwrap_err();
         assert!(
             err.contains("6 elements") && err.contains("5 values"),
             "{err}"

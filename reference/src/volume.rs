@@ -21,7 +21,7 @@ impl Window3d {
     }
 }
 
-fn dims5(x: &HostTensor, what: &str) -> [usize; 5] {
+fn dims5(x: &HostTensor<f64>, what: &str) -> [usize; 5] {
     match *x.shape() {
         [n, c, d, h, w] => [n, c, d, h, w],
         _ => panic!("{what}: expected (N, C, D, H, W), got {:?}", x.shape()),
@@ -31,12 +31,12 @@ fn dims5(x: &HostTensor, what: &str) -> [usize; 5] {
 /// `y[n, o, d, h, w] = bias[o] + sum_{c, a, b, e} wt[o, c, a, b, e] * x[n, c, d*sd - pd + a, ...]`,
 /// zero outside the input. x: (N, Cin, D, H, W); wt: (Cout, Cin, KD, KH, KW); bias: (Cout).
 pub fn conv3d(
-    x: &HostTensor,
-    wt: &HostTensor,
-    bias: Option<&HostTensor>,
+    x: &HostTensor<f64>,
+    wt: &HostTensor<f64>,
+    bias: Option<&HostTensor<f64>>,
     stride: [usize; 3],
     padding: [usize; 3],
-) -> HostTensor {
+) -> HostTensor<f64> {
     let [n, cin, d, h, w] = dims5(x, "conv3d x");
     let [cout, wcin, kd, kh, kw] = dims5(wt, "conv3d weight");
     assert_eq!(wcin, cin, "conv3d: weight input channels");
@@ -57,7 +57,7 @@ pub fn conv3d(
         let z = (idx / (ow * oh)) % od;
         let o = (idx / (ow * oh * od)) % cout;
         let b = idx / (ow * oh * od * cout);
-        let mut acc = bias.map_or(0.0, |bb| bb.data()[o] as f64);
+        let mut acc = bias.map_or(0.0, |bb| bb.data()[o]);
         for c in 0..cin {
             for a in 0..kd {
                 let Some(zs) = inside(z, a, 0, d) else {
@@ -71,20 +71,20 @@ pub fn conv3d(
                         let Some(js) = inside(j, q, 2, w) else {
                             continue;
                         };
-                        let xv = xd[(((b * cin + c) * d + zs) * h + is) * w + js] as f64;
-                        let wv = wd[(((o * cin + c) * kd + a) * kh + p) * kw + q] as f64;
+                        let xv = xd[(((b * cin + c) * d + zs) * h + is) * w + js];
+                        let wv = wd[(((o * cin + c) * kd + a) * kh + p) * kw + q];
                         acc += xv * wv;
                     }
                 }
             }
         }
-        acc as f32
+        acc
     })
 }
 
 /// Max pooling over (D, H, W) with stride and padding; padded cells never win (PyTorch pads
 /// with -inf). x: (N, C, D, H, W).
-pub fn max_pool3d(x: &HostTensor, win: Window3d) -> HostTensor {
+pub fn max_pool3d(x: &HostTensor<f64>, win: Window3d) -> HostTensor<f64> {
     let [n, c, d, h, w] = dims5(x, "max_pool3d");
     let [od, oh, ow] = win.out_dims([d, h, w]);
     let src = |o: usize, k: usize, axis: usize, len: usize| {
@@ -96,7 +96,7 @@ pub fn max_pool3d(x: &HostTensor, win: Window3d) -> HostTensor {
         let i = (idx / ow) % oh;
         let z = (idx / (ow * oh)) % od;
         let plane = idx / (ow * oh * od);
-        let mut best = f32::NEG_INFINITY;
+        let mut best = f64::NEG_INFINITY;
         for a in 0..win.kernel[0] {
             let Some(zs) = src(z, a, 0, d) else { continue };
             for p in 0..win.kernel[1] {
@@ -113,20 +113,16 @@ pub fn max_pool3d(x: &HostTensor, win: Window3d) -> HostTensor {
 
 /// LayerNorm over everything but the batch axis, weight 1 and bias 0 (MMGCN creates it
 /// inside forward): `y = (x - mean) / sqrt(var + eps)`, biased variance, per sample.
-pub fn layer_norm(x: &HostTensor, eps: f64) -> HostTensor {
+pub fn layer_norm(x: &HostTensor<f64>, eps: f64) -> HostTensor<f64> {
     let n = x.shape()[0];
     let per = x.numel() / n.max(1);
     let mut y = x.clone();
     for chunk in y.data_mut().chunks_mut(per.max(1)).take(n) {
-        let mean = chunk.iter().map(|&v| v as f64).sum::<f64>() / per as f64;
-        let var = chunk
-            .iter()
-            .map(|&v| (v as f64 - mean).powi(2))
-            .sum::<f64>()
-            / per as f64;
+        let mean = chunk.iter().sum::<f64>() / per as f64;
+        let var = chunk.iter().map(|&v| (v - mean).powi(2)).sum::<f64>() / per as f64;
         let inv = 1.0 / (var + eps).sqrt();
         for v in chunk.iter_mut() {
-            *v = ((*v as f64 - mean) * inv) as f32;
+            *v = (*v - mean) * inv;
         }
     }
     y
@@ -139,7 +135,7 @@ mod tests {
     #[test]
     fn conv3d_equals_a_sum_by_hand() {
         // One channel, a 2x2x2 kernel of ones, no padding: sums of 2x2x2 cubes.
-        let x = HostTensor::from_fn([1, 1, 2, 3, 3], |i| i as f32);
+        let x = HostTensor::from_fn([1, 1, 2, 3, 3], |i| i as f64);
         let w = HostTensor::from_fn([1, 1, 2, 2, 2], |_| 1.0);
         let y = conv3d(&x, &w, None, [1, 1, 1], [0, 0, 0]);
         assert_eq!(y.shape(), &[1, 1, 1, 2, 2]);
@@ -153,7 +149,7 @@ mod tests {
 
     #[test]
     fn max_pool3d_ignores_padding() {
-        let x = HostTensor::from_fn([1, 1, 1, 2, 2], |i| -(i as f32) - 1.0);
+        let x = HostTensor::from_fn([1, 1, 1, 2, 2], |i| -(i as f64) - 1.0);
         let win = Window3d {
             kernel: [1, 3, 3],
             stride: [1, 2, 2],
@@ -166,11 +162,11 @@ mod tests {
 
     #[test]
     fn layer_norm_has_zero_mean_unit_variance() {
-        let x = HostTensor::from_fn([2, 3, 5, 1], |i| (i * i % 7) as f32 + i as f32 * 0.5);
+        let x = HostTensor::from_fn([2, 3, 5, 1], |i| (i * i % 7) as f64 + i as f64 * 0.5);
         let y = layer_norm(&x, 1e-5);
         for s in y.data().chunks(15) {
-            let m: f64 = s.iter().map(|&v| v as f64).sum::<f64>() / 15.0;
-            let v: f64 = s.iter().map(|&v| (v as f64 - m).powi(2)).sum::<f64>() / 15.0;
+            let m: f64 = s.iter().sum::<f64>() / 15.0;
+            let v: f64 = s.iter().map(|&v| (v - m).powi(2)).sum::<f64>() / 15.0;
             assert!(m.abs() < 1e-6 && (v - 1.0).abs() < 1e-4, "{m} {v}");
         }
     }

@@ -16,8 +16,11 @@ pub use executor::{Executor, Opened};
 pub use gpu::Gpu;
 pub use reference::Reference;
 
-use mmgcn_reference::HostTensor;
+use std::borrow::Cow;
 
+use mmgcn_reference::{Element, HostTensor};
+
+use crate::device::Precision;
 use crate::error::Result;
 use crate::ops::conv::{NodeConv, Pointwise, Temporal};
 use crate::ops::elementwise::Unary;
@@ -37,6 +40,57 @@ pub use mmgcn_reference::Window3d;
 pub struct BufferStats {
     pub allocations: u64,
     pub allocated_bytes: u64,
+}
+
+/// Host data on its way into an executor: f32 (inputs), or f64 (the weights a model derives
+/// at load time, BatchNorm folded in: the reference keeps them exact, the other executors
+/// round each once to f32).
+#[derive(Clone, Copy, Debug)]
+pub enum HostData<'a> {
+    F32(&'a HostTensor<f32>),
+    F64(&'a HostTensor<f64>),
+}
+
+impl HostData<'_> {
+    pub fn shape(&self) -> &[usize] {
+        match self {
+            Self::F32(t) => t.shape(),
+            Self::F64(t) => t.shape(),
+        }
+    }
+
+    /// The data in f32: itself, or rounded to nearest.
+    pub fn to_f32(&self) -> Cow<'_, HostTensor<f32>> {
+        match *self {
+            Self::F32(t) => Cow::Borrowed(t),
+            Self::F64(t) => Cow::Owned(t.cast()),
+        }
+    }
+
+    /// The data in f64 (exact).
+    pub fn to_f64(&self) -> Cow<'_, HostTensor<f64>> {
+        match *self {
+            Self::F32(t) => Cow::Owned(t.cast()),
+            Self::F64(t) => Cow::Borrowed(t),
+        }
+    }
+}
+
+/// The element types host data comes in: [`HostData`] of a tensor of them.
+pub trait HostElement: Element {
+    fn host_data(t: &HostTensor<Self>) -> HostData<'_>;
+}
+
+impl HostElement for f32 {
+    fn host_data(t: &HostTensor<f32>) -> HostData<'_> {
+        HostData::F32(t)
+    }
+}
+
+impl HostElement for f64 {
+    fn host_data(t: &HostTensor<f64>) -> HostData<'_> {
+        HostData::F64(t)
+    }
 }
 
 /// Every executor refuses the same shapes with the same error: each op is a provided method
@@ -86,18 +140,20 @@ pub trait Backend: Sync + Clone {
         Vec::new()
     }
     /// How tensors are stored between ops: f32, or f16 on a wgpu adapter opened with
-    /// `--precision f16` (the reference computes in f64 but stores f32 too).
-    fn precision(&self) -> crate::device::Precision {
-        crate::device::Precision::F32
+    /// `--precision f16` (the reference stores f64, and says F32: its outputs are compared
+    /// as f32's are).
+    fn precision(&self) -> Precision {
+        Precision::F32
     }
     /// Copies host data in, stored in [`Backend::precision`] (weights at load time, inputs
     /// per forward).
-    fn upload(&self, host: &HostTensor) -> Result<Self::Tensor> {
+    fn upload<E: HostElement>(&self, host: &HostTensor<E>) -> Result<Self::Tensor> {
         crate::ops::tensor_shape("upload", host.shape())?;
-        self.upload_impl(host)
+        self.upload_impl(E::host_data(host), self.precision())
     }
-    /// [`Backend::upload`] past its shape check.
-    fn upload_impl(&self, host: &HostTensor) -> Result<Self::Tensor>;
+    /// [`Backend::upload`] past its shape check, stored in `storage` (an executor that
+    /// stores only one precision ignores it).
+    fn upload_impl(&self, host: HostData<'_>, storage: Precision) -> Result<Self::Tensor>;
     /// This executor storing f32 whatever [`Backend::precision`] is, sharing its device: for
     /// the blocks whose stored roundings f16 storage would amplify (statistics pooled over
     /// many positions, then normalised by a small variance). Load such a block with it, and
@@ -108,8 +164,9 @@ pub trait Backend: Sync + Clone {
     /// Copies host data in at f32 whatever [`Backend::precision`] is: for the few tensors
     /// whose precision the model needs (the coordinates the sinusoidal encoding reads, and
     /// `data_bn`'s parameters).
-    fn upload_f32(&self, host: &HostTensor) -> Result<Self::Tensor> {
-        self.upload(host)
+    fn upload_f32<E: HostElement>(&self, host: &HostTensor<E>) -> Result<Self::Tensor> {
+        crate::ops::tensor_shape("upload", host.shape())?;
+        self.upload_impl(E::host_data(host), Precision::F32)
     }
     /// `t` stored in [`Backend::precision`]: itself where it already is, else a converted copy.
     fn to_storage(&self, t: &Self::Tensor) -> Result<Self::Tensor> {
@@ -121,6 +178,11 @@ pub trait Backend: Sync + Clone {
     }
     /// Copies a tensor out; on the GPU this submits what was recorded.
     fn download(&self, t: &Self::Tensor) -> Result<HostTensor>;
+    /// Copies a tensor out at the precision it is stored in, widened to f64: the reference's
+    /// f64 values as they are, the others' f32 (or f16) values exactly.
+    fn download_f64(&self, t: &Self::Tensor) -> Result<HostTensor<f64>> {
+        Ok(self.download(t)?.cast())
+    }
     fn shape<'a>(&self, t: &'a Self::Tensor) -> &'a [usize];
     /// The same data under another shape of equal size.
     fn reshape(&self, t: &Self::Tensor, shape: &[usize]) -> Result<Self::Tensor>;
@@ -181,22 +243,29 @@ pub trait Backend: Sync + Clone {
         residual: Option<&Self::Tensor>,
         p: Temporal,
     ) -> Result<Self::Tensor>;
-    /// x (N, C, T, V) * scale + shift, scale and shift (C) or (C, V).
+    /// (x (N, C, T, V) - centre) * scale + shift, centre, scale and shift (C) or (C, V): an
+    /// eval-mode BatchNorm of a raw input, the mean subtracted first as PyTorch does.
     fn channel_affine(
         &self,
         x: &Self::Tensor,
+        centre: &Self::Tensor,
         scale: &Self::Tensor,
         shift: &Self::Tensor,
         act: Activation,
     ) -> Result<Self::Tensor> {
-        let out = normalization::affine_shape(self.shape(x), self.shape(scale), self.shape(shift))?;
-        self.channel_affine_impl(out, x, scale, shift, act)
+        let out = normalization::affine_shape(
+            self.shape(x),
+            [self.shape(centre), self.shape(scale), self.shape(shift)],
+        )?;
+        self.channel_affine_impl(out, x, centre, scale, shift, act)
     }
     /// [`Backend::channel_affine`] past its shape rule, `out` the output shape it gave.
+    #[allow(clippy::too_many_arguments)]
     fn channel_affine_impl(
         &self,
         out: [usize; 4],
         x: &Self::Tensor,
+        centre: &Self::Tensor,
         scale: &Self::Tensor,
         shift: &Self::Tensor,
         act: Activation,

@@ -90,14 +90,16 @@ impl<B: Backend> Classifier<B> {
 }
 
 /// The normalised Gaussian taps `exp(-(k - w/2)^2 / (2 sigma^2))` of the authors'
-/// `gaussian_kernel`, computed in f64.
+/// `gaussian_kernel`, rounded as it rounds them: each exponential in f64 (`math.exp`) stored
+/// in an f32 tensor (`torch.Tensor([...])`), summed and divided in f32 (`gauss /=
+/// gauss.sum()`), whatever the dtype the model runs in.
 pub fn gaussian_taps(window: usize, sigma: f64) -> Vec<f64> {
     let centre = (window / 2) as f64;
-    let raw: Vec<f64> = (0..window)
-        .map(|k| (-(k as f64 - centre).powi(2) / (2.0 * sigma * sigma)).exp())
+    let raw: Vec<f32> = (0..window)
+        .map(|k| (-(k as f64 - centre).powi(2) / (2.0 * sigma * sigma)).exp() as f32)
         .collect();
-    let sum: f64 = raw.iter().sum();
-    raw.into_iter().map(|g| g / sum).collect()
+    let sum: f32 = raw.iter().sum();
+    raw.into_iter().map(|g| (g / sum) as f64).collect()
 }
 
 /// MMGCN's `apply_gaussian_filter(y, 3)`: every class's logits smoothed along T with the
@@ -114,9 +116,7 @@ impl<B: Backend> GaussianSmoothing<B> {
 
     pub fn new(b: &B, classes: usize) -> crate::Result<Self> {
         let taps = gaussian_taps(Self::WINDOW, Self::SIGMA);
-        let w = HostTensor::from_fn([classes, 1, Self::WINDOW], |i| {
-            taps[i % Self::WINDOW] as f32
-        });
+        let w = HostTensor::from_fn([classes, 1, Self::WINDOW], |i| taps[i % Self::WINDOW]);
         let p = Temporal {
             padding: Self::WINDOW / 2,
             groups: classes,
@@ -141,10 +141,15 @@ mod tests {
     #[test]
     fn gaussian_taps_are_the_authors() {
         let t = gaussian_taps(3, 1.0);
-        // exp(-1/2) / (1 + 2 exp(-1/2)) and 1 / (1 + 2 exp(-1/2)).
+        // PyTorch 2.16's `gaussian_kernel(3, 1.0)`, to the bit (f32 values).
+        assert_eq!(
+            t,
+            [0.2740686237812042, 0.45186275243759155, 0.2740686237812042]
+        );
+        // exp(-1/2) / (1 + 2 exp(-1/2)) and 1 / (1 + 2 exp(-1/2)), to f32's rounding.
         let e = (-0.5f64).exp();
-        assert!((t[0] - e / (1.0 + 2.0 * e)).abs() < 1e-15 && t[0] == t[2]);
-        assert!((t[1] - 1.0 / (1.0 + 2.0 * e)).abs() < 1e-15);
+        assert!((t[0] - e / (1.0 + 2.0 * e)).abs() < 1e-7 && t[0] == t[2]);
+        assert!((t[1] - 1.0 / (1.0 + 2.0 * e)).abs() < 1e-7);
         assert!((t[0] - 0.27407).abs() < 1e-5 && (t[1] - 0.45186).abs() < 1e-5);
     }
 

@@ -19,9 +19,11 @@ use crate::weights::WeightReader;
 /// Temporal stride of each of the ten units (fixed by the authors' code, not by the weights).
 pub const UNIT_STRIDES: [usize; 10] = [1, 1, 1, 1, 2, 1, 1, 2, 1, 1];
 
-/// `data_bn`: BatchNorm1d over the V*C channels of the raw coordinates, as a (C, V) affine.
+/// `data_bn`: BatchNorm1d over the V*C channels of the raw coordinates, as a (C, V) centred
+/// affine.
 #[derive(Clone, Debug)]
 pub struct DataNorm<B: Backend> {
+    centre: B::Tensor,
     scale: B::Tensor,
     shift: B::Tensor,
     pub channels: usize,
@@ -32,14 +34,11 @@ impl<B: Backend> DataNorm<B> {
     /// Loads `data_bn.*` (C*V channels, channel index v*C + c) for `channels` coordinates.
     pub fn load(r: &mut WeightReader, b: &B, channels: usize, nodes: usize) -> Result<Self> {
         let bn = r.batch_norm("data_bn", channels * nodes);
-        let (scale, shift) = data_bn_affine(&bn, channels, nodes).unwrap_or_else(|_| {
-            (
-                HostTensor::zeros([channels, nodes]),
-                HostTensor::zeros([channels, nodes]),
-            )
-        });
+        let [centre, scale, shift] = data_bn_affine(&bn, channels, nodes)
+            .unwrap_or_else(|_| std::array::from_fn(|_| HostTensor::zeros([channels, nodes])));
         // f32 in an f16 context too: the normalised coordinates feed the sinusoidal encoding.
         Ok(Self {
+            centre: b.upload_f32(&centre)?,
             scale: b.upload_f32(&scale)?,
             shift: b.upload_f32(&shift)?,
             channels,
@@ -55,7 +54,7 @@ impl<B: Backend> DataNorm<B> {
         match s.as_slice() {
             &[n, c, t, v, 1] if c == self.channels && v == self.nodes && t > 0 && n > 0 => {
                 let x = b.reshape(&b.to_f32(motion)?, &[n, c, t, v])?;
-                b.channel_affine(&x, &self.scale, &self.shift, Activation::None)
+                b.channel_affine(&x, &self.centre, &self.scale, &self.shift, Activation::None)
             }
             _ => Err(Error::shape(
                 "data_bn",

@@ -81,16 +81,16 @@ impl<B: Backend> AttentionGcn<B> {
         let mut parts: Vec<HostConv> = (0..s).map(|i| read(r, "conv_a", i, ce)).collect();
         parts.extend((0..s).map(|i| read(r, "conv_b", i, ce)));
         let proj = HostConv::stack(&parts);
-        let coef: Vec<f32> = (0..s)
+        let coef: Vec<f64> = (0..s)
             .map(|i| {
                 r.tensor(&format!("{prefix}.conv_c.{i}.weight"), &[1, 1, 1])
                     .data()[0]
             })
             .collect();
         let pa = r.tensor(&format!("{prefix}.PA"), &[s, v, v]);
-        let adj = HostTensor::from_fn([s, v, v], |i| {
-            (graph.data()[i] as f64 + pa.data()[i] as f64) as f32
-        });
+        // The fixed adjacency is f32 in the authors' code too (`A.astype(np.float32)`),
+        // promoted when PA is added.
+        let adj = HostTensor::from_fn([s, v, v], |i| graph.data()[i] as f64 + pa.data()[i]);
 
         // conv_d over the stacked aggregations: column i*Cin + c is conv_d.i's input c.
         let d: Vec<HostConv> = (0..s).map(|i| read(r, "conv_d", i, cout)).collect();
@@ -100,8 +100,8 @@ impl<B: Backend> AttentionGcn<B> {
         });
         let bias = HostTensor::from_fn([cout], |o| {
             d.iter()
-                .map(|c| c.bias.as_ref().map_or(0.0, |b| b.data()[o] as f64))
-                .sum::<f64>() as f32
+                .map(|c| c.bias.as_ref().map_or(0.0, |b| b.data()[o]))
+                .sum::<f64>()
         });
         let mix = HostConv {
             w,
@@ -190,12 +190,11 @@ impl<B: Backend> CtrGcn<B> {
 
         let alpha = r.tensor(&format!("{prefix}.alpha"), &[s]);
         let expand: Vec<HostConv> = (0..s)
-            .map(|k| conv(r, k, 4, cout, rel).scaled(&vec![alpha.data()[k] as f64; cout]))
+            .map(|k| conv(r, k, 4, cout, rel).scaled(&vec![alpha.data()[k]; cout]))
             .collect();
         let expand = HostConv::stack(&expand);
 
         let (scale, shift) = bn_affine(r, &format!("{prefix}.bn"), cout);
-        let scale: Vec<f64> = scale.iter().map(|&s| s as f64).collect();
         let value: Vec<HostConv> = (0..s)
             .map(|k| conv(r, k, 3, cout, cin).scaled(&scale))
             .collect();

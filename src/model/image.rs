@@ -192,8 +192,8 @@ enum Stage<B: Backend> {
 #[derive(Clone, Debug)]
 pub struct ImageEncoder<B: Backend> {
     name: String,
-    scale: B::Tensor,
-    shift: B::Tensor,
+    /// BatchNorm3d of the frames: (centre, scale, shift), each (3).
+    bn3d: [B::Tensor; 3],
     stages: Vec<Stage<B>>,
     pub out_channels: usize,
 }
@@ -201,7 +201,7 @@ pub struct ImageEncoder<B: Backend> {
 impl<B: Backend> ImageEncoder<B> {
     /// Loads `{p}.bn3d`, `{p}.conv1` .. `{p}.conv_out` (the authors' names).
     pub fn load(r: &mut WeightReader, b: &B, p: &str) -> Result<Option<Self>> {
-        let (scale, shift) = super::layers::bn_affine(r, &format!("{p}.bn3d"), 3);
+        let [centre, scale, shift] = super::layers::bn_centred(r, &format!("{p}.bn3d"), 3);
         let strided = [1, 3, 3];
         let mut stages = Vec::new();
         let mut complete = true;
@@ -247,8 +247,11 @@ impl<B: Backend> ImageEncoder<B> {
             name: p.to_string(),
             // f32 whatever the executor stores, as every weight: a rounded scale would be one
             // coherent error on every pixel of its colour.
-            scale: b.upload_f32(&HostTensor::new([3], scale))?,
-            shift: b.upload_f32(&HostTensor::new([3], shift))?,
+            bn3d: [
+                b.upload_f32(&HostTensor::new([3], centre))?,
+                b.upload_f32(&HostTensor::new([3], scale))?,
+                b.upload_f32(&HostTensor::new([3], shift))?,
+            ],
             stages,
             out_channels,
         }))
@@ -334,8 +337,9 @@ impl<B: Backend> ImageEncoder<B> {
         // BatchNorm3d before any zero padding: a per-channel affine of its own.
         let x = b.channel_affine(
             &b.to_f32(&b.reshape(image, &[n, 3, d, h * w])?)?,
-            &self.scale,
-            &self.shift,
+            &self.bn3d[0],
+            &self.bn3d[1],
+            &self.bn3d[2],
             Activation::None,
         )?;
         let mut x = b.reshape(&b.to_storage(&x)?, &s)?;

@@ -7,7 +7,7 @@ use crate::backend::Backend;
 use crate::error::{Error, Result};
 use crate::ops::Activation;
 use crate::ops::conv::{NodeConv, Pointwise, Temporal};
-use crate::ops::normalization::{batch_norm_affine, fold_batch_norm};
+use crate::ops::normalization::{batch_norm_affine, batch_norm_centred, fold_batch_norm};
 use crate::ops::volume::Conv3d;
 use crate::weights::WeightReader;
 
@@ -23,11 +23,12 @@ macro_rules! some {
 }
 pub(crate) use some;
 
-/// A conv's weights on the host before upload: w (Cout, Cin/groups, K), bias (Cout).
+/// A conv's weights on the host before upload: w (Cout, Cin/groups, K), bias (Cout), in f64
+/// (the stored values exactly, then whatever folding the block does, unrounded).
 #[derive(Clone, Debug)]
 pub struct HostConv {
-    pub w: HostTensor,
-    pub bias: Option<HostTensor>,
+    pub w: HostTensor<f64>,
+    pub bias: Option<HostTensor<f64>>,
 }
 
 impl HostConv {
@@ -96,12 +97,11 @@ impl HostConv {
     pub fn scaled(&self, s: &[f64]) -> HostConv {
         let per = self.w.numel() / self.cout();
         HostConv {
-            w: HostTensor::from_fn(self.w.shape().to_vec(), |i| {
-                (self.w.data()[i] as f64 * s[i / per]) as f32
-            }),
-            bias: self.bias.as_ref().map(|b| {
-                HostTensor::from_fn([self.cout()], |o| (b.data()[o] as f64 * s[o]) as f32)
-            }),
+            w: HostTensor::from_fn(self.w.shape().to_vec(), |i| self.w.data()[i] * s[i / per]),
+            bias: self
+                .bias
+                .as_ref()
+                .map(|b| HostTensor::from_fn([self.cout()], |o| b.data()[o] * s[o])),
         }
     }
 }
@@ -138,11 +138,24 @@ impl ConvSpec<'_> {
     }
 }
 
-/// The `(scale, shift)` of the BatchNorm under `prefix`, computed in f64 (identity when the
-/// reader found it invalid: that is recorded and loading fails at the end).
-pub fn bn_affine(r: &mut WeightReader, prefix: &str, channels: usize) -> (Vec<f32>, Vec<f32>) {
+/// The `(scale, shift)` of the BatchNorm under `prefix`, in f64 (identity when the reader
+/// found it invalid: that is recorded and loading fails at the end).
+pub fn bn_affine(r: &mut WeightReader, prefix: &str, channels: usize) -> (Vec<f64>, Vec<f64>) {
     let bn = r.batch_norm(prefix, channels);
     batch_norm_affine(&bn).unwrap_or_else(|_| (vec![1.0; channels], vec![0.0; channels]))
+}
+
+/// The `(centre, scale, shift)` of the BatchNorm under `prefix` for a raw input
+/// ([`batch_norm_centred`]; identity when the reader found it invalid, as [`bn_affine`]).
+pub fn bn_centred(r: &mut WeightReader, prefix: &str, channels: usize) -> [Vec<f64>; 3] {
+    let bn = r.batch_norm(prefix, channels);
+    batch_norm_centred(&bn).unwrap_or_else(|_| {
+        [
+            vec![0.0; channels],
+            vec![1.0; channels],
+            vec![0.0; channels],
+        ]
+    })
 }
 
 /// A 1x1 conv spec: `{conv}.weight` (Cout, Cin, 1, 1).
@@ -270,7 +283,7 @@ impl<B: Backend> Conv<B> {
 
     fn new(
         b: &B,
-        w: &HostTensor,
+        w: &HostTensor<f64>,
         host: &HostConv,
         kind: ConvKind,
         widths: (usize, usize),

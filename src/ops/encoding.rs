@@ -30,13 +30,20 @@ impl Sinusoidal {
         self.out_dim / (2 * channels)
     }
 
+    /// The divisor `alpha^(k/F)` of frequency k as the authors' `PosE_Initial` makes it, in
+    /// float32 even in a float64 run (`torch.arange(F).float()`): k / F rounded to f32, the
+    /// power rounded to f32.
+    pub fn divisor(&self, k: usize, f: usize) -> f64 {
+        self.alpha.powf((k as f32 / f as f32) as f64) as f32 as f64
+    }
+
     /// `beta / alpha^(k/F)` for each k as an f32 pair (hi, lo): hi keeps 12 significant bits
     /// (so the kernel's product of it with a 12-bit head of x is exact), lo the rest.
     /// Shape (F, 2).
     pub fn scales(&self, channels: usize) -> HostTensor {
         let f = self.frequencies(channels);
         HostTensor::from_fn([f, 2], |i| {
-            let s = self.beta / self.alpha.powf((i / 2) as f64 / f as f64);
+            let s = self.beta / self.divisor(i / 2, f);
             let hi = f32::from_bits((s as f32).to_bits() & 0xffff_f000);
             if i % 2 == 0 {
                 hi
@@ -86,12 +93,15 @@ mod tests {
     use super::*;
 
     #[test]
-    fn scale_pairs_sum_to_the_f64_value() {
+    fn scale_pairs_sum_to_beta_over_the_authors_divisor() {
         let p = Sinusoidal::default();
         let s = p.scales(3);
         assert_eq!(s.shape(), &[64, 2]);
         for k in 0..64 {
-            let want = 100.0 / 1000f64.powf(k as f64 / 64.0);
+            // The reference's divisor (its own definition), which the table must agree with.
+            let divisor = mmgcn_reference::sinusoidal_frequency(1000.0, k, 64);
+            assert_eq!(p.divisor(k, 64), divisor);
+            let want = 100.0 / divisor;
             let got = s.data()[2 * k] as f64 + s.data()[2 * k + 1] as f64;
             assert!((got - want).abs() <= want * 1e-10, "k={k}: {got} vs {want}");
             assert_eq!(s.data()[2 * k].to_bits() & 0xfff, 0, "hi keeps 12 bits");

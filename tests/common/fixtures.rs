@@ -80,7 +80,9 @@ impl Fixture {
     }
 }
 
-fn load(dir: &Path, case: &str) -> Fixture {
+/// The case `case` of the folder `dir` (`CASE.json`, `CASE.weights.safetensors`,
+/// `CASE.io.safetensors`).
+pub fn load(dir: &Path, case: &str) -> Fixture {
     let json: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(dir.join(format!("{case}.json"))).expect("fixture json"),
     )

@@ -260,11 +260,12 @@ pub fn random(rng: &mut ChaCha8Rng, shape: &[usize], scale: f32) -> HostTensor {
     }))
 }
 
-/// Fails with both error measures unless max-abs <= abs_tol and relative <= rel_tol.
-pub fn assert_close(
+/// Fails with both error measures unless max-abs <= abs_tol and relative <= rel_tol. `want`
+/// is f32 or f64 (the reference's own values).
+pub fn assert_close<E: mmgcn_reference::Element>(
     what: &str,
     got: &HostTensor,
-    want: &HostTensor,
+    want: &HostTensor<E>,
     abs_tol: f64,
     rel_tol: f64,
 ) -> ErrorStats {

@@ -10,8 +10,9 @@ use super::{
 };
 use std::collections::BTreeMap;
 
-use crate::backend::{Backend, BufferStats, Window3d};
+use crate::backend::{Backend, BufferStats, HostData, Window3d};
 use crate::device::KernelTime;
+use crate::device::Precision;
 use crate::error::{Error, Result};
 use crate::ops::conv::{NodeConv, Pointwise, Temporal};
 use crate::ops::elementwise::Unary;
@@ -63,8 +64,8 @@ impl Backend for Cpu {
         }
     }
 
-    fn upload_impl(&self, host: &HostTensor) -> Result<CpuTensor> {
-        super::upload(self, host)
+    fn upload_impl(&self, host: HostData<'_>, _storage: Precision) -> Result<CpuTensor> {
+        super::upload(self, &host.to_f32())
     }
 
     fn download(&self, t: &CpuTensor) -> Result<HostTensor> {
@@ -130,12 +131,13 @@ impl Backend for Cpu {
         &self,
         out: [usize; 4],
         x: &CpuTensor,
+        centre: &CpuTensor,
         scale: &CpuTensor,
         shift: &CpuTensor,
         act: Activation,
     ) -> Result<CpuTensor> {
         self.run_op("channel_affine", numel(&out), || {
-            normalization::channel_affine(self, x, scale, shift, act)
+            normalization::channel_affine(self, x, centre, scale, shift, act)
         })
     }
 

@@ -5,10 +5,10 @@ use rayon::prelude::*;
 use super::{Cpu, CpuTensor};
 use crate::ops::encoding::Sinusoidal;
 
-/// x (N, C, T, V) -> (N, out_dim, T, V): channel `c*2F + 2k` is `sin(beta x_c / alpha^(k/F))`
-/// and the next its cosine. The argument and both functions are taken in f64, as the
-/// reference does: the arguments reach hundreds of radians, where an f32 argument alone
-/// would be off by 1e-5.
+/// x (N, C, T, V) -> (N, out_dim, T, V): channel `c*2F + 2k` is `sin(beta x_c / d_k)` and the
+/// next its cosine, `d_k` the authors' f32 divisor ([`Sinusoidal::divisor`]). The argument and
+/// both functions are taken in f64, as the reference does: the arguments reach hundreds of
+/// radians, where an f32 argument alone would be off by 1e-5.
 pub(super) fn sinusoidal(cpu: &Cpu, x: &CpuTensor, p: Sinusoidal) -> CpuTensor {
     let s = x.shape();
     let (n, c, t, v) = (s[0], s[1], s[2], s[3]);
@@ -20,7 +20,7 @@ pub(super) fn sinusoidal(cpu: &Cpu, x: &CpuTensor, p: Sinusoidal) -> CpuTensor {
         .for_each(|(pair, out)| {
             let (b, within) = (pair / (c * f), pair % (c * f));
             let (ci, k) = (within / f, within % f);
-            let scale = p.beta / p.alpha.powf(k as f64 / f as f64);
+            let scale = p.beta / p.divisor(k, f);
             let src = &x.data()[(b * c + ci) * plane..][..plane];
             let (sin, cos) = out.split_at_mut(plane);
             for ((s, co), &e) in sin.iter_mut().zip(cos.iter_mut()).zip(src) {

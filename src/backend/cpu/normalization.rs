@@ -6,10 +6,12 @@ use super::conv::relu;
 use super::{Cpu, CpuTensor};
 use crate::ops::Activation;
 
-/// x (N, C, T, V) * scale + shift, scale and shift (C) or (C, V).
+/// (x (N, C, T, V) - centre) * scale + shift, centre, scale and shift (C) or (C, V): the centre
+/// first, as PyTorch's BatchNorm subtracts the mean (see `kernels/shared/channel_affine.wgsl`).
 pub(super) fn channel_affine(
     cpu: &Cpu,
     x: &CpuTensor,
+    centre: &CpuTensor,
     scale: &CpuTensor,
     shift: &CpuTensor,
     act: Activation,
@@ -26,7 +28,7 @@ pub(super) fn channel_affine(
             for (o, i) in out.chunks_mut(v).zip(src.chunks(v)) {
                 for (node, (o, &e)) in o.iter_mut().zip(i).enumerate() {
                     let p = if per_node { ch * v + node } else { ch };
-                    *o = e * scale.data()[p] + shift.data()[p];
+                    *o = (e - centre.data()[p]).mul_add(scale.data()[p], shift.data()[p]);
                 }
             }
         });

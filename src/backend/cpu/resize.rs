@@ -4,7 +4,7 @@
 use rayon::prelude::*;
 
 use super::{Cpu, CpuTensor};
-use crate::ops::resize::Resize;
+use crate::ops::resize::{Resize, nearest_source};
 
 /// align_corners source coordinate: `dst * (in-1) / (out-1)`, 0 for an output of one.
 fn align_corners_source(dst: usize, input: usize, output: usize) -> f64 {
@@ -15,7 +15,8 @@ fn align_corners_source(dst: usize, input: usize, output: usize) -> f64 {
     }
 }
 
-/// Resize of x (N, C, T, V) to (N, C, To, Vo): nearest (floor) or bilinear with align_corners.
+/// Resize of x (N, C, T, V) to (N, C, To, Vo): nearest (PyTorch's source index) or bilinear
+/// with align_corners.
 pub(super) fn resize(
     cpu: &Cpu,
     x: &CpuTensor,
@@ -28,7 +29,7 @@ pub(super) fn resize(
     // Source index and weight of the upper neighbour along one axis.
     let source = |dst: usize, input: usize, output: usize| -> (usize, usize, f32) {
         match mode {
-            Resize::Nearest => ((dst * input / output).min(input - 1), 0, 0.0),
+            Resize::Nearest => (nearest_source(dst, input, output), 0, 0.0),
             Resize::BilinearAlignCorners => {
                 let src = align_corners_source(dst, input, output);
                 let lo = src.floor() as usize;

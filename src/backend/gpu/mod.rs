@@ -19,7 +19,7 @@ use std::sync::Arc;
 
 use mmgcn_reference::HostTensor;
 
-use super::Backend;
+use super::{Backend, HostData};
 use crate::device::params::{KernelParams, Overrides};
 use crate::device::{Binding, Kernel};
 use crate::device::{Context, Precision};
@@ -105,12 +105,8 @@ impl Backend for Gpu {
         }
     }
 
-    fn upload_impl(&self, host: &HostTensor) -> Result<GpuTensor> {
-        GpuTensor::upload_as(&self.ctx, host, self.precision())
-    }
-
-    fn upload_f32(&self, host: &HostTensor) -> Result<GpuTensor> {
-        GpuTensor::upload_as(&self.ctx, host, Precision::F32)
+    fn upload_impl(&self, host: HostData<'_>, storage: Precision) -> Result<GpuTensor> {
+        GpuTensor::upload_as(&self.ctx, &host.to_f32(), storage)
     }
 
     fn to_storage(&self, t: &GpuTensor) -> Result<GpuTensor> {
@@ -164,11 +160,12 @@ impl Backend for Gpu {
         &self,
         out: [usize; 4],
         x: &GpuTensor,
+        centre: &GpuTensor,
         scale: &GpuTensor,
         shift: &GpuTensor,
         act: Activation,
     ) -> Result<GpuTensor> {
-        normalization::channel_affine(&self.ctx, out, x, scale, shift, act)
+        normalization::channel_affine(&self.ctx, out, x, centre, scale, shift, act)
     }
 
     fn sinusoidal_encoding_impl(

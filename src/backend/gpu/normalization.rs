@@ -12,13 +12,15 @@ use crate::tensor::GpuTensor;
 
 const AFFINE: Kernel = kernel!(channel_affine);
 
-/// `y[n, c, t, v] = act(x[n, c, t, v] * scale[c(, v)] + shift[c(, v)])`.
+/// `y[n, c, t, v] = act((x[n, c, t, v] - centre[p]) * scale[p] + shift[p])`, p = c or (c, v).
 ///
-/// x, y: (N, C, T, V); scale, shift: (C) or (C, V). Kernel `kernels/shared/channel_affine.wgsl`.
+/// x, y: (N, C, T, V); centre, scale, shift: (C) or (C, V). Kernel
+/// `kernels/shared/channel_affine.wgsl`.
 pub fn channel_affine(
     ctx: &Context,
     out: [usize; 4],
     x: &GpuTensor,
+    centre: &GpuTensor,
     scale: &GpuTensor,
     shift: &GpuTensor,
     act: Activation,
@@ -48,7 +50,13 @@ pub fn channel_affine(
                 ..Default::default()
             }
         },
-        &[x.binding(), scale.binding(), shift.binding(), y.binding()],
+        &[
+            x.binding(),
+            centre.binding(),
+            scale.binding(),
+            shift.binding(),
+            y.binding(),
+        ],
     )?;
     Ok(y)
 }

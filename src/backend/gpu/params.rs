@@ -73,7 +73,8 @@ kernel_params! {
 kernel_params! {
     /// Adaptive average pooling and resizes over (T, V).
     ResampleParams ["shared/adaptive_avg_pool", "shared/resize"] {
-        len: u32, t_in: u32, v_in: u32, t_out: u32, v_out: u32, _pad0: u32, _pad1: u32, _pad2: u32,
+        len: u32, t_in: u32, v_in: u32, t_out: u32, v_out: u32, nearest_t: f32, nearest_v: f32,
+        _pad0: u32,
     }
 }
 

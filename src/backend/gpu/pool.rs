@@ -100,6 +100,8 @@ pub(super) fn resample_params(
         v_in,
         t_out,
         v_out,
+        nearest_t: crate::ops::resize::nearest_scale(x[2], out[2]),
+        nearest_v: crate::ops::resize::nearest_scale(x[3], out[3]),
         ..Default::default()
     })
 }

@@ -50,7 +50,7 @@ impl Case {
         let i = &self.inputs;
         match self.op {
             Op::Conv(kind) => r.conv(&i[0], &i[1], &i[2], kind),
-            Op::Affine => r.affine(&i[0], &i[1], &i[2]),
+            Op::Affine => r.affine(&i[0], &i[1], &i[2], &i[3]),
             Op::Encode(p) => r.encode(&i[0], p),
             Op::Graph(op) => r.graph(i, op),
         }
@@ -74,7 +74,13 @@ trait Runner {
         b: &HostTensor,
         kind: Conv,
     ) -> mmgcn::Result<HostTensor>;
-    fn affine(&self, x: &HostTensor, s: &HostTensor, b: &HostTensor) -> mmgcn::Result<HostTensor>;
+    fn affine(
+        &self,
+        x: &HostTensor,
+        m: &HostTensor,
+        s: &HostTensor,
+        b: &HostTensor,
+    ) -> mmgcn::Result<HostTensor>;
     fn encode(&self, x: &HostTensor, p: Sinusoidal) -> mmgcn::Result<HostTensor>;
     fn graph(&self, i: &[HostTensor], op: GraphOp) -> mmgcn::Result<HostTensor>;
 }
@@ -106,9 +112,16 @@ impl<B: Backend> Runner for B {
         };
         self.download(&y)
     }
-    fn affine(&self, x: &HostTensor, s: &HostTensor, b: &HostTensor) -> mmgcn::Result<HostTensor> {
+    fn affine(
+        &self,
+        x: &HostTensor,
+        m: &HostTensor,
+        s: &HostTensor,
+        b: &HostTensor,
+    ) -> mmgcn::Result<HostTensor> {
         let y = self.channel_affine(
             &self.upload(x)?,
+            &self.upload(m)?,
             &self.upload(s)?,
             &self.upload(b)?,
             Activation::None,
@@ -254,6 +267,7 @@ fn graph_and_elementwise_cases() -> Vec<Case> {
             1e-6,
             &[
                 (&[1, 3, 120, 26], 10, 900.0),
+                (&[3, 26], 14, 900.0),
                 (&[3, 26], 11, 0.01),
                 (&[3, 26], 12, 1.0),
             ],
