@@ -113,6 +113,31 @@ fn median(mut v: Vec<f64>) -> f64 {
     }
 }
 
+/// The reference executor's logits of each of `f`'s `n` draws: the same for every executor's
+/// arm, so computed by the first arm that asks and kept.
+fn drawn_references(f: &Fixture, n: usize, noise: f64) -> std::sync::Arc<Vec<HostTensor>> {
+    use std::collections::HashMap;
+    use std::sync::{Arc, Mutex, OnceLock};
+    type Kept = Mutex<HashMap<String, Arc<OnceLock<Arc<Vec<HostTensor>>>>>>;
+    static KEPT: OnceLock<Kept> = OnceLock::new();
+    let cell = Arc::clone(
+        KEPT.get_or_init(Default::default)
+            .lock()
+            .unwrap()
+            .entry(f.name.clone())
+            .or_default(),
+    );
+    Arc::clone(cell.get_or_init(|| {
+        let reference = Model::load(&f.weights, &Reference, None, None).unwrap();
+        let wants = (0..n as u64).map(|d| {
+            let motion = perturbed(f.tensor("motion"), 2 * d + 1, noise);
+            let image = perturbed(f.tensor("image"), 2 * d + 2, noise);
+            reference.run(&Reference, &motion, Some(&image)).unwrap()
+        });
+        Arc::new(wants.collect())
+    }))
+}
+
 /// Median over PyTorch's draws of `b`'s f16 error, each against the reference executor's
 /// forward of the same draw, held to 1.5x the median of PyTorch's own.
 fn check_drawn<B: Backend>(b: &B, f: &Fixture) {
@@ -125,12 +150,12 @@ fn check_drawn<B: Backend>(b: &B, f: &Fixture) {
         .map(|e| e.as_f64().unwrap())
         .collect();
     let model = Model::load(&f.weights, b, None, None).unwrap();
-    let reference = Model::load(&f.weights, &Reference, None, None).unwrap();
+    let wants = drawn_references(f, torch.len(), noise);
     let ours: Vec<f64> = (0..torch.len() as u64)
         .map(|d| {
             let motion = perturbed(f.tensor("motion"), 2 * d + 1, noise);
             let image = perturbed(f.tensor("image"), 2 * d + 2, noise);
-            let want = reference.run(&Reference, &motion, Some(&image)).unwrap();
+            let want = &wants[d as usize];
             let got = model.run(b, &motion, Some(&image)).unwrap();
             let e = ErrorStats::between(got.data(), want.data());
             assert_eq!(e.non_finite, 0, "{} draw {d}: non-finite logits", f.name);
@@ -170,7 +195,7 @@ fn early_mmgcn_f16_within_pytorchs_over_draws<B: Backend>(b: &B) {
 }
 
 per_executor!(
-    f16_storage;
+    f16_golden;
     full_pgcn_f16_within_pytorchs,
     full_tfgcn_f16_within_pytorchs,
     reduced_mmgcn_f16_within_pytorchs,

@@ -1,7 +1,8 @@
 //! Every pipeline the three models create, compiled into real AMD machine code by Mesa RADV's
 //! compiler over the no-op DRM shim (`benches/gpu/isa.sh`; no GPU needed): none of the tiled
 //! family or the shared kernels spills registers or uses scratch on an RDNA3 (navi31) or a
-//! GCN (vega10) target, and every pipeline the models created has its statistics in the
+//! GCN (vega10) target, the coop family's kernels hold AMD's matrix instructions on the RDNA3
+//! one, and every pipeline the models created has its statistics in the
 //! table (as many labelled pipelines as the contexts report creating, each followed by its
 //! statistics). `.ci/run` fetches the packages (`isa.sh --fetch`); outside CI the test skips
 //! when they cannot be had. The device opens at an H100's limits (`--limits h100`), so every
@@ -98,6 +99,27 @@ fn no_gpu_pipeline_spills_and_none_is_missed() {
                 "{target}: {kernel} compiled"
             );
         }
+    }
+    // The coop family compiles where the target reports cooperative matrices (RDNA3), every
+    // kernel of it into AMD's matrix instructions; vega10 (GCN5) has none and skips it.
+    for kernel in ["coop/pointwise_conv", "coop/temporal_conv", "coop/conv3d"] {
+        let compiled: Vec<_> = rows
+            .iter()
+            .filter(|r| r["target"] == "navi31" && r["kernel"] == kernel)
+            .collect();
+        assert!(!compiled.is_empty(), "navi31: {kernel} compiled");
+        for r in compiled {
+            assert!(
+                r["wmma"].as_u64().unwrap_or(0) > 0,
+                "{r}: v_wmma instructions"
+            );
+        }
+        assert!(
+            !rows
+                .iter()
+                .any(|r| r["target"] == "vega10" && r["kernel"] == kernel),
+            "vega10 has no cooperative matrices: {kernel} is not compiled there"
+        );
     }
     std::fs::remove_dir_all(&logs).ok();
 }

@@ -478,6 +478,7 @@ fn nearest_resize_takes_pytorchs_sources<B: Backend>(g: &B) {
 }
 
 per_executor!(
+    coop;
     pointwise_conv_matches_reference,
     nearest_resize_takes_pytorchs_sources,
     temporal_conv_matches_reference,

@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::{kernel_files, kernel_name};
+use common::{family_capabilities, kernel_files, kernel_name};
 use std::fs;
 use std::path::Path;
 
@@ -24,10 +24,11 @@ fn every_kernel_parses_and_validates() {
                 continue;
             }
         };
-        // Only the capabilities every adapter has: kernels must run on lavapipe and WebGPU.
+        // Only the capabilities every adapter has: kernels must run on lavapipe and WebGPU;
+        // the coop family's, what that family asks of an adapter before it runs.
         let mut validator = naga::valid::Validator::new(
             naga::valid::ValidationFlags::all(),
-            naga::valid::Capabilities::empty(),
+            family_capabilities(path),
         );
         if let Err(e) = validator.validate(&module) {
             failures.push(format!(
@@ -105,6 +106,7 @@ fn generated_kernels_are_their_generators_output() {
     let generators = [
         ("tools/gen_conv_kernels.py", root.join("kernels/blocked")),
         ("tools/gen_gpu_kernels.py", root.join("kernels/tiled")),
+        ("tools/gen_coop_kernels.py", root.join("kernels/coop")),
     ];
     let scratch = std::env::temp_dir().join(format!("mmgcn_kernels_{}", std::process::id()));
     let mut made = Vec::new();

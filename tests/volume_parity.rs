@@ -229,6 +229,7 @@ fn bad_volume_shapes_are_refused() {
 }
 
 per_executor!(
+    coop;
     conv3d_matches_reference,
     conv3d_follows_replaced_weights,
     max_pool3d_is_exact,

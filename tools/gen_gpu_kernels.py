@@ -195,6 +195,20 @@ B_COLUMN_VEC4 = """    // This invocation loads B only in columns b_at .. b_at +
 """
 
 
+def prologue(depth, r_hi):
+    """The sizes and the tile's origin every GEMM kernel's entry point starts with (the coop
+    family's generator takes them from here too)."""
+    return f"""    let depth = {depth};
+    let cout = params.cout;
+    let cols = columns();
+    let n = wg.z;
+    let col0 = wg.x * TILE;
+    let row0 = wg.y * TILE;
+    let x_base = n * x_sample();
+    let r_end = {r_hi};
+"""
+
+
 def main_body(depth, r_lo="0u", r_hi=None, accumulate=False, w_vec4=False, b_vec4=False):
     """The tile loop and epilogue. `depth` is w's row length; the dispatch sums depth indices
     r_lo .. r_hi (all of them by default; conv3d splits its input channels over dispatches
@@ -222,15 +236,7 @@ fn main(
     @builtin(local_invocation_id) lid: vec3<u32>,
     @builtin(local_invocation_index) li: u32,
 ) {{
-    let depth = {depth};
-    let cout = params.cout;
-    let cols = columns();
-    let n = wg.z;
-    let col0 = wg.x * TILE;
-    let row0 = wg.y * TILE;
-    let x_base = n * x_sample();
-    let r_end = {r_hi};
-
+{prologue(depth, r_hi)}
 {b_column}
     // Two-level sum: each run of {BLOCK} steps ({BLOCK * STEP} depth indices) is summed in `part`
     // and then added to `acc`: a long reduction (a 3D conv's thousands of taps) rounds as
@@ -285,13 +291,7 @@ fn main(
 """
 
 
-def pointwise(vec4=False):
-    doc = """// Tiled family. Pointwise (1x1) convolution with an optional temporal stride, as one tiled GEMM
-// per sample (depth = Cin, B = the input's channel rows at the output's frames):
-//   y[n, o, t, v] = act(bias[o] + sum_c w[o, c] * x[n, c, t * t_stride, v] + residual[n, o, t, v])
-//
-""" + LAYOUT.format(w_shape="(Cout, Cin)       ", w_note="") + "//\n" + TILING
-    rhs = """
+RHS_POINTWISE = """
 fn columns() -> u32 {
     return params.t_out * params.v;
 }
@@ -310,11 +310,22 @@ fn rhs(x_base: u32, c: u32, src: u32) -> f32 {
     return f32(x[x_base + c * params.t_in * params.v + src]);
 }
 """
+
+FIELDS_POINTWISE = ["n", "cin", "cout", "t_in", "t_out", "v", "t_stride", "_pad"]
+
+
+def pointwise(vec4=False):
+    doc = """// Tiled family. Pointwise (1x1) convolution with an optional temporal stride, as one tiled GEMM
+// per sample (depth = Cin, B = the input's channel rows at the output's frames):
+//   y[n, o, t, v] = act(bias[o] + sum_c w[o, c] * x[n, c, t * t_stride, v] + residual[n, o, t, v])
+//
+""" + LAYOUT.format(w_shape="(Cout, Cin)       ", w_note="") + "//\n" + TILING
+    rhs = RHS_POINTWISE
     if vec4:
         doc += VEC4_NOTE.format(
             what="w and x are", when="Cin and Tin*V are multiples of 4 and the stride is 1")
         rhs = RHS_POINTWISE_VEC4
-    fields = ["n", "cin", "cout", "t_in", "t_out", "v", "t_stride", "_pad"]
+    fields = FIELDS_POINTWISE
     text = (doc + HEAD + params(fields) + bindings(vec4, vec4) + rhs
             + main_body("params.cin", w_vec4=vec4, b_vec4=vec4))
     write("pointwise_conv_vec4.wgsl" if vec4 else "pointwise_conv.wgsl", text)
@@ -342,17 +353,7 @@ fn rhs4(x_base: u32, c: u32, src: u32) -> vec4<f32> {
 """
 
 
-def temporal(vec4=False):
-    doc = """// Tiled family. Temporal convolution (kernel K x 1, one group) as an implicit GEMM: the depth
-// index r runs over (input channel c, tap k), r = c * K + k, and B's rows are x's rows shifted
-// by each tap, read where they lie (no im2col buffer):
-//   y[n, o, t, v] = act(bias[o] + residual[n, o, t, v]
-//                       + sum_{c < Cin, k < K} w[o, c, k] * x[n, c, t*stride - pad + k*dilation, v])
-// with x = 0 outside [0, Tin). Grouped and depthwise convs run the shared
-// kernels/shared/temporal_conv.wgsl.
-//
-""" + LAYOUT.format(w_shape="(Cout, Cin, K)    ", w_note=" (row o is the depth axis r, contiguous)") + "//\n" + TILING
-    rhs = """
+RHS_TEMPORAL = """
 fn columns() -> u32 {
     return params.t_out * params.v;
 }
@@ -379,7 +380,22 @@ fn rhs(x_base: u32, r: u32, tv: vec2<i32>) -> f32 {
     return f32(x[x_base + (c * params.t_in + u32(frame)) * params.v + u32(tv.y)]);
 }
 """
-    fields = ["n", "cin", "cout", "t_in", "t_out", "v", "kernel", "stride", "dilation", "padding", "groups", "_pad"]
+
+FIELDS_TEMPORAL = ["n", "cin", "cout", "t_in", "t_out", "v", "kernel", "stride", "dilation", "padding", "groups", "_pad"]
+
+
+def temporal(vec4=False):
+    doc = """// Tiled family. Temporal convolution (kernel K x 1, one group) as an implicit GEMM: the depth
+// index r runs over (input channel c, tap k), r = c * K + k, and B's rows are x's rows shifted
+// by each tap, read where they lie (no im2col buffer):
+//   y[n, o, t, v] = act(bias[o] + residual[n, o, t, v]
+//                       + sum_{c < Cin, k < K} w[o, c, k] * x[n, c, t*stride - pad + k*dilation, v])
+// with x = 0 outside [0, Tin). Grouped and depthwise convs run the shared
+// kernels/shared/temporal_conv.wgsl.
+//
+""" + LAYOUT.format(w_shape="(Cout, Cin, K)    ", w_note=" (row o is the depth axis r, contiguous)") + "//\n" + TILING
+    rhs = RHS_TEMPORAL
+    fields = FIELDS_TEMPORAL
     if vec4:
         doc += VEC4_NOTE.format(what="w is", when="Cin * K is a multiple of 4")
     text = (doc + HEAD + params(fields) + bindings(w_vec4=vec4) + rhs
@@ -387,34 +403,7 @@ fn rhs(x_base: u32, r: u32, tv: vec2<i32>) -> f32 {
     write("temporal_conv_vec4.wgsl" if vec4 else "temporal_conv.wgsl", text)
 
 
-def conv3d(vec4=False):
-    doc = """// Tiled family. 3D convolution (PyTorch's Conv3d, no groups, no dilation) as an implicit GEMM:
-// the depth index r runs over (input channel c, taps a, p, q), r = ((c * KD + a) * KH + p) * KW + q,
-// w's own row-major order, and the columns over output positions (z, i, j); B is read from x
-// where it lies (no im2col buffer):
-//   y[n, o, z, i, j] = act(bias[o] + sum_{c, a, p, q} w[o, c, a, p, q]
-//                                    * x[n, c, z*sd - pd + a, i*sh - ph + p, j*sw - pw + q])
-// with x = 0 outside the input.
-//
-// x:    (N, Cin, D, H, W)        f32, row-major
-// w:    (Cout, Cin, KD, KH, KW)  f32 (BatchNorm folded in; row o is the depth axis r)
-// bias: (Cout)                   f32, read only when HAS_BIAS
-// y:    (N, Cout, OD, OH, OW)    f32
-//
-""" + TILING.replace("(t, v) positions", "(z, i, j) positions").replace(
-        "ceil(Tout*V / ", "ceil(OD*OH*OW / ") + """//
-// One dispatch sums input channels c_lo .. c_hi; the op splits Cin over several dispatches
-// (the later ones with ACCUMULATE, the bias in the first, the ReLU in the last) where the
-// adapter caps the loop iterations of an invocation (llvmpipe).
-"""
-    head = HEAD.replace("override HAS_RESIDUAL: bool = false;",
-                        "// Adds to what y holds (the sum over the input channels of earlier dispatches).\n"
-                        "override ACCUMULATE: bool = false;")
-    bindings = BINDINGS.replace(
-        "@group(0) @binding(4) var<storage, read> residual: array<Elem>;\n"
-        "@group(0) @binding(5) var<storage, read_write> y: array<Elem>;",
-        "@group(0) @binding(4) var<storage, read_write> y: array<Elem>;")
-    rhs = """
+RHS_CONV3D = """
 fn columns() -> u32 {
     return params.od * params.oh * params.ow;
 }
@@ -453,8 +442,40 @@ fn rhs(x_base: u32, r: u32, zij: vec3<i32>) -> f32 {
     return f32(x[x_base + ((c * params.d + u.x) * params.h + u.y) * params.w + u.z]);
 }
 """
-    fields = ["n", "cin", "cout", "d", "h", "w", "od", "oh", "ow", "kd", "kh", "kw",
+
+FIELDS_CONV3D = ["n", "cin", "cout", "d", "h", "w", "od", "oh", "ow", "kd", "kh", "kw",
               "sd", "sh", "sw", "pd", "ph", "pw", "c_lo", "c_hi"]
+
+
+def conv3d(vec4=False):
+    doc = """// Tiled family. 3D convolution (PyTorch's Conv3d, no groups, no dilation) as an implicit GEMM:
+// the depth index r runs over (input channel c, taps a, p, q), r = ((c * KD + a) * KH + p) * KW + q,
+// w's own row-major order, and the columns over output positions (z, i, j); B is read from x
+// where it lies (no im2col buffer):
+//   y[n, o, z, i, j] = act(bias[o] + sum_{c, a, p, q} w[o, c, a, p, q]
+//                                    * x[n, c, z*sd - pd + a, i*sh - ph + p, j*sw - pw + q])
+// with x = 0 outside the input.
+//
+// x:    (N, Cin, D, H, W)        f32, row-major
+// w:    (Cout, Cin, KD, KH, KW)  f32 (BatchNorm folded in; row o is the depth axis r)
+// bias: (Cout)                   f32, read only when HAS_BIAS
+// y:    (N, Cout, OD, OH, OW)    f32
+//
+""" + TILING.replace("(t, v) positions", "(z, i, j) positions").replace(
+        "ceil(Tout*V / ", "ceil(OD*OH*OW / ") + """//
+// One dispatch sums input channels c_lo .. c_hi; the op splits Cin over several dispatches
+// (the later ones with ACCUMULATE, the bias in the first, the ReLU in the last) where the
+// adapter caps the loop iterations of an invocation (llvmpipe).
+"""
+    head = HEAD.replace("override HAS_RESIDUAL: bool = false;",
+                        "// Adds to what y holds (the sum over the input channels of earlier dispatches).\n"
+                        "override ACCUMULATE: bool = false;")
+    bindings = BINDINGS.replace(
+        "@group(0) @binding(4) var<storage, read> residual: array<Elem>;\n"
+        "@group(0) @binding(5) var<storage, read_write> y: array<Elem>;",
+        "@group(0) @binding(4) var<storage, read_write> y: array<Elem>;")
+    rhs = RHS_CONV3D
+    fields = FIELDS_CONV3D
     taps = "params.kd * params.kh * params.kw"
     if vec4:
         doc += VEC4_NOTE.format(
@@ -469,9 +490,11 @@ fn rhs(x_base: u32, r: u32, zij: vec3<i32>) -> f32 {
     write("conv3d_vec4.wgsl" if vec4 else "conv3d.wgsl", text)
 
 
-def write(name, text):
-    os.makedirs(KERNELS, exist_ok=True)
-    with open(os.path.join(KERNELS, name), "w") as f:
+def write(name, text, folder=None):
+    """Writes kernels/tiled/NAME (or FOLDER/NAME: the coop family's, the Rust tile sizes)."""
+    folder = folder or KERNELS
+    os.makedirs(folder, exist_ok=True)
+    with open(os.path.join(folder, name), "w") as f:
         f.write(text)
 
 
@@ -489,9 +512,7 @@ pub(super) const NARROW_WG: u32 = {NARROW_WG};
 pub(super) const NARROW_STEP: u32 = {NARROW_STEP};
 pub(super) const NARROW_COUT: usize = {NARROW_COUT};
 """
-    os.makedirs(RUST, exist_ok=True)
-    with open(os.path.join(RUST, "tiled_tiles.rs"), "w") as f:
-        f.write(text)
+    write("tiled_tiles.rs", text, RUST)
 
 
 if __name__ == "__main__":

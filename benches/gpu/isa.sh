@@ -13,12 +13,14 @@
 # its installed Mesa and its lavapipe stay as they are), unpacks them with dpkg-deb into
 # $RADV_DIR (default target/radv, ignored by git) once, then for each target runs
 # `mmgcn kernels --compile` (every pipeline of PGCN, TFGCN and MMGCN 480x640 at N = 1, 8 and 32,
-# both kernel families, f32 and f16) and prints one row per pipeline (benches/gpu/isa_table.py).
-# Exits 1 when a pipeline of the tiled family spills or uses scratch on any target, or when a
+# the tiled, blocked and (where the target reports cooperative matrices: navi31, gfx1150) coop
+# families, f32 and f16) and prints one row per pipeline (benches/gpu/isa_table.py).
+# Exits 1 when a pipeline of the tiled or coop family spills or uses scratch on any target, or when a
 # pipeline is left without statistics; 2 when the packages cannot be had.
 #   LOGS=DIR     where the drivers' logs go, one <target>.log each (default $RADV_DIR; two
 #                runs at once need two folders)
-#   ASM=1        also keep the disassembly (RADV_DEBUG=...,asm) in the logs
+#   ASM=1        also keep the disassembly (RADV_DEBUG=...,asm) in the logs (the coop
+#                family's is always kept: the table checks it holds v_wmma instructions)
 #   LIMITS       the device limits (`mmgcn --limits`: adapter, the default, or h100, which
 #                also checks every pipeline against an NVIDIA H100's limits)
 #   MODELS, N    narrow what is compiled (`mmgcn kernels --model`, `--n`; N defaults to
@@ -78,6 +80,7 @@ MODELS="${MODELS:-pgcn,tfgcn,mmgcn}"
 N="${N:-1,8,32}"
 debug="shaderstats,nocache"
 [[ "${ASM:-0}" == 1 ]] && debug="$debug,asm"
+[[ "$debug" == *asm* ]] || true
 logs=()
 logdir="$(mkdir -p "${LOGS:-$root}" && cd "${LOGS:-$root}" && pwd)"
 for target in "${TARGETS[@]}"; do
@@ -94,9 +97,21 @@ for target in "${TARGETS[@]}"; do
         NODEVICE_SELECT=1 AMDGPU_GPU_ID="$target" RADV_DEBUG="$debug" \
         XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}" \
         "$mmgcn" kernels --compile --device gpu ${LIMITS:+--limits "$LIMITS"} --model "$model" \
-          --n "$n" 2>>"$log" \
+          --n "$n" --families tiled,blocked 2>>"$log" \
         | sed 's/^/   /' \
         || fail "$target: mmgcn kernels --compile --model $model --n $n failed (see $log)"
+      # The coop family apart, its disassembly kept: the table checks each pipeline holds
+      # matrix instructions (a target without cooperative matrices says it skipped). Its
+      # tiles do not depend on N: the first batch size creates every pipeline it has.
+      [[ "$n" == "${N%%,*}" ]] || continue
+      env LD_LIBRARY_PATH="$lib" LD_PRELOAD="$lib/libamdgpu_noop_drm_shim.so" \
+        VK_ICD_FILENAMES="$root/radeon_icd.json" VK_DRIVER_FILES="$root/radeon_icd.json" \
+        NODEVICE_SELECT=1 AMDGPU_GPU_ID="$target" RADV_DEBUG="$debug,asm" \
+        XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-/tmp}" \
+        "$mmgcn" kernels --compile --device gpu ${LIMITS:+--limits "$LIMITS"} --model "$model" \
+          --n "$n" --families coop 2>>"$log" \
+        | sed 's/^/   /' \
+        || fail "$target: mmgcn kernels --compile --families coop --model $model --n $n failed (see $log)"
     done
   done
   logs+=("$target=$log")

@@ -5,7 +5,9 @@
 #   1. the Vulkan loader: when the machine has no libvulkan.so.1 it unpacks the carried
 #      Debian packages, and points VK_DRIVER_FILES at NVIDIA's ICD when none is registered;
 #   2. `mmgcn info` for the chosen adapter (subgroup sizes, cooperative matrices, limits);
-#   3. per kernel family (FAMILIES: tiled blocked) and storage (PRECISIONS: f32 f16):
+#   3. per kernel family (FAMILIES: tiled blocked coop; coop runs its self-check against tiled
+#      first and says the outcome, and is left out, said, where the adapter reports no
+#      cooperative matrices) and storage (PRECISIONS: f32 f16):
 #      `mmgcn check` (every kernel at the models' sizes against the reference) and each
 #      carried golden case through `mmgcn forward` (logits against the float64 ones under the
 #      golden tests' bound: exit 1 beyond it); a case listed but missing is a failed step;
@@ -37,9 +39,10 @@ MODELS="${MODELS:-pgcn,tfgcn,mmgcn}"
 T="${T:-120}"
 BATCHES="${BATCHES:-1,8,32}"
 IMAGE="${IMAGE:-480x640}"
-FAMILIES="${FAMILIES:-tiled blocked}"
+FAMILIES="${FAMILIES:-tiled blocked coop}"
 PRECISIONS="${PRECISIONS:-f32 f16}"
-THROUGHPUT_FAMILIES="${THROUGHPUT_FAMILIES:-tiled}"
+# Timed: the GPU families among FAMILIES (so FAMILIES=tiled times tiled alone).
+THROUGHPUT_FAMILIES="${THROUGHPUT_FAMILIES:-$(for f in $FAMILIES; do [[ $f == blocked ]] || printf '%s ' "$f"; done)}"
 TORCH="${TORCH:-1}"
 LOG="$(mktemp -d)"
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-$(mktemp -d)}"
@@ -103,6 +106,15 @@ missing() { # name, what: a failed step without a command
 
 # 2 and 3.
 step info "$MMGCN" info --device "$DEVICE"
+# The coop family needs cooperative matrices: on an adapter that reports none it is left out,
+# and said, rather than failed (asking `--kernels coop` of it is an error by design).
+if grep -q "cooperative matrices: none reported" "$LOG/info.txt" 2>/dev/null; then
+  case " $FAMILIES $THROUGHPUT_FAMILIES " in
+    *" coop "*) echo "coop: left out, the adapter reports no cooperative matrices" ;;
+  esac
+  FAMILIES="$(for f in $FAMILIES; do [[ $f == coop ]] || printf '%s ' "$f"; done)"
+  THROUGHPUT_FAMILIES="$(for f in $THROUGHPUT_FAMILIES; do [[ $f == coop ]] || printf '%s ' "$f"; done)"
+fi
 CASES="$(cat "$TRAVEL/golden/CASES" 2>/dev/null) ${EXTRA_CASES:-}"
 for family in $FAMILIES; do
   for precision in $PRECISIONS; do

@@ -109,12 +109,16 @@ def test_both_kernel_families_match_on_the_fallback_adapter():
     weights = TINY / "tfgcn_tiny_T23.weights.safetensors"
     x = np.random.default_rng(5).standard_normal((2, 3, 37, 26, 1), dtype=np.float32) * 100
     want = mmgcn.Model(weights, device="cpu").forward(x)
-    for kernels in ("blocked", "tiled"):
+    # coop-emulated: the cooperative-matrix kernels' twins, operands as two f16 halves.
+    for kernels in ("blocked", "tiled", "coop-emulated"):
         got = mmgcn.Model(weights, device="fallback", kernels=kernels).forward(x)
         # f32 against f32, different summation orders: the parity suite's conv tolerance.
         np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-4 * np.abs(want).max())
-    with pytest.raises(ValueError, match="expected tiled, blocked or auto"):
+    with pytest.raises(ValueError, match="expected tiled, blocked, coop, coop-emulated or auto"):
         mmgcn.Model(weights, device="cpu", kernels="simt")
+    # The real family on an adapter without cooperative matrices: refused, saying what it has.
+    with pytest.raises(ValueError, match="cooperative-matrix configuration"):
+        mmgcn.Model(weights, device="fallback", kernels="coop")
 
 
 def test_other_layouts_and_dtypes_are_converted_not_refused():

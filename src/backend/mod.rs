@@ -14,6 +14,9 @@ pub use cpu::{ArenaStats, Cpu, CpuTensor, Simd};
 pub use executor::{Executor, Opened};
 #[cfg(feature = "gpu")]
 pub use gpu::Gpu;
+/// The coop kernel family's kernel sets and its self-check.
+#[cfg(feature = "gpu")]
+pub use gpu::coop;
 pub use reference::Reference;
 
 use std::borrow::Cow;

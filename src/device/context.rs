@@ -6,12 +6,12 @@ use std::sync::{Arc, Mutex};
 
 use super::adapter::{AdapterChoice, AdapterSummary, OPTIONAL_FEATURES};
 use super::counters::KernelTime;
-use super::family::{DeviceOptions, KernelChoice, KernelFamily};
+use super::family::{CoopSupport, DeviceOptions, KernelChoice, KernelFamily};
 use super::limits::loop_budget_of;
 use super::pipeline::PipelineCache;
 use super::pool::{BufferPool, PooledBuffer, Reuse};
 use super::precision::Precision;
-use super::recording::check_precision;
+use super::recording::{check_coop_f16, check_precision};
 use crate::error::{Error, Result};
 
 /// Usage of every tensor buffer: bound as storage, filled by the queue or by copies, read back.
@@ -46,6 +46,8 @@ pub struct Context {
     pub(super) limits: wgpu::Limits,
     /// The cooperative-matrix (tensor core) configurations the adapter reports.
     pub(super) cooperative_matrices: Vec<wgpu::CooperativeMatrixProperties>,
+    /// The coop family's self-check, once it has run: `Err` says why the family is off.
+    pub(super) coop_check: std::sync::OnceLock<std::result::Result<(), String>>,
     pub(super) pipelines: PipelineCache,
     pub(super) pool: Arc<BufferPool>,
     pub(super) recorder: Mutex<Recorder>,
@@ -130,10 +132,22 @@ impl Context {
         })?;
         let adapter = &adapters[index];
         let summary = summaries[index].clone();
-        let features = adapter.features() & OPTIONAL_FEATURES;
+        let mut features = adapter.features() & OPTIONAL_FEATURES;
         check_precision(precision, features, &summary)?;
         let limits = ceiling.apply(adapter.limits());
         let cooperative_matrices = adapter.cooperative_matrix_properties();
+        let coop = CoopSupport::of(&cooperative_matrices, adapter.features());
+        let family = kernels.resolve(summary.device_type, &coop)?;
+        check_coop_f16(family, features, &summary)?;
+        let experimental = if family == KernelFamily::Coop {
+            features |= wgpu::Features::EXPERIMENTAL_COOPERATIVE_MATRIX;
+            // SAFETY: wgpu's experimental features may have bugs; the only one this enables
+            // is cooperative matrices, whose kernels the context checks against the tiled
+            // family before first use (`backend::gpu::coop_check`).
+            unsafe { wgpu::ExperimentalFeatures::enabled() }
+        } else {
+            wgpu::ExperimentalFeatures::disabled()
+        };
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("mmgcn"),
             required_features: features,
@@ -141,7 +155,7 @@ impl Context {
             default_queue: wgpu::QueueDescriptor {
                 label: Some("mmgcn"),
             },
-            experimental_features: wgpu::ExperimentalFeatures::disabled(),
+            experimental_features: experimental,
             memory_hints: wgpu::MemoryHints::Performance,
             trace: wgpu::Trace::Off,
         }))
@@ -170,7 +184,7 @@ impl Context {
         let dummy = pool.acquire(16, STORAGE_USAGE, Reuse::ByQueue, "unused binding")?;
         let loop_budget = loop_budget_of(&summary);
         Ok(Self {
-            family: kernels.resolve(summary.device_type),
+            family,
             precision,
             summary,
             reason,
@@ -179,6 +193,7 @@ impl Context {
             features,
             limits,
             cooperative_matrices,
+            coop_check: std::sync::OnceLock::new(),
             pipelines: PipelineCache::default(),
             pool,
             recorder: Mutex::new(Recorder::default()),
@@ -211,10 +226,16 @@ impl Context {
     }
 
     /// The cooperative-matrix configurations (M x N x K, input and accumulator types) the
-    /// adapter reports: tensor cores on NVIDIA through `VK_KHR_cooperative_matrix`, Metal's
-    /// simdgroup matrices; none on lavapipe. Reported, not yet used by any kernel.
+    /// adapter reports: tensor cores on NVIDIA through `VK_KHR_cooperative_matrix`, AMD's
+    /// WMMA, Metal's simdgroup matrices; none on lavapipe. The coop family runs on them.
     pub fn cooperative_matrices(&self) -> &[wgpu::CooperativeMatrixProperties] {
         &self.cooperative_matrices
+    }
+
+    /// Where the coop family's self-check is kept: run once, before the family's first
+    /// kernel (`backend::gpu::coop_check` runs it and reads it).
+    pub fn coop_check_cell(&self) -> &std::sync::OnceLock<std::result::Result<(), String>> {
+        &self.coop_check
     }
 
     pub fn adapter(&self) -> &AdapterSummary {

@@ -26,7 +26,7 @@ pub use adapter::{AdapterChoice, AdapterSummary, OPTIONAL_FEATURES, device_type_
 #[cfg(feature = "gpu")]
 pub use context::Context;
 pub use counters::{DeviceStats, KernelTime, PoolStats};
-pub use family::{DeviceOptions, KernelChoice, KernelFamily, LimitCeiling};
+pub use family::{CoopSupport, DeviceOptions, KernelChoice, KernelFamily, LimitCeiling};
 #[cfg(feature = "gpu")]
 pub use limits::{LLVMPIPE_LOOP_ITERATIONS, SOFTWARE_LOOP_BUDGET};
 #[cfg(feature = "gpu")]

@@ -2,6 +2,7 @@
 
 use super::adapter::AdapterSummary;
 use super::context::{Context, Recorder};
+use super::family::KernelFamily;
 use super::params::Overrides;
 use super::pipeline::Kernel;
 use super::pool::{PooledBuffer, Reuse};
@@ -57,6 +58,27 @@ pub(super) fn check_precision(
             message: format!(
                 "expected an adapter with the SHADER_F16 feature; {} ({:?}) lacks it \
                  (`mmgcn info` lists each adapter's features); use f32 storage on it",
+                adapter.name, adapter.backend
+            ),
+        });
+    }
+    Ok(())
+}
+
+/// The coop families stage their operands in f16 workgroup memory: an adapter without
+/// `SHADER_F16` is an error naming it.
+pub(super) fn check_coop_f16(
+    family: KernelFamily,
+    features: wgpu::Features,
+    adapter: &AdapterSummary,
+) -> Result<()> {
+    let coop = matches!(family, KernelFamily::Coop | KernelFamily::CoopEmulated);
+    if coop && !features.contains(wgpu::Features::SHADER_F16) {
+        return Err(Error::Invalid {
+            what: format!("kernel family {family}"),
+            message: format!(
+                "expected an adapter with the SHADER_F16 feature (the family stages its \
+                 operands in f16); {} ({:?}) lacks it",
                 adapter.name, adapter.backend
             ),
         });

@@ -63,6 +63,24 @@ pub fn gpu_blocked_f16() -> Option<Gpu> {
     test_gpu(&CTX, KernelChoice::Blocked, Precision::F16)
 }
 
+/// The test adapter running the coop family's emulated twins (`--kernels coop-emulated`: the
+/// real family's tiling, indexing and staging, its cooperative operations emulated), storing
+/// f32, at an H100's limits as [`gpu_tiled`]. Its f16 halves carry about 22 bits of each
+/// operand, so it is held to the f32 bounds.
+#[cfg(feature = "gpu")]
+pub fn gpu_coop() -> Option<Gpu> {
+    static CTX: OnceLock<Result<Arc<Context>, String>> = OnceLock::new();
+    test_gpu(&CTX, KernelChoice::CoopEmulated, Precision::F32)
+}
+
+/// [`gpu_coop`] storing f16, under the f16 bounds as [`gpu_f16`].
+#[cfg(feature = "gpu")]
+pub fn gpu_coop_f16() -> Option<Gpu> {
+    static CTX: OnceLock<Result<Arc<Context>, String>> = OnceLock::new();
+    F16_TOLERANCE.with(|t| t.set(true));
+    test_gpu(&CTX, KernelChoice::CoopEmulated, Precision::F16)
+}
+
 /// The relative error (to the largest |reference|) an op may have when it stores f16 and
 /// computes in f32. On this executor [`random`] draws values f16 holds exactly, so the
 /// reference sees the very inputs the kernel reads, and what is left is the rounding of what
@@ -116,7 +134,7 @@ fn test_gpu(
         let choice = AdapterChoice::from_env().unwrap_or(AdapterChoice::Fallback);
         // The tiled family is what hardware GPUs run: held to an H100's limits as well.
         let limits = match kernels {
-            KernelChoice::Tiled => LimitCeiling::H100,
+            KernelChoice::Tiled | KernelChoice::CoopEmulated => LimitCeiling::H100,
             _ => LimitCeiling::Adapter,
         };
         let options = DeviceOptions {
@@ -182,8 +200,11 @@ pub fn cpu_avx2() -> Option<Cpu> {
 /// family's kernels compute is the parity and golden suites' to check, and on lavapipe, where
 /// the tiled family's barriers are slow, its arm of those two suites took five minutes of CI
 /// for no coverage the `gpu` arm does not give. `f16_storage;` first
-/// instantiates only the executors that store f16: both kernel families on the test adapter.
-/// A new executor is one
+/// instantiates only the executors that store f16: both kernel families on the test adapter;
+/// `f16_golden;` adds the coop family's emulated twins storing f16 (`gpu_coop_f16::name`),
+/// for the golden fixtures. `coop;` first adds `gpu_coop::name` (the coop twins storing
+/// f32) to the default arms, for the parity suites of the kernels that family has (the
+/// convs); everywhere else it runs the tiled family's kernels, which `gpu_tiled` covers. A new executor is one
 /// more arm here, not a new suite.
 #[macro_export]
 macro_rules! per_executor {
@@ -192,6 +213,20 @@ macro_rules! per_executor {
             $( #[test] fn $name() { super::$name(&mmgcn::backend::Reference) } )*
         }
         $crate::per_executor!($($name),*);
+    };
+    (coop; $($name:ident),* $(,)?) => {
+        #[cfg(feature = "gpu")]
+        mod gpu_coop {
+            $( #[test] fn $name() { if let Some(b) = $crate::common::gpu_coop() { super::$name(&b) } } )*
+        }
+        $crate::per_executor!($($name),*);
+    };
+    (f16_golden; $($name:ident),* $(,)?) => {
+        #[cfg(feature = "gpu")]
+        mod gpu_coop_f16 {
+            $( #[test] fn $name() { if let Some(b) = $crate::common::gpu_coop_f16() { super::$name(&b) } } )*
+        }
+        $crate::per_executor!(f16_storage; $($name),*);
     };
     (f16_storage; $($name:ident),* $(,)?) => {
         #[cfg(feature = "gpu")]
@@ -261,6 +296,19 @@ pub fn kernel_files() -> Vec<std::path::PathBuf> {
 }
 
 /// A kernel file's path under `kernels/`, e.g. `tiled/pointwise_conv.wgsl`.
+/// What a kernel's family requires of an adapter: nothing for blocked, tiled and shared; f16
+/// for the coop family's emulated twins; f16, subgroups and cooperative matrices for its real
+/// kernels.
+pub fn family_capabilities(path: &std::path::Path) -> naga::valid::Capabilities {
+    use naga::valid::Capabilities as C;
+    let name = kernel_name(path);
+    match name.strip_prefix("coop/") {
+        Some(file) if file.ends_with("_emulated.wgsl") => C::SHADER_FLOAT16,
+        Some(_) => C::SHADER_FLOAT16 | C::SUBGROUP | C::COOPERATIVE_MATRIX,
+        None => C::empty(),
+    }
+}
+
 pub fn kernel_name(path: &std::path::Path) -> String {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("kernels");
     path.strip_prefix(&root)

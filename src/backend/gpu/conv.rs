@@ -2,13 +2,14 @@
 //! loop budgets.
 //! Parameters and shape rules: [`crate::ops::conv`]; kernels: `kernels/`.
 
+use super::coop::{self, CoopKernels, Gemm};
 use super::nested_loop_trips as nest;
 use super::params::*;
-use super::{bias_f32, blocked_tiles as blocked, tiled_tiles as tiled, weight_f32};
+use super::{bias_f32, blocked_tiles as blocked, coop_tiles, tiled_tiles as tiled, weight_f32};
 use crate::device::Overrides;
 use crate::device::kernel;
 use crate::device::params::KernelParams;
-use crate::device::{Context, Kernel, KernelFamily};
+use crate::device::{Context, Kernel, Precision};
 use crate::error::Result;
 use crate::ops::Activation;
 use crate::ops::conv::*;
@@ -24,7 +25,7 @@ pub(super) struct ConvKernel {
 }
 
 impl ConvKernel {
-    const fn new(kernel: Kernel, trips: fn(Tiling, u64, u64) -> u64) -> Self {
+    pub(super) const fn new(kernel: Kernel, trips: fn(Tiling, u64, u64) -> u64) -> Self {
         Self { kernel, trips }
     }
 }
@@ -54,7 +55,10 @@ pub(super) const TILED_TEMPORAL_VEC4: ConvKernel =
 
 /// Every blocked conv stores its block's rows x 4 calls of 4 columns.
 fn blocked_stores(tiling: Tiling) -> u64 {
-    tiling.block().0 as u64 * 4 * nest(&[4])
+    let Tiling::Blocked { block, .. } = tiling else {
+        unreachable!("the blocked convs run blocked tilings only")
+    };
+    block.0 as u64 * 4 * nest(&[4])
 }
 
 fn blocked_pointwise_trips(t: Tiling, cin_g: u64, _k: u64) -> u64 {
@@ -77,6 +81,11 @@ fn tiled_conv_trips(t: Tiling, cin_g: u64, k: u64) -> u64 {
     tiled_gemm_loop_trips(t, cin_g * k)
 }
 
+/// The coop template over a depth of every channel's taps.
+pub(super) fn coop_conv_trips(t: Tiling, cin_g: u64, k: u64) -> u64 {
+    coop::gemm_loop_trips(t, cin_g * k)
+}
+
 /// How a conv kernel tiles its output, by family.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(super) enum Tiling {
@@ -91,6 +100,10 @@ pub(super) enum Tiling {
         step: u32,
         vec4: (bool, bool),
     },
+    /// The coop family's tile (`kernels/coop/`, sizes in `coop_tiles`): SUBGROUPS subgroups of
+    /// `sg` invocations (the override constant `SG`); `split_b`: x staged as two f16 halves
+    /// (it is stored in f32; the override constant `SPLIT_B`).
+    Coop { sg: u32, split_b: bool, frag: u32 },
 }
 
 impl Tiling {
@@ -111,7 +124,25 @@ impl Tiling {
                 step,
                 vec4: (w, b),
             },
-            blocked => blocked,
+            other => other,
+        }
+    }
+
+    /// The coop family's tile for x stored in `x_precision` on `ctx`: the adapter's
+    /// smallest subgroup (what its kernels are arranged for; the self-check catches an
+    /// adapter that runs another) for the real kernels, the kernels' own default for the
+    /// emulated twins.
+    pub(super) fn coop(ctx: &Context, kernels: &CoopKernels, x_precision: Precision) -> Self {
+        let adapter = ctx.adapter().subgroup_sizes.0;
+        let sg = if kernels.emulated || adapter == 0 {
+            coop_tiles::SG
+        } else {
+            adapter
+        };
+        Self::Coop {
+            sg,
+            split_b: x_precision == Precision::F32,
+            frag: kernels.frag,
         }
     }
 
@@ -120,28 +151,27 @@ impl Tiling {
         match self {
             Self::Blocked { wg, .. } => wg,
             Self::Tiled { wg, .. } => (wg, wg),
-        }
-    }
-
-    /// (Output channels, columns) one invocation accumulates.
-    pub(super) fn block(self) -> (u32, u32) {
-        match self {
-            Self::Blocked { block, .. } => block,
-            Self::Tiled { .. } => (tiled::PER, tiled::PER),
+            Self::Coop { sg, .. } => (coop_tiles::SUBGROUPS * sg, 1),
         }
     }
 
     /// Output channels (and columns) of one workgroup's tile.
     pub(super) fn tile(self) -> (u32, u32) {
-        let (wg, block) = (self.wg(), self.block());
+        let (wg, block) = match self {
+            Self::Blocked { wg, block } => (wg, block),
+            Self::Tiled { wg, .. } => ((wg, wg), (tiled::PER, tiled::PER)),
+            Self::Coop { .. } => return (coop_tiles::TILE, coop_tiles::TILE),
+        };
         (block.0 * wg.1, block.1 * wg.0)
     }
 
-    /// Bytes of `var<workgroup>` memory: w's and B's tile x step blocks, f32.
+    /// Bytes of `var<workgroup>` memory: w's and B's tile x step blocks, f32 (tiled); the
+    /// f16 halves' blocks and the accumulator tile (coop).
     pub(super) fn workgroup_bytes(self) -> u32 {
         match self {
             Self::Blocked { .. } => 0,
             Self::Tiled { step, .. } => 2 * self.tile().0 * step * 4,
+            Self::Coop { frag, .. } => coop_tiles::workgroup_bytes(frag),
         }
     }
 
@@ -155,6 +185,9 @@ impl Tiling {
                 .size("WG", wg)
                 .size("STEP", step)
                 .flag("TWO_LEVEL", depth > (tiled::BLOCK * step) as usize),
+            Self::Coop { sg, split_b, .. } => {
+                Overrides::new().size("SG", sg).flag("SPLIT_B", split_b)
+            }
         }
     }
 }
@@ -227,11 +260,28 @@ fn conv_grid(tiling: Tiling, out: [usize; 4]) -> [u32; 3] {
 }
 
 /// The tensors one conv dispatch binds, in the kernels' binding order.
-struct ConvOperands<'a> {
-    x: &'a GpuTensor,
-    w: &'a GpuTensor,
-    bias: Option<&'a GpuTensor>,
-    residual: Option<&'a GpuTensor>,
+#[derive(Clone, Copy)]
+pub(super) struct ConvOperands<'a> {
+    pub(super) x: &'a GpuTensor,
+    pub(super) w: &'a GpuTensor,
+    pub(super) bias: Option<&'a GpuTensor>,
+    pub(super) residual: Option<&'a GpuTensor>,
+}
+
+impl<'a> ConvOperands<'a> {
+    pub(super) fn new(
+        x: &'a GpuTensor,
+        w: &'a GpuTensor,
+        bias: Option<&'a GpuTensor>,
+        residual: Option<&'a GpuTensor>,
+    ) -> Self {
+        Self {
+            x,
+            w,
+            bias,
+            residual,
+        }
+    }
 }
 
 /// Loop iterations of one invocation of the tiled family's tiled GEMM template
@@ -318,15 +368,29 @@ pub fn pointwise_conv(
     residual: Option<&GpuTensor>,
     p: Pointwise,
 ) -> Result<GpuTensor> {
-    let kernel = match ctx.kernel_family() {
-        KernelFamily::Blocked => (&BLOCKED_POINTWISE, BLOCKED_POINTWISE_TILING),
+    let operands = ConvOperands::new(x, w, bias, residual);
+    pointwise_conv_in(ctx, coop::gemm(ctx), out, operands, p)
+}
+
+/// [`pointwise_conv`] on the GEMM kernels `gemm`.
+pub(super) fn pointwise_conv_in(
+    ctx: &Context,
+    gemm: Gemm<'_>,
+    out: [usize; 4],
+    t: ConvOperands<'_>,
+    p: Pointwise,
+) -> Result<GpuTensor> {
+    let ConvOperands { x, w, bias, .. } = t;
+    let kernel = match gemm {
+        Gemm::Blocked => (&BLOCKED_POINTWISE, BLOCKED_POINTWISE_TILING),
         // vec4s of w's rows and x's channel planes stay aligned, and a 1x1 conv of stride
         // 1 reads B where it writes y.
-        KernelFamily::Tiled if vec4_aligned(x.shape()) && p.t_stride == 1 => (
+        Gemm::Tiled if vec4_aligned(x.shape()) && p.t_stride == 1 => (
             &TILED_POINTWISE_VEC4,
             tiled_tiling(out[1]).with_vec4(true, true),
         ),
-        KernelFamily::Tiled => (&TILED_POINTWISE, tiled_tiling(out[1])),
+        Gemm::Tiled => (&TILED_POINTWISE, tiled_tiling(out[1])),
+        Gemm::Coop(k) => (&k.pointwise, Tiling::coop(ctx, k, x.precision())),
     };
     let (w, bias) = (&weight_f32(ctx, w)?, bias_f32(ctx, bias)?);
     record_conv(
@@ -334,12 +398,7 @@ pub fn pointwise_conv(
         "pointwise_conv",
         kernel,
         out,
-        ConvOperands {
-            x,
-            w,
-            bias: bias.as_ref(),
-            residual,
-        },
+        ConvOperands::new(x, w, bias.as_ref(), t.residual),
         pointwise_params(out, x.shape(), p.t_stride)?,
         p.act,
     )
@@ -362,23 +421,35 @@ pub fn temporal_conv(
     residual: Option<&GpuTensor>,
     p: Temporal,
 ) -> Result<GpuTensor> {
+    let operands = ConvOperands::new(x, w, bias, residual);
+    temporal_conv_in(ctx, coop::gemm(ctx), out, operands, p)
+}
+
+/// [`temporal_conv`] on the GEMM kernels `gemm`.
+pub(super) fn temporal_conv_in(
+    ctx: &Context,
+    gemm: Gemm<'_>,
+    out: [usize; 4],
+    t: ConvOperands<'_>,
+    p: Temporal,
+) -> Result<GpuTensor> {
+    let ConvOperands { x, w, bias, .. } = t;
     // Blocks of 16 channels lie in one group when Cout/groups is a multiple of 16.
     let blocked =
         (out[1] / p.groups).is_multiple_of(blocked::TEMPORAL_BLOCK.0 as usize) || p.groups == 1;
     // The tiled family keeps grouped convs off the 16 x 16 register blocks, which would spill
     // on a SIMT GPU: they take the 4 x 4 kernel.
-    let kernel = match ctx.kernel_family() {
+    let kernel = match gemm {
+        Gemm::Coop(k) if p.groups == 1 => (&k.temporal, Tiling::coop(ctx, k, x.precision())),
         // w's rows (Cin x K) stay vec4-aligned.
-        KernelFamily::Tiled if p.groups == 1 && (w.shape()[1] * w.shape()[2]).is_multiple_of(4) => {
-            (
-                &TILED_TEMPORAL_VEC4,
-                tiled_tiling(out[1]).with_vec4(true, false),
-            )
-        }
-        KernelFamily::Tiled if p.groups == 1 => (&TILED_TEMPORAL, tiled_tiling(out[1])),
-        KernelFamily::Tiled => (&TEMPORAL, TEMPORAL_TILING),
-        KernelFamily::Blocked if blocked => (&BLOCKED_TEMPORAL, BLOCKED_TEMPORAL_TILING),
-        KernelFamily::Blocked => (&TEMPORAL, TEMPORAL_TILING),
+        Gemm::Tiled if p.groups == 1 && (w.shape()[1] * w.shape()[2]).is_multiple_of(4) => (
+            &TILED_TEMPORAL_VEC4,
+            tiled_tiling(out[1]).with_vec4(true, false),
+        ),
+        Gemm::Tiled if p.groups == 1 => (&TILED_TEMPORAL, tiled_tiling(out[1])),
+        Gemm::Tiled | Gemm::Coop(_) => (&TEMPORAL, TEMPORAL_TILING),
+        Gemm::Blocked if blocked => (&BLOCKED_TEMPORAL, BLOCKED_TEMPORAL_TILING),
+        Gemm::Blocked => (&TEMPORAL, TEMPORAL_TILING),
     };
     let (w, bias) = (&weight_f32(ctx, w)?, bias_f32(ctx, bias)?);
     record_conv(
@@ -386,12 +457,7 @@ pub fn temporal_conv(
         "temporal_conv",
         kernel,
         out,
-        ConvOperands {
-            x,
-            w,
-            bias: bias.as_ref(),
-            residual,
-        },
+        ConvOperands::new(x, w, bias.as_ref(), t.residual),
         temporal_params(out, x.shape(), w.shape()[2], p)?,
         p.act,
     )

@@ -68,7 +68,7 @@ pub fn pgcn_attention(
     let ce = proj.shape()[1] / (2 * s);
     let t = proj.shape()[2];
     let y = GpuTensor::uninit_as(ctx, OP, &out, proj.precision())?;
-    if ctx.kernel_family() == KernelFamily::Tiled && v <= TILED_GRAPH_NODES {
+    if ctx.kernel_family().fallback() == KernelFamily::Tiled && v <= TILED_GRAPH_NODES {
         tiled_pgcn_attention(ctx, [proj, coef, adj], &y, [s, ce, t, v])?;
     } else {
         let trips = |len: usize| super::nested_loop_trips(&[len as u64]);
@@ -234,7 +234,7 @@ fn tiled_attention_loop_trips(len: usize, v: usize) -> u64 {
 fn aggregate_rows(family: KernelFamily) -> usize {
     match family {
         KernelFamily::Blocked => 8,
-        KernelFamily::Tiled => 4,
+        KernelFamily::Tiled | KernelFamily::Coop | KernelFamily::CoopEmulated => 4,
     }
 }
 
@@ -247,7 +247,7 @@ pub fn graph_aggregate(
 ) -> Result<GpuTensor> {
     const OP: &str = "graph_aggregate";
     let [n, c, t, v] = nctv(OP, "x", x.shape())?;
-    let rows = aggregate_rows(ctx.kernel_family());
+    let rows = aggregate_rows(ctx.kernel_family().fallback());
     let trips = super::nested_loop_trips(&[adj.shape()[1] as u64, v as u64]);
     // Each subset ends with `rows` rows of 4-node stores.
     let stores = adj.shape()[1] as u64 * rows as u64 * super::nested_loop_trips(&[4]);
@@ -330,7 +330,7 @@ pub fn ctr_aggregate(
     let constants = Overrides::new()
         .flag("HAS_RESIDUAL", residual.is_some())
         .flag("RELU", act.is_relu());
-    if ctx.kernel_family() == KernelFamily::Tiled && v <= TILED_GRAPH_NODES {
+    if ctx.kernel_family().fallback() == KernelFamily::Tiled && v <= TILED_GRAPH_NODES {
         let kernel = TILED_CTR_AGGREGATE.name;
         ctx.check_workgroup(kernel, 256, TILED_GRAPH_WORKGROUP_BYTES)?;
         ctx.check_loop_trips(kernel, tiled_ctr_loop_trips(s, v))?;

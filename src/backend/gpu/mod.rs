@@ -4,6 +4,8 @@
 mod blocked_tiles;
 mod conv;
 mod convert;
+pub mod coop;
+mod coop_tiles;
 mod elementwise;
 mod encoding;
 mod graph_conv;
@@ -56,9 +58,10 @@ impl Backend for Gpu {
     type Tensor = GpuTensor;
 
     fn describe(&self) -> String {
+        let (adapter, family) = (self.ctx.adapter(), self.ctx.kernel_family());
         match self.ctx.precision() {
-            Precision::F32 => format!("gpu: {}", self.ctx.adapter()),
-            p => format!("gpu: {} ({p} storage)", self.ctx.adapter()),
+            Precision::F32 => format!("gpu: {adapter}, {family} kernels"),
+            p => format!("gpu: {adapter}, {family} kernels ({p} storage)"),
         }
     }
 

@@ -5,11 +5,12 @@ use mmgcn_reference::Window3d;
 
 use super::blocked_tiles as blocked;
 use super::conv::{self, Tiling};
+use super::coop::{self, Gemm};
 use super::params::*;
 use super::u32_of;
 use crate::device::Overrides;
 use crate::device::kernel;
-use crate::device::{Context, Kernel, KernelFamily};
+use crate::device::{Context, Kernel};
 use crate::error::{Error, Result};
 use crate::ops::volume::*;
 use crate::tensor::GpuTensor;
@@ -37,26 +38,31 @@ const CONV3D_TILING: Tiling = Tiling::Blocked {
 
 /// One family's conv3d kernel and its tiling (a tiled-family tiling has a `step`), with the
 /// variant loading w as vec4s, for dispatches whose depth range keeps them whole.
-struct Conv3dKernel {
-    kernel: &'static Kernel,
-    vec4: Option<&'static Kernel>,
+struct Conv3dKernel<'a> {
+    kernel: &'a Kernel,
+    vec4: Option<&'a Kernel>,
     tiling: Tiling,
 }
 
-impl Conv3dKernel {
-    /// The family's kernel; the tiled family's at the tile its pointwise and temporal convs take
-    /// for `cout` output channels.
-    fn of(family: KernelFamily, cout: usize) -> Self {
-        match family {
-            KernelFamily::Blocked => Self {
+impl Conv3dKernel<'_> {
+    /// The kernel of `gemm`; the tiled family's at the tile its pointwise and temporal convs
+    /// take for `cout` output channels, the coop family's at its tile for x `x`.
+    fn of<'a>(ctx: &Context, gemm: Gemm<'a>, x: &GpuTensor, cout: usize) -> Conv3dKernel<'a> {
+        match gemm {
+            Gemm::Blocked => Conv3dKernel {
                 kernel: &BLOCKED_CONV3D,
                 vec4: None,
                 tiling: CONV3D_TILING,
             },
-            KernelFamily::Tiled => Self {
+            Gemm::Tiled => Conv3dKernel {
                 kernel: &TILED_CONV3D,
                 vec4: Some(&TILED_CONV3D_VEC4),
                 tiling: conv::tiled_tiling(cout),
+            },
+            Gemm::Coop(k) => Conv3dKernel {
+                kernel: &k.conv3d,
+                vec4: None,
+                tiling: Tiling::coop(ctx, k, x.precision()),
             },
         }
     }
@@ -64,11 +70,13 @@ impl Conv3dKernel {
     /// Loop iterations of one invocation summing `channels` input channels of `kernel` taps.
     fn trips(&self, channels: usize, kernel: [usize; 3]) -> u64 {
         let t = self.tiling;
-        if let Tiling::Blocked { .. } = t {
-            return conv3d_loop_trips(channels, kernel);
+        let depth = (channels * kernel.iter().product::<usize>()) as u64;
+        match t {
+            Tiling::Blocked { .. } => return conv3d_loop_trips(channels, kernel),
+            Tiling::Coop { .. } => return coop::gemm_loop_trips(t, depth),
+            Tiling::Tiled { .. } => {}
         }
         // Either variant may run a range: the larger count.
-        let depth = (channels * kernel.iter().product::<usize>()) as u64;
         let vec4 = t.with_vec4(true, false);
         conv::tiled_gemm_loop_trips(t, depth).max(conv::tiled_gemm_loop_trips(vec4, depth))
     }
@@ -90,6 +98,19 @@ pub fn conv3d(
     bias: Option<&GpuTensor>,
     p: Conv3d,
 ) -> Result<GpuTensor> {
+    conv3d_in(ctx, coop::gemm(ctx), out, x, w, bias, p)
+}
+
+/// [`conv3d`] on the GEMM kernels `gemm`.
+pub(super) fn conv3d_in(
+    ctx: &Context,
+    gemm: Gemm<'_>,
+    out: [usize; 5],
+    x: &GpuTensor,
+    w: &GpuTensor,
+    bias: Option<&GpuTensor>,
+    p: Conv3d,
+) -> Result<GpuTensor> {
     const OP: &str = "conv3d";
     let (w, bias) = (&super::weight_f32(ctx, w)?, super::bias_f32(ctx, bias)?);
     let bias = bias.as_ref();
@@ -98,7 +119,7 @@ pub fn conv3d(
     let y = GpuTensor::uninit_as(ctx, OP, &out, x.precision())?;
     let mut params = conv3d_params(x.shape(), w.shape(), out, p)?;
     let cols = u32_of(OP, "output positions", out[2] * out[3] * out[4])?;
-    let family = Conv3dKernel::of(ctx.kernel_family(), out[1]);
+    let family = Conv3dKernel::of(ctx, gemm, x, out[1]);
     let (name, tiling) = (family.kernel.name, family.tiling);
     if tiling.workgroup_bytes() > 0 {
         let (x, y) = tiling.wg();

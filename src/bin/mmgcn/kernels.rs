@@ -48,8 +48,9 @@ pub struct KernelsArgs {
     /// MMGCN's camera frames, HxW.
     #[arg(long, default_value = "480x640", value_parser = crate::forward::parse_size)]
     image: (usize, usize),
-    /// The kernel families to compile.
-    #[arg(long, value_delimiter = ',', default_value = "tiled,blocked")]
+    /// The kernel families to compile (`coop` where the adapter has cooperative matrices;
+    /// skipped, and said, where it has none).
+    #[arg(long, value_delimiter = ',', default_value = "tiled,blocked,coop")]
     families: Vec<String>,
     /// The storage precisions to compile (f16 where the adapter has SHADER_F16).
     #[arg(long, value_delimiter = ',', default_value = "f32,f16")]
@@ -94,12 +95,18 @@ pub fn run(args: &KernelsArgs) -> mmgcn::Result<ExitCode> {
                 };
                 let ctx = match Context::with_options(&choice, options) {
                     Ok(ctx) => Arc::new(ctx),
-                    Err(e) if precision == Precision::F16 => {
-                        println!("{kernels:?} f16: skipped ({e})");
+                    Err(e) if precision == Precision::F16 || kernels == KernelChoice::Coop => {
+                        println!("{kernels:?} {precision}: skipped ({e})");
                         break;
                     }
                     Err(e) => return Err(e),
                 };
+                // A compiler-only device runs no kernel, so the coop family's self-check
+                // (which compares outputs) cannot pass there: it is marked passed, so that
+                // the models create the family's pipelines. Never on a device that runs.
+                if kernels == KernelChoice::Coop {
+                    let _ = ctx.coop_check_cell().set(Ok(()));
+                }
                 ctx.set_label_pipelines(true);
                 // With the bindings capped, a batch too large for them runs in groups, as on
                 // any adapter whose binding limit it passes. Which pipelines a model creates

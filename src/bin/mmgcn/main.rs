@@ -16,7 +16,9 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand, ValueEnum};
 use mmgcn::backend::{Backend, Simd};
 pub use mmgcn::backend::{Executor, Opened};
-use mmgcn::device::{AdapterChoice, Context, DeviceOptions, KernelChoice, LimitCeiling, Precision};
+use mmgcn::device::{
+    AdapterChoice, Context, DeviceOptions, KernelChoice, KernelFamily, LimitCeiling, Precision,
+};
 pub use mmgcn::with_backend;
 
 #[derive(Parser)]
@@ -213,6 +215,11 @@ pub enum KernelsArg {
     Tiled,
     #[value(alias = "cpu")]
     Blocked,
+    /// Cooperative matrices (tensor cores) for the convs, checked before first use.
+    Coop,
+    /// The coop family's kernels with their cooperative operations emulated (any adapter
+    /// with f16).
+    CoopEmulated,
 }
 
 impl From<KernelsArg> for KernelChoice {
@@ -221,13 +228,25 @@ impl From<KernelsArg> for KernelChoice {
             KernelsArg::Auto => KernelChoice::Auto,
             KernelsArg::Tiled => KernelChoice::Tiled,
             KernelsArg::Blocked => KernelChoice::Blocked,
+            KernelsArg::Coop => KernelChoice::Coop,
+            KernelsArg::CoopEmulated => KernelChoice::CoopEmulated,
         }
     }
 }
 
 /// The `kernels:` and `precision:` lines `info` and `forward` print for a wgpu context.
 pub fn print_kernels(ctx: &Context) {
-    println!("kernels: {}", ctx.kernel_family());
+    // The coop family's self-check runs here if nothing has run it yet.
+    match mmgcn::backend::coop::coop_check(ctx) {
+        Err(why) => println!(
+            "kernels: {} is off (self-check failed: {why}); tiled runs instead",
+            ctx.kernel_family()
+        ),
+        Ok(()) if ctx.kernel_family() == KernelFamily::Coop => {
+            println!("kernels: coop (self-check passed)")
+        }
+        Ok(()) => println!("kernels: {}", ctx.kernel_family()),
+    }
     println!("precision: {}", ctx.precision());
 }
 

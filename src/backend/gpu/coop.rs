@@ -1,0 +1,376 @@
+//! The coop family: the GEMM-shaped convs on cooperative matrices (`kernels/coop/`, written by
+//! `tools/gen_coop_kernels.py`), their emulated twins, and the self-check that stands between
+//! a context and the real kernels' first use.
+//!
+//! The real kernels need a driver that runs them right, which nothing on a CPU can show: before
+//! a context first runs one, [`coop_check`] runs each on small seeded problems of every shape
+//! class it meets (pointwise with and without a temporal stride, K x 1 with padding, dilation
+//! and stride, conv3d with strides and padding; every epilogue flag; x staged split and
+//! unsplit) and compares with the tiled family on the same adapter. On a disagreement, an
+//! error or a non-finite value the family is off for that context: the tiled family's
+//! kernels run instead, and why is said once on stderr and by `mmgcn info`.
+
+use mmgcn_reference::HostTensor;
+
+use super::conv::{self, ConvKernel, ConvOperands, Tiling};
+use super::coop_tiles as tiles;
+use super::nested_loop_trips as nest;
+use crate::device::kernel;
+use crate::device::{Context, CoopSupport, Kernel, KernelFamily, Precision};
+use crate::error::Result;
+use crate::ops::Activation;
+use crate::ops::conv::{Pointwise, Temporal};
+use crate::ops::volume::Conv3d;
+use crate::tensor::GpuTensor;
+
+/// One set of the coop family's kernels: the real ones or their emulated twins.
+pub struct CoopKernels {
+    pub(super) pointwise: ConvKernel,
+    pub(super) temporal: ConvKernel,
+    pub(super) conv3d: Kernel,
+    /// The twins: arranged for the kernels' own subgroup size, whatever the adapter's.
+    pub(super) emulated: bool,
+    /// The fragment's M = N = K: 16 (`kernels/coop/*.wgsl`) or 8 (`*_8x8.wgsl`).
+    pub(super) frag: u32,
+}
+
+impl CoopKernels {
+    /// This set with each kernel's source passed through `edit` and its name marked (a
+    /// context caches pipelines by name), both leaked: a test's deliberately wrong variant,
+    /// which the self-check must refuse.
+    pub fn edited(&self, edit: impl Fn(&str) -> String) -> Self {
+        static EDITS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let n = EDITS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let leak = |k: &Kernel| Kernel {
+            source: Box::leak(edit(k.source).into_boxed_str()),
+            name: Box::leak(format!("{} (edit {n})", k.name).into_boxed_str()),
+            ..*k
+        };
+        Self {
+            pointwise: ConvKernel::new(leak(&self.pointwise.kernel), self.pointwise.trips),
+            temporal: ConvKernel::new(leak(&self.temporal.kernel), self.temporal.trips),
+            conv3d: leak(&self.conv3d),
+            emulated: self.emulated,
+            frag: self.frag,
+        }
+    }
+}
+
+/// `kernels/coop/*.wgsl`: cooperative matrices of 16 x 16 x 16 (the adapter's tensor cores).
+pub static COOP: CoopKernels = CoopKernels {
+    pointwise: ConvKernel::new(kernel!(coop / pointwise_conv), conv::coop_conv_trips),
+    temporal: ConvKernel::new(kernel!(coop / temporal_conv), conv::coop_conv_trips),
+    conv3d: kernel!(coop / conv3d),
+    emulated: false,
+    frag: 16,
+};
+
+/// `kernels/coop/*_emulated.wgsl`: the same kernels, each cooperative operation emulated.
+pub static COOP_EMULATED: CoopKernels = CoopKernels {
+    pointwise: ConvKernel::new(
+        kernel!(coop / pointwise_conv_emulated),
+        conv::coop_conv_trips,
+    ),
+    temporal: ConvKernel::new(
+        kernel!(coop / temporal_conv_emulated),
+        conv::coop_conv_trips,
+    ),
+    conv3d: kernel!(coop / conv3d_emulated),
+    emulated: true,
+    frag: 16,
+};
+
+/// `kernels/coop/*_8x8.wgsl`: the same tile on 8 x 8 x 8 fragments, for adapters that report
+/// only those (Apple's simdgroup matrices).
+pub static COOP_8X8: CoopKernels = CoopKernels {
+    pointwise: ConvKernel::new(kernel!(coop / pointwise_conv_8x8), conv::coop_conv_trips),
+    temporal: ConvKernel::new(kernel!(coop / temporal_conv_8x8), conv::coop_conv_trips),
+    conv3d: kernel!(coop / conv3d_8x8),
+    emulated: false,
+    frag: 8,
+};
+
+/// `kernels/coop/*_8x8_emulated.wgsl`: their twins.
+pub static COOP_8X8_EMULATED: CoopKernels = CoopKernels {
+    pointwise: ConvKernel::new(
+        kernel!(coop / pointwise_conv_8x8_emulated),
+        conv::coop_conv_trips,
+    ),
+    temporal: ConvKernel::new(
+        kernel!(coop / temporal_conv_8x8_emulated),
+        conv::coop_conv_trips,
+    ),
+    conv3d: kernel!(coop / conv3d_8x8_emulated),
+    emulated: true,
+    frag: 8,
+};
+
+/// The real kernels for `ctx`'s adapter: its fragment size, 16 where it reports both.
+fn real_kernels(ctx: &Context) -> &'static CoopKernels {
+    match CoopSupport::of(ctx.cooperative_matrices(), ctx.features()) {
+        CoopSupport::Fits(8) => &COOP_8X8,
+        _ => &COOP,
+    }
+}
+
+/// The kernels a GEMM-shaped op runs.
+#[derive(Clone, Copy)]
+pub(crate) enum Gemm<'a> {
+    Blocked,
+    Tiled,
+    Coop(&'a CoopKernels),
+}
+
+/// The GEMM kernels of `ctx`'s family: the coop family's once its self-check has passed,
+/// the tiled family's when it failed.
+pub(crate) fn gemm(ctx: &Context) -> Gemm<'static> {
+    match ctx.kernel_family() {
+        KernelFamily::Blocked => Gemm::Blocked,
+        KernelFamily::Tiled => Gemm::Tiled,
+        KernelFamily::CoopEmulated => Gemm::Coop(&COOP_EMULATED),
+        KernelFamily::Coop => match coop_check(ctx) {
+            Ok(()) => Gemm::Coop(real_kernels(ctx)),
+            Err(_) => Gemm::Tiled,
+        },
+    }
+}
+
+/// The coop family's self-check on `ctx`, run the first time it is asked for: `Err` says why
+/// the family is off (said once on stderr, when it is found). `Ok` on every other family.
+pub fn coop_check(ctx: &Context) -> &std::result::Result<(), String> {
+    static NOT_COOP: std::result::Result<(), String> = Ok(());
+    if ctx.kernel_family() != KernelFamily::Coop {
+        return &NOT_COOP;
+    }
+    ctx.coop_check_cell().get_or_init(|| {
+        let outcome = check_kernels(ctx, real_kernels(ctx));
+        if let Err(why) = &outcome {
+            eprintln!(
+                "mmgcn: the coop kernel family failed its self-check on {} and is off; the \
+                 tiled family runs instead: {why}",
+                ctx.adapter().name
+            );
+        }
+        outcome
+    })
+}
+
+/// Loop iterations of one invocation of the coop template at `tiling` over `depth` depth
+/// indices, as the emulated twin runs them (an upper bound for the real kernel, whose
+/// cooperative operations are no loops): per step, its share of w's and B's blocks, the loop
+/// over the step's fragments and in it each multiply-add's loop over the fragment's depth,
+/// `TWIN_UNROLL` indices a trip (B's low half counted: both of a branch's paths count); then
+/// per accumulator its store (a loop over a lane's elements) and its epilogue.
+pub(super) fn gemm_loop_trips(tiling: Tiling, depth: u64) -> u64 {
+    let Tiling::Coop { sg, frag, .. } = tiling else {
+        unreachable!("the coop template runs coop tilings only")
+    };
+    debug_assert!(
+        tiles::FRAG_SIZES.contains(&frag),
+        "no kernels for {frag} x {frag}"
+    );
+    let threads = (tiles::SUBGROUPS * sg) as u64;
+    let (tile, kstep) = (tiles::TILE as u64, tiles::KSTEP as u64);
+    let elems = ((frag * frag) / sg).max(1) as u64;
+    let frags = (tiles::REGION / frag) as u64;
+    let accumulators = frags * frags;
+    let fragments = kstep / frag as u64;
+    let mma = nest(&[frag.div_ceil(tiles::TWIN_UNROLL) as u64]);
+    let steps = depth.div_ceil(kstep);
+    let per_step = 2 * nest(&[tile * kstep / threads])
+        + nest(&[fragments])
+        + fragments * 3 * accumulators * mma;
+    let write_out = nest(&[((tiles::SUBGROUPS * frag * frag) as u64 / threads).max(1)]);
+    nest(&[steps]) + steps * per_step + accumulators * (nest(&[elems]) + write_out)
+}
+
+/// A small seeded problem: values in [-1, 1) from a xorshift generator.
+fn seeded(shape: &[usize], seed: u64) -> HostTensor {
+    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    let data = (0..shape.iter().product::<usize>())
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+        })
+        .collect();
+    HostTensor::new(shape.to_vec(), data)
+}
+
+/// Runs one problem's op on the kernels given.
+type RunOn = Box<dyn Fn(&Context, Gemm<'_>) -> Result<GpuTensor>>;
+
+/// One shape class of the check: runs its op on either family's kernels.
+struct Case {
+    what: String,
+    run: RunOn,
+}
+
+/// The check's problems, x stored in `precision`: every kernel, every epilogue flag, tile
+/// edges on every axis (70 output channels: two row tiles, the second partial; 40 input
+/// channels: a partial depth step; 99 columns: two column tiles).
+fn cases(ctx: &Context, precision: Precision) -> Result<Vec<Case>> {
+    let x = |shape: &[usize], seed| GpuTensor::upload_as(ctx, &seeded(shape, seed), precision);
+    let w = |shape: &[usize], seed| GpuTensor::upload_as(ctx, &seeded(shape, seed), Precision::F32);
+    let mut cases = Vec::new();
+    // Pointwise: bias, residual and ReLU at stride 1; a temporal stride of 2, bias only.
+    for (n, cin, cout, t, v, stride) in [
+        (2usize, 40usize, 70usize, 9usize, 11usize, 1usize),
+        (1, 33, 20, 10, 7, 2),
+    ] {
+        let out = [n, cout, t.div_ceil(stride), v];
+        let (x, w, b) = (x(&[n, cin, t, v], 1)?, w(&[cout, cin], 2)?, w(&[cout], 3)?);
+        let residual = (stride == 1)
+            .then(|| x_like(ctx, &out, precision))
+            .transpose()?;
+        let act = if stride == 1 {
+            Activation::Relu
+        } else {
+            Activation::None
+        };
+        let p = Pointwise {
+            t_stride: stride,
+            act,
+        };
+        cases.push(Case {
+            what: format!("pointwise_conv x ({n}, {cin}, {t}, {v}) -> {cout}, stride {stride}"),
+            run: Box::new(move |ctx, g| {
+                let operands = ConvOperands::new(&x, &w, Some(&b), residual.as_ref());
+                conv::pointwise_conv_in(ctx, g, out, operands, p)
+            }),
+        });
+    }
+    // K x 1: 9 taps padded 4 with a residual; 5 taps dilated 2, stride 2, ReLU.
+    for (cin, cout, t, v, k, dilation, stride) in [
+        (24usize, 36usize, 20usize, 5usize, 9usize, 1usize, 1usize),
+        (16, 66, 17, 3, 5, 2, 2),
+    ] {
+        let padding = (k - 1) * dilation / 2;
+        let t_out = (t + 2 * padding - dilation * (k - 1) - 1) / stride + 1;
+        let out = [1, cout, t_out, v];
+        let (x, w, b) = (
+            x(&[1, cin, t, v], 5)?,
+            w(&[cout, cin, k], 6)?,
+            w(&[cout], 7)?,
+        );
+        let residual = (stride == 1)
+            .then(|| x_like(ctx, &out, precision))
+            .transpose()?;
+        let act = if stride == 1 {
+            Activation::None
+        } else {
+            Activation::Relu
+        };
+        let p = Temporal {
+            stride,
+            dilation,
+            padding,
+            groups: 1,
+            act,
+        };
+        cases.push(Case {
+            what: format!("temporal_conv x (1, {cin}, {t}, {v}) -> {cout}, {k} taps, dilation {dilation}, stride {stride}"),
+            run: Box::new(move |ctx, g| {
+                let operands = ConvOperands::new(&x, &w, Some(&b), residual.as_ref());
+                conv::temporal_conv_in(ctx, g, out, operands, p)
+            }),
+        });
+    }
+    // conv3d: 3 x 3 x 3 taps, strides (1, 2, 2), padding 1, ReLU.
+    let (xs, ws) = ([1, 3, 4, 9, 10], [24, 3, 3, 3, 3]);
+    let p = Conv3d {
+        stride: [1, 2, 2],
+        padding: [1; 3],
+        act: Activation::Relu,
+    };
+    let out = [1, 24, 4, 5, 5];
+    let (x, w, b) = (x(&xs, 8)?, w(&ws, 9)?, w(&[24], 10)?);
+    cases.push(Case {
+        what: format!("conv3d x {xs:?}, w {ws:?}, stride (1, 2, 2)"),
+        run: Box::new(move |ctx, g| super::volume::conv3d_in(ctx, g, out, &x, &w, Some(&b), p)),
+    });
+    Ok(cases)
+}
+
+/// A residual for an output of `shape`.
+fn x_like(ctx: &Context, shape: &[usize], precision: Precision) -> Result<GpuTensor> {
+    GpuTensor::upload_as(ctx, &seeded(shape, 11), precision)
+}
+
+/// Runs every shape class on `kernels` and on the tiled family, in f32 storage and (in an f16
+/// context) f16 too: `Err` names the first class that disagrees, errs or is not finite.
+pub fn check_kernels(ctx: &Context, kernels: &CoopKernels) -> std::result::Result<(), String> {
+    let mut precisions = vec![Precision::F32];
+    if ctx.precision() == Precision::F16 {
+        precisions.push(Precision::F16);
+    }
+    for precision in precisions {
+        // The bound: the split halves carry about 22 bits of each operand (f32 storage);
+        // f16 storage rounds each output once, 2^-11 of the largest.
+        let bound = match precision {
+            Precision::F32 => 1e-4,
+            Precision::F16 => 2e-3,
+        };
+        for case in cases(ctx, precision).map_err(|e| e.to_string())? {
+            let coop = (case.run)(ctx, Gemm::Coop(kernels)).and_then(|y| y.download(ctx));
+            let tiled = (case.run)(ctx, Gemm::Tiled).and_then(|y| y.download(ctx));
+            let (coop, tiled) = match (coop, tiled) {
+                (Ok(c), Ok(t)) => (c, t),
+                (Err(e), _) => return Err(format!("{} ({precision}): {e}", case.what)),
+                (_, Err(e)) => return Err(format!("{} ({precision}), tiled: {e}", case.what)),
+            };
+            compare(coop.data(), tiled.data(), bound)
+                .map_err(|e| format!("{} ({precision}): {e}", case.what))?;
+        }
+    }
+    Ok(())
+}
+
+/// `Err` unless every value of `coop` is finite and within `bound` of the largest |tiled|.
+fn compare(coop: &[f32], tiled: &[f32], bound: f64) -> std::result::Result<(), String> {
+    let scale = tiled.iter().fold(0f64, |m, &v| m.max((v as f64).abs()));
+    if !(scale > 0.0 && scale.is_finite()) {
+        return Err(format!(
+            "the tiled family's output has scale {scale}: the adapter did not run the check"
+        ));
+    }
+    if let Some(i) = coop.iter().position(|v| !v.is_finite()) {
+        return Err(format!("coop output {i} is {}", coop[i]));
+    }
+    let worst = coop
+        .iter()
+        .zip(tiled)
+        .map(|(&c, &t)| (c as f64 - t as f64).abs())
+        .fold(0f64, f64::max);
+    if worst > bound * scale {
+        return Err(format!(
+            "the coop kernels differ from the tiled family by {:.2e} of the output's scale \
+             (bound {bound:.0e})",
+            worst / scale
+        ));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The fragment sizes the adapter check takes are the ones the generator wrote kernels
+    /// for, and each kernel set says its own.
+    #[test]
+    fn kernel_sets_cover_the_sizes_the_adapter_check_takes() {
+        assert_eq!(tiles::FRAG_SIZES, CoopSupport::FRAG_SIZES);
+        for (set, frag) in [
+            (&COOP, 16),
+            (&COOP_EMULATED, 16),
+            (&COOP_8X8, 8),
+            (&COOP_8X8_EMULATED, 8),
+        ] {
+            assert_eq!(set.frag, frag);
+            let suffix = if frag == 16 { "" } else { "_8x8" };
+            assert!(set.conv3d.name.starts_with(&format!("coop/conv3d{suffix}")));
+        }
+    }
+}
