@@ -19,7 +19,7 @@
 use std::time::Instant;
 
 use mmgcn::HostTensor;
-use mmgcn::backend::{Backend, Cpu, Reference, Simd};
+use mmgcn::backend::{Backend, BackendImpl, Cpu, Reference, Simd};
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::{Pointwise, Temporal};
 use mmgcn::ops::volume::Conv3d;

@@ -16,7 +16,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use mmgcn::HostTensor;
-use mmgcn::backend::{Backend, Cpu, Gpu, Reference};
+use mmgcn::backend::{Backend, BackendImpl, Cpu, Gpu, Reference};
 use mmgcn::device::{AdapterChoice, Context, DeviceOptions, KernelChoice};
 use mmgcn::layout::Layout;
 use mmgcn::model::{Model, ModelKind};

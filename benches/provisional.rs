@@ -28,7 +28,7 @@ use std::fmt::Write as _;
 use std::time::Instant;
 
 use mmgcn::HostTensor;
-use mmgcn::backend::{Backend, Cpu, Reference};
+use mmgcn::backend::{Backend, BackendImpl, Cpu, Reference};
 use mmgcn::metrics::{Report, Variant};
 use mmgcn::model::Model;
 use mmgcn::scenes::scene;

@@ -63,7 +63,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use mmgcn::HostTensor;
-use mmgcn::backend::{Backend, Cpu, Gpu, Reference};
+use mmgcn::backend::{Backend, BackendImpl, Cpu, Gpu, Reference};
 use mmgcn::device::{AdapterChoice, Context, DeviceOptions, Precision};
 use mmgcn::io::frames::sampled_frames;
 use mmgcn::io::write_atomic;

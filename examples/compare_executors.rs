@@ -9,7 +9,7 @@
 use std::sync::Arc;
 
 use mmgcn::HostTensor;
-use mmgcn::backend::{Backend, Cpu, Gpu, Reference};
+use mmgcn::backend::{Backend, BackendImpl, Cpu, Gpu, Reference};
 use mmgcn::device::{AdapterChoice, Context, DeviceOptions, Precision};
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::Temporal;

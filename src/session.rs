@@ -17,9 +17,9 @@
 
 use mmgcn_reference::HostTensor;
 
-#[cfg(feature = "gpu")]
-use crate::backend::Gpu;
-use crate::backend::{Backend, Cpu, Executor, Opened, Reference, Simd};
+use std::sync::Arc;
+
+use crate::backend::{Backend, Executor, Simd, Visit};
 use crate::device::{DeviceOptions, Precision};
 use crate::error::Result;
 use crate::layout::Layout;
@@ -57,69 +57,110 @@ impl Default for SessionOptions {
     }
 }
 
-/// A model on one executor (one per session, never moved in a hot path: boxing the larger
-/// variant buys nothing).
-#[allow(clippy::large_enum_variant)]
-#[derive(Clone, Debug)]
-enum Loaded {
-    #[cfg(feature = "gpu")]
-    Gpu(Gpu, Model<Gpu>),
-    Cpu(Cpu, Model<Cpu>),
-    Reference(Reference, Model<Reference>),
+/// A model loaded on one executor, behind an object so that the session has no per-executor
+/// match: [`Opened::visit`] (the executor registry) makes it.
+trait Served: Send + Sync + std::fmt::Debug {
+    fn model_info(&self) -> (ModelKind, &Layout, usize, bool);
+    fn precision(&self) -> Precision;
+    fn forward(&self, motion: &HostTensor, image: Option<&HostTensor>) -> Result<HostTensor>;
+    fn windowed(
+        &self,
+        motion: &HostTensor,
+        image: Option<&HostTensor>,
+        windows: Windows,
+        batch: usize,
+    ) -> Result<HostTensor>;
+    fn segmenter(&self, w: Windows, p: Option<Provisional>) -> Result<Box<dyn Streaming>>;
 }
 
-/// Runs `$body` with `$b` the executor and `$m` the model of a [`Loaded`].
-macro_rules! with_model {
-    ($loaded:expr, ($b:ident, $m:ident) => $body:expr) => {
-        match $loaded {
-            #[cfg(feature = "gpu")]
-            Loaded::Gpu($b, $m) => $body,
-            Loaded::Cpu($b, $m) => $body,
-            Loaded::Reference($b, $m) => $body,
-        }
-    };
+#[derive(Debug)]
+struct Loaded<B: Backend> {
+    b: B,
+    model: Model<B>,
+}
+
+impl<B: Backend> Served for Loaded<B> {
+    fn model_info(&self) -> (ModelKind, &Layout, usize, bool) {
+        let m = &self.model;
+        (m.kind(), m.layout(), m.classes(), m.takes_images())
+    }
+
+    fn precision(&self) -> Precision {
+        self.b.precision()
+    }
+
+    fn forward(&self, motion: &HostTensor, image: Option<&HostTensor>) -> Result<HostTensor> {
+        self.model.run(&self.b, motion, image)
+    }
+
+    fn windowed(
+        &self,
+        motion: &HostTensor,
+        image: Option<&HostTensor>,
+        windows: Windows,
+        batch: usize,
+    ) -> Result<HostTensor> {
+        segmenter::segment_windowed(&self.b, &self.model, motion, image, windows, batch)
+    }
+
+    fn segmenter(&self, w: Windows, p: Option<Provisional>) -> Result<Box<dyn Streaming>> {
+        let seg = Segmenter::new(&self.b, &self.model, w)?;
+        Ok(Box::new(match p {
+            Some(p) => seg.with_provisional(p)?,
+            None => seg,
+        }))
+    }
+}
+
+/// Loads a checkpoint on whichever executor was opened.
+struct LoadOn<'a> {
+    file: &'a WeightFile,
+    layout: &'a Layout,
+}
+
+impl Visit for LoadOn<'_> {
+    type Output = Result<Arc<dyn Served>>;
+
+    fn visit<B: Backend + 'static>(self, b: &B) -> Self::Output {
+        let model = Model::load(self.file, b, Some(self.layout), None)?;
+        Ok(Arc::new(Loaded {
+            b: b.clone(),
+            model,
+        }))
+    }
 }
 
 /// A PGCN, TFGCN or MMGCN checkpoint under the authors' names, loaded on an executor.
 #[derive(Clone, Debug)]
 pub struct Session {
-    loaded: Loaded,
+    served: Arc<dyn Served>,
     device: String,
 }
 
 impl Session {
     /// Opens the executor `options` names and loads `file` on it.
     pub fn open(file: &WeightFile, options: &SessionOptions) -> Result<Self> {
-        let (opened, device) =
-            Executor::parse(&options.device, options.threads)?.open_with(options.device_options)?;
+        let (opened, device) = Executor::parse(&options.device, options.threads)?
+            .open_configured(options.device_options, options.cpu_kernels)?;
         let layout = Layout::for_checkpoint(file, options.layout.as_ref())?;
-        let layout = Some(&layout);
-        let loaded = match opened {
-            #[cfg(feature = "gpu")]
-            Opened::Gpu(b, _) => Loaded::Gpu(b.clone(), Model::load(file, &b, layout, None)?),
-            Opened::Cpu(b) => {
-                let b = match options.cpu_kernels {
-                    Some(level) => b.with_simd(level),
-                    None => b,
-                };
-                Loaded::Cpu(b.clone(), Model::load(file, &b, layout, None)?)
-            }
-            Opened::Reference(b) => Loaded::Reference(b, Model::load(file, &b, layout, None)?),
-        };
-        Ok(Self { loaded, device })
+        let served = opened.visit(LoadOn {
+            file,
+            layout: &layout,
+        })?;
+        Ok(Self { served, device })
     }
 
     pub fn kind(&self) -> ModelKind {
-        with_model!(&self.loaded, (_b, m) => m.kind())
+        self.served.model_info().0
     }
 
     /// The layout the model reads and scores: nodes, channels, class names.
     pub fn layout(&self) -> &Layout {
-        with_model!(&self.loaded, (_b, m) => m.layout())
+        self.served.model_info().1
     }
 
     pub fn classes(&self) -> usize {
-        with_model!(&self.loaded, (_b, m) => m.classes())
+        self.served.model_info().2
     }
 
     pub fn nodes(&self) -> usize {
@@ -132,7 +173,7 @@ impl Session {
 
     /// Whether the forward takes camera frames (MMGCN) as well as motion.
     pub fn takes_images(&self) -> bool {
-        with_model!(&self.loaded, (_b, m) => m.takes_images())
+        self.served.model_info().3
     }
 
     /// What was opened and why (the executor's line).
@@ -142,13 +183,13 @@ impl Session {
 
     /// The executor's storage precision.
     pub fn precision(&self) -> Precision {
-        with_model!(&self.loaded, (b, _m) => b.precision())
+        self.served.precision()
     }
 
     /// motion (N, C, T, V, 1), and for MMGCN image (N, 3, Ti, H, W) -> logits
     /// (N, classes, T), checked as [`Model::run`] checks them.
     pub fn forward(&self, motion: &HostTensor, image: Option<&HostTensor>) -> Result<HostTensor> {
-        with_model!(&self.loaded, (b, m) => m.run(b, motion, image))
+        self.served.forward(motion, image)
     }
 
     /// One sequence, motion (1, C, T, V, 1) and for MMGCN image (1, 3, Ti, H, W), as
@@ -162,9 +203,7 @@ impl Session {
         batch: usize,
     ) -> Result<HostTensor> {
         match windows {
-            Some(w) => with_model!(&self.loaded, (b, m) => {
-                segmenter::segment_windowed(b, m, motion, image, w, batch)
-            }),
+            Some(w) => self.served.windowed(motion, image, w, batch),
             None => self.forward(motion, image),
         }
     }
@@ -189,24 +228,7 @@ impl Session {
         windows: Windows,
         provisional: Option<Provisional>,
     ) -> Result<SessionSegmenter> {
-        fn made<B: Backend + Clone>(
-            b: &B,
-            m: &Model<B>,
-            w: Windows,
-            p: Option<Provisional>,
-        ) -> Result<Segmenter<B>> {
-            let seg = Segmenter::new(b, m, w)?;
-            match p {
-                Some(p) => seg.with_provisional(p),
-                None => Ok(seg),
-            }
-        }
-        let streaming = match &self.loaded {
-            #[cfg(feature = "gpu")]
-            Loaded::Gpu(b, m) => Streaming::Gpu(made(b, m, windows, provisional)?),
-            Loaded::Cpu(b, m) => Streaming::Cpu(made(b, m, windows, provisional)?),
-            Loaded::Reference(b, m) => Streaming::Reference(made(b, m, windows, provisional)?),
-        };
+        let streaming = self.served.segmenter(windows, provisional)?;
         Ok(SessionSegmenter {
             streaming,
             classes: self.classes(),
@@ -215,28 +237,35 @@ impl Session {
 }
 
 /// The streaming [`Segmenter`] on one executor.
-enum Streaming {
-    #[cfg(feature = "gpu")]
-    Gpu(Segmenter<Gpu>),
-    Cpu(Segmenter<Cpu>),
-    Reference(Segmenter<Reference>),
+trait Streaming: Send {
+    fn push(&mut self, frames: &HostTensor, images: Option<&HostTensor>) -> Result<Pushed>;
+    fn finish(&mut self) -> Result<Labels>;
+    fn latency_frames(&self) -> usize;
+    fn frames(&self) -> usize;
 }
 
-macro_rules! with_segmenter {
-    ($s:expr, $seg:ident => $body:expr) => {
-        match $s {
-            #[cfg(feature = "gpu")]
-            Streaming::Gpu($seg) => $body,
-            Streaming::Cpu($seg) => $body,
-            Streaming::Reference($seg) => $body,
-        }
-    };
+impl<B: Backend> Streaming for Segmenter<B> {
+    fn push(&mut self, frames: &HostTensor, images: Option<&HostTensor>) -> Result<Pushed> {
+        Segmenter::push(self, frames, images)
+    }
+
+    fn finish(&mut self) -> Result<Labels> {
+        Segmenter::finish(self)
+    }
+
+    fn latency_frames(&self) -> usize {
+        Segmenter::latency_frames(self)
+    }
+
+    fn frames(&self) -> usize {
+        Segmenter::frames(self)
+    }
 }
 
 /// A [`Session`]'s streaming segmenter: frames pushed as they arrive, labels returned as
 /// they become final (and provisional ones, when asked).
 pub struct SessionSegmenter {
-    streaming: Streaming,
+    streaming: Box<dyn Streaming>,
     classes: usize,
 }
 
@@ -244,22 +273,22 @@ impl SessionSegmenter {
     /// frames (F, C, V) and, for MMGCN, the 1 fps images (K, 3, H, W) they bring; see
     /// [`Segmenter::push`].
     pub fn push(&mut self, frames: &HostTensor, images: Option<&HostTensor>) -> Result<Pushed> {
-        with_segmenter!(&mut self.streaming, seg => seg.push(frames, images))
+        self.streaming.push(frames, images)
     }
 
     /// The labels of every frame not yet returned; see [`Segmenter::finish`].
     pub fn finish(&mut self) -> Result<Labels> {
-        with_segmenter!(&mut self.streaming, seg => seg.finish())
+        self.streaming.finish()
     }
 
     /// Frames from a frame's arrival to its final label (the window).
     pub fn latency_frames(&self) -> usize {
-        with_segmenter!(&self.streaming, seg => seg.latency_frames())
+        self.streaming.latency_frames()
     }
 
     /// Frames pushed so far.
     pub fn frames(&self) -> usize {
-        with_segmenter!(&self.streaming, seg => seg.frames())
+        self.streaming.frames()
     }
 
     /// Scores per labelled frame ([`Labels::scores`] holds frames x classes).

@@ -210,7 +210,7 @@ pub fn calibrated_layout_checkpoint(
     seed: u64,
     (frames, image): (usize, Option<&HostTensor>),
 ) -> Result<WeightFile> {
-    use crate::backend::{Backend, Reference};
+    use crate::backend::{Backend, BackendImpl, Reference};
     use crate::model::{Model, Taps};
     let motion = Reference.upload_f32(&layout_motion(seed, 1, frames, layout))?;
     let image = image

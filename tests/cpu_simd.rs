@@ -8,7 +8,7 @@ mod common;
 
 use common::{assert_close, in_ci, random, rng};
 use mmgcn::HostTensor;
-use mmgcn::backend::{Backend, Cpu, Reference, Simd};
+use mmgcn::backend::{Backend, BackendImpl, Cpu, Reference, Simd};
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::{Pointwise, Temporal};
 use mmgcn::ops::volume::Conv3d;
@@ -115,7 +115,7 @@ fn each_op_with_an_avx512_kernel_runs_it_where_the_cpu_has_avx512() {
 
 fn run(
     cpu: &Cpu,
-    f: impl Fn(&Cpu, &[<Cpu as Backend>::Tensor]) -> mmgcn::Result<<Cpu as Backend>::Tensor>,
+    f: impl Fn(&Cpu, &[<Cpu as BackendImpl>::Tensor]) -> mmgcn::Result<<Cpu as BackendImpl>::Tensor>,
     inputs: &[&HostTensor],
 ) -> HostTensor {
     let up: Vec<_> = inputs.iter().map(|t| cpu.upload(t).unwrap()).collect();
@@ -154,7 +154,7 @@ fn the_avx2_kernels_equal_the_avx512_ones_to_the_bit() {
             act: Activation::Relu,
             ..Pointwise::default()
         };
-        let f = |b: &Cpu, t: &[<Cpu as Backend>::Tensor]| {
+        let f = |b: &Cpu, t: &[<Cpu as BackendImpl>::Tensor]| {
             b.pointwise_conv(&t[0], &t[1], Some(&t[2]), Some(&t[3]), p)
         };
         let got = run(&avx2, f, &[&x, &w, &bias, &res]);
@@ -186,8 +186,9 @@ fn the_avx2_kernels_equal_the_avx512_ones_to_the_bit() {
             act: Activation::Relu,
             ..Temporal::default()
         };
-        let f =
-            |b: &Cpu, t: &[<Cpu as Backend>::Tensor]| b.temporal_conv(&t[0], &t[1], None, None, p);
+        let f = |b: &Cpu, t: &[<Cpu as BackendImpl>::Tensor]| {
+            b.temporal_conv(&t[0], &t[1], None, None, p)
+        };
         let got = run(&avx2, f, &[&x, &w]);
         let want = Reference
             .temporal_conv(&x.cast(), &w.cast(), None, None, p)
@@ -206,7 +207,7 @@ fn the_avx2_kernels_equal_the_avx512_ones_to_the_bit() {
     for v in [5, 8, 13, 26, 32] {
         let x = random(&mut r, &[2, 24, 19, v], 1.0);
         let adj = random(&mut r, &[2, 3, v, v], 0.3);
-        let f = |b: &Cpu, t: &[<Cpu as Backend>::Tensor]| b.graph_aggregate(&t[0], &t[1]);
+        let f = |b: &Cpu, t: &[<Cpu as BackendImpl>::Tensor]| b.graph_aggregate(&t[0], &t[1]);
         let got = run(&avx2, f, &[&x, &adj]);
         let want = Reference
             .graph_aggregate(&x.cast(), &adj.cast())
@@ -242,7 +243,7 @@ fn the_avx2_kernels_equal_the_avx512_ones_to_the_bit() {
         let proj = random(&mut r, &[2, 2 * subsets * ce, t, v], 1.0);
         let coef = random(&mut r, &[subsets], 2.0);
         let adj = random(&mut r, &[subsets, v, v], 0.5);
-        let f = |b: &Cpu, t: &[<Cpu as Backend>::Tensor]| b.pgcn_attention(&t[0], &t[1], &t[2]);
+        let f = |b: &Cpu, t: &[<Cpu as BackendImpl>::Tensor]| b.pgcn_attention(&t[0], &t[1], &t[2]);
         let got = run(&avx2, f, &[&proj, &coef, &adj]);
         let want = Reference
             .pgcn_attention(&proj.cast(), &coef.cast(), &adj.cast())
@@ -273,7 +274,8 @@ fn the_avx2_kernels_equal_the_avx512_ones_to_the_bit() {
             padding: [1, 1, 1],
             act: Activation::Relu,
         };
-        let f = |b: &Cpu, t: &[<Cpu as Backend>::Tensor]| b.conv3d(&t[0], &t[1], Some(&t[2]), p);
+        let f =
+            |b: &Cpu, t: &[<Cpu as BackendImpl>::Tensor]| b.conv3d(&t[0], &t[1], Some(&t[2]), p);
         let got = run(&avx2, f, &[&v, &w, &bias]);
         let want = Reference
             .conv3d(&v.cast(), &w.cast(), Some(&bias.cast()), p)

@@ -4,7 +4,7 @@
 mod common;
 
 use common::{gpu, random, rng};
-use mmgcn::backend::{Backend, Reference};
+use mmgcn::backend::{Backend, BackendImpl, Reference};
 use mmgcn::device::{AdapterChoice, Context};
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::{Pointwise, Temporal};

@@ -11,7 +11,8 @@
 mod common;
 
 use common::{assert_close, random, rng};
-use mmgcn::backend::{Backend, Reference};
+#[cfg_attr(not(feature = "gpu"), allow(unused_imports))]
+use mmgcn::backend::{Backend, BackendImpl, Reference};
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::{Pointwise, Temporal};
 use mmgcn::ops::elementwise::Unary;

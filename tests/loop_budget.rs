@@ -15,7 +15,7 @@ use std::sync::Arc;
 
 use common::{assert_close, random, rng};
 use mmgcn::HostTensor;
-use mmgcn::backend::{Backend, Gpu, Reference, Window3d};
+use mmgcn::backend::{Backend, BackendImpl, Gpu, Reference, Window3d};
 use mmgcn::device::{AdapterChoice, Context, DeviceOptions, KernelChoice, SOFTWARE_LOOP_BUDGET};
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::{NodeConv, Pointwise, Temporal};

@@ -6,7 +6,7 @@ mod common;
 
 use std::process::Command;
 
-use mmgcn::backend::{Backend, Cpu};
+use mmgcn::backend::{Backend, BackendImpl, Cpu};
 use mmgcn::io::frames::sampled_frames;
 use mmgcn::model::{Model, ModelKind, Taps};
 use mmgcn::synthetic;

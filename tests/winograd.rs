@@ -10,7 +10,7 @@ mod common;
 
 use common::{assert_close, random, rng};
 use mmgcn::HostTensor;
-use mmgcn::backend::{Backend, Cpu, Reference, Simd};
+use mmgcn::backend::{Backend, BackendImpl, Cpu, Reference, Simd};
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::Temporal;
 use mmgcn_reference::ErrorStats;

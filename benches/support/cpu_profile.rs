@@ -4,7 +4,7 @@
 use std::time::Instant;
 
 use mmgcn::HostTensor;
-use mmgcn::backend::{Backend, Cpu, Simd};
+use mmgcn::backend::{BackendImpl, Cpu, Simd};
 use mmgcn::model::Model;
 
 /// FLOP/s of `threads` threads each running independent FMA chains at the vector width of

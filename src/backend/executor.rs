@@ -7,10 +7,10 @@ use std::sync::Arc;
 
 #[cfg(feature = "gpu")]
 use super::Gpu;
-use super::{Cpu, Reference};
+use super::{Backend, BackendImpl, Cpu, Reference, Simd};
 #[cfg(feature = "gpu")]
 use crate::device::{AdapterChoice, Context};
-use crate::device::{DeviceOptions, KernelChoice, Precision};
+use crate::device::{DeviceOptions, Precision};
 use crate::error::{Error, Result};
 
 /// Which executor to open.
@@ -70,12 +70,21 @@ impl Executor {
         self.open_with(DeviceOptions::from_env()?)
     }
 
-    /// [`Executor::open`] with an adapter's kernel family chosen by `kernels` (the native
-    /// CPU executor and the reference run no WGSL and ignore it), storing f32.
-    pub fn open_with_kernels(&self, kernels: KernelChoice) -> Result<(Opened, String)> {
-        self.open_with(DeviceOptions {
-            kernels,
-            ..DeviceOptions::default()
+    /// [`Executor::open_with`], the native CPU executor held to `cpu_kernels` where given
+    /// (its description then joins the line): what [`crate::session::Session::open`] and the
+    /// CLI open.
+    pub fn open_configured(
+        &self,
+        options: DeviceOptions,
+        cpu_kernels: Option<Simd>,
+    ) -> Result<(Opened, String)> {
+        Ok(match (self.open_with(options)?, cpu_kernels) {
+            ((Opened::Cpu(cpu), said), Some(level)) => {
+                let cpu = cpu.with_simd(level);
+                let said = format!("{said}; {}", cpu.describe());
+                (Opened::Cpu(cpu), said)
+            }
+            (opened, _) => opened,
         })
     }
 
@@ -127,9 +136,8 @@ fn auto(threads: Option<usize>, options: DeviceOptions) -> Result<(Opened, Strin
 
 #[cfg(feature = "gpu")]
 fn opened_gpu(ctx: Context, why: Option<&str>) -> (Opened, String) {
-    let ctx = Arc::new(ctx);
     let said = format!("{} ({})", ctx.adapter(), why.unwrap_or(ctx.reason()));
-    (Opened::Gpu(Gpu::new(Arc::clone(&ctx)), ctx), said)
+    (Opened::Gpu(Gpu::new(Arc::new(ctx))), said)
 }
 
 fn no_f16(why: &str) -> Error {
@@ -159,36 +167,78 @@ fn cpu(threads: Option<usize>, why: &str) -> Result<(Opened, String)> {
     Ok((Opened::Cpu(cpu), said))
 }
 
-/// An opened executor; [`with_backend!`](crate::with_backend) runs generic code on it.
-#[derive(Clone, Debug)]
-pub enum Opened {
+/// Code generic over the executor, run on whichever an [`Opened`] holds
+/// ([`Opened::visit`]): for callers that cannot use [`with_backend!`](crate::with_backend)
+/// (a crate built with other features than this one).
+pub trait Visit {
+    type Output;
+    fn visit<B: Backend + 'static>(self, b: &B) -> Self::Output;
+}
+
+/// The registry of executors: each entry a variant of [`Opened`] and the [`BackendImpl`]
+/// type it holds. [`Opened`], [`Opened::visit`] and [`with_backend!`](crate::with_backend)
+/// (what the CLI, the session and through it Python and C dispatch with) come from this one
+/// list; an executor added here and given its `*_impl` methods is reached by all of them.
+macro_rules! executors {
+    ($d:tt $( $(#[doc = $doc:literal])* $(#[cfg($c:meta)])? $variant:ident($ty:ty) ),* $(,)?) => {
+        /// An opened executor; [`with_backend!`](crate::with_backend) or [`Opened::visit`]
+        /// runs generic code on it.
+        #[derive(Clone, Debug)]
+        pub enum Opened {
+            $( $(#[doc = $doc])* $(#[cfg($c)])? $variant($ty), )*
+        }
+
+        impl Opened {
+            /// Runs `v` on the executor inside.
+            pub fn visit<V: Visit>(&self, v: V) -> V::Output {
+                match self {
+                    $( $(#[cfg($c)])? Opened::$variant(b) => v.visit(b), )*
+                }
+            }
+
+            /// The executor's name in the registry (`Gpu`, `Cpu`, `Reference`).
+            pub fn name(&self) -> &'static str {
+                match self {
+                    $( $(#[cfg($c)])? Opened::$variant(_) => stringify!($variant), )*
+                }
+            }
+
+            /// The executor's own description ([`BackendImpl::describe`]).
+            pub fn describe(&self) -> String {
+                match self {
+                    $( $(#[cfg($c)])? Opened::$variant(b) => b.describe(), )*
+                }
+            }
+
+            /// How it stores tensors ([`BackendImpl::precision`]).
+            pub fn precision(&self) -> Precision {
+                match self {
+                    $( $(#[cfg($c)])? Opened::$variant(b) => b.precision(), )*
+                }
+            }
+        }
+
+        /// Runs `$body` with `$b` bound to the executor inside an [`Opened`] (by
+        /// reference). Its arms carry this crate's `cfg`s, evaluated where it expands: use it
+        /// in this package (its binaries, tests, benches, examples); elsewhere use
+        /// [`Opened::visit`].
+        #[macro_export]
+        macro_rules! with_backend {
+            ($d opened:expr, $d b:ident => $d body:expr) => {
+                match $d opened {
+                    $( $(#[cfg($c)])? $crate::backend::Opened::$variant($d b) => $d body, )*
+                }
+            };
+        }
+    };
+}
+
+executors! { $
+    /// The WGSL kernels through wgpu, on one adapter.
     #[cfg(feature = "gpu")]
-    Gpu(Gpu, Arc<Context>),
+    Gpu(Gpu),
+    /// Native f32 on the host's cores.
     Cpu(Cpu),
+    /// The f64 reference.
     Reference(Reference),
-}
-
-/// Runs `$body` with `$b` bound to the executor inside an [`Opened`] (by reference).
-#[cfg(feature = "gpu")]
-#[macro_export]
-macro_rules! with_backend {
-    ($opened:expr, $b:ident => $body:expr) => {
-        match $opened {
-            $crate::backend::Opened::Gpu($b, _) => $body,
-            $crate::backend::Opened::Cpu($b) => $body,
-            $crate::backend::Opened::Reference($b) => $body,
-        }
-    };
-}
-
-/// Runs `$body` with `$b` bound to the executor inside an [`Opened`] (by reference).
-#[cfg(not(feature = "gpu"))]
-#[macro_export]
-macro_rules! with_backend {
-    ($opened:expr, $b:ident => $body:expr) => {
-        match $opened {
-            $crate::backend::Opened::Cpu($b) => $body,
-            $crate::backend::Opened::Reference($b) => $body,
-        }
-    };
 }

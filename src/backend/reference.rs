@@ -7,9 +7,9 @@
 use mmgcn_reference as reference;
 use mmgcn_reference::{Conv2dParams, HostTensor};
 
-use super::{Backend, HostData};
+use super::{BackendImpl, HostData};
 use crate::device::Precision;
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::ops::Activation;
 use crate::ops::conv::{NodeConv, Pointwise, Temporal};
 use crate::ops::elementwise::Unary;
@@ -50,7 +50,7 @@ fn as_conv_weight(w: &HostTensor<f64>, k: usize) -> HostTensor<f64> {
     HostTensor::new([s[0], s[1], k, 1], w.data().to_vec())
 }
 
-impl Backend for Reference {
+impl BackendImpl for Reference {
     type Tensor = HostTensor<f64>;
 
     fn describe(&self) -> String {
@@ -78,10 +78,13 @@ impl Backend for Reference {
         t.shape()
     }
 
-    fn reshape(&self, t: &HostTensor<f64>, shape: &[usize]) -> Result<HostTensor<f64>> {
-        t.clone()
-            .reshape(shape)
-            .map_err(|m| Error::shape("reshape", format!("a shape of {} elements", t.numel()), m))
+    fn reshape_impl(
+        &self,
+        out: Vec<usize>,
+        t: &HostTensor<f64>,
+        _shape: &[usize],
+    ) -> Result<HostTensor<f64>> {
+        Ok(HostTensor::new(out, t.data().to_vec()))
     }
 
     fn pointwise_conv_impl(
@@ -159,7 +162,12 @@ impl Backend for Reference {
         ))
     }
 
-    fn unary(&self, x: &HostTensor<f64>, op: Unary) -> Result<HostTensor<f64>> {
+    fn unary_impl(
+        &self,
+        _out: Vec<usize>,
+        x: &HostTensor<f64>,
+        op: Unary,
+    ) -> Result<HostTensor<f64>> {
         Ok(match op {
             Unary::Relu => reference::relu(x),
             Unary::Sigmoid => reference::sigmoid(x),
@@ -185,6 +193,16 @@ impl Backend for Reference {
     ) -> Result<HostTensor<f64>> {
         room("concat_channels", &out)?;
         Ok(reference::concat_channels(xs))
+    }
+
+    fn concat_residual_impl(
+        &self,
+        _out: Vec<usize>,
+        xs: &[&HostTensor<f64>],
+        residual: Option<&HostTensor<f64>>,
+        act: Activation,
+    ) -> Result<HostTensor<f64>> {
+        crate::backend::concat_residual_composed(self, xs, residual, act)
     }
 
     fn narrow_channels_impl(
@@ -332,7 +350,12 @@ impl Backend for Reference {
         Ok(reference::max_pool3d(x, win))
     }
 
-    fn layer_norm_impl(&self, x: &HostTensor<f64>, eps: f64) -> Result<HostTensor<f64>> {
+    fn layer_norm_impl(
+        &self,
+        _out: Vec<usize>,
+        x: &HostTensor<f64>,
+        eps: f64,
+    ) -> Result<HostTensor<f64>> {
         room("layer_norm", x.shape())?;
         Ok(reference::layer_norm(x, eps))
     }

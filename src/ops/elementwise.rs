@@ -20,3 +20,10 @@ pub fn add_shape(a: &[usize], b: &[usize]) -> Result<Vec<usize>> {
     }
     Ok(a.to_vec())
 }
+
+/// Shape rule of [`Backend::unary`](crate::backend::Backend::unary): any tensor with no zero
+/// dimension; the output has its shape.
+pub fn unary_shape(x: &[usize]) -> Result<Vec<usize>> {
+    super::tensor_shape("unary", x)?;
+    Ok(x.to_vec())
+}

@@ -1,4 +1,4 @@
-//! Layout ops: concatenation along channels and channel windows.
+//! Layout ops: reshapes, concatenation along channels and channel windows.
 
 use crate::error::{Error, Result};
 
@@ -41,4 +41,29 @@ pub fn narrow_shape(x: &[usize], start: usize, len: usize) -> Result<Vec<usize>>
     let mut out = x.to_vec();
     out[1] = len;
     Ok(out)
+}
+
+/// Shape rule of [`Backend::concat_residual`](crate::backend::Backend::concat_residual): the
+/// concatenation's, and a residual (if any) of that shape.
+pub fn concat_residual_shape(
+    shapes: &[&[usize]],
+    residual: Option<&[usize]>,
+) -> Result<Vec<usize>> {
+    let out = concat_shape(shapes)?;
+    super::expect_shape("concat_residual", "residual", residual, &out)?;
+    Ok(out)
+}
+
+/// Shape rule of [`Backend::reshape`](crate::backend::Backend::reshape): a shape of as many
+/// elements, none of its dimensions zero.
+pub fn reshape_shape(x: &[usize], shape: &[usize]) -> Result<Vec<usize>> {
+    let numel: usize = x.iter().product();
+    if shape.is_empty() || shape.contains(&0) || shape.iter().product::<usize>() != numel {
+        return Err(Error::shape(
+            "reshape",
+            format!("a shape of {numel} elements with no zero dimension"),
+            format!("{shape:?}"),
+        ));
+    }
+    Ok(shape.to_vec())
 }

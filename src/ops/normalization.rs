@@ -203,3 +203,19 @@ mod tests {
         );
     }
 }
+
+/// Shape rule of [`Backend::layer_norm`](crate::backend::Backend::layer_norm): any x (N, ...) with a positive eps; the output has x's shape.
+pub fn layer_norm_shape(x: &[usize], eps: f64) -> Result<Vec<usize>> {
+    const OP: &str = "layer_norm";
+    if x.len() < 2 || x.contains(&0) {
+        return Err(Error::shape(
+            OP,
+            "x of shape (N, ...) with no zero dimension",
+            format!("{x:?}"),
+        ));
+    }
+    if !(eps > 0.0 && eps.is_finite()) {
+        return Err(Error::param(OP, format!("eps must be positive, got {eps}")));
+    }
+    Ok(x.to_vec())
+}

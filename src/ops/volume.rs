@@ -1,5 +1,5 @@
 //! The image encoder's ops over (N, C, D, H, W), D the sampled frames: 3D convolution as an
-//! implicit GEMM, 3D max pooling; and the untrained LayerNorm of MMGCN's refinement.
+//! implicit GEMM, and 3D max pooling.
 
 use mmgcn_reference::Window3d;
 
@@ -91,11 +91,6 @@ pub fn conv3d_shape(
     Ok([n, cout, od, oh, ow])
 }
 
-/// FLOPs of a 3D conv (2 per multiply-add), for benchmarks.
-pub fn conv3d_flops(out: [usize; 5], cin: usize, kernel: [usize; 3]) -> f64 {
-    2.0 * out.iter().product::<usize>() as f64 * (cin * kernel.iter().product::<usize>()) as f64
-}
-
 /// Shape rule of [`Backend::max_pool3d`](crate::backend::Backend::max_pool3d): x (N, C, D, H, W) -> (N, C, OD, OH, OW). Padding may be at
 /// most half the kernel (PyTorch's rule), so every window holds a cell.
 pub fn max_pool3d_shape(x: &[usize], win: Window3d) -> Result<[usize; 5]> {
@@ -112,20 +107,4 @@ pub fn max_pool3d_shape(x: &[usize], win: Window3d) -> Result<[usize; 5]> {
     }
     let [od, oh, ow] = window_out(OP, win, [d, h, w])?;
     Ok([n, c, od, oh, ow])
-}
-
-/// Shape rule of [`Backend::layer_norm`](crate::backend::Backend::layer_norm): any x (N, ...) with a positive eps; the output has x's shape.
-pub fn layer_norm_shape(x: &[usize], eps: f64) -> Result<()> {
-    const OP: &str = "layer_norm";
-    if x.len() < 2 || x.contains(&0) {
-        return Err(Error::shape(
-            OP,
-            "x of shape (N, ...) with no zero dimension",
-            format!("{x:?}"),
-        ));
-    }
-    if !(eps > 0.0 && eps.is_finite()) {
-        return Err(Error::param(OP, format!("eps must be positive, got {eps}")));
-    }
-    Ok(())
 }

@@ -10,10 +10,10 @@ use super::{
 };
 use std::collections::BTreeMap;
 
-use crate::backend::{Backend, BufferStats, HostData, Window3d};
+use crate::backend::{BackendImpl, BufferStats, HostData, Window3d};
 use crate::device::KernelTime;
 use crate::device::Precision;
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::ops::conv::{NodeConv, Pointwise, Temporal};
 use crate::ops::elementwise::Unary;
 use crate::ops::encoding::Sinusoidal;
@@ -25,7 +25,7 @@ use crate::ops::{Activation, conv_flops};
 
 use super::Simd;
 
-impl Backend for Cpu {
+impl BackendImpl for Cpu {
     type Tensor = CpuTensor;
 
     fn describe(&self) -> String {
@@ -76,16 +76,9 @@ impl Backend for Cpu {
         t.shape()
     }
 
-    fn reshape(&self, t: &CpuTensor, shape: &[usize]) -> Result<CpuTensor> {
-        if shape.iter().product::<usize>() != t.numel() || shape.is_empty() {
-            return Err(Error::shape(
-                "reshape",
-                format!("a shape of {} elements", t.numel()),
-                format!("{shape:?}"),
-            ));
-        }
+    fn reshape_impl(&self, out: Vec<usize>, t: &CpuTensor, _shape: &[usize]) -> Result<CpuTensor> {
         Ok(CpuTensor {
-            shape: shape.to_vec(),
+            shape: out,
             storage: t.storage.clone(),
         })
     }
@@ -154,7 +147,7 @@ impl Backend for Cpu {
         })
     }
 
-    fn unary(&self, x: &CpuTensor, op: Unary) -> Result<CpuTensor> {
+    fn unary_impl(&self, _out: Vec<usize>, x: &CpuTensor, op: Unary) -> Result<CpuTensor> {
         self.run_op("unary", x.numel(), || elementwise::unary(self, x, op))
     }
 
@@ -172,6 +165,16 @@ impl Backend for Cpu {
         self.run_op("concat_channels", numel(&out), || {
             layout::concat_channels(self, xs)
         })
+    }
+
+    fn concat_residual_impl(
+        &self,
+        _out: Vec<usize>,
+        xs: &[&CpuTensor],
+        residual: Option<&CpuTensor>,
+        act: Activation,
+    ) -> Result<CpuTensor> {
+        crate::backend::concat_residual_composed(self, xs, residual, act)
     }
 
     fn narrow_channels_impl(
@@ -338,9 +341,8 @@ impl Backend for Cpu {
         p.iter().flatten().map(|(k, v)| (*k, *v)).collect()
     }
 
-    fn layer_norm_impl(&self, x: &CpuTensor, eps: f64) -> Result<CpuTensor> {
-        let out = x.shape();
-        self.run_op("layer_norm", numel(out), || {
+    fn layer_norm_impl(&self, out: Vec<usize>, x: &CpuTensor, eps: f64) -> Result<CpuTensor> {
+        self.run_op("layer_norm", numel(&out), || {
             volume::layer_norm(self, x, eps)
         })
     }

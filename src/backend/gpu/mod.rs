@@ -21,7 +21,7 @@ use std::sync::Arc;
 
 use mmgcn_reference::HostTensor;
 
-use super::{Backend, HostData};
+use super::{BackendImpl, HostData};
 use crate::device::params::{KernelParams, Overrides};
 use crate::device::{Binding, Kernel};
 use crate::device::{Context, Precision};
@@ -54,7 +54,7 @@ impl Gpu {
     }
 }
 
-impl Backend for Gpu {
+impl BackendImpl for Gpu {
     type Tensor = GpuTensor;
 
     fn describe(&self) -> String {
@@ -131,8 +131,8 @@ impl Backend for Gpu {
         t.shape()
     }
 
-    fn reshape(&self, t: &GpuTensor, shape: &[usize]) -> Result<GpuTensor> {
-        t.reshape(shape)
+    fn reshape_impl(&self, out: Vec<usize>, t: &GpuTensor, _shape: &[usize]) -> Result<GpuTensor> {
+        t.reshape(&out)
     }
 
     fn pointwise_conv_impl(
@@ -181,7 +181,7 @@ impl Backend for Gpu {
         encoding::sinusoidal_encoding(&self.ctx, out, x, scales, p)
     }
 
-    fn unary(&self, x: &GpuTensor, op: Unary) -> Result<GpuTensor> {
+    fn unary_impl(&self, _out: Vec<usize>, x: &GpuTensor, op: Unary) -> Result<GpuTensor> {
         elementwise::unary(&self.ctx, x, op)
     }
 
@@ -199,8 +199,9 @@ impl Backend for Gpu {
         layout::concat_channels(&self.ctx, xs, None, Activation::None)
     }
 
-    fn concat_residual(
+    fn concat_residual_impl(
         &self,
+        _out: Vec<usize>,
         xs: &[&GpuTensor],
         residual: Option<&GpuTensor>,
         act: Activation,
@@ -316,7 +317,7 @@ impl Backend for Gpu {
         volume::max_pool3d(&self.ctx, out, x, win)
     }
 
-    fn layer_norm_impl(&self, x: &GpuTensor, eps: f64) -> Result<GpuTensor> {
+    fn layer_norm_impl(&self, _out: Vec<usize>, x: &GpuTensor, eps: f64) -> Result<GpuTensor> {
         volume::layer_norm(&self.ctx, x, eps)
     }
 }

@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 
-use mmgcn::backend::{Backend, Reference};
+use mmgcn::backend::{Backend, BackendImpl, Reference};
 use mmgcn::device::Precision;
 use mmgcn::io::frames::sampled_frames;
 use mmgcn::io::write_atomic;
@@ -476,7 +476,8 @@ fn print_rows(rows: &[Row]) {
 /// The JSON of a run: the device and every row.
 fn write_json(path: &Path, opened: &Opened, said: &str, rows: &[Row]) -> mmgcn::Result<()> {
     let device = match opened {
-        Opened::Gpu(_, ctx) => {
+        Opened::Gpu(g) => {
+            let ctx = g.context();
             let a = ctx.adapter();
             serde_json::json!({
                 "adapter": a.name, "backend": format!("{:?}", a.backend),

@@ -367,13 +367,14 @@ pub fn run(args: &CheckArgs) -> mmgcn::Result<ExitCode> {
     let runner: &dyn Runner = with_backend!(&opened, b => b);
     match &opened {
         Opened::Reference(_) => println!("device: {said} (results are the reference itself)"),
-        Opened::Gpu(_, ctx) => {
+        Opened::Gpu(g) => {
+            let ctx = g.context();
             println!("device: {said}");
             crate::print_kernels(ctx);
         }
         Opened::Cpu(_) => println!("device: {said}"),
     }
-    let f16 = with_backend!(&opened, b => b.precision()) == Precision::F16;
+    let f16 = opened.precision() == Precision::F16;
     let mut failed = 0;
     for mut case in cases() {
         if f16 {

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
-use mmgcn::backend::{Backend, Reference};
+use mmgcn::backend::{Backend, BackendImpl, Reference};
 use mmgcn::device::Precision;
 use mmgcn::io::frames::{check_frame_count, load_frames};
 use mmgcn::layout::Layout;
@@ -162,16 +162,17 @@ pub fn run(args: &ForwardArgs) -> mmgcn::Result<ExitCode> {
         return debug(args, (&file, &layout), inputs, &opened, &said);
     }
     println!("device: {said}");
-    if let Opened::Gpu(_, ctx) = &opened {
+    if let Opened::Gpu(g) = &opened {
+        let ctx = g.context();
         crate::print_kernels(ctx);
     }
     let logits = with_backend!(&opened, b => forward_on(b, &file, &layout, inputs, args)?);
     let device = match &opened {
-        Opened::Gpu(_, ctx) => ctx.adapter().to_string(),
+        Opened::Gpu(g) => g.context().adapter().to_string(),
         Opened::Cpu(c) => c.describe(),
         Opened::Reference(_) => "cpu reference".to_string(),
     };
-    let precision = with_backend!(&opened, b => b.precision());
+    let precision = opened.precision();
     let verdict = compare_with_stored(&args.input, &input, &logits, precision)?;
     if let Some(out) = &args.output {
         let meta = BTreeMap::from([
@@ -250,7 +251,7 @@ fn debug(
     opened: &Opened,
     said: &str,
 ) -> mmgcn::Result<ExitCode> {
-    let precision = with_backend!(opened, b => b.precision());
+    let precision = opened.precision();
     let default = Tolerance::for_precision(precision);
     let tolerance = Tolerance {
         rel: args.tolerance.unwrap_or(default.rel),
@@ -267,7 +268,8 @@ fn debug(
     let t0 = Instant::now();
     let cmp = with_backend!(opened, b => compare_backends(file, Some(layout), inputs, b, &Reference, tolerance))?;
     println!("device: {said}");
-    if let Opened::Gpu(_, ctx) = opened {
+    if let Opened::Gpu(g) = opened {
+        let ctx = g.context();
         crate::print_kernels(ctx);
     }
     println!("{cmp}");

@@ -18,11 +18,12 @@ use crate::{DeviceArgs, Opened};
 pub fn run(args: &DeviceArgs) -> mmgcn::Result<ExitCode> {
     print_adapters();
     let (opened, said) = args.open()?;
-    let Opened::Gpu(_, ctx) = &opened else {
+    let Opened::Gpu(g) = &opened else {
         println!("chosen: {said}; no wgpu");
         return Ok(ExitCode::SUCCESS);
     };
     println!("chosen: {said}");
+    let ctx = g.context();
     crate::print_kernels(ctx);
     print_features(ctx.features());
     let (lo, hi) = ctx.adapter().subgroup_sizes;

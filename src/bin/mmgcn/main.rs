@@ -14,7 +14,7 @@ mod timeline;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
-use mmgcn::backend::{Backend, Simd};
+use mmgcn::backend::Simd;
 pub use mmgcn::backend::{Executor, Opened};
 use mmgcn::device::{
     AdapterChoice, Context, DeviceOptions, KernelChoice, KernelFamily, LimitCeiling, Precision,
@@ -289,19 +289,13 @@ impl DeviceArgs {
 
     /// Opens the executor, with a line saying which and why.
     pub fn open(&self) -> mmgcn::Result<(Opened, String)> {
-        let (opened, said) = self.executor().open_with(DeviceOptions {
+        let options = DeviceOptions {
             kernels: self.kernels.into(),
             precision: self.precision.into(),
             limits: self.limits.into(),
-        })?;
-        Ok(match (opened, self.cpu_kernels) {
-            (Opened::Cpu(cpu), Some(level)) => {
-                let cpu = cpu.with_simd(level.into());
-                let said = format!("{said}; {}", cpu.describe());
-                (Opened::Cpu(cpu), said)
-            }
-            (opened, _) => (opened, said),
-        })
+        };
+        self.executor()
+            .open_configured(options, self.cpu_kernels.map(Into::into))
     }
 }
 

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
-use mmgcn::backend::Backend;
+use mmgcn::backend::{Backend, BackendImpl};
 use mmgcn::error::LimitKind;
 use mmgcn::io::frames::{load_frames, select_frames};
 use mmgcn::io::sequences::{Sequence, read_sequences};
