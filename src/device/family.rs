@@ -12,6 +12,7 @@
 
 use std::fmt;
 
+use super::env::parse_env;
 use super::precision::Precision;
 use crate::error::{Error, Result};
 
@@ -52,18 +53,6 @@ impl KernelFamily {
 impl fmt::Display for KernelFamily {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.name())
-    }
-}
-
-/// The environment variable `name` parsed by `parse` when it is set and not empty; an error
-/// naming the variable when it does not parse.
-pub(crate) fn parse_env<T>(name: &str, parse: fn(&str) -> Result<T>) -> Result<Option<T>> {
-    match std::env::var(name) {
-        Ok(v) if !v.trim().is_empty() => parse(&v).map(Some).map_err(|e| Error::Invalid {
-            what: name.into(),
-            message: e.to_string(),
-        }),
-        _ => Ok(None),
     }
 }
 

@@ -8,6 +8,7 @@ mod adapter;
 #[cfg(feature = "gpu")]
 mod context;
 mod counters;
+mod env;
 mod family;
 #[cfg(feature = "gpu")]
 mod limits;

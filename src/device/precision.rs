@@ -51,7 +51,7 @@ impl Precision {
     /// `MMGCN_PRECISION` when set and not empty; an error naming the variable when it is not
     /// a precision.
     pub fn from_env() -> Result<Option<Self>> {
-        super::family::parse_env(Self::ENV, Self::parse)
+        super::env::parse_env(Self::ENV, Self::parse)
     }
 
     /// Bytes per stored element.

@@ -22,6 +22,7 @@ mod normalization;
 mod packed_gemm;
 mod pool;
 mod resize;
+mod temporal_shape;
 mod volume;
 mod winograd;
 

@@ -22,8 +22,8 @@
 
 use rayon::prelude::*;
 
-use super::conv::{TemporalShape, fused_epilogue};
 use super::packed_gemm::{self, Isa};
+use super::temporal_shape::{TemporalShape, fused_epilogue};
 use super::{Cpu, CpuTensor, for_parts};
 
 /// Frames per output tile (m) and per input tile (m + 3 - 1).

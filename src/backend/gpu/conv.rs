@@ -2,33 +2,18 @@
 //! loop budgets.
 //! Parameters and shape rules: [`crate::ops::conv`]; kernels: `kernels/`.
 
-use super::coop::{self, CoopKernels, Gemm};
+use super::gemm::{ConvKernel, Gemm, Tiling};
 use super::nested_loop_trips as nest;
 use super::params::*;
-use super::{bias_f32, blocked_tiles as blocked, coop_tiles, tiled_tiles as tiled, weight_f32};
+use super::{bias_f32, blocked_tiles as blocked, tiled_tiles as tiled, weight_f32};
 use crate::device::Overrides;
 use crate::device::kernel;
 use crate::device::params::KernelParams;
-use crate::device::{Context, Kernel, Precision};
+use crate::device::{Context, Kernel};
 use crate::error::Result;
 use crate::ops::Activation;
 use crate::ops::conv::*;
 use crate::tensor::GpuTensor;
-
-/// A conv kernel and the rule for the loop iterations one of its invocations runs at a tiling,
-/// for a weight of `cin_g` input channels per group and `k` taps (an upper bound from its loop
-/// nest, both of a branch's paths counted: SIMD lanes may take either), for
-/// [`Context::check_loop_trips`].
-pub(super) struct ConvKernel {
-    pub(super) kernel: Kernel,
-    pub(super) trips: fn(Tiling, u64, u64) -> u64,
-}
-
-impl ConvKernel {
-    pub(super) const fn new(kernel: Kernel, trips: fn(Tiling, u64, u64) -> u64) -> Self {
-        Self { kernel, trips }
-    }
-}
 
 pub(super) const BLOCKED_POINTWISE: ConvKernel =
     ConvKernel::new(kernel!(blocked / pointwise_conv), blocked_pointwise_trips);
@@ -79,117 +64,6 @@ fn temporal_trips(_t: Tiling, cin_g: u64, k: u64) -> u64 {
 /// The tiled template over a depth of every channel's taps.
 fn tiled_conv_trips(t: Tiling, cin_g: u64, k: u64) -> u64 {
     tiled_gemm_loop_trips(t, cin_g * k)
-}
-
-/// The coop template over a depth of every channel's taps.
-pub(super) fn coop_conv_trips(t: Tiling, cin_g: u64, k: u64) -> u64 {
-    coop::gemm_loop_trips(t, cin_g * k)
-}
-
-/// How a conv kernel tiles its output, by family.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(super) enum Tiling {
-    /// Register blocks, no workgroup memory: `wg` (columns, rows) invocations (the override
-    /// constants `WG_X`, `WG_Y`), each accumulating `block` (output channels, columns).
-    Blocked { wg: (u32, u32), block: (u32, u32) },
-    /// `wg` x `wg` invocations of PER x PER outputs, w's and B's tile x `step` blocks staged
-    /// through workgroup memory (the override constants `WG`, `STEP`); `vec4`: w, and B,
-    /// loaded as vec4s (`*_vec4.wgsl`).
-    Tiled {
-        wg: u32,
-        step: u32,
-        vec4: (bool, bool),
-    },
-    /// The coop family's tile (`kernels/coop/`, sizes in `coop_tiles`): SUBGROUPS subgroups of
-    /// `sg` invocations (the override constant `SG`); `split_b`: x staged as two f16 halves
-    /// (it is stored in f32; the override constant `SPLIT_B`).
-    Coop { sg: u32, split_b: bool, frag: u32 },
-}
-
-impl Tiling {
-    /// The tiled family's template at `wg` x `wg` invocations, `step` depth indices a step.
-    const fn tiled(wg: u32, step: u32) -> Self {
-        Self::Tiled {
-            wg,
-            step,
-            vec4: (false, false),
-        }
-    }
-
-    /// The same tile, w (and B) loaded as vec4s (the blocked family has no such variant).
-    pub(super) const fn with_vec4(self, w: bool, b: bool) -> Self {
-        match self {
-            Self::Tiled { wg, step, .. } => Self::Tiled {
-                wg,
-                step,
-                vec4: (w, b),
-            },
-            other => other,
-        }
-    }
-
-    /// The coop family's tile for x stored in `x_precision` on `ctx`: the adapter's
-    /// smallest subgroup (what its kernels are arranged for; the self-check catches an
-    /// adapter that runs another) for the real kernels, the kernels' own default for the
-    /// emulated twins.
-    pub(super) fn coop(ctx: &Context, kernels: &CoopKernels, x_precision: Precision) -> Self {
-        let adapter = ctx.adapter().subgroup_sizes.0;
-        let sg = if kernels.emulated || adapter == 0 {
-            coop_tiles::SG
-        } else {
-            adapter
-        };
-        Self::Coop {
-            sg,
-            split_b: x_precision == Precision::F32,
-            frag: kernels.frag,
-        }
-    }
-
-    /// Invocations per workgroup (columns, rows).
-    pub(super) fn wg(self) -> (u32, u32) {
-        match self {
-            Self::Blocked { wg, .. } => wg,
-            Self::Tiled { wg, .. } => (wg, wg),
-            Self::Coop { sg, .. } => (coop_tiles::SUBGROUPS * sg, 1),
-        }
-    }
-
-    /// Output channels (and columns) of one workgroup's tile.
-    pub(super) fn tile(self) -> (u32, u32) {
-        let (wg, block) = match self {
-            Self::Blocked { wg, block } => (wg, block),
-            Self::Tiled { wg, .. } => ((wg, wg), (tiled::PER, tiled::PER)),
-            Self::Coop { .. } => return (coop_tiles::TILE, coop_tiles::TILE),
-        };
-        (block.0 * wg.1, block.1 * wg.0)
-    }
-
-    /// Bytes of `var<workgroup>` memory: w's and B's tile x step blocks, f32 (tiled); the
-    /// f16 halves' blocks and the accumulator tile (coop).
-    pub(super) fn workgroup_bytes(self) -> u32 {
-        match self {
-            Self::Blocked { .. } => 0,
-            Self::Tiled { step, .. } => 2 * self.tile().0 * step * 4,
-            Self::Coop { frag, .. } => coop_tiles::workgroup_bytes(frag),
-        }
-    }
-
-    /// The override constants that size the kernel's workgroup and tiles, for a dispatch that
-    /// sums `depth` depth indices: the tiled family's two-level sum only where that is more
-    /// than one block of steps (with one block it is the same sum, in more registers).
-    pub(super) fn constants(self, depth: usize) -> Overrides {
-        match self {
-            Self::Blocked { wg, .. } => Overrides::new().size("WG_X", wg.0).size("WG_Y", wg.1),
-            Self::Tiled { wg, step, .. } => Overrides::new()
-                .size("WG", wg)
-                .size("STEP", step)
-                .flag("TWO_LEVEL", depth > (tiled::BLOCK * step) as usize),
-            Self::Coop { sg, split_b, .. } => {
-                Overrides::new().size("SG", sg).flag("SPLIT_B", split_b)
-            }
-        }
-    }
 }
 
 /// The tiled family's conv tiles: 64 x 64 (16 x 16 invocations, steps of 16, 8 KiB) by
@@ -359,20 +233,7 @@ fn record_conv<P: KernelParams>(
 /// Kernels: `kernels/blocked/pointwise_conv.wgsl` (blocked family: 16 x 16 register blocks, no
 /// workgroup memory) or `kernels/tiled/pointwise_conv.wgsl` (tiled family: 64 x 64 tiles of 256
 /// invocations staged through workgroup memory, 4 x 4 outputs each).
-pub fn pointwise_conv(
-    ctx: &Context,
-    out: [usize; 4],
-    x: &GpuTensor,
-    w: &GpuTensor,
-    bias: Option<&GpuTensor>,
-    residual: Option<&GpuTensor>,
-    p: Pointwise,
-) -> Result<GpuTensor> {
-    let operands = ConvOperands::new(x, w, bias, residual);
-    pointwise_conv_in(ctx, coop::gemm(ctx), out, operands, p)
-}
-
-/// [`pointwise_conv`] on the GEMM kernels `gemm`.
+/// Runs on the GEMM kernels `gemm` ([`super::coop::gemm`] picks the context's).
 pub(super) fn pointwise_conv_in(
     ctx: &Context,
     gemm: Gemm<'_>,
@@ -412,20 +273,7 @@ pub(super) fn pointwise_conv_in(
 /// when blocks of 16 output channels stay in one group) and `kernels/shared/temporal_conv.wgsl`
 /// (4 x 4, any groups); in the tiled family `kernels/tiled/temporal_conv.wgsl` (an implicit GEMM
 /// in 64 x 64 workgroup tiles) for one group, the shared 4 x 4 kernel for the rest.
-pub fn temporal_conv(
-    ctx: &Context,
-    out: [usize; 4],
-    x: &GpuTensor,
-    w: &GpuTensor,
-    bias: Option<&GpuTensor>,
-    residual: Option<&GpuTensor>,
-    p: Temporal,
-) -> Result<GpuTensor> {
-    let operands = ConvOperands::new(x, w, bias, residual);
-    temporal_conv_in(ctx, coop::gemm(ctx), out, operands, p)
-}
-
-/// [`temporal_conv`] on the GEMM kernels `gemm`.
+/// Runs on the GEMM kernels `gemm` ([`super::coop::gemm`] picks the context's).
 pub(super) fn temporal_conv_in(
     ctx: &Context,
     gemm: Gemm<'_>,

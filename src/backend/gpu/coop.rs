@@ -12,114 +12,16 @@
 
 use mmgcn_reference::HostTensor;
 
-use super::conv::{self, ConvKernel, ConvOperands, Tiling};
-use super::coop_tiles as tiles;
-use super::nested_loop_trips as nest;
-use crate::device::kernel;
-use crate::device::{Context, CoopSupport, Kernel, KernelFamily, Precision};
+use super::conv::{self, ConvOperands};
+pub(crate) use super::gemm::Gemm;
+use super::gemm::real_kernels;
+pub use super::gemm::{COOP, COOP_8X8, COOP_8X8_EMULATED, COOP_EMULATED, CoopKernels};
+use crate::device::{Context, KernelFamily, Precision};
 use crate::error::Result;
 use crate::ops::Activation;
 use crate::ops::conv::{Pointwise, Temporal};
 use crate::ops::volume::Conv3d;
 use crate::tensor::GpuTensor;
-
-/// One set of the coop family's kernels: the real ones or their emulated twins.
-pub struct CoopKernels {
-    pub(super) pointwise: ConvKernel,
-    pub(super) temporal: ConvKernel,
-    pub(super) conv3d: Kernel,
-    /// The twins: arranged for the kernels' own subgroup size, whatever the adapter's.
-    pub(super) emulated: bool,
-    /// The fragment's M = N = K: 16 (`kernels/coop/*.wgsl`) or 8 (`*_8x8.wgsl`).
-    pub(super) frag: u32,
-}
-
-impl CoopKernels {
-    /// This set with each kernel's source passed through `edit` and its name marked (a
-    /// context caches pipelines by name), both leaked: a test's deliberately wrong variant,
-    /// which the self-check must refuse.
-    pub fn edited(&self, edit: impl Fn(&str) -> String) -> Self {
-        static EDITS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
-        let n = EDITS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-        let leak = |k: &Kernel| Kernel {
-            source: Box::leak(edit(k.source).into_boxed_str()),
-            name: Box::leak(format!("{} (edit {n})", k.name).into_boxed_str()),
-            ..*k
-        };
-        Self {
-            pointwise: ConvKernel::new(leak(&self.pointwise.kernel), self.pointwise.trips),
-            temporal: ConvKernel::new(leak(&self.temporal.kernel), self.temporal.trips),
-            conv3d: leak(&self.conv3d),
-            emulated: self.emulated,
-            frag: self.frag,
-        }
-    }
-}
-
-/// `kernels/coop/*.wgsl`: cooperative matrices of 16 x 16 x 16 (the adapter's tensor cores).
-pub static COOP: CoopKernels = CoopKernels {
-    pointwise: ConvKernel::new(kernel!(coop / pointwise_conv), conv::coop_conv_trips),
-    temporal: ConvKernel::new(kernel!(coop / temporal_conv), conv::coop_conv_trips),
-    conv3d: kernel!(coop / conv3d),
-    emulated: false,
-    frag: 16,
-};
-
-/// `kernels/coop/*_emulated.wgsl`: the same kernels, each cooperative operation emulated.
-pub static COOP_EMULATED: CoopKernels = CoopKernels {
-    pointwise: ConvKernel::new(
-        kernel!(coop / pointwise_conv_emulated),
-        conv::coop_conv_trips,
-    ),
-    temporal: ConvKernel::new(
-        kernel!(coop / temporal_conv_emulated),
-        conv::coop_conv_trips,
-    ),
-    conv3d: kernel!(coop / conv3d_emulated),
-    emulated: true,
-    frag: 16,
-};
-
-/// `kernels/coop/*_8x8.wgsl`: the same tile on 8 x 8 x 8 fragments, for adapters that report
-/// only those (Apple's simdgroup matrices).
-pub static COOP_8X8: CoopKernels = CoopKernels {
-    pointwise: ConvKernel::new(kernel!(coop / pointwise_conv_8x8), conv::coop_conv_trips),
-    temporal: ConvKernel::new(kernel!(coop / temporal_conv_8x8), conv::coop_conv_trips),
-    conv3d: kernel!(coop / conv3d_8x8),
-    emulated: false,
-    frag: 8,
-};
-
-/// `kernels/coop/*_8x8_emulated.wgsl`: their twins.
-pub static COOP_8X8_EMULATED: CoopKernels = CoopKernels {
-    pointwise: ConvKernel::new(
-        kernel!(coop / pointwise_conv_8x8_emulated),
-        conv::coop_conv_trips,
-    ),
-    temporal: ConvKernel::new(
-        kernel!(coop / temporal_conv_8x8_emulated),
-        conv::coop_conv_trips,
-    ),
-    conv3d: kernel!(coop / conv3d_8x8_emulated),
-    emulated: true,
-    frag: 8,
-};
-
-/// The real kernels for `ctx`'s adapter: its fragment size, 16 where it reports both.
-fn real_kernels(ctx: &Context) -> &'static CoopKernels {
-    match CoopSupport::of(ctx.cooperative_matrices(), ctx.features()) {
-        CoopSupport::Fits(8) => &COOP_8X8,
-        _ => &COOP,
-    }
-}
-
-/// The kernels a GEMM-shaped op runs.
-#[derive(Clone, Copy)]
-pub(crate) enum Gemm<'a> {
-    Blocked,
-    Tiled,
-    Coop(&'a CoopKernels),
-}
 
 /// The GEMM kernels of `ctx`'s family: the coop family's once its self-check has passed,
 /// the tiled family's when it failed.
@@ -153,35 +55,6 @@ pub fn coop_check(ctx: &Context) -> &std::result::Result<(), String> {
         }
         outcome
     })
-}
-
-/// Loop iterations of one invocation of the coop template at `tiling` over `depth` depth
-/// indices, as the emulated twin runs them (an upper bound for the real kernel, whose
-/// cooperative operations are no loops): per step, its share of w's and B's blocks, the loop
-/// over the step's fragments and in it each multiply-add's loop over the fragment's depth,
-/// `TWIN_UNROLL` indices a trip (B's low half counted: both of a branch's paths count); then
-/// per accumulator its store (a loop over a lane's elements) and its epilogue.
-pub(super) fn gemm_loop_trips(tiling: Tiling, depth: u64) -> u64 {
-    let Tiling::Coop { sg, frag, .. } = tiling else {
-        unreachable!("the coop template runs coop tilings only")
-    };
-    debug_assert!(
-        tiles::FRAG_SIZES.contains(&frag),
-        "no kernels for {frag} x {frag}"
-    );
-    let threads = (tiles::SUBGROUPS * sg) as u64;
-    let (tile, kstep) = (tiles::TILE as u64, tiles::KSTEP as u64);
-    let elems = ((frag * frag) / sg).max(1) as u64;
-    let frags = (tiles::REGION / frag) as u64;
-    let accumulators = frags * frags;
-    let fragments = kstep / frag as u64;
-    let mma = nest(&[frag.div_ceil(tiles::TWIN_UNROLL) as u64]);
-    let steps = depth.div_ceil(kstep);
-    let per_step = 2 * nest(&[tile * kstep / threads])
-        + nest(&[fragments])
-        + fragments * 3 * accumulators * mma;
-    let write_out = nest(&[((tiles::SUBGROUPS * frag * frag) as u64 / threads).max(1)]);
-    nest(&[steps]) + steps * per_step + accumulators * (nest(&[elems]) + write_out)
 }
 
 /// A small seeded problem: values in [-1, 1) from a xorshift generator.

@@ -8,6 +8,7 @@ pub mod coop;
 mod coop_tiles;
 mod elementwise;
 mod encoding;
+mod gemm;
 mod graph_conv;
 mod layout;
 mod normalization;
@@ -144,7 +145,8 @@ impl BackendImpl for Gpu {
         residual: Option<&GpuTensor>,
         p: Pointwise,
     ) -> Result<GpuTensor> {
-        conv::pointwise_conv(&self.ctx, out, x, w, bias, residual, p)
+        let operands = conv::ConvOperands::new(x, w, bias, residual);
+        conv::pointwise_conv_in(&self.ctx, coop::gemm(&self.ctx), out, operands, p)
     }
 
     fn temporal_conv_impl(
@@ -156,7 +158,8 @@ impl BackendImpl for Gpu {
         residual: Option<&GpuTensor>,
         p: Temporal,
     ) -> Result<GpuTensor> {
-        conv::temporal_conv(&self.ctx, out, x, w, bias, residual, p)
+        let operands = conv::ConvOperands::new(x, w, bias, residual);
+        conv::temporal_conv_in(&self.ctx, coop::gemm(&self.ctx), out, operands, p)
     }
 
     fn channel_affine_impl(
@@ -310,7 +313,7 @@ impl BackendImpl for Gpu {
         bias: Option<&GpuTensor>,
         p: Conv3d,
     ) -> Result<GpuTensor> {
-        volume::conv3d(&self.ctx, out, x, w, bias, p)
+        volume::conv3d_in(&self.ctx, coop::gemm(&self.ctx), out, x, w, bias, p)
     }
 
     fn max_pool3d_impl(&self, out: [usize; 5], x: &GpuTensor, win: Window3d) -> Result<GpuTensor> {

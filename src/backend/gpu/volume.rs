@@ -4,8 +4,8 @@
 use mmgcn_reference::Window3d;
 
 use super::blocked_tiles as blocked;
-use super::conv::{self, Tiling};
-use super::coop::{self, Gemm};
+use super::conv;
+use super::gemm::{self, Gemm, Tiling};
 use super::params::*;
 use super::u32_of;
 use crate::device::Overrides;
@@ -73,7 +73,7 @@ impl Conv3dKernel<'_> {
         let depth = (channels * kernel.iter().product::<usize>()) as u64;
         match t {
             Tiling::Blocked { .. } => return conv3d_loop_trips(channels, kernel),
-            Tiling::Coop { .. } => return coop::gemm_loop_trips(t, depth),
+            Tiling::Coop { .. } => return gemm::gemm_loop_trips(t, depth),
             Tiling::Tiled { .. } => {}
         }
         // Either variant may run a range: the larger count.
@@ -90,18 +90,7 @@ impl Conv3dKernel<'_> {
 /// 256 invocations, 4 x 4 outputs each; `conv3d_vec4.wgsl` where Cin is a multiple of 4).
 /// A 1 x 1 x 1 conv is
 /// cheaper as the pointwise conv over (D, H*W), which the image encoder uses instead.
-pub fn conv3d(
-    ctx: &Context,
-    out: [usize; 5],
-    x: &GpuTensor,
-    w: &GpuTensor,
-    bias: Option<&GpuTensor>,
-    p: Conv3d,
-) -> Result<GpuTensor> {
-    conv3d_in(ctx, coop::gemm(ctx), out, x, w, bias, p)
-}
-
-/// [`conv3d`] on the GEMM kernels `gemm`.
+/// Runs on the GEMM kernels `gemm` ([`super::coop::gemm`] picks the context's).
 pub(super) fn conv3d_in(
     ctx: &Context,
     gemm: Gemm<'_>,

@@ -9,6 +9,7 @@ mod kernels;
 mod robustness;
 mod scenes;
 mod segment;
+mod segmented;
 mod timeline;
 
 use std::process::ExitCode;

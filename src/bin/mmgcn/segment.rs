@@ -22,6 +22,7 @@ use mmgcn::{Error, HostTensor};
 use serde_json::json;
 
 use crate::eval::print_report;
+use crate::segmented::Segmented;
 use crate::timeline::timeline_svg;
 use crate::{DeviceArgs, with_backend};
 
@@ -189,15 +190,6 @@ impl WindowArgs {
         }
         Ok(Cut::Windows(Windows::new(window, hop)?, self.batch))
     }
-}
-
-/// One segmented sequence.
-pub struct Segmented {
-    pub name: String,
-    pub labels: Vec<i64>,
-    pub truth: Option<Vec<i64>>,
-    pub logits: HostTensor,
-    pub seconds: f64,
 }
 
 /// A label's class name in `layout` (`unlabelled` for -1).

@@ -7,7 +7,7 @@ use std::fmt::Write as _;
 use mmgcn::layout::Layout;
 use mmgcn::metrics::segments;
 
-use crate::segment::Segmented;
+use crate::segmented::Segmented;
 
 /// The first 14 colours (the bimacs classes keep the colours they always had); classes
 /// beyond them get hues a golden angle apart.
