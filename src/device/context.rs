@@ -1,31 +1,18 @@
 //! `Context`: one adapter's device and queue, the pipeline cache, the buffer pool, and the
 //! open command encoder into which every op records its dispatches until a submit.
 
-use std::collections::BTreeMap;
-use std::sync::{Arc, Mutex};
-
 use super::adapter::{AdapterChoice, AdapterSummary, OPTIONAL_FEATURES};
-use super::counters::KernelTime;
-use super::family::{CoopSupport, DeviceOptions, KernelChoice, KernelFamily};
-use super::limits::loop_budget_of;
-use super::pipeline::PipelineCache;
-use super::pool::{BufferPool, PooledBuffer, Reuse};
+use super::binding::{Binding, binding_precision};
+use super::counters::{DeviceStats, KernelTime};
+use super::family::{CoopSupport, DeviceOptions, KernelFamily};
+use super::features::{check_coop_f16, check_precision};
+use super::limits::Bounds;
+use super::params::Overrides;
+use super::pipeline::Kernel;
+use super::pool::{PooledBuffer, Reuse};
 use super::precision::Precision;
-use super::recording::{check_coop_f16, check_precision};
+use super::recording::Recording;
 use crate::error::{Error, Result};
-
-/// Usage of every tensor buffer: bound as storage, filled by the queue or by copies, read back.
-pub(crate) const STORAGE_USAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE
-    .union(wgpu::BufferUsages::COPY_DST)
-    .union(wgpu::BufferUsages::COPY_SRC);
-
-#[derive(Default)]
-pub(super) struct Recorder {
-    pub(super) encoder: Option<wgpu::CommandEncoder>,
-    /// Uniform buffers written by the queue for dispatches in the open encoder: they must not
-    /// be rewritten before that encoder is submitted.
-    pub(super) keep_alive: Vec<PooledBuffer>,
-}
 
 /// Device, queue, caches and pools for one adapter.
 ///
@@ -36,35 +23,19 @@ pub(super) struct Recorder {
 /// the counters are per context, not per thread; and a device error (validation, out of
 /// memory) is reported to whichever thread submits next.
 pub struct Context {
-    pub(super) summary: AdapterSummary,
-    pub(super) reason: String,
-    pub(super) family: KernelFamily,
-    pub(super) precision: Precision,
-    pub(super) device: wgpu::Device,
-    pub(super) queue: wgpu::Queue,
-    pub(super) features: wgpu::Features,
-    pub(super) limits: wgpu::Limits,
+    summary: AdapterSummary,
+    reason: String,
+    family: KernelFamily,
+    precision: Precision,
+    features: wgpu::Features,
     /// The cooperative-matrix (tensor core) configurations the adapter reports.
-    pub(super) cooperative_matrices: Vec<wgpu::CooperativeMatrixProperties>,
+    cooperative_matrices: Vec<wgpu::CooperativeMatrixProperties>,
     /// The coop family's self-check, once it has run: `Err` says why the family is off.
-    pub(super) coop_check: std::sync::OnceLock<std::result::Result<(), String>>,
-    pub(super) pipelines: PipelineCache,
-    pub(super) pool: Arc<BufferPool>,
-    pub(super) recorder: Mutex<Recorder>,
-    pub(super) counters: Mutex<(u64, u64)>,
-    pub(super) flops: std::sync::atomic::AtomicU64,
-    pub(super) bytes_bound: std::sync::atomic::AtomicU64,
-    pub(super) errors: Arc<Mutex<Vec<String>>>,
-    /// Why the device was lost, once it is.
-    pub(super) lost: Arc<Mutex<Option<String>>>,
-    pub(super) dummy: PooledBuffer,
-    pub(super) poison: std::sync::atomic::AtomicBool,
-    /// A lower storage-binding limit than the adapter's, when set (0: none).
-    pub(super) binding_cap: std::sync::atomic::AtomicU64,
-    /// Loop iterations one invocation may run in all (see [`Context::loop_budget`]); 0: none.
-    pub(super) loop_budget: std::sync::atomic::AtomicU64,
-    /// Per-kernel (dispatches, wall time) when profiling; `None` when not.
-    pub(super) profile: Mutex<Option<BTreeMap<&'static str, KernelTime>>>,
+    coop_check: std::sync::OnceLock<std::result::Result<(), String>>,
+    /// The adapter's limits and the caps set below them (`limits.rs`).
+    bounds: Bounds,
+    /// Device, queue, pool, pipelines, open encoder and counters (`recording.rs`).
+    rec: Recording,
 }
 
 fn backends() -> wgpu::Backends {
@@ -96,17 +67,6 @@ impl Context {
     /// type's family ([`KernelChoice::Auto`]) and f32 ([`DeviceOptions::from_env`]).
     pub fn new(choice: &AdapterChoice) -> Result<Self> {
         Self::with_options(choice, DeviceOptions::from_env()?)
-    }
-
-    /// [`Context::new`] with the kernel family chosen by `kernels`, storing f32.
-    pub fn with_kernels(choice: &AdapterChoice, kernels: KernelChoice) -> Result<Self> {
-        Self::with_options(
-            choice,
-            DeviceOptions {
-                kernels,
-                ..DeviceOptions::default()
-            },
-        )
     }
 
     /// [`Context::new`] with the kernel family, storage precision and limit ceiling of
@@ -164,55 +124,18 @@ impl Context {
             reason: e.to_string(),
         })?;
 
-        // wgpu's default handler panics; keep the message and return it as an error instead.
-        let errors = Arc::new(Mutex::new(Vec::new()));
-        let sink = Arc::clone(&errors);
-        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
-            sink.lock()
-                .unwrap_or_else(|p| p.into_inner())
-                .push(e.to_string());
-        }));
-
-        let lost = Arc::new(Mutex::new(None));
-        let lost_sink = Arc::clone(&lost);
-        device.set_device_lost_callback(move |reason, message| {
-            *lost_sink.lock().unwrap_or_else(|p| p.into_inner()) =
-                Some(format!("{reason:?}: {message}"));
-        });
-
-        let pool = BufferPool::new(device.clone(), limits.max_buffer_size);
-        let dummy = pool.acquire(16, STORAGE_USAGE, Reuse::ByQueue, "unused binding")?;
-        let loop_budget = loop_budget_of(&summary);
+        let rec = Recording::new(device, queue, limits.max_buffer_size)?;
         Ok(Self {
             family,
             precision,
+            bounds: Bounds::new(limits, &summary),
             summary,
             reason,
-            device,
-            queue,
             features,
-            limits,
             cooperative_matrices,
             coop_check: std::sync::OnceLock::new(),
-            pipelines: PipelineCache::default(),
-            pool,
-            recorder: Mutex::new(Recorder::default()),
-            counters: Mutex::new((0, 0)),
-            errors,
-            lost,
-            dummy,
-            poison: std::sync::atomic::AtomicBool::new(false),
-            profile: Mutex::new(None),
-            binding_cap: std::sync::atomic::AtomicU64::new(0),
-            loop_budget: std::sync::atomic::AtomicU64::new(loop_budget),
-            flops: std::sync::atomic::AtomicU64::new(0),
-            bytes_bound: std::sync::atomic::AtomicU64::new(0),
+            rec,
         })
-    }
-
-    /// `MMGCN_ADAPTER` when set, else `default`.
-    pub fn from_env_or(default: AdapterChoice) -> Result<Self> {
-        Self::new(&AdapterChoice::from_env().unwrap_or(default))
     }
 
     /// The kernel family this context runs.
@@ -252,15 +175,15 @@ impl Context {
     }
 
     pub fn limits(&self) -> &wgpu::Limits {
-        &self.limits
+        &self.bounds.limits
     }
 
     pub fn device(&self) -> &wgpu::Device {
-        &self.device
+        &self.rec.device
     }
 
     pub fn queue(&self) -> &wgpu::Queue {
-        &self.queue
+        &self.rec.queue
     }
 
     /// Names each pipeline on stderr just before it is created
@@ -269,40 +192,182 @@ impl Context {
     /// pipeline (RADV's shader statistics) can be told apart. `mmgcn kernels --compile`
     /// turns it on.
     pub fn set_label_pipelines(&self, on: bool) {
-        self.pipelines.set_label(on);
+        self.rec.pipelines.set_label(on);
     }
 
     /// Pipelines created so far (one per kernel, entry point, precision and override set).
     pub fn pipelines_created(&self) -> usize {
-        self.pipelines.len()
+        self.rec.pipelines.len()
     }
 
     /// Tests set this so that every kernel output starts as NaN: an element a kernel fails to
     /// write then fails the comparison instead of passing on stale data.
     pub fn set_poison_outputs(&self, on: bool) {
-        self.poison.store(on, std::sync::atomic::Ordering::Relaxed);
+        self.rec.set_poison(on);
     }
 
     pub fn poisons_outputs(&self) -> bool {
-        self.poison.load(std::sync::atomic::Ordering::Relaxed)
+        self.rec.poisons()
     }
 
     /// A storage buffer of at least `bytes` bytes from the pool.
     pub fn storage_buffer(&self, bytes: u64, reuse: Reuse) -> Result<PooledBuffer> {
-        self.check_lost()?;
-        self.pool.acquire(bytes, STORAGE_USAGE, reuse, "tensor")
+        self.rec.storage_buffer(bytes, reuse)
     }
 
     /// An error once the device is lost (destroyed, driver reset, GPU removed): the context
     /// cannot come back, so every later call fails at once; make a new `Context` to go on.
     pub fn check_lost(&self) -> Result<()> {
-        match &*self.lost.lock().unwrap_or_else(|e| e.into_inner()) {
-            Some(reason) => Err(Error::gpu(
-                "device lost (make a new Context to go on)",
-                reason,
-            )),
-            None => Ok(()),
-        }
+        self.rec.check_lost()
+    }
+
+    // Recording (`recording.rs`).
+
+    /// Writes `data` at the start of `buffer` through the queue. The buffer must have been
+    /// acquired with [`Reuse::ByQueue`].
+    pub fn write(&self, buffer: &PooledBuffer, data: &[u8]) {
+        self.rec.write(buffer, data)
+    }
+
+    /// A buffer bound where a kernel declares a binding that this dispatch does not use
+    /// (an absent bias, say).
+    pub fn unused_binding(&self) -> Binding<'_> {
+        self.rec.unused_binding()
+    }
+
+    /// Records one dispatch of `kernel` into the open encoder. Binding 0 is `params` as a
+    /// uniform (skipped when empty); bindings 1.. are `storage`. The kernel is compiled for
+    /// the precision of the tensors bound (one for all, else an error; the context's when
+    /// none is a tensor); a dispatch beyond the adapter's limits is refused.
+    pub fn dispatch(
+        &self,
+        kernel: &Kernel,
+        constants: &Overrides,
+        params: &[u8],
+        storage: &[Binding<'_>],
+        workgroups: [u32; 3],
+    ) -> Result<()> {
+        let precision = binding_precision(kernel, storage)?.unwrap_or(self.precision);
+        self.bounds.check_dispatch(kernel, storage, workgroups)?;
+        self.rec
+            .dispatch(kernel, precision, constants, params, storage, workgroups)
+    }
+
+    /// Records a buffer-to-buffer copy into the open encoder.
+    pub fn copy(
+        &self,
+        src: &wgpu::Buffer,
+        src_at: u64,
+        dst: &wgpu::Buffer,
+        dst_at: u64,
+        bytes: u64,
+    ) {
+        self.rec.copy(src, src_at, dst, dst_at, bytes)
+    }
+
+    /// Submits the open encoder, if anything was recorded.
+    pub fn submit(&self) -> Result<()> {
+        self.rec.submit()
+    }
+
+    /// Submits what is recorded, then copies the first `bytes` of `buffer` back to the host.
+    pub fn read(&self, buffer: &wgpu::Buffer, bytes: u64) -> Result<Vec<u8>> {
+        self.rec.read_at(buffer, 0, bytes)
+    }
+
+    /// [`Self::read`] of the `bytes` from `offset` (both multiples of 4).
+    pub fn read_at(&self, buffer: &wgpu::Buffer, offset: u64, bytes: u64) -> Result<Vec<u8>> {
+        self.rec.read_at(buffer, offset, bytes)
+    }
+
+    /// Waits until the device has finished all submitted work.
+    pub fn wait(&self) -> Result<()> {
+        self.rec.wait()
+    }
+
+    // Counters (`counters.rs`).
+
+    pub fn stats(&self) -> DeviceStats {
+        self.rec.stats()
+    }
+
+    /// Counts the FLOPs of a dispatch just recorded (see [`DeviceStats::flops`]).
+    pub fn add_flops(&self, flops: u64) {
+        self.rec.add_flops(flops)
+    }
+
+    /// Profiling: every dispatch (and copy) is submitted and waited for on its own, and its
+    /// wall time added to its kernel's total. This serialises the device, so the figures are
+    /// each kernel's cost in isolation (plus one submit's overhead, which is what a CPU
+    /// adapter pays anyway); turning it on resets the totals.
+    pub fn set_profiling(&self, on: bool) -> Result<()> {
+        self.rec.set_profiling(on)
+    }
+
+    /// Per-kernel totals since profiling was turned on, slowest first.
+    pub fn profile(&self) -> Vec<(&'static str, KernelTime)> {
+        self.rec.profile()
+    }
+
+    // Limits (`limits.rs`).
+
+    /// An error unless a workgroup of `invocations` using `bytes` of workgroup memory fits
+    /// the adapter's limits (validation does not check the memory; a kernel over it fails
+    /// at dispatch, or worse, silently).
+    pub fn check_workgroup(&self, op: &'static str, invocations: u32, bytes: u32) -> Result<()> {
+        self.bounds.check_workgroup(op, invocations, bytes)
+    }
+
+    /// The alignment a storage binding's offset needs on this adapter (bytes).
+    pub fn storage_offset_alignment(&self) -> u64 {
+        self.bounds.storage_offset_alignment()
+    }
+
+    /// The largest storage binding (one tensor) this context allows: the adapter's limit, or
+    /// the cap set by [`Self::cap_binding_size`].
+    pub fn max_binding_size(&self) -> u64 {
+        self.bounds.max_binding_size()
+    }
+
+    /// Behave as an adapter whose storage bindings hold at most `bytes` (e.g. WebGPU's default
+    /// 128 MiB on a large GPU), so work that must split to fit can be checked anywhere.
+    pub fn cap_binding_size(&self, bytes: u64) {
+        self.bounds.cap_binding_size(bytes)
+    }
+
+    /// Behave as a device whose buffers hold at most `bytes` (0 lifts the cap; never above
+    /// the device's `max_buffer_size`), so that a buffer beyond the limit can be provoked
+    /// without allocating one: uploads and op outputs above it are refused with
+    /// [`Error::Limit`](crate::Error::Limit), and the context stays usable.
+    pub fn cap_buffer_size(&self, bytes: u64) {
+        self.rec.pool.cap_buffer_size(bytes);
+    }
+
+    /// How many loop iterations (all loops together, every branch counted) one kernel
+    /// invocation may run before the adapter cuts its loops short, or `None` where there is no
+    /// such limit. Every op counts its kernel's iterations ([`Self::check_loop_trips`]) and
+    /// splits its work, or refuses, rather than return a silently truncated sum.
+    pub fn loop_budget(&self) -> Option<u64> {
+        self.bounds.loop_budget()
+    }
+
+    /// Behave as an adapter whose invocations may run at most `trips` loop iterations (lower
+    /// than the adapter's own budget only), so that work which splits to fit can be tested at
+    /// small sizes.
+    pub fn cap_loop_budget(&self, trips: u64) {
+        self.bounds.cap_loop_budget(trips)
+    }
+
+    /// Refuses a dispatch whose invocations would run more than [`Self::loop_budget`] loop
+    /// iterations (the op's own count of its kernel's loops).
+    pub fn check_loop_trips(&self, op: &'static str, trips: u64) -> Result<()> {
+        self.bounds.check_loop_trips(op, trips)
+    }
+
+    /// Splits `groups` workgroups of a 1D kernel over x and y so neither exceeds the
+    /// per-dimension limit; the kernel computes `id = gid.x + gid.y * num_workgroups.x * WG`.
+    pub fn grid_1d(&self, op: &'static str, groups: u64) -> Result<[u32; 3]> {
+        self.bounds.grid_1d(op, groups)
     }
 }
 

@@ -1,13 +1,13 @@
 //! A context's counters (dispatches, submits, FLOPs, bytes bound) and its per-kernel profile.
 
 #[cfg(feature = "gpu")]
-use super::context::Context;
-#[cfg(feature = "gpu")]
-use super::recording::Binding;
-#[cfg(feature = "gpu")]
-use crate::error::Result;
+use super::binding::Binding;
 #[cfg(feature = "gpu")]
 use std::collections::BTreeMap;
+#[cfg(feature = "gpu")]
+use std::sync::Mutex;
+#[cfg(feature = "gpu")]
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// Allocation counters, for tests and for reporting plan memory.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -49,70 +49,84 @@ pub struct KernelTime {
     pub flops: u64,
 }
 
+/// A context's counters and its profile (the [`Recording`](super::recording) part keeps
+/// them as it records and submits).
 #[cfg(feature = "gpu")]
-impl Context {
-    pub fn stats(&self) -> DeviceStats {
-        let (dispatches, submits) = *self.counters.lock().unwrap_or_else(|e| e.into_inner());
+#[derive(Default)]
+pub(super) struct Counters {
+    dispatches: AtomicU64,
+    submits: AtomicU64,
+    flops: AtomicU64,
+    bytes_bound: AtomicU64,
+    /// Per-kernel (dispatches, wall time) when profiling; `None` when not.
+    profile: Mutex<Option<BTreeMap<&'static str, KernelTime>>>,
+}
+
+#[cfg(feature = "gpu")]
+impl Counters {
+    pub(super) fn snapshot(&self, pool: PoolStats, pipelines: usize) -> DeviceStats {
         DeviceStats {
-            pool: self.pool.stats(),
-            pipelines: self.pipelines.len(),
-            dispatches,
-            submits,
-            flops: self.flops.load(std::sync::atomic::Ordering::Relaxed),
-            bytes_bound: self.bytes_bound.load(std::sync::atomic::Ordering::Relaxed),
+            pool,
+            pipelines,
+            dispatches: self.dispatches.load(Ordering::Relaxed),
+            submits: self.submits.load(Ordering::Relaxed),
+            flops: self.flops.load(Ordering::Relaxed),
+            bytes_bound: self.bytes_bound.load(Ordering::Relaxed),
         }
     }
 
     /// Counts the FLOPs of a dispatch just recorded (see [`DeviceStats::flops`]).
-    pub fn add_flops(&self, flops: u64) {
-        self.flops
-            .fetch_add(flops, std::sync::atomic::Ordering::Relaxed);
-    }
-
-    /// Profiling: every dispatch (and copy) is submitted and waited for on its own, and its
-    /// wall time added to its kernel's total. This serialises the device, so the figures are
-    /// each kernel's cost in isolation (plus one submit's overhead, which is what a CPU
-    /// adapter pays anyway); turning it on resets the totals.
-    pub fn set_profiling(&self, on: bool) -> Result<()> {
-        self.wait()?;
-        *self.profile.lock().unwrap_or_else(|e| e.into_inner()) = on.then(BTreeMap::new);
-        Ok(())
-    }
-
-    /// Per-kernel totals since profiling was turned on, slowest first.
-    pub fn profile(&self) -> Vec<(&'static str, KernelTime)> {
-        let guard = self.profile.lock().unwrap_or_else(|e| e.into_inner());
-        let mut v: Vec<_> = guard.iter().flatten().map(|(k, t)| (*k, *t)).collect();
-        v.sort_by(|a, b| b.1.seconds.total_cmp(&a.1.seconds));
-        v
-    }
-
-    pub(super) fn profile_step(&self, name: &'static str) -> Result<()> {
-        if self
-            .profile
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .is_none()
-        {
-            return Ok(());
-        }
-        let t0 = std::time::Instant::now();
-        self.wait()?;
-        let seconds = t0.elapsed().as_secs_f64();
-        let mut guard = self.profile.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some(entry) = guard.as_mut().map(|m| m.entry(name).or_default()) {
-            entry.dispatches += 1;
-            entry.seconds += seconds;
-        }
-        Ok(())
+    pub(super) fn add_flops(&self, flops: u64) {
+        self.flops.fetch_add(flops, Ordering::Relaxed);
     }
 
     /// Counts one recorded dispatch and the bytes it binds.
     pub(super) fn count_dispatch(&self, storage: &[Binding<'_>]) {
-        self.counters.lock().unwrap_or_else(|e| e.into_inner()).0 += 1;
-        self.bytes_bound.fetch_add(
-            storage.iter().map(|b| b.bytes).sum(),
-            std::sync::atomic::Ordering::Relaxed,
-        );
+        self.dispatches.fetch_add(1, Ordering::Relaxed);
+        let bytes = storage.iter().map(|b| b.bytes).sum();
+        self.bytes_bound.fetch_add(bytes, Ordering::Relaxed);
+    }
+
+    pub(super) fn count_submit(&self) {
+        self.submits.fetch_add(1, Ordering::Relaxed);
+    }
+
+    fn profile_lock(
+        &self,
+    ) -> std::sync::MutexGuard<'_, Option<BTreeMap<&'static str, KernelTime>>> {
+        self.profile.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Turns profiling on (totals reset) or off.
+    pub(super) fn set_profiling(&self, on: bool) {
+        *self.profile_lock() = on.then(BTreeMap::new);
+    }
+
+    pub(super) fn profiling(&self) -> bool {
+        self.profile_lock().is_some()
+    }
+
+    /// Adds one dispatch of `name` taking `seconds`, when profiling.
+    pub(super) fn add_time(&self, name: &'static str, seconds: f64) {
+        if let Some(entry) = self
+            .profile_lock()
+            .as_mut()
+            .map(|m| m.entry(name).or_default())
+        {
+            entry.dispatches += 1;
+            entry.seconds += seconds;
+        }
+    }
+
+    /// Per-kernel totals since profiling was turned on, slowest first.
+    pub(super) fn profile(&self) -> Vec<(&'static str, KernelTime)> {
+        let mut v: Vec<_> = self
+            .profile_lock()
+            .iter()
+            .flatten()
+            .map(|(k, t)| (*k, *t))
+            .collect();
+        v.sort_by(|a, b| b.1.seconds.total_cmp(&a.1.seconds));
+        v
     }
 }

@@ -1,11 +1,12 @@
 //! What a context may run: the adapter's limits (bindings, workgroups) and the loop budget
 //! of software adapters, checked before a dispatch is recorded.
 
+use std::sync::atomic::{AtomicU64, Ordering};
+
 use super::adapter::AdapterSummary;
-use super::context::Context;
+use super::binding::Binding;
 use super::family::LimitCeiling;
 use super::pipeline::Kernel;
-use super::recording::Binding;
 use crate::error::LimitKind;
 use crate::error::{Error, Result};
 
@@ -22,7 +23,7 @@ pub const SOFTWARE_LOOP_BUDGET: u64 = LLVMPIPE_LOOP_ITERATIONS - 4_096;
 
 /// The loop budget of an adapter: llvmpipe's counter on CPU-type adapters (Mesa's lavapipe;
 /// other software Vulkan drivers are treated alike, to be safe), none on hardware.
-pub(super) fn loop_budget_of(summary: &AdapterSummary) -> u64 {
+fn loop_budget_of(summary: &AdapterSummary) -> u64 {
     let software = summary.device_type == wgpu::DeviceType::Cpu
         || summary.name.contains("llvmpipe")
         || summary.driver.contains("llvmpipe");
@@ -50,11 +51,38 @@ impl LimitCeiling {
     }
 }
 
-impl Context {
+/// The limits a context checks every dispatch against: the adapter's (under the ceiling it
+/// was opened with), and the lower caps a caller or test may set.
+pub(super) struct Bounds {
+    pub(super) limits: wgpu::Limits,
+    /// A lower storage-binding limit than the adapter's, when set (0: none).
+    binding_cap: AtomicU64,
+    /// Loop iterations one invocation may run in all; 0: none.
+    loop_budget: AtomicU64,
+    /// The adapter's own loop budget (0: none), which a cap never raises.
+    own_budget: u64,
+}
+
+impl Bounds {
+    pub(super) fn new(limits: wgpu::Limits, adapter: &AdapterSummary) -> Self {
+        let own_budget = loop_budget_of(adapter);
+        Self {
+            limits,
+            binding_cap: AtomicU64::new(0),
+            loop_budget: AtomicU64::new(own_budget),
+            own_budget,
+        }
+    }
+
     /// An error unless a workgroup of `invocations` using `bytes` of workgroup memory fits
     /// the adapter's limits (validation does not check the memory; a kernel over it fails
     /// at dispatch, or worse, silently).
-    pub fn check_workgroup(&self, op: &'static str, invocations: u32, bytes: u32) -> Result<()> {
+    pub(super) fn check_workgroup(
+        &self,
+        op: &'static str,
+        invocations: u32,
+        bytes: u32,
+    ) -> Result<()> {
         let l = &self.limits;
         let checks = [
             (
@@ -82,15 +110,12 @@ impl Context {
         Ok(())
     }
 
-    /// The largest storage binding (one tensor) this context allows: the adapter's limit, or
-    /// the cap set by [`Self::cap_binding_size`].
-    /// The alignment a storage binding's offset needs on this adapter (bytes).
-    pub fn storage_offset_alignment(&self) -> u64 {
+    pub(super) fn storage_offset_alignment(&self) -> u64 {
         self.limits.min_storage_buffer_offset_alignment as u64
     }
 
-    pub fn max_binding_size(&self) -> u64 {
-        match self.binding_cap.load(std::sync::atomic::Ordering::Relaxed) {
+    pub(super) fn max_binding_size(&self) -> u64 {
+        match self.binding_cap.load(Ordering::Relaxed) {
             0 => self.limits.max_storage_buffer_binding_size,
             cap => cap.min(self.limits.max_storage_buffer_binding_size),
         }
@@ -98,25 +123,16 @@ impl Context {
 
     /// Behave as an adapter whose storage bindings hold at most `bytes` (e.g. WebGPU's default
     /// 128 MiB on a large GPU), so work that must split to fit can be checked anywhere.
-    pub fn cap_binding_size(&self, bytes: u64) {
-        self.binding_cap
-            .store(bytes, std::sync::atomic::Ordering::Relaxed);
-    }
-
-    /// Behave as a device whose buffers hold at most `bytes` (0 lifts the cap; never above
-    /// the device's `max_buffer_size`), so that a buffer beyond the limit can be provoked
-    /// without allocating one: uploads and op outputs above it are refused with
-    /// [`Error::Limit`](crate::Error::Limit), and the context stays usable.
-    pub fn cap_buffer_size(&self, bytes: u64) {
-        self.pool.cap_buffer_size(bytes);
+    pub(super) fn cap_binding_size(&self, bytes: u64) {
+        self.binding_cap.store(bytes, Ordering::Relaxed);
     }
 
     /// How many loop iterations (all loops together, every branch counted) one kernel
     /// invocation may run before the adapter cuts its loops short, or `None` where there is no
     /// such limit. Every op counts its kernel's iterations ([`Self::check_loop_trips`]) and
     /// splits its work, or refuses, rather than return a silently truncated sum.
-    pub fn loop_budget(&self) -> Option<u64> {
-        match self.loop_budget.load(std::sync::atomic::Ordering::Relaxed) {
+    pub(super) fn loop_budget(&self) -> Option<u64> {
+        match self.loop_budget.load(Ordering::Relaxed) {
             0 => None,
             b => Some(b),
         }
@@ -125,16 +141,15 @@ impl Context {
     /// Behave as an adapter whose invocations may run at most `trips` loop iterations (lower
     /// than the adapter's own budget only), so that work which splits to fit can be tested at
     /// small sizes.
-    pub fn cap_loop_budget(&self, trips: u64) {
-        let own = loop_budget_of(&self.summary);
+    pub(super) fn cap_loop_budget(&self, trips: u64) {
+        let own = self.own_budget;
         let cap = if own == 0 { trips } else { trips.min(own) };
-        self.loop_budget
-            .store(cap, std::sync::atomic::Ordering::Relaxed);
+        self.loop_budget.store(cap, Ordering::Relaxed);
     }
 
     /// Refuses a dispatch whose invocations would run more than [`Self::loop_budget`] loop
     /// iterations (the op's own count of its kernel's loops).
-    pub fn check_loop_trips(&self, op: &'static str, trips: u64) -> Result<()> {
+    pub(super) fn check_loop_trips(&self, op: &'static str, trips: u64) -> Result<()> {
         match self.loop_budget() {
             Some(limit) if trips > limit => Err(Error::Limit {
                 kind: crate::error::LimitKind::LoopBudget,
@@ -149,7 +164,7 @@ impl Context {
 
     /// Splits `groups` workgroups of a 1D kernel over x and y so neither exceeds the
     /// per-dimension limit; the kernel computes `id = gid.x + gid.y * num_workgroups.x * WG`.
-    pub fn grid_1d(&self, op: &'static str, groups: u64) -> Result<[u32; 3]> {
+    pub(super) fn grid_1d(&self, op: &'static str, groups: u64) -> Result<[u32; 3]> {
         let max = self.limits.max_compute_workgroups_per_dimension as u64;
         let x = groups.min(max).max(1);
         let y = groups.div_ceil(x);

@@ -6,10 +6,14 @@
 #[cfg(feature = "gpu")]
 mod adapter;
 #[cfg(feature = "gpu")]
+mod binding;
+#[cfg(feature = "gpu")]
 mod context;
 mod counters;
 mod env;
 mod family;
+#[cfg(feature = "gpu")]
+mod features;
 #[cfg(feature = "gpu")]
 mod limits;
 #[cfg(feature = "gpu")]
@@ -25,6 +29,8 @@ mod recording;
 #[cfg(feature = "gpu")]
 pub use adapter::{AdapterChoice, AdapterSummary, OPTIONAL_FEATURES, device_type_rank};
 #[cfg(feature = "gpu")]
+pub use binding::Binding;
+#[cfg(feature = "gpu")]
 pub use context::Context;
 pub use counters::{DeviceStats, KernelTime, PoolStats};
 pub use family::{CoopSupport, DeviceOptions, KernelChoice, KernelFamily, LimitCeiling};
@@ -39,5 +45,3 @@ pub use pipeline::{Kernel, pipeline_label};
 #[cfg(feature = "gpu")]
 pub use pool::{PooledBuffer, Reuse};
 pub use precision::Precision;
-#[cfg(feature = "gpu")]
-pub use recording::Binding;

@@ -1,129 +1,156 @@
-//! Recording work into the context's one open encoder, submitting it and reading back.
+//! Recording work into a context's one open encoder, submitting it and reading back: the
+//! part of a [`Context`](super::Context) that owns the device, the queue, the buffer pool,
+//! the pipelines and the counters.
 
-use super::adapter::AdapterSummary;
-use super::context::{Context, Recorder};
-use super::family::KernelFamily;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+
+use super::binding::Binding;
+use super::counters::{Counters, DeviceStats, KernelTime};
 use super::params::Overrides;
-use super::pipeline::Kernel;
-use super::pool::{PooledBuffer, Reuse};
+use super::pipeline::{Kernel, PipelineCache};
+use super::pool::{BufferPool, PooledBuffer, Reuse};
 use super::precision::Precision;
 use crate::error::{Error, Result};
 use std::num::NonZeroU64;
 
-/// One storage binding of a dispatch: a buffer, the bytes bound from its start, and the
-/// precision of the tensor it holds (`None` for words that are no tensor's: the unused
-/// binding, the poison fill, a kernel's fixed-f32 input).
-#[derive(Clone, Copy, Debug)]
-pub struct Binding<'a> {
-    pub buffer: &'a wgpu::Buffer,
-    /// Where the bound range starts (a multiple of the adapter's storage offset alignment).
-    pub offset: u64,
-    pub bytes: u64,
-    pub precision: Option<Precision>,
+/// Usage of every tensor buffer: bound as storage, filled by the queue or by copies, read back.
+pub(crate) const STORAGE_USAGE: wgpu::BufferUsages = wgpu::BufferUsages::STORAGE
+    .union(wgpu::BufferUsages::COPY_DST)
+    .union(wgpu::BufferUsages::COPY_SRC);
+
+#[derive(Default)]
+struct OpenEncoder {
+    encoder: Option<wgpu::CommandEncoder>,
+    /// Uniform buffers written by the queue for dispatches in the open encoder: they must not
+    /// be rewritten before that encoder is submitted.
+    keep_alive: Vec<PooledBuffer>,
 }
 
-/// The one precision of the tensors among `storage`, `None` when none is a tensor; an error
-/// naming the kernel when they differ (an op must not read an f32 tensor as f16).
-pub(super) fn binding_precision(
-    kernel: &Kernel,
-    storage: &[Binding<'_>],
-) -> Result<Option<Precision>> {
-    let mut found: Option<Precision> = None;
-    for p in storage.iter().filter_map(|b| b.precision) {
-        match found {
-            Some(q) if q != p => {
-                return Err(Error::Invalid {
-                    what: kernel.file(),
-                    message: format!(
-                        "expected every tensor bound in one precision; found {q} and {p} (an f32 \
-                         input in an f16 context must be converted first: Backend::to_storage)"
-                    ),
-                });
-            }
-            _ => found = Some(p),
+/// The device and queue, what is recorded and not yet submitted, and what that costs.
+pub(super) struct Recording {
+    pub(super) device: wgpu::Device,
+    pub(super) queue: wgpu::Queue,
+    pub(super) pipelines: PipelineCache,
+    pub(super) pool: Arc<BufferPool>,
+    open: Mutex<OpenEncoder>,
+    counters: Counters,
+    errors: Arc<Mutex<Vec<String>>>,
+    /// Why the device was lost, once it is.
+    lost: Arc<Mutex<Option<String>>>,
+    dummy: PooledBuffer,
+    poison: AtomicBool,
+}
+
+impl Recording {
+    /// Takes `device` and `queue` over: their errors become results (wgpu's default
+    /// handler panics), a lost device a lasting error.
+    pub(super) fn new(device: wgpu::Device, queue: wgpu::Queue, max_buffer: u64) -> Result<Self> {
+        let errors = Arc::new(Mutex::new(Vec::new()));
+        let sink = Arc::clone(&errors);
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            sink.lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .push(e.to_string());
+        }));
+        let lost = Arc::new(Mutex::new(None));
+        let lost_sink = Arc::clone(&lost);
+        device.set_device_lost_callback(move |reason, message| {
+            *lost_sink.lock().unwrap_or_else(|p| p.into_inner()) =
+                Some(format!("{reason:?}: {message}"));
+        });
+        let pool = BufferPool::new(device.clone(), max_buffer);
+        let dummy = pool.acquire(16, STORAGE_USAGE, Reuse::ByQueue, "unused binding")?;
+        Ok(Self {
+            device,
+            queue,
+            pipelines: PipelineCache::default(),
+            pool,
+            open: Mutex::new(OpenEncoder::default()),
+            counters: Counters::default(),
+            errors,
+            lost,
+            dummy,
+            poison: AtomicBool::new(false),
+        })
+    }
+
+    pub(super) fn set_poison(&self, on: bool) {
+        self.poison.store(on, Ordering::Relaxed);
+    }
+
+    pub(super) fn poisons(&self) -> bool {
+        self.poison.load(Ordering::Relaxed)
+    }
+
+    pub(super) fn storage_buffer(&self, bytes: u64, reuse: Reuse) -> Result<PooledBuffer> {
+        self.check_lost()?;
+        self.pool.acquire(bytes, STORAGE_USAGE, reuse, "tensor")
+    }
+
+    pub(super) fn check_lost(&self) -> Result<()> {
+        match &*self.lost.lock().unwrap_or_else(|e| e.into_inner()) {
+            Some(reason) => Err(Error::gpu(
+                "device lost (make a new Context to go on)",
+                reason,
+            )),
+            None => Ok(()),
         }
     }
-    Ok(found)
-}
 
-/// An error unless an adapter of `features` can store `precision` (f16 needs SHADER_F16).
-pub(super) fn check_precision(
-    precision: Precision,
-    features: wgpu::Features,
-    adapter: &AdapterSummary,
-) -> Result<()> {
-    if precision == Precision::F16 && !features.contains(wgpu::Features::SHADER_F16) {
-        return Err(Error::Invalid {
-            what: "precision f16".into(),
-            message: format!(
-                "expected an adapter with the SHADER_F16 feature; {} ({:?}) lacks it \
-                 (`mmgcn info` lists each adapter's features); use f32 storage on it",
-                adapter.name, adapter.backend
-            ),
-        });
+    pub(super) fn stats(&self) -> DeviceStats {
+        self.counters
+            .snapshot(self.pool.stats(), self.pipelines.len())
     }
-    Ok(())
-}
 
-/// The coop families stage their operands in f16 workgroup memory: an adapter without
-/// `SHADER_F16` is an error naming it.
-pub(super) fn check_coop_f16(
-    family: KernelFamily,
-    features: wgpu::Features,
-    adapter: &AdapterSummary,
-) -> Result<()> {
-    let coop = matches!(family, KernelFamily::Coop | KernelFamily::CoopEmulated);
-    if coop && !features.contains(wgpu::Features::SHADER_F16) {
-        return Err(Error::Invalid {
-            what: format!("kernel family {family}"),
-            message: format!(
-                "expected an adapter with the SHADER_F16 feature (the family stages its \
-                 operands in f16); {} ({:?}) lacks it",
-                adapter.name, adapter.backend
-            ),
-        });
+    pub(super) fn add_flops(&self, flops: u64) {
+        self.counters.add_flops(flops);
     }
-    Ok(())
-}
 
-impl<'a> Binding<'a> {
-    /// A binding of raw words, whatever the precision the kernel runs in.
-    pub fn raw(buffer: &'a wgpu::Buffer, bytes: u64) -> Self {
-        Self {
-            buffer,
-            offset: 0,
-            bytes,
-            precision: None,
+    pub(super) fn set_profiling(&self, on: bool) -> Result<()> {
+        self.wait()?;
+        self.counters.set_profiling(on);
+        Ok(())
+    }
+
+    pub(super) fn profile(&self) -> Vec<(&'static str, KernelTime)> {
+        self.counters.profile()
+    }
+
+    /// When profiling, waits for `name`'s dispatch and adds its wall time.
+    fn profile_step(&self, name: &'static str) -> Result<()> {
+        if !self.counters.profiling() {
+            return Ok(());
         }
+        let t0 = std::time::Instant::now();
+        self.wait()?;
+        self.counters.add_time(name, t0.elapsed().as_secs_f64());
+        Ok(())
     }
-}
 
-impl Context {
     /// Writes `data` at the start of `buffer` through the queue. The buffer must have been
     /// acquired with [`Reuse::ByQueue`].
-    pub fn write(&self, buffer: &PooledBuffer, data: &[u8]) {
+    pub(super) fn write(&self, buffer: &PooledBuffer, data: &[u8]) {
         self.queue.write_buffer(buffer.buffer(), 0, data);
     }
 
     /// A buffer bound where a kernel declares a binding that this dispatch does not use
     /// (an absent bias, say).
-    pub fn unused_binding(&self) -> Binding<'_> {
+    pub(super) fn unused_binding(&self) -> Binding<'_> {
         Binding::raw(self.dummy.buffer(), 16)
     }
-    /// Records one dispatch of `kernel` into the open encoder. Binding 0 is `params` as a
-    /// uniform (skipped when empty); bindings 1.. are `storage`. The kernel is compiled for
-    /// the precision of the tensors bound (one for all, else an error; the context's when
-    /// none is a tensor).
-    pub fn dispatch(
+    /// Records one dispatch of `kernel`, compiled for `precision`, into the open encoder
+    /// (the context has checked it against the adapter's limits). Binding 0 is `params` as a
+    /// uniform (skipped when empty); bindings 1.. are `storage`.
+    pub(super) fn dispatch(
         &self,
         kernel: &Kernel,
+        precision: Precision,
         constants: &Overrides,
         params: &[u8],
         storage: &[Binding<'_>],
         workgroups: [u32; 3],
     ) -> Result<()> {
-        let precision = binding_precision(kernel, storage)?.unwrap_or(self.precision);
-        self.check_dispatch(kernel, storage, workgroups)?;
         if workgroups.contains(&0) {
             return Ok(());
         }
@@ -132,7 +159,7 @@ impl Context {
             .get(&self.device, kernel, precision, constants.as_slice())?;
         let uniform = self.uniform(params)?;
         let bind_group = self.bind_group(kernel, &pipeline, uniform.as_ref(), params, storage);
-        let mut rec = self.recorder.lock().unwrap_or_else(|e| e.into_inner());
+        let mut rec = self.open.lock().unwrap_or_else(|e| e.into_inner());
         let encoder = self.open_encoder(&mut rec);
         {
             // One pass per dispatch: wgpu then orders every dispatch after the writes it reads.
@@ -147,7 +174,7 @@ impl Context {
         rec.keep_alive.extend(uniform);
         self.pool.mark_recorded();
         drop(rec);
-        self.count_dispatch(storage);
+        self.counters.count_dispatch(storage);
         self.profile_step(kernel.name)
     }
 
@@ -204,7 +231,7 @@ impl Context {
     }
 
     /// The open encoder, created at the first command after a submit.
-    pub(super) fn open_encoder<'a>(&self, rec: &'a mut Recorder) -> &'a mut wgpu::CommandEncoder {
+    fn open_encoder<'a>(&self, rec: &'a mut OpenEncoder) -> &'a mut wgpu::CommandEncoder {
         rec.encoder.get_or_insert_with(|| {
             self.device
                 .create_command_encoder(&wgpu::CommandEncoderDescriptor {
@@ -214,7 +241,7 @@ impl Context {
     }
 
     /// Records a buffer-to-buffer copy into the open encoder.
-    pub fn copy(
+    pub(super) fn copy(
         &self,
         src: &wgpu::Buffer,
         src_offset: u64,
@@ -222,33 +249,34 @@ impl Context {
         dst_offset: u64,
         bytes: u64,
     ) {
-        let mut rec = self.recorder.lock().unwrap_or_else(|e| e.into_inner());
+        let mut rec = self.open.lock().unwrap_or_else(|e| e.into_inner());
         let encoder = self.open_encoder(&mut rec);
         encoder.copy_buffer_to_buffer(src, src_offset, dst, dst_offset, bytes);
         self.pool.mark_recorded();
     }
 
     /// Submits the open encoder, if anything was recorded.
-    pub fn submit(&self) -> Result<()> {
-        let mut rec = self.recorder.lock().unwrap_or_else(|e| e.into_inner());
+    pub(super) fn submit(&self) -> Result<()> {
+        let mut rec = self.open.lock().unwrap_or_else(|e| e.into_inner());
         if let Some(encoder) = rec.encoder.take() {
             self.queue.submit([encoder.finish()]);
             // Released before the epoch moves on: their last use is in this submit.
             rec.keep_alive.clear();
             self.pool.mark_submitted();
-            self.counters.lock().unwrap_or_else(|e| e.into_inner()).1 += 1;
+            self.counters.count_submit();
         }
         drop(rec);
         self.take_errors()
     }
 
-    /// Submits what is recorded, then copies the first `bytes` of `buffer` back to the host.
-    pub fn read(&self, buffer: &wgpu::Buffer, bytes: u64) -> Result<Vec<u8>> {
-        self.read_at(buffer, 0, bytes)
-    }
-
-    /// [`Self::read`] of the `bytes` from `offset` (both multiples of 4).
-    pub fn read_at(&self, buffer: &wgpu::Buffer, offset: u64, bytes: u64) -> Result<Vec<u8>> {
+    /// Submits what is recorded, then copies the `bytes` of `buffer` from `offset` (both
+    /// multiples of 4) back to the host.
+    pub(super) fn read_at(
+        &self,
+        buffer: &wgpu::Buffer,
+        offset: u64,
+        bytes: u64,
+    ) -> Result<Vec<u8>> {
         let staging = self.pool.acquire(
             bytes,
             wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
@@ -278,7 +306,7 @@ impl Context {
     }
 
     /// Waits until the device has finished all submitted work.
-    pub fn wait(&self) -> Result<()> {
+    pub(super) fn wait(&self) -> Result<()> {
         self.submit()?;
         self.device
             .poll(wgpu::PollType::wait_indefinitely())

@@ -225,25 +225,3 @@ fn compare(coop: &[f32], tiled: &[f32], bound: f64) -> std::result::Result<(), S
     }
     Ok(())
 }
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// The fragment sizes the adapter check takes are the ones the generator wrote kernels
-    /// for, and each kernel set says its own.
-    #[test]
-    fn kernel_sets_cover_the_sizes_the_adapter_check_takes() {
-        assert_eq!(tiles::FRAG_SIZES, CoopSupport::FRAG_SIZES);
-        for (set, frag) in [
-            (&COOP, 16),
-            (&COOP_EMULATED, 16),
-            (&COOP_8X8, 8),
-            (&COOP_8X8_EMULATED, 8),
-        ] {
-            assert_eq!(set.frag, frag);
-            let suffix = if frag == 16 { "" } else { "_8x8" };
-            assert!(set.conv3d.name.starts_with(&format!("coop/conv3d{suffix}")));
-        }
-    }
-}
