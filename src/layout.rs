@@ -1,18 +1,15 @@
 //! What a model's input and output are: its nodes (names, and the inward links that make the
 //! [`Graph`]), how many coordinates each node carries (2-D or 3-D, with or without a
 //! confidence), and the classes it scores. Built in: [`Layout::bimacs`] and [`Layout::ikea`]
-//! (the authors' two); any other from a small JSON file ([`Layout::from_json`], schema in
-//! docs/layouts.md). Checkpoints written by `training/export.py` carry theirs in the
+//! (the authors' two); any other from a small JSON file ([`Layout::from_json`], read in
+//! [`crate::io::layout_json`]; schema in docs/layouts.md). Checkpoints written by `training/export.py` carry theirs in the
 //! safetensors metadata under [`METADATA_KEY`].
 
 use std::collections::BTreeSet;
 use std::path::Path;
 
-use serde_json::{Value, json};
-
 use crate::error::{Error, Result};
 use crate::graph::Graph;
-use crate::weights::WeightFile;
 
 /// The safetensors metadata key a checkpoint's layout (its JSON) is stored under.
 pub const METADATA_KEY: &str = "mmgcn.layout";
@@ -31,7 +28,7 @@ pub struct Layout {
     classes: Vec<String>,
 }
 
-fn invalid(origin: &str, message: impl Into<String>) -> Error {
+pub(crate) fn invalid(origin: &str, message: impl Into<String>) -> Error {
     Error::Invalid {
         what: format!("layout {origin}"),
         message: message.into(),
@@ -39,7 +36,7 @@ fn invalid(origin: &str, message: impl Into<String>) -> Error {
 }
 
 /// An error of a layout's parts, said of the layout `origin`.
-fn reorigin(origin: &str) -> impl FnOnce(Error) -> Error + '_ {
+pub(crate) fn reorigin(origin: &str) -> impl FnOnce(Error) -> Error + '_ {
     move |e| match e {
         Error::Invalid { message, .. } => invalid(origin, message),
         other => other,
@@ -129,108 +126,6 @@ impl Layout {
         Self::open(path)
     }
 
-    /// Reads a layout JSON file.
-    pub fn open(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
-        Self::from_json(&text, &path.display().to_string())
-    }
-
-    /// A layout from its JSON: `name`, `nodes` (names), `inward` ([child, parent] pairs, by
-    /// index or by node name), `coordinates` (2 or 3), optional `confidence` (false), and
-    /// `classes` (names, by label index). `origin` names the text in errors.
-    pub fn from_json(text: &str, origin: &str) -> Result<Self> {
-        let v: Value = serde_json::from_str(text)
-            .map_err(|e| invalid(origin, format!("not valid JSON: {e}")))?;
-        let obj = v
-            .as_object()
-            .ok_or_else(|| invalid(origin, "expected a JSON object"))?;
-        if let Some(k) = obj.keys().find(|k| !FIELDS.contains(&k.as_str())) {
-            return Err(invalid(
-                origin,
-                format!("unknown field `{k}`; the fields are {}", FIELDS.join(", ")),
-            ));
-        }
-        let name = obj
-            .get("name")
-            .and_then(Value::as_str)
-            .ok_or_else(|| invalid(origin, "no `name` string"))?;
-        let nodes = string_list(origin, obj.get("nodes"), "nodes")?;
-        let inward = links(origin, obj.get("inward"), &nodes)?;
-        let coordinates = obj
-            .get("coordinates")
-            .and_then(Value::as_u64)
-            .ok_or_else(|| invalid(origin, "no `coordinates` (2 or 3)"))?;
-        let confidence = match obj.get("confidence") {
-            None => false,
-            Some(c) => c.as_bool().ok_or_else(|| {
-                invalid(
-                    origin,
-                    format!("`confidence` must be true or false; found {c}"),
-                )
-            })?,
-        };
-        let classes = string_list(origin, obj.get("classes"), "classes")?;
-        Self::new(
-            name,
-            nodes,
-            inward,
-            coordinates as usize,
-            confidence,
-            classes,
-        )
-        .map_err(reorigin(origin))
-    }
-
-    /// The layout as the JSON [`Layout::from_json`] reads (links by index).
-    pub fn to_json(&self) -> String {
-        let inward: Vec<[usize; 2]> = self.graph.inward().iter().map(|&(i, j)| [i, j]).collect();
-        json!({
-            "name": self.name,
-            "nodes": self.nodes,
-            "inward": inward,
-            "coordinates": self.coordinates,
-            "confidence": self.confidence,
-            "classes": self.classes,
-        })
-        .to_string()
-    }
-
-    /// The layout a checkpoint carries in its metadata, if it carries one.
-    pub fn of_checkpoint(file: &WeightFile) -> Result<Option<Self>> {
-        file.metadata()
-            .get(METADATA_KEY)
-            .map(|text| Self::from_json(text, &format!("in {} ({METADATA_KEY})", file.origin())))
-            .transpose()
-    }
-
-    /// The layout to load `file` with: the one it carries; else `supplied`; else bimacs (the
-    /// authors' checkpoints carry none). Both carried and supplied must agree.
-    pub fn for_checkpoint(file: &WeightFile, supplied: Option<&Layout>) -> Result<Self> {
-        match (Self::of_checkpoint(file)?, supplied) {
-            (Some(own), Some(given)) if own != *given => Err(Error::Invalid {
-                what: file.origin().to_string(),
-                message: format!(
-                    "carries the layout `{}` ({} nodes, {}-D, {} classes), but `{}` ({} nodes, \
-                     {}-D, {} classes) was given; leave the layout out to use the checkpoint's",
-                    own.name,
-                    own.num_nodes(),
-                    own.coordinates,
-                    own.num_classes(),
-                    given.name,
-                    given.num_nodes(),
-                    given.coordinates,
-                    given.num_classes()
-                ),
-            }),
-            (Some(own), _) => Ok(own),
-            (None, Some(given)) => Ok(given.clone()),
-            (None, None) => Ok(Self::bimacs()),
-        }
-    }
-
     pub fn name(&self) -> &str {
         &self.name
     }
@@ -304,15 +199,6 @@ impl Layout {
     }
 }
 
-const FIELDS: [&str; 6] = [
-    "name",
-    "nodes",
-    "inward",
-    "coordinates",
-    "confidence",
-    "classes",
-];
-
 fn unique(origin: &str, what: &str, names: &[String]) -> Result<()> {
     let mut seen = BTreeSet::new();
     if let Some(dup) = names.iter().find(|n| !seen.insert(n.as_str())) {
@@ -325,61 +211,6 @@ fn unique(origin: &str, what: &str, names: &[String]) -> Result<()> {
         return Err(invalid(origin, format!("{what} {i} has an empty name")));
     }
     Ok(())
-}
-
-fn string_list(origin: &str, v: Option<&Value>, field: &str) -> Result<Vec<String>> {
-    let list = v
-        .and_then(Value::as_array)
-        .ok_or_else(|| invalid(origin, format!("no `{field}` array of names")))?;
-    list.iter()
-        .enumerate()
-        .map(|(i, n)| {
-            n.as_str().map(str::to_string).ok_or_else(|| {
-                invalid(
-                    origin,
-                    format!("`{field}`[{i}] is {n}, not a name (a string)"),
-                )
-            })
-        })
-        .collect()
-}
-
-/// `inward`: [child, parent] pairs, each end a node index or a node name.
-fn links(origin: &str, v: Option<&Value>, nodes: &[String]) -> Result<Vec<(usize, usize)>> {
-    let Some(v) = v else {
-        return Ok(Vec::new());
-    };
-    let list = v
-        .as_array()
-        .ok_or_else(|| invalid(origin, "`inward` must be an array of [child, parent] pairs"))?;
-    let end = |i: usize, x: &Value| -> Result<usize> {
-        match x {
-            Value::Number(n) => n
-                .as_u64()
-                .map(|n| n as usize)
-                .ok_or_else(|| invalid(origin, format!("`inward`[{i}]: {x} is not a node index"))),
-            Value::String(s) => nodes.iter().position(|n| n == s).ok_or_else(|| {
-                invalid(
-                    origin,
-                    format!("`inward`[{i}] names `{s}`, which is not in `nodes`"),
-                )
-            }),
-            _ => Err(invalid(
-                origin,
-                format!("`inward`[{i}]: {x} is neither an index nor a name"),
-            )),
-        }
-    };
-    list.iter()
-        .enumerate()
-        .map(|(i, pair)| match pair.as_array().map(Vec::as_slice) {
-            Some([a, b]) => Ok((end(i, a)?, end(i, b)?)),
-            _ => Err(invalid(
-                origin,
-                format!("`inward`[{i}] is {pair}, not a [child, parent] pair"),
-            )),
-        })
-        .collect()
 }
 
 #[cfg(test)]

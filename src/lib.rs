@@ -63,7 +63,10 @@ pub mod session;
 pub mod synthetic;
 #[cfg(feature = "gpu")]
 pub mod tensor;
-pub mod weights;
+/// The checkpoint reader's old path, kept for one release: it is [`io::safetensors`] now.
+pub mod weights {
+    pub use crate::io::safetensors::*;
+}
 
 pub use error::{Error, Result};
 pub use mmgcn_reference::{BatchNorm, Element, ErrorStats, HostTensor};

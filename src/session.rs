@@ -22,11 +22,11 @@ use std::sync::Arc;
 use crate::backend::{Backend, Executor, Simd, Visit};
 use crate::device::{DeviceOptions, Precision};
 use crate::error::Result;
+use crate::io::safetensors::WeightFile;
 use crate::layout::Layout;
 use crate::metrics::argmax_frames;
 use crate::model::{Model, ModelKind};
 use crate::segmenter::{self, Labels, Provisional, Pushed, Segmenter, Windows};
-use crate::weights::WeightFile;
 
 /// How to open a [`Session`]: the executor by name, its threads and kernels, and the layout
 /// of a checkpoint that carries none.

@@ -23,9 +23,9 @@ use std::collections::BTreeMap;
 
 use crate::HostTensor;
 use crate::error::{Error, Result};
+use crate::io::safetensors::{WeightFile, f32_bytes};
 use crate::layout::Layout;
 use crate::model::ModelKind;
-use crate::weights::{WeightFile, f32_bytes};
 
 /// Half-width of the seeded coordinates, in millimetres (the datasets' unit).
 pub const MOTION_RANGE: f32 = 600.0;

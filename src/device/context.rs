@@ -338,7 +338,7 @@ impl Context {
     /// Behave as a device whose buffers hold at most `bytes` (0 lifts the cap; never above
     /// the device's `max_buffer_size`), so that a buffer beyond the limit can be provoked
     /// without allocating one: uploads and op outputs above it are refused with
-    /// [`Error::Limit`](crate::Error::Limit), and the context stays usable.
+    /// [`Error::Limit`](crate::error::Error::Limit), and the context stays usable.
     pub fn cap_buffer_size(&self, bytes: u64) {
         self.rec.pool.cap_buffer_size(bytes);
     }

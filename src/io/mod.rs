@@ -1,9 +1,12 @@
-//! The file readers and writers: sequences (the authors' JSON, NumPy .npz, safetensors),
-//! camera frames (PNG, JPEG), .npz writing, and the atomic write every output goes through.
-//! Checkpoints are read by [`crate::weights`].
+//! Every file format the crate reads or writes: checkpoints ([`safetensors`]), sequences (the
+//! authors' JSON, NumPy .npy/.npz, safetensors), camera frames (PNG, JPEG), layout JSON,
+//! golden fixtures' records, .npz writing, and the atomic write every output goes through.
 
 pub mod frames;
+pub mod golden;
+pub mod layout_json;
 pub mod npz;
+pub mod safetensors;
 pub mod sequences;
 
 use std::path::Path;

@@ -12,8 +12,8 @@ use mmgcn_reference::HostTensor;
 use serde_json::Value;
 
 use crate::error::{Error, Result};
+use crate::io::safetensors::WeightFile;
 use crate::layout::Layout;
-use crate::weights::WeightFile;
 
 /// One sequence (or window) to segment.
 #[derive(Clone, Debug)]

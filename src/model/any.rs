@@ -8,8 +8,8 @@ use super::input::{check_image, check_motion};
 use super::{Mmgcn, ModelKind, Pgcn, Taps, Tfgcn};
 use crate::backend::Backend;
 use crate::error::{Error, LimitKind, Result};
+use crate::io::safetensors::WeightFile;
 use crate::layout::Layout;
-use crate::weights::WeightFile;
 
 /// A whole model, loaded from every name of a checkpoint, with the layout it reads and
 /// scores ([`Layout`]).

@@ -7,9 +7,9 @@ use mmgcn_reference::HostTensor;
 use super::layers::{Conv, HostConv, conv_dims, conv_unit, load_stored, pointwise_spec, some};
 use crate::backend::Backend;
 use crate::error::Result;
+use crate::io::safetensors::WeightReader;
 use crate::ops::Activation;
 use crate::ops::conv::{Pointwise, Temporal};
-use crate::weights::WeightReader;
 
 /// `_DSConv`: depthwise k x kv conv (BN, ReLU) — (3, 1) along T, or (3, V) collapsing the
 /// nodes — then 1x1 (BN, ReLU).

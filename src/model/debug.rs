@@ -9,8 +9,8 @@ use mmgcn_reference::{ErrorStats, HostTensor};
 use super::{Model, Taps, check_image, check_motion};
 use crate::backend::Backend;
 use crate::error::Result;
+use crate::io::safetensors::WeightFile;
 use crate::layout::Layout;
-use crate::weights::WeightFile;
 
 /// A layer is beyond tolerance when its max-abs difference exceeds
 /// `abs + rel * max|reference|` (or any value is non-finite where the reference is not).

@@ -6,11 +6,11 @@ use super::Taps;
 use super::layers::{Conv, conv_dims, conv_unit, pointwise_spec, some};
 use crate::backend::Backend;
 use crate::error::Result;
+use crate::io::safetensors::WeightReader;
 use crate::ops::Activation;
 use crate::ops::conv::Pointwise;
 use crate::ops::elementwise::Unary;
 use crate::ops::resize::Resize;
-use crate::weights::WeightReader;
 
 /// MobileNetV2's linear bottleneck: 1x1 expand (BN, ReLU), 1x1 (BN, ReLU), 1x1 project (bias,
 /// BN), plus the input when widths agree. Names `{p}.block.0..2.conv.{0,1}`.

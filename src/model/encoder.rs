@@ -10,11 +10,11 @@ use super::temporal::{MultiScaleTemporal, TemporalBlock, TemporalConvUnit};
 use super::{ModelKind, Taps};
 use crate::backend::Backend;
 use crate::error::{Error, Result};
+use crate::io::safetensors::WeightReader;
 use crate::ops::Activation;
 use crate::ops::conv::Pointwise;
 use crate::ops::elementwise::Unary;
 use crate::ops::normalization::data_bn_affine;
-use crate::weights::WeightReader;
 
 /// Temporal stride of each of the ten units (fixed by the authors' code, not by the weights).
 pub const UNIT_STRIDES: [usize; 10] = [1, 1, 1, 1, 2, 1, 1, 2, 1, 1];

@@ -11,9 +11,9 @@ use mmgcn_reference::HostTensor;
 use super::layers::{Conv, HostConv, Residual, bn_affine, conv_dims, pointwise_spec};
 use crate::backend::Backend;
 use crate::error::Result;
+use crate::io::safetensors::WeightReader;
 use crate::ops::Activation;
 use crate::ops::conv::{Pointwise, Temporal};
-use crate::weights::WeightReader;
 
 /// `(Cout, Cin)` of the conv `name` (its 1x1 shape is checked when it is read).
 fn widths(r: &mut WeightReader, name: &str) -> Option<(usize, usize)> {

@@ -9,10 +9,10 @@ use super::Taps;
 use super::layers::{Conv, HostConv, some};
 use crate::backend::Backend;
 use crate::error::{Error, Result};
+use crate::io::safetensors::WeightReader;
 use crate::ops::Activation;
 use crate::ops::conv::Pointwise;
 use crate::ops::volume::Conv3d;
-use crate::weights::WeightReader;
 
 /// The encoder's (1 x 3 x 3) stride (1, 2, 2) max pooling between stages.
 const STAGE_POOL: Window3d = Window3d {

@@ -5,11 +5,11 @@ use mmgcn_reference::HostTensor;
 
 use crate::backend::Backend;
 use crate::error::{Error, Result};
+use crate::io::safetensors::WeightReader;
 use crate::ops::Activation;
 use crate::ops::conv::{NodeConv, Pointwise, Temporal};
 use crate::ops::normalization::{batch_norm_affine, batch_norm_centred, fold_batch_norm};
 use crate::ops::volume::Conv3d;
-use crate::weights::WeightReader;
 
 /// Unwraps an `Option` inside a loader returning `Result<Option<_>>`: `None` means a name
 /// the block needs is missing (already recorded in the reader).

@@ -22,10 +22,10 @@ use super::layers::{Conv, load_stored};
 use super::{ModelKind, Taps, built, reader_for};
 use crate::backend::Backend;
 use crate::error::{Error, Result};
+use crate::io::safetensors::{WeightFile, WeightReader};
 use crate::layout::Layout;
 use crate::ops::Activation;
 use crate::ops::encoding::Sinusoidal;
-use crate::weights::{WeightFile, WeightReader};
 
 /// The refinement upsamples from Ti frames to T: more frames than that has no meaning there.
 fn too_many_frames(ti: usize, t: usize) -> Error {

@@ -25,8 +25,8 @@ use std::fmt;
 
 use crate::backend::Backend;
 use crate::error::{Error, Result};
+use crate::io::safetensors::{WeightFile, WeightReader};
 use crate::layout::Layout;
-use crate::weights::{WeightFile, WeightReader};
 
 pub use any::Model;
 pub use encoder::{DataNorm, Encoder, EncoderOutputs, EncoderUnit};

@@ -5,10 +5,10 @@ use super::layers::{Conv, conv_dims, load_stored, some, stored_conv};
 use super::{ModelKind, MotionEncoder, Taps, built, reader_for};
 use crate::backend::Backend;
 use crate::error::Result;
+use crate::io::safetensors::{WeightFile, WeightReader};
 use crate::layout::Layout;
 use crate::ops::Activation;
 use crate::ops::resize::Resize;
-use crate::weights::{WeightFile, WeightReader};
 
 /// Bins of PGCN's pyramid pooling.
 pub const PGCN_BINS: [usize; 4] = [1, 2, 3, 6];

@@ -9,10 +9,10 @@ use mmgcn_reference::HostTensor;
 use super::layers::{Conv, ConvSpec, HostConv, bn_affine, conv_dims, pointwise_spec};
 use crate::backend::Backend;
 use crate::error::Result;
+use crate::io::safetensors::WeightReader;
 use crate::ops::Activation;
 use crate::ops::conv::{Pointwise, Temporal};
 use crate::ops::pool::MaxPool;
-use crate::weights::WeightReader;
 
 /// The dilations of the authors' encoder units (`PGCN_Encoder_unit`), kernel 5 each.
 pub const DILATIONS: [usize; 6] = [1, 2, 3, 5, 7, 9];

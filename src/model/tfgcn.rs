@@ -5,8 +5,8 @@ use super::decoder::Decoder;
 use super::{ModelKind, MotionEncoder, Taps, built, reader_for};
 use crate::backend::Backend;
 use crate::error::Result;
+use crate::io::safetensors::WeightFile;
 use crate::layout::Layout;
-use crate::weights::WeightFile;
 
 #[derive(Clone, Debug)]
 pub struct Tfgcn<B: Backend> {
