@@ -4,8 +4,9 @@ use std::fmt;
 use std::path::PathBuf;
 
 /// Which limit an [`Error::Limit`] is about.
+/// Not `#[non_exhaustive]`: the Python and C boundaries match every kind, so a new one is a
+/// change they must make.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-#[non_exhaustive]
 pub enum LimitKind {
     /// One tensor per storage binding (the adapter's `max_storage_buffer_binding_size`):
     /// fewer windows at a time would fit.

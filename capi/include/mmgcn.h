@@ -34,6 +34,48 @@
 #include <stddef.h>
 #include <stdint.h>
 
+// Which error the last failed call met, one value per kind of the library's error (a limit
+// by which limit), for callers that branch on more than the [`MmgcnStatus`]: each kind
+// belongs to exactly one status ([`mmgcn_error_kind_status`]).
+typedef enum MmgcnErrorKind {
+  // The last call succeeded (or no call has failed on this thread).
+  MMGCN_ERROR_KIND_NONE = 0,
+  // An argument the caller passed (status `MMGCN_STATUS_INVALID_ARGUMENT`).
+  MMGCN_ERROR_KIND_ARGUMENT = 1,
+  // An op parameter out of range (`MMGCN_STATUS_INVALID_ARGUMENT`).
+  MMGCN_ERROR_KIND_PARAM = 2,
+  // A tensor of the wrong shape (`MMGCN_STATUS_BAD_INPUT`).
+  MMGCN_ERROR_KIND_SHAPE = 3,
+  // A file that could not be read or written (`MMGCN_STATUS_BAD_INPUT`).
+  MMGCN_ERROR_KIND_IO = 4,
+  // A checkpoint that does not hold the model's weights (`MMGCN_STATUS_BAD_INPUT`).
+  MMGCN_ERROR_KIND_WEIGHTS = 5,
+  // Any other input refused, with what was expected (`MMGCN_STATUS_BAD_INPUT`).
+  MMGCN_ERROR_KIND_INVALID = 6,
+  // No wgpu adapter at all (`MMGCN_STATUS_DEVICE_ERROR`).
+  MMGCN_ERROR_KIND_NO_ADAPTER = 7,
+  // No adapter of the name asked for (`MMGCN_STATUS_DEVICE_ERROR`).
+  MMGCN_ERROR_KIND_ADAPTER_NOT_FOUND = 8,
+  // The adapter would not open a device (`MMGCN_STATUS_DEVICE_ERROR`).
+  MMGCN_ERROR_KIND_REQUEST_DEVICE = 9,
+  // The device failed or was lost (`MMGCN_STATUS_DEVICE_ERROR`).
+  MMGCN_ERROR_KIND_GPU = 10,
+  // One tensor over a storage binding's limit (`MMGCN_STATUS_LIMIT`).
+  MMGCN_ERROR_KIND_LIMIT_STORAGE_BINDING = 11,
+  // A buffer over the device's largest (`MMGCN_STATUS_LIMIT`).
+  MMGCN_ERROR_KIND_LIMIT_BUFFER = 12,
+  // A workgroup's size, memory or count (`MMGCN_STATUS_LIMIT`).
+  MMGCN_ERROR_KIND_LIMIT_WORKGROUP = 13,
+  // A software adapter's loop budget (`MMGCN_STATUS_LIMIT`).
+  MMGCN_ERROR_KIND_LIMIT_LOOP_BUDGET = 14,
+  // A size the kernels take as a 32-bit integer (`MMGCN_STATUS_LIMIT`).
+  MMGCN_ERROR_KIND_LIMIT_U32 = 15,
+  // The host's memory (`MMGCN_STATUS_LIMIT`).
+  MMGCN_ERROR_KIND_LIMIT_HOST_MEMORY = 16,
+  // A bug in the library (`MMGCN_STATUS_INTERNAL`).
+  MMGCN_ERROR_KIND_INTERNAL = 17,
+} MmgcnErrorKind;
+
 // What a call did. Every function that can fail returns one; on anything but
 // `MMGCN_STATUS_OK`, `mmgcn_last_error()` gives the message and no out-pointer was written.
 typedef enum MmgcnStatus {
@@ -110,6 +152,13 @@ extern "C" {
 // A message for the calling thread's last failed call (empty when none has failed). It stays
 // valid until the next call on this thread fails; copy it to keep it.
 const char *mmgcn_last_error(void);
+
+// The kind of the error the last failed call on this thread met (`MMGCN_ERROR_KIND_NONE`
+// before any failure); a successful call leaves it as it was, like `mmgcn_last_error`.
+enum MmgcnErrorKind mmgcn_last_error_kind(void);
+
+// The status a call returns for an error of `kind`.
+enum MmgcnStatus mmgcn_error_kind_status(enum MmgcnErrorKind kind);
 
 // The library's version, e.g. "0.1.0" (static storage).
 const char *mmgcn_version(void);

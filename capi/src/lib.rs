@@ -14,13 +14,14 @@ use std::path::Path;
 
 use mmgcn::backend::Simd;
 use mmgcn::device::{KernelChoice, Precision};
+use mmgcn::error::LimitKind;
+use mmgcn::io::safetensors::WeightFile;
 use mmgcn::io::sequences::{Sequence, read_sequences};
 use mmgcn::layout::Layout;
 use mmgcn::metrics::segments;
 use mmgcn::model::DEMO_WEIGHTS;
 use mmgcn::segmenter::{self, Provisional, Windows};
 use mmgcn::session::{Session, SessionOptions, SessionSegmenter};
-use mmgcn::weights::WeightFile;
 use mmgcn::{Error, HostTensor};
 
 /// What a call did. Every function that can fail returns one; on anything but
@@ -43,41 +44,121 @@ pub enum MmgcnStatus {
     Internal = 5,
 }
 
-thread_local! {
-    static LAST_ERROR: RefCell<CString> = RefCell::new(CString::default());
+/// Which error the last failed call met, one value per kind of the library's error (a limit
+/// by which limit), for callers that branch on more than the [`MmgcnStatus`]: each kind
+/// belongs to exactly one status ([`mmgcn_error_kind_status`]).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MmgcnErrorKind {
+    /// The last call succeeded (or no call has failed on this thread).
+    None = 0,
+    /// An argument the caller passed (status `MMGCN_STATUS_INVALID_ARGUMENT`).
+    Argument = 1,
+    /// An op parameter out of range (`MMGCN_STATUS_INVALID_ARGUMENT`).
+    Param = 2,
+    /// A tensor of the wrong shape (`MMGCN_STATUS_BAD_INPUT`).
+    Shape = 3,
+    /// A file that could not be read or written (`MMGCN_STATUS_BAD_INPUT`).
+    Io = 4,
+    /// A checkpoint that does not hold the model's weights (`MMGCN_STATUS_BAD_INPUT`).
+    Weights = 5,
+    /// Any other input refused, with what was expected (`MMGCN_STATUS_BAD_INPUT`).
+    Invalid = 6,
+    /// No wgpu adapter at all (`MMGCN_STATUS_DEVICE_ERROR`).
+    NoAdapter = 7,
+    /// No adapter of the name asked for (`MMGCN_STATUS_DEVICE_ERROR`).
+    AdapterNotFound = 8,
+    /// The adapter would not open a device (`MMGCN_STATUS_DEVICE_ERROR`).
+    RequestDevice = 9,
+    /// The device failed or was lost (`MMGCN_STATUS_DEVICE_ERROR`).
+    Gpu = 10,
+    /// One tensor over a storage binding's limit (`MMGCN_STATUS_LIMIT`).
+    LimitStorageBinding = 11,
+    /// A buffer over the device's largest (`MMGCN_STATUS_LIMIT`).
+    LimitBuffer = 12,
+    /// A workgroup's size, memory or count (`MMGCN_STATUS_LIMIT`).
+    LimitWorkgroup = 13,
+    /// A software adapter's loop budget (`MMGCN_STATUS_LIMIT`).
+    LimitLoopBudget = 14,
+    /// A size the kernels take as a 32-bit integer (`MMGCN_STATUS_LIMIT`).
+    LimitU32 = 15,
+    /// The host's memory (`MMGCN_STATUS_LIMIT`).
+    LimitHostMemory = 16,
+    /// A bug in the library (`MMGCN_STATUS_INTERNAL`).
+    Internal = 17,
 }
 
-/// A failure inside a call: the status it returns and its message.
-struct Failure(MmgcnStatus, String);
+impl MmgcnErrorKind {
+    fn of(e: &Error) -> Self {
+        match e {
+            Error::NoAdapter { .. } => Self::NoAdapter,
+            Error::AdapterNotFound { .. } => Self::AdapterNotFound,
+            Error::RequestDevice { .. } => Self::RequestDevice,
+            Error::Shape { .. } => Self::Shape,
+            Error::Param { .. } => Self::Param,
+            Error::Limit { kind, .. } => match kind {
+                LimitKind::StorageBinding => Self::LimitStorageBinding,
+                LimitKind::Buffer => Self::LimitBuffer,
+                LimitKind::Workgroup => Self::LimitWorkgroup,
+                LimitKind::LoopBudget => Self::LimitLoopBudget,
+                LimitKind::U32 => Self::LimitU32,
+                LimitKind::HostMemory => Self::LimitHostMemory,
+            },
+            Error::Gpu { .. } => Self::Gpu,
+            Error::Io { .. } => Self::Io,
+            Error::Weights { .. } => Self::Weights,
+            Error::Invalid { .. } => Self::Invalid,
+        }
+    }
+
+    fn status(self) -> MmgcnStatus {
+        match self {
+            Self::None => MmgcnStatus::Ok,
+            Self::Argument | Self::Param => MmgcnStatus::InvalidArgument,
+            Self::Shape | Self::Io | Self::Weights | Self::Invalid => MmgcnStatus::BadInput,
+            Self::NoAdapter | Self::AdapterNotFound | Self::RequestDevice | Self::Gpu => {
+                MmgcnStatus::DeviceError
+            }
+            Self::LimitStorageBinding
+            | Self::LimitBuffer
+            | Self::LimitWorkgroup
+            | Self::LimitLoopBudget
+            | Self::LimitU32
+            | Self::LimitHostMemory => MmgcnStatus::Limit,
+            Self::Internal => MmgcnStatus::Internal,
+        }
+    }
+}
+
+thread_local! {
+    static LAST_ERROR: RefCell<CString> = RefCell::new(CString::default());
+    static LAST_KIND: std::cell::Cell<MmgcnErrorKind> =
+        const { std::cell::Cell::new(MmgcnErrorKind::None) };
+}
+
+/// A failure inside a call: its kind (which gives the status it returns) and its message.
+struct Failure(MmgcnErrorKind, String);
 
 type Outcome = std::result::Result<(), Failure>;
 
 impl From<Error> for Failure {
     fn from(e: Error) -> Self {
-        let status = match &e {
-            Error::NoAdapter { .. }
-            | Error::AdapterNotFound { .. }
-            | Error::RequestDevice { .. }
-            | Error::Gpu { .. } => MmgcnStatus::DeviceError,
-            Error::Limit { .. } => MmgcnStatus::Limit,
-            Error::Param { .. } => MmgcnStatus::InvalidArgument,
-            _ => MmgcnStatus::BadInput,
-        };
-        Failure(status, e.to_string())
+        Failure(MmgcnErrorKind::of(&e), e.to_string())
     }
 }
 
 /// A library error about a value the caller passed (an option's name): invalid argument,
 /// whatever its kind inside the library.
 fn argument(e: Error) -> Failure {
-    Failure(MmgcnStatus::InvalidArgument, e.to_string())
+    Failure(MmgcnErrorKind::Argument, e.to_string())
 }
 
 fn invalid(message: impl Into<String>) -> Failure {
-    Failure(MmgcnStatus::InvalidArgument, message.into())
+    Failure(MmgcnErrorKind::Argument, message.into())
 }
 
-fn set_last_error(message: &str) {
+fn set_last_error(kind: MmgcnErrorKind, message: &str) {
+    LAST_KIND.with(|k| k.set(kind));
     // A message with an interior NUL is cut there rather than lost.
     let bytes = message.split('\0').next().unwrap_or_default();
     let text = CString::new(bytes).unwrap_or_default();
@@ -88,9 +169,9 @@ fn set_last_error(message: &str) {
 fn call(body: impl FnOnce() -> Outcome) -> MmgcnStatus {
     match catch_unwind(AssertUnwindSafe(body)) {
         Ok(Ok(())) => MmgcnStatus::Ok,
-        Ok(Err(Failure(status, message))) => {
-            set_last_error(&message);
-            status
+        Ok(Err(Failure(kind, message))) => {
+            set_last_error(kind, &message);
+            kind.status()
         }
         Err(panic) => {
             let what = panic
@@ -98,7 +179,8 @@ fn call(body: impl FnOnce() -> Outcome) -> MmgcnStatus {
                 .map(|s| s.to_string())
                 .or_else(|| panic.downcast_ref::<String>().cloned())
                 .unwrap_or_else(|| "a panic without a message".into());
-            set_last_error(&format!("internal error (please report it): {what}"));
+            let message = format!("internal error (please report it): {what}");
+            set_last_error(MmgcnErrorKind::Internal, &message);
             MmgcnStatus::Internal
         }
     }
@@ -173,6 +255,19 @@ fn c_string(s: &str) -> CString {
 #[unsafe(no_mangle)]
 pub extern "C" fn mmgcn_last_error() -> *const c_char {
     LAST_ERROR.with(|e| e.borrow().as_ptr())
+}
+
+/// The kind of the error the last failed call on this thread met (`MMGCN_ERROR_KIND_NONE`
+/// before any failure); a successful call leaves it as it was, like `mmgcn_last_error`.
+#[unsafe(no_mangle)]
+pub extern "C" fn mmgcn_last_error_kind() -> MmgcnErrorKind {
+    LAST_KIND.with(|k| k.get())
+}
+
+/// The status a call returns for an error of `kind`.
+#[unsafe(no_mangle)]
+pub extern "C" fn mmgcn_error_kind_status(kind: MmgcnErrorKind) -> MmgcnStatus {
+    kind.status()
 }
 
 /// The library's version, e.g. "0.1.0" (static storage).
@@ -1083,7 +1178,7 @@ mod tests {
 
     #[test]
     fn a_message_with_a_nul_is_cut_there() {
-        set_last_error("before\0after");
+        set_last_error(MmgcnErrorKind::Invalid, "before\0after");
         let msg = unsafe { CStr::from_ptr(mmgcn_last_error()) }
             .to_str()
             .unwrap();

@@ -476,6 +476,10 @@ fn odd_shapes_are_statuses_not_panics() {
         let mut out = vec![0f32; need];
         let status = unsafe { mmgcn_model_forward(model, &t, null(), out.as_mut_ptr(), need) };
         assert_eq!(status, want, "{what}: {}", last_error());
+        // The kind is one of the status's, and says which error it was.
+        let kind = mmgcn_last_error_kind();
+        assert_eq!(mmgcn_error_kind_status(kind), want, "{what}: {kind:?}");
+        assert_ne!(kind, MmgcnErrorKind::None, "{what}");
     }
     // T = 7 below a 120-frame window: one window of the whole sequence.
     let shape = [1, c, 7, v, 1];

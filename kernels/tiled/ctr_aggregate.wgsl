@@ -11,7 +11,7 @@
 // y:        (N, C, T, V)     f32
 //
 // Shaped for SIMT GPUs: one workgroup of 32 x 8 invocations owns 32 frames of one (n, c), for
-// V <= 32 nodes (the op runs kernels/ctr_aggregate.wgsl for wider graphs). Per subset k it
+// V <= 32 nodes (the op runs kernels/shared/ctr_aggregate.wgsl for wider graphs). Per subset k it
 // stages the channel's whole V x V adjacency (adj + pa, summed once) and its 32 x V input
 // frames in workgroup memory (8 KiB), each loaded along its contiguous axis; invocation
 // (u, r) then computes node u at frames r, r + 8, r + 16, r + 24, reading its adjacency row

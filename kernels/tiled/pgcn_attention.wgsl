@@ -9,7 +9,7 @@
 // partial: (N, S, splits, V, V) f32 always (raw words, whatever the storage precision): each
 //          split's raw sum when SPLIT, for kernels/tiled/pgcn_attention_finish.wgsl
 //
-// Shaped for SIMT GPUs, for V <= 32 nodes (the op runs kernels/pgcn_attention.wgsl for wider
+// Shaped for SIMT GPUs, for V <= 32 nodes (the op runs kernels/shared/pgcn_attention.wgsl for wider
 // graphs): S is a (V x K) . (K x V) product with K = Ce * T, k = c * T + t, and a_i's and b_i's
 // rows k are V contiguous values. One workgroup of 32 x 8 invocations owns the whole V x V
 // output of one (n, i) over one split of K (`chunk` values, split = workgroup_id.x): per step

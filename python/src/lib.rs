@@ -1,37 +1,148 @@
 //! `mmgcn._native`: the Rust library behind the `mmgcn` Python package (`pysrc/mmgcn`).
 //! C-contiguous NumPy float32 arrays in (copied once into a host tensor; the Python wrapper
 //! converts other layouts and dtypes first) and out; every library error becomes a Python
-//! exception with the library's message (`ValueError` for bad input and checkpoints,
-//! `RuntimeError` for devices and limits); forwards run with the GIL released.
+//! exception of its kind with the library's message (`ShapeError`, `LimitError`, ...: each a
+//! `ValueError` for bad input and checkpoints, a `RuntimeError` for devices and limits, as
+//! before there were kinds); forwards run with the GIL released.
 
 use std::sync::Mutex;
 
 use mmgcn::backend::Simd;
 use mmgcn::device::{Context, DeviceOptions, KernelChoice, Precision};
+use mmgcn::error::LimitKind;
+use mmgcn::io::safetensors::WeightFile;
 use mmgcn::layout::Layout;
 use mmgcn::metrics::{Report, Variant, segments};
 use mmgcn::model::DEMO_WEIGHTS;
 use mmgcn::segmenter::{self, Windows};
 use mmgcn::session::{Session, SessionOptions, SessionSegmenter};
-use mmgcn::weights::WeightFile;
 use mmgcn::{Error, HostTensor};
 use numpy::{
     IntoPyArray, PyArray1, PyArrayDyn, PyArrayMethods, PyReadonlyArrayDyn, PyUntypedArrayMethods,
 };
+use pyo3::create_exception;
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyList};
 
-/// The library's error as the Python exception a caller expects.
-fn py_err(e: Error) -> PyErr {
-    match e {
-        Error::NoAdapter { .. }
-        | Error::AdapterNotFound { .. }
-        | Error::RequestDevice { .. }
-        | Error::Gpu { .. }
-        | Error::Limit { .. } => PyRuntimeError::new_err(e.to_string()),
-        _ => PyValueError::new_err(e.to_string()),
+// One exception class per kind of the library's error, each a subclass of the built-in
+// callers caught before there were kinds (ValueError for input, RuntimeError for devices and
+// limits), so `except ValueError` still catches what it did.
+create_exception!(
+    _native,
+    ShapeError,
+    PyValueError,
+    "A tensor of the wrong shape."
+);
+create_exception!(
+    _native,
+    ParamError,
+    PyValueError,
+    "An op parameter out of range."
+);
+create_exception!(
+    _native,
+    FileError,
+    PyValueError,
+    "A file that could not be read or written."
+);
+create_exception!(
+    _native,
+    WeightsError,
+    PyValueError,
+    "A checkpoint that does not hold the model's weights."
+);
+create_exception!(
+    _native,
+    InvalidInputError,
+    PyValueError,
+    "Input refused, with what was expected."
+);
+create_exception!(
+    _native,
+    NoAdapterError,
+    PyRuntimeError,
+    "No wgpu adapter at all."
+);
+create_exception!(
+    _native,
+    AdapterNotFoundError,
+    PyRuntimeError,
+    "No adapter of the name asked for."
+);
+create_exception!(
+    _native,
+    RequestDeviceError,
+    PyRuntimeError,
+    "The adapter would not open a device."
+);
+create_exception!(
+    _native,
+    GpuError,
+    PyRuntimeError,
+    "The device failed or was lost."
+);
+create_exception!(
+    _native,
+    LimitError,
+    PyRuntimeError,
+    "Work over a device or host limit; `kind` names which."
+);
+
+/// The name `LimitError.kind` gives each limit.
+fn limit_name(kind: LimitKind) -> &'static str {
+    match kind {
+        LimitKind::StorageBinding => "storage_binding",
+        LimitKind::Buffer => "buffer",
+        LimitKind::Workgroup => "workgroup",
+        LimitKind::LoopBudget => "loop_budget",
+        LimitKind::U32 => "u32",
+        LimitKind::HostMemory => "host_memory",
     }
+}
+
+/// The library's error as its kind's exception.
+fn py_err(e: Error) -> PyErr {
+    let message = e.to_string();
+    match e {
+        Error::Shape { .. } => ShapeError::new_err(message),
+        Error::Param { .. } => ParamError::new_err(message),
+        Error::Io { .. } => FileError::new_err(message),
+        Error::Weights { .. } => WeightsError::new_err(message),
+        Error::Invalid { .. } => InvalidInputError::new_err(message),
+        Error::NoAdapter { .. } => NoAdapterError::new_err(message),
+        Error::AdapterNotFound { .. } => AdapterNotFoundError::new_err(message),
+        Error::RequestDevice { .. } => RequestDeviceError::new_err(message),
+        Error::Gpu { .. } => GpuError::new_err(message),
+        Error::Limit { kind, .. } => {
+            let err = LimitError::new_err(message);
+            Python::attach(|py| {
+                // Setting an attribute on a fresh exception cannot fail in practice; if it
+                // did, the exception still carries the message.
+                let _ = err.value(py).setattr("kind", limit_name(kind));
+            });
+            err
+        }
+    }
+}
+
+/// Every exception class `py_err` raises, by name, for the module.
+fn add_exceptions(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    let py = m.py();
+    m.add("ShapeError", py.get_type::<ShapeError>())?;
+    m.add("ParamError", py.get_type::<ParamError>())?;
+    m.add("FileError", py.get_type::<FileError>())?;
+    m.add("WeightsError", py.get_type::<WeightsError>())?;
+    m.add("InvalidInputError", py.get_type::<InvalidInputError>())?;
+    m.add("NoAdapterError", py.get_type::<NoAdapterError>())?;
+    m.add(
+        "AdapterNotFoundError",
+        py.get_type::<AdapterNotFoundError>(),
+    )?;
+    m.add("RequestDeviceError", py.get_type::<RequestDeviceError>())?;
+    m.add("GpuError", py.get_type::<GpuError>())?;
+    m.add("LimitError", py.get_type::<LimitError>())?;
+    Ok(())
 }
 
 /// A NumPy float32 array as a host tensor (one copy: the host side of the upload).
@@ -179,7 +290,9 @@ impl NativeModel {
         let image = image.map(|i| host(&i, "image")).transpose()?;
         let logits = py
             .detach(|| {
-                let windows = (window > 0).then(|| Windows::new(window, hop)).transpose()?;
+                let windows = (window > 0)
+                    .then(|| Windows::new(window, hop))
+                    .transpose()?;
                 self.session
                     .segment_logits(&motion, image.as_ref(), windows, batch)
             })
@@ -203,7 +316,11 @@ type Labels<'py> = (
     Bound<'py, PyArrayDyn<f32>>,
 );
 
-fn returned<'py>(py: Python<'py>, classes: usize, done: segmenter::Labels) -> PyResult<Labels<'py>> {
+fn returned<'py>(
+    py: Python<'py>,
+    classes: usize,
+    done: segmenter::Labels,
+) -> PyResult<Labels<'py>> {
     let frames = done.labels.len();
     let scores = HostTensor::new(vec![frames, classes], done.scores);
     Ok((
@@ -347,7 +464,9 @@ fn label_segments(
 /// A built-in layout's (or a layout file's) JSON, checked.
 #[pyfunction]
 fn layout_json(name_or_file: &str) -> PyResult<String> {
-    Layout::parse(name_or_file).map(|l| l.to_json()).map_err(py_err)
+    Layout::parse(name_or_file)
+        .map(|l| l.to_json())
+        .map_err(py_err)
 }
 
 /// Every wgpu adapter this machine has: name, backend, device type, driver.
@@ -401,5 +520,6 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(scene, m)?)?;
     m.add_function(wrap_pyfunction!(layout_json, m)?)?;
     m.add("CLASS_NAMES", Layout::bimacs().classes().to_vec())?;
+    add_exceptions(m)?;
     Ok(())
 }

@@ -164,9 +164,21 @@ def test_errors_are_python_exceptions(tmp_path):
         mmgcn.Model(mmgcn.demo_weights(), precision="f16")
     with pytest.raises(RuntimeError):
         mmgcn.Model(mmgcn.demo_weights(), device="no adapter is called this")
+    with pytest.raises(mmgcn.AdapterNotFoundError):
+        mmgcn.Model(mmgcn.demo_weights(), device="no adapter is called this")
+    with pytest.raises(mmgcn.FileError):
+        mmgcn.Model(tmp_path / "missing.safetensors", device="cpu")
+    with pytest.raises(mmgcn.InvalidInputError, match="not a readable safetensors"):
+        mmgcn.Model(bad, device="cpu")
     model = mmgcn.Model(mmgcn.demo_weights(), device="cpu")
     with pytest.raises(ValueError, match="25 nodes"):
         model.forward(np.zeros((1, 3, 30, 25, 1), np.float32))
+    # Each kind is its own class, and a subclass of the built-in callers caught before.
+    with pytest.raises(mmgcn.ShapeError):
+        model.forward(np.zeros((1, 3, 30, 25, 1), np.float32))
+    assert issubclass(mmgcn.ShapeError, ValueError)
+    assert issubclass(mmgcn.LimitError, RuntimeError)
+    assert not issubclass(mmgcn.ShapeError, mmgcn.WeightsError)
     x = np.zeros((1, 3, 30, 26, 1), np.float32)
     x[0, 1, 7, 4, 0] = np.nan
     with pytest.raises(ValueError, match="frame 7"):

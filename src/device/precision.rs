@@ -167,13 +167,13 @@ mod tests {
         assert!(f16.starts_with("enable f16;\n") && f16.contains("alias Elem = f16;"));
         let e = Precision::F16
             .specialise(
-                "kernels/k.wgsl",
+                "kernels/shared/elementwise.wgsl",
                 "@group(0) @binding(0) var<storage> x: array<f32>;",
             )
             .unwrap_err()
             .to_string();
         assert!(
-            e.contains("kernels/k.wgsl") && e.contains("alias Elem = f32;"),
+            e.contains("kernels/shared/elementwise.wgsl") && e.contains("alias Elem = f32;"),
             "{e}"
         );
         let words = "@group(0) @binding(0) var<storage, read_write> y: array<u32>;";

@@ -22,7 +22,34 @@ import numpy as np
 from . import _native
 from ._native import adapters, demo_weights, scene
 
+# One exception per kind of the library's error: ValueError subclasses for input
+# (ShapeError, ParamError, FileError, WeightsError, InvalidInputError), RuntimeError
+# subclasses for devices and limits (NoAdapterError, AdapterNotFoundError,
+# RequestDeviceError, GpuError, LimitError, whose ``kind`` names the limit).
+from ._native import (
+    AdapterNotFoundError,
+    FileError,
+    GpuError,
+    InvalidInputError,
+    LimitError,
+    NoAdapterError,
+    ParamError,
+    RequestDeviceError,
+    ShapeError,
+    WeightsError,
+)
+
 __all__ = [
+    "AdapterNotFoundError",
+    "FileError",
+    "GpuError",
+    "InvalidInputError",
+    "LimitError",
+    "NoAdapterError",
+    "ParamError",
+    "RequestDeviceError",
+    "ShapeError",
+    "WeightsError",
     "CLASS_NAMES",
     "Labels",
     "Model",
