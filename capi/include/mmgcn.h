@@ -222,7 +222,8 @@ enum MmgcnStatus mmgcn_model_kind(const struct MmgcnModel *model, const char **o
 // What was opened and why, e.g. "the native CPU executor, 2 threads (the `cpu` device)".
 enum MmgcnStatus mmgcn_model_device(const struct MmgcnModel *model, const char **out);
 
-// The executor's storage precision: "f32", "f16" or "f64".
+// The executor's storage precision: "f32" or "f16" (the reference executor, which
+// computes in f64, says "f32": its outputs are compared as f32's are).
 enum MmgcnStatus mmgcn_model_precision(const struct MmgcnModel *model, const char **out);
 
 // The model's layout as JSON (nodes, links, coordinates, confidence, classes; the schema of

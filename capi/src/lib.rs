@@ -580,7 +580,8 @@ pub unsafe extern "C" fn mmgcn_model_device(
     unsafe { model_text(model, out, |m| Ok(&m.device)) }
 }
 
-/// The executor's storage precision: "f32", "f16" or "f64".
+/// The executor's storage precision: "f32" or "f16" (the reference executor, which
+/// computes in f64, says "f32": its outputs are compared as f32's are).
 #[unsafe(no_mangle)]
 pub unsafe extern "C" fn mmgcn_model_precision(
     model: *const MmgcnModel,

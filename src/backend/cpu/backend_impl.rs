@@ -343,7 +343,7 @@ impl BackendImpl for Cpu {
 
     fn layer_norm_impl(&self, out: Vec<usize>, x: &CpuTensor, eps: f64) -> Result<CpuTensor> {
         self.run_op("layer_norm", numel(&out), || {
-            volume::layer_norm(self, x, eps)
+            normalization::layer_norm(self, x, eps)
         })
     }
 }

@@ -5,10 +5,13 @@
 //! and errors (`crate::ops`), so a model written once runs here unchanged. Buffers are
 //! recycled by size: after the first forward at an (N, T) a forward allocates nothing.
 //!
-//! One file per op family: `conv` (1x1, K x 1, node-collapsing and 3D convs; its AVX-512
-//! kernels in `packed_gemm` (AVX-512 and AVX2) and `direct3d`), `graph` (the
-//! PGCN and CTR-GC graph ops), `elementwise` (affine, encoding, activations, layout), `pool`
-//! (pooling, resizes, LayerNorm).
+//! One file per op group, named as in `crate::ops`: `conv` (1x1, K x 1 and node convs),
+//! `graph_conv` (the PGCN and CTR-GC graph ops), `elementwise`, `encoding`, `layout`,
+//! `normalization` (the channel affine, LayerNorm), `pool`, `resize`, `volume` (conv3d, 3D
+//! pooling). Their engines: `packed_gemm` (the AVX-512 / AVX2 conv GEMM with fused
+//! epilogues), `matmul` (the `gemm` crate), `winograd` and `temporal_shape` (the K x 1
+//! convs' Winograd form and shared shapes), `direct3d` (the direct conv3d), `arena` (buffer
+//! reuse); `backend_impl.rs` implements `BackendImpl` over them.
 
 mod arena;
 mod conv;
@@ -320,7 +323,8 @@ impl Cpu {
     }
 
     /// Convs (of every CPU executor in this process) that took the Winograd form so far, so
-    /// a test can tell that it ran.
+    /// a test can tell that it ran. A test hook, not part of the API.
+    #[doc(hidden)]
     pub fn winograd_convs() -> u64 {
         WINOGRAD_CONVS.load(std::sync::atomic::Ordering::Relaxed)
     }
@@ -362,6 +366,7 @@ impl Cpu {
     }
 
     /// Ops (of every CPU executor in this process) that chose an AVX-512 kernel so far.
+    #[doc(hidden)]
     pub fn avx512_ops() -> u64 {
         AVX512_OPS.load(std::sync::atomic::Ordering::Relaxed)
     }

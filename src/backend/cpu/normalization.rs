@@ -1,4 +1,5 @@
-//! The per-channel (or per-node) affine that folded BatchNorms and data_bn become.
+//! The per-channel (or per-node) affine that folded BatchNorms and data_bn become, and
+//! MMGCN's LayerNorm.
 
 use rayon::prelude::*;
 
@@ -34,4 +35,23 @@ pub(super) fn channel_affine(
         });
     relu(&mut y, act);
     cpu.tensor(s, y)
+}
+
+/// LayerNorm of each sample of x (N, ...), weight 1, bias 0; the mean and then the variance
+/// about it summed in f64 (a large mean would cancel a one-pass f32 variance).
+pub(super) fn layer_norm(cpu: &Cpu, x: &CpuTensor, eps: f64) -> CpuTensor {
+    let n = x.shape()[0];
+    let per = x.numel() / n;
+    let mut y = cpu.buffer(x.numel());
+    y.par_chunks_mut(per)
+        .zip(x.data().par_chunks(per))
+        .for_each(|(out, src)| {
+            let mean = src.iter().map(|&e| e as f64).sum::<f64>() / per as f64;
+            let var = src.iter().map(|&e| (e as f64 - mean).powi(2)).sum::<f64>() / per as f64;
+            let inv = 1.0 / (var + eps).sqrt();
+            out.iter_mut()
+                .zip(src)
+                .for_each(|(o, &e)| *o = ((e as f64 - mean) * inv) as f32);
+        });
+    cpu.tensor(x.shape(), y)
 }

@@ -1,7 +1,7 @@
-//! The volume ops of the image encoder: conv3d, 3D max pooling and LayerNorm. 3D convs run
+//! The volume ops of the image encoder: conv3d and 3D max pooling. 3D convs run
 //! as the AVX-512 direct convolution (`direct3d`) where the CPU has it, else as GEMMs over
 //! im2col columns built one block of output positions at a time (the whole matrix of the
-//! image encoder's conv3 would be 0.4 GB). Pooling and LayerNorm are direct loops, parallel
+//! image encoder's conv3 would be 0.4 GB). Pooling is a direct loop, parallel
 //! over (sample, channel) planes.
 
 use rayon::prelude::*;
@@ -326,23 +326,4 @@ fn max_along(
             }
         }
     }
-}
-
-/// LayerNorm of each sample of x (N, ...), weight 1, bias 0; the mean and then the variance
-/// about it summed in f64 (a large mean would cancel a one-pass f32 variance).
-pub(super) fn layer_norm(cpu: &Cpu, x: &CpuTensor, eps: f64) -> CpuTensor {
-    let n = x.shape()[0];
-    let per = x.numel() / n;
-    let mut y = cpu.buffer(x.numel());
-    y.par_chunks_mut(per)
-        .zip(x.data().par_chunks(per))
-        .for_each(|(out, src)| {
-            let mean = src.iter().map(|&e| e as f64).sum::<f64>() / per as f64;
-            let var = src.iter().map(|&e| (e as f64 - mean).powi(2)).sum::<f64>() / per as f64;
-            let inv = 1.0 / (var + eps).sqrt();
-            out.iter_mut()
-                .zip(src)
-                .for_each(|(o, &e)| *o = ((e as f64 - mean) * inv) as f32);
-        });
-    cpu.tensor(x.shape(), y)
 }

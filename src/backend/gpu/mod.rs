@@ -321,7 +321,7 @@ impl BackendImpl for Gpu {
     }
 
     fn layer_norm_impl(&self, _out: Vec<usize>, x: &GpuTensor, eps: f64) -> Result<GpuTensor> {
-        volume::layer_norm(&self.ctx, x, eps)
+        normalization::layer_norm(&self.ctx, x, eps)
     }
 }
 

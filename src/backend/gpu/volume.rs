@@ -1,4 +1,4 @@
-//! The wgpu wrappers of conv3d, 3D max pooling and layer norm of the image encoder.
+//! The wgpu wrappers of the image encoder's conv3d and 3D max pooling.
 //! Parameters and shape rules: [`crate::ops::volume`]; kernels: `kernels/`.
 
 use mmgcn_reference::Window3d;
@@ -11,7 +11,7 @@ use super::u32_of;
 use crate::device::Overrides;
 use crate::device::kernel;
 use crate::device::{Context, Kernel};
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::ops::volume::*;
 use crate::tensor::GpuTensor;
 
@@ -25,8 +25,6 @@ const TILED_CONV3D: Kernel = kernel!(tiled / conv3d);
 const TILED_CONV3D_VEC4: Kernel = kernel!(tiled / conv3d_vec4);
 
 const MAX_POOL3D: Kernel = kernel!(max_pool3d);
-
-const LAYER_NORM: Kernel = kernel!(layer_norm);
 
 /// The generated blocked conv3d's tiling (`tools/gen_conv_kernels.py`, CONV3D): 8 x 4
 /// invocations, each 16 output channels x 8 positions, each input channel's taps summed apart
@@ -235,39 +233,4 @@ pub fn max_pool3d(
         pw,
     };
     super::map_elements(ctx, (OP, &MAX_POOL3D), &Overrides::new(), x, &out, params)
-}
-
-/// LayerNorm over all axes but the first, weight 1 and bias 0: `(x - mean) / sqrt(var + eps)`
-/// per sample. x: (N, ...). Kernel `kernels/shared/layer_norm.wgsl` (one workgroup per sample).
-pub fn layer_norm(ctx: &Context, x: &GpuTensor, eps: f64) -> Result<GpuTensor> {
-    const OP: &str = "layer_norm";
-    let n = x.shape()[0];
-    let per = x.numel() / n;
-    // Three strided passes of 256 invocations and two 8-step tree reductions.
-    let pass = super::nested_loop_trips(&[per.div_ceil(256) as u64]);
-    ctx.check_loop_trips(OP, 3 * pass + 2 * super::nested_loop_trips(&[8]))?;
-    let y = GpuTensor::uninit_as(ctx, OP, x.shape(), x.precision())?;
-    let params = LayerNormParams {
-        n: u32_of(OP, "batch", n)?,
-        len: u32_of(OP, "elements per sample", per)?,
-        ..Default::default()
-    };
-    let max = ctx.limits().max_compute_workgroups_per_dimension as usize;
-    if n > max {
-        return Err(Error::Limit {
-            kind: crate::error::LimitKind::Workgroup,
-            op: OP,
-            what: "samples (one workgroup each)",
-            needed: n as u64,
-            limit: max as u64,
-        });
-    }
-    ctx.dispatch(
-        &LAYER_NORM,
-        &Overrides::new().value("EPS", eps),
-        bytemuck::bytes_of(&params),
-        &[x.binding(), y.binding()],
-        [n as u32, 1, 1],
-    )?;
-    Ok(y)
 }
