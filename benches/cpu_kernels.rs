@@ -19,7 +19,7 @@
 use std::time::Instant;
 
 use mmgcn::HostTensor;
-use mmgcn::backend::{Backend, BackendImpl, Cpu, Reference, Simd};
+use mmgcn::backend::{Backend, BackendImpl, Cpu, CpuKernels, Reference};
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::{Pointwise, Temporal};
 use mmgcn::ops::volume::Conv3d;
@@ -211,12 +211,13 @@ fn main() {
         None => Cpu::new(),
     };
     // A level with `:direct` runs its K x 1 convs without the Winograd form.
-    let asked: Vec<(Simd, bool)> = value("--levels")
+    let asked: Vec<(CpuKernels, bool)> = value("--levels")
         .unwrap_or_else(|| "native,portable".into())
         .split(',')
         .map(|l| {
             let (level, form) = l.split_once(':').unwrap_or((l, ""));
-            let level = Simd::parse(level).expect("--levels: native, avx512, avx2 or portable");
+            let level =
+                CpuKernels::parse(level).expect("--levels: native, avx512, avx2 or portable");
             match form {
                 "" => (level, true),
                 "direct" => (level, false),
@@ -231,7 +232,7 @@ fn main() {
         .collect();
     let executors: Vec<Cpu> = asked
         .iter()
-        .map(|&(l, winograd)| cpu.clone().with_simd(l).with_winograd(winograd))
+        .map(|&(l, winograd)| cpu.clone().with_cpu_kernels(l).with_winograd(winograd))
         .collect();
     let names: Vec<String> = executors.iter().map(|e| e.describe()).collect();
     println!("executors: {}", names.join(" / "));

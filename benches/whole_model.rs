@@ -653,7 +653,7 @@ fn profile_cell(cpu: &Cpu, model: &Model<Cpu>, cell: &Cell, o: &Options) {
     if !o.profile {
         return;
     }
-    let peak = cpu_profile::fma_peak(cpu.simd_level(), cpu.threads());
+    let peak = cpu_profile::fma_peak(cpu.cpu_kernels_level(), cpu.threads());
     println!(
         "{} T {} N {}, {}:",
         model.kind(),

@@ -47,6 +47,8 @@
 pub mod backend;
 pub mod device;
 pub mod error;
+#[cfg(feature = "gpu")]
+pub mod gpu_tensor;
 pub mod graph;
 pub mod host_memory;
 pub mod io;
@@ -61,8 +63,11 @@ pub mod scenes;
 pub mod segmenter;
 pub mod session;
 pub mod synthetic;
+/// The old path of [`gpu_tensor`], kept for one release.
 #[cfg(feature = "gpu")]
-pub mod tensor;
+pub mod tensor {
+    pub use crate::gpu_tensor::*;
+}
 /// The checkpoint reader's old path, kept for one release: it is [`io::safetensors`] now.
 pub mod weights {
     pub use crate::io::safetensors::*;

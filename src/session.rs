@@ -19,7 +19,7 @@ use mmgcn_reference::HostTensor;
 
 use std::sync::Arc;
 
-use crate::backend::{Backend, Executor, Simd, Visit};
+use crate::backend::{Backend, CpuKernels, Executor, Visit};
 use crate::device::{DeviceOptions, Precision};
 use crate::error::Result;
 use crate::io::safetensors::WeightFile;
@@ -38,7 +38,7 @@ pub struct SessionOptions {
     /// The native CPU executor's threads (all cores, or `RAYON_NUM_THREADS`, when None).
     pub threads: Option<usize>,
     /// The native CPU executor's SIMD level (`MMGCN_CPU_KERNELS`, else native, when None).
-    pub cpu_kernels: Option<Simd>,
+    pub cpu_kernels: Option<CpuKernels>,
     /// A wgpu adapter's kernel family and storage precision.
     pub device_options: DeviceOptions,
     /// The layout of a checkpoint that carries none (see [`Layout::for_checkpoint`]).

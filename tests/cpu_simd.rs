@@ -8,7 +8,7 @@ mod common;
 
 use common::{assert_close, in_ci, random, rng};
 use mmgcn::HostTensor;
-use mmgcn::backend::{Backend, BackendImpl, Cpu, Reference, Simd};
+use mmgcn::backend::{Backend, BackendImpl, Cpu, CpuKernels, Reference};
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::{Pointwise, Temporal};
 use mmgcn::ops::volume::Conv3d;
@@ -26,11 +26,11 @@ fn has_avx512f() -> bool {
 
 #[test]
 fn each_op_with_an_avx512_kernel_runs_it_where_the_cpu_has_avx512() {
-    let cpu = Cpu::new().with_simd(Simd::Native);
+    let cpu = Cpu::new().with_cpu_kernels(CpuKernels::Widest);
     if in_ci() {
-        let forced = ["MMGCN_SIMD", "MMGCN_CPU_KERNELS"]
-            .iter()
-            .any(|v| std::env::var(v).is_ok_and(|s| !matches!(s.trim(), "native" | "auto" | "")));
+        let forced = ["MMGCN_SIMD", "MMGCN_CPU_KERNELS"].iter().any(|v| {
+            std::env::var(v).is_ok_and(|s| !matches!(s.trim(), "widest" | "native" | "auto" | ""))
+        });
         assert!(
             !forced,
             "CI=true with a SIMD level forced: the widest kernels would go untested"
@@ -132,18 +132,22 @@ fn run(
 /// passes and column halves). Without AVX2 the level says what runs instead.
 #[test]
 fn the_avx2_kernels_equal_the_avx512_ones_to_the_bit() {
-    let avx2 = Cpu::with_threads(2).unwrap().with_simd(Simd::Avx2);
-    if Simd::Avx2.effective() != Simd::Avx2 {
-        assert_ne!(avx2.simd_level(), Simd::Avx2);
+    let avx2 = Cpu::with_threads(2)
+        .unwrap()
+        .with_cpu_kernels(CpuKernels::Avx2);
+    if CpuKernels::Avx2.effective() != CpuKernels::Avx2 {
+        assert_ne!(avx2.cpu_kernels_level(), CpuKernels::Avx2);
         eprintln!(
             "no AVX2 + FMA on this CPU: the {} level runs",
-            avx2.simd_level()
+            avx2.cpu_kernels_level()
         );
         return;
     }
-    assert_eq!(avx2.simd_level(), Simd::Avx2);
+    assert_eq!(avx2.cpu_kernels_level(), CpuKernels::Avx2);
     assert!(avx2.describe().contains("AVX2"), "{}", avx2.describe());
-    let wide = Cpu::with_threads(2).unwrap().with_simd(Simd::Native);
+    let wide = Cpu::with_threads(2)
+        .unwrap()
+        .with_cpu_kernels(CpuKernels::Widest);
     let mut r = rng(2);
     for (n, cin, cout, t) in [(1, 300, 13, 7), (3, 48, 37, 29), (2, 20, 6, 1)] {
         let x = random(&mut r, &[n, cin, t, 26], 1.0);

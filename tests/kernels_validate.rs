@@ -104,8 +104,8 @@ fn every_kernel_documents_its_bindings_and_is_used() {
 fn generated_kernels_are_their_generators_output() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let generators = [
-        ("tools/gen_conv_kernels.py", root.join("kernels/blocked")),
-        ("tools/gen_gpu_kernels.py", root.join("kernels/tiled")),
+        ("tools/gen_blocked_kernels.py", root.join("kernels/blocked")),
+        ("tools/gen_tiled_kernels.py", root.join("kernels/tiled")),
         ("tools/gen_coop_kernels.py", root.join("kernels/coop")),
     ];
     let scratch = std::env::temp_dir().join(format!("mmgcn_kernels_{}", std::process::id()));

@@ -16,7 +16,7 @@ use std::sync::Arc;
 use common::{assert_close, random, rng};
 use mmgcn::HostTensor;
 use mmgcn::backend::{Backend, BackendImpl, Gpu, Reference, Window3d};
-use mmgcn::device::{AdapterChoice, Context, DeviceOptions, KernelChoice, SOFTWARE_LOOP_BUDGET};
+use mmgcn::device::{AdapterChoice, Context, DeviceOptions, FALLBACK_LOOP_BUDGET, KernelChoice};
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::{NodeConv, Pointwise, Temporal};
 use mmgcn::ops::pool::MaxPool;
@@ -124,7 +124,7 @@ fn the_adapter_keeps_its_loop_budget_and_cuts_loops_beyond_llvmpipes_counter() {
         eprintln!("{}: no loop budget (a hardware adapter)", ctx.adapter());
         return;
     };
-    assert_eq!(budget, SOFTWARE_LOOP_BUDGET);
+    assert_eq!(budget, FALLBACK_LOOP_BUDGET);
     // Nested loops whose trips (inner + 1 per outer iteration, + 1 to end the outer loop)
     // fill the budget complete in full: the ops' count and margin are safe.
     let inner = 99;

@@ -10,7 +10,7 @@ mod common;
 
 use common::{assert_close, random, rng};
 use mmgcn::HostTensor;
-use mmgcn::backend::{Backend, BackendImpl, Cpu, Reference, Simd};
+use mmgcn::backend::{Backend, BackendImpl, Cpu, CpuKernels, Reference};
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::Temporal;
 use mmgcn_reference::ErrorStats;
@@ -109,7 +109,7 @@ fn inputs(c: &Case, seed: u64) -> Vec<HostTensor> {
 #[test]
 fn the_winograd_form_matches_the_reference_across_its_thresholds() {
     let cpu = Cpu::with_threads(2).unwrap();
-    if cpu.simd_level() == Simd::Portable {
+    if cpu.cpu_kernels_level() == CpuKernels::Portable {
         eprintln!("no AVX2 + FMA here: the form does not run");
         return;
     }
@@ -248,9 +248,15 @@ fn convs_off_the_forms_sizes_run_direct() {
 /// that sum alike).
 #[test]
 fn the_winograd_form_is_the_same_at_avx2_and_avx512() {
-    let wide = Cpu::with_threads(2).unwrap().with_simd(Simd::Native);
-    let avx2 = Cpu::with_threads(2).unwrap().with_simd(Simd::Avx2);
-    if wide.simd_level() != Simd::Avx512 || avx2.simd_level() != Simd::Avx2 {
+    let wide = Cpu::with_threads(2)
+        .unwrap()
+        .with_cpu_kernels(CpuKernels::Widest);
+    let avx2 = Cpu::with_threads(2)
+        .unwrap()
+        .with_cpu_kernels(CpuKernels::Avx2);
+    if wide.cpu_kernels_level() != CpuKernels::Avx512
+        || avx2.cpu_kernels_level() != CpuKernels::Avx2
+    {
         eprintln!("this CPU lacks one of the two levels");
         return;
     }

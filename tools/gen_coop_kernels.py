@@ -5,7 +5,7 @@ and for each its emulated twin (`*_emulated.wgsl`), which runs on any adapter wi
 
 The GEMM is the tiled family's, y (Cout x columns) = w (Cout x depth) . B (depth x columns),
 with B defined by the same `columns()`, `x_sample()`, `column()` and `rhs()` functions
-(tools/gen_gpu_kernels.py). A workgroup of SUBGROUPS subgroups owns a TILE x TILE tile of y;
+(tools/gen_tiled_kernels.py). A workgroup of SUBGROUPS subgroups owns a TILE x TILE tile of y;
 each subgroup a REGION x REGION region of it, as (REGION / FRAG)^2 accumulator fragments of
 FRAG x FRAG f32. Per step of KSTEP depth indices the workgroup stages w's TILE x KSTEP block
 and B's KSTEP x TILE block in workgroup memory as f16, each value split into a high and a low
@@ -30,7 +30,7 @@ import os
 import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-import gen_gpu_kernels as tiled  # noqa: E402  (the shared definitions of B)
+import gen_tiled_kernels as tiled  # noqa: E402  (the shared definitions of B)
 
 # The fragment's M = N = K, as the adapter reports: 16 x 16 x 16 f16 -> f32 (NVIDIA, AMD RDNA3)
 # or 8 x 8 x 8 (Apple's simdgroup matrices). One set of kernels a size; `configure` picks.

@@ -4,15 +4,15 @@
 use std::time::Instant;
 
 use mmgcn::HostTensor;
-use mmgcn::backend::{BackendImpl, Cpu, Simd};
+use mmgcn::backend::{BackendImpl, Cpu, CpuKernels};
 use mmgcn::model::Model;
 
 /// FLOP/s of `threads` threads each running independent FMA chains at the vector width of
 /// `level` (AVX-512: 16 lanes, AVX2: 8), measured here: the peak the ops' rates are put
 /// against. Twelve chains cover the FMA latency (4 cycles) on two ports.
-pub fn fma_peak(level: Simd, threads: usize) -> f64 {
+pub fn fma_peak(level: CpuKernels, threads: usize) -> f64 {
     const STEPS: u64 = 20_000_000;
-    let lanes: u64 = if level == Simd::Avx512 { 16 } else { 8 };
+    let lanes: u64 = if level == CpuKernels::Avx512 { 16 } else { 8 };
     let t0 = Instant::now();
     std::thread::scope(|s| {
         for _ in 0..threads.max(1) {
@@ -22,10 +22,10 @@ pub fn fma_peak(level: Simd, threads: usize) -> f64 {
     (threads.max(1) as u64 * STEPS * 12 * lanes * 2) as f64 / t0.elapsed().as_secs_f64()
 }
 
-fn fma_chains(level: Simd, steps: u64) -> f32 {
+fn fma_chains(level: CpuKernels, steps: u64) -> f32 {
     #[cfg(target_arch = "x86_64")]
     {
-        if level == Simd::Avx512 && std::arch::is_x86_feature_detected!("avx512f") {
+        if level == CpuKernels::Avx512 && std::arch::is_x86_feature_detected!("avx512f") {
             // SAFETY: the CPU has AVX-512F (checked above).
             return unsafe { chains_avx512(steps) };
         }

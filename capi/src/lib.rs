@@ -12,7 +12,7 @@ use std::ffi::{CStr, CString, c_char};
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::path::Path;
 
-use mmgcn::backend::Simd;
+use mmgcn::backend::CpuKernels;
 use mmgcn::device::{KernelChoice, Precision};
 use mmgcn::error::LimitKind;
 use mmgcn::io::safetensors::WeightFile;
@@ -78,7 +78,7 @@ pub enum MmgcnErrorKind {
     LimitBuffer = 12,
     /// A workgroup's size, memory or count (`MMGCN_STATUS_LIMIT`).
     LimitWorkgroup = 13,
-    /// A software adapter's loop budget (`MMGCN_STATUS_LIMIT`).
+    /// The fallback adapter's loop budget (`MMGCN_STATUS_LIMIT`).
     LimitLoopBudget = 14,
     /// A size the kernels take as a 32-bit integer (`MMGCN_STATUS_LIMIT`).
     LimitU32 = 15,
@@ -328,7 +328,7 @@ pub unsafe extern "C" fn mmgcn_options_free(options: *mut MmgcnOptions) {
 }
 
 /// The executor: "auto" (a hardware GPU, else the native CPU executor), "gpu", "fallback"
-/// (the software adapter), "cpu", "reference" (f64 loops), or part of an adapter's name.
+/// (the fallback adapter, a CPU one such as lavapipe), "cpu", "reference" (f64 loops), or part of an adapter's name.
 #[unsafe(no_mangle)]
 pub unsafe extern "C" fn mmgcn_options_set_device(
     options: *mut MmgcnOptions,
@@ -375,8 +375,8 @@ pub unsafe extern "C" fn mmgcn_options_set_kernels(
     })
 }
 
-/// The native CPU executor's SIMD level: "native" (the widest this CPU has; the default, or
-/// MMGCN_CPU_KERNELS), "avx512", "avx2" or "portable". A level the CPU lacks comes down to
+/// The native CPU executor's kernels: "widest" (the widest this CPU has; the default, or
+/// MMGCN_CPU_KERNELS; "native" is its old spelling), "avx512", "avx2" or "portable". A level the CPU lacks comes down to
 /// the widest it has.
 #[unsafe(no_mangle)]
 pub unsafe extern "C" fn mmgcn_options_set_cpu_kernels(
@@ -385,7 +385,7 @@ pub unsafe extern "C" fn mmgcn_options_set_cpu_kernels(
 ) -> MmgcnStatus {
     call(|| unsafe {
         let o = deref_mut(options, "options")?;
-        o.inner.cpu_kernels = Some(Simd::parse(text(level, "level")?).map_err(argument)?);
+        o.inner.cpu_kernels = Some(CpuKernels::parse(text(level, "level")?).map_err(argument)?);
         Ok(())
     })
 }

@@ -7,7 +7,7 @@
 
 use std::sync::Mutex;
 
-use mmgcn::backend::Simd;
+use mmgcn::backend::CpuKernels;
 use mmgcn::device::{Context, DeviceOptions, KernelChoice, Precision};
 use mmgcn::error::LimitKind;
 use mmgcn::io::safetensors::WeightFile;
@@ -189,7 +189,10 @@ impl NativeModel {
         let options = SessionOptions {
             device: device.to_string(),
             threads,
-            cpu_kernels: cpu_kernels.map(Simd::parse).transpose().map_err(py_err)?,
+            cpu_kernels: cpu_kernels
+                .map(CpuKernels::parse)
+                .transpose()
+                .map_err(py_err)?,
             device_options: DeviceOptions {
                 kernels: KernelChoice::parse(kernels).map_err(py_err)?,
                 precision: Precision::parse(precision).map_err(py_err)?,

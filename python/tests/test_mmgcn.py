@@ -338,7 +338,7 @@ def test_cpu_kernel_levels_agree_with_each_other_and_bad_ones_are_refused():
     motion, _ = mmgcn.demo_scene()
     window = np.ascontiguousarray(motion[:, :, :97])
     logits = {}
-    for level in ["native", "avx512", "avx2", "portable"]:
+    for level in ["widest", "native", "avx512", "avx2", "portable"]:
         model = mmgcn.Model(weights, device="cpu", cpu_kernels=level)
         logits[level] = model.forward(window)
     for level, got in logits.items():

@@ -1,4 +1,4 @@
-//! Elementwise ops and channel concatenation.
+//! Elementwise ops: activations and sums.
 
 use crate::HostTensor;
 
@@ -24,37 +24,10 @@ pub fn add(a: &HostTensor<f64>, b: &HostTensor<f64>) -> HostTensor<f64> {
     HostTensor::from_fn(a.shape().to_vec(), |i| a.data()[i] + b.data()[i])
 }
 
-/// Concatenation along axis 1: every input is (N, C_i, ...rest) with the same N and rest.
-pub fn concat_channels(xs: &[&HostTensor<f64>]) -> HostTensor<f64> {
-    assert!(!xs.is_empty(), "concat_channels: no inputs");
-    let first = xs[0].shape();
-    let n = first[0];
-    let rest = &first[2..];
-    let inner: usize = rest.iter().product();
-    for x in xs {
-        assert!(
-            x.shape()[0] == n && &x.shape()[2..] == rest,
-            "concat_channels: {:?} vs {:?}",
-            x.shape(),
-            first
-        );
-    }
-    let c_total: usize = xs.iter().map(|x| x.shape()[1]).sum();
-    let mut shape = vec![n, c_total];
-    shape.extend_from_slice(rest);
-    let mut data = Vec::with_capacity(n * c_total * inner);
-    for b in 0..n {
-        for x in xs {
-            let block = x.shape()[1] * inner;
-            data.extend_from_slice(&x.data()[b * block..(b + 1) * block]);
-        }
-    }
-    HostTensor::new(shape, data)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::concat_channels;
 
     #[test]
     fn activations_by_hand() {

@@ -20,8 +20,9 @@ pub mod compare;
 pub mod conv;
 pub mod elementwise;
 pub mod encoding;
-pub mod graph;
-pub mod norm;
+pub mod graph_conv;
+pub mod layout;
+pub mod normalization;
 pub mod pool;
 pub mod resize;
 pub mod tensor;
@@ -29,11 +30,18 @@ pub mod volume;
 
 pub use compare::ErrorStats;
 pub use conv::{Conv2dParams, conv2d};
-pub use elementwise::{add, concat_channels, relu, sigmoid, tanh};
+pub use elementwise::{add, relu, sigmoid, tanh};
 pub use encoding::{sinusoidal_encoding, sinusoidal_frequency};
-pub use graph::{ctr_aggregate, ctr_relation, graph_aggregate, pgcn_attention};
-pub use norm::{BatchNorm, batch_norm, channel_affine, data_batch_norm};
-pub use pool::{adaptive_avg_pool, adaptive_bin, max_pool_temporal, narrow_channels};
+pub use graph_conv::{ctr_aggregate, ctr_relation, graph_aggregate, pgcn_attention};
+pub use layout::{concat_channels, narrow_channels};
+pub use normalization::{BatchNorm, batch_norm, channel_affine, data_batch_norm, layer_norm};
+pub use pool::{adaptive_avg_pool, adaptive_bin, max_pool_temporal};
 pub use resize::{nearest_source, resize_bilinear, resize_nearest};
 pub use tensor::{Element, HostTensor};
-pub use volume::{Window3d, conv3d, layer_norm, max_pool3d};
+pub use volume::{Window3d, conv3d, max_pool3d};
+
+/// The old module names, kept for one release: the files are named as the crate's op groups.
+#[deprecated(note = "renamed graph_conv")]
+pub use graph_conv as graph;
+#[deprecated(note = "renamed normalization")]
+pub use normalization as norm;

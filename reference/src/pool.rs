@@ -1,4 +1,4 @@
-//! Pooling over (T, V) and channel slicing.
+//! Pooling over (T, V).
 
 use crate::HostTensor;
 
@@ -52,26 +52,10 @@ pub fn adaptive_avg_pool(x: &HostTensor<f64>, out_t: usize, out_v: usize) -> Hos
     })
 }
 
-/// Channels `start .. start + len` of x (N, C, ...rest).
-pub fn narrow_channels(x: &HostTensor<f64>, start: usize, len: usize) -> HostTensor<f64> {
-    let s = x.shape();
-    assert!(
-        s.len() >= 2 && start + len <= s[1],
-        "narrow_channels: {start}+{len} of {s:?}"
-    );
-    let inner: usize = s[2..].iter().product();
-    let mut shape = s.to_vec();
-    shape[1] = len;
-    HostTensor::from_fn(shape, |idx| {
-        let within = idx % (len * inner);
-        let nn = idx / (len * inner);
-        x.data()[(nn * s[1] + start) * inner + within]
-    })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::narrow_channels;
 
     #[test]
     fn adaptive_bins_follow_pytorch() {

@@ -1,5 +1,5 @@
 //! The image encoder's 3D ops over `(N, C, D, H, W)` (D = sampled frames), as PyTorch's
-//! `Conv3d` and `MaxPool3d` define them, and the untrained `LayerNorm` of MMGCN's refinement.
+//! `Conv3d` and `MaxPool3d` define them.
 
 use crate::HostTensor;
 use crate::conv::conv_out_len;
@@ -111,26 +111,10 @@ pub fn max_pool3d(x: &HostTensor<f64>, win: Window3d) -> HostTensor<f64> {
     })
 }
 
-/// LayerNorm over everything but the batch axis, weight 1 and bias 0 (MMGCN creates it
-/// inside forward): `y = (x - mean) / sqrt(var + eps)`, biased variance, per sample.
-pub fn layer_norm(x: &HostTensor<f64>, eps: f64) -> HostTensor<f64> {
-    let n = x.shape()[0];
-    let per = x.numel() / n.max(1);
-    let mut y = x.clone();
-    for chunk in y.data_mut().chunks_mut(per.max(1)).take(n) {
-        let mean = chunk.iter().sum::<f64>() / per as f64;
-        let var = chunk.iter().map(|&v| (v - mean).powi(2)).sum::<f64>() / per as f64;
-        let inv = 1.0 / (var + eps).sqrt();
-        for v in chunk.iter_mut() {
-            *v = (*v - mean) * inv;
-        }
-    }
-    y
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::layer_norm;
 
     #[test]
     fn conv3d_equals_a_sum_by_hand() {

@@ -7,7 +7,7 @@ use std::sync::Arc;
 
 #[cfg(feature = "gpu")]
 use super::Gpu;
-use super::{Backend, BackendImpl, Cpu, Reference, Simd};
+use super::{Backend, BackendImpl, Cpu, CpuKernels, Reference};
 #[cfg(feature = "gpu")]
 use crate::device::{AdapterChoice, Context};
 use crate::device::{DeviceOptions, Precision};
@@ -76,11 +76,11 @@ impl Executor {
     pub fn open_configured(
         &self,
         options: DeviceOptions,
-        cpu_kernels: Option<Simd>,
+        cpu_kernels: Option<CpuKernels>,
     ) -> Result<(Opened, String)> {
         Ok(match (self.open_with(options)?, cpu_kernels) {
             ((Opened::Cpu(cpu), said), Some(level)) => {
-                let cpu = cpu.with_simd(level);
+                let cpu = cpu.with_cpu_kernels(level);
                 let said = format!("{said}; {}", cpu.describe());
                 (Opened::Cpu(cpu), said)
             }

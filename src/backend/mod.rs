@@ -13,7 +13,9 @@ mod executor;
 mod gpu;
 mod reference;
 
-pub use cpu::{ArenaStats, Cpu, CpuTensor, Simd};
+#[allow(deprecated)]
+pub use cpu::Simd;
+pub use cpu::{ArenaStats, Cpu, CpuKernels, CpuTensor};
 pub use executor::{Executor, Opened, Visit};
 #[cfg(feature = "gpu")]
 pub use gpu::Gpu;

@@ -43,6 +43,7 @@ impl AdapterChoice {
         match s.to_ascii_lowercase().as_str() {
             "auto" => Self::Auto,
             "gpu" | "hardware" => Self::Hardware,
+            // "software": its old spelling, read for one more release.
             "fallback" | "software" => Self::Fallback,
             _ => Self::Named(s.to_string()),
         }

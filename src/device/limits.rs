@@ -15,11 +15,20 @@ use crate::error::{Error, Result};
 /// down by each iteration of any loop; at zero every loop exits early, silently. SIMD lanes
 /// that branch apart run both branches' loops, so those count together too. Measured here:
 /// a loop of 100,000 iterations stops at 65,535; nested loops stop at the same total.
-pub const LLVMPIPE_LOOP_ITERATIONS: u64 = 65_535;
+pub const LAVAPIPE_LOOP_ITERATIONS: u64 = 65_535;
 
-/// The budget the ops plan for on such adapters: llvmpipe's counter less a margin for loops
-/// the shader compilers may add that the ops' own counts leave out.
-pub const SOFTWARE_LOOP_BUDGET: u64 = LLVMPIPE_LOOP_ITERATIONS - 4_096;
+/// The old name of [`LAVAPIPE_LOOP_ITERATIONS`], kept for one release.
+#[deprecated(note = "renamed LAVAPIPE_LOOP_ITERATIONS")]
+pub const LLVMPIPE_LOOP_ITERATIONS: u64 = LAVAPIPE_LOOP_ITERATIONS;
+
+/// The budget the ops plan for on the fallback adapter (and any CPU-type one): lavapipe's
+/// counter less a margin for loops the shader compilers may add that the ops' own counts
+/// leave out.
+pub const FALLBACK_LOOP_BUDGET: u64 = LAVAPIPE_LOOP_ITERATIONS - 4_096;
+
+/// The old name of [`FALLBACK_LOOP_BUDGET`], kept for one release.
+#[deprecated(note = "renamed FALLBACK_LOOP_BUDGET")]
+pub const SOFTWARE_LOOP_BUDGET: u64 = FALLBACK_LOOP_BUDGET;
 
 /// The loop budget of an adapter: llvmpipe's counter on CPU-type adapters (Mesa's lavapipe;
 /// other software Vulkan drivers are treated alike, to be safe), none on hardware.
@@ -27,7 +36,7 @@ fn loop_budget_of(summary: &AdapterSummary) -> u64 {
     let software = summary.device_type == wgpu::DeviceType::Cpu
         || summary.name.contains("llvmpipe")
         || summary.driver.contains("llvmpipe");
-    if software { SOFTWARE_LOOP_BUDGET } else { 0 }
+    if software { FALLBACK_LOOP_BUDGET } else { 0 }
 }
 
 impl LimitCeiling {

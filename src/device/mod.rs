@@ -35,7 +35,10 @@ pub use context::Context;
 pub use counters::{DeviceStats, KernelTime, PoolStats};
 pub use family::{CoopSupport, DeviceOptions, KernelChoice, KernelFamily, LimitCeiling};
 #[cfg(feature = "gpu")]
-pub use limits::{LLVMPIPE_LOOP_ITERATIONS, SOFTWARE_LOOP_BUDGET};
+#[allow(deprecated)]
+pub use limits::{
+    FALLBACK_LOOP_BUDGET, LAVAPIPE_LOOP_ITERATIONS, LLVMPIPE_LOOP_ITERATIONS, SOFTWARE_LOOP_BUDGET,
+};
 #[cfg(feature = "gpu")]
 pub use params::Overrides;
 #[cfg(feature = "gpu")]

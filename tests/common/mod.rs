@@ -171,17 +171,18 @@ pub fn cpu() -> Option<Cpu> {
     Some(cpu.clone())
 }
 
-/// The native CPU executor with its hand-written SIMD kernels off (`Simd::Portable`):
+/// The native CPU executor with its hand-written SIMD kernels off (`CpuKernels::Portable`):
 /// the GEMM-and-loops path that CPUs without AVX-512 run, checked on every machine.
 pub fn cpu_portable() -> Option<Cpu> {
-    cpu().map(|c| c.with_simd(mmgcn::backend::Simd::Portable))
+    cpu().map(|c| c.with_cpu_kernels(mmgcn::backend::CpuKernels::Portable))
 }
 
-/// The native CPU executor held to its AVX2 + FMA kernels (`Simd::Avx2`), as on a CPU without
+/// The native CPU executor held to its AVX2 + FMA kernels (`CpuKernels::Avx2`), as on a CPU without
 /// AVX-512; None (the arm skips) on a CPU without AVX2 and FMA.
 pub fn cpu_avx2() -> Option<Cpu> {
-    use mmgcn::backend::Simd;
-    (Simd::Avx2.effective() == Simd::Avx2).then(|| cpu().unwrap().with_simd(Simd::Avx2))
+    use mmgcn::backend::CpuKernels;
+    (CpuKernels::Avx2.effective() == CpuKernels::Avx2)
+        .then(|| cpu().unwrap().with_cpu_kernels(CpuKernels::Avx2))
 }
 
 /// Instantiates test functions `fn name<B: Backend>(b: &B)` once per executor under test, as

@@ -130,8 +130,8 @@ class Model:
     precision: how a wgpu adapter stores weights and activations: ``"f32"``, or ``"f16"``
     (half the memory traffic, f32 arithmetic; the adapter needs SHADER_F16, and the native
     CPU executor and the reference raise ValueError for it).
-    cpu_kernels: the native CPU executor's SIMD level: ``"native"`` (the widest this CPU has;
-    the default, or MMGCN_CPU_KERNELS), ``"avx512"``, ``"avx2"`` or ``"portable"``; a level the
+    cpu_kernels: the native CPU executor's kernels: ``"widest"`` (the widest this CPU has;
+    the default, or MMGCN_CPU_KERNELS; ``"native"`` is its old spelling), ``"avx512"``, ``"avx2"`` or ``"portable"``; a level the
     CPU lacks comes down to the widest it has. Other executors ignore it.
     graph: the layout of a checkpoint that carries none (the authors' own, converted): a
     built-in name (``"bimacs"``, ``"ikea"``) or a layout JSON file's path. Checkpoints

@@ -23,25 +23,25 @@ use crate::ops::resize::Resize;
 use crate::ops::volume::Conv3d;
 use crate::ops::{Activation, conv_flops};
 
-use super::Simd;
+use super::CpuKernels;
 
 impl BackendImpl for Cpu {
     type Tensor = CpuTensor;
 
     fn describe(&self) -> String {
-        let level = self.simd_level();
+        let level = self.cpu_kernels_level();
         let kernels = match level {
-            Simd::Avx512 => "AVX-512 kernels".to_string(),
-            Simd::Avx2 => "AVX2 kernels".to_string(),
+            CpuKernels::Avx512 => "AVX-512 kernels".to_string(),
+            CpuKernels::Avx2 => "AVX2 kernels".to_string(),
             _ => "GEMM-only".to_string(),
         };
-        let asked = self.simd();
-        let lacking = if asked != Simd::Native && asked != level {
+        let asked = self.cpu_kernels();
+        let lacking = if asked != CpuKernels::Widest && asked != level {
             format!(" ({asked} asked; this CPU lacks it)")
         } else {
             String::new()
         };
-        let direct = if self.winograd() || level == Simd::Portable {
+        let direct = if self.winograd() || level == CpuKernels::Portable {
             ""
         } else {
             ", direct K x 1 convs"

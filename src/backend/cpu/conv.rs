@@ -194,8 +194,11 @@ pub(super) fn winograd_scratch(
         to,
         p,
     };
-    // `simd_level`, not `isa`: asking does not count as choosing an AVX-512 kernel.
-    if !cpu.winograd() || cpu.simd_level() == super::Simd::Portable || !winograd::applies(&shape) {
+    // `cpu_kernels_level`, not `isa`: asking does not count as choosing an AVX-512 kernel.
+    if !cpu.winograd()
+        || cpu.cpu_kernels_level() == super::CpuKernels::Portable
+        || !winograd::applies(&shape)
+    {
         return 0;
     }
     let weights = 5 * w.numel() / 3;

@@ -1,6 +1,6 @@
 //! The native CPU executor: f32 throughout, threads from rayon, the convolutions and graph
 //! products as packed SIMD GEMMs (its own AVX-512 or AVX2 + FMA GEMM for the 1x1 and K x 1
-//! convs, by [`Simd`] level, the `gemm` crate elsewhere), everything else as direct loops over
+//! convs, by [`CpuKernels`] level, the `gemm` crate elsewhere), everything else as direct loops over
 //! contiguous memory. It runs the same ops as the other executors with the same shape rules
 //! and errors (`crate::ops`), so a model written once runs here unchanged. Buffers are
 //! recycled by size: after the first forward at an (N, T) a forward allocates nothing.
@@ -85,13 +85,17 @@ struct PackedWeights {
     packed: Arc<AlignedVec>,
 }
 
+/// The old name of [`CpuKernels`], kept for one release.
+#[deprecated(note = "renamed CpuKernels")]
+pub type Simd = CpuKernels;
+
 /// Which of the executor's hand-written SIMD kernels it runs (where they do not, the products
 /// are the `gemm` crate's, whose micro-kernels it picks at run time, up to AVX-512).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Simd {
-    /// The widest level this CPU has: [`Simd::Avx512`] where AVX-512F exists, else
-    /// [`Simd::Avx2`] where AVX2 and FMA do, else [`Simd::Portable`].
-    Native,
+pub enum CpuKernels {
+    /// The widest level this CPU has: [`CpuKernels::Avx512`] where AVX-512F exists, else
+    /// [`CpuKernels::Avx2`] where AVX2 and FMA do, else [`CpuKernels::Portable`].
+    Widest,
     /// The AVX-512 kernels: the 1x1 / K x 1 conv GEMM, the direct conv3d, the graph
     /// aggregations.
     Avx512,
@@ -104,7 +108,7 @@ pub enum Simd {
     Portable,
 }
 
-impl Simd {
+impl CpuKernels {
     /// The environment variable that picks the level: `native` (the default), `avx512`,
     /// `avx2` or `portable`. Its other name `MMGCN_SIMD` is read too.
     pub const ENV: &'static str = "MMGCN_CPU_KERNELS";
@@ -112,14 +116,15 @@ impl Simd {
     /// `native`, `avx512`, `avx2` or `portable` (also `auto` for native).
     pub fn parse(name: &str) -> Result<Self> {
         Ok(match name.trim().to_ascii_lowercase().as_str() {
-            "native" | "auto" => Simd::Native,
-            "avx512" | "avx-512" => Simd::Avx512,
-            "avx2" => Simd::Avx2,
-            "portable" => Simd::Portable,
+            // "native" and "auto": the old spellings, read for one more release.
+            "widest" | "native" | "auto" => CpuKernels::Widest,
+            "avx512" | "avx-512" => CpuKernels::Avx512,
+            "avx2" => CpuKernels::Avx2,
+            "portable" => CpuKernels::Portable,
             other => {
                 return Err(Error::param(
                     "cpu kernels",
-                    format!("expected native, avx512, avx2 or portable; found {other:?}"),
+                    format!("expected widest, avx512, avx2 or portable; found {other:?}"),
                 ));
             }
         })
@@ -132,40 +137,40 @@ impl Simd {
             let Ok(value) = std::env::var(var) else {
                 continue;
             };
-            match Simd::parse(&value) {
+            match CpuKernels::parse(&value) {
                 Ok(level) => return level,
                 // `Cpu::new` cannot fail, so a value it cannot read is said once, not
                 // dropped in silence.
                 Err(e) => {
                     static SAID: std::sync::Once = std::sync::Once::new();
-                    SAID.call_once(|| eprintln!("mmgcn: {var}: {e}; running the native level"));
+                    SAID.call_once(|| eprintln!("mmgcn: {var}: {e}; running the widest level"));
                 }
             }
         }
-        Simd::Native
+        CpuKernels::Widest
     }
 
     /// The widest level this CPU runs.
     pub fn detected() -> Self {
         if avx512_detected() {
-            Simd::Avx512
+            CpuKernels::Avx512
         } else if avx2_detected() {
-            Simd::Avx2
+            CpuKernels::Avx2
         } else {
-            Simd::Portable
+            CpuKernels::Portable
         }
     }
 
     /// The level that runs when this one is asked for: native is the detected one, and a
     /// level the CPU lacks comes down to the widest it has.
     pub fn effective(self) -> Self {
-        let rank = |s: Simd| match s {
-            Simd::Portable => 0,
-            Simd::Avx2 => 1,
-            Simd::Avx512 | Simd::Native => 2,
+        let rank = |s: CpuKernels| match s {
+            CpuKernels::Portable => 0,
+            CpuKernels::Avx2 => 1,
+            CpuKernels::Avx512 | CpuKernels::Widest => 2,
         };
         let detected = Self::detected();
-        if self == Simd::Native || rank(self) > rank(detected) {
+        if self == CpuKernels::Widest || rank(self) > rank(detected) {
             detected
         } else {
             self
@@ -173,13 +178,13 @@ impl Simd {
     }
 }
 
-impl std::fmt::Display for Simd {
+impl std::fmt::Display for CpuKernels {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(match self {
-            Simd::Native => "native",
-            Simd::Avx512 => "avx512",
-            Simd::Avx2 => "avx2",
-            Simd::Portable => "portable",
+            CpuKernels::Widest => "widest",
+            CpuKernels::Avx512 => "avx512",
+            CpuKernels::Avx2 => "avx2",
+            CpuKernels::Portable => "portable",
         })
     }
 }
@@ -205,7 +210,7 @@ static WINOGRAD_CONVS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU
 #[derive(Clone)]
 pub struct Cpu {
     inner: Arc<Inner>,
-    simd: Simd,
+    simd: CpuKernels,
     winograd: bool,
 }
 
@@ -237,7 +242,7 @@ impl Cpu {
                 memory_limit: crate::host_memory::available().unwrap_or(0).into(),
                 packed: Mutex::default(),
             }),
-            simd: Simd::from_env(),
+            simd: CpuKernels::from_env(),
             winograd: true,
         }
     }
@@ -298,13 +303,13 @@ impl Cpu {
                 memory_limit: crate::host_memory::available().unwrap_or(0).into(),
                 packed: Mutex::default(),
             }),
-            simd: Simd::from_env(),
+            simd: CpuKernels::from_env(),
             winograd: true,
         })
     }
 
     /// The same executor (buffers, threads) running `simd`'s kernels.
-    pub fn with_simd(mut self, simd: Simd) -> Self {
+    pub fn with_cpu_kernels(mut self, simd: CpuKernels) -> Self {
         self.simd = simd;
         self
     }
@@ -330,19 +335,19 @@ impl Cpu {
     }
 
     /// The hand-written SIMD kernels this executor runs.
-    pub fn simd(&self) -> Simd {
+    pub fn cpu_kernels(&self) -> CpuKernels {
         self.simd
     }
 
-    /// The level that runs ([`Simd::effective`] of the one asked for).
-    pub fn simd_level(&self) -> Simd {
+    /// The level that runs ([`CpuKernels::effective`] of the one asked for).
+    pub fn cpu_kernels_level(&self) -> CpuKernels {
         self.simd.effective()
     }
 
     /// Whether the AVX-512 kernels (the conv GEMM, the direct conv3d, the aggregations) run
     /// here.
     pub fn runs_avx512(&self) -> bool {
-        self.simd_level() == Simd::Avx512
+        self.cpu_kernels_level() == CpuKernels::Avx512
     }
 
     /// [`Cpu::runs_avx512`], asked by an op choosing its kernel: a yes is counted
@@ -358,10 +363,10 @@ impl Cpu {
     /// The instruction set of the hand-written kernels at this level (None: the `gemm`
     /// crate's products and plain loops). An AVX-512 choice is counted as [`Cpu::avx512`]'s.
     fn isa(&self) -> Option<Isa> {
-        match self.simd_level() {
-            Simd::Avx512 => self.avx512().then_some(Isa::Avx512),
-            Simd::Avx2 => Some(Isa::Avx2),
-            Simd::Native | Simd::Portable => None,
+        match self.cpu_kernels_level() {
+            CpuKernels::Avx512 => self.avx512().then_some(Isa::Avx512),
+            CpuKernels::Avx2 => Some(Isa::Avx2),
+            CpuKernels::Widest | CpuKernels::Portable => None,
         }
     }
 

@@ -11,9 +11,9 @@ use crate::device::kernel;
 use crate::device::params::KernelParams;
 use crate::device::{Context, Kernel};
 use crate::error::Result;
+use crate::gpu_tensor::GpuTensor;
 use crate::ops::Activation;
 use crate::ops::conv::*;
-use crate::tensor::GpuTensor;
 
 pub(super) const BLOCKED_POINTWISE: ConvKernel =
     ConvKernel::new(kernel!(blocked / pointwise_conv), blocked_pointwise_trips);
@@ -23,7 +23,7 @@ pub(super) const TEMPORAL: ConvKernel = ConvKernel::new(kernel!(temporal_conv), 
 pub(super) const BLOCKED_TEMPORAL: ConvKernel =
     ConvKernel::new(kernel!(blocked / temporal_conv), blocked_temporal_trips);
 
-/// The tiled family's convs (`kernels/tiled/`, written by `tools/gen_gpu_kernels.py`).
+/// The tiled family's convs (`kernels/tiled/`, written by `tools/gen_tiled_kernels.py`).
 pub(super) const TILED_POINTWISE: ConvKernel =
     ConvKernel::new(kernel!(tiled / pointwise_conv), tiled_conv_trips);
 
@@ -95,7 +95,7 @@ const TEMPORAL_TILING: Tiling = Tiling::Blocked {
     block: (4, 4),
 };
 
-/// The generated blocked kernels (`tools/gen_conv_kernels.py`): 16 x 16 blocks. On lavapipe
+/// The generated blocked kernels (`tools/gen_blocked_kernels.py`): 16 x 16 blocks. On lavapipe
 /// every storage load costs a loop over SIMD lanes, so FMAs per load decide the speed: the
 /// 256 -> 512 pointwise check ran at 0.77 GFLOP/s with 4 x 4 blocks, 1.47 with 8 x 8, 2.57
 /// with 16 x 16. Both sum their input channels in chunks (two-level), which cut the check
@@ -159,7 +159,7 @@ impl<'a> ConvOperands<'a> {
 }
 
 /// Loop iterations of one invocation of the tiled family's tiled GEMM template
-/// (`tools/gen_gpu_kernels.py`) at `tiling` over `depth` depth indices: per step of
+/// (`tools/gen_tiled_kernels.py`) at `tiling` over `depth` depth indices: per step of
 /// `tiling.step` indices, its share of the loads of w's and B's blocks (tile x step /
 /// invocations values, or a quarter as many vec4s, each scattered by a loop of 4) and `step`
 /// FMA steps; then 4 x 4 stores.

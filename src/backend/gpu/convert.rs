@@ -7,7 +7,7 @@ use crate::device::Overrides;
 use crate::device::kernel;
 use crate::device::{Context, Kernel, Precision};
 use crate::error::Result;
-use crate::tensor::GpuTensor;
+use crate::gpu_tensor::GpuTensor;
 
 const CONVERT: Kernel = kernel!(convert);
 

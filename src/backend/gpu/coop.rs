@@ -18,10 +18,10 @@ use super::gemm::real_kernels;
 pub use super::gemm::{COOP, COOP_8X8, COOP_8X8_EMULATED, COOP_EMULATED, CoopKernels};
 use crate::device::{Context, KernelFamily, Precision};
 use crate::error::Result;
+use crate::gpu_tensor::GpuTensor;
 use crate::ops::Activation;
 use crate::ops::conv::{Pointwise, Temporal};
 use crate::ops::volume::Conv3d;
-use crate::tensor::GpuTensor;
 
 /// The GEMM kernels of `ctx`'s family: the coop family's once its self-check has passed,
 /// the tiled family's when it failed.

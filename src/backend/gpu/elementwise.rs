@@ -8,9 +8,9 @@ use crate::device::Overrides;
 use crate::device::kernel;
 use crate::device::{Context, Kernel};
 use crate::error::Result;
+use crate::gpu_tensor::GpuTensor;
 use crate::ops::Activation;
 use crate::ops::elementwise::*;
-use crate::tensor::GpuTensor;
 
 const UNARY: Kernel = kernel!(elementwise, "unary");
 

@@ -7,9 +7,9 @@ use crate::device::Overrides;
 use crate::device::kernel;
 use crate::device::{Context, Kernel};
 use crate::error::Result;
+use crate::gpu_tensor::GpuTensor;
 use crate::ops::encoding::*;
 use crate::ops::nctv;
-use crate::tensor::GpuTensor;
 
 const SINUSOIDAL: Kernel = kernel!(sinusoidal_encoding);
 

@@ -8,8 +8,8 @@ use crate::device::Overrides;
 use crate::device::kernel;
 use crate::device::{Context, Kernel, KernelFamily, Precision};
 use crate::error::Result;
+use crate::gpu_tensor::GpuTensor;
 use crate::ops::{Activation, nctv};
-use crate::tensor::GpuTensor;
 
 const PGCN_ATTENTION: Kernel = kernel!(pgcn_attention);
 

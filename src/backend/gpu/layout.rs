@@ -7,9 +7,9 @@ use crate::device::Overrides;
 use crate::device::kernel;
 use crate::device::{Context, Kernel};
 use crate::error::Result;
+use crate::gpu_tensor::GpuTensor;
 use crate::ops::Activation;
 use crate::ops::layout::*;
-use crate::tensor::GpuTensor;
 
 const CONCAT_CHANNELS: Kernel = kernel!(concat_channels);
 

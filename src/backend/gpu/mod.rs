@@ -27,6 +27,7 @@ use crate::device::params::{KernelParams, Overrides};
 use crate::device::{Binding, Kernel};
 use crate::device::{Context, Precision};
 use crate::error::{Error, Result};
+use crate::gpu_tensor::GpuTensor;
 use crate::ops::Activation;
 use crate::ops::conv::{NodeConv, Pointwise, Temporal};
 use crate::ops::elementwise::Unary;
@@ -34,7 +35,6 @@ use crate::ops::encoding::Sinusoidal;
 use crate::ops::pool::MaxPool;
 use crate::ops::resize::Resize;
 use crate::ops::volume::Conv3d;
-use crate::tensor::GpuTensor;
 use mmgcn_reference::Window3d;
 
 /// The WGSL kernels on one wgpu device.

@@ -7,8 +7,8 @@ use crate::device::Overrides;
 use crate::device::kernel;
 use crate::device::{Context, Kernel};
 use crate::error::{Error, Result};
+use crate::gpu_tensor::GpuTensor;
 use crate::ops::Activation;
-use crate::tensor::GpuTensor;
 
 const AFFINE: Kernel = kernel!(channel_affine);
 const LAYER_NORM: Kernel = kernel!(layer_norm);

@@ -207,6 +207,6 @@ mod tests {
         check::<AttentionParams>();
         check::<TiledAttentionParams>();
         check::<AttentionFinishParams>();
-        check::<crate::tensor::FillParams>();
+        check::<crate::gpu_tensor::FillParams>();
     }
 }

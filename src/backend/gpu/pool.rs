@@ -7,9 +7,9 @@ use crate::device::Overrides;
 use crate::device::kernel;
 use crate::device::{Context, Kernel};
 use crate::error::Result;
+use crate::gpu_tensor::GpuTensor;
 use crate::ops::nctv;
 use crate::ops::pool::*;
-use crate::tensor::GpuTensor;
 
 const MAX_POOL_TEMPORAL: Kernel = kernel!(max_pool_temporal);
 

@@ -6,8 +6,8 @@ use crate::device::Overrides;
 use crate::device::kernel;
 use crate::device::{Context, Kernel};
 use crate::error::Result;
+use crate::gpu_tensor::GpuTensor;
 use crate::ops::resize::*;
-use crate::tensor::GpuTensor;
 
 const RESIZE: Kernel = kernel!(resize);
 

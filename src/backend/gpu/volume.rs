@@ -12,12 +12,12 @@ use crate::device::Overrides;
 use crate::device::kernel;
 use crate::device::{Context, Kernel};
 use crate::error::Result;
+use crate::gpu_tensor::GpuTensor;
 use crate::ops::volume::*;
-use crate::tensor::GpuTensor;
 
 const BLOCKED_CONV3D: Kernel = kernel!(blocked / conv3d);
 
-/// The tiled family's conv3d (`kernels/tiled/conv3d.wgsl`, written by `tools/gen_gpu_kernels.py`):
+/// The tiled family's conv3d (`kernels/tiled/conv3d.wgsl`, written by `tools/gen_tiled_kernels.py`):
 /// the same 64 x 64 workgroup-memory tiles as its pointwise and temporal convs.
 const TILED_CONV3D: Kernel = kernel!(tiled / conv3d);
 
@@ -26,7 +26,7 @@ const TILED_CONV3D_VEC4: Kernel = kernel!(tiled / conv3d_vec4);
 
 const MAX_POOL3D: Kernel = kernel!(max_pool3d);
 
-/// The generated blocked conv3d's tiling (`tools/gen_conv_kernels.py`, CONV3D): 8 x 4
+/// The generated blocked conv3d's tiling (`tools/gen_blocked_kernels.py`, CONV3D): 8 x 4
 /// invocations, each 16 output channels x 8 positions, each input channel's taps summed apart
 /// (on the 48 -> 48 3x7x7 check case: rel error 8.1e-7 -> 1.8e-7 for 5% of the speed).
 const CONV3D_TILING: Tiling = Tiling::Blocked {

@@ -15,7 +15,7 @@ mod timeline;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand, ValueEnum};
-use mmgcn::backend::Simd;
+use mmgcn::backend::CpuKernels;
 pub use mmgcn::backend::{Executor, Opened};
 use mmgcn::device::{
     AdapterChoice, Context, DeviceOptions, KernelChoice, KernelFamily, LimitCeiling, Precision,
@@ -157,21 +157,22 @@ pub struct DeviceArgs {
 /// `--cpu-kernels`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum CpuKernelsArg {
-    #[value(alias = "auto")]
-    Native,
+    /// The widest level this CPU has ("native" and "auto": the old spellings).
+    #[value(alias = "native", alias = "auto")]
+    Widest,
     #[value(alias = "avx-512")]
     Avx512,
     Avx2,
     Portable,
 }
 
-impl From<CpuKernelsArg> for Simd {
+impl From<CpuKernelsArg> for CpuKernels {
     fn from(k: CpuKernelsArg) -> Self {
         match k {
-            CpuKernelsArg::Native => Simd::Native,
-            CpuKernelsArg::Avx512 => Simd::Avx512,
-            CpuKernelsArg::Avx2 => Simd::Avx2,
-            CpuKernelsArg::Portable => Simd::Portable,
+            CpuKernelsArg::Widest => CpuKernels::Widest,
+            CpuKernelsArg::Avx512 => CpuKernels::Avx512,
+            CpuKernelsArg::Avx2 => CpuKernels::Avx2,
+            CpuKernelsArg::Portable => CpuKernels::Portable,
         }
     }
 }

@@ -111,6 +111,23 @@ pub fn channel_affine(
     })
 }
 
+/// LayerNorm over everything but the batch axis, weight 1 and bias 0 (MMGCN creates it
+/// inside forward): `y = (x - mean) / sqrt(var + eps)`, biased variance, per sample.
+pub fn layer_norm(x: &HostTensor<f64>, eps: f64) -> HostTensor<f64> {
+    let n = x.shape()[0];
+    let per = x.numel() / n.max(1);
+    let mut y = x.clone();
+    for chunk in y.data_mut().chunks_mut(per.max(1)).take(n) {
+        let mean = chunk.iter().sum::<f64>() / per as f64;
+        let var = chunk.iter().map(|&v| (v - mean).powi(2)).sum::<f64>() / per as f64;
+        let inv = 1.0 / (var + eps).sqrt();
+        for v in chunk.iter_mut() {
+            *v = (*v - mean) * inv;
+        }
+    }
+    y
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
