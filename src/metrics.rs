@@ -363,104 +363,61 @@ impl Report {
     /// without a labelled frame, lengths that differ, or a label outside `0..classes` (and
     /// not -1) is an error naming the sequence and frame; so are no classes.
     pub fn new(variant: Variant, classes: usize, pairs: &[(&[i64], &[i64])]) -> Result<Self> {
-        if pairs.is_empty() {
-            return Err(Error::Invalid {
-                what: "evaluation".into(),
-                message: "no sequences".into(),
-            });
-        }
-        if classes == 0 {
-            return Err(Error::Invalid {
-                what: "classes".into(),
-                message: "expected at least 1 class, found 0".into(),
-            });
-        }
-        for (i, (truth, pred)) in pairs.iter().enumerate() {
-            for (which, labels) in [("truth", truth), ("prediction", pred)] {
-                if let Some(f) = labels
-                    .iter()
-                    .position(|&l| l != -1 && !(0..classes as i64).contains(&l))
-                {
-                    return Err(Error::Invalid {
-                        what: format!("sequence {i}"),
-                        message: format!(
-                            "the {which}'s label of frame {f} is {}: labels are 0..{} or -1 \
-                             (unlabelled)",
-                            labels[f],
-                            classes - 1
-                        ),
-                    });
-                }
-            }
-            if truth.len() != pred.len() {
-                return Err(Error::Invalid {
-                    what: format!("sequence {i}"),
-                    message: format!(
-                        "{} truth frames but {} predicted frames",
-                        truth.len(),
-                        pred.len()
-                    ),
-                });
-            }
-            if !truth.iter().any(|&g| g >= 0) {
-                return Err(Error::Invalid {
-                    what: format!("sequence {i}"),
-                    message: format!(
-                        "the truth has no labelled frame ({} frames, all -1): nothing to score",
-                        truth.len()
-                    ),
-                });
-            }
-        }
-        let all_truth: Vec<i64> = pairs.iter().flat_map(|(t, _)| t.iter().copied()).collect();
-        let all_pred: Vec<i64> = pairs.iter().flat_map(|(_, p)| p.iter().copied()).collect();
-        let n = pairs.len() as f64;
+        check_pairs(classes, pairs)?;
         Ok(match variant {
-            Variant::Standard => {
-                let (p, g) = labelled_frames(&all_pred, &all_truth);
-                let mut f1_at = [0.0; 3];
-                for (k, &o) in OVERLAPS.iter().enumerate() {
-                    let mut c = Counts::default();
-                    for (t, pr) in pairs {
-                        c += segment_counts(pr, t, o, &[-1]);
-                    }
-                    f1_at[k] = c.f1();
-                }
-                Self {
-                    variant,
-                    sequences: pairs.len(),
-                    frames: g.len(),
-                    accuracy: 100.0 * accuracy(&p, &g),
-                    f1_macro: 100.0 * f1_frames(&p, &g, Average::Macro),
-                    f1_weighted: 100.0 * f1_frames(&p, &g, Average::Weighted),
-                    f1_at,
-                    edit: pairs
-                        .iter()
-                        .map(|(t, pr)| edit_score(pr, t, &[-1]))
-                        .sum::<f64>()
-                        / n,
-                }
-            }
-            Variant::Authors => {
-                let truths: Vec<&[i64]> = pairs.iter().map(|(t, _)| *t).collect();
-                let preds: Vec<&[i64]> = pairs.iter().map(|(_, p)| *p).collect();
-                let f1_at = OVERLAPS.map(|o| 100.0 * authors_f1(o, classes, &truths, &preds));
-                Self {
-                    variant,
-                    sequences: pairs.len(),
-                    frames: all_truth.len(),
-                    accuracy: 100.0 * accuracy_acc_seg(&all_pred, &all_truth),
-                    f1_macro: 100.0 * f1_frames(&all_pred, &all_truth, Average::Macro),
-                    f1_weighted: 100.0 * f1_frames(&all_pred, &all_truth, Average::Weighted),
-                    f1_at,
-                    edit: pairs
-                        .iter()
-                        .map(|(t, pr)| edit_score(pr, t, &[]))
-                        .sum::<f64>()
-                        / n,
-                }
-            }
+            Variant::Standard => Self::standard(pairs),
+            Variant::Authors => Self::authors(classes, pairs),
         })
+    }
+
+    fn standard(pairs: &[(&[i64], &[i64])]) -> Self {
+        let (all_truth, all_pred) = concatenated(pairs);
+        let n = pairs.len() as f64;
+        let (p, g) = labelled_frames(&all_pred, &all_truth);
+        let mut f1_at = [0.0; 3];
+        for (k, &o) in OVERLAPS.iter().enumerate() {
+            let mut c = Counts::default();
+            for (t, pr) in pairs {
+                c += segment_counts(pr, t, o, &[-1]);
+            }
+            f1_at[k] = c.f1();
+        }
+        Self {
+            variant: Variant::Standard,
+            sequences: pairs.len(),
+            frames: g.len(),
+            accuracy: 100.0 * accuracy(&p, &g),
+            f1_macro: 100.0 * f1_frames(&p, &g, Average::Macro),
+            f1_weighted: 100.0 * f1_frames(&p, &g, Average::Weighted),
+            f1_at,
+            edit: pairs
+                .iter()
+                .map(|(t, pr)| edit_score(pr, t, &[-1]))
+                .sum::<f64>()
+                / n,
+        }
+    }
+
+    fn authors(classes: usize, pairs: &[(&[i64], &[i64])]) -> Self {
+        let (all_truth, all_pred) = concatenated(pairs);
+        let n = pairs.len() as f64;
+        let truths: Vec<&[i64]> = pairs.iter().map(|(t, _)| *t).collect();
+        let preds: Vec<&[i64]> = pairs.iter().map(|(_, p)| *p).collect();
+        let f1_at = OVERLAPS.map(|o| 100.0 * authors_f1(o, classes, &truths, &preds));
+        Self {
+            variant: Variant::Authors,
+            sequences: pairs.len(),
+            frames: all_truth.len(),
+            accuracy: 100.0 * accuracy_acc_seg(&all_pred, &all_truth),
+            f1_macro: 100.0 * f1_frames(&all_pred, &all_truth, Average::Macro),
+            f1_weighted: 100.0 * f1_frames(&all_pred, &all_truth, Average::Weighted),
+            f1_at,
+            edit: pairs
+                .iter()
+                .map(|(t, pr)| edit_score(pr, t, &[]))
+                .sum::<f64>()
+                / n,
+        }
     }
 }
 
@@ -509,4 +466,66 @@ mod tests {
             .to_string();
         assert!(e.contains("2 truth frames but 1"), "{e}");
     }
+}
+
+/// Every truth's and every prediction's labels, one sequence after another.
+fn concatenated(pairs: &[(&[i64], &[i64])]) -> (Vec<i64>, Vec<i64>) {
+    let all_truth = pairs.iter().flat_map(|(t, _)| t.iter().copied()).collect();
+    let all_pred = pairs.iter().flat_map(|(_, p)| p.iter().copied()).collect();
+    (all_truth, all_pred)
+}
+
+/// [`Report::new`]'s checks: some sequences, some classes, labels in range, equal lengths,
+/// a labelled frame in every truth.
+fn check_pairs(classes: usize, pairs: &[(&[i64], &[i64])]) -> Result<()> {
+    if pairs.is_empty() {
+        return Err(Error::Invalid {
+            what: "evaluation".into(),
+            message: "no sequences".into(),
+        });
+    }
+    if classes == 0 {
+        return Err(Error::Invalid {
+            what: "classes".into(),
+            message: "expected at least 1 class, found 0".into(),
+        });
+    }
+    for (i, (truth, pred)) in pairs.iter().enumerate() {
+        for (which, labels) in [("truth", truth), ("prediction", pred)] {
+            if let Some(f) = labels
+                .iter()
+                .position(|&l| l != -1 && !(0..classes as i64).contains(&l))
+            {
+                return Err(Error::Invalid {
+                    what: format!("sequence {i}"),
+                    message: format!(
+                        "the {which}'s label of frame {f} is {}: labels are 0..{} or -1 \
+                         (unlabelled)",
+                        labels[f],
+                        classes - 1
+                    ),
+                });
+            }
+        }
+        if truth.len() != pred.len() {
+            return Err(Error::Invalid {
+                what: format!("sequence {i}"),
+                message: format!(
+                    "{} truth frames but {} predicted frames",
+                    truth.len(),
+                    pred.len()
+                ),
+            });
+        }
+        if !truth.iter().any(|&g| g >= 0) {
+            return Err(Error::Invalid {
+                what: format!("sequence {i}"),
+                message: format!(
+                    "the truth has no labelled frame ({} frames, all -1): nothing to score",
+                    truth.len()
+                ),
+            });
+        }
+    }
+    Ok(())
 }

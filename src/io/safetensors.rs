@@ -64,6 +64,44 @@ pub struct WeightFile {
 }
 
 /// A name that is bookkeeping, not a weight: BatchNorm's step counter.
+/// A tensor's little-endian bytes as f32 values (and, for f64, its exact values), or None
+/// for a dtype a checkpoint may not hold.
+fn decode(
+    dtype: safetensors::Dtype,
+    raw: &[u8],
+) -> Option<(StoredDtype, Vec<f32>, Option<Vec<f64>>)> {
+    use safetensors::Dtype as D;
+    Some(match dtype {
+        D::F32 => {
+            let values = raw
+                .chunks_exact(4)
+                .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]));
+            (StoredDtype::F32, values.collect(), None)
+        }
+        D::F16 => {
+            let values = raw
+                .chunks_exact(2)
+                .map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32());
+            (StoredDtype::F16, values.collect(), None)
+        }
+        D::BF16 => {
+            let values = raw
+                .chunks_exact(2)
+                .map(|b| half::bf16::from_le_bytes([b[0], b[1]]).to_f32());
+            (StoredDtype::BF16, values.collect(), None)
+        }
+        D::F64 => {
+            let values: Vec<f64> = raw
+                .chunks_exact(8)
+                .map(|b| f64::from_le_bytes(b.try_into().expect("8-byte chunk")))
+                .collect();
+            let narrow = values.iter().map(|&v| v as f32).collect();
+            (StoredDtype::F64, narrow, Some(values))
+        }
+        _ => return None,
+    })
+}
+
 fn is_counter(name: &str) -> bool {
     name.ends_with("num_batches_tracked")
 }
@@ -102,41 +140,9 @@ impl WeightFile {
                 counters.push(name.to_string());
                 continue;
             }
-            use safetensors::Dtype as D;
-            let raw = view.data();
-            let mut wide = None;
-            let (dtype, data): (StoredDtype, Vec<f32>) = match view.dtype() {
-                D::F32 => (
-                    StoredDtype::F32,
-                    raw.chunks_exact(4)
-                        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-                        .collect(),
-                ),
-                D::F16 => (
-                    StoredDtype::F16,
-                    raw.chunks_exact(2)
-                        .map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32())
-                        .collect(),
-                ),
-                D::BF16 => (
-                    StoredDtype::BF16,
-                    raw.chunks_exact(2)
-                        .map(|b| half::bf16::from_le_bytes([b[0], b[1]]).to_f32())
-                        .collect(),
-                ),
-                D::F64 => {
-                    let values: Vec<f64> = raw
-                        .chunks_exact(8)
-                        .map(|b| f64::from_le_bytes(b.try_into().expect("8-byte chunk")))
-                        .collect();
-                    let narrow = values.iter().map(|&v| v as f32).collect();
-                    wide = Some(values);
-                    (StoredDtype::F64, narrow)
-                }
-                other => {
-                    unsupported.push(format!("`{name}` is {other:?}"));
-                    continue;
-                }
+            let Some((dtype, data, wide)) = decode(view.dtype(), view.data()) else {
+                unsupported.push(format!("`{name}` is {:?}", view.dtype()));
+                continue;
             };
             let tensor = HostTensor::try_new(view.shape().to_vec(), data)
                 .map_err(|m| invalid(format!("`{name}`: {m}")))?;

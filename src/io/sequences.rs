@@ -363,44 +363,8 @@ pub fn read_npz(path: &Path, layout: &Layout) -> Result<Vec<Sequence>> {
 /// M)) with M = 1 person and C as [`read_sequences`] says, and per-frame labels from
 /// `labels` (a .npy (N, T) or (T,), or a JSON label file) when given.
 pub fn read_npy(path: &Path, layout: &Layout, labels: Option<&Path>) -> Result<Vec<Sequence>> {
-    let open = |p: &Path| -> Result<(Vec<usize>, Vec<f64>)> {
-        let file = std::fs::File::open(p).map_err(|source| Error::Io {
-            path: p.to_path_buf(),
-            source,
-        })?;
-        let arr = npyz::NpyFile::new(std::io::BufReader::new(file))
-            .map_err(|e| invalid(p, format!("not a readable .npy file: {e}")))?;
-        npy_values(p, "data", arr)
-    };
-    let (shape, data) = open(path)?;
-    let nodes = layout.num_nodes();
-    let expected = format!(
-        "(N, C, T, {nodes}, 1) or (C, T, {nodes}, 1) with N, T >= 1 and C {}",
-        stored_form(layout)
-    );
-    let dims = match *shape.as_slice() {
-        [n, c, t, v, m] => Some([n, c, t, v, m]),
-        [c, t, v, m] => Some([1, c, t, v, m]),
-        _ => None,
-    };
-    let Some([n, k, t, v, m]) = dims.filter(|d| d[0] > 0 && d[2] > 0 && d[3] == nodes) else {
-        return Err(invalid(
-            path,
-            format!("data of shape {shape:?}, expected {expected}"),
-        ));
-    };
-    if m != 1 {
-        return Err(invalid(
-            path,
-            format!("data of shape {shape:?} holds {m} persons; the models take one (M = 1)"),
-        ));
-    }
-    let Some(sources) = channel_sources(layout, k) else {
-        return Err(invalid(
-            path,
-            format!("data of shape {shape:?}, expected {expected}"),
-        ));
-    };
+    let (shape, data) = open_npy(path)?;
+    let ([n, k, t, v], sources) = npy_dims(path, &shape, layout)?;
     if let Some(i) = data.iter().position(|x| !x.is_finite()) {
         let (node, f, ch, b) = (i % v, (i / v) % t, (i / (v * t)) % k, i / (v * t * k));
         return Err(invalid(
@@ -411,24 +375,9 @@ pub fn read_npy(path: &Path, layout: &Layout, labels: Option<&Path>) -> Result<V
             ),
         ));
     }
-    let labels = match labels {
-        None => None,
-        Some(lp) if lp.extension().and_then(|e| e.to_str()) == Some("npy") => {
-            let (ls, l) = open(lp)?;
-            Some(window_labels(lp, &ls, &l, [n, t], layout.num_classes())?)
-        }
-        Some(lp) => {
-            let seqs = read_label_file(lp, layout.num_classes())?;
-            if seqs.len() != n || seqs.iter().any(|s| s.len() != t) {
-                let lens: Vec<usize> = seqs.iter().map(Vec::len).collect();
-                return Err(invalid(
-                    lp,
-                    format!("label sequences of lengths {lens:?}, expected {n} of {t} frames"),
-                ));
-            }
-            Some(seqs.concat())
-        }
-    };
+    let labels = labels
+        .map(|lp| npy_labels(lp, [n, t], layout.num_classes()))
+        .transpose()?;
     let c = sources.len();
     Ok((0..n)
         .map(|b| Sequence {
@@ -446,6 +395,69 @@ pub fn read_npy(path: &Path, layout: &Layout, labels: Option<&Path>) -> Result<V
             frame_files: Vec::new(),
         })
         .collect())
+}
+
+/// A .npy file's shape and values (in f64).
+fn open_npy(p: &Path) -> Result<(Vec<usize>, Vec<f64>)> {
+    let file = std::fs::File::open(p).map_err(|source| Error::Io {
+        path: p.to_path_buf(),
+        source,
+    })?;
+    let arr = npyz::NpyFile::new(std::io::BufReader::new(file))
+        .map_err(|e| invalid(p, format!("not a readable .npy file: {e}")))?;
+    npy_values(p, "data", arr)
+}
+
+/// (N, K, T, V) of a motion .npy of `shape`, and which stored channel each of the layout's
+/// channels reads; an error saying what was expected otherwise.
+fn npy_dims(path: &Path, shape: &[usize], layout: &Layout) -> Result<([usize; 4], Vec<usize>)> {
+    let nodes = layout.num_nodes();
+    let expected = format!(
+        "(N, C, T, {nodes}, 1) or (C, T, {nodes}, 1) with N, T >= 1 and C {}",
+        stored_form(layout)
+    );
+    let dims = match *shape {
+        [n, c, t, v, m] => Some([n, c, t, v, m]),
+        [c, t, v, m] => Some([1, c, t, v, m]),
+        _ => None,
+    };
+    let Some([n, k, t, v, m]) = dims.filter(|d| d[0] > 0 && d[2] > 0 && d[3] == nodes) else {
+        return Err(invalid(
+            path,
+            format!("data of shape {shape:?}, expected {expected}"),
+        ));
+    };
+    if m != 1 {
+        return Err(invalid(
+            path,
+            format!("data of shape {shape:?} holds {m} persons; the models take one (M = 1)"),
+        ));
+    }
+    match channel_sources(layout, k) {
+        Some(sources) => Ok(([n, k, t, v], sources)),
+        None => Err(invalid(
+            path,
+            format!("data of shape {shape:?}, expected {expected}"),
+        )),
+    }
+}
+
+/// The per-frame labels of `n` sequences of `t` frames: a .npy (N, T) or (T,), or a JSON
+/// label file.
+fn npy_labels(lp: &Path, [n, t]: [usize; 2], classes: usize) -> Result<Vec<i64>> {
+    if lp.extension().and_then(|e| e.to_str()) == Some("npy") {
+        let (ls, l) = open_npy(lp)?;
+        return window_labels(lp, &ls, &l, [n, t], classes);
+    }
+    let seqs = read_label_file(lp, classes)?;
+    if seqs.len() != n || seqs.iter().any(|s| s.len() != t) {
+        let lens: Vec<usize> = seqs.iter().map(Vec::len).collect();
+        return Err(invalid(
+            lp,
+            format!("label sequences of lengths {lens:?}, expected {n} of {t} frames"),
+        ));
+    }
+    Ok(seqs.concat())
 }
 
 /// The authors' per-sequence JSON: `nodes` (T x V x K: the coordinates, then a confidence,

@@ -84,6 +84,13 @@ struct Case {
 /// edges on every axis (70 output channels: two row tiles, the second partial; 40 input
 /// channels: a partial depth step; 99 columns: two column tiles).
 fn cases(ctx: &Context, precision: Precision) -> Result<Vec<Case>> {
+    let mut cases = pointwise_cases(ctx, precision)?;
+    cases.extend(temporal_cases(ctx, precision)?);
+    cases.push(conv3d_case(ctx, precision)?);
+    Ok(cases)
+}
+
+fn pointwise_cases(ctx: &Context, precision: Precision) -> Result<Vec<Case>> {
     let x = |shape: &[usize], seed| GpuTensor::upload_as(ctx, &seeded(shape, seed), precision);
     let w = |shape: &[usize], seed| GpuTensor::upload_as(ctx, &seeded(shape, seed), Precision::F32);
     let mut cases = Vec::new();
@@ -114,6 +121,13 @@ fn cases(ctx: &Context, precision: Precision) -> Result<Vec<Case>> {
             }),
         });
     }
+    Ok(cases)
+}
+
+fn temporal_cases(ctx: &Context, precision: Precision) -> Result<Vec<Case>> {
+    let x = |shape: &[usize], seed| GpuTensor::upload_as(ctx, &seeded(shape, seed), precision);
+    let w = |shape: &[usize], seed| GpuTensor::upload_as(ctx, &seeded(shape, seed), Precision::F32);
+    let mut cases = Vec::new();
     // K x 1: 9 taps padded 4 with a residual; 5 taps dilated 2, stride 2, ReLU.
     for (cin, cout, t, v, k, dilation, stride) in [
         (24usize, 36usize, 20usize, 5usize, 9usize, 1usize, 1usize),
@@ -150,6 +164,12 @@ fn cases(ctx: &Context, precision: Precision) -> Result<Vec<Case>> {
             }),
         });
     }
+    Ok(cases)
+}
+
+fn conv3d_case(ctx: &Context, precision: Precision) -> Result<Case> {
+    let x = |shape: &[usize], seed| GpuTensor::upload_as(ctx, &seeded(shape, seed), precision);
+    let w = |shape: &[usize], seed| GpuTensor::upload_as(ctx, &seeded(shape, seed), Precision::F32);
     // conv3d: 3 x 3 x 3 taps, strides (1, 2, 2), padding 1, ReLU.
     let (xs, ws) = ([1, 3, 4, 9, 10], [24, 3, 3, 3, 3]);
     let p = Conv3d {
@@ -159,11 +179,10 @@ fn cases(ctx: &Context, precision: Precision) -> Result<Vec<Case>> {
     };
     let out = [1, 24, 4, 5, 5];
     let (x, w, b) = (x(&xs, 8)?, w(&ws, 9)?, w(&[24], 10)?);
-    cases.push(Case {
+    Ok(Case {
         what: format!("conv3d x {xs:?}, w {ws:?}, stride (1, 2, 2)"),
         run: Box::new(move |ctx, g| super::volume::conv3d_in(ctx, g, out, &x, &w, Some(&b), p)),
-    });
-    Ok(cases)
+    })
 }
 
 /// A residual for an output of `shape`.

@@ -146,6 +146,30 @@ fn print_cooperative_matrices(configs: &[wgpu::CooperativeMatrixProperties]) {
 pub fn weights(path: &Path, graph: &crate::GraphArg) -> mmgcn::Result<ExitCode> {
     let file = WeightFile::open(path)?;
     let kind = ModelKind::recognise(&file)?;
+    print_file(path, &file, kind);
+    // The reference executor: validation needs no device. Every name is checked.
+    let layout = print_layout(&file, graph)?;
+    let model = match Model::load(&file, &Reference, Some(&layout), None) {
+        Ok(m) => m,
+        Err(mmgcn::Error::Weights { problems, .. }) => {
+            println!("{} problem(s):", problems.len());
+            for p in &problems {
+                println!("  - {p}");
+            }
+            return Ok(ExitCode::from(1));
+        }
+        Err(e) => return Err(e),
+    };
+    print_blocks(&file, kind, &model);
+    println!(
+        "{} classes; every name in the file is used: valid",
+        model.classes()
+    );
+    Ok(ExitCode::SUCCESS)
+}
+
+/// What the file holds: its model, tensors by dtype, parameters and metadata.
+fn print_file(path: &Path, file: &WeightFile, kind: ModelKind) {
     println!("file: {}", path.display());
     println!("model: {kind}");
     let dtypes: Vec<String> = file
@@ -165,10 +189,13 @@ pub fn weights(path: &Path, graph: &crate::GraphArg) -> mmgcn::Result<ExitCode> 
             println!("metadata: {k} = {v}");
         }
     }
-    // The reference executor: validation needs no device. Every name is checked.
+}
+
+/// The layout the checkpoint loads with, and where it came from.
+fn print_layout(file: &WeightFile, graph: &crate::GraphArg) -> mmgcn::Result<Layout> {
     let given = graph.layout()?;
-    let layout = Layout::for_checkpoint(&file, given.as_ref())?;
-    let whence = match (Layout::of_checkpoint(&file)?.is_some(), given.is_some()) {
+    let layout = Layout::for_checkpoint(file, given.as_ref())?;
+    let whence = match (Layout::of_checkpoint(file)?.is_some(), given.is_some()) {
         (true, _) => "carried by the checkpoint",
         (false, true) => "given with --graph; the checkpoint carries none",
         (false, false) => "the default: the checkpoint carries none (--graph gives another)",
@@ -176,17 +203,11 @@ pub fn weights(path: &Path, graph: &crate::GraphArg) -> mmgcn::Result<ExitCode> 
     println!("layout: {} ({whence})", layout.summary());
     println!("  nodes: {}", layout.nodes().join(", "));
     println!("  classes: {}", layout.classes().join(", "));
-    let model = match Model::load(&file, &Reference, Some(&layout), None) {
-        Ok(m) => m,
-        Err(mmgcn::Error::Weights { problems, .. }) => {
-            println!("{} problem(s):", problems.len());
-            for p in &problems {
-                println!("  - {p}");
-            }
-            return Ok(ExitCode::from(1));
-        }
-        Err(e) => return Err(e),
-    };
+    Ok(layout)
+}
+
+/// The loaded model's blocks: data_bn, the encoder's units, MMGCN's streams.
+fn print_blocks(file: &WeightFile, kind: ModelKind, model: &Model<Reference>) {
     let data_bn = model.data_bn();
     println!(
         "data_bn: {} channels x {} nodes",
@@ -227,9 +248,4 @@ pub fn weights(path: &Path, graph: &crate::GraphArg) -> mmgcn::Result<ExitCode> 
             );
         }
     }
-    println!(
-        "{} classes; every name in the file is used: valid",
-        model.classes()
-    );
-    Ok(ExitCode::SUCCESS)
 }

@@ -304,84 +304,105 @@ fn stream_all<B: Backend + Clone>(
             every_push: true,
         })?;
     }
-    let mut out = Vec::with_capacity(seqs.len());
-    for seq in seqs {
-        let image = if model.takes_images() {
-            Some(frames_for(seq, resize)?)
-        } else {
-            None
-        };
-        println!(
-            "\n{} streamed: windows of {} frames, hop {}; a label is final {} frames after its \
-             frame",
-            seq.name,
-            windows.window,
-            windows.hop,
-            seg.latency_frames()
-        );
-        let (c, t, v) = (
-            seq.motion.shape()[1],
-            seq.motion.shape()[2],
-            seq.motion.shape()[3],
-        );
-        let layout = model.layout();
-        let (mut labels, mut scores) = (Vec::with_capacity(t), Vec::new());
-        let mut changes = ProvisionalChanges::default();
-        let mut take = |done: mmgcn::segmenter::Labels, labels: &mut Vec<i64>| {
-            for (i, &l) in done.labels.iter().enumerate() {
-                println!("  frame {:>6}  {}", done.start + i, class_name(layout, l));
-            }
-            labels.extend(done.labels);
-            scores.extend(done.scores);
-        };
-        let t0 = Instant::now();
-        let mut pushed_images = 0;
-        for f in 0..t {
-            let frame = HostTensor::from_fn([1, c, v], |i| {
-                seq.motion.data()[(i / v) * t * v + f * v + i % v]
-            });
-            // Image i of the recording is motion frame 15 + 30 i.
-            let img = image.as_ref().and_then(|img| {
-                let due = (f + 1 + 14) / 30;
-                (due > pushed_images && pushed_images < img.shape()[2]).then(|| {
-                    let k = pushed_images;
-                    pushed_images += 1;
-                    one_image(img, k)
-                })
-            });
-            let done = seg.push(&frame, img.as_ref())?;
-            changes.note(layout, &done.provisional, f);
-            take(done.finalized, &mut labels);
+    seqs.iter()
+        .map(|seq| stream_one(&mut seg, model, seq, resize))
+        .collect()
+}
+
+/// The final labels of a stream as they come, printed, and their scores.
+struct Collected<'a> {
+    layout: &'a Layout,
+    labels: Vec<i64>,
+    scores: Vec<f32>,
+}
+
+impl Collected<'_> {
+    fn take(&mut self, done: mmgcn::segmenter::Labels) {
+        for (i, &l) in done.labels.iter().enumerate() {
+            println!(
+                "  frame {:>6}  {}",
+                done.start + i,
+                class_name(self.layout, l)
+            );
         }
-        if let Some(img) = &image {
-            for k in pushed_images..img.shape()[2] {
-                let none = HostTensor::new(vec![0, c, v], Vec::new());
-                take(
-                    seg.push(&none, Some(&one_image(img, k)))?.finalized,
-                    &mut labels,
-                );
-            }
-        }
-        take(seg.finish()?, &mut labels);
-        let seconds = t0.elapsed().as_secs_f64();
-        println!(
-            "  {t} frames in {seconds:.2} s: {:.0} frames/s ({:.1}x real time at 30 fps); \
-             latency {} frames ({:.1} s at 30 fps) plus one window's compute",
-            t as f64 / seconds,
-            t as f64 / 30.0 / seconds,
-            seg.latency_frames(),
-            seg.latency_frames() as f64 / 30.0
-        );
-        let classes = model.classes();
-        out.push(Segmented {
-            name: seq.name.clone(),
-            labels,
-            truth: seq.labels.clone(),
-            logits: HostTensor::from_fn([1, classes, t], |i| scores[(i % t) * classes + i / t]),
-            seconds,
-        });
+        self.labels.extend(done.labels);
+        self.scores.extend(done.scores);
     }
-    Ok(out)
+}
+
+/// One sequence through `seg`, frame by frame; images as their frames arrive (image i of
+/// the recording is motion frame 15 + 30 i), those left after the last frame at the end.
+fn stream_one<B: Backend + Clone>(
+    seg: &mut Segmenter<B>,
+    model: &Model<B>,
+    seq: &Sequence,
+    resize: Option<(usize, usize)>,
+) -> mmgcn::Result<Segmented> {
+    let image = match model.takes_images() {
+        true => Some(frames_for(seq, resize)?),
+        false => None,
+    };
+    let w = seg.windows();
+    println!(
+        "\n{} streamed: windows of {} frames, hop {}; a label is final {} frames after its \
+         frame",
+        seq.name,
+        w.window,
+        w.hop,
+        seg.latency_frames()
+    );
+    let shape = seq.motion.shape();
+    let (c, t, v) = (shape[1], shape[2], shape[3]);
+    let layout = model.layout();
+    let mut got = Collected {
+        layout,
+        labels: Vec::with_capacity(t),
+        scores: Vec::new(),
+    };
+    let mut changes = ProvisionalChanges::default();
+    let t0 = Instant::now();
+    let mut pushed_images = 0;
+    for f in 0..t {
+        let frame = HostTensor::from_fn([1, c, v], |i| {
+            seq.motion.data()[(i / v) * t * v + f * v + i % v]
+        });
+        let img = image.as_ref().and_then(|img| {
+            let due = (f + 1 + 14) / 30;
+            (due > pushed_images && pushed_images < img.shape()[2]).then(|| {
+                pushed_images += 1;
+                one_image(img, pushed_images - 1)
+            })
+        });
+        let done = seg.push(&frame, img.as_ref())?;
+        changes.note(layout, &done.provisional, f);
+        got.take(done.finalized);
+    }
+    for k in pushed_images..image.as_ref().map_or(0, |img| img.shape()[2]) {
+        let none = HostTensor::new(vec![0, c, v], Vec::new());
+        let img = one_image(image.as_ref().expect("images left"), k);
+        got.take(seg.push(&none, Some(&img))?.finalized);
+    }
+    got.take(seg.finish()?);
+    let seconds = t0.elapsed().as_secs_f64();
+    print_stream_speed(t, seconds, seg.latency_frames());
+    let (classes, scores) = (model.classes(), &got.scores);
+    Ok(Segmented {
+        name: seq.name.clone(),
+        labels: got.labels,
+        truth: seq.labels.clone(),
+        logits: HostTensor::from_fn([1, classes, t], |i| scores[(i % t) * classes + i / t]),
+        seconds,
+    })
+}
+
+fn print_stream_speed(t: usize, seconds: f64, latency: usize) {
+    println!(
+        "  {t} frames in {seconds:.2} s: {:.0} frames/s ({:.1}x real time at 30 fps); \
+         latency {latency} frames ({:.1} s at 30 fps) plus one window's compute",
+        t as f64 / seconds,
+        t as f64 / 30.0 / seconds,
+        latency as f64 / 30.0
+    );
 }
 
 /// The newest provisional label of a stream, printed when it changes.
