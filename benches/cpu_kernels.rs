@@ -19,7 +19,7 @@
 use std::time::Instant;
 
 use mmgcn::HostTensor;
-use mmgcn::backend::{Backend, BackendImpl, Cpu, CpuKernels, Reference};
+use mmgcn::backend::{Backend, BackendImpl, Cpu, CpuKernels, CpuTensor, Reference};
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::{Pointwise, Temporal};
 use mmgcn::ops::volume::Conv3d;
@@ -71,65 +71,23 @@ fn case(name: &'static str, x: &[usize], w: &[usize], op: Op) -> Case {
 
 fn cases() -> Vec<Case> {
     let v = 26;
-    let pointwise = Op::Pointwise(Pointwise {
+    let pw = Op::Pointwise(Pointwise {
         t_stride: 1,
         act: Activation::Relu,
     });
+    let t9 = temporal(9, 1, 1);
+    let c333 = conv3d([3, 3, 3], [1, 1, 1]);
+    let c377 = conv3d([3, 7, 7], [1, 3, 3]);
     vec![
-        case(
-            "tfgcn_1x1_1024ch_T30",
-            &[1, 1024, 30, v],
-            &[1024, 1024],
-            pointwise,
-        ),
-        case(
-            "tfgcn_1x1_768ch_T30",
-            &[1, 768, 30, v],
-            &[768, 768],
-            pointwise,
-        ),
-        case(
-            "tfgcn_1x1_512ch_T120",
-            &[1, 512, 120, v],
-            &[512, 512],
-            pointwise,
-        ),
-        case(
-            "tfgcn_1x1_64to192_T120",
-            &[1, 64, 120, v],
-            &[192, 64],
-            pointwise,
-        ),
-        case(
-            "narrow_9x1_16ch_T120",
-            &[1, 16, 120, v],
-            &[16, 16, 9],
-            temporal(9, 1, 1),
-        ),
-        case(
-            "narrow_9x1_32ch_T120",
-            &[1, 32, 120, v],
-            &[32, 32, 9],
-            temporal(9, 1, 1),
-        ),
-        case(
-            "pgcn_9x1_64ch_T120",
-            &[1, 64, 120, v],
-            &[64, 64, 9],
-            temporal(9, 1, 1),
-        ),
-        case(
-            "pgcn_9x1_128ch_T60",
-            &[1, 128, 60, v],
-            &[128, 128, 9],
-            temporal(9, 1, 1),
-        ),
-        case(
-            "pgcn_9x1_256ch_T30",
-            &[1, 256, 30, v],
-            &[256, 256, 9],
-            temporal(9, 1, 1),
-        ),
+        case("tfgcn_1x1_1024ch_T30", &[1, 1024, 30, v], &[1024, 1024], pw),
+        case("tfgcn_1x1_768ch_T30", &[1, 768, 30, v], &[768, 768], pw),
+        case("tfgcn_1x1_512ch_T120", &[1, 512, 120, v], &[512, 512], pw),
+        case("tfgcn_1x1_64to192_T120", &[1, 64, 120, v], &[192, 64], pw),
+        case("narrow_9x1_16ch_T120", &[1, 16, 120, v], &[16, 16, 9], t9),
+        case("narrow_9x1_32ch_T120", &[1, 32, 120, v], &[32, 32, 9], t9),
+        case("pgcn_9x1_64ch_T120", &[1, 64, 120, v], &[64, 64, 9], t9),
+        case("pgcn_9x1_128ch_T60", &[1, 128, 60, v], &[128, 128, 9], t9),
+        case("pgcn_9x1_256ch_T30", &[1, 256, 30, v], &[256, 256, 9], t9),
         case(
             "pgcn_9x1_128ch_stride2_T120",
             &[1, 128, 120, v],
@@ -146,7 +104,7 @@ fn cases() -> Vec<Case> {
             "mmgcn_inception_3x3x3_128to192",
             &[1, 128, 4, 14, 18],
             &[192, 128, 3, 3, 3],
-            conv3d([3, 3, 3], [1, 1, 1]),
+            c333,
         ),
         case(
             "mmgcn_inception_5x5x5_32to96",
@@ -158,13 +116,13 @@ fn cases() -> Vec<Case> {
             "mmgcn_conv1_480x640",
             &[1, 3, 4, 480, 640],
             &[64, 3, 3, 7, 7],
-            conv3d([3, 7, 7], [1, 3, 3]),
+            c377,
         ),
         case(
             "mmgcn_conv3_80x107",
             &[1, 192, 4, 80, 107],
             &[192, 192, 3, 7, 7],
-            conv3d([3, 7, 7], [1, 3, 3]),
+            c377,
         ),
     ]
 }
@@ -197,7 +155,15 @@ fn flops(case: &Case, out: &[usize]) -> f64 {
     2.0 * (out.iter().product::<usize>() * per_output) as f64
 }
 
-fn main() {
+/// The command line: rounds, a case filter, and the executors (one per `--levels` entry).
+struct Args {
+    rounds: usize,
+    only: Option<String>,
+    levels: Vec<String>,
+    executors: Vec<Cpu>,
+}
+
+fn parse_args() -> Args {
     let args: Vec<String> = std::env::args().collect();
     let value = |flag: &str| {
         args.iter()
@@ -205,37 +171,40 @@ fn main() {
             .and_then(|i| args.get(i + 1).cloned())
     };
     let rounds: usize = value("--rounds").map_or(15, |v| v.parse().expect("--rounds N"));
-    let only = value("--only");
     let cpu = match value("--threads") {
         Some(t) => Cpu::with_threads(t.parse().expect("--threads N")).expect("threads"),
         None => Cpu::new(),
     };
-    // A level with `:direct` runs its K x 1 convs without the Winograd form.
-    let asked: Vec<(CpuKernels, bool)> = value("--levels")
-        .unwrap_or_else(|| "native,portable".into())
-        .split(',')
-        .map(|l| {
-            let (level, form) = l.split_once(':').unwrap_or((l, ""));
-            let level =
-                CpuKernels::parse(level).expect("--levels: native, avx512, avx2 or portable");
-            match form {
-                "" => (level, true),
-                "direct" => (level, false),
-                other => panic!("--levels: `:{other}` is not `:direct`"),
-            }
-        })
-        .collect();
     let levels: Vec<String> = value("--levels")
-        .unwrap_or_else(|| "native,portable".into())
+        .unwrap_or_else(|| "widest,portable".into())
         .split(',')
         .map(str::to_string)
         .collect();
-    let executors: Vec<Cpu> = asked
+    // A level with `:direct` runs its K x 1 convs without the Winograd form.
+    let executors = levels
         .iter()
-        .map(|&(l, winograd)| cpu.clone().with_cpu_kernels(l).with_winograd(winograd))
+        .map(|l| {
+            let (level, form) = l.split_once(':').unwrap_or((l, ""));
+            let level =
+                CpuKernels::parse(level).expect("--levels: widest, avx512, avx2 or portable");
+            let winograd = match form {
+                "" => true,
+                "direct" => false,
+                other => panic!("--levels: `:{other}` is not `:direct`"),
+            };
+            cpu.clone().with_cpu_kernels(level).with_winograd(winograd)
+        })
         .collect();
-    let names: Vec<String> = executors.iter().map(|e| e.describe()).collect();
-    println!("executors: {}", names.join(" / "));
+    Args {
+        rounds,
+        only: value("--only"),
+        levels,
+        executors,
+    }
+}
+
+/// The table's header: best / median per level, then each level's median over the last's.
+fn print_header(levels: &[String]) {
     let last = levels.last().expect("a level");
     let heads: Vec<String> = levels
         .iter()
@@ -254,78 +223,94 @@ fn main() {
         "|---|---|{}",
         "---|".repeat(heads.len() + ratio_heads.len())
     );
+}
+
+/// The case's reference output; exits (nothing timed) unless every executor agrees with it.
+fn check_case(
+    case: &Case,
+    executors: &[Cpu],
+    inputs: &[[CpuTensor; 3]],
+    host: &[HostTensor; 3],
+) -> HostTensor {
+    let up: Vec<_> = host.iter().map(|t| Reference.upload(t).unwrap()).collect();
+    let want = Reference
+        .download(&run(&Reference, case, &up[0], &up[1], &up[2]))
+        .unwrap();
+    for (b, [xb, wb, bb]) in executors.iter().zip(inputs) {
+        let got = b.download(&run(b, case, xb, wb, bb)).unwrap();
+        let e = ErrorStats::between(got.data(), want.data());
+        if !(e.rel <= 1e-5 && e.non_finite == 0) {
+            eprintln!(
+                "{} on {}: WRONG against the reference: {e}; not timed",
+                case.name,
+                b.describe()
+            );
+            std::process::exit(1);
+        }
+    }
+    want
+}
+
+/// Each executor's (best, median) seconds over `rounds` interleaved runs.
+fn time_case(
+    case: &Case,
+    executors: &[Cpu],
+    inputs: &[[CpuTensor; 3]],
+    rounds: usize,
+) -> Vec<(f64, f64)> {
+    let mut times = vec![Vec::new(); executors.len()];
+    for _ in 0..rounds {
+        for (i, (b, [xb, wb, bb])) in executors.iter().zip(inputs).enumerate() {
+            let t0 = Instant::now();
+            let y = run(b, case, xb, wb, bb);
+            times[i].push(t0.elapsed().as_secs_f64());
+            drop(y);
+        }
+    }
+    times
+        .iter_mut()
+        .map(|v| {
+            v.sort_by(f64::total_cmp);
+            (v[0], v[v.len() / 2])
+        })
+        .collect()
+}
+
+fn main() {
+    let args = parse_args();
+    let names: Vec<String> = args.executors.iter().map(|e| e.describe()).collect();
+    println!("executors: {}", names.join(" / "));
+    print_header(&args.levels);
     for case in cases() {
-        if only
+        if args
+            .only
             .as_ref()
             .is_some_and(|o| !case.name.contains(o.as_str()))
         {
             continue;
         }
         let fan: usize = case.w[1..].iter().product();
-        let x = filled(&case.x, 1, 2.0);
-        let w = filled(&case.w, 2, 2.0 / (fan as f32).sqrt());
-        let bias = filled(&[case.w[0]], 3, 1.0);
-        let want = {
-            let (xr, wr, br) = (
-                Reference.upload(&x).unwrap(),
-                Reference.upload(&w).unwrap(),
-                Reference.upload(&bias).unwrap(),
-            );
-            Reference
-                .download(&run(&Reference, &case, &xr, &wr, &br))
-                .unwrap()
-        };
-        let inputs: Vec<_> = executors
+        let host = [
+            filled(&case.x, 1, 2.0),
+            filled(&case.w, 2, 2.0 / (fan as f32).sqrt()),
+            filled(&[case.w[0]], 3, 1.0),
+        ];
+        let inputs: Vec<[CpuTensor; 3]> = args
+            .executors
             .iter()
-            .map(|b| {
-                (
-                    b.upload(&x).unwrap(),
-                    b.upload(&w).unwrap(),
-                    b.upload(&bias).unwrap(),
-                )
-            })
+            .map(|b| host.clone().map(|t| b.upload(&t).unwrap()))
             .collect();
-        for (b, (xb, wb, bb)) in executors.iter().zip(&inputs) {
-            let got = b.download(&run(b, &case, xb, wb, bb)).unwrap();
-            let e = ErrorStats::between(got.data(), want.data());
-            if !(e.rel <= 1e-5 && e.non_finite == 0) {
-                eprintln!(
-                    "{} on {}: WRONG against the reference: {e}; not timed",
-                    case.name,
-                    b.describe()
-                );
-                std::process::exit(1);
-            }
-        }
-        let mut best = vec![f64::MAX; executors.len()];
-        let mut times = vec![Vec::new(); executors.len()];
-        for _ in 0..rounds {
-            for (i, (b, (xb, wb, bb))) in executors.iter().zip(&inputs).enumerate() {
-                let t0 = Instant::now();
-                let y = run(b, &case, xb, wb, bb);
-                let dt = t0.elapsed().as_secs_f64();
-                drop(y);
-                best[i] = best[i].min(dt);
-                times[i].push(dt);
-            }
-        }
-        let med: Vec<f64> = times
-            .iter_mut()
-            .map(|v| {
-                v.sort_by(f64::total_cmp);
-                v[v.len() / 2]
-            })
-            .collect();
+        let want = check_case(&case, &args.executors, &inputs, &host);
+        let times = time_case(&case, &args.executors, &inputs, args.rounds);
         let gf = flops(&case, want.shape()) / 1e9;
-        let cells: Vec<String> = (0..executors.len())
-            .map(|i| {
-                let (b, m) = (best[i] * 1e3, med[i] * 1e3);
-                format!("{b:.2} / {m:.2} ms ({:.0} GFLOP/s)", gf / med[i])
-            })
-            .collect();
-        let ratios: Vec<String> = med[..med.len() - 1]
+        let cells: Vec<String> = times
             .iter()
-            .map(|m| format!("{:.2}x", m / med[med.len() - 1]))
+            .map(|(b, m)| format!("{:.2} / {:.2} ms ({:.0} GFLOP/s)", b * 1e3, m * 1e3, gf / m))
+            .collect();
+        let last = times.last().expect("a level").1;
+        let ratios: Vec<String> = times[..times.len() - 1]
+            .iter()
+            .map(|(_, m)| format!("{:.2}x", m / last))
             .collect();
         println!(
             "| {} | {gf:.2} | {} | {} |",

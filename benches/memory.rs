@@ -153,26 +153,38 @@ fn logits(path: &Path) -> HostTensor {
     f.get("logits").expect("logits").tensor.clone()
 }
 
+type Row = (String, serde_json::Value, PathBuf);
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let o = options(&args);
     let dir = std::env::temp_dir().join(format!("mmgcn_memory_{}", std::process::id()));
-    let files = |name: &str| dir.join(name);
     if let Some(i) = args.iter().position(|a| a == "--child") {
         let path = |k: usize| PathBuf::from(&args[i + k]);
         child(&path(1), &path(2), &path(3), &o);
         return;
     }
     std::fs::create_dir_all(&dir).expect("a temporary folder");
-    let weights = files("mmgcn.safetensors");
+    let (weights, input) = (dir.join("mmgcn.safetensors"), dir.join("input.safetensors"));
+    write_inputs(&o, &weights, &input);
+    let mut rows = vec![ours(&o, &dir, &weights, &input)];
+    match &o.python {
+        Some(py) => rows.extend(baselines(&o, py, &dir, &weights, &input)),
+        None => println!("PyTorch and ONNX Runtime: skipped (needs --python)"),
+    }
+    report(&rows);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The seeded full-width MMGCN checkpoint and one input, written for every engine to read.
+fn write_inputs(o: &Options, weights: &Path, input: &Path) {
     let kind = ModelKind::Mmgcn;
     let bytes = synthetic::checkpoint_bytes(kind, 1, synthetic::gain(kind)).expect("shapes");
-    write_atomic(&weights, &bytes).expect("weights");
+    write_atomic(weights, &bytes).expect("weights");
     let motion = synthetic::motion(1, 1, o.t, 26);
     let image = synthetic::frames(1, 1, sampled_frames(o.t).len().max(1), o.image);
-    let input = files("input.safetensors");
     save_f32(
-        &input,
+        input,
         &[("motion", &motion), ("image", &image)],
         &BTreeMap::new(),
     )
@@ -188,82 +200,84 @@ fn main() {
         bytes.len() as f64 / 1048576.0,
         o.forwards
     );
-    let mut rows = Vec::new();
-    let ours = run_child(
+}
+
+/// The CPU executor's row: this bench run again as a child process.
+fn ours(o: &Options, dir: &Path, weights: &Path, input: &Path) -> Row {
+    let logits = dir.join("cpu.safetensors");
+    let limit = o
+        .memory_limit
+        .iter()
+        .flat_map(|m| ["--memory-limit".to_string(), m.to_string()]);
+    let measured = run_child(
         "cpu",
         Command::new(std::env::current_exe().expect("this bench"))
             .args(["--child"])
-            .arg(&weights)
-            .arg(&input)
-            .arg(files("cpu.safetensors"))
+            .arg(weights)
+            .arg(input)
+            .arg(&logits)
             .args(["--threads", &o.threads.to_string()])
             .args(["--forwards", &o.forwards.to_string()])
-            .args(
-                o.memory_limit
-                    .iter()
-                    .flat_map(|m| ["--memory-limit".to_string(), m.to_string()]),
-            ),
+            .args(limit),
     );
-    rows.push((
-        match o.memory_limit {
-            Some(m) => format!("ours (CPU executor, memory limit {m} MiB)"),
-            None => "ours (CPU executor)".to_string(),
-        },
-        ours,
-        files("cpu.safetensors"),
-    ));
-    if let Some(py) = &o.python {
-        let torch = run_child(
-            "torch",
-            Command::new(py)
-                .arg("benches/pytorch/baseline.py")
-                .args(["--model", "mmgcn", "--memory", "--weights"])
-                .arg(&weights)
-                .arg("--input")
-                .arg(&input)
-                .arg("--logits")
-                .arg(files("torch.safetensors"))
-                .args(["--threads", &o.threads.to_string()])
-                .args(["--runs", &o.forwards.to_string()]),
-        );
-        rows.push((
+    let name = match o.memory_limit {
+        Some(m) => format!("ours (CPU executor, memory limit {m} MiB)"),
+        None => "ours (CPU executor)".to_string(),
+    };
+    (name, measured, logits)
+}
+
+/// PyTorch eager's and ONNX Runtime's rows (the model exported first), each in a process of
+/// its own.
+fn baselines(o: &Options, py: &str, dir: &Path, weights: &Path, input: &Path) -> Vec<Row> {
+    let files = |name: &str| dir.join(name);
+    let baseline = || {
+        let mut cmd = Command::new(py);
+        cmd.arg("benches/pytorch/baseline.py")
+            .args(["--model", "mmgcn", "--weights"])
+            .arg(weights)
+            .arg("--input")
+            .arg(input)
+            .arg("--logits");
+        cmd
+    };
+    let torch = run_child(
+        "torch",
+        baseline()
+            .arg(files("torch.safetensors"))
+            .arg("--memory")
+            .args(["--threads", &o.threads.to_string()])
+            .args(["--runs", &o.forwards.to_string()]),
+    );
+    let onnx = files("mmgcn.onnx");
+    let exported = baseline()
+        .arg(files("unused.safetensors"))
+        .arg("--export")
+        .arg(&onnx)
+        .output()
+        .expect("export");
+    assert!(exported.status.success(), "the export failed");
+    let ort = run_child(
+        "ort",
+        Command::new(py)
+            .arg("benches/pytorch/ort_memory.py")
+            .arg("--onnx")
+            .arg(&onnx)
+            .arg("--input")
+            .arg(input)
+            .arg("--logits")
+            .arg(files("ort.safetensors"))
+            .args(["--threads", &o.threads.to_string()])
+            .args(["--forwards", &o.forwards.to_string()]),
+    );
+    vec![
+        (
             "PyTorch eager".to_string(),
             torch,
             files("torch.safetensors"),
-        ));
-        let onnx = files("mmgcn.onnx");
-        let exported = Command::new(py)
-            .arg("benches/pytorch/baseline.py")
-            .args(["--model", "mmgcn", "--weights"])
-            .arg(&weights)
-            .arg("--input")
-            .arg(&input)
-            .arg("--logits")
-            .arg(files("unused.safetensors"))
-            .arg("--export")
-            .arg(&onnx)
-            .output()
-            .expect("export");
-        assert!(exported.status.success(), "the export failed");
-        let ort = run_child(
-            "ort",
-            Command::new(py)
-                .arg("benches/pytorch/ort_memory.py")
-                .arg("--onnx")
-                .arg(&onnx)
-                .arg("--input")
-                .arg(&input)
-                .arg("--logits")
-                .arg(files("ort.safetensors"))
-                .args(["--threads", &o.threads.to_string()])
-                .args(["--forwards", &o.forwards.to_string()]),
-        );
-        rows.push(("ONNX Runtime".to_string(), ort, files("ort.safetensors")));
-    } else {
-        println!("PyTorch and ONNX Runtime: skipped (needs --python)");
-    }
-    report(&rows);
-    let _ = std::fs::remove_dir_all(&dir);
+        ),
+        ("ONNX Runtime".to_string(), ort, files("ort.safetensors")),
+    ]
 }
 
 /// Checks every engine's logits against the first baseline's (else against none) and prints

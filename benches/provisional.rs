@@ -242,41 +242,11 @@ fn measure(name: &str, o: &Options, cpu: &Cpu) -> Curve {
         "| lag (frames) | latency (s) | accuracy | F1@50 | edit | agrees with final | change reported after, median / p90 (s) | missed |"
     );
     println!("|---|---|---|---|---|---|---|---|");
-    let mut curve = Vec::new();
-    for (k, &lag) in LAGS.iter().enumerate() {
-        let pairs: Vec<(&[i64], &[i64])> = truths
-            .iter()
-            .zip(&runs)
-            .map(|(t, r)| (*t, r.at_lag[k].as_slice()))
-            .collect();
-        let report = Report::new(Variant::Standard, model.classes(), &pairs).unwrap();
-        let (same, all) = runs.iter().fold((0, 0), |(s, a), r| {
-            let same = r.at_lag[k]
-                .iter()
-                .zip(&r.finals)
-                .filter(|(x, y)| x == y)
-                .count();
-            (s + same, a + r.finals.len())
-        });
-        let (mut delays, mut missed) = (Vec::new(), 0);
-        for (t, r) in truths.iter().zip(&runs) {
-            let (d, m) = change_delays(t, &r.at_lag[k], lag);
-            delays.extend(d);
-            missed += m;
-        }
-        let changes = delays.len() + missed;
-        println!(
-            "| {lag} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2}% | {:.2} / {:.2} | {missed} of {changes} |",
-            lag as f64 / 30.0,
-            report.accuracy,
-            report.f1_at[2],
-            report.edit,
-            100.0 * same as f64 / all as f64,
-            percentile(&mut delays, 0.5) / 30.0,
-            percentile(&mut delays, 0.9) / 30.0,
-        );
-        curve.push(report.accuracy);
-    }
+    let curve = LAGS
+        .iter()
+        .enumerate()
+        .map(|(k, &lag)| lag_row(model.classes(), &truths, &runs, k, lag))
+        .collect();
     let motion = &scenes[0].motion;
     let (plain, with) = (
         frames_per_second(cpu, &model, motion, false),
@@ -298,6 +268,43 @@ fn measure(name: &str, o: &Options, cpu: &Cpu) -> Curve {
         );
     }
     (name.to_string(), curve)
+}
+
+/// The table's row for lag index `k` (`lag` frames): accuracy, F1@50, edit, agreement with
+/// the final labels, how late changes are reported; its accuracy, for the curve.
+fn lag_row(classes: usize, truths: &[&[i64]], runs: &[Streamed], k: usize, lag: usize) -> f64 {
+    let pairs: Vec<(&[i64], &[i64])> = truths
+        .iter()
+        .zip(runs)
+        .map(|(t, r)| (*t, r.at_lag[k].as_slice()))
+        .collect();
+    let report = Report::new(Variant::Standard, classes, &pairs).unwrap();
+    let (same, all) = runs.iter().fold((0, 0), |(s, a), r| {
+        let same = r.at_lag[k]
+            .iter()
+            .zip(&r.finals)
+            .filter(|(x, y)| x == y)
+            .count();
+        (s + same, a + r.finals.len())
+    });
+    let (mut delays, mut missed) = (Vec::new(), 0);
+    for (t, r) in truths.iter().zip(runs) {
+        let (d, m) = change_delays(t, &r.at_lag[k], lag);
+        delays.extend(d);
+        missed += m;
+    }
+    let changes = delays.len() + missed;
+    println!(
+        "| {lag} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2}% | {:.2} / {:.2} | {missed} of {changes} |",
+        lag as f64 / 30.0,
+        report.accuracy,
+        report.f1_at[2],
+        report.edit,
+        100.0 * same as f64 / all as f64,
+        percentile(&mut delays, 0.5) / 30.0,
+        percentile(&mut delays, 0.9) / 30.0,
+    );
+    report.accuracy
 }
 
 fn print_fps(device: &str, plain: f64, with: f64) {

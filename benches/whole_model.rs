@@ -570,11 +570,6 @@ fn bench_paired(
         })
         .collect();
     let column = |i: usize| rounds.iter().map(|r| r[i]).collect::<Vec<_>>();
-    let ratios = |a: usize, b: usize| rounds.iter().map(|r| r[a] / r[b]).collect::<Vec<_>>();
-    let range = |q: Vec<f64>| {
-        q.iter()
-            .fold((f64::MAX, 0f64), |(lo, hi), &q| (lo.min(q), hi.max(q)))
-    };
     let (cpu_median, cpu_best) = median_best(column(1));
     let (cpu_cold, _) = median_best(column(0));
     println!(
@@ -584,39 +579,57 @@ fn bench_paired(
         cell.n,
         cell.n as f64 / cpu_median
     );
-    let mut measured = Vec::new();
-    for (k, b) in baselines.iter().enumerate() {
-        let (cold_i, warm_i) = (2 + 2 * k, 3 + 2 * k);
-        let (median, best) = median_best(column(warm_i));
-        let (cold_median, _) = median_best(column(cold_i));
-        let (warm, _) = median_best(ratios(1, warm_i));
-        let (cold, _) = median_best(ratios(0, cold_i));
-        let ((wlo, whi), (clo, chi)) = (range(ratios(1, warm_i)), range(ratios(0, cold_i)));
-        println!(
-            "{:<44} T {:>4} N {:>2}: median {median:>9.4} s (best {best:.4} s), {:>8.2} \
-             windows/s, cold {cold_median:.4} s; {}",
-            b.what,
-            cell.t,
-            cell.n,
-            cell.n as f64 / median,
-            b.checked
-        );
-        println!(
-            "{:<44} T {:>4} N {:>2}: cpu / {} per round: warm median {warm:.2}x (range \
-             {wlo:.2}x to {whi:.2}x), cold median {cold:.2}x (range {clo:.2}x to {chi:.2}x), {} \
-             interleaved rounds",
-            "",
-            cell.t,
-            cell.n,
-            b.engine.name(),
-            rounds.len()
-        );
-        measured.push((b.engine, median, warm, cold));
-    }
+    let measured = baselines
+        .iter()
+        .enumerate()
+        .map(|(k, b)| baseline_summary(&rounds, k, b, cell))
+        .collect();
     Paired {
         cpu: cpu_median,
         baselines: measured,
     }
+}
+
+/// Baseline `k`'s figures from the interleaved rounds (its cold and warm columns at 2 + 2k
+/// and 3 + 2k), printed: its median, and the CPU executor's time over its per round.
+fn baseline_summary(
+    rounds: &[Vec<f64>],
+    k: usize,
+    b: &Torch,
+    cell: &Cell,
+) -> (Engine, f64, f64, f64) {
+    let column = |i: usize| rounds.iter().map(|r| r[i]).collect::<Vec<_>>();
+    let ratios = |a: usize, b: usize| rounds.iter().map(|r| r[a] / r[b]).collect::<Vec<_>>();
+    let range = |q: Vec<f64>| {
+        q.iter()
+            .fold((f64::MAX, 0f64), |(lo, hi), &q| (lo.min(q), hi.max(q)))
+    };
+    let (cold_i, warm_i) = (2 + 2 * k, 3 + 2 * k);
+    let (median, best) = median_best(column(warm_i));
+    let (cold_median, _) = median_best(column(cold_i));
+    let (warm, _) = median_best(ratios(1, warm_i));
+    let (cold, _) = median_best(ratios(0, cold_i));
+    let ((wlo, whi), (clo, chi)) = (range(ratios(1, warm_i)), range(ratios(0, cold_i)));
+    println!(
+        "{:<44} T {:>4} N {:>2}: median {median:>9.4} s (best {best:.4} s), {:>8.2} \
+         windows/s, cold {cold_median:.4} s; {}",
+        b.what,
+        cell.t,
+        cell.n,
+        cell.n as f64 / median,
+        b.checked
+    );
+    println!(
+        "{:<44} T {:>4} N {:>2}: cpu / {} per round: warm median {warm:.2}x (range \
+         {wlo:.2}x to {whi:.2}x), cold median {cold:.2}x (range {clo:.2}x to {chi:.2}x), {} \
+         interleaved rounds",
+        "",
+        cell.t,
+        cell.n,
+        b.engine.name(),
+        rounds.len()
+    );
+    (b.engine, median, warm, cold)
 }
 
 /// MMGCN on the adapter: FLOPs, memory and where the time goes.
