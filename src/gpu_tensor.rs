@@ -6,7 +6,6 @@ use std::sync::Arc;
 use mmgcn_reference::HostTensor;
 
 use crate::device::kernel;
-use crate::device::params::KernelParams;
 use crate::device::{Binding, Context, Kernel, PooledBuffer, Precision, Reuse};
 use crate::error::{Error, Result};
 

@@ -2,29 +2,56 @@
 //! WGSL `struct Params` it mirrors, and the macro that declares one (the structs are beside
 //! their wrappers, in `backend/gpu/params.rs`).
 
-/// A kernel's uniform parameters: its fields' names in order, and the kernel files whose
-/// `struct Params` it mirrors.
+/// A kernel's uniform parameters: its fields (name, byte offset, Rust type) in order, and
+/// the kernel files whose `struct Params` it mirrors.
 pub(crate) trait KernelParams: bytemuck::Pod {
-    const FIELDS: &'static [(&'static str, usize)];
-    #[cfg_attr(not(test), allow(dead_code))]
+    const FIELDS: &'static [(&'static str, usize, &'static str)];
+    #[allow(dead_code)] // read through PARAMS, by the test
     const FILES: &'static [&'static str];
 }
 
-/// Declares a params struct: `Name ["dir/file", ...] { field: type, ... }`.
-macro_rules! kernel_params {
-    ($(#[$doc:meta])* $name:ident [$($file:literal),+ $(,)?] { $($field:ident: $ty:ty),* $(,)? }) => {
-        $(#[$doc])*
-        #[repr(C)]
-        #[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
-        pub(crate) struct $name {
-            $(pub(crate) $field: $ty,)*
-        }
+/// One params struct as the test compares it with its WGSL: name, files, fields, size.
+#[cfg_attr(not(test), allow(dead_code))]
+pub(crate) struct ParamsLayout {
+    pub(crate) name: &'static str,
+    pub(crate) files: &'static [&'static str],
+    pub(crate) fields: &'static [(&'static str, usize, &'static str)],
+    pub(crate) size: usize,
+}
 
-        impl KernelParams for $name {
-            const FIELDS: &'static [(&'static str, usize)] =
-                &[$((stringify!($field), std::mem::offset_of!($name, $field))),*];
-            const FILES: &'static [&'static str] = &[$($file),+];
-        }
+/// Declares params structs, `Name ["dir/file", ...] { field: type, ... }` each, and the
+/// module's `PARAMS` list of them all (what the test checks, so a struct declared here is
+/// checked without being listed anywhere else).
+macro_rules! kernel_params {
+    ($($(#[$doc:meta])* $name:ident [$($file:literal),+ $(,)?] { $($field:ident: $ty:ty),* $(,)? })+) => {
+        $(
+            $(#[$doc])*
+            #[repr(C)]
+            #[derive(Clone, Copy, Debug, Default, bytemuck::Pod, bytemuck::Zeroable)]
+            pub(crate) struct $name {
+                $(pub(crate) $field: $ty,)*
+            }
+
+            impl $crate::device::params::KernelParams for $name {
+                const FIELDS: &'static [(&'static str, usize, &'static str)] = &[$((
+                    stringify!($field),
+                    std::mem::offset_of!($name, $field),
+                    stringify!($ty),
+                )),*];
+                const FILES: &'static [&'static str] = &[$($file),+];
+            }
+        )+
+
+        /// Every params struct this module declares.
+        #[cfg_attr(not(test), allow(dead_code))]
+        pub(crate) const PARAMS: &[$crate::device::params::ParamsLayout] = &[$(
+            $crate::device::params::ParamsLayout {
+                name: stringify!($name),
+                files: &[$($file),+],
+                fields: <$name as $crate::device::params::KernelParams>::FIELDS,
+                size: std::mem::size_of::<$name>(),
+            }
+        ),+];
     };
 }
 pub(crate) use kernel_params;
