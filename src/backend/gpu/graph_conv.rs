@@ -2,6 +2,7 @@
 //! aggregation.
 //! Parameters and shape rules: [`crate::ops::graph_conv`]; kernels: `kernels/`.
 
+use super::graph_tiles::{GRAPH_TILING, GraphTiling};
 use super::params::*;
 use super::{dispatch_elements, u32_of};
 use crate::device::Overrides;
@@ -32,20 +33,8 @@ const TILED_PGCN_ATTENTION: Kernel = kernel!(tiled / pgcn_attention);
 
 const TILED_ATTENTION_FINISH: Kernel = kernel!(tiled / pgcn_attention_finish);
 
-/// Products one tiled-family pgcn_attention workgroup sums at most (64 steps of 32): the
-/// models' units at T = 120 (Ce * T = 1,920) stay one dispatch, and a longer sequence's serial
-/// loop is split over workgroups instead of growing with T.
-const TILED_ATTENTION_CHUNK: usize = 2048;
-
-/// The most nodes the tiled family's graph kernels take (a lane per node); wider graphs run
-/// the per-invocation kernels.
-const TILED_GRAPH_NODES: usize = 32;
-
-/// Workgroup memory of either tiled-family graph kernel: two staged tiles of 1,024 f32 (32 x 32
-/// entries), for 256 invocations.
-const TILED_GRAPH_WORKGROUP_BYTES: u32 = 2 * 1024 * 4;
-
-const TILED_CTR_FRAMES: usize = 32;
+/// The tiled kernels' tile.
+const TILE: GraphTiling = GRAPH_TILING;
 
 /// PGCN's adjacency from attention over the whole sequence:
 /// `out[n, i, v, w] = sigmoid(coef[i] * sum_{c,t} a_i[n,c,t,v] b_i[n,c,t,w] / (Ce*T)) + adj[i, v, w]`.
@@ -68,7 +57,7 @@ pub fn pgcn_attention(
     let ce = proj.shape()[1] / (2 * s);
     let t = proj.shape()[2];
     let y = GpuTensor::uninit_as(ctx, OP, &out, proj.precision())?;
-    if ctx.kernel_family().fallback() == KernelFamily::Tiled && v <= TILED_GRAPH_NODES {
+    if ctx.kernel_family().fallback() == KernelFamily::Tiled && v <= TILE.max_nodes() {
         tiled_pgcn_attention(ctx, [proj, coef, adj], &y, [s, ce, t, v])?;
     } else {
         let trips = |len: usize| super::nested_loop_trips(&[len as u64]);
@@ -120,7 +109,7 @@ fn tiled_pgcn_attention(
 ) -> Result<()> {
     const OP: &str = "pgcn_attention";
     let name = TILED_PGCN_ATTENTION.name;
-    ctx.check_workgroup(name, 256, TILED_GRAPH_WORKGROUP_BYTES)?;
+    ctx.check_workgroup(name, TILE.threads() as u32, TILE.workgroup_bytes())?;
     let n = y.shape()[0];
     let len = ce * t;
     let chunk = tiled_attention_chunk(ctx, name, v)?;
@@ -162,16 +151,16 @@ fn tiled_pgcn_attention(
     finish_tiled_attention(ctx, &partial, [coef, adj], y, [n, s, v, splits, len])
 }
 
-/// The products per split: TILED_ATTENTION_CHUNK, less in steps of 32 while an invocation's
+/// The products per split: the tile's chunk, less a step at a time while an invocation's
 /// loops exceed the adapter's loop budget.
 fn tiled_attention_chunk(ctx: &Context, name: &'static str, v: usize) -> Result<usize> {
-    let mut chunk = TILED_ATTENTION_CHUNK;
-    while chunk > 32
+    let mut chunk = TILE.chunk;
+    while chunk > TILE.step
         && ctx
             .loop_budget()
             .is_some_and(|b| tiled_attention_loop_trips(chunk, v) > b)
     {
-        chunk -= 32;
+        chunk -= TILE.step;
     }
     ctx.check_loop_trips(name, tiled_attention_loop_trips(chunk, v))?;
     Ok(chunk)
@@ -217,12 +206,12 @@ fn finish_tiled_attention(
 }
 
 /// Loop iterations of one tiled-family pgcn_attention invocation summing `len` products: per
-/// step of 32, its share of the staging loop (32*V entries over 256 invocations) and 32
-/// multiply-add steps; then the 4 stores.
+/// step, its share of the staging loop (step * V entries over the workgroup) and the step's
+/// multiply-adds (and the loop's exit); then the 4 stores.
 fn tiled_attention_loop_trips(len: usize, v: usize) -> u64 {
     use super::nested_loop_trips as nest;
-    let steps = len.div_ceil(32) as u64;
-    let per_step = (32 * v).div_ceil(256) as u64 + 1 + 33;
+    let steps = len.div_ceil(TILE.step) as u64;
+    let per_step = (TILE.step * v).div_ceil(TILE.threads()) as u64 + 1 + (TILE.step as u64 + 1);
     nest(&[steps]) + steps * per_step + nest(&[4])
 }
 
@@ -330,9 +319,9 @@ pub fn ctr_aggregate(
     let constants = Overrides::new()
         .flag("HAS_RESIDUAL", residual.is_some())
         .flag("RELU", act.is_relu());
-    if ctx.kernel_family().fallback() == KernelFamily::Tiled && v <= TILED_GRAPH_NODES {
+    if ctx.kernel_family().fallback() == KernelFamily::Tiled && v <= TILE.max_nodes() {
         let kernel = TILED_CTR_AGGREGATE.name;
-        ctx.check_workgroup(kernel, 256, TILED_GRAPH_WORKGROUP_BYTES)?;
+        ctx.check_workgroup(kernel, TILE.threads() as u32, TILE.workgroup_bytes())?;
         ctx.check_loop_trips(kernel, tiled_ctr_loop_trips(s, v))?;
         let [c32, t32, v32, subsets] = u32s(OP, [c, t, v, s])?;
         let params = TiledAggregateParams {
@@ -347,7 +336,7 @@ pub fn ctr_aggregate(
             bytemuck::bytes_of(&params),
             &bindings,
             [
-                u32_of(OP, "frame tiles", t.div_ceil(TILED_CTR_FRAMES))?,
+                u32_of(OP, "frame tiles", t.div_ceil(TILE.frames))?,
                 u32_of(OP, "channels", c)?,
                 u32_of(OP, "batch", n)?,
             ],
@@ -369,12 +358,12 @@ pub fn ctr_aggregate(
 }
 
 /// Loop iterations of one tiled-family ctr_aggregate invocation: per subset, its share of the
-/// two staging loops (V*V and 32*V entries over 256 invocations) and V multiply-add steps;
-/// then the 4 stores.
+/// two staging loops (V*V and frames * V entries over the workgroup) and V multiply-add
+/// steps; then the 4 stores.
 fn tiled_ctr_loop_trips(subsets: usize, v: usize) -> u64 {
     use super::nested_loop_trips as nest;
-    let share = |len: usize| len.div_ceil(256) as u64;
-    let per_subset = [share(v * v), share(TILED_CTR_FRAMES * v), v as u64];
+    let share = |len: usize| len.div_ceil(TILE.threads()) as u64;
+    let per_subset = [share(v * v), share(TILE.frames * v), v as u64];
     let inner: u64 = per_subset.iter().map(|&n| n + 1).sum();
     nest(&[subsets as u64]) + subsets as u64 * inner + nest(&[4])
 }

@@ -10,6 +10,7 @@ mod elementwise;
 mod encoding;
 mod gemm;
 mod graph_conv;
+mod graph_tiles;
 mod layout;
 mod normalization;
 mod params;
