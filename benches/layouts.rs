@@ -18,10 +18,10 @@ use std::time::Instant;
 use mmgcn::HostTensor;
 use mmgcn::backend::{Backend, BackendImpl, Cpu, Gpu, Reference};
 use mmgcn::device::{AdapterChoice, Context, DeviceOptions, KernelChoice};
+use mmgcn::io::safetensors::WeightFile;
 use mmgcn::layout::Layout;
 use mmgcn::model::{Model, ModelKind};
 use mmgcn::synthetic;
-use mmgcn::weights::WeightFile;
 use mmgcn_reference::ErrorStats;
 
 const T: usize = 120;

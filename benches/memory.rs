@@ -27,10 +27,10 @@ use std::process::Command;
 use mmgcn::HostTensor;
 use mmgcn::backend::Cpu;
 use mmgcn::io::frames::sampled_frames;
+use mmgcn::io::safetensors::{WeightFile, save_f32};
 use mmgcn::io::write_atomic;
 use mmgcn::model::{Model, ModelKind};
 use mmgcn::synthetic;
-use mmgcn::weights::{WeightFile, save_f32};
 use mmgcn_reference::ErrorStats;
 
 struct Options {

@@ -29,11 +29,11 @@ use std::time::Instant;
 
 use mmgcn::HostTensor;
 use mmgcn::backend::{Backend, BackendImpl, Cpu, Reference};
+use mmgcn::io::safetensors::WeightFile;
 use mmgcn::metrics::{Report, Variant};
 use mmgcn::model::Model;
 use mmgcn::scenes::scene;
 use mmgcn::segmenter::{Provisional, Segmenter, Windows};
-use mmgcn::weights::WeightFile;
 use mmgcn_reference::ErrorStats;
 
 const LAGS: [usize; 7] = [0, 5, 10, 30, 60, 90, 120];

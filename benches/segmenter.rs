@@ -22,10 +22,10 @@ use mmgcn::HostTensor;
 use mmgcn::backend::{Backend, BackendImpl, Cpu, Gpu, Reference};
 use mmgcn::device::{AdapterChoice, Context};
 use mmgcn::io::frames::sampled_frames;
+use mmgcn::io::safetensors::WeightFile;
 use mmgcn::model::Model;
 use mmgcn::scenes::scene;
 use mmgcn::segmenter::{Segmenter, Windows};
-use mmgcn::weights::WeightFile;
 use mmgcn_reference::ErrorStats;
 
 struct Options {

@@ -66,10 +66,10 @@ use mmgcn::HostTensor;
 use mmgcn::backend::{Backend, BackendImpl, Cpu, Gpu, Reference};
 use mmgcn::device::{AdapterChoice, Context, DeviceOptions, Precision};
 use mmgcn::io::frames::sampled_frames;
+use mmgcn::io::safetensors::{WeightFile, save_f32};
 use mmgcn::io::write_atomic;
 use mmgcn::model::{Mmgcn, Model, ModelKind, Taps};
 use mmgcn::synthetic;
-use mmgcn::weights::{WeightFile, save_f32};
 use mmgcn_reference::ErrorStats;
 
 #[path = "support/cpu_profile.rs"]

@@ -8,11 +8,11 @@
 //! sampled frame (frame 15) there.
 
 use mmgcn::backend::Cpu;
+use mmgcn::io::safetensors::WeightFile;
 use mmgcn::metrics::{accuracy, argmax_frames};
 use mmgcn::model::Model;
 use mmgcn::scenes::camera::Camera;
 use mmgcn::scenes::{DEMO_SEED, demo_scene, scene};
-use mmgcn::weights::WeightFile;
 
 fn main() -> mmgcn::Result<()> {
     let mut args = std::env::args().skip(1);

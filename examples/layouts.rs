@@ -7,11 +7,11 @@
 //! ```
 
 use mmgcn::backend::Cpu;
+use mmgcn::io::safetensors::WeightFile;
 use mmgcn::layout::Layout;
 use mmgcn::metrics::segments;
 use mmgcn::model::Model;
 use mmgcn::segmenter::{Windows, segment_windowed};
-use mmgcn::weights::WeightFile;
 
 fn main() -> mmgcn::Result<()> {
     let cpu = Cpu::new();

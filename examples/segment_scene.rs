@@ -7,9 +7,9 @@
 //! With no seed it segments the built-in demo scene (pour, then cut).
 
 use mmgcn::backend::Cpu;
+use mmgcn::io::safetensors::WeightFile;
 use mmgcn::metrics::{accuracy, segments};
 use mmgcn::model::Model;
-use mmgcn::weights::WeightFile;
 
 fn main() -> mmgcn::Result<()> {
     let scene = match std::env::args().nth(1) {

@@ -10,9 +10,9 @@
 
 use mmgcn::HostTensor;
 use mmgcn::backend::Cpu;
+use mmgcn::io::safetensors::WeightFile;
 use mmgcn::model::Model;
 use mmgcn::segmenter::{Provisional, Segmenter, Windows};
-use mmgcn::weights::WeightFile;
 
 fn main() -> mmgcn::Result<()> {
     let scene = match std::env::args().nth(1) {

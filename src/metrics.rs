@@ -421,53 +421,6 @@ impl Report {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn segments_by_hand() {
-        let l = [3, 3, -1, 5, 5, 5, 3];
-        let s = segments(&l, &[-1]);
-        assert_eq!(
-            s,
-            vec![
-                Segment {
-                    label: 3,
-                    start: 0,
-                    end: 2
-                },
-                Segment {
-                    label: 5,
-                    start: 3,
-                    end: 6
-                },
-                Segment {
-                    label: 3,
-                    start: 6,
-                    end: 7
-                },
-            ]
-        );
-        assert_eq!(segments(&l, &[]).len(), 4);
-        // The authors drop a final one-frame segment and close the last one at T-1.
-        assert_eq!(authors_segments(&l), vec![[3, 0, 2], [-1, 2, 3], [5, 3, 6]]);
-        assert_eq!(authors_segments(&[4]), vec![[4, 0, 0]]);
-    }
-
-    #[test]
-    fn a_truth_without_labels_is_an_error() {
-        let e = Report::new(Variant::Standard, 14, &[(&[-1, -1][..], &[1, 1][..])])
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("no labelled frame"), "{e}");
-        let e = Report::new(Variant::Standard, 14, &[(&[1, 1][..], &[1][..])])
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("2 truth frames but 1"), "{e}");
-    }
-}
-
 /// Every truth's and every prediction's labels, one sequence after another.
 fn concatenated(pairs: &[(&[i64], &[i64])]) -> (Vec<i64>, Vec<i64>) {
     let all_truth = pairs.iter().flat_map(|(t, _)| t.iter().copied()).collect();
@@ -528,4 +481,51 @@ fn check_pairs(classes: usize, pairs: &[(&[i64], &[i64])]) -> Result<()> {
         }
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn segments_by_hand() {
+        let l = [3, 3, -1, 5, 5, 5, 3];
+        let s = segments(&l, &[-1]);
+        assert_eq!(
+            s,
+            vec![
+                Segment {
+                    label: 3,
+                    start: 0,
+                    end: 2
+                },
+                Segment {
+                    label: 5,
+                    start: 3,
+                    end: 6
+                },
+                Segment {
+                    label: 3,
+                    start: 6,
+                    end: 7
+                },
+            ]
+        );
+        assert_eq!(segments(&l, &[]).len(), 4);
+        // The authors drop a final one-frame segment and close the last one at T-1.
+        assert_eq!(authors_segments(&l), vec![[3, 0, 2], [-1, 2, 3], [5, 3, 6]]);
+        assert_eq!(authors_segments(&[4]), vec![[4, 0, 0]]);
+    }
+
+    #[test]
+    fn a_truth_without_labels_is_an_error() {
+        let e = Report::new(Variant::Standard, 14, &[(&[-1, -1][..], &[1, 1][..])])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("no labelled frame"), "{e}");
+        let e = Report::new(Variant::Standard, 14, &[(&[1, 1][..], &[1][..])])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("2 truth frames but 1"), "{e}");
+    }
 }

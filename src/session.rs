@@ -4,7 +4,7 @@
 //!
 //! ```no_run
 //! use mmgcn::session::{Session, SessionOptions};
-//! use mmgcn::weights::WeightFile;
+//! use mmgcn::io::safetensors::WeightFile;
 //!
 //! let file = WeightFile::open("tfgcn.safetensors")?;
 //! let session = Session::open(&file, &SessionOptions::default())?; // device "auto"

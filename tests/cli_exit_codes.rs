@@ -413,7 +413,7 @@ fn a_forward_past_the_address_space_limit_is_refused_not_aborted() {
     let motion = mmgcn::HostTensor::from_fn([1, 3, 20_000, 26, 1], |i| {
         ((i * 7919) % 1000) as f32 - 500.0
     });
-    mmgcn::weights::save_f32(&input, &[("motion", &motion)], &Default::default()).unwrap();
+    mmgcn::io::safetensors::save_f32(&input, &[("motion", &motion)], &Default::default()).unwrap();
     let weights = concat!(env!("CARGO_MANIFEST_DIR"), "/models/demo_tfgcn.safetensors");
     let output = d.join("never.safetensors");
     let out = std::process::Command::new("sh")

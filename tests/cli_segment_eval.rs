@@ -580,7 +580,8 @@ fn segment_refuses_other_layouts_and_takes_short_sequences() {
             shape[1], shape[2], shape[3]
         ));
         let motion = mmgcn::HostTensor::from_fn(shape.to_vec(), |i| (i % 97) as f32);
-        mmgcn::weights::save_f32(&path, &[("motion", &motion)], &Default::default()).unwrap();
+        mmgcn::io::safetensors::save_f32(&path, &[("motion", &motion)], &Default::default())
+            .unwrap();
         let p = path.to_string_lossy().into_owned();
         let out = mmgcn(&["segment", "--device", "cpu", "--input", &p], &d);
         let stderr = String::from_utf8_lossy(&out.stderr);
@@ -617,7 +618,7 @@ fn segment_reads_the_authors_ikea_npy_in_its_layout() {
     let d = dir("ikea-npy");
     let root = env!("CARGO_MANIFEST_DIR");
     let weights = format!("{root}/tests/fixtures/layouts/tfgcn_ikea_tiny_T29.weights.safetensors");
-    let io = mmgcn::weights::WeightFile::open(format!(
+    let io = mmgcn::io::safetensors::WeightFile::open(format!(
         "{root}/tests/fixtures/layouts/tfgcn_ikea_tiny_T29.io.safetensors"
     ))
     .unwrap();

@@ -41,7 +41,7 @@ fn each_op_with_an_avx512_kernel_runs_it_where_the_cpu_has_avx512() {
             !cpu.runs_avx512(),
             "no AVX-512F here, yet the executor says it runs it"
         );
-        eprintln!("no AVX-512F on this CPU: the portable path is what runs here");
+        skip_without("AVX-512F", "MMGCN_REQUIRE_AVX512", "the AVX-512 kernels");
         return;
     }
     assert!(cpu.runs_avx512());
@@ -137,10 +137,7 @@ fn the_avx2_kernels_equal_the_avx512_ones_to_the_bit() {
         .with_cpu_kernels(CpuKernels::Avx2);
     if CpuKernels::Avx2.effective() != CpuKernels::Avx2 {
         assert_ne!(avx2.cpu_kernels_level(), CpuKernels::Avx2);
-        eprintln!(
-            "no AVX2 + FMA on this CPU: the {} level runs",
-            avx2.cpu_kernels_level()
-        );
+        skip_without("AVX2 + FMA", "MMGCN_REQUIRE_AVX2", "the AVX2 kernels");
         return;
     }
     assert_eq!(avx2.cpu_kernels_level(), CpuKernels::Avx2);
@@ -295,4 +292,16 @@ fn the_avx2_kernels_equal_the_avx512_ones_to_the_bit() {
             );
         }
     }
+}
+
+/// Says, on stderr, that a test of `kernels` did not run here because this CPU lacks
+/// `instructions`; CI=true does not fail it (a runner cannot be given instructions), but
+/// `require` set to 1 does, for a runner that must have them.
+fn skip_without(instructions: &str, require: &str, kernels: &str) {
+    let message = format!(
+        "SKIPPED: no {instructions} on this CPU, so {kernels} are not tested here (not a \
+         failure, even with CI=true; set {require}=1 to make it one)"
+    );
+    assert!(std::env::var(require).as_deref() != Ok("1"), "{message}");
+    eprintln!("{message}");
 }

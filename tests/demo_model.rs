@@ -30,7 +30,8 @@ fn demo_window() -> mmgcn::HostTensor {
 }
 
 fn demo_logits<B: Backend>(b: &B, motion: &mmgcn::HostTensor) -> mmgcn::HostTensor {
-    let file = mmgcn::weights::WeightFile::from_bytes(mmgcn::model::DEMO_WEIGHTS, "demo").unwrap();
+    let file =
+        mmgcn::io::safetensors::WeightFile::from_bytes(mmgcn::model::DEMO_WEIGHTS, "demo").unwrap();
     let model = Model::load(&file, b, None, Some(ModelKind::Tfgcn)).unwrap();
     let x = b.upload_f32(motion).unwrap();
     let logits = model.forward(b, &x, None, &mut Taps::none()).unwrap();

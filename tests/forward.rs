@@ -11,9 +11,9 @@ use common::fixtures::{RATIO, tiny};
 use common::{gpu, in_ci, random, rng};
 use mmgcn::backend::{Backend, Gpu, Reference};
 use mmgcn::device::{AdapterChoice, Context};
+use mmgcn::io::safetensors::{WeightFile, save_f32};
 use mmgcn::model::debug::{Tolerance, compare_backends, compare_models};
 use mmgcn::model::{Model, ModelKind};
-use mmgcn::weights::{WeightFile, save_f32};
 use mmgcn::{ErrorStats, HostTensor};
 
 const PGCN: &str = "pgcn_tiny_T26";

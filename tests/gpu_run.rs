@@ -9,7 +9,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use mmgcn::weights::{WeightFile, save_f32};
+use mmgcn::io::safetensors::{WeightFile, save_f32};
 
 const MMGCN: &str = env!("CARGO_BIN_EXE_mmgcn");
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");

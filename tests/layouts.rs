@@ -41,7 +41,7 @@ fn base(kind: ModelKind) -> (fixtures::Fixture, usize) {
 }
 
 struct Case {
-    file: mmgcn::weights::WeightFile,
+    file: mmgcn::io::safetensors::WeightFile,
     motion: HostTensor,
     image: Option<HostTensor>,
     want: HostTensor,

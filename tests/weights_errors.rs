@@ -6,9 +6,9 @@ mod common;
 use std::collections::BTreeMap;
 
 use mmgcn::backend::Reference;
+use mmgcn::io::safetensors::{StoredDtype, WeightFile, WeightProblem};
 use mmgcn::layout::Layout;
 use mmgcn::model::{ModelKind, MotionEncoder};
-use mmgcn::weights::{StoredDtype, WeightFile, WeightProblem};
 use mmgcn::{Error, HostTensor};
 use safetensors::Dtype;
 

@@ -27,10 +27,7 @@ fn committed_header_is_cbindgens_output() {
             .lines()
             .zip(fresh.lines())
             .position(|(a, b)| a != b)
-            .map_or_else(
-                || committed.lines().count().min(fresh.lines().count()),
-                |i| i,
-            );
+            .unwrap_or_else(|| committed.lines().count().min(fresh.lines().count()));
         panic!(
             "capi/include/mmgcn.h differs from cbindgen's output for src/lib.rs (first at line \
              {}: committed {:?}, generated {:?}); run MMGCN_BLESS=1 cargo test -p mmgcn-capi \

@@ -3,6 +3,17 @@
 //! and threads) and [`Reference`] (the `mmgcn-reference` crate, f64 loops: the validator). A
 //! model's forward is written once, generic over [`Backend`], so parity holds op by op and
 //! layer by layer on every executor.
+//!
+//! The ops are declared once, in the `declare_ops!` list below: each gives the checked
+//! method on [`Backend`] and the `*_impl` method on [`BackendImpl`] an executor writes.
+//! `Backend` is implemented for every `BackendImpl` and for nothing else, so no executor can
+//! replace a checked method or skip its shape rule:
+//!
+//! ```compile_fail
+//! use mmgcn::backend::{Backend, Reference};
+//! // Refused: `Backend` already has its one implementation, for every executor.
+//! impl Backend for Reference {}
+//! ```
 
 #[macro_use]
 mod declare;
@@ -105,7 +116,7 @@ declare_ops! {
     /// What an executor implements: its tensor type, its housekeeping, and one `*_impl`
     /// method per op, called with the output shape the op's shape rule gave (so an
     /// executor never checks shapes itself). Adding an executor is this implementation plus
-    /// one entry in [`executor::EXECUTORS`].
+    /// one entry in the `executors!` registry (`src/backend/executor.rs`).
     ///
     /// Executors and their tensors may be shared by threads (`Sync`, `Send`): the CPU
     /// executor runs a forward on its own pool ([`BackendImpl::scoped`]).
@@ -265,7 +276,7 @@ declare_ops! {
         fn concat_channels / concat_channels_impl(xs: &[&Self::Tensor]) -> Vec<usize>
             = |e| layout::concat_shape(&xs.iter().map(|x| e.shape(x)).collect::<Vec<_>>());
         /// `act(concat(xs) + residual)`, residual of the concatenation's shape: the
-        /// multi-scale temporal block's tail. [`concat_residual_composed`] composes it from
+        /// multi-scale temporal block's tail. The CPU executor and the reference compose it from
         /// other ops; an executor may fuse it (the wgpu one does, in one dispatch).
         fn concat_residual / concat_residual_impl(
             xs: &[&Self::Tensor],

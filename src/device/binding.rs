@@ -42,7 +42,7 @@ pub(super) fn binding_precision(
                     what: kernel.file(),
                     message: format!(
                         "expected every tensor bound in one precision; found {q} and {p} (an f32 \
-                         input in an f16 context must be converted first: Backend::to_storage)"
+                         input in an f16 context must be converted first: BackendImpl::to_storage)"
                     ),
                 });
             }

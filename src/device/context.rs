@@ -64,7 +64,7 @@ impl Context {
     /// Opens a device on the adapter `choice` picks, with the adapter's own limits (wgpu's
     /// defaults are smaller) and whichever optional features it has; the kernel family and
     /// the precision are `MMGCN_KERNELS` and `MMGCN_PRECISION` when set, else the adapter
-    /// type's family ([`KernelChoice::Auto`]) and f32 ([`DeviceOptions::from_env`]).
+    /// type's family ([`KernelChoice::Auto`](super::KernelChoice::Auto)) and f32 ([`DeviceOptions::from_env`]).
     pub fn new(choice: &AdapterChoice) -> Result<Self> {
         Self::with_options(choice, DeviceOptions::from_env()?)
     }

@@ -173,7 +173,7 @@ mod tests {
             a * 1.0 + c * 2.0,
         ];
         for (g, w) in y.data().iter().zip(want) {
-            assert!((*g as f64 - w).abs() < 1e-6, "{:?} vs {want:?}", y.data());
+            assert!((*g - w).abs() < 1e-6, "{:?} vs {want:?}", y.data());
         }
     }
 }

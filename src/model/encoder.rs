@@ -47,7 +47,7 @@ impl<B: Backend> DataNorm<B> {
     }
 
     /// motion (N, C, T, V, 1) -> (N, C, T, V), normalised, stored in f32 (convert it with
-    /// [`Backend::to_storage`] for the ops of an f16 executor; upload motion with
+    /// [`BackendImpl::to_storage`](crate::backend::BackendImpl::to_storage) for the ops of an f16 executor; upload motion with
     /// [`Backend::upload_f32`] to keep its full precision).
     pub fn forward(&self, b: &B, motion: &B::Tensor) -> Result<B::Tensor> {
         let s = b.shape(motion).to_vec();

@@ -130,6 +130,22 @@ pub fn affine_shape(x: &[usize], [centre, scale, shift]: [&[usize]; 3]) -> Resul
     Ok([n, c, t, v])
 }
 
+/// Shape rule of [`Backend::layer_norm`](crate::backend::Backend::layer_norm): any x (N, ...) with a positive eps; the output has x's shape.
+pub fn layer_norm_shape(x: &[usize], eps: f64) -> Result<Vec<usize>> {
+    const OP: &str = "layer_norm";
+    if x.len() < 2 || x.contains(&0) {
+        return Err(Error::shape(
+            OP,
+            "x of shape (N, ...) with no zero dimension",
+            format!("{x:?}"),
+        ));
+    }
+    if !(eps > 0.0 && eps.is_finite()) {
+        return Err(Error::param(OP, format!("eps must be positive, got {eps}")));
+    }
+    Ok(x.to_vec())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -202,20 +218,4 @@ mod tests {
                 .contains("3 channels")
         );
     }
-}
-
-/// Shape rule of [`Backend::layer_norm`](crate::backend::Backend::layer_norm): any x (N, ...) with a positive eps; the output has x's shape.
-pub fn layer_norm_shape(x: &[usize], eps: f64) -> Result<Vec<usize>> {
-    const OP: &str = "layer_norm";
-    if x.len() < 2 || x.contains(&0) {
-        return Err(Error::shape(
-            OP,
-            "x of shape (N, ...) with no zero dimension",
-            format!("{x:?}"),
-        ));
-    }
-    if !(eps > 0.0 && eps.is_finite()) {
-        return Err(Error::param(OP, format!("eps must be positive, got {eps}")));
-    }
-    Ok(x.to_vec())
 }

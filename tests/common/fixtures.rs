@@ -4,7 +4,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use mmgcn::HostTensor;
-use mmgcn::weights::WeightFile;
+use mmgcn::io::safetensors::WeightFile;
 use mmgcn_reference::ErrorStats;
 
 use super::in_ci;

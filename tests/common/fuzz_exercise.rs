@@ -8,9 +8,9 @@
 use std::path::PathBuf;
 
 use mmgcn::backend::Reference;
+use mmgcn::io::safetensors::WeightFile;
 use mmgcn::layout::Layout;
 use mmgcn::model::Model;
-use mmgcn::weights::WeightFile;
 
 /// A scratch file for the readers that take paths: one per process and extension.
 fn scratch(ext: &str, data: &[u8]) -> PathBuf {

@@ -288,6 +288,7 @@ pub fn ctr_relation(ctx: &Context, out: [usize; 4], proj: &GpuTensor) -> Result<
 /// (N, C, T, V). Kernels: `kernels/shared/ctr_aggregate.wgsl` (4 frames per invocation) or, in the
 /// tiled family for V <= 32, `kernels/tiled/ctr_aggregate.wgsl` (the channel's adjacency and 32
 /// frames shared through workgroup memory).
+#[allow(clippy::too_many_arguments)]
 pub fn ctr_aggregate(
     ctx: &Context,
     out: [usize; 4],

@@ -42,7 +42,7 @@ use mmgcn_reference::Window3d;
 #[derive(Clone, Debug)]
 pub struct Gpu {
     ctx: Arc<Context>,
-    /// Stores f32 whatever the context stores ([`Backend::widened`]).
+    /// Stores f32 whatever the context stores ([`BackendImpl::widened`](super::BackendImpl::widened)).
     wide: bool,
 }
 

@@ -18,11 +18,11 @@ use std::time::Instant;
 use mmgcn::backend::{Backend, BackendImpl, Reference};
 use mmgcn::device::Precision;
 use mmgcn::io::frames::sampled_frames;
+use mmgcn::io::safetensors::{WeightFile, save_f32};
 use mmgcn::io::write_atomic;
 use mmgcn::layout::Layout;
 use mmgcn::model::{Model, ModelKind};
 use mmgcn::parity::{Bound, logits_rel};
-use mmgcn::weights::{WeightFile, save_f32};
 use mmgcn::{Error, ErrorStats, HostTensor, synthetic};
 
 use crate::forward::{KindArg, parse_size};

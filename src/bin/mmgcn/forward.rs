@@ -9,11 +9,11 @@ use std::time::{Duration, Instant};
 use mmgcn::backend::{Backend, BackendImpl, Reference};
 use mmgcn::device::Precision;
 use mmgcn::io::frames::{check_frame_count, load_frames};
+use mmgcn::io::safetensors::{WeightFile, save_f32};
 use mmgcn::layout::Layout;
 use mmgcn::model::debug::{Tolerance, compare_backends};
 use mmgcn::model::{Model, ModelKind, check_image, check_motion};
 use mmgcn::parity::Bound;
-use mmgcn::weights::{WeightFile, save_f32};
 use mmgcn::{Error, ErrorStats, HostTensor};
 
 use crate::{DeviceArgs, Opened, with_backend};

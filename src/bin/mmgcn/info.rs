@@ -6,12 +6,12 @@ use std::process::ExitCode;
 
 use mmgcn::backend::Reference;
 use mmgcn::device::{Context, OPTIONAL_FEATURES};
+use mmgcn::io::safetensors::WeightFile;
 use mmgcn::layout::Layout;
 use mmgcn::model::any::Net;
 use mmgcn::model::encoder::UNIT_STRIDES;
 use mmgcn::model::mmgcn::MotionInput;
 use mmgcn::model::{Model, ModelKind};
-use mmgcn::weights::WeightFile;
 
 use crate::{DeviceArgs, Opened};
 

@@ -9,6 +9,7 @@ use std::time::Instant;
 use mmgcn::backend::{Backend, BackendImpl};
 use mmgcn::error::LimitKind;
 use mmgcn::io::frames::{load_frames, select_frames};
+use mmgcn::io::safetensors::WeightFile;
 use mmgcn::io::sequences::{Sequence, read_sequences};
 use mmgcn::io::write_atomic;
 use mmgcn::layout::Layout;
@@ -17,7 +18,6 @@ use mmgcn::model::{DEMO_WEIGHTS, Model, ModelKind};
 use mmgcn::scenes::camera::Camera;
 use mmgcn::scenes::{DEMO_SEED, demo_scene};
 use mmgcn::segmenter::{Provisional, Segmenter, Windows, segment_windowed};
-use mmgcn::weights::WeightFile;
 use mmgcn::{Error, HostTensor};
 use serde_json::json;
 

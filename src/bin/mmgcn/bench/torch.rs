@@ -6,8 +6,8 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
+use mmgcn::io::safetensors::{WeightFile, save_f32};
 use mmgcn::io::write_atomic;
-use mmgcn::weights::{WeightFile, save_f32};
 use mmgcn::{Error, HostTensor};
 
 use super::{BenchArgs, Cells, Row, check, print_row, torch_bound};
