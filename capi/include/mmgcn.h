@@ -66,7 +66,7 @@ typedef enum MmgcnErrorKind {
   MMGCN_ERROR_KIND_LIMIT_BUFFER = 12,
   // A workgroup's size, memory or count (`MMGCN_STATUS_LIMIT`).
   MMGCN_ERROR_KIND_LIMIT_WORKGROUP = 13,
-  // A software adapter's loop budget (`MMGCN_STATUS_LIMIT`).
+  // The fallback adapter's loop budget (`MMGCN_STATUS_LIMIT`).
   MMGCN_ERROR_KIND_LIMIT_LOOP_BUDGET = 14,
   // A size the kernels take as a 32-bit integer (`MMGCN_STATUS_LIMIT`).
   MMGCN_ERROR_KIND_LIMIT_U32 = 15,
@@ -174,8 +174,9 @@ enum MmgcnStatus mmgcn_options_new(struct MmgcnOptions **out);
 void mmgcn_options_free(struct MmgcnOptions *options);
 
 // The executor: "auto" (a hardware GPU, else the native CPU executor), "gpu", "fallback"
-// (the software adapter), "cpu", "reference" (f64 loops), or part of an adapter's name.
-enum MmgcnStatus mmgcn_options_set_device(struct MmgcnOptions *options, const char *device);
+// (the fallback adapter, a CPU one such as lavapipe), "cpu", "reference" (f64 loops), or part of an adapter's name.
+enum MmgcnStatus mmgcn_options_set_device(struct MmgcnOptions *options,
+                                          const char *device);
 
 // The native CPU executor's threads, 1 to 1024; 0 is the default (RAYON_NUM_THREADS, else
 // every core). More is MMGCN_STATUS_INVALID_ARGUMENT, before any thread starts.
@@ -184,10 +185,11 @@ enum MmgcnStatus mmgcn_options_set_threads(struct MmgcnOptions *options, size_t 
 // A wgpu adapter's kernel family: "auto", "tiled" or "blocked".
 enum MmgcnStatus mmgcn_options_set_kernels(struct MmgcnOptions *options, const char *kernels);
 
-// The native CPU executor's SIMD level: "native" (the widest this CPU has; the default, or
-// MMGCN_CPU_KERNELS), "avx512", "avx2" or "portable". A level the CPU lacks comes down to
+// The native CPU executor's kernels: "widest" (the widest this CPU has; the default, or
+// MMGCN_CPU_KERNELS; "native" is its old spelling), "avx512", "avx2" or "portable". A level the CPU lacks comes down to
 // the widest it has.
-enum MmgcnStatus mmgcn_options_set_cpu_kernels(struct MmgcnOptions *options, const char *level);
+enum MmgcnStatus mmgcn_options_set_cpu_kernels(struct MmgcnOptions *options,
+                                               const char *level);
 
 // A wgpu adapter's storage precision: "f32" or "f16".
 enum MmgcnStatus mmgcn_options_set_precision(struct MmgcnOptions *options, const char *precision);
