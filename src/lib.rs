@@ -23,7 +23,7 @@
 //! ```no_run
 //! # #[cfg(feature = "gpu")]
 //! # fn main() -> mmgcn::Result<()> {
-//! use mmgcn::backend::{Backend, Gpu};
+//! use mmgcn::backend::{Backend, BackendImpl, Gpu};
 //! use mmgcn::device::{AdapterChoice, Context};
 //! use mmgcn::ops::conv::Pointwise;
 //! use mmgcn::HostTensor;
