@@ -173,8 +173,9 @@ def test_errors_are_python_exceptions(tmp_path):
     model = mmgcn.Model(mmgcn.demo_weights(), device="cpu")
     with pytest.raises(ValueError, match="25 nodes"):
         model.forward(np.zeros((1, 3, 30, 25, 1), np.float32))
-    # Each kind is its own class, and a subclass of the built-in callers caught before.
-    with pytest.raises(mmgcn.ShapeError):
+    # Each kind is its own class, and a subclass of the built-in callers caught before: a
+    # window the model cannot take is refused input (a shape the ops refuse is a ShapeError).
+    with pytest.raises(mmgcn.InvalidInputError, match="25 nodes"):
         model.forward(np.zeros((1, 3, 30, 25, 1), np.float32))
     assert issubclass(mmgcn.ShapeError, ValueError)
     assert issubclass(mmgcn.LimitError, RuntimeError)
