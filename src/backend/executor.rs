@@ -196,20 +196,6 @@ macro_rules! executors {
                 }
             }
 
-            /// The executor's name in the registry (`Gpu`, `Cpu`, `Reference`).
-            pub fn name(&self) -> &'static str {
-                match self {
-                    $( $(#[cfg($c)])? Opened::$variant(_) => stringify!($variant), )*
-                }
-            }
-
-            /// The executor's own description ([`BackendImpl::describe`]).
-            pub fn describe(&self) -> String {
-                match self {
-                    $( $(#[cfg($c)])? Opened::$variant(b) => b.describe(), )*
-                }
-            }
-
             /// How it stores tensors ([`BackendImpl::precision`]).
             pub fn precision(&self) -> Precision {
                 match self {
