@@ -12,6 +12,7 @@ use super::pipeline::Kernel;
 use super::pool::{PooledBuffer, Reuse};
 use super::precision::Precision;
 use super::recording::Recording;
+use super::tuned::{TuneMode, TunedChoices};
 use crate::error::{Error, Result};
 
 /// Device, queue, caches and pools for one adapter.
@@ -36,6 +37,8 @@ pub struct Context {
     bounds: Bounds,
     /// Device, queue, pool, pipelines, open encoder and counters (`recording.rs`).
     rec: Recording,
+    /// The tuned tilings this context runs (`tuned.rs`; `MMGCN_TUNE`).
+    tuned: TunedChoices,
 }
 
 fn backends() -> wgpu::Backends {
@@ -78,6 +81,7 @@ impl Context {
             precision,
             limits: ceiling,
         } = options;
+        let tune_mode = TuneMode::from_env()?;
         let instance = instance();
         let adapters = pollster::block_on(instance.enumerate_adapters(backends()));
         let summaries: Vec<AdapterSummary> = adapters
@@ -125,7 +129,9 @@ impl Context {
         })?;
 
         let rec = Recording::new(device, queue, limits.max_buffer_size)?;
+        let tuned = TunedChoices::new(tune_mode);
         Ok(Self {
+            tuned,
             family,
             precision,
             bounds: Bounds::new(limits, &summary),
@@ -283,6 +289,38 @@ impl Context {
     /// Waits until the device has finished all submitted work.
     pub fn wait(&self) -> Result<()> {
         self.rec.wait()
+    }
+
+    // Tuning (`tuned.rs`, `timestamps.rs`).
+
+    /// The tuned tilings this context runs, and its tuning mode.
+    pub fn tuned(&self) -> &TunedChoices {
+        &self.tuned
+    }
+
+    /// Whether dispatches can be timed on the GPU (the adapter has `TIMESTAMP_QUERY`).
+    pub fn has_timestamps(&self) -> bool {
+        self.features.contains(wgpu::Features::TIMESTAMP_QUERY)
+    }
+
+    /// Logs the GPU time of each of the next `dispatches` dispatches (what was recorded before
+    /// is submitted and waited for first); an error where the adapter has no timestamps.
+    pub fn start_timestamps(&self, dispatches: u32) -> Result<()> {
+        if !self.has_timestamps() {
+            return Err(Error::Invalid {
+                what: "GPU timestamps".into(),
+                message: format!(
+                    "expected an adapter with TIMESTAMP_QUERY; {} has none",
+                    self.summary.name
+                ),
+            });
+        }
+        self.rec.start_timestamps(dispatches)
+    }
+
+    /// Seconds on the GPU of each dispatch logged since [`Context::start_timestamps`].
+    pub fn finish_timestamps(&self) -> Result<Vec<f64>> {
+        self.rec.finish_timestamps()
     }
 
     // Counters (`counters.rs`).

@@ -25,6 +25,9 @@ mod pool;
 mod precision;
 #[cfg(feature = "gpu")]
 mod recording;
+#[cfg(feature = "gpu")]
+mod timestamps;
+mod tuned;
 
 #[cfg(feature = "gpu")]
 pub use adapter::{AdapterChoice, AdapterSummary, OPTIONAL_FEATURES, device_type_rank};
@@ -48,3 +51,4 @@ pub use pipeline::{Kernel, pipeline_label};
 #[cfg(feature = "gpu")]
 pub use pool::{PooledBuffer, Reuse};
 pub use precision::Precision;
+pub use tuned::{ChoiceSource, TuneMode, TunedChoice, TunedChoices};

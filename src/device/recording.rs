@@ -11,6 +11,7 @@ use super::params::Overrides;
 use super::pipeline::{Kernel, PipelineCache};
 use super::pool::{BufferPool, PooledBuffer, Reuse};
 use super::precision::Precision;
+use super::timestamps::{TimestampLog, dispatch_seconds};
 use crate::error::{Error, Result};
 use std::num::NonZeroU64;
 
@@ -40,6 +41,8 @@ pub(super) struct Recording {
     lost: Arc<Mutex<Option<String>>>,
     dummy: PooledBuffer,
     poison: AtomicBool,
+    /// Open while a measurement logs each dispatch's GPU timestamps.
+    timestamps: Mutex<Option<TimestampLog>>,
 }
 
 impl Recording {
@@ -72,6 +75,7 @@ impl Recording {
             lost,
             dummy,
             poison: AtomicBool::new(false),
+            timestamps: Mutex::new(None),
         })
     }
 
@@ -162,10 +166,11 @@ impl Recording {
         let mut rec = self.open.lock().unwrap_or_else(|e| e.into_inner());
         let encoder = self.open_encoder(&mut rec);
         {
+            let mut log = self.timestamps.lock().unwrap_or_else(|e| e.into_inner());
             // One pass per dispatch: wgpu then orders every dispatch after the writes it reads.
             let mut pass = encoder.begin_compute_pass(&wgpu::ComputePassDescriptor {
                 label: Some(kernel.name),
-                timestamp_writes: None,
+                timestamp_writes: log.as_mut().and_then(TimestampLog::next_writes),
             });
             pass.set_pipeline(&pipeline);
             pass.set_bind_group(0, &bind_group, &[]);
@@ -303,6 +308,48 @@ impl Recording {
         staging.buffer().unmap();
         self.take_errors()?;
         Ok(data)
+    }
+
+    /// Starts logging the GPU timestamps of the next `dispatches` dispatches (the caller has
+    /// checked the device has `TIMESTAMP_QUERY`); what was recorded before is submitted first.
+    pub(super) fn start_timestamps(&self, dispatches: u32) -> Result<()> {
+        self.wait()?;
+        let log = TimestampLog::new(&self.device, dispatches);
+        *self.timestamps.lock().unwrap_or_else(|e| e.into_inner()) = Some(log);
+        Ok(())
+    }
+
+    /// Stops the log and reads it back: seconds on the GPU of each dispatch logged, in order
+    /// (empty when no log was open).
+    pub(super) fn finish_timestamps(&self) -> Result<Vec<f64>> {
+        let Some(log) = self
+            .timestamps
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .take()
+        else {
+            return Ok(Vec::new());
+        };
+        let (set, written) = log.written();
+        if written == 0 {
+            return Ok(Vec::new());
+        }
+        let bytes = written as u64 * 8;
+        let resolved = self.pool.acquire(
+            bytes,
+            wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+            Reuse::InEncoder,
+            "timestamps",
+        )?;
+        {
+            let mut rec = self.open.lock().unwrap_or_else(|e| e.into_inner());
+            let encoder = self.open_encoder(&mut rec);
+            encoder.resolve_query_set(set, 0..written, resolved.buffer(), 0);
+            self.pool.mark_recorded();
+        }
+        let raw = self.read_at(resolved.buffer(), 0, bytes)?;
+        let ticks: Vec<u64> = bytemuck::pod_collect_to_vec(&raw);
+        Ok(dispatch_seconds(&ticks, self.queue.get_timestamp_period()))
     }
 
     /// Waits until the device has finished all submitted work.
