@@ -44,6 +44,7 @@
 //! executor and the reference alone (`cargo build --no-default-features`). `cli` (default)
 //! is what the `mmgcn` binary needs beyond the library.
 
+pub mod auto;
 pub mod backend;
 pub mod device;
 pub mod error;

@@ -140,9 +140,14 @@ pub struct Session {
 impl Session {
     /// Opens the executor `options` names and loads `file` on it.
     pub fn open(file: &WeightFile, options: &SessionOptions) -> Result<Self> {
-        let (opened, device) = Executor::parse(&options.device, options.threads)?
-            .open_configured(options.device_options, options.cpu_kernels)?;
+        let executor = Executor::parse(&options.device, options.threads)?;
         let layout = Layout::for_checkpoint(file, options.layout.as_ref())?;
+        let (opened, device) = crate::auto::open_for_model(
+            &executor,
+            options.device_options,
+            options.cpu_kernels,
+            (file, &layout),
+        )?;
         let served = opened.visit(LoadOn {
             file,
             layout: &layout,

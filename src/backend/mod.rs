@@ -33,6 +33,9 @@ pub use gpu::Gpu;
 /// The coop kernel family's kernel sets and its self-check.
 #[cfg(feature = "gpu")]
 pub use gpu::coop;
+/// Measured tile choices: candidates, measurement, the tuning cache's entries.
+#[cfg(feature = "gpu")]
+pub use gpu::tune;
 pub use reference::Reference;
 
 use std::borrow::Cow;

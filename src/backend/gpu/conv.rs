@@ -5,6 +5,7 @@
 use super::gemm::{ConvKernel, Gemm, Tiling};
 use super::nested_loop_trips as nest;
 use super::params::*;
+use super::tune::{self, Pick, TunedCall};
 use super::{bias_f32, blocked_tiles as blocked, tiled_tiles as tiled, weight_f32};
 use crate::device::Overrides;
 use crate::device::kernel;
@@ -236,13 +237,15 @@ fn record_conv<P: KernelParams>(
 /// Runs on the GEMM kernels `gemm` ([`super::coop::gemm`] picks the context's).
 pub(super) fn pointwise_conv_in(
     ctx: &Context,
-    gemm: Gemm<'_>,
+    (gemm, pick): (Gemm<'_>, Option<(Pick, &TunedCall)>),
     out: [usize; 4],
     t: ConvOperands<'_>,
     p: Pointwise,
 ) -> Result<GpuTensor> {
     let ConvOperands { x, w, bias, .. } = t;
-    let kernel = match gemm {
+    let tuned =
+        pick.and_then(|(pick, call)| tune::conv_choice(ctx, gemm, pick, call, x.precision()));
+    let kernel = tuned.unwrap_or_else(|| match gemm {
         Gemm::Blocked => (&BLOCKED_POINTWISE, BLOCKED_POINTWISE_TILING),
         // vec4s of w's rows and x's channel planes stay aligned, and a 1x1 conv of stride
         // 1 reads B where it writes y.
@@ -252,7 +255,7 @@ pub(super) fn pointwise_conv_in(
         ),
         Gemm::Tiled => (&TILED_POINTWISE, tiled_tiling(out[1])),
         Gemm::Coop(k) => (&k.pointwise, Tiling::coop(ctx, k, x.precision())),
-    };
+    });
     let (w, bias) = (&weight_f32(ctx, w)?, bias_f32(ctx, bias)?);
     record_conv(
         ctx,
@@ -276,7 +279,7 @@ pub(super) fn pointwise_conv_in(
 /// Runs on the GEMM kernels `gemm` ([`super::coop::gemm`] picks the context's).
 pub(super) fn temporal_conv_in(
     ctx: &Context,
-    gemm: Gemm<'_>,
+    (gemm, pick): (Gemm<'_>, Option<(Pick, &TunedCall)>),
     out: [usize; 4],
     t: ConvOperands<'_>,
     p: Temporal,
@@ -287,7 +290,9 @@ pub(super) fn temporal_conv_in(
         (out[1] / p.groups).is_multiple_of(blocked::TEMPORAL_BLOCK.0 as usize) || p.groups == 1;
     // The tiled family keeps grouped convs off the 16 x 16 register blocks, which would spill
     // on a SIMT GPU: they take the 4 x 4 kernel.
-    let kernel = match gemm {
+    let tuned =
+        pick.and_then(|(pick, call)| tune::conv_choice(ctx, gemm, pick, call, x.precision()));
+    let kernel = tuned.unwrap_or_else(|| match gemm {
         Gemm::Coop(k) if p.groups == 1 => (&k.temporal, Tiling::coop(ctx, k, x.precision())),
         // w's rows (Cin x K) stay vec4-aligned.
         Gemm::Tiled if p.groups == 1 && (w.shape()[1] * w.shape()[2]).is_multiple_of(4) => (
@@ -298,7 +303,7 @@ pub(super) fn temporal_conv_in(
         Gemm::Tiled | Gemm::Coop(_) => (&TEMPORAL, TEMPORAL_TILING),
         Gemm::Blocked if blocked => (&BLOCKED_TEMPORAL, BLOCKED_TEMPORAL_TILING),
         Gemm::Blocked => (&TEMPORAL, TEMPORAL_TILING),
-    };
+    });
     let (w, bias) = (&weight_f32(ctx, w)?, bias_f32(ctx, bias)?);
     record_conv(
         ctx,

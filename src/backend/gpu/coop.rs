@@ -117,7 +117,7 @@ fn pointwise_cases(ctx: &Context, precision: Precision) -> Result<Vec<Case>> {
             what: format!("pointwise_conv x ({n}, {cin}, {t}, {v}) -> {cout}, stride {stride}"),
             run: Box::new(move |ctx, g| {
                 let operands = ConvOperands::new(&x, &w, Some(&b), residual.as_ref());
-                conv::pointwise_conv_in(ctx, g, out, operands, p)
+                conv::pointwise_conv_in(ctx, (g, None), out, operands, p)
             }),
         });
     }
@@ -160,7 +160,7 @@ fn temporal_cases(ctx: &Context, precision: Precision) -> Result<Vec<Case>> {
             what: format!("temporal_conv x (1, {cin}, {t}, {v}) -> {cout}, {k} taps, dilation {dilation}, stride {stride}"),
             run: Box::new(move |ctx, g| {
                 let operands = ConvOperands::new(&x, &w, Some(&b), residual.as_ref());
-                conv::temporal_conv_in(ctx, g, out, operands, p)
+                conv::temporal_conv_in(ctx, (g, None), out, operands, p)
             }),
         });
     }
@@ -181,7 +181,9 @@ fn conv3d_case(ctx: &Context, precision: Precision) -> Result<Case> {
     let (x, w, b) = (x(&xs, 8)?, w(&ws, 9)?, w(&[24], 10)?);
     Ok(Case {
         what: format!("conv3d x {xs:?}, w {ws:?}, stride (1, 2, 2)"),
-        run: Box::new(move |ctx, g| super::volume::conv3d_in(ctx, g, out, &x, &w, Some(&b), p)),
+        run: Box::new(move |ctx, g| {
+            super::volume::conv3d_in(ctx, (g, None), out, &x, &w, Some(&b), p)
+        }),
     })
 }
 

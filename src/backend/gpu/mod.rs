@@ -17,6 +17,7 @@ mod params;
 mod pool;
 mod resize;
 mod tiled_tiles;
+pub mod tune;
 mod volume;
 
 use std::sync::Arc;
@@ -44,15 +45,52 @@ pub struct Gpu {
     ctx: Arc<Context>,
     /// Stores f32 whatever the context stores ([`BackendImpl::widened`](super::BackendImpl::widened)).
     wide: bool,
+    /// Every tunable op runs this candidate (a measurement's executor).
+    forced: Option<tune::Candidate>,
+    /// Where the tunable ops note their calls (`mmgcn tune` finding a model's shapes).
+    observer: Option<tune::Observed>,
 }
 
 impl Gpu {
+    /// The executor on `ctx`, which takes the tuning cache's choices for its adapter the first
+    /// time an executor is made on it (unless `MMGCN_TUNE=off`).
     pub fn new(ctx: Arc<Context>) -> Self {
-        Self { ctx, wide: false }
+        tune::load_cache(&ctx);
+        Self {
+            ctx,
+            wide: false,
+            forced: None,
+            observer: None,
+        }
     }
 
     pub fn context(&self) -> &Arc<Context> {
         &self.ctx
+    }
+
+    /// This executor with every tunable op run at `candidate` as given, even a tile its
+    /// kernel does not divide evenly (how a measurement runs each candidate, and how a test
+    /// makes a wrong one).
+    #[doc(hidden)]
+    pub fn with_candidate(&self, candidate: tune::Candidate) -> Self {
+        Self {
+            forced: Some(candidate),
+            ..self.clone()
+        }
+    }
+
+    /// This executor noting each tunable call it makes in `observed`.
+    pub fn observing(&self, observed: tune::Observed) -> Self {
+        Self {
+            observer: Some(observed),
+            ..self.clone()
+        }
+    }
+
+    /// The kernels and the tuned pick for `call`.
+    fn gemm_for(&self, call: &tune::TunedCall) -> (coop::Gemm<'static>, Option<tune::Pick>) {
+        let gemm = coop::gemm(&self.ctx);
+        (gemm, tune::pick(self, gemm, call))
     }
 }
 
@@ -105,8 +143,8 @@ impl BackendImpl for Gpu {
 
     fn widened(&self) -> Self {
         Self {
-            ctx: Arc::clone(&self.ctx),
             wide: true,
+            ..self.clone()
         }
     }
 
@@ -147,7 +185,16 @@ impl BackendImpl for Gpu {
         p: Pointwise,
     ) -> Result<GpuTensor> {
         let operands = conv::ConvOperands::new(x, w, bias, residual);
-        conv::pointwise_conv_in(&self.ctx, coop::gemm(&self.ctx), out, operands, p)
+        let call = tune::TunedCall::new(
+            x.shape(),
+            w.shape(),
+            &out,
+            tune::OpParams::Pointwise(p),
+            residual.is_some(),
+        );
+        let (gemm, pick) = self.gemm_for(&call);
+        let pick = pick.map(|pick| (pick, &call));
+        conv::pointwise_conv_in(&self.ctx, (gemm, pick), out, operands, p)
     }
 
     fn temporal_conv_impl(
@@ -160,7 +207,16 @@ impl BackendImpl for Gpu {
         p: Temporal,
     ) -> Result<GpuTensor> {
         let operands = conv::ConvOperands::new(x, w, bias, residual);
-        conv::temporal_conv_in(&self.ctx, coop::gemm(&self.ctx), out, operands, p)
+        let call = tune::TunedCall::new(
+            x.shape(),
+            w.shape(),
+            &out,
+            tune::OpParams::Temporal(p),
+            residual.is_some(),
+        );
+        let (gemm, pick) = self.gemm_for(&call);
+        let pick = pick.map(|pick| (pick, &call));
+        conv::temporal_conv_in(&self.ctx, (gemm, pick), out, operands, p)
     }
 
     fn channel_affine_impl(
@@ -314,7 +370,9 @@ impl BackendImpl for Gpu {
         bias: Option<&GpuTensor>,
         p: Conv3d,
     ) -> Result<GpuTensor> {
-        volume::conv3d_in(&self.ctx, coop::gemm(&self.ctx), out, x, w, bias, p)
+        let call =
+            tune::TunedCall::new(x.shape(), w.shape(), &out, tune::OpParams::Conv3d(p), false);
+        volume::conv3d_in(&self.ctx, self.gemm_for(&call), out, x, w, bias, p)
     }
 
     fn max_pool3d_impl(&self, out: [usize; 5], x: &GpuTensor, win: Window3d) -> Result<GpuTensor> {

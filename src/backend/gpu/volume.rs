@@ -7,6 +7,7 @@ use super::blocked_tiles as blocked;
 use super::conv;
 use super::gemm::{self, Gemm, Tiling};
 use super::params::*;
+use super::tune::{self, Pick};
 use super::u32_of;
 use crate::device::Overrides;
 use crate::device::kernel;
@@ -15,14 +16,14 @@ use crate::error::Result;
 use crate::gpu_tensor::GpuTensor;
 use crate::ops::volume::*;
 
-const BLOCKED_CONV3D: Kernel = kernel!(blocked / conv3d);
+pub(super) const BLOCKED_CONV3D: Kernel = kernel!(blocked / conv3d);
 
 /// The tiled family's conv3d (`kernels/tiled/conv3d.wgsl`, written by `tools/gen_tiled_kernels.py`):
 /// the same 64 x 64 workgroup-memory tiles as its pointwise and temporal convs.
-const TILED_CONV3D: Kernel = kernel!(tiled / conv3d);
+pub(super) const TILED_CONV3D: Kernel = kernel!(tiled / conv3d);
 
 /// Its vec4 variant: w loaded 4 at a time where the channel range keeps w's vec4s whole.
-const TILED_CONV3D_VEC4: Kernel = kernel!(tiled / conv3d_vec4);
+pub(super) const TILED_CONV3D_VEC4: Kernel = kernel!(tiled / conv3d_vec4);
 
 const MAX_POOL3D: Kernel = kernel!(max_pool3d);
 
@@ -45,7 +46,20 @@ struct Conv3dKernel<'a> {
 impl Conv3dKernel<'_> {
     /// The kernel of `gemm`; the tiled family's at the tile its pointwise and temporal convs
     /// take for `cout` output channels, the coop family's at its tile for x `x`.
-    fn of<'a>(ctx: &Context, gemm: Gemm<'a>, x: &GpuTensor, cout: usize) -> Conv3dKernel<'a> {
+    fn of<'a>(
+        ctx: &Context,
+        (gemm, pick): (Gemm<'a>, Option<Pick>),
+        x: &GpuTensor,
+        cout: usize,
+    ) -> Conv3dKernel<'a> {
+        let tuned = pick.and_then(|pick| tune::conv3d_choice(ctx, gemm, pick, x.precision()));
+        if let Some((kernel, vec4, tiling)) = tuned {
+            return Conv3dKernel {
+                kernel,
+                vec4,
+                tiling,
+            };
+        }
         match gemm {
             Gemm::Blocked => Conv3dKernel {
                 kernel: &BLOCKED_CONV3D,
@@ -91,7 +105,7 @@ impl Conv3dKernel<'_> {
 /// Runs on the GEMM kernels `gemm` ([`super::coop::gemm`] picks the context's).
 pub(super) fn conv3d_in(
     ctx: &Context,
-    gemm: Gemm<'_>,
+    gemm: (Gemm<'_>, Option<Pick>),
     out: [usize; 5],
     x: &GpuTensor,
     w: &GpuTensor,

@@ -157,7 +157,10 @@ pub fn run(args: &ForwardArgs) -> mmgcn::Result<ExitCode> {
         ),
         None => println!(),
     }
-    let (opened, said) = args.device.open()?;
+    let (opened, said) = match args.debug {
+        true => args.device.open()?,
+        false => args.device.open_for(&file, &layout)?,
+    };
     if args.debug {
         return debug(args, (&file, &layout), inputs, &opened, &said);
     }

@@ -5,7 +5,7 @@ use std::path::Path;
 use std::process::ExitCode;
 
 use mmgcn::backend::Reference;
-use mmgcn::device::{Context, OPTIONAL_FEATURES};
+use mmgcn::device::{ChoiceSource, Context, OPTIONAL_FEATURES};
 use mmgcn::io::safetensors::WeightFile;
 use mmgcn::layout::Layout;
 use mmgcn::model::any::Net;
@@ -25,12 +25,43 @@ pub fn run(args: &DeviceArgs) -> mmgcn::Result<ExitCode> {
     println!("chosen: {said}");
     let ctx = g.context();
     crate::print_kernels(ctx);
+    print_tuning(ctx);
     print_features(ctx.features());
     let (lo, hi) = ctx.adapter().subgroup_sizes;
     println!("subgroup sizes: {lo} to {hi}");
     print_cooperative_matrices(ctx.cooperative_matrices());
     print_limits(ctx.limits());
     Ok(ExitCode::SUCCESS)
+}
+
+/// The tuning mode, the cache, and each choice the context took from it (or measured).
+fn print_tuning(ctx: &Context) {
+    let tuned = ctx.tuned();
+    let cache = mmgcn::backend::tune::cache_path(ctx).map_or(
+        "none (no MMGCN_TUNE_CACHE, XDG_CACHE_HOME or HOME)".into(),
+        |p| p.display().to_string(),
+    );
+    let all = tuned.all();
+    println!(
+        "tuning: MMGCN_TUNE={}, cache {cache}: {} choice(s) for this adapter, driver, family, \
+         precision and kernels",
+        tuned.mode(),
+        all.len()
+    );
+    for (key, c) in &all {
+        let from = match c.source {
+            ChoiceSource::Cache => "from the cache",
+            ChoiceSource::Measured => "measured now",
+        };
+        let speedup = match c.seconds > 0.0 {
+            true => format!(", {:.2}x the rule's speed", c.default_seconds / c.seconds),
+            false => String::new(),
+        };
+        println!("  {key:<34} {} ({from}{speedup})", c.candidate);
+    }
+    for w in tuned.warnings() {
+        println!("  warning: {w}");
+    }
 }
 
 /// Every adapter wgpu finds, one line each.

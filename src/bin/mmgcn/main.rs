@@ -11,6 +11,7 @@ mod scenes;
 mod segment;
 mod segmented;
 mod timeline;
+mod tune;
 
 use std::process::ExitCode;
 
@@ -66,6 +67,11 @@ enum Command {
     /// families, f32 and f16, at the models' shapes), each named on stderr before the driver
     /// compiles it, for a driver's statistics to be read against (benches/gpu/isa.sh).
     Kernels(kernels::KernelsArgs),
+    /// Measure the tunable kernels' tile candidates at the models' shapes on a wgpu adapter,
+    /// each checked against the f64 reference first (one that disagrees is never chosen);
+    /// keep the fastest in the tuning cache, and time each model with the rule's tiles
+    /// against the tuned ones.
+    Tune(tune::TuneArgs),
 }
 
 /// Where to run.
@@ -291,13 +297,31 @@ impl DeviceArgs {
 
     /// Opens the executor, with a line saying which and why.
     pub fn open(&self) -> mmgcn::Result<(Opened, String)> {
-        let options = DeviceOptions {
+        self.executor()
+            .open_configured(self.options(), self.cpu_kernels.map(Into::into))
+    }
+
+    /// [`DeviceArgs::open`] for a model: `--device auto` on a hardware GPU times a small
+    /// forward of it there and on the CPU executor and takes the faster.
+    pub fn open_for(
+        &self,
+        file: &mmgcn::io::safetensors::WeightFile,
+        layout: &mmgcn::layout::Layout,
+    ) -> mmgcn::Result<(Opened, String)> {
+        mmgcn::auto::open_for_model(
+            &self.executor(),
+            self.options(),
+            self.cpu_kernels.map(Into::into),
+            (file, layout),
+        )
+    }
+
+    fn options(&self) -> DeviceOptions {
+        DeviceOptions {
             kernels: self.kernels.into(),
             precision: self.precision.into(),
             limits: self.limits.into(),
-        };
-        self.executor()
-            .open_configured(options, self.cpu_kernels.map(Into::into))
+        }
     }
 }
 
@@ -319,6 +343,7 @@ fn main() -> ExitCode {
         Command::Robustness(args) => robustness::run(&args),
         Command::Scenes(args) => scenes::run(&args),
         Command::Kernels(args) => kernels::run(&args),
+        Command::Tune(args) => tune::run(&args),
     };
     match result {
         Ok(code) => code,

@@ -88,7 +88,7 @@ pub fn run(args: &RobustnessArgs) -> mmgcn::Result<ExitCode> {
         });
     }
     println!("weights: {weights_said}");
-    let (opened, said) = args.device.open()?;
+    let (opened, said) = args.device.open_for(&file, &layout)?;
     println!("device: {said}");
     let rows = with_backend!(&opened, b => {
         let model = Model::load(&file, b, Some(&layout), None)?;

@@ -451,7 +451,7 @@ pub fn run(args: &SegmentArgs) -> mmgcn::Result<ExitCode> {
     args.windows.cut()?;
     let (file, weights_said, layout, seqs) = args.source.open(args.resize)?;
     println!("weights: {weights_said}");
-    let (opened, said) = args.device.open()?;
+    let (opened, said) = args.device.open_for(&file, &layout)?;
     let (results, device) = with_backend!(&opened, b => {
         let model = Model::load(&file, b, Some(&layout), None)?;
         let loaded = b.buffer_stats();

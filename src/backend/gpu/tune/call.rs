@@ -1,0 +1,183 @@
+//! One call of a tunable op: its shapes and parameters, its shape class (what a tuned choice
+//! is kept for), and running it on any executor on seeded inputs.
+
+use mmgcn_reference::HostTensor;
+
+use super::super::blocked_tiles as blocked;
+use super::super::gemm::Gemm;
+use crate::backend::Backend;
+use crate::error::Result;
+use crate::ops::conv::{Pointwise, Temporal};
+use crate::ops::volume::Conv3d;
+
+/// The ops whose kernels have tile choices.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum TunedOp {
+    Pointwise,
+    Temporal,
+    Conv3d,
+}
+
+impl TunedOp {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Pointwise => "pointwise_conv",
+            Self::Temporal => "temporal_conv",
+            Self::Conv3d => "conv3d",
+        }
+    }
+
+    pub const ALL: [TunedOp; 3] = [Self::Pointwise, Self::Temporal, Self::Conv3d];
+}
+
+/// An op's parameters.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum OpParams {
+    Pointwise(Pointwise),
+    Temporal(Temporal),
+    Conv3d(Conv3d),
+}
+
+/// One call: x, w and the output's shapes, its parameters, and whether it adds a residual.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TunedCall {
+    pub op: TunedOp,
+    pub x: Vec<usize>,
+    pub w: Vec<usize>,
+    pub out: Vec<usize>,
+    pub params: OpParams,
+    pub residual: bool,
+}
+
+/// The power of two at or above `n` (1 for 0): the shape classes' buckets.
+fn bucket(n: usize) -> usize {
+    n.max(1).next_power_of_two()
+}
+
+impl TunedCall {
+    pub fn new(x: &[usize], w: &[usize], out: &[usize], params: OpParams, residual: bool) -> Self {
+        let op = match params {
+            OpParams::Pointwise(_) => TunedOp::Pointwise,
+            OpParams::Temporal(_) => TunedOp::Temporal,
+            OpParams::Conv3d(_) => TunedOp::Conv3d,
+        };
+        Self {
+            op,
+            x: x.to_vec(),
+            w: w.to_vec(),
+            out: out.to_vec(),
+            params,
+            residual,
+        }
+    }
+
+    pub fn cout(&self) -> usize {
+        self.out[1]
+    }
+
+    /// Depth of the GEMM: input channels per group x taps.
+    pub fn depth(&self) -> usize {
+        self.w[1..].iter().product()
+    }
+
+    /// Columns of the output over the batch: N x positions.
+    pub fn columns(&self) -> usize {
+        self.out[0] * self.out[2..].iter().product::<usize>()
+    }
+
+    /// The shape class a tuned choice is kept for: the op, and Cout, depth and columns each
+    /// rounded up to a power of two (`pointwise_conv c64 d64 n4096`).
+    pub fn class(&self) -> String {
+        format!(
+            "{} c{} d{} n{}",
+            self.op.name(),
+            bucket(self.cout()),
+            bucket(self.depth()),
+            bucket(self.columns())
+        )
+    }
+
+    /// Whether the vec4 variants keep their vec4s aligned on these shapes (conv3d's decides
+    /// per channel range itself).
+    pub fn vec4_aligned(&self) -> bool {
+        match self.params {
+            OpParams::Pointwise(p) => {
+                self.x[1].is_multiple_of(4)
+                    && (self.x[2] * self.x[3]).is_multiple_of(4)
+                    && p.t_stride == 1
+            }
+            OpParams::Temporal(_) => (self.w[1] * self.w[2]).is_multiple_of(4),
+            OpParams::Conv3d(_) => true,
+        }
+    }
+
+    /// Whether the kernels `gemm` runs for this call have tile choices: not the grouped K x 1
+    /// convs that take the shared 4 x 4 kernel.
+    pub(crate) fn tunable(&self, gemm: Gemm<'_>) -> bool {
+        let OpParams::Temporal(p) = self.params else {
+            return true;
+        };
+        match gemm {
+            Gemm::Blocked => {
+                p.groups == 1
+                    || (self.cout() / p.groups).is_multiple_of(blocked::TEMPORAL_BLOCK.0 as usize)
+            }
+            Gemm::Tiled | Gemm::Coop(_) => p.groups == 1,
+        }
+    }
+
+    /// Seeded inputs in [-1, 1) (w scaled by 1/sqrt(depth), so outputs stay near 1): x, w,
+    /// bias and, where the call adds one, the residual.
+    pub fn inputs(&self, seed: u64) -> Vec<HostTensor> {
+        let scale = 1.0 / (self.depth() as f32).sqrt();
+        let mut t = vec![
+            seeded(&self.x, seed, 1.0),
+            seeded(&self.w, seed + 1, scale),
+            seeded(&[self.cout()], seed + 2, 0.1),
+        ];
+        if self.residual {
+            t.push(seeded(&self.out, seed + 3, 1.0));
+        }
+        t
+    }
+
+    /// Runs the call on `b` over `inputs` (uploaded), as the model runs it.
+    pub fn run<B: Backend>(&self, b: &B, inputs: &[B::Tensor]) -> Result<B::Tensor> {
+        let (x, w, bias, residual) = (&inputs[0], &inputs[1], Some(&inputs[2]), inputs.get(3));
+        match self.params {
+            OpParams::Pointwise(p) => b.pointwise_conv(x, w, bias, residual, p),
+            OpParams::Temporal(p) => b.temporal_conv(x, w, bias, residual, p),
+            OpParams::Conv3d(p) => b.conv3d(x, w, bias, p),
+        }
+    }
+
+    /// `inputs` uploaded to `b`.
+    pub fn upload<B: Backend>(&self, b: &B, inputs: &[HostTensor]) -> Result<Vec<B::Tensor>> {
+        inputs.iter().map(|t| b.upload(t)).collect()
+    }
+}
+
+/// A deterministic pseudo-random tensor in [-scale, scale) (xorshift).
+fn seeded(shape: &[usize], seed: u64, scale: f32) -> HostTensor {
+    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    HostTensor::from_fn(shape.to_vec(), |_| {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        ((s >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * scale
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn classes_bucket_by_powers_of_two() {
+        let p = OpParams::Pointwise(Pointwise::default());
+        let a = TunedCall::new(&[1, 64, 120, 26], &[96, 64], &[1, 96, 120, 26], p, false);
+        assert_eq!(a.class(), "pointwise_conv c128 d64 n4096");
+        let b = TunedCall::new(&[2, 64, 60, 26], &[128, 64], &[2, 128, 60, 26], p, true);
+        assert_eq!(a.class(), b.class());
+    }
+}
