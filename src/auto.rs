@@ -1,7 +1,7 @@
 //! `--device auto` with a hardware GPU present: one small forward of the loaded model timed
 //! on the GPU and on the native CPU executor, the faster taken (an integrated GPU can be the
 //! slower). The outcome is kept per adapter and model kind in the tuning cache
-//! ([`crate::io::tune_cache`], key `auto <model>`), beside the tuned tiles, so it is measured
+//! ([`crate::device::tune_cache`], key `auto <model>`), beside the tuned tiles, so it is measured
 //! once; `MMGCN_TUNE=off` skips it (the GPU is taken, as before measuring existed).
 
 use crate::backend::{CpuKernels, Executor, Opened};
@@ -41,11 +41,11 @@ mod measured {
 
     use crate::backend::tune::{self, AUTO_KEY};
     use crate::backend::{Backend, Cpu, CpuKernels, Gpu, Opened};
+    use crate::device::tune_cache;
     use crate::device::{ChoiceSource, TuneMode, TunedChoice};
     use crate::error::Result;
     use crate::io::frames::sampled_frames;
     use crate::io::safetensors::WeightFile;
-    use crate::io::tune_cache;
     use crate::layout::Layout;
     use crate::model::{Model, ModelKind};
 

@@ -124,7 +124,11 @@ fn run(base: &Path, copy: &Path, env: &[(&str, &str)]) -> Output {
         .env("DEVICE", "fallback")
         .env("FAMILIES", "tiled")
         .env("PRECISIONS", "f32")
-        .env("TORCH", "0");
+        .env("TORCH", "0")
+        // One timed run per tile candidate at 8 frames: the smoke checks that the tune step
+        // works, not its figures.
+        .env("TUNE_RUNS", "1")
+        .env("TUNE_T", "8");
     if !copy.join("gpu-travel/bin/mmgcn.xz").exists() {
         cmd.env("MMGCN_BIN", MMGCN);
     }
@@ -155,6 +159,8 @@ fn run_sh_smoke_configuration_passes_from_a_copy_of_the_checkout() {
     // The summary: the checked, timed cell, and no failed step.
     assert!(text.contains("| tiled | PGCN | 1 | f32 |"), "{text}");
     assert!(text.contains("steps, 0 failed"), "{text}");
+    // The tune step's rule-against-tuned line for the model, in the summary.
+    assert!(text.contains("| tune_tiled_f32 | PGCN | 1 |"), "{text}");
     let json: serde_json::Value =
         serde_json::from_slice(&std::fs::read(base.join("out/gpu_bench.json")).unwrap()).unwrap();
     let steps = json["steps"].as_object().unwrap();
@@ -162,6 +168,7 @@ fn run_sh_smoke_configuration_passes_from_a_copy_of_the_checkout() {
         "info",
         "check_tiled_f32",
         "golden_tiled_f32_pgcn_tiny_T26",
+        "tune_tiled_f32",
         "bench_tiled_f32",
     ] {
         assert_eq!(steps[step]["exit_code"], 0, "{step}");
@@ -195,7 +202,7 @@ fn run_sh_fails_on_a_missing_golden_case_and_on_wrong_reference_logits() {
     let named: Vec<(&str, &mmgcn::HostTensor)> =
         doubled.iter().map(|(k, v)| (k.as_str(), v)).collect();
     save_f32(&path, &named, file.metadata()).unwrap();
-    let out = run(&base, &copy, &[]);
+    let out = run(&base, &copy, &[("TUNE", "0")]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert_eq!(out.status.code(), Some(1), "{text}");
     assert!(

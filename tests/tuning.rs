@@ -16,11 +16,11 @@ use common::in_ci;
 use mmgcn::ErrorStats;
 use mmgcn::backend::tune::{self, Candidate, OpParams, Outcome, TuneOptions, TunedCall};
 use mmgcn::backend::{BackendImpl, Gpu, Opened, Reference};
+use mmgcn::device::tune_cache::{self, CacheRead};
 use mmgcn::device::{
     AdapterChoice, ChoiceSource, Context, DeviceOptions, KernelChoice, LimitCeiling, Precision,
     TuneMode,
 };
-use mmgcn::io::tune_cache::{self, CacheRead};
 use mmgcn::ops::Activation;
 use mmgcn::ops::conv::{Pointwise, Temporal};
 use mmgcn::ops::volume::Conv3d;

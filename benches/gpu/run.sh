@@ -11,7 +11,9 @@
 #      `mmgcn check` (every kernel at the models' sizes against the reference) and each
 #      carried golden case through `mmgcn forward` (logits against the float64 ones under the
 #      golden tests' bound: exit 1 beyond it); a case listed but missing is a failed step;
-#   4. whole-model throughput (`mmgcn bench`: PGCN, TFGCN, MMGCN at T = 120, N = 1, 8, 32,
+#   4. tuning (`mmgcn tune` per timed family and precision: every tile candidate checked,
+#      then timed; the models' forwards at the rule's tiles against the tuned ones per model
+#      and N), then whole-model throughput (`mmgcn bench`: PGCN, TFGCN, MMGCN at T = 120, N = 1, 8, 32,
 #      MMGCN with 4 frames of 480x640, seeded full-width weights), each cell first checked
 #      against the carried f64 reference logits (first, last and a seeded interior window
 #      of each batch); on the f32 run, PyTorch CUDA eager on the same weights and inputs
@@ -44,6 +46,14 @@ PRECISIONS="${PRECISIONS:-f32 f16}"
 # Timed: the GPU families among FAMILIES (so FAMILIES=tiled times tiled alone).
 THROUGHPUT_FAMILIES="${THROUGHPUT_FAMILIES:-$(for f in $FAMILIES; do [[ $f == blocked ]] || printf '%s ' "$f"; done)}"
 TORCH="${TORCH:-1}"
+# What step 4a tunes: the models other than MMGCN among MODELS, at the batches up to 8.
+TUNE_MODELS="${TUNE_MODELS:-$(echo "$MODELS" | tr ',' '\n' | grep -v '^mmgcn$' | paste -sd, -)}"
+TUNE_BATCHES="${TUNE_BATCHES:-$(echo "$BATCHES" | tr ',' '\n' | awk '$1 <= 8' | paste -sd, -)}"
+TUNE_BATCHES="${TUNE_BATCHES:-1}"
+TUNE_RUNS="${TUNE_RUNS:-5}"
+TUNE_T="${TUNE_T:-$T}"
+# TUNE=0 skips step 4a (the benches then run the rule's tiles).
+TUNE="${TUNE:-1}"
 LOG="$(mktemp -d)"
 export XDG_RUNTIME_DIR="${XDG_RUNTIME_DIR:-$(mktemp -d)}"
 STARTED=$(date +%s)
@@ -136,7 +146,24 @@ for family in $FAMILIES; do
   done
 done
 
-# 4. Throughput, every cell checked against the carried reference logits.
+# 4a. Tuning, before any timing: `mmgcn tune` per timed family and precision measures every
+# tile candidate of TUNE_MODELS' convs at T and TUNE_BATCHES (each checked against the f64
+# reference on its first and last sample first) and ends with the models' forwards at the
+# rule's tiles against the tuned ones, per model and N. Its choices go to the run's own
+# cache, which the benches below then read. MMGCN is left out by default: its 480x640 image
+# encoder's reference takes minutes per shape (`mmgcn tune --model mmgcn` tunes it apart).
+export MMGCN_TUNE_CACHE="$LOG/tune.json"
+[[ -z "$TUNE_MODELS" ]] && TUNE=0 && echo "tuning: skipped (no model but MMGCN asked for)"
+[[ "$TUNE" == 0 ]] && echo "tuning: skipped (TUNE=0)"
+for family in $( [[ "$TUNE" == 0 ]] || echo "$THROUGHPUT_FAMILIES" ); do
+  for precision in $PRECISIONS; do
+    step "tune_${family}_$precision" "$MMGCN" tune --device "$DEVICE" --kernels "$family" \
+      --precision "$precision" --model "$TUNE_MODELS" --t "$TUNE_T" --n "$TUNE_BATCHES" \
+      --image "$IMAGE" --runs "$TUNE_RUNS"
+  done
+done
+
+# 4b. Throughput, every cell checked against the carried reference logits.
 torch_args=()
 torch_state="not asked for (TORCH=0)"
 if [[ "$TORCH" != 0 ]]; then

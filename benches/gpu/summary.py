@@ -54,6 +54,20 @@ def rows_of(log):
     return rows
 
 
+def tuned_of(steps):
+    """The rule's against the tuned tiles per model and N, from each tune step's last table."""
+    lines = ["| tune step | model | N | rule ms | tuned ms | speedup |", "|---|---|---|---|---|---|"]
+    for name, s in sorted(steps.items()):
+        if not name.startswith("tune_"):
+            continue
+        table = s["output"].split("rule ms", 1)
+        for line in (table[1].splitlines()[1:] if len(table) == 2 else []):
+            cells = line.split()
+            if len(cells) == 5 and cells[4].endswith("x"):
+                lines.append("| " + " | ".join([name] + cells) + " |")
+    return "\n".join(lines) if len(lines) > 2 else None
+
+
 def fmt(v, spec):
     return "-" if v is None else format(v, spec)
 
@@ -105,9 +119,14 @@ def main(log, out, vulkan, pytorch, seconds):
     print(table(rows))
     print(f"(ms/window: median forward / N; rel error: against the f64 reference on the checked "
           f"windows; time / PyTorch's below 1 is faster)")
+    tuned = tuned_of(steps)
+    if tuned:
+        print(tuned)
+        print("(each model's forwards with the rule's tiles and the tuned ones, interleaved on one "
+              "context; the throughput table above ran with the tuned ones)")
     print(f"{len(steps)} steps, {len(failed)} failed{': ' + ', '.join(failed) if failed else ''}")
     doc = {"vulkan": vulkan, "pytorch": pytorch, "seconds": int(seconds), "device": device,
-           "rows": rows, "failed": failed, "steps": steps}
+           "rows": rows, "tuned": tuned, "failed": failed, "steps": steps}
     pathlib.Path(out).write_text(json.dumps(doc, indent=1))
     print(f"wrote {out}")
     return 1 if failed else 0

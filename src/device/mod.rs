@@ -27,6 +27,7 @@ mod precision;
 mod recording;
 #[cfg(feature = "gpu")]
 mod timestamps;
+pub mod tune_cache;
 mod tuned;
 
 #[cfg(feature = "gpu")]

@@ -1,6 +1,8 @@
 //! Every file format the crate reads or writes: checkpoints ([`safetensors`]), sequences (the
 //! authors' JSON, NumPy .npy/.npz, safetensors), camera frames (PNG, JPEG), layout JSON,
-//! golden fixtures' records, the tuning cache, .npz writing, and the atomic write every output goes through.
+//! golden fixtures' records, .npz writing, and the atomic write every output goes through.
+//! (The tuning cache, read and written by the device layer, is
+//! [`crate::device::tune_cache`].)
 
 pub mod frames;
 pub mod golden;
@@ -8,7 +10,6 @@ pub mod layout_json;
 pub mod npz;
 pub mod safetensors;
 pub mod sequences;
-pub mod tune_cache;
 
 use std::path::Path;
 

@@ -141,6 +141,33 @@ impl TunedCall {
         t
     }
 
+    /// The batch entries a measurement checks against the reference: the first and the last
+    /// (a kernel's per-sample offsets are wrong at one end if anywhere), which keeps the f64
+    /// reference's cost that of two samples at any N.
+    pub fn checked_samples(&self) -> Vec<usize> {
+        match self.x[0] {
+            0 | 1 => vec![0],
+            n => vec![0, n - 1],
+        }
+    }
+
+    /// This call on `samples` of `inputs` only (x and the residual narrowed; w and the bias
+    /// whole): what the reference computes for [`TunedCall::checked_samples`].
+    pub fn narrowed(&self, inputs: &[HostTensor], samples: &[usize]) -> (Self, Vec<HostTensor>) {
+        let mut call = self.clone();
+        call.x[0] = samples.len();
+        call.out[0] = samples.len();
+        let narrowed = inputs
+            .iter()
+            .enumerate()
+            .map(|(i, t)| match i {
+                0 | 3 => batch_entries(t, samples),
+                _ => t.clone(),
+            })
+            .collect();
+        (call, narrowed)
+    }
+
     /// Runs the call on `b` over `inputs` (uploaded), as the model runs it.
     pub fn run<B: Backend>(&self, b: &B, inputs: &[B::Tensor]) -> Result<B::Tensor> {
         let (x, w, bias, residual) = (&inputs[0], &inputs[1], Some(&inputs[2]), inputs.get(3));
@@ -155,6 +182,21 @@ impl TunedCall {
     pub fn upload<B: Backend>(&self, b: &B, inputs: &[HostTensor]) -> Result<Vec<B::Tensor>> {
         inputs.iter().map(|t| b.upload(t)).collect()
     }
+}
+
+/// The entries `samples` of `t`'s first axis.
+pub fn batch_entries<E: Clone + mmgcn_reference::Element>(
+    t: &HostTensor<E>,
+    samples: &[usize],
+) -> HostTensor<E> {
+    let per = t.data().len() / t.shape()[0].max(1);
+    let data = samples
+        .iter()
+        .flat_map(|&s| t.data()[s * per..(s + 1) * per].iter().cloned())
+        .collect();
+    let mut shape = t.shape().to_vec();
+    shape[0] = samples.len();
+    HostTensor::new(shape, data)
 }
 
 /// A deterministic pseudo-random tensor in [-scale, scale) (xorshift).
@@ -179,5 +221,20 @@ mod tests {
         assert_eq!(a.class(), "pointwise_conv c128 d64 n4096");
         let b = TunedCall::new(&[2, 64, 60, 26], &[128, 64], &[2, 128, 60, 26], p, true);
         assert_eq!(a.class(), b.class());
+    }
+
+    #[test]
+    fn the_check_takes_the_first_and_last_samples() {
+        let p = OpParams::Pointwise(Pointwise::default());
+        let c = TunedCall::new(&[3, 2, 1, 2], &[4, 2], &[3, 4, 1, 2], p, true);
+        assert_eq!(c.checked_samples(), vec![0, 2]);
+        let inputs = c.inputs(1);
+        let (narrow, narrowed) = c.narrowed(&inputs, &[0, 2]);
+        assert_eq!((narrow.x[0], narrow.out[0]), (2, 2));
+        assert_eq!(narrowed[0].shape(), &[2, 2, 1, 2]);
+        assert_eq!(&narrowed[0].data()[..4], &inputs[0].data()[..4]);
+        assert_eq!(&narrowed[0].data()[4..], &inputs[0].data()[8..]);
+        assert_eq!(narrowed[1], inputs[1]);
+        assert_eq!(narrowed[3].shape(), &[2, 4, 1, 2]);
     }
 }

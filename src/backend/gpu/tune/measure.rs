@@ -121,7 +121,10 @@ pub fn measure_with(
     let ctx = gpu.context();
     let gemm = super::super::coop::gemm(ctx);
     let host = call.inputs(0x7u64 ^ call.depth() as u64);
-    let want = call.run(&Reference, &call.upload(&Reference, &host)?)?;
+    let samples = call.checked_samples();
+    let (narrow, narrow_host) = call.narrowed(&host, &samples);
+    let want = narrow.run(&Reference, &narrow.upload(&Reference, &narrow_host)?)?;
+    let want = (samples.as_slice(), &want);
     let timer = options.timer.unwrap_or(if ctx.has_timestamps() {
         Timer::Timestamps
     } else {
@@ -134,7 +137,7 @@ pub fn measure_with(
         .filter(|c| c.fits_limits(ctx.limits()))
         .map(|candidate| {
             let forced = gpu.with_candidate(candidate);
-            let outcome = trial(&forced, call, &host, &want, &bound, (options, timer))
+            let outcome = trial(&forced, call, &host, want, &bound, (options, timer))
                 .unwrap_or_else(|e| Outcome::Failed(e.to_string()));
             Trial { candidate, outcome }
         })
@@ -161,12 +164,13 @@ fn trial(
     gpu: &Gpu,
     call: &TunedCall,
     host: &[HostTensor],
-    want: &HostTensor<f64>,
+    (samples, want): (&[usize], &HostTensor<f64>),
     bound: &Bound,
     (options, timer): (TuneOptions, Timer),
 ) -> Result<Outcome> {
     let inputs = upload(gpu, host)?;
     let got = gpu.download(&call.run(gpu, &inputs)?)?;
+    let got = super::call::batch_entries(&got, samples);
     let e = ErrorStats::between(got.data(), want.data());
     if bound.excess(&e).is_some() {
         let rel = match bound {

@@ -5,7 +5,7 @@
 //! or the tiled family's); [`measure`] checks each against the f64 reference on the call's
 //! shapes and times the right ones; the fastest becomes the context's choice for the call's
 //! shape class ([`TunedCall::class`]) and is kept in the tuning cache
-//! ([`crate::io::tune_cache`]) under the adapter, driver, kernel family, precision and the
+//! ([`crate::device::tune_cache`]) under the adapter, driver, kernel family, precision and the
 //! hash of the op's kernel sources. A context reads the cache when its executor starts
 //! ([`load_cache`]); `MMGCN_TUNE` ([`TuneMode`]) says whether it may, and whether it tunes a
 //! shape class by itself the first time it meets one.
@@ -24,9 +24,9 @@ pub use measure::{Measured, Outcome, Timer, Trial, TuneOptions, check_bound, mea
 
 use super::Gpu;
 use super::gemm::Gemm;
+use crate::device::tune_cache::{self, CacheEntry, CacheRead};
 use crate::device::{ChoiceSource, Context, TuneMode, TunedChoice};
 use crate::error::Result;
-use crate::io::tune_cache::{self, CacheEntry, CacheRead};
 
 /// A candidate an op runs, and whether it is checked to fit its kernel (a cached or tuned
 /// choice) or run as given (a measurement's forced candidate).

@@ -164,7 +164,24 @@ pub fn write_merged(path: &Path, new: &[CacheEntry]) -> Result<()> {
         "entries": entries.iter().map(CacheEntry::to_json).collect::<Vec<_>>(),
     });
     let text = serde_json::to_string_pretty(&doc).expect("JSON values serialise");
-    super::write_atomic(path, text.as_bytes())
+    write_atomic(path, text.as_bytes())
+}
+
+/// Writes beside `path` and renames into place, so a failure (or a reader at the same time)
+/// never sees half a file; the device layer's own, as it sits below `io`.
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let io = |source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(format!(".{}.partial", std::process::id()));
+    let tmp = PathBuf::from(tmp);
+    std::fs::write(&tmp, bytes).map_err(io)?;
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        io(e)
+    })
 }
 
 /// A stable 64-bit FNV-1a hash of `parts` in order, as 16 hex digits: the kernel sources'
@@ -215,7 +232,8 @@ mod tests {
             panic!("{:?}", read(&path))
         };
         assert_eq!(e, vec![entry("k2", "coop"), entry("k1", "tiled 16/16")]);
-        assert!(!path.with_extension("json.partial").exists());
+        let dir = std::fs::read_dir(path.parent().unwrap()).unwrap();
+        assert_eq!(dir.count(), 1, "no partial file is left");
         std::fs::remove_dir_all(path.parent().unwrap()).unwrap();
     }
 
