@@ -7,6 +7,8 @@ use std::process::ExitCode;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
+use rayon::prelude::*;
+
 use mmgcn::backend::tune::{self, Measured, Outcome, Timer, TuneOptions, TunedCall};
 use mmgcn::backend::{BackendImpl, Gpu};
 use mmgcn::device::TuneMode;
@@ -201,9 +203,15 @@ fn measure_all(
         "{:<34} {:>24} {:>5} {:>5}  {:<22} {:<22} {:>8}",
         "shape class", "x -> y", "tried", "wrong", "rule (ms)", "tuned (ms)", "speedup"
     );
+    // The f64 reference of every call first, on every core: the same for each candidate.
+    let references: Vec<tune::Reference64> = calls
+        .par_iter()
+        .map(tune::reference_of)
+        .collect::<mmgcn::Result<_>>()?;
     let mut all = Vec::new();
-    for call in calls {
-        let m = tune::measure(gpu, call, options)?;
+    for (call, reference) in calls.iter().zip(&references) {
+        let list = tune::candidates_on(gpu.context(), call);
+        let m = tune::measure_against(gpu, call, reference, &list, options)?;
         tune::keep(gpu.context(), &m);
         print_measured(&m);
         all.push(m);

@@ -110,6 +110,29 @@ pub fn check_bound(precision: Precision) -> Bound {
     }
 }
 
+/// A call's seeded inputs, and the f64 reference on its checked samples
+/// ([`TunedCall::checked_samples`]): what every candidate is held to. The same for every
+/// family and precision, so it can be computed once (and for many calls at once).
+#[derive(Clone, Debug)]
+pub struct Reference64 {
+    host: Vec<HostTensor>,
+    samples: Vec<usize>,
+    want: HostTensor<f64>,
+}
+
+/// The reference for `call`.
+pub fn reference_of(call: &TunedCall) -> Result<Reference64> {
+    let host = call.inputs(0x7u64 ^ call.depth() as u64);
+    let samples = call.checked_samples();
+    let (narrow, narrow_host) = call.narrowed(&host, &samples);
+    let want = narrow.run(&Reference, &narrow.upload(&Reference, &narrow_host)?)?;
+    Ok(Reference64 {
+        host,
+        samples,
+        want,
+    })
+}
+
 /// Measures each of `list` that fits the adapter's limits on `gpu`'s context, each run as
 /// given (a test passes a wrong one, to see it refused).
 pub fn measure_with(
@@ -118,13 +141,21 @@ pub fn measure_with(
     list: &[Candidate],
     options: TuneOptions,
 ) -> Result<Measured> {
+    measure_against(gpu, call, &reference_of(call)?, list, options)
+}
+
+/// [`measure_with`] against a reference computed beforehand ([`reference_of`] of `call`).
+pub fn measure_against(
+    gpu: &Gpu,
+    call: &TunedCall,
+    reference: &Reference64,
+    list: &[Candidate],
+    options: TuneOptions,
+) -> Result<Measured> {
     let ctx = gpu.context();
     let gemm = super::super::coop::gemm(ctx);
-    let host = call.inputs(0x7u64 ^ call.depth() as u64);
-    let samples = call.checked_samples();
-    let (narrow, narrow_host) = call.narrowed(&host, &samples);
-    let want = narrow.run(&Reference, &narrow.upload(&Reference, &narrow_host)?)?;
-    let want = (samples.as_slice(), &want);
+    let host = &reference.host;
+    let want = (reference.samples.as_slice(), &reference.want);
     let timer = options.timer.unwrap_or(if ctx.has_timestamps() {
         Timer::Timestamps
     } else {
@@ -137,7 +168,7 @@ pub fn measure_with(
         .filter(|c| c.fits_limits(ctx.limits()))
         .map(|candidate| {
             let forced = gpu.with_candidate(candidate);
-            let outcome = trial(&forced, call, &host, want, &bound, (options, timer))
+            let outcome = trial(&forced, call, host, want, &bound, (options, timer))
                 .unwrap_or_else(|e| Outcome::Failed(e.to_string()));
             Trial { candidate, outcome }
         })

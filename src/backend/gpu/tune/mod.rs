@@ -20,7 +20,10 @@ pub use call::{OpParams, TunedCall, TunedOp};
 pub use candidates::Candidate;
 use candidates::{candidates, default_candidate};
 pub(in crate::backend::gpu) use candidates::{conv_choice, conv3d_choice};
-pub use measure::{Measured, Outcome, Timer, Trial, TuneOptions, check_bound, measure_with};
+pub use measure::{
+    Measured, Outcome, Reference64, Timer, Trial, TuneOptions, check_bound, measure_against,
+    measure_with, reference_of,
+};
 
 use super::Gpu;
 use super::gemm::Gemm;
@@ -56,8 +59,7 @@ pub fn tunable_on(ctx: &Context, call: &TunedCall) -> bool {
 
 /// Measures every candidate of `call` on `gpu`'s context.
 pub fn measure(gpu: &Gpu, call: &TunedCall, options: TuneOptions) -> Result<Measured> {
-    let gemm = super::coop::gemm(gpu.context());
-    measure_with(gpu, call, &candidates(gemm, call), options)
+    measure_against(gpu, call, &reference_of(call)?, &candidates_on(gpu.context(), call), options)
 }
 
 /// What a context's op runs for `call`: the measurement's forced candidate, else the
