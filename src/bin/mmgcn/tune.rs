@@ -47,8 +47,8 @@ pub struct TuneArgs {
     /// Timed runs per candidate (the median is taken), after one warm-up.
     #[arg(long, default_value_t = 5, value_parser = crate::parse_positive)]
     runs: usize,
-    /// How runs are timed: auto (GPU timestamps where the adapter has them), timestamps or
-    /// wall.
+    /// How runs are timed: auto (GPU timestamps where the adapter has them, except CPU
+    /// adapters such as lavapipe: the wall clock), timestamps or wall.
     #[arg(long, default_value = "auto", value_parser = ["auto", "timestamps", "wall"])]
     timer: String,
     /// Measure and report, but write no cache.

@@ -27,6 +27,18 @@ pub enum Timer {
 }
 
 impl Timer {
+    /// GPU timestamps where the adapter has them, except on CPU adapters: there they time
+    /// the dispatch alone, not what its workgroups cost around it, and choices by them made
+    /// TFGCN slower on lavapipe (0.97x the rule's forward, T = 48) where the wall clock's made
+    /// it faster (1.09x).
+    pub fn default_on(ctx: &crate::device::Context) -> Self {
+        if ctx.has_timestamps() && ctx.adapter().device_type != wgpu::DeviceType::Cpu {
+            Self::Timestamps
+        } else {
+            Self::WallClock
+        }
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             Self::Timestamps => "GPU timestamps",
@@ -35,7 +47,7 @@ impl Timer {
     }
 }
 
-/// How many runs, and which timer (None: timestamps where the adapter has them).
+/// How many runs, and which timer (None: [`Timer::default_on`]).
 #[derive(Clone, Copy, Debug)]
 pub struct TuneOptions {
     pub warmup: usize,
@@ -156,11 +168,7 @@ pub fn measure_against(
     let gemm = super::super::coop::gemm(ctx);
     let host = &reference.host;
     let want = (reference.samples.as_slice(), &reference.want);
-    let timer = options.timer.unwrap_or(if ctx.has_timestamps() {
-        Timer::Timestamps
-    } else {
-        Timer::WallClock
-    });
+    let timer = options.timer.unwrap_or_else(|| Timer::default_on(ctx));
     let bound = check_bound(gpu.precision());
     let trials = list
         .iter()
