@@ -142,13 +142,7 @@ mod measured {
     /// Seeded motion (1, C, 64, V, 1) of the layout, and MMGCN's camera frames.
     fn small_inputs(kind: ModelKind, layout: &Layout) -> (HostTensor, Option<HostTensor>) {
         let shape = [1, layout.channels(), AUTO_FRAMES, layout.num_nodes(), 1];
-        let mut s = 0x2545_F491_4F6C_DD1Du64;
-        let motion = HostTensor::from_fn(shape.to_vec(), |_| {
-            s ^= s << 13;
-            s ^= s >> 7;
-            s ^= s << 17;
-            (s >> 40) as f32 / (1u64 << 24) as f32 - 0.5
-        });
+        let motion = HostTensor::seeded_uniform(shape.to_vec(), 0x2545_F491, 0.5);
         let frames = (kind == ModelKind::Mmgcn).then(|| {
             let count = sampled_frames(AUTO_FRAMES).len().max(1);
             crate::synthetic::frames(1, 1, count, AUTO_IMAGE)

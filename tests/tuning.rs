@@ -488,6 +488,25 @@ fn tune_command_writes_what_info_reads_on_vulkan_and_gl() {
                 && said.contains("(from the cache"),
             "{said}"
         );
+        // The same file cut in half: info still runs, on the rule's tiles, with one warning.
+        let text = std::fs::read(&cache).unwrap();
+        std::fs::write(&cache, &text[..text.len() / 2]).unwrap();
+        let info = mmgcn_cli(&cache, backend)
+            .args(["info", "--device", "fallback"])
+            .output()
+            .unwrap();
+        let (said, warned) = (
+            String::from_utf8_lossy(&info.stdout),
+            String::from_utf8_lossy(&info.stderr),
+        );
+        assert!(info.status.success(), "{said}{warned}");
+        assert!(said.contains(" 0 choice(s)"), "{said}");
+        assert_eq!(
+            warned.matches("warning: ignoring the tuning cache").count(),
+            1,
+            "{warned}"
+        );
+        assert!(warned.contains("corrupt"), "{warned}");
     }
 }
 

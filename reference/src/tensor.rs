@@ -39,6 +39,20 @@ pub struct HostTensor<E = f32> {
     data: Vec<E>,
 }
 
+impl HostTensor<f32> {
+    /// Seeded uniform values in [-scale, scale) (xorshift64, 24-bit mantissas): the same
+    /// tensor for the same seed everywhere, for checks and measurements.
+    pub fn seeded_uniform(shape: impl Into<Vec<usize>>, seed: u64, scale: f32) -> Self {
+        let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        Self::from_fn(shape, |_| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            ((s >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * scale
+        })
+    }
+}
+
 impl<E: Element> HostTensor<E> {
     /// A tensor from its shape and data. Panics when `data.len()` is not the product of the
     /// shape: callers inside this crate construct shapes themselves; user data goes through

@@ -15,15 +15,9 @@ use mmgcn::{ErrorStats, HostTensor};
 
 use crate::{DeviceArgs, Opened, with_backend};
 
-/// A deterministic pseudo-random tensor in [-scale, scale) (xorshift; no rand in the binary).
+/// A deterministic pseudo-random tensor in [-scale, scale).
 fn seeded(shape: &[usize], seed: u64, scale: f32) -> HostTensor {
-    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-    HostTensor::from_fn(shape.to_vec(), |_| {
-        s ^= s << 13;
-        s ^= s >> 7;
-        s ^= s << 17;
-        ((s >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * scale
-    })
+    HostTensor::seeded_uniform(shape.to_vec(), seed, scale)
 }
 
 struct Case {

@@ -131,12 +131,12 @@ impl TunedCall {
     pub fn inputs(&self, seed: u64) -> Vec<HostTensor> {
         let scale = 1.0 / (self.depth() as f32).sqrt();
         let mut t = vec![
-            seeded(&self.x, seed, 1.0),
-            seeded(&self.w, seed + 1, scale),
-            seeded(&[self.cout()], seed + 2, 0.1),
+            HostTensor::seeded_uniform(self.x.clone(), seed, 1.0),
+            HostTensor::seeded_uniform(self.w.clone(), seed + 1, scale),
+            HostTensor::seeded_uniform([self.cout()], seed + 2, 0.1),
         ];
         if self.residual {
-            t.push(seeded(&self.out, seed + 3, 1.0));
+            t.push(HostTensor::seeded_uniform(self.out.clone(), seed + 3, 1.0));
         }
         t
     }
@@ -197,17 +197,6 @@ pub fn batch_entries<E: Clone + mmgcn_reference::Element>(
     let mut shape = t.shape().to_vec();
     shape[0] = samples.len();
     HostTensor::new(shape, data)
-}
-
-/// A deterministic pseudo-random tensor in [-scale, scale) (xorshift).
-fn seeded(shape: &[usize], seed: u64, scale: f32) -> HostTensor {
-    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
-    HostTensor::from_fn(shape.to_vec(), |_| {
-        s ^= s << 13;
-        s ^= s >> 7;
-        s ^= s << 17;
-        ((s >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * scale
-    })
 }
 
 #[cfg(test)]

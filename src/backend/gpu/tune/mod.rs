@@ -59,7 +59,13 @@ pub fn tunable_on(ctx: &Context, call: &TunedCall) -> bool {
 
 /// Measures every candidate of `call` on `gpu`'s context.
 pub fn measure(gpu: &Gpu, call: &TunedCall, options: TuneOptions) -> Result<Measured> {
-    measure_against(gpu, call, &reference_of(call)?, &candidates_on(gpu.context(), call), options)
+    measure_against(
+        gpu,
+        call,
+        &reference_of(call)?,
+        &candidates_on(gpu.context(), call),
+        options,
+    )
 }
 
 /// What a context's op runs for `call`: the measurement's forced candidate, else the
