@@ -84,7 +84,23 @@ fn calls() -> Vec<TunedCall> {
             c3,
             false,
         ),
+        // Depthwise: no tile choices (the shared 4 x 4 kernel), whatever is forced.
+        TunedCall::new(
+            &[1, 24, 11, 5],
+            &[24, 1, 3],
+            &[1, 24, 11, 5],
+            depthwise(),
+            false,
+        ),
     ]
+}
+
+fn depthwise() -> OpParams {
+    OpParams::Temporal(Temporal {
+        padding: 1,
+        groups: 24,
+        ..Default::default()
+    })
 }
 
 /// A candidate its kernel cannot run right: tiled 16 x 16 invocations loading steps of 8 as
@@ -131,6 +147,13 @@ fn takes_only_right_candidates(kernels: KernelChoice, precision: Precision) {
     };
     let wrong = wrong_candidate(kernels);
     for call in calls() {
+        let depthwise = call.params == depthwise();
+        assert_eq!(
+            tune::tunable_on(&ctx, &call),
+            !depthwise,
+            "{}",
+            call.class()
+        );
         let mut list = tune::candidates_on(&ctx, &call);
         assert!(
             list.contains(&tune::default_on(&ctx, &call)),
@@ -155,7 +178,7 @@ fn takes_only_right_candidates(kernels: KernelChoice, precision: Precision) {
         let refused = m.trials.iter().find(|t| t.candidate == wrong).unwrap();
         // The wrong tile only reaches the kernels of the op's own family; conv3d's vec4
         // variant needs every channel range aligned, which this one is.
-        let reaches = call.vec4_aligned() || kernels == KernelChoice::Blocked;
+        let reaches = (call.vec4_aligned() || kernels == KernelChoice::Blocked) && !depthwise;
         if reaches {
             assert!(
                 !matches!(refused.outcome, Outcome::Timed { .. }),

@@ -4,7 +4,7 @@
 use std::path::Path;
 use std::process::ExitCode;
 
-use mmgcn::backend::Reference;
+use mmgcn::backend::{Reference, tune};
 use mmgcn::device::{ChoiceSource, Context, OPTIONAL_FEATURES};
 use mmgcn::io::safetensors::WeightFile;
 use mmgcn::layout::Layout;
@@ -37,7 +37,7 @@ pub fn run(args: &DeviceArgs) -> mmgcn::Result<ExitCode> {
 /// The tuning mode, the cache, and each choice the context took from it (or measured).
 fn print_tuning(ctx: &Context) {
     let tuned = ctx.tuned();
-    let cache = mmgcn::backend::tune::cache_path(ctx).map_or(
+    let cache = tune::cache_path(ctx).map_or(
         "none (no MMGCN_TUNE_CACHE, XDG_CACHE_HOME or HOME)".into(),
         |p| p.display().to_string(),
     );
@@ -53,9 +53,14 @@ fn print_tuning(ctx: &Context) {
             ChoiceSource::Cache => "from the cache",
             ChoiceSource::Measured => "measured now",
         };
-        let speedup = match c.seconds > 0.0 {
-            true => format!(", {:.2}x the rule's speed", c.default_seconds / c.seconds),
-            false => String::new(),
+        let speedup = match (key.starts_with(tune::AUTO_KEY), c.seconds > 0.0) {
+            (true, _) => format!(
+                ": GPU {:.1} ms, CPU executor {:.1} ms",
+                c.default_seconds * 1e3,
+                c.seconds * 1e3
+            ),
+            (false, true) => format!(", {:.2}x the rule's speed", c.default_seconds / c.seconds),
+            (false, false) => String::new(),
         };
         println!("  {key:<34} {} ({from}{speedup})", c.candidate);
     }

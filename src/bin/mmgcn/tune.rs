@@ -152,13 +152,20 @@ pub fn run(args: &TuneArgs) -> mmgcn::Result<ExitCode> {
     );
     let measured = measure_all(&gpu, &calls, options)?;
     let wrong: usize = measured.iter().map(wrong_count).sum();
-    if let (Some(path), false) = (&cache, args.no_write) {
-        let entries: Vec<_> = measured
-            .iter()
-            .map(|m| tune::cache_entry(&ctx, m))
-            .collect();
-        tune_cache::write_merged(path, &entries)?;
-        println!("wrote {} choice(s) to {}", entries.len(), path.display());
+    match (&cache, args.no_write) {
+        (Some(path), false) => {
+            let entries: Vec<_> = measured
+                .iter()
+                .map(|m| tune::cache_entry(&ctx, m))
+                .collect();
+            tune_cache::write_merged(path, &entries)?;
+            println!("wrote {} choice(s) to {}", entries.len(), path.display());
+        }
+        (None, false) => println!(
+            "no cache file (none of MMGCN_TUNE_CACHE, XDG_CACHE_HOME, HOME is set): the \
+             choices were not kept"
+        ),
+        (_, true) => println!("--no-write: the cache was left as it was"),
     }
     if !args.no_compare {
         compare_models(&gpu, args)?;

@@ -68,18 +68,19 @@ pub fn measure(gpu: &Gpu, call: &TunedCall, options: TuneOptions) -> Result<Meas
     )
 }
 
-/// What a context's op runs for `call`: the measurement's forced candidate, else the
-/// context's choice for the call's class (tuned now when the mode is on-first-use and there is
-/// none); None: the rule's.
+/// What a context's op runs for `call` (None for an untunable call): the measurement's
+/// forced candidate, else the context's choice for the call's class (tuned now when the mode
+/// is on-first-use and there is none); None: the rule's.
 pub(super) fn pick(gpu: &Gpu, gemm: Gemm<'_>, call: &TunedCall) -> Option<Pick> {
+    // Before the forced candidate: a grouped K x 1 conv has none of the kernels it names.
+    if !call.tunable(gemm) {
+        return None;
+    }
     if let Some(candidate) = gpu.forced {
         return Some(Pick {
             candidate,
             checked: false,
         });
-    }
-    if !call.tunable(gemm) {
-        return None;
     }
     if let Some(observed) = &gpu.observer {
         observed
