@@ -2,15 +2,16 @@
 //! loop budgets.
 //! Parameters and shape rules: [`crate::ops::conv`]; kernels: `kernels/`.
 
-use super::gemm::{ConvKernel, Gemm, Tiling};
+use super::gemm::{ConvKernel, Gemm, Tiling, tiled_tiling};
 use super::nested_loop_trips as nest;
 use super::params::*;
-use super::tune::{self, Pick, TunedCall};
-use super::{bias_f32, blocked_tiles as blocked, tiled_tiles as tiled, weight_f32};
+use super::tune::call::{TunedCall, TunedOp};
+use super::tune::candidates::{Candidate, Pick};
+use super::{bias_f32, blocked_tiles as blocked, weight_f32};
 use crate::device::Overrides;
 use crate::device::kernel;
 use crate::device::params::KernelParams;
-use crate::device::{Context, Kernel};
+use crate::device::{Context, Kernel, Precision};
 use crate::error::Result;
 use crate::gpu_tensor::GpuTensor;
 use crate::ops::Activation;
@@ -67,27 +68,10 @@ fn tiled_conv_trips(t: Tiling, cin_g: u64, k: u64) -> u64 {
     tiled_gemm_loop_trips(t, cin_g * k)
 }
 
-/// The tiled family's conv tiles: 64 x 64 (16 x 16 invocations, steps of 16, 8 KiB) by
-/// default, 32 x 32 (8 x 8, steps of 8, 2 KiB) for convs of at most 32 output channels, where
-/// a 64-row tile would compute at least half its rows for nothing and launch a quarter of the
-/// workgroups.
-const TILED_TILING: Tiling = Tiling::tiled(tiled::WG, tiled::STEP);
-
-const TILED_TILING_NARROW: Tiling = Tiling::tiled(tiled::NARROW_WG, tiled::NARROW_STEP);
-
 /// Whether x (N, Cin, T, V) keeps a 1x1 conv's vec4s aligned: Cin (w's rows) and T*V (x's
 /// channel planes) multiples of 4.
 fn vec4_aligned(x: &[usize]) -> bool {
     x[1].is_multiple_of(4) && (x[2] * x[3]).is_multiple_of(4)
-}
-
-/// The tiled family's tile for a conv of `cout` output channels.
-pub(super) fn tiled_tiling(cout: usize) -> Tiling {
-    if cout <= tiled::NARROW_COUT {
-        TILED_TILING_NARROW
-    } else {
-        TILED_TILING
-    }
 }
 
 /// `kernels/shared/temporal_conv.wgsl`: 4 x 4 blocks, any groups (depthwise included).
@@ -182,6 +166,67 @@ pub(super) fn tiled_gemm_loop_trips(tiling: Tiling, depth: u64) -> u64 {
     nest(&[steps]) + steps * per_step + nest(&[4, 4])
 }
 
+/// A pointwise or K x 1 conv's kernel and tiling at `c` on `gemm`, for `call`'s shapes;
+/// None where `c` does not apply (another family's, or vec4 on shapes it does not fit), and
+/// the rule's choice runs.
+fn tuned_kernel<'a>(
+    ctx: &Context,
+    gemm: Gemm<'a>,
+    pick: Pick,
+    call: &TunedCall,
+    precision: Precision,
+) -> Option<(&'a ConvKernel, Tiling)> {
+    let c = pick.candidate;
+    let pointwise = call.op == TunedOp::Pointwise;
+    match (c, gemm) {
+        (Candidate::Blocked { wg }, Gemm::Blocked) => {
+            let (kernel, block) = if pointwise {
+                (&BLOCKED_POINTWISE, blocked::POINTWISE_BLOCK)
+            } else {
+                (&BLOCKED_TEMPORAL, blocked::TEMPORAL_BLOCK)
+            };
+            Some((kernel, Tiling::Blocked { wg, block }))
+        }
+        (Candidate::Tiled { wg, step, vec4 }, Gemm::Tiled | Gemm::Coop(_)) => {
+            let tiling = match pick.checked {
+                true => c.tiling()?,
+                false => Tiling::tiled(wg, step),
+            };
+            let vec4 = vec4 && call.vec4_aligned();
+            let kernel = match (pointwise, vec4) {
+                (true, true) => &TILED_POINTWISE_VEC4,
+                (true, false) => &TILED_POINTWISE,
+                (false, true) => &TILED_TEMPORAL_VEC4,
+                (false, false) => &TILED_TEMPORAL,
+            };
+            Some((kernel, tiling.with_vec4(vec4, vec4 && pointwise)))
+        }
+        (Candidate::Coop, Gemm::Coop(k)) => {
+            let kernel = if pointwise { &k.pointwise } else { &k.temporal };
+            Some((kernel, Tiling::coop(ctx, k, precision)))
+        }
+        _ => None,
+    }
+}
+
+/// Every kernel source a pointwise (or else K x 1) conv's tile candidates run on `gemm`:
+/// what the tuning cache's kernel hash covers.
+pub(super) fn tuned_sources(gemm: Gemm<'_>, pointwise: bool) -> Vec<&'static str> {
+    let (blocked, tiled, vec4) = match pointwise {
+        true => (&BLOCKED_POINTWISE, &TILED_POINTWISE, &TILED_POINTWISE_VEC4),
+        false => (&BLOCKED_TEMPORAL, &TILED_TEMPORAL, &TILED_TEMPORAL_VEC4),
+    };
+    let tiled = [tiled.kernel.source, vec4.kernel.source];
+    match gemm {
+        Gemm::Blocked => vec![blocked.kernel.source],
+        Gemm::Tiled => tiled.to_vec(),
+        Gemm::Coop(k) => {
+            let own = if pointwise { &k.pointwise } else { &k.temporal };
+            std::iter::once(own.kernel.source).chain(tiled).collect()
+        }
+    }
+}
+
 /// Allocates y and records one conv kernel: both conv kernels share bindings, override
 /// constants and grid; `params` is the kernel's uniform.
 fn record_conv<P: KernelParams>(
@@ -243,8 +288,7 @@ pub(super) fn pointwise_conv_in(
     p: Pointwise,
 ) -> Result<GpuTensor> {
     let ConvOperands { x, w, bias, .. } = t;
-    let tuned =
-        pick.and_then(|(pick, call)| tune::conv_choice(ctx, gemm, pick, call, x.precision()));
+    let tuned = pick.and_then(|(pick, call)| tuned_kernel(ctx, gemm, pick, call, x.precision()));
     let kernel = tuned.unwrap_or_else(|| match gemm {
         Gemm::Blocked => (&BLOCKED_POINTWISE, BLOCKED_POINTWISE_TILING),
         // vec4s of w's rows and x's channel planes stay aligned, and a 1x1 conv of stride
@@ -290,8 +334,7 @@ pub(super) fn temporal_conv_in(
         (out[1] / p.groups).is_multiple_of(blocked::TEMPORAL_BLOCK.0 as usize) || p.groups == 1;
     // The tiled family keeps grouped convs off the 16 x 16 register blocks, which would spill
     // on a SIMT GPU: they take the 4 x 4 kernel.
-    let tuned =
-        pick.and_then(|(pick, call)| tune::conv_choice(ctx, gemm, pick, call, x.precision()));
+    let tuned = pick.and_then(|(pick, call)| tuned_kernel(ctx, gemm, pick, call, x.precision()));
     let kernel = tuned.unwrap_or_else(|| match gemm {
         Gemm::Coop(k) if p.groups == 1 => (&k.temporal, Tiling::coop(ctx, k, x.precision())),
         // w's rows (Cin x K) stay vec4-aligned.

@@ -133,6 +133,23 @@ impl Tiling {
     }
 }
 
+/// The tiled family's conv tiles: 64 x 64 (16 x 16 invocations, steps of 16, 8 KiB) by
+/// default, 32 x 32 (8 x 8, steps of 8, 2 KiB) for convs of at most 32 output channels, where
+/// a 64-row tile would compute at least half its rows for nothing and launch a quarter of the
+/// workgroups.
+const TILED_TILING: Tiling = Tiling::tiled(tiled::WG, tiled::STEP);
+
+const TILED_TILING_NARROW: Tiling = Tiling::tiled(tiled::NARROW_WG, tiled::NARROW_STEP);
+
+/// The tiled family's tile for a conv of `cout` output channels.
+pub(super) fn tiled_tiling(cout: usize) -> Tiling {
+    if cout <= tiled::NARROW_COUT {
+        TILED_TILING_NARROW
+    } else {
+        TILED_TILING
+    }
+}
+
 /// The kernels a GEMM-shaped op runs.
 #[derive(Clone, Copy)]
 pub(crate) enum Gemm<'a> {

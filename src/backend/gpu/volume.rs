@@ -7,23 +7,23 @@ use super::blocked_tiles as blocked;
 use super::conv;
 use super::gemm::{self, Gemm, Tiling};
 use super::params::*;
-use super::tune::{self, Pick};
+use super::tune::candidates::{Candidate, Pick};
 use super::u32_of;
 use crate::device::Overrides;
 use crate::device::kernel;
-use crate::device::{Context, Kernel};
+use crate::device::{Context, Kernel, Precision};
 use crate::error::Result;
 use crate::gpu_tensor::GpuTensor;
 use crate::ops::volume::*;
 
-pub(super) const BLOCKED_CONV3D: Kernel = kernel!(blocked / conv3d);
+const BLOCKED_CONV3D: Kernel = kernel!(blocked / conv3d);
 
 /// The tiled family's conv3d (`kernels/tiled/conv3d.wgsl`, written by `tools/gen_tiled_kernels.py`):
 /// the same 64 x 64 workgroup-memory tiles as its pointwise and temporal convs.
-pub(super) const TILED_CONV3D: Kernel = kernel!(tiled / conv3d);
+const TILED_CONV3D: Kernel = kernel!(tiled / conv3d);
 
 /// Its vec4 variant: w loaded 4 at a time where the channel range keeps w's vec4s whole.
-pub(super) const TILED_CONV3D_VEC4: Kernel = kernel!(tiled / conv3d_vec4);
+const TILED_CONV3D_VEC4: Kernel = kernel!(tiled / conv3d_vec4);
 
 const MAX_POOL3D: Kernel = kernel!(max_pool3d);
 
@@ -52,7 +52,7 @@ impl Conv3dKernel<'_> {
         x: &GpuTensor,
         cout: usize,
     ) -> Conv3dKernel<'a> {
-        let tuned = pick.and_then(|pick| tune::conv3d_choice(ctx, gemm, pick, x.precision()));
+        let tuned = pick.and_then(|pick| tuned_kernel(ctx, gemm, pick, x.precision()));
         if let Some((kernel, vec4, tiling)) = tuned {
             return Conv3dKernel {
                 kernel,
@@ -69,7 +69,7 @@ impl Conv3dKernel<'_> {
             Gemm::Tiled => Conv3dKernel {
                 kernel: &TILED_CONV3D,
                 vec4: Some(&TILED_CONV3D_VEC4),
-                tiling: conv::tiled_tiling(cout),
+                tiling: gemm::tiled_tiling(cout),
             },
             Gemm::Coop(k) => Conv3dKernel {
                 kernel: &k.conv3d,
@@ -91,6 +91,47 @@ impl Conv3dKernel<'_> {
         // Either variant may run a range: the larger count.
         let vec4 = t.with_vec4(true, false);
         conv::tiled_gemm_loop_trips(t, depth).max(conv::tiled_gemm_loop_trips(vec4, depth))
+    }
+}
+
+/// conv3d's kernel, its vec4 variant and tiling at `c` on `gemm`; None where `c` does not
+/// apply.
+fn tuned_kernel<'a>(
+    ctx: &Context,
+    gemm: Gemm<'a>,
+    pick: Pick,
+    precision: Precision,
+) -> Option<(&'a Kernel, Option<&'a Kernel>, Tiling)> {
+    match (pick.candidate, gemm) {
+        (Candidate::Blocked { wg }, Gemm::Blocked) => Some((
+            &BLOCKED_CONV3D,
+            None,
+            Tiling::Blocked {
+                wg,
+                block: blocked::CONV3D_BLOCK,
+            },
+        )),
+        (Candidate::Tiled { wg, step, .. }, Gemm::Tiled | Gemm::Coop(_)) => {
+            (!pick.checked || Candidate::tiled_fits(wg, step, true)).then_some((
+                &TILED_CONV3D,
+                Some(&TILED_CONV3D_VEC4),
+                Tiling::tiled(wg, step),
+            ))
+        }
+        (Candidate::Coop, Gemm::Coop(k)) => {
+            Some((&k.conv3d, None, Tiling::coop(ctx, k, precision)))
+        }
+        _ => None,
+    }
+}
+
+/// Every kernel source conv3d's tile candidates run on `gemm` (the tuning cache's hash).
+pub(super) fn tuned_sources(gemm: Gemm<'_>) -> Vec<&'static str> {
+    let tiled = [TILED_CONV3D.source, TILED_CONV3D_VEC4.source];
+    match gemm {
+        Gemm::Blocked => vec![BLOCKED_CONV3D.source],
+        Gemm::Tiled => tiled.to_vec(),
+        Gemm::Coop(k) => std::iter::once(k.conv3d.source).chain(tiled).collect(),
     }
 }
 

@@ -2,12 +2,9 @@
 //! what a candidate runs (kernel and tiling) on one call's shapes, and the rule's default.
 
 use super::super::blocked_tiles as blocked;
-use super::super::conv;
-use super::super::gemm::{ConvKernel, Gemm, Tiling};
+use super::super::gemm::{Gemm, Tiling, tiled_tiling};
 use super::super::tiled_tiles as tiled;
-use super::Pick;
 use super::call::{TunedCall, TunedOp};
-use crate::device::{Context, Kernel, Precision};
 
 /// One tile choice.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -20,6 +17,14 @@ pub enum Candidate {
     Tiled { wg: u32, step: u32, vec4: bool },
     /// The coop family's kernel at its tile (the adapter's subgroup size).
     Coop,
+}
+
+/// A candidate an op runs, and whether it is checked to fit its kernel (a cached or tuned
+/// choice) or run as given (a measurement's forced candidate).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Pick {
+    pub candidate: Candidate,
+    pub checked: bool,
 }
 
 /// The blocked family's workgroup shapes (columns x rows).
@@ -76,7 +81,7 @@ impl Candidate {
 
     /// Whether the tiled template's loads divide evenly at this tile: every invocation loads
     /// 4 x step / wg values of each block a step (a whole number of vec4s for the variant).
-    fn tiled_fits(wg: u32, step: u32, vec4: bool) -> bool {
+    pub(in crate::backend::gpu) fn tiled_fits(wg: u32, step: u32, vec4: bool) -> bool {
         let values = 4 * step;
         let fits = values.is_multiple_of(wg) && values >= wg && step.is_multiple_of(4);
         fits && (!vec4 || (step.is_multiple_of(wg) && step >= wg))
@@ -98,7 +103,8 @@ impl Candidate {
             && bytes <= limits.max_compute_workgroup_storage_size
     }
 
-    fn tiling(self) -> Option<Tiling> {
+    /// A tiled candidate's tiling, where its loads divide evenly; None for the others.
+    pub(in crate::backend::gpu) fn tiling(self) -> Option<Tiling> {
         match self {
             Self::Tiled { wg, step, vec4 } => {
                 Self::tiled_fits(wg, step, vec4).then_some(Tiling::tiled(wg, step))
@@ -141,7 +147,7 @@ pub(crate) fn candidates(gemm: Gemm<'_>, call: &TunedCall) -> Vec<Candidate> {
 
 /// What the rule (no tuning) runs for `call` on `gemm`, as a candidate.
 pub(crate) fn default_candidate(gemm: Gemm<'_>, call: &TunedCall) -> Candidate {
-    let tiled = conv::tiled_tiling(call.cout());
+    let tiled = tiled_tiling(call.cout());
     let Tiling::Tiled { wg, step, .. } = tiled else {
         unreachable!("tiled_tiling is a tiled tiling")
     };
@@ -158,114 +164,6 @@ pub(crate) fn default_candidate(gemm: Gemm<'_>, call: &TunedCall) -> Candidate {
             vec4: call.op != TunedOp::Conv3d && call.vec4_aligned(),
         },
         Gemm::Coop(_) => Candidate::Coop,
-    }
-}
-
-/// A pointwise or K x 1 conv's kernel and tiling at `c` on `gemm`, for `call`'s shapes;
-/// None where `c` does not apply (another family's, or vec4 on shapes it does not fit), and
-/// the rule's choice runs.
-pub(in crate::backend::gpu) fn conv_choice<'a>(
-    ctx: &Context,
-    gemm: Gemm<'a>,
-    pick: Pick,
-    call: &TunedCall,
-    precision: Precision,
-) -> Option<(&'a ConvKernel, Tiling)> {
-    let c = pick.candidate;
-    let pointwise = call.op == TunedOp::Pointwise;
-    match (c, gemm) {
-        (Candidate::Blocked { wg }, Gemm::Blocked) => {
-            let (kernel, block) = if pointwise {
-                (&conv::BLOCKED_POINTWISE, blocked::POINTWISE_BLOCK)
-            } else {
-                (&conv::BLOCKED_TEMPORAL, blocked::TEMPORAL_BLOCK)
-            };
-            Some((kernel, Tiling::Blocked { wg, block }))
-        }
-        (Candidate::Tiled { wg, step, vec4 }, Gemm::Tiled | Gemm::Coop(_)) => {
-            let tiling = match pick.checked {
-                true => c.tiling()?,
-                false => Tiling::tiled(wg, step),
-            };
-            let vec4 = vec4 && call.vec4_aligned();
-            let kernel = match (pointwise, vec4) {
-                (true, true) => &conv::TILED_POINTWISE_VEC4,
-                (true, false) => &conv::TILED_POINTWISE,
-                (false, true) => &conv::TILED_TEMPORAL_VEC4,
-                (false, false) => &conv::TILED_TEMPORAL,
-            };
-            Some((kernel, tiling.with_vec4(vec4, vec4 && pointwise)))
-        }
-        (Candidate::Coop, Gemm::Coop(k)) => {
-            let kernel = if pointwise { &k.pointwise } else { &k.temporal };
-            Some((kernel, Tiling::coop(ctx, k, precision)))
-        }
-        _ => None,
-    }
-}
-
-/// conv3d's kernel, its vec4 variant and tiling at `c` on `gemm`; None where `c` does not
-/// apply.
-pub(in crate::backend::gpu) fn conv3d_choice<'a>(
-    ctx: &Context,
-    gemm: Gemm<'a>,
-    pick: Pick,
-    precision: Precision,
-) -> Option<(&'a Kernel, Option<&'a Kernel>, Tiling)> {
-    match (pick.candidate, gemm) {
-        (Candidate::Blocked { wg }, Gemm::Blocked) => Some((
-            &super::super::volume::BLOCKED_CONV3D,
-            None,
-            Tiling::Blocked {
-                wg,
-                block: blocked::CONV3D_BLOCK,
-            },
-        )),
-        (Candidate::Tiled { wg, step, .. }, Gemm::Tiled | Gemm::Coop(_)) => {
-            (!pick.checked || Candidate::tiled_fits(wg, step, true)).then_some((
-                &super::super::volume::TILED_CONV3D,
-                Some(&super::super::volume::TILED_CONV3D_VEC4),
-                Tiling::tiled(wg, step),
-            ))
-        }
-        (Candidate::Coop, Gemm::Coop(k)) => {
-            Some((&k.conv3d, None, Tiling::coop(ctx, k, precision)))
-        }
-        _ => None,
-    }
-}
-
-/// Every kernel source `op`'s candidates run on `gemm`, for the cache's kernel hash.
-pub(super) fn kernels_of(gemm: Gemm<'_>, op: TunedOp) -> Vec<&'static str> {
-    let tiled: Vec<&'static str> = match op {
-        TunedOp::Pointwise => vec![
-            conv::TILED_POINTWISE.kernel.source,
-            conv::TILED_POINTWISE_VEC4.kernel.source,
-        ],
-        TunedOp::Temporal => vec![
-            conv::TILED_TEMPORAL.kernel.source,
-            conv::TILED_TEMPORAL_VEC4.kernel.source,
-        ],
-        TunedOp::Conv3d => vec![
-            super::super::volume::TILED_CONV3D.source,
-            super::super::volume::TILED_CONV3D_VEC4.source,
-        ],
-    };
-    match gemm {
-        Gemm::Blocked => vec![match op {
-            TunedOp::Pointwise => conv::BLOCKED_POINTWISE.kernel.source,
-            TunedOp::Temporal => conv::BLOCKED_TEMPORAL.kernel.source,
-            TunedOp::Conv3d => super::super::volume::BLOCKED_CONV3D.source,
-        }],
-        Gemm::Tiled => tiled,
-        Gemm::Coop(k) => {
-            let own = match op {
-                TunedOp::Pointwise => k.pointwise.kernel.source,
-                TunedOp::Temporal => k.temporal.kernel.source,
-                TunedOp::Conv3d => k.conv3d.source,
-            };
-            std::iter::once(own).chain(tiled).collect()
-        }
     }
 }
 

@@ -10,16 +10,15 @@
 //! ([`load_cache`]); `MMGCN_TUNE` ([`TuneMode`]) says whether it may, and whether it tunes a
 //! shape class by itself the first time it meets one.
 
-mod call;
-mod candidates;
+pub(super) mod call;
+pub(super) mod candidates;
 mod measure;
 
 use std::sync::{Arc, Mutex};
 
 pub use call::{OpParams, TunedCall, TunedOp};
-pub use candidates::Candidate;
+pub use candidates::{Candidate, Pick};
 use candidates::{candidates, default_candidate};
-pub(in crate::backend::gpu) use candidates::{conv_choice, conv3d_choice};
 pub use measure::{
     Measured, Outcome, Reference64, Timer, Trial, TuneOptions, check_bound, measure_against,
     measure_with, reference_of,
@@ -30,14 +29,6 @@ use super::gemm::Gemm;
 use crate::device::tune_cache::{self, CacheEntry, CacheRead};
 use crate::device::{ChoiceSource, Context, TuneMode, TunedChoice};
 use crate::error::Result;
-
-/// A candidate an op runs, and whether it is checked to fit its kernel (a cached or tuned
-/// choice) or run as given (a measurement's forced candidate).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Pick {
-    pub candidate: Candidate,
-    pub checked: bool,
-}
 
 /// The calls a forward made, in order, for `mmgcn tune` to measure.
 pub type Observed = Arc<Mutex<Vec<TunedCall>>>;
@@ -179,7 +170,11 @@ pub fn kernel_hash(ctx: &Context, key: &str) -> String {
     let ops: Vec<TunedOp> = op.map_or(TunedOp::ALL.to_vec(), |op| vec![op]);
     let sources: Vec<&str> = ops
         .into_iter()
-        .flat_map(|op| candidates::kernels_of(gemm, op))
+        .flat_map(|op| match op {
+            TunedOp::Pointwise => super::conv::tuned_sources(gemm, true),
+            TunedOp::Temporal => super::conv::tuned_sources(gemm, false),
+            TunedOp::Conv3d => super::volume::tuned_sources(gemm),
+        })
         .collect();
     tune_cache::source_hash(sources)
 }
