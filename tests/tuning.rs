@@ -134,7 +134,10 @@ fn check_op(b: &Gpu, call: &TunedCall) {
     );
 }
 
-fn takes_only_right_candidates(kernels: KernelChoice, precision: Precision) {
+/// Every candidate of every call where `every`; else the rule's and the first two others
+/// (the f16 and coop-emulated arms: each candidate is a pipeline compiled per call, minutes
+/// of lavapipe with its shader cache off, for kernels the f32 tiled arm already covers).
+fn takes_only_right_candidates(kernels: KernelChoice, precision: Precision, every: bool) {
     let Some(ctx) = fresh(kernels, precision, None) else {
         return;
     };
@@ -155,11 +158,16 @@ fn takes_only_right_candidates(kernels: KernelChoice, precision: Precision) {
             call.class()
         );
         let mut list = tune::candidates_on(&ctx, &call);
+        let default = tune::default_on(&ctx, &call);
         assert!(
             list.contains(&tune::default_on(&ctx, &call)),
             "{}",
             call.class()
         );
+        if !every {
+            let others = list.iter().copied().filter(|&c| c != default).take(2);
+            list = std::iter::once(default).chain(others).collect();
+        }
         list.insert(0, wrong);
         list.insert(0, Candidate::Blocked { wg: (0, 1) });
         let m = tune::measure_with(&gpu, &call, &list, options).unwrap();
@@ -211,21 +219,21 @@ fn check_winner(ctx: &Context, gpu: &Gpu, call: &TunedCall, m: &tune::Measured) 
 }
 
 macro_rules! per_family {
-    ($($name:ident: $kernels:expr, $precision:expr;)*) => {
+    ($($name:ident: $kernels:expr, $precision:expr, $every:expr;)*) => {
         $(
             #[test]
             fn $name() {
-                takes_only_right_candidates($kernels, $precision);
+                takes_only_right_candidates($kernels, $precision, $every);
             }
         )*
     };
 }
 
 per_family! {
-    blocked_takes_only_right_candidates: KernelChoice::Blocked, Precision::F32;
-    tiled_takes_only_right_candidates: KernelChoice::Tiled, Precision::F32;
-    tiled_f16_takes_only_right_candidates: KernelChoice::Tiled, Precision::F16;
-    coop_emulated_takes_only_right_candidates: KernelChoice::CoopEmulated, Precision::F32;
+    blocked_takes_only_right_candidates: KernelChoice::Blocked, Precision::F32, true;
+    tiled_takes_only_right_candidates: KernelChoice::Tiled, Precision::F32, true;
+    tiled_f16_takes_only_right_candidates: KernelChoice::Tiled, Precision::F16, false;
+    coop_emulated_takes_only_right_candidates: KernelChoice::CoopEmulated, Precision::F32, false;
 }
 
 /// Measures the first call on a context writing `path`, returning its class.
@@ -466,14 +474,16 @@ fn mmgcn_cli(cache: &Path, backend: Option<&str>) -> Command {
     c
 }
 
-/// `mmgcn tune` on lavapipe (Vulkan) and on llvmpipe through wgpu's GL backend: it measures,
-/// writes the cache, and `mmgcn info` then says which choices came from it.
+/// `mmgcn tune` on llvmpipe through wgpu's GL backend: it measures, writes the cache, and
+/// `mmgcn info` then says which choices came from it, and ignores the cache once corrupt.
+/// (On Vulkan, `tests/gpu_run.rs` runs `mmgcn tune` inside run.sh, and the tests above run
+/// the same code in-process: a second CLI run would compile the same pipelines again.)
 #[test]
-fn tune_command_writes_what_info_reads_on_vulkan_and_gl() {
+fn tune_command_writes_what_info_reads_on_gl() {
     if fresh(KernelChoice::Auto, Precision::F32, None).is_none() {
         return;
     }
-    for backend in [None, Some("gl")] {
+    for backend in [Some("gl")] {
         let cache = temp(&format!("cli-{}.json", backend.unwrap_or("vulkan")));
         let run = mmgcn_cli(&cache, backend)
             .args([

@@ -173,7 +173,8 @@ enum MmgcnStatus mmgcn_options_new(struct MmgcnOptions **out);
 // Frees options made by `mmgcn_options_new` (NULL is ignored).
 void mmgcn_options_free(struct MmgcnOptions *options);
 
-// The executor: "auto" (a hardware GPU, else the native CPU executor), "gpu", "fallback"
+// The executor: "auto" (the faster of a hardware GPU and the native CPU executor on the
+// loaded model, measured once and cached; without a GPU the CPU executor), "gpu", "fallback"
 // (the fallback adapter, a CPU one such as lavapipe), "cpu", "reference" (f64 loops), or part of an adapter's name.
 enum MmgcnStatus mmgcn_options_set_device(struct MmgcnOptions *options,
                                           const char *device);

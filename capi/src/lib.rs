@@ -327,7 +327,8 @@ pub unsafe extern "C" fn mmgcn_options_free(options: *mut MmgcnOptions) {
     }
 }
 
-/// The executor: "auto" (a hardware GPU, else the native CPU executor), "gpu", "fallback"
+/// The executor: "auto" (the faster of a hardware GPU and the native CPU executor on the
+/// loaded model, measured once and cached; without a GPU the CPU executor), "gpu", "fallback"
 /// (the fallback adapter, a CPU one such as lavapipe), "cpu", "reference" (f64 loops), or part of an adapter's name.
 #[unsafe(no_mangle)]
 pub unsafe extern "C" fn mmgcn_options_set_device(

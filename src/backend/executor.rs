@@ -1,5 +1,6 @@
 //! Choosing and opening an executor by the names the CLI and the Python package share:
-//! `auto` (a hardware GPU, else the native CPU executor), `gpu`, `fallback`, `cpu`,
+//! `auto` (a hardware GPU, else the native CPU executor; [`crate::auto::open_for_model`]
+//! measures that GPU against the CPU executor on a model), `gpu`, `fallback`, `cpu`,
 //! `reference`, or an adapter's name.
 
 #[cfg(feature = "gpu")]

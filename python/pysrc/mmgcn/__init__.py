@@ -120,7 +120,8 @@ class Model:
     executor.
 
     weights: a path (str or os.PathLike) or the file's bytes (e.g. ``demo_weights()``).
-    device: ``"auto"`` (a hardware GPU, else the native CPU executor), ``"gpu"``,
+    device: ``"auto"`` (the faster of a hardware GPU and the native CPU executor on this
+    model, measured once and cached; the CPU executor without a GPU), ``"gpu"``,
     ``"fallback"`` (lavapipe), ``"cpu"``, ``"reference"`` (f64, slow), or an adapter's name.
     threads: the CPU executor's threads (default: every core, or RAYON_NUM_THREADS).
     kernels: the WGSL kernel family a wgpu adapter runs: ``"auto"`` (``"blocked"`` on CPU

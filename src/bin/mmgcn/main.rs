@@ -124,8 +124,9 @@ impl GraphArg {
 
 #[derive(clap::Args)]
 pub struct DeviceArgs {
-    /// auto: a hardware GPU, else the native CPU executor; gpu: a hardware adapter or an
-    /// error; fallback: the CPU fallback adapter (lavapipe); cpu: the native CPU executor;
+    /// auto: with a hardware GPU, the faster of it and the native CPU executor on the loaded
+    /// model (measured once, then cached), else the native CPU executor; gpu: a hardware
+    /// adapter or an error; fallback: the CPU fallback adapter (lavapipe); cpu: the native CPU executor;
     /// reference: the f64 reference executor.
     #[arg(long, value_enum, default_value_t = DeviceKind::Auto)]
     device: DeviceKind,
