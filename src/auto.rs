@@ -40,7 +40,8 @@ mod measured {
     use mmgcn_reference::HostTensor;
 
     use crate::backend::tune::{self, AUTO_KEY};
-    use crate::backend::{Backend, Cpu, CpuKernels, Gpu, Opened};
+    use crate::backend::{Backend, Cpu, CpuKernels, Executor, Gpu, Opened};
+    use crate::device::DeviceOptions;
     use crate::device::tune_cache;
     use crate::device::{ChoiceSource, TuneMode, TunedChoice};
     use crate::error::Result;
@@ -63,13 +64,11 @@ mod measured {
         (threads, cpu_kernels): (Option<usize>, Option<CpuKernels>),
         (file, layout): (&WeightFile, &Layout),
     ) -> Result<(Opened, String)> {
-        let cpu = match threads {
-            Some(n) => Cpu::with_threads(n)?,
-            None => Cpu::env_threads().map(|_| Cpu::new())?,
-        };
-        let cpu = match cpu_kernels {
-            Some(k) => cpu.with_cpu_kernels(k),
-            None => cpu,
+        // The CPU executor as `--device cpu` opens it (threads checked, RAYON_NUM_THREADS read).
+        let (Opened::Cpu(cpu), _) =
+            Executor::Cpu(threads).open_configured(DeviceOptions::default(), cpu_kernels)?
+        else {
+            unreachable!("the cpu executor opens as Opened::Cpu")
         };
         let ctx = gpu.context();
         let kind = ModelKind::recognise(file)?;

@@ -193,8 +193,13 @@ impl BackendImpl for Gpu {
             residual.is_some(),
         );
         let (gemm, pick) = self.gemm_for(&call);
-        let pick = pick.map(|pick| (pick, &call));
-        conv::pointwise_conv_in(&self.ctx, (gemm, pick), out, operands, p)
+        conv::pointwise_conv_in(
+            &self.ctx,
+            (gemm, pick.map(|k| (k, &call))),
+            out,
+            operands,
+            p,
+        )
     }
 
     fn temporal_conv_impl(
@@ -215,8 +220,13 @@ impl BackendImpl for Gpu {
             residual.is_some(),
         );
         let (gemm, pick) = self.gemm_for(&call);
-        let pick = pick.map(|pick| (pick, &call));
-        conv::temporal_conv_in(&self.ctx, (gemm, pick), out, operands, p)
+        conv::temporal_conv_in(
+            &self.ctx,
+            (gemm, pick.map(|k| (k, &call))),
+            out,
+            operands,
+            p,
+        )
     }
 
     fn channel_affine_impl(
