@@ -205,6 +205,35 @@ fn the_avx2_kernels_equal_the_avx512_ones_to_the_bit() {
             );
         }
     }
+    // The Winograd form's GEMMs at this level (K a multiple of 3, stride 1, 32 channels and
+    // more): B packed (3 x 1, one slice) and read in place (9 x 1), depth over one KC block
+    // (100 x 3 slices), GEMM rows not a multiple of 6 and 6-row tiles across the packed
+    // 8-row ones (38, 70 rows), columns not of 16 (T 23 x 26 nodes), a residual fused.
+    for (k, cin, cout, t) in [(3, 40, 38, 23), (9, 33, 70, 31), (9, 100, 44, 12)] {
+        let x = random(&mut r, &[2, cin, t, 26], 1.0);
+        let w = random(&mut r, &[cout, cin, k], (cin as f32 * k as f32).sqrt().recip());
+        let bias = random(&mut r, &[cout], 0.5);
+        let res = random(&mut r, &[2, cout, t, 26], 1.0);
+        let p = Temporal {
+            padding: k / 2,
+            act: Activation::Relu,
+            ..Temporal::default()
+        };
+        let f = |b: &Cpu, t: &[<Cpu as BackendImpl>::Tensor]| {
+            b.temporal_conv(&t[0], &t[1], Some(&t[2]), Some(&t[3]), p)
+        };
+        let got = run(&avx2, f, &[&x, &w, &bias, &res]);
+        let want = Reference
+            .temporal_conv(&x.cast(), &w.cast(), Some(&bias.cast()), Some(&res.cast()), p)
+            .map(|t| t.cast::<f32>())
+            .unwrap();
+        let name = format!("avx2 winograd {k} x 1, {cin}->{cout}, T {t}");
+        assert_close(&name, &got, &want, 1e-5, 1e-4);
+        if wide.runs_avx512() {
+            let other = run(&wide, f, &[&x, &w, &bias, &res]);
+            assert_eq!(got.data(), other.data(), "{name}: AVX2 and AVX-512 differ");
+        }
+    }
     for v in [5, 8, 13, 26, 32] {
         let x = random(&mut r, &[2, 24, 19, v], 1.0);
         let adj = random(&mut r, &[2, 3, v, v], 0.3);

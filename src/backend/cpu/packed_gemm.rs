@@ -20,9 +20,9 @@
 //! into its part of the scratch.
 //!
 //! AVX2 has 16 vector registers of 8 lanes, too few for an 8 x 48 tile's 48 accumulators: its
-//! kernel walks the same tile (same packing, same split) as six 4 x 16 sub-tiles, 8
-//! accumulators, 2 loads of B and 4 broadcasts of A a step. Every element is summed in the
-//! same order over K by both kernels, so they agree to the bit.
+//! kernel walks a part's rows (same packing, same split) in 6 x 16 tiles, 12 accumulators, 2
+//! loads of B and 6 broadcasts of A a step, its rows crossing the packed 8-row tiles. Every
+//! element is summed in the same order over K by both kernels, so they agree to the bit.
 
 #[cfg(target_arch = "x86_64")]
 use std::arch::x86_64::*;
@@ -260,31 +260,67 @@ unsafe fn gemm_block<F: Fn(usize) -> usize>(
                 last: k0 + kc == k,
                 epilogue,
             };
-            for t in row_tiles.clone() {
-                let at = a[(t * k + k0) * MR..].as_ptr();
-                for q in 0..nc.div_ceil(NR) {
-                    let j = j0 + q * NR;
-                    let tile = TileAt {
-                        offset: t * MR * n + j,
-                        ld: n,
-                        rows: MR.min(m - t * MR),
-                        cols: NR.min(cols.end - j),
-                        bias: t * MR,
-                    };
-                    let src = if b.in_place {
-                        BSource::Rows(b.data[j..].as_ptr(), rows.as_ptr())
-                    } else {
-                        BSource::Panel(buf[q * kc * NR..].as_ptr())
-                    };
-                    // SAFETY: the tile's rows and columns lie inside c (and the residual,
-                    // laid out like it); A's micro-panel holds kc x 8 from `at`; B's rows
-                    // hold the tile's columns (checked in `gemm`), its panel kc x 48.
-                    unsafe {
-                        match isa {
-                            Isa::Avx512 => tile_kernel(kc, at, src, c, &tile, &pass),
-                            Isa::Avx2 => tile_kernel_avx2(kc, at, src, c, &tile, &pass),
+            match isa {
+                Isa::Avx512 => {
+                    for t in row_tiles.clone() {
+                        let at = a[(t * k + k0) * MR..].as_ptr();
+                        for q in 0..nc.div_ceil(NR) {
+                            let j = j0 + q * NR;
+                            let tile = TileAt {
+                                offset: t * MR * n + j,
+                                ld: n,
+                                rows: MR.min(m - t * MR),
+                                cols: NR.min(cols.end - j),
+                                bias: t * MR,
+                            };
+                            let src = if b.in_place {
+                                BSource::Rows(b.data[j..].as_ptr(), rows.as_ptr())
+                            } else {
+                                BSource::Panel(buf[q * kc * NR..].as_ptr())
+                            };
+                            // SAFETY: the tile's rows and columns lie inside c (and the
+                            // residual, laid out like it); A's micro-panel holds kc x 8 from
+                            // `at`; B's rows hold the tile's columns (checked in `gemm`), its
+                            // panel kc x 48.
+                            unsafe { tile_kernel(kc, at, src, c, &tile, &pass) };
                         }
-                    };
+                    }
+                }
+                Isa::Avx2 => {
+                    let part_rows = row_tiles.start * MR..(row_tiles.end * MR).min(m);
+                    // Each 16-column strip of B (kc x 16, in L1) swept by every 6-row tile of
+                    // the part; A's packed rows stream from L2 in order, which the prefetcher
+                    // follows (B's rows, read in place, lie far apart: the other order left
+                    // each step waiting on them).
+                    for j in (j0..j0 + nc).step_by(8 * NV2) {
+                        let strip = j - j0;
+                        let src = if b.in_place {
+                            BSource::Rows(b.data[j..].as_ptr(), rows.as_ptr())
+                        } else {
+                            let (q, within) = (strip / NR, strip % NR);
+                            BSource::Panel(buf[q * kc * NR + within..].as_ptr())
+                        };
+                        for r0 in part_rows.clone().step_by(MR2) {
+                            let nrows = MR2.min(part_rows.end - r0);
+                            // Row r0 + i's values of step p at `a_rows[i] + 8 p`; rows past
+                            // the part read its last row again (their sums are not written).
+                            let a_rows: [*const f32; MR2] = std::array::from_fn(|i| {
+                                let r = r0 + i.min(nrows - 1);
+                                a[((r / MR) * k + k0) * MR + r % MR..].as_ptr()
+                            });
+                            let tile = TileAt {
+                                offset: r0 * n + j,
+                                ld: n,
+                                rows: nrows,
+                                cols: (8 * NV2).min(cols.end - j),
+                                bias: r0,
+                            };
+                            // SAFETY: as for the AVX-512 tile: the tile's rows and columns
+                            // lie inside c, each `a_rows` pointer holds kc steps of 8, B's
+                            // rows (or panel, stride 48) the tile's columns.
+                            unsafe { tile_kernel_avx2(kc, &a_rows, src, c, &tile, &pass) };
+                        }
+                    }
                 }
             }
         }
@@ -512,94 +548,103 @@ pub(super) fn lane_mask8(n: usize) -> __m256i {
     _mm256_cmpgt_epi32(_mm256_set1_epi32(n.min(8) as i32), lanes)
 }
 
-/// Rows of A per AVX2 sub-tile, and 8-lane vectors of B per sub-tile row: 8 accumulators, 2
-/// loads of B and the broadcasts of A fit the 16 registers with none spilled (4 x 24, 12
-/// accumulators, spilled two of them and ran at a third of the AVX-512 kernel's speed).
-const MR2: usize = 4;
+/// Rows of A per AVX2 tile, and 8-lane vectors of B per tile row: BLIS's Haswell shape, 12
+/// accumulators, 2 loads of B and 6 broadcasts of A for 12 FMAs a step, 15 of the 16
+/// registers. (Sub-tiles of the 8 x 48 tile, 4 x 16, kept 8 accumulators: 6 loads for 8 FMAs
+/// and no slack over the FMA latency, 60-66% of the FMA peak on Zen 3; 4 x 24, 12
+/// accumulators and 3 vectors of B, spilled.) Its rows cross the packed 8-row tiles.
+const MR2: usize = 6;
 const NV2: usize = 2;
+/// Steps ahead that the AVX2 kernel prefetches B's rows read in place.
+const PREFETCH: usize = 16;
 
-/// [`tile_kernel`] on AVX2 + FMA: the 8 x 48 tile as six 4 x 16 sub-tiles, each summed over
-/// all kc steps in 8 registers, then written back.
+/// [`tile_kernel`] on AVX2 + FMA for one 6 x 16 tile: row i's A values of step p at
+/// `a_rows[i] + 8 p`, summed over all kc steps in registers, then written back.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn tile_kernel_avx2(
     kc: usize,
-    a: *const f32,
+    a_rows: &[*const f32; MR2],
     b: BSource,
     c: SendPtr,
     at: &TileAt,
     pass: &Pass<'_>,
 ) {
-    for r0 in (0..at.rows).step_by(MR2) {
-        for c0 in (0..at.cols).step_by(8 * NV2) {
-            let mut masks = [_mm256_setzero_si256(); NV2];
-            for (v, m) in masks.iter_mut().enumerate() {
-                *m = lane_mask8(at.cols.saturating_sub(c0 + 8 * v));
-            }
-            // Four arrays of vectors, one per row, so that LLVM keeps them in registers.
-            let mut acc0 = [_mm256_setzero_ps(); NV2];
-            let mut acc1 = [_mm256_setzero_ps(); NV2];
-            let mut acc2 = [_mm256_setzero_ps(); NV2];
-            let mut acc3 = [_mm256_setzero_ps(); NV2];
-            // SAFETY: the caller's: a holds kc x 8 floats, b kc rows of the tile's columns
-            // (a panel: 48, zero-padded; rows: masked to the tile's columns where it ends).
-            unsafe {
-                // One step of depth: B's row (2 vectors) times A's 4 values of that step.
-                macro_rules! step {
-                    ($p:expr, $row:expr) => {
-                        let row: [__m256; NV2] = $row;
-                        let ap = a.add($p * MR + r0);
-                        let a0 = _mm256_set1_ps(*ap);
-                        acc0[0] = _mm256_fmadd_ps(a0, row[0], acc0[0]);
-                        acc0[1] = _mm256_fmadd_ps(a0, row[1], acc0[1]);
-                        let a1 = _mm256_set1_ps(*ap.add(1));
-                        acc1[0] = _mm256_fmadd_ps(a1, row[0], acc1[0]);
-                        acc1[1] = _mm256_fmadd_ps(a1, row[1], acc1[1]);
-                        let a2 = _mm256_set1_ps(*ap.add(2));
-                        acc2[0] = _mm256_fmadd_ps(a2, row[0], acc2[0]);
-                        acc2[1] = _mm256_fmadd_ps(a2, row[1], acc2[1]);
-                        let a3 = _mm256_set1_ps(*ap.add(3));
-                        acc3[0] = _mm256_fmadd_ps(a3, row[0], acc3[0]);
-                        acc3[1] = _mm256_fmadd_ps(a3, row[1], acc3[1]);
+    let mut masks = [_mm256_setzero_si256(); NV2];
+    for (v, m) in masks.iter_mut().enumerate() {
+        *m = lane_mask8(at.cols.saturating_sub(8 * v));
+    }
+    // Six arrays of vectors, one per row, so that LLVM keeps them in registers.
+    let mut acc0 = [_mm256_setzero_ps(); NV2];
+    let mut acc1 = [_mm256_setzero_ps(); NV2];
+    let mut acc2 = [_mm256_setzero_ps(); NV2];
+    let mut acc3 = [_mm256_setzero_ps(); NV2];
+    let mut acc4 = [_mm256_setzero_ps(); NV2];
+    let mut acc5 = [_mm256_setzero_ps(); NV2];
+    let [a0, a1, a2, a3, a4, a5] = *a_rows;
+    // SAFETY: the caller's: each row pointer holds kc x 8 floats, b kc rows of the tile's
+    // columns (a panel: 48 a row, zero-padded; rows: masked to the tile's columns where it
+    // ends).
+    unsafe {
+        // One step of depth: B's row (2 vectors) times the 6 rows' values of that step.
+        macro_rules! step {
+            ($p:expr, $row:expr) => {
+                let row: [__m256; NV2] = $row;
+                let p = $p * MR;
+                macro_rules! fma_row {
+                    ($acc:ident, $a:ident) => {
+                        let x = _mm256_set1_ps(*$a.add(p));
+                        $acc[0] = _mm256_fmadd_ps(x, row[0], $acc[0]);
+                        $acc[1] = _mm256_fmadd_ps(x, row[1], $acc[1]);
                     };
                 }
-                // A loop per source, so each keeps its loads plain: masked loads (and the
-                // masks' registers) only where the tile ends inside these 16 columns.
-                match b {
-                    BSource::Panel(panel) => {
-                        for p in 0..kc {
-                            let r = panel.add(p * NR + c0);
-                            step!(p, [_mm256_loadu_ps(r), _mm256_loadu_ps(r.add(8))]);
-                        }
-                    }
-                    BSource::Rows(base, rows) if c0 + 8 * NV2 <= at.cols => {
-                        for p in 0..kc {
-                            let r = base.add(*rows.add(p) + c0);
-                            step!(p, [_mm256_loadu_ps(r), _mm256_loadu_ps(r.add(8))]);
-                        }
-                    }
-                    BSource::Rows(base, rows) => {
-                        for p in 0..kc {
-                            let r = base.add(*rows.add(p) + c0);
-                            step!(
-                                p,
-                                [
-                                    _mm256_maskload_ps(r, masks[0]),
-                                    _mm256_maskload_ps(r.add(8), masks[1]),
-                                ]
-                            );
-                        }
-                    }
+                fma_row!(acc0, a0);
+                fma_row!(acc1, a1);
+                fma_row!(acc2, a2);
+                fma_row!(acc3, a3);
+                fma_row!(acc4, a4);
+                fma_row!(acc5, a5);
+            };
+        }
+        // A loop per source, so each keeps its loads plain: masked loads (and the masks'
+        // registers) only where the tile ends inside these 16 columns.
+        match b {
+            BSource::Panel(panel) => {
+                for p in 0..kc {
+                    let r = panel.add(p * NR);
+                    step!(p, [_mm256_loadu_ps(r), _mm256_loadu_ps(r.add(8))]);
                 }
-                let sums = [acc0, acc1, acc2, acc3];
-                let rows = MR2.min(at.rows - r0);
-                write_subtile_avx2(&sums[..rows], &masks, c, at, (r0, c0), pass);
+            }
+            BSource::Rows(base, rows) if 8 * NV2 <= at.cols => {
+                for p in 0..kc {
+                    let r = base.add(*rows.add(p));
+                    if p + PREFETCH < kc {
+                        let ahead = base.add(*rows.add(p + PREFETCH)) as *const i8;
+                        _mm_prefetch::<_MM_HINT_T0>(ahead);
+                        _mm_prefetch::<_MM_HINT_T0>(ahead.add(60));
+                    }
+                    step!(p, [_mm256_loadu_ps(r), _mm256_loadu_ps(r.add(8))]);
+                }
+            }
+            BSource::Rows(base, rows) => {
+                for p in 0..kc {
+                    let r = base.add(*rows.add(p));
+                    step!(
+                        p,
+                        [
+                            _mm256_maskload_ps(r, masks[0]),
+                            _mm256_maskload_ps(r.add(8), masks[1]),
+                        ]
+                    );
+                }
             }
         }
+        let sums = [acc0, acc1, acc2, acc3, acc4, acc5];
+        write_subtile_avx2(&sums[..at.rows], &masks, c, at, pass);
     }
 }
 
-/// [`write_tile`] for an AVX2 sub-tile at rows `r0 ..` and columns `c0 ..` of the tile.
+/// [`write_tile`] for an AVX2 tile.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn write_subtile_avx2(
@@ -607,17 +652,15 @@ unsafe fn write_subtile_avx2(
     masks: &[__m256i; NV2],
     c: SendPtr,
     at: &TileAt,
-    (r0, c0): (usize, usize),
     pass: &Pass<'_>,
 ) {
     let e = pass.epilogue;
-    // SAFETY: the caller's: the sub-tile lies inside the tile, which lies inside c and, when
-    // given, the residual.
+    // SAFETY: the caller's: the tile lies inside c and, when given, the residual.
     unsafe {
         for (i, sums) in sums.iter().enumerate() {
-            let row = at.offset + (r0 + i) * at.ld + c0;
+            let row = at.offset + i * at.ld;
             let out = c.0.add(row);
-            let bias = _mm256_set1_ps(e.bias.map_or(0.0, |b| b[at.bias + r0 + i]));
+            let bias = _mm256_set1_ps(e.bias.map_or(0.0, |b| b[at.bias + i]));
             for v in 0..NV2 {
                 let base = if !pass.first {
                     _mm256_maskload_ps(out.add(8 * v), masks[v])
@@ -640,7 +683,7 @@ unsafe fn write_subtile_avx2(
 #[cfg(not(target_arch = "x86_64"))]
 unsafe fn tile_kernel_avx2(
     _: usize,
-    _: *const f32,
+    _: &[*const f32; MR2],
     _: BSource,
     _: SendPtr,
     _: &TileAt,
