@@ -1,7 +1,8 @@
-//! Buffers of the CPU executor: f32 vectors recycled by length, so that a forward at an
+//! Buffers of the CPU executor: f32 vectors recycled by capacity (a request takes the
+//! smallest free vector of at least its length and at most twice it), so that a forward at an
 //! (N, T) seen before allocates nothing (the same role as the GPU executor's buffer pool).
 
-use std::collections::HashMap;
+use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
@@ -17,9 +18,13 @@ pub struct ArenaStats {
     pub allocated_bytes: u64,
 }
 
+/// How much larger than a request a recycled vector may be (see [`Arena::take`]).
+const FIT: usize = 2;
+
 #[derive(Default)]
 pub(super) struct Arena {
-    free: Mutex<HashMap<usize, Vec<Vec<f32>>>>,
+    /// Free vectors by capacity.
+    free: Mutex<BTreeMap<usize, Vec<Vec<f32>>>>,
     allocations: AtomicU64,
     reuses: AtomicU64,
     bytes: AtomicU64,
@@ -31,19 +36,31 @@ pub(super) struct Arena {
 impl Arena {
     /// A vector of exactly `len` elements: recycled (stale contents) or new (zeros); NaN
     /// throughout when poisoning, so that an element an op forgets to write fails a test.
+    /// A recycled one is the smallest free vector of at least `len` and at most
+    /// [`FIT`] times that capacity: a layer's buffer serves the next layer's slightly
+    /// smaller or larger tensor instead of each size keeping vectors of its own.
     pub(super) fn take(&self, len: usize) -> Vec<f32> {
         if len == 0 {
             return Vec::new();
         }
-        let recycled = self
-            .free
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .get_mut(&len)
-            .and_then(Vec::pop);
+        let recycled = {
+            let mut free = self.free_list();
+            let fit = free
+                .range_mut(len..=len.saturating_mul(FIT))
+                .find(|(_, vs)| !vs.is_empty())
+                .and_then(|(_, vs)| vs.pop());
+            free.retain(|_, vs| !vs.is_empty());
+            fit
+        };
         let mut v = match recycled {
-            Some(v) => {
+            Some(mut v) => {
                 self.reuses.fetch_add(1, Ordering::Relaxed);
+                // Within its capacity: no allocation, and stale contents are allowed.
+                if v.len() > len {
+                    v.truncate(len);
+                } else {
+                    v.resize(len, 0.0);
+                }
                 v
             }
             None => {
@@ -52,7 +69,7 @@ impl Arena {
                 vec![0.0; len]
             }
         };
-        self.held.fetch_add(4 * len as u64, Ordering::Relaxed);
+        self.held.fetch_add(4 * v.capacity() as u64, Ordering::Relaxed);
         if self.poison.load(Ordering::Relaxed) {
             v.fill(f32::NAN);
         }
@@ -60,16 +77,11 @@ impl Arena {
     }
 
     pub(super) fn give(&self, v: Vec<f32>) {
-        if v.is_empty() {
+        if v.capacity() == 0 {
             return;
         }
-        self.held.fetch_sub(4 * v.len() as u64, Ordering::Relaxed);
-        self.free
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .entry(v.len())
-            .or_default()
-            .push(v);
+        self.held.fetch_sub(4 * v.capacity() as u64, Ordering::Relaxed);
+        self.free_list().entry(v.capacity()).or_default().push(v);
     }
 
     /// Bytes held by live tensors and scratch (not the free vectors kept for reuse).
@@ -77,7 +89,7 @@ impl Arena {
         self.held.load(Ordering::Relaxed)
     }
 
-    fn free_list(&self) -> std::sync::MutexGuard<'_, HashMap<usize, Vec<Vec<f32>>>> {
+    fn free_list(&self) -> std::sync::MutexGuard<'_, BTreeMap<usize, Vec<Vec<f32>>>> {
         self.free.lock().unwrap_or_else(|e| e.into_inner())
     }
 
@@ -125,7 +137,7 @@ impl Arena {
 }
 
 /// Bytes of the vectors in a free list.
-fn bytes_of(free: &HashMap<usize, Vec<Vec<f32>>>) -> u64 {
+fn bytes_of(free: &BTreeMap<usize, Vec<Vec<f32>>>) -> u64 {
     free.iter()
         .map(|(len, vs)| 4 * (len * vs.len()) as u64)
         .sum()
@@ -215,6 +227,30 @@ mod tests {
         arena.give(again);
         arena.release_free(0);
         assert_eq!((arena.free_bytes(), arena.stats().allocated_bytes), (0, 0));
+    }
+
+    /// A free vector serves a request up to `FIT` times smaller, the smallest that fits
+    /// first; a request beyond every free capacity allocates.
+    #[test]
+    fn a_request_takes_the_smallest_free_vector_that_fits() {
+        let arena = Arena::default();
+        let (big, small) = (arena.take(100), arena.take(70));
+        arena.give(big);
+        arena.give(small);
+        let a = arena.take(60);
+        assert_eq!((a.len(), a.capacity()), (60, 70), "the smallest that fits");
+        let b = arena.take(40);
+        assert_eq!(arena.stats().allocations, 3, "100 is over 2 x 40: a new vector");
+        let c = arena.take(55);
+        assert_eq!((c.len(), c.capacity()), (55, 100));
+        assert_eq!(arena.stats().reuses, 2);
+        assert_eq!(arena.held_bytes(), 4 * (70 + 40 + 100));
+        for v in [a, b, c] {
+            arena.give(v);
+        }
+        assert_eq!(arena.held_bytes(), 0);
+        let d = arena.take(80);
+        assert_eq!((d.len(), d.capacity()), (80, 100), "grown within its capacity");
     }
 
     #[test]
