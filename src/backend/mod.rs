@@ -173,6 +173,12 @@ declare_ops! {
         /// [`Backend::upload`] past its shape check, stored in `storage` (an executor that
         /// stores only one precision ignores it).
         fn upload_impl(&self, host: HostData<'_>, storage: Precision) -> Result<Self::Tensor>;
+        /// [`Backend::upload_conv3d_weights`] past its shape check: an executor whose conv3d
+        /// reads its weights repacked may keep only that copy. The default uploads them in
+        /// f32 as they are.
+        fn upload_conv3d_weights_impl(&self, host: HostData<'_>) -> Result<Self::Tensor> {
+            self.upload_impl(host, Precision::F32)
+        }
         /// This executor storing f32 whatever [`BackendImpl::precision`] is, sharing its
         /// device: for the blocks whose stored roundings f16 storage would amplify
         /// (statistics pooled over many positions, then normalised by a small variance). Load
@@ -216,6 +222,13 @@ declare_ops! {
         fn upload_f32<E: HostElement>(&self, host: &HostTensor<E>) -> Result<Self::Tensor> {
             crate::ops::tensor_shape("upload", host.shape())?;
             self.upload_impl(E::host_data(host), Precision::F32)
+        }
+        /// A conv3d's weights (Cout, Cin, KD, KH, KW), in f32 as every weight: for
+        /// [`Backend::conv3d`] only (the CPU executor keeps them in its kernel's packed layout
+        /// alone, and rebuilds the row-major data only if something else reads it).
+        fn upload_conv3d_weights<E: HostElement>(&self, host: &HostTensor<E>) -> Result<Self::Tensor> {
+            crate::ops::tensor_shape("upload", host.shape())?;
+            self.upload_conv3d_weights_impl(E::host_data(host))
         }
     }
 

@@ -289,8 +289,12 @@ impl<B: Backend> Conv<B> {
         widths: (usize, usize),
     ) -> Result<Self> {
         // Weights stay f32 whatever the executor stores (`ops::weight_f32` says why).
+        let w = match kind {
+            ConvKind::Volume(_) => b.upload_conv3d_weights(w)?,
+            _ => b.upload_f32(w)?,
+        };
         Ok(Self {
-            w: b.upload_f32(w)?,
+            w,
             bias: host.bias.as_ref().map(|h| b.upload_f32(h)).transpose()?,
             kind,
             widths,

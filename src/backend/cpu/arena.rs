@@ -146,16 +146,76 @@ fn bytes_of(free: &BTreeMap<usize, Vec<Vec<f32>>>) -> u64 {
 /// A tensor's storage: goes back to its arena when the last tensor holding it is dropped.
 pub(super) struct Storage {
     data: Vec<f32>,
+    /// Weights held in a kernel's packed layout instead of `data` (which is then empty).
+    packed: Option<PackedOnly>,
     arena: Arc<Arena>,
 }
 
 impl Storage {
     pub(super) fn new(data: Vec<f32>, arena: Arc<Arena>) -> Self {
-        Self { data, arena }
+        Self {
+            data,
+            packed: None,
+            arena,
+        }
     }
 
+    pub(super) fn packed_only(packed: PackedOnly, arena: Arc<Arena>) -> Self {
+        Self {
+            data: Vec::new(),
+            packed: Some(packed),
+            arena,
+        }
+    }
+
+    /// The row-major data: for packed-only weights, rebuilt from the packed copy on the
+    /// first read (and kept from then on).
     pub(super) fn data(&self) -> &[f32] {
-        &self.data
+        match &self.packed {
+            Some(p) => p.unpacked.get_or_init(|| (p.unpack)(&p.packed)),
+            None => &self.data,
+        }
+    }
+
+    pub(super) fn packed(&self) -> Option<&PackedOnly> {
+        self.packed.as_ref()
+    }
+
+    /// Floats of the row-major vector itself (0 for packed-only weights; tests).
+    #[cfg(test)]
+    pub(super) fn row_major_len(&self) -> usize {
+        self.data.len()
+    }
+}
+
+/// Weights that exist only in one kernel's packed layout: what the kernel reads, and how to
+/// get the row-major data back for anything else (exactly: the packings are permutations).
+pub(super) struct PackedOnly {
+    /// The packing's name, as `Cpu::packed_weights` keys it.
+    pub kind: &'static str,
+    pub packed: Arc<AlignedVec>,
+    unpack: Box<dyn Fn(&[f32]) -> Vec<f32> + Send + Sync>,
+    unpacked: std::sync::OnceLock<Vec<f32>>,
+}
+
+impl PackedOnly {
+    pub(super) fn new(
+        kind: &'static str,
+        packed: AlignedVec,
+        unpack: impl Fn(&[f32]) -> Vec<f32> + Send + Sync + 'static,
+    ) -> Self {
+        Self {
+            kind,
+            packed: Arc::new(packed),
+            unpack: Box::new(unpack),
+            unpacked: std::sync::OnceLock::new(),
+        }
+    }
+
+    /// Whether the row-major data was ever rebuilt (tests).
+    #[cfg(test)]
+    pub(super) fn was_unpacked(&self) -> bool {
+        self.unpacked.get().is_some()
     }
 }
 

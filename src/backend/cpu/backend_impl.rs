@@ -68,6 +68,14 @@ impl BackendImpl for Cpu {
         super::upload(self, &host.to_f32())
     }
 
+    fn upload_conv3d_weights_impl(&self, host: HostData<'_>) -> Result<CpuTensor> {
+        let host = host.to_f32();
+        match self.isa() {
+            Some(_) if host.shape().len() == 5 => volume::packed_weights_tensor(self, &host),
+            _ => super::upload(self, &host),
+        }
+    }
+
     fn download(&self, t: &CpuTensor) -> Result<HostTensor> {
         Ok(HostTensor::new(t.shape().to_vec(), t.data().to_vec()))
     }

@@ -117,6 +117,16 @@ pub(super) fn pack_weights(
         });
 }
 
+/// w (Cout, Cin, taps) := the inverse of [`pack_weights`] (a permutation: exact).
+pub(super) fn unpack_weights(packed: &[f32], (cout, cin, taps): (usize, usize, usize)) -> Vec<f32> {
+    let mut w = vec![0.0; cout * cin * taps];
+    for (i, wi) in w.iter_mut().enumerate() {
+        let (o, c, tap) = (i / (cin * taps), i / taps % cin, i % taps);
+        *wi = packed[(((o / CO) * cin + c) * taps + tap) * CO + o % CO];
+    }
+    w
+}
+
 /// `out` (Cin, D, H, W + 2 * pw) := x (Cin, D, H, W) with `pw` zeros either side of each row.
 pub(super) fn pad_rows(out: &mut [f32], x: &[f32], s: &Shape) {
     let (w, pw) = (s.x[3], s.p.padding[2]);

@@ -33,7 +33,7 @@ use std::collections::{BTreeMap, HashMap};
 use std::sync::{Arc, Mutex};
 
 pub use arena::ArenaStats;
-use arena::{AlignedVec, Arena, Storage};
+use arena::{AlignedVec, Arena, PackedOnly, Storage};
 use mmgcn_reference::HostTensor;
 
 use crate::device::KernelTime;
@@ -433,6 +433,9 @@ impl Cpu {
         len: usize,
         pack: impl FnOnce(&mut [f32]),
     ) -> Arc<AlignedVec> {
+        if let Some(p) = w.storage.packed().filter(|p| p.kind == kind && p.packed.len() == len) {
+            return Arc::clone(&p.packed);
+        }
         let key = (Arc::as_ptr(&w.storage) as usize, kind);
         let cached = |cache: &HashMap<(usize, &'static str), PackedWeights>| {
             cache
@@ -565,6 +568,14 @@ impl Cpu {
         CpuTensor {
             shape: shape.to_vec(),
             storage: Arc::new(Storage::new(data, Arc::clone(&self.inner.arena))),
+        }
+    }
+
+    /// Weights of `shape` held only in a kernel's packed layout (see [`PackedOnly`]).
+    fn packed_tensor(&self, shape: &[usize], packed: PackedOnly) -> CpuTensor {
+        CpuTensor {
+            shape: shape.to_vec(),
+            storage: Arc::new(Storage::packed_only(packed, Arc::clone(&self.inner.arena))),
         }
     }
 
@@ -735,5 +746,39 @@ mod tests {
             got.expect("packing with a nested pack did not finish (the cache lock is held)"),
             (vec![3.0; 4], true)
         );
+    }
+
+    /// Conv3d weights uploaded for the direct kernel are held packed alone (no row-major copy
+    /// beside them, none made by the conv), compute what row-major ones do to the bit, and
+    /// read back exactly (rebuilt only then); at the portable level they are plain.
+    #[test]
+    fn conv3d_weights_are_held_packed_alone_and_read_back_exactly() {
+        use crate::backend::BackendImpl;
+        use crate::ops::Activation;
+        use crate::ops::volume::Conv3d;
+        let x = HostTensor::seeded_uniform([1, 5, 4, 9, 11], 1, 1.0);
+        let w = HostTensor::seeded_uniform([37, 5, 3, 3, 3], 2, 0.2);
+        let p = Conv3d {
+            stride: [1, 2, 2],
+            padding: [1, 1, 1],
+            act: Activation::Relu,
+        };
+        let cpu = Cpu::with_threads(2).unwrap();
+        if cpu.isa().is_none() {
+            return;
+        }
+        let xt = cpu.upload(&x).unwrap();
+        let packed = cpu.upload_conv3d_weights(&w).unwrap();
+        let plain = cpu.upload(&w).unwrap();
+        let held = packed.storage.packed().expect("held packed");
+        assert!(packed.storage.row_major_len() == 0 && held.kind == "direct3d");
+        let got = cpu.conv3d(&xt, &packed, None, p).unwrap();
+        assert!(!held.was_unpacked(), "the conv read the row-major data");
+        let want = cpu.conv3d(&xt, &plain, None, p).unwrap();
+        assert_eq!(got.data(), want.data());
+        assert_eq!(cpu.download(&packed).unwrap().data(), w.data());
+        assert!(held.was_unpacked());
+        let portable = Cpu::new().with_cpu_kernels(CpuKernels::Portable);
+        assert!(portable.upload_conv3d_weights(&w).unwrap().storage.packed().is_none());
     }
 }

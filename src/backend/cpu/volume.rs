@@ -9,7 +9,9 @@ use rayon::prelude::*;
 use super::conv::{prefill, relu};
 use super::direct3d;
 use super::matmul::{View, matmul};
-use super::{Cpu, CpuTensor, Isa, for_parts};
+use super::{AlignedVec, Cpu, CpuTensor, Isa, PackedOnly, for_parts};
+use crate::error::Result;
+use mmgcn_reference::HostTensor;
 use crate::backend::Window3d;
 use crate::ops::volume::Conv3d;
 
@@ -173,7 +175,7 @@ fn conv3d_direct(
         p,
     };
     let dims = shape.weights();
-    let packed = cpu.packed_weights(w, "direct3d", direct3d::packed_len(dims), |dst| {
+    let packed = cpu.packed_weights(w, DIRECT3D, direct3d::packed_len(dims), |dst| {
         direct3d::pack_weights(dst, w.data(), dims)
     });
     let mut padded = cpu.scratch(shape.padded_len());
@@ -192,6 +194,23 @@ fn conv3d_direct(
         direct3d::conv3d_window(yb, rows, &packed, &shape, bias, (isa, threads));
     }
 }
+
+/// Conv3d weights (Cout, Cin, KD, KH, KW) held in the direct kernel's packed layout alone
+/// (MMGCN's image encoder: 66 MiB that would otherwise sit beside their packed copy); the
+/// row-major data is rebuilt from it, exactly, only if something else reads it.
+pub(super) fn packed_weights_tensor(cpu: &Cpu, host: &HostTensor) -> Result<CpuTensor> {
+    let s = host.shape();
+    let dims = (s[0], s[1], s[2] * s[3] * s[4]);
+    let len = direct3d::packed_len(dims);
+    cpu.reserve("upload", len)?;
+    let mut packed = AlignedVec::zeroed(len);
+    direct3d::pack_weights(&mut packed, host.data(), dims);
+    let unpack = move |p: &[f32]| direct3d::unpack_weights(p, dims);
+    Ok(cpu.packed_tensor(s, PackedOnly::new(DIRECT3D, packed, unpack)))
+}
+
+/// The name of the direct kernel's packed weights (`Cpu::packed_weights`).
+const DIRECT3D: &str = "direct3d";
 
 /// `out` (rows, sw, ceil(W / sw)) := each row of x (rows, W) split into its `sw` phases: phase
 /// q holds elements q, q + sw, ... (zero-filled to the phase length).
