@@ -188,13 +188,16 @@ impl Storage {
     }
 }
 
+/// Rebuilds row-major weights from their packed copy.
+type Unpack = Box<dyn Fn(&[f32]) -> Vec<f32> + Send + Sync>;
+
 /// Weights that exist only in one kernel's packed layout: what the kernel reads, and how to
 /// get the row-major data back for anything else (exactly: the packings are permutations).
 pub(super) struct PackedOnly {
     /// The packing's name, as `Cpu::packed_weights` keys it.
     pub kind: &'static str,
     pub packed: Arc<AlignedVec>,
-    unpack: Box<dyn Fn(&[f32]) -> Vec<f32> + Send + Sync>,
+    unpack: Unpack,
     unpacked: std::sync::OnceLock<Vec<f32>>,
 }
 
