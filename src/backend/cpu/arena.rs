@@ -43,14 +43,22 @@ impl Arena {
         if len == 0 {
             return Vec::new();
         }
+        // No entry is ever empty (the last vector taken removes its entry), so the first
+        // capacity in range fits.
         let recycled = {
             let mut free = self.free_list();
-            let fit = free
-                .range_mut(len..=len.saturating_mul(FIT))
-                .find(|(_, vs)| !vs.is_empty())
-                .and_then(|(_, vs)| vs.pop());
-            free.retain(|_, vs| !vs.is_empty());
-            fit
+            let cap = free
+                .range(len..=len.saturating_mul(FIT))
+                .next()
+                .map(|(&cap, _)| cap);
+            cap.and_then(|cap| {
+                let vs = free.get_mut(&cap)?;
+                let v = vs.pop();
+                if vs.is_empty() {
+                    free.remove(&cap);
+                }
+                v
+            })
         };
         let mut v = match recycled {
             Some(mut v) => {
