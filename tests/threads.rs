@@ -119,8 +119,8 @@ fn repeated_forwards_are_bit_identical<B: Backend>(b: &B) {
     }
 }
 
-/// Load, run and drop each model 14 times (42 in all): after the first cycle of each, no buffer
-/// is made (the executors recycle by size, so memory stays what one cycle needed).
+/// Load, run and drop each model 15 times (45 in all): after the first three cycles of each,
+/// no buffer is made (the executors recycle buffers, so memory stays what those needed).
 fn reloading_models_makes_no_new_buffers<B: Backend>(b: &B) {
     let _turn = serial();
     for case in CASES {
@@ -129,8 +129,12 @@ fn reloading_models_makes_no_new_buffers<B: Backend>(b: &B) {
             let (motion, image) = input(&model, 3, 29);
             model.run(b, &motion, image.as_ref()).unwrap();
         };
-        cycle();
-        cycle();
+        // Three cycles to settle: a pool that hands a request the smallest free buffer that
+        // fits (the CPU executor's) reaches its fixed point a cycle after one that recycles
+        // by exact size (TFGCN: one more buffer in cycle 3, then none over 40 more).
+        for _ in 0..3 {
+            cycle();
+        }
         let Some(before) = b.buffer_stats() else {
             return;
         };
