@@ -211,7 +211,11 @@ fn the_avx2_kernels_equal_the_avx512_ones_to_the_bit() {
     // 8-row ones (38, 70 rows), columns not of 16 (T 23 x 26 nodes), a residual fused.
     for (k, cin, cout, t) in [(3, 40, 38, 23), (9, 33, 70, 31), (9, 100, 44, 12)] {
         let x = random(&mut r, &[2, cin, t, 26], 1.0);
-        let w = random(&mut r, &[cout, cin, k], (cin as f32 * k as f32).sqrt().recip());
+        let w = random(
+            &mut r,
+            &[cout, cin, k],
+            (cin as f32 * k as f32).sqrt().recip(),
+        );
         let bias = random(&mut r, &[cout], 0.5);
         let res = random(&mut r, &[2, cout, t, 26], 1.0);
         let p = Temporal {
@@ -224,7 +228,13 @@ fn the_avx2_kernels_equal_the_avx512_ones_to_the_bit() {
         };
         let got = run(&avx2, f, &[&x, &w, &bias, &res]);
         let want = Reference
-            .temporal_conv(&x.cast(), &w.cast(), Some(&bias.cast()), Some(&res.cast()), p)
+            .temporal_conv(
+                &x.cast(),
+                &w.cast(),
+                Some(&bias.cast()),
+                Some(&res.cast()),
+                p,
+            )
             .map(|t| t.cast::<f32>())
             .unwrap();
         let name = format!("avx2 winograd {k} x 1, {cin}->{cout}, T {t}");

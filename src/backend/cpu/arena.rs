@@ -77,7 +77,8 @@ impl Arena {
                 vec![0.0; len]
             }
         };
-        self.held.fetch_add(4 * v.capacity() as u64, Ordering::Relaxed);
+        self.held
+            .fetch_add(4 * v.capacity() as u64, Ordering::Relaxed);
         if self.poison.load(Ordering::Relaxed) {
             v.fill(f32::NAN);
         }
@@ -88,7 +89,8 @@ impl Arena {
         if v.capacity() == 0 {
             return;
         }
-        self.held.fetch_sub(4 * v.capacity() as u64, Ordering::Relaxed);
+        self.held
+            .fetch_sub(4 * v.capacity() as u64, Ordering::Relaxed);
         self.free_list().entry(v.capacity()).or_default().push(v);
     }
 
@@ -311,7 +313,11 @@ mod tests {
         let a = arena.take(60);
         assert_eq!((a.len(), a.capacity()), (60, 70), "the smallest that fits");
         let b = arena.take(40);
-        assert_eq!(arena.stats().allocations, 3, "100 is over 2 x 40: a new vector");
+        assert_eq!(
+            arena.stats().allocations,
+            3,
+            "100 is over 2 x 40: a new vector"
+        );
         let c = arena.take(55);
         assert_eq!((c.len(), c.capacity()), (55, 100));
         assert_eq!(arena.stats().reuses, 2);
@@ -321,7 +327,11 @@ mod tests {
         }
         assert_eq!(arena.held_bytes(), 0);
         let d = arena.take(80);
-        assert_eq!((d.len(), d.capacity()), (80, 100), "grown within its capacity");
+        assert_eq!(
+            (d.len(), d.capacity()),
+            (80, 100),
+            "grown within its capacity"
+        );
     }
 
     #[test]

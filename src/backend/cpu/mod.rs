@@ -433,7 +433,11 @@ impl Cpu {
         len: usize,
         pack: impl FnOnce(&mut [f32]),
     ) -> Arc<AlignedVec> {
-        if let Some(p) = w.storage.packed().filter(|p| p.kind == kind && p.packed.len() == len) {
+        if let Some(p) = w
+            .storage
+            .packed()
+            .filter(|p| p.kind == kind && p.packed.len() == len)
+        {
             return Arc::clone(&p.packed);
         }
         let key = (Arc::as_ptr(&w.storage) as usize, kind);
@@ -779,6 +783,13 @@ mod tests {
         assert_eq!(cpu.download(&packed).unwrap().data(), w.data());
         assert!(held.was_unpacked());
         let portable = Cpu::new().with_cpu_kernels(CpuKernels::Portable);
-        assert!(portable.upload_conv3d_weights(&w).unwrap().storage.packed().is_none());
+        assert!(
+            portable
+                .upload_conv3d_weights(&w)
+                .unwrap()
+                .storage
+                .packed()
+                .is_none()
+        );
     }
 }

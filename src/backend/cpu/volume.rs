@@ -10,10 +10,10 @@ use super::conv::{prefill, relu};
 use super::direct3d;
 use super::matmul::{View, matmul};
 use super::{AlignedVec, Cpu, CpuTensor, Isa, PackedOnly, for_parts};
-use crate::error::Result;
-use mmgcn_reference::HostTensor;
 use crate::backend::Window3d;
+use crate::error::Result;
 use crate::ops::volume::Conv3d;
+use mmgcn_reference::HostTensor;
 
 /// im2col columns of conv3d are built for blocks of output positions of about this many
 /// elements (32 MiB): wide enough that each thread's share of a block keeps the GEMM's packed
