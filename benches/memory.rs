@@ -94,8 +94,8 @@ fn child(weights: &Path, input: &Path, logits: &Path, o: &Options) {
     // The file's bytes are not the model's: dropped, as PyTorch drops its state dict.
     drop(file);
     let inputs = WeightFile::open(input).expect("input");
-    let motion = inputs.get("motion").expect("motion").tensor.clone();
-    let image = inputs.get("image").map(|i| i.tensor.clone());
+    let motion = inputs.tensor("motion").expect("motion");
+    let image = inputs.get("image").expect("input file").map(|i| i.tensor);
     drop(inputs);
     let loaded = status_mib("VmRSS");
     let mut after = BTreeMap::new();
@@ -150,7 +150,7 @@ fn run_child(what: &str, cmd: &mut Command) -> serde_json::Value {
 
 fn logits(path: &Path) -> HostTensor {
     let f = WeightFile::open(path).expect("logits file");
-    f.get("logits").expect("logits").tensor.clone()
+    f.tensor("logits").expect("logits")
 }
 
 type Row = (String, serde_json::Value, PathBuf);

@@ -456,7 +456,7 @@ impl Torch {
                 ready["torch"], ready["threads"]
             ),
         };
-        let logits = &got.get("logits").expect("logits").tensor;
+        let logits = &got.tensor("logits").expect("logits");
         let checked = cell.verify(&what, logits, verify_bound(Precision::F32));
         Some(Self {
             engine,

@@ -173,7 +173,7 @@ pub fn layout_checkpoint(
     let nodes = layout.num_nodes();
     let names = base
         .names()
-        .map(|n| (n, base.get(n).expect("listed").tensor.shape().to_vec()));
+        .map(|n| (n, base.info(n).expect("listed").shape.clone()));
     let tensors: Vec<(&str, HostTensor)> = remap_shapes(kind, names, layout)?
         .into_iter()
         .enumerate()

@@ -622,7 +622,7 @@ fn segment_reads_the_authors_ikea_npy_in_its_layout() {
         "{root}/tests/fixtures/layouts/tfgcn_ikea_tiny_T29.io.safetensors"
     ))
     .unwrap();
-    let motion = &io.get("motion").unwrap().tensor; // (2, 2, 29, 20, 1)
+    let motion = &io.tensor("motion").unwrap(); // (2, 2, 29, 20, 1)
     let bytes: Vec<u8> = motion.data().iter().flat_map(|x| x.to_le_bytes()).collect();
     npy(&d.join("x.npy"), "<f4", motion.shape(), &bytes);
     let labels: Vec<u8> = (0..2 * 29i64)

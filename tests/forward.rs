@@ -123,7 +123,7 @@ fn debug_mode_agrees_on_a_good_model<B: Backend>(g: &B) {
 fn perturbed(file: &WeightFile, name: &str, factor: f32, path: &std::path::Path) -> WeightFile {
     let mut tensors: Vec<(String, HostTensor)> = file
         .names()
-        .map(|n| (n.to_string(), file.get(n).unwrap().tensor.clone()))
+        .map(|n| (n.to_string(), file.tensor(n).unwrap()))
         .collect();
     let (_, t) = tensors.iter_mut().find(|(n, _)| n == name).unwrap();
     t.data_mut().iter_mut().for_each(|x| *x *= factor);
@@ -270,7 +270,7 @@ fn tfgcn_runs_on_wgpus_gl_backend_in_both_kernel_families() {
             "{stdout}"
         );
         let written = WeightFile::open(&out).unwrap();
-        let logits = &written.get("logits").expect("logits written").tensor;
+        let logits = &written.tensor("logits").expect("logits written");
         f.check(&format!("wgpu GL, {kernels} kernels"), "logits", logits);
     }
     std::fs::remove_dir_all(&dir).ok();
@@ -314,7 +314,7 @@ fn forward_command_writes_golden_logits() {
             );
         }
         let written = WeightFile::open(&out).unwrap();
-        let logits = &written.get("logits").unwrap().tensor;
+        let logits = &written.tensor("logits").unwrap();
         let ratio = f.check(device, "logits", logits);
         assert!(ratio <= RATIO);
     }
@@ -399,7 +399,7 @@ fn mmgcn_windows_are_grouped_to_fit_the_binding_limit() {
     let largest_weight = f
         .weights
         .names()
-        .map(|n| f.weights.get(n).unwrap().tensor.numel())
+        .map(|n| f.weights.info(n).unwrap().numel())
         .max()
         .unwrap();
     let cap = (peak.max(largest_weight) as u64 + 16) * 4;
@@ -475,7 +475,7 @@ fn forward_command_takes_mmgcn_frames_from_files() {
     );
     assert!(stdout.contains("image (1 frames of 96x128)"), "{stdout}");
     let logits = WeightFile::open(&out).unwrap();
-    assert_eq!(logits.get("logits").unwrap().tensor.shape(), &[1, 14, 27]);
+    assert_eq!(logits.tensor("logits").unwrap().shape(), &[1, 14, 27]);
     let bad = run(&[&frame, &frame]);
     let err = String::from_utf8_lossy(&bad.stderr);
     assert_eq!(bad.status.code(), Some(2), "{err}");

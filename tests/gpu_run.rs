@@ -191,7 +191,7 @@ fn run_sh_fails_on_a_missing_golden_case_and_on_wrong_reference_logits() {
     let doubled: Vec<(String, mmgcn::HostTensor)> = file
         .names()
         .map(|n| {
-            let t = &file.get(n).unwrap().tensor;
+            let t = &file.tensor(n).unwrap();
             let data = t.data().iter().map(|v| 2.0 * v).collect();
             (
                 n.to_string(),

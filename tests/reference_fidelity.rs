@@ -99,7 +99,7 @@ fn check_in(f: &Fixture, kind: ModelKind, layout: Option<&Layout>) -> f64 {
     outputs.push(("logits".into(), logits));
     let mut worst = 0f64;
     for (key, t) in outputs {
-        let stored = f.io.get(&key).unwrap();
+        let stored = f.io.get(&key).unwrap().unwrap();
         let stored_f32 = stored.dtype != mmgcn::io::safetensors::StoredDtype::F64;
         let e = excess(&as_stored(f, &key, t), &stored.exact(), stored_f32);
         eprintln!(

@@ -42,7 +42,7 @@ fn tensors_of(path: &str) -> BTreeMap<String, (Dtype, Vec<usize>, Vec<u8>)> {
     let file = WeightFile::open(path).unwrap();
     file.names()
         .map(|n| {
-            let t = &file.get(n).unwrap().tensor;
+            let t = &file.tensor(n).unwrap();
             (
                 n.to_string(),
                 (Dtype::F32, t.shape().to_vec(), f32_bytes(t)),
@@ -206,6 +206,117 @@ fn truncated_and_foreign_files_are_refused_clearly() {
     );
 }
 
+/// A scratch folder of this test process.
+fn scratch(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("mmgcn-weights-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn a_file_read_from_disk_gives_the_values_its_bytes_give() {
+    // Names out of offset order, every stored dtype, an f64 value no f32 holds.
+    let mut t = BTreeMap::new();
+    let wide = [0.1f64, -1e300, 3.0];
+    t.insert(
+        "z.first".to_string(),
+        (
+            Dtype::F64,
+            vec![3],
+            wide.iter().flat_map(|v| v.to_le_bytes()).collect(),
+        ),
+    );
+    let narrow = HostTensor::new([2, 3], vec![1.0, -2.5, 3.25, 1e-38, 7.0, -0.0]);
+    t.insert(
+        "a.last".to_string(),
+        (Dtype::F32, vec![2, 3], f32_bytes(&narrow)),
+    );
+    let halves = [0.5f32, 2.0].map(|v| half::f16::from_f32(v).to_le_bytes());
+    t.insert("m.half".to_string(), (Dtype::F16, vec![2], halves.concat()));
+    let bytes = serialize(&t);
+    let path = scratch("disk").join("w.safetensors");
+    std::fs::write(&path, &bytes).unwrap();
+    let disk = WeightFile::open(&path).unwrap();
+    let memory = WeightFile::from_bytes(&bytes, "memory").unwrap();
+    assert_eq!(
+        disk.names().collect::<Vec<_>>(),
+        ["a.last", "m.half", "z.first"]
+    );
+    for name in ["a.last", "m.half", "z.first"] {
+        let (d, m) = (
+            disk.get(name).unwrap().unwrap(),
+            memory.get(name).unwrap().unwrap(),
+        );
+        assert_eq!(
+            (d.dtype, d.tensor.shape()),
+            (m.dtype, m.tensor.shape()),
+            "{name}"
+        );
+        assert_eq!(d.tensor.data(), m.tensor.data(), "{name}");
+        assert_eq!(d.exact().data(), m.exact().data(), "{name}");
+        assert_eq!(disk.info(name), memory.info(name), "{name}");
+    }
+    assert_eq!(disk.exact("z.first").unwrap().data(), wide);
+    assert_eq!(disk.tensor("a.last").unwrap().data(), narrow.data());
+    assert!(disk.get("absent").unwrap().is_none());
+    let e = disk.tensor("absent").unwrap_err().to_string();
+    assert!(
+        e.contains("w.safetensors") && e.contains("no tensor named `absent`"),
+        "{e}"
+    );
+
+    // The same cuts `from_bytes` refuses, refused on disk with the path named.
+    for cut in [0, 4, 20, bytes.len() - 1] {
+        std::fs::write(&path, &bytes[..cut]).unwrap();
+        let e = WeightFile::open(&path).unwrap_err().to_string();
+        assert!(
+            e.starts_with(&format!(
+                "{}: not a readable safetensors file",
+                path.display()
+            )),
+            "cut at {cut}: {e}"
+        );
+    }
+}
+
+#[test]
+fn a_checkpoint_cut_after_it_was_opened_is_a_named_problem_not_a_panic() {
+    let path = scratch("cut").join("pgcn.safetensors");
+    std::fs::copy(TINY_PGCN, &path).unwrap();
+    let file = WeightFile::open(&path).unwrap();
+    let len = std::fs::metadata(&path).unwrap().len();
+    std::fs::OpenOptions::new()
+        .write(true)
+        .open(&path)
+        .unwrap()
+        .set_len(len / 2)
+        .unwrap();
+    let unreadable: Vec<String> = file
+        .names()
+        .filter_map(|n| file.get(n).err().map(|e| e.to_string()))
+        .collect();
+    assert!(
+        !unreadable.is_empty(),
+        "the tensors past the cut are errors"
+    );
+    assert!(
+        unreadable[0].contains("cannot read its values"),
+        "{}",
+        unreadable[0]
+    );
+    let problems = match MotionEncoder::load_encoder_only(&file, &Reference, &Layout::bimacs()) {
+        Err(Error::Weights { problems, .. }) => problems,
+        other => panic!("expected weight problems, got {:?}", other.err()),
+    };
+    assert!(
+        problems
+            .iter()
+            .any(|p| matches!(p, WeightProblem::Invalid { message, .. }
+            if message.contains("cannot read its values"))),
+        "{problems:?}"
+    );
+}
+
 #[test]
 fn unsupported_dtypes_and_non_finite_values_are_named() {
     let mut t = BTreeMap::new();
@@ -261,12 +372,12 @@ fn half_precision_tensors_are_upcast() {
         (Dtype::I64, vec![], vec![7, 0, 0, 0, 0, 0, 0, 0]),
     );
     let file = WeightFile::from_bytes(&serialize(&t), "half.safetensors").unwrap();
-    let a = file.get("a").unwrap();
+    let a = file.get("a").unwrap().unwrap();
     assert_eq!(a.dtype, StoredDtype::F16);
     for (got, want) in a.tensor.data().iter().zip(vals) {
         assert_eq!(*got, half::f16::from_f32(want).to_f32());
     }
-    let b = file.get("b").unwrap();
+    let b = file.get("b").unwrap().unwrap();
     assert_eq!(
         (b.dtype, b.tensor.shape()),
         (StoredDtype::BF16, &[2usize, 2][..])

@@ -601,8 +601,8 @@ pub fn read_safetensors(path: &Path, layout: &Layout) -> Result<Vec<Sequence>> {
         layout.name(),
         layout.channel_names().join(", ")
     );
-    let motion = &file
-        .get("motion")
+    let motion = file
+        .get("motion")?
         .ok_or_else(|| invalid(path, format!("no `motion` tensor {expected}")))?
         .tensor;
     let s = motion.shape().to_vec();
@@ -613,20 +613,20 @@ pub fn read_safetensors(path: &Path, layout: &Layout) -> Result<Vec<Sequence>> {
         ));
     }
     let (n, t) = (s[0], s[2]);
-    let labels = match file.get("label") {
-        None => None,
-        Some(l) => {
-            let values: Vec<f64> = l.tensor.data().iter().map(|&x| x as f64).collect();
+    let labels = match file.contains("label") {
+        false => None,
+        true => {
+            let l = file.exact("label")?;
             Some(window_labels(
                 path,
-                l.tensor.shape(),
-                &values,
+                l.shape(),
+                l.data(),
                 [n, t],
                 layout.num_classes(),
             )?)
         }
     };
-    let image = file.get("image").map(|i| i.tensor.clone());
+    let image = file.get("image")?.map(|i| i.tensor);
     if let Some(img) = &image
         && (img.shape().len() != 5 || img.shape()[0] != n)
     {

@@ -257,7 +257,7 @@ fn concat_windows(parts: &[HostTensor]) -> HostTensor {
 /// first unit's `PA`, input channels in its first conv (each as a sentence).
 fn layout_contradictions(file: &WeightFile, kind: ModelKind, layout: &Layout) -> Vec<String> {
     let (c, v) = (layout.channels(), layout.num_nodes());
-    let shape = |name: &str| file.get(name).map(|t| t.tensor.shape().to_vec());
+    let shape = |name: &str| file.info(name).map(|t| t.shape.clone());
     let mut wrong = Vec::new();
     if let Some(s) = shape("data_bn.running_mean").filter(|s| s[..] != [c * v]) {
         let n = s.iter().product::<usize>();

@@ -13,6 +13,8 @@ pub struct Fixture {
     pub name: String,
     pub weights: WeightFile,
     pub io: WeightFile,
+    /// Every tensor of `io`, decoded once.
+    io_tensors: BTreeMap<String, HostTensor>,
     /// `torch_float32_vs_reference_max_abs_per_tensor`.
     pub torch_err: BTreeMap<String, f64>,
 }
@@ -37,11 +39,9 @@ pub fn ratio_bound() -> f64 {
 
 impl Fixture {
     pub fn tensor(&self, name: &str) -> &HostTensor {
-        &self
-            .io
+        self.io_tensors
             .get(name)
             .unwrap_or_else(|| panic!("{}: no `{name}`", self.name))
-            .tensor
     }
 
     /// Compares `got` with the stored tensor `key` (act.data_bn re-laid out as (N, C, T, V)),
@@ -93,11 +93,17 @@ pub fn load(dir: &Path, case: &str) -> Fixture {
         .iter()
         .map(|(k, v)| (k.clone(), v.as_f64().expect("a number")))
         .collect();
+    let io = WeightFile::open(dir.join(format!("{case}.io.safetensors"))).expect("io");
+    let io_tensors = io
+        .names()
+        .map(|n| (n.to_string(), io.tensor(n).expect("io tensor")))
+        .collect();
     Fixture {
         name: case.to_string(),
         weights: WeightFile::open(dir.join(format!("{case}.weights.safetensors")))
             .expect("weights"),
-        io: WeightFile::open(dir.join(format!("{case}.io.safetensors"))).expect("io"),
+        io,
+        io_tensors,
         torch_err,
     }
 }

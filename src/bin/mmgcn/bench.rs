@@ -254,8 +254,8 @@ impl References {
         }
         let tensors = file
             .names()
-            .filter_map(|n| Some((n.to_string(), file.get(n)?.tensor.clone())))
-            .collect();
+            .map(|n| Ok((n.to_string(), file.tensor(n)?)))
+            .collect::<mmgcn::Result<_>>()?;
         Ok(Self(tensors))
     }
 

@@ -109,7 +109,7 @@ fn in_file(path: &Path, e: Error) -> Error {
 }
 
 fn read_motion(path: &Path, input: &WeightFile, layout: &Layout) -> mmgcn::Result<HostTensor> {
-    let Some(stored) = input.get("motion") else {
+    let Some(stored) = input.get("motion")? else {
         let names: Vec<&str> = input.names().take(8).collect();
         return Err(Error::Invalid {
             what: path.display().to_string(),
@@ -218,10 +218,8 @@ fn camera_frames(
         check_frame_count(args.frames.len(), motion.shape()[2])?;
         Some(load_frames(&args.frames, args.resize)?)
     };
-    let stored_image = input
-        .get("image")
-        .map(|s| &s.tensor)
-        .or(from_files.as_ref());
+    let stored_image = input.get("image")?.map(|s| s.tensor);
+    let stored_image = stored_image.as_ref().or(from_files.as_ref());
     Ok(match (stored_image, kind) {
         (Some(_), ModelKind::Pgcn | ModelKind::Tfgcn) => {
             return Err(Error::Invalid {
@@ -293,7 +291,7 @@ fn compare_with_stored(
     logits: &HostTensor,
     precision: Precision,
 ) -> mmgcn::Result<ExitCode> {
-    let Some(stored) = input.get("logits") else {
+    let Some(stored) = input.get("logits")? else {
         return Ok(ExitCode::SUCCESS);
     };
     if stored.tensor.shape() != logits.shape() {

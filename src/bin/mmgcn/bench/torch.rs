@@ -106,9 +106,11 @@ fn read_rows(
             let precision = v["precision"].as_str().unwrap_or("?").to_string();
             let got = file.as_ref().map_err(|e| e.to_string()).and_then(|f| {
                 let name = format!("n{n}.{precision}");
-                f.get(&name)
-                    .map(|t| t.tensor.clone())
-                    .ok_or(format!("no `{name}` logits"))
+                match f.get(&name) {
+                    Ok(Some(t)) => Ok(t.tensor),
+                    Ok(None) => Err(format!("no `{name}` logits")),
+                    Err(e) => Err(e.to_string()),
+                }
             });
             let checked = match (v["error"].as_str(), got) {
                 (Some(e), _) => Err(format!("PyTorch: {e}")),
