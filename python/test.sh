@@ -36,6 +36,7 @@ if PATH="$bare_path" command -v cargo >/dev/null || PATH="$bare_path" command -v
   exit 1
 fi
 PATH="$bare_path" "$work/user/bin/pip" install --quiet --upgrade pip
-PATH="$bare_path" "$work/user/bin/pip" install --quiet --only-binary=:all: "$wheel" "pytest>=7"
+# With the ray extra (Ray Data, pyarrow): tests/test_ray.py runs a local Ray cluster.
+PATH="$bare_path" "$work/user/bin/pip" install --quiet --only-binary=:all: "$wheel[ray]" "pytest>=7"
 cd "$here"
 PATH="$bare_path" "$work/user/bin/python" -m pytest -q tests

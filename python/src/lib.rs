@@ -464,6 +464,64 @@ fn label_segments(
         .collect()
 }
 
+/// One sequence as `read_sequences` gives it: name, motion, labels, image.
+type SequenceArrays<'py> = (
+    String,
+    Bound<'py, PyArrayDyn<f32>>,
+    Option<Bound<'py, PyArray1<i64>>>,
+    Option<Bound<'py, PyArrayDyn<f32>>>,
+);
+
+/// The layout named by `graph` (a built-in name or a layout file) or given as JSON text
+/// (`layout`, a model's own); bimacs without either.
+fn layout_of(graph: Option<&str>, layout: Option<&str>) -> mmgcn::Result<Layout> {
+    match (graph, layout) {
+        (_, Some(json)) => Layout::from_json(json, "the model's layout"),
+        (Some(g), None) => Layout::parse(g),
+        (None, None) => Ok(Layout::bimacs()),
+    }
+}
+
+/// Every sequence of a file the CLI reads (.json, .npz, .npy with `labels` beside it,
+/// .safetensors) in a layout: (name, motion (1, C, T, V, 1), labels (T,) or None, image
+/// (1, 3, Ti, H, W) or None). With `frames`, a sequence whose file names its camera frames
+/// (`color_path`) gets them loaded at 1 fps, as `mmgcn segment` loads them for MMGCN.
+#[pyfunction]
+#[pyo3(signature = (path, graph=None, layout=None, labels=None, frames=false))]
+fn read_sequences<'py>(
+    py: Python<'py>,
+    path: std::path::PathBuf,
+    graph: Option<&str>,
+    layout: Option<&str>,
+    labels: Option<std::path::PathBuf>,
+    frames: bool,
+) -> PyResult<Vec<SequenceArrays<'py>>> {
+    let seqs = py
+        .detach(|| -> mmgcn::Result<_> {
+            let layout = layout_of(graph, layout)?;
+            let mut seqs =
+                mmgcn::io::sequences::read_sequences(&path, &layout, labels.as_deref())?;
+            if frames {
+                for seq in seqs.iter_mut().filter(|s| s.image.is_none()) {
+                    if !seq.frame_files.is_empty() {
+                        let t = seq.motion.shape()[2];
+                        let picked = mmgcn::io::frames::select_frames(&seq.frame_files, 0, t)?;
+                        seq.image = Some(mmgcn::io::frames::load_frames(&picked, None)?);
+                    }
+                }
+            }
+            Ok(seqs)
+        })
+        .map_err(py_err)?;
+    seqs.into_iter()
+        .map(|s| {
+            let labels = s.labels.map(|l| l.into_pyarray(py));
+            let image = s.image.map(|i| to_numpy(py, i)).transpose()?;
+            Ok((s.name, to_numpy(py, s.motion)?, labels, image))
+        })
+        .collect()
+}
+
 /// A built-in layout's (or a layout file's) JSON, checked.
 #[pyfunction]
 fn layout_json(name_or_file: &str) -> PyResult<String> {
@@ -522,6 +580,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(demo_scene, m)?)?;
     m.add_function(wrap_pyfunction!(scene, m)?)?;
     m.add_function(wrap_pyfunction!(layout_json, m)?)?;
+    m.add_function(wrap_pyfunction!(read_sequences, m)?)?;
     m.add("CLASS_NAMES", Layout::bimacs().classes().to_vec())?;
     add_exceptions(m)?;
     Ok(())

@@ -346,3 +346,33 @@ def test_cpu_kernel_levels_agree_with_each_other_and_bad_ones_are_refused():
         np.testing.assert_allclose(got, logits["portable"], rtol=1e-4, atol=1e-4, err_msg=level)
     with pytest.raises(ValueError, match="avx2"):
         mmgcn.Model(weights, device="cpu", cpu_kernels="avx3")
+
+
+def test_read_sequences_reads_what_the_cli_reads(tmp_path):
+    subprocess.run(
+        [cli(), "scenes", "--count", "2", "--seed", "5", "--sequences", str(tmp_path / "seqs"),
+         "--windows", str(tmp_path / "w.npz"), "--window", "40", "--stride", "200"],
+        check=True, capture_output=True,
+    )
+    (one,) = mmgcn.read_sequences(tmp_path / "seqs" / "scene_5.json")
+    assert one.name.endswith("scene_5.json")
+    assert one.motion.dtype == np.float32 and one.motion.shape[:2] == (1, 3) and one.motion.shape[3:] == (26, 1)
+    assert one.labels.dtype == np.int64 and one.labels.shape == (one.motion.shape[2],)
+    assert one.image is None
+    # The same scene, as the generator gives it (the JSON holds millimetres to 2 decimals).
+    motion, truth = mmgcn.scene(5)
+    np.testing.assert_allclose(one.motion, motion, rtol=0, atol=0.005 + 1e-4)
+    np.testing.assert_array_equal(one.labels, truth)
+    windows = mmgcn.read_sequences(tmp_path / "w.npz", graph="bimacs")
+    assert len(windows) >= 2 and all(w.motion.shape[2] == 40 for w in windows)
+    # A model's own layout reads as that layout.
+    model = mmgcn.Model(mmgcn.demo_weights(), device="cpu")
+    (same,) = mmgcn.read_sequences(tmp_path / "seqs" / "scene_5.json", graph=model)
+    np.testing.assert_array_equal(same.motion, one.motion)
+    with pytest.raises(mmgcn.InvalidInputError, match="ikea"):
+        mmgcn.read_sequences(tmp_path / "seqs" / "scene_5.json", graph="ikea")
+    (tmp_path / "bad.json").write_text("{ not json")
+    with pytest.raises(ValueError, match="bad.json"):
+        mmgcn.read_sequences(tmp_path / "bad.json")
+    with pytest.raises(ValueError, match="expected a .json"):
+        mmgcn.read_sequences(tmp_path / "w.txt")

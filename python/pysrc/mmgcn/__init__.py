@@ -15,7 +15,8 @@ Arrays are NumPy: motion (N, C, T, V, 1) float32 in the model's layout (bimacs: 
 from __future__ import annotations
 
 import os
-from typing import List, NamedTuple, Optional, Sequence, Tuple, Union
+import typing
+from typing import List, NamedTuple, Optional, Tuple, Union
 
 import numpy as np
 
@@ -55,10 +56,12 @@ __all__ = [
     "Model",
     "Pushed",
     "Segmenter",
+    "Sequence",
     "adapters",
     "demo_scene",
     "demo_weights",
     "metrics",
+    "read_sequences",
     "scene",
 ]
 
@@ -239,6 +242,45 @@ class Model:
         return labels, _native.label_segments(labels.tolist(), self.class_names)
 
 
+class Sequence(NamedTuple):
+    """One sequence of a recording file: ``name`` (the file, and the window's index where a
+    file holds several), ``motion`` (1, C, T, V, 1) float32 in the layout's channels and
+    nodes, ``labels`` (T,) int64 where the file has them (-1: unlabelled), else None, and
+    ``image`` (1, 3, Ti, H, W) float32 where the file holds camera frames (or names them and
+    they were asked for), else None."""
+
+    name: str
+    motion: np.ndarray
+    labels: Optional[np.ndarray]
+    image: Optional[np.ndarray]
+
+
+def read_sequences(
+    path: Union[str, os.PathLike],
+    graph: Optional[Union[str, os.PathLike, "Model"]] = None,
+    labels: Optional[Union[str, os.PathLike]] = None,
+    frames: bool = False,
+) -> List[Sequence]:
+    """Every sequence of a recording file, read as ``mmgcn segment`` reads it: the authors'
+    per-sequence JSON (``nodes``, ``label``, ``color_path``), .npz windows (``data``,
+    ``label``), the authors' IKEA feeder's .npy (its labels from ``labels``: a .npy or a
+    JSON label file) or .safetensors (``motion``, optional ``label`` and ``image``).
+
+    graph: the layout to read it in: a built-in name (``"bimacs"``, ``"ikea"``), a layout
+    JSON file, or a ``Model`` (its own layout); bimacs when None. frames: load the camera
+    frames a JSON file names (1 fps, as MMGCN takes them). A file that cannot be read raises
+    ValueError (``FileError``, ``InvalidInputError``, ...) naming the file and the problem."""
+    layout = None
+    if isinstance(graph, Model):
+        graph, layout = None, graph._native.layout
+    elif isinstance(graph, os.PathLike):
+        graph = os.fspath(graph)
+    if labels is not None:
+        labels = os.fspath(labels)
+    read = _native.read_sequences(os.fspath(path), graph, layout, labels, bool(frames))
+    return [Sequence(*s) for s in read]
+
+
 class Labels(NamedTuple):
     """Labels of frames ``start .. start + len(labels)``: ``labels`` (K,) int64 and their mean
     logits ``scores`` (K, classes) float32."""
@@ -302,8 +344,8 @@ class Segmenter:
 
 
 def metrics(
-    truth: Sequence[Sequence[int]],
-    pred: Sequence[Sequence[int]],
+    truth: typing.Sequence[typing.Sequence[int]],
+    pred: typing.Sequence[typing.Sequence[int]],
     variant: str = "standard",
     classes: int = 14,
 ) -> dict:
