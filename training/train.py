@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from data import load_sequence, load_window_frames, load_windows, sequence_files  # noqa: E402
@@ -86,6 +87,8 @@ def parse_args(argv=None):
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--log-every", type=int, default=20)
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bar (it is drawn on stderr only where that is a terminal)")
     return p.parse_args(argv)
 
 
@@ -204,6 +207,10 @@ def main(argv=None):
     t0 = time.time()
     step = 0
     stopped_early = False
+    # Off by itself where stderr is not a terminal (disable=None); the step lines go through
+    # bar.write so they do not tear it.
+    bar = tqdm(total=total, unit="step", desc="train", file=sys.stderr, disable=True if args.quiet else None,
+               dynamic_ncols=True)
     while step < total:
         order = rng.permutation(n)
         for b in range(steps_per_epoch):
@@ -233,6 +240,7 @@ def main(argv=None):
                 torch.nn.utils.clip_grad_norm_(model.parameters(), max_norm=args.clip)
             opt.step()
             step += 1
+            bar.update(1)
             if step % args.log_every == 0 or step == total:
                 with torch.no_grad():
                     # Against the larger share of each mixed frame's label.
@@ -240,11 +248,15 @@ def main(argv=None):
                     acc = (logits.argmax(1) == y_main)[m_main > 0].float().mean().item()
                 history.append({"step": step, "lr": lr, "loss": loss.item(), "train_acc": acc,
                                 "seconds": time.time() - t0})
-                print(f"step {step}/{total} lr {lr:.4f} loss {loss.item():.4f} acc {100 * acc:.1f}% "
-                      f"({time.time() - t0:.0f} s)", flush=True)
+                bar.write(f"step {step}/{total} lr {lr:.4f} loss {loss.item():.4f} acc {100 * acc:.1f}% "
+                          f"({time.time() - t0:.0f} s)", file=sys.stdout)
+                sys.stdout.flush()
+                bar.set_postfix(loss=f"{loss.item():.4f}", refresh=False)
         if stopped_early:
+            bar.close()
             print(f"stopped after {args.max_minutes} minutes at step {step}/{total}", flush=True)
             break
+    bar.close()
     seconds = time.time() - t0
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -10,6 +10,7 @@
 //! The reference logits can be computed beforehand (`--write-reference`, on any machine)
 //! and read back (`--reference`), so that a machine lent for minutes spends none on them.
 
+use crate::progress::Progress;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -395,6 +396,11 @@ fn time_ours<B: Backend>(
     let model = Model::load(&cells.file, b, None, Some(cells.kind))?;
     let precision = b.precision();
     let mut rows = Vec::new();
+    let progress = Progress::new(
+        &format!("bench {}", cells.kind),
+        cells.batches.len(),
+        "cells",
+    );
     for &n in &cells.batches {
         let (x, f) = cells.inputs(n);
         let once = || model.run(b, &x, f.as_ref());
@@ -414,7 +420,8 @@ fn time_ours<B: Backend>(
             seconds,
             checked,
         };
-        print_row(&row);
+        progress.inc(1);
+        progress.suspend(|| print_row(&row));
         rows.push(row);
     }
     Ok(rows)

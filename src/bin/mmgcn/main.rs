@@ -6,6 +6,7 @@ mod eval;
 mod forward;
 mod info;
 mod kernels;
+mod progress;
 mod robustness;
 mod scenes;
 mod segment;
@@ -32,6 +33,9 @@ pub use mmgcn::with_backend;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// No progress bars (they are drawn on stderr only where it is a terminal).
+    #[arg(long, short, global = true)]
+    quiet: bool,
 }
 
 #[derive(Subcommand)]
@@ -331,6 +335,7 @@ fn main() -> ExitCode {
         Ok(cli) => cli,
         Err(e) => return usage_error(e),
     };
+    progress::set_quiet(cli.quiet);
     let result = match cli.command {
         Command::Info(args) => match &args.weights {
             Some(path) => info::weights(path, &args.graph),

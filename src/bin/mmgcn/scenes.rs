@@ -4,6 +4,7 @@
 //! the scene camera's pictures go beside them as PNG files, named where the authors' feeder
 //! looks: the npz's `path` (N, T) and the JSON's `color_path` (T entries).
 
+use crate::progress::Progress;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -148,7 +149,9 @@ pub fn run(args: &ScenesArgs) -> Result<ExitCode> {
             .map(|i| (args.seed + i, format!("scene_{}.json", args.seed + i)))
             .collect()
     };
+    let progress = Progress::new("scenes", chosen.len(), "scenes");
     for (seed, file_name) in &chosen {
+        progress.inc(1);
         let seed = *seed;
         let s = if args.demo { demo_scene() } else { scene(seed) };
         let motion = args.layout.motion(&s.motion);

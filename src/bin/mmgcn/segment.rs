@@ -2,6 +2,7 @@
 //! JSON and a timeline plot, and scores against the ground truth when the input has it.
 //! Without arguments it runs the built-in demo sequence.
 
+use crate::progress::Progress;
 use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -226,6 +227,8 @@ pub fn segment_all<B: Backend>(
     cut: Cut,
 ) -> mmgcn::Result<Vec<Segmented>> {
     let mut out = Vec::with_capacity(seqs.len());
+    let frames = seqs.iter().map(|s| s.motion.shape()[2]).sum();
+    let progress = Progress::new("segment", frames, "frames");
     for (i, seq) in seqs.iter().enumerate() {
         let t = seq.motion.shape()[2];
         let image = if model.takes_images() {
@@ -233,7 +236,7 @@ pub fn segment_all<B: Backend>(
         } else {
             None
         };
-        println!("[{}/{}] {} ({t} frames) ...", i + 1, seqs.len(), seq.name);
+        progress.suspend(|| println!("[{}/{}] {} ({t} frames) ...", i + 1, seqs.len(), seq.name));
         let t0 = Instant::now();
         let logits = run_cut(b, model, &seq.motion, image.as_ref(), cut).map_err(|e| match e {
             Error::Invalid { what, message } => Error::Invalid {
@@ -243,7 +246,8 @@ pub fn segment_all<B: Backend>(
             other => other,
         })?;
         let seconds = t0.elapsed().as_secs_f64();
-        println!("[{}/{}] done in {seconds:.2} s", i + 1, seqs.len());
+        progress.inc(t);
+        progress.suspend(|| println!("[{}/{}] done in {seconds:.2} s", i + 1, seqs.len()));
         out.push(Segmented {
             name: seq.name.clone(),
             labels: mmgcn::metrics::argmax_frames(&logits)?,

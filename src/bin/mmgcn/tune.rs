@@ -2,6 +2,7 @@
 //! adapter, each checked against the f64 reference first; keep the winners in the tuning
 //! cache, and time each model with the rule's tiles against the tuned ones.
 
+use crate::progress::Progress;
 use std::collections::BTreeMap;
 use std::process::ExitCode;
 use std::sync::{Arc, Mutex};
@@ -216,11 +217,13 @@ fn measure_all(
         .map(tune::reference_of)
         .collect::<mmgcn::Result<_>>()?;
     let mut all = Vec::new();
+    let progress = Progress::new("tune", calls.len(), "shapes");
     for (call, reference) in calls.iter().zip(&references) {
         let list = tune::candidates_on(gpu.context(), call);
         let m = tune::measure_against(gpu, call, reference, &list, options)?;
         tune::keep(gpu.context(), &m);
-        print_measured(&m);
+        progress.inc(1);
+        progress.suspend(|| print_measured(&m));
         all.push(m);
     }
     if let Some(m) = all.first() {
