@@ -151,6 +151,19 @@ pub fn segment_windowed<B: Backend>(
     windows: Windows,
     batch: usize,
 ) -> Result<HostTensor> {
+    segment_windowed_observed(b, model, motion, image, (windows, batch), |_| {})
+}
+
+/// [`segment_windowed`], calling `covered` after each forward with how many of the sequence's
+/// frames the windows run so far reach (the last call gives T): a long recording's progress.
+pub fn segment_windowed_observed<B: Backend>(
+    b: &B,
+    model: &Model<B>,
+    motion: &HostTensor,
+    image: Option<&HostTensor>,
+    (windows, batch): (Windows, usize),
+    mut covered: impl FnMut(usize),
+) -> Result<HostTensor> {
     // Before any window is cut: windows built by hand (the fields are public) and a sequence
     // of another layout (channels, nodes) must be refused, not indexed.
     let windows = Windows::new(windows.window, windows.hop)?;
@@ -181,6 +194,7 @@ pub fn segment_windowed<B: Backend>(
         for (k, &st) in group.iter().enumerate() {
             blend.add(st, &logits.data()[k * per..][..per], len);
         }
+        covered(group.last().map_or(t, |&st| (st + len).min(t)));
     }
     let scores = blend.release(t);
     Ok(transpose_scores(&scores, model.classes(), t))

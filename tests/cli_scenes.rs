@@ -371,7 +371,11 @@ fn on_a_terminal(args: &[&str], cwd: &std::path::Path) -> String {
         .env("XDG_RUNTIME_DIR", std::env::temp_dir())
         .output()
         .expect("util-linux `script` (Debian's bsdutils) gives the run a terminal");
-    assert!(out.status.success(), "{line}: {}", String::from_utf8_lossy(&out.stdout));
+    assert!(
+        out.status.success(),
+        "{line}: {}",
+        String::from_utf8_lossy(&out.stdout)
+    );
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
@@ -380,12 +384,19 @@ fn a_progress_bar_is_drawn_on_a_terminal_only_and_not_with_quiet() {
     let d = dir("progress");
     let args = ["scenes", "--count", "12", "--sequences", "seqs"];
     let shown = on_a_terminal(&args, &d);
-    assert!(shown.contains("scenes [") && shown.contains("12/12 scenes"), "{shown}");
+    assert!(
+        shown.contains("scenes [") && shown.contains("12/12 scenes"),
+        "{shown}"
+    );
     let quiet = on_a_terminal(&[&args[..], &["--quiet"]].concat(), &d);
     assert!(!quiet.contains("scenes ["), "{quiet}");
     assert!(quiet.contains("wrote 12 sequences"), "{quiet}");
     // Not a terminal (a pipe, as under CI or `2> log`): no bar, stderr empty.
     let piped = mmgcn(&args, &d);
     assert!(piped.status.success());
-    assert!(piped.stderr.is_empty(), "{}", String::from_utf8_lossy(&piped.stderr));
+    assert!(
+        piped.stderr.is_empty(),
+        "{}",
+        String::from_utf8_lossy(&piped.stderr)
+    );
 }

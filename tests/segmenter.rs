@@ -12,7 +12,9 @@ use mmgcn::HostTensor;
 use mmgcn::backend::Backend;
 use mmgcn::model::Model;
 use mmgcn::scenes::scene;
-use mmgcn::segmenter::{Finalized, Provisional, Pushed, Segmenter, Windows, segment_windowed};
+use mmgcn::segmenter::{
+    Finalized, Provisional, Pushed, Segmenter, Windows, segment_windowed, segment_windowed_observed,
+};
 use rand::Rng;
 
 /// The executors are shared by the tests of this file, and one of them counts buffers: they
@@ -125,6 +127,14 @@ fn blend_is_the_mean_of_windows<B: Backend + Clone>(b: &B) {
         let got = segment_windowed(b, &model, &motion, image.as_ref(), w, 2).unwrap();
         let starts = w.starts(113);
         assert_eq!(starts, vec![0, 20, 40, 60, 67]);
+        // Observed: the same logits, and after each forward of two windows the frames reached.
+        let mut reached = Vec::new();
+        let observed = segment_windowed_observed(b, &model, &motion, image.as_ref(), (w, 2), |f| {
+            reached.push(f)
+        })
+        .unwrap();
+        assert_eq!(observed.data(), got.data(), "{case}");
+        assert_eq!(reached, [66, 106, 113], "{case}");
         let classes = model.classes();
         let mut sum = vec![0f64; classes * 113];
         let mut count = [0u32; 113];

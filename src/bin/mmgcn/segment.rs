@@ -18,7 +18,7 @@ use mmgcn::metrics::{Report, Variant, segments};
 use mmgcn::model::{DEMO_WEIGHTS, Model, ModelKind};
 use mmgcn::scenes::camera::Camera;
 use mmgcn::scenes::{DEMO_SEED, demo_scene};
-use mmgcn::segmenter::{Provisional, Segmenter, Windows, segment_windowed};
+use mmgcn::segmenter::{Provisional, Segmenter, Windows, segment_windowed_observed};
 use mmgcn::{Error, HostTensor};
 use serde_json::json;
 
@@ -238,7 +238,13 @@ pub fn segment_all<B: Backend>(
         };
         progress.suspend(|| println!("[{}/{}] {} ({t} frames) ...", i + 1, seqs.len(), seq.name));
         let t0 = Instant::now();
-        let logits = run_cut(b, model, &seq.motion, image.as_ref(), cut).map_err(|e| match e {
+        let mut reached = 0;
+        let mut covered = |frames: usize| {
+            progress.inc(frames.saturating_sub(reached));
+            reached = reached.max(frames);
+        };
+        let logits = run_cut(b, model, (&seq.motion, image.as_ref()), cut, &mut covered);
+        let logits = logits.map_err(|e| match e {
             Error::Invalid { what, message } => Error::Invalid {
                 what: format!("{}: {what}", seq.name),
                 message,
@@ -246,7 +252,7 @@ pub fn segment_all<B: Backend>(
             other => other,
         })?;
         let seconds = t0.elapsed().as_secs_f64();
-        progress.inc(t);
+        covered(t);
         progress.suspend(|| println!("[{}/{}] done in {seconds:.2} s", i + 1, seqs.len()));
         out.push(Segmented {
             name: seq.name.clone(),
@@ -264,12 +270,14 @@ pub fn segment_all<B: Backend>(
 fn run_cut<B: Backend>(
     b: &B,
     model: &Model<B>,
-    motion: &HostTensor,
-    image: Option<&HostTensor>,
+    (motion, image): (&HostTensor, Option<&HostTensor>),
     cut: Cut,
+    covered: &mut dyn FnMut(usize),
 ) -> mmgcn::Result<HostTensor> {
     match cut {
-        Cut::Windows(w, batch) => segment_windowed(b, model, motion, image, w, batch),
+        Cut::Windows(w, batch) => {
+            segment_windowed_observed(b, model, motion, image, (w, batch), covered)
+        }
         Cut::Whole => match model.run(b, motion, image) {
             Err(Error::Limit {
                 kind: LimitKind::StorageBinding,
@@ -285,7 +293,7 @@ fn run_cut<B: Backend>(
                      limit is {limit}); running it as windows of {} frames, hop {}",
                     w.window, w.hop
                 );
-                segment_windowed(b, model, motion, image, w, 1)
+                segment_windowed_observed(b, model, motion, image, (w, 1), covered)
             }
             other => other,
         },
