@@ -121,7 +121,7 @@ pub fn run(args: &BenchArgs) -> mmgcn::Result<ExitCode> {
     for out in args.json.iter().chain(&args.write_reference) {
         mmgcn::io::check_writable(out)?;
     }
-    if args.n.iter().any(|&n| n == 0) || args.t == 0 {
+    if args.n.contains(&0) || args.t == 0 {
         return Err(Error::Invalid {
             what: "--n / --t".into(),
             message: format!(
