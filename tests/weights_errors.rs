@@ -259,6 +259,21 @@ fn a_file_read_from_disk_gives_the_values_its_bytes_give() {
     assert_eq!(disk.exact("z.first").unwrap().data(), wide);
     assert_eq!(disk.tensor("a.last").unwrap().data(), narrow.data());
     assert!(disk.get("absent").unwrap().is_none());
+    // Not a regular file (a pipe, as `<(cat w.safetensors)` gives): read whole, the same values.
+    #[cfg(unix)]
+    {
+        let mut cat = std::process::Command::new("cat")
+            .arg(&path)
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let fd = std::os::fd::AsRawFd::as_raw_fd(cat.stdout.as_ref().unwrap());
+        let piped = WeightFile::open(format!("/proc/self/fd/{fd}")).unwrap();
+        assert_eq!(piped.exact("z.first").unwrap().data(), wide);
+        cat.wait().unwrap();
+    }
+    let e = WeightFile::open(path.parent().unwrap()).unwrap_err().to_string();
+    assert!(e.contains("Is a directory"), "{e}");
     let e = disk.tensor("absent").unwrap_err().to_string();
     assert!(
         e.contains("w.safetensors") && e.contains("no tensor named `absent`"),

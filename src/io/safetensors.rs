@@ -215,8 +215,15 @@ impl WeightFile {
             source,
         };
         let file = File::open(path).map_err(io)?;
-        let len = file.metadata().map_err(io)?.len();
+        let meta = file.metadata().map_err(io)?;
         let origin = path.display().to_string();
+        if !meta.is_file() {
+            // A pipe or process substitution (`<(...)`): no offsets to read from, so its bytes
+            // are read whole (a directory's read fails here, naming it).
+            let bytes = std::fs::read(path).map_err(io)?;
+            return Self::from_bytes(&bytes, &origin);
+        }
+        let len = meta.len();
         let header = read_header(&file, len).map_err(|e| match e {
             HeaderError::Io(source) => io(source),
             HeaderError::Format(message) => invalid(&origin, message),
