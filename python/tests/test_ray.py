@@ -128,3 +128,16 @@ def test_bad_arguments_are_refused_before_any_work(cluster, recordings, tmp_path
         mmgcn.ray.segment_dataset(recordings[0], mmgcn.demo_weights())
     with pytest.raises(ValueError, match="not a readable safetensors"):
         mmgcn.ray.segment_dataset(recordings, b"not weights")
+
+
+def test_a_npy_with_its_labels_beside_it_gets_metrics(cluster, recordings, tmp_path):
+    (seq,) = mmgcn.read_sequences(recordings[0])
+    np.save(tmp_path / "one.npy", seq.motion)  # the IKEA feeder's (N, C, T, V, M)
+    np.save(tmp_path / "one_labels.npy", seq.labels)
+    pairs = [(str(tmp_path / "one.npy"), str(tmp_path / "one_labels.npy")), str(tmp_path / "one.npy")]
+    with pytest.raises(ValueError, match="listed twice"):
+        mmgcn.ray.segment_dataset(pairs, mmgcn.demo_weights(), progress=False)
+    table = mmgcn.ray.segment_dataset(pairs[:1] + [recordings[0]], mmgcn.demo_weights(), progress=False)
+    npy, json_row = table.to_pylist()
+    assert npy["error"] is None and npy["metrics"] is not None
+    assert npy["labels"] == json_row["labels"] and npy["metrics"] == json_row["metrics"]

@@ -80,10 +80,10 @@ class _Segmenter:
         self.model = mmgcn.Model(weights, device=device, threads=threads, graph=graph)
         self.window, self.hop, self.scores = window, hop, scores
 
-    def _rows(self, path: str) -> List[Dict[str, Any]]:
+    def _rows(self, path: str, labels: Optional[str]) -> List[Dict[str, Any]]:
         model = self.model
         rows = []
-        sequences = mmgcn.read_sequences(path, graph=model, frames=model.takes_images)
+        sequences = mmgcn.read_sequences(path, graph=model, labels=labels, frames=model.takes_images)
         for seq in sequences:
             start = time.perf_counter()
             image = seq.image if model.takes_images else None
@@ -112,12 +112,12 @@ class _Segmenter:
             rows.append(_error_row(path, f"{path}: holds no sequence"))
         return rows
 
-    def __call__(self, batch: Dict[str, Any]) -> pa.Table:
+    def __call__(self, batch: pa.Table) -> pa.Table:
         rows: List[Dict[str, Any]] = []
-        for path in batch["path"]:
-            path = str(path)
+        for item in batch.to_pylist():
+            path, label_file = str(item["path"]), item.get("labels")
             try:
-                rows.extend(self._rows(path))
+                rows.extend(self._rows(path, label_file))
             except Exception as e:  # a bad file is a row with its error, never a failed job
                 rows.append(_error_row(path, f"{type(e).__name__}: {e}"))
         return pa.Table.from_pylist(rows, schema=SCHEMA)
@@ -150,19 +150,27 @@ def _write_table(table: pa.Table, output: str) -> None:
             os.remove(tmp)
 
 
-def _paths_of(recordings) -> List[str]:
+def _recordings_of(recordings) -> Dict[str, Optional[str]]:
+    """Each recording's path and the label file beside it (a .npy's, else None), in order."""
     if isinstance(recordings, ray.data.Dataset):
-        if "path" not in recordings.schema().names:
-            raise ValueError(
-                f"recordings: expected a Dataset with a `path` column, found columns {recordings.schema().names}"
-            )
-        return [str(r["path"]) for r in recordings.select_columns(["path"]).iter_rows()]
-    if isinstance(recordings, (str, os.PathLike)):
+        names = recordings.schema().names
+        if "path" not in names:
+            raise ValueError(f"recordings: expected a Dataset with a `path` column, found columns {names}")
+        columns = ["path"] + (["labels"] if "labels" in names else [])
+        pairs = [(r["path"], r.get("labels")) for r in recordings.select_columns(columns).iter_rows()]
+    elif isinstance(recordings, (str, os.PathLike)):
         raise ValueError("recordings: expected a list of paths or a ray.data.Dataset, found one path; pass [path]")
-    paths = [os.fspath(p) for p in recordings]
-    if len(set(paths)) != len(paths):
-        raise ValueError("recordings: a path is listed twice")
-    return paths
+    else:
+        pairs = [r if isinstance(r, tuple) else (r, None) for r in recordings]
+    out: Dict[str, Optional[str]] = {}
+    for item in pairs:
+        if len(item) != 2:
+            raise ValueError(f"recordings: expected a path or a (path, labels) pair, found {item!r}")
+        path, labels = os.fspath(item[0]), None if item[1] is None else os.fspath(item[1])
+        if path in out:
+            raise ValueError(f"recordings: {path} is listed twice")
+        out[path] = labels
+    return out
 
 
 def segment_dataset(
@@ -179,8 +187,9 @@ def segment_dataset(
     checkpoint_every: int = 64,
     progress: bool = True,
 ) -> pa.Table:
-    """Segments every recording (paths, or a ``ray.data.Dataset`` with a ``path`` column) on an
-    actor pool and returns the table (``SCHEMA``: one row per sequence), in the order the
+    """Segments every recording (paths, ``(path, labels)`` pairs where a .npy's labels are a
+    file beside it, or a ``ray.data.Dataset`` with a ``path`` and optionally a ``labels``
+    column) on an actor pool and returns the table (``SCHEMA``: one row per sequence), in the order the
     recordings were given.
 
     weights: a checkpoint path or its bytes (every actor loads it once). device: the executor
@@ -216,7 +225,8 @@ def segment_dataset(
     threads = max(1, int(per_actor.get("num_cpus", 1) or 1))
     mmgcn.Model(weights, device="cpu", threads=1, graph=graph)
 
-    paths = _paths_of(recordings)
+    label_files = _recordings_of(recordings)
+    paths = list(label_files)
     old: List[Dict[str, Any]] = []
     if output is not None and os.path.exists(output):
         old = read_table(output).to_pylist()
@@ -234,7 +244,8 @@ def segment_dataset(
     new: List[Dict[str, Any]] = []
     if todo:
         pool = actors if actors is not None else _pool_size(per_actor, len(todo))
-        ds = ray.data.from_items([{"path": p} for p in todo], override_num_blocks=len(todo))
+        items = [{"path": p, "labels": label_files[p]} for p in todo]
+        ds = ray.data.from_items(items, override_num_blocks=len(todo))
         results = ds.map_batches(
             _Segmenter,
             fn_constructor_kwargs=dict(
