@@ -16,6 +16,24 @@ pub fn available() -> Option<u64> {
     }
 }
 
+/// Asks the C allocator to give the freed memory it keeps back to the system (glibc's
+/// `malloc_trim`), after the CPU executor frees buffers to stay under its memory limit: glibc
+/// keeps freed blocks below its mmap threshold (up to 32 MiB) resident for reuse, so without
+/// this a limit would bound the executor's buffers and not the process. Elsewhere a no-op.
+pub fn return_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        unsafe extern "C" {
+            fn malloc_trim(pad: usize) -> std::ffi::c_int;
+        }
+        // SAFETY: malloc_trim takes no pointer and only walks glibc's own heaps, under its
+        // own locks; it is safe to call at any time from any thread.
+        unsafe {
+            malloc_trim(0);
+        }
+    }
+}
+
 /// Refuses `op`'s allocation of `bytes` when the process's address-space limit would not hold
 /// it. Without such a limit (the usual case) it reads nothing and passes.
 pub fn check(op: &'static str, bytes: u64) -> Result<()> {

@@ -115,7 +115,8 @@ impl Arena {
         let mut free = self.free_list();
         let mut lens: Vec<usize> = free.keys().copied().collect();
         lens.sort_unstable_by(|a, b| b.cmp(a));
-        let mut left = bytes_of(&free);
+        let before = bytes_of(&free);
+        let mut left = before;
         for len in lens {
             let Some(vs) = free.get_mut(&len) else {
                 continue;
@@ -130,6 +131,12 @@ impl Arena {
             if left <= keep {
                 break;
             }
+        }
+        drop(free);
+        if left < before {
+            // Freed, but glibc would keep most of it resident for its next allocations: the
+            // limit is to bound the process, not only the arena.
+            crate::host_memory::return_freed_memory();
         }
     }
 
