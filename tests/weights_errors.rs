@@ -272,7 +272,9 @@ fn a_file_read_from_disk_gives_the_values_its_bytes_give() {
         assert_eq!(piped.exact("z.first").unwrap().data(), wide);
         cat.wait().unwrap();
     }
-    let e = WeightFile::open(path.parent().unwrap()).unwrap_err().to_string();
+    let e = WeightFile::open(path.parent().unwrap())
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("Is a directory"), "{e}");
     let e = disk.tensor("absent").unwrap_err().to_string();
     assert!(
