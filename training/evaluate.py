@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 
 import torch
+from tqdm import tqdm
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from data import sequence_files  # noqa: E402
@@ -45,8 +46,12 @@ def load_model(path, layout=None):
     return model.eval(), layout
 
 
-def segment(model, files, layout=None):
-    return [(str(f), *predict_file(model, f, layout)) for f in files]
+def segment(model, files, layout=None, quiet=True):
+    """Each file's (name, truth, prediction); a progress bar on stderr where it is a terminal,
+    unless `quiet`."""
+    files = list(files)
+    bar = tqdm(files, desc="evaluate", unit="sequence", file=sys.stderr, disable=True if quiet else None)
+    return [(str(f), *predict_file(model, f, layout)) for f in bar]
 
 
 def main(argv=None):
@@ -56,12 +61,14 @@ def main(argv=None):
     p.add_argument("--json", help="write the metrics and per-sequence labels here")
     p.add_argument("--threads", type=int, default=None)
     p.add_argument("--graph", metavar="NAME|FILE", help="the layout of a checkpoint that carries none")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bar (it is drawn on stderr only where that is a terminal)")
     args = p.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
     try:
         model, layout = load_model(args.checkpoint, layouts.load(args.graph) if args.graph else None)
-        results = segment(model, sequence_files(args.sequences), layout)
+        results = segment(model, sequence_files(args.sequences), layout, quiet=args.quiet)
     except (CheckpointError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
