@@ -34,17 +34,24 @@ fn runner() -> TestRunner {
 }
 
 /// f32 against f64 on reductions of a few hundred terms: 1e-5 relative to the output's scale
-/// (the f16 bound on the f16 executor: `common::F16_REL`).
+/// (the f16 bound on the f16 executor: `common::F16_REL`), the scale at least 1. The inputs
+/// make every partial sum O(1), and f32 rounds those partial sums, not the result: an output
+/// that cancels to near zero (a few ReLU survivors of an 882-term sum at 0.04, say) carries
+/// the same absolute error as one of 1. So the L2 relative error is taken against a norm of
+/// at least an all-ones output's, as the max-abs error is against a scale of at least 1.
 fn close(what: &str, got: &HostTensor, want: &HostTensor) -> Result<(), TestCaseError> {
     prop_assert_eq!(got.shape(), want.shape(), "{}: shape", what);
     let e = ErrorStats::between(got.data(), want.data());
     let scale = want.data().iter().fold(1f32, |m, v| m.max(v.abs())) as f64;
+    let norm = want.data().iter().map(|&v| (v as f64).powi(2)).sum::<f64>().sqrt();
+    let rel = e.rel * norm / norm.max((want.numel() as f64).sqrt());
     let bound = common::rel_bound(1e-5);
     prop_assert!(
-        e.non_finite == 0 && e.max_abs <= bound * scale && e.rel <= bound,
-        "{}: {}",
+        e.non_finite == 0 && e.max_abs <= bound * scale && rel <= bound,
+        "{}: {} (L2 relative to a norm of at least sqrt(n): {:.3e})",
         what,
-        e
+        e,
+        rel
     );
     Ok(())
 }
