@@ -43,7 +43,12 @@ fn close(what: &str, got: &HostTensor, want: &HostTensor) -> Result<(), TestCase
     prop_assert_eq!(got.shape(), want.shape(), "{}: shape", what);
     let e = ErrorStats::between(got.data(), want.data());
     let scale = want.data().iter().fold(1f32, |m, v| m.max(v.abs())) as f64;
-    let norm = want.data().iter().map(|&v| (v as f64).powi(2)).sum::<f64>().sqrt();
+    let norm = want
+        .data()
+        .iter()
+        .map(|&v| (v as f64).powi(2))
+        .sum::<f64>()
+        .sqrt();
     let rel = e.rel * norm / norm.max((want.numel() as f64).sqrt());
     let bound = common::rel_bound(1e-5);
     prop_assert!(

@@ -206,13 +206,6 @@ fn truncated_and_foreign_files_are_refused_clearly() {
     );
 }
 
-/// A scratch folder of this test process.
-fn scratch(name: &str) -> std::path::PathBuf {
-    let dir = std::env::temp_dir().join(format!("mmgcn-weights-{name}-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
 #[test]
 fn a_file_read_from_disk_gives_the_values_its_bytes_give() {
     // Names out of offset order, every stored dtype, an f64 value no f32 holds.
@@ -234,7 +227,7 @@ fn a_file_read_from_disk_gives_the_values_its_bytes_give() {
     let halves = [0.5f32, 2.0].map(|v| half::f16::from_f32(v).to_le_bytes());
     t.insert("m.half".to_string(), (Dtype::F16, vec![2], halves.concat()));
     let bytes = serialize(&t);
-    let path = scratch("disk").join("w.safetensors");
+    let path = common::cli::dir("weights-disk").join("w.safetensors");
     std::fs::write(&path, &bytes).unwrap();
     let disk = WeightFile::open(&path).unwrap();
     let memory = WeightFile::from_bytes(&bytes, "memory").unwrap();
@@ -298,7 +291,7 @@ fn a_file_read_from_disk_gives_the_values_its_bytes_give() {
 
 #[test]
 fn a_checkpoint_cut_after_it_was_opened_is_a_named_problem_not_a_panic() {
-    let path = scratch("cut").join("pgcn.safetensors");
+    let path = common::cli::dir("weights-cut").join("pgcn.safetensors");
     std::fs::copy(TINY_PGCN, &path).unwrap();
     let file = WeightFile::open(&path).unwrap();
     let len = std::fs::metadata(&path).unwrap().len();

@@ -350,6 +350,23 @@ impl WeightFile {
         )
     }
 
+    /// The values of `name` as f32 (exact for every dtype but f64), a chunk at a time.
+    fn decode_narrow(&self, name: &str) -> Result<HostTensor> {
+        let info = &self.tensors[name];
+        let mut values = Vec::with_capacity(info.span.1 / info.dtype.size());
+        let mut chunk = Vec::with_capacity(CHUNK / 2);
+        self.read_values(name, |raw| {
+            chunk.clear();
+            info.dtype.decode_into(raw, &mut chunk);
+            values.extend(chunk.iter().map(|&v| v as f32));
+        })?;
+        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+            return Err(self.non_finite(name, i, values[i] as f64));
+        }
+        HostTensor::try_new(info.shape.clone(), values)
+            .map_err(|m| invalid(&self.origin, format!("`{name}`: {m}")))
+    }
+
     /// The exact values of `name`; a non-finite value (the file changed since it was opened)
     /// is an error naming the tensor.
     fn decode_wide(&self, name: &str) -> Result<HostTensor<f64>> {
@@ -378,9 +395,14 @@ impl WeightFile {
         let Some(info) = self.tensors.get(name) else {
             return Ok(None);
         };
-        let exact = self.exact(name)?;
-        let tensor = exact.cast();
-        let wide = (info.dtype == StoredDtype::F64).then_some(exact);
+        let (tensor, wide) = match info.dtype {
+            StoredDtype::F64 => {
+                let exact = self.exact(name)?;
+                (exact.cast(), Some(exact))
+            }
+            // Exact in f32: decoded a chunk at a time, with no whole f64 copy on the way.
+            _ => (self.decode_narrow(name)?, None),
+        };
         Ok(Some(StoredTensor {
             dtype: info.dtype,
             tensor,

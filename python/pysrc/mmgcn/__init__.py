@@ -237,7 +237,10 @@ class Model:
     def segment(self, motion, image=None, window: int = 120, hop: int = 30) -> Tuple[np.ndarray, List[Segment]]:
         """One sequence -> (labels (T,) int64, segments [(start, end, label, name)], end
         exclusive), from ``segment_logits``."""
-        logits = self.segment_logits(motion, image, window, hop)
+        return self._labelled(self.segment_logits(motion, image, window, hop))
+
+    def _labelled(self, logits: np.ndarray) -> Tuple[np.ndarray, List[Segment]]:
+        """Mean logits (1, classes, T) -> labels (T,) int64 and their segments."""
         labels = logits[0].argmax(axis=0).astype(np.int64)
         return labels, _native.label_segments(labels.tolist(), self.class_names)
 

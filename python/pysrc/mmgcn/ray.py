@@ -88,8 +88,7 @@ class _Segmenter:
             start = time.perf_counter()
             image = seq.image if model.takes_images else None
             logits = model.segment_logits(seq.motion, image, self.window, self.hop)
-            labels = logits[0].argmax(axis=0).astype("int64")
-            segments = mmgcn._native.label_segments(labels.tolist(), model.class_names)
+            labels, segments = model._labelled(logits)
             metrics = None
             if seq.labels is not None and (seq.labels >= 0).any():
                 m = mmgcn.metrics([seq.labels.tolist()], [labels.tolist()], classes=model.classes)
@@ -277,13 +276,14 @@ def segment_dataset(
 
 
 def _pool_size(per_actor: Dict[str, float], jobs: int) -> int:
-    """As many actors as the cluster's resources hold (at least one, at most one per job)."""
-    free = ray.cluster_resources()
+    """As many actors as the cluster's resources hold in all (at least one, at most one per
+    recording)."""
+    total = ray.cluster_resources()
     fits = []
     for key, name in (("num_cpus", "CPU"), ("num_gpus", "GPU")):
         need = per_actor.get(key) or 0
         if need:
-            fits.append(int(free.get(name, 0) // need))
+            fits.append(int(total.get(name, 0) // need))
     return max(1, min([jobs] + fits))
 
 
