@@ -7,7 +7,7 @@ mod common;
 
 use std::path::Path;
 
-use common::cli::{dir, mmgcn};
+use common::cli::mmgcn;
 
 const TINY_PGCN: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
@@ -34,7 +34,7 @@ fn pgcn_missing_a_tensor(out: &Path) {
 
 #[test]
 fn every_subcommand_exits_0_1_or_2_as_documented() {
-    let d = dir("exit-codes");
+    let d = common::scratch_dir("exit-codes");
     let p = |name: &str| d.join(name).display().to_string();
     std::fs::write(d.join("truth.json"), "[0, 0, 1, 1, 2, 2]").unwrap();
     std::fs::write(d.join("pred.json"), "[0, 1, 1, 1, 2, 2]").unwrap();
@@ -287,7 +287,7 @@ fn every_subcommand_exits_0_1_or_2_as_documented() {
 /// f16 refused where it cannot run says what was expected and where it can run instead.
 #[test]
 fn f16_on_an_executor_without_it_names_what_it_needs() {
-    let d = dir("f16-refused");
+    let d = common::scratch_dir("f16-refused");
     let out = mmgcn(&["check", "--device", "cpu", "--precision", "f16"], &d);
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{err}");
@@ -337,7 +337,7 @@ fn shifted_case(d: &Path, shift: f32, golden: bool) -> String {
 /// and exits 1 beyond it, saying by how much.
 #[test]
 fn forward_exits_1_when_the_logits_it_compares_are_beyond_tolerance() {
-    let d = dir("forward-beyond");
+    let d = common::scratch_dir("forward-beyond");
     // PyTorch's f32 error on this case's logits is 4.9e-6: the bound is 1.96e-5.
     let cases = [
         (
@@ -408,7 +408,7 @@ fn forward_exits_1_when_the_logits_it_compares_are_beyond_tolerance() {
 /// 20,000 frames at once needs buffers of hundreds of MB more.
 #[test]
 fn a_forward_past_the_address_space_limit_is_refused_not_aborted() {
-    let d = dir("address-space");
+    let d = common::scratch_dir("address-space");
     let input = d.join("long.safetensors");
     let motion = mmgcn::HostTensor::from_fn([1, 3, 20_000, 26, 1], |i| {
         ((i * 7919) % 1000) as f32 - 500.0

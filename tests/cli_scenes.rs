@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::cli::{dir, mmgcn, mmgcn_ok};
+use common::cli::{mmgcn, mmgcn_ok};
 
 use mmgcn::io::sequences::read_sequences;
 use mmgcn::layout::Layout;
@@ -12,7 +12,7 @@ use mmgcn::scenes::{scene, window_starts};
 
 #[test]
 fn windows_and_sequences_read_back_as_generated() {
-    let d = dir("io");
+    let d = common::scratch_dir("io");
     let stdout = mmgcn_ok(
         &[
             "scenes",
@@ -82,7 +82,7 @@ fn windows_and_sequences_read_back_as_generated() {
 
 #[test]
 fn scenes_without_an_output_or_with_zero_counts_are_refused() {
-    let d = dir("bad");
+    let d = common::scratch_dir("bad");
     for (args, says) in [
         (&["scenes"][..], "nothing to write"),
         (
@@ -156,7 +156,7 @@ fn npz_strings(path: &std::path::Path, name: &str) -> (Vec<usize>, Vec<String>) 
 fn camera_frames_are_written_where_the_authors_feeder_reads_them() {
     use mmgcn::io::frames::sampled_frames;
     use mmgcn::scenes::camera::Camera;
-    let d = dir("frames");
+    let d = common::scratch_dir("frames");
     let stdout = mmgcn_ok(
         &[
             "scenes",
@@ -234,7 +234,7 @@ fn camera_frames_are_written_where_the_authors_feeder_reads_them() {
 
 #[test]
 fn segment_runs_mmgcn_on_the_written_frames_and_names_a_missing_one() {
-    let d = dir("mm");
+    let d = common::scratch_dir("mm");
     mmgcn_ok(
         &[
             "scenes",
@@ -310,7 +310,7 @@ fn segment_runs_mmgcn_on_the_written_frames_and_names_a_missing_one() {
 /// `scenes::ikea::ikea_style` of the generator's motion; camera frames are refused with it.
 #[test]
 fn scenes_in_the_ikea_layout_read_back_as_generated() {
-    let d = dir("ikea");
+    let d = common::scratch_dir("ikea");
     let args = [
         "scenes",
         "--layout",
@@ -381,7 +381,7 @@ fn on_a_terminal(args: &[&str], cwd: &std::path::Path) -> String {
 
 #[test]
 fn a_progress_bar_is_drawn_on_a_terminal_only_and_not_with_quiet() {
-    let d = dir("progress");
+    let d = common::scratch_dir("progress");
     let args = ["scenes", "--count", "12", "--sequences", "seqs"];
     let shown = on_a_terminal(&args, &d);
     assert!(

@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::cli::{dir, mmgcn, mmgcn_ok};
+use common::cli::{mmgcn, mmgcn_ok};
 
 use mmgcn::io::npz::{NpyArray, write_npz};
 use mmgcn::io::sequences::read_json;
@@ -38,7 +38,7 @@ fn sequence_json(t: usize, tweak: impl FnOnce(&mut serde_json::Value)) -> serde_
 
 #[test]
 fn the_built_in_demo_model_segments_the_demo_scene() {
-    let d = dir("demo");
+    let d = common::scratch_dir("demo");
     let stdout = mmgcn_ok(&["segment", "--device", "cpu", "--output", "demo.json"], &d);
     assert!(
         stdout.contains("built-in demo model") && stdout.contains("trained with SmoothLabelMix"),
@@ -71,7 +71,7 @@ fn the_built_in_demo_model_segments_the_demo_scene() {
 /// `segment --weights models/NAME` on the built-in scene: the model's kind as the output
 /// names it, and its standard accuracy and F1@50.
 fn demo_scene_scores(name: &str, dir_name: &str) -> (String, f64, f64) {
-    let d = dir(dir_name);
+    let d = common::scratch_dir(dir_name);
     let weights = format!("{}/models/{name}", env!("CARGO_MANIFEST_DIR"));
     let stdout = mmgcn_ok(
         &[
@@ -147,7 +147,7 @@ fn the_mmgcn_demo_model_segments_the_demo_scene_from_its_camera() {
 /// are one-line errors.
 #[test]
 fn windows_and_streaming_from_the_cli() {
-    let d = dir("stream");
+    let d = common::scratch_dir("stream");
     let offline = mmgcn_ok(&["segment", "--device", "cpu", "--output", "off.json"], &d);
     assert!(
         offline.contains("windows of 120 frames every 30 frames"),
@@ -242,7 +242,7 @@ fn windows_and_streaming_from_the_cli() {
 
 #[test]
 fn the_authors_json_is_read_and_segmented() {
-    let d = dir("json");
+    let d = common::scratch_dir("json");
     let path = d.join("seq.json");
     std::fs::write(&path, sequence_json(40, |_| {}).to_string()).unwrap();
     let seq = read_json(&path, &Layout::bimacs()).unwrap();
@@ -283,7 +283,7 @@ fn the_authors_json_is_read_and_segmented() {
 
 #[test]
 fn bad_sequence_files_are_one_line_errors() {
-    let d = dir("bad");
+    let d = common::scratch_dir("bad");
     let cases: Vec<(&str, serde_json::Value, &str)> = vec![
         (
             "ragged.json",
@@ -334,7 +334,7 @@ fn bad_sequence_files_are_one_line_errors() {
 
 #[test]
 fn eval_prints_one_json_object_in_either_variant() {
-    let d = dir("eval");
+    let d = common::scratch_dir("eval");
     std::fs::write(d.join("gt.json"), "[[0,0,1,1,1,-1,2,2],[3,3,3,4]]").unwrap();
     std::fs::write(d.join("pred.json"), "[[0,1,1,1,1,2,2,2],[3,3,4,4]]").unwrap();
     for variant in ["standard", "authors"] {
@@ -411,7 +411,7 @@ fn eval_prints_one_json_object_in_either_variant() {
 
 #[test]
 fn robustness_reports_each_level_and_refuses_bad_ones() {
-    let d = dir("robust");
+    let d = common::scratch_dir("robust");
     let stdout = mmgcn_ok(
         &[
             "robustness",
@@ -473,7 +473,7 @@ fn robustness_rows(weights: &str, levels: &str, d: &std::path::Path) -> Vec<(f64
 /// 20%).
 #[test]
 fn the_node_drop_demo_model_is_robust_to_removed_nodes() {
-    let d = dir("nodedrop");
+    let d = common::scratch_dir("nodedrop");
     let root = env!("CARGO_MANIFEST_DIR");
     let robust = robustness_rows(
         &format!("{root}/models/demo_tfgcn_nodedrop.safetensors"),
@@ -503,7 +503,7 @@ fn the_node_drop_demo_model_is_robust_to_removed_nodes() {
 
 #[test]
 fn npz_windows_are_read_and_checked() {
-    let d = dir("npz");
+    let d = common::scratch_dir("npz");
     let (n, t, v, c) = (2usize, 12usize, 26usize, 4usize);
     let data: Vec<f32> = (0..n * t * v * c)
         .map(|i| (i % 101) as f32 - 50.0)
@@ -568,7 +568,7 @@ fn npz_windows_are_read_and_checked() {
 /// window is segmented.
 #[test]
 fn segment_refuses_other_layouts_and_takes_short_sequences() {
-    let d = dir("segment-layouts");
+    let d = common::scratch_dir("segment-layouts");
     let cases = [
         ([1, 2, 150, 20, 1], 2, "expected (N, 3, T, 26, 1)"),
         ([1, 3, 150, 20, 1], 2, "expected (N, 3, T, 26, 1)"),
@@ -615,7 +615,7 @@ fn npy(path: &std::path::Path, descr: &str, shape: &[usize], bytes: &[u8]) {
 /// class names; `info` prints the layout; another layout is refused.
 #[test]
 fn segment_reads_the_authors_ikea_npy_in_its_layout() {
-    let d = dir("ikea-npy");
+    let d = common::scratch_dir("ikea-npy");
     let root = env!("CARGO_MANIFEST_DIR");
     let weights = format!("{root}/tests/fixtures/layouts/tfgcn_ikea_tiny_T29.weights.safetensors");
     let io = mmgcn::io::safetensors::WeightFile::open(format!(

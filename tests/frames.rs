@@ -1,5 +1,7 @@
 //! Camera frames from image files: values, layout, sizes, and the errors for bad files.
 
+mod common;
+
 use mmgcn::io::frames::{load_frames, select_frames};
 use mmgcn::layout::Layout;
 
@@ -14,15 +16,9 @@ fn write_png(path: &std::path::Path, w: u32, h: u32, seed: u32) {
     img.save(path).unwrap();
 }
 
-fn dir(name: &str) -> std::path::PathBuf {
-    let d = std::env::temp_dir().join(format!("mmgcn-frames-{name}-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
 #[test]
 fn png_frames_load_as_rgb_planes_in_unit_range() {
-    let d = dir("png");
+    let d = common::scratch_dir("png");
     let paths: Vec<_> = (0..3).map(|i| d.join(format!("f{i}.png"))).collect();
     for (i, p) in paths.iter().enumerate() {
         write_png(p, 13, 7, i as u32 * 40);
@@ -39,7 +35,7 @@ fn png_frames_load_as_rgb_planes_in_unit_range() {
 
 #[test]
 fn mixed_sizes_are_refused_unless_resized() {
-    let d = dir("mixed");
+    let d = common::scratch_dir("mixed");
     let (a, b) = (d.join("a.png"), d.join("b.jpg"));
     write_png(&a, 16, 12, 1);
     image::RgbImage::from_pixel(20, 10, image::Rgb([200, 100, 50]))
@@ -64,7 +60,7 @@ fn mixed_sizes_are_refused_unless_resized() {
 
 #[test]
 fn missing_and_broken_files_are_named() {
-    let d = dir("bad");
+    let d = common::scratch_dir("bad");
     let missing = d.join("nope.png");
     let e = load_frames(&[&missing], None).unwrap_err().to_string();
     assert!(e.contains("nope.png"), "{e}");
@@ -84,7 +80,7 @@ fn missing_and_broken_files_are_named() {
 
 #[test]
 fn color_path_entries_are_paths_or_null_and_nothing_else() {
-    let d = dir("color-path");
+    let d = common::scratch_dir("color-path");
     let nodes = serde_json::json!(vec![vec![[1.0, 2.0, 3.0, 1.0]; 26]; 3]);
     let write = |name: &str, color_path: serde_json::Value| {
         let p = d.join(name);

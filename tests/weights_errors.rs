@@ -227,7 +227,7 @@ fn a_file_read_from_disk_gives_the_values_its_bytes_give() {
     let halves = [0.5f32, 2.0].map(|v| half::f16::from_f32(v).to_le_bytes());
     t.insert("m.half".to_string(), (Dtype::F16, vec![2], halves.concat()));
     let bytes = serialize(&t);
-    let path = common::cli::dir("weights-disk").join("w.safetensors");
+    let path = common::scratch_dir("weights-disk").join("w.safetensors");
     std::fs::write(&path, &bytes).unwrap();
     let disk = WeightFile::open(&path).unwrap();
     let memory = WeightFile::from_bytes(&bytes, "memory").unwrap();
@@ -291,7 +291,7 @@ fn a_file_read_from_disk_gives_the_values_its_bytes_give() {
 
 #[test]
 fn a_checkpoint_cut_after_it_was_opened_is_a_named_problem_not_a_panic() {
-    let path = common::cli::dir("weights-cut").join("pgcn.safetensors");
+    let path = common::scratch_dir("weights-cut").join("pgcn.safetensors");
     std::fs::copy(TINY_PGCN, &path).unwrap();
     let file = WeightFile::open(&path).unwrap();
     let len = std::fs::metadata(&path).unwrap().len();

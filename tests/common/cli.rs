@@ -1,6 +1,6 @@
 //! Running the `mmgcn` binary from the outside, in a scratch directory of its own.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 
 /// Runs `mmgcn ARGS` in `cwd` and returns what it printed and its exit status.
@@ -11,13 +11,6 @@ pub fn mmgcn(args: &[&str], cwd: &Path) -> Output {
         .env("XDG_RUNTIME_DIR", std::env::temp_dir())
         .output()
         .unwrap()
-}
-
-/// A fresh scratch directory per test name and process.
-pub fn dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("mmgcn-cli-{name}-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
 }
 
 /// Runs `mmgcn ARGS` in `cwd`, fails the test (showing both streams) unless it succeeds, and

@@ -318,6 +318,13 @@ pub fn kernel_name(path: &std::path::Path) -> String {
         .replace('\\', "/")
 }
 
+/// A fresh scratch directory per test name and process, under the system's temporary one.
+pub fn scratch_dir(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("mmgcn-test-{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
 pub fn rng(seed: u64) -> ChaCha8Rng {
     ChaCha8Rng::seed_from_u64(seed)
 }
