@@ -1,9 +1,10 @@
 //! What a model's input and output are: its nodes (names, and the inward links that make the
 //! [`Graph`]), how many coordinates each node carries (2-D or 3-D, with or without a
 //! confidence), and the classes it scores. Built in: [`Layout::bimacs`] and [`Layout::ikea`]
-//! (the authors' two); any other from a small JSON file ([`Layout::from_json`], read in
+//! (the authors' two) and [`Layout::humanoid`] (motion capture); any other from a small JSON file ([`Layout::from_json`], read in
 //! [`crate::io::layout_json`]; schema in docs/layouts.md). Checkpoints written by `training/export.py` carry theirs in the
-//! safetensors metadata under [`METADATA_KEY`].
+//! safetensors metadata under [`METADATA_KEY`]. A layout may also say how motion-capture
+//! recordings map onto it ([`MotionCapture`], read by [`crate::io::bvh`]).
 
 use std::collections::BTreeSet;
 use std::path::Path;
@@ -15,7 +16,7 @@ use crate::graph::Graph;
 pub const METADATA_KEY: &str = "mmgcn.layout";
 
 /// The built-in layouts, by name.
-pub const BUILTIN: [&str; 2] = ["bimacs", "ikea"];
+pub const BUILTIN: [&str; 3] = ["bimacs", "ikea", "humanoid"];
 
 /// A skeleton-and-objects layout: nodes, links, coordinates and classes.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -26,7 +27,33 @@ pub struct Layout {
     coordinates: usize,
     confidence: bool,
     classes: Vec<String>,
+    motion_capture: MotionCapture,
 }
+
+/// How motion-capture recordings (BVH) become a layout's input: which joint each node takes,
+/// the frame rate and the scale the model was trained at. The default maps each node to the
+/// joint of its own name and keeps the file's rate, units and placement.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct MotionCapture {
+    /// The frame rate the model was trained at; recordings are resampled to it.
+    pub fps: Option<f64>,
+    /// The height the skeleton's rest pose is scaled to: the vertical (Y) extent of the
+    /// layout's nodes with every joint angle zero, in the layout's units. It makes a model
+    /// independent of a file's units (centimetres, inches) and of the performer's size.
+    pub height: Option<f64>,
+    /// Whether a recording is moved so that its root starts at X = Z = 0 (Y is up), where
+    /// it may start anywhere in the capture volume.
+    pub recentre: bool,
+    /// Per node (by name), the joint names it may take, the first one a file has winning
+    /// (exactly, else ignoring case); a node not listed takes the joint of its own name.
+    pub joints: Vec<(String, Vec<String>)>,
+}
+
+// Every value is finite (checked by `Layout::with_motion_capture`), so equality is total.
+impl Eq for MotionCapture {}
+
+/// The highest frame rate a layout or `--fps` may ask recordings to be resampled to.
+pub const MAX_FPS: f64 = 1000.0;
 
 pub(crate) fn invalid(origin: &str, message: impl Into<String>) -> Error {
     Error::Invalid {
@@ -80,7 +107,69 @@ impl Layout {
             coordinates,
             confidence,
             classes,
+            motion_capture: MotionCapture::default(),
         })
+    }
+
+    /// The layout with how motion capture maps onto it, checked: `fps` in (0, 1000],
+    /// `height` finite and above 0, every named node in the layout and named once, every node
+    /// given at least one non-empty joint name.
+    /// (`joints` is kept sorted by node name, as its JSON object is read.)
+    pub fn with_motion_capture(mut self, mut mc: MotionCapture) -> Result<Self> {
+        let origin = self.name.clone();
+        if let Some(fps) = mc
+            .fps
+            .filter(|f| !(f.is_finite() && *f > 0.0 && *f <= MAX_FPS))
+        {
+            return Err(invalid(
+                &origin,
+                format!("`motion_capture.fps` must be in (0, {MAX_FPS}]; found {fps}"),
+            ));
+        }
+        if let Some(h) = mc.height.filter(|h| !(h.is_finite() && *h > 0.0)) {
+            return Err(invalid(
+                &origin,
+                format!("`motion_capture.height` must be a finite number above 0; found {h}"),
+            ));
+        }
+        let mut seen = BTreeSet::new();
+        for (node, names) in &mc.joints {
+            if !self.nodes.contains(node) {
+                return Err(invalid(
+                    &origin,
+                    format!("`motion_capture.joints` names `{node}`, which is not in `nodes`"),
+                ));
+            }
+            if !seen.insert(node.as_str()) {
+                return Err(invalid(
+                    &origin,
+                    format!("`motion_capture.joints` gives `{node}` twice"),
+                ));
+            }
+            if names.is_empty() || names.iter().any(|n| n.trim().is_empty()) {
+                return Err(invalid(
+                    &origin,
+                    format!("`motion_capture.joints.{node}` needs non-empty joint names"),
+                ));
+            }
+        }
+        mc.joints.sort_by(|a, b| a.0.cmp(&b.0));
+        self.motion_capture = mc;
+        Ok(self)
+    }
+
+    /// How motion-capture recordings map onto this layout.
+    pub fn motion_capture(&self) -> &MotionCapture {
+        &self.motion_capture
+    }
+
+    /// The joint names node `node` may take from a recording, in the order they are tried.
+    pub fn joint_names(&self, node: usize) -> Vec<&str> {
+        let name = self.nodes[node].as_str();
+        match self.motion_capture.joints.iter().find(|(n, _)| n == name) {
+            Some((_, names)) => names.iter().map(String::as_str).collect(),
+            None => vec![name],
+        }
     }
 
     /// The bimanual-actions layout of the authors' code (`graph/bimacs_partbdy.py`): 12 body
@@ -99,11 +188,24 @@ impl Layout {
             .expect("the built-in layout is valid")
     }
 
+    /// The DeepMimic humanoid of motion capture (`layouts/humanoid.json`): 15 joints (root,
+    /// chest, neck, and each side's hip, knee, ankle, shoulder, elbow and wrist), 3-D, 13
+    /// actions; recordings at 30 fps, scaled to a rest height of 1 and recentred, each node
+    /// taking the joint of CMU's, MocapBank's or DeepMimic's name for it.
+    pub fn humanoid() -> Self {
+        Self::from_json(
+            include_str!("../layouts/humanoid.json"),
+            "humanoid (built in)",
+        )
+        .expect("the built-in layout is valid")
+    }
+
     /// A built-in layout by name (see [`BUILTIN`]).
     pub fn builtin(name: &str) -> Option<Self> {
         match name {
             "bimacs" => Some(Self::bimacs()),
             "ikea" => Some(Self::ikea()),
+            "humanoid" => Some(Self::humanoid()),
             _ => None,
         }
     }

@@ -31,7 +31,7 @@ fn windows_and_sequences_read_back_as_generated() {
         ],
         &d,
     );
-    let windows = read_sequences(&d.join("new/w.npz"), &Layout::bimacs(), None).unwrap();
+    let windows = read_sequences(&d.join("new/w.npz"), &Layout::bimacs(), None, None).unwrap();
     let mut expected = Vec::new();
     for seed in 40..43 {
         let s = scene(seed);
@@ -43,6 +43,7 @@ fn windows_and_sequences_read_back_as_generated() {
         let back = read_sequences(
             &d.join(format!("seqs/scene_{seed}.json")),
             &Layout::bimacs(),
+            None,
             None,
         )
         .unwrap();
@@ -202,7 +203,7 @@ fn camera_frames_are_written_where_the_authors_feeder_reads_them() {
             }
         }
         // Read back as `segment` reads it: the frames MMGCN sees, in [0, 1].
-        let back = &read_sequences(&json, &Layout::bimacs(), None).unwrap()[0];
+        let back = &read_sequences(&json, &Layout::bimacs(), None, None).unwrap()[0];
         let chosen = mmgcn::io::frames::select_frames(&back.frame_files, 0, t).unwrap();
         let loaded = mmgcn::io::frames::load_frames(&chosen, None).unwrap();
         assert_eq!(loaded.data(), cam.sampled(seed, &s.motion).data());
@@ -327,11 +328,11 @@ fn scenes_in_the_ikea_layout_read_back_as_generated() {
     let stdout = mmgcn_ok(&args, &d);
     assert!(stdout.contains("layout: ikea_scenes: 20 nodes"), "{stdout}");
     let layout = mmgcn::scenes::ikea::layout();
-    let windows = read_sequences(&d.join("w.npz"), &layout, None).unwrap();
+    let windows = read_sequences(&d.join("w.npz"), &layout, None, None).unwrap();
     assert!(!windows.is_empty());
     assert_eq!(windows[0].motion.shape(), &[1, 2, 120, 20, 1]);
     let want = mmgcn::scenes::ikea::ikea_style(&scene(7).motion);
-    let back = &read_sequences(&d.join("seqs/scene_7.json"), &layout, None).unwrap()[0];
+    let back = &read_sequences(&d.join("seqs/scene_7.json"), &layout, None, None).unwrap()[0];
     assert_eq!(back.motion.shape(), want.shape());
     let worst = back
         .motion
@@ -342,7 +343,7 @@ fn scenes_in_the_ikea_layout_read_back_as_generated() {
     assert!(worst <= 0.005 + 1e-3, "pixels kept to 0.01: {worst}");
     assert_eq!(back.labels, scene(7).labels);
     // The bimacs reader refuses them (20 nodes, not 26).
-    assert!(read_sequences(&d.join("w.npz"), &Layout::bimacs(), None).is_err());
+    assert!(read_sequences(&d.join("w.npz"), &Layout::bimacs(), None, None).is_err());
     let out = mmgcn(
         &[
             "scenes",

@@ -518,7 +518,7 @@ fn npz_windows_are_read_and_checked() {
         ],
     )
     .unwrap();
-    let seqs = mmgcn::io::sequences::read_sequences(&good, &Layout::bimacs(), None).unwrap();
+    let seqs = mmgcn::io::sequences::read_sequences(&good, &Layout::bimacs(), None, None).unwrap();
     assert_eq!(seqs.len(), 2);
     assert_eq!(seqs[1].motion.shape(), &[1, 3, t, v, 1]);
     // Window 1, frame 5, node 9, channel 2 (z): data[((1*t + 5)*v + 9)*c + 2].

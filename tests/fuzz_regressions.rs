@@ -28,6 +28,11 @@ fn sequences() {
 }
 
 #[test]
+fn bvh() {
+    replay("bvh", exercise::bvh);
+}
+
+#[test]
 fn labels() {
     replay("labels", exercise::labels);
 }

@@ -19,8 +19,9 @@ import numpy as np
 
 METADATA_KEY = "mmgcn.layout"
 BUILTIN_DIR = Path(__file__).resolve().parent.parent / "layouts"
-BUILTIN = ("bimacs", "ikea")
-FIELDS = ("name", "nodes", "inward", "coordinates", "confidence", "classes")
+BUILTIN = ("bimacs", "ikea", "humanoid")
+FIELDS = ("name", "nodes", "inward", "coordinates", "confidence", "classes", "motion_capture")
+MOTION_CAPTURE_FIELDS = ("fps", "height", "recentre", "joints")
 
 
 @dataclass(frozen=True)
@@ -31,6 +32,13 @@ class Layout:
     coordinates: int
     confidence: bool
     classes: tuple
+    # How motion-capture recordings map onto the layout (docs/layouts.md), as its JSON text
+    # (a frozen dataclass holds no dict); "" when the layout says nothing of it.
+    motion_capture_json: str = ""
+
+    @property
+    def motion_capture(self) -> dict:
+        return json.loads(self.motion_capture_json) if self.motion_capture_json else {}
 
     @property
     def num_nodes(self) -> int:
@@ -50,10 +58,13 @@ class Layout:
         return adjacency_of(self.inward, self.num_nodes)
 
     def to_json(self) -> str:
-        return json.dumps({
+        doc = {
             "name": self.name, "nodes": list(self.nodes), "inward": [list(p) for p in self.inward],
             "coordinates": self.coordinates, "confidence": self.confidence, "classes": list(self.classes),
-        })
+        }
+        if self.motion_capture_json:
+            doc["motion_capture"] = self.motion_capture
+        return json.dumps(doc)
 
 
 def column_normalised(links, v):
@@ -145,11 +156,37 @@ def from_json(text: str, origin: str = "(text)") -> Layout:
         _fail(origin, "`classes` is empty: a layout needs at least one class")
     _unique(origin, "class", classes)
     inward = _links(origin, doc.get("inward", []), nodes)
-    return Layout(name, tuple(nodes), inward, coordinates, confidence, tuple(classes))
+    mc = _motion_capture(origin, doc.get("motion_capture"), nodes)
+    return Layout(name, tuple(nodes), inward, coordinates, confidence, tuple(classes), mc)
+
+
+def _motion_capture(origin, mc, nodes):
+    """`motion_capture`, checked as the runtime checks it, as canonical JSON text ("" if absent)."""
+    if mc is None:
+        return ""
+    if not isinstance(mc, dict):
+        _fail(origin, f"`motion_capture` must be an object; found {mc!r}")
+    unknown = [k for k in mc if k not in MOTION_CAPTURE_FIELDS]
+    if unknown:
+        _fail(origin, f"unknown field `motion_capture.{unknown[0]}`; its fields are {', '.join(MOTION_CAPTURE_FIELDS)}")
+    fps, height = mc.get("fps"), mc.get("height")
+    if fps is not None and not (isinstance(fps, (int, float)) and 0 < fps <= 1000):
+        _fail(origin, f"`motion_capture.fps` must be in (0, 1000]; found {fps!r}")
+    if height is not None and not (isinstance(height, (int, float)) and 0 < height < float("inf")):
+        _fail(origin, f"`motion_capture.height` must be a finite number above 0; found {height!r}")
+    if not isinstance(mc.get("recentre", False), bool):
+        _fail(origin, f"`motion_capture.recentre` must be true or false; found {mc['recentre']!r}")
+    for node, names in (mc.get("joints") or {}).items():
+        if node not in nodes:
+            _fail(origin, f"`motion_capture.joints` names `{node}`, which is not in `nodes`")
+        names = [names] if isinstance(names, str) else names
+        if not isinstance(names, list) or not names or not all(isinstance(n, str) and n.strip() for n in names):
+            _fail(origin, f"`motion_capture.joints.{node}` needs non-empty joint names")
+    return json.dumps(mc, sort_keys=True)
 
 
 def load(name_or_file) -> Layout:
-    """A built-in layout by name (bimacs, ikea), or a layout JSON file."""
+    """A built-in layout by name (bimacs, ikea, humanoid), or a layout JSON file."""
     if str(name_or_file) in BUILTIN:
         path = BUILTIN_DIR / f"{name_or_file}.json"
     else:

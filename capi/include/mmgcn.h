@@ -195,7 +195,7 @@ enum MmgcnStatus mmgcn_options_set_cpu_kernels(struct MmgcnOptions *options,
 // A wgpu adapter's storage precision: "f32" or "f16".
 enum MmgcnStatus mmgcn_options_set_precision(struct MmgcnOptions *options, const char *precision);
 
-// The layout of a checkpoint that carries none: a built-in name ("bimacs", "ikea") or a
+// The layout of a checkpoint that carries none: a built-in name ("bimacs", "ikea", "humanoid") or a
 // layout JSON file. A checkpoint that carries another layout is refused at open.
 enum MmgcnStatus mmgcn_options_set_layout(struct MmgcnOptions *options, const char *layout);
 
@@ -297,7 +297,9 @@ enum MmgcnStatus mmgcn_label_segments(const int64_t *labels,
                                       size_t capacity,
                                       size_t *count);
 
-// Reads every sequence of the file at `path` in `model`'s layout.
+// Reads every sequence of the file at `path` in `model`'s layout: the authors' JSON, .npz,
+// .npy, .safetensors, or a .bvh recording (resampled to the layout's `motion_capture.fps`,
+// else kept at its own rate).
 enum MmgcnStatus mmgcn_sequences_read(const char *path,
                                       const struct MmgcnModel *model,
                                       struct MmgcnSequences **out);

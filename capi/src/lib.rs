@@ -405,7 +405,7 @@ pub unsafe extern "C" fn mmgcn_options_set_precision(
     })
 }
 
-/// The layout of a checkpoint that carries none: a built-in name ("bimacs", "ikea") or a
+/// The layout of a checkpoint that carries none: a built-in name ("bimacs", "ikea", "humanoid") or a
 /// layout JSON file. A checkpoint that carries another layout is refused at open.
 #[unsafe(no_mangle)]
 pub unsafe extern "C" fn mmgcn_options_set_layout(
@@ -881,7 +881,9 @@ pub struct MmgcnSequences {
     names: Vec<CString>,
 }
 
-/// Reads every sequence of the file at `path` in `model`'s layout.
+/// Reads every sequence of the file at `path` in `model`'s layout: the authors' JSON, .npz,
+/// .npy, .safetensors, or a .bvh recording (resampled to the layout's `motion_capture.fps`,
+/// else kept at its own rate).
 #[unsafe(no_mangle)]
 pub unsafe extern "C" fn mmgcn_sequences_read(
     path: *const c_char,
@@ -892,7 +894,7 @@ pub unsafe extern "C" fn mmgcn_sequences_read(
         let path = text(path, "path")?;
         let m = deref(model, "model")?;
         deref_mut(out, "out")?;
-        let sequences = read_sequences(Path::new(path), m.session.layout(), None)?;
+        let sequences = read_sequences(Path::new(path), m.session.layout(), None, None)?;
         let names = sequences.iter().map(|s| c_string(&s.name)).collect();
         put(
             out,

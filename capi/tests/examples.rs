@@ -215,7 +215,7 @@ fn rust_side(device: &str) -> (Session, HostTensor) {
         ..SessionOptions::default()
     };
     let session = Session::open(&file, &options).unwrap();
-    let seqs = read_sequences(&built().scene, session.layout(), None).unwrap();
+    let seqs = read_sequences(&built().scene, session.layout(), None, None).unwrap();
     let motion = seqs.into_iter().next().unwrap().motion;
     (session, motion)
 }

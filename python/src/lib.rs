@@ -483,11 +483,11 @@ fn layout_of(graph: Option<&str>, layout: Option<&str>) -> mmgcn::Result<Layout>
 }
 
 /// Every sequence of a file the CLI reads (.json, .npz, .npy with `labels` beside it,
-/// .safetensors) in a layout: (name, motion (1, C, T, V, 1), labels (T,) or None, image
+/// .safetensors, .bvh resampled to `fps`) in a layout: (name, motion (1, C, T, V, 1), labels (T,) or None, image
 /// (1, 3, Ti, H, W) or None). With `frames`, a sequence whose file names its camera frames
 /// (`color_path`) gets them loaded at 1 fps, as `mmgcn segment` loads them for MMGCN.
 #[pyfunction]
-#[pyo3(signature = (path, graph=None, layout=None, labels=None, frames=false))]
+#[pyo3(signature = (path, graph=None, layout=None, labels=None, frames=false, fps=None))]
 fn read_sequences<'py>(
     py: Python<'py>,
     path: std::path::PathBuf,
@@ -495,12 +495,13 @@ fn read_sequences<'py>(
     layout: Option<&str>,
     labels: Option<std::path::PathBuf>,
     frames: bool,
+    fps: Option<f64>,
 ) -> PyResult<Vec<SequenceArrays<'py>>> {
     let seqs = py
         .detach(|| -> mmgcn::Result<_> {
             let layout = layout_of(graph, layout)?;
             let mut seqs =
-                mmgcn::io::sequences::read_sequences(&path, &layout, labels.as_deref())?;
+                mmgcn::io::sequences::read_sequences(&path, &layout, labels.as_deref(), fps)?;
             if frames {
                 for seq in seqs.iter_mut().filter(|s| s.image.is_none()) {
                     if !seq.frame_files.is_empty() {

@@ -7,7 +7,7 @@ use serde_json::{Value, json};
 
 use crate::error::{Error, Result};
 use crate::io::safetensors::WeightFile;
-use crate::layout::{Layout, METADATA_KEY, invalid, reorigin};
+use crate::layout::{Layout, METADATA_KEY, MotionCapture, invalid, reorigin};
 
 impl Layout {
     /// Reads a layout JSON file.
@@ -21,7 +21,8 @@ impl Layout {
 
     /// A layout from its JSON: `name`, `nodes` (names), `inward` ([child, parent] pairs, by
     /// index or by node name), `coordinates` (2 or 3), optional `confidence` (false), and
-    /// `classes` (names, by label index). `origin` names the text in errors.
+    /// `classes` (names, by label index), and optional `motion_capture` (`fps`, `height`,
+    /// `recentre`, `joints`: [`MotionCapture`]). `origin` names the text in errors.
     pub fn from_json(text: &str, origin: &str) -> Result<Self> {
         let v: Value = serde_json::from_str(text)
             .map_err(|e| invalid(origin, format!("not valid JSON: {e}")))?;
@@ -54,6 +55,10 @@ impl Layout {
             })?,
         };
         let classes = string_list(origin, obj.get("classes"), "classes")?;
+        let motion_capture = match obj.get("motion_capture") {
+            None => MotionCapture::default(),
+            Some(v) => motion_capture(origin, v)?,
+        };
         Self::new(
             name,
             nodes,
@@ -62,21 +67,26 @@ impl Layout {
             confidence,
             classes,
         )
+        .and_then(|l| l.with_motion_capture(motion_capture))
         .map_err(reorigin(origin))
     }
 
     /// The layout as the JSON [`Layout::from_json`] reads (links by index).
     pub fn to_json(&self) -> String {
         let inward: Vec<[usize; 2]> = self.graph().inward().iter().map(|&(i, j)| [i, j]).collect();
-        json!({
+        let mut v = json!({
             "name": self.name(),
             "nodes": self.nodes(),
             "inward": inward,
             "coordinates": self.coordinates(),
             "confidence": self.confidence(),
             "classes": self.classes(),
-        })
-        .to_string()
+        });
+        // Only where it says something, so that a layout without it reads as before.
+        if *self.motion_capture() != MotionCapture::default() {
+            v["motion_capture"] = motion_capture_json(self.motion_capture());
+        }
+        v.to_string()
     }
 
     /// The layout a checkpoint carries in its metadata, if it carries one.
@@ -113,14 +123,121 @@ impl Layout {
     }
 }
 
-const FIELDS: [&str; 6] = [
+const FIELDS: [&str; 7] = [
     "name",
     "nodes",
     "inward",
     "coordinates",
     "confidence",
     "classes",
+    "motion_capture",
 ];
+
+const MOTION_CAPTURE_FIELDS: [&str; 4] = ["fps", "height", "recentre", "joints"];
+
+/// `motion_capture`: `fps` and `height` numbers, `recentre` a bool, `joints` an object of
+/// node name to a joint name or a list of them (checked further by
+/// [`Layout::with_motion_capture`]).
+fn motion_capture(origin: &str, v: &Value) -> Result<MotionCapture> {
+    let obj = v.as_object().ok_or_else(|| {
+        invalid(
+            origin,
+            format!("`motion_capture` must be an object; found {v}"),
+        )
+    })?;
+    if let Some(k) = obj
+        .keys()
+        .find(|k| !MOTION_CAPTURE_FIELDS.contains(&k.as_str()))
+    {
+        return Err(invalid(
+            origin,
+            format!(
+                "unknown field `motion_capture.{k}`; its fields are {}",
+                MOTION_CAPTURE_FIELDS.join(", ")
+            ),
+        ));
+    }
+    let number = |field: &str| -> Result<Option<f64>> {
+        obj.get(field)
+            .map(|x| {
+                x.as_f64().ok_or_else(|| {
+                    invalid(
+                        origin,
+                        format!("`motion_capture.{field}` must be a number; found {x}"),
+                    )
+                })
+            })
+            .transpose()
+    };
+    let recentre = match obj.get("recentre") {
+        None => false,
+        Some(x) => x.as_bool().ok_or_else(|| {
+            invalid(
+                origin,
+                format!("`motion_capture.recentre` must be true or false; found {x}"),
+            )
+        })?,
+    };
+    let joints = match obj.get("joints") {
+        None => Vec::new(),
+        Some(Value::Object(map)) => map
+            .iter()
+            .map(|(node, names)| {
+                let names = match names {
+                    Value::String(s) => vec![s.clone()],
+                    Value::Array(_) => string_list(
+                        origin,
+                        Some(names),
+                        &format!("motion_capture.joints.{node}"),
+                    )?,
+                    _ => {
+                        return Err(invalid(
+                            origin,
+                            format!(
+                                "`motion_capture.joints.{node}` must be a joint name or a list of \
+                                 them; found {names}"
+                            ),
+                        ));
+                    }
+                };
+                Ok((node.clone(), names))
+            })
+            .collect::<Result<_>>()?,
+        Some(x) => {
+            return Err(invalid(
+                origin,
+                format!(
+                    "`motion_capture.joints` must be an object of node to joint names; found {x}"
+                ),
+            ));
+        }
+    };
+    Ok(MotionCapture {
+        fps: number("fps")?,
+        height: number("height")?,
+        recentre,
+        joints,
+    })
+}
+
+fn motion_capture_json(mc: &MotionCapture) -> Value {
+    let mut v = json!({ "recentre": mc.recentre });
+    if let Some(fps) = mc.fps {
+        v["fps"] = json!(fps);
+    }
+    if let Some(h) = mc.height {
+        v["height"] = json!(h);
+    }
+    if !mc.joints.is_empty() {
+        let joints: serde_json::Map<String, Value> = mc
+            .joints
+            .iter()
+            .map(|(node, names)| (node.clone(), json!(names)))
+            .collect();
+        v["joints"] = Value::Object(joints);
+    }
+    v
+}
 
 fn string_list(origin: &str, v: Option<&Value>, field: &str) -> Result<Vec<String>> {
     let list = v

@@ -4,6 +4,7 @@
 //! (The tuning cache, read and written by the device layer, is
 //! [`crate::device::tune_cache`].)
 
+pub mod bvh;
 pub mod frames;
 pub mod golden;
 pub mod layout_json;

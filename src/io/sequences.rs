@@ -2,7 +2,7 @@
 //! T x V x K, `label`, optional `color_path`), NumPy .npz windows (`data` (N, T, V, K),
 //! `label` (N, T)), the authors' IKEA feeder's .npy (`(N, C, T, V, M)`, labels from a .npy
 //! or JSON beside it) and safetensors (`motion` (N, C, T, V, 1), optional `image` and `label`
-//! (N, T)). K is the layout's coordinates, optionally followed by a confidence (kept when the
+//! (N, T)), and BVH motion capture ([`crate::io::bvh`]). K is the layout's coordinates, optionally followed by a confidence (kept when the
 //! layout takes one, dropped otherwise). Every problem is an error naming the file and what
 //! is wrong.
 
@@ -138,13 +138,16 @@ pub fn read_label_file(path: &Path, classes: usize) -> Result<Vec<Vec<i64>>> {
     Ok(seqs)
 }
 
-/// Reads every sequence of `path` in `layout`, by its extension (.json, .npz, .npy or
-/// .safetensors). A .npy's labels are read from `labels` (a .npy of (N, T) or (T,), or a
-/// JSON label file), when given.
+/// Reads every sequence of `path` in `layout`, by its extension (.json, .npz, .npy,
+/// .safetensors or .bvh). A .npy's labels are read from `labels` (a .npy of (N, T) or (T,),
+/// or a JSON label file), when given. A .bvh is resampled to `fps` frames per second, else
+/// to the layout's `motion_capture.fps`, else kept at its own rate; the other formats hold
+/// frames as they are.
 pub fn read_sequences(
     path: &Path,
     layout: &Layout,
     labels: Option<&Path>,
+    fps: Option<f64>,
 ) -> Result<Vec<Sequence>> {
     let ext = path.extension().and_then(|e| e.to_str());
     if labels.is_some() && ext != Some("npy") {
@@ -158,10 +161,17 @@ pub fn read_sequences(
         Some("npz") => read_npz(path, layout),
         Some("npy") => read_npy(path, layout, labels),
         Some("safetensors") => read_safetensors(path, layout),
+        Some("bvh") => Ok(vec![Sequence {
+            name: path.display().to_string(),
+            motion: crate::io::bvh::read_bvh(path, layout, fps)?,
+            labels: None,
+            image: None,
+            frame_files: Vec::new(),
+        }]),
         _ => Err(invalid(
             path,
             "expected a .json (the authors' per-sequence format), .npz, .npy (the authors' IKEA \
-             feeder's (N, C, T, V, M)) or .safetensors file",
+             feeder's (N, C, T, V, M)), .safetensors or .bvh (motion capture) file",
         )),
     }
 }

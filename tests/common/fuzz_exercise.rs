@@ -41,7 +41,40 @@ pub fn sequences(data: &[u8]) {
     } else {
         Layout::ikea()
     };
-    let _ = mmgcn::io::sequences::read_sequences(&scratch(ext, rest), &layout, None);
+    let _ = mmgcn::io::sequences::read_sequences(&scratch(ext, rest), &layout, None, None);
+}
+
+/// A BVH recording: the first byte picks the layout it is read in (the built-in humanoid,
+/// scaled and recentred at 30 fps; or a one-node layout taking a joint named `a` at the
+/// file's own rate) and the frame rate asked for (none, or 1 to 1000 fps); when it parses,
+/// its rest pose and first frame are posed too.
+pub fn bvh(data: &[u8]) {
+    let Some((&pick, rest)) = data.split_first() else {
+        return;
+    };
+    let layout = if pick & 1 == 0 {
+        Layout::humanoid()
+    } else {
+        Layout::new(
+            "a",
+            vec!["a".into()],
+            Vec::new(),
+            3,
+            pick & 2 != 0,
+            vec!["x".into()],
+        )
+        .expect("a valid layout")
+    };
+    let fps = (pick & 4 != 0).then(|| [1.0, 24.0, 1000.0][pick as usize / 8 % 3]);
+    let _ = mmgcn::io::sequences::read_sequences(&scratch("bvh", rest), &layout, None, fps);
+    if let Ok(bvh) = std::str::from_utf8(rest)
+        .map_err(|_| ())
+        .and_then(|t| mmgcn::io::bvh::Bvh::parse(t, "fuzz input").map_err(|_| ()))
+    {
+        let all: Vec<usize> = (0..bvh.joint_names().count()).collect();
+        let _ = bvh.positions(None, &all);
+        let _ = bvh.positions(Some(0), &all);
+    }
 }
 
 /// A layout JSON file (`--graph FILE`, a checkpoint's carried layout): parsed, and when it

@@ -1,6 +1,7 @@
 //! Shared by the integration tests: the test adapter, seeded inputs, comparisons, fixtures.
 #![allow(dead_code)]
 
+pub mod bvh;
 #[cfg(all(feature = "gpu", feature = "cli"))]
 pub mod cli;
 pub mod fixtures;

@@ -263,16 +263,21 @@ def read_sequences(
     graph: Optional[Union[str, os.PathLike, "Model"]] = None,
     labels: Optional[Union[str, os.PathLike]] = None,
     frames: bool = False,
+    fps: Optional[float] = None,
 ) -> List[Sequence]:
     """Every sequence of a recording file, read as ``mmgcn segment`` reads it: the authors'
     per-sequence JSON (``nodes``, ``label``, ``color_path``), .npz windows (``data``,
     ``label``), the authors' IKEA feeder's .npy (its labels from ``labels``: a .npy or a
-    JSON label file) or .safetensors (``motion``, optional ``label`` and ``image``).
+    JSON label file), .safetensors (``motion``, optional ``label`` and ``image``) or BVH
+    motion capture (joint positions by forward kinematics, each node the joint its layout
+    names for it).
 
     graph: the layout to read it in: a built-in name (``"bimacs"``, ``"ikea"``), a layout
     JSON file, or a ``Model`` (its own layout); bimacs when None. frames: load the camera
-    frames a JSON file names (1 fps, as MMGCN takes them). A file that cannot be read raises
-    ValueError (``FileError``, ``InvalidInputError``, ...) naming the file and the problem."""
+    frames a JSON file names (1 fps, as MMGCN takes them). fps: the rate a .bvh is resampled
+    to (else the layout's ``motion_capture.fps``, else the file's own). A file that cannot be
+    read raises ValueError (``FileError``, ``InvalidInputError``, ...) naming the file and the
+    problem."""
     layout = None
     if isinstance(graph, Model):
         graph, layout = None, graph._native.layout
@@ -280,7 +285,8 @@ def read_sequences(
         graph = os.fspath(graph)
     if labels is not None:
         labels = os.fspath(labels)
-    read = _native.read_sequences(os.fspath(path), graph, layout, labels, bool(frames))
+    fps = None if fps is None else float(fps)
+    read = _native.read_sequences(os.fspath(path), graph, layout, labels, bool(frames), fps)
     return [Sequence(*s) for s in read]
 
 

@@ -111,7 +111,7 @@ pub struct InfoArgs {
 #[derive(clap::Args)]
 pub struct GraphArg {
     /// The checkpoint's layout when it carries none (the authors' own, converted): a built-in
-    /// name (bimacs, ikea) or a layout JSON file (docs/layouts.md). Checkpoints exported by
+    /// name (bimacs, ikea, humanoid) or a layout JSON file (docs/layouts.md). Checkpoints exported by
     /// `training/export.py` carry theirs; without either, bimacs.
     #[arg(long = "graph", value_name = "NAME|FILE")]
     pub graph: Option<String>,

@@ -80,7 +80,7 @@ pub fn run(args: &RobustnessArgs) -> mmgcn::Result<ExitCode> {
         mmgcn::io::check_writable(p)?;
     }
     let cut = args.windows.cut()?;
-    let (file, weights_said, layout, seqs) = args.source.open(None)?;
+    let (file, weights_said, layout, seqs) = args.source.open(None, None)?;
     if let Some(s) = seqs.iter().find(|s| s.labels.is_none()) {
         return Err(Error::Invalid {
             what: s.name.clone(),

@@ -42,8 +42,9 @@ pub struct Source {
     pub weights: Option<PathBuf>,
     /// Sequences in the model's layout: the authors' per-sequence .json (`nodes`, `label`,
     /// `color_path`), NumPy .npz (`data` (N, T, V, K), `label` (N, T)), the authors' IKEA
-    /// .npy (N, C, T, V, M) (labels with --labels) or .safetensors (`motion` (N, C, T, V, 1),
-    /// optional `image`, `label`). Without it: the built-in demo scene.
+    /// .npy (N, C, T, V, M) (labels with --labels), .safetensors (`motion` (N, C, T, V, 1),
+    /// optional `image`, `label`) or .bvh motion capture (joint positions, resampled to the
+    /// model's frame rate). Without it: the built-in demo scene.
     #[arg(long, value_name = "FILE", num_args = 1..)]
     pub input: Vec<PathBuf>,
     /// Per-frame labels of a .npy input: a .npy of (N, T) or (T,), or a JSON label file.
@@ -57,10 +58,11 @@ impl Source {
     /// The checkpoint (the built-in demo weights without one), what to call it, its layout,
     /// and the sequences in that layout (the built-in demo scene without any; for an MMGCN
     /// checkpoint with its camera's 1 fps frames at `frame_size`, by default the training
-    /// size 120x160).
+    /// size 120x160). Motion capture is resampled to [`model_fps`] of `fps`.
     pub fn open(
         &self,
         frame_size: Option<(usize, usize)>,
+        fps: Option<f64>,
     ) -> mmgcn::Result<(WeightFile, String, Layout, Vec<Sequence>)> {
         let (file, said) = match &self.weights {
             Some(p) => (WeightFile::open(p)?, p.display().to_string()),
@@ -101,13 +103,20 @@ impl Source {
             vec![demo]
         } else {
             let mut all = Vec::new();
+            let fps = Some(model_fps(fps, &layout));
             for p in &self.input {
-                all.extend(read_sequences(p, &layout, self.labels.as_deref())?);
+                all.extend(read_sequences(p, &layout, self.labels.as_deref(), fps)?);
             }
             all
         };
         Ok((file, said, layout, seqs))
     }
+}
+
+/// The frame rate the CLI takes a model to run at: `--fps`, else its layout's
+/// `motion_capture.fps`, else 30 (the authors' recordings' rate).
+pub fn model_fps(given: Option<f64>, layout: &Layout) -> f64 {
+    given.or(layout.motion_capture().fps).unwrap_or(30.0)
 }
 
 #[derive(clap::Args)]
@@ -122,10 +131,11 @@ pub struct SegmentArgs {
     /// Draw ground truth above prediction, one colour per class, as SVG.
     #[arg(long, value_name = "FILE")]
     plot: Option<PathBuf>,
-    /// The recordings' frame rate (frames per second, above 0), for the plot's time axis and
-    /// the streaming figures.
-    #[arg(long, default_value_t = 30.0, value_parser = crate::parse_fps)]
-    fps: f64,
+    /// The model's frame rate (frames per second, above 0): .bvh inputs are resampled to it,
+    /// and the plot's time axis and the streaming figures use it. Default: the layout's
+    /// `motion_capture.fps`, else 30.
+    #[arg(long, value_parser = crate::parse_fps)]
+    fps: Option<f64>,
     /// Include each frame's class scores (the logits) in the JSON.
     #[arg(long)]
     scores: bool,
@@ -308,6 +318,7 @@ fn stream_all<B: Backend + Clone>(
     seqs: &[Sequence],
     resize: Option<(usize, usize)>,
     (windows, provisional): (Windows, Option<usize>),
+    fps: f64,
 ) -> mmgcn::Result<Vec<Segmented>> {
     let mut seg = Segmenter::new(b, model, windows)?;
     if let Some(lag) = provisional {
@@ -317,7 +328,7 @@ fn stream_all<B: Backend + Clone>(
         })?;
     }
     seqs.iter()
-        .map(|seq| stream_one(&mut seg, model, seq, resize))
+        .map(|seq| stream_one(&mut seg, model, seq, resize, fps))
         .collect()
 }
 
@@ -349,6 +360,7 @@ fn stream_one<B: Backend + Clone>(
     model: &Model<B>,
     seq: &Sequence,
     resize: Option<(usize, usize)>,
+    fps: f64,
 ) -> mmgcn::Result<Segmented> {
     let image = match model.takes_images() {
         true => Some(frames_for(seq, resize)?),
@@ -396,7 +408,7 @@ fn stream_one<B: Backend + Clone>(
     }
     got.take(seg.finish()?);
     let seconds = t0.elapsed().as_secs_f64();
-    print_stream_speed(t, seconds, seg.latency_frames());
+    print_stream_speed(t, seconds, seg.latency_frames(), fps);
     let (classes, scores) = (model.classes(), &got.scores);
     Ok(Segmented {
         name: seq.name.clone(),
@@ -407,13 +419,13 @@ fn stream_one<B: Backend + Clone>(
     })
 }
 
-fn print_stream_speed(t: usize, seconds: f64, latency: usize) {
+fn print_stream_speed(t: usize, seconds: f64, latency: usize, fps: f64) {
     println!(
-        "  {t} frames in {seconds:.2} s: {:.0} frames/s ({:.1}x real time at 30 fps); \
-         latency {latency} frames ({:.1} s at 30 fps) plus one window's compute",
+        "  {t} frames in {seconds:.2} s: {:.0} frames/s ({:.1}x real time at {fps} fps); \
+         latency {latency} frames ({:.1} s at {fps} fps) plus one window's compute",
         t as f64 / seconds,
-        t as f64 / 30.0 / seconds,
-        latency as f64 / 30.0
+        t as f64 / fps / seconds,
+        latency as f64 / fps
     );
 }
 
@@ -461,7 +473,8 @@ pub fn run(args: &SegmentArgs) -> mmgcn::Result<ExitCode> {
         mmgcn::io::check_writable(out)?;
     }
     args.windows.cut()?;
-    let (file, weights_said, layout, seqs) = args.source.open(args.resize)?;
+    let (file, weights_said, layout, seqs) = args.source.open(args.resize, args.fps)?;
+    let fps = model_fps(args.fps, &layout);
     println!("weights: {weights_said}");
     let (opened, said) = args.device.open_for(&file, &layout)?;
     let (results, device) = with_backend!(&opened, b => {
@@ -482,7 +495,7 @@ pub fn run(args: &SegmentArgs) -> mmgcn::Result<ExitCode> {
         }
         let results = match (args.stream, cut) {
             (false, cut) => segment_all(b, &model, &seqs, args.resize, cut)?,
-            (true, Cut::Windows(w, _)) => stream_all(b, &model, &seqs, args.resize, (w, args.provisional))?,
+            (true, Cut::Windows(w, _)) => stream_all(b, &model, &seqs, args.resize, (w, args.provisional), fps)?,
             (true, Cut::Whole) => {
                 return Err(Error::Invalid {
                     what: "--stream".into(),
@@ -513,7 +526,7 @@ pub fn run(args: &SegmentArgs) -> mmgcn::Result<ExitCode> {
         println!("\nwrote {}", out.display());
     }
     if let Some(p) = plot {
-        write_atomic(&p, timeline_svg(&results, &layout, args.fps).as_bytes())?;
+        write_atomic(&p, timeline_svg(&results, &layout, fps).as_bytes())?;
         println!("wrote the timeline plot to {}", p.display());
     }
     Ok(ExitCode::SUCCESS)
