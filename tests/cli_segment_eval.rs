@@ -689,3 +689,57 @@ fn segment_reads_the_authors_ikea_npy_in_its_layout() {
     refused(&["--labels", "short.npy"], "expected [2, 29]");
     std::fs::remove_dir_all(&d).ok();
 }
+
+/// The humanoid demo model (`models/demo_pgcn_humanoid.safetensors`, trained on DeepMimic
+/// clips by `training/mocap.py`) segments a BVH recording end to end: CMU's joint names
+/// taken by its layout, 120 Hz resampled to its 30 fps (or to `--fps`), every label one of
+/// its 13 actions. What it calls each frame is its opinion of a made-up motion, not scored.
+#[test]
+fn the_humanoid_demo_model_segments_a_bvh_recording() {
+    let d = common::scratch_dir("bvh");
+    std::fs::write(
+        d.join("walk.bvh"),
+        common::bvh::cmu_like(1201, 1.0 / 120.0, 3),
+    )
+    .unwrap();
+    let weights = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/models/demo_pgcn_humanoid.safetensors"
+    );
+    for (fps, frames) in [(None, 301), (Some("60"), 601)] {
+        let mut args = vec![
+            "segment",
+            "--device",
+            "cpu",
+            "--weights",
+            weights,
+            "--input",
+            "walk.bvh",
+            "--output",
+            "o.json",
+        ];
+        args.extend(fps.iter().flat_map(|f| ["--fps", *f]));
+        let stdout = mmgcn_ok(&args, &d);
+        assert!(stdout.contains("layout: humanoid: 15 nodes"), "{stdout}");
+        let json: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(d.join("o.json")).unwrap()).unwrap();
+        let labels = json["sequences"][0]["labels"].as_array().unwrap();
+        assert_eq!(labels.len(), frames, "{fps:?}");
+        assert!(
+            labels
+                .iter()
+                .all(|l| (0..13).contains(&l.as_i64().unwrap()))
+        );
+    }
+    // A recording missing the layout's joints is refused, naming them: exit code 2.
+    let text = common::bvh::cmu_like(10, 0.01, 3).replace("LeftForeArm", "LeftElbowless");
+    std::fs::write(d.join("arm.bvh"), text).unwrap();
+    let out = mmgcn(&["segment", "--weights", weights, "--input", "arm.bvh"], &d);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("`left_elbow` (tried LeftForeArm"),
+        "{stderr}"
+    );
+    std::fs::remove_dir_all(&d).ok();
+}

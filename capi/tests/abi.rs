@@ -510,3 +510,71 @@ fn odd_shapes_are_statuses_not_panics() {
     assert_eq!(n, 0);
     unsafe { mmgcn_model_free(model) };
 }
+
+/// DeepMimic's humanoid joints as a BVH: a chain per limb, 3 frames at 60 Hz.
+fn humanoid_bvh() -> String {
+    let limbs: [(&str, &[&str]); 5] = [
+        ("chest", &["neck"]),
+        ("right_hip", &["right_knee", "right_ankle"]),
+        ("left_hip", &["left_knee", "left_ankle"]),
+        ("right_shoulder", &["right_elbow", "right_wrist"]),
+        ("left_shoulder", &["left_elbow", "left_wrist"]),
+    ];
+    let mut text = String::from(
+        "HIERARCHY\nROOT root\n{\nOFFSET 0 0 0\nCHANNELS 6 Xposition Yposition Zposition Zrotation Yrotation Xrotation\n",
+    );
+    let mut channels = 6;
+    for (first, rest) in limbs {
+        for name in std::iter::once(first).chain(rest.iter().copied()) {
+            text.push_str(&format!(
+                "JOINT {name}\n{{\nOFFSET 0 -0.4 0.1\nCHANNELS 1 Zrotation\n"
+            ));
+            channels += 1;
+        }
+        text.push_str(&"}\n".repeat(rest.len() + 1));
+    }
+    text.push_str("}\nMOTION\nFrames: 3\nFrame Time: 0.0166667\n");
+    for f in 0..3 {
+        let row: Vec<String> = (0..channels)
+            .map(|c| format!("{}", (f * c) as f64 * 0.5))
+            .collect();
+        text.push_str(&row.join(" "));
+        text.push('\n');
+    }
+    text
+}
+
+#[test]
+fn the_sequence_reader_takes_bvh_at_the_models_frame_rate() {
+    let dir = std::env::temp_dir().join(format!("mmgcn-capi-bvh-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("r.bvh");
+    std::fs::write(&path, humanoid_bvh()).unwrap();
+    let weights = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../models/demo_pgcn_humanoid.safetensors"
+    );
+    let (mut options, mut model, mut seqs) = (null_mut(), null_mut(), null_mut());
+    let mut motion = MmgcnTensor {
+        data: null(),
+        len: 0,
+        shape: null(),
+        rank: 0,
+    };
+    unsafe {
+        ok(mmgcn_options_new(&mut options));
+        ok(mmgcn_options_set_device(options, c"cpu".as_ptr()));
+        let weights = std::ffi::CString::new(weights).unwrap();
+        ok(mmgcn_model_open(weights.as_ptr(), options, &mut model));
+        mmgcn_options_free(options);
+        let path = std::ffi::CString::new(path.to_str().unwrap()).unwrap();
+        ok(mmgcn_sequences_read(path.as_ptr(), model, &mut seqs));
+        ok(mmgcn_sequences_motion(seqs, 0, &mut motion, null_mut()));
+        // 3 frames at 60 Hz span 1/30 s: 2 frames at the layout's 30 fps, 15 nodes in 3-D.
+        let shape = std::slice::from_raw_parts(motion.shape, motion.rank);
+        assert_eq!(shape, [1, 3, 2, 15, 1]);
+        mmgcn_sequences_free(seqs);
+        mmgcn_model_free(model);
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

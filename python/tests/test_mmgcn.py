@@ -376,3 +376,31 @@ def test_read_sequences_reads_what_the_cli_reads(tmp_path):
         mmgcn.read_sequences(tmp_path / "bad.json")
     with pytest.raises(ValueError, match="expected a .json"):
         mmgcn.read_sequences(tmp_path / "w.txt")
+
+
+def bvh_chain(frames, frame_time):
+    """A root sliding 0.5 along X per frame and an arm 2 out along X, in BVH."""
+    rows = "".join(f"{0.5 * f} 0 0 {10.0 * f}\n" for f in range(frames))
+    return ("HIERARCHY\nROOT base\n{\n OFFSET 0 1 0\n CHANNELS 3 Xposition Yposition Zposition\n"
+            " JOINT arm\n {\n  OFFSET 2 0 0\n  CHANNELS 1 Yrotation\n  End Site\n  {\n   OFFSET 1 0 0\n  }\n }\n}\n"
+            f"MOTION\nFrames: {frames}\nFrame Time: {frame_time}\n{rows}")
+
+
+def test_read_sequences_reads_bvh_motion_capture(tmp_path):
+    layout = {"name": "chain", "nodes": ["base", "arm", "tip"], "coordinates": 3, "classes": ["a"],
+              "motion_capture": {"joints": {"tip": "arm_end"}}}
+    (tmp_path / "chain.json").write_text(json.dumps(layout))
+    (tmp_path / "r.bvh").write_text(bvh_chain(21, 0.05))
+    (seq,) = mmgcn.read_sequences(tmp_path / "r.bvh", graph=str(tmp_path / "chain.json"))
+    # At its own 20 fps: 21 frames; the root's X is 0.5 per frame, the arm 2 beyond it.
+    assert seq.motion.shape == (1, 3, 21, 3, 1) and seq.labels is None
+    np.testing.assert_allclose(seq.motion[0, 0, :, 0, 0], 0.5 * np.arange(21), atol=1e-6)
+    np.testing.assert_allclose(seq.motion[0, 0, :, 1, 0], 0.5 * np.arange(21) + 2, atol=1e-6)
+    # Resampled to 10 fps: every other frame.
+    (half,) = mmgcn.read_sequences(tmp_path / "r.bvh", graph=str(tmp_path / "chain.json"), fps=10)
+    np.testing.assert_array_equal(half.motion, seq.motion[:, :, ::2])
+    # The humanoid demo model's layout wants a skeleton this file lacks: every node named.
+    model = mmgcn.Model(ROOT / "models" / "demo_pgcn_humanoid.safetensors", device="cpu")
+    assert model.layout["name"] == "humanoid"
+    with pytest.raises(mmgcn.InvalidInputError, match="left_wrist"):
+        mmgcn.read_sequences(tmp_path / "r.bvh", graph=model)
