@@ -721,6 +721,13 @@ fn the_humanoid_demo_model_segments_a_bvh_recording() {
         args.extend(fps.iter().flat_map(|f| ["--fps", *f]));
         let stdout = mmgcn_ok(&args, &d);
         assert!(stdout.contains("layout: humanoid: 15 nodes"), "{stdout}");
+        if fps.is_none() {
+            let info = mmgcn_ok(&["info", "--weights", weights], &d);
+            assert!(
+                info.contains("motion capture (.bvh): resampled to 30 fps, scaled to a rest height of 1, recentred, joint names given for 15 nodes"),
+                "{info}"
+            );
+        }
         let json: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(d.join("o.json")).unwrap()).unwrap();
         let labels = json["sequences"][0]["labels"].as_array().unwrap();

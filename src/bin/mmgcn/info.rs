@@ -239,7 +239,29 @@ fn print_layout(file: &WeightFile, graph: &crate::GraphArg) -> mmgcn::Result<Lay
     println!("layout: {} ({whence})", layout.summary());
     println!("  nodes: {}", layout.nodes().join(", "));
     println!("  classes: {}", layout.classes().join(", "));
+    if let Some(line) = motion_capture_line(&layout) {
+        println!("  motion capture (.bvh): {line}");
+    }
     Ok(layout)
+}
+
+/// How the layout reads BVH recordings, where it says anything of it.
+fn motion_capture_line(layout: &Layout) -> Option<String> {
+    let mc = layout.motion_capture();
+    let mut parts = Vec::new();
+    if let Some(fps) = mc.fps {
+        parts.push(format!("resampled to {fps} fps"));
+    }
+    if let Some(h) = mc.height {
+        parts.push(format!("scaled to a rest height of {h}"));
+    }
+    if mc.recentre {
+        parts.push("recentred".to_string());
+    }
+    if !mc.joints.is_empty() {
+        parts.push(format!("joint names given for {} nodes", mc.joints.len()));
+    }
+    (!parts.is_empty()).then(|| parts.join(", "))
 }
 
 /// The loaded model's blocks: data_bn, the encoder's units, MMGCN's streams.
