@@ -255,13 +255,18 @@ fn uncovered_layouts_and_bad_rates_are_refused_naming_what_is_wrong() {
     assert!(error(&path, &flat, None).contains("takes 2-D input"));
     let l = layout(&["base"], MotionCapture::default());
     assert!(error(&path, &l, Some(5000.0)).contains("(0, 1000]"));
+    // Any file: a rate outside (0, 1000] is refused before the file is read.
+    let json = write("not-read.json", "{}");
+    for fps in [0.0, -1.0, f64::NAN, 1e9] {
+        assert!(
+            error(&json, &l, Some(fps)).contains("a frame rate of"),
+            "{fps}"
+        );
+    }
     // A day-long frame time at 1000 fps asks for far more frames than a recording needs.
     let long = write("long.bvh", &slide_and_turn(3, 86_400.0, 1.0, 0.0));
-    assert!(
-        error(&long, &l, Some(1000.0)).contains("values"),
-        "{}",
-        error(&long, &l, Some(1000.0))
-    );
+    let e = error(&long, &l, Some(1000.0));
+    assert!(e.contains("values"), "{e}");
     // A height asks for a vertical extent, which a flat rest pose lacks.
     let mc = MotionCapture {
         height: Some(1.0),

@@ -150,7 +150,7 @@ def to_bvh(humanoid, frames):
     the root's position first; the knees and elbows turn about Z, as the URDF's axes say. The
     runtime reads it back (`mmgcn segment --input clip.bvh`) to the positions `load_clips`
     gives (training/tests/test_mocap.py checks it)."""
-    durations = {round(f[0], 6) for f in frames[:-1]}
+    durations = {round(f[0], 6) for f in frames[:-1] or frames}
     if len(durations) != 1:
         # BVH has one frame time; resampling rotations here would need slerp.
         raise ValueError(f"the clip's frames last {sorted(durations)} s: BVH needs one frame time")
@@ -329,7 +329,8 @@ HELD_OUT_SEED = 1_000_000
 
 def main(argv=None):
     args = parse_args(argv)
-    clips = load_clips(Humanoid())
+    humanoid = Humanoid()
+    clips = load_clips(humanoid)
     train = [stitch(s, clips) for s in range(args.train)]
     held = [stitch(HELD_OUT_SEED + s, clips) for s in range(args.held_out)]
     data, label = windows(train, args.window, args.hop)
@@ -351,7 +352,6 @@ def main(argv=None):
     (args.out / "manifest.json").write_text(json.dumps(manifest, indent=1))
     if args.bvh:
         (args.out / "bvh").mkdir(exist_ok=True)
-        humanoid = Humanoid()
         for takes in TAKES.values():
             for take in takes:
                 frames = json.loads((motions_dir() / f"{take}.txt").read_text())["Frames"]

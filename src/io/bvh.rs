@@ -252,7 +252,12 @@ impl Bvh {
     /// The world positions of joints `which` in frame `frame`, or in the rest pose (every
     /// channel zero) for `None`.
     pub fn positions(&self, frame: Option<usize>, which: &[usize]) -> Vec<[f64; 3]> {
-        let needed = self.ancestors(which);
+        self.pose(frame, &self.ancestors(which), which)
+    }
+
+    /// [`Bvh::positions`] with the joints they depend on (`needed`, from
+    /// [`Bvh::ancestors`]) worked out once for every frame.
+    fn pose(&self, frame: Option<usize>, needed: &[bool], which: &[usize]) -> Vec<[f64; 3]> {
         let row = frame.map(|f| &self.values[f * self.row_len()..(f + 1) * self.row_len()]);
         let mut world = vec![Rigid::IDENTITY; self.joints.len()];
         for (j, joint) in self.joints.iter().enumerate() {
@@ -482,9 +487,10 @@ pub fn read_bvh(path: &Path, layout: &Layout, fps: Option<f64>) -> Result<HostTe
         [0.0; 3]
     };
     let (t, v, c) = (times.len(), nodes.len(), layout.channels());
+    let needed = bvh.ancestors(&nodes);
     let mut data = vec![1f32; c * t * v]; // a confidence channel, if any, stays 1
     for (f, &s) in times.iter().enumerate() {
-        for (n, p) in interpolated(&bvh, s, &nodes).iter().enumerate() {
+        for (n, p) in interpolated(&bvh, s, &nodes, &needed).iter().enumerate() {
             for a in 0..3 {
                 data[(a * t + f) * v + n] = ((p[a] - shift[a]) * scale) as f32;
             }
@@ -548,14 +554,14 @@ fn frame_times(bvh: &Bvh, fps: f64, layout: &Layout, origin: &str) -> Result<Vec
 }
 
 /// The positions of `nodes` at fractional source frame `s`, linear between its two frames.
-fn interpolated(bvh: &Bvh, s: f64, nodes: &[usize]) -> Vec<[f64; 3]> {
+fn interpolated(bvh: &Bvh, s: f64, nodes: &[usize], needed: &[bool]) -> Vec<[f64; 3]> {
     let lo = s.floor() as usize;
     let w = s - lo as f64;
-    let a = bvh.positions(Some(lo), nodes);
+    let a = bvh.pose(Some(lo), needed, nodes);
     if w < 1e-9 || lo + 1 >= bvh.num_frames() {
         return a;
     }
-    let b = bvh.positions(Some(lo + 1), nodes);
+    let b = bvh.pose(Some(lo + 1), needed, nodes);
     a.iter()
         .zip(&b)
         .map(|(p, q)| std::array::from_fn(|i| p[i] + w * (q[i] - p[i])))

@@ -13,7 +13,7 @@ use serde_json::Value;
 
 use crate::error::{Error, Result};
 use crate::io::safetensors::WeightFile;
-use crate::layout::Layout;
+use crate::layout::{Layout, MAX_FPS};
 
 /// One sequence (or window) to segment.
 #[derive(Clone, Debug)]
@@ -150,6 +150,12 @@ pub fn read_sequences(
     fps: Option<f64>,
 ) -> Result<Vec<Sequence>> {
     let ext = path.extension().and_then(|e| e.to_str());
+    if let Some(fps) = fps.filter(|f| !(f.is_finite() && *f > 0.0 && *f <= MAX_FPS)) {
+        return Err(invalid(
+            path,
+            format!("a frame rate of {fps}: expected one in (0, {MAX_FPS}] frames per second"),
+        ));
+    }
     if labels.is_some() && ext != Some("npy") {
         return Err(invalid(
             path,
