@@ -32,7 +32,7 @@ use std::ops::Range;
 
 use rayon::prelude::*;
 
-use super::Isa;
+use super::{Isa, SendPtr};
 use crate::ops::volume::Conv3d;
 
 /// Output channels per tile: two AVX-512 vectors.
@@ -535,10 +535,3 @@ unsafe fn sub_tile_avx2<const M: usize>(
 ) {
     unreachable!("the direct conv3d runs only where the CPU has AVX2 or AVX-512F")
 }
-
-/// The output pointer, shared by the threads: each writes its own (channel block, row) parts.
-#[derive(Clone, Copy)]
-struct SendPtr(*mut f32);
-// SAFETY: see `conv3d_window`: writes through it are disjoint between units.
-unsafe impl Send for SendPtr {}
-unsafe impl Sync for SendPtr {}

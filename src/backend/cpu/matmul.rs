@@ -1,6 +1,8 @@
 //! Strided f32 matrix products through the `gemm` crate (packed, SIMD micro-kernels with
 //! runtime CPU detection up to AVX-512, threads from the current rayon pool).
 
+use super::SendPtr;
+
 /// A matrix view: element (i, j) at `data[offset + i * rows + j * cols]`.
 #[derive(Clone, Copy)]
 pub(super) struct View<'a> {
@@ -191,18 +193,6 @@ unsafe fn sum_block(
                 gemm::Parallelism::None,
             );
         }
-    }
-}
-
-/// A raw pointer that may cross threads: each thread writes its own block.
-#[derive(Clone, Copy)]
-struct SendPtr(*mut f32);
-// SAFETY: the blocks handed to threads are disjoint (see `matmul`).
-unsafe impl Send for SendPtr {}
-unsafe impl Sync for SendPtr {}
-impl SendPtr {
-    fn get(self) -> *mut f32 {
-        self.0
     }
 }
 

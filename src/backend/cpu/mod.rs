@@ -671,6 +671,21 @@ fn whole_parts(n: usize, threads: usize) -> (usize, usize) {
     (whole, whole.min(threads))
 }
 
+/// An output pointer shared by the threads of one op, each writing its own disjoint part of
+/// it (every use says which part is whose).
+#[derive(Clone, Copy)]
+struct SendPtr(*mut f32);
+// SAFETY: a plain address; every dereference is under its user's proof of disjoint writes.
+unsafe impl Send for SendPtr {}
+unsafe impl Sync for SendPtr {}
+
+impl SendPtr {
+    /// The address (a method, so closures capture the whole `SendPtr`, not its field).
+    fn get(self) -> *mut f32 {
+        self.0
+    }
+}
+
 struct Scratch<'a> {
     data: Vec<f32>,
     arena: &'a Arena,

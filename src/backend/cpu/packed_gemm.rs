@@ -31,6 +31,8 @@ use std::ops::Range;
 
 use rayon::prelude::*;
 
+use super::SendPtr;
+
 pub(super) use super::Isa;
 
 /// Rows of C per tile: 8 broadcasts of A.
@@ -701,10 +703,3 @@ unsafe fn copy_panel_row_avx2(_: *const f32, _: usize, _: *mut f32) {
 pub(super) fn lane_mask(n: usize) -> u16 {
     ((1u32 << n.min(16)) - 1) as u16
 }
-
-/// The output pointer, shared by the threads: each writes its own columns.
-#[derive(Clone, Copy)]
-struct SendPtr(*mut f32);
-// SAFETY: see `gemm`: the parts write disjoint columns.
-unsafe impl Send for SendPtr {}
-unsafe impl Sync for SendPtr {}
