@@ -173,10 +173,14 @@ declare_ops! {
         /// [`Backend::upload`] past its shape check, stored in `storage` (an executor that
         /// stores only one precision ignores it).
         fn upload_impl(&self, host: HostData<'_>, storage: Precision) -> Result<Self::Tensor>;
-        /// [`Backend::upload_conv3d_weights`] past its shape check: an executor whose conv3d
+        /// [`Backend::upload_conv_weights`] past its shape check: an executor whose conv
         /// reads its weights repacked may keep only that copy. The default uploads them in
         /// f32 as they are.
-        fn upload_conv3d_weights_impl(&self, host: HostData<'_>) -> Result<Self::Tensor> {
+        fn upload_conv_weights_impl(
+            &self,
+            host: HostData<'_>,
+            _conv: crate::ops::conv::ConvWeights,
+        ) -> Result<Self::Tensor> {
             self.upload_impl(host, Precision::F32)
         }
         /// This executor storing f32 whatever [`BackendImpl::precision`] is, sharing its
@@ -223,12 +227,18 @@ declare_ops! {
             crate::ops::tensor_shape("upload", host.shape())?;
             self.upload_impl(E::host_data(host), Precision::F32)
         }
-        /// A conv3d's weights (Cout, Cin, KD, KH, KW), in f32 as every weight: for
-        /// [`Backend::conv3d`] only (the CPU executor keeps them in its kernel's packed layout
-        /// alone, and rebuilds the row-major data only if something else reads it).
-        fn upload_conv3d_weights<E: HostElement>(&self, host: &HostTensor<E>) -> Result<Self::Tensor> {
+        /// A conv's weights, in f32 as every weight, for the conv `conv` names: a 1x1 conv's
+        /// (Cout, Cin) or a conv3d's (Cout, Cin, KD, KH, KW). The CPU executor keeps them in
+        /// its kernel's packed layout alone where its kernel reads them so (conv3d at its SIMD
+        /// levels, 1x1 at AVX-512), and rebuilds the row-major data only if something else
+        /// reads it.
+        fn upload_conv_weights<E: HostElement>(
+            &self,
+            host: &HostTensor<E>,
+            conv: crate::ops::conv::ConvWeights,
+        ) -> Result<Self::Tensor> {
             crate::ops::tensor_shape("upload", host.shape())?;
-            self.upload_conv3d_weights_impl(E::host_data(host))
+            self.upload_conv_weights_impl(E::host_data(host), conv)
         }
     }
 

@@ -7,7 +7,7 @@ use crate::backend::Backend;
 use crate::error::{Error, Result};
 use crate::io::safetensors::WeightReader;
 use crate::ops::Activation;
-use crate::ops::conv::{NodeConv, Pointwise, Temporal};
+use crate::ops::conv::{ConvWeights, NodeConv, Pointwise, Temporal};
 use crate::ops::normalization::{batch_norm_affine, batch_norm_centred, fold_batch_norm};
 use crate::ops::volume::Conv3d;
 
@@ -290,7 +290,8 @@ impl<B: Backend> Conv<B> {
     ) -> Result<Self> {
         // Weights stay f32 whatever the executor stores (`ops::weight_f32` says why).
         let w = match kind {
-            ConvKind::Volume(_) => b.upload_conv3d_weights(w)?,
+            ConvKind::Volume(_) => b.upload_conv_weights(w, ConvWeights::Volume)?,
+            ConvKind::Pointwise(_) => b.upload_conv_weights(w, ConvWeights::Pointwise)?,
             _ => b.upload_f32(w)?,
         };
         Ok(Self {

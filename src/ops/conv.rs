@@ -224,3 +224,13 @@ pub fn node_conv_shape(
     expect_shape(OP, "bias", bias, &[cout])?;
     Ok([n, cout, (t + 2 * p.padding - k) / p.stride + 1, 1])
 }
+
+/// Which conv reads a weight tensor ([`crate::backend::Backend::upload_conv_weights`]): an
+/// executor may keep it in that conv's kernel layout alone.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ConvWeights {
+    /// A 1x1 conv's (Cout, Cin).
+    Pointwise,
+    /// A conv3d's (Cout, Cin, KD, KH, KW).
+    Volume,
+}

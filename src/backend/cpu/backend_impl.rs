@@ -5,7 +5,7 @@
 use mmgcn_reference::HostTensor;
 
 use super::{
-    Cpu, CpuTensor, conv, elementwise, encoding, graph_conv, layout, normalization, pool, resize,
+    Cpu, CpuTensor, Isa, conv, elementwise, encoding, graph_conv, layout, normalization, pool, resize,
     volume,
 };
 use std::collections::BTreeMap;
@@ -14,7 +14,7 @@ use crate::backend::{BackendImpl, BufferStats, HostData, Window3d};
 use crate::device::KernelTime;
 use crate::device::Precision;
 use crate::error::Result;
-use crate::ops::conv::{NodeConv, Pointwise, Temporal};
+use crate::ops::conv::{ConvWeights, NodeConv, Pointwise, Temporal};
 use crate::ops::elementwise::Unary;
 use crate::ops::encoding::Sinusoidal;
 use crate::ops::graph_conv as gc;
@@ -68,10 +68,14 @@ impl BackendImpl for Cpu {
         super::upload(self, &host.to_f32())
     }
 
-    fn upload_conv3d_weights_impl(&self, host: HostData<'_>) -> Result<CpuTensor> {
+    fn upload_conv_weights_impl(&self, host: HostData<'_>, conv: ConvWeights) -> Result<CpuTensor> {
         let host = host.to_f32();
-        match self.isa() {
-            Some(_) if host.shape().len() == 5 => volume::packed_weights_tensor(self, &host),
+        let rank = host.shape().len();
+        match (conv, self.isa()) {
+            (ConvWeights::Volume, Some(_)) if rank == 5 => volume::packed_weights_tensor(self, &host),
+            (ConvWeights::Pointwise, Some(Isa::Avx512)) if rank == 2 => {
+                conv::packed_pointwise_weights(self, &host)
+            }
             _ => super::upload(self, &host),
         }
     }

@@ -9,15 +9,18 @@
 
 use std::sync::Arc;
 
+use mmgcn_reference::HostTensor;
+
 use rayon::prelude::*;
 
 use super::Isa;
-use super::arena::AlignedVec;
+use super::arena::{AlignedVec, PackedOnly};
 use super::matmul::{View, matmul, matmul_sum};
 use super::packed_gemm;
 use super::temporal_shape::{TemporalShape, fused_epilogue};
 use super::winograd;
 use super::{Cpu, CpuTensor, for_parts};
+use crate::error::Result;
 use crate::ops::Activation;
 use crate::ops::conv::{NodeConv, Pointwise, Temporal};
 
@@ -125,10 +128,25 @@ pub(super) fn pointwise(
     cpu.tensor(&[n, cout, to, v], y)
 }
 
+/// A 1x1 conv's weights (Cout, Cin) held in the AVX-512 GEMM's packed layout alone (what
+/// [`pointwise`] reads at that level; the row-major data is rebuilt if anything else reads it).
+pub(super) fn packed_pointwise_weights(cpu: &Cpu, host: &HostTensor) -> Result<CpuTensor> {
+    let (cout, cin) = (host.shape()[0], host.shape()[1]);
+    let len = packed_gemm::packed_len(1, cout, cin);
+    cpu.reserve("upload", len)?;
+    let mut packed = AlignedVec::zeroed(len);
+    packed_gemm::pack_lhs(&mut packed, host.data(), (1, cout, cin));
+    let unpack = move |p: &[f32]| packed_gemm::unpack_lhs(p, (cout, cin));
+    Ok(cpu.packed_tensor(host.shape(), PackedOnly::new(POINTWISE, packed, unpack)))
+}
+
+/// The name of the 1x1 convs' packed weights (`Cpu::packed_weights`).
+const POINTWISE: &str = "packed_gemm";
+
 /// w (groups * m, k) packed for the AVX-512 GEMM, once per weight tensor.
 fn packed_lhs(cpu: &Cpu, w: &CpuTensor, dims: (usize, usize, usize)) -> Arc<AlignedVec> {
     let len = packed_gemm::packed_len(dims.0, dims.1, dims.2);
-    cpu.packed_weights(w, "packed_gemm", len, |dst| {
+    cpu.packed_weights(w, POINTWISE, len, |dst| {
         packed_gemm::pack_lhs(dst, w.data(), dims)
     })
 }

@@ -712,6 +712,7 @@ fn upload(cpu: &Cpu, host: &HostTensor) -> Result<CpuTensor> {
 mod tests {
     use super::*;
     use crate::backend::Backend;
+    use crate::ops::conv::ConvWeights;
 
     /// The split rule at the thresholds: rounds of one part per thread, the rest threaded
     /// inside unless more than half the threads would be busy with them whole.
@@ -787,7 +788,7 @@ mod tests {
             return;
         }
         let xt = cpu.upload(&x).unwrap();
-        let packed = cpu.upload_conv3d_weights(&w).unwrap();
+        let packed = cpu.upload_conv_weights(&w, ConvWeights::Volume).unwrap();
         let plain = cpu.upload(&w).unwrap();
         let held = packed.storage.packed().expect("held packed");
         assert!(packed.storage.row_major_len() == 0 && held.kind == "direct3d");
@@ -800,11 +801,45 @@ mod tests {
         let portable = Cpu::new().with_cpu_kernels(CpuKernels::Portable);
         assert!(
             portable
-                .upload_conv3d_weights(&w)
+                .upload_conv_weights(&w, ConvWeights::Volume)
                 .unwrap()
                 .storage
                 .packed()
                 .is_none()
         );
+    }
+
+    /// 1x1 conv weights uploaded at the AVX-512 level are held in the packed GEMM's layout
+    /// alone, the conv reads that copy, and anything else gets the row-major data exactly;
+    /// at the AVX2 level (the `gemm` crate reads them row-major) they stay as they are.
+    #[test]
+    fn pointwise_weights_are_held_packed_alone_at_avx512() {
+        use crate::backend::BackendImpl;
+        use crate::ops::Activation;
+        use crate::ops::conv::Pointwise;
+        let x = HostTensor::from_fn(vec![2, 19, 7, 5], |i| ((i * 37) % 23) as f32 / 11.0 - 1.0);
+        // 13 output rows: one whole 8-row tile and one cut short.
+        let w = HostTensor::from_fn(vec![13, 19], |i| ((i * 53) % 29) as f32 / 14.0 - 1.0);
+        let p = Pointwise {
+            act: Activation::Relu,
+            ..Pointwise::default()
+        };
+        let cpu = Cpu::with_threads(2).unwrap();
+        let level = cpu.cpu_kernels_level();
+        let packed = cpu.upload_conv_weights(&w, ConvWeights::Pointwise).unwrap();
+        if level != CpuKernels::Avx512 {
+            assert!(packed.storage.packed().is_none(), "packed at {level:?}");
+            return;
+        }
+        let held = packed.storage.packed().expect("held packed");
+        assert!(packed.storage.row_major_len() == 0 && held.kind == "packed_gemm");
+        let xt = cpu.upload(&x).unwrap();
+        let got = cpu.pointwise_conv(&xt, &packed, None, None, p).unwrap();
+        assert!(!held.was_unpacked(), "the conv read the row-major data");
+        let plain = cpu.upload(&w).unwrap();
+        let want = cpu.pointwise_conv(&xt, &plain, None, None, p).unwrap();
+        assert_eq!(got.data(), want.data());
+        assert_eq!(cpu.download(&packed).unwrap().data(), w.data());
+        assert!(held.was_unpacked());
     }
 }

@@ -73,6 +73,16 @@ pub(super) fn pack_lhs(packed: &mut [f32], a: &[f32], (groups, m, k): (usize, us
         });
 }
 
+/// a (m, k) row-major rebuilt from `pack_lhs`' packing of one group (exactly: a permutation).
+pub(super) fn unpack_lhs(packed: &[f32], (m, k): (usize, usize)) -> Vec<f32> {
+    let mut a = vec![0.0; m * k];
+    for (i, ai) in a.iter_mut().enumerate() {
+        let (row, p) = (i / k, i % k);
+        *ai = packed[((row / MR) * k + p) * MR + row % MR];
+    }
+    a
+}
+
 /// The packed A of one group: (ceil(m / 8), k, 8).
 pub(super) fn group_of(packed: &[f32], g: usize, (m, k): (usize, usize)) -> &[f32] {
     let len = packed_len(1, m, k);
