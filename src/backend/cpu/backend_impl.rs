@@ -5,8 +5,8 @@
 use mmgcn_reference::HostTensor;
 
 use super::{
-    Cpu, CpuTensor, Isa, conv, elementwise, encoding, graph_conv, layout, normalization, pool, resize,
-    volume,
+    Cpu, CpuTensor, Isa, conv, elementwise, encoding, graph_conv, layout, normalization, pool,
+    resize, volume,
 };
 use std::collections::BTreeMap;
 
@@ -72,7 +72,9 @@ impl BackendImpl for Cpu {
         let host = host.to_f32();
         let rank = host.shape().len();
         match (conv, self.isa()) {
-            (ConvWeights::Volume, Some(_)) if rank == 5 => volume::packed_weights_tensor(self, &host),
+            (ConvWeights::Volume, Some(_)) if rank == 5 => {
+                volume::packed_weights_tensor(self, &host)
+            }
             (ConvWeights::Pointwise, Some(Isa::Avx512)) if rank == 2 => {
                 conv::packed_pointwise_weights(self, &host)
             }

@@ -593,7 +593,7 @@ impl Cpu {
 }
 
 /// Whether this CPU has AVX2 and FMA (checked once; false off x86-64).
-fn avx2_detected() -> bool {
+pub(super) fn avx2_detected() -> bool {
     #[cfg(target_arch = "x86_64")]
     {
         static HAS: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
