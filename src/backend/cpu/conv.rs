@@ -137,16 +137,17 @@ pub(super) fn packed_pointwise_weights(cpu: &Cpu, host: &HostTensor) -> Result<C
     let mut packed = AlignedVec::zeroed(len);
     packed_gemm::pack_lhs(&mut packed, host.data(), (1, cout, cin));
     let unpack = move |p: &[f32]| packed_gemm::unpack_lhs(p, (cout, cin));
-    Ok(cpu.packed_tensor(host.shape(), PackedOnly::new(POINTWISE, packed, unpack)))
+    Ok(cpu.packed_tensor(host.shape(), PackedOnly::new(PACKED_GEMM, packed, unpack)))
 }
 
-/// The name of the 1x1 convs' packed weights (`Cpu::packed_weights`).
-const POINTWISE: &str = "packed_gemm";
+/// The name of the packed GEMM's weight layout (`Cpu::packed_weights`): the 1x1 convs' and the
+/// grouped K x 1 convs' weights.
+const PACKED_GEMM: &str = "packed_gemm";
 
 /// w (groups * m, k) packed for the AVX-512 GEMM, once per weight tensor.
 fn packed_lhs(cpu: &Cpu, w: &CpuTensor, dims: (usize, usize, usize)) -> Arc<AlignedVec> {
     let len = packed_gemm::packed_len(dims.0, dims.1, dims.2);
-    cpu.packed_weights(w, POINTWISE, len, |dst| {
+    cpu.packed_weights(w, PACKED_GEMM, len, |dst| {
         packed_gemm::pack_lhs(dst, w.data(), dims)
     })
 }
