@@ -361,7 +361,9 @@ fn resize_matches_reference<B: Backend>(g: &B) {
 fn node_conv_matches_reference<B: Backend>(g: &B) {
     let mut r = rng(39);
     // (N, Cin, T, V, Cout, K, padding, groups, stride): PGCN's (1 x 26), TFGCN's depthwise
-    // (3 x 26); dense ones with taps reading padding at both ends, and a stride.
+    // (3 x 26); dense ones with taps reading padding at both ends, and a stride; grouped ones
+    // with V below, at and past the CPU's 8-lane node sums; a dense one whose windows' frames
+    // make one product large enough to be split over threads.
     for &(n, cin, t, v, cout, k, pad, groups, stride) in &[
         (2, 33, 6, 26, 9, 1, 0, 1, 1),
         (2, 17, 23, 26, 17, 3, 1, 17, 1),
@@ -369,6 +371,9 @@ fn node_conv_matches_reference<B: Backend>(g: &B) {
         (1, 6, 4, 7, 4, 3, 1, 2, 1),
         (2, 5, 11, 26, 6, 3, 1, 1, 1),
         (3, 4, 13, 7, 5, 5, 2, 1, 2),
+        (2, 6, 9, 8, 4, 3, 1, 2, 2),
+        (1, 4, 7, 16, 8, 3, 1, 4, 1),
+        (5, 64, 12, 26, 14, 1, 0, 1, 1),
     ] {
         let x = random(&mut r, &[n, cin, t, v], 1.0);
         let w = random(&mut r, &[cout, cin / groups, k, v], 0.3);

@@ -308,8 +308,9 @@ impl BackendImpl for Cpu {
     ) -> Result<CpuTensor> {
         self.run_counted(
             "node_conv",
-            // Its im2col columns, per thread: (Cin K V) rows of Tout.
-            numel(&out) + self.conv_scratch(x, w) + self.threads() * w.numel() / out[1] * out[2],
+            // The dense form's gathered columns, (Cin K V) for each of N Tout, and its
+            // product (the grouped form takes neither).
+            numel(&out) + self.conv_scratch(x, w) + node_conv_scratch(&out, w, p),
             conv_flops(&out, w.numel()),
             || conv::node_conv(self, x, w, bias, p, out[2]),
         )
@@ -375,4 +376,12 @@ impl Cpu {
         const PACKING_PER_THREAD: usize = 1 << 17;
         2 * x.numel() + w.numel() + self.threads() * PACKING_PER_THREAD
     }
+}
+
+/// Elements of `conv::node_conv`'s scratch for output `out`.
+fn node_conv_scratch(out: &[usize; 4], w: &CpuTensor, p: NodeConv) -> usize {
+    if p.groups > 1 {
+        return 0;
+    }
+    w.numel() / out[1] * out[0] * out[2] + numel(out)
 }

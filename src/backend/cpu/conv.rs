@@ -1,11 +1,12 @@
 //! Convolutions as GEMMs. Where the CPU has AVX-512 or AVX2 + FMA (`Cpu::isa`), 1x1
-//! and K x 1 convs run on the executor's own GEMM (`packed_gemm`) with bias, residual and ReLU fused into its
-//! write-back: a 1x1 conv's rows are the input's channel rows, a K x 1 conv's rows (c, j) are
-//! tap j of channel c read in place from the zero-padded frames split into stride phases (no
-//! im2col). Elsewhere the same products go through the `gemm` crate (one GEMM per tap, bias
-//! and residual written first, the ReLU a last pass). Node-collapsing convs run over im2col
-//! columns (3D convs are in `volume`). Depthwise and grouped node convs, whose GEMMs would
-//! be a row each, are direct loops.
+//! and K x 1 convs run on the executor's own GEMM (`packed_gemm`) with bias, residual and ReLU
+//! fused into its write-back: a 1x1 conv's rows are the input's channel rows, a K x 1 conv's
+//! rows (c, j) are tap j of channel c read in place from the zero-padded frames split into
+//! stride phases (no im2col). Elsewhere the same products go through the `gemm` crate (one
+//! GEMM per tap, bias and residual written first, the ReLU a last pass). Node-collapsing convs
+//! run as one GEMM for every window over the input rows gathered per output frame (3D convs
+//! are in `volume`). Depthwise and grouped node convs, whose GEMMs would be a row each, are
+//! direct loops.
 
 use std::sync::Arc;
 
@@ -363,71 +364,161 @@ pub(super) fn node_conv(
     p: NodeConv,
     to: usize,
 ) -> CpuTensor {
-    let [n, cin, t, v] = dims4(x);
-    let (cout, cin_g, k) = (w.shape()[0], w.shape()[1], w.shape()[2]);
-    let src = |o: usize, j: usize| (o * p.stride + j).checked_sub(p.padding).filter(|&s| s < t);
+    let [n, _, _, _] = dims4(x);
+    let cout = w.shape()[0];
     let mut y = cpu.buffer(n * cout * to);
     let acc = prefill(&mut y, to, cout, bias, None);
     if p.groups > 1 {
-        let per_group = cout / p.groups;
-        y.par_chunks_mut(to).enumerate().for_each(|(row, out)| {
-            let (b, o) = (row / cout, row % cout);
-            let c0 = (o / per_group) * cin_g;
-            for (f, dst) in out.iter_mut().enumerate() {
-                let mut s = if acc { *dst } else { 0.0 };
-                for c in 0..cin_g {
-                    for j in 0..k {
-                        let Some(sf) = src(f, j) else { continue };
-                        let xs = &x.data()[((b * cin + c0 + c) * t + sf) * v..][..v];
-                        let ws = &w.data()[((o * cin_g + c) * k + j) * v..][..v];
-                        s += xs.iter().zip(ws).map(|(a, b)| a * b).sum::<f32>();
-                    }
-                }
-                *dst = s;
-            }
-        });
+        node_conv_grouped(&mut y, x, w, p, acc);
     } else {
-        // Columns are output frames; rows are (c, j, node).
-        let rows = cin * k * v;
-        let lhs = View::row_major(w.data(), 0, rows);
-        for_parts(cpu, &mut y, n, rows * to, |b, yb, col, threaded| {
-            let xb = &x.data()[b * cin * t * v..][..cin * t * v];
-            node_columns(col, xb, (cin, t, v), (k, to), p);
-            let rhs = View::row_major(col, 0, to);
-            matmul((cout, to, rows), yb, 0, to, lhs, rhs, acc, threaded);
-        });
+        node_conv_dense(cpu, &mut y, x, w, p, acc);
     }
     relu(&mut y, p.act);
     cpu.tensor(&[n, cout, to, 1], y)
 }
 
-/// `col` (Cin K V, Tout) := the input each output frame's taps read (row (c, j, node), zero
-/// where a tap reads padding): a frame row of V nodes at a time, where one element at a time
-/// (with its row's indices divided out) was most of a PGCN head's node convs.
-fn node_columns(
-    col: &mut [f32],
+/// Lanes of the grouped node conv's sums over nodes: one AVX2 vector, two SSE ones.
+const NODE_LANES: usize = 8;
+
+/// The grouped (TFGCN's depthwise) node conv: y (N, Cout, Tout) (+)= each output frame's
+/// taps, summed over the nodes NODE_LANES at a time in lanes the compiler keeps in vector
+/// registers, one horizontal sum an output (a scalar sum of V products per tap took 1.5-1.8x
+/// this time at TFGCN's shapes).
+fn node_conv_grouped(y: &mut [f32], x: &CpuTensor, w: &CpuTensor, p: NodeConv, acc: bool) {
+    let [_, cin, t, v] = dims4(x);
+    let (cout, cin_g, k) = (w.shape()[0], w.shape()[1], w.shape()[2]);
+    let to = y.len() / (x.shape()[0] * cout);
+    let per_group = cout / p.groups;
+    let avx2 = super::avx2_detected();
+    y.par_chunks_mut(to).enumerate().for_each(|(row, out)| {
+        let (b, o) = (row / cout, row % cout);
+        let c0 = (o / per_group) * cin_g;
+        let xs = &x.data()[(b * cin + c0) * t * v..][..cin_g * t * v];
+        let ws = &w.data()[o * cin_g * k * v..][..cin_g * k * v];
+        let frames = (t, v, k, p);
+        #[cfg(target_arch = "x86_64")]
+        if avx2 {
+            // SAFETY: the CPU has AVX2 (checked above).
+            return unsafe { grouped_row_avx2(out, xs, ws, frames, acc) };
+        }
+        let _ = avx2;
+        grouped_row(out, xs, ws, frames, acc);
+    });
+}
+
+/// [`grouped_row`] compiled for AVX2: the same multiplies and adds in the same order (no FMA),
+/// so every level gets the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn grouped_row_avx2(
+    out: &mut [f32],
+    xs: &[f32],
+    ws: &[f32],
+    frames: (usize, usize, usize, NodeConv),
+    acc: bool,
+) {
+    grouped_row(out, xs, ws, frames, acc)
+}
+
+/// One output row of the grouped node conv: out[f] (+)= sum over the group's channels c and
+/// taps j of x[c, f * stride + j - padding, :] · w[c, j, :] (xs: (Cin/groups, T, V), ws:
+/// (Cin/groups, K, V)).
+#[inline(always)]
+fn grouped_row(
+    out: &mut [f32],
+    xs: &[f32],
+    ws: &[f32],
+    (t, v, k, p): (usize, usize, usize, NodeConv),
+    acc: bool,
+) {
+    let cin_g = ws.len() / (k * v);
+    for (f, dst) in out.iter_mut().enumerate() {
+        let mut lanes = [0f32; NODE_LANES];
+        let mut rest = 0f32;
+        for c in 0..cin_g {
+            for j in 0..k {
+                let Some(s) = (f * p.stride + j).checked_sub(p.padding).filter(|&s| s < t) else {
+                    continue;
+                };
+                let xr = &xs[(c * t + s) * v..][..v];
+                let wr = &ws[(c * k + j) * v..][..v];
+                rest += lane_products(&mut lanes, xr, wr);
+            }
+        }
+        let sum = lanes.iter().sum::<f32>() + rest;
+        *dst = if acc { *dst + sum } else { sum };
+    }
+}
+
+/// lanes[l] += x[i] w[i] for every i = l (mod NODE_LANES) of the whole chunks; returns the
+/// sum of the products past them.
+#[inline(always)]
+fn lane_products(lanes: &mut [f32; NODE_LANES], x: &[f32], w: &[f32]) -> f32 {
+    let (xc, wc) = (x.chunks_exact(NODE_LANES), w.chunks_exact(NODE_LANES));
+    let rest = xc
+        .remainder()
+        .iter()
+        .zip(wc.remainder())
+        .map(|(a, b)| a * b)
+        .sum();
+    for (a, b) in xc.zip(wc) {
+        for l in 0..NODE_LANES {
+            lanes[l] += a[l] * b[l];
+        }
+    }
+    rest
+}
+
+/// The dense node conv as one GEMM over every window's output frames: y (N, Cout, Tout) (+)=
+/// w (Cout, Cin K V) · the columns [`node_rows`] gathers (one per window and output frame),
+/// the product then added into y's windows. (A GEMM per window, 1-6 columns each at PGCN's
+/// pyramid heads, read the weights once a window and took 1.1-1.7x this time.)
+fn node_conv_dense(cpu: &Cpu, y: &mut [f32], x: &CpuTensor, w: &CpuTensor, p: NodeConv, acc: bool) {
+    let [n, cin, t, v] = dims4(x);
+    let (cout, k) = (w.shape()[0], w.shape()[2]);
+    let to = y.len() / (n * cout);
+    let (rows, cols) = (cin * k * v, n * to);
+    let mut scratch = cpu.scratch(rows * cols + cout * cols);
+    let (gathered, product) = scratch.data.split_at_mut(rows * cols);
+    gathered
+        .par_chunks_mut(rows * to)
+        .zip(x.data().par_chunks(cin * t * v))
+        .for_each(|(g, xb)| node_rows(g, xb, (cin, t, v), (k, to), p));
+    // Row (b, f) of the product is window b's frame f, its columns the output channels:
+    // gathered (N Tout, Cin K V) · w^T.
+    let lhs = View::row_major(gathered, 0, rows);
+    let rhs = View {
+        data: w.data(),
+        offset: 0,
+        rows: 1,
+        cols: rows,
+    };
+    matmul((cols, cout, rows), product, 0, cout, lhs, rhs, false, true);
+    y.par_chunks_mut(cout * to).enumerate().for_each(|(b, yb)| {
+        for (o, out) in yb.chunks_mut(to).enumerate() {
+            for (f, d) in out.iter_mut().enumerate() {
+                let s = product[(b * to + f) * cout + o];
+                *d = if acc { *d + s } else { s };
+            }
+        }
+    });
+}
+
+/// `g` (Tout, Cin K V) := the input each output frame's taps read, frame f's (c, j) run of
+/// V nodes a frame row of x (zero where the tap reads padding).
+fn node_rows(
+    g: &mut [f32],
     xb: &[f32],
     (cin, t, v): (usize, usize, usize),
     (k, to): (usize, usize),
     p: NodeConv,
 ) {
-    for (cj, rows) in col[..cin * k * v * to].chunks_mut(v * to).enumerate() {
-        let (c, j) = (cj / k, cj % k);
-        // Output frames whose tap j reads inside the input: 0 <= f * stride + j - pad < T.
-        let lo = p.padding.saturating_sub(j).div_ceil(p.stride).min(to);
-        let hi = (t + p.padding)
-            .saturating_sub(j)
-            .div_ceil(p.stride)
-            .clamp(lo, to);
-        for row in rows.chunks_mut(to) {
-            row[..lo].fill(0.0);
-            row[hi..].fill(0.0);
-        }
-        for f in lo..hi {
-            let s = f * p.stride + j - p.padding;
-            let frame = &xb[(c * t + s) * v..][..v];
-            for (node, &value) in frame.iter().enumerate() {
-                rows[node * to + f] = value;
+    for (f, frame) in g[..to * cin * k * v].chunks_mut(cin * k * v).enumerate() {
+        for (cj, run) in frame.chunks_mut(v).enumerate() {
+            let (c, j) = (cj / k, cj % k);
+            match (f * p.stride + j).checked_sub(p.padding).filter(|&s| s < t) {
+                Some(s) => run.copy_from_slice(&xb[(c * t + s) * v..][..v]),
+                None => run.fill(0.0),
             }
         }
     }
