@@ -13,7 +13,7 @@
 //! cargo bench --bench whole_model -- [--model pgcn,tfgcn,mmgcn] [--t 120,360] [--n 1,8]
 //!     [--backend gpu,gpu-f16,cpu,reference,torch,ort] [--runs 3] [--image 480x640] [--threads 2]
 //!     [--check all|ends|first|none] [--python PY [--authors DIR] [--baseline PATH]] [--profile]
-//!     [--winograd on|off]
+//!     [--winograd on|off] [--min-seconds S]
 //! ```
 //!
 //! With `cpu` and `torch` (or `ort`, or both) asked for, they are interleaved: each of `--runs`
@@ -22,6 +22,9 @@
 //! the median of the rounds' ratios of the second, warm forwards (the steady state), with
 //! that of the first, cold ones beside it (a caller that runs one window now and then). Such
 //! ratios move far less with a shared machine's drifting speed than two separate medians do.
+//! `--min-seconds S` adds rounds past `--runs` until a cell's rounds have taken S seconds (at
+//! most 50 rounds): a fast model's median then comes from many rounds, a slow one's from
+//! `--runs`.
 //!
 //! `gpu` is the adapter `MMGCN_ADAPTER` names (else the best), with `MMGCN_KERNELS` and
 //! `MMGCN_PRECISION` as the CLI reads them; `gpu-f16` is the same adapter storing f16.
@@ -91,6 +94,8 @@ struct Options {
     profile: bool,
     /// The CPU executor's Winograd form of the K x 1 convs (`--winograd on|off`, on).
     winograd: bool,
+    /// Interleaved rounds past `runs` until a cell's rounds took this long (`--min-seconds`).
+    min_seconds: f64,
 }
 
 #[derive(Clone, Copy, PartialEq)]
@@ -127,6 +132,7 @@ fn options() -> Options {
         baseline: PathBuf::from("benches/pytorch/baseline.py"),
         profile: false,
         winograd: true,
+        min_seconds: 0.0,
     };
     let args: Vec<String> = std::env::args().skip(1).collect();
     let mut i = 0;
@@ -139,6 +145,7 @@ fn options() -> Options {
             "--backend" => o.backends = list(&value, "backend"),
             "--runs" => o.runs = list::<usize>(&value, "runs")[0],
             "--threads" => o.threads = list::<usize>(&value, "threads")[0],
+            "--min-seconds" => o.min_seconds = list::<f64>(&value, "min-seconds")[0],
             "--python" => o.python = Some(value),
             "--authors" => o.authors = Some(value),
             "--baseline" => o.baseline = PathBuf::from(value),
@@ -521,6 +528,9 @@ fn bench_torch(
 /// Milliseconds between interleaved forwards.
 const SETTLE_MS: u64 = 250;
 
+/// The most interleaved rounds `--min-seconds` adds up to.
+const MAX_ROUNDS: usize = 50;
+
 /// What [`bench_paired`] measured on one cell: the CPU executor's median of warm forwards,
 /// and per baseline (in the order given) its median and the medians of the rounds' ratios,
 /// warm and cold.
@@ -558,17 +568,22 @@ fn bench_paired(
     // workers spin-wait a while) before the next forward starts.
     let settle = || std::thread::sleep(std::time::Duration::from_millis(SETTLE_MS));
     // (cpu cold, cpu warm, then each baseline's cold and warm) per round.
-    let rounds: Vec<Vec<f64>> = (0..o.runs.max(1))
-        .map(|_| {
+    let mut round = || {
+        settle();
+        let mut r = vec![timed(), timed()];
+        for b in baselines.iter_mut() {
             settle();
-            let mut r = vec![timed(), timed()];
-            for b in baselines.iter_mut() {
-                settle();
-                r.extend([b.run(), b.run()]);
-            }
-            r
-        })
-        .collect();
+            r.extend([b.run(), b.run()]);
+        }
+        r
+    };
+    let started = Instant::now();
+    let mut rounds: Vec<Vec<f64>> = Vec::new();
+    while rounds.len() < o.runs.max(1)
+        || (rounds.len() < MAX_ROUNDS && started.elapsed().as_secs_f64() < o.min_seconds)
+    {
+        rounds.push(round());
+    }
     let column = |i: usize| rounds.iter().map(|r| r[i]).collect::<Vec<_>>();
     let (cpu_median, cpu_best) = median_best(column(1));
     let (cpu_cold, _) = median_best(column(0));
