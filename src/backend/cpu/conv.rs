@@ -369,9 +369,9 @@ pub(super) fn node_conv(
     let mut y = cpu.buffer(n * cout * to);
     let acc = prefill(&mut y, to, cout, bias, None);
     if p.groups > 1 {
-        node_conv_grouped(&mut y, x, w, p, acc);
+        node_conv_grouped(&mut y, x, w, p, (to, acc));
     } else {
-        node_conv_dense(cpu, &mut y, x, w, p, acc);
+        node_conv_dense(cpu, &mut y, x, w, p, (to, acc));
     }
     relu(&mut y, p.act);
     cpu.tensor(&[n, cout, to, 1], y)
@@ -384,10 +384,15 @@ const NODE_LANES: usize = 8;
 /// taps, summed over the nodes NODE_LANES at a time in lanes the compiler keeps in vector
 /// registers, one horizontal sum an output (a scalar sum of V products per tap took 1.5-1.8x
 /// this time at TFGCN's shapes).
-fn node_conv_grouped(y: &mut [f32], x: &CpuTensor, w: &CpuTensor, p: NodeConv, acc: bool) {
+fn node_conv_grouped(
+    y: &mut [f32],
+    x: &CpuTensor,
+    w: &CpuTensor,
+    p: NodeConv,
+    (to, acc): (usize, bool),
+) {
     let [_, cin, t, v] = dims4(x);
     let (cout, cin_g, k) = (w.shape()[0], w.shape()[1], w.shape()[2]);
-    let to = y.len() / (x.shape()[0] * cout);
     let per_group = cout / p.groups;
     let avx2 = super::avx2_detected();
     y.par_chunks_mut(to).enumerate().for_each(|(row, out)| {
@@ -473,10 +478,16 @@ fn lane_products(lanes: &mut [f32; NODE_LANES], x: &[f32], w: &[f32]) -> f32 {
 /// w (Cout, Cin K V) · the columns [`node_rows`] gathers (one per window and output frame),
 /// the product then added into y's windows. (A GEMM per window, 1-6 columns each at PGCN's
 /// pyramid heads, read the weights once a window and took 1.1-1.7x this time.)
-fn node_conv_dense(cpu: &Cpu, y: &mut [f32], x: &CpuTensor, w: &CpuTensor, p: NodeConv, acc: bool) {
+fn node_conv_dense(
+    cpu: &Cpu,
+    y: &mut [f32],
+    x: &CpuTensor,
+    w: &CpuTensor,
+    p: NodeConv,
+    (to, acc): (usize, bool),
+) {
     let [n, cin, t, v] = dims4(x);
     let (cout, k) = (w.shape()[0], w.shape()[2]);
-    let to = y.len() / (n * cout);
     let (rows, cols) = (cin * k * v, n * to);
     let mut scratch = cpu.scratch(rows * cols + cout * cols);
     let (gathered, product) = scratch.data.split_at_mut(rows * cols);
