@@ -30,6 +30,10 @@ which measures ONNX Runtime's memory in a process without torch).
 --memory (default mode) adds to the JSON line the resident memory once the model is loaded
 (`rss_loaded_mib`), its peak (`hwm_mib`), and after the warm-up and 1, 10, 100, ... timed
 forwards (`rss_after`), from /proc/self/status (Linux).
+
+--profile N (PyTorch; the default and --batches modes) runs N more forwards under
+torch.profiler after each cell's timed ones and prints its per-op table on stderr: each op's calls and self CPU time per forward
+and its share, the largest 15 (what `whole_model --profile` prints for the CPU executor).
 """
 
 import argparse
@@ -136,8 +140,15 @@ def main():
                    help="write the dynamo export at the input's shape to PATH and exit")
     p.add_argument("--memory", action="store_true",
                    help="print resident memory (loaded, peak, after forwards) in the JSON line")
+    p.add_argument("--profile", type=int, default=0, metavar="N",
+                   help="after the timed forwards, N more under torch.profiler: its per-op "
+                        "table (self CPU time, per forward) on stderr (torch engine)")
     a = p.parse_args()
     DEVICE = a.device
+    if a.profile and (a.engine != "torch" or a.serve or a.export):
+        found = [f for f, on in (("--engine ort", a.engine != "torch"), ("--serve", a.serve),
+                                 ("--export", a.export)) if on]
+        sys.exit(f"--profile: expected PyTorch without --serve or --export, found {' '.join(found)}")
     unknown = set(a.precisions.split(",")) - {"f32", "tf32", "f16"}
     if unknown:
         sys.exit(f"--precisions: expected f32, tf32 or f16, found {sorted(unknown)}")
@@ -180,10 +191,30 @@ def main():
             times.append(time.perf_counter() - t0)
             if a.memory and (i in (1, 10, 100, 1000) or i == a.runs):
                 after[str(i)] = status_mib("VmRSS")
+        if a.profile:
+            print_profile(run, a.profile)
     times.sort()
     if a.memory:
         about.update(rss_loaded_mib=loaded, hwm_mib=status_mib("VmHWM"), rss_after=after)
     print(json.dumps({"median": times[len(times) // 2], "best": times[0], **about}))
+
+
+def print_profile(run, forwards):
+    """`forwards` runs of `run` under torch.profiler; its table of the ops by self CPU time,
+    each op's times divided by `forwards`, on stderr."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(forwards):
+            run()
+    rows = [e for e in prof.key_averages() if e.self_cpu_time_total > 0]
+    total = sum(e.self_cpu_time_total for e in rows)
+    print(f"torch.profiler, per forward ({forwards} forwards): {total / forwards / 1e6:.4f} s "
+          "self CPU time in all", file=sys.stderr)
+    print(f"  {'op':<36} {'calls':>6} {'s':>9} {'share':>7}", file=sys.stderr)
+    for e in sorted(rows, key=lambda e: -e.self_cpu_time_total)[:15]:
+        print(f"  {e.key:<36} {e.count // forwards:>6} {e.self_cpu_time_total / forwards / 1e6:>9.5f} "
+              f"{100 * e.self_cpu_time_total / total:>6.1f}%", file=sys.stderr)
 
 
 def status_mib(field):
@@ -278,6 +309,9 @@ def cells(model, inputs, a, about):
                         t0 = time.perf_counter()
                         forward(model, data)
                         times.append(time.perf_counter() - t0)
+                    if a.profile:
+                        print(f"N = {n}, {precision}:", file=sys.stderr)
+                        print_profile(lambda: forward(model, data), a.profile)
                 times.sort()
                 cell.update(median=times[len(times) // 2], best=times[0])
             except (RuntimeError, ValueError) as e:  # out of memory, an unsupported type
