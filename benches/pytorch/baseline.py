@@ -32,8 +32,9 @@ which measures ONNX Runtime's memory in a process without torch).
 forwards (`rss_after`), from /proc/self/status (Linux).
 
 --profile N (PyTorch; the default and --batches modes) runs N more forwards under
-torch.profiler after each cell's timed ones and prints its per-op table on stderr: each op's calls and self CPU time per forward
-and its share, the largest 15 (what `whole_model --profile` prints for the CPU executor).
+torch.profiler after each cell's timed ones and prints its per-op table on stderr: each
+op's calls and self CPU time per forward and its share, the largest 15 (what
+`whole_model --profile` prints for the CPU executor).
 """
 
 import argparse
@@ -145,6 +146,8 @@ def main():
                         "table (self CPU time, per forward) on stderr (torch engine)")
     a = p.parse_args()
     DEVICE = a.device
+    if a.profile < 0:
+        sys.exit(f"--profile: expected a count of forwards, 0 or more, found {a.profile}")
     if a.profile and (a.engine != "torch" or a.serve or a.export):
         found = [f for f, on in (("--engine ort", a.engine != "torch"), ("--serve", a.serve),
                                  ("--export", a.export)) if on]
